@@ -1,0 +1,22 @@
+"""``mocap`` sub-commands of the indexer layer (feature inspection and design tools).
+
+Each command family lives in its own private module; this module only registers them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+__all__ = ["register"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the indexer's sub-commands to the ``mocap`` parser."""
+    from . import _cli_features
+
+    _cli_features.register(subparsers)
+
+
+def _unused(_: argparse.Namespace) -> None:  # pragma: no cover - keeps argparse imported
+    return None

@@ -1,0 +1,71 @@
+"""mocap-retrieval's plugin layer: the `Motion` type, format readers, and plugin discovery.
+
+The public names a plugin author or a script needs are re-exported here; the modules behind
+them (`plugins.api`, `plugins.registry`, one module per built-in format) may be reorganised.
+
+>>> from plugins import read_motion, CANONICAL_JOINTS
+>>> len(CANONICAL_JOINTS)
+24
+"""
+
+from .api import (
+    API_VERSION,
+    CANONICAL_JOINTS,
+    CANONICAL_PARENTS,
+    JOINT_DESCRIPTIONS,
+    MIRROR_JOINTS,
+    FeatureType,
+    FeatureUnavailableError,
+    FormatReader,
+    MissingJointError,
+    MissingSkeletonError,
+    Motion,
+    MotionFormatError,
+    SkeletonMismatchError,
+    SourceSkeleton,
+    TruncatedFileError,
+    UnsupportedFormatError,
+    humerus_length,
+    mirror_joint_name,
+)
+from .registry import (
+    COMMANDS,
+    FEATURE_TYPES,
+    FORMATS,
+    PluginInfo,
+    PluginLoadError,
+    Registry,
+    find_reader,
+    get_reader,
+    read_motion,
+)
+
+__all__ = [
+    "API_VERSION",
+    "CANONICAL_JOINTS",
+    "CANONICAL_PARENTS",
+    "COMMANDS",
+    "FEATURE_TYPES",
+    "FORMATS",
+    "JOINT_DESCRIPTIONS",
+    "MIRROR_JOINTS",
+    "FeatureType",
+    "FeatureUnavailableError",
+    "FormatReader",
+    "MissingJointError",
+    "MissingSkeletonError",
+    "Motion",
+    "MotionFormatError",
+    "PluginInfo",
+    "PluginLoadError",
+    "Registry",
+    "SkeletonMismatchError",
+    "SourceSkeleton",
+    "TruncatedFileError",
+    "UnsupportedFormatError",
+    "find_reader",
+    "get_reader",
+    "humerus_length",
+    "mirror_joint_name",
+    "read_motion",
+]

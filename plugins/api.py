@@ -1,0 +1,542 @@
+"""The plugin API: the `Motion` type, the canonical skeleton, the reader and feature-type protocols.
+
+This module is the whole contract between the host and its plugins (format readers and
+feature types). It imports only the standard library and NumPy. Everything downstream of a
+reader (features, segmentation, index, ranking, viewer) sees only `Motion`: no format quirk
+leaks past a reader.
+
+Conventions every `Motion` obeys
+--------------------------------
+* Positions are world coordinates in **metres**, **y-up**, right-handed; readers convert their
+  source's units and axes themselves (the source's unit is kept in `Motion.length_unit`).
+* Time is seconds: frame ``k`` starts at ``k / fps``; frames are counted from 0.
+* Only the canonical joints (`CANONICAL_JOINTS`) appear in `Motion.positions`, in canonical
+  order. A joint a format cannot provide is *absent* from `Motion.joint_names`, never filled
+  with zeros. A joint that is present but not measured on some frames (a C3D marker dropout
+  too long to interpolate) holds NaN on those frames.
+* ``hl`` is the actor's humerus length in metres, ``|shoulder - elbow|`` averaged over both
+  sides and all frames; relational features measure distances in multiples of it.
+
+API versioning: `API_VERSION` rises only on an incompatible change. Adding an optional field
+with a default, or an optional method, keeps the version.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "API_VERSION",
+    "CANONICAL_JOINTS",
+    "CANONICAL_PARENTS",
+    "JOINT_DESCRIPTIONS",
+    "MIRROR_JOINTS",
+    "FeatureType",
+    "FeatureUnavailableError",
+    "FormatReader",
+    "MissingJointError",
+    "MissingSkeletonError",
+    "Motion",
+    "MotionFormatError",
+    "SkeletonMismatchError",
+    "SourceSkeleton",
+    "TruncatedFileError",
+    "UnsupportedFormatError",
+    "mirror_joint_name",
+]
+
+API_VERSION = 1
+
+#: The canonical joints, in the order `Motion.positions` stores those present.
+CANONICAL_JOINTS: tuple[str, ...] = (
+    "root", "belly", "chest", "neck", "head", "headtop",
+    "lhip", "rhip", "lknee", "rknee", "lankle", "rankle", "ltoes", "rtoes",
+    "lclavicle", "rclavicle", "lshoulder", "rshoulder", "lelbow", "relbow",
+    "lwrist", "rwrist", "lfingers", "rfingers",
+)  # fmt: skip
+
+#: Parent of each canonical joint in the canonical tree (None for the root); bones for drawing.
+CANONICAL_PARENTS: Mapping[str, str | None] = MappingProxyType(
+    {
+        "root": None, "belly": "root", "chest": "belly", "neck": "chest", "head": "neck",
+        "headtop": "head",
+        "lhip": "root", "lknee": "lhip", "lankle": "lknee", "ltoes": "lankle",
+        "rhip": "root", "rknee": "rhip", "rankle": "rknee", "rtoes": "rankle",
+        "lclavicle": "chest", "lshoulder": "lclavicle", "lelbow": "lshoulder",
+        "lwrist": "lelbow", "lfingers": "lwrist",
+        "rclavicle": "chest", "rshoulder": "rclavicle", "relbow": "rshoulder",
+        "rwrist": "relbow", "rfingers": "rwrist",
+    }
+)  # fmt: skip
+
+#: What point of the body each canonical joint is. Readers map their skeleton onto these.
+JOINT_DESCRIPTIONS: Mapping[str, str] = MappingProxyType(
+    {
+        "root": "pelvis centre (skeleton root)",
+        "belly": "lower spine, about the navel (end of CMU 'lowerback')",
+        "chest": "upper spine, below the sternum (end of CMU 'upperback')",
+        "neck": "base of the neck (end of CMU 'lowerneck')",
+        "head": "head centre, top of the neck (end of CMU 'upperneck')",
+        "headtop": "top of the head (end of CMU 'head')",
+    }
+    | {
+        side + joint: text.format(side={"l": "left", "r": "right"}[side], s=side)
+        for side in "lr"
+        for joint, text in {
+            "hip": "{side} hip joint centre (femur head)",
+            "knee": "{side} knee joint centre",
+            "ankle": "{side} ankle joint centre",
+            "toes": "{side} toe base, ball of the foot (end of CMU '{s}foot')",
+            "clavicle": "inner end of the {side} clavicle (end of CMU 'thorax')",
+            "shoulder": "{side} shoulder joint centre (end of CMU '{s}clavicle')",
+            "elbow": "{side} elbow joint centre (end of CMU '{s}humerus')",
+            "wrist": "{side} wrist joint centre (end of CMU '{s}radius')",
+            "fingers": "{side} hand end (end of CMU '{s}hand')",
+        }.items()
+    }
+)
+
+
+def mirror_joint_name(name: str) -> str:
+    """Swap the side of a canonical joint name (``lknee`` <-> ``rknee``); central joints stay.
+
+    Parameters
+    ----------
+    name : str
+        A canonical joint name.
+
+    Returns
+    -------
+    str
+        The joint on the other side of the body, or `name` itself for a central joint.
+    """
+    if name in MIRROR_JOINTS:
+        return MIRROR_JOINTS[name]
+    return name
+
+
+MIRROR_JOINTS: Mapping[str, str] = MappingProxyType(
+    {j: ("r" + j[1:] if j[0] == "l" else "l" + j[1:])
+     for j in CANONICAL_JOINTS if j[0] in "lr" and j != "root"}
+)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------
+# Errors
+# --------------------------------------------------------------------------------------
+class MotionFormatError(ValueError):
+    """A motion file cannot be read. The message names the file and, where known, the line.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file that failed.
+    problem : str
+        What is wrong, phrased so the user can act on it.
+    line : int, optional
+        1-based line number in a text file, if known.
+    frame : int, optional
+        0-based frame index, if known.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        problem: str,
+        *,
+        line: int | None = None,
+        frame: int | None = None,
+    ) -> None:
+        self.path = str(path)
+        self.problem = problem
+        self.line = line
+        self.frame = frame
+        where = self.path + (f":{line}" if line is not None else "")
+        super().__init__(f"{where}: {problem}")
+
+
+class TruncatedFileError(MotionFormatError):
+    """The file ends before the data its header promises."""
+
+
+class SkeletonMismatchError(MotionFormatError):
+    """The motion data does not fit its skeleton (unknown bone, wrong channel count, ...)."""
+
+
+class MissingSkeletonError(MotionFormatError):
+    """A motion file needs a skeleton file (an AMC its ASF) that was not given or found."""
+
+
+class UnsupportedFormatError(MotionFormatError):
+    """No installed format plugin reads this file, or the file uses an unsupported variant."""
+
+
+class MissingJointError(KeyError):
+    """A canonical joint is absent from a `Motion` (its format or marker set lacks it)."""
+
+    def __str__(self) -> str:  # KeyError quotes its argument; a message reads better
+        return str(self.args[0]) if self.args else "missing joint"
+
+
+class FeatureUnavailableError(ValueError):
+    """A feature cannot be evaluated on a motion, e.g. because a joint it needs is absent."""
+
+
+# --------------------------------------------------------------------------------------
+# The data model
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class SourceSkeleton:
+    """The skeleton as the source file defines it, kept for faithful playback and inspection.
+
+    Parameters
+    ----------
+    names : tuple of str, length n_bones
+        Bone (or joint, or marker) names as in the file.
+    parents : numpy.ndarray, shape=(n_bones,), int32
+        Index of each bone's parent, -1 for a root (several roots are allowed; C3D markers
+        are all roots).
+    offsets : numpy.ndarray, shape=(n_bones, 3), float32, metres, optional
+        Rest-pose offset of each bone from its parent, in the motion's y-up frame.
+    local_rotations : numpy.ndarray, shape=(n_frames, n_bones, 4), float32, optional
+        Per-frame local rotation of each bone as a unit quaternion, scalar last (x, y, z, w),
+        as `scipy.spatial.transform.Rotation.as_quat` gives it.
+    root_translations : numpy.ndarray, shape=(n_frames, 3), float32, metres, optional
+        Per-frame translation of the (first) root.
+    positions : numpy.ndarray, shape=(n_frames, n_bones, 3), float32, metres, optional
+        World position of every source joint (or marker) per frame, NaN where missing.
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray | None = None
+    local_rotations: np.ndarray | None = None
+    root_translations: np.ndarray | None = None
+    positions: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.names)
+        parents = np.asarray(self.parents, dtype=np.int32)
+        if parents.shape != (n,):
+            raise ValueError(f"parents must have shape ({n},), got {parents.shape}")
+        if np.any(parents >= n) or np.any(parents < -1):
+            raise ValueError("parents must index into names, or be -1 for a root")
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "parents", parents)
+        for name, shape in (
+            ("offsets", (n, 3)),
+            ("local_rotations", (None, n, 4)),
+            ("root_translations", (None, 3)),
+            ("positions", (None, n, 3)),
+        ):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            arr = np.asarray(value, dtype=np.float32)
+            if arr.ndim != len(shape) or any(
+                s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)
+            ):
+                raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+            object.__setattr__(self, name, arr)
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """One take: positions of the canonical joints per frame, with its rate, units and source.
+
+    Parameters
+    ----------
+    positions : numpy.ndarray, shape=(n_frames, n_joints, 3), float32, metres, y-up
+        World positions of the joints named in `joint_names`, in that order. NaN marks a
+        joint not measured on a frame.
+    joint_names : tuple of str, length n_joints
+        Canonical joint names present, a subset of `CANONICAL_JOINTS` in canonical order.
+    fps : float
+        Frames per second (> 0).
+    length_unit : str
+        The source file's length unit, for information (e.g. ``"inch/0.45 (ASF)"``,
+        ``"mm"``); positions are always metres.
+    hl : float, optional
+        Humerus length in metres. Computed from the shoulders and elbows when not given;
+        NaN when those joints are absent.
+    skeleton : SourceSkeleton, optional
+        The source file's own skeleton and per-frame data.
+    metadata : mapping, optional
+        The file's metadata (header fields, comments, mapping used), JSON-serialisable values.
+    source : mapping, optional
+        Where it came from: at least ``path`` and ``format`` when read by a reader.
+    """
+
+    positions: np.ndarray
+    joint_names: tuple[str, ...]
+    fps: float
+    length_unit: str = "m"
+    hl: float = math.nan
+    skeleton: SourceSkeleton | None = None
+    metadata: Mapping[str, Any] = field(default_factory=dict)
+    source: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        pos = np.ascontiguousarray(self.positions, dtype=np.float32)
+        names = tuple(self.joint_names)
+        if pos.ndim != 3 or pos.shape[2] != 3:
+            raise ValueError(
+                f"positions must have shape (n_frames, n_joints, 3), got {pos.shape}"
+            )
+        if pos.shape[1] != len(names):
+            raise ValueError(
+                f"positions hold {pos.shape[1]} joints but joint_names lists {len(names)}"
+            )
+        unknown = [n for n in names if n not in _CANONICAL_INDEX]
+        if unknown:
+            raise ValueError(f"not canonical joint names: {unknown}; see CANONICAL_JOINTS")
+        order = [_CANONICAL_INDEX[n] for n in names]
+        if order != sorted(set(order)):
+            perm = np.argsort(order)
+            if len(set(order)) != len(order):
+                raise ValueError(f"joint_names has duplicates: {names}")
+            pos = np.ascontiguousarray(pos[:, perm])
+            names = tuple(names[i] for i in perm)
+        if not (isinstance(self.fps, (int, float)) and math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be a positive finite number, got {self.fps!r}")
+        pos.setflags(write=False)
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "joint_names", names)
+        object.__setattr__(self, "fps", float(self.fps))
+        object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
+        object.__setattr__(self, "source", MappingProxyType(dict(self.source)))
+        if self.hl is None or not math.isfinite(self.hl):
+            object.__setattr__(self, "hl", humerus_length(pos, names))
+        elif self.hl <= 0:
+            raise ValueError(f"hl must be positive, got {self.hl}")
+        object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
+
+    # -- shape and time ----------------------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        """Number of frames."""
+        return int(self.positions.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """Duration in seconds, ``n_frames / fps``."""
+        return self.n_frames / self.fps
+
+    @property
+    def times(self) -> np.ndarray:
+        """Start time of each frame in seconds, shape ``(n_frames,)``."""
+        return np.arange(self.n_frames, dtype=np.float64) / self.fps
+
+    # -- joints --------------------------------------------------------------------------
+    def has_joints(self, names: Sequence[str]) -> bool:
+        """True when every joint in `names` is present."""
+        return all(n in self._index for n in names)  # type: ignore[attr-defined]
+
+    def joint_index(self, name: str) -> int:
+        """Column of joint `name` in `positions`; `MissingJointError` when absent."""
+        try:
+            return int(self._index[name])  # type: ignore[attr-defined]
+        except KeyError:
+            if name not in _CANONICAL_INDEX:
+                raise MissingJointError(
+                    f"{name!r} is not a canonical joint; known: {', '.join(CANONICAL_JOINTS)}"
+                ) from None
+            raise MissingJointError(
+                f"joint {name!r} is absent from this motion "
+                f"({self.source.get('path', 'in-memory motion')}); present: "
+                f"{', '.join(self.joint_names)}"
+            ) from None
+
+    def joint(self, name: str) -> np.ndarray:
+        """Positions of one joint, shape ``(n_frames, 3)``, metres."""
+        return self.positions[:, self.joint_index(name)]
+
+    @property
+    def positions_hl(self) -> np.ndarray:
+        """Positions in humerus lengths, shape ``(n_frames, n_joints, 3)``, float32."""
+        if not math.isfinite(self.hl):
+            raise FeatureUnavailableError(
+                "humerus length unknown: the motion lacks shoulder/elbow joints"
+            )
+        return self.positions / np.float32(self.hl)
+
+    # -- slicing -------------------------------------------------------------------------
+    def slice_frames(self, start: int, stop: int) -> Motion:
+        """Frames ``start:stop`` as a new `Motion` (hl kept from the whole take)."""
+        n = self.n_frames
+        if not (0 <= start < stop <= n):
+            raise ValueError(f"frame range {start}:{stop} is outside 0:{n}")
+        skel = self.skeleton
+        if skel is not None:
+            skel = SourceSkeleton(
+                names=skel.names,
+                parents=skel.parents,
+                offsets=skel.offsets,
+                local_rotations=None if skel.local_rotations is None
+                else skel.local_rotations[start:stop],
+                root_translations=None if skel.root_translations is None
+                else skel.root_translations[start:stop],
+                positions=None if skel.positions is None else skel.positions[start:stop],
+            )  # fmt: skip
+        return Motion(
+            positions=self.positions[start:stop],
+            joint_names=self.joint_names,
+            fps=self.fps,
+            length_unit=self.length_unit,
+            hl=self.hl,
+            skeleton=skel,
+            metadata=dict(self.metadata),
+            source=dict(self.source) | {"frame_offset": self.source.get("frame_offset", 0)
+                                        + start},
+        )  # fmt: skip
+
+    def slice_seconds(self, start_s: float | None, end_s: float | None) -> Motion:
+        """The frames whose start time lies in ``[start_s, end_s)``; None means the end."""
+        a = 0 if start_s is None else int(math.ceil(start_s * self.fps - 1e-9))
+        b = self.n_frames if end_s is None else int(math.ceil(end_s * self.fps - 1e-9))
+        a, b = max(a, 0), min(b, self.n_frames)
+        if b <= a:
+            raise ValueError(
+                f"time range {start_s}..{end_s} s holds no frame of a {self.duration:.3f} s "
+                "motion"
+            )
+        return self.slice_frames(a, b)
+
+    def __repr__(self) -> str:
+        return (
+            f"Motion({self.n_frames} frames at {self.fps:g} fps, {len(self.joint_names)} "
+            f"joints, hl={self.hl:.4f} m, source={self.source.get('path', '?')!r})"
+        )
+
+
+_CANONICAL_INDEX = {n: i for i, n in enumerate(CANONICAL_JOINTS)}
+
+
+def humerus_length(positions: np.ndarray, joint_names: Sequence[str]) -> float:
+    """Mean |shoulder - elbow| over both sides and all frames, metres; NaN if unavailable.
+
+    Parameters
+    ----------
+    positions : numpy.ndarray, shape=(n_frames, n_joints, 3), metres
+    joint_names : sequence of str, length n_joints
+
+    Returns
+    -------
+    float
+        The humerus length, ignoring frames where a joint is NaN.
+    """
+    idx = {n: i for i, n in enumerate(joint_names)}
+    lengths = []
+    for side in "lr":
+        s, e = idx.get(side + "shoulder"), idx.get(side + "elbow")
+        if s is None or e is None:
+            continue
+        d = np.linalg.norm(positions[:, s].astype(np.float64) - positions[:, e], axis=1)
+        lengths.append(d[np.isfinite(d)])
+    if not lengths:
+        return math.nan
+    all_d = np.concatenate(lengths)
+    if all_d.size == 0:
+        return math.nan
+    value = float(all_d.mean())
+    return value if value > 0 else math.nan
+
+
+# --------------------------------------------------------------------------------------
+# Plugin protocols
+# --------------------------------------------------------------------------------------
+@runtime_checkable
+class FormatReader(Protocol):
+    """What a format plugin is: a class registered in the ``mocap_retrieval.formats`` group.
+
+    The registry instantiates the class with no arguments. A plugin may subclass this
+    protocol but does not have to.
+
+    Attributes
+    ----------
+    name : str
+        Short format name (``"bvh"``); the entry-point name should match it.
+    extensions : tuple of str
+        Lower-case file extensions with the dot (``(".bvh",)``), used to pick a reader.
+    api_version : int
+        The `API_VERSION` the plugin was written for.
+    """
+
+    name: ClassVar[str]
+    extensions: ClassVar[tuple[str, ...]]
+    api_version: ClassVar[int]
+
+    def probe(self, path: Path, head: bytes) -> bool:
+        """Cheap test whether this reader can read `path`; `head` is its first 4096 bytes."""
+        ...
+
+    def read(self, path: Path, **options: Any) -> Motion:
+        """Read `path` into a `Motion`.
+
+        Options are keyword-only and format-specific (an ASF/AMC reader takes
+        ``skeleton=``, a BVH or C3D reader ``mapping=``); an unknown option raises
+        `TypeError`. Bad input raises a `MotionFormatError` subclass naming the problem.
+        """
+        ...
+
+
+Comparison = Literal[">", "<"]
+
+
+@runtime_checkable
+class FeatureType(Protocol):
+    """What a feature-type plugin is: a class registered in ``mocap_retrieval.feature_types``.
+
+    A feature type is a relation between a few joints. It computes a real-valued
+    `quantity` per frame (a distance in hl, a velocity in hl/s, an angle in degrees), and
+    a feature is that quantity compared with a threshold: ``quantity > threshold`` or
+    ``quantity < threshold`` as `comparison` says. The host builds hysteresis, smoothing
+    and threshold tuning on top of `quantity`, so a plugin writes only the geometry.
+
+    Attributes
+    ----------
+    name : str
+        The type's name as feature-set files use it (``"plane"``).
+    n_joints : int or tuple of int
+        How many joint names `quantity` takes (a tuple lists the accepted counts).
+    unit : str
+        Unit of the quantity and so of the threshold: ``"hl"``, ``"hl/s"`` or ``"deg"``.
+    comparison : {">", "<"}
+        The feature is 1 where ``quantity comparison threshold``.
+    api_version : int
+        The `API_VERSION` the plugin was written for.
+    """
+
+    name: ClassVar[str]
+    n_joints: ClassVar[int | tuple[int, ...]]
+    unit: ClassVar[str]
+    comparison: ClassVar[Comparison]
+    api_version: ClassVar[int]
+
+    def quantity(
+        self, positions: np.ndarray, fps: float, joints: Sequence[int], **options: Any
+    ) -> np.ndarray:
+        """The relation's value per frame.
+
+        Parameters
+        ----------
+        positions : numpy.ndarray, shape=(n_frames, n_joints_total, 3), float32, hl
+            Joint positions in humerus lengths (so thresholds are body-size free).
+        fps : float
+            Frame rate, for velocities.
+        joints : sequence of int
+            Columns of `positions` for the joints the feature names, in its order.
+
+        Returns
+        -------
+        numpy.ndarray, shape=(n_frames,), float64
+            The quantity in `unit`; NaN where a joint is not measured.
+        """
+        ...

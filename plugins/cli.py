@@ -1,0 +1,95 @@
+"""The ``mocap`` command: a dispatcher whose sub-commands come from entry points.
+
+Each package of the system contributes its sub-commands through the entry-point group
+``mocap_retrieval.commands`` (a ``register(subparsers)`` callable), so this lowest layer never
+imports the layers above it, and a package that is not installed (the viewer on a server host)
+simply contributes none. Conventions every command follows (``../shared/spec/cli.md``):
+``--json`` prints one JSON document on stdout and nothing else; progress and logs go to
+stderr; a failure exits non-zero with one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from .registry import COMMANDS, PluginLoadError
+
+__all__ = ["CommandError", "emit", "main"]
+
+
+class CommandError(Exception):
+    """A failure to report as one line on stderr (exit status `code`)."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def emit(args: argparse.Namespace, payload: Any, text: str | None = None) -> None:
+    """Print `payload` as JSON when ``--json`` was given, else `text` (or the JSON, indented)."""
+    if getattr(args, "json", False):
+        json.dump(payload, sys.stdout, allow_nan=False, default=_json_default)
+        sys.stdout.write("\n")
+    else:
+        if text is None:
+            text = json.dumps(payload, indent=2, default=_json_default)
+        sys.stdout.write(text.rstrip("\n") + "\n")
+    sys.stdout.flush()
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if hasattr(obj, "__fspath__"):
+        return str(obj)
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full parser, with every installed package's sub-commands."""
+    parser = argparse.ArgumentParser(
+        prog="mocap",
+        description="Content-based retrieval of motion capture data (query by example).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS.names():
+        try:
+            register = COMMANDS.load(name)
+        except PluginLoadError as exc:
+            # a missing optional layer (e.g. the viewer without Open3D) must not break the rest
+            print(f"mocap: note: commands of {name!r} unavailable: {exc}", file=sys.stderr)
+            continue
+        register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mocap``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status = args.func(args)
+    except KeyboardInterrupt:
+        print("mocap: interrupted", file=sys.stderr)
+        return 130
+    except CommandError as exc:
+        print(f"mocap {args.command}: error: {exc}", file=sys.stderr)
+        return exc.code
+    except (ValueError, KeyError, OSError, PluginLoadError) as exc:
+        message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        print(f"mocap {args.command}: error: {message}", file=sys.stderr)
+        return 1
+    return int(status or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
