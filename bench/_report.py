@@ -1,0 +1,75 @@
+"""Benchmark output: a readable table on stdout and the same figures as JSON under results/."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RESULTS_DIR", "machine", "report", "timed"]
+
+RESULTS_DIR = Path(os.environ.get("MOCAP_BENCH_RESULTS", Path(__file__).parent / "results"))
+
+
+def machine() -> dict[str, Any]:
+    """What the figures were measured on."""
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def timed(fn: Any, *args: Any, repeat: int = 3, **kwargs: Any) -> tuple[float, Any]:
+    """Best wall time of `repeat` calls in seconds, and the last result."""
+    best, result = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = fn(*args, **kwargs)
+        best = min(best, time.perf_counter() - t0)
+    return best, result
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        if value != 0 and (abs(value) >= 1e5 or abs(value) < 1e-3):
+            return f"{value:.3g}"
+        return f"{value:.3f}".rstrip("0").rstrip(".") if "." in f"{value:.3f}" else str(value)
+    return str(value)
+
+
+def report(
+    name: str,
+    rows: Sequence[dict[str, Any]],
+    *,
+    title: str | None = None,
+    meta: dict[str, Any] | None = None,
+    stream: Any = None,
+) -> Path:
+    """Print `rows` as an aligned table and write ``results/<name>.json``; returns the path."""
+    stream = stream or sys.stdout
+    cols: list[str] = []
+    for row in rows:
+        cols.extend(k for k in row if k not in cols)
+    cells = [[_fmt(r.get(c, "")) for c in cols] for r in rows]
+    widths = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(cols)]
+    print(f"\n== {title or name} ==", file=stream)
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)), file=stream)
+    print("  ".join("-" * w for w in widths), file=stream)
+    for row in cells:
+        print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)), file=stream)
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    out = RESULTS_DIR / f"{name}.json"
+    out.write_text(
+        json.dumps({"name": name, "machine": machine(), "meta": meta or {}, "rows": list(rows)},
+                   indent=2, default=str)
+    )  # fmt: skip
+    print(f"(written {out})", file=stream)
+    return out
