@@ -287,9 +287,7 @@ class Motion:
         pos = np.ascontiguousarray(self.positions, dtype=np.float32)
         names = tuple(self.joint_names)
         if pos.ndim != 3 or pos.shape[2] != 3:
-            raise ValueError(
-                f"positions must have shape (n_frames, n_joints, 3), got {pos.shape}"
-            )
+            raise ValueError(f"positions must have shape (n_frames, n_joints, 3), got {pos.shape}")
         if pos.shape[1] != len(names):
             raise ValueError(
                 f"positions hold {pos.shape[1]} joints but joint_names lists {len(names)}"
@@ -399,13 +397,12 @@ class Motion:
 
     def slice_seconds(self, start_s: float | None, end_s: float | None) -> Motion:
         """The frames whose start time lies in ``[start_s, end_s)``; None means the end."""
-        a = 0 if start_s is None else int(math.ceil(start_s * self.fps - 1e-9))
-        b = self.n_frames if end_s is None else int(math.ceil(end_s * self.fps - 1e-9))
+        a = 0 if start_s is None else math.ceil(start_s * self.fps - 1e-9)
+        b = self.n_frames if end_s is None else math.ceil(end_s * self.fps - 1e-9)
         a, b = max(a, 0), min(b, self.n_frames)
         if b <= a:
             raise ValueError(
-                f"time range {start_s}..{end_s} s holds no frame of a {self.duration:.3f} s "
-                "motion"
+                f"time range {start_s}..{end_s} s holds no frame of a {self.duration:.3f} s motion"
             )
         return self.slice_frames(a, b)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -63,12 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in COMMANDS.names():
         try:
-            register = COMMANDS.load(name)
-        except PluginLoadError as exc:
-            # a missing optional layer (e.g. the viewer without Open3D) must not break the rest
-            print(f"mocap: note: commands of {name!r} unavailable: {exc}", file=sys.stderr)
-            continue
-        register(sub)
+            COMMANDS.load(name)(sub)
+        except Exception as exc:
+            # one broken command package must not take the others down; say so on request
+            if os.environ.get("MOCAP_DEBUG"):
+                print(f"mocap: note: commands of {name!r} unavailable: {exc}", file=sys.stderr)
     return parser
 
 
