@@ -8,6 +8,7 @@ them (`plugins.api`, `plugins.registry`, one module per built-in format) may be 
 24
 """
 
+from ._sample import SAMPLE_DATA
 from .api import (
     API_VERSION,
     CANONICAL_JOINTS,
@@ -49,6 +50,7 @@ __all__ = [
     "FORMATS",
     "JOINT_DESCRIPTIONS",
     "MIRROR_JOINTS",
+    "SAMPLE_DATA",
     "FeatureType",
     "FeatureUnavailableError",
     "FormatReader",

@@ -328,7 +328,8 @@ class _Parser:
             order = self._rotation_order(words[3], number)
         dofs: tuple[str, ...] = ()
         if "dof" in block:
-            dofs = self._dofs(*block["dof"][::-1])
+            number, words = block["dof"]
+            dofs = self._dofs(words, number)
         norm = float(np.linalg.norm(direction))
         if norm > 0:
             direction = direction / norm  # files round directions to 6 digits
