@@ -1,0 +1,47 @@
+"""``mocap bench NAME [--quick]``: run one benchmark (a table on stdout, JSON under results/).
+
+Each benchmark is a module ``bench/bench_<name>.py`` with ``main(argv) -> int``; this command
+only dispatches, so a benchmark's own flags pass through unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from typing import Any
+
+__all__ = ["BENCHMARKS", "register"]
+
+#: name -> (module, what it measures)
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "asfamc": ("bench.bench_asfamc", "ASF/AMC decode + forward kinematics, frames/s"),
+    "bvh": ("bench.bench_bvh", "BVH decode + forward kinematics, frames/s"),
+    "c3d": ("bench.bench_c3d", "C3D decode + marker mapping, frames/s"),
+    "features": ("bench.bench_features", "the 22 relational features, frames/s"),
+    "retrieval": ("bench.bench_retrieval", "index query and ranking time, 150k and 1M frames"),
+    "quality": ("bench.bench_quality", "the paper's Table 2 on annotated real data"),
+    "scale": ("bench.bench_scale", "ingest, index size and latency from 0.15M to 10M frames"),
+    "service": ("bench.bench_service", "concurrent clients against the gRPC service"),
+    "viewer": ("bench.bench_viewer", "offscreen render and playback frame rate"),
+}
+
+
+def register(subparsers: Any) -> None:
+    """Add ``bench`` to the ``mocap`` parser."""
+    p = subparsers.add_parser(
+        "bench",
+        help="run a benchmark",
+        description="Benchmarks: " + "; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items()),
+    )
+    p.add_argument("name", choices=sorted(BENCHMARKS))
+    p.add_argument("args", nargs=argparse.REMAINDER, help="passed to the benchmark (--quick ...)")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    module_name = BENCHMARKS[args.name][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"benchmark {args.name!r} is not available: {exc}") from exc
+    return int(module.main(list(args.args)) or 0)
