@@ -1,0 +1,289 @@
+"""The ASF/AMC format plugin: Acclaim motion (AMC) on its skeleton (ASF), as a `Motion`.
+
+`AsfAmcReader.read` decodes an AMC file, finds its ASF (``skeleton=`` or the CMU/HDM05 naming
+convention, see `find_skeleton`), runs forward kinematics and maps bone ends onto the canonical
+joints (`JOINT_BONES`). Positions come out in metres (ASF lengths are inches divided by
+``:units length``, 0.45 for CMU/HDM05), y-up as CMU and HDM05 already are. The rate is
+``:SAMPLES-PER-SECOND`` when the header has it, else 120 fps (the CMU/HDM05 convention), unless
+``fps=`` overrides. Partial frames are accepted: a bone a frame omits keeps its previous value
+(see `plugins._amc`). `read_asf` parses an ASF alone.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ._amc import DEFAULT_FPS, AmcData, channel_layout, decode_amc
+from ._asf import AsfSkeleton, read_asf
+from ._kinematics import axis_quaternions, euler_quaternions, forward_kinematics, rotation_fk
+from .api import (
+    API_VERSION,
+    CANONICAL_JOINTS,
+    MissingSkeletonError,
+    Motion,
+    MotionFormatError,
+    SourceSkeleton,
+)
+
+__all__ = ["JOINT_BONES", "AsfAmcReader", "AsfSkeleton", "find_skeleton", "read_asf"]
+
+#: Canonical joint -> ("end" | "start", ASF bone): the joint is that end of that bone.
+JOINT_BONES: Mapping[str, tuple[str, str]] = {
+    "root": ("end", "root"),
+    "belly": ("end", "lowerback"),
+    "chest": ("end", "upperback"),
+    "neck": ("end", "lowerneck"),
+    "head": ("end", "upperneck"),
+    "headtop": ("end", "head"),
+} | {
+    s + joint: (where, s + bone)
+    for s in "lr"
+    for joint, (where, bone) in {
+        "hip": ("end", "hipjoint"),
+        "knee": ("end", "femur"),
+        "ankle": ("end", "tibia"),
+        "toes": ("end", "foot"),
+        "clavicle": ("start", "clavicle"),  # the end of 'thorax' in CMU skeletons
+        "shoulder": ("end", "clavicle"),
+        "elbow": ("end", "humerus"),
+        "wrist": ("end", "radius"),
+        "fingers": ("end", "hand"),
+    }.items()
+}
+
+_AXIS = {"x": 0, "y": 1, "z": 2}
+
+
+class AsfAmcReader:
+    """Reads Acclaim AMC motion files (with their ASF skeleton) into `Motion` objects."""
+
+    name: ClassVar[str] = "asfamc"
+    extensions: ClassVar[tuple[str, ...]] = (".amc",)
+    api_version: ClassVar[int] = API_VERSION
+
+    def __init__(self) -> None:
+        self._skeletons: dict[tuple[str, int, int], AsfSkeleton] = {}
+
+    def probe(self, path: Path, head: bytes) -> bool:
+        """True when `head` (the first bytes) looks like AMC: its keywords, or ``N`` + ``root``."""
+        upper = head.upper()
+        if b":FULLY-SPECIFIED" in upper or b":DEGREES" in upper or b":RADIANS" in upper:
+            return True
+        lines = [ln.strip() for ln in head.splitlines() if ln.strip()]
+        return any(
+            a.isdigit() and b.split(maxsplit=1)[0] == b"root"
+            for a, b in itertools.pairwise(lines)
+        )
+
+    def read(
+        self,
+        path: str | Path,
+        *,
+        skeleton: str | Path | AsfSkeleton | None = None,
+        fps: float | None = None,
+    ) -> Motion:
+        """Read an AMC file.
+
+        Parameters
+        ----------
+        path : str or Path
+            The AMC file.
+        skeleton : str, Path or AsfSkeleton, optional
+            Its ASF; by default found by `find_skeleton`.
+        fps : float, optional
+            Frame rate, overriding the header's ``:SAMPLES-PER-SECOND`` and the 120 default.
+
+        Returns
+        -------
+        Motion
+            Canonical joints in metres, y-up; ``metadata["skeleton_path"]`` names the ASF used.
+
+        Raises
+        ------
+        MissingSkeletonError
+            No ASF was given and none was found.
+        TruncatedFileError, SkeletonMismatchError, MotionFormatError
+            The AMC or ASF is malformed; the message names file and line.
+        """
+        path = Path(path)
+        if fps is not None and not (isinstance(fps, (int, float)) and 0 < fps < math.inf):
+            raise ValueError(f"fps must be a positive number, not {fps!r}")
+        data = path.read_bytes()
+        skel = self._skeleton(path, skeleton)
+        amc = decode_amc(data, skel, path)
+        return motion_from_amc(amc, skel, path, fps=fps)
+
+    def _skeleton(self, amc: Path, given: str | Path | AsfSkeleton | None) -> AsfSkeleton:
+        if isinstance(given, AsfSkeleton):
+            return given
+        if given is not None:
+            asf = Path(given)
+            if not asf.is_file():
+                raise MissingSkeletonError(amc, f"the skeleton {asf} given for it does not exist")
+        else:
+            found, searched = find_skeleton(amc)
+            if found is None:
+                raise MissingSkeletonError(
+                    amc,
+                    f"no ASF skeleton found (looked for {', '.join(_asf_names(amc))} in "
+                    f"{', '.join(str(d) for d in searched)}); pass it with --skeleton ASF "
+                    "(skeleton= in Python)",
+                )
+            asf = found
+        stat = asf.stat()
+        key = (str(asf.resolve()), stat.st_mtime_ns, stat.st_size)
+        if key not in self._skeletons:
+            self._skeletons[key] = read_asf(asf)
+        return self._skeletons[key]
+
+
+def _asf_names(amc: Path) -> list[str]:
+    """ASF names the CMU/HDM05 conventions allow, most specific first.
+
+    ``13_29.amc`` -> ``13_29.asf``, ``13.asf``; ``HDM_bd_squat1Reps_001_120.amc`` -> ...,
+    ``HDM_bd.asf``, ``HDM.asf``.
+    """
+    parts = amc.stem.split("_")
+    return [f"{'_'.join(parts[:k])}.asf" for k in range(len(parts), 0, -1)]
+
+
+def find_skeleton(amc: str | Path) -> tuple[Path | None, list[Path]]:
+    """The ASF for an AMC file by the CMU/HDM05 conventions, and the folders searched.
+
+    Looks in the AMC's folder, then each ancestor folder, and an ``asf/`` folder beside each,
+    nearest first; in each, for the names `_asf_names` lists (most specific first).
+
+    Parameters
+    ----------
+    amc : str or Path
+
+    Returns
+    -------
+    asf : Path or None
+        The first match, or None.
+    searched : list of Path
+        The folders looked in, in order.
+    """
+    amc = Path(amc).absolute()
+    names = _asf_names(amc)
+    searched: list[Path] = []
+    for folder in amc.parents:
+        for place in (folder, folder / "asf"):
+            searched.append(place)
+            for name in names:
+                candidate = place / name
+                if candidate.is_file():
+                    return candidate, searched
+    return None, searched
+
+
+def motion_from_amc(
+    amc: AmcData, skel: AsfSkeleton, path: Path, *, fps: float | None = None
+) -> Motion:
+    """Forward kinematics of decoded AMC channels on `skel`, mapped onto canonical joints."""
+    names = ["root", *(b.name for b in skel.bones)]
+    index = {n: i for i, n in enumerate(names)}
+    parents = np.array([-1, *(index[p] for p in skel.parents)], dtype=np.intp)
+    degrees = skel.degrees if amc.degrees is None else amc.degrees
+    angle = math.pi / 180 if degrees else 1.0
+    asf_angle = math.pi / 180 if skel.degrees else 1.0
+    scale = skel.metres_per_unit
+    values = amc.values
+    n_frames = values.shape[0]
+    # one gather from the channel table (plus a zero column for unused slots) per quantity
+    zero_col = values.shape[1]  # a zero column appended for unused slots (numpy path)
+    layout = channel_layout(skel)
+    rot_cols = np.full((len(names), 3), zero_col, dtype=np.intp)
+    rot_axes = np.zeros((len(names), 3), dtype=np.intp)
+    trans_cols = np.full((len(names), 3), zero_col, dtype=np.intp)
+    len_cols = np.full(len(names), zero_col, dtype=np.intp)
+    for b, name in enumerate(names):
+        start = layout[name][0]
+        slot = 0
+        for k, dof in enumerate(skel.dofs_of(name)):
+            if dof[0] == "r":
+                rot_cols[b, slot], rot_axes[b, slot] = start + k, _AXIS[dof[1]]
+                slot += 1
+            elif dof[0] == "t":
+                trans_cols[b, _AXIS[dof[1]]] = start + k
+            else:
+                len_cols[b] = start + k
+    axis_angles = np.array([skel.root_orientation, *(b.axis for b in skel.bones)])
+    axis_rot = axis_quaternions(axis_angles * asf_angle, [skel.root_axis] +
+                                [b.axis_order for b in skel.bones])  # fmt: skip
+    offsets = np.array([skel.root_position, *(b.direction * b.length for b in skel.bones)])
+    offsets = offsets * scale
+    root_t = np.tile(offsets[0], (n_frames, 1))
+    for axis, col in enumerate(trans_cols[0]):
+        if col != zero_col:
+            root_t[:, axis] += values[:, col] * scale
+    fused = None
+    if np.all(trans_cols[1:] == zero_col) and np.all(len_cols == zero_col):
+        n_rot = np.array([sum(d[0] == "r" for d in skel.dofs_of(n)) for n in names])
+        fused = rotation_fk(
+            values, angle, rot_cols, rot_axes, n_rot, parents, offsets, axis_rot, root_t
+        )
+    if fused is not None:
+        local, pos = fused
+    else:
+        padded = np.concatenate((values, np.zeros((n_frames, 1))), axis=1)
+        translations = lengths = None
+        if np.any(trans_cols[1:] != zero_col):
+            translations = padded[:, trans_cols] * scale
+            translations[:, 0] = 0.0
+        if np.any(len_cols != zero_col):
+            lengths = padded[:, len_cols] * scale
+        motion_rot = euler_quaternions(padded[:, rot_cols] * angle, rot_axes)
+        local, pos = forward_kinematics(
+            parents, offsets, axis_rot, motion_rot, root_t, translations, lengths
+        )
+    joints, columns = [], []
+    for joint in CANONICAL_JOINTS:
+        where, bone = JOINT_BONES[joint]
+        if bone not in index:
+            continue
+        b = index[bone] if where == "end" else int(parents[index[bone]])
+        if b >= 0:
+            joints.append(joint)
+            columns.append(b)
+    pos32 = pos.astype(np.float32)
+    skeleton = SourceSkeleton(
+        names=tuple(names),
+        parents=parents.astype(np.int32),
+        offsets=offsets.astype(np.float32),
+        local_rotations=local.astype(np.float32),
+        root_translations=root_t.astype(np.float32),
+        positions=pos32,
+    )
+    rate = fps if fps is not None else amc.fps if amc.fps is not None else DEFAULT_FPS
+    metadata: dict[str, Any] = {
+        "skeleton_path": skel.path,
+        "asf_name": skel.name,
+        "asf_version": skel.version,
+        "asf_units": dict(skel.units),
+        "asf_documentation": skel.documentation,
+        "amc_header": list(amc.header),
+        "angle_unit": "deg" if degrees else "rad",
+        "fps_source": "option" if fps is not None else
+                      ":SAMPLES-PER-SECOND" if amc.fps is not None else
+                      "default (CMU/HDM05 convention)",
+        "joint_mapping": {j: f"{JOINT_BONES[j][0]} of {JOINT_BONES[j][1]}" for j in joints},
+        "decoder": "fast" if amc.fast else "general",
+    }  # fmt: skip
+    if not np.all(np.isfinite(pos32)):
+        raise MotionFormatError(path, "forward kinematics gave non-finite positions")
+    return Motion(
+        positions=pos32[:, columns],
+        joint_names=tuple(joints),
+        fps=float(rate),
+        length_unit=skel.length_unit,
+        skeleton=skeleton,
+        metadata=metadata,
+        source={"path": str(path), "format": "asfamc"},
+    )
