@@ -1,0 +1,459 @@
+"""Offscreen rendering of skeleton figures to PNG pictures and GIF clips, with no window.
+
+Open3D's `OffscreenRenderer` draws through EGL; on machines without a GPU or display it
+needs ``EGL_PLATFORM=surfaceless``, which `ensure_headless` sets when the user has not chosen
+one. Open3D is imported here only inside functions, so the rest of the system imports
+without it. Pictures are drawn unlit with post-processing off, so every bone pixel has
+exactly its figure's colour (tone mapping would shift it): tests and callers can find each
+figure by colour, and `Picture.boxes` gives each figure's projected bounding box in image
+pixels (x right, y down) to check against.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from plugins.api import Motion
+
+from . import _scene
+from ._scene import Figure
+
+__all__ = [
+    "FigureRenderer",
+    "OpenGLUnavailableError",
+    "Picture",
+    "ensure_headless",
+    "render_hits",
+    "render_video",
+]
+
+FramePick = Literal["middle", "start", "end"] | int
+
+LINE_WIDTH = 3.0
+GIF_MAX_FPS = 30.0
+
+
+class OpenGLUnavailableError(RuntimeError):
+    """Open3D is missing or cannot create an offscreen renderer on this machine."""
+
+
+def ensure_headless() -> None:
+    """Choose EGL's surfaceless platform unless the user set one (CPU-only hosts need it)."""
+    os.environ.setdefault("EGL_PLATFORM", "surfaceless")
+
+
+@contextlib.contextmanager
+def quiet_stdout() -> Iterator[None]:
+    """Send file descriptor 1 to stderr meanwhile: Open3D and its Filament engine print
+    start-up notes on stdout from C++, which would break ``--json`` output."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _open3d() -> Any:
+    try:
+        import open3d
+
+        return open3d
+    except ImportError as exc:  # the viewer is an optional extra
+        raise OpenGLUnavailableError(
+            "the viewer needs Open3D 0.19: pip install 'mocap-retrieval[viewer]'"
+        ) from exc
+
+
+@dataclass
+class Picture:
+    """What a render wrote, with where each figure landed in the image.
+
+    Attributes
+    ----------
+    path : Path or None
+        The file written, if any.
+    image : numpy.ndarray, shape=(h, w, 3), uint8
+        The picture (labels included).
+    boxes : list of (int, int, int, int)
+        Each figure's ``(x0, y0, x1, y1)`` pixel box, end inclusive, clipped to the image;
+        ``(-1, -1, -1, -1)`` for a figure with no visible joint.
+    colours : list of (int, int, int)
+        Each figure's bone colour as 8-bit RGB, as it appears in `image`.
+    labels : list of str
+    label_boxes : list of (int, int, int, int)
+        Where each caption was drawn (empty when captions are off).
+    frames : list of int
+        Frame of each figure shown, relative to its range start.
+    """
+
+    path: Path | None
+    image: np.ndarray
+    boxes: list[tuple[int, int, int, int]]
+    colours: list[tuple[int, int, int]]
+    labels: list[str]
+    label_boxes: list[tuple[int, int, int, int]] = field(default_factory=list)
+    frames: list[int] = field(default_factory=list)
+
+
+def colour8(colour: Sequence[float]) -> tuple[int, int, int]:
+    """A float RGB colour as the 8-bit value the unlit renderer writes."""
+    r, g, b = (round(float(c) * 255) for c in colour)
+    return (r, g, b)
+
+
+class FigureRenderer:
+    """An offscreen scene of figures on a ground grid, rendered one moment at a time.
+
+    Parameters
+    ----------
+    figures : sequence of Figure
+        From `viewer._scene.layout_figures`.
+    size : (int, int)
+        Image width and height in pixels.
+    grid : bool
+        Draw the ground grid.
+    trajectories : sequence of (int, int, numpy.ndarray or None), optional
+        ``(figure, joint column, segment index per frame)``: paths to draw (Fig. 4).
+    fit_frames : sequence of int, optional
+        Frame of each figure the camera frames (a still picture); all frames by default,
+        so the camera stays put while a clip plays.
+    """
+
+    def __init__(
+        self,
+        figures: Sequence[Figure],
+        size: tuple[int, int] = (960, 720),
+        *,
+        grid: bool = True,
+        trajectories: Sequence[tuple[int, int, np.ndarray | None]] = (),
+        fit_frames: Sequence[int] | None = None,
+    ) -> None:
+        ensure_headless()
+        o3d = _open3d()
+        from open3d.visualization import rendering
+
+        self.figures = list(figures)
+        self.size = (int(size[0]), int(size[1]))
+        try:
+            with quiet_stdout():
+                self._r = rendering.OffscreenRenderer(*self.size)
+        except Exception as exc:  # Open3D raises RuntimeError without EGL
+            raise OpenGLUnavailableError(
+                f"Open3D cannot render offscreen here ({exc}); it needs EGL "
+                "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
+            ) from exc
+        self._o3d = o3d
+        scene = self._r.scene
+        scene.view.set_post_processing(False)
+        scene.set_background([*_scene.BACKGROUND, 1.0])
+        scene.scene.set_sun_light([0.0, -1.0, 0.0], [1.0, 1.0, 1.0], 0.0)
+        self._line_mat = rendering.MaterialRecord()
+        self._line_mat.shader = "unlitLine"
+        self._line_mat.line_width = LINE_WIDTH
+        self._mesh_mat = rendering.MaterialRecord()
+        self._mesh_mat.shader = "defaultUnlit"
+        lo, hi = _scene.scene_bounds(self.figures, fit_frames)
+        self._lo, self._hi = lo, hi
+        self._fit_points = _scene.fit_points(self.figures, fit_frames)
+        height = max(float(hi[1] - lo[1]), 1.0)
+        self.joint_radius = 0.025 * height / 1.8
+        if grid:
+            pts, lines = _scene.ground_grid((lo[0], lo[2]), (hi[0], hi[2]))
+            scene.add_geometry(
+                "grid", self._line_set(pts, lines, _scene.GRID_COLOUR), self._thin_mat()
+            )
+        for k, (fig_i, col, seg) in enumerate(trajectories):
+            pts, lines, cols = _scene.trajectory_arrays(self.figures[fig_i], col, seg)
+            scene.add_geometry(f"trail{k}", self._line_set(pts, lines, cols), self._line_mat)
+        self._fit_camera()
+
+    def _thin_mat(self) -> Any:
+        from open3d.visualization import rendering
+
+        mat = rendering.MaterialRecord()
+        mat.shader = "unlitLine"
+        mat.line_width = 1.0
+        return mat
+
+    def _line_set(self, pts: np.ndarray, lines: np.ndarray, colours: Any) -> Any:
+        o3d = self._o3d
+        ls = o3d.geometry.LineSet(
+            o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)),
+            o3d.utility.Vector2iVector(np.ascontiguousarray(lines, dtype=np.int32)),
+        )
+        cols = np.broadcast_to(np.asarray(colours, dtype=np.float64), (len(lines), 3))
+        ls.colors = o3d.utility.Vector3dVector(np.ascontiguousarray(cols))
+        return ls
+
+    def _fit_camera(self) -> None:
+        """Look at the figures from the front, a little from above and the side, filling the
+        image: distance and aim are refined from the projected joints (and their ground points)."""
+        lo, hi = self._lo, self._hi
+        corners = self._fit_points
+        centre = (lo + hi) / 2.0
+        radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 0.5)
+        fov_v = 40.0
+        direction = np.array([0.35, 0.45, 1.0])
+        direction /= np.linalg.norm(direction)
+        dist = radius / np.sin(np.radians(fov_v) / 2.0)
+        up = np.array([0.0, 1.0, 0.0])
+        right = np.cross(up, direction)
+        right /= np.linalg.norm(right)
+        cam_up = np.cross(direction, right)
+        for _ in range(3):
+            eye = centre + direction * dist
+            self._r.setup_camera(fov_v, centre.tolist(), eye.tolist(), up.tolist())
+            cam = self._r.scene.camera
+            view = np.asarray(cam.get_view_matrix())
+            proj = np.asarray(cam.get_projection_matrix())
+            hom = np.hstack([corners, np.ones((len(corners), 1))]) @ (proj @ view).T
+            ndc = hom[:, :2] / hom[:, 3:4]
+            mid = (ndc.min(axis=0) + ndc.max(axis=0)) / 2.0
+            extent = float(np.max((ndc.max(axis=0) - ndc.min(axis=0)) / 1.8))
+            half_h = dist * np.tan(np.radians(fov_v) / 2.0)
+            half_w = half_h * self.size[0] / self.size[1]
+            centre = centre + right * mid[0] * half_w + cam_up * mid[1] * half_h
+            dist *= max(extent, 0.2)
+
+    def render(self, frames: Sequence[int] | np.ndarray) -> tuple[np.ndarray, list[Any]]:
+        """Draw each figure at its frame.
+
+        Parameters
+        ----------
+        frames : sequence of int, length n_figures
+            Frame of each figure, relative to its range start.
+
+        Returns
+        -------
+        image : numpy.ndarray, shape=(h, w, 3), uint8
+        boxes : list of (int, int, int, int)
+            Each figure's pixel box (see `Picture.boxes`).
+        """
+        arr = _scene.scene_arrays(self.figures, frames)
+        scene = self._r.scene
+        for name in ("bones", "joints"):
+            if scene.has_geometry(name):
+                scene.remove_geometry(name)
+        if len(arr.lines):
+            scene.add_geometry(
+                "bones", self._line_set(arr.line_points, arr.lines, arr.line_colours),
+                self._line_mat,
+            )  # fmt: skip
+        if len(arr.joint_centres):
+            scene.add_geometry("joints", self._spheres(arr), self._mesh_mat)
+        with quiet_stdout():
+            image = np.asarray(self._r.render_to_image())[..., :3].copy()
+        return image, self.boxes(arr)
+
+    def _spheres(self, arr: _scene.SceneArrays) -> Any:
+        o3d = self._o3d
+        v, t, c = _scene.spheres(arr.joint_centres, arr.joint_colours, self.joint_radius)
+        mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t)
+        )
+        mesh.vertex_colors = o3d.utility.Vector3dVector(c)
+        return mesh
+
+    def boxes(self, arr: _scene.SceneArrays) -> list[tuple[int, int, int, int]]:
+        """Pixel boxes of each figure's joints, grown by the sphere radius and line width."""
+        cam = self._r.scene.camera
+        view = np.asarray(cam.get_view_matrix())
+        proj = np.asarray(cam.get_projection_matrix())
+        w, h = self.size
+        out = []
+        for k in range(len(self.figures)):
+            c = arr.joint_centres[arr.figure_of_joint == k]
+            if len(c) == 0:
+                out.append((-1, -1, -1, -1))
+                continue
+            # a sphere's silhouette reaches at most its radius beyond its centre in any axis
+            offsets = self.joint_radius * np.vstack([np.eye(3), -np.eye(3)])
+            corners = (c[:, None, :] + offsets[None]).reshape(-1, 3)
+            px = _scene.project_points(np.vstack([c, corners]), view, proj, self.size)
+            pad = LINE_WIDTH + 1
+            x0, y0 = np.floor(px.min(axis=0) - pad).astype(int)
+            x1, y1 = np.ceil(px.max(axis=0) + pad).astype(int)
+            out.append((max(int(x0), 0), max(int(y0), 0), min(int(x1), w - 1), min(int(y1), h - 1)))
+        return out
+
+
+def _pick_frame(n_frames: int, frame: FramePick) -> int:
+    if frame == "middle":
+        return n_frames // 2
+    if frame == "start":
+        return 0
+    if frame == "end":
+        return n_frames - 1
+    if isinstance(frame, (int, np.integer)):
+        return int(min(max(int(frame), 0), n_frames - 1))
+    raise ValueError(f"frame must be 'middle', 'start', 'end' or an int, not {frame!r}")
+
+
+def _draw_labels(
+    image: np.ndarray, boxes: Sequence[tuple[int, int, int, int]], labels: Sequence[str]
+) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
+    """Write each caption under its figure's box; returns the image and the caption boxes."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    pil = Image.fromarray(image)
+    draw = ImageDraw.Draw(pil)
+    try:
+        font: Any = ImageFont.load_default(size=max(10, image.shape[0] // 60))
+    except TypeError:  # Pillow < 10.1 has one bitmap size
+        font = ImageFont.load_default()
+    out = []
+    h, w = image.shape[:2]
+    for (x0, _y0, x1, y1), text in zip(boxes, labels, strict=True):
+        if x0 < 0:
+            out.append((-1, -1, -1, -1))
+            continue
+        left, top, right, bottom = draw.textbbox((0, 0), text, font=font)
+        tw, th = int(right - left), int(bottom - top)
+        x = int(min(max((x0 + x1) / 2 - tw / 2, 0), max(w - tw, 0)))
+        y = int(min(y1 + 4, h - th - 1))
+        draw.text((x - left, y - top), text, fill=(0, 0, 0), font=font)
+        out.append((x, y, x + tw, y + th))
+    return np.asarray(pil), out
+
+
+def render_hits(
+    motions: Sequence[Motion],
+    ranges: Sequence[tuple[int, int]],
+    out_png: str | Path | None,
+    *,
+    query: Motion | None = None,
+    query_range: tuple[int, int] | None = None,
+    labels: Sequence[str] | None = None,
+    frame: FramePick = "middle",
+    size: tuple[int, int] = (1200, 900),
+    grid: bool = True,
+    captions: bool = True,
+) -> Picture:
+    """A picture of the query and its hits side by side on a ground grid.
+
+    Parameters
+    ----------
+    motions : sequence of Motion
+        The motion of each hit.
+    ranges : sequence of (int, int)
+        Each hit's ``(start_frame, end_frame)``, end exclusive.
+    out_png : str or Path or None
+        Where to write the PNG; None only returns the image.
+    query : Motion, optional
+        Drawn first, in red, over `query_range` (default: the whole motion).
+    labels : sequence of str, optional
+        One caption per figure (query first); file name and range by default.
+    frame : {"middle", "start", "end"} or int
+        Which frame of each range to show; an int counts from each range's start (so the
+        figures are time-aligned at their starts) and holds a shorter range's last frame.
+    size : (int, int)
+        Width and height in pixels.
+    grid : bool
+        Draw the ground grid.
+    captions : bool
+        Write each figure's label under it.
+
+    Returns
+    -------
+    Picture
+        Image, figure boxes in pixels and colours, for checks and reports.
+    """
+    figures = _scene.layout_figures(
+        motions, ranges, query=query, query_range=query_range, labels=labels
+    )
+    frames = [_pick_frame(f.n_frames, frame) for f in figures]
+    renderer = FigureRenderer(figures, size, grid=grid, fit_frames=frames)
+    image, boxes = renderer.render(frames)
+    label_list = [f.label for f in figures]
+    label_boxes: list[tuple[int, int, int, int]] = []
+    if captions:
+        image, label_boxes = _draw_labels(image, boxes, label_list)
+    path = None
+    if out_png is not None:
+        from PIL import Image
+
+        path = Path(out_png)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(image).save(path)
+    return Picture(
+        path, image, boxes, [colour8(f.colour) for f in figures], label_list, label_boxes, frames
+    )
+
+
+def render_video(
+    figures: Sequence[Figure],
+    out_path: str | Path,
+    *,
+    size: tuple[int, int] = (640, 480),
+    fps: float = 15.0,
+    speed: float = 1.0,
+    grid: bool = True,
+    trajectories: Sequence[tuple[int, int, np.ndarray | None]] = (),
+) -> dict[str, Any]:
+    """Play the figures from their common start to the longest one's end into a GIF.
+
+    Parameters
+    ----------
+    figures : sequence of Figure
+    out_path : str or Path
+        A ``.gif`` file (Pillow writes it; MP4 would need a video encoder not installed).
+    fps : float
+        Frames per second of the clip (at most 30; GIF delays are in 10 ms steps).
+    speed : float
+        Playback speed (2.0 plays twice as fast).
+
+    Returns
+    -------
+    dict
+        ``{"path", "frames", "fps", "ms_per_frame"}``: what was written and the mean
+        render time per frame.
+
+    Raises
+    ------
+    ValueError
+        When the extension is not ``.gif`` or `fps`/`speed` are not positive.
+    """
+    import time
+
+    from PIL import Image
+
+    path = Path(out_path)
+    if path.suffix.lower() != ".gif":
+        raise ValueError(
+            f"{path}: only .gif clips can be written (no video encoder is installed); "
+            "use a .gif name"
+        )
+    if not (fps > 0 and speed > 0):
+        raise ValueError(f"fps and speed must be positive, got fps={fps}, speed={speed}")
+    fps = min(float(fps), GIF_MAX_FPS)
+    duration = max(f.n_frames / f.fps for f in figures)
+    times = np.arange(0.0, duration, speed / fps)
+    renderer = FigureRenderer(figures, size, grid=grid, trajectories=trajectories)
+    images = []
+    t0 = time.perf_counter()
+    for t in times:
+        image, _ = renderer.render(_scene.figure_frames(figures, float(t)))
+        images.append(Image.fromarray(image))
+    elapsed = time.perf_counter() - t0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+    )
+    return {
+        "path": str(path),
+        "frames": len(images),
+        "fps": fps,
+        "ms_per_frame": 1000.0 * elapsed / max(len(images), 1),
+    }

@@ -1,0 +1,135 @@
+"""The ``mocap view`` command: play a motion file in a window, or render it without one.
+
+``mocap view FILE [--skeleton ASF] [--range A:B] --render OUT.png`` writes a still picture,
+``--video OUT.gif`` a clip; both render offscreen (no display needed). Without either, the
+Open3D retrieval browser opens on the file (``--db`` or ``--server`` give it a database to
+query). ``--range`` takes 0-based frames, end exclusive (``120:480``), or seconds with an
+``s`` suffix (``1.5s:4s``). Open3D is imported only when the command runs, so ``mocap``
+works on hosts without it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+__all__ = ["parse_range", "register"]
+
+
+def register(subparsers: Any) -> None:
+    """Add ``mocap view`` to the ``mocap`` parser."""
+    p = subparsers.add_parser(
+        "view",
+        help="the Open3D viewer: play back a file or hits, or render them offscreen",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", nargs="?", help="a motion file (AMC, BVH, C3D, ...)")
+    p.add_argument("--skeleton", metavar="ASF", help="the ASF skeleton of an AMC file")
+    p.add_argument("--range", metavar="A:B", help="frames A..B-1, or seconds as 1.5s:4s")
+    p.add_argument("--render", metavar="OUT.png", help="write a still picture, no window")
+    p.add_argument("--video", metavar="OUT.gif", help="write a GIF clip, no window")
+    p.add_argument(
+        "--frame", default="middle", help="frame of the picture: middle, start, end or N"
+    )
+    p.add_argument("--size", default="960x720", metavar="WxH", help="image size in pixels")
+    p.add_argument("--fps", type=float, default=15.0, help="frames per second of a clip")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed of a clip")
+    p.add_argument(
+        "--trajectory", metavar="JOINT", action="append", default=[],
+        help="draw this joint's path in the clip (repeatable, e.g. --trajectory rwrist)",
+    )  # fmt: skip
+    p.add_argument("--db", metavar="DB", help="database the window queries (embedded)")
+    p.add_argument("--server", metavar="HOST:PORT", help="query service the window queries")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
+    p.set_defaults(func=_run)
+
+
+def parse_range(text: str | None, n_frames: int, fps: float) -> tuple[int, int]:
+    """Frame range ``(start, end)`` from ``A:B`` (frames) or ``As:Bs`` (seconds).
+
+    Either end may be empty (``:300``, ``120:``). Raises `ValueError` with the accepted
+    forms when `text` does not parse or the range holds no frame.
+    """
+    if not text:
+        return 0, n_frames
+    a_text, sep, b_text = text.partition(":")
+    if not sep:
+        raise ValueError(f"--range {text!r}: give A:B in frames (120:480) or seconds (1.5s:4s)")
+
+    def one(part: str, default: int) -> int:
+        part = part.strip()
+        if not part:
+            return default
+        try:
+            if part.endswith("s"):
+                return math.ceil(float(part[:-1]) * fps - 1e-9)
+            return int(part)
+        except ValueError:
+            raise ValueError(
+                f"--range {text!r}: {part!r} is neither a frame number nor seconds like 1.5s"
+            ) from None
+
+    a, b = max(one(a_text, 0), 0), min(one(b_text, n_frames), n_frames)
+    if b <= a:
+        raise ValueError(f"--range {text!r} holds no frame of this {n_frames}-frame motion")
+    return a, b
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size {text!r}: give WIDTHxHEIGHT, e.g. 960x720") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise ValueError(f"--size {text!r}: width and height must lie in 16..8192")
+    return w, h
+
+
+def _parse_frame(text: str) -> Any:
+    if text in ("middle", "start", "end"):
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"--frame {text!r}: give middle, start, end or a frame number") from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    from plugins.cli import CommandError, emit
+
+    if args.render is None and args.video is None:
+        from ._app import run_app
+
+        return run_app(args.file, skeleton=args.skeleton, db=args.db, server=args.server)
+    if args.file is None:
+        raise CommandError("--render and --video need a FILE to show")
+    from plugins.registry import read_motion
+
+    from . import _render, _scene
+
+    options = {"skeleton": args.skeleton} if args.skeleton else {}
+    motion = read_motion(args.file, **options)
+    a, b = parse_range(args.range, motion.n_frames, motion.fps)
+    size = _parse_size(args.size)
+    out: dict[str, Any] = {"file": str(args.file), "start_frame": a, "end_frame": b}
+    try:
+        if args.render:
+            pic = _render.render_hits(
+                [motion], [(a, b)], args.render, frame=_parse_frame(args.frame), size=size
+            )
+            out["render"] = {"path": str(pic.path), "boxes": pic.boxes, "frames": pic.frames}
+        if args.video:
+            figures = _scene.layout_figures([motion], [(a, b)])
+            trails = [(0, motion.joint_index(j), None) for j in args.trajectory]
+            out["video"] = _render.render_video(
+                figures, Path(args.video), size=size, fps=args.fps, speed=args.speed,
+                trajectories=trails,
+            )  # fmt: skip
+    except _render.OpenGLUnavailableError as exc:
+        raise CommandError(str(exc)) from None
+    lines = [f"wrote {out[k]['path']}" for k in ("render", "video") if k in out]
+    emit(args, out, "\n".join(lines))
+    return 0
