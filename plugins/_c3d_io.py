@@ -273,6 +273,7 @@ def _labels(params: _Params, n_points: int) -> tuple[str, ...]:
         labels.extend(more)
     labels = labels[:n_points]
     labels += [""] * (n_points - len(labels))
+    labels = [lab.strip("\x00 ") for lab in labels]
     return tuple(lab or f"P{i + 1:03d}" for i, lab in enumerate(labels))
 
 
@@ -406,7 +407,7 @@ def read_raw(path: Path) -> RawC3d:
     xyz[~valid] = np.nan
 
     units = params.value("POINT:UNITS", "strs")
-    unit = (units[0] if units else "") or ""
+    unit = (units[0] if units else "").strip("\x00 ")
     screen = {k: params.value(f"POINT:{k}", "str") for k in ("X_SCREEN", "Y_SCREEN")}
     analog_labels = params.value("ANALOG:LABELS", "strs") or []
     metadata: dict[str, Any] = {
