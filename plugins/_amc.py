@@ -251,8 +251,11 @@ def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.nda
     scan = _scanner()
     if scan is None or start >= len(data):
         return None
-    buf = np.frombuffer(data, dtype=np.uint8)
-    max_lines = int(np.count_nonzero(buf == 10)) + 2
+    # a copy ending in a newline sentinel, so the kernel's inner loops need no bounds checks
+    buf = np.empty(len(data) + 1, dtype=np.uint8)
+    buf[:-1] = np.frombuffer(data, dtype=np.uint8)
+    buf[-1] = 10
+    max_lines = int(np.count_nonzero(buf == 10)) + 1
     kind = np.empty(max_lines, dtype=np.int8)
     nval = np.empty(max_lines, dtype=np.int32)
     whash = np.empty(max_lines, dtype=np.uint64)
@@ -315,53 +318,47 @@ def _scanner() -> Any:
 def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ignore[no-untyped-def]
     """Tokenise the data lines; returns (lines, values), or (-1, byte offset) to decline the file.
 
-    Per non-empty line: `kind` 1 = a lone integer (frame number), 2 = a word and numbers;
-    `nval` its count of numbers; `whash` an FNV-1a hash of its word; `wspan` the word's bytes.
-    A well-formed number it cannot round exactly gets its (value index, start, end) in `fixes`
-    (row 0 holds the count) for `float` to parse; real files have a handful.
+    `buf` ends with a newline sentinel. Per non-empty line: `kind` 1 = a lone integer (frame
+    number), 2 = a word and numbers; `nval` its count of numbers; `whash` an FNV-1a hash of its
+    word; `wspan` the word's bytes. A well-formed number it cannot round exactly gets its
+    (value index, start, end) in `fixes` (row 0 holds the count) for `float` to parse; real
+    files have a handful. Anything else unusual (comments, other control bytes) declines.
     """
-    n_fix = 0
-    n = buf.size
     pow10 = np.empty(23)
     pow10[0] = 1.0
     for k in range(1, 23):
         pow10[k] = pow10[k - 1] * 10.0
+    n = buf.size - 1
     i = start
     nl = 0
     nv = 0
+    n_fix = 0
     while i < n:
         c = buf[i]
         while c == 32 or c == 9 or c == 13:
             i += 1
-            if i >= n:
-                return nl, nv
             c = buf[i]
         if c == 10:
             i += 1
             continue
-        is_word = (c >= 65 and c <= 90) or (c >= 97 and c <= 122) or c == 95
         h = np.uint64(14695981039346656037)
         count = 0
         integer = True
+        is_word = (c >= 65 and c <= 90) or (c >= 97 and c <= 122) or c == 95
         if is_word:
             w0 = i
-            while i < n:
-                c = buf[i]
-                if c == 32 or c == 9 or c == 13 or c == 10:
-                    break
-                if c == 35:
-                    return -1, i
+            while c > 32 and c != 35:
                 h = (h ^ np.uint64(c)) * np.uint64(1099511628211)
                 i += 1
+                c = buf[i]
             wspan[nl, 0] = w0
             wspan[nl, 1] = i
-        # the numbers on the rest of the line
-        while True:
-            while i < n and (buf[i] == 32 or buf[i] == 9 or buf[i] == 13):
+        while True:  # the numbers on the rest of the line
+            while c == 32 or c == 9 or c == 13:
                 i += 1
-            if i >= n or buf[i] == 10:
+                c = buf[i]
+            if c == 10:
                 break
-            c = buf[i]
             tok0 = i
             sign = 1.0
             if c == 45 or c == 43:
@@ -372,41 +369,48 @@ def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ign
             mant = 0
             digits = 0
             frac = 0
-            while i < n and buf[i] >= 48 and buf[i] <= 57:
-                mant = mant * 10 + (buf[i] - 48)
+            d = np.int64(buf[i]) - 48
+            while d >= 0 and d <= 9:
+                mant = mant * 10 + d
                 digits += 1
                 i += 1
-            if i < n and buf[i] == 46:
+                d = np.int64(buf[i]) - 48
+            if d == -2:  # '.'
                 integer = False
                 i += 1
-                while i < n and buf[i] >= 48 and buf[i] <= 57:
-                    mant = mant * 10 + (buf[i] - 48)
+                d = np.int64(buf[i]) - 48
+                while d >= 0 and d <= 9:
+                    mant = mant * 10 + d
                     digits += 1
                     frac += 1
                     i += 1
+                    d = np.int64(buf[i]) - 48
             if digits == 0:
                 return -1, i
             exp = 0
-            if i < n and (buf[i] == 101 or buf[i] == 69):
+            c = buf[i]
+            if c == 101 or c == 69:
                 integer = False
                 i += 1
+                c = buf[i]
                 esign = 1
-                if i < n and (buf[i] == 45 or buf[i] == 43):
-                    if buf[i] == 45:
+                if c == 45 or c == 43:
+                    if c == 45:
                         esign = -1
                     i += 1
                 ed = 0
-                while i < n and buf[i] >= 48 and buf[i] <= 57:
-                    exp = exp * 10 + (buf[i] - 48)
+                d = np.int64(buf[i]) - 48
+                while d >= 0 and d <= 9:
+                    exp = exp * 10 + d
                     ed += 1
                     i += 1
+                    d = np.int64(buf[i]) - 48
                 if ed == 0:
                     return -1, i
                 exp = exp * esign if ed < 4 else 9999
-            if i < n:
-                c = buf[i]
-                if not (c == 32 or c == 9 or c == 13 or c == 10):
-                    return -1, i
+            c = buf[i]
+            if not (c == 32 or c == 9 or c == 13 or c == 10):
+                return -1, i
             e10 = exp - frac
             if digits > 15 or e10 > 22 or e10 < -22:
                 n_fix += 1
@@ -416,8 +420,6 @@ def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ign
                 fixes[n_fix, 1] = tok0
                 fixes[n_fix, 2] = i
                 fixes[0, 0] = n_fix
-                v = 0.0
-            elif mant == 0:
                 v = 0.0
             elif e10 >= 0:
                 v = float(mant) * pow10[e10]

@@ -176,6 +176,8 @@ def find_skeleton(amc: str | Path) -> tuple[Path | None, list[Path]]:
     for folder in amc.parents:
         for place in (folder, folder / "asf"):
             searched.append(place)
+            if not place.is_dir():
+                continue
             for name in names:
                 candidate = place / name
                 if candidate.is_file():
