@@ -1,0 +1,478 @@
+"""How the viewer talks to the retrieval system: the `Backend` protocol and its implementations.
+
+The window never imports the retrieval core directly; it calls a `Backend`, so the same GUI
+browses files on disk, an embedded database or a remote query service. Every failure a user
+can cause (a bad file, an unknown feature, an unreachable service, a failing query) is raised
+as `BackendError` with a message to show; the window shows it and stays usable.
+
+Implementations
+---------------
+* `FileBackend`: a handful of motion files held in memory. It computes query matrices with
+  the real core (`indexer.features.evaluate_features`, `indexer.query.QueryMatrix`) and runs
+  queries over its own files with `indexer.index.Index` and `indexer.combine` (no DTW
+  ranking: hits come in file order, ``cost`` null).
+* `EmbeddedBackend`: a database folder through ``indexer.database.Database.query`` (used when
+  that module is installed).
+* `ServiceBackend`: a running query service, through the stable command line
+  (``mocap query --server HOST:PORT SPEC --json``, see cli.md), so it depends on nothing but
+  that documented surface.
+
+The query matrix is shown as the example's columns *before* fault tolerance (so
+``mask_columns``/``mask_cells`` number the same columns the spec does): an ``int8`` array of
+shape ``(n_index_features, n_columns)`` holding 0, 1, or -1 for an asterisk.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from plugins.api import Motion
+
+__all__ = [
+    "Backend",
+    "BackendError",
+    "EmbeddedBackend",
+    "FileBackend",
+    "QueryMatrixView",
+    "ServiceBackend",
+    "leaf_spec",
+    "make_backend",
+]
+
+
+class BackendError(RuntimeError):
+    """Something the user asked for failed; the message says what and what to try."""
+
+
+@dataclass(frozen=True, eq=False)
+class QueryMatrixView:
+    """What the window shows of one leaf query.
+
+    Attributes
+    ----------
+    matrix : numpy.ndarray, shape=(n_features, n_columns), int8
+        0/1 cell values, -1 for an asterisk (unselected rows and masked cells).
+    feature_ids : tuple of str
+        The index's features, one per row, in bit order.
+    column_ranges : numpy.ndarray, shape=(n_columns, 2), int64, frames
+        ``[start, end)`` of each column's example segment, in frames of the whole file.
+    codes : numpy.ndarray, shape=(n_columns,), int64
+        Each column's feature vector under the selected features (for segment colours).
+    """
+
+    matrix: np.ndarray
+    feature_ids: tuple[str, ...]
+    column_ranges: np.ndarray
+    codes: np.ndarray
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What the window needs from the retrieval system."""
+
+    def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
+        """A motion from a path or ``{"path": ...}`` / ``{"doc": id}``."""
+        ...
+
+    def list_documents(self) -> list[dict[str, Any]]:
+        """Documents to choose from: ``[{"doc", "path", "frames", "fps"}]``."""
+        ...
+
+    def list_indexes(self) -> dict[str, tuple[str, ...]]:
+        """Index names and their features (bit order)."""
+        ...
+
+    def feature_names(self) -> dict[str, str]:
+        """Feature id to its readable name."""
+        ...
+
+    def query_matrix(
+        self,
+        example: Mapping[str, Any],
+        index: str,
+        features: Sequence[str],
+        *,
+        mask_columns: Sequence[int] = (),
+        mask_cells: Sequence[tuple[str, int]] = (),
+    ) -> QueryMatrixView:
+        """The example's query matrix for `index` under the selected `features`."""
+        ...
+
+    def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
+        """Run a cli.md query SPEC; returns ``{"hits": [...], "timings_ms": {...}}``."""
+        ...
+
+
+def leaf_spec(
+    index: str,
+    features: Sequence[str],
+    *,
+    mask_columns: Sequence[int] = (),
+    mask_cells: Sequence[tuple[str, int]] = (),
+) -> dict[str, Any]:
+    """A leaf query of cli.md's SPEC (masks only when there are some)."""
+    leaf: dict[str, Any] = {"index": index, "features": list(features)}
+    if mask_columns:
+        leaf["mask_columns"] = sorted({int(k) for k in mask_columns})
+    if mask_cells:
+        leaf["mask_cells"] = [[f, int(k)] for f, k in mask_cells]
+    return leaf
+
+
+# --------------------------------------------------------------------------------------
+# Files on disk, with the real core
+# --------------------------------------------------------------------------------------
+class FileBackend:
+    """Files in memory: load, query matrices and unranked queries over those files.
+
+    Parameters
+    ----------
+    paths : sequence of str or Path
+        Motion files that form the searchable collection (document ids in this order).
+    feature_set : str or Path, optional
+        A feature-set TOML; the built-in Table 1 set by default.
+    skeleton : str or Path, optional
+        The ASF for AMC files that need one given.
+    """
+
+    def __init__(
+        self,
+        paths: Sequence[str | Path] = (),
+        *,
+        feature_set: str | Path | None = None,
+        skeleton: str | Path | None = None,
+    ) -> None:
+        self._paths = [str(p) for p in paths]
+        self._feature_set_path = feature_set
+        self._skeleton = skeleton
+        self._motions: dict[str, Motion] = {}
+        self._indexes: dict[str, Any] = {}
+        self._bits: dict[tuple[str, str], np.ndarray] = {}
+
+    # -- motions -------------------------------------------------------------------------
+    def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
+        """Read (once) the file `source` names; `BackendError` with the reader's message."""
+        path = self._path_of(source)
+        if path not in self._motions:
+            from plugins.registry import read_motion
+
+            options = {"skeleton": self._skeleton} if self._skeleton else {}
+            try:
+                try:
+                    motion = read_motion(path, **options)
+                except TypeError:  # a reader without a skeleton option
+                    motion = read_motion(path)
+            except (ValueError, OSError, KeyError) as exc:
+                raise BackendError(f"cannot open {path}: {exc}") from exc
+            self._motions[path] = motion
+        return self._motions[path]
+
+    def _path_of(self, source: str | Mapping[str, Any]) -> str:
+        if isinstance(source, Mapping):
+            if "path" in source:
+                return str(source["path"])
+            if "doc" in source:
+                doc = int(source["doc"])
+                if not 0 <= doc < len(self._paths):
+                    raise BackendError(f"no document {doc}: this collection has {len(self._paths)}")
+                return self._paths[doc]
+            raise BackendError(f"an example names a 'path' or a 'doc', got {dict(source)}")
+        return str(source)
+
+    def add_path(self, path: str | Path) -> int:
+        """Add a file to the collection (if new); returns its document id."""
+        p = str(path)
+        if p not in self._paths:
+            self._paths.append(p)
+            self._indexes.clear()
+        return self._paths.index(p)
+
+    def list_documents(self) -> list[dict[str, Any]]:
+        """The collection's files (frames and fps only for those already read)."""
+        out = []
+        for doc, p in enumerate(self._paths):
+            m = self._motions.get(p)
+            out.append({"doc": doc, "path": p, "frames": m.n_frames if m else None,
+                        "fps": m.fps if m else None})  # fmt: skip
+        return out
+
+    # -- features ------------------------------------------------------------------------
+    def _feature_set(self) -> Any:
+        from indexer.feature_set import load_feature_set
+
+        try:
+            return load_feature_set(self._feature_set_path)
+        except (ValueError, OSError) as exc:
+            raise BackendError(f"cannot load the feature set: {exc}") from exc
+
+    def list_indexes(self) -> dict[str, tuple[str, ...]]:
+        """Index names of the feature set and their features."""
+        return {k: tuple(v) for k, v in self._feature_set().indexes.items()}
+
+    def feature_names(self) -> dict[str, str]:
+        """Feature id to readable name."""
+        return {f.id: f.name for f in self._feature_set().features}
+
+    def _index_bits(self, path: str, index: str) -> np.ndarray:
+        key = (path, index)
+        if key not in self._bits:
+            from indexer.features import evaluate_features
+
+            fs = self._feature_set()
+            try:
+                feats = fs.index_features(index)
+            except KeyError as exc:
+                raise BackendError(str(exc.args[0])) from None
+            try:
+                self._bits[key] = evaluate_features(self.load_motion(path), feats)
+            except ValueError as exc:  # FeatureUnavailableError: a joint the file lacks
+                raise BackendError(f"{path}: cannot evaluate index {index!r}: {exc}") from exc
+        return self._bits[key]
+
+    def _example(self, example: Mapping[str, Any]) -> tuple[Motion, np.ndarray, int, int]:
+        path = self._path_of(example)
+        motion = self.load_motion(path)
+        a, b = _example_range(example, motion)
+        return motion, np.arange(a, b), a, b
+
+    def query_matrix(
+        self,
+        example: Mapping[str, Any],
+        index: str,
+        features: Sequence[str],
+        *,
+        mask_columns: Sequence[int] = (),
+        mask_cells: Sequence[tuple[str, int]] = (),
+    ) -> QueryMatrixView:
+        """The example's matrix before fault tolerance, with the given masks as asterisks."""
+        from indexer.segments import segment
+
+        motion, _, a, b = self._example(example)
+        ids = self.list_indexes().get(index)
+        if ids is None:
+            raise BackendError(f"no index {index!r}; indexes: {', '.join(self.list_indexes())}")
+        sel = [f for f in features if f in ids]
+        unknown = [f for f in features if f not in ids]
+        if unknown:
+            raise BackendError(f"features {unknown} are not in index {index!r}")
+        if not sel:
+            raise BackendError(f"tick at least one feature of index {index!r}")
+        bits = self._index_bits(str(motion.source.get("path", self._path_of(example))), index)
+        bits = bits[a:b]
+        rows = np.array(sorted(ids.index(f) for f in sel))
+        seg = segment(bits[:, rows])
+        n_cols = len(seg)
+        matrix = np.full((len(ids), n_cols), -1, dtype=np.int8)
+        matrix[rows] = bits[seg.starts][:, rows].T
+        for k in mask_columns:
+            if 1 <= int(k) <= n_cols:
+                matrix[:, int(k) - 1] = -1
+        for f, k in mask_cells:
+            if f in ids and 1 <= int(k) <= n_cols:
+                matrix[ids.index(f), int(k) - 1] = -1
+        ranges = np.stack([seg.starts, seg.ends], axis=1).astype(np.int64) + a
+        return QueryMatrixView(matrix, tuple(ids), ranges, seg.codes.astype(np.int64))
+
+    # -- queries -------------------------------------------------------------------------
+    def _index(self, name: str) -> Any:
+        if name not in self._indexes:
+            from indexer.index import Index
+
+            fs = self._feature_set()
+            if name not in fs.indexes:
+                raise BackendError(f"no index {name!r}; indexes: {', '.join(fs.indexes)}")
+            idx = Index(name, fs.indexes[name], fs.digest)
+            for doc, p in enumerate(self._paths):
+                try:
+                    idx.add_bits(doc, self._index_bits(p, name), self.load_motion(p).fps)
+                except BackendError:
+                    continue  # a file that cannot be read or evaluated is left out
+            self._indexes[name] = idx
+        return self._indexes[name]
+
+    def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
+        """Run a SPEC over the collection's files; hits unranked (``cost`` null)."""
+        import time
+
+        t0 = time.perf_counter()
+        if "query" not in spec:
+            raise BackendError("a query SPEC needs a 'query' (a leaf, merge or intersect)")
+        try:
+            hits = self._run_node(spec["query"], spec.get("example"))
+        except (ValueError, KeyError) as exc:
+            msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+            raise BackendError(f"the query failed: {msg}") from exc
+        limit = int(spec.get("limit", 100))
+        out = []
+        for doc, s, e in list(hits)[:limit]:
+            m = self.load_motion(self._paths[doc])
+            out.append({"doc": doc, "path": self._paths[doc], "start_frame": s, "end_frame": e,
+                        "start_s": s / m.fps, "end_s": e / m.fps, "cost": None})  # fmt: skip
+        ms = 1000.0 * (time.perf_counter() - t0)
+        return {"hits": out, "timings_ms": {"retrieval": ms, "ranking": 0.0, "total": ms}}
+
+    def _run_node(self, node: Mapping[str, Any], example: Mapping[str, Any] | None) -> Any:
+        from indexer.combine import intersect, merge
+
+        if "merge" in node:
+            a, b = node["merge"]
+            return merge(self._run_node(a, example), self._run_node(b, example),
+                         float(node.get("theta", 0.5)))  # fmt: skip
+        if "intersect" in node:
+            return intersect(*(self._run_node(n, example) for n in node["intersect"]))
+        return self._run_leaf(node, node.get("example", example))
+
+    def _run_leaf(self, leaf: Mapping[str, Any], example: Mapping[str, Any] | None) -> Any:
+        from indexer.query import DEFAULT_MAX_MASK_S, QueryMatrix, search
+
+        if example is None:
+            raise BackendError("the query has no example (give 'example' in the SPEC)")
+        motion, _, a, b = self._example(example)
+        index = self._index(str(leaf["index"]))
+        bits = self._index_bits(self._path_of(example), index.name)[a:b]
+        q = QueryMatrix.from_example(
+            bits, motion.fps, index=index.name, feature_ids=index.feature_ids,
+            digest=index.digest, selected=list(leaf["features"]),
+            mask_columns=leaf.get("mask_columns", ()),
+            mask_cells=[tuple(c) for c in leaf.get("mask_cells", ())],
+            mask_shorter_than_s=leaf.get("mask_shorter_than_s"),
+            trim_rest=bool(leaf.get("trim_rest", False)),
+            max_mask_s=float(leaf.get("max_mask_s", DEFAULT_MAX_MASK_S)),
+        )  # fmt: skip
+        return search(index, q)
+
+
+def _example_range(example: Mapping[str, Any], motion: Motion) -> tuple[int, int]:
+    """Frames ``[a, b)`` of an example's ``start_s``/``end_s`` (whole motion when absent)."""
+    s, e = example.get("start_s"), example.get("end_s")
+    a = 0 if s is None else max(int(math.ceil(float(s) * motion.fps - 1e-9)), 0)
+    b = motion.n_frames if e is None else min(int(math.ceil(float(e) * motion.fps - 1e-9)),
+                                               motion.n_frames)  # fmt: skip
+    if b <= a:
+        raise BackendError(
+            f"the example range {s}..{e} s holds no frame of this {motion.duration:.2f} s motion"
+        )
+    return a, b
+
+
+# --------------------------------------------------------------------------------------
+# A database folder, in process
+# --------------------------------------------------------------------------------------
+class EmbeddedBackend(FileBackend):
+    """A database folder opened in this process (``indexer.database.Database``).
+
+    Motions and query matrices come from the files the database lists; queries go to
+    ``Database.query(spec)``.
+
+    Raises
+    ------
+    BackendError
+        When the database module is not installed or the folder is not a database.
+    """
+
+    def __init__(self, db_path: str | Path, **kwargs: Any) -> None:
+        try:
+            from indexer.database import Database  # type: ignore[import-not-found]
+        except ImportError as exc:
+            raise BackendError(
+                f"cannot open database {db_path}: indexer.database is not available ({exc})"
+            ) from exc
+        try:
+            opener = getattr(Database, "open", None)
+            self._db = opener(db_path) if callable(opener) else Database(db_path)
+        except (ValueError, OSError, KeyError) as exc:
+            raise BackendError(f"cannot open database {db_path}: {exc}") from exc
+        super().__init__([], **kwargs)
+        self._doc_paths: dict[int, str] = {}
+        for d in self._db_documents():
+            self._doc_paths[int(d["doc"])] = str(d["path"])
+
+    def _db_documents(self) -> list[dict[str, Any]]:
+        for name in ("list_documents", "documents"):
+            fn = getattr(self._db, name, None)
+            if fn is not None:
+                docs = fn() if callable(fn) else fn
+                return [dict(d) if isinstance(d, Mapping) else dict(vars(d)) for d in docs]
+        return []
+
+    def _path_of(self, source: str | Mapping[str, Any]) -> str:
+        if isinstance(source, Mapping) and "doc" in source and "path" not in source:
+            doc = int(source["doc"])
+            if doc not in self._doc_paths:
+                raise BackendError(f"the database has no document {doc}")
+            return self._doc_paths[doc]
+        return super()._path_of(source)
+
+    def list_documents(self) -> list[dict[str, Any]]:
+        """The database's documents."""
+        return self._db_documents()
+
+    def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
+        """``Database.query(spec)``; failures become `BackendError`."""
+        try:
+            return dict(self._db.query(dict(spec)))
+        except (ValueError, KeyError, OSError) as exc:
+            msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+            raise BackendError(f"the query failed: {msg}") from exc
+
+
+# --------------------------------------------------------------------------------------
+# A query service, through the documented command line
+# --------------------------------------------------------------------------------------
+class ServiceBackend(FileBackend):
+    """A running query service reached with ``mocap query --server ADDRESS SPEC --json``.
+
+    Motions and matrices are computed locally from the files (hit paths name them).
+
+    Parameters
+    ----------
+    address : str
+        ``HOST:PORT`` of the query service.
+    timeout_s : float
+        How long a query may take before it counts as failed.
+    """
+
+    def __init__(self, address: str, *, timeout_s: float = 30.0, **kwargs: Any) -> None:
+        super().__init__([], **kwargs)
+        self.address = address
+        self.timeout_s = timeout_s
+
+    def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
+        """Send the SPEC to the service; its one-line error becomes `BackendError`."""
+        cmd = [sys.executable, "-m", "plugins.cli", "query", "--server", self.address,
+               json.dumps(dict(spec)), "--json"]  # fmt: skip
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=self.timeout_s)
+        except subprocess.TimeoutExpired:
+            raise BackendError(
+                f"the query service at {self.address} did not answer in {self.timeout_s:g} s"
+            ) from None
+        if done.returncode != 0:
+            lines = [ln for ln in done.stderr.strip().splitlines() if ln.strip()]
+            why = lines[-1] if lines else f"exit status {done.returncode}"
+            raise BackendError(f"query service {self.address}: {why}")
+        try:
+            return dict(json.loads(done.stdout))
+        except ValueError as exc:
+            raise BackendError(f"query service {self.address}: unreadable answer ({exc})") from exc
+
+
+def make_backend(
+    *, db: str | None = None, server: str | None = None, files: Sequence[str] = (),
+    skeleton: str | None = None,
+) -> FileBackend:  # fmt: skip
+    """The backend the command line asks for: a database, a service, or just files."""
+    if db is not None:
+        return EmbeddedBackend(db, skeleton=skeleton)
+    if server is not None:
+        return ServiceBackend(server, skeleton=skeleton)
+    return FileBackend(files, skeleton=skeleton)
