@@ -1,0 +1,90 @@
+"""indexer.index: inverted lists, add/remove, definition checks, persistence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from indexer.index import DefinitionMismatchError, Index
+from indexer.query import Column, QueryMatrix
+
+IDS = ("F5", "F6", "F9")
+
+
+def _random_index(seed: int, n_docs: int = 4) -> Index:
+    rng = np.random.default_rng(seed)
+    idx = Index("lower", IDS, "digest-a")
+    for d in range(n_docs):
+        runs = rng.random((50, 3)) < 0.4
+        idx.add_bits(10 + d, np.repeat(runs, rng.integers(1, 5, size=50), axis=0), 120.0)
+    return idx
+
+
+def test_inverted_lists_partition_the_segments() -> None:
+    idx = _random_index(0)
+    a = idx.arrays
+    n_seg = a.seg_code.shape[0]
+    assert n_seg == idx.n_segments
+    assert a.list_offsets.shape == (2**3 + 1,)
+    assert sorted(a.list_segs.tolist()) == list(range(n_seg))
+    for code in range(8):
+        lst = idx.inverted_list(code)
+        assert np.all(np.diff(lst) > 0)
+        assert np.all(a.seg_code[lst] == code)
+    # global frame axis increases, segments tile each document
+    assert np.all(np.diff(a.seg_gstart) > 0)
+    for d in range(len(a.doc_ids)):
+        lo, hi = a.doc_first[d], a.doc_first[d + 1]
+        assert a.seg_start[lo] == 0 and a.seg_end[hi - 1] == a.doc_frames[d]
+        assert np.all(a.seg_start[lo + 1 : hi] == a.seg_end[lo : hi - 1])
+
+
+def test_add_remove_rebuilds() -> None:
+    idx = _random_index(1)
+    before = idx.n_segments
+    removed = len(idx.segments_of(11))
+    idx.remove(11)
+    assert 11 not in idx and idx.n_segments == before - removed
+    assert idx.arrays.seg_code.shape[0] == before - removed
+    assert 11 not in idx.arrays.doc_ids.tolist()
+    with pytest.raises(KeyError, match="not in index"):
+        idx.remove(11)
+
+
+def test_limits_and_bad_input() -> None:
+    with pytest.raises(ValueError, match="at most 12"):
+        Index("big", [f"F{i}" for i in range(13)], "d")
+    with pytest.raises(ValueError, match="at least one"):
+        Index("none", [], "d")
+    idx = Index("lower", IDS, "d")
+    with pytest.raises(ValueError, match="shape"):
+        idx.add_bits(0, np.zeros((5, 4), dtype=bool), 120.0)
+
+
+def test_refuses_query_of_other_definition() -> None:
+    idx = _random_index(2)
+    q = QueryMatrix("lower", IDS, "digest-b", (Column(1, 1),))
+    with pytest.raises(DefinitionMismatchError, match="feature-set definition"):
+        idx.search(q)
+    q2 = QueryMatrix("upper", IDS, "digest-a", (Column(1, 1),))
+    with pytest.raises(DefinitionMismatchError, match="index 'upper'"):
+        idx.search(q2)
+    assert len(idx.search(QueryMatrix("lower", IDS, "digest-a", (Column(1, 1),)))) > 0
+
+
+def test_save_load_roundtrip(tmp_path: Path) -> None:
+    idx = _random_index(3)
+    path = tmp_path / "lower.idx"
+    size = idx.save(path)
+    assert size == path.stat().st_size
+    back = Index.load(path, digest="digest-a")
+    assert back.doc_ids == idx.doc_ids and back.feature_ids == IDS
+    for field in ("seg_start", "seg_end", "seg_code", "list_segs", "list_offsets", "doc_fps"):
+        np.testing.assert_array_equal(getattr(back.arrays, field), getattr(idx.arrays, field))
+    with pytest.raises(DefinitionMismatchError):
+        Index.load(path, digest="other")
+    path.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(ValueError, match="corrupt"):
+        Index.load(path)

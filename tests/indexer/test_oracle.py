@@ -1,0 +1,116 @@
+"""Property tests: index-based retrieval returns exactly the loop-based oracle's hits."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from indexer.combine import Hits, intersect, merge
+from indexer.index import Index
+from indexer.query import Column, QueryMatrix, search
+from tests.naive import naive_intersect, naive_match, naive_merge
+
+N_FEATURES = 3
+IDS = tuple(f"F{i + 1}" for i in range(N_FEATURES))
+
+
+@st.composite
+def databases(draw: st.DrawFn) -> list[tuple[int, np.ndarray, float]]:
+    n_docs = draw(st.integers(1, 4))
+    docs = []
+    for d in range(n_docs):
+        n_runs = draw(st.integers(1, 14))
+        codes = draw(st.lists(st.integers(0, 2**N_FEATURES - 1), min_size=n_runs,
+                              max_size=n_runs))  # fmt: skip
+        lengths = draw(st.lists(st.integers(1, 6), min_size=n_runs, max_size=n_runs))
+        frame_codes = np.repeat(np.array(codes), lengths)
+        bits = ((frame_codes[:, None] >> np.arange(N_FEATURES)) & 1).astype(bool)
+        fps = draw(st.sampled_from([10.0, 30.0]))
+        docs.append((3 * d + draw(st.integers(0, 2)), bits, fps))
+    return docs
+
+
+@st.composite
+def set_columns(draw: st.DrawFn) -> Column:
+    mask = draw(st.integers(1, 2**N_FEATURES - 1))
+    return Column(mask, draw(st.integers(0, 2**N_FEATURES - 1)) & mask)
+
+
+@st.composite
+def queries(draw: st.DrawFn) -> tuple[Column, ...]:
+    cols = [draw(set_columns())]
+    for _ in range(draw(st.integers(0, 4))):
+        if draw(st.booleans()):
+            bound = draw(st.sampled_from([0.0, 0.1, 0.25, 1.0]))
+            cols.append(Column(0, 0, max_mask_s=bound))
+        cols.append(draw(set_columns()))
+    return tuple(cols)
+
+
+def _build(docs: list[tuple[int, np.ndarray, float]]) -> tuple[Index, list]:
+    idx = Index("lower", IDS, "d")
+    oracle_docs = []
+    for doc_id, bits, fps in docs:
+        seg = idx.add_bits(doc_id, bits, fps)
+        segs = list(zip(seg.starts.tolist(), seg.ends.tolist(), seg.codes.tolist(), strict=True))
+        oracle_docs.append((doc_id, segs, fps))
+    return idx, oracle_docs
+
+
+SETTINGS = settings(max_examples=300, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+
+
+@SETTINGS
+@given(databases(), queries())
+def test_indexed_retrieval_equals_oracle(docs: list, cols: tuple[Column, ...]) -> None:
+    idx, oracle_docs = _build(docs)
+    q = QueryMatrix("lower", IDS, "d", cols)
+    assert search(idx, q).as_set() == naive_match(oracle_docs, cols)
+
+
+@SETTINGS
+@given(databases(), st.data())
+def test_example_queries_equal_oracle(docs: list, data: st.DataObject) -> None:
+    idx, oracle_docs = _build(docs)
+    doc_id, bits, fps = data.draw(st.sampled_from(docs))
+    lo = data.draw(st.integers(0, bits.shape[0] - 1))
+    hi = data.draw(st.integers(lo + 1, bits.shape[0]))
+    selected = data.draw(st.lists(st.sampled_from(IDS), min_size=1, max_size=3, unique=True))
+    example = bits[lo:hi]
+    try:
+        plain = QueryMatrix.from_example(example, fps, index="lower", feature_ids=IDS,
+                                         digest="d", selected=selected)  # fmt: skip
+    except ValueError:
+        return
+    # an unmasked example always finds itself when it is a whole document
+    if lo == 0 and hi == bits.shape[0]:
+        assert (doc_id, 0, hi) in search(idx, plain).as_set()
+    n_cols = len(plain.columns)
+    mask_columns = data.draw(st.lists(st.integers(1, n_cols), max_size=3, unique=True))
+    try:
+        q = QueryMatrix.from_example(
+            example, fps, index="lower", feature_ids=IDS, digest="d", selected=selected,
+            mask_columns=mask_columns, trim_rest=data.draw(st.booleans()),
+            mask_shorter_than_s=data.draw(st.sampled_from([None, 0.1, 0.3])),
+            max_mask_s=data.draw(st.sampled_from([0.1, 0.5, 1.0])),
+        )  # fmt: skip
+    except ValueError:
+        return
+    assert search(idx, q).as_set() == naive_match(oracle_docs, q.columns)
+
+
+@st.composite
+def hit_sets(draw: st.DrawFn) -> Hits:
+    items = draw(st.lists(st.tuples(st.integers(0, 2), st.integers(0, 40), st.integers(1, 15)),
+                          max_size=12))  # fmt: skip
+    return Hits.make([d for d, _, _ in items], [s for _, s, _ in items],
+                     [s + n for _, s, n in items])  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(hit_sets(), hit_sets(), st.sampled_from([0.1, 0.25, 0.5, 0.9, 1.0]))
+def test_merge_and_intersect_equal_oracle(a: Hits, b: Hits, theta: float) -> None:
+    assert merge(a, b, theta).as_set() == naive_merge(a.as_set(), b.as_set(), theta)
+    assert intersect(a, b).as_set() == naive_intersect(a.as_set(), b.as_set())
