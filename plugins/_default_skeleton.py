@@ -240,9 +240,13 @@ _PRESET_LIST: dict[str, Preset] = {
         "right arm punched straight forward, left fist at the chin",
     ),
     "kick_left": Preset(_KICK_LEFT, "front kick: left leg straight forward, arms out"),
-    "kick_right": Preset(mirror_angles(_KICK_LEFT), "front kick: right leg straight forward"),
+    "kick_right": Preset(
+        mirror_angles(_KICK_LEFT), "front kick: right leg straight forward, arms out"
+    ),
 }
-_PRESET_LIST["lunge"] = Preset(_PRESET_LIST["lunge_right"].angles, "same as lunge_right")
+_PRESET_LIST["lunge"] = Preset(
+    _PRESET_LIST["lunge_right"].angles, "forward lunge, right foot in front (lunge_right)"
+)
 
 #: The preset poses by name.
 PRESETS: Mapping[str, Preset] = MappingProxyType(dict(sorted(_PRESET_LIST.items())))
