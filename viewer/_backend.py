@@ -165,7 +165,7 @@ class FileBackend:
         if path not in self._motions:
             from plugins.registry import read_motion
 
-            options = {"skeleton": self._skeleton} if self._skeleton else {}
+            options: dict[str, Any] = {"skeleton": self._skeleton} if self._skeleton else {}
             try:
                 try:
                     motion = read_motion(path, **options)
@@ -354,8 +354,8 @@ class FileBackend:
 def _example_range(example: Mapping[str, Any], motion: Motion) -> tuple[int, int]:
     """Frames ``[a, b)`` of an example's ``start_s``/``end_s`` (whole motion when absent)."""
     s, e = example.get("start_s"), example.get("end_s")
-    a = 0 if s is None else max(int(math.ceil(float(s) * motion.fps - 1e-9)), 0)
-    b = motion.n_frames if e is None else min(int(math.ceil(float(e) * motion.fps - 1e-9)),
+    a = 0 if s is None else max(math.ceil(float(s) * motion.fps - 1e-9), 0)
+    b = motion.n_frames if e is None else min(math.ceil(float(e) * motion.fps - 1e-9),
                                                motion.n_frames)  # fmt: skip
     if b <= a:
         raise BackendError(

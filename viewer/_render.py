@@ -30,6 +30,7 @@ __all__ = [
     "FigureRenderer",
     "OpenGLUnavailableError",
     "Picture",
+    "SkeletonLayer",
     "ensure_headless",
     "render_hits",
     "render_video",
@@ -113,6 +114,123 @@ def colour8(colour: Sequence[float]) -> tuple[int, int, int]:
     return (r, g, b)
 
 
+class SkeletonLayer:
+    """Figures, ground grid and trails in an Open3D scene, redrawn one moment at a time.
+
+    Shared by the offscreen renderer and the window: both hold an ``Open3DScene``.
+
+    Parameters
+    ----------
+    scene : open3d.visualization.rendering.Open3DScene
+    """
+
+    def __init__(self, scene: Any) -> None:
+        from open3d.visualization import rendering
+
+        self._o3d = _open3d()
+        self.scene = scene
+        self.figures: list[Figure] = []
+        self.joint_radius = 0.025
+        scene.view.set_post_processing(False)
+        scene.set_background([*_scene.BACKGROUND, 1.0])
+        self._line_mat = rendering.MaterialRecord()
+        self._line_mat.shader = "unlitLine"
+        self._line_mat.line_width = LINE_WIDTH
+        self._thin_mat = rendering.MaterialRecord()
+        self._thin_mat.shader = "unlitLine"
+        self._thin_mat.line_width = 1.0
+        self._mesh_mat = rendering.MaterialRecord()
+        self._mesh_mat.shader = "defaultUnlit"
+        self._n_trails = 0
+
+    def set_figures(
+        self,
+        figures: Sequence[Figure],
+        *,
+        grid: bool = True,
+        trajectories: Sequence[tuple[int, int, np.ndarray | None]] = (),
+    ) -> None:
+        """Replace the figures (and grid and trails); draws nothing until `show`."""
+        self.figures = list(figures)
+        scene = self.scene
+        for name in ["grid", "bones", "joints"] + [f"trail{k}" for k in range(self._n_trails)]:
+            if scene.has_geometry(name):
+                scene.remove_geometry(name)
+        if not self.figures:
+            self._n_trails = 0
+            return
+        lo, hi = _scene.scene_bounds(self.figures)
+        height = max(float(hi[1] - lo[1]), 1.0)
+        self.joint_radius = 0.025 * height / 1.8
+        if grid:
+            pts, lines = _scene.ground_grid((lo[0], lo[2]), (hi[0], hi[2]))
+            scene.add_geometry("grid", self._line_set(pts, lines, _scene.GRID_COLOUR),
+                               self._thin_mat)  # fmt: skip
+        for k, (fig_i, col, seg) in enumerate(trajectories):
+            pts, lines, cols = _scene.trajectory_arrays(self.figures[fig_i], col, seg)
+            scene.add_geometry(f"trail{k}", self._line_set(pts, lines, cols), self._line_mat)
+        self._n_trails = len(trajectories)
+
+    def _line_set(self, pts: np.ndarray, lines: np.ndarray, colours: Any) -> Any:
+        o3d = self._o3d
+        ls = o3d.geometry.LineSet(
+            o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)),
+            o3d.utility.Vector2iVector(np.ascontiguousarray(lines, dtype=np.int32)),
+        )
+        cols = np.broadcast_to(np.asarray(colours, dtype=np.float64), (len(lines), 3))
+        ls.colors = o3d.utility.Vector3dVector(np.ascontiguousarray(cols))
+        return ls
+
+    def _spheres(self, arr: _scene.SceneArrays) -> Any:
+        o3d = self._o3d
+        v, t, c = _scene.spheres(arr.joint_centres, arr.joint_colours, self.joint_radius)
+        mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t)
+        )
+        mesh.vertex_colors = o3d.utility.Vector3dVector(c)
+        return mesh
+
+    def show(self, frames: Sequence[int] | np.ndarray) -> _scene.SceneArrays:
+        """Put each figure at its frame (relative to its range start)."""
+        arr = _scene.scene_arrays(self.figures, frames)
+        scene = self.scene
+        for name in ("bones", "joints"):
+            if scene.has_geometry(name):
+                scene.remove_geometry(name)
+        if len(arr.lines):
+            scene.add_geometry(
+                "bones", self._line_set(arr.line_points, arr.lines, arr.line_colours),
+                self._line_mat,
+            )  # fmt: skip
+        if len(arr.joint_centres):
+            scene.add_geometry("joints", self._spheres(arr), self._mesh_mat)
+        return arr
+
+    def boxes(
+        self, arr: _scene.SceneArrays, camera: Any, size: tuple[int, int]
+    ) -> list[tuple[int, int, int, int]]:
+        """Pixel boxes of each figure's joints, grown by the sphere radius and line width."""
+        view = np.asarray(camera.get_view_matrix())
+        proj = np.asarray(camera.get_projection_matrix())
+        w, h = size
+        out = []
+        # a sphere's silhouette reaches at most its radius beyond its centre in any axis
+        offsets = self.joint_radius * np.vstack([np.eye(3), -np.eye(3)])
+        for k in range(len(self.figures)):
+            c = arr.joint_centres[arr.figure_of_joint == k]
+            if len(c) == 0:
+                out.append((-1, -1, -1, -1))
+                continue
+            corners = (c[:, None, :] + offsets[None]).reshape(-1, 3)
+            px = _scene.project_points(np.vstack([c, corners]), view, proj, size)
+            pad = LINE_WIDTH + 1
+            x0, y0 = np.floor(px.min(axis=0) - pad).astype(int)
+            x1, y1 = np.ceil(px.max(axis=0) + pad).astype(int)
+            out.append((max(int(x0), 0), max(int(y0), 0), min(int(x1), w - 1),
+                        min(int(y1), h - 1)))  # fmt: skip
+        return out
+
+
 class FigureRenderer:
     """An offscreen scene of figures on a ground grid, rendered one moment at a time.
 
@@ -141,7 +259,7 @@ class FigureRenderer:
         fit_frames: Sequence[int] | None = None,
     ) -> None:
         ensure_headless()
-        o3d = _open3d()
+        _open3d()
         from open3d.visualization import rendering
 
         self.figures = list(figures)
@@ -154,78 +272,12 @@ class FigureRenderer:
                 f"Open3D cannot render offscreen here ({exc}); it needs EGL "
                 "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
             ) from exc
-        self._o3d = o3d
-        scene = self._r.scene
-        scene.view.set_post_processing(False)
-        scene.set_background([*_scene.BACKGROUND, 1.0])
-        scene.scene.set_sun_light([0.0, -1.0, 0.0], [1.0, 1.0, 1.0], 0.0)
-        self._line_mat = rendering.MaterialRecord()
-        self._line_mat.shader = "unlitLine"
-        self._line_mat.line_width = LINE_WIDTH
-        self._mesh_mat = rendering.MaterialRecord()
-        self._mesh_mat.shader = "defaultUnlit"
-        lo, hi = _scene.scene_bounds(self.figures, fit_frames)
-        self._lo, self._hi = lo, hi
-        self._fit_points = _scene.fit_points(self.figures, fit_frames)
-        height = max(float(hi[1] - lo[1]), 1.0)
-        self.joint_radius = 0.025 * height / 1.8
-        if grid:
-            pts, lines = _scene.ground_grid((lo[0], lo[2]), (hi[0], hi[2]))
-            scene.add_geometry(
-                "grid", self._line_set(pts, lines, _scene.GRID_COLOUR), self._thin_mat()
-            )
-        for k, (fig_i, col, seg) in enumerate(trajectories):
-            pts, lines, cols = _scene.trajectory_arrays(self.figures[fig_i], col, seg)
-            scene.add_geometry(f"trail{k}", self._line_set(pts, lines, cols), self._line_mat)
-        self._fit_camera()
-
-    def _thin_mat(self) -> Any:
-        from open3d.visualization import rendering
-
-        mat = rendering.MaterialRecord()
-        mat.shader = "unlitLine"
-        mat.line_width = 1.0
-        return mat
-
-    def _line_set(self, pts: np.ndarray, lines: np.ndarray, colours: Any) -> Any:
-        o3d = self._o3d
-        ls = o3d.geometry.LineSet(
-            o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)),
-            o3d.utility.Vector2iVector(np.ascontiguousarray(lines, dtype=np.int32)),
+        self.layer = SkeletonLayer(self._r.scene)
+        self.layer.set_figures(self.figures, grid=grid, trajectories=trajectories)
+        fov, centre, eye, up = _scene.fit_view(
+            _scene.fit_points(self.figures, fit_frames), self.size
         )
-        cols = np.broadcast_to(np.asarray(colours, dtype=np.float64), (len(lines), 3))
-        ls.colors = o3d.utility.Vector3dVector(np.ascontiguousarray(cols))
-        return ls
-
-    def _fit_camera(self) -> None:
-        """Look at the figures from the front, a little from above and the side, filling the
-        image: distance and aim are refined from the projected joints (and their ground points)."""
-        lo, hi = self._lo, self._hi
-        corners = self._fit_points
-        centre = (lo + hi) / 2.0
-        radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 0.5)
-        fov_v = 40.0
-        direction = np.array([0.35, 0.45, 1.0])
-        direction /= np.linalg.norm(direction)
-        dist = radius / np.sin(np.radians(fov_v) / 2.0)
-        up = np.array([0.0, 1.0, 0.0])
-        right = np.cross(up, direction)
-        right /= np.linalg.norm(right)
-        cam_up = np.cross(direction, right)
-        for _ in range(3):
-            eye = centre + direction * dist
-            self._r.setup_camera(fov_v, centre.tolist(), eye.tolist(), up.tolist())
-            cam = self._r.scene.camera
-            view = np.asarray(cam.get_view_matrix())
-            proj = np.asarray(cam.get_projection_matrix())
-            hom = np.hstack([corners, np.ones((len(corners), 1))]) @ (proj @ view).T
-            ndc = hom[:, :2] / hom[:, 3:4]
-            mid = (ndc.min(axis=0) + ndc.max(axis=0)) / 2.0
-            extent = float(np.max((ndc.max(axis=0) - ndc.min(axis=0)) / 1.8))
-            half_h = dist * np.tan(np.radians(fov_v) / 2.0)
-            half_w = half_h * self.size[0] / self.size[1]
-            centre = centre + right * mid[0] * half_w + cam_up * mid[1] * half_h
-            dist *= max(extent, 0.2)
+        self._r.setup_camera(fov, centre.tolist(), eye.tolist(), up.tolist())
 
     def render(self, frames: Sequence[int] | np.ndarray) -> tuple[np.ndarray, list[Any]]:
         """Draw each figure at its frame.
@@ -241,52 +293,10 @@ class FigureRenderer:
         boxes : list of (int, int, int, int)
             Each figure's pixel box (see `Picture.boxes`).
         """
-        arr = _scene.scene_arrays(self.figures, frames)
-        scene = self._r.scene
-        for name in ("bones", "joints"):
-            if scene.has_geometry(name):
-                scene.remove_geometry(name)
-        if len(arr.lines):
-            scene.add_geometry(
-                "bones", self._line_set(arr.line_points, arr.lines, arr.line_colours),
-                self._line_mat,
-            )  # fmt: skip
-        if len(arr.joint_centres):
-            scene.add_geometry("joints", self._spheres(arr), self._mesh_mat)
+        arr = self.layer.show(frames)
         with quiet_stdout():
             image = np.asarray(self._r.render_to_image())[..., :3].copy()
-        return image, self.boxes(arr)
-
-    def _spheres(self, arr: _scene.SceneArrays) -> Any:
-        o3d = self._o3d
-        v, t, c = _scene.spheres(arr.joint_centres, arr.joint_colours, self.joint_radius)
-        mesh = o3d.geometry.TriangleMesh(
-            o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t)
-        )
-        mesh.vertex_colors = o3d.utility.Vector3dVector(c)
-        return mesh
-
-    def boxes(self, arr: _scene.SceneArrays) -> list[tuple[int, int, int, int]]:
-        """Pixel boxes of each figure's joints, grown by the sphere radius and line width."""
-        cam = self._r.scene.camera
-        view = np.asarray(cam.get_view_matrix())
-        proj = np.asarray(cam.get_projection_matrix())
-        w, h = self.size
-        out = []
-        for k in range(len(self.figures)):
-            c = arr.joint_centres[arr.figure_of_joint == k]
-            if len(c) == 0:
-                out.append((-1, -1, -1, -1))
-                continue
-            # a sphere's silhouette reaches at most its radius beyond its centre in any axis
-            offsets = self.joint_radius * np.vstack([np.eye(3), -np.eye(3)])
-            corners = (c[:, None, :] + offsets[None]).reshape(-1, 3)
-            px = _scene.project_points(np.vstack([c, corners]), view, proj, self.size)
-            pad = LINE_WIDTH + 1
-            x0, y0 = np.floor(px.min(axis=0) - pad).astype(int)
-            x1, y1 = np.ceil(px.max(axis=0) + pad).astype(int)
-            out.append((max(int(x0), 0), max(int(y0), 0), min(int(x1), w - 1), min(int(y1), h - 1)))
-        return out
+        return image, self.layer.boxes(arr, self._r.scene.camera, self.size)
 
 
 def _pick_frame(n_frames: int, frame: FramePick) -> int:

@@ -30,6 +30,7 @@ __all__ = [
     "bone_pairs",
     "figure_frames",
     "fit_points",
+    "fit_view",
     "ground_grid",
     "joint_shade",
     "layout_figures",
@@ -291,7 +292,7 @@ def scene_arrays(figures: Sequence[Figure], frames: Sequence[int] | np.ndarray) 
     offset = 0
     for k, (fig, f) in enumerate(zip(figures, frames, strict=True)):
         p = fig.positions[int(f)].astype(np.float64)
-        ok: np.ndarray = np.isfinite(p).all(axis=1)
+        ok = np.asarray(np.isfinite(p).all(axis=1))
         bones = fig.pairs[ok[fig.pairs].all(axis=1)] if len(fig.pairs) else fig.pairs
         points.append(p)
         lines.append(bones + offset)
@@ -469,7 +470,7 @@ def trajectory_arrays(
         line colours ``(n_lines, 3)`` coloured by the segment of the line's first frame.
     """
     p = figure.positions[:, joint_column].astype(np.float64)
-    ok: np.ndarray = np.isfinite(p).all(axis=1)
+    ok = np.asarray(np.isfinite(p).all(axis=1))
     k = np.arange(len(p) - 1)
     keep = ok[:-1] & ok[1:]
     lines = np.stack([k, k + 1], axis=1)[keep].astype(np.int32)
@@ -483,6 +484,78 @@ def trajectory_arrays(
             )
         colours = segment_colours(seg[:-1][keep])
     return np.where(ok[:, None], p, 0.0), lines, colours
+
+
+def perspective(fov_v: float, aspect: float, near: float, far: float) -> np.ndarray:
+    """OpenGL perspective projection matrix, shape ``(4, 4)``; `fov_v` in degrees."""
+    f = 1.0 / math.tan(math.radians(fov_v) / 2.0)
+    return np.array(
+        [[f / aspect, 0, 0, 0], [0, f, 0, 0],
+         [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]]
+    )  # fmt: skip
+
+
+def look_at(centre: np.ndarray, eye: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """OpenGL view matrix of a camera at `eye` looking at `centre`, shape ``(4, 4)``."""
+    fwd = centre - eye
+    fwd = fwd / np.linalg.norm(fwd)
+    side = np.cross(fwd, up)
+    side = side / np.linalg.norm(side)
+    u = np.cross(side, fwd)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = side, u, -fwd
+    m[:3, 3] = -m[:3, :3] @ eye
+    return m
+
+
+def fit_view(
+    points: np.ndarray,
+    size: tuple[int, int],
+    *,
+    fov_v: float = 40.0,
+    direction: Sequence[float] = (0.35, 0.45, 1.0),
+    fill: float = 0.9,
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """A camera that sees `points` from `direction`, filling `fill` of the image.
+
+    Distance and aim are refined a few times from the projected points, since a
+    perspective view of a wide scene is not centred on its bounding box.
+
+    Parameters
+    ----------
+    points : numpy.ndarray, shape=(n, 3), metres
+        What must be in view (`fit_points`).
+    size : (int, int)
+        Image width and height, pixels.
+
+    Returns
+    -------
+    tuple
+        ``(fov_v degrees, centre (3,), eye (3,), up (3,))`` for ``setup_camera``/``look_at``.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (lo + hi) / 2.0
+    radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 0.5)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    up = np.array([0.0, 1.0, 0.0])
+    right = np.cross(up, d)
+    right = right / np.linalg.norm(right)
+    cam_up = np.cross(d, right)
+    dist = radius / math.sin(math.radians(fov_v) / 2.0)
+    aspect = size[0] / size[1]
+    for _ in range(4):
+        eye = centre + d * dist
+        proj = perspective(fov_v, aspect, 0.05 * dist, 4.0 * dist)
+        hom = np.hstack([pts, np.ones((len(pts), 1))]) @ (proj @ look_at(centre, eye, up)).T
+        ndc = hom[:, :2] / hom[:, 3:4]
+        mid = (ndc.min(axis=0) + ndc.max(axis=0)) / 2.0
+        extent = float(np.max((ndc.max(axis=0) - ndc.min(axis=0)) / (2.0 * fill)))
+        half_h = dist * math.tan(math.radians(fov_v) / 2.0)
+        centre = centre + right * mid[0] * half_h * aspect + cam_up * mid[1] * half_h
+        dist *= max(extent, 0.2)
+    return fov_v, centre, centre + d * dist, up
 
 
 def project_points(
