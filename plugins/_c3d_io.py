@@ -123,7 +123,7 @@ class _Params(c3d.c3d.Manager):  # type: ignore[misc,name-defined]
             self.add_group(group_id, name, desc)
 
     def value(self, key: str, kind: str) -> Any:
-        """Parameter `key` as `kind` ('float', 'int', 'uint16', 'str', 'strs', 'floats'), or None."""
+        """Parameter `key` as `kind` (float, int, uint16, words, str, strs, floats), or None."""
         param = self.get(key)
         if param is None:
             return None
@@ -169,13 +169,12 @@ def _header(path: Path, data: bytes) -> tuple[Any, Any, int]:
     """py-c3d's `Header` and `DataTypes` for `data`, and the processor byte."""
     if len(data) == 0:
         raise MotionFormatError(path, "empty file (0 bytes); not a C3D file")
+    if len(data) < 2 or data[1] != 0x50:
+        got = f"0x{data[1]:02x}" if len(data) >= 2 else "missing"
+        raise MotionFormatError(path, f"not a C3D file: header byte 2 is {got}, expected 0x50")
     if len(data) < _BLOCK:
         raise TruncatedFileError(
             path, f"file is {len(data)} bytes, shorter than the 512-byte C3D header"
-        )
-    if data[1] != 0x50:
-        raise MotionFormatError(
-            path, f"not a C3D file: header byte 2 is 0x{data[1]:02x}, expected 0x50"
         )
     param_block = data[0]
     if param_block < 2:
@@ -231,9 +230,7 @@ def _parameters(path: Path, data: bytes, header: Any, dtypes: Any) -> _Params:
         no_point_group or (params.errors and any(params.get(k) is None for k in essential))
     ):
         detail = f" ({params.errors[0]})" if params.errors else ""
-        raise MotionFormatError(
-            path, f"corrupt parameter section: no readable POINT group{detail}"
-        )
+        raise MotionFormatError(path, f"corrupt parameter section: no readable POINT group{detail}")
     used = params.value("POINT:USED", "uint16")
     if used is not None and used != header.point_count:
         raise MotionFormatError(
@@ -341,7 +338,7 @@ def read_raw(path: Path) -> RawC3d:
     # the header's count; where they disagree the one that fits the file size wins below.
     a_used = params.value("ANALOG:USED", "uint16") or 0
     a_rate = params.value("ANALOG:RATE", "float") or 0.0
-    per_frame = int(round(a_rate / rate)) if rate > 0 and a_rate > 0 else 0
+    per_frame = round(a_rate / rate) if rate > 0 and a_rate > 0 else 0
     analog_options = [a_used * per_frame, int(header.analog_count)]
 
     data_block = int(header.data_block)
@@ -366,7 +363,8 @@ def read_raw(path: Path) -> RawC3d:
             break
     frame_bytes = (4 * n_points + analog_words) * word
     n_declared = n_header
-    for n in n_params:  # a 16-bit header count saturates; a parameter holds the true one
+    for n in n_params if header.last_frame >= 65535 else ():
+        # The 16-bit header count saturates at 65535; a parameter then holds the true one.
         if fits(n, analog_words):
             n_declared = n
             break

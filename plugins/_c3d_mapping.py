@@ -97,7 +97,9 @@ def _point(value: Any, where: str) -> Point:
         if any(v.startswith("@") for v in value):
             raise MappingError(f"{where}: a '@joint' end point must stand alone, not in a list")
         return tuple(v.upper() for v in value)
-    raise MappingError(f"{where}: an end point is a marker label or a list of labels, not {value!r}")
+    raise MappingError(
+        f"{where}: an end point is a marker label or a list of labels, not {value!r}"
+    )
 
 
 def _offset(raw: Any, where: str) -> Offset:
@@ -120,9 +122,11 @@ def _offset(raw: Any, where: str) -> Offset:
             raise MappingError(f"{where}.dir: two end points [A, B]")
         ends = tuple(_point(v, f"{where}.dir") for v in spec)
     else:
-        if not (isinstance(spec, list) and len(spec) == 2 and all(
-            isinstance(v, list) and len(v) == 2 for v in spec
-        )):
+        if not (
+            isinstance(spec, list)
+            and len(spec) == 2
+            and all(isinstance(v, list) and len(v) == 2 for v in spec)
+        ):
             raise MappingError(f"{where}.cross: two directions [[A, B], [C, D]]")
         ends = tuple(_point(v, f"{where}.cross") for pair in spec for v in pair)
     return Offset(kinds[0], ends, float(length), units[0])
@@ -130,7 +134,9 @@ def _offset(raw: Any, where: str) -> Offset:
 
 def _joint(name: str, raw: Any, defined: set[str], where: str) -> JointSpec:
     if name not in CANONICAL_JOINTS:
-        raise MappingError(f"{where}: {name!r} is not a canonical joint ({', '.join(CANONICAL_JOINTS)})")
+        raise MappingError(
+            f"{where}: {name!r} is not a canonical joint ({', '.join(CANONICAL_JOINTS)})"
+        )
     if not isinstance(raw, dict):
         raise MappingError(f"{where}: a table with 'markers' (and optional 'offsets')")
     extra = set(raw) - {"markers", "joints", "optional", "offsets"}
@@ -221,9 +227,7 @@ def load_mapping(path: str | Path) -> Mapping:
 
 def builtin_mappings() -> list[Mapping]:
     """The mappings shipped in ``plugins/mappings/c3d_*.toml``, by name."""
-    return sorted(
-        (load_mapping(p) for p in MAPPINGS_DIR.glob("c3d_*.toml")), key=lambda m: m.name
-    )
+    return sorted((load_mapping(p) for p in MAPPINGS_DIR.glob("c3d_*.toml")), key=lambda m: m.name)
 
 
 def detect(mappings: list[Mapping], labels: tuple[str, ...], filename: str) -> Mapping | None:
@@ -235,7 +239,9 @@ def detect(mappings: list[Mapping], labels: tuple[str, ...], filename: str) -> M
         for m in mappings
         if m.detect_markers
         and set(m.detect_markers) <= present
-        and (not m.detect_filenames or any(fnmatch.fnmatch(filename, p) for p in m.detect_filenames))
+        and (
+            not m.detect_filenames or any(fnmatch.fnmatch(filename, p) for p in m.detect_filenames)
+        )
     ]
     if not fits:
         return None
@@ -305,8 +311,12 @@ def apply_mapping(mapping: Mapping, labels: tuple[str, ...], points: np.ndarray)
             or (not w.startswith("@") and w not in index and w not in spec.optional)
         ]  # fmt: skip
         for off in spec.offsets:
-            lacking += [e for end in off.ends for e in end if not e.startswith("@") and e not in index]
-            lacking += [end[0] for end in off.ends if end[0].startswith("@") and end[0][1:] not in joints]
+            lacking += [
+                e for end in off.ends for e in end if not e.startswith("@") and e not in index
+            ]
+            lacking += [
+                end[0] for end in off.ends if end[0].startswith("@") and end[0][1:] not in joints
+            ]
         if any(o.unit == "hl" for o in spec.offsets) and not math.isfinite(hl):
             lacking.append("[hl] pairs")
         if lacking:

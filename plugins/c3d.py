@@ -214,7 +214,9 @@ class C3dReader:
             bad mapping file.
         """
         path = Path(path)
-        if fps is not None and not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        if fps is not None and not (
+            isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0
+        ):
             raise ValueError(f"fps must be a positive number, not {fps!r}")
         if not (isinstance(max_gap_s, (int, float)) and max_gap_s >= 0):
             raise ValueError(f"max_gap_s must be a non-negative number, not {max_gap_s!r}")
@@ -225,7 +227,9 @@ class C3dReader:
         raw = _backend().read_raw(path)
         rate = float(fps) if fps is not None else raw.rate
         if not (math.isfinite(rate) and rate > 0):
-            raise MotionFormatError(path, f"invalid frame rate {raw.rate!r} in POINT:RATE; pass fps=")
+            raise MotionFormatError(
+                path, f"invalid frame rate {raw.rate!r} in POINT:RATE; pass fps="
+            )
         warnings = list(raw.metadata.get("warnings", []))
         unit = raw.units.split()[0] if raw.units.split() else ""
         if not unit:
@@ -235,8 +239,10 @@ class C3dReader:
             raise UnsupportedFormatError(
                 path, f"unknown POINT:UNITS {raw.units!r} (supported: mm, cm, m)"
             )
-        max_gap = int(math.floor(max_gap_s * rate + 1e-9))
-        markers, n_filled, n_left = fill_gaps(raw.points * np.float32(_UNITS[unit.lower()]), max_gap)
+        max_gap = math.floor(max_gap_s * rate + 1e-9)
+        markers, n_filled, n_left = fill_gaps(
+            raw.points * np.float32(_UNITS[unit.lower()]), max_gap
+        )
 
         chosen = _resolve_mapping(path, mapping, raw.labels)
         from . import _c3d_mapping as cm
@@ -249,7 +255,9 @@ class C3dReader:
         elif mapped is not None and (found := _head_up_axis(mapped.names, mapped.positions)):
             up, up_source = found, "head above ankles"
         elif (screen := (raw.params.get("POINT:Y_SCREEN") or "").strip().lower()[-1:]) in (
-            "x", "y", "z"
+            "x",
+            "y",
+            "z",
         ):
             up, up_source = _screen_up(screen, markers), "POINT:Y_SCREEN axis, sign from data"
         else:
@@ -276,14 +284,13 @@ class C3dReader:
                 "missing_marker_frames": n_left,
             },
         }
-        if chosen is None:
+        if chosen is None or mapped is None:
             metadata["mapping"] = None
             metadata["note"] = (
                 "no marker mapping matched; pass mapping= (a built-in name or a TOML file, "
                 "see plugins/mappings/C3D.md) to get canonical joints"
             )
         else:
-            assert mapped is not None
             metadata["mapping"] = {
                 "name": chosen.name,
                 "path": chosen.path,
