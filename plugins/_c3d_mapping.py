@@ -18,6 +18,7 @@ omitted, listed in the result's ``missing``.
 from __future__ import annotations
 
 import fnmatch
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -182,6 +183,14 @@ def load_mapping(path: str | Path) -> Mapping:
         `path` does not exist.
     """
     path = Path(path)
+    stat = path.stat()
+    return _load_cached(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _load_cached(name: str, mtime_ns: int, size: int) -> Mapping:
+    # Keyed on mtime and size so an edited file is re-read; a Mapping is immutable.
+    path = Path(name)
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
