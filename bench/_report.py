@@ -59,12 +59,12 @@ def report(
     for row in rows:
         cols.extend(k for k in row if k not in cols)
     cells = [[_fmt(r.get(c, "")) for c in cols] for r in rows]
-    widths = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(cols)]
+    widths = [max([len(c)] + [len(line[i]) for line in cells]) for i, c in enumerate(cols)]
     print(f"\n== {title or name} ==", file=stream)
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)), file=stream)
     print("  ".join("-" * w for w in widths), file=stream)
-    for row in cells:
-        print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)), file=stream)
+    for line in cells:
+        print("  ".join(v.ljust(w) for v, w in zip(line, widths, strict=True)), file=stream)
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     out = RESULTS_DIR / f"{name}.json"
     out.write_text(

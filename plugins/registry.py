@@ -251,7 +251,8 @@ def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
     with path.open("rb") as fh:
         head = fh.read(4096)
     suffix = path.suffix.lower()
-    by_ext, others = [], []
+    by_ext: list[str] = []
+    others: list[str] = []
     for name, cls in FORMATS.items():
         (by_ext if suffix in tuple(cls.extensions) else others).append(name)
     for name in by_ext + others:
