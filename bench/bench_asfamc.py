@@ -1,0 +1,150 @@
+"""Benchmark: AMC decode + forward kinematics, `AsfAmcReader.read` vs a plain Python reader.
+
+The baseline is what one writes first: split each line, ``float`` each value, then for every
+frame walk the bones multiplying 3x3 matrices. Both read the same real files from the shared
+collection (``--quick``: three files; otherwise every CMU and HDM05 AMC for the reader and every
+tenth for the slow baseline). Prints a table and writes ``results/asfamc.json``; the figure of
+merit is frames per second on one core, and the ratio to the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench._report import report, timed
+from plugins._asf import AsfSkeleton
+from plugins.asfamc import AsfAmcReader, find_skeleton, read_asf
+
+_DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = Path(os.environ.get("MOCAP_SHARED_DATA", _DEFAULT_DATA))
+QUICK = (
+    "cmu_asfamc/subjects/01/01_01.amc",
+    "cmu_asfamc/subjects/13/13_29.amc",
+    "hdm05/cut_amc/squat1Reps/HDM_bd_squat1Reps_001_120.amc",
+)
+
+
+def _euler_matrix(order: str, angles: Sequence[float]) -> np.ndarray:
+    """Extrinsic rotation: the first axis of `order` is applied first."""
+    out = np.eye(3)
+    for axis, a in zip(order, angles, strict=True):
+        c, s = math.cos(a), math.sin(a)
+        if axis == "x":
+            r = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+        elif axis == "y":
+            r = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        else:
+            r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        out = r @ out
+    return out
+
+
+def baseline_parse(amc: Path) -> list[dict[str, list[float]]]:
+    """Per-line parse: one dict of bone -> values per frame."""
+    frames: list[dict[str, list[float]]] = []
+    for line in amc.read_text(encoding="latin-1").splitlines():
+        words = line.split()
+        if not words or words[0].startswith(("#", ":")):
+            continue
+        if len(words) == 1 and words[0].isdigit():
+            frames.append({})
+        else:
+            frames[-1][words[0]] = [float(w) for w in words[1:]]
+    return frames
+
+
+def baseline_fk(frames: list[dict[str, list[float]]], skel: AsfSkeleton) -> np.ndarray:
+    """Per-frame FK with 3x3 matrices; bone-end positions, shape (n_frames, n_bones, 3), m."""
+    deg, scale = math.pi / 180, skel.metres_per_unit
+    axis = {b.name: _euler_matrix(b.axis_order.lower(), b.axis * deg) for b in skel.bones}
+    out = np.empty((len(frames), len(skel.bones) + 1, 3))
+    for f, frame in enumerate(frames):
+        root = frame["root"]
+        rot = {"root": _euler_matrix("xyz", [v * deg for v in root[3:6]])}
+        pos = {"root": np.array(root[:3]) * scale}
+        for bone, parent in zip(skel.bones, skel.parents, strict=True):
+            c = axis[bone.name]
+            dofs = [d[1] for d in bone.dofs]
+            m = _euler_matrix("".join(dofs), [v * deg for v in frame.get(bone.name, [])])
+            rot[bone.name] = rot[parent] @ c @ m @ c.T
+            pos[bone.name] = pos[parent] + rot[bone.name] @ (bone.direction * bone.length * scale)
+        out[f] = [pos["root"], *(pos[b.name] for b in skel.bones)]
+    return out
+
+
+def _files(quick: bool) -> list[Path]:
+    if quick:
+        return [DATA / f for f in QUICK]
+    with (DATA / "inventory.csv").open() as fh:
+        paths = [DATA / r["path"] for r in csv.DictReader(fh) if r["format"] == "amc"]
+    return [p for p in paths if find_skeleton(p)[0] is not None]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark; ``--quick`` times three files."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="three files, a few seconds")
+    args = parser.parse_args(argv)
+    if not (DATA / "inventory.csv").is_file():
+        parser.error(f"the real-data collection is absent ({DATA}); set MOCAP_SHARED_DATA")
+    files = _files(args.quick)
+    reader = AsfAmcReader()
+    reader.read(files[0])  # compile (or load) the kernels and warm the ASF cache
+    rows: list[dict[str, Any]] = []
+    tot = {"frames": 0.0, "reader_s": 0.0, "base_frames": 0.0, "base_s": 0.0, "parse_s": 0.0}
+    for k, path in enumerate(files):
+        seconds, motion = timed(reader.read, path, repeat=3 if args.quick else 1)
+        tot["frames"] += motion.n_frames
+        tot["reader_s"] += seconds
+        row: dict[str, Any] = {"file": path.name, "frames": motion.n_frames,
+                               "reader_ms": seconds * 1e3,
+                               "reader_fps": motion.n_frames / seconds}  # fmt: skip
+        if args.quick or k % 10 == 0:
+            skel = read_asf(motion.metadata["skeleton_path"])
+            parse_s, frames = timed(baseline_parse, path, repeat=1)
+            fk_s, base = timed(baseline_fk, frames, skel, repeat=1)
+            ours = motion.skeleton.positions if motion.skeleton is not None else None
+            err = float(np.abs(base - ours).max()) if ours is not None else float("nan")
+            tot["base_frames"] += len(base)
+            tot["base_s"] += parse_s + fk_s
+            tot["parse_s"] += parse_s
+            row |= {"baseline_parse_fps": len(base) / parse_s,
+                    "baseline_fps": len(base) / (parse_s + fk_s),
+                    "speedup": (parse_s + fk_s) / seconds, "max_diff_m": err}  # fmt: skip
+        if args.quick or k % 10 == 0:
+            rows.append(row)
+    reader_fps = tot["frames"] / tot["reader_s"]
+    base_fps = tot["base_frames"] / tot["base_s"]
+    parse_fps = tot["base_frames"] / tot["parse_s"]
+    rows.append({"file": f"TOTAL ({len(files)} files)", "frames": int(tot["frames"]),
+                 "reader_ms": tot["reader_s"] * 1e3, "reader_fps": reader_fps,
+                 "baseline_parse_fps": parse_fps, "baseline_fps": base_fps,
+                 "speedup": reader_fps / base_fps})  # fmt: skip
+    report(
+        "asfamc",
+        rows,
+        title="AMC decode + FK: AsfAmcReader.read vs per-line Python parser + per-frame FK",
+        meta={
+            "quick": args.quick,
+            "files": len(files),
+            "reader_fps": reader_fps,
+            "baseline_fps": base_fps,
+            "baseline_parse_only_fps": parse_fps,
+            "ratio": reader_fps / base_fps,
+            "ratio_to_parse_only": reader_fps / parse_fps,
+            "target_fps": 100_000,
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
