@@ -1,0 +1,157 @@
+"""The format-plugin contract, checked on every discovered reader (a sweep, like sklearn's).
+
+Parametrised over `plugins.FORMATS.names()`, so a newly installed plugin (a third party's as
+well: `test_third_party_format` runs this file with one installed) is held to the same rules:
+
+* it declares ``name`` (the entry-point name), lower-case dotted ``extensions`` and
+  ``api_version == API_VERSION``;
+* ``probe`` answers False on random bytes and on an empty file, and never raises;
+* ``read`` of random bytes or of an empty file raises `MotionFormatError`, nothing else;
+* ``read`` with an unknown keyword option raises `TypeError`;
+* on real sample files (skipped without the shared data) a reader claims its own format's
+  sample and no other's, and reads its own into a valid `Motion`.
+
+A reader that does not import yet is skipped with its load error.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import plugins
+from plugins import API_VERSION, CANONICAL_JOINTS, FormatReader, MotionFormatError
+from plugins.sketches import EXAMPLES_DIR
+
+NAMES = plugins.FORMATS.names()
+SEED = 20060410  # random "files" are fixed, so a failure reproduces
+
+#: One real sample per built-in format: (folder under the shared data or "sketches", file).
+SAMPLES = {
+    "asfamc": ("shared", "cmu_asfamc/subjects/01/01_01.amc"),
+    "bvh": ("shared", "cmu_bvh/fairmotion/01_01.bvh"),
+    "c3d": ("shared", "cmu_c3d/85_02.c3d"),
+    "sketch": ("sketches", "jumping_jack.toml"),
+}
+
+
+def load(name: str) -> Any:
+    try:
+        return plugins.FORMATS.load(name)
+    except plugins.PluginLoadError as exc:
+        pytest.skip(f"format plugin {name!r} is not importable (yet): {exc}")
+
+
+def random_file(folder: Path, suffix: str, size: int = 4096) -> Path:
+    rng = np.random.default_rng(SEED)
+    path = folder / f"random{suffix}"
+    path.write_bytes(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+    return path
+
+
+def suffixes(cls: Any) -> list[str]:
+    return [*cls.extensions, ".bin"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_declares_the_plugin_api(name: str) -> None:
+    cls = load(name)
+    assert cls.name == name, "the entry-point name and the reader's name must agree"
+    assert cls.api_version == API_VERSION
+    assert isinstance(cls.extensions, tuple) and cls.extensions
+    for ext in cls.extensions:
+        assert isinstance(ext, str) and ext.startswith(".") and ext == ext.lower(), ext
+    assert isinstance(cls(), FormatReader)
+    assert (cls.__doc__ or "").strip(), "a reader says what it reads in its docstring"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_probe_says_no_to_random_bytes_and_empty_files(name: str, tmp_path: Path) -> None:
+    reader = load(name)()
+    for suffix in suffixes(reader):
+        path = random_file(tmp_path, suffix)
+        assert reader.probe(path, path.read_bytes()[:4096]) is False, suffix
+        empty = tmp_path / f"empty{suffix}"
+        empty.write_bytes(b"")
+        assert reader.probe(empty, b"") is False, suffix
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_read_of_garbage_raises_a_format_error(name: str, tmp_path: Path) -> None:
+    reader = load(name)()
+    for suffix in reader.extensions:
+        empty = tmp_path / f"empty{suffix}"
+        empty.write_bytes(b"")
+        for path in (random_file(tmp_path, suffix), empty):
+            with pytest.raises(MotionFormatError) as info:
+                reader.read(path)
+            message = str(info.value)
+            assert str(path) in message, f"the error must name the file: {message}"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_unknown_option_is_a_type_error(name: str, tmp_path: Path) -> None:
+    reader = load(name)()
+    path = random_file(tmp_path, reader.extensions[0])
+    with pytest.raises(TypeError):
+        reader.read(path, no_such_option=1)
+
+
+# --------------------------------------------------------------------------------------
+# Real samples (the shared data; the sketch sample ships with the package)
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def samples(request: pytest.FixtureRequest) -> dict[str, Path]:
+    """Format name -> a real sample file of that format (shared-data ones when present)."""
+    out = {}
+    for fmt, (where, rel) in SAMPLES.items():
+        if where == "sketches":
+            out[fmt] = EXAMPLES_DIR / rel
+            continue
+        try:
+            root = request.getfixturevalue("shared_data")
+        except pytest.skip.Exception:
+            continue
+        if (root / rel).is_file():
+            out[fmt] = root / rel
+    return out
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_probe_claims_its_own_sample_and_no_other(name: str, samples: dict[str, Path]) -> None:
+    reader = load(name)()
+    if name in SAMPLES and name not in samples:
+        pytest.skip(f"no sample for {name!r}: the shared data is absent")
+    for fmt, path in samples.items():
+        with path.open("rb") as fh:
+            head = fh.read(4096)
+        claims = reader.probe(path, head)
+        assert claims is (fmt == name), f"{name}.probe({path.name}) = {claims}"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_reads_its_sample_into_a_valid_motion(name: str, samples: dict[str, Path]) -> None:
+    reader = load(name)()
+    if name not in samples:
+        pytest.skip(f"no real sample of {name!r} here")
+    path = samples[name]
+    motion = reader.read(path)
+    assert motion.source["format"] == name
+    assert Path(motion.source["path"]) == path
+    assert motion.n_frames > 10 and math.isfinite(motion.fps) and motion.fps > 0
+    assert set(motion.joint_names) <= set(CANONICAL_JOINTS)
+    assert motion.positions.dtype == np.float32
+    assert np.isfinite(motion.positions).mean() > 0.9
+    # metres, y-up: a person is between 1 and 2.5 m tall, the head above the feet
+    if motion.has_joints(["headtop", "lankle"]):
+        p = np.nanmedian(motion.positions, axis=0)
+        height = p[motion.joint_index("headtop"), 1] - p[motion.joint_index("lankle"), 1]
+        assert 1.0 < height < 2.5, height
+    if math.isfinite(motion.hl):
+        assert 0.2 < motion.hl < 0.4, motion.hl
+    # the registry picks the same reader for the file
+    assert plugins.find_reader(path).name == name
