@@ -6,15 +6,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${PYTHON:-.venv/bin/python}"
-[ -x "$PY" ] || PY=python3
+[ -x "$PY" ] || PY=$(command -v python3)
+case "$PY" in /*) ;; *) PY="$PWD/$PY" ;; esac
 # protoc finds its mypy plugins (protoc-gen-mypy, protoc-gen-mypy_grpc) on PATH
-export PATH="$(cd "$(dirname "$(command -v "$PY")")" && pwd):$PATH"
+export PATH="$(dirname "$PY"):$PATH"
 
 gen() {  # gen OUT_DIR
     local out="$1"
     local protos
     protos=$(cd proto && find mocap -name '*.proto' | LC_ALL=C sort)
-    (cd proto && "$OLDPWD/$PY" -m grpc_tools.protoc -I . \
+    (cd proto && "$PY" -m grpc_tools.protoc -I . \
         --python_out="$out" --grpc_python_out="$out" --mypy_out="$out" --mypy_grpc_out="$out" \
         $protos) 2> >(grep -v "^Writing mypy to" >&2)
 }

@@ -1,0 +1,482 @@
+"""gRPC machinery shared by the shard server and the query service (both sides of mocap.v1).
+
+- `ServiceError` carries ``(code, reason, message, metadata)``; `handle_errors` turns it into a
+  ``google.rpc.Status`` with an ``ErrorInfo`` (domain ``mocap.v1``, the reason, every dynamic
+  value of the message in its metadata) through ``rpc_status.to_status`` and
+  ``abort_with_status``. Input errors of the core (``ValueError``/``KeyError``) become
+  INVALID_ARGUMENT; anything else becomes INTERNAL and is logged with its traceback.
+- `TokenAuthInterceptor` checks ``authorization: Bearer <token>`` against the configured
+  tokens and their roles (read < write < admin); health and reflection stay open.
+- `Limits` holds the request limits, `confine` keeps client paths inside the allowed roots.
+- `build_server` creates a server with health (``grpc.health.v1``) and reflection, bound to
+  one address (TLS when credentials are given), and returns ``(server, port, health)``.
+"""
+
+from __future__ import annotations
+
+import functools
+import hmac
+import inspect
+import logging
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent import futures
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import grpc
+from google.protobuf import any_pb2
+from google.rpc import error_details_pb2, status_pb2
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+from grpc_status import rpc_status
+
+__all__ = [
+    "DOMAIN",
+    "ROLES",
+    "Limits",
+    "ServiceError",
+    "TokenAuthInterceptor",
+    "build_server",
+    "call_metadata",
+    "confine",
+    "error_info",
+    "handle_errors",
+]
+
+log = logging.getLogger(__name__)
+
+#: The ErrorInfo domain of every error of the service.
+DOMAIN = "mocap.v1"
+
+#: Each role and the permissions it grants.
+ROLES: Mapping[str, frozenset[str]] = {
+    "read": frozenset({"read"}),
+    "write": frozenset({"read", "write"}),
+    "admin": frozenset({"read", "write", "admin"}),
+}
+
+#: Method name -> the permission it needs; a method not listed needs "admin".
+METHOD_PERMISSIONS: Mapping[str, str] = {
+    "SearchMotions": "read",
+    "SearchShard": "read",
+    "GetMotion": "read",
+    "GetDocument": "read",
+    "ListMotions": "read",
+    "ListDocuments": "read",
+    "StreamPoses": "read",
+    "GetStats": "read",
+    "GetExampleFeatures": "read",
+    "IngestMotion": "write",
+    "IngestFile": "write",
+    "DeleteMotion": "write",
+    "DeleteDocument": "write",
+    "IngestMotionPath": "write",
+    "IngestPath": "write",
+}
+
+_OPEN_SERVICES = ("/grpc.health.v1.Health/", "/grpc.reflection.")
+
+
+class ServiceError(Exception):
+    """An error answered with a canonical gRPC code and an ErrorInfo reason.
+
+    Parameters
+    ----------
+    code : grpc.StatusCode
+    reason : str
+        UPPER_SNAKE reason of `mocap.common.v1.ErrorReason`, e.g. ``"UNKNOWN_FEATURE"``.
+    message : str
+        What went wrong and what to do, for a person.
+    **metadata
+        Every dynamic value that appears in `message` (stringified into the ErrorInfo).
+    """
+
+    def __init__(self, code: grpc.StatusCode, reason: str, message: str, **metadata: Any) -> None:
+        super().__init__(message)
+        self.code = code
+        self.reason = reason
+        self.message = message
+        self.metadata = {k: str(v) for k, v in metadata.items()}
+
+    def to_status(self) -> grpc.Status:
+        """The ``grpc.Status`` (rich status with an ErrorInfo) for ``abort_with_status``."""
+        info = error_details_pb2.ErrorInfo(
+            reason=self.reason, domain=DOMAIN, metadata=self.metadata
+        )
+        detail = any_pb2.Any()
+        detail.Pack(info)
+        status = status_pb2.Status(code=self.code.value[0], message=self.message, details=[detail])
+        return rpc_status.to_status(status)
+
+
+def error_info(err: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
+    """The ErrorInfo of a failed call (client side), or None when it carries none."""
+    try:
+        status = rpc_status.from_call(err)  # type: ignore[arg-type]
+    except (ValueError, AttributeError):
+        return None
+    if status is None:
+        return None
+    for detail in status.details:
+        if detail.Is(error_details_pb2.ErrorInfo.DESCRIPTOR):
+            info = error_details_pb2.ErrorInfo()
+            detail.Unpack(info)
+            return info
+    return None
+
+
+def _classify(exc: BaseException) -> ServiceError:
+    if isinstance(exc, ServiceError):
+        return exc
+    # imported here: plugins is cheap, but keeps this module importable on its own
+    from plugins.api import MotionFormatError
+
+    if isinstance(exc, MotionFormatError):
+        return ServiceError(
+            grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", str(exc), path=str(exc)
+        )
+    if isinstance(exc, (ValueError, KeyError, TypeError)):
+        msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        return ServiceError(grpc.StatusCode.INVALID_ARGUMENT, "MALFORMED_REQUEST", msg, error=msg)
+    log.exception("internal error")
+    return ServiceError(
+        grpc.StatusCode.INTERNAL,
+        "INTERNAL",
+        f"internal error ({type(exc).__name__}); the server log has the traceback",
+        type=type(exc).__name__,
+    )
+
+
+def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate a servicer method: domain errors abort the call with their rich status."""
+    if inspect.isgeneratorfunction(fn):
+
+        @functools.wraps(fn)
+        def gen_wrapper(self: Any, request: Any, context: grpc.ServicerContext) -> Any:
+            try:
+                yield from fn(self, request, context)
+            except Exception as exc:
+                if _is_abort(exc):
+                    raise
+                context.abort_with_status(_classify(exc).to_status())
+
+        return gen_wrapper
+
+    @functools.wraps(fn)
+    def wrapper(self: Any, request: Any, context: grpc.ServicerContext) -> Any:
+        try:
+            return fn(self, request, context)
+        except Exception as exc:
+            if _is_abort(exc):
+                raise
+            context.abort_with_status(_classify(exc).to_status())
+
+    return wrapper
+
+
+def _is_abort(exc: BaseException) -> bool:
+    # context.abort raises a bare Exception subclass internal to grpc; let it through
+    return type(exc).__module__.startswith("grpc") and not isinstance(exc, grpc.RpcError)
+
+
+# --------------------------------------------------------------------------------------
+# Authentication
+# --------------------------------------------------------------------------------------
+class TokenAuthInterceptor(grpc.ServerInterceptor):
+    """Bearer-token check with roles; no tokens configured means every caller is admin.
+
+    Parameters
+    ----------
+    tokens : mapping of str to str
+        Token -> role (``"read"``, ``"write"`` or ``"admin"``).
+    """
+
+    def __init__(self, tokens: Mapping[str, str]) -> None:
+        for token, role in tokens.items():
+            if role not in ROLES:
+                raise ValueError(f"token role {role!r} unknown; use one of {', '.join(ROLES)}")
+            if not token:
+                raise ValueError("an empty token is not allowed")
+        self._tokens = [(t.encode(), r) for t, r in tokens.items()]
+
+    def _role(self, token: str) -> str | None:
+        found = None
+        given = token.encode()
+        for t, role in self._tokens:
+            # compare against every token, so timing does not tell which prefix matched
+            if hmac.compare_digest(t, given):
+                found = role
+        return found
+
+    def intercept_service(self, continuation: Any, handler_call_details: Any) -> Any:
+        method: str = handler_call_details.method
+        if not self._tokens or method.startswith(_OPEN_SERVICES):
+            return continuation(handler_call_details)
+        metadata = dict(handler_call_details.invocation_metadata or ())
+        auth = metadata.get("authorization", "")
+        name = method.rsplit("/", 1)[-1]
+        need = METHOD_PERMISSIONS.get(name, "admin")
+        if not auth:
+            err = ServiceError(
+                grpc.StatusCode.UNAUTHENTICATED,
+                "MISSING_TOKEN",
+                "this server needs a bearer token: send metadata 'authorization: Bearer <token>'",
+            )
+        elif not auth.startswith("Bearer ") or (role := self._role(auth[7:].strip())) is None:
+            err = ServiceError(
+                grpc.StatusCode.UNAUTHENTICATED,
+                "INVALID_TOKEN",
+                "the bearer token is not valid for this server",
+            )
+        elif need not in ROLES[role]:
+            err = ServiceError(
+                grpc.StatusCode.PERMISSION_DENIED,
+                "ROLE_NOT_ALLOWED",
+                f"role {role!r} may not call {name} (it needs {need!r})",
+                role=role,
+                method=name,
+                needs=need,
+            )
+        else:
+            return continuation(handler_call_details)
+        return _aborting_handler(continuation(handler_call_details), err)
+
+
+def _aborting_handler(handler: Any, err: ServiceError) -> Any:
+    if handler is None:
+        return None
+
+    def abort(_request: Any, context: grpc.ServicerContext) -> Any:
+        context.abort_with_status(err.to_status())
+
+    kind = (handler.request_streaming, handler.response_streaming)
+    make = {
+        (False, False): grpc.unary_unary_rpc_method_handler,
+        (False, True): grpc.unary_stream_rpc_method_handler,
+        (True, False): grpc.stream_unary_rpc_method_handler,
+        (True, True): grpc.stream_stream_rpc_method_handler,
+    }[kind]
+    return make(
+        abort,
+        request_deserializer=handler.request_deserializer,
+        response_serializer=handler.response_serializer,
+    )
+
+
+class BearerToken(grpc.AuthMetadataPlugin):
+    """Client side: adds ``authorization: Bearer <token>`` to every call (over TLS)."""
+
+    def __init__(self, token: str) -> None:
+        self._token = token
+
+    def __call__(self, context: Any, callback: Any) -> None:
+        callback((("authorization", f"Bearer {self._token}"),), None)
+
+
+def call_metadata(token: str | None) -> tuple[tuple[str, str], ...]:
+    """Metadata carrying a bearer token (for plaintext loopback channels)."""
+    return (("authorization", f"Bearer {token}"),) if token else ()
+
+
+# --------------------------------------------------------------------------------------
+# Limits and roots
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Limits:
+    """Request limits; each violation is answered RESOURCE_EXHAUSTED with its own reason.
+
+    Parameters
+    ----------
+    max_message_bytes : int
+        Largest message either way (gRPC refuses larger ones with RESOURCE_EXHAUSTED).
+    max_example_frames : int
+        Longest example, frames (default: 2 minutes at 120 Hz).
+    max_hits : int
+        Most hits one search may ask for.
+    max_query_depth : int
+        Deepest query expression (a single leaf has depth 1).
+    max_ingest_bytes : int
+        Largest motion file one ingest may send.
+    """
+
+    max_message_bytes: int = 64 << 20
+    max_example_frames: int = 14_400
+    max_hits: int = 10_000
+    max_query_depth: int = 16
+    max_ingest_bytes: int = 256 << 20
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> Limits:
+        """Limits from a config table; unknown keys are an error naming the known ones."""
+        known = set(cls.__dataclass_fields__)
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown limits {sorted(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**{k: int(v) for k, v in data.items()})
+
+    def check_hits(self, limit: int) -> None:
+        if limit < 0:
+            raise ServiceError(
+                grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST",
+                f"limit must be >= 0, got {limit}",
+                field="limit",
+                limit=limit,
+            )
+        if limit > self.max_hits:
+            raise ServiceError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "TOO_MANY_HITS",
+                f"limit {limit} exceeds this server's maximum of {self.max_hits} hits",
+                limit=limit,
+                max_hits=self.max_hits,
+            )
+
+    def check_example(self, n_frames: int) -> None:
+        if n_frames <= 0:
+            raise ServiceError(
+                grpc.StatusCode.INVALID_ARGUMENT,
+                "EMPTY_EXAMPLE",
+                "the example has no frames: check its start_s/end_s against the clip's length",
+            )
+        if n_frames > self.max_example_frames:
+            raise ServiceError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "EXAMPLE_TOO_LONG",
+                f"the example has {n_frames} frames; this server allows at most "
+                f"{self.max_example_frames} (cut it with start_s/end_s)",
+                frames=n_frames,
+                max_example_frames=self.max_example_frames,
+            )
+
+    def check_depth(self, depth: int) -> None:
+        if depth > self.max_query_depth:
+            raise ServiceError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "QUERY_TOO_DEEP",
+                f"the query expression is nested {depth} deep; at most "
+                f"{self.max_query_depth} allowed",
+                depth=depth,
+                max_query_depth=self.max_query_depth,
+            )
+
+    def check_ingest(self, n_bytes: int) -> None:
+        if n_bytes > self.max_ingest_bytes:
+            raise ServiceError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "INGEST_TOO_LARGE",
+                f"the file has {n_bytes} bytes or more; this server takes at most "
+                f"{self.max_ingest_bytes} per file",
+                bytes=n_bytes,
+                max_ingest_bytes=self.max_ingest_bytes,
+            )
+
+    def server_options(self) -> list[tuple[str, int]]:
+        return [
+            ("grpc.max_receive_message_length", self.max_message_bytes),
+            ("grpc.max_send_message_length", self.max_message_bytes),
+        ]
+
+
+def confine(path: str | os.PathLike[str], roots: Sequence[Path]) -> Path:
+    """`path` resolved (symlinks followed), if it lies under one of `roots`.
+
+    Raises
+    ------
+    ServiceError
+        PERMISSION_DENIED ``PATH_OUTSIDE_ROOTS`` otherwise (also when no roots are configured).
+    """
+    text = os.fspath(path)
+    if not text or "\x00" in text:
+        raise ServiceError(
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "MALFORMED_REQUEST",
+            "path is empty or contains a NUL byte",
+            field="path",
+        )
+    resolved = Path(text).expanduser().resolve()
+    for root in roots:
+        if resolved.is_relative_to(Path(root).resolve()):
+            return resolved
+    where = ", ".join(str(r) for r in roots) or "none configured: send the file's bytes"
+    raise ServiceError(
+        grpc.StatusCode.PERMISSION_DENIED,
+        "PATH_OUTSIDE_ROOTS",
+        f"path {text} is outside the server's allowed roots ({where})",
+        path=text,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Servers
+# --------------------------------------------------------------------------------------
+@dataclass
+class Tls:
+    """PEM file paths for a TLS server (with `client_ca`: clients must present certificates)."""
+
+    cert: Path
+    key: Path
+    client_ca: Path | None = None
+
+    def server_credentials(self) -> grpc.ServerCredentials:
+        ca = Path(self.client_ca).read_bytes() if self.client_ca else None
+        return grpc.ssl_server_credentials(
+            [(Path(self.key).read_bytes(), Path(self.cert).read_bytes())],
+            root_certificates=ca,
+            require_client_auth=ca is not None,
+        )
+
+
+@dataclass
+class ServerParts:
+    """What a service contributes to `build_server`."""
+
+    service_names: Sequence[str]
+    add_servicers: Sequence[Callable[[grpc.Server], None]]
+    tokens: Mapping[str, str] = field(default_factory=dict)
+    limits: Limits = field(default_factory=Limits)
+    tls: Tls | None = None
+    max_workers: int = 16
+
+
+def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, Any]:
+    """A started-ready (not started) server bound to `address`.
+
+    Returns
+    -------
+    server : grpc.Server
+    port : int
+        The bound port (useful with ``host:0``).
+    health : grpc_health.v1.health.HealthServicer
+        Set to SERVING for every service name and the overall ``""``.
+    """
+    interceptors: list[grpc.ServerInterceptor] = []
+    if parts.tokens:
+        interceptors.append(TokenAuthInterceptor(parts.tokens))
+    server = grpc.server(
+        futures.ThreadPoolExecutor(max_workers=parts.max_workers, thread_name_prefix="rpc"),
+        interceptors=interceptors,
+        options=[*parts.limits.server_options(), ("grpc.so_reuseport", 0)],
+        maximum_concurrent_rpcs=parts.max_workers * 8,
+    )
+    for add in parts.add_servicers:
+        add(server)
+    health_servicer = health.HealthServicer(experimental_non_blocking=True)
+    health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
+    names: Iterable[str] = (
+        *parts.service_names,
+        health.SERVICE_NAME,
+        reflection.SERVICE_NAME,
+    )
+    reflection.enable_server_reflection(tuple(names), server)
+    if parts.tls is not None:
+        port = server.add_secure_port(address, parts.tls.server_credentials())
+    else:
+        port = server.add_insecure_port(address)
+    if port == 0:
+        raise OSError(f"cannot listen on {address}")
+    for name in ("", *parts.service_names):
+        health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
+    return server, port, health_servicer

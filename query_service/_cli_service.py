@@ -1,0 +1,155 @@
+"""``mocap serve`` and ``mocap demo``: the query service and its local shards on loopback.
+
+``mocap serve DB [--shards N] [--listen HOST:PORT] [--config FILE]``. DB is a service folder:
+``DB/service.toml`` (written on first use: N local shards ``DB/shard-K``; edit it to add
+remote ``address`` shards, tokens, limits, TLS, see `query_service.config`). The command
+starts the local shards as child processes, the query service in this process, prints the
+address it listens on (``--json``: ``{"address", "shards"}``) and serves until SIGTERM/SIGINT,
+then stops everything. Without ``--listen`` and a ``listen`` in the config it takes a free
+loopback port.
+
+``mocap demo`` runs the embedded default end to end on the bundled sample (see `demo`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+__all__ = ["cmd_serve", "register", "service_config"]
+
+_DEFAULT_SHARDS = 2
+
+
+def register(subparsers: Any) -> None:
+    """Add ``serve`` and ``demo`` to the ``mocap`` parser."""
+    p = subparsers.add_parser(
+        "serve",
+        help="run the query service and its shard servers (gRPC)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("db", type=Path, help="service folder (created on first use)")
+    p.add_argument("--shards", type=int, help=f"local shards (new folder: {_DEFAULT_SHARDS})")
+    p.add_argument("--listen", help="HOST:PORT (default: the config's, else 127.0.0.1:0)")
+    p.add_argument("--config", type=Path, help="service TOML (default DB/service.toml)")
+    p.add_argument("--json", action="store_true", help="print the address as JSON")
+    p.set_defaults(func=cmd_serve)
+
+    d = subparsers.add_parser(
+        "demo",
+        help="index the bundled sample, serve it on loopback, run a jumping-jack query",
+    )
+    d.add_argument("--out", type=Path, help="folder for the picture (default: current folder)")
+    d.add_argument("--shards", type=int, default=2)
+    d.add_argument("--json", action="store_true", help="print the result as JSON")
+    d.set_defaults(func=_cmd_demo)
+
+
+def service_config(db: Path, shards: int | None, config: Path | None = None) -> Any:
+    """The `ServiceConfig` of a service folder, writing ``service.toml`` on first use."""
+    from .config import load_config
+
+    path = config or db / "service.toml"
+    if not path.is_file():
+        if config is not None:
+            raise ValueError(f"config file {config} does not exist")
+        n = _DEFAULT_SHARDS if shards is None else shards
+        if n < 1:
+            raise ValueError(f"--shards must be >= 1, got {n}")
+        db.mkdir(parents=True, exist_ok=True)
+        lines = [
+            "# mocap serve: the query service of this folder (see query_service/config.py)",
+            "[service]",
+            'listen = "127.0.0.1:0"',
+            "",
+        ]
+        for k in range(n):
+            lines += ["[[shards]]", f'name = "shard-{k}"', f'path = "shard-{k}"', ""]
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text("\n".join(lines), encoding="utf-8")
+        os.replace(tmp, path)
+    cfg = load_config(path)
+    n_local = sum(1 for s in cfg.shards if s.path is not None)
+    if shards is not None and shards != len(cfg.shards):
+        raise ValueError(
+            f"{path} has {len(cfg.shards)} shards ({n_local} local); --shards {shards} would "
+            "move documents between shards: leave --shards out, or use a new folder"
+        )
+    return cfg
+
+
+class Running:
+    """A started service: local shard processes plus the in-process query server."""
+
+    def __init__(self, cfg: Any, listen: str | None = None) -> None:
+        from ._local import LocalShards
+        from .server import Deps, create_server
+
+        local = [(s.name, s.path) for s in cfg.shards if s.path is not None]
+        self.local = LocalShards(local, token=cfg.shard_token)
+        self.local.start()
+        try:
+            local_addr = dict(self.local.addresses)
+            shards = [(s.name, s.address or local_addr[s.name]) for s in cfg.shards]
+            deps = Deps(
+                shards=shards,
+                limits=cfg.limits,
+                roots=cfg.roots,
+                tokens=cfg.tokens,
+                shard_token=self.local.token,
+                shard_timeout_s=cfg.shard_timeout_s,
+                fail_on_missing=cfg.missing_shards == "fail",
+                tls=cfg.tls,
+            )
+            address = listen or cfg.listen
+            self.server, self.port = create_server(address, deps)
+            self.server.start()
+        except BaseException:
+            self.local.stop()
+            raise
+        self.shards = shards
+        self.address = f"{address.rsplit(':', 1)[0]}:{self.port}"
+
+    def stop(self) -> None:
+        self.server.stop(grace=2.0).wait()
+        self.local.stop()
+
+    def __enter__(self) -> Running:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    cfg = service_config(args.db, args.shards, args.config)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with Running(cfg, args.listen) as running:
+        if args.json:
+            payload = {"address": running.address, "shards": [a for _, a in running.shards]}
+            sys.stdout.write(json.dumps(payload) + "\n")
+        else:
+            sys.stdout.write(f"listening on {running.address}\n")
+        sys.stdout.flush()
+        print(
+            f"mocap serve: {len(running.shards)} shards: "
+            + ", ".join(f"{n} {a}" for n, a in running.shards),
+            file=sys.stderr,
+        )
+        stop.wait()
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import demo
+
+    return demo(out=args.out, n_shards=args.shards, as_json=args.json)

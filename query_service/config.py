@@ -1,0 +1,130 @@
+"""The query service's configuration: a TOML file (or the defaults of ``mocap serve``).
+
+::
+
+    [service]
+    listen = "127.0.0.1:50051"     # loopback by default; "0.0.0.0:50051" to serve a network
+    roots = ["/data/mocap"]         # folders whose files clients may name by path
+    shard_timeout_s = 5.0           # per-shard deadline of a search (capped by the call's)
+    missing_shards = "partial"      # or "fail": the default per-request policy
+    shard_token = "..."             # token the service presents to its shards
+
+    [tokens]                        # bearer token = role (read | write | admin)
+    "s3cret-reader" = "read"
+
+    [limits]                        # see indexer._rpc.Limits
+    max_hits = 10000
+
+    [tls]                           # PEM files; clients then need the CA
+    cert = "server.pem"
+    key = "server.key"
+
+    [[shards]]                      # a shard on another machine
+    name = "shard-0"
+    address = "10.0.0.5:50061"
+
+    [[shards]]                      # a local shard process that `mocap serve` starts
+    name = "shard-1"
+    path = "shards/shard-1"         # relative to the config file's folder
+
+Shards are numbered in file order; a document lives on shard ``sha256(file) mod n`` (see
+`query_service.planner`), so the list of shards must not be reordered once documents exist.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from indexer._rpc import Limits, Tls
+
+__all__ = ["ServiceConfig", "ShardConfig", "load_config"]
+
+
+@dataclass(frozen=True)
+class ShardConfig:
+    """One shard: a remote ``address``, or a local database ``path`` served by a child process."""
+
+    name: str
+    address: str | None = None
+    path: Path | None = None
+
+
+@dataclass
+class ServiceConfig:
+    """Everything the query service needs to run."""
+
+    shards: list[ShardConfig]
+    listen: str = "127.0.0.1:0"
+    roots: list[Path] = field(default_factory=list)
+    shard_timeout_s: float = 5.0
+    missing_shards: str = "partial"
+    shard_token: str | None = None
+    tokens: dict[str, str] = field(default_factory=dict)
+    limits: Limits = field(default_factory=Limits)
+    tls: Tls | None = None
+
+
+def load_config(path: str | Path) -> ServiceConfig:
+    """Read and validate a service config file.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and what to fix.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return config_from_mapping(data, path.parent)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
+    """A `ServiceConfig` from parsed TOML; relative paths are relative to `base`."""
+    unknown = set(data) - {"service", "tokens", "limits", "tls", "shards"}
+    if unknown:
+        raise ValueError(f"unknown tables {sorted(unknown)}")
+    svc = dict(data.get("service", {}))
+    shards = []
+    for k, item in enumerate(data.get("shards", [])):
+        name = str(item.get("name", f"shard-{k}"))
+        if ("address" in item) == ("path" in item):
+            raise ValueError(f"shard {name!r}: give exactly one of 'address' or 'path'")
+        p = Path(item["path"]) if "path" in item else None
+        shards.append(
+            ShardConfig(name=name, address=item.get("address"), path=base / p if p else None)
+        )
+    if not shards:
+        raise ValueError("no [[shards]] configured")
+    if len({s.name for s in shards}) != len(shards):
+        raise ValueError("shard names must be unique")
+    policy = str(svc.pop("missing_shards", "partial"))
+    if policy not in ("partial", "fail"):
+        raise ValueError(f"service.missing_shards must be 'partial' or 'fail', got {policy!r}")
+    tls = None
+    if "tls" in data:
+        t = data["tls"]
+        ca = t.get("client_ca")
+        tls = Tls(cert=base / t["cert"], key=base / t["key"], client_ca=base / ca if ca else None)
+    cfg = ServiceConfig(
+        shards=shards,
+        listen=str(svc.pop("listen", "127.0.0.1:0")),
+        roots=[base / Path(r) for r in svc.pop("roots", [])],
+        shard_timeout_s=float(svc.pop("shard_timeout_s", 5.0)),
+        missing_shards=policy,
+        shard_token=svc.pop("shard_token", None),
+        tokens={str(k): str(v) for k, v in data.get("tokens", {}).items()},
+        limits=Limits.from_mapping(data.get("limits", {})),
+        tls=tls,
+    )
+    if svc:
+        raise ValueError(f"unknown [service] keys {sorted(svc)}")
+    return cfg
