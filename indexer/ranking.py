@@ -1,0 +1,184 @@
+"""DTW ranking of hits over segment-level feature progressions (Demuth et al. 2006, Sect. 3).
+
+Contract
+--------
+Query and hits are compared under the *compound* segmentation of all features of the feature
+set (the 22 of Table 1), whatever features the query selected. A hit ``[start, end)`` of a
+document is the sequence of that document's compound segments overlapping those frames (the
+first and last clipped, which does not change their codes). The cost of a cell is the Hamming
+distance of the two feature vectors (popcount of the XOR of the codes); a path runs from
+``(0, 0)`` to ``(n-1, m-1)`` with steps ``(1, 0)``, ``(0, 1)``, ``(1, 1)``; the hit's rank
+value is the cost of a cheapest path divided by ``n``, the number of query segments. Within
+one query the division changes no order; it makes costs of different queries comparable
+("mean bits wrong per query segment"). Lower is better; ties keep database order. DTW runs
+on the hits only: `Progressions` stores every document's compound segments, and a batch of
+hits is ranked by one numba kernel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .combine import Hits
+from .segments import Segments
+
+__all__ = ["Progressions", "dtw_cost", "dtw_costs", "rank"]
+
+
+@njit(cache=True, nogil=True)
+def _njit_popcount(x):  # type: ignore[no-untyped-def]
+    x = x - ((x >> 1) & 0x55555555)
+    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F
+    return ((x * 0x01010101) & 0xFFFFFFFF) >> 24
+
+
+@njit(cache=True, nogil=True)
+def _njit_dtw(q, y):  # type: ignore[no-untyped-def]
+    n = q.shape[0]
+    m = y.shape[0]
+    prev = np.empty(m, dtype=np.float64)
+    cur = np.empty(m, dtype=np.float64)
+    acc = 0.0
+    for j in range(m):
+        acc += _njit_popcount(np.int64(q[0] ^ y[j]))
+        prev[j] = acc
+    for i in range(1, n):
+        cur[0] = prev[0] + _njit_popcount(np.int64(q[i] ^ y[0]))
+        for j in range(1, m):
+            best = prev[j]
+            if prev[j - 1] < best:
+                best = prev[j - 1]
+            if cur[j - 1] < best:
+                best = cur[j - 1]
+            cur[j] = best + _njit_popcount(np.int64(q[i] ^ y[j]))
+        prev, cur = cur, prev
+    return prev[m - 1]
+
+
+@njit(cache=True, nogil=True)
+def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
+    out = np.empty(lo.shape[0], dtype=np.float64)
+    for h in range(lo.shape[0]):
+        out[h] = _njit_dtw(q, codes[lo[h] : hi[h]])
+    return out
+
+
+def dtw_cost(query: np.ndarray, hit: np.ndarray) -> float:
+    """Cheapest-path cost between two code sequences (not normalised).
+
+    Parameters
+    ----------
+    query, hit : numpy.ndarray, shape=(n,), (m,), uint32
+        Segment codes; both non-empty.
+
+    Returns
+    -------
+    float
+    """
+    q = np.ascontiguousarray(query, dtype=np.uint32)
+    y = np.ascontiguousarray(hit, dtype=np.uint32)
+    if q.size == 0 or y.size == 0:
+        raise ValueError("DTW needs two non-empty progressions")
+    return float(_njit_dtw(q, y))
+
+
+def dtw_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Normalised DTW cost of `query` against each ``codes[lo[h]:hi[h]]``.
+
+    Parameters
+    ----------
+    query : numpy.ndarray, shape=(n,), uint32
+        The query's compound segment codes.
+    codes : numpy.ndarray, shape=(n_segments,), uint32
+        All documents' compound segment codes, concatenated.
+    lo, hi : numpy.ndarray, shape=(n_hits,), int64
+        Each hit's segment range in `codes` (non-empty).
+
+    Returns
+    -------
+    numpy.ndarray, shape=(n_hits,), float64
+        Cheapest-path cost divided by ``n``.
+    """
+    q = np.ascontiguousarray(query, dtype=np.uint32)
+    if q.size == 0:
+        raise ValueError("the query progression is empty")
+    lo = np.asarray(lo, dtype=np.int64)
+    hi = np.asarray(hi, dtype=np.int64)
+    if np.any(hi <= lo):
+        raise ValueError("every hit needs at least one segment")
+    return _njit_dtw_many(q, np.ascontiguousarray(codes, dtype=np.uint32), lo, hi) / q.size
+
+
+class Progressions:
+    """Compound (all-feature) segments of every document, for ranking."""
+
+    def __init__(self) -> None:
+        self._docs: dict[int, Segments] = {}
+        self._built: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def add(self, doc: int, segments: Segments) -> None:
+        """Add (or replace) a document's compound segments."""
+        self._docs[int(doc)] = segments
+        self._built = None
+
+    def remove(self, doc: int) -> None:
+        """Forget a document (no error when absent)."""
+        self._docs.pop(int(doc), None)
+        self._built = None
+
+    def __contains__(self, doc: int) -> bool:
+        return int(doc) in self._docs
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        if self._built is None:
+            ids = sorted(self._docs)
+            segs = [self._docs[d] for d in ids]
+            first = np.concatenate(([0], np.cumsum([len(s) for s in segs]))).astype(np.int64)
+            starts = np.concatenate([s.starts for s in segs]) if segs else np.zeros(0, np.int32)
+            codes = np.concatenate([s.codes for s in segs]) if segs else np.zeros(0, np.uint32)
+            self._built = (np.array(ids, dtype=np.int64), first, starts, codes.astype(np.uint32))
+        return self._built
+
+    def bounds(self, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
+        """Global segment range ``[lo, hi)`` of each hit's compound progression."""
+        ids, first, starts, _ = self._arrays()
+        row = np.searchsorted(ids, hits.doc)
+        if np.any(row >= ids.size) or np.any(ids[np.minimum(row, ids.size - 1)] != hits.doc):
+            raise KeyError("a hit refers to a document without stored progressions")
+        lo = np.empty(len(hits), dtype=np.int64)
+        hi = np.empty(len(hits), dtype=np.int64)
+        for r in np.unique(row):  # per document: a vectorised search over its segments
+            sel = row == r
+            s = starts[first[r] : first[r + 1]]
+            lo[sel] = first[r] + np.searchsorted(s, hits.start[sel], "right") - 1
+            hi[sel] = first[r] + np.searchsorted(s, hits.end[sel], "left")
+        return lo, hi
+
+    def codes(self) -> np.ndarray:
+        """All compound codes, concatenated in document order."""
+        return self._arrays()[3]
+
+
+def rank(query: np.ndarray, progressions: Progressions, hits: Hits) -> tuple[Hits, np.ndarray]:
+    """Hits ordered by normalised DTW cost, lowest first (stable: ties keep database order).
+
+    Parameters
+    ----------
+    query : numpy.ndarray, shape=(n,), uint32
+        The example's compound segment codes.
+    progressions : Progressions
+    hits : Hits
+
+    Returns
+    -------
+    (Hits, numpy.ndarray of float64)
+        The reordered hits and their costs.
+    """
+    if len(hits) == 0:
+        return hits, np.zeros(0, dtype=np.float64)
+    lo, hi = progressions.bounds(hits)
+    costs = dtw_costs(query, progressions.codes(), lo, hi)
+    order = np.argsort(costs, kind="stable")
+    return hits.take(order), costs[order]
