@@ -32,7 +32,7 @@ QUICK = (
 )
 
 
-def _euler_matrix(order: str, angles: Sequence[float]) -> np.ndarray:
+def _euler_matrix(order: str, angles: Sequence[float] | np.ndarray) -> np.ndarray:
     """Extrinsic rotation: the first axis of `order` is applied first."""
     out = np.eye(3)
     for axis, a in zip(order, angles, strict=True):

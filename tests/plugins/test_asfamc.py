@@ -391,7 +391,7 @@ def _mutate(data: bytes, ops: list[tuple[str, int, int]], cut: int | None) -> by
 
 @settings(max_examples=120, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
 @given(ops=_MUTATION, cut=st.none() | st.integers(0, 10**6))
-def test_fuzz_amc(ops: list[tuple[str, int, int]], cut: int | None, tmp_path_factory) -> None:  # type: ignore[no-untyped-def]
+def test_fuzz_amc(ops: list[tuple[str, int, int]], cut: int | None) -> None:
     from tests.conftest import SHARED_DATA
 
     if not (SHARED_DATA / "inventory.csv").is_file():
