@@ -453,6 +453,6 @@ def _diagnose(path: Path, body: bytes, n_channels: int, frames: int, first_line:
         raise TruncatedFileError(
             path,
             f"the file ends after {seen} motion lines but 'Frames:' declares {frames}",
-            line=first_line + len(lines) - 1,
+            line=first_line + max(last_nonblank, 0),
             frame=seen,
         )
