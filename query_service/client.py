@@ -270,16 +270,18 @@ def _example_poses(ex: Mapping[str, Any]) -> dict[str, Any]:
     src = ex.get("path") or ex.get("sketch")
     options = {"skeleton": ex["skeleton"]} if ex.get("skeleton") else {}
     motion = read_motion(src, **options)
+    from .planner import example_frames
+
     fps = motion.fps
-    a = 0 if ex.get("start_s") is None else round(float(ex["start_s"]) * fps)
-    b = motion.n_frames if ex.get("end_s") is None else round(float(ex["end_s"]) * fps)
+    cut = example_frames(motion.n_frames, fps, ex.get("start_s"), ex.get("end_s"))
+    a, b = cut.start, cut.stop
     margin = round(POSE_MARGIN_S * fps)
     lo, hi = max(0, a - margin), min(motion.n_frames, b + margin)
     poses = conv.poses_to_proto(motion.positions[lo:hi], fps, motion.joint_names, motion.hl)
     out: dict[str, Any] = {"poses": poses}
     # the frames of the example within the poses sent, as times (exact: (k + 0.0)/fps)
     out["start_s"] = (a - lo) / fps
-    out["end_s"] = (min(b, motion.n_frames) - lo) / fps
+    out["end_s"] = (b - lo) / fps
     return out
 
 

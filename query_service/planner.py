@@ -12,7 +12,7 @@ Examples. Shards never read a client's files: the service turns every example in
 per-frame values of *all* features of its feature set over the example's frames
 (`FeatureBits`), which is what a shard needs both for the query matrices of every leaf and for
 DTW ranking. The features are evaluated on the whole motion and then cut to the example's
-frames, exactly like the embedded database does, so both give the same query.
+frames with the embedded database's rule, so both give the same query.
 """
 
 from __future__ import annotations
@@ -70,24 +70,17 @@ def split_doc(doc: int | str, n_shards: int) -> tuple[int, int]:
 
 
 def example_frames(n_frames: int, fps: float, start_s: float | None, end_s: float | None) -> slice:
-    """The frames ``[round(start_s*fps), round(end_s*fps))`` of an example, clipped to the clip.
+    """The frames of an example cut, by the embedded database's rule (`indexer.search.frame_range`).
 
     Raises
     ------
     ValueError
-        For a negative or non-finite time, or an end before the start.
+        When the cut holds no frame.
     """
-    a = 0 if start_s is None else _frame(start_s, fps, "start_s")
-    b = n_frames if end_s is None else _frame(end_s, fps, "end_s")
-    if b < a:
-        raise ValueError(f"example end_s ({end_s}) is before its start_s ({start_s})")
-    return slice(min(a, n_frames), min(b, n_frames))
+    from indexer.search import frame_range
 
-
-def _frame(t: float, fps: float, name: str) -> int:
-    if not math.isfinite(t) or t < 0:
-        raise ValueError(f"example {name} must be a finite time >= 0 s, got {t}")
-    return round(t * fps)
+    a, b = frame_range(n_frames, fps, start_s, end_s)
+    return slice(a, b)
 
 
 def validate_query(spec: Mapping[str, Any], indexes: Mapping[str, Sequence[str]]) -> None:
