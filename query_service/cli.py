@@ -1,0 +1,297 @@
+"""``mocap index`` and ``mocap query`` on an embedded database (``../shared/spec/cli.md``).
+
+``mocap index DB PATH... [--skeleton ASF] [--jobs N] [--feature-set TOML] [--json]`` creates
+the database folder DB when needed and adds files and folders (recursively; in folders only
+files a format plugin claims by extension and accepts on probing). Files are read and
+evaluated by a pool of N worker processes; the catalogue is written by this process only.
+Idempotent: a file whose content (with the same reader options) is present is skipped. A file
+that fails is reported in ``failed`` and never aborts the run. JSON: ``{"added", "skipped",
+"failed": [{"path", "error"}], "frames", "segments", "seconds"}`` (``frames``/``segments``
+of the added documents, ``segments`` summed over the indexes; ``seconds`` wall time).
+
+``mocap query DB SPEC [--json]``: SPEC is a JSON file or inline JSON (see `indexer.spec`);
+prints ``{"hits": [...], "timings_ms": {...}}``. The query-service commands (``serve``,
+``demo``) are registered here as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from plugins.cli import CommandError, emit
+
+__all__ = ["cmd_index", "cmd_query", "collect_files", "register"]
+
+
+def register(subparsers: Any) -> None:
+    """Add ``index`` and ``query`` (and the service's commands) to the ``mocap`` parser."""
+    p = subparsers.add_parser("index", help="add motion files or folders to a database")
+    p.add_argument("db", type=Path, help="database folder (created when absent)")
+    p.add_argument("paths", type=Path, nargs="*", help="motion files or folders")
+    p.add_argument("--skeleton", type=Path, help="ASF skeleton for every AMC file")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
+    p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_index)
+
+    p = subparsers.add_parser("query", help="run a query SPEC against a database")
+    p.add_argument("db", nargs="?", help="database folder (not with --server)")
+    p.add_argument("spec", nargs="?", help="query SPEC: a JSON file or inline JSON")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_query)
+
+    if importlib.util.find_spec("query_service._cli_service") is not None:
+        from . import _cli_service
+
+        _cli_service.add_server_options(subparsers.choices["index"], subparsers.choices["query"])
+        _cli_service.register(subparsers)
+
+
+def _claimed_extensions() -> dict[str, list[Any]]:
+    from plugins.registry import FORMATS, get_reader
+
+    by_ext: dict[str, list[Any]] = {}
+    for name, cls in FORMATS.items():
+        for ext in cls.extensions:
+            by_ext.setdefault(ext.lower(), []).append(get_reader(name))
+    return by_ext
+
+
+def collect_files(paths: list[Path]) -> list[Path]:
+    """The motion files named or found (recursively) under `paths`, sorted per folder.
+
+    A named file is always taken; inside a folder, a file is taken when a format plugin
+    claims its extension and accepts its first bytes.
+
+    Raises
+    ------
+    CommandError
+        When a path does not exist.
+    """
+    by_ext = _claimed_extensions()
+    out: list[Path] = []
+    for p in paths:
+        if p.is_file():
+            out.append(p)
+            continue
+        if not p.is_dir():
+            raise CommandError(f"{p}: no such file or folder")
+        for f in sorted(q for q in p.rglob("*") if q.is_file()):
+            readers = by_ext.get(f.suffix.lower())
+            if not readers:
+                continue
+            with f.open("rb") as fh:
+                head = fh.read(4096)
+            if any(_probe(r, f, head) for r in readers):
+                out.append(f)
+    return list(dict.fromkeys(out))
+
+
+def _probe(reader: Any, path: Path, head: bytes) -> bool:
+    try:
+        return bool(reader.probe(path, head))
+    except Exception:  # a probe must never decide by crashing
+        return False
+
+
+_WORKER_FS: dict[str, Any] = {}
+
+
+def _prepare(path: str, fs_source: str | None, options: dict[str, Any]) -> Any:
+    """Worker: read and evaluate one file (the feature set is loaded once per process)."""
+    from indexer.database import prepare_file
+    from indexer.feature_set import load_feature_set
+
+    key = fs_source or ""
+    try:
+        if key not in _WORKER_FS:
+            _WORKER_FS[key] = load_feature_set(fs_source)
+        return prepare_file(path, _WORKER_FS[key], **options)
+    except Exception as exc:  # reader errors need not pickle: hand back their message
+        return _Failure(_message(exc))
+
+
+class _Failure:
+    """A worker's failure, as its one-line message."""
+
+    def __init__(self, message: str) -> None:
+        self.message = message
+
+
+def _fs_source(db: Any) -> str | None:
+    source = str(getattr(db.feature_set, "source", ""))
+    return source if source and Path(source).is_file() else None
+
+
+class _Progress:
+    def __init__(self, total: int) -> None:
+        self.total = total
+        self.done = 0
+        self.tty = sys.stderr.isatty()
+
+    def step(self, label: str) -> None:
+        self.done += 1
+        if self.tty and self.total:
+            width = 30
+            filled = width * self.done // self.total
+            bar = "#" * filled + "-" * (width - filled)
+            sys.stderr.write(f"\r[{bar}] {self.done}/{self.total} {label[-40:]:<40}")
+            if self.done == self.total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def cmd_index(args: argparse.Namespace) -> int:
+    """``mocap index``."""
+    from indexer.database import Database, _file_key
+
+    if getattr(args, "server", None):
+        from ._cli_service import cmd_index_server
+
+        return cmd_index_server(args, collect_files([args.db, *args.paths]))
+    if not args.paths:
+        raise CommandError("give the database folder and at least one file or folder")
+    t0 = time.perf_counter()
+    files = collect_files(list(args.paths))
+    if (args.db / "catalog.sqlite").is_file():
+        if args.feature_set is not None:
+            raise CommandError("--feature-set applies to a new database only")
+        db = Database.open(args.db)
+    else:
+        db = Database.create(args.db, args.feature_set)
+    options: dict[str, Any] = {}
+    if args.skeleton is not None:
+        options["skeleton"] = str(args.skeleton)
+    skipped = 0
+    todo: list[Path] = []
+    failed: list[dict[str, str]] = []
+    for f in files:
+        try:
+            _, key = _file_key(f, _options_for(f, options))
+        except OSError as exc:
+            failed.append({"path": str(f), "error": str(exc)})
+            continue
+        if db.find_key(key) is not None:
+            skipped += 1
+        else:
+            todo.append(f)
+    added = frames = segments = 0
+    progress = _Progress(len(todo))
+    jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
+    if jobs < 1:
+        raise CommandError(f"--jobs must be at least 1, got {jobs}")
+
+    def store(path: Path, prep: Any) -> None:
+        nonlocal added, frames, segments, skipped
+        if isinstance(prep, _Failure):
+            failed.append({"path": str(path), "error": prep.message})
+            return
+        doc, new = db.add_prepared(prep)
+        if new:
+            added += 1
+            frames += int(prep.bits.shape[0])
+            segments += sum(len(idx.segments_of(doc)) for idx in db.indexes.values())
+        else:
+            skipped += 1
+
+    try:
+        if jobs <= 1:
+            for f in todo:
+                try:
+                    store(f, _prepare(str(f), _fs_source(db), _options_for(f, options)))
+                except Exception as exc:  # one bad file is reported, never fatal
+                    failed.append({"path": str(f), "error": _message(exc)})
+                progress.step(f.name)
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futures = {
+                    pool.submit(_prepare, str(f), _fs_source(db), _options_for(f, options)): f
+                    for f in todo
+                }
+                for fut in as_completed(futures):
+                    f = futures[fut]
+                    try:
+                        store(f, fut.result())
+                    except Exception as exc:  # one bad file is reported, never fatal
+                        failed.append({"path": str(f), "error": _message(exc)})
+                    progress.step(f.name)
+        if added:
+            db.save_snapshot()
+    finally:
+        db.close()
+    payload = {
+        "added": added,
+        "skipped": skipped,
+        "failed": sorted(failed, key=lambda d: d["path"]),
+        "frames": frames,
+        "segments": segments,
+        "seconds": time.perf_counter() - t0,
+    }
+    text = (
+        f"added {added}, skipped {skipped}, failed {len(failed)} "
+        f"({frames} frames, {segments} segments) in {payload['seconds']:.1f} s"
+        + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in payload["failed"])
+    )
+    emit(args, payload, text)
+    return 0
+
+
+def _options_for(path: Path, options: dict[str, Any]) -> dict[str, Any]:
+    # --skeleton concerns AMC files only; other formats reject unknown options
+    return options if path.suffix.lower() == ".amc" else {}
+
+
+def _message(exc: BaseException) -> str:
+    if isinstance(exc, KeyError) and exc.args:
+        return str(exc.args[0])
+    return str(exc) or type(exc).__name__
+
+
+def _read_spec(spec: str) -> Any:
+    p = Path(spec)
+    if not spec.lstrip().startswith("{") and p.is_file():
+        text = p.read_text()
+    else:
+        text = spec
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        where = f"file {spec}" if p.is_file() else "inline SPEC"
+        raise CommandError(f"{where} is not valid JSON (nor a readable file): {exc}") from None
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    """``mocap query``."""
+    from indexer.database import Database
+
+    if getattr(args, "server", None):
+        from ._cli_service import cmd_query_server
+
+        # with --server the only positional is the SPEC (argparse puts it in `db`)
+        text = args.spec if args.spec is not None else str(args.db or "")
+        return cmd_query_server(args, _read_spec(text))
+    if args.db is None or args.spec is None:
+        raise CommandError("give the database folder and the SPEC (or --server HOST:PORT SPEC)")
+    spec = _read_spec(args.spec)
+    with Database.open(args.db) as db:
+        result = db.query(spec)
+    lines = [
+        f"{len(result['hits'])} of {result['total_hits']} hits "
+        f"(retrieval {result['timings_ms']['retrieval']:.1f} ms, ranking "
+        f"{result['timings_ms']['ranking']:.1f} ms, total {result['timings_ms']['total']:.1f} ms)"
+    ]
+    for h in result["hits"]:
+        cost = "" if h["cost"] is None else f"  cost {h['cost']:.3f}"
+        lines.append(
+            f"  doc {h['doc']:>5}  {h['start_s']:8.3f}-{h['end_s']:8.3f} s  {h['path']}{cost}"
+        )
+    emit(args, result, "\n".join(lines))
+    return 0
