@@ -1,0 +1,126 @@
+"""``mocap features`` end to end, and a third-party feature-type package installed for real."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from plugins.cli import main
+
+CMU = "cmu_asfamc/subjects"
+
+
+def run(capsys, *argv):
+    status = main(["features", *map(str, argv)])
+    out = capsys.readouterr()
+    return status, out.out, out.err
+
+
+@pytest.mark.shared
+def test_features_json_segments_tile_the_range(shared_data: Path, capsys, tmp_path):
+    f = shared_data / CMU / "13/13_29.amc"
+    plot, bar = tmp_path / "f.png", tmp_path / "b.png"
+    status, out, _ = run(capsys, f, "--range", "100:400", "--set", "lower", "--json",
+                         "--plot", plot, "--bar", bar)  # fmt: skip
+    assert status == 0
+    doc = json.loads(out)
+    assert doc["features"] == ["F1", "F2", "F3", "F4", "F5", "F6", "F9", "F10", "F13", "F14"]
+    segs = doc["segments"]
+    assert segs[0]["start_frame"] == 100 and segs[-1]["end_frame"] == 400
+    assert all(a["end_frame"] == b["start_frame"] for a, b in itertools.pairwise(segs))
+    assert all(a["vector"] != b["vector"] for a, b in itertools.pairwise(segs))
+    assert len(doc["values"]) == 300 and all(len(v) == 10 for v in doc["values"])
+    assert [doc["values"][s["start_frame"] - 100] for s in segs] == [s["vector"] for s in segs]
+    for png in (plot, bar):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+@pytest.mark.shared
+def test_features_list_tune_and_expr(shared_data: Path, capsys):
+    status, out, _ = run(capsys, "list", "--json")
+    rows = json.loads(out)
+    types = {r["name"] for r in rows if r["kind"] == "feature_type"}
+    assert {"plane", "nplane", "touch", "bent", "fast", "move", "nmove"} <= types
+    assert [r["id"] for r in rows if r["kind"] == "feature"] == [f"F{i}" for i in range(1, 23)]
+
+    f = shared_data / CMU / "86/86_01.amc"
+    status, out, _ = run(capsys, "tune", "--feature", "F5", "--positive", f"{f}:3200:4065",
+                         "--negative", f"{f}:0:550", "--json")  # fmt: skip
+    doc = json.loads(out)
+    assert status == 0 and doc["feature"] == "F5" and doc["current_threshold"] == 110.0
+    assert doc["score"] >= doc["current_rates"]["balanced_accuracy"]
+    assert doc["rates"]["n_positive"] == 865 and doc["rates"]["n_negative"] == 550
+
+    status, out, _ = run(capsys, "expr", "F1 & !F2", f, "--range", "0:550", "--json")
+    doc = json.loads(out)
+    assert doc["operands"] == ["F1", "F2"] and 0.1 < doc["on_fraction"] < 0.5
+    assert all(s["vector"] == "1" for s in doc["segments"])
+
+    status, _, err = run(capsys, "expr", "F1 & F99", f)
+    assert status == 1 and "unknown feature 'F99'" in err and "Traceback" not in err
+    status, _, err = run(capsys, f, "--range", "10:999999")
+    assert status == 1 and "outside the file's 0:4579" in err
+
+
+def test_features_usage_errors(capsys):
+    status, _, err = run(capsys, "tune", "--feature", "F5")
+    assert status == 1 and "--positive" in err
+    status, _, err = run(capsys, "no_such_file.amc")
+    assert status == 1 and "no such file" in err
+
+
+@pytest.mark.shared
+@pytest.mark.slow
+def test_third_party_feature_type_installed_for_real(shared_data: Path, repo_root, tmp_path):
+    pkg = repo_root / "tests/plugin_packages/mocap-feature-example"
+    target = tmp_path / "site"
+    pip = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
+         str(pkg)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    if pip.returncode != 0:  # the isolated build needs setuptools from the package index
+        pytest.skip(f"pip could not build the example package: {pip.stderr.strip()[-300:]}")
+    fs_file = tmp_path / "my.toml"
+    fs_file.write_text(
+        'name = "mine"\n'
+        '[[features]]\nid = "H1"\nname = "hand_high_right"\ntype = "height"\n'
+        'joints = ["rwrist", "ltoes", "rtoes"]\nthreshold = 4.5\ntwin = "H2"\n'
+        '[[features]]\nid = "X1"\nname = "both_hands_high"\ntype = "expr"\nexpr = "H1 & H2"\n'
+        '[indexes]\nhands = ["H1", "H2", "X1"]\n'
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(target), str(repo_root)]))
+    motion = shared_data / CMU / "13/13_29.amc"
+    listed = subprocess.run(
+        [sys.executable, "-m", "plugins.cli", "features", "list", "--json",
+         "--feature-set", str(fs_file)],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert listed.returncode == 0, listed.stderr
+    height = [r for r in json.loads(listed.stdout) if r["name"] == "height"]
+    assert height and height[0]["distribution"] == "mocap-feature-example"
+    proc = subprocess.run(
+        [sys.executable, "-m", "plugins.cli", "features", str(motion), "--range", "0:468",
+         "--feature-set", str(fs_file), "--set", "hands", "--json"],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["features"] == ["H1", "H2", "X1"]
+    on = dict(zip(doc["features"], doc["on_fraction"], strict=True))
+    # jumping jacks: the hands go above the head (> 4.5 hl above the feet) on every cycle
+    assert 0.1 < on["H1"] < 0.9 and 0.1 < on["H2"] < 0.9 and on["X1"] > 0.05
+    # without the package installed the type is unknown, with a message saying so
+    bare = subprocess.run(
+        [sys.executable, "-m", "plugins.cli", "features", str(motion), "--feature-set",
+         str(fs_file)],
+        env=dict(os.environ, PYTHONPATH=str(repo_root)), capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert bare.returncode == 1 and "unknown feature type 'height'" in bare.stderr
