@@ -227,10 +227,11 @@ def cmd_index(args: argparse.Namespace) -> int:
             db.save_snapshot()
     finally:
         db.close()
+    failed = sorted(failed, key=lambda d: d["path"])
     payload = {
         "added": added,
         "skipped": skipped,
-        "failed": sorted(failed, key=lambda d: d["path"]),
+        "failed": failed,
         "frames": frames,
         "segments": segments,
         "seconds": time.perf_counter() - t0,
@@ -238,7 +239,7 @@ def cmd_index(args: argparse.Namespace) -> int:
     text = (
         f"added {added}, skipped {skipped}, failed {len(failed)} "
         f"({frames} frames, {segments} segments) in {payload['seconds']:.1f} s"
-        + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in payload["failed"])
+        + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in failed)
     )
     emit(args, payload, text)
     return 0
