@@ -100,27 +100,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     reader.read(files[0])  # compile (or load) the kernels and warm the ASF cache
     rows: list[dict[str, Any]] = []
     tot = {"frames": 0.0, "reader_s": 0.0, "base_frames": 0.0, "base_s": 0.0, "parse_s": 0.0}
-    for k, path in enumerate(files):
-        seconds, motion = timed(reader.read, path, repeat=3 if args.quick else 1)
+    # the reader over every file first (best of a few passes), so the slow baseline in
+    # between does not evict its caches; then the baseline on a sample
+    best = [math.inf] * len(files)
+    motions: list[Any] = [None] * len(files)
+    for _ in range(3 if args.quick else 2):
+        for k, path in enumerate(files):
+            seconds, motions[k] = timed(reader.read, path, repeat=1)
+            best[k] = min(best[k], seconds)
+    for k, (path, seconds, motion) in enumerate(zip(files, best, motions, strict=True)):
         tot["frames"] += motion.n_frames
         tot["reader_s"] += seconds
-        row: dict[str, Any] = {"file": path.name, "frames": motion.n_frames,
-                               "reader_ms": seconds * 1e3,
-                               "reader_fps": motion.n_frames / seconds}  # fmt: skip
-        if args.quick or k % 10 == 0:
-            skel = read_asf(motion.metadata["skeleton_path"])
-            parse_s, frames = timed(baseline_parse, path, repeat=1)
-            fk_s, base = timed(baseline_fk, frames, skel, repeat=1)
-            ours = motion.skeleton.positions if motion.skeleton is not None else None
-            err = float(np.abs(base - ours).max()) if ours is not None else float("nan")
-            tot["base_frames"] += len(base)
-            tot["base_s"] += parse_s + fk_s
-            tot["parse_s"] += parse_s
-            row |= {"baseline_parse_fps": len(base) / parse_s,
-                    "baseline_fps": len(base) / (parse_s + fk_s),
-                    "speedup": (parse_s + fk_s) / seconds, "max_diff_m": err}  # fmt: skip
-        if args.quick or k % 10 == 0:
-            rows.append(row)
+        if not (args.quick or k % 10 == 0):
+            continue
+        skel = read_asf(motion.metadata["skeleton_path"])
+        parse_s, frames = timed(baseline_parse, path, repeat=1)
+        fk_s, base = timed(baseline_fk, frames, skel, repeat=1)
+        ours = motion.skeleton.positions if motion.skeleton is not None else None
+        err = float(np.abs(base - ours).max()) if ours is not None else float("nan")
+        tot["base_frames"] += len(base)
+        tot["base_s"] += parse_s + fk_s
+        tot["parse_s"] += parse_s
+        rows.append({"file": path.name, "frames": motion.n_frames, "reader_ms": seconds * 1e3,
+                     "reader_fps": motion.n_frames / seconds,
+                     "baseline_parse_fps": len(base) / parse_s,
+                     "baseline_fps": len(base) / (parse_s + fk_s),
+                     "speedup": (parse_s + fk_s) / seconds, "max_diff_m": err})  # fmt: skip
     reader_fps = tot["frames"] / tot["reader_s"]
     base_fps = tot["base_frames"] / tot["base_s"]
     parse_fps = tot["base_frames"] / tot["parse_s"]
