@@ -22,7 +22,14 @@ import threading
 from pathlib import Path
 from typing import Any
 
-__all__ = ["cmd_serve", "register", "service_config"]
+__all__ = [
+    "add_server_options",
+    "cmd_index_server",
+    "cmd_query_server",
+    "cmd_serve",
+    "register",
+    "service_config",
+]
 
 _DEFAULT_SHARDS = 2
 
@@ -50,6 +57,77 @@ def register(subparsers: Any) -> None:
     d.add_argument("--shards", type=int, default=2)
     d.add_argument("--json", action="store_true", help="print the result as JSON")
     d.set_defaults(func=_cmd_demo)
+
+
+def add_server_options(index_parser: Any, query_parser: Any) -> None:
+    """Give ``mocap index`` and ``mocap query`` their ``--server HOST:PORT`` options."""
+    for p in (index_parser, query_parser):
+        p.add_argument(
+            "--server", metavar="HOST:PORT", help="send to a running query service instead"
+        )
+        p.add_argument("--token", help="bearer token (default $MOCAP_TOKEN)")
+        p.add_argument("--tls-ca", type=Path, help="PEM CA: connect with TLS")
+        p.add_argument("--timeout", type=float, default=60.0, help="seconds per call")
+    query_parser.add_argument(
+        "--missing-shards",
+        choices=("partial", "fail"),
+        default="partial",
+        help="a shard that does not answer: partial hits naming it, or fail",
+    )
+
+
+def _client(args: argparse.Namespace) -> Any:
+    from .client import Client
+
+    return Client(args.server, token=args.token, tls_ca=args.tls_ca, timeout_s=args.timeout)
+
+
+def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
+    """``mocap index --server HOST:PORT PATH...``: stream the files to the query service."""
+    from plugins.cli import CommandError, emit
+
+    from .client import ServiceCallError
+
+    with _client(args) as client:
+        try:
+            payload = client.index(files, skeleton=args.skeleton)
+        except ServiceCallError as exc:
+            raise CommandError(f"{args.server}: {exc}") from None
+    text = (
+        f"added {payload['added']}, skipped {payload['skipped']}, failed "
+        f"{len(payload['failed'])} ({payload['frames']} frames, {payload['segments']} segments) "
+        f"in {payload['seconds']:.1f} s"
+        + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in payload["failed"])
+    )
+    emit(args, payload, text)
+    return 0
+
+
+def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:
+    """``mocap query --server HOST:PORT SPEC``: the same JSON as the embedded database."""
+    from plugins.cli import CommandError, emit
+
+    from .client import ServiceCallError
+
+    with _client(args) as client:
+        try:
+            result = client.query(spec, policy=args.missing_shards)
+        except ServiceCallError as exc:
+            raise CommandError(f"{args.server}: {exc}") from None
+    t = result["timings_ms"]
+    lines = [
+        f"{len(result['hits'])} of {result['total_hits']} hits (retrieval "
+        f"{t['retrieval']:.1f} ms, ranking {t['ranking']:.1f} ms, total {t['total']:.1f} ms)"
+    ]
+    if result["missing_shards"]:
+        lines.append(f"  PARTIAL: shards {', '.join(result['missing_shards'])} did not answer")
+    for h in result["hits"]:
+        cost = "" if h["cost"] is None else f"  cost {h['cost']:.3f}"
+        lines.append(
+            f"  doc {h['doc']:>5}  {h['start_s']:8.3f}-{h['end_s']:8.3f} s  {h['path']}{cost}"
+        )
+    emit(args, result, "\n".join(lines))
+    return 0
 
 
 def service_config(db: Path, shards: int | None, config: Path | None = None) -> Any:

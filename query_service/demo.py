@@ -1,0 +1,157 @@
+"""``mocap demo``: the embedded default, end to end, on the bundled CMU sample.
+
+It creates a temporary service folder, starts two shard servers and the query service on
+loopback, sends the four sample takes (13_29, 13_30 jumping jacks and more; 16_01, 16_02
+jumps) through ``IngestMotion``, and runs the paper's kind of query: the example is one
+jumping jack of 13_29 (1.3-2.4 s); a legs query on the lower-body index ("leg sideways", F3/F4)
+is merged (θ = 0.5) with an arms query on the upper-body index ("hand moves up", F15/F16),
+each with the example's short transition segments made asterisk columns
+(``mask_shorter_than_s``). It prints the ranked hits as a table, marking those that overlap
+a jumping jack of ``annotations.csv``, writes a picture of the example and the top hits
+(poses streamed back from the shards; skipped with a note when the viewer cannot render),
+and shuts everything down.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEMO_SPEC", "demo"]
+
+#: The demo's SPEC; ``{sample}`` is replaced by the sample folder.
+DEMO_SPEC: dict[str, Any] = {
+    "example": {"path": "{sample}/cmu/13_29.amc", "start_s": 1.3, "end_s": 2.4},
+    "query": {
+        "merge": [
+            {"index": "lower", "features": ["F3", "F4"], "mask_shorter_than_s": 0.2},
+            {"index": "upper", "features": ["F15", "F16"], "mask_shorter_than_s": 0.2},
+        ],
+        "theta": 0.5,
+    },
+    "rank": True,
+    "limit": 10,
+}
+
+
+def _spec(sample: Path) -> dict[str, Any]:
+    text = json.dumps(DEMO_SPEC).replace("{sample}", sample.as_posix())
+    spec: dict[str, Any] = json.loads(text)
+    return spec
+
+
+def _ground_truth(sample: Path, label: str) -> list[tuple[str, int, int]]:
+    with open(sample / "annotations.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    return [
+        (Path(r["motion_file"]).name, int(r["start_frame"]), int(r["end_frame"]))
+        for r in rows
+        if r["label"] == label
+    ]
+
+
+def _relevant(hit: dict[str, Any], truth: list[tuple[str, int, int]]) -> bool:
+    name = Path(hit["path"]).name
+    return any(name == f and hit["start_frame"] < b and hit["end_frame"] > a for f, a, b in truth)
+
+
+def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> int:
+    """Run the demo; returns the exit status (0)."""
+    from plugins import SAMPLE_DATA
+
+    from ._cli_service import Running, service_config
+    from .client import Client
+
+    def say(msg: str) -> None:
+        print(msg, file=sys.stderr if as_json else sys.stdout, flush=True)
+
+    out = Path(out) if out is not None else Path.cwd()
+    picture = out / "mocap-demo.png"
+    truth = _ground_truth(SAMPLE_DATA, "jumping_jack")
+    spec = _spec(SAMPLE_DATA)
+    result: dict[str, Any]
+    with tempfile.TemporaryDirectory(prefix="mocap-demo-") as tmp:
+        t0 = time.perf_counter()
+        cfg = service_config(Path(tmp) / "service", n_shards)
+        with Running(cfg) as running:
+            say(
+                f"query service on {running.address}; shards "
+                + ", ".join(f"{n} {a}" for n, a in running.shards)
+            )
+            with Client(running.address, timeout_s=120.0) as client:
+                indexed = client.index([SAMPLE_DATA / "cmu"])
+                say(
+                    f"indexed {indexed['added']} takes ({indexed['frames']} frames, "
+                    f"{indexed['segments']} segments) in {indexed['seconds']:.1f} s"
+                )
+                result = client.query(spec)
+                hits = result["hits"]
+                say(_table(hits, truth, result))
+                result["picture"] = _picture(client, spec, hits[:4], picture, say)
+        result["seconds"] = time.perf_counter() - t0
+        say(f"shut down cleanly after {result['seconds']:.1f} s")
+    if as_json:
+        result["relevant"] = [_relevant(h, truth) for h in result["hits"]]
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+    return 0
+
+
+def _table(hits: list[dict[str, Any]], truth: list[tuple[str, int, int]], result: Any) -> str:
+    t = result["timings_ms"]
+    lines = [
+        "jumping jack of 13_29 (1.3-2.4 s): legs sideways (F3/F4, lower index) merged with "
+        "hands up (F15/F16, upper index), short columns masked",
+        f"{len(hits)} of {result['total_hits']} hits; retrieval {t['retrieval']:.1f} ms, "
+        f"ranking {t['ranking']:.1f} ms, round trip {t['total']:.1f} ms"
+        + (f"; MISSING {', '.join(result['missing_shards'])}" if result["missing_shards"] else ""),
+        "",
+        f"{'rank':>4}  {'file':<10} {'start_s':>8} {'end_s':>8} {'frames':>11} {'cost':>7}  "
+        "jumping jack?",
+    ]
+    for k, h in enumerate(hits, 1):
+        mark = "yes" if _relevant(h, truth) else "-"
+        cost = "" if h["cost"] is None else f"{h['cost']:.3f}"
+        frames = f"{h['start_frame']}-{h['end_frame']}"
+        lines.append(
+            f"{k:>4}  {Path(h['path']).name:<10} {h['start_s']:>8.2f} {h['end_s']:>8.2f} "
+            f"{frames:>11} {cost:>7}  {mark}"
+        )
+    n_rel = sum(_relevant(h, truth) for h in hits)
+    lines.append(f"\n{n_rel} of {len(hits)} hits overlap an annotated jumping jack")
+    return "\n".join(lines)
+
+
+def _picture(client: Any, spec: dict[str, Any], hits: list[dict[str, Any]], path: Path,
+             say: Any) -> str | None:  # fmt: skip
+    try:
+        from viewer import render_hits
+    except ImportError as exc:
+        say(f"no picture: the viewer is not installed ({exc}); pip install '.[viewer]'")
+        return None
+    from plugins import Motion, read_motion
+
+    try:
+        ex = spec["example"]
+        query = read_motion(ex["path"])
+        qr = (round(ex["start_s"] * query.fps), round(ex["end_s"] * query.fps))
+        motions, ranges = [], []
+        for h in hits:
+            positions, fps, joints = client.poses(h["doc"])  # streamed back from its shard
+            motions.append(Motion(positions=positions, joint_names=joints, fps=fps))
+            ranges.append((h["start_frame"], h["end_frame"]))
+        labels = [f"example 13_29 [{qr[0]}:{qr[1]})"] + [
+            f"#{k} {Path(h['path']).name} [{h['start_frame']}:{h['end_frame']})"
+            for k, h in enumerate(hits, 1)
+        ]
+        render_hits(motions, ranges, path, query=query, query_range=qr, labels=labels)
+    except Exception as exc:  # rendering needs OpenGL/EGL; the demo's answer stands without
+        say(f"no picture: rendering failed ({type(exc).__name__}: {exc})")
+        return None
+    say(f"picture of the example (red) and the top {len(hits)} hits: {path}")
+    return str(path)
