@@ -11,8 +11,8 @@ Implementations
   the real core (`indexer.features.evaluate_features`, `indexer.query.QueryMatrix`) and runs
   queries over its own files with `indexer.index.Index` and `indexer.combine` (no DTW
   ranking: hits come in file order, ``cost`` null).
-* `EmbeddedBackend`: a database folder through ``indexer.database.Database.query`` (used when
-  that module is installed).
+* `EmbeddedBackend`: a database folder through `indexer.database.Database` (documents play
+  from its stored positions; queries are ``Database.query(spec)``, ranked by DTW).
 * `ServiceBackend`: a running query service, through the stable command line
   (``mocap query --server HOST:PORT SPEC --json``, see cli.md), so it depends on nothing but
   that documented surface.
@@ -368,53 +368,59 @@ def _example_range(example: Mapping[str, Any], motion: Motion) -> tuple[int, int
 # A database folder, in process
 # --------------------------------------------------------------------------------------
 class EmbeddedBackend(FileBackend):
-    """A database folder opened in this process (``indexer.database.Database``).
+    """A database folder opened in this process (`indexer.database.Database`).
 
-    Motions and query matrices come from the files the database lists; queries go to
-    ``Database.query(spec)``.
+    Documents play from the positions the database stores; query matrices use the
+    database's own feature set; queries go to ``Database.query(spec)`` (ranked by DTW).
 
     Raises
     ------
     BackendError
-        When the database module is not installed or the folder is not a database.
+        When the folder is not a database (or was built with another feature set).
     """
 
     def __init__(self, db_path: str | Path, **kwargs: Any) -> None:
+        from indexer.database import Database
+
         try:
-            from indexer.database import Database  # type: ignore[import-not-found]
-        except ImportError as exc:
-            raise BackendError(
-                f"cannot open database {db_path}: indexer.database is not available ({exc})"
-            ) from exc
-        try:
-            opener = getattr(Database, "open", None)
-            self._db = opener(db_path) if callable(opener) else Database(db_path)
-        except (ValueError, OSError, KeyError) as exc:
+            self._db = Database.open(db_path)
+        except (ValueError, OSError) as exc:
             raise BackendError(f"cannot open database {db_path}: {exc}") from exc
         super().__init__([], **kwargs)
-        self._doc_paths: dict[int, str] = {}
-        for d in self._db_documents():
-            self._doc_paths[int(d["doc"])] = str(d["path"])
 
-    def _db_documents(self) -> list[dict[str, Any]]:
-        for name in ("list_documents", "documents"):
-            fn = getattr(self._db, name, None)
-            if fn is not None:
-                docs = fn() if callable(fn) else fn
-                return [dict(d) if isinstance(d, Mapping) else dict(vars(d)) for d in docs]
-        return []
+    def _feature_set(self) -> Any:
+        return self._db.feature_set
 
     def _path_of(self, source: str | Mapping[str, Any]) -> str:
         if isinstance(source, Mapping) and "doc" in source and "path" not in source:
-            doc = int(source["doc"])
-            if doc not in self._doc_paths:
-                raise BackendError(f"the database has no document {doc}")
-            return self._doc_paths[doc]
+            try:
+                return str(self._db.document(int(source["doc"]))["path"])
+            except KeyError as exc:
+                raise BackendError(str(exc.args[0])) from None
         return super()._path_of(source)
 
+    def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
+        """A document from its stored positions (``{"doc": id}``), or a file."""
+        if isinstance(source, Mapping) and "doc" in source and "path" not in source:
+            key = f"doc:{int(source['doc'])}"
+            if key not in self._motions:
+                try:
+                    info = self._db.document(int(source["doc"]))
+                    pos, names = self._db.positions(int(source["doc"]))
+                except (KeyError, ValueError, OSError) as exc:
+                    msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+                    raise BackendError(f"cannot load document {source['doc']}: {msg}") from exc
+                self._motions[key] = Motion(
+                    pos, names, float(info["fps"]),
+                    source={"path": str(info["path"]), "doc": int(info["id"])},
+                )  # fmt: skip
+            return self._motions[key]
+        return super().load_motion(source)
+
     def list_documents(self) -> list[dict[str, Any]]:
-        """The database's documents."""
-        return self._db_documents()
+        """The database's documents: ``{"doc", "path", "frames", "fps"}``."""
+        return [{"doc": int(d["id"]), "path": str(d["path"]), "frames": int(d["frames"]),
+                 "fps": float(d["fps"])} for d in self._db.documents()]  # fmt: skip
 
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
         """``Database.query(spec)``; failures become `BackendError`."""

@@ -177,8 +177,9 @@ class SkeletonLayer:
             o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)),
             o3d.utility.Vector2iVector(np.ascontiguousarray(lines, dtype=np.int32)),
         )
-        cols = np.broadcast_to(np.asarray(colours, dtype=np.float64), (len(lines), 3))
-        ls.colors = o3d.utility.Vector3dVector(np.ascontiguousarray(cols))
+        # Open3D wants a writeable array: broadcast views are read-only, so copy
+        cols = np.array(np.broadcast_to(np.asarray(colours, dtype=np.float64), (len(lines), 3)))
+        ls.colors = o3d.utility.Vector3dVector(cols)
         return ls
 
     def _spheres(self, arr: _scene.SceneArrays) -> Any:

@@ -408,30 +408,47 @@ def scene_bounds(
 
 
 def fit_points(
-    figures: Sequence[Figure], frames: Sequence[int] | None = None, limit: int = 4000
+    figures: Sequence[Figure], frames: Sequence[int] | None = None, limit: int = 2000
 ) -> np.ndarray:
-    """Joint positions (and their ground projections) a camera must keep in view.
+    """Points a camera must keep in view: the corners of each figure's box on each frame.
+
+    Per frame and figure, the box spans the joints in x and z and the ground (y = 0) to the
+    highest joint in y. Corners of per-frame boxes stay close to the body, unlike one box
+    over a whole wandering range, and no frame is skipped (only frames beyond `limit` per
+    figure are thinned, evenly).
 
     Parameters
     ----------
     figures : sequence of Figure
     frames : sequence of int, optional
-        One frame per figure; all frames (subsampled to about `limit` points) by default.
+        One frame per figure; all frames by default.
 
     Returns
     -------
     numpy.ndarray, shape=(n, 3), float64, metres
     """
-    if frames is None:
-        allp = np.concatenate([f.positions.reshape(-1, 3) for f in figures])
-    else:
-        allp = np.concatenate([f.positions[int(k)] for f, k in zip(figures, frames, strict=True)])
-    allp = allp[np.isfinite(allp).all(axis=1)].astype(np.float64)
-    if len(allp) == 0:
+    out = []
+    for k, f in enumerate(figures):
+        if frames is None:
+            step = max(1, f.n_frames // limit)
+            p = f.positions[::step]
+        else:
+            p = f.positions[int(frames[k]) : int(frames[k]) + 1]
+        ok = np.isfinite(p).all(axis=2)
+        if not ok.any():
+            continue
+        big = np.where(ok[..., None], p, np.inf)
+        lo = big.min(axis=1)
+        hi = np.where(ok[..., None], p, -np.inf).max(axis=1)
+        keep = np.isfinite(lo).all(axis=1)
+        lo, hi = lo[keep].astype(np.float64), hi[keep].astype(np.float64)
+        for x in (lo[:, 0], hi[:, 0]):
+            for y in (np.minimum(lo[:, 1], 0.0), hi[:, 1]):
+                for z in (lo[:, 2], hi[:, 2]):
+                    out.append(np.stack([x, y, z], axis=1))
+    if not out:
         return np.array([[0.0, 0.0, 0.0], [1.0, 1.8, 1.0]])
-    allp = allp[:: max(1, len(allp) // limit)]
-    ground = allp * np.array([1.0, 0.0, 1.0])
-    return np.vstack([allp, ground])
+    return np.concatenate(out)
 
 
 def segment_colours(segment_index: np.ndarray) -> np.ndarray:

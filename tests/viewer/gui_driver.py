@@ -1,0 +1,147 @@
+"""Drives a real viewer window (run as a script under Xvfb by test_gui.py).
+
+``python gui_driver.py OUTDIR FILE [FILE...]``: opens the window on the first file with a
+`FileBackend` over all of them, formulates a query (range, index, features, asterisks),
+plays, runs the query, shows one hit and then all, provokes three errors (a bad file, a query
+with no feature, an unreachable service), and writes scene captures, a window grab and
+``result.json`` to OUTDIR for the test to check.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from viewer._app import Driver, run_app
+from viewer._backend import FileBackend, ServiceBackend
+
+
+def main(argv: list[str]) -> int:
+    out = Path(argv[0])
+    files = argv[1:]
+    out.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {"steps": []}
+
+    def save(name: str, image: np.ndarray) -> str:
+        path = out / f"{name}.png"
+        Image.fromarray(image).save(path)
+        return str(path)
+
+    def script(d: Driver) -> None:
+        v = d.viewer
+        try:
+            d.call(v.open_file, files[0])
+            d.call(v.set_range, 120, 480)
+            d.call(v.set_index, "upper")
+            d.call(v.set_feature, "F15", True)
+            d.call(v.set_feature, "F16", True)
+            result["example"] = d.call(v.example)
+            result["feature_ids"] = list(d.call(lambda: v.view.feature_ids))
+            result["matrix"] = d.call(lambda: v.view.matrix.tolist())
+            result["column_ranges"] = d.call(lambda: v.view.column_ranges.tolist())
+            save("matrix1", d.call(lambda: v.matrix_pixels))
+            time.sleep(0.3)
+            img, boxes = d.capture()
+            result["scene1"] = {
+                "path": save("scene1", img),
+                "boxes": boxes,
+                "frames": d.call(lambda: v.frames.tolist()),
+            }
+            d.call(v.step, 90)
+            img, boxes = d.capture()
+            result["scene2"] = {
+                "path": save("scene2", img),
+                "boxes": boxes,
+                "frames": d.call(lambda: v.frames.tolist()),
+            }
+            row = result["feature_ids"].index("F15")
+            g = d.call(lambda: v.matrix_geometry)
+            d.call(v.click_matrix, *g.cell_centre(row, 1))  # cell (F15, column 2)
+            d.call(v.click_matrix, *g.cell_centre(-1, 2))  # header of column 3
+            result["mask_cells"] = sorted(d.call(lambda: list(v.mask_cells)))
+            result["mask_columns"] = sorted(d.call(lambda: list(v.mask_columns)))
+            result["matrix_masked"] = d.call(lambda: v.view.matrix.tolist())
+            save("matrix2", d.call(lambda: v.matrix_pixels))
+            result["geometry"] = {
+                "label_w": g.LABEL_W,
+                "header_h": g.HEADER_H,
+                "cell_h": g.CELL_H,
+                "cell_w": g.cell_w,
+                "width": g.width,
+                "height": g.height,
+            }
+            time.sleep(0.3)
+            grab = d.grab_window()
+            if grab is not None:
+                f = d.call(lambda: v.matrix_widget.frame)
+                result["window"] = {
+                    "path": save("window", grab),
+                    "matrix_frame": [f.x, f.y, f.width, f.height],
+                }
+            d.call(v.click_matrix, *g.cell_centre(-1, 2))  # column 3 set again
+            # errors leave the window usable
+            d.call(v.open_file, "/nonexistent/missing.amc")
+            result["msg_bad_file"] = d.call(lambda: v.messages[-1])
+            result["motion_after_bad_file"] = d.call(lambda: v.example_path)
+            result["spec"] = d.call(v.spec)
+            t0 = time.perf_counter()
+            d.call(v.run_query)
+            result["query_ms"] = 1000 * (time.perf_counter() - t0)
+            result["hits"] = d.call(lambda: v.hits)
+            result["msg_query"] = d.call(lambda: v.messages[-1])
+            if result["hits"]:
+                d.call(v.select_hit, 0)
+                img, boxes = d.capture()
+                result["scene_one"] = {
+                    "path": save("scene_one", img),
+                    "boxes": boxes,
+                    "n_figures": d.call(lambda: len(v.figures)),
+                }
+                d.call(v.set_show, "all")
+                img, boxes = d.capture()
+                result["scene_all"] = {
+                    "path": save("scene_all", img),
+                    "boxes": boxes,
+                    "n_figures": d.call(lambda: len(v.figures)),
+                }
+            d.call(v.set_trail, "rwrist")
+            d.call(v.set_time, 0.0)
+            d.call(v.set_speed, 2.0)
+            d.call(v.play)
+            time.sleep(1.5)
+            d.call(v.pause)
+            result["t_after_play"] = d.call(lambda: v.t)
+            img, boxes = d.capture()
+            result["scene_trail"] = {"path": save("scene_trail", img), "boxes": boxes}
+            d.call(v.set_feature, "F15", False)
+            d.call(v.set_feature, "F16", False)
+            d.call(v.run_query)
+            result["msg_no_feature"] = d.call(lambda: v.messages[-1])
+            d.call(
+                setattr, v, "backend", ServiceBackend("127.0.0.1:9", timeout_s=20, skeleton=None)
+            )
+            d.call(v.set_feature, "F15", True)
+            d.call(v.run_query)
+            result["msg_service"] = d.call(lambda: v.messages[-1])
+            d.call(v.step, 10)
+            img, boxes = d.capture()
+            result["scene_final"] = {"path": save("scene_final", img), "boxes": boxes}
+            result["messages"] = d.call(lambda: list(v.messages))
+            result["ok"] = True
+        except Exception as exc:
+            result["error"] = f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
+
+    return run_app(None, script=script, size=(1280, 1000), backend=FileBackend(files))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
