@@ -181,14 +181,14 @@ def _local_transforms(bvh: BvhFile) -> tuple[np.ndarray, np.ndarray]:
     trans = offsets + padded[:, pos_col]
     half = np.radians(padded[:, rot_col]) * 0.5  # (F, J, 3)
     eye = np.eye(3)
-    quats = np.zeros((n_frames, n_joints, 4))
-    quats[..., 3] = 1.0
+    quats = np.empty((n_frames, n_joints, 4))
     for slot in range(3):
         # Intrinsic order: each listed rotation acts in the frame the previous one left.
+        # Missing slots have angle 0 (column -1), i.e. the identity.
         q = np.empty((n_frames, n_joints, 4))
         q[..., :3] = eye[rot_axis[:, slot]] * np.sin(half[..., slot, None])
         q[..., 3] = np.cos(half[..., slot])
-        quats = quat_mul(quats, q)
+        quats = q if slot == 0 else quat_mul(quats, q)
     return quats, trans
 
 
@@ -219,9 +219,18 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def quat_apply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors `v` (..., 3) by unit quaternions `q` (..., 4), scalar last."""
-    u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    vx, vy, vz = np.moveaxis(v, -1, 0)
+    # v + 2w (u x v) + 2 u x (u x v), u = (x, y, z), written out (np.cross is slower).
+    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return np.stack(
+        (
+            vx + w * tx + (y * tz - z * ty),
+            vy + w * ty + (z * tx - x * tz),
+            vz + w * tz + (x * ty - y * tx),
+        ),
+        axis=-1,
+    )
 
 
 def forward_kinematics(parents: np.ndarray, quats: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -230,7 +239,8 @@ def forward_kinematics(parents: np.ndarray, quats: np.ndarray, trans: np.ndarray
     Parameters
     ----------
     parents : numpy.ndarray, shape=(n_joints,), int
-        Parent of each joint, -1 for a root; parents precede children.
+        Parent of each joint, -1 for a root; parents precede children (processed one tree
+        level at a time).
     quats : numpy.ndarray, shape=(n_frames, n_joints, 4), float64
         Local rotations, unit quaternions (x, y, z, w).
     trans : numpy.ndarray, shape=(n_frames, n_joints, 3), float64
@@ -244,14 +254,18 @@ def forward_kinematics(parents: np.ndarray, quats: np.ndarray, trans: np.ndarray
     n_frames, n_joints = trans.shape[:2]
     pos = np.empty((n_frames, n_joints, 3))
     world = np.empty((n_frames, n_joints, 4))
+    depth = np.zeros(n_joints, dtype=np.intp)
     for k in range(n_joints):
-        p = int(parents[k])
-        if p < 0:
-            pos[:, k] = trans[:, k]
-            world[:, k] = quats[:, k]
-        else:
-            pos[:, k] = pos[:, p] + quat_apply(world[:, p], trans[:, k])
-            world[:, k] = quat_mul(world[:, p], quats[:, k])
+        depth[k] = depth[parents[k]] + 1 if parents[k] >= 0 else 0
+    roots = depth == 0
+    pos[:, roots], world[:, roots] = trans[:, roots], quats[:, roots]
+    for level in range(1, int(depth.max(initial=0)) + 1):
+        # All joints of one tree level at once: their parents are final already.
+        idx = np.flatnonzero(depth == level)
+        par = parents[idx]
+        parent_rot = world[:, par]
+        pos[:, idx] = pos[:, par] + quat_apply(parent_rot, trans[:, idx])
+        world[:, idx] = quat_mul(parent_rot, quats[:, idx])
     return pos
 
 
