@@ -215,8 +215,11 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
         from .plots import plot_segmentation_bar
 
         starts, ends, rows = run_segments(bits)
-        plot_segmentation_bar(args.bar, motion.fps, ids, bits, starts, ends, _codes(bits, rows),
-                              frame_offset=start, title=f"{path.name} ({fs.name}, {args.set})")  # fmt: skip
+        title = f"{path.name} ({fs.name}, {args.set})"
+        codes = _codes(bits, rows)
+        plot_segmentation_bar(
+            args.bar, motion.fps, ids, bits, starts, ends, codes, frame_offset=start, title=title
+        )
         payload["bar"] = str(args.bar)
     lines = [
         f"{path}: frames {start}:{end} at {motion.fps:g} fps, feature set {fs.name} "
