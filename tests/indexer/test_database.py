@@ -1,0 +1,153 @@
+"""indexer.database and indexer.spec: catalogue, crash-safe files, snapshot, SPEC queries."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from indexer.database import Database, DatabaseError
+from indexer.feature_set import load_feature_set
+from indexer.spec import LIMITS, Leaf, Merge, parse_spec
+
+FS = load_feature_set(None)
+N = len(FS.all_ids)
+COL = {f: i for i, f in enumerate(FS.all_ids)}
+
+
+def _jump_bits(progression: list[str], frames: int = 12) -> np.ndarray:
+    """Bits with F5/F6 following `progression` (written (F6 F5) like the paper), rest 0."""
+    bits = np.zeros((len(progression) * frames, N), dtype=bool)
+    for k, v in enumerate(progression):
+        bits[k * frames : (k + 1) * frames, COL["F6"]] = v[0] == "1"
+        bits[k * frames : (k + 1) * frames, COL["F5"]] = v[1] == "1"
+    return bits
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> Database:
+    d = Database.create(tmp_path / "db")
+    d.add_bits("jump-a", _jump_bits(["00", "01", "11", "01", "00", "01", "11", "01", "00"]), 120)
+    d.add_bits("jump-b", _jump_bits(["00", "11", "00", "11", "00"]), 120)
+    d.add_bits("walk", _jump_bits(["00", "01", "00", "10", "00"]), 60)
+    return d
+
+
+LEAF = {"index": "lower", "features": ["F5", "F6"]}
+
+
+def test_query_json_shape_and_hits(db: Database) -> None:
+    ex = {"doc": 1, "start_s": 24 / 120, "end_s": 108 / 120}  # segments 3-9 of jump-a
+    r = db.query({"example": ex, "query": LEAF})
+    assert [h["path"] for h in r["hits"]] == ["jump-a"]
+    h = r["hits"][0]
+    assert set(h) == {"doc", "path", "start_s", "end_s", "start_frame", "end_frame", "cost"}
+    assert (h["start_frame"], h["end_frame"]) == (24, 108) and h["cost"] is None
+    assert h["start_s"] == pytest.approx(0.2)
+    assert set(r["timings_ms"]) >= {"retrieval", "ranking", "total"}
+    fuzzy = db.query({"example": ex, "query": LEAF | {"mask_columns": [2, 4, 6]}, "rank": True})
+    assert {h["path"] for h in fuzzy["hits"]} == {"jump-a", "jump-b"}
+    costs = [h["cost"] for h in fuzzy["hits"]]
+    assert costs == sorted(costs) and fuzzy["hits"][0]["path"] == "jump-a" and costs[0] == 0
+
+
+def test_merge_intersect_and_limit(db: Database) -> None:
+    ex = {"doc": 2}
+    one = LEAF | {"mask_columns": [2, 4]}
+    r = db.query({"example": ex, "query": {"merge": [one, LEAF], "theta": 0.5}})
+    assert len(r["hits"]) >= 1
+    r2 = db.query({"example": ex, "query": {"intersect": [one, one]}, "limit": 1})
+    assert len(r2["hits"]) == 1 and r2["total_hits"] >= 1
+
+
+def test_idempotent_reopen_snapshot_and_remove(db: Database, tmp_path: Path) -> None:
+    bits = _jump_bits(["00", "11", "00", "11", "00"])
+    assert db.add_bits("again", bits, 120) == 2  # same content: the existing document
+    db.save_snapshot()
+    gen = db.stats()["generation"]
+    db.close()
+    db2 = Database.open(tmp_path / "db")
+    assert len(db2) == 3 and db2.stats()["generation"] == gen
+    np.testing.assert_array_equal(db2.bits(2), bits)
+    db2.remove(2)
+    db2.close()
+    db3 = Database.open(tmp_path / "db")  # the snapshot is stale now: rebuilt from documents
+    assert [d["path"] for d in db3.documents()] == ["jump-a", "walk"]
+    assert db3.indexes["lower"].doc_ids == [1, 3]
+    assert len(list((tmp_path / "db" / "docs").iterdir())) == 4
+    with pytest.raises(KeyError, match="no document 2"):
+        db3.document(2)
+
+
+def test_interrupted_writes_leave_a_consistent_database(db: Database, tmp_path: Path) -> None:
+    root = tmp_path / "db"
+    # an add killed after its files were renamed into place but before the row commit,
+    # and one killed mid-write (a temporary file)
+    (root / "docs" / ("f" * 64 + ".bits")).write_bytes(b"orphan")
+    (root / "docs" / ".x.bits.123.tmp").write_bytes(b"torn")
+    (root / "snapshot").write_bytes(b"garbage")  # a corrupt cache is ignored and rebuilt
+    db.close()
+    db2 = Database.open(root)
+    names = {p.name for p in (root / "docs").iterdir()}
+    assert not any(n.startswith("fff") or n.endswith(".tmp") for n in names)
+    assert len(db2) == 3
+    r = db2.query({"example": {"doc": 2}, "query": LEAF})
+    assert {h["path"] for h in r["hits"]} == {"jump-b"}
+    # the catalogue is WAL-journaled
+    mode = sqlite3.connect(root / "catalog.sqlite").execute("PRAGMA journal_mode").fetchone()
+    assert mode[0] == "wal"
+
+
+def test_open_and_create_errors(tmp_path: Path, db: Database) -> None:
+    with pytest.raises(DatabaseError, match="not a mocap database"):
+        Database.open(tmp_path / "nothing")
+    with pytest.raises(DatabaseError, match="already holds"):
+        Database.create(tmp_path / "db")
+    with pytest.raises(ValueError, match="holds no frame"):
+        db.query({"example": {"doc": 1, "start_s": 50, "end_s": 60}, "query": LEAF})
+    with pytest.raises(KeyError):
+        db.query({"example": {"doc": 99}, "query": LEAF})
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"query": LEAF}, "no example"),
+        (
+            {"example": {"doc": 1}, "query": {"index": "middle", "features": ["F5"]}},
+            "unknown index 'middle'",
+        ),
+        (
+            {"example": {"doc": 1}, "query": {"index": "lower", "features": ["F7"]}},
+            r"not in index 'lower'",
+        ),
+        ({"example": {"doc": 1}, "query": {"index": "lower", "features": []}}, "non-empty"),
+        ({"example": {"doc": 1}, "query": {"merge": [LEAF, LEAF], "theta": 0}}, r"\(0.0, 1.0\]"),
+        ({"example": {"doc": 1}, "query": {"merge": [LEAF, LEAF], "theta": 1.5}}, "theta"),
+        ({"example": {"doc": 1}, "query": {"merge": [LEAF], "theta": 0.5}}, "exactly two"),
+        ({"example": {"doc": 1}, "query": LEAF, "limit": 0}, "limit must be between"),
+        ({"example": {"doc": 1}, "query": LEAF, "limit": 10**9}, "limit must be between"),
+        ({"example": {"doc": 1}, "query": LEAF | {"mask_colums": [2]}}, "unknown key"),
+        ({"example": {"doc": 1, "path": "x.amc"}, "query": LEAF}, "exactly one of"),
+        ({"example": {"doc": 1, "start_s": 2, "end_s": 1}, "query": LEAF}, "after start_s"),
+        ({"example": {"doc": 1}, "query": LEAF, "rank": "yes"}, "true or false"),
+        ("{not json", "not valid JSON"),
+    ],
+)
+def test_spec_errors_name_the_problem(spec: object, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        parse_spec(spec, FS)  # type: ignore[arg-type]
+
+
+def test_spec_nesting_limit_and_tree() -> None:
+    node: dict = LEAF
+    for _ in range(int(LIMITS["max_depth"])):
+        node = {"merge": [node, LEAF], "theta": 0.5}
+    with pytest.raises(ValueError, match="nested deeper"):
+        parse_spec({"example": {"doc": 1}, "query": node}, FS)
+    qs = parse_spec('{"example": {"doc": 1}, "query": {"merge": [%s, %s], "theta": 0.5}}'
+                    % (str(LEAF).replace("'", '"'), str(LEAF).replace("'", '"')), FS)  # fmt: skip
+    assert isinstance(qs.query, Merge) and isinstance(qs.query.a, Leaf)
+    assert qs.limit == 100 and qs.rank is False and len(qs.leaves()) == 2
