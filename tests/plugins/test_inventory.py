@@ -60,15 +60,18 @@ def test_inventory_loads_or_fails_clearly(shared_data: Path, fmt: str) -> None:
         if motion.n_frames != frames or not math.isclose(motion.fps, fps, rel_tol=1e-3):
             wrong.append((row["path"], motion.n_frames, frames, motion.fps, fps))
     assert not wrong, f"frame count or fps differ from inventory.csv: {wrong[:10]}"
-    # the collection is mostly well-formed: only the files its README calls broken may fail
-    allowed = {
-        "amc": ("subjects/14/",),  # 14_xx: no 14.asf in the collection
-        "bvh": (),
-        "c3d": ("mocap36.c3d", "MotionMonitorC3D.c3d", "C3DRotationExample.c3d"),
-    }[fmt]
-    unexpected = [(p, m) for p, m in failed if not any(a in p for a in allowed)]
+
+    # only files that hold no motion may fail: 14_xx (no 14.asf in the collection) and C3D
+    # files whose inventory entry says they store no 3D points
+    def may_fail(row: dict[str, str]) -> bool:
+        return "subjects/14/" in row["path"] or "points 0;" in row.get("extra", "")
+
+    expected_to_load = {r["path"] for r in rows if not may_fail(r)}
+    unexpected = [(p, m) for p, m in failed if p in expected_to_load]
     assert not unexpected, f"files that should load failed: {unexpected}"
-    assert loaded >= len(rows) - len(allowed) * (2 if fmt == "amc" else 1)
+    assert loaded == len(expected_to_load) + sum(
+        1 for r in rows if may_fail(r) and r["path"] not in {p for p, _ in failed}
+    )
 
 
 @pytest.mark.shared
