@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from pathlib import Path
 
@@ -147,7 +148,8 @@ def test_spec_nesting_limit_and_tree() -> None:
         node = {"merge": [node, LEAF], "theta": 0.5}
     with pytest.raises(ValueError, match="nested deeper"):
         parse_spec({"example": {"doc": 1}, "query": node}, FS)
-    qs = parse_spec('{"example": {"doc": 1}, "query": {"merge": [%s, %s], "theta": 0.5}}'
-                    % (str(LEAF).replace("'", '"'), str(LEAF).replace("'", '"')), FS)  # fmt: skip
+    leaf = json.dumps(LEAF)
+    qs = parse_spec(f'{{"example": {{"doc": 1}}, "query": {{"merge": [{leaf}, {leaf}], '
+                    '"theta": 0.5}}', FS)  # fmt: skip
     assert isinstance(qs.query, Merge) and isinstance(qs.query.a, Leaf)
     assert qs.limit == 100 and qs.rank is False and len(qs.leaves()) == 2
