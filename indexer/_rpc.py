@@ -244,6 +244,55 @@ class TokenAuthInterceptor(grpc.ServerInterceptor):
         return _aborting_handler(continuation(handler_call_details), err)
 
 
+class _Malformed:
+    def __init__(self, error: Exception) -> None:
+        self.error = error
+
+
+class MalformedRequestInterceptor(grpc.ServerInterceptor):
+    """Answers a request that does not parse as its message INVALID_ARGUMENT (not INTERNAL).
+
+    Unary requests only: a stream's messages are parsed as the servicer reads them.
+    """
+
+    def intercept_service(self, continuation: Any, handler_call_details: Any) -> Any:
+        handler = continuation(handler_call_details)
+        if handler is None or handler.request_streaming or handler.request_deserializer is None:
+            return handler
+        parse = handler.request_deserializer
+        behaviour = handler.unary_stream if handler.response_streaming else handler.unary_unary
+        method = handler_call_details.method.rsplit("/", 1)[-1]
+
+        def deserialize(data: bytes) -> Any:
+            try:
+                return parse(data)
+            except Exception as exc:  # DecodeError, or any parser failure
+                return _Malformed(exc)
+
+        def run(request: Any, context: grpc.ServicerContext) -> Any:
+            if isinstance(request, _Malformed):
+                err = ServiceError(
+                    grpc.StatusCode.INVALID_ARGUMENT,
+                    "MALFORMED_REQUEST",
+                    f"the {method} request is not a valid protobuf message: {request.error}",
+                    method=method,
+                    error=request.error,
+                )
+                context.abort_with_status(err.to_status())
+            return behaviour(request, context)
+
+        make = (
+            grpc.unary_stream_rpc_method_handler
+            if handler.response_streaming
+            else grpc.unary_unary_rpc_method_handler
+        )
+        return make(
+            run,
+            request_deserializer=deserialize,
+            response_serializer=handler.response_serializer,
+        )
+
+
 def _aborting_handler(handler: Any, err: ServiceError) -> Any:
     if handler is None:
         return None
@@ -455,6 +504,7 @@ def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, An
     interceptors: list[grpc.ServerInterceptor] = []
     if parts.tokens:
         interceptors.append(TokenAuthInterceptor(parts.tokens))
+    interceptors.append(MalformedRequestInterceptor())
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=parts.max_workers, thread_name_prefix="rpc"),
         interceptors=interceptors,

@@ -200,7 +200,7 @@ class Frontdoor:
             return cpb.Example(features=resp.features)
         else:
             motion = self._read_motion(ex, src)
-            frames = planner.example_frames(motion.n_frames, motion.fps, start, end)
+            frames = _cut(motion.n_frames, motion.fps, start, end)
             self.limits.check_example(frames.stop - frames.start)
             from indexer.features import evaluate_features
 
@@ -208,8 +208,7 @@ class Frontdoor:
             fps = motion.fps
             start = end = None
         if start is not None or end is not None:
-            frames = planner.example_frames(bits.shape[0], fps, start, end)
-            bits = bits[frames]
+            bits = bits[_cut(bits.shape[0], fps, start, end)]
         self.limits.check_example(int(bits.shape[0]))
         return cpb.Example(features=conv.bits_to_proto(bits, fps, fs.all_ids, fs.digest))
 
@@ -399,6 +398,15 @@ class Frontdoor:
             total.bytes_on_disk += s.bytes_on_disk
             total.feature_set_version = s.feature_set_version
         return out
+
+
+def _cut(n_frames: int, fps: float, start: float | None, end: float | None) -> slice:
+    if n_frames == 0:
+        raise _bad("EMPTY_EXAMPLE", "the example motion has no frames")
+    try:
+        return planner.example_frames(n_frames, fps, start, end)
+    except ValueError as exc:
+        raise _bad("EMPTY_EXAMPLE", str(exc), start_s=start, end_s=end) from None
 
 
 def _sibling_asf(path: Path) -> Path | None:

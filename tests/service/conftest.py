@@ -1,0 +1,122 @@
+"""Fixtures of the service tests: real shard processes and query services on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from plugins import SAMPLE_DATA
+
+CMU = SAMPLE_DATA / "cmu"
+SAMPLE_FILES = sorted(CMU.glob("*.amc"))
+
+#: The demo's kind of query, on the sample: one jumping jack of 13_29, legs merged with arms.
+JJ_SPEC: dict[str, Any] = {
+    "example": {"path": str(CMU / "13_29.amc"), "start_s": 1.3, "end_s": 2.4},
+    "query": {
+        "merge": [
+            {"index": "lower", "features": ["F3", "F4"], "mask_shorter_than_s": 0.2},
+            {"index": "upper", "features": ["F15", "F16"], "mask_shorter_than_s": 0.2},
+        ],
+        "theta": 0.5,
+    },
+    "rank": True,
+    "limit": 50,
+}
+
+
+def mocap(*args: str, timeout: float = 120.0, check: bool = True) -> subprocess.CompletedProcess:
+    """Run ``mocap ARGS`` in a subprocess (the installed command line)."""
+    r = subprocess.run(
+        [sys.executable, "-m", "plugins.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if check and r.returncode != 0:
+        raise AssertionError(f"mocap {' '.join(args)} failed ({r.returncode}): {r.stderr}")
+    return r
+
+
+class Served:
+    """A ``mocap serve DIR --shards N`` process and the address it printed."""
+
+    def __init__(self, folder: Path, shards: int | None) -> None:
+        args = [sys.executable, "-m", "plugins.cli", "serve", str(folder), "--json"]
+        if shards is not None:
+            args += ["--shards", str(shards)]
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()  # bounded: serve prints or exits within its start
+        if not line:
+            raise AssertionError(f"mocap serve exited with {self.proc.wait(timeout=10)}")
+        info = json.loads(line)
+        self.address: str = info["address"]
+        self.shard_addresses: list[str] = info["shards"]
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+            raise AssertionError("mocap serve did not stop within 30 s of SIGTERM") from None
+
+
+@pytest.fixture
+def serve(tmp_path: Path) -> Iterator[Any]:
+    """Start ``mocap serve`` processes; all are stopped (and must stop cleanly) afterwards."""
+    started: list[Served] = []
+
+    def start(name: str = "svc", shards: int | None = 2) -> Served:
+        s = Served(tmp_path / name, shards)
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        assert s.stop() == 0
+
+
+def shard_pids(parent: int) -> dict[str, int]:
+    """Shard name -> pid of the ``indexer.shard_server`` children of a process (from /proc)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent and b"indexer.shard_server" in cmd and b"--name" in cmd:
+            out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
+    return out
+
+
+def wait_until(pred: Any, timeout: float, step: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def kill(pid: int, sig: int = signal.SIGKILL) -> None:
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        pass
