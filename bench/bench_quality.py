@@ -1,0 +1,581 @@
+"""``mocap bench quality``: the paper's Table 2 on the annotated real data, with two baselines.
+
+What it measures
+----------------
+For every query class of ``bench/quality_queries.toml`` (an example clip and a query SPEC):
+recall and precision of the index-based retrieval on a D20-like database (the 361 annotated
+AMC files of ``annotations/D20_like_proposal.csv``, 148,050 frames), relevant hits among the
+top 5/10/20 after DTW ranking, index-query and ranking time, total length of the hits, and
+the precision on a database 5-10 times larger ("D180"-like, see `build_large`). In the same
+run, on the same queries and the same data: (a) subsequence DTW over normalised frame-level
+poses (``bench._baselines``) taking its top k with k = the number of ground-truth intervals of
+the class, with its recall, precision and time; (b) a scan of the segment sequences without
+the inverted lists (the same hits; its time). Ratios are baseline time / index time.
+
+Relevance (``bench._annotations``): a hit is relevant when it overlaps a ground-truth
+interval of one of the query's relevant labels; each ground-truth interval counts as found at
+most once. The example's own interval is counted, as the paper does (recall would be at most
+one interval lower without it; the ``self`` column says whether the example was found).
+
+The large database holds the D20 files, every other real file that reads into the canonical
+joints (BVH takes not duplicating a D20 take, the CMU and HDM05 scene C3Ds) and derived copies
+of all of them: mirrored (x negated, l/r swapped), time-warped by 0.8 and 1.25 (resampled
+speed) and mirrored-and-warped by 0.9. Warped copies carry their labels with scaled frames.
+Mirrored copies carry the labels of symmetric classes; for the asymmetric ones (the toml's
+``symmetric = false``: a left kick mirrored is a right kick) their intervals are *ignored*:
+hits on them are neither relevant nor counted. Unannotated real files may still contain true
+instances (e.g. jumps in 85_12), which lowers the measured large-database precision.
+
+Built databases are cached under ``bench/results/cache/`` keyed by the inputs (file sizes and
+times, feature-set digest, this module's version), so a second run only queries.
+``--quick`` runs D20 only with the DTW baseline on the first queries; ``--variant`` rebuilds
+with modified velocity features (smoothing or hysteresis) to compare with the default set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench import _annotations as ann
+from bench._baselines import DTW_JOINTS, dtw_search, normalise_pose, scan_hits
+from bench._report import RESULTS_DIR, report
+
+__all__ = ["Built", "build_d20", "build_large", "load_queries", "main", "run_query"]
+
+DATA = Path(
+    os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared/data")
+)
+QUERIES = Path(__file__).with_name("quality_queries.toml")
+CACHE = RESULTS_DIR / "cache"
+#: Bump when the build changes what a cached database holds.
+BUILD_VERSION = 1
+#: Derived copies in the large database: (name, mirrored, speed factor).
+DERIVED: tuple[tuple[str, bool, float], ...] = (
+    ("mirror", True, 1.0),
+    ("warp0.8", False, 0.8),
+    ("warp1.25", False, 1.25),
+    ("mirror_warp0.9", True, 0.9),
+)
+#: Feature-set variants for ``--variant`` (issue 3: smoothing and hysteresis, decided by
+#: measured quality): option overrides applied to every velocity feature.
+VARIANTS: dict[str, dict[str, float]] = {
+    "default": {},
+    "smooth0.1": {"smoothing_s": 0.1},
+    "hyst0.5": {"hysteresis_off": 0.5},
+    "smooth0.1_hyst0.75": {"smoothing_s": 0.1, "hysteresis_off": 0.75},
+}
+_VELOCITY_TYPES = {"fast", "move", "nmove"}
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# -- feature sets ---------------------------------------------------------------------------
+def feature_set(variant: str = "default") -> Any:
+    """The Table 1 set, with `VARIANTS[variant]` applied to its velocity features."""
+    from indexer.feature_set import feature_set_from_dict, load_feature_set
+
+    fs = load_feature_set()
+    over = VARIANTS[variant]
+    if not over:
+        return fs
+    d = fs.to_dict()
+    for f in d["features"]:
+        if f.get("type") in _VELOCITY_TYPES:
+            f["options"] = {**f.get("options", {}), **over}
+    d["name"] = f"{d['name']}-{variant}"
+    return feature_set_from_dict(d)
+
+
+# -- building -------------------------------------------------------------------------------
+@dataclass
+class Built:
+    """A built benchmark database with what the benchmark needs beside it.
+
+    Parameters
+    ----------
+    db : indexer.database.Database
+    names : dict of int to str
+        Document id -> relative path of the file (or derived copy name).
+    intervals : list of Interval
+        Ground truth in document names.
+    poses : numpy.ndarray, shape=(n_rows, 48), float32
+        DTW pose rows of all documents, concatenated in `pose_docs` order.
+    pose_first : numpy.ndarray, shape=(n_docs + 1,), int64
+    pose_frames : numpy.ndarray, shape=(n_rows,), int64
+        Source frame of each pose row.
+    pose_docs : numpy.ndarray, shape=(n_docs,), int64
+    build_s : float
+        Seconds the build took (0 when loaded from the cache).
+    """
+
+    db: Any
+    names: dict[int, str]
+    intervals: list[ann.Interval]
+    poses: np.ndarray
+    pose_first: np.ndarray
+    pose_frames: np.ndarray
+    pose_docs: np.ndarray
+    build_s: float = 0.0
+    frames: int = 0
+    by_name: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.by_name = {v: k for k, v in self.names.items()}
+        self.frames = int(sum(int(d["frames"]) for d in self.db.documents()))
+
+    def pose_doc_row(self, doc: int) -> int:
+        """Index of `doc` in `pose_docs`."""
+        return int(np.searchsorted(self.pose_docs, doc))
+
+
+def _inputs_key(parts: Iterable[str]) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(p.encode() + b"\n")
+    return h.hexdigest()[:16]
+
+
+def _stat(rel: str) -> str:
+    st = (DATA / rel).stat()
+    return f"{rel}:{st.st_size}:{int(st.st_mtime)}"
+
+
+class _Builder:
+    """Adds documents and collects names, ground truth and DTW poses."""
+
+    def __init__(self, path: Path, fs: Any) -> None:
+        from indexer.database import Database
+
+        if path.exists():
+            shutil.rmtree(path)
+        path.mkdir(parents=True)
+        self.dir = path
+        self.db = Database.create(path / "db", fs)
+        self.fs = fs
+        self.specs = [fs.feature(f) for f in fs.all_ids]
+        self.names: dict[int, str] = {}
+        self.intervals: list[ann.Interval] = []
+        self.poses: list[np.ndarray] = []
+        self.frames: list[np.ndarray] = []
+        self.docs: list[int] = []
+
+    def add_motion(self, name: str, motion: Any, intervals: Sequence[ann.Interval],
+                   *, store_positions: bool) -> int:  # fmt: skip
+        from indexer.features import evaluate_features
+
+        bits = np.asarray(evaluate_features(motion, self.specs), dtype=bool)
+        pos = np.asarray(motion.positions, np.float32) if store_positions else None
+        doc = self.db.add_bits(name, bits, motion.fps, pos)
+        if doc in self.names:
+            raise RuntimeError(f"{name}: same feature bits as {self.names[doc]}")
+        self.names[doc] = name
+        self.intervals.extend(intervals)
+        poses, frames = normalise_pose(motion.positions, motion.joint_names, motion.hl,
+                                       motion.fps)  # fmt: skip
+        self.poses.append(poses)
+        self.frames.append(frames)
+        self.docs.append(doc)
+        return doc
+
+    def finish(self, t0: float) -> Built:
+        self.db.save_snapshot()
+        first = np.concatenate(([0], np.cumsum([len(p) for p in self.poses]))).astype(np.int64)
+        poses = np.concatenate(self.poses)
+        frames = np.concatenate(self.frames)
+        docs = np.array(self.docs, dtype=np.int64)
+        np.savez(self.dir / "poses.npz", poses=poses, first=first, frames=frames, docs=docs)
+        meta = {
+            "names": {str(k): v for k, v in self.names.items()},
+            "intervals": [iv.__dict__ for iv in self.intervals],
+        }
+        (self.dir / "meta.json").write_text(json.dumps(meta))
+        (self.dir / "complete").write_text(f"{time.time() - t0:.3f}")
+        return Built(self.db, self.names, self.intervals, poses, first, frames, docs,
+                     time.time() - t0)  # fmt: skip
+
+
+def _load_built(path: Path, fs: Any) -> Built | None:
+    from indexer.database import Database
+
+    if not (path / "complete").is_file():
+        return None
+    meta = json.loads((path / "meta.json").read_text())
+    z = np.load(path / "poses.npz")
+    db = Database.open(path / "db", fs)
+    names = {int(k): v for k, v in meta["names"].items()}
+    ivs = [ann.Interval(**d) for d in meta["intervals"]]
+    return Built(db, names, ivs, z["poses"], z["first"], z["frames"], z["docs"])
+
+
+def _read(rel: str, skeleton: str | None = None) -> Any:
+    from plugins import read_motion
+
+    opts = {"skeleton": str(DATA / skeleton)} if skeleton else {}
+    return read_motion(DATA / rel, **opts)
+
+
+def build_d20(fs: Any, *, cache: Path = CACHE) -> Built:
+    """The D20-like database: the annotated AMC files (cached)."""
+    files = ann.d20_files(DATA)
+    key = _inputs_key([f"v{BUILD_VERSION}", fs.digest] + [_stat(f.path) for f in files])
+    path = cache / f"d20-{key}"
+    built = _load_built(path, fs)
+    if built is not None:
+        return built
+    _log(f"building the D20-like database ({len(files)} files) in {path}")
+    t0 = time.time()
+    b = _Builder(path, fs)
+    intervals = ann.load_intervals(DATA, [f.path for f in files])
+    by_file: dict[str, list[ann.Interval]] = {}
+    for iv in intervals:
+        by_file.setdefault(iv.path, []).append(iv)
+    for f in files:
+        motion = _read(f.path, f.skeleton)
+        b.add_motion(f.path, motion, by_file.get(f.path, []), store_positions=True)
+    return b.finish(t0)
+
+
+def distractor_files() -> list[str]:
+    """Real files beside the D20 set that read into the canonical skeleton (BVH, C3D)."""
+    d20_takes = {Path(f.path).stem for f in ann.d20_files(DATA)}
+    out = []
+    for p in sorted((DATA / "cmu_bvh").rglob("*.bvh")):
+        if p.stem not in d20_takes:  # 01_01, 16_01, 16_02 are D20 takes in another format
+            out.append(str(p.relative_to(DATA)))
+    out += sorted(str(p.relative_to(DATA)) for p in (DATA / "cmu_c3d").glob("*.c3d"))
+    out += sorted(str(p.relative_to(DATA)) for p in (DATA / "hdm05/scenes").glob("*.c3d"))
+    return out
+
+
+def _mirror(motion: Any) -> Any:
+    from plugins.api import Motion, mirror_joint_name
+
+    pos = np.array(motion.positions, dtype=np.float32)
+    pos[..., 0] *= -1
+    names = tuple(mirror_joint_name(j) for j in motion.joint_names)
+    return Motion(pos, names, motion.fps, hl=motion.hl, source=dict(motion.source))
+
+
+def _warp(motion: Any, speed: float) -> Any:
+    """Resampled so it plays `speed` times as fast (linear interpolation, same fps)."""
+    from plugins.api import Motion
+
+    n = motion.n_frames
+    t = np.arange(0.0, n - 1, speed)
+    i = np.minimum(t.astype(np.int64), n - 2)
+    w = (t - i).astype(np.float32)[:, None, None]
+    p = motion.positions
+    pos = p[i] * (1 - w) + p[i + 1] * w
+    return Motion(pos, motion.joint_names, motion.fps, hl=motion.hl, source=dict(motion.source))
+
+
+def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> Built:
+    """The large database: D20, real distractors and their derived copies (cached).
+
+    Parameters
+    ----------
+    fs : FeatureSet
+    asymmetric : iterable of str
+        Labels whose mirrored intervals are ignored.
+    """
+    files = ann.d20_files(DATA)
+    extra = distractor_files()
+    asym = sorted(set(asymmetric))
+    key = _inputs_key([f"v{BUILD_VERSION}", fs.digest, repr(DERIVED), repr(asym)]
+                      + [_stat(f.path) for f in files] + [_stat(f) for f in extra])  # fmt: skip
+    path = cache / f"large-{key}"
+    built = _load_built(path, fs)
+    if built is not None:
+        return built
+    _log(f"building the large database ({len(files)} + {len(extra)} files x "
+         f"{1 + len(DERIVED)}) in {path}")  # fmt: skip
+    t0 = time.time()
+    b = _Builder(path, fs)
+    intervals = ann.load_intervals(DATA, [f.path for f in files])
+    by_file: dict[str, list[ann.Interval]] = {}
+    for iv in intervals:
+        by_file.setdefault(iv.path, []).append(iv)
+    sources: list[tuple[str, str | None]] = [(f.path, f.skeleton) for f in files]
+    sources += [(f, None) for f in extra]
+    for rel, skel in sources:
+        try:
+            motion = _read(rel, skel)
+            if not motion.has_joints(DTW_JOINTS):
+                raise ValueError(f"lacks joints {set(DTW_JOINTS) - set(motion.joint_names)}")
+            b.add_motion(rel, motion, by_file.get(rel, []), store_positions=False)
+        except Exception as exc:  # a distractor that does not read is left out, said so
+            _log(f"  skipped {rel}: {exc}")
+            continue
+        for name, mirrored, speed in DERIVED:
+            m = _mirror(motion) if mirrored else motion
+            m = _warp(m, speed) if speed != 1.0 else m
+            dname = f"{name}/{rel}"
+            ivs = ann.rename(by_file.get(rel, []), dname, scale=m.n_frames / motion.n_frames,
+                             n_frames=m.n_frames, ignore_labels=asym if mirrored else ())  # fmt: skip
+            b.add_motion(dname, m, ivs, store_positions=False)
+    return b.finish(t0)
+
+
+# -- queries --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class QueryClass:
+    """One query of ``quality_queries.toml``."""
+
+    name: str
+    paper: str | None
+    primary: tuple[str, ...]
+    relevant: tuple[str, ...]
+    symmetric: bool
+    example_file: str
+    example_start: int  # 0-based
+    example_end: int  # exclusive; -1: the end of the file
+    query: dict[str, Any]
+    why: str
+    paper_figures: dict[str, Any]
+
+
+def load_queries(path: Path = QUERIES) -> list[QueryClass]:
+    """The query classes of the TOML file (see its header for the format)."""
+    with open(path, "rb") as fh:
+        data = tomllib.load(fh)
+    paper = data.get("paper", {})
+    out = []
+    for q in data["query"]:
+        ex = q["example"]
+        out.append(QueryClass(
+            name=q["name"], paper=q.get("paper"), primary=tuple(q["primary"]),
+            relevant=tuple(q.get("relevant", ())), symmetric=bool(q.get("symmetric", True)),
+            example_file=ex["file"], example_start=int(ex.get("start_frame", 1)) - 1,
+            example_end=int(ex.get("end_frame", -1)), query=q["spec"], why=q.get("why", ""),
+            paper_figures=paper.get(q.get("paper", ""), {}),
+        ))  # fmt: skip
+    return out
+
+
+def _example_range(qc: QueryClass, built: Built) -> tuple[int, int, int]:
+    doc = built.by_name[qc.example_file]
+    n = int(built.db.document(doc)["frames"])
+    return doc, qc.example_start, n if qc.example_end < 0 else min(qc.example_end, n)
+
+
+def _spec(qc: QueryClass, built: Built) -> dict[str, Any]:
+    doc, a, e = _example_range(qc, built)
+    fps = float(built.db.document(doc)["fps"])
+    example = {"doc": doc, "start_s": a / fps, "end_s": e / fps}
+    return {"example": example, "query": qc.query, "rank": True, "limit": 100_000}
+
+
+def _leaf_matrices(built: Built, spec: dict[str, Any]) -> list[tuple[Any, Any]]:
+    """(index, query matrix) of every leaf, for the scan baseline."""
+    from indexer.spec import parse_spec
+
+    db = built.db
+    qs = parse_spec(spec, db.feature_set)
+    out = []
+    for leaf in qs.leaves():
+        bits, fps = db.example_bits(leaf.example or qs.example)
+        out.append((db.indexes[leaf.index], db.leaf_query(leaf, bits, fps)))
+    return out
+
+
+def _combine_like(node: dict[str, Any], leaf_hits: list[Any], counter: list[int]) -> Any:
+    from indexer.combine import Hits, intersect, merge
+
+    if "merge" in node:
+        a = _combine_like(node["merge"][0], leaf_hits, counter)
+        b = _combine_like(node["merge"][1], leaf_hits, counter)
+        return merge(a, b, float(node["theta"]))
+    if "intersect" in node:
+        return intersect(*(_combine_like(c, leaf_hits, counter) for c in node["intersect"]))
+    i = counter[0]
+    counter[0] += 1
+    d, s, e = leaf_hits[i]
+    return Hits.make(d, s, e)
+
+
+def _best_ms(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3, out
+
+
+def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True,
+              scan: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Run one query class on one database with its baselines; returns the row's figures."""
+    spec = _spec(qc, built)
+    db = built.db
+    results = [db.query(spec) for _ in range(repeat)]
+    res = results[-1]
+    t_ret = min(r["timings_ms"]["retrieval"] for r in results)
+    t_rank = min(r["timings_ms"]["ranking"] for r in results)
+    hits = [(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in res["hits"]]
+    sc = ann.score(hits, built.intervals, qc.primary, qc.relevant)
+    fps = {d: float(db.document(d)["fps"]) for d in {h["doc"] for h in res["hits"]}}
+    length_s = sum((h["end_frame"] - h["start_frame"]) / fps[h["doc"]] for h in res["hits"])
+    _, ex_a, ex_e = _example_range(qc, built)
+    ex_iv = (qc.example_file, ex_a, ex_e)
+    self_found = any(n == ex_iv[0] and s < ex_iv[2] and ex_iv[1] < e for n, s, e in hits)
+    row: dict[str, Any] = {
+        "n_gt": sc.n_gt, "found": sc.found, "hits": sc.n_hits, "relevant": sc.n_relevant,
+        "top5": sc.top(5), "top10": sc.top(10), "top20": sc.top(20),
+        "query_ms": t_ret, "rank_ms": t_rank, "hits_s": length_s, "self": self_found,
+        "matrices": res["query_matrices"],
+    }  # fmt: skip
+    if scan:
+        mats = _leaf_matrices(built, spec)
+
+        def scan_all() -> Any:
+            leaf_hits = [scan_hits(idx.arrays, m) for idx, m in mats]
+            return _combine_like(spec["query"], leaf_hits, [0])
+
+        t_scan, scanned = _best_ms(scan_all, repeat)
+        from indexer.combine import Hits
+
+        got = Hits.make(*zip(*[(h["doc"], h["start_frame"], h["end_frame"])
+                               for h in res["hits"]], strict=True)) if res["hits"] else None  # fmt: skip
+        same = (scanned.as_set() == (got.as_set() if got is not None else set()))
+        row.update({"scan_ms": t_scan, "scan_same": same, "scan_ratio": t_scan / max(t_ret, 1e-6)})
+    if dtw:
+        row.update(_dtw_row(qc, built, sc.n_gt))
+    return row
+
+
+def _dtw_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
+    doc, ex_a, ex_e = _example_range(qc, built)
+    r = built.pose_doc_row(doc)
+    lo, hi = built.pose_first[r], built.pose_first[r + 1]
+    frames = built.pose_frames[lo:hi]
+    sel = (frames >= ex_a) & (frames < ex_e)
+    query = built.poses[lo:hi][sel]
+    t0 = time.perf_counter()
+    start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
+    t_dtw = (time.perf_counter() - t0) * 1e3
+    rows = np.searchsorted(built.pose_first, start, side="right") - 1
+    hits = []
+    for s, e, rr in zip(start.tolist(), end.tolist(), rows.tolist(), strict=True):
+        d = int(built.pose_docs[rr])
+        f = built.pose_frames
+        hits.append((built.names[d], int(f[s]), int(f[e - 1]) + 1))
+    sc_all = ann.score(hits, built.intervals, qc.primary, qc.relevant)
+    n = max(1, min(k, len(hits)))
+    sc = ann.score(hits[:n], built.intervals, qc.primary, qc.relevant)
+    return {"dtw_found": sc.found, "dtw_k": n, "dtw_relevant": sc.n_relevant,
+            "dtw_top5": sc_all.top(5), "dtw_top10": sc_all.top(10), "dtw_top20": sc_all.top(20),
+            "dtw_ms": t_dtw}  # fmt: skip
+
+
+# -- main -----------------------------------------------------------------------------------
+def _frac(a: int, b: int) -> str:
+    return f"{a}/{b}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark; returns the process exit code."""
+    parser = argparse.ArgumentParser(prog="mocap bench quality",
+                                     description=__doc__.splitlines()[0])  # fmt: skip
+    parser.add_argument("--quick", action="store_true",
+                        help="D20 only, DTW baseline on the first 3 queries, 1 repetition")
+    parser.add_argument("--variant", choices=sorted(VARIANTS), default="default",
+                        help="feature-set variant (velocity smoothing / hysteresis)")
+    parser.add_argument("--only", nargs="*", help="query class names to run")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--no-large", action="store_true", help="skip the large database")
+    args = parser.parse_args(argv)
+    if not (DATA / "annotations").is_dir():
+        print(f"no annotated data under {DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
+        return 1
+    t_start = time.time()
+    queries = load_queries()
+    if args.only:
+        queries = [q for q in queries if q.name in set(args.only)]
+    fs = feature_set(args.variant)
+    repeat = 1 if args.quick else args.repeat
+    d20 = build_d20(fs)
+    _log(f"D20: {len(d20.names)} documents, {d20.frames} frames (build {d20.build_s:.1f} s)")
+    large = None
+    if not (args.quick or args.no_large):
+        asym = sorted({lab for q in queries if not q.symmetric for lab in q.primary + q.relevant})
+        large = build_large(fs, asym)
+        _log(f"large: {len(large.names)} documents, {large.frames} frames "
+             f"(build {large.build_s:.1f} s)")  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    details: dict[str, Any] = {}
+    for i, qc in enumerate(queries):
+        _log(f"query {qc.name}")
+        r = run_query(qc, d20, repeat=repeat, dtw=not args.quick or i < 3)
+        row: dict[str, Any] = {
+            "query": qc.name,
+            "recall": _frac(r["found"], r["n_gt"]),
+            "precision": _frac(r["relevant"], r["hits"]),
+            "top5/10/20": f"{r['top5']}/{r['top10']}/{r['top20']}",
+            "query_ms": r["query_ms"],
+            "rank_ms": r["rank_ms"],
+            "hits_s": r["hits_s"],
+            "self": r["self"],
+        }
+        details[qc.name] = {"d20": r, "why": qc.why, "spec": qc.query,
+                            "example": [qc.example_file, *_example_range(qc, d20)[1:]]}  # fmt: skip
+        if large is not None:
+            rl = run_query(qc, large, repeat=repeat, dtw=True)
+            details[qc.name]["large"] = rl
+            row.update({
+                "P_large": _frac(rl["relevant"], rl["hits"]),
+                "R_large": _frac(rl["found"], rl["n_gt"]),
+                "top_large": f"{rl['top5']}/{rl['top10']}/{rl['top20']}",
+                "query_ms_large": rl["query_ms"], "rank_ms_large": rl["rank_ms"],
+                "hits_s_large": rl["hits_s"],
+                "dtwP_large": _frac(rl["dtw_relevant"], rl["dtw_k"]) if "dtw_k" in rl else "",
+                "dtw_ms_large": rl.get("dtw_ms", math.nan),
+                "dtw_ratio_large": rl.get("dtw_ms", math.nan) / max(rl["query_ms"]
+                                                                   + rl["rank_ms"], 1e-6),
+            })  # fmt: skip
+        if "dtw_ms" in r:
+            row.update({
+                "dtw_recall": _frac(r["dtw_found"], r["n_gt"]),
+                "dtw_prec": _frac(r["dtw_relevant"], r["dtw_k"]),
+                "dtw_top5/10/20": f"{r['dtw_top5']}/{r['dtw_top10']}/{r['dtw_top20']}",
+                "dtw_ms": r["dtw_ms"],
+                "dtw_ratio": r["dtw_ms"] / max(r["query_ms"] + r["rank_ms"], 1e-6),
+            })  # fmt: skip
+        row.update({"scan_ms": r["scan_ms"], "scan_ratio": r["scan_ratio"],
+                    "scan_same": r["scan_same"]})  # fmt: skip
+        pf = qc.paper_figures
+        if pf:
+            row["paper_R/P20/P180"] = f"{pf['recall_d20']} {pf['precision_d20']} {pf['precision_d180']}"
+        rows.append(row)
+    meta = {
+        "variant": args.variant,
+        "feature_set_digest": fs.digest,
+        "quick": args.quick,
+        "repeat": repeat,
+        "d20": {"documents": len(d20.names), "frames": d20.frames, "build_s": d20.build_s},
+        "large": None if large is None else {"documents": len(large.names),
+                                             "frames": large.frames, "build_s": large.build_s},
+        "dtw": {"fps": 30, "joints": list(DTW_JOINTS), "k": "max(n_gt, 20); precision on "
+                "the first n_gt, top 5/10/20 on all"},
+        "queries": details,
+        "total_s": time.time() - t_start,
+    }  # fmt: skip
+    name = "quality" if args.variant == "default" else f"quality-{args.variant}"
+    report(name, rows, title=f"Table 2 on the annotated real data ({args.variant})", meta=meta)
+    _log(f"total {time.time() - t_start:.1f} s")
+    return 0
