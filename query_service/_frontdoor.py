@@ -295,22 +295,22 @@ class Frontdoor:
                 find_reader(f)
             except Exception:
                 continue  # not a motion file (an ASF, a README): folders hold such
-            size = f.stat().st_size
-            self.limits.check_ingest(size)
-            skel = skeleton or _sibling_asf(f)
-            header = cpb.FileHeader(path=str(f), size=size)
-            if skel is not None:
-                header.skeleton = skel.read_bytes()
-                header.skeleton_name = skel.name
-            data = f.read_bytes()
-            parts = iter(
-                [qpb.IngestMotionRequest(header=header)]
-                + [
-                    qpb.IngestMotionRequest(chunk=data[k : k + _CHUNK])
-                    for k in range(0, len(data), _CHUNK)
-                ]
-            )
             try:
+                size = f.stat().st_size
+                self.limits.check_ingest(size)
+                skel = skeleton or _sibling_asf(f)
+                header = cpb.FileHeader(path=str(f), size=size)
+                if skel is not None:
+                    header.skeleton = skel.read_bytes()
+                    header.skeleton_name = skel.name
+                data = f.read_bytes()
+                parts = iter(
+                    [qpb.IngestMotionRequest(header=header)]
+                    + [
+                        qpb.IngestMotionRequest(chunk=data[k : k + _CHUNK])
+                        for k in range(0, len(data), _CHUNK)
+                    ]
+                )
                 out.results.append(self.ingest(parts, remaining).result)
             except ServiceError as exc:
                 out.results.append(

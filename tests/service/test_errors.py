@@ -1,0 +1,232 @@
+"""Bad requests each get their status, reason and message; the service keeps serving."""
+
+from __future__ import annotations
+
+import copy
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import grpc
+import pytest
+from mocap.common.v1 import common_pb2 as cpb
+from mocap.query.v1 import query_pb2 as qpb
+
+from indexer._rpc import Limits
+from plugins import SAMPLE_DATA
+
+from .conftest import CMU, JJ_SPEC, SAMPLE_FILES
+
+TOKENS = {"tok-read": "read", "tok-write": "write", "tok-admin": "admin"}
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    from query_service._local import LocalShards
+    from query_service.server import Deps, create_server
+
+    base = tmp_path_factory.mktemp("errors")
+    shards = [("shard-0", base / "s0"), ("shard-1", base / "s1")]
+    with LocalShards(shards) as local:
+        deps = Deps(
+            shards=local.addresses,
+            limits=Limits(
+                max_example_frames=1000,
+                max_hits=50,
+                max_query_depth=4,
+                max_ingest_bytes=1_000_000,
+            ),
+            roots=[SAMPLE_DATA],
+            tokens=TOKENS,
+            shard_token=local.token,
+        )
+        server, port = create_server("127.0.0.1:0", deps)
+        server.start()
+        address = f"127.0.0.1:{port}"
+        from query_service.client import Client
+
+        with Client(address, token="tok-admin") as c:
+            small = [f for f in SAMPLE_FILES if f.stat().st_size < 1_000_000]
+            assert c.index(small)["added"] == len(small)
+        try:
+            yield address
+        finally:
+            server.stop(grace=1.0).wait()
+
+
+def _client(address: str, token: str | None = "tok-read") -> Any:
+    from query_service.client import Client
+
+    return Client(address, token=token, timeout_s=30.0)
+
+
+def _spec(**changes: Any) -> dict[str, Any]:
+    spec = copy.deepcopy(JJ_SPEC)
+    spec["example"]["path"] = str(CMU / "16_01.amc")
+    spec["example"].update({"start_s": 0.5, "end_s": 1.5})
+    spec.update(changes)
+    return spec
+
+
+def _expect(fn: Any, code: grpc.StatusCode, reason: str, words: str) -> Any:
+    from query_service.client import ServiceCallError
+
+    with pytest.raises(ServiceCallError) as info:
+        fn()
+    err = info.value
+    assert (err.code, err.reason) == (code, reason), str(err)
+    assert words in err.details, err.details
+    return err
+
+
+def test_a_good_query_works(service: str) -> None:
+    with _client(service) as c:
+        out = c.query(_spec())
+    assert out["hits"] and out["missing_shards"] == []
+
+
+def test_tokens_and_roles(service: str) -> None:
+    with _client(service, token=None) as c:
+        _expect(lambda: c.query(_spec()), grpc.StatusCode.UNAUTHENTICATED, "MISSING_TOKEN",
+                "bearer token")  # fmt: skip
+    with _client(service, token="not-a-token") as c:
+        _expect(lambda: c.query(_spec()), grpc.StatusCode.UNAUTHENTICATED, "INVALID_TOKEN",
+                "not valid")  # fmt: skip
+    with _client(service, token="tok-read") as c:
+        err = _expect(lambda: c.ingest_file(SAMPLE_FILES[-1]), grpc.StatusCode.PERMISSION_DENIED,
+                      "ROLE_NOT_ALLOWED", "may not call IngestMotion")  # fmt: skip
+        assert err.metadata == {"role": "read", "method": "IngestMotion", "needs": "write"}
+        _expect(lambda: c._call("DeleteMotion", qpb.DeleteMotionRequest(doc="2")),
+                grpc.StatusCode.PERMISSION_DENIED, "ROLE_NOT_ALLOWED", "DeleteMotion")  # fmt: skip
+    with _client(service, token="tok-write") as c:
+        assert c.ingest_file(SAMPLE_FILES[-1])["outcome"] == "skipped"  # write may ingest
+        assert c.stats()["documents"] >= 2  # and read
+
+
+def test_query_errors(service: str) -> None:
+    bad_feature = _spec(query={"index": "lower", "features": ["F3", "F99"]})
+    no_feature = _spec(query={"index": "lower", "features": []})
+    deep: dict[str, Any] = {"index": "lower", "features": ["F3"]}
+    for _ in range(4):
+        deep = {"merge": [deep, {"index": "upper", "features": ["F15"]}], "theta": 0.5}
+    long_example = _spec(example={"path": str(CMU / "13_30.amc")})  # 2465 > 1000 frames
+    with _client(service) as c:
+        err = _expect(lambda: c.query(bad_feature), grpc.StatusCode.INVALID_ARGUMENT,
+                      "UNKNOWN_FEATURE", "'F99'")  # fmt: skip
+        assert err.metadata["feature"] == "F99"
+        _expect(lambda: c.query(no_feature), grpc.StatusCode.INVALID_ARGUMENT,
+                "NO_FEATURE_SELECTED", "selects no feature")  # fmt: skip
+        _expect(lambda: c.query(_spec(query=deep)), grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "QUERY_TOO_DEEP", "nested 5 deep")  # fmt: skip
+        _expect(lambda: c.query(long_example), grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "EXAMPLE_TOO_LONG", "at most 1000")  # fmt: skip
+        empty = c.search_request(_spec())  # the client refuses an empty cut: send it raw
+        empty.example.end_s = empty.example.start_s
+        _expect(lambda: c._call("SearchMotions", empty), grpc.StatusCode.INVALID_ARGUMENT,
+                "EMPTY_EXAMPLE", "no frame")  # fmt: skip
+        _expect(lambda: c.query(_spec(limit=51)), grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "TOO_MANY_HITS", "maximum of 50")  # fmt: skip
+        _expect(lambda: c.query(_spec(example={"doc": 10**6})), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "no document")  # fmt: skip
+
+
+def test_malformed_messages(service: str) -> None:
+    with _client(service) as c:
+        raw = c._channel.unary_unary(
+            "/mocap.query.v1.MotionSearch/SearchMotions",
+            request_serializer=lambda b: b,
+            response_deserializer=lambda b: b,
+        )
+        md = c.metadata
+        for garbage in (b"\xff\xff\xff\xff", b"\x0a\x80\x80\x80\x80\x80\x80\x80\x80\x80\x01"):
+            with pytest.raises(grpc.RpcError) as info:
+                raw(garbage, timeout=10, metadata=md)
+            assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+            assert "not a valid protobuf message" in info.value.details()
+        # well-formed protobuf, meaningless content
+        empty_node = qpb.SearchMotionsRequest(limit=5)
+        empty_node.query.SetInParent()
+        bad_bits = qpb.SearchMotionsRequest(limit=5)
+        bad_bits.query.leaf.index = "lower"
+        bad_bits.query.leaf.features.append("F3")
+        bad_bits.example.features.CopyFrom(cpb.FeatureBits(fps=120, n_frames=10, packed=b"x"))
+        cases = [
+            (qpb.SearchMotionsRequest(limit=5), "no query"),
+            (empty_node, "query node is empty"),
+            (qpb.SearchMotionsRequest(limit=-1, query=bad_bits.query), "limit must be >= 0"),
+            (bad_bits, "another feature set"),
+        ]
+        for req, words in cases:
+            with pytest.raises(grpc.RpcError) as info:
+                c.stub.SearchMotions(req, timeout=10, metadata=md)
+            assert info.value.code() in (
+                grpc.StatusCode.INVALID_ARGUMENT,
+                grpc.StatusCode.FAILED_PRECONDITION,
+            ), info.value.details()
+            assert words in info.value.details()
+        _expect(lambda: c._call("ListMotions", qpb.ListMotionsRequest(page_size=-1)),
+                grpc.StatusCode.INVALID_ARGUMENT, "MALFORMED_REQUEST", "page_size")  # fmt: skip
+
+
+def test_ingest_limits_and_roots(service: str, tmp_path: Path) -> None:
+    big = CMU / "13_29.amc"  # 3.6 MB > the 1 MB limit
+    with _client(service, token="tok-write") as c:
+        _expect(lambda: c.ingest_file(big), grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "INGEST_TOO_LARGE", "at most 1000000")  # fmt: skip
+
+        # a header that lies about the size is caught as the bytes arrive
+        def lying() -> Iterator[qpb.IngestMotionRequest]:
+            yield qpb.IngestMotionRequest(header=cpb.FileHeader(path="x.amc", size=10))
+            for _ in range(3):
+                yield qpb.IngestMotionRequest(chunk=b"0" * 600_000)
+
+        _expect(lambda: c._call("IngestMotion", lying()), grpc.StatusCode.RESOURCE_EXHAUSTED,
+                "INGEST_TOO_LARGE", "at most")  # fmt: skip
+        for outside in ("/etc/passwd", str(SAMPLE_DATA / ".." / ".." / "pyproject.toml")):
+            req = qpb.IngestMotionPathRequest(path=outside)
+            err = _expect(
+                lambda r=req: c._call("IngestMotionPath", r),
+                grpc.StatusCode.PERMISSION_DENIED,
+                "PATH_OUTSIDE_ROOTS",
+                "outside",
+            )
+            assert err.metadata["path"] == outside
+        req = qpb.IngestMotionPathRequest(path=str(SAMPLE_DATA / "cmu" / ".." / "cmu"))
+        results = c._call("IngestMotionPath", req).results  # inside the roots: served
+        outcomes = {Path(r.path).name: (r.outcome, r.error) for r in results}
+        assert outcomes["16_01.amc"] == ("skipped", "")
+        assert outcomes["13_29.amc"][0] == "failed" and "at most" in outcomes["13_29.amc"][1]
+        # an example path outside the roots (sent as a raw path, not read by the client)
+        sreq = c.search_request(_spec())
+        sreq.example.path = "/etc/hostname"
+        with pytest.raises(grpc.RpcError) as info:
+            c.stub.SearchMotions(sreq, timeout=10, metadata=c.metadata)
+        assert info.value.code() == grpc.StatusCode.PERMISSION_DENIED
+
+
+def test_bad_clients_do_not_disturb_good_ones(service: str) -> None:
+    errors: list[str] = []
+    done = threading.Event()
+
+    def good() -> None:
+        with _client(service) as c:
+            for _ in range(20):
+                if done.is_set():
+                    break
+                try:
+                    assert c.query(_spec())["hits"]
+                except Exception as exc:  # collected and asserted below
+                    errors.append(repr(exc))
+
+    t = threading.Thread(target=good)
+    t.start()
+    try:
+        with _client(service, token="bad") as bad:
+            for _ in range(30):
+                with pytest.raises(Exception):  # noqa: B017 - any refusal will do here
+                    bad.query(_spec(limit=10**6))
+    finally:
+        done.set()
+        t.join(timeout=60)
+    assert not t.is_alive() and errors == []
