@@ -45,10 +45,10 @@ BACKGROUND = (1.0, 1.0, 1.0)
 GRID_COLOUR = (0.78, 0.78, 0.78)
 #: The query's colour: a saturated red no hit colour is near.
 QUERY_COLOUR = (0.85, 0.1, 0.1)
-#: Hit colours, cycled; saturated and mutually distinct, far from the query red and grid grey.
+#: Hit colours, cycled; mutually distinct and never grey (captions, grid and asterisks are).
 HIT_COLOURS: tuple[tuple[float, float, float], ...] = (
     (0.12, 0.35, 0.85), (0.1, 0.6, 0.2), (0.95, 0.55, 0.0), (0.55, 0.15, 0.7),
-    (0.0, 0.6, 0.65), (0.85, 0.2, 0.6), (0.45, 0.3, 0.1), (0.3, 0.3, 0.3),
+    (0.0, 0.6, 0.65), (0.85, 0.2, 0.6), (0.45, 0.3, 0.1), (0.25, 0.2, 0.5),
     (0.6, 0.6, 0.0), (0.0, 0.25, 0.45), (0.95, 0.35, 0.3), (0.35, 0.75, 0.95),
     (0.55, 0.8, 0.3), (0.75, 0.5, 0.95), (0.2, 0.45, 0.3), (0.7, 0.05, 0.3),
 )  # fmt: skip

@@ -1,0 +1,1 @@
+"""Tests of the Open3D viewer (offscreen rendering, the window under Xvfb, its geometry)."""

@@ -1,0 +1,122 @@
+"""Offscreen pictures and clips of real CMU takes, checked pixel by pixel."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from viewer import _scene
+
+from .viewer_checks import check_figures, colour8, mask_of
+
+pytestmark = [pytest.mark.viewer, pytest.mark.shared]
+
+CMU13 = "cmu_asfamc/subjects/13"
+
+
+@pytest.fixture(scope="module")
+def take_13_29(shared_data):
+    from plugins.registry import read_motion
+
+    return read_motion(shared_data / CMU13 / "13_29.amc")
+
+
+def test_render_real_clip_bone_pixels_lie_in_the_figure_box(offscreen, take_13_29, artifacts):
+    from viewer import render_hits
+
+    a = render_hits([take_13_29], [(120, 480)], artifacts / "clip_start.png", frame="start",
+                    size=(640, 480))  # fmt: skip
+    b = render_hits([take_13_29], [(120, 480)], artifacts / "clip_f200.png", frame=200,
+                    size=(640, 480))  # fmt: skip
+    for pic in (a, b):
+        assert pic.image.shape == (480, 640, 3)
+        assert Image.open(pic.path).size == (640, 480)
+        check_figures(pic.image, pic.boxes, [colour8(_scene.HIT_COLOURS[0])], min_pixels=200)
+        x0, y0, x1, y1 = pic.boxes[0]
+        assert (x1 - x0) * (y1 - y0) > 0.05 * 640 * 480  # the camera frames the figure
+    assert a.frames == [0] and b.frames == [200]
+    changed = np.any(a.image != b.image, axis=-1).mean()
+    assert changed > 0.01, "two different frames gave (nearly) the same picture"
+
+
+def test_joint_spheres_are_drawn_in_the_darker_shade(offscreen, take_13_29):
+    from viewer import render_hits
+
+    pic = render_hits([take_13_29], [(0, 10)], None, frame="start", size=(400, 400),
+                      captions=False)  # fmt: skip
+    shade = colour8(_scene.joint_shade(_scene.HIT_COLOURS[0]))
+    m = mask_of(pic.image, shade)
+    assert m.sum() > 20
+    box = pic.boxes[0]
+    ys, xs = np.nonzero(m)
+    assert xs.min() >= box[0] and xs.max() <= box[2] and ys.min() >= box[1] and ys.max() <= box[3]
+
+
+def test_render_top_hits_of_a_real_query(offscreen, shared_data, tmp_path, artifacts):
+    """A database of three CMU takes, a ranked query, a picture of the query and its hits."""
+    from indexer.database import Database
+    from viewer import render_hits
+    from viewer._backend import EmbeddedBackend, leaf_spec
+
+    db = Database.create(tmp_path / "db")
+    for name in ("13_29.amc", "13_30.amc", "13_31.amc"):
+        db.add_file(shared_data / CMU13 / name)
+    db.close()
+    backend = EmbeddedBackend(tmp_path / "db")
+    example = {"path": str(shared_data / CMU13 / "13_29.amc"), "start_s": 1.0, "end_s": 4.0}
+    leaf = leaf_spec("upper", ["F15", "F16"]) | {"mask_shorter_than_s": 0.1}
+    result = backend.run_query({"example": example, "query": leaf, "rank": True, "limit": 6})
+    hits = result["hits"]
+    assert len(hits) >= 3
+    costs = [h["cost"] for h in hits]
+    assert costs == sorted(costs)
+    motions = [backend.load_motion({"doc": h["doc"]}) for h in hits]
+    ranges = [(h["start_frame"], h["end_frame"]) for h in hits]
+    query = backend.load_motion(example["path"])
+    labels = ["query"] + [f"{k + 1}. {h['path'].rsplit('/', 1)[-1]} {h['cost']:.2f}"
+                          for k, h in enumerate(hits)]  # fmt: skip
+    out = artifacts / "top_hits.png"
+    pic = render_hits(motions, ranges, out, query=query, query_range=(120, 480), labels=labels,
+                      frame=60, size=(1200, 800))  # fmt: skip
+    assert out.is_file() and len(pic.boxes) == len(hits) + 1
+    colours = [colour8(_scene.QUERY_COLOUR)] + [colour8(c) for c in _scene.HIT_COLOURS[: len(hits)]]
+    assert [tuple(c) for c in colours] == [tuple(c) for c in pic.colours]
+    check_figures(pic.image, pic.boxes, colours)
+    assert pic.labels == labels and all(b[0] >= 0 for b in pic.label_boxes)
+
+
+def test_mocap_view_render_and_video_commands(offscreen, shared_data, tmp_path):
+    amc = shared_data / CMU13 / "13_29.amc"
+    png, gif = tmp_path / "v.png", tmp_path / "v.gif"
+    cmd = [sys.executable, "-m", "plugins.cli", "view", str(amc), "--range", "1s:2s",
+           "--render", str(png), "--video", str(gif), "--size", "320x240", "--fps", "10",
+           "--trajectory", "rwrist", "--json"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)  # stdout holds the JSON and nothing else
+    assert out["start_frame"] == 120 and out["end_frame"] == 240
+    assert Image.open(png).size == (320, 240)
+    clip = Image.open(gif)
+    assert clip.n_frames == out["video"]["frames"] == 10
+    frames = []
+    for k in (0, 9):
+        clip.seek(k)
+        frames.append(np.asarray(clip.convert("RGB")))
+    assert np.any(frames[0] != frames[1], axis=-1).mean() > 0.005
+
+
+def test_mocap_view_bad_file_is_one_line_error(tmp_path):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n")
+    done = subprocess.run([sys.executable, "-m", "plugins.cli", "view", str(bad), "--render",
+                           str(tmp_path / "x.png")], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert done.returncode != 0
+    lines = [ln for ln in done.stderr.splitlines() if ln.startswith("mocap view: error")]
+    assert len(lines) == 1 and "broken.bvh" in lines[0]
+    assert "Traceback" not in done.stderr
