@@ -9,7 +9,7 @@ import pytest
 
 from plugins.api import CANONICAL_JOINTS, CANONICAL_PARENTS, Motion
 from viewer import _scene
-from viewer._app import MatrixGeometry, code_colours, frame_segments, matrix_image, segment_bar
+from viewer._app import code_colours, frame_segments, matrix_image, segment_bar
 from viewer._backend import BackendError, FileBackend, QueryMatrixView, leaf_spec
 from viewer.cli import parse_range
 
@@ -58,7 +58,7 @@ def test_nan_joints_and_their_bones_are_hidden() -> None:
 def test_layout_puts_figures_on_distinct_cells_starting_at_their_roots() -> None:
     m = _motion(50)
     figs = _scene.layout_figures([m, m, m], [(0, 10), (10, 30), (30, 50)], query=m)
-    assert [f.colour for f in figs][0] == _scene.QUERY_COLOUR
+    assert figs[0].colour == _scene.QUERY_COLOUR
     assert len({f.colour for f in figs}) == 4
     starts = np.array([f.positions[0, f.root_column, [0, 2]] for f in figs])
     d = np.linalg.norm(starts[:, None] - starts[None], axis=-1)
