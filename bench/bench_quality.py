@@ -423,6 +423,7 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
     """Run one query class on one database with its baselines; returns the row's figures."""
     spec = _spec(qc, built)
     db = built.db
+    db.query(spec)  # untimed: compiles the kernels, loads the example
     results = [db.query(spec) for _ in range(repeat)]
     res = results[-1]
     t_ret = min(r["timings_ms"]["retrieval"] for r in results)
@@ -447,6 +448,7 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
             leaf_hits = [scan_hits(idx.arrays, m) for idx, m in mats]
             return _combine_like(spec["query"], leaf_hits, [0])
 
+        scan_all()  # untimed: compiles
         t_scan, scanned = _best_ms(scan_all, repeat)
         from indexer.combine import Hits
 
@@ -466,6 +468,7 @@ def _dtw_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
     frames = built.pose_frames[lo:hi]
     sel = (frames >= ex_a) & (frames < ex_e)
     query = built.poses[lo:hi][sel]
+    dtw_search(query[:2], built.poses[:4], np.array([0, 4]), 1)  # untimed: compiles
     t0 = time.perf_counter()
     start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
     t_dtw = (time.perf_counter() - t0) * 1e3
