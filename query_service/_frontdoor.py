@@ -222,9 +222,9 @@ class Frontdoor:
                 raise _bad("MALFORMED_REQUEST", "example poses need fps > 0 and hl > 0")
             return Motion(positions=pos, joint_names=tuple(p.joint_names), fps=p.fps, hl=p.hl)
         path = confine(getattr(ex, src), self.roots)
-        options = {}
+        options: dict[str, Any] = {}
         if ex.skeleton:
-            options["skeleton"] = confine(ex.skeleton, self.roots)
+            options["skeleton"] = str(confine(ex.skeleton, self.roots))
         return read_motion(path, **options)
 
     def _timeout(self, remaining: float | None) -> float:

@@ -267,8 +267,8 @@ def _example_poses(ex: Mapping[str, Any]) -> dict[str, Any]:
         return dict(ex) if isinstance(ex, Mapping) else ex  # type: ignore[return-value]
     from plugins import read_motion
 
-    src = ex.get("path") or ex.get("sketch")
-    options = {"skeleton": ex["skeleton"]} if ex.get("skeleton") else {}
+    src = str(ex.get("path") or ex.get("sketch"))
+    options: dict[str, Any] = {"skeleton": str(ex["skeleton"])} if ex.get("skeleton") else {}
     motion = read_motion(src, **options)
     from .planner import example_frames
 

@@ -135,7 +135,7 @@ def merge_hits(
             return (h["path"], h["doc"], h["start_frame"])
 
     merged = heapq.merge(*(sorted(h, key=key) for h in lists), key=key)
-    out = []
+    out: list[dict[str, Any]] = []
     for h in merged:
         if limit and len(out) >= limit:
             break
