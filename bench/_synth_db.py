@@ -222,8 +222,12 @@ def plan_documents(source_frames: Sequence[int], total_frames: int, doc_frames: 
     return docs
 
 
-def document_bits(sources: Sequence[Motion], variants: Sequence[Variant], feature_set: Any,
-                  with_positions: bool = False) -> tuple[np.ndarray, np.ndarray | None]:  # fmt: skip
+def document_bits(
+    sources: Sequence[Motion],
+    variants: Sequence[Variant],
+    feature_set: Any,
+    with_positions: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Evaluate every feature of `feature_set` on each variant and concatenate.
 
     Parameters
