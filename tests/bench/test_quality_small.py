@@ -1,0 +1,71 @@
+"""The quality benchmark's relevance rule and one query class on a small real database."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import _annotations as ann
+from bench import bench_quality as bq
+
+SQUATS = [f"hdm05/cut_amc/squat1Reps/HDM_bd_squat1Reps_00{i}_120.amc" for i in (1, 2, 3)]
+HOPS = [f"hdm05/cut_amc/hopBothLegs1hops/HDM_bd_hopBothLegs1hops_00{i}_120.amc" for i in (1, 2)]
+JACKS = ["cmu_asfamc/subjects/13/13_29.amc", "cmu_asfamc/subjects/13/13_30.amc",
+         "cmu_asfamc/subjects/13/13_31.amc"]  # fmt: skip
+
+
+def test_score_counts_each_interval_once_and_ignores(shared_data: Path) -> None:
+    ivs = ann.load_intervals(shared_data, SQUATS + JACKS)
+    squats = [iv for iv in ivs if iv.label == "squat" and iv.source == "hdm05_cut"]
+    assert [iv.path for iv in squats] == SQUATS and squats[0].start == 0
+    jack = next(iv for iv in ivs if iv.label == "jumping_jack" and iv.path == JACKS[0])
+    assert (jack.start, jack.end) == (0, 468)  # 1-based inclusive 1..468 in the CSV
+    hits = [
+        (SQUATS[0], 10, 50), (SQUATS[0], 60, 90),  # two hits on one interval: found once
+        (JACKS[0], 0, 100),  # another class: not relevant
+        (SQUATS[1], squats[1].end, squats[1].end + 5),  # touches the end only: no overlap
+    ]  # fmt: skip
+    sc = ann.score(hits, ivs, ["squat"])
+    assert (sc.found, sc.n_gt, sc.n_hits, sc.n_relevant) == (1, 3 + 2, 4, 2)  # + 13_29's, 13_30's
+    assert sc.relevant.tolist() == [True, True, False, False]
+    assert sc.top(1) == 1 and sc.top(3) == 2
+    mirrored = ann.rename(ivs, "mirror/x", ignore_labels=["squat"])
+    sc2 = ann.score([("mirror/x", 10, 50)], mirrored, ["squat"])
+    assert (sc2.n_gt, sc2.n_hits, sc2.n_relevant) == (0, 0, 0)
+    warped = ann.rename([squats[0]], "warp", scale=0.5, n_frames=1000)
+    assert (warped[0].start, warped[0].end) == (0, round(squats[0].end * 0.5))
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> bq.Built:
+    from plugins import read_motion
+
+    b = bq._Builder(tmp_path_factory.mktemp("quality") / "small", bq.feature_set())
+    files = JACKS + SQUATS + HOPS
+    ivs = ann.load_intervals(shared_data, files)
+    for rel in files:
+        b.add_motion(rel, read_motion(shared_data / rel), [iv for iv in ivs if iv.path == rel],
+                     store_positions=False)  # fmt: skip
+    return b.finish(0.0)
+
+
+def test_jumping_jack_query_reaches_sane_recall(small: bq.Built) -> None:
+    qc = next(q for q in bq.load_queries() if q.name == "jumping_jack")
+    row = bq.run_query(qc, small, repeat=1, dtw=True, scan=True)
+    assert row["n_gt"] == 3
+    assert row["found"] == 3, row
+    assert row["self"]
+    assert row["relevant"] >= 0.6 * row["hits"], row
+    assert row["scan_same"]  # the index and the plain scan agree hit for hit
+    assert row["dtw_k"] == 3 and 0 <= row["dtw_found"] <= 3
+    assert np.isfinite(row["query_ms"]) and row["hits_s"] > 0
+
+
+def test_squat_query_finds_squats_not_hops(small: bq.Built) -> None:
+    qc = next(q for q in bq.load_queries() if q.name == "squat")
+    row = bq.run_query(qc, small, repeat=1, dtw=False, scan=True)
+    assert row["n_gt"] == 3 + 2  # 3 HDM05 clips, the squat segments of 13_29 and 13_30
+    assert row["found"] >= 4, row
+    assert row["scan_same"]
