@@ -417,6 +417,7 @@ class ViewerApp:
         self.status.text = "Error: " + _wrap(text, 48)
         self.status.text_color = self.gui.Color(1.0, 0.4, 0.3)
         self.window.set_needs_layout()
+        self.window.post_redraw()
 
     # -- choosing the example ------------------------------------------------------------
     def _browse(self) -> None:
@@ -589,6 +590,7 @@ class ViewerApp:
             f"{n_cols} columns, {len(self.mask_columns)} masked, {len(self.mask_cells)} cells *"
         )
         self.window.set_needs_layout()
+        self.window.post_redraw()  # an updated image shows only on the next redraw
         self._rebuild_scene()
 
     def _on_matrix_mouse(self, event: Any) -> Any:
@@ -732,9 +734,9 @@ class ViewerApp:
         motions, ranges, labels = [], [], []
         for k in chosen:
             h = self.hits[k]
-            # a remote service's doc ids mean nothing here: its hits are read from their files
-            remote = isinstance(self.backend, ServiceBackend) or "doc" not in h
-            source = {"path": h["path"]} if remote else {"doc": h["doc"]}
+            source = {"doc": h["doc"], "path": h.get("path")} if "doc" in h else {"path": h["path"]}
+            if not isinstance(self.backend, ServiceBackend) and "doc" in h:
+                source.pop("path")  # local backends know their documents by id
             m = self.backend.load_motion(source)
             a = int(h.get("start_frame", round(float(h["start_s"]) * m.fps)))
             b = int(h.get("end_frame", round(float(h["end_s"]) * m.fps)))

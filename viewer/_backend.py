@@ -13,9 +13,8 @@ Implementations
   ranking: hits come in file order, ``cost`` null).
 * `EmbeddedBackend`: a database folder through `indexer.database.Database` (documents play
   from its stored positions; queries are ``Database.query(spec)``, ranked by DTW).
-* `ServiceBackend`: a running query service, through the stable command line
-  (``mocap query --server HOST:PORT SPEC --json``, see cli.md), so it depends on nothing but
-  that documented surface.
+* `ServiceBackend`: a running query service, through `query_service.client.Client` (the
+  same JSON as the embedded database; documents play from the poses it streams).
 
 The query matrix is shown as the example's columns *before* fault tolerance (so
 ``mask_columns``/``mask_cells`` number the same columns the spec does): an ``int8`` array of
@@ -24,10 +23,7 @@ shape ``(n_index_features, n_columns)`` holding 0, 1, or -1 for an asterisk.
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -432,44 +428,67 @@ class EmbeddedBackend(FileBackend):
 
 
 # --------------------------------------------------------------------------------------
-# A query service, through the documented command line
+# A query service
 # --------------------------------------------------------------------------------------
 class ServiceBackend(FileBackend):
-    """A running query service reached with ``mocap query --server ADDRESS SPEC --json``.
+    """A running query service, through `query_service.client.Client`.
 
-    Motions and matrices are computed locally from the files (hit paths name them).
+    Queries and the document list come from the service; a document plays from the poses
+    the service streams (``{"doc": id}``), a file from the local disk; query matrices are
+    computed locally from the example file (the service sends only hits).
 
     Parameters
     ----------
     address : str
         ``HOST:PORT`` of the query service.
     timeout_s : float
-        How long a query may take before it counts as failed.
+        How long one call may take before it counts as failed.
     """
 
     def __init__(self, address: str, *, timeout_s: float = 30.0, **kwargs: Any) -> None:
         super().__init__([], **kwargs)
         self.address = address
         self.timeout_s = timeout_s
+        self._client: Any = None
+
+    def _call(self, what: str, fn: Any, *args: Any) -> Any:
+        from query_service.client import Client, ServiceCallError
+
+        try:
+            if self._client is None:
+                self._client = Client(self.address, timeout_s=self.timeout_s)
+            return fn(self._client, *args)
+        except ServiceCallError as exc:
+            raise BackendError(f"query service {self.address}: {what} failed: {exc}") from exc
+        except (ValueError, OSError) as exc:
+            raise BackendError(f"query service {self.address}: {what}: {exc}") from exc
 
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
-        """Send the SPEC to the service; its one-line error becomes `BackendError`."""
-        cmd = [sys.executable, "-m", "plugins.cli", "query", "--server", self.address,
-               json.dumps(dict(spec)), "--json"]  # fmt: skip
-        try:
-            done = subprocess.run(cmd, capture_output=True, text=True, timeout=self.timeout_s)
-        except subprocess.TimeoutExpired:
-            raise BackendError(
-                f"the query service at {self.address} did not answer in {self.timeout_s:g} s"
-            ) from None
-        if done.returncode != 0:
-            lines = [ln for ln in done.stderr.strip().splitlines() if ln.strip()]
-            why = lines[-1] if lines else f"exit status {done.returncode}"
-            raise BackendError(f"query service {self.address}: {why}")
-        try:
-            return dict(json.loads(done.stdout))
-        except ValueError as exc:
-            raise BackendError(f"query service {self.address}: unreadable answer ({exc})") from exc
+        """Send the SPEC to the service; its error becomes `BackendError`."""
+        return dict(self._call("the query", lambda c, s: c.query(s), dict(spec)))
+
+    def list_documents(self) -> list[dict[str, Any]]:
+        """The service's documents: ``{"doc", "path", "frames", "fps"}``."""
+        docs = self._call("listing documents", lambda c: c.documents())
+        return [{"doc": d.get("doc", d.get("id")), "path": d.get("path", ""),
+                 "frames": d.get("frames"), "fps": d.get("fps")} for d in docs]  # fmt: skip
+
+    def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
+        """A document's poses from the service, or a local file."""
+        if isinstance(source, Mapping) and "doc" in source:
+            key = f"doc:{source['doc']}"
+            if key not in self._motions:
+                pos, fps, joints = self._call(
+                    f"loading document {source['doc']}", lambda c, d: c.poses(d), source["doc"]
+                )
+                if len(pos) == 0:
+                    raise BackendError(f"query service {self.address}: document "
+                                       f"{source['doc']} has no poses")  # fmt: skip
+                path = str(source.get("path") or f"doc {source['doc']}")
+                origin = {"path": path, "doc": source["doc"]}
+                self._motions[key] = Motion(pos, joints, float(fps), source=origin)
+            return self._motions[key]
+        return super().load_motion(source)
 
 
 def make_backend(

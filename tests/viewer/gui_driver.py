@@ -1,7 +1,8 @@
 """Drives a real viewer window (run as a script under Xvfb by test_gui.py).
 
-``python gui_driver.py OUTDIR FILE [FILE...]``: opens the window on the first file with a
-`FileBackend` over all of them, formulates a query (range, index, features, asterisks),
+``python -m tests.viewer.gui_driver OUTDIR [--db DB] FILE [FILE...]``: opens the window on
+the first file, with an `EmbeddedBackend` on DB (ranked hits) or a `FileBackend` over the
+files, formulates a query (range, index, features, asterisks),
 plays, runs the query, shows one hit and then all, provokes three errors (a bad file, a query
 with no feature, an unreachable service), and writes scene captures, a window grab and
 ``result.json`` to OUTDIR for the test to check.
@@ -19,12 +20,17 @@ import numpy as np
 from PIL import Image
 
 from viewer._app import Driver, run_app
-from viewer._backend import FileBackend, ServiceBackend
+from viewer._backend import EmbeddedBackend, FileBackend, ServiceBackend
 
 
 def main(argv: list[str]) -> int:
     out = Path(argv[0])
     files = argv[1:]
+    backend: FileBackend
+    if files[:1] == ["--db"]:
+        backend, files = EmbeddedBackend(files[1]), files[2:]
+    else:
+        backend = FileBackend(files)
     out.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"steps": []}
 
@@ -96,7 +102,8 @@ def main(argv: list[str]) -> int:
             result["hits"] = d.call(lambda: v.hits)
             result["msg_query"] = d.call(lambda: v.messages[-1])
             if result["hits"]:
-                d.call(v.select_hit, 0)
+                d.call(v.select_hit, min(1, len(result["hits"]) - 1))
+                result["selected_hit"] = d.call(lambda: v.selected_hit)
                 img, boxes = d.capture()
                 result["scene_one"] = {
                     "path": save("scene_one", img),
@@ -140,7 +147,7 @@ def main(argv: list[str]) -> int:
         finally:
             (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
 
-    return run_app(None, script=script, size=(1280, 1000), backend=FileBackend(files))
+    return run_app(None, script=script, size=(1280, 1000), backend=backend)
 
 
 if __name__ == "__main__":

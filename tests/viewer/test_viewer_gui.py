@@ -1,0 +1,156 @@
+"""A real viewer window under Xvfb, driven programmatically, checked by its screenshots.
+
+The window runs in a subprocess (``tests/viewer/gui_driver.py``) with a timeout, so a hang
+never blocks pytest; it leaves scene captures, a window grab and ``result.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from viewer import _scene
+from viewer._app import CELL_COLOURS
+
+from .viewer_checks import check_figures, colour8, mask_of
+
+pytestmark = [pytest.mark.viewer, pytest.mark.shared, pytest.mark.slow]
+
+CMU13 = "cmu_asfamc/subjects/13"
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def session(shared_data, xvfb_display, offscreen, tmp_path_factory, artifacts):
+    """Index three CMU takes, run the driven window on 13_29, return its results."""
+    from indexer.database import Database
+
+    tmp = tmp_path_factory.mktemp("gui")
+    db = Database.create(tmp / "db")
+    files = [shared_data / CMU13 / n for n in ("13_29.amc", "13_30.amc", "13_31.amc")]
+    for f in files:
+        db.add_file(f)
+    db.close()
+    out = artifacts / "gui"
+    env = dict(os.environ, DISPLAY=xvfb_display)
+    env.pop("EGL_PLATFORM", None)  # the window renders through GLX on the X display
+    cmd = [sys.executable, "-m", "tests.viewer.gui_driver", str(out), "--db", str(tmp / "db"),
+           str(files[0])]  # fmt: skip
+    try:
+        done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True,
+                              timeout=300)  # fmt: skip
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"the viewer window hung (killed after {exc.timeout} s)")
+    result_path = out / "result.json"
+    assert result_path.is_file(), f"the driver wrote no result:\n{done.stderr[-3000:]}"
+    result = json.loads(result_path.read_text())
+    assert result.get("ok"), f"driver failed: {result.get('error')}\n{done.stderr[-3000:]}"
+    assert done.returncode == 0, done.stderr[-3000:]
+    return result
+
+
+def _image(path: str) -> np.ndarray:
+    return np.asarray(Image.open(path).convert("RGB"))
+
+
+def _colours(n: int) -> list[np.ndarray]:
+    return [colour8(_scene.QUERY_COLOUR)] + [colour8(c) for c in _scene.HIT_COLOURS[: n - 1]]
+
+
+def test_skeleton_drawn_in_its_box_and_frames_change(session):
+    one, two = session["scene1"], session["scene2"]
+    a, b = _image(one["path"]), _image(two["path"])
+    check_figures(a, one["boxes"], _colours(1), min_pixels=500)
+    check_figures(b, two["boxes"], _colours(1), min_pixels=500)
+    assert two["frames"][0] - one["frames"][0] == 90  # step(90) advanced the query by 90 frames
+    assert np.any(a != b, axis=-1).mean() > 0.01
+
+
+def test_matrix_shown_matches_the_core_query_matrix(session, shared_data):
+    from indexer.feature_set import load_feature_set
+    from indexer.features import evaluate_features
+    from indexer.query import QueryMatrix
+    from plugins.registry import read_motion
+
+    fs = load_feature_set()
+    ids = fs.indexes["upper"]
+    bits = evaluate_features(read_motion(shared_data / CMU13 / "13_29.amc"),
+                             fs.index_features("upper"))[120:480]  # fmt: skip
+    q = QueryMatrix.from_example(bits, 120.0, index="upper", feature_ids=ids, digest=fs.digest,
+                                 selected=["F15", "F16"])  # fmt: skip
+    want = [[-1 if not (c.mask >> i) & 1 else (c.value >> i) & 1 for c in q.columns]
+            for i in range(len(ids))]  # fmt: skip
+    assert session["feature_ids"] == list(ids)
+    assert session["matrix"] == want
+    assert session["example"]["start_s"] == 1.0 and session["example"]["end_s"] == 4.0
+
+
+def test_asterisk_cell_and_column_toggles_show_in_the_window(session):
+    assert session["mask_cells"] == [["F15", 2]]
+    assert session["mask_columns"] == [3]
+    m = np.array(session["matrix_masked"])
+    r15 = session["feature_ids"].index("F15")
+    assert m[r15, 1] == -1 and (m[:, 2] == -1).all()
+    unmasked = np.array(session["matrix"])
+    keep = np.ones(m.shape, dtype=bool)
+    keep[r15, 1] = False
+    keep[:, 2] = False
+    assert (m[keep] == unmasked[keep]).all()
+    # the grab of the real window shows exactly those cells
+    win = session.get("window")
+    if win is None:
+        pytest.skip("no window grab (no X display to read)")
+    grab = _image(win["path"])
+    g = session["geometry"]
+    fx, fy, fw, fh = win["matrix_frame"]
+    x0 = fx + (fw - g["width"]) // 2
+    y0 = fy + (fh - g["height"]) // 2
+    shown = np.zeros(m.shape, dtype=int)
+    lut = {v: np.array(c) for v, c in CELL_COLOURS.items()}
+    for r in range(m.shape[0]):
+        for c in range(m.shape[1]):
+            y = y0 + g["header_h"] + r * g["cell_h"] + g["cell_h"] // 2
+            x = x0 + g["label_w"] + c * g["cell_w"] + g["cell_w"] // 2
+            if y >= grab.shape[0]:
+                pytest.fail("the matrix lies outside the window grab")
+            px = grab[y, x].astype(int)
+            shown[r, c] = min(lut, key=lambda v: np.abs(lut[v] - px).sum())
+    np.testing.assert_array_equal(shown, m)
+
+
+def test_hits_listed_and_shown_one_and_all(session):
+    hits = session["hits"]
+    assert len(hits) >= 2
+    costs = [h["cost"] for h in hits]
+    assert costs == sorted(costs)  # ranked
+    assert session["msg_query"].startswith(f"{len(hits)} hits")
+    one = session["scene_one"]
+    assert one["n_figures"] == 2 and session["selected_hit"] == 1
+    check_figures(_image(one["path"]), one["boxes"], _colours(2))
+    grid = session["scene_all"]
+    assert grid["n_figures"] == 1 + min(len(hits), 15)
+    check_figures(_image(grid["path"]), grid["boxes"], _colours(grid["n_figures"]))
+
+
+def test_playback_and_trail(session):
+    assert session["t_after_play"] > 0.5  # 1.5 s at speed 2 (it may wrap round)
+    trail = _image(session["scene_trail"]["path"])
+    # the trail of the right wrist shows segment colours (Fig. 4) near the query
+    seg = (_scene.SEGMENT_COLOURS[:2] * 255).round().astype(int)
+    assert sum(int(mask_of(trail, c).sum()) for c in seg) > 30
+
+
+def test_errors_show_a_message_and_leave_the_window_usable(session):
+    assert "missing.amc" in session["msg_bad_file"]
+    assert session["motion_after_bad_file"].endswith("13_29.amc")
+    assert "tick at least one feature" in session["msg_no_feature"]
+    assert "127.0.0.1:9" in session["msg_service"] and session["msg_service"].startswith("error")
+    final = session["scene_final"]
+    check_figures(_image(final["path"]), final["boxes"], _colours(len(final["boxes"])))
