@@ -10,9 +10,11 @@ forward it to its shard. Everything addressed to one document goes to the shard 
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,7 @@ __all__ = ["Frontdoor"]
 log = logging.getLogger(__name__)
 
 _CHUNK = 1 << 20
+_CACHE_SIZE = 64
 
 
 def _bad(reason: str, message: str, **md: Any) -> ServiceError:
@@ -61,6 +64,8 @@ class Frontdoor:
     roots: list[Path]
     shard_timeout_s: float = 5.0
     fail_on_missing: bool = False
+    _cache: OrderedDict[bytes, cpb.Example] = field(default_factory=OrderedDict, repr=False)
+    _cache_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
     def n(self) -> int:
@@ -172,7 +177,29 @@ class Frontdoor:
                 leaf.example.CopyFrom(self.resolve_example(leaf.example, remaining))
 
     def resolve_example(self, ex: cpb.Example, remaining: float | None) -> cpb.Example:
-        """The example as `FeatureBits` of all features, cut to its frames."""
+        """The example as `FeatureBits` of all features, cut to its frames.
+
+        Poses and document examples are immutable (poses travel whole, document ids are
+        never reused), so their resolution is cached by the example's bytes; clients that
+        repeat a query (paging, a viewer) skip the feature evaluation.
+        """
+        src = ex.WhichOneof("source")
+        if src not in ("poses", "doc"):
+            return self._resolve(ex, remaining)
+        key = ex.SerializeToString(deterministic=True)
+        with self._cache_lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
+        out = self._resolve(ex, remaining)
+        with self._cache_lock:
+            self._cache[key] = out
+            while len(self._cache) > _CACHE_SIZE:
+                self._cache.popitem(last=False)
+        return out
+
+    def _resolve(self, ex: cpb.Example, remaining: float | None) -> cpb.Example:
         fs = self.feature_set
         src = ex.WhichOneof("source")
         start = ex.start_s if ex.HasField("start_s") else None

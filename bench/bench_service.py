@@ -1,0 +1,217 @@
+"""``mocap bench service``: many concurrent clients against the gRPC service on loopback.
+
+Builds a database of real feature bits (the bundled CMU takes, each copied with a different
+leading cut so every document is distinct content) split over 4 shard folders by
+the service's placement rule, starts ``mocap serve`` on it (4 shard processes and the query
+service, loopback), and lets `--clients` threads (default 32) send the demo's jumping-jack
+query (legs merged with arms, ranked, top 100) for `--seconds`. Reports throughput, p50/p99
+latency and errors, against the same query run in process on the same shard databases (the
+four shard databases queried one after another, i.e. one process doing all the work).
+
+``--quick``: 100k frames and 5 s; otherwise 1M frames and 20 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench._report import report
+
+__all__ = ["main"]
+
+N_SHARDS = 4
+
+
+def _spec() -> dict[str, Any]:
+    from plugins import SAMPLE_DATA
+    from query_service.demo import DEMO_SPEC
+
+    spec = json.loads(json.dumps(DEMO_SPEC).replace("{sample}", SAMPLE_DATA.as_posix()))
+    spec["limit"] = 100
+    return spec
+
+
+def _build(folder: Path, target_frames: int) -> dict[str, Any]:
+    """Shard databases of at least `target_frames` frames; returns what was built."""
+    from indexer.database import Database, prepare_file
+    from indexer.feature_set import load_feature_set
+    from plugins import SAMPLE_DATA
+    from query_service._cli_service import service_config
+    from query_service.planner import assign_shard
+
+    fs = load_feature_set(None)
+    service_config(folder, N_SHARDS)
+    sources = [prepare_file(f, fs) for f in sorted((SAMPLE_DATA / "cmu").glob("*.amc"))]
+    dbs = [Database.create(folder / f"shard-{k}", fs) for k in range(N_SHARDS)]
+    frames = docs = 0
+    k = 0
+    t0 = time.perf_counter()
+    while frames < target_frames:
+        src = sources[k % len(sources)]
+        cut = (k // len(sources)) * 7 % max(1, src.bits.shape[0] // 2)
+        bits = src.bits[cut:]
+        import hashlib
+
+        digest = hashlib.sha256(np.packbits(bits).tobytes() + str(cut).encode()).hexdigest()
+        db = dbs[assign_shard(digest, N_SHARDS)]
+        db.add_bits(f"{Path(src.path).stem}+{cut}", bits, src.fps)
+        frames += bits.shape[0]
+        docs += 1
+        k += 1
+    for db in dbs:
+        db.save_snapshot()
+        db.close()
+    return {"frames": frames, "documents": docs, "build_s": time.perf_counter() - t0}
+
+
+def _in_process(folder: Path, spec: dict[str, Any], repeat: int) -> tuple[float, float]:
+    """Best times (ms) of the query over the four shard databases in this process.
+
+    Returns the embedded `Database.query` (which reads and evaluates the example file every
+    time) and the shards' own work (`ShardStore.search` with the example's bits evaluated
+    once, as the query service sends them), both summed over the four databases.
+    """
+    from indexer._convert import bits_to_proto
+    from indexer.database import Database
+    from indexer.features import evaluate_features
+    from indexer.search import ShardStore, frame_range
+    from plugins import read_motion
+
+    stores = [ShardStore(Database.open(folder / f"shard-{k}")) for k in range(N_SHARDS)]
+    fs = stores[0].feature_set
+    ex = spec["example"]
+    motion = read_motion(ex["path"])
+    a, b = frame_range(motion.n_frames, motion.fps, ex["start_s"], ex["end_s"])
+    bits = evaluate_features(motion, fs.features)[a:b]
+    msg = bits_to_proto(bits, motion.fps, fs.all_ids, fs.digest)
+    shard_spec = {**spec, "example": {"features": msg}}
+    try:
+        best = [float("inf"), float("inf")]
+        for _ in range(repeat + 1):  # the first round warms up numba and caches
+            for i, run in enumerate((lambda s: s.db.query(spec), lambda s: s.search(shard_spec))):
+                t0 = time.perf_counter()
+                for s in stores:
+                    run(s)
+                best[i] = min(best[i], time.perf_counter() - t0)
+        return best[0] * 1e3, best[1] * 1e3
+    finally:
+        for s in stores:
+            s.close()
+
+
+def _load(address: str, spec: dict[str, Any], clients: int, seconds: float) -> dict[str, Any]:
+    from query_service.client import Client
+
+    with Client(address, timeout_s=30.0) as warm:
+        warm.wait_ready(30)
+        for _ in range(3):
+            warm.query(spec)
+        request = warm.search_request(spec)
+    latencies: list[float] = []
+    errors: list[str] = []
+    lock = threading.Lock()
+    stop_at = time.monotonic() + seconds
+
+    def run() -> None:
+        mine, errs = [], []
+        with Client(address, timeout_s=30.0) as c:
+            for _ in range(1_000_000):  # bounded by count and by time
+                if time.monotonic() >= stop_at:
+                    break
+                t0 = time.perf_counter()
+                try:
+                    resp = c.stub.SearchMotions(request, timeout=30.0, metadata=c.metadata)
+                    if resp.missing_shards:
+                        errs.append(f"missing {list(resp.missing_shards)}")
+                except Exception as exc:  # counted, reported
+                    errs.append(repr(exc))
+                mine.append(time.perf_counter() - t0)
+        with lock:
+            latencies.extend(mine)
+            errors.extend(errs)
+
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=run) for _ in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=seconds + 60)
+    wall = time.perf_counter() - t0
+    lat = np.array(latencies) * 1e3
+    return {
+        "requests": len(latencies),
+        "errors": len(errors),
+        "throughput_qps": len(latencies) / wall,
+        "p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
+        "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+        "first_errors": errors[:3],
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mocap bench service", description=__doc__)
+    p.add_argument("--quick", action="store_true", help="100k frames, 5 s")
+    p.add_argument("--clients", type=int, default=32)
+    p.add_argument("--seconds", type=float)
+    p.add_argument("--frames", type=int)
+    args = p.parse_args(argv)
+    frames = args.frames or (100_000 if args.quick else 1_000_000)
+    seconds = args.seconds or (5.0 if args.quick else 20.0)
+    spec = _spec()
+    with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
+        folder = Path(tmp) / "svc"
+        built = _build(folder, frames)
+        embedded_ms, shards_ms = _in_process(folder, spec, repeat=5)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "plugins.cli", "serve", str(folder), "--json"],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert proc.stdout is not None
+            line = proc.stdout.readline()
+            if not line:
+                raise SystemExit("mocap serve did not start")
+            address = json.loads(line)["address"]
+            load = _load(address, spec, args.clients, seconds)
+            with_one = _load(address, spec, 1, min(seconds, 3.0))
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=30)
+    rows = [
+        {"mode": "in-process Database.query x4 (reads example file)", "clients": 1,
+         "requests": 5, "throughput_qps": 1e3 / embedded_ms, "p50_ms": embedded_ms,
+         "p99_ms": embedded_ms, "errors": 0},
+        {"mode": "in-process shard search x4 (example bits)", "clients": 1, "requests": 5,
+         "throughput_qps": 1e3 / shards_ms, "p50_ms": shards_ms, "p99_ms": shards_ms,
+         "errors": 0},
+        {"mode": "gRPC, 4 shards, 1 client", "clients": 1,
+         **{k: v for k, v in with_one.items() if k != "first_errors"}},
+        {"mode": f"gRPC, 4 shards, {args.clients} clients", "clients": args.clients,
+         **{k: v for k, v in load.items() if k != "first_errors"}},
+    ]  # fmt: skip
+    meta = {**built, "seconds": seconds, "shards": N_SHARDS, "spec": spec,
+            "first_errors": load["first_errors"]}  # fmt: skip
+    report(
+        "service",
+        rows,
+        title=f"query service on loopback: {built['frames']:,} frames in {N_SHARDS} shards",
+        meta=meta,
+    )
+    return 0 if load["errors"] == 0 else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
