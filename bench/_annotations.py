@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["D20File", "Interval", "Score", "d20_files", "load_intervals", "score"]
+__all__ = ["D20File", "Interval", "Score", "d20_files", "load_intervals", "rename", "score"]
 
 _ALL = "annotations/ALL_SEGMENTS_120hz.csv"
 _D20 = "annotations/D20_like_proposal.csv"
@@ -110,13 +110,19 @@ def load_intervals(data: Path, files: Iterable[str] | None = None) -> list[Inter
     return out
 
 
-def rename(intervals: Iterable[Interval], path: str, *, scale: float = 1.0,
-           n_frames: int | None = None, ignore_labels: Iterable[str] = ()) -> list[Interval]:  # fmt: skip
+def rename(
+    intervals: Iterable[Interval],
+    path: str,
+    *,
+    scale: float = 1.0,
+    n_frames: int | None = None,
+    ignore_labels: Iterable[str] = (),
+) -> list[Interval]:
     """Intervals of a derived copy: new document name, frames scaled (time warp), some ignored."""
     ign = set(ignore_labels)
     out = []
     for iv in intervals:
-        a, b = int(round(iv.start * scale)), int(round(iv.end * scale))
+        a, b = round(iv.start * scale), round(iv.end * scale)
         if n_frames is not None:
             a, b = min(a, n_frames - 1), min(max(b, a + 1), n_frames)
         out.append(replace(iv, path=path, start=a, end=max(b, a + 1),

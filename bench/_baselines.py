@@ -201,7 +201,7 @@ def _njit_scan(codes, starts, ends, doc_first, doc_fps, masks, values, max_mask_
             for k in range(1, m):
                 ng = 0
                 if masks[k] == 0:
-                    limit = int(math.floor(max_mask_s[k] * doc_fps[di] + 1e-9))
+                    limit = math.floor(max_mask_s[k] * doc_fps[di] + 1e-9)
                     for t in range(nf):
                         q = f_hi[t]
                         while q < hi and ends[q] - starts[f_hi[t]] <= limit:

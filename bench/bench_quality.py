@@ -326,8 +326,13 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> B
             m = _mirror(motion) if mirrored else motion
             m = _warp(m, speed) if speed != 1.0 else m
             dname = f"{name}/{rel}"
-            ivs = ann.rename(by_file.get(rel, []), dname, scale=m.n_frames / motion.n_frames,
-                             n_frames=m.n_frames, ignore_labels=asym if mirrored else ())  # fmt: skip
+            ivs = ann.rename(
+                by_file.get(rel, []),
+                dname,
+                scale=m.n_frames / motion.n_frames,
+                n_frames=m.n_frames,
+                ignore_labels=asym if mirrored else (),
+            )
             b.add_motion(dname, m, ivs, store_positions=False)
     return b.finish(t0)
 
@@ -450,11 +455,8 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
 
         scan_all()  # untimed: compiles
         t_scan, scanned = _best_ms(scan_all, repeat)
-        from indexer.combine import Hits
-
-        got = Hits.make(*zip(*[(h["doc"], h["start_frame"], h["end_frame"])
-                               for h in res["hits"]], strict=True)) if res["hits"] else None  # fmt: skip
-        same = (scanned.as_set() == (got.as_set() if got is not None else set()))
+        got = {(h["doc"], h["start_frame"], h["end_frame"]) for h in res["hits"]}
+        same = scanned.as_set() == got
         row.update({"scan_ms": t_scan, "scan_same": same, "scan_ratio": t_scan / max(t_ret, 1e-6)})
     if dtw:
         row.update(_dtw_row(qc, built, sc.n_gt))
@@ -495,10 +497,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark; returns the process exit code."""
     parser = argparse.ArgumentParser(prog="mocap bench quality",
                                      description=__doc__.splitlines()[0])  # fmt: skip
-    parser.add_argument("--quick", action="store_true",
-                        help="D20 only, DTW baseline on the first 3 queries, 1 repetition")
-    parser.add_argument("--variant", choices=sorted(VARIANTS), default="default",
-                        help="feature-set variant (velocity smoothing / hysteresis)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="D20 only, DTW baseline on the first 3 queries, 1 repetition",
+    )
+    parser.add_argument(
+        "--variant",
+        choices=sorted(VARIANTS),
+        default="default",
+        help="feature-set variant (velocity smoothing / hysteresis)",
+    )
     parser.add_argument("--only", nargs="*", help="query class names to run")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--no-large", action="store_true", help="skip the large database")
@@ -563,7 +572,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "scan_same": r["scan_same"]})  # fmt: skip
         pf = qc.paper_figures
         if pf:
-            row["paper_R/P20/P180"] = f"{pf['recall_d20']} {pf['precision_d20']} {pf['precision_d180']}"
+            row["paper_R/P20/P180"] = (
+                f"{pf['recall_d20']} {pf['precision_d20']} {pf['precision_d180']}"
+            )
         rows.append(row)
     meta = {
         "variant": args.variant,
