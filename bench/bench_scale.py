@@ -438,6 +438,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     raw: dict[str, Any] = {}
     t_all = time.perf_counter()
+    load_before = os.getloadavg()
     try:
         for size in sizes:
             work = root / f"{size:g}M"
@@ -476,6 +477,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "positions_stored": not args.no_positions,
         "exponents": fits,
         "seconds": time.perf_counter() - t_all,
+        # the machine is shared: a load above its cores slows every figure alike
+        "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
         "raw": raw,
         "columns": {
             "ingest_fps": "frames / wall time of the build (features in workers + DB adds)",
