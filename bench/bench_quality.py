@@ -589,7 +589,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "queries": details,
         "total_s": time.time() - t_start,
     }  # fmt: skip
-    name = "quality" if args.variant == "default" else f"quality-{args.variant}"
+    name = "quality" + ("-quick" if args.quick else "")
+    name += "" if args.variant == "default" else f"-{args.variant}"
     report(name, rows, title=f"Table 2 on the annotated real data ({args.variant})", meta=meta)
     _log(f"total {time.time() - t_start:.1f} s")
     return 0
