@@ -1,1 +1,62 @@
-"""placeholder"""
+"""The retrieval core: relational features, segmentation, inverted-list index, queries, ranking.
+
+The public names are re-exported here, flat, from the private and per-algorithm modules
+behind them (``indexer.features``, ``indexer.segments``, ``indexer.index``, ``indexer.query``,
+``indexer.combine``, ``indexer.ranking``, ``indexer.spec``, ``indexer.database``), so modules
+can be split or renamed without breaking callers. Names load on first use: ``mocap`` commands
+that never touch the index do not pay for compiling its kernels.
+
+>>> from indexer import load_feature_set
+>>> fs = load_feature_set()
+>>> len(fs.features), [len(fs.indexes[i]) for i in ("lower", "upper")]
+(22, [10, 12])
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: public name -> module that defines it
+_EXPORTS: dict[str, str] = {
+    "FeatureSet": "feature_set",
+    "FeatureSpec": "feature_set",
+    "load_feature_set": "feature_set",
+    "feature_set_from_dict": "feature_set",
+    "evaluate_features": "features",
+    "feature_quantity": "features",
+    "Segments": "segments",
+    "segment": "segments",
+    "Index": "index",
+    "DefinitionMismatchError": "index",
+    "MAX_INDEX_FEATURES": "index",
+    "QueryMatrix": "query",
+    "search": "query",
+    "DEFAULT_MAX_MASK_S": "query",
+    "Hits": "combine",
+    "merge": "combine",
+    "intersect": "combine",
+    "Progressions": "ranking",
+    "dtw_cost": "ranking",
+    "rank": "ranking",
+    "QuerySpec": "spec",
+    "parse_spec": "spec",
+    "LIMITS": "spec",
+    "Database": "database",
+    "DatabaseError": "database",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'indexer' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
