@@ -78,7 +78,8 @@ def collect_files(paths: list[Path]) -> list[Path]:
     """
     by_ext = _claimed_extensions()
     out: list[Path] = []
-    for p in paths:
+    # absolute paths: the catalogue outlives the working directory it was filled from
+    for p in (q.resolve() for q in paths):
         if p.is_file():
             out.append(p)
             continue
