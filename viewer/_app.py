@@ -262,6 +262,7 @@ class ViewerApp:
         self.playing = False
         self.speed = 1.0
         self.frames = np.zeros(0, dtype=np.int64)
+        self.redraws = 0  # moments shown, for frame-rate measurements
         self.figures: list[_scene.Figure] = []
         self.messages: list[str] = []
         self._last_tick = time.monotonic()
@@ -348,7 +349,7 @@ class ViewerApp:
         for w in (gui.Label("index"), self.index_combo, self.features_proxy,
                   gui.Label("query matrix (click: asterisk; top strip: column)"),
                   self.matrix_widget, self.bar_widget, self.matrix_label, row,
-                  gui.Label("merge θ"), self.theta_slider, b_run):  # fmt: skip
+                  gui.Label("merge theta (overlap)"), self.theta_slider, b_run):  # fmt: skip
             box.add_child(w)
         p.add_child(box)
 
@@ -402,7 +403,7 @@ class ViewerApp:
     @property
     def image_width(self) -> int:
         """Width of the matrix and bar images: the panel's, less its margins."""
-        return int(self.panel_width - 2 * self.window.theme.font_size)
+        return int(self.panel_width - 3.5 * self.window.theme.font_size)  # less the scrollbar
 
     # -- messages ------------------------------------------------------------------------
     def info_message(self, text: str) -> None:
@@ -688,19 +689,23 @@ class ViewerApp:
         """Send the query; the ranked hits fill the list."""
         result = self.backend.run_query(self.spec())
         hits = list(result.get("hits", []))
-        self.hits = hits
-        self.selected_hit = 0 if hits else None
+        self.set_hits(hits)
+        ms = result.get("timings_ms", {}).get("total")
+        self.info_message(f"{len(hits)} hits" + (f" in {float(ms):.0f} ms" if ms else ""))
+
+    def set_hits(self, hits: Sequence[dict[str, Any]]) -> None:
+        """Fill the ranked list (cli.md hit dicts) and show them all beside the query."""
+        self.hits = [dict(h) for h in hits]
+        self.selected_hit = 0 if self.hits else None
         items = []
-        for k, h in enumerate(hits, 1):
+        for k, h in enumerate(self.hits, 1):
             cost = h.get("cost")
             cost_text = "" if cost is None else f"  cost {float(cost):.3g}"
             name = Path(str(h.get("path", h.get("doc")))).name
             span = f"{float(h['start_s']):.2f}-{float(h['end_s']):.2f} s"
             items.append(f"{k}. {name} {span}{cost_text}")
         self.hit_list.set_items(items)
-        ms = result.get("timings_ms", {}).get("total")
-        self.info_message(f"{len(hits)} hits" + (f" in {float(ms):.0f} ms" if ms else ""))
-        if hits and self.show == "query":
+        if self.hits and self.show == "query":
             self.set_show("all")
         else:
             self._rebuild_scene()
@@ -806,6 +811,7 @@ class ViewerApp:
         self.t = float(min(max(t, 0.0), self.duration))
         self.frames = _scene.figure_frames(self.figures, self.t)
         self._arrays = self.layer.show(self.frames)
+        self.redraws += 1
         self.time_slider.double_value = self.t
         q = int(self.frames[0]) + self.range[0]
         self.time_label.text = f"t = {self.t:.2f} s, query frame {q}, speed {self.speed:g}x"
@@ -932,6 +938,11 @@ class Driver:
             return None
         from PIL import ImageGrab
 
+        # ask for a redraw and let the loop turn twice, so the grab shows the latest state
+        self.call(self.viewer.window.post_redraw)
+        self.call(lambda: None)
+        self.call(lambda: None)
+        time.sleep(0.2)
         f = self.call(lambda: self.viewer.window.os_frame)
         shot = ImageGrab.grab(xdisplay=display)
         arr = np.asarray(shot.convert("RGB"))
@@ -951,6 +962,7 @@ def run_app(
     script: Callable[[Driver], None] | None = None,
     size: tuple[int, int] = (1400, 900),
     backend: Backend | None = None,
+    hits: Sequence[dict[str, Any]] = (),
 ) -> int:
     """Open the window (and `file` as the example); returns when it closes.
 
@@ -961,6 +973,8 @@ def run_app(
         closes when it returns.
     backend : Backend, optional
         Use this instead of one made from `db`/`server`/`file`.
+    hits : sequence of dict, optional
+        Hits (cli.md JSON) to list and show beside `file`.
 
     Raises
     ------
@@ -991,6 +1005,8 @@ def run_app(
         viewer.error(failure)
     if file:
         viewer.open_file(file)
+    if hits:
+        viewer.set_hits(hits)
     if script is not None:
         driver = Driver(viewer)
 

@@ -114,6 +114,33 @@ def colour8(colour: Sequence[float]) -> tuple[int, int, int]:
     return (r, g, b)
 
 
+_SHARED: dict[str, Any] = {}
+
+
+def _shared_renderer(size: tuple[int, int], rendering: Any) -> Any:
+    """The process's one `OffscreenRenderer`, made anew only when the size changes.
+
+    Open3D 0.19 kills the process (no exception) when a second offscreen renderer is made
+    while one is alive, so there is only ever one, and the old is dropped first.
+    """
+    if _SHARED.get("size") == size:
+        return _SHARED["renderer"]
+    _SHARED.clear()
+    import gc
+
+    gc.collect()  # the old renderer must be gone before the next is made
+    try:
+        with quiet_stdout():
+            renderer = rendering.OffscreenRenderer(*size)
+    except Exception as exc:  # Open3D raises RuntimeError without EGL
+        raise OpenGLUnavailableError(
+            f"Open3D cannot render offscreen here ({exc}); it needs EGL "
+            "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
+        ) from exc
+    _SHARED.update(size=size, renderer=renderer)
+    return renderer
+
+
 class SkeletonLayer:
     """Figures, ground grid and trails in an Open3D scene, redrawn one moment at a time.
 
@@ -235,6 +262,9 @@ class SkeletonLayer:
 class FigureRenderer:
     """An offscreen scene of figures on a ground grid, rendered one moment at a time.
 
+    All instances share the process's one offscreen renderer (Open3D cannot hold two): a new
+    `FigureRenderer` takes the scene over, so render with one at a time.
+
     Parameters
     ----------
     figures : sequence of Figure
@@ -265,14 +295,8 @@ class FigureRenderer:
 
         self.figures = list(figures)
         self.size = (int(size[0]), int(size[1]))
-        try:
-            with quiet_stdout():
-                self._r = rendering.OffscreenRenderer(*self.size)
-        except Exception as exc:  # Open3D raises RuntimeError without EGL
-            raise OpenGLUnavailableError(
-                f"Open3D cannot render offscreen here ({exc}); it needs EGL "
-                "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
-            ) from exc
+        self._r = _shared_renderer(self.size, rendering)
+        self._r.scene.clear_geometry()
         self.layer = SkeletonLayer(self._r.scene)
         self.layer.set_figures(self.figures, grid=grid, trajectories=trajectories)
         fov, centre, eye, up = _scene.fit_view(

@@ -4,8 +4,9 @@
 ``--video OUT.gif`` a clip; both render offscreen (no display needed). Without either, the
 Open3D retrieval browser opens on the file (``--db`` or ``--server`` give it a database to
 query). ``--range`` takes 0-based frames, end exclusive (``120:480``), or seconds with an
-``s`` suffix (``1.5s:4s``). Open3D is imported only when the command runs, so ``mocap``
-works on hosts without it.
+``s`` suffix (``1.5s:4s``). ``--hits HITS.json`` (the output of ``mocap query --json``) shows
+those hits beside FILE, the query, in a grid time-aligned at their starts. Open3D is imported
+only when the command runs, so ``mocap`` works on hosts without it.
 """
 
 from __future__ import annotations
@@ -41,6 +42,11 @@ def register(subparsers: Any) -> None:
         "--trajectory", metavar="JOINT", action="append", default=[],
         help="draw this joint's path in the clip (repeatable, e.g. --trajectory rwrist)",
     )  # fmt: skip
+    p.add_argument(
+        "--hits", metavar="HITS.json",
+        help="show these hits (the JSON of 'mocap query --json') beside FILE as the query",
+    )  # fmt: skip
+    p.add_argument("--limit", type=int, default=15, help="at most this many hits (default 15)")
     p.add_argument("--db", metavar="DB", help="database the window queries (embedded)")
     p.add_argument("--server", metavar="HOST:PORT", help="query service the window queries")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
@@ -97,33 +103,82 @@ def _parse_frame(text: str) -> Any:
         raise ValueError(f"--frame {text!r}: give middle, start, end or a frame number") from None
 
 
+def _load_hits(path: str, limit: int) -> list[dict[str, Any]]:
+    """The hits of a ``mocap query --json`` output file (or a bare list of hits)."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--hits {path}: cannot read the hits JSON: {exc}") from None
+    hits = data.get("hits") if isinstance(data, dict) else data
+    if not isinstance(hits, list) or not all(isinstance(h, dict) for h in hits):
+        raise ValueError(f"--hits {path}: expected {{'hits': [...]}} as 'mocap query --json' "
+                         "prints it")  # fmt: skip
+    for k, h in enumerate(hits):
+        if not ("path" in h or "doc" in h) or not ("start_frame" in h or "start_s" in h):
+            raise ValueError(f"--hits {path}: hit {k + 1} lacks path/doc or its start")
+    return hits[: max(limit, 0)]
+
+
+def _hit_sources(backend: Any, hits: list[dict[str, Any]]) -> tuple[list[Any], list[Any]]:
+    """Each hit's motion and frame range, read through `backend`."""
+    motions, ranges = [], []
+    for h in hits:
+        local_docs = h.get("doc") is not None and type(backend).__name__ != "FileBackend"
+        source = {"doc": h["doc"], "path": h.get("path")} if local_docs else {"path": h["path"]}
+        if local_docs and source["path"] is None:
+            source.pop("path")
+        m = backend.load_motion(source)
+        a = int(h.get("start_frame", round(float(h.get("start_s", 0.0)) * m.fps)))
+        b = int(h.get("end_frame", round(float(h.get("end_s", m.duration)) * m.fps)))
+        motions.append(m)
+        ranges.append((max(a, 0), min(max(b, a + 1), m.n_frames)))
+    return motions, ranges
+
+
 def _run(args: argparse.Namespace) -> int:
     from plugins.cli import CommandError, emit
 
+    hits = _load_hits(args.hits, args.limit) if args.hits else []
     if args.render is None and args.video is None:
         from ._app import run_app
 
-        return run_app(args.file, skeleton=args.skeleton, db=args.db, server=args.server)
-    if args.file is None:
-        raise CommandError("--render and --video need a FILE to show")
-    from plugins.registry import read_motion
-
+        try:
+            return run_app(args.file, skeleton=args.skeleton, db=args.db, server=args.server,
+                           hits=hits)  # fmt: skip
+        except RuntimeError as exc:  # no display, or Open3D's GUI cannot start
+            raise CommandError(str(exc)) from None
+    if args.file is None and not hits:
+        raise CommandError("--render and --video need a FILE (or --hits) to show")
     from . import _render, _scene
+    from ._backend import BackendError, make_backend
 
-    options = {"skeleton": args.skeleton} if args.skeleton else {}
-    motion = read_motion(args.file, **options)
-    a, b = parse_range(args.range, motion.n_frames, motion.fps)
+    try:
+        backend = make_backend(db=args.db, server=args.server, skeleton=args.skeleton)
+        query = backend.load_motion(args.file) if args.file else None
+        motions, ranges = _hit_sources(backend, hits)
+    except BackendError as exc:
+        raise CommandError(str(exc)) from None
     size = _parse_size(args.size)
-    out: dict[str, Any] = {"file": str(args.file), "start_frame": a, "end_frame": b}
+    out: dict[str, Any] = {"file": args.file, "hits": len(hits)}
+    qrange = None
+    if query is not None:
+        qrange = parse_range(args.range, query.n_frames, query.fps)
+        out |= {"start_frame": qrange[0], "end_frame": qrange[1]}
+    if query is not None and not hits:  # the file alone, drawn as the first hit colour
+        motions, ranges, query = [query], [qrange], None
     try:
         if args.render:
-            pic = _render.render_hits(
-                [motion], [(a, b)], args.render, frame=_parse_frame(args.frame), size=size
-            )
-            out["render"] = {"path": str(pic.path), "boxes": pic.boxes, "frames": pic.frames}
+            pic = _render.render_hits(motions, ranges, args.render, query=query,
+                                      query_range=qrange, frame=_parse_frame(args.frame),
+                                      size=size)  # fmt: skip
+            out["render"] = {"path": str(pic.path), "boxes": pic.boxes, "frames": pic.frames,
+                             "labels": pic.labels}  # fmt: skip
         if args.video:
-            figures = _scene.layout_figures([motion], [(a, b)])
-            trails = [(0, motion.joint_index(j), None) for j in args.trajectory]
+            figures = _scene.layout_figures(motions, ranges, query=query, query_range=qrange)
+            first = query if query is not None else motions[0]
+            trails = [(0, first.joint_index(j), None) for j in args.trajectory]
             out["video"] = _render.render_video(
                 figures, Path(args.video), size=size, fps=args.fps, speed=args.speed,
                 trajectories=trails,

@@ -82,10 +82,21 @@ def main(argv: list[str]) -> int:
                 "width": g.width,
                 "height": g.height,
             }
-            time.sleep(0.3)
-            grab = d.grab_window()
+            want = d.call(lambda: v.matrix_pixels)
+            f = d.call(lambda: v.matrix_widget.frame)
+            x0, y0 = f.x + (f.width - g.width) // 2, f.y + (f.height - g.height) // 2
+            grab, tries = None, 0
+            while tries < 20:  # the X server may lag behind the window's state
+                tries += 1
+                grab = d.grab_window()
+                if grab is None:
+                    break
+                crop = grab[y0 : y0 + want.shape[0], x0 : x0 + want.shape[1]]
+                if crop.shape == want.shape and np.abs(crop.astype(int) - want).mean() < 8:
+                    break
+                time.sleep(0.25)
+            result["grab_tries"] = tries
             if grab is not None:
-                f = d.call(lambda: v.matrix_widget.frame)
                 result["window"] = {
                     "path": save("window", grab),
                     "matrix_frame": [f.x, f.y, f.width, f.height],
