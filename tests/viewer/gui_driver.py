@@ -1,8 +1,9 @@
 """Drives a real viewer window (run as a script under Xvfb by test_gui.py).
 
-``python -m tests.viewer.gui_driver OUTDIR [--db DB] FILE [FILE...]``: opens the window on
-the first file, with an `EmbeddedBackend` on DB (ranked hits) or a `FileBackend` over the
-files, formulates a query (range, index, features, asterisks),
+``python -m tests.viewer.gui_driver OUTDIR [--db DB | --server ADDRESS] FILE [FILE...]``:
+opens the window on the first file, with an `EmbeddedBackend` on DB or a `ServiceBackend` on
+a running query service (ranked hits), else a `FileBackend` over the files, formulates a
+query (range, index, features, asterisks),
 plays, runs the query, shows one hit and then all, provokes three errors (a bad file, a query
 with no feature, an unreachable service), and writes scene captures, a window grab and
 ``result.json`` to OUTDIR for the test to check.
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from tests.viewer.viewer_checks import decode_matrix
 from viewer._app import Driver, run_app
 from viewer._backend import EmbeddedBackend, FileBackend, ServiceBackend
 
@@ -29,6 +31,8 @@ def main(argv: list[str]) -> int:
     backend: FileBackend
     if files[:1] == ["--db"]:
         backend, files = EmbeddedBackend(files[1]), files[2:]
+    elif files[:1] == ["--server"]:
+        backend, files = ServiceBackend(files[1]), files[2:]
     else:
         backend = FileBackend(files)
     out.mkdir(parents=True, exist_ok=True)
@@ -82,17 +86,19 @@ def main(argv: list[str]) -> int:
                 "width": g.width,
                 "height": g.height,
             }
-            want = d.call(lambda: v.matrix_pixels)
+            want = np.array(d.call(lambda: v.view.matrix))
             f = d.call(lambda: v.matrix_widget.frame)
             x0, y0 = f.x + (f.width - g.width) // 2, f.y + (f.height - g.height) // 2
+            geom = {"label_w": g.LABEL_W, "header_h": g.HEADER_H, "cell_h": g.CELL_H,
+                    "cell_w": g.cell_w}  # fmt: skip
             grab, tries = None, 0
             while tries < 20:  # the X server may lag behind the window's state
                 tries += 1
                 grab = d.grab_window()
                 if grab is None:
                     break
-                crop = grab[y0 : y0 + want.shape[0], x0 : x0 + want.shape[1]]
-                if crop.shape == want.shape and np.abs(crop.astype(int) - want).mean() < 8:
+                shown = decode_matrix(grab, (x0, y0), geom, want.shape)
+                if shown is not None and (shown == want).all():
                     break
                 time.sleep(0.25)
             result["grab_tries"] = tries

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -17,9 +18,8 @@ import pytest
 from PIL import Image
 
 from viewer import _scene
-from viewer._app import CELL_COLOURS
 
-from .viewer_checks import check_figures, colour8, mask_of
+from .viewer_checks import check_figures, colour8, decode_matrix, mask_of
 
 pytestmark = [pytest.mark.viewer, pytest.mark.shared, pytest.mark.slow]
 
@@ -27,27 +27,52 @@ CMU13 = "cmu_asfamc/subjects/13"
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def session(shared_data, xvfb_display, offscreen, tmp_path_factory, artifacts):
-    """Index three CMU takes, run the driven window on 13_29, return its results."""
+@pytest.fixture(scope="module", params=["database", "service"])
+def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, artifacts):
+    """Index three CMU takes (an embedded database, or a running query service), run the
+    driven window on 13_29 against it, return what the driver recorded."""
     from indexer.database import Database
 
     tmp = tmp_path_factory.mktemp("gui")
-    db = Database.create(tmp / "db")
     files = [shared_data / CMU13 / n for n in ("13_29.amc", "13_30.amc", "13_31.amc")]
-    for f in files:
-        db.add_file(f)
-    db.close()
-    out = artifacts / "gui"
+    served = None
+    if request.param == "database":
+        db = Database.create(tmp / "db")
+        for f in files:
+            db.add_file(f)
+        db.close()
+        target = ["--db", str(tmp / "db")]
+    else:
+        served = subprocess.Popen([sys.executable, "-m", "plugins.cli", "serve", str(tmp / "svc"),
+                                   "--shards", "1", "--json"], stdout=subprocess.PIPE,
+                                  text=True, cwd=REPO)  # fmt: skip
+        assert served.stdout is not None
+        line = served.stdout.readline()
+        if not line:
+            pytest.fail(f"mocap serve exited with status {served.wait(10)}")
+        address = json.loads(line)["address"]
+        from query_service.client import Client
+
+        with Client(address) as client:
+            client.wait_ready(30)
+            client.index([str(f) for f in files])
+        target = ["--server", address]
+    out = artifacts / f"gui_{request.param}"
     env = dict(os.environ, DISPLAY=xvfb_display)
     env.pop("EGL_PLATFORM", None)  # the window renders through GLX on the X display
-    cmd = [sys.executable, "-m", "tests.viewer.gui_driver", str(out), "--db", str(tmp / "db"),
-           str(files[0])]  # fmt: skip
+    cmd = [sys.executable, "-m", "tests.viewer.gui_driver", str(out), *target, str(files[0])]
     try:
         done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True,
                               timeout=300)  # fmt: skip
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f"the viewer window hung (killed after {exc.timeout} s)")
+    finally:
+        if served is not None:
+            served.send_signal(signal.SIGTERM)
+            try:
+                served.wait(30)
+            except subprocess.TimeoutExpired:
+                served.kill()
     result_path = out / "result.json"
     assert result_path.is_file(), f"the driver wrote no result:\n{done.stderr[-3000:]}"
     result = json.loads(result_path.read_text())
@@ -110,18 +135,9 @@ def test_asterisk_cell_and_column_toggles_show_in_the_window(session):
     grab = _image(win["path"])
     g = session["geometry"]
     fx, fy, fw, fh = win["matrix_frame"]
-    x0 = fx + (fw - g["width"]) // 2
-    y0 = fy + (fh - g["height"]) // 2
-    shown = np.zeros(m.shape, dtype=int)
-    lut = {v: np.array(c) for v, c in CELL_COLOURS.items()}
-    for r in range(m.shape[0]):
-        for c in range(m.shape[1]):
-            y = y0 + g["header_h"] + r * g["cell_h"] + g["cell_h"] // 2
-            x = x0 + g["label_w"] + c * g["cell_w"] + g["cell_w"] // 2
-            if y >= grab.shape[0]:
-                pytest.fail("the matrix lies outside the window grab")
-            px = grab[y, x].astype(int)
-            shown[r, c] = min(lut, key=lambda v: np.abs(lut[v] - px).sum())
+    origin = (fx + (fw - g["width"]) // 2, fy + (fh - g["height"]) // 2)
+    shown = decode_matrix(grab, origin, g, m.shape)
+    assert shown is not None, "the matrix lies outside the window grab"
     np.testing.assert_array_equal(shown, m)
 
 

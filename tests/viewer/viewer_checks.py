@@ -54,3 +54,27 @@ def check_figures(
         for colour in (colour8(_scene.HIT_COLOURS[k]), colour8(_scene.QUERY_COLOUR)):
             stray = int((mask_of(image, colour) & ~any_box).sum())
             assert stray == 0, f"{stray} px of figure colour {tuple(colour)} outside every box"
+
+
+def decode_matrix(
+    grab: np.ndarray, origin: tuple[int, int], geometry: dict[str, int], shape: tuple[int, int]
+) -> np.ndarray | None:
+    """Read a query matrix back from a window grab: each cell centre's nearest cell colour.
+
+    `origin` is the matrix image's top-left pixel in `grab`; `geometry` holds ``label_w``,
+    ``header_h``, ``cell_h`` and ``cell_w``. None when the matrix is not wholly in the grab.
+    """
+    from viewer._app import CELL_COLOURS
+
+    lut = {v: np.array(c) for v, c in CELL_COLOURS.items()}
+    out = np.zeros(shape, dtype=int)
+    x0, y0 = origin
+    for r in range(shape[0]):
+        for c in range(shape[1]):
+            y = y0 + geometry["header_h"] + r * geometry["cell_h"] + geometry["cell_h"] // 2
+            x = x0 + geometry["label_w"] + c * geometry["cell_w"] + geometry["cell_w"] // 2
+            if y >= grab.shape[0] or x >= grab.shape[1]:
+                return None
+            px = grab[y, x, :3].astype(int)
+            out[r, c] = min(lut, key=lambda v: int(np.abs(lut[v] - px).sum()))
+    return out
