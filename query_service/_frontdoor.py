@@ -97,10 +97,12 @@ class Frontdoor:
             timeout = max(0.01, min(timeout, remaining - 0.05))
         replies = self.pool.scatter("SearchShard", shard_req, timeout)
         per_shard, missing, retrieval, ranking = [], [], 0.0, 0.0
+        shard_total = 0  # each shard cuts its hits to `limit`; the total is the shards' sum
         for r in replies:
             if r.error is not None:
                 missing.append(r.name)
                 continue
+            shard_total += int(r.response.total_hits)
             hits = []
             for h in r.response.hits:
                 h.doc = str(planner.global_doc(int(h.doc), r.index, self.n))
@@ -121,8 +123,8 @@ class Frontdoor:
                 shards=",".join(missing),
             )
         dicts = [[d | {"_msg": m} for d, m in lst] for lst in per_shard]
-        merged, total = planner.merge_hits(dicts, req.rank, limit)
-        resp = qpb.SearchMotionsResponse(missing_shards=missing, total_hits=total)
+        merged, _ = planner.merge_hits(dicts, req.rank, limit)
+        resp = qpb.SearchMotionsResponse(missing_shards=missing, total_hits=shard_total)
         resp.hits.extend(h["_msg"] for h in merged)
         resp.timings.retrieval_ms = retrieval
         resp.timings.ranking_ms = ranking
