@@ -3,7 +3,7 @@
 It creates a temporary service folder, starts two shard servers and the query service on
 loopback, sends the four sample takes (13_29, 13_30 jumping jacks and more; 16_01, 16_02
 jumps) through ``IngestMotion``, and runs the paper's kind of query: the example is one
-jumping jack of 13_29 (1.3-2.4 s); a legs query on the lower-body index ("leg sideways", F3/F4)
+jumping jack of 13_29 (0.5-1.6 s); a legs query on the lower-body index ("leg sideways", F3/F4)
 is merged (θ = 0.5) with an arms query on the upper-body index ("hand moves up", F15/F16),
 each with the example's short transition segments made asterisk columns
 (``mask_shorter_than_s``). It prints the ranked hits as a table, marking those that overlap
@@ -26,7 +26,7 @@ __all__ = ["DEMO_SPEC", "demo"]
 
 #: The demo's SPEC; ``{sample}`` is replaced by the sample folder.
 DEMO_SPEC: dict[str, Any] = {
-    "example": {"path": "{sample}/cmu/13_29.amc", "start_s": 1.3, "end_s": 2.4},
+    "example": {"path": "{sample}/cmu/13_29.amc", "start_s": 0.5, "end_s": 1.6},
     "query": {
         "merge": [
             {"index": "lower", "features": ["F3", "F4"], "mask_shorter_than_s": 0.2},
@@ -105,7 +105,7 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
 def _table(hits: list[dict[str, Any]], truth: list[tuple[str, int, int]], result: Any) -> str:
     t = result["timings_ms"]
     lines = [
-        "jumping jack of 13_29 (1.3-2.4 s): legs sideways (F3/F4, lower index) merged with "
+        "jumping jack of 13_29 (0.5-1.6 s): legs sideways (F3/F4, lower index) merged with "
         "hands up (F15/F16, upper index), short columns masked",
         f"{len(hits)} of {result['total_hits']} hits; retrieval {t['retrieval']:.1f} ms, "
         f"ranking {t['ranking']:.1f} ms, round trip {t['total']:.1f} ms"
