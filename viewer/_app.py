@@ -243,6 +243,7 @@ class ViewerApp:
         # state
         self.motion: Motion | None = None
         self.example_path: str | None = None
+        self.example_source: dict[str, Any] = {}
         self.range: tuple[int, int] = (0, 0)
         self.index: str = ""
         self.selected: list[str] = []
@@ -453,10 +454,20 @@ class ViewerApp:
             raise BackendError("choose a document from the list first")
         doc = docs[position]
         motion = self.backend.load_motion({"doc": doc["doc"]})
-        self._set_example(motion, str(doc.get("path", motion.source.get("path"))), None, None)
+        path = str(doc.get("path") or motion.source.get("path", f"doc {doc['doc']}"))
+        self._set_example(motion, path, None, None, source={"doc": doc["doc"]})
 
-    def _set_example(self, motion: Motion, path: str, start: int | None, end: int | None) -> None:
+    def _set_example(
+        self,
+        motion: Motion,
+        path: str,
+        start: int | None,
+        end: int | None,
+        *,
+        source: dict[str, Any] | None = None,
+    ) -> None:
         self.motion, self.example_path = motion, path
+        self.example_source = source if source is not None else {"path": path}
         self.path_edit.text_value = path
         n = motion.n_frames
         for s in (self.start_slider, self.end_slider):
@@ -468,8 +479,8 @@ class ViewerApp:
         self.mask_cells.clear()
         self.info_message(f"opened {Path(path).name}")
         self.set_range(0 if start is None else start, n if end is None else end)
-        if isinstance(self.backend, FileBackend):
-            self.backend.add_path(path)
+        if type(self.backend) is FileBackend and "path" in self.example_source:
+            self.backend.add_path(path)  # a file opened joins the searchable collection
             self._refresh_documents()
 
     @_guard
@@ -496,7 +507,7 @@ class ViewerApp:
         if self.motion is None or self.example_path is None:
             raise BackendError("open a motion first")
         fps = self.motion.fps
-        return {"path": self.example_path, "start_s": self.range[0] / fps,
+        return {**self.example_source, "start_s": self.range[0] / fps,
                 "end_s": self.range[1] / fps}  # fmt: skip
 
     def _refresh_documents(self) -> None:

@@ -218,8 +218,10 @@ class FileBackend:
         """Feature id to readable name."""
         return {f.id: f.name for f in self._feature_set().features}
 
-    def _index_bits(self, path: str, index: str) -> np.ndarray:
-        key = (path, index)
+    def _index_bits(self, source: str | Mapping[str, Any], index: str) -> np.ndarray:
+        """The index's feature bits of a whole motion (a path, or ``{"doc"}``), cached."""
+        key = (_source_key(source), index)
+        path = key[0]
         if key not in self._bits:
             from indexer.features import evaluate_features
 
@@ -229,16 +231,22 @@ class FileBackend:
             except KeyError as exc:
                 raise BackendError(str(exc.args[0])) from None
             try:
-                self._bits[key] = evaluate_features(self.load_motion(path), feats)
+                self._bits[key] = evaluate_features(self.load_motion(source), feats)
             except ValueError as exc:  # FeatureUnavailableError: a joint the file lacks
                 raise BackendError(f"{path}: cannot evaluate index {index!r}: {exc}") from exc
         return self._bits[key]
 
-    def _example(self, example: Mapping[str, Any]) -> tuple[Motion, np.ndarray, int, int]:
-        path = self._path_of(example)
-        motion = self.load_motion(path)
+    def _example(self, example: Mapping[str, Any]) -> tuple[Motion, dict[str, Any], int, int]:
+        """The example's motion, its source (``{"path"}`` or ``{"doc"}``) and frame range."""
+        if "path" in example:
+            source: dict[str, Any] = {"path": str(example["path"])}
+        elif "doc" in example:
+            source = {"doc": example["doc"]}
+        else:
+            raise BackendError(f"an example names a 'path' or a 'doc', got {dict(example)}")
+        motion = self.load_motion(source)
         a, b = _example_range(example, motion)
-        return motion, np.arange(a, b), a, b
+        return motion, source, a, b
 
     def query_matrix(
         self,
@@ -252,7 +260,7 @@ class FileBackend:
         """The example's matrix before fault tolerance, with the given masks as asterisks."""
         from indexer.segments import segment
 
-        motion, _, a, b = self._example(example)
+        _, source, a, b = self._example(example)
         ids = self.list_indexes().get(index)
         if ids is None:
             raise BackendError(f"no index {index!r}; indexes: {', '.join(self.list_indexes())}")
@@ -262,8 +270,7 @@ class FileBackend:
             raise BackendError(f"features {unknown} are not in index {index!r}")
         if not sel:
             raise BackendError(f"tick at least one feature of index {index!r}")
-        bits = self._index_bits(str(motion.source.get("path", self._path_of(example))), index)
-        bits = bits[a:b]
+        bits = self._index_bits(source, index)[a:b]
         rows = np.array(sorted(ids.index(f) for f in sel))
         seg = segment(bits[:, rows])
         n_cols = len(seg)
@@ -332,9 +339,9 @@ class FileBackend:
 
         if example is None:
             raise BackendError("the query has no example (give 'example' in the SPEC)")
-        motion, _, a, b = self._example(example)
+        motion, source, a, b = self._example(example)
         index = self._index(str(leaf["index"]))
-        bits = self._index_bits(self._path_of(example), index.name)[a:b]
+        bits = self._index_bits(source, index.name)[a:b]
         q = QueryMatrix.from_example(
             bits, motion.fps, index=index.name, feature_ids=index.feature_ids,
             digest=index.digest, selected=list(leaf["features"]),
@@ -345,6 +352,12 @@ class FileBackend:
             max_mask_s=float(leaf.get("max_mask_s", DEFAULT_MAX_MASK_S)),
         )  # fmt: skip
         return search(index, q)
+
+
+def _source_key(source: str | Mapping[str, Any]) -> str:
+    if isinstance(source, Mapping):
+        return f"doc:{source['doc']}" if "path" not in source else str(source["path"])
+    return str(source)
 
 
 def _example_range(example: Mapping[str, Any], motion: Motion) -> tuple[int, int]:

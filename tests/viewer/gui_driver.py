@@ -153,6 +153,13 @@ def main(argv: list[str]) -> int:
             d.call(v.set_feature, "F15", True)
             d.call(v.run_query)
             result["msg_service"] = d.call(lambda: v.messages[-1])
+            d.call(setattr, v, "backend", backend)
+            # a document of the collection as the example (played from the backend's poses)
+            d.call(v._refresh_documents)
+            d.call(v.open_document, 1)
+            result["doc_example"] = d.call(v.example)
+            result["doc_matrix_shape"] = d.call(lambda: list(v.view.matrix.shape))
+            d.call(v.set_range, 0, 240)
             d.call(v.step, 10)
             img, boxes = d.capture()
             result["scene_final"] = {"path": save("scene_final", img), "boxes": boxes}

@@ -168,5 +168,8 @@ def test_errors_show_a_message_and_leave_the_window_usable(session):
     assert session["motion_after_bad_file"].endswith("13_29.amc")
     assert "tick at least one feature" in session["msg_no_feature"]
     assert "127.0.0.1:9" in session["msg_service"] and session["msg_service"].startswith("error")
+    assert "doc" in session["doc_example"] and "path" not in session["doc_example"]
+    assert session["doc_matrix_shape"][0] == len(session["feature_ids"])
+    assert session["doc_matrix_shape"][1] >= 1
     final = session["scene_final"]
     check_figures(_image(final["path"]), final["boxes"], _colours(len(final["boxes"])))
