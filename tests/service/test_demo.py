@@ -1,0 +1,37 @@
+"""``mocap demo``, the README's first command, on a fresh folder: real processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+@pytest.mark.slow
+def test_demo_finds_jumping_jacks_in_both_takes_and_draws_them(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "plugins.cli", "demo", "--json", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=240, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    hits = result["hits"]
+    assert hits and result["missing_shards"] == []
+    # every hit overlaps an annotated jumping jack, and both takes with jacks are found
+    assert all(result["relevant"]), result["relevant"]
+    assert {Path(h["path"]).name for h in hits} >= {"13_29.amc", "13_30.amc"}
+    costs = [h["cost"] for h in hits]
+    assert costs == sorted(costs)
+    picture = result.get("picture")
+    if picture is None:
+        pytest.skip("no picture: the viewer (Open3D) is not installed")
+    from PIL import Image
+
+    img = np.asarray(Image.open(picture).convert("RGB")).astype(int)
+    # the figures are coloured on a white background: a real share of saturated pixels
+    saturation = img.max(axis=2) - img.min(axis=2)
+    assert (saturation > 80).mean() > 0.002
