@@ -77,8 +77,7 @@ class AsfAmcReader:
             return True
         lines = [ln.strip() for ln in head.splitlines() if ln.strip()]
         return any(
-            a.isdigit() and b.split(maxsplit=1)[0] == b"root"
-            for a, b in itertools.pairwise(lines)
+            a.isdigit() and b.split(maxsplit=1)[0] == b"root" for a, b in itertools.pairwise(lines)
         )
 
     def read(

@@ -1,1 +1,4 @@
-"""Generated protobuf code of the `mocap.query` API (sources in proto/, regenerate with .ci/gen_proto.sh)."""
+"""Generated protobuf code of the `mocap.query` API.
+
+Sources in proto/; regenerate with .ci/gen_proto.sh.
+"""
