@@ -1,12 +1,20 @@
 """``mocap serve`` and ``mocap demo``: the query service and its local shards on loopback.
 
-``mocap serve DB [--shards N] [--listen HOST:PORT] [--config FILE]``. DB is a service folder:
-``DB/service.toml`` (written on first use: N local shards ``DB/shard-K``; edit it to add
-remote ``address`` shards, tokens, limits, TLS, see `query_service.config`). The command
-starts the local shards as child processes, the query service in this process, prints the
-address it listens on (``--json``: ``{"address", "shards"}``) and serves until SIGTERM/SIGINT,
-then stops everything. Without ``--listen`` and a ``listen`` in the config it takes a free
-loopback port.
+``mocap serve DB [--shards N] [--listen HOST:PORT] [--config FILE] [--tls-cert PEM --tls-key
+PEM]``. DB is a service folder: ``DB/service.toml`` (written on first use: N local shards
+``DB/shard-K``; edit it to add remote ``address`` shards, tokens, limits, TLS, see
+`query_service.config`), or an embedded database made by ``mocap index DB`` (it holds
+``catalog.sqlite``), which is served in place as the one local shard, without a copy; such a
+database cannot be spread over ``--shards N > 1`` (the message says how to build a service
+folder of N shards instead). The command starts the local shards as child processes, the query
+service in this process, prints the address it listens on (``--json``: ``{"address",
+"shards"}``) and serves until SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a
+``listen`` in the config it takes a free loopback port.
+
+TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the
+config's ``[tls]``; clients then connect with ``--tls-ca CA.pem`` (``mocap query``/``mocap
+index --server``). Only the query service's port speaks TLS: the local shards listen on
+loopback, reached by the service alone (with its internal token).
 
 ``mocap demo`` runs the embedded default end to end on the bundled sample (see `demo`).
 """
@@ -32,6 +40,7 @@ __all__ = [
 ]
 
 _DEFAULT_SHARDS = 2
+_EMBEDDED_CATALOG = "catalog.sqlite"  # see indexer.database: marks an embedded database
 
 
 def register(subparsers: Any) -> None:
@@ -47,6 +56,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--listen", help="HOST:PORT (default: the config's, else 127.0.0.1:0)")
     p.add_argument("--config", type=Path, help="service TOML (default DB/service.toml)")
     p.add_argument("--json", action="store_true", help="print the address as JSON")
+    p.add_argument("--tls-cert", type=Path, help="PEM certificate chain: serve TLS")
+    p.add_argument("--tls-key", type=Path, help="PEM private key of --tls-cert")
     p.set_defaults(func=cmd_serve)
 
     d = subparsers.add_parser(
@@ -132,9 +143,19 @@ def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:
 
 def service_config(db: Path, shards: int | None, config: Path | None = None) -> Any:
     """The `ServiceConfig` of a service folder, writing ``service.toml`` on first use."""
-    from .config import load_config
+    from .config import ServiceConfig, ShardConfig, load_config
 
     path = config or db / "service.toml"
+    if config is None and (db / _EMBEDDED_CATALOG).is_file():
+        # an embedded database (``mocap index DB``): its documents are one shard's, in place
+        if shards not in (None, 1):
+            raise ValueError(
+                f"{db} is an embedded database (made by mocap index); it is served as one "
+                f"shard: leave --shards out (or give --shards 1). To spread it over {shards} "
+                f"shards, start a service folder and send it the files: mocap serve NEWDIR "
+                f"--shards {shards}, then mocap index --server HOST:PORT FILES..."
+            )
+        return ServiceConfig(shards=[ShardConfig(name="shard-0", path=db)])
     if not path.is_file():
         if config is not None:
             raise ValueError(f"config file {config} does not exist")
@@ -207,7 +228,17 @@ class Running:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from indexer._rpc import Tls
+
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise ValueError("give both --tls-cert and --tls-key, or neither")
     cfg = service_config(args.db, args.shards, args.config)
+    if args.tls_cert is not None:
+        for f in (args.tls_cert, args.tls_key):
+            if not f.is_file():
+                raise ValueError(f"TLS file {f} does not exist")
+        client_ca = cfg.tls.client_ca if cfg.tls is not None else None
+        cfg.tls = Tls(cert=args.tls_cert, key=args.tls_key, client_ca=client_ca)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,10 +48,10 @@ def mocap(*args: str, timeout: float = 120.0, check: bool = True) -> subprocess.
 
 
 class Served:
-    """A ``mocap serve DIR --shards N`` process and the address it printed."""
+    """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed."""
 
-    def __init__(self, folder: Path, shards: int | None) -> None:
-        args = [sys.executable, "-m", "plugins.cli", "serve", str(folder), "--json"]
+    def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = ()) -> None:
+        args = [sys.executable, "-m", "plugins.cli", "serve", str(folder), "--json", *extra]
         if shards is not None:
             args += ["--shards", str(shards)]
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
@@ -79,8 +79,11 @@ def serve(tmp_path: Path) -> Iterator[Any]:
     """Start ``mocap serve`` processes; all are stopped (and must stop cleanly) afterwards."""
     started: list[Served] = []
 
-    def start(name: str = "svc", shards: int | None = 2) -> Served:
-        s = Served(tmp_path / name, shards)
+    def start(
+        name: str | Path = "svc", shards: int | None = 2, extra: Sequence[str] = ()
+    ) -> Served:
+        """Serve ``tmp_path / name`` (an absolute `name`: that folder)."""
+        s = Served(tmp_path / name, shards, extra)
         started.append(s)
         return s
 
@@ -120,3 +123,12 @@ def kill(pid: int, sig: int = signal.SIGKILL) -> None:
         os.kill(pid, sig)
     except ProcessLookupError:
         pass
+
+
+@pytest.fixture(scope="session")
+def sample_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An embedded database of the bundled sample, made by ``mocap index DB sample``."""
+    folder = tmp_path_factory.mktemp("sample-db") / "db"
+    out = json.loads(mocap("index", str(folder), str(CMU), "--json").stdout)
+    assert out["added"] == len(SAMPLE_FILES) and not out["failed"]
+    return folder

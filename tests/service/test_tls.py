@@ -1,0 +1,133 @@
+"""TLS end to end: a real ``mocap serve`` with a certificate made here by ``openssl``.
+
+A client that trusts the CA gets the plaintext service's answer; a plaintext client and a
+client trusting another CA fail with UNAVAILABLE within their deadline; bearer tokens work
+over TLS (a read token can query, not ingest).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import grpc
+import pytest
+
+from .conftest import JJ_SPEC, SAMPLE_FILES, mocap
+
+_TIMEOUT_S = 5.0
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    r = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True, timeout=30)
+    if r.returncode != 0:
+        raise AssertionError(f"openssl {' '.join(args)} failed: {r.stderr}")
+
+
+def _ca(folder: Path, name: str) -> None:
+    _openssl(
+        "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+        "-keyout", f"{name}.key", "-out", f"{name}.pem", "-days", "2", "-subj", f"/CN={name}",
+        cwd=folder,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``ca.pem``, ``server.pem``/``server.key`` (127.0.0.1, localhost) and ``other-ca.pem``."""
+    if shutil.which("openssl") is None:
+        pytest.skip("the openssl command line is not installed: cannot make test certificates")
+    d = tmp_path_factory.mktemp("certs")
+    _ca(d, "ca")
+    _ca(d, "other-ca")
+    (d / "server.ext").write_text(
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\n"
+        "keyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n"
+    )
+    _openssl(
+        "req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+        "-keyout", "server.key", "-out", "server.csr", "-subj", "/CN=localhost", cwd=d,
+    )  # fmt: skip
+    _openssl(
+        "x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "server.pem", "-days", "2", "-extfile", "server.ext", cwd=d,
+    )  # fmt: skip
+    return d
+
+
+def _query(address: str, *extra: str) -> dict[str, Any]:
+    cmd = ["query", "--server", address, json.dumps(JJ_SPEC), "--json", *extra]
+    return json.loads(mocap(*cmd, "--timeout", "30").stdout)  # type: ignore[no-any-return]
+
+
+def _fails_unavailable(address: str, tls_ca: Path | None) -> None:
+    from query_service.client import Client, ServiceCallError
+
+    with Client(address, tls_ca=tls_ca, timeout_s=_TIMEOUT_S) as c:
+        t0 = time.monotonic()
+        with pytest.raises(ServiceCallError) as info:
+            c.query(JJ_SPEC)
+        assert time.monotonic() - t0 < _TIMEOUT_S + 2.0
+    assert info.value.code == grpc.StatusCode.UNAVAILABLE, info.value
+
+
+def test_tls_gives_the_plaintext_answer_and_rejects_others(
+    serve: Any, sample_db: Path, certs: Path
+) -> None:
+    plain_svc = serve(sample_db, 1)
+    plain = _query(plain_svc.address)
+    assert plain_svc.stop() == 0
+    assert plain["hits"], "the query must find something for the comparison to mean much"
+
+    tls_args = ["--tls-cert", str(certs / "server.pem"), "--tls-key", str(certs / "server.key")]
+    svc = serve(sample_db, 1, tls_args)
+    got = _query(svc.address, "--tls-ca", str(certs / "ca.pem"))
+    assert got["missing_shards"] == []
+    assert got["hits"] == plain["hits"]
+
+    _fails_unavailable(svc.address, None)  # plaintext to a TLS port: no hang
+    _fails_unavailable(svc.address, certs / "other-ca.pem")  # a CA that did not sign it
+    r = mocap("query", "--server", svc.address, json.dumps(JJ_SPEC), "--timeout", "5",
+              check=False, timeout=30)  # fmt: skip
+    assert r.returncode != 0 and "UNAVAILABLE" in r.stderr
+
+
+def test_tokens_over_tls(serve: Any, sample_db: Path, certs: Path, tmp_path: Path) -> None:
+    from query_service.client import Client, ServiceCallError
+
+    config = tmp_path / "tls.toml"
+    config.write_text(
+        f"""[service]
+listen = "127.0.0.1:0"
+
+[tokens]
+"reader-token" = "read"
+
+[tls]
+cert = "{certs / "server.pem"}"
+key = "{certs / "server.key"}"
+
+[[shards]]
+name = "shard-0"
+path = "{sample_db}"
+""",
+        encoding="utf-8",
+    )
+    svc = serve(sample_db, None, ["--config", str(config)])
+    ca = certs / "ca.pem"
+    got = _query(svc.address, "--tls-ca", str(ca), "--token", "reader-token")
+    assert got["hits"] and got["missing_shards"] == []
+
+    with Client(svc.address, token="reader-token", tls_ca=ca, timeout_s=_TIMEOUT_S) as c:
+        with pytest.raises(ServiceCallError) as denied:
+            c.ingest_file(SAMPLE_FILES[0])
+        assert denied.value.code == grpc.StatusCode.PERMISSION_DENIED, denied.value
+        assert len(c.documents()) == len(SAMPLE_FILES)  # the read token still works
+    with Client(svc.address, token="", tls_ca=ca, timeout_s=_TIMEOUT_S) as c:
+        with pytest.raises(ServiceCallError) as anon:
+            c.query(JJ_SPEC)
+        assert anon.value.code == grpc.StatusCode.UNAUTHENTICATED, anon.value
