@@ -127,7 +127,9 @@ def _scan_search(index: Any, query: Any) -> Any:
     from indexer.combine import Hits
 
     a = index.arrays
-    parts, ends, col_set = [], [], []
+    parts: list[np.ndarray] = []
+    ends: list[np.ndarray] = []
+    col_set: list[int] = []
     kinds = np.array([_postings.KIND_MASK if c.masked else _postings.KIND_SET
                       for c in query.columns], dtype=np.int8)  # fmt: skip
     for c in query.columns:
@@ -153,7 +155,7 @@ def _queries(fs: Any, docs: list[tuple[str, np.ndarray, float]], cols: dict[str,
              n: int, rng: np.random.Generator) -> list[Any]:  # fmt: skip
     from indexer.query import QueryMatrix
 
-    out = []
+    out: list[Any] = []
     tries = 0
     while len(out) < n and tries < 50 * n:
         tries += 1
