@@ -4,12 +4,17 @@
 PEM]``. DB is a service folder: ``DB/service.toml`` (written on first use: N local shards
 ``DB/shard-K``; edit it to add remote ``address`` shards, tokens, limits, TLS, see
 `query_service.config`), or an embedded database made by ``mocap index DB`` (it holds
-``catalog.sqlite``), which is served in place as the one local shard, without a copy; such a
-database cannot be spread over ``--shards N > 1`` (the message says how to build a service
-folder of N shards instead). The command starts the local shards as child processes, the query
-service in this process, prints the address it listens on (``--json``: ``{"address",
-"shards"}``) and serves until SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a
-``listen`` in the config it takes a free loopback port.
+``catalog.sqlite``). An embedded database is served in place as the one local shard, without a
+copy (document ids stay the embedded ones). With ``--shards N > 1`` its documents are split
+into the service folder ``DB.shards-N`` beside it (placed as the service places new files;
+their stored feature bits and poses are copied, the motion files are not needed) and that
+folder is served; the split is idempotent (a document already there is skipped, and nothing is
+read when ``DB.shards-N/split.json`` records the same source documents), so run the same
+command again after ``mocap index DB MORE``; documents removed from DB stay in the copy. Later
+starts may serve ``DB.shards-N`` directly. The command starts the local shards as child
+processes, the query service in this process, prints the address it listens on (``--json``:
+``{"address", "shards"}``) and serves until SIGTERM/SIGINT, then stops everything. Without
+``--listen`` and a ``listen`` in the config it takes a free loopback port.
 
 TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the
 config's ``[tls]``; clients then connect with ``--tls-ca CA.pem`` (``mocap query``/``mocap
@@ -22,6 +27,7 @@ loopback, reached by the service alone (with its internal token).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import signal
@@ -146,16 +152,12 @@ def service_config(db: Path, shards: int | None, config: Path | None = None) -> 
     from .config import ServiceConfig, ShardConfig, load_config
 
     path = config or db / "service.toml"
-    if config is None and (db / _EMBEDDED_CATALOG).is_file():
-        # an embedded database (``mocap index DB``): its documents are one shard's, in place
-        if shards not in (None, 1):
-            raise ValueError(
-                f"{db} is an embedded database (made by mocap index); it is served as one "
-                f"shard: leave --shards out (or give --shards 1). To spread it over {shards} "
-                f"shards, start a service folder and send it the files: mocap serve NEWDIR "
-                f"--shards {shards}, then mocap index --server HOST:PORT FILES..."
-            )
-        return ServiceConfig(shards=[ShardConfig(name="shard-0", path=db)])
+    if config is None and is_embedded(db):
+        if shards is None or shards == 1:  # its documents are one shard's, served in place
+            return ServiceConfig(shards=[ShardConfig(name="shard-0", path=db)])
+        if shards < 1:
+            raise ValueError(f"--shards must be >= 1, got {shards}")
+        return service_config(split_embedded(db, shards), shards)
     if not path.is_file():
         if config is not None:
             raise ValueError(f"config file {config} does not exist")
@@ -182,6 +184,91 @@ def service_config(db: Path, shards: int | None, config: Path | None = None) -> 
             "move documents between shards: leave --shards out, or use a new folder"
         )
     return cfg
+
+
+def is_embedded(db: Path) -> bool:
+    """Whether `db` is an embedded database (``mocap index DB``), not a service folder."""
+    return (db / _EMBEDDED_CATALOG).is_file()
+
+
+def split_embedded(db: Path, n: int) -> Path:
+    """Copy the documents of embedded database `db` into the service folder ``DB.shards-N``.
+
+    Each document goes to the shard the service would place its file on
+    (`planner.assign_shard` of its content digest); its feature bits and poses are copied from
+    `db`, so the motion files need not exist any more. Idempotent and safe to interrupt: every
+    copy is one atomic `Database.add_prepared`, documents already present are skipped, and
+    ``split.json`` (written last) lets a later start skip reading `db` at all.
+
+    Returns
+    -------
+    Path
+        The service folder.
+    """
+    from indexer.database import Database, PreparedDocument
+
+    from .planner import assign_shard
+
+    target = db.with_name(f"{db.name}.shards-{n}")
+    cfg = service_config(target, n)  # writes target/service.toml, or checks its shard count
+    paths = [s.path for s in cfg.shards]
+    if any(p is None for p in paths):
+        raise ValueError(f"{target / 'service.toml'} names remote shards; cannot split into it")
+    marker = target / "split.json"
+    with Database.open(db) as src:
+        rows = src.documents()
+        digest = hashlib.sha256("\n".join(sorted(r["key"] for r in rows)).encode()).hexdigest()
+        state = {"source": str(db.resolve()), "documents": len(rows), "keys_sha256": digest}
+        try:
+            if json.loads(marker.read_text(encoding="utf-8")) == state:
+                return target
+        except (OSError, ValueError):
+            pass
+        dst = [_open_or_create(Path(p), src.feature_set) for p in paths if p is not None]
+        try:
+            copied = 0
+            for row in rows:
+                shard = dst[assign_shard(str(row["sha256"]), n)]
+                if shard.find_key(str(row["key"])) is not None:
+                    continue
+                positions, joints = src.positions(int(row["id"]))
+                hl = row["hl"]
+                shard.add_prepared(
+                    PreparedDocument(
+                        path=str(row["path"]),
+                        key=str(row["key"]),
+                        sha256=str(row["sha256"]),
+                        format=str(row["format"]),
+                        fps=float(row["fps"]),
+                        hl=float("nan") if hl is None else float(hl),
+                        bits=src.bits(int(row["id"])),
+                        positions=positions,
+                        joint_names=joints,
+                        options=str(row["options"]),
+                    )
+                )
+                copied += 1
+            for d in dst:
+                d.save_snapshot()
+        finally:
+            for d in dst:
+                d.close()
+    tmp = marker.with_name(marker.name + ".tmp")
+    tmp.write_text(json.dumps(state), encoding="utf-8")
+    os.replace(tmp, marker)
+    print(
+        f"mocap serve: {db} split into {target} ({copied} of {len(rows)} documents copied)",
+        file=sys.stderr,
+    )
+    return target
+
+
+def _open_or_create(path: Path, feature_set: Any) -> Any:
+    from indexer.database import Database
+
+    if (path / _EMBEDDED_CATALOG).is_file():
+        return Database.open(path, feature_set)
+    return Database.create(path, feature_set)
 
 
 class Running:
