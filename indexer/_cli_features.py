@@ -93,7 +93,7 @@ def _read(args: argparse.Namespace, path: Path) -> Any:
     if not path.exists():
         raise CommandError(f"{path}: no such file")
     reader = find_reader(path, format=args.format)
-    motion = reader.read(path, **reader_options(args, reader.name))
+    motion = reader.read(path, **reader_options(args, reader))
     skeleton = motion.metadata.get("skeleton_path")
     if skeleton and args.skeleton is None:
         print(f"using skeleton {skeleton}", file=sys.stderr)

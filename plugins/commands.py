@@ -9,6 +9,7 @@ format plugins, including those that fail to load (with their error).
 from __future__ import annotations
 
 import argparse
+import inspect
 import math
 import sys
 from pathlib import Path
@@ -16,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .api import CANONICAL_JOINTS, Motion
+from .api import CANONICAL_JOINTS, FormatReader, Motion
 from .cli import CommandError, emit
 from .registry import FORMATS, find_reader
 
@@ -43,18 +44,26 @@ def add_reader_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mapping", type=Path, help="joint/marker mapping file (BVH, C3D)")
 
 
-def reader_options(args: argparse.Namespace, reader_name: str) -> dict[str, Any]:
-    """Reader keyword options from parsed arguments, only those the reader understands."""
-    options: dict[str, Any] = {}
-    if getattr(args, "skeleton", None) is not None:
-        if reader_name != "asfamc":
-            raise CommandError(f"--skeleton applies to AMC files only, not to {reader_name}")
-        options["skeleton"] = args.skeleton
-    if getattr(args, "mapping", None) is not None:
-        if reader_name not in ("bvh", "c3d"):
-            raise CommandError(f"--mapping applies to BVH and C3D files, not to {reader_name}")
-        options["mapping"] = args.mapping
-    return options
+def reader_options(args: argparse.Namespace, reader: FormatReader) -> dict[str, Any]:
+    """Reader keyword options from parsed arguments (``--skeleton``, ``--mapping``).
+
+    An option is passed only when given, and only to a reader whose ``read`` takes it, so a
+    third-party reader that declares ``skeleton=`` or ``mapping=`` gets them too.
+    """
+    given = {
+        name: value
+        for name in ("skeleton", "mapping")
+        if (value := getattr(args, name, None)) is not None
+    }
+    params = inspect.signature(reader.read).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    for name in given:
+        if name not in params and not takes_any:
+            raise CommandError(
+                f"--{name} does not apply to {reader.name} files "
+                f"(the {reader.name} reader takes no {name!r} option)"
+            )
+    return given
 
 
 def inspect_payload(motion: Motion, format_name: str) -> dict[str, Any]:
@@ -93,7 +102,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     if not path.exists():
         raise CommandError(f"{path}: no such file")
     reader = find_reader(path, format=args.format)
-    motion = reader.read(path, **reader_options(args, reader.name))
+    motion = reader.read(path, **reader_options(args, reader))
     payload = inspect_payload(motion, reader.name)
     if "skeleton_path" in payload and not args.json:
         print(f"using skeleton {payload['skeleton_path']}", file=sys.stderr)
