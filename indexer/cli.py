@@ -5,7 +5,6 @@ Each command family lives in its own private module; this module only registers 
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
 
 __all__ = ["register"]
@@ -16,7 +15,3 @@ def register(subparsers: Any) -> None:
     from . import _cli_features
 
     _cli_features.register(subparsers)
-
-
-def _unused(_: argparse.Namespace) -> None:  # pragma: no cover - keeps argparse imported
-    return None
