@@ -11,9 +11,29 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RESULTS_DIR", "machine", "report", "timed"]
+__all__ = ["RESULTS_DIR", "machine", "portable", "report", "timed"]
 
 RESULTS_DIR = Path(os.environ.get("MOCAP_BENCH_RESULTS", Path(__file__).parent / "results"))
+_REPO = Path(__file__).resolve().parent.parent
+
+
+def portable(value: Any) -> Any:
+    """`value` with absolute paths inside the repository or beside it made relative to it.
+
+    Results are committed and read on other machines: ``/x/repo/plugins/a.amc`` becomes
+    ``plugins/a.amc`` and ``/x/shared/data`` becomes ``../shared/data``.
+    """
+    if isinstance(value, dict):
+        return {k: portable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [portable(v) for v in value]
+    if isinstance(value, str) and value.startswith("/"):
+        for base, prefix in ((_REPO, ""), (_REPO.parent, "../")):
+            try:
+                return prefix + Path(value).relative_to(base).as_posix()
+            except ValueError:
+                continue
+    return value
 
 
 def machine() -> dict[str, Any]:
@@ -68,8 +88,11 @@ def report(
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     out = RESULTS_DIR / f"{name}.json"
     out.write_text(
-        json.dumps({"name": name, "machine": machine(), "meta": meta or {}, "rows": list(rows)},
-                   indent=2, default=str)
+        json.dumps(
+            portable({"name": name, "machine": machine(), "meta": meta or {}, "rows": list(rows)}),
+            indent=2,
+            default=str,
+        )
     )  # fmt: skip
     print(f"(written {out})", file=stream)
     return out
