@@ -132,29 +132,30 @@ class Progressions:
         return int(doc) in self._docs
 
     def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(document ids, sorted keys ``row << 32 | start`` of every segment, codes)."""
         if self._built is None:
             ids = sorted(self._docs)
             segs = [self._docs[d] for d in ids]
-            first = np.concatenate(([0], np.cumsum([len(s) for s in segs]))).astype(np.int64)
+            counts = np.array([len(s) for s in segs], dtype=np.int64)
             starts = np.concatenate([s.starts for s in segs]) if segs else np.zeros(0, np.int32)
             codes = np.concatenate([s.codes for s in segs]) if segs else np.zeros(0, np.uint32)
-            self._built = (np.array(ids, dtype=np.int64), first, starts, codes.astype(np.uint32))
+            # One global key per segment, sorted because rows and starts within a row are:
+            # a hit's segment range is then two searchsorted calls for all hits at once.
+            rows = np.repeat(np.arange(len(ids), dtype=np.int64), counts)
+            keys = (rows << 32) | starts.astype(np.int64)
+            self._built = (np.array(ids, dtype=np.int64), keys, starts, codes.astype(np.uint32))
         return self._built
 
     def bounds(self, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
         """Global segment range ``[lo, hi)`` of each hit's compound progression."""
-        ids, first, starts, _ = self._arrays()
+        ids, keys, _, _ = self._arrays()
         row = np.searchsorted(ids, hits.doc)
         if np.any(row >= ids.size) or np.any(ids[np.minimum(row, ids.size - 1)] != hits.doc):
             raise KeyError("a hit refers to a document without stored progressions")
-        lo = np.empty(len(hits), dtype=np.int64)
-        hi = np.empty(len(hits), dtype=np.int64)
-        for r in np.unique(row):  # per document: a vectorised search over its segments
-            sel = row == r
-            s = starts[first[r] : first[r + 1]]
-            lo[sel] = first[r] + np.searchsorted(s, hits.start[sel], "right") - 1
-            hi[sel] = first[r] + np.searchsorted(s, hits.end[sel], "left")
-        return lo, hi
+        base = row.astype(np.int64) << 32
+        lo = np.searchsorted(keys, base | hits.start.astype(np.int64), "right") - 1
+        hi = np.searchsorted(keys, base | hits.end.astype(np.int64), "left")
+        return lo.astype(np.int64), hi.astype(np.int64)
 
     def codes(self) -> np.ndarray:
         """All compound codes, concatenated in document order."""
