@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from . import _storage
+from .collapse import collapse_ranked
 from .combine import Hits, intersect, merge
 from .index import DefinitionMismatchError, Index
 from .query import QueryMatrix
@@ -620,11 +621,12 @@ class Database:
             t1 = time.perf_counter()
             hits = self._evaluate(qs.query, matrices)
             t2 = time.perf_counter()
-            n_total = len(hits)
             costs: np.ndarray | None = None
             if qs.rank:
                 query_codes = segment_codes(encode(rank_bits)).codes
                 hits, costs = rank(query_codes, self.progressions, hits)
+            hits, costs = collapse_ranked(hits, costs, qs.collapse)
+            n_total = len(hits)
             t3 = time.perf_counter()
             hits = hits.take(np.arange(min(qs.limit, len(hits))))
             out = []

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import _storage
+from .collapse import collapse_ranked
 from .combine import Hits, intersect, merge
 from .database import Database, DatabaseError
 from .ranking import rank
@@ -290,6 +291,8 @@ class ShardStore:
 
         parsed: dict[str, Any] = {"query": rewrite(spec["query"]), "rank": bool(spec["rank"])}
         parsed["limit"] = int(spec.get("limit") or 100)
+        if spec.get("collapse") is not None:
+            parsed["collapse"] = spec["collapse"]
         if spec.get("example") is not None:
             parsed["example"] = placeholder(spec["example"])
         qs = parse_spec(parsed, fs)
@@ -312,13 +315,14 @@ class ShardStore:
             t1 = time.perf_counter()
             hits = self._evaluate(qs.query, matrices)
             t2 = time.perf_counter()
-            total = len(hits)
             costs = None
             if qs.rank:
                 rank_bits, _ = bits_of(qs.ranking_example())
                 hits, costs = rank(
                     segment_codes(encode(rank_bits)).codes, self.db.progressions, hits
                 )
+            hits, costs = collapse_ranked(hits, costs, qs.collapse)
+            total = len(hits)
             t3 = time.perf_counter()
             hits = hits.take(np.arange(min(qs.limit, len(hits))))
             out = []

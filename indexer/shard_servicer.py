@@ -88,6 +88,8 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
         self.limits.check_depth(conv.node_depth(request.query, self.limits.max_query_depth + 1))
         spec = {"query": conv.node_from_proto(request.query), "rank": request.rank}
         spec["limit"] = request.limit
+        if request.HasField("collapse"):
+            spec["collapse"] = request.collapse
         if request.HasField("example"):
             spec["example"] = conv.example_from_proto(request.example)
         out = self.store.search(spec)

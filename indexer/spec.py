@@ -10,7 +10,8 @@ Every limit lives in `LIMITS`; defaults of optional keys in `DEFAULTS`.
 
 Grammar::
 
-    spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int}
+    spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
+                "collapse"?: num in (0, 1] | 0 | false}
     example := {"path": str, "start_s"?: num, "end_s"?: num}
              | {"doc": int, "start_s"?: num, "end_s"?: num} | {"sketch": str}
     node    := leaf | {"merge": [node, node], "theta": num in (0, 1]}
@@ -19,7 +20,9 @@ Grammar::
                 "mask_cells"?: [[str, int]], "mask_shorter_than_s"?: num,
                 "trim_rest"?: bool, "max_mask_s"?: num, "example"?: example}
 
-Every leaf needs an example, its own or the top-level one.
+Every leaf needs an example, its own or the top-level one. ``collapse`` (default 0.5) keeps
+one hit per occurrence: a hit overlapping a better hit of its document by at least that
+fraction of the shorter is dropped (`indexer.collapse`); ``0`` or ``false`` keeps every hit.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ LIMITS: Mapping[str, float] = {
 DEFAULTS: Mapping[str, Any] = {
     "rank": False,
     "limit": 100,
+    "collapse": 0.5,
     "trim_rest": False,
     "mask_shorter_than_s": None,
     "max_mask_s": DEFAULT_MAX_MASK_S,
@@ -107,6 +111,7 @@ class QuerySpec:
     example: Example | None
     rank: bool
     limit: int
+    collapse: float = DEFAULTS["collapse"]  # 0: keep every hit
 
     def leaves(self) -> list[Leaf]:
         """The leaves, left to right."""
@@ -281,6 +286,19 @@ class _Parser:
         return Leaf(index, tuple(feats), cols, tuple(cells), shorter, trim, max_mask, example)
 
 
+def _collapse(value: Any) -> float:
+    if value is None:
+        return float(DEFAULTS["collapse"])
+    if value is False:
+        return 0.0
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
+        raise ValueError(
+            f"collapse must be a number in (0, 1] (the overlap that makes two hits one), "
+            f"or 0 / false to keep every hit; got {value!r}"
+        )
+    return float(value)
+
+
 def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QuerySpec:
     """Parse and validate a query SPEC.
 
@@ -309,7 +327,7 @@ def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QueryS
             raise ValueError(f"the SPEC is not valid JSON: {exc}") from None
     if not isinstance(spec, Mapping):
         raise ValueError("the SPEC must be a JSON object with a 'query' key")
-    _keys(spec, {"example", "query", "rank", "limit"}, "spec")
+    _keys(spec, {"example", "query", "rank", "limit", "collapse"}, "spec")
     if "query" not in spec:
         raise ValueError("the SPEC needs a 'query' (a leaf, merge or intersect)")
     example = _example(spec["example"], "example") if "example" in spec else None
@@ -319,7 +337,7 @@ def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QueryS
     if not isinstance(rank, bool):
         raise ValueError("rank must be true or false")
     limit = _int(spec.get("limit", DEFAULTS["limit"]), "limit", 1, LIMITS["max_limit"])
-    out = QuerySpec(node, example, rank, limit)
+    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")))
     if example is None:
         missing = [i + 1 for i, leaf in enumerate(out.leaves()) if leaf.example is None]
         if missing:

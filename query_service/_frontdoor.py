@@ -90,6 +90,11 @@ class Frontdoor:
         elif self._leaf_without_example(query):
             raise _bad("MALFORMED_REQUEST", "a leaf has no example and the request none")
         shard_req = spb.SearchShardRequest(query=query, rank=req.rank, limit=limit)
+        if req.HasField("collapse"):
+            if not 0.0 <= req.collapse <= 1.0:  # also NaN
+                raise _bad("MALFORMED_REQUEST", f"collapse must be in [0, 1], not {req.collapse}",
+                           field="collapse")  # fmt: skip
+            shard_req.collapse = req.collapse
         if example is not None:
             shard_req.example.CopyFrom(example)
         timeout = req.shard_timeout_s or self.shard_timeout_s

@@ -84,6 +84,25 @@ def naive_merge(a, b, theta):
     return out
 
 
+def naive_collapse(hits, min_overlap, costs=None):
+    """Positions of hits kept by greedy suppression: best first (lowest cost, else shortest,
+    ties by position), dropping a hit overlapping a kept hit of its document by at least
+    min_overlap of the shorter of the two."""
+    prio = costs if costs is not None else [e - s for _, s, e in hits]
+    kept = []
+    for i in sorted(range(len(hits)), key=lambda i: (prio[i], i)):
+        d, s, e = hits[i]
+        if all(
+            hits[j][0] != d
+            or min(e, hits[j][2]) - max(s, hits[j][1]) <= 0
+            or min(e, hits[j][2]) - max(s, hits[j][1])
+            < min_overlap * min(e - s, hits[j][2] - hits[j][1])
+            for j in kept
+        ):
+            kept.append(i)
+    return sorted(kept)
+
+
 def naive_intersect(a, b):
     """Non-empty pairwise intersections of the hits of a and b within one document."""
     out = set()

@@ -129,6 +129,8 @@ def test_query_errors(service: str) -> None:
                 "TOO_MANY_HITS", "maximum of 50")  # fmt: skip
         _expect(lambda: c.query(_spec(example={"doc": 10**6})), grpc.StatusCode.INVALID_ARGUMENT,
                 "MALFORMED_REQUEST", "no document")  # fmt: skip
+        _expect(lambda: c.query(_spec(collapse=1.5)), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "collapse must be in [0, 1]")  # fmt: skip
 
 
 def test_malformed_messages(service: str) -> None:

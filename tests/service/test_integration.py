@@ -42,7 +42,31 @@ def _specs(doc: int) -> list[dict[str, Any]]:
         },
         "rank": True,
     }  # fmt: skip
-    return [JJ_SPEC, unranked, by_doc, intersect]
+    every_hit = dict(JJ_SPEC, collapse=0)
+    return [JJ_SPEC, unranked, by_doc, intersect, every_hit]
+
+
+def _overlap(a: dict[str, Any], b: dict[str, Any]) -> float:
+    """Shared frames of two hits of one file, as a fraction of the shorter (0 across files)."""
+    if a["path"] != b["path"]:
+        return 0.0
+    ov = min(a["end_frame"], b["end_frame"]) - max(a["start_frame"], b["start_frame"])
+    short = min(a["end_frame"] - a["start_frame"], b["end_frame"] - b["start_frame"])
+    return max(ov, 0) / short
+
+
+def test_collapse_keeps_one_hit_per_occurrence_on_real_data(embedded: Path) -> None:
+    def run(**over: Any) -> list[dict[str, Any]]:
+        spec = json.dumps(dict(JJ_SPEC, limit=1000, **over))
+        return json.loads(mocap("query", str(embedded), spec, "--json").stdout)["hits"]
+
+    every, kept = run(collapse=0), run()
+    assert len(kept) < len(every), "13_29's jacks are found from several starts"
+    assert all(_overlap(a, b) < 0.5 for i, a in enumerate(kept) for b in kept[i + 1 :])
+    # every dropped hit is a near-duplicate of a kept hit that ranks no worse
+    for h in every:
+        twin = max(kept, key=lambda k: _overlap(h, k))
+        assert _overlap(h, twin) >= 0.5 and twin["cost"] <= h["cost"]
 
 
 @pytest.mark.parametrize("n_shards", [2, 4])

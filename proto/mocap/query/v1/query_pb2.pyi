@@ -62,6 +62,7 @@ class SearchMotionsRequest(_message.Message):
     LIMIT_FIELD_NUMBER: _builtins.int
     MISSING_SHARD_POLICY_FIELD_NUMBER: _builtins.int
     SHARD_TIMEOUT_S_FIELD_NUMBER: _builtins.int
+    COLLAPSE_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     """Order hits by DTW cost and fill `cost`."""
     limit: _builtins.int
@@ -69,6 +70,11 @@ class SearchMotionsRequest(_message.Message):
     missing_shard_policy: Global___MissingShardPolicy.ValueType
     shard_timeout_s: _builtins.float
     """Per-shard deadline in seconds (0: the server's default); capped by the call's deadline."""
+    collapse: _builtins.float
+    """One hit per occurrence: a hit overlapping a better hit of its document by at least this
+    fraction of the shorter one is dropped (better: lower cost when ranked, else shorter).
+    Unset: 0.5. 0: keep every hit. Outside [0, 1]: INVALID_ARGUMENT.
+    """
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode: ...
     @_builtins.property
@@ -82,12 +88,15 @@ class SearchMotionsRequest(_message.Message):
         limit: _builtins.int = ...,
         missing_shard_policy: Global___MissingShardPolicy.ValueType = ...,
         shard_timeout_s: _builtins.float = ...,
+        collapse: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["example", b"example", "query", b"query"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["example", b"example", "limit", b"limit", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "limit", b"limit", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
-    def WhichOneof(self, oneof_group: _Never) -> None: ...
+    _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
+    _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__collapse) -> _WhichOneofReturnType__collapse | None: ...
 
 Global___SearchMotionsRequest: _TypeAlias = SearchMotionsRequest  # noqa: Y015
 
@@ -100,7 +109,7 @@ class SearchMotionsResponse(_message.Message):
     MISSING_SHARDS_FIELD_NUMBER: _builtins.int
     TOTAL_HITS_FIELD_NUMBER: _builtins.int
     total_hits: _builtins.int
-    """Hits over all shards before the limit was applied."""
+    """Hits over all shards (after collapsing) before the limit was applied."""
     @_builtins.property
     def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]: ...
     @_builtins.property

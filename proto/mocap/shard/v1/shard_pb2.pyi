@@ -159,8 +159,11 @@ class SearchShardRequest(_message.Message):
     EXAMPLE_FIELD_NUMBER: _builtins.int
     RANK_FIELD_NUMBER: _builtins.int
     LIMIT_FIELD_NUMBER: _builtins.int
+    COLLAPSE_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     limit: _builtins.int
+    collapse: _builtins.float
+    """As SearchMotionsRequest.collapse (documents live in one shard, so a shard collapses)."""
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode: ...
     @_builtins.property
@@ -174,12 +177,15 @@ class SearchShardRequest(_message.Message):
         example: _common_pb2.Example | None = ...,
         rank: _builtins.bool = ...,
         limit: _builtins.int = ...,
+        collapse: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["example", b"example", "query", b"query"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["example", b"example", "limit", b"limit", "query", b"query", "rank", b"rank"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "limit", b"limit", "query", b"query", "rank", b"rank"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
-    def WhichOneof(self, oneof_group: _Never) -> None: ...
+    _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
+    _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__collapse) -> _WhichOneofReturnType__collapse | None: ...
 
 Global___SearchShardRequest: _TypeAlias = SearchShardRequest  # noqa: Y015
 
@@ -191,7 +197,7 @@ class SearchShardResponse(_message.Message):
     TIMINGS_FIELD_NUMBER: _builtins.int
     TOTAL_HITS_FIELD_NUMBER: _builtins.int
     total_hits: _builtins.int
-    """Hits before the limit was applied."""
+    """Hits (after collapsing) before the limit was applied."""
     @_builtins.property
     def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]: ...
     @_builtins.property

@@ -1,0 +1,92 @@
+"""Collapsing near-duplicate hits: one hit per occurrence of the motion.
+
+Contract
+--------
+Masked columns and adaptive fuzzy matching let one occurrence match from several start
+segments (a punch found from five starts, all ending on the same frame). `collapse` keeps,
+greedily in priority order, a hit unless it overlaps an already kept hit *of the same
+document* by at least ``min_overlap`` of the shorter one's length; hits of different
+documents never collapse. Priority is the DTW cost when the hits are ranked (the best match
+of an occurrence stands for it) and otherwise the hit length, shortest first (the tightest
+match), ties in database order. The result keeps the given order of the surviving hits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .combine import Hits
+
+__all__ = ["collapse", "collapse_ranked"]
+
+
+@njit(cache=True, nogil=True)
+def _njit_keep(doc, start, end, order, min_overlap):  # type: ignore[no-untyped-def]
+    # `order` sorts by (doc, priority): each document's kept hits are checked in turn.
+    n = order.shape[0]
+    keep = np.zeros(n, dtype=np.bool_)
+    kept_s = np.empty(n, dtype=np.int64)
+    kept_e = np.empty(n, dtype=np.int64)
+    n_kept = 0
+    cur_doc = -1
+    for k in range(n):
+        i = order[k]
+        if doc[i] != cur_doc:
+            cur_doc = doc[i]
+            n_kept = 0
+        s, e = start[i], end[i]
+        dup = False
+        for j in range(n_kept):
+            ov = min(e, kept_e[j]) - max(s, kept_s[j])
+            if ov > 0 and ov >= min_overlap * min(e - s, kept_e[j] - kept_s[j]):
+                dup = True
+                break
+        if not dup:
+            keep[i] = True
+            kept_s[n_kept] = s
+            kept_e[n_kept] = e
+            n_kept += 1
+    return keep
+
+
+def collapse(hits: Hits, min_overlap: float, costs: np.ndarray | None = None) -> np.ndarray:
+    """Positions of the hits that survive collapsing, in the given order.
+
+    Parameters
+    ----------
+    hits : Hits
+    min_overlap : float
+        In ``(0, 1]``: the overlap, as a fraction of the shorter hit, from which two hits of
+        one document are one occurrence.
+    costs : numpy.ndarray, shape=(n_hits,), float64, optional
+        DTW costs (lower is better); without them the shorter hit wins.
+
+    Returns
+    -------
+    numpy.ndarray of int64
+        Increasing positions into `hits` (and `costs`).
+    """
+    if not 0.0 < min_overlap <= 1.0:
+        raise ValueError(f"collapse must be in (0, 1] (or 0 to keep every hit), not {min_overlap}")
+    n = len(hits)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    doc = np.asarray(hits.doc, dtype=np.int64)
+    start = np.asarray(hits.start, dtype=np.int64)
+    end = np.asarray(hits.end, dtype=np.int64)
+    prio = np.asarray(costs, dtype=np.float64) if costs is not None else (end - start) * 1.0
+    if prio.shape != (n,):
+        raise ValueError(f"{prio.shape[0]} costs for {n} hits")
+    order = np.lexsort((np.arange(n), prio, doc))
+    return np.flatnonzero(_njit_keep(doc, start, end, order, float(min_overlap)))
+
+
+def collapse_ranked(
+    hits: Hits, costs: np.ndarray | None, min_overlap: float
+) -> tuple[Hits, np.ndarray | None]:
+    """`collapse` applied to hits and their costs together; ``min_overlap == 0`` keeps all."""
+    if min_overlap == 0 or len(hits) == 0:
+        return hits, costs
+    keep = collapse(hits, min_overlap, costs)
+    return hits.take(keep), None if costs is None else costs[keep]

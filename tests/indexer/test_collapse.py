@@ -1,0 +1,50 @@
+"""Collapsing near-duplicate hits: equal to a naive greedy suppression, wired into queries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from indexer.collapse import collapse
+from indexer.combine import Hits
+from indexer.spec import parse_spec
+from tests.naive import naive_collapse
+
+_hit = st.tuples(st.integers(0, 2), st.integers(0, 60), st.integers(1, 40))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.lists(_hit, max_size=40),
+    min_overlap=st.sampled_from([0.01, 0.3, 0.5, 0.9, 1.0]),
+    ranked=st.booleans(),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_collapse_equals_naive(raw, min_overlap, ranked, seed) -> None:
+    hits_l = sorted({(d, s, s + n) for d, s, n in raw})
+    hits = Hits.make([h[0] for h in hits_l], [h[1] for h in hits_l], [h[2] for h in hits_l])
+    # integer costs make ties, which must fall back to database order
+    costs = np.random.default_rng(seed).integers(0, 4, len(hits_l)).astype(float)
+    got = collapse(hits, min_overlap, costs if ranked else None)
+    want = naive_collapse(hits_l, min_overlap, list(costs) if ranked else None)
+    assert got.tolist() == want
+
+
+def test_collapse_keeps_the_best_of_one_occurrence_and_separate_occurrences() -> None:
+    # one occurrence found from three starts (same end) and a second, adjacent occurrence
+    hits = Hits.make([0, 0, 0, 0, 1], [100, 160, 180, 390, 100], [400, 400, 400, 520, 400])
+    costs = np.array([5.0, 2.0, 3.0, 1.0, 9.0])
+    assert collapse(hits, 0.5, costs).tolist() == [1, 3, 4]  # hits 1 and 3 share 10 frames
+    assert collapse(hits, 0.9, costs).tolist() == [1, 3, 4]
+    assert collapse(hits, 0.5).tolist() == [2, 3, 4]  # unranked: the shortest wins
+
+
+@pytest.mark.parametrize("bad", [1.5, -0.1, "0.5", True, float("nan")])
+def test_spec_rejects_bad_collapse(bad) -> None:
+    spec = {"example": {"doc": 0}, "query": {"index": "lower", "features": ["F5"]}}
+    with pytest.raises(ValueError, match="collapse"):
+        parse_spec({**spec, "collapse": bad})
+    assert parse_spec({**spec, "collapse": False}).collapse == 0.0
+    assert parse_spec(spec).collapse == 0.5
