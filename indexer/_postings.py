@@ -40,9 +40,29 @@ def union_lists(offsets: np.ndarray, list_segs: np.ndarray, codes: np.ndarray) -
     if codes.shape[0] == 1:
         c = int(codes[0])
         return list_segs[offsets[c] : offsets[c + 1]]
+    total = int((offsets[codes + 1] - offsets[codes]).sum())
+    if total * 8 > list_segs.shape[0]:
+        # a large union (a column admitting many codes): marking a bitmap over all segments,
+        # O(n_segments), beats merging the sorted runs, O(total log k)
+        return _njit_mark_union(offsets, list_segs, codes, total)
     gathered = _njit_gather(offsets, list_segs, codes)
     # the gathered array is a concatenation of sorted runs; timsort merges those in O(n log k)
     return np.sort(gathered, kind="stable")
+
+
+@njit(cache=True, nogil=True)
+def _njit_mark_union(offsets, list_segs, codes, total):  # type: ignore[no-untyped-def]
+    mark = np.zeros(list_segs.shape[0], dtype=np.bool_)
+    for c in codes:
+        for p in range(offsets[c], offsets[c + 1]):
+            mark[list_segs[p]] = True
+    out = np.empty(total, dtype=np.int32)
+    n = 0
+    for i in range(mark.shape[0]):
+        if mark[i]:
+            out[n] = i
+            n += 1
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -74,13 +94,23 @@ def run_ends(ids: np.ndarray, seg_doc: np.ndarray) -> np.ndarray:
     -------
     numpy.ndarray, shape=(n,), int32
     """
-    n = ids.shape[0]
-    if n == 0:
+    if ids.shape[0] == 0:
         return np.zeros(0, dtype=np.int32)
-    brk = (ids[1:] != ids[:-1] + 1) | (seg_doc[ids[1:]] != seg_doc[ids[:-1]])
-    end_pos = np.flatnonzero(np.concatenate((brk, [True])))
-    run_of = np.concatenate(([0], np.cumsum(brk)))
-    return ids[end_pos][run_of].astype(np.int32)
+    return _njit_run_ends(ids, seg_doc)
+
+
+@njit(cache=True, nogil=True)
+def _njit_run_ends(ids, seg_doc):  # type: ignore[no-untyped-def]
+    # backwards: a run's end is known when its last id is reached
+    n = ids.shape[0]
+    out = np.empty(n, dtype=np.int32)
+    end = ids[n - 1]
+    out[n - 1] = end
+    for i in range(n - 2, -1, -1):
+        if ids[i + 1] != ids[i] + 1 or seg_doc[ids[i + 1]] != seg_doc[ids[i]]:
+            end = ids[i]
+        out[i] = end
+    return out
 
 
 @njit(cache=True, nogil=True)
