@@ -10,6 +10,14 @@ a query class, but document what a stretch is). Trial-level labels of ``D20_like
 ``"trial"`` for the classes ``kick`` and ``jump``: the whole take is that motion, with some
 lead-in and rest, so a hit anywhere in it counts as relevant.
 
+`unjudged_intervals` does the same for the large database's distractor files (CMU trials
+outside D20), from B. Hahne's CMU index (``cmu_index/``): a trial whose description names a
+query class ("walk", "run/jog", "forward jump", "Start Hop Stop", ...) gets a whole-file
+interval of that class marked ``ignore``. Nobody marked where in the take the motion is, so
+hits in it are *unjudged*: neither relevant nor counted (the conservative choice: counting
+them false would charge the system for true instances, counting them relevant would credit
+hits on the take's lead-in).
+
 `score` applies the relevance rule of the benchmark: a hit is relevant when it overlaps an
 interval whose label is one of the query's relevant labels; a ground-truth interval of the
 query's primary labels is *found* when some hit overlaps it, each counted at most once; hits
@@ -27,7 +35,17 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["D20File", "Interval", "Score", "d20_files", "load_intervals", "rename", "score"]
+__all__ = [
+    "D20File",
+    "Interval",
+    "Score",
+    "cmu_descriptions",
+    "d20_files",
+    "load_intervals",
+    "rename",
+    "score",
+    "unjudged_intervals",
+]
 
 _ALL = "annotations/ALL_SEGMENTS_120hz.csv"
 _D20 = "annotations/D20_like_proposal.csv"
@@ -35,6 +53,18 @@ _D20 = "annotations/D20_like_proposal.csv"
 _STAND_IN_ASF = "cmu_asfamc/subjects/13/13.asf"
 #: Trial descriptions of D20_like_proposal.csv that label a whole take with a query class.
 _TRIAL_CLASSES = (("kick", "kick"), ("jump", "jump"))
+_CMU_INDEX = "cmu_index/cmu-mocap-index-spreadsheet.csv"
+#: Words of a CMU trial description and the class they name (`unjudged_intervals`).
+_UNJUDGED_WORDS = (
+    ("jump", "jump"),
+    ("hop", "hop_both_legs"),
+    ("walk", "walk"),
+    ("run", "jog"),
+    ("jog", "jog"),
+    ("kick", "kick"),
+    ("punch", "punch"),
+    ("box", "punch"),
+)
 
 
 @dataclass(frozen=True)
@@ -108,6 +138,33 @@ def load_intervals(data: Path, files: Iterable[str] | None = None) -> list[Inter
                 if word in desc:
                     out.append(Interval(row["file"], label, 0, int(row["frames"]), "trial"))
     return out
+
+
+def cmu_descriptions(data: Path) -> dict[str, str]:
+    """CMU trial id (``"02_04"``) -> its description in the CMU index."""
+    out = {}
+    with open(data / _CMU_INDEX, newline="", encoding="utf-8", errors="replace") as fh:
+        for row in csv.reader(fh):
+            if len(row) >= 3 and row[0] == "CMU_mocap" and "_" in row[1]:
+                out[row[1].strip()] = row[2].strip()
+    return out
+
+
+def unjudged_intervals(path: str, n_frames: int, descriptions: dict[str, str]) -> list[Interval]:
+    """Whole-file ``ignore`` intervals for the classes a CMU trial's description names.
+
+    Parameters
+    ----------
+    path : str
+        The file, relative to the data folder; its stem is the trial id (``02_04.bvh``).
+    n_frames : int
+        The file's frames.
+    descriptions : dict of str to str
+        From `cmu_descriptions`.
+    """
+    desc = descriptions.get(Path(path).stem, "").lower()
+    labels = sorted({label for word, label in _UNJUDGED_WORDS if word in desc})
+    return [Interval(path, lab, 0, n_frames, "cmu_index", ignore=True) for lab in labels]
 
 
 def rename(

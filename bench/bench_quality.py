@@ -16,6 +16,9 @@ Relevance (``bench._annotations``): a hit is relevant when it overlaps a ground-
 interval of one of the query's relevant labels; each ground-truth interval counts as found at
 most once. The example's own interval is counted, as the paper does (recall would be at most
 one interval lower without it; the ``self`` column says whether the example was found).
+Hits are what a query returns by default: ranked and collapsed to one per occurrence
+(``collapse`` 0.5, `indexer.collapse`), so an occurrence found from several starts counts
+once, relevant or not.
 
 The large database holds the D20 files, every other real file that reads into the canonical
 joints (BVH takes not duplicating a D20 take, the CMU and HDM05 scene C3Ds) and derived copies
@@ -24,7 +27,11 @@ speed) and mirrored-and-warped by 0.9. Warped copies carry their labels with sca
 Mirrored copies carry the labels of symmetric classes; for the asymmetric ones (the toml's
 ``symmetric = false``: a left kick mirrored is a right kick) their intervals are *ignored*:
 hits on them are neither relevant nor counted. Unannotated real files may still contain true
-instances (e.g. jumps in 85_12), which lowers the measured large-database precision.
+instances: a distractor trial whose CMU index description names a class (most are walks,
+runs and jumps) gets a whole-file *unjudged* interval of it (`_annotations.unjudged_intervals`),
+so hits there are neither relevant nor counted. Takes without such a description (85_12
+"LongSequenceGood", the HDM05 scenes) are judged: all their hits count as false, although 85_12
+holds jumps, which lowers the measured precision of the jump and hop queries.
 
 Built databases are cached under ``bench/results/cache/`` keyed by the inputs (file sizes and
 times, feature-set digest, this module's version), so a second run only queries.
@@ -62,7 +69,7 @@ DATA = Path(
 QUERIES = Path(__file__).with_name("quality_queries.toml")
 CACHE = RESULTS_DIR / "cache"
 #: Bump when the build changes what a cached database holds.
-BUILD_VERSION = 1
+BUILD_VERSION = 2
 #: Derived copies in the large database: (name, mirrored, speed factor).
 DERIVED: tuple[tuple[str, bool, float], ...] = (
     ("mirror", True, 1.0),
@@ -313,11 +320,14 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> B
         by_file.setdefault(iv.path, []).append(iv)
     sources: list[tuple[str, str | None]] = [(f.path, f.skeleton) for f in files]
     sources += [(f, None) for f in extra]
+    descriptions = ann.cmu_descriptions(DATA)
     for rel, skel in sources:
         try:
             motion = _read(rel, skel)
             if not motion.has_joints(DTW_JOINTS):
                 raise ValueError(f"lacks joints {set(DTW_JOINTS) - set(motion.joint_names)}")
+            if rel in extra:
+                by_file[rel] = ann.unjudged_intervals(rel, motion.n_frames, descriptions)
             b.add_motion(rel, motion, by_file.get(rel, []), store_positions=False)
         except Exception as exc:  # a distractor that does not read is left out, said so
             _log(f"  skipped {rel}: {exc}")
@@ -353,6 +363,17 @@ class QueryClass:
     query: dict[str, Any]
     why: str
     paper_figures: dict[str, Any]
+    min_recall: float = 0.9
+
+
+def _min_recall(q: dict[str, Any], paper: dict[str, Any]) -> float:
+    """The recall a definition must reach: the toml's, else the paper's, else 0.9."""
+    if "min_recall" in q:
+        return float(q["min_recall"])
+    if "recall_d20" in paper:
+        a, b = paper["recall_d20"].split("/")
+        return int(a) / int(b)
+    return 0.9
 
 
 def load_queries(path: Path = QUERIES) -> list[QueryClass]:
@@ -369,6 +390,7 @@ def load_queries(path: Path = QUERIES) -> list[QueryClass]:
             example_file=ex["file"], example_start=int(ex.get("start_frame", 1)) - 1,
             example_end=int(ex.get("end_frame", -1)), query=q["spec"], why=q.get("why", ""),
             paper_figures=paper.get(q.get("paper", ""), {}),
+            min_recall=_min_recall(q, paper.get(q.get("paper", ""), {})),
         ))  # fmt: skip
     return out
 
@@ -455,7 +477,8 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
 
         scan_all()  # untimed: compiles
         t_scan, scanned = _best_ms(scan_all, repeat)
-        got = {(h["doc"], h["start_frame"], h["end_frame"]) for h in res["hits"]}
+        raw = db.query({**spec, "rank": False, "collapse": 0})  # the scan does not collapse
+        got = {(h["doc"], h["start_frame"], h["end_frame"]) for h in raw["hits"]}
         same = scanned.as_set() == got
         row.update({"scan_ms": t_scan, "scan_same": same, "scan_ratio": t_scan / max(t_ret, 1e-6)})
     if dtw:
@@ -594,3 +617,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report(name, rows, title=f"Table 2 on the annotated real data ({args.variant})", meta=meta)
     _log(f"total {time.time() - t_start:.1f} s")
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

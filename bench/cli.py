@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "features": ("bench.bench_features", "the 22 relational features, frames/s"),
     "retrieval": ("bench.bench_retrieval", "index query and ranking time, 150k and 1M frames"),
     "quality": ("bench.bench_quality", "the paper's Table 2 on annotated real data"),
+    "tune": ("bench.bench_tune", "cross-validated search of the quality queries' definitions"),
     "scale": ("bench.bench_scale", "ingest, index size and latency from 0.15M to 10M frames"),
     "service": ("bench.bench_service", "concurrent clients against the gRPC service"),
     "viewer": ("bench.bench_viewer", "offscreen render and playback frame rate"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +70,46 @@ def test_squat_query_finds_squats_not_hops(small: bq.Built) -> None:
     assert row["n_gt"] == 3 + 2  # 3 HDM05 clips, the squat segments of 13_29 and 13_30
     assert row["found"] >= 4, row
     assert row["scan_same"]
+
+
+def test_distractor_trials_named_by_the_cmu_index_are_unjudged(shared_data: Path) -> None:
+    desc = ann.cmu_descriptions(shared_data)
+    assert desc["02_04"].startswith("jump") and desc["09_01"] == "run"
+    jump = ann.unjudged_intervals("cmu_bvh/przestr_daz/02_04.bvh", 500, desc)
+    assert [(iv.label, iv.start, iv.end, iv.ignore) for iv in jump] == [("jump", 0, 500, True)]
+    assert [iv.label for iv in ann.unjudged_intervals("x/09_01.bvh", 9, desc)] == ["jog"]
+    assert ann.unjudged_intervals("cmu_c3d/85_12.c3d", 9, desc) == []  # "LongSequenceGood"
+    # a hit there is neither relevant nor counted for jump, and an ordinary false hit for squat
+    hits = [("cmu_bvh/przestr_daz/02_04.bvh", 10, 50)]
+    sc = ann.score(hits, jump, ["jump"])
+    assert (sc.n_gt, sc.n_hits, sc.n_relevant) == (0, 0, 0)
+    sc = ann.score(hits, jump, ["squat"])
+    assert (sc.n_hits, sc.n_relevant) == (1, 0)
+
+
+def test_tuner_scores_as_the_query_path_does(small: bq.Built) -> None:
+    from bench import bench_tune as bt
+
+    qc = next(q for q in bq.load_queries() if q.name == "jumping_jack")
+    res = bt.tune_class(qc, small, qc.min_recall)
+    assert set(res) == {"fold0", "fold1", "all", "held_out"}
+    found, n_gt, rel, hits = res["all"]["train"]
+    assert n_gt == 2 and 0 <= found <= n_gt and 0 <= rel <= hits  # 3 jacks, less the example
+    assert found / n_gt >= qc.min_recall  # reachable here: the example's own clip has more
+    # the chosen definition through the query path and the benchmark's scorer, the example's
+    # interval and the hits on it left out as the tuner leaves them out
+    spec = {**bq._spec(qc, small), "query": res["all"]["node"]}
+    _, a, e = bq._example_range(qc, small)
+
+    def off_example(path: str, s: int, t: int) -> bool:
+        return not (path == qc.example_file and s < e and a < t)
+
+    got = [(small.names[h["doc"]], h["start_frame"], h["end_frame"])
+           for h in small.db.query(spec)["hits"]]  # fmt: skip
+    # the example's interval stays relevant but leaves the recall denominator
+    ivs = [replace(iv, label="example") if iv.label in qc.primary
+           and not off_example(iv.path, iv.start, iv.end) else iv
+           for iv in small.intervals]  # fmt: skip
+    sc = ann.score([h for h in got if off_example(*h)], ivs, qc.primary,
+                   (*qc.relevant, "example"))  # fmt: skip
+    assert (sc.found, sc.n_gt, sc.n_relevant, sc.n_hits) == (found, n_gt, rel, hits)

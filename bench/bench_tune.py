@@ -1,0 +1,237 @@
+"""``mocap bench tune``: cross-validated search of the query definitions of the quality benchmark.
+
+What it does
+------------
+For every class of ``bench/quality_queries.toml`` it keeps the example clip (the user's
+choice) and searches what a user sets by hand in the paper's Step 6: the features of the
+leaf on the example's index (2 to 5 of them), ``mask_shorter_than_s`` (0.1 or 0.2 s), and
+optionally a second leaf on the other index (1 to 4 features) merged with θ in {0.1, 0.3, 0.5}.
+The objective on the files it may look at: the highest precision among definitions whose
+recall reaches the class's ``min_recall`` (the paper's recall for its classes), ties broken by
+recall, then by fewer features; when none reaches it, the highest recall.
+
+Honesty: the D20 files are split into two folds by a stable hash of the file name. A
+definition chosen on one fold is scored on the other, so every ground-truth interval is
+scored by a definition that never saw it; the example's own interval is left out of the
+held-out scores (it would always be found). Candidates are scored as the benchmark's
+queries return hits: ranked by DTW, then collapsed (`indexer.collapse`). The table reports
+these held-out figures beside the figures on all of D20 of the definition chosen on all of
+D20, which is what the toml should hold. The large database is never looked at.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+import zlib
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from bench import _annotations as ann
+from bench import bench_quality as bq
+from bench._report import report
+
+__all__ = ["fold_of", "main", "tune_class"]
+
+MASKS = (0.1, 0.2)
+THETAS = (0.1, 0.3, 0.5)
+#: Sizes of the feature subsets searched: the example's index, the other index.
+SIZES_A = range(2, 6)
+SIZES_B = range(1, 5)
+#: Leaves kept for combining: the best of each index by the search objective.
+TOP_A, TOP_B = 40, 40
+
+
+def fold_of(path: str) -> int:
+    """The fold (0 or 1) of a D20 file: a stable hash of its name."""
+    return zlib.crc32(path.encode()) & 1
+
+
+class _Scorer:
+    """Recall and precision of hit sets on a subset of the D20 files (a fold, or all)."""
+
+    def __init__(self, built: bq.Built, qc: bq.QueryClass, ex: tuple[str, int, int]) -> None:
+        rel = set(qc.primary) | set(qc.relevant)
+        self.names = built.names
+        self.ex = ex
+        self.by_doc: dict[str, list[tuple[int, int, bool, int]]] = defaultdict(list)
+        self.gt_fold: list[int] = []
+        for iv in built.intervals:
+            if iv.label not in rel or iv.ignore:
+                continue
+            gt = -1
+            if iv.label in qc.primary and not self._is_example(iv.path, iv.start, iv.end):
+                gt = len(self.gt_fold)
+                self.gt_fold.append(fold_of(iv.path))
+            self.by_doc[iv.path].append((iv.start, iv.end, iv.label in qc.primary, gt))
+        self.gt_fold_arr = np.array(self.gt_fold, dtype=np.int64)
+
+    def _is_example(self, path: str, s: int, e: int) -> bool:
+        return path == self.ex[0] and s < self.ex[2] and self.ex[1] < e
+
+    def table(self, hits: Any) -> tuple[np.ndarray, np.ndarray, list[list[int]]]:
+        """Per hit: fold (-1: the example), relevant, found ground-truth ids."""
+        n = len(hits)
+        fold = np.empty(n, dtype=np.int64)
+        relevant = np.zeros(n, dtype=bool)
+        found: list[list[int]] = []
+        for i, (d, s, e) in enumerate(zip(hits.doc.tolist(), hits.start.tolist(),
+                                          hits.end.tolist(), strict=True)):  # fmt: skip
+            path = self.names[d]
+            fold[i] = -1 if self._is_example(path, s, e) else fold_of(path)
+            over = [iv for iv in self.by_doc.get(path, ()) if s < iv[1] and iv[0] < e]
+            relevant[i] = bool(over)
+            found.append([iv[3] for iv in over if iv[3] >= 0])
+        return fold, relevant, found
+
+    def figures(self, tab: tuple[np.ndarray, np.ndarray, list[list[int]]],
+                folds: Iterable[int]) -> tuple[int, int, int, int]:  # fmt: skip
+        """(found, ground truth, relevant hits, hits) on the given folds."""
+        fold, relevant, found = tab
+        fs = set(folds)
+        sel = np.isin(fold, list(fs))
+        got = {g for i in np.flatnonzero(sel) for g in found[i]}
+        n_gt = int(np.isin(self.gt_fold_arr, list(fs)).sum())
+        return len(got), n_gt, int(relevant[sel].sum()), int(sel.sum())
+
+
+#: Tie-break among equally precise definitions: +1 prefers more features (more specific), -1
+#: fewer (more general). Set by ``--tie``; "general" is the default because it generalised
+#: better in the cross-validation (held-out recall 4/4 against 1/4 on jumping jacks, 5/10
+#: against 4/10 on punches, equal or better elsewhere).
+TIE = -1
+
+
+def _key(fig: tuple[int, int, int, int], n_feat: int, min_recall: float) -> tuple[float, ...]:
+    found, n_gt, rel, hits = fig
+    recall = found / max(n_gt, 1)
+    prec = rel / max(hits, 1)
+    if recall + 1e-9 >= min_recall:
+        return (1.0, prec, recall, TIE * n_feat)
+    return (0.0, recall, prec, TIE * n_feat)
+
+
+def _leaf_node(index: str, feats: Sequence[str], mask: float) -> dict[str, Any]:
+    return {"index": index, "features": list(feats), "mask_shorter_than_s": mask,
+            "trim_rest": True}  # fmt: skip
+
+
+def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[str, Any]:
+    """Search one class; returns the held-out and all-D20 figures and the chosen definitions."""
+    from indexer.collapse import collapse_ranked
+    from indexer.combine import merge
+    from indexer.ranking import rank
+    from indexer.segments import encode, segment_codes
+    from indexer.spec import DEFAULTS, Leaf
+
+    db = built.db
+    doc, ex_a, ex_e = bq._example_range(qc, built)
+    bits, fps = db.bits(doc)[ex_a:ex_e], float(db.document(doc)["fps"])
+    codes = segment_codes(encode(bits)).codes
+
+    def final(hits: Any) -> Any:
+        """The hits as the benchmark's queries return them: ranked, then collapsed."""
+        ranked, costs = rank(codes, db.progressions, hits)
+        return collapse_ranked(ranked, costs, DEFAULTS["collapse"])[0]
+
+    scorer = _Scorer(built, qc, (qc.example_file, ex_a, ex_e))
+    first = qc.query["merge"][0] if "merge" in qc.query else qc.query
+    idx_a = first["index"]
+    idx_b = next(n for n in db.indexes if n != idx_a)
+
+    def leaves(index: str, sizes: Iterable[int]) -> list[tuple[dict[str, Any], Any, Any]]:
+        out = []
+        ids = db.indexes[index].feature_ids
+        for k in sizes:
+            for feats in itertools.combinations(ids, k):
+                for mask in MASKS:
+                    leaf = Leaf(index, tuple(feats), mask_shorter_than_s=mask, trim_rest=True)
+                    try:
+                        matrix = db.leaf_query(leaf, bits, fps)
+                    except ValueError:  # everything masked: not a query
+                        continue
+                    hits = db.indexes[index].search(matrix)
+                    tab = scorer.table(final(hits))
+                    out.append((_leaf_node(index, feats, mask), hits, tab))
+        return out
+
+    cand_a = leaves(idx_a, SIZES_A)
+    cand_b = leaves(idx_b, SIZES_B)
+    results: dict[str, Any] = {}
+    for train, test in (((0,), (1,)), ((1,), (0,)), ((0, 1), (0, 1))):
+
+        def key(node: dict[str, Any], tab: Any, train: tuple[int, ...] = train) -> Any:
+            nf = sum(len(n["features"]) for n in node.get("merge", [node]))
+            return _key(scorer.figures(tab, train), nf, min_recall)
+
+        best_a = sorted(cand_a, key=lambda c: key(c[0], c[2]), reverse=True)[:TOP_A]
+        best_b = sorted(cand_b, key=lambda c: key(c[0], c[2]), reverse=True)[:TOP_B]
+        pool: list[tuple[dict[str, Any], Any]] = [(n, t) for n, _, t in best_a]
+        for (na, ha, _), (nb, hb, _) in itertools.product(best_a, best_b):
+            for theta in THETAS:
+                hits = final(merge(ha, hb, theta))
+                pool.append(({"merge": [na, nb], "theta": theta}, scorer.table(hits)))
+        node, tab = max(pool, key=lambda c: key(c[0], c[1]))
+        results["all" if len(train) == 2 else f"fold{test[0]}"] = {
+            "node": node, "train": scorer.figures(tab, train), "test": scorer.figures(tab, test),
+        }  # fmt: skip
+    held = [results["fold0"]["test"], results["fold1"]["test"]]
+    results["held_out"] = tuple(int(a + b) for a, b in zip(*held, strict=True))
+    return results
+
+
+def _fig(f: Sequence[int]) -> str:
+    return f"{f[0]}/{f[1]}, {f[2]}/{f[3]}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the search; returns the process exit code."""
+    parser = argparse.ArgumentParser(prog="mocap bench tune",
+                                     description=__doc__.splitlines()[0])  # fmt: skip
+    parser.add_argument("--only", nargs="*", help="query class names to tune")
+    parser.add_argument("--tie", choices=["specific", "general"], default="general",
+                        help="among equally good definitions, prefer more (specific) or fewer "
+                        "(general) features")  # fmt: skip
+    parser.add_argument("--out", default="tune", help="results name (bench/results/NAME.json)")
+    args = parser.parse_args(argv)
+    global TIE
+    TIE = 1 if args.tie == "specific" else -1
+    if not (bq.DATA / "annotations").is_dir():
+        print(f"no annotated data under {bq.DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
+        return 1
+    t0 = time.time()
+    queries = bq.load_queries()
+    if args.only:
+        queries = [q for q in queries if q.name in set(args.only)]
+    built = bq.build_d20(bq.feature_set())
+    cur_scores = {}
+    rows, details = [], {}
+    for qc in queries:
+        bq._log(f"tuning {qc.name}")
+        t1 = time.time()
+        res = tune_class(qc, built, qc.min_recall)
+        cur = built.db.query(bq._spec(qc, built))
+        hits = [(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in cur["hits"]]
+        sc = ann.score(hits, built.intervals, qc.primary, qc.relevant)
+        cur_scores[qc.name] = (sc.found, sc.n_gt, sc.n_relevant, sc.n_hits)
+        rows.append({
+            "query": qc.name, "min_recall": qc.min_recall,
+            "held-out R, P": _fig(res["held_out"]),
+            "all-D20 R, P (chosen on all)": _fig(res["all"]["train"]),
+            "toml now, R, P": _fig(cur_scores[qc.name]),
+            "s": time.time() - t1,
+        })  # fmt: skip
+        details[qc.name] = res
+        bq._log(f"  chosen on all of D20: {res['all']['node']}")
+    report(args.out, rows, title="Query definitions, cross-validated on D20 (2 folds by file)",
+           meta={"classes": details, "tie": args.tie, "total_s": time.time() - t0})  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
