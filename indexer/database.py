@@ -50,7 +50,7 @@ from .collapse import collapse_ranked
 from .combine import Hits, intersect, merge
 from .index import DefinitionMismatchError, Index
 from .query import QueryMatrix
-from .ranking import Progressions, rank
+from .ranking import Progressions, rank, within_cost
 from .segments import Segments, encode, segment_codes
 from .spec import Example, Intersect, Leaf, Merge, Node, QuerySpec, parse_spec
 
@@ -625,6 +625,7 @@ class Database:
             if qs.rank:
                 query_codes = segment_codes(encode(rank_bits)).codes
                 hits, costs = rank(query_codes, self.progressions, hits)
+                hits, costs = within_cost(hits, costs, qs.max_cost)
             hits, costs = collapse_ranked(hits, costs, qs.collapse)
             n_total = len(hits)
             t3 = time.perf_counter()

@@ -23,7 +23,7 @@ from numba import njit
 from .combine import Hits
 from .segments import Segments
 
-__all__ = ["Progressions", "dtw_cost", "dtw_costs", "rank"]
+__all__ = ["Progressions", "dtw_cost", "dtw_costs", "rank", "within_cost"]
 
 
 @njit(cache=True, nogil=True)
@@ -183,3 +183,11 @@ def rank(query: np.ndarray, progressions: Progressions, hits: Hits) -> tuple[Hit
     costs = dtw_costs(query, progressions.codes(), lo, hi)
     order = np.argsort(costs, kind="stable")
     return hits.take(order), costs[order]
+
+
+def within_cost(hits: Hits, costs: np.ndarray, max_cost: float | None) -> tuple[Hits, np.ndarray]:
+    """The ranked hits whose cost is at most `max_cost` (all of them when it is None)."""
+    if max_cost is None:
+        return hits, costs
+    keep = np.flatnonzero(costs <= max_cost)
+    return hits.take(keep), costs[keep]

@@ -31,7 +31,7 @@ from . import _storage
 from .collapse import collapse_ranked
 from .combine import Hits, intersect, merge
 from .database import Database, DatabaseError
-from .ranking import rank
+from .ranking import rank, within_cost
 from .segments import encode, segment_codes
 from .spec import Example, Intersect, Leaf, Merge, Node, parse_spec
 
@@ -291,8 +291,9 @@ class ShardStore:
 
         parsed: dict[str, Any] = {"query": rewrite(spec["query"]), "rank": bool(spec["rank"])}
         parsed["limit"] = int(spec.get("limit") or 100)
-        if spec.get("collapse") is not None:
-            parsed["collapse"] = spec["collapse"]
+        for key in ("collapse", "max_cost"):
+            if spec.get(key) is not None:
+                parsed[key] = spec[key]
         if spec.get("example") is not None:
             parsed["example"] = placeholder(spec["example"])
         qs = parse_spec(parsed, fs)
@@ -321,6 +322,7 @@ class ShardStore:
                 hits, costs = rank(
                     segment_codes(encode(rank_bits)).codes, self.db.progressions, hits
                 )
+                hits, costs = within_cost(hits, costs, qs.max_cost)
             hits, costs = collapse_ranked(hits, costs, qs.collapse)
             total = len(hits)
             t3 = time.perf_counter()

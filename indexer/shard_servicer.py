@@ -90,6 +90,8 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
         spec["limit"] = request.limit
         if request.HasField("collapse"):
             spec["collapse"] = request.collapse
+        if request.HasField("max_cost"):
+            spec["max_cost"] = request.max_cost
         if request.HasField("example"):
             spec["example"] = conv.example_from_proto(request.example)
         out = self.store.search(spec)

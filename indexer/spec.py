@@ -11,7 +11,7 @@ Every limit lives in `LIMITS`; defaults of optional keys in `DEFAULTS`.
 Grammar::
 
     spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
-                "collapse"?: num in (0, 1] | 0 | false}
+                "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0}
     example := {"path": str, "start_s"?: num, "end_s"?: num}
              | {"doc": int, "start_s"?: num, "end_s"?: num} | {"sketch": str}
     node    := leaf | {"merge": [node, node], "theta": num in (0, 1]}
@@ -23,6 +23,8 @@ Grammar::
 Every leaf needs an example, its own or the top-level one. ``collapse`` (default 0.5) keeps
 one hit per occurrence: a hit overlapping a better hit of its document by at least that
 fraction of the shorter is dropped (`indexer.collapse`); ``0`` or ``false`` keeps every hit.
+``max_cost`` (ranked queries only) drops hits whose DTW cost, in mean bits wrong per query
+segment (`indexer.ranking`), is above it.
 """
 
 from __future__ import annotations
@@ -112,6 +114,7 @@ class QuerySpec:
     rank: bool
     limit: int
     collapse: float = DEFAULTS["collapse"]  # 0: keep every hit
+    max_cost: float | None = None  # ranked hits above this cost are dropped
 
     def leaves(self) -> list[Leaf]:
         """The leaves, left to right."""
@@ -327,7 +330,7 @@ def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QueryS
             raise ValueError(f"the SPEC is not valid JSON: {exc}") from None
     if not isinstance(spec, Mapping):
         raise ValueError("the SPEC must be a JSON object with a 'query' key")
-    _keys(spec, {"example", "query", "rank", "limit", "collapse"}, "spec")
+    _keys(spec, {"example", "query", "rank", "limit", "collapse", "max_cost"}, "spec")
     if "query" not in spec:
         raise ValueError("the SPEC needs a 'query' (a leaf, merge or intersect)")
     example = _example(spec["example"], "example") if "example" in spec else None
@@ -337,7 +340,12 @@ def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QueryS
     if not isinstance(rank, bool):
         raise ValueError("rank must be true or false")
     limit = _int(spec.get("limit", DEFAULTS["limit"]), "limit", 1, LIMITS["max_limit"])
-    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")))
+    max_cost = spec.get("max_cost")
+    if max_cost is not None:
+        max_cost = _number(max_cost, "max_cost", 0.0, math.inf)
+        if not rank:
+            raise ValueError('max_cost filters ranked hits by their cost: set "rank": true')
+    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost)
     if example is None:
         missing = [i + 1 for i, leaf in enumerate(out.leaves()) if leaf.example is None]
         if missing:

@@ -10,6 +10,7 @@ forward it to its shard. Everything addressed to one document goes to the shard 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -95,6 +96,11 @@ class Frontdoor:
                 raise _bad("MALFORMED_REQUEST", f"collapse must be in [0, 1], not {req.collapse}",
                            field="collapse")  # fmt: skip
             shard_req.collapse = req.collapse
+        if req.HasField("max_cost"):
+            if not (req.rank and 0.0 <= req.max_cost < math.inf):
+                raise _bad("MALFORMED_REQUEST", "max_cost must be a finite number >= 0 and "
+                           "needs rank = true", field="max_cost")  # fmt: skip
+            shard_req.max_cost = req.max_cost
         if example is not None:
             shard_req.example.CopyFrom(example)
         timeout = req.shard_timeout_s or self.shard_timeout_s

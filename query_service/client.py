@@ -113,7 +113,7 @@ class Client:
         """The SearchMotionsRequest of a SPEC dict (files read here and sent as poses)."""
         if not isinstance(spec, Mapping) or "query" not in spec:
             raise ValueError("a SPEC is an object with a 'query' (see cli.md)")
-        extra = set(spec) - {"example", "query", "rank", "limit", "collapse"}
+        extra = set(spec) - {"example", "query", "rank", "limit", "collapse", "max_cost"}
         if extra:
             raise ValueError(f"SPEC: unknown key(s) {sorted(extra)}")
         req = qpb.SearchMotionsRequest(
@@ -130,6 +130,8 @@ class Client:
             if isinstance(c, bool) and c:
                 raise ValueError("collapse: give the overlap fraction in (0, 1], or 0 / false")
             req.collapse = float(c)
+        if spec.get("max_cost") is not None:
+            req.max_cost = float(spec["max_cost"])
         if spec.get("example") is not None:
             req.example.CopyFrom(conv.example_to_proto(_example_poses(spec["example"])))
         return req

@@ -48,3 +48,14 @@ def test_spec_rejects_bad_collapse(bad) -> None:
         parse_spec({**spec, "collapse": bad})
     assert parse_spec({**spec, "collapse": False}).collapse == 0.0
     assert parse_spec(spec).collapse == 0.5
+
+
+def test_spec_max_cost_needs_rank_and_a_number() -> None:
+    spec = {"example": {"doc": 0}, "query": {"index": "lower", "features": ["F5"]}}
+    assert parse_spec({**spec, "rank": True, "max_cost": 2}).max_cost == 2.0
+    assert parse_spec(spec).max_cost is None
+    with pytest.raises(ValueError, match="rank"):
+        parse_spec({**spec, "max_cost": 2})
+    for bad in (-1, "2", float("inf"), True):
+        with pytest.raises(ValueError, match="max_cost"):
+            parse_spec({**spec, "rank": True, "max_cost": bad})

@@ -131,6 +131,10 @@ def test_query_errors(service: str) -> None:
                 "MALFORMED_REQUEST", "no document")  # fmt: skip
         _expect(lambda: c.query(_spec(collapse=1.5)), grpc.StatusCode.INVALID_ARGUMENT,
                 "MALFORMED_REQUEST", "collapse must be in [0, 1]")  # fmt: skip
+        _expect(lambda: c.query(_spec(max_cost=-1)), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "max_cost must be a finite number")  # fmt: skip
+        _expect(lambda: c.query(_spec(max_cost=2, rank=False)), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "needs rank = true")  # fmt: skip
 
 
 def test_malformed_messages(service: str) -> None:

@@ -43,7 +43,8 @@ def _specs(doc: int) -> list[dict[str, Any]]:
         "rank": True,
     }  # fmt: skip
     every_hit = dict(JJ_SPEC, collapse=0)
-    return [JJ_SPEC, unranked, by_doc, intersect, every_hit]
+    good_only = dict(JJ_SPEC, max_cost=2.0)
+    return [JJ_SPEC, unranked, by_doc, intersect, every_hit, good_only]
 
 
 def _overlap(a: dict[str, Any], b: dict[str, Any]) -> float:
@@ -61,6 +62,10 @@ def test_collapse_keeps_one_hit_per_occurrence_on_real_data(embedded: Path) -> N
         return json.loads(mocap("query", str(embedded), spec, "--json").stdout)["hits"]
 
     every, kept = run(collapse=0), run()
+    # a cost cut keeps exactly the ranked hits at or below it, in the same order
+    cut = sorted(h["cost"] for h in kept)[len(kept) // 2]
+    assert run(max_cost=cut) == [h for h in kept if h["cost"] <= cut]
+    assert 0 < len([h for h in kept if h["cost"] <= cut]) < len(kept)
     assert len(kept) < len(every), "13_29's jacks are found from several starts"
     assert all(_overlap(a, b) < 0.5 for i, a in enumerate(kept) for b in kept[i + 1 :])
     # every dropped hit is a near-duplicate of a kept hit that ranks no worse

@@ -63,6 +63,7 @@ class SearchMotionsRequest(_message.Message):
     MISSING_SHARD_POLICY_FIELD_NUMBER: _builtins.int
     SHARD_TIMEOUT_S_FIELD_NUMBER: _builtins.int
     COLLAPSE_FIELD_NUMBER: _builtins.int
+    MAX_COST_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     """Order hits by DTW cost and fill `cost`."""
     limit: _builtins.int
@@ -74,6 +75,10 @@ class SearchMotionsRequest(_message.Message):
     """One hit per occurrence: a hit overlapping a better hit of its document by at least this
     fraction of the shorter one is dropped (better: lower cost when ranked, else shorter).
     Unset: 0.5. 0: keep every hit. Outside [0, 1]: INVALID_ARGUMENT.
+    """
+    max_cost: _builtins.float
+    """Drop ranked hits whose cost (mean bits wrong per query segment) is above this; needs
+    rank = true. Unset: keep all. Negative or not finite: INVALID_ARGUMENT.
     """
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode: ...
@@ -89,14 +94,20 @@ class SearchMotionsRequest(_message.Message):
         missing_shard_policy: Global___MissingShardPolicy.ValueType = ...,
         shard_timeout_s: _builtins.float = ...,
         collapse: _builtins.float | None = ...,
+        max_cost: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "query", b"query"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "limit", b"limit", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "limit", b"limit", "max_cost", b"max_cost", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
     _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
+    _WhichOneofReturnType__max_cost: _TypeAlias = _typing.Literal["max_cost"]  # noqa: Y015
+    _WhichOneofArgType__max_cost: _TypeAlias = _typing.Literal["_max_cost", b"_max_cost"]  # noqa: Y015
+    @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__collapse) -> _WhichOneofReturnType__collapse | None: ...
+    @_typing.overload
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__max_cost) -> _WhichOneofReturnType__max_cost | None: ...
 
 Global___SearchMotionsRequest: _TypeAlias = SearchMotionsRequest  # noqa: Y015
 

@@ -160,10 +160,13 @@ class SearchShardRequest(_message.Message):
     RANK_FIELD_NUMBER: _builtins.int
     LIMIT_FIELD_NUMBER: _builtins.int
     COLLAPSE_FIELD_NUMBER: _builtins.int
+    MAX_COST_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     limit: _builtins.int
     collapse: _builtins.float
     """As SearchMotionsRequest.collapse (documents live in one shard, so a shard collapses)."""
+    max_cost: _builtins.float
+    """As SearchMotionsRequest.max_cost."""
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode: ...
     @_builtins.property
@@ -178,14 +181,20 @@ class SearchShardRequest(_message.Message):
         rank: _builtins.bool = ...,
         limit: _builtins.int = ...,
         collapse: _builtins.float | None = ...,
+        max_cost: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "query", b"query"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "collapse", b"collapse", "example", b"example", "limit", b"limit", "query", b"query", "rank", b"rank"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "limit", b"limit", "max_cost", b"max_cost", "query", b"query", "rank", b"rank"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
     _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
+    _WhichOneofReturnType__max_cost: _TypeAlias = _typing.Literal["max_cost"]  # noqa: Y015
+    _WhichOneofArgType__max_cost: _TypeAlias = _typing.Literal["_max_cost", b"_max_cost"]  # noqa: Y015
+    @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__collapse) -> _WhichOneofReturnType__collapse | None: ...
+    @_typing.overload
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__max_cost) -> _WhichOneofReturnType__max_cost | None: ...
 
 Global___SearchShardRequest: _TypeAlias = SearchShardRequest  # noqa: Y015
 
