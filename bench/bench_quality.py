@@ -364,6 +364,7 @@ class QueryClass:
     why: str
     paper_figures: dict[str, Any]
     min_recall: float = 0.9
+    max_cost: float | None = None  # the DTW cost cut `mocap bench tune` chose, if any
 
 
 def _min_recall(q: dict[str, Any], paper: dict[str, Any]) -> float:
@@ -391,6 +392,7 @@ def load_queries(path: Path = QUERIES) -> list[QueryClass]:
             example_end=int(ex.get("end_frame", -1)), query=q["spec"], why=q.get("why", ""),
             paper_figures=paper.get(q.get("paper", ""), {}),
             min_recall=_min_recall(q, paper.get(q.get("paper", ""), {})),
+            max_cost=q.get("max_cost"),
         ))  # fmt: skip
     return out
 
@@ -468,6 +470,12 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
         "query_ms": t_ret, "rank_ms": t_rank, "hits_s": length_s, "self": self_found,
         "matrices": res["query_matrices"],
     }  # fmt: skip
+    if qc.max_cost is not None:  # the same query keeping only hits at or below the cut
+        cut = db.query({**spec, "max_cost": qc.max_cost})["hits"]
+        sc_cut = ann.score([(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in cut],
+                           built.intervals, qc.primary, qc.relevant)  # fmt: skip
+        row.update({"found_cut": sc_cut.found, "relevant_cut": sc_cut.n_relevant,
+                    "hits_cut": sc_cut.n_hits})  # fmt: skip
     if scan:
         mats = _leaf_matrices(built, spec)
 
@@ -567,6 +575,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             "hits_s": r["hits_s"],
             "self": r["self"],
         }
+        if "hits_cut" in r:
+            row["cut R, P"] = f"{qc.max_cost:.2f}: {r['found_cut']}/{r['n_gt']}, " + _frac(
+                r["relevant_cut"], r["hits_cut"]
+            )
         details[qc.name] = {"d20": r, "why": qc.why, "spec": qc.query,
                             "example": [qc.example_file, *_example_range(qc, d20)[1:]]}  # fmt: skip
         if large is not None:
@@ -578,6 +590,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "top_large": f"{rl['top5']}/{rl['top10']}/{rl['top20']}",
                 "query_ms_large": rl["query_ms"], "rank_ms_large": rl["rank_ms"],
                 "hits_s_large": rl["hits_s"],
+                "P_large_cut": _frac(rl["relevant_cut"], rl["hits_cut"]) if "hits_cut" in rl
+                else "",
                 "dtwP_large": _frac(rl["dtw_relevant"], rl["dtw_k"]) if "dtw_k" in rl else "",
                 "dtw_ms_large": rl.get("dtw_ms", math.nan),
                 "dtw_ratio_large": rl.get("dtw_ms", math.nan) / max(rl["query_ms"]

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
+import math
 import sys
 import time
 import zlib
@@ -134,10 +136,22 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
     bits, fps = db.bits(doc)[ex_a:ex_e], float(db.document(doc)["fps"])
     codes = segment_codes(encode(bits)).codes
 
-    def final(hits: Any) -> Any:
-        """The hits as the benchmark's queries return them: ranked, then collapsed."""
+    def final_costs(hits: Any) -> tuple[Any, np.ndarray]:
+        """The hits as the benchmark's queries return them, ranked then collapsed; costs."""
         ranked, costs = rank(codes, db.progressions, hits)
-        return collapse_ranked(ranked, costs, DEFAULTS["collapse"])[0]
+        out, kept = collapse_ranked(ranked, costs, DEFAULTS["collapse"])
+        assert kept is not None
+        return out, kept
+
+    def final(hits: Any) -> Any:
+        return final_costs(hits)[0]
+
+    def node_costs(node: dict[str, Any]) -> np.ndarray:
+        """Costs of the hits of a chosen node, aligned with its `scorer.table`."""
+        leaves_ = node.get("merge", [node])
+        hits = [by_node[json.dumps(n, sort_keys=True)] for n in leaves_]
+        raw = hits[0] if len(hits) == 1 else merge(hits[0], hits[1], node["theta"])
+        return final_costs(raw)[1]
 
     scorer = _Scorer(built, qc, (qc.example_file, ex_a, ex_e))
     first = qc.query["merge"][0] if "merge" in qc.query else qc.query
@@ -162,6 +176,7 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
 
     cand_a = leaves(idx_a, SIZES_A)
     cand_b = leaves(idx_b, SIZES_B)
+    by_node = {json.dumps(n, sort_keys=True): h for n, h, _ in cand_a + cand_b}
     results: dict[str, Any] = {}
     for train, test in (((0,), (1,)), ((1,), (0,)), ((0, 1), (0, 1))):
 
@@ -177,12 +192,37 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
                 hits = final(merge(ha, hb, theta))
                 pool.append(({"merge": [na, nb], "theta": theta}, scorer.table(hits)))
         node, tab = max(pool, key=lambda c: key(c[0], c[1]))
+        cut, tab_cut = _choose_cut(scorer, node_costs(node), tab, train, min_recall)
         results["all" if len(train) == 2 else f"fold{test[0]}"] = {
             "node": node, "train": scorer.figures(tab, train), "test": scorer.figures(tab, test),
+            "max_cost": cut, "train_cut": scorer.figures(tab_cut, train),
+            "test_cut": scorer.figures(tab_cut, test),
         }  # fmt: skip
-    held = [results["fold0"]["test"], results["fold1"]["test"]]
-    results["held_out"] = tuple(int(a + b) for a, b in zip(*held, strict=True))
+    for name in ("test", "test_cut"):
+        held = [results["fold0"][name], results["fold1"][name]]
+        results["held_out" + name[4:]] = tuple(int(a + b) for a, b in zip(*held, strict=True))
     return results
+
+
+def _choose_cut(scorer: _Scorer, costs: np.ndarray, tab: Any, train: tuple[int, ...],
+                min_recall: float) -> tuple[float, Any]:  # fmt: skip
+    """The DTW cost cut (``max_cost``) with the best train figures, and the table under it.
+
+    Candidates lie midway between consecutive costs of the train hits (the widest margin on
+    both sides), plus no cut at all; ties go to the larger (more lenient) cut.
+    """
+    fold, relevant, found = tab
+    on_train = np.isin(fold, list(train))
+    u = np.unique(costs[on_train])
+    best: tuple[Any, float, Any] | None = None
+    for c in [*((u[:-1] + u[1:]) / 2), math.inf]:
+        keep = np.flatnonzero(costs <= c)
+        sub = (fold[keep], relevant[keep], [found[i] for i in keep])
+        k = (_key(scorer.figures(sub, train), 0, min_recall), float(c))
+        if best is None or k >= best[:2]:
+            best = (k[0], float(c), sub)
+    assert best is not None  # the no-cut candidate is always there
+    return best[1], best[2]
 
 
 def _fig(f: Sequence[int]) -> str:
@@ -224,6 +264,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "held-out R, P": _fig(res["held_out"]),
             "all-D20 R, P (chosen on all)": _fig(res["all"]["train"]),
             "toml now, R, P": _fig(cur_scores[qc.name]),
+            "max_cost (all)": res["all"]["max_cost"],
+            "held-out at cut": _fig(res["held_out_cut"]),
+            "all-D20 at cut": _fig(res["all"]["train_cut"]),
             "s": time.time() - t1,
         })  # fmt: skip
         details[qc.name] = res

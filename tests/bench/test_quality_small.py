@@ -87,15 +87,17 @@ def test_distractor_trials_named_by_the_cmu_index_are_unjudged(shared_data: Path
     assert (sc.n_hits, sc.n_relevant) == (1, 0)
 
 
-def test_tuner_scores_as_the_query_path_does(small: bq.Built) -> None:
+@pytest.mark.parametrize("name", ["jumping_jack", "squat"])
+def test_tuner_scores_as_the_query_path_does(small: bq.Built, name: str) -> None:
     from bench import bench_tune as bt
 
-    qc = next(q for q in bq.load_queries() if q.name == "jumping_jack")
+    qc = next(q for q in bq.load_queries() if q.name == name)
     res = bt.tune_class(qc, small, qc.min_recall)
-    assert set(res) == {"fold0", "fold1", "all", "held_out"}
+    assert set(res) == {"fold0", "fold1", "all", "held_out", "held_out_cut"}
     found, n_gt, rel, hits = res["all"]["train"]
-    assert n_gt == 2 and 0 <= found <= n_gt and 0 <= rel <= hits  # 3 jacks, less the example
-    assert found / n_gt >= qc.min_recall  # reachable here: the example's own clip has more
+    # 3 jacks (or 5 squats) less the example's
+    assert n_gt == {"jumping_jack": 2, "squat": 4}[name] and 0 <= found <= n_gt
+    assert 0 <= rel <= hits and found / n_gt >= qc.min_recall  # reachable on this database
     # the chosen definition through the query path and the benchmark's scorer, the example's
     # interval and the hits on it left out as the tuner leaves them out
     spec = {**bq._spec(qc, small), "query": res["all"]["node"]}
@@ -104,12 +106,35 @@ def test_tuner_scores_as_the_query_path_does(small: bq.Built) -> None:
     def off_example(path: str, s: int, t: int) -> bool:
         return not (path == qc.example_file and s < e and a < t)
 
-    got = [(small.names[h["doc"]], h["start_frame"], h["end_frame"])
-           for h in small.db.query(spec)["hits"]]  # fmt: skip
     # the example's interval stays relevant but leaves the recall denominator
     ivs = [replace(iv, label="example") if iv.label in qc.primary
            and not off_example(iv.path, iv.start, iv.end) else iv
            for iv in small.intervals]  # fmt: skip
-    sc = ann.score([h for h in got if off_example(*h)], ivs, qc.primary,
-                   (*qc.relevant, "example"))  # fmt: skip
-    assert (sc.found, sc.n_gt, sc.n_relevant, sc.n_hits) == (found, n_gt, rel, hits)
+
+    def figures(spec: dict) -> tuple[int, int, int, int]:
+        got = [(small.names[h["doc"]], h["start_frame"], h["end_frame"])
+               for h in small.db.query(spec)["hits"]]  # fmt: skip
+        sc = ann.score([h for h in got if off_example(*h)], ivs, qc.primary,
+                       (*qc.relevant, "example"))  # fmt: skip
+        return sc.found, sc.n_gt, sc.n_relevant, sc.n_hits
+
+    assert figures(spec) == (found, n_gt, rel, hits)
+    # so does its cost cut, through the SPEC's max_cost
+    cut = res["all"]["max_cost"]
+    assert figures(spec if cut == float("inf") else {**spec, "max_cost": cut}) == tuple(
+        res["all"]["train_cut"]
+    )
+
+
+def test_cost_cut_lies_midway_and_keeps_the_recall() -> None:
+    from bench import bench_tune as bt
+
+    scorer = bt._Scorer.__new__(bt._Scorer)  # only its ground truth per fold is needed
+    scorer.gt_fold_arr = np.array([0, 0])
+    tab = (np.zeros(4, dtype=np.int64), np.array([True, False, True, False]), [[0], [], [1], []])
+    costs = np.array([1.0, 2.0, 3.0, 9.0])
+    cut, sub = bt._choose_cut(scorer, costs, tab, (0,), 1.0)
+    assert cut == 6.0  # both intervals need cost 3; halfway to the next hit's 9
+    assert scorer.figures(sub, (0,)) == (2, 2, 2, 3)
+    cut, _ = bt._choose_cut(scorer, costs, tab, (0,), 0.5)
+    assert cut == 1.5  # one interval suffices: the cut below the first false hit
