@@ -59,7 +59,7 @@ import numpy as np
 
 from bench import _annotations as ann
 from bench._baselines import DTW_JOINTS, dtw_search, normalise_pose, scan_hits
-from bench._report import RESULTS_DIR, report
+from bench._report import RESULTS_DIR, portable, report
 
 __all__ = ["Built", "build_d20", "build_large", "load_queries", "main", "run_query"]
 
@@ -93,11 +93,11 @@ def _log(msg: str) -> None:
 
 
 # -- feature sets ---------------------------------------------------------------------------
-def feature_set(variant: str = "default") -> Any:
-    """The Table 1 set, with `VARIANTS[variant]` applied to its velocity features."""
+def feature_set(variant: str = "default", path: str | None = None) -> Any:
+    """The Table 1 set (or the set at `path`), `VARIANTS[variant]` applied to its velocities."""
     from indexer.feature_set import feature_set_from_dict, load_feature_set
 
-    fs = load_feature_set()
+    fs = load_feature_set(path)
     over = VARIANTS[variant]
     if not over:
         return fs
@@ -378,9 +378,27 @@ def _min_recall(q: dict[str, Any], paper: dict[str, Any]) -> float:
 
 
 def load_queries(path: Path = QUERIES) -> list[QueryClass]:
-    """The query classes of the TOML file (see its header for the format)."""
+    """The query classes of the TOML file (see its header for the format).
+
+    A file with ``base = "other.toml"`` (beside it) takes that file's classes and replaces,
+    per class ``name``, only the keys it gives (``spec``, ``max_cost``, ``why``, ...).
+    """
     with open(path, "rb") as fh:
         data = tomllib.load(fh)
+    if "base" in data:
+        with open(Path(path).with_name(data["base"]), "rb") as fh:
+            base = tomllib.load(fh)
+        over = {q["name"]: q for q in data.get("query", [])}
+        unknown = set(over) - {q["name"] for q in base["query"]}
+        if unknown:
+            raise ValueError(f"{path}: classes {sorted(unknown)} are not in {data['base']}")
+        merged = []
+        for q in base["query"]:
+            q = {**q, **over.get(q["name"], {})}
+            if "max_cost" not in over.get(q["name"], {"max_cost": None}):
+                q.pop("max_cost", None)  # a cut belongs to the definition it was chosen for
+            merged.append(q)
+        data = {**base, "query": merged}
     paper = data.get("paper", {})
     out = []
     for q in data["query"]:
@@ -539,6 +557,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="default",
         help="feature-set variant (velocity smoothing / hysteresis)",
     )
+    parser.add_argument("--feature-set", help="feature set file or built-in name "
+                        "(default: Table 1); its results are named quality-NAME")  # fmt: skip
+    parser.add_argument("--queries", type=Path, default=QUERIES,
+                        help="query definitions (default: bench/quality_queries.toml)")  # fmt: skip
     parser.add_argument("--only", nargs="*", help="query class names to run")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--no-large", action="store_true", help="skip the large database")
@@ -547,10 +569,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"no annotated data under {DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
         return 1
     t_start = time.time()
-    queries = load_queries()
+    queries = load_queries(args.queries)
     if args.only:
         queries = [q for q in queries if q.name in set(args.only)]
-    fs = feature_set(args.variant)
+    fs = feature_set(args.variant, args.feature_set)
     repeat = 1 if args.quick else args.repeat
     d20 = build_d20(fs)
     _log(f"D20: {len(d20.names)} documents, {d20.frames} frames (build {d20.build_s:.1f} s)")
@@ -615,6 +637,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append(row)
     meta = {
         "variant": args.variant,
+        "feature_set": fs.name,
+        "queries_file": portable(str(args.queries)),
         "feature_set_digest": fs.digest,
         "quick": args.quick,
         "repeat": repeat,
@@ -626,7 +650,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "queries": details,
         "total_s": time.time() - t_start,
     }  # fmt: skip
-    name = "quality" + ("-quick" if args.quick else "")
+    name = "quality" + ("" if fs.name.startswith("table1-") or fs.name == "table1"
+                        else f"-{fs.name}") + ("-quick" if args.quick else "")  # fmt: skip
     name += "" if args.variant == "default" else f"-{args.variant}"
     report(name, rows, title=f"Table 2 on the annotated real data ({args.variant})", meta=meta)
     _log(f"total {time.time() - t_start:.1f} s")

@@ -30,6 +30,7 @@ import time
 import zlib
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,7 @@ THETAS = (0.1, 0.3, 0.5)
 #: Sizes of the feature subsets searched: the example's index, the other index.
 SIZES_A = range(2, 6)
 SIZES_B = range(1, 5)
-#: Leaves kept for combining: the best of each index by the search objective.
+#: Leaves kept for combining: the best of the example's index, and of each other index.
 TOP_A, TOP_B = 40, 40
 
 
@@ -156,7 +157,7 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
     scorer = _Scorer(built, qc, (qc.example_file, ex_a, ex_e))
     first = qc.query["merge"][0] if "merge" in qc.query else qc.query
     idx_a = first["index"]
-    idx_b = next(n for n in db.indexes if n != idx_a)
+    others = [n for n in db.indexes if n != idx_a]
 
     def leaves(index: str, sizes: Iterable[int]) -> list[tuple[dict[str, Any], Any, Any]]:
         out = []
@@ -175,8 +176,9 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
         return out
 
     cand_a = leaves(idx_a, SIZES_A)
-    cand_b = leaves(idx_b, SIZES_B)
-    by_node = {json.dumps(n, sort_keys=True): h for n, h, _ in cand_a + cand_b}
+    cand_b = {n: leaves(n, SIZES_B) for n in others}
+    every = cand_a + [c for cs in cand_b.values() for c in cs]
+    by_node = {json.dumps(n, sort_keys=True): h for n, h, _ in every}
     results: dict[str, Any] = {}
     for train, test in (((0,), (1,)), ((1,), (0,)), ((0, 1), (0, 1))):
 
@@ -185,7 +187,11 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
             return _key(scorer.figures(tab, train), nf, min_recall)
 
         best_a = sorted(cand_a, key=lambda c: key(c[0], c[2]), reverse=True)[:TOP_A]
-        best_b = sorted(cand_b, key=lambda c: key(c[0], c[2]), reverse=True)[:TOP_B]
+        best_b = [
+            c
+            for cs in cand_b.values()
+            for c in sorted(cs, key=lambda c: key(c[0], c[2]), reverse=True)[:TOP_B]
+        ]
         pool: list[tuple[dict[str, Any], Any]] = [(n, t) for n, _, t in best_a]
         for (na, ha, _), (nb, hb, _) in itertools.product(best_a, best_b):
             for theta in THETAS:
@@ -237,7 +243,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--tie", choices=["specific", "general"], default="general",
                         help="among equally good definitions, prefer more (specific) or fewer "
                         "(general) features")  # fmt: skip
-    parser.add_argument("--out", default="tune", help="results name (bench/results/NAME.json)")
+    parser.add_argument(
+        "--out", default=None, help="results name (default: tune, or tune-SET for another set)"
+    )
+    parser.add_argument("--feature-set", help="feature set file or built-in name "
+                        "(default: Table 1)")  # fmt: skip
+    parser.add_argument(
+        "--queries",
+        type=Path,
+        default=bq.QUERIES,
+        help="the classes and examples (default: bench/quality_queries.toml)",
+    )
     args = parser.parse_args(argv)
     global TIE
     TIE = 1 if args.tie == "specific" else -1
@@ -245,10 +261,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"no annotated data under {bq.DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
         return 1
     t0 = time.time()
-    queries = bq.load_queries()
+    queries = bq.load_queries(args.queries)
     if args.only:
         queries = [q for q in queries if q.name in set(args.only)]
-    built = bq.build_d20(bq.feature_set())
+    fs = bq.feature_set(path=args.feature_set)
+    built = bq.build_d20(fs)
+    out = args.out or ("tune" if fs.name == "table1" else f"tune-{fs.name}")
     cur_scores = {}
     rows, details = [], {}
     for qc in queries:
@@ -271,8 +289,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         })  # fmt: skip
         details[qc.name] = res
         bq._log(f"  chosen on all of D20: {res['all']['node']}")
-    report(args.out, rows, title="Query definitions, cross-validated on D20 (2 folds by file)",
-           meta={"classes": details, "tie": args.tie, "total_s": time.time() - t0})  # fmt: skip
+    report(out, rows, title="Query definitions, cross-validated on D20 (2 folds by file)",
+           meta={"classes": details, "tie": args.tie, "feature_set": fs.name,
+                 "total_s": time.time() - t0})  # fmt: skip
     return 0
 
 

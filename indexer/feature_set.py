@@ -209,8 +209,8 @@ def load_feature_set(path: str | Path | None = None) -> FeatureSet:
     Parameters
     ----------
     path : str or Path, optional
-        The file; None gives ``config.MOCAP_DEFAULT_FEATURE_SET`` if set, else the built-in
-        Table 1 set.
+        The file, or the name of a built-in set (``"table1"``, ``"table1_pose"``); None gives
+        ``config.MOCAP_DEFAULT_FEATURE_SET`` if set, else the built-in Table 1 set.
 
     Returns
     -------
@@ -225,6 +225,9 @@ def load_feature_set(path: str | Path | None = None) -> FeatureSet:
     """
     if path is None:
         path = config.MOCAP_DEFAULT_FEATURE_SET or BUILTIN_FEATURE_SET
+    builtin = BUILTIN_FEATURE_SET.parent / f"{path}.toml"
+    if not Path(path).is_file() and builtin.is_file():  # a built-in set by name: "table1_pose"
+        path = builtin
     p = Path(path).resolve()
     if not p.is_file():
         raise FileNotFoundError(f"{path}: no such feature set file")
@@ -238,7 +241,49 @@ def _load_cached(path: str, _mtime_ns: int) -> FeatureSet:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise FeatureSetError(f"{path}: not valid TOML: {exc}") from None
-    return _build(data, path)
+    return _build(_with_base(data, Path(path), 0), path)
+
+
+#: All features of a set form one compound code per frame (`indexer.segments.encode`).
+_MAX_FEATURES = 32
+
+#: Longest chain of ``extends`` (a longer one is taken for a cycle).
+_MAX_EXTENDS = 8
+
+
+def _with_base(data: Any, path: Path, depth: int) -> Any:
+    """`data` with the set it ``extends`` folded in: base features first, indexes merged.
+
+    ``extends`` names a TOML file relative to `path`'s folder, or a built-in set by name
+    (``"table1"``); the extending file's name, version and description win, and an index it
+    defines replaces the base's index of that name.
+    """
+    if not isinstance(data, Mapping) or "extends" not in data:
+        return data
+    base = data["extends"]
+    if not isinstance(base, str) or not base:
+        raise FeatureSetError(f"{path}: 'extends' must name a feature set file")
+    if depth >= _MAX_EXTENDS:
+        raise FeatureSetError(f"{path}: 'extends' chains more than {_MAX_EXTENDS} files (a cycle?)")
+    name = base if base.endswith(".toml") else base + ".toml"
+    candidates = [path.parent / name, BUILTIN_FEATURE_SET.parent / name]
+    found = next((c for c in candidates if c.is_file()), None)
+    if found is None:
+        raise FeatureSetError(
+            f"{path}: extends {base!r}, which is neither beside it nor a built-in set"
+        )
+    try:
+        with open(found, "rb") as fh:
+            base_data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise FeatureSetError(f"{found}: not valid TOML: {exc}") from None
+    base_data = _with_base(base_data, found, depth + 1)
+    if not isinstance(base_data, Mapping):
+        raise FeatureSetError(f"{found}: a feature set is a table")
+    out = {k: v for k, v in data.items() if k != "extends"}
+    out["features"] = [*base_data.get("features", []), *data.get("features", [])]
+    out["indexes"] = {**base_data.get("indexes", {}), **data.get("indexes", {})}
+    return out
 
 
 def feature_set_from_dict(data: Mapping[str, Any]) -> FeatureSet:
@@ -299,6 +344,11 @@ def _build(data: Mapping[str, Any], source: str) -> FeatureSet:
             if tparsed is not None:
                 exprs[tspec.id] = tparsed
 
+    if len(specs) > _MAX_FEATURES:
+        raise fail(
+            f"{len(specs)} features (twins included); at most {_MAX_FEATURES} fit the compound "
+            "code that ranking compares"
+        )
     ids: dict[str, FeatureSpec] = {}
     names: dict[str, FeatureSpec] = {}
     for s in specs:

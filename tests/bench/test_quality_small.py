@@ -138,3 +138,17 @@ def test_cost_cut_lies_midway_and_keeps_the_recall() -> None:
     assert scorer.figures(sub, (0,)) == (2, 2, 2, 3)
     cut, _ = bt._choose_cut(scorer, costs, tab, (0,), 0.5)
     assert cut == 1.5  # one interval suffices: the cut below the first false hit
+
+
+def test_pose_queries_take_the_base_classes_and_their_own_definitions() -> None:
+    base = {q.name: q for q in bq.load_queries()}
+    pose = {q.name: q for q in bq.load_queries(bq.QUERIES.with_name("quality_queries_pose.toml"))}
+    assert pose.keys() == base.keys()
+    for name, q in pose.items():
+        b = base[name]
+        assert (q.example_file, q.example_start, q.primary, q.symmetric) == (
+            b.example_file, b.example_start, b.primary, b.symmetric)  # fmt: skip
+    assert "pose" in str(pose["elbow_to_knee"].query) and "pose" not in str(base["squat"].query)
+    # a cut belongs to its own definition: squat is cut in the base file, not in the pose file
+    assert base["squat"].max_cost is not None and pose["squat"].max_cost is None
+    assert pose["jump"].max_cost is not None

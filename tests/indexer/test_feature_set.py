@@ -120,3 +120,57 @@ def test_user_copy_with_options_and_expression_twins(tmp_path):
     x2 = fs.feature("X2")
     assert x2.name == "knee_and_hand_left" and [o.id for o in x2.operands] == ["A2", "S2"]
     assert fs.indexes["main"] == ("A1", "A2", "X2")
+
+
+def test_pose_set_extends_table1_and_evaluates_on_real_motion():
+    from indexer.features import evaluate_features
+    from plugins import SAMPLE_DATA, read_motion
+
+    fs = load_feature_set("table1_pose")  # a built-in set by name
+    assert fs.all_ids[:22] == FS.all_ids and len(fs.all_ids) == 32
+    assert fs.indexes["lower"] == FS.indexes["lower"] and fs.indexes["upper"] == FS.indexes["upper"]
+    assert fs.indexes["pose"] == tuple(f"P{i}" for i in range(1, 11))
+    # the twin of "right wrist in front" keeps the forward-facing plane, as F22 does
+    assert fs.feature("P7").joints == ("root", "lshoulder", "rshoulder", "lwrist")
+    # on the bundled jumping jacks: hands above the head and the feet apart at times, the
+    # hips never low
+    m = read_motion(SAMPLE_DATA / "cmu" / "13_29.amc")
+    bits = evaluate_features(m, [fs.feature(f) for f in fs.indexes["pose"]])[:468]
+    on = dict(zip(fs.indexes["pose"], bits.mean(axis=0), strict=True))
+    assert on["P1"] > 0.1 and on["P2"] > 0.1 and 0.2 < on["P5"] < 0.9 and on["P10"] > 0.95
+
+
+def test_extends_merges_and_guards(tmp_path):
+    base = tmp_path / "base.toml"
+    base.write_text(
+        'name = "base"\n[[features]]\nid = "A1"\nname = "knee_right"\ntype = "bent"\n'
+        'joints = ["rhip", "rknee", "rankle"]\nthreshold = 120\n[indexes]\nmain = ["A1"]\n'
+    )
+    child = tmp_path / "child.toml"
+    child.write_text(
+        'name = "child"\nextends = "base"\n[[features]]\nid = "B1"\nname = "elbow_right"\n'
+        'type = "bent"\njoints = ["rshoulder", "relbow", "rwrist"]\nthreshold = 100\n'
+        '[indexes]\nmain = ["A1", "B1"]\nmore = ["B1"]\n'
+    )
+    fs = load_feature_set(child)
+    assert fs.name == "child" and fs.all_ids == ("A1", "B1")
+    assert fs.indexes == {"main": ("A1", "B1"), "more": ("B1",)}
+    loop = tmp_path / "loop.toml"
+    loop.write_text('name = "loop"\nextends = "loop"\n')
+    with pytest.raises(FeatureSetError, match="a cycle"):
+        load_feature_set(loop)
+    missing = tmp_path / "orphan.toml"
+    missing.write_text('name = "orphan"\nextends = "nowhere"\n')
+    with pytest.raises(FeatureSetError, match="neither beside it nor a built-in"):
+        load_feature_set(missing)
+
+
+def test_more_than_32_features_is_refused():
+    d = FS.to_dict()
+    extra = copy.deepcopy([f for f in d["features"] if f["id"] in ("F5", "F7", "F9", "F11",
+                                                                    "F13", "F15")])  # fmt: skip
+    for i, f in enumerate(extra):  # 22 + 6 right + 6 left twins = 34
+        f.update(id=f"Z{i}", name=f"extra_{i}_right", twin=f"Z{i}L")
+    d["features"] = d["features"] + extra
+    with pytest.raises(FeatureSetError, match="at most 32"):
+        feature_set_from_dict(d)
