@@ -11,7 +11,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["match_columns", "max_overlap", "pair_intersections", "run_ends", "union_lists"]
+__all__ = [
+    "match_columns",
+    "match_columns_dp",
+    "max_overlap",
+    "pair_intersections",
+    "run_ends",
+    "union_lists",
+]
 
 #: column kinds passed to the matcher
 KIND_SET = 0
@@ -242,6 +249,113 @@ def match_columns(  # type: ignore[no-untyped-def]
         if end_seg >= 0:
             out_a[n_out] = a
             out_b[n_out] = end_seg
+            n_out += 1
+    return out_a[:n_out], out_b[:n_out]
+
+
+_NONE = np.int64(1) << np.int64(62)  # "no match" in the dynamic program
+
+
+@njit(cache=True, nogil=True)
+def match_columns_dp(  # type: ignore[no-untyped-def]
+    kinds,
+    col_set,
+    col_mask_s,
+    set_off,
+    set_ids,
+    set_runend,
+    seg_doc,
+    doc_first,
+    doc_fps,
+    seg_gstart,
+    seg_gend,
+):
+    """The hits of `match_columns`, by dynamic programming from the last column backwards.
+
+    Same parameters and result. ``best[p]`` is the earliest last segment of a match of
+    columns ``k..m-1`` whose block ``B_k`` starts at segment ``p``; a set column takes the
+    minimum over its possible block ends (runs of its set, read from the posting sets), a
+    masked column a sliding minimum over the stretches its duration bound allows. The cost is
+    O(columns x segments of the documents holding a start) whatever the query, where the
+    frontier search of `match_columns` grows with the starts and the paths between them.
+    """
+    m = kinds.shape[0]
+    n_seg = seg_doc.shape[0]
+    n_docs = doc_first.shape[0] - 1
+    s_lo = set_off[col_set[0]]
+    s_hi = set_off[col_set[0] + 1]
+    wanted = np.zeros(n_docs, dtype=np.bool_)  # documents holding a start
+    for i in range(s_lo, s_hi):
+        wanted[seg_doc[set_ids[i]]] = True
+    nxt = np.full(n_seg, _NONE, dtype=np.int64)
+    cur = np.full(n_seg, _NONE, dtype=np.int64)
+    dq = np.empty(n_seg + 1, dtype=np.int64)
+    for k in range(m - 1, -1, -1):
+        cur[:] = _NONE
+        if kinds[k] == KIND_MASK:
+            for d in range(n_docs):
+                if not wanted[d]:
+                    continue
+                lo_d = doc_first[d]
+                hi_d = doc_first[d + 1]
+                limit = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
+                e = lo_d  # the block B_k is segments p .. e-1; column k+1 starts in [p, e]
+                head = 0
+                tail = 0
+                pushed = lo_d  # next position to enter the window
+                for p in range(lo_d, hi_d):
+                    if e < p:
+                        e = p
+                    while e < hi_d and seg_gend[e] <= seg_gstart[p] + limit:
+                        e += 1
+                    right = e if e < hi_d else hi_d - 1  # the next column starts in the document
+                    while pushed <= right:
+                        v = nxt[pushed]
+                        while tail > head and nxt[dq[tail - 1]] >= v:
+                            tail -= 1
+                        dq[tail] = pushed
+                        tail += 1
+                        pushed += 1
+                    while tail > head and dq[head] < p:
+                        head += 1
+                    if tail > head:
+                        cur[p] = nxt[dq[head]]
+        else:
+            lo = set_off[col_set[k]]
+            hi = set_off[col_set[k] + 1]
+            last_col = k == m - 1
+            i = lo
+            while i < hi:
+                a = np.int64(set_ids[i])
+                re = np.int64(set_runend[i])
+                i += re - a + 1
+                if not wanted[seg_doc[a]]:
+                    continue
+                if last_col:
+                    for p in range(a, re + 1):
+                        cur[p] = re
+                    continue
+                end_d = doc_first[seg_doc[a] + 1]
+                best = _NONE
+                if re + 1 < end_d:
+                    best = nxt[re + 1]
+                cur[re] = best
+                for p in range(re - 1, a - 1, -1):
+                    if nxt[p + 1] < best:
+                        best = nxt[p + 1]
+                    cur[p] = best
+        cur, nxt = nxt, cur
+    # `nxt` now holds column 1's values; hits start at the left-maximal run starts
+    out_a = np.empty(s_hi - s_lo, dtype=np.int64)
+    out_b = np.empty(s_hi - s_lo, dtype=np.int64)
+    n_out = 0
+    for i in range(s_lo, s_hi):
+        if i > s_lo and set_runend[i - 1] == set_runend[i]:
+            continue
+        a = np.int64(set_ids[i])
+        if nxt[a] < _NONE:
+            out_a[n_out] = a
+            out_b[n_out] = nxt[a]
             n_out += 1
     return out_a[:n_out], out_b[:n_out]
 

@@ -46,10 +46,13 @@ Implementation
 --------------
 Only the inverted lists are read: a set column's admitted segments are the sorted union of
 the lists of its admitted codes (cached per distinct column within a query), split into runs
-of consecutive segment ids. The matcher (`indexer._postings.match_columns`) starts from the
-run starts of column 1's set and advances a frontier of segment-id intervals column by
-column with binary searches in the next column's set. No frame-level data and no full scan of
-the segment sequence happen at query time.
+of consecutive segment ids. Two matchers give the same hits. `indexer._postings.match_columns`
+starts from the run starts of column 1's set and advances a frontier of segment-id intervals
+column by column with binary searches in the next column's set; `match_columns_dp` computes,
+from the last column back, the earliest match end from every segment of the documents that
+hold a start, reading each column's set run by run (`MATCHER` picks one; by default the
+program for queries of three or more columns without masked ones). No frame-level data is
+read at query time.
 """
 
 from __future__ import annotations
@@ -276,6 +279,21 @@ class QueryMatrix:
         return "\n".join(lines)
 
 
+#: Which matcher `search` uses: "auto" (by the estimated cost), "frontier" or "dp"; the two
+#: return the same hits (tests run both against the oracle).
+MATCHER = "auto"
+
+
+def _use_dp(kinds: np.ndarray) -> bool:
+    if MATCHER != "auto":
+        return MATCHER == "dp"
+    # Measured on the quality benchmark's queries at 1M frames: the program wins on long
+    # queries without masked columns (7 columns: 1.7 against 3.1 ms; 3 columns: 1.1 against
+    # 1.7 ms) and loses once masked columns need its sliding minimum (punch, 4 of 8 masked:
+    # 3.6 against 2.5 ms).
+    return len(kinds) >= 3 and not bool((kinds == _postings.KIND_MASK).any())
+
+
 def search(index: Index, query: QueryMatrix) -> Hits:
     """The hits of `query` in `index` (semantics in the module docstring).
 
@@ -321,7 +339,8 @@ def search(index: Index, query: QueryMatrix) -> Hits:
         col_set[k] = set_of[key]
     set_off = np.zeros(len(parts) + 1, dtype=np.int64)
     np.cumsum([p.shape[0] for p in parts], out=set_off[1:])
-    first, last = _postings.match_columns(
+    matcher = _postings.match_columns_dp if _use_dp(kinds) else _postings.match_columns
+    first, last = matcher(
         kinds,
         col_set,
         col_mask_s,
