@@ -311,10 +311,11 @@ def match_columns_dp(  # type: ignore[no-untyped-def]
                     right = e if e < hi_d else hi_d - 1  # the next column starts in the document
                     while pushed <= right:
                         v = nxt[pushed]
-                        while tail > head and nxt[dq[tail - 1]] >= v:
-                            tail -= 1
-                        dq[tail] = pushed
-                        tail += 1
+                        if v < _NONE:  # most segments continue no match: keep them out
+                            while tail > head and nxt[dq[tail - 1]] >= v:
+                                tail -= 1
+                            dq[tail] = pushed
+                            tail += 1
                         pushed += 1
                     while tail > head and dq[head] < p:
                         head += 1
