@@ -136,6 +136,11 @@ def _default_label(motion: Motion, start: int, end: int) -> str:
     return f"{name} [{start}:{end})"
 
 
+#: Depth between rows of `layout_figures`, in cells, and the most figures kept in one row.
+_ROW_DEPTH = 1.6
+_ONE_ROW = 5
+
+
 def layout_figures(
     motions: Sequence[Motion],
     ranges: Sequence[tuple[int, int]] | None = None,
@@ -145,7 +150,7 @@ def layout_figures(
     labels: Sequence[str] | None = None,
     spacing: float | None = None,
 ) -> list[Figure]:
-    """Place the query (first, red) and the hits on a square grid of ground cells.
+    """Place the query (first, red) and the hits on a grid of ground cells, rows spaced deeper.
 
     Parameters
     ----------
@@ -196,13 +201,16 @@ def layout_figures(
     if spacing is None:
         spans = [_footprint(p - s) for p, s in zip(raw, starts, strict=True)]
         spacing = max(spans) + 0.8
-    n_cols = math.ceil(math.sqrt(len(items)))
+    # up to 5 figures stand in one row; more fill a square grid, rows spaced deeper
+    n_cols = len(items) if len(items) <= _ONE_ROW else math.ceil(math.sqrt(len(items)))
     figures = []
     for k, ((m, (a, b), colour), pos, start, root) in enumerate(
         zip(items, raw, starts, roots, strict=True)
     ):
         row, col = divmod(k, n_cols)
-        cell = np.array([col * spacing, 0.0, row * spacing], dtype=np.float32)
+        # rows stand 1.6 cells apart in depth: seen from the default view (front, a little from
+        # above) a figure then does not cover the upper body of the one behind it
+        cell = np.array([col * spacing, 0.0, row * spacing * _ROW_DEPTH], dtype=np.float32)
         shifted = pos - start + cell
         label = labels[k] if labels is not None else _default_label(m, a, b)
         figures.append(Figure(shifted, bone_pairs(m.joint_names), colour, m.fps, label, root))
