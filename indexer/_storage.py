@@ -18,7 +18,14 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
-__all__ = ["CorruptBundleError", "clean_temporaries", "fsync_dir", "read_bundle", "write_bundle"]
+__all__ = [
+    "CorruptBundleError",
+    "clean_temporaries",
+    "fsync_dir",
+    "read_bundle",
+    "write_atomic",
+    "write_bundle",
+]
 
 _MAGIC = b"MOCAPBUNDLE1\n"
 _LEVEL = 3
@@ -52,8 +59,11 @@ def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
 
 def write_bundle(path: Path, arrays: Mapping[str, np.ndarray]) -> int:
     """Write `arrays` to `path` atomically and durably; returns the file's size in bytes."""
-    path = Path(path)
-    data = encode_bundle(arrays)
+    return write_atomic(Path(path), encode_bundle(arrays))
+
+
+def write_atomic(path: Path, data: bytes) -> int:
+    """Write `data` to `path` atomically and durably; returns the number of bytes."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}{TMP_SUFFIX}")
     with open(tmp, "wb") as fh:
         fh.write(data)

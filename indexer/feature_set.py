@@ -236,12 +236,15 @@ def load_feature_set(path: str | Path | None = None) -> FeatureSet:
 
 @functools.lru_cache(maxsize=16)
 def _load_cached(path: str, _mtime_ns: int) -> FeatureSet:
+    return _build(_with_base(_read_toml(Path(path)), Path(path), 0), path)
+
+
+def _read_toml(path: Path) -> Any:
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise FeatureSetError(f"{path}: not valid TOML: {exc}") from None
-    return _build(_with_base(data, Path(path), 0), path)
 
 
 #: All features of a set form one compound code per frame (`indexer.segments.encode`).
@@ -272,12 +275,7 @@ def _with_base(data: Any, path: Path, depth: int) -> Any:
         raise FeatureSetError(
             f"{path}: extends {base!r}, which is neither beside it nor a built-in set"
         )
-    try:
-        with open(found, "rb") as fh:
-            base_data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise FeatureSetError(f"{found}: not valid TOML: {exc}") from None
-    base_data = _with_base(base_data, found, depth + 1)
+    base_data = _with_base(_read_toml(found), found, depth + 1)
     if not isinstance(base_data, Mapping):
         raise FeatureSetError(f"{found}: a feature set is a table")
     out = {k: v for k, v in data.items() if k != "extends"}

@@ -18,7 +18,6 @@ safe for concurrent mutation, and a shard's searches are short.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Mapping
@@ -195,12 +194,12 @@ class ShardStore:
         with self._lock:
             folder.mkdir(parents=True, exist_ok=True)
             target = folder / name
-            _atomic_write(folder / "client_path", path.encode("utf-8"))
-            _atomic_write(target, data)
+            _storage.write_atomic(folder / "client_path", path.encode("utf-8"))
+            _storage.write_atomic(target, data)
             options: dict[str, Any] = {}
             if skeleton:
                 skel = folder / _safe_name(skeleton_name, "skeleton.asf")
-                _atomic_write(skel, skeleton)
+                _storage.write_atomic(skel, skeleton)
                 options["skeleton"] = str(skel)
             try:
                 doc, added = self.db.add_file(target, **options)
@@ -362,13 +361,3 @@ def _safe_name(name: str, default: str) -> str:
     """A client's file name reduced to its last component (no folders, no dot-files)."""
     base = Path(name.replace("\\", "/")).name.lstrip(".")
     return base or default
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}{_storage.TMP_SUFFIX}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    _storage.fsync_dir(path.parent)
