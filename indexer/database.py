@@ -619,14 +619,9 @@ class Database:
             if qs.rank:
                 rank_bits, _ = example_of(qs.ranking_example())
             t1 = time.perf_counter()
-            hits = self._evaluate(qs.query, matrices)
+            hits = self.evaluate(qs.query, matrices)
             t2 = time.perf_counter()
-            costs: np.ndarray | None = None
-            if qs.rank:
-                query_codes = segment_codes(encode(rank_bits)).codes
-                hits, costs = rank(query_codes, self.progressions, hits)
-                hits, costs = within_cost(hits, costs, qs.max_cost)
-            hits, costs = collapse_ranked(hits, costs, qs.collapse)
+            hits, costs = self.order_hits(hits, qs, rank_bits if qs.rank else None)
             n_total = len(hits)
             t3 = time.perf_counter()
             hits = hits.take(np.arange(min(qs.limit, len(hits))))
@@ -655,11 +650,25 @@ class Database:
             },
         }
 
-    def _evaluate(self, node: Node, matrices: dict[int, QueryMatrix]) -> Hits:
+    def evaluate(self, node: Node, matrices: Mapping[int, QueryMatrix]) -> Hits:
+        """The hits of a query tree, given each leaf's matrix by ``id(leaf)`` (database order)."""
         if isinstance(node, Leaf):
             return self.indexes[node.index].search(matrices[id(node)])
         if isinstance(node, Merge):
-            return merge(self._evaluate(node.a, matrices), self._evaluate(node.b, matrices),
+            return merge(self.evaluate(node.a, matrices), self.evaluate(node.b, matrices),
                          node.theta)  # fmt: skip
-        assert isinstance(node, Intersect)
-        return intersect(*(self._evaluate(c, matrices) for c in node.operands))
+        if not isinstance(node, Intersect):
+            raise TypeError(f"unknown query node {type(node).__name__}")
+        return intersect(*(self.evaluate(c, matrices) for c in node.operands))
+
+    def order_hits(
+        self, hits: Hits, qs: QuerySpec, rank_bits: np.ndarray | None
+    ) -> tuple[Hits, np.ndarray | None]:
+        """Retrieved hits as a query returns them: ranked against `rank_bits` (the ranking
+        example's bits, when ``qs.rank``) and cut at ``qs.max_cost``, then collapsed."""
+        costs: np.ndarray | None = None
+        if qs.rank:
+            assert rank_bits is not None
+            hits, costs = rank(segment_codes(encode(rank_bits)).codes, self.progressions, hits)
+            hits, costs = within_cost(hits, costs, qs.max_cost)
+        return collapse_ranked(hits, costs, qs.collapse)

@@ -27,12 +27,8 @@ from typing import Any
 import numpy as np
 
 from . import _storage
-from .collapse import collapse_ranked
-from .combine import Hits, intersect, merge
 from .database import Database, DatabaseError
-from .ranking import rank, within_cost
-from .segments import encode, segment_codes
-from .spec import Example, Intersect, Leaf, Merge, Node, parse_spec
+from .spec import Example, parse_spec
 
 __all__ = ["ShardStore", "frame_range"]
 
@@ -313,16 +309,10 @@ class ShardStore:
                     raise ValueError("a leaf has no example and the query none")
                 matrices[id(leaf)] = self.db.leaf_query(leaf, *bits_of(ex))
             t1 = time.perf_counter()
-            hits = self._evaluate(qs.query, matrices)
+            hits = self.db.evaluate(qs.query, matrices)
             t2 = time.perf_counter()
-            costs = None
-            if qs.rank:
-                rank_bits, _ = bits_of(qs.ranking_example())
-                hits, costs = rank(
-                    segment_codes(encode(rank_bits)).codes, self.db.progressions, hits
-                )
-                hits, costs = within_cost(hits, costs, qs.max_cost)
-            hits, costs = collapse_ranked(hits, costs, qs.collapse)
+            rank_bits = bits_of(qs.ranking_example())[0] if qs.rank else None
+            hits, costs = self.db.order_hits(hits, qs, rank_bits)
             total = len(hits)
             t3 = time.perf_counter()
             hits = hits.take(np.arange(min(qs.limit, len(hits))))
@@ -345,16 +335,6 @@ class ShardStore:
                 "total": (time.perf_counter() - t0) * 1e3,
             },
         }
-
-    def _evaluate(self, node: Node, matrices: dict[int, Any]) -> Hits:
-        if isinstance(node, Leaf):
-            return self.db.indexes[node.index].search(matrices[id(node)])
-        if isinstance(node, Merge):
-            a = self._evaluate(node.a, matrices)
-            return merge(a, self._evaluate(node.b, matrices), node.theta)
-        if not isinstance(node, Intersect):
-            raise TypeError(f"unknown query node {type(node).__name__}")
-        return intersect(*(self._evaluate(c, matrices) for c in node.operands))
 
 
 def _safe_name(name: str, default: str) -> str:
