@@ -237,6 +237,14 @@ def _read(rel: str, skeleton: str | None = None) -> Any:
     return read_motion(DATA / rel, **opts)
 
 
+def _intervals_by_file(files: Sequence[ann.D20File]) -> dict[str, list[ann.Interval]]:
+    """The annotated intervals of the D20 files, grouped by file."""
+    by_file: dict[str, list[ann.Interval]] = {}
+    for iv in ann.load_intervals(DATA, [f.path for f in files]):
+        by_file.setdefault(iv.path, []).append(iv)
+    return by_file
+
+
 def build_d20(fs: Any, *, cache: Path = CACHE) -> Built:
     """The D20-like database: the annotated AMC files (cached)."""
     files = ann.d20_files(DATA)
@@ -248,10 +256,7 @@ def build_d20(fs: Any, *, cache: Path = CACHE) -> Built:
     _log(f"building the D20-like database ({len(files)} files) in {path}")
     t0 = time.time()
     b = _Builder(path, fs)
-    intervals = ann.load_intervals(DATA, [f.path for f in files])
-    by_file: dict[str, list[ann.Interval]] = {}
-    for iv in intervals:
-        by_file.setdefault(iv.path, []).append(iv)
+    by_file = _intervals_by_file(files)
     for f in files:
         motion = _read(f.path, f.skeleton)
         b.add_motion(f.path, motion, by_file.get(f.path, []), store_positions=True)
@@ -314,19 +319,17 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> B
          f"{1 + len(DERIVED)}) in {path}")  # fmt: skip
     t0 = time.time()
     b = _Builder(path, fs)
-    intervals = ann.load_intervals(DATA, [f.path for f in files])
-    by_file: dict[str, list[ann.Interval]] = {}
-    for iv in intervals:
-        by_file.setdefault(iv.path, []).append(iv)
+    by_file = _intervals_by_file(files)
     sources: list[tuple[str, str | None]] = [(f.path, f.skeleton) for f in files]
     sources += [(f, None) for f in extra]
     descriptions = ann.cmu_descriptions(DATA)
+    extra_set = set(extra)
     for rel, skel in sources:
         try:
             motion = _read(rel, skel)
             if not motion.has_joints(DTW_JOINTS):
                 raise ValueError(f"lacks joints {set(DTW_JOINTS) - set(motion.joint_names)}")
-            if rel in extra:
+            if rel in extra_set:
                 by_file[rel] = ann.unjudged_intervals(rel, motion.n_frames, descriptions)
             b.add_motion(rel, motion, by_file.get(rel, []), store_positions=False)
         except Exception as exc:  # a distractor that does not read is left out, said so
