@@ -29,9 +29,10 @@ from ._bvh_mapping import (
     resolve,
 )
 from ._bvh_parse import CHANNEL_NAMES, BvhFile, parse_bvh
+from ._kinematics import qmul, qrot
 from .api import API_VERSION, Motion, MotionFormatError, SkeletonMismatchError, SourceSkeleton
 
-__all__ = ["BvhReader", "forward_kinematics", "quat_apply", "quat_mul"]
+__all__ = ["BvhReader", "forward_kinematics"]
 
 # Rotating a z-up world into y-up: (x, y, z) -> (x, z, -y).
 _Z_TO_Y = Rotation.from_euler("x", -90, degrees=True)
@@ -188,49 +189,8 @@ def _local_transforms(bvh: BvhFile) -> tuple[np.ndarray, np.ndarray]:
         q = np.empty((n_frames, n_joints, 4))
         q[..., :3] = eye[rot_axis[:, slot]] * np.sin(half[..., slot, None])
         q[..., 3] = np.cos(half[..., slot])
-        quats = q if slot == 0 else quat_mul(quats, q)
+        quats = q if slot == 0 else qmul(quats, q)
     return quats, trans
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of quaternions, scalar last.
-
-    Parameters
-    ----------
-    a, b : numpy.ndarray, shape=(..., 4), float64
-        Quaternions (x, y, z, w), broadcast against each other.
-
-    Returns
-    -------
-    numpy.ndarray, shape=(..., 4), float64
-    """
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        (
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ),
-        axis=-1,
-    )
-
-
-def quat_apply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors `v` (..., 3) by unit quaternions `q` (..., 4), scalar last."""
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    vx, vy, vz = np.moveaxis(v, -1, 0)
-    # v + 2w (u x v) + 2 u x (u x v), u = (x, y, z), written out (np.cross is slower).
-    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
-    return np.stack(
-        (
-            vx + w * tx + (y * tz - z * ty),
-            vy + w * ty + (z * tx - x * tz),
-            vz + w * tz + (x * ty - y * tx),
-        ),
-        axis=-1,
-    )
 
 
 def forward_kinematics(parents: np.ndarray, quats: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -264,8 +224,8 @@ def forward_kinematics(parents: np.ndarray, quats: np.ndarray, trans: np.ndarray
         idx = np.flatnonzero(depth == level)
         par = parents[idx]
         parent_rot = world[:, par]
-        pos[:, idx] = pos[:, par] + quat_apply(parent_rot, trans[:, idx])
-        world[:, idx] = quat_mul(parent_rot, quats[:, idx])
+        pos[:, idx] = pos[:, par] + qrot(parent_rot, trans[:, idx])
+        world[:, idx] = qmul(parent_rot, quats[:, idx])
     return pos
 
 
