@@ -124,6 +124,7 @@ def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:
     """``mocap query --server HOST:PORT SPEC``: the same JSON as the embedded database."""
     from plugins.cli import CommandError, emit
 
+    from .cli import hits_text
     from .client import ServiceCallError
 
     with _client(args) as client:
@@ -131,19 +132,7 @@ def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:
             result = client.query(spec, policy=args.missing_shards)
         except ServiceCallError as exc:
             raise CommandError(f"{args.server}: {exc}") from None
-    t = result["timings_ms"]
-    lines = [
-        f"{len(result['hits'])} of {result['total_hits']} hits (retrieval "
-        f"{t['retrieval']:.1f} ms, ranking {t['ranking']:.1f} ms, total {t['total']:.1f} ms)"
-    ]
-    if result["missing_shards"]:
-        lines.append(f"  PARTIAL: shards {', '.join(result['missing_shards'])} did not answer")
-    for h in result["hits"]:
-        cost = "" if h["cost"] is None else f"  cost {h['cost']:.3f}"
-        lines.append(
-            f"  doc {h['doc']:>5}  {h['start_s']:8.3f}-{h['end_s']:8.3f} s  {h['path']}{cost}"
-        )
-    emit(args, result, "\n".join(lines))
+    emit(args, result, hits_text(result))
     return 0
 
 

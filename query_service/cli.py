@@ -285,15 +285,22 @@ def cmd_query(args: argparse.Namespace) -> int:
     spec = _read_spec(args.spec)
     with Database.open(args.db) as db:
         result = db.query(spec)
+    emit(args, result, hits_text(result))
+    return 0
+
+
+def hits_text(result: dict[str, Any]) -> str:
+    """The human-readable form of a query result (embedded or through the service)."""
+    t = result["timings_ms"]
     lines = [
-        f"{len(result['hits'])} of {result['total_hits']} hits "
-        f"(retrieval {result['timings_ms']['retrieval']:.1f} ms, ranking "
-        f"{result['timings_ms']['ranking']:.1f} ms, total {result['timings_ms']['total']:.1f} ms)"
+        f"{len(result['hits'])} of {result['total_hits']} hits (retrieval "
+        f"{t['retrieval']:.1f} ms, ranking {t['ranking']:.1f} ms, total {t['total']:.1f} ms)"
     ]
+    if result.get("missing_shards"):
+        lines.append(f"  PARTIAL: shards {', '.join(result['missing_shards'])} did not answer")
     for h in result["hits"]:
         cost = "" if h["cost"] is None else f"  cost {h['cost']:.3f}"
         lines.append(
             f"  doc {h['doc']:>5}  {h['start_s']:8.3f}-{h['end_s']:8.3f} s  {h['path']}{cost}"
         )
-    emit(args, result, "\n".join(lines))
-    return 0
+    return "\n".join(lines)
