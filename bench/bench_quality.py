@@ -50,7 +50,7 @@ import shutil
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,7 +59,7 @@ import numpy as np
 
 from bench import _annotations as ann
 from bench._baselines import DTW_JOINTS, dtw_search, normalise_pose, scan_hits
-from bench._report import RESULTS_DIR, portable, report
+from bench._report import RESULTS_DIR, portable, report, timed
 
 __all__ = ["Built", "build_d20", "build_large", "load_queries", "main", "run_query"]
 
@@ -459,15 +459,6 @@ def _combine_like(node: dict[str, Any], leaf_hits: list[Any], counter: list[int]
     return Hits.make(d, s, e)
 
 
-def _best_ms(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
-    best, out = math.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e3, out
-
-
 def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True,
               scan: bool = True) -> dict[str, Any]:  # fmt: skip
     """Run one query class on one database with its baselines; returns the row's figures."""
@@ -505,7 +496,8 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
             return _combine_like(spec["query"], leaf_hits, [0])
 
         scan_all()  # untimed: compiles
-        t_scan, scanned = _best_ms(scan_all, repeat)
+        t_scan_s, scanned = timed(scan_all, repeat=repeat)
+        t_scan = t_scan_s * 1e3
         raw = db.query({**spec, "rank": False, "collapse": 0})  # the scan does not collapse
         got = {(h["doc"], h["start_frame"], h["end_frame"]) for h in raw["hits"]}
         same = scanned.as_set() == got
