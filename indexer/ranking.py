@@ -116,7 +116,7 @@ class Progressions:
 
     def __init__(self) -> None:
         self._docs: dict[int, Segments] = {}
-        self._built: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._built: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def add(self, doc: int, segments: Segments) -> None:
         """Add (or replace) a document's compound segments."""
@@ -131,7 +131,7 @@ class Progressions:
     def __contains__(self, doc: int) -> bool:
         return int(doc) in self._docs
 
-    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(document ids, sorted keys ``row << 32 | start`` of every segment, codes)."""
         if self._built is None:
             ids = sorted(self._docs)
@@ -143,12 +143,12 @@ class Progressions:
             # a hit's segment range is then two searchsorted calls for all hits at once.
             rows = np.repeat(np.arange(len(ids), dtype=np.int64), counts)
             keys = (rows << 32) | starts.astype(np.int64)
-            self._built = (np.array(ids, dtype=np.int64), keys, starts, codes.astype(np.uint32))
+            self._built = (np.array(ids, dtype=np.int64), keys, codes.astype(np.uint32))
         return self._built
 
     def bounds(self, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
         """Global segment range ``[lo, hi)`` of each hit's compound progression."""
-        ids, keys, _, _ = self._arrays()
+        ids, keys, _ = self._arrays()
         row = np.searchsorted(ids, hits.doc)
         if np.any(row >= ids.size) or np.any(ids[np.minimum(row, ids.size - 1)] != hits.doc):
             raise KeyError("a hit refers to a document without stored progressions")
@@ -159,7 +159,7 @@ class Progressions:
 
     def codes(self) -> np.ndarray:
         """All compound codes, concatenated in document order."""
-        return self._arrays()[3]
+        return self._arrays()[2]
 
 
 def rank(query: np.ndarray, progressions: Progressions, hits: Hits) -> tuple[Hits, np.ndarray]:
