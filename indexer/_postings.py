@@ -12,12 +12,12 @@ import numpy as np
 from numba import njit
 
 __all__ = [
+    "column_set",
     "match_columns",
     "match_columns_dp",
     "max_overlap",
     "pair_intersections",
     "run_ends",
-    "union_lists",
 ]
 
 #: column kinds passed to the matcher
@@ -25,65 +25,75 @@ KIND_SET = 0
 KIND_MASK = 1
 
 
-def union_lists(offsets: np.ndarray, list_segs: np.ndarray, codes: np.ndarray) -> np.ndarray:
-    """Sorted union of the inverted lists of `codes` (the lists are disjoint).
+def column_set(offsets: np.ndarray, list_segs: np.ndarray, seg_doc: np.ndarray, mask: int,
+               value: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The segments a query column admits (``code & mask == value``), with their runs.
 
     Parameters
     ----------
     offsets : numpy.ndarray, shape=(n_lists + 1,), int64
-        CSR offsets of each code's list in `list_segs`.
+        CSR offsets of each code's inverted list in `list_segs`.
     list_segs : numpy.ndarray, shape=(n_segments,), int32
-        Segment ids grouped by code, sorted within each code.
-    codes : numpy.ndarray, shape=(n_codes,), int64
-        The codes whose lists to unite.
+        Segment ids grouped by code, sorted within each code (the lists are disjoint).
+    seg_doc : numpy.ndarray, shape=(n_segments,), int32
+        Dense document number of every segment.
+    mask, value : int
+        The column's index-bit codes.
 
     Returns
     -------
-    numpy.ndarray, shape=(n,), int32
-        The sorted segment ids.
+    ids : numpy.ndarray, shape=(n,), int32
+        The admitted segment ids, ascending.
+    ends : numpy.ndarray, shape=(n,), int32
+        For each id, the last id of its run of consecutive admitted ids in one document.
     """
-    if codes.shape[0] == 0:
-        return np.zeros(0, dtype=np.int32)
-    if codes.shape[0] == 1:
-        c = int(codes[0])
-        return list_segs[offsets[c] : offsets[c + 1]]
-    total = int((offsets[codes + 1] - offsets[codes]).sum())
-    if total * 8 > list_segs.shape[0]:
-        # a large union (a column admitting many codes): marking a bitmap over all segments,
-        # O(n_segments), beats merging the sorted runs, O(total log k)
-        return _njit_mark_union(offsets, list_segs, codes, total)
-    gathered = _njit_gather(offsets, list_segs, codes)
-    # the gathered array is a concatenation of sorted runs; timsort merges those in O(n log k)
-    return np.sort(gathered, kind="stable")
+    return _njit_column_set(offsets, list_segs, seg_doc, np.int64(mask), np.int64(value))
 
 
 @njit(cache=True, nogil=True)
-def _njit_mark_union(offsets, list_segs, codes, total):  # type: ignore[no-untyped-def]
-    mark = np.zeros(list_segs.shape[0], dtype=np.bool_)
+def _njit_column_set(offsets, list_segs, seg_doc, mask, value):  # type: ignore[no-untyped-def]
+    n_lists = offsets.shape[0] - 1
+    codes = np.empty(n_lists, dtype=np.int64)
+    n_codes = 0
+    total = 0
+    for c in range(n_lists):
+        if (c & mask) == value and offsets[c + 1] > offsets[c]:
+            codes[n_codes] = c
+            n_codes += 1
+            total += offsets[c + 1] - offsets[c]
+    if n_codes == 1:
+        c = codes[0]
+        ids = list_segs[offsets[c] : offsets[c + 1]].copy()
+    else:
+        ids = _njit_bitmap_union(offsets, list_segs, codes[:n_codes], total)
+    return ids, _njit_run_ends(ids, seg_doc)
+
+
+# de Bruijn sequence for the index of a 64-bit word's lowest set bit (numba has no ctz)
+_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DEBRUIJN_INDEX = np.zeros(64, dtype=np.int64)
+for _i in range(64):
+    _DEBRUIJN_INDEX[((_DEBRUIJN << np.uint64(_i)) >> np.uint64(58)) & np.uint64(63)] = _i
+
+
+@njit(cache=True, nogil=True)
+def _njit_bitmap_union(offsets, list_segs, codes, total):  # type: ignore[no-untyped-def]
+    # one bit per segment, then the set bits in order: O(total + n_segments / 64), against
+    # O(total log k) for merging k sorted lists (3-8x slower on the benchmark's 128-list columns)
+    words = np.zeros((list_segs.shape[0] + 63) >> 6, dtype=np.uint64)
     for c in codes:
         for p in range(offsets[c], offsets[c + 1]):
-            mark[list_segs[p]] = True
+            s = list_segs[p]
+            words[s >> 6] |= np.uint64(1) << np.uint64(s & 63)
     out = np.empty(total, dtype=np.int32)
     n = 0
-    for i in range(mark.shape[0]):
-        if mark[i]:
-            out[n] = i
+    for wi in range(words.shape[0]):
+        w = words[wi]
+        while w != np.uint64(0):
+            low = w & (~w + np.uint64(1))
+            out[n] = (wi << 6) + _DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)]
             n += 1
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _njit_gather(offsets, list_segs, codes):  # type: ignore[no-untyped-def]
-    total = 0
-    for c in codes:
-        total += offsets[c + 1] - offsets[c]
-    out = np.empty(total, dtype=np.int32)
-    pos = 0
-    for c in codes:
-        lo = offsets[c]
-        hi = offsets[c + 1]
-        out[pos : pos + hi - lo] = list_segs[lo:hi]
-        pos += hi - lo
+            w ^= low
     return out
 
 
@@ -111,6 +121,8 @@ def _njit_run_ends(ids, seg_doc):  # type: ignore[no-untyped-def]
     # backwards: a run's end is known when its last id is reached
     n = ids.shape[0]
     out = np.empty(n, dtype=np.int32)
+    if n == 0:
+        return out
     end = ids[n - 1]
     out[n - 1] = end
     for i in range(n - 2, -1, -1):
@@ -120,22 +132,70 @@ def _njit_run_ends(ids, seg_doc):  # type: ignore[no-untyped-def]
     return out
 
 
-@njit(cache=True, nogil=True)
-def _njit_push(lo, hi, n, a, b):  # type: ignore[no-untyped-def]
-    """Append [a, b] to the interval list (lo, hi, n), merging with the last; may grow."""
-    if n > 0 and a <= hi[n - 1] + 1:
-        if b > hi[n - 1]:
-            hi[n - 1] = b
-        return lo, hi, n
-    if n == lo.shape[0]:
-        lo2 = np.empty(2 * n, dtype=np.int64)
-        hi2 = np.empty(2 * n, dtype=np.int64)
-        lo2[:n] = lo[:n]
-        hi2[:n] = hi[:n]
-        lo, hi = lo2, hi2
-    lo[n] = a
-    hi[n] = b
-    return lo, hi, n + 1
+@njit(cache=True, nogil=True, inline="always")
+def _bisect_left(arr, lo, hi, x):  # type: ignore[no-untyped-def]
+    """First i in [lo, hi) with arr[i] >= x, else hi (arr sorted on [lo, hi)).
+
+    np.searchsorted on a slice allocates under numba (about 150 ns a call), which dominated
+    the matcher's per-start cost; a plain loop does not.
+    """
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if arr[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bisect_right(arr, lo, hi, x):  # type: ignore[no-untyped-def]
+    """First i in [lo, hi) with arr[i] > x, else hi (arr sorted on [lo, hi))."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if arr[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gallop_left(arr, lo, hi, x):  # type: ignore[no-untyped-def]
+    """`_bisect_left` for an answer expected near `lo`: doubling steps, then bisection."""
+    if lo >= hi or arr[lo] >= x:
+        return lo
+    step = 1
+    while lo + step < hi and arr[lo + step] < x:
+        step *= 2
+    return _bisect_left(arr, lo + step // 2 + 1, min(lo + step, hi), x)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gallop_right(arr, lo, hi, x):  # type: ignore[no-untyped-def]
+    """`_bisect_right` for an answer expected near `lo`: doubling steps, then bisection."""
+    if lo >= hi or arr[lo] > x:
+        return lo
+    step = 1
+    while lo + step < hi and arr[lo + step] <= x:
+        step *= 2
+    return _bisect_right(arr, lo + step // 2 + 1, min(lo + step, hi), x)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _push(lo, hi, r, n, a, b):  # type: ignore[no-untyped-def]
+    """Append [a, b] to the interval list (lo[r], hi[r], n), merging with the last; returns n.
+
+    The rows are sized by the caller for the longest document: the intervals of a frontier
+    are disjoint, ascending segment ranges of one document.
+    """
+    if n > 0 and a <= hi[r, n - 1] + 1:
+        if b > hi[r, n - 1]:
+            hi[r, n - 1] = b
+        return n
+    lo[r, n] = a
+    hi[r, n] = b
+    return n + 1
 
 
 @njit(cache=True, nogil=True)
@@ -186,10 +246,20 @@ def match_columns(  # type: ignore[no-untyped-def]
     out_a = np.empty(s_hi - s_lo, dtype=np.int64)
     out_b = np.empty(s_hi - s_lo, dtype=np.int64)
     n_out = 0
-    cur_lo = np.empty(16, dtype=np.int64)
-    cur_hi = np.empty(16, dtype=np.int64)
-    nxt_lo = np.empty(16, dtype=np.int64)
-    nxt_hi = np.empty(16, dtype=np.int64)
+    longest = np.int64(0)
+    for d in range(doc_first.shape[0] - 1):
+        longest = max(longest, doc_first[d + 1] - doc_first[d])
+    # frontier rows 0 and 1 alternate as current and next (indexing a row, rather than
+    # swapping array variables, keeps reference counting out of the inner loop)
+    fr_lo = np.empty((2, longest + 2), dtype=np.int64)
+    fr_hi = np.empty((2, longest + 2), dtype=np.int64)
+    k1 = 1  # the first set column after the first (0: none)
+    while k1 < m and kinds[k1] == KIND_MASK:
+        k1 += 1
+    if k1 == m:
+        k1 = 0
+    hint = set_off[col_set[k1]] if k1 > 0 else 0
+    k1_hi = set_off[col_set[k1] + 1] if k1 > 0 else 0
     for i in range(s_lo, s_hi):
         if i > s_lo and set_runend[i - 1] == set_runend[i]:
             continue  # not the first segment of its run: not left-maximal
@@ -200,49 +270,64 @@ def match_columns(  # type: ignore[no-untyped-def]
             n_out += 1
             continue
         d = seg_doc[a]
+        re1 = np.int64(set_runend[i])
+        if k1 > 0:
+            # necessary for a match: column k1's block starts at some p > a after at most the
+            # masked columns' frames past the end of column 1's run; the first candidate p
+            # decides (starts ascend, so the search resumes where the last one stopped)
+            hint = _gallop_left(set_ids, hint, k1_hi, a + 1)
+            if hint == k1_hi:
+                break  # no later start can reach column k1 either
+            p = set_ids[hint]
+            slack = np.int64(0)
+            for kk in range(1, k1):
+                slack += np.int64(np.floor(col_mask_s[kk] * doc_fps[d] + 1e-9))
+            if seg_doc[p] != d or seg_gstart[p] > seg_gend[re1] + slack:
+                continue
         last = doc_first[d + 1] - 1
-        cur_lo[0] = a + 1
-        cur_hi[0] = np.int64(set_runend[i]) + 1
+        fr_lo[0, 0] = a + 1
+        fr_hi[0, 0] = re1 + 1
         n_cur = 1
+        rc = 0
         end_seg = np.int64(-1)
         for k in range(1, m):
             n_nxt = 0
+            rn = 1 - rc
             if kinds[k] == KIND_MASK:
                 limit_frames = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
                 for j in range(n_cur):
-                    x = cur_lo[j]
-                    y = cur_hi[j]
+                    x = fr_lo[rc, j]
+                    y = fr_hi[rc, j]
                     q = y
                     if y <= last:
                         bound = seg_gstart[y] + limit_frames
-                        jj = y + np.searchsorted(seg_gend[y : last + 1], bound, "right") - 1
+                        jj = _gallop_right(seg_gend, y, last + 1, bound) - 1
                         if jj >= y:
                             q = jj + 1
-                    nxt_lo, nxt_hi, n_nxt = _njit_push(nxt_lo, nxt_hi, n_nxt, x, q)
+                    n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, x, q)
             else:
                 lo = set_off[col_set[k]]
                 hi = set_off[col_set[k] + 1]
                 is_last = k == m - 1
                 for j in range(n_cur):
-                    x = cur_lo[j]
-                    y = cur_hi[j]
+                    x = fr_lo[rc, j]
+                    y = fr_hi[rc, j]
                     if y > last:
                         y = last
                     if x > y:
                         continue
-                    ii = lo + np.searchsorted(set_ids[lo:hi], x)
+                    ii = _bisect_left(set_ids, lo, hi, x)
                     while ii < hi and set_ids[ii] <= y:
                         p = np.int64(set_ids[ii])
                         re = np.int64(set_runend[ii])
                         if is_last:
                             end_seg = re
                             break
-                        nxt_lo, nxt_hi, n_nxt = _njit_push(nxt_lo, nxt_hi, n_nxt, p + 1, re + 1)
+                        n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, p + 1, re + 1)
                         ii += re - p + 1
                     if end_seg >= 0:
                         break
-            cur_lo, nxt_lo = nxt_lo, cur_lo
-            cur_hi, nxt_hi = nxt_hi, cur_hi
+            rc = rn
             n_cur = n_nxt
             if n_cur == 0 or end_seg >= 0:
                 break

@@ -51,8 +51,9 @@ starts from the run starts of column 1's set and advances a frontier of segment-
 column by column with binary searches in the next column's set; `match_columns_dp` computes,
 from the last column back, the earliest match end from every segment of the documents that
 hold a start, reading each column's set run by run (`MATCHER` picks one; by default the
-program for queries of three or more columns without masked ones). No frame-level data is
-read at query time.
+frontier search, as fast or faster on every benchmark query). The frontier search first drops
+the starts whose column-1 run is not followed, within the masked columns' frames, by a segment
+of the next set column. No frame-level data is read at query time.
 """
 
 from __future__ import annotations
@@ -287,11 +288,12 @@ MATCHER = "auto"
 def _use_dp(kinds: np.ndarray) -> bool:
     if MATCHER != "auto":
         return MATCHER == "dp"
-    # Measured on the quality benchmark's queries at 1M frames: the program wins on long
-    # queries without masked columns (7 columns: 1.7 against 3.1 ms; 3 columns: 1.1 against
-    # 1.7 ms) and loses once masked columns need its sliding minimum (punch, 4 of 8 masked:
-    # 3.6 against 2.5 ms).
-    return len(kinds) >= 3 and not bool((kinds == _postings.KIND_MASK).any())
+    # Measured on the quality benchmark's ten queries at 1M frames, once the frontier search
+    # skipped the starts that cannot reach the first set column after the first: it is as fast
+    # as the program on long queries without masked columns (jog, 7 columns: 1.32 against
+    # 1.33 ms) and 2-5x faster with masked ones (punch: 0.55 against 2.9 ms).
+    del kinds
+    return False
 
 
 def search(index: Index, query: QueryMatrix) -> Hits:
@@ -316,8 +318,6 @@ def search(index: Index, query: QueryMatrix) -> Hits:
     a = index.arrays
     if a.seg_code.shape[0] == 0:
         return Hits.empty()
-    n_codes = 1 << index.n_features
-    all_codes = np.arange(n_codes, dtype=np.int64)
     set_of: dict[tuple[int, int], int] = {}
     parts: list[np.ndarray] = []
     ends: list[np.ndarray] = []
@@ -331,11 +331,10 @@ def search(index: Index, query: QueryMatrix) -> Hits:
             continue
         key = (c.mask, c.value)
         if key not in set_of:
-            codes = all_codes[(all_codes & c.mask) == c.value]
-            ids = _postings.union_lists(a.list_offsets, a.list_segs, codes)
+            ids, run_end = _postings.column_set(a.list_offsets, a.list_segs, a.seg_doc, *key)
             set_of[key] = len(parts)
             parts.append(ids)
-            ends.append(_postings.run_ends(ids, a.seg_doc))
+            ends.append(run_end)
         col_set[k] = set_of[key]
     set_off = np.zeros(len(parts) + 1, dtype=np.int64)
     np.cumsum([p.shape[0] for p in parts], out=set_off[1:])
@@ -345,8 +344,8 @@ def search(index: Index, query: QueryMatrix) -> Hits:
         col_set,
         col_mask_s,
         set_off,
-        np.concatenate(parts).astype(np.int32),
-        np.concatenate(ends).astype(np.int32),
+        np.concatenate(parts),
+        np.concatenate(ends),
         a.seg_doc,
         a.doc_first,
         a.doc_fps,

@@ -41,7 +41,7 @@ def set_columns(draw: st.DrawFn) -> Column:
 def queries(draw: st.DrawFn) -> tuple[Column, ...]:
     cols = [draw(set_columns())]
     for _ in range(draw(st.integers(0, 4))):
-        if draw(st.booleans()):
+        for _ in range(draw(st.integers(0, 2))):  # masked columns, possibly two in a row
             bound = draw(st.sampled_from([0.0, 0.1, 0.25, 1.0]))
             cols.append(Column(0, 0, max_mask_s=bound))
         cols.append(draw(set_columns()))
