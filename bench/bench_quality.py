@@ -275,6 +275,13 @@ def distractor_files() -> list[str]:
     return out
 
 
+def source_of(name: str) -> str:
+    """The real file a document of a benchmark database was read from (derived copies are
+    named ``COPY/path``, see `DERIVED`)."""
+    head, _, rest = name.partition("/")
+    return rest if rest and head in {d[0] for d in DERIVED} else name
+
+
 def _mirror(motion: Any) -> Any:
     from plugins.api import Motion, mirror_joint_name
 
@@ -297,7 +304,8 @@ def _warp(motion: Any, speed: float) -> Any:
     return Motion(pos, motion.joint_names, motion.fps, hl=motion.hl, source=dict(motion.source))
 
 
-def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> Built:
+def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
+                derived: Sequence[tuple[str, bool, float]] = DERIVED) -> Built:  # fmt: skip
     """The large database: D20, real distractors and their derived copies (cached).
 
     Parameters
@@ -305,18 +313,21 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> B
     fs : FeatureSet
     asymmetric : iterable of str
         Labels whose mirrored intervals are ignored.
+    derived : sequence of (name, mirrored, speed)
+        The derived copies of every file; ``()`` gives D20 and the distractors only (the
+        tuning database of ``mocap bench tune``).
     """
     files = ann.d20_files(DATA)
     extra = distractor_files()
     asym = sorted(set(asymmetric))
-    key = _inputs_key([f"v{BUILD_VERSION}", fs.digest, repr(DERIVED), repr(asym)]
+    key = _inputs_key([f"v{BUILD_VERSION}", fs.digest, repr(tuple(derived)), repr(asym)]
                       + [_stat(f.path) for f in files] + [_stat(f) for f in extra])  # fmt: skip
-    path = cache / f"large-{key}"
+    path = cache / f"{'large' if derived else 'distractors'}-{key}"
     built = _load_built(path, fs)
     if built is not None:
         return built
-    _log(f"building the large database ({len(files)} + {len(extra)} files x "
-         f"{1 + len(DERIVED)}) in {path}")  # fmt: skip
+    _log(f"building the {'large' if derived else 'D20 + distractors'} database ({len(files)} + "
+         f"{len(extra)} files x {1 + len(derived)}) in {path}")  # fmt: skip
     t0 = time.time()
     b = _Builder(path, fs)
     by_file = _intervals_by_file(files)
@@ -335,7 +346,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE) -> B
         except Exception as exc:  # a distractor that does not read is left out, said so
             _log(f"  skipped {rel}: {exc}")
             continue
-        for name, mirrored, speed in DERIVED:
+        for name, mirrored, speed in derived:
             m = _mirror(motion) if mirrored else motion
             m = _warp(m, speed) if speed != 1.0 else m
             dname = f"{name}/{rel}"

@@ -10,13 +10,23 @@ The objective on the files it may look at: the highest precision among definitio
 recall reaches the class's ``min_recall`` (the paper's recall for its classes), ties broken by
 recall, then by fewer features; when none reaches it, the highest recall.
 
-Honesty: the D20 files are split into two folds by a stable hash of the file name. A
-definition chosen on one fold is scored on the other, so every ground-truth interval is
-scored by a definition that never saw it; the example's own interval is left out of the
-held-out scores (it would always be found). Candidates are scored as the benchmark's
-queries return hits: ranked by DTW, then collapsed (`indexer.collapse`). The table reports
-these held-out figures beside the figures on all of D20 of the definition chosen on all of
-D20, which is what the toml should hold. The large database is never looked at.
+What it looks at: by default (``--data d20+distractors``) the annotated D20 files and the
+real distractor files of the benchmark's large database, each once, without the large
+database's derived copies (mirrored, time-warped); ``--data d20`` restricts it to D20, as
+before distractors were admitted (the jumping-jack definition it chose fired on CMU 13's
+forward jumps, which D20 does not hold). A distractor whose CMU description names a class is
+unjudged for it (`bench._annotations.unjudged_intervals`).
+
+Honesty: the files are split into two folds by a stable hash of the file name. A definition
+chosen on one fold is scored on the other, so every ground-truth interval is scored by a
+definition that never saw it; the example's own interval is left out of the held-out scores
+(it would always be found). Candidates are scored as the benchmark's queries return hits:
+ranked by DTW, then collapsed (`indexer.collapse`). The table reports these held-out figures
+beside the figures on all the files of the definition chosen on all of them, which is what the
+toml should hold. Then each fold's definition runs on the large database and is scored on the
+documents of the other fold (a derived copy belongs to its file's fold): the held-out figures
+at the benchmark's scale ("large held-out"), beside the large-database figures of the
+definition chosen on all (training figures there, since its files are in the large database).
 """
 
 from __future__ import annotations
@@ -56,29 +66,46 @@ def fold_of(path: str) -> int:
 
 
 class _Scorer:
-    """Recall and precision of hit sets on a subset of the D20 files (a fold, or all)."""
+    """Recall and precision of hit sets on a subset of a database's files (a fold, or all).
+
+    A document's fold is that of the real file it was read from (`bench_quality.source_of`),
+    so a derived copy (mirrored, time-warped) of a file falls in the file's fold. Hits on the
+    example's interval (or its image in a copy) are in no fold; so are hits that overlap only
+    intervals left unjudged for the class (a distractor whose description names it), as in
+    `bench._annotations.score`.
+    """
 
     def __init__(self, built: bq.Built, qc: bq.QueryClass, ex: tuple[str, int, int]) -> None:
         rel = set(qc.primary) | set(qc.relevant)
         self.names = built.names
-        self.ex = ex
+        frames = {name: int(built.db.document(d)["frames"]) for d, name in built.names.items()}
+        self.ex: dict[str, tuple[int, int]] = {}
+        for name in built.names.values():
+            if bq.source_of(name) == ex[0]:
+                scale = frames[name] / frames[ex[0]]
+                self.ex[name] = (round(ex[1] * scale), round(ex[2] * scale))
         self.by_doc: dict[str, list[tuple[int, int, bool, int]]] = defaultdict(list)
         self.gt_fold: list[int] = []
         for iv in built.intervals:
-            if iv.label not in rel or iv.ignore:
+            if iv.label not in rel:
                 continue
             gt = -1
-            if iv.label in qc.primary and not self._is_example(iv.path, iv.start, iv.end):
+            if (
+                iv.label in qc.primary
+                and not iv.ignore
+                and not self._is_example(iv.path, iv.start, iv.end)
+            ):
                 gt = len(self.gt_fold)
-                self.gt_fold.append(fold_of(iv.path))
-            self.by_doc[iv.path].append((iv.start, iv.end, iv.label in qc.primary, gt))
+                self.gt_fold.append(fold_of(bq.source_of(iv.path)))
+            self.by_doc[iv.path].append((iv.start, iv.end, iv.ignore, gt))
         self.gt_fold_arr = np.array(self.gt_fold, dtype=np.int64)
 
     def _is_example(self, path: str, s: int, e: int) -> bool:
-        return path == self.ex[0] and s < self.ex[2] and self.ex[1] < e
+        ex = self.ex.get(path)
+        return ex is not None and s < ex[1] and ex[0] < e
 
     def table(self, hits: Any) -> tuple[np.ndarray, np.ndarray, list[list[int]]]:
-        """Per hit: fold (-1: the example), relevant, found ground-truth ids."""
+        """Per hit: fold (-1: the example, -2: unjudged), relevant, found ground-truth ids."""
         n = len(hits)
         fold = np.empty(n, dtype=np.int64)
         relevant = np.zeros(n, dtype=bool)
@@ -86,10 +113,16 @@ class _Scorer:
         for i, (d, s, e) in enumerate(zip(hits.doc.tolist(), hits.start.tolist(),
                                           hits.end.tolist(), strict=True)):  # fmt: skip
             path = self.names[d]
-            fold[i] = -1 if self._is_example(path, s, e) else fold_of(path)
             over = [iv for iv in self.by_doc.get(path, ()) if s < iv[1] and iv[0] < e]
-            relevant[i] = bool(over)
-            found.append([iv[3] for iv in over if iv[3] >= 0])
+            real = [iv for iv in over if not iv[2]]
+            if self._is_example(path, s, e):
+                fold[i] = -1
+            elif over and not real:
+                fold[i] = -2
+            else:
+                fold[i] = fold_of(bq.source_of(path))
+            relevant[i] = bool(real)
+            found.append([iv[3] for iv in real if iv[3] >= 0])
         return fold, relevant, found
 
     def figures(self, tab: tuple[np.ndarray, np.ndarray, list[list[int]]],
@@ -235,6 +268,34 @@ def _fig(f: Sequence[int]) -> str:
     return f"{f[0]}/{f[1]}, {f[2]}/{f[3]}"
 
 
+def _on_large(qc: bq.QueryClass, large: bq.Built, res: dict[str, Any]) -> dict[str, Any]:
+    """Each fold's chosen definition (and cut) run on the large database and scored on the
+    documents of the other fold: held-out figures at the benchmark's scale."""
+    from indexer.combine import Hits
+
+    _, a, e = bq._example_range(qc, large)
+    scorer = _Scorer(large, qc, (qc.example_file, a, e))
+    out: dict[str, Any] = {}
+    for tag, sel in (("", "node"), ("_cut", "max_cost")):
+        held = []
+        for name, test in (("fold0", (0,)), ("fold1", (1,)), ("all", (0, 1))):
+            r = res[name]
+            spec = {**bq._spec(qc, large), "query": r["node"]}
+            if sel == "max_cost" and math.isfinite(r["max_cost"]):
+                spec["max_cost"] = r["max_cost"]
+            hits = large.db.query(spec)["hits"]
+            got = Hits.make(np.array([h["doc"] for h in hits], dtype=np.int64),
+                            np.array([h["start_frame"] for h in hits], dtype=np.int64),
+                            np.array([h["end_frame"] for h in hits], dtype=np.int64))  # fmt: skip
+            fig = scorer.figures(scorer.table(got), test)
+            if name == "all":
+                out["all" + tag] = fig
+            else:
+                held.append(fig)
+        out["held_out" + tag] = tuple(int(x + y) for x, y in zip(*held, strict=True))
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the search; returns the process exit code."""
     parser = argparse.ArgumentParser(prog="mocap bench tune",
@@ -248,6 +309,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--feature-set", help="feature set file or built-in name "
                         "(default: Table 1)")  # fmt: skip
+    parser.add_argument("--data", choices=["d20", "d20+distractors"], default="d20+distractors",
+                        help="the files searched over: the annotated D20 set, or it and the "
+                        "real distractor files of the large database (not their derived "
+                        "copies)")  # fmt: skip
+    parser.add_argument("--no-large", action="store_true",
+                        help="skip the held-out figures on the large database")  # fmt: skip
     parser.add_argument(
         "--queries",
         type=Path,
@@ -262,17 +329,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     t0 = time.time()
     queries = bq.load_queries(args.queries)
+    # the benchmark's own databases (the same cache): mirrored asymmetric classes unjudged
+    asym = sorted({lab for q in queries if not q.symmetric for lab in q.primary + q.relevant})
     if args.only:
         queries = [q for q in queries if q.name in set(args.only)]
     fs = bq.feature_set(path=args.feature_set)
-    built = bq.build_d20(fs)
+    if args.data == "d20":
+        built = bq.build_d20(fs)
+    else:
+        built = bq.build_large(fs, asym, derived=())
+    large = None if args.no_large else bq.build_large(fs, asym)
     out = args.out or ("tune" if fs.name == "table1" else f"tune-{fs.name}")
+    if args.data == "d20":
+        out += "-d20"
     cur_scores = {}
     rows, details = [], {}
     for qc in queries:
         bq._log(f"tuning {qc.name}")
         t1 = time.time()
         res = tune_class(qc, built, qc.min_recall)
+        if large is not None:
+            res["large"] = _on_large(qc, large, res)
         cur = built.db.query(bq._spec(qc, built))
         hits = [(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in cur["hits"]]
         sc = ann.score(hits, built.intervals, qc.primary, qc.relevant)
@@ -280,17 +357,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append({
             "query": qc.name, "min_recall": qc.min_recall,
             "held-out R, P": _fig(res["held_out"]),
-            "all-D20 R, P (chosen on all)": _fig(res["all"]["train"]),
+            "all R, P (chosen on all)": _fig(res["all"]["train"]),
             "toml now, R, P": _fig(cur_scores[qc.name]),
             "max_cost (all)": res["all"]["max_cost"],
             "held-out at cut": _fig(res["held_out_cut"]),
-            "all-D20 at cut": _fig(res["all"]["train_cut"]),
-            "s": time.time() - t1,
+            "all at cut": _fig(res["all"]["train_cut"]),
         })  # fmt: skip
+        if large is not None:
+            rows[-1].update({
+                "large held-out R, P": _fig(res["large"]["held_out"]),
+                "large held-out at cut": _fig(res["large"]["held_out_cut"]),
+                "large R, P (chosen on all)": _fig(res["large"]["all"]),
+                "large at cut": _fig(res["large"]["all_cut"]),
+            })  # fmt: skip
+        rows[-1]["s"] = time.time() - t1
         details[qc.name] = res
-        bq._log(f"  chosen on all of D20: {res['all']['node']}")
-    report(out, rows, title="Query definitions, cross-validated on D20 (2 folds by file)",
-           meta={"classes": details, "tie": args.tie, "feature_set": fs.name,
+        bq._log(f"  chosen on all the files: {res['all']['node']}")
+    report(out, rows, title=f"Query definitions, cross-validated on {args.data} (2 folds by file)",
+           meta={"classes": details, "tie": args.tie, "feature_set": fs.name, "data": args.data,
                  "total_s": time.time() - t0})  # fmt: skip
     return 0
 

@@ -148,7 +148,52 @@ def test_pose_queries_take_the_base_classes_and_their_own_definitions() -> None:
         b = base[name]
         assert (q.example_file, q.example_start, q.primary, q.symmetric) == (
             b.example_file, b.example_start, b.primary, b.symmetric)  # fmt: skip
-    assert "pose" in str(pose["elbow_to_knee"].query) and "pose" not in str(base["squat"].query)
+    assert "pose" in str(pose["punch"].query) and "pose" not in str(base["squat"].query)
+    assert pose["jumping_jack"] == base["jumping_jack"]  # not overridden: the base's own
     # a cut belongs to its own definition: squat is cut in the base file, not in the pose file
     assert base["squat"].max_cost is not None and pose["squat"].max_cost is None
     assert pose["jump"].max_cost is not None
+
+
+def test_tuner_scorer_folds_copies_with_their_file_and_skips_unjudged(
+    tmp_path: Path, shared_data: Path
+) -> None:
+    from bench import bench_tune as bt
+    from plugins import read_motion
+
+    jack, jump = JACKS[0], "cmu_bvh/przestr_daz/02_04.bvh"  # 02_04: "jump, balance"
+    b = bq._Builder(tmp_path / "db", bq.feature_set())
+    ivs = [iv for iv in ann.load_intervals(shared_data, [jack]) if iv.path == jack]
+    m = read_motion(shared_data / jack)
+    b.add_motion(jack, m, ivs, store_positions=False)
+    fast = bq._warp(m, 1.25)
+    scale = fast.n_frames / m.n_frames
+    b.add_motion(f"warp1.25/{jack}", fast,
+                 ann.rename(ivs, f"warp1.25/{jack}", scale=scale, n_frames=fast.n_frames),
+                 store_positions=False)  # fmt: skip
+    d = read_motion(shared_data / jump)
+    b.add_motion(jump, d, ann.unjudged_intervals(jump, d.n_frames, ann.cmu_descriptions(
+        shared_data)), store_positions=False)  # fmt: skip
+    built = b.finish(0.0)
+    assert bq.source_of(f"warp1.25/{jack}") == jack and bq.source_of(jump) == jump
+    qc = replace(next(q for q in bq.load_queries() if q.name == "jump"),
+                 example_file=jack, example_start=0, example_end=100)  # fmt: skip
+    scorer = bt._Scorer(built, qc, (jack, 0, 100))
+    doc = built.by_name
+    warp_ex = round(50 * scale)  # inside the example's image in the fast copy
+    hits = _hits([(doc[jack], 10, 40), (doc[f"warp1.25/{jack}"], warp_ex, warp_ex + 5),
+                  (doc[f"warp1.25/{jack}"], 400, 420), (doc[jump], 10, 50)])  # fmt: skip
+    fold, relevant, _ = scorer.table(hits)
+    assert fold[0] == -1 and fold[1] == -1  # the example, and its image in the copy
+    assert fold[2] == bt.fold_of(jack)  # a copy falls in its file's fold
+    assert fold[3] == -2 and not relevant[3]  # in a take named "jump": unjudged for jump
+    qc_squat = replace(qc, primary=("squat",), relevant=())
+    fold_sq, _, _ = bt._Scorer(built, qc_squat, (jack, 0, 100)).table(hits)
+    assert fold_sq[3] == bt.fold_of(jump)  # but an ordinary false hit for squat
+
+
+def _hits(rows: list[tuple[int, int, int]]) -> object:
+    from indexer.combine import Hits
+
+    d, s, e = (np.array(c, dtype=np.int64) for c in zip(*rows, strict=True))
+    return Hits.make(d, s, e)
