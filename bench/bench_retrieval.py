@@ -136,10 +136,10 @@ def _scan_search(index: Any, query: Any) -> Any:
         if c.masked:
             col_set.append(0)
             continue
-        ids = np.flatnonzero((a.seg_code & c.mask) == c.value).astype(np.int32)
+        lo, hi = _postings.runs_of(np.flatnonzero((a.seg_code & c.mask) == c.value), a.doc_first)
         col_set.append(len(parts))
-        parts.append(ids)
-        ends.append(_postings.run_ends(ids, a.seg_doc))
+        parts.append(lo)
+        ends.append(hi)
     set_off = np.concatenate(([0], np.cumsum([p.size for p in parts]))).astype(np.int64)
     first, last = _postings.match_columns(
         kinds, np.array(col_set, dtype=np.int64),

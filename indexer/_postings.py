@@ -17,7 +17,7 @@ __all__ = [
     "match_columns_dp",
     "max_overlap",
     "pair_intersections",
-    "run_ends",
+    "runs_of",
 ]
 
 #: column kinds passed to the matcher
@@ -25,9 +25,9 @@ KIND_SET = 0
 KIND_MASK = 1
 
 
-def column_set(offsets: np.ndarray, list_segs: np.ndarray, seg_doc: np.ndarray, mask: int,
+def column_set(offsets: np.ndarray, list_segs: np.ndarray, doc_first: np.ndarray, mask: int,
                value: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """The segments a query column admits (``code & mask == value``), with their runs.
+    """The segments a query column admits (``code & mask == value``), as runs.
 
     Parameters
     ----------
@@ -35,38 +35,18 @@ def column_set(offsets: np.ndarray, list_segs: np.ndarray, seg_doc: np.ndarray, 
         CSR offsets of each code's inverted list in `list_segs`.
     list_segs : numpy.ndarray, shape=(n_segments,), int32
         Segment ids grouped by code, sorted within each code (the lists are disjoint).
-    seg_doc : numpy.ndarray, shape=(n_segments,), int32
-        Dense document number of every segment.
+    doc_first : numpy.ndarray, shape=(n_docs + 1,), int64
+        First segment id of each document (CSR).
     mask, value : int
         The column's index-bit codes.
 
     Returns
     -------
-    ids : numpy.ndarray, shape=(n,), int32
-        The admitted segment ids, ascending.
-    ends : numpy.ndarray, shape=(n,), int32
-        For each id, the last id of its run of consecutive admitted ids in one document.
+    lo, hi : numpy.ndarray, shape=(n_runs,), int32
+        First and last segment id of each maximal run of consecutive admitted segments of
+        one document, ascending.
     """
-    return _njit_column_set(offsets, list_segs, seg_doc, np.int64(mask), np.int64(value))
-
-
-@njit(cache=True, nogil=True)
-def _njit_column_set(offsets, list_segs, seg_doc, mask, value):  # type: ignore[no-untyped-def]
-    n_lists = offsets.shape[0] - 1
-    codes = np.empty(n_lists, dtype=np.int64)
-    n_codes = 0
-    total = 0
-    for c in range(n_lists):
-        if (c & mask) == value and offsets[c + 1] > offsets[c]:
-            codes[n_codes] = c
-            n_codes += 1
-            total += offsets[c + 1] - offsets[c]
-    if n_codes == 1:
-        c = codes[0]
-        ids = list_segs[offsets[c] : offsets[c + 1]].copy()
-    else:
-        ids = _njit_bitmap_union(offsets, list_segs, codes[:n_codes], total)
-    return ids, _njit_run_ends(ids, seg_doc)
+    return _njit_column_runs(offsets, list_segs, doc_first, np.int64(mask), np.int64(value))
 
 
 # de Bruijn sequence for the index of a 64-bit word's lowest set bit (numba has no ctz)
@@ -76,60 +56,84 @@ for _i in range(64):
     _DEBRUIJN_INDEX[((_DEBRUIJN << np.uint64(_i)) >> np.uint64(58)) & np.uint64(63)] = _i
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _lowest_bit(low):  # type: ignore[no-untyped-def]
+    return _DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)]
+
+
 @njit(cache=True, nogil=True)
-def _njit_bitmap_union(offsets, list_segs, codes, total):  # type: ignore[no-untyped-def]
-    # one bit per segment, then the set bits in order: O(total + n_segments / 64), against
-    # O(total log k) for merging k sorted lists (3-8x slower on the benchmark's 128-list columns)
-    words = np.zeros((list_segs.shape[0] + 63) >> 6, dtype=np.uint64)
-    for c in codes:
-        for p in range(offsets[c], offsets[c + 1]):
-            s = list_segs[p]
-            words[s >> 6] |= np.uint64(1) << np.uint64(s & 63)
-    out = np.empty(total, dtype=np.int32)
-    n = 0
-    for wi in range(words.shape[0]):
+def _njit_column_runs(offsets, list_segs, doc_first, mask, value):  # type: ignore[no-untyped-def]
+    # One bit per admitted segment (the lists of the admitted codes marked), then the runs read
+    # word by word: a run starts at a set bit whose predecessor is clear or which opens a
+    # document, and ends likewise. O(admitted + n_segments / 64 + runs), against O(admitted
+    # log k) for merging k sorted lists (3-8x slower on the benchmark's 128-list columns).
+    n_seg = list_segs.shape[0]
+    n_words = (n_seg + 63) >> 6
+    one = np.uint64(1)
+    words = np.zeros(n_words, dtype=np.uint64)
+    total = 0
+    for c in range(offsets.shape[0] - 1):
+        if (c & mask) == value:
+            for p in range(offsets[c], offsets[c + 1]):
+                sg = list_segs[p]
+                words[sg >> 6] |= one << np.uint64(sg & 63)
+            total += offsets[c + 1] - offsets[c]
+    opens = np.zeros(n_words, dtype=np.uint64)  # first segment of a document
+    closes = np.zeros(n_words, dtype=np.uint64)  # last segment of a document
+    for d in range(doc_first.shape[0] - 1):
+        if doc_first[d + 1] > doc_first[d]:
+            f = doc_first[d]
+            g = doc_first[d + 1] - 1
+            opens[f >> 6] |= one << np.uint64(f & 63)
+            closes[g >> 6] |= one << np.uint64(g & 63)
+    lo = np.empty(total, dtype=np.int32)
+    hi = np.empty(total, dtype=np.int32)
+    n_lo = 0
+    n_hi = 0
+    carry = np.uint64(0)  # the previous word's top bit
+    for wi in range(n_words):
         w = words[wi]
-        while w != np.uint64(0):
-            low = w & (~w + np.uint64(1))
-            out[n] = (wi << 6) + _DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)]
-            n += 1
-            w ^= low
-    return out
+        if w == np.uint64(0):
+            carry = np.uint64(0)
+            continue
+        nxt_low = words[wi + 1] & one if wi + 1 < n_words else np.uint64(0)
+        starts = w & (~((w << one) | carry) | opens[wi])
+        ends = w & (~((w >> one) | (nxt_low << np.uint64(63))) | closes[wi])
+        carry = w >> np.uint64(63)
+        while starts != np.uint64(0):
+            low = starts & (~starts + one)
+            lo[n_lo] = (wi << 6) + _lowest_bit(low)
+            n_lo += 1
+            starts ^= low
+        while ends != np.uint64(0):
+            low = ends & (~ends + one)
+            hi[n_hi] = (wi << 6) + _lowest_bit(low)
+            n_hi += 1
+            ends ^= low
+    return lo[:n_lo].copy(), hi[:n_hi].copy()
 
 
-def run_ends(ids: np.ndarray, seg_doc: np.ndarray) -> np.ndarray:
-    """For each id of a sorted set, the last id of its run of consecutive ids in one document.
+def runs_of(ids: np.ndarray, doc_first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The maximal runs of consecutive ids of one document in a sorted id set.
 
     Parameters
     ----------
-    ids : numpy.ndarray, shape=(n,), int32
+    ids : numpy.ndarray, shape=(n,), int
         Sorted, unique segment ids.
-    seg_doc : numpy.ndarray, shape=(n_segments,), int32
-        Dense document number of every segment.
+    doc_first : numpy.ndarray, shape=(n_docs + 1,), int64
 
     Returns
     -------
-    numpy.ndarray, shape=(n,), int32
+    lo, hi : numpy.ndarray, shape=(n_runs,), int32
     """
-    if ids.shape[0] == 0:
-        return np.zeros(0, dtype=np.int32)
-    return _njit_run_ends(ids, seg_doc)
-
-
-@njit(cache=True, nogil=True)
-def _njit_run_ends(ids, seg_doc):  # type: ignore[no-untyped-def]
-    # backwards: a run's end is known when its last id is reached
-    n = ids.shape[0]
-    out = np.empty(n, dtype=np.int32)
-    if n == 0:
-        return out
-    end = ids[n - 1]
-    out[n - 1] = end
-    for i in range(n - 2, -1, -1):
-        if ids[i + 1] != ids[i] + 1 or seg_doc[ids[i + 1]] != seg_doc[ids[i]]:
-            end = ids[i]
-        out[i] = end
-    return out
+    ids = np.asarray(ids, dtype=np.int64)
+    if ids.size == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.int32)
+    doc = np.searchsorted(doc_first, ids, side="right") - 1
+    brk = (np.diff(ids) != 1) | (np.diff(doc) != 0)
+    first = np.concatenate(([True], brk))
+    last = np.concatenate((brk, [True]))
+    return ids[first].astype(np.int32), ids[last].astype(np.int32)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -204,8 +208,8 @@ def match_columns(  # type: ignore[no-untyped-def]
     col_set,
     col_mask_s,
     set_off,
-    set_ids,
-    set_runend,
+    run_lo,
+    run_hi,
     seg_doc,
     doc_first,
     doc_fps,
@@ -223,9 +227,9 @@ def match_columns(  # type: ignore[no-untyped-def]
     col_mask_s : float64 (m,)
         For a masked column, the longest document stretch it may consume, seconds.
     set_off : int64 (n_sets + 1,)
-        CSR offsets of the posting sets in `set_ids` / `set_runend`.
-    set_ids, set_runend : int32 (total,)
-        Sorted segment ids of each set, and the last id of each id's run.
+        CSR offsets of the posting sets in `run_lo` / `run_hi`.
+    run_lo, run_hi : int32 (total,)
+        Each set as its runs (`column_set`): first and last segment id, ascending.
     seg_doc : int32 (n_segments,)
         Dense document number per segment.
     doc_first : int64 (n_docs + 1,)
@@ -260,25 +264,23 @@ def match_columns(  # type: ignore[no-untyped-def]
         k1 = 0
     hint = set_off[col_set[k1]] if k1 > 0 else 0
     k1_hi = set_off[col_set[k1] + 1] if k1 > 0 else 0
-    for i in range(s_lo, s_hi):
-        if i > s_lo and set_runend[i - 1] == set_runend[i]:
-            continue  # not the first segment of its run: not left-maximal
-        a = np.int64(set_ids[i])
+    for i in range(s_lo, s_hi):  # a hit starts at a run of column 1 (left-maximal)
+        a = np.int64(run_lo[i])
+        re1 = np.int64(run_hi[i])
         if m == 1:
             out_a[n_out] = a
-            out_b[n_out] = set_runend[i]
+            out_b[n_out] = re1
             n_out += 1
             continue
         d = seg_doc[a]
-        re1 = np.int64(set_runend[i])
         if k1 > 0:
             # necessary for a match: column k1's block starts at some p > a after at most the
             # masked columns' frames past the end of column 1's run; the first candidate p
             # decides (starts ascend, so the search resumes where the last one stopped)
-            hint = _gallop_left(set_ids, hint, k1_hi, a + 1)
+            hint = _gallop_left(run_hi, hint, k1_hi, a + 1)
             if hint == k1_hi:
                 break  # no later start can reach column k1 either
-            p = set_ids[hint]
+            p = max(np.int64(run_lo[hint]), a + 1)
             slack = np.int64(0)
             for kk in range(1, k1):
                 slack += np.int64(np.floor(col_mask_s[kk] * doc_fps[d] + 1e-9))
@@ -316,15 +318,15 @@ def match_columns(  # type: ignore[no-untyped-def]
                         y = last
                     if x > y:
                         continue
-                    ii = _bisect_left(set_ids, lo, hi, x)
-                    while ii < hi and set_ids[ii] <= y:
-                        p = np.int64(set_ids[ii])
-                        re = np.int64(set_runend[ii])
+                    ii = _bisect_left(run_hi, lo, hi, x)  # the first run reaching x
+                    while ii < hi and run_lo[ii] <= y:
+                        p = max(np.int64(run_lo[ii]), x)
+                        re = np.int64(run_hi[ii])
                         if is_last:
                             end_seg = re
                             break
                         n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, p + 1, re + 1)
-                        ii += re - p + 1
+                        ii += 1
                     if end_seg >= 0:
                         break
             rc = rn
@@ -347,8 +349,8 @@ def match_columns_dp(  # type: ignore[no-untyped-def]
     col_set,
     col_mask_s,
     set_off,
-    set_ids,
-    set_runend,
+    run_lo,
+    run_hi,
     seg_doc,
     doc_first,
     doc_fps,
@@ -359,10 +361,10 @@ def match_columns_dp(  # type: ignore[no-untyped-def]
 
     Same parameters and result. ``best[p]`` is the earliest last segment of a match of
     columns ``k..m-1`` whose block ``B_k`` starts at segment ``p``; a set column takes the
-    minimum over its possible block ends (runs of its set, read from the posting sets), a
-    masked column a sliding minimum over the stretches its duration bound allows. The cost is
-    O(columns x segments of the documents holding a start) whatever the query, where the
-    frontier search of `match_columns` grows with the starts and the paths between them.
+    minimum over its possible block ends (its runs), a masked column a sliding minimum over
+    the stretches its duration bound allows. The cost is O(columns x segments of the
+    documents holding a start) whatever the query, where the frontier search of
+    `match_columns` grows with the starts and the paths between them.
     """
     m = kinds.shape[0]
     n_seg = seg_doc.shape[0]
@@ -371,7 +373,7 @@ def match_columns_dp(  # type: ignore[no-untyped-def]
     s_hi = set_off[col_set[0] + 1]
     wanted = np.zeros(n_docs, dtype=np.bool_)  # documents holding a start
     for i in range(s_lo, s_hi):
-        wanted[seg_doc[set_ids[i]]] = True
+        wanted[seg_doc[run_lo[i]]] = True
     nxt = np.full(n_seg, _NONE, dtype=np.int64)
     cur = np.full(n_seg, _NONE, dtype=np.int64)
     dq = np.empty(n_seg + 1, dtype=np.int64)
@@ -410,11 +412,9 @@ def match_columns_dp(  # type: ignore[no-untyped-def]
             lo = set_off[col_set[k]]
             hi = set_off[col_set[k] + 1]
             last_col = k == m - 1
-            i = lo
-            while i < hi:
-                a = np.int64(set_ids[i])
-                re = np.int64(set_runend[i])
-                i += re - a + 1
+            for i in range(lo, hi):
+                a = np.int64(run_lo[i])
+                re = np.int64(run_hi[i])
                 if not wanted[seg_doc[a]]:
                     continue
                 if last_col:
@@ -431,14 +431,12 @@ def match_columns_dp(  # type: ignore[no-untyped-def]
                         best = nxt[p + 1]
                     cur[p] = best
         cur, nxt = nxt, cur
-    # `nxt` now holds column 1's values; hits start at the left-maximal run starts
+    # `nxt` now holds column 1's values; hits start at its runs' starts
     out_a = np.empty(s_hi - s_lo, dtype=np.int64)
     out_b = np.empty(s_hi - s_lo, dtype=np.int64)
     n_out = 0
     for i in range(s_lo, s_hi):
-        if i > s_lo and set_runend[i - 1] == set_runend[i]:
-            continue
-        a = np.int64(set_ids[i])
+        a = np.int64(run_lo[i])
         if nxt[a] < _NONE:
             out_a[n_out] = a
             out_b[n_out] = nxt[a]

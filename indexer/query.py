@@ -319,8 +319,8 @@ def search(index: Index, query: QueryMatrix) -> Hits:
     if a.seg_code.shape[0] == 0:
         return Hits.empty()
     set_of: dict[tuple[int, int], int] = {}
-    parts: list[np.ndarray] = []
-    ends: list[np.ndarray] = []
+    run_los: list[np.ndarray] = []  # each distinct column's runs (first, last segment)
+    run_his: list[np.ndarray] = []
     col_set = np.zeros(len(query.columns), dtype=np.int64)
     kinds = np.zeros(len(query.columns), dtype=np.int8)
     col_mask_s = np.zeros(len(query.columns), dtype=np.float64)
@@ -331,21 +331,21 @@ def search(index: Index, query: QueryMatrix) -> Hits:
             continue
         key = (c.mask, c.value)
         if key not in set_of:
-            ids, run_end = _postings.column_set(a.list_offsets, a.list_segs, a.seg_doc, *key)
-            set_of[key] = len(parts)
-            parts.append(ids)
-            ends.append(run_end)
+            run_lo, run_hi = _postings.column_set(a.list_offsets, a.list_segs, a.doc_first, *key)
+            set_of[key] = len(run_los)
+            run_los.append(run_lo)
+            run_his.append(run_hi)
         col_set[k] = set_of[key]
-    set_off = np.zeros(len(parts) + 1, dtype=np.int64)
-    np.cumsum([p.shape[0] for p in parts], out=set_off[1:])
+    set_off = np.zeros(len(run_los) + 1, dtype=np.int64)
+    np.cumsum([r.shape[0] for r in run_los], out=set_off[1:])
     matcher = _postings.match_columns_dp if _use_dp(kinds) else _postings.match_columns
     first, last = matcher(
         kinds,
         col_set,
         col_mask_s,
         set_off,
-        np.concatenate(parts),
-        np.concatenate(ends),
+        np.concatenate(run_los),
+        np.concatenate(run_his),
         a.seg_doc,
         a.doc_first,
         a.doc_fps,

@@ -88,3 +88,32 @@ def test_save_load_roundtrip(tmp_path: Path) -> None:
     path.write_bytes(path.read_bytes()[:40])
     with pytest.raises(ValueError, match="corrupt"):
         Index.load(path)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
+    from indexer import _postings
+
+    # documents of a few hundred segments, so runs cross the 64-bit words of the bitmap and
+    # documents start and end inside words and on their edges
+    idx = _random_index(seed, n_docs=9)
+    a = idx.arrays
+    assert a.seg_code.shape[0] > 3 * 64
+    for mask in range(1, 8):
+        for value in range(8):
+            if value & ~mask:
+                continue
+            lo, hi = _postings.column_set(a.list_offsets, a.list_segs, a.doc_first, mask, value)
+            admitted = np.flatnonzero((a.seg_code & mask) == value)
+            want_lo, want_hi = _postings.runs_of(admitted, a.doc_first)
+            assert lo.tolist() == want_lo.tolist() and hi.tolist() == want_hi.tolist()
+            covered = [s for x, y in zip(lo.tolist(), hi.tolist(), strict=True)
+                       for s in range(x, y + 1)]  # fmt: skip
+            assert covered == admitted.tolist()
+            # every run lies in one document and no two runs touch within a document
+            assert (a.seg_doc[lo] == a.seg_doc[hi]).all()
+            touching = (lo[1:] == hi[:-1] + 1) & (a.seg_doc[lo[1:]] == a.seg_doc[hi[:-1]])
+            assert not touching.any()
+    every = _postings.column_set(a.list_offsets, a.list_segs, a.doc_first, 0, 0)
+    assert every[0].tolist() == a.doc_first[:-1].tolist()  # mask 0: each document one run
+    assert every[1].tolist() == (a.doc_first[1:] - 1).tolist()
