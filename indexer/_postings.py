@@ -8,6 +8,8 @@ document's in time order, so consecutive ids of one document are consecutive seg
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 
@@ -18,6 +20,7 @@ __all__ = [
     "max_overlap",
     "pair_intersections",
     "runs_of",
+    "search_columns",
 ]
 
 #: column kinds passed to the matcher
@@ -62,34 +65,46 @@ def _lowest_bit(low):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _njit_column_runs(offsets, list_segs, doc_first, mask, value):  # type: ignore[no-untyped-def]
-    # One bit per admitted segment (the lists of the admitted codes marked), then the runs read
-    # word by word: a run starts at a set bit whose predecessor is clear or which opens a
-    # document, and ends likewise. O(admitted + n_segments / 64 + runs), against O(admitted
-    # log k) for merging k sorted lists (3-8x slower on the benchmark's 128-list columns).
-    n_seg = list_segs.shape[0]
-    n_words = (n_seg + 63) >> 6
+def _doc_edges(doc_first, n_words):  # type: ignore[no-untyped-def]
+    """Bitmaps of the first and of the last segment of every document."""
     one = np.uint64(1)
-    words = np.zeros(n_words, dtype=np.uint64)
-    total = 0
-    for c in range(offsets.shape[0] - 1):
-        if (c & mask) == value:
-            for p in range(offsets[c], offsets[c + 1]):
-                sg = list_segs[p]
-                words[sg >> 6] |= one << np.uint64(sg & 63)
-            total += offsets[c + 1] - offsets[c]
-    opens = np.zeros(n_words, dtype=np.uint64)  # first segment of a document
-    closes = np.zeros(n_words, dtype=np.uint64)  # last segment of a document
+    opens = np.zeros(n_words, dtype=np.uint64)
+    closes = np.zeros(n_words, dtype=np.uint64)
     for d in range(doc_first.shape[0] - 1):
         if doc_first[d + 1] > doc_first[d]:
             f = doc_first[d]
             g = doc_first[d + 1] - 1
             opens[f >> 6] |= one << np.uint64(f & 63)
             closes[g >> 6] |= one << np.uint64(g & 63)
-    lo = np.empty(total, dtype=np.int32)
-    hi = np.empty(total, dtype=np.int32)
-    n_lo = 0
-    n_hi = 0
+    return opens, closes
+
+
+@njit(cache=True, nogil=True)
+def _admitted(offsets, mask, value):  # type: ignore[no-untyped-def]
+    total = 0
+    for c in range(offsets.shape[0] - 1):
+        if (c & mask) == value:
+            total += offsets[c + 1] - offsets[c]
+    return total
+
+
+@njit(cache=True, nogil=True)
+def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, pos):  # type: ignore[no-untyped-def]
+    # One bit per admitted segment (the lists of the admitted codes marked), then the runs read
+    # word by word: a run starts at a set bit whose predecessor is clear or which opens a
+    # document, and ends likewise. O(admitted + n_segments / 64 + runs), against O(admitted
+    # log k) for merging k sorted lists (3-8x slower on the benchmark's 128-list columns).
+    # Writes the runs at lo[pos:], hi[pos:]; returns the position after them.
+    one = np.uint64(1)
+    n_words = words.shape[0]
+    words[:] = 0
+    for c in range(offsets.shape[0] - 1):
+        if (c & mask) == value:
+            for p in range(offsets[c], offsets[c + 1]):
+                sg = list_segs[p]
+                words[sg >> 6] |= one << np.uint64(sg & 63)
+    n_lo = pos
+    n_hi = pos
     carry = np.uint64(0)  # the previous word's top bit
     for wi in range(n_words):
         w = words[wi]
@@ -110,7 +125,80 @@ def _njit_column_runs(offsets, list_segs, doc_first, mask, value):  # type: igno
             hi[n_hi] = (wi << 6) + _lowest_bit(low)
             n_hi += 1
             ends ^= low
-    return lo[:n_lo].copy(), hi[:n_hi].copy()
+    return n_lo
+
+
+@njit(cache=True, nogil=True)
+def _njit_column_runs(offsets, list_segs, doc_first, mask, value):  # type: ignore[no-untyped-def]
+    n_words = (list_segs.shape[0] + 63) >> 6
+    opens, closes = _doc_edges(doc_first, n_words)
+    total = _admitted(offsets, mask, value)
+    lo = np.empty(total, dtype=np.int32)
+    hi = np.empty(total, dtype=np.int32)
+    words = np.empty(n_words, dtype=np.uint64)
+    n = _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, 0)
+    return lo[:n], hi[:n]
+
+
+def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
+                   set_value: np.ndarray, col_mask_s: np.ndarray, arrays: Any,
+                   dp: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Every column's runs (`column_set`) and the matcher over them, in one kernel call.
+
+    Parameters
+    ----------
+    kinds, col_set, col_mask_s
+        As `match_columns`; `col_set` indexes the distinct set columns.
+    set_mask, set_value : int64 (n_sets,)
+        The codes of each distinct set column.
+    arrays : indexer.index.IndexArrays
+    dp : bool
+        Use `match_columns_dp` rather than the frontier search.
+
+    Returns
+    -------
+    doc, start, end : int64 (n_hits,)
+        Each hit's document id and frames ``[start, end)``, in database order.
+    """
+    a = arrays
+    return _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, a.list_offsets,
+                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart,
+                        a.seg_gend, a.doc_ids, a.seg_start, a.seg_end, dp)  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs,
+                 doc_first, seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
+                 seg_end, dp):  # type: ignore[no-untyped-def]  # fmt: skip
+    n_sets = set_mask.shape[0]
+    n_words = (list_segs.shape[0] + 63) >> 6
+    opens, closes = _doc_edges(doc_first, n_words)
+    cap = 0
+    for j in range(n_sets):
+        cap += _admitted(offsets, set_mask[j], set_value[j])
+    run_lo = np.empty(cap, dtype=np.int32)
+    run_hi = np.empty(cap, dtype=np.int32)
+    set_off = np.zeros(n_sets + 1, dtype=np.int64)
+    words = np.empty(n_words, dtype=np.uint64)
+    for j in range(n_sets):
+        set_off[j + 1] = _runs_into(words, opens, closes, offsets, list_segs, set_mask[j],
+                                    set_value[j], run_lo, run_hi, set_off[j])  # fmt: skip
+    if dp:
+        first, last = match_columns_dp(kinds, col_set, col_mask_s, set_off, run_lo, run_hi,
+                                       seg_doc, doc_first, doc_fps, seg_gstart,
+                                       seg_gend)  # fmt: skip
+    else:
+        first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi,
+                                    seg_doc, doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+    n = first.shape[0]
+    doc = np.empty(n, dtype=np.int64)
+    start = np.empty(n, dtype=np.int64)
+    end = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        doc[i] = doc_ids[seg_doc[first[i]]]
+        start[i] = seg_start[first[i]]
+        end[i] = seg_end[last[i]]
+    return doc, start, end
 
 
 def runs_of(ids: np.ndarray, doc_first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -318,42 +318,17 @@ def search(index: Index, query: QueryMatrix) -> Hits:
     a = index.arrays
     if a.seg_code.shape[0] == 0:
         return Hits.empty()
-    set_of: dict[tuple[int, int], int] = {}
-    run_los: list[np.ndarray] = []  # each distinct column's runs (first, last segment)
-    run_his: list[np.ndarray] = []
-    col_set = np.zeros(len(query.columns), dtype=np.int64)
-    kinds = np.zeros(len(query.columns), dtype=np.int8)
-    col_mask_s = np.zeros(len(query.columns), dtype=np.float64)
+    set_of: dict[tuple[int, int], int] = {}  # distinct set columns (mask, value) -> number
+    m = len(query.columns)
+    col_set = np.zeros(m, dtype=np.int64)
+    kinds = np.zeros(m, dtype=np.int8)
+    col_mask_s = np.zeros(m, dtype=np.float64)
     for k, c in enumerate(query.columns):
         if c.masked:
             kinds[k] = _postings.KIND_MASK
             col_mask_s[k] = c.max_mask_s
-            continue
-        key = (c.mask, c.value)
-        if key not in set_of:
-            run_lo, run_hi = _postings.column_set(a.list_offsets, a.list_segs, a.doc_first, *key)
-            set_of[key] = len(run_los)
-            run_los.append(run_lo)
-            run_his.append(run_hi)
-        col_set[k] = set_of[key]
-    set_off = np.zeros(len(run_los) + 1, dtype=np.int64)
-    np.cumsum([r.shape[0] for r in run_los], out=set_off[1:])
-    matcher = _postings.match_columns_dp if _use_dp(kinds) else _postings.match_columns
-    first, last = matcher(
-        kinds,
-        col_set,
-        col_mask_s,
-        set_off,
-        np.concatenate(run_los),
-        np.concatenate(run_his),
-        a.seg_doc,
-        a.doc_first,
-        a.doc_fps,
-        a.seg_gstart,
-        a.seg_gend,
-    )
-    return Hits(
-        a.doc_ids[a.seg_doc[first]],
-        a.seg_start[first].astype(np.int64),
-        a.seg_end[last].astype(np.int64),
-    )
+        else:
+            col_set[k] = set_of.setdefault((c.mask, c.value), len(set_of))
+    codes = np.array(list(set_of), dtype=np.int64).reshape(-1, 2)
+    return Hits(*_postings.search_columns(kinds, col_set, codes[:, 0].copy(), codes[:, 1].copy(),
+                                          col_mask_s, a, _use_dp(kinds)))  # fmt: skip
