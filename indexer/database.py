@@ -576,7 +576,8 @@ class Database:
 
             source = example.path if example.path is not None else example.sketch
             assert source is not None
-            motion = read_motion(Path(source))
+            options = {"skeleton": example.skeleton} if example.skeleton else {}
+            motion = read_motion(Path(source), **options)
             specs = [self.feature_set.feature(f) for f in self._all_ids]
             bits, fps = np.asarray(evaluate_features(motion, specs), dtype=bool), motion.fps
         a, b = _frame_range(bits.shape[0], fps, example.start_s, example.end_s)

@@ -12,7 +12,7 @@ Grammar::
 
     spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
                 "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0}
-    example := {"path": str, "start_s"?: num, "end_s"?: num}
+    example := {"path": str, "start_s"?: num, "end_s"?: num, "skeleton"?: str}
              | {"doc": int, "start_s"?: num, "end_s"?: num} | {"sketch": str}
     node    := leaf | {"merge": [node, node], "theta": num in (0, 1]}
              | {"intersect": [node, node, ...]}
@@ -20,7 +20,9 @@ Grammar::
                 "mask_cells"?: [[str, int]], "mask_shorter_than_s"?: num,
                 "trim_rest"?: bool, "max_mask_s"?: num, "example"?: example}
 
-Every leaf needs an example, its own or the top-level one. ``collapse`` (default 0.5) keeps
+Every leaf needs an example, its own or the top-level one. ``skeleton`` names the ASF file an
+AMC example needs when the reader's naming conventions do not find it (as ``mocap index
+--skeleton``). ``collapse`` (default 0.5) keeps
 one hit per occurrence: a hit overlapping a better hit of its document by at least that
 fraction of the shorter is dropped (`indexer.collapse`); ``0`` or ``false`` keeps every hit.
 ``max_cost`` (ranked queries only) drops hits whose DTW cost, in mean bits wrong per query
@@ -70,6 +72,7 @@ class Example:
     sketch: str | None = None
     start_s: float | None = None
     end_s: float | None = None
+    skeleton: str | None = None  # the ASF of an AMC `path`, when not found by convention
 
 
 @dataclass(frozen=True)
@@ -168,7 +171,7 @@ def _int(v: Any, where: str, lo: int, hi: float) -> int:
 def _example(obj: Any, where: str) -> Example:
     if not isinstance(obj, Mapping):
         raise ValueError(f'{where} must be an object like {{"path": ..., "start_s": ...}}')
-    _keys(obj, {"path", "doc", "sketch", "start_s", "end_s"}, where)
+    _keys(obj, {"path", "doc", "sketch", "start_s", "end_s", "skeleton"}, where)
     sources = [k for k in ("path", "doc", "sketch") if k in obj]
     if len(sources) != 1:
         raise ValueError(f"{where} needs exactly one of 'path', 'doc' or 'sketch', got {sources}")
@@ -182,6 +185,12 @@ def _example(obj: Any, where: str) -> Example:
             raise ValueError(f"{where}: end_s ({end}) must be after start_s ({start})")
         if end - start > LIMITS["max_example_s"]:
             raise ValueError(f"{where}: an example may last at most {LIMITS['max_example_s']} s")
+    skeleton = obj.get("skeleton")
+    if skeleton is not None:
+        if "path" not in obj:
+            raise ValueError(f"{where}.skeleton goes with a 'path' example (an AMC file)")
+        if not isinstance(skeleton, str) or not skeleton:
+            raise ValueError(f"{where}.skeleton must be the path of an ASF file")
     if "sketch" in obj:
         if not isinstance(obj["sketch"], str) or not obj["sketch"]:
             raise ValueError(f"{where}.sketch must be a file path")
@@ -189,7 +198,7 @@ def _example(obj: Any, where: str) -> Example:
     if "path" in obj:
         if not isinstance(obj["path"], str) or not obj["path"]:
             raise ValueError(f"{where}.path must be a file path")
-        return Example(path=obj["path"], start_s=start, end_s=end)
+        return Example(path=obj["path"], start_s=start, end_s=end, skeleton=skeleton)
     return Example(doc=_int(obj["doc"], f"{where}.doc", 0, 2**62), start_s=start, end_s=end)
 
 

@@ -134,6 +134,8 @@ def test_open_and_create_errors(tmp_path: Path, db: Database) -> None:
         ({"example": {"doc": 1, "path": "x.amc"}, "query": LEAF}, "exactly one of"),
         ({"example": {"doc": 1, "start_s": 2, "end_s": 1}, "query": LEAF}, "after start_s"),
         ({"example": {"doc": 1}, "query": LEAF, "rank": "yes"}, "true or false"),
+        ({"example": {"doc": 1, "skeleton": "13.asf"}, "query": LEAF}, "goes with a 'path'"),
+        ({"example": {"path": "x.amc", "skeleton": 3}, "query": LEAF}, "path of an ASF"),
         ("{not json", "not valid JSON"),
     ],
 )
@@ -153,3 +155,16 @@ def test_spec_nesting_limit_and_tree() -> None:
                     '"theta": 0.5}}', FS)  # fmt: skip
     assert isinstance(qs.query, Merge) and isinstance(qs.query.a, Leaf)
     assert qs.limit == 100 and qs.rank is False and len(qs.leaves()) == 2
+
+
+def test_amc_example_takes_its_skeleton_from_the_spec(db: Database, tmp_path: Path) -> None:
+    import shutil
+
+    sample = Path(__file__).resolve().parents[2] / "plugins/sample_data/cmu"
+    lone = tmp_path / "clip.amc"  # no ASF beside it, none by the naming conventions
+    shutil.copy(sample / "16_01.amc", lone)
+    ex = {"path": str(lone), "start_s": 0.5, "end_s": 2.0}
+    with pytest.raises(ValueError, match="no ASF skeleton found"):
+        db.query({"example": ex, "query": LEAF})
+    r = db.query({"example": ex | {"skeleton": str(sample / "16.asf")}, "query": LEAF})
+    assert r["query_matrices"]["1"].count("F5") == 1  # the example was read and segmented

@@ -59,3 +59,20 @@ def test_check_mode_notices_a_stale_file(repo_root: Path, tmp_path: Path) -> Non
     )
     assert r.returncode != 0
     assert "common_pb2.py is out of date" in r.stderr
+
+
+def test_client_reads_an_amc_example_with_its_skeleton(repo_root: Path, tmp_path: Path) -> None:
+    from query_service.client import Client
+
+    sample = repo_root / "plugins/sample_data/cmu"
+    lone = tmp_path / "clip.amc"  # no ASF beside it
+    shutil.copy(sample / "16_01.amc", lone)
+    client = Client("127.0.0.1:1")  # the request is built locally; nothing is sent
+    leaf = {"index": "lower", "features": ["F5", "F6"]}
+    ex = {"path": str(lone), "start_s": 0.5, "end_s": 2.0}
+    with pytest.raises(ValueError, match="no ASF skeleton found"):
+        client.search_request({"example": ex, "query": leaf})
+    req = client.search_request({"example": ex | {"skeleton": str(sample / "16.asf")},
+                                 "query": leaf})  # fmt: skip
+    assert req.example.WhichOneof("source") == "poses" and req.example.poses.n_frames > 0
+    assert req.example.end_s - req.example.start_s == pytest.approx(1.5, abs=1 / 60)
