@@ -22,6 +22,9 @@ __all__ = [
     "example_to_proto",
     "hit_from_proto",
     "hit_to_proto",
+    "matrix_from_proto",
+    "matrix_text",
+    "matrix_to_proto",
     "node_depth",
     "node_from_proto",
     "node_to_proto",
@@ -246,6 +249,45 @@ def node_depth(node: pb.QueryNode, limit: int = 1_000) -> int:
         elif kind == "intersect":
             stack += [(o, d + 1) for o in n.intersect.operands]
     return deepest
+
+
+# --------------------------------------------------------------------------------------
+# Query matrices
+# --------------------------------------------------------------------------------------
+def matrix_to_proto(qm: Any) -> pb.QueryMatrix:
+    """A `indexer.query.QueryMatrix` as its message (cells per column, row order kept)."""
+    n = len(qm.feature_ids)
+    msg = pb.QueryMatrix(index=qm.index, feature_ids=list(qm.feature_ids),
+                         selected=list(qm.selected))  # fmt: skip
+    for c in qm.columns:
+        msg.columns.append("".join(
+            "*" if not (c.mask >> i) & 1 else str((c.value >> i) & 1) for i in range(n)
+        ))  # fmt: skip
+        msg.max_mask_s.append(float(c.max_mask_s) if c.masked else 0.0)
+    return msg
+
+
+def matrix_from_proto(msg: pb.QueryMatrix) -> Any:
+    """The `indexer.query.QueryMatrix` of a message (without a definition digest: for display
+    and comparison, not for searching)."""
+    from .query import Column, QueryMatrix
+
+    n = len(msg.feature_ids)
+    if len(msg.max_mask_s) != len(msg.columns):
+        raise ValueError("query_matrices: one max_mask_s per column is needed")
+    cols = []
+    for k, (cells, bound) in enumerate(zip(msg.columns, msg.max_mask_s, strict=True), 1):
+        if len(cells) != n or set(cells) - {"0", "1", "*"}:
+            raise ValueError(f"query_matrices: column {k} needs {n} cells of '0', '1' or '*'")
+        mask = sum(1 << i for i, ch in enumerate(cells) if ch != "*")
+        value = sum(1 << i for i, ch in enumerate(cells) if ch == "1")
+        cols.append(Column(mask, value) if mask else Column(0, 0, max_mask_s=bound))
+    return QueryMatrix(msg.index, tuple(msg.feature_ids), "", tuple(cols), tuple(msg.selected))
+
+
+def matrix_text(msg: pb.QueryMatrix) -> str:
+    """The matrix as ``mocap query`` prints it (`indexer.query.QueryMatrix.to_text`)."""
+    return str(matrix_from_proto(msg).to_text())
 
 
 # --------------------------------------------------------------------------------------

@@ -251,7 +251,8 @@ class ShardStore:
         Returns
         -------
         dict
-            ``{"hits": [...], "total": int, "timings_ms": {...}}``; hit ``doc`` is local.
+            ``{"hits": [...], "total": int, "matrices": [QueryMatrix per leaf, left to right],
+            "timings_ms": {...}}``; hit ``doc`` is local.
         """
         from ._convert import bits_from_proto
 
@@ -329,6 +330,7 @@ class ShardStore:
         return {
             "hits": out,
             "total": total,
+            "matrices": [matrices[id(leaf)] for leaf in qs.leaves()],
             "timings_ms": {
                 "retrieval": (t2 - t1) * 1e3,
                 "ranking": (t3 - t2) * 1e3,

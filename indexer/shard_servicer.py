@@ -97,6 +97,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
         out = self.store.search(spec)
         resp = spb.SearchShardResponse(total_hits=out["total"])
         resp.hits.extend(conv.hit_to_proto(h, self.name) for h in out["hits"])
+        resp.query_matrices.extend(conv.matrix_to_proto(m) for m in out["matrices"])
         t = out["timings_ms"]
         resp.timings.retrieval_ms = t.get("retrieval", 0.0)
         resp.timings.ranking_ms = t.get("ranking", 0.0)

@@ -109,10 +109,13 @@ class Frontdoor:
         replies = self.pool.scatter("SearchShard", shard_req, timeout)
         per_shard, missing, retrieval, ranking = [], [], 0.0, 0.0
         shard_total = 0  # each shard cuts its hits to `limit`; the total is the shards' sum
+        matrices: list[Any] = []  # every shard builds the same from the same example bits
         for r in replies:
             if r.error is not None:
                 missing.append(r.name)
                 continue
+            if not matrices:
+                matrices = list(r.response.query_matrices)
             shard_total += int(r.response.total_hits)
             hits = []
             for h in r.response.hits:
@@ -137,6 +140,7 @@ class Frontdoor:
         merged, _ = planner.merge_hits(dicts, req.rank, limit)
         resp = qpb.SearchMotionsResponse(missing_shards=missing, total_hits=shard_total)
         resp.hits.extend(h["_msg"] for h in merged)
+        resp.query_matrices.extend(matrices)
         resp.timings.retrieval_ms = retrieval
         resp.timings.ranking_ms = ranking
         resp.timings.total_ms = (time.perf_counter() - t0) * 1e3

@@ -157,6 +157,9 @@ class Client:
             },
             "missing_shards": list(resp.missing_shards),
             "total_hits": resp.total_hits,
+            "query_matrices": {
+                str(i + 1): conv.matrix_text(m) for i, m in enumerate(resp.query_matrices)
+            },
         }
 
     # ------------------------------------------------------------------ ingest

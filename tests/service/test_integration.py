@@ -108,6 +108,9 @@ def test_server_gives_the_embedded_hits(serve: Any, embedded: Path, n_shards: in
             # same ranked list: costs ascend identically (ties may order differently)
             assert [h["cost"] for h in got["hits"]] == [h["cost"] for h in emb["hits"]]
         assert sorted(map(_key, got["hits"])) == sorted(map(_key, emb["hits"]))
+        # the query matrices the example became, one per leaf, as the embedded database prints
+        assert got["query_matrices"] == emb["query_matrices"]
+        assert len(got["query_matrices"]) == json.dumps(svc_spec["query"]).count('"index"')
 
 
 def test_health_and_reflection(serve: Any) -> None:

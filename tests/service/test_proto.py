@@ -76,3 +76,20 @@ def test_client_reads_an_amc_example_with_its_skeleton(repo_root: Path, tmp_path
                                  "query": leaf})  # fmt: skip
     assert req.example.WhichOneof("source") == "poses" and req.example.poses.n_frames > 0
     assert req.example.end_s - req.example.start_s == pytest.approx(1.5, abs=1 / 60)
+
+
+def test_query_matrix_message_round_trips() -> None:
+    from indexer import _convert as conv
+    from indexer.query import Column, QueryMatrix
+
+    qm = QueryMatrix("lower", ("F1", "F2", "F5"), "d", (
+        Column(0b101, 0b001), Column(0, 0, max_mask_s=0.4), Column(0b111, 0b110),
+    ), ("F1", "F5"))  # fmt: skip
+    msg = conv.matrix_to_proto(qm)
+    assert list(msg.columns) == ["1*0", "***", "011"] and list(msg.max_mask_s) == [0, 0.4, 0]
+    back = conv.matrix_from_proto(msg)
+    assert back.columns == qm.columns and back.selected == qm.selected
+    assert conv.matrix_text(msg) == qm.to_text()
+    msg.columns[0] = "1x0"
+    with pytest.raises(ValueError, match="column 1 needs 3 cells"):
+        conv.matrix_from_proto(msg)

@@ -335,6 +335,56 @@ class LeafQuery(_message.Message):
 Global___LeafQuery: _TypeAlias = LeafQuery  # noqa: Y015
 
 @_typing.final
+class QueryMatrix(_message.Message):
+    """The query matrix a leaf became (the paper's Fig. 3), as the shards built it from the
+    example: one row per feature of the index, one column per example segment after fault
+    tolerance. Informational: a client shows it; the search itself is defined by the LeafQuery.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    INDEX_FIELD_NUMBER: _builtins.int
+    FEATURE_IDS_FIELD_NUMBER: _builtins.int
+    SELECTED_FIELD_NUMBER: _builtins.int
+    COLUMNS_FIELD_NUMBER: _builtins.int
+    MAX_MASK_S_FIELD_NUMBER: _builtins.int
+    index: _builtins.str
+    @_builtins.property
+    def feature_ids(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The rows: the index's features in bit order."""
+
+    @_builtins.property
+    def selected(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The features the leaf selected."""
+
+    @_builtins.property
+    def columns(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """One string per column, one character per row (order of feature_ids): '1', '0' or '*'."""
+
+    @_builtins.property
+    def max_mask_s(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """Per column: the longest stretch of document (seconds) an all-asterisk column matches;
+        0 for the other columns.
+        """
+
+    def __init__(
+        self,
+        *,
+        index: _builtins.str = ...,
+        feature_ids: _abc.Iterable[_builtins.str] | None = ...,
+        selected: _abc.Iterable[_builtins.str] | None = ...,
+        columns: _abc.Iterable[_builtins.str] | None = ...,
+        max_mask_s: _abc.Iterable[_builtins.float] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["columns", b"columns", "feature_ids", b"feature_ids", "index", b"index", "max_mask_s", b"max_mask_s", "selected", b"selected"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___QueryMatrix: _TypeAlias = QueryMatrix  # noqa: Y015
+
+@_typing.final
 class MergeQuery(_message.Message):
     """merge(A, B, theta): the hits of A that some hit of B overlaps by more than theta of A's length."""
 

@@ -119,6 +119,7 @@ class SearchMotionsResponse(_message.Message):
     TIMINGS_FIELD_NUMBER: _builtins.int
     MISSING_SHARDS_FIELD_NUMBER: _builtins.int
     TOTAL_HITS_FIELD_NUMBER: _builtins.int
+    QUERY_MATRICES_FIELD_NUMBER: _builtins.int
     total_hits: _builtins.int
     """Hits over all shards (after collapsing) before the limit was applied."""
     @_builtins.property
@@ -129,6 +130,12 @@ class SearchMotionsResponse(_message.Message):
     def missing_shards(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
         """Shards that did not answer (down, late, or failing); empty when the result is complete."""
 
+    @_builtins.property
+    def query_matrices(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.QueryMatrix]:
+        """The query matrix of each leaf, in the query's depth-first leaf order (as `mocap query`
+        prints them); empty when no shard answered.
+        """
+
     def __init__(
         self,
         *,
@@ -136,10 +143,11 @@ class SearchMotionsResponse(_message.Message):
         timings: _common_pb2.Timings | None = ...,
         missing_shards: _abc.Iterable[_builtins.str] | None = ...,
         total_hits: _builtins.int = ...,
+        query_matrices: _abc.Iterable[_common_pb2.QueryMatrix] | None = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["timings", b"timings"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["hits", b"hits", "missing_shards", b"missing_shards", "timings", b"timings", "total_hits", b"total_hits"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["hits", b"hits", "missing_shards", b"missing_shards", "query_matrices", b"query_matrices", "timings", b"timings", "total_hits", b"total_hits"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 

@@ -205,22 +205,28 @@ class SearchShardResponse(_message.Message):
     HITS_FIELD_NUMBER: _builtins.int
     TIMINGS_FIELD_NUMBER: _builtins.int
     TOTAL_HITS_FIELD_NUMBER: _builtins.int
+    QUERY_MATRICES_FIELD_NUMBER: _builtins.int
     total_hits: _builtins.int
     """Hits (after collapsing) before the limit was applied."""
     @_builtins.property
     def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]: ...
     @_builtins.property
     def timings(self) -> _common_pb2.Timings: ...
+    @_builtins.property
+    def query_matrices(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.QueryMatrix]:
+        """The query matrix of each leaf, in the query's depth-first leaf order."""
+
     def __init__(
         self,
         *,
         hits: _abc.Iterable[_common_pb2.Hit] | None = ...,
         timings: _common_pb2.Timings | None = ...,
         total_hits: _builtins.int = ...,
+        query_matrices: _abc.Iterable[_common_pb2.QueryMatrix] | None = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["timings", b"timings"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["hits", b"hits", "timings", b"timings", "total_hits", b"total_hits"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["hits", b"hits", "query_matrices", b"query_matrices", "timings", b"timings", "total_hits", b"total_hits"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
