@@ -18,8 +18,9 @@ processes, the query service in this process, prints the address it listens on (
 
 TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the
 config's ``[tls]``; clients then connect with ``--tls-ca CA.pem`` (``mocap query``/``mocap
-index --server``). Only the query service's port speaks TLS: the local shards listen on
-loopback, reached by the service alone (with its internal token).
+index --server``). The local shards listen on loopback, reached by the service alone (with
+its internal token), in plaintext; a remote shard (``address`` in the config) is reached over
+TLS when its entry names a ``tls_ca`` (`query_service.config`).
 
 ``mocap demo`` runs the embedded default end to end on the bundled sample (see `demo`).
 """
@@ -273,6 +274,9 @@ class Running:
         try:
             local_addr = dict(self.local.addresses)
             shards = [(s.name, s.address or local_addr[s.name]) for s in cfg.shards]
+            remote_tls = {
+                s.name: (s.tls_ca, s.tls_server_name) for s in cfg.shards if s.tls_ca is not None
+            }
             deps = Deps(
                 shards=shards,
                 limits=cfg.limits,
@@ -282,6 +286,7 @@ class Running:
                 shard_timeout_s=cfg.shard_timeout_s,
                 fail_on_missing=cfg.missing_shards == "fail",
                 tls=cfg.tls,
+                shard_tls=remote_tls,
             )
             address = listen or cfg.listen
             self.server, self.port = create_server(address, deps)

@@ -9,8 +9,9 @@ the client sees the shard's own message and reason.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import grpc
@@ -52,6 +53,8 @@ class ShardPool:
     token : str, optional
         Bearer token presented to the shards.
     max_message_bytes : int
+    tls : mapping of shard name to (CA PEM path, server name or None)
+        Shards reached over TLS, trusting that CA; the others over plaintext (loopback).
     """
 
     def __init__(
@@ -59,6 +62,7 @@ class ShardPool:
         shards: Sequence[tuple[str, str]],
         token: str | None = None,
         max_message_bytes: int = 64 << 20,
+        tls: Mapping[str, tuple[Path, str | None]] | None = None,
     ) -> None:
         opts = [
             ("grpc.max_receive_message_length", max_message_bytes),
@@ -69,7 +73,22 @@ class ShardPool:
         ]
         self.names = [n for n, _ in shards]
         self.addresses = [a for _, a in shards]
-        self._channels = [grpc.insecure_channel(a, options=opts) for a in self.addresses]
+        tls = dict(tls or {})
+        unknown = set(tls) - set(self.names)
+        if unknown:
+            raise ValueError(f"TLS given for unknown shards {sorted(unknown)}")
+        self._channels = []
+        for name, address in shards:
+            if name not in tls:
+                self._channels.append(grpc.insecure_channel(address, options=opts))
+                continue
+            ca, server_name = tls[name]
+            try:
+                creds = grpc.ssl_channel_credentials(Path(ca).read_bytes())
+            except OSError as exc:
+                raise ValueError(f"shard {name!r}: cannot read its TLS CA {ca}: {exc}") from None
+            extra = [("grpc.ssl_target_name_override", server_name)] if server_name else []
+            self._channels.append(grpc.secure_channel(address, creds, options=opts + extra))
         self.stubs = [shard_pb2_grpc.ShardStub(c) for c in self._channels]
         self.metadata = call_metadata(token)
 

@@ -22,6 +22,8 @@
     [[shards]]                      # a shard on another machine
     name = "shard-0"
     address = "10.0.0.5:50061"
+    tls_ca = "shards-ca.pem"        # speak TLS to it, trusting this CA (else plaintext)
+    tls_server_name = "shard0.lan"  # the name its certificate carries, if not the address's
 
     [[shards]]                      # a local shard process that `mocap serve` starts
     name = "shard-1"
@@ -46,11 +48,17 @@ __all__ = ["ServiceConfig", "ShardConfig", "load_config"]
 
 @dataclass(frozen=True)
 class ShardConfig:
-    """One shard: a remote ``address``, or a local database ``path`` served by a child process."""
+    """One shard: a remote ``address``, or a local database ``path`` served by a child process.
+
+    A remote shard is reached over TLS when ``tls_ca`` (a PEM CA) is given; local shards
+    listen on loopback and speak plaintext.
+    """
 
     name: str
     address: str | None = None
     path: Path | None = None
+    tls_ca: Path | None = None
+    tls_server_name: str | None = None
 
 
 @dataclass
@@ -96,12 +104,24 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
     shards = []
     for k, item in enumerate(data.get("shards", [])):
         name = str(item.get("name", f"shard-{k}"))
+        extra = set(item) - {"name", "address", "path", "tls_ca", "tls_server_name"}
+        if extra:
+            raise ValueError(f"shard {name!r}: unknown keys {sorted(extra)}")
         if ("address" in item) == ("path" in item):
             raise ValueError(f"shard {name!r}: give exactly one of 'address' or 'path'")
+        if "path" in item and ("tls_ca" in item or "tls_server_name" in item):
+            raise ValueError(f"shard {name!r}: TLS is for remote shards ('address'); a local "
+                             "shard listens on loopback")  # fmt: skip
+        if "tls_server_name" in item and "tls_ca" not in item:
+            raise ValueError(f"shard {name!r}: tls_server_name needs tls_ca")
         p = Path(item["path"]) if "path" in item else None
-        shards.append(
-            ShardConfig(name=name, address=item.get("address"), path=base / p if p else None)
-        )
+        ca = base / item["tls_ca"] if "tls_ca" in item else None
+        if ca is not None and not ca.is_file():
+            raise ValueError(f"shard {name!r}: tls_ca {ca} is not a file")
+        shards.append(ShardConfig(
+            name=name, address=item.get("address"), path=base / p if p else None, tls_ca=ca,
+            tls_server_name=item.get("tls_server_name"),
+        ))  # fmt: skip
     if not shards:
         raise ValueError("no [[shards]] configured")
     if len({s.name for s in shards}) != len(shards):

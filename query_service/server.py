@@ -42,6 +42,8 @@ class Deps:
     fail_on_missing: bool = False
     tls: Tls | None = None
     max_workers: int = 32
+    #: shard name -> (CA PEM, server name or None): shards reached over TLS
+    shard_tls: dict[str, tuple[Path, str | None]] = field(default_factory=dict)
 
 
 def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
@@ -49,7 +51,8 @@ def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
     from indexer.feature_set import load_feature_set
 
     fs = deps.feature_set if deps.feature_set is not None else load_feature_set(None)
-    pool = ShardPool(deps.shards, deps.shard_token, deps.limits.max_message_bytes)
+    pool = ShardPool(deps.shards, deps.shard_token, deps.limits.max_message_bytes,
+                     deps.shard_tls)  # fmt: skip
     fd = Frontdoor(
         pool=pool,
         feature_set=fs,

@@ -2,14 +2,18 @@
 
 A client that trusts the CA gets the plaintext service's answer; a plaintext client and a
 client trusting another CA fail with UNAVAILABLE within their deadline; bearer tokens work
-over TLS (a read token can query, not ingest).
+over TLS (a read token can query, not ingest). A shard on "another machine" (its own process,
+TLS and a token) is reached over TLS when the config names its CA, and is reported missing,
+without a hang, when the service speaks plaintext to it or trusts another CA.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -17,7 +21,7 @@ from typing import Any
 import grpc
 import pytest
 
-from .conftest import JJ_SPEC, SAMPLE_FILES, mocap
+from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, mocap
 
 _TIMEOUT_S = 5.0
 
@@ -131,3 +135,79 @@ path = "{sample_db}"
         with pytest.raises(ServiceCallError) as anon:
             c.query(JJ_SPEC)
         assert anon.value.code == grpc.StatusCode.UNAUTHENTICATED, anon.value
+
+
+def _remote_shard(folder: Path, certs: Path, token: str) -> tuple[subprocess.Popen, int]:
+    """A shard server on its own, serving TLS and asking a token, as on another machine."""
+    ready = folder / "port"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "indexer.shard_server", str(folder / "db"), "--name", "remote-0",
+         "--ready-file", str(ready), "--tls-cert", str(certs / "server.pem"),
+         "--tls-key", str(certs / "server.key")],
+        env=dict(os.environ, MOCAP_SHARD_TOKEN=token),
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not ready.is_file():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError("the remote shard did not start")
+        time.sleep(0.05)
+    return proc, int(ready.read_text())
+
+
+def _remote_config(path: Path, port: int, tls_lines: str) -> Path:
+    path.write_text(f"""[service]
+listen = "127.0.0.1:0"
+shard_token = "shard-secret"
+shard_timeout_s = 3.0
+
+[[shards]]
+name = "remote-0"
+address = "127.0.0.1:{port}"
+{tls_lines}
+""", encoding="utf-8")  # fmt: skip
+    return path
+
+
+def test_a_remote_shard_is_reached_over_tls(serve: Any, certs: Path, tmp_path: Path) -> None:
+    proc, port = _remote_shard(tmp_path / "remote", certs, "shard-secret")
+    try:
+        good = _remote_config(tmp_path / "good.toml", port, f'tls_ca = "{certs / "ca.pem"}"')
+        svc = serve(tmp_path / "svc-good", None, ["--config", str(good)])
+        out = json.loads(mocap("index", "--server", svc.address, str(CMU), "--json").stdout)
+        assert (out["added"], out["failed"]) == (len(SAMPLE_FILES), [])
+        got = _query(svc.address)
+        assert got["hits"] and got["missing_shards"] == []
+        assert svc.stop() == 0
+        # plaintext to the TLS shard, or trusting a CA that did not sign its certificate:
+        # the shard is named missing within the shard deadline, nothing hangs
+        for name, lines in (("plain", ""), ("other", f'tls_ca = "{certs / "other-ca.pem"}"')):
+            cfg = _remote_config(tmp_path / f"{name}.toml", port, lines)
+            bad = serve(tmp_path / f"svc-{name}", None, ["--config", str(cfg)])
+            t0 = time.monotonic()
+            r = _query(bad.address)
+            assert r["missing_shards"] == ["remote-0"] and r["hits"] == [], name
+            assert time.monotonic() - t0 < 20, name
+            assert bad.stop() == 0
+        # the shard, reached again over TLS, kept what it acknowledged
+        again = serve(tmp_path / "svc-again", None, ["--config", str(good)])
+        assert _query(again.address)["hits"] == got["hits"]
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize(
+    ("shard", "message"),
+    [
+        ({"path": "s0", "tls_ca": "ca.pem"}, "TLS is for remote shards"),
+        ({"address": "h:1", "tls_server_name": "h"}, "tls_server_name needs tls_ca"),
+        ({"address": "h:1", "tls_ca": "missing.pem"}, "is not a file"),
+        ({"address": "h:1", "tls_cafile": "ca.pem"}, "unknown keys"),
+    ],
+)
+def test_shard_tls_config_errors(shard: dict, message: str, tmp_path: Path) -> None:
+    from query_service.config import config_from_mapping
+
+    with pytest.raises(ValueError, match=message):
+        config_from_mapping({"shards": [{"name": "s", **shard}]}, tmp_path)
