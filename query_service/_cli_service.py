@@ -85,6 +85,9 @@ def add_server_options(index_parser: Any, query_parser: Any) -> None:
         )
         p.add_argument("--token", help="bearer token (default $MOCAP_TOKEN)")
         p.add_argument("--tls-ca", type=Path, help="PEM CA: connect with TLS")
+        p.add_argument("--tls-client-cert", type=Path,
+                       help="PEM client certificate, for a service that asks for one")  # fmt: skip
+        p.add_argument("--tls-client-key", type=Path, help="PEM key of --tls-client-cert")
         p.add_argument("--timeout", type=float, default=60.0, help="seconds per call")
     query_parser.add_argument(
         "--missing-shards",
@@ -97,7 +100,8 @@ def add_server_options(index_parser: Any, query_parser: Any) -> None:
 def _client(args: argparse.Namespace) -> Any:
     from .client import Client
 
-    return Client(args.server, token=args.token, tls_ca=args.tls_ca, timeout_s=args.timeout)
+    return Client(args.server, token=args.token, tls_ca=args.tls_ca, timeout_s=args.timeout,
+                  tls_cert=args.tls_client_cert, tls_key=args.tls_client_key)  # fmt: skip
 
 
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:

@@ -61,6 +61,14 @@ class Client:
         PEM root certificate: use TLS and trust this CA.
     timeout_s : float
         Deadline of each call.
+    tls_cert, tls_key : path, optional
+        PEM client certificate chain and its key, for a service that asks clients for
+        certificates (``[tls] client_ca``); need `tls_ca`.
+
+    Raises
+    ------
+    ValueError
+        For half a client certificate, or one without `tls_ca`, or unreadable PEM files.
     """
 
     def __init__(
@@ -69,6 +77,8 @@ class Client:
         token: str | None = None,
         tls_ca: str | Path | None = None,
         timeout_s: float = 30.0,
+        tls_cert: str | Path | None = None,
+        tls_key: str | Path | None = None,
     ) -> None:
         self.address = address
         self.timeout_s = timeout_s
@@ -77,8 +87,19 @@ class Client:
             ("grpc.max_send_message_length", 64 << 20),
         ]
         token = token if token is not None else os.environ.get("MOCAP_TOKEN")
+        if (tls_cert is None) != (tls_key is None):
+            raise ValueError("a client certificate needs both its chain and its key")
+        if tls_cert is not None and tls_ca is None:
+            raise ValueError("a client certificate is for TLS: give the service's CA too")
         if tls_ca is not None:
-            creds = grpc.ssl_channel_credentials(Path(tls_ca).read_bytes())
+            try:
+                ca = Path(tls_ca).read_bytes()
+                pair: tuple[bytes | None, bytes | None] = (None, None)
+                if tls_cert is not None and tls_key is not None:
+                    pair = (Path(tls_key).read_bytes(), Path(tls_cert).read_bytes())
+            except OSError as exc:
+                raise ValueError(f"cannot read a TLS file: {exc}") from None
+            creds = grpc.ssl_channel_credentials(ca, private_key=pair[0], certificate_chain=pair[1])
             self._channel = grpc.secure_channel(address, creds, options=opts)
         else:
             self._channel = grpc.insecure_channel(address, options=opts)

@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -974,6 +974,7 @@ def run_app(
     size: tuple[int, int] = (1400, 900),
     backend: Backend | None = None,
     hits: Sequence[dict[str, Any]] = (),
+    connection: Mapping[str, Any] | None = None,
 ) -> int:
     """Open the window (and `file` as the example); returns when it closes.
 
@@ -986,6 +987,8 @@ def run_app(
         Use this instead of one made from `db`/`server`/`file`.
     hits : sequence of dict, optional
         Hits (cli.md JSON) to list and show beside `file`.
+    connection : mapping, optional
+        How to reach `server` (token, TLS files; see `ServiceBackend`).
 
     Raises
     ------
@@ -1007,7 +1010,7 @@ def run_app(
     if backend is None:
         try:
             backend = make_backend(db=db, server=server, files=[file] if file else [],
-                                   skeleton=skeleton)  # fmt: skip
+                                   skeleton=skeleton, connection=connection)  # fmt: skip
         except BackendError as exc:  # the window still opens, on files, and says why
             failure = str(exc)
             backend = FileBackend([file] if file else [], skeleton=skeleton)

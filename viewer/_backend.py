@@ -448,7 +448,7 @@ class ServiceBackend(FileBackend):
 
     Queries and the document list come from the service; a document plays from the poses
     the service streams (``{"doc": id}``), a file from the local disk; query matrices are
-    computed locally from the example file (the service sends only hits).
+    computed locally from the example file.
 
     Parameters
     ----------
@@ -456,12 +456,17 @@ class ServiceBackend(FileBackend):
         ``HOST:PORT`` of the query service.
     timeout_s : float
         How long one call may take before it counts as failed.
+    connection : mapping, optional
+        `query_service.client.Client` options: ``token``, ``tls_ca``, ``tls_cert``,
+        ``tls_key``.
     """
 
-    def __init__(self, address: str, *, timeout_s: float = 30.0, **kwargs: Any) -> None:
+    def __init__(self, address: str, *, timeout_s: float = 30.0,
+                 connection: Mapping[str, Any] | None = None, **kwargs: Any) -> None:  # fmt: skip
         super().__init__([], **kwargs)
         self.address = address
         self.timeout_s = timeout_s
+        self.connection = {k: v for k, v in (connection or {}).items() if v is not None}
         self._client: Any = None
 
     def _call(self, what: str, fn: Any, *args: Any) -> Any:
@@ -469,7 +474,7 @@ class ServiceBackend(FileBackend):
 
         try:
             if self._client is None:
-                self._client = Client(self.address, timeout_s=self.timeout_s)
+                self._client = Client(self.address, timeout_s=self.timeout_s, **self.connection)
             return fn(self._client, *args)
         except ServiceCallError as exc:
             raise BackendError(f"query service {self.address}: {what} failed: {exc}") from exc
@@ -506,11 +511,12 @@ class ServiceBackend(FileBackend):
 
 def make_backend(
     *, db: str | None = None, server: str | None = None, files: Sequence[str] = (),
-    skeleton: str | None = None,
+    skeleton: str | None = None, connection: Mapping[str, Any] | None = None,
 ) -> FileBackend:  # fmt: skip
-    """The backend the command line asks for: a database, a service, or just files."""
+    """The backend the command line asks for: a database, a service (reached with the
+    `connection` options of `ServiceBackend`), or just files."""
     if db is not None:
         return EmbeddedBackend(db, skeleton=skeleton)
     if server is not None:
-        return ServiceBackend(server, skeleton=skeleton)
+        return ServiceBackend(server, skeleton=skeleton, connection=connection)
     return FileBackend(files, skeleton=skeleton)

@@ -49,6 +49,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--limit", type=int, default=15, help="at most this many hits (default 15)")
     p.add_argument("--db", metavar="DB", help="database the window queries (embedded)")
     p.add_argument("--server", metavar="HOST:PORT", help="query service the window queries")
+    p.add_argument("--token", help="bearer token for --server (default $MOCAP_TOKEN)")
+    p.add_argument("--tls-ca", help="PEM CA: reach --server over TLS")
+    p.add_argument("--tls-client-cert", help="PEM client certificate, if --server asks for one")
+    p.add_argument("--tls-client-key", help="PEM key of --tls-client-cert")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(func=_run)
 
@@ -137,6 +141,12 @@ def _hit_sources(backend: Any, hits: list[dict[str, Any]]) -> tuple[list[Any], l
     return motions, ranges
 
 
+def _connection(args: argparse.Namespace) -> dict[str, Any]:
+    """The `query_service.client.Client` options of ``--token`` and the TLS flags."""
+    return {"token": args.token, "tls_ca": args.tls_ca, "tls_cert": args.tls_client_cert,
+            "tls_key": args.tls_client_key}  # fmt: skip
+
+
 def _run(args: argparse.Namespace) -> int:
     from plugins.cli import CommandError, emit
 
@@ -146,7 +156,7 @@ def _run(args: argparse.Namespace) -> int:
 
         try:
             return run_app(args.file, skeleton=args.skeleton, db=args.db, server=args.server,
-                           hits=hits)  # fmt: skip
+                           hits=hits, connection=_connection(args))  # fmt: skip
         except RuntimeError as exc:  # no display, or Open3D's GUI cannot start
             raise CommandError(str(exc)) from None
     if args.file is None and not hits:
@@ -155,7 +165,8 @@ def _run(args: argparse.Namespace) -> int:
     from ._backend import BackendError, make_backend
 
     try:
-        backend = make_backend(db=args.db, server=args.server, skeleton=args.skeleton)
+        backend = make_backend(db=args.db, server=args.server, skeleton=args.skeleton,
+                               connection=_connection(args))  # fmt: skip
         query = backend.load_motion(args.file) if args.file else None
         motions, ranges = _hit_sources(backend, hits)
     except BackendError as exc:

@@ -4,7 +4,8 @@ A client that trusts the CA gets the plaintext service's answer; a plaintext cli
 client trusting another CA fail with UNAVAILABLE within their deadline; bearer tokens work
 over TLS (a read token can query, not ingest). A shard on "another machine" (its own process,
 TLS and a token) is reached over TLS when the config names its CA, and is reported missing,
-without a hang, when the service speaks plaintext to it or trusts another CA.
+without a hang, when the service speaks plaintext to it or trusts another CA. With
+``[tls] client_ca`` (mutual TLS) only clients presenting a certificate from that CA get in.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ def _ca(folder: Path, name: str) -> None:
 
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``ca.pem``, ``server.pem``/``server.key`` (127.0.0.1, localhost) and ``other-ca.pem``."""
+    """``ca.pem``, ``server.pem``/``server.key`` (127.0.0.1, localhost), ``other-ca.pem``, and
+    client certificates ``client.pem``/``.key`` (from ca) and ``stranger.pem``/``.key``."""
     if shutil.which("openssl") is None:
         pytest.skip("the openssl command line is not installed: cannot make test certificates")
     d = tmp_path_factory.mktemp("certs")
@@ -60,6 +62,20 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
         "-CAcreateserial", "-out", "server.pem", "-days", "2", "-extfile", "server.ext", cwd=d,
     )  # fmt: skip
+    # client certificates (mutual TLS): one from the CA, one from the other CA
+    (d / "client.ext").write_text(
+        "basicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=clientAuth\n"
+    )
+    for name, ca in (("client", "ca"), ("stranger", "other-ca")):
+        _openssl(
+            "req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+            "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}", cwd=d,
+        )  # fmt: skip
+        _openssl(
+            "x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key",
+            "-CAcreateserial", "-out", f"{name}.pem", "-days", "2", "-extfile", "client.ext",
+            cwd=d,
+        )  # fmt: skip
     return d
 
 
@@ -211,3 +227,42 @@ def test_shard_tls_config_errors(shard: dict, message: str, tmp_path: Path) -> N
 
     with pytest.raises(ValueError, match=message):
         config_from_mapping({"shards": [{"name": "s", **shard}]}, tmp_path)
+
+
+def test_mutual_tls_lets_in_only_clients_the_ca_signed(
+    serve: Any, sample_db: Path, certs: Path, tmp_path: Path
+) -> None:
+    from query_service.client import Client, ServiceCallError
+
+    config = tmp_path / "mtls.toml"
+    config.write_text(f"""[service]
+listen = "127.0.0.1:0"
+
+[tls]
+cert = "{certs / "server.pem"}"
+key = "{certs / "server.key"}"
+client_ca = "{certs / "ca.pem"}"
+
+[[shards]]
+name = "shard-0"
+path = "{sample_db}"
+""", encoding="utf-8")  # fmt: skip
+    svc = serve(sample_db, None, ["--config", str(config)])
+    ca = certs / "ca.pem"
+    mine = ["--tls-client-cert", str(certs / "client.pem"), "--tls-client-key",
+            str(certs / "client.key")]  # fmt: skip
+    got = _query(svc.address, "--tls-ca", str(ca), *mine)
+    assert got["hits"] and got["missing_shards"] == []
+    # no client certificate, or one from a CA the service does not trust: refused, no hang
+    _fails_unavailable(svc.address, ca)
+    with Client(svc.address, tls_ca=ca, tls_cert=certs / "stranger.pem",
+                tls_key=certs / "stranger.key", timeout_s=_TIMEOUT_S) as c:  # fmt: skip
+        t0 = time.monotonic()
+        with pytest.raises(ServiceCallError) as info:
+            c.query(JJ_SPEC)
+        assert time.monotonic() - t0 < _TIMEOUT_S + 2.0
+    assert info.value.code == grpc.StatusCode.UNAVAILABLE, info.value
+    with pytest.raises(ValueError, match="both its chain and its key"):
+        Client(svc.address, tls_ca=ca, tls_cert=certs / "client.pem")
+    with pytest.raises(ValueError, match="give the service's CA"):
+        Client(svc.address, tls_cert=certs / "client.pem", tls_key=certs / "client.key")
