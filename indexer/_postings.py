@@ -228,8 +228,8 @@ def runs_of(ids: np.ndarray, doc_first: np.ndarray) -> tuple[np.ndarray, np.ndar
 def _bisect_left(arr, lo, hi, x):  # type: ignore[no-untyped-def]
     """First i in [lo, hi) with arr[i] >= x, else hi (arr sorted on [lo, hi)).
 
-    np.searchsorted on a slice allocates under numba (about 150 ns a call), which dominated
-    the matcher's per-start cost; a plain loop does not.
+    Under numba, np.searchsorted on a slice took about twice as long (86 against 46 ns a
+    search over 9,000 ids) and needs a slice per call; a plain loop takes bounds.
     """
     while lo < hi:
         mid = (lo + hi) >> 1
