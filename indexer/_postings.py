@@ -161,15 +161,15 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
         Each hit's document id and frames ``[start, end)``, in database order.
     """
     a = arrays
-    return _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, a.list_offsets,
-                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart,
-                        a.seg_gend, a.doc_ids, a.seg_start, a.seg_end, dp)  # fmt: skip
+    kernel = _njit_search_dp if dp else _njit_search_frontier
+    return kernel(kinds, col_set, set_mask, set_value, col_mask_s, a.list_offsets, a.list_segs,
+                  a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart, a.seg_gend, a.doc_ids,
+                  a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
-def _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs,
-                 doc_first, seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
-                 seg_end, dp):  # type: ignore[no-untyped-def]  # fmt: skip
+def _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first):  # type: ignore[no-untyped-def]
+    """The runs of every distinct set column, concatenated: (set_off, run_lo, run_hi)."""
     n_sets = set_mask.shape[0]
     n_words = (list_segs.shape[0] + 63) >> 6
     opens, closes = _doc_edges(doc_first, n_words)
@@ -183,13 +183,11 @@ def _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_
     for j in range(n_sets):
         set_off[j + 1] = _runs_into(words, opens, closes, offsets, list_segs, set_mask[j],
                                     set_value[j], run_lo, run_hi, set_off[j])  # fmt: skip
-    if dp:
-        first, last = match_columns_dp(kinds, col_set, col_mask_s, set_off, run_lo, run_hi,
-                                       seg_doc, doc_first, doc_fps, seg_gstart,
-                                       seg_gend)  # fmt: skip
-    else:
-        first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi,
-                                    seg_doc, doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+    return set_off, run_lo, run_hi
+
+
+@njit(cache=True, nogil=True)
+def _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]
     n = first.shape[0]
     doc = np.empty(n, dtype=np.int64)
     start = np.empty(n, dtype=np.int64)
@@ -199,6 +197,28 @@ def _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_
         start[i] = seg_start[first[i]]
         end[i] = seg_end[last[i]]
     return doc, start, end
+
+
+# Two kernels rather than one with a flag: numba compiles every branch, and the program's
+# compilation is seconds that a query with the frontier search (the default) need not wait.
+@njit(cache=True, nogil=True)
+def _njit_search_frontier(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs,
+                          doc_first, seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids,
+                          seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+    set_off, run_lo, run_hi = _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first)
+    first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
+                                doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+    return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
+
+
+@njit(cache=True, nogil=True)
+def _njit_search_dp(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs,
+                    doc_first, seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
+                    seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+    set_off, run_lo, run_hi = _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first)
+    first, last = match_columns_dp(kinds, col_set, col_mask_s, set_off, run_lo, run_hi,
+                                   seg_doc, doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+    return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
 def runs_of(ids: np.ndarray, doc_first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -2,8 +2,9 @@
 
 ``python -m indexer.shard_server DB --listen 127.0.0.1:0 [--name shard-0] [--ready-file F]``
 opens (or creates) the database at DB, registers the Shard servicer, ``grpc.health.v1`` and
-reflection, and serves until SIGTERM/SIGINT. With ``--ready-file`` it writes the bound port
-there once it serves (how ``mocap serve`` learns a port-0 shard's port). The bearer token it
+reflection, and serves until SIGTERM/SIGINT. Before serving it compiles the query kernels
+(`indexer._warmup`). With ``--ready-file`` it writes the bound port there once it serves (how
+``mocap serve`` learns a port-0 shard's port). The bearer token it
 accepts (role admin) comes from ``$MOCAP_SHARD_TOKEN``; without one it accepts any caller, so
 it must then listen on loopback only (the default). Durability is the database's: a write
 returns only after its catalogue transaction committed (SQLite WAL) and its arrays were
@@ -31,6 +32,8 @@ from .shard_servicer import ShardServicer
 __all__ = ["SERVICE_NAME", "create_server", "main"]
 
 SERVICE_NAME = shard_pb2.DESCRIPTOR.services_by_name["Shard"].full_name
+
+log = logging.getLogger(__name__)
 
 
 def create_server(
@@ -72,6 +75,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     token = os.environ.get("MOCAP_SHARD_TOKEN")
     tls = Tls(args.tls_cert, args.tls_key) if args.tls_cert and args.tls_key else None
     store = ShardStore.open_or_create(args.db)
+    # compile the query kernels before reporting ready: a cold numba cache would make the
+    # first query outlast the query service's shard deadline
+    from ._warmup import warm_up
+
+    try:
+        log.info("kernels ready in %.1f s", warm_up(store.db.feature_set))
+    except Exception as exc:  # best effort: a shard that cannot warm up still serves
+        log.warning("compiling the query kernels ahead failed (%s); the first query will", exc)
     server, port = create_server(
         args.listen,
         store,

@@ -168,3 +168,25 @@ def test_amc_example_takes_its_skeleton_from_the_spec(db: Database, tmp_path: Pa
         db.query({"example": ex, "query": LEAF})
     r = db.query({"example": ex | {"skeleton": str(sample / "16.asf")}, "query": LEAF})
     assert r["query_matrices"]["1"].count("F5") == 1  # the example was read and segmented
+
+
+def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
+    import tempfile
+
+    from indexer._warmup import warm_up
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    calls: list[dict] = []
+    real = Database.query
+
+    def spy(self: Database, spec: dict) -> dict:
+        out = real(self, spec)
+        calls.append(out)
+        return out
+
+    monkeypatch.setattr(Database, "query", spy)
+    assert warm_up() > 0
+    assert list(tmp_path.iterdir()) == []  # its temporary database is gone
+    # the one query reached every stage: two leaves, a ranked result
+    assert len(calls) == 1 and len(calls[0]["query_matrices"]) == 3
+    assert calls[0]["hits"] and all(h["cost"] is not None for h in calls[0]["hits"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,9 +14,12 @@ import pytest
 
 @pytest.mark.slow
 def test_demo_finds_jumping_jacks_in_both_takes_and_draws_them(tmp_path: Path) -> None:
+    # an empty numba cache, as on a fresh install: every kernel compiles in this run, and the
+    # shards must still answer within the query service's shard deadline
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
     proc = subprocess.run(
         [sys.executable, "-m", "plugins.cli", "demo", "--json", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=240, cwd=tmp_path,
+        capture_output=True, text=True, timeout=240, cwd=tmp_path, env=env,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)

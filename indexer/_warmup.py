@@ -1,0 +1,61 @@
+"""Compile the query kernels before a server takes queries.
+
+`warm_up` runs one query that reaches every numba kernel of the query path (column runs,
+frontier matching, merge, intersect, DTW ranking, collapsing) on a small synthetic database
+in a temporary folder, then removes it. A cold numba cache makes the first query compile for
+several seconds (5-8 s on a 2-core machine), longer than a query service's default shard
+deadline; a shard server calls this before it reports ready, so no client waits for the
+compiler. With the cache warm it takes a fraction of a second. The index arrays a query reads
+are built the same way whatever the database holds, so the kernels compiled here are the ones
+real queries use.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["warm_up"]
+
+
+def warm_up(feature_set: Any = None) -> float:
+    """Run one query through every kernel; returns the seconds it took.
+
+    Parameters
+    ----------
+    feature_set : FeatureSet, optional
+        The served feature set (default: Table 1); its first two indexes are queried.
+    """
+    from .database import Database
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="mocap-warmup-") as tmp:
+        db = Database.create(Path(tmp) / "db", feature_set)
+        try:
+            fs = db.feature_set
+            rng = np.random.default_rng(0)
+            # runs of random codes, as real feature bits change a few times a second
+            runs = rng.random((40, len(fs.all_ids))) < 0.4
+            bits = np.repeat(runs, rng.integers(5, 30, size=40), axis=0)
+            doc = db.add_bits("warm-up", bits, 120.0)
+            names = list(fs.indexes)[:2]
+            leaves = [
+                {"index": n, "features": [f.id for f in fs.index_features(n)][:3],
+                 "mask_shorter_than_s": 0.1}
+                for n in names
+            ]  # fmt: skip
+            node = leaves[0] if len(leaves) == 1 else {
+                "merge": [leaves[0], {"intersect": [leaves[1], leaves[0]]}], "theta": 0.3,
+            }  # fmt: skip
+            example = {"doc": doc, "start_s": 0.5, "end_s": 2.0}
+            try:
+                db.query({"example": example, "query": node, "rank": True})
+            except ValueError:
+                pass  # an example without a constraining column: the kernels it reached compiled
+        finally:
+            db.close()
+    return time.perf_counter() - t0
