@@ -82,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         log.info("kernels ready in %.1f s", warm_up(store.db.feature_set))
     except Exception as exc:  # best effort: a shard that cannot warm up still serves
-        log.warning("compiling the query kernels ahead failed (%s); the first query will", exc)
+        log.warning("compiling the query kernels ahead failed (%s): the first query will", exc)
     server, port = create_server(
         args.listen,
         store,
