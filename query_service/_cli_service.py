@@ -273,6 +273,12 @@ class Running:
         from .server import Deps, create_server
 
         local = [(s.name, s.path) for s in cfg.shards if s.path is not None]
+        if local:
+            # compile the query kernels once, here, into numba's on-disk cache: the local shards
+            # then load them (each warms up too) instead of all compiling them at once
+            from indexer._warmup import warm_up
+
+            warm_up()
         self.local = LocalShards(local, token=cfg.shard_token)
         self.local.start()
         try:
