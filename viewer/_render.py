@@ -1,4 +1,4 @@
-"""Offscreen rendering of skeleton figures to PNG pictures and GIF clips, with no window.
+"""Offscreen rendering of skeleton figures to PNG pictures and GIF or MP4 clips, with no window.
 
 Open3D's `OffscreenRenderer` draws through EGL; on machines without a GPU or display it
 needs ``EGL_PLATFORM=surfaceless``, which `ensure_headless` sets when the user has not chosen
@@ -40,6 +40,7 @@ FramePick = Literal["middle", "start", "end"] | int
 
 LINE_WIDTH = 3.0
 GIF_MAX_FPS = 30.0
+MP4_MAX_FPS = 120.0
 
 
 class OpenGLUnavailableError(RuntimeError):
@@ -437,15 +438,17 @@ def render_video(
     grid: bool = True,
     trajectories: Sequence[tuple[int, int, np.ndarray | None]] = (),
 ) -> dict[str, Any]:
-    """Play the figures from their common start to the longest one's end into a GIF.
+    """Play the figures from their common start to the longest one's end into a clip.
 
     Parameters
     ----------
     figures : sequence of Figure
     out_path : str or Path
-        A ``.gif`` file (Pillow writes it; MP4 would need a video encoder not installed).
+        A ``.gif`` file (Pillow writes it) or an ``.mp4`` file (H.264, yuv420p, through the
+        ffmpeg that ``imageio-ffmpeg`` ships; odd sizes are padded by one white pixel).
     fps : float
-        Frames per second of the clip (at most 30; GIF delays are in 10 ms steps).
+        Frames per second of the clip (a GIF at most 30: its delays are in 10 ms steps; an
+        MP4 at most 120).
     speed : float
         Playback speed (2.0 plays twice as fast).
 
@@ -458,37 +461,95 @@ def render_video(
     Raises
     ------
     ValueError
-        When the extension is not ``.gif`` or `fps`/`speed` are not positive.
+        When the extension is neither ``.gif`` nor ``.mp4``, `fps`/`speed` are not positive,
+        or an MP4 is asked for without ``imageio-ffmpeg`` installed.
     """
     import time
 
-    from PIL import Image
-
     path = Path(out_path)
-    if path.suffix.lower() != ".gif":
-        raise ValueError(
-            f"{path}: only .gif clips can be written (no video encoder is installed); "
-            "use a .gif name"
-        )
+    kind = path.suffix.lower()
+    if kind not in (".gif", ".mp4"):
+        raise ValueError(f"{path}: a clip is written as .gif or .mp4; use one of those names")
     if not (fps > 0 and speed > 0):
         raise ValueError(f"fps and speed must be positive, got fps={fps}, speed={speed}")
-    fps = min(float(fps), GIF_MAX_FPS)
+    fps = min(float(fps), GIF_MAX_FPS if kind == ".gif" else MP4_MAX_FPS)
+    sink = _GifSink(path, fps) if kind == ".gif" else _Mp4Sink(path, fps, size)
     duration = max(f.n_frames / f.fps for f in figures)
     times = np.arange(0.0, duration, speed / fps)
     renderer = FigureRenderer(figures, size, grid=grid, trajectories=trajectories)
-    images = []
-    t0 = time.perf_counter()
-    for t in times:
-        image, _ = renderer.render(_scene.figure_frames(figures, float(t)))
-        images.append(Image.fromarray(image))
-    elapsed = time.perf_counter() - t0
     path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(
-        path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
-    )
+    rendering = 0.0
+    try:
+        for t in times:
+            t0 = time.perf_counter()
+            image, _ = renderer.render(_scene.figure_frames(figures, float(t)))
+            rendering += time.perf_counter() - t0
+            sink.add(image)
+    except BaseException:
+        sink.abort()
+        raise
+    sink.close()
     return {
         "path": str(path),
-        "frames": len(images),
+        "frames": len(times),
         "fps": fps,
-        "ms_per_frame": 1000.0 * elapsed / max(len(images), 1),
+        "ms_per_frame": 1000.0 * rendering / max(len(times), 1),
     }
+
+
+class _GifSink:
+    """Frames collected, then written as one looping GIF (Pillow)."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self.path, self.fps = path, fps
+        self.images: list[Any] = []
+
+    def add(self, image: np.ndarray) -> None:
+        from PIL import Image
+
+        self.images.append(Image.fromarray(image))
+
+    def close(self) -> None:
+        first, *rest = self.images
+        first.save(self.path, save_all=True, append_images=rest,
+                   duration=round(1000 / self.fps), loop=0)  # fmt: skip
+
+    def abort(self) -> None:
+        self.images.clear()
+
+
+class _Mp4Sink:
+    """Frames streamed to an H.264 encoder (ffmpeg from imageio-ffmpeg), none held in memory;
+    an aborted clip leaves no file."""
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int]) -> None:
+        try:
+            import imageio_ffmpeg
+        except ImportError:
+            raise ValueError(
+                f"{path}: MP4 needs the imageio-ffmpeg package (pip install imageio-ffmpeg, "
+                "part of the viewer extra); or write a .gif"
+            ) from None
+        self.path = path
+        self.tmp = path.with_name(f".{path.name}.part.mp4")
+        w, h = size
+        self.pad = (h % 2, w % 2)  # yuv420p needs even sides
+        self.writer = imageio_ffmpeg.write_frames(
+            str(self.tmp), (w + self.pad[1], h + self.pad[0]), fps=fps, codec="libx264",
+            pix_fmt_out="yuv420p", macro_block_size=1, ffmpeg_log_level="error",
+        )  # fmt: skip
+        self.writer.send(None)  # start ffmpeg
+
+    def add(self, image: np.ndarray) -> None:
+        if any(self.pad):
+            image = np.pad(image, ((0, self.pad[0]), (0, self.pad[1]), (0, 0)),
+                           constant_values=255)  # fmt: skip
+        self.writer.send(np.ascontiguousarray(image[..., :3], dtype=np.uint8))
+
+    def close(self) -> None:
+        self.writer.close()
+        self.tmp.replace(self.path)
+
+    def abort(self) -> None:
+        self.writer.close()
+        self.tmp.unlink(missing_ok=True)

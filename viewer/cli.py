@@ -1,12 +1,12 @@
 """The ``mocap view`` command: play a motion file in a window, or render it without one.
 
 ``mocap view FILE [--skeleton ASF] [--range A:B] --render OUT.png`` writes a still picture,
-``--video OUT.gif`` a clip; both render offscreen (no display needed). Without either, the
-Open3D retrieval browser opens on the file (``--db`` or ``--server`` give it a database to
-query). ``--range`` takes 0-based frames, end exclusive (``120:480``), or seconds with an
-``s`` suffix (``1.5s:4s``). ``--hits HITS.json`` (the output of ``mocap query --json``) shows
-those hits beside FILE, the query, in a grid time-aligned at their starts. Open3D is imported
-only when the command runs, so ``mocap`` works on hosts without it.
+``--video OUT.gif`` or ``OUT.mp4`` a clip; both render offscreen (no display needed). Without
+either, the Open3D retrieval browser opens on the file (``--db`` or ``--server`` give it a
+database to query). ``--range`` takes 0-based frames, end exclusive (``120:480``), or seconds
+with an ``s`` suffix (``1.5s:4s``). ``--hits HITS.json`` (the output of ``mocap query
+--json``) shows those hits beside FILE, the query, in a grid time-aligned at their starts.
+Open3D is imported only when the command runs, so ``mocap`` works on hosts without it.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--skeleton", metavar="ASF", help="the ASF skeleton of an AMC file")
     p.add_argument("--range", metavar="A:B", help="frames A..B-1, or seconds as 1.5s:4s")
     p.add_argument("--render", metavar="OUT.png", help="write a still picture, no window")
-    p.add_argument("--video", metavar="OUT.gif", help="write a GIF clip, no window")
+    p.add_argument("--video", metavar="OUT.gif|OUT.mp4",
+                   help="write a GIF or MP4 (H.264) clip, no window")  # fmt: skip
     p.add_argument(
         "--frame", default="middle", help="frame of the picture: middle, start, end or N"
     )

@@ -120,3 +120,36 @@ def test_mocap_view_bad_file_is_one_line_error(tmp_path):
     lines = [ln for ln in done.stderr.splitlines() if ln.startswith("mocap view: error")]
     assert len(lines) == 1 and "broken.bvh" in lines[0]
     assert "Traceback" not in done.stderr
+
+
+def test_mocap_view_writes_an_mp4_clip_that_decodes(offscreen, shared_data, tmp_path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    amc = shared_data / CMU13 / "13_29.amc"
+    mp4, png = tmp_path / "v.mp4", tmp_path / "v.png"
+    cmd = [sys.executable, "-m", "plugins.cli", "view", str(amc), "--range", "1s:2s",
+           "--video", str(mp4), "--render", str(png), "--size", "321x241", "--fps", "20",
+           "--json"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert out["video"]["frames"] == 20 and not list(tmp_path.glob(".*part*"))
+    reader = imageio_ffmpeg.read_frames(str(mp4))
+    meta = next(reader)
+    assert tuple(meta["size"]) == (322, 242)  # odd sides padded to even for yuv420p
+    assert meta["fps"] == pytest.approx(20)
+    frames = [np.frombuffer(f, np.uint8).reshape(242, 322, 3) for f in reader]
+    assert len(frames) == 20
+    # the figure is there (saturated pixels on the white ground), it moves, and the first
+    # frame looks like the still picture of the same instant (lossy codec: a tolerance)
+    still = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    first = frames[0][:241, :321].astype(int)
+    assert (first.max(axis=2) - first.min(axis=2) > 80).mean() > 0.002
+    assert np.any(np.abs(frames[0].astype(int) - frames[-1]) > 40, axis=-1).mean() > 0.002
+    assert np.abs(first - still).mean() < 12
+
+
+def test_video_refuses_other_extensions(tmp_path):
+    from viewer._render import render_video
+
+    with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
+        render_video([], tmp_path / "clip.avi")
