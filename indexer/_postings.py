@@ -1,9 +1,14 @@
-"""Numba kernels over posting lists (sorted segment-id arrays): union, runs, matching, overlap.
+"""Numba kernels over posting lists (sorted segment-id arrays): column runs, matching, overlap.
 
 Private to `indexer.index`, `indexer.query` and `indexer.combine`; the semantics these kernels
 implement are stated in `indexer.query` (matching) and `indexer.combine` (merge/intersect).
 Segment ids are global: the segments of all documents, document after document, each
 document's in time order, so consecutive ids of one document are consecutive segments.
+
+A query column's admitted segments travel as *runs*: maximal ranges of consecutive admitted
+segments of one document, ``(lo, hi)`` inclusive, ascending (`column_set`). `search_columns`
+builds every column's runs and matches them in one kernel call (`match_columns`, the frontier
+search, or `match_columns_dp`).
 """
 
 from __future__ import annotations
