@@ -205,9 +205,19 @@ def test_a_remote_shard_is_reached_over_tls(serve: Any, certs: Path, tmp_path: P
             assert r["missing_shards"] == ["remote-0"] and r["hits"] == [], name
             assert time.monotonic() - t0 < 20, name
             assert bad.stop() == 0
-        # the shard, reached again over TLS, kept what it acknowledged
-        again = serve(tmp_path / "svc-again", None, ["--config", str(good)])
-        assert _query(again.address)["hits"] == got["hits"]
+        # the name the certificate is checked against: one it carries works, another fails
+        ca_line = f'tls_ca = "{certs / "ca.pem"}"'
+        for name, server_name, ok in (("named", "localhost", True),
+                                      ("misnamed", "elsewhere.lan", False)):  # fmt: skip
+            lines = f'{ca_line}\ntls_server_name = "{server_name}"'
+            cfg = _remote_config(tmp_path / f"{name}.toml", port, lines)
+            svc_n = serve(tmp_path / f"svc-{name}", None, ["--config", str(cfg)])
+            r = _query(svc_n.address)
+            if ok:  # the shard, reached again over TLS, kept what it acknowledged
+                assert r["missing_shards"] == [] and r["hits"] == got["hits"], name
+            else:
+                assert r["missing_shards"] == ["remote-0"], name
+            assert svc_n.stop() == 0
     finally:
         proc.terminate()
         proc.wait(timeout=10)
