@@ -260,9 +260,7 @@ def matrix_to_proto(qm: Any) -> pb.QueryMatrix:
     msg = pb.QueryMatrix(index=qm.index, feature_ids=list(qm.feature_ids),
                          selected=list(qm.selected))  # fmt: skip
     for c in qm.columns:
-        msg.columns.append("".join(
-            "*" if not (c.mask >> i) & 1 else str((c.value >> i) & 1) for i in range(n)
-        ))  # fmt: skip
+        msg.columns.append("".join(c.cell(i) for i in range(n)))
         msg.max_mask_s.append(float(c.max_mask_s) if c.masked else 0.0)
     return msg
 

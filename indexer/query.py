@@ -110,6 +110,10 @@ class Column:
         """Whether a segment of this code falls in this column."""
         return (int(code) & self.mask) == self.value
 
+    def cell(self, bit: int) -> str:
+        """The cell of index bit `bit` (row): ``"1"``, ``"0"`` or ``"*"`` (an asterisk)."""
+        return "*" if not (self.mask >> bit) & 1 else str((self.value >> bit) & 1)
+
 
 @dataclass(frozen=True)
 class QueryMatrix:
@@ -272,9 +276,7 @@ class QueryMatrix:
         """The matrix as the paper prints it: one row per feature, ``*`` for an asterisk."""
         lines = []
         for i, f in reversed(list(enumerate(self.feature_ids))):
-            cells = [
-                "*" if not (c.mask >> i) & 1 else str((c.value >> i) & 1) for c in self.columns
-            ]
+            cells = [c.cell(i) for c in self.columns]
             mark = " +" if f in self.selected else ""
             lines.append(" ".join(cells) + f"  {f}{mark}")
         return "\n".join(lines)
