@@ -54,7 +54,11 @@ def column_set(offsets: np.ndarray, list_segs: np.ndarray, doc_first: np.ndarray
         First and last segment id of each maximal run of consecutive admitted segments of
         one document, ascending.
     """
-    return _njit_column_runs(offsets, list_segs, doc_first, np.int64(mask), np.int64(value))
+    set_off, lo, hi = _njit_all_runs(np.array([mask], dtype=np.int64),
+                                     np.array([value], dtype=np.int64), offsets, list_segs,
+                                     doc_first)  # fmt: skip
+    n = int(set_off[1])  # the arrays are sized for every admitted segment, not every run
+    return lo[:n], hi[:n]
 
 
 # de Bruijn sequence for the index of a 64-bit word's lowest set bit (numba has no ctz)
@@ -133,18 +137,6 @@ def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, po
     return n_lo
 
 
-@njit(cache=True, nogil=True)
-def _njit_column_runs(offsets, list_segs, doc_first, mask, value):  # type: ignore[no-untyped-def]
-    n_words = (list_segs.shape[0] + 63) >> 6
-    opens, closes = _doc_edges(doc_first, n_words)
-    total = _admitted(offsets, mask, value)
-    lo = np.empty(total, dtype=np.int32)
-    hi = np.empty(total, dtype=np.int32)
-    words = np.empty(n_words, dtype=np.uint64)
-    n = _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, 0)
-    return lo[:n], hi[:n]
-
-
 def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
                    set_value: np.ndarray, col_mask_s: np.ndarray, arrays: Any,
                    dp: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
@@ -174,7 +166,8 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
 
 @njit(cache=True, nogil=True)
 def _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first):  # type: ignore[no-untyped-def]
-    """The runs of every distinct set column, concatenated: (set_off, run_lo, run_hi)."""
+    """The runs of every distinct set column, concatenated: (set_off, run_lo, run_hi); set
+    ``j``'s runs are ``[set_off[j], set_off[j + 1])``, and the arrays may run past the last."""
     n_sets = set_mask.shape[0]
     n_words = (list_segs.shape[0] + 63) >> 6
     opens, closes = _doc_edges(doc_first, n_words)

@@ -282,20 +282,13 @@ class QueryMatrix:
         return "\n".join(lines)
 
 
-#: Which matcher `search` uses: "auto" (by the estimated cost), "frontier" or "dp"; the two
-#: return the same hits (tests run both against the oracle).
+#: Which matcher `search` uses: "auto" (the frontier search), "frontier" or "dp"; the two
+#: return the same hits (tests run both against the oracle). Measured on the quality
+#: benchmark's ten queries at 1M frames, once the frontier search skipped the starts that
+#: cannot reach the first set column after the first: it is as fast as the program on long
+#: queries without masked columns (jog, 7 columns: 1.32 against 1.33 ms) and 2-5x faster with
+#: masked ones (punch: 0.55 against 2.9 ms).
 MATCHER = "auto"
-
-
-def _use_dp(kinds: np.ndarray) -> bool:
-    if MATCHER != "auto":
-        return MATCHER == "dp"
-    # Measured on the quality benchmark's ten queries at 1M frames, once the frontier search
-    # skipped the starts that cannot reach the first set column after the first: it is as fast
-    # as the program on long queries without masked columns (jog, 7 columns: 1.32 against
-    # 1.33 ms) and 2-5x faster with masked ones (punch: 0.55 against 2.9 ms).
-    del kinds
-    return False
 
 
 def search(index: Index, query: QueryMatrix) -> Hits:
@@ -333,4 +326,4 @@ def search(index: Index, query: QueryMatrix) -> Hits:
             col_set[k] = set_of.setdefault((c.mask, c.value), len(set_of))
     codes = np.array(list(set_of), dtype=np.int64).reshape(-1, 2)
     return Hits(*_postings.search_columns(kinds, col_set, codes[:, 0].copy(), codes[:, 1].copy(),
-                                          col_mask_s, a, _use_dp(kinds)))  # fmt: skip
+                                          col_mask_s, a, MATCHER == "dp"))  # fmt: skip
