@@ -40,6 +40,7 @@ __all__ = [
     "TokenAuthInterceptor",
     "build_server",
     "call_metadata",
+    "client_channel",
     "confine",
     "error_info",
     "handle_errors",
@@ -459,8 +460,48 @@ def confine(path: str | os.PathLike[str], roots: Sequence[Path]) -> Path:
 
 
 # --------------------------------------------------------------------------------------
-# Servers
+# Channels and servers
 # --------------------------------------------------------------------------------------
+def client_channel(
+    address: str,
+    options: Sequence[tuple[str, Any]],
+    *,
+    ca: str | Path | None = None,
+    cert: str | Path | None = None,
+    key: str | Path | None = None,
+    server_name: str | None = None,
+) -> grpc.Channel:
+    """A channel to a server: plaintext, or TLS trusting `ca` (PEM).
+
+    `cert`/`key` (PEM) present a client certificate, to a server that asks for one (`Tls`
+    with ``client_ca``); `server_name` is the name checked against the server's certificate
+    when it is not the address's host.
+
+    Raises
+    ------
+    ValueError
+        For half a client certificate, a certificate or server name without `ca`, or a PEM
+        file that cannot be read.
+    """
+    if (cert is None) != (key is None):
+        raise ValueError("a client certificate needs both its chain and its key")
+    if ca is None:
+        if cert is not None:
+            raise ValueError("a client certificate is for TLS: give the service's CA too")
+        if server_name is not None:
+            raise ValueError("a TLS server name needs the CA to check it with")
+        return grpc.insecure_channel(address, options=list(options))
+    try:
+        root = Path(ca).read_bytes()
+        chain = Path(cert).read_bytes() if cert is not None else None
+        private = Path(key).read_bytes() if key is not None else None
+    except OSError as exc:
+        raise ValueError(f"cannot read a TLS file: {exc}") from None
+    creds = grpc.ssl_channel_credentials(root, private_key=private, certificate_chain=chain)
+    extra = [("grpc.ssl_target_name_override", server_name)] if server_name else []
+    return grpc.secure_channel(address, creds, options=[*options, *extra])
+
+
 @dataclass
 class Tls:
     """PEM file paths for a TLS server (with `client_ca`: clients must present certificates)."""

@@ -17,7 +17,7 @@ from typing import Any
 import grpc
 from mocap.shard.v1 import shard_pb2_grpc
 
-from indexer._rpc import ServiceError, call_metadata, error_info
+from indexer._rpc import ServiceError, call_metadata, client_channel, error_info
 
 __all__ = ["CLIENT_FAULTS", "ShardPool", "ShardReply"]
 
@@ -79,16 +79,12 @@ class ShardPool:
             raise ValueError(f"TLS given for unknown shards {sorted(unknown)}")
         self._channels = []
         for name, address in shards:
-            if name not in tls:
-                self._channels.append(grpc.insecure_channel(address, options=opts))
-                continue
-            ca, server_name = tls[name]
+            ca, server_name = tls.get(name, (None, None))
             try:
-                creds = grpc.ssl_channel_credentials(Path(ca).read_bytes())
-            except OSError as exc:
-                raise ValueError(f"shard {name!r}: cannot read its TLS CA {ca}: {exc}") from None
-            extra = [("grpc.ssl_target_name_override", server_name)] if server_name else []
-            self._channels.append(grpc.secure_channel(address, creds, options=opts + extra))
+                channel = client_channel(address, opts, ca=ca, server_name=server_name)
+            except ValueError as exc:
+                raise ValueError(f"shard {name!r}: {exc}") from None
+            self._channels.append(channel)
         self.stubs = [shard_pb2_grpc.ShardStub(c) for c in self._channels]
         self.metadata = call_metadata(token)
 

@@ -25,7 +25,7 @@ from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
 
 from indexer import _convert as conv
-from indexer._rpc import call_metadata, error_info
+from indexer._rpc import call_metadata, client_channel, error_info
 
 __all__ = ["POSE_MARGIN_S", "Client", "ServiceCallError"]
 
@@ -87,22 +87,7 @@ class Client:
             ("grpc.max_send_message_length", 64 << 20),
         ]
         token = token if token is not None else os.environ.get("MOCAP_TOKEN")
-        if (tls_cert is None) != (tls_key is None):
-            raise ValueError("a client certificate needs both its chain and its key")
-        if tls_cert is not None and tls_ca is None:
-            raise ValueError("a client certificate is for TLS: give the service's CA too")
-        if tls_ca is not None:
-            try:
-                ca = Path(tls_ca).read_bytes()
-                pair: tuple[bytes | None, bytes | None] = (None, None)
-                if tls_cert is not None and tls_key is not None:
-                    pair = (Path(tls_key).read_bytes(), Path(tls_cert).read_bytes())
-            except OSError as exc:
-                raise ValueError(f"cannot read a TLS file: {exc}") from None
-            creds = grpc.ssl_channel_credentials(ca, private_key=pair[0], certificate_chain=pair[1])
-            self._channel = grpc.secure_channel(address, creds, options=opts)
-        else:
-            self._channel = grpc.insecure_channel(address, options=opts)
+        self._channel = client_channel(address, opts, ca=tls_ca, cert=tls_cert, key=tls_key)
         self.metadata = call_metadata(token)
         self.stub = query_pb2_grpc.MotionSearchStub(self._channel)
 
