@@ -29,8 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from plugins import MIRROR_JOINTS, Motion
+from mocap_retrieval.plugins import MIRROR_JOINTS, Motion
 
 __all__ = [
     "SCALE_RANGE",
@@ -88,7 +87,7 @@ def load_sources(data: Path, limit_frames: int | None = None) -> list[Motion]:
     list of Motion
         All with the same joints (the CMU/HDM05 ASF skeletons map to the same canonical set).
     """
-    from plugins import read_motion
+    from mocap_retrieval.plugins import read_motion
 
     from ._annotations import d20_files
 
@@ -244,7 +243,7 @@ def document_bits(
         Columns in ``feature_set.all_ids`` order.
     positions : numpy.ndarray, shape=(n_frames, n_joints, 3), float32, or None
     """
-    from indexer.features import evaluate_features
+    from mocap_retrieval.indexer.features import evaluate_features
 
     specs = [feature_set.feature(f) for f in feature_set.all_ids]
     bits, pos = [], []

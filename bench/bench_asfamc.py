@@ -18,10 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench._report import report, timed
-from plugins._asf import AsfSkeleton
-from plugins.asfamc import AsfAmcReader, find_skeleton, read_asf
+from mocap_retrieval.bench._report import report, timed
+from mocap_retrieval.plugins._asf import AsfSkeleton
+from mocap_retrieval.plugins.asfamc import AsfAmcReader, find_skeleton, read_asf
 
 _DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 DATA = Path(os.environ.get("MOCAP_SHARED_DATA", _DEFAULT_DATA))

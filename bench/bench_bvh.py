@@ -19,10 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench._report import report, timed
-from plugins._bvh_mapping import LENGTH_UNITS
-from plugins.bvh import BvhReader
+from mocap_retrieval.bench._report import report, timed
+from mocap_retrieval.plugins._bvh_mapping import LENGTH_UNITS
+from mocap_retrieval.plugins.bvh import BvhReader
 
 _DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 DATA = Path(os.environ.get("MOCAP_SHARED_DATA", _DEFAULT_DATA))

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench._report import report, timed
+from mocap_retrieval.bench._report import report, timed
 
 DATA = Path(
     os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared/data")
@@ -47,8 +47,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="two small files, one repetition")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args(argv)
-    from plugins._c3d_io import read_raw
-    from plugins.c3d import C3dReader
+    from mocap_retrieval.plugins._c3d_io import read_raw
+    from mocap_retrieval.plugins.c3d import C3dReader
 
     repeat = 1 if args.quick else args.repeat
     reader = C3dReader()

@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench._report import report, timed
+from mocap_retrieval.bench._report import report, timed
 
 DATA = Path(
     os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -115,9 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_features", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="two motions, fewer repeats")
     args = parser.parse_args(argv)
-    from indexer.feature_set import load_feature_set
-    from indexer.features import evaluate_features
-    from plugins import read_motion
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.features import evaluate_features
+    from mocap_retrieval.plugins import read_motion
 
     if not (DATA / "inventory.csv").is_file():
         print(f"bench_features: the real-data collection is absent ({DATA}); nothing to time")

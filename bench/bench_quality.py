@@ -56,10 +56,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench import _annotations as ann
-from bench._baselines import DTW_JOINTS, dtw_search, normalise_pose, scan_hits
-from bench._report import RESULTS_DIR, portable, report, timed
+from mocap_retrieval.bench import _annotations as ann
+from mocap_retrieval.bench._baselines import DTW_JOINTS, dtw_search, normalise_pose, scan_hits
+from mocap_retrieval.bench._report import RESULTS_DIR, portable, report, timed
 
 __all__ = ["Built", "build_d20", "build_large", "load_queries", "main", "run_query"]
 
@@ -95,7 +94,7 @@ def _log(msg: str) -> None:
 # -- feature sets ---------------------------------------------------------------------------
 def feature_set(variant: str = "default", path: str | None = None) -> Any:
     """The Table 1 set (or the set at `path`), `VARIANTS[variant]` applied to its velocities."""
-    from indexer.feature_set import feature_set_from_dict, load_feature_set
+    from mocap_retrieval.indexer.feature_set import feature_set_from_dict, load_feature_set
 
     fs = load_feature_set(path)
     over = VARIANTS[variant]
@@ -167,7 +166,7 @@ class _Builder:
     """Adds documents and collects names, ground truth and DTW poses."""
 
     def __init__(self, path: Path, fs: Any) -> None:
-        from indexer.database import Database
+        from mocap_retrieval.indexer.database import Database
 
         if path.exists():
             shutil.rmtree(path)
@@ -184,7 +183,7 @@ class _Builder:
 
     def add_motion(self, name: str, motion: Any, intervals: Sequence[ann.Interval],
                    *, store_positions: bool) -> int:  # fmt: skip
-        from indexer.features import evaluate_features
+        from mocap_retrieval.indexer.features import evaluate_features
 
         bits = np.asarray(evaluate_features(motion, self.specs), dtype=bool)
         pos = np.asarray(motion.positions, np.float32) if store_positions else None
@@ -218,7 +217,7 @@ class _Builder:
 
 
 def _load_built(path: Path, fs: Any) -> Built | None:
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     if not (path / "complete").is_file():
         return None
@@ -231,7 +230,7 @@ def _load_built(path: Path, fs: Any) -> Built | None:
 
 
 def _read(rel: str, skeleton: str | None = None) -> Any:
-    from plugins import read_motion
+    from mocap_retrieval.plugins import read_motion
 
     opts = {"skeleton": str(DATA / skeleton)} if skeleton else {}
     return read_motion(DATA / rel, **opts)
@@ -283,7 +282,7 @@ def source_of(name: str) -> str:
 
 
 def _mirror(motion: Any) -> Any:
-    from plugins.api import Motion, mirror_joint_name
+    from mocap_retrieval.plugins.api import Motion, mirror_joint_name
 
     pos = np.array(motion.positions, dtype=np.float32)
     pos[..., 0] *= -1
@@ -293,7 +292,7 @@ def _mirror(motion: Any) -> Any:
 
 def _warp(motion: Any, speed: float) -> Any:
     """Resampled so it plays `speed` times as fast (linear interpolation, same fps)."""
-    from plugins.api import Motion
+    from mocap_retrieval.plugins.api import Motion
 
     n = motion.n_frames
     t = np.arange(0.0, n - 1, speed)
@@ -444,7 +443,7 @@ def _spec(qc: QueryClass, built: Built) -> dict[str, Any]:
 
 def _leaf_matrices(built: Built, spec: dict[str, Any]) -> list[tuple[Any, Any]]:
     """(index, query matrix) of every leaf, for the scan baseline."""
-    from indexer.spec import parse_spec
+    from mocap_retrieval.indexer.spec import parse_spec
 
     db = built.db
     qs = parse_spec(spec, db.feature_set)
@@ -456,7 +455,7 @@ def _leaf_matrices(built: Built, spec: dict[str, Any]) -> list[tuple[Any, Any]]:
 
 
 def _combine_like(node: dict[str, Any], leaf_hits: list[Any], counter: list[int]) -> Any:
-    from indexer.combine import Hits, intersect, merge
+    from mocap_retrieval.indexer.combine import Hits, intersect, merge
 
     if "merge" in node:
         a = _combine_like(node["merge"][0], leaf_hits, counter)

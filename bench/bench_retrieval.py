@@ -31,8 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench._report import report
+from mocap_retrieval.bench._report import report
 
 DATA = Path(os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" /
                            "data"))  # fmt: skip
@@ -46,8 +45,8 @@ LEAVES = [
 
 
 def _prepare(path: str) -> tuple[str, np.ndarray, float] | None:
-    from indexer.database import prepare_file
-    from indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.database import prepare_file
+    from mocap_retrieval.indexer.feature_set import load_feature_set
 
     try:
         p = prepare_file(path, load_feature_set(None))
@@ -58,7 +57,7 @@ def _prepare(path: str) -> tuple[str, np.ndarray, float] | None:
 
 def _collection(quick: bool, db_path: Path | None) -> list[tuple[str, np.ndarray, float]]:
     if db_path is not None:
-        from indexer.database import Database
+        from mocap_retrieval.indexer.database import Database
 
         with Database.open(db_path) as db:
             return [(d["path"], db.bits(d["id"]), float(d["fps"])) for d in db.documents()]
@@ -82,9 +81,9 @@ def _mirror_perm(all_ids: Sequence[str]) -> np.ndarray:
 
 
 def _build(fs: Any, docs: list[tuple[str, np.ndarray, float]]) -> tuple[dict[str, Any], int]:
-    from indexer.index import Index
-    from indexer.ranking import Progressions
-    from indexer.segments import encode, segment_codes
+    from mocap_retrieval.indexer.index import Index
+    from mocap_retrieval.indexer.ranking import Progressions
+    from mocap_retrieval.indexer.segments import encode, segment_codes
 
     all_ids = tuple(fs.all_ids)
     indexes = {n: Index(n, ids, fs.digest) for n, ids in fs.indexes.items()}
@@ -123,8 +122,8 @@ def _million(docs: list[tuple[str, np.ndarray, float]], all_ids: Sequence[str], 
 
 def _scan_search(index: Any, query: Any) -> Any:
     """Brute force: admitted segments found by scanning every segment's code per column."""
-    from indexer import _postings
-    from indexer.combine import Hits
+    from mocap_retrieval.indexer import _postings
+    from mocap_retrieval.indexer.combine import Hits
 
     a = index.arrays
     parts: list[np.ndarray] = []
@@ -153,7 +152,7 @@ def _scan_search(index: Any, query: Any) -> Any:
 
 def _queries(fs: Any, docs: list[tuple[str, np.ndarray, float]], cols: dict[str, list[int]],
              n: int, rng: np.random.Generator) -> list[Any]:  # fmt: skip
-    from indexer.query import QueryMatrix
+    from mocap_retrieval.indexer.query import QueryMatrix
 
     out: list[Any] = []
     tries = 0
@@ -178,7 +177,7 @@ def _queries(fs: Any, docs: list[tuple[str, np.ndarray, float]], cols: dict[str,
 
 
 def _time_queries(built: dict[str, Any], queries: list[Any]) -> dict[str, float]:
-    from indexer.query import search
+    from mocap_retrieval.indexer.query import search
 
     idx_ms, scan_ms, hits = [], [], []
     for q in queries:
@@ -205,9 +204,9 @@ def _time_queries(built: dict[str, Any], queries: list[Any]) -> dict[str, float]
 
 
 def _time_ranking(built: dict[str, Any], docs: list, rng: np.random.Generator) -> float:
-    from indexer.combine import Hits
-    from indexer.ranking import rank
-    from indexer.segments import encode, segment_codes
+    from mocap_retrieval.indexer.combine import Hits
+    from mocap_retrieval.indexer.ranking import rank
+    from mocap_retrieval.indexer.segments import encode, segment_codes
 
     lengths = np.array([d[1].shape[0] for d in docs])
     ok = np.flatnonzero(lengths > 400)
@@ -239,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--db", type=Path, help="take the documents of this database")
     ap.add_argument("--frames", type=int, default=1_000_000, help="size of the large collection")
     args = ap.parse_args(argv)
-    from indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.feature_set import load_feature_set
 
     fs = load_feature_set(None)
     rng = np.random.default_rng(0)

@@ -143,8 +143,8 @@ def _make_doc(
 
 
 def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: bool) -> dict:
-    from indexer.database import Database
-    from indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.indexer.feature_set import load_feature_set
 
     from ._synth_db import load_sources, plan_documents
 
@@ -231,8 +231,8 @@ def _pct(values: Sequence[float]) -> tuple[float, float]:
 def _warm_up(path: Path, specs: Sequence[tuple[str, dict[str, Any]]]) -> None:
     """Run every query on a one-document database, so that the resident-memory growth
     measured next is the database's, not that of imported modules and compiled kernels."""
-    from indexer.database import Database
-    from plugins import read_motion
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.plugins import read_motion
 
     from ._synth_db import Variant, document_bits
 
@@ -246,7 +246,7 @@ def _warm_up(path: Path, specs: Sequence[tuple[str, dict[str, Any]]]) -> None:
 
 
 def _phase_query(work: Path, repeats: int) -> dict:
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     specs = examples(DATA)
     _warm_up(work / "warm-up", specs)
@@ -294,10 +294,10 @@ def _phase_service(work: Path, n_shards: int, repeats: int) -> dict:
     import grpc
     import psutil
     from mocap.query.v1 import query_pb2_grpc
+    from mocap_retrieval.query_service.client import Client
 
-    from query_service.client import Client
-
-    cmd = [sys.executable, "-m", "plugins.cli", "serve", str(work / f"svc{n_shards}"),
+    cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve",
+           str(work / f"svc{n_shards}"),
            "--shards", str(n_shards), "--json"]  # fmt: skip
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -344,7 +344,16 @@ def _phase_service(work: Path, n_shards: int, repeats: int) -> dict:
 
 # ----------------------------------------------------------------------------- driver
 def _child(phase: str, out: Path, *args: str) -> dict:
-    cmd = [sys.executable, "-m", "bench.bench_scale", "--phase", phase, "--out", str(out), *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mocap_retrieval.bench.bench_scale",
+        "--phase",
+        phase,
+        "--out",
+        str(out),
+        *args,
+    ]
     subprocess.run(cmd, check=True, cwd=Path(__file__).resolve().parents[1])
     result: dict = json.loads(out.read_text())
     return result

@@ -26,8 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench._report import report
+from mocap_retrieval.bench._report import report
 
 __all__ = ["main"]
 
@@ -35,8 +34,8 @@ N_SHARDS = 4
 
 
 def _spec() -> dict[str, Any]:
-    from plugins import SAMPLE_DATA
-    from query_service.demo import DEMO_SPEC
+    from mocap_retrieval.plugins import SAMPLE_DATA
+    from mocap_retrieval.query_service.demo import DEMO_SPEC
 
     spec = json.loads(json.dumps(DEMO_SPEC).replace("{sample}", SAMPLE_DATA.as_posix()))
     spec["limit"] = 100
@@ -45,11 +44,11 @@ def _spec() -> dict[str, Any]:
 
 def _build(folder: Path, target_frames: int) -> dict[str, Any]:
     """Shard databases of at least `target_frames` frames; returns what was built."""
-    from indexer.database import Database, prepare_file
-    from indexer.feature_set import load_feature_set
-    from plugins import SAMPLE_DATA
-    from query_service._cli_service import service_config
-    from query_service.planner import assign_shard
+    from mocap_retrieval.indexer.database import Database, prepare_file
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.plugins import SAMPLE_DATA
+    from mocap_retrieval.query_service._cli_service import service_config
+    from mocap_retrieval.query_service.planner import assign_shard
 
     fs = load_feature_set(None)
     service_config(folder, N_SHARDS)
@@ -83,11 +82,11 @@ def _in_process(folder: Path, spec: dict[str, Any], repeat: int) -> tuple[float,
     time) and the shards' own work (`ShardStore.search` with the example's bits evaluated
     once, as the query service sends them), both summed over the four databases.
     """
-    from indexer._convert import bits_to_proto
-    from indexer.database import Database
-    from indexer.features import evaluate_features
-    from indexer.search import ShardStore, frame_range
-    from plugins import read_motion
+    from mocap_retrieval.indexer._convert import bits_to_proto
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.indexer.features import evaluate_features
+    from mocap_retrieval.indexer.search import ShardStore, frame_range
+    from mocap_retrieval.plugins import read_motion
 
     stores = [ShardStore(Database.open(folder / f"shard-{k}")) for k in range(N_SHARDS)]
     fs = stores[0].feature_set
@@ -112,7 +111,7 @@ def _in_process(folder: Path, spec: dict[str, Any], repeat: int) -> tuple[float,
 
 
 def _load(address: str, spec: dict[str, Any], clients: int, seconds: float) -> dict[str, Any]:
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     with Client(address, timeout_s=30.0) as warm:
         warm.wait_ready(30)
@@ -175,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         built = _build(folder, frames)
         embedded_ms, shards_ms = _in_process(folder, spec, repeat=5)
         proc = subprocess.Popen(
-            [sys.executable, "-m", "plugins.cli", "serve", str(folder), "--json"],
+            [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(folder), "--json"],
             stdout=subprocess.PIPE,
             text=True,
         )

@@ -44,10 +44,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench import _annotations as ann
-from bench import bench_quality as bq
-from bench._report import report
+from mocap_retrieval.bench import _annotations as ann
+from mocap_retrieval.bench import bench_quality as bq
+from mocap_retrieval.bench._report import report
 
 __all__ = ["fold_of", "main", "tune_class"]
 
@@ -159,11 +158,11 @@ def _leaf_node(index: str, feats: Sequence[str], mask: float) -> dict[str, Any]:
 
 def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[str, Any]:
     """Search one class; returns the held-out and all-D20 figures and the chosen definitions."""
-    from indexer.collapse import collapse_ranked
-    from indexer.combine import merge
-    from indexer.ranking import rank
-    from indexer.segments import encode, segment_codes
-    from indexer.spec import DEFAULTS, Leaf
+    from mocap_retrieval.indexer.collapse import collapse_ranked
+    from mocap_retrieval.indexer.combine import merge
+    from mocap_retrieval.indexer.ranking import rank
+    from mocap_retrieval.indexer.segments import encode, segment_codes
+    from mocap_retrieval.indexer.spec import DEFAULTS, Leaf
 
     db = built.db
     doc, ex_a, ex_e = bq._example_range(qc, built)
@@ -271,7 +270,7 @@ def _fig(f: Sequence[int]) -> str:
 def _on_large(qc: bq.QueryClass, large: bq.Built, res: dict[str, Any]) -> dict[str, Any]:
     """Each fold's chosen definition (and cut) run on the large database and scored on the
     documents of the other fold: held-out figures at the benchmark's scale."""
-    from indexer.combine import Hits
+    from mocap_retrieval.indexer.combine import Hits
 
     _, a, e = bq._example_range(qc, large)
     scorer = _Scorer(large, qc, (qc.example_file, a, e))

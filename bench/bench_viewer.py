@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench._report import report
+from mocap_retrieval.bench._report import report
 
 SAMPLE = Path(__file__).resolve().parents[1] / "plugins" / "sample_data" / "cmu" / "13_29.amc"
 CLIP_FRAMES = 600
@@ -43,9 +43,9 @@ def _hits(n: int, n_frames: int) -> list[dict[str, Any]]:
 
 def offscreen_ms(n_skeletons: int, frames: int, size: tuple[int, int]) -> dict[str, Any]:
     """Per-frame offscreen render times (ms) with `n_skeletons` figures."""
-    from plugins.registry import read_motion
-    from viewer import _scene
-    from viewer._render import FigureRenderer
+    from mocap_retrieval.plugins.registry import read_motion
+    from mocap_retrieval.viewer import _scene
+    from mocap_retrieval.viewer._render import FigureRenderer
 
     motion = read_motion(SAMPLE)
     hits = _hits(n_skeletons, motion.n_frames)
@@ -65,8 +65,8 @@ def offscreen_ms(n_skeletons: int, frames: int, size: tuple[int, int]) -> dict[s
 
 def _gui_child(out: str, seconds: float) -> int:
     """In the child: open the window on the sample take, show 16 skeletons, play."""
-    from viewer._app import Driver, run_app
-    from viewer._backend import FileBackend
+    from mocap_retrieval.viewer._app import Driver, run_app
+    from mocap_retrieval.viewer._backend import FileBackend
 
     result: dict[str, Any] = {}
 
@@ -121,7 +121,8 @@ def gui_fps(seconds: float) -> dict[str, Any]:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "gui.json"
-            cmd = [sys.executable, "-m", "bench.bench_viewer", "--gui-child", str(out),
+            cmd = [sys.executable, "-m", "mocap_retrieval.bench.bench_viewer", "--gui-child",
+                   str(out),
                    "--seconds", str(seconds)]  # fmt: skip
             try:
                 subprocess.run(cmd, env=env, capture_output=True, timeout=120 + seconds,
@@ -149,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     seconds = args.seconds or (2.0 if args.quick else 5.0)
     if args.gui_child:
         return _gui_child(args.gui_child, seconds)
-    from viewer._render import ensure_headless
+    from mocap_retrieval.viewer._render import ensure_headless
 
     ensure_headless()
     w, h = (int(v) for v in args.size.split("x"))

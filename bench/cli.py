@@ -14,16 +14,34 @@ __all__ = ["BENCHMARKS", "register"]
 
 #: name -> (module, what it measures)
 BENCHMARKS: dict[str, tuple[str, str]] = {
-    "asfamc": ("bench.bench_asfamc", "ASF/AMC decode + forward kinematics, frames/s"),
-    "bvh": ("bench.bench_bvh", "BVH decode + forward kinematics, frames/s"),
-    "c3d": ("bench.bench_c3d", "C3D decode + marker mapping, frames/s"),
-    "features": ("bench.bench_features", "the 22 relational features, frames/s"),
-    "retrieval": ("bench.bench_retrieval", "index query and ranking time, 150k and 1M frames"),
-    "quality": ("bench.bench_quality", "the paper's Table 2 on annotated real data"),
-    "tune": ("bench.bench_tune", "cross-validated search of the quality queries' definitions"),
-    "scale": ("bench.bench_scale", "ingest, index size and latency from 0.15M to 10M frames"),
-    "service": ("bench.bench_service", "concurrent clients against the gRPC service"),
-    "viewer": ("bench.bench_viewer", "offscreen render and playback frame rate"),
+    "asfamc": (
+        "mocap_retrieval.bench.bench_asfamc",
+        "ASF/AMC decode + forward kinematics, frames/s",
+    ),
+    "bvh": ("mocap_retrieval.bench.bench_bvh", "BVH decode + forward kinematics, frames/s"),
+    "c3d": ("mocap_retrieval.bench.bench_c3d", "C3D decode + marker mapping, frames/s"),
+    "features": ("mocap_retrieval.bench.bench_features", "the 22 relational features, frames/s"),
+    "retrieval": (
+        "mocap_retrieval.bench.bench_retrieval",
+        "index query and ranking time, 150k and 1M frames",
+    ),
+    "quality": (
+        "mocap_retrieval.bench.bench_quality",
+        "the paper's Table 2 on annotated real data",
+    ),
+    "tune": (
+        "mocap_retrieval.bench.bench_tune",
+        "cross-validated search of the quality queries' definitions",
+    ),
+    "scale": (
+        "mocap_retrieval.bench.bench_scale",
+        "ingest, index size and latency from 0.15M to 10M frames",
+    ),
+    "service": (
+        "mocap_retrieval.bench.bench_service",
+        "concurrent clients against the gRPC service",
+    ),
+    "viewer": ("mocap_retrieval.bench.bench_viewer", "offscreen render and playback frame rate"),
 }
 
 

@@ -22,10 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from plugins.cli import CommandError, emit
-from plugins.commands import add_reader_arguments, reader_options
-from plugins.registry import FEATURE_TYPES, find_reader
+from mocap_retrieval.plugins.cli import CommandError, emit
+from mocap_retrieval.plugins.commands import add_reader_arguments, reader_options
+from mocap_retrieval.plugins.registry import FEATURE_TYPES, find_reader
 
 __all__ = ["register", "run_segments"]
 

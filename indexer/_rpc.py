@@ -132,7 +132,7 @@ def _classify(exc: BaseException) -> ServiceError:
     if isinstance(exc, ServiceError):
         return exc
     # imported here: plugins is cheap, but keeps this module importable on its own
-    from plugins.api import MotionFormatError
+    from mocap_retrieval.plugins.api import MotionFormatError
 
     if isinstance(exc, MotionFormatError):
         return ServiceError(

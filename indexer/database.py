@@ -133,7 +133,7 @@ def prepare_file(path: str | Path, feature_set: Any, **reader_options: Any) -> P
     MotionFormatError, FeatureUnavailableError, OSError
         When the file cannot be read or its features cannot be evaluated.
     """
-    from plugins import read_motion
+    from mocap_retrieval.plugins import read_motion
 
     from .features import evaluate_features
 
@@ -570,7 +570,7 @@ class Database:
             info = self.document(example.doc)
             bits, fps = self.bits(example.doc), float(info["fps"])
         else:
-            from plugins import read_motion
+            from mocap_retrieval.plugins import read_motion
 
             from .features import evaluate_features
 

@@ -27,7 +27,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from plugins.api import CANONICAL_JOINTS, mirror_joint_name
+from mocap_retrieval.plugins.api import CANONICAL_JOINTS, mirror_joint_name
 
 from . import config
 

@@ -212,7 +212,7 @@ class ShardStore:
 
     def ingest_path(self, path: Path, skeleton: Path | None = None) -> list[dict[str, Any]]:
         """Add a file or every motion file under a folder (the shard's own disk)."""
-        from plugins import find_reader
+        from mocap_retrieval.plugins import find_reader
 
         files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
         out = []

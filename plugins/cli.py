@@ -98,6 +98,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 if __name__ == "__main__":  # pragma: no cover
     # run the package's copy of this module, so exceptions raised by commands (which import
     # plugins.cli) are the same classes main() catches
-    from plugins.cli import main as _main
+    from mocap_retrieval.plugins.cli import main as _main
 
     sys.exit(_main())

@@ -106,7 +106,7 @@ def _client(args: argparse.Namespace) -> Any:
 
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
     """``mocap index --server HOST:PORT PATH...``: stream the files to the query service."""
-    from plugins.cli import CommandError, emit
+    from mocap_retrieval.plugins.cli import CommandError, emit
 
     from .client import ServiceCallError
 
@@ -127,7 +127,7 @@ def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
 
 def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:
     """``mocap query --server HOST:PORT SPEC``: the same JSON as the embedded database."""
-    from plugins.cli import CommandError, emit
+    from mocap_retrieval.plugins.cli import CommandError, emit
 
     from .cli import hits_text
     from .client import ServiceCallError
@@ -199,7 +199,7 @@ def split_embedded(db: Path, n: int) -> Path:
     Path
         The service folder.
     """
-    from indexer.database import Database, PreparedDocument
+    from mocap_retrieval.indexer.database import Database, PreparedDocument
 
     from .planner import assign_shard
 
@@ -258,7 +258,7 @@ def split_embedded(db: Path, n: int) -> Path:
 
 
 def _open_or_create(path: Path, feature_set: Any) -> Any:
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     if (path / _EMBEDDED_CATALOG).is_file():
         return Database.open(path, feature_set)
@@ -276,7 +276,7 @@ class Running:
         if local:
             # compile the query kernels once, here, into numba's on-disk cache: the local shards
             # then load them (each warms up too) instead of all compiling them at once
-            from indexer._warmup import warm_up
+            from mocap_retrieval.indexer._warmup import warm_up
 
             warm_up()
         self.local = LocalShards(local, token=cfg.shard_token)
@@ -319,7 +319,7 @@ class Running:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from indexer._rpc import Tls
+    from mocap_retrieval.indexer._rpc import Tls
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")

@@ -23,9 +23,8 @@ import grpc
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.shard.v1 import shard_pb2 as spb
-
-from indexer import _convert as conv
-from indexer._rpc import Limits, ServiceError, confine
+from mocap_retrieval.indexer import _convert as conv
+from mocap_retrieval.indexer._rpc import Limits, ServiceError, confine
 
 from . import planner
 from ._shards import ShardPool
@@ -246,7 +245,7 @@ class Frontdoor:
             motion = self._read_motion(ex, src)
             frames = _cut(motion.n_frames, motion.fps, start, end)
             self.limits.check_example(frames.stop - frames.start)
-            from indexer.features import evaluate_features
+            from mocap_retrieval.indexer.features import evaluate_features
 
             bits = evaluate_features(motion, fs.features)[frames]
             fps = motion.fps
@@ -257,7 +256,7 @@ class Frontdoor:
         return cpb.Example(features=conv.bits_to_proto(bits, fps, fs.all_ids, fs.digest))
 
     def _read_motion(self, ex: cpb.Example, src: str) -> Any:
-        from plugins import Motion, read_motion
+        from mocap_retrieval.plugins import Motion, read_motion
 
         if src == "poses":
             p = ex.poses
@@ -331,7 +330,7 @@ class Frontdoor:
         root = confine(req.path, self.roots)
         skeleton = confine(req.skeleton, self.roots) if req.skeleton else None
         files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
-        from plugins import find_reader
+        from mocap_retrieval.plugins import find_reader
 
         out = qpb.IngestMotionPathResponse()
         for f in files:
@@ -457,6 +456,6 @@ def _sibling_asf(path: Path) -> Path | None:
     """The ASF an AMC needs by the CMU/HDM05 naming conventions, if one is found."""
     if path.suffix.lower() != ".amc":
         return None
-    from plugins.asfamc import find_skeleton
+    from mocap_retrieval.plugins.asfamc import find_skeleton
 
     return find_skeleton(path)[0]

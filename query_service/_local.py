@@ -105,7 +105,7 @@ class LocalShards:
         cmd = [
             sys.executable,
             "-m",
-            "indexer.shard_server",
+            "mocap_retrieval.indexer.shard_server",
             str(s.path),
             "--listen",
             f"127.0.0.1:{s.port}",

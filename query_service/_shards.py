@@ -16,8 +16,7 @@ from typing import Any
 
 import grpc
 from mocap.shard.v1 import shard_pb2_grpc
-
-from indexer._rpc import ServiceError, call_metadata, client_channel, error_info
+from mocap_retrieval.indexer._rpc import ServiceError, call_metadata, client_channel, error_info
 
 __all__ = ["CLIENT_FAULTS", "ShardPool", "ShardReply"]
 

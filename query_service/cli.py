@@ -26,7 +26,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from plugins.cli import CommandError, emit
+from mocap_retrieval.plugins.cli import CommandError, emit
 
 __all__ = ["cmd_index", "cmd_query", "collect_files", "register"]
 
@@ -48,7 +48,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_query)
 
-    if importlib.util.find_spec("query_service._cli_service") is not None:
+    if importlib.util.find_spec("mocap_retrieval.query_service._cli_service") is not None:
         from . import _cli_service
 
         _cli_service.add_server_options(subparsers.choices["index"], subparsers.choices["query"])
@@ -56,7 +56,7 @@ def register(subparsers: Any) -> None:
 
 
 def _claimed_extensions() -> dict[str, list[Any]]:
-    from plugins.registry import FORMATS, get_reader
+    from mocap_retrieval.plugins.registry import FORMATS, get_reader
 
     by_ext: dict[str, list[Any]] = {}
     for name, cls in FORMATS.items():
@@ -108,8 +108,8 @@ _WORKER_FS: dict[str, Any] = {}
 
 def _prepare(path: str, fs_source: str | None, options: dict[str, Any]) -> Any:
     """Worker: read and evaluate one file (the feature set is loaded once per process)."""
-    from indexer.database import prepare_file
-    from indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.database import prepare_file
+    from mocap_retrieval.indexer.feature_set import load_feature_set
 
     key = fs_source or ""
     try:
@@ -152,7 +152,7 @@ class _Progress:
 
 def cmd_index(args: argparse.Namespace) -> int:
     """``mocap index``."""
-    from indexer.database import Database, _file_key
+    from mocap_retrieval.indexer.database import Database, _file_key
 
     if getattr(args, "server", None):
         from ._cli_service import cmd_index_server
@@ -272,7 +272,7 @@ def _read_spec(spec: str) -> Any:
 
 def cmd_query(args: argparse.Namespace) -> int:
     """``mocap query``."""
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     if getattr(args, "server", None):
         from ._cli_service import cmd_query_server

@@ -23,9 +23,8 @@ import grpc
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
-
-from indexer import _convert as conv
-from indexer._rpc import call_metadata, client_channel, error_info
+from mocap_retrieval.indexer import _convert as conv
+from mocap_retrieval.indexer._rpc import call_metadata, client_channel, error_info
 
 __all__ = ["POSE_MARGIN_S", "Client", "ServiceCallError"]
 
@@ -261,7 +260,7 @@ class Client:
 def _find_skeleton(path: Path) -> Path | None:
     if path.suffix.lower() != ".amc":
         return None
-    from plugins.asfamc import find_skeleton
+    from mocap_retrieval.plugins.asfamc import find_skeleton
 
     return find_skeleton(path)[0]
 
@@ -281,7 +280,7 @@ def _example_poses(ex: Mapping[str, Any]) -> dict[str, Any]:
     """An example naming a local file, as poses around its frames; others unchanged."""
     if not isinstance(ex, Mapping) or not ("path" in ex or "sketch" in ex):
         return dict(ex) if isinstance(ex, Mapping) else ex  # type: ignore[return-value]
-    from plugins import read_motion
+    from mocap_retrieval.plugins import read_motion
 
     src = str(ex.get("path") or ex.get("sketch"))
     options: dict[str, Any] = {"skeleton": str(ex["skeleton"])} if ex.get("skeleton") else {}

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from indexer._rpc import Limits, Tls
+from mocap_retrieval.indexer._rpc import Limits, Tls
 
 __all__ = ["ServiceConfig", "ShardConfig", "load_config"]
 

@@ -62,7 +62,7 @@ def _relevant(hit: dict[str, Any], truth: list[tuple[str, int, int]]) -> bool:
 
 def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> int:
     """Run the demo; returns the exit status (0)."""
-    from plugins import SAMPLE_DATA
+    from mocap_retrieval.plugins import SAMPLE_DATA
 
     from ._cli_service import Running, service_config
     from .client import Client
@@ -130,11 +130,11 @@ def _table(hits: list[dict[str, Any]], truth: list[tuple[str, int, int]], result
 def _picture(client: Any, spec: dict[str, Any], hits: list[dict[str, Any]], path: Path,
              say: Any) -> str | None:  # fmt: skip
     try:
-        from viewer import render_hits
+        from mocap_retrieval.viewer import render_hits
     except ImportError as exc:
         say(f"no picture: the viewer is not installed ({exc}); pip install '.[viewer]'")
         return None
-    from plugins import Motion, read_motion
+    from mocap_retrieval.plugins import Motion, read_motion
 
     try:
         ex = spec["example"]

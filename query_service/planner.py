@@ -77,7 +77,7 @@ def example_frames(n_frames: int, fps: float, start_s: float | None, end_s: floa
     ValueError
         When the cut holds no frame.
     """
-    from indexer.search import frame_range
+    from mocap_retrieval.indexer.search import frame_range
 
     a, b = frame_range(n_frames, fps, start_s, end_s)
     return slice(a, b)

@@ -14,8 +14,7 @@ from pathlib import Path
 
 import grpc
 from mocap.query.v1 import query_pb2, query_pb2_grpc
-
-from indexer._rpc import Limits, ServerParts, Tls, build_server
+from mocap_retrieval.indexer._rpc import Limits, ServerParts, Tls, build_server
 
 from ._frontdoor import Frontdoor
 from ._shards import ShardPool
@@ -48,7 +47,7 @@ class Deps:
 
 def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
     """An unstarted query server bound to `address`, and its port."""
-    from indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.feature_set import load_feature_set
 
     fs = deps.feature_set if deps.feature_set is not None else load_feature_set(None)
     pool = ShardPool(deps.shards, deps.shard_token, deps.limits.max_message_bytes,

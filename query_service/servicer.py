@@ -12,8 +12,7 @@ from typing import Any
 import grpc
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
-
-from indexer._rpc import handle_errors
+from mocap_retrieval.indexer._rpc import handle_errors
 
 from ._frontdoor import Frontdoor
 

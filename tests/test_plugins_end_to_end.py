@@ -30,8 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from plugins import SAMPLE_DATA, read_motion
+from mocap_retrieval.plugins import SAMPLE_DATA, read_motion
 
 pytestmark = pytest.mark.slow
 
@@ -63,7 +62,7 @@ def run(args: list[str], site: Path | None) -> subprocess.CompletedProcess[str]:
 
 def mocap(site: Path | None, *args: str | Path) -> subprocess.CompletedProcess[str]:
     """``mocap ARGS`` in a subprocess."""
-    return run(["-m", "plugins.cli", *map(str, args)], site)
+    return run(["-m", "mocap_retrieval.plugins.cli", *map(str, args)], site)
 
 
 def mocap_json(site: Path | None, *args: str | Path) -> Any:
@@ -135,7 +134,7 @@ def test_trcj_file_in_a_folder_is_indexed(trcj_db: dict[str, Any]) -> None:
     first = trcj_db["first"]
     assert first["added"] == 1 and first["skipped"] == 0 and first["failed"] == []
     assert first["frames"] == TAKE_FRAMES and first["segments"] > 100
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     with Database.open(trcj_db["db"]) as db:
         docs = {Path(d["path"]).suffix: d for d in db.documents()}
@@ -154,7 +153,7 @@ def test_reindexing_the_folder_skips_the_trcj_file(trcj_db: dict[str, Any]) -> N
 
 
 def test_trcj_and_amc_documents_carry_the_same_feature_bits(trcj_db: dict[str, Any]) -> None:
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     with Database.open(trcj_db["db"]) as db:
         ids = {Path(d["path"]).suffix: d["id"] for d in db.documents()}
@@ -221,7 +220,7 @@ twin = "H2"
 @pytest.fixture(scope="module")
 def custom_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Table 1 plus ``height`` features H1/H2 and an index ``custom`` mixing both kinds."""
-    from indexer.feature_set import BUILTIN_FEATURE_SET
+    from mocap_retrieval.indexer.feature_set import BUILTIN_FEATURE_SET
 
     text = BUILTIN_FEATURE_SET.read_text()
     assert text.count("\n[indexes]\n") == 1 and text.count('\nname = "table1"\n') == 1

@@ -28,8 +28,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
-
-from plugins.api import Motion
+from mocap_retrieval.plugins.api import Motion
 
 from . import _scene
 from ._backend import (

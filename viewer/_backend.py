@@ -30,8 +30,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-
-from plugins.api import Motion
+from mocap_retrieval.plugins.api import Motion
 
 __all__ = [
     "Backend",
@@ -159,7 +158,7 @@ class FileBackend:
         """Read (once) the file `source` names; `BackendError` with the reader's message."""
         path = self._path_of(source)
         if path not in self._motions:
-            from plugins.registry import read_motion
+            from mocap_retrieval.plugins.registry import read_motion
 
             options: dict[str, Any] = {"skeleton": self._skeleton} if self._skeleton else {}
             try:
@@ -203,7 +202,7 @@ class FileBackend:
 
     # -- features ------------------------------------------------------------------------
     def _feature_set(self) -> Any:
-        from indexer.feature_set import load_feature_set
+        from mocap_retrieval.indexer.feature_set import load_feature_set
 
         try:
             return load_feature_set(self._feature_set_path)
@@ -223,7 +222,7 @@ class FileBackend:
         key = (_source_key(source), index)
         path = key[0]
         if key not in self._bits:
-            from indexer.features import evaluate_features
+            from mocap_retrieval.indexer.features import evaluate_features
 
             fs = self._feature_set()
             try:
@@ -258,7 +257,7 @@ class FileBackend:
         mask_cells: Sequence[tuple[str, int]] = (),
     ) -> QueryMatrixView:
         """The example's matrix before fault tolerance, with the given masks as asterisks."""
-        from indexer.segments import segment
+        from mocap_retrieval.indexer.segments import segment
 
         _, source, a, b = self._example(example)
         ids = self.list_indexes().get(index)
@@ -288,7 +287,7 @@ class FileBackend:
     # -- queries -------------------------------------------------------------------------
     def _index(self, name: str) -> Any:
         if name not in self._indexes:
-            from indexer.index import Index
+            from mocap_retrieval.indexer.index import Index
 
             fs = self._feature_set()
             if name not in fs.indexes:
@@ -324,7 +323,7 @@ class FileBackend:
         return {"hits": out, "timings_ms": {"retrieval": ms, "ranking": 0.0, "total": ms}}
 
     def _run_node(self, node: Mapping[str, Any], example: Mapping[str, Any] | None) -> Any:
-        from indexer.combine import intersect, merge
+        from mocap_retrieval.indexer.combine import intersect, merge
 
         if "merge" in node:
             a, b = node["merge"]
@@ -335,7 +334,7 @@ class FileBackend:
         return self._run_leaf(node, node.get("example", example))
 
     def _run_leaf(self, leaf: Mapping[str, Any], example: Mapping[str, Any] | None) -> Any:
-        from indexer.query import DEFAULT_MAX_MASK_S, QueryMatrix, search
+        from mocap_retrieval.indexer.query import DEFAULT_MAX_MASK_S, QueryMatrix, search
 
         if example is None:
             raise BackendError("the query has no example (give 'example' in the SPEC)")
@@ -389,7 +388,7 @@ class EmbeddedBackend(FileBackend):
     """
 
     def __init__(self, db_path: str | Path, **kwargs: Any) -> None:
-        from indexer.database import Database
+        from mocap_retrieval.indexer.database import Database
 
         try:
             self._db = Database.open(db_path)
@@ -470,7 +469,7 @@ class ServiceBackend(FileBackend):
         self._client: Any = None
 
     def _call(self, what: str, fn: Any, *args: Any) -> Any:
-        from query_service.client import Client, ServiceCallError
+        from mocap_retrieval.query_service.client import Client, ServiceCallError
 
         try:
             if self._client is None:

@@ -20,8 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-
-from plugins.api import Motion
+from mocap_retrieval.plugins.api import Motion
 
 from . import _scene
 from ._scene import Figure

@@ -17,8 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from plugins.api import CANONICAL_PARENTS, Motion
+from mocap_retrieval.plugins.api import CANONICAL_PARENTS, Motion
 
 __all__ = [
     "BACKGROUND",

@@ -149,7 +149,7 @@ def _connection(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from plugins.cli import CommandError, emit
+    from mocap_retrieval.plugins.cli import CommandError, emit
 
     hits = _load_hits(args.hits, args.limit) if args.hits else []
     if args.render is None and args.video is None:

@@ -16,8 +16,7 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-
-from plugins.api import API_VERSION
+from mocap_retrieval.plugins.api import API_VERSION
 
 from ._common import as_positions, check_columns, kernel, no_options
 

@@ -15,9 +15,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from plugins.api import FeatureUnavailableError, MissingJointError, Motion
-from plugins.registry import FEATURE_TYPES, PluginLoadError
+from mocap_retrieval.plugins.api import FeatureUnavailableError, MissingJointError, Motion
+from mocap_retrieval.plugins.registry import FEATURE_TYPES, PluginLoadError
 
 from ._boolean import evaluate_expr, parse_expr
 from ._common import kernel

@@ -22,8 +22,7 @@ from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
-
-from plugins.api import API_VERSION
+from mocap_retrieval.plugins.api import API_VERSION
 
 from .. import config
 from ._common import as_positions, check_columns, kernel

@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench import _annotations as ann
-from bench import bench_quality as bq
+from mocap_retrieval.bench import _annotations as ann
+from mocap_retrieval.bench import bench_quality as bq
 
 SQUATS = [f"hdm05/cut_amc/squat1Reps/HDM_bd_squat1Reps_00{i}_120.amc" for i in (1, 2, 3)]
 HOPS = [f"hdm05/cut_amc/hopBothLegs1hops/HDM_bd_hopBothLegs1hops_00{i}_120.amc" for i in (1, 2)]
@@ -41,7 +40,7 @@ def test_score_counts_each_interval_once_and_ignores(shared_data: Path) -> None:
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> bq.Built:
-    from plugins import read_motion
+    from mocap_retrieval.plugins import read_motion
 
     b = bq._Builder(tmp_path_factory.mktemp("quality") / "small", bq.feature_set())
     files = JACKS + SQUATS + HOPS
@@ -89,7 +88,7 @@ def test_distractor_trials_named_by_the_cmu_index_are_unjudged(shared_data: Path
 
 @pytest.mark.parametrize("name", ["jumping_jack", "squat"])
 def test_tuner_scores_as_the_query_path_does(small: bq.Built, name: str) -> None:
-    from bench import bench_tune as bt
+    from mocap_retrieval.bench import bench_tune as bt
 
     qc = next(q for q in bq.load_queries() if q.name == name)
     res = bt.tune_class(qc, small, qc.min_recall)
@@ -127,7 +126,7 @@ def test_tuner_scores_as_the_query_path_does(small: bq.Built, name: str) -> None
 
 
 def test_cost_cut_lies_midway_and_keeps_the_recall() -> None:
-    from bench import bench_tune as bt
+    from mocap_retrieval.bench import bench_tune as bt
 
     scorer = bt._Scorer.__new__(bt._Scorer)  # only its ground truth per fold is needed
     scorer.gt_fold_arr = np.array([0, 0])
@@ -158,8 +157,8 @@ def test_pose_queries_take_the_base_classes_and_their_own_definitions() -> None:
 def test_tuner_scorer_folds_copies_with_their_file_and_skips_unjudged(
     tmp_path: Path, shared_data: Path
 ) -> None:
-    from bench import bench_tune as bt
-    from plugins import read_motion
+    from mocap_retrieval.bench import bench_tune as bt
+    from mocap_retrieval.plugins import read_motion
 
     jack, jump = JACKS[0], "cmu_bvh/przestr_daz/02_04.bvh"  # 02_04: "jump, balance"
     b = bq._Builder(tmp_path / "db", bq.feature_set())
@@ -193,7 +192,7 @@ def test_tuner_scorer_folds_copies_with_their_file_and_skips_unjudged(
 
 
 def _hits(rows: list[tuple[int, int, int]]) -> object:
-    from indexer.combine import Hits
+    from mocap_retrieval.indexer.combine import Hits
 
     d, s, e = (np.array(c, dtype=np.int64) for c in zip(*rows, strict=True))
     return Hits.make(d, s, e)

@@ -6,10 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench import _synth_db as sd
-from indexer.feature_set import load_feature_set
-from plugins import Motion, read_motion
+from mocap_retrieval.bench import _synth_db as sd
+from mocap_retrieval.indexer.feature_set import load_feature_set
+from mocap_retrieval.plugins import Motion, read_motion
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +46,7 @@ def test_mirror_swaps_sides_and_is_an_involution(take: Motion) -> None:
 def test_mirrored_features_are_the_twins(take: Motion) -> None:
     fs = load_feature_set(None)
     specs = [fs.feature(f) for f in fs.all_ids]
-    from indexer.features import evaluate_features
+    from mocap_retrieval.indexer.features import evaluate_features
 
     plain = evaluate_features(take, specs)
     mir = evaluate_features(sd.variant_motion(take, sd.Variant(0, 1.0, True, 1.0)), specs)
@@ -92,7 +91,7 @@ def test_document_is_not_a_copy_of_its_source(take: Motion) -> None:
     assert pos.shape[0] == sd.warped_length(1200, 0.9) + sd.warped_length(1200, 1.2)
     first = pos[: sd.warped_length(1200, 0.9)]
     assert not np.allclose(first[: take.n_frames], take.positions[: first.shape[0]], atol=1e-2)
-    from indexer.features import evaluate_features
+    from mocap_retrieval.indexer.features import evaluate_features
 
     src_bits = evaluate_features(take, [fs.feature(f) for f in fs.all_ids])
     assert not np.array_equal(bits[:1200], src_bits)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mocap_retrieval.indexer.collapse import collapse
+from mocap_retrieval.indexer.combine import Hits
+from mocap_retrieval.indexer.spec import parse_spec
 
-from indexer.collapse import collapse
-from indexer.combine import Hits
-from indexer.spec import parse_spec
 from tests.naive import naive_collapse
 
 _hit = st.tuples(st.integers(0, 2), st.integers(0, 60), st.integers(1, 40))

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import pytest
-
-from indexer.combine import Hits, intersect, merge
+from mocap_retrieval.indexer.combine import Hits, intersect, merge
 
 
 def test_make_sorts_and_dedups() -> None:

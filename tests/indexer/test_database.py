@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from indexer.database import Database, DatabaseError
-from indexer.feature_set import load_feature_set
-from indexer.spec import LIMITS, Leaf, Merge, parse_spec
+from mocap_retrieval.indexer.database import Database, DatabaseError
+from mocap_retrieval.indexer.feature_set import load_feature_set
+from mocap_retrieval.indexer.spec import LIMITS, Leaf, Merge, parse_spec
 
 FS = load_feature_set(None)
 N = len(FS.all_ids)
@@ -173,7 +172,7 @@ def test_amc_example_takes_its_skeleton_from_the_spec(db: Database, tmp_path: Pa
 def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
     import tempfile
 
-    from indexer._warmup import warm_up
+    from mocap_retrieval.indexer._warmup import warm_up
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     calls: list[dict] = []

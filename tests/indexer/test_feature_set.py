@@ -5,13 +5,12 @@ from __future__ import annotations
 import copy
 
 import pytest
-
-from indexer.feature_set import (
+from mocap_retrieval.indexer.feature_set import (
     FeatureSetError,
     feature_set_from_dict,
     load_feature_set,
 )
-from plugins.api import mirror_joint_name
+from mocap_retrieval.plugins.api import mirror_joint_name
 
 FS = load_feature_set()
 
@@ -123,8 +122,8 @@ def test_user_copy_with_options_and_expression_twins(tmp_path):
 
 
 def test_pose_set_extends_table1_and_evaluates_on_real_motion():
-    from indexer.features import evaluate_features
-    from plugins import SAMPLE_DATA, read_motion
+    from mocap_retrieval.indexer.features import evaluate_features
+    from mocap_retrieval.plugins import SAMPLE_DATA, read_motion
 
     fs = load_feature_set("table1_pose")  # a built-in set by name
     assert fs.all_ids[:22] == FS.all_ids and len(fs.all_ids) == 32

@@ -7,10 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
-
-from indexer.feature_set import feature_set_from_dict, load_feature_set
-from indexer.features import (
+from mocap_retrieval.indexer.feature_set import feature_set_from_dict, load_feature_set
+from mocap_retrieval.indexer.features import (
     ExprSyntaxError,
     apply_threshold,
     evaluate_expr,
@@ -25,7 +23,9 @@ from indexer.features import (
     plane_distance,
     touch_distance,
 )
-from plugins.api import CANONICAL_JOINTS, FeatureUnavailableError, Motion
+from mocap_retrieval.plugins.api import CANONICAL_JOINTS, FeatureUnavailableError, Motion
+from numpy.testing import assert_allclose
+
 from tests import naive
 
 FS = load_feature_set()

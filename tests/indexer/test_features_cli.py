@@ -10,8 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from plugins.cli import main
+from mocap_retrieval.plugins.cli import main
 
 CMU = "cmu_asfamc/subjects"
 
@@ -98,7 +97,7 @@ def test_third_party_feature_type_installed_for_real(shared_data: Path, repo_roo
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(target), str(repo_root)]))
     motion = shared_data / CMU / "13/13_29.amc"
     listed = subprocess.run(
-        [sys.executable, "-m", "plugins.cli", "features", "list", "--json",
+        [sys.executable, "-m", "mocap_retrieval.plugins.cli", "features", "list", "--json",
          "--feature-set", str(fs_file)],
         env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
@@ -106,7 +105,8 @@ def test_third_party_feature_type_installed_for_real(shared_data: Path, repo_roo
     height = [r for r in json.loads(listed.stdout) if r["name"] == "height"]
     assert height and height[0]["distribution"] == "mocap-feature-example"
     proc = subprocess.run(
-        [sys.executable, "-m", "plugins.cli", "features", str(motion), "--range", "0:468",
+        [sys.executable, "-m", "mocap_retrieval.plugins.cli", "features", str(motion), "--range",
+         "0:468",
          "--feature-set", str(fs_file), "--set", "hands", "--json"],
         env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
@@ -118,7 +118,8 @@ def test_third_party_feature_type_installed_for_real(shared_data: Path, repo_roo
     assert 0.1 < on["H1"] < 0.9 and 0.1 < on["H2"] < 0.9 and on["X1"] > 0.05
     # without the package installed the type is unknown, with a message saying so
     bare = subprocess.run(
-        [sys.executable, "-m", "plugins.cli", "features", str(motion), "--feature-set",
+        [sys.executable, "-m", "mocap_retrieval.plugins.cli", "features", str(motion),
+         "--feature-set",
          str(fs_file)],
         env=dict(os.environ, PYTHONPATH=str(repo_root)), capture_output=True, text=True,
         timeout=300,

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from indexer.index import DefinitionMismatchError, Index
-from indexer.query import Column, QueryMatrix
+from mocap_retrieval.indexer.index import DefinitionMismatchError, Index
+from mocap_retrieval.indexer.query import Column, QueryMatrix
 
 IDS = ("F5", "F6", "F9")
 
@@ -92,7 +91,7 @@ def test_save_load_roundtrip(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
-    from indexer import _postings
+    from mocap_retrieval.indexer import _postings
 
     # documents of a few hundred segments, so runs cross the 64-bit words of the bitmap and
     # documents start and end inside words and on their edges

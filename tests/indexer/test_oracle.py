@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mocap_retrieval.indexer.combine import Hits, intersect, merge
+from mocap_retrieval.indexer.index import Index
+from mocap_retrieval.indexer.query import Column, QueryMatrix, search
 
-from indexer.combine import Hits, intersect, merge
-from indexer.index import Index
-from indexer.query import Column, QueryMatrix, search
 from tests.naive import naive_intersect, naive_match, naive_merge
 
 N_FEATURES = 3
@@ -73,7 +73,7 @@ def test_indexed_retrieval_equals_oracle(docs: list, cols: tuple[Column, ...]) -
 @SETTINGS
 @given(databases(), queries())
 def test_both_matchers_equal_oracle(docs: list, cols: tuple[Column, ...]) -> None:
-    import indexer.query as query_module
+    import mocap_retrieval.indexer.query as query_module
 
     idx, oracle_docs = _build(docs)
     q = QueryMatrix("lower", IDS, "d", cols)

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from indexer.index import Index
-from indexer.query import DEFAULT_MAX_MASK_S, Column, QueryMatrix, search
+from mocap_retrieval.indexer.index import Index
+from mocap_retrieval.indexer.query import DEFAULT_MAX_MASK_S, Column, QueryMatrix, search
 
 # rows of a small "lower" index: bit 0 = F5 (right knee bent), bit 1 = F6 (left knee), bit 2 = F9
 IDS = ("F5", "F6", "F9")

@@ -6,10 +6,10 @@ import time
 
 import numpy as np
 import pytest
+from mocap_retrieval.indexer.combine import Hits
+from mocap_retrieval.indexer.ranking import Progressions, dtw_cost, dtw_costs, rank
+from mocap_retrieval.indexer.segments import segment_codes
 
-from indexer.combine import Hits
-from indexer.ranking import Progressions, dtw_cost, dtw_costs, rank
-from indexer.segments import segment_codes
 from tests.naive import naive_dtw
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mocap_retrieval.indexer.segments import encode, segment, segment_codes
 
-from indexer.segments import encode, segment, segment_codes
 from tests.naive import naive_segment
 
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from indexer.feature_set import load_feature_set
-from indexer.features import feature_quantity
-from indexer.tune import classification_rates, tune_threshold
+from mocap_retrieval.indexer.feature_set import load_feature_set
+from mocap_retrieval.indexer.features import feature_quantity
+from mocap_retrieval.indexer.tune import classification_rates, tune_threshold
 
 
 def brute_force(pos, neg, comparison, objective):

@@ -11,17 +11,16 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy.spatial.transform import Rotation
-
-from plugins._amc import channel_layout, decode_amc
-from plugins._asf import parse_asf
-from plugins.api import (
+from mocap_retrieval.plugins._amc import channel_layout, decode_amc
+from mocap_retrieval.plugins._asf import parse_asf
+from mocap_retrieval.plugins.api import (
     MissingSkeletonError,
     MotionFormatError,
     SkeletonMismatchError,
     TruncatedFileError,
 )
-from plugins.asfamc import AsfAmcReader, find_skeleton, motion_from_amc, read_asf
+from mocap_retrieval.plugins.asfamc import AsfAmcReader, find_skeleton, motion_from_amc, read_asf
+from scipy.spatial.transform import Rotation
 
 pytestmark = pytest.mark.shared
 
@@ -115,7 +114,7 @@ def test_explicit_skeleton_and_options(shared_data: Path, reader: AsfAmcReader) 
 
 
 def test_registry_reads_amc(shared_data: Path) -> None:
-    from plugins.registry import find_reader, read_motion
+    from mocap_retrieval.plugins.registry import find_reader, read_motion
 
     path = shared_data / CMU / "13/13_29.amc"
     assert find_reader(path).name == "asfamc"

@@ -13,9 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy.spatial.transform import Rotation
-
-from plugins import (
+from mocap_retrieval.plugins import (
     CANONICAL_JOINTS,
     MotionFormatError,
     SkeletonMismatchError,
@@ -23,8 +21,10 @@ from plugins import (
     UnsupportedFormatError,
     read_motion,
 )
-from plugins._bvh_mapping import builtin_mappings
-from plugins.bvh import BvhReader
+from mocap_retrieval.plugins._bvh_mapping import builtin_mappings
+from mocap_retrieval.plugins.bvh import BvhReader
+from scipy.spatial.transform import Rotation
+
 from tests.conftest import SHARED_DATA
 
 READER = BvhReader()
@@ -517,7 +517,9 @@ def test_cross_format_asfamc(
     thorax, 0.404 hl, lower relative to the root) and the wrist bone (the fingers point is
     0.34 hl closer to the wrist).
     """
-    pytest.importorskip("plugins.asfamc", reason="the ASF/AMC reader is not written yet")
+    pytest.importorskip(
+        "mocap_retrieval.plugins.asfamc", reason="the ASF/AMC reader is not written yet"
+    )
     amc = read_motion(shared_data / amc_path)
     bvh = READER.read(shared_data / bvh_path)
     assert bvh.n_frames == amc.n_frames + extra_frame

@@ -11,9 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from plugins.api import MotionFormatError, TruncatedFileError
-from plugins.c3d import C3dReader, fill_gaps, up_rotation
+from mocap_retrieval.plugins.api import MotionFormatError, TruncatedFileError
+from mocap_retrieval.plugins.c3d import C3dReader, fill_gaps, up_rotation
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -38,14 +37,14 @@ def _c3d_rows() -> list[str]:
 
 # -- the backend and the plugin contract ------------------------------------------------
 def test_imports_the_real_py_c3d_package() -> None:
-    io_mod = importlib.import_module("plugins._c3d_io")
-    assert hasattr(io_mod.c3d, "Reader"), "plugins._c3d_io.c3d must be py-c3d"
+    io_mod = importlib.import_module("mocap_retrieval.plugins._c3d_io")
+    assert hasattr(io_mod.c3d, "Reader"), "mocap_retrieval.plugins._c3d_io.c3d must be py-c3d"
     assert "site-packages" in str(Path(io_mod.c3d.__file__))
     assert Path(io_mod.c3d.__file__).resolve() != Path(C3dReader.__module__).resolve()
 
 
 def test_registered_and_probes(shared_data: Path) -> None:
-    from plugins.registry import FORMATS, find_reader
+    from mocap_retrieval.plugins.registry import FORMATS, find_reader
 
     assert FORMATS.load("c3d") is C3dReader
     path = shared_data / "cmu_c3d/85_02.c3d"
@@ -260,7 +259,7 @@ HDM05_P95_BOUND_HL = 0.20
 
 def test_hdm05_c3d_matches_amc(shared_data: Path) -> None:
     try:
-        from plugins.asfamc import AsfAmcReader
+        from mocap_retrieval.plugins.asfamc import AsfAmcReader
     except ImportError as exc:
         pytest.skip(f"plugins.asfamc is not importable yet ({exc}); cross-format test skipped")
     scenes = shared_data / "hdm05/scenes"

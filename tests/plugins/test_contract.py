@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-import plugins
-from plugins import API_VERSION, CANONICAL_JOINTS, FormatReader, MotionFormatError
-from plugins.sketches import EXAMPLES_DIR
+from mocap_retrieval import plugins
+from mocap_retrieval.plugins import API_VERSION, CANONICAL_JOINTS, FormatReader, MotionFormatError
+from mocap_retrieval.plugins.sketches import EXAMPLES_DIR
 
 NAMES = plugins.FORMATS.names()
 SEED = 20060410  # random "files" are fixed, so a failure reproduces

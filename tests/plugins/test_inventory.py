@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from mocap_retrieval.plugins import FORMATS, MotionFormatError, read_motion
 
-from plugins import FORMATS, MotionFormatError, read_motion
 from tests.conftest import SHARED_DATA
 
 
@@ -83,7 +83,7 @@ def test_inspect_broken_file_prints_one_line_no_traceback(shared_data: Path, tmp
     bad.write_bytes(src.read_bytes()[: len(src.read_bytes()) // 2 - 7])
     (tmp_path / "16.asf").write_bytes((shared_data / "cmu_asfamc/subjects/16/16.asf").read_bytes())
     proc = subprocess.run(
-        [sys.executable, "-m", "plugins.cli", "inspect", str(bad), "--json"],
+        [sys.executable, "-m", "mocap_retrieval.plugins.cli", "inspect", str(bad), "--json"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode != 0

@@ -8,13 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mocap_retrieval import plugins
+from mocap_retrieval.plugins import (
+    CANONICAL_JOINTS,
+    CANONICAL_PARENTS,
+    MotionFormatError,
+    UnsupportedFormatError,
+)
+from mocap_retrieval.plugins._default_skeleton import ANKLE_HEIGHT, OFFSETS, PRESETS, TOES_HEIGHT
+from mocap_retrieval.plugins.sketch import SketchReader, preset_positions, sketch_to_motion
+from mocap_retrieval.plugins.sketches import EXAMPLES_DIR, example_names, example_path
 from scipy.spatial.transform import Rotation
-
-import plugins
-from plugins import CANONICAL_JOINTS, CANONICAL_PARENTS, MotionFormatError, UnsupportedFormatError
-from plugins._default_skeleton import ANKLE_HEIGHT, OFFSETS, PRESETS, TOES_HEIGHT
-from plugins.sketch import SketchReader, preset_positions, sketch_to_motion
-from plugins.sketches import EXAMPLES_DIR, example_names, example_path
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
 

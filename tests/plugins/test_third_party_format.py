@@ -46,7 +46,7 @@ def run(args: list[str], site: Path | None, **kw: Any) -> subprocess.CompletedPr
 
 
 def mocap(site: Path | None, *args: str) -> subprocess.CompletedProcess[str]:
-    return run(["-m", "plugins.cli", *args], site)
+    return run(["-m", "mocap_retrieval.plugins.cli", *args], site)
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def real_take(shared_data: Path) -> tuple[Path, dict[str, str]]:
     """A real CMU take and the reader options for it: the AMC if its reader imports, else BVH."""
     amc = shared_data / "cmu_asfamc" / "subjects" / "01" / "01_01.amc"
     bvh = shared_data / "cmu_bvh" / "fairmotion" / "01_01.bvh"
-    import plugins
+    from mocap_retrieval import plugins
 
     for name, path in (("asfamc", amc), ("bvh", bvh)):
         try:
@@ -94,7 +94,7 @@ def converted(
     out = tmp_path_factory.mktemp("trcj") / f"{source.stem}.trcj"
     script = f"""
 import json, numpy as np
-from plugins import read_motion, find_reader, FORMATS
+from mocap_retrieval.plugins import read_motion, find_reader, FORMATS
 from mocap_format_example import write_trcjoints
 original = read_motion({str(source)!r}, format={options["format"]!r})
 write_trcjoints(original, {str(out)!r})

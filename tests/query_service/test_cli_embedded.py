@@ -10,10 +10,9 @@ import json
 from pathlib import Path
 
 import pytest
-
-from indexer.database import Database
-from indexer.segments import segment
-from plugins.cli import main
+from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.segments import segment
+from mocap_retrieval.plugins.cli import main
 
 pytestmark = pytest.mark.shared
 

@@ -13,8 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from plugins import SAMPLE_DATA
+from mocap_retrieval.plugins import SAMPLE_DATA
 
 CMU = SAMPLE_DATA / "cmu"
 SAMPLE_FILES = sorted(CMU.glob("*.amc"))
@@ -37,7 +36,7 @@ JJ_SPEC: dict[str, Any] = {
 def mocap(*args: str, timeout: float = 120.0, check: bool = True) -> subprocess.CompletedProcess:
     """Run ``mocap ARGS`` in a subprocess (the installed command line)."""
     r = subprocess.run(
-        [sys.executable, "-m", "plugins.cli", *args],
+        [sys.executable, "-m", "mocap_retrieval.plugins.cli", *args],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -51,7 +50,15 @@ class Served:
     """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed."""
 
     def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = ()) -> None:
-        args = [sys.executable, "-m", "plugins.cli", "serve", str(folder), "--json", *extra]
+        args = [
+            sys.executable,
+            "-m",
+            "mocap_retrieval.plugins.cli",
+            "serve",
+            str(folder),
+            "--json",
+            *extra,
+        ]
         if shards is not None:
             args += ["--shards", str(shards)]
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
@@ -104,7 +111,7 @@ def shard_pids(parent: int) -> dict[str, int]:
         except OSError:
             continue
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == parent and b"indexer.shard_server" in cmd and b"--name" in cmd:
+        if ppid == parent and b"mocap_retrieval.indexer.shard_server" in cmd and b"--name" in cmd:
             out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
     return out
 

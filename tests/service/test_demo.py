@@ -18,7 +18,8 @@ def test_demo_finds_jumping_jacks_in_both_takes_and_draws_them(tmp_path: Path) -
     # shards must still answer within the query service's shard deadline
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
     proc = subprocess.run(
-        [sys.executable, "-m", "plugins.cli", "demo", "--json", "--out", str(tmp_path)],
+        [sys.executable, "-m", "mocap_retrieval.plugins.cli", "demo", "--json", "--out",
+         str(tmp_path)],
         capture_output=True, text=True, timeout=240, cwd=tmp_path, env=env,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]

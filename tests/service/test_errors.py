@@ -12,9 +12,8 @@ import grpc
 import pytest
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
-
-from indexer._rpc import Limits
-from plugins import SAMPLE_DATA
+from mocap_retrieval.indexer._rpc import Limits
+from mocap_retrieval.plugins import SAMPLE_DATA
 
 from .conftest import CMU, JJ_SPEC, SAMPLE_FILES
 
@@ -23,8 +22,8 @@ TOKENS = {"tok-read": "read", "tok-write": "write", "tok-admin": "admin"}
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    from query_service._local import LocalShards
-    from query_service.server import Deps, create_server
+    from mocap_retrieval.query_service._local import LocalShards
+    from mocap_retrieval.query_service.server import Deps, create_server
 
     base = tmp_path_factory.mktemp("errors")
     shards = [("shard-0", base / "s0"), ("shard-1", base / "s1")]
@@ -44,7 +43,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         server, port = create_server("127.0.0.1:0", deps)
         server.start()
         address = f"127.0.0.1:{port}"
-        from query_service.client import Client
+        from mocap_retrieval.query_service.client import Client
 
         with Client(address, token="tok-admin") as c:
             small = [f for f in SAMPLE_FILES if f.stat().st_size < 1_000_000]
@@ -56,7 +55,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 
 def _client(address: str, token: str | None = "tok-read") -> Any:
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     return Client(address, token=token, timeout_s=30.0)
 
@@ -70,7 +69,7 @@ def _spec(**changes: Any) -> dict[str, Any]:
 
 
 def _expect(fn: Any, code: grpc.StatusCode, reason: str, words: str) -> Any:
-    from query_service.client import ServiceCallError
+    from mocap_retrieval.query_service.client import ServiceCallError
 
     with pytest.raises(ServiceCallError) as info:
         fn()

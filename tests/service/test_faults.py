@@ -40,8 +40,8 @@ class Service:
     """Local shard processes plus an in-process query server."""
 
     def __init__(self, base: Path, n: int, supervise: bool, timeout_s: float = 2.0) -> None:
-        from query_service._local import LocalShards
-        from query_service.server import Deps, create_server
+        from mocap_retrieval.query_service._local import LocalShards
+        from mocap_retrieval.query_service.server import Deps, create_server
 
         self.local = LocalShards(
             [(f"shard-{k}", base / f"s{k}") for k in range(n)], supervise=supervise
@@ -78,13 +78,13 @@ def service(tmp_path: Path) -> Iterator[Any]:
 
 
 def _client(address: str) -> Any:
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     return Client(address, timeout_s=20.0)
 
 
 def test_query_survives_a_killed_and_a_stalled_shard(service: Any) -> None:
-    from query_service.client import ServiceCallError
+    from mocap_retrieval.query_service.client import ServiceCallError
 
     svc = service(2, supervise=False, timeout_s=1.5)
     with _client(svc.address) as c:
@@ -138,7 +138,7 @@ def test_query_survives_a_killed_and_a_stalled_shard(service: Any) -> None:
 
 
 def _ingest_until_acknowledged(c: Any, f: Path, deadline: float) -> dict[str, Any]:
-    from query_service.client import ServiceCallError
+    from mocap_retrieval.query_service.client import ServiceCallError
 
     while True:
         try:
@@ -178,7 +178,7 @@ def test_ingest_survives_a_killed_shard(service: Any, tmp_path: Path) -> None:
 _WRITER = r"""
 import sys
 from pathlib import Path
-from indexer.search import ShardStore
+from mocap_retrieval.indexer.search import ShardStore
 store = ShardStore.open_or_create(Path(sys.argv[1]))
 files = [Path(p) for p in sys.argv[2:]]
 asf = (files[0].parent / "16.asf").read_bytes()
@@ -191,7 +191,7 @@ print("done", flush=True)
 
 
 def test_writer_killed_at_random_points_leaves_no_corrupt_shard(tmp_path: Path) -> None:
-    from indexer.search import ShardStore
+    from mocap_retrieval.indexer.search import ShardStore
 
     files = _variants(tmp_path / "files", 8)
     db = tmp_path / "shard"

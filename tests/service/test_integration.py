@@ -9,8 +9,7 @@ from typing import Any
 import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
-
-from indexer.database import Database
+from mocap_retrieval.indexer.database import Database
 
 from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, mocap
 
@@ -87,7 +86,7 @@ def test_server_gives_the_embedded_hits(serve: Any, embedded: Path, n_shards: in
 
     with Database.open(embedded) as db:
         emb_doc = next(d["id"] for d in db.documents() if d["path"].endswith("13_29.amc"))
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     with Client(svc.address) as c:
         docs = c.documents()
@@ -143,7 +142,7 @@ def test_serve_keeps_its_documents_across_restarts(serve: Any, tmp_path: Path) -
     mocap("index", "--server", svc.address, str(SAMPLE_FILES[0]), "--json")
     assert svc.stop() == 0
     again = serve("svc-restart", None)  # the folder remembers its two shards
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     with Client(again.address) as c:
         assert [d["path"] for d in c.documents()] == [str(SAMPLE_FILES[0])]

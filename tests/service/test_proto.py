@@ -62,7 +62,7 @@ def test_check_mode_notices_a_stale_file(repo_root: Path, tmp_path: Path) -> Non
 
 
 def test_client_reads_an_amc_example_with_its_skeleton(repo_root: Path, tmp_path: Path) -> None:
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     sample = repo_root / "plugins/sample_data/cmu"
     lone = tmp_path / "clip.amc"  # no ASF beside it
@@ -79,8 +79,8 @@ def test_client_reads_an_amc_example_with_its_skeleton(repo_root: Path, tmp_path
 
 
 def test_query_matrix_message_round_trips() -> None:
-    from indexer import _convert as conv
-    from indexer.query import Column, QueryMatrix
+    from mocap_retrieval.indexer import _convert as conv
+    from mocap_retrieval.indexer.query import Column, QueryMatrix
 
     qm = QueryMatrix("lower", ("F1", "F2", "F5"), "d", (
         Column(0b101, 0b001), Column(0, 0, max_mask_s=0.4), Column(0b111, 0b110),

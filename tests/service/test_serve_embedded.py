@@ -20,7 +20,7 @@ def test_serve_an_embedded_database_gives_its_hits(serve: Any, sample_db: Path) 
     got = json.loads(mocap("query", "--server", svc.address, json.dumps(JJ_SPEC), "--json").stdout)
     assert got["missing_shards"] == []
     assert got["hits"] == emb["hits"]  # same ids, paths, frames and costs, in the same order
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     with Client(svc.address, timeout_s=30) as c:
         assert sorted(d["path"] for d in c.documents()) == sorted(map(str, SAMPLE_FILES))
@@ -40,7 +40,7 @@ def _key(h: dict[str, Any]) -> tuple[Any, ...]:
 def test_serve_an_embedded_database_over_shards_splits_it_beside(
     serve: Any, sample_db: Path
 ) -> None:
-    from query_service.client import Client
+    from mocap_retrieval.query_service.client import Client
 
     emb = json.loads(mocap("query", str(sample_db), json.dumps(JJ_SPEC), "--json").stdout)
     target = sample_db.with_name(f"{sample_db.name}.shards-2")

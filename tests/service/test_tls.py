@@ -85,7 +85,7 @@ def _query(address: str, *extra: str) -> dict[str, Any]:
 
 
 def _fails_unavailable(address: str, tls_ca: Path | None) -> None:
-    from query_service.client import Client, ServiceCallError
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
 
     with Client(address, tls_ca=tls_ca, timeout_s=_TIMEOUT_S) as c:
         t0 = time.monotonic()
@@ -117,7 +117,7 @@ def test_tls_gives_the_plaintext_answer_and_rejects_others(
 
 
 def test_tokens_over_tls(serve: Any, sample_db: Path, certs: Path, tmp_path: Path) -> None:
-    from query_service.client import Client, ServiceCallError
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
 
     config = tmp_path / "tls.toml"
     config.write_text(
@@ -157,7 +157,8 @@ def _remote_shard(folder: Path, certs: Path, token: str) -> tuple[subprocess.Pop
     """A shard server on its own, serving TLS and asking a token, as on another machine."""
     ready = folder / "port"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "indexer.shard_server", str(folder / "db"), "--name", "remote-0",
+        [sys.executable, "-m", "mocap_retrieval.indexer.shard_server", str(folder / "db"),
+         "--name", "remote-0",
          "--ready-file", str(ready), "--tls-cert", str(certs / "server.pem"),
          "--tls-key", str(certs / "server.key")],
         env=dict(os.environ, MOCAP_SHARD_TOKEN=token),
@@ -233,7 +234,7 @@ def test_a_remote_shard_is_reached_over_tls(serve: Any, certs: Path, tmp_path: P
     ],
 )
 def test_shard_tls_config_errors(shard: dict, message: str, tmp_path: Path) -> None:
-    from query_service.config import config_from_mapping
+    from mocap_retrieval.query_service.config import config_from_mapping
 
     with pytest.raises(ValueError, match=message):
         config_from_mapping({"shards": [{"name": "s", **shard}]}, tmp_path)
@@ -242,7 +243,7 @@ def test_shard_tls_config_errors(shard: dict, message: str, tmp_path: Path) -> N
 def test_mutual_tls_lets_in_only_clients_the_ca_signed(
     serve: Any, sample_db: Path, certs: Path, tmp_path: Path
 ) -> None:
-    from query_service.client import Client, ServiceCallError
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
 
     config = tmp_path / "mtls.toml"
     config.write_text(f"""[service]

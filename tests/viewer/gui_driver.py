@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mocap_retrieval.viewer._app import Driver, run_app
+from mocap_retrieval.viewer._backend import EmbeddedBackend, FileBackend, ServiceBackend
 from PIL import Image
 
 from tests.viewer.viewer_checks import decode_matrix
-from viewer._app import Driver, run_app
-from viewer._backend import EmbeddedBackend, FileBackend, ServiceBackend
 
 
 def main(argv: list[str]) -> int:

@@ -8,7 +8,7 @@ import pytest
 
 
 def _parse(*argv: str) -> argparse.Namespace:
-    from viewer import cli
+    from mocap_retrieval.viewer import cli
 
     root = argparse.ArgumentParser()
     cli.register(root.add_subparsers())
@@ -16,8 +16,8 @@ def _parse(*argv: str) -> argparse.Namespace:
 
 
 def test_connection_flags_reach_the_service_backend() -> None:
-    from viewer import cli
-    from viewer._backend import ServiceBackend, make_backend
+    from mocap_retrieval.viewer import cli
+    from mocap_retrieval.viewer._backend import ServiceBackend, make_backend
 
     args = _parse("--server", "127.0.0.1:1", "--token", "t0k", "--tls-ca", "ca.pem",
                   "--tls-client-cert", "me.pem", "--tls-client-key", "me.key")  # fmt: skip
@@ -30,7 +30,7 @@ def test_connection_flags_reach_the_service_backend() -> None:
 
 
 def test_a_half_client_certificate_is_refused_by_name() -> None:
-    from viewer._backend import BackendError, ServiceBackend
+    from mocap_retrieval.viewer._backend import BackendError, ServiceBackend
 
     backend = ServiceBackend("127.0.0.1:1", connection={"tls_ca": "ca.pem", "tls_cert": "me.pem"})
     with pytest.raises(BackendError, match="both its chain and its key"):

@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mocap_retrieval.viewer import _scene
 from PIL import Image
-
-from viewer import _scene
 
 from .viewer_checks import check_figures, colour8, decode_matrix, mask_of
 
@@ -31,7 +30,7 @@ REPO = Path(__file__).resolve().parents[2]
 def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, artifacts):
     """Index three CMU takes (an embedded database, or a running query service), run the
     driven window on 13_29 against it, return what the driver recorded."""
-    from indexer.database import Database
+    from mocap_retrieval.indexer.database import Database
 
     tmp = tmp_path_factory.mktemp("gui")
     files = [shared_data / CMU13 / n for n in ("13_29.amc", "13_30.amc", "13_31.amc")]
@@ -43,7 +42,8 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
         db.close()
         target = ["--db", str(tmp / "db")]
     else:
-        served = subprocess.Popen([sys.executable, "-m", "plugins.cli", "serve", str(tmp / "svc"),
+        served = subprocess.Popen([sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve",
+                                   str(tmp / "svc"),
                                    "--shards", "1", "--json"], stdout=subprocess.PIPE,
                                   text=True, cwd=REPO)  # fmt: skip
         assert served.stdout is not None
@@ -51,7 +51,7 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
         if not line:
             pytest.fail(f"mocap serve exited with status {served.wait(10)}")
         address = json.loads(line)["address"]
-        from query_service.client import Client
+        from mocap_retrieval.query_service.client import Client
 
         with Client(address) as client:
             client.wait_ready(30)
@@ -99,10 +99,10 @@ def test_skeleton_drawn_in_its_box_and_frames_change(session):
 
 
 def test_matrix_shown_matches_the_core_query_matrix(session, shared_data):
-    from indexer.feature_set import load_feature_set
-    from indexer.features import evaluate_features
-    from indexer.query import QueryMatrix
-    from plugins.registry import read_motion
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.features import evaluate_features
+    from mocap_retrieval.indexer.query import QueryMatrix
+    from mocap_retrieval.plugins.registry import read_motion
 
     fs = load_feature_set()
     ids = fs.indexes["upper"]

@@ -8,9 +8,8 @@ import sys
 
 import numpy as np
 import pytest
+from mocap_retrieval.viewer import _scene
 from PIL import Image
-
-from viewer import _scene
 
 from .viewer_checks import check_figures, colour8, mask_of
 
@@ -21,13 +20,13 @@ CMU13 = "cmu_asfamc/subjects/13"
 
 @pytest.fixture(scope="module")
 def take_13_29(shared_data):
-    from plugins.registry import read_motion
+    from mocap_retrieval.plugins.registry import read_motion
 
     return read_motion(shared_data / CMU13 / "13_29.amc")
 
 
 def test_render_real_clip_bone_pixels_lie_in_the_figure_box(offscreen, take_13_29, artifacts):
-    from viewer import render_hits
+    from mocap_retrieval.viewer import render_hits
 
     a = render_hits([take_13_29], [(120, 480)], artifacts / "clip_start.png", frame="start",
                     size=(640, 480))  # fmt: skip
@@ -45,7 +44,7 @@ def test_render_real_clip_bone_pixels_lie_in_the_figure_box(offscreen, take_13_2
 
 
 def test_joint_spheres_are_drawn_in_the_darker_shade(offscreen, take_13_29):
-    from viewer import render_hits
+    from mocap_retrieval.viewer import render_hits
 
     pic = render_hits([take_13_29], [(0, 10)], None, frame="start", size=(400, 400),
                       captions=False)  # fmt: skip
@@ -59,9 +58,9 @@ def test_joint_spheres_are_drawn_in_the_darker_shade(offscreen, take_13_29):
 
 def test_render_top_hits_of_a_real_query(offscreen, shared_data, tmp_path, artifacts):
     """A database of three CMU takes, a ranked query, a picture of the query and its hits."""
-    from indexer.database import Database
-    from viewer import render_hits
-    from viewer._backend import EmbeddedBackend, leaf_spec
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.viewer import render_hits
+    from mocap_retrieval.viewer._backend import EmbeddedBackend, leaf_spec
 
     db = Database.create(tmp_path / "db")
     for name in ("13_29.amc", "13_30.amc", "13_31.amc"):
@@ -93,7 +92,8 @@ def test_render_top_hits_of_a_real_query(offscreen, shared_data, tmp_path, artif
 def test_mocap_view_render_and_video_commands(offscreen, shared_data, tmp_path):
     amc = shared_data / CMU13 / "13_29.amc"
     png, gif = tmp_path / "v.png", tmp_path / "v.gif"
-    cmd = [sys.executable, "-m", "plugins.cli", "view", str(amc), "--range", "1s:2s",
+    cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "view", str(amc), "--range",
+           "1s:2s",
            "--render", str(png), "--video", str(gif), "--size", "320x240", "--fps", "10",
            "--trajectory", "rwrist", "--json"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -113,7 +113,8 @@ def test_mocap_view_render_and_video_commands(offscreen, shared_data, tmp_path):
 def test_mocap_view_bad_file_is_one_line_error(tmp_path):
     bad = tmp_path / "broken.bvh"
     bad.write_text("HIERARCHY\nROOT Hips\n{\n")
-    done = subprocess.run([sys.executable, "-m", "plugins.cli", "view", str(bad), "--render",
+    done = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "view", str(bad),
+                           "--render",
                            str(tmp_path / "x.png")], capture_output=True, text=True,
                           timeout=120)  # fmt: skip
     assert done.returncode != 0
@@ -126,7 +127,8 @@ def test_mocap_view_writes_an_mp4_clip_that_decodes(offscreen, shared_data, tmp_
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     amc = shared_data / CMU13 / "13_29.amc"
     mp4, png = tmp_path / "v.mp4", tmp_path / "v.png"
-    cmd = [sys.executable, "-m", "plugins.cli", "view", str(amc), "--range", "1s:2s",
+    cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "view", str(amc), "--range",
+           "1s:2s",
            "--video", str(mp4), "--render", str(png), "--size", "321x241", "--fps", "20",
            "--json"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -149,7 +151,7 @@ def test_mocap_view_writes_an_mp4_clip_that_decodes(offscreen, shared_data, tmp_
 
 
 def test_video_refuses_other_extensions(tmp_path):
-    from viewer._render import render_video
+    from mocap_retrieval.viewer._render import render_video
 
     with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
         render_video([], tmp_path / "clip.avi")

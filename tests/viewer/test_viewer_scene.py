@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
-
-from plugins.api import CANONICAL_JOINTS, CANONICAL_PARENTS, Motion
-from viewer import _scene
-from viewer._app import code_colours, frame_segments, matrix_image, segment_bar
-from viewer._backend import BackendError, FileBackend, QueryMatrixView, leaf_spec
-from viewer.cli import parse_range
+from mocap_retrieval.plugins.api import CANONICAL_JOINTS, CANONICAL_PARENTS, Motion
+from mocap_retrieval.viewer import _scene
+from mocap_retrieval.viewer._app import code_colours, frame_segments, matrix_image, segment_bar
+from mocap_retrieval.viewer._backend import BackendError, FileBackend, QueryMatrixView, leaf_spec
+from mocap_retrieval.viewer.cli import parse_range
 
 CMU13 = "cmu_asfamc/subjects/13"
 
@@ -143,10 +142,10 @@ def test_segment_bar_widths_and_colours() -> None:
 
 @pytest.mark.shared
 def test_file_backend_matrix_matches_the_core_query_matrix(shared_data) -> None:
-    from indexer.feature_set import load_feature_set
-    from indexer.features import evaluate_features
-    from indexer.query import QueryMatrix
-    from plugins.registry import read_motion
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.features import evaluate_features
+    from mocap_retrieval.indexer.query import QueryMatrix
+    from mocap_retrieval.plugins.registry import read_motion
 
     path = str(shared_data / CMU13 / "13_29.amc")
     backend = FileBackend([path])

@@ -16,8 +16,7 @@ from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-
-from plugins import (
+from mocap_retrieval.plugins import (
     API_VERSION,
     CANONICAL_JOINTS,
     Motion,
