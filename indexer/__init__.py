@@ -6,7 +6,7 @@ behind them (``indexer.features``, ``indexer.segments``, ``indexer.index``, ``in
 can be split or renamed without breaking callers. Names load on first use: ``mocap`` commands
 that never touch the index do not pay for compiling its kernels.
 
->>> from indexer import load_feature_set
+>>> from mocap_retrieval.indexer import load_feature_set
 >>> fs = load_feature_set()
 >>> len(fs.features), [len(fs.indexes[i]) for i in ("lower", "upper")]
 (22, [10, 12])
@@ -41,9 +41,36 @@ _EXPORTS: dict[str, str] = {
     "rank": "ranking",
     "QuerySpec": "spec",
     "parse_spec": "spec",
+    "parse_doc_id": "spec",
     "LIMITS": "spec",
+    "Limits": "spec",
+    "PathExample": "spec",
+    "DocExample": "spec",
+    "SketchExample": "spec",
+    "PosesExample": "spec",
+    "BitsExample": "spec",
+    "Hit": "engine",
+    "QueryResult": "engine",
+    "example_bits": "engine",
+    "frame_range": "engine",
+    "merge_results": "engine",
+    "resolve_examples": "engine",
+    "run_query": "engine",
+    "search_shard": "engine",
+    "Shard": "shard",
+    "ShardError": "shard",
+    "Document": "shard",
+    "PreparedDocument": "shard",
+    "prepare_file": "shard",
+    "file_identity": "identity",
+    "shard_of": "identity",
     "Database": "database",
     "DatabaseError": "database",
+    "is_database": "database",
+    "MocapError": "errors",
+    "SpecError": "errors",
+    "DocumentNotFoundError": "errors",
+    "REASONS": "errors",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -3,17 +3,27 @@
 Contract
 --------
 `parse_spec` accepts the SPEC as a dict or JSON text and returns a `QuerySpec` whose nodes are
-`Leaf`, `Merge` and `Intersect`; it raises `ValueError` with a message naming the offending
-key and what to write instead. Unknown keys are errors (a typo must not silently drop a
-constraint). With a feature set given, index names and feature ids are checked against it.
-Every limit lives in `LIMITS`; defaults of optional keys in `DEFAULTS`.
+`Leaf`, `Merge` and `Intersect`; it raises a `mocap_retrieval.indexer.errors.SpecError` (a
+`ValueError`) whose message names the offending key and what to write instead, and whose
+reason is the documented one (``UNKNOWN_FEATURE``, ``NO_FEATURE_SELECTED``, ``QUERY_TOO_DEEP``,
+``TOO_MANY_HITS``, else ``MALFORMED_REQUEST``). Unknown keys are errors (a typo must not
+silently drop a constraint). With a feature set given, index names and feature ids are
+checked against it. This is the only place SPEC rules live: the service converts its protobuf
+request into the same mapping and parses it here. Every bound lives in `Limits` (the service
+passes its configured ones); defaults of optional keys in `DEFAULTS`.
+
+An example is one of five variants: `PathExample`, `DocExample` and `SketchExample` come
+from JSON; `PosesExample` (joint positions) and `BitsExample` (feature values, as the query
+service sends them to its shards) are built by code and may stand in a mapping's
+``"example"`` in place of the JSON object.
 
 Grammar::
 
     spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
                 "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0}
     example := {"path": str, "start_s"?: num, "end_s"?: num, "skeleton"?: str}
-             | {"doc": int, "start_s"?: num, "end_s"?: num} | {"sketch": str}
+             | {"doc": str, "start_s"?: num, "end_s"?: num} | {"sketch": str}
+             | PosesExample | BitsExample
     node    := leaf | {"merge": [node, node], "theta": num in (0, 1]}
              | {"intersect": [node, node, ...]}
     leaf    := {"index": str, "features": [str, ...], "mask_columns"?: [int],
@@ -33,24 +43,75 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
+from .errors import (
+    NoFeatureSelectedError,
+    QueryTooDeepError,
+    SpecError,
+    TooManyHitsError,
+    UnknownFeatureError,
+)
 from .query import DEFAULT_MAX_MASK_S
 
-__all__ = ["DEFAULTS", "LIMITS", "Example", "Intersect", "Leaf", "Merge", "QuerySpec", "parse_spec"]
+__all__ = [
+    "DEFAULTS",
+    "LIMITS",
+    "BitsExample",
+    "DocExample",
+    "Example",
+    "Intersect",
+    "Leaf",
+    "Limits",
+    "Merge",
+    "PathExample",
+    "PosesExample",
+    "QuerySpec",
+    "SketchExample",
+    "parse_doc_id",
+    "parse_spec",
+]
 
-#: Bounds on a SPEC, in one place.
-LIMITS: Mapping[str, float] = {
-    "max_depth": 8,  # nesting of merge/intersect
-    "max_leaves": 32,
-    "max_limit": 100_000,  # hits returned
-    "max_mask_columns": 10_000,
-    "max_max_mask_s": 60.0,
-    "max_example_s": 3600.0,
-    "max_spec_bytes": 1_000_000,
-}
+
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on a SPEC, in one place (the query service passes its configured ones).
+
+    Parameters
+    ----------
+    max_depth : int
+        Deepest query expression; a leaf has depth 1, a merge of two leaves depth 2.
+    max_leaves : int
+    max_hits : int
+        Largest ``limit`` (hits returned).
+    max_mask_columns : int
+    max_max_mask_s : float
+        Largest ``max_mask_s`` and ``mask_shorter_than_s``, seconds.
+    max_example_s : float
+        Longest example range, seconds.
+    max_spec_bytes : int
+        Longest SPEC text.
+    """
+
+    max_depth: int = 16
+    max_leaves: int = 32
+    max_hits: int = 100_000
+    max_mask_columns: int = 10_000
+    max_max_mask_s: float = 60.0
+    max_example_s: float = 3600.0
+    max_spec_bytes: int = 1_000_000
+
+    def __getitem__(self, key: str) -> float:
+        return float(getattr(self, key))
+
+
+#: The default bounds (embedded use).
+LIMITS = Limits()
 
 #: Defaults of optional SPEC keys.
 DEFAULTS: Mapping[str, Any] = {
@@ -64,15 +125,80 @@ DEFAULTS: Mapping[str, Any] = {
 
 
 @dataclass(frozen=True)
-class Example:
-    """Where the example motion comes from: exactly one of `path`, `doc`, `sketch`."""
+class PathExample:
+    """A motion file, read by its format plugin; `skeleton` is the ASF of an AMC file when
+    the reader's naming conventions do not find it. Range in seconds of the file."""
 
-    path: str | None = None
-    doc: int | None = None
-    sketch: str | None = None
+    path: str
     start_s: float | None = None
     end_s: float | None = None
-    skeleton: str | None = None  # the ASF of an AMC `path`, when not found by convention
+    skeleton: str | None = None
+
+
+@dataclass(frozen=True)
+class DocExample:
+    """A stored document, by its id (an opaque string, see `parse_doc_id`)."""
+
+    doc: str
+    start_s: float | None = None
+    end_s: float | None = None
+
+
+@dataclass(frozen=True)
+class SketchExample:
+    """A keyframe sketch file (``plugins/sketches``)."""
+
+    sketch: str
+    start_s: float | None = None
+    end_s: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class PosesExample:
+    """Joint positions sent by a client (compared by identity).
+
+    Parameters
+    ----------
+    positions : numpy.ndarray, shape=(n_frames, n_joints, 3), float32, metres, y-up
+    joint_names : tuple of str
+        Canonical joint names of the second axis.
+    fps : float
+    hl : float
+        Humerus length, metres.
+    """
+
+    positions: np.ndarray
+    joint_names: tuple[str, ...]
+    fps: float
+    hl: float
+    start_s: float | None = None
+    end_s: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class BitsExample:
+    """Feature values of an example (compared by identity): what shards search with.
+
+    Parameters
+    ----------
+    bits : numpy.ndarray, shape=(n_frames, n_features), bool
+        Every feature of the feature set, columns in `feature_ids` order.
+    fps : float
+    feature_ids : tuple of str
+    digest : str
+        The feature set's digest; a shard refuses bits of another set.
+    """
+
+    bits: np.ndarray
+    fps: float
+    feature_ids: tuple[str, ...]
+    digest: str
+    start_s: float | None = None
+    end_s: float | None = None
+
+
+Example = PathExample | DocExample | SketchExample | PosesExample | BitsExample
+_CODE_EXAMPLES = (PosesExample, BitsExample)
 
 
 @dataclass(frozen=True)
@@ -133,6 +259,27 @@ class QuerySpec:
         assert ex is not None  # parse_spec guarantees every leaf an example
         return ex
 
+    def examples(self) -> list[Example]:
+        """Every distinct example (the top-level one first, then the leaves', left to right)."""
+        out: list[Example] = []
+        for ex in [self.example, *(leaf.example for leaf in self.leaves())]:
+            if ex is not None and not any(ex is o or ex == o for o in out):
+                out.append(ex)
+        return out
+
+    def with_examples(self, resolve: Callable[[Example], Example]) -> QuerySpec:
+        """The same query with every example replaced by ``resolve(example)``."""
+
+        def node(n: Node) -> Node:
+            if isinstance(n, Leaf):
+                return n if n.example is None else replace(n, example=resolve(n.example))
+            if isinstance(n, Merge):
+                return Merge(node(n.a), node(n.b), n.theta)
+            return Intersect(tuple(node(o) for o in n.operands))
+
+        top = None if self.example is None else resolve(self.example)
+        return replace(self, query=node(self.query), example=top)
+
 
 def _collect(node: Node, out: list[Leaf]) -> None:
     if isinstance(node, Leaf):
@@ -148,77 +295,133 @@ def _collect(node: Node, out: list[Leaf]) -> None:
 def _keys(obj: Mapping[str, Any], allowed: set[str], where: str) -> None:
     extra = sorted(set(obj) - allowed)
     if extra:
-        raise ValueError(f"{where}: unknown key(s) {extra}; allowed: {sorted(allowed)}")
+        raise SpecError(f"{where}: unknown key(s) {extra}; allowed: {sorted(allowed)}",
+                        field=where, keys=",".join(extra))  # fmt: skip
 
 
 def _number(v: Any, where: str, lo: float, hi: float, *, open_lo: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{where} must be a number, got {v!r}")
+        raise SpecError(f"{where} must be a number, got {_show(v)}", field=where)
     if (v <= lo if open_lo else v < lo) or v > hi:
         bracket = "(" if open_lo else "["
-        raise ValueError(f"{where} must be in {bracket}{lo}, {hi}], got {v}")
+        raise SpecError(f"{where} must be in {bracket}{lo}, {hi}], got {v}", field=where)
     return float(v)
 
 
 def _int(v: Any, where: str, lo: int, hi: float) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
-        raise ValueError(f"{where} must be an integer, got {v!r}")
+        raise SpecError(f"{where} must be an integer, got {_show(v)}", field=where)
     if not lo <= v <= hi:
-        raise ValueError(f"{where} must be between {lo} and {int(hi)}, got {v}")
+        raise SpecError(f"{where} must be between {lo} and {int(hi)}, got {v}", field=where)
     return int(v)
 
 
-def _example(obj: Any, where: str) -> Example:
+def _show(v: Any) -> str:
+    """A value for a message, cut short (a message never echoes a huge input)."""
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+_DOC_ID = re.compile(r"[0-9a-f]{16}")
+
+
+def parse_doc_id(value: Any, where: str = "doc") -> str:
+    """A document id as the API writes it: 16 lowercase hex digits of the content digest.
+
+    Raises
+    ------
+    SpecError
+        For anything else; an integer (the ids of releases before 0.2) gets a message saying
+        how to find its new id.
+    """
+    if isinstance(value, int) and not isinstance(value, bool):
+        raise SpecError(
+            f"{where}: document ids are strings since version 0.2 (a digest of the file's "
+            f"content, e.g. \"3f2a9c01d4e5b6a7\"), not the integer {value}; 'mocap migrate DB' "
+            "prints the new id of every old one",
+            field=where,
+            doc=value,
+        )
+    if not isinstance(value, str) or not _DOC_ID.fullmatch(value):
+        raise SpecError(
+            f"{where} must be a document id of 16 lowercase hex digits, got {_show(value)}",
+            field=where,
+        )
+    return value
+
+
+def _example(obj: Any, where: str, limits: Limits) -> Example:
+    if isinstance(obj, _CODE_EXAMPLES):
+        start, end = obj.start_s, obj.end_s
+        _range(start, end, where, limits)
+        return obj
     if not isinstance(obj, Mapping):
-        raise ValueError(f'{where} must be an object like {{"path": ..., "start_s": ...}}')
+        raise SpecError(f'{where} must be an object like {{"path": ..., "start_s": ...}}',
+                        field=where)  # fmt: skip
     _keys(obj, {"path", "doc", "sketch", "start_s", "end_s", "skeleton"}, where)
     sources = [k for k in ("path", "doc", "sketch") if k in obj]
     if len(sources) != 1:
-        raise ValueError(f"{where} needs exactly one of 'path', 'doc' or 'sketch', got {sources}")
+        raise SpecError(f"{where} needs exactly one of 'path', 'doc' or 'sketch', got {sources}",
+                        field=where)  # fmt: skip
     start = end = None
     if "start_s" in obj:
-        start = _number(obj["start_s"], f"{where}.start_s", 0.0, LIMITS["max_example_s"] * 100)
+        start = _number(obj["start_s"], f"{where}.start_s", 0.0, limits.max_example_s * 100)
     if "end_s" in obj:
-        end = _number(obj["end_s"], f"{where}.end_s", 0.0, LIMITS["max_example_s"] * 100)
-    if start is not None and end is not None:
-        if end <= start:
-            raise ValueError(f"{where}: end_s ({end}) must be after start_s ({start})")
-        if end - start > LIMITS["max_example_s"]:
-            raise ValueError(f"{where}: an example may last at most {LIMITS['max_example_s']} s")
+        end = _number(obj["end_s"], f"{where}.end_s", 0.0, limits.max_example_s * 100)
+    _range(start, end, where, limits)
     skeleton = obj.get("skeleton")
     if skeleton is not None:
         if "path" not in obj:
-            raise ValueError(f"{where}.skeleton goes with a 'path' example (an AMC file)")
+            raise SpecError(f"{where}.skeleton goes with a 'path' example (an AMC file)",
+                            field=f"{where}.skeleton")  # fmt: skip
         if not isinstance(skeleton, str) or not skeleton:
-            raise ValueError(f"{where}.skeleton must be the path of an ASF file")
+            raise SpecError(f"{where}.skeleton must be the path of an ASF file",
+                            field=f"{where}.skeleton")  # fmt: skip
     if "sketch" in obj:
         if not isinstance(obj["sketch"], str) or not obj["sketch"]:
-            raise ValueError(f"{where}.sketch must be a file path")
-        return Example(sketch=obj["sketch"], start_s=start, end_s=end)
+            raise SpecError(f"{where}.sketch must be a file path", field=f"{where}.sketch")
+        return SketchExample(obj["sketch"], start, end)
     if "path" in obj:
         if not isinstance(obj["path"], str) or not obj["path"]:
-            raise ValueError(f"{where}.path must be a file path")
-        return Example(path=obj["path"], start_s=start, end_s=end, skeleton=skeleton)
-    return Example(doc=_int(obj["doc"], f"{where}.doc", 0, 2**62), start_s=start, end_s=end)
+            raise SpecError(f"{where}.path must be a file path", field=f"{where}.path")
+        return PathExample(obj["path"], start, end, skeleton)
+    return DocExample(parse_doc_id(obj["doc"], f"{where}.doc"), start, end)
+
+
+def _range(start: float | None, end: float | None, where: str, limits: Limits) -> None:
+    if start is not None and end is not None:
+        if end <= start:
+            raise SpecError(f"{where}: end_s ({end}) must be after start_s ({start})",
+                            field=f"{where}.end_s")  # fmt: skip
+        if end - start > limits.max_example_s:
+            raise SpecError(f"{where}: an example may last at most {limits.max_example_s} s",
+                            field=where)  # fmt: skip
 
 
 class _Parser:
-    def __init__(self, feature_set: Any) -> None:
+    def __init__(self, feature_set: Any, limits: Limits) -> None:
         self.feature_set = feature_set
+        self.limits = limits
         self.n_leaves = 0
 
     def node(self, obj: Any, where: str, depth: int) -> Node:
-        if depth > LIMITS["max_depth"]:
-            raise ValueError(f"{where}: merge/intersect nested deeper than {LIMITS['max_depth']}")
+        if depth > self.limits.max_depth:
+            raise QueryTooDeepError(
+                f"{where}: the query expression is nested deeper than {self.limits.max_depth} "
+                "(a leaf has depth 1)",
+                depth=depth,
+                max_query_depth=self.limits.max_depth,
+            )
         if not isinstance(obj, Mapping):
-            raise ValueError(f"{where} must be an object (a leaf, merge or intersect)")
+            raise SpecError(f"{where} must be an object (a leaf, merge or intersect)", field=where)
         if "merge" in obj:
             _keys(obj, {"merge", "theta"}, where)
             ops = obj["merge"]
             if not isinstance(ops, list) or len(ops) != 2:
-                raise ValueError(f"{where}.merge must list exactly two queries [A, B]")
+                raise SpecError(f"{where}.merge must list exactly two queries [A, B]",
+                                field=f"{where}.merge")  # fmt: skip
             if "theta" not in obj:
-                raise ValueError(f"{where}: merge needs 'theta' in (0, 1]")
+                raise SpecError(f"{where}: merge needs 'theta' in (0, 1]", field=f"{where}.theta")
             theta = _number(obj["theta"], f"{where}.theta", 0.0, 1.0, open_lo=True)
             return Merge(
                 self.node(ops[0], f"{where}.merge[0]", depth + 1),
@@ -229,7 +432,8 @@ class _Parser:
             _keys(obj, {"intersect"}, where)
             ops = obj["intersect"]
             if not isinstance(ops, list) or len(ops) < 2:
-                raise ValueError(f"{where}.intersect must list at least two queries")
+                raise SpecError(f"{where}.intersect must list at least two queries",
+                                field=f"{where}.intersect")  # fmt: skip
             return Intersect(
                 tuple(self.node(o, f"{where}.intersect[{i}]", depth + 1) for i, o in enumerate(ops))
             )
@@ -239,62 +443,77 @@ class _Parser:
         allowed = {"index", "features", "mask_columns", "mask_cells", "mask_shorter_than_s",
                    "trim_rest", "max_mask_s", "example"}  # fmt: skip
         _keys(obj, allowed, where)
+        lim = self.limits
         self.n_leaves += 1
-        if self.n_leaves > LIMITS["max_leaves"]:
-            raise ValueError(f"a query may have at most {LIMITS['max_leaves']} leaves")
+        if self.n_leaves > lim.max_leaves:
+            raise SpecError(f"a query may have at most {lim.max_leaves} leaves",
+                            max_leaves=lim.max_leaves)  # fmt: skip
         index = obj.get("index")
         if not isinstance(index, str):
-            raise ValueError(f'{where} needs \'index\' (e.g. "lower" or "upper")')
+            raise SpecError(f'{where} needs \'index\' (e.g. "lower" or "upper")',
+                            field=f"{where}.index")  # fmt: skip
         feats = obj.get("features")
-        if not isinstance(feats, list) or not feats or not all(isinstance(f, str) for f in feats):
-            raise ValueError(f"{where}.features must be a non-empty list of feature ids")
+        if isinstance(feats, list) and not feats:
+            raise NoFeatureSelectedError(
+                f"{where}: a leaf on index {index!r} selects no feature: list some in 'features'",
+                index=index,
+            )
+        if not isinstance(feats, list) or not all(isinstance(f, str) for f in feats):
+            raise SpecError(f"{where}.features must be a non-empty list of feature ids",
+                            field=f"{where}.features")  # fmt: skip
         if len(set(feats)) != len(feats):
-            raise ValueError(f"{where}.features lists a feature twice: {feats}")
+            raise SpecError(f"{where}.features lists a feature twice: {feats}",
+                            field=f"{where}.features")  # fmt: skip
         fs = self.feature_set
         if fs is not None:
             if index not in fs.indexes:
-                raise ValueError(
-                    f"{where}: unknown index {index!r}; this feature set has "
-                    f"{', '.join(sorted(fs.indexes))}"
+                raise UnknownFeatureError(
+                    f"{where}: unknown index {_show(index)}; this feature set has "
+                    f"{', '.join(sorted(fs.indexes))}",
+                    index=index[:60],
                 )
             members = tuple(fs.indexes[index])
             bad = [f for f in feats if f not in members]
             if bad:
-                raise ValueError(
-                    f"{where}: feature(s) {bad} not in index {index!r} "
-                    f"(its features: {', '.join(members)})"
+                raise UnknownFeatureError(
+                    f"{where}: feature(s) {_show(bad)} not in index {index!r} "
+                    f"(its features: {', '.join(members)})",
+                    feature=bad[0][:60],
+                    index=index,
                 )
         mask_columns = obj.get("mask_columns", [])
-        if not isinstance(mask_columns, list) or len(mask_columns) > LIMITS["max_mask_columns"]:
-            raise ValueError(f"{where}.mask_columns must be a list of 1-based column numbers")
+        if not isinstance(mask_columns, list) or len(mask_columns) > lim.max_mask_columns:
+            raise SpecError(f"{where}.mask_columns must be a list of 1-based column numbers",
+                            field=f"{where}.mask_columns")  # fmt: skip
         cols = tuple(
-            _int(k, f"{where}.mask_columns[{i}]", 1, LIMITS["max_mask_columns"])
+            _int(k, f"{where}.mask_columns[{i}]", 1, lim.max_mask_columns)
             for i, k in enumerate(mask_columns)
         )
         cells_in = obj.get("mask_cells", [])
-        if not isinstance(cells_in, list) or len(cells_in) > LIMITS["max_mask_columns"]:
-            raise ValueError(f"{where}.mask_cells must be a list of [feature, column] pairs")
+        if not isinstance(cells_in, list) or len(cells_in) > lim.max_mask_columns:
+            raise SpecError(f"{where}.mask_cells must be a list of [feature, column] pairs",
+                            field=f"{where}.mask_cells")  # fmt: skip
         cells = []
         for i, cell in enumerate(cells_in):
+            at = f"{where}.mask_cells[{i}]"
             if not (isinstance(cell, list) and len(cell) == 2 and isinstance(cell[0], str)):
-                raise ValueError(f"{where}.mask_cells[{i}] must be [feature, column], got {cell}")
+                raise SpecError(f"{at} must be [feature, column], got {_show(cell)}", field=at)
             if fs is not None and cell[0] not in fs.indexes[index]:
-                raise ValueError(
-                    f"{where}.mask_cells[{i}]: feature {cell[0]!r} not in index {index!r}"
+                raise UnknownFeatureError(
+                    f"{at}: feature {_show(cell[0])} not in index {index!r}",
+                    feature=cell[0][:60],
+                    index=index,
                 )
-            cells.append((cell[0], _int(cell[1], f"{where}.mask_cells[{i}][1]", 1,
-                                        LIMITS["max_mask_columns"])))  # fmt: skip
+            cells.append((cell[0], _int(cell[1], f"{at}[1]", 1, lim.max_mask_columns)))
         shorter = obj.get("mask_shorter_than_s", DEFAULTS["mask_shorter_than_s"])
         if shorter is not None:
-            shorter = _number(
-                shorter, f"{where}.mask_shorter_than_s", 0.0, LIMITS["max_max_mask_s"]
-            )
+            shorter = _number(shorter, f"{where}.mask_shorter_than_s", 0.0, lim.max_max_mask_s)
         trim = obj.get("trim_rest", DEFAULTS["trim_rest"])
         if not isinstance(trim, bool):
-            raise ValueError(f"{where}.trim_rest must be true or false")
+            raise SpecError(f"{where}.trim_rest must be true or false", field=f"{where}.trim_rest")
         max_mask = _number(obj.get("max_mask_s", DEFAULTS["max_mask_s"]), f"{where}.max_mask_s",
-                           0.0, LIMITS["max_max_mask_s"])  # fmt: skip
-        example = _example(obj["example"], f"{where}.example") if "example" in obj else None
+                           0.0, lim.max_max_mask_s)  # fmt: skip
+        example = _example(obj["example"], f"{where}.example", lim) if "example" in obj else None
         return Leaf(index, tuple(feats), cols, tuple(cells), shorter, trim, max_mask, example)
 
 
@@ -304,22 +523,28 @@ def _collapse(value: Any) -> float:
     if value is False:
         return 0.0
     if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ValueError(
+        raise SpecError(
             f"collapse must be a number in (0, 1] (the overlap that makes two hits one), "
-            f"or 0 / false to keep every hit; got {value!r}"
+            f"or 0 / false to keep every hit; got {_show(value)}",
+            field="collapse",
         )
     return float(value)
 
 
-def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QuerySpec:
+def parse_spec(
+    spec: Mapping[str, Any] | str, feature_set: Any = None, *, limits: Limits = LIMITS
+) -> QuerySpec:
     """Parse and validate a query SPEC.
 
     Parameters
     ----------
     spec : dict or str
-        The SPEC, or its JSON text.
-    feature_set : indexer.feature_set.FeatureSet, optional
+        The SPEC, or its JSON text. A mapping's examples may be `PosesExample` or
+        `BitsExample` objects in place of JSON objects.
+    feature_set : mocap_retrieval.indexer.FeatureSet, optional
         When given, index names and feature ids are checked against it.
+    limits : Limits
+        The bounds to enforce (the defaults, or a server's configured ones).
 
     Returns
     -------
@@ -327,38 +552,46 @@ def parse_spec(spec: Mapping[str, Any] | str, feature_set: Any = None) -> QueryS
 
     Raises
     ------
-    ValueError
-        For malformed JSON or any invalid key or value (the message names it).
+    SpecError
+        For malformed JSON or any invalid key or value (the message names it; the reason is
+        the documented one).
     """
     if isinstance(spec, str):
-        if len(spec) > LIMITS["max_spec_bytes"]:
-            raise ValueError(f"the SPEC is longer than {LIMITS['max_spec_bytes']} bytes")
+        if len(spec) > limits.max_spec_bytes:
+            raise SpecError(f"the SPEC is longer than {limits.max_spec_bytes} bytes",
+                            max_spec_bytes=limits.max_spec_bytes)  # fmt: skip
         try:
             spec = json.loads(spec)
         except json.JSONDecodeError as exc:
-            raise ValueError(f"the SPEC is not valid JSON: {exc}") from None
+            raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
     if not isinstance(spec, Mapping):
-        raise ValueError("the SPEC must be a JSON object with a 'query' key")
+        raise SpecError("the SPEC must be a JSON object with a 'query' key")
     _keys(spec, {"example", "query", "rank", "limit", "collapse", "max_cost"}, "spec")
     if "query" not in spec:
-        raise ValueError("the SPEC needs a 'query' (a leaf, merge or intersect)")
-    example = _example(spec["example"], "example") if "example" in spec else None
-    parser = _Parser(feature_set)
+        raise SpecError("the SPEC needs a 'query' (a leaf, merge or intersect)", field="query")
+    example = _example(spec["example"], "example", limits) if "example" in spec else None
+    parser = _Parser(feature_set, limits)
     node = parser.node(spec["query"], "query", 1)
     rank = spec.get("rank", DEFAULTS["rank"])
     if not isinstance(rank, bool):
-        raise ValueError("rank must be true or false")
-    limit = _int(spec.get("limit", DEFAULTS["limit"]), "limit", 1, LIMITS["max_limit"])
+        raise SpecError("rank must be true or false", field="rank")
+    limit = spec.get("limit", DEFAULTS["limit"])
+    if isinstance(limit, int) and not isinstance(limit, bool) and limit > limits.max_hits:
+        raise TooManyHitsError(f"limit {limit} exceeds the maximum of {limits.max_hits} hits",
+                               limit=limit, max_hits=limits.max_hits)  # fmt: skip
+    limit = _int(limit, "limit", 1, limits.max_hits)
     max_cost = spec.get("max_cost")
     if max_cost is not None:
         max_cost = _number(max_cost, "max_cost", 0.0, math.inf)
         if not rank:
-            raise ValueError('max_cost filters ranked hits by their cost: set "rank": true')
+            raise SpecError('max_cost filters ranked hits by their cost: set "rank": true',
+                            field="max_cost")  # fmt: skip
     out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost)
     if example is None:
         missing = [i + 1 for i, leaf in enumerate(out.leaves()) if leaf.example is None]
         if missing:
-            raise ValueError(
-                f"leaf {missing[0]} has no example: give a top-level 'example' or one per leaf"
+            raise SpecError(
+                f"leaf {missing[0]} has no example: give a top-level 'example' or one per leaf",
+                field="example",
             )
     return out

@@ -1,0 +1,424 @@
+"""The query engine: the one path from a parsed SPEC to ranked hits.
+
+Contract
+--------
+Every caller runs a query through here: the embedded `Database`, the shard server (through
+`search_shard`), the query service (`resolve_examples` and `merge_results`) and the viewer.
+Nothing else builds query matrices, searches indexes, ranks or orders hits.
+
+1. `example_bits` turns any example (`PathExample`, `DocExample`, `SketchExample`,
+   `PosesExample`, `BitsExample`) into the feature values of every feature over its frames,
+   cut by the one frame-range rule (`frame_range`). A shard only ever sees `BitsExample`.
+2. `search_shard` evaluates the query tree on one `Shard`: one query matrix per leaf from its
+   example's bits, the inverted-list search, merge/intersect, then DTW ranking against the
+   ranking example (``rank``), the ``max_cost`` cut and the collapse of near-duplicates;
+   at most ``limit`` hits.
+3. `merge_results` joins the shards' answers. Hits come in one order that no shard layout
+   changes: ranked by (cost, document id, start frame, end frame), unranked by (document id,
+   start frame, end frame). Collapsing compares hits of one document only, so collapsing per
+   shard and merging gives what one shard holding everything would.
+
+Results are typed (`Hit`, `QueryResult`); JSON (``to_json``) and protobuf are made at the
+edges from them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from .collapse import collapse_ranked
+from .combine import Hits, intersect, merge
+from .errors import EmptyExampleError, ExampleTooLongError, FeatureSetMismatchError, SpecError
+from .feature_set import FeatureSet
+from .query import QueryMatrix
+from .ranking import rank, within_cost
+from .segments import encode, segment_codes
+from .shard import Shard
+from .spec import (
+    BitsExample,
+    DocExample,
+    Example,
+    Intersect,
+    Leaf,
+    Merge,
+    Node,
+    PathExample,
+    PosesExample,
+    QuerySpec,
+    SketchExample,
+)
+
+__all__ = [
+    "DocumentBits",
+    "Hit",
+    "QueryResult",
+    "example_bits",
+    "frame_range",
+    "merge_results",
+    "resolve_examples",
+    "run_query",
+    "search_shard",
+]
+
+
+@dataclass(frozen=True)
+class Hit:
+    """One hit: frames ``[start_frame, end_frame)`` of a document.
+
+    Parameters
+    ----------
+    doc : str
+        Document id.
+    path : str
+        The document's path (as first added).
+    start_frame, end_frame : int
+        0-based, end exclusive, frames of the document.
+    fps : float
+        The document's frame rate.
+    cost : float or None
+        DTW cost (mean bits wrong per query segment) when ranked.
+    shard : str
+        The shard that answered (empty embedded).
+    """
+
+    doc: str
+    path: str
+    start_frame: int
+    end_frame: int
+    fps: float
+    cost: float | None = None
+    shard: str = ""
+
+    @property
+    def start_s(self) -> float:
+        return self.start_frame / self.fps
+
+    @property
+    def end_s(self) -> float:
+        return self.end_frame / self.fps
+
+    def to_json(self) -> dict[str, Any]:
+        """``{doc, path, start_s, end_s, start_frame, end_frame, cost}`` (``cli.md``)."""
+        return {
+            "doc": self.doc,
+            "path": self.path,
+            "start_s": self.start_s,
+            "end_s": self.end_s,
+            "start_frame": self.start_frame,
+            "end_frame": self.end_frame,
+            "cost": self.cost,
+        }
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """The answer to a query.
+
+    Parameters
+    ----------
+    hits : tuple of Hit
+        At most the SPEC's ``limit``, in the engine's order.
+    total_hits : int
+        Hits before the ``limit`` cut (summed over shards).
+    matrices : tuple of QueryMatrix
+        Each leaf's query matrix, left to right.
+    timings_ms : mapping
+        ``example`` (reading and evaluating examples), ``retrieval`` (index search and
+        merge/intersect), ``ranking`` (DTW, cut, collapse), ``total``; milliseconds.
+    missing_shards : tuple of str
+        Shards that did not answer (the service; partial results).
+    """
+
+    hits: tuple[Hit, ...]
+    total_hits: int
+    matrices: tuple[QueryMatrix, ...]
+    timings_ms: Mapping[str, float] = field(default_factory=dict)
+    missing_shards: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON of ``mocap query --json``."""
+        out: dict[str, Any] = {
+            "hits": [h.to_json() for h in self.hits],
+            "total_hits": self.total_hits,
+            "query_matrices": {str(i + 1): m.to_text() for i, m in enumerate(self.matrices)},
+            "timings_ms": dict(self.timings_ms),
+        }
+        if self.missing_shards:
+            out["missing_shards"] = list(self.missing_shards)
+        return out
+
+
+class DocumentBits(Protocol):
+    """Where `DocExample` bits come from (a `Database` or a `Shard`)."""
+
+    def bits(self, doc: str) -> np.ndarray: ...
+
+    def document(self, doc: str) -> Any: ...
+
+
+# --------------------------------------------------------------------------------------
+# Examples
+# --------------------------------------------------------------------------------------
+def frame_range(
+    n_frames: int, fps: float, start_s: float | None, end_s: float | None
+) -> tuple[int, int]:
+    """Frames ``[a, b)`` of an example cut: the one rule of the system.
+
+    Frame k starts at k/fps; the range holds the frames starting at or after `start_s` and
+    before `end_s` (either end open when None). An end past the clip is clamped to it.
+
+    Raises
+    ------
+    EmptyExampleError
+        When the range holds no frame.
+    """
+    a = 0 if start_s is None else math.ceil(start_s * fps - 1e-9)
+    b = n_frames if end_s is None else math.ceil(end_s * fps - 1e-9)
+    a, b = max(a, 0), min(b, n_frames)
+    if b <= a:
+        length = n_frames / fps if fps > 0 else 0.0
+        raise EmptyExampleError(
+            f"the example range {start_s}..{end_s} s holds no frame of a {length:.3f} s motion",
+            start_s=start_s,
+            end_s=end_s,
+        )
+    return a, b
+
+
+def example_bits(
+    example: Example,
+    feature_set: FeatureSet,
+    *,
+    documents: DocumentBits | None = None,
+    read: Callable[[PathExample | SketchExample], Any] | None = None,
+    max_frames: int | None = None,
+) -> BitsExample:
+    """The feature values of every feature of `feature_set` over an example's frames.
+
+    Parameters
+    ----------
+    example : Example
+    feature_set : FeatureSet
+    documents : DocumentBits, optional
+        Needed for a `DocExample`.
+    read : callable, optional
+        Reads a path or sketch example into a `Motion` (the service confines paths to its
+        roots); default `mocap_retrieval.plugins.read_motion`.
+    max_frames : int, optional
+        Longest example allowed, frames (after the cut).
+
+    Returns
+    -------
+    BitsExample
+        Without a range: its bits are the example's frames.
+
+    Raises
+    ------
+    EmptyExampleError, ExampleTooLongError, FeatureSetMismatchError, DocumentNotFoundError,
+    MotionFormatError, OSError
+    """
+    if isinstance(example, BitsExample):
+        if example.digest != feature_set.digest or tuple(example.feature_ids) != tuple(
+            feature_set.all_ids
+        ):
+            raise FeatureSetMismatchError(
+                "the example's features come from another feature set than this database's "
+                f"({feature_set.name!r}, digest {feature_set.digest[:12]}...)",
+                digest=example.digest[:64],
+            )
+        bits, fps = np.asarray(example.bits, dtype=bool), float(example.fps)
+    elif isinstance(example, DocExample):
+        if documents is None:
+            raise SpecError("a 'doc' example needs a database to take the document from")
+        fps = float(documents.document(example.doc).fps)
+        bits = documents.bits(example.doc)
+    else:
+        motion = _motion(example, read)
+        fps = float(motion.fps)
+        if motion.n_frames == 0:
+            raise EmptyExampleError("the example motion has no frames")
+        from .features import evaluate_features
+
+        bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
+    a, b = frame_range(bits.shape[0], fps, example.start_s, example.end_s)
+    if max_frames is not None and b - a > max_frames:
+        raise ExampleTooLongError(
+            f"the example has {b - a} frames; at most {max_frames} are allowed (cut it with "
+            "start_s/end_s)",
+            frames=b - a,
+            max_example_frames=max_frames,
+        )
+    return BitsExample(bits[a:b], fps, tuple(feature_set.all_ids), feature_set.digest)
+
+
+def _motion(example: Example, read: Callable[[Any], Any] | None) -> Any:
+    from mocap_retrieval.plugins import Motion, read_motion
+
+    if isinstance(example, PosesExample):
+        if not (example.fps > 0 and example.hl > 0):
+            raise SpecError("example poses need fps > 0 and hl > 0", field="example.poses")
+        return Motion(positions=example.positions, joint_names=tuple(example.joint_names),
+                      fps=example.fps, hl=example.hl)  # fmt: skip
+    if read is not None:
+        return read(example)
+    if isinstance(example, SketchExample):
+        return read_motion(Path(example.sketch))
+    assert isinstance(example, PathExample)
+    options = {"skeleton": example.skeleton} if example.skeleton else {}
+    return read_motion(Path(example.path), **options)
+
+
+def resolve_examples(qs: QuerySpec, resolve: Callable[[Example], BitsExample]) -> QuerySpec:
+    """`qs` with every example replaced by its bits, each distinct example resolved once."""
+    done: list[tuple[Example, BitsExample]] = []
+
+    def once(ex: Example) -> BitsExample:
+        for seen, bits in done:
+            if seen is ex or seen == ex:
+                return bits
+        bits = resolve(ex)
+        done.append((ex, bits))
+        return bits
+
+    return qs.with_examples(once)
+
+
+# --------------------------------------------------------------------------------------
+# One shard
+# --------------------------------------------------------------------------------------
+def _bits_of(example: Example | None) -> BitsExample:
+    if not isinstance(example, BitsExample):
+        raise SpecError("an example did not arrive as feature bits (resolve_examples first)")
+    return example
+
+
+def _matrix(leaf: Leaf, ex: BitsExample, shard: Shard) -> QueryMatrix:
+    idx = shard.indexes[leaf.index]
+    try:
+        return QueryMatrix.from_example(
+            ex.bits[:, shard.leaf_columns(leaf.index)], ex.fps, index=leaf.index,
+            feature_ids=idx.feature_ids, digest=shard.digest, selected=leaf.features,
+            mask_columns=leaf.mask_columns, mask_cells=leaf.mask_cells,
+            mask_shorter_than_s=leaf.mask_shorter_than_s, trim_rest=leaf.trim_rest,
+            max_mask_s=leaf.max_mask_s,
+        )  # fmt: skip
+    except SpecError:
+        raise
+    except ValueError as exc:
+        raise SpecError(str(exc), index=leaf.index) from None
+
+
+def _evaluate(node: Node, matrices: Mapping[int, QueryMatrix], shard: Shard) -> Hits:
+    if isinstance(node, Leaf):
+        return shard.indexes[node.index].search(matrices[id(node)])
+    if isinstance(node, Merge):
+        return merge(_evaluate(node.a, matrices, shard), _evaluate(node.b, matrices, shard),
+                     node.theta)  # fmt: skip
+    if not isinstance(node, Intersect):
+        raise TypeError(f"unknown query node {type(node).__name__}")
+    return intersect(*(_evaluate(c, matrices, shard) for c in node.operands))
+
+
+def search_shard(qs: QuerySpec, shard: Shard) -> QueryResult:
+    """Run a query whose examples are all `BitsExample` on one shard (module docstring).
+
+    Raises
+    ------
+    FeatureSetMismatchError
+        For example bits of another feature set than the shard's.
+    SpecError
+        For a query matrix that cannot be built (e.g. a mask column past the example's).
+    """
+    t0 = time.perf_counter()
+    fs = shard.feature_set
+    for ex in qs.examples():
+        example_bits(_bits_of(ex), fs)  # checks the feature set
+    with shard.lock:
+        matrices = {id(leaf): _matrix(leaf, _bits_of(leaf.example or qs.example), shard)
+                    for leaf in qs.leaves()}  # fmt: skip
+        t1 = time.perf_counter()
+        hits = _evaluate(qs.query, matrices, shard)
+        order = shard.row_order()
+        hits = hits.take(np.lexsort((hits.end, hits.start, order[hits.doc])))
+        t2 = time.perf_counter()
+        costs: np.ndarray | None = None
+        if qs.rank:
+            ranking = _bits_of(qs.ranking_example())
+            hits, costs = rank(segment_codes(encode(ranking.bits)).codes, shard.progressions,
+                               hits)  # fmt: skip
+            hits, costs = within_cost(hits, costs, qs.max_cost)
+        hits, costs = collapse_ranked(hits, costs, qs.collapse)
+        total = len(hits)
+        n = min(qs.limit, total)
+        docs = shard.row_documents(hits.doc[:n])
+        out = tuple(
+            Hit(
+                d.doc,
+                d.path,
+                int(hits.start[i]),
+                int(hits.end[i]),
+                d.fps,
+                None if costs is None else float(costs[i]),
+            )
+            for i, d in enumerate(docs)
+        )
+    t3 = time.perf_counter()
+    return QueryResult(
+        out,
+        total,
+        tuple(matrices[id(leaf)] for leaf in qs.leaves()),
+        {"retrieval": (t2 - t1) * 1e3, "ranking": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3},
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Many shards
+# --------------------------------------------------------------------------------------
+def _order_key(hit: Hit) -> tuple[Any, ...]:
+    return (hit.doc, hit.start_frame, hit.end_frame)
+
+
+def merge_results(
+    results: Sequence[QueryResult], qs: QuerySpec, missing: Sequence[str] = ()
+) -> QueryResult:
+    """The shards' answers as one: hits in the engine's order, cut at ``qs.limit``.
+
+    Timings: ``retrieval`` and ``ranking`` are the slowest shard's (they run in parallel).
+    """
+    hits = [h for r in results for h in r.hits]
+    if qs.rank:
+        hits.sort(key=lambda h: (math.inf if h.cost is None else h.cost, *_order_key(h)))
+    else:
+        hits.sort(key=_order_key)
+    matrices = next((r.matrices for r in results if r.matrices), ())
+    timings = {
+        k: max((float(r.timings_ms.get(k, 0.0)) for r in results), default=0.0)
+        for k in ("retrieval", "ranking")
+    }
+    return QueryResult(
+        tuple(hits[: qs.limit]),
+        sum(r.total_hits for r in results),
+        tuple(matrices),
+        timings,
+        tuple(missing),
+    )
+
+
+def run_query(
+    qs: QuerySpec, shards: Sequence[Shard], resolve: Callable[[Example], BitsExample]
+) -> QueryResult:
+    """Resolve the examples, search every shard, merge (the embedded path, in-process)."""
+    t0 = time.perf_counter()
+    resolved = resolve_examples(qs, resolve)
+    t1 = time.perf_counter()
+    merged = merge_results([search_shard(resolved, s) for s in shards], resolved)
+    t2 = time.perf_counter()
+    timings = {"example": (t1 - t0) * 1e3, **merged.timings_ms, "total": (t2 - t0) * 1e3}
+    return QueryResult(merged.hits, merged.total_hits, merged.matrices, timings)

@@ -1,0 +1,619 @@
+"""One shard of a motion database: a folder of documents and their inverted lists.
+
+Contract
+--------
+A shard is a folder::
+
+    catalog.sqlite      documents and metadata (SQLite, WAL journal)
+    docs/<key>.bits     per document: the feature bits per frame (packed), zstandard bundle
+    docs/<key>.pos      per document: canonical joint positions (float32, metres) for playback
+    snapshot            the indexes' segment arrays, tagged with the catalogue generation
+
+A `mocap_retrieval.indexer.Database` is a folder of such shards; a shard server serves one.
+
+Crash safety (a process killed at any instant leaves a consistent shard): a document's files
+are written first, each to a temporary file that is fsynced and renamed into place; only then
+is its catalogue row committed (one SQLite transaction, which also bumps the ``generation``
+counter). A document exists iff its row is committed. `Shard.open` deletes temporary files
+and document files without a committed row (an interrupted add, or the unlink after a
+committed remove). The snapshot is only a cache: it is used when its generation and
+feature-set digest match the catalogue's, else the indexes are rebuilt from the documents'
+bits and a fresh snapshot is written.
+
+Documents are identified by content (`mocap_retrieval.indexer.identity`): the id is a
+prefix of the digest of the file's bytes, its reader options and its skeleton's bytes, so it
+is the same in every shard layout and after a rebuild. A file already present is skipped
+(idempotent). Inside the shard, each document also has a row number, which the in-memory
+indexes use; it never leaves the shard.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import threading
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _storage
+from .errors import DocumentNotFoundError
+from .feature_set import FeatureSet
+from .identity import bits_identity, file_identity
+from .index import DefinitionMismatchError, Index
+from .ranking import Progressions
+from .segments import Segments, encode, segment_codes
+
+__all__ = ["Document", "PreparedDocument", "Shard", "ShardError", "prepare_file"]
+
+SCHEMA_VERSION = 2
+CATALOG = "catalog.sqlite"
+_DOCS = "docs"
+_SNAPSHOT = "snapshot"
+
+
+class ShardError(ValueError):
+    """The folder is not a shard, or the shard cannot serve the request."""
+
+
+@dataclass(frozen=True)
+class Document:
+    """A stored document, as every API shows it.
+
+    Parameters
+    ----------
+    doc : str
+        Its id: 16 hex digits of its content digest (`mocap_retrieval.indexer.identity`).
+    path : str
+        The path it was first added from.
+    sha256 : str
+        Digest of the file's bytes.
+    format : str
+    frames : int
+    fps : float
+    hl : float or None
+        Humerus length, metres.
+    joints : tuple of str
+    segments : int
+        Segments over all indexes of the shard's feature set.
+    added : float
+        Unix time.
+    options : str
+        The reader options, JSON.
+    key : str
+        The full content key (sha256 hex) the id is a prefix of.
+    """
+
+    doc: str
+    path: str
+    sha256: str
+    format: str
+    frames: int
+    fps: float
+    hl: float | None
+    joints: tuple[str, ...]
+    segments: int
+    added: float
+    options: str
+    key: str
+
+    @property
+    def seconds(self) -> float:
+        return self.frames / self.fps
+
+    def to_json(self) -> dict[str, Any]:
+        """The document as JSON (``joints`` a list)."""
+        out = asdict(self)
+        out["joints"] = list(self.joints)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedDocument:
+    """A file read and evaluated, ready to be stored (built in worker processes).
+
+    Parameters
+    ----------
+    path : str
+    doc : str
+        The document id.
+    key : str
+        Content key: sha256 of the file's content, the reader options and the skeleton.
+    sha256 : str
+        sha256 of the file's content.
+    format : str
+    fps : float
+    hl : float
+    bits : numpy.ndarray, shape=(n_frames, n_features), bool
+        All features of the feature set, in its `all_ids` order.
+    positions : numpy.ndarray, shape=(n_frames, n_joints, 3), float32, metres
+    joint_names : tuple of str
+    options : str
+        The reader options as JSON.
+    """
+
+    path: str
+    doc: str
+    key: str
+    sha256: str
+    format: str
+    fps: float
+    hl: float
+    bits: np.ndarray
+    positions: np.ndarray
+    joint_names: tuple[str, ...]
+    options: str
+
+
+def prepare_file(
+    path: str | Path, feature_set: FeatureSet, **reader_options: Any
+) -> PreparedDocument:
+    """Read a motion file and evaluate every feature of `feature_set` on it.
+
+    Parameters
+    ----------
+    path : str or Path
+    feature_set : FeatureSet
+    **reader_options
+        Passed to `mocap_retrieval.plugins.read_motion` (e.g. ``skeleton=``).
+
+    Raises
+    ------
+    MotionFormatError, FeatureUnavailableError, OSError
+        When the file cannot be read or its features cannot be evaluated.
+    """
+    from mocap_retrieval.plugins import read_motion
+
+    from .features import evaluate_features
+
+    path = Path(path)
+    ident = file_identity(path, reader_options)
+    motion = read_motion(path, **reader_options)
+    bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
+    return PreparedDocument(
+        path=str(path),
+        doc=ident.doc,
+        key=ident.key,
+        sha256=ident.sha256,
+        format=str(motion.source.get("format", path.suffix.lstrip("."))),
+        fps=float(motion.fps),
+        hl=float(motion.hl),
+        bits=bits,
+        positions=np.asarray(motion.positions, dtype=np.float32),
+        joint_names=tuple(motion.joint_names),
+        options=ident.options,
+    )
+
+
+def _pack(bits: np.ndarray) -> np.ndarray:
+    return np.packbits(np.asarray(bits, dtype=bool), axis=1, bitorder="little")
+
+
+def _unpack(packed: np.ndarray, n_features: int) -> np.ndarray:
+    return np.unpackbits(packed, axis=1, count=n_features, bitorder="little").astype(bool)
+
+
+_COLUMNS = ("row", "doc", "path", "sha256", "key", "format", "frames", "fps", "hl", "added",
+            "options", "joints", "segments")  # fmt: skip
+
+
+def _document(r: tuple[Any, ...]) -> tuple[int, Document]:
+    row = dict(zip(_COLUMNS, r, strict=True))
+    doc = Document(
+        doc=str(row["doc"]), path=str(row["path"]), sha256=str(row["sha256"]),
+        format=str(row["format"]), frames=int(row["frames"]), fps=float(row["fps"]),
+        hl=None if row["hl"] is None else float(row["hl"]),
+        joints=tuple(json.loads(row["joints"])),
+        segments=int(sum(json.loads(row["segments"]).values())),
+        added=float(row["added"]), options=str(row["options"]), key=str(row["key"]),
+    )  # fmt: skip
+    return int(row["row"]), doc
+
+
+class Shard:
+    """One shard folder (see the module docstring).
+
+    Use `Shard.create` or `Shard.open`; close with `close` (or a ``with`` block). Every
+    method is safe to call from several threads (one lock guards the catalogue and indexes).
+    """
+
+    def __init__(self, path: Path, conn: sqlite3.Connection, feature_set: FeatureSet) -> None:
+        self.path = path
+        self._conn = conn
+        self._lock = threading.RLock()
+        self.feature_set = feature_set
+        self.digest: str = feature_set.digest
+        self._all_ids: tuple[str, ...] = tuple(feature_set.all_ids)
+        self._cols = {
+            name: np.array([self._all_ids.index(f) for f in ids], dtype=np.int64)
+            for name, ids in feature_set.indexes.items()
+        }
+        self.indexes: dict[str, Index] = {
+            name: Index(name, tuple(ids), self.digest) for name, ids in feature_set.indexes.items()
+        }
+        self.progressions = Progressions()
+        self._docs: dict[int, Document] = {}  # row -> document
+        self._rows: dict[str, int] = {}  # doc id -> row
+        self._order: np.ndarray | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------
+    @classmethod
+    def create(cls, path: str | Path, feature_set: FeatureSet) -> Shard:
+        """Create an empty shard in `path` (created if needed; must not hold one).
+
+        Raises
+        ------
+        ShardError
+            When `path` already holds a shard.
+        """
+        path = Path(path)
+        if (path / CATALOG).exists():
+            raise ShardError(f"{path.name} already holds a shard")
+        (path / _DOCS).mkdir(parents=True, exist_ok=True)
+        conn = cls._connect(path)
+        with conn:
+            conn.executescript(
+                """
+                CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+                CREATE TABLE documents (
+                    row INTEGER PRIMARY KEY AUTOINCREMENT,
+                    doc TEXT NOT NULL UNIQUE,
+                    path TEXT NOT NULL, sha256 TEXT NOT NULL, key TEXT NOT NULL UNIQUE,
+                    format TEXT NOT NULL, frames INTEGER NOT NULL, fps REAL NOT NULL,
+                    hl REAL, added REAL NOT NULL, options TEXT NOT NULL,
+                    joints TEXT NOT NULL, segments TEXT NOT NULL
+                );
+                """
+            )
+            meta = {
+                "schema_version": str(SCHEMA_VERSION),
+                "feature_set_name": feature_set.name,
+                "feature_set_digest": feature_set.digest,
+                "generation": "0",
+            }
+            conn.executemany("INSERT INTO meta VALUES (?, ?)", meta.items())
+        return cls(path, conn, feature_set)
+
+    @classmethod
+    def open(cls, path: str | Path, feature_set: FeatureSet) -> Shard:
+        """Open an existing shard, cleaning up after interrupted writes.
+
+        Raises
+        ------
+        ShardError
+            When `path` holds no shard of this schema.
+        DefinitionMismatchError
+            When the feature set's digest differs from the shard's.
+        """
+        path = Path(path)
+        if not (path / CATALOG).is_file():
+            raise ShardError(f"{path.name} is not a shard (no {CATALOG})")
+        conn = cls._connect(path)
+        meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
+        if int(meta.get("schema_version", -1)) != SCHEMA_VERSION:
+            conn.close()
+            raise ShardError(
+                f"{path.name}: shard schema {meta.get('schema_version')} is not "
+                f"{SCHEMA_VERSION}; convert the database with 'mocap migrate DB'"
+            )
+        if feature_set.digest != meta["feature_set_digest"]:
+            conn.close()
+            raise DefinitionMismatchError(
+                f"shard {path.name} was built with feature set {meta['feature_set_name']!r} "
+                f"(digest {meta['feature_set_digest'][:12]}...), but the feature set at hand "
+                f"({feature_set.name!r}, {feature_set.digest[:12]}...) differs"
+            )
+        shard = cls(path, conn, feature_set)
+        shard._load()
+        return shard
+
+    @staticmethod
+    def _connect(path: Path) -> sqlite3.Connection:
+        conn = sqlite3.connect(path / CATALOG, check_same_thread=False, isolation_level=None)
+        conn.execute("PRAGMA journal_mode=WAL")
+        conn.execute("PRAGMA synchronous=FULL")
+        conn.execute("PRAGMA busy_timeout=10000")
+        # explicit transactions via "with conn" need the default (deferred) mode
+        conn.isolation_level = "DEFERRED"
+        return conn
+
+    def close(self) -> None:
+        """Close the catalogue connection."""
+        with self._lock:
+            self._conn.close()
+
+    def __enter__(self) -> Shard:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- loading -------------------------------------------------------------------------
+    def _generation(self) -> int:
+        row = self._conn.execute("SELECT value FROM meta WHERE key='generation'").fetchone()
+        return int(row[0])
+
+    def _load(self) -> None:
+        rows = self._conn.execute(
+            f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
+        ).fetchall()
+        self._docs = dict(_document(r) for r in rows)
+        self._rows = {d.doc: row for row, d in self._docs.items()}
+        self._order = None
+        docs_dir = self.path / _DOCS
+        docs_dir.mkdir(exist_ok=True)
+        _storage.clean_temporaries(docs_dir)
+        _storage.clean_temporaries(self.path)
+        wanted = {f"{d.key}.bits" for d in self._docs.values()}
+        wanted |= {f"{d.key}.pos" for d in self._docs.values()}
+        for p in docs_dir.iterdir():
+            if p.name not in wanted:
+                p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
+        if not self._load_snapshot():
+            for row, info in list(self._docs.items()):
+                try:
+                    bits = self._bits_of(info)
+                except _storage.CorruptBundleError as exc:
+                    warnings.warn(f"skipping document {info.doc} ({info.path}): {exc}",
+                                  stacklevel=2)  # fmt: skip
+                    del self._docs[row], self._rows[info.doc]
+                    continue
+                self._index_bits(row, bits, info.fps)
+            self.save_snapshot()
+
+    def _load_snapshot(self) -> bool:
+        path = self.path / _SNAPSHOT
+        if not path.is_file():
+            return False
+        try:
+            b = _storage.read_bundle(path)
+        except _storage.CorruptBundleError:
+            return False
+        if str(b.get("digest")) != self.digest or int(b["generation"]) != self._generation():
+            return False
+        rows = sorted(self._docs)
+        for name in self.indexes:
+            sub = {k.split("/", 1)[1]: v for k, v in b.items() if k.startswith(f"{name}/")}
+            idx = Index.from_bundle(sub, self.digest)
+            if idx.doc_ids != rows:
+                return False
+            self.indexes[name] = idx
+        bounds = np.concatenate(([0], np.cumsum(b["compound/nseg"])))
+        for i, row in enumerate(b["compound/doc_ids"].tolist()):
+            starts = b["compound/starts"][bounds[i] : bounds[i + 1]]
+            ends = np.append(starts[1:], np.int32(self._docs[row].frames)).astype(np.int32)
+            codes = b["compound/codes"][bounds[i] : bounds[i + 1]]
+            self.progressions.add(row, Segments(starts.astype(np.int32), ends, codes))
+        return True
+
+    def save_snapshot(self) -> int:
+        """Write the index snapshot for the current generation; returns its size in bytes."""
+        with self._lock:
+            arrays: dict[str, np.ndarray] = {
+                "digest": np.array(self.digest),
+                "generation": np.array(self._generation()),
+            }
+            for name, idx in self.indexes.items():
+                arrays.update({f"{name}/{k}": v for k, v in idx.to_bundle().items()})
+            rows = sorted(self._docs)
+            segs = [self._compound[d] for d in rows] if rows else []
+            arrays["compound/doc_ids"] = np.array(rows, dtype=np.int64)
+            arrays["compound/nseg"] = np.array([len(s) for s in segs], dtype=np.int64)
+            arrays["compound/starts"] = (
+                np.concatenate([s.starts for s in segs]) if segs else np.zeros(0, np.int32)
+            )
+            arrays["compound/codes"] = (
+                np.concatenate([s.codes for s in segs]) if segs else np.zeros(0, np.uint32)
+            )
+            return _storage.write_bundle(self.path / _SNAPSHOT, arrays)
+
+    @property
+    def _compound(self) -> dict[int, Segments]:
+        return self.progressions._docs
+
+    def _index_bits(self, row: int, bits: np.ndarray, fps: float) -> int:
+        n_seg = 0
+        for name, idx in self.indexes.items():
+            n_seg += len(idx.add_bits(row, bits[:, self._cols[name]], fps))
+        self.progressions.add(row, segment_codes(encode(bits)))
+        return n_seg
+
+    # -- documents -----------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._docs)
+
+    def __contains__(self, doc: object) -> bool:
+        return doc in self._rows
+
+    def documents(self) -> list[Document]:
+        """All documents, by id."""
+        with self._lock:
+            return sorted(self._docs.values(), key=lambda d: d.doc)
+
+    def document(self, doc: str) -> Document:
+        """One document; `DocumentNotFoundError` (a `KeyError`) when absent."""
+        return self._docs[self._row(doc)]
+
+    def _row(self, doc: str) -> int:
+        try:
+            return self._rows[doc]
+        except (KeyError, TypeError):
+            raise DocumentNotFoundError(f"no document {str(doc)[:40]!r} in this database",
+                                        doc=str(doc)[:40]) from None  # fmt: skip
+
+    def row_documents(self, rows: np.ndarray) -> list[Document]:
+        """The documents of the shard's internal row numbers (what `Hits.doc` holds)."""
+        return [self._docs[int(r)] for r in rows]
+
+    def row_order(self) -> np.ndarray:
+        """Rank of each row's document id among the shard's ids, indexed by row number.
+
+        Hits sorted by it come in document-id order, which no shard layout changes.
+        """
+        with self._lock:
+            if self._order is None:
+                size = max(self._docs, default=0) + 1
+                order = np.full(size, np.iinfo(np.int64).max, dtype=np.int64)
+                for rank, row in enumerate(sorted(self._docs, key=lambda r: self._docs[r].doc)):
+                    order[row] = rank
+                self._order = order
+            return self._order
+
+    def find_key(self, key: str) -> str | None:
+        """The id of the document with content key `key`, if present."""
+        row = self._conn.execute("SELECT doc FROM documents WHERE key=?", (key,)).fetchone()
+        return None if row is None else str(row[0])
+
+    def _bits_of(self, info: Document) -> np.ndarray:
+        b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.bits")
+        return _unpack(b["bits"], len(self._all_ids))
+
+    def bits(self, doc: str) -> np.ndarray:
+        """All feature bits of a document, shape ``(n_frames, n_features)``, bool."""
+        return self._bits_of(self.document(doc))
+
+    def positions(self, doc: str) -> tuple[np.ndarray, tuple[str, ...]]:
+        """Canonical positions of a document (float32, metres) and their joint names."""
+        info = self.document(doc)
+        b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.pos")
+        return b["positions"], tuple(str(j) for j in b["joint_names"])
+
+    def add_file(self, path: str | Path, **reader_options: Any) -> tuple[str, bool]:
+        """Add a motion file unless its content (with these options) is already present.
+
+        Returns
+        -------
+        (str, bool)
+            The document id, and whether it was added now (False: skipped as present).
+
+        Raises
+        ------
+        MotionFormatError, FeatureUnavailableError, OSError
+            When the file cannot be read or evaluated; the shard is unchanged.
+        """
+        existing = self.find_key(file_identity(Path(path), reader_options).key)
+        if existing is not None:
+            return existing, False
+        return self.add_prepared(prepare_file(path, self.feature_set, **reader_options))
+
+    def add_prepared(self, prep: PreparedDocument) -> tuple[str, bool]:
+        """Store a `PreparedDocument` (see `add_file`)."""
+        with self._lock:
+            existing = self.find_key(prep.key)
+            if existing is not None:
+                return existing, False
+            if prep.doc in self._rows:
+                raise ShardError(
+                    f"{prep.path}: its id {prep.doc} is already taken by another document "
+                    f"({self.document(prep.doc).path}); a 64-bit digest prefix collided"
+                )
+            if prep.bits.shape != (prep.positions.shape[0], len(self._all_ids)):
+                raise ShardError(
+                    f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
+                    f"{prep.positions.shape[0]} frames x {len(self._all_ids)} features"
+                )
+            docs_dir = self.path / _DOCS
+            _storage.write_bundle(docs_dir / f"{prep.key}.bits", {"bits": _pack(prep.bits)})
+            _storage.write_bundle(
+                docs_dir / f"{prep.key}.pos",
+                {"positions": prep.positions, "joint_names": np.array(prep.joint_names)},
+            )
+            seg_counts = {
+                name: len(segment_codes(encode(prep.bits[:, cols])))  # cheap; stored for stats
+                for name, cols in self._cols.items()
+            }
+            hl = prep.hl if math.isfinite(prep.hl) else None
+            with self._conn:
+                cur = self._conn.execute(
+                    "INSERT INTO documents (doc, path, sha256, key, format, frames, fps, hl, "
+                    "added, options, joints, segments) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (prep.doc, prep.path, prep.sha256, prep.key, prep.format,
+                     int(prep.bits.shape[0]), prep.fps, hl, time.time(), prep.options,
+                     json.dumps(prep.joint_names), json.dumps(seg_counts)),
+                )  # fmt: skip
+                self._conn.execute(
+                    "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
+                )
+            row = int(cur.lastrowid or 0)
+            r = self._conn.execute(
+                f"SELECT {', '.join(_COLUMNS)} FROM documents WHERE row=?", (row,)
+            ).fetchone()
+            self._docs[row] = _document(r)[1]
+            self._rows[prep.doc] = row
+            self._order = None
+            self._index_bits(row, prep.bits, prep.fps)
+            return prep.doc, True
+
+    def add_bits(self, name: str, bits: np.ndarray, fps: float,
+                 positions: np.ndarray | None = None) -> str:  # fmt: skip
+        """Add a document given directly as feature bits (tests, benchmarks, derived data).
+
+        Parameters
+        ----------
+        name : str
+            Stored as the document's path.
+        bits : numpy.ndarray, shape=(n_frames, n_features), bool
+            All features, in the feature set's order.
+        fps : float
+        positions : numpy.ndarray, shape=(n_frames, n_joints, 3), float32, optional
+            Zero-joint positions are stored when absent.
+
+        Returns
+        -------
+        str
+            The document id (an identical array added before is returned as is).
+        """
+        bits = np.asarray(bits, dtype=bool)
+        pos = np.zeros((bits.shape[0], 0, 3), np.float32) if positions is None else positions
+        ident = bits_identity(_pack(bits).tobytes(), fps)
+        prep = PreparedDocument(name, ident.doc, ident.key, ident.sha256, "bits", float(fps),
+                                math.nan, bits, np.asarray(pos, np.float32), (), "{}")  # fmt: skip
+        return self.add_prepared(prep)[0]
+
+    def remove(self, doc: str) -> None:
+        """Remove a document (its files are unlinked after the catalogue commit)."""
+        with self._lock:
+            row = self._row(doc)
+            info = self._docs[row]
+            with self._conn:
+                self._conn.execute("DELETE FROM documents WHERE row=?", (row,))
+                self._conn.execute(
+                    "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
+                )
+            del self._docs[row], self._rows[doc]
+            self._order = None
+            for idx in self.indexes.values():
+                idx.remove(row)
+            self.progressions.remove(row)
+            for suffix in (".bits", ".pos"):
+                (self.path / _DOCS / f"{info.key}{suffix}").unlink(missing_ok=True)
+
+    def stats(self) -> dict[str, Any]:
+        """Counts and sizes: documents, frames, seconds, segments per index, bytes on disk."""
+        with self._lock:
+            disk = sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
+            docs = list(self._docs.values())
+            return {
+                "documents": len(docs),
+                "frames": sum(d.frames for d in docs),
+                "seconds": sum(d.seconds for d in docs),
+                "segments": {name: idx.n_segments for name, idx in self.indexes.items()},
+                "compound_segments": int(sum(len(s) for s in self._compound.values())),
+                "index_bytes": {name: idx.nbytes for name, idx in self.indexes.items()},
+                "disk_bytes": disk,
+                "generation": self._generation(),
+            }
+
+    @property
+    def lock(self) -> threading.RLock:
+        """The shard's lock (the query engine holds it while it searches)."""
+        return self._lock
+
+    def leaf_columns(self, index: str) -> np.ndarray:
+        """Positions of an index's features among all features (columns of `bits`)."""
+        return self._cols[index]
