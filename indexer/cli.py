@@ -12,6 +12,7 @@ __all__ = ["register"]
 
 def register(subparsers: Any) -> None:
     """Add the indexer's sub-commands to the ``mocap`` parser."""
-    from . import _cli_features
+    from . import _cli_database, _cli_features
 
     _cli_features.register(subparsers)
+    _cli_database.register(subparsers)

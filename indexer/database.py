@@ -55,9 +55,17 @@ class DatabaseError(ShardError):
     """The folder is not a database, or the database cannot serve the request."""
 
 
-def shard_dir(path: Path, k: int) -> Path:
-    """The folder of shard `k` of database `path`."""
-    return path / f"shard-{k}"
+def shard_dir(path: Path, k: int, layout: str = "") -> Path:
+    """The folder of shard `k` of database `path` in `layout` (the manifest's)."""
+    return path / layout / f"shard-{k}" if layout else path / f"shard-{k}"
+
+
+def shard_dirs(path: str | Path) -> list[Path]:
+    """The shard folders of database `path`, as its manifest says."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    layout = str(manifest.get("layout", ""))
+    return [shard_dir(path, k, layout) for k in range(int(manifest["shards"]))]
 
 
 def is_database(path: str | Path) -> bool:
@@ -106,12 +114,17 @@ def read_manifest(path: Path) -> dict[str, Any]:
     return manifest
 
 
-def write_manifest(path: Path, n_shards: int, feature_set: FeatureSet) -> None:
-    """Write the manifest (atomically: a reader sees the old one or the new one)."""
+def write_manifest(path: Path, n_shards: int, feature_set: FeatureSet, layout: str = "") -> None:
+    """Write the manifest (atomically: a reader sees the old one or the new one).
+
+    `layout` is the subfolder holding the shard folders ("" for the database's own folder);
+    writing a manifest with a new layout is how a reshard commits.
+    """
     manifest = {
         "format": FORMAT,
         "version": VERSION,
         "shards": int(n_shards),
+        "layout": layout,
         "feature_set": {"name": feature_set.name, "digest": feature_set.digest},
     }
     _storage.write_atomic(path / MANIFEST, json.dumps(manifest, indent=2).encode())
@@ -224,11 +237,11 @@ class Database:
             When a shard was built with another feature set than the stored one.
         """
         path = Path(path)
-        manifest = read_manifest(path)
+        read_manifest(path)
         lock = WriterLock(path, holder or "mocap") if write else None
         try:
             fs = stored_feature_set(path)
-            shards = [Shard.open(shard_dir(path, k), fs) for k in range(int(manifest["shards"]))]
+            shards = [Shard.open(d, fs) for d in shard_dirs(path)]
         except BaseException:
             if lock is not None:
                 lock.close()

@@ -39,6 +39,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--skeleton", type=Path, help="ASF skeleton for every AMC file")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
     p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
+    p.add_argument("--shards", type=int, help="shards of a new database (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_index)
 
@@ -106,16 +107,15 @@ def _probe(reader: Any, path: Path, head: bytes) -> bool:
 _WORKER_FS: dict[str, Any] = {}
 
 
-def _prepare(path: str, fs_source: str | None, options: dict[str, Any]) -> Any:
-    """Worker: read and evaluate one file (the feature set is loaded once per process)."""
-    from mocap_retrieval.indexer.database import prepare_file
-    from mocap_retrieval.indexer.feature_set import load_feature_set
+def _prepare(path: str, db_path: str, options: dict[str, Any]) -> Any:
+    """Worker: read and evaluate one file (the database's feature set, loaded once a process)."""
+    from mocap_retrieval.indexer.database import stored_feature_set
+    from mocap_retrieval.indexer.shard import prepare_file
 
-    key = fs_source or ""
     try:
-        if key not in _WORKER_FS:
-            _WORKER_FS[key] = load_feature_set(fs_source)
-        return prepare_file(path, _WORKER_FS[key], **options)
+        if db_path not in _WORKER_FS:
+            _WORKER_FS[db_path] = stored_feature_set(Path(db_path))
+        return prepare_file(path, _WORKER_FS[db_path], **options)
     except Exception as exc:  # reader errors need not pickle: hand back their message
         return _Failure(_message(exc))
 
@@ -125,11 +125,6 @@ class _Failure:
 
     def __init__(self, message: str) -> None:
         self.message = message
-
-
-def _fs_source(db: Any) -> str | None:
-    source = str(getattr(db.feature_set, "source", ""))
-    return source if source and Path(source).is_file() else None
 
 
 class _Progress:
@@ -150,9 +145,28 @@ class _Progress:
             sys.stderr.flush()
 
 
+def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -> Any:
+    """The database at `path` opened for writing, created (with `feature_set` and `shards`)
+    when `path` holds none."""
+    from mocap_retrieval.indexer.database import Database, is_database
+
+    if is_database(path):
+        if feature_set is not None:
+            raise CommandError("--feature-set applies to a new database only")
+        db = Database.open(path, write=True, holder="mocap index")
+        if shards is not None and shards != len(db.shards):
+            db.close()
+            raise CommandError(
+                f"{path.name} has {len(db.shards)} shards, not {shards}: change the count with "
+                f"'mocap reshard {path.name} --shards {shards}'"
+            )
+        return db
+    return Database.create(path, feature_set, shards=1 if shards is None else shards)
+
+
 def cmd_index(args: argparse.Namespace) -> int:
     """``mocap index``."""
-    from mocap_retrieval.indexer.database import Database, _file_key
+    from mocap_retrieval.indexer.identity import file_identity
 
     if getattr(args, "server", None):
         from ._cli_service import cmd_index_server
@@ -162,25 +176,20 @@ def cmd_index(args: argparse.Namespace) -> int:
         raise CommandError("give the database folder and at least one file or folder")
     t0 = time.perf_counter()
     files = collect_files(list(args.paths))
-    if (args.db / "catalog.sqlite").is_file():
-        if args.feature_set is not None:
-            raise CommandError("--feature-set applies to a new database only")
-        db = Database.open(args.db)
-    else:
-        db = Database.create(args.db, args.feature_set)
+    db = open_for_writing(args.db, args.feature_set, getattr(args, "shards", None))
     options: dict[str, Any] = {}
     if args.skeleton is not None:
-        options["skeleton"] = str(args.skeleton)
+        options["skeleton"] = str(args.skeleton.resolve())
     skipped = 0
     todo: list[Path] = []
     failed: list[dict[str, str]] = []
     for f in files:
         try:
-            _, key = _file_key(f, _options_for(f, options))
+            ident = file_identity(f, _options_for(f, options))
         except OSError as exc:
             failed.append({"path": str(f), "error": str(exc)})
             continue
-        if db.find_key(key) is not None:
+        if db.shard_for(ident.doc).find_key(ident.key) is not None:
             skipped += 1
         else:
             todo.append(f)
@@ -188,7 +197,9 @@ def cmd_index(args: argparse.Namespace) -> int:
     progress = _Progress(len(todo))
     jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
     if jobs < 1:
+        db.close()
         raise CommandError(f"--jobs must be at least 1, got {jobs}")
+    db_path = str(args.db)
 
     def store(path: Path, prep: Any) -> None:
         nonlocal added, frames, segments, skipped
@@ -199,7 +210,7 @@ def cmd_index(args: argparse.Namespace) -> int:
         if new:
             added += 1
             frames += int(prep.bits.shape[0])
-            segments += sum(len(idx.segments_of(doc)) for idx in db.indexes.values())
+            segments += db.document(doc).segments
         else:
             skipped += 1
 
@@ -207,14 +218,14 @@ def cmd_index(args: argparse.Namespace) -> int:
         if jobs <= 1:
             for f in todo:
                 try:
-                    store(f, _prepare(str(f), _fs_source(db), _options_for(f, options)))
+                    store(f, _prepare(str(f), db_path, _options_for(f, options)))
                 except Exception as exc:  # one bad file is reported, never fatal
                     failed.append({"path": str(f), "error": _message(exc)})
                 progress.step(f.name)
         else:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
                 futures = {
-                    pool.submit(_prepare, str(f), _fs_source(db), _options_for(f, options)): f
+                    pool.submit(_prepare, str(f), db_path, _options_for(f, options)): f
                     for f in todo
                 }
                 for fut in as_completed(futures):
@@ -284,7 +295,7 @@ def cmd_query(args: argparse.Namespace) -> int:
         raise CommandError("give the database folder and the SPEC (or --server HOST:PORT SPEC)")
     spec = _read_spec(args.spec)
     with Database.open(args.db) as db:
-        result = db.query(spec)
+        result = db.query(spec).to_json()
     emit(args, result, hits_text(result))
     return 0
 
@@ -301,6 +312,6 @@ def hits_text(result: dict[str, Any]) -> str:
     for h in result["hits"]:
         cost = "" if h["cost"] is None else f"  cost {h['cost']:.3f}"
         lines.append(
-            f"  doc {h['doc']:>5}  {h['start_s']:8.3f}-{h['end_s']:8.3f} s  {h['path']}{cost}"
+            f"  doc {h['doc']}  {h['start_s']:8.3f}-{h['end_s']:8.3f} s  {h['path']}{cost}"
         )
     return "\n".join(lines)

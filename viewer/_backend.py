@@ -7,12 +7,11 @@ as `BackendError` with a message to show; the window shows it and stays usable.
 
 Implementations
 ---------------
-* `FileBackend`: a handful of motion files held in memory. It computes query matrices with
-  the real core (`indexer.features.evaluate_features`, `indexer.query.QueryMatrix`) and runs
-  queries over its own files with `indexer.index.Index` and `indexer.combine` (no DTW
-  ranking: hits come in file order, ``cost`` null).
-* `EmbeddedBackend`: a database folder through `indexer.database.Database` (documents play
-  from its stored positions; queries are ``Database.query(spec)``, ranked by DTW).
+* `FileBackend`: a handful of motion files. They are indexed into a temporary database on
+  the first query, which then runs through the one query engine like any other
+  (`Database.query`): the same SPEC rules, errors, document ids and hit order.
+* `EmbeddedBackend`: a database folder through `indexer.Database` (documents play from its
+  stored positions; queries are ``Database.query(spec)``).
 * `ServiceBackend`: a running query service, through `query_service.client.Client` (the
   same JSON as the embedded database; documents play from the poses it streams).
 
@@ -23,7 +22,7 @@ shape ``(n_index_features, n_columns)`` holding 0, 1, or -1 for an asterisk.
 
 from __future__ import annotations
 
-import math
+import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -150,8 +149,10 @@ class FileBackend:
         self._feature_set_path = feature_set
         self._skeleton = skeleton
         self._motions: dict[str, Motion] = {}
-        self._indexes: dict[str, Any] = {}
         self._bits: dict[tuple[str, str], np.ndarray] = {}
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self._collection: Any = None  # the temporary Database of the files, built on demand
+        self._indexed: set[str] = set()
 
     # -- motions -------------------------------------------------------------------------
     def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
@@ -176,29 +177,45 @@ class FileBackend:
             if "path" in source:
                 return str(source["path"])
             if "doc" in source:
-                doc = int(source["doc"])
-                if not 0 <= doc < len(self._paths):
-                    raise BackendError(f"no document {doc}: this collection has {len(self._paths)}")
-                return self._paths[doc]
+                try:
+                    return self._database().document(str(source["doc"])).path
+                except KeyError as exc:
+                    raise BackendError(str(exc)) from None
             raise BackendError(f"an example names a 'path' or a 'doc', got {dict(source)}")
         return str(source)
 
-    def add_path(self, path: str | Path) -> int:
-        """Add a file to the collection (if new); returns its document id."""
+    def add_path(self, path: str | Path) -> None:
+        """Add a file to the collection (if new); it is indexed on the next query."""
         p = str(path)
         if p not in self._paths:
             self._paths.append(p)
-            self._indexes.clear()
-        return self._paths.index(p)
 
     def list_documents(self) -> list[dict[str, Any]]:
         """The collection's files (frames and fps only for those already read)."""
         out = []
-        for doc, p in enumerate(self._paths):
+        for p in self._paths:
             m = self._motions.get(p)
-            out.append({"doc": doc, "path": p, "frames": m.n_frames if m else None,
+            out.append({"path": p, "frames": m.n_frames if m else None,
                         "fps": m.fps if m else None})  # fmt: skip
         return out
+
+    def _database(self) -> Any:
+        """The temporary database of the collection's files (those that read), up to date."""
+        from mocap_retrieval.indexer import Database
+
+        if self._collection is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="mocap-view-")
+            self._collection = Database.create(Path(self._tmp.name) / "db", self._feature_set())
+        options: dict[str, Any] = {"skeleton": str(self._skeleton)} if self._skeleton else {}
+        for p in self._paths:
+            if p in self._indexed:
+                continue
+            self._indexed.add(p)
+            try:
+                self._collection.add_file(p, **(options if p.lower().endswith(".amc") else {}))
+            except (ValueError, OSError, KeyError):
+                continue  # a file that cannot be read or evaluated is left out of the search
+        return self._collection
 
     # -- features ------------------------------------------------------------------------
     def _feature_set(self) -> Any:
@@ -285,72 +302,18 @@ class FileBackend:
         return QueryMatrixView(matrix, tuple(ids), ranges, seg.codes.astype(np.int64))
 
     # -- queries -------------------------------------------------------------------------
-    def _index(self, name: str) -> Any:
-        if name not in self._indexes:
-            from mocap_retrieval.indexer.index import Index
-
-            fs = self._feature_set()
-            if name not in fs.indexes:
-                raise BackendError(f"no index {name!r}; indexes: {', '.join(fs.indexes)}")
-            idx = Index(name, fs.indexes[name], fs.digest)
-            for doc, p in enumerate(self._paths):
-                try:
-                    idx.add_bits(doc, self._index_bits(p, name), self.load_motion(p).fps)
-                except BackendError:
-                    continue  # a file that cannot be read or evaluated is left out
-            self._indexes[name] = idx
-        return self._indexes[name]
-
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
-        """Run a SPEC over the collection's files; hits unranked (``cost`` null)."""
-        import time
+        """Run a SPEC over the collection's files through the query engine."""
+        return _run(self._database(), spec)
 
-        t0 = time.perf_counter()
-        if "query" not in spec:
-            raise BackendError("a query SPEC needs a 'query' (a leaf, merge or intersect)")
-        try:
-            hits = self._run_node(spec["query"], spec.get("example"))
-        except (ValueError, KeyError) as exc:
-            msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-            raise BackendError(f"the query failed: {msg}") from exc
-        limit = int(spec.get("limit", 100))
-        out = []
-        for doc, s, e in list(hits)[:limit]:
-            m = self.load_motion(self._paths[doc])
-            out.append({"doc": doc, "path": self._paths[doc], "start_frame": s, "end_frame": e,
-                        "start_s": s / m.fps, "end_s": e / m.fps, "cost": None})  # fmt: skip
-        ms = 1000.0 * (time.perf_counter() - t0)
-        return {"hits": out, "timings_ms": {"retrieval": ms, "ranking": 0.0, "total": ms}}
 
-    def _run_node(self, node: Mapping[str, Any], example: Mapping[str, Any] | None) -> Any:
-        from mocap_retrieval.indexer.combine import intersect, merge
+def _run(db: Any, spec: Mapping[str, Any]) -> dict[str, Any]:
+    from mocap_retrieval.indexer import MocapError
 
-        if "merge" in node:
-            a, b = node["merge"]
-            return merge(self._run_node(a, example), self._run_node(b, example),
-                         float(node.get("theta", 0.5)))  # fmt: skip
-        if "intersect" in node:
-            return intersect(*(self._run_node(n, example) for n in node["intersect"]))
-        return self._run_leaf(node, node.get("example", example))
-
-    def _run_leaf(self, leaf: Mapping[str, Any], example: Mapping[str, Any] | None) -> Any:
-        from mocap_retrieval.indexer.query import DEFAULT_MAX_MASK_S, QueryMatrix, search
-
-        if example is None:
-            raise BackendError("the query has no example (give 'example' in the SPEC)")
-        motion, source, a, b = self._example(example)
-        index = self._index(str(leaf["index"]))
-        bits = self._index_bits(source, index.name)[a:b]
-        q = QueryMatrix.from_example(
-            bits, motion.fps, index=index.name, feature_ids=index.feature_ids,
-            digest=index.digest, selected=list(leaf["features"]),
-            mask_columns=leaf.get("mask_columns", ()),
-            mask_cells=[tuple(c) for c in leaf.get("mask_cells", ())],
-            mask_shorter_than_s=leaf.get("mask_shorter_than_s"),
-            trim_rest=bool(leaf.get("trim_rest", False)),
-            max_mask_s=float(leaf.get("max_mask_s", DEFAULT_MAX_MASK_S)),
-        )  # fmt: skip
-        return search(index, q)
+    try:
+        return dict(db.query(dict(spec)).to_json())
+    except (MocapError, ValueError, KeyError, OSError) as exc:
+        raise BackendError(f"the query failed: {exc}") from exc
 
 
 def _source_key(source: str | Mapping[str, Any]) -> str:
@@ -360,16 +323,14 @@ def _source_key(source: str | Mapping[str, Any]) -> str:
 
 
 def _example_range(example: Mapping[str, Any], motion: Motion) -> tuple[int, int]:
-    """Frames ``[a, b)`` of an example's ``start_s``/``end_s`` (whole motion when absent)."""
-    s, e = example.get("start_s"), example.get("end_s")
-    a = 0 if s is None else max(math.ceil(float(s) * motion.fps - 1e-9), 0)
-    b = motion.n_frames if e is None else min(math.ceil(float(e) * motion.fps - 1e-9),
-                                               motion.n_frames)  # fmt: skip
-    if b <= a:
-        raise BackendError(
-            f"the example range {s}..{e} s holds no frame of this {motion.duration:.2f} s motion"
-        )
-    return a, b
+    """Frames ``[a, b)`` of an example's ``start_s``/``end_s`` (the engine's rule)."""
+    from mocap_retrieval.indexer import MocapError, frame_range
+
+    try:
+        return frame_range(motion.n_frames, motion.fps, example.get("start_s"),
+                           example.get("end_s"))  # fmt: skip
+    except MocapError as exc:
+        raise BackendError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------------------
@@ -392,7 +353,7 @@ class EmbeddedBackend(FileBackend):
 
         try:
             self._db = Database.open(db_path)
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError) as exc:  # DatabaseError says what the folder is
             raise BackendError(f"cannot open database {db_path}: {exc}") from exc
         super().__init__([], **kwargs)
 
@@ -402,41 +363,36 @@ class EmbeddedBackend(FileBackend):
     def _path_of(self, source: str | Mapping[str, Any]) -> str:
         if isinstance(source, Mapping) and "doc" in source and "path" not in source:
             try:
-                return str(self._db.document(int(source["doc"]))["path"])
+                return self._db.document(str(source["doc"])).path
             except KeyError as exc:
-                raise BackendError(str(exc.args[0])) from None
+                raise BackendError(str(exc)) from None
         return super()._path_of(source)
 
     def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
         """A document from its stored positions (``{"doc": id}``), or a file."""
         if isinstance(source, Mapping) and "doc" in source and "path" not in source:
-            key = f"doc:{int(source['doc'])}"
+            doc = str(source["doc"])
+            key = f"doc:{doc}"
             if key not in self._motions:
                 try:
-                    info = self._db.document(int(source["doc"]))
-                    pos, names = self._db.positions(int(source["doc"]))
+                    info = self._db.document(doc)
+                    pos, names = self._db.positions(doc)
                 except (KeyError, ValueError, OSError) as exc:
-                    msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-                    raise BackendError(f"cannot load document {source['doc']}: {msg}") from exc
+                    raise BackendError(f"cannot load document {doc}: {exc}") from exc
                 self._motions[key] = Motion(
-                    pos, names, float(info["fps"]),
-                    source={"path": str(info["path"]), "doc": int(info["id"])},
-                )  # fmt: skip
+                    pos, names, info.fps, source={"path": info.path, "doc": info.doc}
+                )
             return self._motions[key]
         return super().load_motion(source)
 
     def list_documents(self) -> list[dict[str, Any]]:
         """The database's documents: ``{"doc", "path", "frames", "fps"}``."""
-        return [{"doc": int(d["id"]), "path": str(d["path"]), "frames": int(d["frames"]),
-                 "fps": float(d["fps"])} for d in self._db.documents()]  # fmt: skip
+        return [{"doc": d.doc, "path": d.path, "frames": d.frames, "fps": d.fps}
+                for d in self._db.documents()]  # fmt: skip
 
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
         """``Database.query(spec)``; failures become `BackendError`."""
-        try:
-            return dict(self._db.query(dict(spec)))
-        except (ValueError, KeyError, OSError) as exc:
-            msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-            raise BackendError(f"the query failed: {msg}") from exc
+        return _run(self._db, spec)
 
 
 # --------------------------------------------------------------------------------------
