@@ -1,14 +1,16 @@
 """mocap-retrieval's plugin layer: the `Motion` type, format readers, and plugin discovery.
 
 The public names a plugin author or a script needs are re-exported here; the modules behind
-them (`plugins.api`, `plugins.registry`, one module per built-in format) may be reorganised.
+them (`mocap_retrieval.plugins.api`, `...registry`, one module per built-in format) may be
+reorganised.
 
->>> from plugins import read_motion, CANONICAL_JOINTS
+>>> from mocap_retrieval.plugins import read_motion, CANONICAL_JOINTS
 >>> len(CANONICAL_JOINTS)
 24
 """
 
 from ._sample import SAMPLE_DATA
+from ._walk import PathOutsideRootsError, motion_files
 from .api import (
     API_VERSION,
     CANONICAL_JOINTS,
@@ -58,6 +60,7 @@ __all__ = [
     "MissingSkeletonError",
     "Motion",
     "MotionFormatError",
+    "PathOutsideRootsError",
     "PluginInfo",
     "PluginLoadError",
     "Registry",
@@ -69,5 +72,6 @@ __all__ = [
     "get_reader",
     "humerus_length",
     "mirror_joint_name",
+    "motion_files",
     "read_motion",
 ]

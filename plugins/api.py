@@ -18,7 +18,8 @@ Conventions every `Motion` obeys
   sides and all frames; relational features measure distances in multiples of it.
 
 API versioning: `API_VERSION` rises only on an incompatible change. Adding an optional field
-with a default, or an optional method, keeps the version.
+with a default, or an optional method, keeps the version. Version 2 moved this API from the
+import package ``plugins`` to ``mocap_retrieval.plugins``; nothing else changed.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ __all__ = [
     "mirror_joint_name",
 ]
 
-API_VERSION = 1
+API_VERSION = 2
 
 #: The canonical joints, in the order `Motion.positions` stores those present.
 CANONICAL_JOINTS: tuple[str, ...] = (

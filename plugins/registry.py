@@ -192,8 +192,14 @@ def _import_target(value: str) -> Any:
 def _check_api_version(obj: Any) -> None:
     version = getattr(obj, "api_version", None)
     if version != API_VERSION:
+        hint = (
+            ": import the plugin API from mocap_retrieval.plugins (it was 'plugins' in API 1) "
+            f"and declare api_version = {API_VERSION} (README, 'Moving a plugin to API 2')"
+            if version == 1
+            else ""
+        )
         raise PluginLoadError(
-            f"{obj!r} declares api_version={version!r}; this host speaks {API_VERSION}"
+            f"{obj!r} declares api_version={version!r}; this host speaks {API_VERSION}{hint}"
         )
 
 

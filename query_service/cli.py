@@ -56,52 +56,21 @@ def register(subparsers: Any) -> None:
         _cli_service.register(subparsers)
 
 
-def _claimed_extensions() -> dict[str, list[Any]]:
-    from mocap_retrieval.plugins.registry import FORMATS, get_reader
-
-    by_ext: dict[str, list[Any]] = {}
-    for name, cls in FORMATS.items():
-        for ext in cls.extensions:
-            by_ext.setdefault(ext.lower(), []).append(get_reader(name))
-    return by_ext
-
-
 def collect_files(paths: list[Path]) -> list[Path]:
-    """The motion files named or found (recursively) under `paths`, sorted per folder.
-
-    A named file is always taken; inside a folder, a file is taken when a format plugin
-    claims its extension and accepts its first bytes.
+    """The motion files named or found under `paths` (`mocap_retrieval.plugins.motion_files`).
 
     Raises
     ------
     CommandError
         When a path does not exist.
     """
-    by_ext = _claimed_extensions()
-    out: list[Path] = []
-    # absolute paths: the catalogue outlives the working directory it was filled from
-    for p in (q.resolve() for q in paths):
-        if p.is_file():
-            out.append(p)
-            continue
-        if not p.is_dir():
-            raise CommandError(f"{p}: no such file or folder")
-        for f in sorted(q for q in p.rglob("*") if q.is_file()):
-            readers = by_ext.get(f.suffix.lower())
-            if not readers:
-                continue
-            with f.open("rb") as fh:
-                head = fh.read(4096)
-            if any(_probe(r, f, head) for r in readers):
-                out.append(f)
-    return list(dict.fromkeys(out))
+    from mocap_retrieval.plugins import motion_files
 
-
-def _probe(reader: Any, path: Path, head: bytes) -> bool:
     try:
-        return bool(reader.probe(path, head))
-    except Exception:  # a probe must never decide by crashing
-        return False
+        # resolved: the catalogue outlives the working directory it was filled from
+        return motion_files(paths)
+    except FileNotFoundError as exc:
+        raise CommandError(str(exc)) from None
 
 
 _WORKER_FS: dict[str, Any] = {}

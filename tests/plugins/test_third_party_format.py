@@ -122,7 +122,7 @@ def test_formats_lists_the_installed_plugin(site: Path) -> None:
     assert row["plugin"] == "mocap_format_example:TrcJointsReader"
     assert row["distribution"] == "mocap-format-example"
     assert row["extensions"] == [".trcj"]
-    assert row["error"] is None and row["api_version"] == 1
+    assert row["error"] is None and row["api_version"] == 2
     assert {"asfamc", "bvh", "c3d", "sketch"} <= set(rows)  # the built-ins are still there
 
 

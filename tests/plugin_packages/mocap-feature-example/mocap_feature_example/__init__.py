@@ -26,7 +26,7 @@ class Height:
     n_joints: ClassVar[int] = 3
     unit: ClassVar[str] = "hl"
     comparison: ClassVar[str] = ">"
-    api_version: ClassVar[int] = 1
+    api_version: ClassVar[int] = 2
     options: ClassVar[dict[str, type]] = {}
 
     def quantity(
