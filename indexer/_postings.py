@@ -8,7 +8,7 @@ document's in time order, so consecutive ids of one document are consecutive seg
 A query column's admitted segments travel as *runs*: maximal ranges of consecutive admitted
 segments of one document, ``(lo, hi)`` inclusive, ascending (`column_set`). `search_columns`
 builds every column's runs and matches them in one kernel call (`match_columns`, the frontier
-search, or `match_columns_dp`).
+search).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from numba import njit
 __all__ = [
     "column_set",
     "match_columns",
-    "match_columns_dp",
     "max_overlap",
     "pair_intersections",
     "runs_of",
@@ -138,8 +137,8 @@ def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, po
 
 
 def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
-                   set_value: np.ndarray, col_mask_s: np.ndarray, arrays: Any,
-                   dp: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+                   set_value: np.ndarray, col_mask_s: np.ndarray,
+                   arrays: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Every column's runs (`column_set`) and the matcher over them, in one kernel call.
 
     Parameters
@@ -149,8 +148,6 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
     set_mask, set_value : int64 (n_sets,)
         The codes of each distinct set column.
     arrays : indexer.index.IndexArrays
-    dp : bool
-        Use `match_columns_dp` rather than the frontier search.
 
     Returns
     -------
@@ -158,10 +155,9 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
         Each hit's document id and frames ``[start, end)``, in database order.
     """
     a = arrays
-    kernel = _njit_search_dp if dp else _njit_search_frontier
-    return kernel(kinds, col_set, set_mask, set_value, col_mask_s, a.list_offsets, a.list_segs,
-                  a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart, a.seg_gend, a.doc_ids,
-                  a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+    return _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, a.list_offsets,
+                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart, a.seg_gend,
+                        a.doc_ids, a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -197,25 +193,13 @@ def _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end):  # type: ign
     return doc, start, end
 
 
-# Two kernels rather than one with a flag: numba compiles every branch, and the program's
-# compilation is seconds that a query with the frontier search (the default) need not wait.
 @njit(cache=True, nogil=True)
-def _njit_search_frontier(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs,
-                          doc_first, seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids,
-                          seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+def _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs, doc_first,
+                 seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
+                 seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     set_off, run_lo, run_hi = _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first)
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
                                 doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
-    return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
-
-
-@njit(cache=True, nogil=True)
-def _njit_search_dp(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs,
-                    doc_first, seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
-                    seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
-    set_off, run_lo, run_hi = _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first)
-    first, last = match_columns_dp(kinds, col_set, col_mask_s, set_off, run_lo, run_hi,
-                                   seg_doc, doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -442,110 +426,6 @@ def match_columns(  # type: ignore[no-untyped-def]
         if end_seg >= 0:
             out_a[n_out] = a
             out_b[n_out] = end_seg
-            n_out += 1
-    return out_a[:n_out], out_b[:n_out]
-
-
-_NONE = np.int64(1) << np.int64(62)  # "no match" in the dynamic program
-
-
-@njit(cache=True, nogil=True)
-def match_columns_dp(  # type: ignore[no-untyped-def]
-    kinds,
-    col_set,
-    col_mask_s,
-    set_off,
-    run_lo,
-    run_hi,
-    seg_doc,
-    doc_first,
-    doc_fps,
-    seg_gstart,
-    seg_gend,
-):
-    """The hits of `match_columns`, by dynamic programming from the last column backwards.
-
-    Same parameters and result. ``best[p]`` is the earliest last segment of a match of
-    columns ``k..m-1`` whose block ``B_k`` starts at segment ``p``; a set column takes the
-    minimum over its possible block ends (its runs), a masked column a sliding minimum over
-    the stretches its duration bound allows. The cost is O(columns x segments of the
-    documents holding a start) whatever the query, where the frontier search of
-    `match_columns` grows with the starts and the paths between them.
-    """
-    m = kinds.shape[0]
-    n_seg = seg_doc.shape[0]
-    n_docs = doc_first.shape[0] - 1
-    s_lo = set_off[col_set[0]]
-    s_hi = set_off[col_set[0] + 1]
-    wanted = np.zeros(n_docs, dtype=np.bool_)  # documents holding a start
-    for i in range(s_lo, s_hi):
-        wanted[seg_doc[run_lo[i]]] = True
-    nxt = np.full(n_seg, _NONE, dtype=np.int64)
-    cur = np.full(n_seg, _NONE, dtype=np.int64)
-    dq = np.empty(n_seg + 1, dtype=np.int64)
-    for k in range(m - 1, -1, -1):
-        cur[:] = _NONE
-        if kinds[k] == KIND_MASK:
-            for d in range(n_docs):
-                if not wanted[d]:
-                    continue
-                lo_d = doc_first[d]
-                hi_d = doc_first[d + 1]
-                limit = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
-                e = lo_d  # the block B_k is segments p .. e-1; column k+1 starts in [p, e]
-                head = 0
-                tail = 0
-                pushed = lo_d  # next position to enter the window
-                for p in range(lo_d, hi_d):
-                    if e < p:
-                        e = p
-                    while e < hi_d and seg_gend[e] <= seg_gstart[p] + limit:
-                        e += 1
-                    right = e if e < hi_d else hi_d - 1  # the next column starts in the document
-                    while pushed <= right:
-                        v = nxt[pushed]
-                        if v < _NONE:  # most segments continue no match: keep them out
-                            while tail > head and nxt[dq[tail - 1]] >= v:
-                                tail -= 1
-                            dq[tail] = pushed
-                            tail += 1
-                        pushed += 1
-                    while tail > head and dq[head] < p:
-                        head += 1
-                    if tail > head:
-                        cur[p] = nxt[dq[head]]
-        else:
-            lo = set_off[col_set[k]]
-            hi = set_off[col_set[k] + 1]
-            last_col = k == m - 1
-            for i in range(lo, hi):
-                a = np.int64(run_lo[i])
-                re = np.int64(run_hi[i])
-                if not wanted[seg_doc[a]]:
-                    continue
-                if last_col:
-                    for p in range(a, re + 1):
-                        cur[p] = re
-                    continue
-                end_d = doc_first[seg_doc[a] + 1]
-                best = _NONE
-                if re + 1 < end_d:
-                    best = nxt[re + 1]
-                cur[re] = best
-                for p in range(re - 1, a - 1, -1):
-                    if nxt[p + 1] < best:
-                        best = nxt[p + 1]
-                    cur[p] = best
-        cur, nxt = nxt, cur
-    # `nxt` now holds column 1's values; hits start at its runs' starts
-    out_a = np.empty(s_hi - s_lo, dtype=np.int64)
-    out_b = np.empty(s_hi - s_lo, dtype=np.int64)
-    n_out = 0
-    for i in range(s_lo, s_hi):
-        a = np.int64(run_lo[i])
-        if nxt[a] < _NONE:
-            out_a[n_out] = a
-            out_b[n_out] = nxt[a]
             n_out += 1
     return out_a[:n_out], out_b[:n_out]
 

@@ -46,14 +46,11 @@ Implementation
 --------------
 Only the inverted lists are read: a set column's admitted segments are the sorted union of
 the lists of its admitted codes (cached per distinct column within a query), split into runs
-of consecutive segment ids. Two matchers give the same hits. `indexer._postings.match_columns`
-starts from the run starts of column 1's set and advances a frontier of segment-id intervals
-column by column with binary searches in the next column's set; `match_columns_dp` computes,
-from the last column back, the earliest match end from every segment of the documents that
-hold a start, reading each column's set run by run (`MATCHER` picks one; by default the
-frontier search, as fast or faster on every benchmark query). The frontier search first drops
-the starts whose column-1 run is not followed, within the masked columns' frames, by a segment
-of the next set column. No frame-level data is read at query time.
+of consecutive segment ids. `indexer._postings.match_columns` starts from the run starts of
+column 1's set and advances a frontier of segment-id intervals column by column with binary
+searches in the next column's set; it first drops the starts whose column-1 run is not
+followed, within the masked columns' frames, by a segment of the next set column. No
+frame-level data is read at query time.
 """
 
 from __future__ import annotations
@@ -282,15 +279,6 @@ class QueryMatrix:
         return "\n".join(lines)
 
 
-#: Which matcher `search` uses: "auto" (the frontier search), "frontier" or "dp"; the two
-#: return the same hits (tests run both against the oracle). Measured on the quality
-#: benchmark's ten queries at 1M frames, once the frontier search skipped the starts that
-#: cannot reach the first set column after the first: it is as fast as the program on long
-#: queries without masked columns (jog, 7 columns: 1.32 against 1.33 ms) and 2-5x faster with
-#: masked ones (punch: 0.55 against 2.9 ms).
-MATCHER = "auto"
-
-
 def search(index: Index, query: QueryMatrix) -> Hits:
     """The hits of `query` in `index` (semantics in the module docstring).
 
@@ -326,4 +314,4 @@ def search(index: Index, query: QueryMatrix) -> Hits:
             col_set[k] = set_of.setdefault((c.mask, c.value), len(set_of))
     codes = np.array(list(set_of), dtype=np.int64).reshape(-1, 2)
     return Hits(*_postings.search_columns(kinds, col_set, codes[:, 0].copy(), codes[:, 1].copy(),
-                                          col_mask_s, a, MATCHER == "dp"))  # fmt: skip
+                                          col_mask_s, a))  # fmt: skip

@@ -71,22 +71,6 @@ def test_indexed_retrieval_equals_oracle(docs: list, cols: tuple[Column, ...]) -
 
 
 @SETTINGS
-@given(databases(), queries())
-def test_both_matchers_equal_oracle(docs: list, cols: tuple[Column, ...]) -> None:
-    import mocap_retrieval.indexer.query as query_module
-
-    idx, oracle_docs = _build(docs)
-    q = QueryMatrix("lower", IDS, "d", cols)
-    want = naive_match(oracle_docs, cols)
-    try:
-        for matcher in ("frontier", "dp"):
-            query_module.MATCHER = matcher
-            assert search(idx, q).as_set() == want, matcher
-    finally:
-        query_module.MATCHER = "auto"
-
-
-@SETTINGS
 @given(databases(), st.data())
 def test_example_queries_equal_oracle(docs: list, data: st.DataObject) -> None:
     idx, oracle_docs = _build(docs)
