@@ -7,7 +7,7 @@ the given ASF (bones in ASF order, each bone's channels in its dof order).
 Two paths give identical results:
 
 * a fast path for the usual file, where every frame lists the same bones in the same order: a
-  Numba kernel scans the raw bytes once (tokens, numbers, a hash per bone name) and numpy checks
+  numba kernel scans the raw bytes once (tokens, numbers, a hash per bone name) and numpy checks
   the frame layout and reshapes; it parses only numbers it can round exactly like `float`
   (mantissa below 2**53, decimal exponent within +-22) and declines anything else;
 * a general per-line Python path for partial frames, varying bone order, comments inside the
@@ -23,9 +23,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from numba import njit
 
 from ._asf import AsfSkeleton
 from .api import MotionFormatError, SkeletonMismatchError, TruncatedFileError
@@ -240,16 +240,14 @@ def _is_number(word: str) -> bool:
 
 
 # --------------------------------------------------------------------------------------
-# The fast path: a Numba scan of the bytes, then numpy layout checks
+# The fast path: a numba scan of the bytes, then numpy layout checks
 # --------------------------------------------------------------------------------------
-_SCAN: Any = None
 _MAX_FIXES = 1024
 
 
 def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.ndarray | None:
     """Values for a regular file, or None to let the general path decide."""
-    scan = _scanner()
-    if scan is None or start >= len(data):
+    if start >= len(data):
         return None
     # a copy ending in a newline sentinel, so the kernel's inner loops need no bounds checks
     buf = np.empty(len(data) + 1, dtype=np.uint8)
@@ -262,7 +260,7 @@ def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.nda
     wspan = np.empty((max_lines, 2), dtype=np.int64)
     vals = np.empty(len(data) // 2 + 2, dtype=np.float64)
     fixes = np.zeros((_MAX_FIXES, 3), dtype=np.int64)
-    n_lines, n_vals = scan(buf, start, kind, nval, whash, wspan, vals, fixes)
+    n_lines, n_vals = _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes)
     if n_lines <= 0:
         return None
     for at, a, b in fixes[1 : fixes[0, 0] + 1]:
@@ -302,19 +300,7 @@ def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.nda
     return out
 
 
-def _scanner() -> Any:
-    """The compiled scan kernel, or None when Numba is unavailable."""
-    global _SCAN
-    if _SCAN is None:
-        try:
-            import numba
-        except ImportError:  # the general path still reads every file
-            _SCAN = False
-        else:
-            _SCAN = numba.njit(cache=True, nogil=True)(_scan_bytes)
-    return _SCAN or None
-
-
+@njit(cache=True, nogil=True)
 def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ignore[no-untyped-def]
     """Tokenise the data lines; returns (lines, values), or (-1, byte offset) to decline the file.
 

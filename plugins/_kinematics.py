@@ -10,9 +10,8 @@ Bones are processed by depth in the tree, each level as one numpy operation over
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
+from numba import njit
 
 __all__ = [
     "axis_quaternions",
@@ -190,9 +189,6 @@ def _levels(parents: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(depth == d) for d in range(1, int(depth.max(initial=0)) + 1)]
 
 
-_FK: Any = None
-
-
 def rotation_fk(
     values: np.ndarray,
     angle_scale: float,
@@ -203,11 +199,11 @@ def rotation_fk(
     offsets: np.ndarray,
     axis_rot: np.ndarray,
     root_translation: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray] | None:
+) -> tuple[np.ndarray, np.ndarray]:
     """`forward_kinematics` for rotation-only bones, fused in one compiled pass.
 
     Computes what ``euler_quaternions`` + ``forward_kinematics`` do without the temporaries
-    (about ten times faster); None when Numba is unavailable.
+    (about ten times faster).
 
     Parameters
     ----------
@@ -227,21 +223,11 @@ def rotation_fk(
     local : numpy.ndarray, shape=(n_frames, n_bones, 4), float32
     positions : numpy.ndarray, shape=(n_frames, n_bones, 3), float32, metres
     """
-    global _FK
-    if _FK is None:
-        try:
-            import numba
-        except ImportError:
-            _FK = False
-        else:
-            _FK = numba.njit(cache=True, nogil=True)(_fk_kernel)
-    if not _FK:
-        return None
     n_frames, n_bones = values.shape[0], len(parents)
     local = np.empty((n_frames, n_bones, 4), dtype=np.float32)
     pos = np.empty((n_frames, n_bones, 3), dtype=np.float32)
     identity = np.all(axis_rot == np.array([0.0, 0.0, 0.0, 1.0]), axis=1)
-    _FK(
+    _fk_kernel(
         np.ascontiguousarray(values, dtype=np.float64), float(angle_scale),
         rot_cols.astype(np.int64), rot_axes.astype(np.int64), n_rot.astype(np.int64),
         parents.astype(np.int64), np.ascontiguousarray(offsets, dtype=np.float64),
@@ -251,6 +237,7 @@ def rotation_fk(
     return local, pos
 
 
+@njit(cache=True, nogil=True)
 def _fk_kernel(  # type: ignore[no-untyped-def]
     values, scale, rot_cols, rot_axes, n_rot, parents, offsets, axis_rot, identity, root_t,
     local, pos,

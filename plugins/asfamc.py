@@ -224,14 +224,11 @@ def motion_from_amc(
     for axis, col in enumerate(trans_cols[0]):
         if col != zero_col:
             root_t[:, axis] += values[:, col] * scale
-    fused = None
     if np.all(trans_cols[1:] == zero_col) and np.all(len_cols == zero_col):
         n_rot = np.array([sum(d[0] == "r" for d in skel.dofs_of(n)) for n in names])
-        fused = rotation_fk(
+        local, pos = rotation_fk(
             values, angle, rot_cols, rot_axes, n_rot, parents, offsets, axis_rot, root_t
         )
-    if fused is not None:
-        local, pos = fused
     else:
         padded = np.concatenate((values, np.zeros((n_frames, 1))), axis=1)
         translations = lengths = None
