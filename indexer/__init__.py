@@ -37,7 +37,6 @@ _EXPORTS: dict[str, str] = {
     "merge": "combine",
     "intersect": "combine",
     "Progressions": "ranking",
-    "dtw_cost": "ranking",
     "rank": "ranking",
     "QuerySpec": "spec",
     "parse_spec": "spec",

@@ -6,9 +6,9 @@ Segment ids are global: the segments of all documents, document after document, 
 document's in time order, so consecutive ids of one document are consecutive segments.
 
 A query column's admitted segments travel as *runs*: maximal ranges of consecutive admitted
-segments of one document, ``(lo, hi)`` inclusive, ascending (`column_set`). `search_columns`
-builds every column's runs and matches them in one kernel call (`match_columns`, the frontier
-search).
+segments of one document, ``(lo, hi)`` inclusive, ascending (`_njit_all_runs`).
+`search_columns` builds every column's runs and matches them in one kernel call
+(`match_columns`, the frontier search).
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "column_set",
     "match_columns",
     "max_overlap",
     "pair_intersections",
@@ -30,34 +29,6 @@ __all__ = [
 #: column kinds passed to the matcher
 KIND_SET = 0
 KIND_MASK = 1
-
-
-def column_set(offsets: np.ndarray, list_segs: np.ndarray, doc_first: np.ndarray, mask: int,
-               value: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """The segments a query column admits (``code & mask == value``), as runs.
-
-    Parameters
-    ----------
-    offsets : numpy.ndarray, shape=(n_lists + 1,), int64
-        CSR offsets of each code's inverted list in `list_segs`.
-    list_segs : numpy.ndarray, shape=(n_segments,), int32
-        Segment ids grouped by code, sorted within each code (the lists are disjoint).
-    doc_first : numpy.ndarray, shape=(n_docs + 1,), int64
-        First segment id of each document (CSR).
-    mask, value : int
-        The column's index-bit codes.
-
-    Returns
-    -------
-    lo, hi : numpy.ndarray, shape=(n_runs,), int32
-        First and last segment id of each maximal run of consecutive admitted segments of
-        one document, ascending.
-    """
-    set_off, lo, hi = _njit_all_runs(np.array([mask], dtype=np.int64),
-                                     np.array([value], dtype=np.int64), offsets, list_segs,
-                                     doc_first)  # fmt: skip
-    n = int(set_off[1])  # the arrays are sized for every admitted segment, not every run
-    return lo[:n], hi[:n]
 
 
 # de Bruijn sequence for the index of a 64-bit word's lowest set bit (numba has no ctz)
@@ -139,7 +110,7 @@ def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, po
 def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
                    set_value: np.ndarray, col_mask_s: np.ndarray,
                    arrays: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """Every column's runs (`column_set`) and the matcher over them, in one kernel call.
+    """Every column's runs (`_njit_all_runs`) and the matcher over them, in one kernel call.
 
     Parameters
     ----------
@@ -147,7 +118,7 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
         As `match_columns`; `col_set` indexes the distinct set columns.
     set_mask, set_value : int64 (n_sets,)
         The codes of each distinct set column.
-    arrays : indexer.index.IndexArrays
+    arrays : indexer.index._Arrays
 
     Returns
     -------
@@ -162,8 +133,14 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
 
 @njit(cache=True, nogil=True)
 def _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first):  # type: ignore[no-untyped-def]
-    """The runs of every distinct set column, concatenated: (set_off, run_lo, run_hi); set
-    ``j``'s runs are ``[set_off[j], set_off[j + 1])``, and the arrays may run past the last."""
+    """The runs of every distinct set column, concatenated: (set_off, run_lo, run_hi).
+
+    A set column ``j`` admits the segments whose code ``c`` has ``c & set_mask[j] ==
+    set_value[j]``; its runs, ascending, are ``run_lo / run_hi[set_off[j]:set_off[j + 1]]``
+    (the arrays are sized for every admitted segment and may run past the last). `offsets`
+    (int64, n_lists + 1) and `list_segs` (int32) are the CSR inverted lists, `doc_first`
+    (int64, n_docs + 1) the first segment id of each document.
+    """
     n_sets = set_mask.shape[0]
     n_words = (list_segs.shape[0] + 63) >> 6
     opens, closes = _doc_edges(doc_first, n_words)
@@ -319,7 +296,7 @@ def match_columns(  # type: ignore[no-untyped-def]
     set_off : int64 (n_sets + 1,)
         CSR offsets of the posting sets in `run_lo` / `run_hi`.
     run_lo, run_hi : int32 (total,)
-        Each set as its runs (`column_set`): first and last segment id, ascending.
+        Each set as its runs (`_njit_all_runs`): first and last segment id, ascending.
     seg_doc : int32 (n_segments,)
         Dense document number per segment.
     doc_first : int64 (n_docs + 1,)

@@ -217,13 +217,6 @@ class Index:
         """Frames over all documents."""
         return int(sum(s.n_frames for s, _ in self._docs.values()))
 
-    def inverted_list(self, code: int) -> np.ndarray:
-        """Segment ids (global, ascending) whose vector is `code`, int32."""
-        a = self.arrays
-        if not 0 <= code < (1 << self.n_features):
-            raise ValueError(f"code {code} outside 0 .. {(1 << self.n_features) - 1}")
-        return a.list_segs[a.list_offsets[code] : a.list_offsets[code + 1]]
-
     @property
     def nbytes(self) -> int:
         """Bytes of the in-memory arrays."""

@@ -56,7 +56,7 @@ frame-level data is read at query time.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -102,10 +102,6 @@ class Column:
     def masked(self) -> bool:
         """All asterisks."""
         return self.mask == 0
-
-    def admits(self, code: int) -> bool:
-        """Whether a segment of this code falls in this column."""
-        return (int(code) & self.mask) == self.value
 
     def cell(self, bit: int) -> str:
         """The cell of index bit `bit` (row): ``"1"``, ``"0"`` or ``"*"`` (an asterisk)."""
@@ -264,10 +260,6 @@ class QueryMatrix:
             )
         return cls(index=index, feature_ids=ids, digest=digest, columns=tuple(cols[lo:hi]),
                    selected=tuple(sel))  # fmt: skip
-
-    def with_max_mask_s(self, seconds: float) -> QueryMatrix:
-        """The same query with every all-asterisk column bounded by `seconds`."""
-        return replace(self, columns=tuple(replace(c, max_mask_s=seconds) for c in self.columns))
 
     def to_text(self) -> str:
         """The matrix as the paper prints it: one row per feature, ``*`` for an asterisk."""

@@ -23,7 +23,7 @@ from numba import njit
 from .combine import Hits
 from .segments import Segments
 
-__all__ = ["Progressions", "dtw_cost", "dtw_costs", "rank", "within_cost"]
+__all__ = ["Progressions", "dtw_costs", "rank", "within_cost"]
 
 
 @njit(cache=True, nogil=True)
@@ -63,25 +63,6 @@ def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
     for h in range(lo.shape[0]):
         out[h] = _njit_dtw(q, codes[lo[h] : hi[h]])
     return out
-
-
-def dtw_cost(query: np.ndarray, hit: np.ndarray) -> float:
-    """Cheapest-path cost between two code sequences (not normalised).
-
-    Parameters
-    ----------
-    query, hit : numpy.ndarray, shape=(n,), (m,), uint32
-        Segment codes; both non-empty.
-
-    Returns
-    -------
-    float
-    """
-    q = np.ascontiguousarray(query, dtype=np.uint32)
-    y = np.ascontiguousarray(hit, dtype=np.uint32)
-    if q.size == 0 or y.size == 0:
-        raise ValueError("DTW needs two non-empty progressions")
-    return float(_njit_dtw(q, y))
 
 
 def dtw_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -3,13 +3,30 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from mocap_retrieval.indexer import _postings
 from mocap_retrieval.indexer.index import DefinitionMismatchError, Index
 from mocap_retrieval.indexer.query import Column, QueryMatrix
 
 IDS = ("F5", "F6", "F9")
+
+
+def _inverted_list(idx: Index, code: int) -> np.ndarray:
+    """Segment ids (global, ascending) whose vector is `code`, int32."""
+    a = idx.arrays
+    return a.list_segs[a.list_offsets[code] : a.list_offsets[code + 1]]
+
+
+def _column_set(a: Any, mask: int, value: int) -> tuple[np.ndarray, np.ndarray]:
+    """The runs ``(lo, hi)`` of the segments one set column ``(mask, value)`` admits."""
+    set_off, lo, hi = _postings._njit_all_runs(np.array([mask], dtype=np.int64),
+                                               np.array([value], dtype=np.int64),
+                                               a.list_offsets, a.list_segs,
+                                               a.doc_first)  # fmt: skip
+    return lo[: set_off[1]], hi[: set_off[1]]
 
 
 def _random_index(seed: int, n_docs: int = 4) -> Index:
@@ -29,7 +46,7 @@ def test_inverted_lists_partition_the_segments() -> None:
     assert a.list_offsets.shape == (2**3 + 1,)
     assert sorted(a.list_segs.tolist()) == list(range(n_seg))
     for code in range(8):
-        lst = idx.inverted_list(code)
+        lst = _inverted_list(idx, code)
         assert np.all(np.diff(lst) > 0)
         assert np.all(a.seg_code[lst] == code)
     # global frame axis increases, segments tile each document
@@ -102,7 +119,7 @@ def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
         for value in range(8):
             if value & ~mask:
                 continue
-            lo, hi = _postings.column_set(a.list_offsets, a.list_segs, a.doc_first, mask, value)
+            lo, hi = _column_set(a, mask, value)
             admitted = np.flatnonzero((a.seg_code & mask) == value)
             want_lo, want_hi = _postings.runs_of(admitted, a.doc_first)
             assert lo.tolist() == want_lo.tolist() and hi.tolist() == want_hi.tolist()
@@ -113,6 +130,6 @@ def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
             assert (a.seg_doc[lo] == a.seg_doc[hi]).all()
             touching = (lo[1:] == hi[:-1] + 1) & (a.seg_doc[lo[1:]] == a.seg_doc[hi[:-1]])
             assert not touching.any()
-    every = _postings.column_set(a.list_offsets, a.list_segs, a.doc_first, 0, 0)
+    every = _column_set(a, 0, 0)
     assert every[0].tolist() == a.doc_first[:-1].tolist()  # mask 0: each document one run
     assert every[1].tolist() == (a.doc_first[1:] - 1).tolist()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from mocap_retrieval.indexer.index import Index
@@ -18,6 +20,11 @@ def _bits(progression: list[str], frames: int | list[int] = 10, f9: int = 0) -> 
     lengths = [frames] * len(progression) if isinstance(frames, int) else frames
     rows = [[v[1] == "1", v[0] == "1", bool(f9)] for v in progression]
     return np.repeat(np.array(rows, dtype=bool), lengths, axis=0)
+
+
+def _with_max_mask_s(q: QueryMatrix, seconds: float) -> QueryMatrix:
+    """The same query with every all-asterisk column bounded by `seconds`."""
+    return replace(q, columns=tuple(replace(c, max_mask_s=seconds) for c in q.columns))
 
 
 def _query(example: np.ndarray, **kw: object) -> QueryMatrix:
@@ -80,11 +87,11 @@ def test_masked_column_is_bounded() -> None:
     doc = _bits(["11", "01", "00"], frames=[10, 30, 10])  # the (01) transition lasts 0.3 s
     idx = _index([doc])
     q = _query(_bits(["11", "01", "00"]), mask_columns=[2])
-    assert len(search(idx, q.with_max_mask_s(0.3))) == 1
-    assert len(search(idx, q.with_max_mask_s(0.29))) == 0
+    assert len(search(idx, _with_max_mask_s(q, 0.3))) == 1
+    assert len(search(idx, _with_max_mask_s(q, 0.29))) == 0
     # with a zero bound the column matches only nothing, so (11)(00) would have to touch
-    assert len(search(idx, q.with_max_mask_s(0.0))) == 0
-    assert len(search(_index([_bits(["11", "00"])]), q.with_max_mask_s(0.0))) == 1
+    assert len(search(idx, _with_max_mask_s(q, 0.0))) == 0
+    assert len(search(_index([_bits(["11", "00"])]), _with_max_mask_s(q, 0.0))) == 1
     assert q.columns[1].max_mask_s == DEFAULT_MAX_MASK_S
 
 

@@ -6,11 +6,18 @@ import time
 
 import numpy as np
 import pytest
+from mocap_retrieval.indexer import ranking
 from mocap_retrieval.indexer.combine import Hits
-from mocap_retrieval.indexer.ranking import Progressions, dtw_cost, dtw_costs, rank
+from mocap_retrieval.indexer.ranking import Progressions, dtw_costs, rank
 from mocap_retrieval.indexer.segments import segment_codes
 
 from tests.naive import naive_dtw
+
+
+def dtw_cost(query: np.ndarray, hit: np.ndarray) -> float:
+    """The ranking kernel's cheapest-path cost between two code sequences, not normalised."""
+    return float(ranking._njit_dtw(np.ascontiguousarray(query, dtype=np.uint32),
+                                   np.ascontiguousarray(hit, dtype=np.uint32)))  # fmt: skip
 
 
 @pytest.mark.parametrize("seed", range(6))
