@@ -19,7 +19,6 @@ from typing import Any
 __all__ = [
     "MOCAP_DEFAULT_FEATURE_SET",
     "MOCAP_FASTMATH",
-    "MOCAP_MAX_INDEX_FEATURES",
     "MOCAP_VELOCITY_HALF_WIDTH",
     "_reset",
 ]
@@ -29,15 +28,12 @@ _MOCAP_DEFAULTS: dict[str, Any] = {
     "MOCAP_FASTMATH": frozenset({"nsz", "arcp", "contract", "afn", "reassoc"}),
     # a feature set file used when none is given (None: the built-in Table 1 set)
     "MOCAP_DEFAULT_FEATURE_SET": os.environ.get("MOCAP_FEATURE_SET") or None,
-    # at most 2**12 = 4096 inverted lists per index (paper, Sect. 2.2)
-    "MOCAP_MAX_INDEX_FEATURES": 12,
     # unsmoothed velocity: central difference over +-1 frame (one-sided at the ends)
     "MOCAP_VELOCITY_HALF_WIDTH": 1,
 }
 
 MOCAP_FASTMATH: frozenset[str] = _MOCAP_DEFAULTS["MOCAP_FASTMATH"]
 MOCAP_DEFAULT_FEATURE_SET: str | None = _MOCAP_DEFAULTS["MOCAP_DEFAULT_FEATURE_SET"]
-MOCAP_MAX_INDEX_FEATURES: int = _MOCAP_DEFAULTS["MOCAP_MAX_INDEX_FEATURES"]
 MOCAP_VELOCITY_HALF_WIDTH: int = _MOCAP_DEFAULTS["MOCAP_VELOCITY_HALF_WIDTH"]
 
 

@@ -30,6 +30,7 @@ from typing import Any
 from mocap_retrieval.plugins.api import CANONICAL_JOINTS, mirror_joint_name
 
 from . import config
+from .index import index_size_problem
 
 __all__ = [
     "BUILTIN_FEATURE_SET",
@@ -124,7 +125,7 @@ class FeatureSet:
     features : tuple of FeatureSpec
         All features, in file order (twins right after their originals).
     indexes : mapping of str to tuple of str
-        Index name to the ids of its features (at most ``config.MOCAP_MAX_INDEX_FEATURES``).
+        Index name to the ids of its features (at most `indexer.index.MAX_INDEX_FEATURES`).
     digest : str
         sha256 hex of the canonical JSON of the definition.
     source : str
@@ -364,7 +365,6 @@ def _build(data: Mapping[str, Any], source: str) -> FeatureSet:
     indexes_raw = data.get("indexes", {})
     if not isinstance(indexes_raw, Mapping):
         raise fail("'indexes' must be a table of index name = [feature ids]")
-    limit = int(config.MOCAP_MAX_INDEX_FEATURES)
     indexes: dict[str, tuple[str, ...]] = {}
     for iname, members in indexes_raw.items():
         if iname == "all":
@@ -379,11 +379,9 @@ def _build(data: Mapping[str, Any], source: str) -> FeatureSet:
             out.append(ref.id)
         if len(set(out)) != len(out):
             raise fail(f"index {iname!r} lists a feature twice")
-        if len(out) > limit:
-            raise fail(
-                f"index {iname!r} has {len(out)} features; at most {limit} "
-                f"(2**{limit} inverted lists)"
-            )
+        problem = index_size_problem(iname, len(out))
+        if problem is not None:
+            raise fail(problem)
         indexes[iname] = tuple(out)
 
     definition = {

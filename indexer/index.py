@@ -32,10 +32,36 @@ if TYPE_CHECKING:
     from .combine import Hits
     from .query import QueryMatrix
 
-__all__ = ["MAX_INDEX_FEATURES", "DefinitionMismatchError", "Index"]
+__all__ = ["MAX_INDEX_FEATURES", "DefinitionMismatchError", "Index", "index_size_problem"]
 
-#: The paper's limit: 12 features, 4096 inverted lists per index.
+#: The paper's limit (Sect. 2.2): 12 features, 2**12 = 4096 inverted lists per index. Every
+#: check of an index's size (`Index`, feature-set files) goes through `index_size_problem`.
 MAX_INDEX_FEATURES = 12
+
+
+def index_size_problem(name: str, n_features: int) -> str | None:
+    """Why an index of `n_features` features cannot be built, or None when it can.
+
+    Parameters
+    ----------
+    name : str
+        The index's name (for the message).
+    n_features : int
+        How many distinct features it lists.
+
+    Returns
+    -------
+    str or None
+        The one message every size check reports.
+    """
+    if n_features < 1:
+        return f"index {name!r} needs at least one feature"
+    if n_features > MAX_INDEX_FEATURES:
+        return (
+            f"index {name!r} has {n_features} features; at most {MAX_INDEX_FEATURES} fit "
+            f"(2**{MAX_INDEX_FEATURES} inverted lists)"
+        )
+    return None
 
 
 class DefinitionMismatchError(ValueError):
@@ -66,25 +92,21 @@ class Index:
     name : str
         The index's name in its feature set (``"lower"``, ``"upper"``).
     feature_ids : sequence of str
-        The index's features in bit order; at most 12.
+        The index's features in bit order; at most `MAX_INDEX_FEATURES`.
     digest : str
         Digest of the feature-set definition the bits come from.
 
     Raises
     ------
     ValueError
-        With no features, more than 12, or duplicates.
+        With no features, more than `MAX_INDEX_FEATURES`, or duplicates.
     """
 
     def __init__(self, name: str, feature_ids: tuple[str, ...] | list[str], digest: str) -> None:
         ids = tuple(feature_ids)
-        if not ids:
-            raise ValueError(f"index {name!r} needs at least one feature")
-        if len(ids) > MAX_INDEX_FEATURES:
-            raise ValueError(
-                f"index {name!r} has {len(ids)} features; at most {MAX_INDEX_FEATURES} fit "
-                f"(2**{MAX_INDEX_FEATURES} inverted lists)"
-            )
+        problem = index_size_problem(name, len(ids))
+        if problem is not None:
+            raise ValueError(problem)
         if len(set(ids)) != len(ids):
             raise ValueError(f"index {name!r} lists a feature twice: {ids}")
         self.name = name

@@ -10,6 +10,7 @@ from mocap_retrieval.indexer.feature_set import (
     feature_set_from_dict,
     load_feature_set,
 )
+from mocap_retrieval.indexer.index import MAX_INDEX_FEATURES, Index
 from mocap_retrieval.plugins.api import mirror_joint_name
 
 FS = load_feature_set()
@@ -88,6 +89,20 @@ def test_invalid_definitions_fail_with_a_message(edit, message):
     edit(data)
     with pytest.raises(FeatureSetError, match=message):
         feature_set_from_dict(data)
+
+
+def test_index_size_limit_is_one_check_with_one_message():
+    data = copy.deepcopy(FS.to_dict())
+    too_many = [f["id"] for f in data["features"]][: MAX_INDEX_FEATURES + 1]
+    data["indexes"]["big"] = too_many
+    with pytest.raises(FeatureSetError) as from_file:
+        feature_set_from_dict(data)
+    with pytest.raises(ValueError) as from_index:
+        Index("big", too_many, "d")
+    assert str(from_index.value) in str(from_file.value)
+    assert f"at most {MAX_INDEX_FEATURES} fit" in str(from_index.value)
+    data["indexes"]["big"] = too_many[:MAX_INDEX_FEATURES]
+    assert len(feature_set_from_dict(data).indexes["big"]) == MAX_INDEX_FEATURES
 
 
 def test_toml_file_errors_name_the_file(tmp_path):
