@@ -5,7 +5,8 @@ A feature set is a TOML file (the built-in one is ``indexer/feature_sets/table1.
 completely, so a bad file fails here, naming the file, the feature and what to fix, never
 later in a kernel. Index bit positions depend on the set, so every `FeatureSet` carries a
 `digest` (sha256 of a canonical JSON of everything that changes a computed bit) that an index
-stores and checks.
+stores and checks. A feature is a `FeatureSpec` (defined in `indexer.features._spec`, beside
+the evaluator that reads it, and re-exported here).
 
 Left twins: a feature may declare ``twin = "F2"`` (or ``twin = {id = "F2", name = "..."}``);
 the twin swaps every l/r joint name and, for feature types whose orientation is a
@@ -22,7 +23,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -30,6 +31,9 @@ from typing import Any
 from mocap_retrieval.plugins.api import CANONICAL_JOINTS, mirror_joint_name
 
 from . import config
+from .features._boolean import ExprSyntaxError, parse_expr
+from .features._evaluate import get_feature_type
+from .features._spec import HOST_OPTIONS, FeatureSpec, off_threshold
 from .index import index_size_problem
 
 __all__ = [
@@ -45,73 +49,12 @@ __all__ = [
 #: The built-in feature set: the 22 features of Table 1 with a lower- and an upper-body index.
 BUILTIN_FEATURE_SET = Path(__file__).parent / "feature_sets" / "table1.toml"
 
-#: Options the host applies on top of any feature type's quantity (the rest go to the type).
-HOST_OPTIONS: Mapping[str, str] = MappingProxyType(
-    {
-        "hysteresis_off": "switch-off threshold as a fraction of the threshold (< 1 for '>' "
-        "types, > 1 for '<' types); the feature switches on at the threshold",
-        "threshold_off": "switch-off threshold in the type's unit (alternative to hysteresis_off)",
-    }
-)
-
 _ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RESERVED = {"and", "or", "xor", "not"}
 
 
 class FeatureSetError(ValueError):
     """A feature set definition is invalid; the message names the source and the problem."""
-
-
-@dataclass(frozen=True)
-class FeatureSpec:
-    """One feature: a feature type applied to joints with a threshold, or a boolean expression.
-
-    Parameters
-    ----------
-    id : str
-        Short id (``"F5"``); ids order the bits of an index.
-    name : str
-        Descriptive snake_case name (``"knee_bent_right"``).
-    type : str
-        A registered feature type (``"bent"``), or ``"expr"`` for a boolean combination.
-    joints : tuple of str
-        Canonical joint names in the type's order (empty for ``expr``).
-    threshold : float
-        In the type's unit (hl, hl/s or degrees); unused (NaN) for ``expr``.
-    options : mapping
-        Type options (``smoothing_s``) and host options (`HOST_OPTIONS`).
-    expr : str, optional
-        For type ``expr``: e.g. ``"F1 & !F2 | (F3 ^ F4)"`` over ids or names of the set.
-    description : str
-        Human-readable meaning; not part of the digest.
-    operands : tuple of FeatureSpec
-        For ``expr``: the features the expression references, resolved when the set loads,
-        so a spec evaluates on its own.
-    """
-
-    id: str
-    name: str
-    type: str
-    joints: tuple[str, ...]
-    threshold: float
-    options: Mapping[str, Any] = field(hash=False)
-    expr: str | None = None
-    description: str = field(default="", compare=False)
-    operands: tuple[FeatureSpec, ...] = ()
-
-    def definition(self) -> dict[str, Any]:
-        """The JSON-able definition (what the digest covers)."""
-        out: dict[str, Any] = {
-            "id": self.id,
-            "name": self.name,
-            "type": self.type,
-            "joints": list(self.joints),
-            "threshold": None if math.isnan(self.threshold) else self.threshold,
-            "options": dict(sorted(self.options.items())),
-        }
-        if self.expr is not None:
-            out["expr"] = self.expr
-        return out
 
 
 @dataclass(frozen=True)
@@ -407,9 +350,6 @@ _FEATURE_KEYS = {"id", "name", "type", "joints", "threshold", "options", "expr",
 
 
 def _parse_feature(item: Mapping[str, Any], fail: Any) -> tuple[FeatureSpec, Any, Any]:
-    from .features._boolean import ExprSyntaxError, parse_expr
-    from .features._evaluate import get_feature_type
-
     unknown = set(item) - _FEATURE_KEYS
     if unknown:
         raise fail(f"unknown keys {sorted(unknown)}; allowed: {sorted(_FEATURE_KEYS)}")
@@ -509,18 +449,7 @@ def _check_options(ft: Any, threshold: float, options: dict[str, Any], fail: Any
         )
 
 
-def off_threshold(comparison: str, threshold: float, options: Mapping[str, Any]) -> float | None:
-    """The switch-off threshold a feature's options ask for, or None without hysteresis."""
-    if "threshold_off" in options:
-        return float(options["threshold_off"])
-    if "hysteresis_off" in options:
-        return float(options["hysteresis_off"]) * threshold
-    return None
-
-
 def _make_twin(spec: FeatureSpec, parsed: Any, twin: Any, fail: Any) -> tuple[FeatureSpec, Any]:
-    from .features._evaluate import get_feature_type
-
     if isinstance(twin, str):
         twin = {"id": twin}
     if not isinstance(twin, Mapping) or set(twin) - {"id", "name", "description"}:
@@ -562,8 +491,6 @@ def _resolve_exprs(
     names: dict[str, FeatureSpec],
     fail: Any,
 ) -> dict[str, FeatureSpec]:
-    from dataclasses import replace
-
     # twins of expressions mirror their references: F1 -> F1's twin
     for fid, parsed in list(exprs.items()):
         if isinstance(parsed, tuple) and parsed[0] == "mirror":

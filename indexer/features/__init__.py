@@ -10,7 +10,9 @@ the whole ``(n_frames, n_joints, 3)`` array and loops over frames in compiled co
 * ``_velocity``: `Fast`, `Move`, `NMove` (relative velocities, hl/s, optional smoothing);
 * ``_boolean``: AND/OR/XOR/NOT expressions over features (a small parser, no eval);
 * ``_evaluate``: `evaluate_features` (thresholds, hysteresis, expressions) and
-  `feature_quantity`.
+  `feature_quantity`;
+* ``_spec``: `FeatureSpec`, the definition of one feature (built by `indexer.feature_set`,
+  which re-exports it).
 
 The feature-type classes are registered as entry points (group
 ``mocap_retrieval.feature_types``) and implement `plugins.api.FeatureType`. Naming grammar:

@@ -12,7 +12,7 @@ A NaN quantity (a joint not measured on a frame) gives 0 on that frame and reset
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from mocap_retrieval.plugins.api import FeatureUnavailableError, MissingJointError, Motion
@@ -20,9 +20,7 @@ from mocap_retrieval.plugins.registry import FEATURE_TYPES, PluginLoadError
 
 from ._boolean import evaluate_expr, parse_expr
 from ._common import kernel
-
-if TYPE_CHECKING:
-    from ..feature_set import FeatureSpec
+from ._spec import HOST_OPTIONS, FeatureSpec, off_threshold
 
 __all__ = ["apply_threshold", "evaluate_features", "feature_quantity", "get_feature_type"]
 
@@ -121,8 +119,6 @@ def _positions_hl(motion: Motion, feature: FeatureSpec) -> np.ndarray:
 
 
 def _leaf_quantity(motion: Motion, feature: FeatureSpec, pos: np.ndarray) -> np.ndarray:
-    from ..feature_set import HOST_OPTIONS
-
     ftype = get_feature_type(feature.type)
     cols = _columns(motion, feature)
     type_options = {k: v for k, v in feature.options.items() if k not in HOST_OPTIONS}
@@ -179,8 +175,6 @@ def evaluate_features(motion: Motion, features: Sequence[FeatureSpec]) -> np.nda
     FeatureUnavailableError
         When a feature needs a joint the motion lacks, or the motion has no humerus length.
     """
-    from ..feature_set import off_threshold
-
     out = np.zeros((motion.n_frames, len(features)), dtype=bool)
     cache: dict[str, np.ndarray] = {}
     pos: np.ndarray | None = None
