@@ -44,7 +44,15 @@ __all__ = [
 
 
 class BackendError(RuntimeError):
-    """Something the user asked for failed; the message says what and what to try."""
+    """Something the user asked for failed; the message says what and what to try.
+
+    ``reason`` is the error's reason of the documented table (``indexer.errors.REASONS``)
+    when the failure has one, else None.
+    """
+
+    def __init__(self, message: str, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass(frozen=True, eq=False)
@@ -312,7 +320,9 @@ def _run(db: Any, spec: Mapping[str, Any]) -> dict[str, Any]:
 
     try:
         return dict(db.query(dict(spec)).to_json())
-    except (MocapError, ValueError, KeyError, OSError) as exc:
+    except MocapError as exc:
+        raise BackendError(f"the query failed: {exc}", exc.reason) from exc
+    except (ValueError, KeyError, OSError) as exc:
         raise BackendError(f"the query failed: {exc}") from exc
 
 
@@ -432,7 +442,10 @@ class ServiceBackend(FileBackend):
                 self._client = Client(self.address, timeout_s=self.timeout_s, **self.connection)
             return fn(self._client, *args)
         except ServiceCallError as exc:
-            raise BackendError(f"query service {self.address}: {what} failed: {exc}") from exc
+            raise BackendError(
+                f"query service {self.address}: {what} failed: {exc}",
+                getattr(exc, "reason", None) or None,
+            ) from exc
         except (ValueError, OSError) as exc:
             raise BackendError(f"query service {self.address}: {what}: {exc}") from exc
 
