@@ -53,7 +53,7 @@ def _valid_specs(doc: str, poses: PosesExample, bits: BitsExample) -> dict[str, 
             "example": JJ,
             "query": {"merge": [LOWER, UPPER], "theta": 0.5},
             "rank": True,
-        },  # fmt: skip
+        },
         "intersect": {"example": JJ, "query": {"intersect": [LOWER, UPPER]}},
         "max_cost": {"example": JJ, "query": LOWER, "rank": True, "max_cost": 1.5},
         "collapse_off": {"example": JJ, "query": LOWER, "collapse": 0, "limit": 30},
@@ -66,17 +66,17 @@ def _valid_specs(doc: str, poses: PosesExample, bits: BitsExample) -> dict[str, 
                 "theta": 0.4,
             },
             "rank": True,
-        },  # fmt: skip
+        },
         "skeleton": {
             "example": dict(JJ, skeleton=str((CMU / "13.asf").resolve())),
             "query": LOWER,
             "rank": True,
-        },  # fmt: skip
+        },
         "doc": {
             "example": {"doc": doc, "start_s": 1.3, "end_s": 2.4},
             "query": LOWER,
             "rank": True,
-        },  # fmt: skip
+        },
         "sketch": {
             "example": {"sketch": str(SKETCHES / "jumping_jack.toml")},
             "query": {"index": "lower", "features": ["F5", "F6"]},
@@ -87,7 +87,7 @@ def _valid_specs(doc: str, poses: PosesExample, bits: BitsExample) -> dict[str, 
             "example": bits,
             "query": {"merge": [LOWER, UPPER], "theta": 0.5},
             "rank": True,
-        },  # fmt: skip
+        },
     }
 
 
