@@ -65,8 +65,8 @@ def offscreen_ms(n_skeletons: int, frames: int, size: tuple[int, int]) -> dict[s
 
 def _gui_child(out: str, seconds: float) -> int:
     """In the child: open the window on the sample take, show 16 skeletons, play."""
-    from mocap_retrieval.viewer._app import Driver, run_app
     from mocap_retrieval.viewer._backend import FileBackend
+    from mocap_retrieval.viewer._driver import Driver, run_app
 
     result: dict[str, Any] = {}
 

@@ -18,12 +18,10 @@ another thread and captures the scene, so the window can be driven programmatica
 from __future__ import annotations
 
 import functools
-import os
 import sys
-import threading
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -39,160 +37,22 @@ from ._backend import (
     ServiceBackend,
     leaf_spec,
 )
+from ._matrix import (
+    MatrixGeometry,
+    frame_segments,
+    matrix_image,
+    segment_bar,
+)
+from ._panel import SHOW_MODES, build_panel
 
-__all__ = ["Driver", "MatrixGeometry", "ViewerApp", "matrix_image", "run_app", "segment_bar"]
+__all__ = ["ViewerApp"]
 
 _T = TypeVar("_T")
 
 #: Hits drawn at once in the grid (with the query: 16 skeletons).
 MAX_GRID_HITS = 15
-CELL_COLOURS = {1: (20, 20, 20), 0: (250, 250, 250), -1: (150, 150, 150)}
-HEADER_COLOUR = (90, 110, 140)
-HEADER_MASKED = (200, 120, 40)
-TRAIL_JOINTS = ("rwrist", "lwrist", "rankle", "lankle", "headtop", "root")
-SHOW_MODES = ("query", "all", "one")
 
 
-# --------------------------------------------------------------------------------------
-# Matrix and segmentation bar as images (pure NumPy/Pillow, testable without a window)
-# --------------------------------------------------------------------------------------
-class MatrixGeometry:
-    """Where the cells of a query-matrix image are, to map clicks back to cells.
-
-    Parameters
-    ----------
-    n_rows, n_cols : int
-        Features and columns.
-    width : int
-        Image width in pixels.
-    """
-
-    LABEL_W = 40
-    HEADER_H = 10
-    CELL_H = 14
-
-    def __init__(self, n_rows: int, n_cols: int, width: int) -> None:
-        self.n_rows, self.n_cols = n_rows, max(n_cols, 1)
-        self.cell_w = max((width - self.LABEL_W) // self.n_cols, 1)
-        self.width = self.LABEL_W + self.cell_w * self.n_cols
-        self.height = self.HEADER_H + self.CELL_H * n_rows
-
-    def cell_at(self, x: float, y: float) -> tuple[str, int, int] | None:
-        """``("header", -1, col)`` or ``("cell", row, col)`` at image pixel (x, y), or None."""
-        if x < self.LABEL_W or x >= self.width or y < 0 or y >= self.height:
-            return None
-        col = int((x - self.LABEL_W) // self.cell_w)
-        if y < self.HEADER_H:
-            return ("header", -1, col)
-        return ("cell", int((y - self.HEADER_H) // self.CELL_H), col)
-
-    def cell_centre(self, row: int, col: int) -> tuple[int, int]:
-        """Pixel centre of a cell (row -1: the column's header strip)."""
-        x = self.LABEL_W + col * self.cell_w + self.cell_w // 2
-        y = self.HEADER_H // 2 if row < 0 else self.HEADER_H + row * self.CELL_H + self.CELL_H // 2
-        return x, y
-
-
-def matrix_image(
-    view: QueryMatrixView,
-    width: int,
-    *,
-    masked_columns: Sequence[int] = (),
-    selected: Sequence[str] = (),
-) -> tuple[np.ndarray, MatrixGeometry]:
-    """The query matrix as an RGB image: black 1, white 0, grey asterisk; header strip on top.
-
-    Parameters
-    ----------
-    view : QueryMatrixView
-    width : int
-        Image width in pixels (cells share what the row labels leave).
-    masked_columns : sequence of int
-        1-based columns made all-asterisk (their header strip turns orange).
-    selected : sequence of str
-        Selected features (their row labels are bold black, others grey).
-
-    Returns
-    -------
-    image : numpy.ndarray, shape=(h, w, 3), uint8
-    geometry : MatrixGeometry
-    """
-    from PIL import Image, ImageDraw, ImageFont
-
-    n_rows, n_cols = view.matrix.shape
-    g = MatrixGeometry(n_rows, n_cols, width)
-    img = np.full((g.height, g.width, 3), 235, dtype=np.uint8)
-    lut = np.zeros((3, 3), dtype=np.uint8)
-    for v, c in CELL_COLOURS.items():
-        lut[v + 1] = c
-    if n_cols:
-        cells = lut[view.matrix.astype(np.int64) + 1]  # (rows, cols, 3)
-        block = np.repeat(np.repeat(cells, g.CELL_H, axis=0), g.cell_w, axis=1)
-        img[g.HEADER_H :, g.LABEL_W : g.width] = block
-        masked = {int(k) for k in masked_columns}
-        head = np.array(
-            [HEADER_MASKED if k + 1 in masked else HEADER_COLOUR for k in range(n_cols)],
-            dtype=np.uint8,
-        )
-        img[: g.HEADER_H - 2, g.LABEL_W : g.width] = np.repeat(head, g.cell_w, axis=0)[None]
-        if g.cell_w >= 4:  # thin separators between columns while they are wide enough
-            xs = g.LABEL_W + np.arange(1, n_cols) * g.cell_w
-            img[g.HEADER_H :, xs] = 200
-        ys = g.HEADER_H + np.arange(1, n_rows) * g.CELL_H
-        img[ys, g.LABEL_W : g.width] = 200
-    pil = Image.fromarray(img)
-    draw = ImageDraw.Draw(pil)
-    try:
-        font: Any = ImageFont.load_default(size=11)
-    except TypeError:
-        font = ImageFont.load_default()
-    sel = set(selected)
-    for r, fid in enumerate(view.feature_ids):
-        colour = (0, 0, 0) if fid in sel else (120, 120, 120)
-        draw.text((3, g.HEADER_H + r * g.CELL_H), fid, fill=colour, font=font)
-    return np.asarray(pil), g
-
-
-def code_colours(codes: np.ndarray) -> np.ndarray:
-    """One colour per distinct code, in order of first appearance, shape ``(n, 3)`` float."""
-    codes = np.asarray(codes)
-    _, first, inverse = np.unique(codes, return_index=True, return_inverse=True)
-    rank = np.argsort(np.argsort(first))[inverse]
-    return _scene.segment_colours(rank)
-
-
-def segment_bar(
-    view: QueryMatrixView, width: int, height: int = 16, masked_columns: Sequence[int] = ()
-) -> np.ndarray:
-    """The example's segments as a bar, widths by frames, colours by feature vector.
-
-    Masked columns are drawn grey. Returns ``(height, width, 3)`` uint8.
-    """
-    ranges = view.column_ranges
-    img = np.full((height, width, 3), 255, dtype=np.uint8)
-    if len(ranges) == 0:
-        return img
-    a, b = int(ranges[0, 0]), int(ranges[-1, 1])
-    cols = (code_colours(view.codes) * 255).astype(np.uint8)
-    for k in masked_columns:
-        if 1 <= int(k) <= len(cols):
-            cols[int(k) - 1] = 150
-    edges = np.round((ranges[:, 0] - a) / max(b - a, 1) * width).astype(int)
-    owner = np.searchsorted(edges, np.arange(width), side="right") - 1
-    img[:, :] = cols[np.clip(owner, 0, len(cols) - 1)][None]
-    return img
-
-
-def frame_segments(view: QueryMatrixView) -> np.ndarray:
-    """Colour rank of each example frame's column (for trails coloured like the bar)."""
-    ranges = view.column_ranges
-    _, first, inverse = np.unique(view.codes, return_index=True, return_inverse=True)
-    rank = np.argsort(np.argsort(first))[inverse]
-    return np.repeat(rank, (ranges[:, 1] - ranges[:, 0]).astype(np.int64))
-
-
-# --------------------------------------------------------------------------------------
-# The window
 # --------------------------------------------------------------------------------------
 def _guard(method: Callable[..., _T]) -> Callable[..., _T | None]:
     """Run a user action; a failure becomes a message in the status line, never a crash."""
@@ -224,6 +84,29 @@ class ViewerApp:
         Window width and height in pixels.
     title : str
     """
+
+    # widgets of the side panel (`viewer._panel.build_panel` creates them)
+    bar_widget: Any
+    combine_combo: Any
+    doc_combo: Any
+    end_slider: Any
+    features_proxy: Any
+    hit_list: Any
+    index_combo: Any
+    info: Any
+    matrix_label: Any
+    matrix_widget: Any
+    path_edit: Any
+    play_button: Any
+    range_label: Any
+    show_combo: Any
+    speed_slider: Any
+    start_slider: Any
+    status: Any
+    theta_slider: Any
+    time_label: Any
+    time_slider: Any
+    trail_combo: Any
 
     def __init__(
         self, backend: Backend, *, size: tuple[int, int] = (1400, 900), title: str = "mocap view"
@@ -282,112 +165,7 @@ class ViewerApp:
 
     # -- construction --------------------------------------------------------------------
     def _build_panel(self, em: float) -> None:
-        gui = self.gui
-        p = self.panel
-        self.status = gui.Label("Open a motion file or a document.")
-        p.add_child(self.status)
-
-        box = gui.CollapsableVert("Motion", int(0.25 * em), gui.Margins(int(0.5 * em), 0, 0, 0))
-        self.path_edit = gui.TextEdit()
-        self.path_edit.placeholder_text = "path of a motion file"
-        row = gui.Horiz(int(0.25 * em))
-        b_open, b_browse = gui.Button("Open"), gui.Button("Browse...")
-        b_open.set_on_clicked(lambda: self.open_file(self.path_edit.text_value))
-        b_browse.set_on_clicked(self._browse)
-        row.add_child(b_open)
-        row.add_child(b_browse)
-        self.doc_combo = gui.Combobox()
-        b_doc = gui.Button("Open document")
-        b_doc.set_on_clicked(lambda: self.open_document(self.doc_combo.selected_index))
-        self.info = gui.Label("")
-        for w in (self.path_edit, row, self.doc_combo, b_doc, self.info):
-            box.add_child(w)
-        p.add_child(box)
-
-        box = gui.CollapsableVert(
-            "Example range", int(0.25 * em), gui.Margins(int(0.5 * em), 0, 0, 0)
-        )
-        self.start_slider = gui.Slider(gui.Slider.INT)
-        self.end_slider = gui.Slider(gui.Slider.INT)
-        self.start_slider.set_on_value_changed(
-            lambda v: self.set_range(int(v), max(self.range[1], int(v) + 1))
-        )
-        self.end_slider.set_on_value_changed(
-            lambda v: self.set_range(min(self.range[0], int(v) - 1), int(v))
-        )
-        self.range_label = gui.Label("")
-        for w in (gui.Label("start frame"), self.start_slider, gui.Label("end frame"),
-                  self.end_slider, self.range_label):  # fmt: skip
-            box.add_child(w)
-        p.add_child(box)
-
-        box = gui.CollapsableVert("Query", int(0.25 * em), gui.Margins(int(0.5 * em), 0, 0, 0))
-        self.index_combo = gui.Combobox()
-        self.index_combo.set_on_selection_changed(lambda text, _i: self.set_index(text))
-        self.features_proxy = gui.WidgetProxy()
-        self.matrix_widget = gui.ImageWidget(self._o3d_image(np.full((8, 8, 3), 235, np.uint8)))
-        self.matrix_widget.set_on_mouse(self._on_matrix_mouse)
-        self.bar_widget = gui.ImageWidget(self._o3d_image(np.full((8, 8, 3), 255, np.uint8)))
-        self.matrix_label = gui.Label("")
-        row = gui.Horiz(int(0.25 * em))
-        b_keep = gui.Button("Keep as A")
-        b_keep.set_on_clicked(self.keep_query)
-        self.combine_combo = gui.Combobox()
-        for text in ("this query only", "merge with A", "intersect with A"):
-            self.combine_combo.add_item(text)
-        self.combine_combo.set_on_selection_changed(
-            lambda _t, i: self.set_combine(("single", "merge", "intersect")[i])
-        )
-        row.add_child(b_keep)
-        row.add_child(self.combine_combo)
-        self.theta_slider = gui.Slider(gui.Slider.DOUBLE)
-        self.theta_slider.set_limits(0.05, 1.0)
-        self.theta_slider.double_value = self.theta
-        self.theta_slider.set_on_value_changed(lambda v: setattr(self, "theta", float(v)))
-        b_run = gui.Button("Run query")
-        b_run.set_on_clicked(self.run_query)
-        for w in (gui.Label("index"), self.index_combo, self.features_proxy,
-                  gui.Label("query matrix (click: asterisk; top strip: column)"),
-                  self.matrix_widget, self.bar_widget, self.matrix_label, row,
-                  gui.Label("merge theta (overlap)"), self.theta_slider, b_run):  # fmt: skip
-            box.add_child(w)
-        p.add_child(box)
-
-        box = gui.CollapsableVert("Hits", int(0.25 * em), gui.Margins(int(0.5 * em), 0, 0, 0))
-        self.hit_list = gui.ListView()
-        self.hit_list.set_max_visible_items(8)
-        self.hit_list.set_on_selection_changed(
-            lambda _v, _d: self.select_hit(self.hit_list.selected_index)
-        )
-        self.show_combo = gui.Combobox()
-        for text in ("query only", "all hits in a grid", "selected hit"):
-            self.show_combo.add_item(text)
-        self.show_combo.set_on_selection_changed(lambda _t, i: self.set_show(SHOW_MODES[i]))
-        box.add_child(self.hit_list)
-        box.add_child(self.show_combo)
-        p.add_child(box)
-
-        box = gui.CollapsableVert("Playback", int(0.25 * em), gui.Margins(int(0.5 * em), 0, 0, 0))
-        self.play_button = gui.Button("Play")
-        self.play_button.set_on_clicked(lambda: self.pause() if self.playing else self.play())
-        self.time_slider = gui.Slider(gui.Slider.DOUBLE)
-        self.time_slider.set_on_value_changed(lambda v: self.set_time(float(v)))
-        self.speed_slider = gui.Slider(gui.Slider.DOUBLE)
-        self.speed_slider.set_limits(0.1, 4.0)
-        self.speed_slider.double_value = 1.0
-        self.speed_slider.set_on_value_changed(lambda v: self.set_speed(float(v)))
-        self.trail_combo = gui.Combobox()
-        self.trail_combo.add_item("no trail")
-        for j in TRAIL_JOINTS:
-            self.trail_combo.add_item(f"trail of {j}, by segment")
-        self.trail_combo.set_on_selection_changed(
-            lambda _t, i: self.set_trail(None if i == 0 else TRAIL_JOINTS[i - 1])
-        )
-        self.time_label = gui.Label("")
-        for w in (self.play_button, gui.Label("time (s)"), self.time_slider, gui.Label("speed"),
-                  self.speed_slider, self.trail_combo, self.time_label):  # fmt: skip
-            box.add_child(w)
-        p.add_child(box)
+        build_panel(self, em)
 
     def _o3d_image(self, rgb: np.ndarray) -> Any:
         import open3d as o3d
@@ -883,153 +661,3 @@ def _wrap(text: str, width: int) -> str:
     import textwrap
 
     return "\n".join(textwrap.wrap(text, width)[:4])
-
-
-# --------------------------------------------------------------------------------------
-# Driving the window from another thread
-# --------------------------------------------------------------------------------------
-class Driver:
-    """Calls into a running `ViewerApp` from a script thread and captures what it shows.
-
-    Parameters
-    ----------
-    viewer : ViewerApp
-    timeout_s : float
-        How long one call may take before it raises `TimeoutError`.
-    """
-
-    def __init__(self, viewer: ViewerApp, timeout_s: float = 30.0) -> None:
-        self.viewer = viewer
-        self.timeout_s = timeout_s
-
-    def call(self, fn: Callable[..., _T], *args: Any, **kwargs: Any) -> _T:
-        """Run ``fn(*args, **kwargs)`` on the GUI thread; returns its result."""
-        done = threading.Event()
-        box: dict[str, Any] = {}
-
-        def run() -> None:
-            try:
-                box["value"] = fn(*args, **kwargs)
-            except BaseException as exc:  # handed back to the script thread
-                box["error"] = exc
-            finally:
-                done.set()
-
-        self.viewer.app.post_to_main_thread(self.viewer.window, run)
-        if not done.wait(self.timeout_s):
-            raise TimeoutError(f"the window did not run {fn!r} within {self.timeout_s} s")
-        if "error" in box:
-            raise box["error"]
-        return box["value"]  # type: ignore[no-any-return]
-
-    def capture(self) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
-        """The 3D scene as the window shows it, and each figure's box in that image."""
-        done = threading.Event()
-        box: dict[str, Any] = {}
-
-        def cb(image: Any) -> None:
-            box["image"] = np.asarray(image)[..., :3].copy()
-            done.set()
-
-        def start() -> None:
-            self.viewer.scene_widget.scene.scene.render_to_image(cb)
-
-        self.viewer.app.post_to_main_thread(self.viewer.window, start)
-        if not done.wait(self.timeout_s):
-            raise TimeoutError("the scene capture did not finish")
-        image = box["image"]
-        boxes = self.call(self.viewer.figure_boxes, (image.shape[1], image.shape[0]))
-        return image, boxes
-
-    def grab_window(self) -> np.ndarray | None:
-        """The whole window (panel included) from the X server, or None without one."""
-        display = os.environ.get("DISPLAY")
-        if not display:
-            return None
-        from PIL import ImageGrab
-
-        # ask for a redraw and let the loop turn twice, so the grab shows the latest state
-        self.call(self.viewer.window.post_redraw)
-        self.call(lambda: None)
-        self.call(lambda: None)
-        time.sleep(0.2)
-        f = self.call(lambda: self.viewer.window.os_frame)
-        shot = ImageGrab.grab(xdisplay=display)
-        arr = np.asarray(shot.convert("RGB"))
-        return arr[f.y : f.y + f.height, f.x : f.x + f.width].copy()
-
-    def quit(self) -> None:
-        """Close the window and end the application loop."""
-        self.viewer.app.post_to_main_thread(self.viewer.window, self.viewer.app.quit)
-
-
-def run_app(
-    file: str | None = None,
-    *,
-    skeleton: str | None = None,
-    db: str | None = None,
-    server: str | None = None,
-    script: Callable[[Driver], None] | None = None,
-    size: tuple[int, int] = (1400, 900),
-    backend: Backend | None = None,
-    hits: Sequence[dict[str, Any]] = (),
-    connection: Mapping[str, Any] | None = None,
-) -> int:
-    """Open the window (and `file` as the example); returns when it closes.
-
-    Parameters
-    ----------
-    script : callable, optional
-        Run in a thread with a `Driver` once the window is up (tests, demos); the window
-        closes when it returns.
-    backend : Backend, optional
-        Use this instead of one made from `db`/`server`/`file`.
-    hits : sequence of dict, optional
-        Hits (cli.md JSON) to list and show beside `file`.
-    connection : mapping, optional
-        How to reach `server` (token, TLS files; see `ServiceBackend`).
-
-    Raises
-    ------
-    RuntimeError
-        When there is no display (use ``--render``/``--video``, or run under Xvfb).
-    """
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise RuntimeError(
-            "no display for the viewer window (DISPLAY is not set); use --render OUT.png or "
-            "--video OUT.gif, or run it under Xvfb (xvfb-run mocap view ...)"
-        )
-    import open3d.visualization.gui as gui
-
-    from ._backend import make_backend
-
-    app = gui.Application.instance
-    app.initialize()
-    failure = None
-    if backend is None:
-        try:
-            backend = make_backend(db=db, server=server, files=[file] if file else [],
-                                   skeleton=skeleton, connection=connection)  # fmt: skip
-        except BackendError as exc:  # the window still opens, on files, and says why
-            failure = str(exc)
-            backend = FileBackend([file] if file else [], skeleton=skeleton)
-    viewer = ViewerApp(backend, size=size)
-    if failure:
-        viewer.error(failure)
-    if file:
-        viewer.open_file(file)
-    if hits:
-        viewer.set_hits(hits)
-    if script is not None:
-        driver = Driver(viewer)
-
-        def run_script() -> None:
-            try:
-                time.sleep(0.5)  # let the first frames draw
-                script(driver)
-            finally:
-                driver.quit()
-
-        threading.Thread(target=run_script, daemon=True, name="viewer-script").start()
-    app.run()
-    return 0

@@ -153,7 +153,7 @@ def _run(args: argparse.Namespace) -> int:
 
     hits = _load_hits(args.hits, args.limit) if args.hits else []
     if args.render is None and args.video is None:
-        from ._app import run_app
+        from ._driver import run_app
 
         try:
             return run_app(args.file, skeleton=args.skeleton, db=args.db, server=args.server,

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.viewer._app import Driver, run_app
 from mocap_retrieval.viewer._backend import EmbeddedBackend, FileBackend, ServiceBackend
+from mocap_retrieval.viewer._driver import Driver, run_app
 from PIL import Image
 
 from tests.viewer.viewer_checks import decode_matrix

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from mocap_retrieval.plugins.api import CANONICAL_JOINTS, CANONICAL_PARENTS, Motion
 from mocap_retrieval.viewer import _scene
-from mocap_retrieval.viewer._app import code_colours, frame_segments, matrix_image, segment_bar
 from mocap_retrieval.viewer._backend import BackendError, FileBackend, QueryMatrixView, leaf_spec
+from mocap_retrieval.viewer._matrix import code_colours, frame_segments, matrix_image, segment_bar
 from mocap_retrieval.viewer.cli import parse_range
 
 CMU13 = "cmu_asfamc/subjects/13"

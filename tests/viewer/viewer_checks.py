@@ -63,7 +63,7 @@ def decode_matrix(
     `origin` is the matrix image's top-left pixel in `grab`; `geometry` holds ``label_w``,
     ``header_h``, ``cell_h`` and ``cell_w``. None when the matrix is not wholly in the grab.
     """
-    from mocap_retrieval.viewer._app import CELL_COLOURS
+    from mocap_retrieval.viewer._matrix import CELL_COLOURS
 
     lut = {v: np.array(c) for v, c in CELL_COLOURS.items()}
     out = np.zeros(shape, dtype=int)
