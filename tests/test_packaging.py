@@ -1,0 +1,48 @@
+"""The wheel installs one import package, mocap_retrieval, beside the generated mocap.*.v1."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("wheel")
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+         "-w", str(out), str(ROOT)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    (whl,) = out.glob("mocap_retrieval-*.whl")
+    return whl
+
+
+def test_top_level_names_are_the_package_and_the_protos(wheel: Path) -> None:
+    names = zipfile.ZipFile(wheel).namelist()
+    top = {n.split("/", 1)[0] for n in names if "/" in n and ".dist-info" not in n}
+    assert top == {"mocap_retrieval", "mocap"}, top
+
+
+def test_every_subpackage_and_data_file_is_in_the_wheel(wheel: Path) -> None:
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for pkg in ("plugins", "indexer", "query_service", "viewer", "bench"):
+        for init in (ROOT / pkg).rglob("__init__.py"):
+            rel = init.relative_to(ROOT).as_posix()
+            assert f"mocap_retrieval/{rel}" in names, rel
+    for data in (
+        "plugins/sample_data/cmu/13_29.amc",
+        "indexer/feature_sets/table1.toml",
+        "plugins/sketches/jumping_jack.toml",
+        "plugins/mappings/bvh_cmu.toml",
+    ):
+        assert f"mocap_retrieval/{data}" in names, data
+    assert "mocap/common/v1/common_pb2.py" in names
+    assert "mocap/query/v1/query.proto" in names
