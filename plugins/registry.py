@@ -9,8 +9,11 @@ Three groups exist, each a `Registry`:
 Built-in plugins are declared in ``pyproject.toml`` exactly as a third party's would be, so
 discovery is always exercised. Discovery stores the ``module:attr`` strings and imports
 nothing; a plugin that fails to import, or is of an incompatible API version, is recorded
-with its error (see `Registry.list`) and never takes the host down. Two plugins of the same
-name: a warning, and the first in sorted (distribution, value) order wins, deterministically.
+with its error (see `Registry.list`) and never takes the host down; so is a format plugin
+whose ``probe`` raises (the contract says it never does): it is then reported broken and
+skipped. Two plugins of the same name: a warning, and the first in sorted (distribution,
+value) order wins, deterministically. `Registry.instance` keeps one instance per plugin;
+`Registry.register` and `Registry.reset` drop the instances of what they replace.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ class Registry:
         self._check = check
         self._targets: dict[str, PluginInfo] | None = None
         self._loaded: dict[str, Any] = {}
+        self._instances: dict[str, Any] = {}
         self._errors: dict[str, str] = {}
 
     # -- discovery -----------------------------------------------------------------------
@@ -95,6 +99,9 @@ class Registry:
     def register(self, name: str, value: str, *, clobber: bool = False) -> None:
         """Register ``module:attr`` under `name` at run time (tests, notebooks).
 
+        A plugin replaced with `clobber` is forgotten entirely: its loaded object, its
+        instance (`instance`) and its recorded error.
+
         Raises
         ------
         ValueError
@@ -108,6 +115,7 @@ class Registry:
             )
         targets[name] = PluginInfo(name, value, "<runtime>")
         self._loaded.pop(name, None)
+        self._instances.pop(name, None)
         self._errors.pop(name, None)
 
     def names(self) -> list[str]:
@@ -150,6 +158,22 @@ class Registry:
         self._loaded[name] = obj
         return obj
 
+    def instance(self, name: str) -> Any:
+        """The plugin registered as `name` (a class), instantiated once; errors as `load`."""
+        if name not in self._instances:
+            self._instances[name] = self.load(name)()
+        return self._instances[name]
+
+    def record_error(self, name: str, problem: str) -> None:
+        """Mark plugin `name` broken by `problem` (``"crashed ..."``): `list` reports it and
+        `load` raises it from now on, as for a plugin that failed to load."""
+        info = self._discover()[name]
+        self._errors[name] = (
+            f"{self.group} plugin {name!r} ({info.value} from {info.distribution}) {problem}"
+        )
+        self._loaded.pop(name, None)
+        self._instances.pop(name, None)
+
     def list(self) -> list[PluginInfo]:
         """Every discovered plugin, each loaded once to report its error (None when fine)."""
         out = []
@@ -170,9 +194,11 @@ class Registry:
                 continue
 
     def reset(self) -> None:
-        """Forget discovery and loaded objects (after installing a package at run time)."""
+        """Forget discovery, loaded objects and instances (after installing a package at run
+        time)."""
         self._targets = None
         self._loaded.clear()
+        self._instances.clear()
         self._errors.clear()
 
 
@@ -217,21 +243,19 @@ FORMATS = Registry("mocap_retrieval.formats", _check_format)
 FEATURE_TYPES = Registry("mocap_retrieval.feature_types", _check_feature_type)
 COMMANDS = Registry("mocap_retrieval.commands")
 
-_readers: dict[str, FormatReader] = {}
-
 
 def get_reader(name: str) -> FormatReader:
-    """An instance of the format reader registered as `name`."""
-    if name not in _readers:
-        _readers[name] = FORMATS.load(name)()
-    return _readers[name]
+    """The instance of the format reader registered as `name` (`Registry.instance`)."""
+    return FORMATS.instance(name)  # type: ignore[no-any-return]
 
 
 def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
     """The reader for `path`: `format` if given, else by extension, then by probing.
 
     Readers whose extensions match are tried first, in name order, and the first whose
-    `probe` accepts the file's first bytes wins; then every other reader is probed.
+    `probe` accepts the file's first bytes wins; then every other reader is probed. A probe
+    that raises is recorded as the plugin's error (`Registry.record_error`) and the search
+    goes on without that reader.
 
     Raises
     ------
@@ -258,10 +282,12 @@ def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
     for name in by_ext + others:
         reader = get_reader(name)
         try:
-            if reader.probe(path, head):
-                return reader
-        except Exception:  # a probe must never decide by crashing
+            accepted = reader.probe(path, head)
+        except Exception as exc:  # a probe must never decide by crashing
+            FORMATS.record_error(name, f"crashed probing {path}: {type(exc).__name__}: {exc}")
             continue
+        if accepted:
+            return reader
     known = sorted({e for _, cls in FORMATS.items() for e in cls.extensions})
     raise UnsupportedFormatError(
         path,

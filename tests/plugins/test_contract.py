@@ -154,3 +154,66 @@ def test_reads_its_sample_into_a_valid_motion(name: str, samples: dict[str, Path
         assert 0.2 < motion.hl < 0.4, motion.hl
     # the registry picks the same reader for the file
     assert plugins.find_reader(path).name == name
+
+
+class _RuntimeReaderA:
+    """A reader registered at run time by the registry tests below."""
+
+    name = "contract_runtime"
+    extensions = (".contractrt",)
+    api_version = API_VERSION
+
+    def probe(self, path: Path, head: bytes) -> bool:
+        return False
+
+    def read(self, path: Path) -> Any:
+        raise MotionFormatError(path, "never reads")
+
+
+class _RuntimeReaderB(_RuntimeReaderA):
+    """The replacement registered over `_RuntimeReaderA` with clobber=True."""
+
+
+class _CrashingProbeReader(_RuntimeReaderA):
+    """A reader whose probe breaks the contract by raising."""
+
+    name = "contract_crash"
+    extensions = (".contractcrash",)
+
+    def probe(self, path: Path, head: bytes) -> bool:
+        raise RuntimeError("probe exploded")
+
+
+@pytest.fixture
+def fresh_formats() -> Any:
+    """The global FORMATS registry, rediscovered afterwards (runtime registrations dropped)."""
+    yield plugins.FORMATS
+    plugins.FORMATS.reset()
+
+
+def test_clobber_and_reset_drop_the_cached_reader_instance(fresh_formats: Any) -> None:
+    fresh_formats.register("contract_runtime", f"{__name__}:_RuntimeReaderA")
+    first = plugins.get_reader("contract_runtime")
+    assert type(first) is _RuntimeReaderA
+    assert plugins.get_reader("contract_runtime") is first  # one instance while unchanged
+    fresh_formats.register("contract_runtime", f"{__name__}:_RuntimeReaderB", clobber=True)
+    assert type(plugins.get_reader("contract_runtime")) is _RuntimeReaderB
+    sketch = plugins.get_reader("sketch")
+    fresh_formats.reset()
+    assert plugins.get_reader("sketch") is not sketch
+    assert "contract_runtime" not in fresh_formats.names()
+
+
+def test_a_crashing_probe_is_recorded_as_the_plugin_error(
+    fresh_formats: Any, tmp_path: Path
+) -> None:
+    fresh_formats.register("contract_crash", f"{__name__}:_CrashingProbeReader")
+    path = random_file(tmp_path, ".contractcrash")
+    with pytest.raises(plugins.UnsupportedFormatError):
+        plugins.find_reader(path)  # no other reader takes random bytes; the crash is not raised
+    errors = {info.name: info.error for info in fresh_formats.list()}
+    assert errors["contract_crash"] is not None
+    assert "probe" in errors["contract_crash"] and "probe exploded" in errors["contract_crash"]
+    assert all(errors[n] is None for n in NAMES if n in errors and n != "contract_crash")
+    with pytest.raises(plugins.PluginLoadError, match="probe exploded"):
+        plugins.get_reader("contract_crash")
