@@ -44,8 +44,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--set", default="all", help="index of the feature set, or 'all' (default)")
     p.add_argument("--feature-set", type=Path, help="a feature set TOML file (default: Table 1)")
     p.add_argument("--per-frame", action="store_true", help="print every frame's vector too")
-    p.add_argument("--plot", type=Path, metavar="OUT.png", help="features over time")
-    p.add_argument("--bar", type=Path, metavar="OUT.png", help="segmentation bar (paper Fig. 2)")
+    p.add_argument("--plot", type=Path, metavar="OUT.png",
+                   help="features over time (needs the plots extra)")  # fmt: skip
+    p.add_argument("--bar", type=Path, metavar="OUT.png",
+                   help="segmentation bar, paper Fig. 2 (needs the plots extra)")  # fmt: skip
     p.add_argument("--feature", help="tune: the feature id or name")
     p.add_argument("--positive", nargs="+", action="extend", default=[], metavar="FILE:A:B")
     p.add_argument("--negative", nargs="+", action="extend", default=[], metavar="FILE:A:B")
@@ -199,7 +201,8 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
         types = [None if f.type == "expr" else get_feature_type(f.type) for f in feats]
         from .plots import plot_features
 
-        plot_features(
+        _plotting(
+            plot_features,
             args.plot,
             part.times + start / motion.fps,
             [f"{f.id} {f.name}" for f in feats],
@@ -216,9 +219,10 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
         starts, ends, rows = run_segments(bits)
         title = f"{path.name} ({fs.name}, {args.set})"
         codes = _codes(bits, rows)
-        plot_segmentation_bar(
-            args.bar, motion.fps, ids, bits, starts, ends, codes, frame_offset=start, title=title
-        )
+        _plotting(
+            plot_segmentation_bar,
+            args.bar, motion.fps, ids, bits, starts, ends, codes, frame_offset=start, title=title,
+        )  # fmt: skip
         payload["bar"] = str(args.bar)
     lines = [
         f"{path}: frames {start}:{end} at {motion.fps:g} fps, feature set {fs.name} "
@@ -243,6 +247,16 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
 # --------------------------------------------------------------------------------------
 # mocap features list
 # --------------------------------------------------------------------------------------
+def _plotting(plot: Any, *args: Any, **kwargs: Any) -> None:
+    """Draw one PNG; without the ``plots`` extra, fail as one line naming it."""
+    try:
+        plot(*args, **kwargs)
+    except ModuleNotFoundError as exc:
+        if exc.name != "matplotlib":
+            raise
+        raise CommandError(str(exc)) from None
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     fs = _feature_set(args)
     rows: list[dict[str, Any]] = []

@@ -1,7 +1,9 @@
 """PNG plots for feature design: features over time, and the paper's segmentation bar.
 
-matplotlib is imported inside each function with the Agg backend, so importing this module
-costs nothing and works without a display.
+matplotlib comes with the ``plots`` extra (``pip install 'mocap-retrieval[plots]'``). It is
+imported on the first plot, with the Agg backend, so importing this module costs nothing,
+works without a display, and without the extra fails only when a plot is drawn, with a
+`ModuleNotFoundError` that names the extra.
 """
 
 from __future__ import annotations
@@ -16,7 +18,14 @@ __all__ = ["plot_features", "plot_segmentation_bar"]
 
 
 def _pyplot() -> Any:
-    import matplotlib
+    try:
+        import matplotlib
+    except ModuleNotFoundError as exc:
+        raise ModuleNotFoundError(
+            "PNG plots need matplotlib, which the 'plots' extra installs: "
+            "pip install 'mocap-retrieval[plots]'",
+            name="matplotlib",
+        ) from exc
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt

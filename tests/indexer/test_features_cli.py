@@ -9,7 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from mocap_retrieval.indexer import plots
 from mocap_retrieval.plugins.cli import main
 
 CMU = "cmu_asfamc/subjects"
@@ -125,3 +127,17 @@ def test_third_party_feature_type_installed_for_real(shared_data: Path, repo_roo
         timeout=300,
     )  # fmt: skip
     assert bare.returncode == 1 and "unknown feature type 'height'" in bare.stderr
+
+
+def test_plots_without_matplotlib_name_the_extra(monkeypatch, capsys, tmp_path):
+    from mocap_retrieval.plugins import SAMPLE_DATA
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if the extra were not installed
+    with pytest.raises(ModuleNotFoundError, match=r"mocap-retrieval\[plots\]"):
+        plots.plot_segmentation_bar(tmp_path / "b.png", 30.0, ["F1"], np.zeros((2, 1), bool),
+                                    np.array([0]), np.array([2]), np.array([0]))  # fmt: skip
+    amc = Path(SAMPLE_DATA) / "cmu" / "13_29.amc"
+    status, _, err = run(capsys, amc, "--range", "0:50", "--bar", tmp_path / "b.png")
+    assert status == 1
+    assert "mocap-retrieval[plots]" in err and "Traceback" not in err
+    assert not (tmp_path / "b.png").exists()
