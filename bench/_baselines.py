@@ -167,15 +167,15 @@ def dtw_search(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def _njit_run_end(codes, p, hi, mask, value):  # type: ignore[no-untyped-def]
-    while p + 1 < hi and (np.int64(codes[p + 1]) & mask) == value:
+def _njit_run_end(codes, p, hi, fixed, value):  # type: ignore[no-untyped-def]
+    while p + 1 < hi and (np.int64(codes[p + 1]) & fixed) == value:
         p += 1
     return p
 
 
 @njit(cache=True, nogil=True)
-def _njit_scan(codes, starts, ends, doc_first, doc_fps, masks, values, max_mask_s):  # type: ignore[no-untyped-def]
-    m = masks.shape[0]
+def _njit_scan(codes, starts, ends, doc_first, doc_fps, fixed, values, max_mask_s):  # type: ignore[no-untyped-def]
+    m = fixed.shape[0]
     n_seg = codes.shape[0]
     out_a = np.empty(n_seg, dtype=np.int64)
     out_b = np.empty(n_seg, dtype=np.int64)
@@ -187,11 +187,11 @@ def _njit_scan(codes, starts, ends, doc_first, doc_fps, masks, values, max_mask_
     for di in range(doc_first.shape[0] - 1):
         lo, hi = doc_first[di], doc_first[di + 1]
         for a in range(lo, hi):
-            if (np.int64(codes[a]) & masks[0]) != values[0]:
+            if (np.int64(codes[a]) & fixed[0]) != values[0]:
                 continue
-            if a > lo and (np.int64(codes[a - 1]) & masks[0]) == values[0]:
+            if a > lo and (np.int64(codes[a - 1]) & fixed[0]) == values[0]:
                 continue
-            r = _njit_run_end(codes, a, hi, masks[0], values[0])
+            r = _njit_run_end(codes, a, hi, fixed[0], values[0])
             if m == 1:
                 out_a[n_out], out_b[n_out] = a, r
                 n_out += 1
@@ -200,7 +200,7 @@ def _njit_scan(codes, starts, ends, doc_first, doc_fps, masks, values, max_mask_
             f_lo[0], f_hi[0] = a + 1, r + 1
             for k in range(1, m):
                 ng = 0
-                if masks[k] == 0:
+                if fixed[k] == 0:
                     limit = math.floor(max_mask_s[k] * doc_fps[di] + 1e-9)
                     for t in range(nf):
                         q = f_hi[t]
@@ -215,8 +215,8 @@ def _njit_scan(codes, starts, ends, doc_first, doc_fps, masks, values, max_mask_
                     b = -1
                     for t in range(nf):
                         for p in range(f_lo[t], min(f_hi[t], hi - 1) + 1):
-                            if (np.int64(codes[p]) & masks[k]) == values[k]:
-                                b = _njit_run_end(codes, p, hi, masks[k], values[k])
+                            if (np.int64(codes[p]) & fixed[k]) == values[k]:
+                                b = _njit_run_end(codes, p, hi, fixed[k], values[k])
                                 break
                         if b >= 0:
                             break
@@ -229,8 +229,8 @@ def _njit_scan(codes, starts, ends, doc_first, doc_fps, masks, values, max_mask_
                     for t in range(nf):
                         p = max(f_lo[t], skip)
                         while p <= f_hi[t] and p < hi:
-                            if (np.int64(codes[p]) & masks[k]) == values[k]:
-                                rr = _njit_run_end(codes, p, hi, masks[k], values[k])
+                            if (np.int64(codes[p]) & fixed[k]) == values[k]:
+                                rr = _njit_run_end(codes, p, hi, fixed[k], values[k])
                                 if ng > 0 and p + 1 <= g_hi[ng - 1] + 1:
                                     g_hi[ng - 1] = max(g_hi[ng - 1], rr + 1)
                                 else:
@@ -265,11 +265,11 @@ def scan_hits(arrays: object, query: object) -> tuple[np.ndarray, np.ndarray, np
     """
     a = arrays
     cols = query.columns  # type: ignore[attr-defined]
-    masks = np.array([c.mask for c in cols], dtype=np.int64)
+    fixed = np.array([c.fixed for c in cols], dtype=np.int64)
     values = np.array([c.value for c in cols], dtype=np.int64)
     max_mask = np.array([c.max_mask_s for c in cols], dtype=np.float64)
     first, last = _njit_scan(a.seg_code, a.seg_start.astype(np.int64),  # type: ignore[attr-defined]
                              a.seg_end.astype(np.int64), a.doc_first,  # type: ignore[attr-defined]
-                             a.doc_fps, masks, values, max_mask)  # type: ignore[attr-defined]  # fmt: skip
+                             a.doc_fps, fixed, values, max_mask)  # type: ignore[attr-defined]  # fmt: skip
     return (a.doc_ids[a.seg_doc[first]], a.seg_start[first].astype(np.int64),  # type: ignore[attr-defined]
             a.seg_end[last].astype(np.int64))  # type: ignore[attr-defined]  # fmt: skip

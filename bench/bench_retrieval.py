@@ -135,7 +135,7 @@ def _scan_search(index: Any, query: Any) -> Any:
         if c.masked:
             col_set.append(0)
             continue
-        lo, hi = _postings.runs_of(np.flatnonzero((a.seg_code & c.mask) == c.value), a.doc_first)
+        lo, hi = _postings.runs_of(np.flatnonzero((a.seg_code & c.fixed) == c.value), a.doc_first)
         col_set.append(len(parts))
         parts.append(lo)
         ends.append(hi)

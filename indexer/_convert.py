@@ -277,9 +277,9 @@ def matrix_from_proto(msg: pb.QueryMatrix) -> Any:
     for k, (cells, bound) in enumerate(zip(msg.columns, msg.max_mask_s, strict=True), 1):
         if len(cells) != n or set(cells) - {"0", "1", "*"}:
             raise ValueError(f"query_matrices: column {k} needs {n} cells of '0', '1' or '*'")
-        mask = sum(1 << i for i, ch in enumerate(cells) if ch != "*")
+        fixed = sum(1 << i for i, ch in enumerate(cells) if ch != "*")
         value = sum(1 << i for i, ch in enumerate(cells) if ch == "1")
-        cols.append(Column(mask, value) if mask else Column(0, 0, max_mask_s=bound))
+        cols.append(Column(fixed, value) if fixed else Column(0, 0, max_mask_s=bound))
     return QueryMatrix(msg.index, tuple(msg.feature_ids), "", tuple(cols), tuple(msg.selected))
 
 

@@ -59,16 +59,16 @@ def _doc_edges(doc_first, n_words):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _admitted(offsets, mask, value):  # type: ignore[no-untyped-def]
+def _admitted(offsets, fixed, value):  # type: ignore[no-untyped-def]
     total = 0
     for c in range(offsets.shape[0] - 1):
-        if (c & mask) == value:
+        if (c & fixed) == value:
             total += offsets[c + 1] - offsets[c]
     return total
 
 
 @njit(cache=True, nogil=True)
-def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, pos):  # type: ignore[no-untyped-def]
+def _runs_into(words, opens, closes, offsets, list_segs, fixed, value, lo, hi, pos):  # type: ignore[no-untyped-def]
     # One bit per admitted segment (the lists of the admitted codes marked), then the runs read
     # word by word: a run starts at a set bit whose predecessor is clear or which opens a
     # document, and ends likewise. O(admitted + n_segments / 64 + runs), against O(admitted
@@ -78,7 +78,7 @@ def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, po
     n_words = words.shape[0]
     words[:] = 0
     for c in range(offsets.shape[0] - 1):
-        if (c & mask) == value:
+        if (c & fixed) == value:
             for p in range(offsets[c], offsets[c + 1]):
                 sg = list_segs[p]
                 words[sg >> 6] |= one << np.uint64(sg & 63)
@@ -107,7 +107,7 @@ def _runs_into(words, opens, closes, offsets, list_segs, mask, value, lo, hi, po
     return n_lo
 
 
-def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
+def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_fixed: np.ndarray,
                    set_value: np.ndarray, col_mask_s: np.ndarray,
                    arrays: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Every column's runs (`_njit_all_runs`) and the matcher over them, in one kernel call.
@@ -116,7 +116,7 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
     ----------
     kinds, col_set, col_mask_s
         As `match_columns`; `col_set` indexes the distinct set columns.
-    set_mask, set_value : int64 (n_sets,)
+    set_fixed, set_value : int64 (n_sets,)
         The codes of each distinct set column.
     arrays : indexer.index._Arrays
 
@@ -126,33 +126,33 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_mask: np.ndarray,
         Each hit's document id and frames ``[start, end)``, in database order.
     """
     a = arrays
-    return _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, a.list_offsets,
+    return _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, a.list_offsets,
                         a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart, a.seg_gend,
                         a.doc_ids, a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
-def _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first):  # type: ignore[no-untyped-def]
+def _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first):  # type: ignore[no-untyped-def]
     """The runs of every distinct set column, concatenated: (set_off, run_lo, run_hi).
 
-    A set column ``j`` admits the segments whose code ``c`` has ``c & set_mask[j] ==
+    A set column ``j`` admits the segments whose code ``c`` has ``c & set_fixed[j] ==
     set_value[j]``; its runs, ascending, are ``run_lo / run_hi[set_off[j]:set_off[j + 1]]``
     (the arrays are sized for every admitted segment and may run past the last). `offsets`
     (int64, n_lists + 1) and `list_segs` (int32) are the CSR inverted lists, `doc_first`
     (int64, n_docs + 1) the first segment id of each document.
     """
-    n_sets = set_mask.shape[0]
+    n_sets = set_fixed.shape[0]
     n_words = (list_segs.shape[0] + 63) >> 6
     opens, closes = _doc_edges(doc_first, n_words)
     cap = 0
     for j in range(n_sets):
-        cap += _admitted(offsets, set_mask[j], set_value[j])
+        cap += _admitted(offsets, set_fixed[j], set_value[j])
     run_lo = np.empty(cap, dtype=np.int32)
     run_hi = np.empty(cap, dtype=np.int32)
     set_off = np.zeros(n_sets + 1, dtype=np.int64)
     words = np.empty(n_words, dtype=np.uint64)
     for j in range(n_sets):
-        set_off[j + 1] = _runs_into(words, opens, closes, offsets, list_segs, set_mask[j],
+        set_off[j + 1] = _runs_into(words, opens, closes, offsets, list_segs, set_fixed[j],
                                     set_value[j], run_lo, run_hi, set_off[j])  # fmt: skip
     return set_off, run_lo, run_hi
 
@@ -171,10 +171,10 @@ def _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end):  # type: ign
 
 
 @njit(cache=True, nogil=True)
-def _njit_search(kinds, col_set, set_mask, set_value, col_mask_s, offsets, list_segs, doc_first,
+def _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, offsets, list_segs, doc_first,
                  seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
                  seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
-    set_off, run_lo, run_hi = _njit_all_runs(set_mask, set_value, offsets, list_segs, doc_first)
+    set_off, run_lo, run_hi = _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first)
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
                                 doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)

@@ -6,8 +6,8 @@ The query matrix
 `QueryMatrix.from_example` segments the example's bits under the *selected* features of one
 index: one column per maximal run of equal selected values, one row per feature of the index
 (in the index's bit order); rows of unselected features are all asterisks. A column is a pair
-``(mask, value)`` of index-bit codes: it admits the document segments whose code ``c``
-satisfies ``c & mask == value`` (an asterisk frees a bit: it is absent from ``mask``). Fault
+``(fixed, value)`` of index-bit codes: it admits the document segments whose code ``c``
+satisfies ``c & fixed == value`` (an asterisk frees a bit: it is absent from ``fixed``). Fault
 tolerance, applied in this order (``mask_columns`` count the example's columns before any of
 the other steps):
 
@@ -80,10 +80,10 @@ class Column:
 
     Parameters
     ----------
-    mask : int
+    fixed : int
         Index bits that are fixed (not asterisks); 0 for an all-asterisk column.
     value : int
-        Required values of the fixed bits (``value & ~mask == 0``).
+        Required values of the fixed bits (``value & ~fixed == 0``).
     max_mask_s : float
         For an all-asterisk column, the longest document stretch it may match, seconds.
     duration_s : float
@@ -92,7 +92,7 @@ class Column:
         The example's vector under the selected features is all zero.
     """
 
-    mask: int
+    fixed: int
     value: int
     max_mask_s: float = DEFAULT_MAX_MASK_S
     duration_s: float = 0.0
@@ -101,11 +101,11 @@ class Column:
     @property
     def masked(self) -> bool:
         """All asterisks."""
-        return self.mask == 0
+        return self.fixed == 0
 
     def cell(self, bit: int) -> str:
         """The cell of index bit `bit` (row): ``"1"``, ``"0"`` or ``"*"`` (an asterisk)."""
-        return "*" if not (self.mask >> bit) & 1 else str((self.value >> bit) & 1)
+        return "*" if not (self.fixed >> bit) & 1 else str((self.value >> bit) & 1)
 
 
 @dataclass(frozen=True)
@@ -135,8 +135,8 @@ class QueryMatrix:
     def __post_init__(self) -> None:
         n = len(self.feature_ids)
         for k, c in enumerate(self.columns, 1):
-            if c.mask >> n or c.value & ~c.mask:
-                raise ValueError(f"column {k}: mask/value use bits outside the index's {n}")
+            if c.fixed >> n or c.value & ~c.fixed:
+                raise ValueError(f"column {k}: fixed/value use bits outside the index's {n}")
             if c.masked and not c.max_mask_s >= 0:
                 raise ValueError(f"column {k}: max_mask_s must be >= 0, got {c.max_mask_s}")
         if not self.columns or self.columns[0].masked or self.columns[-1].masked:
@@ -215,37 +215,37 @@ class QueryMatrix:
         pos = np.array(sorted(ids.index(f) for f in sel), dtype=np.int64)
         seg = segment(bits[:, pos])
         weights = np.left_shift(1, pos)
-        full_mask = int(weights.sum())
+        all_selected = int(weights.sum())
         values = [
             int(sum(int(w) for j, w in enumerate(weights) if (int(c) >> j) & 1))
             for c in seg.codes.tolist()
         ]
         durations = (seg.lengths / float(fps)).tolist()
-        masks = [full_mask] * len(values)
+        fixed = [all_selected] * len(values)
         n_cols = len(values)
         for k in mask_columns:
             if not 1 <= int(k) <= n_cols:
                 raise ValueError(f"mask_columns: column {k} outside 1..{n_cols} of the example")
-            masks[int(k) - 1] = 0
+            fixed[int(k) - 1] = 0
         for f, k in mask_cells:
             if f not in ids:
                 raise ValueError(f"mask_cells: feature {f!r} is not in index {index!r}")
             if not 1 <= int(k) <= n_cols:
                 raise ValueError(f"mask_cells: column {k} outside 1..{n_cols} of the example")
-            masks[int(k) - 1] &= ~(1 << ids.index(f))
+            fixed[int(k) - 1] &= ~(1 << ids.index(f))
         if mask_shorter_than_s is not None:
             for k in range(1, n_cols - 1):
                 if durations[k] < mask_shorter_than_s:
-                    masks[k] = 0
+                    fixed[k] = 0
         cols = [
             Column(
-                mask=m,
-                value=v & m,
+                fixed=b,
+                value=v & b,
                 max_mask_s=float(max_mask_s),
                 duration_s=float(d),
                 rest=v == 0,
             )
-            for m, v, d in zip(masks, values, durations, strict=True)
+            for b, v, d in zip(fixed, values, durations, strict=True)
         ]
         lo, hi = 0, len(cols)
         while lo < hi and (cols[lo].masked or (trim_rest and cols[lo].rest)):
@@ -293,7 +293,7 @@ def search(index: Index, query: QueryMatrix) -> Hits:
     a = index.arrays
     if a.seg_code.shape[0] == 0:
         return Hits.empty()
-    set_of: dict[tuple[int, int], int] = {}  # distinct set columns (mask, value) -> number
+    set_of: dict[tuple[int, int], int] = {}  # distinct set columns (fixed, value) -> number
     m = len(query.columns)
     col_set = np.zeros(m, dtype=np.int64)
     kinds = np.zeros(m, dtype=np.int8)
@@ -303,7 +303,7 @@ def search(index: Index, query: QueryMatrix) -> Hits:
             kinds[k] = _postings.KIND_MASK
             col_mask_s[k] = c.max_mask_s
         else:
-            col_set[k] = set_of.setdefault((c.mask, c.value), len(set_of))
+            col_set[k] = set_of.setdefault((c.fixed, c.value), len(set_of))
     codes = np.array(list(set_of), dtype=np.int64).reshape(-1, 2)
     return Hits(*_postings.search_columns(kinds, col_set, codes[:, 0].copy(), codes[:, 1].copy(),
                                           col_mask_s, a))  # fmt: skip

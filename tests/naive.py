@@ -22,7 +22,7 @@ def naive_match(docs, columns):
     """Adaptive fuzzy hits by backtracking over block decompositions.
 
     docs: iterable of (doc_id, segments, fps) with segments a list of (start, end, code);
-    columns: sequence of objects with .mask, .value, .max_mask_s (mask 0 = all asterisks),
+    columns: sequence of objects with .fixed, .value, .max_mask_s (fixed 0 = all asterisks),
     the first and last not all-asterisk. Returns the set of (doc_id, start_frame, end_frame).
     """
     hits = set()
@@ -37,13 +37,13 @@ def _naive_doc_hits(doc_id, segs, fps, columns):
 
     def admits(k, j):
         c = columns[k]
-        return (segs[j][2] & c.mask) == c.value
+        return (segs[j][2] & c.fixed) == c.value
 
     def ends_from(k, j):
         # all possible last segments b of block m, given block k starts at segment j
         c = columns[k]
         found = set()
-        if c.mask == 0:
+        if c.fixed == 0:
             limit = int((c.max_mask_s * fps + 1e-9) // 1)
             q = j
             while q <= n:

@@ -20,9 +20,9 @@ def _inverted_list(idx: Index, code: int) -> np.ndarray:
     return a.list_segs[a.list_offsets[code] : a.list_offsets[code + 1]]
 
 
-def _column_set(a: Any, mask: int, value: int) -> tuple[np.ndarray, np.ndarray]:
-    """The runs ``(lo, hi)`` of the segments one set column ``(mask, value)`` admits."""
-    set_off, lo, hi = _postings._njit_all_runs(np.array([mask], dtype=np.int64),
+def _column_set(a: Any, fixed: int, value: int) -> tuple[np.ndarray, np.ndarray]:
+    """The runs ``(lo, hi)`` of the segments one set column ``(fixed, value)`` admits."""
+    set_off, lo, hi = _postings._njit_all_runs(np.array([fixed], dtype=np.int64),
                                                np.array([value], dtype=np.int64),
                                                a.list_offsets, a.list_segs,
                                                a.doc_first)  # fmt: skip
@@ -115,12 +115,12 @@ def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
     idx = _random_index(seed, n_docs=9)
     a = idx.arrays
     assert a.seg_code.shape[0] > 3 * 64
-    for mask in range(1, 8):
+    for fixed in range(1, 8):
         for value in range(8):
-            if value & ~mask:
+            if value & ~fixed:
                 continue
-            lo, hi = _column_set(a, mask, value)
-            admitted = np.flatnonzero((a.seg_code & mask) == value)
+            lo, hi = _column_set(a, fixed, value)
+            admitted = np.flatnonzero((a.seg_code & fixed) == value)
             want_lo, want_hi = _postings.runs_of(admitted, a.doc_first)
             assert lo.tolist() == want_lo.tolist() and hi.tolist() == want_hi.tolist()
             covered = [s for x, y in zip(lo.tolist(), hi.tolist(), strict=True)
@@ -131,5 +131,5 @@ def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
             touching = (lo[1:] == hi[:-1] + 1) & (a.seg_doc[lo[1:]] == a.seg_doc[hi[:-1]])
             assert not touching.any()
     every = _column_set(a, 0, 0)
-    assert every[0].tolist() == a.doc_first[:-1].tolist()  # mask 0: each document one run
+    assert every[0].tolist() == a.doc_first[:-1].tolist()  # nothing fixed: each document one run
     assert every[1].tolist() == (a.doc_first[1:] - 1).tolist()

@@ -33,8 +33,8 @@ def databases(draw: st.DrawFn) -> list[tuple[int, np.ndarray, float]]:
 
 @st.composite
 def set_columns(draw: st.DrawFn) -> Column:
-    mask = draw(st.integers(1, 2**N_FEATURES - 1))
-    return Column(mask, draw(st.integers(0, 2**N_FEATURES - 1)) & mask)
+    fixed = draw(st.integers(1, 2**N_FEATURES - 1))
+    return Column(fixed, draw(st.integers(0, 2**N_FEATURES - 1)) & fixed)
 
 
 @st.composite

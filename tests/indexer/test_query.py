@@ -115,7 +115,7 @@ def test_mask_shorter_than_and_trim_rest() -> None:
     q = _query(ex, mask_shorter_than_s=0.05)
     assert [c.masked for c in q.columns] == [False, False, True, False, True, False, False]
     q = _query(ex, mask_shorter_than_s=0.05, trim_rest=True)
-    assert [(c.mask, c.value) for c in q.columns] == [(3, 3), (0, 0), (3, 0), (0, 0), (3, 3)]
+    assert [(c.fixed, c.value) for c in q.columns] == [(3, 3), (0, 0), (3, 0), (0, 0), (3, 3)]
     # mask_columns count the example's columns before trimming
     q = _query(ex, trim_rest=True, mask_columns=[3])
     assert [c.masked for c in q.columns] == [False, True, False, False, False]
@@ -123,7 +123,7 @@ def test_mask_shorter_than_and_trim_rest() -> None:
 
 def test_mask_cells_free_single_bits() -> None:
     q = _query(_bits(["11", "00"]), mask_cells=[("F6", 1)])
-    assert (q.columns[0].mask, q.columns[0].value) == (1, 1)
+    assert (q.columns[0].fixed, q.columns[0].value) == (1, 1)
     idx = _index([_bits(["01", "00"])])  # F5 bent, F6 not: admitted only with F6 freed
     assert len(search(idx, q)) == 1
     assert len(search(idx, _query(_bits(["11", "00"])))) == 0

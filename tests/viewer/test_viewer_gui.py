@@ -110,7 +110,7 @@ def test_matrix_shown_matches_the_core_query_matrix(session, shared_data):
                              fs.index_features("upper"))[120:480]  # fmt: skip
     q = QueryMatrix.from_example(bits, 120.0, index="upper", feature_ids=ids, digest=fs.digest,
                                  selected=["F15", "F16"])  # fmt: skip
-    want = [[-1 if not (c.mask >> i) & 1 else (c.value >> i) & 1 for c in q.columns]
+    want = [[-1 if not (c.fixed >> i) & 1 else (c.value >> i) & 1 for c in q.columns]
             for i in range(len(ids))]  # fmt: skip
     assert session["feature_ids"] == list(ids)
     assert session["matrix"] == want

@@ -163,7 +163,7 @@ def test_file_backend_matrix_matches_the_core_query_matrix(shared_data) -> None:
     )
     want = np.array(
         [
-            [-1 if not (c.mask >> i) & 1 else (c.value >> i) & 1 for c in q.columns]
+            [-1 if not (c.fixed >> i) & 1 else (c.value >> i) & 1 for c in q.columns]
             for i in range(len(q.feature_ids))
         ]
     )
