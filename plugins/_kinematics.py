@@ -1,11 +1,22 @@
-"""Forward kinematics for Acclaim skeletons, vectorised over frames (and over bones per level).
+"""Forward kinematics for every reader: one numba kernel over frames and bones.
 
 Quaternions are scalar-last ``(x, y, z, w)`` like `scipy.spatial.transform.Rotation.as_quat`.
-Acclaim semantics: a bone's local rotation is ``C M C^-1``, where ``C`` is its ``axis``
-rotation and ``M`` the motion rotation built from its AMC channels in dof order (the first
-channel is applied first, i.e. extrinsic Euler as scipy's lower-case sequences). A bone's end is
-``parent end + G * (direction * length)``, ``G`` the product of local rotations from the root.
-Bones are processed by depth in the tree, each level as one numpy operation over all frames.
+A skeleton is bones (or joints) with parents preceding children. Per frame, bone ``b`` has
+
+* a local rotation ``L_b = C_b M_b C_b^-1``: ``M_b`` the product of its rotation channels,
+  the first listed channel applied first (extrinsic, like scipy's lower-case sequences; a
+  reader with intrinsic channels, BVH, lists them reversed), and ``C_b`` a constant axis
+  rotation (Acclaim's ``axis``; the identity elsewhere). A reader may give ``L`` instead;
+* a global rotation ``G_b = G_parent L_b`` (a root's is ``L_b``);
+* a position ``p_b = p_parent + R (offset_b + l_b d_b) + G_parent C_b t_b``, where ``R`` is
+  ``G_b`` when the offset is the bone's own vector (Acclaim: the bone's end) or ``G_parent``
+  when it is the joint's offset in its parent's frame (BVH, sketches), ``l_b`` a length
+  channel along the offset's direction ``d_b`` and ``t_b`` translation channels. A root sits
+  at ``offset_b + t_b`` in the world frame.
+
+`forward_kinematics` computes ``L`` and ``p`` for all frames in one compiled pass, without
+per-level temporaries; `euler_quaternions` builds constant rotations (axis rotations, key
+poses) with the same channel rule; `qmul`/`qrot` serve vectorised changes of frame.
 """
 
 from __future__ import annotations
@@ -15,11 +26,11 @@ from numba import njit
 
 __all__ = [
     "axis_quaternions",
+    "change_of_frame",
     "euler_quaternions",
     "forward_kinematics",
     "qmul",
     "qrot",
-    "rotation_fk",
 ]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -78,27 +89,70 @@ def qrot(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     )
 
 
-def euler_quaternions(angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    """Extrinsic Euler rotations, one axis sequence per bone, as quaternions.
+def change_of_frame(c: np.ndarray, quats: np.ndarray) -> np.ndarray:
+    """Rotations `quats` expressed in the frame rotated by `c`: ``c q c^-1`` for each.
 
     Parameters
     ----------
-    angles : numpy.ndarray, shape=(n_frames, n_bones, 3), float64, radians
-        Angle about each bone's slot axis; unused slots hold 0.
-    axes : numpy.ndarray, shape=(n_bones, 3), int
-        Axis of each slot (0 x, 1 y, 2 z); slot 0 is applied first.
+    c : numpy.ndarray, shape=(4,), float64
+        Unit quaternion of the new frame.
+    quats : numpy.ndarray, shape=(..., 4), float64
 
     Returns
     -------
-    numpy.ndarray, shape=(n_frames, n_bones, 4), float64
+    numpy.ndarray, shape=(..., 4), float64
     """
-    half = 0.5 * angles
-    s, c = np.sin(half), np.cos(half)
-    onehot = np.eye(3)[axes]  # (B, 3 slots, 3 xyz)
-    q = np.empty((*angles.shape, 4))
-    q[..., :3] = s[..., None] * onehot
-    q[..., 3] = c
-    return qmul(q[:, :, 2], qmul(q[:, :, 1], q[:, :, 0]))
+    inverse = c * np.array([-1.0, -1.0, -1.0, 1.0])
+    return qmul(c, qmul(quats, inverse))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _channel_rotation(values, f, scale, cols, axes, n):  # type: ignore[no-untyped-def]
+    """``M``: the rotations about ``axes[k]`` by ``scale * values[f, cols[k]]``, k < n, the
+    first applied first."""
+    x, y, z, w = 0.0, 0.0, 0.0, 1.0
+    for k in range(n):
+        half = 0.5 * scale * values[f, cols[k]]
+        s, c = np.sin(half), np.cos(half)
+        # left-multiply by the axis quaternion: later channels act after earlier ones
+        a = axes[k]
+        if a == 0:
+            x, y, z, w = c * x + s * w, c * y - s * z, c * z + s * y, c * w - s * x
+        elif a == 1:
+            x, y, z, w = c * x + s * z, c * y + s * w, c * z - s * x, c * w - s * y
+        else:
+            x, y, z, w = c * x - s * y, c * y + s * x, c * z + s * w, c * w - s * z
+    return x, y, z, w
+
+
+@njit(cache=True, nogil=True)
+def _njit_euler(angles, axes, n, out):  # type: ignore[no-untyped-def]
+    cols = np.arange(3)
+    for i in range(angles.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _channel_rotation(
+            angles, i, 1.0, cols, axes[i], n[i]
+        )
+
+
+def euler_quaternions(angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Rotations from up to three angles each, the first applied first (extrinsic).
+
+    Parameters
+    ----------
+    angles : numpy.ndarray, shape=(n, 3), float64, radians
+        Angle about each slot's axis; unused slots hold 0.
+    axes : numpy.ndarray, shape=(n, 3), int
+        Axis of each slot (0 x, 1 y, 2 z).
+
+    Returns
+    -------
+    numpy.ndarray, shape=(n, 4), float64
+    """
+    angles = np.ascontiguousarray(angles, dtype=np.float64).reshape(-1, 3)
+    out = np.empty((angles.shape[0], 4))
+    _njit_euler(angles, np.asarray(axes, dtype=np.int64).reshape(-1, 3),
+                np.full(angles.shape[0], 3, dtype=np.int64), out)  # fmt: skip
+    return out
 
 
 def axis_quaternions(angles: np.ndarray, orders: list[str]) -> np.ndarray:
@@ -119,175 +173,172 @@ def axis_quaternions(angles: np.ndarray, orders: list[str]) -> np.ndarray:
     axes = axes.reshape(len(orders), 3)
     # the file writes the angles as x y z whatever the order; reorder them to slot order
     slot_angles = np.take_along_axis(np.asarray(angles, dtype=np.float64), axes, axis=1)
-    return euler_quaternions(slot_angles[None], axes)[0]
+    return euler_quaternions(slot_angles, axes)
 
 
 def forward_kinematics(
     parents: np.ndarray,
     offsets: np.ndarray,
-    axis_rot: np.ndarray,
-    motion_rot: np.ndarray,
-    root_translation: np.ndarray,
-    translations: np.ndarray | None = None,
-    length_deltas: np.ndarray | None = None,
+    *,
+    values: np.ndarray | None = None,
+    angle_scale: float = 1.0,
+    rot_cols: np.ndarray | None = None,
+    rot_axes: np.ndarray | None = None,
+    n_rot: np.ndarray | None = None,
+    local: np.ndarray | None = None,
+    axis_rot: np.ndarray | None = None,
+    trans_cols: np.ndarray | None = None,
+    len_cols: np.ndarray | None = None,
+    length_scale: float = 1.0,
+    offset_in_own_frame: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations and bone-end positions of every bone on every frame.
+    """Local rotations and positions of every bone on every frame (see the module docstring).
 
     Parameters
     ----------
     parents : numpy.ndarray, shape=(n_bones,), int
-        Parent index per bone, -1 for the root (index 0); parents precede children.
-    offsets : numpy.ndarray, shape=(n_bones, 3), float64, metres
-        ``direction * length`` per bone (row 0, the root, is unused).
-    axis_rot : numpy.ndarray, shape=(n_bones, 4), float64
-        ``C`` per bone.
-    motion_rot : numpy.ndarray, shape=(n_frames, n_bones, 4), float64
-        ``M`` per bone and frame.
-    root_translation : numpy.ndarray, shape=(n_frames, 3), float64, metres
-        World position of the root.
-    translations : numpy.ndarray, shape=(n_frames, n_bones, 3), float64, metres, optional
-        ``tx ty tz`` channels of non-root bones, in the bone's axis frame.
-    length_deltas : numpy.ndarray, shape=(n_frames, n_bones), float64, metres, optional
-        ``l`` channels: change of bone length along its direction.
+        Parent index per bone, -1 for a root; parents precede children.
+    offsets : numpy.ndarray, shape=(n_bones, 3), float64
+        Per bone, its offset (a root: its position without translation channels).
+    values : numpy.ndarray, shape=(n_frames, n_channels), float64, optional
+        The channel table; needed unless `local` is given and no channel is used.
+    angle_scale : float
+        Radians per rotation-channel unit.
+    rot_cols, rot_axes : numpy.ndarray, shape=(n_bones, 3), int, optional
+        Column in `values` and axis (0 x, 1 y, 2 z) of each bone's rotation channels, the
+        first applied first; with `n_rot` (shape ``(n_bones,)``) slots used per bone.
+    local : numpy.ndarray, shape=(n_frames, n_bones, 4), float64, optional
+        The local rotations themselves, instead of rotation channels.
+    axis_rot : numpy.ndarray, shape=(n_bones, 4), float64, optional
+        ``C`` per bone (default: the identity).
+    trans_cols : numpy.ndarray, shape=(n_bones, 3), int, optional
+        Column of each bone's x/y/z translation channel, -1 for none.
+    len_cols : numpy.ndarray, shape=(n_bones,), int, optional
+        Column of each bone's length channel, -1 for none.
+    length_scale : float
+        Length unit of `offsets` per translation/length channel unit.
+    offset_in_own_frame : bool
+        True: a bone's offset turns with its own global rotation (Acclaim bone ends);
+        False: with its parent's (BVH joints, sketches).
 
     Returns
     -------
     local : numpy.ndarray, shape=(n_frames, n_bones, 4), float64
-        ``C M C^-1`` per bone.
-    positions : numpy.ndarray, shape=(n_frames, n_bones, 3), float64, metres
-        World position of each bone's end (the root's: `root_translation`).
+        ``L`` per bone and frame.
+    positions : numpy.ndarray, shape=(n_frames, n_bones, 3), float64
+        In the unit of `offsets`.
     """
-    n_frames, n_bones = motion_rot.shape[:2]
-    inverse = axis_rot * np.array([-1.0, -1.0, -1.0, 1.0])
-    local = qmul(axis_rot, qmul(motion_rot, inverse))
-    glob = np.empty_like(local)
-    pos = np.empty((n_frames, n_bones, 3))
-    glob[:, 0] = local[:, 0]
-    pos[:, 0] = root_translation
+    n_bones = len(parents)
+    offsets = np.ascontiguousarray(offsets, dtype=np.float64).reshape(n_bones, 3)
+    from_channels = local is None
+    if from_channels:
+        if values is None or rot_cols is None or rot_axes is None or n_rot is None:
+            raise ValueError("give the channel table and rotation channels, or `local`")
+        n_frames = values.shape[0]
+        local = np.empty((n_frames, n_bones, 4))
+    else:
+        assert local is not None
+        local = np.ascontiguousarray(local, dtype=np.float64)
+        n_frames = local.shape[0]
+    if values is None:
+        values = np.zeros((n_frames, 0))
+    none3 = np.full((n_bones, 3), -1, dtype=np.int64)
+    if axis_rot is None:
+        axis_rot = np.tile([0.0, 0.0, 0.0, 1.0], (n_bones, 1))
+    identity = np.all(axis_rot == np.array([0.0, 0.0, 0.0, 1.0]), axis=1)
     lengths = np.linalg.norm(offsets, axis=1)
     directions = np.divide(offsets, lengths[:, None], out=np.zeros_like(offsets),
                            where=lengths[:, None] > 0)  # fmt: skip
-    for idx in _levels(parents):
-        par = parents[idx]
-        g = qmul(glob[:, par], local[:, idx])
-        glob[:, idx] = g
-        vec = offsets[idx]
-        if length_deltas is not None:
-            vec = vec + length_deltas[:, idx, None] * directions[idx]
-        p = pos[:, par] + qrot(g, vec)
-        if translations is not None:
-            p += qrot(qmul(glob[:, par], axis_rot[idx]), translations[:, idx])
-        pos[:, idx] = p
-    return local, pos
-
-
-def _levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Indices of the non-root bones grouped by depth, shallowest first."""
-    depth = np.zeros(len(parents), dtype=np.intp)
-    for i in range(1, len(parents)):
-        depth[i] = depth[parents[i]] + 1
-    return [np.flatnonzero(depth == d) for d in range(1, int(depth.max(initial=0)) + 1)]
-
-
-def rotation_fk(
-    values: np.ndarray,
-    angle_scale: float,
-    rot_cols: np.ndarray,
-    rot_axes: np.ndarray,
-    n_rot: np.ndarray,
-    parents: np.ndarray,
-    offsets: np.ndarray,
-    axis_rot: np.ndarray,
-    root_translation: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """`forward_kinematics` for rotation-only bones, fused in one compiled pass.
-
-    Computes what ``euler_quaternions`` + ``forward_kinematics`` do without the temporaries
-    (about ten times faster).
-
-    Parameters
-    ----------
-    values : numpy.ndarray, shape=(n_frames, n_channels), float64
-        The AMC channel table.
-    angle_scale : float
-        Radians per channel unit.
-    rot_cols, rot_axes : numpy.ndarray, shape=(n_bones, 3), int64
-        Column and axis (0 x, 1 y, 2 z) of each bone's rotation channels, in dof order.
-    n_rot : numpy.ndarray, shape=(n_bones,), int64
-        How many of the three slots each bone uses.
-    parents, offsets, axis_rot, root_translation
-        As for `forward_kinematics`.
-
-    Returns
-    -------
-    local : numpy.ndarray, shape=(n_frames, n_bones, 4), float32
-    positions : numpy.ndarray, shape=(n_frames, n_bones, 3), float32, metres
-    """
-    n_frames, n_bones = values.shape[0], len(parents)
-    local = np.empty((n_frames, n_bones, 4), dtype=np.float32)
-    pos = np.empty((n_frames, n_bones, 3), dtype=np.float32)
-    identity = np.all(axis_rot == np.array([0.0, 0.0, 0.0, 1.0]), axis=1)
-    _fk_kernel(
-        np.ascontiguousarray(values, dtype=np.float64), float(angle_scale),
-        rot_cols.astype(np.int64), rot_axes.astype(np.int64), n_rot.astype(np.int64),
-        parents.astype(np.int64), np.ascontiguousarray(offsets, dtype=np.float64),
+    pos = np.empty((n_frames, n_bones, 3))
+    _njit_fk(
+        np.ascontiguousarray(values, dtype=np.float64), float(angle_scale), from_channels,
+        none3 if rot_cols is None else np.asarray(rot_cols, dtype=np.int64),
+        none3 if rot_axes is None else np.asarray(rot_axes, dtype=np.int64),
+        np.zeros(n_bones, np.int64) if n_rot is None else np.asarray(n_rot, dtype=np.int64),
         np.ascontiguousarray(axis_rot, dtype=np.float64), identity,
-        np.ascontiguousarray(root_translation, dtype=np.float64), local, pos,
+        none3 if trans_cols is None else np.asarray(trans_cols, dtype=np.int64),
+        np.full(n_bones, -1, np.int64) if len_cols is None else np.asarray(len_cols, np.int64),
+        float(length_scale), np.asarray(parents, dtype=np.int64), offsets, directions,
+        bool(offset_in_own_frame), local, pos,
     )  # fmt: skip
     return local, pos
 
 
 @njit(cache=True, nogil=True)
-def _fk_kernel(  # type: ignore[no-untyped-def]
-    values, scale, rot_cols, rot_axes, n_rot, parents, offsets, axis_rot, identity, root_t,
-    local, pos,
+def _njit_fk(  # type: ignore[no-untyped-def]
+    values, scale, from_channels, rot_cols, rot_axes, n_rot, axis_rot, identity, trans_cols,
+    len_cols, length_scale, parents, offsets, directions, own, local, pos,
 ):  # fmt: skip
-    n_frames, n_bones = values.shape[0], parents.shape[0]
+    n_frames, n_bones = local.shape[0], parents.shape[0]
     g = np.empty((n_bones, 4))
-    p = np.empty((n_bones, 3))
     for f in range(n_frames):
         for b in range(n_bones):
-            x, y, z, w = 0.0, 0.0, 0.0, 1.0
-            for k in range(n_rot[b]):
-                half = 0.5 * scale * values[f, rot_cols[b, k]]
-                s, c = np.sin(half), np.cos(half)
-                # left-multiply by the axis quaternion: later channels act after earlier ones
-                a = rot_axes[b, k]
-                if a == 0:
-                    x, y, z, w = c * x + s * w, c * y - s * z, c * z + s * y, c * w - s * x
-                elif a == 1:
-                    x, y, z, w = c * x + s * z, c * y + s * w, c * z - s * x, c * w - s * y
-                else:
-                    x, y, z, w = c * x - s * y, c * y + s * x, c * z + s * w, c * w - s * z
-            if not identity[b]:
-                # C M C^-1
-                cx, cy, cz, cw = axis_rot[b, 0], axis_rot[b, 1], axis_rot[b, 2], axis_rot[b, 3]
-                tx = cw * x + cx * w + cy * z - cz * y
-                ty = cw * y - cx * z + cy * w + cz * x
-                tz = cw * z + cx * y - cy * x + cz * w
-                tw = cw * w - cx * x - cy * y - cz * z
-                # times the conjugate (-cx, -cy, -cz, cw)
-                x = tw * -cx + tx * cw + ty * -cz - tz * -cy
-                y = tw * -cy - tx * -cz + ty * cw + tz * -cx
-                z = tw * -cz + tx * -cy - ty * -cx + tz * cw
-                w = tw * cw - tx * -cx - ty * -cy - tz * -cz
-            local[f, b, 0], local[f, b, 1], local[f, b, 2], local[f, b, 3] = x, y, z, w
-            if b == 0:
-                g[0, 0], g[0, 1], g[0, 2], g[0, 3] = x, y, z, w
-                p[0, 0], p[0, 1], p[0, 2] = root_t[f, 0], root_t[f, 1], root_t[f, 2]
+            if from_channels:
+                x, y, z, w = _channel_rotation(values, f, scale, rot_cols[b], rot_axes[b],
+                                               n_rot[b])  # fmt: skip
+                if not identity[b]:
+                    # C M C^-1
+                    cx, cy, cz, cw = axis_rot[b, 0], axis_rot[b, 1], axis_rot[b, 2], axis_rot[b, 3]
+                    tx = cw * x + cx * w + cy * z - cz * y
+                    ty = cw * y - cx * z + cy * w + cz * x
+                    tz = cw * z + cx * y - cy * x + cz * w
+                    tw = cw * w - cx * x - cy * y - cz * z
+                    # times the conjugate (-cx, -cy, -cz, cw)
+                    x = tw * -cx + tx * cw + ty * -cz - tz * -cy
+                    y = tw * -cy - tx * -cz + ty * cw + tz * -cx
+                    z = tw * -cz + tx * -cy - ty * -cx + tz * cw
+                    w = tw * cw - tx * -cx - ty * -cy - tz * -cz
+                local[f, b, 0], local[f, b, 1], local[f, b, 2], local[f, b, 3] = x, y, z, w
             else:
-                q = parents[b]
-                ax, ay, az, aw = g[q, 0], g[q, 1], g[q, 2], g[q, 3]
-                gx = aw * x + ax * w + ay * z - az * y
-                gy = aw * y - ax * z + ay * w + az * x
-                gz = aw * z + ax * y - ay * x + az * w
-                gw = aw * w - ax * x - ay * y - az * z
-                g[b, 0], g[b, 1], g[b, 2], g[b, 3] = gx, gy, gz, gw
-                vx, vy, vz = offsets[b, 0], offsets[b, 1], offsets[b, 2]
-                ux = 2.0 * (gy * vz - gz * vy)
-                uy = 2.0 * (gz * vx - gx * vz)
-                uz = 2.0 * (gx * vy - gy * vx)
-                p[b, 0] = p[q, 0] + vx + gw * ux + (gy * uz - gz * uy)
-                p[b, 1] = p[q, 1] + vy + gw * uy + (gz * ux - gx * uz)
-                p[b, 2] = p[q, 2] + vz + gw * uz + (gx * uy - gy * ux)
-            pos[f, b, 0], pos[f, b, 1], pos[f, b, 2] = p[b, 0], p[b, 1], p[b, 2]
+                x, y, z, w = local[f, b, 0], local[f, b, 1], local[f, b, 2], local[f, b, 3]
+            tr0, tr1, tr2 = 0.0, 0.0, 0.0  # translation channels
+            moved = False
+            if trans_cols[b, 0] >= 0:
+                tr0 = values[f, trans_cols[b, 0]] * length_scale
+                moved = True
+            if trans_cols[b, 1] >= 0:
+                tr1 = values[f, trans_cols[b, 1]] * length_scale
+                moved = True
+            if trans_cols[b, 2] >= 0:
+                tr2 = values[f, trans_cols[b, 2]] * length_scale
+                moved = True
+            q = parents[b]
+            if q < 0:
+                g[b, 0], g[b, 1], g[b, 2], g[b, 3] = x, y, z, w
+                pos[f, b, 0] = offsets[b, 0] + tr0
+                pos[f, b, 1] = offsets[b, 1] + tr1
+                pos[f, b, 2] = offsets[b, 2] + tr2
+                continue
+            ax, ay, az, aw = g[q, 0], g[q, 1], g[q, 2], g[q, 3]
+            gx = aw * x + ax * w + ay * z - az * y
+            gy = aw * y - ax * z + ay * w + az * x
+            gz = aw * z + ax * y - ay * x + az * w
+            gw = aw * w - ax * x - ay * y - az * z
+            g[b, 0], g[b, 1], g[b, 2], g[b, 3] = gx, gy, gz, gw
+            vx, vy, vz = offsets[b, 0], offsets[b, 1], offsets[b, 2]
+            if len_cols[b] >= 0:
+                dl = values[f, len_cols[b]] * length_scale
+                vx += dl * directions[b, 0]
+                vy += dl * directions[b, 1]
+                vz += dl * directions[b, 2]
+            rx, ry, rz, rw = (gx, gy, gz, gw) if own else (ax, ay, az, aw)
+            ux = 2.0 * (ry * vz - rz * vy)
+            uy = 2.0 * (rz * vx - rx * vz)
+            uz = 2.0 * (rx * vy - ry * vx)
+            px = pos[f, q, 0] + vx + rw * ux + (ry * uz - rz * uy)
+            py = pos[f, q, 1] + vy + rw * uy + (rz * ux - rx * uz)
+            pz = pos[f, q, 2] + vz + rw * uz + (rx * uy - ry * ux)
+            if moved:
+                # in the parent's frame turned by C: G_parent * C
+                cx, cy, cz, cw = axis_rot[b, 0], axis_rot[b, 1], axis_rot[b, 2], axis_rot[b, 3]
+                hx = aw * cx + ax * cw + ay * cz - az * cy
+                hy = aw * cy - ax * cz + ay * cw + az * cx
+                hz = aw * cz + ax * cy - ay * cx + az * cw
+                hw = aw * cw - ax * cx - ay * cy - az * cz
+                ux = 2.0 * (hy * tr2 - hz * tr1)
+                uy = 2.0 * (hz * tr0 - hx * tr2)
+                uz = 2.0 * (hx * tr1 - hy * tr0)
+                px += tr0 + hw * ux + (hy * uz - hz * uy)
+                py += tr1 + hw * uy + (hz * ux - hx * uz)
+                pz += tr2 + hw * uz + (hx * uy - hy * ux)
+            pos[f, b, 0], pos[f, b, 1], pos[f, b, 2] = px, py, pz

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._amc import DEFAULT_FPS, AmcData, channel_layout, decode_amc
 from ._asf import AsfSkeleton, read_asf
-from ._kinematics import axis_quaternions, euler_quaternions, forward_kinematics, rotation_fk
+from ._kinematics import axis_quaternions, forward_kinematics
 from .api import (
     API_VERSION,
     CANONICAL_JOINTS,
@@ -196,21 +196,18 @@ def motion_from_amc(
     asf_angle = math.pi / 180 if skel.degrees else 1.0
     scale = skel.metres_per_unit
     values = amc.values
-    n_frames = values.shape[0]
-    # one gather from the channel table (plus a zero column for unused slots) per quantity
-    zero_col = values.shape[1]  # a zero column appended for unused slots (numpy path)
     layout = channel_layout(skel)
-    rot_cols = np.full((len(names), 3), zero_col, dtype=np.intp)
-    rot_axes = np.zeros((len(names), 3), dtype=np.intp)
-    trans_cols = np.full((len(names), 3), zero_col, dtype=np.intp)
-    len_cols = np.full(len(names), zero_col, dtype=np.intp)
+    rot_cols = np.zeros((len(names), 3), dtype=np.int64)
+    rot_axes = np.zeros((len(names), 3), dtype=np.int64)
+    n_rot = np.zeros(len(names), dtype=np.int64)
+    trans_cols = np.full((len(names), 3), -1, dtype=np.int64)
+    len_cols = np.full(len(names), -1, dtype=np.int64)
     for b, name in enumerate(names):
         start = layout[name][0]
-        slot = 0
         for k, dof in enumerate(skel.dofs_of(name)):
             if dof[0] == "r":
-                rot_cols[b, slot], rot_axes[b, slot] = start + k, _AXIS[dof[1]]
-                slot += 1
+                rot_cols[b, n_rot[b]], rot_axes[b, n_rot[b]] = start + k, _AXIS[dof[1]]
+                n_rot[b] += 1
             elif dof[0] == "t":
                 trans_cols[b, _AXIS[dof[1]]] = start + k
             else:
@@ -220,27 +217,12 @@ def motion_from_amc(
                                 [b.axis_order for b in skel.bones])  # fmt: skip
     offsets = np.array([skel.root_position, *(b.direction * b.length for b in skel.bones)])
     offsets = offsets * scale
-    root_t = np.tile(offsets[0], (n_frames, 1))
-    for axis, col in enumerate(trans_cols[0]):
-        if col != zero_col:
-            root_t[:, axis] += values[:, col] * scale
-    if np.all(trans_cols[1:] == zero_col) and np.all(len_cols == zero_col):
-        n_rot = np.array([sum(d[0] == "r" for d in skel.dofs_of(n)) for n in names])
-        local, pos = rotation_fk(
-            values, angle, rot_cols, rot_axes, n_rot, parents, offsets, axis_rot, root_t
-        )
-    else:
-        padded = np.concatenate((values, np.zeros((n_frames, 1))), axis=1)
-        translations = lengths = None
-        if np.any(trans_cols[1:] != zero_col):
-            translations = padded[:, trans_cols] * scale
-            translations[:, 0] = 0.0
-        if np.any(len_cols != zero_col):
-            lengths = padded[:, len_cols] * scale
-        motion_rot = euler_quaternions(padded[:, rot_cols] * angle, rot_axes)
-        local, pos = forward_kinematics(
-            parents, offsets, axis_rot, motion_rot, root_t, translations, lengths
-        )
+    local, pos = forward_kinematics(
+        parents, offsets, values=values, angle_scale=angle, rot_cols=rot_cols,
+        rot_axes=rot_axes, n_rot=n_rot, axis_rot=axis_rot, trans_cols=trans_cols,
+        len_cols=len_cols, length_scale=scale, offset_in_own_frame=True,
+    )  # fmt: skip
+    root_t = pos[:, 0]
     joints, columns = [], []
     for joint in CANONICAL_JOINTS:
         where, bone = JOINT_BONES[joint]

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ._bvh_mapping import (
     LENGTH_UNITS,
@@ -29,13 +28,13 @@ from ._bvh_mapping import (
     resolve,
 )
 from ._bvh_parse import CHANNEL_NAMES, BvhFile, parse_bvh
-from ._kinematics import qmul, qrot
+from ._kinematics import change_of_frame, euler_quaternions, forward_kinematics, qrot
 from .api import API_VERSION, Motion, MotionFormatError, SkeletonMismatchError, SourceSkeleton
 
-__all__ = ["BvhReader", "forward_kinematics"]
+__all__ = ["BvhReader"]
 
-# Rotating a z-up world into y-up: (x, y, z) -> (x, z, -y).
-_Z_TO_Y = Rotation.from_euler("x", -90, degrees=True)
+# Rotating a z-up world into y-up: (x, y, z) -> (x, z, -y), -90 degrees about x.
+_Z_TO_Y = euler_quaternions(np.array([[-0.5 * math.pi, 0.0, 0.0]]), np.zeros((1, 3), int))[0]
 
 
 class BvhReader:
@@ -113,18 +112,17 @@ class BvhReader:
         if not indices:
             raise SkeletonMismatchError(path, f"mapping {chosen.name!r} finds none of its joints")
 
-        local_rot, trans = _local_transforms(bvh)
-        world_pos = forward_kinematics(parents, local_rot, trans)
+        local_rot, world_pos = _kinematics(bvh, parents)
         unit, scale = _length_scale(chosen, world_pos, indices)
         up = chosen.up_axis
         offsets = np.array([j.offset for j in bvh.joints], dtype=np.float64) * scale
         world_pos *= scale
-        trans_root = trans[:, 0] * scale
+        trans_root = world_pos[:, 0]  # joint 0 is a root: offset + position channels
         if up == "z":
-            world_pos = _Z_TO_Y.apply(world_pos.reshape(-1, 3)).reshape(world_pos.shape)
-            offsets = _Z_TO_Y.apply(offsets)
-            trans_root = _Z_TO_Y.apply(trans_root)
-            local_rot = _conjugate(local_rot)
+            world_pos = qrot(_Z_TO_Y, world_pos)
+            offsets = qrot(_Z_TO_Y, offsets)
+            trans_root = world_pos[:, 0]
+            local_rot = change_of_frame(_Z_TO_Y, local_rot)
 
         header_fps = 1.0 / bvh.frame_time if bvh.frame_time > 0 else math.nan
         if fps is None and not math.isfinite(header_fps):
@@ -160,82 +158,34 @@ class BvhReader:
 # --------------------------------------------------------------------------------------
 # Kinematics
 # --------------------------------------------------------------------------------------
-def _local_transforms(bvh: BvhFile) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations (F, J, 4) quaternions xyzw and translations (F, J, 3), file units."""
-    values = bvh.values
-    n_frames, n_joints = values.shape[0], len(bvh.joints)
-    # Column of each joint's k-th rotation channel (and its axis), and of its X/Y/Z position.
-    rot_col = np.full((n_joints, 3), -1)
-    rot_axis = np.zeros((n_joints, 3), dtype=np.intp)
-    pos_col = np.full((n_joints, 3), -1)
+def _kinematics(bvh: BvhFile, parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations ``(F, J, 4)`` (x, y, z, w) and world positions ``(F, J, 3)``, file units.
+
+    A joint's channels map onto `plugins._kinematics.forward_kinematics`: BVH rotation
+    channels are intrinsic (``Zrotation Xrotation`` is ``Rz * Rx``), the kernel's are
+    extrinsic, so they are passed in reverse; offsets turn with the parent's rotation.
+    """
+    n_joints = len(bvh.joints)
+    rot_cols = np.zeros((n_joints, 3), dtype=np.int64)
+    rot_axes = np.zeros((n_joints, 3), dtype=np.int64)
+    n_rot = np.zeros(n_joints, dtype=np.int64)
+    pos_cols = np.full((n_joints, 3), -1, dtype=np.int64)
     for k, joint in enumerate(bvh.joints):
-        n_rot = 0
+        rotations = []
         for c, ch in enumerate(joint.channels):
             kind, axis = CHANNEL_NAMES[ch.lower()]
             if kind == "pos":
-                pos_col[k, axis] = joint.first_channel + c
+                pos_cols[k, axis] = joint.first_channel + c
             else:
-                rot_col[k, n_rot], rot_axis[k, n_rot] = joint.first_channel + c, axis
-                n_rot += 1
-    padded = np.concatenate((values, np.zeros((n_frames, 1))), axis=1)  # column -1 reads 0
-    offsets = np.array([j.offset for j in bvh.joints], dtype=np.float64)
-    trans = offsets + padded[:, pos_col]
-    half = np.radians(padded[:, rot_col]) * 0.5  # (F, J, 3)
-    eye = np.eye(3)
-    quats = np.empty((n_frames, n_joints, 4))
-    for slot in range(3):
-        # Intrinsic order: each listed rotation acts in the frame the previous one left.
-        # Missing slots have angle 0 (column -1), i.e. the identity.
-        q = np.empty((n_frames, n_joints, 4))
-        q[..., :3] = eye[rot_axis[:, slot]] * np.sin(half[..., slot, None])
-        q[..., 3] = np.cos(half[..., slot])
-        quats = q if slot == 0 else qmul(quats, q)
-    return quats, trans
-
-
-def forward_kinematics(parents: np.ndarray, quats: np.ndarray, trans: np.ndarray) -> np.ndarray:
-    """World positions of all joints, vectorised over frames.
-
-    Parameters
-    ----------
-    parents : numpy.ndarray, shape=(n_joints,), int
-        Parent of each joint, -1 for a root; parents precede children (processed one tree
-        level at a time).
-    quats : numpy.ndarray, shape=(n_frames, n_joints, 4), float64
-        Local rotations, unit quaternions (x, y, z, w).
-    trans : numpy.ndarray, shape=(n_frames, n_joints, 3), float64
-        Local translations (offset + position channels), any length unit.
-
-    Returns
-    -------
-    numpy.ndarray, shape=(n_frames, n_joints, 3), float64
-        World positions in the unit of `trans`.
-    """
-    n_frames, n_joints = trans.shape[:2]
-    pos = np.empty((n_frames, n_joints, 3))
-    world = np.empty((n_frames, n_joints, 4))
-    depth = np.zeros(n_joints, dtype=np.intp)
-    for k in range(n_joints):
-        depth[k] = depth[parents[k]] + 1 if parents[k] >= 0 else 0
-    roots = depth == 0
-    pos[:, roots], world[:, roots] = trans[:, roots], quats[:, roots]
-    for level in range(1, int(depth.max(initial=0)) + 1):
-        # All joints of one tree level at once: their parents are final already.
-        idx = np.flatnonzero(depth == level)
-        par = parents[idx]
-        parent_rot = world[:, par]
-        pos[:, idx] = pos[:, par] + qrot(parent_rot, trans[:, idx])
-        world[:, idx] = qmul(parent_rot, quats[:, idx])
-    return pos
-
-
-def _conjugate(quats: np.ndarray) -> np.ndarray:
-    """Local rotations expressed in the y-up frame: C q C^-1 for every joint and frame."""
-    shape = quats.shape
-    if shape[0] == 0:
-        return quats
-    q = Rotation.from_quat(quats.reshape(-1, 4))
-    return (_Z_TO_Y * q * _Z_TO_Y.inv()).as_quat().reshape(shape)
+                rotations.append((joint.first_channel + c, axis))
+        for slot, (col, axis) in enumerate(reversed(rotations)):
+            rot_cols[k, slot], rot_axes[k, slot] = col, axis
+        n_rot[k] = len(rotations)
+    offsets = np.array([j.offset for j in bvh.joints], dtype=np.float64).reshape(n_joints, 3)
+    return forward_kinematics(
+        parents, offsets, values=bvh.values, angle_scale=math.pi / 180, rot_cols=rot_cols,
+        rot_axes=rot_axes, n_rot=n_rot, trans_cols=pos_cols,
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------

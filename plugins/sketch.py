@@ -70,6 +70,7 @@ from ._default_skeleton import (
     PRESETS,
     TOES_HEIGHT,
 )
+from ._kinematics import euler_quaternions, forward_kinematics, qmul
 from .api import (
     API_VERSION,
     CANONICAL_JOINTS,
@@ -323,7 +324,7 @@ def _preset_quats(name: str) -> np.ndarray:
     quats = np.zeros((_N, 4))
     quats[:, 3] = 1.0
     for joint, angles in PRESETS[name].angles.items():
-        quats[_INDEX[joint]] = Rotation.from_euler(EULER_ORDER, angles, degrees=True).as_quat()
+        quats[_INDEX[joint]] = _joint_rotation(angles)
     quats.setflags(write=False)
     return quats
 
@@ -404,7 +405,18 @@ def _euler_quat(triple: Any, joint: str, where: _Where, key: int) -> np.ndarray:
             key,
         )
     values = [_number(a, f"angles.{joint}", where, key) for a in triple]
-    return np.asarray(Rotation.from_euler(EULER_ORDER, values, degrees=True).as_quat())
+    return _joint_rotation(values)
+
+
+# an intrinsic sequence (EULER_ORDER, scipy's upper case) is the extrinsic one reversed, and
+# the kernel's slots are extrinsic, the first applied first
+_EULER_SLOTS = np.array([["XYZ".index(a) for a in reversed(EULER_ORDER)]])
+
+
+def _joint_rotation(angles: Sequence[float]) -> np.ndarray:
+    """The unit quaternion ``(x, y, z, w)`` of joint-local Euler angles (degrees, `EULER_ORDER`)."""
+    slots = np.radians(np.asarray(angles, dtype=np.float64))[None, ::-1]
+    return euler_quaternions(slots, _EULER_SLOTS)[0]
 
 
 def _root_xz(value: Any, where: _Where, key: int) -> tuple[float, float]:
@@ -535,9 +547,7 @@ def _build_motion(
         )
     times = np.minimum(np.arange(n_frames) / rate, end)
     local, root_xz, lift, heading = _sample(keys, times, settings["interpolation"])
-    positions, root_rot, root_y = _place(local, root_xz, lift, heading)
-    local_with_heading = local.copy()
-    local_with_heading[:, 0] = root_rot.as_quat()
+    positions, local_with_heading, root_y = _place(local, root_xz, lift, heading)
     root_translations = np.column_stack((root_xz[:, 0], root_y, root_xz[:, 1]))
     skeleton = SourceSkeleton(
         names=CANONICAL_JOINTS,
@@ -602,25 +612,23 @@ def _sample(
 
 def _place(
     local: np.ndarray, root_xz: np.ndarray, lift: np.ndarray, heading: np.ndarray
-) -> tuple[np.ndarray, Rotation, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Forward kinematics with the feet put on (or `lift` above) the floor.
 
-    Returns positions ``(F, 24, 3)`` metres, the root's world rotation (heading included)
-    and the pelvis height ``(F,)``.
+    Returns positions ``(F, 24, 3)`` metres, the local rotations ``(F, 24, 4)`` with the
+    heading (degrees about y) folded into the root's, and the pelvis height ``(F,)``.
     """
     n = local.shape[0]
-    root_rot = Rotation.from_euler("y", heading[:, None], degrees=True) * Rotation.from_quat(
-        local[:, 0]
-    )
-    glob: list[Rotation] = [root_rot]
-    positions = np.zeros((n, _N, 3))
-    for j in range(1, _N):  # parents precede children in CANONICAL_JOINTS
-        p = int(_PARENTS[j])
-        positions[:, j] = positions[:, p] + glob[p].apply(_OFFSETS[j])
-        glob.append(glob[p] * Rotation.from_quat(local[:, j]))
+    turn = euler_quaternions(np.column_stack((np.radians(heading), np.zeros((n, 2)))),
+                             np.tile([1, 0, 0], (n, 1)))  # fmt: skip
+    with_heading = local.copy()
+    with_heading[:, 0] = qmul(turn, local[:, 0])
+    offsets = _OFFSETS.copy()
+    offsets[0] = 0.0  # the root is placed below, from the feet
+    _, positions = forward_kinematics(_PARENTS, offsets, local=with_heading)
     lowest = np.min(np.stack([positions[:, j, 1] - h for j, h in _FOOT_CONTACTS], axis=1), axis=1)
     root_y = lift - lowest
     positions[:, :, 1] += root_y[:, None]
     positions[:, :, 0] += root_xz[:, None, 0]
     positions[:, :, 2] += root_xz[:, None, 1]
-    return positions, root_rot, root_y
+    return positions, with_heading, root_y
