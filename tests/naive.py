@@ -314,3 +314,36 @@ def naive_evaluate_features(motion, features):
     for j, f in enumerate(features):
         out[:, j] = bits(f)
     return out
+
+
+# --- forward kinematics ---
+# A per-frame, per-bone reference for plugins._kinematics.forward_kinematics built from scipy
+# Rotations (matrices and its own Euler code), a different route to the same positions.
+def naive_forward_kinematics(parents, offsets, values, scale, rot_cols, rot_axes, n_rot,
+                             axis_rot, trans_cols, len_cols, length_scale, own):  # fmt: skip
+    from scipy.spatial.transform import Rotation
+
+    n_frames, n_bones = values.shape[0], len(parents)
+    pos = _np.zeros((n_frames, n_bones, 3))
+    for f in range(n_frames):
+        glob = [None] * n_bones
+        for b in range(n_bones):
+            motion = Rotation.identity()
+            for k in range(n_rot[b]):  # the first channel applied first
+                angle = scale * values[f, rot_cols[b, k]]
+                motion = Rotation.from_euler("xyz"[rot_axes[b, k]], angle) * motion
+            c = Rotation.from_quat(axis_rot[b])
+            local = c * motion * c.inv()
+            t = _np.array([values[f, j] * length_scale if j >= 0 else 0.0 for j in trans_cols[b]])
+            if parents[b] < 0:
+                glob[b] = local
+                pos[f, b] = offsets[b] + t
+                continue
+            p = parents[b]
+            glob[b] = glob[p] * local
+            v = _np.array(offsets[b], dtype=float)
+            if len_cols[b] >= 0 and _np.linalg.norm(v) > 0:
+                v = v + values[f, len_cols[b]] * length_scale * v / _np.linalg.norm(v)
+            turn = glob[b] if own else glob[p]
+            pos[f, b] = pos[f, p] + turn.apply(v) + (glob[p] * c).apply(t)
+    return pos
