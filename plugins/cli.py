@@ -5,7 +5,10 @@ Each package of the system contributes its sub-commands through the entry-point 
 imports the layers above it, and a package that is not installed (the viewer on a server host)
 simply contributes none. Conventions every command follows (``../shared/spec/cli.md``):
 ``--json`` prints one JSON document on stdout and nothing else; progress and logs go to
-stderr; a failure exits non-zero with one line on stderr, never a traceback.
+stderr; a failure exits non-zero with one line on stderr, never a traceback. With ``--json``
+that line is one JSON object, ``{"error": {"reason", "message", "metadata"}}``: a domain error's
+own (``MocapError.to_json``, the same embedded and through ``--server``), ``BAD_MOTION_FILE``
+for a file a reader refuses, else ``MALFORMED_REQUEST``.
 """
 
 from __future__ import annotations
@@ -85,14 +88,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the reader went away (``mocap ... | head``): not an error of ours, stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except CommandError as exc:
-        print(f"mocap {args.command}: error: {exc}", file=sys.stderr)
-        return exc.code
-    except (ValueError, KeyError, OSError, PluginLoadError) as exc:
-        message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-        print(f"mocap {args.command}: error: {message}", file=sys.stderr)
-        return 1
+    except Exception as exc:
+        error = _error_json(exc)
+        if error is None:
+            raise
+        if getattr(args, "json", False):
+            print(json.dumps(error, default=str), file=sys.stderr)
+        else:
+            print(f"mocap {args.command}: error: {error['error']['message']}", file=sys.stderr)
+        return exc.code if isinstance(exc, CommandError) else 1
     return int(status or 0)
+
+
+def _error_json(exc: BaseException) -> dict[str, Any] | None:
+    """The error line of a user error (module docstring); None for a bug (a traceback)."""
+    to_json = getattr(exc, "to_json", None)
+    if callable(to_json) and isinstance(getattr(exc, "reason", None), str):
+        return dict(to_json())  # a MocapError (indexer.errors; not imported by this layer)
+    from .api import MotionFormatError
+
+    if isinstance(exc, MotionFormatError):
+        reason = "BAD_MOTION_FILE"
+    elif isinstance(exc, CommandError | ValueError | KeyError | OSError | PluginLoadError):
+        reason = "MALFORMED_REQUEST"
+    else:
+        return None
+    message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    return {"error": {"reason": reason, "message": message, "metadata": {}}}
 
 
 if __name__ == "__main__":  # pragma: no cover

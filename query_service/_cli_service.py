@@ -1,20 +1,20 @@
 """``mocap serve`` and ``mocap demo``: the query service and its local shards on loopback.
 
 ``mocap serve DB [--shards N] [--listen HOST:PORT] [--config FILE] [--tls-cert PEM --tls-key
-PEM]``. DB is a service folder: ``DB/service.toml`` (written on first use: N local shards
-``DB/shard-K``; edit it to add remote ``address`` shards, tokens, limits, TLS, see
-`query_service.config`), or an embedded database made by ``mocap index DB`` (it holds
-``catalog.sqlite``). An embedded database is served in place as the one local shard, without a
-copy (document ids stay the embedded ones). With ``--shards N > 1`` its documents are split
-into the service folder ``DB.shards-N`` beside it (placed as the service places new files;
-their stored feature bits and poses are copied, the motion files are not needed) and that
-folder is served; the split is idempotent (a document already there is skipped, and nothing is
-read when ``DB.shards-N/split.json`` records the same source documents), so run the same
-command again after ``mocap index DB MORE``; documents removed from DB stay in the copy. Later
-starts may serve ``DB.shards-N`` directly. The command starts the local shards as child
-processes, the query service in this process, prints the address it listens on (``--json``:
-``{"address", "shards"}``) and serves until SIGTERM/SIGINT, then stops everything. Without
-``--listen`` and a ``listen`` in the config it takes a free loopback port.
+PEM]`` serves the database DB (``mocap index DB``) in place: one local shard server per
+``DB/shard-K`` folder, nothing copied, the front door and every shard loading the feature set
+stored in DB (the TOML it was built from may be gone). ``--shards N`` on a database of another
+count is refused (run ``mocap reshard DB --shards N`` first); a path that does not exist yet
+becomes a new empty database of N shards (default 2). The process holds DB's writer lock for
+its lifetime (holder "mocap serve at ADDR"): an embedded ``mocap index DB`` meanwhile is
+refused and told to use ``--server``; embedded readers (``mocap query DB``) still work. A
+database of version 0.1 is refused with the message that says to ``mocap migrate`` it.
+
+``--config FILE`` (see `query_service.config`) adds tokens, limits, roots and TLS, and may list
+its own ``[[shards]]`` (local ``path`` or remote ``address``). The command starts the local
+shards as child processes, the query service in this process, prints the address it listens on
+(``--json``: ``{"address", "shards"}``) and serves until SIGTERM/SIGINT, then stops
+everything. Without ``--listen`` and a ``listen`` in the config it takes a free loopback port.
 
 TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the
 config's ``[tls]``; clients then connect with ``--tls-ca CA.pem`` (``mocap query``/``mocap
@@ -28,12 +28,12 @@ TLS when its entry names a ``tls_ca`` (`query_service.config`).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
-import os
 import signal
 import sys
+import tempfile
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,11 +43,10 @@ __all__ = [
     "cmd_query_server",
     "cmd_serve",
     "register",
-    "service_config",
+    "serve_plan",
 ]
 
 _DEFAULT_SHARDS = 2
-_EMBEDDED_CATALOG = "catalog.sqlite"  # see indexer.database: marks an embedded database
 
 
 def register(subparsers: Any) -> None:
@@ -58,8 +57,9 @@ def register(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", type=Path, help="service folder (created on first use)")
-    p.add_argument("--shards", type=int, help=f"local shards (new folder: {_DEFAULT_SHARDS})")
+    p.add_argument("db", type=Path, help="database folder (created when it does not exist)")
+    p.add_argument("--shards", type=int,
+                   help=f"shards (a new database: default {_DEFAULT_SHARDS})")  # fmt: skip
     p.add_argument("--listen", help="HOST:PORT (default: the config's, else 127.0.0.1:0)")
     p.add_argument("--config", type=Path, help="service TOML (default DB/service.toml)")
     p.add_argument("--json", action="store_true", help="print the address as JSON")
@@ -106,15 +106,10 @@ def _client(args: argparse.Namespace) -> Any:
 
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
     """``mocap index --server HOST:PORT PATH...``: stream the files to the query service."""
-    from mocap_retrieval.plugins.cli import CommandError, emit
-
-    from .client import ServiceCallError
+    from mocap_retrieval.plugins.cli import emit
 
     with _client(args) as client:
-        try:
-            payload = client.index(files, skeleton=args.skeleton)
-        except ServiceCallError as exc:
-            raise CommandError(f"{args.server}: {exc}") from None
+        payload = client.index(files, skeleton=args.skeleton)
     text = (
         f"added {payload['added']}, skipped {payload['skipped']}, failed "
         f"{len(payload['failed'])} ({payload['frames']} frames, {payload['segments']} segments) "
@@ -126,160 +121,106 @@ def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
 
 
 def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:
-    """``mocap query --server HOST:PORT SPEC``: the same JSON as the embedded database."""
-    from mocap_retrieval.plugins.cli import CommandError, emit
+    """``mocap query --server HOST:PORT SPEC``: the same JSON as the embedded database.
+
+    A refused query raises the server's error (a `MocapError`): the dispatcher prints its
+    reason as the embedded command would.
+    """
+    from mocap_retrieval.plugins.cli import emit
 
     from .cli import hits_text
-    from .client import ServiceCallError
 
     with _client(args) as client:
-        try:
-            result = client.query(spec, policy=args.missing_shards)
-        except ServiceCallError as exc:
-            raise CommandError(f"{args.server}: {exc}") from None
+        result = client.query(spec, policy=args.missing_shards).to_json()
     emit(args, result, hits_text(result))
     return 0
 
 
-def service_config(db: Path, shards: int | None, config: Path | None = None) -> Any:
-    """The `ServiceConfig` of a service folder, writing ``service.toml`` on first use."""
+@dataclass
+class ServePlan:
+    """What ``mocap serve`` runs: the config, the shards' feature set, the database it locks."""
+
+    config: Any
+    feature_set: Any
+    database: Path | None
+
+
+def serve_plan(db: Path, shards: int | None, config: Path | None = None) -> ServePlan:
+    """How to serve `db` (see the module docstring).
+
+    Raises
+    ------
+    DatabaseError
+        For a database of version 0.1, or a folder that is neither a database nor new.
+    ValueError
+        For ``--shards`` that disagrees with the database or the config.
+    """
+    from mocap_retrieval.indexer.database import (
+        Database,
+        is_database,
+        is_legacy_database,
+        read_manifest,
+        shard_dir,
+        stored_feature_set,
+    )
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+
     from .config import ServiceConfig, ShardConfig, load_config
 
-    path = config or db / "service.toml"
-    if config is None and is_embedded(db):
-        if shards is None or shards == 1:  # its documents are one shard's, served in place
-            return ServiceConfig(shards=[ShardConfig(name="shard-0", path=db)])
-        if shards < 1:
-            raise ValueError(f"--shards must be >= 1, got {shards}")
-        return service_config(split_embedded(db, shards), shards)
-    if not path.is_file():
-        if config is not None:
+    if shards is not None and shards < 1:
+        raise ValueError(f"--shards must be >= 1, got {shards}")
+    if is_legacy_database(db):
+        read_manifest(db)  # raises the DatabaseError that says to migrate it
+    if config is not None:
+        if not config.is_file():
             raise ValueError(f"config file {config} does not exist")
-        n = _DEFAULT_SHARDS if shards is None else shards
-        if n < 1:
-            raise ValueError(f"--shards must be >= 1, got {n}")
-        db.mkdir(parents=True, exist_ok=True)
-        lines = [
-            "# mocap serve: the query service of this folder (see query_service/config.py)",
-            "[service]",
-            'listen = "127.0.0.1:0"',
-            "",
-        ]
-        for k in range(n):
-            lines += ["[[shards]]", f'name = "shard-{k}"', f'path = "shard-{k}"', ""]
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("\n".join(lines), encoding="utf-8")
-        os.replace(tmp, path)
-    cfg = load_config(path)
-    n_local = sum(1 for s in cfg.shards if s.path is not None)
-    if shards is not None and shards != len(cfg.shards):
-        raise ValueError(
-            f"{path} has {len(cfg.shards)} shards ({n_local} local); --shards {shards} would "
-            "move documents between shards: leave --shards out, or use a new folder"
-        )
-    return cfg
-
-
-def is_embedded(db: Path) -> bool:
-    """Whether `db` is an embedded database (``mocap index DB``), not a service folder."""
-    return (db / _EMBEDDED_CATALOG).is_file()
-
-
-def split_embedded(db: Path, n: int) -> Path:
-    """Copy the documents of embedded database `db` into the service folder ``DB.shards-N``.
-
-    Each document goes to the shard the service would place its file on
-    (`planner.assign_shard` of its content digest); its feature bits and poses are copied from
-    `db`, so the motion files need not exist any more. Idempotent and safe to interrupt: every
-    copy is one atomic `Database.add_prepared`, documents already present are skipped, and
-    ``split.json`` (written last) lets a later start skip reading `db` at all.
-
-    Returns
-    -------
-    Path
-        The service folder.
-    """
-    from mocap_retrieval.indexer.database import Database, PreparedDocument
-
-    from .planner import assign_shard
-
-    target = db.with_name(f"{db.name}.shards-{n}")
-    cfg = service_config(target, n)  # writes target/service.toml, or checks its shard count
-    paths = [s.path for s in cfg.shards]
-    if any(p is None for p in paths):
-        raise ValueError(f"{target / 'service.toml'} names remote shards; cannot split into it")
-    marker = target / "split.json"
-    with Database.open(db) as src:
-        rows = src.documents()
-        digest = hashlib.sha256("\n".join(sorted(r["key"] for r in rows)).encode()).hexdigest()
-        state = {"source": str(db.resolve()), "documents": len(rows), "keys_sha256": digest}
-        try:
-            if json.loads(marker.read_text(encoding="utf-8")) == state:
-                return target
-        except (OSError, ValueError):
-            pass
-        dst = [_open_or_create(Path(p), src.feature_set) for p in paths if p is not None]
-        try:
-            copied = 0
-            for row in rows:
-                shard = dst[assign_shard(str(row["sha256"]), n)]
-                if shard.find_key(str(row["key"])) is not None:
-                    continue
-                positions, joints = src.positions(int(row["id"]))
-                hl = row["hl"]
-                shard.add_prepared(
-                    PreparedDocument(
-                        path=str(row["path"]),
-                        key=str(row["key"]),
-                        sha256=str(row["sha256"]),
-                        format=str(row["format"]),
-                        fps=float(row["fps"]),
-                        hl=float("nan") if hl is None else float(hl),
-                        bits=src.bits(int(row["id"])),
-                        positions=positions,
-                        joint_names=joints,
-                        options=str(row["options"]),
-                    )
-                )
-                copied += 1
-            for d in dst:
-                d.save_snapshot()
-        finally:
-            for d in dst:
-                d.close()
-    tmp = marker.with_name(marker.name + ".tmp")
-    tmp.write_text(json.dumps(state), encoding="utf-8")
-    os.replace(tmp, marker)
-    print(
-        f"mocap serve: {db} split into {target} ({copied} of {len(rows)} documents copied)",
-        file=sys.stderr,
-    )
-    return target
-
-
-def _open_or_create(path: Path, feature_set: Any) -> Any:
-    from mocap_retrieval.indexer.database import Database
-
-    if (path / _EMBEDDED_CATALOG).is_file():
-        return Database.open(path, feature_set)
-    return Database.create(path, feature_set)
+        cfg = load_config(config)
+        if shards is not None and shards != len(cfg.shards):
+            raise ValueError(f"{config.name} lists {len(cfg.shards)} shards; --shards {shards} "
+                             "would move documents between shards: leave --shards out")  # fmt: skip
+        if is_database(db):
+            return ServePlan(cfg, stored_feature_set(db), db)
+        return ServePlan(cfg, load_feature_set(cfg.feature_set), None)
+    if not is_database(db):
+        Database.create(db, shards=shards or _DEFAULT_SHARDS).close()
+    n = int(read_manifest(db)["shards"])
+    if shards is not None and shards != n:
+        raise ValueError(f"{db.name} has {n} shards; run 'mocap reshard {db.name} --shards "
+                         f"{shards}' first, or leave --shards out")  # fmt: skip
+    cfg = ServiceConfig(shards=[ShardConfig(name=f"shard-{k}", path=shard_dir(db, k))
+                                for k in range(n)])  # fmt: skip
+    return ServePlan(cfg, stored_feature_set(db), db)
 
 
 class Running:
-    """A started service: local shard processes plus the in-process query server."""
+    """A started service: local shard processes plus the in-process query server.
 
-    def __init__(self, cfg: Any, listen: str | None = None) -> None:
+    Every local shard loads the same feature-set definition as the front door (written to
+    a private temporary file), with the config's example and ingest limits.
+    """
+
+    def __init__(self, cfg: Any, listen: str | None = None, feature_set: Any = None) -> None:
+        from mocap_retrieval.indexer.feature_set import load_feature_set
+
         from ._local import LocalShards
         from .server import Deps, create_server
 
+        fs = feature_set if feature_set is not None else load_feature_set(cfg.feature_set)
+        self._tmp = tempfile.TemporaryDirectory(prefix="mocap-serve-")
+        definition = Path(self._tmp.name) / "feature_set.json"
+        definition.write_text(json.dumps(fs.to_dict()), encoding="utf-8")
         local = [(s.name, s.path) for s in cfg.shards if s.path is not None]
         if local:
             # compile the query kernels once, here, into numba's on-disk cache: the local shards
             # then load them (each warms up too) instead of all compiling them at once
             from mocap_retrieval.indexer._warmup import warm_up
 
-            warm_up()
-        self.local = LocalShards(local, token=cfg.shard_token)
+            warm_up(fs)
+        lim = cfg.limits
+        extra = ["--feature-set", str(definition),
+                 "--max-example-frames", str(lim.max_example_frames),
+                 "--max-ingest-bytes", str(lim.max_ingest_bytes)]  # fmt: skip
+        self.local = LocalShards(local, token=cfg.shard_token, extra_args=extra)
         self.local.start()
         try:
             local_addr = dict(self.local.addresses)
@@ -289,6 +230,7 @@ class Running:
             }
             deps = Deps(
                 shards=shards,
+                feature_set=fs,
                 limits=cfg.limits,
                 roots=cfg.roots,
                 tokens=cfg.tokens,
@@ -303,6 +245,7 @@ class Running:
             self.server.start()
         except BaseException:
             self.local.stop()
+            self._tmp.cleanup()
             raise
         self.shards = shards
         self.address = f"{address.rsplit(':', 1)[0]}:{self.port}"
@@ -310,6 +253,7 @@ class Running:
     def stop(self) -> None:
         self.server.stop(grace=2.0).wait()
         self.local.stop()
+        self._tmp.cleanup()
 
     def __enter__(self) -> Running:
         return self
@@ -319,11 +263,13 @@ class Running:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from mocap_retrieval.indexer._rpc import Tls
+    from mocap_retrieval.indexer.database import WriterLock
+    from mocap_retrieval.indexer.rpc import Tls
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")
-    cfg = service_config(args.db, args.shards, args.config)
+    plan = serve_plan(args.db, args.shards, args.config)
+    cfg = plan.config
     if args.tls_cert is not None:
         for f in (args.tls_cert, args.tls_key):
             if not f.is_file():
@@ -333,19 +279,26 @@ def cmd_serve(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with Running(cfg, args.listen) as running:
-        if args.json:
-            payload = {"address": running.address, "shards": [a for _, a in running.shards]}
-            sys.stdout.write(json.dumps(payload) + "\n")
-        else:
-            sys.stdout.write(f"listening on {running.address}\n")
-        sys.stdout.flush()
-        print(
-            f"mocap serve: {len(running.shards)} shards: "
-            + ", ".join(f"{n} {a}" for n, a in running.shards),
-            file=sys.stderr,
-        )
-        stop.wait()
+    with Running(cfg, args.listen, plan.feature_set) as running:
+        # the shards write the database from now on: no embedded writer may meanwhile
+        lock = None if plan.database is None else WriterLock(
+            plan.database, f"mocap serve at {running.address}")  # fmt: skip
+        try:
+            if args.json:
+                payload = {"address": running.address, "shards": [a for _, a in running.shards]}
+                sys.stdout.write(json.dumps(payload) + "\n")
+            else:
+                sys.stdout.write(f"listening on {running.address}\n")
+            sys.stdout.flush()
+            print(
+                f"mocap serve: {len(running.shards)} shards: "
+                + ", ".join(f"{n} {a}" for n, a in running.shards),
+                file=sys.stderr,
+            )
+            stop.wait()
+        finally:
+            if lock is not None:
+                lock.close()
     return 0
 
 

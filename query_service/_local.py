@@ -1,10 +1,11 @@
 """Local shard processes for ``mocap serve`` and ``mocap demo``: start, supervise, stop.
 
-Each local shard is a child process (``python -m indexer.shard_server``) on loopback. It
-binds port 0 the first time and writes the port to a ready file once it serves; a shard that
-dies is restarted on the same port (at most `MAX_RESTARTS` times per minute), so the query
-service's channel reconnects by itself. The internal token the service shows its shards goes
-through the environment (``MOCAP_SHARD_TOKEN``), never the command line (``ps`` shows that).
+Each local shard is a child process (``python -m mocap_retrieval.indexer.rpc.shard_server``)
+on loopback. It binds port 0 the first time and writes the port to a ready file once it
+serves; a shard that dies is restarted on the same port (at most `MAX_RESTARTS` times per
+minute), so the query service's channel reconnects by itself. The internal token the service
+shows its shards goes through the environment (``MOCAP_SHARD_TOKEN``), never the command
+line (``ps`` shows that).
 """
 
 from __future__ import annotations
@@ -50,11 +51,11 @@ class LocalShards:
     Parameters
     ----------
     shards : list of (name, path)
-        Database folder of each shard (created when missing).
+        Shard folder of each shard (created when missing).
     token : str, optional
         The shards' bearer token (random when not given).
     extra_args : list of str
-        Passed to every ``indexer.shard_server`` (e.g. ``--roots``).
+        Passed to every shard server (e.g. ``--feature-set``, ``--roots``).
     """
 
     def __init__(
@@ -105,7 +106,7 @@ class LocalShards:
         cmd = [
             sys.executable,
             "-m",
-            "mocap_retrieval.indexer.shard_server",
+            "mocap_retrieval.indexer.rpc.shard_server",
             str(s.path),
             "--listen",
             f"127.0.0.1:{s.port}",

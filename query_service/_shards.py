@@ -3,12 +3,14 @@
 `ShardPool.scatter` sends one request to every shard at once (gRPC futures, no thread per
 shard) with a deadline, and returns each shard's response or the reason it is missing.
 Errors that are the client's fault (INVALID_ARGUMENT, RESOURCE_EXHAUSTED, NOT_FOUND,
-FAILED_PRECONDITION) are not a missing shard: they are re-raised with their rich status, so
-the client sees the shard's own message and reason.
+FAILED_PRECONDITION) are not a missing shard: they are re-raised as the shard's own error
+(`rpc.RemoteError`: its reason, message and metadata), so the client sees them unchanged;
+any other failure is ``SHARD_UNAVAILABLE``.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,9 +18,12 @@ from typing import Any
 
 import grpc
 from mocap.shard.v1 import shard_pb2_grpc
-from mocap_retrieval.indexer._rpc import ServiceError, call_metadata, client_channel, error_info
+from mocap_retrieval.indexer.errors import MocapError
+from mocap_retrieval.indexer.rpc import RemoteError, call_metadata, client_channel
 
 __all__ = ["CLIENT_FAULTS", "ShardPool", "ShardReply"]
+
+log = logging.getLogger(__name__)
 
 #: Status codes of a shard's answer that the caller caused (passed through, not "missing").
 CLIENT_FAULTS = frozenset(
@@ -95,7 +100,7 @@ class ShardPool:
             c.close()
 
     def call(self, index: int, method: str, request: Any, timeout: float) -> Any:
-        """One shard's unary `method`; a failure raises `ServiceError` (see module doc)."""
+        """One shard's unary `method`; a failure raises `MocapError` (see module doc)."""
         try:
             return getattr(self.stubs[index], method)(
                 request, timeout=timeout, metadata=self.metadata
@@ -103,20 +108,17 @@ class ShardPool:
         except grpc.RpcError as err:
             raise self.translate(index, err) from None
 
-    def translate(self, index: int, err: grpc.RpcError) -> ServiceError:
+    def translate(self, index: int, err: grpc.RpcError) -> MocapError:
         """A shard's failure as the service's error (client faults keep their reason)."""
         code = err.code()  # type: ignore[attr-defined]
-        details = err.details() or ""  # type: ignore[attr-defined]
         if code in CLIENT_FAULTS:
-            info = error_info(err)
-            reason = info.reason if info else "MALFORMED_REQUEST"
-            metadata = dict(info.metadata) if info else {}
-            return ServiceError(code, reason, details, **metadata)
+            return RemoteError(err, fallback="MALFORMED_REQUEST")
         name = self.names[index]
-        return ServiceError(
-            grpc.StatusCode.UNAVAILABLE,
-            "SHARD_UNAVAILABLE",
-            f"shard {name} ({self.addresses[index]}) did not answer: {code.name} {details}",
+        log.warning("shard %s (%s) did not answer: %s %s", name, self.addresses[index],
+                    code.name, err.details())  # type: ignore[attr-defined]  # fmt: skip
+        return MocapError(
+            f"shard {name} did not answer ({code.name}); the service log has details",
+            reason="SHARD_UNAVAILABLE",
             shards=name,
         )
 
@@ -131,7 +133,7 @@ class ShardPool:
 
         Raises
         ------
-        ServiceError
+        MocapError
             When a shard answers with a client fault (the first one in shard order).
         """
         which = list(range(len(self.stubs))) if indexes is None else list(indexes)
@@ -143,14 +145,14 @@ class ShardPool:
             )
             futures.append((i, fut))
         replies = []
-        fault: ServiceError | None = None
+        fault: MocapError | None = None
         for i, fut in futures:
             reply = ShardReply(i, self.names[i])
             try:
                 reply.response = fut.result()
             except grpc.RpcError as err:
                 translated = self.translate(i, err)
-                if translated.code != grpc.StatusCode.UNAVAILABLE and fault is None:
+                if translated.reason != "SHARD_UNAVAILABLE" and fault is None:
                     fault = translated
                 reply.error = translated.message
             replies.append(reply)

@@ -1,11 +1,15 @@
-"""A Python client of the query service, speaking the JSON of ``cli.md``.
+"""A Python client of the query service: the embedded database's API over gRPC.
 
-`Client.query(spec)` takes the same SPEC dict as the embedded database's ``query`` and returns
-the same JSON (plus ``missing_shards``); `Client.index(paths)` returns ``mocap index``'s JSON.
-Files named in a SPEC are read *here*, on the client, and sent as poses: the server never needs
-to see the client's disk. Only the example's frames plus a margin of `POSE_MARGIN_S` on each
-side travel, enough for every velocity window, so the features match those computed on the
-whole file.
+Contract
+--------
+`Client.query(spec)` takes the same SPEC as `Database.query` and returns a `QueryResult`
+whose ``to_json()`` equals the embedded one's except ``timings_ms`` (plus ``missing_shards``
+when shards did not answer); `Client.index(paths)` returns ``mocap index``'s JSON. A failed
+call raises `ServiceCallError`, a `MocapError` carrying the server's reason, message and
+metadata (from its ErrorInfo) and the call's ``status``. Files named in a SPEC are read
+*here*, on the client, and sent as poses: the server never needs to see the client's disk.
+Only the example's frames plus a margin of `POSE_MARGIN_S` on each side travel, enough for
+every velocity window, so the features match those computed on the whole file.
 
 >>> # Client("127.0.0.1:50051").query({"example": {...}, "query": {...}, "rank": True})
 """
@@ -13,6 +17,7 @@ whole file.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import time
 from collections.abc import Iterable, Iterator, Mapping
@@ -23,8 +28,10 @@ import grpc
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
-from mocap_retrieval.indexer import _convert as conv
-from mocap_retrieval.indexer._rpc import call_metadata, client_channel, error_info
+from mocap_retrieval.indexer import rpc
+from mocap_retrieval.indexer.engine import QueryResult, frame_range
+from mocap_retrieval.indexer.errors import SpecError
+from mocap_retrieval.indexer.spec import PosesExample
 
 __all__ = ["POSE_MARGIN_S", "Client", "ServiceCallError"]
 
@@ -34,17 +41,12 @@ _CHUNK = 1 << 20
 _SKIP_SUFFIXES = {".asf", ".md", ".txt", ".csv", ".json", ".toml"}
 
 
-class ServiceCallError(Exception):
-    """A failed call: the gRPC code name, the ErrorInfo reason and the server's message."""
+class ServiceCallError(rpc.RemoteError):
+    """A failed call: ``reason``, ``message`` and ``metadata`` from the server's ErrorInfo,
+    ``status`` the ``grpc.StatusCode`` (``details`` the server's message)."""
 
-    def __init__(self, err: grpc.RpcError) -> None:
-        info = error_info(err)
-        self.code = err.code()  # type: ignore[attr-defined]
-        self.reason = info.reason if info else ""
-        self.metadata = dict(info.metadata) if info else {}
-        self.details = err.details() or ""  # type: ignore[attr-defined]
-        reason = f" {self.reason}" if self.reason else ""
-        super().__init__(f"{self.code.name}{reason}: {self.details}")
+    def __str__(self) -> str:
+        return f"{self.status.name} {self.reason}: {self.message}"
 
 
 class Client:
@@ -86,8 +88,8 @@ class Client:
             ("grpc.max_send_message_length", 64 << 20),
         ]
         token = token if token is not None else os.environ.get("MOCAP_TOKEN")
-        self._channel = client_channel(address, opts, ca=tls_ca, cert=tls_cert, key=tls_key)
-        self.metadata = call_metadata(token)
+        self._channel = rpc.client_channel(address, opts, ca=tls_ca, cert=tls_cert, key=tls_key)
+        self.metadata = rpc.call_metadata(token)
         self.stub = query_pb2_grpc.MotionSearchStub(self._channel)
 
     def close(self) -> None:
@@ -113,59 +115,52 @@ class Client:
 
     # ------------------------------------------------------------------ search
     def search_request(
-        self, spec: Mapping[str, Any], policy: str = "partial", shard_timeout_s: float = 0.0
+        self, spec: Mapping[str, Any] | str, policy: str = "partial", shard_timeout_s: float = 0.0
     ) -> qpb.SearchMotionsRequest:
-        """The SearchMotionsRequest of a SPEC dict (files read here and sent as poses)."""
-        if not isinstance(spec, Mapping) or "query" not in spec:
-            raise ValueError("a SPEC is an object with a 'query' (see cli.md)")
-        extra = set(spec) - {"example", "query", "rank", "limit", "collapse", "max_cost"}
-        if extra:
-            raise ValueError(f"SPEC: unknown key(s) {sorted(extra)}")
-        req = qpb.SearchMotionsRequest(
-            query=conv.node_to_proto(_with_poses(spec["query"])),
-            rank=bool(spec.get("rank", False)),
-            limit=int(spec.get("limit", 100)),
-            missing_shard_policy=(
-                qpb.MISSING_SHARDS_FAIL if policy == "fail" else qpb.MISSING_SHARDS_PARTIAL
-            ),
-            shard_timeout_s=shard_timeout_s,
+        """The SearchMotionsRequest of a SPEC (files read here and sent as poses).
+
+        Raises
+        ------
+        SpecError
+            For a SPEC a request cannot carry (invalid JSON, an unknown key, a string where
+            a number goes); every other rule is the server's `parse_spec`.
+        """
+        if isinstance(spec, str):
+            try:
+                spec = json.loads(spec)
+            except json.JSONDecodeError as exc:
+                raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
+        if not isinstance(spec, Mapping):
+            raise SpecError("the SPEC must be a JSON object with a 'query' key")
+        spec = dict(spec)
+        if "example" in spec:
+            spec["example"] = _example_poses(spec["example"])
+        if "query" in spec:
+            spec["query"] = _with_poses(spec["query"])
+        req: qpb.SearchMotionsRequest = rpc.spec_to_proto(spec, qpb.SearchMotionsRequest)
+        req.missing_shard_policy = (
+            qpb.MISSING_SHARDS_FAIL if policy == "fail" else qpb.MISSING_SHARDS_PARTIAL
         )
-        if spec.get("collapse") is not None:
-            c = spec["collapse"]
-            if isinstance(c, bool) and c:
-                raise ValueError("collapse: give the overlap fraction in (0, 1], or 0 / false")
-            req.collapse = float(c)
-        if spec.get("max_cost") is not None:
-            req.max_cost = float(spec["max_cost"])
-        if spec.get("example") is not None:
-            req.example.CopyFrom(conv.example_to_proto(_example_poses(spec["example"])))
+        req.shard_timeout_s = shard_timeout_s
         return req
 
     def query(
         self,
-        spec: Mapping[str, Any],
+        spec: Mapping[str, Any] | str,
         policy: str = "partial",
         shard_timeout_s: float = 0.0,
         timeout: float | None = None,
-    ) -> dict[str, Any]:
-        """Run a SPEC; the JSON of ``mocap query`` plus ``missing_shards``."""
+    ) -> QueryResult:
+        """Run a SPEC: the `QueryResult` the embedded database gives (module docstring).
+
+        ``timings_ms["total"]`` is the call's wall time here, milliseconds.
+        """
         t0 = time.perf_counter()
         req = self.search_request(spec, policy, shard_timeout_s)
         resp = self._call("SearchMotions", req, timeout)
-        total = (time.perf_counter() - t0) * 1e3
-        return {
-            "hits": [conv.hit_from_proto(h) for h in resp.hits],
-            "timings_ms": {
-                "retrieval": resp.timings.retrieval_ms,
-                "ranking": resp.timings.ranking_ms,
-                "total": total,
-            },
-            "missing_shards": list(resp.missing_shards),
-            "total_hits": resp.total_hits,
-            "query_matrices": {
-                str(i + 1): conv.matrix_text(m) for i, m in enumerate(resp.query_matrices)
-            },
-        }
+        out = rpc.result_from_proto(resp)
+        timings = dict(out.timings_ms, total=(time.perf_counter() - t0) * 1e3)
+        return QueryResult(out.hits, out.total_hits, out.matrices, timings, out.missing_shards)
 
     # ------------------------------------------------------------------ ingest
     def ingest_file(self, path: str | Path, skeleton: str | Path | None = None) -> dict[str, Any]:
@@ -190,7 +185,7 @@ class Client:
         return {
             "outcome": r.outcome,
             "path": r.path or str(path),
-            "document": conv.document_from_proto(r.document) if r.document.doc else None,
+            "document": rpc.document_from_proto(r.document) if r.document.doc else None,
             "error": r.error,
             "shard": resp.shard,
         }
@@ -236,13 +231,13 @@ class Client:
             resp = self._call(
                 "ListMotions", qpb.ListMotionsRequest(page_size=500, page_token=token)
             )
-            out += [conv.document_from_proto(d) for d in resp.documents]
+            out += [rpc.document_from_proto(d) for d in resp.documents]
             token = resp.next_page_token
             if not token:
                 break
         return out
 
-    def poses(self, doc: int | str, start_frame: int = 0, end_frame: int = 0) -> Any:
+    def poses(self, doc: str, start_frame: int = 0, end_frame: int = 0) -> Any:
         """A document's positions, shape=(n, n_joints, 3), float32, metres; and fps, joints."""
         import numpy as np
 
@@ -250,7 +245,7 @@ class Client:
         chunks, fps, joints = [], 0.0, ()
         try:
             for part in self.stub.StreamPoses(req, timeout=self.timeout_s, metadata=self.metadata):
-                chunks.append(conv.poses_from_proto(part.poses))
+                chunks.append(rpc.poses_from_proto(part.poses))
                 fps, joints = part.poses.fps, tuple(part.poses.joint_names)
         except grpc.RpcError as err:
             raise ServiceCallError(err) from None
@@ -276,28 +271,30 @@ def _motion_files(paths: Iterable[str | Path]) -> Iterator[Path]:
             yield p
 
 
-def _example_poses(ex: Mapping[str, Any]) -> dict[str, Any]:
-    """An example naming a local file, as poses around its frames; others unchanged."""
+def _example_poses(ex: Any) -> Any:
+    """An example naming a local file, as `PosesExample` around its frames; others unchanged."""
     if not isinstance(ex, Mapping) or not ("path" in ex or "sketch" in ex):
-        return dict(ex) if isinstance(ex, Mapping) else ex  # type: ignore[return-value]
+        return ex
     from mocap_retrieval.plugins import read_motion
 
-    src = str(ex.get("path") or ex.get("sketch"))
-    options: dict[str, Any] = {"skeleton": str(ex["skeleton"])} if ex.get("skeleton") else {}
+    src = ex.get("path") if "path" in ex else ex.get("sketch")
+    if not isinstance(src, str) or not src:
+        return ex  # the server's parse_spec says what is wrong
+    skeleton = ex.get("skeleton")
+    options: dict[str, Any] = {"skeleton": str(skeleton)} if skeleton else {}
     motion = read_motion(src, **options)
-    from .planner import example_frames
-
-    fps = motion.fps
-    cut = example_frames(motion.n_frames, fps, ex.get("start_s"), ex.get("end_s"))
-    a, b = cut.start, cut.stop
+    fps = float(motion.fps)
+    start, end = ex.get("start_s"), ex.get("end_s")
+    for key, value in (("start_s", start), ("end_s", end)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise SpecError(f"example.{key} must be a number, got {value!r}",
+                            field=f"example.{key}")  # fmt: skip
+    a, b = frame_range(motion.n_frames, fps, start, end)
     margin = round(POSE_MARGIN_S * fps)
     lo, hi = max(0, a - margin), min(motion.n_frames, b + margin)
-    poses = conv.poses_to_proto(motion.positions[lo:hi], fps, motion.joint_names, motion.hl)
-    out: dict[str, Any] = {"poses": poses}
     # the frames of the example within the poses sent, as times (exact: (k + 0.0)/fps)
-    out["start_s"] = (a - lo) / fps
-    out["end_s"] = (b - lo) / fps
-    return out
+    return PosesExample(motion.positions[lo:hi], tuple(motion.joint_names), fps,
+                        float(motion.hl), (a - lo) / fps, (b - lo) / fps)  # fmt: skip
 
 
 def _with_poses(node: Any) -> Any:

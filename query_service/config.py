@@ -12,8 +12,12 @@
     [tokens]                        # bearer token = role (read | write | admin)
     "s3cret-reader" = "read"
 
-    [limits]                        # see indexer._rpc.Limits
+    [limits]                        # see indexer.rpc.Limits; feed spec.Limits and example_bits
     max_hits = 10000
+    max_query_depth = 16            # at most 16, the embedded bound
+    max_example_frames = 14400
+    max_ingest_bytes = 268435456
+    max_message_bytes = 67108864
 
     [tls]                           # PEM files; clients then need the CA
     cert = "server.pem"
@@ -29,8 +33,12 @@
     name = "shard-1"
     path = "shards/shard-1"         # relative to the config file's folder
 
-Shards are numbered in file order; a document lives on shard ``sha256(file) mod n`` (see
-`query_service.planner`), so the list of shards must not be reordered once documents exist.
+    feature_set = "my_features.toml"  # in [service]: the shards' feature set (a built-in
+                                    # name or TOML; default: a served database's stored set,
+                                    # else Table 1)
+
+Shards are numbered in file order; a document lives on shard ``identity.shard_of(doc, n)``
+(its content id modulo n), so the list of shards must not be reordered once documents exist.
 """
 
 from __future__ import annotations
@@ -41,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mocap_retrieval.indexer._rpc import Limits, Tls
+from mocap_retrieval.indexer.rpc import Limits, Tls
 
 __all__ = ["ServiceConfig", "ShardConfig", "load_config"]
 
@@ -74,6 +82,8 @@ class ServiceConfig:
     tokens: dict[str, str] = field(default_factory=dict)
     limits: Limits = field(default_factory=Limits)
     tls: Tls | None = None
+    #: the shards' feature set as the config names it (built-in name or TOML path)
+    feature_set: str | None = None
 
 
 def load_config(path: str | Path) -> ServiceConfig:
@@ -144,7 +154,15 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
         tokens={str(k): str(v) for k, v in data.get("tokens", {}).items()},
         limits=Limits.from_mapping(data.get("limits", {})),
         tls=tls,
+        feature_set=_feature_set_name(svc.pop("feature_set", None), base),
     )
     if svc:
         raise ValueError(f"unknown [service] keys {sorted(svc)}")
     return cfg
+
+
+def _feature_set_name(value: Any, base: Path) -> str | None:
+    if value is None:
+        return None
+    text = str(value)
+    return str(base / text) if text.endswith(".toml") else text

@@ -64,7 +64,7 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
     """Run the demo; returns the exit status (0)."""
     from mocap_retrieval.plugins import SAMPLE_DATA
 
-    from ._cli_service import Running, service_config
+    from ._cli_service import Running, serve_plan
     from .client import Client
 
     def say(msg: str) -> None:
@@ -77,8 +77,8 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
     result: dict[str, Any]
     with tempfile.TemporaryDirectory(prefix="mocap-demo-") as tmp:
         t0 = time.perf_counter()
-        cfg = service_config(Path(tmp) / "service", n_shards)
-        with Running(cfg) as running:
+        plan = serve_plan(Path(tmp) / "service", n_shards)
+        with Running(plan.config, feature_set=plan.feature_set) as running:
             say(
                 f"query service on {running.address}; shards "
                 + ", ".join(f"{n} {a}" for n, a in running.shards)
@@ -89,7 +89,7 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
                     f"indexed {indexed['added']} takes ({indexed['frames']} frames, "
                     f"{indexed['segments']} segments) in {indexed['seconds']:.1f} s"
                 )
-                result = client.query(spec)
+                result = client.query(spec).to_json()
                 hits = result["hits"]
                 say(_table(hits, truth, result))
                 result["picture"] = _picture(client, spec, hits[:4], picture, say)
@@ -104,12 +104,13 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
 
 def _table(hits: list[dict[str, Any]], truth: list[tuple[str, int, int]], result: Any) -> str:
     t = result["timings_ms"]
+    missing = result.get("missing_shards", [])
     lines = [
         "jumping jack of 13_29 (0.5-1.6 s): legs sideways (F3/F4, lower index) merged with "
         "hands up (F15/F16, upper index), short columns masked",
         f"{len(hits)} of {result['total_hits']} hits; retrieval {t['retrieval']:.1f} ms, "
         f"ranking {t['ranking']:.1f} ms, round trip {t['total']:.1f} ms"
-        + (f"; MISSING {', '.join(result['missing_shards'])}" if result["missing_shards"] else ""),
+        + (f"; MISSING {', '.join(missing)}" if missing else ""),
         "",
         f"{'rank':>4}  {'file':<10} {'start_s':>8} {'end_s':>8} {'frames':>11} {'cost':>7}  "
         "jumping jack?",

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import grpc
 from mocap.query.v1 import query_pb2, query_pb2_grpc
-from mocap_retrieval.indexer._rpc import Limits, ServerParts, Tls, build_server
+from mocap_retrieval.indexer.feature_set import FeatureSet
+from mocap_retrieval.indexer.rpc import Limits, ServerParts, Tls, build_server
 
 from ._frontdoor import Frontdoor
 from ._shards import ShardPool
@@ -32,7 +33,8 @@ class Deps:
     """What the query server is built from."""
 
     shards: list[tuple[str, str]]
-    feature_set: object = None
+    #: the shards' feature set (None: Table 1, for a service of new shards)
+    feature_set: FeatureSet | None = None
     limits: Limits = field(default_factory=Limits)
     roots: list[Path] = field(default_factory=list)
     tokens: dict[str, str] = field(default_factory=dict)

@@ -1,7 +1,7 @@
 """The MotionSearch servicer: each RPC hands its request to `Frontdoor` and returns its answer.
 
-Errors raised below (`indexer._rpc.ServiceError`, input ``ValueError``s) become a
-``google.rpc.Status`` with an ErrorInfo through `indexer._rpc.handle_errors`.
+Errors raised below (`MocapError`s, input ``ValueError``s) become a ``google.rpc.Status``
+with an ErrorInfo through `indexer.rpc.handle_errors` (the one classification and mapping).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 import grpc
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
-from mocap_retrieval.indexer._rpc import handle_errors
+from mocap_retrieval.indexer.rpc import handle_errors
 
 from ._frontdoor import Frontdoor
 

@@ -100,7 +100,7 @@ def serve(tmp_path: Path) -> Iterator[Any]:
 
 
 def shard_pids(parent: int) -> dict[str, int]:
-    """Shard name -> pid of the ``indexer.shard_server`` children of a process (from /proc)."""
+    """Shard name -> pid of the ``indexer.rpc.shard_server`` children of a process (from /proc)."""
     out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -111,7 +111,8 @@ def shard_pids(parent: int) -> dict[str, int]:
         except OSError:
             continue
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == parent and b"mocap_retrieval.indexer.shard_server" in cmd and b"--name" in cmd:
+        server = b"mocap_retrieval.indexer.rpc.shard_server"
+        if ppid == parent and server in cmd and b"--name" in cmd:
             out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
     return out
 

@@ -481,6 +481,7 @@ class Hit(_message.Message):
     END_FRAME_FIELD_NUMBER: _builtins.int
     COST_FIELD_NUMBER: _builtins.int
     SHARD_FIELD_NUMBER: _builtins.int
+    FPS_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
     path: _builtins.str
     start_s: _builtins.float
@@ -491,6 +492,8 @@ class Hit(_message.Message):
     """DTW cost (lower is better); unset when the query was not ranked."""
     shard: _builtins.str
     """Name of the shard that found the hit."""
+    fps: _builtins.float
+    """The document's frame rate (start_s = start_frame / fps exactly)."""
     def __init__(
         self,
         *,
@@ -502,10 +505,11 @@ class Hit(_message.Message):
         end_frame: _builtins.int = ...,
         cost: _builtins.float | None = ...,
         shard: _builtins.str = ...,
+        fps: _builtins.float = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_cost", b"_cost", "cost", b"cost"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_cost", b"_cost", "cost", b"cost", "doc", b"doc", "end_frame", b"end_frame", "end_s", b"end_s", "path", b"path", "shard", b"shard", "start_frame", b"start_frame", "start_s", b"start_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_cost", b"_cost", "cost", b"cost", "doc", b"doc", "end_frame", b"end_frame", "end_s", b"end_s", "fps", b"fps", "path", b"path", "shard", b"shard", "start_frame", b"start_frame", "start_s", b"start_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__cost: _TypeAlias = _typing.Literal["cost"]  # noqa: Y015
     _WhichOneofArgType__cost: _TypeAlias = _typing.Literal["_cost", b"_cost"]  # noqa: Y015

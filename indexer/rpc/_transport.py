@@ -1,15 +1,17 @@
 """gRPC machinery shared by the shard server and the query service (both sides of mocap.v1).
 
-- `ServiceError` carries ``(code, reason, message, metadata)``; `handle_errors` turns it into a
-  ``google.rpc.Status`` with an ``ErrorInfo`` (domain ``mocap.v1``, the reason, every dynamic
-  value of the message in its metadata) through ``rpc_status.to_status`` and
-  ``abort_with_status``. Input errors of the core (``ValueError``/``KeyError``) become
-  INVALID_ARGUMENT; anything else becomes INTERNAL and is logged with its traceback.
+Contract
+--------
+- Errors: every servicer method is wrapped by `handle_errors`; whatever it raises goes
+  through `classify` (the one rule: `MocapError` as is, ``MotionFormatError`` ->
+  ``BAD_MOTION_FILE``, other ``ValueError``/``KeyError`` -> ``MALFORMED_REQUEST``, anything else
+  ``INTERNAL``, logged) and `to_status` (the one mapping reason -> ``grpc.StatusCode``, from
+  `errors.REASONS`) into a ``google.rpc.Status`` with an ``ErrorInfo`` (domain ``mocap.v1``,
+  the reason, the metadata). A caller turns a failed call back into a `RemoteError`.
 - `TokenAuthInterceptor` checks ``authorization: Bearer <token>`` against the configured
   tokens and their roles (read < write < admin); health and reflection stay open.
-- `Limits` holds the request limits, `confine` keeps client paths inside the allowed roots.
-- `build_server` creates a server with health (``grpc.health.v1``) and reflection, bound to
-  one address (TLS when credentials are given), and returns ``(server, port, health)``.
+- `Limits` holds a server's configured limits, `confine` keeps client paths inside roots.
+- `client_channel` and `build_server` make channels and servers (health, reflection, TLS).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import logging
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent import futures
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,18 +34,27 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 from grpc_status import rpc_status
 
+from ..errors import REASONS, BadMotionFileError, MocapError
+from ..spec import LIMITS
+from ..spec import Limits as SpecLimits
+
 __all__ = [
     "DOMAIN",
     "ROLES",
     "Limits",
-    "ServiceError",
+    "RemoteError",
+    "ServerParts",
+    "Tls",
     "TokenAuthInterceptor",
     "build_server",
     "call_metadata",
+    "classify",
     "client_channel",
     "confine",
     "error_info",
     "handle_errors",
+    "status_code",
+    "to_status",
 ]
 
 log = logging.getLogger(__name__)
@@ -80,36 +91,19 @@ METHOD_PERMISSIONS: Mapping[str, str] = {
 _OPEN_SERVICES = ("/grpc.health.v1.Health/", "/grpc.reflection.")
 
 
-class ServiceError(Exception):
-    """An error answered with a canonical gRPC code and an ErrorInfo reason.
+def status_code(reason: str) -> grpc.StatusCode:
+    """The canonical gRPC code of an error reason: the one mapping, from `errors.REASONS`."""
+    return grpc.StatusCode[REASONS.get(reason, "INTERNAL")]
 
-    Parameters
-    ----------
-    code : grpc.StatusCode
-    reason : str
-        UPPER_SNAKE reason of `mocap.common.v1.ErrorReason`, e.g. ``"UNKNOWN_FEATURE"``.
-    message : str
-        What went wrong and what to do, for a person.
-    **metadata
-        Every dynamic value that appears in `message` (stringified into the ErrorInfo).
-    """
 
-    def __init__(self, code: grpc.StatusCode, reason: str, message: str, **metadata: Any) -> None:
-        super().__init__(message)
-        self.code = code
-        self.reason = reason
-        self.message = message
-        self.metadata = {k: str(v) for k, v in metadata.items()}
-
-    def to_status(self) -> grpc.Status:
-        """The ``grpc.Status`` (rich status with an ErrorInfo) for ``abort_with_status``."""
-        info = error_details_pb2.ErrorInfo(
-            reason=self.reason, domain=DOMAIN, metadata=self.metadata
-        )
-        detail = any_pb2.Any()
-        detail.Pack(info)
-        status = status_pb2.Status(code=self.code.value[0], message=self.message, details=[detail])
-        return rpc_status.to_status(status)
+def to_status(err: MocapError) -> grpc.Status:
+    """The rich ``grpc.Status`` of a domain error (an ErrorInfo with its reason and metadata)."""
+    info = error_details_pb2.ErrorInfo(reason=err.reason, domain=DOMAIN, metadata=err.metadata)
+    detail = any_pb2.Any()
+    detail.Pack(info)
+    code = status_code(err.reason)
+    status = status_pb2.Status(code=code.value[0], message=err.message, details=[detail])
+    return rpc_status.to_status(status)
 
 
 def error_info(err: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
@@ -128,24 +122,44 @@ def error_info(err: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
     return None
 
 
-def _classify(exc: BaseException) -> ServiceError:
-    if isinstance(exc, ServiceError):
+class RemoteError(MocapError):
+    """A failed call, as the caller sees it: the server's reason, message and metadata.
+
+    ``status`` is the call's ``grpc.StatusCode``; a failure without an ErrorInfo (a deadline,
+    an unreachable server) has reason ``INTERNAL`` unless `fallback` says otherwise.
+    """
+
+    def __init__(self, err: grpc.RpcError, fallback: str = "INTERNAL") -> None:
+        info = error_info(err)
+        self.status: grpc.StatusCode = err.code()  # type: ignore[attr-defined]
+        details = err.details() or self.status.name  # type: ignore[attr-defined]
+        reason = info.reason if info is not None and info.reason in REASONS else fallback
+        metadata = dict(info.metadata) if info is not None else {}
+        super().__init__(details, reason=reason, **metadata)
+        self.details = details
+
+
+def classify(exc: BaseException) -> MocapError:
+    """Any exception of a servicer as a domain error: the one classification.
+
+    A `MocapError` is itself; ``MotionFormatError`` is ``BAD_MOTION_FILE``; another
+    ``ValueError``/``KeyError`` is ``MALFORMED_REQUEST``; anything else is ``INTERNAL`` (logged
+    with its traceback; the message names only the exception's type).
+    """
+    if isinstance(exc, MocapError):
         return exc
     # imported here: plugins is cheap, but keeps this module importable on its own
     from mocap_retrieval.plugins.api import MotionFormatError
 
     if isinstance(exc, MotionFormatError):
-        return ServiceError(
-            grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", str(exc), path=str(exc)
-        )
-    if isinstance(exc, (ValueError, KeyError, TypeError)):
+        return BadMotionFileError(str(exc))
+    if isinstance(exc, (ValueError, KeyError)):
         msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-        return ServiceError(grpc.StatusCode.INVALID_ARGUMENT, "MALFORMED_REQUEST", msg, error=msg)
-    log.exception("internal error")
-    return ServiceError(
-        grpc.StatusCode.INTERNAL,
-        "INTERNAL",
+        return MocapError(msg, reason="MALFORMED_REQUEST")
+    log.error("internal error", exc_info=exc)
+    return MocapError(
         f"internal error ({type(exc).__name__}); the server log has the traceback",
+        reason="INTERNAL",
         type=type(exc).__name__,
     )
 
@@ -161,7 +175,7 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             except Exception as exc:
                 if _is_abort(exc):
                     raise
-                context.abort_with_status(_classify(exc).to_status())
+                context.abort_with_status(to_status(classify(exc)))
 
         return gen_wrapper
 
@@ -172,7 +186,7 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         except Exception as exc:
             if _is_abort(exc):
                 raise
-            context.abort_with_status(_classify(exc).to_status())
+            context.abort_with_status(to_status(classify(exc)))
 
     return wrapper
 
@@ -220,22 +234,17 @@ class TokenAuthInterceptor(grpc.ServerInterceptor):
         name = method.rsplit("/", 1)[-1]
         need = METHOD_PERMISSIONS.get(name, "admin")
         if not auth:
-            err = ServiceError(
-                grpc.StatusCode.UNAUTHENTICATED,
-                "MISSING_TOKEN",
+            err = MocapError(
                 "this server needs a bearer token: send metadata 'authorization: Bearer <token>'",
+                reason="MISSING_TOKEN",
             )
         elif not auth.startswith("Bearer ") or (role := self._role(auth[7:].strip())) is None:
-            err = ServiceError(
-                grpc.StatusCode.UNAUTHENTICATED,
-                "INVALID_TOKEN",
-                "the bearer token is not valid for this server",
-            )
+            err = MocapError("the bearer token is not valid for this server",
+                             reason="INVALID_TOKEN")  # fmt: skip
         elif need not in ROLES[role]:
-            err = ServiceError(
-                grpc.StatusCode.PERMISSION_DENIED,
-                "ROLE_NOT_ALLOWED",
+            err = MocapError(
                 f"role {role!r} may not call {name} (it needs {need!r})",
+                reason="ROLE_NOT_ALLOWED",
                 role=role,
                 method=name,
                 needs=need,
@@ -272,14 +281,12 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
 
         def run(request: Any, context: grpc.ServicerContext) -> Any:
             if isinstance(request, _Malformed):
-                err = ServiceError(
-                    grpc.StatusCode.INVALID_ARGUMENT,
-                    "MALFORMED_REQUEST",
+                err = MocapError(
                     f"the {method} request is not a valid protobuf message: {request.error}",
                     method=method,
                     error=request.error,
                 )
-                context.abort_with_status(err.to_status())
+                context.abort_with_status(to_status(err))
             return behaviour(request, context)
 
         make = (
@@ -294,12 +301,12 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
         )
 
 
-def _aborting_handler(handler: Any, err: ServiceError) -> Any:
+def _aborting_handler(handler: Any, err: MocapError) -> Any:
     if handler is None:
         return None
 
     def abort(_request: Any, context: grpc.ServicerContext) -> Any:
-        context.abort_with_status(err.to_status())
+        context.abort_with_status(to_status(err))
 
     kind = (handler.request_streaming, handler.response_streaming)
     make = {
@@ -335,7 +342,10 @@ def call_metadata(token: str | None) -> tuple[tuple[str, str], ...]:
 # --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Limits:
-    """Request limits; each violation is answered RESOURCE_EXHAUSTED with its own reason.
+    """A server's configured limits (``[limits]`` of the service TOML).
+
+    The SPEC bounds among them reach the one SPEC parser as `spec_limits`, the example bound
+    reaches `engine.example_bits` as ``max_frames``; the transport checks only sizes.
 
     Parameters
     ----------
@@ -344,9 +354,10 @@ class Limits:
     max_example_frames : int
         Longest example, frames (default: 2 minutes at 120 Hz).
     max_hits : int
-        Most hits one search may ask for.
+        Most hits one search may ask for (at most `spec.Limits.max_hits`).
     max_query_depth : int
-        Deepest query expression (a single leaf has depth 1).
+        Deepest query expression, a leaf has depth 1 (at most `spec.Limits.max_depth`, the
+        embedded bound: shards parse with it).
     max_ingest_bytes : int
         Largest motion file one ingest may send.
     """
@@ -354,8 +365,19 @@ class Limits:
     max_message_bytes: int = 64 << 20
     max_example_frames: int = 14_400
     max_hits: int = 10_000
-    max_query_depth: int = 16
+    max_query_depth: int = LIMITS.max_depth
     max_ingest_bytes: int = 256 << 20
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"limits.{name} must be >= 1, got {getattr(self, name)}")
+        if self.max_query_depth > LIMITS.max_depth:
+            raise ValueError(f"limits.max_query_depth may be at most {LIMITS.max_depth} (the "
+                             f"embedded bound), got {self.max_query_depth}")  # fmt: skip
+        if self.max_hits > LIMITS.max_hits:
+            raise ValueError(f"limits.max_hits may be at most {LIMITS.max_hits}, "
+                             f"got {self.max_hits}")  # fmt: skip
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> Limits:
@@ -366,59 +388,17 @@ class Limits:
             raise ValueError(f"unknown limits {sorted(unknown)}; known: {', '.join(sorted(known))}")
         return cls(**{k: int(v) for k, v in data.items()})
 
-    def check_hits(self, limit: int) -> None:
-        if limit < 0:
-            raise ServiceError(
-                grpc.StatusCode.INVALID_ARGUMENT,
-                "MALFORMED_REQUEST",
-                f"limit must be >= 0, got {limit}",
-                field="limit",
-                limit=limit,
-            )
-        if limit > self.max_hits:
-            raise ServiceError(
-                grpc.StatusCode.RESOURCE_EXHAUSTED,
-                "TOO_MANY_HITS",
-                f"limit {limit} exceeds this server's maximum of {self.max_hits} hits",
-                limit=limit,
-                max_hits=self.max_hits,
-            )
-
-    def check_example(self, n_frames: int) -> None:
-        if n_frames <= 0:
-            raise ServiceError(
-                grpc.StatusCode.INVALID_ARGUMENT,
-                "EMPTY_EXAMPLE",
-                "the example has no frames: check its start_s/end_s against the clip's length",
-            )
-        if n_frames > self.max_example_frames:
-            raise ServiceError(
-                grpc.StatusCode.RESOURCE_EXHAUSTED,
-                "EXAMPLE_TOO_LONG",
-                f"the example has {n_frames} frames; this server allows at most "
-                f"{self.max_example_frames} (cut it with start_s/end_s)",
-                frames=n_frames,
-                max_example_frames=self.max_example_frames,
-            )
-
-    def check_depth(self, depth: int) -> None:
-        if depth > self.max_query_depth:
-            raise ServiceError(
-                grpc.StatusCode.RESOURCE_EXHAUSTED,
-                "QUERY_TOO_DEEP",
-                f"the query expression is nested {depth} deep; at most "
-                f"{self.max_query_depth} allowed",
-                depth=depth,
-                max_query_depth=self.max_query_depth,
-            )
+    def spec_limits(self) -> SpecLimits:
+        """The `spec.Limits` the front door parses SPECs with."""
+        return replace(LIMITS, max_depth=self.max_query_depth, max_hits=self.max_hits)
 
     def check_ingest(self, n_bytes: int) -> None:
+        """Raises ``INGEST_TOO_LARGE`` for a file of more than ``max_ingest_bytes``."""
         if n_bytes > self.max_ingest_bytes:
-            raise ServiceError(
-                grpc.StatusCode.RESOURCE_EXHAUSTED,
-                "INGEST_TOO_LARGE",
+            raise MocapError(
                 f"the file has {n_bytes} bytes or more; this server takes at most "
                 f"{self.max_ingest_bytes} per file",
+                reason="INGEST_TOO_LARGE",
                 bytes=n_bytes,
                 max_ingest_bytes=self.max_ingest_bytes,
             )
@@ -435,26 +415,21 @@ def confine(path: str | os.PathLike[str], roots: Sequence[Path]) -> Path:
 
     Raises
     ------
-    ServiceError
-        PERMISSION_DENIED ``PATH_OUTSIDE_ROOTS`` otherwise (also when no roots are configured).
+    MocapError
+        ``PATH_OUTSIDE_ROOTS`` otherwise (also when no roots are configured); the message
+        names the client's path, never the server's roots.
     """
     text = os.fspath(path)
     if not text or "\x00" in text:
-        raise ServiceError(
-            grpc.StatusCode.INVALID_ARGUMENT,
-            "MALFORMED_REQUEST",
-            "path is empty or contains a NUL byte",
-            field="path",
-        )
+        raise MocapError("path is empty or contains a NUL byte", field="path")
     resolved = Path(text).expanduser().resolve()
     for root in roots:
         if resolved.is_relative_to(Path(root).resolve()):
             return resolved
-    where = ", ".join(str(r) for r in roots) or "none configured: send the file's bytes"
-    raise ServiceError(
-        grpc.StatusCode.PERMISSION_DENIED,
-        "PATH_OUTSIDE_ROOTS",
-        f"path {text} is outside the server's allowed roots ({where})",
+    hint = "" if roots else " (this server reads no paths: send the file's bytes)"
+    raise MocapError(
+        f"path {text} is outside the server's allowed roots{hint}",
+        reason="PATH_OUTSIDE_ROOTS",
         path=text,
     )
 

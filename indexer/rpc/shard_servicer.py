@@ -1,0 +1,172 @@
+"""The Shard servicer: each RPC converts its request, calls `indexer.shard_store.ShardStore`,
+and converts back; `SearchShard` parses its SPEC with `parse_spec` (the one place of SPEC
+rules) and runs `engine.search_shard`. Errors become a rich status through `handle_errors`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import grpc
+from mocap.common.v1 import common_pb2 as cpb
+from mocap.shard.v1 import shard_pb2 as spb
+from mocap.shard.v1 import shard_pb2_grpc
+
+from ..errors import MocapError
+from ..feature_set import FeatureSet
+from ..shard_store import IngestOutcome, ShardStore
+from ..spec import parse_doc_id, parse_spec
+from . import convert as conv
+from ._transport import Limits, ServerParts, Tls, build_server, confine, handle_errors
+
+__all__ = ["SERVICE_NAME", "ShardServicer", "create_server", "load_shard_feature_set"]
+
+SERVICE_NAME = spb.DESCRIPTOR.services_by_name["Shard"].full_name
+
+
+def _result(r: IngestOutcome) -> cpb.IngestResult:
+    out = cpb.IngestResult(outcome=r["outcome"], path=str(r.get("path", "")))
+    if r.get("document") is not None:
+        out.document.CopyFrom(conv.document_to_proto(r["document"]))
+    if r.get("error"):
+        out.error = str(r["error"])
+    return out
+
+
+class ShardServicer(shard_pb2_grpc.ShardServicer):
+    """gRPC face of a `ShardStore`."""
+
+    def __init__(self, store: ShardStore, limits: Limits, roots: list[Any], name: str) -> None:
+        self.store, self.limits, self.roots, self.name = store, limits, roots, name
+
+    @handle_errors
+    def IngestFile(self, request_iterator: Any, context: grpc.ServicerContext) -> Any:
+        first = next(request_iterator, None)
+        if first is None or first.WhichOneof("part") != "header":
+            raise MocapError("an ingest stream starts with a header", field="header")
+        h = first.header
+        self.limits.check_ingest(h.size)
+        buf = bytearray()
+        for part in request_iterator:
+            buf += part.chunk
+            self.limits.check_ingest(len(buf))
+        result = self.store.ingest_bytes(
+            bytes(buf),
+            path=h.path,
+            skeleton=bytes(h.skeleton) or None,
+            skeleton_name=h.skeleton_name,
+            content_sha256=h.content_sha256,
+        )
+        return spb.IngestFileResponse(result=_result(result))
+
+    @handle_errors
+    def IngestPath(self, request: Any, context: grpc.ServicerContext) -> Any:
+        path = confine(request.path, self.roots)
+        skeleton = confine(request.skeleton, self.roots) if request.skeleton else None
+        results = self.store.ingest_path(path, skeleton=skeleton)
+        return spb.IngestPathResponse(results=[_result(r) for r in results])
+
+    @handle_errors
+    def DeleteDocument(self, request: Any, context: grpc.ServicerContext) -> Any:
+        return spb.DeleteDocumentResponse(deleted=self.store.delete(parse_doc_id(request.doc)))
+
+    @handle_errors
+    def SearchShard(self, request: Any, context: grpc.ServicerContext) -> Any:
+        qs = parse_spec(conv.spec_from_proto(request), self.store.feature_set)
+        result = self.store.search(qs)
+        return conv.result_to_proto(result, spb.SearchShardResponse, self.name)
+
+    @handle_errors
+    def GetExampleFeatures(self, request: Any, context: grpc.ServicerContext) -> Any:
+        start = request.start_s if request.HasField("start_s") else None
+        end = request.end_s if request.HasField("end_s") else None
+        bits, doc = self.store.example(parse_doc_id(request.doc), start, end,
+                                       self.limits.max_example_frames)  # fmt: skip
+        return spb.GetExampleFeaturesResponse(
+            features=conv.bits_example(bits), document=conv.document_to_proto(doc)
+        )
+
+    @handle_errors
+    def GetDocument(self, request: Any, context: grpc.ServicerContext) -> Any:
+        doc = self.store.document(parse_doc_id(request.doc))
+        return spb.GetDocumentResponse(document=conv.document_to_proto(doc))
+
+    @handle_errors
+    def ListDocuments(self, request: Any, context: grpc.ServicerContext) -> Any:
+        if request.page_size < 0:
+            raise MocapError("page_size must be >= 0", field="page_size")
+        offset = int(request.page_token) if request.page_token.isdigit() else 0
+        size = request.page_size or 100
+        docs, more = self.store.documents(offset, size)
+        resp = spb.ListDocumentsResponse(documents=[conv.document_to_proto(d) for d in docs])
+        if more:
+            resp.next_page_token = str(offset + len(docs))
+        return resp
+
+    @handle_errors
+    def StreamPoses(self, request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
+        positions, fps, joints, hl = self.store.poses(parse_doc_id(request.doc))
+        n = positions.shape[0]
+        a = max(0, request.start_frame)
+        b = n if request.end_frame <= 0 else min(n, request.end_frame)
+        step = request.chunk_frames or 600
+        for k in range(a, b, step):
+            chunk = positions[k : min(b, k + step)]
+            yield spb.StreamPosesResponse(poses=conv.poses_to_proto(chunk, fps, joints, hl, k))
+
+    @handle_errors
+    def GetStats(self, request: Any, context: grpc.ServicerContext) -> Any:
+        st = self.store.stats()
+        return spb.GetStatsResponse(
+            shard=self.name,
+            stats=cpb.DatabaseStats(
+                documents=st["documents"],
+                frames=st["frames"],
+                segments=st["segments"],
+                seconds=float(st["seconds"]),
+                feature_set_version=str(st["feature_set_version"]),
+                bytes_on_disk=int(st["bytes_on_disk"]),
+            ),
+        )
+
+
+def create_server(
+    address: str,
+    store: ShardStore,
+    *,
+    name: str = "shard",
+    limits: Limits | None = None,
+    roots: Sequence[Path] = (),
+    tokens: dict[str, str] | None = None,
+    tls: Tls | None = None,
+) -> tuple[grpc.Server, int]:
+    """An unstarted shard server for `store` bound to `address`, and its port."""
+    limits = limits or Limits()
+    servicer = ShardServicer(store, limits, [Path(r) for r in roots], name)
+    parts = ServerParts(
+        service_names=[SERVICE_NAME],
+        add_servicers=[lambda s: shard_pb2_grpc.add_ShardServicer_to_server(servicer, s)],
+        tokens=tokens or {},
+        limits=limits,
+        tls=tls,
+    )
+    server, port, _health = build_server(address, parts)
+    return server, port
+
+
+def load_shard_feature_set(shard: Path, definition: str | None) -> FeatureSet:
+    """The feature set a shard server serves `shard` with (see the module docstring)."""
+    import json
+
+    from ..database import is_database, stored_feature_set
+    from ..feature_set import feature_set_from_dict, load_feature_set
+
+    if definition is not None and definition.endswith(".json"):
+        return feature_set_from_dict(json.loads(Path(definition).read_text(encoding="utf-8")))
+    if definition is not None:
+        return load_feature_set(definition)
+    if is_database(shard.parent):
+        return stored_feature_set(shard.parent)
+    return load_feature_set(None)
