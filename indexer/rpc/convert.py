@@ -45,6 +45,7 @@ from ..spec import (
     PosesExample,
     QuerySpec,
     SketchExample,
+    parse_doc_id,
 )
 
 __all__ = [
@@ -192,6 +193,8 @@ def example_to_proto(example: Any, where: str = "example") -> pb.Example:
         return example_to_proto(_example_json(example), where)
     elif isinstance(example, Mapping):
         _known(example, _EXAMPLE_KEYS, where)
+        if "doc" in example and not isinstance(example["doc"], str):
+            parse_doc_id(example["doc"], f"{where}.doc")  # raises the SPEC's own message
         for key in ("path", "doc", "sketch", "skeleton"):
             if key in example:
                 setattr(msg, key, _str(example[key], f"{where}.{key}"))

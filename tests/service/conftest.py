@@ -133,10 +133,39 @@ def kill(pid: int, sig: int = signal.SIGKILL) -> None:
         pass
 
 
+def make_database(folder: Path, shards: int, files: Sequence[Path] = SAMPLE_FILES,
+                  feature_set: Any = None) -> Path:  # fmt: skip
+    """A database of `files` in `folder` (what ``mocap index`` makes), through the API."""
+    from mocap_retrieval.indexer.database import Database
+
+    with Database.create(folder, feature_set, shards=shards) as db:
+        added = [db.add_file(f)[1] for f in files]
+        db.save_snapshot()
+    assert all(added)
+    return folder
+
+
+def embedded_json(db: Path, spec: Any) -> dict[str, Any]:
+    """``Database.query(spec).to_json()`` without the timings (they differ run to run)."""
+    from mocap_retrieval.indexer.database import Database
+
+    with Database.open(db) as d:
+        out = d.query(spec).to_json()
+    out.pop("timings_ms")
+    return out
+
+
+def served_json(address: str, spec: Any) -> dict[str, Any]:
+    """``Client.query(spec).to_json()`` without the timings."""
+    from mocap_retrieval.query_service.client import Client
+
+    with Client(address, timeout_s=60) as c:
+        out = c.query(spec).to_json()
+    out.pop("timings_ms")
+    return out
+
+
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An embedded database of the bundled sample, made by ``mocap index DB sample``."""
-    folder = tmp_path_factory.mktemp("sample-db") / "db"
-    out = json.loads(mocap("index", str(folder), str(CMU), "--json").stdout)
-    assert out["added"] == len(SAMPLE_FILES) and not out["failed"]
-    return folder
+    """A database of the bundled sample in two shards."""
+    return make_database(tmp_path_factory.mktemp("sample-db") / "db", 2)

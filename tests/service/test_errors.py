@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import Any
 
 import grpc
+import numpy as np
 import pytest
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
-from mocap_retrieval.indexer._rpc import Limits
+from mocap_retrieval.indexer import rpc
+from mocap_retrieval.indexer.rpc import Limits
 from mocap_retrieval.plugins import SAMPLE_DATA
 
 from .conftest import CMU, JJ_SPEC, SAMPLE_FILES
@@ -74,15 +76,21 @@ def _expect(fn: Any, code: grpc.StatusCode, reason: str, words: str) -> Any:
     with pytest.raises(ServiceCallError) as info:
         fn()
     err = info.value
-    assert (err.code, err.reason) == (code, reason), str(err)
-    assert words in err.details, err.details
+    assert (err.status, err.reason) == (code, reason), str(err)
+    assert err.code == code.name  # the MocapError's own code agrees with the call's
+    assert words in err.message, err.message
     return err
+
+
+def _doc_of(c: Any, name: str) -> str:
+    return next(d["doc"] for d in c.documents() if d["path"].endswith(name))
 
 
 def test_a_good_query_works(service: str) -> None:
     with _client(service) as c:
         out = c.query(_spec())
-    assert out["hits"] and out["missing_shards"] == []
+    assert out.hits and out.missing_shards == ()
+    assert all(len(h.doc) == 16 and int(h.doc, 16) >= 0 for h in out.hits)
 
 
 def test_tokens_and_roles(service: str) -> None:
@@ -96,7 +104,7 @@ def test_tokens_and_roles(service: str) -> None:
         err = _expect(lambda: c.ingest_file(SAMPLE_FILES[-1]), grpc.StatusCode.PERMISSION_DENIED,
                       "ROLE_NOT_ALLOWED", "may not call IngestMotion")  # fmt: skip
         assert err.metadata == {"role": "read", "method": "IngestMotion", "needs": "write"}
-        _expect(lambda: c._call("DeleteMotion", qpb.DeleteMotionRequest(doc="2")),
+        _expect(lambda: c._call("DeleteMotion", qpb.DeleteMotionRequest(doc="0123456789abcdef")),
                 grpc.StatusCode.PERMISSION_DENIED, "ROLE_NOT_ALLOWED", "DeleteMotion")  # fmt: skip
     with _client(service, token="tok-write") as c:
         assert c.ingest_file(SAMPLE_FILES[-1])["outcome"] == "skipped"  # write may ingest
@@ -116,24 +124,78 @@ def test_query_errors(service: str) -> None:
         assert err.metadata["feature"] == "F99"
         _expect(lambda: c.query(no_feature), grpc.StatusCode.INVALID_ARGUMENT,
                 "NO_FEATURE_SELECTED", "selects no feature")  # fmt: skip
-        _expect(lambda: c.query(_spec(query=deep)), grpc.StatusCode.RESOURCE_EXHAUSTED,
-                "QUERY_TOO_DEEP", "nested 5 deep")  # fmt: skip
+        # the configured max_query_depth (4) is what the front door parses with
+        err = _expect(lambda: c.query(_spec(query=deep)), grpc.StatusCode.RESOURCE_EXHAUSTED,
+                      "QUERY_TOO_DEEP", "deeper than 4")  # fmt: skip
+        assert err.metadata["max_query_depth"] == "4"
         _expect(lambda: c.query(long_example), grpc.StatusCode.RESOURCE_EXHAUSTED,
                 "EXAMPLE_TOO_LONG", "at most 1000")  # fmt: skip
-        empty = c.search_request(_spec())  # the client refuses an empty cut: send it raw
-        empty.example.end_s = empty.example.start_s
-        _expect(lambda: c._call("SearchMotions", empty), grpc.StatusCode.INVALID_ARGUMENT,
-                "EMPTY_EXAMPLE", "no frame")  # fmt: skip
         _expect(lambda: c.query(_spec(limit=51)), grpc.StatusCode.RESOURCE_EXHAUSTED,
                 "TOO_MANY_HITS", "maximum of 50")  # fmt: skip
-        _expect(lambda: c.query(_spec(example={"doc": 10**6})), grpc.StatusCode.INVALID_ARGUMENT,
-                "MALFORMED_REQUEST", "no document")  # fmt: skip
+        # an integer id cannot travel (the message is a string field): the client refuses it
+        # with the SPEC's own error, the one the embedded database gives
+        from mocap_retrieval.indexer.errors import SpecError
+
+        with pytest.raises(SpecError, match="document ids are strings") as local:
+            c.query(_spec(example={"doc": 10**6}))
+        assert local.value.reason == "MALFORMED_REQUEST"
+        _expect(lambda: c.query(_spec(example={"doc": "16_01"})), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "16 lowercase hex digits")  # fmt: skip
         _expect(lambda: c.query(_spec(collapse=1.5)), grpc.StatusCode.INVALID_ARGUMENT,
-                "MALFORMED_REQUEST", "collapse must be in [0, 1]")  # fmt: skip
+                "MALFORMED_REQUEST", "collapse must be a number in (0, 1]")  # fmt: skip
         _expect(lambda: c.query(_spec(max_cost=-1)), grpc.StatusCode.INVALID_ARGUMENT,
-                "MALFORMED_REQUEST", "max_cost must be a finite number")  # fmt: skip
+                "MALFORMED_REQUEST", "max_cost must be in [0.0")  # fmt: skip
         _expect(lambda: c.query(_spec(max_cost=2, rank=False)), grpc.StatusCode.INVALID_ARGUMENT,
-                "MALFORMED_REQUEST", "needs rank = true")  # fmt: skip
+                "MALFORMED_REQUEST", 'set "rank": true')  # fmt: skip
+
+
+def test_a_missing_document_is_not_found(service: str) -> None:
+    absent = "0123456789abcdef"
+    with _client(service) as c:
+        assert absent not in {d["doc"] for d in c.documents()}
+        err = _expect(lambda: c.query(_spec(example={"doc": absent})), grpc.StatusCode.NOT_FOUND,
+                      "DOCUMENT_NOT_FOUND", absent)  # fmt: skip
+        assert err.metadata["doc"] == absent
+        _expect(lambda: c._call("GetMotion", qpb.GetMotionRequest(doc=absent)),
+                grpc.StatusCode.NOT_FOUND, "DOCUMENT_NOT_FOUND", absent)  # fmt: skip
+        _expect(lambda: c.poses(absent), grpc.StatusCode.NOT_FOUND, "DOCUMENT_NOT_FOUND", absent)
+        bad_id = qpb.GetMotionRequest(doc="7")  # an id of version 0.1
+        _expect(lambda: c._call("GetMotion", bad_id), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "16 lowercase hex")  # fmt: skip
+        present = _doc_of(c, "16_01.amc")
+        got = c._call("GetMotion", qpb.GetMotionRequest(doc=present)).document
+        assert (got.doc, Path(got.path).name) == (present, "16_01.amc")
+
+
+def test_an_empty_example_range_is_empty_example(service: str) -> None:
+    with _client(service) as c:
+        doc = _doc_of(c, "16_01.amc")  # 5.6 s
+        past_the_end = _spec(example={"doc": doc, "start_s": 100, "end_s": 101})
+        err = _expect(lambda: c.query(past_the_end), grpc.StatusCode.INVALID_ARGUMENT,
+                      "EMPTY_EXAMPLE", "holds no frame")  # fmt: skip
+        assert err.metadata == {"start_s": "100.0", "end_s": "101.0"}
+        # poses sent raw: the range is cut by the front door (the client cuts a file itself)
+        raw = c.search_request(_spec())
+        raw.example.start_s, raw.example.end_s = 1000.0, 1001.0
+        _expect(lambda: c._call("SearchMotions", raw), grpc.StatusCode.INVALID_ARGUMENT,
+                "EMPTY_EXAMPLE", "holds no frame")  # fmt: skip
+        # end before start is a malformed SPEC, as embedded
+        raw.example.start_s, raw.example.end_s = 1.0, 1.0
+        _expect(lambda: c._call("SearchMotions", raw), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "must be after start_s")  # fmt: skip
+
+
+def test_a_merge_without_theta_is_refused_by_the_service(service: str) -> None:
+    with _client(service) as c:
+        req = c.search_request(_spec())
+        assert req.query.merge.theta == 0.5
+        req.query.merge.ClearField("theta")  # what a client that forgot theta sends
+        _expect(lambda: c._call("SearchMotions", req), grpc.StatusCode.INVALID_ARGUMENT,
+                "MALFORMED_REQUEST", "merge needs 'theta'")  # fmt: skip
+        spec = _spec()
+        del spec["query"]["theta"]
+        _expect(lambda: c.query(spec), grpc.StatusCode.INVALID_ARGUMENT, "MALFORMED_REQUEST",
+                "merge needs 'theta'")  # fmt: skip
 
 
 def test_malformed_messages(service: str) -> None:
@@ -156,19 +218,26 @@ def test_malformed_messages(service: str) -> None:
         bad_bits.query.leaf.index = "lower"
         bad_bits.query.leaf.features.append("F3")
         bad_bits.example.features.CopyFrom(cpb.FeatureBits(fps=120, n_frames=10, packed=b"x"))
+        other_set = qpb.SearchMotionsRequest(limit=5, query=bad_bits.query)
+        other_set.example.features.CopyFrom(
+            rpc.bits_to_proto(np.ones((10, 2), bool), 120.0, ["F1", "F2"], "another-digest")
+        )
+        invalid, precondition = (
+            grpc.StatusCode.INVALID_ARGUMENT,
+            grpc.StatusCode.FAILED_PRECONDITION,
+        )
         cases = [
-            (qpb.SearchMotionsRequest(limit=5), "no query"),
-            (empty_node, "query node is empty"),
-            (qpb.SearchMotionsRequest(limit=-1, query=bad_bits.query), "limit must be >= 0"),
-            (bad_bits, "another feature set"),
-        ]
-        for req, words in cases:
+            (qpb.SearchMotionsRequest(limit=5), invalid, "needs a 'query'"),
+            (empty_node, invalid, "needs 'index'"),
+            (qpb.SearchMotionsRequest(limit=-1, query=bad_bits.query), invalid,
+             "limit must be between 1 and 50"),
+            (bad_bits, invalid, "packed bytes do not hold"),
+            (other_set, precondition, "another feature set"),
+        ]  # fmt: skip
+        for req, code, words in cases:
             with pytest.raises(grpc.RpcError) as info:
                 c.stub.SearchMotions(req, timeout=10, metadata=md)
-            assert info.value.code() in (
-                grpc.StatusCode.INVALID_ARGUMENT,
-                grpc.StatusCode.FAILED_PRECONDITION,
-            ), info.value.details()
+            assert info.value.code() == code, info.value.details()
             assert words in info.value.details()
         _expect(lambda: c._call("ListMotions", qpb.ListMotionsRequest(page_size=-1)),
                 grpc.StatusCode.INVALID_ARGUMENT, "MALFORMED_REQUEST", "page_size")  # fmt: skip
@@ -220,7 +289,7 @@ def test_bad_clients_do_not_disturb_good_ones(service: str) -> None:
                 if done.is_set():
                     break
                 try:
-                    assert c.query(_spec())["hits"]
+                    assert c.query(_spec()).hits
                 except Exception as exc:  # collected and asserted below
                     errors.append(repr(exc))
 

@@ -10,24 +10,19 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.errors import QueryTooDeepError
+from mocap_retrieval.indexer.identity import shard_of
 
-from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, mocap
-
-
-def _key(h: dict[str, Any]) -> tuple[Any, ...]:
-    cost = None if h["cost"] is None else round(h["cost"], 9)
-    return (h["path"], h["start_frame"], h["end_frame"], round(h["start_s"], 9), cost)
+from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, embedded_json, make_database, mocap, served_json
 
 
 @pytest.fixture(scope="module")
 def embedded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("embedded") / "db"
-    out = json.loads(mocap("index", str(folder), str(CMU), "--json").stdout)
-    assert out["added"] == len(SAMPLE_FILES) and not out["failed"]
-    return folder
+    """A one-shard database of the sample (the embedded reference)."""
+    return make_database(tmp_path_factory.mktemp("embedded") / "db", 1)
 
 
-def _specs(doc: int) -> list[dict[str, Any]]:
+def _specs(doc: str) -> list[dict[str, Any]]:
     unranked = dict(JJ_SPEC, rank=False)
     by_doc = dict(JJ_SPEC, example={"doc": doc, "start_s": 1.3, "end_s": 2.4})
     intersect = {
@@ -46,6 +41,13 @@ def _specs(doc: int) -> list[dict[str, Any]]:
     return [JJ_SPEC, unranked, by_doc, intersect, every_hit, good_only]
 
 
+def _deep(depth: int) -> dict[str, Any]:
+    node: dict[str, Any] = {"index": "lower", "features": ["F3", "F4"]}
+    for _ in range(depth - 1):
+        node = {"merge": [node, {"index": "upper", "features": ["F15"]}], "theta": 0.5}
+    return dict(JJ_SPEC, query=node)
+
+
 def _overlap(a: dict[str, Any], b: dict[str, Any]) -> float:
     """Shared frames of two hits of one file, as a fraction of the shorter (0 across files)."""
     if a["path"] != b["path"]:
@@ -57,8 +59,10 @@ def _overlap(a: dict[str, Any], b: dict[str, Any]) -> float:
 
 def test_collapse_keeps_one_hit_per_occurrence_on_real_data(embedded: Path) -> None:
     def run(**over: Any) -> list[dict[str, Any]]:
-        spec = json.dumps(dict(JJ_SPEC, limit=1000, **over))
-        return json.loads(mocap("query", str(embedded), spec, "--json").stdout)["hits"]
+        hits: list[dict[str, Any]] = embedded_json(embedded, dict(JJ_SPEC, limit=1000, **over))[
+            "hits"
+        ]
+        return hits
 
     every, kept = run(collapse=0), run()
     # a cost cut keeps exactly the ranked hits at or below it, in the same order
@@ -75,41 +79,53 @@ def test_collapse_keeps_one_hit_per_occurrence_on_real_data(embedded: Path) -> N
 
 @pytest.mark.parametrize("n_shards", [2, 4])
 def test_server_gives_the_embedded_hits(serve: Any, embedded: Path, n_shards: int) -> None:
-    svc = serve(f"svc{n_shards}", n_shards)
-    assert len(svc.shard_addresses) == n_shards
-    assert all(a.startswith("127.0.0.1:") for a in [svc.address, *svc.shard_addresses])
-    out = json.loads(mocap("index", "--server", svc.address, str(CMU), "--json").stdout)
-    assert (out["added"], out["skipped"], out["failed"]) == (len(SAMPLE_FILES), 0, [])
-    # idempotent by content: sending the same files again adds nothing
-    again = json.loads(mocap("index", "--server", svc.address, str(CMU), "--json").stdout)
-    assert (again["added"], again["skipped"]) == (0, len(SAMPLE_FILES))
-
-    with Database.open(embedded) as db:
-        emb_doc = next(d["id"] for d in db.documents() if d["path"].endswith("13_29.amc"))
     from mocap_retrieval.query_service.client import Client
 
-    with Client(svc.address) as c:
+    svc = serve(f"svc{n_shards}", n_shards)  # a new database of n shards
+    assert len(svc.shard_addresses) == n_shards
+    assert all(a.startswith("127.0.0.1:") for a in [svc.address, *svc.shard_addresses])
+    with Client(svc.address, timeout_s=60) as c:
+        out = c.index([CMU])
+        assert (out["added"], out["skipped"], out["failed"]) == (len(SAMPLE_FILES), 0, [])
+        # idempotent by content: sending the same files again adds nothing
+        again = c.index([CMU])
+        assert (again["added"], again["skipped"]) == (0, len(SAMPLE_FILES))
         docs = c.documents()
-        assert sorted(d["path"] for d in docs) == sorted(str(f) for f in SAMPLE_FILES)
-        svc_doc = next(d["doc"] for d in docs if d["path"].endswith("13_29.amc"))
-        assert {d["doc"] % n_shards for d in docs} <= set(range(n_shards))
+    with Database.open(embedded) as db:
+        emb_docs = {d.path: d.doc for d in db.documents()}
+    # the same content ids as embedded, each on the shard its id names
+    assert {d["path"]: d["doc"] for d in docs} == emb_docs
+    assert [d["doc"] for d in docs] == sorted(
+        (d["doc"] for d in docs), key=lambda doc: (shard_of(doc, n_shards), doc)
+    )
+    assert len({shard_of(d["doc"], n_shards) for d in docs}) > 1, "documents on several shards"
+    doc = emb_docs[str(CMU / "13_29.amc")]
 
-    for emb_spec, svc_spec in zip(_specs(emb_doc), _specs(svc_doc), strict=True):
-        emb = json.loads(mocap("query", str(embedded), json.dumps(emb_spec), "--json").stdout)
-        got = json.loads(
-            mocap("query", "--server", svc.address, json.dumps(svc_spec), "--json").stdout
-        )
-        assert got["missing_shards"] == []
+    for spec in _specs(doc):
+        emb = embedded_json(embedded, spec)
         assert emb["hits"], "the query must find something for the comparison to mean much"
-        assert set(got) >= {"hits", "timings_ms"}
-        assert set(got["hits"][0]) == set(emb["hits"][0])
-        if emb_spec["rank"]:
-            # same ranked list: costs ascend identically (ties may order differently)
-            assert [h["cost"] for h in got["hits"]] == [h["cost"] for h in emb["hits"]]
-        assert sorted(map(_key, got["hits"])) == sorted(map(_key, emb["hits"]))
-        # the query matrices the example became, one per leaf, as the embedded database prints
-        assert got["query_matrices"] == emb["query_matrices"]
-        assert len(got["query_matrices"]) == json.dumps(svc_spec["query"]).count('"index"')
+        # hits (ids, paths, frames, costs, order), totals and query matrices, all equal
+        assert served_json(svc.address, spec) == emb
+    # the command line prints the same JSON
+    got = json.loads(mocap("query", "--server", svc.address, json.dumps(JJ_SPEC), "--json").stdout)
+    got.pop("timings_ms")
+    assert got == embedded_json(embedded, JJ_SPEC)
+
+
+def test_depth_16_is_served_and_17_refused_as_embedded(serve: Any, embedded: Path) -> None:
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
+
+    svc = serve(embedded, None)
+    assert served_json(svc.address, _deep(16)) == embedded_json(embedded, _deep(16))
+    with pytest.raises(QueryTooDeepError):
+        embedded_json(embedded, _deep(17))
+    with Client(svc.address, timeout_s=60) as c, pytest.raises(ServiceCallError) as info:
+        c.query(_deep(17))
+    assert (info.value.status, info.value.reason) == (
+        grpc.StatusCode.RESOURCE_EXHAUSTED,
+        "QUERY_TOO_DEEP",
+    )
+    assert info.value.metadata["max_query_depth"] == "16"
 
 
 def test_health_and_reflection(serve: Any) -> None:
@@ -138,13 +154,17 @@ def test_health_and_reflection(serve: Any) -> None:
 
 
 def test_serve_keeps_its_documents_across_restarts(serve: Any, tmp_path: Path) -> None:
-    svc = serve("svc-restart", 2)
-    mocap("index", "--server", svc.address, str(SAMPLE_FILES[0]), "--json")
-    assert svc.stop() == 0
-    again = serve("svc-restart", None)  # the folder remembers its two shards
     from mocap_retrieval.query_service.client import Client
 
+    svc = serve("svc-restart", 2)
+    with Client(svc.address) as c:
+        assert c.index([SAMPLE_FILES[0]])["added"] == 1
+    assert svc.stop() == 0
+    again = serve("svc-restart", None)  # the database remembers its two shards
+    assert len(again.shard_addresses) == 2
     with Client(again.address) as c:
         assert [d["path"] for d in c.documents()] == [str(SAMPLE_FILES[0])]
-    r = mocap("serve", str(tmp_path / "svc-restart"), "--shards", "3", check=False, timeout=30)
-    assert r.returncode != 0 and "--shards 3 would move documents" in r.stderr
+    assert again.stop() == 0
+    r = mocap("serve", str(tmp_path / "svc-restart"), "--shards", "3", check=False, timeout=60)
+    assert r.returncode != 0
+    assert "has 2 shards; run 'mocap reshard svc-restart --shards 3' first" in r.stderr
