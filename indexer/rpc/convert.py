@@ -35,6 +35,7 @@ from ..engine import Hit, QueryResult
 from ..errors import SpecError
 from ..shard import Document
 from ..spec import (
+    LIMITS,
     BitsExample,
     DocExample,
     Intersect,
@@ -355,6 +356,9 @@ def spec_to_proto(spec: Mapping[str, Any], message: type[_Req] | None = None) ->
         req.rank = spec["rank"]
     if "limit" in spec:
         req.limit = _int(spec["limit"], "limit")
+        if req.limit == 0:  # proto3 cannot tell 0 from unset (the default, 100 hits)
+            raise SpecError(f"limit must be between 1 and {LIMITS.max_hits}, got 0",
+                            field="limit")  # fmt: skip
     if "collapse" in spec and spec["collapse"] is not None:
         c = spec["collapse"]
         if c is True:
