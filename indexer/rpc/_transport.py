@@ -135,6 +135,8 @@ class RemoteError(MocapError):
         details = err.details() or self.status.name  # type: ignore[attr-defined]
         reason = info.reason if info is not None and info.reason in REASONS else fallback
         metadata = dict(info.metadata) if info is not None else {}
+        if info is None:  # not the service's own error (no server, TLS, deadline): say which
+            details = f"{self.status.name}: {details}"
         super().__init__(details, reason=reason, **metadata)
         self.details = details
 

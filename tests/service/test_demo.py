@@ -25,7 +25,7 @@ def test_demo_finds_jumping_jacks_in_both_takes_and_draws_them(tmp_path: Path) -
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)
     hits = result["hits"]
-    assert hits and result["missing_shards"] == []
+    assert hits and "missing_shards" not in result  # every shard answered
     # every hit overlaps an annotated jumping jack, and both takes with jacks are found
     assert all(result["relevant"]), result["relevant"]
     assert {Path(h["path"]).name for h in hits} >= {"13_29.amc", "13_30.amc"}

@@ -17,6 +17,7 @@ from typing import Any
 
 import grpc
 import pytest
+from mocap_retrieval.indexer.identity import shard_of
 
 from .conftest import CMU, JJ_SPEC, kill, wait_until
 
@@ -91,8 +92,8 @@ def test_query_survives_a_killed_and_a_stalled_shard(service: Any) -> None:
         out = c.index(sorted(CMU.glob("*.amc")))
         assert out["added"] == 4
         full = c.query(JJ_SPEC)
-        assert full["hits"] and full["missing_shards"] == []
-        by_shard = {h["doc"] % 2 for h in full["hits"]}
+        assert full.hits and full.missing_shards == ()
+        by_shard = {shard_of(h.doc, 2) for h in full.hits}
         results: list[tuple[float, list[str], int]] = []
         stop = threading.Event()
 
@@ -102,7 +103,7 @@ def test_query_survives_a_killed_and_a_stalled_shard(service: Any) -> None:
                     return
                 t = time.monotonic()
                 r = c.query(JJ_SPEC)
-                results.append((time.monotonic() - t, r["missing_shards"], len(r["hits"])))
+                results.append((time.monotonic() - t, list(r.missing_shards), len(r.hits)))
 
         t = threading.Thread(target=loop)
         t.start()
@@ -115,15 +116,15 @@ def test_query_survives_a_killed_and_a_stalled_shard(service: Any) -> None:
         assert max(d for d, _, _ in results) < 1.5 + 1.0  # never beyond the shard deadline
         after = [r for r in results if r[1]]
         assert all(m == ["shard-1"] for _, m, _ in after)
-        only0 = sum(1 for h in full["hits"] if h["doc"] % 2 == 0)
+        only0 = sum(1 for h in full.hits if shard_of(h.doc, 2) == 0)
         assert all(n == only0 for _, _, n in after)
         if 1 in by_shard:
-            assert only0 < len(full["hits"])
+            assert only0 < len(full.hits)
 
         with pytest.raises(ServiceCallError) as info:
             c.query(JJ_SPEC, policy="fail")
-        assert info.value.code == grpc.StatusCode.UNAVAILABLE
-        assert info.value.reason == "SHARD_UNAVAILABLE" and "shard-1" in info.value.details
+        assert info.value.status == grpc.StatusCode.UNAVAILABLE
+        assert info.value.reason == "SHARD_UNAVAILABLE" and "shard-1" in info.value.message
 
         # a stalled (late) shard: the answer comes at the deadline and names it
         kill(svc.pid(0), signal.SIGSTOP)
@@ -133,7 +134,7 @@ def test_query_survives_a_killed_and_a_stalled_shard(service: Any) -> None:
             took = time.monotonic() - t0
         finally:
             kill(svc.pid(0), signal.SIGCONT)
-        assert sorted(r["missing_shards"]) == ["shard-0", "shard-1"] and r["hits"] == []
+        assert sorted(r.missing_shards) == ["shard-0", "shard-1"] and r.hits == ()
         assert took < 0.5 + 1.0
 
 
@@ -144,7 +145,7 @@ def _ingest_until_acknowledged(c: Any, f: Path, deadline: float) -> dict[str, An
         try:
             return c.ingest_file(f)
         except ServiceCallError as exc:
-            if exc.code != grpc.StatusCode.UNAVAILABLE or time.monotonic() > deadline:
+            if exc.status != grpc.StatusCode.UNAVAILABLE or time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
 
@@ -152,7 +153,7 @@ def _ingest_until_acknowledged(c: Any, f: Path, deadline: float) -> dict[str, An
 def test_ingest_survives_a_killed_shard(service: Any, tmp_path: Path) -> None:
     files = _variants(tmp_path / "files", 14)
     svc = service(2, supervise=True)
-    acked: dict[str, int] = {}
+    acked: dict[str, str] = {}
     with _client(svc.address) as c:
         deadline = time.monotonic() + 90
         killed = False
@@ -178,8 +179,9 @@ def test_ingest_survives_a_killed_shard(service: Any, tmp_path: Path) -> None:
 _WRITER = r"""
 import sys
 from pathlib import Path
-from mocap_retrieval.indexer.search import ShardStore
-store = ShardStore.open_or_create(Path(sys.argv[1]))
+from mocap_retrieval.indexer.feature_set import load_feature_set
+from mocap_retrieval.indexer.shard_store import ShardStore
+store = ShardStore.open_or_create(Path(sys.argv[1]), load_feature_set(None))
 files = [Path(p) for p in sys.argv[2:]]
 asf = (files[0].parent / "16.asf").read_bytes()
 print("ready", flush=True)
@@ -191,7 +193,10 @@ print("done", flush=True)
 
 
 def test_writer_killed_at_random_points_leaves_no_corrupt_shard(tmp_path: Path) -> None:
-    from mocap_retrieval.indexer.search import ShardStore
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.shard_store import ShardStore
+
+    fs = load_feature_set(None)
 
     files = _variants(tmp_path / "files", 8)
     db = tmp_path / "shard"
@@ -217,16 +222,16 @@ def test_writer_killed_at_random_points_leaves_no_corrupt_shard(tmp_path: Path) 
         out, _ = proc.communicate(timeout=30)
         acked |= {line.split(" ", 1)[1] for line in out.splitlines() if line.startswith("acked")}
         # the shard opens, every committed document is whole, acknowledged ones are there
-        store = ShardStore.open_or_create(db)
+        store = ShardStore.open_or_create(db, fs)
         try:
             docs, _ = store.documents(0, 1000)
-            paths = [d["path"] for d in docs]
+            paths = [d.path for d in docs]
             assert len(paths) == len(set(paths)), "a document was stored twice"
             assert acked <= set(paths)
             for d in docs:
-                bits, _fps, _, _, _ = store.example_features(d["doc"], None, None)
-                positions, _, joints, _ = store.poses(d["doc"])
-                assert bits.shape[0] == positions.shape[0] == d["frames"] > 0
+                example, _ = store.example(d.doc, None, None, None)
+                positions, _, joints, _ = store.poses(d.doc)
+                assert example.bits.shape[0] == positions.shape[0] == d.frames > 0
                 assert positions.shape[1] == len(joints) > 0
             assert not list(db.rglob("*.tmp")), "temporaries left after open"
         finally:
@@ -236,8 +241,8 @@ def test_writer_killed_at_random_points_leaves_no_corrupt_shard(tmp_path: Path) 
     r = subprocess.run([sys.executable, "-c", _WRITER, str(db), *map(str, files)],
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0 and r.stdout.strip().endswith("done"), r.stderr
-    store = ShardStore.open_or_create(db)
+    store = ShardStore.open_or_create(db, fs)
     try:
-        assert sorted(d["path"] for d in store.documents(0, 1000)[0]) == sorted(map(str, files))
+        assert sorted(d.path for d in store.documents(0, 1000)[0]) == sorted(map(str, files))
     finally:
         store.close()

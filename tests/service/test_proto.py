@@ -75,11 +75,12 @@ def test_client_reads_an_amc_example_with_its_skeleton(repo_root: Path, tmp_path
     req = client.search_request({"example": ex | {"skeleton": str(sample / "16.asf")},
                                  "query": leaf})  # fmt: skip
     assert req.example.WhichOneof("source") == "poses" and req.example.poses.n_frames > 0
+    assert not req.HasField("collapse") and req.limit == 0  # nothing the SPEC did not say
     assert req.example.end_s - req.example.start_s == pytest.approx(1.5, abs=1 / 60)
 
 
 def test_query_matrix_message_round_trips() -> None:
-    from mocap_retrieval.indexer import _convert as conv
+    from mocap_retrieval.indexer import rpc as conv
     from mocap_retrieval.indexer.query import Column, QueryMatrix
 
     qm = QueryMatrix("lower", ("F1", "F2", "F5"), "d", (
@@ -93,3 +94,40 @@ def test_query_matrix_message_round_trips() -> None:
     msg.columns[0] = "1x0"
     with pytest.raises(ValueError, match="column 1 needs 3 cells"):
         conv.matrix_from_proto(msg)
+
+
+def test_spec_from_proto_gives_exactly_the_keys_the_request_sets() -> None:
+    import numpy as np
+    from mocap.shard.v1 import shard_pb2 as spb
+    from mocap_retrieval.indexer import rpc
+    from mocap_retrieval.indexer.errors import SpecError
+    from mocap_retrieval.indexer.spec import BitsExample, parse_spec
+
+    leaf = {"index": "lower", "features": ["F3"], "example": {"doc": "0123456789abcdef"}}
+    merge = {"merge": [leaf, dict(leaf, mask_columns=[2], trim_rest=True)]}  # no theta
+    req = rpc.spec_to_proto({"query": merge})
+    assert rpc.spec_from_proto(req) == {"query": merge}  # no theta, rank, limit, collapse added
+    with pytest.raises(SpecError, match="merge needs 'theta'") as refused:
+        parse_spec(rpc.spec_from_proto(req))
+    assert refused.value.reason == "MALFORMED_REQUEST"
+
+    example = {"path": "a.amc", "start_s": 0.5, "skeleton": "a.asf"}
+    spec = {"query": dict(merge, theta=0.5), "rank": True, "limit": 7, "collapse": False,
+            "max_cost": 1.5, "example": example}  # fmt: skip
+    back = rpc.spec_from_proto(rpc.spec_to_proto(spec))
+    assert back == dict(spec, collapse=0.0)  # false travels as its number, 0
+    bits = BitsExample(np.eye(3, dtype=bool), 120.0, ("F1", "F2", "F3"), "d", 0.0, 0.02)
+    shard_req = rpc.spec_to_proto({"query": dict(leaf, example=bits)}, spb.SearchShardRequest)
+    got = rpc.spec_from_proto(shard_req)["query"]["example"]
+    assert isinstance(got, BitsExample) and (got.fps, got.feature_ids, got.digest) == (
+        120.0, ("F1", "F2", "F3"), "d")  # fmt: skip
+    assert (got.start_s, got.end_s) == (0.0, 0.02) and (got.bits == bits.bits).all()
+    cases = [
+        ({"query": leaf, "limit": "7"}, "limit must be an integer"),
+        ({"query": dict(leaf, features="F3")}, "features must be a list"),
+        ({"query": leaf, "rnak": True}, "unknown key"),
+        ({"query": leaf, "max_cost": object()}, "max_cost must be a number"),
+    ]
+    for bad, words in cases:
+        with pytest.raises(SpecError, match=words):
+            rpc.spec_to_proto(bad)

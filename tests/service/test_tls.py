@@ -92,21 +92,21 @@ def _fails_unavailable(address: str, tls_ca: Path | None) -> None:
         with pytest.raises(ServiceCallError) as info:
             c.query(JJ_SPEC)
         assert time.monotonic() - t0 < _TIMEOUT_S + 2.0
-    assert info.value.code == grpc.StatusCode.UNAVAILABLE, info.value
+    assert info.value.status == grpc.StatusCode.UNAVAILABLE, info.value
 
 
 def test_tls_gives_the_plaintext_answer_and_rejects_others(
     serve: Any, sample_db: Path, certs: Path
 ) -> None:
-    plain_svc = serve(sample_db, 1)
+    plain_svc = serve(sample_db, None)
     plain = _query(plain_svc.address)
     assert plain_svc.stop() == 0
     assert plain["hits"], "the query must find something for the comparison to mean much"
 
     tls_args = ["--tls-cert", str(certs / "server.pem"), "--tls-key", str(certs / "server.key")]
-    svc = serve(sample_db, 1, tls_args)
+    svc = serve(sample_db, None, tls_args)
     got = _query(svc.address, "--tls-ca", str(certs / "ca.pem"))
-    assert got["missing_shards"] == []
+    assert "missing_shards" not in got  # every shard answered
     assert got["hits"] == plain["hits"]
 
     _fails_unavailable(svc.address, None)  # plaintext to a TLS port: no hang
@@ -133,31 +133,35 @@ key = "{certs / "server.key"}"
 
 [[shards]]
 name = "shard-0"
-path = "{sample_db}"
+path = "{sample_db / "shard-0"}"
+
+[[shards]]
+name = "shard-1"
+path = "{sample_db / "shard-1"}"
 """,
         encoding="utf-8",
     )
     svc = serve(sample_db, None, ["--config", str(config)])
     ca = certs / "ca.pem"
     got = _query(svc.address, "--tls-ca", str(ca), "--token", "reader-token")
-    assert got["hits"] and got["missing_shards"] == []
+    assert got["hits"] and "missing_shards" not in got
 
     with Client(svc.address, token="reader-token", tls_ca=ca, timeout_s=_TIMEOUT_S) as c:
         with pytest.raises(ServiceCallError) as denied:
             c.ingest_file(SAMPLE_FILES[0])
-        assert denied.value.code == grpc.StatusCode.PERMISSION_DENIED, denied.value
+        assert denied.value.status == grpc.StatusCode.PERMISSION_DENIED, denied.value
         assert len(c.documents()) == len(SAMPLE_FILES)  # the read token still works
     with Client(svc.address, token="", tls_ca=ca, timeout_s=_TIMEOUT_S) as c:
         with pytest.raises(ServiceCallError) as anon:
             c.query(JJ_SPEC)
-        assert anon.value.code == grpc.StatusCode.UNAUTHENTICATED, anon.value
+        assert anon.value.status == grpc.StatusCode.UNAUTHENTICATED, anon.value
 
 
 def _remote_shard(folder: Path, certs: Path, token: str) -> tuple[subprocess.Popen, int]:
     """A shard server on its own, serving TLS and asking a token, as on another machine."""
     ready = folder / "port"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mocap_retrieval.indexer.shard_server", str(folder / "db"),
+        [sys.executable, "-m", "mocap_retrieval.indexer.rpc.shard_server", str(folder / "db"),
          "--name", "remote-0",
          "--ready-file", str(ready), "--tls-cert", str(certs / "server.pem"),
          "--tls-key", str(certs / "server.key")],
@@ -191,10 +195,13 @@ def test_a_remote_shard_is_reached_over_tls(serve: Any, certs: Path, tmp_path: P
     try:
         good = _remote_config(tmp_path / "good.toml", port, f'tls_ca = "{certs / "ca.pem"}"')
         svc = serve(tmp_path / "svc-good", None, ["--config", str(good)])
-        out = json.loads(mocap("index", "--server", svc.address, str(CMU), "--json").stdout)
+        from mocap_retrieval.query_service.client import Client
+
+        with Client(svc.address, timeout_s=60) as c:
+            out = c.index([CMU])
         assert (out["added"], out["failed"]) == (len(SAMPLE_FILES), [])
         got = _query(svc.address)
-        assert got["hits"] and got["missing_shards"] == []
+        assert got["hits"] and "missing_shards" not in got
         assert svc.stop() == 0
         # plaintext to the TLS shard, or trusting a CA that did not sign its certificate:
         # the shard is named missing within the shard deadline, nothing hangs
@@ -215,7 +222,7 @@ def test_a_remote_shard_is_reached_over_tls(serve: Any, certs: Path, tmp_path: P
             svc_n = serve(tmp_path / f"svc-{name}", None, ["--config", str(cfg)])
             r = _query(svc_n.address)
             if ok:  # the shard, reached again over TLS, kept what it acknowledged
-                assert r["missing_shards"] == [] and r["hits"] == got["hits"], name
+                assert "missing_shards" not in r and r["hits"] == got["hits"], name
             else:
                 assert r["missing_shards"] == ["remote-0"], name
             assert svc_n.stop() == 0
@@ -256,14 +263,18 @@ client_ca = "{certs / "ca.pem"}"
 
 [[shards]]
 name = "shard-0"
-path = "{sample_db}"
+path = "{sample_db / "shard-0"}"
+
+[[shards]]
+name = "shard-1"
+path = "{sample_db / "shard-1"}"
 """, encoding="utf-8")  # fmt: skip
     svc = serve(sample_db, None, ["--config", str(config)])
     ca = certs / "ca.pem"
     mine = ["--tls-client-cert", str(certs / "client.pem"), "--tls-client-key",
             str(certs / "client.key")]  # fmt: skip
     got = _query(svc.address, "--tls-ca", str(ca), *mine)
-    assert got["hits"] and got["missing_shards"] == []
+    assert got["hits"] and "missing_shards" not in got
     # no client certificate, or one from a CA the service does not trust: refused, no hang
     _fails_unavailable(svc.address, ca)
     with Client(svc.address, tls_ca=ca, tls_cert=certs / "stranger.pem",
@@ -272,7 +283,7 @@ path = "{sample_db}"
         with pytest.raises(ServiceCallError) as info:
             c.query(JJ_SPEC)
         assert time.monotonic() - t0 < _TIMEOUT_S + 2.0
-    assert info.value.code == grpc.StatusCode.UNAVAILABLE, info.value
+    assert info.value.status == grpc.StatusCode.UNAVAILABLE, info.value
     with pytest.raises(ValueError, match="both its chain and its key"):
         Client(svc.address, tls_ca=ca, tls_cert=certs / "client.pem")
     with pytest.raises(ValueError, match="give the service's CA"):
