@@ -43,7 +43,7 @@ def test_collapse_keeps_the_best_of_one_occurrence_and_separate_occurrences() ->
 
 @pytest.mark.parametrize("bad", [1.5, -0.1, "0.5", True, float("nan")])
 def test_spec_rejects_bad_collapse(bad) -> None:
-    spec = {"example": {"doc": 0}, "query": {"index": "lower", "features": ["F5"]}}
+    spec = {"example": {"doc": "0000000000000000"}, "query": {"index": "lower", "features": ["F5"]}}
     with pytest.raises(ValueError, match="collapse"):
         parse_spec({**spec, "collapse": bad})
     assert parse_spec({**spec, "collapse": False}).collapse == 0.0
@@ -51,7 +51,7 @@ def test_spec_rejects_bad_collapse(bad) -> None:
 
 
 def test_spec_max_cost_needs_rank_and_a_number() -> None:
-    spec = {"example": {"doc": 0}, "query": {"index": "lower", "features": ["F5"]}}
+    spec = {"example": {"doc": "0000000000000000"}, "query": {"index": "lower", "features": ["F5"]}}
     assert parse_spec({**spec, "rank": True, "max_cost": 2}).max_cost == 2.0
     assert parse_spec(spec).max_cost is None
     with pytest.raises(ValueError, match="rank"):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mocap_retrieval.indexer.database import Database, DatabaseError
+from mocap_retrieval.indexer.engine import QueryResult
 from mocap_retrieval.indexer.feature_set import load_feature_set
 from mocap_retrieval.indexer.spec import LIMITS, Leaf, Merge, parse_spec
 
@@ -35,66 +36,77 @@ def db(tmp_path: Path) -> Database:
     return d
 
 
+def _id(db: Database, path: str) -> str:
+    """The id of the document added as `path`."""
+    return next(d.doc for d in db.documents() if d.path == path)
+
+
 LEAF = {"index": "lower", "features": ["F5", "F6"]}
+D1 = "00000000000000a1"  # a well-formed document id (parsing does not look it up)
 
 
 def test_query_json_shape_and_hits(db: Database) -> None:
-    ex = {"doc": 1, "start_s": 24 / 120, "end_s": 108 / 120}  # segments 3-9 of jump-a
-    r = db.query({"example": ex, "query": LEAF})
+    ex = {"doc": _id(db, "jump-a"), "start_s": 24 / 120, "end_s": 108 / 120}  # segments 3-9
+    r = db.query({"example": ex, "query": LEAF}).to_json()
     assert [h["path"] for h in r["hits"]] == ["jump-a"]
     h = r["hits"][0]
     assert set(h) == {"doc", "path", "start_s", "end_s", "start_frame", "end_frame", "cost"}
     assert (h["start_frame"], h["end_frame"]) == (24, 108) and h["cost"] is None
     assert h["start_s"] == pytest.approx(0.2)
     assert set(r["timings_ms"]) >= {"retrieval", "ranking", "total"}
-    fuzzy = db.query({"example": ex, "query": LEAF | {"mask_columns": [2, 4, 6]}, "rank": True})
+    fuzzy = db.query(
+        {"example": ex, "query": LEAF | {"mask_columns": [2, 4, 6]}, "rank": True}
+    ).to_json()
     assert {h["path"] for h in fuzzy["hits"]} == {"jump-a", "jump-b"}
     costs = [h["cost"] for h in fuzzy["hits"]]
     assert costs == sorted(costs) and fuzzy["hits"][0]["path"] == "jump-a" and costs[0] == 0
 
 
 def test_merge_intersect_and_limit(db: Database) -> None:
-    ex = {"doc": 2}
+    ex = {"doc": _id(db, "jump-b")}
     one = LEAF | {"mask_columns": [2, 4]}
     r = db.query({"example": ex, "query": {"merge": [one, LEAF], "theta": 0.5}})
-    assert len(r["hits"]) >= 1
+    assert len(r.hits) >= 1
     r2 = db.query({"example": ex, "query": {"intersect": [one, one]}, "limit": 1})
-    assert len(r2["hits"]) == 1 and r2["total_hits"] >= 1
+    assert len(r2.hits) == 1 and r2.total_hits >= 1
 
 
 def test_idempotent_reopen_snapshot_and_remove(db: Database, tmp_path: Path) -> None:
     bits = _jump_bits(["00", "11", "00", "11", "00"])
-    assert db.add_bits("again", bits, 120) == 2  # same content: the existing document
+    b = _id(db, "jump-b")
+    assert db.add_bits("again", bits, 120) == b  # same content: the existing document
+    assert db.document(b).path == "jump-b"  # the first name is kept
     db.save_snapshot()
-    gen = db.stats()["generation"]
+    gen = db.shards[0].stats()["generation"]
     db.close()
-    db2 = Database.open(tmp_path / "db")
-    assert len(db2) == 3 and db2.stats()["generation"] == gen
-    np.testing.assert_array_equal(db2.bits(2), bits)
-    db2.remove(2)
+    db2 = Database.open(tmp_path / "db", write=True)
+    assert len(db2) == 3 and db2.shards[0].stats()["generation"] == gen
+    np.testing.assert_array_equal(db2.bits(b), bits)
+    db2.remove(b)
     db2.close()
     db3 = Database.open(tmp_path / "db")  # the snapshot is stale now: rebuilt from documents
-    assert [d["path"] for d in db3.documents()] == ["jump-a", "walk"]
-    assert db3.indexes["lower"].doc_ids == [1, 3]
-    assert len(list((tmp_path / "db" / "docs").iterdir())) == 4
-    with pytest.raises(KeyError, match="no document 2"):
-        db3.document(2)
+    assert sorted(d.path for d in db3.documents()) == ["jump-a", "walk"]
+    assert len(db3.shards[0].indexes["lower"].doc_ids) == 2
+    assert len(list((tmp_path / "db" / "shard-0" / "docs").iterdir())) == 4
+    with pytest.raises(KeyError, match=f"no document '{b}'"):
+        db3.document(b)
 
 
 def test_interrupted_writes_leave_a_consistent_database(db: Database, tmp_path: Path) -> None:
-    root = tmp_path / "db"
+    root = tmp_path / "db" / "shard-0"
+    b = _id(db, "jump-b")
     # an add killed after its files were renamed into place but before the row commit,
     # and one killed mid-write (a temporary file)
     (root / "docs" / ("f" * 64 + ".bits")).write_bytes(b"orphan")
     (root / "docs" / ".x.bits.123.tmp").write_bytes(b"torn")
     (root / "snapshot").write_bytes(b"garbage")  # a corrupt cache is ignored and rebuilt
     db.close()
-    db2 = Database.open(root)
+    db2 = Database.open(tmp_path / "db")
     names = {p.name for p in (root / "docs").iterdir()}
     assert not any(n.startswith("fff") or n.endswith(".tmp") for n in names)
     assert len(db2) == 3
-    r = db2.query({"example": {"doc": 2}, "query": LEAF})
-    assert {h["path"] for h in r["hits"]} == {"jump-b"}
+    r = db2.query({"example": {"doc": b}, "query": LEAF})
+    assert {h.path for h in r.hits} == {"jump-b"}
     # the catalogue is WAL-journaled
     mode = sqlite3.connect(root / "catalog.sqlite").execute("PRAGMA journal_mode").fetchone()
     assert mode[0] == "wal"
@@ -106,9 +118,10 @@ def test_open_and_create_errors(tmp_path: Path, db: Database) -> None:
     with pytest.raises(DatabaseError, match="already holds"):
         Database.create(tmp_path / "db")
     with pytest.raises(ValueError, match="holds no frame"):
-        db.query({"example": {"doc": 1, "start_s": 50, "end_s": 60}, "query": LEAF})
+        db.query({"example": {"doc": _id(db, "jump-a"), "start_s": 50, "end_s": 60},
+                  "query": LEAF})  # fmt: skip
     with pytest.raises(KeyError):
-        db.query({"example": {"doc": 99}, "query": LEAF})
+        db.query({"example": {"doc": "0123456789abcdef"}, "query": LEAF})
 
 
 @pytest.mark.parametrize(
@@ -116,24 +129,27 @@ def test_open_and_create_errors(tmp_path: Path, db: Database) -> None:
     [
         ({"query": LEAF}, "no example"),
         (
-            {"example": {"doc": 1}, "query": {"index": "middle", "features": ["F5"]}},
+            {"example": {"doc": D1}, "query": {"index": "middle", "features": ["F5"]}},
             "unknown index 'middle'",
         ),
         (
-            {"example": {"doc": 1}, "query": {"index": "lower", "features": ["F7"]}},
+            {"example": {"doc": D1}, "query": {"index": "lower", "features": ["F7"]}},
             r"not in index 'lower'",
         ),
-        ({"example": {"doc": 1}, "query": {"index": "lower", "features": []}}, "non-empty"),
-        ({"example": {"doc": 1}, "query": {"merge": [LEAF, LEAF], "theta": 0}}, r"\(0.0, 1.0\]"),
-        ({"example": {"doc": 1}, "query": {"merge": [LEAF, LEAF], "theta": 1.5}}, "theta"),
-        ({"example": {"doc": 1}, "query": {"merge": [LEAF], "theta": 0.5}}, "exactly two"),
-        ({"example": {"doc": 1}, "query": LEAF, "limit": 0}, "limit must be between"),
-        ({"example": {"doc": 1}, "query": LEAF, "limit": 10**9}, "limit must be between"),
-        ({"example": {"doc": 1}, "query": LEAF | {"mask_colums": [2]}}, "unknown key"),
-        ({"example": {"doc": 1, "path": "x.amc"}, "query": LEAF}, "exactly one of"),
-        ({"example": {"doc": 1, "start_s": 2, "end_s": 1}, "query": LEAF}, "after start_s"),
-        ({"example": {"doc": 1}, "query": LEAF, "rank": "yes"}, "true or false"),
-        ({"example": {"doc": 1, "skeleton": "13.asf"}, "query": LEAF}, "goes with a 'path'"),
+        (
+            {"example": {"doc": D1}, "query": {"index": "lower", "features": []}},
+            "selects no feature",
+        ),
+        ({"example": {"doc": D1}, "query": {"merge": [LEAF, LEAF], "theta": 0}}, r"\(0.0, 1.0\]"),
+        ({"example": {"doc": D1}, "query": {"merge": [LEAF, LEAF], "theta": 1.5}}, "theta"),
+        ({"example": {"doc": D1}, "query": {"merge": [LEAF], "theta": 0.5}}, "exactly two"),
+        ({"example": {"doc": D1}, "query": LEAF, "limit": 0}, "limit must be between"),
+        ({"example": {"doc": D1}, "query": LEAF, "limit": 10**9}, "exceeds the maximum"),
+        ({"example": {"doc": D1}, "query": LEAF | {"mask_colums": [2]}}, "unknown key"),
+        ({"example": {"doc": D1, "path": "x.amc"}, "query": LEAF}, "exactly one of"),
+        ({"example": {"doc": D1, "start_s": 2, "end_s": 1}, "query": LEAF}, "after start_s"),
+        ({"example": {"doc": D1}, "query": LEAF, "rank": "yes"}, "true or false"),
+        ({"example": {"doc": D1, "skeleton": "13.asf"}, "query": LEAF}, "goes with a 'path'"),
         ({"example": {"path": "x.amc", "skeleton": 3}, "query": LEAF}, "path of an ASF"),
         ("{not json", "not valid JSON"),
     ],
@@ -148,9 +164,9 @@ def test_spec_nesting_limit_and_tree() -> None:
     for _ in range(int(LIMITS["max_depth"])):
         node = {"merge": [node, LEAF], "theta": 0.5}
     with pytest.raises(ValueError, match="nested deeper"):
-        parse_spec({"example": {"doc": 1}, "query": node}, FS)
+        parse_spec({"example": {"doc": D1}, "query": node}, FS)
     leaf = json.dumps(LEAF)
-    qs = parse_spec(f'{{"example": {{"doc": 1}}, "query": {{"merge": [{leaf}, {leaf}], '
+    qs = parse_spec(f'{{"example": {{"doc": "{D1}"}}, "query": {{"merge": [{leaf}, {leaf}], '
                     '"theta": 0.5}}', FS)  # fmt: skip
     assert isinstance(qs.query, Merge) and isinstance(qs.query.a, Leaf)
     assert qs.limit == 100 and qs.rank is False and len(qs.leaves()) == 2
@@ -166,7 +182,7 @@ def test_amc_example_takes_its_skeleton_from_the_spec(db: Database, tmp_path: Pa
     with pytest.raises(ValueError, match="no ASF skeleton found"):
         db.query({"example": ex, "query": LEAF})
     r = db.query({"example": ex | {"skeleton": str(sample / "16.asf")}, "query": LEAF})
-    assert r["query_matrices"]["1"].count("F5") == 1  # the example was read and segmented
+    assert r.to_json()["query_matrices"]["1"].count("F5") == 1  # the example was read and segmented
 
 
 def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
@@ -175,10 +191,10 @@ def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypa
     from mocap_retrieval.indexer._warmup import warm_up
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    calls: list[dict] = []
+    calls: list[QueryResult] = []
     real = Database.query
 
-    def spy(self: Database, spec: dict) -> dict:
+    def spy(self: Database, spec: dict) -> QueryResult:
         out = real(self, spec)
         calls.append(out)
         return out
@@ -187,5 +203,5 @@ def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypa
     assert warm_up() > 0
     assert list(tmp_path.iterdir()) == []  # its temporary database is gone
     # the one query reached every stage: two leaves, a ranked result
-    assert len(calls) == 1 and len(calls[0]["query_matrices"]) == 3
-    assert calls[0]["hits"] and all(h["cost"] is not None for h in calls[0]["hits"])
+    assert len(calls) == 1 and len(calls[0].matrices) == 3
+    assert calls[0].hits and all(h.cost is not None for h in calls[0].hits)
