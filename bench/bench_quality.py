@@ -68,7 +68,7 @@ DATA = Path(
 QUERIES = Path(__file__).with_name("quality_queries.toml")
 CACHE = RESULTS_DIR / "cache"
 #: Bump when the build changes what a cached database holds.
-BUILD_VERSION = 2
+BUILD_VERSION = 3  # 3: string document ids, a Database folder of shards
 #: Derived copies in the large database: (name, mirrored, speed factor).
 DERIVED: tuple[tuple[str, bool, float], ...] = (
     ("mirror", True, 1.0),
@@ -125,13 +125,14 @@ class Built:
     pose_first : numpy.ndarray, shape=(n_docs + 1,), int64
     pose_frames : numpy.ndarray, shape=(n_rows,), int64
         Source frame of each pose row.
-    pose_docs : numpy.ndarray, shape=(n_docs,), int64
+    pose_docs : numpy.ndarray, shape=(n_docs,), str
+        Document ids, in the order the documents were added.
     build_s : float
         Seconds the build took (0 when loaded from the cache).
     """
 
     db: Any
-    names: dict[int, str]
+    names: dict[str, str]
     intervals: list[ann.Interval]
     poses: np.ndarray
     pose_first: np.ndarray
@@ -139,15 +140,32 @@ class Built:
     pose_docs: np.ndarray
     build_s: float = 0.0
     frames: int = 0
-    by_name: dict[str, int] = field(default_factory=dict)
+    by_name: dict[str, str] = field(default_factory=dict)
+    row_names: dict[int, str] = field(default_factory=dict)
+    row_of: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.by_name = {v: k for k, v in self.names.items()}
-        self.frames = int(sum(int(d["frames"]) for d in self.db.documents()))
+        self.frames = int(sum(d.frames for d in self.db.documents()))
+        # the benchmark searches the one shard's indexes directly (scan baseline, tuner):
+        # their hits name documents by the shard's internal row numbers
+        shard = self.shard
+        rows = next(iter(shard.indexes.values())).doc_ids
+        docs = shard.row_documents(np.array(rows, dtype=np.int64))
+        self.row_of = {d.doc: int(r) for r, d in zip(rows, docs, strict=True)}
+        self.row_names = {r: self.names[d] for d, r in self.row_of.items()}
+        self._pose_row = {str(d): i for i, d in enumerate(self.pose_docs.tolist())}
 
-    def pose_doc_row(self, doc: int) -> int:
-        """Index of `doc` in `pose_docs`."""
-        return int(np.searchsorted(self.pose_docs, doc))
+    @property
+    def shard(self) -> Any:
+        """The database's one shard (the benchmark builds one-shard databases)."""
+        if len(self.db.shards) != 1:
+            raise ValueError(f"the benchmark database has {len(self.db.shards)} shards, not 1")
+        return self.db.shards[0]
+
+    def pose_doc_row(self, doc: str) -> int:
+        """Index of document `doc` in `pose_docs`."""
+        return self._pose_row[doc]
 
 
 def _inputs_key(parts: Iterable[str]) -> str:
@@ -175,14 +193,14 @@ class _Builder:
         self.db = Database.create(path / "db", fs)
         self.fs = fs
         self.specs = [fs.feature(f) for f in fs.all_ids]
-        self.names: dict[int, str] = {}
+        self.names: dict[str, str] = {}
         self.intervals: list[ann.Interval] = []
         self.poses: list[np.ndarray] = []
         self.frames: list[np.ndarray] = []
-        self.docs: list[int] = []
+        self.docs: list[str] = []
 
     def add_motion(self, name: str, motion: Any, intervals: Sequence[ann.Interval],
-                   *, store_positions: bool) -> int:  # fmt: skip
+                   *, store_positions: bool) -> str:  # fmt: skip
         from mocap_retrieval.indexer.features import evaluate_features
 
         bits = np.asarray(evaluate_features(motion, self.specs), dtype=bool)
@@ -204,10 +222,10 @@ class _Builder:
         first = np.concatenate(([0], np.cumsum([len(p) for p in self.poses]))).astype(np.int64)
         poses = np.concatenate(self.poses)
         frames = np.concatenate(self.frames)
-        docs = np.array(self.docs, dtype=np.int64)
+        docs = np.array(self.docs, dtype=str)
         np.savez(self.dir / "poses.npz", poses=poses, first=first, frames=frames, docs=docs)
         meta = {
-            "names": {str(k): v for k, v in self.names.items()},
+            "names": dict(self.names),
             "intervals": [iv.__dict__ for iv in self.intervals],
         }
         (self.dir / "meta.json").write_text(json.dumps(meta))
@@ -223,8 +241,11 @@ def _load_built(path: Path, fs: Any) -> Built | None:
         return None
     meta = json.loads((path / "meta.json").read_text())
     z = np.load(path / "poses.npz")
-    db = Database.open(path / "db", fs)
-    names = {int(k): v for k, v in meta["names"].items()}
+    db = Database.open(path / "db")
+    if db.feature_set.digest != fs.digest:
+        db.close()
+        return None
+    names = {str(k): v for k, v in meta["names"].items()}
     ivs = [ann.Interval(**d) for d in meta["intervals"]]
     return Built(db, names, ivs, z["poses"], z["first"], z["frames"], z["docs"])
 
@@ -428,30 +449,29 @@ def load_queries(path: Path = QUERIES) -> list[QueryClass]:
     return out
 
 
-def _example_range(qc: QueryClass, built: Built) -> tuple[int, int, int]:
+def _example_range(qc: QueryClass, built: Built) -> tuple[str, int, int]:
+    """The example's document id and frames ``[a, e)``."""
     doc = built.by_name[qc.example_file]
-    n = int(built.db.document(doc)["frames"])
+    n = built.db.document(doc).frames
     return doc, qc.example_start, n if qc.example_end < 0 else min(qc.example_end, n)
 
 
 def _spec(qc: QueryClass, built: Built) -> dict[str, Any]:
     doc, a, e = _example_range(qc, built)
-    fps = float(built.db.document(doc)["fps"])
+    fps = float(built.db.document(doc).fps)
     example = {"doc": doc, "start_s": a / fps, "end_s": e / fps}
     return {"example": example, "query": qc.query, "rank": True, "limit": 100_000}
 
 
-def _leaf_matrices(built: Built, spec: dict[str, Any]) -> list[tuple[Any, Any]]:
-    """(index, query matrix) of every leaf, for the scan baseline."""
+def _leaf_matrices(built: Built, spec: dict[str, Any], result: Any) -> list[tuple[Any, Any]]:
+    """(index, query matrix) of every leaf, for the scan baseline: the shard's index and the
+    matrix the engine built for the leaf (`QueryResult.matrices`, left to right)."""
     from mocap_retrieval.indexer.spec import parse_spec
 
-    db = built.db
-    qs = parse_spec(spec, db.feature_set)
-    out = []
-    for leaf in qs.leaves():
-        bits, fps = db.example_bits(leaf.example or qs.example)
-        out.append((db.indexes[leaf.index], db.leaf_query(leaf, bits, fps)))
-    return out
+    qs = parse_spec(spec, built.db.feature_set)
+    indexes = built.shard.indexes
+    return [(indexes[leaf.index], m)
+            for leaf, m in zip(qs.leaves(), result.matrices, strict=True)]  # fmt: skip
 
 
 def _combine_like(node: dict[str, Any], leaf_hits: list[Any], counter: list[int]) -> Any:
@@ -477,12 +497,11 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
     db.query(spec)  # untimed: compiles the kernels, loads the example
     results = [db.query(spec) for _ in range(repeat)]
     res = results[-1]
-    t_ret = min(r["timings_ms"]["retrieval"] for r in results)
-    t_rank = min(r["timings_ms"]["ranking"] for r in results)
-    hits = [(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in res["hits"]]
+    t_ret = min(r.timings_ms["retrieval"] for r in results)
+    t_rank = min(r.timings_ms["ranking"] for r in results)
+    hits = [(built.names[h.doc], h.start_frame, h.end_frame) for h in res.hits]
     sc = ann.score(hits, built.intervals, qc.primary, qc.relevant)
-    fps = {d: float(db.document(d)["fps"]) for d in {h["doc"] for h in res["hits"]}}
-    length_s = sum((h["end_frame"] - h["start_frame"]) / fps[h["doc"]] for h in res["hits"])
+    length_s = sum(h.end_s - h.start_s for h in res.hits)
     _, ex_a, ex_e = _example_range(qc, built)
     ex_iv = (qc.example_file, ex_a, ex_e)
     self_found = any(n == ex_iv[0] and s < ex_iv[2] and ex_iv[1] < e for n, s, e in hits)
@@ -490,16 +509,16 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
         "n_gt": sc.n_gt, "found": sc.found, "hits": sc.n_hits, "relevant": sc.n_relevant,
         "top5": sc.top(5), "top10": sc.top(10), "top20": sc.top(20),
         "query_ms": t_ret, "rank_ms": t_rank, "hits_s": length_s, "self": self_found,
-        "matrices": res["query_matrices"],
+        "matrices": res.to_json()["query_matrices"],
     }  # fmt: skip
     if qc.max_cost is not None:  # the same query keeping only hits at or below the cut
-        cut = db.query({**spec, "max_cost": qc.max_cost})["hits"]
-        sc_cut = ann.score([(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in cut],
+        cut = db.query({**spec, "max_cost": qc.max_cost}).hits
+        sc_cut = ann.score([(built.names[h.doc], h.start_frame, h.end_frame) for h in cut],
                            built.intervals, qc.primary, qc.relevant)  # fmt: skip
         row.update({"found_cut": sc_cut.found, "relevant_cut": sc_cut.n_relevant,
                     "hits_cut": sc_cut.n_hits})  # fmt: skip
     if scan:
-        mats = _leaf_matrices(built, spec)
+        mats = _leaf_matrices(built, spec, res)
 
         def scan_all() -> Any:
             leaf_hits = [scan_hits(idx.arrays, m) for idx, m in mats]
@@ -509,7 +528,7 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
         t_scan_s, scanned = timed(scan_all, repeat=repeat)
         t_scan = t_scan_s * 1e3
         raw = db.query({**spec, "rank": False, "collapse": 0})  # the scan does not collapse
-        got = {(h["doc"], h["start_frame"], h["end_frame"]) for h in raw["hits"]}
+        got = {(built.row_of[h.doc], h.start_frame, h.end_frame) for h in raw.hits}
         same = scanned.as_set() == got
         row.update({"scan_ms": t_scan, "scan_same": same, "scan_ratio": t_scan / max(t_ret, 1e-6)})
     if dtw:
@@ -531,7 +550,7 @@ def _dtw_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
     rows = np.searchsorted(built.pose_first, start, side="right") - 1
     hits = []
     for s, e, rr in zip(start.tolist(), end.tolist(), rows.tolist(), strict=True):
-        d = int(built.pose_docs[rr])
+        d = str(built.pose_docs[rr])
         f = built.pose_frames
         hits.append((built.names[d], int(f[s]), int(f[e - 1]) + 1))
     sc_all = ann.score(hits, built.intervals, qc.primary, qc.relevant)

@@ -45,8 +45,8 @@ LEAVES = [
 
 
 def _prepare(path: str) -> tuple[str, np.ndarray, float] | None:
-    from mocap_retrieval.indexer.database import prepare_file
     from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.shard import prepare_file
 
     try:
         p = prepare_file(path, load_feature_set(None))
@@ -60,7 +60,7 @@ def _collection(quick: bool, db_path: Path | None) -> list[tuple[str, np.ndarray
         from mocap_retrieval.indexer.database import Database
 
         with Database.open(db_path) as db:
-            return [(d["path"], db.bits(d["id"]), float(d["fps"])) for d in db.documents()]
+            return [(d.path, db.bits(d.doc), float(d.fps)) for d in db.documents()]
     files = sorted(str(p) for p in (DATA / "cmu_asfamc").rglob("*.amc"))
     files += sorted(str(p) for p in (DATA / "hdm05" / "cut_amc").rglob("*.amc"))
     if quick:

@@ -11,19 +11,19 @@ measures, each phase in its own process so that peak memory is that phase's:
   per take); the parent ingests each document through `Database.add_bits` (bits, plus
   positions unless ``--no-positions``: what a real ingest stores) and writes the snapshot.
   Throughput: frames/s of each worker (its busy time), of the database adds, and in total
-  (frames over wall time, reading the sources excluded). The same documents also go,
-  round-robin and bits only, into 2- and 4-shard service folders (timed apart); the database
-  itself is the 1-shard folder's shard.
+  (frames over wall time, reading the sources excluded). The same documents also go, bits
+  only, into databases of 2 and 4 shards (each document on the shard of its id; timed apart);
+  the embedded database is the 1-shard one.
 * **index size**: bytes per frame on disk (catalogue, bit bundles, snapshot; positions apart)
   and in memory (the index arrays and ranking progressions, and the growth of the process's
   resident memory when the database is opened).
 * **embedded queries**: about 20 real examples from the annotations (`QUERY_CLASSES`), each
   run once to warm up, then ``--repeats`` times: p50/p99 of the index query (``retrieval``),
   of DTW ranking, and of both together (the example's reading excluded).
-* **service**: ``mocap serve`` on the 1-, 2- and 4-shard folders; the same queries as
-  prebuilt ``SearchMotions`` requests (poses read once), timed round trip at the client, with
-  the service's own retrieval and ranking times; peak memory of the query service and of each
-  shard process.
+* **service**: ``mocap serve`` on the 1-, 2- and 4-shard databases (served in place); the
+  same queries as prebuilt ``SearchMotions`` requests (poses read once), timed round trip at
+  the client, with the service's own retrieval and ranking times; peak memory of the query
+  service and of each shard process.
 
 The cost-growth exponent is the log-log least-squares slope of each figure against frames
 (1 is linear). Rows are printed and written with `bench._report.report` as ``scale``. The
@@ -156,10 +156,9 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
     n_target = round(size_m * 1e6)
     plan = plan_documents([m.n_frames for m in _SOURCES], n_target, DOC_FRAMES, seed)
     svc = {n: work / f"svc{n}" for n in SHARD_COUNTS}
-    for d in svc.values():
-        d.mkdir(parents=True, exist_ok=True)
-    main_db = Database.create(svc[1] / "shard-0", _FEATURE_SET)
-    shard_dbs = {n: [Database.create(svc[n] / f"shard-{k}", _FEATURE_SET) for k in range(n)]
+    main_db = Database.create(svc[1], _FEATURE_SET)
+    # the same documents in databases of n shards (each document on the shard of its id)
+    shard_dbs = {n: Database.create(svc[n], _FEATURE_SET, shards=n)
                  for n in SHARD_COUNTS if n > 1}  # fmt: skip
     n_feat = len(_FEATURE_SET.all_ids)
     add_s = shard_s = 0.0
@@ -177,21 +176,20 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
             ta = time.perf_counter()
             main_db.add_bits(f"synth/doc{i:05d}", bits, FPS, pos)
             tb = time.perf_counter()
-            for n_sh, dbs in shard_dbs.items():
-                dbs[i % n_sh].add_bits(f"synth/doc{i:05d}", bits, FPS)
+            for sharded in shard_dbs.values():
+                sharded.add_bits(f"synth/doc{i:05d}", bits, FPS)
             shard_s += time.perf_counter() - tb
             add_s += tb - ta
     ts = time.perf_counter()
     main_db.save_snapshot()
     snap_s = time.perf_counter() - ts
     wall = time.perf_counter() - t1
-    for dbs in shard_dbs.values():
-        for db in dbs:
-            db.save_snapshot()
-            db.close()
+    for sharded in shard_dbs.values():
+        sharded.save_snapshot()
+        sharded.close()
     stats = main_db.stats()
     mem = sum(stats["index_bytes"].values())
-    prog = main_db.progressions
+    prog = main_db.shards[0].progressions
     mem_prog = int(sum(a.nbytes for a in prog._arrays()))
     main_db.close()
     pos_bytes = sum(p.stat().st_size for p in (svc[1] / "shard-0/docs").glob("*.pos"))
@@ -252,7 +250,7 @@ def _phase_query(work: Path, repeats: int) -> dict:
     _warm_up(work / "warm-up", specs)
     rss0 = _rss_mb()
     t0 = time.perf_counter()
-    db = Database.open(work / "svc1/shard-0")
+    db = Database.open(work / "svc1")
     open_s = time.perf_counter() - t0
     for _, spec in specs:  # warm-up: example files cached, index arrays built, numba loaded
         db.query(spec)
@@ -261,11 +259,11 @@ def _phase_query(work: Path, repeats: int) -> dict:
     for _ in range(repeats):
         for _, spec in specs:
             t = db.query(spec)
-            tm = t["timings_ms"]
+            tm = t.timings_ms
             ret.append(tm["retrieval"])
             rnk.append(tm["ranking"])
             both.append(tm["total"] - tm["example"])
-            hits.append(t["total_hits"])
+            hits.append(t.total_hits)
     db.close()
     return {
         "open_s": open_s,
@@ -296,9 +294,9 @@ def _phase_service(work: Path, n_shards: int, repeats: int) -> dict:
     from mocap.query.v1 import query_pb2_grpc
     from mocap_retrieval.query_service.client import Client
 
+    # the database of n_shards shards, one shard server per shard folder
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve",
-           str(work / f"svc{n_shards}"),
-           "--shards", str(n_shards), "--json"]  # fmt: skip
+           str(work / f"svc{n_shards}"), "--json"]  # fmt: skip
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

@@ -1,12 +1,12 @@
 """``mocap bench service``: many concurrent clients against the gRPC service on loopback.
 
 Builds a database of real feature bits (the bundled CMU takes, each copied with a different
-leading cut so every document is distinct content) split over 4 shard folders by
-the service's placement rule, starts ``mocap serve`` on it (4 shard processes and the query
+leading cut so every document is distinct content) in a database of 4 shards (each document
+on the shard of its id), starts ``mocap serve`` on it (4 shard processes and the query
 service, loopback), and lets `--clients` threads (default 32) send the demo's jumping-jack
 query (legs merged with arms, ranked, top 100) for `--seconds`. Reports throughput, p50/p99
-latency and errors, against the same query run in process on the same shard databases (the
-four shard databases queried one after another, i.e. one process doing all the work).
+latency and errors, against the same query run in process on the same database (its four
+shards searched one after another, i.e. one process doing all the work).
 
 ``--quick``: 100k frames and 5 s; otherwise 1M frames and 20 s.
 """
@@ -43,17 +43,16 @@ def _spec() -> dict[str, Any]:
 
 
 def _build(folder: Path, target_frames: int) -> dict[str, Any]:
-    """Shard databases of at least `target_frames` frames; returns what was built."""
-    from mocap_retrieval.indexer.database import Database, prepare_file
+    """A database of `N_SHARDS` shards and at least `target_frames` frames; returns what was
+    built."""
+    from mocap_retrieval.indexer.database import Database
     from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.shard import prepare_file
     from mocap_retrieval.plugins import SAMPLE_DATA
-    from mocap_retrieval.query_service._cli_service import service_config
-    from mocap_retrieval.query_service.planner import assign_shard
 
     fs = load_feature_set(None)
-    service_config(folder, N_SHARDS)
     sources = [prepare_file(f, fs) for f in sorted((SAMPLE_DATA / "cmu").glob("*.amc"))]
-    dbs = [Database.create(folder / f"shard-{k}", fs) for k in range(N_SHARDS)]
+    db = Database.create(folder, fs, shards=N_SHARDS)
     frames = docs = 0
     k = 0
     t0 = time.perf_counter()
@@ -61,53 +60,41 @@ def _build(folder: Path, target_frames: int) -> dict[str, Any]:
         src = sources[k % len(sources)]
         cut = (k // len(sources)) * 7 % max(1, src.bits.shape[0] // 2)
         bits = src.bits[cut:]
-        import hashlib
-
-        digest = hashlib.sha256(np.packbits(bits).tobytes() + str(cut).encode()).hexdigest()
-        db = dbs[assign_shard(digest, N_SHARDS)]
-        db.add_bits(f"{Path(src.path).stem}+{cut}", bits, src.fps)
+        db.add_bits(f"{Path(src.path).stem}+{cut}", bits, src.fps)  # on the shard of its id
         frames += bits.shape[0]
         docs += 1
         k += 1
-    for db in dbs:
-        db.save_snapshot()
-        db.close()
+    db.save_snapshot()
+    db.close()
     return {"frames": frames, "documents": docs, "build_s": time.perf_counter() - t0}
 
 
 def _in_process(folder: Path, spec: dict[str, Any], repeat: int) -> tuple[float, float]:
-    """Best times (ms) of the query over the four shard databases in this process.
+    """Best times (ms) of the query over the four-shard database in this process.
 
     Returns the embedded `Database.query` (which reads and evaluates the example file every
-    time) and the shards' own work (`ShardStore.search` with the example's bits evaluated
-    once, as the query service sends them), both summed over the four databases.
+    time, then searches the four shards) and the shards' own work (`engine.search_shard` with
+    the example's bits evaluated once, as the query service sends them), summed over the
+    four shards.
     """
-    from mocap_retrieval.indexer._convert import bits_to_proto
     from mocap_retrieval.indexer.database import Database
-    from mocap_retrieval.indexer.features import evaluate_features
-    from mocap_retrieval.indexer.search import ShardStore, frame_range
-    from mocap_retrieval.plugins import read_motion
+    from mocap_retrieval.indexer.engine import resolve_examples, search_shard
+    from mocap_retrieval.indexer.spec import parse_spec
 
-    stores = [ShardStore(Database.open(folder / f"shard-{k}")) for k in range(N_SHARDS)]
-    fs = stores[0].feature_set
-    ex = spec["example"]
-    motion = read_motion(ex["path"])
-    a, b = frame_range(motion.n_frames, motion.fps, ex["start_s"], ex["end_s"])
-    bits = evaluate_features(motion, fs.features)[a:b]
-    msg = bits_to_proto(bits, motion.fps, fs.all_ids, fs.digest)
-    shard_spec = {**spec, "example": {"features": msg}}
+    db = Database.open(folder)
     try:
+        qs = parse_spec(spec, db.feature_set)
+        resolved = resolve_examples(qs, db.example_bits)
+        runs = (lambda: db.query(spec), lambda: [search_shard(resolved, s) for s in db.shards])
         best = [float("inf"), float("inf")]
         for _ in range(repeat + 1):  # the first round warms up numba and caches
-            for i, run in enumerate((lambda s: s.db.query(spec), lambda s: s.search(shard_spec))):
+            for i, run in enumerate(runs):
                 t0 = time.perf_counter()
-                for s in stores:
-                    run(s)
+                run()
                 best[i] = min(best[i], time.perf_counter() - t0)
         return best[0] * 1e3, best[1] * 1e3
     finally:
-        for s in stores:
-            s.close()
+        db.close()
 
 
 def _load(address: str, spec: dict[str, Any], clients: int, seconds: float) -> dict[str, Any]:

@@ -72,12 +72,15 @@ class _Scorer:
     example's interval (or its image in a copy) are in no fold; so are hits that overlap only
     intervals left unjudged for the class (a distractor whose description names it), as in
     `bench._annotations.score`.
+
+    `table` takes `Hits` as the database's one shard searches them: documents by the shard's
+    row numbers (`bench_quality.Built.row_names`).
     """
 
     def __init__(self, built: bq.Built, qc: bq.QueryClass, ex: tuple[str, int, int]) -> None:
         rel = set(qc.primary) | set(qc.relevant)
-        self.names = built.names
-        frames = {name: int(built.db.document(d)["frames"]) for d, name in built.names.items()}
+        self.names = built.row_names
+        frames = {name: built.db.document(d).frames for d, name in built.names.items()}
         self.ex: dict[str, tuple[int, int]] = {}
         for name in built.names.values():
             if bq.source_of(name) == ex[0]:
@@ -166,12 +169,14 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
 
     db = built.db
     doc, ex_a, ex_e = bq._example_range(qc, built)
-    bits, fps = db.bits(doc)[ex_a:ex_e], float(db.document(doc)["fps"])
+    shard = built.shard  # the indexes are searched directly, as the engine does per shard
+    bits = db.bits(doc)[ex_a:ex_e]
+    fps = float(db.document(doc).fps)
     codes = segment_codes(encode(bits)).codes
 
     def final_costs(hits: Any) -> tuple[Any, np.ndarray]:
         """The hits as the benchmark's queries return them, ranked then collapsed; costs."""
-        ranked, costs = rank(codes, db.progressions, hits)
+        ranked, costs = rank(codes, shard.progressions, hits)
         out, kept = collapse_ranked(ranked, costs, DEFAULTS["collapse"])
         assert kept is not None
         return out, kept
@@ -189,20 +194,20 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
     scorer = _Scorer(built, qc, (qc.example_file, ex_a, ex_e))
     first = qc.query["merge"][0] if "merge" in qc.query else qc.query
     idx_a = first["index"]
-    others = [n for n in db.indexes if n != idx_a]
+    others = [n for n in shard.indexes if n != idx_a]
 
     def leaves(index: str, sizes: Iterable[int]) -> list[tuple[dict[str, Any], Any, Any]]:
         out = []
-        ids = db.indexes[index].feature_ids
+        ids = shard.indexes[index].feature_ids
         for k in sizes:
             for feats in itertools.combinations(ids, k):
                 for mask in MASKS:
                     leaf = Leaf(index, tuple(feats), mask_shorter_than_s=mask, trim_rest=True)
                     try:
-                        matrix = db.leaf_query(leaf, bits, fps)
+                        matrix = _leaf_matrix(leaf, bits, fps, shard)
                     except ValueError:  # everything masked: not a query
                         continue
-                    hits = db.indexes[index].search(matrix)
+                    hits = shard.indexes[index].search(matrix)
                     tab = scorer.table(final(hits))
                     out.append((_leaf_node(index, feats, mask), hits, tab))
         return out
@@ -240,6 +245,16 @@ def tune_class(qc: bq.QueryClass, built: bq.Built, min_recall: float) -> dict[st
         held = [results["fold0"][name], results["fold1"][name]]
         results["held_out" + name[4:]] = tuple(int(a + b) for a, b in zip(*held, strict=True))
     return results
+
+
+def _leaf_matrix(leaf: Any, bits: np.ndarray, fps: float, shard: Any) -> Any:
+    """The query matrix of `leaf` for example bits (shape ``(n_frames, n_features)``, every
+    feature of the set), built by the engine's own rule for `shard`."""
+    from mocap_retrieval.indexer import engine
+    from mocap_retrieval.indexer.spec import BitsExample
+
+    fs = shard.feature_set
+    return engine._matrix(leaf, BitsExample(bits, fps, tuple(fs.all_ids), fs.digest), shard)
 
 
 def _choose_cut(scorer: _Scorer, costs: np.ndarray, tab: Any, train: tuple[int, ...],
@@ -282,10 +297,10 @@ def _on_large(qc: bq.QueryClass, large: bq.Built, res: dict[str, Any]) -> dict[s
             spec = {**bq._spec(qc, large), "query": r["node"]}
             if sel == "max_cost" and math.isfinite(r["max_cost"]):
                 spec["max_cost"] = r["max_cost"]
-            hits = large.db.query(spec)["hits"]
-            got = Hits.make(np.array([h["doc"] for h in hits], dtype=np.int64),
-                            np.array([h["start_frame"] for h in hits], dtype=np.int64),
-                            np.array([h["end_frame"] for h in hits], dtype=np.int64))  # fmt: skip
+            hits = large.db.query(spec).hits
+            got = Hits.make(np.array([large.row_of[h.doc] for h in hits], dtype=np.int64),
+                            np.array([h.start_frame for h in hits], dtype=np.int64),
+                            np.array([h.end_frame for h in hits], dtype=np.int64))  # fmt: skip
             fig = scorer.figures(scorer.table(got), test)
             if name == "all":
                 out["all" + tag] = fig
@@ -350,7 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if large is not None:
             res["large"] = _on_large(qc, large, res)
         cur = built.db.query(bq._spec(qc, built))
-        hits = [(built.names[h["doc"]], h["start_frame"], h["end_frame"]) for h in cur["hits"]]
+        hits = [(built.names[h.doc], h.start_frame, h.end_frame) for h in cur.hits]
         sc = ann.score(hits, built.intervals, qc.primary, qc.relevant)
         cur_scores[qc.name] = (sc.found, sc.n_gt, sc.n_relevant, sc.n_hits)
         rows.append({

@@ -111,8 +111,8 @@ def test_tuner_scores_as_the_query_path_does(small: bq.Built, name: str) -> None
            for iv in small.intervals]  # fmt: skip
 
     def figures(spec: dict) -> tuple[int, int, int, int]:
-        got = [(small.names[h["doc"]], h["start_frame"], h["end_frame"])
-               for h in small.db.query(spec)["hits"]]  # fmt: skip
+        got = [(small.names[h.doc], h.start_frame, h.end_frame)
+               for h in small.db.query(spec).hits]  # fmt: skip
         sc = ann.score([h for h in got if off_example(*h)], ivs, qc.primary,
                        (*qc.relevant, "example"))  # fmt: skip
         return sc.found, sc.n_gt, sc.n_relevant, sc.n_hits
@@ -178,7 +178,7 @@ def test_tuner_scorer_folds_copies_with_their_file_and_skips_unjudged(
     qc = replace(next(q for q in bq.load_queries() if q.name == "jump"),
                  example_file=jack, example_start=0, example_end=100)  # fmt: skip
     scorer = bt._Scorer(built, qc, (jack, 0, 100))
-    doc = built.by_name
+    doc = {name: built.row_of[d] for name, d in built.by_name.items()}  # the shard's rows
     warp_ex = round(50 * scale)  # inside the example's image in the fast copy
     hits = _hits([(doc[jack], 10, 40), (doc[f"warp1.25/{jack}"], warp_ex, warp_ex + 5),
                   (doc[f"warp1.25/{jack}"], 400, 420), (doc[jump], 10, 50)])  # fmt: skip
