@@ -136,6 +136,7 @@ def migrate(path: str | Path, feature_set: FeatureSet | None = None) -> dict[str
                         positions=pos["positions"],
                         joint_names=tuple(str(j) for j in pos["joint_names"]),
                         options=str(row["options"]),
+                        added=float(row["added"]),
                     )
                 )
                 old = int(row["id"]) if len(shards) == 1 else int(row["id"]) * len(shards) + k

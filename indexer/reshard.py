@@ -86,6 +86,7 @@ def reshard(
                         positions=positions,
                         joint_names=joints,
                         options=d.options,
+                        added=d.added,
                     )
                 )
                 if progress is not None:

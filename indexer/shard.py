@@ -135,6 +135,8 @@ class PreparedDocument:
     joint_names : tuple of str
     options : str
         The reader options as JSON.
+    added : float, optional
+        Unix time it was first added (a reshard or migration keeps it); None: now.
     """
 
     path: str
@@ -148,6 +150,7 @@ class PreparedDocument:
     positions: np.ndarray
     joint_names: tuple[str, ...]
     options: str
+    added: float | None = None
 
 
 def prepare_file(
@@ -533,7 +536,8 @@ class Shard:
                     "INSERT INTO documents (doc, path, sha256, key, format, frames, fps, hl, "
                     "added, options, joints, segments) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (prep.doc, prep.path, prep.sha256, prep.key, prep.format,
-                     int(prep.bits.shape[0]), prep.fps, hl, time.time(), prep.options,
+                     int(prep.bits.shape[0]), prep.fps, hl,
+                     time.time() if prep.added is None else float(prep.added), prep.options,
                      json.dumps(prep.joint_names), json.dumps(seg_counts)),
                 )  # fmt: skip
                 self._conn.execute(

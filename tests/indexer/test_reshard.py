@@ -33,21 +33,17 @@ def _state(path: Path) -> tuple[int, list, list]:
         return len(db.shards), docs, answers(db, specs(db))
 
 
-def _no_added(docs: list) -> list:
-    return [{k: v for k, v in d.items() if k != "added"} for d in docs]
-
-
 def test_reshard_1_3_2_keeps_ids_hits_and_costs(one: tuple[Path, list, list]) -> None:
     path, docs, hits = one
     assert all(rows for rows, _ in hits)
     out = reshard(path, 3)
     assert out == {"documents": 4, "shards_before": 1, "shards_after": 3}
     n, docs3, hits3 = _state(path)
-    assert n == 3 and _no_added(docs3) == _no_added(docs) and hits3 == hits
+    assert n == 3 and docs3 == docs and hits3 == hits  # "added" times included
     assert not (path / "shard-0").exists()  # the old layout is gone
     assert reshard(path, 2)["shards_after"] == 2
     n, docs2, hits2 = _state(path)
-    assert n == 2 and _no_added(docs2) == _no_added(docs) and hits2 == hits
+    assert n == 2 and docs2 == docs and hits2 == hits
     assert len(list(path.glob("layout-*"))) == 1  # only the current layout is left
     # the database stays writable after the reshard: a new file lands on its id's shard
     with Database.open(path, write=True) as db:
@@ -78,7 +74,7 @@ def test_a_reshard_killed_mid_copy_leaves_the_old_layout_serving(
     assert json.loads((path / "database.json").read_text())["shards"] == 3
     assert len(list(path.glob("layout-*"))) == 1
     n, docs3, hits3 = _state(path)
-    assert n == 3 and _no_added(docs3) == _no_added(docs) and hits3 == hits
+    assert n == 3 and docs3 == docs and hits3 == hits
 
 
 def test_reshard_refuses_a_bad_count_and_a_held_lock(one: tuple[Path, list, list]) -> None:
