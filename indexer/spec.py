@@ -293,31 +293,41 @@ def _collect(node: Node, out: list[Leaf]) -> None:
 
 
 def _keys(obj: Mapping[str, Any], allowed: set[str], where: str) -> None:
-    extra = sorted(set(obj) - allowed)
+    extra = sorted(set(obj) - allowed, key=str)
     if extra:
-        raise SpecError(f"{where}: unknown key(s) {extra}; allowed: {sorted(allowed)}",
-                        field=where, keys=",".join(extra))  # fmt: skip
+        raise SpecError(f"{where}: unknown key(s) {_show(extra)}; allowed: {sorted(allowed)}",
+                        field=where, keys=_show(",".join(map(str, extra))))  # fmt: skip
 
 
 def _number(v: Any, where: str, lo: float, hi: float, *, open_lo: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, (int, float))
+        or (isinstance(v, float) and not math.isfinite(v))
+    ):
         raise SpecError(f"{where} must be a number, got {_show(v)}", field=where)
-    if (v <= lo if open_lo else v < lo) or v > hi:
+    if (v <= lo if open_lo else v < lo) or v > hi:  # exact for ints of any size
         bracket = "(" if open_lo else "["
-        raise SpecError(f"{where} must be in {bracket}{lo}, {hi}], got {v}", field=where)
-    return float(v)
+        raise SpecError(f"{where} must be in {bracket}{lo}, {hi}], got {_show(v)}", field=where)
+    try:
+        return float(v)
+    except OverflowError:
+        raise SpecError(f"{where} is too large: {_show(v)}", field=where) from None
 
 
 def _int(v: Any, where: str, lo: int, hi: float) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         raise SpecError(f"{where} must be an integer, got {_show(v)}", field=where)
     if not lo <= v <= hi:
-        raise SpecError(f"{where} must be between {lo} and {int(hi)}, got {v}", field=where)
+        raise SpecError(f"{where} must be between {lo} and {int(hi)}, got {_show(v)}",
+                        field=where)  # fmt: skip
     return int(v)
 
 
 def _show(v: Any) -> str:
     """A value for a message, cut short (a message never echoes a huge input)."""
+    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 128:
+        return f"an integer of {v.bit_length()} bits"  # repr would be huge (or refused)
     text = repr(v)
     return text if len(text) <= 60 else text[:57] + "..."
 
@@ -337,10 +347,10 @@ def parse_doc_id(value: Any, where: str = "doc") -> str:
     if isinstance(value, int) and not isinstance(value, bool):
         raise SpecError(
             f"{where}: document ids are strings since version 0.2 (a digest of the file's "
-            f"content, e.g. \"3f2a9c01d4e5b6a7\"), not the integer {value}; 'mocap migrate DB' "
-            "prints the new id of every old one",
+            f'content, e.g. "3f2a9c01d4e5b6a7"), not the integer {_show(value)}; \'mocap migrate '
+            "DB' prints the new id of every old one",
             field=where,
-            doc=value,
+            doc=value if value.bit_length() < 64 else _show(value),
         )
     if not isinstance(value, str) or not _DOC_ID.fullmatch(value):
         raise SpecError(
@@ -455,14 +465,15 @@ class _Parser:
         feats = obj.get("features")
         if isinstance(feats, list) and not feats:
             raise NoFeatureSelectedError(
-                f"{where}: a leaf on index {index!r} selects no feature: list some in 'features'",
-                index=index,
+                f"{where}: a leaf on index {_show(index)} selects no feature: list some in "
+                "'features'",
+                index=index[:60],
             )
         if not isinstance(feats, list) or not all(isinstance(f, str) for f in feats):
             raise SpecError(f"{where}.features must be a non-empty list of feature ids",
                             field=f"{where}.features")  # fmt: skip
         if len(set(feats)) != len(feats):
-            raise SpecError(f"{where}.features lists a feature twice: {feats}",
+            raise SpecError(f"{where}.features lists a feature twice: {_show(feats)}",
                             field=f"{where}.features")  # fmt: skip
         fs = self.feature_set
         if fs is not None:
@@ -577,8 +588,10 @@ def parse_spec(
         raise SpecError("rank must be true or false", field="rank")
     limit = spec.get("limit", DEFAULTS["limit"])
     if isinstance(limit, int) and not isinstance(limit, bool) and limit > limits.max_hits:
-        raise TooManyHitsError(f"limit {limit} exceeds the maximum of {limits.max_hits} hits",
-                               limit=limit, max_hits=limits.max_hits)  # fmt: skip
+        raise TooManyHitsError(
+            f"limit {_show(limit)} exceeds the maximum of {limits.max_hits} hits",
+            limit=limit if limit.bit_length() < 64 else _show(limit), max_hits=limits.max_hits,
+        )  # fmt: skip
     limit = _int(limit, "limit", 1, limits.max_hits)
     max_cost = spec.get("max_cost")
     if max_cost is not None:
