@@ -205,3 +205,91 @@ def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypa
     # the one query reached every stage: two leaves, a ranked result
     assert len(calls) == 1 and len(calls[0].matrices) == 3
     assert calls[0].hits and all(h.cost is not None for h in calls[0].hits)
+
+
+USER_SET = """
+name = "elbows_too"
+version = 1
+extends = "table1"
+description = "Table 1 plus an index of two elbow features (angle below 150 degrees)"
+
+[[features]]
+id = "U1"
+name = "elbow_below_150_right"
+type = "bent"
+joints = ["rshoulder", "relbow", "rwrist"]
+threshold = 150
+twin = { id = "U2", name = "elbow_below_150_left" }
+
+[indexes]
+elbows = ["U1", "U2"]
+"""
+
+
+def test_a_user_feature_set_lives_in_the_database(tmp_path: Path) -> None:
+    sample = Path(__file__).resolve().parents[2] / "plugins/sample_data/cmu"
+    toml = tmp_path / "mine.toml"
+    toml.write_text(USER_SET)
+    spec = {
+        "example": {"path": str(sample / "13_29.amc"), "start_s": 0.5, "end_s": 1.6},
+        "query": {"merge": [{"index": "elbows", "features": ["U1", "U2"]},
+                            {"index": "lower", "features": ["F3", "F4"]}], "theta": 0.3},
+        "rank": True,
+    }  # fmt: skip
+    with Database.create(tmp_path / "db", toml) as db:
+        for f in ("13_29.amc", "13_30.amc", "16_01.amc"):
+            db.add_file(sample / f)
+        before = db.query(spec).to_json()
+    assert before["hits"] and before["query_matrices"]["1"].count("U1") == 1
+    toml.unlink()  # the TOML is gone: the database keeps its own definition
+    with Database.open(tmp_path / "db") as db:
+        assert db.feature_set.name == "elbows_too"
+        assert set(db.feature_set.indexes) == {"lower", "upper", "elbows"}
+        after = db.query(spec).to_json()
+        # the example file is evaluated with the stored definition of U1/U2
+        assert after["hits"] == before["hits"]
+        assert after["query_matrices"] == before["query_matrices"]
+        with pytest.raises(ValueError, match="not in index 'elbows'"):
+            db.query({**spec, "query": {"index": "elbows", "features": ["F5"]}})
+
+
+_OPEN = """
+import sys
+from mocap_retrieval.indexer.database import Database
+try:
+    with Database.open(sys.argv[1], write=sys.argv[2] == "write") as db:
+        print("opened", len(db))
+except Exception as exc:
+    print(type(exc).__name__, exc)
+    sys.exit(3)
+"""
+
+
+def _open_elsewhere(path: Path, mode: str) -> tuple[int, str]:
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", _OPEN, str(path), mode], capture_output=True,
+                       text=True, timeout=120, check=False)  # fmt: skip
+    return p.returncode, p.stdout.strip()
+
+
+def test_one_writer_at_a_time(db: Database, tmp_path: Path) -> None:
+    import os
+
+    path = tmp_path / "db"
+    db.close()  # the fixture's writer lock
+    with Database.open(path, write=True, holder="the-test-writer"):
+        rc, out = _open_elsewhere(path, "write")
+        assert rc == 3 and "DatabaseError" in out, out
+        assert f"being written by the-test-writer (pid {os.getpid()})" in out
+        rc, out = _open_elsewhere(path, "read")  # readers never take the lock
+        assert (rc, out) == (0, "opened 3")
+    rc, out = _open_elsewhere(path, "write")  # released on close
+    assert (rc, out) == (0, "opened 3")
+    with Database.open(path) as ro:
+        with pytest.raises(DatabaseError, match="read-only"):
+            ro.add_bits("more", _jump_bits(["00", "11"]), 120)
+        with pytest.raises(DatabaseError, match="read-only"):
+            ro.remove(ro.documents()[0].doc)
+        assert len(ro) == 3
