@@ -501,7 +501,7 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
     t_rank = min(r.timings_ms["ranking"] for r in results)
     hits = [(built.names[h.doc], h.start_frame, h.end_frame) for h in res.hits]
     sc = ann.score(hits, built.intervals, qc.primary, qc.relevant)
-    length_s = sum(h.end_s - h.start_s for h in res.hits)
+    length_s = sum((h.end_frame - h.start_frame) / h.fps for h in res.hits)
     _, ex_a, ex_e = _example_range(qc, built)
     ex_iv = (qc.example_file, ex_a, ex_e)
     self_found = any(n == ex_iv[0] and s < ex_iv[2] and ex_iv[1] < e for n, s, e in hits)
