@@ -267,7 +267,12 @@ class Database:
         return sum(len(s) for s in self.shards)
 
     def __contains__(self, doc: object) -> bool:
-        return isinstance(doc, str) and doc in self.shard_for(doc)
+        if not isinstance(doc, str):
+            return False
+        try:
+            return doc in self.shard_for(doc)
+        except KeyError:  # not even an id (e.g. not hex): not here
+            return False
 
     def shard_for(self, doc: str) -> Shard:
         """The shard that holds (or would hold) document `doc`."""
