@@ -112,6 +112,15 @@ def test_interrupted_writes_leave_a_consistent_database(db: Database, tmp_path: 
     assert mode[0] == "wal"
 
 
+def test_membership_of_ids_and_non_ids(db: Database) -> None:
+    a = _id(db, "jump-a")
+    assert a in db and db.document(a).path == "jump-a"
+    for other in ("0123456789abcdef", "not-hex", "", 1, None):
+        assert other not in db  # never raises
+    with pytest.raises(KeyError, match="no document 'not-hex'"):
+        db.document("not-hex")
+
+
 def test_open_and_create_errors(tmp_path: Path, db: Database) -> None:
     with pytest.raises(DatabaseError, match="not a mocap database"):
         Database.open(tmp_path / "nothing")
