@@ -442,16 +442,15 @@ class ServiceBackend(FileBackend):
                 self._client = Client(self.address, timeout_s=self.timeout_s, **self.connection)
             return fn(self._client, *args)
         except ServiceCallError as exc:
-            raise BackendError(
-                f"query service {self.address}: {what} failed: {exc}",
-                getattr(exc, "reason", None) or None,
-            ) from exc
-        except (ValueError, OSError) as exc:
-            raise BackendError(f"query service {self.address}: {what}: {exc}") from exc
+            raise BackendError(f"query service {self.address}: {what} failed: {exc}",
+                               exc.reason) from exc  # fmt: skip
+        except (ValueError, OSError) as exc:  # a MocapError refused before sending, too
+            raise BackendError(f"query service {self.address}: {what}: {exc}",
+                               getattr(exc, "reason", None)) from exc  # fmt: skip
 
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
         """Send the SPEC to the service; its error becomes `BackendError`."""
-        return dict(self._call("the query", lambda c, s: c.query(s), dict(spec)))
+        return dict(self._call("the query", lambda c, s: c.query(s).to_json(), dict(spec)))
 
     def list_documents(self) -> list[dict[str, Any]]:
         """The service's documents: ``{"doc", "path", "frames", "fps"}``."""
