@@ -60,6 +60,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("db", type=Path, help="database folder (created when it does not exist)")
     p.add_argument("--shards", type=int,
                    help=f"shards (a new database: default {_DEFAULT_SHARDS})")  # fmt: skip
+    p.add_argument("--reshard", action="store_true",
+                   help="with --shards N: reshard a database of another count first")  # fmt: skip
     p.add_argument("--listen", help="HOST:PORT (default: the config's, else 127.0.0.1:0)")
     p.add_argument("--config", type=Path, help="service TOML (default DB/service.toml)")
     p.add_argument("--json", action="store_true", help="print the address as JSON")
@@ -145,7 +147,9 @@ class ServePlan:
     database: Path | None
 
 
-def serve_plan(db: Path, shards: int | None, config: Path | None = None) -> ServePlan:
+def serve_plan(
+    db: Path, shards: int | None, config: Path | None = None, *, reshard: bool = False
+) -> ServePlan:
     """How to serve `db` (see the module docstring).
 
     Raises
@@ -160,7 +164,7 @@ def serve_plan(db: Path, shards: int | None, config: Path | None = None) -> Serv
         is_database,
         is_legacy_database,
         read_manifest,
-        shard_dir,
+        shard_dirs,
         stored_feature_set,
     )
     from mocap_retrieval.indexer.feature_set import load_feature_set
@@ -185,10 +189,16 @@ def serve_plan(db: Path, shards: int | None, config: Path | None = None) -> Serv
         Database.create(db, shards=shards or _DEFAULT_SHARDS).close()
     n = int(read_manifest(db)["shards"])
     if shards is not None and shards != n:
-        raise ValueError(f"{db.name} has {n} shards; run 'mocap reshard {db.name} --shards "
-                         f"{shards}' first, or leave --shards out")  # fmt: skip
-    cfg = ServiceConfig(shards=[ShardConfig(name=f"shard-{k}", path=shard_dir(db, k))
-                                for k in range(n)])  # fmt: skip
+        if not reshard:
+            raise ValueError(
+                f"{db.name} has {n} shards; run 'mocap reshard {db.name} --shards {shards}' "
+                "first (or add --reshard), or leave --shards out"
+            )
+        from mocap_retrieval.indexer.reshard import reshard as do_reshard
+
+        do_reshard(db, shards)
+    cfg = ServiceConfig(shards=[ShardConfig(name=f"shard-{k}", path=d)
+                                for k, d in enumerate(shard_dirs(db))])  # fmt: skip
     return ServePlan(cfg, stored_feature_set(db), db)
 
 
@@ -268,7 +278,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")
-    plan = serve_plan(args.db, args.shards, args.config)
+    plan = serve_plan(args.db, args.shards, args.config, reshard=args.reshard)
     cfg = plan.config
     if args.tls_cert is not None:
         for f in (args.tls_cert, args.tls_key):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -15,11 +16,14 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
+    had_build = (ROOT / "build").exists()
     r = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
          "-w", str(out), str(ROOT)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
+    if not had_build:  # setuptools builds in the source tree; leave it as it was
+        shutil.rmtree(ROOT / "build", ignore_errors=True)
     assert r.returncode == 0, r.stderr[-2000:]
     (whl,) = out.glob("mocap_retrieval-*.whl")
     return whl

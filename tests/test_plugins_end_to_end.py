@@ -137,10 +137,10 @@ def test_trcj_file_in_a_folder_is_indexed(trcj_db: dict[str, Any]) -> None:
     from mocap_retrieval.indexer.database import Database
 
     with Database.open(trcj_db["db"]) as db:
-        docs = {Path(d["path"]).suffix: d for d in db.documents()}
-    assert docs[".trcj"]["format"] == "trcjoints"  # read by the installed plugin
-    assert docs[".trcj"]["frames"] == TAKE_FRAMES and docs[".trcj"]["fps"] == 120
-    assert docs[".amc"]["format"] == "asfamc"
+        docs = {Path(d.path).suffix: d for d in db.documents()}
+    assert docs[".trcj"].format == "trcjoints"  # read by the installed plugin
+    assert docs[".trcj"].frames == TAKE_FRAMES and docs[".trcj"].fps == 120
+    assert docs[".amc"].format == "asfamc"
 
 
 def test_reindexing_the_folder_skips_the_trcj_file(trcj_db: dict[str, Any]) -> None:
@@ -156,7 +156,7 @@ def test_trcj_and_amc_documents_carry_the_same_feature_bits(trcj_db: dict[str, A
     from mocap_retrieval.indexer.database import Database
 
     with Database.open(trcj_db["db"]) as db:
-        ids = {Path(d["path"]).suffix: d["id"] for d in db.documents()}
+        ids = {Path(d.path).suffix: d.doc for d in db.documents()}
         a, b = db.bits(ids[".trcj"]), db.bits(ids[".amc"])
     assert a.shape == b.shape == (TAKE_FRAMES, 22)
     # positions agree to 1e-5 m; a frame may flip only where a quantity sits on a threshold
@@ -255,11 +255,13 @@ def test_feature_set_with_the_plugin_type_indexes_the_sample(site: Path, height_
     # needs the plugin to load it, so this runs with the plugin on the path)
     script = (
         "import json\n"
-        "from indexer.database import Database\n"
+        "from mocap_retrieval.indexer import Database\n"
         f"with Database.open({str(db_path)!r}) as db:\n"
-        "    print(json.dumps({'name': db.feature_set.name, 'indexes': sorted(db.indexes),\n"
+        "    (shard,) = db.shards\n"
+        "    print(json.dumps({'name': db.feature_set.name, 'indexes': sorted(shard.indexes),\n"
         "        'custom': list(db.feature_set.indexes['custom']),\n"
-        "        'segments': [json.loads(d['segments']) for d in db.documents()]}))\n"
+        "        'segments': [len(shard.indexes['custom'].segments_of(r))\n"
+        "                     for r in sorted(shard._docs)]}))\n"
     )
     done = run(["-c", script], site)
     assert done.returncode == 0, done.stderr
@@ -267,7 +269,7 @@ def test_feature_set_with_the_plugin_type_indexes_the_sample(site: Path, height_
     assert info["name"] == "table1_custom"
     assert info["indexes"] == ["custom", "lower", "upper"]
     assert info["custom"] == ["H1", "H2", "F5", "F6", "F15", "F16"]
-    assert len(info["segments"]) == n_files and all(s["custom"] > 0 for s in info["segments"])
+    assert len(info["segments"]) == n_files and all(s > 0 for s in info["segments"])
 
 
 def test_query_on_the_height_features_finds_hands_above_the_head(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from mocap_retrieval.indexer import ranking
@@ -70,12 +68,15 @@ def test_unknown_document_and_empty_inputs() -> None:
         dtw_costs(np.zeros(0, np.uint32), prog.codes(), np.array([0]), np.array([1]))
 
 
-def test_hundred_hits_rank_fast() -> None:
+def test_a_hundred_hits_rank_as_each_would_alone() -> None:
+    # the batched kernel (speed is measured in `mocap bench retrieval`, not asserted here)
     rng = np.random.default_rng(0)
     prog = _progressions(rng, 20, 8000)
-    hits = Hits.make(rng.integers(0, 20, 100), np.zeros(100, int) + 100, np.zeros(100, int) + 900)
+    starts = rng.integers(0, 4000, 100)
+    hits = Hits.make(rng.integers(0, 20, 100), starts, starts + rng.integers(50, 900, 100))
     query = rng.integers(0, 2**22, size=60, dtype=np.uint32)
-    rank(query, prog, hits)  # compile / warm
-    t0 = time.perf_counter()
-    rank(query, prog, hits)
-    assert time.perf_counter() - t0 < 0.05
+    ranked, costs = rank(query, prog, hits)
+    assert np.all(np.diff(costs) >= 0)
+    for i in range(len(ranked)):
+        one = ranked.take(np.array([i]))
+        assert rank(query, prog, one)[1][0] == costs[i]

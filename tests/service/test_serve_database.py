@@ -84,6 +84,18 @@ def test_serve_refuses_another_shard_count(sample_db: Path) -> None:
     assert f"run 'mocap reshard {sample_db.name} --shards 3' first" in error["message"]
 
 
+def test_serve_reshard_serves_the_new_layout_with_the_same_hits(
+    serve: Any, sample_db: Path
+) -> None:
+    emb = embedded_json(sample_db, JJ_SPEC)
+    svc = serve(sample_db, 3, extra=["--reshard"])  # the database had 2: resharded first
+    assert len(svc.shard_addresses) == 3
+    assert served_json(svc.address, JJ_SPEC) == emb  # same ids, costs and order
+    assert svc.stop() == 0
+    with Database.open(sample_db) as d:
+        assert len(d.shards) == 3 and all("layout-3-" in str(s.path) for s in d.shards)
+
+
 def test_serve_refuses_a_legacy_database(tmp_path: Path) -> None:
     old = tmp_path / "old"
     old.mkdir()
