@@ -303,6 +303,10 @@ class Database:
         """Canonical positions of a document (float32, metres) and their joint names."""
         return self.shard_for(doc).positions(doc)
 
+    def skeleton(self, doc: str) -> Any:
+        """A document's stored source skeleton (`SourceSkeleton`, joint convention) or None."""
+        return self.shard_for(doc).skeleton(doc)
+
     def _writable(self) -> None:
         if self._lock is None:
             raise DatabaseError(

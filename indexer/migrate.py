@@ -32,7 +32,7 @@ from . import _storage
 from .database import Database, DatabaseError, is_database, is_legacy_database
 from .feature_set import FeatureSet, load_feature_set
 from .identity import DOC_ID_DIGITS, content_key, file_sha256
-from .shard import CATALOG, PreparedDocument, _unpack
+from .shard import CATALOG, PreparedDocument, _skeleton_of, _unpack
 
 __all__ = ["migrate"]
 
@@ -137,6 +137,7 @@ def migrate(path: str | Path, feature_set: FeatureSet | None = None) -> dict[str
                         joint_names=tuple(str(j) for j in pos["joint_names"]),
                         options=str(row["options"]),
                         added=float(row["added"]),
+                        skeleton=_skeleton_of(pos),  # v0.1 stored none: canonical export
                     )
                 )
                 old = int(row["id"]) if len(shards) == 1 else int(row["id"]) * len(shards) + k

@@ -87,6 +87,7 @@ def reshard(
                         joint_names=joints,
                         options=d.options,
                         added=d.added,
+                        skeleton=src.skeleton(d.doc),
                     )
                 )
                 if progress is not None:

@@ -6,7 +6,10 @@ A shard is a folder::
 
     catalog.sqlite      documents and metadata (SQLite, WAL journal)
     docs/<key>.bits     per document: the feature bits per frame (packed), zstandard bundle
-    docs/<key>.pos      per document: canonical joint positions (float32, metres) for playback
+    docs/<key>.pos      per document: canonical joint positions (float32, metres) for playback,
+                        and (additive keys ``skeleton/*``) the source skeleton in joint
+                        convention (`mocap_retrieval.plugins.export`) for export; a document
+                        stored without them exports the canonical skeleton
     snapshot            the indexes' segment arrays, tagged with the catalogue generation
 
 A `mocap_retrieval.indexer.Database` is a folder of such shards; a shard server serves one.
@@ -37,7 +40,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,6 +51,9 @@ from .identity import bits_identity, file_identity
 from .index import DefinitionMismatchError, Index
 from .ranking import Progressions
 from .segments import Segments, encode, segment_codes
+
+if TYPE_CHECKING:
+    from mocap_retrieval.plugins import SourceSkeleton
 
 __all__ = ["Document", "PreparedDocument", "Shard", "ShardError", "prepare_file"]
 
@@ -137,6 +143,9 @@ class PreparedDocument:
         The reader options as JSON.
     added : float, optional
         Unix time it was first added (a reshard or migration keeps it); None: now.
+    skeleton : SourceSkeleton, optional
+        The source skeleton in joint convention (`mocap_retrieval.plugins.export`), all
+        frames; None when the source has none (C3D, sketches, feature bits).
     """
 
     path: str
@@ -151,6 +160,7 @@ class PreparedDocument:
     joint_names: tuple[str, ...]
     options: str
     added: float | None = None
+    skeleton: SourceSkeleton | None = None
 
 
 def prepare_file(
@@ -171,6 +181,7 @@ def prepare_file(
         When the file cannot be read or its features cannot be evaluated.
     """
     from mocap_retrieval.plugins import read_motion
+    from mocap_retrieval.plugins.export import joint_convention
 
     from .features import evaluate_features
 
@@ -178,18 +189,20 @@ def prepare_file(
     ident = file_identity(path, reader_options)
     motion = read_motion(path, **reader_options)
     bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
+    fmt = str(motion.source.get("format", path.suffix.lstrip(".")))
     return PreparedDocument(
         path=str(path),
         doc=ident.doc,
         key=ident.key,
         sha256=ident.sha256,
-        format=str(motion.source.get("format", path.suffix.lstrip("."))),
+        format=fmt,
         fps=float(motion.fps),
         hl=float(motion.hl),
         bits=bits,
         positions=np.asarray(motion.positions, dtype=np.float32),
         joint_names=tuple(motion.joint_names),
         options=ident.options,
+        skeleton=joint_convention(motion.skeleton, fmt),
     )
 
 
@@ -199,6 +212,39 @@ def _pack(bits: np.ndarray) -> np.ndarray:
 
 def _unpack(packed: np.ndarray, n_features: int) -> np.ndarray:
     return np.unpackbits(packed, axis=1, count=n_features, bitorder="little").astype(bool)
+
+
+_SKELETON_KEYS = ("names", "parents", "offsets", "local_rotations", "root_translations")
+
+
+def _skeleton_arrays(skel: SourceSkeleton | None, n_frames: int) -> dict[str, np.ndarray]:
+    """The ``skeleton/*`` keys of a ``.pos`` bundle (none without a full skeleton)."""
+    if skel is None or skel.local_rotations is None or skel.root_translations is None:
+        return {}
+    if skel.offsets is None or skel.local_rotations.shape[0] != n_frames:
+        return {}
+    return {
+        "skeleton/names": np.array(skel.names),
+        "skeleton/parents": np.asarray(skel.parents, np.int32),
+        "skeleton/offsets": np.asarray(skel.offsets, np.float32),
+        "skeleton/local_rotations": np.asarray(skel.local_rotations, np.float32),
+        "skeleton/root_translations": np.asarray(skel.root_translations, np.float32),
+    }
+
+
+def _skeleton_of(b: dict[str, np.ndarray]) -> SourceSkeleton | None:
+    """The skeleton of a ``.pos`` bundle's ``skeleton/*`` keys; None for an older bundle."""
+    if not all(f"skeleton/{k}" in b for k in _SKELETON_KEYS):
+        return None
+    from mocap_retrieval.plugins import SourceSkeleton
+
+    return SourceSkeleton(
+        names=tuple(str(n) for n in b["skeleton/names"]),
+        parents=b["skeleton/parents"],
+        offsets=b["skeleton/offsets"],
+        local_rotations=b["skeleton/local_rotations"],
+        root_translations=b["skeleton/root_translations"],
+    )
 
 
 _COLUMNS = ("row", "doc", "path", "sha256", "key", "format", "frames", "fps", "hl", "added",
@@ -486,6 +532,11 @@ class Shard:
         b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.pos")
         return b["positions"], tuple(str(j) for j in b["joint_names"])
 
+    def skeleton(self, doc: str) -> SourceSkeleton | None:
+        """A document's stored source skeleton (joint convention), or None when it has none."""
+        info = self.document(doc)
+        return _skeleton_of(_storage.read_bundle(self.path / _DOCS / f"{info.key}.pos"))
+
     def add_file(self, path: str | Path, **reader_options: Any) -> tuple[str, bool]:
         """Add a motion file unless its content (with these options) is already present.
 
@@ -524,7 +575,8 @@ class Shard:
             _storage.write_bundle(docs_dir / f"{prep.key}.bits", {"bits": _pack(prep.bits)})
             _storage.write_bundle(
                 docs_dir / f"{prep.key}.pos",
-                {"positions": prep.positions, "joint_names": np.array(prep.joint_names)},
+                {"positions": prep.positions, "joint_names": np.array(prep.joint_names)}
+                | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]),
             )
             seg_counts = {
                 name: len(segment_codes(encode(prep.bits[:, cols])))  # cheap; stored for stats

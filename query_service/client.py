@@ -251,6 +251,26 @@ class Client:
             raise ServiceCallError(err) from None
         return np.concatenate(chunks) if chunks else np.zeros((0, 0, 3), np.float32), fps, joints
 
+    def clip(self, doc: str, start_frame: int = 0, end_frame: int = 0) -> Any:
+        """Frames ``[start_frame, end_frame)`` of a document for export (0: to the end).
+
+        Returns ``(positions, fps, joints, skeleton)``: positions shape=(n, n_joints, 3),
+        float32, metres; `skeleton` the stored `SourceSkeleton` (joint convention) over the
+        same frames, or None.
+        """
+        import numpy as np
+
+        req = qpb.StreamPosesRequest(doc=str(doc), start_frame=start_frame, end_frame=end_frame)
+        try:
+            parts = [p.poses for p in self.stub.StreamPoses(req, timeout=self.timeout_s,
+                                                              metadata=self.metadata)]  # fmt: skip
+        except grpc.RpcError as err:
+            raise ServiceCallError(err) from None
+        if not parts:
+            return np.zeros((0, 0, 3), np.float32), 0.0, (), None
+        positions = np.concatenate([rpc.poses_from_proto(p) for p in parts])
+        return positions, parts[0].fps, tuple(parts[0].joint_names), rpc.skeleton_from_proto(parts)
+
 
 def _find_skeleton(path: Path) -> Path | None:
     if path.suffix.lower() != ".amc":

@@ -54,6 +54,7 @@ from .convert import (
     query_spec_to_proto,
     result_from_proto,
     result_to_proto,
+    skeleton_from_proto,
     spec_from_proto,
     spec_to_proto,
 )
@@ -95,6 +96,7 @@ __all__ = [
     "query_spec_to_proto",
     "result_from_proto",
     "result_to_proto",
+    "skeleton_from_proto",
     "spec_from_proto",
     "spec_to_proto",
     "status_code",

@@ -67,6 +67,7 @@ __all__ = [
     "query_spec_to_proto",
     "result_from_proto",
     "result_to_proto",
+    "skeleton_from_proto",
     "spec_from_proto",
     "spec_to_proto",
 ]
@@ -125,18 +126,55 @@ def poses_to_proto(
     joint_names: tuple[str, ...] | list[str],
     hl: float,
     start_frame: int = 0,
+    skeleton: Any = None,
 ) -> pb.Poses:
-    """Poses message; `positions` shape=(n_frames, n_joints, 3), float32, metres."""
+    """Poses message; `positions` shape=(n_frames, n_joints, 3), float32, metres.
+
+    `skeleton` (a `SourceSkeleton` in joint convention over the same frames, or None) fills
+    the bone fields.
+    """
     pos = np.ascontiguousarray(positions, dtype="<f4")
     if pos.ndim != 3 or pos.shape[1:] != (len(joint_names), 3):
         raise ValueError(f"positions must be (n, {len(joint_names)}, 3), got {pos.shape}")
-    return pb.Poses(
+    msg = pb.Poses(
         fps=float(fps),
         joint_names=list(joint_names),
         n_frames=pos.shape[0],
         positions=pos.tobytes(),
         hl=float(hl),
         start_frame=start_frame,
+    )
+    if skeleton is not None:
+        msg.bone_names.extend(skeleton.names)
+        msg.bone_parents.extend(int(p) for p in skeleton.parents)
+        msg.bone_offsets = np.ascontiguousarray(skeleton.offsets, "<f4").tobytes()
+        msg.local_rotations = np.ascontiguousarray(skeleton.local_rotations, "<f4").tobytes()
+        msg.root_translations = np.ascontiguousarray(skeleton.root_translations, "<f4").tobytes()
+    return msg
+
+
+def skeleton_from_proto(msgs: list[pb.Poses]) -> Any:
+    """The `SourceSkeleton` (joint convention) of a stream of Poses; None when it has none."""
+    from mocap_retrieval.plugins import SourceSkeleton
+
+    if not msgs or not msgs[0].bone_names:
+        return None
+    b = len(msgs[0].bone_names)
+    rots, trans = [], []
+    for m in msgs:
+        n = int(m.n_frames)
+        if len(m.local_rotations) != n * b * 16 or len(m.root_translations) != n * 12:
+            raise ValueError(f"poses: bone data do not hold {n} frames x {b} bones")
+        rots.append(np.frombuffer(m.local_rotations, "<f4").reshape(n, b, 4))
+        trans.append(np.frombuffer(m.root_translations, "<f4").reshape(n, 3))
+    if len(msgs[0].bone_offsets) != b * 12:
+        raise ValueError(f"poses: bone_offsets do not hold {b} x 3 float32")
+    return SourceSkeleton(
+        names=tuple(msgs[0].bone_names),
+        parents=np.array(msgs[0].bone_parents, np.int32),
+        offsets=np.frombuffer(msgs[0].bone_offsets, "<f4").reshape(b, 3),
+        local_rotations=np.concatenate(rots).astype(np.float32),
+        root_translations=np.concatenate(trans).astype(np.float32),
     )
 
 

@@ -13,6 +13,7 @@ import grpc
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.shard.v1 import shard_pb2 as spb
 from mocap.shard.v1 import shard_pb2_grpc
+from mocap_retrieval.plugins import SourceSkeleton
 
 from ..errors import MocapError
 from ..feature_set import FeatureSet
@@ -107,14 +108,28 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
 
     @handle_errors
     def StreamPoses(self, request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
-        positions, fps, joints, hl = self.store.poses(parse_doc_id(request.doc))
+        doc = parse_doc_id(request.doc)
+        positions, fps, joints, hl = self.store.poses(doc)
+        skel = self.store.shard.skeleton(doc)  # for export; None for documents without one
         n = positions.shape[0]
         a = max(0, request.start_frame)
         b = n if request.end_frame <= 0 else min(n, request.end_frame)
         step = request.chunk_frames or 600
         for k in range(a, b, step):
-            chunk = positions[k : min(b, k + step)]
-            yield spb.StreamPosesResponse(poses=conv.poses_to_proto(chunk, fps, joints, hl, k))
+            e = min(b, k + step)
+            part = None
+            if skel is not None and skel.local_rotations is not None:
+                assert skel.root_translations is not None  # stored together
+                part = SourceSkeleton(
+                    skel.names,
+                    skel.parents,
+                    skel.offsets,
+                    skel.local_rotations[k:e],
+                    skel.root_translations[k:e],
+                )
+            yield spb.StreamPosesResponse(
+                poses=conv.poses_to_proto(positions[k:e], fps, joints, hl, k, part)
+            )
 
     @handle_errors
     def GetStats(self, request: Any, context: grpc.ServicerContext) -> Any:

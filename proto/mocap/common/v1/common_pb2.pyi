@@ -119,6 +119,11 @@ class Poses(_message.Message):
     POSITIONS_FIELD_NUMBER: _builtins.int
     HL_FIELD_NUMBER: _builtins.int
     START_FRAME_FIELD_NUMBER: _builtins.int
+    BONE_NAMES_FIELD_NUMBER: _builtins.int
+    BONE_PARENTS_FIELD_NUMBER: _builtins.int
+    BONE_OFFSETS_FIELD_NUMBER: _builtins.int
+    LOCAL_ROTATIONS_FIELD_NUMBER: _builtins.int
+    ROOT_TRANSLATIONS_FIELD_NUMBER: _builtins.int
     fps: _builtins.float
     n_frames: _builtins.int
     positions: _builtins.bytes
@@ -126,8 +131,29 @@ class Poses(_message.Message):
     """The actor's humerus length in metres (features measure in multiples of it)."""
     start_frame: _builtins.int
     """Frame of the first pose in this message within its document."""
+    bone_offsets: _builtins.bytes
+    """Offset of each bone in its parent's frame: little-endian float32, shape
+    (n_bones, 3), metres.
+    """
+    local_rotations: _builtins.bytes
+    """Local rotation of each bone on each frame of this message: little-endian float32 unit
+    quaternions (x, y, z, w), shape (n_frames, n_bones, 4).
+    """
+    root_translations: _builtins.bytes
+    """Root translation per frame of this message: little-endian float32, (n_frames, 3), metres."""
     @_builtins.property
     def joint_names(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]: ...
+    @_builtins.property
+    def bone_names(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The source skeleton in joint convention (BVH model, see docs/export.md), for export;
+        empty when the document has none (C3D, sketches, documents stored before 0.3). Every
+        message of a stream repeats bone_names, bone_parents and bone_offsets.
+        """
+
+    @_builtins.property
+    def bone_parents(self) -> _containers.RepeatedScalarFieldContainer[_builtins.int]:
+        """Parent index of each bone, -1 for the root."""
+
     def __init__(
         self,
         *,
@@ -137,10 +163,15 @@ class Poses(_message.Message):
         positions: _builtins.bytes = ...,
         hl: _builtins.float = ...,
         start_frame: _builtins.int = ...,
+        bone_names: _abc.Iterable[_builtins.str] | None = ...,
+        bone_parents: _abc.Iterable[_builtins.int] | None = ...,
+        bone_offsets: _builtins.bytes = ...,
+        local_rotations: _builtins.bytes = ...,
+        root_translations: _builtins.bytes = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["fps", b"fps", "hl", b"hl", "joint_names", b"joint_names", "n_frames", b"n_frames", "positions", b"positions", "start_frame", b"start_frame"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["bone_names", b"bone_names", "bone_offsets", b"bone_offsets", "bone_parents", b"bone_parents", "fps", b"fps", "hl", b"hl", "joint_names", b"joint_names", "local_rotations", b"local_rotations", "n_frames", b"n_frames", "positions", b"positions", "root_translations", b"root_translations", "start_frame", b"start_frame"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
