@@ -12,13 +12,12 @@ All return float64 (n_frames,), NaN where a joint is NaN.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, ClassVar
+from collections.abc import Callable, Sequence
+from typing import ClassVar
 
 import numpy as np
-from mocap_retrieval.plugins.api import API_VERSION
 
-from ._common import as_positions, check_columns, kernel, no_options
+from ._common import OptionlessType, dot, joint_diff, kernel, norm, run_kernel
 
 __all__ = ["Touch", "touch_distance"]
 
@@ -28,10 +27,7 @@ def _njit_point_distance(pos, a, b):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        dx = np.float64(pos[k, a, 0]) - pos[k, b, 0]
-        dy = np.float64(pos[k, a, 1]) - pos[k, b, 1]
-        dz = np.float64(pos[k, a, 2]) - pos[k, b, 2]
-        out[k] = np.sqrt(dx * dx + dy * dy + dz * dz)
+        out[k] = norm(joint_diff(pos, k, a, b))
     return out
 
 
@@ -45,14 +41,12 @@ def _njit_point_segment_distance(pos, p, a, b):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        ax, ay, az = np.float64(pos[k, a, 0]), np.float64(pos[k, a, 1]), np.float64(pos[k, a, 2])
-        dx, dy, dz = pos[k, b, 0] - ax, pos[k, b, 1] - ay, pos[k, b, 2] - az
-        wx, wy, wz = pos[k, p, 0] - ax, pos[k, p, 1] - ay, pos[k, p, 2] - az
-        dd = dx * dx + dy * dy + dz * dz
-        t = _clamp01((wx * dx + wy * dy + wz * dz) / dd) if dd > 0.0 else 0.0
-        ex, ey, ez = wx - t * dx, wy - t * dy, wz - t * dz
-        dist = np.sqrt(ex * ex + ey * ey + ez * ez)
-        out[k] = dist if np.isfinite(dd + wx + wy + wz) else np.nan
+        d = joint_diff(pos, k, b, a)
+        w = joint_diff(pos, k, p, a)
+        dd = dot(d, d)
+        t = _clamp01(dot(w, d) / dd) if dd > 0.0 else 0.0
+        dist = norm((w[0] - t * d[0], w[1] - t * d[1], w[2] - t * d[2]))
+        out[k] = dist if np.isfinite(dd + w[0] + w[1] + w[2]) else np.nan
     return out
 
 
@@ -62,15 +56,13 @@ def _njit_segment_distance(pos, a, b, c, d):  # type: ignore[no-untyped-def]
     out = np.empty(n, np.float64)
     eps = 1e-12
     for k in range(n):
-        px, py, pz = np.float64(pos[k, a, 0]), np.float64(pos[k, a, 1]), np.float64(pos[k, a, 2])
-        qx, qy, qz = np.float64(pos[k, c, 0]), np.float64(pos[k, c, 1]), np.float64(pos[k, c, 2])
-        d1x, d1y, d1z = pos[k, b, 0] - px, pos[k, b, 1] - py, pos[k, b, 2] - pz
-        d2x, d2y, d2z = pos[k, d, 0] - qx, pos[k, d, 1] - qy, pos[k, d, 2] - qz
-        rx, ry, rz = px - qx, py - qy, pz - qz
-        aa = d1x * d1x + d1y * d1y + d1z * d1z
-        ee = d2x * d2x + d2y * d2y + d2z * d2z
-        ff = d2x * rx + d2y * ry + d2z * rz
-        if not np.isfinite(aa + ee + rx + ry + rz):
+        d1 = joint_diff(pos, k, b, a)
+        d2 = joint_diff(pos, k, d, c)
+        r = joint_diff(pos, k, a, c)
+        aa = dot(d1, d1)
+        ee = dot(d2, d2)
+        ff = dot(d2, r)
+        if not np.isfinite(aa + ee + r[0] + r[1] + r[2]):
             out[k] = np.nan
             continue
         if aa <= eps and ee <= eps:
@@ -78,11 +70,11 @@ def _njit_segment_distance(pos, a, b, c, d):  # type: ignore[no-untyped-def]
         elif aa <= eps:
             s, t = 0.0, _clamp01(ff / ee)
         else:
-            cc = d1x * rx + d1y * ry + d1z * rz
+            cc = dot(d1, r)
             if ee <= eps:
                 s, t = _clamp01(-cc / aa), 0.0
             else:
-                bb = d1x * d2x + d1y * d2y + d1z * d2z
+                bb = dot(d1, d2)
                 denom = aa * ee - bb * bb
                 s = _clamp01((bb * ff - cc * ee) / denom) if denom > 0.0 else 0.0
                 t = (bb * s + ff) / ee
@@ -90,11 +82,22 @@ def _njit_segment_distance(pos, a, b, c, d):  # type: ignore[no-untyped-def]
                     s, t = _clamp01(-cc / aa), 0.0
                 elif t > 1.0:
                     s, t = _clamp01((bb - cc) / aa), 1.0
-        ex = rx + d1x * s - d2x * t
-        ey = ry + d1y * s - d2y * t
-        ez = rz + d1z * s - d2z * t
-        out[k] = np.sqrt(ex * ex + ey * ey + ez * ez)
+        out[k] = norm(
+            (
+                r[0] + d1[0] * s - d2[0] * t,
+                r[1] + d1[1] * s - d2[1] * t,
+                r[2] + d1[2] * s - d2[2] * t,
+            )
+        )
     return out
+
+
+#: The kernel of each joint count ``touch`` takes.
+_BY_COUNT: dict[int, Callable[..., np.ndarray]] = {
+    2: _njit_point_distance,
+    3: _njit_point_segment_distance,
+    4: _njit_segment_distance,
+}
 
 
 def touch_distance(positions: np.ndarray, joints: Sequence[int]) -> np.ndarray:
@@ -110,28 +113,17 @@ def touch_distance(positions: np.ndarray, joints: Sequence[int]) -> np.ndarray:
     -------
     numpy.ndarray, shape=(n_frames,), float64, hl
     """
-    pos = as_positions(positions)
-    cols = check_columns("touch", joints, (2, 3, 4), pos.shape[1])
-    if len(cols) == 2:
-        return _njit_point_distance(pos, *cols)  # type: ignore[no-any-return]
-    if len(cols) == 3:
-        return _njit_point_segment_distance(pos, *cols)  # type: ignore[no-any-return]
-    return _njit_segment_distance(pos, *cols)  # type: ignore[no-any-return]
+    # any kernel for a count touch does not take: run_kernel refuses that count first
+    njit_fn = _BY_COUNT.get(len(joints), _njit_segment_distance)
+    return run_kernel(njit_fn, "touch", tuple(_BY_COUNT), positions, joints)
 
 
-class Touch:
-    """Feature type ``touch``: 1 iff the joints (or segments) are closer than α hl."""
+class Touch(OptionlessType):
+    """Feature type ``touch``: 1 iff the joints (or segments) are closer than α hl; see
+    `touch_distance`."""
 
     name: ClassVar[str] = "touch"
     n_joints: ClassVar[tuple[int, ...]] = (2, 3, 4)
     unit: ClassVar[str] = "hl"
     comparison: ClassVar[str] = "<"
-    api_version: ClassVar[int] = API_VERSION
-    options: ClassVar[dict[str, type]] = {}
-
-    def quantity(
-        self, positions: np.ndarray, fps: float, joints: Sequence[int], **options: Any
-    ) -> np.ndarray:
-        """Distance in hl; see `touch_distance`."""
-        no_options(self.name, options)
-        return touch_distance(positions, joints)
+    relation = staticmethod(touch_distance)

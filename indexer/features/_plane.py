@@ -11,12 +11,11 @@ Both return float64 (n_frames,), NaN where a joint is NaN or the plane is degene
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
-from mocap_retrieval.plugins.api import API_VERSION
 
-from ._common import as_positions, check_columns, kernel, no_options
+from ._common import OptionlessType, component, joint_diff, kernel, plane_normal, run_kernel
 
 __all__ = ["NPlane", "Plane", "nplane_distance", "plane_distance"]
 
@@ -26,18 +25,7 @@ def _njit_plane_distance(pos, a, b, c, d):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        ox, oy, oz = np.float64(pos[k, a, 0]), np.float64(pos[k, a, 1]), np.float64(pos[k, a, 2])
-        ux, uy, uz = pos[k, b, 0] - ox, pos[k, b, 1] - oy, pos[k, b, 2] - oz
-        vx, vy, vz = pos[k, c, 0] - ox, pos[k, c, 1] - oy, pos[k, c, 2] - oz
-        nx = uy * vz - uz * vy
-        ny = uz * vx - ux * vz
-        nz = ux * vy - uy * vx
-        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-        wx, wy, wz = pos[k, d, 0] - ox, pos[k, d, 1] - oy, pos[k, d, 2] - oz
-        if norm > 0.0:
-            out[k] = (wx * nx + wy * ny + wz * nz) / norm
-        else:
-            out[k] = np.nan
+        out[k] = component(joint_diff(pos, k, d, a), plane_normal(pos, k, a, b, c))
     return out
 
 
@@ -46,17 +34,7 @@ def _njit_nplane_distance(pos, a, b, c, d):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        nx = np.float64(pos[k, b, 0]) - pos[k, a, 0]
-        ny = np.float64(pos[k, b, 1]) - pos[k, a, 1]
-        nz = np.float64(pos[k, b, 2]) - pos[k, a, 2]
-        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-        wx = np.float64(pos[k, d, 0]) - pos[k, c, 0]
-        wy = np.float64(pos[k, d, 1]) - pos[k, c, 1]
-        wz = np.float64(pos[k, d, 2]) - pos[k, c, 2]
-        if norm > 0.0:
-            out[k] = (wx * nx + wy * ny + wz * nz) / norm
-        else:
-            out[k] = np.nan
+        out[k] = component(joint_diff(pos, k, d, c), joint_diff(pos, k, b, a))
     return out
 
 
@@ -74,9 +52,7 @@ def plane_distance(positions: np.ndarray, joints: Sequence[int]) -> np.ndarray:
     numpy.ndarray, shape=(n_frames,), float64, hl
         Positive on the side the normal (p2 - p1) x (p3 - p1) points to.
     """
-    pos = as_positions(positions)
-    a, b, c, d = check_columns("plane", joints, 4, pos.shape[1])
-    return _njit_plane_distance(pos, a, b, c, d)  # type: ignore[no-any-return]
+    return run_kernel(_njit_plane_distance, "plane", 4, positions, joints)
 
 
 def nplane_distance(positions: np.ndarray, joints: Sequence[int]) -> np.ndarray:
@@ -92,13 +68,12 @@ def nplane_distance(positions: np.ndarray, joints: Sequence[int]) -> np.ndarray:
     -------
     numpy.ndarray, shape=(n_frames,), float64, hl
     """
-    pos = as_positions(positions)
-    a, b, c, d = check_columns("nplane", joints, 4, pos.shape[1])
-    return _njit_nplane_distance(pos, a, b, c, d)  # type: ignore[no-any-return]
+    return run_kernel(_njit_nplane_distance, "nplane", 4, positions, joints)
 
 
-class Plane:
-    """Feature type ``plane``: (j1, j2, j3; j4), 1 iff j4 lies > α hl in front of the plane.
+class Plane(OptionlessType):
+    """Feature type ``plane``: (j1, j2, j3; j4), 1 iff j4 lies > α hl in front of the plane;
+    see `plane_distance`.
 
     Mirroring a plane feature (l <-> r) reflects the body, which flips the plane's
     orientation; `mirror_order` swaps j2 and j3 so the twin keeps the meaning.
@@ -108,32 +83,17 @@ class Plane:
     n_joints: ClassVar[int] = 4
     unit: ClassVar[str] = "hl"
     comparison: ClassVar[str] = ">"
-    api_version: ClassVar[int] = API_VERSION
-    options: ClassVar[dict[str, type]] = {}
     mirror_order: ClassVar[tuple[int, ...]] = (0, 2, 1, 3)
-
-    def quantity(
-        self, positions: np.ndarray, fps: float, joints: Sequence[int], **options: Any
-    ) -> np.ndarray:
-        """Signed distance in hl; see `plane_distance`."""
-        no_options(self.name, options)
-        return plane_distance(positions, joints)
+    relation = staticmethod(plane_distance)
 
 
-class NPlane:
+class NPlane(OptionlessType):
     """Feature type ``nplane``: (j1, j2, j3; j4), 1 iff j4 lies > α hl beyond the plane
-    through j3 with normal p_j2 - p_j1 (a polar vector, so mirroring keeps the meaning)."""
+    through j3 with normal p_j2 - p_j1 (a polar vector, so mirroring keeps the meaning);
+    see `nplane_distance`."""
 
     name: ClassVar[str] = "nplane"
     n_joints: ClassVar[int] = 4
     unit: ClassVar[str] = "hl"
     comparison: ClassVar[str] = ">"
-    api_version: ClassVar[int] = API_VERSION
-    options: ClassVar[dict[str, type]] = {}
-
-    def quantity(
-        self, positions: np.ndarray, fps: float, joints: Sequence[int], **options: Any
-    ) -> np.ndarray:
-        """Signed distance in hl; see `nplane_distance`."""
-        no_options(self.name, options)
-        return nplane_distance(positions, joints)
+    relation = staticmethod(nplane_distance)

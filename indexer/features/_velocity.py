@@ -18,14 +18,14 @@ NaN or a direction is degenerate.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import ClassVar
 
 import numpy as np
 from mocap_retrieval.plugins.api import API_VERSION
 
 from .. import config
-from ._common import as_positions, check_columns, kernel
+from ._common import component, joint_diff, kernel, norm, plane_normal, run_kernel
 
 __all__ = ["Fast", "Move", "NMove", "fast_speed", "half_width", "move_speed", "nmove_speed"]
 
@@ -71,7 +71,7 @@ def _njit_fast(pos, a, b, h, fps):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        out[k] = np.sqrt(v[k, 0] * v[k, 0] + v[k, 1] * v[k, 1] + v[k, 2] * v[k, 2])
+        out[k] = norm((v[k, 0], v[k, 1], v[k, 2]))
     return out
 
 
@@ -81,14 +81,7 @@ def _njit_move(pos, a, b, c, h, fps):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        dx = np.float64(pos[k, b, 0]) - pos[k, a, 0]
-        dy = np.float64(pos[k, b, 1]) - pos[k, a, 1]
-        dz = np.float64(pos[k, b, 2]) - pos[k, a, 2]
-        norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if norm > 0.0:
-            out[k] = (v[k, 0] * dx + v[k, 1] * dy + v[k, 2] * dz) / norm
-        else:
-            out[k] = np.nan
+        out[k] = component((v[k, 0], v[k, 1], v[k, 2]), joint_diff(pos, k, b, a))
     return out
 
 
@@ -98,18 +91,23 @@ def _njit_nmove(pos, a, b, c, d, h, fps):  # type: ignore[no-untyped-def]
     n = pos.shape[0]
     out = np.empty(n, np.float64)
     for k in range(n):
-        ox, oy, oz = np.float64(pos[k, a, 0]), np.float64(pos[k, a, 1]), np.float64(pos[k, a, 2])
-        ux, uy, uz = pos[k, b, 0] - ox, pos[k, b, 1] - oy, pos[k, b, 2] - oz
-        wx, wy, wz = pos[k, c, 0] - ox, pos[k, c, 1] - oy, pos[k, c, 2] - oz
-        nx = uy * wz - uz * wy
-        ny = uz * wx - ux * wz
-        nz = ux * wy - uy * wx
-        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-        if norm > 0.0:
-            out[k] = (v[k, 0] * nx + v[k, 1] * ny + v[k, 2] * nz) / norm
-        else:
-            out[k] = np.nan
+        out[k] = component((v[k, 0], v[k, 1], v[k, 2]), plane_normal(pos, k, a, b, c))
     return out
+
+
+def _speed(
+    njit_fn: Callable[..., np.ndarray],
+    name: str,
+    n_joints: int,
+    positions: np.ndarray,
+    fps: float,
+    joints: Sequence[int],
+    smoothing_s: float | None,
+) -> np.ndarray:
+    """`run_kernel` with the half-width h and `fps` a velocity kernel takes last."""
+    return run_kernel(
+        njit_fn, name, n_joints, positions, joints, half_width(fps, smoothing_s), float(fps)
+    )
 
 
 def fast_speed(
@@ -131,9 +129,7 @@ def fast_speed(
     -------
     numpy.ndarray, shape=(n_frames,), float64, hl/s
     """
-    pos = as_positions(positions)
-    a, b = check_columns("fast", joints, 2, pos.shape[1])
-    return _njit_fast(pos, a, b, half_width(fps, smoothing_s), float(fps))  # type: ignore[no-any-return]
+    return _speed(_njit_fast, "fast", 2, positions, fps, joints, smoothing_s)
 
 
 def move_speed(
@@ -154,9 +150,7 @@ def move_speed(
     -------
     numpy.ndarray, shape=(n_frames,), float64, hl/s
     """
-    pos = as_positions(positions)
-    a, b, c = check_columns("move", joints, 3, pos.shape[1])
-    return _njit_move(pos, a, b, c, half_width(fps, smoothing_s), float(fps))  # type: ignore[no-any-return]
+    return _speed(_njit_move, "move", 3, positions, fps, joints, smoothing_s)
 
 
 def nmove_speed(
@@ -177,69 +171,53 @@ def nmove_speed(
     -------
     numpy.ndarray, shape=(n_frames,), float64, hl/s
     """
-    pos = as_positions(positions)
-    a, b, c, d = check_columns("nmove", joints, 4, pos.shape[1])
-    return _njit_nmove(pos, a, b, c, d, half_width(fps, smoothing_s), float(fps))  # type: ignore[no-any-return]
+    return _speed(_njit_nmove, "nmove", 4, positions, fps, joints, smoothing_s)
 
 
 class _VelocityType:
+    """What the velocity types share; a subclass names its relation in `speed`."""
+
     api_version: ClassVar[int] = API_VERSION
     unit: ClassVar[str] = "hl/s"
     comparison: ClassVar[str] = ">"
     options: ClassVar[dict[str, type]] = {"smoothing_s": float}
+    speed: ClassVar[Callable[..., np.ndarray]]
+
+    def quantity(
+        self,
+        positions: np.ndarray,
+        fps: float,
+        joints: Sequence[int],
+        *,
+        smoothing_s: float | None = None,
+    ) -> np.ndarray:
+        """The relation `speed` in hl/s, shape (n_frames,), float64."""
+        return type(self).speed(positions, fps, joints, smoothing_s)
 
 
 class Fast(_VelocityType):
-    """Feature type ``fast``: (j1; j2), 1 iff |v_j2 - v_j1| > α hl/s."""
+    """Feature type ``fast``: (j1; j2), 1 iff |v_j2 - v_j1| > α hl/s; see `fast_speed`."""
 
     name: ClassVar[str] = "fast"
     n_joints: ClassVar[int] = 2
-
-    def quantity(
-        self,
-        positions: np.ndarray,
-        fps: float,
-        joints: Sequence[int],
-        *,
-        smoothing_s: float | None = None,
-    ) -> np.ndarray:
-        """Relative speed in hl/s; see `fast_speed`."""
-        return fast_speed(positions, fps, joints, smoothing_s)
+    speed = staticmethod(fast_speed)
 
 
 class Move(_VelocityType):
-    """Feature type ``move``: (j1, j2; j3), 1 iff v_j3 - v_j1 along p_j2 - p_j1 > α hl/s."""
+    """Feature type ``move``: (j1, j2; j3), 1 iff v_j3 - v_j1 along p_j2 - p_j1 > α hl/s;
+    see `move_speed`."""
 
     name: ClassVar[str] = "move"
     n_joints: ClassVar[int] = 3
-
-    def quantity(
-        self,
-        positions: np.ndarray,
-        fps: float,
-        joints: Sequence[int],
-        *,
-        smoothing_s: float | None = None,
-    ) -> np.ndarray:
-        """Directed relative velocity in hl/s; see `move_speed`."""
-        return move_speed(positions, fps, joints, smoothing_s)
+    speed = staticmethod(move_speed)
 
 
 class NMove(_VelocityType):
     """Feature type ``nmove``: (j1, j2, j3; j4), 1 iff v_j4 - v_j1 along the plane normal
-    > α hl/s. Like ``plane``, mirroring flips the normal, so `mirror_order` swaps j2, j3."""
+    > α hl/s; see `nmove_speed`. Like ``plane``, mirroring flips the normal, so
+    `mirror_order` swaps j2, j3."""
 
     name: ClassVar[str] = "nmove"
     n_joints: ClassVar[int] = 4
     mirror_order: ClassVar[tuple[int, ...]] = (0, 2, 1, 3)
-
-    def quantity(
-        self,
-        positions: np.ndarray,
-        fps: float,
-        joints: Sequence[int],
-        *,
-        smoothing_s: float | None = None,
-    ) -> np.ndarray:
-        """Velocity along the plane normal in hl/s; see `nmove_speed`."""
-        return nmove_speed(positions, fps, joints, smoothing_s)
+    speed = staticmethod(nmove_speed)
