@@ -14,8 +14,9 @@ that never touch the index do not pay for compiling its kernels.
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
+
+from .lazy import LazyExports
 
 #: public name -> module that defines it
 _EXPORTS: dict[str, str] = {
@@ -72,17 +73,13 @@ _EXPORTS: dict[str, str] = {
     "REASONS": "errors",
 }
 
-__all__ = sorted(_EXPORTS)
+_LAZY = LazyExports(__name__, _EXPORTS)
+__all__ = _LAZY.names
 
 
 def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'indexer' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
+    return _LAZY.load(name)
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+    return _LAZY.dir()

@@ -8,21 +8,22 @@ Names load on first use, so importing this package does not import gRPC.
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
+
+from mocap_retrieval.indexer.lazy import LazyExports
 
 _EXPORTS: dict[str, str] = {
     "Client": "client",
     "ServiceCallError": "client",
 }
 
-__all__ = sorted(_EXPORTS)
+_LAZY = LazyExports(__name__, _EXPORTS)
+__all__ = _LAZY.names
 
 
 def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'query_service' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
+    return _LAZY.load(name)
+
+
+def __dir__() -> list[str]:
+    return _LAZY.dir()
