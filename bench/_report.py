@@ -11,9 +11,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RESULTS_DIR", "machine", "portable", "report", "timed"]
+__all__ = ["RESULTS_DIR", "SHARED_DATA", "machine", "portable", "report", "timed"]
 
 RESULTS_DIR = Path(os.environ.get("MOCAP_BENCH_RESULTS", Path(__file__).parent / "results"))
+#: The real-data collection the benchmarks read (``MOCAP_SHARED_DATA``, else ../shared/data).
+SHARED_DATA = Path(
+    os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+)
 _REPO = Path(__file__).resolve().parent.parent
 
 

@@ -10,20 +10,18 @@ merit is frames per second on one core, and the ratio to the baseline.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.bench._report import report, timed
+from mocap_retrieval.bench._decode import DecodeTotals, inventory
+from mocap_retrieval.bench._report import SHARED_DATA, timed
 from mocap_retrieval.plugins._asf import AsfSkeleton
 from mocap_retrieval.plugins.asfamc import AsfAmcReader, find_skeleton, read_asf
 
-_DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-DATA = Path(os.environ.get("MOCAP_SHARED_DATA", _DEFAULT_DATA))
+DATA = SHARED_DATA
 QUICK = (
     "cmu_asfamc/subjects/01/01_01.amc",
     "cmu_asfamc/subjects/13/13_29.amc",
@@ -82,9 +80,7 @@ def baseline_fk(frames: list[dict[str, list[float]]], skel: AsfSkeleton) -> np.n
 def _files(quick: bool) -> list[Path]:
     if quick:
         return [DATA / f for f in QUICK]
-    with (DATA / "inventory.csv").open() as fh:
-        paths = [DATA / r["path"] for r in csv.DictReader(fh) if r["format"] == "amc"]
-    return [p for p in paths if find_skeleton(p)[0] is not None]
+    return [p for p in inventory("amc") if find_skeleton(p)[0] is not None]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -98,7 +94,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     reader = AsfAmcReader()
     reader.read(files[0])  # compile (or load) the kernels and warm the ASF cache
     rows: list[dict[str, Any]] = []
-    tot = {"frames": 0.0, "reader_s": 0.0, "base_frames": 0.0, "base_s": 0.0, "parse_s": 0.0}
+    tot = DecodeTotals()
     # the reader over every file first (best of a few passes), so the slow baseline in
     # between does not evict its caches; then the baseline on a sample
     best = [math.inf] * len(files)
@@ -108,8 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             seconds, motions[k] = timed(reader.read, path, repeat=1)
             best[k] = min(best[k], seconds)
     for k, (path, seconds, motion) in enumerate(zip(files, best, motions, strict=True)):
-        tot["frames"] += motion.n_frames
-        tot["reader_s"] += seconds
+        tot.add_reader(motion.n_frames, seconds)
         if not (args.quick or k % 10 == 0):
             continue
         skel = read_asf(motion.metadata["skeleton_path"])
@@ -117,35 +112,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         fk_s, base = timed(baseline_fk, frames, skel, repeat=1)
         ours = motion.skeleton.positions if motion.skeleton is not None else None
         err = float(np.abs(base - ours).max()) if ours is not None else float("nan")
-        tot["base_frames"] += len(base)
-        tot["base_s"] += parse_s + fk_s
-        tot["parse_s"] += parse_s
         rows.append({"file": path.name, "frames": motion.n_frames, "reader_ms": seconds * 1e3,
-                     "reader_fps": motion.n_frames / seconds,
-                     "baseline_parse_fps": len(base) / parse_s,
-                     "baseline_fps": len(base) / (parse_s + fk_s),
-                     "speedup": (parse_s + fk_s) / seconds, "max_diff_m": err})  # fmt: skip
-    reader_fps = tot["frames"] / tot["reader_s"]
-    base_fps = tot["base_frames"] / tot["base_s"]
-    parse_fps = tot["base_frames"] / tot["parse_s"]
-    rows.append({"file": f"TOTAL ({len(files)} files)", "frames": int(tot["frames"]),
-                 "reader_ms": tot["reader_s"] * 1e3, "reader_fps": reader_fps,
-                 "baseline_parse_fps": parse_fps, "baseline_fps": base_fps,
-                 "speedup": reader_fps / base_fps})  # fmt: skip
-    report(
+                     "reader_fps": motion.n_frames / seconds}
+                    | tot.add_baseline(len(base), parse_s, fk_s, seconds, err))  # fmt: skip
+    tot.report(
         "asfamc",
+        "AMC decode + FK: AsfAmcReader.read vs per-line Python parser + per-frame FK",
         rows,
-        title="AMC decode + FK: AsfAmcReader.read vs per-line Python parser + per-frame FK",
-        meta={
-            "quick": args.quick,
-            "files": len(files),
-            "reader_fps": reader_fps,
-            "baseline_fps": base_fps,
-            "baseline_parse_only_fps": parse_fps,
-            "ratio": reader_fps / base_fps,
-            "ratio_to_parse_only": reader_fps / parse_fps,
-            "target_fps": 100_000,
-        },
+        files,
+        args.quick,
+        target_fps=100_000,
     )
     return 0
 

@@ -11,20 +11,18 @@ second on one core, and the ratio to the baseline. ``max_diff_m`` checks both ag
 from __future__ import annotations
 
 import argparse
-import csv
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.bench._report import report, timed
+from mocap_retrieval.bench._decode import DecodeTotals, inventory
+from mocap_retrieval.bench._report import SHARED_DATA, timed
 from mocap_retrieval.plugins._bvh_mapping import LENGTH_UNITS
 from mocap_retrieval.plugins.bvh import BvhReader
 
-_DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-DATA = Path(os.environ.get("MOCAP_SHARED_DATA", _DEFAULT_DATA))
+DATA = SHARED_DATA
 QUICK = (
     "cmu_bvh/fairmotion/01_01.bvh",
     "cmu_bvh/przestr_daz/07_01.bvh",
@@ -98,8 +96,7 @@ def baseline_fk(
 def _files(quick: bool) -> list[Path]:
     if quick:
         return [DATA / f for f in QUICK]
-    with (DATA / "inventory.csv").open() as fh:
-        return [DATA / r["path"] for r in csv.DictReader(fh) if r["format"] == "bvh"]
+    return inventory("bvh")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -113,61 +110,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     reader = BvhReader()
     reader.read(files[0])  # load the mappings once, as a long-running process would
     rows: list[dict[str, Any]] = []
-    tot = {"frames": 0.0, "reader_s": 0.0, "base_frames": 0.0, "base_s": 0.0, "parse_s": 0.0}
+    tot = DecodeTotals()
     for k, path in enumerate(files):
         seconds, motion = timed(reader.read, path, repeat=3)
-        tot["frames"] += motion.n_frames
-        tot["reader_s"] += seconds
-        row: dict[str, Any] = {
-            "file": path.name,
-            "mapping": motion.metadata["mapping"],
-            "frames": motion.n_frames,
-            "reader_ms": seconds * 1e3,
-            "reader_fps": motion.n_frames / seconds,
-        }
+        tot.add_reader(motion.n_frames, seconds)
         if args.quick or k % 5 == 0:
             scale = LENGTH_UNITS[motion.length_unit]
             parse_s, (joints, frames) = timed(baseline_read, path, repeat=1)
             fk_s, base = timed(baseline_fk, joints, frames, scale, repeat=1)
             ours = motion.skeleton.positions if motion.skeleton is not None else None
             err = float(np.abs(base - ours).max()) if ours is not None else math.nan
-            tot["base_frames"] += len(base)
-            tot["base_s"] += parse_s + fk_s
-            tot["parse_s"] += parse_s
-            row |= {
-                "baseline_parse_fps": len(base) / parse_s,
-                "baseline_fps": len(base) / (parse_s + fk_s),
-                "speedup": (parse_s + fk_s) / seconds,
-                "max_diff_m": err,
+            row = {
+                "file": path.name,
+                "mapping": motion.metadata["mapping"],
+                "frames": motion.n_frames,
+                "reader_ms": seconds * 1e3,
+                "reader_fps": motion.n_frames / seconds,
             }
-            rows.append(row)
-    reader_fps = tot["frames"] / tot["reader_s"]
-    base_fps = tot["base_frames"] / tot["base_s"]
-    parse_fps = tot["base_frames"] / tot["parse_s"]
-    rows.append(
-        {
-            "file": f"TOTAL ({len(files)} files)",
-            "frames": int(tot["frames"]),
-            "reader_ms": tot["reader_s"] * 1e3,
-            "reader_fps": reader_fps,
-            "baseline_parse_fps": parse_fps,
-            "baseline_fps": base_fps,
-            "speedup": reader_fps / base_fps,
-        }
-    )
-    report(
+            rows.append(row | tot.add_baseline(len(base), parse_s, fk_s, seconds, err))
+    tot.report(
         "bvh",
+        "BVH decode + FK: BvhReader.read vs per-line Python parser + per-frame FK",
         rows,
-        title="BVH decode + FK: BvhReader.read vs per-line Python parser + per-frame FK",
-        meta={
-            "quick": args.quick,
-            "files": len(files),
-            "reader_fps": reader_fps,
-            "baseline_fps": base_fps,
-            "baseline_parse_only_fps": parse_fps,
-            "ratio": reader_fps / base_fps,
-            "ratio_to_parse_only": reader_fps / parse_fps,
-        },
+        files,
+        args.quick,
     )
     return 0
 

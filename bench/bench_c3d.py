@@ -10,17 +10,14 @@ files and one repetition.
 from __future__ import annotations
 
 import argparse
-import os
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mocap_retrieval.bench._report import report, timed
+from mocap_retrieval.bench._report import SHARED_DATA, report, timed
 
-DATA = Path(
-    os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared/data")
-)
+DATA = SHARED_DATA
 FILES = [
     "cmu_c3d/85_02.c3d",
     "hdm05/scenes/HDM_dg_06-03_03_120.c3d",

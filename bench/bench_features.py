@@ -15,18 +15,15 @@ Run: ``python -m bench.bench_features [--quick]``.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.bench._report import report, timed
+from mocap_retrieval.bench._report import SHARED_DATA, report, timed
 
-DATA = Path(
-    os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
-)
+DATA = SHARED_DATA
 FILES = [
     "cmu_asfamc/subjects/86/86_01.amc",
     "cmu_asfamc/subjects/13/13_29.amc",

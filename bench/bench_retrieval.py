@@ -31,10 +31,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.bench._report import report
+from mocap_retrieval.bench._report import SHARED_DATA, report
 
-DATA = Path(os.environ.get("MOCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" /
-                           "data"))  # fmt: skip
+DATA = SHARED_DATA
 
 LEAVES = [
     ("lower", ("F5", "F6")),
