@@ -44,7 +44,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -61,7 +61,10 @@ from .query import DEFAULT_MAX_MASK_S
 
 __all__ = [
     "DEFAULTS",
+    "EXAMPLE_KEYS",
+    "LEAF_KEYS",
     "LIMITS",
+    "SPEC_KEYS",
     "BitsExample",
     "DocExample",
     "Example",
@@ -73,8 +76,10 @@ __all__ = [
     "PosesExample",
     "QuerySpec",
     "SketchExample",
+    "check_keys",
     "parse_doc_id",
     "parse_spec",
+    "spec_object",
 ]
 
 
@@ -292,11 +297,49 @@ def _collect(node: Node, out: list[Leaf]) -> None:
             _collect(c, out)
 
 
-def _keys(obj: Mapping[str, Any], allowed: set[str], where: str) -> None:
-    extra = sorted(set(obj) - allowed, key=str)
+#: The keys a SPEC object, a query leaf and an example object may have (one table, used by
+#: `parse_spec` and by the client-side `rpc.spec_to_proto`).
+SPEC_KEYS = frozenset({"example", "query", "rank", "limit", "collapse", "max_cost"})
+LEAF_KEYS = frozenset({"index", "features", "mask_columns", "mask_cells", "mask_shorter_than_s",
+                       "trim_rest", "max_mask_s", "example"})  # fmt: skip
+EXAMPLE_KEYS = frozenset({"path", "doc", "sketch", "start_s", "end_s", "skeleton"})
+
+
+def check_keys(obj: Mapping[str, Any], allowed: Collection[str], where: str) -> None:
+    """Refuse a key of `obj` (the SPEC object at `where`) not in `allowed`.
+
+    Raises
+    ------
+    SpecError
+        Naming the unknown keys and the allowed ones (metadata ``field``, ``keys``).
+    """
+    extra = sorted(set(obj) - set(allowed), key=str)
     if extra:
         raise SpecError(f"{where}: unknown key(s) {_show(extra)}; allowed: {sorted(allowed)}",
                         field=where, keys=_show(",".join(map(str, extra))))  # fmt: skip
+
+
+def spec_object(
+    spec: Mapping[str, Any] | str, *, max_bytes: int | None = None
+) -> Mapping[str, Any]:
+    """A SPEC given as a mapping or as its JSON text, as a mapping; no other rule is checked.
+
+    Raises
+    ------
+    SpecError
+        For text longer than `max_bytes` (when given), malformed JSON, or a non-object.
+    """
+    if isinstance(spec, str):
+        if max_bytes is not None and len(spec) > max_bytes:
+            raise SpecError(f"the SPEC is longer than {max_bytes} bytes",
+                            max_spec_bytes=max_bytes)  # fmt: skip
+        try:
+            spec = json.loads(spec)
+        except json.JSONDecodeError as exc:
+            raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
+    if not isinstance(spec, Mapping):
+        raise SpecError("the SPEC must be a JSON object with a 'query' key")
+    return spec
 
 
 def _number(v: Any, where: str, lo: float, hi: float, *, open_lo: bool = False) -> float:
@@ -368,7 +411,7 @@ def _example(obj: Any, where: str, limits: Limits) -> Example:
     if not isinstance(obj, Mapping):
         raise SpecError(f'{where} must be an object like {{"path": ..., "start_s": ...}}',
                         field=where)  # fmt: skip
-    _keys(obj, {"path", "doc", "sketch", "start_s", "end_s", "skeleton"}, where)
+    check_keys(obj, EXAMPLE_KEYS, where)
     sources = [k for k in ("path", "doc", "sketch") if k in obj]
     if len(sources) != 1:
         raise SpecError(f"{where} needs exactly one of 'path', 'doc' or 'sketch', got {sources}",
@@ -425,7 +468,7 @@ class _Parser:
         if not isinstance(obj, Mapping):
             raise SpecError(f"{where} must be an object (a leaf, merge or intersect)", field=where)
         if "merge" in obj:
-            _keys(obj, {"merge", "theta"}, where)
+            check_keys(obj, {"merge", "theta"}, where)
             ops = obj["merge"]
             if not isinstance(ops, list) or len(ops) != 2:
                 raise SpecError(f"{where}.merge must list exactly two queries [A, B]",
@@ -439,7 +482,7 @@ class _Parser:
                 theta,
             )
         if "intersect" in obj:
-            _keys(obj, {"intersect"}, where)
+            check_keys(obj, {"intersect"}, where)
             ops = obj["intersect"]
             if not isinstance(ops, list) or len(ops) < 2:
                 raise SpecError(f"{where}.intersect must list at least two queries",
@@ -450,9 +493,7 @@ class _Parser:
         return self.leaf(obj, where)
 
     def leaf(self, obj: Mapping[str, Any], where: str) -> Leaf:
-        allowed = {"index", "features", "mask_columns", "mask_cells", "mask_shorter_than_s",
-                   "trim_rest", "max_mask_s", "example"}  # fmt: skip
-        _keys(obj, allowed, where)
+        check_keys(obj, LEAF_KEYS, where)
         lim = self.limits
         self.n_leaves += 1
         if self.n_leaves > lim.max_leaves:
@@ -567,17 +608,8 @@ def parse_spec(
         For malformed JSON or any invalid key or value (the message names it; the reason is
         the documented one).
     """
-    if isinstance(spec, str):
-        if len(spec) > limits.max_spec_bytes:
-            raise SpecError(f"the SPEC is longer than {limits.max_spec_bytes} bytes",
-                            max_spec_bytes=limits.max_spec_bytes)  # fmt: skip
-        try:
-            spec = json.loads(spec)
-        except json.JSONDecodeError as exc:
-            raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
-    if not isinstance(spec, Mapping):
-        raise SpecError("the SPEC must be a JSON object with a 'query' key")
-    _keys(spec, {"example", "query", "rank", "limit", "collapse", "max_cost"}, "spec")
+    spec = spec_object(spec, max_bytes=limits.max_spec_bytes)
+    check_keys(spec, SPEC_KEYS, "spec")
     if "query" not in spec:
         raise SpecError("the SPEC needs a 'query' (a leaf, merge or intersect)", field="query")
     example = _example(spec["example"], "example", limits) if "example" in spec else None

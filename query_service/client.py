@@ -17,7 +17,6 @@ every velocity window, so the features match those computed on the whole file.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import time
 from collections.abc import Iterable, Iterator, Mapping
@@ -31,7 +30,7 @@ from mocap.query.v1 import query_pb2_grpc
 from mocap_retrieval.indexer import rpc
 from mocap_retrieval.indexer.engine import QueryResult, frame_range
 from mocap_retrieval.indexer.errors import SpecError
-from mocap_retrieval.indexer.spec import PosesExample
+from mocap_retrieval.indexer.spec import PosesExample, spec_object
 
 __all__ = ["POSE_MARGIN_S", "Client", "ServiceCallError"]
 
@@ -125,14 +124,7 @@ class Client:
             For a SPEC a request cannot carry (invalid JSON, an unknown key, a string where
             a number goes); every other rule is the server's `parse_spec`.
         """
-        if isinstance(spec, str):
-            try:
-                spec = json.loads(spec)
-            except json.JSONDecodeError as exc:
-                raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
-        if not isinstance(spec, Mapping):
-            raise SpecError("the SPEC must be a JSON object with a 'query' key")
-        spec = dict(spec)
+        spec = dict(spec_object(spec))
         if "example" in spec:
             spec["example"] = _example_poses(spec["example"])
         if "query" in spec:

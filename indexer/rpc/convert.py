@@ -23,7 +23,7 @@ row-major over ``(n_frames, n_features)``, poses as float32 ``(n_frames, n_joint
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any, TypeVar
 
 import numpy as np
@@ -35,7 +35,10 @@ from ..engine import Hit, QueryResult
 from ..errors import SpecError
 from ..shard import Document
 from ..spec import (
+    EXAMPLE_KEYS,
+    LEAF_KEYS,
     LIMITS,
+    SPEC_KEYS,
     BitsExample,
     DocExample,
     Intersect,
@@ -46,6 +49,7 @@ from ..spec import (
     PosesExample,
     QuerySpec,
     SketchExample,
+    check_keys,
     parse_doc_id,
 )
 
@@ -72,10 +76,6 @@ __all__ = [
 ]
 
 _Req = TypeVar("_Req", bound=Message)
-_SPEC_KEYS = ("example", "query", "rank", "limit", "collapse", "max_cost")
-_LEAF_KEYS = ("index", "features", "mask_columns", "mask_cells", "mask_shorter_than_s",
-              "trim_rest", "max_mask_s", "example")  # fmt: skip
-_EXAMPLE_KEYS = ("path", "doc", "sketch", "start_s", "end_s", "skeleton")
 
 
 # --------------------------------------------------------------------------------------
@@ -193,7 +193,7 @@ def example_to_proto(example: Any, where: str = "example") -> pb.Example:
     elif isinstance(example, PathExample | DocExample | SketchExample):
         return example_to_proto(_example_json(example), where)
     elif isinstance(example, Mapping):
-        _known(example, _EXAMPLE_KEYS, where)
+        check_keys(example, EXAMPLE_KEYS, where)
         if "doc" in example and not isinstance(example["doc"], str):
             parse_doc_id(example["doc"], f"{where}.doc")  # raises the SPEC's own message
         for key in ("path", "doc", "sketch", "skeleton"):
@@ -286,7 +286,7 @@ def node_to_proto(node: Any, where: str = "query") -> pb.QueryNode:
         raise SpecError(f"{where} must be an object (a leaf, merge or intersect)", field=where)
     msg = pb.QueryNode()
     if "merge" in node:
-        _known(node, ("merge", "theta"), where)
+        check_keys(node, ("merge", "theta"), where)
         parts = _list(node["merge"], f"{where}.merge")
         msg.merge.SetInParent()
         for i, (part, field) in enumerate(zip(parts, ("a", "b"), strict=False)):
@@ -298,14 +298,14 @@ def node_to_proto(node: Any, where: str = "query") -> pb.QueryNode:
             msg.merge.theta = _num(node["theta"], f"{where}.theta")
         return msg
     if "intersect" in node:
-        _known(node, ("intersect",), where)
+        check_keys(node, ("intersect",), where)
         msg.intersect.SetInParent()
         parts = _list(node["intersect"], f"{where}.intersect")
         msg.intersect.operands.extend(
             node_to_proto(p, f"{where}.intersect[{i}]") for i, p in enumerate(parts)
         )
         return msg
-    _known(node, _LEAF_KEYS, where)
+    check_keys(node, LEAF_KEYS, where)
     leaf = msg.leaf
     leaf.SetInParent()
     if "index" in node:
@@ -344,7 +344,7 @@ def spec_to_proto(spec: Mapping[str, Any], message: type[_Req] | None = None) ->
     """
     if not isinstance(spec, Mapping):
         raise SpecError("the SPEC must be a JSON object with a 'query' key")
-    _known(spec, _SPEC_KEYS, "spec")
+    check_keys(spec, SPEC_KEYS, "spec")
     req: Any = (message or qpb.SearchMotionsRequest)()
     if "query" in spec:
         req.query.CopyFrom(node_to_proto(spec["query"]))
@@ -397,13 +397,6 @@ def query_spec_to_proto(qs: QuerySpec, message: type[_Req] | None = None) -> _Re
     if qs.max_cost is not None:
         spec["max_cost"] = qs.max_cost
     return spec_to_proto(spec, message)
-
-
-def _known(obj: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
-    extra = sorted(str(k) for k in set(obj) - set(allowed))
-    if extra:
-        raise SpecError(f"{where}: unknown key(s) {extra}; allowed: {sorted(allowed)}",
-                        field=where, keys=",".join(extra))  # fmt: skip
 
 
 def _show(v: Any) -> str:
