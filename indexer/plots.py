@@ -33,6 +33,16 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, out: str | Path, title: str) -> Path:
+    """Title `fig`, lay it out, write it to the PNG `out` (110 dpi) and close it."""
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return Path(out)
+
+
 def plot_features(
     out: str | Path,
     times: np.ndarray,
@@ -77,12 +87,7 @@ def plot_features(
                       fontsize=7)  # fmt: skip
         ax.tick_params(labelsize=6)
     axes[-1, 0].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return Path(out)
+    return _save(plt, fig, out, title)
 
 
 def plot_segmentation_bar(
@@ -140,9 +145,4 @@ def plot_segmentation_bar(
     ax_b.set_yticks([])
     ax_b.set_xlabel(f"time [s]   ({len(starts)} segments, {color_index.max(initial=-1) + 1} "
                     "distinct vectors)")  # fmt: skip
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return Path(out)
+    return _save(plt, fig, out, title)
