@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import signal
@@ -14,21 +15,14 @@ from typing import Any
 
 import pytest
 from mocap_retrieval.plugins import SAMPLE_DATA
+from mocap_retrieval.query_service.demo import DEMO_SPEC
 
 CMU = SAMPLE_DATA / "cmu"
 SAMPLE_FILES = sorted(CMU.glob("*.amc"))
 
-#: The demo's kind of query, on the sample: one jumping jack of 13_29, legs merged with arms.
-JJ_SPEC: dict[str, Any] = {
+#: The demo's query (legs merged with arms) on another jumping jack of 13_29, 50 hits.
+JJ_SPEC: dict[str, Any] = copy.deepcopy(DEMO_SPEC) | {
     "example": {"path": str(CMU / "13_29.amc"), "start_s": 1.3, "end_s": 2.4},
-    "query": {
-        "merge": [
-            {"index": "lower", "features": ["F3", "F4"], "mask_shorter_than_s": 0.2},
-            {"index": "upper", "features": ["F15", "F16"], "mask_shorter_than_s": 0.2},
-        ],
-        "theta": 0.5,
-    },
-    "rank": True,
     "limit": 50,
 }
 

@@ -10,18 +10,23 @@ from pathlib import Path
 import pytest
 
 
-def test_generated_code_is_up_to_date(repo_root: Path) -> None:
-    if shutil.which("bash") is None:
-        pytest.skip("bash is needed to run .ci/gen_proto.sh")
-    pytest.importorskip("grpc_tools")
+def _gen_proto_check(root: Path) -> subprocess.CompletedProcess[str]:
+    """Run ``.ci/gen_proto.sh --check`` of the tree `root` with this venv's tools."""
     bindir = str(Path(sys.executable).parent)
-    r = subprocess.run(
-        ["bash", str(repo_root / ".ci" / "gen_proto.sh"), "--check"],
+    return subprocess.run(
+        ["bash", str(root / ".ci" / "gen_proto.sh"), "--check"],
         capture_output=True,
         text=True,
         env={"PATH": f"{bindir}:/usr/bin:/bin", "PYTHON": sys.executable},
         timeout=120,
     )
+
+
+def test_generated_code_is_up_to_date(repo_root: Path) -> None:
+    if shutil.which("bash") is None:
+        pytest.skip("bash is needed to run .ci/gen_proto.sh")
+    pytest.importorskip("grpc_tools")
+    r = _gen_proto_check(repo_root)
     assert r.returncode == 0, r.stderr
 
 
@@ -49,14 +54,7 @@ def test_check_mode_notices_a_stale_file(repo_root: Path, tmp_path: Path) -> Non
     )
     stale = copy / "proto" / "mocap" / "common" / "v1" / "common_pb2.py"
     stale.write_text(stale.read_text() + "\n# edited by hand\n")
-    bindir = str(Path(sys.executable).parent)
-    r = subprocess.run(
-        ["bash", str(copy / ".ci" / "gen_proto.sh"), "--check"],
-        capture_output=True,
-        text=True,
-        env={"PATH": f"{bindir}:/usr/bin:/bin", "PYTHON": sys.executable},
-        timeout=120,
-    )
+    r = _gen_proto_check(copy)
     assert r.returncode != 0
     assert "common_pb2.py is out of date" in r.stderr
 

@@ -116,20 +116,22 @@ def test_tls_gives_the_plaintext_answer_and_rejects_others(
     assert r.returncode != 0 and "UNAVAILABLE" in r.stderr
 
 
-def test_tokens_over_tls(serve: Any, sample_db: Path, certs: Path, tmp_path: Path) -> None:
-    from mocap_retrieval.query_service.client import Client, ServiceCallError
+def _local_tls_config(
+    path: Path, certs: Path, sample_db: Path, *, before_tls: str = "", tls_extra: str = ""
+) -> Path:
+    """Write a service config serving the two shards of `sample_db` over TLS with `certs`.
 
-    config = tmp_path / "tls.toml"
-    config.write_text(
-        f"""[service]
+    `before_tls` is TOML put before the ``[tls]`` table, `tls_extra` lines inside it.
+    """
+    path.write_text(f"""[service]
 listen = "127.0.0.1:0"
 
-[tokens]
-"reader-token" = "read"
+{before_tls}
 
 [tls]
 cert = "{certs / "server.pem"}"
 key = "{certs / "server.key"}"
+{tls_extra}
 
 [[shards]]
 name = "shard-0"
@@ -138,9 +140,15 @@ path = "{sample_db / "shard-0"}"
 [[shards]]
 name = "shard-1"
 path = "{sample_db / "shard-1"}"
-""",
-        encoding="utf-8",
-    )
+""", encoding="utf-8")  # fmt: skip
+    return path
+
+
+def test_tokens_over_tls(serve: Any, sample_db: Path, certs: Path, tmp_path: Path) -> None:
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
+
+    config = _local_tls_config(tmp_path / "tls.toml", certs, sample_db,
+                               before_tls='[tokens]\n"reader-token" = "read"')  # fmt: skip
     svc = serve(sample_db, None, ["--config", str(config)])
     ca = certs / "ca.pem"
     got = _query(svc.address, "--tls-ca", str(ca), "--token", "reader-token")
@@ -252,23 +260,8 @@ def test_mutual_tls_lets_in_only_clients_the_ca_signed(
 ) -> None:
     from mocap_retrieval.query_service.client import Client, ServiceCallError
 
-    config = tmp_path / "mtls.toml"
-    config.write_text(f"""[service]
-listen = "127.0.0.1:0"
-
-[tls]
-cert = "{certs / "server.pem"}"
-key = "{certs / "server.key"}"
-client_ca = "{certs / "ca.pem"}"
-
-[[shards]]
-name = "shard-0"
-path = "{sample_db / "shard-0"}"
-
-[[shards]]
-name = "shard-1"
-path = "{sample_db / "shard-1"}"
-""", encoding="utf-8")  # fmt: skip
+    config = _local_tls_config(tmp_path / "mtls.toml", certs, sample_db,
+                               tls_extra=f'client_ca = "{certs / "ca.pem"}"')  # fmt: skip
     svc = serve(sample_db, None, ["--config", str(config)])
     ca = certs / "ca.pem"
     mine = ["--tls-client-cert", str(certs / "client.pem"), "--tls-client-key",
