@@ -9,28 +9,11 @@ reorganised.
 24
 """
 
+# the plugin API's public names are listed once, in api.__all__ (re-exported below)
+from . import api
 from ._sample import SAMPLE_DATA
 from ._walk import PathOutsideRootsError, motion_files
-from .api import (
-    API_VERSION,
-    CANONICAL_JOINTS,
-    CANONICAL_PARENTS,
-    JOINT_DESCRIPTIONS,
-    MIRROR_JOINTS,
-    FeatureType,
-    FeatureUnavailableError,
-    FormatReader,
-    MissingJointError,
-    MissingSkeletonError,
-    Motion,
-    MotionFormatError,
-    SkeletonMismatchError,
-    SourceSkeleton,
-    TruncatedFileError,
-    UnsupportedFormatError,
-    humerus_length,
-    mirror_joint_name,
-)
+from .api import *  # noqa: F403
 from .registry import (
     COMMANDS,
     FEATURE_TYPES,
@@ -44,34 +27,17 @@ from .registry import (
 )
 
 __all__ = [
-    "API_VERSION",
-    "CANONICAL_JOINTS",
-    "CANONICAL_PARENTS",
     "COMMANDS",
     "FEATURE_TYPES",
     "FORMATS",
-    "JOINT_DESCRIPTIONS",
-    "MIRROR_JOINTS",
     "SAMPLE_DATA",
-    "FeatureType",
-    "FeatureUnavailableError",
-    "FormatReader",
-    "MissingJointError",
-    "MissingSkeletonError",
-    "Motion",
-    "MotionFormatError",
     "PathOutsideRootsError",
     "PluginInfo",
     "PluginLoadError",
     "Registry",
-    "SkeletonMismatchError",
-    "SourceSkeleton",
-    "TruncatedFileError",
-    "UnsupportedFormatError",
     "find_reader",
     "get_reader",
-    "humerus_length",
-    "mirror_joint_name",
     "motion_files",
     "read_motion",
 ]
+__all__ += api.__all__

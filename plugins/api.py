@@ -50,6 +50,7 @@ __all__ = [
     "SourceSkeleton",
     "TruncatedFileError",
     "UnsupportedFormatError",
+    "humerus_length",
     "mirror_joint_name",
 ]
 

@@ -18,85 +18,13 @@ protobuf; the query service imports only the names exported here:
 
 from __future__ import annotations
 
-from ._transport import (
-    DOMAIN,
-    ROLES,
-    Limits,
-    RemoteError,
-    ServerParts,
-    Tls,
-    TokenAuthInterceptor,
-    build_server,
-    call_metadata,
-    classify,
-    client_channel,
-    confine,
-    error_info,
-    handle_errors,
-    status_code,
-    to_status,
-)
-from .convert import (
-    bits_example,
-    bits_from_proto,
-    bits_to_proto,
-    document_from_proto,
-    document_to_proto,
-    example_from_proto,
-    example_to_proto,
-    hit_from_proto,
-    hit_to_proto,
-    matrix_from_proto,
-    matrix_text,
-    matrix_to_proto,
-    poses_from_proto,
-    poses_to_proto,
-    query_spec_to_proto,
-    result_from_proto,
-    result_to_proto,
-    spec_from_proto,
-    spec_to_proto,
-)
+# The two modules' public names are this package's: listed once, in their own __all__.
+from . import _transport, convert
+from ._transport import *  # noqa: F403
+from .convert import *  # noqa: F403
 from .shard_servicer import ShardServicer, load_shard_feature_set
 from .shard_servicer import create_server as create_shard_server
 
-__all__ = [
-    "DOMAIN",
-    "ROLES",
-    "Limits",
-    "RemoteError",
-    "ServerParts",
-    "ShardServicer",
-    "Tls",
-    "TokenAuthInterceptor",
-    "bits_example",
-    "bits_from_proto",
-    "bits_to_proto",
-    "build_server",
-    "call_metadata",
-    "classify",
-    "client_channel",
-    "confine",
-    "create_shard_server",
-    "document_from_proto",
-    "document_to_proto",
-    "error_info",
-    "example_from_proto",
-    "example_to_proto",
-    "handle_errors",
-    "hit_from_proto",
-    "hit_to_proto",
-    "load_shard_feature_set",
-    "matrix_from_proto",
-    "matrix_text",
-    "matrix_to_proto",
-    "poses_from_proto",
-    "poses_to_proto",
-    "query_spec_to_proto",
-    "result_from_proto",
-    "result_to_proto",
-    "spec_from_proto",
-    "spec_to_proto",
-    "status_code",
-    "to_status",
-]
+__all__ = ["ShardServicer", "create_shard_server", "load_shard_feature_set"]
+__all__ += _transport.__all__
+__all__ += convert.__all__
