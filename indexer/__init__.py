@@ -14,8 +14,6 @@ that never touch the index do not pay for compiling its kernels.
 
 from __future__ import annotations
 
-from typing import Any
-
 from .lazy import LazyExports
 
 #: public name -> module that defines it
@@ -76,10 +74,5 @@ _EXPORTS: dict[str, str] = {
 _LAZY = LazyExports(__name__, _EXPORTS)
 __all__ = _LAZY.names
 
-
-def __getattr__(name: str) -> Any:
-    return _LAZY.load(name)
-
-
-def __dir__() -> list[str]:
-    return _LAZY.dir()
+__getattr__ = _LAZY.load  # PEP 562: a name not in globals() loads on first use
+__dir__ = _LAZY.dir

@@ -8,8 +8,6 @@ Names load on first use, so importing this package does not import gRPC.
 
 from __future__ import annotations
 
-from typing import Any
-
 from mocap_retrieval.indexer.lazy import LazyExports
 
 _EXPORTS: dict[str, str] = {
@@ -20,10 +18,5 @@ _EXPORTS: dict[str, str] = {
 _LAZY = LazyExports(__name__, _EXPORTS)
 __all__ = _LAZY.names
 
-
-def __getattr__(name: str) -> Any:
-    return _LAZY.load(name)
-
-
-def __dir__() -> list[str]:
-    return _LAZY.dir()
+__getattr__ = _LAZY.load  # PEP 562: a name not in globals() loads on first use
+__dir__ = _LAZY.dir
