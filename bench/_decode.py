@@ -8,6 +8,7 @@ the table with the same ``meta`` keys for every format (frames/s, ratio to the b
 
 from __future__ import annotations
 
+import argparse
 import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -16,7 +17,17 @@ from typing import Any
 
 from mocap_retrieval.bench._report import SHARED_DATA, report
 
-__all__ = ["DecodeTotals", "inventory"]
+__all__ = ["DecodeTotals", "inventory", "parse_args"]
+
+
+def parse_args(doc: str | None, argv: Sequence[str] | None) -> argparse.Namespace:
+    """A decode benchmark's command line (``--quick``); refuses when the data is absent."""
+    parser = argparse.ArgumentParser(description=(doc or "").splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="three files, a few seconds")
+    args = parser.parse_args(argv)
+    if not (SHARED_DATA / "inventory.csv").is_file():
+        parser.error(f"the real-data collection is absent ({SHARED_DATA}); set MOCAP_SHARED_DATA")
+    return args
 
 
 def inventory(fmt: str) -> list[Path]:

@@ -10,14 +10,13 @@ second on one core, and the ratio to the baseline. ``max_diff_m`` checks both ag
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.bench._decode import DecodeTotals, inventory
+from mocap_retrieval.bench._decode import DecodeTotals, inventory, parse_args
 from mocap_retrieval.bench._report import SHARED_DATA, timed
 from mocap_retrieval.plugins._bvh_mapping import LENGTH_UNITS
 from mocap_retrieval.plugins.bvh import BvhReader
@@ -101,11 +100,7 @@ def _files(quick: bool) -> list[Path]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark; ``--quick`` times three files."""
-    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="three files, a few seconds")
-    args = parser.parse_args(argv)
-    if not (DATA / "inventory.csv").is_file():
-        parser.error(f"the real-data collection is absent ({DATA}); set MOCAP_SHARED_DATA")
+    args = parse_args(__doc__, argv)
     files = _files(args.quick)
     reader = BvhReader()
     reader.read(files[0])  # load the mappings once, as a long-running process would
