@@ -8,21 +8,15 @@ Names load on first use, so importing this package does not import gRPC.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from mocap_retrieval.indexer.lazy import LazyExports
 
 _EXPORTS: dict[str, str] = {
     "Client": "client",
     "ServiceCallError": "client",
 }
 
-__all__ = sorted(_EXPORTS)
+_LAZY = LazyExports(__name__, _EXPORTS)
+__all__ = _LAZY.names
 
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'query_service' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
+__getattr__ = _LAZY.load  # PEP 562: a name not in globals() loads on first use
+__dir__ = _LAZY.dir
