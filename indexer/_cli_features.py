@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.plugins.cli import CommandError, emit
+from mocap_retrieval.plugins.cli import CommandError, emit, plain_help
 from mocap_retrieval.plugins.commands import add_reader_arguments, reader_options
 from mocap_retrieval.plugins.registry import FEATURE_TYPES, find_reader
 
@@ -36,7 +36,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "features",
         help="per-frame feature values and segmentation; list, tune, expr",
-        description=__doc__.split("\n\n", 1)[1],
+        description=plain_help(__doc__.split("\n\n", 1)[1]),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("args", nargs="*", metavar="FILE | list | tune | expr EXPR FILE")

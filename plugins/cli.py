@@ -16,13 +16,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 from .registry import COMMANDS, PluginLoadError
 
-__all__ = ["CommandError", "emit", "main"]
+__all__ = ["CommandError", "emit", "main", "plain_help"]
 
 
 class CommandError(Exception):
@@ -43,6 +44,22 @@ def emit(args: argparse.Namespace, payload: Any, text: str | None = None) -> Non
             text = json.dumps(payload, indent=2, default=_json_default)
         sys.stdout.write(text.rstrip("\n") + "\n")
     sys.stdout.flush()
+
+
+_LITERAL = re.compile(r"``([^`]+)``")
+_ROLE = re.compile(r"(?<![`\w])`([^`]+)`(?![`\w])")
+
+
+def plain_help(doc: str) -> str:
+    """A module docstring as plain text for ``--help`` (commands use it as their description).
+
+    Docstrings are written in reST for the API docs; ``--help`` shows text as is, so literal
+    markup (double backticks), role markup (single backticks) and a literal-block ``::`` at a
+    line's end are reduced to plain text. Everything else (line breaks, indentation) is kept.
+    """
+    text = _LITERAL.sub(r"\1", doc)
+    text = _ROLE.sub(r"\1", text)
+    return re.sub(r"(?<=\S)::$", ":", text, flags=re.MULTILINE)
 
 
 def _json_default(obj: Any) -> Any:

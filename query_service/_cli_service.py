@@ -4,23 +4,25 @@
 PEM]`` serves the database DB (``mocap index DB``) in place: one local shard server per
 ``DB/shard-K`` folder, nothing copied, the front door and every shard loading the feature set
 stored in DB (the TOML it was built from may be gone). ``--shards N`` on a database of another
-count is refused (run ``mocap reshard DB --shards N`` first); a path that does not exist yet
-becomes a new empty database of N shards (default 2). The process holds DB's writer lock for
+count is refused (run ``mocap reshard DB --shards N`` first). A path that holds no database
+is refused (a misspelt path must not serve an empty database) unless ``--create`` is given:
+then it becomes a new empty database of N shards (default 2). The process holds DB's writer lock for
 its lifetime (holder "mocap serve at ADDR"): an embedded ``mocap index DB`` meanwhile is
 refused and told to use ``--server``; embedded readers (``mocap query DB``) still work. A
 database of version 0.1 is refused with the message that says to ``mocap migrate`` it.
 
-``--config FILE`` (see `query_service.config`) adds tokens, limits, roots and TLS, and may list
-its own ``[[shards]]`` (local ``path`` or remote ``address``). The command starts the local
-shards as child processes, the query service in this process, prints the address it listens on
-(``--json``: ``{"address", "shards"}``) and serves until SIGTERM/SIGINT, then stops
-everything. Without ``--listen`` and a ``listen`` in the config it takes a free loopback port.
+``--config FILE`` (every key with its default: ``docs/service.md``) adds tokens, limits,
+roots and TLS, and may list its own ``[[shards]]`` (local ``path`` or remote ``address``).
+The command starts the local shards as child processes, the query service in this process,
+prints the address it listens on (``--json``: ``{"address", "shards"}``) and serves until
+SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a ``listen``
+in the config it takes a free loopback port.
 
 TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the
 config's ``[tls]``; clients then connect with ``--tls-ca CA.pem`` (``mocap query``/``mocap
 index --server``). The local shards listen on loopback, reached by the service alone (with
 its internal token), in plaintext; a remote shard (``address`` in the config) is reached over
-TLS when its entry names a ``tls_ca`` (`query_service.config`).
+TLS when its entry names a ``tls_ca`` (``docs/service.md``).
 
 ``mocap demo`` runs the embedded default end to end on the bundled sample (see `demo`).
 """
@@ -51,13 +53,17 @@ _DEFAULT_SHARDS = 2
 
 def register(subparsers: Any) -> None:
     """Add ``serve`` and ``demo`` to the ``mocap`` parser."""
+    from mocap_retrieval.plugins.cli import plain_help
+
     p = subparsers.add_parser(
         "serve",
         help="run the query service and its shard servers (gRPC)",
-        description=__doc__,
+        description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", type=Path, help="database folder (created when it does not exist)")
+    p.add_argument("db", type=Path, help="database folder (mocap index DB)")
+    p.add_argument("--create", action="store_true",
+                   help="create DB as a new empty database when it holds none")  # fmt: skip
     p.add_argument("--shards", type=int,
                    help=f"shards (a new database: default {_DEFAULT_SHARDS})")  # fmt: skip
     p.add_argument("--reshard", action="store_true",
@@ -148,19 +154,25 @@ class ServePlan:
 
 
 def serve_plan(
-    db: Path, shards: int | None, config: Path | None = None, *, reshard: bool = False
+    db: Path,
+    shards: int | None,
+    config: Path | None = None,
+    *,
+    reshard: bool = False,
+    create: bool = False,
 ) -> ServePlan:
     """How to serve `db` (see the module docstring).
 
     Raises
     ------
     DatabaseError
-        For a database of version 0.1, or a folder that is neither a database nor new.
+        For a database of version 0.1, or a path that holds no database without `create`.
     ValueError
         For ``--shards`` that disagrees with the database or the config.
     """
     from mocap_retrieval.indexer.database import (
         Database,
+        DatabaseError,
         is_database,
         is_legacy_database,
         read_manifest,
@@ -186,6 +198,11 @@ def serve_plan(
             return ServePlan(cfg, stored_feature_set(db), db)
         return ServePlan(cfg, load_feature_set(cfg.feature_set), None)
     if not is_database(db):
+        if not create:
+            raise DatabaseError(
+                f"{db} holds no database: index files into it first ('mocap index {db} "
+                f"FILES...'), or give --create to serve a new empty one"
+            )
         Database.create(db, shards=shards or _DEFAULT_SHARDS).close()
     n = int(read_manifest(db)["shards"])
     if shards is not None and shards != n:
@@ -278,7 +295,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")
-    plan = serve_plan(args.db, args.shards, args.config, reshard=args.reshard)
+    plan = serve_plan(args.db, args.shards, args.config, reshard=args.reshard, create=args.create)
     cfg = plan.config
     if args.tls_cert is not None:
         for f in (args.tls_cert, args.tls_key):

@@ -31,6 +31,27 @@ from mocap_retrieval.plugins.cli import CommandError, emit
 __all__ = ["cmd_index", "cmd_query", "collect_files", "register"]
 
 
+_QUERY_HELP = """\
+Run a query SPEC against the database DB (every shard in this process), or against a
+running query service with --server HOST:PORT.
+
+A SPEC is a JSON object, given as a file (examples/query.json) or inline:
+
+  {"example": {"path": "plugins/sample_data/cmu/13_29.amc", "start_s": 1, "end_s": 3},
+   "query": {"index": "lower", "features": ["F5", "F6"]},
+   "rank": true, "limit": 10}
+
+Keys: example, query, rank (default false), limit (default 100), collapse (default 0.5),
+max_cost. An example is a file range {"path", "start_s", "end_s", "skeleton"}, a stored
+document {"doc": "<16-hex id>", "start_s", "end_s"} or a keyframe sketch {"sketch"}. A
+query node is a leaf {"index", "features", "mask_columns", "mask_cells",
+"mask_shorter_than_s", "trim_rest", "max_mask_s", "example"}, {"merge": [a, b], "theta"}
+or {"intersect": [a, b, ...]}. An end past the clip's end is clamped, with a warning.
+The full grammar and every error reason: docs/spec.md. Output (--json):
+{"hits": [...], "timings_ms": {...}} (docs/cli.md).
+"""
+
+
 def register(subparsers: Any) -> None:
     """Add ``index`` and ``query`` (and the service's commands) to the ``mocap`` parser."""
     p = subparsers.add_parser("index", help="add motion files or folders to a database")
@@ -43,7 +64,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_index)
 
-    p = subparsers.add_parser("query", help="run a query SPEC against a database")
+    p = subparsers.add_parser(
+        "query",
+        help="run a query SPEC against a database",
+        description=_QUERY_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("db", nargs="?", help="database folder (not with --server)")
     p.add_argument("spec", nargs="?", help="query SPEC: a JSON file or inline JSON")
     p.add_argument("--json", action="store_true", help="print one JSON document")

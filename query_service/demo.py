@@ -77,7 +77,7 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
     result: dict[str, Any]
     with tempfile.TemporaryDirectory(prefix="mocap-demo-") as tmp:
         t0 = time.perf_counter()
-        plan = serve_plan(Path(tmp) / "service", n_shards)
+        plan = serve_plan(Path(tmp) / "service", n_shards, create=True)
         with Running(plan.config, feature_set=plan.feature_set) as running:
             say(
                 f"query service on {running.address}; shards "

@@ -21,10 +21,12 @@ __all__ = ["parse_range", "register"]
 
 def register(subparsers: Any) -> None:
     """Add ``mocap view`` to the ``mocap`` parser."""
+    from mocap_retrieval.plugins.cli import plain_help
+
     p = subparsers.add_parser(
         "view",
         help="the Open3D viewer: play back a file or hits, or render them offscreen",
-        description=__doc__,
+        description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", nargs="?", help="a motion file (AMC, BVH, C3D, ...)")

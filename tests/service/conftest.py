@@ -57,6 +57,7 @@ class Served:
             "serve",
             str(folder),
             "--json",
+            "--create",  # tests serve new folders; the refusal without it: test_serve_database
             *extra,
         ]
         if shards is not None:

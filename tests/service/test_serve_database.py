@@ -128,3 +128,17 @@ def test_spec_errors_have_the_embedded_reason_on_the_json_error_line(
 def test_serve_tls_flags_come_in_pairs(sample_db: Path) -> None:
     r = mocap("serve", str(sample_db), "--tls-cert", "x.pem", check=False, timeout=30)
     assert r.returncode != 0 and "--tls-key" in r.stderr
+
+
+def test_serve_refuses_a_path_that_holds_no_database_without_create(tmp_path: Path) -> None:
+    # a misspelt path must not become an empty database that answers every query with nothing
+    r = mocap("serve", str(tmp_path / "DBB"), "--json", check=False, timeout=60)
+    assert r.returncode == 1 and r.stdout == ""
+    error = json.loads(r.stderr.strip().splitlines()[-1])["error"]
+    assert "holds no database" in error["message"] and "--create" in error["message"]
+    assert not (tmp_path / "DBB").exists()
+
+
+def test_serve_create_serves_a_new_empty_database(serve: Any, tmp_path: Path) -> None:
+    svc = serve("new", 1)  # the fixture passes --create
+    assert len(svc.shard_addresses) == 1 and is_database(tmp_path / "new")

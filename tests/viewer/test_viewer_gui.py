@@ -44,7 +44,7 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
     else:
         served = subprocess.Popen([sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve",
                                    str(tmp / "svc"),
-                                   "--shards", "1", "--json"], stdout=subprocess.PIPE,
+                                   "--shards", "1", "--json", "--create"], stdout=subprocess.PIPE,
                                   text=True, cwd=REPO)  # fmt: skip
         assert served.stdout is not None
         line = served.stdout.readline()
