@@ -52,6 +52,8 @@ _EXPORTS: dict[str, str] = {
     "QueryResult": "engine",
     "example_bits": "engine",
     "frame_range": "engine",
+    "parse_range": "engine",
+    "ClampWarning": "engine",
     "merge_results": "engine",
     "resolve_examples": "engine",
     "run_query": "engine",

@@ -102,29 +102,11 @@ def _read(args: argparse.Namespace, path: Path) -> Any:
 
 
 def _parse_range(text: str | None, motion: Any, what: str = "--range") -> tuple[int, int]:
-    if text is None:
-        return 0, motion.n_frames
-    a, sep, b = text.partition(":")
-    if not sep:
-        raise CommandError(f"{what} {text!r}: expected A:B (frames) or As:Bs (seconds)")
+    """Frames of `text` in `motion`: the engine's one range rule (clamped past the clip's end,
+    with a warning, as ``mocap query`` and ``mocap view`` do)."""
+    from mocap_retrieval.indexer.engine import parse_range
 
-    def bound(value: str, default: int) -> int:
-        value = value.strip()
-        if not value:
-            return default
-        try:
-            if value.endswith("s"):
-                return int(np.ceil(float(value[:-1]) * motion.fps - 1e-9))
-            return int(value)
-        except ValueError:
-            raise CommandError(f"{what} {text!r}: {value!r} is not a frame or seconds") from None
-
-    start, end = bound(a, 0), bound(b, motion.n_frames)
-    if not 0 <= start < end <= motion.n_frames:
-        raise CommandError(
-            f"{what} {text!r} selects frames {start}:{end}, outside the file's 0:{motion.n_frames}"
-        )
-    return start, end
+    return parse_range(text, motion.n_frames, motion.fps, what)
 
 
 def run_segments(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

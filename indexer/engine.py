@@ -8,7 +8,9 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
 
 1. `example_bits` turns any example (`PathExample`, `DocExample`, `SketchExample`,
    `PosesExample`, `BitsExample`) into the feature values of every feature over its frames,
-   cut by the one frame-range rule (`frame_range`). A shard only ever sees `BitsExample`.
+   cut by the one frame-range rule (`frame_range`; `parse_range` is the same rule for the
+   command line's ``A:B`` text). A range past the clip is clamped to it with a
+   `ClampWarning`, everywhere. A shard only ever sees `BitsExample`.
 2. `search_shard` evaluates the query tree on one `Shard`: one query matrix per leaf from its
    example's bits, the inverted-list search, merge/intersect, then DTW ranking against the
    ranking example (``rank``), the ``max_cost`` cut and the collapse of near-duplicates;
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,12 +59,14 @@ from .spec import (
 )
 
 __all__ = [
+    "ClampWarning",
     "DocumentBits",
     "Hit",
     "QueryResult",
     "example_bits",
     "frame_range",
     "merge_results",
+    "parse_range",
     "resolve_examples",
     "run_query",
     "search_shard",
@@ -166,13 +171,32 @@ class DocumentBits(Protocol):
 # --------------------------------------------------------------------------------------
 # Examples
 # --------------------------------------------------------------------------------------
+class ClampWarning(UserWarning):
+    """A range reached past the clip's ends and was clamped to them (the `mocap` dispatcher
+    prints it as one ``warning:`` line on stderr)."""
+
+
+def _clamp(a: int, b: int, n_frames: int, fps: float, asked: str) -> tuple[int, int]:
+    """``[a, b)`` clamped to ``[0, n_frames)``, warning once when that changed it."""
+    ca, cb = max(a, 0), min(b, n_frames)
+    if (ca, cb) != (a, b) and cb > ca:
+        warnings.warn(
+            f"the range {asked} reaches past the clip (frames 0:{n_frames}, "
+            f"{n_frames / fps if fps > 0 else 0.0:.3f} s): clamped to frames {ca}:{cb}",
+            ClampWarning,
+            stacklevel=3,
+        )
+    return ca, cb
+
+
 def frame_range(
     n_frames: int, fps: float, start_s: float | None, end_s: float | None
 ) -> tuple[int, int]:
     """Frames ``[a, b)`` of an example cut: the one rule of the system.
 
     Frame k starts at k/fps; the range holds the frames starting at or after `start_s` and
-    before `end_s` (either end open when None). An end past the clip is clamped to it.
+    before `end_s` (either end open when None), seconds. A range past the clip's ends is
+    clamped to them, with a `ClampWarning`.
 
     Raises
     ------
@@ -181,7 +205,7 @@ def frame_range(
     """
     a = 0 if start_s is None else math.ceil(start_s * fps - 1e-9)
     b = n_frames if end_s is None else math.ceil(end_s * fps - 1e-9)
-    a, b = max(a, 0), min(b, n_frames)
+    a, b = _clamp(a, b, n_frames, fps, f"{start_s}..{end_s} s")
     if b <= a:
         length = n_frames / fps if fps > 0 else 0.0
         raise EmptyExampleError(
@@ -189,6 +213,46 @@ def frame_range(
             start_s=start_s,
             end_s=end_s,
         )
+    return a, b
+
+
+def parse_range(
+    text: str | None, n_frames: int, fps: float, what: str = "--range"
+) -> tuple[int, int]:
+    """Frames ``[a, b)`` of a command line's range `text`, by the rule of `frame_range`.
+
+    `text` is ``A:B`` in 0-based frames, B exclusive (``120:480``), or in seconds with an
+    ``s`` suffix (``1.5s:4s``); either side may be empty (``:300``, ``120:``); None is the
+    whole clip. A range past the clip's ends is clamped, with a `ClampWarning`.
+
+    Raises
+    ------
+    SpecError
+        When `text` does not parse or the range holds no frame (the message names `what`,
+        the option, and the accepted forms).
+    """
+    if not text:
+        return 0, n_frames
+    a_text, sep, b_text = text.partition(":")
+    if not sep:
+        raise SpecError(f"{what} {text!r}: give A:B in frames (120:480) or seconds (1.5s:4s)")
+
+    def one(part: str, default: int) -> int:
+        part = part.strip()
+        if not part:
+            return default
+        try:
+            if part.endswith("s"):
+                return math.ceil(float(part[:-1]) * fps - 1e-9)
+            return int(part)
+        except ValueError:
+            raise SpecError(
+                f"{what} {text!r}: {part!r} is neither a frame number nor seconds like 1.5s"
+            ) from None
+
+    a, b = _clamp(one(a_text, 0), one(b_text, n_frames), n_frames, fps, f"{what} {text}")
+    if b <= a:
+        raise SpecError(f"{what} {text!r} holds no frame of this {n_frames}-frame motion")
     return a, b
 
 

@@ -18,6 +18,7 @@ import json
 import os
 import re
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -96,6 +97,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mocap``; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    # a warning (e.g. the engine's ClampWarning) is one line naming the command, not a
+    # "file:line: Category" dump
+    warnings.formatwarning = lambda message, *_a, **_k: (
+        f"mocap {args.command}: warning: {message}\n"
+    )
     try:
         status = args.func(args)
     except KeyboardInterrupt:

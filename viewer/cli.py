@@ -12,7 +12,6 @@ Open3D is imported only when the command runs, so ``mocap`` works on hosts witho
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 from typing import Any
 
@@ -61,34 +60,13 @@ def register(subparsers: Any) -> None:
 
 
 def parse_range(text: str | None, n_frames: int, fps: float) -> tuple[int, int]:
-    """Frame range ``(start, end)`` from ``A:B`` (frames) or ``As:Bs`` (seconds).
+    """Frame range ``(start, end)`` from ``A:B`` (frames) or ``As:Bs`` (seconds): the engine's
+    one rule (`mocap_retrieval.indexer.engine.parse_range`), clamped past the clip's end with
+    a warning; raises `ValueError` with the accepted forms when `text` does not parse or the
+    range holds no frame."""
+    from mocap_retrieval.indexer.engine import parse_range as engine_parse_range
 
-    Either end may be empty (``:300``, ``120:``). Raises `ValueError` with the accepted
-    forms when `text` does not parse or the range holds no frame.
-    """
-    if not text:
-        return 0, n_frames
-    a_text, sep, b_text = text.partition(":")
-    if not sep:
-        raise ValueError(f"--range {text!r}: give A:B in frames (120:480) or seconds (1.5s:4s)")
-
-    def one(part: str, default: int) -> int:
-        part = part.strip()
-        if not part:
-            return default
-        try:
-            if part.endswith("s"):
-                return math.ceil(float(part[:-1]) * fps - 1e-9)
-            return int(part)
-        except ValueError:
-            raise ValueError(
-                f"--range {text!r}: {part!r} is neither a frame number nor seconds like 1.5s"
-            ) from None
-
-    a, b = max(one(a_text, 0), 0), min(one(b_text, n_frames), n_frames)
-    if b <= a:
-        raise ValueError(f"--range {text!r} holds no frame of this {n_frames}-frame motion")
-    return a, b
+    return engine_parse_range(text, n_frames, fps)
 
 
 def _parse_size(text: str) -> tuple[int, int]:

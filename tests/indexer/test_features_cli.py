@@ -65,8 +65,15 @@ def test_features_list_tune_and_expr(shared_data: Path, capsys):
 
     status, _, err = run(capsys, "expr", "F1 & F99", f)
     assert status == 1 and "unknown feature 'F99'" in err and "Traceback" not in err
-    status, _, err = run(capsys, f, "--range", "10:999999")
-    assert status == 1 and "outside the file's 0:4579" in err
+    # past the end: clamped with a warning, as mocap query and mocap view do (one rule)
+    from mocap_retrieval.indexer.engine import ClampWarning
+
+    with pytest.warns(ClampWarning, match="clamped to frames 10:4579"):
+        status, out, _ = run(capsys, f, "--range", "10:999999", "--json")
+    doc = json.loads(out)
+    assert status == 0 and (doc["start_frame"], doc["end_frame"]) == (10, 4579)
+    status, _, err = run(capsys, f, "--range", "5000:6000")
+    assert status == 1 and "holds no frame of this 4579-frame motion" in err
 
 
 def test_features_usage_errors(capsys):
@@ -141,3 +148,16 @@ def test_plots_without_matplotlib_name_the_extra(monkeypatch, capsys, tmp_path):
     assert status == 1
     assert "mocap-retrieval[plots]" in err and "Traceback" not in err
     assert not (tmp_path / "b.png").exists()
+
+
+def test_a_clamped_range_is_one_warning_line_on_stderr() -> None:
+    sample = Path(__file__).resolve().parents[2] / "plugins/sample_data/cmu/13_29.amc"
+    r = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "features",
+                        str(sample), "--range", "4500:99999", "--json"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    warned = [line for line in r.stderr.splitlines() if "warning" in line]
+    assert warned == [
+        "mocap features: warning: the range --range 4500:99999 reaches past the clip "
+        "(frames 0:4592, 38.267 s): clamped to frames 4500:4592"
+    ]
