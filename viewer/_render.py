@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,14 +130,32 @@ def _shared_renderer(size: tuple[int, int], rendering: Any) -> Any:
     import gc
 
     gc.collect()  # the old renderer must be gone before the next is made
-    try:
-        with quiet_stdout():
+    # Filament and EGL log their start-up (XDG_RUNTIME_DIR, FEngine, EGL lines) from C++ on
+    # fds 1 and 2: kept in a file and shown only with MOCAP_VERBOSE (mocap view --verbose) or
+    # when the renderer fails, so a real error is never swallowed
+    sys.stdout.flush()
+    sys.stderr.flush()
+    verbose = bool(os.environ.get("MOCAP_VERBOSE"))
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile() as log:
+        try:
+            os.dup2(2 if verbose else log.fileno(), 1)
+            if not verbose:
+                os.dup2(log.fileno(), 2)
             renderer = rendering.OffscreenRenderer(*size)
-    except Exception as exc:  # Open3D raises RuntimeError without EGL
-        raise OpenGLUnavailableError(
-            f"Open3D cannot render offscreen here ({exc}); it needs EGL "
-            "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
-        ) from exc
+        except Exception as exc:  # Open3D raises RuntimeError without EGL
+            os.dup2(saved[1], 2)
+            log.seek(0)
+            sys.stderr.write(log.read().decode("utf-8", "replace"))
+            raise OpenGLUnavailableError(
+                f"Open3D cannot render offscreen here ({exc}); it needs EGL "
+                "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
+            ) from exc
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
     _SHARED.update(size=size, renderer=renderer)
     return renderer
 

@@ -55,6 +55,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--tls-ca", help="PEM CA: reach --server over TLS")
     p.add_argument("--tls-client-cert", help="PEM client certificate, if --server asks for one")
     p.add_argument("--tls-client-key", help="PEM key of --tls-client-cert")
+    p.add_argument("--verbose", action="store_true",
+                   help="show the renderer's start-up log (Filament, EGL) on stderr")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(func=_run)
 
@@ -131,6 +133,10 @@ def _connection(args: argparse.Namespace) -> dict[str, Any]:
 def _run(args: argparse.Namespace) -> int:
     from mocap_retrieval.plugins.cli import CommandError, emit
 
+    if args.verbose:
+        import os
+
+        os.environ["MOCAP_VERBOSE"] = "1"  # read where the renderer starts (viewer._render)
     hits = _load_hits(args.hits, args.limit) if args.hits else []
     if args.render is None and args.video is None:
         from ._driver import run_app
