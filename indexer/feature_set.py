@@ -418,6 +418,14 @@ def _identifier(item: Mapping[str, Any], key: str, fail: Any) -> str:
 
 def _check_options(ft: Any, threshold: float, options: dict[str, Any], fail: Any) -> None:
     type_options = getattr(ft, "options", None)
+    if type_options is None:
+        # undeclared: the keyword parameters quantity() names (a ** catch-all takes none), so
+        # a typo is refused here with the known options instead of a traceback in quantity()
+        import inspect
+
+        params = list(inspect.signature(ft.quantity).parameters.values())[3:]
+        keyword = (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+        type_options = [p.name for p in params if p.kind in keyword]
     for key, value in options.items():
         if key in HOST_OPTIONS:
             if isinstance(value, bool) or not isinstance(value, (int, float)):

@@ -46,11 +46,14 @@ __all__ = [
     "MissingSkeletonError",
     "Motion",
     "MotionFormatError",
+    "ReaderOptionError",
     "SkeletonMismatchError",
     "SourceSkeleton",
     "TruncatedFileError",
     "UnsupportedFormatError",
+    "check_reader_options",
     "mirror_joint_name",
+    "reader_option_names",
 ]
 
 API_VERSION = 2
@@ -465,6 +468,13 @@ class FormatReader(Protocol):
         Lower-case file extensions with the dot (``(".bvh",)``), used to pick a reader.
     api_version : int
         The `API_VERSION` the plugin was written for.
+    options : Mapping[str, str], optional
+        The keyword options `read` takes, name -> one-line description (``{"skeleton": "the
+        ASF of an AMC file"}``), as ``FeatureType.options`` declares a feature type's. The
+        host checks every requested option against it (`check_reader_options`) and refuses
+        another with a one-line error naming the reader and the options it takes. A reader
+        without it takes the keyword parameters its `read` names; a ``**options`` catch-all
+        declares none (declare ``options`` instead). Optional, so API 2 plugins keep working.
     """
 
     name: ClassVar[str]
@@ -479,10 +489,47 @@ class FormatReader(Protocol):
         """Read `path` into a `Motion`.
 
         Options are keyword-only and format-specific (an ASF/AMC reader takes
-        ``skeleton=``, a BVH or C3D reader ``mapping=``); an unknown option raises
-        `TypeError`. Bad input raises a `MotionFormatError` subclass naming the problem.
+        ``skeleton=``, a BVH or C3D reader ``mapping=``); the host passes only those the
+        reader declares (`options`, see the class). Bad input raises a `MotionFormatError`
+        subclass naming the problem.
         """
         ...
+
+
+class ReaderOptionError(ValueError):
+    """A reader was asked for an option it does not take (reason ``MALFORMED_REQUEST``)."""
+
+
+def reader_option_names(reader: Any) -> Mapping[str, str]:
+    """The options `reader` takes, name -> description (see `FormatReader`).
+
+    Its ``options`` attribute when it declares one, else the keyword parameters of its
+    ``read`` after the path (described as ``""``); a ``**`` catch-all adds none.
+    """
+    declared = getattr(reader, "options", None)
+    if declared is not None:
+        return {str(k): str(v) for k, v in dict(declared).items()}
+    import inspect
+
+    params = list(inspect.signature(reader.read).parameters.values())[1:]  # after the path
+    keyword = (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    return {p.name: "" for p in params if p.kind in keyword}
+
+
+def check_reader_options(reader: Any, options: Mapping[str, Any], flag: str = "") -> None:
+    """Raise `ReaderOptionError` unless `reader` takes every option in `options`.
+
+    The message is one line naming the reader and the options it takes; `flag` is the prefix
+    the caller spells an option with (``"--"`` on the command line).
+    """
+    takes = reader_option_names(reader)
+    for name in options:
+        if name not in takes:
+            listed = ", ".join(f"{flag}{k}" for k in sorted(takes)) or "none"
+            raise ReaderOptionError(
+                f"{flag}{name} does not apply to {reader.name} files: the {reader.name} "
+                f"reader takes no {name!r} option (its options: {listed})"
+            )
 
 
 Comparison = Literal[">", "<"]
@@ -510,6 +557,13 @@ class FeatureType(Protocol):
         The feature is 1 where ``quantity comparison threshold``.
     api_version : int
         The `API_VERSION` the plugin was written for.
+    options : Mapping[str, Any], optional
+        The options a feature-set file may give the type (the ``options`` table of a
+        feature), name -> description or type; they reach `quantity` as keyword arguments.
+        The host checks a file's options against it (plus its own ``hysteresis_off`` and
+        ``threshold_off``) and refuses another with a message naming the
+        known ones. A type without it takes the keyword parameters `quantity` names after
+        `joints`; a ``**options`` catch-all declares none. Optional (API 2).
     """
 
     name: ClassVar[str]

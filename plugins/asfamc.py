@@ -66,6 +66,10 @@ class AsfAmcReader:
     name: ClassVar[str] = "asfamc"
     extensions: ClassVar[tuple[str, ...]] = (".amc",)
     api_version: ClassVar[int] = API_VERSION
+    options: ClassVar[dict[str, str]] = {
+        "skeleton": "the ASF skeleton (default: found beside the AMC by CMU naming)",
+        "fps": "frame rate, Hz (default: the header's, else 120)",
+    }
 
     def __init__(self) -> None:
         self._skeletons: dict[tuple[str, int, int], AsfSkeleton] = {}

@@ -49,6 +49,10 @@ class BvhReader:
     name: ClassVar[str] = "bvh"
     extensions: ClassVar[tuple[str, ...]] = (".bvh",)
     api_version: ClassVar[int] = API_VERSION
+    options: ClassVar[dict[str, str]] = {
+        "mapping": "joint mapping: built-in name or TOML/JSON file (default: detected)",
+        "fps": "frame rate, Hz (default: from the header's Frame Time)",
+    }
 
     def probe(self, path: Path, head: bytes) -> bool:
         """True when `head` starts with ``HIERARCHY`` after an optional BOM and whitespace."""

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -166,6 +166,12 @@ class C3dReader:
     name = "c3d"
     extensions = (".c3d",)
     api_version = API_VERSION
+    options: ClassVar[dict[str, str]] = {
+        "mapping": "marker -> joint mapping: built-in name or TOML/JSON file (default: detected)",
+        "fps": "frame rate, Hz (default: the header's)",
+        "max_gap_s": "longest marker gap filled by interpolation, seconds (default 0.1)",
+        "up_axis": "the lab's up axis, +x -x +y -y +z or -z (default: detected)",
+    }
 
     def probe(self, path: Path, head: bytes) -> bool:
         """True when `head` looks like a C3D header (byte 2 is 0x50, sane parameter block)."""

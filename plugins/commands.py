@@ -9,7 +9,6 @@ format plugins, including those that fail to load (with their error).
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import sys
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .api import CANONICAL_JOINTS, FormatReader, Motion
+from .api import CANONICAL_JOINTS, FormatReader, Motion, ReaderOptionError, check_reader_options
 from .cli import CommandError, emit
 from .registry import FORMATS, find_reader
 
@@ -47,22 +46,20 @@ def add_reader_arguments(parser: argparse.ArgumentParser) -> None:
 def reader_options(args: argparse.Namespace, reader: FormatReader) -> dict[str, Any]:
     """Reader keyword options from parsed arguments (``--skeleton``, ``--mapping``).
 
-    An option is passed only when given, and only to a reader whose ``read`` takes it, so a
-    third-party reader that declares ``skeleton=`` or ``mapping=`` gets them too.
+    An option is passed only when given, and only to a reader that declares it
+    (`check_reader_options`: a reader's ``options``), so a third-party reader that declares
+    ``skeleton`` or ``mapping`` gets them too; another is refused with one line naming the
+    reader and the options it takes.
     """
     given = {
         name: value
         for name in ("skeleton", "mapping")
         if (value := getattr(args, name, None)) is not None
     }
-    params = inspect.signature(reader.read).parameters
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    for name in given:
-        if name not in params and not takes_any:
-            raise CommandError(
-                f"--{name} does not apply to {reader.name} files "
-                f"(the {reader.name} reader takes no {name!r} option)"
-            )
+    try:
+        check_reader_options(reader, given, flag="--")
+    except ReaderOptionError as exc:
+        raise CommandError(str(exc)) from None
     return given
 
 

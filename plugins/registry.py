@@ -26,7 +26,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from .api import API_VERSION, FormatReader, Motion, UnsupportedFormatError
+from .api import API_VERSION, FormatReader, Motion, UnsupportedFormatError, check_reader_options
 
 __all__ = [
     "COMMANDS",
@@ -322,6 +322,9 @@ def read_motion(path: str | Path, *, format: str | None = None, **options: Any) 
     ------
     MotionFormatError
         The file is malformed, truncated or unsupported; the message names file and problem.
+    ReaderOptionError
+        An option the reader does not take (`FormatReader` ``options``).
     """
     reader = find_reader(path, format=format)
+    check_reader_options(reader, options)
     return reader.read(Path(path), **options)

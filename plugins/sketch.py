@@ -143,6 +143,7 @@ class SketchReader:
     name: ClassVar[str] = "sketch"
     extensions: ClassVar[tuple[str, ...]] = (".toml", ".json")
     api_version: ClassVar[int] = API_VERSION
+    options: ClassVar[dict[str, str]] = {"fps": "frame rate of the played sketch, Hz"}
 
     def probe(self, path: Path, head: bytes) -> bool:
         """True when `head` (the file's first bytes) looks like a sketch's key list."""

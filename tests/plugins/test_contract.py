@@ -100,6 +100,55 @@ def test_unknown_option_is_a_type_error(name: str, tmp_path: Path) -> None:
         reader.read(path, no_such_option=1)
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_declared_options_are_those_read_takes(name: str) -> None:
+    import inspect
+
+    reader = load(name)()
+    declared = plugins.api.reader_option_names(reader)
+    params = inspect.signature(reader.read).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    assert all(k in params or takes_any for k in declared), (name, declared)
+    assert all(isinstance(v, str) for v in declared.values())
+
+
+class _CatchAllReader:
+    """A reader as the plugin API used to document it: ``read(path, **options)``."""
+
+    name = "catchall"
+    extensions = (".catchall",)
+    api_version = API_VERSION
+
+    def read(self, path: Path, **options: Any) -> Any:
+        raise AssertionError("the host must refuse the option before reading")
+
+
+def test_an_option_a_reader_does_not_declare_is_one_line_naming_it() -> None:
+    from mocap_retrieval.plugins import ReaderOptionError, check_reader_options
+
+    with pytest.raises(ReaderOptionError) as caught:
+        check_reader_options(_CatchAllReader(), {"skeleton": "x.asf"}, flag="--")
+    assert str(caught.value) == (
+        "--skeleton does not apply to catchall files: the catchall reader takes no "
+        "'skeleton' option (its options: none)"
+    )
+    sketch = load("sketch")()
+    with pytest.raises(ReaderOptionError, match=r"\(its options: fps\)"):
+        check_reader_options(sketch, {"mapping": "cmu"})
+    declared = type("Declared", (_CatchAllReader,), {"options": {"skeleton": "its ASF"}})()
+    check_reader_options(declared, {"skeleton": "x.asf"})  # declared: accepted
+
+
+def test_inspect_with_an_option_the_reader_does_not_take_is_a_clean_error(capsys: Any) -> None:
+    from mocap_retrieval.plugins.cli import main
+
+    sketch = EXAMPLES_DIR / "jumping_jack.toml"
+    assert main(["inspect", str(sketch), "--skeleton", "x.asf", "--json"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0]
+    assert "the sketch reader takes no 'skeleton' option (its options: --fps)" in err[0]
+
+
 # --------------------------------------------------------------------------------------
 # Real samples (the shared data; the sketch sample ships with the package)
 # --------------------------------------------------------------------------------------
