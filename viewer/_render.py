@@ -12,6 +12,7 @@ pixels (x right, y down) to check against.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import sys
 import tempfile
@@ -137,16 +138,19 @@ def _shared_renderer(size: tuple[int, int], rendering: Any) -> Any:
     sys.stderr.flush()
     verbose = bool(os.environ.get("MOCAP_VERBOSE"))
     saved = [os.dup(1), os.dup(2)]
+    # Open3D's own logger prints through Python's sys.stdout ("[Open3D INFO] EGL headless")
+    py_log = io.StringIO()
     with tempfile.TemporaryFile() as log:
         try:
             os.dup2(2 if verbose else log.fileno(), 1)
             if not verbose:
                 os.dup2(log.fileno(), 2)
-            renderer = rendering.OffscreenRenderer(*size)
+            with contextlib.redirect_stdout(sys.stderr if verbose else py_log):
+                renderer = rendering.OffscreenRenderer(*size)
         except Exception as exc:  # Open3D raises RuntimeError without EGL
             os.dup2(saved[1], 2)
             log.seek(0)
-            sys.stderr.write(log.read().decode("utf-8", "replace"))
+            sys.stderr.write(py_log.getvalue() + log.read().decode("utf-8", "replace"))
             raise OpenGLUnavailableError(
                 f"Open3D cannot render offscreen here ({exc}); it needs EGL "
                 "(libEGL, set EGL_PLATFORM=surfaceless on a host without a display)"
