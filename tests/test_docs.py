@@ -106,3 +106,16 @@ def test_every_spec_key_is_in_docs_spec() -> None:
     assert {"collapse", "max_cost", "skeleton", "mask_cells", "theta", "intersect"} <= keys
     doc = (DOCS / "spec.md").read_text(encoding="utf-8")
     assert [k for k in sorted(keys) if f"`{k}`" not in doc and f'"{k}"' not in doc] == []
+
+
+def test_every_proto_message_field_and_rpc_has_a_comment() -> None:
+    declaration = re.compile(
+        r"(message|enum|rpc|service) \w+|(optional |repeated )?[\w.]+ \w+ = \d+;|[A-Z_0-9]+ = \d+;"
+    )
+    bare = []
+    for proto in sorted((REPO / "proto").rglob("*.proto")):
+        lines = proto.read_text(encoding="utf-8").splitlines()
+        for i, line in enumerate(lines):
+            if declaration.match(line.strip()) and not lines[i - 1].strip().startswith("//"):
+                bare.append(f"{proto.relative_to(REPO)}:{i + 1}: {line.strip()}")
+    assert bare == []

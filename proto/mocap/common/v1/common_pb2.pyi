@@ -36,6 +36,7 @@ class _ErrorReason:
 class _ErrorReasonEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_ErrorReason.ValueType], _builtins.type):
     DESCRIPTOR: _descriptor.EnumDescriptor
     ERROR_REASON_UNSPECIFIED: _ErrorReason.ValueType  # 0
+    """Never sent."""
     MALFORMED_REQUEST: _ErrorReason.ValueType  # 1
     """INVALID_ARGUMENT: a field is malformed or missing (metadata: field)."""
     UNKNOWN_FEATURE: _ErrorReason.ValueType  # 2
@@ -57,6 +58,7 @@ class _ErrorReasonEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_ErrorReas
     MISSING_TOKEN: _ErrorReason.ValueType  # 10
     """UNAUTHENTICATED: no or unknown bearer token."""
     INVALID_TOKEN: _ErrorReason.ValueType  # 11
+    """UNAUTHENTICATED: a bearer token the server does not know."""
     ROLE_NOT_ALLOWED: _ErrorReason.ValueType  # 12
     """PERMISSION_DENIED: the token's role may not call this method (metadata: role, method)."""
     DOCUMENT_NOT_FOUND: _ErrorReason.ValueType  # 13
@@ -72,6 +74,7 @@ class ErrorReason(_ErrorReason, metaclass=_ErrorReasonEnumTypeWrapper):
     """The ErrorInfo reasons of domain "mocap.v1"."""
 
 ERROR_REASON_UNSPECIFIED: ErrorReason.ValueType  # 0
+"""Never sent."""
 MALFORMED_REQUEST: ErrorReason.ValueType  # 1
 """INVALID_ARGUMENT: a field is malformed or missing (metadata: field)."""
 UNKNOWN_FEATURE: ErrorReason.ValueType  # 2
@@ -93,6 +96,7 @@ PATH_OUTSIDE_ROOTS: ErrorReason.ValueType  # 9
 MISSING_TOKEN: ErrorReason.ValueType  # 10
 """UNAUTHENTICATED: no or unknown bearer token."""
 INVALID_TOKEN: ErrorReason.ValueType  # 11
+"""UNAUTHENTICATED: a bearer token the server does not know."""
 ROLE_NOT_ALLOWED: ErrorReason.ValueType  # 12
 """PERMISSION_DENIED: the token's role may not call this method (metadata: role, method)."""
 DOCUMENT_NOT_FOUND: ErrorReason.ValueType  # 13
@@ -120,14 +124,19 @@ class Poses(_message.Message):
     HL_FIELD_NUMBER: _builtins.int
     START_FRAME_FIELD_NUMBER: _builtins.int
     fps: _builtins.float
+    """Frames per second."""
     n_frames: _builtins.int
+    """Frames in this message (the positions' first axis)."""
     positions: _builtins.bytes
+    """n_frames * len(joint_names) * 3 float32 values, little-endian; NaN where a marker is lost."""
     hl: _builtins.float
     """The actor's humerus length in metres (features measure in multiples of it)."""
     start_frame: _builtins.int
     """Frame of the first pose in this message within its document."""
     @_builtins.property
-    def joint_names(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]: ...
+    def joint_names(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The joints present, canonical names, in the order of the positions' second axis."""
+
     def __init__(
         self,
         *,
@@ -160,12 +169,17 @@ class FeatureBits(_message.Message):
     PACKED_FIELD_NUMBER: _builtins.int
     FEATURE_SET_VERSION_FIELD_NUMBER: _builtins.int
     fps: _builtins.float
+    """Frames per second of the clip the bits were evaluated on."""
     n_frames: _builtins.int
+    """The rows: frames."""
     packed: _builtins.bytes
+    """numpy.packbits(bits, axis=None) of the (n_frames, len(feature_ids)) bool array."""
     feature_set_version: _builtins.str
     """Identifies the feature set that produced the bits; a shard refuses a different one."""
     @_builtins.property
-    def feature_ids(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]: ...
+    def feature_ids(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The columns: every feature of the set, in the set's order ("F1", ...)."""
+
     def __init__(
         self,
         *,
@@ -204,8 +218,11 @@ class Example(_message.Message):
     sketch: _builtins.str
     """A keyframe sketch file under the allowed roots."""
     start_s: _builtins.float
-    """Part of the source to use, seconds; unset: the whole clip."""
+    """Part of the source to use, seconds; unset: the whole clip. Frames starting at or after
+    start_s and before end_s; an end past the clip is clamped to it.
+    """
     end_s: _builtins.float
+    """Unset: the end of the clip."""
     skeleton: _builtins.str
     """The ASF skeleton an AMC `path` needs, when the naming conventions do not find it."""
     @_builtins.property
@@ -256,7 +273,9 @@ class MaskCell(_message.Message):
     FEATURE_FIELD_NUMBER: _builtins.int
     COLUMN_FIELD_NUMBER: _builtins.int
     feature: _builtins.str
+    """A selected feature id of the leaf ("F5")."""
     column: _builtins.int
+    """1-based column of the query matrix, counted before mask_shorter_than_s and trim_rest."""
     def __init__(
         self,
         *,
@@ -302,7 +321,9 @@ class LeafQuery(_message.Message):
         """1-based query columns made all-asterisk."""
 
     @_builtins.property
-    def mask_cells(self) -> _containers.RepeatedCompositeFieldContainer[Global___MaskCell]: ...
+    def mask_cells(self) -> _containers.RepeatedCompositeFieldContainer[Global___MaskCell]:
+        """Single cells made asterisks."""
+
     @_builtins.property
     def example(self) -> Global___Example:
         """Overrides the request's example for this leaf."""
@@ -349,6 +370,7 @@ class QueryMatrix(_message.Message):
     COLUMNS_FIELD_NUMBER: _builtins.int
     MAX_MASK_S_FIELD_NUMBER: _builtins.int
     index: _builtins.str
+    """The leaf's index."""
     @_builtins.property
     def feature_ids(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
         """The rows: the index's features in bit order."""
@@ -394,10 +416,15 @@ class MergeQuery(_message.Message):
     B_FIELD_NUMBER: _builtins.int
     THETA_FIELD_NUMBER: _builtins.int
     theta: _builtins.float
+    """Fraction of an A hit's length in (0, 1]; required (0: INVALID_ARGUMENT)."""
     @_builtins.property
-    def a(self) -> Global___QueryNode: ...
+    def a(self) -> Global___QueryNode:
+        """The query whose hits are kept."""
+
     @_builtins.property
-    def b(self) -> Global___QueryNode: ...
+    def b(self) -> Global___QueryNode:
+        """The query whose hits must overlap them."""
+
     def __init__(
         self,
         *,
@@ -421,7 +448,9 @@ class IntersectQuery(_message.Message):
 
     OPERANDS_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def operands(self) -> _containers.RepeatedCompositeFieldContainer[Global___QueryNode]: ...
+    def operands(self) -> _containers.RepeatedCompositeFieldContainer[Global___QueryNode]:
+        """At least two queries."""
+
     def __init__(
         self,
         *,
@@ -445,11 +474,17 @@ class QueryNode(_message.Message):
     MERGE_FIELD_NUMBER: _builtins.int
     INTERSECT_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def leaf(self) -> Global___LeafQuery: ...
+    def leaf(self) -> Global___LeafQuery:
+        """A query matrix over one index (depth 1)."""
+
     @_builtins.property
-    def merge(self) -> Global___MergeQuery: ...
+    def merge(self) -> Global___MergeQuery:
+        """merge(A, B, theta)."""
+
     @_builtins.property
-    def intersect(self) -> Global___IntersectQuery: ...
+    def intersect(self) -> Global___IntersectQuery:
+        """The intersection of the operands."""
+
     def __init__(
         self,
         *,
@@ -483,11 +518,17 @@ class Hit(_message.Message):
     SHARD_FIELD_NUMBER: _builtins.int
     FPS_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     path: _builtins.str
+    """The path the document was recorded under."""
     start_s: _builtins.float
+    """Start of the hit, seconds from the start of the document (start_frame / fps)."""
     end_s: _builtins.float
+    """End, seconds (end_frame / fps)."""
     start_frame: _builtins.int
+    """First frame, 0-based."""
     end_frame: _builtins.int
+    """One past the last frame."""
     cost: _builtins.float
     """DTW cost (lower is better); unset when the query was not ranked."""
     shard: _builtins.str
@@ -527,8 +568,11 @@ class Timings(_message.Message):
     RANKING_MS_FIELD_NUMBER: _builtins.int
     TOTAL_MS_FIELD_NUMBER: _builtins.int
     retrieval_ms: _builtins.float
+    """Index search and merge/intersect."""
     ranking_ms: _builtins.float
+    """DTW ranking, the max_cost cut and collapsing."""
     total_ms: _builtins.float
+    """The whole call, as the answering server measured it."""
     def __init__(
         self,
         *,
@@ -558,13 +602,23 @@ class Document(_message.Message):
     CONTENT_SHA256_FIELD_NUMBER: _builtins.int
     FORMAT_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id: the first 16 hex digits of the sha256 of the file's bytes, its reader
+    options and its skeleton's content.
+    """
     path: _builtins.str
+    """The path it was recorded under (the first one, for the same bytes at two paths)."""
     fps: _builtins.float
+    """Frames per second."""
     n_frames: _builtins.int
+    """Length in frames."""
     n_segments: _builtins.int
+    """Its segments summed over the feature set's indexes (lower + upper for Table 1), as
+    `mocap index --json` counts them.
+    """
     content_sha256: _builtins.str
     """Hex sha256 of the motion file's bytes (the ingest idempotency key)."""
     format: _builtins.str
+    """The format plugin that read it ("asfamc", "bvh", "c3d", "sketch", ...)."""
     def __init__(
         self,
         *,
@@ -597,11 +651,21 @@ class DatabaseStats(_message.Message):
     FEATURE_SET_VERSION_FIELD_NUMBER: _builtins.int
     BYTES_ON_DISK_FIELD_NUMBER: _builtins.int
     documents: _builtins.int
+    """Documents held."""
     frames: _builtins.int
+    """Their frames, summed."""
     segments: _builtins.int
+    """Segments of the compound segmentation (all features of the set at once, what DTW
+    ranking compares), once per document. `mocap index --json` and Document.n_segments
+    count instead each document's segments in every index and sum them (lower + upper), so
+    for the same files they are larger: the bundled CMU sample gives 907 here, 965 there.
+    """
     seconds: _builtins.float
+    """The documents' durations summed, seconds of motion (not a time spent)."""
     feature_set_version: _builtins.str
+    """The feature set's digest (sha256 of its canonical definition); equal on every shard."""
     bytes_on_disk: _builtins.int
+    """Size of the shard folders on disk, bytes."""
     def __init__(
         self,
         *,
@@ -638,6 +702,7 @@ class FileHeader(_message.Message):
     skeleton: _builtins.bytes
     """The ASF skeleton of an AMC motion, whole (skeleton files are small); empty for other formats."""
     skeleton_name: _builtins.str
+    """The skeleton's file name (for messages), e.g. "13.asf"."""
     content_sha256: _builtins.str
     """Hex sha256 of the motion file's bytes, if the client knows it; the server verifies it."""
     def __init__(
@@ -670,9 +735,13 @@ class IngestResult(_message.Message):
     outcome: _builtins.str
     """"added", "skipped" (already present) or "failed"."""
     path: _builtins.str
+    """The file, as the client named it."""
     error: _builtins.str
+    """Why it failed, one line (empty unless failed)."""
     @_builtins.property
-    def document(self) -> Global___Document: ...
+    def document(self) -> Global___Document:
+        """The document added or already present (unset when failed)."""
+
     def __init__(
         self,
         *,

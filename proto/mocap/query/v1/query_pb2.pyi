@@ -38,14 +38,17 @@ class _MissingShardPolicy:
 class _MissingShardPolicyEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_MissingShardPolicy.ValueType], _builtins.type):
     DESCRIPTOR: _descriptor.EnumDescriptor
     MISSING_SHARD_POLICY_UNSPECIFIED: _MissingShardPolicy.ValueType  # 0
+    """The service's configured default (service.missing_shards, "partial" unless set)."""
     MISSING_SHARDS_PARTIAL: _MissingShardPolicy.ValueType  # 1
     """Answer with the hits of the shards that answered and name the others."""
     MISSING_SHARDS_FAIL: _MissingShardPolicy.ValueType  # 2
     """Fail the call with UNAVAILABLE (ErrorInfo reason SHARD_UNAVAILABLE)."""
 
-class MissingShardPolicy(_MissingShardPolicy, metaclass=_MissingShardPolicyEnumTypeWrapper): ...
+class MissingShardPolicy(_MissingShardPolicy, metaclass=_MissingShardPolicyEnumTypeWrapper):
+    """What a search does when a shard does not answer in time."""
 
 MISSING_SHARD_POLICY_UNSPECIFIED: MissingShardPolicy.ValueType  # 0
+"""The service's configured default (service.missing_shards, "partial" unless set)."""
 MISSING_SHARDS_PARTIAL: MissingShardPolicy.ValueType  # 1
 """Answer with the hits of the shards that answered and name the others."""
 MISSING_SHARDS_FAIL: MissingShardPolicy.ValueType  # 2
@@ -54,6 +57,8 @@ Global___MissingShardPolicy: _TypeAlias = MissingShardPolicy  # noqa: Y015
 
 @_typing.final
 class SearchMotionsRequest(_message.Message):
+    """A query SPEC (docs/spec.md) as a message; the service parses it by the SPEC's rules."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     QUERY_FIELD_NUMBER: _builtins.int
@@ -69,6 +74,7 @@ class SearchMotionsRequest(_message.Message):
     limit: _builtins.int
     """Top hits to return (0: the server's default; above the server's limit: RESOURCE_EXHAUSTED)."""
     missing_shard_policy: Global___MissingShardPolicy.ValueType
+    """What a shard that does not answer does to the call (unset: the service's default)."""
     shard_timeout_s: _builtins.float
     """Per-shard deadline in seconds (0: the server's default); capped by the call's deadline."""
     collapse: _builtins.float
@@ -81,9 +87,13 @@ class SearchMotionsRequest(_message.Message):
     rank = true. Unset: keep all. Negative or not finite: INVALID_ARGUMENT.
     """
     @_builtins.property
-    def query(self) -> _common_pb2.QueryNode: ...
+    def query(self) -> _common_pb2.QueryNode:
+        """The query expression tree (required)."""
+
     @_builtins.property
-    def example(self) -> _common_pb2.Example: ...
+    def example(self) -> _common_pb2.Example:
+        """The example of every leaf that has none of its own."""
+
     def __init__(
         self,
         *,
@@ -113,6 +123,8 @@ Global___SearchMotionsRequest: _TypeAlias = SearchMotionsRequest  # noqa: Y015
 
 @_typing.final
 class SearchMotionsResponse(_message.Message):
+    """The merged answer of every shard, as `mocap query --json` prints it."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     HITS_FIELD_NUMBER: _builtins.int
@@ -123,9 +135,13 @@ class SearchMotionsResponse(_message.Message):
     total_hits: _builtins.int
     """Hits over all shards (after collapsing) before the limit was applied."""
     @_builtins.property
-    def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]: ...
+    def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]:
+        """At most `limit` hits: by (cost, doc, start_frame) when ranked, else (doc, start_frame)."""
+
     @_builtins.property
-    def timings(self) -> _common_pb2.Timings: ...
+    def timings(self) -> _common_pb2.Timings:
+        """Milliseconds per stage: retrieval, ranking and the call's total."""
+
     @_builtins.property
     def missing_shards(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
         """Shards that did not answer (down, late, or failing); empty when the result is complete."""
@@ -155,10 +171,13 @@ Global___SearchMotionsResponse: _TypeAlias = SearchMotionsResponse  # noqa: Y015
 
 @_typing.final
 class GetMotionRequest(_message.Message):
+    """Which document GetMotion describes."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id: 16 lowercase hex digits (as hits name it); else INVALID_ARGUMENT."""
     def __init__(
         self,
         *,
@@ -174,11 +193,15 @@ Global___GetMotionRequest: _TypeAlias = GetMotionRequest  # noqa: Y015
 
 @_typing.final
 class GetMotionResponse(_message.Message):
+    """A document's catalogue entry."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOCUMENT_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def document(self) -> _common_pb2.Document: ...
+    def document(self) -> _common_pb2.Document:
+        """The document's entry (see Document)."""
+
     def __init__(
         self,
         *,
@@ -194,12 +217,18 @@ Global___GetMotionResponse: _TypeAlias = GetMotionResponse  # noqa: Y015
 
 @_typing.final
 class ListMotionsRequest(_message.Message):
+    """One page of the catalogue."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     PAGE_SIZE_FIELD_NUMBER: _builtins.int
     PAGE_TOKEN_FIELD_NUMBER: _builtins.int
     page_size: _builtins.int
+    """Most documents in this page: 0 means the default, 100; there is no other maximum than
+    the server's message size (limits.max_message_bytes); negative: INVALID_ARGUMENT.
+    """
     page_token: _builtins.str
+    """Empty for the first page, else a previous response's next_page_token (opaque)."""
     def __init__(
         self,
         *,
@@ -216,16 +245,23 @@ Global___ListMotionsRequest: _TypeAlias = ListMotionsRequest  # noqa: Y015
 
 @_typing.final
 class ListMotionsResponse(_message.Message):
+    """A page of documents, shard after shard."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOCUMENTS_FIELD_NUMBER: _builtins.int
     NEXT_PAGE_TOKEN_FIELD_NUMBER: _builtins.int
     MISSING_SHARDS_FIELD_NUMBER: _builtins.int
     next_page_token: _builtins.str
+    """Pass it back for the next page; empty after the last page."""
     @_builtins.property
-    def documents(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Document]: ...
+    def documents(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Document]:
+        """At most page_size documents."""
+
     @_builtins.property
-    def missing_shards(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]: ...
+    def missing_shards(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """Shards that did not answer (their documents are missing from this listing)."""
+
     def __init__(
         self,
         *,
@@ -243,13 +279,18 @@ Global___ListMotionsResponse: _TypeAlias = ListMotionsResponse  # noqa: Y015
 
 @_typing.final
 class IngestMotionRequest(_message.Message):
+    """One message of an ingest stream."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     HEADER_FIELD_NUMBER: _builtins.int
     CHUNK_FIELD_NUMBER: _builtins.int
     chunk: _builtins.bytes
+    """Every following message: the next bytes of the file (1 MiB chunks suit gRPC well)."""
     @_builtins.property
-    def header(self) -> _common_pb2.FileHeader: ...
+    def header(self) -> _common_pb2.FileHeader:
+        """First message: the file's name, size and skeleton."""
+
     def __init__(
         self,
         *,
@@ -268,6 +309,8 @@ Global___IngestMotionRequest: _TypeAlias = IngestMotionRequest  # noqa: Y015
 
 @_typing.final
 class IngestMotionResponse(_message.Message):
+    """What one ingest did."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     RESULT_FIELD_NUMBER: _builtins.int
@@ -275,7 +318,9 @@ class IngestMotionResponse(_message.Message):
     shard: _builtins.str
     """The shard that now holds the document."""
     @_builtins.property
-    def result(self) -> _common_pb2.IngestResult: ...
+    def result(self) -> _common_pb2.IngestResult:
+        """Added, skipped (the same content is present) or failed, with the document."""
+
     def __init__(
         self,
         *,
@@ -292,12 +337,20 @@ Global___IngestMotionResponse: _TypeAlias = IngestMotionResponse  # noqa: Y015
 
 @_typing.final
 class IngestMotionPathRequest(_message.Message):
+    """A file or folder on the service's disk to add (each file as IngestMotion would)."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     PATH_FIELD_NUMBER: _builtins.int
     SKELETON_FIELD_NUMBER: _builtins.int
     path: _builtins.str
+    """A file or a folder (walked recursively for files a format plugin claims); it must lie
+    under one of the service's roots (else PATH_OUTSIDE_ROOTS, without echoing server paths).
+    """
     skeleton: _builtins.str
+    """The ASF skeleton of every AMC file, on the service's disk under its roots; empty: each
+    AMC's own, found by the CMU/HDM05 naming conventions (as `mocap index --skeleton`).
+    """
     def __init__(
         self,
         *,
@@ -314,11 +367,15 @@ Global___IngestMotionPathRequest: _TypeAlias = IngestMotionPathRequest  # noqa: 
 
 @_typing.final
 class IngestMotionPathResponse(_message.Message):
+    """One result per file found (a failed file does not stop the others)."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     RESULTS_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def results(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.IngestResult]: ...
+    def results(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.IngestResult]:
+        """One per file, in the order found."""
+
     def __init__(
         self,
         *,
@@ -334,10 +391,13 @@ Global___IngestMotionPathResponse: _TypeAlias = IngestMotionPathResponse  # noqa
 
 @_typing.final
 class DeleteMotionRequest(_message.Message):
+    """Which document to delete."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     def __init__(
         self,
         *,
@@ -353,10 +413,13 @@ Global___DeleteMotionRequest: _TypeAlias = DeleteMotionRequest  # noqa: Y015
 
 @_typing.final
 class DeleteMotionResponse(_message.Message):
+    """Whether anything was deleted."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DELETED_FIELD_NUMBER: _builtins.int
     deleted: _builtins.bool
+    """False when no such document was held."""
     def __init__(
         self,
         *,
@@ -372,6 +435,8 @@ Global___DeleteMotionResponse: _TypeAlias = DeleteMotionResponse  # noqa: Y015
 
 @_typing.final
 class StreamPosesRequest(_message.Message):
+    """A stretch of a document's poses, for playback."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
@@ -379,9 +444,13 @@ class StreamPosesRequest(_message.Message):
     END_FRAME_FIELD_NUMBER: _builtins.int
     CHUNK_FRAMES_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     start_frame: _builtins.int
+    """First frame, 0-based; 0 (the default): the start of the document."""
     end_frame: _builtins.int
+    """One past the last frame; 0 (the default) or past the end: the end of the document."""
     chunk_frames: _builtins.int
+    """Frames per streamed message; 0 (the default): 600 (5 s at 120 Hz, about 0.2 MB)."""
     def __init__(
         self,
         *,
@@ -400,11 +469,15 @@ Global___StreamPosesRequest: _TypeAlias = StreamPosesRequest  # noqa: Y015
 
 @_typing.final
 class StreamPosesResponse(_message.Message):
+    """The next chunk of poses; `poses.start_frame` says where it lies in the document."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     POSES_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def poses(self) -> _common_pb2.Poses: ...
+    def poses(self) -> _common_pb2.Poses:
+        """Positions of up to chunk_frames frames."""
+
     def __init__(
         self,
         *,
@@ -420,6 +493,8 @@ Global___StreamPosesResponse: _TypeAlias = StreamPosesResponse  # noqa: Y015
 
 @_typing.final
 class GetStatsRequest(_message.Message):
+    """GetStats takes no arguments."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     def __init__(
@@ -435,6 +510,8 @@ Global___GetStatsRequest: _TypeAlias = GetStatsRequest  # noqa: Y015
 
 @_typing.final
 class ShardStatus(_message.Message):
+    """One shard as the query service sees it."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     NAME_FIELD_NUMBER: _builtins.int
@@ -443,11 +520,17 @@ class ShardStatus(_message.Message):
     STATS_FIELD_NUMBER: _builtins.int
     ERROR_FIELD_NUMBER: _builtins.int
     name: _builtins.str
+    """Its configured name ("shard-0", ...)."""
     address: _builtins.str
+    """Its HOST:PORT."""
     serving: _builtins.bool
+    """Whether it answered this GetStats; if not, `error` says why and `stats` is empty."""
     error: _builtins.str
+    """Why the shard did not answer (empty when serving)."""
     @_builtins.property
-    def stats(self) -> _common_pb2.DatabaseStats: ...
+    def stats(self) -> _common_pb2.DatabaseStats:
+        """The shard's own sizes."""
+
     def __init__(
         self,
         *,
@@ -467,14 +550,20 @@ Global___ShardStatus: _TypeAlias = ShardStatus  # noqa: Y015
 
 @_typing.final
 class GetStatsResponse(_message.Message):
+    """The service's sizes."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     TOTAL_FIELD_NUMBER: _builtins.int
     SHARDS_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def total(self) -> _common_pb2.DatabaseStats: ...
+    def total(self) -> _common_pb2.DatabaseStats:
+        """The sum over the shards that answered."""
+
     @_builtins.property
-    def shards(self) -> _containers.RepeatedCompositeFieldContainer[Global___ShardStatus]: ...
+    def shards(self) -> _containers.RepeatedCompositeFieldContainer[Global___ShardStatus]:
+        """Every configured shard, in configuration order."""
+
     def __init__(
         self,
         *,

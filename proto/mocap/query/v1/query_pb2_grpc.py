@@ -26,7 +26,8 @@ if _version_not_supported:
 
 
 class MotionSearchStub:
-    """Missing associated documentation comment in .proto file."""
+    """The query service: the only API clients call.
+    """
 
     def __init__(self, channel):
         """Constructor.
@@ -77,7 +78,8 @@ class MotionSearchStub:
 
 
 class MotionSearchServicer:
-    """Missing associated documentation comment in .proto file."""
+    """The query service: the only API clients call.
+    """
 
     def SearchMotions(self, request, context):
         """Runs a query by example over every shard; the top hits, merged.
@@ -87,13 +89,15 @@ class MotionSearchServicer:
         raise NotImplementedError('Method not implemented!')
 
     def GetMotion(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """One document's catalogue entry, from the shard that holds it (NOT_FOUND: no such doc).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ListMotions(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """The catalogue, a page at a time, shard after shard (pass next_page_token back).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -113,7 +117,8 @@ class MotionSearchServicer:
         raise NotImplementedError('Method not implemented!')
 
     def DeleteMotion(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Removes a document from its shard (its index entries and poses).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -126,7 +131,8 @@ class MotionSearchServicer:
         raise NotImplementedError('Method not implemented!')
 
     def GetStats(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Sizes of every shard and their sum; a shard that does not answer is listed with its error.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -183,7 +189,8 @@ def add_MotionSearchServicer_to_server(servicer, server):
 
  # This class is part of an EXPERIMENTAL API.
 class MotionSearch:
-    """Missing associated documentation comment in .proto file."""
+    """The query service: the only API clients call.
+    """
 
     @staticmethod
     def SearchMotions(request,

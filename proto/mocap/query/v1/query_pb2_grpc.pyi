@@ -38,6 +38,8 @@ GRPC_GENERATED_VERSION: str
 GRPC_VERSION: str
 
 class MotionSearchStub:
+    """The query service: the only API clients call."""
+
     @_typing.overload
     def __new__(cls, channel: _grpc.Channel) -> _Self: ...
     @_typing.overload
@@ -45,33 +47,45 @@ class MotionSearchStub:
     SearchMotions: _grpc.UnaryUnaryMultiCallable[_query_pb2.SearchMotionsRequest, _query_pb2.SearchMotionsResponse]
     """Runs a query by example over every shard; the top hits, merged."""
     GetMotion: _grpc.UnaryUnaryMultiCallable[_query_pb2.GetMotionRequest, _query_pb2.GetMotionResponse]
+    """One document's catalogue entry, from the shard that holds it (NOT_FOUND: no such doc)."""
     ListMotions: _grpc.UnaryUnaryMultiCallable[_query_pb2.ListMotionsRequest, _query_pb2.ListMotionsResponse]
+    """The catalogue, a page at a time, shard after shard (pass next_page_token back)."""
     IngestMotion: _grpc.StreamUnaryMultiCallable[_query_pb2.IngestMotionRequest, _query_pb2.IngestMotionResponse]
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks."""
     IngestMotionPath: _grpc.UnaryUnaryMultiCallable[_query_pb2.IngestMotionPathRequest, _query_pb2.IngestMotionPathResponse]
     """Adds a file or folder from the query service's disk, under its allowed roots."""
     DeleteMotion: _grpc.UnaryUnaryMultiCallable[_query_pb2.DeleteMotionRequest, _query_pb2.DeleteMotionResponse]
+    """Removes a document from its shard (its index entries and poses)."""
     StreamPoses: _grpc.UnaryStreamMultiCallable[_query_pb2.StreamPosesRequest, _query_pb2.StreamPosesResponse]
     """A motion's poses for playback, in chunks."""
     GetStats: _grpc.UnaryUnaryMultiCallable[_query_pb2.GetStatsRequest, _query_pb2.GetStatsResponse]
+    """Sizes of every shard and their sum; a shard that does not answer is listed with its error."""
 
 @_typing.type_check_only
 class MotionSearchAsyncStub(MotionSearchStub):
+    """The query service: the only API clients call."""
+
     def __init__(self, channel: _aio.Channel) -> None: ...
     SearchMotions: _aio.UnaryUnaryMultiCallable[_query_pb2.SearchMotionsRequest, _query_pb2.SearchMotionsResponse]  # type: ignore[assignment]
     """Runs a query by example over every shard; the top hits, merged."""
     GetMotion: _aio.UnaryUnaryMultiCallable[_query_pb2.GetMotionRequest, _query_pb2.GetMotionResponse]  # type: ignore[assignment]
+    """One document's catalogue entry, from the shard that holds it (NOT_FOUND: no such doc)."""
     ListMotions: _aio.UnaryUnaryMultiCallable[_query_pb2.ListMotionsRequest, _query_pb2.ListMotionsResponse]  # type: ignore[assignment]
+    """The catalogue, a page at a time, shard after shard (pass next_page_token back)."""
     IngestMotion: _aio.StreamUnaryMultiCallable[_query_pb2.IngestMotionRequest, _query_pb2.IngestMotionResponse]  # type: ignore[assignment]
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks."""
     IngestMotionPath: _aio.UnaryUnaryMultiCallable[_query_pb2.IngestMotionPathRequest, _query_pb2.IngestMotionPathResponse]  # type: ignore[assignment]
     """Adds a file or folder from the query service's disk, under its allowed roots."""
     DeleteMotion: _aio.UnaryUnaryMultiCallable[_query_pb2.DeleteMotionRequest, _query_pb2.DeleteMotionResponse]  # type: ignore[assignment]
+    """Removes a document from its shard (its index entries and poses)."""
     StreamPoses: _aio.UnaryStreamMultiCallable[_query_pb2.StreamPosesRequest, _query_pb2.StreamPosesResponse]  # type: ignore[assignment]
     """A motion's poses for playback, in chunks."""
     GetStats: _aio.UnaryUnaryMultiCallable[_query_pb2.GetStatsRequest, _query_pb2.GetStatsResponse]  # type: ignore[assignment]
+    """Sizes of every shard and their sum; a shard that does not answer is listed with its error."""
 
 class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
+    """The query service: the only API clients call."""
+
     @_abc_1.abstractmethod
     def SearchMotions(
         self,
@@ -85,14 +99,16 @@ class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
         self,
         request: _query_pb2.GetMotionRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_query_pb2.GetMotionResponse, _abc.Awaitable[_query_pb2.GetMotionResponse]]: ...
+    ) -> _typing.Union[_query_pb2.GetMotionResponse, _abc.Awaitable[_query_pb2.GetMotionResponse]]:
+        """One document's catalogue entry, from the shard that holds it (NOT_FOUND: no such doc)."""
 
     @_abc_1.abstractmethod
     def ListMotions(
         self,
         request: _query_pb2.ListMotionsRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_query_pb2.ListMotionsResponse, _abc.Awaitable[_query_pb2.ListMotionsResponse]]: ...
+    ) -> _typing.Union[_query_pb2.ListMotionsResponse, _abc.Awaitable[_query_pb2.ListMotionsResponse]]:
+        """The catalogue, a page at a time, shard after shard (pass next_page_token back)."""
 
     @_abc_1.abstractmethod
     def IngestMotion(
@@ -115,7 +131,8 @@ class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
         self,
         request: _query_pb2.DeleteMotionRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_query_pb2.DeleteMotionResponse, _abc.Awaitable[_query_pb2.DeleteMotionResponse]]: ...
+    ) -> _typing.Union[_query_pb2.DeleteMotionResponse, _abc.Awaitable[_query_pb2.DeleteMotionResponse]]:
+        """Removes a document from its shard (its index entries and poses)."""
 
     @_abc_1.abstractmethod
     def StreamPoses(
@@ -130,6 +147,7 @@ class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
         self,
         request: _query_pb2.GetStatsRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_query_pb2.GetStatsResponse, _abc.Awaitable[_query_pb2.GetStatsResponse]]: ...
+    ) -> _typing.Union[_query_pb2.GetStatsResponse, _abc.Awaitable[_query_pb2.GetStatsResponse]]:
+        """Sizes of every shard and their sum; a shard that does not answer is listed with its error."""
 
 def add_MotionSearchServicer_to_server(servicer: MotionSearchServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...

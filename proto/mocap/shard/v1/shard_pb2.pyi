@@ -27,13 +27,18 @@ DESCRIPTOR: _descriptor.FileDescriptor
 
 @_typing.final
 class IngestFileRequest(_message.Message):
+    """One message of an ingest stream."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     HEADER_FIELD_NUMBER: _builtins.int
     CHUNK_FIELD_NUMBER: _builtins.int
     chunk: _builtins.bytes
+    """Every following message: the next bytes of the file."""
     @_builtins.property
-    def header(self) -> _common_pb2.FileHeader: ...
+    def header(self) -> _common_pb2.FileHeader:
+        """First message: the file's name, size and skeleton."""
+
     def __init__(
         self,
         *,
@@ -52,11 +57,15 @@ Global___IngestFileRequest: _TypeAlias = IngestFileRequest  # noqa: Y015
 
 @_typing.final
 class IngestFileResponse(_message.Message):
+    """What one ingest did."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     RESULT_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def result(self) -> _common_pb2.IngestResult: ...
+    def result(self) -> _common_pb2.IngestResult:
+        """Added, skipped (the same content is present) or failed, with the document."""
+
     def __init__(
         self,
         *,
@@ -72,11 +81,14 @@ Global___IngestFileResponse: _TypeAlias = IngestFileResponse  # noqa: Y015
 
 @_typing.final
 class IngestPathRequest(_message.Message):
+    """A file or folder on the shard's disk to add."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     PATH_FIELD_NUMBER: _builtins.int
     SKELETON_FIELD_NUMBER: _builtins.int
     path: _builtins.str
+    """A file or folder under the shard's roots (else PATH_OUTSIDE_ROOTS)."""
     skeleton: _builtins.str
     """ASF for AMC files the naming conventions do not find."""
     def __init__(
@@ -95,11 +107,15 @@ Global___IngestPathRequest: _TypeAlias = IngestPathRequest  # noqa: Y015
 
 @_typing.final
 class IngestPathResponse(_message.Message):
+    """One result per file found."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     RESULTS_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def results(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.IngestResult]: ...
+    def results(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.IngestResult]:
+        """One per file, in the order found."""
+
     def __init__(
         self,
         *,
@@ -115,10 +131,13 @@ Global___IngestPathResponse: _TypeAlias = IngestPathResponse  # noqa: Y015
 
 @_typing.final
 class DeleteDocumentRequest(_message.Message):
+    """Which document to delete."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     def __init__(
         self,
         *,
@@ -134,10 +153,13 @@ Global___DeleteDocumentRequest: _TypeAlias = DeleteDocumentRequest  # noqa: Y015
 
 @_typing.final
 class DeleteDocumentResponse(_message.Message):
+    """Whether anything was deleted."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DELETED_FIELD_NUMBER: _builtins.int
     deleted: _builtins.bool
+    """False when the shard held no such document."""
     def __init__(
         self,
         *,
@@ -153,6 +175,8 @@ Global___DeleteDocumentResponse: _TypeAlias = DeleteDocumentResponse  # noqa: Y0
 
 @_typing.final
 class SearchShardRequest(_message.Message):
+    """A query as the query service forwards it: the SPEC with every example already evaluated."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     QUERY_FIELD_NUMBER: _builtins.int
@@ -162,13 +186,17 @@ class SearchShardRequest(_message.Message):
     COLLAPSE_FIELD_NUMBER: _builtins.int
     MAX_COST_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
+    """As SearchMotionsRequest.rank."""
     limit: _builtins.int
+    """Most hits this shard returns (the query service merges and cuts again)."""
     collapse: _builtins.float
     """As SearchMotionsRequest.collapse (documents live in one shard, so a shard collapses)."""
     max_cost: _builtins.float
     """As SearchMotionsRequest.max_cost."""
     @_builtins.property
-    def query(self) -> _common_pb2.QueryNode: ...
+    def query(self) -> _common_pb2.QueryNode:
+        """The query expression tree."""
+
     @_builtins.property
     def example(self) -> _common_pb2.Example:
         """The default example of every leaf; a shard accepts only `features` examples."""
@@ -200,6 +228,8 @@ Global___SearchShardRequest: _TypeAlias = SearchShardRequest  # noqa: Y015
 
 @_typing.final
 class SearchShardResponse(_message.Message):
+    """This shard's hits, in the engine's order."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     HITS_FIELD_NUMBER: _builtins.int
@@ -209,9 +239,13 @@ class SearchShardResponse(_message.Message):
     total_hits: _builtins.int
     """Hits (after collapsing) before the limit was applied."""
     @_builtins.property
-    def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]: ...
+    def hits(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Hit]:
+        """At most `limit` hits, by (cost, doc, start_frame) when ranked, else (doc, start_frame)."""
+
     @_builtins.property
-    def timings(self) -> _common_pb2.Timings: ...
+    def timings(self) -> _common_pb2.Timings:
+        """Milliseconds this shard spent per stage."""
+
     @_builtins.property
     def query_matrices(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.QueryMatrix]:
         """The query matrix of each leaf, in the query's depth-first leaf order."""
@@ -234,14 +268,19 @@ Global___SearchShardResponse: _TypeAlias = SearchShardResponse  # noqa: Y015
 
 @_typing.final
 class GetExampleFeaturesRequest(_message.Message):
+    """A stretch of a document to use as an example."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
     START_S_FIELD_NUMBER: _builtins.int
     END_S_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     start_s: _builtins.float
+    """Seconds of the document; unset: its start. The engine's frame-range rule applies."""
     end_s: _builtins.float
+    """Unset: its end; past the end: clamped."""
     def __init__(
         self,
         *,
@@ -266,12 +305,16 @@ Global___GetExampleFeaturesRequest: _TypeAlias = GetExampleFeaturesRequest  # no
 
 @_typing.final
 class GetExampleFeaturesResponse(_message.Message):
+    """The stretch's feature values."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     FEATURES_FIELD_NUMBER: _builtins.int
     DOCUMENT_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def features(self) -> _common_pb2.FeatureBits: ...
+    def features(self) -> _common_pb2.FeatureBits:
+        """Every feature of the shard's set over the stretch's frames."""
+
     @_builtins.property
     def document(self) -> _common_pb2.Document:
         """The document the stretch belongs to."""
@@ -292,10 +335,13 @@ Global___GetExampleFeaturesResponse: _TypeAlias = GetExampleFeaturesResponse  # 
 
 @_typing.final
 class GetDocumentRequest(_message.Message):
+    """Which document GetDocument describes."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     def __init__(
         self,
         *,
@@ -311,11 +357,15 @@ Global___GetDocumentRequest: _TypeAlias = GetDocumentRequest  # noqa: Y015
 
 @_typing.final
 class GetDocumentResponse(_message.Message):
+    """A document's catalogue entry."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOCUMENT_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def document(self) -> _common_pb2.Document: ...
+    def document(self) -> _common_pb2.Document:
+        """The document's entry (see Document)."""
+
     def __init__(
         self,
         *,
@@ -331,6 +381,8 @@ Global___GetDocumentResponse: _TypeAlias = GetDocumentResponse  # noqa: Y015
 
 @_typing.final
 class ListDocumentsRequest(_message.Message):
+    """One page of this shard's catalogue."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     PAGE_SIZE_FIELD_NUMBER: _builtins.int
@@ -338,6 +390,7 @@ class ListDocumentsRequest(_message.Message):
     page_size: _builtins.int
     """At most this many (0: the server's default; negative: INVALID_ARGUMENT)."""
     page_token: _builtins.str
+    """Empty for the first page, else a previous response's next_page_token (opaque)."""
     def __init__(
         self,
         *,
@@ -354,13 +407,18 @@ Global___ListDocumentsRequest: _TypeAlias = ListDocumentsRequest  # noqa: Y015
 
 @_typing.final
 class ListDocumentsResponse(_message.Message):
+    """A page of this shard's documents."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOCUMENTS_FIELD_NUMBER: _builtins.int
     NEXT_PAGE_TOKEN_FIELD_NUMBER: _builtins.int
     next_page_token: _builtins.str
+    """Pass it back for the next page; empty after the last page."""
     @_builtins.property
-    def documents(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Document]: ...
+    def documents(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Document]:
+        """At most page_size documents."""
+
     def __init__(
         self,
         *,
@@ -377,6 +435,8 @@ Global___ListDocumentsResponse: _TypeAlias = ListDocumentsResponse  # noqa: Y015
 
 @_typing.final
 class StreamPosesRequest(_message.Message):
+    """A stretch of a document's poses."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     DOC_FIELD_NUMBER: _builtins.int
@@ -384,11 +444,13 @@ class StreamPosesRequest(_message.Message):
     END_FRAME_FIELD_NUMBER: _builtins.int
     CHUNK_FRAMES_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
+    """The document id (16 lowercase hex digits)."""
     start_frame: _builtins.int
+    """First frame, 0-based; 0: the start of the document."""
     end_frame: _builtins.int
     """Exclusive; 0: the end of the document."""
     chunk_frames: _builtins.int
-    """0: the server's default."""
+    """Frames per message; 0: the server's default, 600."""
     def __init__(
         self,
         *,
@@ -407,11 +469,15 @@ Global___StreamPosesRequest: _TypeAlias = StreamPosesRequest  # noqa: Y015
 
 @_typing.final
 class StreamPosesResponse(_message.Message):
+    """The next chunk of poses; `poses.start_frame` says where it lies in the document."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     POSES_FIELD_NUMBER: _builtins.int
     @_builtins.property
-    def poses(self) -> _common_pb2.Poses: ...
+    def poses(self) -> _common_pb2.Poses:
+        """Positions of up to chunk_frames frames."""
+
     def __init__(
         self,
         *,
@@ -427,6 +493,8 @@ Global___StreamPosesResponse: _TypeAlias = StreamPosesResponse  # noqa: Y015
 
 @_typing.final
 class GetStatsRequest(_message.Message):
+    """GetStats takes no arguments."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     def __init__(
@@ -442,13 +510,18 @@ Global___GetStatsRequest: _TypeAlias = GetStatsRequest  # noqa: Y015
 
 @_typing.final
 class GetStatsResponse(_message.Message):
+    """This shard's sizes."""
+
     DESCRIPTOR: _descriptor.Descriptor
 
     STATS_FIELD_NUMBER: _builtins.int
     SHARD_FIELD_NUMBER: _builtins.int
     shard: _builtins.str
+    """The shard's name (its --name)."""
     @_builtins.property
-    def stats(self) -> _common_pb2.DatabaseStats: ...
+    def stats(self) -> _common_pb2.DatabaseStats:
+        """See DatabaseStats (segments counts the compound segmentation)."""
+
     def __init__(
         self,
         *,

@@ -26,7 +26,8 @@ if _version_not_supported:
 
 
 class ShardStub:
-    """Missing associated documentation comment in .proto file."""
+    """A shard server: called only by the query service (with its internal token).
+    """
 
     def __init__(self, channel):
         """Constructor.
@@ -82,7 +83,8 @@ class ShardStub:
 
 
 class ShardServicer:
-    """Missing associated documentation comment in .proto file."""
+    """A shard server: called only by the query service (with its internal token).
+    """
 
     def IngestFile(self, request_iterator, context):
         """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
@@ -100,7 +102,8 @@ class ShardServicer:
         raise NotImplementedError('Method not implemented!')
 
     def DeleteDocument(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Removes a document (its index entries and poses) from this shard.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -120,13 +123,15 @@ class ShardServicer:
         raise NotImplementedError('Method not implemented!')
 
     def GetDocument(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """One document's catalogue entry (NOT_FOUND: not on this shard).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ListDocuments(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """This shard's catalogue, a page at a time.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -139,7 +144,8 @@ class ShardServicer:
         raise NotImplementedError('Method not implemented!')
 
     def GetStats(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """This shard's sizes.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -201,7 +207,8 @@ def add_ShardServicer_to_server(servicer, server):
 
  # This class is part of an EXPERIMENTAL API.
 class Shard:
-    """Missing associated documentation comment in .proto file."""
+    """A shard server: called only by the query service (with its internal token).
+    """
 
     @staticmethod
     def IngestFile(request_iterator,

@@ -33,6 +33,8 @@ GRPC_GENERATED_VERSION: str
 GRPC_VERSION: str
 
 class ShardStub:
+    """A shard server: called only by the query service (with its internal token)."""
+
     @_typing.overload
     def __new__(cls, channel: _grpc.Channel) -> _Self: ...
     @_typing.overload
@@ -44,18 +46,24 @@ class ShardStub:
     IngestPath: _grpc.UnaryUnaryMultiCallable[_shard_pb2.IngestPathRequest, _shard_pb2.IngestPathResponse]
     """Adds a file or folder (recursively) from the shard's own disk, under its allowed roots."""
     DeleteDocument: _grpc.UnaryUnaryMultiCallable[_shard_pb2.DeleteDocumentRequest, _shard_pb2.DeleteDocumentResponse]
+    """Removes a document (its index entries and poses) from this shard."""
     SearchShard: _grpc.UnaryUnaryMultiCallable[_shard_pb2.SearchShardRequest, _shard_pb2.SearchShardResponse]
     """Evaluates a query expression over this shard's documents; the top `limit` hits."""
     GetExampleFeatures: _grpc.UnaryUnaryMultiCallable[_shard_pb2.GetExampleFeaturesRequest, _shard_pb2.GetExampleFeaturesResponse]
     """The per-frame feature values of a stretch of a document (to use it as an example)."""
     GetDocument: _grpc.UnaryUnaryMultiCallable[_shard_pb2.GetDocumentRequest, _shard_pb2.GetDocumentResponse]
+    """One document's catalogue entry (NOT_FOUND: not on this shard)."""
     ListDocuments: _grpc.UnaryUnaryMultiCallable[_shard_pb2.ListDocumentsRequest, _shard_pb2.ListDocumentsResponse]
+    """This shard's catalogue, a page at a time."""
     StreamPoses: _grpc.UnaryStreamMultiCallable[_shard_pb2.StreamPosesRequest, _shard_pb2.StreamPosesResponse]
     """A document's poses for playback, in chunks of at most `chunk_frames` frames."""
     GetStats: _grpc.UnaryUnaryMultiCallable[_shard_pb2.GetStatsRequest, _shard_pb2.GetStatsResponse]
+    """This shard's sizes."""
 
 @_typing.type_check_only
 class ShardAsyncStub(ShardStub):
+    """A shard server: called only by the query service (with its internal token)."""
+
     def __init__(self, channel: _aio.Channel) -> None: ...
     IngestFile: _aio.StreamUnaryMultiCallable[_shard_pb2.IngestFileRequest, _shard_pb2.IngestFileResponse]  # type: ignore[assignment]
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
@@ -64,17 +72,23 @@ class ShardAsyncStub(ShardStub):
     IngestPath: _aio.UnaryUnaryMultiCallable[_shard_pb2.IngestPathRequest, _shard_pb2.IngestPathResponse]  # type: ignore[assignment]
     """Adds a file or folder (recursively) from the shard's own disk, under its allowed roots."""
     DeleteDocument: _aio.UnaryUnaryMultiCallable[_shard_pb2.DeleteDocumentRequest, _shard_pb2.DeleteDocumentResponse]  # type: ignore[assignment]
+    """Removes a document (its index entries and poses) from this shard."""
     SearchShard: _aio.UnaryUnaryMultiCallable[_shard_pb2.SearchShardRequest, _shard_pb2.SearchShardResponse]  # type: ignore[assignment]
     """Evaluates a query expression over this shard's documents; the top `limit` hits."""
     GetExampleFeatures: _aio.UnaryUnaryMultiCallable[_shard_pb2.GetExampleFeaturesRequest, _shard_pb2.GetExampleFeaturesResponse]  # type: ignore[assignment]
     """The per-frame feature values of a stretch of a document (to use it as an example)."""
     GetDocument: _aio.UnaryUnaryMultiCallable[_shard_pb2.GetDocumentRequest, _shard_pb2.GetDocumentResponse]  # type: ignore[assignment]
+    """One document's catalogue entry (NOT_FOUND: not on this shard)."""
     ListDocuments: _aio.UnaryUnaryMultiCallable[_shard_pb2.ListDocumentsRequest, _shard_pb2.ListDocumentsResponse]  # type: ignore[assignment]
+    """This shard's catalogue, a page at a time."""
     StreamPoses: _aio.UnaryStreamMultiCallable[_shard_pb2.StreamPosesRequest, _shard_pb2.StreamPosesResponse]  # type: ignore[assignment]
     """A document's poses for playback, in chunks of at most `chunk_frames` frames."""
     GetStats: _aio.UnaryUnaryMultiCallable[_shard_pb2.GetStatsRequest, _shard_pb2.GetStatsResponse]  # type: ignore[assignment]
+    """This shard's sizes."""
 
 class ShardServicer(metaclass=_abc_1.ABCMeta):
+    """A shard server: called only by the query service (with its internal token)."""
+
     @_abc_1.abstractmethod
     def IngestFile(
         self,
@@ -98,7 +112,8 @@ class ShardServicer(metaclass=_abc_1.ABCMeta):
         self,
         request: _shard_pb2.DeleteDocumentRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_shard_pb2.DeleteDocumentResponse, _abc.Awaitable[_shard_pb2.DeleteDocumentResponse]]: ...
+    ) -> _typing.Union[_shard_pb2.DeleteDocumentResponse, _abc.Awaitable[_shard_pb2.DeleteDocumentResponse]]:
+        """Removes a document (its index entries and poses) from this shard."""
 
     @_abc_1.abstractmethod
     def SearchShard(
@@ -121,14 +136,16 @@ class ShardServicer(metaclass=_abc_1.ABCMeta):
         self,
         request: _shard_pb2.GetDocumentRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_shard_pb2.GetDocumentResponse, _abc.Awaitable[_shard_pb2.GetDocumentResponse]]: ...
+    ) -> _typing.Union[_shard_pb2.GetDocumentResponse, _abc.Awaitable[_shard_pb2.GetDocumentResponse]]:
+        """One document's catalogue entry (NOT_FOUND: not on this shard)."""
 
     @_abc_1.abstractmethod
     def ListDocuments(
         self,
         request: _shard_pb2.ListDocumentsRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_shard_pb2.ListDocumentsResponse, _abc.Awaitable[_shard_pb2.ListDocumentsResponse]]: ...
+    ) -> _typing.Union[_shard_pb2.ListDocumentsResponse, _abc.Awaitable[_shard_pb2.ListDocumentsResponse]]:
+        """This shard's catalogue, a page at a time."""
 
     @_abc_1.abstractmethod
     def StreamPoses(
@@ -143,6 +160,7 @@ class ShardServicer(metaclass=_abc_1.ABCMeta):
         self,
         request: _shard_pb2.GetStatsRequest,
         context: _ServicerContext,
-    ) -> _typing.Union[_shard_pb2.GetStatsResponse, _abc.Awaitable[_shard_pb2.GetStatsResponse]]: ...
+    ) -> _typing.Union[_shard_pb2.GetStatsResponse, _abc.Awaitable[_shard_pb2.GetStatsResponse]]:
+        """This shard's sizes."""
 
 def add_ShardServicer_to_server(servicer: ShardServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...
