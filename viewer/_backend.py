@@ -167,13 +167,14 @@ class FileBackend:
         """Read (once) the file `source` names; `BackendError` with the reader's message."""
         path = self._path_of(source)
         if path not in self._motions:
+            from mocap_retrieval.plugins import ReaderOptionError
             from mocap_retrieval.plugins.registry import read_motion
 
             options: dict[str, Any] = {"skeleton": self._skeleton} if self._skeleton else {}
             try:
                 try:
                     motion = read_motion(path, **options)
-                except TypeError:  # a reader without a skeleton option
+                except (ReaderOptionError, TypeError):  # a reader without a skeleton option
                     motion = read_motion(path)
             except (ValueError, OSError, KeyError) as exc:
                 raise BackendError(f"cannot open {path}: {exc}") from exc
