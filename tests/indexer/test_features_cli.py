@@ -161,3 +161,18 @@ def test_a_clamped_range_is_one_warning_line_on_stderr() -> None:
         "mocap features: warning: the range --range 4500:99999 reaches past the clip "
         "(frames 0:4592, 38.267 s): clamped to frames 4500:4592"
     ]
+
+
+def test_frame_range_and_parse_range_clamp_by_one_rule() -> None:
+    from mocap_retrieval.indexer.engine import ClampWarning, frame_range, parse_range
+
+    # the seconds of a SPEC example (query, viewer) and the A:B text (features, view) agree
+    with pytest.warns(ClampWarning, match="clamped to frames 4440:4592"):
+        assert frame_range(4592, 120.0, 37.0, 99.0) == (4440, 4592)
+    with pytest.warns(ClampWarning, match="clamped to frames 4440:4592"):
+        assert parse_range("37s:99s", 4592, 120.0) == (4440, 4592)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # inside the clip: no warning
+        assert frame_range(4592, 120.0, 1.0, 2.0) == parse_range("1s:2s", 4592, 120.0)
