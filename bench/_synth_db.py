@@ -87,18 +87,21 @@ def load_sources(data: Path, limit_frames: int | None = None) -> list[Motion]:
     list of Motion
         All with the same joints (the CMU/HDM05 ASF skeletons map to the same canonical set).
     """
-    from mocap_retrieval.plugins import read_motion
+    from mocap_retrieval.plugins import progress, read_motion
 
     from ._annotations import d20_files
 
     out: list[Motion] = []
     total = 0
-    for f in d20_files(data):
-        m = read_motion(data / f.path, skeleton=data / f.skeleton)
-        out.append(m)
-        total += m.n_frames
-        if limit_frames is not None and total >= limit_frames:
-            break
+    files = d20_files(data)
+    with progress(len(files), desc="read sources", unit="file") as bar:
+        for f in files:
+            m = read_motion(data / f.path, skeleton=data / f.skeleton)
+            out.append(m)
+            total += m.n_frames
+            bar.step(frames=m.n_frames, label=Path(f.path).name)
+            if limit_frames is not None and total >= limit_frames:
+                break
     return out
 
 

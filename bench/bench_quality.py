@@ -59,6 +59,7 @@ import numpy as np
 from mocap_retrieval.bench import _annotations as ann
 from mocap_retrieval.bench._baselines import DTW_JOINTS, dtw_search, normalise_pose, scan_hits
 from mocap_retrieval.bench._report import RESULTS_DIR, portable, report, timed
+from mocap_retrieval.plugins import progress
 
 __all__ = ["Built", "build_d20", "build_large", "load_queries", "main", "run_query"]
 
@@ -277,9 +278,11 @@ def build_d20(fs: Any, *, cache: Path = CACHE) -> Built:
     t0 = time.time()
     b = _Builder(path, fs)
     by_file = _intervals_by_file(files)
-    for f in files:
-        motion = _read(f.path, f.skeleton)
-        b.add_motion(f.path, motion, by_file.get(f.path, []), store_positions=True)
+    with progress(len(files), desc="D20", unit="file") as bar:
+        for f in files:
+            motion = _read(f.path, f.skeleton)
+            b.add_motion(f.path, motion, by_file.get(f.path, []), store_positions=True)
+            bar.step(frames=motion.n_frames, label=Path(f.path).name)
     return b.finish(t0)
 
 
@@ -355,7 +358,9 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
     sources += [(f, None) for f in extra]
     descriptions = ann.cmu_descriptions(DATA)
     extra_set = set(extra)
+    bar = progress(len(sources), desc="large" if derived else "distractors", unit="file")
     for rel, skel in sources:
+        bar.step(label=Path(rel).name)
         try:
             motion = _read(rel, skel)
             if not motion.has_joints(DTW_JOINTS):
@@ -378,6 +383,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
                 ignore_labels=asym if mirrored else (),
             )
             b.add_motion(dname, m, ivs, store_positions=False)
+    bar.close()
     return b.finish(t0)
 
 

@@ -145,6 +145,7 @@ def _make_doc(
 def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: bool) -> dict:
     from mocap_retrieval.indexer.database import Database
     from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.plugins import progress
 
     from ._synth_db import load_sources, plan_documents
 
@@ -167,8 +168,10 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
     frames = 0
     t1 = time.perf_counter()
     jobs = [(i, doc, positions) for i, doc in enumerate(plan)]
-    with mp.get_context("fork").Pool(workers) as pool:
+    bar = progress(len(jobs), desc="synthetic db", unit="doc")
+    with bar, mp.get_context("fork").Pool(workers) as pool:
         for i, packed, pos, n, cpu_s, pid, peak in pool.imap_unordered(_make_doc, jobs):
+            bar.step(frames=n)
             busy[pid] = busy.get(pid, 0.0) + cpu_s
             peaks[pid] = max(peaks.get(pid, 0.0), peak)
             bits = np.unpackbits(packed, axis=1, count=n_feat, bitorder="little").astype(bool)

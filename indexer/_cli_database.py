@@ -12,11 +12,11 @@ keeping a backup ``DB.v0.1``; JSON: ``{"documents", "shards", "ids": {old: new},
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from mocap_retrieval.plugins import Progress, progress
 from mocap_retrieval.plugins.cli import emit
 
 __all__ = ["register"]
@@ -42,15 +42,19 @@ def cmd_reshard(args: argparse.Namespace) -> int:
     from .reshard import reshard
 
     t0 = time.perf_counter()
-    tty = sys.stderr.isatty() and not args.json
+    bar: Progress | None = None
 
-    def progress(done: int, total: int) -> None:
-        if tty:
-            sys.stderr.write(f"\r{done}/{total} documents copied")
-            if done == total:
-                sys.stderr.write("\n")
+    def step(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = progress(total, desc="reshard", unit="doc", json=args.json)
+        bar.step(done - bar.done)
 
-    out = reshard(args.db, args.shards, progress=progress)
+    try:
+        out = reshard(args.db, args.shards, progress=step)
+    finally:
+        if bar is not None:
+            bar.close()
     out["seconds"] = time.perf_counter() - t0
     text = (
         f"{args.db.name}: {out['documents']} documents, shards {out['shards_before']} -> "

@@ -9,6 +9,7 @@ reorganised.
 24
 """
 
+from ._progress import Progress, progress
 from ._sample import SAMPLE_DATA
 from ._walk import PathOutsideRootsError, motion_files
 from .api import (
@@ -63,6 +64,7 @@ __all__ = [
     "PathOutsideRootsError",
     "PluginInfo",
     "PluginLoadError",
+    "Progress",
     "Registry",
     "SkeletonMismatchError",
     "SourceSkeleton",
@@ -73,5 +75,6 @@ __all__ = [
     "humerus_length",
     "mirror_joint_name",
     "motion_files",
+    "progress",
     "read_motion",
 ]

@@ -3,7 +3,11 @@
 `motion_files` is what ``mocap index``, the query service's folder ingest and the shard's
 own-disk ingest all use. A named file is always taken (its reader's error, if any, is the
 user's to see); inside a folder, recursively and in sorted order, a file is taken when an
-installed format plugin claims its extension and accepts its first 4 KiB on probing. Every
+installed format plugin claims its extension: a file of a plugin's own extension (``.bvh``,
+``.c3d``, ``.amc``) is taken even when its probe refuses it, so a corrupt file is reported
+under ``failed`` with its reader's message instead of vanishing; a file of a plugin's
+`generic_extensions` (``.json``/``.toml`` of the sketch reader, which other tools' files
+share) is taken only when the plugin accepts its first 4 KiB on probing. Every
 path is resolved (symlinks followed); with `roots` given, a resolved path outside them is
 refused, so a symlink cannot lead a walk out of the folders a server allows.
 """
@@ -25,12 +29,17 @@ class PathOutsideRootsError(PermissionError):
     """A path (or what a symlink points to) that lies outside the allowed roots."""
 
 
-def _claimed() -> dict[str, list[Any]]:
+def _claimed() -> tuple[dict[str, list[Any]], set[str]]:
+    """Readers by extension, and the extensions some plugin claims as its own (not generic)."""
     by_ext: dict[str, list[Any]] = {}
+    owned: set[str] = set()
     for name, cls in FORMATS.items():
+        generic = {e.lower() for e in getattr(cls, "generic_extensions", ())}
         for ext in cls.extensions:
             by_ext.setdefault(ext.lower(), []).append(get_reader(name))
-    return by_ext
+            if ext.lower() not in generic:
+                owned.add(ext.lower())
+    return by_ext, owned
 
 
 def _probe(reader: Any, path: Path, head: bytes) -> bool:
@@ -61,7 +70,7 @@ def motion_files(paths: Iterable[str | Path], *, roots: Sequence[Path] | None = 
         When a named path lies outside `roots`; files found in a folder that resolve
         outside `roots` are skipped.
     """
-    by_ext = _claimed()
+    by_ext, owned = _claimed()
     resolved_roots = None if roots is None else [Path(r).resolve() for r in roots]
     out: list[Path] = []
     for p in (Path(q).resolve() for q in paths):
@@ -78,6 +87,9 @@ def motion_files(paths: Iterable[str | Path], *, roots: Sequence[Path] | None = 
                 continue  # a symlink out of the roots
             readers = by_ext.get(f.suffix.lower())
             if not readers:
+                continue
+            if f.suffix.lower() in owned:
+                out.append(f)  # its reader decides, and says why if it refuses
                 continue
             with real.open("rb") as fh:
                 head = fh.read(_HEAD)

@@ -463,6 +463,10 @@ class FormatReader(Protocol):
         Short format name (``"bvh"``); the entry-point name should match it.
     extensions : tuple of str
         Lower-case file extensions with the dot (``(".bvh",)``), used to pick a reader.
+    generic_extensions : tuple of str, optional
+        Those of `extensions` that other files share (``.json``): a file of such an extension
+        is this format's only when `probe` accepts it. A file of any other of `extensions`
+        is this format's even when `probe` refuses it, so ``read`` reports what is wrong.
     api_version : int
         The `API_VERSION` the plugin was written for.
     """

@@ -9,6 +9,10 @@ stderr; a failure exits non-zero with one line on stderr, never a traceback. Wit
 that line is one JSON object, ``{"error": {"reason", "message", "metadata"}}``: a domain error's
 own (``MocapError.to_json``, the same embedded and through ``--server``), ``BAD_MOTION_FILE``
 for a file a reader refuses, else ``MALFORMED_REQUEST``.
+
+Exit statuses: 0 success; 1 the command failed as a whole; 2 a usage error (argparse);
+`EXIT_PARTIAL` (3) the command ran but some of its items failed (``mocap index`` with files
+under ``failed``: the summary still lists them); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -22,7 +26,10 @@ from typing import Any
 
 from .registry import COMMANDS, PluginLoadError
 
-__all__ = ["CommandError", "emit", "main"]
+__all__ = ["EXIT_PARTIAL", "CommandError", "emit", "main"]
+
+EXIT_PARTIAL = 3
+"""Exit status of a command that ran but some of whose items (files) failed."""
 
 
 class CommandError(Exception):

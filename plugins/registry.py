@@ -261,12 +261,14 @@ def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
     Readers whose extensions match are tried first, in name order, and the first whose
     `probe` accepts the file's first bytes wins; then every other reader is probed. A probe
     that raises is recorded as the plugin's error (`Registry.record_error`) and the search
-    goes on without that reader.
+    goes on without that reader. When no probe accepts the file but a plugin claims its
+    extension as its own (not one of its `generic_extensions`), that plugin's reader is
+    returned: the file is a broken file of its format, and its ``read`` says what is wrong.
 
     Raises
     ------
     UnsupportedFormatError
-        When no installed reader accepts the file.
+        When no installed reader accepts the file and no plugin owns its extension.
     FileNotFoundError
         When `path` does not exist.
     """
@@ -283,8 +285,12 @@ def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
     suffix = path.suffix.lower()
     by_ext: list[str] = []
     others: list[str] = []
+    owner: str | None = None  # the first plugin whose own (not generic) extension this is
     for name, cls in FORMATS.items():
         (by_ext if suffix in tuple(cls.extensions) else others).append(name)
+        if suffix in tuple(cls.extensions) and owner is None:
+            if suffix not in tuple(getattr(cls, "generic_extensions", ())):
+                owner = name
     for name in by_ext + others:
         reader = get_reader(name)
         try:
@@ -294,6 +300,8 @@ def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
             continue
         if accepted:
             return reader
+    if owner is not None:
+        return get_reader(owner)  # a corrupt file of this format: its reader explains
     known = sorted({e for _, cls in FORMATS.items() for e in cls.extensions})
     raise UnsupportedFormatError(
         path,

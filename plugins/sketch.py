@@ -142,6 +142,7 @@ class SketchReader:
 
     name: ClassVar[str] = "sketch"
     extensions: ClassVar[tuple[str, ...]] = (".toml", ".json")
+    generic_extensions: ClassVar[tuple[str, ...]] = (".toml", ".json")  # shared with other files
     api_version: ClassVar[int] = API_VERSION
 
     def probe(self, path: Path, head: bytes) -> bool:

@@ -108,7 +108,7 @@ def _client(args: argparse.Namespace) -> Any:
 
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
     """``mocap index --server HOST:PORT PATH...``: stream the files to the query service."""
-    from mocap_retrieval.plugins.cli import emit
+    from mocap_retrieval.plugins.cli import EXIT_PARTIAL, emit
 
     with _client(args) as client:
         payload = client.index(files, skeleton=args.skeleton)
@@ -119,7 +119,7 @@ def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
         + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in payload["failed"])
     )
     emit(args, payload, text)
-    return 0
+    return EXIT_PARTIAL if payload["failed"] else 0
 
 
 def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:

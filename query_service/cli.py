@@ -5,7 +5,8 @@ the database folder DB when needed and adds files and folders (recursively; in f
 files a format plugin claims by extension and accepts on probing). Files are read and
 evaluated by a pool of N worker processes; the catalogue is written by this process only.
 Idempotent: a file whose content (with the same reader options) is present is skipped. A file
-that fails is reported in ``failed`` and never aborts the run. JSON: ``{"added", "skipped",
+that fails is reported in ``failed`` and never aborts the run; the exit status is then
+``EXIT_PARTIAL`` (3), 0 when every file was added or skipped. JSON: ``{"added", "skipped",
 "failed": [{"path", "error"}], "frames", "segments", "seconds"}`` (``frames``/``segments``
 of the added documents, ``segments`` summed over the indexes; ``seconds`` wall time).
 
@@ -20,13 +21,13 @@ import argparse
 import importlib.util
 import json
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from mocap_retrieval.plugins.cli import CommandError, emit
+from mocap_retrieval.plugins import progress
+from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
 
 __all__ = ["cmd_index", "cmd_query", "collect_files", "register"]
 
@@ -96,24 +97,6 @@ class _Failure:
         self.message = message
 
 
-class _Progress:
-    def __init__(self, total: int) -> None:
-        self.total = total
-        self.done = 0
-        self.tty = sys.stderr.isatty()
-
-    def step(self, label: str) -> None:
-        self.done += 1
-        if self.tty and self.total:
-            width = 30
-            filled = width * self.done // self.total
-            bar = "#" * filled + "-" * (width - filled)
-            sys.stderr.write(f"\r[{bar}] {self.done}/{self.total} {label[-40:]:<40}")
-            if self.done == self.total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
 def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -> Any:
     """The database at `path` opened for writing, created (with `feature_set` and `shards`)
     when `path` holds none."""
@@ -163,12 +146,19 @@ def cmd_index(args: argparse.Namespace) -> int:
         else:
             todo.append(f)
     added = frames = segments = 0
-    progress = _Progress(len(todo))
     jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
     if jobs < 1:
         db.close()
         raise CommandError(f"--jobs must be at least 1, got {jobs}")
     db_path = str(args.db)
+
+    counted = 0
+
+    def last_frames() -> int:
+        """Frames added since the last call (the bar's frames/s)."""
+        nonlocal counted
+        new, counted = frames - counted, frames
+        return new
 
     def store(path: Path, prep: Any) -> None:
         nonlocal added, frames, segments, skipped
@@ -183,6 +173,7 @@ def cmd_index(args: argparse.Namespace) -> int:
         else:
             skipped += 1
 
+    bar = progress(len(todo), desc="index", unit="file", json=args.json)
     try:
         if jobs <= 1:
             for f in todo:
@@ -190,7 +181,7 @@ def cmd_index(args: argparse.Namespace) -> int:
                     store(f, _prepare(str(f), db_path, _options_for(f, options)))
                 except Exception as exc:  # one bad file is reported, never fatal
                     failed.append({"path": str(f), "error": _message(exc)})
-                progress.step(f.name)
+                bar.step(frames=last_frames(), label=f.name)
         else:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
                 futures = {
@@ -203,10 +194,11 @@ def cmd_index(args: argparse.Namespace) -> int:
                         store(f, fut.result())
                     except Exception as exc:  # one bad file is reported, never fatal
                         failed.append({"path": str(f), "error": _message(exc)})
-                    progress.step(f.name)
+                    bar.step(frames=last_frames(), label=f.name)
         if added:
             db.save_snapshot()
     finally:
+        bar.close()
         db.close()
     failed = sorted(failed, key=lambda d: d["path"])
     payload = {
@@ -223,7 +215,7 @@ def cmd_index(args: argparse.Namespace) -> int:
         + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in failed)
     )
     emit(args, payload, text)
-    return 0
+    return EXIT_PARTIAL if failed else 0
 
 
 def _options_for(path: Path, options: dict[str, Any]) -> dict[str, Any]:

@@ -194,7 +194,9 @@ def test_query_by_a_trcj_example_finds_it_and_the_amc_at_the_same_frames(
 
 def test_without_the_format_plugin_trcj_is_unreadable(trcj_db: dict[str, Any]) -> None:
     fresh = trcj_db["db"].parent / "fresh"
-    named = mocap_json(None, "index", fresh, trcj_db["trcj"], "--jobs", "1")
+    done = mocap(None, "index", fresh, trcj_db["trcj"], "--jobs", "1", "--json")
+    assert done.returncode == 3, done.stderr  # some files failed (EXIT_PARTIAL)
+    named = json.loads(done.stdout)
     assert named["added"] == 0 and [f["path"] for f in named["failed"]] == [str(trcj_db["trcj"])]
     assert "no installed format plugin" in named["failed"][0]["error"]
     spec = {"example": {"path": str(trcj_db["trcj"])}, "query": {"index": "lower",

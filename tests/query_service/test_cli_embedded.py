@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.segments import segment
-from mocap_retrieval.plugins.cli import main
+from mocap_retrieval.plugins.cli import EXIT_PARTIAL, main
 
 pytestmark = pytest.mark.shared
 
@@ -25,8 +25,8 @@ FILES = [f"{CMU}/13/13_{n}.amc" for n in ("17", "29", "30", "31")] + [
 JUMPING_JACKS = {"13_29": (0.0, 3.9), "13_30": (0.0, 1.8), "13_31": (22.7, 25.142)}
 
 
-def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> dict:
-    assert main(argv) == 0
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str], status: int = 0) -> dict:
+    assert main(argv) == status
     return json.loads(capsys.readouterr().out)
 
 
@@ -43,7 +43,7 @@ def test_index_is_idempotent_and_reports_failures(
     bad = tmp_path / "broken.amc"
     bad.write_text(":FULLY-SPECIFIED\n:DEGREES\n1\nroot 1 2\n")
     out = _run(["index", str(db_path), str(shared_data / FILES[1]), str(bad), "--json",
-                "--jobs", "1"], capsys)  # fmt: skip
+                "--jobs", "1"], capsys, status=EXIT_PARTIAL)  # fmt: skip
     assert set(out) >= {"added", "skipped", "failed", "frames", "segments", "seconds"}
     assert out["added"] == 0 and out["skipped"] == 1
     assert [f["path"] for f in out["failed"]] == [str(bad)] and out["failed"][0]["error"]
