@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .api import CANONICAL_JOINTS, MotionFormatError, SkeletonMismatchError
+from .mappings import mapping_hint
 
 __all__ = [
     "LENGTH_UNITS",
@@ -314,12 +315,8 @@ def detect_mapping(
         if frac >= 0.6 and (best is None or key[:2] > best[:2]):
             best = key
     if best is None:
-        shown = ", ".join(n for n in names[:12]) + (", ..." if len(names) > 12 else "")
         raise SkeletonMismatchError(
-            path,
-            f"no built-in BVH mapping fits this skeleton (joints: {shown}; tried "
-            f"{'; '.join(scores)}); pass mapping=<file.toml> naming which BVH joint is each "
-            "canonical joint (see plugins/mappings/README.md)",
+            path, f"{mapping_hint('bvh', list(names))}; tried {'; '.join(scores)}"
         )
     return builtin_mappings()[best[2]], scores
 

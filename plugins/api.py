@@ -361,8 +361,10 @@ class Motion:
     def positions_hl(self) -> np.ndarray:
         """Positions in humerus lengths, shape ``(n_frames, n_joints, 3)``, float32."""
         if not math.isfinite(self.hl):
+            note = self.metadata.get("note")  # a reader's hint (no mapping matched, ...)
             raise FeatureUnavailableError(
                 "humerus length unknown: the motion lacks shoulder/elbow joints"
+                + (f"; {note}" if note else "")
             )
         return self.positions / np.float32(self.hl)
 

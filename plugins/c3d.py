@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .api import API_VERSION, Motion, MotionFormatError, SourceSkeleton, UnsupportedFormatError
+from .mappings import mapping_hint
 
 if TYPE_CHECKING:
     from ._c3d_mapping import Mapping
@@ -286,10 +287,7 @@ class C3dReader:
         }
         if chosen is None or mapped is None:
             metadata["mapping"] = None
-            metadata["note"] = (
-                "no marker mapping matched; pass mapping= (a built-in name or a TOML file, "
-                "see plugins/mappings/C3D.md) to get canonical joints"
-            )
+            metadata["note"] = mapping_hint("c3d", list(raw.labels))
         else:
             metadata["mapping"] = {
                 "name": chosen.name,

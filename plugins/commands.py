@@ -94,6 +94,11 @@ def inspect_payload(motion: Motion, format_name: str) -> dict[str, Any]:
     skeleton_path = motion.metadata.get("skeleton_path")
     if skeleton_path:
         payload["skeleton_path"] = str(skeleton_path)
+    mapping = motion.metadata.get("mapping")
+    if isinstance(mapping, dict) and mapping.get("name"):
+        payload["mapping"] = str(mapping["name"])  # the mapping a BVH/C3D reader chose
+    if motion.metadata.get("note"):
+        payload["note"] = str(motion.metadata["note"])  # e.g. no mapping fits: what to do
     return payload
 
 
@@ -116,6 +121,8 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         f"  source     {len(payload['source_joints'])} joints/markers, unit "
         f"{payload['length_unit']}",
         "  hl         " + (f"{payload['hl']:.4f} m" if payload["hl"] else "unknown"),
+        *([f"  mapping    {payload['mapping']}"] if "mapping" in payload else []),
+        *([f"  note       {payload['note']}"] if "note" in payload else []),
     ]  # fmt: skip
     emit(args, payload, "\n".join(lines))
     return 0

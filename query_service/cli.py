@@ -1,8 +1,8 @@
 """``mocap index`` and ``mocap query`` on an embedded database (``../shared/spec/cli.md``).
 
-``mocap index DB PATH... [--skeleton ASF] [--jobs N] [--feature-set TOML] [--json]`` creates
-the database folder DB when needed and adds files and folders (recursively; in folders only
-files a format plugin claims by extension and accepts on probing). Files are read and
+``mocap index DB PATH... [--skeleton ASF] [--mapping TOML] [--jobs N] [--feature-set TOML]
+[--json]`` creates the database folder DB when needed and adds files and folders (recursively;
+in folders the files `plugins.motion_files` takes). Files are read and
 evaluated by a pool of N worker processes; the catalogue is written by this process only.
 Idempotent: a file whose content (with the same reader options) is present is skipped. A file
 that fails is reported in ``failed`` and never aborts the run; the exit status is then
@@ -38,6 +38,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("db", type=Path, help="database folder (created when absent)")
     p.add_argument("paths", type=Path, nargs="*", help="motion files or folders")
     p.add_argument("--skeleton", type=Path, help="ASF skeleton for every AMC file")
+    p.add_argument("--mapping", type=Path,
+                   help="joint/marker mapping TOML for every BVH and C3D file (default: the "
+                        "built-in one that fits, see plugins/mappings/)")  # fmt: skip
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
     p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
     p.add_argument("--shards", type=int, help="shards of a new database (default 1)")
@@ -132,6 +135,8 @@ def cmd_index(args: argparse.Namespace) -> int:
     options: dict[str, Any] = {}
     if args.skeleton is not None:
         options["skeleton"] = str(args.skeleton.resolve())
+    if getattr(args, "mapping", None) is not None:
+        options["mapping"] = str(args.mapping.resolve())
     skipped = 0
     todo: list[Path] = []
     failed: list[dict[str, str]] = []
@@ -218,9 +223,13 @@ def cmd_index(args: argparse.Namespace) -> int:
     return EXIT_PARTIAL if failed else 0
 
 
+_OPTION_FORMATS = {"skeleton": (".amc",), "mapping": (".bvh", ".c3d")}
+
+
 def _options_for(path: Path, options: dict[str, Any]) -> dict[str, Any]:
-    # --skeleton concerns AMC files only; other formats reject unknown options
-    return options if path.suffix.lower() == ".amc" else {}
+    # --skeleton concerns AMC files only, --mapping BVH and C3D; readers reject unknown options
+    suffix = path.suffix.lower()
+    return {k: v for k, v in options.items() if suffix in _OPTION_FORMATS[k]}
 
 
 def _message(exc: BaseException) -> str:

@@ -200,7 +200,9 @@ def test_unknown_marker_set_gives_markers_only(shared_data: Path) -> None:
     motion = READER.read(path)
     assert motion.joint_names == () and motion.positions.shape == (580, 0, 3)
     assert motion.skeleton is not None and len(motion.skeleton.names) == 51
-    assert "pass mapping=" in motion.metadata["note"]
+    assert (
+        "--mapping" in motion.metadata["note"] and "c3d_vicon_cmu.toml" in motion.metadata["note"]
+    )
     plain = READER.read(shared_data / "cmu_c3d/85_02.c3d", mapping=False)
     assert plain.joint_names == () and plain.metadata["mapping"] is None
 
