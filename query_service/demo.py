@@ -131,7 +131,7 @@ def _table(hits: list[dict[str, Any]], truth: list[tuple[str, int, int]], result
 def _picture(client: Any, spec: dict[str, Any], hits: list[dict[str, Any]], path: Path,
              say: Any) -> str | None:  # fmt: skip
     try:
-        from mocap_retrieval.viewer import render_hits
+        from mocap_retrieval.viewer import hit_label, render_hits
     except ImportError as exc:
         say(f"no picture: the viewer is not installed ({exc}); pip install '.[viewer]'")
         return None
@@ -147,7 +147,7 @@ def _picture(client: Any, spec: dict[str, Any], hits: list[dict[str, Any]], path
             motions.append(Motion(positions=positions, joint_names=joints, fps=fps))
             ranges.append((h["start_frame"], h["end_frame"]))
         labels = [f"example 13_29 [{qr[0]}:{qr[1]})"] + [
-            f"#{k} {Path(h['path']).name} [{h['start_frame']}:{h['end_frame']})"
+            hit_label(k, h["path"], h["start_frame"], h["end_frame"], h.get("cost"))
             for k, h in enumerate(hits, 1)
         ]
         render_hits(motions, ranges, path, query=query, query_range=qr, labels=labels)

@@ -8,6 +8,7 @@ command and `viewer._app` the window.
 
 from __future__ import annotations
 
+from ._grid import hit_label
 from ._render import OpenGLUnavailableError, Picture, ensure_headless, render_hits, render_video
 from ._scene import Figure, bone_pairs, layout_figures, segment_colours
 
@@ -17,6 +18,7 @@ __all__ = [
     "Picture",
     "bone_pairs",
     "ensure_headless",
+    "hit_label",
     "layout_figures",
     "render_hits",
     "render_video",

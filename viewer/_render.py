@@ -6,7 +6,8 @@ one. Open3D is imported here only inside functions, so the rest of the system im
 without it. Pictures are drawn unlit with post-processing off, so every bone pixel has
 exactly its figure's colour (tone mapping would shift it): tests and callers can find each
 figure by colour, and `Picture.boxes` gives each figure's projected bounding box in image
-pixels (x right, y down) to check against.
+pixels (x right, y down) to check against. Pictures and clips of hits are framed by
+`viewer._grid`: one cell per figure, rendered one at a time, labels in bands under the cells.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import contextlib
 import os
 import sys
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -278,6 +279,8 @@ class FigureRenderer:
     fit_frames : sequence of int, optional
         Frame of each figure the camera frames (a still picture); all frames by default,
         so the camera stays put while a clip plays.
+    view : (float, ndarray, ndarray, ndarray), optional
+        ``(fov_v, centre, eye, up)`` to use instead of fitting one (`_grid.equal_views`).
     """
 
     def __init__(
@@ -288,6 +291,7 @@ class FigureRenderer:
         grid: bool = True,
         trajectories: Sequence[tuple[int, int, np.ndarray | None]] = (),
         fit_frames: Sequence[int] | None = None,
+        view: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         ensure_headless()
         _open3d()
@@ -299,9 +303,9 @@ class FigureRenderer:
         self._r.scene.clear_geometry()
         self.layer = SkeletonLayer(self._r.scene)
         self.layer.set_figures(self.figures, grid=grid, trajectories=trajectories)
-        fov, centre, eye, up = _scene.fit_view(
-            _scene.fit_points(self.figures, fit_frames), self.size
-        )
+        if view is None:
+            view = _scene.fit_view(_scene.fit_points(self.figures, fit_frames), self.size)
+        fov, centre, eye, up = view
         self._r.setup_camera(fov, centre.tolist(), eye.tolist(), up.tolist())
 
     def render(self, frames: Sequence[int] | np.ndarray) -> tuple[np.ndarray, list[Any]]:
@@ -336,33 +340,6 @@ def _pick_frame(n_frames: int, frame: FramePick) -> int:
     raise ValueError(f"frame must be 'middle', 'start', 'end' or an int, not {frame!r}")
 
 
-def _draw_labels(
-    image: np.ndarray, boxes: Sequence[tuple[int, int, int, int]], labels: Sequence[str]
-) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
-    """Write each caption under its figure's box; returns the image and the caption boxes."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    pil = Image.fromarray(image)
-    draw = ImageDraw.Draw(pil)
-    try:
-        font: Any = ImageFont.load_default(size=max(10, image.shape[0] // 60))
-    except TypeError:  # Pillow < 10.1 has one bitmap size
-        font = ImageFont.load_default()
-    out = []
-    h, w = image.shape[:2]
-    for (x0, _y0, x1, y1), text in zip(boxes, labels, strict=True):
-        if x0 < 0:
-            out.append((-1, -1, -1, -1))
-            continue
-        left, top, right, bottom = draw.textbbox((0, 0), text, font=font)
-        tw, th = int(right - left), int(bottom - top)
-        x = int(min(max((x0 + x1) / 2 - tw / 2, 0), max(w - tw, 0)))
-        y = int(min(y1 + 4, h - th - 1))
-        draw.text((x - left, y - top), text, fill=(0, 0, 0), font=font)
-        out.append((x, y, x + tw, y + th))
-    return np.asarray(pil), out
-
-
 def render_hits(
     motions: Sequence[Motion],
     ranges: Sequence[tuple[int, int]],
@@ -371,17 +348,23 @@ def render_hits(
     query: Motion | None = None,
     query_range: tuple[int, int] | None = None,
     labels: Sequence[str] | None = None,
-    frame: FramePick = "middle",
+    costs: Sequence[float | None] | None = None,
+    frame: FramePick | None = None,
+    poses: int = 5,
     size: tuple[int, int] = (1200, 900),
     grid: bool = True,
     captions: bool = True,
 ) -> Picture:
-    """A picture of the query and its hits side by side on a ground grid.
+    """A picture of the query and its hits on a grid of equal cells (`viewer._grid`).
+
+    Cell 0 is the query (its colour, the word QUERY in its label band), then the hits in
+    rank order; every figure is drawn at the same scale and each cell's label (rank, file,
+    range, cost) sits in a band under it, so nothing overlaps.
 
     Parameters
     ----------
     motions : sequence of Motion
-        The motion of each hit.
+        The motion of each hit, best first.
     ranges : sequence of (int, int)
         Each hit's ``(start_frame, end_frame)``, end exclusive.
     out_png : str or Path or None
@@ -389,32 +372,63 @@ def render_hits(
     query : Motion, optional
         Drawn first, in red, over `query_range` (default: the whole motion).
     labels : sequence of str, optional
-        One caption per figure (query first); file name and range by default.
-    frame : {"middle", "start", "end"} or int
-        Which frame of each range to show; an int counts from each range's start (so the
-        figures are time-aligned at their starts) and holds a shorter range's last frame.
+        One label per figure (query first); by default file and range, and for hits
+        ``#rank`` and the cost from `costs` (`_grid.hit_label`).
+    costs : sequence of float or None, optional
+        Each hit's DTW cost, for the default labels.
+    frame : {"middle", "start", "end"} or int, optional
+        Show one pose per figure, at this frame of each range (an int counts from each
+        range's start and holds a shorter range's last frame). By default each figure is a
+        strip of `poses` key poses spread over its range (`_grid.key_poses`).
     size : (int, int)
-        Width and height in pixels.
+        About the width and height of the picture, pixels (`_grid.grid_layout` rounds).
     grid : bool
         Draw the ground grid.
     captions : bool
-        Write each figure's label under it.
+        Write the labels (the bands are kept either way).
 
     Returns
     -------
     Picture
-        Image, figure boxes in pixels and colours, for checks and reports.
+        Image, figure boxes in pixels (each cell's poses together) and colours, labels and
+        where they were written, and the frame each figure's last pose shows.
     """
+    from . import _grid
+
     figures = _scene.layout_figures(
         motions, ranges, query=query, query_range=query_range, labels=labels
     )
-    frames = [_pick_frame(f.n_frames, frame) for f in figures]
-    renderer = FigureRenderer(figures, size, grid=grid, fit_frames=frames)
-    image, boxes = renderer.render(frames)
+    if labels is None:
+        q = 1 if query is not None else 0
+        for k in range(q, len(figures)):
+            a, b = ranges[k - q]
+            cost = costs[k - q] if costs is not None else None
+            src = str(motions[k - q].source.get("path", "motion"))
+            figures[k] = replace(figures[k], label=_grid.hit_label(k - q + 1, src, a, b, cost))
+    layout = _grid.grid_layout(len(figures), size)
+    strips: list[list[Figure]] = []
+    shown: list[int] = []
+    for f in figures:
+        c = _grid.centred(f)
+        if frame is None:
+            strip, frames = _grid.key_poses(c, poses)
+        else:
+            k = _pick_frame(c.n_frames, frame)
+            strip, frames = [replace(c, positions=c.positions[k : k + 1])], [k]
+        strips.append(strip)
+        shown.append(frames[-1])
+    views = _grid.equal_views([_scene.fit_points(s, [0] * len(s)) for s in strips], layout.cell)
+    cells, boxes = [], []
+    for k, (strip, view) in enumerate(zip(strips, views, strict=True)):
+        renderer = FigureRenderer(strip, layout.cell, grid=grid, view=view)
+        image, cell_boxes = renderer.render([0] * len(strip))
+        cells.append(image)
+        boxes.append(_offset_box(_union(cell_boxes), layout.origin(k)))
     label_list = [f.label for f in figures]
-    label_boxes: list[tuple[int, int, int, int]] = []
-    if captions:
-        image, label_boxes = _draw_labels(image, boxes, label_list)
+    image, label_boxes = _grid.compose(
+        cells, label_list if captions else [""] * len(figures), layout,
+        query_first=query is not None,
+    )  # fmt: skip
     path = None
     if out_png is not None:
         from PIL import Image
@@ -422,9 +436,25 @@ def render_hits(
         path = Path(out_png)
         path.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(path)
-    return Picture(
-        path, image, boxes, [colour8(f.colour) for f in figures], label_list, label_boxes, frames
-    )
+    return Picture(path, image, boxes, [colour8(f.colour) for f in figures], label_list,
+                   label_boxes if captions else [], shown)  # fmt: skip
+
+
+def _union(boxes: Sequence[tuple[int, int, int, int]]) -> tuple[int, int, int, int]:
+    seen = [b for b in boxes if b[0] >= 0]
+    if not seen:
+        return (-1, -1, -1, -1)
+    return (min(b[0] for b in seen), min(b[1] for b in seen), max(b[2] for b in seen),
+            max(b[3] for b in seen))  # fmt: skip
+
+
+def _offset_box(
+    box: tuple[int, int, int, int], origin: tuple[int, int]
+) -> tuple[int, int, int, int]:
+    if box[0] < 0:
+        return box
+    x, y = origin
+    return (box[0] + x, box[1] + y, box[2] + x, box[3] + y)
 
 
 def render_video(
@@ -437,7 +467,8 @@ def render_video(
     grid: bool = True,
     trajectories: Sequence[tuple[int, int, np.ndarray | None]] = (),
 ) -> dict[str, Any]:
-    """Play the figures from their common start to the longest one's end into a clip.
+    """Play the figures from their common start to the longest one's end into a clip, framed
+    like `render_hits`: a grid of equal cells, each figure's label burned into every frame.
 
     Parameters
     ----------
@@ -454,7 +485,8 @@ def render_video(
     Returns
     -------
     dict
-        ``{"path", "frames", "fps", "ms_per_frame"}``: what was written and the mean
+        ``{"path", "frames", "fps", "size", "ms_per_frame"}``: what was written (`size`
+        the frame's (w, h), from `_grid.grid_layout` near the asked `size`) and the mean
         render time per frame.
 
     Raises
@@ -472,16 +504,31 @@ def render_video(
     if not (fps > 0 and speed > 0):
         raise ValueError(f"fps and speed must be positive, got fps={fps}, speed={speed}")
     fps = min(float(fps), GIF_MAX_FPS if kind == ".gif" else MP4_MAX_FPS)
-    sink = _GifSink(path, fps) if kind == ".gif" else _Mp4Sink(path, fps, size)
+    from . import _grid
+
+    # the picture's framing: one cell each, equal scale, labels burned into every frame
+    layout = _grid.grid_layout(len(figures), size)
+    cells = [_grid.centred(f) for f in figures]
+    views = _grid.equal_views([_scene.fit_points([c]) for c in cells], layout.cell)
+    trails = [[(0, col, seg) for i, col, seg in trajectories if i == k] for k in range(len(cells))]
+    query_first = bool(figures) and figures[0].colour == _scene.QUERY_COLOUR
+    labels = [f.label for f in figures]
+    frame_size = layout.size
+    sink = _GifSink(path, fps) if kind == ".gif" else _Mp4Sink(path, fps, frame_size)
     duration = max(f.n_frames / f.fps for f in figures)
     times = np.arange(0.0, duration, speed / fps)
-    renderer = FigureRenderer(figures, size, grid=grid, trajectories=trajectories)
     path.parent.mkdir(parents=True, exist_ok=True)
     rendering = 0.0
     try:
         for t in times:
             t0 = time.perf_counter()
-            image, _ = renderer.render(_scene.figure_frames(figures, float(t)))
+            at = _scene.figure_frames(cells, float(t))
+            images = []
+            for k, cell in enumerate(cells):
+                r = FigureRenderer([cell], layout.cell, grid=grid, trajectories=trails[k],
+                                   view=views[k])  # fmt: skip
+                images.append(r.render([int(at[k])])[0])
+            image, _ = _grid.compose(images, labels, layout, query_first=query_first)
             rendering += time.perf_counter() - t0
             sink.add(image)
     except BaseException:
@@ -492,6 +539,7 @@ def render_video(
         "path": str(path),
         "frames": len(times),
         "fps": fps,
+        "size": list(frame_size),
         "ms_per_frame": 1000.0 * rendering / max(len(times), 1),
     }
 

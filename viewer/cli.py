@@ -34,7 +34,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--video", metavar="OUT.gif|OUT.mp4",
                    help="write a GIF or MP4 (H.264) clip, no window")  # fmt: skip
     p.add_argument(
-        "--frame", default="middle", help="frame of the picture: middle, start, end or N"
+        "--frame",
+        default="keys",
+        help="what each figure of the picture shows: keys (a strip of 5 key poses over its "
+        "range), or one pose at middle, start, end or frame N",
     )
     p.add_argument("--size", default="960x720", metavar="WxH", help="image size in pixels")
     p.add_argument("--fps", type=float, default=15.0, help="frames per second of a clip")
@@ -100,12 +103,16 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 
 def _parse_frame(text: str) -> Any:
+    if text == "keys":
+        return None  # render_hits' key-pose strips
     if text in ("middle", "start", "end"):
         return text
     try:
         return int(text)
     except ValueError:
-        raise ValueError(f"--frame {text!r}: give middle, start, end or a frame number") from None
+        raise ValueError(
+            f"--frame {text!r}: give keys, middle, start, end or a frame number"
+        ) from None
 
 
 def _load_hits(path: str, limit: int) -> list[dict[str, Any]]:
@@ -178,17 +185,27 @@ def _run(args: argparse.Namespace) -> int:
     if query is not None:
         qrange = parse_range(args.range, query.n_frames, query.fps)
         out |= {"start_frame": qrange[0], "end_frame": qrange[1]}
+    labels = None
+    if hits:
+        from ._grid import hit_label
+
+        labels = [hit_label(k, str(h.get("path") or h.get("doc")), a, b, h.get("cost"))
+                  for k, (h, (a, b)) in enumerate(zip(hits, ranges, strict=True), 1)]  # fmt: skip
+        if query is not None:
+            name = Path(str(args.file)).name
+            labels.insert(0, f"{name} [{qrange[0]}:{qrange[1]})" if qrange else name)
     if query is not None and not hits:  # the file alone, drawn as the first hit colour
         motions, ranges, query = [query], [qrange], None
     try:
         if args.render:
             pic = _render.render_hits(motions, ranges, args.render, query=query,
                                       query_range=qrange, frame=_parse_frame(args.frame),
-                                      size=size)  # fmt: skip
+                                      labels=labels, size=size)  # fmt: skip
             out["render"] = {"path": str(pic.path), "boxes": pic.boxes, "frames": pic.frames,
                              "labels": pic.labels}  # fmt: skip
         if args.video:
-            figures = _scene.layout_figures(motions, ranges, query=query, query_range=qrange)
+            figures = _scene.layout_figures(motions, ranges, query=query, query_range=qrange,
+                                            labels=labels)  # fmt: skip
             first = query if query is not None else motions[0]
             trails = [(0, first.joint_index(j), None) for j in args.trajectory]
             out["video"] = _render.render_video(

@@ -130,24 +130,26 @@ def test_mocap_view_writes_an_mp4_clip_that_decodes(offscreen, shared_data, tmp_
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "view", str(amc), "--range",
            "1s:2s",
            "--video", str(mp4), "--render", str(png), "--size", "321x241", "--fps", "20",
-           "--json"]  # fmt: skip
+           "--frame", "start", "--json"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout)
     assert out["video"]["frames"] == 20 and not list(tmp_path.glob(".*part*"))
     reader = imageio_ffmpeg.read_frames(str(mp4))
     meta = next(reader)
-    assert tuple(meta["size"]) == (322, 242)  # odd sides padded to even for yuv420p
+    # the grid framing rounds each cell to even sides (yuv420p), near the asked 321 x 241
+    w, h = out["video"]["size"]
+    assert tuple(meta["size"]) == (w, h) and w % 2 == h % 2 == 0 and abs(w - 321) <= 2
     assert meta["fps"] == pytest.approx(20)
-    frames = [np.frombuffer(f, np.uint8).reshape(242, 322, 3) for f in reader]
+    frames = [np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in reader]
     assert len(frames) == 20
     # the figure is there (saturated pixels on the white ground), it moves, and the first
     # frame looks like the still picture of the same instant (lossy codec: a tolerance)
     still = np.asarray(Image.open(png).convert("RGB")).astype(int)
-    first = frames[0][:241, :321].astype(int)
+    first = frames[0][: still.shape[0], : still.shape[1]].astype(int)
     assert (first.max(axis=2) - first.min(axis=2) > 80).mean() > 0.002
     assert np.any(np.abs(frames[0].astype(int) - frames[-1]) > 40, axis=-1).mean() > 0.002
-    assert np.abs(first - still).mean() < 12
+    assert np.abs(first - still[: first.shape[0], : first.shape[1]]).mean() < 12
 
 
 def test_video_refuses_other_extensions(tmp_path):
@@ -155,3 +157,50 @@ def test_video_refuses_other_extensions(tmp_path):
 
     with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
         render_video([], tmp_path / "clip.avi")
+
+
+def test_hits_grid_query_first_labels_in_bands_figures_in_cells(offscreen, take_13_29, artifacts):
+    """The hit picture's framing: the query's cell first, in its colour with the word QUERY;
+    every hit in its own cell, in rank order, labelled in the band under it; key-pose strips."""
+    from mocap_retrieval.viewer import render_hits
+    from mocap_retrieval.viewer._grid import QUERY_TEXT, grid_layout
+
+    ranges = [(120, 480), (500, 800), (900, 1200)]
+    pic = render_hits([take_13_29] * 3, ranges, artifacts / "grid.png", query=take_13_29,
+                      query_range=(0, 468), costs=[0.1, 0.25, 0.5], size=(1000, 600))  # fmt: skip
+    layout = grid_layout(4, (1000, 600))
+    assert pic.image.shape[:2] == (layout.size[1], layout.size[0])
+    costs = [0.1, 0.25, 0.5]
+    want = [f"#{k} 13_29.amc [{a}:{b}) cost {c:.3f}"
+            for k, ((a, b), c) in enumerate(zip(ranges, costs, strict=True), 1)]  # fmt: skip
+    assert pic.labels[1:] == want
+    colours = [colour8(_scene.QUERY_COLOUR)] + [colour8(c) for c in _scene.HIT_COLOURS[:3]]
+    check_figures(pic.image, pic.boxes, colours)
+    sizes = []
+    for k, (box, colour) in enumerate(zip(pic.boxes, colours, strict=True)):
+        x0, y0 = layout.origin(k)
+        w, h = layout.cell
+        # the figure lies inside its own cell's picture, above its band
+        assert x0 <= box[0] and box[2] < x0 + w and y0 <= box[1] and box[3] < y0 + h, (k, box)
+        cell = pic.image[y0 : y0 + h, x0 : x0 + w]
+        assert mask_of(cell, colour).sum() > 100
+        # the band under cell k holds its label: dark text pixels inside the band
+        bx0, by0, bx1, by1 = layout.band(k)
+        lx0, ly0, lx1, ly1 = pic.label_boxes[k]
+        assert bx0 <= lx0 < lx1 <= bx1 and by0 <= ly0 < ly1 <= by1
+        band = pic.image[by0 : by1 + 1, bx0 : bx1 + 1].astype(int)
+        assert (band.min(axis=2) < 120).sum() > 50, f"no text in band {k}"  # dark or red text
+        sizes.append(box[3] - box[1])
+    # the query's band is tinted and its text is the query's dark red (the word QUERY)
+    bx0, by0, bx1, by1 = layout.band(0)
+    assert mask_of(pic.image[by0 : by1 + 1, bx0 : bx1 + 1], QUERY_TEXT, tol=40).sum() > 30
+    assert pic.labels[0] == "13_29.amc [0:468)"
+    # one camera distance for all cells: the same body is drawn at about the same height
+    assert max(sizes) < 1.35 * min(sizes), sizes
+    # a strip of poses: faded copies of the figure's colour lie left of its full colour
+    x0, y0 = layout.origin(1)
+    cell = pic.image[y0 : y0 + layout.cell[1], x0 : x0 + layout.cell[0]]
+    full = np.nonzero(mask_of(cell, colours[1]))[1]
+    faded = colour8([c + (1 - c) * 0.7 for c in _scene.HIT_COLOURS[0]])
+    light = np.nonzero(mask_of(cell, faded, tol=12))[1]
+    assert light.size > 30 and np.median(light) < np.median(full)
