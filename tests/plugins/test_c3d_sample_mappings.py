@@ -51,3 +51,21 @@ def test_unmapped_sample_says_what_to_do(samples: Path) -> None:
     for name in ("c3d_hdm05.toml", "c3d_plugin_gait.toml", "c3d_qualisys_isb.toml"):
         assert name in message
     assert "r should" in message and "sacrum" in message  # the markers it saw
+
+
+def test_index_takes_mapping_for_c3d_only(samples: Path, tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    from mocap_retrieval.plugins import SAMPLE_DATA
+
+    toml = Path(__file__).resolve().parents[2] / "plugins/mappings/c3d_plugin_gait.toml"
+    amc = Path(SAMPLE_DATA) / "cmu/13_30.amc"  # --mapping must not reach the AMC reader
+    cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "index", str(tmp_path / "db"),
+           str(samples / "BTKData_others/Gait.c3d"), str(amc), "--mapping", str(toml),
+           "--jobs", "1", "--json"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert out["added"] == 2 and out["failed"] == []
