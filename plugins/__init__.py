@@ -11,6 +11,7 @@ reorganised.
 
 # the plugin API's public names are listed once, in api.__all__ (re-exported below)
 from . import api
+from ._progress import Progress, progress
 from ._sample import SAMPLE_DATA
 from ._walk import PathOutsideRootsError, motion_files
 from .api import *  # noqa: F403
@@ -34,10 +35,12 @@ __all__ = [
     "PathOutsideRootsError",
     "PluginInfo",
     "PluginLoadError",
+    "Progress",
     "Registry",
     "find_reader",
     "get_reader",
     "motion_files",
+    "progress",
     "read_motion",
 ]
 __all__ += api.__all__

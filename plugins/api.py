@@ -365,8 +365,10 @@ class Motion:
     def positions_hl(self) -> np.ndarray:
         """Positions in humerus lengths, shape ``(n_frames, n_joints, 3)``, float32."""
         if not math.isfinite(self.hl):
+            note = self.metadata.get("note")  # a reader's hint (no mapping matched, ...)
             raise FeatureUnavailableError(
                 "humerus length unknown: the motion lacks shoulder/elbow joints"
+                + (f"; {note}" if note else "")
             )
         return self.positions / np.float32(self.hl)
 
@@ -467,6 +469,10 @@ class FormatReader(Protocol):
         Short format name (``"bvh"``); the entry-point name should match it.
     extensions : tuple of str
         Lower-case file extensions with the dot (``(".bvh",)``), used to pick a reader.
+    generic_extensions : tuple of str, optional
+        Those of `extensions` that other files share (``.json``): a file of such an extension
+        is this format's only when `probe` accepts it. A file of any other of `extensions`
+        is this format's even when `probe` refuses it, so ``read`` reports what is wrong.
     api_version : int
         The `API_VERSION` the plugin was written for.
     options : Mapping[str, str], optional

@@ -1,11 +1,12 @@
 """``mocap index`` and ``mocap query`` on an embedded database (``../shared/spec/cli.md``).
 
-``mocap index DB PATH... [--skeleton ASF] [--jobs N] [--feature-set TOML] [--json]`` creates
-the database folder DB when needed and adds files and folders (recursively; in folders only
-files a format plugin claims by extension and accepts on probing). Files are read and
+``mocap index DB PATH... [--skeleton ASF] [--mapping TOML] [--jobs N] [--feature-set TOML]
+[--json]`` creates the database folder DB when needed and adds files and folders (recursively;
+in folders the files `plugins.motion_files` takes). Files are read and
 evaluated by a pool of N worker processes; the catalogue is written by this process only.
 Idempotent: a file whose content (with the same reader options) is present is skipped. A file
-that fails is reported in ``failed`` and never aborts the run. JSON: ``{"added", "skipped",
+that fails is reported in ``failed`` and never aborts the run; the exit status is then
+``EXIT_PARTIAL`` (3), 0 when every file was added or skipped. JSON: ``{"added", "skipped",
 "failed": [{"path", "error"}], "frames", "segments", "seconds"}`` (``frames``/``segments``
 of the added documents, ``segments`` summed over the indexes; ``seconds`` wall time).
 
@@ -20,13 +21,13 @@ import argparse
 import importlib.util
 import json
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from mocap_retrieval.plugins.cli import CommandError, emit
+from mocap_retrieval.plugins import progress
+from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
 
 __all__ = ["cmd_index", "cmd_query", "collect_files", "register"]
 
@@ -58,6 +59,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("db", type=Path, help="database folder (created when absent)")
     p.add_argument("paths", type=Path, nargs="*", help="motion files or folders")
     p.add_argument("--skeleton", type=Path, help="ASF skeleton for every AMC file")
+    p.add_argument("--mapping", type=Path,
+                   help="joint/marker mapping TOML for every BVH and C3D file (default: the "
+                        "built-in one that fits, see plugins/mappings/)")  # fmt: skip
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
     p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
     p.add_argument("--shards", type=int, help="shards of a new database (default 1)")
@@ -125,24 +129,6 @@ class _Failure:
         self.message = message
 
 
-class _Progress:
-    def __init__(self, total: int) -> None:
-        self.total = total
-        self.done = 0
-        self.tty = sys.stderr.isatty()
-
-    def step(self, label: str) -> None:
-        self.done += 1
-        if self.tty and self.total:
-            width = 30
-            filled = width * self.done // self.total
-            bar = "#" * filled + "-" * (width - filled)
-            sys.stderr.write(f"\r[{bar}] {self.done}/{self.total} {label[-40:]:<40}")
-            if self.done == self.total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
 def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -> Any:
     """The database at `path` opened for writing, created (with `feature_set` and `shards`)
     when `path` holds none."""
@@ -178,6 +164,8 @@ def cmd_index(args: argparse.Namespace) -> int:
     options: dict[str, Any] = {}
     if args.skeleton is not None:
         options["skeleton"] = str(args.skeleton.resolve())
+    if getattr(args, "mapping", None) is not None:
+        options["mapping"] = str(args.mapping.resolve())
     skipped = 0
     todo: list[Path] = []
     failed: list[dict[str, str]] = []
@@ -192,12 +180,19 @@ def cmd_index(args: argparse.Namespace) -> int:
         else:
             todo.append(f)
     added = frames = segments = 0
-    progress = _Progress(len(todo))
     jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
     if jobs < 1:
         db.close()
         raise CommandError(f"--jobs must be at least 1, got {jobs}")
     db_path = str(args.db)
+
+    counted = 0
+
+    def last_frames() -> int:
+        """Frames added since the last call (the bar's frames/s)."""
+        nonlocal counted
+        new, counted = frames - counted, frames
+        return new
 
     def store(path: Path, prep: Any) -> None:
         nonlocal added, frames, segments, skipped
@@ -212,6 +207,7 @@ def cmd_index(args: argparse.Namespace) -> int:
         else:
             skipped += 1
 
+    bar = progress(len(todo), desc="index", unit="file", json=args.json)
     try:
         if jobs <= 1:
             for f in todo:
@@ -219,7 +215,7 @@ def cmd_index(args: argparse.Namespace) -> int:
                     store(f, _prepare(str(f), db_path, _options_for(f, options)))
                 except Exception as exc:  # one bad file is reported, never fatal
                     failed.append({"path": str(f), "error": _message(exc)})
-                progress.step(f.name)
+                bar.step(frames=last_frames(), label=f.name)
         else:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
                 futures = {
@@ -232,10 +228,11 @@ def cmd_index(args: argparse.Namespace) -> int:
                         store(f, fut.result())
                     except Exception as exc:  # one bad file is reported, never fatal
                         failed.append({"path": str(f), "error": _message(exc)})
-                    progress.step(f.name)
+                    bar.step(frames=last_frames(), label=f.name)
         if added:
             db.save_snapshot()
     finally:
+        bar.close()
         db.close()
     failed = sorted(failed, key=lambda d: d["path"])
     payload = {
@@ -252,12 +249,16 @@ def cmd_index(args: argparse.Namespace) -> int:
         + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in failed)
     )
     emit(args, payload, text)
-    return 0
+    return EXIT_PARTIAL if failed else 0
+
+
+_OPTION_FORMATS = {"skeleton": (".amc",), "mapping": (".bvh", ".c3d")}
 
 
 def _options_for(path: Path, options: dict[str, Any]) -> dict[str, Any]:
-    # --skeleton concerns AMC files only; other formats reject unknown options
-    return options if path.suffix.lower() == ".amc" else {}
+    # --skeleton concerns AMC files only, --mapping BVH and C3D; readers reject unknown options
+    suffix = path.suffix.lower()
+    return {k: v for k, v in options.items() if suffix in _OPTION_FORMATS[k]}
 
 
 def _message(exc: BaseException) -> str:
