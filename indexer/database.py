@@ -29,7 +29,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -145,20 +145,37 @@ def stored_feature_set(path: Path) -> FeatureSet:
 
 
 class WriterLock:
-    """The exclusive writer lock of a database folder (``flock``; released on close/exit)."""
+    """An exclusive lock of a folder (``flock``; released on close/exit), naming its holder.
 
-    def __init__(self, path: Path, holder: str) -> None:
-        self.path = path / WRITER_LOCK
+    The database's writer lock by default; `lock_name` and `busy` make the same mechanism the
+    lock of another owner (a shard server locks its shard folder with ``server.lock``).
+
+    Parameters
+    ----------
+    path : Path
+        The folder (it must exist); the lock file is ``path / lock_name``.
+    holder : str
+        Written into the lock file (with the pid) for whoever finds it taken.
+    busy : callable, optional
+        ``busy(folder_name, holder_text)``: the refusal's message.
+    """
+
+    def __init__(self, path: Path, holder: str, *, lock_name: str = WRITER_LOCK,
+                 busy: Callable[[str, str], str] | None = None) -> None:  # fmt: skip
+        self.path = path / lock_name
         self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             who = os.pread(self._fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
             os.close(self._fd)
-            raise DatabaseError(
-                f"{path.name} is being written by {who}; write through it (mocap index "
+            message = (
+                busy(path.name, who)
+                if busy is not None
+                else f"{path.name} is being written by {who}; write through it (mocap index "
                 "--server ADDR when it is served) or wait until it is done"
-            ) from None
+            )
+            raise DatabaseError(message) from None
         os.ftruncate(self._fd, 0)
         os.pwrite(self._fd, f"{holder} (pid {os.getpid()})".encode(), 0)
 

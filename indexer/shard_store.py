@@ -43,6 +43,10 @@ _UPLOADS = "uploads"
 IngestOutcome = dict[str, Any]
 
 
+#: The lock file a shard server holds inside its shard folder for its whole life.
+SERVER_LOCK = "server.lock"
+
+
 class ShardStore:
     """One shard's documents (see the module docstring).
 
@@ -72,7 +76,7 @@ class ShardStore:
         path = Path(path)
         if (path / CATALOG).is_file():
             return cls(Shard.open(path, feature_set))
-        if path.is_dir() and any(p.name != _UPLOADS for p in path.iterdir()):
+        if path.is_dir() and any(p.name not in (_UPLOADS, SERVER_LOCK) for p in path.iterdir()):
             raise ShardError(f"{path.name} is not a shard and not empty; give an empty folder")
         return cls(Shard.create(path, feature_set))
 

@@ -229,7 +229,8 @@ class Running:
         lim = cfg.limits
         extra = ["--feature-set", str(definition),
                  "--max-example-frames", str(lim.max_example_frames),
-                 "--max-ingest-bytes", str(lim.max_ingest_bytes)]  # fmt: skip
+                 "--max-ingest-bytes", str(lim.max_ingest_bytes),
+                 "--default-timeout-s", str(cfg.transport.default_timeout_s)]  # fmt: skip
         self.local = LocalShards(local, token=cfg.shard_token, extra_args=extra)
         self.local.start()
         try:
@@ -249,6 +250,7 @@ class Running:
                 fail_on_missing=cfg.missing_shards == "fail",
                 tls=cfg.tls,
                 shard_tls=remote_tls,
+                transport=cfg.transport,
             )
             address = listen or cfg.listen
             self.server, self.port = create_server(address, deps)

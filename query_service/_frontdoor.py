@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -77,8 +78,11 @@ class Frontdoor:
     roots : list of Path
         Folders whose files clients may name by path.
     shard_timeout_s : float
+        Per-shard deadline of a search, seconds (a request's own is used when finite > 0).
     fail_on_missing : bool
         The default policy when a request leaves it unspecified.
+    default_timeout_s : float
+        What a call without a deadline may take, seconds (the servicer applies it).
     """
 
     pool: ShardPool
@@ -87,6 +91,7 @@ class Frontdoor:
     roots: list[Path]
     shard_timeout_s: float = 5.0
     fail_on_missing: bool = False
+    default_timeout_s: float = 30.0
     _cache: OrderedDict[Hashable, BitsExample] = field(default_factory=OrderedDict, repr=False)
     _cache_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -103,7 +108,10 @@ class Frontdoor:
         resolved = resolve_examples(qs, lambda ex: self.resolve_example(ex, remaining))
         t1 = time.perf_counter()
         shard_req = rpc.query_spec_to_proto(resolved, spb.SearchShardRequest)
-        timeout = req.shard_timeout_s or self.shard_timeout_s
+        given = req.shard_timeout_s
+        # inf, NaN, 0 or negative: the configured timeout (an unbounded one made every shard
+        # call fail at once, answering 0 hits with every shard "missing")
+        timeout = given if math.isfinite(given) and given > 0 else self.shard_timeout_s
         if remaining is not None:
             timeout = max(0.01, min(timeout, remaining - 0.05))
         results, missing = [], []

@@ -6,6 +6,11 @@ serves; a shard that dies is restarted on the same port (at most `MAX_RESTARTS` 
 minute), so the query service's channel reconnects by itself. The internal token the service
 shows its shards goes through the environment (``MOCAP_SHARD_TOKEN``), never the command
 line (``ps`` shows that).
+
+A shard exits when the service process dies, however it dies (``--parent-pid``: Linux's
+parent-death signal, fired when the *thread* that started the child ends, so shards are
+spawned from the main thread or the supervisor thread, which live as long as the service),
+and it locks its folder, so a restarted service never runs a second server on one folder.
 """
 
 from __future__ import annotations
@@ -114,6 +119,9 @@ class LocalShards:
             s.name,
             "--ready-file",
             str(ready),
+            # the shard exits when this process dies (PR_SET_PDEATHSIG + a pid watch)
+            "--parent-pid",
+            str(os.getpid()),
             *self.extra_args,
         ]
         env = dict(os.environ, MOCAP_SHARD_TOKEN=self.token)

@@ -8,6 +8,13 @@
     shard_timeout_s = 5.0           # per-shard deadline of a search (capped by the call's)
     missing_shards = "partial"      # or "fail": the default per-request policy
     shard_token = "..."             # token the service presents to its shards
+    default_timeout_s = 30.0        # what a call without a deadline may take
+    keepalive_time_s = 60.0         # ping idle connections this often ...
+    keepalive_timeout_s = 20.0      # ... and close those that do not answer (half-open)
+    max_connection_idle_s = 300.0   # close a connection without calls for this long
+    max_connection_age_s = 1800.0   # close any connection this old (clients reconnect) ...
+    max_connection_age_grace_s = 60.0  # ... after its running calls had this long
+    handshake_timeout_s = 10.0      # close a connection that never completes its handshake
 
     [tokens]                        # bearer token = role (read | write | admin)
     "s3cret-reader" = "read"
@@ -18,6 +25,11 @@
     max_example_frames = 14400
     max_ingest_bytes = 268435456
     max_message_bytes = 67108864
+    max_streams = 8                 # streaming calls at once (default: workers / 4) ...
+    max_streams_per_client = 4      # ... and from one client host (default: max_streams)
+    max_concurrent_streams = 100    # calls per connection (HTTP/2 streams)
+    max_concurrent_rpcs = 256       # calls running or queued (default: 8 per worker)
+    fd_headroom = 64                # refuse new calls (SERVER_BUSY) this close to the fd limit
 
     [tls]                           # PEM files; clients then need the CA
     cert = "server.pem"
@@ -43,13 +55,14 @@ Shards are numbered in file order; a document lives on shard ``identity.shard_of
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mocap_retrieval.indexer.rpc import Limits, Tls
+from mocap_retrieval.indexer.rpc import Limits, Tls, Transport
 
 __all__ = ["ServiceConfig", "ShardConfig", "load_config"]
 
@@ -84,6 +97,8 @@ class ServiceConfig:
     tls: Tls | None = None
     #: the shards' feature set as the config names it (built-in name or TOML path)
     feature_set: str | None = None
+    #: keepalive, idle/age limits, stream bounds, default timeout (`rpc.Transport`)
+    transport: Transport = field(default_factory=Transport)
 
 
 def load_config(path: str | Path) -> ServiceConfig:
@@ -139,6 +154,15 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
     policy = str(svc.pop("missing_shards", "partial"))
     if policy not in ("partial", "fail"):
         raise ValueError(f"service.missing_shards must be 'partial' or 'fail', got {policy!r}")
+    limits = dict(data.get("limits", {}))
+    transport = Transport.from_tables(svc, limits)
+    for key in Transport.__dataclass_fields__:
+        svc.pop(key, None)
+        limits.pop(key, None)
+    timeout = svc.pop("shard_timeout_s", 5.0)
+    if not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
+        raise ValueError(f"service.shard_timeout_s must be a finite number of seconds > 0, "
+                         f"got {timeout!r}")  # fmt: skip
     tls = None
     if "tls" in data:
         t = data["tls"]
@@ -148,11 +172,12 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
         shards=shards,
         listen=str(svc.pop("listen", "127.0.0.1:0")),
         roots=[base / Path(r) for r in svc.pop("roots", [])],
-        shard_timeout_s=float(svc.pop("shard_timeout_s", 5.0)),
+        shard_timeout_s=float(timeout),
         missing_shards=policy,
         shard_token=svc.pop("shard_token", None),
         tokens={str(k): str(v) for k, v in data.get("tokens", {}).items()},
-        limits=Limits.from_mapping(data.get("limits", {})),
+        limits=Limits.from_mapping(limits),
+        transport=transport,
         tls=tls,
         feature_set=_feature_set_name(svc.pop("feature_set", None), base),
     )

@@ -15,7 +15,7 @@ from pathlib import Path
 import grpc
 from mocap.query.v1 import query_pb2, query_pb2_grpc
 from mocap_retrieval.indexer.feature_set import FeatureSet
-from mocap_retrieval.indexer.rpc import Limits, ServerParts, Tls, build_server
+from mocap_retrieval.indexer.rpc import Limits, ServerParts, Tls, Transport, build_server
 
 from ._frontdoor import Frontdoor
 from ._shards import ShardPool
@@ -45,6 +45,8 @@ class Deps:
     max_workers: int = 32
     #: shard name -> (CA PEM, server name or None): shards reached over TLS
     shard_tls: dict[str, tuple[Path, str | None]] = field(default_factory=dict)
+    #: keepalive, idle/age limits, stream bounds, the default timeout
+    transport: Transport = field(default_factory=Transport)
 
 
 def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
@@ -61,6 +63,7 @@ def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
         roots=list(deps.roots),
         shard_timeout_s=deps.shard_timeout_s,
         fail_on_missing=deps.fail_on_missing,
+        default_timeout_s=deps.transport.default_timeout_s,
     )
     servicer = MotionSearchServicer(fd)
     parts = ServerParts(
@@ -70,6 +73,7 @@ def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
         limits=deps.limits,
         tls=deps.tls,
         max_workers=deps.max_workers,
+        transport=deps.transport,
     )
     server, port, _health = build_server(address, parts)
     return server, port

@@ -12,51 +12,55 @@ from typing import Any
 import grpc
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
-from mocap_retrieval.indexer.rpc import handle_errors
+from mocap_retrieval.indexer.rpc import budget, handle_errors
 
 from ._frontdoor import Frontdoor
 
 __all__ = ["MotionSearchServicer"]
 
 
-def _remaining(context: grpc.ServicerContext) -> float | None:
-    return context.time_remaining()
-
-
 class MotionSearchServicer(query_pb2_grpc.MotionSearchServicer):
-    """gRPC face of a `Frontdoor`."""
+    """gRPC face of a `Frontdoor`.
+
+    Every method hands on the seconds its call may take: the deadline's, or the configured
+    default timeout for a call without one (`rpc.budget`; grpc-js sends no deadline).
+    """
 
     def __init__(self, frontdoor: Frontdoor) -> None:
         self.fd = frontdoor
 
+    def _remaining(self, context: grpc.ServicerContext) -> float:
+        return budget(context.time_remaining(), self.fd.default_timeout_s)
+
     @handle_errors
     def SearchMotions(self, request: Any, context: grpc.ServicerContext) -> Any:
-        return self.fd.search(request, _remaining(context))
+        return self.fd.search(request, self._remaining(context))
 
     @handle_errors
     def GetMotion(self, request: Any, context: grpc.ServicerContext) -> Any:
-        return qpb.GetMotionResponse(document=self.fd.get(request.doc, _remaining(context)))
+        return qpb.GetMotionResponse(document=self.fd.get(request.doc, self._remaining(context)))
 
     @handle_errors
     def ListMotions(self, request: Any, context: grpc.ServicerContext) -> Any:
-        return self.fd.list(request, _remaining(context))
+        return self.fd.list(request, self._remaining(context))
 
     @handle_errors
     def IngestMotion(self, request_iterator: Any, context: grpc.ServicerContext) -> Any:
-        return self.fd.ingest(request_iterator, _remaining(context))
+        return self.fd.ingest(request_iterator, self._remaining(context))
 
     @handle_errors
     def IngestMotionPath(self, request: Any, context: grpc.ServicerContext) -> Any:
-        return self.fd.ingest_path(request, _remaining(context))
+        return self.fd.ingest_path(request, self._remaining(context))
 
     @handle_errors
     def DeleteMotion(self, request: Any, context: grpc.ServicerContext) -> Any:
-        return qpb.DeleteMotionResponse(deleted=self.fd.delete(request.doc, _remaining(context)))
+        deleted = self.fd.delete(request.doc, self._remaining(context))
+        return qpb.DeleteMotionResponse(deleted=deleted)
 
     @handle_errors
     def StreamPoses(self, request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
-        yield from self.fd.poses(request, _remaining(context))
+        yield from self.fd.poses(request, self._remaining(context))
 
     @handle_errors
     def GetStats(self, request: Any, context: grpc.ServicerContext) -> Any:
-        return self.fd.stats(_remaining(context))
+        return self.fd.stats(self._remaining(context))

@@ -7,7 +7,8 @@ protobuf; the query service imports only the names exported here:
 
 - errors: `classify`, `to_status`, `status_code` (reason -> ``grpc.StatusCode``, from
   `errors.REASONS`), `handle_errors`, `RemoteError` (a failed call as a `MocapError`);
-- security and limits: `TokenAuthInterceptor`, `ROLES`, `Limits`, `confine`, `Tls`;
+- security and limits: `TokenAuthInterceptor`, `ROLES`, `Limits`, `confine`, `Tls`,
+  `Transport` (keepalive, idle/age, stream bounds) and `budget` (a call's time);
 - channels and servers: `client_channel`, `call_metadata`, `build_server`, `ServerParts`;
 - conversions (no rules): `spec_from_proto`, `spec_to_proto`, `query_spec_to_proto`,
   `result_from_proto`, `result_to_proto`, `document_to_proto`, `document_from_proto`, and
@@ -18,6 +19,7 @@ protobuf; the query service imports only the names exported here:
 
 from __future__ import annotations
 
+from ._guard import Transport, budget
 from ._transport import (
     DOMAIN,
     ROLES,
@@ -69,9 +71,11 @@ __all__ = [
     "ShardServicer",
     "Tls",
     "TokenAuthInterceptor",
+    "Transport",
     "bits_example",
     "bits_from_proto",
     "bits_to_proto",
+    "budget",
     "build_server",
     "call_metadata",
     "classify",

@@ -11,7 +11,8 @@ Contract
 - `TokenAuthInterceptor` checks ``authorization: Bearer <token>`` against the configured
   tokens and their roles (read < write < admin); health and reflection stay open.
 - `Limits` holds a server's configured limits, `confine` keeps client paths inside roots.
-- `client_channel` and `build_server` make channels and servers (health, reflection, TLS).
+- `client_channel` and `build_server` make channels and servers (health, reflection, TLS,
+  and the transport hygiene of `_guard`: keepalive, idle/age limits, bounded streams).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from grpc_status import rpc_status
 from ..errors import REASONS, BadMotionFileError, MocapError
 from ..spec import LIMITS
 from ..spec import Limits as SpecLimits
+from ._guard import StreamGate, Transport, raise_nofile_limit
 
 __all__ = [
     "DOMAIN",
@@ -506,6 +508,7 @@ class ServerParts:
     limits: Limits = field(default_factory=Limits)
     tls: Tls | None = None
     max_workers: int = 16
+    transport: Transport = field(default_factory=Transport)
 
 
 def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, Any]:
@@ -519,15 +522,21 @@ def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, An
     health : grpc_health.v1.health.HealthServicer
         Set to SERVING for every service name and the overall ``""``.
     """
+    raise_nofile_limit()
+    t = parts.transport
+    total, per_client = t.streams(parts.max_workers)
+    gate = StreamGate(total, per_client, t.fd_headroom,
+                      lambda ctx, err: ctx.abort_with_status(to_status(err)))  # fmt: skip
     interceptors: list[grpc.ServerInterceptor] = []
     if parts.tokens:
         interceptors.append(TokenAuthInterceptor(parts.tokens))
     interceptors.append(MalformedRequestInterceptor())
+    interceptors.append(gate)  # after auth: an unauthenticated caller holds no stream slot
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=parts.max_workers, thread_name_prefix="rpc"),
         interceptors=interceptors,
-        options=[*parts.limits.server_options(), ("grpc.so_reuseport", 0)],
-        maximum_concurrent_rpcs=parts.max_workers * 8,
+        options=[*parts.limits.server_options(), *t.server_options(), ("grpc.so_reuseport", 0)],
+        maximum_concurrent_rpcs=t.rpcs(parts.max_workers),
     )
     for add in parts.add_servicers:
         add(server)

@@ -12,6 +12,12 @@ accepts (role admin) comes from ``$MOCAP_SHARD_TOKEN``; without one it accepts a
 it must then listen on loopback only (the default). Durability is the database's: a write
 returns only after its catalogue transaction committed (SQLite WAL) and its arrays were
 renamed into place, so whatever a client saw acknowledged survives a SIGKILL.
+
+Supervision: the server holds an exclusive lock on ``SHARD/server.lock`` (the database's
+`WriterLock` mechanism) for its life, so a second server on the same folder is refused at
+start, naming the holder. With ``--parent-pid P`` (what ``mocap serve`` passes) it exits when
+P dies: ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` on Linux, and a thread that polls the parent pid
+as the fallback (other systems, and the race of a parent dying before the prctl).
 """
 
 from __future__ import annotations
@@ -25,7 +31,9 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..shard_store import ShardStore
+from ..database import WriterLock
+from ..shard_store import SERVER_LOCK, ShardStore
+from ._guard import Transport
 from ._transport import Limits, Tls
 from .shard_servicer import create_server, load_shard_feature_set
 
@@ -47,11 +55,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--max-example-frames", type=int, default=Limits().max_example_frames)
     p.add_argument("--tls-cert", type=Path)
     p.add_argument("--tls-key", type=Path)
+    p.add_argument("--parent-pid", type=int, help="exit when this process dies")
+    p.add_argument("--max-streams", type=int, default=8, help="streaming calls at once")
+    p.add_argument("--default-timeout-s", type=float, default=Transport().default_timeout_s)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format=f"{args.name}: %(levelname)s %(message)s")
     token = os.environ.get("MOCAP_SHARD_TOKEN")
     tls = Tls(args.tls_cert, args.tls_key) if args.tls_cert and args.tls_key else None
+    stop = threading.Event()
+    if args.parent_pid is not None:
+        _follow_parent(args.parent_pid, stop)
     try:
+        transport = Transport(default_timeout_s=args.default_timeout_s,
+                              max_streams=args.max_streams)  # fmt: skip
+        args.db.mkdir(parents=True, exist_ok=True)
+        lock = WriterLock(args.db, f"shard server {args.name}", lock_name=SERVER_LOCK,
+                          busy=_busy)  # fmt: skip
         fs = load_shard_feature_set(args.db, args.feature_set)
         store = ShardStore.open_or_create(args.db, fs)
     except (ValueError, OSError) as exc:
@@ -75,8 +94,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         roots=args.roots,
         tokens={token: "admin"} if token else None,
         tls=tls,
+        transport=transport,
     )
-    stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     server.start()
@@ -88,7 +107,39 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop.wait()
     server.stop(grace=2.0).wait()
     store.close()
+    lock.close()
     return 0
+
+
+def _busy(folder: str, holder: str) -> str:
+    return (f"shard folder {folder} is already served by {holder}; stop that server first "
+            "(a shard folder has one server)")  # fmt: skip
+
+
+def _follow_parent(parent: int, stop: threading.Event) -> None:
+    """Exit (via `stop`, else SIGTERM to itself) when process `parent` is gone."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        # the fallback: a parent that died before the prctl, or a system without it; the
+        # parent is gone once we are re-parented (getppid changes)
+        while not stop.wait(0.5):
+            if os.getppid() != parent:
+                log.warning("parent process %d is gone; stopping", parent)
+                stop.set()
+                return
+
+    if os.getppid() != parent:
+        stop.set()
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 if __name__ == "__main__":  # pragma: no cover

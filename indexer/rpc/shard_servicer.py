@@ -19,6 +19,7 @@ from ..feature_set import FeatureSet
 from ..shard_store import IngestOutcome, ShardStore
 from ..spec import parse_doc_id, parse_spec
 from . import convert as conv
+from ._guard import Transport
 from ._transport import Limits, ServerParts, Tls, build_server, confine, handle_errors
 
 __all__ = ["SERVICE_NAME", "ShardServicer", "create_server", "load_shard_feature_set"]
@@ -141,6 +142,7 @@ def create_server(
     roots: Sequence[Path] = (),
     tokens: dict[str, str] | None = None,
     tls: Tls | None = None,
+    transport: Transport | None = None,
 ) -> tuple[grpc.Server, int]:
     """An unstarted shard server for `store` bound to `address`, and its port."""
     limits = limits or Limits()
@@ -151,6 +153,7 @@ def create_server(
         tokens=tokens or {},
         limits=limits,
         tls=tls,
+        transport=transport or Transport(max_streams=8),
     )
     server, port, _health = build_server(address, parts)
     return server, port

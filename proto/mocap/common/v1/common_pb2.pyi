@@ -67,6 +67,11 @@ class _ErrorReasonEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_ErrorReas
     """INVALID_ARGUMENT: the file could not be read as motion (metadata: path)."""
     FEATURE_SET_MISMATCH: _ErrorReason.ValueType  # 16
     """FAILED_PRECONDITION: the shard's feature set differs from the query's."""
+    SERVER_BUSY: _ErrorReason.ValueType  # 30
+    """RESOURCE_EXHAUSTED: the server refuses new work for now: too many streaming calls at
+    once (from this client or in all; metadata: limit), or too few file descriptors left.
+    Retry later; read or cancel the streams the client holds.
+    """
 
 class ErrorReason(_ErrorReason, metaclass=_ErrorReasonEnumTypeWrapper):
     """The ErrorInfo reasons of domain "mocap.v1"."""
@@ -103,6 +108,11 @@ BAD_MOTION_FILE: ErrorReason.ValueType  # 15
 """INVALID_ARGUMENT: the file could not be read as motion (metadata: path)."""
 FEATURE_SET_MISMATCH: ErrorReason.ValueType  # 16
 """FAILED_PRECONDITION: the shard's feature set differs from the query's."""
+SERVER_BUSY: ErrorReason.ValueType  # 30
+"""RESOURCE_EXHAUSTED: the server refuses new work for now: too many streaming calls at
+once (from this client or in all; metadata: limit), or too few file descriptors left.
+Retry later; read or cancel the streams the client holds.
+"""
 Global___ErrorReason: _TypeAlias = ErrorReason  # noqa: Y015
 
 @_typing.final
