@@ -9,6 +9,14 @@ latency and errors, against the same query run in process on the same database (
 shards searched one after another, i.e. one process doing all the work).
 
 ``--quick``: 100k frames and 5 s; otherwise 1M frames and 20 s.
+
+``--hostile``: after the quiet run, the same load runs again while an attacker (`_hostile`)
+holds 40 unread ``StreamPoses`` streams, 5,000 idle TCP connections and a loop of searches
+with the largest example the service takes (``max_example_frames`` frames of poses). The
+table puts the good clients' p50, p99 and errors beside the quiet run's, and the JSON adds
+the peak RSS of every service process (front door and shards, psutil) and what the attacker
+did (streams held and refused, connections opened). Goal: 0 errors, p99 within 3x quiet,
+every process under 2 GB.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mocap_retrieval.bench._hostile import Attack, RssSampler
 from mocap_retrieval.bench._report import report
 
 __all__ = ["main"]
@@ -152,6 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--clients", type=int, default=32)
     p.add_argument("--seconds", type=float)
     p.add_argument("--frames", type=int)
+    p.add_argument("--hostile", action="store_true", help="also run under attack")
     args = p.parse_args(argv)
     frames = args.frames or (100_000 if args.quick else 1_000_000)
     seconds = args.seconds or (5.0 if args.quick else 20.0)
@@ -171,8 +181,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not line:
                 raise SystemExit("mocap serve did not start")
             address = json.loads(line)["address"]
-            load = _load(address, spec, args.clients, seconds)
-            with_one = _load(address, spec, 1, min(seconds, 3.0))
+            with RssSampler(proc.pid) as rss:
+                load = _load(address, spec, args.clients, seconds)
+                with_one = _load(address, spec, 1, min(seconds, 3.0))
+                attacked = _attacked(address, spec, args.clients, seconds) if args.hostile else None
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=30)
@@ -190,13 +202,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]  # fmt: skip
     meta = {**built, "seconds": seconds, "shards": N_SHARDS, "spec": spec,
             "first_errors": load["first_errors"]}  # fmt: skip
+    failed = load["errors"] != 0
+    if attacked is not None:
+        shown = {k: v for k, v in attacked.items() if k not in ("first_errors", "attack")}
+        mode = f"gRPC, 4 shards, {args.clients} clients, under attack"
+        rows.append({"mode": mode, "clients": args.clients, **shown})
+        peak = {k: v / 2**20 for k, v in rss.peak.items()}
+        meta.update(attack=attacked["attack"], attacked_first_errors=attacked["first_errors"],
+                    peak_rss_mib=peak,
+                    p99_ratio=attacked["p99_ms"] / load["p99_ms"])  # fmt: skip
+        print("peak RSS (MiB): " + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peak.items())))
+        print("attack: " + json.dumps(attacked["attack"]))
+        failed = failed or attacked["errors"] != 0
     report(
         "service",
         rows,
         title=f"query service on loopback: {built['frames']:,} frames in {N_SHARDS} shards",
         meta=meta,
     )
-    return 0 if load["errors"] == 0 else 1
+    return 1 if failed else 0
+
+
+def _attacked(address: str, spec: dict[str, Any], clients: int, seconds: float) -> dict[str, Any]:
+    """The load of `_load` while `_hostile.Attack` runs (see the module docstring)."""
+    from mocap_retrieval.indexer.rpc import Limits
+    from mocap_retrieval.plugins import SAMPLE_DATA
+    from mocap_retrieval.query_service.client import Client
+
+    with Client(address, timeout_s=60.0) as c:  # a document with poses to stream
+        doc = c.ingest_file(SAMPLE_DATA / "cmu" / "13_29.amc")["document"]["doc"]
+    attack = Attack(address, doc, example_frames=Limits().max_example_frames).start()
+    try:
+        attack.settle(3.0)
+        out = _load(address, spec, clients, seconds)
+    finally:
+        attack.stop()
+    out["attack"] = dict(attack.counts)
+    return out
 
 
 if __name__ == "__main__":  # pragma: no cover

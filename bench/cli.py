@@ -41,6 +41,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "mocap_retrieval.bench.bench_service",
         "concurrent clients against the gRPC service",
     ),
+    "chaos": (
+        "mocap_retrieval.bench.chaos",
+        "SIGKILL shards and the front door during ingest: no loss, no orphans (not in CI)",
+    ),
     "viewer": ("mocap_retrieval.bench.bench_viewer", "offscreen render and playback frame rate"),
 }
 

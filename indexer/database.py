@@ -158,29 +158,47 @@ class WriterLock:
         Written into the lock file (with the pid) for whoever finds it taken.
     busy : callable, optional
         ``busy(folder_name, holder_text)``: the refusal's message.
+    remove : bool
+        Remove the lock file on `close` (a lock file left by a killed holder is harmless:
+        ``flock`` locks die with their process).
     """
 
     def __init__(self, path: Path, holder: str, *, lock_name: str = WRITER_LOCK,
-                 busy: Callable[[str, str], str] | None = None) -> None:  # fmt: skip
+                 busy: Callable[[str, str], str] | None = None,
+                 remove: bool = False) -> None:  # fmt: skip
         self.path = path / lock_name
-        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            who = os.pread(self._fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
+        self._remove = remove
+        while True:
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                who = os.pread(self._fd, 200, 0).decode("utf-8", "replace").strip()
+                os.close(self._fd)
+                message = (
+                    busy(path.name, who or "another process")
+                    if busy is not None
+                    else f"{path.name} is being written by {who or 'another process'}; write "
+                    "through it (mocap index --server ADDR when it is served) or wait until it "
+                    "is done"
+                )
+                raise DatabaseError(message) from None
+            # a lock file removed by its last holder (`remove`) between our open and flock:
+            # we hold a lock on a file nobody else sees; take the one at the path instead
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(self._fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
             os.close(self._fd)
-            message = (
-                busy(path.name, who)
-                if busy is not None
-                else f"{path.name} is being written by {who}; write through it (mocap index "
-                "--server ADDR when it is served) or wait until it is done"
-            )
-            raise DatabaseError(message) from None
         os.ftruncate(self._fd, 0)
         os.pwrite(self._fd, f"{holder} (pid {os.getpid()})".encode(), 0)
 
     def close(self) -> None:
         if self._fd >= 0:
+            if self._remove:  # removed while still held: see the inode check above
+                self.path.unlink(missing_ok=True)
             fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = -1

@@ -70,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               max_streams=args.max_streams)  # fmt: skip
         args.db.mkdir(parents=True, exist_ok=True)
         lock = WriterLock(args.db, f"shard server {args.name}", lock_name=SERVER_LOCK,
-                          busy=_busy)  # fmt: skip
+                          busy=_busy, remove=True)  # fmt: skip
         fs = load_shard_feature_set(args.db, args.feature_set)
         store = ShardStore.open_or_create(args.db, fs)
     except (ValueError, OSError) as exc:

@@ -1,0 +1,193 @@
+"""``mocap bench chaos [--kills N]``: SIGKILL shards and the front door during ingest and queries.
+
+Not run in CI (it takes minutes: every front-door kill restarts ``mocap serve``). It serves a
+new 2-shard database, and while one thread ingests distinct files (copies of a sample take,
+each with a unique trailing comment line, so each is new content) and another queries, it
+kills, N times (default 100) at a random moment, a random shard process (the service restarts
+it) or the front door (then it checks that the front door's shards exit by themselves, and
+starts ``mocap serve`` again on the same folder). At the end it stops the service and opens
+the database embedded, and checks:
+
+- every document whose ingest was *acknowledged* (the call returned ``added``) is there,
+- no document is there twice (ids unique, paths unique),
+- no shard process outlived its front door (orphans).
+
+It prints a table and writes ``bench/results/chaos.json``; the exit status is 1 on any loss,
+duplicate or orphan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mocap_retrieval.bench._report import report
+
+__all__ = ["main"]
+
+
+def _children(parent: int) -> dict[str, int]:
+    """Shard name -> pid of the shard-server children of `parent` (from /proc)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) == parent and fields[0] != "Z" and b"--name" in cmd:
+            out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _serve(db: Path) -> tuple[subprocess.Popen[str], str]:
+    cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(db), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if not line:
+        raise SystemExit(f"mocap serve did not start (status {proc.wait(timeout=30)})")
+    return proc, json.loads(line)["address"]
+
+
+class _Workload:
+    """Ingest distinct files and query, against whatever address is current, until stopped."""
+
+    def __init__(self, folder: Path) -> None:
+        from mocap_retrieval.plugins import SAMPLE_DATA
+
+        self.source = (SAMPLE_DATA / "cmu" / "13_29.amc").read_bytes()
+        self.skeleton = SAMPLE_DATA / "cmu" / "13.asf"
+        self.folder = folder
+        self.address = ""
+        self.acked: dict[str, str] = {}  # doc -> path
+        self.counts = {"ingests": 0, "ingest_failed": 0, "queries": 0, "query_failed": 0}
+        self._k = 0
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=f, daemon=True)
+                         for f in (self._ingest, self._query)]  # fmt: skip
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=120)
+
+    def _ingest(self) -> None:
+        from mocap_retrieval.query_service.client import Client
+
+        while not self._stop.is_set():
+            self._k += 1
+            f = self.folder / f"take-{self._k:05d}.amc"
+            f.write_bytes(self.source + f"# chaos {self._k}\n".encode())
+            try:
+                with Client(self.address, timeout_s=30) as c:
+                    r = c.ingest_file(f, self.skeleton)
+                if r["outcome"] == "added":
+                    self.acked[r["document"]["doc"]] = str(f)
+                self.counts["ingests"] += 1
+            except Exception:  # a killed server: not acknowledged, retried as a new file
+                self.counts["ingest_failed"] += 1
+                self._stop.wait(0.2)
+
+    def _query(self) -> None:
+        from mocap_retrieval.query_service.client import Client
+
+        spec = {"example": {"path": str(self.folder / "take-00001.amc"), "end_s": 1.0,
+                            "skeleton": str(self.skeleton)},
+                "query": {"index": "lower", "features": ["F3", "F4"]}, "limit": 10}  # fmt: skip
+        while not self._stop.is_set():
+            try:
+                with Client(self.address, timeout_s=10) as c:
+                    c.query(spec)
+                self.counts["queries"] += 1
+            except Exception:
+                self.counts["query_failed"] += 1
+                self._stop.wait(0.2)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mocap bench chaos", description=__doc__)
+    p.add_argument("--kills", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--front-door-share", type=float, default=0.3,
+                   help="share of the kills aimed at the front door")  # fmt: skip
+    args = p.parse_args(argv)
+    rng = random.Random(args.seed)
+    from mocap_retrieval.indexer.database import Database
+
+    t0 = time.perf_counter()
+    kills = {"shard": 0, "frontdoor": 0}
+    orphans: list[int] = []
+    with tempfile.TemporaryDirectory(prefix="bench-chaos-") as tmp:
+        db = Path(tmp) / "db"
+        Database.create(db, shards=2).close()
+        files = Path(tmp) / "files"
+        files.mkdir()
+        proc, address = _serve(db)
+        work = _Workload(files)
+        work.address = address
+        work.start()
+        try:
+            for _ in range(args.kills):
+                time.sleep(rng.uniform(0.2, 1.5))
+                shards = _children(proc.pid)
+                if rng.random() < args.front_door_share or not shards:
+                    proc.kill()
+                    proc.wait(timeout=30)
+                    kills["frontdoor"] += 1
+                    deadline = time.monotonic() + 15
+                    while any(map(_alive, shards.values())) and time.monotonic() < deadline:
+                        time.sleep(0.05)
+                    orphans += [pid for pid in shards.values() if _alive(pid)]
+                    for pid in orphans:  # so the restart can lock the folders again
+                        subprocess.run(["kill", "-9", str(pid)], check=False)
+                    proc, work.address = _serve(db)
+                else:
+                    pid = rng.choice(list(shards.values()))
+                    subprocess.run(["kill", "-9", str(pid)], check=False)
+                    kills["shard"] += 1
+        finally:
+            work.stop()
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=60)
+        with Database.open(db) as d:
+            ids = [doc.doc for shard in d.shards for doc in shard.documents()]
+            paths = [doc.path for shard in d.shards for doc in shard.documents()]
+    lost = sorted(set(work.acked) - set(ids))
+    duplicated = len(ids) - len(set(ids)) + len(paths) - len(set(paths))
+    row: dict[str, Any] = {"kills": args.kills, **{f"killed_{k}": v for k, v in kills.items()},
+                           "acknowledged": len(work.acked), "stored": len(ids),
+                           "lost": len(lost), "duplicated": duplicated,
+                           "orphans": len(orphans), **work.counts}  # fmt: skip
+    report("chaos", [row], title="SIGKILL during ingest and queries",
+           meta={"seconds": time.perf_counter() - t0, "seed": args.seed,
+                 "lost_docs": lost[:20], "orphan_pids": orphans})  # fmt: skip
+    return 1 if lost or duplicated or orphans else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
