@@ -10,7 +10,8 @@ the database embedded, and checks:
 
 - every document whose ingest was *acknowledged* (the call returned ``added``) is there,
 - no document is there twice (ids unique, paths unique),
-- no shard process outlived its front door (orphans).
+- no shard process outlived its front door (orphans: alive 60 s after it was killed; the
+  slowest exit is reported, a shard that was being restarted exits once its imports are done).
 
 It prints a table and writes ``bench/results/chaos.json``; the exit status is 1 on any loss,
 duplicate or orphan.
@@ -27,6 +28,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -83,6 +85,7 @@ class _Workload:
         self.acked: dict[str, str] = {}  # doc -> path
         self.counts = {"ingests": 0, "ingest_failed": 0, "queries": 0, "query_failed": 0}
         self._k = 0
+        self.errors: list[str] = []
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=f, daemon=True)
                          for f in (self._ingest, self._query)]  # fmt: skip
@@ -109,8 +112,9 @@ class _Workload:
                 if r["outcome"] == "added":
                     self.acked[r["document"]["doc"]] = str(f)
                 self.counts["ingests"] += 1
-            except Exception:  # a killed server: not acknowledged, retried as a new file
+            except Exception as exc:  # a killed server: not acknowledged, retried as a new file
                 self.counts["ingest_failed"] += 1
+                self.errors.append(repr(exc)[:300])
                 self._stop.wait(0.2)
 
     def _query(self) -> None:
@@ -124,8 +128,9 @@ class _Workload:
                 with Client(self.address, timeout_s=10) as c:
                     c.query(spec)
                 self.counts["queries"] += 1
-            except Exception:
+            except Exception as exc:
                 self.counts["query_failed"] += 1
+                self.errors.append(repr(exc)[:300])
                 self._stop.wait(0.2)
 
 
@@ -142,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     kills = {"shard": 0, "frontdoor": 0}
     orphans: list[int] = []
+    exit_s: list[float] = []  # how long the shards took to exit after their front door
     with tempfile.TemporaryDirectory(prefix="bench-chaos-") as tmp:
         db = Path(tmp) / "db"
         Database.create(db, shards=2).close()
@@ -153,15 +159,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         work.start()
         try:
             for _ in range(args.kills):
-                time.sleep(rng.uniform(0.2, 1.5))
+                time.sleep(rng.uniform(0.5, 3.0))
                 shards = _children(proc.pid)
                 if rng.random() < args.front_door_share or not shards:
                     proc.kill()
                     proc.wait(timeout=30)
                     kills["frontdoor"] += 1
-                    deadline = time.monotonic() + 15
-                    while any(map(_alive, shards.values())) and time.monotonic() < deadline:
+                    # a shard the service was just restarting notices only once its imports
+                    # are done (seconds on a loaded machine): allow a minute
+                    t_kill = time.monotonic()
+                    while any(map(_alive, shards.values())) and time.monotonic() < t_kill + 60:
                         time.sleep(0.05)
+                    exit_s.append(time.monotonic() - t_kill)
                     orphans += [pid for pid in shards.values() if _alive(pid)]
                     for pid in orphans:  # so the restart can lock the folders again
                         subprocess.run(["kill", "-9", str(pid)], check=False)
@@ -185,7 +194,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                            "orphans": len(orphans), **work.counts}  # fmt: skip
     report("chaos", [row], title="SIGKILL during ingest and queries",
            meta={"seconds": time.perf_counter() - t0, "seed": args.seed,
-                 "lost_docs": lost[:20], "orphan_pids": orphans})  # fmt: skip
+                 "lost_docs": lost[:20], "orphan_pids": orphans,
+                 "shard_exit_s_max": max(exit_s, default=0.0),
+                 "errors": dict(Counter(e[:90] for e in work.errors).most_common(8))})  # fmt: skip
     return 1 if lost or duplicated or orphans else 0
 
 

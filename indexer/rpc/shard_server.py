@@ -128,17 +128,23 @@ def _follow_parent(parent: int, stop: threading.Event) -> None:
         except (OSError, AttributeError):
             pass
 
+    def gone() -> None:
+        # SIGTERM to itself: before the handler is installed (loading, compiling kernels) it
+        # ends the process at once; once serving, the handler stops the server gracefully
+        stop.set()
+        os.kill(os.getpid(), signal.SIGTERM)
+
     def watch() -> None:
         # the fallback: a parent that died before the prctl, or a system without it; the
         # parent is gone once we are re-parented (getppid changes)
         while not stop.wait(0.5):
             if os.getppid() != parent:
                 log.warning("parent process %d is gone; stopping", parent)
-                stop.set()
+                gone()
                 return
 
     if os.getppid() != parent:
-        stop.set()
+        gone()
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
