@@ -51,8 +51,8 @@ __all__ = [
     "SourceSkeleton",
     "TruncatedFileError",
     "UnsupportedFormatError",
-    "humerus_length",
     "check_reader_options",
+    "humerus_length",
     "mirror_joint_name",
     "reader_option_names",
 ]
