@@ -291,16 +291,18 @@ def find_reader(path: str | Path, *, format: str | None = None) -> FormatReader:
         if suffix in tuple(cls.extensions) and owner is None:
             if suffix not in tuple(getattr(cls, "generic_extensions", ())):
                 owner = name
+    crashed: set[str] = set()
     for name in by_ext + others:
         reader = get_reader(name)
         try:
             accepted = reader.probe(path, head)
         except Exception as exc:  # a probe must never decide by crashing
             FORMATS.record_error(name, f"crashed probing {path}: {type(exc).__name__}: {exc}")
+            crashed.add(name)
             continue
         if accepted:
             return reader
-    if owner is not None:
+    if owner is not None and owner not in crashed:
         return get_reader(owner)  # a corrupt file of this format: its reader explains
     known = sorted({e for _, cls in FORMATS.items() for e in cls.extensions})
     raise UnsupportedFormatError(
