@@ -159,7 +159,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         work.start()
         try:
             for _ in range(args.kills):
-                time.sleep(rng.uniform(0.5, 3.0))
+                # let an ingest complete since the last kill (a restart takes seconds), so
+                # every kill lands on a service that acknowledges writes
+                done = work.counts["ingests"]
+                t_wait = time.monotonic()
+                while work.counts["ingests"] == done and time.monotonic() < t_wait + 120:
+                    time.sleep(0.1)
+                time.sleep(rng.uniform(0.0, 2.0))
                 shards = _children(proc.pid)
                 if rng.random() < args.front_door_share or not shards:
                     proc.kill()
