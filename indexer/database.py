@@ -40,7 +40,8 @@ from .engine import QueryResult, example_bits, run_query
 from .feature_set import FeatureSet, feature_set_from_dict, load_feature_set
 from .identity import file_identity, shard_of
 from .shard import CATALOG, Document, PreparedDocument, Shard, ShardError
-from .spec import Example, QuerySpec, parse_spec
+from .spec import Example, QuerySpec
+from .template_query import TemplateQuery, check_feature_set, parse_query
 
 __all__ = ["Database", "DatabaseError", "is_database", "is_legacy_database"]
 
@@ -367,8 +368,8 @@ class Database:
         """An example's feature values (`mocap_retrieval.indexer.engine.example_bits`)."""
         return example_bits(example, self.feature_set, documents=self)
 
-    def query(self, spec: Mapping[str, Any] | str | QuerySpec) -> QueryResult:
-        """Run a query SPEC over every shard, in-process.
+    def query(self, spec: Mapping[str, Any] | str | QuerySpec | TemplateQuery) -> QueryResult:
+        """Run a query SPEC or a learned query (``{"template": ...}``) over every shard.
 
         Raises
         ------
@@ -376,5 +377,9 @@ class Database:
             A `SpecError` for an invalid SPEC (the message names the key), and the errors
             of `example_bits` for an example that cannot be used.
         """
-        qs = spec if isinstance(spec, QuerySpec) else parse_spec(spec, self.feature_set)
+        if isinstance(spec, TemplateQuery):
+            check_feature_set(spec, self.feature_set)
+            qs: QuerySpec | TemplateQuery = spec
+        else:
+            qs = spec if isinstance(spec, QuerySpec) else parse_query(spec, self.feature_set)
         return run_query(qs, self.shards, self.example_bits)

@@ -18,6 +18,11 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
    start frame, end frame). Collapsing compares hits of one document only, so collapsing per
    shard and merging gives what one shard holding everything would.
 
+A learned query (`TemplateQuery`, a JSON document with a top-level ``"template"`` key) takes
+the same path: it has no examples to resolve, `search_shard` hands it to
+`mocap_retrieval.indexer.templates.search_template` (inverted-list preselection, then the
+masked template DTW) and `merge_results` merges its ranked hits as for a ranked SPEC.
+
 Results are typed (`Hit`, `QueryResult`); JSON (``to_json``) and protobuf are made at the
 edges from them.
 """
@@ -54,6 +59,7 @@ from .spec import (
     QuerySpec,
     SketchExample,
 )
+from .template_query import TemplateQuery
 
 __all__ = [
     "DocumentBits",
@@ -326,7 +332,7 @@ def _evaluate(node: Node, matrices: Mapping[int, QueryMatrix], shard: Shard) -> 
     return intersect(*(_evaluate(c, matrices, shard) for c in node.operands))
 
 
-def search_shard(qs: QuerySpec, shard: Shard) -> QueryResult:
+def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
     """Run a query whose examples are all `BitsExample` on one shard (module docstring).
 
     Raises
@@ -336,6 +342,8 @@ def search_shard(qs: QuerySpec, shard: Shard) -> QueryResult:
     SpecError
         For a query matrix that cannot be built (e.g. a mask column past the example's).
     """
+    if isinstance(qs, TemplateQuery):
+        return _search_template(qs, shard)
     t0 = time.perf_counter()
     fs = shard.feature_set
     for ex in qs.examples():
@@ -378,6 +386,19 @@ def search_shard(qs: QuerySpec, shard: Shard) -> QueryResult:
     )
 
 
+def _search_template(q: TemplateQuery, shard: Shard) -> QueryResult:
+    from .templates import search_template
+
+    t0 = time.perf_counter()
+    with shard.lock:
+        hits, costs, timings = search_template(q, shard)
+        n = min(q.limit, len(hits))
+        docs = shard.row_documents(hits.doc[:n])
+        out = tuple(Hit(d.doc, d.path, int(hits.start[i]), int(hits.end[i]), d.fps,
+                        float(costs[i])) for i, d in enumerate(docs))  # fmt: skip
+    return QueryResult(out, len(hits), (), {**timings, "total": (time.perf_counter() - t0) * 1e3})
+
+
 # --------------------------------------------------------------------------------------
 # Many shards
 # --------------------------------------------------------------------------------------
@@ -386,7 +407,7 @@ def _order_key(hit: Hit) -> tuple[Any, ...]:
 
 
 def merge_results(
-    results: Sequence[QueryResult], qs: QuerySpec, missing: Sequence[str] = ()
+    results: Sequence[QueryResult], qs: QuerySpec | TemplateQuery, missing: Sequence[str] = ()
 ) -> QueryResult:
     """The shards' answers as one: hits in the engine's order, cut at ``qs.limit``.
 
@@ -412,11 +433,14 @@ def merge_results(
 
 
 def run_query(
-    qs: QuerySpec, shards: Sequence[Shard], resolve: Callable[[Example], BitsExample]
+    qs: QuerySpec | TemplateQuery,
+    shards: Sequence[Shard],
+    resolve: Callable[[Example], BitsExample],
 ) -> QueryResult:
     """Resolve the examples, search every shard, merge (the embedded path, in-process)."""
     t0 = time.perf_counter()
-    resolved = resolve_examples(qs, resolve)
+    # a learned query has no examples to resolve
+    resolved = qs if isinstance(qs, TemplateQuery) else resolve_examples(qs, resolve)
     t1 = time.perf_counter()
     merged = merge_results([search_shard(resolved, s) for s in shards], resolved)
     t2 = time.perf_counter()

@@ -1,0 +1,253 @@
+"""The learned query: a JSON document with a top-level ``"template"`` key -> `TemplateQuery`.
+
+Contract
+--------
+`parse_query` is the one entry for anything a user may give in place of a SPEC: a mapping (or
+JSON text) with a top-level ``"template"`` key is parsed here into a `TemplateQuery`; anything
+else goes to `mocap_retrieval.indexer.spec.parse_spec`. Errors are `SpecError`
+(``MALFORMED_REQUEST``) naming the key, and `FeatureSetMismatchError` when a feature set is
+given whose digest or feature ids differ from the template's. The template's algorithm
+(learning, matching) lives in `mocap_retrieval.indexer.templates`; this module only holds the
+typed, validated form.
+
+Grammar::
+
+    learned  := {"template": template, "limit"?: int, "preselect"?: bool,
+                 "collapse"?: num in [0, 1] | false}
+    template := {"label": str, "feature_set": str, "digest": str, "feature_ids": [str, ...],
+                 "rate_hz": num > 0, "delta": num in [0, 0.5), "tau": num >= 0,
+                 "values": [[num in [0, 1], ...], ...],  # columns x features
+                 "weights"?: [[num >= 0, ...], ...],     # columns x features
+                 "learned"?: {...}}                      # informational (what was learned)
+
+``values`` holds one row per template column (time step at ``rate_hz``), one entry per
+feature of ``feature_ids``. Quantised with ``delta`` an entry is 0 (<= delta), 1 (>= 1 -
+delta) or masked (between). ``weights`` (default 1 on every unmasked cell) weigh the cells in
+the local cost and the columns in the path's mean: learning gives cells that tell the class
+from its negatives more weight (`templates.learn_template`). ``tau`` is the class's threshold
+on the normalised template DTW distance (mean absolute difference per unmasked cell).
+``preselect`` (default true) narrows the documents with the inverted lists before the DTW
+(`templates.preselect`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import FeatureSetMismatchError, SpecError
+from .spec import LIMITS, Limits, QuerySpec, parse_spec
+
+__all__ = ["TemplateQuery", "is_learned", "parse_query", "parse_template"]
+
+_TEMPLATE_KEYS = {"label", "feature_set", "digest", "feature_ids", "rate_hz", "delta", "tau",
+                  "values", "weights", "learned"}  # fmt: skip
+#: Longest template, columns (at 10 Hz: 60 s); bounds the DTW's memory (columns x frames).
+MAX_TEMPLATE_COLUMNS = 600
+
+
+@dataclass(frozen=True, eq=False)
+class TemplateQuery:
+    """A motion template with its threshold: a learned query (module docstring).
+
+    Parameters
+    ----------
+    label : str
+        The class name (``--name``, else the learned file's stem).
+    feature_set, digest : str
+        Name and digest of the feature set the template's rows come from.
+    feature_ids : tuple of str
+        Rows of `values`, in the feature set's order (all its features).
+    rate_hz : float
+        Template column rate, Hz.
+    delta : float
+        Quantisation tolerance, in [0, 0.5).
+    tau : float
+        Acceptance threshold on the normalised DTW distance, in [0, 1].
+    values : numpy.ndarray, shape=(n_columns, n_features), float64, in [0, 1]
+    limit : int
+        At most this many hits.
+    preselect : bool
+        Narrow candidates with the inverted lists first.
+    collapse : float
+        Overlap from which two hits of one document are one occurrence (0 keeps all).
+    learned : mapping
+        Informational: what learning chose (features, tau's origin, estimates).
+    """
+
+    label: str
+    feature_set: str
+    digest: str
+    feature_ids: tuple[str, ...]
+    rate_hz: float
+    delta: float
+    tau: float
+    values: np.ndarray
+    limit: int = 100
+    preselect: bool = True
+    collapse: float = 0.5
+    learned: Mapping[str, Any] = field(default_factory=dict)
+    weights: np.ndarray | None = None
+
+    #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
+    rank = True
+
+    @property
+    def quantised(self) -> np.ndarray:
+        """0/1 entries, shape ``(n_columns, n_features)``, float64 (masked cells hold 0)."""
+        return (self.values >= 1.0 - self.delta).astype(np.float64)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """True where a cell is used (not masked), shape ``(n_columns, n_features)``."""
+        return (self.values <= self.delta) | (self.values >= 1.0 - self.delta)
+
+    @property
+    def cell_weights(self) -> np.ndarray:
+        """Weight of each cell, 0 where masked, shape ``(n_columns, n_features)``, float64."""
+        w = self.mask.astype(np.float64)
+        return w if self.weights is None else w * self.weights
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON document `parse_query` reads back (values rounded to 4 decimals)."""
+        return {
+            "template": {
+                "label": self.label,
+                "feature_set": self.feature_set,
+                "digest": self.digest,
+                "feature_ids": list(self.feature_ids),
+                "rate_hz": self.rate_hz,
+                "delta": self.delta,
+                "tau": self.tau,
+                "values": np.round(self.values, 4).tolist(),
+                **({} if self.weights is None else {"weights": np.round(self.weights, 4).tolist()}),
+                "learned": dict(self.learned),
+            },
+            "limit": self.limit,
+            "preselect": self.preselect,
+            "collapse": self.collapse,
+        }
+
+
+def is_learned(spec: Any) -> bool:
+    """Whether `spec` (a mapping) is a learned query rather than a SPEC."""
+    return isinstance(spec, Mapping) and "template" in spec
+
+
+def _num(v: Any, where: str, lo: float, hi: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi):
+        raise SpecError(f"{where} must be a number in [{lo}, {hi}], got {str(v)[:40]}",
+                        field=where)  # fmt: skip
+    return float(v)
+
+
+def parse_template(
+    spec: Mapping[str, Any], feature_set: Any = None, *, limits: Limits = LIMITS
+) -> TemplateQuery:
+    """Validate a learned-query mapping (module docstring) into a `TemplateQuery`.
+
+    Raises
+    ------
+    SpecError
+        For a missing or malformed key (the message names it).
+    FeatureSetMismatchError
+        When `feature_set` is given and is not the one the template was learned with.
+    """
+    extra = set(spec) - {"template", "limit", "preselect", "collapse"}
+    if extra:
+        raise SpecError(f"unknown key(s) {sorted(extra)} in a learned query; allowed: "
+                        "template, limit, preselect, collapse", field=sorted(extra)[0])  # fmt: skip
+    t = spec["template"]
+    if not isinstance(t, Mapping):
+        raise SpecError("'template' must be an object (as `mocap learn` writes it)",
+                        field="template")  # fmt: skip
+    bad = set(t) - _TEMPLATE_KEYS
+    missing = _TEMPLATE_KEYS - {"learned"} - set(t)
+    if bad or missing:
+        raise SpecError(f"template: unknown keys {sorted(bad)}, missing keys {sorted(missing)}",
+                        field="template")  # fmt: skip
+    for key in ("label", "feature_set", "digest"):
+        if not isinstance(t[key], str) or not t[key]:
+            raise SpecError(f"template.{key} must be a non-empty string", field=f"template.{key}")
+    ids = t["feature_ids"]
+    if not isinstance(ids, list) or not ids or not all(isinstance(f, str) for f in ids):
+        raise SpecError("template.feature_ids must be a list of feature ids",
+                        field="template.feature_ids")  # fmt: skip
+    vals = t["values"]
+    if not isinstance(vals, list) or not 1 <= len(vals) <= MAX_TEMPLATE_COLUMNS:
+        raise SpecError(f"template.values must list 1 to {MAX_TEMPLATE_COLUMNS} columns",
+                        field="template.values")  # fmt: skip
+    try:
+        values = np.asarray(vals, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SpecError("template.values must be a matrix of numbers",
+                        field="template.values") from None  # fmt: skip
+    if values.shape != (len(vals), len(ids)) or not np.all((values >= 0) & (values <= 1)):
+        raise SpecError(f"template.values must be {len(vals)} x {len(ids)} numbers in [0, 1]",
+                        field="template.values")  # fmt: skip
+    weights = None
+    if "weights" in t:
+        try:
+            weights = np.asarray(t["weights"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SpecError("template.weights must be a matrix of numbers",
+                            field="template.weights") from None  # fmt: skip
+        if weights.shape != values.shape or not np.all((weights >= 0) & (weights <= 1e6)):
+            raise SpecError("template.weights must match template.values in shape, all >= 0",
+                            field="template.weights")  # fmt: skip
+    rate = _num(t["rate_hz"], "template.rate_hz", 1e-3, 1000.0)
+    delta = _num(t["delta"], "template.delta", 0.0, 0.49)
+    tau = _num(t["tau"], "template.tau", 0.0, 1.0)
+    limit = spec.get("limit", 100)
+    if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:
+        raise SpecError(f"limit must be an integer in 1..{limits.max_hits}", field="limit")
+    pre = spec.get("preselect", True)
+    if not isinstance(pre, bool):
+        raise SpecError("preselect must be true or false", field="preselect")
+    col = spec.get("collapse", 0.5)
+    collapse = 0.0 if col is False else _num(col, "collapse", 0.0, 1.0)
+    learned = t.get("learned", {})
+    if not isinstance(learned, Mapping):
+        raise SpecError("template.learned must be an object", field="template.learned")
+    q = TemplateQuery(str(t["label"]), str(t["feature_set"]), str(t["digest"]), tuple(ids), rate,
+                      delta, tau, values, limit, pre, collapse, learned, weights)  # fmt: skip
+    if feature_set is not None:
+        check_feature_set(q, feature_set)
+    return q
+
+
+def check_feature_set(q: TemplateQuery, feature_set: Any) -> None:
+    """Refuse a template learned with another feature set than `feature_set`.
+
+    Raises
+    ------
+    FeatureSetMismatchError
+    """
+    if q.digest != feature_set.digest or q.feature_ids != tuple(feature_set.all_ids):
+        raise FeatureSetMismatchError(
+            f"the learned query {q.label!r} was learned with feature set {q.feature_set!r} "
+            f"(digest {q.digest[:12]}...); this database uses {feature_set.name!r} (digest "
+            f"{feature_set.digest[:12]}...): learn it again with --feature-set",
+            digest=q.digest[:64],
+        )
+
+
+def parse_query(
+    spec: Mapping[str, Any] | str, feature_set: Any = None, *, limits: Limits = LIMITS
+) -> QuerySpec | TemplateQuery:
+    """A SPEC (`parse_spec`) or a learned query (`parse_template`), told apart by ``template``."""
+    if isinstance(spec, str):
+        if len(spec) > limits.max_spec_bytes:
+            raise SpecError("the query document is too long")
+        try:
+            spec = json.loads(spec)
+        except json.JSONDecodeError as exc:
+            raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
+    if is_learned(spec):
+        assert isinstance(spec, Mapping)
+        return parse_template(spec, feature_set, limits=limits)
+    return parse_spec(spec, feature_set, limits=limits)

@@ -1,0 +1,452 @@
+"""Motion templates (Müller & Röder, SCA 2006): learning a class template, and matching it.
+
+Contract
+--------
+* `feature_columns` turns a clip's feature bits ``(n_frames, n_features)`` into columns at a
+  reduced rate: block means in [0, 1], one column per ``round(fps / rate_hz)`` frames.
+* `learn_template` learns a `TemplateQuery` from positive clips (and optional negatives):
+  align every example to a reference by DTW (L1 local cost), average the warped examples on
+  the reference's time axis, repeat with the average as the reference, quantise with δ into
+  0 / 1 / masked, and choose the class threshold τ on the training clips.
+* `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
+  the best match ending at document column t (free start), with step sizes (1,1), (2,1),
+  (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
+* `search_template` runs a learned query on one shard: `preselect` narrows documents and frame
+  windows with the inverted lists (the template's fully consistent keyframe columns on one
+  index, asterisk columns between them), then hits are the local minima of Δ at or below τ,
+  collapsed like SPEC hits. Called by `mocap_retrieval.indexer.engine.search_shard`.
+
+Units: frames are the document's (0-based, end exclusive); costs are mean absolute differences
+per unmasked cell, in [0, 1].
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from .collapse import collapse_ranked
+from .combine import Hits
+from .errors import EmptyExampleError
+from .query import Column, QueryMatrix
+from .template_query import TemplateQuery, check_feature_set
+
+__all__ = [
+    "DEFAULT_DELTA",
+    "DEFAULT_RATE_HZ",
+    "Clip",
+    "distance_curve",
+    "feature_columns",
+    "learn_template",
+    "match_clip",
+    "preselect",
+    "search_template",
+]
+
+#: Template column rate, Hz (the paper worked at a reduced frame rate).
+DEFAULT_RATE_HZ = 10.0
+#: Quantisation tolerance δ (entries <= δ are 0, >= 1 - δ are 1, else masked).
+DEFAULT_DELTA = 0.2
+#: Least weight of an unmasked cell when negatives weigh the cells.
+WEIGHT_FLOOR = 0.05
+#: Averaging passes after the first alignment to the starting reference.
+DEFAULT_ITERATIONS = 3
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A training clip: all feature bits of a frame range and its rate.
+
+    Parameters
+    ----------
+    bits : numpy.ndarray, shape=(n_frames, n_features), bool
+    fps : float
+    name : str
+        For messages (e.g. ``path:a:b``).
+    """
+
+    bits: np.ndarray
+    fps: float
+    name: str = ""
+
+
+def feature_columns(bits: np.ndarray, fps: float, rate_hz: float) -> tuple[np.ndarray, int]:
+    """Block means of `bits` at about `rate_hz`.
+
+    Returns
+    -------
+    columns : numpy.ndarray, shape=(ceil(n_frames / block), n_features), float64, in [0, 1]
+    block : int
+        Frames per column (``max(1, round(fps / rate_hz))``); column k covers frames
+        ``[k * block, (k + 1) * block)``.
+    """
+    n = bits.shape[0]
+    if n == 0:
+        raise EmptyExampleError("a clip without frames cannot be matched or learned from")
+    block = max(1, round(fps / rate_hz))
+    starts = np.arange(0, n, block)
+    sums = np.add.reduceat(bits.astype(np.float64), starts, axis=0)
+    counts = np.diff(np.append(starts, n)).astype(np.float64)
+    return sums / counts[:, None], block
+
+
+# --------------------------------------------------------------------------------------
+# DTW kernels
+# --------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _njit_align(cost):  # type: ignore[no-untyped-def]
+    # Full DTW with steps (1,1), (1,0), (0,1); returns the path as (i, j) arrays.
+    m, n = cost.shape
+    d = np.full((m + 1, n + 1), np.inf)
+    d[0, 0] = 0.0
+    for i in range(1, m + 1):
+        for j in range(1, n + 1):
+            best = min(d[i - 1, j - 1], d[i - 1, j], d[i, j - 1])
+            d[i, j] = cost[i - 1, j - 1] + best
+    pi = np.empty(m + n, dtype=np.int64)
+    pj = np.empty(m + n, dtype=np.int64)
+    i, j, k = m, n, 0
+    while i > 0 and j > 0:
+        pi[k] = i - 1
+        pj[k] = j - 1
+        k += 1
+        a, b, c = d[i - 1, j - 1], d[i - 1, j], d[i, j - 1]
+        if a <= b and a <= c:
+            i -= 1
+            j -= 1
+        elif b <= c:
+            i -= 1
+        else:
+            j -= 1
+    return pi[:k][::-1].copy(), pj[:k][::-1].copy()
+
+
+@njit(cache=True, nogil=True)
+def _njit_subsequence(cost):  # type: ignore[no-untyped-def]
+    # Subsequence DTW, steps (1,1), (2,1), (1,2) in (template, document); every template
+    # column is charged exactly once, so D / m is the mean cost per template column.
+    m, n = cost.shape
+    inf = np.inf
+    d = np.full((m, n), inf)
+    s = np.zeros((m, n), dtype=np.int64)
+    for j in range(n):
+        d[0, j] = cost[0, j]
+        s[0, j] = j
+    for i in range(1, m):
+        for j in range(n):
+            best = inf
+            start = 0
+            if j >= 1 and d[i - 1, j - 1] < best:  # (1,1)
+                best = d[i - 1, j - 1]
+                start = s[i - 1, j - 1]
+            if j >= 2 and d[i - 1, j - 2] < best:  # (1,2): the document runs faster
+                best = d[i - 1, j - 2]
+                start = s[i - 1, j - 2]
+            if j >= 1:  # (2,1): template columns i-1 and i on document column j
+                prev = d[i - 2, j - 1] if i >= 2 else 0.0
+                st = s[i - 2, j - 1] if i >= 2 else j
+                if prev + cost[i - 1, j] < best:
+                    best = prev + cost[i - 1, j]
+                    start = st
+            elif i == 1:
+                if cost[0, j] < best:
+                    best = cost[0, j]
+                    start = j
+            d[i, j] = best + cost[i, j]
+            s[i, j] = start
+    out = np.empty(n)
+    for j in range(n):
+        out[j] = d[m - 1, j] / m
+    return out, s[m - 1].copy()
+
+
+def _l1_cost(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Mean |a_i - b_j| over features, shape ``(len(a), len(b))``."""
+    return np.abs(a[:, None, :] - b[None, :, :]).mean(axis=2)
+
+
+def masked_cost(q: TemplateQuery, x: np.ndarray) -> np.ndarray:
+    """Local cost of each template column against each document column, ``(m, n)``.
+
+    The weighted mean of ``|q_i - x_j|`` over the cells that column ``i`` does not mask (0 for
+    a fully masked column), times the column's weight relative to the mean column weight (so
+    the path's mean stays a mean); vectorised as two matrix products since quantised cells
+    are 0 or 1.
+    """
+    w = q.cell_weights
+    qq = q.quantised
+    num = (w * (1.0 - qq)) @ x.T + (w * qq) @ (1.0 - x).T
+    total = w.sum(axis=1)
+    col = total / max(float(total.mean()), 1e-12)
+    return num / np.maximum(total, 1e-12)[:, None] * col[:, None]
+
+
+def distance_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Δ over document columns `x` ``(n, n_features)``: ``(delta (n,), start column (n,))``.
+
+    Columns before the shortest possible match (half the template) are ``inf``.
+    """
+    cost = masked_cost(q, x)
+    delta, start = _njit_subsequence(np.ascontiguousarray(cost))
+    return delta, start
+
+
+def _minima(delta: np.ndarray, tau: float) -> np.ndarray:
+    """Positions of local minima of `delta` at or below `tau` (first of a plateau)."""
+    left = np.concatenate(([np.inf], delta[:-1]))
+    right = np.concatenate((delta[1:], [np.inf]))
+    return np.flatnonzero((delta < left) & (delta <= right) & (delta <= tau))
+
+
+def match_clip(
+    q: TemplateQuery, bits: np.ndarray, fps: float, tau: float | None = None
+) -> list[tuple[int, int, float]]:
+    """The template's matches in one clip: ``[(start_frame, end_frame, cost)]``, by start.
+
+    `tau` overrides the query's threshold (``inf`` gives every local minimum).
+    """
+    x, block = feature_columns(bits, fps, q.rate_hz)
+    delta, start = distance_curve(q, x)
+    n = bits.shape[0]
+    t = q.tau if tau is None else tau
+    return [(int(start[j]) * block, min(n, (int(j) + 1) * block), float(delta[j]))
+            for j in _minima(delta, t)]  # fmt: skip
+
+
+def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
+    """The lowest Δ anywhere in a clip (how well the clip holds the class)."""
+    x, _ = feature_columns(bits, fps, q.rate_hz)
+    return float(np.min(distance_curve(q, x)[0]))
+
+
+# --------------------------------------------------------------------------------------
+# Learning
+# --------------------------------------------------------------------------------------
+def _average(columns: Sequence[np.ndarray], reference: np.ndarray, iterations: int) -> np.ndarray:
+    """Reference-based averaging: warp every example onto the reference, mean, repeat."""
+    ref = reference
+    for _ in range(max(1, iterations)):
+        warped = np.zeros_like(ref)
+        for x in columns:
+            pi, pj = _njit_align(np.ascontiguousarray(_l1_cost(ref, x)))
+            sums = np.zeros_like(ref)
+            np.add.at(sums, pi, x[pj])
+            warped += sums / np.bincount(pi, minlength=ref.shape[0])[:, None]
+        ref = warped / len(columns)
+    return ref
+
+
+def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
+    """The class threshold from the training clips' distances.
+
+    Without negatives: ``margin`` x the largest positive distance. With them: the positive
+    distance that maximises F1 on the training clips, widened by ``margin`` but kept below
+    halfway to the next negative (training distances are optimistic: each positive helped
+    make the template).
+    """
+    if not neg.size:
+        return float(min(1.0, margin * pos.max() + 0.01))
+    best_t, best_f1 = float(pos.max()), -1.0
+    for t in np.sort(pos):
+        tp = float((pos <= t).sum())
+        fp = float((neg <= t).sum())
+        f1 = 2 * tp / (tp + fp + pos.size)
+        if f1 > best_f1 + 1e-12:
+            best_t, best_f1 = float(t), f1
+    above = neg[neg > best_t]
+    cap = float((best_t + above.min()) / 2) if above.size else 1.0
+    return float(min(1.0, margin * best_t + 0.01, max(best_t, cap)))
+
+
+def learn_template(
+    positives: Sequence[Clip],
+    feature_set: Any,
+    label: str,
+    *,
+    negatives: Sequence[Clip] = (),
+    rate_hz: float = DEFAULT_RATE_HZ,
+    delta: float = DEFAULT_DELTA,
+    iterations: int = DEFAULT_ITERATIONS,
+    margin: float = 1.5,
+) -> TemplateQuery:
+    """Learn a class template from positive clips (module docstring).
+
+    Parameters
+    ----------
+    positives : sequence of Clip
+        At least one; bits over all features of `feature_set`.
+    feature_set : FeatureSet
+    label : str
+    negatives : sequence of Clip
+        Clips that must not match: τ stays below the lowest Δ among them when it can.
+    rate_hz, delta, iterations : float, float, int
+        Column rate (Hz), quantisation tolerance, averaging passes.
+    margin : float
+        τ = margin x the largest Δ of a positive (capped by the negatives).
+
+    Raises
+    ------
+    ValueError
+        Without positives, or bits with another width than the feature set's.
+    """
+    if not positives:
+        raise ValueError("learning a template needs at least one positive clip")
+    n_f = len(feature_set.all_ids)
+    for c in (*positives, *negatives):
+        if c.bits.ndim != 2 or c.bits.shape[1] != n_f:
+            raise ValueError(f"clip {c.name!r}: bits must have {n_f} feature columns")
+    t0 = time.perf_counter()
+    cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in positives]
+    lengths = np.array([len(c) for c in cols])
+    ref = cols[int(np.argsort(lengths)[len(lengths) // 2])]  # the median-length example
+    values = np.clip(_average(cols, ref, iterations), 0.0, 1.0)
+    weights = None
+    if negatives:
+        # a cell tells the class apart as far as its value differs from how often the feature
+        # is on in the negatives (the background); a floor keeps every unmasked cell counted
+        background = np.concatenate([c.bits for c in negatives]).mean(axis=0)
+        quantised = (values >= 1.0 - delta).astype(np.float64)
+        weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
+    probe = TemplateQuery(label, feature_set.name, feature_set.digest, tuple(feature_set.all_ids),
+                          rate_hz, delta, 1.0, values, weights=weights)  # fmt: skip
+    pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
+    neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])
+    tau = choose_tau(pos, neg, margin)
+    mask = probe.mask
+    learned = {
+        "examples": len(positives),
+        "negatives": len(negatives),
+        "columns": int(values.shape[0]),
+        "masked_share": round(float(1.0 - mask.mean()), 4),
+        "consistent_features": [
+            str(feature_set.all_ids[i]) for i in np.flatnonzero(mask.all(axis=0))
+        ],
+        "positive_distances": [round(float(v), 4) for v in pos],
+        "negative_distances": [round(float(v), 4) for v in neg],
+        "learn_ms": round((time.perf_counter() - t0) * 1e3, 1),
+    }
+    return TemplateQuery(label, feature_set.name, feature_set.digest, tuple(feature_set.all_ids),
+                         rate_hz, delta, tau, values, learned=learned,
+                         weights=weights)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------
+# Retrieval on one shard
+# --------------------------------------------------------------------------------------
+def _keyframe_query(q: TemplateQuery, shard: Any) -> tuple[QueryMatrix, float] | None:
+    """A fuzzy query of the template's consistent keyframes on its best index, or None.
+
+    Keyframes are template columns whose cells of one index are all unmasked; up to three
+    (first, middle, last), each of another code than the one before, with an asterisk
+    column between two keyframes long enough for a 2x slower motion. Returns the query and
+    the template's duration, seconds.
+    """
+    mask, qq = q.mask, q.quantised
+    ids = list(q.feature_ids)
+    best: tuple[int, str, np.ndarray] | None = None
+    for name, members in shard.feature_set.indexes.items():
+        cols = np.array([ids.index(f) for f in members], dtype=np.int64)
+        consistent = np.flatnonzero(mask[:, cols].all(axis=1))
+        if consistent.size and (best is None or consistent.size > best[0]):
+            best = (int(consistent.size), name, consistent)
+    if best is None:
+        return None
+    _, name, full_cols = best
+    full = [int(c) for c in full_cols]
+    members = tuple(shard.indexes[name].feature_ids)
+    cols = np.array([ids.index(f) for f in members], dtype=np.int64)
+    picks = sorted({full[0], full[len(full) // 2], full[-1]})
+    columns: list[Column] = []
+    last_code, last_at = -1, -1
+    all_bits = (1 << len(members)) - 1
+    for k in picks:
+        code = int(sum(1 << b for b, v in enumerate(qq[k, cols]) if v > 0.5))
+        if code == last_code:
+            continue
+        if columns:
+            gap_s = (k - last_at) / q.rate_hz
+            columns.append(Column(0, 0, max_mask_s=2.0 * gap_s + 0.5))
+        columns.append(Column(all_bits, code))
+        last_code, last_at = code, k
+    matrix = QueryMatrix(name, members, shard.digest, tuple(columns), members)
+    return matrix, q.values.shape[0] / q.rate_hz
+
+
+def preselect(q: TemplateQuery, shard: Any) -> dict[int, list[tuple[int, int]]] | None:
+    """Candidate frame windows per shard row from the inverted lists, or None (search all).
+
+    Each keyframe hit widens to a window reaching one template length (x2 for slow
+    performances) before and after it, overlapping windows of a document joined.
+    """
+    kq = _keyframe_query(q, shard)
+    if kq is None:
+        return None
+    matrix, duration_s = kq
+    hits = shard.indexes[matrix.index].search(matrix)
+    out: dict[int, list[tuple[int, int]]] = {}
+    docs = shard.row_documents(hits.doc)
+    for d, s, e, info in zip(hits.doc, hits.start, hits.end, docs, strict=True):
+        pad = int(2.0 * duration_s * info.fps) + 1
+        a, b = max(0, int(s) - pad), min(int(info.frames), int(e) + pad)
+        spans = out.setdefault(int(d), [])
+        if spans and a <= spans[-1][1]:
+            spans[-1] = (spans[-1][0], max(spans[-1][1], b))
+        else:
+            spans.append((a, b))
+    return out
+
+
+def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dict[str, float]]:
+    """Run a learned query on one shard: hits (shard rows), their costs, timings (ms).
+
+    Hits come ranked by (cost, document order, start); at most all of them (the engine cuts).
+
+    Raises
+    ------
+    FeatureSetMismatchError
+        When the shard's feature set is not the template's.
+    """
+    check_feature_set(q, shard.feature_set)
+    t0 = time.perf_counter()
+    windows = preselect(q, shard) if q.preselect else None
+    if windows is None:
+        rows_docs = [(r, d) for r, d in zip(_all_rows(shard), shard.documents(), strict=True)]
+        windows = {r: [(0, int(d.frames))] for r, d in rows_docs}
+    t1 = time.perf_counter()
+    rows_l: list[int] = []
+    starts: list[int] = []
+    ends: list[int] = []
+    costs: list[float] = []
+    for row, spans in windows.items():
+        info = shard.row_documents(np.array([row]))[0]
+        bits = shard.bits(info.doc)
+        for a, b in spans:
+            for s, e, c in match_clip(q, bits[a:b], float(info.fps)):
+                rows_l.append(row)
+                starts.append(a + s)
+                ends.append(a + e)
+                costs.append(c)
+    hits = Hits(np.array(rows_l, dtype=np.int64), np.array(starts, dtype=np.int64),
+                np.array(ends, dtype=np.int64))  # fmt: skip
+    cost = np.array(costs, dtype=np.float64)
+    order = shard.row_order()
+    rank = np.lexsort((hits.end, hits.start, order[hits.doc] if len(hits) else hits.doc, cost))
+    hits, cost = hits.take(rank), cost[rank]
+    hits, kept = collapse_ranked(hits, cost, q.collapse)
+    assert kept is not None
+    t2 = time.perf_counter()
+    return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
+
+
+def _all_rows(shard: Any) -> list[int]:
+    """Shard rows of `shard.documents()`, in that order (through the public id lookups)."""
+    order = shard.row_order()
+    absent = np.iinfo(np.int64).max
+    by_rank = {int(rank): row for row, rank in enumerate(order) if rank != absent}
+    docs = shard.documents()  # by id: rank k is the k-th document
+    return [by_rank[k] for k in range(len(docs))]

@@ -1,0 +1,118 @@
+"""Motion templates on real clips: learning from warped copies, masking, the engine's path."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.errors import FeatureSetMismatchError, SpecError
+from mocap_retrieval.indexer.feature_set import BUILTIN_FEATURE_SET, load_feature_set
+from mocap_retrieval.indexer.template_query import TemplateQuery, parse_query
+from mocap_retrieval.indexer.templates import Clip, clip_distance, learn_template, match_clip
+
+from .test_identity import build
+
+#: one jumping jack of 13_29, frames (120 Hz): 0.5 s .. 1.6 s
+JJ = (60, 192)
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory: pytest.TempPathFactory) -> Database:
+    d = build(tmp_path_factory.mktemp("tpl") / "db", 1)
+    yield d
+    d.close()
+
+
+def _doc(db: Database, name: str) -> str:
+    return next(d.doc for d in db.documents() if Path(d.path).name == name)
+
+
+def _warp(bits: np.ndarray, factor: float, bend: float = 0.0) -> np.ndarray:
+    """`bits` replayed `factor` times as long, with a nonlinear bend of the time axis."""
+    n = bits.shape[0]
+    t = np.linspace(0.0, 1.0, round(n * factor))
+    t = t + bend * np.sin(np.pi * t) / np.pi  # stays in [0, 1] for |bend| < 1
+    return bits[np.clip((t * (n - 1)).round().astype(int), 0, n - 1)]
+
+
+def _jj_template(db: Database) -> tuple[np.ndarray, TemplateQuery]:
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    copies = [_warp(bits, f, b) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1), (1.4, -0.1))]
+    negatives = [Clip(db.bits(_doc(db, "16_01.amc")), 120.0, "16_01")]
+    clips = [Clip(c, 120.0, f"warp{k}") for k, c in enumerate(copies)]
+    return bits, learn_template(clips, db.feature_set, "jumping_jack", negatives=negatives)
+
+
+def test_template_from_warped_copies_finds_the_original(db: Database) -> None:
+    bits, q = _jj_template(db)
+    assert q.values.shape[1] == len(db.feature_set.all_ids)
+    assert 0 < q.tau <= 1
+    # the unwarped original is within the threshold, as a match spanning most of it
+    found = match_clip(q, bits, 120.0)
+    assert found and min(c for _, _, c in found) <= q.tau
+    s, e, _ = min(found, key=lambda m: m[2])
+    assert e - s >= 0.5 * (JJ[1] - JJ[0])
+    # through the engine: the best hit lies in 13_29's jumping jacks (frames 0..468)
+    for pre in (True, False):
+        res = db.query({**q.to_json(), "preselect": pre})
+        assert res.hits, f"no hit with preselect={pre}"
+        top = res.hits[0]
+        assert Path(top.path).name == "13_29.amc" and top.end_frame <= 480
+        assert top.cost is not None and top.cost <= q.tau
+        assert all(h.cost is not None and h.cost <= q.tau for h in res.hits)
+        assert [h.cost for h in res.hits] == sorted(h.cost or 0.0 for h in res.hits)
+
+
+def test_masking_ignores_a_feature_that_varies_between_examples(db: Database) -> None:
+    fs = db.feature_set
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    k = 0  # a feature forced on in half the examples and off in the others
+    on, off = bits.copy(), bits.copy()
+    on[:, k], off[:, k] = True, False
+    varied = [Clip(_warp(x, f), 120.0) for x, f in ((on, 0.9), (off, 1.0), (on, 1.1), (off, 1.2))]
+    q = learn_template(varied, fs, "varied")
+    assert not q.mask[:, k].any()  # feature k is masked throughout
+    assert clip_distance(q, on, 120.0) == pytest.approx(clip_distance(q, off, 120.0), abs=1e-12)
+    # a template whose examples agree on the feature does care about it
+    fixed = learn_template([Clip(_warp(off, f), 120.0) for f in (0.9, 1.0, 1.1, 1.2)], fs, "off")
+    assert fixed.mask[:, k].all()
+    assert clip_distance(fixed, on, 120.0) > clip_distance(fixed, off, 120.0) + 0.02
+
+
+def test_learned_query_round_trips_and_refuses_other_feature_sets(db: Database) -> None:
+    _, q = _jj_template(db)
+    doc = json.loads(json.dumps(q.to_json()))
+    back = parse_query(doc, db.feature_set)
+    assert isinstance(back, TemplateQuery)
+    np.testing.assert_allclose(back.values, q.values, atol=1e-4)
+    assert back.tau == q.tau and back.label == "jumping_jack"
+    assert [h.doc for h in db.query(doc).hits] == [h.doc for h in db.query(q).hits]
+    other = load_feature_set(BUILTIN_FEATURE_SET.parent / "table1_pose.toml")
+    assert other.digest != db.feature_set.digest
+    alien = {"template": {**doc["template"], "digest": other.digest}}
+    with pytest.raises(FeatureSetMismatchError) as err:
+        db.query(alien)
+    assert err.value.reason == "FEATURE_SET_MISMATCH" and "--feature-set" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("change", "word"),
+    [
+        ({"values": [[2.0] * 22]}, "template.values"),
+        ({"tau": "low"}, "template.tau"),
+        ({"colour": 1}, "unknown keys"),
+        ({"weights": [[1.0]]}, "template.weights"),
+    ],
+)
+def test_malformed_learned_query_is_refused_naming_the_key(
+    db: Database, change: dict, word: str
+) -> None:
+    _, q = _jj_template(db)
+    doc = q.to_json()
+    doc["template"] = {**doc["template"], **change}
+    with pytest.raises(SpecError, match=word) as err:
+        db.query(doc)
+    assert err.value.reason == "MALFORMED_REQUEST"
