@@ -12,7 +12,8 @@ __all__ = ["register"]
 
 def register(subparsers: Any) -> None:
     """Add the indexer's sub-commands to the ``mocap`` parser."""
-    from . import _cli_database, _cli_features
+    from . import _cli_database, _cli_features, _cli_learn
 
     _cli_features.register(subparsers)
     _cli_database.register(subparsers)
+    _cli_learn.register(subparsers)

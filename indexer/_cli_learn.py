@@ -1,0 +1,223 @@
+"""``mocap learn`` and ``mocap annotate``: learned queries from example clips, and labels.
+
+``mocap learn OUT --positive FILE[:A:B] ... [--negative FILE[:A:B] ...] [--name LABEL]
+[--feature-set FS] [--skeleton ASF] [--json]`` learns a motion template
+(`mocap_retrieval.indexer.templates.learn_template`) and writes it as a learned query (JSON,
+`mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is 0-based frames, end
+exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read only when it parses as
+one, so paths may hold colons. ``--json`` prints what was learned and a leave-one-out
+estimate of recall (held-out positives accepted) and precision on the given clips.
+
+``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
+document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
+"cost"}]}`` in document and time order; ``cost`` is the match's distance divided by its
+query's τ (1.0 = just accepted), and where labels overlap each stretch keeps the lower cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mocap_retrieval.plugins.cli import CommandError, emit
+
+__all__ = ["annotate", "parse_clip_arg", "register"]
+
+_BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
+
+
+def register(subparsers: Any) -> None:
+    """Add ``learn`` and ``annotate``."""
+    p = subparsers.add_parser("learn", help="learn a query (motion template) from example clips")
+    p.add_argument("out", type=Path, help="the learned query's JSON file")
+    p.add_argument("--positive", action="extend", nargs="+", required=True, metavar="FILE[:A:B]",
+                   help="an example of the class (frames A..B, or seconds As:Bs)")  # fmt: skip
+    p.add_argument("--negative", action="extend", nargs="+", default=[], metavar="FILE[:A:B]",
+                   help="a clip that must not match")  # fmt: skip
+    p.add_argument("--name", help="the label (default: OUT's stem)")
+    p.add_argument("--feature-set", type=Path, help="feature set TOML (default table1)")
+    p.add_argument("--skeleton", type=Path, help="the ASF of AMC clips the reader does not find")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_learn)
+
+    p = subparsers.add_parser("annotate", help="label every document with learned queries")
+    p.add_argument("db", type=Path, help="database folder")
+    p.add_argument("--queries", nargs="+", required=True, type=Path, help="learned queries")
+    p.add_argument("--csv", type=Path, help="also write the annotations as CSV here")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_annotate)
+
+
+def _bound(text: str) -> tuple[str, float] | None:
+    m = _BOUND.match(text)
+    if m is None:
+        return None
+    return ("frames", float(m.group(1))) if m.group(1) else ("s", float(m.group(2)))
+
+
+def parse_clip_arg(arg: str) -> tuple[str, tuple[str, float] | None, tuple[str, float] | None]:
+    """``FILE[:A:B]`` -> ``(path, start, end)``; each bound ``("frames"|"s", value)`` or None.
+
+    The suffix is a range only when both parts parse as bounds (frames: digits; seconds: a
+    number with ``s``); otherwise the whole argument is the path.
+    """
+    parts = arg.rsplit(":", 2)
+    if len(parts) == 3 and parts[0]:
+        a, b = _bound(parts[1]), _bound(parts[2])
+        if a is not None and b is not None:
+            return parts[0], a, b
+    return arg, None, None
+
+
+def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
+    """The clip of one ``FILE[:A:B]`` argument: all feature bits of the range."""
+    from .engine import example_bits, frame_range
+    from .errors import EmptyExampleError
+    from .spec import PathExample
+    from .templates import Clip
+
+    path, a, b = parse_clip_arg(arg)
+    if not Path(path).is_file():
+        raise CommandError(f"{arg}: no such file {path!r}")
+    sk = str(skeleton) if skeleton is not None and path.lower().endswith(".amc") else None
+    ex = example_bits(PathExample(path, skeleton=sk), fs)
+    bits, fps = np.asarray(ex.bits), float(ex.fps)
+    n = bits.shape[0]
+    if a is None or b is None:
+        return Clip(bits, fps, arg)
+
+    def frame(bound: tuple[str, float]) -> float:
+        return bound[1] / fps if bound[0] == "frames" else bound[1]
+
+    try:
+        lo, hi = frame_range(n, fps, frame(a), frame(b))
+    except EmptyExampleError as exc:
+        raise CommandError(f"{arg}: {exc}") from None
+    return Clip(bits[lo:hi], fps, arg)
+
+
+def _estimate(pos: list[Any], neg: list[Any], fs: Any, label: str) -> dict[str, Any]:
+    """Leave-one-out over the positives: recall of held-out ones, precision with negatives."""
+    from .templates import clip_distance, learn_template
+
+    if len(pos) < 2:
+        return {"folds": 0, "recall": None, "precision": None}
+    tp = fp = 0
+    for i in range(len(pos)):
+        rest = pos[:i] + pos[i + 1 :]
+        q = learn_template(rest, fs, label, negatives=neg)
+        tp += clip_distance(q, pos[i].bits, pos[i].fps) <= q.tau
+        fp += sum(clip_distance(q, c.bits, c.fps) <= q.tau for c in neg)
+    return {
+        "folds": len(pos),
+        "recall": tp / len(pos),
+        "precision": tp / (tp + fp) if tp + fp else None,
+    }
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    """``mocap learn``."""
+    from .feature_set import load_feature_set
+    from .templates import learn_template
+
+    fs = load_feature_set(args.feature_set)
+    label = args.name or args.out.stem
+    pos = [_clip(a, fs, args.skeleton) for a in args.positive]
+    neg = [_clip(a, fs, args.skeleton) for a in args.negative]
+    q = learn_template(pos, fs, label, negatives=neg)
+    estimate = _estimate(pos, neg, fs, label)
+    q_json = q.to_json()
+    q_json["template"]["learned"]["estimate"] = estimate
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(q_json))
+    out = {
+        "out": str(args.out),
+        "label": label,
+        "kind": "template",
+        "feature_set": fs.name,
+        "digest": fs.digest,
+        "tau": q.tau,
+        "columns": int(q.values.shape[0]),
+        "rate_hz": q.rate_hz,
+        "delta": q.delta,
+        "masked_share": q.learned["masked_share"],
+        "consistent_features": q.learned["consistent_features"],
+        "masks": _mask_rows(q),
+        "estimate": estimate,
+    }
+    est = ", ".join(f"{k} {v:.2f}" for k, v in estimate.items() if isinstance(v, float))
+    emit(args, out, f"{label}: template of {out['columns']} columns at {q.rate_hz:g} Hz, "
+                    f"tau {q.tau:.3f}, {out['masked_share']:.0%} masked -> {args.out}"
+                    + (f" (leave-one-out: {est})" if est else ""))  # fmt: skip
+    return 0
+
+
+def _mask_rows(q: Any) -> dict[str, str]:
+    """The quantised template per feature: one character per column, ``1``/``0``/``*``."""
+    rows = np.where(q.mask, np.where(q.quantised > 0.5, "1", "0"), "*")
+    return {f: "".join(r) for f, r in zip(q.feature_ids, rows.T, strict=True)}
+
+
+def annotate(db: Any, queries: list[Any]) -> list[dict[str, Any]]:
+    """Annotations of every document by learned `queries` (module docstring), in order."""
+    from dataclasses import replace
+
+    cands: dict[str, list[tuple[float, int, int, str, Any]]] = {}
+    for q in queries:
+        res = db.query(replace(q, limit=100_000, collapse=0.5))
+        for h in res.hits:
+            norm = float(h.cost) / q.tau if q.tau > 0 else 0.0
+            cands.setdefault(h.doc, []).append((norm, h.start_frame, h.end_frame, q.label, h))
+    out: list[dict[str, Any]] = []
+    for doc in sorted(cands):
+        claimed: list[tuple[int, int]] = []
+        pieces: list[tuple[int, int, str, float, Any]] = []
+        for norm, s, e, label, h in sorted(cands[doc], key=lambda c: (c[0], c[1], c[3])):
+            for a, b in _uncovered(s, e, claimed):
+                pieces.append((a, b, label, norm, h))
+                claimed.append((a, b))
+        for a, b, label, norm, h in sorted(pieces, key=lambda p: (p[0], p[1])):
+            out.append({"doc": doc, "path": h.path, "start_s": a / h.fps, "end_s": b / h.fps,
+                        "label": label, "cost": norm})  # fmt: skip
+    return out
+
+
+def _uncovered(s: int, e: int, claimed: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Parts of ``[s, e)`` outside every claimed interval."""
+    parts = [(s, e)]
+    for a, b in claimed:
+        parts = [p for x, y in parts for p in ((x, min(y, a)), (max(x, b), y)) if p[1] > p[0]]
+    return parts
+
+
+def cmd_annotate(args: argparse.Namespace) -> int:
+    """``mocap annotate``."""
+    from .database import Database
+    from .template_query import TemplateQuery, parse_query
+
+    with Database.open(args.db) as db:
+        queries = []
+        for path in args.queries:
+            try:
+                doc = json.loads(Path(path).read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise CommandError(f"{path}: not a readable learned query: {exc}") from None
+            q = parse_query(doc, db.feature_set)
+            if not isinstance(q, TemplateQuery):
+                raise CommandError(f"{path}: a SPEC, not a learned query (mocap learn writes one)")
+            queries.append(q)
+        rows = annotate(db, queries)
+    if args.csv is not None:
+        with args.csv.open("w", newline="") as f:
+            w = csv.DictWriter(f, ["doc", "path", "start_s", "end_s", "label", "cost"])
+            w.writeheader()
+            w.writerows(rows)
+    text = "\n".join(f"{r['doc']}  {r['start_s']:8.3f}-{r['end_s']:8.3f} s  {r['label']:20s} "
+                     f"{r['cost']:.3f}  {r['path']}" for r in rows)  # fmt: skip
+    emit(args, {"annotations": rows}, text or "no annotations")
+    return 0
