@@ -12,6 +12,8 @@ estimate of recall (held-out positives accepted) and precision on the given clip
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
 "cost"}]}`` in document and time order; ``cost`` is the match's distance divided by its
 query's τ (1.0 = just accepted), and where labels overlap each stretch keeps the lower cost.
+``--store`` writes them into the catalogue (`Database.replace_labels`): every document's labels
+from these queries' names are replaced (a document without a match loses them), others kept.
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("db", type=Path, help="database folder")
     p.add_argument("--queries", nargs="+", required=True, type=Path, help="learned queries")
     p.add_argument("--csv", type=Path, help="also write the annotations as CSV here")
+    p.add_argument("--store", action="store_true",
+                   help="store the labels in the catalogue")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_annotate)
 
@@ -187,6 +191,20 @@ def annotate(db: Any, queries: list[Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _store(db: Any, queries: list[Any], rows: list[dict[str, Any]]) -> None:
+    """Replace every document's labels from `queries` by the annotations `rows`."""
+    per: dict[tuple[str, str], list[tuple[str, int, int, float]]] = {}
+    fps = {d.doc: d.fps for d in db.documents()}
+    for r in rows:
+        f = fps[r["doc"]]
+        per.setdefault((r["doc"], r["label"]), []).append(
+            (r["label"], round(r["start_s"] * f), round(r["end_s"] * f), r["cost"])
+        )
+    for doc in fps:
+        for q in queries:
+            db.replace_labels(doc, q.label, per.get((doc, q.label), []))
+
+
 def _uncovered(s: int, e: int, claimed: list[tuple[int, int]]) -> list[tuple[int, int]]:
     """Parts of ``[s, e)`` outside every claimed interval."""
     parts = [(s, e)]
@@ -200,7 +218,7 @@ def cmd_annotate(args: argparse.Namespace) -> int:
     from .database import Database
     from .template_query import TemplateQuery, parse_query
 
-    with Database.open(args.db) as db:
+    with Database.open(args.db, write=args.store, holder="mocap annotate") as db:
         queries = []
         for path in args.queries:
             try:
@@ -212,6 +230,8 @@ def cmd_annotate(args: argparse.Namespace) -> int:
                 raise CommandError(f"{path}: a SPEC, not a learned query (mocap learn writes one)")
             queries.append(q)
         rows = annotate(db, queries)
+        if args.store:
+            _store(db, queries, rows)
     if args.csv is not None:
         with args.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, ["doc", "path", "start_s", "end_s", "label", "cost"])

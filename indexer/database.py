@@ -342,6 +342,24 @@ class Database:
         self._writable()
         self.shard_for(doc).remove(doc)
 
+    def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> None:
+        """Replace `doc`'s labels from learned query `query` (`shard.replace_labels`)."""
+        from .shard import replace_labels
+
+        self._writable()
+        replace_labels(self.shard_for(doc), doc, query, rows)
+
+    def labels(self, doc: str | None = None) -> list[dict[str, Any]]:
+        """Stored labels of one document or of all (`shard.stored_labels`)."""
+        from .shard import stored_labels
+
+        if doc is not None:
+            return stored_labels(self.shard_for(doc), doc)
+        return sorted(
+            (r for s in self.shards for r in stored_labels(s)),
+            key=lambda r: (r["doc"], r["start_frame"], r["end_frame"], r["label"]),
+        )
+
     def save_snapshot(self) -> int:
         """Write every shard's index snapshot; returns their total size in bytes."""
         return sum(s.save_snapshot() for s in self.shards)

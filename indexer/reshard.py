@@ -89,6 +89,7 @@ def reshard(
                         added=d.added,
                     )
                 )
+                _copy_labels(src, targets[shard_of(d.doc, n_shards)], d.doc)
                 if progress is not None:
                     progress(i + 1, len(docs))
             for t in targets:
@@ -103,3 +104,16 @@ def reshard(
     if old_layout:
         shutil.rmtree(path / old_layout, ignore_errors=True)
     return {"documents": len(docs), "shards_before": before, "shards_after": n_shards}
+
+
+def _copy_labels(src: Shard, dst: Shard, doc: str) -> None:
+    """Carry a document's stored labels (`mocap annotate --store`) into its new shard."""
+    from .shard import replace_labels, stored_labels
+
+    by_query: dict[str, list[tuple[str, int, int, float]]] = {}
+    for r in stored_labels(src, doc):
+        by_query.setdefault(r["query"], []).append(
+            (r["label"], r["start_frame"], r["end_frame"], r["cost"])
+        )
+    for query, rows in by_query.items():
+        replace_labels(dst, doc, query, rows)

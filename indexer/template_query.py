@@ -166,7 +166,7 @@ def parse_template(
         raise SpecError("'template' must be an object (as `mocap learn` writes it)",
                         field="template")  # fmt: skip
     bad = set(t) - _TEMPLATE_KEYS
-    missing = _TEMPLATE_KEYS - {"learned"} - set(t)
+    missing = _TEMPLATE_KEYS - {"learned", "weights"} - set(t)
     if bad or missing:
         raise SpecError(f"template: unknown keys {sorted(bad)}, missing keys {sorted(missing)}",
                         field="template")  # fmt: skip

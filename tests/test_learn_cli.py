@@ -1,0 +1,140 @@
+"""``mocap learn`` and ``mocap annotate`` end to end on the bundled CMU sample."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from mocap_retrieval.indexer._cli_learn import parse_clip_arg
+from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.feature_set import BUILTIN_FEATURE_SET
+from mocap_retrieval.indexer.reshard import reshard
+from mocap_retrieval.plugins.cli import main
+
+from .indexer.test_identity import SAMPLE, build
+
+#: three jumping jacks of 13_29, in seconds and in frames (120 Hz)
+JACKS = ["13_29.amc:0.5s:1.6s", "13_29.amc:192:324", "13_29.amc:2.7s:3.8s"]
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str, str]:
+    status = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return status, out.out, out.err
+
+
+@pytest.mark.parametrize(
+    ("arg", "expected"),
+    [
+        ("a.amc", ("a.amc", None, None)),
+        ("a.amc:10:200", ("a.amc", ("frames", 10.0), ("frames", 200.0))),
+        ("a.amc:1.5s:3s", ("a.amc", ("s", 1.5), ("s", 3.0))),
+        ("take:1/a.amc", ("take:1/a.amc", None, None)),
+        ("take:1/a.amc:0:5", ("take:1/a.amc", ("frames", 0.0), ("frames", 5.0))),
+        ("c:/x:y.amc", ("c:/x:y.amc", None, None)),
+        ("a.amc:1.5:3", ("a.amc:1.5:3", None, None)),  # seconds need the 's'
+        ("a.amc:x:3", ("a.amc:x:3", None, None)),
+        ("7:8", ("7:8", None, None)),  # no path before the range: the whole is the path
+    ],
+)
+def test_range_suffix_is_read_only_when_it_parses(arg: str, expected: tuple) -> None:
+    assert parse_clip_arg(arg) == expected
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A jumping-jack query learned from three jacks of 13_29, 16_01 as the negative."""
+    out = tmp_path_factory.mktemp("learn") / "jack.json"
+    status = main(["learn", str(out), "--positive", *(str(SAMPLE / j) for j in JACKS),
+                   "--negative", str(SAMPLE / "16_01.amc")])  # fmt: skip
+    assert status == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def db_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("ldb") / "db"
+    build(path, 1).close()
+    return path
+
+
+def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Path) -> None:
+    # a path holding colons, an AMC whose ASF is given with --skeleton
+    odd = tmp_path / "take:1"
+    odd.mkdir()
+    shutil.copy(SAMPLE / "13_29.amc", odd / "13_29.amc")
+    out = tmp_path / "q.json"
+    status, text, _ = run(capsys, "learn", out, "--positive", f"{odd}/13_29.amc:60:192",
+                          f"{odd}/13_29.amc:1.6s:2.7s", "--skeleton", SAMPLE / "13.asf",
+                          "--name", "jack", "--json")  # fmt: skip
+    assert status == 0
+    doc = json.loads(text)
+    assert doc["label"] == "jack" and doc["kind"] == "template"
+    assert 0 < doc["tau"] <= 1 and doc["feature_set"] == "table1"
+    assert set(doc["masks"]) == set(json.loads(out.read_text())["template"]["feature_ids"])
+    assert doc["estimate"]["folds"] == 2 and 0 <= doc["estimate"]["recall"] <= 1
+    saved = json.loads(learned.read_text())["template"]
+    assert saved["label"] == "jack"  # OUT's stem without --name
+    # a range beyond the clip is refused, naming the argument
+    status, _, err = run(capsys, "learn", out, "--positive", f"{odd}/13_29.amc:99999:100000",
+                         "--skeleton", SAMPLE / "13.asf", "--json")  # fmt: skip
+    assert status != 0
+    line = json.loads(err.strip().splitlines()[-1])["error"]
+    assert line["reason"] == "MALFORMED_REQUEST" and "99999" in line["message"]
+
+
+def test_query_takes_a_learned_query(learned: Path, db_path: Path, capsys) -> None:
+    status, text, _ = run(capsys, "query", db_path, learned, "--json")
+    assert status == 0
+    hits = json.loads(text)["hits"]
+    assert hits and Path(hits[0]["path"]).name == "13_29.amc" and hits[0]["end_s"] < 4.5
+    tau = json.loads(learned.read_text())["template"]["tau"]
+    assert all(h["cost"] <= tau for h in hits)
+
+
+def test_learned_query_of_another_feature_set_is_refused(db_path: Path, capsys, tmp_path):
+    out = tmp_path / "pose.json"
+    pose = BUILTIN_FEATURE_SET.parent / "table1_pose.toml"
+    status, _, _ = run(capsys, "learn", out, "--positive", SAMPLE / JACKS[0], "--feature-set",
+                       pose)  # fmt: skip
+    assert status == 0
+    status, _, err = run(capsys, "query", db_path, out, "--json")
+    assert status != 0
+    line = json.loads(err.strip().splitlines()[-1])["error"]
+    assert line["reason"] == "FEATURE_SET_MISMATCH" and "table1_pose" in line["message"]
+    status, _, err = run(capsys, "annotate", db_path, "--queries", out, "--json")
+    assert json.loads(err.strip().splitlines()[-1])["error"]["reason"] == "FEATURE_SET_MISMATCH"
+
+
+def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path, capsys):
+    status, text, _ = run(capsys, "annotate", db_path, "--queries", learned, "--json")
+    assert status == 0
+    rows = json.loads(text)["annotations"]
+    assert rows and {r["label"] for r in rows} == {"jack"}
+    assert rows == sorted(rows, key=lambda r: (r["doc"], r["start_s"]))
+    assert all(0 <= r["cost"] <= 1.0 for r in rows)
+    jj = [r for r in rows if Path(r["path"]).name == "13_29.amc"]
+    assert jj and min(r["start_s"] for r in jj) < 4.0
+    with Database.open(db_path) as db:
+        assert db.labels() == []  # not stored without --store
+        other = next(d.doc for d in db.documents() if Path(d.path).name == "16_02.amc")
+    with Database.open(db_path, write=True) as db:  # a label from another query, to be kept
+        db.replace_labels(other, "manual", [("wave", 0, 10, 0.5)])
+    status, _, _ = run(capsys, "annotate", db_path, "--queries", learned, "--store")
+    assert status == 0
+    status, _, _ = run(capsys, "annotate", db_path, "--queries", learned, "--store")  # replaces
+
+    def stored() -> list[tuple]:
+        with Database.open(db_path) as db:
+            return [(r["doc"], r["query"], r["label"], r["start_frame"], r["end_frame"])
+                    for r in db.labels()]  # fmt: skip
+
+    before = stored()
+    assert sum(1 for r in before if r[1] == "jack") == len(rows)  # not doubled by the rerun
+    assert (other, "manual", "wave", 0, 10) in before
+    reshard(db_path, 3)
+    assert stored() == before
+    reshard(db_path, 1)
+    assert stored() == before
