@@ -33,6 +33,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "mocap_retrieval.bench.bench_tune",
         "cross-validated search of the quality queries' definitions",
     ),
+    "learn": (
+        "mocap_retrieval.bench.bench_learn",
+        "learned queries (motion templates) on held-out HDM05 actors; annotation",
+    ),
     "scale": (
         "mocap_retrieval.bench.bench_scale",
         "ingest, index size and latency from 0.15M to 10M frames",

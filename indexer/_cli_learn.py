@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.plugins.cli import CommandError, emit
 
-__all__ = ["annotate", "parse_clip_arg", "register"]
+__all__ = ["parse_clip_arg", "register"]
 
 _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 
@@ -167,30 +167,6 @@ def _mask_rows(q: Any) -> dict[str, str]:
     return {f: "".join(r) for f, r in zip(q.feature_ids, rows.T, strict=True)}
 
 
-def annotate(db: Any, queries: list[Any]) -> list[dict[str, Any]]:
-    """Annotations of every document by learned `queries` (module docstring), in order."""
-    from dataclasses import replace
-
-    cands: dict[str, list[tuple[float, int, int, str, Any]]] = {}
-    for q in queries:
-        res = db.query(replace(q, limit=100_000, collapse=0.5))
-        for h in res.hits:
-            norm = float(h.cost) / q.tau if q.tau > 0 else 0.0
-            cands.setdefault(h.doc, []).append((norm, h.start_frame, h.end_frame, q.label, h))
-    out: list[dict[str, Any]] = []
-    for doc in sorted(cands):
-        claimed: list[tuple[int, int]] = []
-        pieces: list[tuple[int, int, str, float, Any]] = []
-        for norm, s, e, label, h in sorted(cands[doc], key=lambda c: (c[0], c[1], c[3])):
-            for a, b in _uncovered(s, e, claimed):
-                pieces.append((a, b, label, norm, h))
-                claimed.append((a, b))
-        for a, b, label, norm, h in sorted(pieces, key=lambda p: (p[0], p[1])):
-            out.append({"doc": doc, "path": h.path, "start_s": a / h.fps, "end_s": b / h.fps,
-                        "label": label, "cost": norm})  # fmt: skip
-    return out
-
-
 def _store(db: Any, queries: list[Any], rows: list[dict[str, Any]]) -> None:
     """Replace every document's labels from `queries` by the annotations `rows`."""
     per: dict[tuple[str, str], list[tuple[str, int, int, float]]] = {}
@@ -205,16 +181,9 @@ def _store(db: Any, queries: list[Any], rows: list[dict[str, Any]]) -> None:
             db.replace_labels(doc, q.label, per.get((doc, q.label), []))
 
 
-def _uncovered(s: int, e: int, claimed: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """Parts of ``[s, e)`` outside every claimed interval."""
-    parts = [(s, e)]
-    for a, b in claimed:
-        parts = [p for x, y in parts for p in ((x, min(y, a)), (max(x, b), y)) if p[1] > p[0]]
-    return parts
-
-
 def cmd_annotate(args: argparse.Namespace) -> int:
     """``mocap annotate``."""
+    from .annotate import annotate
     from .database import Database
     from .template_query import TemplateQuery, parse_query
 

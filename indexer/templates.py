@@ -54,6 +54,8 @@ DEFAULT_RATE_HZ = 10.0
 DEFAULT_DELTA = 0.2
 #: Least weight of an unmasked cell when negatives weigh the cells.
 WEIGHT_FLOOR = 0.05
+#: From this many positives, τ is chosen on leave-one-out distances.
+LOO_MIN = 3
 #: Averaging passes after the first alignment to the starting reference.
 DEFAULT_ITERATIONS = 3
 
@@ -244,13 +246,13 @@ def _average(columns: Sequence[np.ndarray], reference: np.ndarray, iterations: i
 def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
     """The class threshold from the training clips' distances.
 
-    Without negatives: ``margin`` x the largest positive distance. With them: the positive
-    distance that maximises F1 on the training clips, widened by ``margin`` but kept below
-    halfway to the next negative (training distances are optimistic: each positive helped
-    make the template).
+    Without negatives: ``1 + margin`` x the largest positive distance. With them: the positive
+    distance that maximises F1 on the training clips, then ``margin`` (at most 1) of the way
+    to the next negative's distance above it (unseen performances score worse than training
+    ones; measured by `mocap bench learn`, 0.5 beat 0.7 on precision at equal recall).
     """
     if not neg.size:
-        return float(min(1.0, margin * pos.max() + 0.01))
+        return float(min(1.0, (1.0 + margin) * pos.max() + 0.01))
     best_t, best_f1 = float(pos.max()), -1.0
     for t in np.sort(pos):
         tp = float((pos <= t).sum())
@@ -259,8 +261,10 @@ def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
         if f1 > best_f1 + 1e-12:
             best_t, best_f1 = float(t), f1
     above = neg[neg > best_t]
-    cap = float((best_t + above.min()) / 2) if above.size else 1.0
-    return float(min(1.0, margin * best_t + 0.01, max(best_t, cap)))
+    if not above.size:
+        return float(min(1.0, (1.0 + margin) * best_t + 0.01))
+    # between the accepted positives and the next negative, at `margin` of the way
+    return float(best_t + min(margin, 1.0) * (above.min() - best_t))
 
 
 def learn_template(
@@ -272,7 +276,7 @@ def learn_template(
     rate_hz: float = DEFAULT_RATE_HZ,
     delta: float = DEFAULT_DELTA,
     iterations: int = DEFAULT_ITERATIONS,
-    margin: float = 1.5,
+    margin: float = 0.5,
 ) -> TemplateQuery:
     """Learn a class template from positive clips (module docstring).
 
@@ -287,7 +291,9 @@ def learn_template(
     rate_hz, delta, iterations : float, float, int
         Column rate (Hz), quantisation tolerance, averaging passes.
     margin : float
-        τ = margin x the largest Δ of a positive (capped by the negatives).
+        Without negatives, τ = (1 + margin) x the largest Δ of a positive; with them, τ lies
+        `margin` of the way from the accepted positives' largest Δ to the next negative's
+        (`choose_tau`). From `LOO_MIN` positives on, positive distances are leave-one-out.
 
     Raises
     ------
@@ -301,20 +307,32 @@ def learn_template(
         if c.bits.ndim != 2 or c.bits.shape[1] != n_f:
             raise ValueError(f"clip {c.name!r}: bits must have {n_f} feature columns")
     t0 = time.perf_counter()
-    cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in positives]
-    lengths = np.array([len(c) for c in cols])
-    ref = cols[int(np.argsort(lengths)[len(lengths) // 2])]  # the median-length example
-    values = np.clip(_average(cols, ref, iterations), 0.0, 1.0)
-    weights = None
-    if negatives:
-        # a cell tells the class apart as far as its value differs from how often the feature
-        # is on in the negatives (the background); a floor keeps every unmasked cell counted
-        background = np.concatenate([c.bits for c in negatives]).mean(axis=0)
-        quantised = (values >= 1.0 - delta).astype(np.float64)
-        weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
-    probe = TemplateQuery(label, feature_set.name, feature_set.digest, tuple(feature_set.all_ids),
-                          rate_hz, delta, 1.0, values, weights=weights)  # fmt: skip
-    pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
+    background = np.concatenate([c.bits for c in negatives]).mean(axis=0) if negatives else None
+
+    def build(clips: Sequence[Clip], tau: float = 1.0) -> TemplateQuery:
+        cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in clips]
+        lengths = np.array([len(c) for c in cols])
+        ref = cols[int(np.argsort(lengths)[len(lengths) // 2])]  # the median-length example
+        values = np.clip(_average(cols, ref, iterations), 0.0, 1.0)
+        weights = None
+        if background is not None:
+            # a cell tells the class apart as far as its value differs from how often the
+            # feature is on in the negatives; a floor keeps every unmasked cell counted
+            quantised = (values >= 1.0 - delta).astype(np.float64)
+            weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
+        return TemplateQuery(label, feature_set.name, feature_set.digest,
+                             tuple(feature_set.all_ids), rate_hz, delta, tau, values,
+                             weights=weights)  # fmt: skip
+
+    probe = build(positives)
+    values, weights = probe.values, probe.weights
+    if len(positives) >= LOO_MIN:
+        # each positive's distance to a template learned without it: what an unseen
+        # performance of the class scores, where the training distances are optimistic
+        pos = np.array([clip_distance(build([*positives[:i], *positives[i + 1 :]]), c.bits,
+                                      c.fps) for i, c in enumerate(positives)])  # fmt: skip
+    else:
+        pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
     neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])
     tau = choose_tau(pos, neg, margin)
     mask = probe.mask
