@@ -54,6 +54,8 @@ DEFAULT_RATE_HZ = 10.0
 DEFAULT_DELTA = 0.2
 #: Least weight of an unmasked cell when negatives weigh the cells.
 WEIGHT_FLOOR = 0.05
+#: A keyframe cell is fixed in the preselection query when within this of 0 or 1.
+SURE = 0.05
 #: From this many positives, τ is chosen on leave-one-out distances.
 LOO_MIN = 3
 #: Averaging passes after the first alignment to the starting reference.
@@ -356,59 +358,63 @@ def learn_template(
 # --------------------------------------------------------------------------------------
 # Retrieval on one shard
 # --------------------------------------------------------------------------------------
-def _keyframe_query(q: TemplateQuery, shard: Any) -> tuple[QueryMatrix, float] | None:
-    """A fuzzy query of the template's consistent keyframes on its best index, or None.
+def _keyframe_query(q: TemplateQuery, shard: Any, name: str) -> tuple[QueryMatrix, float] | None:
+    """A fuzzy query of the template's most consistent keyframes on index `name`, or None.
 
-    Keyframes are template columns whose cells of one index are all unmasked; up to three
-    (first, middle, last), each of another code than the one before, with an asterisk
-    column between two keyframes long enough for a 2x slower motion. Returns the query and
-    the template's duration, seconds.
+    The keyframes are the column of each half of the template with the most *sure* cells of
+    the index (values within `SURE` of 0 or 1: nearly every example agreed); only sure cells
+    are fixed, the others are asterisks (fixing every unmasked cell lost a third of the
+    held-out kicks). An asterisk column between the two keyframes is long enough for a 3x
+    slower motion. Returns the query and the template's duration, seconds.
     """
-    mask, qq = q.mask, q.quantised
     ids = list(q.feature_ids)
-    best: tuple[int, str, np.ndarray] | None = None
-    for name, members in shard.feature_set.indexes.items():
-        cols = np.array([ids.index(f) for f in members], dtype=np.int64)
-        consistent = np.flatnonzero(mask[:, cols].all(axis=1))
-        if consistent.size and (best is None or consistent.size > best[0]):
-            best = (int(consistent.size), name, consistent)
-    if best is None:
-        return None
-    _, name, full_cols = best
-    full = [int(c) for c in full_cols]
+    v = q.values[:, [ids.index(f) for f in shard.feature_set.indexes[name]]]
     members = tuple(shard.indexes[name].feature_ids)
-    cols = np.array([ids.index(f) for f in members], dtype=np.int64)
-    picks = sorted({full[0], full[len(full) // 2], full[-1]})
+    sure = (v <= SURE) | (v >= 1.0 - SURE)
+    counts = sure.sum(axis=1)
+    m = v.shape[0]
+    halves = (range(0, (m + 1) // 2), range((m + 1) // 2, m))
+    picks = [max(h, key=lambda i: (counts[i], -i)) for h in halves if len(h)]
     columns: list[Column] = []
-    last_code, last_at = -1, -1
-    all_bits = (1 << len(members)) - 1
+    last: tuple[int, int] | None = None
+    last_at = 0
     for k in picks:
-        code = int(sum(1 << b for b, v in enumerate(qq[k, cols]) if v > 0.5))
-        if code == last_code:
+        if counts[k] == 0:
+            continue
+        fixed = int(sum(1 << b for b in np.flatnonzero(sure[k])))
+        value = int(sum(1 << b for b in np.flatnonzero(sure[k] & (v[k] >= 0.5))))
+        if (fixed, value) == last:
             continue
         if columns:
             gap_s = (k - last_at) / q.rate_hz
-            columns.append(Column(0, 0, max_mask_s=2.0 * gap_s + 0.5))
-        columns.append(Column(all_bits, code))
-        last_code, last_at = code, k
-    matrix = QueryMatrix(name, members, shard.digest, tuple(columns), members)
-    return matrix, q.values.shape[0] / q.rate_hz
+            columns.append(Column(0, 0, max_mask_s=3.0 * gap_s + 1.0))
+        columns.append(Column(fixed, value))
+        last, last_at = (fixed, value), k
+    if not columns:
+        return None
+    return QueryMatrix(name, members, shard.digest, tuple(columns), members), m / q.rate_hz
 
 
 def preselect(q: TemplateQuery, shard: Any) -> dict[int, list[tuple[int, int]]] | None:
     """Candidate frame windows per shard row from the inverted lists, or None (search all).
 
-    Each keyframe hit widens to a window reaching one template length (x2 for slow
-    performances) before and after it, overlapping windows of a document joined.
+    The keyframe queries of every index (`_keyframe_query`) are searched and their hits
+    joined (a performance need only keep one index's keyframes). Each keyframe hit widens
+    to a window reaching two template lengths before and after it (slow performances);
+    overlapping windows of a document are joined.
     """
-    kq = _keyframe_query(q, shard)
-    if kq is None:
-        return None
-    matrix, duration_s = kq
-    hits = shard.indexes[matrix.index].search(matrix)
+    found: list[tuple[int, int, int, Any]] = []
+    duration_s = q.values.shape[0] / q.rate_hz
+    for name in shard.feature_set.indexes:
+        kq = _keyframe_query(q, shard, name)
+        if kq is None:
+            return None  # an index without a sure keyframe could miss anything: search all
+        hits = shard.indexes[name].search(kq[0])
+        docs = shard.row_documents(hits.doc)
+        found.extend(zip(hits.doc.tolist(), hits.start.tolist(), hits.end.tolist(), docs,
+                         strict=True))  # fmt: skip
     out: dict[int, list[tuple[int, int]]] = {}
-    docs = shard.row_documents(hits.doc)
-    for d, s, e, info in zip(hits.doc, hits.start, hits.end, docs, strict=True):
+    for d, s, e, info in sorted(found, key=lambda f: (f[0], f[1], f[2])):
         pad = int(2.0 * duration_s * info.fps) + 1
         a, b = max(0, int(s) - pad), min(int(info.frames), int(e) + pad)
         spans = out.setdefault(int(d), [])
