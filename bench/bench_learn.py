@@ -14,7 +14,7 @@ learning. Per class:
   clip of a training actor), that query's recall and precision on the same database;
 * annotation: `mocap_retrieval.indexer.annotate` over all documents, a clip's class being the
   label covering most of it (none: unlabelled); accuracy and a confusion matrix picture
-  (``results/learn_confusion.png``).
+  (``results/learn_confusion.png``; variants get their result's name).
 
 Learning time (per class) and query time (per learned query, in-process) are reported. The
 table goes to stdout, the figures to ``results/learn.json``. ``--quick`` uses 3 classes.
@@ -121,6 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 classes only")
     ap.add_argument("--delta", type=float, default=None, help="quantisation tolerance")
     ap.add_argument("--rate", type=float, default=None, help="template column rate, Hz")
+    ap.add_argument("--tau-by-actor", action="store_true",
+                    help="choose tau on leave-one-actor-out distances")  # fmt: skip
     ap.add_argument("--no-preselect", action="store_true",
                     help="template DTW over every document, no preselection")  # fmt: skip
     args = ap.parse_args(argv)
@@ -154,7 +156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for c in classes:
             neg = [x for d in classes if d != c for x in train[d]]
             t1 = time.perf_counter()
-            q = learn_template(train[c], db.feature_set, c, negatives=neg, **opts)
+            groups = [x.name.split("_")[1] for x in train[c]] if args.tau_by_actor else None
+            q = learn_template(train[c], db.feature_set, c, negatives=neg, groups=groups, **opts)
             if args.no_preselect:
                 q = replace(q, preselect=False)
             learn_s = time.perf_counter() - t1
@@ -180,8 +183,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             conf[classes.index(c), cols.index(got if got is not None else "none")] += 1
         db.close()
     accuracy = float(np.trace(conf[:, : len(classes)]) / conf.sum())
+    name = "learn" + ("-quick" if args.quick else "") + ("-full" if args.no_preselect else "")
+    name += "-by-actor" if args.tau_by_actor else ""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    _confusion_png(classes, conf, RESULTS_DIR / "learn_confusion.png")
+    _confusion_png(classes, conf, RESULTS_DIR / f"{name}_confusion.png")
 
     def mean(key: str) -> float:
         vals = [r[key] for r in rows if r.get(key) is not None]
@@ -202,10 +207,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "kind": "template",
         "params": opts,
         "preselect": not args.no_preselect,
+        "tau_by_actor": args.tau_by_actor,
     }
     rows.append({"class": "MEAN", "recall": summary["mean_recall"],
                  "precision": summary["mean_precision"]})  # fmt: skip
-    name = "learn" + ("-quick" if args.quick else "") + ("-full" if args.no_preselect else "")
     report(name, rows,
            title=f"learned queries, train {'/'.join(TRAIN)}, test {'/'.join(TEST)}; annotation "
                  f"accuracy {accuracy:.3f}", meta=summary)  # fmt: skip

@@ -279,6 +279,7 @@ def learn_template(
     delta: float = DEFAULT_DELTA,
     iterations: int = DEFAULT_ITERATIONS,
     margin: float = 0.5,
+    groups: Sequence[str] | None = None,
 ) -> TemplateQuery:
     """Learn a class template from positive clips (module docstring).
 
@@ -296,6 +297,9 @@ def learn_template(
         Without negatives, τ = (1 + margin) x the largest Δ of a positive; with them, τ lies
         `margin` of the way from the accepted positives' largest Δ to the next negative's
         (`choose_tau`). From `LOO_MIN` positives on, positive distances are leave-one-out.
+    groups : sequence of str, optional
+        One group per positive (e.g. its performer): positive distances are then
+        leave-one-group-out (from two groups on), which judges unseen performers honestly.
 
     Raises
     ------
@@ -328,11 +332,20 @@ def learn_template(
 
     probe = build(positives)
     values, weights = probe.values, probe.weights
-    if len(positives) >= LOO_MIN:
-        # each positive's distance to a template learned without it: what an unseen
-        # performance of the class scores, where the training distances are optimistic
-        pos = np.array([clip_distance(build([*positives[:i], *positives[i + 1 :]]), c.bits,
-                                      c.fps) for i, c in enumerate(positives)])  # fmt: skip
+    held = list(groups) if groups is not None else [str(i) for i in range(len(positives))]
+    if len(held) != len(positives):
+        raise ValueError("groups must name one group per positive clip")
+    if len(set(held)) >= min(LOO_MIN, 2 if groups is not None else LOO_MIN):
+        # each positive's distance to a template learned without its group (itself, or its
+        # performer's clips): what an unseen performance scores, where the training
+        # distances are optimistic
+        pos = np.empty(len(positives))
+        for g in sorted(set(held)):
+            rest = [c for c, h in zip(positives, held, strict=True) if h != g]
+            out = build(rest)
+            for i, (c, h) in enumerate(zip(positives, held, strict=True)):
+                if h == g:
+                    pos[i] = clip_distance(out, c.bits, c.fps)
     else:
         pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
     neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])

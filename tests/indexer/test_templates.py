@@ -116,3 +116,12 @@ def test_malformed_learned_query_is_refused_naming_the_key(
     with pytest.raises(SpecError, match=word) as err:
         db.query(doc)
     assert err.value.reason == "MALFORMED_REQUEST"
+
+
+def test_groups_must_name_every_positive(db: Database) -> None:
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    clips = [Clip(_warp(bits, f), 120.0) for f in (0.9, 1.0, 1.1)]
+    with pytest.raises(ValueError, match="one group per positive"):
+        learn_template(clips, db.feature_set, "jj", groups=["a", "b"])
+    by_group = learn_template(clips, db.feature_set, "jj", groups=["a", "a", "b"])
+    assert 0 < by_group.tau <= 1
