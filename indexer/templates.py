@@ -131,42 +131,46 @@ def _njit_align(cost):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _njit_subsequence(cost):  # type: ignore[no-untyped-def]
+def _njit_subsequence(cost, j0, d1, s1, d2, s2):  # type: ignore[no-untyped-def]
     # Subsequence DTW, steps (1,1), (2,1), (1,2) in (template, document); every template
-    # column is charged exactly once, so D / m is the mean cost per template column.
+    # column is charged exactly once, so D / m is the mean cost per template column. The
+    # document runs in chunks (columns j0 ..): d1/s1 and d2/s2 carry the accumulated cost and
+    # match start of the previous two document columns (inf before the first), so memory is
+    # O(m) beyond the chunk's cost.
     m, n = cost.shape
-    inf = np.inf
-    d = np.full((m, n), inf)
-    s = np.zeros((m, n), dtype=np.int64)
-    for j in range(n):
-        d[0, j] = cost[0, j]
-        s[0, j] = j
-    for i in range(1, m):
-        for j in range(n):
-            best = inf
-            start = 0
-            if j >= 1 and d[i - 1, j - 1] < best:  # (1,1)
-                best = d[i - 1, j - 1]
-                start = s[i - 1, j - 1]
-            if j >= 2 and d[i - 1, j - 2] < best:  # (1,2): the document runs faster
-                best = d[i - 1, j - 2]
-                start = s[i - 1, j - 2]
-            if j >= 1:  # (2,1): template columns i-1 and i on document column j
-                prev = d[i - 2, j - 1] if i >= 2 else 0.0
-                st = s[i - 2, j - 1] if i >= 2 else j
-                if prev + cost[i - 1, j] < best:
-                    best = prev + cost[i - 1, j]
-                    start = st
-            elif i == 1:
-                if cost[0, j] < best:
-                    best = cost[0, j]
-                    start = j
-            d[i, j] = best + cost[i, j]
-            s[i, j] = start
     out = np.empty(n)
-    for j in range(n):
-        out[j] = d[m - 1, j] / m
-    return out, s[m - 1].copy()
+    start_out = np.empty(n, dtype=np.int64)
+    d0 = np.empty(m)
+    s0 = np.empty(m, dtype=np.int64)
+    for jj in range(n):
+        j = j0 + jj
+        d0[0] = cost[0, jj]
+        s0[0] = j
+        for i in range(1, m):
+            best = d1[i - 1]  # (1,1)
+            start = s1[i - 1]
+            if d2[i - 1] < best:  # (1,2): the document runs faster
+                best = d2[i - 1]
+                start = s2[i - 1]
+            # (2,1): template columns i-1 and i on this document column
+            prev = d1[i - 2] if i >= 2 else 0.0
+            st = s1[i - 2] if i >= 2 else j
+            if prev + cost[i - 1, jj] < best:
+                best = prev + cost[i - 1, jj]
+                start = st
+            d0[i] = best + cost[i, jj]
+            s0[i] = start
+        out[jj] = d0[m - 1] / m
+        start_out[jj] = s0[m - 1]
+        d2[:] = d1
+        s2[:] = s1
+        d1[:] = d0
+        s1[:] = s0
+    return out, start_out
+
+
+#: Document columns whose local costs are held at once (bounds memory: m x this x 8 bytes).
+CHUNK_COLUMNS = 4096
 
 
 def _l1_cost(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -193,11 +197,19 @@ def masked_cost(q: TemplateQuery, x: np.ndarray) -> np.ndarray:
 def distance_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Δ over document columns `x` ``(n, n_features)``: ``(delta (n,), start column (n,))``.
 
-    Columns before the shortest possible match (half the template) are ``inf``.
+    Columns before the shortest possible match (half the template) are ``inf``. Runs in
+    chunks of `CHUNK_COLUMNS` document columns: memory is bounded whatever the document.
     """
-    cost = masked_cost(q, x)
-    delta, start = _njit_subsequence(np.ascontiguousarray(cost))
-    return delta, start
+    m = q.values.shape[0]
+    d1, d2 = np.full(m, np.inf), np.full(m, np.inf)
+    s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+    deltas, starts = [], []
+    for j0 in range(0, x.shape[0], CHUNK_COLUMNS):
+        cost = np.ascontiguousarray(masked_cost(q, x[j0 : j0 + CHUNK_COLUMNS]))
+        delta, start = _njit_subsequence(cost, j0, d1, s1, d2, s2)
+        deltas.append(delta)
+        starts.append(start)
+    return np.concatenate(deltas), np.concatenate(starts)
 
 
 def _minima(delta: np.ndarray, tau: float) -> np.ndarray:

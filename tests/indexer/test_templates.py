@@ -125,3 +125,16 @@ def test_groups_must_name_every_positive(db: Database) -> None:
         learn_template(clips, db.feature_set, "jj", groups=["a", "b"])
     by_group = learn_template(clips, db.feature_set, "jj", groups=["a", "a", "b"])
     assert 0 < by_group.tau <= 1
+
+
+def test_chunked_distance_curve_equals_one_chunk(db: Database, monkeypatch) -> None:
+    from mocap_retrieval.indexer import templates
+
+    _, q = _jj_template(db)
+    x, _ = templates.feature_columns(db.bits(_doc(db, "13_29.amc")), 120.0, q.rate_hz)
+    whole = templates.distance_curve(q, x)
+    monkeypatch.setattr(templates, "CHUNK_COLUMNS", 7)  # chunk edges inside every match
+    parts = templates.distance_curve(q, x)
+    np.testing.assert_array_equal(whole[0], parts[0])
+    np.testing.assert_array_equal(whole[1], parts[1])
+    assert np.isfinite(whole[0]).sum() > 0.9 * x.shape[0]
