@@ -577,6 +577,13 @@ def parse_spec(
             raise SpecError(f"the SPEC is not valid JSON: {exc}") from None
     if not isinstance(spec, Mapping):
         raise SpecError("the SPEC must be a JSON object with a 'query' key")
+    if "template" in spec:  # parse_query (indexer.template_query) reads those
+        raise SpecError(
+            "this is a learned query (a 'template' document written by mocap learn), not a "
+            "SPEC: run it embedded with 'mocap query DB FILE'; the service does not take "
+            "learned queries yet",
+            field="template",
+        )
     _keys(spec, {"example", "query", "rank", "limit", "collapse", "max_cost"}, "spec")
     if "query" not in spec:
         raise SpecError("the SPEC needs a 'query' (a leaf, merge or intersect)", field="query")

@@ -138,3 +138,12 @@ def test_chunked_distance_curve_equals_one_chunk(db: Database, monkeypatch) -> N
     np.testing.assert_array_equal(whole[0], parts[0])
     np.testing.assert_array_equal(whole[1], parts[1])
     assert np.isfinite(whole[0]).sum() > 0.9 * x.shape[0]
+
+
+def test_parse_spec_names_a_learned_query_where_only_specs_go(db: Database) -> None:
+    from mocap_retrieval.indexer.spec import parse_spec
+
+    _, q = _jj_template(db)
+    with pytest.raises(SpecError, match="learned query") as err:
+        parse_spec(q.to_json())
+    assert err.value.reason == "MALFORMED_REQUEST"
