@@ -40,7 +40,8 @@ from .engine import QueryResult, example_bits, run_query
 from .feature_set import FeatureSet, feature_set_from_dict, load_feature_set
 from .identity import file_identity, shard_of
 from .shard import CATALOG, Document, PreparedDocument, Shard, ShardError
-from .spec import Example, QuerySpec, parse_spec
+from .spec import Example, QuerySpec
+from .template_query import TemplateQuery, check_feature_set, parse_query
 
 __all__ = ["Database", "DatabaseError", "is_database", "is_legacy_database"]
 
@@ -380,6 +381,24 @@ class Database:
         self._writable()
         self.shard_for(doc).remove(doc)
 
+    def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> None:
+        """Replace `doc`'s labels from learned query `query` (`shard.replace_labels`)."""
+        from .shard import replace_labels
+
+        self._writable()
+        replace_labels(self.shard_for(doc), doc, query, rows)
+
+    def labels(self, doc: str | None = None) -> list[dict[str, Any]]:
+        """Stored labels of one document or of all (`shard.stored_labels`)."""
+        from .shard import stored_labels
+
+        if doc is not None:
+            return stored_labels(self.shard_for(doc), doc)
+        return sorted(
+            (r for s in self.shards for r in stored_labels(s)),
+            key=lambda r: (r["doc"], r["start_frame"], r["end_frame"], r["label"]),
+        )
+
     def save_snapshot(self) -> int:
         """Write every shard's index snapshot; returns their total size in bytes."""
         return sum(s.save_snapshot() for s in self.shards)
@@ -406,8 +425,8 @@ class Database:
         """An example's feature values (`mocap_retrieval.indexer.engine.example_bits`)."""
         return example_bits(example, self.feature_set, documents=self)
 
-    def query(self, spec: Mapping[str, Any] | str | QuerySpec) -> QueryResult:
-        """Run a query SPEC over every shard, in-process.
+    def query(self, spec: Mapping[str, Any] | str | QuerySpec | TemplateQuery) -> QueryResult:
+        """Run a query SPEC or a learned query (``{"template": ...}``) over every shard.
 
         Raises
         ------
@@ -415,5 +434,9 @@ class Database:
             A `SpecError` for an invalid SPEC (the message names the key), and the errors
             of `example_bits` for an example that cannot be used.
         """
-        qs = spec if isinstance(spec, QuerySpec) else parse_spec(spec, self.feature_set)
+        if isinstance(spec, TemplateQuery):
+            check_feature_set(spec, self.feature_set)
+            qs: QuerySpec | TemplateQuery = spec
+        else:
+            qs = spec if isinstance(spec, QuerySpec) else parse_query(spec, self.feature_set)
         return run_query(qs, self.shards, self.example_bits)

@@ -609,6 +609,13 @@ def parse_spec(
         the documented one).
     """
     spec = spec_object(spec, max_bytes=limits.max_spec_bytes)
+    if "template" in spec:  # parse_query (indexer.template_query) reads those
+        raise SpecError(
+            "this is a learned query (a 'template' document written by mocap learn), not a "
+            "SPEC: run it embedded with 'mocap query DB FILE'; the service does not take "
+            "learned queries yet",
+            field="template",
+        )
     check_keys(spec, SPEC_KEYS, "spec")
     if "query" not in spec:
         raise SpecError("the SPEC needs a 'query' (a leaf, merge or intersect)", field="query")
