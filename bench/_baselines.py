@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-__all__ = ["DTW_FPS", "DTW_JOINTS", "dtw_search", "normalise_pose", "scan_hits"]
+__all__ = ["DTW_FPS", "DTW_JOINTS", "dtw_search", "normalise_pose", "scan_hits", "top_k_ends"]
 
 #: Joints of the DTW pose vector: present in every reader's output used here (AMC, BVH, C3D).
 DTW_JOINTS: tuple[str, ...] = (
@@ -123,7 +123,7 @@ def _njit_subsequence_dtw(q, x, doc_first):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, nogil=True)
 def _njit_top_k(cost, start, k):  # type: ignore[no-untyped-def]
-    order = np.argsort(cost)
+    order = np.argsort(cost, kind="mergesort")  # stable: ties go to the earlier end
     taken = np.zeros(cost.shape[0], dtype=np.bool_)
     out = np.empty(k, dtype=np.int64)
     n = 0
@@ -140,6 +140,26 @@ def _njit_top_k(cost, start, k):  # type: ignore[no-untyped-def]
             out[n] = j
             n += 1
     return out[:n]
+
+
+def top_k_ends(cost: np.ndarray, start: np.ndarray, k: int) -> np.ndarray:
+    """The baseline's selection: ends in cost order (ties: the earlier end), each kept when its
+    rows ``[start, end]`` overlap no end kept before, until `k` are kept or costs run infinite.
+
+    Parameters
+    ----------
+    cost : numpy.ndarray, shape=(n,), float64
+        Match cost per end row (inf: no match ends there).
+    start : numpy.ndarray, shape=(n,), int64
+        First row of the match ending at each row.
+    k : int
+
+    Returns
+    -------
+    numpy.ndarray, shape=(<= k,), int64
+        The kept end rows (inclusive), best first.
+    """
+    return np.asarray(_njit_top_k(cost, start, int(k)))
 
 
 def dtw_search(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray,
@@ -162,7 +182,7 @@ def dtw_search(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray,
     cost : numpy.ndarray, shape=(<= k,), float64
     """
     cost, start = _njit_subsequence_dtw(query.astype(np.float32), poses, doc_first)
-    ends = _njit_top_k(cost, start, int(k))
+    ends = top_k_ends(cost, start, k)
     return start[ends], ends + 1, cost[ends]
 
 
