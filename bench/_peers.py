@@ -38,7 +38,7 @@ import numpy as np
 from mocap_retrieval.bench._baselines import top_k_ends
 from numba import njit
 
-__all__ = ["PEERS", "dtai_search", "pruned_search", "stumpy_search"]
+__all__ = ["PEERS", "dtai_search", "pruned_search", "run_peers", "stumpy_search"]
 
 Result = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -276,3 +276,27 @@ PEERS: dict[str, Any] = {
     "pruned_dtw": pruned_search,
     "stumpy": stumpy_search,
 }
+
+
+def run_peers(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray,
+              k: int) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:  # fmt: skip
+    """Every peer's `k` best matches of `query` and its time.
+
+    Each peer is first called once on a few rows, untimed (numba compiles, dtaidistance and
+    stumpy load), then timed once.
+
+    Returns
+    -------
+    dict of str to (start, end, ms)
+        Per `PEERS` name: global rows as ``dtw_search`` returns them, and wall milliseconds.
+    """
+    import time
+
+    out: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+    for name, search in PEERS.items():
+        n = min(64, poses.shape[0])
+        search(query[:8], poses[:n], np.array([0, n], dtype=np.int64), 1)
+        t0 = time.perf_counter()
+        start, end, _ = search(query, poses, doc_first, k)
+        out[name] = (start, end, (time.perf_counter() - t0) * 1e3)
+    return out

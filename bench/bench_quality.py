@@ -10,7 +10,10 @@ the precision on a database 5-10 times larger ("D180"-like, see `build_large`). 
 run, on the same queries and the same data: (a) subsequence DTW over normalised frame-level
 poses (``bench._baselines``) taking its top k with k = the number of ground-truth intervals of
 the class, with its recall, precision and time; (b) a scan of the segment sequences without
-the inverted lists (the same hits; its time). Ratios are baseline time / index time.
+the inverted lists (the same hits; its time); (c) the baseline's peers (``bench._peers``:
+dtaidistance's C subsequence DTW, an exact UCR-style pruned DTW, stumpy's z-normalised MASS)
+at the same k on the same pose rows (``--no-peers`` skips them). Ratios are baseline time /
+index time.
 
 Relevance (``bench._annotations``): a hit is relevant when it overlaps a ground-truth
 interval of one of the query's relevant labels; each ground-truth interval counts as found at
@@ -490,7 +493,7 @@ def _combine_like(node: dict[str, Any], leaf_hits: list[Any], counter: list[int]
 
 
 def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True,
-              scan: bool = True) -> dict[str, Any]:  # fmt: skip
+              scan: bool = True, peers: bool = False) -> dict[str, Any]:  # fmt: skip
     """Run one query class on one database with its baselines; returns the row's figures."""
     spec = _spec(qc, built)
     db = built.db
@@ -533,32 +536,73 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
         row.update({"scan_ms": t_scan, "scan_same": same, "scan_ratio": t_scan / max(t_ret, 1e-6)})
     if dtw:
         row.update(_dtw_row(qc, built, sc.n_gt))
+    if peers:
+        row.update(_peer_row(qc, built, sc.n_gt))
     return row
 
 
-def _dtw_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
+def _pose_query(qc: QueryClass, built: Built) -> np.ndarray:
+    """The example's DTW pose rows, shape (m, 48)."""
     doc, ex_a, ex_e = _example_range(qc, built)
     r = built.pose_doc_row(doc)
     lo, hi = built.pose_first[r], built.pose_first[r + 1]
     frames = built.pose_frames[lo:hi]
     sel = (frames >= ex_a) & (frames < ex_e)
-    query = built.poses[lo:hi][sel]
-    dtw_search(query[:2], built.poses[:4], np.array([0, 4]), 1)  # untimed: compiles
-    t0 = time.perf_counter()
-    start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
-    t_dtw = (time.perf_counter() - t0) * 1e3
+    return np.asarray(built.poses[lo:hi][sel])
+
+
+def _score_pose_matches(qc: QueryClass, built: Built, start: np.ndarray, end: np.ndarray,
+                        k: int, prefix: str) -> dict[str, Any]:  # fmt: skip
+    """Recall and precision at `k` (the class's n_gt) and top 5/10/20 of pose-row matches."""
     rows = np.searchsorted(built.pose_first, start, side="right") - 1
     hits = []
+    f = built.pose_frames
     for s, e, rr in zip(start.tolist(), end.tolist(), rows.tolist(), strict=True):
         d = str(built.pose_docs[rr])
-        f = built.pose_frames
         hits.append((built.names[d], int(f[s]), int(f[e - 1]) + 1))
     sc_all = ann.score(hits, built.intervals, qc.primary, qc.relevant)
     n = max(1, min(k, len(hits)))
     sc = ann.score(hits[:n], built.intervals, qc.primary, qc.relevant)
-    return {"dtw_found": sc.found, "dtw_k": n, "dtw_relevant": sc.n_relevant,
-            "dtw_top5": sc_all.top(5), "dtw_top10": sc_all.top(10), "dtw_top20": sc_all.top(20),
-            "dtw_ms": t_dtw}  # fmt: skip
+    return {f"{prefix}_found": sc.found, f"{prefix}_k": n, f"{prefix}_relevant": sc.n_relevant,
+            f"{prefix}_top5": sc_all.top(5), f"{prefix}_top10": sc_all.top(10),
+            f"{prefix}_top20": sc_all.top(20)}  # fmt: skip
+
+
+def _dtw_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
+    query = _pose_query(qc, built)
+    dtw_search(query[:2], built.poses[:4], np.array([0, 4]), 1)  # untimed: compiles
+    t0 = time.perf_counter()
+    start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
+    t_dtw = (time.perf_counter() - t0) * 1e3
+    return _score_pose_matches(qc, built, start, end, k, "dtw") | {"dtw_ms": t_dtw}
+
+
+def _peer_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
+    """The peers of ``bench._peers`` on the same query, rows and k as `_dtw_row`: their keys
+    prefixed by their names (``pruned_dtw_same``: the pruned DTW returned the baseline's)."""
+    from mocap_retrieval.bench._peers import run_peers
+
+    out: dict[str, Any] = {}
+    found = run_peers(_pose_query(qc, built), built.poses, built.pose_first, max(k, 20))
+    for name, (start, end, ms) in found.items():
+        out |= _score_pose_matches(qc, built, start, end, k, name) | {f"{name}_ms": ms}
+    s0, e0, _ = dtw_search(_pose_query(qc, built), built.poses, built.pose_first, max(k, 20))
+    start, end, _ = found["pruned_dtw"]
+    out["pruned_dtw_same"] = s0.tolist() == start.tolist() and e0.tolist() == end.tolist()
+    return out
+
+
+def _peer_columns(r: dict[str, Any], suffix: str = "") -> dict[str, Any]:
+    """Table columns of the peers in a `run_query` result: recall at k, time and ratio (the
+    peer's time / this system's query + ranking time)."""
+    ours = max(r["query_ms"] + r["rank_ms"], 1e-6)
+    names = [n[: -len("_ms")] for n in r if n.endswith("_ms") and f"{n[:-3]}_found" in r]
+    out: dict[str, Any] = {}
+    for n in (n for n in names if n != "dtw"):
+        out[f"{n}_recall{suffix}"] = _frac(r[f"{n}_found"], r["n_gt"])
+        out[f"{n}_ms{suffix}"] = r[f"{n}_ms"]
+        out[f"{n}_ratio{suffix}"] = r[f"{n}_ms"] / ours
+    return out
 
 
 # -- main -----------------------------------------------------------------------------------
@@ -588,6 +632,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--only", nargs="*", help="query class names to run")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--no-large", action="store_true", help="skip the large database")
+    parser.add_argument("--no-peers", dest="peers", action="store_false",
+                        help="skip the DTW baseline's peers (bench/_peers.py)")  # fmt: skip
     args = parser.parse_args(argv)
     if not (DATA / "annotations").is_dir():
         print(f"no annotated data under {DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
@@ -610,7 +656,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     details: dict[str, Any] = {}
     for i, qc in enumerate(queries):
         _log(f"query {qc.name}")
-        r = run_query(qc, d20, repeat=repeat, dtw=not args.quick or i < 3)
+        r = run_query(qc, d20, repeat=repeat, dtw=not args.quick or i < 3,
+                      peers=args.peers and (not args.quick or i < 3))  # fmt: skip
         row: dict[str, Any] = {
             "query": qc.name,
             "recall": _frac(r["found"], r["n_gt"]),
@@ -628,7 +675,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         details[qc.name] = {"d20": r, "why": qc.why, "spec": qc.query,
                             "example": [qc.example_file, *_example_range(qc, d20)[1:]]}  # fmt: skip
         if large is not None:
-            rl = run_query(qc, large, repeat=repeat, dtw=True)
+            rl = run_query(qc, large, repeat=repeat, dtw=True, peers=args.peers)
             details[qc.name]["large"] = rl
             row.update({
                 "P_large": _frac(rl["relevant"], rl["hits"]),
@@ -651,6 +698,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "dtw_ms": r["dtw_ms"],
                 "dtw_ratio": r["dtw_ms"] / max(r["query_ms"] + r["rank_ms"], 1e-6),
             })  # fmt: skip
+        row.update(_peer_columns(r))
+        if large is not None:
+            row.update(_peer_columns(details[qc.name]["large"], "_large"))
         row.update({"scan_ms": r["scan_ms"], "scan_ratio": r["scan_ratio"],
                     "scan_same": r["scan_same"]})  # fmt: skip
         pf = qc.paper_figures
