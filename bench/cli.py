@@ -42,6 +42,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "concurrent clients against the gRPC service",
     ),
     "viewer": ("mocap_retrieval.bench.bench_viewer", "offscreen render and playback frame rate"),
+    "tables": (
+        "mocap_retrieval.bench._tables",
+        "rewrite bench/README.md's generated tables from results/*.json (--check: compare)",
+    ),
 }
 
 

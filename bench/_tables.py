@@ -1,0 +1,150 @@
+"""``mocap bench tables [--check]``: the tables of bench/README.md, generated from results/*.json.
+
+Contract
+--------
+A generated table sits in bench/README.md between ``<!-- table:NAME -->`` and
+``<!-- /table:NAME -->``; `TABLES` maps NAME to the function rendering it (Markdown) from the
+JSON files under ``bench/results/`` (`RESULTS_DIR`). ``mocap bench tables`` rewrites those
+sections; ``--check`` writes nothing and exits 1 when a section differs from its rendering
+(``tests/bench/test_tables.py`` runs that check, so a README table cannot drift from its JSON).
+Text outside the markers is left as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from mocap_retrieval.bench._report import RESULTS_DIR
+
+__all__ = ["README", "TABLES", "check", "render", "render_readme"]
+
+README = Path(__file__).with_name("README.md")
+_SECTION = re.compile(
+    r"(<!-- table:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /table:(?P=name) -->)", re.DOTALL
+)
+
+
+def _load(results: Path, name: str) -> dict[str, Any]:
+    return dict(json.loads((results / f"{name}.json").read_text()))
+
+
+def _ms(v: float) -> str:
+    return f"{v:.2f}" if v < 10 else f"{v:.0f}"
+
+
+def _x(v: float) -> str:
+    return f"x{v:.1f}" if v < 10 else f"x{v:,.0f}"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _retrieval(results: Path) -> str:
+    """``results/retrieval.json``: the retrieval core on the real AMC collection and 1M frames."""
+    d = _load(results, "retrieval")
+    rows = d["rows"]
+    head = [""] + [f"{r['collection']} ({r['frames']:,} frames)" for r in rows]
+    body = [
+        ["retrieval per query, median / p95"]
+        + [f"{r['index_ms_median']:.2f} / {r['index_ms_p95']:.2f} ms" for r in rows],
+        ["segment scan without the index, median"]
+        + [f"{r['scan_ms_median']:.2f} ms (index {r['speedup_median']:.1f}x faster)" for r in rows],
+        ["ranking 100 hits"] + [f"{r['rank_100_hits_ms']:.2f} ms" for r in rows],
+        ["index size on disk / in memory (lower index)"]
+        + [f"{r['lower_disk_B_per_frame']:.2f} / {r['lower_mem_B_per_frame']:.1f} B/frame"
+           for r in rows],
+    ]  # fmt: skip
+    return _table(head, body) + f"\nMeasured {d['machine']['date']}.\n"
+
+
+#: The peers in table order, with their labels.
+_PEERS = (
+    ("dtw", "unpruned DTW (numba)"),
+    ("dtaidistance", "dtaidistance (C)"),
+    ("pruned_dtw", "pruned DTW (numba, exact)"),
+    ("stumpy", "stumpy MASS (z-norm. ED)"),
+)
+
+
+def _peers(results: Path) -> str:
+    """``results/quality-peers.json``: this system beside the DTW baseline and its peers."""
+    d = _load(results, "quality-peers")
+    head = ["query", "db", "ours R / ms"] + [f"{label} R / ms (x ours)" for _, label in _PEERS]
+    body = []
+    for name, q in d["meta"]["queries"].items():
+        for db in ("d20", "large"):
+            r = q.get(db)
+            if r is None or "dtw_ms" not in r:
+                continue
+            ours = r["query_ms"] + r["rank_ms"]
+            ours_cell = f"{r['found']}/{r['n_gt']} / {_ms(ours)}"
+            cells = [name, "D20" if db == "d20" else "1M", ours_cell]
+            for p, _ in _PEERS:
+                if f"{p}_ms" not in r:
+                    cells.append("—")
+                    continue
+                ms = r[f"{p}_ms"]
+                cells.append(f"{r[p + '_found']}/{r['n_gt']} / {_ms(ms)} ({_x(ms / ours)})")
+            body.append(cells)
+    return _table(head, body) + (f"\nMeasured {d['machine']['date']}; {d['meta'].get('load', '')}"
+                                 .rstrip("; ") + ".\n")  # fmt: skip
+
+
+#: NAME -> renderer(results_dir) -> Markdown.
+TABLES: dict[str, Callable[[Path], str]] = {"retrieval": _retrieval, "peers": _peers}
+
+
+def render(name: str, results: Path = RESULTS_DIR) -> str:
+    """The Markdown of table `name` from the JSON under `results`."""
+    return TABLES[name](results)
+
+
+def render_readme(text: str, results: Path = RESULTS_DIR) -> str:
+    """`text` with every marked section replaced by its rendering.
+
+    Raises
+    ------
+    KeyError
+        A marker names a table that `TABLES` does not know.
+    """
+
+    def sub(m: re.Match[str]) -> str:
+        return m.group(1) + render(m.group("name"), results) + m.group(4)
+
+    return _SECTION.sub(sub, text)
+
+
+def check(readme: Path = README, results: Path = RESULTS_DIR) -> list[str]:
+    """Names of the marked tables of `readme` that differ from their rendering."""
+    text = readme.read_text()
+    return [m.group("name") for m in _SECTION.finditer(text)
+            if m.group("body") != render(m.group("name"), results)]  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Rewrite (or with ``--check`` compare) the generated tables; returns the exit code."""
+    ap = argparse.ArgumentParser(prog="mocap bench tables", description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 when a table has drifted")
+    ap.add_argument("--readme", type=Path, default=README)
+    args = ap.parse_args(argv)
+    if args.check:
+        drifted = check(args.readme)
+        for n in drifted:
+            print(f"{args.readme}: table {n!r} differs from bench/results (run "
+                  "`mocap bench tables`)", file=sys.stderr)  # fmt: skip
+        return 1 if drifted else 0
+    args.readme.write_text(render_readme(args.readme.read_text()))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

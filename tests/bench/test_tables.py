@@ -1,0 +1,36 @@
+"""bench/README.md's generated tables equal their rendering from bench/results/*.json."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from mocap_retrieval.bench import _tables
+
+RESULTS = Path(__file__).resolve().parents[2] / "bench" / "results"
+
+
+def test_readme_tables_match_the_results() -> None:
+    text = _tables.README.read_text()
+    names = [m.group("name") for m in _tables._SECTION.finditer(text)]
+    assert "retrieval" in names  # the markers are there, so the check below checks something
+    assert set(names) <= set(_tables.TABLES)
+    assert _tables.check(_tables.README, RESULTS) == [], "run `mocap bench tables`"
+
+
+def test_a_changed_figure_is_drift(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    shutil.copytree(RESULTS, results, ignore=shutil.ignore_patterns("cache", "*.png"))
+    readme = tmp_path / "README.md"
+    readme.write_text(_tables.render_readme(_tables.README.read_text(), results))
+    assert _tables.check(readme, results) == []
+    d = json.loads((results / "retrieval.json").read_text())
+    d["rows"][0]["index_ms_median"] *= 3
+    (results / "retrieval.json").write_text(json.dumps(d))
+    assert _tables.check(readme, results) == ["retrieval"]
+    assert _tables.main(["--check", "--readme", str(readme)]) == 0  # the real results: no drift
+    readme.write_text(_tables.render_readme(readme.read_text(), results))
+    assert _tables.check(readme, results) == []
+    outside = readme.read_text().split("<!-- table:retrieval -->")[0]
+    assert outside == _tables.README.read_text().split("<!-- table:retrieval -->")[0]
