@@ -15,7 +15,7 @@ matches of a query of shape (m, 48), and returns ``(start, end, cost)`` like
     ``best_path``. (Its ``SubsequenceAlignment`` class would square the Euclidean cost: it does
     not pass ``inner_dist`` to the C kernel.)
 (b) `pruned_search`: the baseline's recursion pruned UCR-Suite style, in numba: a best-so-far
-    threshold (an upper bound from diagonal, i.e. Euclidean, alignments of k windows), a
+    threshold (from an upper bound by diagonal, i.e. Euclidean, alignments of k windows), a
     lower bound per frame (LB_Keogh with the whole query's envelope, since the warping is
     unconstrained: the distance of a frame to the query's bounding box) and early abandoning
     of every DP cell whose accumulated cost exceeds the threshold. Exact: it returns the
@@ -146,7 +146,9 @@ def _njit_upper_bound(q, x, doc_first, k):  # type: ignore[no-untyped-def]
 @njit(cache=True, nogil=True)
 def _njit_pruned_dtw(q, x, doc_first, tau_m, box_lo, box_hi):  # type: ignore[no-untyped-def]
     """The baseline's recursion with every cell above `tau_m` (path cost, not divided by m)
-    abandoned; cells at or below it are computed exactly as the baseline does."""
+    abandoned; cells at or below it are computed exactly as the baseline does. Rows above the
+    highest live row of the previous column can only live through the row below them in this
+    column, so a column stops at its first dead row above that."""
     m, d = q.shape
     n = x.shape[0]
     inf = np.inf
@@ -158,9 +160,10 @@ def _njit_pruned_dtw(q, x, doc_first, tau_m, box_lo, box_hi):  # type: ignore[no
     cs = np.zeros(m, dtype=np.int64)
     for di in range(doc_first.shape[0] - 1):
         lo, hi = doc_first[di], doc_first[di + 1]
-        prev[:] = inf
+        top_prev = -1  # highest live row of the previous column (-1: none)
         for j in range(lo, hi):
-            # LB_Keogh with the query's envelope: no cell of column j costs less than this
+            # LB_Keogh with the query's envelope: no cell of column j costs less than this;
+            # shrunk a little as the cells sum float32 squares, the bound float64 ones
             lb2 = 0.0
             for c in range(d):
                 v = x[j, c]
@@ -168,22 +171,25 @@ def _njit_pruned_dtw(q, x, doc_first, tau_m, box_lo, box_hi):  # type: ignore[no
                     lb2 += (v - box_hi[c]) * (v - box_hi[c])
                 elif v < box_lo[c]:
                     lb2 += (box_lo[c] - v) * (box_lo[c] - v)
-            # shrunk a little: the cells sum float32 squares, the bound float64 ones
             lb = math.sqrt(lb2) * (1.0 - 1e-5)
+            top_cur = -1
             for i in range(m):
                 if i == 0:
                     best = 0.0
                     bs = j
                 else:
+                    if i > top_prev + 1 and cur[i - 1] == inf:
+                        break  # this row and all above are dead
                     best = cur[i - 1]
                     bs = cs[i - 1]
-                    if j > lo:
-                        if prev[i - 1] <= best:
-                            best = prev[i - 1]
-                            bs = ps[i - 1]
-                        if prev[i] < best:
-                            best = prev[i]
-                            bs = ps[i]
+                    p1 = prev[i - 1] if i - 1 <= top_prev else inf
+                    p0 = prev[i] if i <= top_prev else inf
+                    if p1 <= best:
+                        best = p1
+                        bs = ps[i - 1]
+                    if p0 < best:
+                        best = p0
+                        bs = ps[i]
                 if best + lb > tau_m:  # dead without evaluating the cell (also best = inf)
                     cur[i] = inf
                     continue
@@ -192,11 +198,16 @@ def _njit_pruned_dtw(q, x, doc_first, tau_m, box_lo, box_hi):  # type: ignore[no
                     diff = q[i, c] - x[j, c]
                     acc += diff * diff
                 val = best + math.sqrt(acc)
-                cur[i] = val if val <= tau_m else inf
-                cs[i] = bs
-            if cur[m - 1] < inf:
+                if val <= tau_m:
+                    cur[i] = val
+                    cs[i] = bs
+                    top_cur = i
+                else:
+                    cur[i] = inf
+            if top_cur == m - 1:
                 cost[j] = cur[m - 1] / m
                 start[j] = cs[m - 1]
+            top_prev = top_cur
             prev, cur = cur, prev
             ps, cs = cs, ps
     return cost, start
@@ -208,7 +219,8 @@ def pruned_search(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray, k
     Exactness: every end whose cost is at most the threshold tau is computed exactly; the
     baseline's greedy selection visits ends in cost order, so when its k-th pick among those
     ends costs at most tau, it saw exactly what the unpruned selection sees. Otherwise tau is
-    raised fourfold (at the end to infinity, the unpruned search) and the search rerun.
+    doubled (after six passes: infinity, the unpruned search) and the search rerun. tau
+    starts at an upper bound of the k-th pick (diagonal alignments of windows).
 
     Parameters and returns as ``bench._baselines.dtw_search``.
     """
@@ -217,8 +229,11 @@ def pruned_search(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray, k
     k = int(k)
     box_lo = q.min(axis=0).astype(np.float64)
     box_hi = q.max(axis=0).astype(np.float64)
-    tau = float(_njit_upper_bound(q, poses, doc_first, k))
-    for _ in range(4):
+    ub = float(_njit_upper_bound(q, poses, doc_first, k))
+    # best-so-far: the upper bound itself (measured on D20: the k-th pick costs 0.8 of it, so
+    # starting lower costs more failed passes than it saves)
+    tau = ub
+    for _ in range(6):
         # the kernel keeps cells <= tau_m; a hair above tau so rounding of cost = v / m
         # never drops an end whose cost is <= tau
         tau_m = tau * m * (1 + 1e-9) if math.isfinite(tau) else np.inf
@@ -228,7 +243,7 @@ def pruned_search(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray, k
             return start[ends], ends + 1, cost[ends]
         if not math.isfinite(tau):
             return start[ends], ends + 1, cost[ends]
-        tau = tau * 4 if tau > 0 else 1e-3
+        tau = tau * 2 if tau > 0 else 1e-3
     cost, start = _njit_pruned_dtw(q, poses, doc_first, np.inf, box_lo, box_hi)
     ends = top_k_ends(cost, start, k)
     return start[ends], ends + 1, cost[ends]
