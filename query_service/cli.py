@@ -40,6 +40,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
     p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
     p.add_argument("--shards", type=int, help="shards of a new database (default 1)")
+    p.add_argument("--cluster", help="read and evaluate on a Dask cluster: tcp://HOST:8786 "
+                   "or local:N (docs/cluster.md)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_index)
 
@@ -184,7 +186,16 @@ def cmd_index(args: argparse.Namespace) -> int:
             skipped += 1
 
     try:
-        if jobs <= 1:
+        if getattr(args, "cluster", None):
+            from mocap_retrieval.indexer.cluster import ingest_on_cluster
+
+            a, s, fl, fr, sg = ingest_on_cluster(
+                args.cluster, db, todo, lambda f: _options_for(f, options),
+                on_done=lambda f: progress.step(f.name),
+            )  # fmt: skip
+            added, skipped, frames, segments = added + a, skipped + s, frames + fr, segments + sg
+            failed.extend(fl)
+        elif jobs <= 1:
             for f in todo:
                 try:
                     store(f, _prepare(str(f), db_path, _options_for(f, options)))
