@@ -48,3 +48,39 @@ def test_cluster_ingest_stores_what_a_plain_index_stores(tmp_path: Path) -> None
             assert np.array_equal(a.bits(doc), b.bits(doc))
     again = _index(tmp_path / "dask", "--cluster", "local:2")
     assert (again["added"], again["skipped"]) == (0, 4)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
+    """One of two worker processes is killed (SIGKILL) when the first file is committed: the
+    scheduler reruns its work on the other; every file is stored once, none failed."""
+    import os
+    import signal
+
+    from distributed import Client, LocalCluster
+    from mocap_retrieval.indexer.cluster import ingest_on_cluster
+    from mocap_retrieval.indexer.feature_set import load_feature_set
+
+    files = sorted(SAMPLE.glob("*.amc"))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
+        pids = sorted(client.run(os.getpid).values())
+        killed: list[int] = []
+
+        def kill_one(_: Path) -> None:
+            if not killed:
+                killed.append(pids[0])
+                os.kill(pids[0], signal.SIGKILL)
+
+        db = Database.create(tmp_path / "db", load_feature_set(None))
+        try:
+            added, skipped, failed, frames, _ = ingest_on_cluster(
+                cluster.scheduler_address, db, files, lambda f: {}, on_done=kill_one
+            )
+            docs = [d.doc for d in db.documents()]
+        finally:
+            db.close()
+    assert killed
+    assert (added, skipped, failed) == (4, 0, [])
+    assert len(docs) == len(set(docs)) == 4
+    assert frames == 7845  # the four takes' frames, as a plain `mocap index` counts them
