@@ -50,6 +50,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "SIGKILL shards and the front door during ingest: no loss, no orphans (not in CI)",
     ),
     "viewer": ("mocap_retrieval.bench.bench_viewer", "offscreen render and playback frame rate"),
+    "tables": (
+        "mocap_retrieval.bench._tables",
+        "rewrite bench/README.md's generated tables from results/*.json (--check: compare)",
+    ),
 }
 
 
