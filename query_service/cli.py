@@ -216,7 +216,7 @@ def cmd_index(args: argparse.Namespace) -> int:
 
             a, s, fl, fr, sg = ingest_on_cluster(
                 args.cluster, db, todo, lambda f: _options_for(f, options),
-                on_done=lambda f: progress.step(f.name),
+                on_done=lambda f: bar.step(label=f.name),
             )  # fmt: skip
             added, skipped, frames, segments = added + a, skipped + s, frames + fr, segments + sg
             failed.extend(fl)
