@@ -33,6 +33,8 @@ __all__ = [
     "SpecError",
     "TooManyHitsError",
     "UnknownFeatureError",
+    "bounded",
+    "client_paths",
     "error_json",
 ]
 
@@ -48,6 +50,9 @@ REASONS: Mapping[str, str] = {
     "TOO_MANY_HITS": "RESOURCE_EXHAUSTED",
     "QUERY_TOO_DEEP": "RESOURCE_EXHAUSTED",
     "INGEST_TOO_LARGE": "RESOURCE_EXHAUSTED",
+    "MEMORY_BUDGET_EXCEEDED": "RESOURCE_EXHAUSTED",
+    "EXAMPLE_TOO_LARGE": "RESOURCE_EXHAUSTED",
+    "PARSE_LIMIT_EXCEEDED": "RESOURCE_EXHAUSTED",
     "PATH_OUTSIDE_ROOTS": "PERMISSION_DENIED",
     "MISSING_TOKEN": "UNAUTHENTICATED",
     "INVALID_TOKEN": "UNAUTHENTICATED",
@@ -155,6 +160,28 @@ class FeatureSetMismatchError(MocapError, ValueError):
     """Features (an example's, a learned query's, a database's) from another feature set."""
 
     reason = "FEATURE_SET_MISMATCH"
+
+
+#: Longest error message and metadata value sent to a client, characters: a message that
+#: echoes a huge input must not overflow gRPC's trailer limit (8 KiB by default).
+MAX_MESSAGE = 500
+
+
+def bounded(text: object, limit: int = MAX_MESSAGE) -> str:
+    """`text` cut to `limit` characters (the cut marked with "…")."""
+    out = str(text)
+    return out if len(out) <= limit else out[: limit - 1] + "…"
+
+
+def client_paths(text: str, mapping: Mapping[str, str]) -> str:
+    """`text` with each server-side path of `mapping` replaced by the client's name for it.
+
+    The longest paths are replaced first, so a folder never replaces part of a file's path.
+    """
+    for server in sorted(mapping, key=len, reverse=True):
+        if server:
+            text = text.replace(server, mapping[server])
+    return text
 
 
 def error_json(reason: str, message: str, metadata: Mapping[str, Any] | None = None) -> dict:

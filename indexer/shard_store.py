@@ -20,21 +20,25 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
+import tempfile
 import threading
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import _storage
 from .engine import QueryResult, example_bits, search_shard
-from .errors import DocumentNotFoundError, MocapError
+from .errors import BadMotionFileError, DocumentNotFoundError, MocapError, bounded, client_paths
 from .feature_set import FeatureSet
+from .identity import DOC_ID_DIGITS, content_key
+from .isolate import IsolationLimits, run_isolated
 from .shard import CATALOG, Document, Shard, ShardError, prepare_file
 from .spec import BitsExample, DocExample, QuerySpec
 
-__all__ = ["IngestOutcome", "ShardStore"]
+__all__ = ["IngestOutcome", "ShardStore", "display_path"]
 
 _UPLOADS = "uploads"
 
@@ -55,8 +59,13 @@ class ShardStore:
         self.shard = shard
         self.path = Path(shard.path)
         self._ingest_lock = threading.Lock()
-        (self.path / _UPLOADS).mkdir(exist_ok=True)
-        _storage.clean_temporaries(self.path / _UPLOADS)
+        uploads = self.path / _UPLOADS
+        uploads.mkdir(exist_ok=True)
+        for stale in uploads.iterdir():  # copies of uploads a killed process was reading
+            if stale.is_dir() and not stale.is_symlink():
+                shutil.rmtree(stale, ignore_errors=True)
+            else:
+                stale.unlink(missing_ok=True)
 
     @classmethod
     def open_or_create(cls, path: str | Path, feature_set: FeatureSet) -> ShardStore:
@@ -127,65 +136,112 @@ class ShardStore:
         skeleton: bytes | None = None,
         skeleton_name: str = "",
         content_sha256: str = "",
+        isolation: IsolationLimits | None = None,
+        cancelled: Callable[[], bool] = lambda: False,
     ) -> IngestOutcome:
         """Add an uploaded file (see the module docstring).
+
+        Parameters
+        ----------
+        data, skeleton : bytes
+            The file's and its ASF's bytes.
+        path : str
+            The client's name of the file: stored (cleaned by `display_path`) and shown.
+        skeleton_name : str
+            Shown only: the skeleton's *content* is its identity, not its name.
+        isolation : IsolationLimits, optional
+            Read the file in a limited child process (`indexer.isolate`); None: in this
+            process (trusted callers, tests).
+        cancelled : callable
+            True once the client is gone: the reader process is killed.
 
         Raises
         ------
         MocapError
-            ``MALFORMED_REQUEST`` for a digest that does not match `data`; the reader's
-            ``MotionFormatError`` for a file that cannot be read.
+            ``MALFORMED_REQUEST`` for a digest that does not match `data`;
+            ``BAD_MOTION_FILE`` for a file that cannot be read (the reader's message, with
+            the client's name instead of the upload copy's path); ``PARSE_LIMIT_EXCEEDED``
+            when reading it passes the isolation limits.
         """
         sha = hashlib.sha256(data).hexdigest()
         if content_sha256 and content_sha256 != sha:
             raise MocapError("the file's bytes do not match content_sha256 (truncated upload?)",
                              field="content_sha256")  # fmt: skip
-        name = _safe_name(path, "motion")
-        folder = self.path / _UPLOADS / sha
-        with self._ingest_lock:
-            folder.mkdir(parents=True, exist_ok=True)
+        shown = display_path(path) or "motion"
+        suffix = _suffix(shown)
+        if suffix == ".amc" and not skeleton:
+            raise BadMotionFileError(f"{shown}: an AMC upload needs its ASF skeleton (send its "
+                                     "bytes as the header's skeleton)", path=shown)  # fmt: skip
+        skel_sha = hashlib.sha256(skeleton).hexdigest() if skeleton else None
+        key = content_key(sha, {}, skel_sha)
+        existing = self.shard.find_key(key)
+        if existing is not None:
+            return _outcome("skipped", shown, self.shard.document(existing))
+        # a private folder per upload, fixed file names: no client name reaches the disk, and
+        # two uploads of the same bytes never share (or delete) each other's copy
+        folder = Path(tempfile.mkdtemp(prefix=f"{sha[:16]}-", dir=self.path / _UPLOADS))
+        try:
+            target = folder / f"motion{suffix}"
+            target.write_bytes(data)
+            options: dict[str, Any] = {}
+            if skeleton:
+                (folder / "skeleton.asf").write_bytes(skeleton)
+                options["skeleton"] = str(folder / "skeleton.asf")
+            names = {str(target): shown, str(folder): "<upload>",
+                     str(folder / "skeleton.asf"): skeleton_name or "skeleton"}  # fmt: skip
             try:
-                target = folder / name
-                _storage.write_atomic(target, data)
-                options: dict[str, Any] = {}
-                if skeleton:
-                    skel = folder / _safe_name(skeleton_name, "skeleton.asf")
-                    _storage.write_atomic(skel, skeleton)
-                    options["skeleton"] = str(skel)
-                from .identity import file_identity
+                if isolation is None:
+                    prep = _prepare(target, self.feature_set.to_dict(), options)
+                else:
+                    definition = self.feature_set.to_dict()
+                    prep = run_isolated(_prepare, target, definition, options, what=shown,
+                                        limits=isolation, cancelled=cancelled)  # fmt: skip
+            except MocapError as exc:
+                raise MocapError(client_paths(exc.message, names), reason=exc.reason,
+                                 **{k: client_paths(v, names) for k, v in exc.metadata.items()}
+                                 ) from None  # fmt: skip
+            except (ValueError, OSError) as exc:  # the reader's errors, with the client's name
+                raise BadMotionFileError(client_paths(str(exc), names), path=shown) from None
+            stored = {"skeleton": display_path(skeleton_name) or "skeleton.asf"} if skeleton else {}
+            prep = replace(prep, path=shown, key=key, doc=key[:DOC_ID_DIGITS],
+                           options=json.dumps(stored, sort_keys=True))  # fmt: skip
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)  # the arrays are what is kept
+        doc, added = self.shard.add_prepared(prep)  # holds the shard's lock briefly
+        return _outcome("added" if added else "skipped", shown, self.shard.document(doc))
 
-                existing = self.shard.find_key(file_identity(target, options).key)
-                if existing is not None:
-                    return _outcome("skipped", path, self.shard.document(existing))
-                prep = prepare_file(target, self.feature_set, **options)
-                shown = {"skeleton": skeleton_name} if skeleton else {}
-                prep = replace(prep, path=path, options=json.dumps(shown, sort_keys=True))
-                doc, added = self.shard.add_prepared(prep)
-            finally:
-                for p in folder.iterdir():  # the arrays are stored: the copy is not needed
-                    p.unlink(missing_ok=True)
-                folder.rmdir()
-            return _outcome("added" if added else "skipped", path, self.shard.document(doc))
+    def ingest_path(
+        self, path: Path, skeleton: Path | None = None, roots: Sequence[Path] | None = None
+    ) -> list[IngestOutcome]:
+        """Add a file or every motion file under a folder (the shard's own disk).
 
-    def ingest_path(self, path: Path, skeleton: Path | None = None) -> list[IngestOutcome]:
-        """Add a file or every motion file under a folder (the shard's own disk)."""
-        from mocap_retrieval.plugins import find_reader
+        With `roots`, every file (symlinks resolved) must lie in them (the one folder-walk
+        rule, `plugins.motion_files`), and an AMC's ASF is looked for only inside them.
+        """
+        from mocap_retrieval.plugins import motion_files
+        from mocap_retrieval.plugins.asfamc import find_skeleton
 
-        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        try:
+            files = motion_files([path], roots=roots)
+        except FileNotFoundError:
+            shown = display_path(str(path))
+            raise MocapError(f"{shown}: no such file or folder", reason="BAD_MOTION_FILE",
+                             path=shown) from None  # fmt: skip
         out = []
         for f in files:
-            try:
-                find_reader(f)
-            except Exception:
-                continue
-            options = {"skeleton": skeleton} if skeleton else {}
+            options: dict[str, Any] = {}
+            skel = skeleton
+            if skel is None and f.suffix.lower() == ".amc":
+                skel = find_skeleton(f, within=roots)[0]
+            if skel is not None:
+                options["skeleton"] = skel
             try:
                 doc, added = self.shard.add_file(f, **options)
                 out.append(_outcome("added" if added else "skipped", str(f),
                                     self.shard.document(doc)))  # fmt: skip
             except (ValueError, OSError) as exc:
                 out.append({"outcome": "failed", "path": str(f), "document": None,
-                            "error": str(exc)})  # fmt: skip
+                            "error": bounded(str(exc))})  # fmt: skip
         return out
 
     # ------------------------------------------------------------------ search
@@ -206,7 +262,41 @@ def _outcome(outcome: str, path: str, doc: Document) -> IngestOutcome:
     return {"outcome": outcome, "path": path, "document": doc, "error": ""}
 
 
-def _safe_name(name: str, default: str) -> str:
-    """A client's file name reduced to its last component (no folders, no dot-files)."""
-    base = Path(name.replace("\\", "/")).name.lstrip(".")
-    return base or default
+def _suffix(name: str) -> str:
+    """The motion-file extension of a client's name (lower case, ``.`` + at most 8 chars)."""
+    suffix = Path(name).suffix.lower()
+    return suffix if len(suffix) <= 9 and suffix[1:].isalnum() else ""
+
+
+def _prepare(path: Path, feature_set: dict[str, Any], options: dict[str, Any]) -> Any:
+    """`prepare_file` with the feature set given as its definition (runs in a child)."""
+    from .feature_set import feature_set_from_dict
+
+    return prepare_file(path, feature_set_from_dict(feature_set), **options)
+
+
+#: Longest stored path, characters.
+MAX_PATH_CHARS = 1024
+
+
+def display_path(name: str) -> str:
+    """A client's name for a file as it is stored and shown.
+
+    Control characters (C0, DEL, C1) become ``?``, backslashes ``/``; ``.`` and ``..``
+    components are normalised away without leaving the name's own top (``a/../../b`` ->
+    ``b``), so a stored path never climbs; cut to `MAX_PATH_CHARS`.
+    """
+    text = "".join("?" if (ord(c) < 32 or 127 <= ord(c) < 160) else c for c in str(name))
+    text = text.replace("\\", "/")
+    absolute = text.startswith("/")
+    parts: list[str] = []
+    for part in text.split("/"):
+        if part in ("", "."):
+            continue
+        if part == "..":
+            if parts:
+                parts.pop()
+            continue
+        parts.append(part)
+    out = ("/" if absolute else "") + "/".join(parts)
+    return out[:MAX_PATH_CHARS]

@@ -73,6 +73,7 @@ __all__ = [
     "PosesExample",
     "QuerySpec",
     "SketchExample",
+    "check_range",
     "parse_doc_id",
     "parse_spec",
 ]
@@ -398,7 +399,22 @@ def _example(obj: Any, where: str, limits: Limits) -> Example:
     return DocExample(parse_doc_id(obj["doc"], f"{where}.doc"), start, end)
 
 
+def check_range(start: Any, end: Any, where: str = "example", limits: Limits = LIMITS) -> None:
+    """The rule of an example's time range: each bound finite, in [0, 100 x max_example_s]
+    seconds, end after start, at most ``max_example_s`` long.
+
+    Raises
+    ------
+    SpecError
+        Naming the bound (``±inf``, ``1e308``, NaN or a negative time are refused here).
+    """
+    _range(start, end, where, limits)
+
+
 def _range(start: float | None, end: float | None, where: str, limits: Limits) -> None:
+    for key, value in (("start_s", start), ("end_s", end)):
+        if value is not None:
+            _number(value, f"{where}.{key}", 0.0, limits.max_example_s * 100)
     if start is not None and end is not None:
         if end <= start:
             raise SpecError(f"{where}: end_s ({end}) must be after start_s ({start})",

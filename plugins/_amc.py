@@ -28,11 +28,18 @@ import numpy as np
 from numba import njit
 
 from ._asf import AsfSkeleton
-from .api import MotionFormatError, SkeletonMismatchError, TruncatedFileError
+from .api import MotionFormatError, SkeletonMismatchError, TruncatedFileError, check_fps
 
 __all__ = ["AmcData", "channel_layout", "decode_amc"]
 
 DEFAULT_FPS = 120.0  # the CMU and HDM05 convention; their AMC files do not say
+
+# Structural limits, checked before decoding allocates (the fast path holds arrays of the
+# file's size): an untrusted file over them is refused with a message naming the limit.
+#: Most frames: 2.3 hours at 240 Hz.
+MAX_FRAMES = 2_000_000
+#: Longest line, bytes (a bone's values fit in ~100).
+MAX_LINE = 4_096
 _RATE = re.compile(rb":SAMPLES-PER-SECOND\s+([0-9.eE+-]+)", re.IGNORECASE)
 
 
@@ -102,6 +109,7 @@ def decode_amc(
     """
     if not data.strip():
         raise MotionFormatError(path, "empty AMC file")
+    _check_structure(data, path)
     header, start, first_line = _header(data)
     upper = [h.upper() for h in header]
     degrees = True if ":DEGREES" in upper else False if ":RADIANS" in upper else None
@@ -111,6 +119,26 @@ def decode_amc(
     if values is None:
         values = _general(data, start, first_line, skel, path, ":FULLY-SPECIFIED" in upper)
     return AmcData(header, degrees, fps, values, fast)
+
+
+def _check_structure(data: bytes, path: str | Path) -> None:
+    """Refuse binary data, a line over `MAX_LINE` or more than `MAX_FRAMES` frames, at C
+    speed before anything is allocated per line (8 bytes of scratch a line)."""
+    if b"\0" in data:
+        raise MotionFormatError(path, "not an AMC motion file (binary data)")
+    raw = np.frombuffer(data, dtype=np.uint8)
+    bounds = np.concatenate(([-1], np.flatnonzero(raw == 10), [len(data)]))
+    if int(np.diff(bounds).max()) - 1 > MAX_LINE:
+        raise MotionFormatError(path, f"a line is longer than {MAX_LINE} bytes")
+    if len(bounds) - 1 <= MAX_FRAMES:  # fewer lines than the limit: fewer frames too
+        return
+    # a frame starts with a line holding its number; bone lines start with the bone's name
+    starts = bounds[:-2] + 1
+    first = raw[starts]
+    n_frames = int(np.count_nonzero((first >= ord("0")) & (first <= ord("9"))))
+    if n_frames > MAX_FRAMES:
+        raise MotionFormatError(path, f"the file has {n_frames} frames; this reader takes at "
+                                f"most {MAX_FRAMES}")  # fmt: skip
 
 
 def _header(data: bytes) -> tuple[list[str], int, int]:
@@ -136,9 +164,7 @@ def _rate(head: bytes, path: str | Path) -> float | None:
         fps = float(match.group(1))
     except ValueError:
         fps = float("nan")
-    if not (fps > 0 and fps < 1e6):
-        raise MotionFormatError(path, f":SAMPLES-PER-SECOND must be positive, not {fps}")
-    return fps
+    return check_fps(fps, path, ":SAMPLES-PER-SECOND")
 
 
 # --------------------------------------------------------------------------------------

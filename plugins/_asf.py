@@ -11,6 +11,7 @@ conversion to metres and radians is the reader's (`AsfSkeleton.metres_per_unit`)
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -118,6 +119,16 @@ class AsfSkeleton:
         return self.root_order if name == "root" else self._by_name[name].dofs
 
 
+# Structural limits of an ASF, checked before it is parsed (an untrusted file must not cost
+# unbounded time or memory): real skeletons have ~30 bones in a few KiB.
+#: Largest ASF file, bytes.
+MAX_ASF_BYTES = 4 << 20
+#: Most bones (``begin`` blocks of ``:bonedata``).
+MAX_BONES = 1_000
+#: Longest line, bytes.
+MAX_LINE = 4_096
+
+
 def read_asf(path: str | Path) -> AsfSkeleton:
     """Read an ASF file.
 
@@ -137,6 +148,9 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     """
     path = Path(path)
     try:
+        if path.stat().st_size > MAX_ASF_BYTES:
+            raise MotionFormatError(path, f"an ASF skeleton of more than {MAX_ASF_BYTES} bytes "
+                                    "is not one this reader takes")  # fmt: skip
         data = path.read_bytes()
     except OSError as exc:
         raise MotionFormatError(path, f"cannot read the ASF skeleton: {exc.strerror}") from None
@@ -149,6 +163,15 @@ def parse_asf(data: bytes, path: str | Path = "<asf>") -> AsfSkeleton:
         raise MotionFormatError(path, "empty ASF file")
     if b"\0" in data:
         raise MotionFormatError(path, "not an ASF skeleton (binary data)")
+    if len(data) > MAX_ASF_BYTES:
+        raise MotionFormatError(path, f"an ASF skeleton of more than {MAX_ASF_BYTES} bytes is "
+                                "not one this reader takes")  # fmt: skip
+    n_bones = len(re.findall(rb"(?m)^\s*begin\b", data))
+    if n_bones > MAX_BONES:
+        raise MotionFormatError(path, f"the skeleton has {n_bones} bones; this reader takes at "
+                                f"most {MAX_BONES}")  # fmt: skip
+    if max(map(len, data.split(b"\n"))) > MAX_LINE:  # small: at most MAX_ASF_BYTES
+        raise MotionFormatError(path, f"a line is longer than {MAX_LINE} bytes")
     lines = data.decode("latin-1").splitlines()
     return _Parser(str(path), lines).parse()
 

@@ -10,6 +10,7 @@ raises a `plugins.api.MotionFormatError` subclass naming the file and the 1-base
 from __future__ import annotations
 
 import io
+import itertools
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -36,6 +37,18 @@ CHANNEL_NAMES: dict[str, tuple[str, int]] = {
     "zrotation": ("rot", 2),
 }
 _CANONICAL_CHANNEL = {k: k[0].upper() + k[1:] for k in CHANNEL_NAMES}
+
+# Structural limits, checked before the parse allocates: a header claiming more is refused
+# with a message naming the limit (an untrusted file must not cost unbounded memory or time).
+#: Most joints (ROOT, JOINT and End Site) in a hierarchy; real skeletons have < 200.
+MAX_JOINTS = 1_000
+#: Most channels over all joints (6 per joint at most).
+MAX_CHANNELS = 6 * MAX_JOINTS
+#: Most frames (``Frames:``): 2.3 hours at 240 Hz.
+MAX_FRAMES = 2_000_000
+#: Longest hierarchy line, bytes (joint names, CHANNELS lists, OFFSETs are short).
+MAX_HEADER_LINE = 4_096
+_JOINT_WORD = re.compile(rb"\b(?:ROOT|JOINT|End)\b", re.IGNORECASE)
 
 
 @dataclass
@@ -148,6 +161,7 @@ def parse_bvh(path: Path, data: bytes) -> BvhFile:
         raise MotionFormatError(path, "the file is empty")
     m = _MOTION_RE.search(data)
     header_end = m.start() if m else len(data)
+    _check_header(path, data[:header_end])
     joints = _parse_hierarchy(path, _decode(path, data[:header_end]), motion_found=m is not None)
     if m is None:  # _parse_hierarchy has raised already; this keeps the type checker informed
         raise TruncatedFileError(path, "no MOTION section", line=_line_of(data, len(data)))
@@ -157,6 +171,9 @@ def parse_bvh(path: Path, data: bytes) -> BvhFile:
         n_channels += len(j.channels)
     if n_channels == 0:
         raise SkeletonMismatchError(path, "the hierarchy declares no CHANNELS at all")
+    if n_channels > MAX_CHANNELS:
+        raise MotionFormatError(path, f"the hierarchy declares {n_channels} channels; this "
+                                f"reader takes at most {MAX_CHANNELS}")  # fmt: skip
 
     pos = m.end()
     fm = _FRAMES_RE.match(data, pos)
@@ -174,6 +191,9 @@ def parse_bvh(path: Path, data: bytes) -> BvhFile:
         raise MotionFormatError(
             path, f"'Frames:' is negative ({frames})", line=_line_of(data, fm.start(1))
         )
+    if frames > MAX_FRAMES:
+        raise MotionFormatError(path, f"'Frames: {frames}' is more than this reader takes "
+                                f"({MAX_FRAMES})", line=_line_of(data, fm.start(1)))  # fmt: skip
     pos = fm.end()
     tm = _FRAME_TIME_RE.match(data, pos)
     if tm is None:
@@ -191,6 +211,17 @@ def parse_bvh(path: Path, data: bytes) -> BvhFile:
     first_line = _line_of(data, body_start)
     values = _parse_motion(path, data[body_start:], n_channels, frames, first_line)
     return BvhFile(joints, values, n_channels, frames, frame_time, time_text, first_line)
+
+
+def _check_header(path: Path, head: bytes) -> None:
+    """Refuse a hierarchy over `MAX_JOINTS` joints or with a line over `MAX_HEADER_LINE`
+    bytes, before it is tokenised (the tokeniser's cost grows with both)."""
+    n_joints = sum(1 for _ in itertools.islice(_JOINT_WORD.finditer(head), MAX_JOINTS + 1))
+    if n_joints > MAX_JOINTS:
+        raise MotionFormatError(path, f"the hierarchy has more than {MAX_JOINTS} joints, "
+                                "more than this reader takes")  # fmt: skip
+    if max((len(line) for line in head.split(b"\n")), default=0) > MAX_HEADER_LINE:
+        raise MotionFormatError(path, f"a hierarchy line is longer than {MAX_HEADER_LINE} bytes")
 
 
 def _eof_or(path: Path, data: bytes, pos: int, problem: str) -> MotionFormatError:

@@ -20,6 +20,7 @@ This module imports py-c3d at its top; `plugins.c3d` imports it lazily inside ``
 from __future__ import annotations
 
 import io
+import math
 import struct
 import warnings
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ from typing import Any
 import c3d  # the py-c3d package (absolute import; this module is plugins._c3d_io)
 import numpy as np
 
-from .api import MotionFormatError, TruncatedFileError, UnsupportedFormatError
+from .api import MotionFormatError, TruncatedFileError, UnsupportedFormatError, check_fps
 
 __all__ = ["PROCESSORS", "RawC3d", "read_raw"]
 
@@ -150,8 +151,8 @@ class _Params(c3d.c3d.Manager):  # type: ignore[misc,name-defined]
                 return [s.strip() for s in np.ravel(param.string_array)]
             if kind == "floats":
                 return [float(v) for v in np.ravel(param.float_array)]
-        except (ValueError, TypeError, IndexError, AssertionError, struct.error):
-            return None
+        except (ValueError, TypeError, IndexError, AssertionError, OverflowError, struct.error):
+            return None  # a float where an int belongs (inf, NaN), a short record, ...
         raise ValueError(kind)
 
     @staticmethod
@@ -159,6 +160,14 @@ class _Params(c3d.c3d.Manager):  # type: ignore[misc,name-defined]
         if param.bytes_per_element == 1:
             return int(param.int8_value)
         return int(param.uint16_value)
+
+
+# Structural limits, checked before the point data is decoded (an untrusted file must not
+# cost unbounded memory): a header claiming more is refused with a message naming the limit.
+#: Most 3D points (markers) per frame.
+MAX_POINTS = 4_096
+#: Most frames: 2.3 hours at 240 Hz.
+MAX_FRAMES = 2_000_000
 
 
 def _fail(path: Path, problem: str) -> MotionFormatError:
@@ -333,11 +342,16 @@ def read_raw(path: Path) -> RawC3d:
     rate = params.value("POINT:RATE", "float")
     if rate is None or not np.isfinite(rate) or rate <= 0:
         rate = float(header.frame_rate)
+    rate = check_fps(rate, path, "POINT:RATE")
+    if n_points > MAX_POINTS:
+        raise MotionFormatError(path, f"POINT:USED is {n_points}; this reader takes at most "
+                                f"{MAX_POINTS} markers")  # fmt: skip
 
     # Analog words per frame: ANALOG:USED x (ANALOG:RATE / POINT:RATE) per the standard, or
     # the header's count; where they disagree the one that fits the file size wins below.
     a_used = params.value("ANALOG:USED", "uint16") or 0
     a_rate = params.value("ANALOG:RATE", "float") or 0.0
+    a_rate = a_rate if math.isfinite(a_rate) and 0 < a_rate <= 1e6 else 0.0
     per_frame = round(a_rate / rate) if rate > 0 and a_rate > 0 else 0
     analog_options = [a_used * per_frame, int(header.analog_count)]
 
@@ -372,6 +386,9 @@ def read_raw(path: Path) -> RawC3d:
         raise MotionFormatError(
             path, f"zero frames (header frames {header.first_frame}..{header.last_frame})"
         )
+    if n_declared > MAX_FRAMES:
+        raise MotionFormatError(path, f"the file declares {n_declared} frames; this reader "
+                                f"takes at most {MAX_FRAMES}")  # fmt: skip
     n_frames = n_declared
     n_fit, rest = divmod(available, frame_bytes)
     if n_fit < n_declared:

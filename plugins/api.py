@@ -38,6 +38,8 @@ __all__ = [
     "CANONICAL_JOINTS",
     "CANONICAL_PARENTS",
     "JOINT_DESCRIPTIONS",
+    "MAX_FPS",
+    "MIN_FPS",
     "MIRROR_JOINTS",
     "FeatureType",
     "FeatureUnavailableError",
@@ -50,6 +52,7 @@ __all__ = [
     "SourceSkeleton",
     "TruncatedFileError",
     "UnsupportedFormatError",
+    "check_fps",
     "mirror_joint_name",
 ]
 
@@ -132,6 +135,26 @@ MIRROR_JOINTS: Mapping[str, str] = MappingProxyType(
 # --------------------------------------------------------------------------------------
 # Errors
 # --------------------------------------------------------------------------------------
+#: The frame rates a motion may have, frames per second: (MIN_FPS, MAX_FPS]. A rate outside
+#: (1e300 from a BVH's Frame Time, 0 or inf from a C3D's POINT:RATE) is a broken header, and
+#: would make frame <-> second conversions overflow or allocate absurd ranges.
+MIN_FPS = 1e-3
+MAX_FPS = 10_000.0
+
+
+def check_fps(fps: float, path: str | Path, where: str = "frame rate") -> float:
+    """`fps` as float if in (`MIN_FPS`, `MAX_FPS`]; else `MotionFormatError` naming `where`."""
+    try:
+        value = float(fps)
+    except (TypeError, ValueError, OverflowError):
+        value = math.nan
+    if not (MIN_FPS < value <= MAX_FPS):
+        raise MotionFormatError(
+            path, f"the {where} {fps!r} fps is not in ({MIN_FPS:g}, {MAX_FPS:g}]; pass fps="
+        )
+    return value
+
+
 class MotionFormatError(ValueError):
     """A motion file cannot be read. The message names the file and, where known, the line.
 
@@ -161,6 +184,19 @@ class MotionFormatError(ValueError):
         self.frame = frame
         where = self.path + (f":{line}" if line is not None else "")
         super().__init__(f"{where}: {problem}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # picklable with its keyword fields (a reader process sends its error back)
+        return (_rebuild_format_error, (type(self), self.path, self.problem, self.line,
+                                        self.frame))  # fmt: skip
+
+
+def _rebuild_format_error(
+    cls: type[MotionFormatError], path: str, problem: str, line: int | None, frame: int | None
+) -> MotionFormatError:
+    err = MotionFormatError.__new__(cls)
+    MotionFormatError.__init__(err, path, problem, line=line, frame=frame)
+    return err
 
 
 class TruncatedFileError(MotionFormatError):
@@ -303,8 +339,8 @@ class Motion:
                 raise ValueError(f"joint_names has duplicates: {names}")
             pos = np.ascontiguousarray(pos[:, perm])
             names = tuple(names[i] for i in perm)
-        if not (isinstance(self.fps, (int, float)) and math.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"fps must be a positive finite number, got {self.fps!r}")
+        if not (isinstance(self.fps, (int, float)) and MIN_FPS < self.fps <= MAX_FPS):
+            raise ValueError(f"fps must be in ({MIN_FPS:g}, {MAX_FPS:g}], got {self.fps!r}")
         pos.setflags(write=False)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "joint_names", names)
@@ -316,6 +352,12 @@ class Motion:
         elif self.hl <= 0:
             raise ValueError(f"hl must be positive, got {self.hl}")
         object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # pickled by its fields (a reader process sends its Motion back; mapping proxies
+        # do not pickle): the copy is rebuilt and checked by __post_init__
+        return (Motion, (self.positions, self.joint_names, self.fps, self.length_unit, self.hl,
+                         self.skeleton, dict(self.metadata), dict(self.source)))  # fmt: skip
 
     # -- shape and time ----------------------------------------------------------------
     @property

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -152,7 +152,9 @@ def _asf_names(amc: Path) -> list[str]:
     return [f"{'_'.join(parts[:k])}.asf" for k in range(len(parts), 0, -1)]
 
 
-def find_skeleton(amc: str | Path) -> tuple[Path | None, list[Path]]:
+def find_skeleton(
+    amc: str | Path, within: Sequence[str | Path] | None = None
+) -> tuple[Path | None, list[Path]]:
     """The ASF for an AMC file by the CMU/HDM05 conventions, and the folders searched.
 
     Looks in the AMC's folder, then each ancestor folder, and an ``asf/`` folder beside each,
@@ -161,6 +163,9 @@ def find_skeleton(amc: str | Path) -> tuple[Path | None, list[Path]]:
     Parameters
     ----------
     amc : str or Path
+    within : sequence of folders, optional
+        Bounds of the search (a server's roots): only folders inside one of them are looked
+        in, and a candidate counts only if it resolves (symlinks followed) inside one.
 
     Returns
     -------
@@ -171,15 +176,22 @@ def find_skeleton(amc: str | Path) -> tuple[Path | None, list[Path]]:
     """
     amc = Path(amc).absolute()
     names = _asf_names(amc)
+    bounds = None if within is None else [Path(r).resolve() for r in within]
+
+    def inside(p: Path) -> bool:
+        return bounds is None or any(p.resolve().is_relative_to(b) for b in bounds)
+
     searched: list[Path] = []
     for folder in amc.parents:
+        if not inside(folder):
+            break  # the roots end here: never look above them
         for place in (folder, folder / "asf"):
             searched.append(place)
             if not place.is_dir():
                 continue
             for name in names:
                 candidate = place / name
-                if candidate.is_file():
+                if candidate.is_file() and inside(candidate):
                     return candidate, searched
     return None, searched
 

@@ -29,7 +29,14 @@ from ._bvh_mapping import (
 )
 from ._bvh_parse import CHANNEL_NAMES, BvhFile, parse_bvh
 from ._kinematics import change_of_frame, euler_quaternions, forward_kinematics, qrot
-from .api import API_VERSION, Motion, MotionFormatError, SkeletonMismatchError, SourceSkeleton
+from .api import (
+    API_VERSION,
+    Motion,
+    MotionFormatError,
+    SkeletonMismatchError,
+    SourceSkeleton,
+    check_fps,
+)
 
 __all__ = ["BvhReader"]
 
@@ -132,7 +139,8 @@ class BvhReader:
                 "pass fps=<frames per second>",
                 line=bvh.motion_line - 1,
             )
-        rate = float(fps) if fps is not None else _snap_fps(header_fps)
+        rate = check_fps(fps if fps is not None else _snap_fps(header_fps), path,
+                         "rate (1 / Frame Time)" if fps is None else "fps= rate")  # fmt: skip
         joint_names = tuple(indices)
         positions = world_pos[:, list(indices.values())]
         skeleton = SourceSkeleton(

@@ -32,7 +32,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .api import API_VERSION, Motion, MotionFormatError, SourceSkeleton, UnsupportedFormatError
+from .api import (
+    API_VERSION,
+    Motion,
+    MotionFormatError,
+    SourceSkeleton,
+    UnsupportedFormatError,
+    check_fps,
+)
 
 if TYPE_CHECKING:
     from ._c3d_mapping import Mapping
@@ -225,11 +232,8 @@ class C3dReader:
             if up_axis not in ("+x", "-x", "+y", "-y", "+z", "-z"):
                 raise ValueError(f"up_axis must be one of +x -x +y -y +z -z, not {up_axis!r}")
         raw = _backend().read_raw(path)
-        rate = float(fps) if fps is not None else raw.rate
-        if not (math.isfinite(rate) and rate > 0):
-            raise MotionFormatError(
-                path, f"invalid frame rate {raw.rate!r} in POINT:RATE; pass fps="
-            )
+        rate = check_fps(fps if fps is not None else raw.rate, path,
+                         "POINT:RATE" if fps is None else "fps= rate")  # fmt: skip
         warnings = list(raw.metadata.get("warnings", []))
         unit = raw.units.split()[0] if raw.units.split() else ""
         if not unit:

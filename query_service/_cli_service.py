@@ -28,6 +28,7 @@ TLS when its entry names a ``tls_ca`` (`query_service.config`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -229,7 +230,8 @@ class Running:
         lim = cfg.limits
         extra = ["--feature-set", str(definition),
                  "--max-example-frames", str(lim.max_example_frames),
-                 "--max-ingest-bytes", str(lim.max_ingest_bytes)]  # fmt: skip
+                 "--max-ingest-bytes", str(lim.max_ingest_bytes),
+                 "--limits", json.dumps(dataclasses.asdict(lim))]  # fmt: skip
         self.local = LocalShards(local, token=cfg.shard_token, extra_args=extra)
         self.local.start()
         try:

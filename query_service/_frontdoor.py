@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import stat
 import threading
 import time
 from collections import OrderedDict
@@ -39,7 +40,7 @@ from mocap_retrieval.indexer.engine import (
     merge_results,
     resolve_examples,
 )
-from mocap_retrieval.indexer.errors import BadMotionFileError, MocapError
+from mocap_retrieval.indexer.errors import BadMotionFileError, MocapError, client_paths
 from mocap_retrieval.indexer.feature_set import FeatureSet
 from mocap_retrieval.indexer.identity import content_key, shard_of
 from mocap_retrieval.indexer.spec import (
@@ -89,6 +90,10 @@ class Frontdoor:
     fail_on_missing: bool = False
     _cache: OrderedDict[Hashable, BitsExample] = field(default_factory=OrderedDict, repr=False)
     _cache_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    budget: rpc.MemoryBudget = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.budget = rpc.MemoryBudget(self.limits.max_inflight_bytes)
 
     @property
     def n(self) -> int:
@@ -161,22 +166,66 @@ class Frontdoor:
             f = resp.features
             ex = BitsExample(rpc.bits_from_proto(f), f.fps, tuple(f.feature_ids),
                              f.feature_set_version)  # fmt: skip
-        return example_bits(ex, fs, read=self._read, max_frames=max_frames)
+        if isinstance(ex, PosesExample):  # float32 positions: what the evaluation holds
+            n_bytes = int(ex.positions.size) * 4
+            self.limits.check_example(n_bytes, "the poses example")
+            with self.budget.reserve(n_bytes * 4, "the poses example"):
+                return example_bits(ex, fs, max_frames=max_frames)
+        return example_bits(ex, fs, read=lambda e: self._read(e, remaining),
+                            max_frames=max_frames)  # fmt: skip
 
-    def _read(self, ex: PathExample | SketchExample) -> Any:
-        """Read a path or sketch example, confined to the roots."""
+    def _read(self, ex: PathExample | SketchExample, remaining: float | None = None) -> Any:
+        """Read a path or sketch example, confined to the roots, in a limited reader process.
+
+        The file must be a regular file of at most ``max_example_bytes`` (checked from
+        ``stat`` before a byte is read); its estimated parse peak is reserved in the memory
+        budget; the reader process dies at the client's deadline.
+        """
+        from mocap_retrieval.indexer.isolate import run_isolated
         from mocap_retrieval.plugins import read_motion
+        from mocap_retrieval.plugins.asfamc import find_skeleton
 
         given = ex.sketch if isinstance(ex, SketchExample) else ex.path
         path = rpc.confine(given, self.roots)
+        size = self._example_size(path, given)
         options: dict[str, Any] = {}
         if isinstance(ex, PathExample) and ex.skeleton:
-            options["skeleton"] = str(rpc.confine(ex.skeleton, self.roots))
+            skel = rpc.confine(ex.skeleton, self.roots)
+            size += self._example_size(skel, ex.skeleton)
+            options["skeleton"] = str(skel)
+        elif path.suffix.lower() == ".amc":  # the automatic lookup stays inside the roots
+            found = find_skeleton(path, within=self.roots)[0]
+            if found is None:
+                raise BadMotionFileError(f"no ASF skeleton found for the example {given} in "
+                                         "the server's roots; give it as \"skeleton\"",
+                                         path=given)  # fmt: skip
+            size += self._example_size(found, found.name)
+            options["skeleton"] = str(found)
+        names = {str(path): given, **({options["skeleton"]: Path(options["skeleton"]).name}
+                                      if "skeleton" in options else {})}  # fmt: skip
+        with self.budget.reserve(size * rpc.MemoryBudget.PARSE_FACTOR, f"the example {given}"):
+            try:
+                return run_isolated(read_motion, path, kwargs=options, what=given,
+                                    limits=self.limits.isolation(remaining))  # fmt: skip
+            except MocapError as exc:
+                raise MocapError(client_paths(exc.message, names), reason=exc.reason,
+                                 **exc.metadata) from None  # fmt: skip
+            except (OSError, ValueError) as exc:
+                raise BadMotionFileError(f"cannot read the example {given}: "
+                                         f"{client_paths(str(exc), names)}",
+                                         path=given) from None  # fmt: skip
+
+    def _example_size(self, path: Path, given: str) -> int:
+        """The size of a regular example file, refused before reading when over the limit."""
         try:
-            return read_motion(path, **options)
+            st = path.stat()
         except OSError as exc:
             raise BadMotionFileError(f"cannot read the example {given}: {exc.strerror}",
                                      path=given) from None  # fmt: skip
+        if not stat.S_ISREG(st.st_mode):
+            raise BadMotionFileError(f"the example {given} is not a regular file", path=given)
+        self.limits.check_example(st.st_size, f"the example {given}")
+        return int(st.st_size)
 
     def _timeout(self, remaining: float | None) -> float:
         t = self.shard_timeout_s
@@ -195,6 +244,11 @@ class Frontdoor:
         header = first.header
         self.limits.check_ingest(header.size)
         self.limits.check_ingest(len(header.skeleton))
+        # the upload is held twice here (buffer and bytes) while it is forwarded
+        with self.budget.reserve(2 * header.size, f"uploading {header.path[:100]}"):
+            return self._ingest(header, parts, remaining)
+
+    def _ingest(self, header: Any, parts: Iterator[Any], remaining: float | None) -> Any:
         buf = bytearray()
         for part in parts:
             if part.WhichOneof("part") != "chunk":
@@ -236,21 +290,23 @@ class Frontdoor:
         return qpb.IngestMotionResponse(result=result, shard=self.pool.names[shard])
 
     def ingest_path(self, req: qpb.IngestMotionPathRequest, remaining: float | None) -> Any:
+        from mocap_retrieval.plugins import motion_files
+
         root = rpc.confine(req.path, self.roots)
         skeleton = rpc.confine(req.skeleton, self.roots) if req.skeleton else None
-        files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
-        from mocap_retrieval.plugins import find_reader
-
+        try:  # the one folder-walk rule: every file, symlinks resolved, inside the roots
+            files = motion_files([root], roots=self.roots)
+        except FileNotFoundError:
+            raise BadMotionFileError(f"{req.path}: no such file or folder",
+                                     path=req.path) from None  # fmt: skip
         out = qpb.IngestMotionPathResponse()
         for f in files:
             try:
-                find_reader(f)
-            except Exception:
-                continue  # not a motion file (an ASF, a README): folders hold such
-            try:
                 size = f.stat().st_size
                 self.limits.check_ingest(size)
-                skel = skeleton or _sibling_asf(f)
+                skel = skeleton or _sibling_asf(f, self.roots)
+                if skel is not None:
+                    self.limits.check_ingest(skel.stat().st_size)
                 header = cpb.FileHeader(path=str(f), size=size)
                 if skel is not None:
                     header.skeleton = skel.read_bytes()
@@ -306,12 +362,12 @@ class Frontdoor:
         size = req.page_size or 100
         shard, token = 0, ""
         if req.page_token:
-            try:
-                s, _, token = req.page_token.partition(":")
-                shard = int(s)
-            except ValueError:
-                raise MocapError("page_token is not one this service gave",
-                                 field="page_token") from None  # fmt: skip
+            s, sep, token = req.page_token.partition(":")
+            ok = sep and s.isascii() and s.isdigit() and int(s) < self.n
+            if not ok or (token and not (token.isascii() and token.isdigit())):
+                raise MocapError(f"page_token {req.page_token[:40]!r} is not one this service "
+                                 "gave", field="page_token")  # fmt: skip
+            shard = int(s)
         out = qpb.ListMotionsResponse()
         while shard < self.n and len(out.documents) < size:
             sreq = spb.ListDocumentsRequest(page_size=size - len(out.documents), page_token=token)
@@ -353,13 +409,13 @@ class Frontdoor:
         return out
 
 
-def _sibling_asf(path: Path) -> Path | None:
-    """The ASF an AMC needs by the CMU/HDM05 naming conventions, if one is found."""
+def _sibling_asf(path: Path, roots: list[Path]) -> Path | None:
+    """The ASF an AMC needs by the CMU/HDM05 naming conventions, found inside `roots`."""
     if path.suffix.lower() != ".amc":
         return None
     from mocap_retrieval.plugins.asfamc import find_skeleton
 
-    return find_skeleton(path)[0]
+    return find_skeleton(path, within=roots)[0]
 
 
 def _cache_key(ex: Example) -> Hashable | None:

@@ -18,6 +18,10 @@
     max_example_frames = 14400
     max_ingest_bytes = 268435456
     max_message_bytes = 67108864
+    max_example_bytes = 67108864    # an example file (from stat, before reading) or poses
+    max_inflight_bytes = 4294967296 # memory budget of the requests in flight (per process)
+    parse_memory_bytes = 3221225472 # RLIMIT_AS of the process reading an untrusted file
+    parse_cpu_s = 60                # RLIMIT_CPU of that process
 
     [tls]                           # PEM files; clients then need the CA
     cert = "server.pem"

@@ -21,8 +21,10 @@ import hmac
 import inspect
 import logging
 import os
-from collections.abc import Callable, Iterable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent import futures
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,8 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 from grpc_status import rpc_status
 
-from ..errors import REASONS, BadMotionFileError, MocapError
+from ..errors import REASONS, BadMotionFileError, MocapError, bounded, client_paths
+from ..isolate import IsolationLimits
 from ..spec import LIMITS
 from ..spec import Limits as SpecLimits
 
@@ -42,14 +45,17 @@ __all__ = [
     "DOMAIN",
     "ROLES",
     "Limits",
+    "MemoryBudget",
     "RemoteError",
     "ServerParts",
     "Tls",
     "TokenAuthInterceptor",
+    "bounded",
     "build_server",
     "call_metadata",
     "classify",
     "client_channel",
+    "client_paths",
     "confine",
     "error_info",
     "handle_errors",
@@ -96,13 +102,17 @@ def status_code(reason: str) -> grpc.StatusCode:
     return grpc.StatusCode[REASONS.get(reason, "INTERNAL")]
 
 
+_MAX_METADATA = 200
+
+
 def to_status(err: MocapError) -> grpc.Status:
     """The rich ``grpc.Status`` of a domain error (an ErrorInfo with its reason and metadata)."""
-    info = error_details_pb2.ErrorInfo(reason=err.reason, domain=DOMAIN, metadata=err.metadata)
+    metadata = {bounded(k, 64): bounded(v, _MAX_METADATA) for k, v in err.metadata.items()}
+    info = error_details_pb2.ErrorInfo(reason=err.reason, domain=DOMAIN, metadata=metadata)
     detail = any_pb2.Any()
     detail.Pack(info)
     code = status_code(err.reason)
-    status = status_pb2.Status(code=code.value[0], message=err.message, details=[detail])
+    status = status_pb2.Status(code=code.value[0], message=bounded(err.message), details=[detail])
     return rpc_status.to_status(status)
 
 
@@ -362,6 +372,17 @@ class Limits:
         embedded bound: shards parse with it).
     max_ingest_bytes : int
         Largest motion file one ingest may send.
+    max_example_bytes : int
+        Largest example file (checked from ``stat`` before it is read) and largest poses
+        example (positions, bytes as float32), bytes.
+    max_inflight_bytes : int
+        The memory budget of the requests in flight on this server, bytes: each request
+        reserves its estimate (`MemoryBudget`) before the work and is refused
+        ``MEMORY_BUDGET_EXCEEDED`` when the reservations would pass it.
+    parse_memory_bytes : int
+        Address-space limit of the process reading one untrusted file, bytes.
+    parse_cpu_s : int
+        CPU-time limit of the process reading one untrusted file, seconds.
     """
 
     max_message_bytes: int = 64 << 20
@@ -369,6 +390,10 @@ class Limits:
     max_hits: int = 10_000
     max_query_depth: int = LIMITS.max_depth
     max_ingest_bytes: int = 256 << 20
+    max_example_bytes: int = 64 << 20
+    max_inflight_bytes: int = 4 << 30
+    parse_memory_bytes: int = 3 << 30
+    parse_cpu_s: int = 60
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -405,11 +430,79 @@ class Limits:
                 max_ingest_bytes=self.max_ingest_bytes,
             )
 
+    def check_example(self, n_bytes: int, what: str = "the example") -> None:
+        """Raises ``EXAMPLE_TOO_LARGE`` for an example of more than ``max_example_bytes``."""
+        if n_bytes > self.max_example_bytes:
+            raise MocapError(
+                f"{what} has {n_bytes} bytes; this server takes examples of at most "
+                f"{self.max_example_bytes} bytes",
+                reason="EXAMPLE_TOO_LARGE",
+                bytes=n_bytes,
+                max_example_bytes=self.max_example_bytes,
+            )
+
+    def isolation(self, wall_s: float | None = None) -> IsolationLimits:
+        """The limits of a reader process (`indexer.isolate`), cut to `wall_s` seconds."""
+        wall = float(self.parse_cpu_s) * 2 if wall_s is None else max(0.05, wall_s)
+        return IsolationLimits(self.parse_memory_bytes, self.parse_cpu_s, wall)
+
     def server_options(self) -> list[tuple[str, int]]:
         return [
             ("grpc.max_receive_message_length", self.max_message_bytes),
             ("grpc.max_send_message_length", self.max_message_bytes),
         ]
+
+
+class MemoryBudget:
+    """Admission control of the memory of requests in flight (a circuit breaker).
+
+    A request reserves its estimated peak bytes before it does the work and releases them
+    when done; a reservation that would pass `limit` bytes is refused at once with
+    ``MEMORY_BUDGET_EXCEEDED`` (metadata: the bytes asked, ``limit`` naming the configured
+    limit and its value), so a burst of large requests is refused rather than run the
+    server out of memory.
+
+    Parameters
+    ----------
+    limit : int
+        Bytes (``Limits.max_inflight_bytes``).
+    """
+
+    #: Peak memory of reading and evaluating a motion file, in multiples of its size (the
+    #: text parse, the channel arrays, positions and features; measured ~10x on AMC/BVH).
+    PARSE_FACTOR = 12
+
+    def __init__(self, limit: int) -> None:
+        self.limit = int(limit)
+        self._used = 0
+        self._lock = threading.Lock()
+
+    @property
+    def used(self) -> int:
+        """Bytes reserved now."""
+        return self._used
+
+    @contextmanager
+    def reserve(self, n_bytes: int, what: str = "the request") -> Iterator[None]:
+        """Hold `n_bytes` of the budget for the ``with`` block (see the class docstring)."""
+        n = max(0, int(n_bytes))
+        with self._lock:
+            if self._used + n > self.limit:
+                raise MocapError(
+                    f"{what} would need about {n} bytes of memory; with the requests in "
+                    f"flight that passes this server's budget (max_inflight_bytes = "
+                    f"{self.limit}); retry later or send less",
+                    reason="MEMORY_BUDGET_EXCEEDED",
+                    bytes=n,
+                    limit="max_inflight_bytes",
+                    max_inflight_bytes=self.limit,
+                )
+            self._used += n
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._used -= n
 
 
 def confine(path: str | os.PathLike[str], roots: Sequence[Path]) -> Path:

@@ -17,6 +17,7 @@ renamed into place, so whatever a client saw acknowledged survives a SIGKILL.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import signal
@@ -45,6 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--roots", type=Path, nargs="*", default=[], help="folders IngestPath reads")
     p.add_argument("--max-ingest-bytes", type=int, default=Limits().max_ingest_bytes)
     p.add_argument("--max-example-frames", type=int, default=Limits().max_example_frames)
+    p.add_argument("--limits", help="the service's [limits] as JSON (overrides the two above)")
     p.add_argument("--tls-cert", type=Path)
     p.add_argument("--tls-key", type=Path)
     args = p.parse_args(argv)
@@ -65,13 +67,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("kernels ready in %.1f s", warm_up(store.feature_set))
     except Exception as exc:  # best effort: a shard that cannot warm up still serves
         log.warning("compiling the query kernels ahead failed (%s): the first query will", exc)
+    given = {"max_ingest_bytes": args.max_ingest_bytes,
+             "max_example_frames": args.max_example_frames}  # fmt: skip
     server, port = create_server(
         args.listen,
         store,
         name=args.name,
-        limits=Limits(
-            max_ingest_bytes=args.max_ingest_bytes, max_example_frames=args.max_example_frames
-        ),
+        limits=Limits.from_mapping({**given, **(json.loads(args.limits) if args.limits else {})}),
         roots=args.roots,
         tokens={token: "admin"} if token else None,
         tls=tls,

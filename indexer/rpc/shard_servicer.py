@@ -17,9 +17,17 @@ from mocap.shard.v1 import shard_pb2_grpc
 from ..errors import MocapError
 from ..feature_set import FeatureSet
 from ..shard_store import IngestOutcome, ShardStore
-from ..spec import parse_doc_id, parse_spec
+from ..spec import check_range, parse_doc_id, parse_spec
 from . import convert as conv
-from ._transport import Limits, ServerParts, Tls, build_server, confine, handle_errors
+from ._transport import (
+    Limits,
+    MemoryBudget,
+    ServerParts,
+    Tls,
+    build_server,
+    confine,
+    handle_errors,
+)
 
 __all__ = ["SERVICE_NAME", "ShardServicer", "create_server", "load_shard_feature_set"]
 
@@ -40,6 +48,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
 
     def __init__(self, store: ShardStore, limits: Limits, roots: list[Any], name: str) -> None:
         self.store, self.limits, self.roots, self.name = store, limits, roots, name
+        self.budget = MemoryBudget(limits.max_inflight_bytes)
 
     @handle_errors
     def IngestFile(self, request_iterator: Any, context: grpc.ServicerContext) -> Any:
@@ -48,24 +57,29 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
             raise MocapError("an ingest stream starts with a header", field="header")
         h = first.header
         self.limits.check_ingest(h.size)
-        buf = bytearray()
-        for part in request_iterator:
-            buf += part.chunk
-            self.limits.check_ingest(len(buf))
-        result = self.store.ingest_bytes(
-            bytes(buf),
-            path=h.path,
-            skeleton=bytes(h.skeleton) or None,
-            skeleton_name=h.skeleton_name,
-            content_sha256=h.content_sha256,
-        )
+        # the upload is held twice (buffer and bytes) while the reader process parses it
+        with self.budget.reserve(2 * h.size + 2 * len(h.skeleton), f"uploading {h.path[:100]}"):
+            buf = bytearray()
+            for part in request_iterator:
+                buf += part.chunk
+                self.limits.check_ingest(len(buf))
+            remaining = context.time_remaining()
+            result = self.store.ingest_bytes(
+                bytes(buf),
+                path=h.path,
+                skeleton=bytes(h.skeleton) or None,
+                skeleton_name=h.skeleton_name,
+                content_sha256=h.content_sha256,
+                isolation=self.limits.isolation(remaining),
+                cancelled=lambda: not context.is_active(),
+            )
         return spb.IngestFileResponse(result=_result(result))
 
     @handle_errors
     def IngestPath(self, request: Any, context: grpc.ServicerContext) -> Any:
         path = confine(request.path, self.roots)
         skeleton = confine(request.skeleton, self.roots) if request.skeleton else None
-        results = self.store.ingest_path(path, skeleton=skeleton)
+        results = self.store.ingest_path(path, skeleton=skeleton, roots=self.roots)
         return spb.IngestPathResponse(results=[_result(r) for r in results])
 
     @handle_errors
@@ -82,6 +96,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
     def GetExampleFeatures(self, request: Any, context: grpc.ServicerContext) -> Any:
         start = request.start_s if request.HasField("start_s") else None
         end = request.end_s if request.HasField("end_s") else None
+        check_range(start, end)
         bits, doc = self.store.example(parse_doc_id(request.doc), start, end,
                                        self.limits.max_example_frames)  # fmt: skip
         return spb.GetExampleFeaturesResponse(
@@ -97,7 +112,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
     def ListDocuments(self, request: Any, context: grpc.ServicerContext) -> Any:
         if request.page_size < 0:
             raise MocapError("page_size must be >= 0", field="page_size")
-        offset = int(request.page_token) if request.page_token.isdigit() else 0
+        offset = _page_offset(request.page_token)
         size = request.page_size or 100
         docs, more = self.store.documents(offset, size)
         resp = spb.ListDocumentsResponse(documents=[conv.document_to_proto(d) for d in docs])
@@ -130,6 +145,16 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
                 bytes_on_disk=int(st["bytes_on_disk"]),
             ),
         )
+
+
+def _page_offset(token: str) -> int:
+    """The offset a ListDocuments page token stands for ("" is 0): ASCII digits only."""
+    if not token:
+        return 0
+    if not (token.isascii() and token.isdigit() and len(token) <= 12):
+        raise MocapError(f"page_token {token[:40]!r} is not one this shard gave",
+                         field="page_token")  # fmt: skip
+    return int(token)
 
 
 def create_server(

@@ -67,6 +67,18 @@ class _ErrorReasonEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_ErrorReas
     """INVALID_ARGUMENT: the file could not be read as motion (metadata: path)."""
     FEATURE_SET_MISMATCH: _ErrorReason.ValueType  # 16
     """FAILED_PRECONDITION: the shard's feature set differs from the query's."""
+    MEMORY_BUDGET_EXCEEDED: _ErrorReason.ValueType  # 17
+    """RESOURCE_EXHAUSTED: the requests in flight would need more memory than the server's
+    budget (metadata: bytes, limit = the name of the configured limit, and its value).
+    """
+    EXAMPLE_TOO_LARGE: _ErrorReason.ValueType  # 18
+    """RESOURCE_EXHAUSTED: an example file or poses example is larger than the limit
+    (metadata: bytes, max_example_bytes).
+    """
+    PARSE_LIMIT_EXCEEDED: _ErrorReason.ValueType  # 19
+    """RESOURCE_EXHAUSTED: reading an untrusted file took more memory or CPU time than the
+    reader's limit, or the client cancelled (metadata: limit, path).
+    """
 
 class ErrorReason(_ErrorReason, metaclass=_ErrorReasonEnumTypeWrapper):
     """The ErrorInfo reasons of domain "mocap.v1"."""
@@ -103,6 +115,18 @@ BAD_MOTION_FILE: ErrorReason.ValueType  # 15
 """INVALID_ARGUMENT: the file could not be read as motion (metadata: path)."""
 FEATURE_SET_MISMATCH: ErrorReason.ValueType  # 16
 """FAILED_PRECONDITION: the shard's feature set differs from the query's."""
+MEMORY_BUDGET_EXCEEDED: ErrorReason.ValueType  # 17
+"""RESOURCE_EXHAUSTED: the requests in flight would need more memory than the server's
+budget (metadata: bytes, limit = the name of the configured limit, and its value).
+"""
+EXAMPLE_TOO_LARGE: ErrorReason.ValueType  # 18
+"""RESOURCE_EXHAUSTED: an example file or poses example is larger than the limit
+(metadata: bytes, max_example_bytes).
+"""
+PARSE_LIMIT_EXCEEDED: ErrorReason.ValueType  # 19
+"""RESOURCE_EXHAUSTED: reading an untrusted file took more memory or CPU time than the
+reader's limit, or the client cancelled (metadata: limit, path).
+"""
 Global___ErrorReason: _TypeAlias = ErrorReason  # noqa: Y015
 
 @_typing.final
