@@ -30,6 +30,7 @@ TLS when its entry names a ``tls_ca`` (``docs/service.md``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -247,7 +248,8 @@ class Running:
         extra = ["--feature-set", str(definition),
                  "--max-example-frames", str(lim.max_example_frames),
                  "--max-ingest-bytes", str(lim.max_ingest_bytes),
-                 "--default-timeout-s", str(cfg.transport.default_timeout_s)]  # fmt: skip
+                 "--default-timeout-s", str(cfg.transport.default_timeout_s),
+                 "--limits", json.dumps(dataclasses.asdict(lim))]  # fmt: skip
         self.local = LocalShards(local, token=cfg.shard_token, extra_args=extra)
         self.local.start()
         try:

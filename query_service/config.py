@@ -30,6 +30,10 @@
     max_concurrent_streams = 100    # calls per connection (HTTP/2 streams)
     max_concurrent_rpcs = 256       # calls running or queued (default: 8 per worker)
     fd_headroom = 64                # refuse new calls (SERVER_BUSY) this close to the fd limit
+    max_example_bytes = 67108864    # an example file (from stat, before reading) or poses
+    max_inflight_bytes = 4294967296 # memory budget of the requests in flight (per process)
+    parse_memory_bytes = 3221225472 # RLIMIT_AS of the process reading an untrusted file
+    parse_cpu_s = 60                # RLIMIT_CPU of that process
 
     [tls]                           # PEM files; clients then need the CA
     cert = "server.pem"
