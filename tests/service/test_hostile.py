@@ -149,7 +149,7 @@ def test_3_structural_limits_refuse_costly_files_fast(svc: dict[str, Any], clien
     nuls = root / "nuls.amc"
     nuls.write_bytes(b"\0" * 500_000)
     _expect(lambda: _served_path_example(client, str(nuls), skeleton=str(root / "cmu/16.asf")),
-            grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", "format plugin")  # fmt: skip
+            grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", "not an AMC motion file")  # fmt: skip
     # an upload that fails to parse is refused by the shard's reader process, cleanly
     from mocap_retrieval.query_service.client import ServiceCallError
 
@@ -259,7 +259,7 @@ def test_9_client_errors_are_client_errors_with_short_clean_messages(
     err = _expect(lambda: client._call("IngestMotion", iter([
         qpb.IngestMotionRequest(header=cpb.FileHeader(path="n" * 300 + ".amc", size=10,
                                                       skeleton=ASF.read_bytes())),
-        qpb.IngestMotionRequest(chunk=b"0123456789"),
+        qpb.IngestMotionRequest(chunk=b"\x00\x01\x02binary"),
     ])), grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", "nnnn")  # fmt: skip
     assert "uploads" not in err.message
     huge_name = "z" * 20_000 + ".bvh"
