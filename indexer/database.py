@@ -383,14 +383,14 @@ class Database:
 
     def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> None:
         """Replace `doc`'s labels from learned query `query` (`shard.replace_labels`)."""
-        from .shard import replace_labels
+        from .labels import replace_labels
 
         self._writable()
         replace_labels(self.shard_for(doc), doc, query, rows)
 
     def labels(self, doc: str | None = None) -> list[dict[str, Any]]:
         """Stored labels of one document or of all (`shard.stored_labels`)."""
-        from .shard import stored_labels
+        from .labels import stored_labels
 
         if doc is not None:
             return stored_labels(self.shard_for(doc), doc)

@@ -109,7 +109,7 @@ def reshard(
 
 def _copy_labels(src: Shard, dst: Shard, doc: str) -> None:
     """Carry a document's stored labels (`mocap annotate --store`) into its new shard."""
-    from .shard import replace_labels, stored_labels
+    from .labels import replace_labels, stored_labels
 
     by_query: dict[str, list[tuple[str, int, int, float]]] = {}
     for r in stored_labels(src, doc):

@@ -49,6 +49,7 @@ from .errors import DocumentNotFoundError
 from .feature_set import FeatureSet
 from .identity import bits_identity, file_identity
 from .index import DefinitionMismatchError, Index
+from .labels import ensure_labels
 from .ranking import Progressions
 from .segments import Segments, encode, segment_codes
 
@@ -289,7 +290,7 @@ class Shard:
         self._docs: dict[int, Document] = {}  # row -> document
         self._rows: dict[str, int] = {}  # doc id -> row
         self._order: np.ndarray | None = None
-        _ensure_labels(conn)  # shards made before labels existed gain the table on open
+        ensure_labels(conn)  # shards made before labels existed gain the table on open
 
     # -- lifecycle -----------------------------------------------------------------------
     @classmethod
@@ -675,56 +676,3 @@ class Shard:
     def leaf_columns(self, index: str) -> np.ndarray:
         """Positions of an index's features among all features (columns of `bits`)."""
         return self._cols[index]
-
-
-# -- labels (`mocap annotate --store`) --------------------------------------------------------
-_LABELS_SQL = """
-CREATE TABLE IF NOT EXISTS labels (
-    doc TEXT NOT NULL, query TEXT NOT NULL, label TEXT NOT NULL,
-    start_frame INTEGER NOT NULL, end_frame INTEGER NOT NULL, cost REAL NOT NULL
-);
-CREATE INDEX IF NOT EXISTS labels_doc ON labels (doc, query);
-"""
-
-
-def _ensure_labels(conn: sqlite3.Connection) -> None:
-    """Add the ``labels`` table (an additive schema change) unless the catalogue has it."""
-    have = conn.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name='labels'")
-    if have.fetchone() is None:
-        with conn:
-            conn.executescript(_LABELS_SQL)
-
-
-def replace_labels(
-    shard: Shard, doc: str, query: str, rows: list[tuple[str, int, int, float]]
-) -> None:
-    """Replace the labels of `doc` that came from learned query `query`, keeping others.
-
-    Parameters
-    ----------
-    rows : list of (label, start_frame, end_frame, cost)
-        Frames 0-based, end exclusive; cost as `mocap annotate` gives it (distance / tau).
-    """
-    with shard.lock:
-        shard.document(doc)  # DocumentNotFoundError for a stranger
-        with shard._conn:
-            shard._conn.execute("DELETE FROM labels WHERE doc=? AND query=?", (doc, query))
-            shard._conn.executemany(
-                "INSERT INTO labels VALUES (?, ?, ?, ?, ?, ?)",
-                [(doc, query, str(lb), int(a), int(b), float(c)) for lb, a, b, c in rows],
-            )
-
-
-def stored_labels(shard: Shard, doc: str | None = None) -> list[dict[str, Any]]:
-    """Stored labels (of one document, or all), by document then start frame.
-
-    Each ``{"doc", "query", "label", "start_frame", "end_frame", "cost"}``.
-    """
-    sql = "SELECT doc, query, label, start_frame, end_frame, cost FROM labels"
-    args: tuple[Any, ...] = ()
-    if doc is not None:
-        sql, args = sql + " WHERE doc=?", (doc,)
-    with shard.lock:
-        rows = shard._conn.execute(sql + " ORDER BY doc, start_frame, end_frame, label", args)
-        keys = ("doc", "query", "label", "start_frame", "end_frame", "cost")
-        return [dict(zip(keys, r, strict=True)) for r in rows.fetchall()]
