@@ -84,19 +84,15 @@ def test_query_help_says_what_a_spec_is() -> None:
 
 
 def _spec_keys() -> set[str]:
-    """Every key `parse_spec` accepts: the sets passed to its unknown-key check."""
+    """Every key `parse_spec` accepts: its key tables and the sets passed to `check_keys`."""
     from mocap_retrieval.indexer import spec
 
+    keys: set[str] = set(spec.SPEC_KEYS) | set(spec.LEAF_KEYS) | set(spec.EXAMPLE_KEYS)
     tree = ast.parse(Path(spec.__file__).read_text(encoding="utf-8"))
-    keys: set[str] = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "_keys":
+        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "check_keys":
             allowed = node.args[1]
-            if isinstance(allowed, ast.Name):  # allowed = {...} assigned just before
-                for a in ast.walk(tree):
-                    if isinstance(a, ast.Assign) and getattr(a.targets[0], "id", "") == allowed.id:
-                        keys |= {c.value for c in ast.walk(a.value) if isinstance(c, ast.Constant)}
-            else:
+            if not isinstance(allowed, ast.Name):  # a table is counted above
                 keys |= {c.value for c in ast.walk(allowed) if isinstance(c, ast.Constant)}
     return {k for k in keys if isinstance(k, str)}
 
@@ -114,6 +110,8 @@ def test_every_proto_message_field_and_rpc_has_a_comment() -> None:
     )
     bare = []
     for proto in sorted((REPO / "proto").rglob("*.proto")):
+        if "third_party" in proto.parts:  # upstream copies (health, google.rpc), as published
+            continue
         lines = proto.read_text(encoding="utf-8").splitlines()
         for i, line in enumerate(lines):
             if declaration.match(line.strip()) and not lines[i - 1].strip().startswith("//"):

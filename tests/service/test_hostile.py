@@ -149,7 +149,7 @@ def test_3_structural_limits_refuse_costly_files_fast(svc: dict[str, Any], clien
     nuls = root / "nuls.amc"
     nuls.write_bytes(b"\0" * 500_000)
     _expect(lambda: _served_path_example(client, str(nuls), skeleton=str(root / "cmu/16.asf")),
-            grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", "not an AMC motion file")  # fmt: skip
+            grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE", "not an AMC motion")  # fmt: skip
     # an upload that fails to parse is refused by the shard's reader process, cleanly
     from mocap_retrieval.query_service.client import ServiceCallError
 

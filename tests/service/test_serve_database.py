@@ -84,9 +84,8 @@ def test_serve_refuses_another_shard_count(sample_db: Path) -> None:
     assert f"run 'mocap reshard {sample_db.name} --shards 3' first" in error["message"]
 
 
-def test_serve_reshard_serves_the_new_layout_with_the_same_hits(
-    serve: Any, sample_db: Path
-) -> None:
+def test_serve_reshard_serves_the_new_layout_with_the_same_hits(serve: Any, tmp_path: Path) -> None:
+    sample_db = make_database(tmp_path / "db", 2, SAMPLE_FILES)  # its own: this one changes
     emb = embedded_json(sample_db, JJ_SPEC)
     svc = serve(sample_db, 3, extra=["--reshard"])  # the database had 2: resharded first
     assert len(svc.shard_addresses) == 3

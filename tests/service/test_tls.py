@@ -152,7 +152,7 @@ def test_tokens_over_tls(serve: Any, sample_db: Path, certs: Path, tmp_path: Pat
     svc = serve(sample_db, None, ["--config", str(config)])
     ca = certs / "ca.pem"
     got = _query(svc.address, "--tls-ca", str(ca), "--token", "reader-token")
-    assert got["hits"] and "missing_shards" not in got
+    assert got["hits"] and "missing_shards" not in got, got
 
     with Client(svc.address, token="reader-token", tls_ca=ca, timeout_s=_TIMEOUT_S) as c:
         with pytest.raises(ServiceCallError) as denied:
