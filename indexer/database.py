@@ -29,7 +29,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -323,9 +323,6 @@ class Database:
     def documents(self) -> list[Document]:
         """All documents, by id."""
         return sorted((d for s in self.shards for d in s.documents()), key=lambda d: d.doc)
-
-    def iter_documents(self) -> Iterator[Document]:
-        yield from self.documents()
 
     def document(self, doc: str) -> Document:
         """One document; `DocumentNotFoundError` (a `KeyError`) when absent."""
