@@ -52,7 +52,8 @@ def test_cluster_ingest_stores_what_a_plain_index_stores(tmp_path: Path) -> None
 
 @pytest.mark.slow
 @pytest.mark.skip(
-    reason="flaky: in a fresh clone a killed worker lost 2 of 4 files to Dask lost-dependency errors; the resubmit logic of indexer/cluster.py needs fixing (issue 15)"
+    reason="flaky: in a fresh clone a killed worker lost 2 of 4 files to Dask lost-dependency "
+    "errors; the resubmit logic of indexer/cluster.py needs fixing (issue 15)"
 )
 def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
     """One of two worker processes is killed (SIGKILL) when the first file is committed: the
