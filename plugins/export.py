@@ -26,7 +26,7 @@ length 2.54`` (inch / 2.54 = cm).
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +37,7 @@ from .api import CANONICAL_JOINTS, CANONICAL_PARENTS, SourceSkeleton
 __all__ = [
     "FORMATS",
     "ExportError",
+    "acclaim_names",
     "amc_text",
     "bvh_text",
     "canonical_skeleton",
@@ -297,15 +298,48 @@ def bvh_text(skel: SourceSkeleton, fps: float) -> str:
     return head + _numbers(table)
 
 
-def amc_text(skel: SourceSkeleton, name: str) -> tuple[str, str]:
+def acclaim_names(skel: SourceSkeleton) -> dict[str, str]:
+    """ASF bone names for a skeleton whose joints carry canonical names (`canonical_skeleton`).
+
+    `amc_text` names the bone that leaves joint ``j`` after ``j``; an ASF reader (ours,
+    `plugins.asfamc.JOINT_BONES`, and CMU-trained tools) finds a canonical joint as the end
+    of a bone with a CMU name (``lknee`` is the end of ``lfemur``). So a joint with one child
+    ``c`` that is a canonical joint the end of CMU bone ``B`` is renamed ``B``; the others
+    keep their names. Without this rename the ASF/AMC of a C3D source reads back with 6 of
+    24 joints. Returns joint name -> bone name, only for renamed joints.
+    """
+    from .asfamc import JOINT_BONES
+
+    kids = _children(skel.parents)
+    out: dict[str, str] = {}
+    for j, name in enumerate(skel.names):
+        if len(kids[j]) != 1 or j == 0:
+            continue
+        child = skel.names[kids[j][0]]
+        where, bone = JOINT_BONES.get(child, ("", ""))
+        if where == "end" and bone != name:
+            out[name] = bone
+    taken = set(skel.names) - set(out)
+    return {k: v for k, v in out.items() if v not in taken}  # never two bones of one name
+
+
+def amc_text(
+    skel: SourceSkeleton, name: str, rename: Mapping[str, str] | None = None
+) -> tuple[str, str]:
     """The ASF and the AMC text of a joint-convention skeleton (centimetres, degrees).
 
-    A joint whose children all start at one point becomes the ASF bone of its name, its
-    vector that point; a joint whose children start at different points becomes a
-    zero-length bone with a fixed (no-dof) connector bone ``<joint>_<child>`` per child.
+    A joint whose children all start at one point becomes the ASF bone of its name (or of
+    ``rename[name]``, see `acclaim_names`), its vector that point; a joint whose children
+    start at different points becomes a zero-length bone with a fixed (no-dof) connector bone
+    ``<joint>_<child>`` per child.
     """
     assert skel.offsets is not None and skel.local_rotations is not None
     assert skel.root_translations is not None
+    if rename:
+        skel = SourceSkeleton(
+            tuple(rename.get(n, n) for n in skel.names), skel.parents, skel.offsets,
+            skel.local_rotations, skel.root_translations,
+        )  # fmt: skip
     kids = _children(skel.parents)
     off = np.asarray(skel.offsets, np.float64) * _CM
     bones: list[tuple[str, np.ndarray, bool]] = []  # name, vector, has dof
@@ -455,12 +489,13 @@ def export(
         np.savez(buf, **arrays)  # type: ignore[arg-type]
         out.write_bytes(buf.getvalue())
         return targets
+    canonical = skel is None
     if skel is None:
         skel = canonical_skeleton(pos, joints)
     if fmt == "bvh":
         out.write_text(bvh_text(skel, fps), encoding="ascii")
         return targets
-    asf, amc = amc_text(skel, out.stem)
+    asf, amc = amc_text(skel, out.stem, acclaim_names(skel) if canonical else None)
     out.with_suffix(".asf").write_text(asf, encoding="ascii")
     out.write_text(amc, encoding="ascii")
     return targets

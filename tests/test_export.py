@@ -139,3 +139,27 @@ def test_served_export_equals_embedded(hits: tuple[Path, Path], tmp_path: Path, 
         assert [Path(f["path"]).name for f in a] == [Path(f["path"]).name for f in b]
         for x, y in zip(a, b, strict=True):
             assert Path(x["path"]).read_bytes() == Path(y["path"]).read_bytes()
+
+
+@pytest.mark.shared
+def test_amc_of_a_c3d_source_reads_back(shared_data: Path, tmp_path: Path) -> None:
+    """A source without an Acclaim or BVH skeleton (C3D markers) exports the canonical
+    skeleton as ASF/AMC with CMU bone names, so our reader finds all 24 joints again."""
+    src = shared_data / "hdm05/scenes/HDM_dg_06-03_03_120.c3d"  # 202 frames, HDM05 markers
+    listing = json.loads(mocap("index", str(tmp_path / "db"), str(src), "--json").stdout)
+    assert listing["added"] == 1
+    from mocap_retrieval.indexer.database import Database
+
+    with Database.open(tmp_path / "db") as db:
+        (stored,) = db.documents()
+    hit = {"doc": stored.doc, "path": str(src), "start_frame": 30, "end_frame": 170}
+    (tmp_path / "hits.json").write_text(json.dumps({"hits": [hit]}))
+    f = _export(tmp_path / "db", tmp_path / "hits.json", tmp_path / "amc", "amc")[0]
+    asf = Path(f["path"]).with_suffix(".asf")
+    clip = read_motion(f["path"], skeleton=str(asf))
+    source = read_motion(src)
+    assert clip.n_frames == 140 and clip.fps == source.fps == 120.0
+    assert clip.joint_names == source.joint_names  # all 24 canonical joints
+    cols = [source.joint_names.index(j) for j in clip.joint_names]
+    assert np.abs(clip.positions - source.positions[30:170][:, cols]).max() < 0.05  # metres
+    assert _agreement(clip, str(src), 30, 170).min() >= 0.9
