@@ -333,13 +333,13 @@ def amc_text(
     start at different points becomes a zero-length bone with a fixed (no-dof) connector bone
     ``<joint>_<child>`` per child.
     """
-    assert skel.offsets is not None and skel.local_rotations is not None
-    assert skel.root_translations is not None
     if rename:
         skel = SourceSkeleton(
             tuple(rename.get(n, n) for n in skel.names), skel.parents, skel.offsets,
             skel.local_rotations, skel.root_translations,
         )  # fmt: skip
+    assert skel.offsets is not None and skel.local_rotations is not None
+    assert skel.root_translations is not None
     kids = _children(skel.parents)
     off = np.asarray(skel.offsets, np.float64) * _CM
     bones: list[tuple[str, np.ndarray, bool]] = []  # name, vector, has dof
