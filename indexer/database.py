@@ -340,6 +340,34 @@ class Database:
         """A document's stored source skeleton (`SourceSkeleton`, joint convention) or None."""
         return self.shard_for(doc).skeleton(doc)
 
+    def clip(self, doc: str, start_frame: int = 0, end_frame: int = 0) -> Any:
+        """Frames ``[start_frame, end_frame)`` of a document for export (0: to the end).
+
+        The rule and the result are those of ``Client.clip`` (``StreamPoses``): an end of 0
+        or past the document is its end. Returns ``(positions, fps, joints, skeleton)``:
+        positions shape=(n, n_joints, 3), float32, metres; `skeleton` the stored
+        `SourceSkeleton` (joint convention) over the same frames, or None.
+        """
+        from mocap_retrieval.plugins.api import SourceSkeleton
+
+        shard = self.shard_for(doc)
+        positions, joints = shard.positions(doc)
+        skel = shard.skeleton(doc)
+        n = positions.shape[0]
+        a = max(0, int(start_frame))
+        b = n if end_frame <= 0 else min(n, int(end_frame))
+        part = None
+        if skel is not None and skel.local_rotations is not None:
+            assert skel.root_translations is not None  # stored together
+            part = SourceSkeleton(
+                skel.names,
+                skel.parents,
+                skel.offsets,
+                skel.local_rotations[a:b],
+                skel.root_translations[a:b],
+            )
+        return positions[a:b], shard.document(doc).fps, joints, part
+
     def _writable(self) -> None:
         if self._lock is None:
             raise DatabaseError(

@@ -4,8 +4,12 @@ Contract
 --------
 `export(positions, joints, skeleton, fps, frames, fmt, out)` writes one clip: frames
 ``[start, stop)`` of a take given as canonical positions (metres, y-up) and, where the source
-had one, its skeleton in **joint convention** (`joint_convention`). It never sees protobuf or
-a database; the ``mocap export`` command and the viewer feed it what they read.
+had one, its skeleton in **joint convention** (`joint_convention`). `export_hits(clip, hits,
+fmt, out_dir)` writes one clip per query hit, named by `clip_name`, after checking every
+target (an existing file is refused unless ``force``); ``mocap export`` and the viewer's
+Export buttons both call it, with ``clip`` the ``clip(doc, start, end)`` of a `Database`
+or of a service `Client` (the same frames, so the same bytes). It never sees protobuf or a
+database itself.
 
 Joint convention (what a database stores, see `indexer.shard`): the BVH model. Joint ``j`` of a
 `SourceSkeleton` sits at ``p_parent + G_parent offset_j`` (``G`` the global rotation, ``G_j =
@@ -26,8 +30,9 @@ length 2.54`` (inch / 2.54 = cm).
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -41,7 +46,9 @@ __all__ = [
     "amc_text",
     "bvh_text",
     "canonical_skeleton",
+    "clip_name",
     "export",
+    "export_hits",
     "joint_convention",
 ]
 
@@ -52,7 +59,15 @@ _EPS = 1e-6
 
 
 class ExportError(ValueError):
-    """A clip cannot be exported (bad frame range, no root joint, a file exists, ...)."""
+    """A clip cannot be exported (bad frame range, no root joint, a file exists, ...).
+
+    ``existing`` is the file that exists when that is the reason (None otherwise), so a
+    caller can say how to overwrite it in its own terms (the viewer's Overwrite box).
+    """
+
+    def __init__(self, message: str, existing: Path | None = None) -> None:
+        super().__init__(message)
+        self.existing = existing
 
 
 # --------------------------------------------------------------------------------------
@@ -459,7 +474,7 @@ def export(
     if not force:
         for t in targets:
             if t.exists():
-                raise ExportError(f"{t} exists; pass --force to overwrite it")
+                raise ExportError(f"{t} exists; pass --force to overwrite it", existing=t)
     pos = np.asarray(positions[start:stop], np.float32)
     skel = None
     if skeleton is not None and skeleton.local_rotations is not None:
@@ -499,3 +514,92 @@ def export(
     out.with_suffix(".asf").write_text(asf, encoding="ascii")
     out.write_text(amc, encoding="ascii")
     return targets
+
+
+# --------------------------------------------------------------------------------------
+# Query hits
+# --------------------------------------------------------------------------------------
+#: ``clip(doc, start_frame, end_frame) -> (positions, fps, joints, skeleton)``: the frames
+#: of a hit, as `Database.clip` and the service's ``Client.clip`` give them.
+ClipSource = Callable[[str, int, int], Any]
+
+
+def clip_name(rank: int, path: str, start: int, end: int, fmt: str) -> str:
+    """``01_13_29_54-196.bvh``: rank (1-based), source stem, frames ``start-end`` (exclusive)."""
+    stem = Path(path).stem.replace(" ", "_") or "clip"
+    return f"{rank:02d}_{stem}_{start}-{end}{FORMATS[fmt]}"
+
+
+def export_hits(
+    clip: ClipSource,
+    hits: Sequence[Mapping[str, Any]],
+    fmt: str,
+    out_dir: str | Path,
+    *,
+    force: bool = False,
+    ranks: Sequence[int] | None = None,
+) -> list[dict[str, Any]]:
+    """Write one clip per hit into `out_dir` (created); returns what was written.
+
+    Parameters
+    ----------
+    clip : callable
+        ``clip(doc, start_frame, end_frame)`` giving ``(positions, fps, joints, skeleton)``
+        of just those frames (`ClipSource`).
+    hits : sequence of mapping
+        Hits as ``mocap query --json`` prints them: ``doc``, ``start_frame``, ``end_frame``
+        (0-based, end exclusive) and, for the file name, ``path``.
+    fmt : {"bvh", "amc", "npz"}
+    out_dir : str or Path
+    force : bool
+        Overwrite existing files; otherwise every target is checked first and an existing
+        one is refused (`ExportError` naming it) before anything is written.
+    ranks : sequence of int, optional
+        The 1-based rank of each hit in its result, for the names (default 1, 2, ...): the
+        viewer's "Export selected" names hit 3 ``03_...``.
+
+    Returns
+    -------
+    list of dict
+        ``{"path", "doc", "start_frame", "end_frame"}`` per hit, in hit order (an AMC's ASF
+        is written beside its clip, not listed).
+
+    Raises
+    ------
+    ExportError
+        An unknown format, a hit without doc or frames, a hit outside its document, or an
+        existing file without `force`. `clip`'s own errors pass through.
+    """
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    out_dir = Path(out_dir)
+    order = list(ranks) if ranks is not None else list(range(1, len(hits) + 1))
+    if len(order) != len(hits):
+        raise ExportError(f"{len(order)} ranks for {len(hits)} hits")
+    for i, h in enumerate(hits):
+        ok = isinstance(h.get("doc"), str)
+        if not (ok and all(type(h.get(k)) is int for k in ("start_frame", "end_frame"))):
+            raise ExportError(f"hit {order[i]} lacks doc, start_frame or end_frame")
+    names = [
+        clip_name(r, str(h.get("path") or h["doc"]), h["start_frame"], h["end_frame"], fmt)
+        for r, h in zip(order, hits, strict=True)
+    ]
+    if not force:  # refuse before writing anything
+        for name in names:
+            for t in [out_dir / name] + ([(out_dir / name).with_suffix(".asf")]
+                                          if fmt == "amc" else []):  # fmt: skip
+                if t.exists():
+                    raise ExportError(f"{t} exists; pass --force to overwrite it", existing=t)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files: list[dict[str, Any]] = []
+    for h, name in zip(hits, names, strict=True):
+        a, b = h["start_frame"], h["end_frame"]
+        positions, fps, joints, skeleton = clip(h["doc"], a, b)
+        if positions.shape[0] != b - a:
+            raise ExportError(f"hit {h['doc']} {a}:{b} is outside the document "
+                              f"({positions.shape[0]} of its frames read)")  # fmt: skip
+        export(positions, joints, skeleton, fps, (a, b), fmt, out_dir / name, force=force,
+               first_frame=a)  # fmt: skip
+        files.append({"path": str(out_dir / name), "doc": h["doc"], "start_frame": a,
+                      "end_frame": b})  # fmt: skip
+    return files

@@ -2,7 +2,8 @@
 
 Writes one clip per hit of a ``mocap query --json`` result, named
 ``<rank>_<source stem>_<start_frame>-<end_frame>.<fmt>`` (rank from 01, frames 0-based with
-the end exclusive, as in the hits), through `mocap_retrieval.plugins.export.export`. With
+the end exclusive, as in the hits), through `mocap_retrieval.plugins.export.export_hits` (the
+one implementation, which the viewer's Export buttons call too). With
 ``--server ADDR`` (and ``--token``/TLS flags) the frames come from the query service instead of
 DB; the files are byte for byte the same. Every target is checked before anything is written:
 an existing file is refused (naming it) unless ``--force``. JSON: ``{"files": [{"path", "doc",
@@ -18,7 +19,7 @@ from typing import Any
 
 from mocap_retrieval.plugins.cli import CommandError, emit
 
-__all__ = ["clip_name", "cmd_export", "register"]
+__all__ = ["cmd_export", "register"]
 
 
 def register(subparsers: Any) -> None:
@@ -41,14 +42,6 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=cmd_export)
 
 
-def clip_name(rank: int, path: str, start: int, end: int, fmt: str) -> str:
-    """``01_13_29_54-196.bvh``: rank (1-based), source stem, frames ``start-end`` (exclusive)."""
-    from mocap_retrieval.plugins.export import FORMATS
-
-    stem = Path(path).stem.replace(" ", "_") or "clip"
-    return f"{rank:02d}_{stem}_{start}-{end}{FORMATS[fmt]}"
-
-
 def _hits(path: Path) -> list[dict[str, Any]]:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -57,17 +50,15 @@ def _hits(path: Path) -> list[dict[str, Any]]:
     hits = data.get("hits") if isinstance(data, dict) else None
     if not isinstance(hits, list):
         raise CommandError(f"{path}: no 'hits' list (give what 'mocap query --json' printed)")
-    for i, h in enumerate(hits):
-        ok = isinstance(h, dict) and isinstance(h.get("doc"), str)
-        ok = ok and all(type(h.get(k)) is int for k in ("start_frame", "end_frame"))
-        if not ok:
-            raise CommandError(f"{path}: hit {i + 1} lacks doc, start_frame or end_frame")
+    for i, h in enumerate(hits):  # their keys: export_hits checks them
+        if not isinstance(h, dict):
+            raise CommandError(f"{path}: hit {i + 1} is not an object")
     return hits
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """``mocap export``."""
-    from mocap_retrieval.plugins.export import ExportError, export
+    """``mocap export``: `export_hits` with the frames of a database or a service."""
+    from mocap_retrieval.plugins.export import ExportError, export_hits
 
     if args.server:  # the only positional is HITS (argparse puts it in `db`)
         hits_path = args.hits if args.hits is not None else Path(str(args.db or ""))
@@ -76,92 +67,20 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         hits_path = args.hits
     hits = _hits(hits_path)
-    names = [
-        clip_name(
-            i + 1, str(h.get("path", h["doc"])), h["start_frame"], h["end_frame"], args.format
-        )
-        for i, h in enumerate(hits)
-    ]
-    if not args.force:  # refuse before writing anything
-        for n in names:
-            for t in [args.out / n] + (
-                [(args.out / n).with_suffix(".asf")] if args.format == "amc" else []
-            ):
-                if t.exists():
-                    raise CommandError(f"{t} exists; pass --force to overwrite it")
-    args.out.mkdir(parents=True, exist_ok=True)
-    files = []
-    with _source(args) as read:
-        for h, name in zip(hits, names, strict=True):
-            positions, joints, skeleton, fps, first = read(h)
-            try:
-                export(
-                    positions,
-                    joints,
-                    skeleton,
-                    fps,
-                    (h["start_frame"], h["end_frame"]),
-                    args.format,
-                    args.out / name,
-                    force=args.force,
-                    first_frame=first,
-                )
-            except ExportError as exc:
-                raise CommandError(str(exc)) from None
-            files.append(
-                {
-                    "path": str(args.out / name),
-                    "doc": h["doc"],
-                    "start_frame": h["start_frame"],
-                    "end_frame": h["end_frame"],
-                }
-            )
+    if args.server:
+        from ._cli_service import _client
+
+        source: Any = _client(args)
+    else:
+        from mocap_retrieval.indexer.database import Database
+
+        source = Database.open(Path(args.db))
+    try:
+        files = export_hits(source.clip, hits, args.format, args.out, force=args.force)
+    except ExportError as exc:
+        raise CommandError(f"{hits_path}: {exc}" if exc.existing is None else str(exc)) from None
+    finally:
+        source.close()
     text = "\n".join(f"wrote {f['path']}" for f in files) or "no hits: nothing written"
     emit(args, {"files": files}, text)
     return 0
-
-
-class _source:
-    """Context manager giving ``read(hit) -> (positions, joints, skeleton, fps, first_frame)``.
-
-    Embedded, the whole document is read and the frames cut by `export`; served, only the
-    hit's frames travel (`Client.clip`), beginning at the hit's start frame.
-    """
-
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.args = args
-        self.handle: Any = None
-
-    def __enter__(self) -> Any:
-        a = self.args
-        if a.server:
-            from ._cli_service import _client
-
-            self.handle = _client(a)
-
-            def served(h: dict[str, Any]) -> Any:
-                pos, fps, joints, skel = self.handle.clip(
-                    h["doc"], h["start_frame"], h["end_frame"]
-                )
-                if pos.shape[0] != h["end_frame"] - h["start_frame"]:
-                    raise CommandError(
-                        f"hit {h['doc']} {h['start_frame']}:{h['end_frame']} is "
-                        f"outside the document ({pos.shape[0]} frames served)"
-                    )
-                return pos, joints, skel, fps, h["start_frame"]
-
-            return served
-        from mocap_retrieval.indexer.database import Database
-
-        self.handle = Database.open(Path(a.db))
-
-        def embedded(h: dict[str, Any]) -> Any:
-            db = self.handle
-            pos, joints = db.positions(h["doc"])
-            return pos, joints, db.skeleton(h["doc"]), db.document(h["doc"]).fps, 0
-
-        return embedded
-
-    def __exit__(self, *exc: object) -> None:
-        if self.handle is not None:
-            self.handle.close()
