@@ -6,7 +6,8 @@ document), the example's frame range, the index and its feature checkboxes, the 
 matrix (click a cell to toggle an asterisk, click a column's header strip to toggle the whole
 column), the segmentation bar (the example's segments in colours, one colour per distinct
 feature vector), the combination of a kept query "A" with the current one (merge with θ, or
-intersect), the run button, the ranked hit list, and playback (play/pause, time, speed,
+intersect), the run button, the ranked hit list with its Export buttons (the selected hit or all, as
+BVH/AMC/npz into a folder, `export_hits`), and playback (play/pause, time, speed,
 what to show, a joint trail coloured by segment as in the paper's Fig. 4).
 
 The window only talks to a `viewer._backend.Backend`. Every user action goes through
@@ -90,6 +91,9 @@ class ViewerApp:
     combine_combo: Any
     doc_combo: Any
     end_slider: Any
+    export_dir_edit: Any
+    export_force: Any
+    export_format_combo: Any
     features_proxy: Any
     hit_list: Any
     index_combo: Any
@@ -507,6 +511,44 @@ class ViewerApp:
         if self.hit_list.selected_index != position:
             self.hit_list.selected_index = position
         self.set_show("one")
+
+    @_guard
+    def export_hits(
+        self, which: str, fmt: str, out_dir: str | Path, *, force: bool = False
+    ) -> list[dict[str, Any]]:
+        """Write the selected hit (`which` ``"selected"``) or every hit (``"all"``) as clips.
+
+        Through `plugins.export.export_hits`, the implementation ``mocap export`` runs, with
+        the frames of this backend's ``clip`` (database, files or service: the same bytes).
+        `fmt` is ``"bvh"``, ``"amc"`` or ``"npz"``; files are named by rank, source and
+        frames in `out_dir` (created). An existing file is refused, nothing written, unless
+        `force` (the panel's Overwrite box). Returns ``[{"path", "doc", "start_frame",
+        "end_frame"}]``; a failure shows in the status line.
+        """
+        from mocap_retrieval.plugins.export import ExportError, export_hits
+
+        if which not in ("selected", "all"):
+            raise ValueError(f"export 'selected' or 'all', not {which!r}")
+        if not self.hits:
+            raise BackendError("run a query first: there are no hits to export")
+        if which == "all":
+            ranks = list(range(1, len(self.hits) + 1))
+        elif self.selected_hit is not None:
+            ranks = [self.selected_hit + 1]
+        else:
+            raise BackendError("select a hit in the list first")
+        if not str(out_dir).strip():
+            raise BackendError("type the folder to export into")
+        folder = Path(str(out_dir).strip()).expanduser()
+        try:
+            files = export_hits(self.backend.clip, [self.hits[r - 1] for r in ranks], fmt,
+                                folder, force=force, ranks=ranks)  # fmt: skip
+        except ExportError as exc:
+            if exc.existing is not None:
+                raise BackendError(f"{exc.existing} exists; tick Overwrite to replace it") from None
+            raise BackendError(f"cannot export: {exc}") from None
+        self.info_message(f"exported {len(files)} {fmt.upper()} clip(s) to {folder}")
+        return files
 
     @_guard
     def set_show(self, mode: str) -> None:

@@ -15,6 +15,10 @@ Implementations
 * `ServiceBackend`: a running query service, through `query_service.client.Client` (the
   same JSON as the embedded database; documents play from the poses it streams).
 
+Each gives a hit's frames for export as ``clip(doc, start_frame, end_frame)``, the
+`mocap_retrieval.plugins.export.ClipSource` that ``mocap export`` reads from a `Database`
+or a `Client`: the same frames and skeleton on every backend, so the same files.
+
 The query matrix is shown as the example's columns *before* fault tolerance (so
 ``mask_columns``/``mask_cells`` number the same columns the spec does): an ``int8`` array of
 shape ``(n_index_features, n_columns)`` holding 0, 1, or -1 for an asterisk.
@@ -111,6 +115,11 @@ class Backend(Protocol):
 
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
         """Run a cli.md query SPEC; returns ``{"hits": [...], "timings_ms": {...}}``."""
+        ...
+
+    def clip(self, doc: str, start_frame: int, end_frame: int) -> Any:
+        """A hit's frames for export: ``(positions, fps, joints, skeleton)`` as
+        `Database.clip` gives them (`mocap_retrieval.plugins.export.ClipSource`)."""
         ...
 
 
@@ -315,6 +324,19 @@ class FileBackend:
         """Run a SPEC over the collection's files through the query engine."""
         return _run(self._database(), spec)
 
+    def clip(self, doc: str, start_frame: int, end_frame: int) -> Any:
+        """A hit's frames from the collection's database (`Database.clip`)."""
+        return _clip(self._database(), doc, start_frame, end_frame)
+
+
+def _clip(db: Any, doc: str, start_frame: int, end_frame: int) -> Any:
+    try:
+        return db.clip(doc, start_frame, end_frame)
+    except (KeyError, ValueError, OSError) as exc:
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise BackendError(f"cannot read the frames of document {doc}: {text}",
+                           getattr(exc, "reason", None)) from exc  # fmt: skip
+
 
 def _run(db: Any, spec: Mapping[str, Any]) -> dict[str, Any]:
     from mocap_retrieval.indexer import MocapError
@@ -405,6 +427,10 @@ class EmbeddedBackend(FileBackend):
         """``Database.query(spec)``; failures become `BackendError`."""
         return _run(self._db, spec)
 
+    def clip(self, doc: str, start_frame: int, end_frame: int) -> Any:
+        """A hit's frames from the database (`Database.clip`)."""
+        return _clip(self._db, doc, start_frame, end_frame)
+
 
 # --------------------------------------------------------------------------------------
 # A query service
@@ -452,6 +478,11 @@ class ServiceBackend(FileBackend):
     def run_query(self, spec: Mapping[str, Any]) -> dict[str, Any]:
         """Send the SPEC to the service; its error becomes `BackendError`."""
         return dict(self._call("the query", lambda c, s: c.query(s).to_json(), dict(spec)))
+
+    def clip(self, doc: str, start_frame: int, end_frame: int) -> Any:
+        """A hit's frames as the service streams them (``Client.clip``)."""
+        return self._call(f"reading the frames of document {doc}",
+                          lambda c: c.clip(doc, start_frame, end_frame))  # fmt: skip
 
     def list_documents(self) -> list[dict[str, Any]]:
         """The service's documents: ``{"doc", "path", "frames", "fps"}``."""

@@ -6,17 +6,21 @@ the panel keeps no state of its own beyond the widgets, which `build_panel` stor
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from mocap_retrieval.plugins.export import FORMATS
 
 if TYPE_CHECKING:
     from ._app import ViewerApp
 
-__all__ = ["SHOW_MODES", "TRAIL_JOINTS", "build_panel"]
+__all__ = ["EXPORT_FORMATS", "SHOW_MODES", "TRAIL_JOINTS", "build_panel"]
 
 TRAIL_JOINTS = ("rwrist", "lwrist", "rankle", "lankle", "headtop", "root")
 SHOW_MODES = ("query", "all", "one")
+#: The Export buttons' formats, in the order the combobox lists them.
+EXPORT_FORMATS = tuple(FORMATS)
 
 
 def build_panel(self: ViewerApp, em: float) -> None:
@@ -102,6 +106,29 @@ def build_panel(self: ViewerApp, em: float) -> None:
     self.show_combo.set_on_selection_changed(lambda _t, i: self.set_show(SHOW_MODES[i]))
     box.add_child(self.hit_list)
     box.add_child(self.show_combo)
+    # export: the same files as `mocap export` (ViewerApp.export_hits)
+    self.export_format_combo = gui.Combobox()
+    for fmt in EXPORT_FORMATS:
+        self.export_format_combo.add_item(fmt)
+    self.export_dir_edit = gui.TextEdit()
+    self.export_dir_edit.text_value = str(Path.cwd() / "mocap-export")
+    self.export_dir_edit.placeholder_text = "folder for exported clips"
+    self.export_force = gui.Checkbox("Overwrite")
+
+    def export(which: str) -> None:
+        fmt = EXPORT_FORMATS[max(0, self.export_format_combo.selected_index)]
+        self.export_hits(which, fmt, self.export_dir_edit.text_value,
+                         force=self.export_force.checked)  # fmt: skip
+
+    row = gui.Horiz(int(0.25 * em))
+    b_sel, b_all = gui.Button("Export selected"), gui.Button("Export all")
+    b_sel.set_on_clicked(lambda: export("selected"))
+    b_all.set_on_clicked(lambda: export("all"))
+    for w in (self.export_format_combo, b_sel, b_all):
+        row.add_child(w)
+    for w in (gui.Label("export hits as clips into"), self.export_dir_edit, row,
+              self.export_force):  # fmt: skip
+        box.add_child(w)
     p.add_child(box)
 
     box = gui.CollapsableVert("Playback", int(0.25 * em), gui.Margins(int(0.5 * em), 0, 0, 0))

@@ -4,7 +4,8 @@
 opens the window on the first file, with an `EmbeddedBackend` on DB or a `ServiceBackend` on
 a running query service (ranked hits), else a `FileBackend` over the files, formulates a
 query (range, index, features, asterisks),
-plays, runs the query, shows one hit and then all, provokes three errors (a bad file, a query
+plays, runs the query, shows one hit, exports it and all hits (`ViewerApp.export_hits`, the
+Export buttons' method), shows all, provokes three errors (a bad file, a query
 with no feature, an unreachable service), and writes scene captures, a window grab and
 ``result.json`` to OUTDIR for the test to check.
 """
@@ -12,6 +13,7 @@ with no feature, an unreachable service), and writes scene captures, a window gr
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -23,6 +25,23 @@ from mocap_retrieval.viewer._driver import Driver, run_app
 from PIL import Image
 
 from tests.viewer.viewer_checks import decode_matrix
+
+
+def export_steps(d: Driver, folder: Path, result: dict[str, Any]) -> None:
+    """The Export buttons' method: the selected hit as BVH and AMC, a refused overwrite, the
+    same forced, and every hit as npz (what the test reads back)."""
+    v = d.viewer
+    shutil.rmtree(folder, ignore_errors=True)  # artifacts may outlive a run
+    sel = str(folder / "selected")
+    result["export_selected"] = d.call(v.export_hits, "selected", "bvh", sel)
+    result["msg_export"] = d.call(lambda: v.messages[-1])
+    result["export_amc"] = d.call(v.export_hits, "selected", "amc", str(folder / "amc"))
+    result["export_again"] = d.call(v.export_hits, "selected", "bvh", sel)  # refused: None
+    result["msg_export_exists"] = d.call(lambda: v.messages[-1])
+    result["export_forced"] = d.call(v.export_hits, "selected", "bvh", sel, force=True)
+    result["export_all"] = d.call(v.export_hits, "all", "npz", str(folder / "all"))
+    result["export_bad_format"] = d.call(v.export_hits, "all", "fbx", str(folder / "x"))
+    result["msg_export_format"] = d.call(lambda: v.messages[-1])
 
 
 def main(argv: list[str]) -> int:
@@ -127,6 +146,7 @@ def main(argv: list[str]) -> int:
                     "boxes": boxes,
                     "n_figures": d.call(lambda: len(v.figures)),
                 }
+                export_steps(d, out / "export", result)
                 d.call(v.set_show, "all")
                 img, boxes = d.capture()
                 result["scene_all"] = {

@@ -78,6 +78,21 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
     result = json.loads(result_path.read_text())
     assert result.get("ok"), f"driver failed: {result.get('error')}\n{done.stderr[-3000:]}"
     assert done.returncode == 0, done.stderr[-3000:]
+    reference = out / "export" / "reference"
+    if served is not None:  # the same hits exported from the served folder, embedded
+        from mocap_retrieval.plugins.export import export_hits
+        from mocap_retrieval.viewer._backend import EmbeddedBackend
+
+        embedded = EmbeddedBackend(tmp / "svc")
+        result["export_reference"] = export_hits(embedded.clip, result["hits"], "npz", reference)
+    else:  # the same hits through `mocap export` on the same database
+        (tmp / "hits.json").write_text(json.dumps({"hits": result["hits"]}))
+        done = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "export",
+                               target[1], str(tmp / "hits.json"), "--format", "npz", "--out",
+                               str(reference), "--json"], capture_output=True, text=True,
+                              cwd=REPO, timeout=300)  # fmt: skip
+        assert done.returncode == 0, done.stderr[-3000:]
+        result["export_reference"] = json.loads(done.stdout)["files"]
     return result
 
 
@@ -173,3 +188,51 @@ def test_errors_show_a_message_and_leave_the_window_usable(session):
     assert session["doc_matrix_shape"][1] >= 1
     final = session["scene_final"]
     check_figures(_image(final["path"]), final["boxes"], _colours(len(final["boxes"])))
+
+
+def test_export_buttons_write_clips_that_read_back(session):
+    """``export_hits`` (the Export buttons): the selected hit as BVH and AMC, all as npz,
+    each with the hit's frames and rate; an overwrite refused in the status line."""
+    from mocap_retrieval.plugins import read_motion
+
+    hits, k = session["hits"], session["selected_hit"]
+    h = hits[k]
+    a, b = h["start_frame"], h["end_frame"]
+    (f,) = session["export_selected"]
+    assert (f["doc"], f["start_frame"], f["end_frame"]) == (h["doc"], a, b)
+    assert Path(f["path"]).name == f"{k + 1:02d}_{Path(h['path']).stem}_{a}-{b}.bvh"
+    clip = read_motion(f["path"])
+    assert clip.n_frames == b - a and clip.fps == 120.0
+    assert session["msg_export"].startswith("exported 1 BVH clip")
+    (amc,) = session["export_amc"]
+    back = read_motion(amc["path"], skeleton=str(Path(amc["path"]).with_suffix(".asf")))
+    assert back.n_frames == b - a and back.fps == 120.0 and len(back.joint_names) == 24
+    assert session["export_again"] is None  # refused, nothing overwritten
+    msg = session["msg_export_exists"]
+    assert msg.startswith("error") and Path(f["path"]).name in msg and "Overwrite" in msg
+    assert session["export_forced"] == session["export_selected"]
+    assert session["export_bad_format"] is None
+    assert "unknown export format 'fbx'" in session["msg_export_format"]
+    files = session["export_all"]
+    assert [(x["doc"], x["start_frame"], x["end_frame"]) for x in files] == [
+        (x["doc"], x["start_frame"], x["end_frame"]) for x in hits
+    ]
+    sources: dict[str, object] = {}
+    for x, hit in zip(files, hits, strict=True):
+        with np.load(x["path"], allow_pickle=False) as z:
+            n = x["end_frame"] - x["start_frame"]
+            assert z["positions"].shape[0] == n and float(z["fps"]) == 120.0
+            if hit["path"] not in sources:
+                sources[hit["path"]] = read_motion(hit["path"])
+            src = sources[hit["path"]]
+            want = src.positions[x["start_frame"] : x["end_frame"]]  # type: ignore[attr-defined]
+            assert np.array_equal(z["positions"], want)
+
+
+def test_export_equals_mocap_export_and_the_embedded_one(session):
+    """The window's npz files equal, byte for byte, ``mocap export`` on the same database
+    (database session) and the embedded export of the served folder (service session)."""
+    shown, reference = session["export_all"], session["export_reference"]
+    assert [Path(x["path"]).name for x in shown] == [Path(x["path"]).name for x in reference]
+    for x, y in zip(shown, reference, strict=True):
+        assert Path(x["path"]).read_bytes() == Path(y["path"]).read_bytes()
