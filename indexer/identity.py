@@ -4,11 +4,13 @@ Contract
 --------
 A document is identified by the *content* of its file, its reader options and its
 skeleton's content, never by names or paths: the content key is the sha256 of the file's
-sha256, the reader options as canonical JSON in which a skeleton path is replaced by the
-sha256 of that skeleton file's bytes (``"sha256:<hex>"``), and the skeleton an AMC file would
-be read with when none is given. The document id is the first 16 hex digits (64 bits) of the
-key: the same embedded, served with any number of shards, after a reshard and after a
-rebuild from the same files. The same bytes found at two paths are one document.
+sha256, the reader options as canonical JSON in which a skeleton path, and a mapping that
+names a file, are replaced by the sha256 of that file's bytes (``"sha256:<hex>"``), and the
+skeleton an AMC file would be read with when none is given. So a file indexed with
+``--mapping M.toml`` has the same id embedded and through the service (which receives the
+mapping's bytes, never a path), wherever M.toml lies. The document id is the first 16 hex
+digits (64 bits) of the key: the same embedded, served with any number of shards, after a
+reshard and after a rebuild from the same files. The same bytes found at two paths are one document.
 
 A document lives on shard ``int(doc, 16) % n_shards`` (`shard_of`): the same id always goes
 to the same shard, so a re-sent file meets the shard that holds it.
@@ -23,7 +25,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DOC_ID_DIGITS", "Identity", "bits_identity", "file_identity", "shard_of"]
+__all__ = [
+    "DOC_ID_DIGITS",
+    "OPTION_SUFFIXES",
+    "Identity",
+    "bits_identity",
+    "content_key",
+    "file_identity",
+    "mapping_sha256",
+    "options_for",
+    "shard_of",
+]
 
 #: Hex digits of a document id.
 DOC_ID_DIGITS = 16
@@ -62,21 +74,37 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def content_key(sha256: str, options: Mapping[str, Any], skeleton_sha256: str | None) -> str:
-    """The content key of a file digest, reader options (without ``skeleton``) and the
-    digest of the skeleton it is read with (None: none)."""
+def content_key(
+    sha256: str,
+    options: Mapping[str, Any],
+    skeleton_sha256: str | None,
+    mapping_sha256: str | None = None,
+) -> str:
+    """The content key of a file digest, reader options (without ``skeleton``), the digest
+    of the skeleton it is read with (None: none) and of its mapping file (None: ``mapping``
+    as the options give it, a built-in name, or none)."""
     canon = {k: v for k, v in options.items() if k != "skeleton"}
     if skeleton_sha256 is not None:
         canon["skeleton"] = f"sha256:{skeleton_sha256}"
+    if mapping_sha256 is not None:
+        canon["mapping"] = f"sha256:{mapping_sha256}"
     text = json.dumps(canon, sort_keys=True, default=str)
     return hashlib.sha256(f"{sha256}\n{text}".encode()).hexdigest()
+
+
+def mapping_sha256(options: Mapping[str, Any]) -> str | None:
+    """The sha256 of the file a ``mapping`` option names; None for a built-in name or none."""
+    mapping = options.get("mapping")
+    if isinstance(mapping, (str, Path)) and Path(mapping).is_file():
+        return file_sha256(Path(mapping))
+    return None
 
 
 def file_identity(path: Path, options: Mapping[str, Any]) -> Identity:
     """The identity of motion file `path` read with `options`.
 
     An AMC file read without a ``skeleton`` option is keyed with the ASF its reader would
-    find by the CMU/HDM05 naming conventions.
+    find by the CMU/HDM05 naming conventions; a ``mapping`` file by its content.
     """
     skeleton = options.get("skeleton")
     if skeleton is None and path.suffix.lower() == ".amc":
@@ -86,7 +114,19 @@ def file_identity(path: Path, options: Mapping[str, Any]) -> Identity:
     skel_sha = file_sha256(Path(skeleton)) if skeleton is not None else None
     sha = file_sha256(path)
     stored = json.dumps(dict(options), sort_keys=True, default=str)
-    return Identity(sha, content_key(sha, options, skel_sha), stored)
+    return Identity(sha, content_key(sha, options, skel_sha, mapping_sha256(options)), stored)
+
+
+#: Which command-line reader option concerns which files: ``--skeleton`` AMC files,
+#: ``--mapping`` BVH and C3D files (the other readers take no such option).
+OPTION_SUFFIXES: dict[str, tuple[str, ...]] = {"skeleton": (".amc",), "mapping": (".bvh", ".c3d")}
+
+
+def options_for(path: str | Path, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The reader options of a whole command (``mocap index``, embedded or ``--server``)
+    that concern file `path` (`OPTION_SUFFIXES`); an option without a rule always does."""
+    suffix = Path(path).suffix.lower()
+    return {k: v for k, v in options.items() if suffix in OPTION_SUFFIXES.get(k, (suffix,))}
 
 
 def bits_identity(packed: bytes, fps: float) -> Identity:

@@ -31,7 +31,7 @@ from typing import Any
 from . import _storage
 from .database import Database, DatabaseError, is_database, is_legacy_database
 from .feature_set import FeatureSet, load_feature_set
-from .identity import DOC_ID_DIGITS, content_key, file_sha256
+from .identity import DOC_ID_DIGITS, content_key, file_sha256, mapping_sha256
 from .shard import CATALOG, PreparedDocument, _skeleton_of, _unpack
 
 __all__ = ["migrate"]
@@ -81,7 +81,7 @@ def _new_key(row: dict[str, Any]) -> str:
         # the skeleton is gone: a stable key from the old one
         return hashlib.sha256(f"v0.1\n{row['key']}".encode()).hexdigest()
     skel = file_sha256(Path(skeleton)) if skeleton is not None else None
-    return content_key(str(row["sha256"]), options, skel)
+    return content_key(str(row["sha256"]), options, skel, mapping_sha256(options))
 
 
 def migrate(path: str | Path, feature_set: FeatureSet | None = None) -> dict[str, Any]:

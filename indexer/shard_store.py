@@ -4,12 +4,13 @@ Contract
 --------
 `ShardStore` wraps one shard folder (``DB/shard-K`` of a `Database`, or a standalone shard):
 
-- `ingest_bytes` stores an uploaded motion file (and its ASF) under ``uploads/<sha256>/``
+- `ingest_bytes` stores an uploaded motion file (and its ASF or mapping) under ``uploads/<sha256>/``
   with atomic writes, reads and evaluates it (`shard.prepare_file`), stores it under the
   client's name for the file (never the upload path) and removes the copy. The document's id
-  is the content identity of `indexer.identity` computed from the *bytes* of the file and of
-  its skeleton, so it equals the id the query service computed to place the file and the id
-  ``mocap index`` gives the same files; a re-sent upload is "skipped" with the same document.
+  is the content identity of `indexer.identity` computed from the *bytes* of the file, of
+  its skeleton and of its mapping, so it equals the id the query service computed to place
+  the file and the id ``mocap index`` gives the same files; a re-sent upload is "skipped"
+  with the same document.
 - `search` runs a parsed query whose examples are `BitsExample` through `engine.search_shard`.
 - `example` serves a stored document as an example (`engine.example_bits`).
 
@@ -140,6 +141,8 @@ class ShardStore:
         skeleton: bytes | None = None,
         skeleton_name: str = "",
         content_sha256: str = "",
+        mapping: bytes | None = None,
+        mapping_name: str = "",
         isolation: IsolationLimits | None = None,
         cancelled: Callable[[], bool] = lambda: False,
     ) -> IngestOutcome:
@@ -153,6 +156,10 @@ class ShardStore:
             The client's name of the file: stored (cleaned by `display_path`) and shown.
         skeleton_name : str
             Shown only: the skeleton's *content* is its identity, not its name.
+        mapping, mapping_name : bytes, str
+            A BVH/C3D mapping file's bytes (TOML; JSON when `mapping_name` ends ``.json``),
+            given to the reader as ``mapping=`` as ``mocap index --mapping`` does: a reader
+            that takes no mapping refuses it. Its content is part of the identity.
         isolation : IsolationLimits, optional
             Read the file in a limited child process (`indexer.isolate`); None: in this
             process (trusted callers, tests).
@@ -177,7 +184,8 @@ class ShardStore:
             raise BadMotionFileError(f"{shown}: an AMC upload needs its ASF skeleton (send its "
                                      "bytes as the header's skeleton)", path=shown)  # fmt: skip
         skel_sha = hashlib.sha256(skeleton).hexdigest() if skeleton else None
-        key = content_key(sha, {}, skel_sha)
+        map_sha = hashlib.sha256(mapping).hexdigest() if mapping else None
+        key = content_key(sha, {}, skel_sha, map_sha)
         existing = self.shard.find_key(key)
         if existing is not None:
             return _outcome("skipped", shown, self.shard.document(existing))
@@ -191,8 +199,14 @@ class ShardStore:
             if skeleton:
                 (folder / "skeleton.asf").write_bytes(skeleton)
                 options["skeleton"] = str(folder / "skeleton.asf")
+            map_file = folder / ("mapping.json" if mapping_name.lower().endswith(".json")
+                                 else "mapping.toml")  # fmt: skip
+            if mapping:
+                map_file.write_bytes(mapping)
+                options["mapping"] = str(map_file)
             names = {str(target): shown, str(folder): "<upload>",
-                     str(folder / "skeleton.asf"): skeleton_name or "skeleton"}  # fmt: skip
+                     str(folder / "skeleton.asf"): skeleton_name or "skeleton",
+                     str(map_file): display_path(mapping_name) or "mapping"}  # fmt: skip
             try:
                 if isolation is None:
                     prep = _prepare(target, self.feature_set.to_dict(), options)
@@ -207,6 +221,8 @@ class ShardStore:
             except (ValueError, OSError) as exc:  # the reader's errors, with the client's name
                 raise BadMotionFileError(client_paths(str(exc), names), path=shown) from None
             stored = {"skeleton": display_path(skeleton_name) or "skeleton.asf"} if skeleton else {}
+            if mapping:
+                stored["mapping"] = display_path(mapping_name) or map_file.name
             prep = replace(prep, path=shown, key=key, doc=key[:DOC_ID_DIGITS],
                            options=json.dumps(stored, sort_keys=True))  # fmt: skip
         finally:

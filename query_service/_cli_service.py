@@ -114,11 +114,15 @@ def _client(args: argparse.Namespace) -> Any:
 
 
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
-    """``mocap index --server HOST:PORT PATH...``: stream the files to the query service."""
-    from mocap_retrieval.plugins.cli import EXIT_PARTIAL, emit
+    """``mocap index --server HOST:PORT PATH...``: stream the files to the query service,
+    each with its ``--skeleton`` or ``--mapping`` file's bytes (never a path)."""
+    from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
 
+    mapping = getattr(args, "mapping", None)
+    if mapping is not None and not mapping.is_file():  # its bytes travel, not its path
+        raise CommandError(f"--mapping {mapping}: no such file")
     with _client(args) as client:
-        payload = client.index(files, skeleton=args.skeleton)
+        payload = client.index(files, skeleton=args.skeleton, mapping=mapping)
     text = (
         f"added {payload['added']}, skipped {payload['skipped']}, failed "
         f"{len(payload['failed'])} ({payload['frames']} frames, {payload['segments']} segments) "

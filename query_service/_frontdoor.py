@@ -10,8 +10,8 @@ shard that owns it with ``GetExampleFeatures``; doc and poses examples cached in
 ``SearchShard`` carries the bits to every shard under the deadline; the replies become
 `QueryResult`s joined by `engine.merge_results` (missing shards per the policy).
 
-Ingest computes the document id from the uploaded bytes, the skeleton's bytes and the options
-(`identity.content_key`) and sends the file to shard `identity.shard_of(id, n)`, which
+Ingest computes the document id from the uploaded bytes, the skeleton's and the mapping's
+bytes (`identity.content_key`) and sends the file to shard `identity.shard_of(id, n)`, which
 stores it under the same id. Everything addressed to one document goes to ``shard_of``; an
 id that is not 16 hex digits is ``MALFORMED_REQUEST``.
 """
@@ -252,6 +252,7 @@ class Frontdoor:
         header = first.header
         self.limits.check_ingest(header.size)
         self.limits.check_ingest(len(header.skeleton))
+        self.limits.check_ingest(len(header.mapping))
         # the upload is held twice here (buffer and bytes) while it is forwarded
         with self.budget.reserve(2 * header.size, f"uploading {header.path[:100]}"):
             return self._ingest(header, parts, remaining)
@@ -271,7 +272,8 @@ class Frontdoor:
                 field="content_sha256",
             )
         skeleton_sha = hashlib.sha256(header.skeleton).hexdigest() if header.skeleton else None
-        doc = content_key(digest, {}, skeleton_sha)[:16]
+        mapping_sha = hashlib.sha256(header.mapping).hexdigest() if header.mapping else None
+        doc = content_key(digest, {}, skeleton_sha, mapping_sha)[:16]
         shard = shard_of(doc, self.n)
         fwd = cpb.FileHeader()
         fwd.CopyFrom(header)

@@ -152,7 +152,7 @@ def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -
 
 def cmd_index(args: argparse.Namespace) -> int:
     """``mocap index``."""
-    from mocap_retrieval.indexer.identity import file_identity
+    from mocap_retrieval.indexer.identity import file_identity, options_for
 
     if getattr(args, "server", None):
         from ._cli_service import cmd_index_server
@@ -173,7 +173,7 @@ def cmd_index(args: argparse.Namespace) -> int:
     failed: list[dict[str, str]] = []
     for f in files:
         try:
-            ident = file_identity(f, _options_for(f, options))
+            ident = file_identity(f, options_for(f, options))
         except OSError as exc:
             failed.append({"path": str(f), "error": str(exc)})
             continue
@@ -215,7 +215,7 @@ def cmd_index(args: argparse.Namespace) -> int:
             from mocap_retrieval.indexer.cluster import ingest_on_cluster
 
             a, s, fl, fr, sg = ingest_on_cluster(
-                args.cluster, db, todo, lambda f: _options_for(f, options),
+                args.cluster, db, todo, lambda f: options_for(f, options),
                 on_done=lambda f: bar.step(label=f.name),
             )  # fmt: skip
             added, skipped, frames, segments = added + a, skipped + s, frames + fr, segments + sg
@@ -223,15 +223,14 @@ def cmd_index(args: argparse.Namespace) -> int:
         elif jobs <= 1:
             for f in todo:
                 try:
-                    store(f, _prepare(str(f), db_path, _options_for(f, options)))
+                    store(f, _prepare(str(f), db_path, options_for(f, options)))
                 except Exception as exc:  # one bad file is reported, never fatal
                     failed.append({"path": str(f), "error": _message(exc)})
                 bar.step(frames=last_frames(), label=f.name)
         else:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
                 futures = {
-                    pool.submit(_prepare, str(f), db_path, _options_for(f, options)): f
-                    for f in todo
+                    pool.submit(_prepare, str(f), db_path, options_for(f, options)): f for f in todo
                 }
                 for fut in as_completed(futures):
                     f = futures[fut]
@@ -261,15 +260,6 @@ def cmd_index(args: argparse.Namespace) -> int:
     )
     emit(args, payload, text)
     return EXIT_PARTIAL if failed else 0
-
-
-_OPTION_FORMATS = {"skeleton": (".amc",), "mapping": (".bvh", ".c3d")}
-
-
-def _options_for(path: Path, options: dict[str, Any]) -> dict[str, Any]:
-    # --skeleton concerns AMC files only, --mapping BVH and C3D; readers reject unknown options
-    suffix = path.suffix.lower()
-    return {k: v for k, v in options.items() if suffix in _OPTION_FORMATS[k]}
 
 
 def _message(exc: BaseException) -> str:

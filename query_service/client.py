@@ -155,17 +155,33 @@ class Client:
         return QueryResult(out.hits, out.total_hits, out.matrices, timings, out.missing_shards)
 
     # ------------------------------------------------------------------ ingest
-    def ingest_file(self, path: str | Path, skeleton: str | Path | None = None) -> dict[str, Any]:
-        """Send one motion file; ``{"outcome", "path", "document", "error", "shard"}``."""
+    def ingest_file(
+        self,
+        path: str | Path,
+        skeleton: str | Path | None = None,
+        mapping: str | Path | None = None,
+    ) -> dict[str, Any]:
+        """Send one motion file; ``{"outcome", "path", "document", "error", "shard"}``.
+
+        `skeleton` (an ASF) and `mapping` (a BVH/C3D mapping TOML or JSON) are sent whole,
+        each only with the files it concerns (`identity.options_for`, as embedded), so the
+        document id is the one ``mocap index`` gives.
+        """
+        from mocap_retrieval.indexer.identity import options_for
+
         path = Path(path)
         data = path.read_bytes()
         header = cpb.FileHeader(
             path=str(path), size=len(data), content_sha256=hashlib.sha256(data).hexdigest()
         )
-        skel = Path(skeleton) if skeleton else _find_skeleton(path)
+        given = options_for(path, {"skeleton": skeleton, "mapping": mapping})
+        skel = Path(given["skeleton"]) if given.get("skeleton") else _find_skeleton(path)
         if skel is not None:
             header.skeleton = skel.read_bytes()
             header.skeleton_name = skel.name
+        if given.get("mapping"):
+            header.mapping = Path(given["mapping"]).read_bytes()
+            header.mapping_name = Path(given["mapping"]).name
 
         def parts() -> Iterator[qpb.IngestMotionRequest]:
             yield qpb.IngestMotionRequest(header=header)
@@ -183,14 +199,17 @@ class Client:
         }
 
     def index(
-        self, paths: Iterable[str | Path], skeleton: str | Path | None = None
+        self,
+        paths: Iterable[str | Path],
+        skeleton: str | Path | None = None,
+        mapping: str | Path | None = None,
     ) -> dict[str, Any]:
-        """Add files or folders (recursively): the JSON of ``mocap index``."""
+        """Add files or folders (recursively): the JSON of ``mocap index`` (`ingest_file`)."""
         t0 = time.perf_counter()
         out: dict[str, Any] = {"added": 0, "skipped": 0, "failed": [], "frames": 0, "segments": 0}
         for f in _motion_files(paths):
             try:
-                r = self.ingest_file(f, skeleton)
+                r = self.ingest_file(f, skeleton, mapping)
             except (ServiceCallError, OSError) as exc:
                 out["failed"].append({"path": str(f), "error": str(exc)})
                 continue

@@ -59,8 +59,10 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
             raise MocapError("an ingest stream starts with a header", field="header")
         h = first.header
         self.limits.check_ingest(h.size)
+        self.limits.check_ingest(len(h.mapping))
+        extra = 2 * (len(h.skeleton) + len(h.mapping))
         # the upload is held twice (buffer and bytes) while the reader process parses it
-        with self.budget.reserve(2 * h.size + 2 * len(h.skeleton), f"uploading {h.path[:100]}"):
+        with self.budget.reserve(2 * h.size + extra, f"uploading {h.path[:100]}"):
             buf = bytearray()
             for part in request_iterator:
                 buf += part.chunk
@@ -71,6 +73,8 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
                 path=h.path,
                 skeleton=bytes(h.skeleton) or None,
                 skeleton_name=h.skeleton_name,
+                mapping=bytes(h.mapping) or None,
+                mapping_name=h.mapping_name,
                 content_sha256=h.content_sha256,
                 isolation=self.limits.isolation(remaining),
                 cancelled=lambda: not context.is_active(),

@@ -760,6 +760,8 @@ class FileHeader(_message.Message):
     SKELETON_FIELD_NUMBER: _builtins.int
     SKELETON_NAME_FIELD_NUMBER: _builtins.int
     CONTENT_SHA256_FIELD_NUMBER: _builtins.int
+    MAPPING_FIELD_NUMBER: _builtins.int
+    MAPPING_NAME_FIELD_NUMBER: _builtins.int
     path: _builtins.str
     """The name the document is recorded under (the client's path, shown in hits)."""
     size: _builtins.int
@@ -770,6 +772,16 @@ class FileHeader(_message.Message):
     """The skeleton's file name (for messages), e.g. "13.asf"."""
     content_sha256: _builtins.str
     """Hex sha256 of the motion file's bytes, if the client knows it; the server verifies it."""
+    mapping: _builtins.bytes
+    """The joint/marker mapping of a BVH or C3D motion, its TOML or JSON file whole (as
+    `mocap index --mapping`); empty: the built-in mapping that fits. Part of the document's
+    identity by content, so the id equals the embedded one; a format whose reader takes no
+    mapping refuses it (BAD_MOTION_FILE).
+    """
+    mapping_name: _builtins.str
+    """The mapping's file name (for messages and the stored options); a name ending ".json" is
+    read as JSON, any other as TOML.
+    """
     def __init__(
         self,
         *,
@@ -778,10 +790,12 @@ class FileHeader(_message.Message):
         skeleton: _builtins.bytes = ...,
         skeleton_name: _builtins.str = ...,
         content_sha256: _builtins.str = ...,
+        mapping: _builtins.bytes = ...,
+        mapping_name: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["content_sha256", b"content_sha256", "path", b"path", "size", b"size", "skeleton", b"skeleton", "skeleton_name", b"skeleton_name"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["content_sha256", b"content_sha256", "mapping", b"mapping", "mapping_name", b"mapping_name", "path", b"path", "size", b"size", "skeleton", b"skeleton", "skeleton_name", b"skeleton_name"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
