@@ -204,3 +204,45 @@ def test_hits_grid_query_first_labels_in_bands_figures_in_cells(offscreen, take_
     faded = colour8([c + (1 - c) * 0.7 for c in _scene.HIT_COLOURS[0]])
     light = np.nonzero(mask_of(cell, faded, tol=12))[1]
     assert light.size > 30 and np.median(light) < np.median(full)
+
+
+@pytest.mark.parametrize("kind", [".gif", ".mp4"])
+def test_clip_labels_are_burned_into_every_frame(offscreen, take_13_29, tmp_path, kind):
+    """The clip's framing is the picture's: each cell's label in the band under it, on every
+    frame (the bands stay while the figures move); the query's band in the query's red."""
+    from mocap_retrieval.viewer._grid import QUERY_TEXT, grid_layout
+    from mocap_retrieval.viewer._render import render_video
+
+    if kind == ".mp4":
+        imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    labels = ["QUERY 13_29.amc", "#1 13_29.amc cost 0.1"]
+    figures = _scene.layout_figures([take_13_29], [(500, 620)], query=take_13_29,
+                                    query_range=(120, 240), labels=labels)  # fmt: skip
+    out = render_video(figures, tmp_path / f"clip{kind}", size=(480, 300), fps=5)
+    layout = grid_layout(2, (480, 300))
+    w, h = out["size"]
+    if kind == ".gif":
+        clip = Image.open(out["path"])
+        frames = []
+        for k in range(clip.n_frames):
+            clip.seek(k)
+            frames.append(np.asarray(clip.convert("RGB")))
+    else:
+        reader = imageio_ffmpeg.read_frames(out["path"])
+        next(reader)
+        frames = [np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in reader]
+    assert len(frames) == out["frames"] == 5
+    bands = [layout.band(k) for k in range(2)]
+    for frame in frames:
+        for k, (x0, y0, x1, y1) in enumerate(bands):
+            band = frame[y0 : y1 + 1, x0 : x1 + 1].astype(int)
+            assert (band.min(axis=2) < 120).sum() > 50, f"no label text in band {k}"
+        x0, y0, x1, y1 = bands[0]
+        assert mask_of(frame[y0 : y1 + 1, x0 : x1 + 1], QUERY_TEXT, tol=60).sum() > 30
+    # the labels do not move: the bands of the first and last frames agree (codec tolerance)
+    for x0, y0, x1, y1 in bands:
+        a = frames[0][y0 : y1 + 1, x0 : x1 + 1].astype(int)
+        b = frames[-1][y0 : y1 + 1, x0 : x1 + 1].astype(int)
+        assert np.abs(a - b).mean() < 3
+    # while the figures do
+    assert np.any(np.abs(frames[0].astype(int) - frames[-1]) > 40, axis=-1).mean() > 0.002
