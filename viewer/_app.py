@@ -6,9 +6,9 @@ document), the example's frame range, the index and its feature checkboxes, the 
 matrix (click a cell to toggle an asterisk, click a column's header strip to toggle the whole
 column), the segmentation bar (the example's segments in colours, one colour per distinct
 feature vector), the combination of a kept query "A" with the current one (merge with θ, or
-intersect), the run button, the ranked hit list with its Export buttons (the selected hit or all, as
-BVH/AMC/npz into a folder, `export_hits`), and playback (play/pause, time, speed,
-what to show, a joint trail coloured by segment as in the paper's Fig. 4).
+intersect), the run button, the ranked hit list with its Export buttons (the selected hit
+or all, as BVH/AMC/npz into a folder, `export_hits`), and playback (play/pause, time,
+speed, what to show, a joint trail coloured by segment as in the paper's Fig. 4).
 
 The window only talks to a `viewer._backend.Backend`. Every user action goes through
 `ViewerApp` methods (``open_file``, ``toggle_cell``, ``run_query``, ``select_hit``, ``step``,

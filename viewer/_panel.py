@@ -7,7 +7,7 @@ the panel keeps no state of its own beyond the widgets, which `build_panel` stor
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from mocap_retrieval.plugins.export import FORMATS
@@ -15,7 +15,7 @@ from mocap_retrieval.plugins.export import FORMATS
 if TYPE_CHECKING:
     from ._app import ViewerApp
 
-__all__ = ["EXPORT_FORMATS", "SHOW_MODES", "TRAIL_JOINTS", "build_panel"]
+__all__ = ["EXPORT_FORMATS", "SHOW_MODES", "TRAIL_JOINTS", "build_panel", "export_clicked"]
 
 TRAIL_JOINTS = ("rwrist", "lwrist", "rankle", "lankle", "headtop", "root")
 SHOW_MODES = ("query", "all", "one")
@@ -114,16 +114,10 @@ def build_panel(self: ViewerApp, em: float) -> None:
     self.export_dir_edit.text_value = str(Path.cwd() / "mocap-export")
     self.export_dir_edit.placeholder_text = "folder for exported clips"
     self.export_force = gui.Checkbox("Overwrite")
-
-    def export(which: str) -> None:
-        fmt = EXPORT_FORMATS[max(0, self.export_format_combo.selected_index)]
-        self.export_hits(which, fmt, self.export_dir_edit.text_value,
-                         force=self.export_force.checked)  # fmt: skip
-
     row = gui.Horiz(int(0.25 * em))
     b_sel, b_all = gui.Button("Export selected"), gui.Button("Export all")
-    b_sel.set_on_clicked(lambda: export("selected"))
-    b_all.set_on_clicked(lambda: export("all"))
+    b_sel.set_on_clicked(lambda: export_clicked(self, "selected"))
+    b_all.set_on_clicked(lambda: export_clicked(self, "all"))
     for w in (self.export_format_combo, b_sel, b_all):
         row.add_child(w)
     for w in (gui.Label("export hits as clips into"), self.export_dir_edit, row,
@@ -152,3 +146,11 @@ def build_panel(self: ViewerApp, em: float) -> None:
               self.speed_slider, self.trail_combo, self.time_label):  # fmt: skip
         box.add_child(w)
     p.add_child(box)
+
+
+def export_clicked(self: ViewerApp, which: str) -> list[dict[str, Any]] | None:
+    """What *Export selected* / *Export all* do: `ViewerApp.export_hits` with the panel's
+    format, folder and Overwrite box (``which`` ``"selected"`` or ``"all"``)."""
+    fmt = EXPORT_FORMATS[max(0, self.export_format_combo.selected_index)]
+    return self.export_hits(which, fmt, self.export_dir_edit.text_value,
+                            force=self.export_force.checked)  # fmt: skip

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.viewer._backend import EmbeddedBackend, FileBackend, ServiceBackend
 from mocap_retrieval.viewer._driver import Driver, run_app
+from mocap_retrieval.viewer._panel import EXPORT_FORMATS, export_clicked
 from PIL import Image
 
 from tests.viewer.viewer_checks import decode_matrix
@@ -39,7 +40,11 @@ def export_steps(d: Driver, folder: Path, result: dict[str, Any]) -> None:
     result["export_again"] = d.call(v.export_hits, "selected", "bvh", sel)  # refused: None
     result["msg_export_exists"] = d.call(lambda: v.messages[-1])
     result["export_forced"] = d.call(v.export_hits, "selected", "bvh", sel, force=True)
-    result["export_all"] = d.call(v.export_hits, "all", "npz", str(folder / "all"))
+    # Export all as the button does it: the panel's format, folder and Overwrite box
+    d.call(setattr, v.export_format_combo, "selected_index", EXPORT_FORMATS.index("npz"))
+    d.call(setattr, v.export_dir_edit, "text_value", str(folder / "all"))
+    d.call(setattr, v.export_force, "checked", False)
+    result["export_all"] = d.call(export_clicked, v, "all")
     result["export_bad_format"] = d.call(v.export_hits, "all", "fbx", str(folder / "x"))
     result["msg_export_format"] = d.call(lambda: v.messages[-1])
 
