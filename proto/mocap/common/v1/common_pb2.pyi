@@ -666,6 +666,7 @@ class Document(_message.Message):
     N_SEGMENTS_FIELD_NUMBER: _builtins.int
     CONTENT_SHA256_FIELD_NUMBER: _builtins.int
     FORMAT_FIELD_NUMBER: _builtins.int
+    LABELS_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
     """The document id: the first 16 hex digits of the sha256 of the file's bytes, its reader
     options and its skeleton's content.
@@ -684,6 +685,12 @@ class Document(_message.Message):
     """Hex sha256 of the motion file's bytes (the ingest idempotency key)."""
     format: _builtins.str
     """The format plugin that read it ("asfamc", "bvh", "c3d", "sketch", ...)."""
+    @_builtins.property
+    def labels(self) -> _containers.RepeatedCompositeFieldContainer[Global___Label]:
+        """Its stored labels (`mocap annotate --store`), by start frame; filled by ListMotions and
+        GetMotion, empty in ingest results.
+        """
+
     def __init__(
         self,
         *,
@@ -694,14 +701,88 @@ class Document(_message.Message):
         n_segments: _builtins.int = ...,
         content_sha256: _builtins.str = ...,
         format: _builtins.str = ...,
+        labels: _abc.Iterable[Global___Label] | None = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["content_sha256", b"content_sha256", "doc", b"doc", "format", b"format", "fps", b"fps", "n_frames", b"n_frames", "n_segments", b"n_segments", "path", b"path"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["content_sha256", b"content_sha256", "doc", b"doc", "format", b"format", "fps", b"fps", "labels", b"labels", "n_frames", b"n_frames", "n_segments", b"n_segments", "path", b"path"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___Document: _TypeAlias = Document  # noqa: Y015
+
+@_typing.final
+class Label(_message.Message):
+    """A labelled stretch of a document, as `mocap annotate --store` stores it."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    LABEL_FIELD_NUMBER: _builtins.int
+    QUERY_FIELD_NUMBER: _builtins.int
+    START_FRAME_FIELD_NUMBER: _builtins.int
+    END_FRAME_FIELD_NUMBER: _builtins.int
+    COST_FIELD_NUMBER: _builtins.int
+    label: _builtins.str
+    """The class name ("kick"), the learned query's label."""
+    query: _builtins.str
+    """The name of the learned query that gave it (its label when `mocap annotate` stored it);
+    a later --store of that query replaces the document's labels of that name.
+    """
+    start_frame: _builtins.int
+    """First frame, 0-based."""
+    end_frame: _builtins.int
+    """One past the last frame."""
+    cost: _builtins.float
+    """The match's distance divided by its query's tau (1.0: just accepted)."""
+    def __init__(
+        self,
+        *,
+        label: _builtins.str = ...,
+        query: _builtins.str = ...,
+        start_frame: _builtins.int = ...,
+        end_frame: _builtins.int = ...,
+        cost: _builtins.float = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["cost", b"cost", "end_frame", b"end_frame", "label", b"label", "query", b"query", "start_frame", b"start_frame"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___Label: _TypeAlias = Label  # noqa: Y015
+
+@_typing.final
+class LabelFilter(_message.Message):
+    """A SPEC's "labels" key: restricts the hits by the stored labels they overlap (docs/spec.md).
+    A hit is kept when it shares a frame with a stretch labelled with one of `any` (when `any`
+    is given) and with no stretch labelled with one of `none`.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    ANY_FIELD_NUMBER: _builtins.int
+    NONE_FIELD_NUMBER: _builtins.int
+    @_builtins.property
+    def any(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """Label names; a hit must overlap one of them (empty: no such condition)."""
+
+    @_builtins.property
+    def none(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """Label names; a hit must overlap none of them."""
+
+    def __init__(
+        self,
+        *,
+        any: _abc.Iterable[_builtins.str] | None = ...,
+        none: _abc.Iterable[_builtins.str] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["any", b"any", "none", b"none"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___LabelFilter: _TypeAlias = LabelFilter  # noqa: Y015
 
 @_typing.final
 class DatabaseStats(_message.Message):

@@ -69,6 +69,8 @@ class SearchMotionsRequest(_message.Message):
     SHARD_TIMEOUT_S_FIELD_NUMBER: _builtins.int
     COLLAPSE_FIELD_NUMBER: _builtins.int
     MAX_COST_FIELD_NUMBER: _builtins.int
+    LABELS_FIELD_NUMBER: _builtins.int
+    LEARNED_QUERY_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     """Order hits by DTW cost and fill `cost`."""
     limit: _builtins.int
@@ -86,6 +88,12 @@ class SearchMotionsRequest(_message.Message):
     """Drop ranked hits whose cost (mean bits wrong per query segment) is above this; needs
     rank = true. Unset: keep all. Negative or not finite: INVALID_ARGUMENT.
     """
+    learned_query: _builtins.str
+    """A learned query in place of the SPEC: the JSON text `mocap learn` writes (a top-level
+    "template" key, docs/spec.md). Its own "limit", "preselect" and "collapse" apply; with it
+    set, the SPEC fields (query, example, rank, limit, collapse, max_cost, labels) must be
+    unset (else INVALID_ARGUMENT). Learned with another feature set: FEATURE_SET_MISMATCH.
+    """
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode:
         """The query expression tree (required)."""
@@ -93,6 +101,10 @@ class SearchMotionsRequest(_message.Message):
     @_builtins.property
     def example(self) -> _common_pb2.Example:
         """The example of every leaf that has none of its own."""
+
+    @_builtins.property
+    def labels(self) -> _common_pb2.LabelFilter:
+        """Keep only hits by their overlap with stored labels (the SPEC's "labels", docs/spec.md)."""
 
     def __init__(
         self,
@@ -105,10 +117,12 @@ class SearchMotionsRequest(_message.Message):
         shard_timeout_s: _builtins.float = ...,
         collapse: _builtins.float | None = ...,
         max_cost: _builtins.float | None = ...,
+        labels: _common_pb2.LabelFilter | None = ...,
+        learned_query: _builtins.str = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "limit", b"limit", "max_cost", b"max_cost", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "learned_query", b"learned_query", "limit", b"limit", "max_cost", b"max_cost", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
     _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
@@ -577,3 +591,57 @@ class GetStatsResponse(_message.Message):
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___GetStatsResponse: _TypeAlias = GetStatsResponse  # noqa: Y015
+
+@_typing.final
+class ReplaceLabelsRequest(_message.Message):
+    """Which labels of which document to replace."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    DOC_FIELD_NUMBER: _builtins.int
+    QUERY_FIELD_NUMBER: _builtins.int
+    LABELS_FIELD_NUMBER: _builtins.int
+    doc: _builtins.str
+    """The document id (16 lowercase hex digits); NOT_FOUND when no shard holds it."""
+    query: _builtins.str
+    """The learned query's name: the document's labels of this name are replaced, others kept."""
+    @_builtins.property
+    def labels(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Label]:
+        """The new labels (their `query` field is ignored: it is `query` above); none clears them."""
+
+    def __init__(
+        self,
+        *,
+        doc: _builtins.str = ...,
+        query: _builtins.str = ...,
+        labels: _abc.Iterable[_common_pb2.Label] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["doc", b"doc", "labels", b"labels", "query", b"query"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___ReplaceLabelsRequest: _TypeAlias = ReplaceLabelsRequest  # noqa: Y015
+
+@_typing.final
+class ReplaceLabelsResponse(_message.Message):
+    """What ReplaceLabels did."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    STORED_FIELD_NUMBER: _builtins.int
+    stored: _builtins.int
+    """The labels the document now holds from `query`."""
+    def __init__(
+        self,
+        *,
+        stored: _builtins.int = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["stored", b"stored"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___ReplaceLabelsResponse: _TypeAlias = ReplaceLabelsResponse  # noqa: Y015

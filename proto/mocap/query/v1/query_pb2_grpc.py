@@ -75,6 +75,11 @@ class MotionSearchStub:
                 request_serializer=mocap_dot_query_dot_v1_dot_query__pb2.GetStatsRequest.SerializeToString,
                 response_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.GetStatsResponse.FromString,
                 _registered_method=True)
+        self.ReplaceLabels = channel.unary_unary(
+                '/mocap.query.v1.MotionSearch/ReplaceLabels',
+                request_serializer=mocap_dot_query_dot_v1_dot_query__pb2.ReplaceLabelsRequest.SerializeToString,
+                response_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.ReplaceLabelsResponse.FromString,
+                _registered_method=True)
 
 
 class MotionSearchServicer:
@@ -137,6 +142,14 @@ class MotionSearchServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ReplaceLabels(self, request, context):
+        """Replaces one document's labels from one learned query, keeping its others (write role;
+        `mocap annotate --server ADDR --store`).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_MotionSearchServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -179,6 +192,11 @@ def add_MotionSearchServicer_to_server(servicer, server):
                     servicer.GetStats,
                     request_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.GetStatsRequest.FromString,
                     response_serializer=mocap_dot_query_dot_v1_dot_query__pb2.GetStatsResponse.SerializeToString,
+            ),
+            'ReplaceLabels': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReplaceLabels,
+                    request_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.ReplaceLabelsRequest.FromString,
+                    response_serializer=mocap_dot_query_dot_v1_dot_query__pb2.ReplaceLabelsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -398,6 +416,33 @@ class MotionSearch:
             '/mocap.query.v1.MotionSearch/GetStats',
             mocap_dot_query_dot_v1_dot_query__pb2.GetStatsRequest.SerializeToString,
             mocap_dot_query_dot_v1_dot_query__pb2.GetStatsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReplaceLabels(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/mocap.query.v1.MotionSearch/ReplaceLabels',
+            mocap_dot_query_dot_v1_dot_query__pb2.ReplaceLabelsRequest.SerializeToString,
+            mocap_dot_query_dot_v1_dot_query__pb2.ReplaceLabelsResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -60,6 +60,10 @@ class MotionSearchStub:
     """A motion's poses for playback, in chunks."""
     GetStats: _grpc.UnaryUnaryMultiCallable[_query_pb2.GetStatsRequest, _query_pb2.GetStatsResponse]
     """Sizes of every shard and their sum; a shard that does not answer is listed with its error."""
+    ReplaceLabels: _grpc.UnaryUnaryMultiCallable[_query_pb2.ReplaceLabelsRequest, _query_pb2.ReplaceLabelsResponse]
+    """Replaces one document's labels from one learned query, keeping its others (write role;
+    `mocap annotate --server ADDR --store`).
+    """
 
 @_typing.type_check_only
 class MotionSearchAsyncStub(MotionSearchStub):
@@ -82,6 +86,10 @@ class MotionSearchAsyncStub(MotionSearchStub):
     """A motion's poses for playback, in chunks."""
     GetStats: _aio.UnaryUnaryMultiCallable[_query_pb2.GetStatsRequest, _query_pb2.GetStatsResponse]  # type: ignore[assignment]
     """Sizes of every shard and their sum; a shard that does not answer is listed with its error."""
+    ReplaceLabels: _aio.UnaryUnaryMultiCallable[_query_pb2.ReplaceLabelsRequest, _query_pb2.ReplaceLabelsResponse]  # type: ignore[assignment]
+    """Replaces one document's labels from one learned query, keeping its others (write role;
+    `mocap annotate --server ADDR --store`).
+    """
 
 class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
     """The query service: the only API clients call."""
@@ -149,5 +157,15 @@ class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_query_pb2.GetStatsResponse, _abc.Awaitable[_query_pb2.GetStatsResponse]]:
         """Sizes of every shard and their sum; a shard that does not answer is listed with its error."""
+
+    @_abc_1.abstractmethod
+    def ReplaceLabels(
+        self,
+        request: _query_pb2.ReplaceLabelsRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_query_pb2.ReplaceLabelsResponse, _abc.Awaitable[_query_pb2.ReplaceLabelsResponse]]:
+        """Replaces one document's labels from one learned query, keeping its others (write role;
+        `mocap annotate --server ADDR --store`).
+        """
 
 def add_MotionSearchServicer_to_server(servicer: MotionSearchServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...

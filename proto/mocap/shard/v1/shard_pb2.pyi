@@ -185,6 +185,8 @@ class SearchShardRequest(_message.Message):
     LIMIT_FIELD_NUMBER: _builtins.int
     COLLAPSE_FIELD_NUMBER: _builtins.int
     MAX_COST_FIELD_NUMBER: _builtins.int
+    LABELS_FIELD_NUMBER: _builtins.int
+    LEARNED_QUERY_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     """As SearchMotionsRequest.rank."""
     limit: _builtins.int
@@ -193,6 +195,8 @@ class SearchShardRequest(_message.Message):
     """As SearchMotionsRequest.collapse (documents live in one shard, so a shard collapses)."""
     max_cost: _builtins.float
     """As SearchMotionsRequest.max_cost."""
+    learned_query: _builtins.str
+    """As SearchMotionsRequest.learned_query (the client's text, passed on unchanged)."""
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode:
         """The query expression tree."""
@@ -200,6 +204,10 @@ class SearchShardRequest(_message.Message):
     @_builtins.property
     def example(self) -> _common_pb2.Example:
         """The default example of every leaf; a shard accepts only `features` examples."""
+
+    @_builtins.property
+    def labels(self) -> _common_pb2.LabelFilter:
+        """As SearchMotionsRequest.labels (labels live with their documents, so a shard filters)."""
 
     def __init__(
         self,
@@ -210,10 +218,12 @@ class SearchShardRequest(_message.Message):
         limit: _builtins.int = ...,
         collapse: _builtins.float | None = ...,
         max_cost: _builtins.float | None = ...,
+        labels: _common_pb2.LabelFilter | None = ...,
+        learned_query: _builtins.str = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "limit", b"limit", "max_cost", b"max_cost", "query", b"query", "rank", b"rank"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "learned_query", b"learned_query", "limit", b"limit", "max_cost", b"max_cost", "query", b"query", "rank", b"rank"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
     _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
@@ -535,3 +545,57 @@ class GetStatsResponse(_message.Message):
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___GetStatsResponse: _TypeAlias = GetStatsResponse  # noqa: Y015
+
+@_typing.final
+class ReplaceLabelsRequest(_message.Message):
+    """Which labels of which document to replace."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    DOC_FIELD_NUMBER: _builtins.int
+    QUERY_FIELD_NUMBER: _builtins.int
+    LABELS_FIELD_NUMBER: _builtins.int
+    doc: _builtins.str
+    """The document id (16 lowercase hex digits); NOT_FOUND when not on this shard."""
+    query: _builtins.str
+    """The learned query's name: the document's labels of this name are replaced."""
+    @_builtins.property
+    def labels(self) -> _containers.RepeatedCompositeFieldContainer[_common_pb2.Label]:
+        """The new labels (their `query` field is ignored)."""
+
+    def __init__(
+        self,
+        *,
+        doc: _builtins.str = ...,
+        query: _builtins.str = ...,
+        labels: _abc.Iterable[_common_pb2.Label] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["doc", b"doc", "labels", b"labels", "query", b"query"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___ReplaceLabelsRequest: _TypeAlias = ReplaceLabelsRequest  # noqa: Y015
+
+@_typing.final
+class ReplaceLabelsResponse(_message.Message):
+    """What ReplaceLabels did."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    STORED_FIELD_NUMBER: _builtins.int
+    stored: _builtins.int
+    """The labels the document now holds from `query`."""
+    def __init__(
+        self,
+        *,
+        stored: _builtins.int = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["stored", b"stored"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___ReplaceLabelsResponse: _TypeAlias = ReplaceLabelsResponse  # noqa: Y015

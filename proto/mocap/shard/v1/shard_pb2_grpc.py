@@ -80,6 +80,11 @@ class ShardStub:
                 request_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.GetStatsRequest.SerializeToString,
                 response_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.GetStatsResponse.FromString,
                 _registered_method=True)
+        self.ReplaceLabels = channel.unary_unary(
+                '/mocap.shard.v1.Shard/ReplaceLabels',
+                request_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.ReplaceLabelsRequest.SerializeToString,
+                response_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.ReplaceLabelsResponse.FromString,
+                _registered_method=True)
 
 
 class ShardServicer:
@@ -150,6 +155,13 @@ class ShardServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ReplaceLabels(self, request, context):
+        """Replaces one document's labels from one learned query, keeping its others.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_ShardServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -197,6 +209,11 @@ def add_ShardServicer_to_server(servicer, server):
                     servicer.GetStats,
                     request_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.GetStatsRequest.FromString,
                     response_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.GetStatsResponse.SerializeToString,
+            ),
+            'ReplaceLabels': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReplaceLabels,
+                    request_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.ReplaceLabelsRequest.FromString,
+                    response_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.ReplaceLabelsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -443,6 +460,33 @@ class Shard:
             '/mocap.shard.v1.Shard/GetStats',
             mocap_dot_shard_dot_v1_dot_shard__pb2.GetStatsRequest.SerializeToString,
             mocap_dot_shard_dot_v1_dot_shard__pb2.GetStatsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReplaceLabels(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/mocap.shard.v1.Shard/ReplaceLabels',
+            mocap_dot_shard_dot_v1_dot_shard__pb2.ReplaceLabelsRequest.SerializeToString,
+            mocap_dot_shard_dot_v1_dot_shard__pb2.ReplaceLabelsResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -59,6 +59,8 @@ class ShardStub:
     """A document's poses for playback, in chunks of at most `chunk_frames` frames."""
     GetStats: _grpc.UnaryUnaryMultiCallable[_shard_pb2.GetStatsRequest, _shard_pb2.GetStatsResponse]
     """This shard's sizes."""
+    ReplaceLabels: _grpc.UnaryUnaryMultiCallable[_shard_pb2.ReplaceLabelsRequest, _shard_pb2.ReplaceLabelsResponse]
+    """Replaces one document's labels from one learned query, keeping its others."""
 
 @_typing.type_check_only
 class ShardAsyncStub(ShardStub):
@@ -85,6 +87,8 @@ class ShardAsyncStub(ShardStub):
     """A document's poses for playback, in chunks of at most `chunk_frames` frames."""
     GetStats: _aio.UnaryUnaryMultiCallable[_shard_pb2.GetStatsRequest, _shard_pb2.GetStatsResponse]  # type: ignore[assignment]
     """This shard's sizes."""
+    ReplaceLabels: _aio.UnaryUnaryMultiCallable[_shard_pb2.ReplaceLabelsRequest, _shard_pb2.ReplaceLabelsResponse]  # type: ignore[assignment]
+    """Replaces one document's labels from one learned query, keeping its others."""
 
 class ShardServicer(metaclass=_abc_1.ABCMeta):
     """A shard server: called only by the query service (with its internal token)."""
@@ -162,5 +166,13 @@ class ShardServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_shard_pb2.GetStatsResponse, _abc.Awaitable[_shard_pb2.GetStatsResponse]]:
         """This shard's sizes."""
+
+    @_abc_1.abstractmethod
+    def ReplaceLabels(
+        self,
+        request: _shard_pb2.ReplaceLabelsRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_shard_pb2.ReplaceLabelsResponse, _abc.Awaitable[_shard_pb2.ReplaceLabelsResponse]]:
+        """Replaces one document's labels from one learned query, keeping its others."""
 
 def add_ShardServicer_to_server(servicer: ShardServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...
