@@ -14,6 +14,9 @@ document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "labe
 query's τ (1.0 = just accepted), and where labels overlap each stretch keeps the lower cost.
 ``--store`` writes them into the catalogue (`Database.replace_labels`): every document's labels
 from these queries' names are replaced (a document without a match loses them), others kept.
+With ``--server HOST:PORT`` (options added by the query service's commands) the same runs
+over the service: `cmd_annotate_with` takes any database-like object (``query``,
+``replace_labels``) and the documents' frame rates.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.plugins.cli import CommandError, emit
 
-__all__ = ["parse_clip_arg", "register"]
+__all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
 _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 
@@ -48,7 +51,7 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=cmd_learn)
 
     p = subparsers.add_parser("annotate", help="label every document with learned queries")
-    p.add_argument("db", type=Path, help="database folder")
+    p.add_argument("db", type=Path, nargs="?", help="database folder (not with --server)")
     p.add_argument("--queries", nargs="+", required=True, type=Path, help="learned queries")
     p.add_argument("--csv", type=Path, help="also write the annotations as CSV here")
     p.add_argument("--store", action="store_true",
@@ -167,40 +170,34 @@ def _mask_rows(q: Any) -> dict[str, str]:
     return {f: "".join(r) for f, r in zip(q.feature_ids, rows.T, strict=True)}
 
 
-def _store(db: Any, queries: list[Any], rows: list[dict[str, Any]]) -> None:
-    """Replace every document's labels from `queries` by the annotations `rows`."""
-    per: dict[tuple[str, str], list[tuple[str, int, int, float]]] = {}
-    fps = {d.doc: d.fps for d in db.documents()}
-    for r in rows:
-        f = fps[r["doc"]]
-        per.setdefault((r["doc"], r["label"]), []).append(
-            (r["label"], round(r["start_s"] * f), round(r["end_s"] * f), r["cost"])
-        )
-    for doc in fps:
-        for q in queries:
-            db.replace_labels(doc, q.label, per.get((doc, q.label), []))
-
-
-def cmd_annotate(args: argparse.Namespace) -> int:
-    """``mocap annotate``."""
-    from .annotate import annotate
-    from .database import Database
+def read_learned(paths: list[Path], feature_set: Any = None) -> list[Any]:
+    """The learned queries (`TemplateQuery`) in the files `paths`; `feature_set` checked when
+    given (the service checks its own)."""
     from .template_query import TemplateQuery, parse_query
 
-    with Database.open(args.db, write=args.store, holder="mocap annotate") as db:
-        queries = []
-        for path in args.queries:
-            try:
-                doc = json.loads(Path(path).read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise CommandError(f"{path}: not a readable learned query: {exc}") from None
-            q = parse_query(doc, db.feature_set)
-            if not isinstance(q, TemplateQuery):
-                raise CommandError(f"{path}: a SPEC, not a learned query (mocap learn writes one)")
-            queries.append(q)
-        rows = annotate(db, queries)
-        if args.store:
-            _store(db, queries, rows)
+    queries = []
+    for path in paths:
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CommandError(f"{path}: not a readable learned query: {exc}") from None
+        q = parse_query(doc, feature_set)
+        if not isinstance(q, TemplateQuery):
+            raise CommandError(f"{path}: a SPEC, not a learned query (mocap learn writes one)")
+        queries.append(q)
+    return queries
+
+
+def cmd_annotate_with(
+    args: argparse.Namespace, db: Any, queries: list[Any], fps: Any, limit: int
+) -> int:
+    """``mocap annotate`` on `db` (a `Database` or a service `Client`): annotate, store when
+    ``--store`` (`fps()` gives every document's frame rate), write the CSV, print."""
+    from .annotate import annotate, store_labels
+
+    rows = annotate(db, queries, limit=limit)
+    if args.store:
+        store_labels(db.replace_labels, fps(), [q.label for q in queries], rows)
     if args.csv is not None:
         with args.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, ["doc", "path", "start_s", "end_s", "label", "cost"])
@@ -210,3 +207,17 @@ def cmd_annotate(args: argparse.Namespace) -> int:
                      f"{r['cost']:.3f}  {r['path']}" for r in rows)  # fmt: skip
     emit(args, {"annotations": rows}, text or "no annotations")
     return 0
+
+
+def cmd_annotate(args: argparse.Namespace) -> int:
+    """``mocap annotate`` on an embedded database."""
+    from .annotate import ANNOTATE_LIMIT
+    from .database import Database
+
+    if args.db is None:
+        raise CommandError("give the database folder (or --server HOST:PORT)")
+    with Database.open(args.db, write=args.store, holder="mocap annotate") as db:
+        queries = read_learned(args.queries, db.feature_set)
+        return cmd_annotate_with(args, db, queries,
+                                 lambda: {d.doc: d.fps for d in db.documents()},
+                                 ANNOTATE_LIMIT)  # fmt: skip

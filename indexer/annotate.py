@@ -8,6 +8,11 @@ match's distance divided by its query's τ: 1.0 is "just accepted") and resolves
 where two matches overlap, each stretch keeps the label of the lower cost. A stretch that no
 query reaches stays unlabelled. Annotations come in document, then time, order. `clip_label`
 gives a cut clip's class: the label covering most of it.
+
+`db` is anything with ``query(TemplateQuery) -> QueryResult``: a `Database`, or a service
+`Client` (the service runs the same engine, so the rows are the same). Each query asks for
+at most `limit` hits; more matches than that is `TooManyHitsError` rather than labels
+silently lost. `store_labels` writes rows back per document and query name (``--store``).
 """
 
 from __future__ import annotations
@@ -16,14 +21,31 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-__all__ = ["annotate", "clip_label"]
+from .errors import TooManyHitsError
+
+__all__ = ["annotate", "clip_label", "store_labels"]
+
+#: Hits one learned query may give in `annotate` (the embedded SPEC bound, `spec.Limits`).
+ANNOTATE_LIMIT = 100_000
 
 
-def annotate(db: Any, queries: list[Any]) -> list[dict[str, Any]]:
-    """Annotations of every document by learned `queries` (module docstring), in order."""
+def annotate(db: Any, queries: list[Any], *, limit: int = ANNOTATE_LIMIT) -> list[dict[str, Any]]:
+    """Annotations of every document by learned `queries` (module docstring), in order.
+
+    Raises
+    ------
+    TooManyHitsError
+        When a query matches more than `limit` times.
+    """
     cands: dict[str, list[tuple[float, int, int, str, Any]]] = {}
     for q in queries:
-        res = db.query(replace(q, limit=100_000, collapse=0.5))
+        res = db.query(replace(q, limit=limit, collapse=0.5))
+        if res.total_hits > len(res.hits):
+            raise TooManyHitsError(
+                f"the learned query {q.label!r} matches {res.total_hits} times, more than the "
+                f"{limit} hits one query may return here: annotation would lose labels",
+                limit=limit, total_hits=res.total_hits,
+            )  # fmt: skip
         for h in res.hits:
             norm = float(h.cost) / q.tau if q.tau > 0 else 0.0
             cands.setdefault(h.doc, []).append((norm, h.start_frame, h.end_frame, q.label, h))
@@ -39,6 +61,38 @@ def annotate(db: Any, queries: list[Any]) -> list[dict[str, Any]]:
             out.append({"doc": doc, "path": h.path, "start_s": a / h.fps, "end_s": b / h.fps,
                         "label": label, "cost": norm})  # fmt: skip
     return out
+
+
+def store_labels(
+    replace_labels: Any, fps: dict[str, float], labels: list[str], rows: list[dict[str, Any]]
+) -> int:
+    """Replace every document's labels named `labels` by the annotations `rows`.
+
+    Parameters
+    ----------
+    replace_labels : callable
+        ``(doc, query, [(label, start_frame, end_frame, cost)])``: `Database.replace_labels`
+        or `Client.replace_labels`.
+    fps : dict
+        Every document id -> its frame rate (a document without rows loses those labels).
+    labels : list of str
+        The learned queries' names (each is the query name its labels are stored under).
+
+    Returns
+    -------
+    int
+        Labels stored.
+    """
+    per: dict[tuple[str, str], list[tuple[str, int, int, float]]] = {}
+    for r in rows:
+        f = fps[r["doc"]]
+        per.setdefault((r["doc"], r["label"]), []).append(
+            (r["label"], round(r["start_s"] * f), round(r["end_s"] * f), r["cost"])
+        )
+    for doc in fps:
+        for name in labels:
+            replace_labels(doc, name, per.get((doc, name), []))
+    return sum(len(v) for v in per.values())
 
 
 def _uncovered(s: int, e: int, claimed: list[tuple[int, int]]) -> list[tuple[int, int]]:

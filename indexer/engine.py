@@ -12,9 +12,10 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
    command line's ``A:B`` text). A range past the clip is clamped to it with a
    `ClampWarning`, everywhere. A shard only ever sees `BitsExample`.
 2. `search_shard` evaluates the query tree on one `Shard`: one query matrix per leaf from its
-   example's bits, the inverted-list search, merge/intersect, then DTW ranking against the
-   ranking example (``rank``), the ``max_cost`` cut and the collapse of near-duplicates;
-   at most ``limit`` hits.
+   example's bits, the inverted-list search, merge/intersect, the SPEC's ``labels`` filter
+   on the stored labels (`label_filter`), then DTW ranking against the ranking example
+   (``rank``), the ``max_cost`` cut and the collapse of near-duplicates; at most ``limit``
+   hits.
 3. `merge_results` joins the shards' answers. Hits come in one order that no shard layout
    changes: ranked by (cost, document id, start frame, end frame), unranked by (document id,
    start frame, end frame). Collapsing compares hits of one document only, so collapsing per
@@ -54,6 +55,7 @@ from .spec import (
     DocExample,
     Example,
     Intersect,
+    LabelFilter,
     Leaf,
     Merge,
     Node,
@@ -71,6 +73,7 @@ __all__ = [
     "QueryResult",
     "example_bits",
     "frame_range",
+    "label_filter",
     "merge_results",
     "parse_range",
     "resolve_examples",
@@ -417,6 +420,8 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
                     for leaf in qs.leaves()}  # fmt: skip
         t1 = time.perf_counter()
         hits = _evaluate(qs.query, matrices, shard)
+        if qs.labels is not None:
+            hits = label_filter(hits, qs.labels, shard)
         order = shard.row_order()
         hits = hits.take(np.lexsort((hits.end, hits.start, order[hits.doc])))
         t2 = time.perf_counter()
@@ -448,6 +453,34 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
         tuple(matrices[id(leaf)] for leaf in qs.leaves()),
         {"retrieval": (t2 - t1) * 1e3, "ranking": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3},
     )
+
+
+def label_filter(hits: Hits, labels: LabelFilter, shard: Shard) -> Hits:
+    """The hits that overlap a stretch labelled ``any_of`` (if any) and none ``none_of``.
+
+    Overlap is sharing a frame: hit ``[s, e)`` and stretch ``[a, b)`` with ``s < b and a < e``.
+    """
+    from .labels import label_stretches
+
+    keep = np.ones(len(hits), dtype=bool)
+    for names, wanted in ((labels.any_of, True), (labels.none_of, False)):
+        if names:
+            keep &= _overlaps(hits, *label_stretches(shard, names)) == wanted
+    return hits.take(np.flatnonzero(keep))
+
+
+def _overlaps(hits: Hits, rows: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Whether each hit shares a frame with one of the disjoint, sorted stretches (bool, (n,)).
+
+    One search over (row, frame) keys: the first stretch ending after the hit's start is the
+    only one that can overlap it, since the stretches of a row are disjoint and sorted.
+    """
+    if len(rows) == 0:
+        return np.zeros(len(hits), dtype=bool)
+    big = np.int64(1 << 32)  # frames < 2**31: (row, frame) keys sort as the pairs do
+    k = np.searchsorted(rows * big + end, hits.doc * big + hits.start, side="right")
+    k_ok = np.minimum(k, len(rows) - 1)
+    return (k < len(rows)) & (rows[k_ok] == hits.doc) & (start[k_ok] < hits.end)
 
 
 def _search_template(q: TemplateQuery, shard: Shard) -> QueryResult:

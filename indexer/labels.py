@@ -3,18 +3,23 @@
 A label is a stretch ``[start_frame, end_frame)`` of a document named by a learned query,
 with the query's normalised cost. `ensure_labels` adds the table to a catalogue made before
 labels existed; `replace_labels` replaces one query's labels of one document, keeping the
-others; `stored_labels` reads them back in document and time order.
+others; `stored_labels` reads them back in document and time order; `labels_by_doc` gives
+a page of documents' labels (the service's listing); `label_stretches` gives the stretches of
+some label names as arrays for the engine's SPEC ``labels`` filter (`engine.search_shard`).
 """
 
 from __future__ import annotations
 
 import sqlite3
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 if TYPE_CHECKING:
     from .shard import Shard
 
-__all__ = ["ensure_labels", "replace_labels", "stored_labels"]
+__all__ = ["ensure_labels", "label_stretches", "labels_by_doc", "replace_labels", "stored_labels"]
 
 # -- labels (`mocap annotate --store`) --------------------------------------------------------
 _LABELS_SQL = """
@@ -67,3 +72,56 @@ def stored_labels(shard: Shard, doc: str | None = None) -> list[dict[str, Any]]:
         rows = shard._conn.execute(sql + " ORDER BY doc, start_frame, end_frame, label", args)
         keys = ("doc", "query", "label", "start_frame", "end_frame", "cost")
         return [dict(zip(keys, r, strict=True)) for r in rows.fetchall()]
+
+
+_KEYS = ("doc", "query", "label", "start_frame", "end_frame", "cost")
+
+
+def labels_by_doc(shard: Shard, docs: Sequence[str]) -> dict[str, list[dict[str, Any]]]:
+    """The stored labels of each of `docs` (a page: one query), by start frame.
+
+    Returns ``{doc: [{"doc", "query", "label", "start_frame", "end_frame", "cost"}, ...]}``;
+    a document without labels is absent.
+    """
+    out: dict[str, list[dict[str, Any]]] = {}
+    docs = list(docs)
+    with shard.lock:
+        for k in range(0, len(docs), 500):  # sqlite's bound on parameters of one statement
+            part = docs[k : k + 500]
+            rows = shard._conn.execute(
+                f"SELECT {', '.join(_KEYS)} FROM labels WHERE doc IN ({','.join('?' * len(part))})"
+                " ORDER BY doc, start_frame, end_frame, label",
+                part,
+            )
+            for r in rows.fetchall():
+                out.setdefault(r[0], []).append(dict(zip(_KEYS, r, strict=True)))
+    return out
+
+
+def label_stretches(shard: Shard, names: Sequence[str]) -> tuple[np.ndarray, ...]:
+    """The stretches labelled with one of `names`, merged into disjoint ones per document.
+
+    Returns
+    -------
+    rows, start, end : numpy.ndarray, shape=(n,), int64
+        The shard's internal row of each stretch's document (what `combine.Hits.doc` holds)
+        and its frames ``[start, end)``; sorted by (row, start), stretches of one row disjoint
+        and not touching.
+    """
+    names = list(names)
+    with shard.lock:
+        found = shard._conn.execute(
+            f"SELECT doc, start_frame, end_frame FROM labels WHERE label IN "
+            f"({','.join('?' * len(names))})",
+            names,
+        ).fetchall()
+        # a label row outlives no document (Shard.remove deletes both), so every doc has a row
+        triples = sorted((shard._row(d), int(a), int(b)) for d, a, b in found if b > a)
+    merged: list[list[int]] = []
+    for row, a, b in triples:
+        if merged and merged[-1][0] == row and a <= merged[-1][2]:
+            merged[-1][2] = max(merged[-1][2], b)
+        else:
+            merged.append([row, a, b])
+    arr = np.array(merged, dtype=np.int64).reshape(-1, 3)
+    return arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy()

@@ -10,7 +10,9 @@ Contract
   is the content identity of `indexer.identity` computed from the *bytes* of the file and of
   its skeleton, so it equals the id the query service computed to place the file and the id
   ``mocap index`` gives the same files; a re-sent upload is "skipped" with the same document.
-- `search` runs a parsed query whose examples are `BitsExample` through `engine.search_shard`.
+- `search` runs a parsed query whose examples are `BitsExample` (or a learned query)
+  through `engine.search_shard`.
+- `labels` and `replace_labels` read and replace stored labels (`indexer.labels`).
 - `example` serves a stored document as an example (`engine.example_bits`).
 
 Every call is safe from several threads (the `Shard` has its own lock).
@@ -37,6 +39,7 @@ from .identity import DOC_ID_DIGITS, content_key
 from .isolate import IsolationLimits, run_isolated
 from .shard import CATALOG, Document, Shard, ShardError, prepare_file
 from .spec import BitsExample, DocExample, QuerySpec
+from .template_query import TemplateQuery
 
 __all__ = ["IngestOutcome", "ShardStore", "display_path"]
 
@@ -257,9 +260,38 @@ class ShardStore:
                             documents=self.shard, max_frames=max_frames)  # fmt: skip
         return bits, self.shard.document(doc)
 
-    def search(self, qs: QuerySpec) -> QueryResult:
+    def search(self, qs: QuerySpec | TemplateQuery) -> QueryResult:
         """`engine.search_shard` on this shard (examples must be `BitsExample`)."""
         return search_shard(qs, self.shard)
+
+    # ------------------------------------------------------------------ labels
+    def labels(self, docs: Sequence[str]) -> dict[str, list[dict[str, Any]]]:
+        """The stored labels of `docs` (`labels.labels_by_doc`)."""
+        from .labels import labels_by_doc
+
+        return labels_by_doc(self.shard, docs)
+
+    def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> int:
+        """Replace `doc`'s labels from `query` (`labels.replace_labels`); how many it holds.
+
+        Raises
+        ------
+        DocumentNotFoundError
+        MocapError
+            ``MALFORMED_REQUEST`` for an empty query name or label, or a stretch that is
+            empty or reaches past the document.
+        """
+        from .labels import replace_labels
+
+        n = self.shard.document(doc).frames
+        if not query:
+            raise MocapError("the learned query's name must not be empty", field="query")
+        for label, a, b, _cost in rows:
+            if not label or not 0 <= a < b <= n:
+                raise MocapError(f"label {label[:60]!r} [{a}, {b}) is not a stretch of the "
+                                 f"{n}-frame document {doc}", field="labels")  # fmt: skip
+        replace_labels(self.shard, doc, query, rows)
+        return len(rows)
 
 
 def _outcome(outcome: str, path: str, doc: Document) -> IngestOutcome:

@@ -20,7 +20,8 @@ service sends them to its shards) are built by code and may stand in a mapping's
 Grammar::
 
     spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
-                "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0}
+                "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0,
+                "labels"?: {"any"?: [str, ...], "none"?: [str, ...]}}
     example := {"path": str, "start_s"?: num, "end_s"?: num, "skeleton"?: str}
              | {"doc": str, "start_s"?: num, "end_s"?: num} | {"sketch": str}
              | PosesExample | BitsExample
@@ -36,7 +37,10 @@ AMC example needs when the reader's naming conventions do not find it (as ``moca
 one hit per occurrence: a hit overlapping a better hit of its document by at least that
 fraction of the shorter is dropped (`indexer.collapse`); ``0`` or ``false`` keeps every hit.
 ``max_cost`` (ranked queries only) drops hits whose DTW cost, in mean bits wrong per query
-segment (`indexer.ranking`), is above it.
+segment (`indexer.ranking`), is above it. ``labels`` restricts the hits by the stored labels
+(`mocap annotate --store`) of their document's time stretches: a hit is kept when it shares
+a frame with a stretch labelled with one of ``any`` (when given) and with no stretch labelled
+with one of ``none`` (`LabelFilter`; the engine applies it before ranking and ``limit``).
 """
 
 from __future__ import annotations
@@ -62,6 +66,7 @@ from .query import DEFAULT_MAX_MASK_S
 __all__ = [
     "DEFAULTS",
     "EXAMPLE_KEYS",
+    "LABEL_KEYS",
     "LEAF_KEYS",
     "LIMITS",
     "SPEC_KEYS",
@@ -69,6 +74,7 @@ __all__ = [
     "DocExample",
     "Example",
     "Intersect",
+    "LabelFilter",
     "Leaf",
     "Limits",
     "Merge",
@@ -102,6 +108,8 @@ class Limits:
         Longest example range, seconds.
     max_spec_bytes : int
         Longest SPEC text.
+    max_label_names : int
+        Most names in each of ``labels.any`` and ``labels.none``.
     """
 
     max_depth: int = 16
@@ -111,6 +119,7 @@ class Limits:
     max_max_mask_s: float = 60.0
     max_example_s: float = 3600.0
     max_spec_bytes: int = 1_000_000
+    max_label_names: int = 256
 
     def __getitem__(self, key: str) -> float:
         return float(getattr(self, key))
@@ -241,6 +250,23 @@ Node = Leaf | Merge | Intersect
 
 
 @dataclass(frozen=True)
+class LabelFilter:
+    """The SPEC's ``labels``: which stored labels a hit must overlap, and which it must not.
+
+    Parameters
+    ----------
+    any_of : tuple of str
+        A hit must share a frame with a stretch labelled with one of these (empty: no such
+        condition).
+    none_of : tuple of str
+        A hit must share no frame with a stretch labelled with one of these.
+    """
+
+    any_of: tuple[str, ...] = ()
+    none_of: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class QuerySpec:
     """A parsed SPEC."""
 
@@ -250,6 +276,7 @@ class QuerySpec:
     limit: int
     collapse: float = DEFAULTS["collapse"]  # 0: keep every hit
     max_cost: float | None = None  # ranked hits above this cost are dropped
+    labels: LabelFilter | None = None  # None: stored labels do not matter
 
     def leaves(self) -> list[Leaf]:
         """The leaves, left to right."""
@@ -300,7 +327,8 @@ def _collect(node: Node, out: list[Leaf]) -> None:
 
 #: The keys a SPEC object, a query leaf and an example object may have (one table, used by
 #: `parse_spec` and by the client-side `rpc.spec_to_proto`).
-SPEC_KEYS = frozenset({"example", "query", "rank", "limit", "collapse", "max_cost"})
+SPEC_KEYS = frozenset({"example", "query", "rank", "limit", "collapse", "max_cost", "labels"})
+LABEL_KEYS = frozenset({"any", "none"})
 LEAF_KEYS = frozenset({"index", "features", "mask_columns", "mask_cells", "mask_shorter_than_s",
                        "trim_rest", "max_mask_s", "example"})  # fmt: skip
 EXAMPLE_KEYS = frozenset({"path", "doc", "sketch", "start_s", "end_s", "skeleton"})
@@ -599,6 +627,34 @@ def _collapse(value: Any) -> float:
     return float(value)
 
 
+def _labels(obj: Any, limits: Limits) -> LabelFilter:
+    """The SPEC's ``labels`` object as a `LabelFilter` (module docstring)."""
+    if not isinstance(obj, Mapping):
+        raise SpecError('labels must be an object like {"any": ["kick"], "none": ["squat"]}',
+                        field="labels")  # fmt: skip
+    check_keys(obj, LABEL_KEYS, "labels")
+    if not obj:
+        raise SpecError('labels needs "any" (labels a hit must overlap) or "none" (labels it '
+                        "must not overlap)", field="labels")  # fmt: skip
+    names: dict[str, tuple[str, ...]] = {}
+    for key in ("any", "none"):
+        v = obj.get(key, [])
+        if (not isinstance(v, list) or len(v) > limits.max_label_names
+                or not all(isinstance(x, str) and x for x in v)):  # fmt: skip
+            raise SpecError(f"labels.{key} must be a list of at most {limits.max_label_names} "
+                            f"label names (non-empty strings), got {_show(v)}",
+                            field=f"labels.{key}")  # fmt: skip
+        names[key] = tuple(dict.fromkeys(v))
+    if "any" in obj and not names["any"]:
+        raise SpecError("labels.any lists no label, so no hit could be kept: name some, or "
+                        "leave the key out", field="labels.any")  # fmt: skip
+    both = sorted(set(names["any"]) & set(names["none"]))
+    if both:
+        raise SpecError(f"labels: {_show(both)} are in both 'any' and 'none'",
+                        field="labels.none")  # fmt: skip
+    return LabelFilter(names["any"], names["none"])
+
+
 def parse_spec(
     spec: Mapping[str, Any] | str, feature_set: Any = None, *, limits: Limits = LIMITS
 ) -> QuerySpec:
@@ -628,8 +684,8 @@ def parse_spec(
     if "template" in spec:  # parse_query (indexer.template_query) reads those
         raise SpecError(
             "this is a learned query (a 'template' document written by mocap learn), not a "
-            "SPEC: run it embedded with 'mocap query DB FILE'; the service does not take "
-            "learned queries yet",
+            "SPEC: give it where a query goes (mocap query, Database.query, Client.query, "
+            "SearchMotions' learned_query), which tell the two apart",
             field="template",
         )
     check_keys(spec, SPEC_KEYS, "spec")
@@ -654,7 +710,8 @@ def parse_spec(
         if not rank:
             raise SpecError('max_cost filters ranked hits by their cost: set "rank": true',
                             field="max_cost")  # fmt: skip
-    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost)
+    labels = _labels(spec["labels"], limits) if "labels" in spec else None
+    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost, labels)
     if example is None:
         missing = [i + 1 for i, leaf in enumerate(out.leaves()) if leaf.example is None]
         if missing:

@@ -42,7 +42,7 @@ import numpy as np
 from .errors import FeatureSetMismatchError, SpecError
 from .spec import LIMITS, Limits, QuerySpec, parse_spec
 
-__all__ = ["TemplateQuery", "is_learned", "parse_query", "parse_template"]
+__all__ = ["TemplateQuery", "is_learned", "parse_learned", "parse_query", "parse_template"]
 
 _TEMPLATE_KEYS = {"label", "feature_set", "digest", "feature_ids", "rate_hz", "delta", "tau",
                   "values", "weights", "learned"}  # fmt: skip
@@ -136,6 +136,23 @@ class TemplateQuery:
 def is_learned(spec: Any) -> bool:
     """Whether `spec` (a mapping) is a learned query rather than a SPEC."""
     return isinstance(spec, Mapping) and "template" in spec
+
+
+def parse_learned(text: str, feature_set: Any = None, *, limits: Limits = LIMITS) -> TemplateQuery:
+    """The learned query of a search request's ``learned_query`` text (`parse_query`).
+
+    Raises
+    ------
+    SpecError
+        For text that is not a learned document (a SPEC goes in the request's SPEC fields).
+    FeatureSetMismatchError
+    """
+    q = parse_query(text, feature_set, limits=limits)
+    if not isinstance(q, TemplateQuery):
+        raise SpecError("learned_query must be a learned document (a top-level 'template' key, "
+                        "as mocap learn writes it); send a SPEC in the SPEC fields",
+                        field="learned_query")  # fmt: skip
+    return q
 
 
 def _num(v: Any, where: str, lo: float, hi: float) -> float:

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "add_annotate_server",
     "add_server_options",
     "cmd_index_server",
     "cmd_query_server",
@@ -89,15 +90,7 @@ def register(subparsers: Any) -> None:
 def add_server_options(index_parser: Any, query_parser: Any) -> None:
     """Give ``mocap index`` and ``mocap query`` their ``--server HOST:PORT`` options."""
     for p in (index_parser, query_parser):
-        p.add_argument(
-            "--server", metavar="HOST:PORT", help="send to a running query service instead"
-        )
-        p.add_argument("--token", help="bearer token (default $MOCAP_TOKEN)")
-        p.add_argument("--tls-ca", type=Path, help="PEM CA: connect with TLS")
-        p.add_argument("--tls-client-cert", type=Path,
-                       help="PEM client certificate, for a service that asks for one")  # fmt: skip
-        p.add_argument("--tls-client-key", type=Path, help="PEM key of --tls-client-cert")
-        p.add_argument("--timeout", type=float, default=60.0, help="seconds per call")
+        _connection_options(p)
     query_parser.add_argument(
         "--missing-shards",
         choices=("partial", "fail"),
@@ -106,11 +99,51 @@ def add_server_options(index_parser: Any, query_parser: Any) -> None:
     )
 
 
+def _connection_options(p: Any) -> None:
+    """``--server``, ``--token``, the TLS files and ``--timeout``."""
+    p.add_argument("--server", metavar="HOST:PORT", help="send to a running query service instead")
+    p.add_argument("--token", help="bearer token (default $MOCAP_TOKEN)")
+    p.add_argument("--tls-ca", type=Path, help="PEM CA: connect with TLS")
+    p.add_argument("--tls-client-cert", type=Path,
+                   help="PEM client certificate, for a service that asks for one")  # fmt: skip
+    p.add_argument("--tls-client-key", type=Path, help="PEM key of --tls-client-cert")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds per call")
+
+
 def _client(args: argparse.Namespace) -> Any:
     from .client import Client
 
     return Client(args.server, token=args.token, tls_ca=args.tls_ca, timeout_s=args.timeout,
                   tls_cert=args.tls_client_cert, tls_key=args.tls_client_key)  # fmt: skip
+
+
+#: Hits one learned query may give in ``mocap annotate --server`` (the service's default
+#: ``limits.max_hits``; a service configured lower refuses with TOO_MANY_HITS).
+ANNOTATE_SERVER_LIMIT = 10_000
+
+
+def add_annotate_server(annotate_parser: Any) -> None:
+    """Give ``mocap annotate`` its ``--server`` options; with one it runs over the service."""
+    from mocap_retrieval.indexer._cli_learn import cmd_annotate_with, read_learned
+
+    _connection_options(annotate_parser)
+    embedded = annotate_parser.get_default("func")
+
+    def dispatch(args: argparse.Namespace) -> int:
+        if not args.server:
+            return int(embedded(args))
+        if args.db is not None:
+            from mocap_retrieval.plugins.cli import CommandError
+
+            raise CommandError("with --server give no database folder (the service has one)")
+        queries = read_learned(args.queries)
+        with _client(args) as client:
+            return cmd_annotate_with(
+                args, client, queries, lambda: {d["doc"]: d["fps"] for d in client.documents()},
+                ANNOTATE_SERVER_LIMIT,
+            )  # fmt: skip
+
+    annotate_parser.set_defaults(func=dispatch)
 
 
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:

@@ -8,7 +8,10 @@ SPEC rules); every example is resolved to a `BitsExample` by `engine.example_bit
 sketch examples read through a reader confined to the roots; a `DocExample` fetched from the
 shard that owns it with ``GetExampleFeatures``; doc and poses examples cached in a small LRU);
 ``SearchShard`` carries the bits to every shard under the deadline; the replies become
-`QueryResult`s joined by `engine.merge_results` (missing shards per the policy).
+`QueryResult`s joined by `engine.merge_results` (missing shards per the policy). A learned
+query (``learned_query``, JSON text) is parsed here by `template_query.parse_learned` (the
+feature set checked: FEATURE_SET_MISMATCH before any shard is asked), has no examples to
+resolve, and travels to every shard as the client's text; its hits merge the same way.
 
 Ingest computes the document id from the uploaded bytes, the skeleton's bytes and the options
 (`identity.content_key`) and sends the file to shard `identity.shard_of(id, n)`, which
@@ -50,10 +53,12 @@ from mocap_retrieval.indexer.spec import (
     Example,
     PathExample,
     PosesExample,
+    QuerySpec,
     SketchExample,
     parse_doc_id,
     parse_spec,
 )
+from mocap_retrieval.indexer.template_query import TemplateQuery, parse_learned
 
 from ._shards import ShardPool
 
@@ -108,11 +113,17 @@ class Frontdoor:
     def search(self, req: qpb.SearchMotionsRequest, remaining: float | None) -> Any:
         """A SearchMotionsResponse (see the module docstring)."""
         t0 = time.perf_counter()
-        fs = self.feature_set
-        qs = parse_spec(rpc.spec_from_proto(req), fs, limits=self.limits.spec_limits())
-        resolved = resolve_examples(qs, lambda ex: self.resolve_example(ex, remaining))
+        fs, limits = self.feature_set, self.limits.spec_limits()
+        learned = rpc.learned_from_proto(req)
+        resolved: QuerySpec | TemplateQuery
+        if learned is not None:
+            resolved = parse_learned(learned, fs, limits=limits)
+            shard_req = rpc.learned_to_proto(learned, spb.SearchShardRequest)
+        else:
+            qs = parse_spec(rpc.spec_from_proto(req), fs, limits=limits)
+            resolved = resolve_examples(qs, lambda ex: self.resolve_example(ex, remaining))
+            shard_req = rpc.query_spec_to_proto(resolved, spb.SearchShardRequest)
         t1 = time.perf_counter()
-        shard_req = rpc.query_spec_to_proto(resolved, spb.SearchShardRequest)
         given = req.shard_timeout_s
         # inf, NaN, 0 or negative: the configured timeout (an unbounded one made every shard
         # call fail at once, answering 0 hits with every shard "missing")
@@ -342,6 +353,13 @@ class Frontdoor:
         doc, shard = self._route(doc)
         req = spb.GetDocumentRequest(doc=doc)
         return self.pool.call(shard, "GetDocument", req, self._timeout(remaining)).document
+
+    def replace_labels(self, req: qpb.ReplaceLabelsRequest, remaining: float | None) -> Any:
+        """ReplaceLabels, on the shard that holds the document."""
+        doc, shard = self._route(req.doc)
+        sreq = spb.ReplaceLabelsRequest(doc=doc, query=req.query, labels=req.labels)
+        resp = self.pool.call(shard, "ReplaceLabels", sreq, self._timeout(remaining))
+        return qpb.ReplaceLabelsResponse(stored=resp.stored)
 
     def delete(self, doc: str, remaining: float | None) -> bool:
         doc, shard = self._route(doc)

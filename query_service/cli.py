@@ -88,6 +88,8 @@ def register(subparsers: Any) -> None:
         from . import _cli_service
 
         _cli_service.add_server_options(subparsers.choices["index"], subparsers.choices["query"])
+        if "annotate" in subparsers.choices:  # the indexer's command (registered before this)
+            _cli_service.add_annotate_server(subparsers.choices["annotate"])
         _cli_service.register(subparsers)
 
 

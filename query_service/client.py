@@ -9,7 +9,11 @@ call raises `ServiceCallError`, a `MocapError` carrying the server's reason, mes
 metadata (from its ErrorInfo) and the call's ``status``. Files named in a SPEC are read
 *here*, on the client, and sent as poses: the server never needs to see the client's disk.
 Only the example's frames plus a margin of `POSE_MARGIN_S` on each side travel, enough for
-every velocity window, so the features match those computed on the whole file.
+every velocity window, so the features match those computed on the whole file. A learned
+query (a mapping or JSON text with a top-level ``"template"`` key, or a `TemplateQuery`)
+travels as its JSON text in ``learned_query``; the service runs it as `Database.query` does.
+`Client.documents` lists every document with its stored labels; `Client.replace_labels`
+stores labels as `Database.replace_labels` does (a token of the write role).
 
 >>> # Client("127.0.0.1:50051").query({"example": {...}, "query": {...}, "rank": True})
 """
@@ -17,6 +21,7 @@ every velocity window, so the features match those computed on the whole file.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import time
 from collections.abc import Iterable, Iterator, Mapping
@@ -31,6 +36,7 @@ from mocap_retrieval.indexer import rpc
 from mocap_retrieval.indexer.engine import QueryResult, frame_range
 from mocap_retrieval.indexer.errors import SpecError
 from mocap_retrieval.indexer.spec import PosesExample, spec_object
+from mocap_retrieval.indexer.template_query import TemplateQuery, is_learned
 
 __all__ = ["POSE_MARGIN_S", "Client", "ServiceCallError"]
 
@@ -114,9 +120,13 @@ class Client:
 
     # ------------------------------------------------------------------ search
     def search_request(
-        self, spec: Mapping[str, Any] | str, policy: str = "partial", shard_timeout_s: float = 0.0
+        self,
+        spec: Mapping[str, Any] | str | TemplateQuery,
+        policy: str = "partial",
+        shard_timeout_s: float = 0.0,
     ) -> qpb.SearchMotionsRequest:
-        """The SearchMotionsRequest of a SPEC (files read here and sent as poses).
+        """The SearchMotionsRequest of a SPEC (files read here and sent as poses) or of a
+        learned query (its JSON text; a `TemplateQuery` by `TemplateQuery.to_json`).
 
         Raises
         ------
@@ -124,12 +134,18 @@ class Client:
             For a SPEC a request cannot carry (invalid JSON, an unknown key, a string where
             a number goes); every other rule is the server's `parse_spec`.
         """
+        req: qpb.SearchMotionsRequest
+        if isinstance(spec, TemplateQuery):
+            spec = spec.to_json()
         spec = dict(spec_object(spec))
-        if "example" in spec:
-            spec["example"] = _example_poses(spec["example"])
-        if "query" in spec:
-            spec["query"] = _with_poses(spec["query"])
-        req: qpb.SearchMotionsRequest = rpc.spec_to_proto(spec, qpb.SearchMotionsRequest)
+        if is_learned(spec):
+            req = rpc.learned_to_proto(json.dumps(spec), qpb.SearchMotionsRequest)
+        else:
+            if "example" in spec:
+                spec["example"] = _example_poses(spec["example"])
+            if "query" in spec:
+                spec["query"] = _with_poses(spec["query"])
+            req = rpc.spec_to_proto(spec, qpb.SearchMotionsRequest)
         req.missing_shard_policy = (
             qpb.MISSING_SHARDS_FAIL if policy == "fail" else qpb.MISSING_SHARDS_PARTIAL
         )
@@ -138,12 +154,12 @@ class Client:
 
     def query(
         self,
-        spec: Mapping[str, Any] | str,
+        spec: Mapping[str, Any] | str | TemplateQuery,
         policy: str = "partial",
         shard_timeout_s: float = 0.0,
         timeout: float | None = None,
     ) -> QueryResult:
-        """Run a SPEC: the `QueryResult` the embedded database gives (module docstring).
+        """Run a SPEC or a learned query: the `QueryResult` the embedded database gives.
 
         ``timings_ms["total"]`` is the call's wall time here, milliseconds.
         """
@@ -217,7 +233,17 @@ class Client:
             ],
         }
 
+    def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> int:
+        """Replace `doc`'s labels from learned query `query`, as `Database.replace_labels`.
+
+        `rows` are ``(label, start_frame, end_frame, cost)``; returns how many are stored.
+        """
+        labels = [cpb.Label(label=lb, start_frame=a, end_frame=b, cost=c) for lb, a, b, c in rows]
+        req = qpb.ReplaceLabelsRequest(doc=str(doc), query=query, labels=labels)
+        return int(self._call("ReplaceLabels", req).stored)
+
     def documents(self) -> list[dict[str, Any]]:
+        """Every document (``rpc.document_from_proto``: with its stored ``labels``)."""
         out, token = [], ""
         for _ in range(100_000):
             resp = self._call(

@@ -64,3 +64,7 @@ class MotionSearchServicer(query_pb2_grpc.MotionSearchServicer):
     @handle_errors
     def GetStats(self, request: Any, context: grpc.ServicerContext) -> Any:
         return self.fd.stats(self._remaining(context))
+
+    @handle_errors
+    def ReplaceLabels(self, request: Any, context: grpc.ServicerContext) -> Any:
+        return self.fd.replace_labels(request, self._remaining(context))

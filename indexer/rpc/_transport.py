@@ -94,6 +94,7 @@ METHOD_PERMISSIONS: Mapping[str, str] = {
     "DeleteDocument": "write",
     "IngestMotionPath": "write",
     "IngestPath": "write",
+    "ReplaceLabels": "write",
 }
 
 _OPEN_SERVICES = ("/grpc.health.v1.Health/", "/grpc.reflection.")

@@ -11,7 +11,10 @@ These functions translate and never decide: every rule about a SPEC lives in
   a ``poses``/``features`` example becomes a `PosesExample`/`BitsExample` object.
 - `spec_to_proto` is its inverse, for a SPEC mapping (JSON values, or example objects); a
   value a message cannot carry is a `SpecError` naming its key. `query_spec_to_proto` sends a
-  parsed `QuerySpec` (the front door to its shards).
+  parsed `QuerySpec` (the front door to its shards). A learned query travels as its JSON
+  text in ``learned_query`` (`learned_to_proto`); `spec_from_proto` leaves that field to
+  the caller (`learned_from_proto`), which refuses it beside SPEC fields.
+- `label_to_proto`/`label_from_proto`: a stored label (`indexer.labels`) <-> ``Label``.
 - `result_to_proto`/`result_from_proto`: `QueryResult` <-> ``SearchShardResponse`` /
   ``SearchMotionsResponse``; `document_to_proto`/`document_from_proto`: `Document` <->
   ``Document`` message (hits and documents carry the 16-hex document id).
@@ -36,6 +39,7 @@ from ..errors import SpecError
 from ..shard import Document
 from ..spec import (
     EXAMPLE_KEYS,
+    LABEL_KEYS,
     LEAF_KEYS,
     LIMITS,
     SPEC_KEYS,
@@ -63,6 +67,10 @@ __all__ = [
     "example_to_proto",
     "hit_from_proto",
     "hit_to_proto",
+    "label_from_proto",
+    "label_to_proto",
+    "learned_from_proto",
+    "learned_to_proto",
     "matrix_from_proto",
     "matrix_text",
     "matrix_to_proto",
@@ -315,7 +323,35 @@ def spec_from_proto(req: Any) -> dict[str, Any]:
         out["collapse"] = req.collapse
     if req.HasField("max_cost"):
         out["max_cost"] = req.max_cost
+    if req.HasField("labels"):
+        lf = req.labels
+        out["labels"] = {k: list(v) for k, v in (("any", lf.any), ("none", lf.none)) if v}
     return out
+
+
+def learned_from_proto(req: Any) -> str | None:
+    """The learned query's JSON text of a search request, or None when it carries a SPEC.
+
+    Raises
+    ------
+    SpecError
+        When the request sets SPEC fields beside ``learned_query`` (which would be ignored).
+    """
+    if not req.learned_query:
+        return None
+    given = sorted(spec_from_proto(req))
+    if given:
+        raise SpecError(f"a request with learned_query takes no SPEC fields, got {given}: put "
+                        "limit, collapse and preselect in the learned document",
+                        field=given[0])  # fmt: skip
+    return str(req.learned_query)
+
+
+def learned_to_proto(text: str, message: type[_Req] | None = None) -> _Req:
+    """A learned query's JSON text as a ``SearchMotionsRequest`` (or `message`)."""
+    req: Any = (message or qpb.SearchMotionsRequest)()
+    req.learned_query = text
+    return req  # type: ignore[no-any-return]
 
 
 def node_to_proto(node: Any, where: str = "query") -> pb.QueryNode:
@@ -406,6 +442,17 @@ def spec_to_proto(spec: Mapping[str, Any], message: type[_Req] | None = None) ->
         req.collapse = 0.0 if c is False else _num(c, "collapse")
     if "max_cost" in spec and spec["max_cost"] is not None:
         req.max_cost = _num(spec["max_cost"], "max_cost")
+    if "labels" in spec:
+        lf = spec["labels"]
+        if not isinstance(lf, Mapping):
+            raise SpecError('labels must be an object like {"any": ["kick"], "none": ["squat"]}',
+                            field="labels")  # fmt: skip
+        check_keys(lf, LABEL_KEYS, "labels")
+        req.labels.SetInParent()  # present even when empty: parse_spec names what is missing
+        for key in ("any", "none"):
+            getattr(req.labels, key).extend(
+                _str(n, f"labels.{key}") for n in _list(lf.get(key, []), f"labels.{key}")
+            )
     return req  # type: ignore[no-any-return]
 
 
@@ -434,6 +481,8 @@ def query_spec_to_proto(qs: QuerySpec, message: type[_Req] | None = None) -> _Re
         spec["example"] = qs.example
     if qs.max_cost is not None:
         spec["max_cost"] = qs.max_cost
+    if qs.labels is not None:
+        spec["labels"] = {"any": list(qs.labels.any_of), "none": list(qs.labels.none_of)}
     return spec_to_proto(spec, message)
 
 
@@ -548,11 +597,24 @@ def result_from_proto(resp: Any) -> QueryResult:
                        missing)  # fmt: skip
 
 
-def document_to_proto(doc: Document) -> pb.Document:
-    """A stored `Document` as its message."""
+def document_to_proto(doc: Document, labels: list[dict[str, Any]] | None = None) -> pb.Document:
+    """A stored `Document` as its message, with its stored `labels` (`labels.stored_labels`)."""
     return pb.Document(doc=doc.doc, path=doc.path, fps=doc.fps, n_frames=doc.frames,
-                       n_segments=doc.segments, content_sha256=doc.sha256,
-                       format=doc.format)  # fmt: skip
+                       n_segments=doc.segments, content_sha256=doc.sha256, format=doc.format,
+                       labels=[label_to_proto(r) for r in labels or ()])  # fmt: skip
+
+
+def label_to_proto(row: Mapping[str, Any]) -> pb.Label:
+    """A stored label ``{"label", "query", "start_frame", "end_frame", "cost"}`` as ``Label``."""
+    return pb.Label(label=str(row["label"]), query=str(row.get("query", "")),
+                    start_frame=int(row["start_frame"]), end_frame=int(row["end_frame"]),
+                    cost=float(row["cost"]))  # fmt: skip
+
+
+def label_from_proto(msg: pb.Label) -> dict[str, Any]:
+    """A ``Label`` as ``{"label", "query", "start_frame", "end_frame", "cost"}``."""
+    return {"label": msg.label, "query": msg.query, "start_frame": int(msg.start_frame),
+            "end_frame": int(msg.end_frame), "cost": float(msg.cost)}  # fmt: skip
 
 
 def document_from_proto(msg: pb.Document) -> dict[str, Any]:
@@ -565,4 +627,5 @@ def document_from_proto(msg: pb.Document) -> dict[str, Any]:
         "segments": msg.n_segments,
         "content_sha256": msg.content_sha256,
         "format": msg.format,
+        "labels": [label_from_proto(lb) for lb in msg.labels],
     }

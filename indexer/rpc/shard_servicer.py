@@ -1,6 +1,8 @@
 """The Shard servicer: each RPC converts its request, calls `indexer.shard_store.ShardStore`,
 and converts back; `SearchShard` parses its SPEC with `parse_spec` (the one place of SPEC
-rules) and runs `engine.search_shard`. Errors become a rich status through `handle_errors`.
+rules), or its ``learned_query`` with `template_query.parse_learned`, and runs
+`engine.search_shard`. Listed documents carry their stored labels. Errors become a rich
+status through `handle_errors`.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from ..errors import MocapError
 from ..feature_set import FeatureSet
 from ..shard_store import IngestOutcome, ShardStore
 from ..spec import check_range, parse_doc_id, parse_spec
+from ..template_query import parse_learned
 from . import convert as conv
 from ._guard import Transport
 from ._transport import (
@@ -90,8 +93,12 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
 
     @handle_errors
     def SearchShard(self, request: Any, context: grpc.ServicerContext) -> Any:
-        qs = parse_spec(conv.spec_from_proto(request), self.store.feature_set)
-        result = self.store.search(qs)
+        learned = conv.learned_from_proto(request)
+        fs = self.store.feature_set
+        if learned is not None:
+            result = self.store.search(parse_learned(learned, fs))
+        else:
+            result = self.store.search(parse_spec(conv.spec_from_proto(request), fs))
         return conv.result_to_proto(result, spb.SearchShardResponse, self.name)
 
     @handle_errors
@@ -108,7 +115,8 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
     @handle_errors
     def GetDocument(self, request: Any, context: grpc.ServicerContext) -> Any:
         doc = self.store.document(parse_doc_id(request.doc))
-        return spb.GetDocumentResponse(document=conv.document_to_proto(doc))
+        labels = self.store.labels([doc.doc]).get(doc.doc, [])
+        return spb.GetDocumentResponse(document=conv.document_to_proto(doc, labels))
 
     @handle_errors
     def ListDocuments(self, request: Any, context: grpc.ServicerContext) -> Any:
@@ -117,7 +125,10 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
         offset = _page_offset(request.page_token)
         size = request.page_size or 100
         docs, more = self.store.documents(offset, size)
-        resp = spb.ListDocumentsResponse(documents=[conv.document_to_proto(d) for d in docs])
+        labels = self.store.labels([d.doc for d in docs])
+        resp = spb.ListDocumentsResponse(
+            documents=[conv.document_to_proto(d, labels.get(d.doc)) for d in docs]
+        )
         if more:
             resp.next_page_token = str(offset + len(docs))
         return resp
@@ -146,6 +157,13 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
             yield spb.StreamPosesResponse(
                 poses=conv.poses_to_proto(positions[k:e], fps, joints, hl, k, part)
             )
+
+    @handle_errors
+    def ReplaceLabels(self, request: Any, context: grpc.ServicerContext) -> Any:
+        rows = [(lb.label, int(lb.start_frame), int(lb.end_frame), float(lb.cost))
+                for lb in request.labels]  # fmt: skip
+        n = self.store.replace_labels(parse_doc_id(request.doc), request.query, rows)
+        return spb.ReplaceLabelsResponse(stored=n)
 
     @handle_errors
     def GetStats(self, request: Any, context: grpc.ServicerContext) -> Any:
