@@ -4,8 +4,9 @@ The places: the embedded database (1 shard), the query service over a 1-shard da
 query service over a 3-shard database built from the same files, and the viewer's backend
 (its own files, indexed into a temporary database). The services are real ``mocap serve``
 processes with real shard processes. Valid SPECs cover leaves, merge, intersect, ranking,
-``max_cost``, ``collapse`` and every example kind (path, path with its skeleton, document,
-sketch, poses, feature bits); the invalid ones cover one SPEC error of each documented reason.
+``max_cost``, ``collapse``, ``labels`` and every example kind (path, path with its skeleton,
+document, sketch, poses, feature bits); the invalid ones cover one SPEC error of each
+documented reason.
 """
 
 from __future__ import annotations
@@ -88,6 +89,8 @@ def _valid_specs(doc: str, poses: PosesExample, bits: BitsExample) -> dict[str, 
             "query": {"merge": [LOWER, UPPER], "theta": 0.5},
             "rank": True,
         },
+        # nothing is labelled here: carried everywhere, a "none" filter keeps every hit
+        "labels_none": {"example": JJ, "query": LOWER, "labels": {"none": ["kick"]}},
     }
 
 
@@ -113,6 +116,8 @@ def _invalid_specs(bits_elsewhere: BitsExample) -> dict[str, tuple[dict[str, Any
                               "MALFORMED_REQUEST"),
         "feature_set_mismatch": ({"example": bits_elsewhere, "query": LOWER},
                                  "FEATURE_SET_MISMATCH"),
+        "labels_any_empty": ({"example": JJ, "query": LOWER, "labels": {"any": []}},
+                             "MALFORMED_REQUEST"),
     }  # fmt: skip
 
 

@@ -121,3 +121,30 @@ def test_messages_never_echo_a_huge_input(spec: Any) -> None:
         parse_spec(spec, FS)
     meta = info.value.to_json()["error"]["metadata"]
     assert all(len(str(v)) < 200 for v in meta.values()), meta
+
+
+@pytest.mark.parametrize(
+    ("labels", "field"),
+    [
+        (["kick"], "labels"),  # a list, not the object
+        ({}, "labels"),
+        ({"all": ["kick"]}, "labels"),
+        ({"any": []}, "labels.any"),
+        ({"any": "kick"}, "labels.any"),
+        ({"none": ["kick", ""]}, "labels.none"),
+        ({"any": ["kick"], "none": ["kick"]}, "labels.none"),
+        ({"none": ["x"] * (LIMITS.max_label_names + 1)}, "labels.none"),
+    ],
+)
+def test_a_malformed_label_filter_is_refused_naming_its_key(labels: Any, field: str) -> None:
+    with pytest.raises(SpecError) as info:
+        parse_spec({"example": EX, "query": LEAF, "labels": labels}, FS)
+    assert info.value.reason == "MALFORMED_REQUEST" and info.value.metadata["field"] == field
+
+
+def test_a_label_filter_parses_into_names_without_repeats() -> None:
+    qs = parse_spec({"example": EX, "query": LEAF,
+                     "labels": {"any": ["kick", "kick", "punch"], "none": ["squat"]}})  # fmt: skip
+    assert qs.labels is not None
+    assert (qs.labels.any_of, qs.labels.none_of) == (("kick", "punch"), ("squat",))
+    assert parse_spec({"example": EX, "query": LEAF}).labels is None
