@@ -6,8 +6,9 @@ document), the example's frame range, the index and its feature checkboxes, the 
 matrix (click a cell to toggle an asterisk, click a column's header strip to toggle the whole
 column), the segmentation bar (the example's segments in colours, one colour per distinct
 feature vector), the combination of a kept query "A" with the current one (merge with θ, or
-intersect), the run button, the ranked hit list, and playback (play/pause, time, speed,
-what to show, a joint trail coloured by segment as in the paper's Fig. 4).
+intersect), the run button, the ranked hit list, and playback (play/pause, the timeline bar
+of the example document's stored labels with the current frame marked (`viewer._timeline`),
+time, speed, what to show, a joint trail coloured by segment as in the paper's Fig. 4).
 
 The window only talks to a `viewer._backend.Backend`. Every user action goes through
 `ViewerApp` methods (``open_file``, ``toggle_cell``, ``run_query``, ``select_hit``, ``step``,
@@ -44,6 +45,7 @@ from ._matrix import (
     segment_bar,
 )
 from ._panel import SHOW_MODES, build_panel
+from ._timeline import TimelineBar, label_bar
 
 __all__ = ["ViewerApp"]
 
@@ -106,6 +108,7 @@ class ViewerApp:
     theta_slider: Any
     time_label: Any
     time_slider: Any
+    timeline_widget: Any
     trail_combo: Any
 
     def __init__(
@@ -137,6 +140,8 @@ class ViewerApp:
         self.kept: dict[str, Any] | None = None
         self.combine = "single"
         self.theta = 0.5
+        self.labels: list[dict[str, Any]] = []  # the example document's stored labels
+        self.timeline: TimelineBar | None = None
         self.hits: list[dict[str, Any]] = []
         self.selected_hit: int | None = None
         self.show = "query"
@@ -245,6 +250,8 @@ class ViewerApp:
     ) -> None:
         self.motion, self.example_path = motion, path
         self.example_source = source if source is not None else {"path": path}
+        doc = (source or {}).get("doc")
+        self.labels = self.backend.document_labels(str(doc)) if doc else []
         self.path_edit.text_value = path
         n = motion.n_frames
         for s in (self.start_slider, self.end_slider):
@@ -603,7 +610,14 @@ class ViewerApp:
         self.time_slider.double_value = self.t
         q = int(self.frames[0]) + self.range[0]
         self.time_label.text = f"t = {self.t:.2f} s, query frame {q}, speed {self.speed:g}x"
+        self._draw_timeline(q)
         self.window.post_redraw()
+
+    def _draw_timeline(self, frame: int) -> None:
+        """The example document's labels as a bar over its frames, `frame` marked."""
+        n = self.motion.n_frames if self.motion is not None else 0
+        self.timeline = label_bar(self.labels, n, self.image_width, 20, frame)
+        self.timeline_widget.update_image(self._o3d_image(self.timeline.image))
 
     def step(self, n_frames: int = 1) -> None:
         """Advance by `n_frames` frames of the query (negative: back)."""

@@ -93,6 +93,11 @@ class Backend(Protocol):
         """Index names and their features (bit order)."""
         ...
 
+    def document_labels(self, doc: str) -> list[dict[str, Any]]:
+        """A document's stored labels: ``[{"label", "query", "start_frame", "end_frame",
+        "cost"}]`` by start frame (none for files)."""
+        ...
+
     def feature_names(self) -> dict[str, str]:
         """Feature id to its readable name."""
         ...
@@ -207,6 +212,10 @@ class FileBackend:
             out.append({"path": p, "frames": m.n_frames if m else None,
                         "fps": m.fps if m else None})  # fmt: skip
         return out
+
+    def document_labels(self, doc: str) -> list[dict[str, Any]]:
+        """Files carry no stored labels (the temporary database is never annotated)."""
+        return []
 
     def _database(self) -> Any:
         """The temporary database of the collection's files (those that read), up to date."""
@@ -405,6 +414,13 @@ class EmbeddedBackend(FileBackend):
         """``Database.query(spec)``; failures become `BackendError`."""
         return _run(self._db, spec)
 
+    def document_labels(self, doc: str) -> list[dict[str, Any]]:
+        """The document's labels as the database stores them (`Database.labels`)."""
+        try:
+            return self._db.labels(doc)
+        except KeyError as exc:
+            raise BackendError(str(exc)) from None
+
 
 # --------------------------------------------------------------------------------------
 # A query service
@@ -454,10 +470,18 @@ class ServiceBackend(FileBackend):
         return dict(self._call("the query", lambda c, s: c.query(s).to_json(), dict(spec)))
 
     def list_documents(self) -> list[dict[str, Any]]:
-        """The service's documents: ``{"doc", "path", "frames", "fps"}``."""
+        """The service's documents: ``{"doc", "path", "frames", "fps", "labels"}``."""
         docs = self._call("listing documents", lambda c: c.documents())
         return [{"doc": d.get("doc", d.get("id")), "path": d.get("path", ""),
-                 "frames": d.get("frames"), "fps": d.get("fps")} for d in docs]  # fmt: skip
+                 "frames": d.get("frames"), "fps": d.get("fps"),
+                 "labels": d.get("labels", [])} for d in docs]  # fmt: skip
+
+    def document_labels(self, doc: str) -> list[dict[str, Any]]:
+        """The document's labels, as ListMotions shows them."""
+        for d in self.list_documents():
+            if d["doc"] == doc:
+                return [dict(lb, doc=doc) for lb in d["labels"]]
+        raise BackendError(f"query service {self.address}: no document {doc}")
 
     def load_motion(self, source: str | Mapping[str, Any]) -> Motion:
         """A document's poses from the service, or a local file."""

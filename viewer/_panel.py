@@ -121,7 +121,10 @@ def build_panel(self: ViewerApp, em: float) -> None:
         lambda _t, i: self.set_trail(None if i == 0 else TRAIL_JOINTS[i - 1])
     )
     self.time_label = gui.Label("")
-    for w in (self.play_button, gui.Label("time (s)"), self.time_slider, gui.Label("speed"),
-              self.speed_slider, self.trail_combo, self.time_label):  # fmt: skip
+    self.timeline_widget = gui.ImageWidget(self._o3d_image(np.full((8, 8, 3), 225, np.uint8)))
+    for w in (self.play_button, gui.Label("labels of the document (current frame marked)"),
+              self.timeline_widget, gui.Label("time (s)"), self.time_slider,
+              gui.Label("speed"), self.speed_slider, self.trail_combo,
+              self.time_label):  # fmt: skip
         box.add_child(w)
     p.add_child(box)
