@@ -101,8 +101,8 @@ def label_bar(
     for name, x0, x1 in spans:
         left, top, right, bottom = draw.textbbox((0, 0), name)
         if right - left + 4 <= x1 - x0 and bottom - top <= height:
-            r, g, b = colours[name]
-            ink = (0, 0, 0) if 0.3 * r + 0.59 * g + 0.11 * b > 140 else (255, 255, 255)
+            red, green, blue = colours[name]
+            ink = (0, 0, 0) if 0.3 * red + 0.59 * green + 0.11 * blue > 140 else (255, 255, 255)
             draw.text((x0 + 2, (height - (bottom - top)) // 2 - top), name, fill=ink)
     img = np.asarray(pil).copy()
     marker = None
