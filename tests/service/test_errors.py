@@ -106,9 +106,17 @@ def test_tokens_and_roles(service: str) -> None:
         assert err.metadata == {"role": "read", "method": "IngestMotion", "needs": "write"}
         _expect(lambda: c._call("DeleteMotion", qpb.DeleteMotionRequest(doc="0123456789abcdef")),
                 grpc.StatusCode.PERMISSION_DENIED, "ROLE_NOT_ALLOWED", "DeleteMotion")  # fmt: skip
+        doc = c.documents()[0]["doc"]
+        _expect(lambda: c.replace_labels(doc, "q", []), grpc.StatusCode.PERMISSION_DENIED,
+                "ROLE_NOT_ALLOWED", "ReplaceLabels")  # fmt: skip
     with _client(service, token="tok-write") as c:
         assert c.ingest_file(SAMPLE_FILES[-1])["outcome"] == "skipped"  # write may ingest
         assert c.stats()["documents"] >= 2  # and read
+        assert c.replace_labels(doc, "q", [("kick", 0, 10, 0.5)]) == 1  # and store labels
+        listed = {d["doc"]: d["labels"] for d in c.documents()}[doc]
+        assert [(lb["label"], lb["query"], lb["end_frame"]) for lb in listed] == [("kick", "q", 10)]
+        assert c.replace_labels(doc, "q", []) == 0 and not {
+            d["doc"]: d["labels"] for d in c.documents()}[doc]  # fmt: skip
 
 
 def test_query_errors(service: str) -> None:
