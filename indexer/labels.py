@@ -115,8 +115,9 @@ def label_stretches(shard: Shard, names: Sequence[str]) -> tuple[np.ndarray, ...
             f"({','.join('?' * len(names))})",
             names,
         ).fetchall()
-        # a label row outlives no document (Shard.remove deletes both), so every doc has a row
-        triples = sorted((shard._row(d), int(a), int(b)) for d, a, b in found if b > a)
+        # Shard.remove deletes a document's labels with it; a stray row is skipped all the same
+        triples = sorted((shard._row(d), int(a), int(b)) for d, a, b in found
+                         if b > a and d in shard)  # fmt: skip
     merged: list[list[int]] = []
     for row, a, b in triples:
         if merged and merged[-1][0] == row and a <= merged[-1][2]:

@@ -50,6 +50,9 @@ _UPLOADS = "uploads"
 IngestOutcome = dict[str, Any]
 
 
+#: Longest label or learned-query name a shard stores, characters.
+_MAX_NAME = 200
+
 #: The lock file a shard server holds inside its shard folder for its whole life.
 SERVER_LOCK = "server.lock"
 
@@ -278,16 +281,17 @@ class ShardStore:
         ------
         DocumentNotFoundError
         MocapError
-            ``MALFORMED_REQUEST`` for an empty query name or label, or a stretch that is
-            empty or reaches past the document.
+            ``MALFORMED_REQUEST`` for an empty or over-long (200) query name or label, or a
+            stretch that is empty or reaches past the document.
         """
         from .labels import replace_labels
 
         n = self.shard.document(doc).frames
-        if not query:
-            raise MocapError("the learned query's name must not be empty", field="query")
+        if not 0 < len(query) <= _MAX_NAME:
+            raise MocapError(f"the learned query's name must hold 1 to {_MAX_NAME} characters",
+                             field="query")  # fmt: skip
         for label, a, b, _cost in rows:
-            if not label or not 0 <= a < b <= n:
+            if not 0 < len(label) <= _MAX_NAME or not 0 <= a < b <= n:
                 raise MocapError(f"label {label[:60]!r} [{a}, {b}) is not a stretch of the "
                                  f"{n}-frame document {doc}", field="labels")  # fmt: skip
         replace_labels(self.shard, doc, query, rows)

@@ -117,8 +117,8 @@ def _client(args: argparse.Namespace) -> Any:
                   tls_cert=args.tls_client_cert, tls_key=args.tls_client_key)  # fmt: skip
 
 
-#: Hits one learned query may give in ``mocap annotate --server`` (the service's default
-#: ``limits.max_hits``; a service configured lower refuses with TOO_MANY_HITS).
+#: Hits one learned query may give in ``mocap annotate --server``: the service's default
+#: ``limits.max_hits`` (a service configured lower refuses the query's limit, naming it).
 ANNOTATE_SERVER_LIMIT = 10_000
 
 

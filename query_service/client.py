@@ -139,7 +139,7 @@ class Client:
             spec = spec.to_json()
         spec = dict(spec_object(spec))
         if is_learned(spec):
-            req = rpc.learned_to_proto(json.dumps(spec), qpb.SearchMotionsRequest)
+            req = rpc.learned_to_proto(json.dumps(spec, default=_plain), qpb.SearchMotionsRequest)
         else:
             if "example" in spec:
                 spec["example"] = _example_poses(spec["example"])
@@ -288,6 +288,13 @@ class Client:
             return np.zeros((0, 0, 3), np.float32), 0.0, (), None
         positions = np.concatenate([rpc.poses_from_proto(p) for p in parts])
         return positions, parts[0].fps, tuple(parts[0].joint_names), rpc.skeleton_from_proto(parts)
+
+
+def _plain(value: Any) -> Any:
+    """NumPy values of a learned query's ``learned`` record, as JSON takes them."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"a learned query holds a {type(value).__name__}, which JSON cannot carry")
 
 
 def _find_skeleton(path: Path) -> Path | None:

@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 from mocap.query.v1 import query_pb2 as qpb
 from mocap_retrieval.indexer import rpc
+from mocap_retrieval.indexer.annotate import annotate
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.errors import MocapError
 from mocap_retrieval.indexer.template_query import parse_query
@@ -60,9 +61,9 @@ def _hits(result: Any) -> list[tuple[Any, ...]]:
     return [(h.doc, h.path, h.start_frame, h.end_frame, h.cost) for h in result.hits]
 
 
-def _reason(run: Any, *args: Any) -> str:
+def _reason(run: Any, *args: Any, **kwargs: Any) -> str:
     with pytest.raises(MocapError) as info:
-        run(*args)
+        run(*args, **kwargs)
     return str(info.value.reason)
 
 
@@ -132,6 +133,10 @@ def test_annotate_through_the_service_prints_and_stores_what_embedded_does(
     assert [(r["doc"], round(r["start_s"] * fps[r["doc"]])) for r in embedded] == [
         (r["doc"], r["start_frame"]) for r in stored
     ]
+    # more matches than a query may return: refused, never labels silently lost
+    q = parse_query(json.loads(setup["learned"].read_text()))
+    for where in (setup["db"], setup["client"]):
+        assert _reason(annotate, where, [q], limit=1) == "TOO_MANY_HITS"
     # ReplaceLabels refuses a stranger and a stretch outside the document
     client = setup["client"]
     assert _reason(client.replace_labels, "0123456789abcdef", "q", []) == "DOCUMENT_NOT_FOUND"

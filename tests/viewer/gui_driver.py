@@ -163,6 +163,28 @@ def main(argv: list[str]) -> int:
             d.call(v.step, 10)
             img, boxes = d.capture()
             result["scene_final"] = {"path": save("scene_final", img), "boxes": boxes}
+            # the document's stored labels as the timeline bar, the current frame marked
+            bar = d.call(lambda: v.timeline)
+            frame = d.call(lambda: int(v.frames[0]) + v.range[0])
+            result["timeline"] = {
+                "spans": bar.spans, "marker_x": bar.marker_x, "frame": frame,
+                "n_frames": d.call(lambda: v.motion.n_frames), "width": bar.image.shape[1],
+                "colours": bar.colours, "labels": d.call(lambda: list(v.labels)),
+                "path": save("timeline", bar.image),
+            }  # fmt: skip
+            f = d.call(lambda: v.timeline_widget.frame)
+            h, w = bar.image.shape[:2]
+            x0, y0 = f.x + (f.width - w) // 2, f.y + (f.height - h) // 2
+            for _ in range(20):  # the X server may lag behind the window's state
+                grab = d.grab_window()
+                if grab is None or not (0 <= y0 and y0 + h <= grab.shape[0]
+                                        and 0 <= x0 and x0 + w <= grab.shape[1]):  # fmt: skip
+                    break  # no grab, or the bar is scrolled out of the panel's view
+                if (grab[y0 + 1, x0 : x0 + w] == bar.image[1]).all():
+                    result["timeline"]["grab"] = {"path": save("window_timeline", grab),
+                                                  "origin": [x0, y0]}  # fmt: skip
+                    break
+                time.sleep(0.25)
             result["messages"] = d.call(lambda: list(v.messages))
             result["ok"] = True
         except Exception as exc:

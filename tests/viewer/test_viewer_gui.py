@@ -23,6 +23,8 @@ from .viewer_checks import check_figures, colour8, decode_matrix, mask_of
 pytestmark = [pytest.mark.viewer, pytest.mark.shared, pytest.mark.slow]
 
 CMU13 = "cmu_asfamc/subjects/13"
+#: the labels stored on every document, frames
+TIMELINE = [("jack", 0, 600, 0.3), ("wave", 900, 1500, 0.8)]
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -39,6 +41,8 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
         db = Database.create(tmp / "db")
         for f in files:
             db.add_file(f)
+        for d in db.documents():  # labels for the timeline bar (`mocap annotate --store`)
+            db.replace_labels(d.doc, "gui", list(TIMELINE))
         db.close()
         target = ["--db", str(tmp / "db")]
     else:
@@ -56,6 +60,8 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
         with Client(address) as client:
             client.wait_ready(30)
             client.index([str(f) for f in files])
+            for d in client.documents():
+                client.replace_labels(d["doc"], "gui", list(TIMELINE))
         target = ["--server", address]
     out = artifacts / f"gui_{request.param}"
     env = dict(os.environ, DISPLAY=xvfb_display)
@@ -173,3 +179,23 @@ def test_errors_show_a_message_and_leave_the_window_usable(session):
     assert session["doc_matrix_shape"][1] >= 1
     final = session["scene_final"]
     check_figures(_image(final["path"]), final["boxes"], _colours(len(final["boxes"])))
+
+
+def test_the_documents_labels_show_as_a_timeline_bar(session):
+    bar = session["timeline"]
+    assert [(r["label"], r["start_frame"], r["end_frame"]) for r in bar["labels"]] == [
+        (lb, a, b) for lb, a, b, _ in TIMELINE
+    ]
+    n, w = bar["n_frames"], bar["width"]
+    want = [(lb, round(a / n * w), round(b / n * w)) for lb, a, b, _ in TIMELINE]
+    assert [tuple(s) for s in bar["spans"]] == want
+    assert bar["marker_x"] == round(bar["frame"] / n * w) and bar["frame"] > 0
+    image = _image(bar["path"])
+    for lb, x0, x1 in want:
+        assert tuple(image[1, (x0 + x1) // 2]) == tuple(bar["colours"][lb])
+    grab = bar.get("grab")
+    if grab is None:
+        pytest.skip("no window grab of the bar (no X display to read)")
+    x, y = grab["origin"]
+    shown = _image(grab["path"])[y : y + image.shape[0], x : x + image.shape[1]]
+    np.testing.assert_array_equal(shown[1], image[1])
