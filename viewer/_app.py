@@ -2,13 +2,13 @@
 
 Layout: the 3D scene on the left; on the right a panel with, top to bottom, the status line
 (errors show here, the window stays usable), the motion chooser (a file path or a database
-document), the example's frame range, the index and its feature checkboxes, the query
+document, and the document's stored labels as a timeline bar with the current frame marked,
+`viewer._timeline`), the example's frame range, the index and its feature checkboxes, the query
 matrix (click a cell to toggle an asterisk, click a column's header strip to toggle the whole
 column), the segmentation bar (the example's segments in colours, one colour per distinct
 feature vector), the combination of a kept query "A" with the current one (merge with θ, or
-intersect), the run button, the ranked hit list, and playback (play/pause, the timeline bar
-of the example document's stored labels with the current frame marked (`viewer._timeline`),
-time, speed, what to show, a joint trail coloured by segment as in the paper's Fig. 4).
+intersect), the run button, the ranked hit list, and playback (play/pause, time, speed,
+what to show, a joint trail coloured by segment as in the paper's Fig. 4).
 
 The window only talks to a `viewer._backend.Backend`. Every user action goes through
 `ViewerApp` methods (``open_file``, ``toggle_cell``, ``run_query``, ``select_hit``, ``step``,

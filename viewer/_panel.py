@@ -39,7 +39,9 @@ def build_panel(self: ViewerApp, em: float) -> None:
     b_doc = gui.Button("Open document")
     b_doc.set_on_clicked(lambda: self.open_document(self.doc_combo.selected_index))
     self.info = gui.Label("")
-    for w in (self.path_edit, row, self.doc_combo, b_doc, self.info):
+    self.timeline_widget = gui.ImageWidget(self._o3d_image(np.full((8, 8, 3), 225, np.uint8)))
+    for w in (self.path_edit, row, self.doc_combo, b_doc, self.info,
+              gui.Label("stored labels (current frame marked)"), self.timeline_widget):  # fmt: skip
         box.add_child(w)
     p.add_child(box)
 
@@ -121,10 +123,7 @@ def build_panel(self: ViewerApp, em: float) -> None:
         lambda _t, i: self.set_trail(None if i == 0 else TRAIL_JOINTS[i - 1])
     )
     self.time_label = gui.Label("")
-    self.timeline_widget = gui.ImageWidget(self._o3d_image(np.full((8, 8, 3), 225, np.uint8)))
-    for w in (self.play_button, gui.Label("labels of the document (current frame marked)"),
-              self.timeline_widget, gui.Label("time (s)"), self.time_slider,
-              gui.Label("speed"), self.speed_slider, self.trail_combo,
-              self.time_label):  # fmt: skip
+    for w in (self.play_button, gui.Label("time (s)"), self.time_slider, gui.Label("speed"),
+              self.speed_slider, self.trail_combo, self.time_label):  # fmt: skip
         box.add_child(w)
     p.add_child(box)

@@ -175,14 +175,19 @@ def main(argv: list[str]) -> int:
             f = d.call(lambda: v.timeline_widget.frame)
             h, w = bar.image.shape[:2]
             x0, y0 = f.x + (f.width - w) // 2, f.y + (f.height - h) // 2
+            result["timeline"]["grab_note"] = "no window grab (no X display to read)"
             for _ in range(20):  # the X server may lag behind the window's state
                 grab = d.grab_window()
-                if grab is None or not (0 <= y0 and y0 + h <= grab.shape[0]
-                                        and 0 <= x0 and x0 + w <= grab.shape[1]):  # fmt: skip
-                    break  # no grab, or the bar is scrolled out of the panel's view
+                if grab is None:
+                    break
+                if not (0 <= y0 and y0 + h <= grab.shape[0] and 0 <= x0
+                        and x0 + w <= grab.shape[1]):  # fmt: skip
+                    result["timeline"]["grab_note"] = f"the bar at {x0},{y0} is out of view"
+                    break
+                # the last grab is kept even when it never shows the bar: the test then fails
+                result["timeline"]["grab"] = {"path": save("window_timeline", grab),
+                                              "origin": [x0, y0]}  # fmt: skip
                 if (grab[y0 + 1, x0 : x0 + w] == bar.image[1]).all():
-                    result["timeline"]["grab"] = {"path": save("window_timeline", grab),
-                                                  "origin": [x0, y0]}  # fmt: skip
                     break
                 time.sleep(0.25)
             result["messages"] = d.call(lambda: list(v.messages))

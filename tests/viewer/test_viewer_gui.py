@@ -195,7 +195,7 @@ def test_the_documents_labels_show_as_a_timeline_bar(session):
         assert tuple(image[1, (x0 + x1) // 2]) == tuple(bar["colours"][lb])
     grab = bar.get("grab")
     if grab is None:
-        pytest.skip("no window grab of the bar (no X display to read)")
+        pytest.skip(bar["grab_note"])
     x, y = grab["origin"]
     shown = _image(grab["path"])[y : y + image.shape[0], x : x + image.shape[1]]
     np.testing.assert_array_equal(shown[1], image[1])
