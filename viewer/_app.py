@@ -2,7 +2,8 @@
 
 Layout: the 3D scene on the left; on the right a panel with, top to bottom, the status line
 (errors show here, the window stays usable), the motion chooser (a file path or a database
-document), the example's frame range, the index and its feature checkboxes, the query
+document, and the document's stored labels as a timeline bar with the current frame marked,
+`viewer._timeline`), the example's frame range, the index and its feature checkboxes, the query
 matrix (click a cell to toggle an asterisk, click a column's header strip to toggle the whole
 column), the segmentation bar (the example's segments in colours, one colour per distinct
 feature vector), the combination of a kept query "A" with the current one (merge with θ, or
@@ -45,6 +46,7 @@ from ._matrix import (
     segment_bar,
 )
 from ._panel import SHOW_MODES, build_panel
+from ._timeline import TimelineBar, label_bar
 
 __all__ = ["ViewerApp"]
 
@@ -110,6 +112,7 @@ class ViewerApp:
     theta_slider: Any
     time_label: Any
     time_slider: Any
+    timeline_widget: Any
     trail_combo: Any
 
     def __init__(
@@ -141,6 +144,8 @@ class ViewerApp:
         self.kept: dict[str, Any] | None = None
         self.combine = "single"
         self.theta = 0.5
+        self.labels: list[dict[str, Any]] = []  # the example document's stored labels
+        self.timeline: TimelineBar | None = None
         self.hits: list[dict[str, Any]] = []
         self.selected_hit: int | None = None
         self.show = "query"
@@ -249,6 +254,8 @@ class ViewerApp:
     ) -> None:
         self.motion, self.example_path = motion, path
         self.example_source = source if source is not None else {"path": path}
+        doc = (source or {}).get("doc")
+        self.labels = self.backend.document_labels(str(doc)) if doc else []
         self.path_edit.text_value = path
         n = motion.n_frames
         for s in (self.start_slider, self.end_slider):
@@ -645,7 +652,14 @@ class ViewerApp:
         self.time_slider.double_value = self.t
         q = int(self.frames[0]) + self.range[0]
         self.time_label.text = f"t = {self.t:.2f} s, query frame {q}, speed {self.speed:g}x"
+        self._draw_timeline(q)
         self.window.post_redraw()
+
+    def _draw_timeline(self, frame: int) -> None:
+        """The example document's labels as a bar over its frames, `frame` marked."""
+        n = self.motion.n_frames if self.motion is not None else 0
+        self.timeline = label_bar(self.labels, n, self.image_width, 20, frame)
+        self.timeline_widget.update_image(self._o3d_image(self.timeline.image))
 
     def step(self, n_frames: int = 1) -> None:
         """Advance by `n_frames` frames of the query (negative: back)."""
