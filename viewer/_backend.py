@@ -439,6 +439,7 @@ class EmbeddedBackend(FileBackend):
     def clip(self, doc: str, start_frame: int, end_frame: int) -> Any:
         """A hit's frames from the database (`Database.clip`)."""
         return _clip(self._db, doc, start_frame, end_frame)
+
     def document_labels(self, doc: str) -> list[dict[str, Any]]:
         """The document's labels as the database stores them (`Database.labels`)."""
         try:

@@ -242,6 +242,8 @@ def test_export_equals_mocap_export_and_the_embedded_one(session):
     assert [Path(x["path"]).name for x in shown] == [Path(x["path"]).name for x in reference]
     for x, y in zip(shown, reference, strict=True):
         assert Path(x["path"]).read_bytes() == Path(y["path"]).read_bytes()
+
+
 def test_the_documents_labels_show_as_a_timeline_bar(session):
     bar = session["timeline"]
     assert [(r["label"], r["start_frame"], r["end_frame"]) for r in bar["labels"]] == [
