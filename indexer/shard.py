@@ -389,6 +389,12 @@ class Shard:
         row = self._conn.execute("SELECT value FROM meta WHERE key='generation'").fetchone()
         return int(row[0])
 
+    def generation(self) -> int:
+        """The catalogue generation: bumped by every committed add and remove (caches of
+        per-document data compare it to know when to rebuild)."""
+        with self._lock:
+            return self._generation()
+
     def _load(self) -> None:
         rows = self._conn.execute(
             f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"

@@ -461,28 +461,21 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         When the shard's feature set is not the template's.
     """
     check_feature_set(q, shard.feature_set)
+    from .template_scan import scan, shard_columns
+
     t0 = time.perf_counter()
-    windows = preselect(q, shard) if q.preselect else None
-    if windows is None:
-        rows_docs = [(r, d) for r, d in zip(_all_rows(shard), shard.documents(), strict=True)]
-        windows = {r: [(0, int(d.frames))] for r, d in rows_docs}
+    cols = shard_columns(shard, q.rate_hz)
+    segments = None
+    if q.preselect:
+        windows = preselect(q, shard)
+        if windows is not None:
+            segments = _segments(cols, windows)
     t1 = time.perf_counter()
-    rows_l: list[int] = []
-    starts: list[int] = []
-    ends: list[int] = []
-    costs: list[float] = []
-    for row, spans in windows.items():
-        info = shard.row_documents(np.array([row]))[0]
-        bits = shard.bits(info.doc)
-        for a, b in spans:
-            for s, e, c in match_clip(q, bits[a:b], float(info.fps)):
-                rows_l.append(row)
-                starts.append(a + s)
-                ends.append(a + e)
-                costs.append(c)
-    hits = Hits(np.array(rows_l, dtype=np.int64), np.array(starts, dtype=np.int64),
-                np.array(ends, dtype=np.int64))  # fmt: skip
-    cost = np.array(costs, dtype=np.float64)
+    k, s, e, c = scan(q, cols, segments)
+    rows_l, starts, ends, costs = cols.rows[k], s, e, c
+    hits = Hits(np.asarray(rows_l, dtype=np.int64), np.asarray(starts, dtype=np.int64),
+                np.asarray(ends, dtype=np.int64))  # fmt: skip
+    cost = np.asarray(costs, dtype=np.float64)
     order = shard.row_order()
     rank = np.lexsort((hits.end, hits.start, order[hits.doc] if len(hits) else hits.doc, cost))
     hits, cost = hits.take(rank), cost[rank]
@@ -492,10 +485,9 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
 
 
-def _all_rows(shard: Any) -> list[int]:
-    """Shard rows of `shard.documents()`, in that order (through the public id lookups)."""
-    order = shard.row_order()
-    absent = np.iinfo(np.int64).max
-    by_rank = {int(rank): row for row, rank in enumerate(order) if rank != absent}
-    docs = shard.documents()  # by id: rank k is the k-th document
-    return [by_rank[k] for k in range(len(docs))]
+def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:
+    """Preselected frame windows per shard row as scan segments (doc index, col a, col b)."""
+    at = {int(r): k for k, r in enumerate(cols.rows.tolist())}
+    out = [(at[r], a // int(cols.block[at[r]]), -(-b // int(cols.block[at[r]])))
+           for r, spans in windows.items() for a, b in spans]  # fmt: skip
+    return np.array(out, dtype=np.int64).reshape(-1, 3)

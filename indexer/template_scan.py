@@ -1,0 +1,322 @@
+"""In-memory template matching on one shard: cached feature columns and one fused DTW scan.
+
+Contract
+--------
+* `shard_columns(shard, rate_hz)` returns the shard's documents as template columns (block
+  means of their feature bits, `templates.feature_columns`, float32) concatenated into one
+  matrix, built on first use and kept per shard and rate in memory. It is rebuilt when the
+  shard's catalogue generation changes (every add and remove bumps it); documents whose
+  content key is unchanged reuse their columns, so an add costs one document's read.
+* `scan(q, cols, segments)` runs the masked subsequence DTW of `templates.distance_curve`
+  (same steps, same local cost, same normalisation) over every segment in a single numba
+  call, with the local cost computed inside the kernel and cells pruned once their
+  accumulated cost exceeds ``tau x m`` (costs are non-negative, so a pruned cell can never
+  lie on a path that is accepted: the accepted matches and their costs are exactly the
+  unpruned ones). It returns the accepted local minima of Δ as (document, start frame,
+  end frame, cost).
+
+Why: reading every candidate's bits from disk per query (the first implementation) cost
+1.5-5.7 s per query at 1M frames, and the inverted-list preselection kept 35-97 % of the
+frames there; the columns of 1M frames at 10 Hz are about 85,000 x 22 float32 values
+(7.3 bytes per 120 Hz frame), which memory holds easily.
+
+Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from .template_query import TemplateQuery
+
+__all__ = ["ShardColumns", "scan", "shard_columns"]
+
+
+@dataclass(frozen=True)
+class ShardColumns:
+    """A shard's documents as template columns (module docstring).
+
+    Parameters
+    ----------
+    generation : int
+        The shard's catalogue generation these columns were built at.
+    rate_hz : float
+    x : numpy.ndarray, shape=(n_columns, n_features), float32, in [0, 1]
+        All documents' columns, document after document.
+    rows : numpy.ndarray, shape=(n_docs,), int64
+        Shard row of each document.
+    first : numpy.ndarray, shape=(n_docs + 1,), int64
+        Column range of document k: ``first[k] : first[k + 1]``.
+    block : numpy.ndarray, shape=(n_docs,), int64
+        Frames per column of each document (its fps / rate).
+    frames : numpy.ndarray, shape=(n_docs,), int64
+    keys : tuple of str
+        Content key of each document (reuse across rebuilds).
+    """
+
+    generation: int
+    rate_hz: float
+    x: np.ndarray
+    rows: np.ndarray
+    first: np.ndarray
+    block: np.ndarray
+    frames: np.ndarray
+    keys: tuple[str, ...]
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the column matrix, bytes."""
+        return int(self.x.nbytes)
+
+
+_CACHE: weakref.WeakKeyDictionary[Any, dict[float, ShardColumns]] = weakref.WeakKeyDictionary()
+_CACHE_LOCK = threading.Lock()
+
+
+def shard_columns(shard: Any, rate_hz: float) -> ShardColumns:
+    """The cached columns of `shard` at `rate_hz`, rebuilt when its generation changed."""
+    from .templates import feature_columns
+
+    gen = shard.generation()
+    with _CACHE_LOCK:
+        per = _CACHE.setdefault(shard, {})
+        old = per.get(rate_hz)
+    if old is not None and old.generation == gen:
+        return old
+    reuse: dict[str, np.ndarray] = {}
+    if old is not None:
+        for k, key in enumerate(old.keys):
+            reuse[key] = old.x[old.first[k] : old.first[k + 1]]
+    docs = shard.documents()
+    rows = _rows_of(shard, docs)
+    parts, blocks = [], []
+    for d in docs:
+        block = max(1, round(float(d.fps) / rate_hz))
+        cols = reuse.get(d.key)
+        if cols is None or len(cols) != -(-int(d.frames) // block):
+            cols = feature_columns(shard.bits(d.doc), float(d.fps), rate_hz)[0].astype(np.float32)
+        parts.append(cols)
+        blocks.append(block)
+    n_f = len(shard.feature_set.all_ids)
+    x = np.ascontiguousarray(np.concatenate(parts)) if parts else np.zeros((0, n_f), np.float32)
+    first = np.concatenate(([0], np.cumsum([len(p) for p in parts]))).astype(np.int64)
+    out = ShardColumns(gen, rate_hz, x, np.asarray(rows, dtype=np.int64), first,
+                       np.asarray(blocks, dtype=np.int64),
+                       np.asarray([d.frames for d in docs], dtype=np.int64),
+                       tuple(d.key for d in docs))  # fmt: skip
+    with _CACHE_LOCK:
+        _CACHE.setdefault(shard, {})[rate_hz] = out
+    return out
+
+
+def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
+    """Shard rows of `docs` (``shard.documents()`` order: by id) through the row order."""
+    order = shard.row_order()
+    absent = np.iinfo(np.int64).max
+    by_rank = {int(rank): row for row, rank in enumerate(order) if rank != absent}
+    return [by_rank[k] for k in range(len(docs))]
+
+
+@njit(cache=True, nogil=True)
+def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
+    # append (segment, end column, start column, cost) to the growable output
+    if k == out.shape[0]:
+        grown = np.empty((2 * k, 4))
+        grown[:k] = out
+        out = grown
+    out[k, 0] = g
+    out[k, 1] = end
+    out[k, 2] = start
+    out[k, 3] = cost
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _scan(cost, j0, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k):  # type: ignore[no-untyped-def]
+    # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
+    # pieces [p_a, p_b) of segments; cost[j - j0, i] is the local cost of template column i
+    # at document column j. A piece continues its segment's state (d1, d2, s1, s2, and in
+    # st: delta one and two columns back, the start of the former, the highest finite rows)
+    # unless p_new; p_last ends the segment. Cells above `budget` (tau * m) are pruned.
+    # Emits every local minimum of delta (first of a plateau) below budget / m.
+    m = cost.shape[1]
+    inf = np.inf
+    d0 = np.empty(m)
+    s0 = np.empty(m, dtype=np.int64)
+    for p in range(p_seg.shape[0]):
+        if p_new[p]:
+            d1[:] = inf
+            d2[:] = inf
+            st[0] = inf
+            st[1] = inf
+            st[2] = 0
+            st[3] = -1
+            st[4] = -1
+        prev2, prev1, prev1_start = st[0], st[1], int(st[2])
+        top1, top2 = int(st[3]), int(st[4])
+        g = p_seg[p]
+        for j in range(p_a[p], p_b[p]):
+            c = cost[j - j0]
+            v = c[0]
+            d0[0] = v if v <= budget else inf
+            s0[0] = j
+            top0 = 0 if v <= budget else -1
+            reach = max(top1, top2) + 2
+            if reach > m - 1:
+                reach = m - 1
+            for i in range(1, reach + 1):
+                best = d1[i - 1]
+                start = s1[i - 1]
+                if d2[i - 1] < best:
+                    best = d2[i - 1]
+                    start = s2[i - 1]
+                if i >= 2:
+                    alt = d1[i - 2] + c[i - 1]
+                    st2 = s1[i - 2]
+                else:
+                    alt = c[0]  # template columns 0 and 1 both on this column
+                    st2 = j
+                if alt < best:
+                    best = alt
+                    start = st2
+                v = best + c[i]
+                if v <= budget:
+                    d0[i] = v
+                    s0[i] = start
+                    top0 = i
+                else:
+                    d0[i] = inf
+            for i in range(reach + 1, m):
+                d0[i] = inf
+            cur = d0[m - 1] / m if top0 == m - 1 else inf
+            if prev1 < inf and prev1 < prev2 and prev1 <= cur:
+                out = _emit(out, k, g, j - 1, prev1_start, prev1)
+                k += 1
+            prev2 = prev1
+            prev1 = cur
+            prev1_start = s0[m - 1]
+            d2[:] = d1
+            d1[:] = d0
+            s2[:] = s1
+            s1[:] = s0
+            top2 = top1
+            top1 = top0
+        if p_last[p] and prev1 < inf and prev1 < prev2:  # the segment's last column
+            out = _emit(out, k, g, p_b[p] - 1, prev1_start, prev1)
+            k += 1
+        st[0], st[1], st[2], st[3], st[4] = prev2, prev1, prev1_start, top1, top2
+    return out, k
+
+
+#: Document columns whose local costs are held at once (m x this x 4 bytes).
+BATCH_COLUMNS = 16384
+
+
+def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
+    """``(a (m, F), b (m,))`` with local cost ``a[i] . x + b[i]`` = `templates.masked_cost`.
+
+    With quantised cells q in {0, 1} and weights w: ``sum_f w |q - x| = sum_f w (1 - 2q) x +
+    sum_f w q``, divided by the mean column weight (the path's mean stays a mean).
+    """
+    w = q.cell_weights
+    qq = q.quantised
+    total = float(w.sum(axis=1).mean())
+    norm = max(total, 1e-12)
+    return (w * (1.0 - 2.0 * qq)) / norm, (w * qq).sum(axis=1) / norm
+
+
+def scan(
+    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Accepted matches of `q` in `cols`: ``(doc index, start frame, end frame, cost)``.
+
+    Parameters
+    ----------
+    segments : numpy.ndarray, shape=(n, 3), int64, optional
+        (document index, first column, end column) to scan; default every whole document.
+        Columns are relative to the document.
+
+    Returns
+    -------
+    Four arrays of equal length: index into ``cols.rows``, frames (end exclusive), cost (Δ
+    at the match's end, <= ``q.tau``), in scan order.
+    """
+    n_docs = len(cols.rows)
+    if segments is None:
+        seg_doc = np.arange(n_docs, dtype=np.int64)
+        seg_a, seg_b = cols.first[:-1].copy(), cols.first[1:].copy()
+    else:
+        seg_doc = segments[:, 0].astype(np.int64)
+        seg_a = cols.first[seg_doc] + segments[:, 1]
+        seg_b = np.minimum(cols.first[seg_doc] + segments[:, 2], cols.first[seg_doc + 1])
+        by = np.argsort(seg_a, kind="stable")  # batches need segments in column order
+        seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], seg_b[by]
+    a, b = cost_terms(q)
+    m = a.shape[0]
+    used = np.flatnonzero(np.any(a != 0, axis=0))  # features no cell weighs cost nothing
+    at = np.ascontiguousarray(a[:, used].T, dtype=np.float32)  # (F', m)
+    bt = b.astype(np.float32)
+    # a hair above tau * m: Δ is compared with tau after the division by m
+    budget = q.tau * m * (1.0 + 1e-9) + 1e-12
+    d1, d2 = np.empty(m), np.empty(m)
+    s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+    st = np.zeros(5)
+    out, k = np.empty((256, 4)), 0
+    for j0, j1, piece in _batches(seg_a, seg_b, BATCH_COLUMNS):
+        cost = cols.x[j0:j1][:, used] @ at
+        cost += bt
+        out, k = _scan(cost, j0, *piece, d1, d2, s1, s2, st, budget, out, k)
+    res = out[:k]
+    g = res[:, 0].astype(np.int64)
+    end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
+    keep = cost_v <= q.tau
+    g, end, start, cost_v = g[keep], end[keep], start[keep], cost_v[keep]
+    doc = seg_doc[g]
+    base = cols.first[doc]
+    block = cols.block[doc]
+    s = (start - base) * block
+    e = np.minimum(cols.frames[doc], (end - base + 1) * block)
+    return doc, s, e, cost_v
+
+
+def _batches(
+    seg_a: np.ndarray, seg_b: np.ndarray, size: int
+) -> list[tuple[int, int, tuple[np.ndarray, ...]]]:
+    """Group segments (sorted column ranges) into batches of about `size` columns.
+
+    Each batch is ``(j0, j1, (seg, a, b, new, last))``: its column range and its pieces; a
+    segment longer than `size` is cut into pieces that carry the DTW state across batches,
+    so the cost matrix of one batch stays bounded whatever the document's length.
+    """
+    out = []
+    cur: list[tuple[int, int, int, bool, bool]] = []
+    j0 = -1
+    for g, (a, b) in enumerate(zip(seg_a.tolist(), seg_b.tolist(), strict=True)):
+        pos = a
+        while pos < b:
+            if j0 < 0 or j0 + size - pos <= 0:
+                if cur:
+                    out.append(_flush(cur, j0))
+                cur, j0 = [], pos
+            end = min(b, j0 + size)
+            cur.append((g, pos, end, pos == a, end == b))
+            pos = end
+    if cur:
+        out.append(_flush(cur, j0))
+    return out
+
+
+def _flush(
+    cur: list[tuple[int, int, int, bool, bool]], j0: int
+) -> tuple[int, int, tuple[np.ndarray, ...]]:
+    """One batch of `_batches` as arrays."""
+    arr = np.array(cur, dtype=np.int64).reshape(-1, 5)
+    j1 = int(arr[:, 2].max()) if len(arr) else j0
+    return j0, j1, (arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy(),
+                    arr[:, 3].astype(np.bool_), arr[:, 4].astype(np.bool_))  # fmt: skip
