@@ -271,7 +271,7 @@ def scan(
     for j0, j1, piece in _batches(seg_a, seg_b, BATCH_COLUMNS):
         cost = cols.x[j0:j1][:, used] @ at
         cost += bt
-        out, k = _scan(cost, j0, *piece, d1, d2, s1, s2, st, budget, out, k)
+        out, k = _scan(cost, j0, *piece, d1, d2, s1, s2, st, budget, out, k)  # type: ignore[call-arg]
     res = out[:k]
     g = res[:, 0].astype(np.int64)
     end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
