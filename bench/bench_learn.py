@@ -16,14 +16,29 @@ learning. Per class:
   label covering most of it (none: unlabelled); accuracy and a confusion matrix picture
   (``results/learn_confusion.png``; variants get their result's name).
 
-Learning time (per class) and query time (per learned query, in-process) are reported. The
-table goes to stdout, the figures to ``results/learn.json``. ``--quick`` uses 3 classes.
+τ is chosen on leave-one-actor-out distances of the positives (``groups``, what an unseen
+performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before).
+
+Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
+runs of every class's query, on the test actors' database and on the 1M-frame large database
+of `bench_quality.build_large` (cached; its first query builds the shard's in-memory
+columns, reported apart as ``columns_s``). ``--no-large`` skips the large database.
+
+On the large database (D20, real distractors, mirrored and time-warped copies), per class:
+recall over the test actors' clips of the class and their time-warped copies; precision over
+hits in test-actor clips and copies of them, and in every non-HDM05 document (counted false,
+although some CMU takes hold kicks, squats or hops). Hits on training actors' clips (seen in
+learning) and on mirrored copies of the class's own clips (a mirrored right grab is a left
+one) are neither relevant nor counted. There is no goal there.
+
+The table goes to stdout, the figures to ``results/learn.json``. ``--quick`` uses 3 classes.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -121,10 +136,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 classes only")
     ap.add_argument("--delta", type=float, default=None, help="quantisation tolerance")
     ap.add_argument("--rate", type=float, default=None, help="template column rate, Hz")
-    ap.add_argument("--tau-by-actor", action="store_true",
-                    help="choose tau on leave-one-actor-out distances")  # fmt: skip
-    ap.add_argument("--no-preselect", action="store_true",
-                    help="template DTW over every document, no preselection")  # fmt: skip
+    ap.add_argument(
+        "--tau-by-clip",
+        action="store_true",
+        help="choose tau on per-clip leave-one-out distances (not per actor)",
+    )
+    ap.add_argument(
+        "--preselect",
+        action="store_true",
+        help="restrict the template DTW to inverted-list preselected windows",
+    )
+    ap.add_argument("--no-large", action="store_true", help="skip the 1M-frame database")
+    ap.add_argument("--repeat", type=int, default=5, help="timed runs of each query")
     args = ap.parse_args(argv)
     root = DATA / "hdm05" / "cut_amc"
     if not root.is_dir():
@@ -152,19 +175,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                     ex = db.example_bits(_path_example(p))
                     train[c].append(Clip(np.asarray(ex.bits), float(ex.fps), p.name))
         rows, queries = [], []
+        times_small: list[tuple[list[float], list[float]]] = []
         per_example = _per_example(db, set(classes), test_class)
         for c in classes:
             neg = [x for d in classes if d != c for x in train[d]]
             t1 = time.perf_counter()
-            groups = [x.name.split("_")[1] for x in train[c]] if args.tau_by_actor else None
+            groups = None if args.tau_by_clip else [x.name.split("_")[1] for x in train[c]]
             q = learn_template(train[c], db.feature_set, c, negatives=neg, groups=groups, **opts)
-            if args.no_preselect:
-                q = replace(q, preselect=False)
+            q = replace(q, preselect=args.preselect, limit=100_000)
             learn_s = time.perf_counter() - t1
             queries.append(q)
-            t2 = time.perf_counter()
             hits = db.query(q).hits
-            query_ms = (time.perf_counter() - t2) * 1e3
+            wall, cpu = _timed(db, q, args.repeat)
+            times_small.append((wall, cpu))
+            query_ms = float(np.median(wall))
             row: dict[str, Any] = {"class": c, "train": len(train[c]),
                                    "test": sum(v == c for v in test_class.values()),
                                    **_scores(hits, c, test_class), "tau": q.tau,
@@ -183,8 +207,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             conf[classes.index(c), cols.index(got if got is not None else "none")] += 1
         db.close()
     accuracy = float(np.trace(conf[:, : len(classes)]) / conf.sum())
-    name = "learn" + ("-quick" if args.quick else "") + ("-full" if args.no_preselect else "")
-    name += "-by-actor" if args.tau_by_actor else ""
+    large: dict[str, Any] = {}
+    if not (args.no_large or args.quick):
+        large = _on_large(queries, classes, rows, args.repeat)
+    name = "learn" + ("-quick" if args.quick else "") + ("-preselect" if args.preselect else "")
+    name += "-by-clip" if args.tau_by_clip else ""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     _confusion_png(classes, conf, RESULTS_DIR / f"{name}_confusion.png")
 
@@ -206,15 +233,100 @@ def main(argv: Sequence[str] | None = None) -> int:
         "confusion": {"rows": classes, "cols": cols, "counts": conf.tolist()},
         "kind": "template",
         "params": opts,
-        "preselect": not args.no_preselect,
-        "tau_by_actor": args.tau_by_actor,
+        "preselect": args.preselect,
+        "tau_by": "clip" if args.tau_by_clip else "actor",
+        "learn_s_total": float(sum(r["learn_s"] for r in rows)),
+        "query_small": _percentiles(times_small),
+        **large,
     }
-    rows.append({"class": "MEAN", "recall": summary["mean_recall"],
-                 "precision": summary["mean_precision"]})  # fmt: skip
+    mean_row = {"class": "MEAN", "recall": summary["mean_recall"],
+                "precision": summary["mean_precision"]}  # fmt: skip
+    if large:
+        mean_row |= {"large_recall": summary["large_mean_recall"],
+                     "large_precision": summary["large_mean_precision"]}  # fmt: skip
+    rows.append(mean_row)
     report(name, rows,
            title=f"learned queries, train {'/'.join(TRAIN)}, test {'/'.join(TEST)}; annotation "
                  f"accuracy {accuracy:.3f}", meta=summary)  # fmt: skip
     return 0
+
+
+def _timed(db: Any, q: Any, repeat: int) -> tuple[list[float], list[float]]:
+    """Wall and CPU milliseconds of `repeat` in-process runs of `q` on `db`."""
+    wall, cpu = [], []
+    for _ in range(max(1, repeat)):
+        t, c = time.perf_counter(), time.process_time()
+        db.query(q)
+        wall.append((time.perf_counter() - t) * 1e3)
+        cpu.append((time.process_time() - c) * 1e3)
+    return wall, cpu
+
+
+def _percentiles(times: Sequence[tuple[list[float], list[float]]]) -> dict[str, float]:
+    """p50/p99 of wall and CPU ms over every timed run of every query."""
+    wall = np.concatenate([w for w, _ in times]) if times else np.zeros(1)
+    cpu = np.concatenate([c for _, c in times]) if times else np.zeros(1)
+    return {"wall_p50_ms": float(np.percentile(wall, 50)),
+            "wall_p99_ms": float(np.percentile(wall, 99)),
+            "cpu_p50_ms": float(np.percentile(cpu, 50)),
+            "cpu_p99_ms": float(np.percentile(cpu, 99)), "runs": int(wall.size)}  # fmt: skip
+
+
+def _on_large(queries: Sequence[Any], classes: Sequence[str], rows: list[dict[str, Any]],
+              repeat: int) -> dict[str, Any]:  # fmt: skip
+    """The learned queries on the 1M-frame database (module docstring); fills `rows`."""
+    from mocap_retrieval.bench import bench_quality as bq
+
+    asym = sorted({lab for qc in load_queries() if not qc.symmetric
+                   for lab in qc.primary + qc.relevant})  # fmt: skip
+    large = bq.build_large(bq.feature_set(), asym)
+    print(f"[learn] large: {len(large.names)} documents, {large.frames} frames",
+          file=sys.stderr)  # fmt: skip
+    t0 = time.perf_counter()
+    large.db.query(queries[0])  # builds the in-memory columns
+    columns_s = time.perf_counter() - t0
+    # per document: (class, actor, mirrored) of an HDM05 cut clip, or None (distractor)
+    kind: dict[str, tuple[str, str, bool] | None] = {}
+    for doc, name in large.names.items():
+        src = Path(bq.source_of(name)).parts
+        if src[:2] == ("hdm05", "cut_amc"):
+            kind[doc] = (src[2], src[3].split("_")[1], name.split("/", 1)[0].startswith("mirror"))
+        else:
+            kind[doc] = None
+    times = []
+    for q, row in zip(queries, rows, strict=True):
+        c = q.label
+        hits = large.db.query(q).hits
+        times.append(_timed(large.db, q, repeat))
+        mine = {d for d, k in kind.items() if k and k[0] == c and k[1] in TEST and not k[2]}
+        counted = [h for h in hits if not _ignored(kind[h.doc], c)]
+        good = sum(1 for h in counted if h.doc in mine)
+        found = {h.doc for h in counted} & mine
+        row |= {"large_recall": len(found) / len(mine) if mine else None,
+                "large_precision": good / len(counted) if counted else None,
+                "large_hits": len(counted),
+                "large_query_ms": float(np.median(times[-1][0]))}  # fmt: skip
+    lr = [r["large_recall"] for r in rows if r.get("large_recall") is not None]
+    lp = [r["large_precision"] for r in rows if r.get("large_precision") is not None]
+    return {"large_frames": int(large.frames), "large_documents": len(large.names),
+            "large_mean_recall": float(np.mean(lr)) if lr else None,
+            "large_mean_precision": float(np.mean(lp)) if lp else None,
+            "columns_s": columns_s, "query_large": _percentiles(times),
+            "columns_bytes_per_frame": _columns_bytes(large.db, queries[0]) / large.frames,
+            }  # fmt: skip
+
+
+def _ignored(k: tuple[str, str, bool] | None, cls: str) -> bool:
+    """A hit neither relevant nor counted: a training actor's clip, or a mirrored own clip."""
+    if k is None:
+        return False
+    return k[1] in TRAIN or (k[2] and k[0] == cls)
+
+
+def _columns_bytes(db: Any, q: Any) -> int:
+    from mocap_retrieval.indexer.template_scan import shard_columns
+
+    return sum(shard_columns(s, q.rate_hz).nbytes for s in db.shards)
 
 
 def _path_example(p: Path) -> Any:

@@ -1,12 +1,15 @@
 """``mocap learn`` and ``mocap annotate``: learned queries from example clips, and labels.
 
 ``mocap learn OUT --positive FILE[:A:B] ... [--negative FILE[:A:B] ...] [--name LABEL]
-[--feature-set FS] [--skeleton ASF] [--json]`` learns a motion template
+[--feature-set FS] [--skeleton ASF] [--group-by REGEX] [--json]`` learns a motion template
 (`mocap_retrieval.indexer.templates.learn_template`) and writes it as a learned query (JSON,
 `mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is 0-based frames, end
 exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read only when it parses as
 one, so paths may hold colons. ``--json`` prints what was learned and a leave-one-out
 estimate of recall (held-out positives accepted) and precision on the given clips.
+``--group-by`` names each positive's performer (a regular expression's first group in the file
+name): τ is then chosen on leave-one-performer-out distances, which is what an unseen
+performer scores (`mocap bench learn` measured it: see bench/README.md).
 
 ``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
@@ -44,6 +47,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--name", help="the label (default: OUT's stem)")
     p.add_argument("--feature-set", type=Path, help="feature set TOML (default table1)")
     p.add_argument("--skeleton", type=Path, help="the ASF of AMC clips the reader does not find")
+    p.add_argument("--group-by", metavar="REGEX",
+                   help="a regular expression whose first group in a positive's file name "
+                        "names its performer (e.g. 'HDM_([a-z]+)_'): tau is then chosen on "
+                        "leave-one-performer-out distances")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)
 
@@ -124,6 +131,22 @@ def _estimate(pos: list[Any], neg: list[Any], fs: Any, label: str) -> dict[str, 
     }
 
 
+def _groups(pattern: str, args: list[str]) -> list[str]:
+    """The performer of each positive: `pattern`'s first group in the file name."""
+    try:
+        rx = re.compile(pattern)
+    except re.error as exc:
+        raise CommandError(f"--group-by {pattern!r} is not a regular expression: {exc}") from None
+    out = []
+    for a in args:
+        name = Path(parse_clip_arg(a)[0]).name
+        m = rx.search(name)
+        if m is None or not m.groups():
+            raise CommandError(f"--group-by {pattern!r} names no group in {name!r}")
+        out.append(str(m.group(1)))
+    return out
+
+
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
@@ -133,7 +156,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     label = args.name or args.out.stem
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
-    q = learn_template(pos, fs, label, negatives=neg)
+    groups = _groups(args.group_by, args.positive) if args.group_by else None
+    q = learn_template(pos, fs, label, negatives=neg, groups=groups)
     estimate = _estimate(pos, neg, fs, label)
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate

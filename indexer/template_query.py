@@ -26,8 +26,10 @@ delta) or masked (between). ``weights`` (default 1 on every unmasked cell) weigh
 the local cost and the columns in the path's mean: learning gives cells that tell the class
 from its negatives more weight (`templates.learn_template`). ``tau`` is the class's threshold
 on the normalised template DTW distance (mean absolute difference per unmasked cell).
-``preselect`` (default true) narrows the documents with the inverted lists before the DTW
-(`templates.preselect`).
+``preselect`` (default false) restricts the DTW to windows the inverted lists preselect
+(`templates.preselect`); without it the template is matched over the shard's in-memory
+columns (`template_scan`), which measured faster and never misses: at 1M frames the
+preselection itself took 20-420 ms and kept 35-97 % of the frames.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ class TemplateQuery:
     limit : int
         At most this many hits.
     preselect : bool
-        Narrow candidates with the inverted lists first.
+        Narrow candidates with the inverted lists first (default off, see above).
     collapse : float
         Overlap from which two hits of one document are one occurrence (0 keeps all).
     learned : mapping
@@ -88,7 +90,7 @@ class TemplateQuery:
     tau: float
     values: np.ndarray
     limit: int = 100
-    preselect: bool = True
+    preselect: bool = False
     collapse: float = 0.5
     learned: Mapping[str, Any] = field(default_factory=dict)
     weights: np.ndarray | None = None
@@ -205,7 +207,7 @@ def parse_template(
     limit = spec.get("limit", 100)
     if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:
         raise SpecError(f"limit must be an integer in 1..{limits.max_hits}", field="limit")
-    pre = spec.get("preselect", True)
+    pre = spec.get("preselect", False)
     if not isinstance(pre, bool):
         raise SpecError("preselect must be true or false", field="preselect")
     col = spec.get("collapse", 0.5)

@@ -54,6 +54,8 @@ DEFAULT_RATE_HZ = 10.0
 DEFAULT_DELTA = 0.2
 #: Least weight of an unmasked cell when negatives weigh the cells.
 WEIGHT_FLOOR = 0.05
+#: Exponent on the cell weights (above 1 sharpens the cells that tell the class apart).
+WEIGHT_POWER = 1.0
 #: A keyframe cell is fixed in the preselection query when within this of 0 or 1.
 SURE = 0.05
 #: From this many positives, τ is chosen on leave-one-out distances.
@@ -338,6 +340,7 @@ def learn_template(
             # feature is on in the negatives; a floor keeps every unmasked cell counted
             quantised = (values >= 1.0 - delta).astype(np.float64)
             weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
+            weights = weights**WEIGHT_POWER
         return TemplateQuery(label, feature_set.name, feature_set.digest,
                              tuple(feature_set.all_ids), rate_hz, delta, tau, values,
                              weights=weights)  # fmt: skip

@@ -1,0 +1,90 @@
+"""The in-memory template scan: exact against the per-clip DTW, cached, rebuilt on change."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from mocap_retrieval.indexer import template_scan
+from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.templates import match_clip
+
+from .test_templates import _doc, _jj_template, db  # noqa: F401  (the module's fixture)
+
+
+def _per_clip(db: Database, q) -> set[tuple[str, int, int, float]]:  # noqa: F811
+    out = set()
+    for d in db.documents():
+        for s, e, c in match_clip(q, db.bits(d.doc), float(d.fps)):
+            out.add((d.doc, s, e, round(c, 5)))
+    return out
+
+
+def _scanned(db: Database, q) -> set[tuple[str, int, int, float]]:  # noqa: F811
+    out = set()
+    for shard in db.shards:
+        cols = template_scan.shard_columns(shard, q.rate_hz)
+        docs = shard.row_documents(cols.rows)
+        for k, s, e, c in zip(*template_scan.scan(q, cols), strict=True):
+            out.add((docs[int(k)].doc, int(s), int(e), round(float(c), 5)))
+    return out
+
+
+def test_scan_equals_the_per_clip_dtw(db: Database, monkeypatch) -> None:  # noqa: F811
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.4)  # many matches, and many pruned cells around them
+    ref = _per_clip(db, loose)
+    assert len(ref) >= 8
+    assert _scanned(db, loose) == ref
+    # batches cut inside documents carry the DTW state across: the same matches
+    monkeypatch.setattr(template_scan, "BATCH_COLUMNS", 7)
+    assert _scanned(db, loose) == ref
+    # a threshold below every match prunes everything and finds nothing
+    assert _scanned(db, replace(q, tau=0.0)) == set()
+
+
+def test_columns_are_cached_and_rebuilt_when_the_shard_changes(
+    db: Database,  # noqa: F811
+    tmp_path: Path,
+) -> None:
+    bits, q = _jj_template(db)
+    small = Database.create(tmp_path / "small")
+    try:
+        walk = db.bits(_doc(db, "16_01.amc"))
+        small.add_bits("walk", walk, 120.0)
+        shard = small.shards[0]
+        first = template_scan.shard_columns(shard, q.rate_hz)
+        assert template_scan.shard_columns(shard, q.rate_hz) is first  # kept in memory
+        assert first.x.dtype == np.float32 and len(first.rows) == 1
+        before = small.query(q).hits
+        assert all(h.path == "walk" for h in before)
+        small.add_bits("jumping jack", bits, 120.0)  # bumps the generation
+        second = template_scan.shard_columns(shard, q.rate_hz)
+        assert second is not first and len(second.rows) == 2
+        hits = small.query(q).hits
+        assert hits and hits[0].path == "jumping jack" and hits[0].cost is not None
+        small.remove(hits[0].doc)
+        assert all(h.path == "walk" for h in small.query(q).hits)
+        assert len(template_scan.shard_columns(shard, q.rate_hz).rows) == 1
+    finally:
+        small.close()
+
+
+def test_the_scan_refuses_nothing_on_an_empty_shard(tmp_path: Path, db: Database) -> None:  # noqa: F811
+    _, q = _jj_template(db)
+    empty = Database.create(tmp_path / "empty")
+    try:
+        assert empty.query(q).hits == ()
+    finally:
+        empty.close()
+
+
+def test_preselected_windows_keep_the_best_match(db: Database) -> None:  # noqa: F811
+    _, q = _jj_template(db)
+    full = db.query(q).hits
+    pre = db.query(replace(q, preselect=True)).hits
+    assert full and pre and len(pre) <= len(full)
+    assert (pre[0].doc, pre[0].start_frame, pre[0].end_frame) == (
+        full[0].doc, full[0].start_frame, full[0].end_frame)  # fmt: skip
+    assert all(h.cost is not None and h.cost <= q.tau for h in pre)
