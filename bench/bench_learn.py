@@ -17,7 +17,9 @@ learning. Per class:
   (``results/learn_confusion.png``; variants get their result's name).
 
 τ is chosen on leave-one-actor-out distances of the positives (``groups``, what an unseen
-performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before).
+performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before), and each
+class's learned query carries the other classes' templates as rejectors
+(`template_query`; ``--no-rejectors`` leaves them out).
 
 Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
 runs of every class's query, on the test actors' database and on the 1M-frame large database
@@ -146,6 +148,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="restrict the template DTW to inverted-list preselected windows",
     )
+    ap.add_argument(
+        "--no-rejectors",
+        action="store_true",
+        help="no competing classes' templates in the learned queries",
+    )
     ap.add_argument("--no-large", action="store_true", help="skip the 1M-frame database")
     ap.add_argument("--repeat", type=int, default=5, help="timed runs of each query")
     args = ap.parse_args(argv)
@@ -177,13 +184,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows, queries = [], []
         times_small: list[tuple[list[float], list[float]]] = []
         per_example = _per_example(db, set(classes), test_class)
+        learned: list[Any] = []
+        learn_s: list[float] = []
         for c in classes:
             neg = [x for d in classes if d != c for x in train[d]]
             t1 = time.perf_counter()
             groups = None if args.tau_by_clip else [x.name.split("_")[1] for x in train[c]]
             q = learn_template(train[c], db.feature_set, c, negatives=neg, groups=groups, **opts)
-            q = replace(q, preselect=args.preselect, limit=100_000)
-            learn_s = time.perf_counter() - t1
+            learned.append(replace(q, preselect=args.preselect, limit=100_000))
+            learn_s.append(time.perf_counter() - t1)
+        for c, q, ls in zip(classes, learned, learn_s, strict=True):
+            if not args.no_rejectors:  # the other classes compete (template_query docstring)
+                q = replace(q, rejectors=tuple(r for r in learned if r.label != c))
             queries.append(q)
             hits = db.query(q).hits
             wall, cpu = _timed(db, q, args.repeat)
@@ -192,7 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             row: dict[str, Any] = {"class": c, "train": len(train[c]),
                                    "test": sum(v == c for v in test_class.values()),
                                    **_scores(hits, c, test_class), "tau": q.tau,
-                                   "masked": q.learned["masked_share"], "learn_s": learn_s,
+                                   "masked": q.learned["masked_share"], "learn_s": ls,
                                    "query_ms": query_ms}  # fmt: skip
             pe = per_example.get(c)
             if pe is not None:
@@ -212,6 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         large = _on_large(queries, classes, rows, args.repeat)
     name = "learn" + ("-quick" if args.quick else "") + ("-preselect" if args.preselect else "")
     name += "-by-clip" if args.tau_by_clip else ""
+    name += "-no-rejectors" if args.no_rejectors else ""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     _confusion_png(classes, conf, RESULTS_DIR / f"{name}_confusion.png")
 
@@ -235,6 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "params": opts,
         "preselect": args.preselect,
         "tau_by": "clip" if args.tau_by_clip else "actor",
+        "rejectors": not args.no_rejectors,
         "learn_s_total": float(sum(r["learn_s"] for r in rows)),
         "query_small": _percentiles(times_small),
         **large,

@@ -18,7 +18,8 @@ Grammar::
                  "rate_hz": num > 0, "delta": num in [0, 0.5), "tau": num >= 0,
                  "values": [[num in [0, 1], ...], ...],  # columns x features
                  "weights"?: [[num >= 0, ...], ...],     # columns x features
-                 "learned"?: {...}}                      # informational (what was learned)
+                 "learned"?: {...},                      # informational (what was learned)
+                 "rejectors"?: [template, ...]}          # competing classes (no nesting)
 
 ``values`` holds one row per template column (time step at ``rate_hz``), one entry per
 feature of ``feature_ids``. Quantised with ``delta`` an entry is 0 (<= delta), 1 (>= 1 -
@@ -26,6 +27,11 @@ delta) or masked (between). ``weights`` (default 1 on every unmasked cell) weigh
 the local cost and the columns in the path's mean: learning gives cells that tell the class
 from its negatives more weight (`templates.learn_template`). ``tau`` is the class's threshold
 on the normalised template DTW distance (mean absolute difference per unmasked cell).
+``rejectors`` are templates of competing classes (e.g. learned from the negatives' classes):
+a hit is dropped when a rejector matches over at least half of it with a lower normalised
+cost (Δ / τ), as annotation resolves overlapping labels; measured by cross-validation over
+the training actors of ``mocap bench learn`` (precision 0.74 -> 0.87). At most
+`MAX_REJECTORS`.
 ``preselect`` (default false) restricts the DTW to windows the inverted lists preselect
 (`templates.preselect`); without it the template is matched over the shard's in-memory
 columns (`template_scan`), which measured faster and never misses: at 1M frames the
@@ -36,7 +42,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -47,7 +53,9 @@ from .spec import LIMITS, Limits, QuerySpec, parse_spec
 __all__ = ["TemplateQuery", "is_learned", "parse_query", "parse_template"]
 
 _TEMPLATE_KEYS = {"label", "feature_set", "digest", "feature_ids", "rate_hz", "delta", "tau",
-                  "values", "weights", "learned"}  # fmt: skip
+                  "values", "weights", "learned", "rejectors"}  # fmt: skip
+#: Most rejector templates a learned query may carry.
+MAX_REJECTORS = 64
 #: Longest template, columns (at 10 Hz: 60 s); bounds the DTW's memory (columns x frames).
 MAX_TEMPLATE_COLUMNS = 600
 
@@ -79,6 +87,9 @@ class TemplateQuery:
         Overlap from which two hits of one document are one occurrence (0 keeps all).
     learned : mapping
         Informational: what learning chose (features, tau's origin, estimates).
+    weights : numpy.ndarray, shape=(n_columns, n_features), optional
+    rejectors : tuple of TemplateQuery
+        Competing classes' templates (module docstring); their own limits are unused.
     """
 
     label: str
@@ -94,6 +105,7 @@ class TemplateQuery:
     collapse: float = 0.5
     learned: Mapping[str, Any] = field(default_factory=dict)
     weights: np.ndarray | None = None
+    rejectors: tuple[TemplateQuery, ...] = ()
 
     #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
     rank = True
@@ -117,22 +129,28 @@ class TemplateQuery:
     def to_json(self) -> dict[str, Any]:
         """The JSON document `parse_query` reads back (values rounded to 4 decimals)."""
         return {
-            "template": {
-                "label": self.label,
-                "feature_set": self.feature_set,
-                "digest": self.digest,
-                "feature_ids": list(self.feature_ids),
-                "rate_hz": self.rate_hz,
-                "delta": self.delta,
-                "tau": self.tau,
-                "values": np.round(self.values, 4).tolist(),
-                **({} if self.weights is None else {"weights": np.round(self.weights, 4).tolist()}),
-                "learned": dict(self.learned),
-            },
+            "template": self._template_json(),
             "limit": self.limit,
             "preselect": self.preselect,
             "collapse": self.collapse,
         }
+
+    def _template_json(self) -> dict[str, Any]:
+        out = {
+            "label": self.label,
+            "feature_set": self.feature_set,
+            "digest": self.digest,
+            "feature_ids": list(self.feature_ids),
+            "rate_hz": self.rate_hz,
+            "delta": self.delta,
+            "tau": self.tau,
+            "values": np.round(self.values, 4).tolist(),
+            **({} if self.weights is None else {"weights": np.round(self.weights, 4).tolist()}),
+            "learned": dict(self.learned),
+        }
+        if self.rejectors:
+            out["rejectors"] = [r._template_json() for r in self.rejectors]
+        return out
 
 
 def is_learned(spec: Any) -> bool:
@@ -157,53 +175,13 @@ def parse_template(
     SpecError
         For a missing or malformed key (the message names it).
     FeatureSetMismatchError
-        When `feature_set` is given and is not the one the template was learned with.
+        When `feature_set` is given and is not the one the template (or a rejector) was
+        learned with.
     """
     extra = set(spec) - {"template", "limit", "preselect", "collapse"}
     if extra:
         raise SpecError(f"unknown key(s) {sorted(extra)} in a learned query; allowed: "
                         "template, limit, preselect, collapse", field=sorted(extra)[0])  # fmt: skip
-    t = spec["template"]
-    if not isinstance(t, Mapping):
-        raise SpecError("'template' must be an object (as `mocap learn` writes it)",
-                        field="template")  # fmt: skip
-    bad = set(t) - _TEMPLATE_KEYS
-    missing = _TEMPLATE_KEYS - {"learned", "weights"} - set(t)
-    if bad or missing:
-        raise SpecError(f"template: unknown keys {sorted(bad)}, missing keys {sorted(missing)}",
-                        field="template")  # fmt: skip
-    for key in ("label", "feature_set", "digest"):
-        if not isinstance(t[key], str) or not t[key]:
-            raise SpecError(f"template.{key} must be a non-empty string", field=f"template.{key}")
-    ids = t["feature_ids"]
-    if not isinstance(ids, list) or not ids or not all(isinstance(f, str) for f in ids):
-        raise SpecError("template.feature_ids must be a list of feature ids",
-                        field="template.feature_ids")  # fmt: skip
-    vals = t["values"]
-    if not isinstance(vals, list) or not 1 <= len(vals) <= MAX_TEMPLATE_COLUMNS:
-        raise SpecError(f"template.values must list 1 to {MAX_TEMPLATE_COLUMNS} columns",
-                        field="template.values")  # fmt: skip
-    try:
-        values = np.asarray(vals, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise SpecError("template.values must be a matrix of numbers",
-                        field="template.values") from None  # fmt: skip
-    if values.shape != (len(vals), len(ids)) or not np.all((values >= 0) & (values <= 1)):
-        raise SpecError(f"template.values must be {len(vals)} x {len(ids)} numbers in [0, 1]",
-                        field="template.values")  # fmt: skip
-    weights = None
-    if "weights" in t:
-        try:
-            weights = np.asarray(t["weights"], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise SpecError("template.weights must be a matrix of numbers",
-                            field="template.weights") from None  # fmt: skip
-        if weights.shape != values.shape or not np.all((weights >= 0) & (weights <= 1e6)):
-            raise SpecError("template.weights must match template.values in shape, all >= 0",
-                            field="template.weights")  # fmt: skip
-    rate = _num(t["rate_hz"], "template.rate_hz", 1e-3, 1000.0)
-    delta = _num(t["delta"], "template.delta", 0.0, 0.49)
-    tau = _num(t["tau"], "template.tau", 0.0, 1.0)
     limit = spec.get("limit", 100)
     if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:
         raise SpecError(f"limit must be an integer in 1..{limits.max_hits}", field="limit")
@@ -212,14 +190,70 @@ def parse_template(
         raise SpecError("preselect must be true or false", field="preselect")
     col = spec.get("collapse", 0.5)
     collapse = 0.0 if col is False else _num(col, "collapse", 0.0, 1.0)
+    q = _template(spec["template"], "template", nested=False)
+    q = replace(q, limit=limit, preselect=pre, collapse=collapse)
+    if feature_set is not None:
+        for one in (q, *q.rejectors):
+            check_feature_set(one, feature_set)
+    return q
+
+
+def _template(t: Any, where: str, *, nested: bool) -> TemplateQuery:
+    """The ``template`` object (or one of its ``rejectors``) at `where`, validated."""
+    if not isinstance(t, Mapping):
+        raise SpecError(f"{where!r} must be an object (as `mocap learn` writes it)",
+                        field=where)  # fmt: skip
+    bad = set(t) - _TEMPLATE_KEYS
+    if nested:  # a rejector carries no rejectors of its own
+        bad |= {"rejectors"} & set(t)
+    missing = _TEMPLATE_KEYS - {"learned", "weights", "rejectors"} - set(t)
+    if bad or missing:
+        raise SpecError(f"{where}: unknown keys {sorted(bad)}, missing keys {sorted(missing)}",
+                        field=where)  # fmt: skip
+    for key in ("label", "feature_set", "digest"):
+        if not isinstance(t[key], str) or not t[key]:
+            raise SpecError(f"{where}.{key} must be a non-empty string", field=f"{where}.{key}")
+    ids = t["feature_ids"]
+    if not isinstance(ids, list) or not ids or not all(isinstance(f, str) for f in ids):
+        raise SpecError(f"{where}.feature_ids must be a list of feature ids",
+                        field=f"{where}.feature_ids")  # fmt: skip
+    vals = t["values"]
+    if not isinstance(vals, list) or not 1 <= len(vals) <= MAX_TEMPLATE_COLUMNS:
+        raise SpecError(f"{where}.values must list 1 to {MAX_TEMPLATE_COLUMNS} columns",
+                        field=f"{where}.values")  # fmt: skip
+    try:
+        values = np.asarray(vals, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SpecError(f"{where}.values must be a matrix of numbers",
+                        field=f"{where}.values") from None  # fmt: skip
+    if values.shape != (len(vals), len(ids)) or not np.all((values >= 0) & (values <= 1)):
+        raise SpecError(f"{where}.values must be {len(vals)} x {len(ids)} numbers in [0, 1]",
+                        field=f"{where}.values")  # fmt: skip
+    weights = None
+    if "weights" in t:
+        try:
+            weights = np.asarray(t["weights"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SpecError(f"{where}.weights must be a matrix of numbers",
+                            field=f"{where}.weights") from None  # fmt: skip
+        if weights.shape != values.shape or not np.all((weights >= 0) & (weights <= 1e6)):
+            raise SpecError(f"{where}.weights must match {where}.values in shape, all >= 0",
+                            field=f"{where}.weights")  # fmt: skip
+    rate = _num(t["rate_hz"], f"{where}.rate_hz", 1e-3, 1000.0)
+    delta = _num(t["delta"], f"{where}.delta", 0.0, 0.49)
+    tau = _num(t["tau"], f"{where}.tau", 0.0, 1.0)
     learned = t.get("learned", {})
     if not isinstance(learned, Mapping):
-        raise SpecError("template.learned must be an object", field="template.learned")
-    q = TemplateQuery(str(t["label"]), str(t["feature_set"]), str(t["digest"]), tuple(ids), rate,
-                      delta, tau, values, limit, pre, collapse, learned, weights)  # fmt: skip
-    if feature_set is not None:
-        check_feature_set(q, feature_set)
-    return q
+        raise SpecError(f"{where}.learned must be an object", field=f"{where}.learned")
+    rej = t.get("rejectors", [])
+    if not isinstance(rej, list) or len(rej) > MAX_REJECTORS:
+        raise SpecError(f"{where}.rejectors must be a list of at most {MAX_REJECTORS} templates",
+                        field=f"{where}.rejectors")  # fmt: skip
+    rejectors = tuple(_template(r, f"{where}.rejectors[{k}]", nested=True)
+                      for k, r in enumerate(rej))  # fmt: skip
+    return TemplateQuery(str(t["label"]), str(t["feature_set"]), str(t["digest"]), tuple(ids),
+                         rate, delta, tau, values, learned=learned, weights=weights,
+                         rejectors=rejectors)  # fmt: skip
 
 
 def check_feature_set(q: TemplateQuery, feature_set: Any) -> None:

@@ -475,6 +475,9 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
             segments = _segments(cols, windows)
     t1 = time.perf_counter()
     k, s, e, c = scan(q, cols, segments)
+    if q.rejectors and len(k):
+        keep = _not_rejected(q, cols, k, s, e, c)
+        k, s, e, c = k[keep], s[keep], e[keep], c[keep]
     rows_l, starts, ends, costs = cols.rows[k], s, e, c
     hits = Hits(np.asarray(rows_l, dtype=np.int64), np.asarray(starts, dtype=np.int64),
                 np.asarray(ends, dtype=np.int64))  # fmt: skip
@@ -486,6 +489,43 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     assert kept is not None
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
+
+
+def _not_rejected(q: TemplateQuery, cols: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
+                  c: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Which matches no rejector beats: none of its matches covers at least half of the match
+    with a lower normalised cost (Δ / τ). Rejectors run on windows around the matches only
+    (two rejector lengths either side), so they cost little beside the scan.
+
+    Parameters
+    ----------
+    k, s, e, c : numpy.ndarray, shape=(n,)
+        Matches as `template_scan.scan` returns them (document index, frames, cost).
+    """
+    from .template_scan import scan
+
+    norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
+    keep = np.ones(len(k), dtype=bool)
+    for r in q.rejectors:
+        rc = cols if r.rate_hz == q.rate_hz else None
+        if rc is None:
+            continue  # a rejector at another rate is skipped (mocap learn never writes one)
+        block = cols.block[k]
+        pad = 2 * r.values.shape[0]
+        seg = np.stack([k, np.maximum(0, s // block - pad), -(-e // block) + pad], axis=1)
+        rk, rs, re_, rcost = scan(r, rc, seg.astype(np.int64))
+        if not len(rk):
+            continue
+        rnorm = rcost / r.tau if r.tau > 0 else np.zeros_like(rcost)
+        by = np.argsort(rk, kind="stable")
+        rk, rs, re_, rnorm = rk[by], rs[by], re_[by], rnorm[by]
+        lo, hi = np.searchsorted(rk, k, "left"), np.searchsorted(rk, k, "right")
+        for i in np.flatnonzero(keep & (hi > lo)):
+            a, b = lo[i], hi[i]
+            over = np.minimum(re_[a:b], e[i]) - np.maximum(rs[a:b], s[i])
+            if np.any((over >= 0.5 * (e[i] - s[i])) & (rnorm[a:b] < norm[i])):
+                keep[i] = False
+    return keep
 
 
 def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:

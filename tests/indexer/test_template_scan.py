@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 from mocap_retrieval.indexer import template_scan
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.templates import match_clip
@@ -88,3 +89,29 @@ def test_preselected_windows_keep_the_best_match(db: Database) -> None:  # noqa:
     assert (pre[0].doc, pre[0].start_frame, pre[0].end_frame) == (
         full[0].doc, full[0].start_frame, full[0].end_frame)  # fmt: skip
     assert all(h.cost is not None and h.cost <= q.tau for h in pre)
+
+
+def test_a_rejector_that_matches_better_drops_the_hits(db: Database) -> None:  # noqa: F811
+    from mocap_retrieval.indexer.errors import SpecError
+    from mocap_retrieval.indexer.template_query import parse_query
+
+    _, q = _jj_template(db)
+    plain = [(h.doc, h.start_frame, h.end_frame) for h in db.query(q).hits]
+    assert plain
+    # the same template under a name whose tau is twice as lenient: every match of q is a
+    # match of the rival at half the normalised cost, so the rival wins everywhere
+    rival = replace(q, label="rival", tau=min(1.0, 2 * q.tau))
+    assert db.query(replace(q, rejectors=(rival,))).hits == ()
+    # a stricter rival (half the tau) is never cheaper where it matches: nothing dropped
+    weak = replace(q, label="weak", tau=q.tau / 2)
+    hits = db.query(replace(q, rejectors=(weak,))).hits
+    kept = [(h.doc, h.start_frame, h.end_frame) for h in hits]
+    assert kept == plain
+    # rejectors travel in the JSON, and do not nest
+    doc = replace(q, rejectors=(weak,)).to_json()
+    back = parse_query(doc, db.feature_set)
+    assert [r.label for r in back.rejectors] == ["weak"]  # type: ignore[union-attr]
+    doc["template"]["rejectors"][0]["rejectors"] = []
+    with pytest.raises(SpecError, match="rejectors") as err:
+        parse_query(doc)
+    assert err.value.reason == "MALFORMED_REQUEST"
