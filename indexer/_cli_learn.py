@@ -1,15 +1,16 @@
 """``mocap learn`` and ``mocap annotate``: learned queries from example clips, and labels.
 
 ``mocap learn OUT --positive FILE[:A:B] ... [--negative FILE[:A:B] ...] [--name LABEL]
-[--feature-set FS] [--skeleton ASF] [--group-by REGEX] [--json]`` learns a motion template
-(`mocap_retrieval.indexer.templates.learn_template`) and writes it as a learned query (JSON,
-`mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is 0-based frames, end
+[--feature-set FS] [--skeleton ASF] [--group-by REGEX] [--reject Q.json ...] [--json]`` learns
+a motion template (`mocap_retrieval.indexer.templates.learn_template`) and writes it as a
+learned query (JSON, `mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is 0-based frames, end
 exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read only when it parses as
 one, so paths may hold colons. ``--json`` prints what was learned and a leave-one-out
 estimate of recall (held-out positives accepted) and precision on the given clips.
 ``--group-by`` names each positive's performer (a regular expression's first group in the file
 name): τ is then chosen on leave-one-performer-out distances, which is what an unseen
-performer scores (`mocap bench learn` measured it: see bench/README.md).
+performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches
+learned queries of competing classes as rejectors (`template_query`).
 
 ``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
@@ -25,6 +26,7 @@ import argparse
 import csv
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +53,9 @@ def register(subparsers: Any) -> None:
                    help="a regular expression whose first group in a positive's file name "
                         "names its performer (e.g. 'HDM_([a-z]+)_'): tau is then chosen on "
                         "leave-one-performer-out distances")  # fmt: skip
+    p.add_argument("--reject", nargs="+", default=[], type=Path, metavar="Q.json",
+                   help="learned queries of competing classes: a hit is dropped where one of "
+                        "them matches better (cost / tau)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)
 
@@ -147,6 +152,22 @@ def _groups(pattern: str, args: list[str]) -> list[str]:
     return out
 
 
+def _rejector(path: Path, fs: Any) -> Any:
+    """A learned query file read as a rejector (its own rejectors dropped); a malformed one or
+    one of another feature set is refused with its own reason (MALFORMED_REQUEST,
+    FEATURE_SET_MISMATCH)."""
+    from .template_query import TemplateQuery, parse_query
+
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CommandError(f"--reject {path}: {exc.strerror or exc}") from None
+    q = parse_query(text, fs)
+    if not isinstance(q, TemplateQuery):
+        raise CommandError(f"--reject {path}: a SPEC, not a learned query (mocap learn)")
+    return replace(q, rejectors=())
+
+
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
@@ -158,6 +179,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None
     q = learn_template(pos, fs, label, negatives=neg, groups=groups)
+    if args.reject:
+        q = replace(q, rejectors=tuple(_rejector(p, fs) for p in args.reject))
     estimate = _estimate(pos, neg, fs, label)
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate

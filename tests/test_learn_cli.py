@@ -138,3 +138,23 @@ def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path
     assert stored() == before
     reshard(db_path, 1)
     assert stored() == before
+
+
+def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> None:
+    out = tmp_path / "grouped.json"
+    pos = [str(SAMPLE / j) for j in JACKS]
+    # every jack of one take is one performer: the regex names its group ("13")
+    status, _, _ = run(capsys, "learn", out, "--positive", *pos, "--group-by", r"^(\d+)_",
+                       "--reject", learned, "--json")  # fmt: skip
+    assert status == 0
+    doc = json.loads(out.read_text())
+    assert [r["label"] for r in doc["template"]["rejectors"]] == ["jack"]
+    assert "rejectors" not in doc["template"]["rejectors"][0]
+    # a regex that names no group, and a SPEC given as a rejector, are refused and coded
+    status, _, err = run(capsys, "learn", out, "--positive", *pos, "--group-by", "x", "--json")
+    assert status != 0 and json.loads(err)["error"]["reason"] == "MALFORMED_REQUEST"
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"example": {"path": pos[0]}, "query": {"index": "lower",
+                                "features": ["F1"]}}))  # fmt: skip
+    status, _, err = run(capsys, "learn", out, "--positive", *pos, "--reject", spec, "--json")
+    assert status != 0 and "not a learned query" in json.loads(err)["error"]["message"]
