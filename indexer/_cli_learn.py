@@ -3,10 +3,11 @@
 ``mocap learn OUT --positive FILE[:A:B] ... [--negative FILE[:A:B] ...] [--name LABEL]
 [--feature-set FS] [--skeleton ASF] [--group-by REGEX] [--reject Q.json ...] [--json]`` learns
 a motion template (`mocap_retrieval.indexer.templates.learn_template`) and writes it as a
-learned query (JSON, `mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is 0-based frames, end
-exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read only when it parses as
-one, so paths may hold colons. ``--json`` prints what was learned and a leave-one-out
-estimate of recall (held-out positives accepted) and precision on the given clips.
+learned query (JSON, `mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is
+0-based frames, end exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read
+only when it parses as one, so paths may hold colons. ``--json`` prints what was learned and
+a leave-one-out estimate of recall (held-out positives accepted) and precision on the given
+clips.
 ``--group-by`` names each positive's performer (a regular expression's first group in the file
 name): τ is then chosen on leave-one-performer-out distances, which is what an unseen
 performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches

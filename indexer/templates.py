@@ -475,18 +475,18 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
             segments = _segments(cols, windows)
     t1 = time.perf_counter()
     k, s, e, c = scan(q, cols, segments)
-    if q.rejectors and len(k):
-        keep = _not_rejected(q, cols, k, s, e, c)
-        k, s, e, c = k[keep], s[keep], e[keep], c[keep]
-    rows_l, starts, ends, costs = cols.rows[k], s, e, c
-    hits = Hits(np.asarray(rows_l, dtype=np.int64), np.asarray(starts, dtype=np.int64),
-                np.asarray(ends, dtype=np.int64))  # fmt: skip
-    cost = np.asarray(costs, dtype=np.float64)
-    order = shard.row_order()
-    rank = np.lexsort((hits.end, hits.start, order[hits.doc] if len(hits) else hits.doc, cost))
-    hits, cost = hits.take(rank), cost[rank]
+    # hits name the documents by their index in `cols` until the end (rows after)
+    order = shard.row_order()[cols.rows]
+    rank = np.lexsort((e, s, order[k], c))
+    hits = Hits(k[rank].astype(np.int64), s[rank].astype(np.int64), e[rank].astype(np.int64))
+    cost = np.asarray(c[rank], dtype=np.float64)
     hits, kept = collapse_ranked(hits, cost, q.collapse)
     assert kept is not None
+    if q.rejectors and len(hits):
+        # after the collapse: one test per occurrence, not per local minimum
+        keep = _not_rejected(q, cols, hits.doc, hits.start, hits.end, kept)
+        hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
+    hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
 
@@ -512,8 +512,8 @@ def _not_rejected(q: TemplateQuery, cols: Any, k: np.ndarray, s: np.ndarray, e: 
             continue  # a rejector at another rate is skipped (mocap learn never writes one)
         block = cols.block[k]
         pad = 2 * r.values.shape[0]
-        seg = np.stack([k, np.maximum(0, s // block - pad), -(-e // block) + pad], axis=1)
-        rk, rs, re_, rcost = scan(r, rc, seg.astype(np.int64))
+        seg = _union(k, np.maximum(0, s // block - pad), -(-e // block) + pad)
+        rk, rs, re_, rcost = scan(r, rc, seg)
         if not len(rk):
             continue
         rnorm = rcost / r.tau if r.tau > 0 else np.zeros_like(rcost)
@@ -526,6 +526,19 @@ def _not_rejected(q: TemplateQuery, cols: Any, k: np.ndarray, s: np.ndarray, e: 
             if np.any((over >= 0.5 * (e[i] - s[i])) & (rnorm[a:b] < norm[i])):
                 keep[i] = False
     return keep
+
+
+def _union(k: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column windows ``[a, b)`` of documents `k`, overlapping ones of a document joined, as
+    scan segments ``(n, 3)``."""
+    by = np.lexsort((a, k))
+    out: list[list[int]] = []
+    for d, x, y in zip(k[by].tolist(), a[by].tolist(), b[by].tolist(), strict=True):
+        if out and out[-1][0] == d and x <= out[-1][2]:
+            out[-1][2] = max(out[-1][2], y)
+        else:
+            out.append([d, x, y])
+    return np.array(out, dtype=np.int64).reshape(-1, 3)
 
 
 def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:
