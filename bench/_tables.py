@@ -100,7 +100,52 @@ def _peers(results: Path) -> str:
 
 
 #: NAME -> renderer(results_dir) -> Markdown.
-TABLES: dict[str, Callable[[Path], str]] = {"retrieval": _retrieval, "peers": _peers}
+def _f(v: Any, digits: int = 2) -> str:
+    return "" if v is None else f"{v:.{digits}f}"
+
+
+def _learn(results: Path) -> str:
+    """``results/learn.json``: learned queries on held-out HDM05 actors and at 1M frames."""
+    d = _load(results, "learn")
+    head = ["class", "train / test clips", "recall", "precision (hits)", "τ",
+            "per-example query: recall / precision", "1M: recall / precision (hits)"]  # fmt: skip
+    body = []
+    for r in d["rows"]:
+        if r["class"] == "MEAN":
+            continue
+        ex = (f"{r['example_query']}: {_f(r['example_recall'])} / {_f(r['example_precision'])}"
+              if "example_query" in r else "")  # fmt: skip
+        big = (f"{_f(r['large_recall'])} / {_f(r['large_precision'])} ({r['large_hits']})"
+               if "large_recall" in r else "")  # fmt: skip
+        prec = f"{_f(r['precision'])} ({r['hits']})"
+        body.append([r["class"], f"{r['train']} / {r['test']}", _f(r["recall"]), prec,
+                     f"{r['tau']:.3f}", ex, big])  # fmt: skip
+    m = d["meta"]
+    big_mean = f"{_f(m.get('large_mean_recall'), 3)} / {_f(m.get('large_mean_precision'), 3)}"
+    body.append(["**mean**", "", f"**{_f(m['mean_recall'], 3)}**",
+                 f"**{_f(m['mean_precision'], 3)}**", "", "", big_mean])  # fmt: skip
+    table = _table(head, body)
+    qs, ql = m["query_small"], m.get("query_large")
+    lines = [
+        f"\nAnnotation accuracy **{m['annotation_accuracy']:.3f}** on {m['test_clips']} test "
+        f"clips. Learning {m['learn_s_total']:.1f} s for all classes. Query in-process, p50 / "
+        f"p99 over {qs['runs']} runs: test actors' database {_ms(qs['wall_p50_ms'])} / "
+        f"{_ms(qs['wall_p99_ms'])} ms wall, {_ms(qs['cpu_p50_ms'])} / {_ms(qs['cpu_p99_ms'])} "
+        "ms CPU"
+    ]
+    if ql:
+        lines.append(
+            f"; {m['large_frames']:,} frames: {_ms(ql['wall_p50_ms'])} / "
+            f"{_ms(ql['wall_p99_ms'])} ms wall, {_ms(ql['cpu_p50_ms'])} / "
+            f"{_ms(ql['cpu_p99_ms'])} ms CPU (columns in memory: "
+            f"{m['columns_bytes_per_frame']:.1f} B/frame, built in {m['columns_s']:.1f} s on "
+            "the first query)"
+        )
+    return table + "".join(lines) + ".\n"
+
+
+TABLES: dict[str, Callable[[Path], str]] = {"retrieval": _retrieval, "peers": _peers,
+                                            "learn": _learn}  # fmt: skip
 
 
 def render(name: str, results: Path = RESULTS_DIR) -> str:

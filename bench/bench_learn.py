@@ -24,7 +24,9 @@ class's learned query carries the other classes' templates as rejectors
 Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
 runs of every class's query, on the test actors' database and on the 1M-frame large database
 of `bench_quality.build_large` (cached; its first query builds the shard's in-memory
-columns, reported apart as ``columns_s``). ``--no-large`` skips the large database.
+columns, reported apart as ``columns_s``). Timed runs follow a first run of the same query,
+so the rejectors' matches are cached (`template_scan.rejector_matches`); the first run of each
+class is reported as ``large_first_ms``. ``--no-large`` skips the large database.
 
 On the large database (D20, real distractors, mirrored and time-warped copies), per class:
 recall over the test actors' clips of the class and their time-warped copies; precision over
@@ -310,7 +312,9 @@ def _on_large(queries: Sequence[Any], classes: Sequence[str], rows: list[dict[st
     times = []
     for q, row in zip(queries, rows, strict=True):
         c = q.label
-        hits = large.db.query(q).hits
+        t1 = time.perf_counter()
+        hits = large.db.query(q).hits  # the first run scans rejectors not cached yet
+        first_ms = (time.perf_counter() - t1) * 1e3
         times.append(_timed(large.db, q, repeat))
         mine = {d for d, k in kind.items() if k and k[0] == c and k[1] in TEST and not k[2]}
         counted = [h for h in hits if not _ignored(kind[h.doc], c)]
@@ -319,7 +323,8 @@ def _on_large(queries: Sequence[Any], classes: Sequence[str], rows: list[dict[st
         row |= {"large_recall": len(found) / len(mine) if mine else None,
                 "large_precision": good / len(counted) if counted else None,
                 "large_hits": len(counted),
-                "large_query_ms": float(np.median(times[-1][0]))}  # fmt: skip
+                "large_query_ms": float(np.median(times[-1][0])),
+                "large_first_ms": first_ms}  # fmt: skip
     lr = [r["large_recall"] for r in rows if r.get("large_recall") is not None]
     lp = [r["large_precision"] for r in rows if r.get("large_precision") is not None]
     return {"large_frames": int(large.frames), "large_documents": len(large.names),

@@ -35,7 +35,7 @@ from numba import njit
 
 from .template_query import TemplateQuery
 
-__all__ = ["ShardColumns", "scan", "shard_columns"]
+__all__ = ["ShardColumns", "rejector_matches", "scan", "shard_columns"]
 
 
 @dataclass(frozen=True)
@@ -320,3 +320,63 @@ def _flush(
     j1 = int(arr[:, 2].max()) if len(arr) else j0
     return j0, j1, (arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy(),
                     arr[:, 3].astype(np.bool_), arr[:, 4].astype(np.bool_))  # fmt: skip
+
+
+_MATCHES: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
+
+
+def _template_key(q: TemplateQuery) -> str:
+    """A content hash of what decides a template's matches (values, weights, δ, τ, rate)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for part in (q.values, q.weights if q.weights is not None else np.zeros(0)):
+        h.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
+    h.update(repr((q.values.shape, q.delta, q.tau, q.rate_hz, q.digest)).encode())
+    return h.hexdigest()
+
+
+def rejector_matches(
+    r: TemplateQuery, shard: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All accepted matches of rejector `r` on `shard`, sorted by document index (as `scan`
+    returns them, costs divided by ``r.tau``), kept per shard until its generation changes.
+
+    Why a cache: a class's template is the rejector of every other class, so annotation and
+    repeated searches would scan it again and again; its matches depend only on the template
+    and the shard's documents.
+    """
+    cols = shard_columns(shard, r.rate_hz)
+    key = _template_key(r)
+    with _CACHE_LOCK:
+        per = _MATCHES.setdefault(shard, {})
+        got = per.get(key)
+    if got is not None and got[0] == cols.generation:
+        return got[1]
+    k, s, e, c = scan(r, cols)
+    by = np.argsort(k, kind="stable")
+    norm = c[by] / r.tau if r.tau > 0 else np.zeros(len(by))
+    out = (k[by], s[by], e[by], norm)
+    with _CACHE_LOCK:
+        per = _MATCHES.setdefault(shard, {})
+        if len(per) > 256:  # bounded: templates of old queries go
+            per.clear()
+        per[key] = (cols.generation, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def beaten(k, s, e, norm, rk, rs, re, rnorm):  # type: ignore[no-untyped-def]
+    """Per match (k, s, e, norm): whether a rejector match (rk sorted) of the same document
+    covers at least half of it with a lower normalised cost."""
+    out = np.zeros(k.shape[0], dtype=np.bool_)
+    lo_all = np.searchsorted(rk, k, "left")
+    hi_all = np.searchsorted(rk, k, "right")
+    for i in range(k.shape[0]):
+        half = 0.5 * (e[i] - s[i])
+        for t in range(lo_all[i], hi_all[i]):
+            over = min(re[t], e[i]) - max(rs[t], s[i])
+            if over >= half and rnorm[t] < norm[i]:
+                out[i] = True
+                break
+    return out

@@ -484,61 +484,33 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     assert kept is not None
     if q.rejectors and len(hits):
         # after the collapse: one test per occurrence, not per local minimum
-        keep = _not_rejected(q, cols, hits.doc, hits.start, hits.end, kept)
+        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept)
         hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
     hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
 
 
-def _not_rejected(q: TemplateQuery, cols: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
+def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
                   c: np.ndarray) -> np.ndarray:  # fmt: skip
     """Which matches no rejector beats: none of its matches covers at least half of the match
-    with a lower normalised cost (Δ / τ). Rejectors run on windows around the matches only
-    (two rejector lengths either side), so they cost little beside the scan.
+    with a lower normalised cost (Δ / τ). A rejector's matches over the whole shard are
+    cached (`template_scan.rejector_matches`).
 
     Parameters
     ----------
     k, s, e, c : numpy.ndarray, shape=(n,)
         Matches as `template_scan.scan` returns them (document index, frames, cost).
     """
-    from .template_scan import scan
+    from .template_scan import beaten, rejector_matches
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
-    keep = np.ones(len(k), dtype=bool)
+    out = np.zeros(len(k), dtype=bool)
     for r in q.rejectors:
-        rc = cols if r.rate_hz == q.rate_hz else None
-        if rc is None:
-            continue  # a rejector at another rate is skipped (mocap learn never writes one)
-        block = cols.block[k]
-        pad = 2 * r.values.shape[0]
-        seg = _union(k, np.maximum(0, s // block - pad), -(-e // block) + pad)
-        rk, rs, re_, rcost = scan(r, rc, seg)
-        if not len(rk):
-            continue
-        rnorm = rcost / r.tau if r.tau > 0 else np.zeros_like(rcost)
-        by = np.argsort(rk, kind="stable")
-        rk, rs, re_, rnorm = rk[by], rs[by], re_[by], rnorm[by]
-        lo, hi = np.searchsorted(rk, k, "left"), np.searchsorted(rk, k, "right")
-        for i in np.flatnonzero(keep & (hi > lo)):
-            a, b = lo[i], hi[i]
-            over = np.minimum(re_[a:b], e[i]) - np.maximum(rs[a:b], s[i])
-            if np.any((over >= 0.5 * (e[i] - s[i])) & (rnorm[a:b] < norm[i])):
-                keep[i] = False
-    return keep
-
-
-def _union(k: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column windows ``[a, b)`` of documents `k`, overlapping ones of a document joined, as
-    scan segments ``(n, 3)``."""
-    by = np.lexsort((a, k))
-    out: list[list[int]] = []
-    for d, x, y in zip(k[by].tolist(), a[by].tolist(), b[by].tolist(), strict=True):
-        if out and out[-1][0] == d and x <= out[-1][2]:
-            out[-1][2] = max(out[-1][2], y)
-        else:
-            out.append([d, x, y])
-    return np.array(out, dtype=np.int64).reshape(-1, 3)
+        rk, rs, re_, rnorm = rejector_matches(r, shard)
+        if len(rk):
+            out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
+    return ~out
 
 
 def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:
