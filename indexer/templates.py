@@ -11,10 +11,14 @@ Contract
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
-* `search_template` runs a learned query on one shard: `preselect` narrows documents and frame
-  windows with the inverted lists (the template's fully consistent keyframe columns on one
-  index, asterisk columns between them), then hits are the local minima of Δ at or below τ,
-  collapsed like SPEC hits. Called by `mocap_retrieval.indexer.engine.search_shard`.
+* `search_template` runs a learned query on one shard: the masked subsequence DTW over the
+  shard's template columns held in memory (`template_scan`, exact: the same matches as
+  `match_clip` per document), or only over the windows `preselect` finds with the inverted
+  lists (the template's fully consistent keyframe columns on one index, asterisk columns
+  between them) when the query asks for it. Hits are the local minima of Δ at or below τ,
+  ranked and collapsed like SPEC hits; then a hit that one of the query's rejectors (other
+  classes' templates) matches better (lower Δ / τ over half of it) is dropped. Called by
+  `mocap_retrieval.indexer.engine.search_shard`.
 
 Units: frames are the document's (0-based, end exclusive); costs are mean absolute differences
 per unmasked cell, in [0, 1].
