@@ -115,3 +115,18 @@ def test_a_rejector_that_matches_better_drops_the_hits(db: Database) -> None:  #
     with pytest.raises(SpecError, match="rejectors") as err:
         parse_query(doc)
     assert err.value.reason == "MALFORMED_REQUEST"
+
+
+def test_rejector_matches_follow_the_shard(db: Database, tmp_path: Path) -> None:  # noqa: F811
+    bits, q = _jj_template(db)
+    rival = replace(q, label="rival", tau=min(1.0, 2 * q.tau))
+    guarded = replace(q, rejectors=(rival,))
+    small = Database.create(tmp_path / "small")
+    try:
+        small.add_bits("walk", db.bits(_doc(db, "16_01.amc")), 120.0)
+        assert small.query(guarded).hits == ()  # the rival's matches are cached now
+        small.add_bits("jumping jack", bits, 120.0)
+        # a stale cache would miss the rival's matches in the new document and keep its hits
+        assert small.query(q).hits and small.query(guarded).hits == ()
+    finally:
+        small.close()
