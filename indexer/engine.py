@@ -22,8 +22,9 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
 
 A learned query (`TemplateQuery`, a JSON document with a top-level ``"template"`` key) takes
 the same path: it has no examples to resolve, `search_shard` hands it to
-`mocap_retrieval.indexer.templates.search_template` (inverted-list preselection, then the
-masked template DTW) and `merge_results` merges its ranked hits as for a ranked SPEC.
+`mocap_retrieval.indexer.templates.search_template` (the masked template DTW over the
+shard's in-memory template columns, optionally inverted-list preselected; rejectors) and
+`merge_results` merges its ranked hits as for a ranked SPEC.
 
 Results are typed (`Hit`, `QueryResult`); JSON (``to_json``) and protobuf are made at the
 edges from them.
