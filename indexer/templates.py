@@ -11,10 +11,14 @@ Contract
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
-* `search_template` runs a learned query on one shard: `preselect` narrows documents and frame
-  windows with the inverted lists (the template's fully consistent keyframe columns on one
-  index, asterisk columns between them), then hits are the local minima of Δ at or below τ,
-  collapsed like SPEC hits. Called by `mocap_retrieval.indexer.engine.search_shard`.
+* `search_template` runs a learned query on one shard: the masked subsequence DTW over the
+  shard's template columns held in memory (`template_scan`, exact: the same matches as
+  `match_clip` per document), or only over the windows `preselect` finds with the inverted
+  lists (the template's fully consistent keyframe columns on one index, asterisk columns
+  between them) when the query asks for it. Hits are the local minima of Δ at or below τ,
+  ranked and collapsed like SPEC hits; then a hit that one of the query's rejectors (other
+  classes' templates) matches better (lower Δ / τ over half of it) is dropped. Called by
+  `mocap_retrieval.indexer.engine.search_shard`.
 
 Units: frames are the document's (0-based, end exclusive); costs are mean absolute differences
 per unmasked cell, in [0, 1].
@@ -54,6 +58,8 @@ DEFAULT_RATE_HZ = 10.0
 DEFAULT_DELTA = 0.2
 #: Least weight of an unmasked cell when negatives weigh the cells.
 WEIGHT_FLOOR = 0.05
+#: Exponent on the cell weights (above 1 sharpens the cells that tell the class apart).
+WEIGHT_POWER = 1.0
 #: A keyframe cell is fixed in the preselection query when within this of 0 or 1.
 SURE = 0.05
 #: From this many positives, τ is chosen on leave-one-out distances.
@@ -338,6 +344,7 @@ def learn_template(
             # feature is on in the negatives; a floor keeps every unmasked cell counted
             quantised = (values >= 1.0 - delta).astype(np.float64)
             weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
+            weights = weights**WEIGHT_POWER
         return TemplateQuery(label, feature_set.name, feature_set.digest,
                              tuple(feature_set.all_ids), rate_hz, delta, tau, values,
                              weights=weights)  # fmt: skip
@@ -461,41 +468,58 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         When the shard's feature set is not the template's.
     """
     check_feature_set(q, shard.feature_set)
+    from .template_scan import scan, shard_columns
+
     t0 = time.perf_counter()
-    windows = preselect(q, shard) if q.preselect else None
-    if windows is None:
-        rows_docs = [(r, d) for r, d in zip(_all_rows(shard), shard.documents(), strict=True)]
-        windows = {r: [(0, int(d.frames))] for r, d in rows_docs}
+    cols = shard_columns(shard, q.rate_hz)
+    segments = None
+    if q.preselect:
+        windows = preselect(q, shard)
+        if windows is not None:
+            segments = _segments(cols, windows)
     t1 = time.perf_counter()
-    rows_l: list[int] = []
-    starts: list[int] = []
-    ends: list[int] = []
-    costs: list[float] = []
-    for row, spans in windows.items():
-        info = shard.row_documents(np.array([row]))[0]
-        bits = shard.bits(info.doc)
-        for a, b in spans:
-            for s, e, c in match_clip(q, bits[a:b], float(info.fps)):
-                rows_l.append(row)
-                starts.append(a + s)
-                ends.append(a + e)
-                costs.append(c)
-    hits = Hits(np.array(rows_l, dtype=np.int64), np.array(starts, dtype=np.int64),
-                np.array(ends, dtype=np.int64))  # fmt: skip
-    cost = np.array(costs, dtype=np.float64)
-    order = shard.row_order()
-    rank = np.lexsort((hits.end, hits.start, order[hits.doc] if len(hits) else hits.doc, cost))
-    hits, cost = hits.take(rank), cost[rank]
+    k, s, e, c = scan(q, cols, segments)
+    # hits name the documents by their index in `cols` until the end (rows after)
+    order = shard.row_order()[cols.rows]
+    rank = np.lexsort((e, s, order[k], c))
+    hits = Hits(k[rank].astype(np.int64), s[rank].astype(np.int64), e[rank].astype(np.int64))
+    cost = np.asarray(c[rank], dtype=np.float64)
     hits, kept = collapse_ranked(hits, cost, q.collapse)
     assert kept is not None
+    if q.rejectors and len(hits):
+        # after the collapse: one test per occurrence, not per local minimum
+        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept)
+        hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
+    hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
 
 
-def _all_rows(shard: Any) -> list[int]:
-    """Shard rows of `shard.documents()`, in that order (through the public id lookups)."""
-    order = shard.row_order()
-    absent = np.iinfo(np.int64).max
-    by_rank = {int(rank): row for row, rank in enumerate(order) if rank != absent}
-    docs = shard.documents()  # by id: rank k is the k-th document
-    return [by_rank[k] for k in range(len(docs))]
+def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
+                  c: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Which matches no rejector beats: none of its matches covers at least half of the match
+    with a lower normalised cost (Δ / τ). A rejector's matches over the whole shard are
+    cached (`template_scan.rejector_matches`).
+
+    Parameters
+    ----------
+    k, s, e, c : numpy.ndarray, shape=(n,)
+        Matches as `template_scan.scan` returns them (document index, frames, cost).
+    """
+    from .template_scan import beaten, rejector_matches
+
+    norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
+    out = np.zeros(len(k), dtype=bool)
+    for r in q.rejectors:
+        rk, rs, re_, rnorm = rejector_matches(r, shard)
+        if len(rk):
+            out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
+    return ~out
+
+
+def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:
+    """Preselected frame windows per shard row as scan segments (doc index, col a, col b)."""
+    at = {int(r): k for k, r in enumerate(cols.rows.tolist())}
+    out = [(at[r], a // int(cols.block[at[r]]), -(-b // int(cols.block[at[r]])))
+           for r, spans in windows.items() for a, b in spans]  # fmt: skip
+    return np.array(out, dtype=np.int64).reshape(-1, 3)
