@@ -313,6 +313,17 @@ def bvh_text(skel: SourceSkeleton, fps: float) -> str:
     return head + _numbers(table)
 
 
+def _acclaim_bones(skel: SourceSkeleton) -> bool:
+    """Whether `skel` has every ASF bone `plugins.asfamc.JOINT_BONES` finds a canonical joint by.
+
+    An ASF reader maps canonical joints from CMU bone names only, so an AMC export of a
+    skeleton without them (a BVH source's ``LeftUpLeg``...) writes the canonical skeleton.
+    """
+    from .asfamc import JOINT_BONES
+
+    return {bone for _, bone in JOINT_BONES.values()} <= set(skel.names)
+
+
 def acclaim_names(skel: SourceSkeleton) -> dict[str, str]:
     """ASF bone names for a skeleton whose joints carry canonical names (`canonical_skeleton`).
 
@@ -504,6 +515,8 @@ def export(
         np.savez(buf, **arrays)  # type: ignore[arg-type]
         out.write_bytes(buf.getvalue())
         return targets
+    if fmt == "amc" and skel is not None and not _acclaim_bones(skel):
+        skel = None  # a BVH hierarchy: our ASF reader would find none of the canonical joints
     canonical = skel is None
     if skel is None:
         skel = canonical_skeleton(pos, joints)

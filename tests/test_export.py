@@ -163,3 +163,22 @@ def test_amc_of_a_c3d_source_reads_back(shared_data: Path, tmp_path: Path) -> No
     cols = [source.joint_names.index(j) for j in clip.joint_names]
     assert np.abs(clip.positions - source.positions[30:170][:, cols]).max() < 0.05  # metres
     assert _agreement(clip, str(src), 30, 170).min() >= 0.9
+
+
+@pytest.mark.shared
+def test_amc_of_a_bvh_source_reads_back(shared_data: Path, tmp_path: Path) -> None:
+    """A BVH source's hierarchy has no Acclaim bone names: its AMC export writes the canonical
+    skeleton, which our ASF/AMC reader maps to all its joints, with agreeing features."""
+    from mocap_retrieval.plugins.export import export, joint_convention
+
+    src = shared_data / "cmu_bvh/fairmotion/01_01.bvh"
+    m = read_motion(src)
+    skel = joint_convention(m.skeleton, "bvh")
+    assert skel is not None  # the BVH hierarchy with its rotations
+    out = export(m.positions, m.joint_names, skel, m.fps, (20, 140), "amc", tmp_path / "c.amc")
+    clip = read_motion(out[0], skeleton=str(out[1]))
+    assert clip.n_frames == 120 and clip.fps == m.fps
+    assert set(clip.joint_names) == set(m.joint_names)
+    cols = [m.joint_names.index(j) for j in clip.joint_names]
+    assert np.abs(clip.positions - m.positions[20:140][:, cols]).max() < 0.05  # metres
+    assert _agreement(clip, str(src), 20, 140).min() >= 0.9
