@@ -348,7 +348,6 @@ class Database:
         positions shape=(n, n_joints, 3), float32, metres; `skeleton` the stored
         `SourceSkeleton` (joint convention) over the same frames, or None.
         """
-        from mocap_retrieval.plugins.api import SourceSkeleton
 
         shard = self.shard_for(doc)
         positions, joints = shard.positions(doc)
@@ -356,16 +355,7 @@ class Database:
         n = positions.shape[0]
         a = max(0, int(start_frame))
         b = n if end_frame <= 0 else min(n, int(end_frame))
-        part = None
-        if skel is not None and skel.local_rotations is not None:
-            assert skel.root_translations is not None  # stored together
-            part = SourceSkeleton(
-                skel.names,
-                skel.parents,
-                skel.offsets,
-                skel.local_rotations[a:b],
-                skel.root_translations[a:b],
-            )
+        part = None if skel is None or skel.local_rotations is None else skel.slice_frames(a, b)
         return positions[a:b], shard.document(doc).fps, joints, part
 
     def _writable(self) -> None:

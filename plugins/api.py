@@ -287,6 +287,22 @@ class SourceSkeleton:
                 raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
             object.__setattr__(self, name, arr)
 
+    def slice_frames(self, start: int, stop: int) -> SourceSkeleton:
+        """Frames ``start:stop`` of the per-frame arrays (rotations, translations,
+        positions) as a new `SourceSkeleton`; the hierarchy and offsets are kept."""
+
+        def part(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[start:stop]
+
+        return SourceSkeleton(
+            self.names,
+            self.parents,
+            self.offsets,
+            part(self.local_rotations),
+            part(self.root_translations),
+            part(self.positions),
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class Motion:
@@ -420,18 +436,7 @@ class Motion:
         n = self.n_frames
         if not (0 <= start < stop <= n):
             raise ValueError(f"frame range {start}:{stop} is outside 0:{n}")
-        skel = self.skeleton
-        if skel is not None:
-            skel = SourceSkeleton(
-                names=skel.names,
-                parents=skel.parents,
-                offsets=skel.offsets,
-                local_rotations=None if skel.local_rotations is None
-                else skel.local_rotations[start:stop],
-                root_translations=None if skel.root_translations is None
-                else skel.root_translations[start:stop],
-                positions=None if skel.positions is None else skel.positions[start:stop],
-            )  # fmt: skip
+        skel = None if self.skeleton is None else self.skeleton.slice_frames(start, stop)
         return Motion(
             positions=self.positions[start:stop],
             joint_names=self.joint_names,

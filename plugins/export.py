@@ -490,13 +490,7 @@ def export(
     skel = None
     if skeleton is not None and skeleton.local_rotations is not None:
         if skeleton.local_rotations.shape[0] == n and skeleton.root_translations is not None:
-            skel = SourceSkeleton(
-                skeleton.names,
-                skeleton.parents,
-                skeleton.offsets,
-                skeleton.local_rotations[start:stop],
-                skeleton.root_translations[start:stop],
-            )
+            skel = skeleton.slice_frames(start, stop)
     if fmt == "npz":
         arrays: dict[str, np.ndarray] = {
             "positions": pos,

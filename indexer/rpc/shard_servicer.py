@@ -15,7 +15,6 @@ import grpc
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.shard.v1 import shard_pb2 as spb
 from mocap.shard.v1 import shard_pb2_grpc
-from mocap_retrieval.plugins import SourceSkeleton
 
 from ..errors import MocapError
 from ..feature_set import FeatureSet
@@ -150,14 +149,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
             e = min(b, k + step)
             part = None
             if skel is not None and skel.local_rotations is not None:
-                assert skel.root_translations is not None  # stored together
-                part = SourceSkeleton(
-                    skel.names,
-                    skel.parents,
-                    skel.offsets,
-                    skel.local_rotations[k:e],
-                    skel.root_translations[k:e],
-                )
+                part = skel.slice_frames(k, e)
             yield spb.StreamPosesResponse(
                 poses=conv.poses_to_proto(positions[k:e], fps, joints, hl, k, part)
             )
