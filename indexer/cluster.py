@@ -4,29 +4,33 @@ Contract
 --------
 `ingest_on_cluster` sends every file to the workers of a Dask cluster (``tcp://HOST:8786``, a
 running scheduler, or ``local:N``, a `distributed.LocalCluster` of N worker processes started
-and stopped here). A worker only runs `indexer.shard.prepare_file` (read the file, evaluate
-the feature set, which travels as its dict, so a worker needs this package and the files at
-the same paths, not the database); the prepared results stream back in completion order
-(``as_completed``) to the calling process, which holds the database's writer lock and commits
-each with `Database.add_prepared`. Crash safety and idempotence are the database's: a file
-already stored is skipped; a commit interrupted loses at most the uncommitted files, which a
-rerun adds. A worker killed mid-ingest loses nothing: the scheduler reruns its tasks on the
-others, a task whose worker died too often (``KilledWorker``) is submitted again, up to
-`RESUBMITS` times, and only then reported as failed. A reader error is a failure of that one
-file, reported by its message, never fatal.
+and stopped here). A worker only runs `indexer.ingest.prepare_task` (read the file, evaluate
+the feature set, which travels with each task as its dict, so a task depends on nothing a
+worker holds and a worker needs this package and the files at the same paths, not the
+database). The results stream back in completion order (``as_completed``) to the calling
+process, which holds the database's writer lock and hands each to the caller's store step
+(`indexer.ingest.Ingest.store`, the one ``mocap index`` uses in every mode).
+
+A worker killed mid-ingest loses nothing: the scheduler reruns the tasks it held on the other
+workers, and a task whose future fails anyway (``KilledWorker`` after the task's workers died
+too often, data lost with a worker, a cancelled future) is submitted again under a new key, up
+to `RESUBMITS` times, before the file is reported failed with the cluster's message. Only a
+file's own error (a `Failure` its worker returned) fails it at once.
 """
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .ingest import Failure, prepare_task
+
 __all__ = ["RESUBMITS", "ingest_on_cluster", "parse_cluster"]
 
-#: How many times a file whose task died with its workers is submitted again.
-RESUBMITS = 2
-_WORKER_FS: dict[str, Any] = {}
+#: How many times a file whose future failed for the cluster's sake is submitted again.
+RESUBMITS = 3
 
 
 def parse_cluster(spec: str) -> tuple[str, int]:
@@ -46,64 +50,49 @@ def parse_cluster(spec: str) -> tuple[str, int]:
     return spec, 0
 
 
-def _prepare(path: str, fs_dict: dict[str, Any], digest: str, options: dict[str, Any]) -> Any:
-    """Worker: read and evaluate one file; an error comes back as ``("error", message)``."""
-    from mocap_retrieval.indexer.feature_set import feature_set_from_dict
-    from mocap_retrieval.indexer.shard import prepare_file
-
-    try:
-        if digest not in _WORKER_FS:
-            _WORKER_FS[digest] = feature_set_from_dict(fs_dict)
-        return prepare_file(path, _WORKER_FS[digest], **options)
-    except Exception as exc:  # reader errors need not pickle: hand back their message
-        return ("error", str(exc) or type(exc).__name__)
-
-
 def ingest_on_cluster(
     cluster: str,
-    db: Any,
+    feature_set: Any,
     files: Sequence[Path],
     options_for: Callable[[Path], dict[str, Any]],
+    store: Callable[[Path, Any], None],
     *,
+    identities: dict[Path, Any] | None = None,
     on_done: Callable[[Path], None] | None = None,
-) -> tuple[int, int, list[dict[str, str]], int, int]:
-    """Read and evaluate `files` on the cluster; commit them to `db` here.
+) -> None:
+    """Read and evaluate `files` on the cluster; hand each result to `store` here.
 
     Parameters
     ----------
     cluster : str
         ``tcp://HOST:PORT`` of a running scheduler, or ``local:N``.
-    db : indexer.database.Database
-        Opened for writing (this process holds the writer lock).
+    feature_set : indexer.feature_set.FeatureSet
+        The database's feature set (sent to the workers as its dict).
     files : sequence of Path
-        Files not yet in `db`.
+        Files not yet in the database.
     options_for : callable
         Reader options of a file (``skeleton`` for AMC).
+    store : callable
+        ``store(path, result)`` with a `PreparedDocument` or a `Failure`, called in this
+        process once per file, in completion order (`indexer.ingest.Ingest.store`).
+    identities : dict, optional
+        Path -> `Identity` already computed by the caller's skip check.
     on_done : callable, optional
-        Called with each file once it is committed or failed (progress).
-
-    Returns
-    -------
-    added, skipped, failed, frames, segments
-        Documents added, files found already stored, ``[{"path", "error"}]``, frames and
-        segments added.
+        Called with each file after `store` (progress).
     """
     from distributed import Client, LocalCluster, as_completed
 
     address, n_local = parse_cluster(cluster)
-    fs = db.feature_set
-    fs_dict, digest = fs.to_dict(), fs.digest
+    fs_dict, digest = feature_set.to_dict(), feature_set.digest
+    ids = identities or {}
     local = LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
                          dashboard_address=None) if n_local else None  # fmt: skip
-    added = skipped = frames = segments = 0
-    failed: list[dict[str, str]] = []
     try:
         with Client(local if local is not None else address) as client:
-            fs_future = client.scatter(fs_dict, broadcast=True)
 
             def submit(f: Path, attempt: int) -> Any:
-                return client.submit(_prepare, str(f), fs_future, digest, options_for(f),
-                                     key=f"prepare-{digest[:8]}-{attempt}-{f}", retries=2,
+                return client.submit(prepare_task, str(f), fs_dict, digest, options_for(f),
+                                     ids.get(f), key=f"prepare-{digest[:8]}-{attempt}-{f}",
                                      pure=False)  # fmt: skip
 
             pending = {submit(f, 0): (f, 0) for f in files}
@@ -112,29 +101,19 @@ def ingest_on_cluster(
                 f, attempt = pending.pop(fut)
                 try:
                     prep = fut.result()
-                except Exception as exc:  # the task died with its workers (KilledWorker)
+                except (Exception, asyncio.CancelledError) as exc:  # lost with its workers
                     if attempt < RESUBMITS:
                         again = submit(f, attempt + 1)
                         pending[again] = (f, attempt + 1)
                         queue.add(again)
                         continue
-                    failed.append({"path": str(f), "error": f"{type(exc).__name__}: {exc}"})
-                    prep = None
+                    prep = Failure(f"lost on the cluster {attempt + 1} times "
+                                   f"({type(exc).__name__}: {exc})")  # fmt: skip
                 finally:
                     fut.release()
-                if isinstance(prep, tuple):
-                    failed.append({"path": str(f), "error": str(prep[1])})
-                elif prep is not None:
-                    doc, new = db.add_prepared(prep)
-                    if new:
-                        added += 1
-                        frames += int(prep.bits.shape[0])
-                        segments += db.document(doc).segments
-                    else:
-                        skipped += 1
+                store(f, prep)
                 if on_done is not None:
                     on_done(f)
     finally:
         if local is not None:
             local.close()
-    return added, skipped, failed, frames, segments

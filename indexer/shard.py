@@ -47,7 +47,7 @@ import numpy as np
 from . import _storage
 from .errors import DocumentNotFoundError
 from .feature_set import FeatureSet
-from .identity import bits_identity, file_identity
+from .identity import Identity, bits_identity, file_identity
 from .index import DefinitionMismatchError, Index
 from .labels import ensure_labels
 from .ranking import Progressions
@@ -165,14 +165,18 @@ class PreparedDocument:
 
 
 def prepare_file(
-    path: str | Path, feature_set: FeatureSet, **reader_options: Any
-) -> PreparedDocument:
+    path: str | Path, feature_set: FeatureSet, *, identity: Identity | None = None,
+    **reader_options: Any,
+) -> PreparedDocument:  # fmt: skip
     """Read a motion file and evaluate every feature of `feature_set` on it.
 
     Parameters
     ----------
     path : str or Path
     feature_set : FeatureSet
+    identity : Identity, optional
+        The file's identity with these options when the caller computed it already (a skip
+        check); it is computed here otherwise.
     **reader_options
         Passed to `mocap_retrieval.plugins.read_motion` (e.g. ``skeleton=``).
 
@@ -187,7 +191,7 @@ def prepare_file(
     from .features import evaluate_features
 
     path = Path(path)
-    ident = file_identity(path, reader_options)
+    ident = file_identity(path, reader_options) if identity is None else identity
     motion = read_motion(path, **reader_options)
     bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
     fmt = str(motion.source.get("format", path.suffix.lstrip(".")))

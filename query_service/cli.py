@@ -22,7 +22,6 @@ import importlib.util
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -108,29 +107,6 @@ def collect_files(paths: list[Path]) -> list[Path]:
         raise CommandError(str(exc)) from None
 
 
-_WORKER_FS: dict[str, Any] = {}
-
-
-def _prepare(path: str, db_path: str, options: dict[str, Any]) -> Any:
-    """Worker: read and evaluate one file (the database's feature set, loaded once a process)."""
-    from mocap_retrieval.indexer.database import stored_feature_set
-    from mocap_retrieval.indexer.shard import prepare_file
-
-    try:
-        if db_path not in _WORKER_FS:
-            _WORKER_FS[db_path] = stored_feature_set(Path(db_path))
-        return prepare_file(path, _WORKER_FS[db_path], **options)
-    except Exception as exc:  # reader errors need not pickle: hand back their message
-        return _Failure(_message(exc))
-
-
-class _Failure:
-    """A worker's failure, as its one-line message."""
-
-    def __init__(self, message: str) -> None:
-        self.message = message
-
-
 def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -> Any:
     """The database at `path` opened for writing, created (with `feature_set` and `shards`)
     when `path` holds none."""
@@ -153,8 +129,14 @@ def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -
 def cmd_index(args: argparse.Namespace) -> int:
     """``mocap index``."""
     from mocap_retrieval.indexer.identity import file_identity
+    from mocap_retrieval.indexer.ingest import Ingest, ingest_files
 
     if getattr(args, "server", None):
+        if getattr(args, "cluster", None):
+            raise CommandError(
+                "--cluster reads into a database this process opens; with --server the "
+                "service reads and stores the files itself (docs/cluster.md)"
+            )
         from ._cli_service import cmd_index_server
 
         return cmd_index_server(args, collect_files([args.db, *args.paths]))
@@ -168,84 +150,51 @@ def cmd_index(args: argparse.Namespace) -> int:
         options["skeleton"] = str(args.skeleton.resolve())
     if getattr(args, "mapping", None) is not None:
         options["mapping"] = str(args.mapping.resolve())
-    skipped = 0
+    ingest = Ingest(db)
     todo: list[Path] = []
-    failed: list[dict[str, str]] = []
+    identities: dict[Path, Any] = {}
     for f in files:
         try:
             ident = file_identity(f, _options_for(f, options))
         except OSError as exc:
-            failed.append({"path": str(f), "error": str(exc)})
+            ingest.failed.append({"path": str(f), "error": str(exc)})
             continue
         if db.shard_for(ident.doc).find_key(ident.key) is not None:
-            skipped += 1
+            ingest.skipped += 1
         else:
             todo.append(f)
-    added = frames = segments = 0
+            identities[f] = ident
     jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
     if jobs < 1:
         db.close()
         raise CommandError(f"--jobs must be at least 1, got {jobs}")
-    db_path = str(args.db)
 
     counted = 0
 
-    def last_frames() -> int:
-        """Frames added since the last call (the bar's frames/s)."""
+    def step(f: Path) -> None:
+        """Progress: one file done, with the frames added since the last step (frames/s)."""
         nonlocal counted
-        new, counted = frames - counted, frames
-        return new
-
-    def store(path: Path, prep: Any) -> None:
-        nonlocal added, frames, segments, skipped
-        if isinstance(prep, _Failure):
-            failed.append({"path": str(path), "error": prep.message})
-            return
-        doc, new = db.add_prepared(prep)
-        if new:
-            added += 1
-            frames += int(prep.bits.shape[0])
-            segments += db.document(doc).segments
-        else:
-            skipped += 1
+        new, counted = ingest.frames - counted, ingest.frames
+        bar.step(frames=new, label=f.name)
 
     bar = progress(len(todo), desc="index", unit="file", json=args.json)
     try:
         if getattr(args, "cluster", None):
             from mocap_retrieval.indexer.cluster import ingest_on_cluster
 
-            a, s, fl, fr, sg = ingest_on_cluster(
-                args.cluster, db, todo, lambda f: _options_for(f, options),
-                on_done=lambda f: bar.step(label=f.name),
-            )  # fmt: skip
-            added, skipped, frames, segments = added + a, skipped + s, frames + fr, segments + sg
-            failed.extend(fl)
-        elif jobs <= 1:
-            for f in todo:
-                try:
-                    store(f, _prepare(str(f), db_path, _options_for(f, options)))
-                except Exception as exc:  # one bad file is reported, never fatal
-                    failed.append({"path": str(f), "error": _message(exc)})
-                bar.step(frames=last_frames(), label=f.name)
+            ingest_on_cluster(args.cluster, db.feature_set, todo,
+                              lambda f: _options_for(f, options), ingest.store,
+                              identities=identities, on_done=step)  # fmt: skip
         else:
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
-                futures = {
-                    pool.submit(_prepare, str(f), db_path, _options_for(f, options)): f
-                    for f in todo
-                }
-                for fut in as_completed(futures):
-                    f = futures[fut]
-                    try:
-                        store(f, fut.result())
-                    except Exception as exc:  # one bad file is reported, never fatal
-                        failed.append({"path": str(f), "error": _message(exc)})
-                    bar.step(frames=last_frames(), label=f.name)
-        if added:
+            ingest_files(ingest, todo, lambda f: _options_for(f, options), jobs=jobs,
+                         identities=identities, on_done=step)  # fmt: skip
+        if ingest.added:
             db.save_snapshot()
     finally:
         bar.close()
         db.close()
-    failed = sorted(failed, key=lambda d: d["path"])
+    added, skipped, frames, segments = ingest.added, ingest.skipped, ingest.frames, ingest.segments
+    failed = sorted(ingest.failed, key=lambda d: d["path"])
     payload = {
         "added": added,
         "skipped": skipped,
@@ -270,12 +219,6 @@ def _options_for(path: Path, options: dict[str, Any]) -> dict[str, Any]:
     # --skeleton concerns AMC files only, --mapping BVH and C3D; readers reject unknown options
     suffix = path.suffix.lower()
     return {k: v for k, v in options.items() if suffix in _OPTION_FORMATS[k]}
-
-
-def _message(exc: BaseException) -> str:
-    if isinstance(exc, KeyError) and exc.args:
-        return str(exc.args[0])
-    return str(exc) or type(exc).__name__
 
 
 def _read_spec(spec: str) -> Any:

@@ -51,40 +51,49 @@ def test_cluster_ingest_stores_what_a_plain_index_stores(tmp_path: Path) -> None
 
 
 @pytest.mark.slow
-@pytest.mark.skip(
-    reason="flaky: in a fresh clone a killed worker lost 2 of 4 files to Dask lost-dependency "
-    "errors; the resubmit logic of indexer/cluster.py needs fixing (issue 15)"
-)
 def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
-    """One of two worker processes is killed (SIGKILL) when the first file is committed: the
-    scheduler reruns its work on the other; every file is stored once, none failed."""
+    """When the first file is stored, a worker process that holds a task is killed (SIGKILL):
+    its task is rerun (by the scheduler, or resubmitted), every file is stored once and none
+    failed."""
     import os
     import signal
 
     from distributed import Client, LocalCluster
     from mocap_retrieval.indexer.cluster import ingest_on_cluster
     from mocap_retrieval.indexer.feature_set import load_feature_set
+    from mocap_retrieval.indexer.ingest import Ingest
 
     files = sorted(SAMPLE.glob("*.amc"))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
-        pids = sorted(client.run(os.getpid).values())
+        pids = client.run(os.getpid)
         killed: list[int] = []
 
         def kill_one(_: Path) -> None:
-            if not killed:
-                killed.append(pids[0])
-                os.kill(pids[0], signal.SIGKILL)
+            if killed:
+                return
+            busy = [w for w, tasks in client.processing().items() if tasks]
+            victim = pids[busy[0]] if busy else sorted(pids.values())[0]
+            killed.append(len(busy))
+            os.kill(victim, signal.SIGKILL)
 
         db = Database.create(tmp_path / "db", load_feature_set(None))
         try:
-            added, skipped, failed, frames, _ = ingest_on_cluster(
-                cluster.scheduler_address, db, files, lambda f: {}, on_done=kill_one
-            )
+            ingest = Ingest(db)
+            ingest_on_cluster(cluster.scheduler_address, db.feature_set, files, lambda f: {},
+                              ingest.store, on_done=kill_one)  # fmt: skip
             docs = [d.doc for d in db.documents()]
         finally:
             db.close()
-    assert killed
-    assert (added, skipped, failed) == (4, 0, [])
+    assert killed and killed[0] >= 1, "no worker held a task when the first file was stored"
+    assert (ingest.added, ingest.skipped, ingest.failed) == (4, 0, [])
     assert len(docs) == len(set(docs)) == 4
-    assert frames == 7845  # the four takes' frames, as a plain `mocap index` counts them
+    assert ingest.frames == 7845  # the four takes' frames, as a plain `mocap index` counts them
+
+
+def test_cluster_with_server_is_refused(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
+                          str(SAMPLE), "--server", "127.0.0.1:1", "--cluster", "local:1"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode != 0
+    assert "--cluster" in out.stderr and "--server" in out.stderr

@@ -1,0 +1,152 @@
+"""Bulk ingest of motion files into a database opened for writing: one store step, any reader.
+
+Contract
+--------
+Reading and evaluating a file (`prepare_task`) runs wherever it is cheapest: in this process,
+in a pool of worker processes (`ingest_files`) or on a Dask cluster
+(`mocap_retrieval.indexer.cluster`). Every result comes back to the one process that holds
+the database's writer lock, and every driver hands it to the same `Ingest.store`, which adds
+it (`Database.add_prepared`) and keeps the counts ``mocap index`` reports. A file's own error
+(unreadable, rejected by its reader, refused by the shard) is a failure of that one file,
+reported by its one-line message, never fatal. Crash safety and idempotence are the
+database's: a file already stored is skipped by its content key.
+
+A worker needs only the feature set (sent as its dict, evaluated once a process by digest),
+the path and the reader options; a file's identity computed by the caller's skip check may
+travel with it, so that the file is hashed once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Failure", "Ingest", "failure_message", "ingest_files", "prepare_task"]
+
+_WORKER_FS: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A file that could not be read or evaluated, as its one-line message."""
+
+    message: str
+
+
+def failure_message(exc: BaseException) -> str:
+    """The one-line message of a file's error (a KeyError's own text, not its repr)."""
+    if isinstance(exc, KeyError) and exc.args:
+        return str(exc.args[0])
+    return str(exc) or type(exc).__name__
+
+
+def prepare_task(
+    path: str, fs_dict: dict[str, Any], digest: str, options: dict[str, Any],
+    identity: Any = None,
+) -> Any:  # fmt: skip
+    """Worker: read and evaluate one file; a `PreparedDocument`, or a `Failure`.
+
+    Parameters
+    ----------
+    path : str
+    fs_dict, digest : dict, str
+        The feature set as `FeatureSet.to_dict` and its digest (the cache key of this
+        process's evaluated feature set).
+    options : dict
+        Reader options of this file.
+    identity : indexer.identity.Identity, optional
+        The file's identity when the caller already computed it (saves hashing it again).
+    """
+    from mocap_retrieval.indexer.shard import prepare_file
+
+    try:
+        if digest not in _WORKER_FS:
+            from mocap_retrieval.indexer.feature_set import feature_set_from_dict
+
+            _WORKER_FS[digest] = feature_set_from_dict(fs_dict)
+        return prepare_file(path, _WORKER_FS[digest], identity=identity, **options)
+    except Exception as exc:  # reader errors need not pickle: hand back their message
+        return Failure(failure_message(exc))
+
+
+@dataclass
+class Ingest:
+    """The store step of ``mocap index``: adds prepared files to `db`, counts what happened.
+
+    Parameters
+    ----------
+    db : indexer.database.Database
+        Opened for writing by this process.
+    """
+
+    db: Any
+    added: int = 0
+    skipped: int = 0
+    frames: int = 0
+    segments: int = 0
+    failed: list[dict[str, str]] = field(default_factory=list)
+
+    def store(self, path: Path, prep: Any) -> None:
+        """Add one result (a `PreparedDocument` or a `Failure`) of file `path`."""
+        if isinstance(prep, Failure):
+            self.failed.append({"path": str(path), "error": prep.message})
+            return
+        try:
+            doc, new = self.db.add_prepared(prep)
+        except Exception as exc:  # e.g. a digest collision: that file fails, the run goes on
+            self.failed.append({"path": str(path), "error": failure_message(exc)})
+            return
+        if new:
+            self.added += 1
+            self.frames += int(prep.bits.shape[0])
+            self.segments += self.db.document(doc).segments
+        else:
+            self.skipped += 1
+
+
+def ingest_files(
+    ingest: Ingest,
+    files: Sequence[Path],
+    options_for: Callable[[Path], dict[str, Any]],
+    *,
+    jobs: int = 1,
+    identities: dict[Path, Any] | None = None,
+    on_done: Callable[[Path], None] | None = None,
+) -> None:
+    """Read and evaluate `files` here (``jobs=1``) or in `jobs` worker processes; store each
+    result with `ingest` in this process, in completion order.
+
+    Parameters
+    ----------
+    identities : dict, optional
+        Path -> `Identity` already computed (by the skip check).
+    on_done : callable, optional
+        Called with each file once it is stored or failed (progress).
+    """
+    fs = ingest.db.feature_set
+    fs_dict, digest = fs.to_dict(), fs.digest
+    ids = identities or {}
+    if jobs <= 1:
+        _WORKER_FS.setdefault(digest, fs)
+        for f in files:
+            ingest.store(f, prepare_task(str(f), fs_dict, digest, options_for(f), ids.get(f)))
+            if on_done is not None:
+                on_done(f)
+        return
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {
+            pool.submit(prepare_task, str(f), fs_dict, digest, options_for(f), ids.get(f)): f
+            for f in files
+        }
+        for fut in as_completed(futures):
+            f = futures[fut]
+            try:
+                prep = fut.result()
+            except Exception as exc:  # a worker process died (BrokenProcessPool)
+                prep = Failure(failure_message(exc))
+            ingest.store(f, prep)
+            if on_done is not None:
+                on_done(f)
