@@ -6,6 +6,13 @@ fsyncs it, renames it over the target and fsyncs the folder, so a reader sees ei
 complete file or the new complete file, never a torn one; a process killed mid-write leaves
 only a ``*.tmp`` file, which `clean_temporaries` removes. `read_bundle` checks the magic and
 raises `CorruptBundleError` (naming the file) for anything it cannot decode.
+
+`GroupSync` makes many files durable at once for bulk ingest: they are written and renamed
+without fsync (``durable=False``), their fsyncs run on a few threads as they arrive, whose
+journal commits the file system coalesces (one fsync costs milliseconds, a file's data far
+less), and `GroupSync.wait` returns once every file so far and its folder are on disk. A
+caller commits the catalogue rows naming those files only after `wait`, so a crash still
+leaves either complete files or files no row names.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +28,7 @@ import zstandard
 
 __all__ = [
     "CorruptBundleError",
+    "GroupSync",
     "clean_temporaries",
     "fsync_dir",
     "read_bundle",
@@ -28,7 +37,7 @@ __all__ = [
 ]
 
 _MAGIC = b"MOCAPBUNDLE1\n"
-_LEVEL = 3
+_LEVEL = 1  # zstd level: 1 costs a third of 3 and stores 1.6 % more (positions)
 TMP_SUFFIX = ".tmp"
 
 
@@ -57,21 +66,75 @@ def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
     return _MAGIC + zstandard.ZstdCompressor(level=_LEVEL).compress(buf.getvalue())
 
 
-def write_bundle(path: Path, arrays: Mapping[str, np.ndarray]) -> int:
-    """Write `arrays` to `path` atomically and durably; returns the file's size in bytes."""
-    return write_atomic(Path(path), encode_bundle(arrays))
+def write_bundle(path: Path, arrays: Mapping[str, np.ndarray], durable: bool = True) -> int:
+    """Write `arrays` to `path` atomically (and durably unless `durable` is false, see
+    `GroupSync`); returns the file's size in bytes."""
+    return write_atomic(Path(path), encode_bundle(arrays), durable)
 
 
-def write_atomic(path: Path, data: bytes) -> int:
-    """Write `data` to `path` atomically and durably; returns the number of bytes."""
+def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:
+    """Write `data` to `path` atomically (and durably unless `durable` is false, see
+    `GroupSync`); returns the number of bytes."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}{TMP_SUFFIX}")
     with open(tmp, "wb") as fh:
         fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
+        if durable:
+            fh.flush()
+            os.fsync(fh.fileno())
     os.replace(tmp, path)
-    fsync_dir(path.parent)
+    if durable:
+        fsync_dir(path.parent)
     return len(data)
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class GroupSync:
+    """The fsyncs of files written with ``durable=False``, run on `threads` threads.
+
+    Parameters
+    ----------
+    threads : int
+        Concurrent fsyncs (the file system batches concurrent ones into one journal commit).
+    """
+
+    def __init__(self, threads: int = 8) -> None:
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="fsync")
+        self._pending: list[Future[None]] = []
+        self._dirs: set[Path] = set()
+
+    def add(self, path: Path) -> None:
+        """Start making the file at `path` (already renamed into place) durable."""
+        self._pending.append(self._pool.submit(_fsync_file, Path(path)))
+        self._dirs.add(Path(path).parent)
+
+    def wait(self) -> None:
+        """Block until every file added so far, and the folders naming them, are on disk.
+
+        Raises
+        ------
+        OSError
+            When an fsync failed (the files must not be named by a committed row).
+        """
+        pending, self._pending = self._pending, []
+        for fut in pending:
+            fut.result()
+        dirs, self._dirs = self._dirs, set()
+        for d in sorted(dirs):
+            fsync_dir(d)
+
+    def close(self) -> None:
+        """`wait`, then stop the threads."""
+        try:
+            self.wait()
+        finally:
+            self._pool.shutdown()
 
 
 def read_bundle(path: Path) -> dict[str, np.ndarray]:

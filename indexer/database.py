@@ -26,10 +26,12 @@ never take it, so a served database can still be queried embedded.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
-from collections.abc import Callable, Mapping
+import time
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,11 @@ from .spec import Example, QuerySpec
 from .template_query import TemplateQuery, check_feature_set, parse_query
 
 __all__ = ["Database", "DatabaseError", "is_database", "is_legacy_database"]
+
+#: A `Database.group_commit` commits a shard's group at this many documents, or after
+#: `_GROUP_S` seconds: few fsync rounds, little lost to a crash.
+_GROUP_DOCS = 64
+_GROUP_S = 2.0
 
 FORMAT = "mocap-database"
 VERSION = 2
@@ -224,6 +231,7 @@ class Database:
         self.digest = feature_set.digest
         self.shards = shards
         self._lock = lock
+        self._group_t0: float | None = None  # monotonic s of the open group's start
 
     # -- lifecycle -----------------------------------------------------------------------
     @classmethod
@@ -277,7 +285,9 @@ class Database:
         lock = WriterLock(path, holder or "mocap") if write else None
         try:
             fs = stored_feature_set(path)
-            shards = [Shard.open(d, fs) for d in shard_dirs(path)]
+            # only the writer deletes files no committed row names: a reader opening while
+            # `mocap index` runs must not delete the files of its uncommitted group
+            shards = [Shard.open(d, fs, clean=write) for d in shard_dirs(path)]
         except BaseException:
             if lock is not None:
                 lock.close()
@@ -359,9 +369,42 @@ class Database:
         return self.shard_for(ident.doc).add_file(path, **reader_options)
 
     def add_prepared(self, prep: PreparedDocument) -> tuple[str, bool]:
-        """Store a `PreparedDocument` on its shard."""
+        """Store a `PreparedDocument` on its shard (in a `group_commit`: committed with its
+        group, every `_GROUP_DOCS` documents of a shard or `_GROUP_S` seconds)."""
         self._writable()
-        return self.shard_for(prep.doc).add_prepared(prep)
+        shard = self.shard_for(prep.doc)
+        out = shard.add_prepared(prep)
+        t0 = self._group_t0
+        due = t0 is not None and time.monotonic() - t0 >= _GROUP_S
+        if shard.uncommitted and (shard.uncommitted >= _GROUP_DOCS or due):
+            for s in self.shards:
+                s.commit_group()
+            self._group_t0 = time.monotonic()
+        return out
+
+    @contextlib.contextmanager
+    def group_commit(self) -> Iterator[None]:
+        """Bulk ingest: `add_prepared` commits documents in groups whose files are made
+        durable together (`_storage.GroupSync`), not one fsync'd transaction per document.
+
+        On exit, normal or not, every document added is committed. A process killed inside
+        loses at most the documents of the open groups (no row names a missing file); a rerun
+        adds them. Nothing but `add_prepared` may write the database meanwhile.
+        """
+        self._writable()
+        sync = _storage.GroupSync()
+        for s in self.shards:
+            s.begin_group(sync)
+        self._group_t0 = time.monotonic()
+        try:
+            yield
+        finally:
+            self._group_t0 = None
+            try:
+                for s in self.shards:
+                    s.commit_group(end=True)
+            finally:
+                sync.close()
 
     def add_bits(self, name: str, bits: np.ndarray, fps: float,
                  positions: np.ndarray | None = None) -> str:  # fmt: skip

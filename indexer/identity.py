@@ -41,16 +41,35 @@ class Identity:
         The content key (sha256 hex of file, options and skeleton content).
     options : str
         The reader options as stored: canonical JSON, paths as given.
+    skeleton : str, optional
+        The ASF an AMC file without a ``skeleton`` option was keyed with (found by its
+        reader's conventions), so that reading it need not search again.
     """
 
     sha256: str
     key: str
     options: str
+    skeleton: str | None = None
 
     @property
     def doc(self) -> str:
         """The document id: the key's first `DOC_ID_DIGITS` hex digits."""
         return self.key[:DOC_ID_DIGITS]
+
+
+_SKELETON_SHA: dict[tuple[str, int, int], str] = {}
+
+
+def _skeleton_sha256(path: Path) -> str:
+    """sha256 of a skeleton file, remembered by path, mtime and size (one ASF serves many
+    takes; a changed file is hashed again)."""
+    st = path.stat()
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _SKELETON_SHA:
+        if len(_SKELETON_SHA) > 1024:
+            _SKELETON_SHA.clear()
+        _SKELETON_SHA[key] = file_sha256(path)
+    return _SKELETON_SHA[key]
 
 
 def file_sha256(path: Path) -> str:
@@ -79,14 +98,16 @@ def file_identity(path: Path, options: Mapping[str, Any]) -> Identity:
     find by the CMU/HDM05 naming conventions.
     """
     skeleton = options.get("skeleton")
+    found = None
     if skeleton is None and path.suffix.lower() == ".amc":
         from mocap_retrieval.plugins.asfamc import find_skeleton
 
-        skeleton = find_skeleton(path)[0]
-    skel_sha = file_sha256(Path(skeleton)) if skeleton is not None else None
+        skeleton = found = find_skeleton(path)[0]
+    skel_sha = _skeleton_sha256(Path(skeleton)) if skeleton is not None else None
     sha = file_sha256(path)
     stored = json.dumps(dict(options), sort_keys=True, default=str)
-    return Identity(sha, content_key(sha, options, skel_sha), stored)
+    return Identity(sha, content_key(sha, options, skel_sha), stored,
+                    None if found is None else str(found))  # fmt: skip
 
 
 def bits_identity(packed: bytes, fps: float) -> Identity:

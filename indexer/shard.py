@@ -32,6 +32,7 @@ indexes use; it never leaves the shard.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sqlite3
@@ -192,7 +193,8 @@ def prepare_file(
 
     path = Path(path)
     ident = file_identity(path, reader_options) if identity is None else identity
-    motion = read_motion(path, **reader_options)
+    found = {} if ident.skeleton is None else {"skeleton": ident.skeleton}  # searched once
+    motion = read_motion(path, **(found | reader_options))
     bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
     fmt = str(motion.source.get("format", path.suffix.lstrip(".")))
     return PreparedDocument(
@@ -294,6 +296,8 @@ class Shard:
         self._docs: dict[int, Document] = {}  # row -> document
         self._rows: dict[str, int] = {}  # doc id -> row
         self._order: np.ndarray | None = None
+        self._group: _storage.GroupSync | None = None  # see group_commit
+        self.uncommitted = 0  # documents added in the open group transaction
         ensure_labels(conn)  # shards made before labels existed gain the table on open
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -335,8 +339,9 @@ class Shard:
         return cls(path, conn, feature_set)
 
     @classmethod
-    def open(cls, path: str | Path, feature_set: FeatureSet) -> Shard:
-        """Open an existing shard, cleaning up after interrupted writes.
+    def open(cls, path: str | Path, feature_set: FeatureSet, *, clean: bool = True) -> Shard:
+        """Open an existing shard, cleaning up after interrupted writes (unless not `clean`:
+        a reader beside a running writer).
 
         Raises
         ------
@@ -364,7 +369,7 @@ class Shard:
                 f"({feature_set.name!r}, {feature_set.digest[:12]}...) differs"
             )
         shard = cls(path, conn, feature_set)
-        shard._load()
+        shard._load(clean)
         return shard
 
     @staticmethod
@@ -393,7 +398,7 @@ class Shard:
         row = self._conn.execute("SELECT value FROM meta WHERE key='generation'").fetchone()
         return int(row[0])
 
-    def _load(self) -> None:
+    def _load(self, clean: bool = True) -> None:
         rows = self._conn.execute(
             f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
         ).fetchall()
@@ -402,13 +407,14 @@ class Shard:
         self._order = None
         docs_dir = self.path / _DOCS
         docs_dir.mkdir(exist_ok=True)
-        _storage.clean_temporaries(docs_dir)
-        _storage.clean_temporaries(self.path)
-        wanted = {f"{d.key}.bits" for d in self._docs.values()}
-        wanted |= {f"{d.key}.pos" for d in self._docs.values()}
-        for p in docs_dir.iterdir():
-            if p.name not in wanted:
-                p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
+        if clean:
+            _storage.clean_temporaries(docs_dir)
+            _storage.clean_temporaries(self.path)
+            wanted = {f"{d.key}.bits" for d in self._docs.values()}
+            wanted |= {f"{d.key}.pos" for d in self._docs.values()}
+            for p in docs_dir.iterdir():
+                if p.name not in wanted:
+                    p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
         if not self._load_snapshot():
             for row, info in list(self._docs.items()):
                 try:
@@ -561,6 +567,23 @@ class Shard:
             return existing, False
         return self.add_prepared(prepare_file(path, self.feature_set, **reader_options))
 
+    def begin_group(self, sync: _storage.GroupSync) -> None:
+        """Add documents in one transaction until `commit_group`: their files are made durable
+        by `sync` together (bulk ingest; a crash loses the uncommitted ones, a rerun adds them)."""
+        with self._lock:
+            self.commit_group()
+            self._group = sync
+
+    def commit_group(self, end: bool = False) -> None:
+        """Wait for the group's files, then commit its rows; `end`: leave group mode."""
+        with self._lock:
+            if self._group is not None and self._conn.in_transaction:
+                self._group.wait()
+                self._conn.commit()
+            self.uncommitted = 0
+            if end:
+                self._group = None
+
     def add_prepared(self, prep: PreparedDocument) -> tuple[str, bool]:
         """Store a `PreparedDocument` (see `add_file`)."""
         with self._lock:
@@ -577,19 +600,23 @@ class Shard:
                     f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
                     f"{prep.positions.shape[0]} frames x {len(self._all_ids)} features"
                 )
-            docs_dir = self.path / _DOCS
-            _storage.write_bundle(docs_dir / f"{prep.key}.bits", {"bits": _pack(prep.bits)})
-            _storage.write_bundle(
-                docs_dir / f"{prep.key}.pos",
-                {"positions": prep.positions, "joint_names": np.array(prep.joint_names)}
+            docs_dir, group = self.path / _DOCS, self._group
+            bundles = {
+                f"{prep.key}.bits": {"bits": _pack(prep.bits)},
+                f"{prep.key}.pos": {"positions": prep.positions,
+                                    "joint_names": np.array(prep.joint_names)}
                 | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]),
-            )
+            }  # fmt: skip
+            for name, arrays in bundles.items():
+                _storage.write_bundle(docs_dir / name, arrays, durable=group is None)
+                if group is not None:
+                    group.add(docs_dir / name)
             seg_counts = {
                 name: len(segment_codes(encode(prep.bits[:, cols])))  # cheap; stored for stats
                 for name, cols in self._cols.items()
             }
             hl = prep.hl if math.isfinite(prep.hl) else None
-            with self._conn:
+            with self._conn if group is None else contextlib.nullcontext():
                 cur = self._conn.execute(
                     "INSERT INTO documents (doc, path, sha256, key, format, frames, fps, hl, "
                     "added, options, joints, segments) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -609,6 +636,7 @@ class Shard:
             self._rows[prep.doc] = row
             self._order = None
             self._index_bits(row, prep.bits, prep.fps)
+            self.uncommitted += group is not None
             return prep.doc, True
 
     def add_bits(self, name: str, bits: np.ndarray, fps: float,

@@ -28,11 +28,17 @@ from __future__ import annotations
 import io
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .api import CANONICAL_JOINTS, CANONICAL_PARENTS, SourceSkeleton
+
+# scipy is imported where rotations are built, not here: `mocap` imports this module to
+# build its parser and every ingest imports it for `joint_convention`, and scipy.spatial
+# costs seconds of start-up
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 __all__ = [
     "FORMATS",
@@ -147,6 +153,8 @@ def _swing(rest: np.ndarray, cur: np.ndarray) -> Rotation:
         perp = np.cross(a[0], [1.0, 0, 0] if abs(a[0, 0]) < 0.9 else [0, 1.0, 0])
         q[opposite] = [*_unit(perp), 0.0]
     q[np.linalg.norm(q, axis=-1) < _EPS] = [0, 0, 0, 1]
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_quat(q)
 
 
@@ -172,6 +180,8 @@ def canonical_skeleton(positions: np.ndarray, joints: Sequence[str]) -> SourceSk
     ExportError
         When ``root`` is absent or there are no frames.
     """
+    from scipy.spatial.transform import Rotation
+
     joints = list(joints)
     if "root" not in joints or positions.shape[0] == 0:
         raise ExportError("the canonical skeleton needs the root joint and at least one frame")
@@ -253,6 +263,8 @@ def _euler(quats: np.ndarray, seq: str) -> np.ndarray:
     n, b = quats.shape[:2]
     q = np.asarray(quats, np.float64).reshape(-1, 4)
     q[np.linalg.norm(q, axis=1) < _EPS] = [0, 0, 0, 1]
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_quat(q).as_euler(seq, degrees=True).reshape(n, b, 3)
 
 

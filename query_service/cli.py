@@ -179,15 +179,16 @@ def cmd_index(args: argparse.Namespace) -> int:
 
     bar = progress(len(todo), desc="index", unit="file", json=args.json)
     try:
-        if getattr(args, "cluster", None):
-            from mocap_retrieval.indexer.cluster import ingest_on_cluster
+        with db.group_commit():  # files made durable together, rows committed in groups
+            if getattr(args, "cluster", None):
+                from mocap_retrieval.indexer.cluster import ingest_on_cluster
 
-            ingest_on_cluster(args.cluster, db.feature_set, todo,
-                              lambda f: _options_for(f, options), ingest.store,
-                              identities=identities, on_done=step)  # fmt: skip
-        else:
-            ingest_files(ingest, todo, lambda f: _options_for(f, options), jobs=jobs,
-                         identities=identities, on_done=step)  # fmt: skip
+                ingest_on_cluster(args.cluster, db.feature_set, todo,
+                                  lambda f: _options_for(f, options), ingest.store,
+                                  identities=identities, on_done=step)  # fmt: skip
+            else:
+                ingest_files(ingest, todo, lambda f: _options_for(f, options), jobs=jobs,
+                             identities=identities, on_done=step)  # fmt: skip
         if ingest.added:
             db.save_snapshot()
     finally:

@@ -13,7 +13,7 @@ import pytest
 from mocap_retrieval.indexer.cluster import parse_cluster
 from mocap_retrieval.indexer.database import Database
 
-pytest.importorskip("distributed")
+distributed = pytest.importorskip("distributed")
 SAMPLE = Path(__file__).resolve().parents[2] / "plugins" / "sample_data" / "cmu"
 
 
@@ -50,42 +50,50 @@ def test_cluster_ingest_stores_what_a_plain_index_stores(tmp_path: Path) -> None
     assert (again["added"], again["skipped"]) == (0, 4)
 
 
+class _KillFirstExecutor(distributed.WorkerPlugin):  # type: ignore[misc,name-defined]
+    """Dask worker plugin: the first worker (of the whole cluster, by an exclusive marker
+    file) to start executing a task kills itself with SIGKILL, mid-task."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def transition(self, key: object, start: str, finish: str, **kwargs: object) -> None:
+        import os
+        import signal
+
+        if finish != "executing":
+            return
+        try:
+            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 @pytest.mark.slow
 def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
-    """When the first file is stored, a worker process that holds a task is killed (SIGKILL):
-    its task is rerun (by the scheduler, or resubmitted), every file is stored once and none
-    failed."""
-    import os
-    import signal
-
+    """The first worker to start a task is killed (SIGKILL) while it runs it: the task is
+    rerun (by the scheduler on the other worker, or resubmitted), every file is stored once
+    and none failed."""
     from distributed import Client, LocalCluster
     from mocap_retrieval.indexer.cluster import ingest_on_cluster
     from mocap_retrieval.indexer.feature_set import load_feature_set
     from mocap_retrieval.indexer.ingest import Ingest
 
+    marker = tmp_path / "killed"
     files = sorted(SAMPLE.glob("*.amc"))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
-        pids = client.run(os.getpid)
-        killed: list[int] = []
-
-        def kill_one(_: Path) -> None:
-            if killed:
-                return
-            busy = [w for w, tasks in client.processing().items() if tasks]
-            victim = pids[busy[0]] if busy else sorted(pids.values())[0]
-            killed.append(len(busy))
-            os.kill(victim, signal.SIGKILL)
-
+        client.register_plugin(_KillFirstExecutor(str(marker)))
         db = Database.create(tmp_path / "db", load_feature_set(None))
         try:
             ingest = Ingest(db)
             ingest_on_cluster(cluster.scheduler_address, db.feature_set, files, lambda f: {},
-                              ingest.store, on_done=kill_one)  # fmt: skip
+                              ingest.store)  # fmt: skip
             docs = [d.doc for d in db.documents()]
         finally:
             db.close()
-    assert killed and killed[0] >= 1, "no worker held a task when the first file was stored"
+    assert marker.exists(), "no worker was killed"
     assert (ingest.added, ingest.skipped, ingest.failed) == (4, 0, [])
     assert len(docs) == len(set(docs)) == 4
     assert ingest.frames == 7845  # the four takes' frames, as a plain `mocap index` counts them

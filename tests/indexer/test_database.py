@@ -101,7 +101,11 @@ def test_interrupted_writes_leave_a_consistent_database(db: Database, tmp_path: 
     (root / "docs" / ".x.bits.123.tmp").write_bytes(b"torn")
     (root / "snapshot").write_bytes(b"garbage")  # a corrupt cache is ignored and rebuilt
     db.close()
-    db2 = Database.open(tmp_path / "db")
+    with Database.open(tmp_path / "db") as reader:  # a reader (beside a running writer)...
+        names = {p.name for p in (root / "docs").iterdir()}
+        assert "f" * 64 + ".bits" in names and ".x.bits.123.tmp" in names  # ...deletes nothing
+        assert len(reader) == 3
+    db2 = Database.open(tmp_path / "db", write=True)  # the writer cleans up
     names = {p.name for p in (root / "docs").iterdir()}
     assert not any(n.startswith("fff") or n.endswith(".tmp") for n in names)
     assert len(db2) == 3
@@ -110,6 +114,7 @@ def test_interrupted_writes_leave_a_consistent_database(db: Database, tmp_path: 
     # the catalogue is WAL-journaled
     mode = sqlite3.connect(root / "catalog.sqlite").execute("PRAGMA journal_mode").fetchone()
     assert mode[0] == "wal"
+    db2.close()
 
 
 def test_membership_of_ids_and_non_ids(db: Database) -> None:
