@@ -41,6 +41,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "mocap_retrieval.bench.bench_scale",
         "ingest, index size and latency from 0.15M to 10M frames",
     ),
+    "ingest": (
+        "mocap_retrieval.bench.bench_ingest",
+        "whole ingest of the shared AMC data, plain vs Dask, frames/s and per core",
+    ),
     "service": (
         "mocap_retrieval.bench.bench_service",
         "concurrent clients against the gRPC service",

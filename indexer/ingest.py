@@ -107,6 +107,14 @@ class Ingest:
             self.skipped += 1
 
 
+def _fork_context() -> Any:
+    """Fork where it is safe and the default (Linux): workers inherit the loaded kernels."""
+    import multiprocessing
+    import sys
+
+    return multiprocessing.get_context("fork") if sys.platform == "linux" else None
+
+
 def ingest_files(
     ingest: Ingest,
     files: Sequence[Path],
@@ -136,11 +144,22 @@ def ingest_files(
             if on_done is not None:
                 on_done(f)
         return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    # The first file is read here before the pool starts: its reader's modules and numba
+    # kernels (seconds of CPU a process) are then loaded once, and forked workers share them.
+    _WORKER_FS.setdefault(digest, fs)
+    first = files[0] if files else None
+    early = None
+    if first is not None:
+        early = prepare_task(str(first), fs_dict, digest, options_for(first), ids.get(first))
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=_fork_context()) as pool:
         futures = {
             pool.submit(prepare_task, str(f), fs_dict, digest, options_for(f), ids.get(f)): f
-            for f in files
+            for f in files[1:]
         }
+        if first is not None:
+            ingest.store(first, early)
+            if on_done is not None:
+                on_done(first)
         for fut in as_completed(futures):
             f = futures[fut]
             try:
