@@ -38,18 +38,12 @@ _REPO = Path(__file__).resolve().parents[1]
 #: Queries both databases must answer alike (example from the repo's sample take).
 _EXAMPLE = str(_REPO / "plugins/sample_data/cmu/13_29.amc")
 QUERIES: list[dict[str, Any]] = [
-    {
-        "example": {"path": _EXAMPLE, "start_s": 1, "end_s": 3},
-        "query": {"index": "lower", "features": ["F5", "F6"]},
-        "rank": True,
-        "limit": 50,
-    },
-    {
-        "example": {"path": _EXAMPLE, "start_s": 4, "end_s": 6},
-        "query": {"index": "upper", "features": ["F7", "F8", "F11", "F12"]},
-        "limit": 200,
-    },
-]
+    {"example": {"path": _EXAMPLE, "start_s": 1, "end_s": 3}, "query": q, "rank": rank,
+     "limit": 500}
+    for q in ({"index": "lower", "features": ["F5"]}, {"index": "upper", "features": ["F11"]},
+              {"index": "lower", "features": ["F5", "F6"]})
+    for rank in (False, True)
+]  # fmt: skip
 
 
 def amc_files(root: Path = SHARED_DATA) -> list[Path]:
