@@ -108,6 +108,7 @@ class GroupSync:
         self._pool = ThreadPoolExecutor(threads, thread_name_prefix="fsync")
         self._pending: list[Future[None]] = []
         self._dirs: set[Path] = set()
+        self._error: OSError | None = None
 
     def add(self, path: Path) -> None:
         """Start making the file at `path` (already renamed into place) durable."""
@@ -123,8 +124,13 @@ class GroupSync:
             When an fsync failed (the files must not be named by a committed row).
         """
         pending, self._pending = self._pending, []
-        for fut in pending:
-            fut.result()
+        try:
+            for fut in pending:
+                fut.result()
+        except OSError as exc:  # every later wait fails too: no commit may follow this one
+            self._error = exc
+        if self._error is not None:
+            raise self._error
         dirs, self._dirs = self._dirs, set()
         for d in sorted(dirs):
             fsync_dir(d)

@@ -94,11 +94,13 @@ class Ingest:
         if isinstance(prep, Failure):
             self.failed.append({"path": str(path), "error": prep.message})
             return
+        from mocap_retrieval.indexer.shard import ShardError
+
         try:
             doc, new = self.db.add_prepared(prep)
-        except Exception as exc:  # e.g. a digest collision: that file fails, the run goes on
+        except ShardError as exc:  # e.g. a digest collision: that file fails, the run goes on
             self.failed.append({"path": str(path), "error": failure_message(exc)})
-            return
+            return  # (an OSError, a disk that cannot store, ends the run)
         if new:
             self.added += 1
             self.frames += int(prep.bits.shape[0])

@@ -578,7 +578,11 @@ class Shard:
         """Wait for the group's files, then commit its rows; `end`: leave group mode."""
         with self._lock:
             if self._group is not None and self._conn.in_transaction:
-                self._group.wait()
+                try:
+                    self._group.wait()
+                except OSError:
+                    self._conn.rollback()  # rows naming files not on disk are never committed
+                    raise
                 self._conn.commit()
             self.uncommitted = 0
             if end:
