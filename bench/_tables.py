@@ -104,10 +104,11 @@ def _ingest(results: Path) -> str:
     """``results/ingest.json``: whole ingest of the shared AMC data, plain vs Dask."""
     d = _load(results, "ingest")
     m = d["meta"]
-    head = ["mode", "files (failed)", "frames", "wall s (after start-up)", "frames/s wall",
+    head = ["mode (repeat)", "files (failed)", "frames", "wall s (after start-up)", "frames/s wall",
             "CPU s", "frames per CPU s"]  # fmt: skip
     body = [
-        [r["mode"], f"{r['files']} ({r['failed']})", f"{r['frames']:,}",
+        [f"{r['mode']} ({r.get('repeat', 0) + 1})", f"{r['files']} ({r['failed']})",
+         f"{r['frames']:,}",
          f"{r['wall_s']:.1f} ({r['ingest_s']:.1f})", f"{r['fps_wall']:,}", f"{r['cpu_s']:.1f}",
          f"{r['fps_per_core']:,}"]
         for r in d["rows"]
@@ -117,7 +118,8 @@ def _ingest(results: Path) -> str:
         m["dask_same_documents_and_hits"]
     ]
     return _table(head, body) + (
-        f"\n{m['workers']} workers (`--jobs` / `local:N`). Dask gave {same} documents and "
+        f"\n{m['workers']} workers (`--jobs` / `local:N`); the modes alternate within each "
+        f"repeat. Dask gave {same} documents and "
         f"hits as plain ({m['documents_compared']} documents, {sum(m['hits_compared'])} hits "
         f"of {len(m['hits_compared'])} queries). Measured {d['machine']['date']}, load "
         f"average {load:.1f} on {d['machine']['cpus']} cores.\n"

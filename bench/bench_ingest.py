@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                             "cpu_s": r["cpu_s"], "ingest_s": p["seconds"], "added": p["added"],
                             "failed": len(p["failed"])})  # fmt: skip
                 rows.append({
-                    "mode": name, "files": len(files), "added": p["added"],
+                    "mode": name, "repeat": rep, "files": len(files), "added": p["added"],
                     "failed": len(p["failed"]), "frames": frames,
                     "wall_s": round(r["wall_s"], 2), "ingest_s": round(p["seconds"], 2),
                     "cpu_s": round(r["cpu_s"], 2),
