@@ -85,8 +85,16 @@ def ingest_on_cluster(
     address, n_local = parse_cluster(cluster)
     fs_dict, digest = feature_set.to_dict(), feature_set.digest
     ids = identities or {}
-    local = LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
-                         dashboard_address=None) if n_local else None  # fmt: skip
+    local = None
+    if n_local:
+        import dask
+
+        # every task goes to a worker at once (no queue on the scheduler, which runs in this
+        # process and shares its GIL with the store step): a worker starts its next file
+        # without waiting for the scheduler
+        with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+            local = LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
+                                 dashboard_address=None)  # fmt: skip
     try:
         with Client(local if local is not None else address) as client:
 
