@@ -17,11 +17,13 @@ A `mocap_retrieval.indexer.Database` is a folder of such shards; a shard server 
 Crash safety (a process killed at any instant leaves a consistent shard): a document's files
 are written first, each to a temporary file that is fsynced and renamed into place; only then
 is its catalogue row committed (one SQLite transaction, which also bumps the ``generation``
-counter). A document exists iff its row is committed. `Shard.open` deletes temporary files
-and document files without a committed row (an interrupted add, or the unlink after a
-committed remove). The snapshot is only a cache: it is used when its generation and
-feature-set digest match the catalogue's, else the indexes are rebuilt from the documents'
-bits and a fresh snapshot is written.
+counter). In a group (`begin_group`, bulk ingest) the files are renamed into place unsynced
+and the rows of many documents are committed in one transaction only after all their files
+are fsynced. A document exists iff its row is committed. `Shard.open` (for the writer: not
+with ``clean=False``) deletes temporary files and document files without a committed row (an
+interrupted add, or the unlink after a committed remove). The snapshot is only a cache: it
+is used when its generation and feature-set digest match the catalogue's, else the indexes
+are rebuilt from the documents' bits and a fresh snapshot is written.
 
 Documents are identified by content (`mocap_retrieval.indexer.identity`): the id is a
 prefix of the digest of the file's bytes, its reader options and its skeleton's bytes, so it
