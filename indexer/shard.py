@@ -17,11 +17,13 @@ A `mocap_retrieval.indexer.Database` is a folder of such shards; a shard server 
 Crash safety (a process killed at any instant leaves a consistent shard): a document's files
 are written first, each to a temporary file that is fsynced and renamed into place; only then
 is its catalogue row committed (one SQLite transaction, which also bumps the ``generation``
-counter). A document exists iff its row is committed. `Shard.open` deletes temporary files
-and document files without a committed row (an interrupted add, or the unlink after a
-committed remove). The snapshot is only a cache: it is used when its generation and
-feature-set digest match the catalogue's, else the indexes are rebuilt from the documents'
-bits and a fresh snapshot is written.
+counter). In a group (`begin_group`, bulk ingest) the files are renamed into place unsynced
+and the rows of many documents are committed in one transaction only after all their files
+are fsynced. A document exists iff its row is committed. `Shard.open` (for the writer: not
+with ``clean=False``) deletes temporary files and document files without a committed row (an
+interrupted add, or the unlink after a committed remove). The snapshot is only a cache: it
+is used when its generation and feature-set digest match the catalogue's, else the indexes
+are rebuilt from the documents' bits and a fresh snapshot is written.
 
 Documents are identified by content (`mocap_retrieval.indexer.identity`): the id is a
 prefix of the digest of the file's bytes, its reader options and its skeleton's bytes, so it
@@ -32,6 +34,7 @@ indexes use; it never leaves the shard.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sqlite3
@@ -47,7 +50,7 @@ import numpy as np
 from . import _storage
 from .errors import DocumentNotFoundError
 from .feature_set import FeatureSet
-from .identity import bits_identity, file_identity
+from .identity import Identity, bits_identity, file_identity
 from .index import DefinitionMismatchError, Index
 from .labels import ensure_labels
 from .ranking import Progressions
@@ -165,14 +168,18 @@ class PreparedDocument:
 
 
 def prepare_file(
-    path: str | Path, feature_set: FeatureSet, **reader_options: Any
-) -> PreparedDocument:
+    path: str | Path, feature_set: FeatureSet, *, identity: Identity | None = None,
+    **reader_options: Any,
+) -> PreparedDocument:  # fmt: skip
     """Read a motion file and evaluate every feature of `feature_set` on it.
 
     Parameters
     ----------
     path : str or Path
     feature_set : FeatureSet
+    identity : Identity, optional
+        The file's identity with these options when the caller computed it already (a skip
+        check); it is computed here otherwise.
     **reader_options
         Passed to `mocap_retrieval.plugins.read_motion` (e.g. ``skeleton=``).
 
@@ -187,8 +194,9 @@ def prepare_file(
     from .features import evaluate_features
 
     path = Path(path)
-    ident = file_identity(path, reader_options)
-    motion = read_motion(path, **reader_options)
+    ident = file_identity(path, reader_options) if identity is None else identity
+    found = {} if ident.skeleton is None else {"skeleton": ident.skeleton}  # searched once
+    motion = read_motion(path, **(found | reader_options))
     bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
     fmt = str(motion.source.get("format", path.suffix.lstrip(".")))
     return PreparedDocument(
@@ -290,6 +298,8 @@ class Shard:
         self._docs: dict[int, Document] = {}  # row -> document
         self._rows: dict[str, int] = {}  # doc id -> row
         self._order: np.ndarray | None = None
+        self._group: _storage.GroupSync | None = None  # see group_commit
+        self.uncommitted = 0  # documents added in the open group transaction
         ensure_labels(conn)  # shards made before labels existed gain the table on open
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -331,8 +341,9 @@ class Shard:
         return cls(path, conn, feature_set)
 
     @classmethod
-    def open(cls, path: str | Path, feature_set: FeatureSet) -> Shard:
-        """Open an existing shard, cleaning up after interrupted writes.
+    def open(cls, path: str | Path, feature_set: FeatureSet, *, clean: bool = True) -> Shard:
+        """Open an existing shard, cleaning up after interrupted writes (unless not `clean`:
+        a reader beside a running writer).
 
         Raises
         ------
@@ -360,7 +371,7 @@ class Shard:
                 f"({feature_set.name!r}, {feature_set.digest[:12]}...) differs"
             )
         shard = cls(path, conn, feature_set)
-        shard._load()
+        shard._load(clean)
         return shard
 
     @staticmethod
@@ -395,7 +406,7 @@ class Shard:
         with self._lock:
             return self._generation()
 
-    def _load(self) -> None:
+    def _load(self, clean: bool = True) -> None:
         rows = self._conn.execute(
             f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
         ).fetchall()
@@ -404,13 +415,14 @@ class Shard:
         self._order = None
         docs_dir = self.path / _DOCS
         docs_dir.mkdir(exist_ok=True)
-        _storage.clean_temporaries(docs_dir)
-        _storage.clean_temporaries(self.path)
-        wanted = {f"{d.key}.bits" for d in self._docs.values()}
-        wanted |= {f"{d.key}.pos" for d in self._docs.values()}
-        for p in docs_dir.iterdir():
-            if p.name not in wanted:
-                p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
+        if clean:
+            _storage.clean_temporaries(docs_dir)
+            _storage.clean_temporaries(self.path)
+            wanted = {f"{d.key}.bits" for d in self._docs.values()}
+            wanted |= {f"{d.key}.pos" for d in self._docs.values()}
+            for p in docs_dir.iterdir():
+                if p.name not in wanted:
+                    p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
         if not self._load_snapshot():
             for row, info in list(self._docs.items()):
                 try:
@@ -563,6 +575,27 @@ class Shard:
             return existing, False
         return self.add_prepared(prepare_file(path, self.feature_set, **reader_options))
 
+    def begin_group(self, sync: _storage.GroupSync) -> None:
+        """Add documents in one transaction until `commit_group`: their files are made durable
+        by `sync` together (bulk ingest; a crash loses the uncommitted ones, a rerun adds them)."""
+        with self._lock:
+            self.commit_group()
+            self._group = sync
+
+    def commit_group(self, end: bool = False) -> None:
+        """Wait for the group's files, then commit its rows; `end`: leave group mode."""
+        with self._lock:
+            if self._group is not None and self._conn.in_transaction:
+                try:
+                    self._group.wait()
+                except OSError:
+                    self._conn.rollback()  # rows naming files not on disk are never committed
+                    raise
+                self._conn.commit()
+            self.uncommitted = 0
+            if end:
+                self._group = None
+
     def add_prepared(self, prep: PreparedDocument) -> tuple[str, bool]:
         """Store a `PreparedDocument` (see `add_file`)."""
         with self._lock:
@@ -579,19 +612,23 @@ class Shard:
                     f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
                     f"{prep.positions.shape[0]} frames x {len(self._all_ids)} features"
                 )
-            docs_dir = self.path / _DOCS
-            _storage.write_bundle(docs_dir / f"{prep.key}.bits", {"bits": _pack(prep.bits)})
-            _storage.write_bundle(
-                docs_dir / f"{prep.key}.pos",
-                {"positions": prep.positions, "joint_names": np.array(prep.joint_names)}
+            docs_dir, group = self.path / _DOCS, self._group
+            bundles = {
+                f"{prep.key}.bits": {"bits": _pack(prep.bits)},
+                f"{prep.key}.pos": {"positions": prep.positions,
+                                    "joint_names": np.array(prep.joint_names)}
                 | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]),
-            )
+            }  # fmt: skip
+            for name, arrays in bundles.items():
+                _storage.write_bundle(docs_dir / name, arrays, durable=group is None)
+                if group is not None:
+                    group.add(docs_dir / name)
             seg_counts = {
                 name: len(segment_codes(encode(prep.bits[:, cols])))  # cheap; stored for stats
                 for name, cols in self._cols.items()
             }
             hl = prep.hl if math.isfinite(prep.hl) else None
-            with self._conn:
+            with self._conn if group is None else contextlib.nullcontext():
                 cur = self._conn.execute(
                     "INSERT INTO documents (doc, path, sha256, key, format, frames, fps, hl, "
                     "added, options, joints, segments) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -611,6 +648,7 @@ class Shard:
             self._rows[prep.doc] = row
             self._order = None
             self._index_bits(row, prep.bits, prep.fps)
+            self.uncommitted += group is not None
             return prep.doc, True
 
     def add_bits(self, name: str, bits: np.ndarray, fps: float,
