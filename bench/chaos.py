@@ -34,42 +34,21 @@ from pathlib import Path
 from typing import Any
 
 from mocap_retrieval.bench._report import report
+from mocap_retrieval.query_service._local import process_alive, shard_children
 
 __all__ = ["main"]
 
 
-def _children(parent: int) -> dict[str, int]:
-    """Shard name -> pid of the shard-server children of `parent` (from /proc)."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == parent and fields[0] != "Z" and b"--name" in cmd:
-            out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _serve(db: Path) -> tuple[subprocess.Popen[str], str]:
+def _serve(db: Path, log: Any = subprocess.DEVNULL) -> tuple[subprocess.Popen[str], str, float]:
+    """Start ``mocap serve DB``; returns the process, its address and the seconds it took."""
+    t = time.monotonic()
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(db), "--json"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
     assert proc.stdout is not None
     line = proc.stdout.readline()
     if not line:
         raise SystemExit(f"mocap serve did not start (status {proc.wait(timeout=30)})")
-    return proc, json.loads(line)["address"]
+    return proc, json.loads(line)["address"], time.monotonic() - t
 
 
 class _Workload:
@@ -84,6 +63,7 @@ class _Workload:
         self.address = ""
         self.acked: dict[str, str] = {}  # doc -> path
         self.counts = {"ingests": 0, "ingest_failed": 0, "queries": 0, "query_failed": 0}
+        self.busy = {"ingest": False, "query": False}  # a call in flight now
         self._k = 0
         self.errors: list[str] = []
         self._stop = threading.Event()
@@ -107,6 +87,7 @@ class _Workload:
             f = self.folder / f"take-{self._k:05d}.amc"
             f.write_bytes(self.source + f"# chaos {self._k}\n".encode())
             try:
+                self.busy["ingest"] = True
                 with Client(self.address, timeout_s=30) as c:
                     r = c.ingest_file(f, self.skeleton)
                 if r["outcome"] == "added":
@@ -116,6 +97,8 @@ class _Workload:
                 self.counts["ingest_failed"] += 1
                 self.errors.append(repr(exc)[:300])
                 self._stop.wait(0.2)
+            finally:
+                self.busy["ingest"] = False
 
     def _query(self) -> None:
         from mocap_retrieval.query_service.client import Client
@@ -125,6 +108,7 @@ class _Workload:
                 "query": {"index": "lower", "features": ["F3", "F4"]}, "limit": 10}  # fmt: skip
         while not self._stop.is_set():
             try:
+                self.busy["query"] = True
                 with Client(self.address, timeout_s=10) as c:
                     c.query(spec)
                 self.counts["queries"] += 1
@@ -132,6 +116,8 @@ class _Workload:
                 self.counts["query_failed"] += 1
                 self.errors.append(repr(exc)[:300])
                 self._stop.wait(0.2)
+            finally:
+                self.busy["query"] = False
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -140,12 +126,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--front-door-share", type=float, default=0.3,
                    help="share of the kills aimed at the front door")  # fmt: skip
+    p.add_argument("--log", type=Path, help="append the services' stderr to this file")
     args = p.parse_args(argv)
     rng = random.Random(args.seed)
     from mocap_retrieval.indexer.database import Database
 
     t0 = time.perf_counter()
-    kills = {"shard": 0, "frontdoor": 0}
+    kills = {"shard": 0, "frontdoor": 0, "during_ingest": 0, "during_query": 0}
+    # seconds from a kill to the next acknowledged ingest, by target; a front-door start
+    recover_s: dict[str, list[float]] = {"shard": [], "frontdoor": []}
+    serve_s: list[float] = []
+    last: tuple[str, float] | None = None
+    log_file = open(args.log, "a") if args.log else None
+    log: Any = log_file if log_file is not None else subprocess.DEVNULL
     orphans: list[int] = []
     exit_s: list[float] = []  # how long the shards took to exit after their front door
     with tempfile.TemporaryDirectory(prefix="bench-chaos-") as tmp:
@@ -153,7 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         Database.create(db, shards=2).close()
         files = Path(tmp) / "files"
         files.mkdir()
-        proc, address = _serve(db)
+        proc, address, took = _serve(db, log)
+        serve_s.append(took)
         work = _Workload(files)
         work.address = address
         work.start()
@@ -165,8 +159,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 t_wait = time.monotonic()
                 while work.counts["ingests"] == done and time.monotonic() < t_wait + 120:
                     time.sleep(0.1)
+                if last is not None:
+                    recover_s[last[0]].append(time.monotonic() - last[1])
                 time.sleep(rng.uniform(0.0, 2.0))
-                shards = _children(proc.pid)
+                shards = shard_children(proc.pid)
+                kills["during_ingest"] += work.busy["ingest"]
+                kills["during_query"] += work.busy["query"]
+                last_kill = time.monotonic()
                 if rng.random() < args.front_door_share or not shards:
                     proc.kill()
                     proc.wait(timeout=30)
@@ -174,21 +173,27 @@ def main(argv: Sequence[str] | None = None) -> int:
                     # a shard the service was just restarting notices only once its imports
                     # are done (seconds on a loaded machine): allow a minute
                     t_kill = time.monotonic()
-                    while any(map(_alive, shards.values())) and time.monotonic() < t_kill + 60:
+                    while (any(map(process_alive, shards.values()))
+                           and time.monotonic() < t_kill + 60):  # fmt: skip
                         time.sleep(0.05)
                     exit_s.append(time.monotonic() - t_kill)
-                    orphans += [pid for pid in shards.values() if _alive(pid)]
+                    orphans += [pid for pid in shards.values() if process_alive(pid)]
                     for pid in orphans:  # so the restart can lock the folders again
                         subprocess.run(["kill", "-9", str(pid)], check=False)
-                    proc, work.address = _serve(db)
+                    proc, work.address, took = _serve(db, log)
+                    serve_s.append(took)
+                    last = ("frontdoor", last_kill)
                 else:
                     pid = rng.choice(list(shards.values()))
                     subprocess.run(["kill", "-9", str(pid)], check=False)
                     kills["shard"] += 1
+                    last = ("shard", last_kill)
         finally:
             work.stop()
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=60)
+            if log_file is not None:
+                log_file.close()
         with Database.open(db) as d:
             ids = [doc.doc for shard in d.shards for doc in shard.documents()]
             paths = [doc.path for shard in d.shards for doc in shard.documents()]
@@ -202,8 +207,17 @@ def main(argv: Sequence[str] | None = None) -> int:
            meta={"seconds": time.perf_counter() - t0, "seed": args.seed,
                  "lost_docs": lost[:20], "orphan_pids": orphans,
                  "shard_exit_s_max": max(exit_s, default=0.0),
+                 "serve_start_s": _spread(serve_s),
+                 "recovery_s": {k: _spread(v) for k, v in recover_s.items()},
                  "errors": dict(Counter(e[:90] for e in work.errors).most_common(8))})  # fmt: skip
     return 1 if lost or duplicated or orphans else 0
+
+
+def _spread(values: list[float]) -> dict[str, float]:
+    """Median and max of `values` (seconds), rounded; zeros when empty."""
+    v = sorted(values)
+    return {"n": len(v), "median": round(v[len(v) // 2], 2) if v else 0.0,
+            "max": round(v[-1], 2) if v else 0.0}  # fmt: skip
 
 
 if __name__ == "__main__":  # pragma: no cover

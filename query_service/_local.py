@@ -27,12 +27,48 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["LocalShard", "LocalShards"]
+__all__ = ["LocalShard", "LocalShards", "process_alive", "shard_children"]
 
 log = logging.getLogger(__name__)
 
 MAX_RESTARTS = 5
 START_TIMEOUT_S = 60.0
+
+_SHARD_MODULE = b"mocap_retrieval.indexer.rpc.shard_server"
+
+
+def shard_children(parent: int) -> dict[str, int]:
+    """Shard name -> pid of the live shard-server children of process `parent` (Linux /proc).
+
+    The one listing of a service's shard processes (supervision checks, ``bench chaos``, the
+    service tests); a child counts when its command line runs this package's shard server
+    with ``--name``, and zombies do not count. Empty where there is no ``/proc``.
+    """
+    out: dict[str, int] = {}
+    try:
+        entries = list(Path("/proc").iterdir())
+    except OSError:
+        return out
+    for d in entries:
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:  # gone meanwhile
+            continue
+        state, ppid = stat.rsplit(")", 1)[1].split()[:2]
+        if int(ppid) == parent and state != "Z" and _SHARD_MODULE in cmd and b"--name" in cmd:
+            out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
+    return out
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie (Linux /proc)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 @dataclass

@@ -94,24 +94,6 @@ def serve(tmp_path: Path) -> Iterator[Any]:
         assert s.stop() == 0
 
 
-def shard_pids(parent: int) -> dict[str, int]:
-    """Shard name -> pid of the ``indexer.rpc.shard_server`` children of a process (from /proc)."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        server = b"mocap_retrieval.indexer.rpc.shard_server"
-        if ppid == parent and server in cmd and b"--name" in cmd:
-            out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
-    return out
-
-
 def wait_until(pred: Any, timeout: float, step: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

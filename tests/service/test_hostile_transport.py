@@ -23,10 +23,11 @@ from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
 from mocap_retrieval.indexer.rpc import Transport, budget
 from mocap_retrieval.indexer.rpc._transport import error_info
+from mocap_retrieval.query_service._local import process_alive, shard_children
 from mocap_retrieval.query_service.client import Client
 from mocap_retrieval.query_service.config import config_from_mapping
 
-from .conftest import CMU, JJ_SPEC, Served, kill, make_database, shard_pids, wait_until
+from .conftest import CMU, JJ_SPEC, Served, kill, make_database, wait_until
 
 WAIT = 60.0  # the bound of every client-side wait (not an expectation of speed)
 
@@ -184,11 +185,11 @@ def test_calls_without_a_deadline_succeed(db: Path, serve: Any, tmp_path: Path) 
 # ------------------------------------------------------------------ processes
 def test_killing_the_front_door_takes_its_shards_down(db: Path) -> None:
     svc = Served(db, None)
-    pids = shard_pids(svc.proc.pid)
+    pids = shard_children(svc.proc.pid)
     assert len(pids) == 2
     kill(svc.proc.pid)
     svc.proc.wait(timeout=WAIT)
-    assert wait_until(lambda: not any(_alive(p) for p in pids.values()), WAIT), pids
+    assert wait_until(lambda: not any(process_alive(p) for p in pids.values()), WAIT), pids
     # the folders are free again: a new service serves them
     again = Served(db, None)
     try:
@@ -213,11 +214,3 @@ def test_a_second_server_on_a_locked_shard_folder_is_refused(db: Path, tmp_path:
     finally:
         first.terminate()
         first.wait(timeout=WAIT)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
