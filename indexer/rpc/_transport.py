@@ -274,17 +274,22 @@ class _Malformed:
 
 
 class MalformedRequestInterceptor(grpc.ServerInterceptor):
-    """Answers a request that does not parse as its message INVALID_ARGUMENT (not INTERNAL).
+    """Answers a request message that does not parse INVALID_ARGUMENT ``MALFORMED_REQUEST``.
 
-    Unary requests only: a stream's messages are parsed as the servicer reads them.
+    grpc's own deserializer failure is INTERNAL "Exception deserializing request!" (and a
+    logged traceback), which blames the server. Here the deserializer never raises: a message
+    that does not parse becomes a marker, and the call is refused with the method named.
+    A unary request is refused before the servicer runs; in a client stream (``IngestMotion``,
+    ``IngestFile``) the servicer's next read raises the `MocapError`, which the servicer's
+    `handle_errors` turns into the status like any other client error. Used by both servers
+    (`build_server`).
     """
 
     def intercept_service(self, continuation: Any, handler_call_details: Any) -> Any:
         handler = continuation(handler_call_details)
-        if handler is None or handler.request_streaming or handler.request_deserializer is None:
+        if handler is None or handler.request_deserializer is None:
             return handler
         parse = handler.request_deserializer
-        behaviour = handler.unary_stream if handler.response_streaming else handler.unary_unary
         method = handler_call_details.method.rsplit("/", 1)[-1]
 
         def deserialize(data: bytes) -> Any:
@@ -293,26 +298,50 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
             except Exception as exc:  # DecodeError, or any parser failure
                 return _Malformed(exc)
 
-        def run(request: Any, context: grpc.ServicerContext) -> Any:
-            if isinstance(request, _Malformed):
-                err = MocapError(
-                    f"the {method} request is not a valid protobuf message: {request.error}",
-                    method=method,
-                    error=request.error,
-                )
-                context.abort_with_status(to_status(err))
-            return behaviour(request, context)
+        def refusal(bad: _Malformed) -> MocapError:
+            return MocapError(
+                f"the {method} request is not a valid protobuf message: {bad.error}",
+                method=method,
+                error=bad.error,
+            )
 
-        make = (
-            grpc.unary_stream_rpc_method_handler
-            if handler.response_streaming
-            else grpc.unary_unary_rpc_method_handler
-        )
+        kind = (handler.request_streaming, handler.response_streaming)
+        name, make = _HANDLER_KINDS[kind]
+        behaviour = getattr(handler, name)
+        if handler.request_streaming:
+
+            def checked(messages: Iterator[Any]) -> Iterator[Any]:
+                for message in messages:
+                    if isinstance(message, _Malformed):
+                        raise refusal(message)
+                    yield message
+
+            def run_stream(request_iterator: Any, context: grpc.ServicerContext) -> Any:
+                return behaviour(checked(request_iterator), context)
+
+            run: Callable[..., Any] = run_stream
+        else:
+
+            def run_unary(request: Any, context: grpc.ServicerContext) -> Any:
+                if isinstance(request, _Malformed):
+                    context.abort_with_status(to_status(refusal(request)))
+                return behaviour(request, context)
+
+            run = run_unary
         return make(
             run,
             request_deserializer=deserialize,
             response_serializer=handler.response_serializer,
         )
+
+
+#: (request streaming, response streaming) -> the handler's attribute and its factory.
+_HANDLER_KINDS: Mapping[tuple[bool, bool], tuple[str, Callable[..., Any]]] = {
+    (False, False): ("unary_unary", grpc.unary_unary_rpc_method_handler),
+    (False, True): ("unary_stream", grpc.unary_stream_rpc_method_handler),
+    (True, False): ("stream_unary", grpc.stream_unary_rpc_method_handler),
+    (True, True): ("stream_stream", grpc.stream_stream_rpc_method_handler),
+}
 
 
 def _aborting_handler(handler: Any, err: MocapError) -> Any:
@@ -322,13 +351,7 @@ def _aborting_handler(handler: Any, err: MocapError) -> Any:
     def abort(_request: Any, context: grpc.ServicerContext) -> Any:
         context.abort_with_status(to_status(err))
 
-    kind = (handler.request_streaming, handler.response_streaming)
-    make = {
-        (False, False): grpc.unary_unary_rpc_method_handler,
-        (False, True): grpc.unary_stream_rpc_method_handler,
-        (True, False): grpc.stream_unary_rpc_method_handler,
-        (True, True): grpc.stream_stream_rpc_method_handler,
-    }[kind]
+    make = _HANDLER_KINDS[(handler.request_streaming, handler.response_streaming)][1]
     return make(
         abort,
         request_deserializer=handler.request_deserializer,

@@ -41,9 +41,13 @@ def mocap(*args: str, timeout: float = 120.0, check: bool = True) -> subprocess.
 
 
 class Served:
-    """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed."""
+    """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed.
 
-    def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = ()) -> None:
+    With `log`, the service's stderr (its shards' too: they inherit it) goes to that file.
+    """
+
+    def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = (),
+                 log: Path | None = None) -> None:  # fmt: skip
         args = [
             sys.executable,
             "-m",
@@ -56,7 +60,10 @@ class Served:
         ]
         if shards is not None:
             args += ["--shards", str(shards)]
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+        err = None if log is None else open(log, "ab")  # the child holds it open
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True)
+        if err is not None:
+            err.close()
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()  # bounded: serve prints or exits within its start
         if not line:

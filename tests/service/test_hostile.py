@@ -18,11 +18,13 @@ import grpc
 import pytest
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
+from mocap.shard.v1 import shard_pb2 as spb
 
 from .conftest import CMU, JJ_SPEC, Served
 
 SMALL = CMU / "16_01.amc"  # 258 KB: under every limit below
 ASF = CMU / "16.asf"
+SHARD_TOKEN = "hostile-shard-token"
 
 
 @pytest.fixture(scope="module")
@@ -40,19 +42,22 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     (root / "lonely.amc").write_bytes(SMALL.read_bytes())
     config = base / "service.toml"
     config.write_text(
-        f'[service]\nroots = ["{root}"]\n\n[limits]\nmax_example_bytes = 1048576\n'
+        f'[service]\nroots = ["{root}"]\nshard_token = "{SHARD_TOKEN}"\n\n'
+        "[limits]\nmax_example_bytes = 1048576\n"
         "max_inflight_bytes = 8388608\nmax_ingest_bytes = 1048576\n\n"
         '[[shards]]\nname = "shard-0"\npath = "db/shard-0"\n\n'
         '[[shards]]\nname = "shard-1"\npath = "db/shard-1"\n',
         encoding="utf-8",
     )
-    served = Served(base / "db", None, ["--config", str(config)])
+    log = base / "serve.log"
+    served = Served(base / "db", None, ["--config", str(config)], log=log)
     try:
         from mocap_retrieval.query_service.client import Client
 
         with Client(served.address, timeout_s=60.0) as c:
             assert c.ingest_file(SMALL)["outcome"] == "added"
-        yield {"address": served.address, "root": root, "outside": outside, "base": base}
+        yield {"address": served.address, "root": root, "outside": outside, "base": base,
+               "shards": served.shard_addresses, "log": log}  # fmt: skip
     finally:
         assert served.stop() == 0
 
@@ -268,6 +273,47 @@ def test_9_client_errors_are_client_errors_with_short_clean_messages(
         qpb.IngestMotionRequest(chunk=b"HIER\n\n"),
     ])), grpc.StatusCode.INVALID_ARGUMENT, "BAD_MOTION_FILE")  # fmt: skip
     assert "uploads" not in err.message and str(svc["base"]) not in err.message
+    _good(client)
+
+
+def test_9_non_protobuf_messages_are_invalid_argument_on_every_kind_of_call(
+    svc: dict[str, Any], client: Any
+) -> None:
+    """Bytes that are no request message, unary and inside a client stream, at both servers."""
+    from mocap_retrieval.indexer.rpc import call_metadata, error_info
+
+    garbage = b"\xff\xff\xff\xff"
+    header = qpb.IngestMotionRequest(header=cpb.FileHeader(path="a.amc", size=4))
+    front = ("/mocap.query.v1.MotionSearch/", svc["address"], client.metadata)
+    shard = ("/mocap.shard.v1.Shard/", svc["shards"][0], call_metadata(SHARD_TOKEN))
+    shard_header = spb.IngestFileRequest(header=cpb.FileHeader(path="a.amc", size=4))
+    calls = [
+        (front, "IngestMotion", "stream_unary", [garbage]),
+        # a good header, then a message that is not one: refused when the stream reaches it
+        (front, "IngestMotion", "stream_unary", [header.SerializeToString(), garbage]),
+        (front, "StreamPoses", "unary_stream", garbage),
+        (front, "GetMotion", "unary_unary", garbage),
+        (shard, "IngestFile", "stream_unary", [shard_header.SerializeToString(), garbage]),
+        (shard, "StreamPoses", "unary_stream", garbage),
+        (shard, "SearchShard", "unary_unary", garbage),
+    ]
+    for (service, address, md), method, kind, payload in calls:
+        with grpc.insecure_channel(address) as channel:
+            raw = getattr(channel, kind)(service + method, request_serializer=lambda b: b,
+                                         response_deserializer=lambda b: b)  # fmt: skip
+            with pytest.raises(grpc.RpcError) as info:
+                out = raw(iter(payload) if isinstance(payload, list) else payload,
+                          timeout=30, metadata=md)  # fmt: skip
+                if kind == "unary_stream":
+                    list(out)
+            err = info.value
+            assert err.code() == grpc.StatusCode.INVALID_ARGUMENT, (method, err.details())
+            reason = error_info(err)
+            assert reason is not None and reason.reason == "MALFORMED_REQUEST", method
+            assert f"the {method} request is not a valid protobuf message" in err.details()
+            assert len(err.details()) <= 500
+    log = svc["log"].read_text(errors="replace")
+    assert "Traceback" not in log and "deserializ" not in log, log[-2000:]
     _good(client)
 
 
