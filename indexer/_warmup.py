@@ -8,18 +8,52 @@ deadline; a shard server calls this before it reports ready, so no client waits 
 compiler. With the cache warm it takes a fraction of a second. The index arrays a query reads
 are built the same way whatever the database holds, so the kernels compiled here are the ones
 real queries use.
+
+`kernels_cached` tells whether a warm-up already ran against the current sources (a stamp
+that `warm_up` writes beside numba's cache, keyed by the Python and numba versions and the
+size and mtime of every source file of the package, as numba keys its own cache): the front
+door of ``mocap serve`` warms up only when it is false, so a restart does not pay for a
+warm-up whose kernels are all on disk (about 1.5 CPU-seconds; the shards load them anyway).
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import sys
 import tempfile
 import time
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["warm_up"]
+__all__ = ["kernels_cached", "warm_up"]
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def _stamp() -> Path:
+    """The warm-up stamp: in ``$NUMBA_CACHE_DIR`` if set, else the package's __pycache__."""
+    h = hashlib.sha256(sys.version.encode())
+    try:
+        h.update(metadata.version("numba").encode())
+    except metadata.PackageNotFoundError:
+        pass
+    for f in sorted(_PACKAGE.rglob("*.py")):
+        st = f.stat()
+        h.update(f"{f.relative_to(_PACKAGE)}:{st.st_mtime_ns}:{st.st_size}\n".encode())
+    folder = os.environ.get("NUMBA_CACHE_DIR") or str(_PACKAGE / "__pycache__")
+    return Path(folder) / f"mocap-warm-{h.hexdigest()[:16]}"
+
+
+def kernels_cached() -> bool:
+    """Whether `warm_up` already compiled the kernels of these sources into numba's cache."""
+    try:
+        return _stamp().is_file()
+    except OSError:
+        return False
 
 
 def warm_up(feature_set: Any = None) -> float:
@@ -58,4 +92,10 @@ def warm_up(feature_set: Any = None) -> float:
                 pass  # an example without a constraining column: the kernels it reached compiled
         finally:
             db.close()
+    try:
+        stamp = _stamp()
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.touch()
+    except OSError:  # a read-only install: every start warms up, as without the stamp
+        pass
     return time.perf_counter() - t0

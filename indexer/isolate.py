@@ -100,7 +100,10 @@ def _child(
     except Exception:  # an exception that does not (un)pickle: its type and text do
         failed = result[1]
         blob = pickle.dumps(("error", RuntimeError(f"{type(failed).__name__}: {failed}")))
-    conn.send_bytes(blob)
+    try:
+        conn.send_bytes(blob)
+    except (BrokenPipeError, ConnectionResetError):
+        pass  # the parent is gone (killed) or gave up on this child: nobody to tell
     conn.close()
 
 

@@ -240,10 +240,12 @@ class Running:
         local = [(s.name, s.path) for s in cfg.shards if s.path is not None]
         if local:
             # compile the query kernels once, here, into numba's on-disk cache: the local shards
-            # then load them (each warms up too) instead of all compiling them at once
-            from mocap_retrieval.indexer._warmup import warm_up
+            # then load them (each warms up too) instead of all compiling them at once; skipped
+            # when an earlier warm-up left them there (a restart)
+            from mocap_retrieval.indexer._warmup import kernels_cached, warm_up
 
-            warm_up(fs)
+            if not kernels_cached():
+                warm_up(fs)
         lim = cfg.limits
         extra = ["--feature-set", str(definition),
                  "--max-example-frames", str(lim.max_example_frames),
