@@ -10,9 +10,10 @@ Contract
   default, and grpc reports an unbounded one as a huge number) gets the configured default
   timeout; a non-finite or non-positive configured value is refused at load time.
 - `StreamGate` is a server interceptor that bounds the *streaming* calls (``StreamPoses``,
-  ``IngestMotion``, ``IngestFile``) per client host and in total, and refuses any new call
+  ``IngestMotion``, ``IngestFile``) per client and in total, and refuses any new call
   with ``RESOURCE_EXHAUSTED`` / ``SERVER_BUSY`` when the process is within ``fd_headroom``
-  file descriptors of its limit.
+  file descriptors of its limit. A client is its bearer token when the server has tokens
+  (behind NAT a whole studio is one host), else its host (`client_key`).
 - `raise_nofile_limit` raises ``RLIMIT_NOFILE`` soft to hard at a server's start.
 
 Why bounds and not ``grpc.aio``: the synchronous server runs each call on a pool thread and a
@@ -30,6 +31,7 @@ two methods; `bench service --hostile` measures the bounded design.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import resource
@@ -50,6 +52,7 @@ __all__ = [
     "StreamGate",
     "Transport",
     "budget",
+    "client_key",
     "open_fds",
     "raise_nofile_limit",
 ]
@@ -94,7 +97,8 @@ class Transport:
     max_streams : int
         Streaming calls running at once on the server (0: a quarter of the worker threads).
     max_streams_per_client : int
-        Streaming calls at once from one client host (0: `max_streams`).
+        Streaming calls at once from one client (0: `max_streams`): one bearer token when
+        the server has tokens, else one host (`client_key`).
     max_concurrent_streams : int
         HTTP/2 streams (calls) per connection.
     max_concurrent_rpcs : int
@@ -203,26 +207,31 @@ def _busy(message: str, **metadata: Any) -> MocapError:
 
 
 class StreamGate(grpc.ServerInterceptor):
-    """Bounds streaming calls per client host and in total; refuses work near the fd limit.
+    """Bounds streaming calls per client and in total; refuses work near the fd limit.
 
     Parameters
     ----------
     total, per_client : int
-        Streaming calls at once in all and from one host (the peer's address without port).
+        Streaming calls at once in all and from one client (`client_key`).
     fd_headroom : int
         Refuse new calls when ``RLIMIT_NOFILE - open fds`` is below this (checked at most
         every 0.2 s: listing ``/proc/self/fd`` costs ~1 ms at 5,000 descriptors).
     abort : callable
         ``abort(context, MocapError)``: the transport's rich-status abort.
+    by_token : bool
+        Key clients by their bearer token (the server checks tokens: the gate runs after the
+        token check, so every token it sees is valid), else by host.
     """
 
     def __init__(self, total: int, per_client: int, fd_headroom: int,
-                 abort: Callable[[grpc.ServicerContext, MocapError], None]) -> None:  # fmt: skip
+                 abort: Callable[[grpc.ServicerContext, MocapError], None],
+                 by_token: bool = False) -> None:  # fmt: skip
         self.total, self.per_client, self.fd_headroom = total, per_client, fd_headroom
         self._abort = abort
+        self._by_token = by_token
         self._lock = threading.Lock()
         self._running = 0
-        self._per_host: Counter[str] = Counter()
+        self._per_client: Counter[str] = Counter()
         self._fd_checked = 0.0
         self._fd_low = False
 
@@ -240,22 +249,22 @@ class StreamGate(grpc.ServerInterceptor):
             self._fd_low = limited and soft - open_fds() < self.fd_headroom
         return self._fd_low
 
-    def _acquire(self, host: str) -> MocapError | None:
+    def _acquire(self, client: str) -> MocapError | None:
         with self._lock:
             if self._running >= self.total:
                 return _busy(f"this server runs {self.total} streaming calls at once; retry "
                              "later", limit=self.total)  # fmt: skip
-            if self._per_host[host] >= self.per_client:
+            if self._per_client[client] >= self.per_client:
                 return _busy(
                     f"a client may run {self.per_client} streaming calls at once; "
                     "read or cancel the ones it has open",
                     limit=self.per_client,
                 )
             self._running += 1
-            self._per_host[host] += 1
+            self._per_client[client] += 1
             return None
 
-    def _release_once(self, host: str) -> Callable[[], None]:
+    def _release_once(self, client: str) -> Callable[[], None]:
         done = threading.Event()
 
         def release() -> None:
@@ -264,9 +273,9 @@ class StreamGate(grpc.ServerInterceptor):
                     return
                 done.set()
                 self._running -= 1
-                self._per_host[host] -= 1
-                if self._per_host[host] <= 0:
-                    del self._per_host[host]
+                self._per_client[client] -= 1
+                if self._per_client[client] <= 0:
+                    del self._per_client[client]
 
         return release
 
@@ -299,11 +308,11 @@ class StreamGate(grpc.ServerInterceptor):
                                            "retry later"))  # fmt: skip
             if not streaming:
                 return None
-            host = _host(context.peer())
-            err = self._acquire(host)
+            client = client_key(context, self._by_token)
+            err = self._acquire(client)
             if err is not None:
                 self._abort(context, err)
-            release = self._release_once(host)
+            release = self._release_once(client)
             # the callback runs when the call ends however it ends (a cancelled stream's
             # generator may never be resumed to run its finally)
             context.add_callback(release)
@@ -333,6 +342,21 @@ class StreamGate(grpc.ServerInterceptor):
             fn = run_unary
         return make(fn, request_deserializer=handler.request_deserializer,
                     response_serializer=handler.response_serializer)  # fmt: skip
+
+
+def client_key(context: grpc.ServicerContext, by_token: bool) -> str:
+    """Who a call is, for the per-client stream bound: its token, else its host.
+
+    With `by_token`, a call's ``authorization: Bearer T`` makes it ``token:<hash of T>``
+    (a hash, so the counters hold no secret); a call without one (open services such as
+    reflection) and every call of a server without tokens is ``host:<peer address>``.
+    """
+    if by_token:
+        for key, value in context.invocation_metadata() or ():
+            if key == "authorization" and isinstance(value, str) and value.startswith("Bearer "):
+                digest = hashlib.sha256(value[7:].strip().encode()).hexdigest()[:16]
+                return f"token:{digest}"
+    return f"host:{_host(context.peer())}"
 
 
 def _host(peer: str) -> str:

@@ -642,7 +642,8 @@ def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, An
     t = parts.transport
     total, per_client = t.streams(parts.max_workers)
     gate = StreamGate(total, per_client, t.fd_headroom,
-                      lambda ctx, err: ctx.abort_with_status(to_status(err)))  # fmt: skip
+                      lambda ctx, err: ctx.abort_with_status(to_status(err)),
+                      by_token=bool(parts.tokens))  # fmt: skip
     interceptors: list[grpc.ServerInterceptor] = []
     if parts.tokens:
         interceptors.append(TokenAuthInterceptor(parts.tokens))

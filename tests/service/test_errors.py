@@ -13,13 +13,17 @@ import numpy as np
 import pytest
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
+from mocap.query.v1 import query_pb2_grpc
 from mocap_retrieval.indexer import rpc
 from mocap_retrieval.indexer.rpc import Limits
+from mocap_retrieval.indexer.rpc._guard import Transport
 from mocap_retrieval.plugins import SAMPLE_DATA
 
-from .conftest import CMU, JJ_SPEC, SAMPLE_FILES
+from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, wait_until
 
-TOKENS = {"tok-read": "read", "tok-write": "write", "tok-admin": "admin"}
+TOKENS = {"tok-read": "read", "tok-read-2": "read", "tok-write": "write", "tok-admin": "admin"}
+#: Streaming calls one client (one token here) may hold at once.
+PER_CLIENT_STREAMS = 2
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +45,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             roots=[SAMPLE_DATA],
             tokens=TOKENS,
             shard_token=local.token,
+            transport=Transport(max_streams=8, max_streams_per_client=PER_CLIENT_STREAMS),
         )
         server, port = create_server("127.0.0.1:0", deps)
         server.start()
@@ -304,3 +309,36 @@ def test_bad_clients_do_not_disturb_good_ones(service: str) -> None:
         done.set()
         t.join(timeout=60)
     assert not t.is_alive() and errors == []
+
+
+def test_the_stream_bound_is_per_token_not_per_host(service: str) -> None:
+    """Two tokens from one host (a studio behind NAT) each get their own streaming calls."""
+    with _client(service) as c:
+        doc = max(c.documents(), key=lambda d: d["frames"])["doc"]
+    channel = grpc.insecure_channel(service)
+    stub = query_pb2_grpc.MotionSearchStub(channel)
+    calls: dict[str, list[Any]] = {"tok-read": [], "tok-read-2": []}
+    try:
+        for token, held in calls.items():
+            md = rpc.call_metadata(token)
+            for _ in range(PER_CLIENT_STREAMS + 1):  # never read: each admitted one stays open
+                held.append(stub.StreamPoses(qpb.StreamPosesRequest(doc=doc, chunk_frames=1),
+                                             timeout=60, metadata=md))  # fmt: skip
+            # one over this token's bound is refused at once, the others stay open: the
+            # first token's streams took none of the second's
+            assert wait_until(lambda h=held: any(c.done() for c in h), 30)
+            refused = [c for c in held if c.done()]
+            assert len(refused) == 1, [c.code() for c in refused]
+            assert refused[0].code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+            info = rpc.error_info(refused[0])
+            assert info is not None and info.reason == "SERVER_BUSY"
+            assert f"a client may run {PER_CLIENT_STREAMS} streaming calls" in refused[0].details()
+        assert sum(not c.done() for h in calls.values() for c in h) == 2 * PER_CLIENT_STREAMS
+    finally:
+        for held in calls.values():
+            for call in held:
+                call.cancel()
+        channel.close()
+    with _client(service, token="tok-read-2") as c:  # its streams ended with their calls
+        frames = next(d["frames"] for d in c.documents() if d["doc"] == doc)
+        assert c.poses(doc)[0].shape[0] == frames
