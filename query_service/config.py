@@ -26,9 +26,10 @@
     max_ingest_bytes = 268435456
     max_message_bytes = 67108864
     max_streams = 8                 # streaming calls at once (default: workers / 4) ...
-    max_streams_per_client = 4      # ... and from one client host (default: max_streams)
+    max_streams_per_client = 4      # ... from one client: token, else host (default: max_streams)
     max_concurrent_streams = 100    # calls per connection (HTTP/2 streams)
     max_concurrent_rpcs = 256       # calls running or queued (default: 8 per worker)
+    max_connections = 0             # connections at once; more are closed (0: 3/4 of the fd limit)
     fd_headroom = 64                # refuse new calls (SERVER_BUSY) this close to the fd limit
     max_example_bytes = 67108864    # an example file (from stat, before reading) or poses
     max_inflight_bytes = 4294967296 # memory budget of the requests in flight (per process)

@@ -14,7 +14,10 @@ Contract
   with ``RESOURCE_EXHAUSTED`` / ``SERVER_BUSY`` when the process is within ``fd_headroom``
   file descriptors of its limit. A client is its bearer token when the server has tokens
   (behind NAT a whole studio is one host), else its host (`client_key`).
-- `raise_nofile_limit` raises ``RLIMIT_NOFILE`` soft to hard at a server's start.
+- `raise_nofile_limit` raises ``RLIMIT_NOFILE`` soft to hard at a server's start, and the
+  connection bound (`Transport.connections`) keeps connections below it, so a flood of idle
+  connections meets a closed connection (``UNAVAILABLE``, at once) or ``SERVER_BUSY``, never
+  a listener that cannot accept (a call that hangs to its deadline).
 
 Why bounds and not ``grpc.aio``: the synchronous server runs each call on a pool thread and a
 response stream that its client never reads blocks that thread inside gRPC (flow control)
@@ -73,6 +76,7 @@ LIMIT_KEYS = (
     "max_streams_per_client",
     "max_concurrent_streams",
     "max_concurrent_rpcs",
+    "max_connections",
     "fd_headroom",
 )
 
@@ -104,6 +108,12 @@ class Transport:
     max_concurrent_rpcs : int
         Calls running or queued on the server before gRPC answers RESOURCE_EXHAUSTED (0:
         eight per worker thread).
+    max_connections : int
+        Client connections open at once (0: three quarters of the open-file limit left after
+        `fd_headroom`, see `connections`). A connection beyond it is accepted and closed at
+        once (the client sees ``UNAVAILABLE``, at once, and retries), so connections alone
+        never exhaust the process's file descriptors and it keeps the ones it needs to
+        answer the clients it has.
     fd_headroom : int
         New calls are refused (``SERVER_BUSY``) when fewer file descriptors than this remain.
     """
@@ -119,6 +129,7 @@ class Transport:
     max_streams_per_client: int = 0
     max_concurrent_streams: int = 100
     max_concurrent_rpcs: int = 0
+    max_connections: int = 0
     fd_headroom: int = 64
 
     def __post_init__(self) -> None:
@@ -153,7 +164,23 @@ class Transport:
     def rpcs(self, workers: int) -> int:
         return self.max_concurrent_rpcs or workers * 8
 
-    def server_options(self) -> list[tuple[str, int]]:
+    def connections(self, nofile: int) -> int:
+        """The connection bound for a process whose soft ``RLIMIT_NOFILE`` is `nofile`.
+
+        The configured `max_connections`, else ``(nofile - fd_headroom) * 3 // 4`` (at least
+        16): a quarter of the descriptors stay for the process's own files, pipes and shard
+        channels, and the headroom for refusing calls cleanly.
+        """
+        if self.max_connections:
+            return self.max_connections
+        if nofile == resource.RLIM_INFINITY or nofile > 1 << 20:
+            nofile = 1 << 20  # no real limit: still a finite bound (a gRPC int option)
+        return max(16, (nofile - self.fd_headroom) * 3 // 4)
+
+    def server_options(self, nofile: int | None = None) -> list[tuple[str, int]]:
+        """The gRPC server options; `nofile` (the soft fd limit, default: the process's)."""
+        if nofile is None:
+            nofile = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
         ms = lambda s: int(s * 1000)
         return [
             ("grpc.keepalive_time_ms", ms(self.keepalive_time_s)),
@@ -168,6 +195,7 @@ class Transport:
             ("grpc.max_connection_age_grace_ms", ms(self.max_connection_age_grace_s)),
             ("grpc.server_handshake_timeout_ms", ms(self.handshake_timeout_s)),
             ("grpc.max_concurrent_streams", self.max_concurrent_streams),
+            ("grpc.max_allowed_incoming_connections", self.connections(nofile)),
         ]
 
 

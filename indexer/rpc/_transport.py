@@ -638,7 +638,7 @@ def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, An
     health : grpc_health.v1.health.HealthServicer
         Set to SERVING for every service name and the overall ``""``.
     """
-    raise_nofile_limit()
+    nofile = raise_nofile_limit()
     t = parts.transport
     total, per_client = t.streams(parts.max_workers)
     gate = StreamGate(total, per_client, t.fd_headroom,
@@ -652,7 +652,11 @@ def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, An
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=parts.max_workers, thread_name_prefix="rpc"),
         interceptors=interceptors,
-        options=[*parts.limits.server_options(), *t.server_options(), ("grpc.so_reuseport", 0)],
+        options=[
+            *parts.limits.server_options(),
+            *t.server_options(nofile),
+            ("grpc.so_reuseport", 0),
+        ],
         maximum_concurrent_rpcs=t.rpcs(parts.max_workers),
     )
     for add in parts.add_servicers:

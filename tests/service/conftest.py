@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -40,14 +42,20 @@ def mocap(*args: str, timeout: float = 120.0, check: bool = True) -> subprocess.
     return r
 
 
+def _limit_nofile(n: int) -> None:
+    resource.setrlimit(resource.RLIMIT_NOFILE, (n, n))
+
+
 class Served:
     """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed.
 
-    With `log`, the service's stderr (its shards' too: they inherit it) goes to that file.
+    With `log`, the service's stderr (its shards' too: they inherit it) goes to that file;
+    with `nofile`, the service (and its shards) start with that ``RLIMIT_NOFILE``, soft and
+    hard (so the server cannot raise it).
     """
 
     def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = (),
-                 log: Path | None = None) -> None:  # fmt: skip
+                 log: Path | None = None, nofile: int | None = None) -> None:  # fmt: skip
         args = [
             sys.executable,
             "-m",
@@ -61,7 +69,9 @@ class Served:
         if shards is not None:
             args += ["--shards", str(shards)]
         err = None if log is None else open(log, "ab")  # the child holds it open
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True)
+        limit = None if nofile is None else functools.partial(_limit_nofile, nofile)
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True,
+                                     preexec_fn=limit)  # fmt: skip
         if err is not None:
             err.close()
         assert self.proc.stdout is not None

@@ -146,6 +146,62 @@ def test_half_open_and_idle_connections_are_closed(db: Path, tmp_path: Path) -> 
         assert svc.stop() == 0
 
 
+#: An HTTP/2 client preface and an empty SETTINGS frame, and the ACK of the server's SETTINGS.
+_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+_SETTINGS_ACK = b"\x00\x00\x00\x04\x01\x00\x00\x00\x00"
+
+
+def _held(sock: socket.socket) -> bool:
+    """Whether the server accepted `sock`: it sent its SETTINGS (acknowledged here, so the
+    connection stays open, idle) rather than closing it (EOF or reset)."""
+    try:
+        if not sock.recv(1 << 16):
+            return False
+        sock.sendall(_SETTINGS_ACK)
+    except OSError:
+        return False
+    return True
+
+
+def test_a_connection_flood_is_refused_cleanly_below_the_fd_limit(tmp_path: Path) -> None:
+    """Finding 4: connections past the bound are closed at once and a new client is refused
+    UNAVAILABLE (not left to hang to its deadline while the listener has no descriptor);
+    once the attacker's connections close, a good client is served again."""
+    bound, nofile = 100, 256
+    cfg = _config(tmp_path, tmp_path / "db", limits=f"max_connections = {bound}\n")
+    svc = Served(tmp_path / "db", None, ["--config", str(cfg)], nofile=nofile)
+    attack: list[socket.socket] = []
+    try:
+        host, port = svc.address.rsplit(":", 1)
+        for _ in range(bound + 30):
+            attack.append(socket.create_connection((host, int(port)), timeout=WAIT))
+            attack[-1].sendall(_PREFACE)
+        held = [s for s in attack if _held(s)]
+        assert bound - 5 <= len(held) <= bound, len(held)
+        # the server kept the descriptors it needs: below its limit, outside the headroom
+        fds = len(list(Path(f"/proc/{svc.proc.pid}/fd").iterdir()))
+        assert fds < nofile - Transport().fd_headroom, fds
+        with Client(svc.address, timeout_s=WAIT) as c, pytest.raises(Exception) as info:
+            c.documents()
+        assert getattr(info.value, "status", None) == grpc.StatusCode.UNAVAILABLE, info.value
+        for s in attack:
+            s.close()
+        attack.clear()
+
+        def served() -> bool:
+            try:
+                with Client(svc.address, timeout_s=WAIT) as c:
+                    return c.documents() == []
+            except Exception:
+                return False
+
+        assert wait_until(served, WAIT, step=0.5)
+    finally:
+        for s in attack:
+            s.close()
+        assert svc.stop() == 0
+
+
 # ------------------------------------------------------------------ no deadline
 def test_calls_without_a_deadline_succeed(db: Path, serve: Any, tmp_path: Path) -> None:
     svc = serve(db, None)
