@@ -14,7 +14,12 @@ the database embedded, and checks:
   slowest exit is reported, a shard that was being restarted exits once its imports are done).
 
 It prints a table and writes ``bench/results/chaos.json``; the exit status is 1 on any loss,
-duplicate or orphan.
+duplicate or orphan. The row also counts the kills that met an ingest or a query in flight;
+the JSON's meta has the seconds each ``mocap serve`` took to print its address
+(``serve_start_s``) and from each kill to the next acknowledged ingest (``recovery_s``, by
+target: a shard kill recovers when the service restarted it, a front-door kill when this
+script started ``mocap serve`` again), median and max. ``--log FILE`` keeps the services'
+stderr.
 """
 
 from __future__ import annotations
