@@ -45,6 +45,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "mocap_retrieval.bench.bench_service",
         "concurrent clients against the gRPC service",
     ),
+    "flow": (
+        "mocap_retrieval.bench.bench_flow",
+        "stream flow control designs: unary latency beside unread streams (not in CI)",
+    ),
     "chaos": (
         "mocap_retrieval.bench.chaos",
         "SIGKILL shards and the front door during ingest: no loss, no orphans (not in CI)",
