@@ -189,6 +189,8 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             except Exception as exc:
                 if _is_abort(exc):
                     raise
+                if _client_gone(exc, context, fn.__name__):
+                    return
                 context.abort_with_status(to_status(classify(exc)))
 
         return gen_wrapper
@@ -200,9 +202,21 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         except Exception as exc:
             if _is_abort(exc):
                 raise
+            if _client_gone(exc, context, fn.__name__):
+                return None
             context.abort_with_status(to_status(classify(exc)))
 
     return wrapper
+
+
+def _client_gone(exc: BaseException, context: grpc.ServicerContext, method: str) -> bool:
+    """A request stream that ended because its client cancelled or died (grpc raises an
+    ``RpcError`` from the iterator): nobody to answer, and no server error (one warning line,
+    no traceback: an upload cut short is worth knowing, not a bug)."""
+    if isinstance(exc, grpc.RpcError) and not context.is_active():
+        log.warning("%s: the client cancelled or went away during the call", method)
+        return True
+    return False
 
 
 def _is_abort(exc: BaseException) -> bool:

@@ -20,7 +20,7 @@ from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.shard.v1 import shard_pb2 as spb
 
-from .conftest import CMU, JJ_SPEC, Served
+from .conftest import CMU, JJ_SPEC, Served, wait_until
 
 SMALL = CMU / "16_01.amc"  # 258 KB: under every limit below
 ASF = CMU / "16.asf"
@@ -314,6 +314,40 @@ def test_9_non_protobuf_messages_are_invalid_argument_on_every_kind_of_call(
             assert len(err.details()) <= 500
     log = svc["log"].read_text(errors="replace")
     assert "Traceback" not in log and "deserializ" not in log, log[-2000:]
+    _good(client)
+
+
+def test_9_a_client_that_goes_away_mid_upload_is_no_server_error(
+    svc: dict[str, Any], client: Any
+) -> None:
+    """A shard whose upload stream is cancelled (a front door killed mid-ingest) logs no
+    internal error: grpc's request iterator raises, and nobody is left to answer."""
+    import threading
+
+    from mocap_retrieval.indexer.rpc import call_metadata
+
+    before = svc["log"].read_text(errors="replace").count("internal error")
+    sent, release = threading.Event(), threading.Event()
+
+    def upload() -> Iterator[bytes]:
+        header = spb.IngestFileRequest(header=cpb.FileHeader(path="a.amc", size=1 << 20))
+        yield header.SerializeToString()
+        sent.set()
+        release.wait(60)  # hold the stream open until the call is cancelled
+
+    with grpc.insecure_channel(svc["shards"][1]) as channel:
+        raw = channel.stream_unary("/mocap.shard.v1.Shard/IngestFile",
+                                   request_serializer=lambda b: b,
+                                   response_deserializer=lambda b: b)  # fmt: skip
+        call = raw.future(upload(), timeout=60, metadata=call_metadata(SHARD_TOKEN))
+        assert sent.wait(60)
+        call.cancel()
+        release.set()
+        assert call.cancelled()
+    log = svc["log"]
+    assert wait_until(lambda: "IngestFile: the client cancelled" in log.read_text(errors="replace"),
+                      60)  # fmt: skip
+    assert log.read_text(errors="replace").count("internal error") == before
     _good(client)
 
 
