@@ -132,12 +132,13 @@ def _pings(address: str, n: int) -> tuple[list[float], int]:
     return ms, errors
 
 
-def _pct(values: list[float], q: float) -> float:
+def _pct(values: list[float], q: int) -> float | None:
+    """The `q`-th percentile (ms, 3 decimals); None when no call succeeded (JSON null)."""
     if not values:
-        return float("nan")
+        return None
     if len(values) < 2:
-        return values[0]
-    return statistics.quantiles(values, n=100, method="inclusive")[int(q) - 1]
+        return round(values[0], 3)
+    return round(statistics.quantiles(values, n=100, method="inclusive")[q - 1], 3)
 
 
 def _measure(design: str, args: argparse.Namespace) -> dict[str, Any]:
@@ -161,11 +162,11 @@ def _measure(design: str, args: argparse.Namespace) -> dict[str, Any]:
             "design": design,
             "unread": args.unread,
             "streams_admitted": args.unread - refused,
-            "quiet_p50_ms": round(_pct(quiet, 50), 3),
-            "quiet_p99_ms": round(_pct(quiet, 99), 3),
+            "quiet_p50_ms": _pct(quiet, 50),
+            "quiet_p99_ms": _pct(quiet, 99),
             "quiet_errors": quiet_err,
-            "attack_p50_ms": round(_pct(loud, 50), 3),
-            "attack_p99_ms": round(_pct(loud, 99), 3),
+            "attack_p50_ms": _pct(loud, 50),
+            "attack_p99_ms": _pct(loud, 99),
             "attack_errors": loud_err,
         }
     finally:

@@ -29,7 +29,10 @@ stream client does, needs no rewrite of the servicers, and a held stream still e
 caller's deadline, at the default timeout the front door gives its shard calls, or when the
 connection reaches ``max_connection_age_s`` plus its grace. Moving the streams to
 ``grpc.aio`` would free the threads too but means a second, asynchronous servicer stack for
-two methods; `bench service --hostile` measures the bounded design.
+two methods; `bench service --hostile` measures the bounded design, and `bench flow` the
+alternatives on a toy server (16 unread streams, 8 threads: unbounded and write-timeout sync
+servers answer no call, the capped one and ``grpc.aio`` answer all; a write timeout cannot
+help, as grpc-python's blocked write returns only when the call ends).
 """
 
 from __future__ import annotations
