@@ -10,10 +10,14 @@ Contract
   default, and grpc reports an unbounded one as a huge number) gets the configured default
   timeout; a non-finite or non-positive configured value is refused at load time.
 - `StreamGate` is a server interceptor that bounds the *streaming* calls (``StreamPoses``,
-  ``IngestMotion``, ``IngestFile``) per client host and in total, and refuses any new call
+  ``IngestMotion``, ``IngestFile``) per client and in total, and refuses any new call
   with ``RESOURCE_EXHAUSTED`` / ``SERVER_BUSY`` when the process is within ``fd_headroom``
-  file descriptors of its limit.
-- `raise_nofile_limit` raises ``RLIMIT_NOFILE`` soft to hard at a server's start.
+  file descriptors of its limit. A client is its bearer token when the server has tokens
+  (behind NAT a whole studio is one host), else its host (`client_key`).
+- `raise_nofile_limit` raises ``RLIMIT_NOFILE`` soft to hard at a server's start, and the
+  connection bound (`Transport.connections`) keeps connections below it, so a flood of idle
+  connections meets a closed connection (``UNAVAILABLE``, at once) or ``SERVER_BUSY``, never
+  a listener that cannot accept (a call that hangs to its deadline).
 
 Why bounds and not ``grpc.aio``: the synchronous server runs each call on a pool thread and a
 response stream that its client never reads blocks that thread inside gRPC (flow control)
@@ -25,11 +29,15 @@ stream client does, needs no rewrite of the servicers, and a held stream still e
 caller's deadline, at the default timeout the front door gives its shard calls, or when the
 connection reaches ``max_connection_age_s`` plus its grace. Moving the streams to
 ``grpc.aio`` would free the threads too but means a second, asynchronous servicer stack for
-two methods; `bench service --hostile` measures the bounded design.
+two methods; `bench service --hostile` measures the bounded design, and `bench flow` the
+alternatives on a toy server (16 unread streams, 8 threads: unbounded and write-timeout sync
+servers answer no call, the capped one and ``grpc.aio`` answer all; a write timeout cannot
+help, as grpc-python's blocked write returns only when the call ends).
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import resource
@@ -50,6 +58,7 @@ __all__ = [
     "StreamGate",
     "Transport",
     "budget",
+    "client_key",
     "open_fds",
     "raise_nofile_limit",
 ]
@@ -70,6 +79,7 @@ LIMIT_KEYS = (
     "max_streams_per_client",
     "max_concurrent_streams",
     "max_concurrent_rpcs",
+    "max_connections",
     "fd_headroom",
 )
 
@@ -94,12 +104,19 @@ class Transport:
     max_streams : int
         Streaming calls running at once on the server (0: a quarter of the worker threads).
     max_streams_per_client : int
-        Streaming calls at once from one client host (0: `max_streams`).
+        Streaming calls at once from one client (0: `max_streams`): one bearer token when
+        the server has tokens, else one host (`client_key`).
     max_concurrent_streams : int
         HTTP/2 streams (calls) per connection.
     max_concurrent_rpcs : int
         Calls running or queued on the server before gRPC answers RESOURCE_EXHAUSTED (0:
         eight per worker thread).
+    max_connections : int
+        Client connections open at once (0: three quarters of the open-file limit left after
+        `fd_headroom`, see `connections`). A connection beyond it is accepted and closed at
+        once (the client sees ``UNAVAILABLE``, at once, and retries), so connections alone
+        never exhaust the process's file descriptors and it keeps the ones it needs to
+        answer the clients it has.
     fd_headroom : int
         New calls are refused (``SERVER_BUSY``) when fewer file descriptors than this remain.
     """
@@ -115,6 +132,7 @@ class Transport:
     max_streams_per_client: int = 0
     max_concurrent_streams: int = 100
     max_concurrent_rpcs: int = 0
+    max_connections: int = 0
     fd_headroom: int = 64
 
     def __post_init__(self) -> None:
@@ -149,7 +167,23 @@ class Transport:
     def rpcs(self, workers: int) -> int:
         return self.max_concurrent_rpcs or workers * 8
 
-    def server_options(self) -> list[tuple[str, int]]:
+    def connections(self, nofile: int) -> int:
+        """The connection bound for a process whose soft ``RLIMIT_NOFILE`` is `nofile`.
+
+        The configured `max_connections`, else ``(nofile - fd_headroom) * 3 // 4`` (at least
+        16): a quarter of the descriptors stay for the process's own files, pipes and shard
+        channels, and the headroom for refusing calls cleanly.
+        """
+        if self.max_connections:
+            return self.max_connections
+        if nofile == resource.RLIM_INFINITY or nofile > 1 << 20:
+            nofile = 1 << 20  # no real limit: still a finite bound (a gRPC int option)
+        return max(16, (nofile - self.fd_headroom) * 3 // 4)
+
+    def server_options(self, nofile: int | None = None) -> list[tuple[str, int]]:
+        """The gRPC server options; `nofile` (the soft fd limit, default: the process's)."""
+        if nofile is None:
+            nofile = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
         ms = lambda s: int(s * 1000)
         return [
             ("grpc.keepalive_time_ms", ms(self.keepalive_time_s)),
@@ -164,6 +198,7 @@ class Transport:
             ("grpc.max_connection_age_grace_ms", ms(self.max_connection_age_grace_s)),
             ("grpc.server_handshake_timeout_ms", ms(self.handshake_timeout_s)),
             ("grpc.max_concurrent_streams", self.max_concurrent_streams),
+            ("grpc.max_allowed_incoming_connections", self.connections(nofile)),
         ]
 
 
@@ -203,26 +238,31 @@ def _busy(message: str, **metadata: Any) -> MocapError:
 
 
 class StreamGate(grpc.ServerInterceptor):
-    """Bounds streaming calls per client host and in total; refuses work near the fd limit.
+    """Bounds streaming calls per client and in total; refuses work near the fd limit.
 
     Parameters
     ----------
     total, per_client : int
-        Streaming calls at once in all and from one host (the peer's address without port).
+        Streaming calls at once in all and from one client (`client_key`).
     fd_headroom : int
         Refuse new calls when ``RLIMIT_NOFILE - open fds`` is below this (checked at most
         every 0.2 s: listing ``/proc/self/fd`` costs ~1 ms at 5,000 descriptors).
     abort : callable
         ``abort(context, MocapError)``: the transport's rich-status abort.
+    by_token : bool
+        Key clients by their bearer token (the server checks tokens: the gate runs after the
+        token check, so every token it sees is valid), else by host.
     """
 
     def __init__(self, total: int, per_client: int, fd_headroom: int,
-                 abort: Callable[[grpc.ServicerContext, MocapError], None]) -> None:  # fmt: skip
+                 abort: Callable[[grpc.ServicerContext, MocapError], None],
+                 by_token: bool = False) -> None:  # fmt: skip
         self.total, self.per_client, self.fd_headroom = total, per_client, fd_headroom
         self._abort = abort
+        self._by_token = by_token
         self._lock = threading.Lock()
         self._running = 0
-        self._per_host: Counter[str] = Counter()
+        self._per_client: Counter[str] = Counter()
         self._fd_checked = 0.0
         self._fd_low = False
 
@@ -240,22 +280,22 @@ class StreamGate(grpc.ServerInterceptor):
             self._fd_low = limited and soft - open_fds() < self.fd_headroom
         return self._fd_low
 
-    def _acquire(self, host: str) -> MocapError | None:
+    def _acquire(self, client: str) -> MocapError | None:
         with self._lock:
             if self._running >= self.total:
                 return _busy(f"this server runs {self.total} streaming calls at once; retry "
                              "later", limit=self.total)  # fmt: skip
-            if self._per_host[host] >= self.per_client:
+            if self._per_client[client] >= self.per_client:
                 return _busy(
                     f"a client may run {self.per_client} streaming calls at once; "
                     "read or cancel the ones it has open",
                     limit=self.per_client,
                 )
             self._running += 1
-            self._per_host[host] += 1
+            self._per_client[client] += 1
             return None
 
-    def _release_once(self, host: str) -> Callable[[], None]:
+    def _release_once(self, client: str) -> Callable[[], None]:
         done = threading.Event()
 
         def release() -> None:
@@ -264,9 +304,9 @@ class StreamGate(grpc.ServerInterceptor):
                     return
                 done.set()
                 self._running -= 1
-                self._per_host[host] -= 1
-                if self._per_host[host] <= 0:
-                    del self._per_host[host]
+                self._per_client[client] -= 1
+                if self._per_client[client] <= 0:
+                    del self._per_client[client]
 
         return release
 
@@ -299,11 +339,11 @@ class StreamGate(grpc.ServerInterceptor):
                                            "retry later"))  # fmt: skip
             if not streaming:
                 return None
-            host = _host(context.peer())
-            err = self._acquire(host)
+            client = client_key(context, self._by_token)
+            err = self._acquire(client)
             if err is not None:
                 self._abort(context, err)
-            release = self._release_once(host)
+            release = self._release_once(client)
             # the callback runs when the call ends however it ends (a cancelled stream's
             # generator may never be resumed to run its finally)
             context.add_callback(release)
@@ -333,6 +373,21 @@ class StreamGate(grpc.ServerInterceptor):
             fn = run_unary
         return make(fn, request_deserializer=handler.request_deserializer,
                     response_serializer=handler.response_serializer)  # fmt: skip
+
+
+def client_key(context: grpc.ServicerContext, by_token: bool) -> str:
+    """Who a call is, for the per-client stream bound: its token, else its host.
+
+    With `by_token`, a call's ``authorization: Bearer T`` makes it ``token:<hash of T>``
+    (a hash, so the counters hold no secret); a call without one (open services such as
+    reflection) and every call of a server without tokens is ``host:<peer address>``.
+    """
+    if by_token:
+        for key, value in context.invocation_metadata() or ():
+            if key == "authorization" and isinstance(value, str) and value.startswith("Bearer "):
+                digest = hashlib.sha256(value[7:].strip().encode()).hexdigest()[:16]
+                return f"token:{digest}"
+    return f"host:{_host(context.peer())}"
 
 
 def _host(peer: str) -> str:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -40,10 +42,20 @@ def mocap(*args: str, timeout: float = 120.0, check: bool = True) -> subprocess.
     return r
 
 
-class Served:
-    """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed."""
+def _limit_nofile(n: int) -> None:
+    resource.setrlimit(resource.RLIMIT_NOFILE, (n, n))
 
-    def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = ()) -> None:
+
+class Served:
+    """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed.
+
+    With `log`, the service's stderr (its shards' too: they inherit it) goes to that file;
+    with `nofile`, the service (and its shards) start with that ``RLIMIT_NOFILE``, soft and
+    hard (so the server cannot raise it).
+    """
+
+    def __init__(self, folder: Path, shards: int | None, extra: Sequence[str] = (),
+                 log: Path | None = None, nofile: int | None = None) -> None:  # fmt: skip
         args = [
             sys.executable,
             "-m",
@@ -56,7 +68,12 @@ class Served:
         ]
         if shards is not None:
             args += ["--shards", str(shards)]
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+        err = None if log is None else open(log, "ab")  # the child holds it open
+        limit = None if nofile is None else functools.partial(_limit_nofile, nofile)
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True,
+                                     preexec_fn=limit)  # fmt: skip
+        if err is not None:
+            err.close()
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()  # bounded: serve prints or exits within its start
         if not line:
@@ -92,24 +109,6 @@ def serve(tmp_path: Path) -> Iterator[Any]:
     yield start
     for s in started:
         assert s.stop() == 0
-
-
-def shard_pids(parent: int) -> dict[str, int]:
-    """Shard name -> pid of the ``indexer.rpc.shard_server`` children of a process (from /proc)."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        server = b"mocap_retrieval.indexer.rpc.shard_server"
-        if ppid == parent and server in cmd and b"--name" in cmd:
-            out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
-    return out
 
 
 def wait_until(pred: Any, timeout: float, step: float = 0.05) -> bool:
