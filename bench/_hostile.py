@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Attack", "RssSampler"]
+__all__ = ["Attack", "RssSampler", "service_cpu_s"]
 
 
 @dataclass
@@ -127,6 +127,26 @@ class Attack:
             t.join(timeout=60)
         for ch in self._channels:
             ch.close()
+
+
+def service_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) used so far by process `pid` (``frontdoor``) and each of
+    its children (by their ``--name``), e.g. the shard processes of ``mocap serve``."""
+    import psutil
+
+    root = psutil.Process(pid)
+    out: dict[str, float] = {}
+    for proc in [root, *root.children(recursive=True)]:
+        with contextlib.suppress(psutil.Error):
+            cmd = proc.cmdline()
+            name = (
+                "frontdoor"
+                if proc.pid == pid
+                else (cmd[cmd.index("--name") + 1] if "--name" in cmd else f"pid{proc.pid}")
+            )
+            t = proc.cpu_times()
+            out[name] = out.get(name, 0.0) + t.user + t.system
+    return out
 
 
 class RssSampler:

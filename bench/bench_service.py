@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.bench._hostile import Attack, RssSampler
+from mocap_retrieval.bench._hostile import Attack, RssSampler, service_cpu_s
 from mocap_retrieval.bench._report import report
 
 __all__ = ["main"]
@@ -106,7 +106,11 @@ def _in_process(folder: Path, spec: dict[str, Any], repeat: int) -> tuple[float,
         db.close()
 
 
-def _load(address: str, spec: dict[str, Any], clients: int, seconds: float) -> dict[str, Any]:
+def _load(
+    address: str, spec: dict[str, Any], clients: int, seconds: float, pid: int | None = None
+) -> dict[str, Any]:
+    """`clients` threads sending the query for `seconds`: throughput, p50/p99 (ms), errors,
+    and with the server's `pid`, the CPU each service process spent per query (ms)."""
     from mocap_retrieval.query_service.client import Client
 
     with Client(address, timeout_s=30.0) as warm:
@@ -137,6 +141,7 @@ def _load(address: str, spec: dict[str, Any], clients: int, seconds: float) -> d
             latencies.extend(mine)
             errors.extend(errs)
 
+    cpu0 = service_cpu_s(pid) if pid is not None else {}
     t0 = time.perf_counter()
     threads = [threading.Thread(target=run) for _ in range(clients)]
     for t in threads:
@@ -144,8 +149,12 @@ def _load(address: str, spec: dict[str, Any], clients: int, seconds: float) -> d
     for t in threads:
         t.join(timeout=seconds + 60)
     wall = time.perf_counter() - t0
+    cpu1 = service_cpu_s(pid) if pid is not None else {}
+    n = max(1, len(latencies))
+    cpu = {k: (cpu1[k] - cpu0[k]) * 1e3 / n for k in sorted(cpu1) if k in cpu0}
     lat = np.array(latencies) * 1e3
     return {
+        "cpu_ms_per_query": cpu,
         "requests": len(latencies),
         "errors": len(errors),
         "throughput_qps": len(latencies) / wall,
@@ -182,8 +191,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise SystemExit("mocap serve did not start")
             address = json.loads(line)["address"]
             with RssSampler(proc.pid) as rss:
-                load = _load(address, spec, args.clients, seconds)
-                with_one = _load(address, spec, 1, min(seconds, 3.0))
+                load = _load(address, spec, args.clients, seconds, proc.pid)
+                with_one = _load(address, spec, 1, min(seconds, 3.0), proc.pid)
                 attacked = _attacked(address, spec, args.clients, seconds) if args.hostile else None
         finally:
             proc.send_signal(signal.SIGTERM)
@@ -196,15 +205,20 @@ def main(argv: Sequence[str] | None = None) -> int:
          "throughput_qps": 1e3 / shards_ms, "p50_ms": shards_ms, "p99_ms": shards_ms,
          "errors": 0},
         {"mode": "gRPC, 4 shards, 1 client", "clients": 1,
-         **{k: v for k, v in with_one.items() if k != "first_errors"}},
+         **_shown(with_one)},
         {"mode": f"gRPC, 4 shards, {args.clients} clients", "clients": args.clients,
-         **{k: v for k, v in load.items() if k != "first_errors"}},
+         **_shown(load)},
     ]  # fmt: skip
     meta = {**built, "seconds": seconds, "shards": N_SHARDS, "spec": spec,
-            "first_errors": load["first_errors"]}  # fmt: skip
+            "first_errors": load["first_errors"],
+            "cpu_ms_per_query": {"1 client": with_one["cpu_ms_per_query"],
+                                 f"{args.clients} clients": load["cpu_ms_per_query"]}}  # fmt: skip
+    for what, out in (("1 client", with_one), (f"{args.clients} clients", load)):
+        print(f"CPU ms per query, {what}: " + ", ".join(
+            f"{k} {v:.2f}" for k, v in out["cpu_ms_per_query"].items()))  # fmt: skip
     failed = load["errors"] != 0
     if attacked is not None:
-        shown = {k: v for k, v in attacked.items() if k not in ("first_errors", "attack")}
+        shown = {k: v for k, v in _shown(attacked).items() if k != "attack"}
         mode = f"gRPC, 4 shards, {args.clients} clients, under attack"
         rows.append({"mode": mode, "clients": args.clients, **shown})
         peak = {k: v / 2**20 for k, v in rss.peak.items()}
@@ -221,6 +235,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         meta=meta,
     )
     return 1 if failed else 0
+
+
+def _shown(out: dict[str, Any]) -> dict[str, Any]:
+    """A `_load` result's table columns."""
+    return {k: v for k, v in out.items() if k not in ("first_errors", "cpu_ms_per_query")}
 
 
 def _attacked(address: str, spec: dict[str, Any], clients: int, seconds: float) -> dict[str, Any]:

@@ -34,9 +34,11 @@ edges from them.
 from __future__ import annotations
 
 import math
+import threading
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -373,20 +375,73 @@ def _bits_of(example: Example | None) -> BitsExample:
     return example
 
 
+class _Memo:
+    """A small thread-safe LRU of values that are pure functions of their key.
+
+    Query matrices and the ranking example's segment codes depend only on the example's
+    bits and the leaf's parameters, not on the shard's documents: a process searching several
+    shards of one database (embedded, 4 shards) builds them once a query instead of once a
+    shard, and a repeated query (paging, a viewer, a load of one query) not at all. They cost
+    0.4-0.6 ms a shard (pure Python), as much as the inverted-list search of a 250k-frame shard
+    (`bench/README.md`, service breakdown). The values are immutable and shared.
+    """
+
+    def __init__(self, size: int) -> None:
+        self._size = size
+        self._items: OrderedDict[Hashable, Any] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: Hashable, make: Callable[[], Any]) -> Any:
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        value = make()  # outside the lock; two threads may both make it, both equal
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self._size:
+                self._items.popitem(last=False)
+        return value
+
+
+_MATRICES = _Memo(256)
+_RANK_CODES = _Memo(64)
+
+
+def _bits_key(bits: np.ndarray) -> tuple[Any, ...]:
+    """A key naming a bool array's content (shape and packed bits)."""
+    return (bits.shape, np.packbits(bits).tobytes())
+
+
 def _matrix(leaf: Leaf, ex: BitsExample, shard: Shard) -> QueryMatrix:
     idx = shard.indexes[leaf.index]
-    try:
-        return QueryMatrix.from_example(
-            ex.bits[:, shard.leaf_columns(leaf.index)], ex.fps, index=leaf.index,
-            feature_ids=idx.feature_ids, digest=shard.digest, selected=leaf.features,
-            mask_columns=leaf.mask_columns, mask_cells=leaf.mask_cells,
-            mask_shorter_than_s=leaf.mask_shorter_than_s, trim_rest=leaf.trim_rest,
-            max_mask_s=leaf.max_mask_s,
-        )  # fmt: skip
-    except SpecError:
-        raise
-    except ValueError as exc:
-        raise SpecError(str(exc), index=leaf.index) from None
+    bits = ex.bits[:, shard.leaf_columns(leaf.index)]
+    key = (leaf.index, idx.feature_ids, shard.digest, leaf.features, leaf.mask_columns,
+           leaf.mask_cells, leaf.mask_shorter_than_s, leaf.trim_rest, leaf.max_mask_s,
+           float(ex.fps), _bits_key(bits))  # fmt: skip
+
+    def make() -> QueryMatrix:
+        try:
+            return QueryMatrix.from_example(
+                bits, ex.fps, index=leaf.index,
+                feature_ids=idx.feature_ids, digest=shard.digest, selected=leaf.features,
+                mask_columns=leaf.mask_columns, mask_cells=leaf.mask_cells,
+                mask_shorter_than_s=leaf.mask_shorter_than_s, trim_rest=leaf.trim_rest,
+                max_mask_s=leaf.max_mask_s,
+            )  # fmt: skip
+        except SpecError:
+            raise
+        except ValueError as exc:
+            raise SpecError(str(exc), index=leaf.index) from None
+
+    return _MATRICES.get(key, make)  # type: ignore[no-any-return]
+
+
+def _rank_codes(bits: np.ndarray) -> np.ndarray:
+    """The ranking example's segment codes (`segments.segment_codes` of its bits)."""
+    bits = np.asarray(bits, dtype=bool)
+    return _RANK_CODES.get(_bits_key(bits),  # type: ignore[no-any-return]
+                           lambda: segment_codes(encode(bits)).codes)  # fmt: skip
 
 
 def _evaluate(node: Node, matrices: Mapping[int, QueryMatrix], shard: Shard) -> Hits:
@@ -429,24 +484,17 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
         costs: np.ndarray | None = None
         if qs.rank:
             ranking = _bits_of(qs.ranking_example())
-            hits, costs = rank(segment_codes(encode(ranking.bits)).codes, shard.progressions,
-                               hits)  # fmt: skip
+            hits, costs = rank(_rank_codes(ranking.bits), shard.progressions, hits)
             hits, costs = within_cost(hits, costs, qs.max_cost)
         hits, costs = collapse_ranked(hits, costs, qs.collapse)
         total = len(hits)
         n = min(qs.limit, total)
         docs = shard.row_documents(hits.doc[:n])
-        out = tuple(
-            Hit(
-                d.doc,
-                d.path,
-                int(hits.start[i]),
-                int(hits.end[i]),
-                d.fps,
-                None if costs is None else float(costs[i]),
-            )
-            for i, d in enumerate(docs)
-        )
+        # Python ints and floats in one conversion each, not one numpy scalar per hit
+        starts, ends = hits.start[:n].tolist(), hits.end[:n].tolist()
+        cs = [None] * n if costs is None else costs[:n].astype(float).tolist()
+        out = tuple(Hit(d.doc, d.path, a, b, d.fps, c)
+                    for d, a, b, c in zip(docs, starts, ends, cs, strict=True))  # fmt: skip
     t3 = time.perf_counter()
     return QueryResult(
         out,

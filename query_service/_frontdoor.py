@@ -131,11 +131,13 @@ class Frontdoor:
         if remaining is not None:
             timeout = max(0.01, min(timeout, remaining - 0.05))
         results, missing = [], []
+        matrices: Any = ()  # the first answering shard's messages (every shard's are the same)
         for r in self.pool.scatter("SearchShard", shard_req, timeout):
             if r.error is not None:
                 missing.append(r.name)
             else:
-                results.append(rpc.result_from_proto(r.response))
+                results.append(rpc.result_from_proto(r.response, matrices=False))
+                matrices = matrices or r.response.query_matrices
         fail = req.missing_shard_policy == qpb.MISSING_SHARDS_FAIL or (
             req.missing_shard_policy == qpb.MISSING_SHARD_POLICY_UNSPECIFIED
             and self.fail_on_missing
@@ -146,9 +148,10 @@ class Frontdoor:
         merged = merge_results(results, resolved, missing)
         t2 = time.perf_counter()
         timings = {"example": (t1 - t0) * 1e3, **merged.timings_ms, "total": (t2 - t0) * 1e3}
-        out = QueryResult(merged.hits, merged.total_hits, merged.matrices, timings,
-                          merged.missing_shards)  # fmt: skip
-        return rpc.result_to_proto(out, qpb.SearchMotionsResponse)
+        out = QueryResult(merged.hits, merged.total_hits, (), timings, merged.missing_shards)
+        resp = rpc.result_to_proto(out, qpb.SearchMotionsResponse)
+        resp.query_matrices.extend(matrices)  # copied, not parsed and rebuilt
+        return resp
 
     def resolve_example(self, ex: Example, remaining: float | None) -> BitsExample:
         """The example as `BitsExample` of all features, cut to its frames.

@@ -1,7 +1,11 @@
 """The query service's connections to its shards: one channel and stub each, scatter/gather.
 
-`ShardPool.scatter` sends one request to every shard at once (gRPC futures, no thread per
-shard) with a deadline, and returns each shard's response or the reason it is missing.
+`ShardPool.scatter` sends one request to every shard at once with a deadline, and returns
+each shard's response or the reason it is missing. The request is serialised once for all
+shards; the calls are blocking calls on a pool of long-lived threads, the caller's own thread
+making the first. (gRPC's ``future()`` started a channel "spin" thread per call when no other
+call of that channel was in flight: 4 thread starts a query, 1-2 ms of a 2-core machine's
+time under load, measured with ``MOCAP_PROFILE``; see ``bench/README.md``.)
 Errors that are the client's fault (INVALID_ARGUMENT, RESOURCE_EXHAUSTED, NOT_FOUND,
 FAILED_PRECONDITION) are not a missing shard: they are re-raised as the shard's own error
 (`rpc.RemoteError`: its reason, message and metadata), so the client sees them unchanged;
@@ -11,17 +15,22 @@ any other failure is ``SHARD_UNAVAILABLE``.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import grpc
+from mocap.shard.v1 import shard_pb2 as spb
 from mocap.shard.v1 import shard_pb2_grpc
 from mocap_retrieval.indexer.errors import MocapError
 from mocap_retrieval.indexer.rpc import RemoteError, call_metadata, client_channel
 
 __all__ = ["CLIENT_FAULTS", "ShardPool", "ShardReply"]
+
+_SERVICE = spb.DESCRIPTOR.services_by_name["Shard"].full_name
 
 log = logging.getLogger(__name__)
 
@@ -91,13 +100,33 @@ class ShardPool:
             self._channels.append(channel)
         self.stubs = [shard_pb2_grpc.ShardStub(c) for c in self._channels]
         self.metadata = call_metadata(token)
+        # callables taking serialised requests, per (shard, method), made on first use
+        self._raw: dict[tuple[int, str], Any] = {}
+        # enough threads for every shard call of 16 concurrent searches; more queue briefly
+        self._workers = ThreadPoolExecutor(max_workers=16 * max(1, len(shards)),
+                                           thread_name_prefix="scatter")  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.stubs)
 
     def close(self) -> None:
+        self._workers.shutdown(wait=False, cancel_futures=True)
         for c in self._channels:
             c.close()
+
+    def _raw_call(self, index: int, method: str) -> Any:
+        """Shard `index`'s unary `method`, taking the request already serialised."""
+        key = (index, method)
+        fn = self._raw.get(key)
+        if fn is None:
+            response = getattr(spb, f"{method}Response")
+            fn = self._channels[index].unary_unary(
+                f"/{_SERVICE}/{method}",
+                request_serializer=None,  # bytes pass through
+                response_deserializer=response.FromString,
+            )
+            self._raw[key] = fn
+        return fn
 
     def call(self, index: int, method: str, request: Any, timeout: float) -> Any:
         """One shard's unary `method`; a failure raises `MocapError` (see module doc)."""
@@ -137,19 +166,25 @@ class ShardPool:
             When a shard answers with a client fault (the first one in shard order).
         """
         which = list(range(len(self.stubs))) if indexes is None else list(indexes)
-        futures = []
-        for i in which:
-            req = request(i) if callable(request) else request
-            fut = getattr(self.stubs[i], method).future(
-                req, timeout=timeout, metadata=self.metadata
-            )
-            futures.append((i, fut))
+        shared = None if callable(request) else request.SerializeToString()
+
+        deadline = time.monotonic() + timeout  # a call queued for a thread keeps the deadline
+
+        def one(i: int) -> Any:
+            payload = request(i).SerializeToString() if callable(request) else shared
+            left = max(0.001, deadline - time.monotonic())
+            return self._raw_call(i, method)(payload, timeout=left, metadata=self.metadata)
+
+        # every shard but the first on the pool; the first in this thread while they run
+        futures: list[tuple[int, Future[Any] | None]] = [
+            (i, self._workers.submit(one, i) if k else None) for k, i in enumerate(which)
+        ]
         replies = []
         fault: MocapError | None = None
         for i, fut in futures:
             reply = ShardReply(i, self.names[i])
             try:
-                reply.response = fut.result()
+                reply.response = one(i) if fut is None else fut.result()
             except grpc.RpcError as err:
                 translated = self.translate(i, err)
                 if translated.reason != "SHARD_UNAVAILABLE" and fault is None:

@@ -12,7 +12,7 @@ from typing import Any
 import grpc
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.query.v1 import query_pb2_grpc
-from mocap_retrieval.indexer.rpc import budget, handle_errors
+from mocap_retrieval.indexer.rpc import budget, handle_errors, profiled
 
 from ._frontdoor import Frontdoor
 
@@ -33,6 +33,7 @@ class MotionSearchServicer(query_pb2_grpc.MotionSearchServicer):
         return budget(context.time_remaining(), self.fd.default_timeout_s)
 
     @handle_errors
+    @profiled("frontdoor-search")
     def SearchMotions(self, request: Any, context: grpc.ServicerContext) -> Any:
         return self.fd.search(request, self._remaining(context))
 

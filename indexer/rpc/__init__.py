@@ -9,6 +9,7 @@ protobuf; the query service imports only the names exported here:
   `errors.REASONS`), `handle_errors`, `RemoteError` (a failed call as a `MocapError`);
 - security and limits: `TokenAuthInterceptor`, `ROLES`, `Limits`, `confine`, `Tls`,
   `Transport` (keepalive, idle/age, stream bounds) and `budget` (a call's time);
+- measuring: `profiled` (opt-in cProfile of a handler, ``MOCAP_PROFILE=DIR``);
 - channels and servers: `client_channel`, `call_metadata`, `build_server`, `ServerParts`;
 - conversions (no rules): `spec_from_proto`, `spec_to_proto`, `query_spec_to_proto`,
   `result_from_proto`, `result_to_proto`, `document_to_proto`, `document_from_proto`, and
@@ -22,11 +23,19 @@ from __future__ import annotations
 # The two modules' public names are this package's: listed once, in their own __all__.
 from . import _transport, convert
 from ._guard import Transport, budget
+from ._profile import profiled
 from ._transport import *  # noqa: F403
 from .convert import *  # noqa: F403
 from .shard_servicer import ShardServicer, load_shard_feature_set
 from .shard_servicer import create_server as create_shard_server
 
-__all__ = ["ShardServicer", "Transport", "budget", "create_shard_server", "load_shard_feature_set"]
+__all__ = [
+    "ShardServicer",
+    "Transport",
+    "budget",
+    "create_shard_server",
+    "load_shard_feature_set",
+    "profiled",
+]
 __all__ += _transport.__all__
 __all__ += convert.__all__

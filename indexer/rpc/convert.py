@@ -529,6 +529,25 @@ def matrix_to_proto(qm: Any) -> pb.QueryMatrix:
     return msg
 
 
+#: The messages of recently sent matrices, by the matrix object's id (the object is kept, so
+#: its id is not reused): the engine hands out the same immutable matrix for a repeated query.
+_SENT: dict[int, tuple[Any, pb.QueryMatrix]] = {}
+_SENT_MAX = 256
+
+
+def _matrix_message(qm: Any) -> pb.QueryMatrix:
+    """`matrix_to_proto`, remembered for the same matrix object (threads may race: the
+    message made twice is the same message)."""
+    hit = _SENT.get(id(qm))
+    if hit is not None and hit[0] is qm:
+        return hit[1]
+    msg = matrix_to_proto(qm)
+    if len(_SENT) >= _SENT_MAX:
+        _SENT.clear()
+    _SENT[id(qm)] = (qm, msg)
+    return msg
+
+
 def matrix_from_proto(msg: pb.QueryMatrix) -> Any:
     """The `indexer.query.QueryMatrix` of a message (without a definition digest: for display
     and comparison, not for searching)."""
@@ -577,7 +596,7 @@ def result_to_proto(result: QueryResult, message: type[_Req], shard: str = "") -
     resp: Any = message()
     resp.total_hits = result.total_hits
     resp.hits.extend(hit_to_proto(h, shard) for h in result.hits)
-    resp.query_matrices.extend(matrix_to_proto(m) for m in result.matrices)
+    resp.query_matrices.extend(_matrix_message(m) for m in result.matrices)
     t = result.timings_ms
     resp.timings.retrieval_ms = float(t.get("retrieval", 0.0))
     resp.timings.ranking_ms = float(t.get("ranking", 0.0))
@@ -587,14 +606,18 @@ def result_to_proto(result: QueryResult, message: type[_Req], shard: str = "") -
     return resp  # type: ignore[no-any-return]
 
 
-def result_from_proto(resp: Any) -> QueryResult:
-    """The `QueryResult` of a ``SearchShardResponse``/``SearchMotionsResponse``."""
+def result_from_proto(resp: Any, matrices: bool = True) -> QueryResult:
+    """The `QueryResult` of a ``SearchShardResponse``/``SearchMotionsResponse``.
+
+    ``matrices=False`` leaves the query matrices out (the query service copies one shard's
+    messages through instead of parsing every shard's identical ones).
+    """
     t = resp.timings
     timings = {"retrieval": t.retrieval_ms, "ranking": t.ranking_ms, "total": t.total_ms}
     missing = tuple(getattr(resp, "missing_shards", ()))
-    return QueryResult(tuple(hit_from_proto(h) for h in resp.hits), int(resp.total_hits),
-                       tuple(matrix_from_proto(m) for m in resp.query_matrices), timings,
-                       missing)  # fmt: skip
+    qms = tuple(matrix_from_proto(m) for m in resp.query_matrices) if matrices else ()
+    return QueryResult(tuple(hit_from_proto(h) for h in resp.hits), int(resp.total_hits), qms,
+                       timings, missing)  # fmt: skip
 
 
 def document_to_proto(doc: Document, labels: list[dict[str, Any]] | None = None) -> pb.Document:

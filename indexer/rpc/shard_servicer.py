@@ -24,6 +24,7 @@ from ..spec import check_range, parse_doc_id, parse_spec
 from ..template_query import parse_learned
 from . import convert as conv
 from ._guard import Transport
+from ._profile import profiled
 from ._transport import (
     Limits,
     MemoryBudget,
@@ -96,6 +97,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
         return spb.DeleteDocumentResponse(deleted=self.store.delete(parse_doc_id(request.doc)))
 
     @handle_errors
+    @profiled("shard-search")
     def SearchShard(self, request: Any, context: grpc.ServicerContext) -> Any:
         learned = conv.learned_from_proto(request)
         fs = self.store.feature_set
