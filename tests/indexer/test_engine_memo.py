@@ -1,0 +1,88 @@
+"""The engine's memoised query matrices and ranking codes: shared when the example and the
+leaf are the same, distinct otherwise, and the answers equal to the unmemoised ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mocap_retrieval.indexer import engine
+from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.feature_set import load_feature_set
+from mocap_retrieval.indexer.query import QueryMatrix
+from mocap_retrieval.indexer.segments import encode, segment_codes
+from mocap_retrieval.indexer.spec import parse_spec
+
+FS = load_feature_set(None)
+COL = {f: i for i, f in enumerate(FS.all_ids)}
+
+
+def _bits(progression: list[str], frames: int = 12) -> np.ndarray:
+    bits = np.zeros((len(progression) * frames, len(FS.all_ids)), dtype=bool)
+    for k, v in enumerate(progression):
+        bits[k * frames : (k + 1) * frames, COL["F6"]] = v[0] == "1"
+        bits[k * frames : (k + 1) * frames, COL["F5"]] = v[1] == "1"
+    return bits
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> Database:
+    d = Database.create(tmp_path / "db", shards=2)
+    d.add_bits("jump-a", _bits(["00", "01", "11", "01", "00", "01", "11", "01", "00"]), 120)
+    d.add_bits("jump-b", _bits(["00", "11", "00", "11", "00"]), 120)
+    d.add_bits("walk", _bits(["00", "01", "00", "10", "00"]), 60)
+    return d
+
+
+def test_matrices_shared_for_the_same_example_and_leaf(db: Database) -> None:
+    ex = {"doc": next(d.doc for d in db.documents() if d.path == "jump-a"),
+          "start_s": 24 / 120, "end_s": 108 / 120}  # fmt: skip
+    first = db.query({"example": ex, "query": {"index": "lower", "features": ["F5", "F6"]}})
+    again = db.query({"example": ex, "query": {"index": "lower", "features": ["F5", "F6"]}})
+    assert first.matrices[0] is again.matrices[0]  # the memoised object, on both shards
+    assert first.hits == again.hits
+    masked = db.query({"example": ex, "query": {"index": "lower", "features": ["F5", "F6"],
+                                                "mask_columns": [2]}})  # fmt: skip
+    assert masked.matrices[0] is not first.matrices[0]
+    assert masked.matrices[0].columns != first.matrices[0].columns
+
+
+def test_memoised_matrix_equals_a_fresh_one(db: Database) -> None:
+    shard = db.shards[0]
+    doc = next(d.doc for d in db.documents() if d.path == "jump-a")
+    for extra in ({}, {"mask_columns": [2]}, {"mask_shorter_than_s": 0.2}):
+        spec = {"example": {"doc": doc},
+                "query": {"index": "lower", "features": ["F5", "F6"], **extra}}  # fmt: skip
+        qs = engine.resolve_examples(parse_spec(spec, db.feature_set), db.example_bits)
+        leaf = next(iter(qs.leaves()))
+        ex = engine._bits_of(qs.example)
+        memo = engine._matrix(leaf, ex, shard)
+        fresh = QueryMatrix.from_example(
+            ex.bits[:, shard.leaf_columns("lower")], ex.fps, index="lower",
+            feature_ids=shard.indexes["lower"].feature_ids, digest=shard.digest,
+            selected=leaf.features, mask_columns=leaf.mask_columns,
+            mask_shorter_than_s=leaf.mask_shorter_than_s,
+        )  # fmt: skip
+        assert memo == fresh
+        assert engine._matrix(leaf, ex, shard) is memo
+
+
+def test_rank_codes_follow_the_bits() -> None:
+    a = _bits(["00", "01", "11"])
+    b = _bits(["00", "11", "01"])
+    assert np.array_equal(engine._rank_codes(a), segment_codes(encode(a)).codes)
+    assert np.array_equal(engine._rank_codes(b), segment_codes(encode(b)).codes)
+    assert not np.array_equal(engine._rank_codes(a), engine._rank_codes(b))
+
+
+def test_profiled_is_the_handler_itself_when_unset() -> None:
+    from mocap_retrieval.indexer.rpc import _profile
+
+    def handler() -> int:
+        return 1
+
+    if _profile._DIR is None:
+        assert _profile.profiled("x")(handler) is handler
+    else:  # pragma: no cover - a developer's profiling run
+        assert _profile.profiled("x")(handler)() == 1
