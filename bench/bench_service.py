@@ -10,6 +10,11 @@ shards searched one after another, i.e. one process doing all the work).
 
 ``--quick``: 100k frames and 5 s; otherwise 1M frames and 20 s.
 
+The JSON's ``cpu_ms_per_query`` is the CPU (user + system, psutil) each service process (front
+door, every shard) spent per answered query over each load: unlike latency, it hardly moves
+with other jobs on the machine, so it is what shows where a query's time goes (with
+``MOCAP_PROFILE``, `docs/service.md`).
+
 ``--hostile``: after the quiet run, the same load runs again while an attacker (`_hostile`)
 holds 40 unread ``StreamPoses`` streams, 5,000 idle TCP connections and a loop of searches
 with the largest example the service takes (``max_example_frames`` frames of poses). The

@@ -7,8 +7,10 @@ Search runs on the one engine: the request becomes its SPEC mapping
 SPEC rules); every example is resolved to a `BitsExample` by `engine.example_bits` (path and
 sketch examples read through a reader confined to the roots; a `DocExample` fetched from the
 shard that owns it with ``GetExampleFeatures``; doc and poses examples cached in a small LRU);
-``SearchShard`` carries the bits to every shard under the deadline; the replies become
-`QueryResult`s joined by `engine.merge_results` (missing shards per the policy). A learned
+``SearchShard`` carries the bits to every shard under the deadline (serialised once,
+`ShardPool.scatter`); the replies become `QueryResult`s joined by `engine.merge_results`
+(missing shards per the policy), and the first answering shard's query matrices (every
+shard's are the same) are copied into the reply as they came, not parsed and rebuilt. A learned
 query (``learned_query``, JSON text) is parsed here by `template_query.parse_learned` (the
 feature set checked: FEATURE_SET_MISMATCH before any shard is asked), has no examples to
 resolve, and travels to every shard as the client's text; its hits merge the same way.
