@@ -7,8 +7,10 @@ Search runs on the one engine: the request becomes its SPEC mapping
 SPEC rules); every example is resolved to a `BitsExample` by `engine.example_bits` (path and
 sketch examples read through a reader confined to the roots; a `DocExample` fetched from the
 shard that owns it with ``GetExampleFeatures``; doc and poses examples cached in a small LRU);
-``SearchShard`` carries the bits to every shard under the deadline; the replies become
-`QueryResult`s joined by `engine.merge_results` (missing shards per the policy). A learned
+``SearchShard`` carries the bits to every shard under the deadline (serialised once,
+`ShardPool.scatter`); the replies become `QueryResult`s joined by `engine.merge_results`
+(missing shards per the policy), and the first answering shard's query matrices (every
+shard's are the same) are copied into the reply as they came, not parsed and rebuilt. A learned
 query (``learned_query``, JSON text) is parsed here by `template_query.parse_learned` (the
 feature set checked: FEATURE_SET_MISMATCH before any shard is asked), has no examples to
 resolve, and travels to every shard as the client's text; its hits merge the same way.
@@ -131,11 +133,13 @@ class Frontdoor:
         if remaining is not None:
             timeout = max(0.01, min(timeout, remaining - 0.05))
         results, missing = [], []
+        matrices: Any = ()  # the first answering shard's messages (every shard's are the same)
         for r in self.pool.scatter("SearchShard", shard_req, timeout):
             if r.error is not None:
                 missing.append(r.name)
             else:
-                results.append(rpc.result_from_proto(r.response))
+                results.append(rpc.result_from_proto(r.response, matrices=False))
+                matrices = matrices or r.response.query_matrices
         fail = req.missing_shard_policy == qpb.MISSING_SHARDS_FAIL or (
             req.missing_shard_policy == qpb.MISSING_SHARD_POLICY_UNSPECIFIED
             and self.fail_on_missing
@@ -146,9 +150,10 @@ class Frontdoor:
         merged = merge_results(results, resolved, missing)
         t2 = time.perf_counter()
         timings = {"example": (t1 - t0) * 1e3, **merged.timings_ms, "total": (t2 - t0) * 1e3}
-        out = QueryResult(merged.hits, merged.total_hits, merged.matrices, timings,
-                          merged.missing_shards)  # fmt: skip
-        return rpc.result_to_proto(out, qpb.SearchMotionsResponse)
+        out = QueryResult(merged.hits, merged.total_hits, (), timings, merged.missing_shards)
+        resp = rpc.result_to_proto(out, qpb.SearchMotionsResponse)
+        resp.query_matrices.extend(matrices)  # copied, not parsed and rebuilt
+        return resp
 
     def resolve_example(self, ex: Example, remaining: float | None) -> BitsExample:
         """The example as `BitsExample` of all features, cut to its frames.
