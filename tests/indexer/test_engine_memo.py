@@ -14,16 +14,10 @@ from mocap_retrieval.indexer.query import QueryMatrix
 from mocap_retrieval.indexer.segments import encode, segment_codes
 from mocap_retrieval.indexer.spec import parse_spec
 
+from .test_database import _jump_bits as _bits  # one jump-progression builder
+
 FS = load_feature_set(None)
 COL = {f: i for i, f in enumerate(FS.all_ids)}
-
-
-def _bits(progression: list[str], frames: int = 12) -> np.ndarray:
-    bits = np.zeros((len(progression) * frames, len(FS.all_ids)), dtype=bool)
-    for k, v in enumerate(progression):
-        bits[k * frames : (k + 1) * frames, COL["F6"]] = v[0] == "1"
-        bits[k * frames : (k + 1) * frames, COL["F5"]] = v[1] == "1"
-    return bits
 
 
 @pytest.fixture
