@@ -3,7 +3,9 @@
 Each times a reader of ours against a per-line Python parser plus per-frame FK on real
 files: `inventory` lists the collection's files of one format, `DecodeTotals` adds up the
 frames and seconds, makes the per-file baseline columns and the TOTAL row, and `report`s
-the table with the same ``meta`` keys for every format (frames/s, ratio to the baseline).
+the table with the same ``meta`` keys for every format (frames/s, ratio to the baseline;
+``reader_fixed_ms_per_file`` and ``reader_marginal_fps``: a least-squares line of the reader's
+time per file against its frames, over every file read).
 """
 
 from __future__ import annotations
@@ -11,10 +13,11 @@ from __future__ import annotations
 import argparse
 import csv
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mocap_retrieval.bench._report import SHARED_DATA, report
 
 __all__ = ["DecodeTotals", "inventory", "parse_args"]
@@ -45,11 +48,22 @@ class DecodeTotals:
     base_frames: int = 0
     base_s: float = 0.0
     parse_s: float = 0.0
+    per_file: list[tuple[int, float]] = field(default_factory=list)
 
     def add_reader(self, n_frames: int, seconds: float) -> None:
         """One file read by our reader: `n_frames` frames in `seconds` s."""
         self.frames += n_frames
         self.reader_s += seconds
+        self.per_file.append((n_frames, seconds))
+
+    def fixed_cost(self) -> tuple[float, float]:
+        """The reader's fixed cost per file (ms) and marginal rate (frames/s), fitted by least
+        squares over the files read (time = fixed + frames / rate); NaN for under 2 files."""
+        if len({n for n, _ in self.per_file}) < 2:
+            return float("nan"), float("nan")
+        n, t = np.array(self.per_file, dtype=np.float64).T
+        slope, intercept = np.polyfit(n, t, 1)
+        return float(intercept * 1e3), float(1.0 / slope)
 
     def add_baseline(
         self, n_frames: int, parse_s: float, fk_s: float, reader_s: float, max_diff_m: float
@@ -82,6 +96,7 @@ class DecodeTotals:
         reader_fps = self.frames / self.reader_s
         base_fps = self.base_frames / self.base_s
         parse_fps = self.base_frames / self.parse_s
+        fixed_ms, marginal_fps = self.fixed_cost()
         rows.append({"file": f"TOTAL ({len(files)} files)", "frames": self.frames,
                      "reader_ms": self.reader_s * 1e3, "reader_fps": reader_fps,
                      "baseline_parse_fps": parse_fps, "baseline_fps": base_fps,
@@ -90,4 +105,5 @@ class DecodeTotals:
             "quick": quick, "files": len(files), "reader_fps": reader_fps,
             "baseline_fps": base_fps, "baseline_parse_only_fps": parse_fps,
             "ratio": reader_fps / base_fps, "ratio_to_parse_only": reader_fps / parse_fps,
+            "reader_fixed_ms_per_file": fixed_ms, "reader_marginal_fps": marginal_fps,
             **meta})  # fmt: skip

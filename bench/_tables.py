@@ -170,11 +170,93 @@ def _ingest(results: Path) -> str:
     )
 
 
+def _fps(v: float) -> str:
+    """Frames per second, short: 801, 7.1k, 150k, 1.2M."""
+    if v >= 1e6:
+        return f"{v / 1e6:.1f}M"
+    if v >= 1e5:
+        return f"{v / 1e3:.0f}k"
+    return f"{v / 1e3:.1f}k" if v >= 1e3 else f"{v:.0f}"
+
+
+def _span(values: Sequence[float], fmt: Callable[[float], str]) -> str:
+    """``fmt(min)-fmt(max)``, or one figure when both print the same."""
+    lo, hi = fmt(min(values)), fmt(max(values))
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _xs(v: float) -> str:
+    return _x(v)[1:]
+
+
+def _when(d: dict[str, Any]) -> str:
+    """``date`` of a results file, with its load average when the bench recorded one."""
+    load = d["meta"].get("loadavg_1_5_15")
+    at = f", load average {load['before'][0]:.1f}-{load['after'][0]:.1f}" if load else ""
+    return f"`{d['name']}.json` {d['machine']['date']}{at}"
+
+
+def _decode_rows(d: dict[str, Any]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    rows = [r for r in d["rows"] if not str(r["file"]).startswith("TOTAL")]
+    return rows, d["meta"]
+
+
+def _ours(m: dict[str, Any]) -> str:
+    """A decode bench's reader: frames/s over its files, with the fitted fixed cost if any."""
+    text = f"{_fps(m['reader_fps'])} frames/s over {m['files']} files"
+    fixed = m.get("reader_fixed_ms_per_file")
+    if fixed is not None and fixed == fixed:  # absent from older results; NaN for one file
+        beyond = _fps(m["reader_marginal_fps"])
+        text += f" ({fixed:.1f} ms fixed cost per file, {beyond} frames/s beyond it)"
+    return text
+
+
+def _reading(results: Path) -> str:
+    """``results/{asfamc,bvh,bench_c3d,bench_features}.json``: readers and features vs baselines."""
+    amc, bvh = _load(results, "asfamc"), _load(results, "bvh")
+    c3d, feat = _load(results, "bench_c3d"), _load(results, "bench_features")
+    a_rows, a = _decode_rows(amc)
+    b_rows, b = _decode_rows(bvh)
+    body = [
+        ["ASF/AMC decode + forward kinematics", _ours(a),
+         f"per-line parser + per-frame FK: {_fps(a['baseline_fps'])} frames/s (parser alone "
+         f"{_fps(a['baseline_parse_only_fps'])})",
+         f"{_x(a['ratio'])} (per file {_span([r['speedup'] for r in a_rows], _xs)})"],
+        ["BVH decode + FK", _ours(b),
+         f"per-line parse + per-frame FK: {_fps(b['baseline_fps'])} frames/s (parser alone "
+         f"{_fps(b['baseline_parse_only_fps'])})",
+         f"{_x(b['ratio'])} (per file {_span([r['speedup'] for r in b_rows], _xs)})"],
+    ]  # fmt: skip
+    if "numpy_fps" in b:
+        body.append(
+            ["BVH decode + FK", "(same run)", f"vectorised numpy (whole-block parse, FK "
+             f"vectorised over frames, positions within {b['numpy_max_diff_m']:.1g} m of "
+             f"ours): {_fps(b['numpy_fps'])} frames/s", f"{_x(b['ratio_to_numpy'])} (per file "
+             f"{_span([r['speedup_vs_numpy'] for r in b_rows], _xs)})"]
+        )  # fmt: skip
+    cr, fr = c3d["rows"], feat["rows"]
+    body += [
+        ["C3D decode + marker mapping", f"{_span([r['reader_fps'] for r in cr], _fps)} frames/s"
+         f" (decode alone {_span([r['decode_fps'] for r in cr], _fps)}) over {len(cr)} files",
+         f"py-c3d's frame loop: {_span([r['pyc3d_fps'] for r in cr], _fps)} frames/s",
+         _x(min(r["speedup_vs_pyc3d"] for r in cr)) + "-"
+         + _xs(max(r["speedup_vs_pyc3d"] for r in cr))],
+        [f"the {feat['meta']['features']} features", f"{_span([r['numba_fps'] for r in fr], _fps)}"
+         f" frames/s over {len(fr)} motions", f"numpy vectorised "
+         f"x{_span([r['numba_vs_numpy'] for r in fr], _xs)} slower, per-frame loop "
+         f"x{_span([r['numba_vs_per_frame'] for r in fr], _xs)} slower", ""],
+    ]  # fmt: skip
+    head = ["", "ours", "plain baseline in the same run", "ratio"]
+    when = "; ".join(_when(d) for d in (amc, bvh, c3d, feat))
+    return _table(head, body) + f"\nMeasured: {when}.\n"
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "retrieval": _retrieval,
     "peers": _peers,
     "ingest": _ingest,
     "learn": _learn,
+    "reading": _reading,
 }
 
 

@@ -10,6 +10,7 @@ merit is frames per second on one core, and the ratio to the baseline.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tot = DecodeTotals()
     # the reader over every file first (best of a few passes), so the slow baseline in
     # between does not evict its caches; then the baseline on a sample
+    load_before = os.getloadavg()
     best = [math.inf] * len(files)
     motions: list[Any] = [None] * len(files)
     for _ in range(3 if args.quick else 2):
@@ -117,6 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         files,
         args.quick,
         target_fps=100_000,
+        loadavg_1_5_15={"before": list(load_before), "after": list(os.getloadavg())},
     )
     return 0
 
