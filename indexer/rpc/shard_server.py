@@ -17,7 +17,8 @@ Supervision: the server holds an exclusive lock on ``SHARD/server.lock`` (the da
 `WriterLock` mechanism) for its life, so a second server on the same folder is refused at
 start, naming the holder. With ``--parent-pid P`` (what ``mocap serve`` passes) it exits when
 P dies: ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` on Linux, and a thread that polls the parent pid
-as the fallback (other systems, and the race of a parent dying before the prctl).
+as the fallback (other systems, and the race of a parent dying before the prctl); an orphan
+that has not stopped gracefully `_ORPHAN_EXIT_S` after noticing exits hard.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -118,6 +120,10 @@ def _busy(folder: str, holder: str) -> str:
             "(a shard folder has one server)")  # fmt: skip
 
 
+#: Seconds an orphaned shard (its parent gone) may take to stop gracefully before it exits hard.
+_ORPHAN_EXIT_S = 10.0
+
+
 def _follow_parent(parent: int, stop: threading.Event) -> None:
     """Exit (via `stop`, else SIGTERM to itself) when process `parent` is gone."""
     if sys.platform.startswith("linux"):
@@ -132,18 +138,23 @@ def _follow_parent(parent: int, stop: threading.Event) -> None:
 
     def gone() -> None:
         # SIGTERM to itself: before the handler is installed (loading, compiling kernels) it
-        # ends the process at once; once serving, the handler stops the server gracefully
+        # ends the process at once; once serving, the handler stops the server gracefully.
+        # With the parent gone nobody waits for that stop, so it is bounded: past
+        # `_ORPHAN_EXIT_S` the process ends hard (safe: every commit survives a SIGKILL).
         stop.set()
+        hard = threading.Timer(_ORPHAN_EXIT_S, os._exit, args=(1,))
+        hard.daemon = True
+        hard.start()
         os.kill(os.getpid(), signal.SIGTERM)
 
     def watch() -> None:
         # the fallback: a parent that died before the prctl, or a system without it; the
-        # parent is gone once we are re-parented (getppid changes)
-        while not stop.wait(0.5):
-            if os.getppid() != parent:
-                log.warning("parent process %d is gone; stopping", parent)
-                gone()
-                return
+        # parent is gone once we are re-parented (getppid changes); it keeps watching after a
+        # SIGTERM (PDEATHSIG's included) so that an orphan's stop is bounded all the same
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        log.warning("parent process %d is gone; stopping", parent)
+        gone()
 
     if os.getppid() != parent:
         gone()
