@@ -46,6 +46,10 @@ def _limit_nofile(n: int) -> None:
     resource.setrlimit(resource.RLIMIT_NOFILE, (n, n))
 
 
+#: How long `Served.stop` waits for ``mocap serve`` to exit after SIGTERM, seconds.
+STOP_WAIT_S = 90.0
+
+
 class Served:
     """A ``mocap serve DIR --shards N [EXTRA...]`` process and the address it printed.
 
@@ -85,12 +89,17 @@ class Served:
     def stop(self) -> int:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
+        # a hang, not load, must fail this: the service's own stop is bounded by about 22 s
+        # (2 s grace, 5 s supervisor join, 10 s for its shards, then 5 s after a kill), and at
+        # load 8+ on 2 cores its exit took over 30 s once
         try:
-            return self.proc.wait(timeout=30)
+            return self.proc.wait(timeout=STOP_WAIT_S)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(timeout=10)
-            raise AssertionError("mocap serve did not stop within 30 s of SIGTERM") from None
+            raise AssertionError(
+                f"mocap serve did not stop within {STOP_WAIT_S:.0f} s of SIGTERM"
+            ) from None
 
 
 @pytest.fixture
