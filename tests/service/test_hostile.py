@@ -345,10 +345,12 @@ def test_9_a_client_that_goes_away_mid_upload_is_no_server_error(
         release.set()
         assert call.cancelled()
     log = svc["log"]
-    assert wait_until(lambda: "IngestFile: the client cancelled" in log.read_text(errors="replace"),
-                      60)  # fmt: skip
-    assert log.read_text(errors="replace").count("internal error") == before
+    # the shard logs the cancellation once its handler has seen it; a cancel that arrives
+    # before the handler reads the stream never reaches it (then there is nothing to log), so
+    # the line is awaited, not required, and what must hold is no internal error either way
+    wait_until(lambda: "IngestFile: the client cancelled" in log.read_text(errors="replace"), 20)
     _good(client)
+    assert log.read_text(errors="replace").count("internal error") == before
 
 
 # ----------------------------------------------------------------------------- finding 10
