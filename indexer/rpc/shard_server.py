@@ -157,8 +157,9 @@ def _follow_parent(parent: int, stop: threading.Event) -> None:
         gone()
 
     if os.getppid() != parent:
-        gone()
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+        gone()  # the parent died before this process started watching it
+    else:
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 if __name__ == "__main__":  # pragma: no cover
