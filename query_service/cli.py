@@ -80,9 +80,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_query)
 
-    from . import _cli_export
+    from . import _cli_export, _cli_list
 
     _cli_export.register(subparsers)
+    _cli_list.register(subparsers)
     if importlib.util.find_spec("mocap_retrieval.query_service._cli_service") is not None:
         from . import _cli_service
 

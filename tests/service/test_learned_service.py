@@ -169,3 +169,34 @@ def test_a_label_filter_splits_the_hits_alike_embedded_and_through_the_service(
         return h[0] == jj.doc and any(h[2] < b and a < h[3] for a, b in ((0, 200), (600, 700)))
 
     assert all(overlaps(h) for h in inside) and not any(overlaps(h) for h in outside)
+
+
+def test_mocap_list_prints_the_same_documents_and_labels_embedded_and_served(
+    setup: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder, address = str(setup["folder"]), setup["address"]
+    jj = setup["docs"]["13_29.amc"]
+    marks = [("listed", 10, 130, 0.25), ("listed", 700, 820, 0.5)]
+    assert setup["client"].replace_labels(jj.doc, "list-test", marks) == 2
+    out = {}
+    for where, args in (("embedded", [folder]), ("served", ["--server", address])):
+        assert main(["list", *args, "--json"]) == 0
+        out[where] = json.loads(capsys.readouterr().out)
+        assert main(["list", *args, "--label", "listed", "--json"]) == 0
+        out[where + " filtered"] = json.loads(capsys.readouterr().out)
+    assert out["served"] == out["embedded"]
+    assert out["served filtered"] == out["embedded filtered"]
+    every = out["embedded"]["documents"]
+    assert sorted(d["path"] for d in every) == sorted(d.path for d in setup["db"].documents())
+    assert out["embedded"]["frames"] == sum(d.frames for d in setup["db"].documents())
+    # the filter keeps exactly the document labelled "listed", with its stretches in seconds
+    (only,) = out["embedded filtered"]["documents"]
+    assert only["doc"] == jj.doc
+    mine = [lb for lb in only["labels"] if lb["query"] == "list-test"]
+    assert [(lb["start_frame"], lb["end_frame"], lb["cost"]) for lb in mine] == [
+        (a, b, c) for _, a, b, c in marks
+    ]
+    assert mine[0]["start_s"] == pytest.approx(10 / jj.fps)
+    # a database folder and --server together, or neither: refused with a reason
+    assert main(["list", folder, "--server", address]) == 1
+    assert "no database folder" in capsys.readouterr().err
