@@ -185,6 +185,7 @@ def _general(
     seen_first: set[str] = set()
     seen: set[str] = set()
     frame_line = 0
+    any_bone = False
     lines = data[start:].decode("latin-1").splitlines()
     last = len(lines) - 1
     while last >= 0 and not lines[last].split("#", 1)[0].strip():
@@ -240,8 +241,13 @@ def _general(
             raise MotionFormatError(path, f"bone {name!r} has a non-finite value", line=number)
         current[a:b] = values
         seen.add(name)
+        any_bone = True
     if not rows:
         raise MotionFormatError(path, "no frames: not an AMC motion file", line=first_line)
+    if not any_bone:
+        # lone numbers are any text file's lines, not a motion: some frame must give a bone
+        raise MotionFormatError(path, "a frame number but no bone values: not an AMC motion "
+                                "file", line=first_line)  # fmt: skip
     if len(rows) == 1:
         seen_first = seen
     if fully_specified and len(rows) > 1 and seen_first - seen:

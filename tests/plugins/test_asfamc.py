@@ -340,6 +340,10 @@ def test_empty_random_and_header_only(
                  b":FULLY-SPECIFIED\n:DEGREES\n"):  # fmt: skip
         with pytest.raises(MotionFormatError, match=r"bad\.amc"):
             _read(tmp_path, data, asf, reader)
+    # frame numbers and no bone at all: any text file of numbers, not a motion
+    for data in (b"1\n", b":DEGREES\n1\n2\n3\n"):
+        with pytest.raises(MotionFormatError, match="no bone values"):
+            _read(tmp_path, data, asf, reader)
 
 
 def test_malformed_asf(shared_data: Path) -> None:
