@@ -48,7 +48,7 @@ from mocap_retrieval.indexer.engine import (
 )
 from mocap_retrieval.indexer.errors import BadMotionFileError, MocapError, client_paths
 from mocap_retrieval.indexer.feature_set import FeatureSet
-from mocap_retrieval.indexer.identity import content_key, shard_of
+from mocap_retrieval.indexer.identity import content_key, options_for, shard_of
 from mocap_retrieval.indexer.spec import (
     BitsExample,
     DocExample,
@@ -320,6 +320,7 @@ class Frontdoor:
 
         root = rpc.confine(req.path, self.roots)
         skeleton = rpc.confine(req.skeleton, self.roots) if req.skeleton else None
+        mapping = rpc.confine(req.mapping, self.roots) if req.mapping else None
         try:  # the one folder-walk rule: every file, symlinks resolved, inside the roots
             files = motion_files([root], roots=self.roots)
         except FileNotFoundError:
@@ -337,6 +338,10 @@ class Frontdoor:
                 if skel is not None:
                     header.skeleton = skel.read_bytes()
                     header.skeleton_name = skel.name
+                if mapping is not None and options_for(f, {"mapping": mapping}):
+                    self.limits.check_ingest(mapping.stat().st_size)
+                    header.mapping = mapping.read_bytes()
+                    header.mapping_name = mapping.name
                 data = f.read_bytes()
                 parts = iter(
                     [qpb.IngestMotionRequest(header=header)]

@@ -113,3 +113,48 @@ def test_a_reader_without_a_mapping_option_refuses_one(tmp_path: Path, serve) ->
         client._call("IngestMotion", iter(parts), 120.0)
     assert err.value.reason == "BAD_MOTION_FILE"
     assert "mapping" in err.value.message and "asfamc" in err.value.message
+
+
+def test_ingest_path_applies_a_mapping_under_the_roots(
+    shared_data: Path, tmp_path: Path, serve
+) -> None:
+    """``IngestMotionPath`` with ``mapping``: a server-side mapping file, confined to the
+    roots like the path, applied to the BVH/C3D files only (an AMC beside it is unaffected),
+    and part of the id exactly as ``mocap index --mapping`` makes it."""
+    import shutil
+
+    root = tmp_path / "root"
+    mapping = _user_mapping(root / "maps")
+    shutil.copy(shared_data / GAIT, root / "Gait.c3d")
+    shutil.copy(CMU / "16_01.amc", root / "16_01.amc")
+    shutil.copy(CMU / "16.asf", root / "16.asf")
+    config = tmp_path / "service.toml"
+    config.write_text(f'[service]\nroots = ["{root}"]\n\n'
+                      + "".join(f'[[shards]]\nname = "shard-{k}"\npath = "svc/shard-{k}"\n\n'
+                                for k in range(2)), encoding="utf-8")  # fmt: skip
+    served = serve("svc", shards=None, extra=["--config", str(config)])
+    want = {"Gait.c3d": file_identity(root / "Gait.c3d", {"mapping": str(mapping)}).doc,
+            "16_01.amc": file_identity(root / "16_01.amc", {}).doc}  # fmt: skip
+    assert want["Gait.c3d"] != file_identity(root / "Gait.c3d", {}).doc
+    with Client(served.address) as client:
+        req = qpb.IngestMotionPathRequest(path=str(root), mapping=str(mapping))
+        results = client._call("IngestMotionPath", req).results
+        got = {Path(r.path).name: (r.outcome, r.document.doc) for r in results}
+        assert got == {name: ("added", doc) for name, doc in want.items()}
+        # the poses were read with the user mapping: the embedded reading of the same file
+        with Database.open(_embedded_db(tmp_path, root / "Gait.c3d", mapping)) as db:
+            np.testing.assert_array_equal(client.poses(want["Gait.c3d"])[0],
+                                          db.positions(want["Gait.c3d"])[0])  # fmt: skip
+        # a mapping outside the roots is refused by name, nothing read
+        outside = _user_mapping(tmp_path / "elsewhere")
+        req = qpb.IngestMotionPathRequest(path=str(root), mapping=str(outside))
+        with pytest.raises(ServiceCallError) as err:
+            client._call("IngestMotionPath", req)
+        assert err.value.reason == "PATH_OUTSIDE_ROOTS"
+
+
+def _embedded_db(tmp_path: Path, src: Path, mapping: Path) -> Path:
+    out = mocap("index", str(tmp_path / "emb"), str(src), "--mapping", str(mapping), "--jobs",
+                "1", "--json").stdout  # fmt: skip
+    assert json.loads(out)["added"] == 1
+    return tmp_path / "emb"

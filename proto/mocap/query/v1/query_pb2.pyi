@@ -357,6 +357,7 @@ class IngestMotionPathRequest(_message.Message):
 
     PATH_FIELD_NUMBER: _builtins.int
     SKELETON_FIELD_NUMBER: _builtins.int
+    MAPPING_FIELD_NUMBER: _builtins.int
     path: _builtins.str
     """A file or a folder (walked recursively for files a format plugin claims); it must lie
     under one of the service's roots (else PATH_OUTSIDE_ROOTS, without echoing server paths).
@@ -365,15 +366,21 @@ class IngestMotionPathRequest(_message.Message):
     """The ASF skeleton of every AMC file, on the service's disk under its roots; empty: each
     AMC's own, found by the CMU/HDM05 naming conventions (as `mocap index --skeleton`).
     """
+    mapping: _builtins.str
+    """The joint/marker mapping (TOML or JSON) of every BVH and C3D file, on the service's disk
+    under its roots (else PATH_OUTSIDE_ROOTS); empty: the built-in mapping that fits (as
+    `mocap index --mapping`). Part of each such document's identity, as in FileHeader.mapping.
+    """
     def __init__(
         self,
         *,
         path: _builtins.str = ...,
         skeleton: _builtins.str = ...,
+        mapping: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["path", b"path", "skeleton", b"skeleton"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["mapping", b"mapping", "path", b"path", "skeleton", b"skeleton"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
