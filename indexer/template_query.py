@@ -13,7 +13,9 @@ typed, validated form.
 Grammar::
 
     learned  := {"template": template, "limit"?: int, "preselect"?: bool,
-                 "collapse"?: num in [0, 1] | false}
+                 "collapse"?: num in [0, 1] | false, "spec"?: lspec,
+                 "mode"?: "template" | "spec" | "both"}
+    lspec    := the learned SPEC (`learned_spec.parse_learned_spec`)
     template := {"label": str, "feature_set": str, "digest": str, "feature_ids": [str, ...],
                  "rate_hz": num > 0, "delta": num in [0, 0.5), "tau": num >= 0,
                  "values": [[num in [0, 1], ...], ...],  # columns x features
@@ -36,6 +38,11 @@ the training actors of ``mocap bench learn`` (precision 0.74 -> 0.87). At most
 (`templates.preselect`); without it the template is matched over the shard's in-memory
 columns (`template_scan`), which measured faster and never misses: at 1M frames the
 preselection itself took 20-420 ms and kept 35-97 % of the frames.
+``spec`` is a learned SPEC (`learned_spec`: keyframe query matrices the inverted lists answer,
+chosen by cross-validation); ``mode`` says how the query runs: ``template`` (the DTW over all
+columns; the default without ``spec``), ``spec`` (the SPEC's hits are the hits, cost τ, no
+DTW, no rejectors) or ``both`` (the default with ``spec``: the template DTW, and the
+rejectors', only over the SPEC's hits padded by its ``pad_s``).
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from .errors import FeatureSetMismatchError, SpecError
+from .learned_spec import LearnedSpec, parse_learned_spec
 from .spec import LIMITS, Limits, QuerySpec, parse_spec
 
 __all__ = ["TemplateQuery", "is_learned", "parse_learned", "parse_query", "parse_template"]
@@ -58,6 +66,8 @@ _TEMPLATE_KEYS = {"label", "feature_set", "digest", "feature_ids", "rate_hz", "d
 MAX_REJECTORS = 64
 #: Longest template, columns (at 10 Hz: 60 s); bounds the DTW's memory (columns x frames).
 MAX_TEMPLATE_COLUMNS = 600
+#: How a learned query runs (module docstring).
+MODES = ("template", "spec", "both")
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +100,10 @@ class TemplateQuery:
     weights : numpy.ndarray, shape=(n_columns, n_features), optional
     rejectors : tuple of TemplateQuery
         Competing classes' templates (module docstring); their own limits are unused.
+    spec : LearnedSpec, optional
+        The learned SPEC (module docstring).
+    mode : str
+        ``template``, ``spec`` or ``both`` (module docstring).
     """
 
     label: str
@@ -106,6 +120,8 @@ class TemplateQuery:
     learned: Mapping[str, Any] = field(default_factory=dict)
     weights: np.ndarray | None = None
     rejectors: tuple[TemplateQuery, ...] = ()
+    spec: LearnedSpec | None = None
+    mode: str = "template"
 
     #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
     rank = True
@@ -128,12 +144,16 @@ class TemplateQuery:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON document `parse_query` reads back (values rounded to 4 decimals)."""
-        return {
+        out = {
             "template": self._template_json(),
             "limit": self.limit,
             "preselect": self.preselect,
             "collapse": self.collapse,
+            "mode": self.mode,
         }
+        if self.spec is not None:
+            out["spec"] = self.spec.to_json()
+        return out
 
     def _template_json(self) -> dict[str, Any]:
         out = {
@@ -195,10 +215,11 @@ def parse_template(
         When `feature_set` is given and is not the one the template (or a rejector) was
         learned with.
     """
-    extra = set(spec) - {"template", "limit", "preselect", "collapse"}
+    extra = set(spec) - {"template", "limit", "preselect", "collapse", "spec", "mode"}
     if extra:
         raise SpecError(f"unknown key(s) {sorted(extra)} in a learned query; allowed: "
-                        "template, limit, preselect, collapse", field=sorted(extra)[0])  # fmt: skip
+                        "template, limit, preselect, collapse, spec, mode",
+                        field=sorted(extra)[0])  # fmt: skip
     limit = spec.get("limit", 100)
     if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:
         raise SpecError(f"limit must be an integer in 1..{limits.max_hits}", field="limit")
@@ -208,7 +229,16 @@ def parse_template(
     col = spec.get("collapse", 0.5)
     collapse = 0.0 if col is False else _num(col, "collapse", 0.0, 1.0)
     q = _template(spec["template"], "template", nested=False)
-    q = replace(q, limit=limit, preselect=pre, collapse=collapse)
+    lspec = None
+    if "spec" in spec:
+        lspec = parse_learned_spec(spec["spec"], "spec", feature_set)
+    mode = spec.get("mode", "template" if lspec is None else "both")
+    if mode not in MODES:
+        raise SpecError(f"mode must be one of {', '.join(MODES)}", field="mode")
+    if mode != "template" and lspec is None:
+        raise SpecError(f"mode {mode!r} needs a learned 'spec' (mocap learn --kind spec|both)",
+                        field="mode")  # fmt: skip
+    q = replace(q, limit=limit, preselect=pre, collapse=collapse, spec=lspec, mode=mode)
     if feature_set is not None:
         for one in (q, *q.rejectors):
             check_feature_set(one, feature_set)

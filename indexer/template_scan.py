@@ -251,12 +251,21 @@ def scan(
     if segments is None:
         seg_doc = np.arange(n_docs, dtype=np.int64)
         seg_a, seg_b = cols.first[:-1].copy(), cols.first[1:].copy()
+        x, at_abs = cols.x, None
     else:
         seg_doc = segments[:, 0].astype(np.int64)
         seg_a = cols.first[seg_doc] + segments[:, 1]
         seg_b = np.minimum(cols.first[seg_doc] + segments[:, 2], cols.first[seg_doc + 1])
         by = np.argsort(seg_a, kind="stable")  # batches need segments in column order
         seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], seg_b[by]
+        seg_b = np.maximum(seg_a, seg_b)
+        # gather the segments' columns into one matrix: the cost is then computed for the
+        # scanned columns only, not for the whole range between the first and the last
+        lens = seg_b - seg_a
+        off = np.concatenate(([0], np.cumsum(lens))).astype(np.int64)
+        idx = np.repeat(seg_a - off[:-1], lens) + np.arange(int(off[-1]), dtype=np.int64)
+        x, at_abs = cols.x[idx], idx
+        seg_a, seg_b = off[:-1], off[1:]
     a, b = cost_terms(q)
     m = a.shape[0]
     used = np.flatnonzero(np.any(a != 0, axis=0))  # features no cell weighs cost nothing
@@ -268,13 +277,22 @@ def scan(
     s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     st = np.zeros(5)
     out, k = np.empty((256, 4)), 0
-    for j0, j1, piece in _batches(seg_a, seg_b, BATCH_COLUMNS):
-        cost = cols.x[j0:j1][:, used] @ at
+    if at_abs is not None and len(seg_a) and int(seg_b[-1]) <= BATCH_COLUMNS:
+        # the usual preselected case: one batch, one piece per segment (no Python loop)
+        ones = np.ones(len(seg_a), dtype=np.bool_)
+        batches = [(0, int(seg_b[-1]), (np.arange(len(seg_a), dtype=np.int64), seg_a, seg_b,
+                                         ones, ones))]  # fmt: skip
+    else:
+        batches = _batches(seg_a, seg_b, BATCH_COLUMNS)
+    for j0, j1, piece in batches:
+        cost = x[j0:j1][:, used] @ at
         cost += bt
         out, k = _scan(cost, j0, *piece, d1, d2, s1, s2, st, budget, out, k)  # type: ignore[call-arg]
     res = out[:k]
     g = res[:, 0].astype(np.int64)
     end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
+    if at_abs is not None:  # gathered positions -> the shard's columns
+        end, start = at_abs[end], at_abs[start]
     keep = cost_v <= q.tau
     g, end, start, cost_v = g[keep], end[keep], start[keep], cost_v[keep]
     doc = seg_doc[g]

@@ -468,15 +468,21 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         When the shard's feature set is not the template's.
     """
     check_feature_set(q, shard.feature_set)
+    from .learned_spec import spec_hits, windows
     from .template_scan import scan, shard_columns
 
     t0 = time.perf_counter()
+    if q.mode == "spec" and q.spec is not None:
+        return _spec_alone(q, shard, t0)
     cols = shard_columns(shard, q.rate_hz)
     segments = None
-    if q.preselect:
-        windows = preselect(q, shard)
-        if windows is not None:
-            segments = _segments(cols, windows)
+    if q.mode == "both" and q.spec is not None:
+        # the learned SPEC's hits, padded, are the only stretches the DTW verifies
+        segments = windows(spec_hits(q.spec.query, shard), cols, q.spec.pad_s)
+    elif q.preselect:
+        windows_ = preselect(q, shard)
+        if windows_ is not None:
+            segments = _segments(cols, windows_)
     t1 = time.perf_counter()
     k, s, e, c = scan(q, cols, segments)
     # hits name the documents by their index in `cols` until the end (rows after)
@@ -488,30 +494,57 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     assert kept is not None
     if q.rejectors and len(hits):
         # after the collapse: one test per occurrence, not per local minimum
-        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept)
+        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept,
+                             segments if q.mode == "both" else None)  # fmt: skip
         hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
     hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
 
 
+def _spec_alone(
+    q: TemplateQuery, shard: Any, t0: float
+) -> tuple[Hits, np.ndarray, dict[str, float]]:
+    """Mode ``spec``: the learned SPEC's hits are the query's, each at cost τ (just accepted),
+    in document order; no DTW and no rejectors."""
+    from .learned_spec import spec_hits
+
+    assert q.spec is not None
+    hits = spec_hits(q.spec.query, shard)
+    order = shard.row_order()
+    hits = hits.take(np.lexsort((hits.end, hits.start, order[hits.doc])))
+    cost = np.full(len(hits), q.tau)
+    hits, kept = collapse_ranked(hits, cost, q.collapse)
+    assert kept is not None
+    t1 = time.perf_counter()
+    return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": 0.0}
+
+
 def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
-                  c: np.ndarray) -> np.ndarray:  # fmt: skip
+                  c: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """Which matches no rejector beats: none of its matches covers at least half of the match
     with a lower normalised cost (Δ / τ). A rejector's matches over the whole shard are
-    cached (`template_scan.rejector_matches`).
+    cached (`template_scan.rejector_matches`); with `segments` (mode ``both``) the rejectors
+    are scanned over those stretches only, uncached (a rejector match reaching outside them
+    is cut at their edge, so it can only cost more: rejection is as strict or laxer).
 
     Parameters
     ----------
     k, s, e, c : numpy.ndarray, shape=(n,)
         Matches as `template_scan.scan` returns them (document index, frames, cost).
     """
-    from .template_scan import beaten, rejector_matches
+    from .template_scan import beaten, rejector_matches, scan, shard_columns
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
     out = np.zeros(len(k), dtype=bool)
     for r in q.rejectors:
-        rk, rs, re_, rnorm = rejector_matches(r, shard)
+        if segments is None:
+            rk, rs, re_, rnorm = rejector_matches(r, shard)
+        else:
+            rk, rs, re_, rc = scan(r, shard_columns(shard, r.rate_hz), segments)
+            by = np.argsort(rk, kind="stable")
+            rk, rs, re_ = rk[by], rs[by], re_[by]
+            rnorm = rc[by] / r.tau if r.tau > 0 else np.zeros(len(by))
         if len(rk):
             out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
     return ~out

@@ -1,0 +1,401 @@
+"""The learned SPEC: a keyframe query the inverted lists answer, learned beside a template.
+
+Contract
+--------
+* A `LearnedSpec` is a query tree without examples: its leaves give their query matrices
+  explicitly (one string per column, one character ``1``/``0``/``*`` per feature of the
+  index, an all-``*`` column being a gap of at most ``max_mask_s`` seconds), its inner nodes
+  are the SPEC's ``merge`` and ``intersect`` (`combine`). `parse_learned_spec` validates the
+  ``"spec"`` object of a learned query (`template_query`); `spec_hits` answers it on one
+  shard with the same index search (`Index.search`) and combinators as a SPEC.
+* `keyframe_spec` builds one from a template's averaged values: ``keyframes`` columns of the
+  template (the one with most *sure* cells in each of that many equal parts), each fixing
+  the cells within ``sure`` of 0 or 1 (where the aligned examples agree), asterisk gaps
+  between them long enough for a ``STRETCH`` x slower performance; on one index, or merged
+  (``lower`` hits overlapped by an ``upper`` hit).
+* `learn_spec` chooses ``(keyframes, sure, indexes)`` by cross-validation over groups of the
+  positives (their performers, else one clip each): the template learned without a group
+  gives each candidate's query, searched in a scratch database of all training clips; a
+  held-out clip is found when a hit lies in it. Two choices come back: ``alone`` (best clip
+  F1: the SPEC is the query) and ``preselect`` (highest recall, then fewest negatives hit:
+  the SPEC only proposes where the template's DTW looks, `windows`).
+* `windows` turns SPEC hits into template-column segments padded by ``pad_s`` on each side,
+  joined where they overlap: the stretches the preselected template scan verifies.
+
+Units: frames of the documents (0-based, end exclusive), seconds for durations.
+"""
+
+from __future__ import annotations
+
+import itertools
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .combine import Hits, intersect, merge
+from .errors import SpecError
+from .query import Column, QueryMatrix
+
+__all__ = [
+    "LearnedSpec",
+    "SpecLeaf",
+    "keyframe_spec",
+    "learn_spec",
+    "parse_learned_spec",
+    "spec_hits",
+    "windows",
+]
+
+#: A gap column admits a performance this many times slower than the template.
+STRETCH = 3.0
+#: Slack added to every gap bound, seconds (a keyframe held a little longer).
+GAP_SLACK_S = 0.5
+#: Padding of a SPEC hit on each side, in template durations, before the DTW verifies it
+#: (a hit of one keyframe lies anywhere in the match, which may last 2x the template).
+PAD_TEMPLATES = 1.0
+#: The cross-validated grid: keyframes per query, sureness, and index combinations.
+GRID_KEYFRAMES = (1, 2, 3)
+GRID_SURE = (0.05, 0.15, 0.25)
+MAX_COLUMNS = 64
+
+
+@dataclass(frozen=True)
+class SpecLeaf:
+    """One explicit query matrix on one index.
+
+    Parameters
+    ----------
+    index : str
+    features : tuple of str
+        The index's features, in the order of each column string's characters.
+    columns : tuple of str
+        ``1``/``0``/``*`` per feature; an all-``*`` column is a gap.
+    max_mask_s : float
+        Longest stretch a gap column matches, seconds.
+    """
+
+    index: str
+    features: tuple[str, ...]
+    columns: tuple[str, ...]
+    max_mask_s: float
+
+    def matrix(self, shard: Any) -> QueryMatrix:
+        """The query matrix for `shard`'s index (bits in the index's own order)."""
+        members = tuple(shard.indexes[self.index].feature_ids)
+        pos = [members.index(f) for f in self.features]
+        cols = []
+        for text in self.columns:
+            fixed = sum(1 << pos[i] for i, ch in enumerate(text) if ch != "*")
+            value = sum(1 << pos[i] for i, ch in enumerate(text) if ch == "1")
+            cols.append(Column(fixed, value, max_mask_s=self.max_mask_s))
+        return QueryMatrix(self.index, members, shard.digest, tuple(cols), self.features)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"index": self.index, "features": list(self.features),
+                "columns": list(self.columns), "max_mask_s": round(self.max_mask_s, 4)}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SpecMerge:
+    """``merge(a, b, theta)`` of `combine`."""
+
+    a: SpecNode
+    b: SpecNode
+    theta: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {"merge": [self.a.to_json(), self.b.to_json()], "theta": self.theta}
+
+
+@dataclass(frozen=True)
+class SpecIntersect:
+    """``intersect(*operands)`` of `combine`."""
+
+    operands: tuple[SpecNode, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"intersect": [o.to_json() for o in self.operands]}
+
+
+SpecNode = SpecLeaf | SpecMerge | SpecIntersect
+
+
+@dataclass(frozen=True)
+class LearnedSpec:
+    """A learned SPEC (module docstring): its tree, the padding of its hits, what chose it."""
+
+    query: SpecNode
+    pad_s: float
+    learned: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"query": self.query.to_json(), "pad_s": round(self.pad_s, 4),
+                "learned": dict(self.learned)}  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------
+# Parsing (one implementation: `template_query.parse_template` calls it)
+# --------------------------------------------------------------------------------------
+def parse_learned_spec(obj: Any, where: str, feature_set: Any = None) -> LearnedSpec:
+    """Validate the ``spec`` object of a learned query.
+
+    Grammar::
+
+        spec := {"query": node, "pad_s": num >= 0, "learned"?: {...}}
+        node := {"index": str, "features": [str, ...], "columns": [str, ...],
+                 "max_mask_s": num >= 0}
+              | {"merge": [node, node], "theta": num in (0, 1]} | {"intersect": [node, ...]}
+
+    Raises
+    ------
+    SpecError
+        Naming the key.
+    """
+    if not isinstance(obj, Mapping):
+        raise SpecError(f"{where} must be an object", field=where)
+    bad = set(obj) - {"query", "pad_s", "learned"}
+    if bad or "query" not in obj or "pad_s" not in obj:
+        raise SpecError(f"{where} needs 'query' and 'pad_s' (and may hold 'learned'); "
+                        f"unknown keys {sorted(bad)}", field=where)  # fmt: skip
+    pad = obj["pad_s"]
+    if isinstance(pad, bool) or not isinstance(pad, int | float) or not 0 <= pad <= 600:
+        raise SpecError(f"{where}.pad_s must be a number in [0, 600]", field=f"{where}.pad_s")
+    learned = obj.get("learned", {})
+    if not isinstance(learned, Mapping):
+        raise SpecError(f"{where}.learned must be an object", field=f"{where}.learned")
+    return LearnedSpec(_node(obj["query"], f"{where}.query", feature_set, 0), float(pad),
+                       learned)  # fmt: skip
+
+
+def _node(obj: Any, where: str, fs: Any, depth: int) -> SpecNode:
+    if not isinstance(obj, Mapping) or depth > 8:
+        raise SpecError(f"{where} must be a query node (at most 8 deep)", field=where)
+    if "merge" in obj:
+        if set(obj) != {"merge", "theta"} or not isinstance(obj["merge"], list) \
+                or len(obj["merge"]) != 2:  # fmt: skip
+            raise SpecError(f"{where}: a merge is {{'merge': [A, B], 'theta': t}}", field=where)
+        t = obj["theta"]
+        if isinstance(t, bool) or not isinstance(t, int | float) or not 0 < t <= 1:
+            raise SpecError(f"{where}.theta must be in (0, 1]", field=f"{where}.theta")
+        a, b = (_node(o, f"{where}.merge[{k}]", fs, depth + 1) for k, o in enumerate(obj["merge"]))
+        return SpecMerge(a, b, float(t))
+    if "intersect" in obj:
+        ops = obj["intersect"]
+        if set(obj) != {"intersect"} or not isinstance(ops, list) or not 2 <= len(ops) <= 8:
+            raise SpecError(f"{where}: an intersect lists 2 to 8 nodes", field=where)
+        return SpecIntersect(tuple(_node(o, f"{where}.intersect[{k}]", fs, depth + 1)
+                                   for k, o in enumerate(ops)))  # fmt: skip
+    keys = {"index", "features", "columns", "max_mask_s"}
+    if set(obj) != keys:
+        raise SpecError(f"{where}: a leaf has exactly the keys {sorted(keys)}", field=where)
+    index, feats, cols, gap = obj["index"], obj["features"], obj["columns"], obj["max_mask_s"]
+    if not isinstance(index, str) or (fs is not None and index not in fs.indexes):
+        raise SpecError(f"{where}.index: no index {index!r}", field=f"{where}.index")
+    if not isinstance(feats, list) or not feats or not all(isinstance(f, str) for f in feats) \
+            or (fs is not None and not set(feats) <= set(fs.indexes[index])):  # fmt: skip
+        raise SpecError(f"{where}.features must list features of index {index!r}",
+                        field=f"{where}.features")  # fmt: skip
+    ok = (
+        isinstance(cols, list)
+        and 1 <= len(cols) <= MAX_COLUMNS
+        and all(isinstance(c, str) and len(c) == len(feats) and set(c) <= set("01*") for c in cols)
+    )
+    if not ok or cols[0].strip("*") == "" or cols[-1].strip("*") == "":
+        raise SpecError(f"{where}.columns: 1 to {MAX_COLUMNS} strings of {len(feats)} "
+                        "characters 1/0/*, the first and last not all *",
+                        field=f"{where}.columns")  # fmt: skip
+    if isinstance(gap, bool) or not isinstance(gap, int | float) or not 0 <= gap <= 600:
+        raise SpecError(f"{where}.max_mask_s must be in [0, 600]", field=f"{where}.max_mask_s")
+    return SpecLeaf(index, tuple(feats), tuple(cols), float(gap))
+
+
+# --------------------------------------------------------------------------------------
+# Answering
+# --------------------------------------------------------------------------------------
+def spec_hits(node: SpecNode, shard: Any) -> Hits:
+    """Hits of the learned SPEC tree on `shard` (shard rows), as a SPEC's are found."""
+    if isinstance(node, SpecLeaf):
+        return shard.indexes[node.index].search(node.matrix(shard))  # type: ignore[no-any-return]
+    if isinstance(node, SpecMerge):
+        return merge(spec_hits(node.a, shard), spec_hits(node.b, shard), node.theta)
+    return intersect(*(spec_hits(o, shard) for o in node.operands))
+
+
+def windows(hits: Hits, cols: Any, pad_s: float) -> np.ndarray:
+    """SPEC hits as template-column segments ``(doc index, col a, col b)``, int64 ``(n, 3)``.
+
+    Each hit widens by `pad_s` seconds on both sides (clamped to its document); overlapping
+    or touching segments of a document are joined, so each column is scanned at most once.
+    `cols` is the shard's `template_scan.ShardColumns` (rows -> document index, blocks).
+    """
+    if len(hits) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    at = np.full(int(cols.rows.max()) + 1, -1, dtype=np.int64)
+    at[cols.rows] = np.arange(len(cols.rows))
+    k = at[hits.doc]
+    block = cols.block[k]
+    pad = np.ceil(pad_s * float(cols.rate_hz)).astype(np.int64) if pad_s else 0
+    n_cols = cols.first[k + 1] - cols.first[k]
+    a = np.maximum(0, hits.start // block - pad)
+    b = np.minimum(n_cols, -(-hits.end // block) + pad)
+    order = np.lexsort((a, k))
+    k, a, b = k[order], a[order], b[order]
+    # join: a new segment starts where the document changes or `a` lies past every earlier
+    # `b` of its document; the running maximum restarts per document (offset by document)
+    big = int(n_cols.max()) + 2 if len(n_cols) else 1
+    run_b = np.maximum.accumulate(b + k * big) - k * big
+    new = np.r_[True, (k[1:] != k[:-1]) | (a[1:] > run_b[:-1])]
+    starts = np.flatnonzero(new)
+    ends = np.r_[starts[1:], len(k)] - 1
+    return np.stack([k[starts], a[starts], run_b[ends]], axis=1).astype(np.int64)
+
+
+# --------------------------------------------------------------------------------------
+# Learning
+# --------------------------------------------------------------------------------------
+def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes: int,
+          sure: float, rate_hz: float) -> SpecLeaf | None:  # fmt: skip
+    """The keyframe leaf of template values ``(m, n_features)`` on `index`, or None."""
+    feats = tuple(fs.indexes[index])
+    v = values[:, [list(ids).index(f) for f in feats]]
+    m = v.shape[0]
+    is_sure = (v <= sure) | (v >= 1.0 - sure)
+    counts = is_sure.sum(axis=1)
+    parts = np.array_split(np.arange(m), min(keyframes, m))
+    picks = [int(p[np.argmax(counts[p])]) for p in parts if len(p)]
+    columns: list[str] = []
+    last_at = picks[0]
+    for k in picks:
+        if counts[k] == 0:
+            continue
+        text = "".join("*" if not is_sure[k, i] else ("1" if v[k, i] >= 0.5 else "0")
+                       for i in range(len(feats)))  # fmt: skip
+        if columns and text == columns[-1]:
+            continue
+        if columns:
+            columns.append("*" * len(feats))
+        columns.append(text)
+        last_at = max(last_at, k)
+    if not columns:
+        return None
+    gap_s = (last_at - picks[0]) / rate_hz / max(1, len(picks) - 1)
+    return SpecLeaf(index, feats, tuple(columns), STRETCH * gap_s + GAP_SLACK_S)
+
+
+def keyframe_spec(q: Any, fs: Any, keyframes: int, sure: float, indexes: str) -> LearnedSpec | None:
+    """The keyframe SPEC of template `q` (module docstring); `indexes` is an index name or
+    ``"merge"`` (the first index's hits overlapped by a hit of every other). None when an
+    index has no sure cell in a keyframe."""
+    names = list(fs.indexes) if indexes == "merge" else [indexes]
+    leaves = [_leaf(q.values, q.feature_ids, fs, n, keyframes, sure, q.rate_hz) for n in names]
+    if any(leaf is None for leaf in leaves):
+        return None
+    node: SpecNode = leaves[0]  # type: ignore[assignment]
+    for other in leaves[1:]:
+        node = SpecMerge(node, other, 0.01)  # type: ignore[arg-type]
+    pad = PAD_TEMPLATES * q.values.shape[0] / q.rate_hz
+    return LearnedSpec(node, pad, {"keyframes": keyframes, "sure": sure, "indexes": indexes})
+
+
+def _grid(fs: Any) -> list[tuple[int, float, str]]:
+    return list(itertools.product(GRID_KEYFRAMES, GRID_SURE, [*fs.indexes, "merge"]))
+
+
+def learn_spec(
+    q: Any,
+    positives: Sequence[Any],
+    feature_set: Any,
+    *,
+    negatives: Sequence[Any] = (),
+    groups: Sequence[str] | None = None,
+    learn: Any = None,
+) -> dict[str, Any]:
+    """Choose the learned SPECs of template `q` by cross-validation (module docstring).
+
+    Parameters
+    ----------
+    q : TemplateQuery
+        Learned on all `positives`: the chosen settings are applied to its values.
+    positives, negatives : sequence of templates.Clip
+    groups : sequence of str, optional
+        The group (performer) of each positive; default one group per clip (at most 6
+        folds: clips are dealt round-robin into them).
+    learn : callable, optional
+        ``learn(clips) -> TemplateQuery`` for a fold (default `templates.learn_template`
+        with `q`'s rate and δ, no negatives: only the averaged values are used).
+
+    Returns
+    -------
+    dict
+        ``alone``, ``preselect``: `LearnedSpec` or None (no candidate found a positive);
+        ``cv``: per candidate ``(keyframes, sure, indexes)`` its recall, precision, share of
+        negatives hit and hits.
+    """
+    from .database import Database
+    from .templates import learn_template
+
+    if learn is None:
+
+        def learn(clips: Sequence[Any]) -> Any:
+            return learn_template(clips, feature_set, q.label, rate_hz=q.rate_hz, delta=q.delta,
+                                  iterations=2)  # fmt: skip
+
+    n = len(positives)
+    held = list(groups) if groups is not None else [str(i % 6) for i in range(n)]
+    folds = sorted(set(held))
+    grid = _grid(feature_set)
+    tally = {g: np.zeros(4) for g in grid}  # tp, fp, negatives hit, hits
+    with tempfile.TemporaryDirectory() as tmp:
+        db = Database.create(Path(tmp) / "cv", feature_set)
+        pos_doc = [db.add_bits(f"pos{i}", c.bits, c.fps) for i, c in enumerate(positives)]
+        neg_doc = {db.add_bits(f"neg{i}", c.bits, c.fps) for i, c in enumerate(negatives)}
+        shards = list(db.shards)
+        for fold in folds if len(folds) >= 2 else []:
+            rest = [c for c, h in zip(positives, held, strict=True) if h != fold]
+            out_docs = {d for d, h in zip(pos_doc, held, strict=True) if h == fold}
+            fq = learn(rest)
+            for g in grid:
+                ls = keyframe_spec(fq, feature_set, *g)
+                if ls is None:
+                    continue
+                found = set()
+                n_hits = 0
+                for s in shards:
+                    h = spec_hits(ls.query, s)
+                    docs = {d.doc for d in s.row_documents(np.unique(h.doc))}
+                    found |= docs
+                    n_hits += len(h)
+                tp = len(found & out_docs)
+                fp = len(found & neg_doc)
+                tally[g] += (tp, fp, len(found & neg_doc), n_hits)
+        db.close()
+    n_neg_folds = max(1, len(negatives) * max(1, len(folds)))
+    cv = []
+    for g, (tp, fp, nh, hits) in tally.items():
+        rec = tp / n if n else 0.0
+        prec = tp / (tp + fp) if tp + fp else 0.0
+        cv.append({"keyframes": g[0], "sure": g[1], "indexes": g[2], "recall": rec,
+                   "precision": prec, "negatives_hit": nh / n_neg_folds,
+                   "f1": 2 * rec * prec / (rec + prec) if rec + prec else 0.0,
+                   "hits": int(hits)})  # fmt: skip
+
+    def make(row: dict[str, Any] | None, kind: str) -> LearnedSpec | None:
+        if row is None or row["recall"] <= 0:
+            return None
+        ls = keyframe_spec(q, feature_set, row["keyframes"], row["sure"], row["indexes"])
+        if ls is None:
+            return None
+        info = {**ls.learned, "chosen_for": kind, "cv_recall": round(row["recall"], 4),
+                "cv_precision": round(row["precision"], 4),
+                "cv_negatives_hit": round(row["negatives_hit"], 4)}  # fmt: skip
+        return LearnedSpec(ls.query, ls.pad_s, info)
+
+    alone = max(cv, key=lambda r: (r["f1"], r["precision"]), default=None)
+    best_rec = max((r["recall"] for r in cv), default=0.0)
+    pre = min((r for r in cv if r["recall"] >= best_rec - 1e-9),
+              key=lambda r: (r["negatives_hit"], r["hits"]), default=None)  # fmt: skip
+    return {"alone": make(alone, "alone"), "preselect": make(pre, "preselect"), "cv": cv}
