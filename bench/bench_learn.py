@@ -134,6 +134,97 @@ def _confusion_png(classes: list[str], conf: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
+VARIANTS = ("template", "spec", "both")
+_LARGE_KEYS = ("large_frames", "large_documents", "large_mean_recall", "large_mean_precision",
+               "columns_s", "query_large", "columns_bytes_per_frame")  # fmt: skip
+
+
+def _learn_all(train: dict[str, list[Clip]], classes: Sequence[str], fs: Any,
+               opts: dict[str, Any], tau_by_clip: bool, pool: tuple[Any, dict[str, str]],
+               ) -> tuple[list[Any], dict[str, dict[str, Any]], list[float]]:  # fmt: skip
+    """Templates (limit 100000) and learned SPECs of every class from `train`; learning s.
+
+    `pool` is a database holding every training clip and the document id of each clip name:
+    the SPECs' cross-validation searches it (`learned_spec.learn_spec`).
+    """
+    from mocap_retrieval.indexer.learned_spec import learn_spec
+
+    db, doc_of = pool
+    learned, specs, learn_s = [], {}, []
+    for c in classes:
+        neg = [x for d in classes if d != c for x in train[d]]
+        t1 = time.perf_counter()
+        groups = [x.name.split("_")[1] for x in train[c]]
+        q = learn_template(train[c], fs, c, negatives=neg,
+                           groups=None if tau_by_clip else groups, **opts)  # fmt: skip
+        learned.append(replace(q, limit=100_000))
+        specs[c] = learn_spec(q, train[c], fs, negatives=neg, groups=groups,
+                              pool=(db, [doc_of[x.name] for x in train[c]],
+                                    {doc_of[x.name] for x in neg}))  # fmt: skip
+        learn_s.append(time.perf_counter() - t1)
+    return learned, specs, learn_s
+
+
+def _variant(learned: Sequence[Any], specs: dict[str, dict[str, Any]], kind: str,
+             rejectors: bool, preselect: bool = False) -> list[Any]:  # fmt: skip
+    """Every class's learned query run as `kind` (``template``, ``spec``, ``both``)."""
+    out = []
+    for q in learned:
+        spec = None if kind == "template" else specs[q.label]["alone" if kind == "spec"
+                                                              else "preselect"]  # fmt: skip
+        mode = kind if spec is not None else "template"
+        one = replace(q, spec=spec, mode=mode, preselect=preselect)
+        if rejectors and mode != "spec":  # the other classes compete (template_query)
+            one = replace(one, rejectors=tuple(r for r in learned if r.label != q.label))
+        out.append(one)
+    return out
+
+
+def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[str, str],
+              ) -> tuple[list[dict[str, Any]], np.ndarray, float]:  # fmt: skip
+    """Per class recall/precision over the documents of `truth` (others ignored), the
+    confusion matrix and the annotation accuracy over them."""
+    rows = []
+    for q in queries:
+        hits = [h for h in db.query(q).hits if h.doc in truth]
+        rows.append({"class": q.label, **_scores(hits, q.label, truth)})
+    ann = annotate(db, queries)
+    cols = [*classes, "none"]
+    conf = np.zeros((len(classes), len(cols)), dtype=np.int64)
+    for doc, c in truth.items():
+        got = clip_label(ann, doc)
+        conf[classes.index(c), cols.index(got if got is not None else "none")] += 1
+    return rows, conf, float(np.trace(conf[:, : len(classes)]) / max(1, conf.sum()))
+
+
+def _means(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
+    rec = [r["recall"] for r in rows if r.get("recall") is not None]
+    prec = [r["precision"] if r.get("precision") is not None else 0.0 for r in rows]
+    return float(np.mean(rec)) if rec else float("nan"), float(np.mean(prec))
+
+
+def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: dict[str, Any],
+              tau_by_clip: bool, rejectors: bool, pool: tuple[Any, dict[str, str]],
+              ) -> dict[str, dict[str, float]]:  # fmt: skip
+    """The variants by cross-validation over the training actors: learn on two of them,
+    test on the third's clips in the pool database; mean over the three folds."""
+    db, doc_of = pool
+    out: dict[str, list[tuple[float, float, float]]] = {v: [] for v in VARIANTS}
+    for held in TRAIN:
+        fold = {c: [x for x in train[c] if _actor(Path(x.name)) != held] for c in classes}
+        truth = {doc_of[x.name]: c for c in classes for x in train[c]
+                 if _actor(Path(x.name)) == held}  # fmt: skip
+        learned, specs, _ = _learn_all(fold, classes, fs, opts, tau_by_clip, pool)
+        for v in VARIANTS:
+            rows, _, acc = _evaluate(db, _variant(learned, specs, v, rejectors), classes, truth)
+            out[v].append((*_means(rows), acc))
+        print(f"[learn] cv fold {held}: " + ", ".join(
+            f"{v} {np.round(out[v][-1], 3).tolist()}" for v in VARIANTS), file=sys.stderr)
+    return {v: {"recall": float(np.mean([r[0] for r in out[v]])),
+                "precision": float(np.mean([r[1] for r in out[v]])),
+                "annotation": float(np.mean([r[2] for r in out[v]]))} for v in VARIANTS}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark (module docstring)."""
     ap = argparse.ArgumentParser(prog="mocap bench learn")
@@ -148,13 +239,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--preselect",
         action="store_true",
-        help="restrict the template DTW to inverted-list preselected windows",
+        help="template variant: restrict the DTW to inverted-list preselected windows",
     )
     ap.add_argument(
         "--no-rejectors",
         action="store_true",
         help="no competing classes' templates in the learned queries",
     )
+    ap.add_argument("--no-cv", action="store_true",
+                    help="skip the training-actor cross-validation of the variants")  # fmt: skip
     ap.add_argument("--no-large", action="store_true", help="skip the 1M-frame database")
     ap.add_argument("--repeat", type=int, default=5, help="timed runs of each query")
     args = ap.parse_args(argv)
@@ -166,6 +259,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         classes = classes[:3]
     clips = _clips(classes)
     opts = {k: v for k, v in (("delta", args.delta), ("rate_hz", args.rate)) if v is not None}
+    rejectors = not args.no_rejectors
+    load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
         db = Database.create(Path(tmp) / "db")
         test_class: dict[str, str] = {}
@@ -177,93 +272,101 @@ def main(argv: Sequence[str] | None = None) -> int:
                     test_class[doc] = c
         index_s = time.perf_counter() - t0
         train: dict[str, list[Clip]] = {}
+        pool_db = Database.create(Path(tmp) / "train", db.feature_set)
+        doc_of: dict[str, str] = {}
         for c in classes:
             train[c] = []
             for p in clips[c]:
                 if _actor(p) in TRAIN:
                     ex = db.example_bits(_path_example(p))
-                    train[c].append(Clip(np.asarray(ex.bits), float(ex.fps), p.name))
-        rows, queries = [], []
-        times_small: list[tuple[list[float], list[float]]] = []
+                    clip = Clip(np.asarray(ex.bits), float(ex.fps), p.name)
+                    train[c].append(clip)
+                    doc_of[p.name] = pool_db.add_bits(p.name, clip.bits, clip.fps)
+        pool = (pool_db, doc_of)
+        cv = {} if args.no_cv else _cv_modes(train, classes, db.feature_set, opts,
+                                             args.tau_by_clip, rejectors, pool)  # fmt: skip
+        load.append(os.getloadavg()[0])
         per_example = _per_example(db, set(classes), test_class)
-        learned: list[Any] = []
-        learn_s: list[float] = []
-        for c in classes:
-            neg = [x for d in classes if d != c for x in train[d]]
-            t1 = time.perf_counter()
-            groups = None if args.tau_by_clip else [x.name.split("_")[1] for x in train[c]]
-            q = learn_template(train[c], db.feature_set, c, negatives=neg, groups=groups, **opts)
-            learned.append(replace(q, preselect=args.preselect, limit=100_000))
-            learn_s.append(time.perf_counter() - t1)
-        for c, q, ls in zip(classes, learned, learn_s, strict=True):
-            if not args.no_rejectors:  # the other classes compete (template_query docstring)
-                q = replace(q, rejectors=tuple(r for r in learned if r.label != c))
-            queries.append(q)
-            hits = db.query(q).hits
-            wall, cpu = _timed(db, q, args.repeat)
-            times_small.append((wall, cpu))
-            query_ms = float(np.median(wall))
-            row: dict[str, Any] = {"class": c, "train": len(train[c]),
-                                   "test": sum(v == c for v in test_class.values()),
-                                   **_scores(hits, c, test_class), "tau": q.tau,
-                                   "masked": q.learned["masked_share"], "learn_s": ls,
-                                   "query_ms": query_ms}  # fmt: skip
-            pe = per_example.get(c)
-            if pe is not None:
-                row |= {"example_query": pe["name"], "example_recall": pe["recall"],
-                        "example_precision": pe["precision"]}  # fmt: skip
-            rows.append(row)
-        rows_ann = annotate(db, queries)
-        cols = [*classes, "none"]
-        conf = np.zeros((len(classes), len(cols)), dtype=np.int64)
-        for doc, c in test_class.items():
-            got = clip_label(rows_ann, doc)
-            conf[classes.index(c), cols.index(got if got is not None else "none")] += 1
+        learned, specs, learn_s = _learn_all(train, classes, db.feature_set, opts,
+                                             args.tau_by_clip, pool)  # fmt: skip
+        pool_db.close()
+        # the default: the variant with the best mean of CV recall, precision, annotation
+        default = max(cv, key=lambda v: sum(cv[v].values())) if cv else "both"
+        variants: dict[str, dict[str, Any]] = {}
+        per_class: dict[str, list[dict[str, Any]]] = {}
+        all_queries: dict[str, list[Any]] = {}
+        for v in VARIANTS:
+            queries = _variant(learned, specs, v, rejectors, args.preselect and v == "template")
+            all_queries[v] = queries
+            rows, conf, acc = _evaluate(db, queries, classes, test_class)
+            times = [_timed(db, q, args.repeat) for q in queries]
+            for row, q, ls, (wall, _) in zip(rows, queries, learn_s, times, strict=True):
+                c = q.label
+                row |= {"train": len(train[c]), "test": sum(x == c for x in test_class.values()),
+                        "tau": q.tau, "masked": q.learned["masked_share"], "learn_s": ls,
+                        "query_ms": float(np.median(wall)), "mode": q.mode,
+                        "spec": None if q.spec is None else dict(q.spec.learned)}  # fmt: skip
+                pe = per_example.get(c)
+                if pe is not None:
+                    row |= {"example_query": pe["name"], "example_recall": pe["recall"],
+                            "example_precision": pe["precision"]}  # fmt: skip
+            r, pr = _means(rows)
+            per_class[v] = rows
+            variants[v] = {"mean_recall": r, "mean_precision": pr, "annotation_accuracy": acc,
+                           "confusion": conf.tolist(), "query_small": _percentiles(times),
+                           "beats_example_precision": all(
+                               (x["precision"] or 0) > (x["example_precision"] or 0)
+                               for x in rows if "example_precision" in x)}  # fmt: skip
+            print(f"[learn] held-out {v}: recall {r:.3f} precision {pr:.3f} annotation "
+                  f"{acc:.3f}", file=sys.stderr)  # fmt: skip
         db.close()
-    accuracy = float(np.trace(conf[:, : len(classes)]) / conf.sum())
-    large: dict[str, Any] = {}
+    load.append(os.getloadavg()[0])
     if not (args.no_large or args.quick):
-        large = _on_large(queries, classes, rows, args.repeat)
+        large = _on_large(all_queries, classes, per_class, args.repeat)
+        for v in VARIANTS:
+            variants[v] |= large[v]
+        load.append(os.getloadavg()[0])
     name = "learn" + ("-quick" if args.quick else "") + ("-preselect" if args.preselect else "")
     name += "-by-clip" if args.tau_by_clip else ""
     name += "-no-rejectors" if args.no_rejectors else ""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    cols = [*classes, "none"]
+    conf = np.asarray(variants[default]["confusion"])
     _confusion_png(classes, conf, RESULTS_DIR / f"{name}_confusion.png")
-
-    def mean(key: str) -> float:
-        vals = [r[key] for r in rows if r.get(key) is not None]
-        return float(np.mean(vals)) if vals else float("nan")
-
+    rows = per_class[default]
+    dv = variants[default]
     summary = {
-        "mean_recall": mean("recall"),
-        "mean_precision": mean("precision"),
-        "annotation_accuracy": accuracy,
-        "beats_example_precision": all(
-            (r["precision"] or 0) > (r["example_precision"] or 0)
-            for r in rows
-            if "example_precision" in r
-        ),
+        "mean_recall": dv["mean_recall"],
+        "mean_precision": dv["mean_precision"],
+        "annotation_accuracy": dv["annotation_accuracy"],
+        "beats_example_precision": dv["beats_example_precision"],
         "test_clips": len(test_class),
         "index_s": index_s,
         "confusion": {"rows": classes, "cols": cols, "counts": conf.tolist()},
-        "kind": "template",
+        "kind": default,
+        "default": default,
+        "cv_modes": cv,
+        "variants": variants,
+        "per_class": per_class,
+        "load_average": load,
         "params": opts,
         "preselect": args.preselect,
         "tau_by": "clip" if args.tau_by_clip else "actor",
-        "rejectors": not args.no_rejectors,
-        "learn_s_total": float(sum(r["learn_s"] for r in rows)),
-        "query_small": _percentiles(times_small),
-        **large,
+        "rejectors": rejectors,
+        "learn_s_total": float(sum(learn_s)),
+        "query_small": dv["query_small"],
+        **{k: dv[k] for k in _LARGE_KEYS if k in dv},
     }
     mean_row = {"class": "MEAN", "recall": summary["mean_recall"],
                 "precision": summary["mean_precision"]}  # fmt: skip
-    if large:
+    if "large_mean_recall" in dv:
         mean_row |= {"large_recall": summary["large_mean_recall"],
                      "large_precision": summary["large_mean_precision"]}  # fmt: skip
-    rows.append(mean_row)
+    rows = [*rows, mean_row]
     report(name, rows,
-           title=f"learned queries, train {'/'.join(TRAIN)}, test {'/'.join(TEST)}; annotation "
-                 f"accuracy {accuracy:.3f}", meta=summary)  # fmt: skip
+           title=f"learned queries ({default}), train {'/'.join(TRAIN)}, test "
+                 f"{'/'.join(TEST)}; annotation accuracy {dv['annotation_accuracy']:.3f}",
+           meta=summary)  # fmt: skip
     return 0
 
 
@@ -288,9 +391,11 @@ def _percentiles(times: Sequence[tuple[list[float], list[float]]]) -> dict[str, 
             "cpu_p99_ms": float(np.percentile(cpu, 99)), "runs": int(wall.size)}  # fmt: skip
 
 
-def _on_large(queries: Sequence[Any], classes: Sequence[str], rows: list[dict[str, Any]],
-              repeat: int) -> dict[str, Any]:  # fmt: skip
-    """The learned queries on the 1M-frame database (module docstring); fills `rows`."""
+def _on_large(all_queries: dict[str, list[Any]], classes: Sequence[str],
+              per_class: dict[str, list[dict[str, Any]]], repeat: int,
+              ) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """Every variant's learned queries on the 1M-frame database (module docstring); fills
+    `per_class` rows, returns per variant its means and query times."""
     from mocap_retrieval.bench import bench_quality as bq
 
     asym = sorted({lab for qc in load_queries() if not qc.symmetric
@@ -298,8 +403,9 @@ def _on_large(queries: Sequence[Any], classes: Sequence[str], rows: list[dict[st
     large = bq.build_large(bq.feature_set(), asym)
     print(f"[learn] large: {len(large.names)} documents, {large.frames} frames",
           file=sys.stderr)  # fmt: skip
+    first = all_queries["template"][0]
     t0 = time.perf_counter()
-    large.db.query(queries[0])  # builds the in-memory columns
+    large.db.query(first)  # builds the in-memory columns
     columns_s = time.perf_counter() - t0
     # per document: (class, actor, mirrored) of an HDM05 cut clip, or None (distractor)
     kind: dict[str, tuple[str, str, bool] | None] = {}
@@ -309,30 +415,35 @@ def _on_large(queries: Sequence[Any], classes: Sequence[str], rows: list[dict[st
             kind[doc] = (src[2], src[3].split("_")[1], name.split("/", 1)[0].startswith("mirror"))
         else:
             kind[doc] = None
-    times = []
-    for q, row in zip(queries, rows, strict=True):
-        c = q.label
-        t1 = time.perf_counter()
-        hits = large.db.query(q).hits  # the first run scans rejectors not cached yet
-        first_ms = (time.perf_counter() - t1) * 1e3
-        times.append(_timed(large.db, q, repeat))
-        mine = {d for d, k in kind.items() if k and k[0] == c and k[1] in TEST and not k[2]}
-        counted = [h for h in hits if not _ignored(kind[h.doc], c)]
-        good = sum(1 for h in counted if h.doc in mine)
-        found = {h.doc for h in counted} & mine
-        row |= {"large_recall": len(found) / len(mine) if mine else None,
-                "large_precision": good / len(counted) if counted else None,
-                "large_hits": len(counted),
-                "large_query_ms": float(np.median(times[-1][0])),
-                "large_first_ms": first_ms}  # fmt: skip
-    lr = [r["large_recall"] for r in rows if r.get("large_recall") is not None]
-    lp = [r["large_precision"] for r in rows if r.get("large_precision") is not None]
-    return {"large_frames": int(large.frames), "large_documents": len(large.names),
-            "large_mean_recall": float(np.mean(lr)) if lr else None,
-            "large_mean_precision": float(np.mean(lp)) if lp else None,
-            "columns_s": columns_s, "query_large": _percentiles(times),
-            "columns_bytes_per_frame": _columns_bytes(large.db, queries[0]) / large.frames,
-            }  # fmt: skip
+    out: dict[str, dict[str, Any]] = {}
+    for v, queries in all_queries.items():
+        times = []
+        for q, row in zip(queries, per_class[v], strict=True):
+            c = q.label
+            t1 = time.perf_counter()
+            hits = large.db.query(q).hits  # the first run scans rejectors not cached yet
+            first_ms = (time.perf_counter() - t1) * 1e3
+            times.append(_timed(large.db, q, repeat))
+            mine = {d for d, k in kind.items() if k and k[0] == c and k[1] in TEST and not k[2]}
+            counted = [h for h in hits if not _ignored(kind[h.doc], c)]
+            good = sum(1 for h in counted if h.doc in mine)
+            found = {h.doc for h in counted} & mine
+            row |= {"large_recall": len(found) / len(mine) if mine else None,
+                    "large_precision": good / len(counted) if counted else None,
+                    "large_hits": len(counted),
+                    "large_query_ms": float(np.median(times[-1][0])),
+                    "large_first_ms": first_ms}  # fmt: skip
+        rows = per_class[v]
+        lr = [r["large_recall"] for r in rows if r.get("large_recall") is not None]
+        lp = [r["large_precision"] or 0.0 for r in rows]
+        out[v] = {"large_frames": int(large.frames), "large_documents": len(large.names),
+                  "large_mean_recall": float(np.mean(lr)) if lr else None,
+                  "large_mean_precision": float(np.mean(lp)) if lp else None,
+                  "columns_s": columns_s, "query_large": _percentiles(times),
+                  "columns_bytes_per_frame": _columns_bytes(large.db, first) / large.frames,
+                  "load_average": os.getloadavg()[0]}  # fmt: skip
+        print(f"[learn] 1M {v}: {out[v]['query_large']}", file=sys.stderr)
+    return out
 
 
 def _ignored(k: tuple[str, str, bool] | None, cls: str) -> bool:

@@ -11,7 +11,9 @@ clips.
 ``--group-by`` names each positive's performer (a regular expression's first group in the file
 name): τ is then chosen on leave-one-performer-out distances, which is what an unseen
 performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches
-learned queries of competing classes as rejectors (`template_query`).
+learned queries of competing classes as rejectors (`template_query`). ``--kind`` chooses what
+the query runs (`template_query` ``mode``): ``template`` (DTW over every column), ``spec`` (a
+learned SPEC alone, `learned_spec`) or ``both`` (the SPEC's hits verified by the template).
 
 ``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
@@ -39,6 +41,9 @@ from mocap_retrieval.plugins.cli import CommandError, emit
 
 __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
+#: What `mocap learn` writes unless told (chosen by `mocap bench learn`: bench/README.md).
+DEFAULT_KIND = "both"
+
 _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 
 
@@ -60,6 +65,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--reject", nargs="+", default=[], type=Path, metavar="Q.json",
                    help="learned queries of competing classes: a hit is dropped where one of "
                         "them matches better (cost / tau)")  # fmt: skip
+    p.add_argument("--kind", choices=("template", "spec", "both"), default=DEFAULT_KIND,
+                   help="what the learned query runs: the template DTW over every column, "
+                        "the learned SPEC alone (inverted lists), or both (the template "
+                        f"verifies the SPEC's hits; default {DEFAULT_KIND})")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)
 
@@ -185,6 +194,18 @@ def cmd_learn(args: argparse.Namespace) -> int:
     q = learn_template(pos, fs, label, negatives=neg, groups=groups)
     if args.reject:
         q = replace(q, rejectors=tuple(_rejector(p, fs) for p in args.reject))
+    kind = args.kind
+    if kind != "template":
+        from .learned_spec import learn_spec
+
+        chosen = learn_spec(q, pos, fs, negatives=neg, groups=groups)
+        spec = chosen["alone" if kind == "spec" else "preselect"]
+        if spec is None and kind == "spec":
+            raise CommandError("no learned SPEC found a held-out positive; use --kind template")
+        if spec is None:  # the template alone then (said in the output's "kind")
+            kind = "template"
+        else:
+            q = replace(q, spec=spec, mode=kind)
     estimate = _estimate(pos, neg, fs, label)
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate
@@ -193,7 +214,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     out = {
         "out": str(args.out),
         "label": label,
-        "kind": "template",
+        "kind": kind,
+        "spec": None if q.spec is None else q.spec.to_json(),
         "feature_set": fs.name,
         "digest": fs.digest,
         "tau": q.tau,
@@ -206,7 +228,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         "estimate": estimate,
     }
     est = ", ".join(f"{k} {v:.2f}" for k, v in estimate.items() if isinstance(v, float))
-    emit(args, out, f"{label}: template of {out['columns']} columns at {q.rate_hz:g} Hz, "
+    emit(args, out, f"{label} ({kind}): template of {out['columns']} columns at {q.rate_hz:g} Hz, "
                     f"tau {q.tau:.3f}, {out['masked_share']:.0%} masked -> {args.out}"
                     + (f" (leave-one-out: {est})" if est else ""))  # fmt: skip
     return 0

@@ -11,9 +11,9 @@ Contract
 * `keyframe_spec` builds one from a template's averaged values: ``keyframes`` columns of the
   template (the one with most *sure* cells in each of that many equal parts), each fixing
   the cells within ``sure`` of 0 or 1 (where the aligned examples agree), asterisk gaps
-  between them long enough for a ``STRETCH`` x slower performance; on one index, or merged
-  (``lower`` hits overlapped by an ``upper`` hit).
-* `learn_spec` chooses ``(keyframes, sure, indexes)`` by cross-validation over groups of the
+  between them long enough for a ``STRETCH`` x slower performance; on one index, merged
+  (``lower`` hits overlapped by an ``upper`` hit), or either (``any``: the union).
+* `learn_spec` chooses ``(keyframes, sure, indexes, cells)`` by cross-validation over groups of the
   positives (their performers, else one clip each): the template learned without a group
   gives each candidate's query, searched in a scratch database of all training clips; a
   held-out clip is found when a hit lies in it. Two choices come back: ``alone`` (best clip
@@ -60,6 +60,9 @@ PAD_TEMPLATES = 1.0
 #: The cross-validated grid: keyframes per query, sureness, and index combinations.
 GRID_KEYFRAMES = (1, 2, 3)
 GRID_SURE = (0.05, 0.15, 0.25)
+GRID_CELLS = (2, 4, 0)
+#: The preselecting SPEC may hit this share of the negative clips (see `learn_spec`).
+NEGATIVES_TARGET = 0.5
 MAX_COLUMNS = 64
 
 
@@ -121,7 +124,18 @@ class SpecIntersect:
         return {"intersect": [o.to_json() for o in self.operands]}
 
 
-SpecNode = SpecLeaf | SpecMerge | SpecIntersect
+@dataclass(frozen=True)
+class SpecAny:
+    """The union of the operands' hits (a learned SPEC's own node: a performance need only
+    show one index's keyframes for the template to verify it)."""
+
+    operands: tuple[SpecNode, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"any": [o.to_json() for o in self.operands]}
+
+
+SpecNode = SpecLeaf | SpecMerge | SpecIntersect | SpecAny
 
 
 @dataclass(frozen=True)
@@ -149,6 +163,7 @@ def parse_learned_spec(obj: Any, where: str, feature_set: Any = None) -> Learned
         node := {"index": str, "features": [str, ...], "columns": [str, ...],
                  "max_mask_s": num >= 0}
               | {"merge": [node, node], "theta": num in (0, 1]} | {"intersect": [node, ...]}
+              | {"any": [node, ...]}  # the union of the operands' hits
 
     Raises
     ------
@@ -183,12 +198,13 @@ def _node(obj: Any, where: str, fs: Any, depth: int) -> SpecNode:
             raise SpecError(f"{where}.theta must be in (0, 1]", field=f"{where}.theta")
         a, b = (_node(o, f"{where}.merge[{k}]", fs, depth + 1) for k, o in enumerate(obj["merge"]))
         return SpecMerge(a, b, float(t))
-    if "intersect" in obj:
-        ops = obj["intersect"]
-        if set(obj) != {"intersect"} or not isinstance(ops, list) or not 2 <= len(ops) <= 8:
-            raise SpecError(f"{where}: an intersect lists 2 to 8 nodes", field=where)
-        return SpecIntersect(tuple(_node(o, f"{where}.intersect[{k}]", fs, depth + 1)
-                                   for k, o in enumerate(ops)))  # fmt: skip
+    for key, make in (("intersect", SpecIntersect), ("any", SpecAny)):
+        if key in obj:
+            ops = obj[key]
+            if set(obj) != {key} or not isinstance(ops, list) or not 2 <= len(ops) <= 8:
+                raise SpecError(f"{where}: {key!r} lists 2 to 8 nodes", field=where)
+            return make(tuple(_node(o, f"{where}.{key}[{k}]", fs, depth + 1)
+                              for k, o in enumerate(ops)))  # fmt: skip
     keys = {"index", "features", "columns", "max_mask_s"}
     if set(obj) != keys:
         raise SpecError(f"{where}: a leaf has exactly the keys {sorted(keys)}", field=where)
@@ -222,6 +238,11 @@ def spec_hits(node: SpecNode, shard: Any) -> Hits:
         return shard.indexes[node.index].search(node.matrix(shard))  # type: ignore[no-any-return]
     if isinstance(node, SpecMerge):
         return merge(spec_hits(node.a, shard), spec_hits(node.b, shard), node.theta)
+    if isinstance(node, SpecAny):
+        parts = [spec_hits(o, shard) for o in node.operands]
+        return Hits.make(np.concatenate([p.doc for p in parts]),
+                         np.concatenate([p.start for p in parts]),
+                         np.concatenate([p.end for p in parts]))  # fmt: skip
     return intersect(*(spec_hits(o, shard) for o in node.operands))
 
 
@@ -258,8 +279,10 @@ def windows(hits: Hits, cols: Any, pad_s: float) -> np.ndarray:
 # Learning
 # --------------------------------------------------------------------------------------
 def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes: int,
-          sure: float, rate_hz: float) -> SpecLeaf | None:  # fmt: skip
-    """The keyframe leaf of template values ``(m, n_features)`` on `index`, or None."""
+          sure: float, rate_hz: float, cells: int = 0) -> SpecLeaf | None:  # fmt: skip
+    """The keyframe leaf of template values ``(m, n_features)`` on `index`, or None; with
+    `cells` > 0 each keyframe fixes at most that many of its sure cells (the values nearest
+    0 or 1: fewer fixed cells find more performances)."""
     feats = tuple(fs.indexes[index])
     v = values[:, [list(ids).index(f) for f in feats]]
     m = v.shape[0]
@@ -269,8 +292,12 @@ def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes
     picks = [int(p[np.argmax(counts[p])]) for p in parts if len(p)]
     columns: list[str] = []
     last_at = picks[0]
+    if cells > 0:
+        for k in picks:
+            extreme = np.argsort(-np.abs(v[k] - 0.5) - is_sure[k], kind="stable")
+            is_sure[k, extreme[cells:]] = False
     for k in picks:
-        if counts[k] == 0:
+        if counts[k] == 0 or not is_sure[k].any():
             continue
         text = "".join("*" if not is_sure[k, i] else ("1" if v[k, i] >= 0.5 else "0")
                        for i in range(len(feats)))  # fmt: skip
@@ -286,23 +313,30 @@ def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes
     return SpecLeaf(index, feats, tuple(columns), STRETCH * gap_s + GAP_SLACK_S)
 
 
-def keyframe_spec(q: Any, fs: Any, keyframes: int, sure: float, indexes: str) -> LearnedSpec | None:
-    """The keyframe SPEC of template `q` (module docstring); `indexes` is an index name or
-    ``"merge"`` (the first index's hits overlapped by a hit of every other). None when an
-    index has no sure cell in a keyframe."""
-    names = list(fs.indexes) if indexes == "merge" else [indexes]
-    leaves = [_leaf(q.values, q.feature_ids, fs, n, keyframes, sure, q.rate_hz) for n in names]
+def keyframe_spec(q: Any, fs: Any, keyframes: int, sure: float, indexes: str,
+                  cells: int = 0) -> LearnedSpec | None:  # fmt: skip
+    """The keyframe SPEC of template `q` (module docstring); `indexes` is an index name,
+    ``"merge"`` (the first index's hits overlapped by a hit of every other) or ``"any"``
+    (their union); `cells` bounds the fixed cells of a keyframe (0: all sure ones). None
+    when an index has no sure cell in a keyframe."""
+    names = list(fs.indexes) if indexes in ("merge", "any") else [indexes]
+    leaves = [_leaf(q.values, q.feature_ids, fs, n, keyframes, sure, q.rate_hz, cells)
+              for n in names]  # fmt: skip
     if any(leaf is None for leaf in leaves):
         return None
     node: SpecNode = leaves[0]  # type: ignore[assignment]
-    for other in leaves[1:]:
+    if indexes == "any" and len(leaves) > 1:
+        node = SpecAny(tuple(leaves))  # type: ignore[arg-type]
+    for other in leaves[1:] if indexes == "merge" else []:
         node = SpecMerge(node, other, 0.01)  # type: ignore[arg-type]
     pad = PAD_TEMPLATES * q.values.shape[0] / q.rate_hz
-    return LearnedSpec(node, pad, {"keyframes": keyframes, "sure": sure, "indexes": indexes})
+    return LearnedSpec(node, pad, {"keyframes": keyframes, "sure": sure, "indexes": indexes,
+                                   "cells": cells})  # fmt: skip
 
 
-def _grid(fs: Any) -> list[tuple[int, float, str]]:
-    return list(itertools.product(GRID_KEYFRAMES, GRID_SURE, [*fs.indexes, "merge"]))
+def _grid(fs: Any) -> list[tuple[int, float, str, int]]:
+    return list(itertools.product(GRID_KEYFRAMES, GRID_SURE, [*fs.indexes, "merge", "any"],
+                                  GRID_CELLS))  # fmt: skip
 
 
 def learn_spec(
@@ -313,6 +347,8 @@ def learn_spec(
     negatives: Sequence[Any] = (),
     groups: Sequence[str] | None = None,
     learn: Any = None,
+    pool: tuple[Any, Sequence[str], set[str]] | None = None,
+    negatives_target: float | None = None,
 ) -> dict[str, Any]:
     """Choose the learned SPECs of template `q` by cross-validation (module docstring).
 
@@ -327,12 +363,18 @@ def learn_spec(
     learn : callable, optional
         ``learn(clips) -> TemplateQuery`` for a fold (default `templates.learn_template`
         with `q`'s rate and δ, no negatives: only the averaged values are used).
+    pool : (Database, positives' document ids, negatives' document ids), optional
+        A database already holding the clips (documents of neither are ignored), so that
+        many classes can share one; default a scratch database of the clips.
+    negatives_target : float, optional
+        The ``preselect`` choice: the laxest highest-recall candidate hitting at most this
+        share of the negatives (default `NEGATIVES_TARGET`).
 
     Returns
     -------
     dict
         ``alone``, ``preselect``: `LearnedSpec` or None (no candidate found a positive);
-        ``cv``: per candidate ``(keyframes, sure, indexes)`` its recall, precision, share of
+        ``cv``: per candidate ``(keyframes, sure, indexes, cells)`` its recall, precision, share of
         negatives hit and hits.
     """
     from .database import Database
@@ -344,16 +386,20 @@ def learn_spec(
             return learn_template(clips, feature_set, q.label, rate_hz=q.rate_hz, delta=q.delta,
                                   iterations=2)  # fmt: skip
 
+    if negatives_target is None:
+        negatives_target = NEGATIVES_TARGET
     n = len(positives)
     held = list(groups) if groups is not None else [str(i % 6) for i in range(n)]
     folds = sorted(set(held))
     grid = _grid(feature_set)
     tally = {g: np.zeros(4) for g in grid}  # tp, fp, negatives hit, hits
     with tempfile.TemporaryDirectory() as tmp:
-        db = Database.create(Path(tmp) / "cv", feature_set)
-        pos_doc = [db.add_bits(f"pos{i}", c.bits, c.fps) for i, c in enumerate(positives)]
-        neg_doc = {db.add_bits(f"neg{i}", c.bits, c.fps) for i, c in enumerate(negatives)}
-        shards = list(db.shards)
+        if pool is None:
+            db = Database.create(Path(tmp) / "cv", feature_set)
+            pos_doc = [db.add_bits(f"pos{i}", c.bits, c.fps) for i, c in enumerate(positives)]
+            neg_doc = {db.add_bits(f"neg{i}", c.bits, c.fps) for i, c in enumerate(negatives)}
+        else:
+            db, pos_doc, neg_doc = pool[0], list(pool[1]), set(pool[2])
         for fold in folds if len(folds) >= 2 else []:
             rest = [c for c, h in zip(positives, held, strict=True) if h != fold]
             out_docs = {d for d, h in zip(pos_doc, held, strict=True) if h == fold}
@@ -364,21 +410,22 @@ def learn_spec(
                     continue
                 found = set()
                 n_hits = 0
-                for s in shards:
+                for s in db.shards:
                     h = spec_hits(ls.query, s)
-                    docs = {d.doc for d in s.row_documents(np.unique(h.doc))}
-                    found |= docs
+                    found |= {d.doc for d in s.row_documents(np.unique(h.doc))}
                     n_hits += len(h)
                 tp = len(found & out_docs)
                 fp = len(found & neg_doc)
-                tally[g] += (tp, fp, len(found & neg_doc), n_hits)
-        db.close()
+                tally[g] += (tp, fp, fp, n_hits)
+        if pool is None:
+            db.close()
     n_neg_folds = max(1, len(negatives) * max(1, len(folds)))
     cv = []
     for g, (tp, fp, nh, hits) in tally.items():
         rec = tp / n if n else 0.0
         prec = tp / (tp + fp) if tp + fp else 0.0
-        cv.append({"keyframes": g[0], "sure": g[1], "indexes": g[2], "recall": rec,
+        cv.append({"keyframes": g[0], "sure": g[1], "indexes": g[2], "cells": g[3],
+                   "recall": rec,
                    "precision": prec, "negatives_hit": nh / n_neg_folds,
                    "f1": 2 * rec * prec / (rec + prec) if rec + prec else 0.0,
                    "hits": int(hits)})  # fmt: skip
@@ -386,7 +433,9 @@ def learn_spec(
     def make(row: dict[str, Any] | None, kind: str) -> LearnedSpec | None:
         if row is None or row["recall"] <= 0:
             return None
-        ls = keyframe_spec(q, feature_set, row["keyframes"], row["sure"], row["indexes"])
+        ls = keyframe_spec(
+            q, feature_set, row["keyframes"], row["sure"], row["indexes"], row["cells"]
+        )
         if ls is None:
             return None
         info = {**ls.learned, "chosen_for": kind, "cv_recall": round(row["recall"], 4),
@@ -396,6 +445,11 @@ def learn_spec(
 
     alone = max(cv, key=lambda r: (r["f1"], r["precision"]), default=None)
     best_rec = max((r["recall"] for r in cv), default=0.0)
-    pre = min((r for r in cv if r["recall"] >= best_rec - 1e-9),
-              key=lambda r: (r["negatives_hit"], r["hits"]), default=None)  # fmt: skip
+    top = [r for r in cv if r["recall"] >= best_rec - 1e-9]
+    # among the candidates of highest recall, the laxest one that still leaves out all but
+    # `negatives_target` of the negatives (a strict one overfits the few training folds:
+    # measured by `mocap bench learn`'s cross-validation), else the strictest
+    lax = [r for r in top if r["negatives_hit"] <= negatives_target]
+    pre = (max(lax, key=lambda r: (r["negatives_hit"], -r["hits"])) if lax else
+           min(top, key=lambda r: (r["negatives_hit"], r["hits"]), default=None))  # fmt: skip
     return {"alone": make(alone, "alone"), "preselect": make(pre, "preselect"), "cv": cv}

@@ -216,6 +216,9 @@ def _scan(cost, j0, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, 
 
 #: Document columns whose local costs are held at once (m x this x 4 bytes).
 BATCH_COLUMNS = 16384
+#: Gathered (preselected) segments are scanned in one batch up to this many cost cells
+#: (64 MB of float32): no per-segment Python loop.
+GATHER_CELLS = 1 << 24
 
 
 def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
@@ -277,7 +280,7 @@ def scan(
     s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     st = np.zeros(5)
     out, k = np.empty((256, 4)), 0
-    if at_abs is not None and len(seg_a) and int(seg_b[-1]) <= BATCH_COLUMNS:
+    if at_abs is not None and len(seg_a) and int(seg_b[-1]) * m <= GATHER_CELLS:
         # the usual preselected case: one batch, one piece per segment (no Python loop)
         ones = np.ones(len(seg_a), dtype=np.bool_)
         batches = [(0, int(seg_b[-1]), (np.arange(len(seg_a), dtype=np.int64), seg_a, seg_b,

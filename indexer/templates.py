@@ -494,8 +494,10 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     assert kept is not None
     if q.rejectors and len(hits):
         # after the collapse: one test per occurrence, not per local minimum
-        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept,
-                             segments if q.mode == "both" else None)  # fmt: skip
+        # mode both too: a rejector's matches over the whole shard are cached, so after a
+        # shard's first query the test costs ~0.1 ms; scanning them around the hits on every
+        # query measured 5-50 ms at 1M frames
+        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept)
         hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
     hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
@@ -521,30 +523,22 @@ def _spec_alone(
 
 
 def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
-                  c: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+                  c: np.ndarray) -> np.ndarray:  # fmt: skip
     """Which matches no rejector beats: none of its matches covers at least half of the match
     with a lower normalised cost (Δ / τ). A rejector's matches over the whole shard are
-    cached (`template_scan.rejector_matches`); with `segments` (mode ``both``) the rejectors
-    are scanned over those stretches only, uncached (a rejector match reaching outside them
-    is cut at their edge, so it can only cost more: rejection is as strict or laxer).
+    cached (`template_scan.rejector_matches`).
 
     Parameters
     ----------
     k, s, e, c : numpy.ndarray, shape=(n,)
         Matches as `template_scan.scan` returns them (document index, frames, cost).
     """
-    from .template_scan import beaten, rejector_matches, scan, shard_columns
+    from .template_scan import beaten, rejector_matches
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
     out = np.zeros(len(k), dtype=bool)
     for r in q.rejectors:
-        if segments is None:
-            rk, rs, re_, rnorm = rejector_matches(r, shard)
-        else:
-            rk, rs, re_, rc = scan(r, shard_columns(shard, r.rate_hz), segments)
-            by = np.argsort(rk, kind="stable")
-            rk, rs, re_ = rk[by], rs[by], re_[by]
-            rnorm = rc[by] / r.tau if r.tau > 0 else np.zeros(len(by))
+        rk, rs, re_, rnorm = rejector_matches(r, shard)
         if len(rk):
             out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
     return ~out
