@@ -141,7 +141,36 @@ def _learn(results: Path) -> str:
             f"{m['columns_bytes_per_frame']:.1f} B/frame, built in {m['columns_s']:.1f} s on "
             "the first query)"
         )
-    return table + "".join(lines) + ".\n"
+    return table + "".join(lines) + ".\n" + _learn_variants(m)
+
+
+def _learn_variants(m: dict[str, Any]) -> str:
+    """The variants of ``learn.json`` (template / learned SPEC / both): training-actor CV,
+    held-out actors, 1M frames; empty for a result without them."""
+    variants, cv = m.get("variants"), m.get("cv_modes") or {}
+    if not variants:
+        return ""
+    head = ["variant", "CV recall / precision / annotation", "held-out recall / precision / "
+            "annotation", "beats per-example precision", "1M recall / precision",
+            "1M query p50 / p99 wall", "1M p50 / p99 CPU"]  # fmt: skip
+    body = []
+    for name, v in variants.items():
+        c = cv.get(name)
+        cvs = (f"{c['recall']:.3f} / {c['precision']:.3f} / {c['annotation']:.3f}"
+               if c else "")  # fmt: skip
+        held = (f"{v['mean_recall']:.3f} / {v['mean_precision']:.3f} / "
+                f"{v['annotation_accuracy']:.3f}")  # fmt: skip
+        ql = v.get("query_large")
+        big = f"{_f(v.get('large_mean_recall'), 3)} / {_f(v.get('large_mean_precision'), 3)}"
+        wall = f"{_ms(ql['wall_p50_ms'])} / {_ms(ql['wall_p99_ms'])} ms" if ql else ""
+        cpu = f"{_ms(ql['cpu_p50_ms'])} / {_ms(ql['cpu_p99_ms'])} ms" if ql else ""
+        mark = f"**{name}** (default)" if name == m.get("default") else name
+        body.append([mark, cvs, held, "yes" if v["beats_example_precision"] else "no", big,
+                     wall, cpu])  # fmt: skip
+    load = m.get("load_average") or []
+    tail = (f"\nLoad average (1 min) during the run: {min(load):.1f}-{max(load):.1f} on 2 cores."
+            if load else "")  # fmt: skip
+    return "\n" + _table(head, body) + tail + "\n"
 
 
 def _ingest(results: Path) -> str:

@@ -42,7 +42,7 @@ from mocap_retrieval.plugins.cli import CommandError, emit
 __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
 #: What `mocap learn` writes unless told (chosen by `mocap bench learn`: bench/README.md).
-DEFAULT_KIND = "both"
+DEFAULT_KIND = "template"
 
 _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 

@@ -1,0 +1,125 @@
+"""The learned SPEC on real clips (the bundled CMU sample): learned, parsed, and as preselection.
+
+The positives are three jumping jacks of 13_29; 16_01 (a jump take) is the negative.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mocap_retrieval.indexer import template_scan
+from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.indexer.errors import SpecError
+from mocap_retrieval.indexer.learned_spec import learn_spec, spec_hits, windows
+from mocap_retrieval.indexer.spec import PathExample
+from mocap_retrieval.indexer.template_query import parse_query
+from mocap_retrieval.indexer.templates import Clip, learn_template
+
+from .test_identity import SAMPLE, build
+
+#: three jumping jacks of 13_29, frames at 120 Hz (end exclusive)
+JACKS = [(60, 192), (192, 324), (324, 456)]
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory: pytest.TempPathFactory) -> Database:
+    return build(tmp_path_factory.mktemp("lspec") / "db", 1)
+
+
+@pytest.fixture(scope="module")
+def learned(db: Database) -> tuple:
+    """(template with its learned SPECs as chosen by `learn_spec`, the chooser's output)."""
+    ex = db.example_bits(PathExample(str(SAMPLE / "13_29.amc")))
+    bits = np.asarray(ex.bits)
+    pos = [Clip(bits[a:b], float(ex.fps), f"13_29:{a}:{b}") for a, b in JACKS]
+    nx = db.example_bits(PathExample(str(SAMPLE / "16_01.amc")))
+    neg = [Clip(np.asarray(nx.bits), float(nx.fps), "16_01")]
+    q = learn_template(pos, db.feature_set, "jack", negatives=neg)
+    return q, learn_spec(q, pos, db.feature_set, negatives=neg)
+
+
+def _doc(db: Database, name: str) -> str:
+    return next(d.doc for d in db.documents() if d.path.endswith(name))
+
+
+def test_the_learned_spec_finds_its_positives_and_not_the_negative(db, learned) -> None:
+    q, chosen = learned
+    assert chosen["alone"] is not None and chosen["preselect"] is not None
+    jj, jump = _doc(db, "13_29.amc"), _doc(db, "16_01.amc")
+    hits = db.query(replace(q, spec=chosen["alone"], mode="spec", collapse=0.0)).hits
+    assert hits and all(h.cost == pytest.approx(q.tau) for h in hits)
+    for a, b in JACKS:  # every jack holds a hit
+        assert any(h.doc == jj and h.start_frame < b and h.end_frame > a for h in hits), (a, b)
+    assert not any(h.doc == jump for h in hits)
+    # the search is the inverted lists' own (a leaf through Index.search): same hits per shard
+    shard = db.shards[0]
+    assert len(spec_hits(chosen["alone"].query, shard)) >= len(JACKS)
+
+
+def test_a_learned_query_with_a_spec_round_trips_and_is_checked(db, learned) -> None:
+    q, chosen = learned
+    doc = replace(q, spec=chosen["preselect"], mode="both").to_json()
+    back = parse_query(json.dumps(doc), db.feature_set)
+    assert back.mode == "both" and back.spec == chosen["preselect"]
+    bad = {**doc, "mode": "fast"}
+    with pytest.raises(SpecError, match="mode"):
+        parse_query(bad, db.feature_set)
+    with pytest.raises(SpecError, match="needs a learned 'spec'"):
+        parse_query({k: v for k, v in doc.items() if k != "spec"}, db.feature_set)
+    leaf = doc["spec"]["query"]
+    while "index" not in leaf:
+        leaf = next(iter(v for v in leaf.values() if isinstance(v, list)))[0]
+    leaf["columns"] = ["*" * len(leaf["features"])]
+    with pytest.raises(SpecError, match="columns"):
+        parse_query(doc, db.feature_set)
+
+
+def _matches(q, cols, segments=None) -> set[tuple[int, int, int, float]]:
+    k, s, e, c = template_scan.scan(q, cols, segments)
+    return {(int(a), int(b), int(d), round(float(x), 6)) for a, b, d, x in zip(k, s, e, c)}
+
+
+def test_preselected_scan_reproduces_every_full_match_inside_its_windows(db, learned) -> None:
+    """The documented relation: a full-scan match whose columns (and the next one) lie inside
+    a SPEC window is found by the preselected scan with the same frames and cost; windows
+    over whole documents give exactly the full scan."""
+    q, chosen = learned
+    loose = replace(q, tau=0.45)
+    shard = db.shards[0]
+    cols = template_scan.shard_columns(shard, q.rate_hz)
+    full = _matches(loose, cols)
+    whole = np.stack([np.arange(len(cols.rows)), np.zeros(len(cols.rows), dtype=np.int64),
+                      np.diff(cols.first)], axis=1)  # fmt: skip
+    assert _matches(loose, cols, whole) == full
+    seg = windows(spec_hits(chosen["preselect"].query, shard), cols, chosen["preselect"].pad_s)
+    assert len(seg) and (seg[:, 2] - seg[:, 1]).sum() < len(cols.x)  # it does preselect
+    got = _matches(loose, cols, seg)
+    block = cols.block
+    inside = {m for m in full if any(
+        m[0] == d and m[1] // block[d] >= a and -(-m[2] // block[d]) < b for d, a, b in seg)}
+    assert inside and inside <= got
+    # and the top hits of the query itself agree (the jacks are inside the windows)
+    top_full = db.query(replace(q, limit=4)).hits
+    top_both = db.query(replace(q, spec=chosen["preselect"], mode="both", limit=4)).hits
+    assert [(h.doc, h.start_frame, h.end_frame, round(h.cost, 6)) for h in top_both] == \
+        [(h.doc, h.start_frame, h.end_frame, round(h.cost, 6)) for h in top_full]  # fmt: skip
+
+
+def test_mocap_learn_kind_spec_writes_a_spec_mocap_query_runs(db, tmp_path: Path, capsys) -> None:
+    from mocap_retrieval.plugins.cli import main
+
+    out = tmp_path / "jack.json"
+    jacks = [f"{SAMPLE / '13_29.amc'}:{a}:{b}" for a, b in JACKS]
+    assert main(["learn", str(out), "--kind", "spec", "--positive", *jacks,
+                 "--negative", str(SAMPLE / "16_01.amc"), "--json"]) == 0  # fmt: skip
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["kind"] == "spec" and printed["spec"]["query"]
+    doc = json.loads(out.read_text())
+    assert doc["mode"] == "spec" and "spec" in doc
+    hits = db.query(doc).hits
+    jj = _doc(db, "13_29.amc")
+    assert hits and {h.doc for h in hits} >= {jj}
