@@ -8,8 +8,9 @@ Contract
   shard's catalogue generation changes (every add and remove bumps it); documents whose
   content key is unchanged reuse their columns, so an add costs one document's read.
 * `scan(q, cols, segments)` runs the masked subsequence DTW of `templates.distance_curve`
-  (same steps, same local cost, same normalisation) over every segment in a single numba
-  call, with the local cost computed inside the kernel and cells pruned once their
+  (same steps, same local cost, same normalisation) over every segment (or the given
+  ones, e.g. a learned SPEC's windows) in a single numba call, with the local cost computed
+  inside the kernel for the cells the pruning can still reach, and cells pruned once their
   accumulated cost exceeds ``tau x m`` (costs are non-negative, so a pruned cell can never
   lie on a path that is accepted: the accepted matches and their costs are exactly the
   unpruned ones). It returns the accepted local minima of Δ as (document, start frame,
@@ -18,7 +19,10 @@ Contract
 Why: reading every candidate's bits from disk per query (the first implementation) cost
 1.5-5.7 s per query at 1M frames, and the inverted-list preselection kept 35-97 % of the
 frames there; the columns of 1M frames at 10 Hz are about 85,000 x 22 float32 values
-(7.3 bytes per 120 Hz frame), which memory holds easily.
+(7.3 bytes per 120 Hz frame), which memory holds easily. Computing the local costs as one
+matrix product before the kernel (and cutting the columns into batches for its memory) took
+about half the scan's time at 1M frames; inside the kernel only reachable cells are costed
+(``mocap bench learn``, kick at load 5-7: 108 -> 43 ms CPU).
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
@@ -138,17 +142,24 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _scan(cost, j0, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k):  # type: ignore[no-untyped-def]
+def _scan(x, used, at, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k):  # type: ignore[no-untyped-def]
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
-    # pieces [p_a, p_b) of segments; cost[j - j0, i] is the local cost of template column i
-    # at document column j. A piece continues its segment's state (d1, d2, s1, s2, and in
-    # st: delta one and two columns back, the start of the former, the highest finite rows)
-    # unless p_new; p_last ends the segment. Cells above `budget` (tau * m) are pruned.
-    # Emits every local minimum of delta (first of a plateau) below budget / m.
-    m = cost.shape[1]
+    # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
+    # column j is bt[i] + at[i] . x[j, used], computed here only for the rows the pruning
+    # can still reach (a cost matrix of every cell measured most of the scan's time). A
+    # piece continues its segment's state (d1, d2, s1, s2, and in st: delta one and two
+    # columns back, the start of the former, the highest finite rows) unless p_new; p_last
+    # ends the segment. Cells above `budget` (tau * m) are pruned. Emits every local minimum
+    # of delta (first of a plateau) below budget / m.
+    m = at.shape[0]
+    nf = used.shape[0]
     inf = np.inf
-    d0 = np.empty(m)
-    s0 = np.empty(m, dtype=np.int64)
+    c = np.empty(m)
+    xf = np.empty(nf)
+    # three rotating rows of accumulated costs and starts (no copy per column); the caller's
+    # d1, d2, s1, s2 hold the state between pieces
+    bd = np.empty((3, m))
+    bs = np.zeros((3, m), dtype=np.int64)
     for p in range(p_seg.shape[0]):
         if p_new[p]:
             d1[:] = inf
@@ -158,27 +169,40 @@ def _scan(cost, j0, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, 
             st[2] = 0
             st[3] = -1
             st[4] = -1
+        r0, r1, r2 = 0, 1, 2
+        bd[r1] = d1
+        bd[r2] = d2
+        bs[r1] = s1
+        bs[r2] = s2
         prev2, prev1, prev1_start = st[0], st[1], int(st[2])
         top1, top2 = int(st[3]), int(st[4])
         g = p_seg[p]
         for j in range(p_a[p], p_b[p]):
-            c = cost[j - j0]
+            d0, d1_, d2_ = bd[r0], bd[r1], bd[r2]
+            s0, s1_, s2_ = bs[r0], bs[r1], bs[r2]
+            reach = max(top1, top2) + 2
+            if reach > m - 1:
+                reach = m - 1
+            for f in range(nf):
+                xf[f] = x[j, used[f]]
+            for i in range(reach + 1):
+                v = bt[i]
+                for f in range(nf):
+                    v += at[i, f] * xf[f]
+                c[i] = v
             v = c[0]
             d0[0] = v if v <= budget else inf
             s0[0] = j
             top0 = 0 if v <= budget else -1
-            reach = max(top1, top2) + 2
-            if reach > m - 1:
-                reach = m - 1
             for i in range(1, reach + 1):
-                best = d1[i - 1]
-                start = s1[i - 1]
-                if d2[i - 1] < best:
-                    best = d2[i - 1]
-                    start = s2[i - 1]
+                best = d1_[i - 1]
+                start = s1_[i - 1]
+                if d2_[i - 1] < best:
+                    best = d2_[i - 1]
+                    start = s2_[i - 1]
                 if i >= 2:
-                    alt = d1[i - 2] + c[i - 1]
-                    st2 = s1[i - 2]
+                    alt = d1_[i - 2] + c[i - 1]
+                    st2 = s1_[i - 2]
                 else:
                     alt = c[0]  # template columns 0 and 1 both on this column
                     st2 = j
@@ -201,12 +225,13 @@ def _scan(cost, j0, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, 
             prev2 = prev1
             prev1 = cur
             prev1_start = s0[m - 1]
-            d2[:] = d1
-            d1[:] = d0
-            s2[:] = s1
-            s1[:] = s0
+            r0, r1, r2 = r2, r0, r1  # this column becomes the previous one
             top2 = top1
             top1 = top0
+        d1[:] = bd[r1]
+        d2[:] = bd[r2]
+        s1[:] = bs[r1]
+        s2[:] = bs[r2]
         if p_last[p] and prev1 < inf and prev1 < prev2:  # the segment's last column
             out = _emit(out, k, g, p_b[p] - 1, prev1_start, prev1)
             k += 1
@@ -214,11 +239,9 @@ def _scan(cost, j0, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, 
     return out, k
 
 
-#: Document columns whose local costs are held at once (m x this x 4 bytes).
-BATCH_COLUMNS = 16384
-#: Gathered (preselected) segments are scanned in one batch up to this many cost cells
-#: (64 MB of float32): no per-segment Python loop.
-GATHER_CELLS = 1 << 24
+#: Longest piece of a segment the kernel runs without handing its state on (pieces only
+#: exercise the state's hand-over: the local costs are computed inside the kernel).
+BATCH_COLUMNS = 1 << 20
 
 
 def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
@@ -254,48 +277,28 @@ def scan(
     if segments is None:
         seg_doc = np.arange(n_docs, dtype=np.int64)
         seg_a, seg_b = cols.first[:-1].copy(), cols.first[1:].copy()
-        x, at_abs = cols.x, None
     else:
         seg_doc = segments[:, 0].astype(np.int64)
         seg_a = cols.first[seg_doc] + segments[:, 1]
         seg_b = np.minimum(cols.first[seg_doc] + segments[:, 2], cols.first[seg_doc + 1])
-        by = np.argsort(seg_a, kind="stable")  # batches need segments in column order
-        seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], seg_b[by]
-        seg_b = np.maximum(seg_a, seg_b)
-        # gather the segments' columns into one matrix: the cost is then computed for the
-        # scanned columns only, not for the whole range between the first and the last
-        lens = seg_b - seg_a
-        off = np.concatenate(([0], np.cumsum(lens))).astype(np.int64)
-        idx = np.repeat(seg_a - off[:-1], lens) + np.arange(int(off[-1]), dtype=np.int64)
-        x, at_abs = cols.x[idx], idx
-        seg_a, seg_b = off[:-1], off[1:]
+        by = np.argsort(seg_a, kind="stable")
+        seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], np.maximum(seg_a[by], seg_b[by])
     a, b = cost_terms(q)
     m = a.shape[0]
-    used = np.flatnonzero(np.any(a != 0, axis=0))  # features no cell weighs cost nothing
-    at = np.ascontiguousarray(a[:, used].T, dtype=np.float32)  # (F', m)
-    bt = b.astype(np.float32)
+    used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
+    at = np.ascontiguousarray(a[:, used], dtype=np.float64)  # (m, F')
+    bt = np.ascontiguousarray(b, dtype=np.float64)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * m * (1.0 + 1e-9) + 1e-12
     d1, d2 = np.empty(m), np.empty(m)
     s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     st = np.zeros(5)
     out, k = np.empty((256, 4)), 0
-    if at_abs is not None and len(seg_a) and int(seg_b[-1]) * m <= GATHER_CELLS:
-        # the usual preselected case: one batch, one piece per segment (no Python loop)
-        ones = np.ones(len(seg_a), dtype=np.bool_)
-        batches = [(0, int(seg_b[-1]), (np.arange(len(seg_a), dtype=np.int64), seg_a, seg_b,
-                                         ones, ones))]  # fmt: skip
-    else:
-        batches = _batches(seg_a, seg_b, BATCH_COLUMNS)
-    for j0, j1, piece in batches:
-        cost = x[j0:j1][:, used] @ at
-        cost += bt
-        out, k = _scan(cost, j0, *piece, d1, d2, s1, s2, st, budget, out, k)  # type: ignore[call-arg]
+    pieces = _pieces(seg_a, seg_b, BATCH_COLUMNS)
+    out, k = _scan(cols.x, used, at, bt, *pieces, d1, d2, s1, s2, st, budget, out, k)  # type: ignore[call-arg]
     res = out[:k]
     g = res[:, 0].astype(np.int64)
     end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
-    if at_abs is not None:  # gathered positions -> the shard's columns
-        end, start = at_abs[end], at_abs[start]
     keep = cost_v <= q.tau
     g, end, start, cost_v = g[keep], end[keep], start[keep], cost_v[keep]
     doc = seg_doc[g]
@@ -306,41 +309,18 @@ def scan(
     return doc, s, e, cost_v
 
 
-def _batches(
-    seg_a: np.ndarray, seg_b: np.ndarray, size: int
-) -> list[tuple[int, int, tuple[np.ndarray, ...]]]:
-    """Group segments (sorted column ranges) into batches of about `size` columns.
-
-    Each batch is ``(j0, j1, (seg, a, b, new, last))``: its column range and its pieces; a
-    segment longer than `size` is cut into pieces that carry the DTW state across batches,
-    so the cost matrix of one batch stays bounded whatever the document's length.
-    """
-    out = []
-    cur: list[tuple[int, int, int, bool, bool]] = []
-    j0 = -1
-    for g, (a, b) in enumerate(zip(seg_a.tolist(), seg_b.tolist(), strict=True)):
-        pos = a
-        while pos < b:
-            if j0 < 0 or j0 + size - pos <= 0:
-                if cur:
-                    out.append(_flush(cur, j0))
-                cur, j0 = [], pos
-            end = min(b, j0 + size)
-            cur.append((g, pos, end, pos == a, end == b))
-            pos = end
-    if cur:
-        out.append(_flush(cur, j0))
-    return out
-
-
-def _flush(
-    cur: list[tuple[int, int, int, bool, bool]], j0: int
-) -> tuple[int, int, tuple[np.ndarray, ...]]:
-    """One batch of `_batches` as arrays."""
-    arr = np.array(cur, dtype=np.int64).reshape(-1, 5)
-    j1 = int(arr[:, 2].max()) if len(arr) else j0
-    return j0, j1, (arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy(),
-                    arr[:, 3].astype(np.bool_), arr[:, 4].astype(np.bool_))  # fmt: skip
+def _pieces(seg_a: np.ndarray, seg_b: np.ndarray, size: int) -> tuple[np.ndarray, ...]:
+    """Segments (column ranges, sorted) cut into pieces of at most `size` columns, as the
+    kernel's ``(segment, a, b, new, last)`` arrays; a segment's later pieces carry its DTW
+    state on (vectorised: no Python loop per segment)."""
+    lens = np.maximum(seg_b - seg_a, 0)
+    n = np.maximum(1, -(-lens // size))
+    seg = np.repeat(np.arange(len(seg_a), dtype=np.int64), n)
+    first = (np.cumsum(n) - n).astype(np.int64)
+    k = np.arange(len(seg), dtype=np.int64) - np.repeat(first, n)
+    a = seg_a[seg] + k * size
+    b = np.minimum(a + size, seg_b[seg])
+    return seg, a, np.maximum(a, b), k == 0, k == n[seg] - 1
 
 
 _MATCHES: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
