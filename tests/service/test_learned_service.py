@@ -169,3 +169,30 @@ def test_a_label_filter_splits_the_hits_alike_embedded_and_through_the_service(
         return h[0] == jj.doc and any(h[2] < b and a < h[3] for a, b in ((0, 200), (600, 700)))
 
     assert all(overlaps(h) for h in inside) and not any(overlaps(h) for h in outside)
+
+
+@pytest.mark.parametrize("mode", ["spec", "both"])
+def test_a_learned_spec_gives_the_same_hits_embedded_and_through_the_service(
+    setup: dict[str, Any], mode: str
+) -> None:
+    """The learned SPEC (`learned_spec`) travels in the same ``learned_query`` text: the
+    shards answer it with their inverted lists (mode spec) or verify its windows with the
+    template (mode both), the same hits as embedded."""
+    from dataclasses import replace
+
+    from mocap_retrieval.indexer.learned_spec import learn_spec
+
+    db = setup["db"]
+    q = parse_query(json.loads(setup["learned"].read_text()), db.feature_set)
+    jj, neg = setup["docs"]["13_29.amc"], setup["docs"]["16_01.amc"]
+    bits = db.bits(jj.doc)
+    pos = [Clip(bits[a:b], jj.fps, f"13_29:{a}:{b}") for a, b in JACKS]
+    chosen = learn_spec(q, pos, db.feature_set,
+                        negatives=[Clip(db.bits(neg.doc), neg.fps, "16_01")])  # fmt: skip
+    spec = chosen["alone" if mode == "spec" else "preselect"]
+    doc = replace(q, spec=spec, mode=mode).to_json()
+    embedded = db.query(doc)
+    served = setup["client"].query(doc)
+    assert embedded.hits, "no hits: the comparison would prove nothing"
+    assert _hits(served) == _hits(embedded)
+    assert served.total_hits == embedded.total_hits
