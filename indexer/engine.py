@@ -511,13 +511,18 @@ def label_filter(hits: Hits, labels: LabelFilter, shard: Shard) -> Hits:
 
     Overlap is sharing a frame: hit ``[s, e)`` and stretch ``[a, b)`` with ``s < b and a < e``.
     """
+    return hits.take(np.flatnonzero(_label_keep(hits, labels, shard)))
+
+
+def _label_keep(hits: Hits, labels: LabelFilter, shard: Shard) -> np.ndarray:
+    """Which of `hits` `label_filter` keeps, bool ``(n,)``."""
     from .labels import label_stretches
 
     keep = np.ones(len(hits), dtype=bool)
     for names, wanted in ((labels.any_of, True), (labels.none_of, False)):
         if names:
             keep &= _overlaps(hits, *label_stretches(shard, names)) == wanted
-    return hits.take(np.flatnonzero(keep))
+    return keep
 
 
 def _overlaps(hits: Hits, rows: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -540,6 +545,9 @@ def _search_template(q: TemplateQuery, shard: Shard) -> QueryResult:
     t0 = time.perf_counter()
     with shard.lock:
         hits, costs, timings = search_template(q, shard)
+        if q.labels is not None:  # the SPEC's rule, on the learned query's hits
+            keep = _label_keep(hits, q.labels, shard)
+            hits, costs = hits.take(np.flatnonzero(keep)), costs[keep]
         n = min(q.limit, len(hits))
         docs = shard.row_documents(hits.doc[:n])
         out = tuple(Hit(d.doc, d.path, int(hits.start[i]), int(hits.end[i]), d.fps,

@@ -655,6 +655,17 @@ def _labels(obj: Any, limits: Limits) -> LabelFilter:
     return LabelFilter(names["any"], names["none"])
 
 
+def parse_labels(obj: Any, limits: Limits = LIMITS) -> LabelFilter:
+    """A ``labels`` object (the SPEC's, or a learned query's) as a `LabelFilter`.
+
+    Raises
+    ------
+    SpecError
+        Naming ``labels``, ``labels.any`` or ``labels.none``.
+    """
+    return _labels(obj, limits)
+
+
 def parse_spec(
     spec: Mapping[str, Any] | str, feature_set: Any = None, *, limits: Limits = LIMITS
 ) -> QuerySpec:

@@ -14,7 +14,8 @@ Grammar::
 
     learned  := {"template": template, "limit"?: int, "preselect"?: bool,
                  "collapse"?: num in [0, 1] | false, "spec"?: lspec,
-                 "mode"?: "template" | "spec" | "both"}
+                 "mode"?: "template" | "spec" | "both",
+                 "labels"?: {"any"?: [str, ...], "none"?: [str, ...]}}
     lspec    := the learned SPEC (`learned_spec.parse_learned_spec`)
     template := {"label": str, "feature_set": str, "digest": str, "feature_ids": [str, ...],
                  "rate_hz": num > 0, "delta": num in [0, 0.5), "tau": num >= 0,
@@ -43,6 +44,9 @@ chosen by cross-validation); ``mode`` says how the query runs: ``template`` (the
 columns; the default without ``spec``), ``spec`` (the SPEC's hits are the hits, cost τ, no
 DTW, no rejectors) or ``both`` (the default with ``spec``: the template DTW, and the
 rejectors', only over the SPEC's hits padded by its ``pad_s``).
+``labels`` filters the hits by stored labels as a SPEC's ``labels`` does (the same parser,
+`spec.parse_labels`, and the same filter, `engine.label_filter`), after the rejectors and
+before ``limit``.
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ import numpy as np
 
 from .errors import FeatureSetMismatchError, SpecError
 from .learned_spec import LearnedSpec, parse_learned_spec
-from .spec import LIMITS, Limits, QuerySpec, parse_spec
+from .spec import LIMITS, LabelFilter, Limits, QuerySpec, parse_labels, parse_spec
 
 __all__ = ["TemplateQuery", "is_learned", "parse_learned", "parse_query", "parse_template"]
 
@@ -104,6 +108,8 @@ class TemplateQuery:
         The learned SPEC (module docstring).
     mode : str
         ``template``, ``spec`` or ``both`` (module docstring).
+    labels : LabelFilter, optional
+        Stored labels the hits must (``any_of``) and must not (``none_of``) overlap.
     """
 
     label: str
@@ -122,6 +128,7 @@ class TemplateQuery:
     rejectors: tuple[TemplateQuery, ...] = ()
     spec: LearnedSpec | None = None
     mode: str = "template"
+    labels: LabelFilter | None = None
 
     #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
     rank = True
@@ -153,6 +160,12 @@ class TemplateQuery:
         }
         if self.spec is not None:
             out["spec"] = self.spec.to_json()
+        if self.labels is not None:
+            out["labels"] = {
+                k: list(v)
+                for k, v in (("any", self.labels.any_of), ("none", self.labels.none_of))
+                if v
+            }
         return out
 
     def _template_json(self) -> dict[str, Any]:
@@ -215,11 +228,12 @@ def parse_template(
         When `feature_set` is given and is not the one the template (or a rejector) was
         learned with.
     """
-    extra = set(spec) - {"template", "limit", "preselect", "collapse", "spec", "mode"}
+    extra = set(spec) - {"template", "limit", "preselect", "collapse", "spec", "mode", "labels"}
     if extra:
         raise SpecError(f"unknown key(s) {sorted(extra)} in a learned query; allowed: "
-                        "template, limit, preselect, collapse, spec, mode",
+                        "template, limit, preselect, collapse, spec, mode, labels",
                         field=sorted(extra)[0])  # fmt: skip
+    labels = parse_labels(spec["labels"], limits) if "labels" in spec else None
     limit = spec.get("limit", 100)
     if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:
         raise SpecError(f"limit must be an integer in 1..{limits.max_hits}", field="limit")
@@ -238,7 +252,9 @@ def parse_template(
     if mode != "template" and lspec is None:
         raise SpecError(f"mode {mode!r} needs a learned 'spec' (mocap learn --kind spec|both)",
                         field="mode")  # fmt: skip
-    q = replace(q, limit=limit, preselect=pre, collapse=collapse, spec=lspec, mode=mode)
+    q = replace(
+        q, limit=limit, preselect=pre, collapse=collapse, spec=lspec, mode=mode, labels=labels
+    )
     if feature_set is not None:
         for one in (q, *q.rejectors):
             check_feature_set(one, feature_set)

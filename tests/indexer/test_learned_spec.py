@@ -123,3 +123,27 @@ def test_mocap_learn_kind_spec_writes_a_spec_mocap_query_runs(db, tmp_path: Path
     hits = db.query(doc).hits
     jj = _doc(db, "13_29.amc")
     assert hits and {h.doc for h in hits} >= {jj}
+
+
+def test_a_label_filter_on_a_learned_query_splits_its_hits(tmp_path: Path, learned) -> None:
+    """``labels`` on a learned query: the SPEC's rule (`engine.label_filter`); with
+    ``collapse`` 0, ``any: [L]`` and ``none: [L]`` split the unfiltered hits exactly."""
+    q, _ = learned
+    db = build(tmp_path / "db", 1)
+    try:
+        jj = _doc(db, "13_29.amc")
+        db.replace_labels(jj, "test", [("first-jacks", 0, 330, 0.0)])
+        doc = replace(q, collapse=0.0).to_json()
+        every = {(h.doc, h.start_frame, h.end_frame) for h in db.query(doc).hits}
+        inside = {(h.doc, h.start_frame, h.end_frame)
+                  for h in db.query({**doc, "labels": {"any": ["first-jacks"]}}).hits}
+        outside = {(h.doc, h.start_frame, h.end_frame)
+                   for h in db.query({**doc, "labels": {"none": ["first-jacks"]}}).hits}
+        assert inside and outside and not inside & outside and inside | outside == every
+        assert all(d == jj and s < 330 for d, s, _ in inside)
+        back = parse_query({**doc, "labels": {"any": ["first-jacks"]}}, db.feature_set)
+        assert parse_query(back.to_json(), db.feature_set).labels == back.labels
+        with pytest.raises(SpecError, match="labels"):
+            parse_query({**doc, "labels": {"any": []}}, db.feature_set)
+    finally:
+        db.close()
