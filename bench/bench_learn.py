@@ -188,7 +188,7 @@ def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[s
     for q in queries:
         hits = [h for h in db.query(q).hits if h.doc in truth]
         rows.append({"class": q.label, **_scores(hits, q.label, truth)})
-    ann = annotate(db, queries)
+    ann = annotate(db, list(queries))
     cols = [*classes, "none"]
     conf = np.zeros((len(classes), len(cols)), dtype=np.int64)
     for doc, c in truth.items():
@@ -218,11 +218,19 @@ def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: d
         for v in VARIANTS:
             rows, _, acc = _evaluate(db, _variant(learned, specs, v, rejectors), classes, truth)
             out[v].append((*_means(rows), acc))
-        print(f"[learn] cv fold {held}: " + ", ".join(
-            f"{v} {np.round(out[v][-1], 3).tolist()}" for v in VARIANTS), file=sys.stderr)
-    return {v: {"recall": float(np.mean([r[0] for r in out[v]])),
-                "precision": float(np.mean([r[1] for r in out[v]])),
-                "annotation": float(np.mean([r[2] for r in out[v]]))} for v in VARIANTS}
+        print(
+            f"[learn] cv fold {held}: "
+            + ", ".join(f"{v} {np.round(out[v][-1], 3).tolist()}" for v in VARIANTS),
+            file=sys.stderr,
+        )
+    return {
+        v: {
+            "recall": float(np.mean([r[0] for r in out[v]])),
+            "precision": float(np.mean([r[1] for r in out[v]])),
+            "annotation": float(np.mean([r[2] for r in out[v]])),
+        }
+        for v in VARIANTS
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -414,14 +414,14 @@ def learn_spec(
                     h = spec_hits(ls.query, s)
                     found |= {d.doc for d in s.row_documents(np.unique(h.doc))}
                     n_hits += len(h)
-                tp = len(found & out_docs)
-                fp = len(found & neg_doc)
-                tally[g] += (tp, fp, fp, n_hits)
+                n_fp = len(found & neg_doc)
+                tally[g] += (len(found & out_docs), n_fp, n_fp, n_hits)
         if pool is None:
             db.close()
     n_neg_folds = max(1, len(negatives) * max(1, len(folds)))
-    cv = []
-    for g, (tp, fp, nh, hits) in tally.items():
+    cv: list[dict[str, Any]] = []
+    for g, counts in tally.items():
+        tp, fp, nh, hits = (float(v) for v in counts)
         rec = tp / n if n else 0.0
         prec = tp / (tp + fp) if tp + fp else 0.0
         cv.append({"keyframes": g[0], "sure": g[1], "indexes": g[2], "cells": g[3],
@@ -438,9 +438,9 @@ def learn_spec(
         )
         if ls is None:
             return None
-        info = {**ls.learned, "chosen_for": kind, "cv_recall": round(row["recall"], 4),
-                "cv_precision": round(row["precision"], 4),
-                "cv_negatives_hit": round(row["negatives_hit"], 4)}  # fmt: skip
+        info = {**ls.learned, "chosen_for": kind, "cv_recall": round(float(row["recall"]), 4),
+                "cv_precision": round(float(row["precision"]), 4),
+                "cv_negatives_hit": round(float(row["negatives_hit"]), 4)}  # fmt: skip
         return LearnedSpec(ls.query, ls.pad_s, info)
 
     alone = max(cv, key=lambda r: (r["f1"], r["precision"]), default=None)

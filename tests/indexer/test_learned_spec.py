@@ -80,7 +80,8 @@ def test_a_learned_query_with_a_spec_round_trips_and_is_checked(db, learned) -> 
 
 def _matches(q, cols, segments=None) -> set[tuple[int, int, int, float]]:
     k, s, e, c = template_scan.scan(q, cols, segments)
-    return {(int(a), int(b), int(d), round(float(x), 6)) for a, b, d, x in zip(k, s, e, c)}
+    rows = zip(k, s, e, c, strict=True)
+    return {(int(a), int(b), int(d), round(float(x), 6)) for a, b, d, x in rows}
 
 
 def test_preselected_scan_reproduces_every_full_match_inside_its_windows(db, learned) -> None:
@@ -99,8 +100,11 @@ def test_preselected_scan_reproduces_every_full_match_inside_its_windows(db, lea
     assert len(seg) and (seg[:, 2] - seg[:, 1]).sum() < len(cols.x)  # it does preselect
     got = _matches(loose, cols, seg)
     block = cols.block
-    inside = {m for m in full if any(
-        m[0] == d and m[1] // block[d] >= a and -(-m[2] // block[d]) < b for d, a, b in seg)}
+    inside = {
+        m
+        for m in full
+        if any(m[0] == d and m[1] // block[d] >= a and -(-m[2] // block[d]) < b for d, a, b in seg)
+    }
     assert inside and inside <= got
     # and the top hits of the query itself agree (the jacks are inside the windows)
     top_full = db.query(replace(q, limit=4)).hits
@@ -135,10 +139,14 @@ def test_a_label_filter_on_a_learned_query_splits_its_hits(tmp_path: Path, learn
         db.replace_labels(jj, "test", [("first-jacks", 0, 330, 0.0)])
         doc = replace(q, collapse=0.0).to_json()
         every = {(h.doc, h.start_frame, h.end_frame) for h in db.query(doc).hits}
-        inside = {(h.doc, h.start_frame, h.end_frame)
-                  for h in db.query({**doc, "labels": {"any": ["first-jacks"]}}).hits}
-        outside = {(h.doc, h.start_frame, h.end_frame)
-                   for h in db.query({**doc, "labels": {"none": ["first-jacks"]}}).hits}
+        inside = {
+            (h.doc, h.start_frame, h.end_frame)
+            for h in db.query({**doc, "labels": {"any": ["first-jacks"]}}).hits
+        }
+        outside = {
+            (h.doc, h.start_frame, h.end_frame)
+            for h in db.query({**doc, "labels": {"none": ["first-jacks"]}}).hits
+        }
         assert inside and outside and not inside & outside and inside | outside == every
         assert all(d == jj and s < 330 for d, s, _ in inside)
         back = parse_query({**doc, "labels": {"any": ["first-jacks"]}}, db.feature_set)
