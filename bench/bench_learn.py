@@ -21,6 +21,17 @@ performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before),
 class's learned query carries the other classes' templates as rejectors
 (`template_query`; ``--no-rejectors`` leaves them out).
 
+Variants (`VARIANTS`): every class also gets learned SPECs (`learned_spec.learn_spec`, its
+cross-validation over the training actors' clips in a database of them); the queries run as
+``template`` (the DTW over all columns), ``spec`` (the SPEC chosen for clip F1, alone),
+``both`` (the template verifying the hits of the SPEC chosen for recall) and ``both_f1``
+(verifying the F1 SPEC's hits). The default is chosen by cross-validation over the training
+actors (learn on two of bd/bk/dg, nested SPEC choice on those two, test on the third's clips;
+mean of the three folds, the best sum of recall, precision and annotation accuracy), and
+only then measured on the held-out actors; the per-class table shows the default, the
+variants table all (``variants`` and ``cv_modes`` in the JSON). ``--no-cv`` skips the
+cross-validation (the default is then ``both``).
+
 Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
 runs of every class's query, on the test actors' database and on the 1M-frame large database
 of `bench_quality.build_large` (cached; its first query builds the shard's in-memory
@@ -134,7 +145,9 @@ def _confusion_png(classes: list[str], conf: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
-VARIANTS = ("template", "spec", "both")
+#: template: DTW over all columns; spec: the F1-chosen learned SPEC alone; both: the template
+#: verifying the recall-chosen SPEC's windows; both_f1: verifying the F1-chosen SPEC's.
+VARIANTS = ("template", "spec", "both", "both_f1")
 _LARGE_KEYS = ("large_frames", "large_documents", "large_mean_recall", "large_mean_precision",
                "columns_s", "query_large", "columns_bytes_per_frame")  # fmt: skip
 
@@ -167,12 +180,12 @@ def _learn_all(train: dict[str, list[Clip]], classes: Sequence[str], fs: Any,
 
 def _variant(learned: Sequence[Any], specs: dict[str, dict[str, Any]], kind: str,
              rejectors: bool, preselect: bool = False) -> list[Any]:  # fmt: skip
-    """Every class's learned query run as `kind` (``template``, ``spec``, ``both``)."""
+    """Every class's learned query run as `kind` (`VARIANTS`)."""
     out = []
     for q in learned:
-        spec = None if kind == "template" else specs[q.label]["alone" if kind == "spec"
-                                                              else "preselect"]  # fmt: skip
-        mode = kind if spec is not None else "template"
+        which = "preselect" if kind == "both" else "alone"
+        spec = None if kind == "template" else specs[q.label][which]
+        mode = ("both" if kind == "both_f1" else kind) if spec is not None else "template"
         one = replace(q, spec=spec, mode=mode, preselect=preselect)
         if rejectors and mode != "spec":  # the other classes compete (template_query)
             one = replace(one, rejectors=tuple(r for r in learned if r.label != q.label))
