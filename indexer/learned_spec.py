@@ -20,7 +20,8 @@ Contract
   F1: the SPEC is the query) and ``preselect`` (highest recall, then fewest negatives hit:
   the SPEC only proposes where the template's DTW looks, `windows`).
 * `windows` turns SPEC hits into template-column segments padded by ``pad_s`` on each side,
-  joined where they overlap: the stretches the preselected template scan verifies.
+  joined where they overlap: the stretches the preselected template scan verifies. ``pad_s``
+  bounds how far a match reaches beyond its keyframes (`_leaf`).
 
 Units: frames of the documents (0-based, end exclusive), seconds for durations.
 """
@@ -54,9 +55,6 @@ __all__ = [
 STRETCH = 3.0
 #: Slack added to every gap bound, seconds (a keyframe held a little longer).
 GAP_SLACK_S = 0.5
-#: Padding of a SPEC hit on each side, in template durations, before the DTW verifies it
-#: (a hit of one keyframe lies anywhere in the match, which may last 2x the template).
-PAD_TEMPLATES = 1.0
 #: The cross-validated grid: keyframes per query, sureness, and index combinations.
 GRID_KEYFRAMES = (1, 2, 3)
 GRID_SURE = (0.05, 0.15, 0.25)
@@ -278,11 +276,17 @@ def windows(hits: Hits, cols: Any, pad_s: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # Learning
 # --------------------------------------------------------------------------------------
-def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes: int,
-          sure: float, rate_hz: float, cells: int = 0) -> SpecLeaf | None:  # fmt: skip
-    """The keyframe leaf of template values ``(m, n_features)`` on `index`, or None; with
-    `cells` > 0 each keyframe fixes at most that many of its sure cells (the values nearest
-    0 or 1: fewer fixed cells find more performances)."""
+def _leaf(
+    values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes: int, sure: float,
+    rate_hz: float, cells: int = 0,
+) -> tuple[SpecLeaf, float] | None:  # fmt: skip
+    """The keyframe leaf of template values ``(m, n_features)`` on `index` and the padding
+    its hits need (seconds), or None; with `cells` > 0 each keyframe fixes at most that many
+    of its sure cells (the values nearest 0 or 1: fewer fixed cells find more performances).
+
+    The padding: a match lasts at most twice the template (the DTW's steps), so the part
+    of a match before the first keyframe (template column p) lasts at most 2 p columns, and
+    after the last one (column q) at most 2 (m - 1 - q); one column more for the blocks."""
     feats = tuple(fs.indexes[index])
     v = values[:, [list(ids).index(f) for f in feats]]
     m = v.shape[0]
@@ -291,7 +295,7 @@ def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes
     parts = np.array_split(np.arange(m), min(keyframes, m))
     picks = [int(p[np.argmax(counts[p])]) for p in parts if len(p)]
     columns: list[str] = []
-    last_at = picks[0]
+    used: list[int] = []
     if cells > 0:
         for k in picks:
             extreme = np.argsort(-np.abs(v[k] - 0.5) - is_sure[k], kind="stable")
@@ -306,11 +310,12 @@ def _leaf(values: np.ndarray, ids: Sequence[str], fs: Any, index: str, keyframes
         if columns:
             columns.append("*" * len(feats))
         columns.append(text)
-        last_at = max(last_at, k)
+        used.append(k)
     if not columns:
         return None
-    gap_s = (last_at - picks[0]) / rate_hz / max(1, len(picks) - 1)
-    return SpecLeaf(index, feats, tuple(columns), STRETCH * gap_s + GAP_SLACK_S)
+    gap_s = (used[-1] - used[0]) / rate_hz / max(1, len(used) - 1)
+    pad_s = (2.0 * max(used[0], m - 1 - used[-1]) + 1.0) / rate_hz
+    return SpecLeaf(index, feats, tuple(columns), STRETCH * gap_s + GAP_SLACK_S), pad_s
 
 
 def keyframe_spec(q: Any, fs: Any, keyframes: int, sure: float, indexes: str,
@@ -324,12 +329,13 @@ def keyframe_spec(q: Any, fs: Any, keyframes: int, sure: float, indexes: str,
               for n in names]  # fmt: skip
     if any(leaf is None for leaf in leaves):
         return None
+    pad = max(p for _, p in leaves)  # type: ignore[misc]
+    leaves = [leaf for leaf, _ in leaves]  # type: ignore[misc]
     node: SpecNode = leaves[0]  # type: ignore[assignment]
     if indexes == "any" and len(leaves) > 1:
         node = SpecAny(tuple(leaves))  # type: ignore[arg-type]
     for other in leaves[1:] if indexes == "merge" else []:
         node = SpecMerge(node, other, 0.01)  # type: ignore[arg-type]
-    pad = PAD_TEMPLATES * q.values.shape[0] / q.rate_hz
     return LearnedSpec(node, pad, {"keyframes": keyframes, "sure": sure, "indexes": indexes,
                                    "cells": cells})  # fmt: skip
 
