@@ -21,7 +21,12 @@ Contract
   the SPEC only proposes where the template's DTW looks, `windows`).
 * `windows` turns SPEC hits into template-column segments padded by ``pad_s`` on each side,
   joined where they overlap: the stretches the preselected template scan verifies. ``pad_s``
-  bounds how far a match reaches beyond its keyframes (`_leaf`).
+  bounds how far a match reaches beyond its keyframes (`_leaf`). The relation to the full
+  scan (tested): every match of the full scan whose columns, and the column after its end,
+  lie inside one window is found by the preselected scan with the same frames and cost
+  (the DTW's best path to an end column does not depend on columns before its start);
+  a window's edge may add local minima the full scan does not have, and matches outside the
+  windows are not looked for.
 
 Units: frames of the documents (0-based, end exclusive), seconds for durations.
 """
