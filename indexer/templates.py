@@ -468,15 +468,21 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         When the shard's feature set is not the template's.
     """
     check_feature_set(q, shard.feature_set)
+    from .learned_spec import spec_hits, windows
     from .template_scan import scan, shard_columns
 
     t0 = time.perf_counter()
+    if q.mode == "spec" and q.spec is not None:
+        return _spec_alone(q, shard, t0)
     cols = shard_columns(shard, q.rate_hz)
     segments = None
-    if q.preselect:
-        windows = preselect(q, shard)
-        if windows is not None:
-            segments = _segments(cols, windows)
+    if q.mode == "both" and q.spec is not None:
+        # the learned SPEC's hits, padded, are the only stretches the DTW verifies
+        segments = windows(spec_hits(q.spec.query, shard), cols, q.spec.pad_s)
+    elif q.preselect:
+        windows_ = preselect(q, shard)
+        if windows_ is not None:
+            segments = _segments(cols, windows_)
     t1 = time.perf_counter()
     k, s, e, c = scan(q, cols, segments)
     # hits name the documents by their index in `cols` until the end (rows after)
@@ -488,11 +494,32 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     assert kept is not None
     if q.rejectors and len(hits):
         # after the collapse: one test per occurrence, not per local minimum
+        # mode both too: a rejector's matches over the whole shard are cached, so after a
+        # shard's first query the test costs ~0.1 ms; scanning them around the hits on every
+        # query measured 5-50 ms at 1M frames
         keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept)
         hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
     hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
+
+
+def _spec_alone(
+    q: TemplateQuery, shard: Any, t0: float
+) -> tuple[Hits, np.ndarray, dict[str, float]]:
+    """Mode ``spec``: the learned SPEC's hits are the query's, each at cost τ (just accepted),
+    in document order; no DTW and no rejectors."""
+    from .learned_spec import spec_hits
+
+    assert q.spec is not None
+    hits = spec_hits(q.spec.query, shard)
+    order = shard.row_order()
+    hits = hits.take(np.lexsort((hits.end, hits.start, order[hits.doc])))
+    cost = np.full(len(hits), q.tau)
+    hits, kept = collapse_ranked(hits, cost, q.collapse)
+    assert kept is not None
+    t1 = time.perf_counter()
+    return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": 0.0}
 
 
 def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
