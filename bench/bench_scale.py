@@ -33,6 +33,7 @@ databases live in a temporary folder (``--workdir`` to choose, ``--keep`` to kee
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import multiprocessing as mp
@@ -43,8 +44,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -142,7 +144,8 @@ def _make_doc(
     return i, packed, pos, bits.shape[0], time.process_time() - t0, os.getpid(), _peak_mb()
 
 
-def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: bool) -> dict:
+def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: bool,
+                 layouts: Sequence[int] = SHARD_COUNTS, bulk: bool = True) -> dict:  # fmt: skip
     from mocap_retrieval.indexer.database import Database
     from mocap_retrieval.indexer.feature_set import load_feature_set
     from mocap_retrieval.plugins import progress
@@ -156,11 +159,16 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
     read_s = time.perf_counter() - t0
     n_target = round(size_m * 1e6)
     plan = plan_documents([m.n_frames for m in _SOURCES], n_target, DOC_FRAMES, seed)
-    svc = {n: work / f"svc{n}" for n in SHARD_COUNTS}
+    svc = {n: work / f"svc{n}" for n in layouts}
     main_db = Database.create(svc[1], _FEATURE_SET)
     # the same documents in databases of n shards (each document on the shard of its id)
     shard_dbs = {n: Database.create(svc[n], _FEATURE_SET, shards=n)
-                 for n in SHARD_COUNTS if n > 1}  # fmt: skip
+                 for n in layouts if n > 1}  # fmt: skip
+    # a bulk build: segments spilled to disk, snapshots streamed from them at the end
+    builds = contextlib.ExitStack()
+    if bulk:
+        for db in (main_db, *shard_dbs.values()):
+            builds.enter_context(db.bulk())
     n_feat = len(_FEATURE_SET.all_ids)
     add_s = shard_s = 0.0
     busy: dict[int, float] = {}
@@ -168,9 +176,21 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
     frames = 0
     t1 = time.perf_counter()
     jobs = [(i, doc, positions) for i, doc in enumerate(plan)]
+    # at most `window` documents between the workers and the adds: the pool's result queue
+    # is unbounded, and when the adds are slower than the workers (positions compressed in
+    # the parent) it held every finished document's positions (1.9 GB at 10M frames)
+    window = threading.BoundedSemaphore(2 * workers + 1)
+
+    def feed() -> Iterator[tuple[int, list[Any], bool]]:
+        for job in jobs:
+            window.acquire()
+            yield job
+
+    rss = [(0, _rss_mb())]
     bar = progress(len(jobs), desc="synthetic db", unit="doc")
     with bar, mp.get_context("fork").Pool(workers) as pool:
-        for i, packed, pos, n, cpu_s, pid, peak in pool.imap_unordered(_make_doc, jobs):
+        for i, packed, pos, n, cpu_s, pid, peak in pool.imap_unordered(_make_doc, feed()):
+            window.release()
             bar.step(frames=n)
             busy[pid] = busy.get(pid, 0.0) + cpu_s
             peaks[pid] = max(peaks.get(pid, 0.0), peak)
@@ -183,13 +203,24 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
                 sharded.add_bits(f"synth/doc{i:05d}", bits, FPS)
             shard_s += time.perf_counter() - tb
             add_s += tb - ta
+            del bits, pos, packed
+            if len(busy) and (len(rss) < 2 or frames - rss[-1][0] >= n_target / 20):
+                rss.append((frames, _rss_mb()))
+    peak_adds = _peak_mb()
     ts = time.perf_counter()
-    main_db.save_snapshot()
+    if bulk:
+        main_db.shards[0].end_bulk()
+    else:
+        main_db.save_snapshot()
     snap_s = time.perf_counter() - ts
     wall = time.perf_counter() - t1
+    builds.close()  # the sharded layouts' snapshots
+    if not bulk:
+        for sharded in shard_dbs.values():
+            sharded.save_snapshot()
     for sharded in shard_dbs.values():
-        sharded.save_snapshot()
         sharded.close()
+    build_peak = _peak_mb()  # before the statistics read the index back
     stats = main_db.stats()
     mem = sum(stats["index_bytes"].values())
     prog = main_db.shards[0].progressions
@@ -207,13 +238,18 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
         "shard_layouts_s": shard_s,
         "worker_busy_s": sorted(busy.values()),
         "worker_peak_mb": sorted(peaks.values()),
-        "build_peak_mb": _peak_mb(),
+        "build_peak_mb": build_peak,
+        "stats_peak_mb": _peak_mb(),
+        "build_peak_adds_mb": peak_adds,
+        "build_rss_mb": rss,
         "disk_bytes": stats["disk_bytes"] - pos_bytes,
         "pos_bytes": pos_bytes,
         "index_bytes": mem,
         "progression_bytes": mem_prog,
         "segments": stats["segments"],
         "positions": positions,
+        "layouts": list(layouts),
+        "bulk": bulk,
     }
 
 
@@ -430,8 +466,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-service", action="store_true", help="embedded queries only")
     p.add_argument("--no-positions", action="store_true", help="store bits only")
+    p.add_argument(
+        "--layouts", default="1,2,4", help="shard counts built and served (1 is always built)"
+    )
+    p.add_argument(
+        "--in-memory-build",
+        action="store_true",
+        help="the old build: segments in memory until the snapshot (no Database.bulk)",
+    )
     p.add_argument("--workdir", type=Path, help="where the databases go (default: a temp dir)")
     p.add_argument("--keep", action="store_true", help="keep the databases")
+    p.add_argument(
+        "--name", default="scale", help="results/NAME.json (e.g. scale-100M for a run of its own)"
+    )
     p.add_argument("--phase", choices=("build", "query", "service"), help=argparse.SUPPRESS)
     p.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--size", type=float, help=argparse.SUPPRESS)
@@ -444,6 +491,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     sizes = [0.15] if args.quick else [float(s) for s in args.sizes.split(",") if s.strip()]
+    layouts = _layouts(args.layouts)
     root = args.workdir or Path(tempfile.mkdtemp(prefix="mocap-bench-scale-"))
     rows: list[dict[str, Any]] = []
     raw: dict[str, Any] = {}
@@ -459,14 +507,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             common = ["--workdir", str(work), "--repeats", str(args.repeats)]
             t0 = time.perf_counter()
             b = _child("build", out, *common, "--size", str(size), "--workers",
-                       str(args.workers), "--seed", str(args.seed),
+                       str(args.workers), "--seed", str(args.seed), "--layouts", args.layouts,
+                       *(["--in-memory-build"] if args.in_memory_build else []),
                        *(["--no-positions"] if args.no_positions else []))  # fmt: skip
             print(f"[scale] {size:g}M: built {b['frames']} frames in "
                   f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)  # fmt: skip
             q = _child("query", out, *common)
             svc = {}
             if not args.no_service:
-                for n in SHARD_COUNTS:
+                for n in layouts:
                     svc[n] = _child("service", out, *common, "--shards", str(n))
             print(f"[scale] {size:g}M done at {time.perf_counter() - t_all:.0f} s",
                   file=sys.stderr)  # fmt: skip
@@ -485,6 +534,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "queries": [name for name, _ in examples(DATA)],
         "doc_frames": DOC_FRAMES,
         "positions_stored": not args.no_positions,
+        "layouts": list(layouts),
+        "bulk_build": not args.in_memory_build,
         "exponents": fits,
         "seconds": time.perf_counter() - t_all,
         # the machine is shared: a load above its cores slows every figure alike
@@ -507,7 +558,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     from ._report import report
 
-    report("scale", rows, title="scale: ingest, size, latency vs frames", meta=meta)
+    report(args.name, rows, title="scale: ingest, size, latency vs frames", meta=meta)
     for mode, fit in fits.items():
         text = ", ".join(f"{k} {v:.2f}" for k, v in fit.items() if v is not None)
         if text:
@@ -515,10 +566,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _layouts(text: str) -> tuple[int, ...]:
+    return tuple(sorted({1, *(int(n) for n in text.split(",") if n.strip())}))
+
+
 def _run_phase(args: argparse.Namespace) -> int:
     work: Path = args.workdir
     if args.phase == "build":
-        result = _phase_build(args.size, work, args.workers, args.seed, not args.no_positions)
+        result = _phase_build(
+            args.size,
+            work,
+            args.workers,
+            args.seed,
+            not args.no_positions,
+            _layouts(args.layouts),
+            not args.in_memory_build,
+        )
     elif args.phase == "query":
         result = _phase_query(work, args.repeats)
     else:

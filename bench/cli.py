@@ -39,7 +39,11 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     ),
     "scale": (
         "mocap_retrieval.bench.bench_scale",
-        "ingest, index size and latency from 0.15M to 10M frames",
+        "ingest, build memory, index size and latency from 0.15M to 100M frames",
+    ),
+    "reshard": (
+        "mocap_retrieval.bench.bench_reshard",
+        "mocap reshard of a large database there and back: time, peak memory, same ids and hits",
     ),
     "ingest": (
         "mocap_retrieval.bench.bench_ingest",

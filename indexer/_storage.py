@@ -7,6 +7,10 @@ complete file or the new complete file, never a torn one; a process killed mid-w
 only a ``*.tmp`` file, which `clean_temporaries` removes. `read_bundle` checks the magic and
 raises `CorruptBundleError` (naming the file) for anything it cannot decode.
 
+`write_bundle_stream` writes the same format from arrays given in chunks (large snapshots):
+no whole array, no uncompressed archive and no whole compressed file is held in memory; its
+members carry zip data descriptors, which `read_bundle` (``np.load``) reads as any other.
+
 `GroupSync` makes many files durable at once for bulk ingest: they are written and renamed
 without fsync (``durable=False``), their fsyncs run on a few threads as they arrive, whose
 journal commits the file system coalesces (one fsync costs milliseconds, a file's data far
@@ -19,7 +23,8 @@ from __future__ import annotations
 
 import io
 import os
-from collections.abc import Mapping
+import zipfile
+from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -34,6 +39,7 @@ __all__ = [
     "read_bundle",
     "write_atomic",
     "write_bundle",
+    "write_bundle_stream",
 ]
 
 _MAGIC = b"MOCAPBUNDLE1\n"
@@ -85,6 +91,100 @@ def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:
     if durable:
         fsync_dir(path.parent)
     return len(data)
+
+
+#: A chunked member of `write_bundle_stream`: (dtype, shape, chunks whose bytes fill it in
+#: C order).
+Chunked = tuple[np.dtype, tuple[int, ...], Iterable[np.ndarray]]
+
+
+class _Tell:
+    """A write-only stream with ``tell`` and no ``seek``: zipfile then writes data descriptors."""
+
+    def __init__(self, raw: io.RawIOBase | io.BufferedIOBase | object) -> None:
+        self._raw = raw
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        self._raw.write(data)  # type: ignore[attr-defined]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def seek(self, *args: object) -> int:
+        raise OSError("not seekable")
+
+    def flush(self) -> None:
+        self._raw.flush()  # type: ignore[attr-defined]
+
+
+def write_bundle_stream(path: Path, members: Iterable[tuple[str, np.ndarray | Chunked]],
+                        durable: bool = True) -> int:  # fmt: skip
+    """Write a bundle member by member; returns the file's size in bytes.
+
+    Parameters
+    ----------
+    path : Path
+        Written atomically, as `write_bundle` does.
+    members : iterable of (str, array or (dtype, shape, chunks))
+        In order; a chunked member's chunks are cast to its dtype and must hold exactly
+        ``prod(shape)`` values (`ValueError` otherwise, and nothing is renamed into place).
+    durable : bool
+        As in `write_bundle`.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}{TMP_SUFFIX}")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(_MAGIC)
+            zst = zstandard.ZstdCompressor(level=_LEVEL).stream_writer(fh, closefd=False)
+            with zst, zipfile.ZipFile(_Tell(zst), "w", zipfile.ZIP_STORED) as zf:  # type: ignore[arg-type]
+                for name, value in members:
+                    with zf.open(f"{name}.npy", "w", force_zip64=True) as out:
+                        if isinstance(value, tuple):
+                            _write_chunked(out, *value)
+                        else:
+                            np.lib.format.write_array(out, np.asarray(value), allow_pickle=False)
+            size = fh.tell()
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if durable:
+        fsync_dir(path.parent)
+    return size
+
+
+def _write_chunked(out: io.BufferedIOBase | object, dtype: np.dtype,
+                   shape: tuple[int, ...], chunks: Iterable[np.ndarray]) -> None:  # fmt: skip
+    dtype = np.dtype(dtype)
+    header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+              "shape": tuple(int(n) for n in shape)}  # fmt: skip
+    np.lib.format.write_array_header_1_0(out, header)  # type: ignore[arg-type]
+    want = int(np.prod(shape, dtype=np.int64))
+    got = 0
+    for chunk in chunks:
+        arr = np.ascontiguousarray(chunk, dtype=dtype)
+        out.write(arr.tobytes())  # type: ignore[attr-defined]
+        got += arr.size
+    if got != want:
+        raise ValueError(f"a bundle member of {want} values was given {got}")
+
+
+def iter_file_chunks(path: Path, dtype: np.dtype, chunk: int = 1 << 20) -> Iterator[np.ndarray]:
+    """The values of a raw binary file of `dtype`, `chunk` at a time."""
+    dtype = np.dtype(dtype)
+    with open(path, "rb") as fh:
+        while True:
+            data = fh.read(chunk * dtype.itemsize)
+            if not data:
+                return
+            yield np.frombuffer(data, dtype=dtype)
 
 
 def _fsync_file(path: Path) -> None:
@@ -159,7 +259,11 @@ def read_bundle(path: Path) -> dict[str, np.ndarray]:
     if not data.startswith(_MAGIC):
         raise CorruptBundleError(f"{path}: not a mocap array bundle (bad magic)")
     try:
-        raw = zstandard.ZstdDecompressor().decompress(data[len(_MAGIC) :])
+        body = data[len(_MAGIC) :]
+        if zstandard.frame_content_size(body) < 0:  # unknown: written by a stream
+            raw = zstandard.ZstdDecompressor().decompressobj().decompress(body)  # streamed
+        else:
+            raw = zstandard.ZstdDecompressor().decompress(body)
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             return {k: npz[k] for k in npz.files}
     except (zstandard.ZstdError, ValueError, OSError, EOFError) as exc:

@@ -269,8 +269,10 @@ class Database:
         return cls(path, fs, made, lock)
 
     @classmethod
-    def open(cls, path: str | Path, *, write: bool = False, holder: str = "") -> Database:
-        """Open a database; with `write`, take its writer lock.
+    def open(cls, path: str | Path, *, write: bool = False, holder: str = "",
+             lazy: bool = False) -> Database:  # fmt: skip
+        """Open a database; with `write`, take its writer lock; with `lazy`, each shard's
+        indexes are read only when first used (`Shard.open`).
 
         Raises
         ------
@@ -287,7 +289,7 @@ class Database:
             fs = stored_feature_set(path)
             # only the writer deletes files no committed row names: a reader opening while
             # `mocap index` runs must not delete the files of its uncommitted group
-            shards = [Shard.open(d, fs, clean=write) for d in shard_dirs(path)]
+            shards = [Shard.open(d, fs, clean=write, lazy=lazy) for d in shard_dirs(path)]
         except BaseException:
             if lock is not None:
                 lock.close()
@@ -423,6 +425,25 @@ class Database:
                     s.commit_group(end=True)
             finally:
                 sync.close()
+
+    @contextlib.contextmanager
+    def bulk(self) -> Iterator[None]:
+        """A bulk build (`Shard.begin_bulk`): the documents added inside keep no segments in
+        memory, and on exit every shard's snapshot is written from the spilled segments, so
+        the memory of a build does not grow with the database. Nothing can be queried or
+        removed inside. Inside a `group_commit`, enter it first: ``with db.bulk(),
+        db.group_commit():`` commits the rows before the snapshots are written.
+        """
+        self._writable()
+        opened = []
+        try:
+            for s in self.shards:
+                s.begin_bulk()
+                opened.append(s)
+            yield
+        finally:
+            for s in opened:
+                s.end_bulk()
 
     def add_bits(self, name: str, bits: np.ndarray, fps: float,
                  positions: np.ndarray | None = None) -> str:  # fmt: skip

@@ -184,6 +184,10 @@ class Index:
         """The stored segments of one document."""
         return self._docs[int(doc)][0]
 
+    def fps_of(self, doc: int) -> float:
+        """The stored frame rate of one document."""
+        return self._docs[int(doc)][1]
+
     # -- arrays --------------------------------------------------------------------------
     @property
     def arrays(self) -> _Arrays:

@@ -112,6 +112,10 @@ class Progressions:
     def __contains__(self, doc: int) -> bool:
         return int(doc) in self._docs
 
+    def segments_of(self, doc: int) -> Segments:
+        """One document's compound segments."""
+        return self._docs[int(doc)]
+
     def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(document ids, sorted keys ``row << 32 | start`` of every segment, codes)."""
         if self._built is None:

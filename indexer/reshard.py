@@ -12,6 +12,10 @@ Document ids are content digests, so they do not change; nor do hits.
 
 The caller holds the database's writer lock for the whole run (a served database is stopped
 first: stop, reshard, serve).
+
+Memory does not grow with the database: the old shards are opened without their indexes
+(``lazy``), and the new ones are built in bulk (`Shard.begin_bulk`: segments spilled to disk,
+the snapshot streamed), so a reshard holds one document at a time and the catalogue.
 """
 
 from __future__ import annotations
@@ -19,10 +23,12 @@ from __future__ import annotations
 import math
 import secrets
 import shutil
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ._storage import CorruptBundleError
 from .database import Database, DatabaseError, read_manifest, shard_dir, write_manifest
 from .identity import shard_of
 from .shard import PreparedDocument, Shard
@@ -55,7 +61,7 @@ def reshard(
     path = Path(path)
     if not 1 <= n_shards <= 1024:
         raise DatabaseError(f"a database has 1 to 1024 shards, not {n_shards}")
-    with Database.open(path, write=True, holder="mocap reshard") as db:
+    with Database.open(path, write=True, holder="mocap reshard", lazy=True) as db:
         before = len(db.shards)
         old_layout = str(read_manifest(path).get("layout", ""))
         keep = {path / old_layout} if old_layout else set()
@@ -70,9 +76,16 @@ def reshard(
         ]
         docs = db.documents()
         try:
+            for t in targets:
+                t.begin_bulk()
             for i, d in enumerate(docs):
                 src = db.shard_for(d.doc)
-                positions, joints = src.positions(d.doc)
+                try:
+                    bits = src.bits(d.doc)
+                except CorruptBundleError as exc:  # as opening the shard eagerly did
+                    warnings.warn(f"skipping document {d.doc} ({d.path}): {exc}", stacklevel=2)
+                    continue
+                positions, joints, skeleton = src.poses(d.doc)
                 targets[shard_of(d.doc, n_shards)].add_prepared(
                     PreparedDocument(
                         path=d.path,
@@ -82,19 +95,19 @@ def reshard(
                         format=d.format,
                         fps=d.fps,
                         hl=math.nan if d.hl is None else d.hl,
-                        bits=src.bits(d.doc),
+                        bits=bits,
                         positions=positions,
                         joint_names=joints,
                         options=d.options,
                         added=d.added,
-                        skeleton=src.skeleton(d.doc),
+                        skeleton=skeleton,
                     )
                 )
                 _copy_labels(src, targets[shard_of(d.doc, n_shards)], d.doc)
                 if progress is not None:
                     progress(i + 1, len(docs))
             for t in targets:
-                t.save_snapshot()
+                t.end_bulk()  # the snapshot, from the spilled segments
         finally:
             for t in targets:
                 t.close()

@@ -11,6 +11,7 @@ A shard is a folder::
                         convention (`mocap_retrieval.plugins.export`) for export; a document
                         stored without them exports the canonical skeleton
     snapshot            the indexes' segment arrays, tagged with the catalogue generation
+    bulk/               only during a bulk build: the segments spilled so far (`indexer._bulk`)
 
 A `mocap_retrieval.indexer.Database` is a folder of such shards; a shard server serves one.
 
@@ -25,6 +26,11 @@ interrupted add, or the unlink after a committed remove). The snapshot is only a
 is used when its generation and feature-set digest match the catalogue's, else the indexes
 are rebuilt from the documents' bits and a fresh snapshot is written.
 
+Memory: the indexes live in memory (read from the snapshot at open, or on first use when
+opened ``lazy``). A *bulk build* (`begin_bulk` ... `end_bulk`, `Database.bulk`) keeps them on
+disk instead while documents are added, and streams the snapshot from there, so the memory of
+building a shard of any size is that of one document; its indexes are read when first used.
+
 Documents are identified by content (`mocap_retrieval.indexer.identity`): the id is a
 prefix of the digest of the file's bytes, its reader options and its skeleton's bytes, so it
 is the same in every shard layout and after a rebuild. A file already present is skipped
@@ -37,6 +43,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import shutil
 import sqlite3
 import threading
 import time
@@ -48,13 +55,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _storage
+from ._bulk import BULK_DIR, SegmentSpill, map_large_buffers, snapshot_members
 from .errors import DocumentNotFoundError
 from .feature_set import FeatureSet
 from .identity import Identity, bits_identity, file_identity
 from .index import DefinitionMismatchError, Index
 from .labels import ensure_labels
 from .ranking import Progressions
-from .segments import Segments, encode, segment_codes
+from .segments import Segments, encode, segment, segment_codes
 
 if TYPE_CHECKING:
     from mocap_retrieval.plugins import SourceSkeleton
@@ -291,10 +299,10 @@ class Shard:
             name: np.array([self._all_ids.index(f) for f in ids], dtype=np.int64)
             for name, ids in feature_set.indexes.items()
         }
-        self.indexes: dict[str, Index] = {
-            name: Index(name, tuple(ids), self.digest) for name, ids in feature_set.indexes.items()
-        }
-        self.progressions = Progressions()
+        self._indexes: dict[str, Index] = self._empty_indexes()
+        self._progressions = Progressions()
+        self._unloaded = False  # indexes to be read from the snapshot on first use
+        self._bulk: SegmentSpill | None = None  # see begin_bulk
         self._docs: dict[int, Document] = {}  # row -> document
         self._rows: dict[str, int] = {}  # doc id -> row
         self._order: np.ndarray | None = None
@@ -341,9 +349,12 @@ class Shard:
         return cls(path, conn, feature_set)
 
     @classmethod
-    def open(cls, path: str | Path, feature_set: FeatureSet, *, clean: bool = True) -> Shard:
+    def open(cls, path: str | Path, feature_set: FeatureSet, *, clean: bool = True,
+             lazy: bool = False) -> Shard:  # fmt: skip
         """Open an existing shard, cleaning up after interrupted writes (unless not `clean`:
-        a reader beside a running writer).
+        a reader beside a running writer); with `lazy`, its indexes are read (or rebuilt)
+        only when first used (`indexes`, `progressions`): a copy of its documents
+        (`reshard`) never holds them.
 
         Raises
         ------
@@ -371,7 +382,7 @@ class Shard:
                 f"({feature_set.name!r}, {feature_set.digest[:12]}...) differs"
             )
         shard = cls(path, conn, feature_set)
-        shard._load(clean)
+        shard._load(clean, lazy)
         return shard
 
     @staticmethod
@@ -406,7 +417,39 @@ class Shard:
         with self._lock:
             return self._generation()
 
-    def _load(self, clean: bool = True) -> None:
+    def _empty_indexes(self) -> dict[str, Index]:
+        return {name: Index(name, tuple(ids), self.digest)
+                for name, ids in self.feature_set.indexes.items()}  # fmt: skip
+
+    @property
+    def indexes(self) -> dict[str, Index]:
+        """The inverted-list index of each feature subset, by name (read on first use)."""
+        self._ready()
+        return self._indexes
+
+    @property
+    def progressions(self) -> Progressions:
+        """The compound segments of every document, for ranking (read on first use)."""
+        self._ready()
+        return self._progressions
+
+    def _ready(self) -> None:
+        if self._bulk is not None:
+            raise ShardError(
+                f"{self.path.name} is in a bulk build: its indexes are on disk until the "
+                "build ends (end_bulk)"
+            )
+        if self._unloaded:
+            with self._lock:
+                if self._unloaded:
+                    self._unloaded = False  # first: a rebuild adds through _index_bits
+                    try:
+                        self._load_indexes()
+                    except BaseException:
+                        self._unloaded = True
+                        raise
+
+    def _load(self, clean: bool = True, lazy: bool = False) -> None:
         rows = self._conn.execute(
             f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
         ).fetchall()
@@ -423,6 +466,15 @@ class Shard:
             for p in docs_dir.iterdir():
                 if p.name not in wanted:
                     p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
+            shutil.rmtree(self.path / BULK_DIR, ignore_errors=True)  # a killed bulk build
+        if lazy:
+            self._unloaded = True
+        else:
+            self._load_indexes()
+
+    def _load_indexes(self) -> None:
+        """The indexes from the snapshot, or rebuilt from the documents' bits (and saved)."""
+        self._indexes, self._progressions = self._empty_indexes(), Progressions()
         if not self._load_snapshot():
             for row, info in list(self._docs.items()):
                 try:
@@ -446,50 +498,96 @@ class Shard:
         if str(b.get("digest")) != self.digest or int(b["generation"]) != self._generation():
             return False
         rows = sorted(self._docs)
-        for name in self.indexes:
+        loaded = {}
+        for name in self._indexes:
             sub = {k.split("/", 1)[1]: v for k, v in b.items() if k.startswith(f"{name}/")}
             idx = Index.from_bundle(sub, self.digest)
             if idx.doc_ids != rows:
                 return False
-            self.indexes[name] = idx
+            loaded[name] = idx
+        self._indexes.update(loaded)
         bounds = np.concatenate(([0], np.cumsum(b["compound/nseg"])))
         for i, row in enumerate(b["compound/doc_ids"].tolist()):
             starts = b["compound/starts"][bounds[i] : bounds[i + 1]]
             ends = np.append(starts[1:], np.int32(self._docs[row].frames)).astype(np.int32)
             codes = b["compound/codes"][bounds[i] : bounds[i + 1]]
-            self.progressions.add(row, Segments(starts.astype(np.int32), ends, codes))
+            self._progressions.add(row, Segments(starts.astype(np.int32), ends, codes))
         return True
 
     def save_snapshot(self) -> int:
-        """Write the index snapshot for the current generation; returns its size in bytes."""
+        """Write the index snapshot for the current generation; returns its size in bytes.
+
+        It is streamed (`_storage.write_bundle_stream`): the file is written document by
+        document, from memory or, in a bulk build, from the spilled segments, without
+        concatenated copies of the arrays.
+        """
         with self._lock:
-            arrays: dict[str, np.ndarray] = {
-                "digest": np.array(self.digest),
-                "generation": np.array(self._generation()),
-            }
-            for name, idx in self.indexes.items():
-                arrays.update({f"{name}/{k}": v for k, v in idx.to_bundle().items()})
-            rows = sorted(self._docs)
-            segs = [self._compound[d] for d in rows] if rows else []
-            arrays["compound/doc_ids"] = np.array(rows, dtype=np.int64)
-            arrays["compound/nseg"] = np.array([len(s) for s in segs], dtype=np.int64)
-            arrays["compound/starts"] = (
-                np.concatenate([s.starts for s in segs]) if segs else np.zeros(0, np.int32)
-            )
-            arrays["compound/codes"] = (
-                np.concatenate([s.codes for s in segs]) if segs else np.zeros(0, np.uint32)
-            )
-            return _storage.write_bundle(self.path / _SNAPSHOT, arrays)
+            if self._bulk is not None:
+                members = snapshot_members(self.digest, self._generation(), self._indexes,
+                                           spill=self._bulk)  # fmt: skip
+            else:
+                self._ready()
+                members = snapshot_members(self.digest, self._generation(), self._indexes,
+                                           progressions=self._progressions,
+                                           rows=sorted(self._docs))  # fmt: skip
+            return _storage.write_bundle_stream(self.path / _SNAPSHOT, members)
+
+    def begin_bulk(self) -> None:
+        """Start a bulk build: until `end_bulk`, added documents' segments go to files in
+        ``bulk/`` (`indexer._bulk`), not to memory, so the memory of a build does not grow
+        with the shard; `indexes` and `progressions` refuse (`ShardError`) and `remove` too.
+
+        Documents already in the shard are spilled first (their indexes are read for that).
+        """
+        with self._lock:
+            if self._bulk is not None:
+                return
+            map_large_buffers()
+            self._ready()
+            spill = SegmentSpill(self.path / BULK_DIR, list(self._indexes))
+            try:
+                for row in sorted(self._docs):
+                    segs = {n: idx.segments_of(row) for n, idx in self._indexes.items()}
+                    segs["compound"] = self._progressions.segments_of(row)
+                    spill.add(row, self._docs[row].fps, self._docs[row].frames, segs)
+            except BaseException:
+                spill.close()
+                raise
+            self._bulk = spill
+            self._indexes, self._progressions = self._empty_indexes(), Progressions()
+
+    def end_bulk(self) -> int:
+        """End a bulk build: write the snapshot from the spilled segments and remove them; the
+        indexes are read from the snapshot when first used. Returns the snapshot's size in
+        bytes (0 when no build was open)."""
+        with self._lock:
+            spill = self._bulk
+            if spill is None:
+                return 0
+            try:
+                size = self.save_snapshot()
+            finally:
+                self._bulk = None
+                spill.close()
+            self._unloaded = True
+            return size
 
     @property
-    def _compound(self) -> dict[int, Segments]:
-        return self.progressions._docs
+    def in_bulk(self) -> bool:
+        """Whether a bulk build is open (`begin_bulk`)."""
+        return self._bulk is not None
 
     def _index_bits(self, row: int, bits: np.ndarray, fps: float) -> int:
+        if self._bulk is not None:
+            segs = {name: segment(bits[:, cols]) for name, cols in self._cols.items()}
+            segs["compound"] = segment_codes(encode(bits))
+            self._bulk.add(row, fps, int(bits.shape[0]), segs)
+            return sum(len(segs[name]) for name in self._cols)
+        self._ready()
         n_seg = 0
-        for name, idx in self.indexes.items():
+        for name, idx in self._indexes.items():
             n_seg += len(idx.add_bits(row, bits[:, self._cols[name]], fps))
-        self.progressions.add(row, segment_codes(encode(bits)))
+        self._progressions.add(row, segment_codes(encode(bits)))
         return n_seg
 
     # -- documents -----------------------------------------------------------------------
@@ -551,6 +649,12 @@ class Shard:
         info = self.document(doc)
         b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.pos")
         return b["positions"], tuple(str(j) for j in b["joint_names"])
+
+    def poses(self, doc: str) -> tuple[np.ndarray, tuple[str, ...], SourceSkeleton | None]:
+        """`positions` and `skeleton` of a document from one read of its file."""
+        info = self.document(doc)
+        b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.pos")
+        return b["positions"], tuple(str(j) for j in b["joint_names"]), _skeleton_of(b)
 
     def skeleton(self, doc: str) -> SourceSkeleton | None:
         """A document's stored source skeleton (joint convention), or None when it has none."""
@@ -678,8 +782,12 @@ class Shard:
         return self.add_prepared(prep)[0]
 
     def remove(self, doc: str) -> None:
-        """Remove a document (its files are unlinked after the catalogue commit)."""
+        """Remove a document (its files are unlinked after the catalogue commit); not in a
+        bulk build (`ShardError`)."""
         with self._lock:
+            if self._bulk is not None:
+                raise ShardError(f"{self.path.name}: no document is removed in a bulk build")
+            self._ready()
             row = self._row(doc)
             info = self._docs[row]
             with self._conn:
@@ -690,9 +798,9 @@ class Shard:
                 )
             del self._docs[row], self._rows[doc]
             self._order = None
-            for idx in self.indexes.values():
+            for idx in self._indexes.values():
                 idx.remove(row)
-            self.progressions.remove(row)
+            self._progressions.remove(row)
             for suffix in (".bits", ".pos"):
                 (self.path / _DOCS / f"{info.key}{suffix}").unlink(missing_ok=True)
 
@@ -705,12 +813,22 @@ class Shard:
                 "documents": len(docs),
                 "frames": sum(d.frames for d in docs),
                 "seconds": sum(d.seconds for d in docs),
-                "segments": {name: idx.n_segments for name, idx in self.indexes.items()},
-                "compound_segments": int(sum(len(s) for s in self._compound.values())),
-                "index_bytes": {name: idx.nbytes for name, idx in self.indexes.items()},
+                **self._segment_stats(),
                 "disk_bytes": disk,
                 "generation": self._generation(),
             }
+
+    def _segment_stats(self) -> dict[str, Any]:
+        if self._bulk is not None:  # nothing in memory: the spill's counts
+            nseg = self._bulk.nseg
+            return {"segments": {name: int(sum(nseg[name])) for name in self._indexes},
+                    "compound_segments": int(sum(nseg["compound"])),
+                    "index_bytes": dict.fromkeys(self._indexes, 0)}  # fmt: skip
+        return {
+            "segments": {name: idx.n_segments for name, idx in self.indexes.items()},
+            "compound_segments": int(sum(len(s) for s in self._progressions._docs.values())),
+            "index_bytes": {name: idx.nbytes for name, idx in self._indexes.items()},
+        }
 
     @property
     def lock(self) -> threading.RLock:
