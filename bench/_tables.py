@@ -251,12 +251,103 @@ def _reading(results: Path) -> str:
     return _table(head, body) + f"\nMeasured: {when}.\n"
 
 
+def _scale_runs(results: Path) -> list[dict[str, Any]]:
+    """``scale.json`` and, when present, the runs of their own (``scale-*.json``), by size."""
+    return [_load(results, p.stem) for p in sorted(results.glob("scale*.json"))]
+
+
+def _slope(x: Sequence[float], y: Sequence[float]) -> float:
+    import numpy as np
+
+    return float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0])
+
+
+def _scale(results: Path) -> str:
+    """``results/scale*.json``: build memory, ingest, index size and latency vs frames."""
+    runs = _scale_runs(results)
+    rows: list[tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = []  # embedded, x4, run
+    for d in runs:
+        for e in (r for r in d["rows"] if r["mode"] == "embedded"):
+            x4: dict[str, Any] = next((r for r in d["rows"] if r["mode"] == "service x4"
+                       and r["frames"] == e["frames"]), {})  # fmt: skip
+            rows.append((e, x4, d))
+    rows.sort(key=lambda t: t[0]["frames"])
+    head = ["frames", "layouts built", "ingest frames/s", "build peak MB",
+            "index B/frame disk / memory", "poses B/frame (stored)",
+            "in-process p50 / p99: index query, ranking", "x4 shards p50 / p99 end to end",
+            "hits per query", "load"]  # fmt: skip
+    body = []
+    for e, x4, d in rows:
+        m = d["meta"]
+        layouts = "+".join(str(n) for n in m.get("layouts", (1, 2, 4)))
+        pos = f"{e['pos_B_fr']:.0f} (float32)" if m.get("positions_stored", True) else "none"
+        built = "" if m.get("bulk_build") else " (in memory)"
+        x4_cell = f"{_ms(x4['e2e_p50_ms'])} / {_ms(x4['e2e_p99_ms'])} ms" if x4 else "—"
+        load = m["loadavg_1_5_15"]
+        body.append([
+            f"{e['frames']:,}", layouts, _fps(e["ingest_fps"]),
+            f"{e['peak_build_MB']:,.0f}{built}",
+            f"{e['disk_B_fr']:.2f} / {e['mem_B_fr']:.2f}", pos,
+            f"{_ms(e['q_p50_ms'])} / {_ms(e['q_p99_ms'])}, {_ms(e['rank_p50_ms'])} / "
+            f"{_ms(e['rank_p99_ms'])} ms",
+            x4_cell, f"{e['hits']:,.0f}",
+            f"{load['before'][0]:.1f}-{load['after'][0]:.1f}",
+        ])  # fmt: skip
+    text = _table(head, body)
+    if len(rows) >= 2:
+        fr = [e["frames"] for e, _, _ in rows]
+        fit = {
+            "index query p50": _slope(fr, [e["q_p50_ms"] for e, _, _ in rows]),
+            "ranking p50": _slope(fr, [e["rank_p50_ms"] for e, _, _ in rows]),
+            "hits": _slope(fr, [e["hits"] for e, _, _ in rows]),
+            "index on disk": _slope(fr, [e["disk_B_fr"] * e["frames"] for e, _, _ in rows]),
+            "index in memory": _slope(fr, [e["mem_B_fr"] * e["frames"] for e, _, _ in rows]),
+            "build peak": _slope(fr, [e["peak_build_MB"] for e, _, _ in rows]),
+        }
+        served = [(e["frames"], x4["e2e_p50_ms"]) for e, x4, _ in rows if x4]
+        if len(served) >= 2:
+            fit["x4 p50 end to end"] = _slope([f for f, _ in served], [v for _, v in served])
+        text += (
+            f"\nGrowth exponents (log-log slope against frames, {fr[0]:,} to {fr[-1]:,} "
+            "frames; 1 is linear): " + ", ".join(f"{k} {v:.2f}" for k, v in fit.items()) + ".\n"
+        )
+        big, big_x4, _ = rows[-1]
+        n = 432e6
+        ratio = n / big["frames"]
+        # the two largest sizes give the local exponent of latency
+        (e1, s1, _), (e2, s2, _) = rows[-2], rows[-1]
+        local = _slope([e1["frames"], e2["frames"]], [e1["e2e_p50_ms"], e2["e2e_p50_ms"]])
+        pos_b = max(e["pos_B_fr"] for e, _, _ in rows)
+        lines = [
+            ["index on disk", f"{big['disk_B_fr'] * n / 1e9:.2f} GB"],
+            ["index in memory (all shards)", f"{big['mem_B_fr'] * n / 1e9:.2f} GB"],
+            ["poses on disk (float32, zstd)", f"{pos_b * n / 1e9:.0f} GB"],
+            ["build time at the measured ingest rate",
+             f"{n / big['ingest_fps'] / 60:.0f} min"],
+            ["build peak memory (bulk build: flat)", f"{big['peak_build_MB']:,.0f} MB"],
+            ["in-process p50 (retrieval + ranking), local exponent "
+             f"{local:.2f}", f"{_ms(big['e2e_p50_ms'] * ratio ** local)} ms"],
+        ]  # fmt: skip
+        if big_x4 and s1 and s2:
+            lx4 = _slope([e1["frames"], e2["frames"]], [s1["e2e_p50_ms"], s2["e2e_p50_ms"]])
+            lines.append([f"x4 shards p50 end to end, local exponent {lx4:.2f}",
+                          f"{_ms(big_x4['e2e_p50_ms'] * ratio ** lx4)} ms"])  # fmt: skip
+        text += (
+            f"\nExtrapolated to 432M frames from the per-frame costs at {big['frames']:,} "
+            "frames (latency with the exponent of the two largest sizes):\n\n"
+            + _table(["at 432,000,000 frames", "extrapolated"], lines)
+        )
+    when = "; ".join(_when(d) for d in runs)
+    return text + f"\nMeasured: {when}.\n"
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "retrieval": _retrieval,
     "peers": _peers,
     "ingest": _ingest,
     "learn": _learn,
     "reading": _reading,
+    "scale": _scale,
 }
 
 

@@ -27,6 +27,7 @@ import zipfile
 from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zstandard
@@ -101,12 +102,12 @@ Chunked = tuple[np.dtype, tuple[int, ...], Iterable[np.ndarray]]
 class _Tell:
     """A write-only stream with ``tell`` and no ``seek``: zipfile then writes data descriptors."""
 
-    def __init__(self, raw: io.RawIOBase | io.BufferedIOBase | object) -> None:
+    def __init__(self, raw: Any) -> None:
         self._raw = raw
         self._pos = 0
 
     def write(self, data: bytes) -> int:
-        self._raw.write(data)  # type: ignore[attr-defined]
+        self._raw.write(data)
         self._pos += len(data)
         return len(data)
 
@@ -117,7 +118,7 @@ class _Tell:
         raise OSError("not seekable")
 
     def flush(self) -> None:
-        self._raw.flush()  # type: ignore[attr-defined]
+        self._raw.flush()
 
 
 def write_bundle_stream(path: Path, members: Iterable[tuple[str, np.ndarray | Chunked]],
@@ -140,7 +141,7 @@ def write_bundle_stream(path: Path, members: Iterable[tuple[str, np.ndarray | Ch
         with open(tmp, "wb") as fh:
             fh.write(_MAGIC)
             zst = zstandard.ZstdCompressor(level=_LEVEL).stream_writer(fh, closefd=False)
-            with zst, zipfile.ZipFile(_Tell(zst), "w", zipfile.ZIP_STORED) as zf:  # type: ignore[arg-type]
+            with zst, zipfile.ZipFile(_Tell(zst), "w", zipfile.ZIP_STORED) as zf:  # type: ignore[call-overload]
                 for name, value in members:
                     with zf.open(f"{name}.npy", "w", force_zip64=True) as out:
                         if isinstance(value, tuple):
@@ -160,17 +161,17 @@ def write_bundle_stream(path: Path, members: Iterable[tuple[str, np.ndarray | Ch
     return size
 
 
-def _write_chunked(out: io.BufferedIOBase | object, dtype: np.dtype,
+def _write_chunked(out: Any, dtype: np.dtype,
                    shape: tuple[int, ...], chunks: Iterable[np.ndarray]) -> None:  # fmt: skip
     dtype = np.dtype(dtype)
     header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
               "shape": tuple(int(n) for n in shape)}  # fmt: skip
-    np.lib.format.write_array_header_1_0(out, header)  # type: ignore[arg-type]
+    np.lib.format.write_array_header_1_0(out, header)
     want = int(np.prod(shape, dtype=np.int64))
     got = 0
     for chunk in chunks:
         arr = np.ascontiguousarray(chunk, dtype=dtype)
-        out.write(arr.tobytes())  # type: ignore[attr-defined]
+        out.write(arr.tobytes())
         got += arr.size
     if got != want:
         raise ValueError(f"a bundle member of {want} values was given {got}")
