@@ -253,7 +253,8 @@ def _reading(results: Path) -> str:
 
 def _scale_runs(results: Path) -> list[dict[str, Any]]:
     """``scale.json`` and, when present, the runs of their own (``scale-*.json``), by size."""
-    return [_load(results, p.stem) for p in sorted(results.glob("scale*.json"))]
+    runs = [_load(results, p.stem) for p in sorted(results.glob("scale*.json"))]
+    return [d for d in runs if d["rows"] and "mode" in d["rows"][0]]  # not the probes
 
 
 def _slope(x: Sequence[float], y: Sequence[float]) -> float:
@@ -341,6 +342,27 @@ def _scale(results: Path) -> str:
     return text + f"\nMeasured: {when}.\n"
 
 
+def _reshard(results: Path) -> str:
+    """``results/reshard.json``: `mocap reshard` there and back, time, memory, equality."""
+    d = _load(results, "reshard")
+    m = d["meta"]
+    head = ["shards", "frames (documents)", "time", "frames/s", "peak MB", "disk GB after",
+            "same ids / documents / hits", "load (1 min)"]  # fmt: skip
+    yes = {True: "yes", False: "**NO**"}
+    body = [
+        [r["shards"], f"{r['frames']:,} ({r['documents']:,})", f"{r['seconds']:.0f} s",
+         _fps(r["frames_per_s"]), f"{r['peak_MB']:,.0f}", f"{r['disk_GB']:.2f}",
+         f"{yes[r['same_ids']]} / {yes[r['same_documents']]} / {yes[r['same_hits']]} "
+         f"({r['hits']:,} hits)", f"{r['loadavg_1']:.1f}"]
+        for r in d["rows"]
+    ]  # fmt: skip
+    return _table(head, body) + (
+        f"\nEvery step in its own process; hits: the {m['queries']} ranked queries of `mocap "
+        "bench scale` (document, frames, cost and total), compared with those before the "
+        f"first step. Measured: {_when(d)}.\n"
+    )
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "retrieval": _retrieval,
     "peers": _peers,
@@ -348,6 +370,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "learn": _learn,
     "reading": _reading,
     "scale": _scale,
+    "reshard": _reshard,
 }
 
 

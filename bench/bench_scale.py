@@ -316,6 +316,87 @@ def _phase_query(work: Path, repeats: int) -> dict:
     }
 
 
+def topk_probe(db: Any, specs: Sequence[tuple[str, dict[str, Any]]], k: int = 100) -> dict:
+    """Could a ranked query that needs only its top `k` stop early? Per query, over all
+    shards: the hits before ranking, the DTW time of all of them, and how many a lower bound
+    would skip given the true k-th best cost (an oracle threshold: what any exact early stop
+    with this bound can at most save). The bound is the cost of the path's two fixed cells,
+    (0, 0) and (n-1, m-1), over n: O(1) a hit where DTW is O(n m)."""
+    from mocap_retrieval.indexer.engine import _bits_of, _evaluate, _matrix, _rank_codes
+    from mocap_retrieval.indexer.ranking import dtw_costs
+    from mocap_retrieval.indexer.template_query import parse_query
+
+    def popcount(x: np.ndarray) -> np.ndarray:
+        return np.unpackbits(x.astype(">u4").view(np.uint8).reshape(-1, 4), axis=1).sum(axis=1)
+
+    out = []
+    for name, spec in specs:
+        qs = parse_query(spec, db.feature_set)
+        costs, bounds, dtw_s = [], [], 0.0
+        for shard in db.shards:
+            fs_bits = {id(leaf): _bits_of(db.example_bits(leaf.example or qs.example))
+                       for leaf in qs.leaves()}  # fmt: skip
+            matrices = {i: _matrix(leaf, fs_bits[id(leaf)], shard)
+                        for leaf in qs.leaves() for i in [id(leaf)]}  # fmt: skip
+            hits = _evaluate(qs.query, matrices, shard)
+            if len(hits) == 0:
+                continue
+            q = _rank_codes(_bits_of(db.example_bits(qs.ranking_example())).bits)
+            prog = shard.progressions
+            lo, hi = prog.bounds(hits)
+            codes = prog.codes()
+            t0 = time.perf_counter()
+            costs.append(dtw_costs(q, codes, lo, hi))
+            dtw_s += time.perf_counter() - t0
+            first = popcount(q[0] ^ codes[lo])
+            last = popcount(q[-1] ^ codes[hi - 1])
+            same = (q.size == 1) & (hi - lo == 1)  # one cell: counted once
+            bounds.append(np.where(same, first, first + last) / q.size)
+        c = np.concatenate(costs) if costs else np.zeros(0)
+        lb = np.concatenate(bounds) if bounds else np.zeros(0)
+        assert np.all(lb <= c + 1e-9), "the bound exceeds a cost"
+        kth = float(np.sort(c)[min(k, c.size) - 1]) if c.size else 0.0
+        skip = int(np.sum(lb > kth)) if c.size > k else 0
+        out.append({"query": name, "hits": int(c.size), "dtw_ms": dtw_s * 1e3,
+                    "kth_cost": kth, "skippable": skip})  # fmt: skip
+    hits = sum(r["hits"] for r in out)
+    return {"k": k, "queries": out, "hits": hits,
+            "skippable_fraction": sum(r["skippable"] for r in out) / max(hits, 1)}  # fmt: skip
+
+
+def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
+    """What lower-precision poses would store: the first `docs` documents' positions of
+    database `path` (shard 0), zstd level 1 as bundles are, as stored (float32) and as
+    offsets from the root joint in float16 or in int16 millimetres (root kept in float32);
+    bytes per frame and the largest error, metres."""
+    import zstandard
+    from mocap_retrieval.indexer import _storage
+
+    files = sorted((path / "shard-0/docs").glob("*.pos"))[:docs]
+    zc = zstandard.ZstdCompressor(level=1)
+    size = {"float32 (stored)": 0, "float16 offsets + float32 root": 0,
+            "int16 mm offsets + float32 root": 0}  # fmt: skip
+    err = dict.fromkeys(size, 0.0)
+    frames = joints = 0
+    for f in files:
+        p = _storage.read_bundle(f)["positions"]
+        frames, joints = frames + p.shape[0], p.shape[1]
+        root = p[:, :1]
+        off = p - root
+        half = off.astype(np.float16)
+        mm = np.round(off * 1000).astype(np.int16)
+        r = len(zc.compress(root.tobytes()))
+        size["float32 (stored)"] += len(zc.compress(p.tobytes()))
+        size["float16 offsets + float32 root"] += len(zc.compress(half.tobytes())) + r
+        size["int16 mm offsets + float32 root"] += len(zc.compress(mm.tobytes())) + r
+        e16 = float(np.abs(half - off).max())
+        emm = float(np.abs(mm / 1000 - off).max())
+        err["float16 offsets + float32 root"] = max(err["float16 offsets + float32 root"], e16)
+        err["int16 mm offsets + float32 root"] = max(err["int16 mm offsets + float32 root"], emm)
+    return [{"storage": k, "B_per_frame": v / max(frames, 1), "max_error_m": err[k],
+             "frames": frames, "joints": joints} for k, v in size.items()]  # fmt: skip
+
+
 def _vm_hwm_mb(pid: int) -> float:
     """Peak resident memory of a process (Linux ``VmHWM``), MB; NaN when unreadable."""
     try:
@@ -483,9 +564,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--size", type=float, help=argparse.SUPPRESS)
     p.add_argument("--shards", type=int, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--pose-precision",
+        type=Path,
+        metavar="DB",
+        help="only: poses of DB stored at lower precision (results/scale-poses.json)",
+    )
+    p.add_argument(
+        "--topk-probe",
+        type=Path,
+        metavar="DB",
+        help="only: could the ranked queries stop at their top 100 on DB "
+        "(`topk_probe`; results/scale-topk.json)",
+    )
     args = p.parse_args(argv)
     if args.phase is not None:
         return _run_phase(args)
+    if args.topk_probe is not None:
+        return _topk_main(args.topk_probe)
+    if args.pose_precision is not None:
+        from ._report import report
+
+        rows = pose_precision(args.pose_precision)
+        report("scale-poses", rows, title="poses at lower precision", meta={})
+        return 0
     if not (DATA / "inventory.csv").is_file():
         print(f"bench scale: the real data is absent ({DATA}); set MOCAP_SHARED_DATA",
               file=sys.stderr)  # fmt: skip
@@ -563,6 +665,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = ", ".join(f"{k} {v:.2f}" for k, v in fit.items() if v is not None)
         if text:
             print(f"growth exponent ({mode}): {text}")
+    return 0
+
+
+def _topk_main(path: Path) -> int:
+    from mocap_retrieval.indexer.database import Database
+
+    from ._report import report
+
+    load = os.getloadavg()
+    with Database.open(path) as db:
+        frames = sum(d.frames for d in db.documents())
+        probe = topk_probe(db, examples(DATA))
+    meta = {"db": str(path), "frames": frames, "k": probe["k"], "hits": probe["hits"],
+            "skippable_fraction": probe["skippable_fraction"],
+            "loadavg_1_5_15": {"before": load, "after": os.getloadavg()}}  # fmt: skip
+    report("scale-topk", probe["queries"], title="top-k early stop: skippable hits", meta=meta)
     return 0
 
 
