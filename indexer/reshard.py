@@ -16,6 +16,11 @@ first: stop, reshard, serve).
 Memory does not grow with the database: the old shards are opened without their indexes
 (``lazy``), and the new ones are built in bulk (`Shard.begin_bulk`: segments spilled to disk,
 the snapshot streamed), so a reshard holds one document at a time and the catalogue.
+
+Durability: no file of the new layout is live before the switch, so documents are copied in
+groups (`Shard.begin_group`: files fsynced together by a few threads, rows committed in one
+transaction per shard every `_GROUP_DOCS` documents), not one fsync'd transaction each; every
+file and row is on disk before the manifest names the layout.
 """
 
 from __future__ import annotations
@@ -28,12 +33,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ._storage import CorruptBundleError
+from ._storage import CorruptBundleError, GroupSync
 from .database import Database, DatabaseError, read_manifest, shard_dir, write_manifest
 from .identity import shard_of
 from .shard import PreparedDocument, Shard
 
 __all__ = ["reshard"]
+
+#: Documents a new shard commits at once.
+_GROUP_DOCS = 64
 
 
 def reshard(
@@ -75,9 +83,11 @@ def reshard(
             Shard.create(shard_dir(path, k, layout), db.feature_set) for k in range(n_shards)
         ]
         docs = db.documents()
+        sync = GroupSync()
         try:
             for t in targets:
                 t.begin_bulk()
+                t.begin_group(sync)
             for i, d in enumerate(docs):
                 src = db.shard_for(d.doc)
                 try:
@@ -103,12 +113,17 @@ def reshard(
                         skeleton=skeleton,
                     )
                 )
-                _copy_labels(src, targets[shard_of(d.doc, n_shards)], d.doc)
+                dst = targets[shard_of(d.doc, n_shards)]
+                _copy_labels(src, dst, d.doc)
+                if dst.uncommitted >= _GROUP_DOCS:
+                    dst.commit_group()
                 if progress is not None:
                     progress(i + 1, len(docs))
             for t in targets:
+                t.commit_group(end=True)  # every file fsynced, every row committed
                 t.end_bulk()  # the snapshot, from the spilled segments
         finally:
+            sync.close()
             for t in targets:
                 t.close()
         write_manifest(path, n_shards, db.feature_set, layout)  # the commit point
