@@ -319,10 +319,18 @@ def _scale(results: Path) -> str:
         (e1, s1, _), (e2, s2, _) = rows[-2], rows[-1]
         local = _slope([e1["frames"], e2["frames"]], [e1["e2e_p50_ms"], e2["e2e_p50_ms"]])
         pos_b = max(e["pos_B_fr"] for e, _, _ in rows)
+        poses = (
+            _load(results, "scale-poses")["rows"]
+            if (results / "scale-poses.json").is_file()
+            else []
+        )
         lines = [
             ["index on disk", f"{big['disk_B_fr'] * n / 1e9:.2f} GB"],
             ["index in memory (all shards)", f"{big['mem_B_fr'] * n / 1e9:.2f} GB"],
             ["poses on disk (float32, zstd)", f"{pos_b * n / 1e9:.0f} GB"],
+            *[[f"poses as {r['storage']} (not stored today; max error "
+               f"{r['max_error_m'] * 1e3:.1f} mm)", f"{r['B_per_frame'] * n / 1e9:.0f} GB"]
+              for r in poses if "offsets" in r["storage"]],
             ["build time at the measured ingest rate",
              f"{n / big['ingest_fps'] / 60:.0f} min"],
             ["build peak memory (bulk build: flat)", f"{big['peak_build_MB']:,.0f} MB"],
