@@ -329,9 +329,12 @@ def topk_probe(db: Any, specs: Sequence[tuple[str, dict[str, Any]]], k: int = 10
     def popcount(x: np.ndarray) -> np.ndarray:
         return np.unpackbits(x.astype(">u4").view(np.uint8).reshape(-1, 4), axis=1).sum(axis=1)
 
-    out = []
+    from mocap_retrieval.indexer.spec import QuerySpec
+
+    out: list[dict[str, Any]] = []
     for name, spec in specs:
         qs = parse_query(spec, db.feature_set)
+        assert isinstance(qs, QuerySpec), "a SPEC, not a learned query"
         costs, bounds, dtw_s = [], [], 0.0
         for shard in db.shards:
             fs_bits = {id(leaf): _bits_of(db.example_bits(leaf.example or qs.example))
@@ -359,9 +362,9 @@ def topk_probe(db: Any, specs: Sequence[tuple[str, dict[str, Any]]], k: int = 10
         skip = int(np.sum(lb > kth)) if c.size > k else 0
         out.append({"query": name, "hits": int(c.size), "dtw_ms": dtw_s * 1e3,
                     "kth_cost": kth, "skippable": skip})  # fmt: skip
-    hits = sum(r["hits"] for r in out)
-    return {"k": k, "queries": out, "hits": hits,
-            "skippable_fraction": sum(r["skippable"] for r in out) / max(hits, 1)}  # fmt: skip
+    n_hits = int(sum(r["hits"] for r in out))
+    return {"k": k, "queries": out, "hits": n_hits,
+            "skippable_fraction": sum(r["skippable"] for r in out) / max(n_hits, 1)}  # fmt: skip
 
 
 def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
@@ -585,8 +588,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.pose_precision is not None:
         from ._report import report
 
-        rows = pose_precision(args.pose_precision)
-        report("scale-poses", rows, title="poses at lower precision", meta={})
+        report("scale-poses", pose_precision(args.pose_precision),
+               title="poses at lower precision", meta={})  # fmt: skip
         return 0
     if not (DATA / "inventory.csv").is_file():
         print(f"bench scale: the real data is absent ({DATA}); set MOCAP_SHARED_DATA",

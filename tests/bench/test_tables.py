@@ -34,3 +34,22 @@ def test_a_changed_figure_is_drift(tmp_path: Path) -> None:
     assert _tables.check(readme, results) == []
     outside = readme.read_text().split("<!-- table:retrieval -->")[0]
     assert outside == _tables.README.read_text().split("<!-- table:retrieval -->")[0]
+
+
+def test_the_scale_and_reshard_tables_are_generated(tmp_path: Path) -> None:
+    names = [m.group("name") for m in _tables._SECTION.finditer(_tables.README.read_text())]
+    assert {"scale", "reshard"} <= set(names)
+    results = tmp_path / "results"
+    shutil.copytree(RESULTS, results, ignore=shutil.ignore_patterns("cache", "*.png"))
+    readme = tmp_path / "README.md"
+    readme.write_text(_tables.render_readme(_tables.README.read_text(), results))
+    runs = [p for p in results.glob("scale*.json") if "mode" in str(json.loads(p.read_text()))]
+    assert len(runs) >= 2  # the 0.15-10M run and the 100M run of its own both count
+    d = json.loads((results / "scale-100M.json").read_text())
+    d["rows"][0]["peak_build_MB"] *= 2
+    (results / "scale-100M.json").write_text(json.dumps(d))
+    r = json.loads((results / "reshard.json").read_text())
+    r["rows"][0]["same_hits"] = False
+    (results / "reshard.json").write_text(json.dumps(r))
+    assert _tables.check(readme, results) == ["scale", "reshard"]
+    assert "**NO**" in _tables.render("reshard", results)
