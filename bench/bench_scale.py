@@ -1,4 +1,4 @@
-"""``mocap bench scale``: ingest, index size, query latency and memory from 0.15M to 10M frames.
+"""``mocap bench scale``: ingest, index size, query latency and memory from 0.15M to 100M frames.
 
 Contract
 --------
@@ -8,8 +8,10 @@ mirrored, body-scaled 0.9-1.1x copies, concatenated into documents of about 20,0
 measures, each phase in its own process so that peak memory is that phase's:
 
 * **build**: `--workers` processes generate variants and evaluate the 22 features (vectorised
-  per take); the parent ingests each document through `Database.add_bits` (bits, plus
-  positions unless ``--no-positions``: what a real ingest stores) and writes the snapshot.
+  per take), at most ``2 * workers + 1`` documents in flight; the parent ingests each
+  document through `Database.add_bits` (bits, plus positions unless ``--no-positions``: what
+  a real ingest stores) inside `Database.bulk` (no segment in memory; ``--in-memory-build``:
+  the old path), and writes the snapshot. Its peak memory and resident memory over time.
   Throughput: frames/s of each worker (its busy time), of the database adds, and in total
   (frames over wall time, reading the sources excluded). The same documents also go, bits
   only, into databases of 2 and 4 shards (each document on the shard of its id; timed apart);
