@@ -88,12 +88,14 @@ def reshard(
             for t in targets:
                 t.begin_bulk()
                 t.begin_group(sync)
+            skipped = 0
             for i, d in enumerate(docs):
                 src = db.shard_for(d.doc)
                 try:
                     bits = src.bits(d.doc)
                 except CorruptBundleError as exc:  # as opening the shard eagerly did
                     warnings.warn(f"skipping document {d.doc} ({d.path}): {exc}", stacklevel=2)
+                    skipped += 1
                     continue
                 positions, joints, skeleton = src.poses(d.doc)
                 targets[shard_of(d.doc, n_shards)].add_prepared(
@@ -132,7 +134,7 @@ def reshard(
         shutil.rmtree(folder, ignore_errors=True)
     if old_layout:
         shutil.rmtree(path / old_layout, ignore_errors=True)
-    return {"documents": len(docs), "shards_before": before, "shards_after": n_shards}
+    return {"documents": len(docs) - skipped, "shards_before": before, "shards_after": n_shards}
 
 
 def _copy_labels(src: Shard, dst: Shard, doc: str) -> None:

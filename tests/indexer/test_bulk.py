@@ -152,3 +152,17 @@ def test_a_bulk_build_of_real_takes_matches_the_in_memory_build(
     with _build(tmp_path / "bulk", 2, files, bulk=True) as bulk:
         assert _docs(bulk) == want_docs
         assert answers(bulk, spec_list) == want
+
+
+def test_a_bulk_build_in_group_commits(tmp_path: Path) -> None:
+    with _build(tmp_path / "mem", 2, SAMPLES, bulk=False) as mem:
+        want = answers(mem, specs(mem))
+    with Database.create(tmp_path / "db", shards=2) as db:
+        with db.bulk(), db.group_commit():
+            for f, o in SAMPLES:
+                db.add_file(f, **o)
+        assert answers(db, specs(db)) == want
+    with Database.open(tmp_path / "db", write=True) as again:  # rows committed, snapshot valid
+        snaps = [(s.path / "snapshot").read_bytes() for s in again.shards]
+        assert answers(again, specs(again)) == want
+    assert [(s.path / "snapshot").read_bytes() for s in again.shards] == snaps

@@ -83,3 +83,17 @@ def test_reshard_refuses_a_bad_count_and_a_held_lock(one: tuple[Path, list, list
         reshard(path, 0)
     with Database.open(path, write=True), pytest.raises(DatabaseError, match="being written"):
         reshard(path, 2)
+
+
+def test_a_document_with_corrupt_bits_is_skipped_with_a_warning(
+    one: tuple[Path, list, list],
+) -> None:
+    """The old shards are opened lazily; a corrupt bits file is skipped as an eager open did."""
+    path, docs, _ = one
+    victim = docs[0]
+    (path / "shard-0" / "docs" / f"{victim['key']}.bits").write_bytes(b"garbage")
+    with pytest.warns(UserWarning, match=f"skipping document {victim['doc']}"):
+        out = reshard(path, 2)
+    assert out["documents"] == len(docs) - 1  # the documents copied
+    with Database.open(path) as db:
+        assert [d.doc for d in db.documents()] == [d["doc"] for d in docs[1:]]
