@@ -1,4 +1,4 @@
-"""``mocap bench scale``: ingest, index size, query latency and memory from 0.15M to 10M frames.
+"""``mocap bench scale``: ingest, index size, query latency and memory from 0.15M to 100M frames.
 
 Contract
 --------
@@ -8,8 +8,10 @@ mirrored, body-scaled 0.9-1.1x copies, concatenated into documents of about 20,0
 measures, each phase in its own process so that peak memory is that phase's:
 
 * **build**: `--workers` processes generate variants and evaluate the 22 features (vectorised
-  per take); the parent ingests each document through `Database.add_bits` (bits, plus
-  positions unless ``--no-positions``: what a real ingest stores) and writes the snapshot.
+  per take), at most ``2 * workers + 1`` documents in flight; the parent ingests each
+  document through `Database.add_bits` (bits, plus positions unless ``--no-positions``: what
+  a real ingest stores) inside `Database.bulk` (no segment in memory; ``--in-memory-build``:
+  the old path), and writes the snapshot. Its peak memory and resident memory over time.
   Throughput: frames/s of each worker (its busy time), of the database adds, and in total
   (frames over wall time, reading the sources excluded). The same documents also go, bits
   only, into databases of 2 and 4 shards (each document on the shard of its id; timed apart);
@@ -33,6 +35,7 @@ databases live in a temporary folder (``--workdir`` to choose, ``--keep`` to kee
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import multiprocessing as mp
@@ -43,8 +46,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -142,7 +146,8 @@ def _make_doc(
     return i, packed, pos, bits.shape[0], time.process_time() - t0, os.getpid(), _peak_mb()
 
 
-def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: bool) -> dict:
+def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: bool,
+                 layouts: Sequence[int] = SHARD_COUNTS, bulk: bool = True) -> dict:  # fmt: skip
     from mocap_retrieval.indexer.database import Database
     from mocap_retrieval.indexer.feature_set import load_feature_set
     from mocap_retrieval.plugins import progress
@@ -156,11 +161,16 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
     read_s = time.perf_counter() - t0
     n_target = round(size_m * 1e6)
     plan = plan_documents([m.n_frames for m in _SOURCES], n_target, DOC_FRAMES, seed)
-    svc = {n: work / f"svc{n}" for n in SHARD_COUNTS}
+    svc = {n: work / f"svc{n}" for n in layouts}
     main_db = Database.create(svc[1], _FEATURE_SET)
     # the same documents in databases of n shards (each document on the shard of its id)
     shard_dbs = {n: Database.create(svc[n], _FEATURE_SET, shards=n)
-                 for n in SHARD_COUNTS if n > 1}  # fmt: skip
+                 for n in layouts if n > 1}  # fmt: skip
+    # a bulk build: segments spilled to disk, snapshots streamed from them at the end
+    builds = contextlib.ExitStack()
+    if bulk:
+        for db in (main_db, *shard_dbs.values()):
+            builds.enter_context(db.bulk())
     n_feat = len(_FEATURE_SET.all_ids)
     add_s = shard_s = 0.0
     busy: dict[int, float] = {}
@@ -168,9 +178,21 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
     frames = 0
     t1 = time.perf_counter()
     jobs = [(i, doc, positions) for i, doc in enumerate(plan)]
+    # at most `window` documents between the workers and the adds: the pool's result queue
+    # is unbounded, and when the adds are slower than the workers (positions compressed in
+    # the parent) it held every finished document's positions (1.9 GB at 10M frames)
+    window = threading.BoundedSemaphore(2 * workers + 1)
+
+    def feed() -> Iterator[tuple[int, list[Any], bool]]:
+        for job in jobs:
+            window.acquire()
+            yield job
+
+    rss = [(0, _rss_mb())]
     bar = progress(len(jobs), desc="synthetic db", unit="doc")
     with bar, mp.get_context("fork").Pool(workers) as pool:
-        for i, packed, pos, n, cpu_s, pid, peak in pool.imap_unordered(_make_doc, jobs):
+        for i, packed, pos, n, cpu_s, pid, peak in pool.imap_unordered(_make_doc, feed()):
+            window.release()
             bar.step(frames=n)
             busy[pid] = busy.get(pid, 0.0) + cpu_s
             peaks[pid] = max(peaks.get(pid, 0.0), peak)
@@ -183,13 +205,24 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
                 sharded.add_bits(f"synth/doc{i:05d}", bits, FPS)
             shard_s += time.perf_counter() - tb
             add_s += tb - ta
+            del bits, pos, packed
+            if len(busy) and (len(rss) < 2 or frames - rss[-1][0] >= n_target / 20):
+                rss.append((frames, _rss_mb()))
+    peak_adds = _peak_mb()
     ts = time.perf_counter()
-    main_db.save_snapshot()
+    if bulk:
+        main_db.shards[0].end_bulk()
+    else:
+        main_db.save_snapshot()
     snap_s = time.perf_counter() - ts
     wall = time.perf_counter() - t1
+    builds.close()  # the sharded layouts' snapshots
+    if not bulk:
+        for sharded in shard_dbs.values():
+            sharded.save_snapshot()
     for sharded in shard_dbs.values():
-        sharded.save_snapshot()
         sharded.close()
+    build_peak = _peak_mb()  # before the statistics read the index back
     stats = main_db.stats()
     mem = sum(stats["index_bytes"].values())
     prog = main_db.shards[0].progressions
@@ -207,13 +240,18 @@ def _phase_build(size_m: float, work: Path, workers: int, seed: int, positions: 
         "shard_layouts_s": shard_s,
         "worker_busy_s": sorted(busy.values()),
         "worker_peak_mb": sorted(peaks.values()),
-        "build_peak_mb": _peak_mb(),
+        "build_peak_mb": build_peak,
+        "stats_peak_mb": _peak_mb(),
+        "build_peak_adds_mb": peak_adds,
+        "build_rss_mb": rss,
         "disk_bytes": stats["disk_bytes"] - pos_bytes,
         "pos_bytes": pos_bytes,
         "index_bytes": mem,
         "progression_bytes": mem_prog,
         "segments": stats["segments"],
         "positions": positions,
+        "layouts": list(layouts),
+        "bulk": bulk,
     }
 
 
@@ -278,6 +316,90 @@ def _phase_query(work: Path, repeats: int) -> dict:
         "n_queries": len(specs),
         "peak_mb": _peak_mb(),
     }
+
+
+def topk_probe(db: Any, specs: Sequence[tuple[str, dict[str, Any]]], k: int = 100) -> dict:
+    """Could a ranked query that needs only its top `k` stop early? Per query, over all
+    shards: the hits before ranking, the DTW time of all of them, and how many a lower bound
+    would skip given the true k-th best cost (an oracle threshold: what any exact early stop
+    with this bound can at most save). The bound is the cost of the path's two fixed cells,
+    (0, 0) and (n-1, m-1), over n: O(1) a hit where DTW is O(n m)."""
+    from mocap_retrieval.indexer.engine import _bits_of, _evaluate, _matrix, _rank_codes
+    from mocap_retrieval.indexer.ranking import dtw_costs
+    from mocap_retrieval.indexer.template_query import parse_query
+
+    def popcount(x: np.ndarray) -> np.ndarray:
+        return np.unpackbits(x.astype(">u4").view(np.uint8).reshape(-1, 4), axis=1).sum(axis=1)
+
+    from mocap_retrieval.indexer.spec import QuerySpec
+
+    out: list[dict[str, Any]] = []
+    for name, spec in specs:
+        qs = parse_query(spec, db.feature_set)
+        assert isinstance(qs, QuerySpec), "a SPEC, not a learned query"
+        costs, bounds, dtw_s = [], [], 0.0
+        for shard in db.shards:
+            fs_bits = {id(leaf): _bits_of(db.example_bits(leaf.example or qs.example))
+                       for leaf in qs.leaves()}  # fmt: skip
+            matrices = {i: _matrix(leaf, fs_bits[id(leaf)], shard)
+                        for leaf in qs.leaves() for i in [id(leaf)]}  # fmt: skip
+            hits = _evaluate(qs.query, matrices, shard)
+            if len(hits) == 0:
+                continue
+            q = _rank_codes(_bits_of(db.example_bits(qs.ranking_example())).bits)
+            prog = shard.progressions
+            lo, hi = prog.bounds(hits)
+            codes = prog.codes()
+            t0 = time.perf_counter()
+            costs.append(dtw_costs(q, codes, lo, hi))
+            dtw_s += time.perf_counter() - t0
+            first = popcount(q[0] ^ codes[lo])
+            last = popcount(q[-1] ^ codes[hi - 1])
+            same = (q.size == 1) & (hi - lo == 1)  # one cell: counted once
+            bounds.append(np.where(same, first, first + last) / q.size)
+        c = np.concatenate(costs) if costs else np.zeros(0)
+        lb = np.concatenate(bounds) if bounds else np.zeros(0)
+        assert np.all(lb <= c + 1e-9), "the bound exceeds a cost"
+        kth = float(np.sort(c)[min(k, c.size) - 1]) if c.size else 0.0
+        skip = int(np.sum(lb > kth)) if c.size > k else 0
+        out.append({"query": name, "hits": int(c.size), "dtw_ms": dtw_s * 1e3,
+                    "kth_cost": kth, "skippable": skip})  # fmt: skip
+    n_hits = int(sum(r["hits"] for r in out))
+    return {"k": k, "queries": out, "hits": n_hits,
+            "skippable_fraction": sum(r["skippable"] for r in out) / max(n_hits, 1)}  # fmt: skip
+
+
+def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
+    """What lower-precision poses would store: the first `docs` documents' positions of
+    database `path` (shard 0), zstd level 1 as bundles are, as stored (float32) and as
+    offsets from the root joint in float16 or in int16 millimetres (root kept in float32);
+    bytes per frame and the largest error, metres."""
+    import zstandard
+    from mocap_retrieval.indexer import _storage
+
+    files = sorted((path / "shard-0/docs").glob("*.pos"))[:docs]
+    zc = zstandard.ZstdCompressor(level=1)
+    size = {"float32 (stored)": 0, "float16 offsets + float32 root": 0,
+            "int16 mm offsets + float32 root": 0}  # fmt: skip
+    err = dict.fromkeys(size, 0.0)
+    frames = joints = 0
+    for f in files:
+        p = _storage.read_bundle(f)["positions"]
+        frames, joints = frames + p.shape[0], p.shape[1]
+        root = p[:, :1]
+        off = p - root
+        half = off.astype(np.float16)
+        mm = np.round(off * 1000).astype(np.int16)
+        r = len(zc.compress(root.tobytes()))
+        size["float32 (stored)"] += len(zc.compress(p.tobytes()))
+        size["float16 offsets + float32 root"] += len(zc.compress(half.tobytes())) + r
+        size["int16 mm offsets + float32 root"] += len(zc.compress(mm.tobytes())) + r
+        e16 = float(np.abs(half - off).max())
+        emm = float(np.abs(mm / 1000 - off).max())
+        err["float16 offsets + float32 root"] = max(err["float16 offsets + float32 root"], e16)
+        err["int16 mm offsets + float32 root"] = max(err["int16 mm offsets + float32 root"], emm)
+    return [{"storage": k, "B_per_frame": v / max(frames, 1), "max_error_m": err[k],
+             "frames": frames, "joints": joints} for k, v in size.items()]  # fmt: skip
 
 
 def _vm_hwm_mb(pid: int) -> float:
@@ -430,20 +552,53 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-service", action="store_true", help="embedded queries only")
     p.add_argument("--no-positions", action="store_true", help="store bits only")
+    p.add_argument(
+        "--layouts", default="1,2,4", help="shard counts built and served (1 is always built)"
+    )
+    p.add_argument(
+        "--in-memory-build",
+        action="store_true",
+        help="the old build: segments in memory until the snapshot (no Database.bulk)",
+    )
     p.add_argument("--workdir", type=Path, help="where the databases go (default: a temp dir)")
     p.add_argument("--keep", action="store_true", help="keep the databases")
+    p.add_argument(
+        "--name", default="scale", help="results/NAME.json (e.g. scale-100M for a run of its own)"
+    )
     p.add_argument("--phase", choices=("build", "query", "service"), help=argparse.SUPPRESS)
     p.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--size", type=float, help=argparse.SUPPRESS)
     p.add_argument("--shards", type=int, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--pose-precision",
+        type=Path,
+        metavar="DB",
+        help="only: poses of DB stored at lower precision (results/scale-poses.json)",
+    )
+    p.add_argument(
+        "--topk-probe",
+        type=Path,
+        metavar="DB",
+        help="only: could the ranked queries stop at their top 100 on DB "
+        "(`topk_probe`; results/scale-topk.json)",
+    )
     args = p.parse_args(argv)
     if args.phase is not None:
         return _run_phase(args)
+    if args.topk_probe is not None:
+        return _topk_main(args.topk_probe)
+    if args.pose_precision is not None:
+        from ._report import report
+
+        report("scale-poses", pose_precision(args.pose_precision),
+               title="poses at lower precision", meta={})  # fmt: skip
+        return 0
     if not (DATA / "inventory.csv").is_file():
         print(f"bench scale: the real data is absent ({DATA}); set MOCAP_SHARED_DATA",
               file=sys.stderr)  # fmt: skip
         return 2
     sizes = [0.15] if args.quick else [float(s) for s in args.sizes.split(",") if s.strip()]
+    layouts = _layouts(args.layouts)
     root = args.workdir or Path(tempfile.mkdtemp(prefix="mocap-bench-scale-"))
     rows: list[dict[str, Any]] = []
     raw: dict[str, Any] = {}
@@ -459,14 +614,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             common = ["--workdir", str(work), "--repeats", str(args.repeats)]
             t0 = time.perf_counter()
             b = _child("build", out, *common, "--size", str(size), "--workers",
-                       str(args.workers), "--seed", str(args.seed),
+                       str(args.workers), "--seed", str(args.seed), "--layouts", args.layouts,
+                       *(["--in-memory-build"] if args.in_memory_build else []),
                        *(["--no-positions"] if args.no_positions else []))  # fmt: skip
             print(f"[scale] {size:g}M: built {b['frames']} frames in "
                   f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)  # fmt: skip
             q = _child("query", out, *common)
             svc = {}
             if not args.no_service:
-                for n in SHARD_COUNTS:
+                for n in layouts:
                     svc[n] = _child("service", out, *common, "--shards", str(n))
             print(f"[scale] {size:g}M done at {time.perf_counter() - t_all:.0f} s",
                   file=sys.stderr)  # fmt: skip
@@ -485,6 +641,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "queries": [name for name, _ in examples(DATA)],
         "doc_frames": DOC_FRAMES,
         "positions_stored": not args.no_positions,
+        "layouts": list(layouts),
+        "bulk_build": not args.in_memory_build,
         "exponents": fits,
         "seconds": time.perf_counter() - t_all,
         # the machine is shared: a load above its cores slows every figure alike
@@ -507,7 +665,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     from ._report import report
 
-    report("scale", rows, title="scale: ingest, size, latency vs frames", meta=meta)
+    report(args.name, rows, title="scale: ingest, size, latency vs frames", meta=meta)
     for mode, fit in fits.items():
         text = ", ".join(f"{k} {v:.2f}" for k, v in fit.items() if v is not None)
         if text:
@@ -515,10 +673,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _topk_main(path: Path) -> int:
+    from mocap_retrieval.indexer.database import Database
+
+    from ._report import report
+
+    load = os.getloadavg()
+    with Database.open(path) as db:
+        frames = sum(d.frames for d in db.documents())
+        probe = topk_probe(db, examples(DATA))
+    meta = {"db": str(path), "frames": frames, "k": probe["k"], "hits": probe["hits"],
+            "skippable_fraction": probe["skippable_fraction"],
+            "loadavg_1_5_15": {"before": load, "after": os.getloadavg()}}  # fmt: skip
+    report("scale-topk", probe["queries"], title="top-k early stop: skippable hits", meta=meta)
+    return 0
+
+
+def _layouts(text: str) -> tuple[int, ...]:
+    return tuple(sorted({1, *(int(n) for n in text.split(",") if n.strip())}))
+
+
 def _run_phase(args: argparse.Namespace) -> int:
     work: Path = args.workdir
     if args.phase == "build":
-        result = _phase_build(args.size, work, args.workers, args.seed, not args.no_positions)
+        result = _phase_build(
+            args.size,
+            work,
+            args.workers,
+            args.seed,
+            not args.no_positions,
+            _layouts(args.layouts),
+            not args.in_memory_build,
+        )
     elif args.phase == "query":
         result = _phase_query(work, args.repeats)
     else:

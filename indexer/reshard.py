@@ -12,6 +12,15 @@ Document ids are content digests, so they do not change; nor do hits.
 
 The caller holds the database's writer lock for the whole run (a served database is stopped
 first: stop, reshard, serve).
+
+Memory does not grow with the database: the old shards are opened without their indexes
+(``lazy``), and the new ones are built in bulk (`Shard.begin_bulk`: segments spilled to disk,
+the snapshot streamed), so a reshard holds one document at a time and the catalogue.
+
+Durability: no file of the new layout is live before the switch, so documents are copied in
+groups (`Shard.begin_group`: files fsynced together by a few threads, rows committed in one
+transaction per shard every `_GROUP_DOCS` documents), not one fsync'd transaction each; every
+file and row is on disk before the manifest names the layout.
 """
 
 from __future__ import annotations
@@ -19,15 +28,20 @@ from __future__ import annotations
 import math
 import secrets
 import shutil
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ._storage import CorruptBundleError, GroupSync
 from .database import Database, DatabaseError, read_manifest, shard_dir, write_manifest
 from .identity import shard_of
 from .shard import PreparedDocument, Shard
 
 __all__ = ["reshard"]
+
+#: Documents a new shard commits at once.
+_GROUP_DOCS = 64
 
 
 def reshard(
@@ -55,7 +69,7 @@ def reshard(
     path = Path(path)
     if not 1 <= n_shards <= 1024:
         raise DatabaseError(f"a database has 1 to 1024 shards, not {n_shards}")
-    with Database.open(path, write=True, holder="mocap reshard") as db:
+    with Database.open(path, write=True, holder="mocap reshard", lazy=True) as db:
         before = len(db.shards)
         old_layout = str(read_manifest(path).get("layout", ""))
         keep = {path / old_layout} if old_layout else set()
@@ -69,10 +83,21 @@ def reshard(
             Shard.create(shard_dir(path, k, layout), db.feature_set) for k in range(n_shards)
         ]
         docs = db.documents()
+        sync = GroupSync()
         try:
+            for t in targets:
+                t.begin_bulk()
+                t.begin_group(sync)
+            skipped = 0
             for i, d in enumerate(docs):
                 src = db.shard_for(d.doc)
-                positions, joints = src.positions(d.doc)
+                try:
+                    bits = src.bits(d.doc)
+                except CorruptBundleError as exc:  # as opening the shard eagerly did
+                    warnings.warn(f"skipping document {d.doc} ({d.path}): {exc}", stacklevel=2)
+                    skipped += 1
+                    continue
+                positions, joints, skeleton = src.poses(d.doc)
                 targets[shard_of(d.doc, n_shards)].add_prepared(
                     PreparedDocument(
                         path=d.path,
@@ -82,20 +107,25 @@ def reshard(
                         format=d.format,
                         fps=d.fps,
                         hl=math.nan if d.hl is None else d.hl,
-                        bits=src.bits(d.doc),
+                        bits=bits,
                         positions=positions,
                         joint_names=joints,
                         options=d.options,
                         added=d.added,
-                        skeleton=src.skeleton(d.doc),
+                        skeleton=skeleton,
                     )
                 )
-                _copy_labels(src, targets[shard_of(d.doc, n_shards)], d.doc)
+                dst = targets[shard_of(d.doc, n_shards)]
+                _copy_labels(src, dst, d.doc)
+                if dst.uncommitted >= _GROUP_DOCS:
+                    dst.commit_group()
                 if progress is not None:
                     progress(i + 1, len(docs))
             for t in targets:
-                t.save_snapshot()
+                t.commit_group(end=True)  # every file fsynced, every row committed
+                t.end_bulk()  # the snapshot, from the spilled segments
         finally:
+            sync.close()
             for t in targets:
                 t.close()
         write_manifest(path, n_shards, db.feature_set, layout)  # the commit point
@@ -104,7 +134,7 @@ def reshard(
         shutil.rmtree(folder, ignore_errors=True)
     if old_layout:
         shutil.rmtree(path / old_layout, ignore_errors=True)
-    return {"documents": len(docs), "shards_before": before, "shards_after": n_shards}
+    return {"documents": len(docs) - skipped, "shards_before": before, "shards_after": n_shards}
 
 
 def _copy_labels(src: Shard, dst: Shard, doc: str) -> None:
