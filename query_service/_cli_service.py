@@ -75,6 +75,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print the address as JSON")
     p.add_argument("--tls-cert", type=Path, help="PEM certificate chain: serve TLS")
     p.add_argument("--tls-key", type=Path, help="PEM private key of --tls-cert")
+    p.add_argument("--in-process-shards", action="store_true",
+                   help="serve the local shards in this process (threads), not as child "
+                        "processes (the config's in_process_shards)")  # fmt: skip
     p.set_defaults(func=cmd_serve)
 
     d = subparsers.add_parser(
@@ -261,12 +264,15 @@ class Running:
     """A started service: local shard processes plus the in-process query server.
 
     Every local shard loads the same feature-set definition as the front door (written to
-    a private temporary file), with the config's example and ingest limits.
+    a private temporary file), with the config's example and ingest limits. With the config's
+    ``in_process_shards`` the local shards are opened in this process instead
+    (`_inprocess.InProcessShard`: same feature set, same limits) and no child is started.
     """
 
     def __init__(self, cfg: Any, listen: str | None = None, feature_set: Any = None) -> None:
         from mocap_retrieval.indexer.feature_set import load_feature_set
 
+        from ._inprocess import IN_PROCESS, InProcessShard
         from ._local import LocalShards
         from .server import Deps, create_server
 
@@ -275,14 +281,25 @@ class Running:
         definition = Path(self._tmp.name) / "feature_set.json"
         definition.write_text(json.dumps(fs.to_dict()), encoding="utf-8")
         local = [(s.name, s.path) for s in cfg.shards if s.path is not None]
+        self.in_process: dict[str, InProcessShard] = {}
         if local:
             # compile the query kernels once, here, into numba's on-disk cache: the local shards
             # then load them (each warms up too) instead of all compiling them at once; skipped
-            # when an earlier warm-up left them there (a restart)
+            # when an earlier warm-up left them there (a restart). Shards served in this
+            # process need them loaded here, so then it always runs (from the cache: fast).
             from mocap_retrieval.indexer._warmup import kernels_cached, warm_up
 
-            if not kernels_cached():
+            if cfg.in_process_shards or not kernels_cached():
                 warm_up(fs)
+        if cfg.in_process_shards:
+            try:
+                for name, path in local:
+                    self.in_process[name] = InProcessShard(name, path, fs, cfg.limits)
+            except BaseException:
+                self._close_in_process()
+                self._tmp.cleanup()
+                raise
+            local = []
         lim = cfg.limits
         extra = ["--feature-set", str(definition),
                  "--max-example-frames", str(lim.max_example_frames),
@@ -292,7 +309,7 @@ class Running:
         self.local = LocalShards(local, token=cfg.shard_token, extra_args=extra)
         self.local.start()
         try:
-            local_addr = dict(self.local.addresses)
+            local_addr = dict(self.local.addresses) | dict.fromkeys(self.in_process, IN_PROCESS)
             shards = [(s.name, s.address or local_addr[s.name]) for s in cfg.shards]
             remote_tls = {
                 s.name: (s.tls_ca, s.tls_server_name) for s in cfg.shards if s.tls_ca is not None
@@ -309,20 +326,27 @@ class Running:
                 tls=cfg.tls,
                 shard_tls=remote_tls,
                 transport=cfg.transport,
+                local=self.in_process,
             )
             address = listen or cfg.listen
             self.server, self.port = create_server(address, deps)
             self.server.start()
         except BaseException:
             self.local.stop()
+            self._close_in_process()
             self._tmp.cleanup()
             raise
         self.shards = shards
         self.address = f"{address.rsplit(':', 1)[0]}:{self.port}"
 
+    def _close_in_process(self) -> None:
+        for shard in self.in_process.values():
+            shard.close()
+
     def stop(self) -> None:
         self.server.stop(grace=2.0).wait()
         self.local.stop()
+        self._close_in_process()  # after the server: no call is running on them
         self._tmp.cleanup()
 
     def __enter__(self) -> Running:
@@ -346,6 +370,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 raise ValueError(f"TLS file {f} does not exist")
         client_ca = cfg.tls.client_ca if cfg.tls is not None else None
         cfg.tls = Tls(cert=args.tls_cert, key=args.tls_key, client_ca=client_ca)
+    if args.in_process_shards:
+        cfg.in_process_shards = True
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -31,11 +31,10 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Hashable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import grpc
 from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.shard.v1 import shard_pb2 as spb
@@ -120,11 +119,16 @@ class Frontdoor:
         resolved: QuerySpec | TemplateQuery
         if learned is not None:
             resolved = parse_learned(learned, fs, limits=limits)
-            shard_req = rpc.learned_to_proto(learned, spb.SearchShardRequest)
+
+            def shard_req() -> Any:
+                return rpc.learned_to_proto(learned, spb.SearchShardRequest)
         else:
             qs = parse_spec(rpc.spec_from_proto(req), fs, limits=limits)
             resolved = resolve_examples(qs, lambda ex: self.resolve_example(ex, remaining))
-            shard_req = rpc.query_spec_to_proto(resolved, spb.SearchShardRequest)
+
+            def shard_req() -> Any:
+                return rpc.query_spec_to_proto(resolved, spb.SearchShardRequest)
+
         t1 = time.perf_counter()
         given = req.shard_timeout_s
         # inf, NaN, 0 or negative: the configured timeout (an unbounded one made every shard
@@ -134,9 +138,14 @@ class Frontdoor:
             timeout = max(0.01, min(timeout, remaining - 0.05))
         results, missing = [], []
         matrices: Any = ()  # the first answering shard's messages (every shard's are the same)
-        for r in self.pool.scatter("SearchShard", shard_req, timeout):
+        shard_of_hit: dict[int, str] = {}  # an in-process shard's hits, by id: their shard
+        for r in self.pool.search(resolved, shard_req, timeout):
             if r.error is not None:
                 missing.append(r.name)
+            elif isinstance(r.response, QueryResult):  # an in-process shard's: no messages
+                results.append(r.response)
+                shard_of_hit.update((id(h), r.name) for h in r.response.hits)
+                matrices = matrices or [rpc.matrix_message(m) for m in r.response.matrices]
             else:
                 results.append(rpc.result_from_proto(r.response, matrices=False))
                 matrices = matrices or r.response.query_matrices
@@ -148,9 +157,13 @@ class Frontdoor:
             raise MocapError(f"shards {', '.join(missing)} did not answer in time",
                              reason="SHARD_UNAVAILABLE", shards=",".join(missing))  # fmt: skip
         merged = merge_results(results, resolved, missing)
+        hits = merged.hits
+        if shard_of_hit:  # the kept hits name their shard, as a shard process's do
+            hits = tuple(replace(h, shard=shard_of_hit[id(h)]) if id(h) in shard_of_hit else h
+                         for h in hits)  # fmt: skip
         t2 = time.perf_counter()
         timings = {"example": (t1 - t0) * 1e3, **merged.timings_ms, "total": (t2 - t0) * 1e3}
-        out = QueryResult(merged.hits, merged.total_hits, (), timings, merged.missing_shards)
+        out = QueryResult(hits, merged.total_hits, (), timings, merged.missing_shards)
         resp = rpc.result_to_proto(out, qpb.SearchMotionsResponse)
         resp.query_matrices.extend(matrices)  # copied, not parsed and rebuilt
         return resp
@@ -303,13 +316,7 @@ class Frontdoor:
 
         # ingest is bounded by the file, not by the search deadline
         timeout = max(60.0, remaining or 0.0)
-        try:
-            resp = self.pool.stubs[shard].IngestFile(
-                stream(), timeout=timeout, metadata=self.pool.metadata
-            )
-        except grpc.RpcError as err:
-            raise self.pool.translate(shard, err) from None
-        result = resp.result
+        result = self.pool.ingest(shard, stream(), timeout).result
         if result.document.doc and result.document.doc != doc:
             log.error("shard %s stored %s as %s, not %s: its identity rule differs",
                       self.pool.names[shard], header.path, result.document.doc, doc)  # fmt: skip
@@ -381,13 +388,8 @@ class Frontdoor:
             end_frame=req.end_frame,
             chunk_frames=req.chunk_frames,
         )
-        try:
-            for part in self.pool.stubs[shard].StreamPoses(
-                sreq, timeout=max(30.0, remaining or 0.0), metadata=self.pool.metadata
-            ):
-                yield qpb.StreamPosesResponse(poses=part.poses)
-        except grpc.RpcError as err:
-            raise self.pool.translate(shard, err) from None
+        for part in self.pool.stream(shard, "StreamPoses", sreq, max(30.0, remaining or 0.0)):
+            yield qpb.StreamPosesResponse(poses=part.poses)
 
     def list(self, req: qpb.ListMotionsRequest, remaining: float | None) -> Any:
         if req.page_size < 0:

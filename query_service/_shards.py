@@ -10,14 +10,21 @@ Errors that are the client's fault (INVALID_ARGUMENT, RESOURCE_EXHAUSTED, NOT_FO
 FAILED_PRECONDITION) are not a missing shard: they are re-raised as the shard's own error
 (`rpc.RemoteError`: its reason, message and metadata), so the client sees them unchanged;
 any other failure is ``SHARD_UNAVAILABLE``.
+
+A shard may instead be served in this process (`_inprocess.InProcessShard`, the service's
+``in_process_shards``): the pool then calls it directly, on the same worker threads and under
+the same deadline (an answer that comes after it is a missing shard, as a late gRPC answer
+is); its search (`ShardPool.search`) takes the resolved query and gives a `QueryResult`, no
+message built. Remote and in-process shards may be mixed in one pool.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +34,10 @@ from mocap.shard.v1 import shard_pb2 as spb
 from mocap.shard.v1 import shard_pb2_grpc
 from mocap_retrieval.indexer.errors import MocapError
 from mocap_retrieval.indexer.rpc import RemoteError, call_metadata, client_channel
+from mocap_retrieval.indexer.spec import QuerySpec
+from mocap_retrieval.indexer.template_query import TemplateQuery
+
+from ._inprocess import IN_PROCESS, InProcessShard
 
 __all__ = ["CLIENT_FAULTS", "ShardPool", "ShardReply"]
 
@@ -68,6 +79,8 @@ class ShardPool:
     max_message_bytes : int
     tls : mapping of shard name to (CA PEM path, server name or None)
         Shards reached over TLS, trusting that CA; the others over plaintext (loopback).
+    local : mapping of shard name to InProcessShard
+        Shards served in this process (their address in `shards` is not used).
     """
 
     def __init__(
@@ -76,6 +89,7 @@ class ShardPool:
         token: str | None = None,
         max_message_bytes: int = 64 << 20,
         tls: Mapping[str, tuple[Path, str | None]] | None = None,
+        local: Mapping[str, InProcessShard] | None = None,
     ) -> None:
         opts = [
             ("grpc.max_receive_message_length", max_message_bytes),
@@ -84,21 +98,28 @@ class ShardPool:
             ("grpc.initial_reconnect_backoff_ms", 100),
             ("grpc.max_reconnect_backoff_ms", 1000),
         ]
+        local = dict(local or {})
         self.names = [n for n, _ in shards]
-        self.addresses = [a for _, a in shards]
+        #: the shard served in this process, by index (None: a gRPC shard)
+        self.local: list[InProcessShard | None] = [local.get(n) for n in self.names]
+        self.addresses = [IN_PROCESS if local.get(n) else a for n, a in shards]
         tls = dict(tls or {})
-        unknown = set(tls) - set(self.names)
-        if unknown:
-            raise ValueError(f"TLS given for unknown shards {sorted(unknown)}")
-        self._channels = []
+        for what, given in (("TLS", tls), ("in-process", local)):
+            unknown = set(given) - set(self.names)
+            if unknown:
+                raise ValueError(f"{what} given for unknown shards {sorted(unknown)}")
+        self._channels: list[grpc.Channel | None] = []
         for name, address in shards:
+            if name in local:
+                self._channels.append(None)
+                continue
             ca, server_name = tls.get(name, (None, None))
             try:
                 channel = client_channel(address, opts, ca=ca, server_name=server_name)
             except ValueError as exc:
                 raise ValueError(f"shard {name!r}: {exc}") from None
             self._channels.append(channel)
-        self.stubs = [shard_pb2_grpc.ShardStub(c) for c in self._channels]
+        self.stubs = [None if c is None else shard_pb2_grpc.ShardStub(c) for c in self._channels]
         self.metadata = call_metadata(token)
         # callables taking serialised requests, per (shard, method), made on first use
         self._raw: dict[tuple[int, str], Any] = {}
@@ -107,12 +128,13 @@ class ShardPool:
                                            thread_name_prefix="scatter")  # fmt: skip
 
     def __len__(self) -> int:
-        return len(self.stubs)
+        return len(self.names)
 
     def close(self) -> None:
         self._workers.shutdown(wait=False, cancel_futures=True)
         for c in self._channels:
-            c.close()
+            if c is not None:
+                c.close()
 
     def _raw_call(self, index: int, method: str) -> Any:
         """Shard `index`'s unary `method`, taking the request already serialised."""
@@ -120,7 +142,9 @@ class ShardPool:
         fn = self._raw.get(key)
         if fn is None:
             response = getattr(spb, f"{method}Response")
-            fn = self._channels[index].unary_unary(
+            channel = self._channels[index]
+            assert channel is not None, "an in-process shard has no channel"
+            fn = channel.unary_unary(
                 f"/{_SERVICE}/{method}",
                 request_serializer=None,  # bytes pass through
                 response_deserializer=response.FromString,
@@ -130,9 +154,37 @@ class ShardPool:
 
     def call(self, index: int, method: str, request: Any, timeout: float) -> Any:
         """One shard's unary `method`; a failure raises `MocapError` (see module doc)."""
+        shard = self.local[index]
+        if shard is not None:
+            return shard.call(method, request, timeout)
         try:
             return getattr(self.stubs[index], method)(
                 request, timeout=timeout, metadata=self.metadata
+            )
+        except grpc.RpcError as err:
+            raise self.translate(index, err) from None
+
+    def stream(self, index: int, method: str, request: Any, timeout: float) -> Iterator[Any]:
+        """One shard's server-streaming `method`, message by message (errors as `call`)."""
+        shard = self.local[index]
+        if shard is not None:
+            yield from shard.stream(method, request, timeout)
+            return
+        try:
+            yield from getattr(self.stubs[index], method)(
+                request, timeout=timeout, metadata=self.metadata
+            )
+        except grpc.RpcError as err:
+            raise self.translate(index, err) from None
+
+    def ingest(self, index: int, parts: Iterator[Any], timeout: float) -> Any:
+        """One shard's ``IngestFile`` of the request messages `parts` (errors as `call`)."""
+        shard = self.local[index]
+        if shard is not None:
+            return shard.call("IngestFile", parts, timeout)
+        try:
+            return self.stubs[index].IngestFile(  # type: ignore[union-attr]
+                parts, timeout=timeout, metadata=self.metadata
             )
         except grpc.RpcError as err:
             raise self.translate(index, err) from None
@@ -165,31 +217,79 @@ class ShardPool:
         MocapError
             When a shard answers with a client fault (the first one in shard order).
         """
-        which = list(range(len(self.stubs))) if indexes is None else list(indexes)
-        shared = None if callable(request) else request.SerializeToString()
+        which = list(range(len(self.names))) if indexes is None else list(indexes)
+        remote = any(self.local[i] is None for i in which)
+        shared = None if callable(request) or not remote else request.SerializeToString()
 
+        def one(i: int, left: float) -> Any:
+            shard = self.local[i]
+            if shard is not None:
+                return shard.call(method, request(i) if callable(request) else request, left)
+            payload = request(i).SerializeToString() if callable(request) else shared
+            return self._raw_call(i, method)(payload, timeout=left, metadata=self.metadata)
+
+        return self._gather(which, one, timeout)
+
+    def search(
+        self,
+        qs: QuerySpec | TemplateQuery,
+        request: Callable[[], Any],
+        timeout: float,
+    ) -> list[ShardReply]:
+        """``SearchShard`` on every shard: an in-process shard's `ShardReply.response` is its
+        `QueryResult` (searched on `qs` itself), a gRPC shard's its ``SearchShardResponse``
+        (of `request()`, built and serialised once, only when a gRPC shard is asked)."""
+        payload = request().SerializeToString() if any(s is None for s in self.local) else b""
+
+        def one(i: int, left: float) -> Any:
+            shard = self.local[i]
+            if shard is not None:
+                return shard.search(qs)
+            return self._raw_call(i, "SearchShard")(payload, timeout=left, metadata=self.metadata)
+
+        return self._gather(list(range(len(self.names))), one, timeout)
+
+    def _gather(
+        self, which: list[int], one: Callable[[int, float], Any], timeout: float
+    ) -> list[ShardReply]:
+        """`one(i, seconds_left)` for every shard `i` of `which` in parallel (see `scatter`)."""
         deadline = time.monotonic() + timeout  # a call queued for a thread keeps the deadline
 
-        def one(i: int) -> Any:
-            payload = request(i).SerializeToString() if callable(request) else shared
-            left = max(0.001, deadline - time.monotonic())
-            return self._raw_call(i, method)(payload, timeout=left, metadata=self.metadata)
+        def run(i: int) -> Any:
+            return one(i, max(0.001, deadline - time.monotonic()))
 
         # every shard but the first on the pool; the first in this thread while they run
         futures: list[tuple[int, Future[Any] | None]] = [
-            (i, self._workers.submit(one, i) if k else None) for k, i in enumerate(which)
+            (i, self._workers.submit(run, i) if k else None) for k, i in enumerate(which)
         ]
         replies = []
         fault: MocapError | None = None
         for i, fut in futures:
             reply = ShardReply(i, self.names[i])
+            shard = self.local[i]
             try:
-                reply.response = one(i) if fut is None else fut.result()
+                if fut is None:
+                    reply.response = run(i)
+                else:
+                    # an in-process call has no deadline of its own: it is waited for as long
+                    # as a gRPC call would have been
+                    wait = None if shard is None else max(0.0, deadline - time.monotonic())
+                    reply.response = fut.result(timeout=wait)
+                if shard is not None and time.monotonic() > deadline:
+                    raise FutureTimeout  # answered too late: missing, as a gRPC call would be
             except grpc.RpcError as err:
                 translated = self.translate(i, err)
                 if translated.reason != "SHARD_UNAVAILABLE" and fault is None:
                     fault = translated
                 reply.error = translated.message
+            except FutureTimeout:
+                assert shard is not None
+                reply.response = None
+                reply.error = shard.unavailable("DEADLINE_EXCEEDED", "past the deadline").message
+            except MocapError as err:  # an in-process shard's, already as the wire gives it
+                if err.reason != "SHARD_UNAVAILABLE" and fault is None:
+                    fault = err
+                reply.error = err.message
             replies.append(reply)
         if fault is not None:
             raise fault

@@ -15,6 +15,8 @@
     max_connection_age_s = 1800.0   # close any connection this old (clients reconnect) ...
     max_connection_age_grace_s = 60.0  # ... after its running calls had this long
     handshake_timeout_s = 10.0      # close a connection that never completes its handshake
+    in_process_shards = false       # serve the local shards ("path") in this process, not
+                                    # as child processes (faster; a crash takes all down)
 
     [tokens]                        # bearer token = role (read | write | admin)
     "s3cret-reader" = "read"
@@ -74,7 +76,8 @@ __all__ = ["ServiceConfig", "ShardConfig", "load_config"]
 
 @dataclass(frozen=True)
 class ShardConfig:
-    """One shard: a remote ``address``, or a local database ``path`` served by a child process.
+    """One shard: a remote ``address``, or a local database ``path`` served by a child process
+    (or, with ``in_process_shards``, in the service's own process).
 
     A remote shard is reached over TLS when ``tls_ca`` (a PEM CA) is given; local shards
     listen on loopback and speak plaintext.
@@ -104,6 +107,8 @@ class ServiceConfig:
     feature_set: str | None = None
     #: keepalive, idle/age limits, stream bounds, default timeout (`rpc.Transport`)
     transport: Transport = field(default_factory=Transport)
+    #: serve the local shards in the service's process (threads), not as child processes
+    in_process_shards: bool = False
 
 
 def load_config(path: str | Path) -> ServiceConfig:
@@ -168,6 +173,9 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
     if not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
         raise ValueError(f"service.shard_timeout_s must be a finite number of seconds > 0, "
                          f"got {timeout!r}")  # fmt: skip
+    in_process = svc.pop("in_process_shards", False)
+    if not isinstance(in_process, bool):
+        raise ValueError(f"service.in_process_shards must be true or false, got {in_process!r}")
     tls = None
     if "tls" in data:
         t = data["tls"]
@@ -185,6 +193,7 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
         transport=transport,
         tls=tls,
         feature_set=_feature_set_name(svc.pop("feature_set", None), base),
+        in_process_shards=in_process,
     )
     if svc:
         raise ValueError(f"unknown [service] keys {sorted(svc)}")

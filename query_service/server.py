@@ -18,6 +18,7 @@ from mocap_retrieval.indexer.feature_set import FeatureSet
 from mocap_retrieval.indexer.rpc import Limits, ServerParts, Tls, Transport, build_server
 
 from ._frontdoor import Frontdoor
+from ._inprocess import InProcessShard
 from ._shards import ShardPool
 from .servicer import MotionSearchServicer
 
@@ -47,6 +48,8 @@ class Deps:
     shard_tls: dict[str, tuple[Path, str | None]] = field(default_factory=dict)
     #: keepalive, idle/age limits, stream bounds, the default timeout
     transport: Transport = field(default_factory=Transport)
+    #: shard name -> the shard served in this process (`_inprocess.InProcessShard`)
+    local: dict[str, InProcessShard] = field(default_factory=dict)
 
 
 def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
@@ -55,7 +58,7 @@ def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
 
     fs = deps.feature_set if deps.feature_set is not None else load_feature_set(None)
     pool = ShardPool(deps.shards, deps.shard_token, deps.limits.max_message_bytes,
-                     deps.shard_tls)  # fmt: skip
+                     deps.shard_tls, deps.local)  # fmt: skip
     fd = Frontdoor(
         pool=pool,
         feature_set=fs,

@@ -15,7 +15,8 @@ protobuf; the query service imports only the names exported here:
   `result_from_proto`, `result_to_proto`, `document_to_proto`, `document_from_proto`, and
   the array/example/matrix converters;
 - the shard server: `create_shard_server`, `ShardServicer`, `load_shard_feature_set` (run
-  it as ``python -m mocap_retrieval.indexer.rpc.shard_server``).
+  it as ``python -m mocap_retrieval.indexer.rpc.shard_server``), and `open_shard_store`
+  (how a shard is opened to be served, by that process or by the query service's own).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from ._guard import Transport, budget
 from ._profile import profiled
 from ._transport import *  # noqa: F403
 from .convert import *  # noqa: F403
-from .shard_servicer import ShardServicer, load_shard_feature_set
+from .shard_servicer import ShardServicer, load_shard_feature_set, open_shard_store
 from .shard_servicer import create_server as create_shard_server
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "budget",
     "create_shard_server",
     "load_shard_feature_set",
+    "open_shard_store",
     "profiled",
 ]
 __all__ += _transport.__all__

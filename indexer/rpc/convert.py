@@ -72,6 +72,7 @@ __all__ = [
     "learned_from_proto",
     "learned_to_proto",
     "matrix_from_proto",
+    "matrix_message",
     "matrix_text",
     "matrix_to_proto",
     "poses_from_proto",
@@ -535,7 +536,7 @@ _SENT: dict[int, tuple[Any, pb.QueryMatrix]] = {}
 _SENT_MAX = 256
 
 
-def _matrix_message(qm: Any) -> pb.QueryMatrix:
+def matrix_message(qm: Any) -> pb.QueryMatrix:
     """`matrix_to_proto`, remembered for the same matrix object (threads may race: the
     message made twice is the same message)."""
     hit = _SENT.get(id(qm))
@@ -596,7 +597,7 @@ def result_to_proto(result: QueryResult, message: type[_Req], shard: str = "") -
     resp: Any = message()
     resp.total_hits = result.total_hits
     resp.hits.extend(hit_to_proto(h, shard) for h in result.hits)
-    resp.query_matrices.extend(_matrix_message(m) for m in result.matrices)
+    resp.query_matrices.extend(matrix_message(m) for m in result.matrices)
     t = result.timings_ms
     resp.timings.retrieval_ms = float(t.get("retrieval", 0.0))
     resp.timings.ranking_ms = float(t.get("ranking", 0.0))

@@ -34,11 +34,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..database import WriterLock
-from ..shard_store import SERVER_LOCK, ShardStore
 from ._guard import Transport
 from ._transport import Limits, Tls
-from .shard_servicer import create_server, load_shard_feature_set
+from .shard_servicer import create_server, load_shard_feature_set, open_shard_store
 
 __all__ = ["main"]
 
@@ -73,10 +71,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         transport = Transport(default_timeout_s=args.default_timeout_s,
                               max_streams=args.max_streams)  # fmt: skip
         args.db.mkdir(parents=True, exist_ok=True)
-        lock = WriterLock(args.db, f"shard server {args.name}", lock_name=SERVER_LOCK,
-                          busy=_busy, remove=True)  # fmt: skip
         fs = load_shard_feature_set(args.db, args.feature_set)
-        store = ShardStore.open_or_create(args.db, fs)
+        store, lock = open_shard_store(args.db, args.name, fs)
     except (ValueError, OSError) as exc:
         print(f"{args.name}: cannot serve {args.db.name}: {exc}", file=sys.stderr)
         return 2
@@ -113,11 +109,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     store.close()
     lock.close()
     return 0
-
-
-def _busy(folder: str, holder: str) -> str:
-    return (f"shard folder {folder} is already served by {holder}; stop that server first "
-            "(a shard folder has one server)")  # fmt: skip
 
 
 #: Seconds an orphaned shard (its parent gone) may take to stop gracefully before it exits hard.

@@ -34,7 +34,13 @@ from ._transport import (
     handle_errors,
 )
 
-__all__ = ["SERVICE_NAME", "ShardServicer", "create_server", "load_shard_feature_set"]
+__all__ = [
+    "SERVICE_NAME",
+    "ShardServicer",
+    "create_server",
+    "load_shard_feature_set",
+    "open_shard_store",
+]
 
 SERVICE_NAME = spb.DESCRIPTOR.services_by_name["Shard"].full_name
 
@@ -229,3 +235,34 @@ def load_shard_feature_set(shard: Path, definition: str | None) -> FeatureSet:
     if is_database(shard.parent):
         return stored_feature_set(shard.parent)
     return load_feature_set(None)
+
+
+def _busy(folder: str, holder: str) -> str:
+    return (f"shard folder {folder} is already served by {holder}; stop that server first "
+            "(a shard folder has one server)")  # fmt: skip
+
+
+def open_shard_store(folder: Path, name: str, feature_set: FeatureSet) -> tuple[ShardStore, Any]:
+    """Open (or create) the shard `folder` for serving: its store and its server lock.
+
+    The one way a shard is opened to be served, by a shard server process and by a query
+    service that serves its local shards in its own process (``in_process_shards``): the
+    folder is locked with ``SHARD/server.lock`` (one server a folder, the refusal naming the
+    holder) before it is opened. Close the store, then the lock.
+
+    Raises
+    ------
+    ValueError, OSError
+        The folder is served already, or cannot be opened.
+    """
+    from ..database import WriterLock
+    from ..shard_store import SERVER_LOCK
+
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = WriterLock(folder, f"shard server {name}", lock_name=SERVER_LOCK, busy=_busy,
+                      remove=True)  # fmt: skip
+    try:
+        return ShardStore.open_or_create(folder, feature_set), lock
+    except BaseException:
+        lock.close()
+        raise
