@@ -15,6 +15,16 @@ door, every shard) spent per answered query over each load: unlike latency, it h
 with other jobs on the machine, so it is what shows where a query's time goes (with
 ``MOCAP_PROFILE``, `docs/service.md`).
 
+``--in-process-shards``: the service serves its 4 shards in its own process
+(``mocap serve --in-process-shards``) instead of 4 shard processes. ``--compare``: both
+modes, alternated back to back (process, in-process, then in-process, process, ... for
+`--rounds` pairs) on one database, each with a 1-client run (p50/p99) and a `--clients` run,
+the CPU per query of every process and the load average at each run's start; written to
+``results/service-inprocess.json`` (not ``service.json``). ``--doc-example``: the query's
+example is a stored document (0.5-1.6 s of the lowest-id document among the SPEC's first
+hits), as the red-team load; otherwise the path example is read (in a reader process) for
+every query.
+
 ``--hostile``: after the quiet run, the same load runs again while an attacker (`_hostile`)
 holds 40 unread ``StreamPoses`` streams, 5,000 idle TCP connections and a loop of searches
 with the largest example the service takes (``max_example_frames`` frames of poses). The
@@ -169,6 +179,70 @@ def _load(
     }
 
 
+def _doc_spec(folder: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    """`spec` with a document example: 0.5-1.6 s of the lowest-id document among its hits."""
+    from mocap_retrieval.indexer.database import Database
+
+    with Database.open(folder) as db:
+        hits = db.query(spec).hits
+    doc = min(h.doc for h in hits[:20])
+    return spec | {"example": {"doc": doc, "start_s": 0.5, "end_s": 1.6}}
+
+
+def _serve(folder: Path, in_process: bool) -> tuple[subprocess.Popen[str], str]:
+    """A started ``mocap serve`` of `folder` and its address."""
+    extra = ["--in-process-shards"] if in_process else []
+    cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(folder), "--json"]
+    proc = subprocess.Popen(cmd + extra, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if not line:
+        proc.wait(timeout=30)
+        raise SystemExit("mocap serve did not start")
+    return proc, str(json.loads(line)["address"])
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+
+
+def _compare(folder: Path, spec: dict[str, Any], args: argparse.Namespace, seconds: float,
+             meta: dict[str, Any]) -> int:  # fmt: skip
+    """``--compare``: process and in-process shards alternated (module docstring)."""
+    import os
+
+    runs, rows = [], []
+    order = [
+        m for r in range(args.rounds) for m in ((False, True) if r % 2 == 0 else (True, False))
+    ]
+    for k, in_process in enumerate(order):
+        mode = "in-process shards" if in_process else "shard processes"
+        load_avg = os.getloadavg()[0]
+        proc, address = _serve(folder, in_process)
+        try:
+            one = _load(address, spec, 1, args.seconds_one, proc.pid)
+            many = _load(address, spec, args.clients, seconds, proc.pid)
+        finally:
+            _stop(proc)
+        run = {"mode": mode, "round": k // 2 + 1, "load_1min": round(load_avg, 2),
+               "p50_ms": one["p50_ms"], "p99_ms": one["p99_ms"],
+               "qps_1": one["throughput_qps"], f"qps_{args.clients}": many["throughput_qps"],
+               f"p50_ms_{args.clients}": many["p50_ms"],
+               "cpu_ms_per_query_1": sum(one["cpu_ms_per_query"].values()),
+               f"cpu_ms_per_query_{args.clients}": sum(many["cpu_ms_per_query"].values()),
+               "errors": one["errors"] + many["errors"]}  # fmt: skip
+        rows.append(run)
+        runs.append(run | {"cpu_by_process_1": one["cpu_ms_per_query"],
+                           f"cpu_by_process_{args.clients}": many["cpu_ms_per_query"],
+                           "first_errors": one["first_errors"] + many["first_errors"]})  # fmt: skip
+        print(f"{mode}: " + json.dumps(runs[-1]), flush=True)
+    report("service-inprocess", rows,
+           title=f"shard processes vs in-process shards: {meta['frames']:,} frames in "
+                 f"{N_SHARDS} shards", meta=meta | {"runs": runs})  # fmt: skip
+    return 1 if any(r["errors"] for r in rows) else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mocap bench service", description=__doc__)
     p.add_argument("--quick", action="store_true", help="100k frames, 5 s")
@@ -176,6 +250,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float)
     p.add_argument("--frames", type=int)
     p.add_argument("--hostile", action="store_true", help="also run under attack")
+    p.add_argument("--in-process-shards", action="store_true",
+                   help="serve the shards in the service's process")  # fmt: skip
+    p.add_argument("--compare", action="store_true",
+                   help="shard processes vs in-process shards, alternated")  # fmt: skip
+    p.add_argument("--rounds", type=int, default=2, help="--compare: pairs of runs")
+    p.add_argument("--seconds-one", type=float, default=5.0,
+                   help="--compare: seconds of the 1-client run")  # fmt: skip
+    p.add_argument("--doc-example", action="store_true",
+                   help="a stored document as the example (the red-team load)")  # fmt: skip
     args = p.parse_args(argv)
     frames = args.frames or (100_000 if args.quick else 1_000_000)
     seconds = args.seconds or (5.0 if args.quick else 20.0)
@@ -183,25 +266,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
         folder = Path(tmp) / "svc"
         built = _build(folder, frames)
+        if args.doc_example:
+            spec = _doc_spec(folder, spec)
         embedded_ms, shards_ms = _in_process(folder, spec, repeat=5)
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(folder), "--json"],
-            stdout=subprocess.PIPE,
-            text=True,
-        )
+        if args.compare:
+            meta = {**built, "seconds": seconds, "seconds_one": args.seconds_one,
+                    "shards": N_SHARDS, "spec": spec, "clients": args.clients,
+                    "shard_search_in_one_process_ms": shards_ms}  # fmt: skip
+            return _compare(folder, spec, args, seconds, meta)
+        proc, address = _serve(folder, args.in_process_shards)
         try:
-            assert proc.stdout is not None
-            line = proc.stdout.readline()
-            if not line:
-                raise SystemExit("mocap serve did not start")
-            address = json.loads(line)["address"]
             with RssSampler(proc.pid) as rss:
                 load = _load(address, spec, args.clients, seconds, proc.pid)
                 with_one = _load(address, spec, 1, min(seconds, 3.0), proc.pid)
                 attacked = _attacked(address, spec, args.clients, seconds) if args.hostile else None
         finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(timeout=30)
+            _stop(proc)
+    where = "in-process shards" if args.in_process_shards else "4 shards"
     rows = [
         {"mode": "in-process Database.query x4 (reads example file)", "clients": 1,
          "requests": 5, "throughput_qps": 1e3 / embedded_ms, "p50_ms": embedded_ms,
@@ -209,12 +290,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         {"mode": "in-process shard search x4 (example bits)", "clients": 1, "requests": 5,
          "throughput_qps": 1e3 / shards_ms, "p50_ms": shards_ms, "p99_ms": shards_ms,
          "errors": 0},
-        {"mode": "gRPC, 4 shards, 1 client", "clients": 1,
+        {"mode": f"gRPC, {where}, 1 client", "clients": 1,
          **_shown(with_one)},
-        {"mode": f"gRPC, 4 shards, {args.clients} clients", "clients": args.clients,
+        {"mode": f"gRPC, {where}, {args.clients} clients", "clients": args.clients,
          **_shown(load)},
     ]  # fmt: skip
     meta = {**built, "seconds": seconds, "shards": N_SHARDS, "spec": spec,
+            "in_process_shards": args.in_process_shards,
             "first_errors": load["first_errors"],
             "cpu_ms_per_query": {"1 client": with_one["cpu_ms_per_query"],
                                  f"{args.clients} clients": load["cpu_ms_per_query"]}}  # fmt: skip
@@ -224,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     failed = load["errors"] != 0
     if attacked is not None:
         shown = {k: v for k, v in _shown(attacked).items() if k != "attack"}
-        mode = f"gRPC, 4 shards, {args.clients} clients, under attack"
+        mode = f"gRPC, {where}, {args.clients} clients, under attack"
         rows.append({"mode": mode, "clients": args.clients, **shown})
         peak = {k: v / 2**20 for k, v in rss.peak.items()}
         meta.update(attack=attacked["attack"], attacked_first_errors=attacked["first_errors"],
@@ -233,8 +315,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("peak RSS (MiB): " + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peak.items())))
         print("attack: " + json.dumps(attacked["attack"]))
         failed = failed or attacked["errors"] != 0
+    # service.json keeps its meaning (shard processes, path example); other runs are named
+    tags = [t for t, on in (("inprocess", args.in_process_shards), ("doc", args.doc_example))
+            if on]  # fmt: skip
     report(
-        "service",
+        "-".join(["service", *tags]) + ("-run" if tags else ""),
         rows,
         title=f"query service on loopback: {built['frames']:,} frames in {N_SHARDS} shards",
         meta=meta,

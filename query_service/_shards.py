@@ -21,6 +21,8 @@ message built. Remote and in-process shards may be mixed in one pool.
 from __future__ import annotations
 
 import logging
+import os
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -56,6 +58,11 @@ CLIENT_FAULTS = frozenset(
         grpc.StatusCode.OUT_OF_RANGE,
     }
 )
+
+
+#: In-process searches at once above which a search runs its shards one after another in
+#: its own thread instead of on the pool (measured: `bench/README.md`, service section).
+_FANOUT_MAX_INFLIGHT = int(os.environ.get("MOCAP_FANOUT_MAX_INFLIGHT", "2"))
 
 
 @dataclass
@@ -124,6 +131,8 @@ class ShardPool:
         # callables taking serialised requests, per (shard, method), made on first use
         self._raw: dict[tuple[int, str], Any] = {}
         # enough threads for every shard call of 16 concurrent searches; more queue briefly
+        self._inflight = 0  # searches running now (`search`)
+        self._inflight_lock = threading.Lock()
         self._workers = ThreadPoolExecutor(max_workers=16 * max(1, len(shards)),
                                            thread_name_prefix="scatter")  # fmt: skip
 
@@ -239,7 +248,8 @@ class ShardPool:
         """``SearchShard`` on every shard: an in-process shard's `ShardReply.response` is its
         `QueryResult` (searched on `qs` itself), a gRPC shard's its ``SearchShardResponse``
         (of `request()`, built and serialised once, only when a gRPC shard is asked)."""
-        payload = request().SerializeToString() if any(s is None for s in self.local) else b""
+        remote = any(s is None for s in self.local)
+        payload = request().SerializeToString() if remote else b""
 
         def one(i: int, left: float) -> Any:
             shard = self.local[i]
@@ -247,12 +257,25 @@ class ShardPool:
                 return shard.search(qs)
             return self._raw_call(i, "SearchShard")(payload, timeout=left, metadata=self.metadata)
 
-        return self._gather(list(range(len(self.names))), one, timeout)
+        with self._inflight_lock:
+            self._inflight += 1
+            busy = self._inflight > _FANOUT_MAX_INFLIGHT
+        try:
+            return self._gather(list(range(len(self.names))), one, timeout,
+                                serial=busy and not remote)  # fmt: skip
+        finally:
+            with self._inflight_lock:
+                self._inflight -= 1
 
     def _gather(
-        self, which: list[int], one: Callable[[int, float], Any], timeout: float
+        self,
+        which: list[int],
+        one: Callable[[int, float], Any],
+        timeout: float,
+        serial: bool = False,
     ) -> list[ShardReply]:
-        """`one(i, seconds_left)` for every shard `i` of `which` in parallel (see `scatter`)."""
+        """`one(i, seconds_left)` for every shard `i` of `which` in parallel (see `scatter`);
+        `serial`: one after another in this thread (in-process shards only)."""
         deadline = time.monotonic() + timeout  # a call queued for a thread keeps the deadline
 
         def run(i: int) -> Any:
@@ -260,7 +283,8 @@ class ShardPool:
 
         # every shard but the first on the pool; the first in this thread while they run
         futures: list[tuple[int, Future[Any] | None]] = [
-            (i, self._workers.submit(run, i) if k else None) for k, i in enumerate(which)
+            (i, self._workers.submit(run, i) if k and not serial else None)
+            for k, i in enumerate(which)
         ]
         replies = []
         fault: MocapError | None = None

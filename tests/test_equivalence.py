@@ -1,7 +1,8 @@
-"""One system: every SPEC gives the same hits, ids, costs and error reasons in four places.
+"""One system: every SPEC gives the same hits, ids, costs and error reasons in five places.
 
 The places: the embedded database (1 shard), the query service over a 1-shard database, the
-query service over a 3-shard database built from the same files, and the viewer's backend
+query service over a 3-shard database built from the same files (with shard processes, and
+with the shards in the service's process: ``--in-process-shards``), and the viewer's backend
 (its own files, indexed into a temporary database). The services are real ``mocap serve``
 processes with real shard processes. Valid SPECs cover leaves, merge, intersect, ranking,
 ``max_cost``, ``collapse``, ``labels`` and every example kind (path, path with its skeleton,
@@ -146,7 +147,9 @@ def places(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
     tmp = tmp_path_factory.mktemp("equivalence")
     mocap("index", str(tmp / "db1"), *map(str, FILES), "--json")
     mocap("index", str(tmp / "db3"), *map(str, FILES), "--shards", "3", "--json")
-    served = [Served(tmp / "db1", None), Served(tmp / "db3", 3)]
+    shutil.copytree(tmp / "db3", tmp / "db3-in-process")  # a folder has one server
+    served = [Served(tmp / "db1", None), Served(tmp / "db3", 3),
+              Served(tmp / "db3-in-process", 3, ["--in-process-shards"])]  # fmt: skip
     clients = [Client(s.address, timeout_s=60.0) for s in served]
     db = Database.open(tmp / "db1")
     viewer = FileBackend([str(f) for f in FILES])
@@ -165,6 +168,7 @@ def places(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
                 "embedded": lambda spec: db.query(spec).to_json(),
                 "service_1_shard": service(clients[0]),
                 "service_3_shards": service(clients[1]),
+                "service_3_in_process_shards": service(clients[2]),
                 "viewer": viewer.run_query,
             },
             "tmp": tmp,
@@ -189,7 +193,7 @@ def _examples(db: Database) -> tuple[str, PosesExample, BitsExample, BitsExample
     return doc, poses, bits, elsewhere
 
 
-def test_every_valid_spec_agrees_in_four_places(places: dict[str, Any]) -> None:
+def test_every_valid_spec_agrees_in_five_places(places: dict[str, Any]) -> None:
     doc, poses, bits, _ = _examples(places["db"])
     specs = _valid_specs(doc, poses, bits)
     disagreements = []
@@ -212,7 +216,7 @@ def test_costs_are_ordered_and_ids_are_content_digests(places: dict[str, Any]) -
     assert all(len(h["doc"]) == 16 and int(h["doc"], 16) >= 0 for h in out["hits"])
 
 
-def test_every_invalid_spec_gives_the_same_reason_in_four_places(places: dict[str, Any]) -> None:
+def test_every_invalid_spec_gives_the_same_reason_in_five_places(places: dict[str, Any]) -> None:
     *_, elsewhere = _examples(places["db"])
     wrong = []
     for name, (spec, reason) in _invalid_specs(elsewhere).items():
