@@ -13,9 +13,10 @@ database of version 0.1 is refused with the message that says to ``mocap migrate
 
 ``--config FILE`` (every key with its default: ``docs/service.md``) adds tokens, limits,
 roots and TLS, and may list its own ``[[shards]]`` (local ``path`` or remote ``address``).
-The command starts the local shards as child processes, the query service in this process,
-prints the address it listens on (``--json``: ``{"address", "shards"}``) and serves until
-SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a ``listen``
+The command starts the local shards as child processes (with ``--in-process-shards`` or the
+config's ``in_process_shards``: opens them in this process, `_inprocess`), the query service
+in this process, prints the address it listens on (``--json``: ``{"address", "shards"}``) and
+serves until SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a ``listen``
 in the config it takes a free loopback port.
 
 TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the

@@ -31,7 +31,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Hashable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -157,14 +157,12 @@ class Frontdoor:
             raise MocapError(f"shards {', '.join(missing)} did not answer in time",
                              reason="SHARD_UNAVAILABLE", shards=",".join(missing))  # fmt: skip
         merged = merge_results(results, resolved, missing)
-        hits = merged.hits
-        if shard_of_hit:  # the kept hits name their shard, as a shard process's do
-            hits = tuple(replace(h, shard=shard_of_hit[id(h)]) if id(h) in shard_of_hit else h
-                         for h in hits)  # fmt: skip
         t2 = time.perf_counter()
         timings = {"example": (t1 - t0) * 1e3, **merged.timings_ms, "total": (t2 - t0) * 1e3}
-        out = QueryResult(hits, merged.total_hits, (), timings, merged.missing_shards)
+        out = QueryResult((), merged.total_hits, (), timings, merged.missing_shards)
         resp = rpc.result_to_proto(out, qpb.SearchMotionsResponse)
+        # the hits name their shard, as a shard process's do (an in-process shard's by id)
+        resp.hits.extend(rpc.hit_to_proto(h, shard_of_hit.get(id(h), "")) for h in merged.hits)
         resp.query_matrices.extend(matrices)  # copied, not parsed and rebuilt
         return resp
 
