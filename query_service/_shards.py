@@ -293,6 +293,8 @@ class ShardPool:
             shard = self.local[i]
             try:
                 if fut is None:
+                    if shard is not None and time.monotonic() > deadline:
+                        raise FutureTimeout  # not started: its answer would come too late
                     reply.response = run(i)
                 else:
                     # an in-process call has no deadline of its own: it is waited for as long

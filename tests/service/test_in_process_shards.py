@@ -272,3 +272,36 @@ def test_in_process_and_remote_shards_mix(serve: Any, tmp_path: Path) -> None:
     finally:
         remote.terminate()
         remote.wait(timeout=30)
+
+
+def test_an_in_process_shard_past_the_deadline_is_missing(tmp_path: Path) -> None:
+    """As a gRPC shard past its deadline: named missing, with the same message; the service
+    floors a search's deadline at 10 ms, which the sample answers within, so the pool is
+    driven directly here."""
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.indexer.engine import resolve_examples
+    from mocap_retrieval.indexer.rpc import Limits
+    from mocap_retrieval.indexer.spec import parse_spec
+    from mocap_retrieval.query_service._inprocess import InProcessShard
+    from mocap_retrieval.query_service._shards import ShardPool
+
+    db = make_database(tmp_path / "db", 2, SAMPLE_FILES[:2])
+    with Database.open(db) as d:
+        fs = d.feature_set
+        qs = resolve_examples(parse_spec(JJ_SPEC, fs), d.example_bits)
+    local = {n: InProcessShard(n, db / n, fs, Limits()) for n in ("shard-0", "shard-1")}
+    pool = ShardPool([(n, "in-process") for n in local], local=local)
+    try:
+        late = pool.search(qs, lambda: None, timeout=1e-9)
+        assert [r.error for r in late] == [
+            f"shard {n} did not answer (DEADLINE_EXCEEDED); the service log has details"
+            for n in local
+        ]
+        assert all(r.response is None for r in late)
+        full = pool.search(qs, lambda: None, timeout=30.0)
+        assert all(r.error is None and r.response.hits is not None for r in full)
+        assert sum(len(r.response.hits) for r in full) > 0
+    finally:
+        pool.close()
+        for shard in local.values():
+            shard.close()
