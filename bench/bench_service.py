@@ -20,7 +20,8 @@ with other jobs on the machine, so it is what shows where a query's time goes (w
 modes, alternated back to back (process, in-process, then in-process, process, ... for
 `--rounds` pairs) on one database, each with a 1-client run (p50/p99) and a `--clients` run,
 the CPU per query of every process and the load average at each run's start; written to
-``results/service-inprocess.json`` (not ``service.json``). ``--doc-example``: the query's
+``results/service-inprocess.json`` with ``--doc-example``, else
+``results/service-inprocess-path.json`` (not ``service.json``). ``--doc-example``: the query's
 example is a stored document (0.5-1.6 s of the lowest-id document among the SPEC's first
 hits), as the red-team load; otherwise the path example is read (in a reader process) for
 every query.
@@ -237,7 +238,8 @@ def _compare(folder: Path, spec: dict[str, Any], args: argparse.Namespace, secon
                            f"cpu_by_process_{args.clients}": many["cpu_ms_per_query"],
                            "first_errors": one["first_errors"] + many["first_errors"]})  # fmt: skip
         print(f"{mode}: " + json.dumps(runs[-1]), flush=True)
-    report("service-inprocess", rows,
+    name = "service-inprocess" if args.doc_example else "service-inprocess-path"
+    report(name, rows,
            title=f"shard processes vs in-process shards: {meta['frames']:,} frames in "
                  f"{N_SHARDS} shards", meta=meta | {"runs": runs})  # fmt: skip
     return 1 if any(r["errors"] for r in rows) else 0

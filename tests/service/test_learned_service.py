@@ -1,9 +1,10 @@
 """Learned queries, annotation and labels through a real 2-shard service, against embedded.
 
-One ``mocap serve`` process (two shard processes) serves a database of the bundled CMU
-sample in place; the embedded `Database` reads the same folder. A jumping-jack template is
-learned from three jacks of 13_29 (bits taken from the database, so no file is read twice)
-with 16_01 as the negative. Every comparison is exact: ids, frames and costs.
+One ``mocap serve`` process (two shard processes, then again with the two shards in its own
+process: ``--in-process-shards``) serves a database of the bundled CMU sample in place; the
+embedded `Database` reads the same folder. A jumping-jack template is learned from three
+jacks of 13_29 (bits taken from the database, so no file is read twice) with 16_01 as the
+negative. Every comparison is exact: ids, frames and costs.
 """
 
 from __future__ import annotations
@@ -32,8 +33,11 @@ JACKS = [(60, 192), (192, 324), (324, 456)]
 LOWER = {"index": "lower", "features": ["F3", "F4"], "mask_shorter_than_s": 0.2}
 
 
-@pytest.fixture(scope="module")
-def setup(sample_db: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+@pytest.fixture(scope="module", params=[[], ["--in-process-shards"]],
+                ids=["shard-processes", "in-process-shards"])  # fmt: skip
+def setup(
+    sample_db: Path, tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest
+) -> Iterator[dict[str, Any]]:
     tmp = tmp_path_factory.mktemp("learned-service")
     folder = tmp / "db"  # a copy: labels are stored in it, the session's database stays clean
     shutil.copytree(sample_db, folder)
@@ -46,7 +50,7 @@ def setup(sample_db: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator
                        negatives=[Clip(db.bits(neg.doc), neg.fps, "16_01")])  # fmt: skip
     learned = tmp / "jack.json"
     learned.write_text(json.dumps(q.to_json()))
-    served = Served(folder, 2)
+    served = Served(folder, 2, request.param)
     client = Client(served.address, timeout_s=60.0)
     try:
         yield {"db": db, "folder": folder, "learned": learned, "client": client,
