@@ -162,7 +162,7 @@ class Frontdoor:
         out = QueryResult((), merged.total_hits, (), timings, merged.missing_shards)
         resp = rpc.result_to_proto(out, qpb.SearchMotionsResponse)
         # the hits name their shard, as a shard process's do (an in-process shard's by id)
-        resp.hits.extend(rpc.hit_to_proto(h, shard_of_hit.get(id(h), "")) for h in merged.hits)
+        rpc.add_hits(resp.hits, merged.hits, shards=shard_of_hit)
         resp.query_matrices.extend(matrices)  # copied, not parsed and rebuilt
         return resp
 

@@ -26,7 +26,7 @@ row-major over ``(n_frames, n_features)``, poses as float32 ``(n_frames, n_joint
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -58,6 +58,7 @@ from ..spec import (
 )
 
 __all__ = [
+    "add_hits",
     "bits_example",
     "bits_from_proto",
     "bits_to_proto",
@@ -585,6 +586,28 @@ def hit_to_proto(hit: Hit, shard: str = "") -> pb.Hit:
     return msg
 
 
+def add_hits(
+    container: Any, hits: Sequence[Hit], shard: str = "", shards: Mapping[int, str] | None = None
+) -> None:
+    """Append `hits` to a repeated ``Hit`` field, each built in place (as `hit_to_proto`
+    builds it, without a message made and then copied: half the time for 100 hits).
+
+    `shard` names the shard of every hit; else `shards` maps a hit's ``id`` to its shard;
+    else the hit's own ``shard``.
+    """
+    add = container.add
+    for h in hits:
+        name = shard or (shards.get(id(h), "") if shards else "") or h.shard
+        fps = h.fps
+        if h.cost is None:
+            add(doc=h.doc, path=h.path, start_s=h.start_frame / fps, end_s=h.end_frame / fps,
+                start_frame=h.start_frame, end_frame=h.end_frame, fps=fps, shard=name)  # fmt: skip
+        else:
+            add(doc=h.doc, path=h.path, start_s=h.start_frame / fps, end_s=h.end_frame / fps,
+                start_frame=h.start_frame, end_frame=h.end_frame, fps=fps, shard=name,
+                cost=h.cost)  # fmt: skip
+
+
 def hit_from_proto(msg: pb.Hit) -> Hit:
     """The `Hit` of a message."""
     fps = msg.fps if msg.fps > 0 else (msg.end_frame / msg.end_s if msg.end_s > 0 else math.nan)
@@ -596,7 +619,7 @@ def result_to_proto(result: QueryResult, message: type[_Req], shard: str = "") -
     """A `QueryResult` as a ``SearchShardResponse`` or ``SearchMotionsResponse``."""
     resp: Any = message()
     resp.total_hits = result.total_hits
-    resp.hits.extend(hit_to_proto(h, shard) for h in result.hits)
+    add_hits(resp.hits, result.hits, shard)
     resp.query_matrices.extend(matrix_message(m) for m in result.matrices)
     t = result.timings_ms
     resp.timings.retrieval_ms = float(t.get("retrieval", 0.0))
