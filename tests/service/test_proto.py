@@ -129,3 +129,19 @@ def test_spec_from_proto_gives_exactly_the_keys_the_request_sets() -> None:
     for bad, words in cases:
         with pytest.raises(SpecError, match=words):
             rpc.spec_to_proto(bad)
+
+
+def test_add_hits_builds_what_hit_to_proto_builds() -> None:
+    from mocap.query.v1 import query_pb2 as qpb
+    from mocap_retrieval.indexer.engine import Hit
+    from mocap_retrieval.indexer.rpc import add_hits, hit_to_proto
+
+    hits = [Hit("0123456789abcdef", "a.amc", 3, 140, 120.0, 0.25, "shard-1"),
+            Hit("fedcba9876543210", "b.bvh", 0, 7, 30.0, None, "")]  # fmt: skip
+    for shard, shards, names in (("shard-9", None, ["shard-9", "shard-9"]),
+                                 ("", {id(hits[1]): "shard-2"}, ["shard-1", "shard-2"]),
+                                 ("", None, ["shard-1", ""])):  # fmt: skip
+        resp = qpb.SearchMotionsResponse()
+        add_hits(resp.hits, hits, shard, shards)
+        assert list(resp.hits) == [hit_to_proto(h, n) for h, n in zip(hits, names, strict=True)]
+        assert resp.hits[0].HasField("cost") and not resp.hits[1].HasField("cost")
