@@ -3,8 +3,8 @@
 Real ``mocap serve`` processes on real data (the bundled CMU takes): the in-process service
 answers as the shard-process service and the embedded database do (hits, ids, costs, error
 reasons), starts no shard process, keeps what was written to it across a restart (in either
-mode), refuses a bad upload with the same status, reason and message, still parses uploads in
-a limited reader process, and mixes with a remote shard server.
+mode) and a SIGKILL, refuses a bad upload with the same status, reason and message, still
+parses uploads in a limited reader process, and mixes with a remote shard server.
 """
 
 from __future__ import annotations
@@ -140,8 +140,7 @@ def test_writes_through_in_process_shards_survive_a_restart(serve: Any, tmp_path
             assert r["shard"] == f"shard-{shard_of(d, 2)}"
         assert c.replace_labels(docs[0], "q1", [("jump", 10, 40, 0.5)]) == 1
         assert c.poses(docs[1])[0].shape[0] > 0  # streamed from the in-process shard
-    # the stub has no delete helper: call it on the stub
-    from mocap.query.v1 import query_pb2 as qpb
+    from mocap.query.v1 import query_pb2 as qpb  # the client has no delete helper
 
     with _client(svc.address) as c:
         assert c.stub.DeleteMotion(qpb.DeleteMotionRequest(doc=docs[2]), timeout=30).deleted
@@ -155,6 +154,28 @@ def test_writes_through_in_process_shards_survive_a_restart(serve: Any, tmp_path
         assert [(lb["label"], lb["start_frame"], lb["end_frame"]) for lb in
                 listed[docs[0]]["labels"]] == [("jump", 10, 40)]  # fmt: skip
         assert again.stop() == 0
+
+
+def test_what_an_in_process_service_acknowledged_survives_its_sigkill(
+    serve: Any, tmp_path: Path
+) -> None:
+    """Crash safety is the shard store's, as in a shard process: no graceful stop needed."""
+    from .conftest import Served
+
+    killed = Served(tmp_path / "svc", 2, IN_PROCESS)
+    try:
+        with _client(killed.address) as c:
+            docs = [c.ingest_file(f)["document"]["doc"] for f in SAMPLE_FILES[:2]]
+            assert c.replace_labels(docs[1], "q", [("kick", 5, 50, 1.0)]) == 1
+    finally:
+        killed.proc.kill()
+        killed.proc.wait(timeout=30)
+    again = serve("svc", None, IN_PROCESS)
+    with _client(again.address) as c:
+        listed = {d["doc"]: d for d in c.documents()}
+        assert set(listed) == set(docs)
+        assert [lb["label"] for lb in listed[docs[1]]["labels"]] == ["kick"]
+        assert _answer(again.address, JJ_SPEC)["hits"]  # its index is whole: it searches
 
 
 def _bad_uploads(root: Path) -> list[Path]:
