@@ -26,7 +26,7 @@ row-major over ``(n_frames, n_features)``, poses as float32 ``(n_frames, n_joint
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -58,6 +58,7 @@ from ..spec import (
 )
 
 __all__ = [
+    "add_hits",
     "bits_example",
     "bits_from_proto",
     "bits_to_proto",
@@ -72,6 +73,7 @@ __all__ = [
     "learned_from_proto",
     "learned_to_proto",
     "matrix_from_proto",
+    "matrix_message",
     "matrix_text",
     "matrix_to_proto",
     "poses_from_proto",
@@ -535,7 +537,7 @@ _SENT: dict[int, tuple[Any, pb.QueryMatrix]] = {}
 _SENT_MAX = 256
 
 
-def _matrix_message(qm: Any) -> pb.QueryMatrix:
+def matrix_message(qm: Any) -> pb.QueryMatrix:
     """`matrix_to_proto`, remembered for the same matrix object (threads may race: the
     message made twice is the same message)."""
     hit = _SENT.get(id(qm))
@@ -584,6 +586,28 @@ def hit_to_proto(hit: Hit, shard: str = "") -> pb.Hit:
     return msg
 
 
+def add_hits(
+    container: Any, hits: Sequence[Hit], shard: str = "", shards: Mapping[int, str] | None = None
+) -> None:
+    """Append `hits` to a repeated ``Hit`` field, each built in place (as `hit_to_proto`
+    builds it, without a message made and then copied: half the time for 100 hits).
+
+    `shard` names the shard of every hit; else `shards` maps a hit's ``id`` to its shard;
+    else the hit's own ``shard``.
+    """
+    add = container.add
+    for h in hits:
+        name = shard or (shards.get(id(h), "") if shards else "") or h.shard
+        fps = h.fps
+        if h.cost is None:
+            add(doc=h.doc, path=h.path, start_s=h.start_frame / fps, end_s=h.end_frame / fps,
+                start_frame=h.start_frame, end_frame=h.end_frame, fps=fps, shard=name)  # fmt: skip
+        else:
+            add(doc=h.doc, path=h.path, start_s=h.start_frame / fps, end_s=h.end_frame / fps,
+                start_frame=h.start_frame, end_frame=h.end_frame, fps=fps, shard=name,
+                cost=h.cost)  # fmt: skip
+
+
 def hit_from_proto(msg: pb.Hit) -> Hit:
     """The `Hit` of a message."""
     fps = msg.fps if msg.fps > 0 else (msg.end_frame / msg.end_s if msg.end_s > 0 else math.nan)
@@ -595,8 +619,8 @@ def result_to_proto(result: QueryResult, message: type[_Req], shard: str = "") -
     """A `QueryResult` as a ``SearchShardResponse`` or ``SearchMotionsResponse``."""
     resp: Any = message()
     resp.total_hits = result.total_hits
-    resp.hits.extend(hit_to_proto(h, shard) for h in result.hits)
-    resp.query_matrices.extend(_matrix_message(m) for m in result.matrices)
+    add_hits(resp.hits, result.hits, shard)
+    resp.query_matrices.extend(matrix_message(m) for m in result.matrices)
     t = result.timings_ms
     resp.timings.retrieval_ms = float(t.get("retrieval", 0.0))
     resp.timings.ranking_ms = float(t.get("ranking", 0.0))
