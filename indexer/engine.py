@@ -35,6 +35,7 @@ edges from them.
 
 from __future__ import annotations
 
+import contextvars
 import math
 import threading
 import time
@@ -52,7 +53,8 @@ from .combine import Hits, intersect, merge
 from .errors import EmptyExampleError, ExampleTooLongError, FeatureSetMismatchError, SpecError
 from .feature_set import FeatureSet
 from .query import QueryMatrix
-from .ranking import rank, within_cost
+from .ranking import within_cost
+from .ranking_costs import rank_hits
 from .segments import encode, segment_codes
 from .shard import Shard
 from .spec import (
@@ -312,11 +314,13 @@ def example_bits(
                 digest=example.digest[:64],
             )
         bits, fps = np.asarray(example.bits, dtype=bool), float(example.fps)
+        quantities = example.quantities
     elif isinstance(example, DocExample):
         if documents is None:
             raise SpecError("a 'doc' example needs a database to take the document from")
         fps = float(documents.document(example.doc).fps)
         bits = documents.bits(example.doc)
+        quantities = _doc_quantities(documents, example.doc, feature_set)
     else:
         motion = _motion(example, read)
         fps = float(motion.fps)
@@ -325,6 +329,13 @@ def example_bits(
         from .features import evaluate_features
 
         bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
+        quantities = None
+        # poses travel whole and the query service caches their bits: always evaluated, so
+        # a cached example serves every cost (query_spec_to_proto sends them only if needed)
+        if _WANT_QUANTITIES.get() or isinstance(example, PosesExample):
+            from .ranking_costs import motion_quantities
+
+            quantities = motion_quantities(motion, feature_set)
     a, b = frame_range(bits.shape[0], fps, example.start_s, example.end_s)
     if max_frames is not None and b - a > max_frames:
         raise ExampleTooLongError(
@@ -333,7 +344,26 @@ def example_bits(
             frames=b - a,
             max_example_frames=max_frames,
         )
-    return BitsExample(bits[a:b], fps, tuple(feature_set.all_ids), feature_set.digest)
+    q = None if quantities is None else quantities[a:b]
+    return BitsExample(bits[a:b], fps, tuple(feature_set.all_ids), feature_set.digest,
+                       quantities=q)  # fmt: skip
+
+
+#: Set while `resolve_examples` resolves the examples of a SPEC ranked by the quantities
+#: cost: only then does `example_bits` evaluate the quantities (a second pass over the poses).
+_WANT_QUANTITIES: contextvars.ContextVar[bool] = contextvars.ContextVar(
+    "want_quantities", default=False
+)
+
+
+def _doc_quantities(documents: Any, doc: str, feature_set: FeatureSet) -> np.ndarray | None:
+    """A stored document's quantities from its stored poses, when wanted and stored (None
+    otherwise: the shard says so if it ranks by quantities)."""
+    if not (_WANT_QUANTITIES.get() and hasattr(documents, "positions")):
+        return None
+    from .ranking_costs import document_quantities
+
+    return document_quantities(documents, documents.document(doc))
 
 
 def _motion(example: Example, read: Callable[[Any], Any] | None) -> Any:
@@ -356,6 +386,15 @@ def _motion(example: Example, read: Callable[[Any], Any] | None) -> Any:
 def resolve_examples(qs: QuerySpec, resolve: Callable[[Example], BitsExample]) -> QuerySpec:
     """`qs` with every example replaced by its bits, each distinct example resolved once."""
     done: list[tuple[Example, BitsExample]] = []
+    token = _WANT_QUANTITIES.set(qs.rank and qs.cost == "quantities")
+    try:
+        return _resolve_examples(qs, resolve, done)
+    finally:
+        _WANT_QUANTITIES.reset(token)
+
+
+def _resolve_examples(qs: QuerySpec, resolve: Callable[[Example], BitsExample],
+                      done: list[tuple[Example, BitsExample]]) -> QuerySpec:  # fmt: skip
 
     def once(ex: Example) -> BitsExample:
         for seen, bits in done:
@@ -486,7 +525,7 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
         costs: np.ndarray | None = None
         if qs.rank:
             ranking = _bits_of(qs.ranking_example())
-            hits, costs = rank(_rank_codes(ranking.bits), shard.progressions, hits)
+            hits, costs = rank_hits(qs, ranking, _rank_codes(ranking.bits), shard, hits)
             hits, costs = within_cost(hits, costs, qs.max_cost)
         hits, costs = collapse_ranked(hits, costs, qs.collapse)
         total = len(hits)

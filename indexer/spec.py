@@ -19,7 +19,7 @@ service sends them to its shards) are built by code and may stand in a mapping's
 
 Grammar::
 
-    spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
+    spec    := {"example"?: example, "query": node, "rank"?: bool | cost, "limit"?: int,
                 "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0,
                 "labels"?: {"any"?: [str, ...], "none"?: [str, ...]}}
     example := {"path": str, "start_s"?: num, "end_s"?: num, "skeleton"?: str}
@@ -69,6 +69,7 @@ __all__ = [
     "LABEL_KEYS",
     "LEAF_KEYS",
     "LIMITS",
+    "RANK_COSTS",
     "SPEC_KEYS",
     "BitsExample",
     "DocExample",
@@ -86,6 +87,7 @@ __all__ = [
     "check_range",
     "parse_doc_id",
     "parse_spec",
+    "rank_cost",
     "spec_object",
 ]
 
@@ -129,6 +131,26 @@ class Limits:
 LIMITS = Limits()
 
 #: Defaults of optional SPEC keys.
+#: The ranking costs a SPEC's "rank" may name (`indexer.ranking_costs`); true is the first.
+RANK_COSTS = ("hamming", "weighted", "quantities")
+
+
+def rank_cost(value: Any) -> tuple[bool, str]:
+    """A SPEC's ``rank`` as (ranked, cost name): true is the default cost, false unranked.
+
+    Raises
+    ------
+    SpecError
+        For anything but a bool or a name of `RANK_COSTS` (the message names the key).
+    """
+    if isinstance(value, bool):
+        return value, RANK_COSTS[0]
+    if isinstance(value, str) and value in RANK_COSTS:
+        return True, value
+    raise SpecError(f"rank must be true, false or one of {', '.join(map(repr, RANK_COSTS))}, "
+                    f"not {_show(value)}", field="rank")  # fmt: skip
+
+
 DEFAULTS: Mapping[str, Any] = {
     "rank": False,
     "limit": 100,
@@ -210,6 +232,9 @@ class BitsExample:
     digest: str
     start_s: float | None = None
     end_s: float | None = None
+    #: float32 ``(n_frames, n_features)``, the real-valued quantities behind `bits` (for the
+    #: ``"quantities"`` ranking cost, `indexer.ranking_costs`); None when not evaluated.
+    quantities: np.ndarray | None = None
 
 
 Example = PathExample | DocExample | SketchExample | PosesExample | BitsExample
@@ -277,6 +302,7 @@ class QuerySpec:
     collapse: float = DEFAULTS["collapse"]  # 0: keep every hit
     max_cost: float | None = None  # ranked hits above this cost are dropped
     labels: LabelFilter | None = None  # None: stored labels do not matter
+    cost: str = "hamming"  # the ranking cost (RANK_COSTS) when `rank`
 
     def leaves(self) -> list[Leaf]:
         """The leaves, left to right."""
@@ -705,9 +731,7 @@ def parse_spec(
     example = _example(spec["example"], "example", limits) if "example" in spec else None
     parser = _Parser(feature_set, limits)
     node = parser.node(spec["query"], "query", 1)
-    rank = spec.get("rank", DEFAULTS["rank"])
-    if not isinstance(rank, bool):
-        raise SpecError("rank must be true or false", field="rank")
+    rank, cost = rank_cost(spec.get("rank", DEFAULTS["rank"]))
     limit = spec.get("limit", DEFAULTS["limit"])
     if isinstance(limit, int) and not isinstance(limit, bool) and limit > limits.max_hits:
         raise TooManyHitsError(
@@ -722,7 +746,8 @@ def parse_spec(
             raise SpecError('max_cost filters ranked hits by their cost: set "rank": true',
                             field="max_cost")  # fmt: skip
     labels = _labels(spec["labels"], limits) if "labels" in spec else None
-    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost, labels)
+    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost, labels,
+                    cost)  # fmt: skip
     if example is None:
         missing = [i + 1 for i, leaf in enumerate(out.leaves()) if leaf.example is None]
         if missing:

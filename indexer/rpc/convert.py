@@ -25,6 +25,7 @@ row-major over ``(n_frames, n_features)``, poses as float32 ``(n_frames, n_joint
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any, TypeVar
@@ -42,6 +43,7 @@ from ..spec import (
     LABEL_KEYS,
     LEAF_KEYS,
     LIMITS,
+    RANK_COSTS,
     SPEC_KEYS,
     BitsExample,
     DocExample,
@@ -55,6 +57,7 @@ from ..spec import (
     SketchExample,
     check_keys,
     parse_doc_id,
+    rank_cost,
 )
 
 __all__ = [
@@ -76,6 +79,7 @@ __all__ = [
     "matrix_to_proto",
     "poses_from_proto",
     "poses_to_proto",
+    "quantities_from_proto",
     "query_spec_to_proto",
     "result_from_proto",
     "result_to_proto",
@@ -195,8 +199,26 @@ def poses_from_proto(msg: pb.Poses) -> np.ndarray:
 
 
 def bits_example(example: BitsExample) -> pb.FeatureBits:
-    """The FeatureBits message of a `BitsExample` (its range, if any, travels separately)."""
-    return bits_to_proto(example.bits, example.fps, example.feature_ids, example.digest)
+    """The FeatureBits message of a `BitsExample` (its range, if any, travels separately),
+    with its quantities when it has them."""
+    msg = bits_to_proto(example.bits, example.fps, example.feature_ids, example.digest)
+    if example.quantities is not None:
+        q = np.ascontiguousarray(example.quantities, dtype="<f4")
+        if q.shape != example.bits.shape:
+            raise ValueError(f"quantities must be {example.bits.shape}, got {q.shape}")
+        msg.quantities = q.tobytes()
+    return msg
+
+
+def quantities_from_proto(msg: pb.FeatureBits) -> np.ndarray | None:
+    """The float32 ``(n_frames, n_features)`` quantities of a FeatureBits (None: not sent)."""
+    if not msg.quantities:
+        return None
+    n, f = int(msg.n_frames), len(msg.feature_ids)
+    if len(msg.quantities) != 4 * n * f:
+        raise SpecError(f"example.features: {len(msg.quantities)} quantity bytes do not hold "
+                        f"{n} x {f} float32", field="example.features.quantities")  # fmt: skip
+    return np.frombuffer(msg.quantities, dtype="<f4").reshape(n, f).astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------
@@ -213,7 +235,7 @@ def example_from_proto(msg: pb.Example) -> Any:
     if src == "features":
         f = msg.features
         return BitsExample(bits_from_proto(f), float(f.fps), tuple(f.feature_ids),
-                           f.feature_set_version, start, end)  # fmt: skip
+                           f.feature_set_version, start, end, quantities_from_proto(f))  # fmt: skip
     if src == "poses":
         p = msg.poses
         return PosesExample(poses_from_proto(p), tuple(p.joint_names), float(p.fps),
@@ -316,7 +338,10 @@ def spec_from_proto(req: Any) -> dict[str, Any]:
     if req.HasField("example"):
         out["example"] = example_from_proto(req.example)
     if req.rank:
-        out["rank"] = True
+        out["rank"] = req.rank_cost or True
+    elif req.rank_cost:
+        raise SpecError(f"rank_cost {req.rank_cost!r} names the cost of a ranked query: set "
+                        "rank = true", field="rank_cost")  # fmt: skip
     if req.limit != 0:
         out["limit"] = int(req.limit)
     if req.HasField("collapse"):
@@ -425,9 +450,9 @@ def spec_to_proto(spec: Mapping[str, Any], message: type[_Req] | None = None) ->
     if "example" in spec:
         req.example.CopyFrom(example_to_proto(spec["example"]))
     if "rank" in spec:
-        if not isinstance(spec["rank"], bool):
-            raise SpecError("rank must be true or false", field="rank")
-        req.rank = spec["rank"]
+        req.rank, cost = rank_cost(spec["rank"])
+        if isinstance(spec["rank"], str):
+            req.rank_cost = cost
     if "limit" in spec:
         req.limit = _int(spec["limit"], "limit")
         if req.limit == 0:  # proto3 cannot tell 0 from unset (the default, 100 hits)
@@ -474,8 +499,19 @@ def _node_json(node: Node) -> dict[str, Any]:
 
 
 def query_spec_to_proto(qs: QuerySpec, message: type[_Req] | None = None) -> _Req:
-    """A parsed `QuerySpec` as a request (every value explicit, examples as objects)."""
-    spec: dict[str, Any] = {"query": _node_json(qs.query), "rank": qs.rank, "limit": qs.limit,
+    """A parsed `QuerySpec` as a request (every value explicit, examples as objects; an
+    example's quantities only for the quantities cost, the one that reads them)."""
+    if not (qs.rank and qs.cost == "quantities"):
+        qs = qs.with_examples(
+            lambda ex: (
+                dataclasses.replace(ex, quantities=None)
+                if isinstance(ex, BitsExample) and ex.quantities is not None
+                else ex
+            )
+        )
+    # the default cost travels as rank = true alone (the request of before rank_cost)
+    rank = qs.cost if qs.rank and qs.cost != RANK_COSTS[0] else qs.rank
+    spec: dict[str, Any] = {"query": _node_json(qs.query), "rank": rank, "limit": qs.limit,
                             "collapse": qs.collapse}  # fmt: skip
     if qs.example is not None:
         spec["example"] = qs.example

@@ -233,6 +233,7 @@ class FeatureBits(_message.Message):
     N_FRAMES_FIELD_NUMBER: _builtins.int
     PACKED_FIELD_NUMBER: _builtins.int
     FEATURE_SET_VERSION_FIELD_NUMBER: _builtins.int
+    QUANTITIES_FIELD_NUMBER: _builtins.int
     fps: _builtins.float
     """Frames per second of the clip the bits were evaluated on."""
     n_frames: _builtins.int
@@ -241,6 +242,10 @@ class FeatureBits(_message.Message):
     """numpy.packbits(bits, axis=None) of the (n_frames, len(feature_ids)) bool array."""
     feature_set_version: _builtins.str
     """Identifies the feature set that produced the bits; a shard refuses a different one."""
+    quantities: _builtins.bytes
+    """The real-valued quantities behind the bits, float32 little-endian, row-major
+    (n_frames, len(feature_ids)); sent only for rank_cost "quantities" (empty otherwise).
+    """
     @_builtins.property
     def feature_ids(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
         """The columns: every feature of the set, in the set's order ("F1", ...)."""
@@ -253,10 +258,11 @@ class FeatureBits(_message.Message):
         n_frames: _builtins.int = ...,
         packed: _builtins.bytes = ...,
         feature_set_version: _builtins.str = ...,
+        quantities: _builtins.bytes = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["feature_ids", b"feature_ids", "feature_set_version", b"feature_set_version", "fps", b"fps", "n_frames", b"n_frames", "packed", b"packed"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["feature_ids", b"feature_ids", "feature_set_version", b"feature_set_version", "fps", b"fps", "n_frames", b"n_frames", "packed", b"packed", "quantities", b"quantities"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 

@@ -71,6 +71,7 @@ class SearchMotionsRequest(_message.Message):
     MAX_COST_FIELD_NUMBER: _builtins.int
     LABELS_FIELD_NUMBER: _builtins.int
     LEARNED_QUERY_FIELD_NUMBER: _builtins.int
+    RANK_COST_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     """Order hits by DTW cost and fill `cost`."""
     limit: _builtins.int
@@ -93,6 +94,10 @@ class SearchMotionsRequest(_message.Message):
     "template" key, docs/spec.md). Its own "limit", "preselect" and "collapse" apply; with it
     set, the SPEC fields (query, example, rank, limit, collapse, max_cost, labels) must be
     unset (else INVALID_ARGUMENT). Learned with another feature set: FEATURE_SET_MISMATCH.
+    """
+    rank_cost: _builtins.str
+    """The DTW cost of a ranked query (the SPEC's "rank": "hamming", "weighted" or
+    "quantities", docs/spec.md); empty: "hamming". Needs rank = true; unknown: INVALID_ARGUMENT.
     """
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode:
@@ -119,10 +124,11 @@ class SearchMotionsRequest(_message.Message):
         max_cost: _builtins.float | None = ...,
         labels: _common_pb2.LabelFilter | None = ...,
         learned_query: _builtins.str = ...,
+        rank_cost: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "learned_query", b"learned_query", "limit", b"limit", "max_cost", b"max_cost", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "learned_query", b"learned_query", "limit", b"limit", "max_cost", b"max_cost", "missing_shard_policy", b"missing_shard_policy", "query", b"query", "rank", b"rank", "rank_cost", b"rank_cost", "shard_timeout_s", b"shard_timeout_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
     _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015

@@ -187,6 +187,7 @@ class SearchShardRequest(_message.Message):
     MAX_COST_FIELD_NUMBER: _builtins.int
     LABELS_FIELD_NUMBER: _builtins.int
     LEARNED_QUERY_FIELD_NUMBER: _builtins.int
+    RANK_COST_FIELD_NUMBER: _builtins.int
     rank: _builtins.bool
     """As SearchMotionsRequest.rank."""
     limit: _builtins.int
@@ -197,6 +198,8 @@ class SearchShardRequest(_message.Message):
     """As SearchMotionsRequest.max_cost."""
     learned_query: _builtins.str
     """As SearchMotionsRequest.learned_query (the client's text, passed on unchanged)."""
+    rank_cost: _builtins.str
+    """As SearchMotionsRequest.rank_cost."""
     @_builtins.property
     def query(self) -> _common_pb2.QueryNode:
         """The query expression tree."""
@@ -220,10 +223,11 @@ class SearchShardRequest(_message.Message):
         max_cost: _builtins.float | None = ...,
         labels: _common_pb2.LabelFilter | None = ...,
         learned_query: _builtins.str = ...,
+        rank_cost: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "max_cost", b"max_cost", "query", b"query"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "learned_query", b"learned_query", "limit", b"limit", "max_cost", b"max_cost", "query", b"query", "rank", b"rank"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_collapse", b"_collapse", "_max_cost", b"_max_cost", "collapse", b"collapse", "example", b"example", "labels", b"labels", "learned_query", b"learned_query", "limit", b"limit", "max_cost", b"max_cost", "query", b"query", "rank", b"rank", "rank_cost", b"rank_cost"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__collapse: _TypeAlias = _typing.Literal["collapse"]  # noqa: Y015
     _WhichOneofArgType__collapse: _TypeAlias = _typing.Literal["_collapse", b"_collapse"]  # noqa: Y015
