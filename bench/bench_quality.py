@@ -640,6 +640,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-large", action="store_true", help="skip the large database")
     parser.add_argument("--no-peers", dest="peers", action="store_false",
                         help="skip the DTW baseline's peers (bench/_peers.py)")  # fmt: skip
+    parser.add_argument("--costs", action="store_true", help="compare the ranking's cost "
+                        "measures instead (bench/_quality_costs.py)")  # fmt: skip
     args = parser.parse_args(argv)
     if not (DATA / "annotations").is_dir():
         print(f"no annotated data under {DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
@@ -650,6 +652,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         queries = [q for q in queries if q.name in set(args.only)]
     fs = feature_set(args.variant, args.feature_set)
     repeat = 1 if args.quick else args.repeat
+    if args.costs:
+        from mocap_retrieval.bench._quality_costs import run_costs
+
+        return run_costs(queries, fs, large=not (args.quick or args.no_large), repeat=repeat)
     d20 = build_d20(fs)
     _log(f"D20: {len(d20.names)} documents, {d20.frames} frames (build {d20.build_s:.1f} s)")
     large = None

@@ -207,6 +207,12 @@ class _DocQuantities:
         self._items: OrderedDict[tuple[str, str], np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
 
+    def clear(self) -> None:
+        """Forget every document (benchmarks measure the cold cost)."""
+        with self._lock:
+            self._items.clear()
+            self._held = 0
+
     def get(self, documents: Any, doc: Any) -> np.ndarray | None:
         """Quantities of `doc` (a `Document` of `documents`, a `Shard` or `Database`), float32
         ``(frames, n_features)``; None when it was stored without poses."""

@@ -3,7 +3,8 @@
 The places: the embedded database (1 shard), the query service over a 1-shard database, the
 query service over a 3-shard database built from the same files, and the viewer's backend
 (its own files, indexed into a temporary database). The services are real ``mocap serve``
-processes with real shard processes. Valid SPECs cover leaves, merge, intersect, ranking,
+processes with real shard processes. Valid SPECs cover leaves, merge, intersect, ranking
+(by each cost measure),
 ``max_cost``, ``collapse``, ``labels`` and every example kind (path, path with its skeleton,
 document, sketch, poses, feature bits); the invalid ones cover one SPEC error of each
 documented reason.
@@ -89,6 +90,16 @@ def _valid_specs(doc: str, poses: PosesExample, bits: BitsExample) -> dict[str, 
             "query": {"merge": [LOWER, UPPER], "theta": 0.5},
             "rank": True,
         },
+        # the ranking's other cost measures (indexer.ranking_costs); the quantities travel
+        # with the example's bits (path: evaluated by the service; poses: cached there by
+        # the "poses" SPEC above, with them)
+        "ranked_weighted": {"example": JJ, "query": UPPER, "rank": "weighted", "limit": 9},
+        "ranked_quantities": {
+            "example": JJ,
+            "query": {"merge": [LOWER, UPPER], "theta": 0.5},
+            "rank": "quantities",
+        },
+        "poses_quantities": {"example": poses, "query": UPPER, "rank": "quantities"},
         # nothing is labelled here: carried everywhere, a "none" filter keeps every hit
         "labels_none": {"example": JJ, "query": LOWER, "labels": {"none": ["kick"]}},
     }
@@ -116,6 +127,8 @@ def _invalid_specs(bits_elsewhere: BitsExample) -> dict[str, tuple[dict[str, Any
                               "MALFORMED_REQUEST"),
         "feature_set_mismatch": ({"example": bits_elsewhere, "query": LOWER},
                                  "FEATURE_SET_MISMATCH"),
+        "rank_unknown_cost": ({"example": JJ, "query": LOWER, "rank": "cosine"},
+                              "MALFORMED_REQUEST"),
         "labels_any_empty": ({"example": JJ, "query": LOWER, "labels": {"any": []}},
                              "MALFORMED_REQUEST"),
     }  # fmt: skip
