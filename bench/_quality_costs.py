@@ -10,8 +10,8 @@ annotations and relevance rule of ``mocap bench quality``; hits collapsed as the
 ranking time (the engine's ``ranking`` timing: DTW, cut and collapse; best of ``repeat`` warm
 runs). For the quantities cost also ``cold_ms``: the first run with an empty quantity cache,
 which recomputes the quantities of every document a hit lies in from the stored poses. The
-large database stores no poses (its derived copies would add 288 MB), so only the two
-bit-based costs run there.
+large database is built here with its poses (``build_large(positions=True)``, a cache of
+its own), which ``mocap bench quality`` does not store.
 
 Beside it, the storage a format change would cost (``storage``): the quantities of every
 D20 document as float16 and float32 ``(frames, 22)`` arrays, zstd-compressed as the shard
@@ -104,13 +104,13 @@ def run_costs(queries: Sequence[Any], fs: Any, *, large: bool, repeat: int,
     dbs = {"d20": build_d20(fs)}
     if large:
         asym = sorted({lab for q in queries if not q.symmetric for lab in q.primary + q.relevant})
-        dbs["large"] = build_large(fs, asym)
+        dbs["large"] = build_large(fs, asym, positions=True)
     load = [os.getloadavg()]
     rows: list[dict[str, Any]] = []
     per_db: dict[str, dict[str, list[dict[str, Any]]]] = {}
     details: dict[str, dict[str, Any]] = {}
     for db_name, built in dbs.items():
-        usable = [c for c in costs if c != "quantities" or db_name == "d20"]
+        usable = list(costs)
         for cost in usable:  # untimed: loads the numba kernels, so cold_ms is the quantities'
             cost_row(queries[0], built, cost, 1)
         for qc in queries:

@@ -331,7 +331,8 @@ def _warp(motion: Any, speed: float) -> Any:
 
 
 def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
-                derived: Sequence[tuple[str, bool, float]] = DERIVED) -> Built:  # fmt: skip
+                derived: Sequence[tuple[str, bool, float]] = DERIVED,
+                positions: bool = False) -> Built:  # fmt: skip
     """The large database: D20, real distractors and their derived copies (cached).
 
     Parameters
@@ -342,13 +343,16 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
     derived : sequence of (name, mirrored, speed)
         The derived copies of every file; ``()`` gives D20 and the distractors only (the
         tuning database of ``mocap bench tune``).
+    positions : bool
+        Store every document's poses too (a separate cache; ``--costs`` ranks by quantities).
     """
     files = ann.d20_files(DATA)
     extra = distractor_files()
     asym = sorted(set(asymmetric))
     key = _inputs_key([f"v{BUILD_VERSION}", fs.digest, repr(tuple(derived)), repr(asym)]
-                      + [_stat(f.path) for f in files] + [_stat(f) for f in extra])  # fmt: skip
-    path = cache / f"{'large' if derived else 'distractors'}-{key}"
+                      + [_stat(f.path) for f in files] + [_stat(f) for f in extra]
+                      + (["positions"] if positions else []))  # fmt: skip
+    path = cache / f"{'large' if derived else 'distractors'}{'-pos' if positions else ''}-{key}"
     built = _load_built(path, fs)
     if built is not None:
         return built
@@ -370,7 +374,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
                 raise ValueError(f"lacks joints {set(DTW_JOINTS) - set(motion.joint_names)}")
             if rel in extra_set:
                 by_file[rel] = ann.unjudged_intervals(rel, motion.n_frames, descriptions)
-            b.add_motion(rel, motion, by_file.get(rel, []), store_positions=False)
+            b.add_motion(rel, motion, by_file.get(rel, []), store_positions=positions)
         except Exception as exc:  # a distractor that does not read is left out, said so
             _log(f"  skipped {rel}: {exc}")
             continue
@@ -385,7 +389,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
                 n_frames=m.n_frames,
                 ignore_labels=asym if mirrored else (),
             )
-            b.add_motion(dname, m, ivs, store_positions=False)
+            b.add_motion(dname, m, ivs, store_positions=positions)
     bar.close()
     return b.finish(t0)
 

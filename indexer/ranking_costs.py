@@ -23,13 +23,22 @@ so every shard layout ranks alike:
     with the *example's* per-feature mean and standard deviation (the hit measured in the
     example's units; the deviation floored at ``FLOOR`` x the feature's threshold so a
     feature the example holds still does not dominate); a cell costs the mean over features
-    of ``min(|z_example - z_hit|, CAP)``; NaN (a joint not measured) is the mean, z = 0. Rank
-    value: that path cost divided by the example's sample count. A hit's quantities are
-    recomputed from the shard's stored poses (no format change; `_DocQuantities` caches them
-    per document id, which names the content); a document stored without poses cannot be
-    ranked this way (`SpecError`). The example's quantities travel with its bits
-    (`BitsExample.quantities`, FeatureBits.quantities), attached by `engine.example_bits`
-    when the SPEC asks for this cost.
+    of ``min(|z_example - z_hit|, CAP)``; NaN (a joint not measured) is the mean, z = 0. The
+    hit side is the hit's window widened by ``PAD`` example durations on each side (clipped
+    to the document) and matched by subsequence DTW (free start and end in the window): a hit
+    of the index can be far shorter than the example (a jump's flight, 10 frames, is one
+    sample at 10 Hz), and end-to-end DTW against it measured the example against one pose.
+    Rank value: the cheapest path's cost divided by the example's sample count. A hit's
+    quantities are recomputed from the shard's stored poses (no format change;
+    `_DocQuantities` caches them per document id, which names the content); a document
+    stored without poses cannot be ranked this way (`SpecError`). The example's quantities
+    travel with its bits (`BitsExample.quantities`, FeatureBits.quantities), attached by
+    `engine.example_bits` when the SPEC asks for this cost (a poses example: always). Not
+    yet through the query service for a ``doc`` example: the service takes its bits from
+    the shard (GetExampleFeatures), which sends no quantities, and the shard refuses.
+
+Costs of different measures are in different units: a ``max_cost`` cut belongs to the
+measure it was chosen for.
 """
 
 from __future__ import annotations
@@ -75,6 +84,9 @@ OTHER_WEIGHT = 0.25
 RATE_HZ = 10.0
 #: Floor of a feature's deviation, as a fraction of its threshold's magnitude.
 FLOOR = 0.1
+#: Each hit's window for the quantity DTW: the hit widened by PAD example durations on each
+#: side, matched by subsequence DTW (0: the hit's own frames, end to end).
+PAD = 1.0
 #: Largest per-feature difference a cell counts (z units): one wild feature cannot decide.
 CAP = 3.0
 
@@ -270,14 +282,16 @@ def _njit_qcell(a, b, cap):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _njit_qdtw(q, y, cap):  # type: ignore[no-untyped-def]
+def _njit_qdtw(q, y, cap, sub):  # type: ignore[no-untyped-def]
+    # sub: subsequence DTW (the path may start and end anywhere in y)
     n = q.shape[0]
     m = y.shape[0]
     prev = np.empty(m, dtype=np.float64)
     cur = np.empty(m, dtype=np.float64)
     acc = 0.0
     for j in range(m):
-        acc += _njit_qcell(q[0], y[j], cap)
+        c = _njit_qcell(q[0], y[j], cap)
+        acc = c if sub else acc + c
         prev[j] = acc
     for i in range(1, n):
         cur[0] = prev[0] + _njit_qcell(q[i], y[0], cap)
@@ -289,19 +303,21 @@ def _njit_qdtw(q, y, cap):  # type: ignore[no-untyped-def]
                 best = cur[j - 1]
             cur[j] = best + _njit_qcell(q[i], y[j], cap)
         prev, cur = cur, prev
+    if sub:
+        return prev.min()
     return prev[m - 1]
 
 
 @njit(cache=True, nogil=True)
-def _njit_qdtw_many(q, z, lo, hi, cap):  # type: ignore[no-untyped-def]
+def _njit_qdtw_many(q, z, lo, hi, cap, sub):  # type: ignore[no-untyped-def]
     out = np.empty(lo.shape[0], dtype=np.float64)
     for h in range(lo.shape[0]):
-        out[h] = _njit_qdtw(q, z[lo[h] : hi[h]], cap)
+        out[h] = _njit_qdtw(q, z[lo[h] : hi[h]], cap, sub)
     return out
 
 
-def quantity_costs(query_q: np.ndarray, hit_q: Sequence[np.ndarray],
-                   thresholds: np.ndarray) -> np.ndarray:  # fmt: skip
+def quantity_costs(query_q: np.ndarray, hit_q: Sequence[np.ndarray], thresholds: np.ndarray,
+                   subsequence: bool = False) -> np.ndarray:  # fmt: skip
     """Quantity DTW cost of the example against each hit (module docstring).
 
     Parameters
@@ -312,6 +328,8 @@ def quantity_costs(query_q: np.ndarray, hit_q: Sequence[np.ndarray],
         Each hit's quantities at `RATE_HZ` (m_h >= 1).
     thresholds : numpy.ndarray, shape=(n_features,), float64
         The features' threshold magnitudes (0: none), for the deviation floor.
+    subsequence : bool
+        The path may start and end anywhere in a hit's samples (a padded window).
 
     Returns
     -------
@@ -329,7 +347,7 @@ def quantity_costs(query_q: np.ndarray, hit_q: Sequence[np.ndarray],
     hi = np.cumsum(sizes)
     z = _z(np.concatenate(hit_q).astype(np.float64), mu, sd)
     q = _z(np.asarray(query_q, np.float64), mu, sd)
-    out = _njit_qdtw_many(q, z, hi - sizes, hi, CAP)
+    out = _njit_qdtw_many(q, z, hi - sizes, hi, CAP, subsequence)
     return out / q.shape[0]  # type: ignore[no-any-return]
 
 
@@ -341,11 +359,14 @@ def _thresholds(feature_set: FeatureSet) -> np.ndarray:
     return np.array(out, dtype=np.float64)
 
 
-def _hit_quantities(shard: Shard, hits: Hits) -> list[np.ndarray]:
-    """Each hit's quantities at `RATE_HZ` (frames ``start, start + step, ... < end``)."""
+def _hit_quantities(shard: Shard, hits: Hits, pad_s: float = 0.0) -> list[np.ndarray]:
+    """Each hit's quantities at `RATE_HZ`, `pad_s` seconds wider on each side (clipped to the
+    document): frames ``a, a + step, ... < b`` of ``[a, b) = [start - pad, end + pad)``."""
     docs = shard.row_documents(hits.doc)
     out = []
     for d, a, b in zip(docs, hits.start.tolist(), hits.end.tolist(), strict=True):
+        pad = round(pad_s * d.fps)
+        a, b = max(0, a - pad), min(d.frames, b + pad)
         q = _DOC_QUANTITIES.get(shard, d)
         if q is None:
             raise SpecError(f'"rank": "quantities" needs stored poses; document {d.doc} '
@@ -389,7 +410,9 @@ def rank_hits(qs: QuerySpec, example: BitsExample, codes: np.ndarray, shard: Sha
                             "arrive with its feature bits (an example read from poses or a "
                             "file, or a stored document with poses)", field="rank")  # fmt: skip
         q = np.asarray(example.quantities)[:: _step(example.fps)]
-        costs = quantity_costs(q, _hit_quantities(shard, hits), _thresholds(shard.feature_set))
+        pad_s = PAD * example.quantities.shape[0] / example.fps
+        hq = _hit_quantities(shard, hits, pad_s)
+        costs = quantity_costs(q, hq, _thresholds(shard.feature_set), subsequence=PAD > 0)
     else:
         raise SpecError(f"unknown ranking cost {cost!r}", field="rank")
     order = np.argsort(costs, kind="stable")

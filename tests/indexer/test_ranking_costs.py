@@ -145,6 +145,11 @@ def test_quantity_kernel_matches_a_naive_dtw_and_is_zero_on_itself() -> None:
 
     assert np.allclose(got, [naive(q, h) for h in hits], atol=1e-5)
     assert got[-1] == 0.0
+    # subsequence DTW (the padded windows): free start and end in the hit, so the example
+    # inside a longer window costs 0, and no window costs more than end to end
+    window = np.concatenate([hits[0], q, hits[1]])
+    sub = ranking_costs.quantity_costs(q, [*hits, window], thr, subsequence=True)
+    assert sub[-1] == 0.0 and np.all(sub[:-1] <= got + 1e-9) and np.any(sub[:-1] < got - 1e-6)
 
 
 @pytest.mark.parametrize("bad", ["cosine", "", 1, None, ["hamming"]])
