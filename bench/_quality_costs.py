@@ -14,9 +14,10 @@ large database is built here with its poses (``build_large(positions=True)``, a 
 its own), which ``mocap bench quality`` does not store.
 
 Beside it, the storage a format change would cost (``storage``): the quantities of every
-D20 document as float16 and float32 ``(frames, 22)`` arrays, zstd-compressed as the shard
-stores its arrays (`indexer._storage.encode_bundle`), in bytes per frame, next to the bits and
-positions bundles of the same documents; and the time to recompute them from poses.
+D20 document as float16 and float32 ``(frames, 22)`` arrays, and as float16 at the DTW's
+10 Hz only, zstd-compressed as the shard stores its arrays (`indexer._storage.encode_bundle`),
+in bytes per (source) frame, next to the bits and positions bundles of the same documents;
+float16's 99.9th-percentile relative error; the time to recompute them from poses.
 """
 
 from __future__ import annotations
@@ -60,7 +61,10 @@ def storage(built: Any) -> dict[str, Any]:
     from mocap_retrieval.indexer.ranking_costs import motion_quantities, stored_motion
 
     db = built.db
-    sizes = {"quantities_f16": 0, "quantities_f32": 0, "bits": 0, "positions": 0}
+    from mocap_retrieval.indexer.ranking_costs import _step
+
+    sizes = {"quantities_f16": 0, "quantities_f32": 0, "quantities_f16_10hz": 0, "bits": 0,
+             "positions": 0}  # fmt: skip
     frames, t_eval = 0, 0.0
     max_err = 0.0
     for doc in db.documents():
@@ -75,6 +79,10 @@ def storage(built: Any) -> dict[str, Any]:
         max_err = max(max_err, float(np.percentile(rel, 99.9)) if rel.size else 0.0)
         sizes["quantities_f16"] += len(_storage.encode_bundle({"quantities": f16}))
         sizes["quantities_f32"] += len(_storage.encode_bundle({"quantities": q}))
+        # only the samples the DTW reads (RATE_HZ): what a store for ranking alone needs
+        sizes["quantities_f16_10hz"] += len(
+            _storage.encode_bundle({"quantities": f16[:: _step(doc.fps)]})
+        )
         bits = np.packbits(db.bits(doc.doc), axis=1)
         sizes["bits"] += len(_storage.encode_bundle({"bits": bits}))
         pos, _ = db.positions(doc.doc)

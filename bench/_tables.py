@@ -280,12 +280,57 @@ def _reading(results: Path) -> str:
     return _table(head, body) + f"\nMeasured: {when}.\n"
 
 
+def _costs(results: Path) -> str:
+    """``results/quality-costs.json``: the ranking's cost measures side by side."""
+    d = _load(results, "quality-costs")
+    m = d["meta"]
+    costs, dbs = m["costs"], [k for k in ("d20", "large") if k in m["summary"]]
+    label = {"d20": "D20", "large": "1M"}
+    head = ["query"] + [f"{label[db]} {c}" for db in dbs for c in costs]
+    body = []
+    for name, per_db in m["queries"].items():
+        cells = [name]
+        for db in dbs:
+            for c in costs:
+                r = per_db.get(db, {}).get(c)
+                cells.append(
+                    "—"
+                    if r is None
+                    else f"{r['top5']}/{r['top10']}/{r['top20']} · {_ms(r['rank_ms'])} ms"
+                )
+        body.append(cells)  # fmt: skip
+    mean = ["**mean precision top 5/10/20 · ranking**"]
+    cold = ["first query (quantities from poses), mean"]
+    for db in dbs:
+        for c in costs:
+            s = m["summary"][db].get(c)
+            mean.append("—" if s is None else f"**{s['top5']:.2f}/{s['top10']:.2f}/"
+                        f"{s['top20']:.2f}** · {_ms(s['rank_ms_mean'])} ms")  # fmt: skip
+            colds = [q[db][c]["cold_ms"] for q in m["queries"].values()
+                     if c in q.get(db, {}) and q[db][c]["cold_ms"] is not None]  # fmt: skip
+            cold.append(f"{_ms(sum(colds) / len(colds))} ms" if colds else "")
+    st = m["storage"]
+    note = (
+        f"\nCells: relevant hits among the top 5/10/20 · ranking time (best of {m['repeat']} "
+        "warm runs). Stored quantities (zstd, as the shard stores arrays) would cost "
+        f"{st['quantities_f16_B_per_frame']:.1f} B/frame as float16 x {st['features']} "
+        f"({st['quantities_f32_B_per_frame']:.1f} as float32; "
+        f"{st['quantities_f16_10hz_B_per_frame']:.1f} for the 10 Hz samples the DTW reads), "
+        f"beside {st['bits_B_per_frame']:.2f} B/frame of bits and "
+        f"{st['positions_B_per_frame']:.0f} of positions; recomputing them from poses costs "
+        f"{st['recompute_ms_per_1k_frames']:.1f} ms per 1,000 frames. Measured "
+        f"{d['machine']['date']}; {m['load']}.\n"
+    )
+    return _table(head, [*body, mean, cold]) + note
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "retrieval": _retrieval,
     "peers": _peers,
     "ingest": _ingest,
     "learn": _learn,
     "reading": _reading,
+    "costs": _costs,
 }
 
 

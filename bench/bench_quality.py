@@ -172,6 +172,20 @@ class Built:
         return self._pose_row[doc]
 
 
+def _canonical_positions(motion: Any) -> np.ndarray:
+    """The motion's positions over all canonical joints in canonical order, NaN for the
+    joints it lacks (`Database.add_bits` stores positions without joint names: this is the
+    one layout a reader of them can assume)."""
+    from mocap_retrieval.plugins.api import CANONICAL_JOINTS
+
+    if tuple(motion.joint_names) == tuple(CANONICAL_JOINTS):
+        return np.asarray(motion.positions, np.float32)
+    out = np.full((motion.n_frames, len(CANONICAL_JOINTS), 3), np.nan, np.float32)
+    col = {j: i for i, j in enumerate(CANONICAL_JOINTS)}
+    out[:, [col[j] for j in motion.joint_names]] = motion.positions
+    return out
+
+
 def _inputs_key(parts: Iterable[str]) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -208,7 +222,7 @@ class _Builder:
         from mocap_retrieval.indexer.features import evaluate_features
 
         bits = np.asarray(evaluate_features(motion, self.specs), dtype=bool)
-        pos = np.asarray(motion.positions, np.float32) if store_positions else None
+        pos = _canonical_positions(motion) if store_positions else None
         doc = self.db.add_bits(name, bits, motion.fps, pos)
         if doc in self.names:
             raise RuntimeError(f"{name}: same feature bits as {self.names[doc]}")
@@ -351,7 +365,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
     asym = sorted(set(asymmetric))
     key = _inputs_key([f"v{BUILD_VERSION}", fs.digest, repr(tuple(derived)), repr(asym)]
                       + [_stat(f.path) for f in files] + [_stat(f) for f in extra]
-                      + (["positions"] if positions else []))  # fmt: skip
+                      + (["positions-canonical"] if positions else []))  # fmt: skip
     path = cache / f"{'large' if derived else 'distractors'}{'-pos' if positions else ''}-{key}"
     built = _load_built(path, fs)
     if built is not None:

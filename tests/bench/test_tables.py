@@ -34,3 +34,20 @@ def test_a_changed_figure_is_drift(tmp_path: Path) -> None:
     assert _tables.check(readme, results) == []
     outside = readme.read_text().split("<!-- table:retrieval -->")[0]
     assert outside == _tables.README.read_text().split("<!-- table:retrieval -->")[0]
+
+
+def test_the_cost_measures_table_is_checked_for_drift(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    shutil.copytree(RESULTS, results, ignore=shutil.ignore_patterns("cache", "*.png"))
+    readme = tmp_path / "README.md"
+    readme.write_text(_tables.README.read_text())
+    assert "<!-- table:costs -->" in readme.read_text()
+    assert _tables.check(readme, results) == []
+    d = json.loads((results / "quality-costs.json").read_text())
+    d["meta"]["queries"]["kick"]["d20"]["quantities"]["top10"] -= 1
+    (results / "quality-costs.json").write_text(json.dumps(d))
+    assert _tables.check(readme, results) == ["costs"]
+    d["meta"]["queries"]["kick"]["d20"]["quantities"]["top10"] += 1
+    d["meta"]["summary"]["large"]["hamming"]["top20"] = 0.5
+    (results / "quality-costs.json").write_text(json.dumps(d))
+    assert _tables.check(readme, results) == ["costs"]
