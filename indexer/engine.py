@@ -14,7 +14,7 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
 2. `search_shard` evaluates the query tree on one `Shard`: one query matrix per leaf from its
    example's bits, the inverted-list search, merge/intersect, the SPEC's ``labels`` filter
    on the stored labels (`label_filter`), then DTW ranking against the ranking example
-   (``rank``), the ``max_cost`` cut and the collapse of near-duplicates; at most ``limit``
+   (``rank``, by the cost measure it names: `indexer.ranking_costs`), the ``max_cost`` cut and the collapse of near-duplicates; at most ``limit``
    hits. The query matrices and the ranking example's segment codes depend only on the
    example's bits and the leaf, so they are memoised (`_Memo`): built once a query for all
    the shards of a process, and not again for a repeated query.

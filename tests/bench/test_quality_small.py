@@ -196,3 +196,42 @@ def _hits(rows: list[tuple[int, int, int]]) -> object:
 
     d, s, e = (np.array(c, dtype=np.int64) for c in zip(*rows, strict=True))
     return Hits.make(d, s, e)
+
+
+@pytest.fixture(scope="module")
+def small_poses(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> bq.Built:
+    """Jumping jacks and squats with their poses stored (the quantities cost reads them)."""
+    from mocap_retrieval.plugins import read_motion
+
+    b = bq._Builder(tmp_path_factory.mktemp("quality") / "poses", bq.feature_set())
+    files = JACKS + SQUATS
+    ivs = ann.load_intervals(shared_data, files)
+    for rel in files:
+        b.add_motion(rel, read_motion(shared_data / rel), [iv for iv in ivs if iv.path == rel],
+                     store_positions=True)  # fmt: skip
+    return b.finish(0.0)
+
+
+def test_each_cost_measure_ranks_the_jumping_jacks_on_top(small_poses: bq.Built) -> None:
+    from mocap_retrieval.bench import _quality_costs as qc_costs
+
+    qc = next(q for q in bq.load_queries() if q.name == "jumping_jack")
+    rows = {c: qc_costs.cost_row(qc, small_poses, c, 1) for c in ("hamming", "weighted",
+                                                                  "quantities")}  # fmt: skip
+    for cost, r in rows.items():
+        assert r["hits"] >= 3 and r["top5"] >= 3, (cost, r)
+    assert rows["quantities"]["cold_ms"] > 0 and rows["hamming"]["cold_ms"] is None
+    st = qc_costs.storage(small_poses)
+    assert 0 < st["quantities_f16_10hz_B_per_frame"] < st["quantities_f16_B_per_frame"]
+    assert st["quantities_f16_B_per_frame"] < st["quantities_f32_B_per_frame"]
+    assert st["f16_rel_error_p99_9"] < 0.01
+
+
+def test_positions_without_some_joints_are_stored_over_all_canonical_joints() -> None:
+    from mocap_retrieval.plugins.api import CANONICAL_JOINTS, Motion
+
+    names = tuple(CANONICAL_JOINTS[:5])
+    pos = np.arange(2 * 5 * 3, dtype=np.float32).reshape(2, 5, 3)
+    out = bq._canonical_positions(Motion(pos, names, 30.0, hl=0.3))
+    assert out.shape == (2, len(CANONICAL_JOINTS), 3)
+    assert np.array_equal(out[:, :5], pos) and np.isnan(out[:, 5:]).all()
