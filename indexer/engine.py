@@ -14,10 +14,11 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
 2. `search_shard` evaluates the query tree on one `Shard`: one query matrix per leaf from its
    example's bits, the inverted-list search, merge/intersect, the SPEC's ``labels`` filter
    on the stored labels (`label_filter`), then DTW ranking against the ranking example
-   (``rank``, by the cost measure it names: `indexer.ranking_costs`), the ``max_cost`` cut and the collapse of near-duplicates; at most ``limit``
-   hits. The query matrices and the ranking example's segment codes depend only on the
-   example's bits and the leaf, so they are memoised (`_Memo`): built once a query for all
-   the shards of a process, and not again for a repeated query.
+   (``rank``, by the cost measure it names: `indexer.ranking_costs`), the ``max_cost`` cut
+   and the collapse of near-duplicates; at most ``limit`` hits. The query matrices and the
+   ranking example's segment codes depend only on the example's bits and the leaf, so they
+   are memoised (`_Memo`): built once a query for all the shards of a process, and not
+   again for a repeated query.
 3. `merge_results` joins the shards' answers. Hits come in one order that no shard layout
    changes: ranked by (cost, document id, start frame, end frame), unranked by (document id,
    start frame, end frame). Collapsing compares hits of one document only, so collapsing per

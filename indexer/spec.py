@@ -147,8 +147,9 @@ def rank_cost(value: Any) -> tuple[bool, str]:
         return value, RANK_COSTS[0]
     if isinstance(value, str) and value in RANK_COSTS:
         return True, value
-    raise SpecError(f"rank must be true, false or one of {', '.join(map(repr, RANK_COSTS))}, "
-                    f"not {_show(value)}", field="rank")  # fmt: skip
+    raise SpecError(f"rank must be true or false, or the name of a cost measure "
+                    f"({', '.join(map(repr, RANK_COSTS))}), not {_show(value)}",
+                    field="rank")  # fmt: skip
 
 
 DEFAULTS: Mapping[str, Any] = {

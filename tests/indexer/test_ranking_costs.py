@@ -155,7 +155,9 @@ def test_quantity_kernel_matches_a_naive_dtw_and_is_zero_on_itself() -> None:
 @pytest.mark.parametrize("bad", ["cosine", "", 1, None, ["hamming"]])
 def test_a_bad_rank_value_is_refused_naming_the_key(bad: object) -> None:
     spec = {"example": {"doc": "00000000000000a1"}, "query": LEAF, "rank": bad}
-    with pytest.raises(SpecError, match="rank must be true, false or one of") as exc:
+    with pytest.raises(
+        SpecError, match="rank must be true or false, or the name of a cost measure"
+    ) as exc:
         parse_spec(spec)
     assert exc.value.reason == "MALFORMED_REQUEST" and exc.value.metadata["field"] == "rank"
     with pytest.raises(SpecError, match="rank must be"):
