@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from ._rank_spec import RANK_COSTS, rank_cost
 from .errors import (
     NoFeatureSelectedError,
     QueryTooDeepError,
@@ -131,27 +132,6 @@ class Limits:
 LIMITS = Limits()
 
 #: Defaults of optional SPEC keys.
-#: The ranking costs a SPEC's "rank" may name (`indexer.ranking_costs`); true is the first.
-RANK_COSTS = ("hamming", "weighted", "quantities")
-
-
-def rank_cost(value: Any) -> tuple[bool, str]:
-    """A SPEC's ``rank`` as (ranked, cost name): true is the default cost, false unranked.
-
-    Raises
-    ------
-    SpecError
-        For anything but a bool or a name of `RANK_COSTS` (the message names the key).
-    """
-    if isinstance(value, bool):
-        return value, RANK_COSTS[0]
-    if isinstance(value, str) and value in RANK_COSTS:
-        return True, value
-    raise SpecError(f"rank must be true or false, or the name of a cost measure "
-                    f"({', '.join(map(repr, RANK_COSTS))}), not {_show(value)}",
-                    field="rank")  # fmt: skip
-
-
 DEFAULTS: Mapping[str, Any] = {
     "rank": False,
     "limit": 100,
