@@ -172,6 +172,20 @@ class Built:
         return self._pose_row[doc]
 
 
+def _canonical_positions(motion: Any) -> np.ndarray:
+    """The motion's positions over all canonical joints in canonical order, NaN for the
+    joints it lacks (`Database.add_bits` stores positions without joint names: this is the
+    one layout a reader of them can assume)."""
+    from mocap_retrieval.plugins.api import CANONICAL_JOINTS
+
+    if tuple(motion.joint_names) == tuple(CANONICAL_JOINTS):
+        return np.asarray(motion.positions, np.float32)
+    out = np.full((motion.n_frames, len(CANONICAL_JOINTS), 3), np.nan, np.float32)
+    col = {j: i for i, j in enumerate(CANONICAL_JOINTS)}
+    out[:, [col[j] for j in motion.joint_names]] = motion.positions
+    return out
+
+
 def _inputs_key(parts: Iterable[str]) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -208,7 +222,7 @@ class _Builder:
         from mocap_retrieval.indexer.features import evaluate_features
 
         bits = np.asarray(evaluate_features(motion, self.specs), dtype=bool)
-        pos = np.asarray(motion.positions, np.float32) if store_positions else None
+        pos = _canonical_positions(motion) if store_positions else None
         doc = self.db.add_bits(name, bits, motion.fps, pos)
         if doc in self.names:
             raise RuntimeError(f"{name}: same feature bits as {self.names[doc]}")
@@ -331,7 +345,8 @@ def _warp(motion: Any, speed: float) -> Any:
 
 
 def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
-                derived: Sequence[tuple[str, bool, float]] = DERIVED) -> Built:  # fmt: skip
+                derived: Sequence[tuple[str, bool, float]] = DERIVED,
+                positions: bool = False) -> Built:  # fmt: skip
     """The large database: D20, real distractors and their derived copies (cached).
 
     Parameters
@@ -342,13 +357,16 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
     derived : sequence of (name, mirrored, speed)
         The derived copies of every file; ``()`` gives D20 and the distractors only (the
         tuning database of ``mocap bench tune``).
+    positions : bool
+        Store every document's poses too (a separate cache; ``--costs`` ranks by quantities).
     """
     files = ann.d20_files(DATA)
     extra = distractor_files()
     asym = sorted(set(asymmetric))
     key = _inputs_key([f"v{BUILD_VERSION}", fs.digest, repr(tuple(derived)), repr(asym)]
-                      + [_stat(f.path) for f in files] + [_stat(f) for f in extra])  # fmt: skip
-    path = cache / f"{'large' if derived else 'distractors'}-{key}"
+                      + [_stat(f.path) for f in files] + [_stat(f) for f in extra]
+                      + (["positions-canonical"] if positions else []))  # fmt: skip
+    path = cache / f"{'large' if derived else 'distractors'}{'-pos' if positions else ''}-{key}"
     built = _load_built(path, fs)
     if built is not None:
         return built
@@ -370,7 +388,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
                 raise ValueError(f"lacks joints {set(DTW_JOINTS) - set(motion.joint_names)}")
             if rel in extra_set:
                 by_file[rel] = ann.unjudged_intervals(rel, motion.n_frames, descriptions)
-            b.add_motion(rel, motion, by_file.get(rel, []), store_positions=False)
+            b.add_motion(rel, motion, by_file.get(rel, []), store_positions=positions)
         except Exception as exc:  # a distractor that does not read is left out, said so
             _log(f"  skipped {rel}: {exc}")
             continue
@@ -385,7 +403,7 @@ def build_large(fs: Any, asymmetric: Iterable[str], *, cache: Path = CACHE,
                 n_frames=m.n_frames,
                 ignore_labels=asym if mirrored else (),
             )
-            b.add_motion(dname, m, ivs, store_positions=False)
+            b.add_motion(dname, m, ivs, store_positions=positions)
     bar.close()
     return b.finish(t0)
 
@@ -640,6 +658,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-large", action="store_true", help="skip the large database")
     parser.add_argument("--no-peers", dest="peers", action="store_false",
                         help="skip the DTW baseline's peers (bench/_peers.py)")  # fmt: skip
+    parser.add_argument("--costs", action="store_true", help="compare the ranking's cost "
+                        "measures instead (bench/_quality_costs.py)")  # fmt: skip
     args = parser.parse_args(argv)
     if not (DATA / "annotations").is_dir():
         print(f"no annotated data under {DATA}; set MOCAP_SHARED_DATA", file=sys.stderr)
@@ -650,6 +670,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         queries = [q for q in queries if q.name in set(args.only)]
     fs = feature_set(args.variant, args.feature_set)
     repeat = 1 if args.quick else args.repeat
+    if args.costs:
+        from mocap_retrieval.bench._quality_costs import run_costs
+
+        return run_costs(queries, fs, large=not (args.quick or args.no_large), repeat=repeat)
     d20 = build_d20(fs)
     _log(f"D20: {len(d20.names)} documents, {d20.frames} frames (build {d20.build_s:.1f} s)")
     large = None

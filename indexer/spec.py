@@ -19,7 +19,7 @@ service sends them to its shards) are built by code and may stand in a mapping's
 
 Grammar::
 
-    spec    := {"example"?: example, "query": node, "rank"?: bool, "limit"?: int,
+    spec    := {"example"?: example, "query": node, "rank"?: bool | cost, "limit"?: int,
                 "collapse"?: num in (0, 1] | 0 | false, "max_cost"?: num >= 0,
                 "labels"?: {"any"?: [str, ...], "none"?: [str, ...]}}
     example := {"path": str, "start_s"?: num, "end_s"?: num, "skeleton"?: str}
@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from ._rank_spec import RANK_COSTS, rank_cost
 from .errors import (
     NoFeatureSelectedError,
     QueryTooDeepError,
@@ -69,6 +70,7 @@ __all__ = [
     "LABEL_KEYS",
     "LEAF_KEYS",
     "LIMITS",
+    "RANK_COSTS",
     "SPEC_KEYS",
     "BitsExample",
     "DocExample",
@@ -86,6 +88,7 @@ __all__ = [
     "check_range",
     "parse_doc_id",
     "parse_spec",
+    "rank_cost",
     "spec_object",
 ]
 
@@ -210,6 +213,9 @@ class BitsExample:
     digest: str
     start_s: float | None = None
     end_s: float | None = None
+    #: float32 ``(n_frames, n_features)``, the real-valued quantities behind `bits` (for the
+    #: ``"quantities"`` ranking cost, `indexer.ranking_costs`); None when not evaluated.
+    quantities: np.ndarray | None = None
 
 
 Example = PathExample | DocExample | SketchExample | PosesExample | BitsExample
@@ -277,6 +283,7 @@ class QuerySpec:
     collapse: float = DEFAULTS["collapse"]  # 0: keep every hit
     max_cost: float | None = None  # ranked hits above this cost are dropped
     labels: LabelFilter | None = None  # None: stored labels do not matter
+    cost: str = "hamming"  # the ranking cost (RANK_COSTS) when `rank`
 
     def leaves(self) -> list[Leaf]:
         """The leaves, left to right."""
@@ -705,9 +712,7 @@ def parse_spec(
     example = _example(spec["example"], "example", limits) if "example" in spec else None
     parser = _Parser(feature_set, limits)
     node = parser.node(spec["query"], "query", 1)
-    rank = spec.get("rank", DEFAULTS["rank"])
-    if not isinstance(rank, bool):
-        raise SpecError("rank must be true or false", field="rank")
+    rank, cost = rank_cost(spec.get("rank", DEFAULTS["rank"]))
     limit = spec.get("limit", DEFAULTS["limit"])
     if isinstance(limit, int) and not isinstance(limit, bool) and limit > limits.max_hits:
         raise TooManyHitsError(
@@ -722,7 +727,8 @@ def parse_spec(
             raise SpecError('max_cost filters ranked hits by their cost: set "rank": true',
                             field="max_cost")  # fmt: skip
     labels = _labels(spec["labels"], limits) if "labels" in spec else None
-    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost, labels)
+    out = QuerySpec(node, example, rank, limit, _collapse(spec.get("collapse")), max_cost, labels,
+                    cost)  # fmt: skip
     if example is None:
         missing = [i + 1 for i, leaf in enumerate(out.leaves()) if leaf.example is None]
         if missing:
