@@ -36,13 +36,14 @@ edges from them.
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import math
 import threading
 import time
 import warnings
 from collections import OrderedDict
-from collections.abc import Callable, Hashable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -84,9 +85,11 @@ __all__ = [
     "label_filter",
     "merge_results",
     "parse_range",
+    "quantities_wanted",
     "resolve_examples",
     "run_query",
     "search_shard",
+    "wanting_quantities",
 ]
 
 
@@ -357,6 +360,26 @@ _WANT_QUANTITIES: contextvars.ContextVar[bool] = contextvars.ContextVar(
 )
 
 
+@contextlib.contextmanager
+def wanting_quantities(want: bool = True) -> Iterator[None]:
+    """Within it, `example_bits` also gives the examples' real-valued quantities (the
+    quantities cost reads them), or (`want` False) does not.
+
+    `resolve_examples` sets it for a SPEC ranked by quantities; a shard uses it when the
+    query service asks for a stored document's quantities (``GetExampleFeatures``).
+    """
+    token = _WANT_QUANTITIES.set(want)
+    try:
+        yield
+    finally:
+        _WANT_QUANTITIES.reset(token)
+
+
+def quantities_wanted() -> bool:
+    """Whether the examples resolved now need their quantities (see `wanting_quantities`)."""
+    return _WANT_QUANTITIES.get()
+
+
 def _doc_quantities(documents: Any, doc: str, feature_set: FeatureSet) -> np.ndarray | None:
     """A stored document's quantities from its stored poses, when wanted and stored (None
     otherwise: the shard says so if it ranks by quantities)."""
@@ -387,11 +410,8 @@ def _motion(example: Example, read: Callable[[Any], Any] | None) -> Any:
 def resolve_examples(qs: QuerySpec, resolve: Callable[[Example], BitsExample]) -> QuerySpec:
     """`qs` with every example replaced by its bits, each distinct example resolved once."""
     done: list[tuple[Example, BitsExample]] = []
-    token = _WANT_QUANTITIES.set(qs.rank and qs.cost == "quantities")
-    try:
+    with wanting_quantities(qs.rank and qs.cost == "quantities"):
         return _resolve_examples(qs, resolve, done)
-    finally:
-        _WANT_QUANTITIES.reset(token)
 
 
 def _resolve_examples(qs: QuerySpec, resolve: Callable[[Example], BitsExample],

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .engine import QueryResult, example_bits, search_shard
+from .engine import QueryResult, example_bits, search_shard, wanting_quantities
 from .errors import BadMotionFileError, DocumentNotFoundError, MocapError, bounded, client_paths
 from .feature_set import FeatureSet
 from .identity import DOC_ID_DIGITS, content_key
@@ -272,11 +272,19 @@ class ShardStore:
 
     # ------------------------------------------------------------------ search
     def example(
-        self, doc: str, start_s: float | None, end_s: float | None, max_frames: int | None
+        self,
+        doc: str,
+        start_s: float | None,
+        end_s: float | None,
+        max_frames: int | None,
+        *,
+        quantities: bool = False,
     ) -> tuple[BitsExample, Document]:
-        """A stored document's bits over a range, as an example, and the document."""
-        bits = example_bits(DocExample(doc, start_s, end_s), self.feature_set,
-                            documents=self.shard, max_frames=max_frames)  # fmt: skip
+        """A stored document's bits over a range, as an example, and the document; with
+        `quantities`, its real-valued quantities too (when it was stored with poses)."""
+        with wanting_quantities(quantities):
+            bits = example_bits(DocExample(doc, start_s, end_s), self.feature_set,
+                                documents=self.shard, max_frames=max_frames)  # fmt: skip
         return bits, self.shard.document(doc)
 
     def search(self, qs: QuerySpec | TemplateQuery) -> QueryResult:

@@ -43,6 +43,7 @@ from mocap_retrieval.indexer.engine import (
     QueryResult,
     example_bits,
     merge_results,
+    quantities_wanted,
     resolve_examples,
 )
 from mocap_retrieval.indexer.errors import BadMotionFileError, MocapError, client_paths
@@ -191,7 +192,7 @@ class Frontdoor:
     def _resolve(self, ex: Example, remaining: float | None) -> BitsExample:
         fs, max_frames = self.feature_set, self.limits.max_example_frames
         if isinstance(ex, DocExample):
-            req = spb.GetExampleFeaturesRequest(doc=ex.doc)
+            req = spb.GetExampleFeaturesRequest(doc=ex.doc, quantities=quantities_wanted())
             if ex.start_s is not None:
                 req.start_s = ex.start_s
             if ex.end_s is not None:
@@ -200,7 +201,8 @@ class Frontdoor:
                                   self._timeout(remaining))  # fmt: skip
             f = resp.features
             ex = BitsExample(rpc.bits_from_proto(f), f.fps, tuple(f.feature_ids),
-                             f.feature_set_version)  # fmt: skip
+                             f.feature_set_version,
+                             quantities=rpc.quantities_from_proto(f))  # fmt: skip
         if isinstance(ex, PosesExample):  # float32 positions: what the evaluation holds
             n_bytes = int(ex.positions.size) * 4
             self.limits.check_example(n_bytes, "the poses example")
@@ -458,8 +460,8 @@ def _sibling_asf(path: Path, roots: list[Path]) -> Path | None:
 
 def _cache_key(ex: Example) -> Hashable | None:
     """A key naming an immutable example's content (documents and poses), else None."""
-    if isinstance(ex, DocExample):
-        return ("doc", ex.doc, ex.start_s, ex.end_s)
+    if isinstance(ex, DocExample):  # its quantities are fetched only when wanted
+        return ("doc", ex.doc, ex.start_s, ex.end_s, quantities_wanted())
     if isinstance(ex, PosesExample):
         h = hashlib.sha256(ex.positions.tobytes())
         h.update(repr((ex.positions.shape, ex.joint_names, ex.fps, ex.hl)).encode())

@@ -101,6 +101,13 @@ def _valid_specs(doc: str, poses: PosesExample, bits: BitsExample) -> dict[str, 
             "rank": "quantities",
         },
         "poses_quantities": {"example": poses, "query": UPPER, "rank": "quantities"},
+        # a stored document's quantities come from its shard's poses (GetExampleFeatures
+        # with quantities), after the "doc" SPEC above cached that example without them
+        "doc_quantities": {
+            "example": {"doc": doc, "start_s": 1.3, "end_s": 2.4},
+            "query": LOWER,
+            "rank": "quantities",
+        },
         # nothing is labelled here: carried everywhere, a "none" filter keeps every hit
         "labels_none": {"example": JJ, "query": LOWER, "labels": {"none": ["kick"]}},
     }

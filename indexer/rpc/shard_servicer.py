@@ -118,7 +118,8 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
         end = request.end_s if request.HasField("end_s") else None
         check_range(start, end)
         bits, doc = self.store.example(parse_doc_id(request.doc), start, end,
-                                       self.limits.max_example_frames)  # fmt: skip
+                                       self.limits.max_example_frames,
+                                       quantities=request.quantities)  # fmt: skip
         return spb.GetExampleFeaturesResponse(
             features=conv.bits_example(bits), document=conv.document_to_proto(doc)
         )

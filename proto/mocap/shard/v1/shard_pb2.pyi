@@ -289,22 +289,29 @@ class GetExampleFeaturesRequest(_message.Message):
     DOC_FIELD_NUMBER: _builtins.int
     START_S_FIELD_NUMBER: _builtins.int
     END_S_FIELD_NUMBER: _builtins.int
+    QUANTITIES_FIELD_NUMBER: _builtins.int
     doc: _builtins.str
     """The document id (16 lowercase hex digits)."""
     start_s: _builtins.float
     """Seconds of the document; unset: its start. The engine's frame-range rule applies."""
     end_s: _builtins.float
     """Unset: its end; past the end: clamped."""
+    quantities: _builtins.bool
+    """Also the real-valued quantities over the range (FeatureBits.quantities, computed from
+    the stored poses), for a SPEC ranked by the quantities cost; none sent for a document
+    stored without poses.
+    """
     def __init__(
         self,
         *,
         doc: _builtins.str = ...,
         start_s: _builtins.float | None = ...,
         end_s: _builtins.float | None = ...,
+        quantities: _builtins.bool = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_end_s", b"_end_s", "_start_s", b"_start_s", "end_s", b"end_s", "start_s", b"start_s"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_end_s", b"_end_s", "_start_s", b"_start_s", "doc", b"doc", "end_s", b"end_s", "start_s", b"start_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_end_s", b"_end_s", "_start_s", b"_start_s", "doc", b"doc", "end_s", b"end_s", "quantities", b"quantities", "start_s", b"start_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__end_s: _TypeAlias = _typing.Literal["end_s"]  # noqa: Y015
     _WhichOneofArgType__end_s: _TypeAlias = _typing.Literal["_end_s", b"_end_s"]  # noqa: Y015
