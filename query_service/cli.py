@@ -18,6 +18,7 @@ prints ``{"hits": [...], "timings_ms": {...}}``. The query-service commands (``s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import os
@@ -91,6 +92,19 @@ def register(subparsers: Any) -> None:
         if "annotate" in subparsers.choices:  # the indexer's command (registered before this)
             _cli_service.add_annotate_server(subparsers.choices["annotate"])
         _cli_service.register(subparsers)
+
+
+#: Bytes of motion files to add from which ``mocap index`` builds in bulk (about 300k AMC
+#: frames): below, the in-memory build is faster (a bulk build spills the shard's existing
+#: segments first and costs about 17 % of ingest speed at 1M frames, bench/README.md Scale).
+BULK_BYTES = 256 * 2**20
+
+
+def _size(f: Path) -> int:
+    try:
+        return f.stat().st_size
+    except OSError:
+        return 0
 
 
 def collect_files(paths: list[Path]) -> list[Path]:
@@ -180,9 +194,12 @@ def cmd_index(args: argparse.Namespace) -> int:
         new, counted = ingest.frames - counted, ingest.frames
         bar.step(frames=new, label=f.name)
 
+    # a large import is a bulk build (`Database.bulk`): its segments spill to disk and the
+    # snapshot is streamed from them, so the memory of the run does not grow with the archive
+    bulk = sum(_size(f) for f in todo) >= BULK_BYTES
     bar = progress(len(todo), desc="index", unit="file", json=args.json)
     try:
-        with db.group_commit():  # files made durable together, rows committed in groups
+        with db.bulk() if bulk else contextlib.nullcontext(), db.group_commit():
             if getattr(args, "cluster", None):
                 from mocap_retrieval.indexer.cluster import ingest_on_cluster
 
@@ -192,7 +209,7 @@ def cmd_index(args: argparse.Namespace) -> int:
             else:
                 ingest_files(ingest, todo, lambda f: options_for(f, options), jobs=jobs,
                              identities=identities, on_done=step)  # fmt: skip
-        if ingest.added:
+        if ingest.added and not bulk:  # a bulk build wrote its snapshot on leaving it
             db.save_snapshot()
     finally:
         bar.close()

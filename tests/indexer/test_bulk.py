@@ -166,3 +166,33 @@ def test_a_bulk_build_in_group_commits(tmp_path: Path) -> None:
         snaps = [(s.path / "snapshot").read_bytes() for s in again.shards]
         assert answers(again, specs(again)) == want
     assert [(s.path / "snapshot").read_bytes() for s in again.shards] == snaps
+
+
+def test_mocap_index_builds_a_large_import_in_bulk_with_the_same_answers(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``mocap index`` switches to a bulk build from `BULK_BYTES` of files to add: onto a
+    database that already holds documents, too; the answers are the in-memory build's."""
+    from mocap_retrieval.plugins.cli import main
+    from mocap_retrieval.query_service import cli as index_cli
+
+    spilled: list[bool] = []
+    real_bulk = Database.bulk
+
+    def watched(self: Database):  # type: ignore[no-untyped-def]
+        spilled.append(True)
+        return real_bulk(self)
+
+    monkeypatch.setattr(Database, "bulk", watched)
+    first, rest = [str(SAMPLE / f) for f in FILES[:2]], [str(SAMPLE / f) for f in FILES[2:]]
+    assert main(["index", str(tmp_path / "mem"), str(SAMPLE), "--jobs", "1"]) == 0
+    assert not spilled  # 8 MB of sample files: below the default threshold
+    monkeypatch.setattr(index_cli, "BULK_BYTES", 1)
+    assert main(["index", str(tmp_path / "bulk"), *first, "--jobs", "1"]) == 0
+    assert main(["index", str(tmp_path / "bulk"), *rest, "--jobs", "1"]) == 0
+    assert spilled == [True, True]
+    with Database.open(tmp_path / "mem") as mem, Database.open(tmp_path / "bulk") as bulk:
+        assert _docs(bulk) == _docs(mem)
+        assert answers(bulk, specs(bulk)) == answers(mem, specs(mem))
+        assert not any((s.path / "bulk").exists() for s in bulk.shards)
+    _same_arrays(_snapshots(tmp_path / "bulk")[0], _snapshots(tmp_path / "mem")[0])
