@@ -448,8 +448,8 @@ class Database:
     def add_bits(self, name: str, bits: np.ndarray, fps: float,
                  positions: np.ndarray | None = None) -> str:  # fmt: skip
         """Add a document given as feature bits (see `Shard.add_bits`); returns its id."""
+        from .document import _pack
         from .identity import bits_identity
-        from .shard import _pack
 
         self._writable()
         doc = bits_identity(_pack(np.asarray(bits, dtype=bool)).tobytes(), fps).doc

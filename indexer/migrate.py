@@ -30,9 +30,10 @@ from typing import Any
 
 from . import _storage
 from .database import Database, DatabaseError, is_database, is_legacy_database
+from .document import PreparedDocument, _unpack
 from .feature_set import FeatureSet, load_feature_set
 from .identity import DOC_ID_DIGITS, content_key, file_sha256, mapping_sha256
-from .shard import CATALOG, PreparedDocument, _skeleton_of, _unpack
+from .shard import CATALOG, _skeleton_of
 
 __all__ = ["migrate"]
 

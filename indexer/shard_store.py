@@ -5,7 +5,7 @@ Contract
 `ShardStore` wraps one shard folder (``DB/shard-K`` of a `Database`, or a standalone shard):
 
 - `ingest_bytes` stores an uploaded motion file (and its ASF or mapping) under ``uploads/<sha256>/``
-  with atomic writes, reads and evaluates it (`shard.prepare_file`), stores it under the
+  with atomic writes, reads and evaluates it (`document.prepare_file`), stores it under the
   client's name for the file (never the upload path) and removes the copy. The document's id
   is the content identity of `indexer.identity` computed from the *bytes* of the file, of
   its skeleton and of its mapping, so it equals the id the query service computed to place
