@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import sys
 import tempfile
@@ -357,6 +358,20 @@ class Running:
         self.stop()
 
 
+#: Seconds `mocap serve` may take to stop gracefully after SIGTERM or SIGINT.
+STOP_BOUND_S = 60.0
+
+
+def _exit_hard() -> None:
+    import faulthandler
+
+    print(f"mocap serve: not stopped {STOP_BOUND_S:.0f} s after the signal; exiting now "
+          "(every acknowledged write is durable). Its threads:",
+          file=sys.stderr, flush=True)  # fmt: skip
+    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    os._exit(0)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from mocap_retrieval.indexer.database import WriterLock
     from mocap_retrieval.indexer.rpc import Tls
@@ -374,8 +389,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.in_process_shards:
         cfg.in_process_shards = True
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+
+    def stopping(*_: object) -> None:
+        # the graceful stop is bounded by design (about 22 s with shard processes); past
+        # `STOP_BOUND_S` the process ends hard, naming what still runs (safe: every commit
+        # is durable when acknowledged, and shard processes follow their parent down)
+        if not stop.is_set():
+            hard = threading.Timer(STOP_BOUND_S, _exit_hard)
+            hard.daemon = True
+            hard.start()
+        stop.set()
+
+    signal.signal(signal.SIGTERM, stopping)
+    signal.signal(signal.SIGINT, stopping)
     with Running(cfg, args.listen, plan.feature_set) as running:
         # the shards write the database from now on: no embedded writer may meanwhile
         lock = None if plan.database is None else WriterLock(
