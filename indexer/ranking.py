@@ -23,7 +23,7 @@ from numba import njit
 from .combine import Hits
 from .segments import Segments
 
-__all__ = ["Progressions", "dtw_costs", "rank", "within_cost"]
+__all__ = ["Progressions", "dtw_costs", "hit_batch", "rank", "within_cost"]
 
 
 @njit(cache=True, nogil=True)
@@ -82,6 +82,15 @@ def dtw_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarr
     numpy.ndarray, shape=(n_hits,), float64
         Cheapest-path cost divided by ``n``.
     """
+    q, codes, lo, hi = hit_batch(query, codes, lo, hi)
+    return _njit_dtw_many(q, codes, lo, hi) / q.size
+
+
+def hit_batch(
+    query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A batch of hits checked and typed for a DTW kernel: the query and codes as contiguous
+    uint32, the ranges as int64; `ValueError` for an empty query or an empty hit."""
     q = np.ascontiguousarray(query, dtype=np.uint32)
     if q.size == 0:
         raise ValueError("the query progression is empty")
@@ -89,7 +98,7 @@ def dtw_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarr
     hi = np.asarray(hi, dtype=np.int64)
     if np.any(hi <= lo):
         raise ValueError("every hit needs at least one segment")
-    return _njit_dtw_many(q, np.ascontiguousarray(codes, dtype=np.uint32), lo, hi) / q.size
+    return q, np.ascontiguousarray(codes, dtype=np.uint32), lo, hi
 
 
 class Progressions:

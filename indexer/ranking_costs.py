@@ -54,7 +54,7 @@ from numba import njit
 
 from .combine import Hits
 from .errors import SpecError
-from .ranking import rank
+from .ranking import hit_batch, rank
 from .spec import RANK_COSTS
 
 if TYPE_CHECKING:
@@ -166,13 +166,8 @@ def weighted_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.
     numpy.ndarray, shape=(n_hits,), float64
         Cheapest-path cost divided by ``n``.
     """
-    q = np.ascontiguousarray(query, dtype=np.uint32)
-    if q.size == 0:
-        raise ValueError("the query progression is empty")
-    if np.any(hi <= lo):
-        raise ValueError("every hit needs at least one segment")
-    out = _njit_wdtw_many(q, np.ascontiguousarray(codes, dtype=np.uint32),
-                          np.asarray(lo, np.int64), np.asarray(hi, np.int64),
+    q, codes, lo, hi = hit_batch(query, codes, lo, hi)
+    out = _njit_wdtw_many(q, codes, lo, hi,
                           _tables(np.asarray(weights, np.float64)))  # fmt: skip
     return out / q.size  # type: ignore[no-any-return]
 
