@@ -172,3 +172,17 @@ def served_json(address: str, spec: Any) -> dict[str, Any]:
 def sample_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A database of the bundled sample in two shards."""
     return make_database(tmp_path_factory.mktemp("sample-db") / "db", 2)
+
+
+def write_sibling_bomb(path: Path) -> Path:
+    """A BVH of 1,500 sibling joints and one frame: cheap bytes, a costly structure (the
+    readers' structural limits must refuse it fast)."""
+    joints = "".join(
+        f"JOINT j{k}\n{{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}}\n" for k in range(1500)
+    )
+    path.write_text(
+        "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n"
+        f"{joints}}}\nMOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
+        encoding="ascii",
+    )
+    return path

@@ -20,7 +20,7 @@ from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap.shard.v1 import shard_pb2 as spb
 
-from .conftest import CMU, JJ_SPEC, Served, wait_until
+from .conftest import CMU, JJ_SPEC, Served, wait_until, write_sibling_bomb
 
 SMALL = CMU / "16_01.amc"  # 258 KB: under every limit below
 ASF = CMU / "16.asf"
@@ -140,15 +140,7 @@ def test_1_example_size_and_memory_budget_refused_before_reading(
 # ----------------------------------------------------------------------------- finding 3
 def test_3_structural_limits_refuse_costly_files_fast(svc: dict[str, Any], client: Any) -> None:
     root = svc["root"]
-    joints = "".join(
-        f"JOINT j{k}\n{{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}}\n" for k in range(1500)
-    )
-    bomb = root / "siblings.bvh"
-    bomb.write_text(
-        "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n"
-        f"{joints}}}\nMOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
-        encoding="ascii",
-    )
+    bomb = write_sibling_bomb(root / "siblings.bvh")
     _expect(lambda: _served_path_example(client, str(bomb)), grpc.StatusCode.INVALID_ARGUMENT,
             "BAD_MOTION_FILE", "more than 1000 joints")  # fmt: skip
     nuls = root / "nuls.amc"

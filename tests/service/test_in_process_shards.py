@@ -21,7 +21,15 @@ import grpc
 import pytest
 from mocap_retrieval.query_service._local import shard_children
 
-from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, embedded_json, make_database, wait_until
+from .conftest import (
+    CMU,
+    JJ_SPEC,
+    SAMPLE_FILES,
+    embedded_json,
+    make_database,
+    wait_until,
+    write_sibling_bomb,
+)
 
 IN_PROCESS = ["--in-process-shards"]
 
@@ -179,15 +187,7 @@ def test_what_an_in_process_service_acknowledged_survives_its_sigkill(
 
 
 def _bad_uploads(root: Path) -> list[Path]:
-    joints = "".join(
-        f"JOINT j{k}\n{{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}}\n" for k in range(1500)
-    )
-    bomb = root / "siblings.bvh"
-    bomb.write_text(
-        "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n"
-        f"{joints}}}\nMOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
-        encoding="ascii",
-    )
+    bomb = write_sibling_bomb(root / "siblings.bvh")
     (root / "13.asf").write_bytes((CMU / "13.asf").read_bytes())
     nuls = root / "13_99.amc"
     nuls.write_bytes(b"\0" * 50_000)
