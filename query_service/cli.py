@@ -29,7 +29,7 @@ from typing import Any
 from mocap_retrieval.plugins import progress
 from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
 
-__all__ = ["cmd_index", "cmd_query", "collect_files", "register"]
+__all__ = ["cmd_index", "cmd_query", "collect_files", "read_spec", "register"]
 
 
 _QUERY_HELP = """\
@@ -233,7 +233,14 @@ def cmd_index(args: argparse.Namespace) -> int:
     return EXIT_PARTIAL if failed else 0
 
 
-def _read_spec(spec: str) -> Any:
+def read_spec(spec: str) -> Any:
+    """The JSON of a query argument: a file's (a SPEC or a learned query) or inline text.
+
+    Raises
+    ------
+    CommandError
+        Naming the file, or "inline SPEC", when the text is not JSON.
+    """
     p = Path(spec)
     if not spec.lstrip().startswith("{") and p.is_file():
         text = p.read_text()
@@ -255,10 +262,10 @@ def cmd_query(args: argparse.Namespace) -> int:
 
         # with --server the only positional is the SPEC (argparse puts it in `db`)
         text = args.spec if args.spec is not None else str(args.db or "")
-        return cmd_query_server(args, _read_spec(text))
+        return cmd_query_server(args, read_spec(text))
     if args.db is None or args.spec is None:
         raise CommandError("give the database folder and the SPEC (or --server HOST:PORT SPEC)")
-    spec = _read_spec(args.spec)
+    spec = read_spec(args.spec)
     with Database.open(args.db) as db:
         result = db.query(spec).to_json()
     emit(args, result, hits_text(result))

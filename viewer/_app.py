@@ -7,12 +7,14 @@ document, and the document's stored labels as a timeline bar with the current fr
 matrix (click a cell to toggle an asterisk, click a column's header strip to toggle the whole
 column), the segmentation bar (the example's segments in colours, one colour per distinct
 feature vector), the combination of a kept query "A" with the current one (merge with θ, or
-intersect), the run button, the ranked hit list with its Export buttons (the selected hit
+intersect), the run button, a query file to run instead (a SPEC or a learned query), the
+ranked hit list with its Export buttons (the selected hit
 or all, as BVH/AMC/npz into a folder, `export_hits`), and playback (play/pause, time,
 speed, what to show, a joint trail coloured by segment as in the paper's Fig. 4).
 
 The window only talks to a `viewer._backend.Backend`. Every user action goes through
-`ViewerApp` methods (``open_file``, ``toggle_cell``, ``run_query``, ``select_hit``, ``step``,
+`ViewerApp` methods (``open_file``, ``toggle_cell``, ``run_query``, ``run_query_file``,
+``select_hit``, ``step``,
 ...) that the widgets call and that tests and scripts may call too; `Driver` calls them from
 another thread and captures the scene, so the window can be driven programmatically.
 """
@@ -104,6 +106,7 @@ class ViewerApp:
     matrix_widget: Any
     path_edit: Any
     play_button: Any
+    query_file_edit: Any
     range_label: Any
     show_combo: Any
     speed_slider: Any
@@ -486,11 +489,33 @@ class ViewerApp:
     @_guard
     def run_query(self) -> None:
         """Send the query; the ranked hits fill the list."""
-        result = self.backend.run_query(self.spec())
+        self._show_result(self.backend.run_query(self.spec()), "")
+
+    @_guard
+    def run_query_file(self, path: str) -> None:
+        """Run a query file in place of the window's query: a SPEC, or a learned query
+        (``mocap learn``), read as ``mocap query`` reads it; the ranked hits fill the list."""
+        from mocap_retrieval.plugins.cli import CommandError
+        from mocap_retrieval.query_service.cli import read_spec
+
+        path = path.strip()
+        if not path or not Path(path).is_file():
+            raise BackendError(f"no query file {path!r}: give the path of a SPEC or a learned "
+                               "query (mocap learn)")  # fmt: skip
+        try:
+            spec = read_spec(path)
+        except CommandError as exc:
+            raise BackendError(str(exc)) from None
+        if not isinstance(spec, dict):
+            raise BackendError(f"query file {path}: expected a JSON object (a SPEC or a learned "
+                               f"query), not {type(spec).__name__}")  # fmt: skip
+        self._show_result(self.backend.run_query(spec), f" of {Path(path).name}")
+
+    def _show_result(self, result: dict[str, Any], what: str) -> None:
         hits = list(result.get("hits", []))
         self.set_hits(hits)
         ms = result.get("timings_ms", {}).get("total")
-        self.info_message(f"{len(hits)} hits" + (f" in {float(ms):.0f} ms" if ms else ""))
+        self.info_message(f"{len(hits)} hits{what}" + (f" in {float(ms):.0f} ms" if ms else ""))
 
     def set_hits(self, hits: Sequence[dict[str, Any]]) -> None:
         """Fill the ranked list (cli.md hit dicts) and show them all beside the query."""

@@ -108,6 +108,7 @@ def run_app(
     backend: Backend | None = None,
     hits: Sequence[dict[str, Any]] = (),
     connection: Mapping[str, Any] | None = None,
+    query_file: str | None = None,
 ) -> int:
     """Open the window (and `file` as the example); returns when it closes.
 
@@ -122,6 +123,9 @@ def run_app(
         Hits (cli.md JSON) to list and show beside `file`.
     connection : mapping, optional
         How to reach `server` (token, TLS files; see `ServiceBackend`).
+    query_file : str, optional
+        A SPEC or learned query file to run once the window is up
+        (`ViewerApp.run_query_file`); its hits fill the list.
 
     Raises
     ------
@@ -154,6 +158,9 @@ def run_app(
         viewer.open_file(file)
     if hits:
         viewer.set_hits(hits)
+    if query_file:
+        viewer.query_file_edit.text_value = query_file
+        viewer.run_query_file(query_file)
     if script is not None:
         driver = Driver(viewer)
 

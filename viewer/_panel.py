@@ -89,10 +89,16 @@ def build_panel(self: ViewerApp, em: float) -> None:
     self.theta_slider.set_on_value_changed(lambda v: setattr(self, "theta", float(v)))
     b_run = gui.Button("Run query")
     b_run.set_on_clicked(self.run_query)
+    # a SPEC or a learned query (mocap learn) from a file, instead of the matrix above
+    self.query_file_edit = gui.TextEdit()
+    self.query_file_edit.placeholder_text = "query file: a SPEC or a learned query"
+    b_file = gui.Button("Run query file")
+    b_file.set_on_clicked(lambda: self.run_query_file(self.query_file_edit.text_value))
     for w in (gui.Label("index"), self.index_combo, self.features_proxy,
               gui.Label("query matrix (click: asterisk; top strip: column)"),
               self.matrix_widget, self.bar_widget, self.matrix_label, row,
-              gui.Label("merge theta (overlap)"), self.theta_slider, b_run):  # fmt: skip
+              gui.Label("merge theta (overlap)"), self.theta_slider, b_run,
+              self.query_file_edit, b_file):  # fmt: skip
         box.add_child(w)
     p.add_child(box)
 

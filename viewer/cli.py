@@ -5,7 +5,9 @@
 either, the Open3D retrieval browser opens on the file (``--db`` or ``--server`` give it a
 database to query). ``--range`` takes 0-based frames, end exclusive (``120:480``), or seconds
 with an ``s`` suffix (``1.5s:4s``). ``--hits HITS.json`` (the output of ``mocap query
---json``) shows those hits beside FILE, the query, in a grid time-aligned at their starts.
+--json``) shows those hits beside FILE, the query, in a grid time-aligned at their starts;
+``--query Q.json`` (a SPEC, or a learned query from ``mocap learn``) runs on ``--db`` or
+``--server`` and shows its hits the same way.
 Open3D is imported only when the command runs, so ``mocap`` works on hosts without it.
 """
 
@@ -50,6 +52,11 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--hits", metavar="HITS.json",
         help="show these hits (the JSON of 'mocap query --json') beside FILE as the query",
+    )  # fmt: skip
+    p.add_argument(
+        "--query", metavar="SPEC.json",
+        help="run this SPEC or learned query (mocap learn) on --db or --server and show its "
+        "hits, as --hits shows a file's",
     )  # fmt: skip
     p.add_argument("--limit", type=int, default=15, help="at most this many hits (default 15)")
     p.add_argument("--db", metavar="DB", help="database the window queries (embedded)")
@@ -115,6 +122,17 @@ def _load_hits(path: str, limit: int) -> list[dict[str, Any]]:
     return hits[: max(limit, 0)]
 
 
+def _query_hits(backend: Any, path: str, limit: int) -> list[dict[str, Any]]:
+    """The first `limit` ranked hits of the query file `path` (a SPEC or a learned query,
+    read as ``mocap query`` reads it), run through `backend`."""
+    from mocap_retrieval.query_service.cli import read_spec
+
+    spec = read_spec(path)
+    if not isinstance(spec, dict):
+        raise ValueError(f"--query {path}: expected a JSON object (a SPEC or a learned query)")
+    return list(backend.run_query(spec).get("hits", []))[: max(limit, 0)]
+
+
 def _hit_sources(backend: Any, hits: list[dict[str, Any]]) -> tuple[list[Any], list[Any]]:
     """Each hit's motion and frame range, read through `backend`."""
     motions, ranges = [], []
@@ -144,29 +162,41 @@ def _run(args: argparse.Namespace) -> int:
         import os
 
         os.environ["MOCAP_VERBOSE"] = "1"  # read where the renderer starts (viewer._render)
+    if args.query is not None:
+        if args.hits:
+            raise CommandError("give --hits or --query, not both")
+        if not (args.db or args.server):
+            raise CommandError("--query runs on a database: give --db DB or --server HOST:PORT")
     hits = _load_hits(args.hits, args.limit) if args.hits else []
     if args.render is None and args.video is None:
         from ._driver import run_app
 
         try:
             return run_app(args.file, skeleton=args.skeleton, db=args.db, server=args.server,
-                           hits=hits, connection=_connection(args))  # fmt: skip
+                           hits=hits, connection=_connection(args),
+                           query_file=args.query)  # fmt: skip
         except RuntimeError as exc:  # no display, or Open3D's GUI cannot start
             raise CommandError(str(exc)) from None
-    if args.file is None and not hits:
-        raise CommandError("--render and --video need a FILE (or --hits) to show")
+    if args.file is None and not hits and args.query is None:
+        raise CommandError("--render and --video need a FILE (or --hits, --query) to show")
     from . import _render, _scene
     from ._backend import BackendError, make_backend
 
     try:
         backend = make_backend(db=args.db, server=args.server, skeleton=args.skeleton,
                                connection=_connection(args))  # fmt: skip
+        if args.query is not None:
+            hits = _query_hits(backend, args.query, args.limit)
+            if args.file is None and not hits:
+                raise CommandError(f"--query {args.query} found no hits to show")
         query = backend.load_motion(args.file) if args.file else None
         motions, ranges = _hit_sources(backend, hits)
     except BackendError as exc:
         raise CommandError(str(exc)) from None
     size = _parse_size(args.size)
     out: dict[str, Any] = {"file": args.file, "hits": len(hits)}
+    if args.query is not None:
+        out["query"] = args.query
     qrange = None
     if query is not None:
         qrange = parse_range(args.range, query.n_frames, query.fps)

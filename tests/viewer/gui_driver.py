@@ -1,13 +1,14 @@
 """Drives a real viewer window (run as a script under Xvfb by test_gui.py).
 
-``python -m tests.viewer.gui_driver OUTDIR [--db DB | --server ADDRESS] FILE [FILE...]``:
+``python -m tests.viewer.gui_driver OUTDIR [--db DB | --server ADDRESS] [--query Q.json] FILE
+[FILE...]``:
 opens the window on the first file, with an `EmbeddedBackend` on DB or a `ServiceBackend` on
 a running query service (ranked hits), else a `FileBackend` over the files, formulates a
 query (range, index, features, asterisks),
 plays, runs the query, shows one hit, exports it and all hits (`ViewerApp.export_hits`, the
 Export buttons' method), shows all, provokes three errors (a bad file, a query
-with no feature, an unreachable service), and writes scene captures, a window grab and
-``result.json`` to OUTDIR for the test to check.
+with no feature, an unreachable service), runs the query file Q (a missing one first),
+and writes scene captures, a window grab and ``result.json`` to OUTDIR for the test to check.
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ def export_steps(d: Driver, folder: Path, result: dict[str, Any]) -> None:
 def main(argv: list[str]) -> int:
     out = Path(argv[0])
     files = argv[1:]
+    query_file = None
+    if "--query" in files:
+        at = files.index("--query")
+        query_file = files[at + 1]
+        del files[at : at + 2]
     backend: FileBackend
     if files[:1] == ["--db"]:
         backend, files = EmbeddedBackend(files[1]), files[2:]
@@ -215,6 +221,20 @@ def main(argv: list[str]) -> int:
                 if (grab[y0 + 1, x0 : x0 + w] == bar.image[1]).all():
                     break
                 time.sleep(0.25)
+            if query_file is not None:  # what the "Run query file" button runs
+                d.call(v.run_query_file, "/nonexistent/q.json")
+                result["msg_bad_query_file"] = d.call(lambda: v.messages[-1])
+                d.call(setattr, v.query_file_edit, "text_value", query_file)
+                d.call(lambda: v.run_query_file(v.query_file_edit.text_value))
+                result["learned_hits"] = d.call(lambda: v.hits)
+                result["msg_learned"] = d.call(lambda: v.messages[-1])
+                d.call(v.set_show, "all")
+                img, boxes = d.capture()
+                result["scene_learned"] = {
+                    "path": save("scene_learned", img),
+                    "boxes": boxes,
+                    "n_figures": d.call(lambda: len(v.figures)),
+                }
             result["messages"] = d.call(lambda: list(v.messages))
             result["ok"] = True
         except Exception as exc:

@@ -28,8 +28,23 @@ TIMELINE = [("jack", 0, 600, 0.3), ("wave", 900, 1500, 0.8)]
 REPO = Path(__file__).resolve().parents[2]
 
 
+@pytest.fixture(scope="module")
+def learned_jack(tmp_path_factory):
+    """A jumping-jack query learned by ``mocap learn`` from three jacks of 13_29."""
+    from mocap_retrieval.plugins.cli import main
+
+    from tests.indexer.test_identity import SAMPLE
+    from tests.test_learn_cli import JACKS
+
+    out = tmp_path_factory.mktemp("learned") / "jack.json"
+    assert main(["learn", str(out), "--positive", *(str(SAMPLE / j) for j in JACKS),
+                 "--negative", str(SAMPLE / "16_01.amc")]) == 0  # fmt: skip
+    return out
+
+
 @pytest.fixture(scope="module", params=["database", "service"])
-def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, artifacts):
+def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, artifacts,
+            learned_jack):  # fmt: skip
     """Index three CMU takes (an embedded database, or a running query service), run the
     driven window on 13_29 against it, return what the driver recorded."""
     from mocap_retrieval.indexer.database import Database
@@ -66,7 +81,8 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
     out = artifacts / f"gui_{request.param}"
     env = dict(os.environ, DISPLAY=xvfb_display)
     env.pop("EGL_PLATFORM", None)  # the window renders through GLX on the X display
-    cmd = [sys.executable, "-m", "tests.viewer.gui_driver", str(out), *target, str(files[0])]
+    cmd = [sys.executable, "-m", "tests.viewer.gui_driver", str(out), *target,
+           "--query", str(learned_jack), str(files[0])]  # fmt: skip
     try:
         done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True,
                               timeout=300)  # fmt: skip
@@ -85,9 +101,13 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
     assert result.get("ok"), f"driver failed: {result.get('error')}\n{done.stderr[-3000:]}"
     assert done.returncode == 0, done.stderr[-3000:]
     reference = out / "export" / "reference"
+    from mocap_retrieval.viewer._backend import EmbeddedBackend
+
+    folder = tmp / ("svc" if served is not None else "db")  # the learned query, embedded
+    spec = json.loads(learned_jack.read_text())
+    result["learned_reference"] = EmbeddedBackend(folder).run_query(spec)["hits"]
     if served is not None:  # the same hits exported from the served folder, embedded
         from mocap_retrieval.plugins.export import export_hits
-        from mocap_retrieval.viewer._backend import EmbeddedBackend
 
         embedded = EmbeddedBackend(tmp / "svc")
         result["export_reference"] = export_hits(embedded.clip, result["hits"], "npz", reference)
@@ -262,3 +282,20 @@ def test_the_documents_labels_show_as_a_timeline_bar(session):
     x, y = grab["origin"]
     shown = _image(grab["path"])[y : y + image.shape[0], x : x + image.shape[1]]
     np.testing.assert_array_equal(shown[1], image[1])
+
+
+def test_a_learned_query_file_runs_in_the_window(session):
+    """The "Run query file" action on a ``mocap learn`` file: the hits the embedded database
+    gives for it, listed and drawn; a missing file is a message, not a crash."""
+    assert "no query file '/nonexistent/q.json'" in session["msg_bad_query_file"]
+    hits, want = session["learned_hits"], session["learned_reference"]
+    assert len(hits) >= 3
+
+    def key(h):
+        return h["doc"], h["start_frame"], h["end_frame"], round(h["cost"], 6)
+
+    assert [key(h) for h in hits] == [key(h) for h in want]
+    assert session["msg_learned"].startswith(f"{len(hits)} hits of jack.json")
+    grid = session["scene_learned"]
+    assert grid["n_figures"] == 1 + min(len(hits), 15)
+    check_figures(_image(grid["path"]), grid["boxes"], _colours(grid["n_figures"]))

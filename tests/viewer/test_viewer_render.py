@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -246,3 +247,44 @@ def test_clip_labels_are_burned_into_every_frame(offscreen, take_13_29, tmp_path
         assert np.abs(a - b).mean() < 3
     # while the figures do
     assert np.any(np.abs(frames[0].astype(int) - frames[-1]) > 40, axis=-1).mean() > 0.002
+
+
+def test_mocap_view_renders_the_hits_of_a_learned_query(offscreen, tmp_path, capsys):
+    """``mocap view --db DB --query LEARNED --render``: the hits ``mocap query`` ranks for a
+    learned query, one figure each, labelled with their files and frames."""
+    from mocap_retrieval.plugins.cli import main
+
+    from tests.indexer.test_identity import SAMPLE, build
+    from tests.test_learn_cli import JACKS
+
+    db = tmp_path / "db"
+    build(db, 2).close()
+    learned = tmp_path / "jack.json"
+    assert main(["learn", str(learned), "--positive", *(str(SAMPLE / j) for j in JACKS),
+                 "--negative", str(SAMPLE / "16_01.amc")]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["query", str(db), str(learned), "--json"]) == 0
+    want = json.loads(capsys.readouterr().out)["hits"]
+    assert len(want) >= 3
+    png = tmp_path / "learned.png"
+    assert main(["view", "--db", str(db), "--query", str(learned), "--render", str(png),
+                 "--size", "640x400", "--json"]) == 0  # fmt: skip
+    out = json.loads(capsys.readouterr().out)
+    assert out["query"] == str(learned) and out["hits"] == min(len(want), 15)
+    shown = out["render"]
+    assert shown["labels"] == [
+        f"#{k} {Path(h['path']).name} [{h['start_frame']}:{h['end_frame']}) cost {h['cost']:.3f}"
+        for k, h in enumerate(want[: out["hits"]], 1)
+    ]
+    colours = [colour8(c) for c in _scene.HIT_COLOURS[: out["hits"]]]
+    check_figures(np.asarray(Image.open(png).convert("RGB")), shown["boxes"], colours)
+
+
+def test_mocap_view_query_needs_a_database(tmp_path, capsys):
+    from mocap_retrieval.plugins.cli import main
+
+    spec = tmp_path / "q.json"
+    spec.write_text("{}")
+    assert main(["view", "--query", str(spec), "--render", str(tmp_path / "x.png")]) != 0
+    err = capsys.readouterr().err
+    assert "--query runs on a database: give --db DB or --server HOST:PORT" in err
