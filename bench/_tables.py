@@ -444,6 +444,72 @@ def _costs(results: Path) -> str:
     return _table(head, [*body, mean, cold]) + note
 
 
+def _query_name(q: str) -> str:
+    """``elbow_to_knee`` -> ``elbow-to-knee``, ``arm_circle`` -> ``arm circle``."""
+    return q.replace("_to_", "-to-").replace("_", " ")
+
+
+def _t(v: float) -> str:
+    return f"{v:.2f}" if v < 1 else f"{v:.1f}"
+
+
+def _pct(frac: str) -> str:
+    a, b = (int(x) for x in frac.split("/"))
+    return f"{frac} ({round(100 * a / b)}%)"
+
+
+def _quality_runs(results: Path, suffix: str) -> tuple[dict[str, Any], dict[str, Any], str]:
+    """`mocap bench quality` and `mocap bench tune` of one feature set, by query, and when."""
+    q, t = _load(results, "quality" + suffix), _load(results, "tune" + suffix)
+    when = (f"\nMeasured: `quality{suffix}.json` {q['machine']['date']}, `tune{suffix}.json` "
+            f"{t['machine']['date']}.\n")  # fmt: skip
+    return q, {r["query"]: r for r in t["rows"]}, when
+
+
+def _quality(results: Path, suffix: str = "") -> str:
+    """``results/quality{suffix}.json`` and ``tune{suffix}.json``: the paper's Table 2, with
+    the held-out figures of the definitions' search."""
+    q, tuned, when = _quality_runs(results, suffix)
+    head = ["query", "recall D20", "prec D20", "held out R, P", "prec large",
+            "held out large R, P", "top 5/10/20 large", "index query / rank D20",
+            "index query / rank large", "DTW baseline R, P (D20)",
+            "DTW time (x ours) D20 / large", "paper R, P D20, P D180"]  # fmt: skip
+    body = []
+    for r in q["rows"]:
+        tr, paper = tuned[r["query"]], r.get("paper_R/P20/P180") or ""
+        body.append([
+            _query_name(r["query"]), r["recall"], r["precision"], tr["held-out R, P"],
+            _pct(r["P_large"]), tr["large held-out R, P"], r["top_large"],
+            f"{_t(r['query_ms'])} / {_t(r['rank_ms'])}",
+            f"{_t(r['query_ms_large'])} / {_t(r['rank_ms_large'])}",
+            f"{r['dtw_recall']}, {r['dtw_prec']}",
+            f"x{r['dtw_ratio']:.0f} / x{r['dtw_ratio_large']:.0f}",
+            ", ".join(paper.split()) if paper else "—",
+        ])  # fmt: skip
+    return _table(head, body) + when
+
+
+def _quality_cut(results: Path, suffix: str = "") -> str:
+    """The same runs' queries with the cost cut `mocap bench tune` chose (those that have one)."""
+    q, tuned, when = _quality_runs(results, suffix)
+    head = ["query", "max_cost", "D20 R, P at cut", "held out at cut",
+            "large P uncut -> at cut (R large at cut)", "held out large at cut",
+            "paper P D180"]  # fmt: skip
+    body = []
+    for r in q["rows"]:
+        if not r.get("P_large_cut"):
+            continue
+        tr, paper = tuned[r["query"]], r.get("paper_R/P20/P180") or ""
+        cut, at = r["cut R, P"].split(": ")
+        big = q["meta"]["queries"][r["query"]]["large"]
+        body.append([
+            _query_name(r["query"]), cut, at, tr["held-out at cut"],
+            f"{r['P_large']} -> {r['P_large_cut']} ({big['found_cut']}/{big['n_gt']})",
+            tr["large held-out at cut"], paper.split()[-1] if paper else "—",
+        ])  # fmt: skip
+    return _table(head, body) + when
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "retrieval": _retrieval,
     "peers": _peers,
@@ -453,6 +519,10 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "scale": _scale,
     "reshard": _reshard,
     "costs": _costs,
+    "quality": _quality,
+    "quality-cut": _quality_cut,
+    "quality-pose": lambda r: _quality(r, "-table1_pose"),
+    "quality-pose-cut": lambda r: _quality_cut(r, "-table1_pose"),
 }
 
 
