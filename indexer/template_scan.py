@@ -29,9 +29,12 @@ Units: frames are the document's (0-based, end exclusive); costs are as in `temp
 
 from __future__ import annotations
 
+import os
 import threading
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -142,24 +145,27 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _scan(x, used, at, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k):  # type: ignore[no-untyped-def]
+def _scan(x, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k):  # type: ignore[no-untyped-def]
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
-    # column j is bt[i] + at[i] . x[j, used], computed here only for the rows the pruning
+    # column j is bt[i] + att[:, i] . x[j, used], computed here only for the rows the pruning
     # can still reach (a cost matrix of every cell measured most of the scan's time). A
     # piece continues its segment's state (d1, d2, s1, s2, and in st: delta one and two
     # columns back, the start of the former, the highest finite rows) unless p_new; p_last
     # ends the segment. Cells above `budget` (tau * m) are pruned. Emits every local minimum
     # of delta (first of a plateau) below budget / m.
-    m = at.shape[0]
+    m = att.shape[1]
     nf = used.shape[0]
     inf = np.inf
     c = np.empty(m)
     xf = np.empty(nf)
     # three rotating rows of accumulated costs and starts (no copy per column); the caller's
-    # d1, d2, s1, s2 hold the state between pieces
+    # d1, d2, s1, s2 hold the state between pieces. hw[r]: the highest row of buffer r that
+    # may be finite (all above are inf), so a column clears only what its buffer held, not
+    # all m rows
     bd = np.empty((3, m))
     bs = np.zeros((3, m), dtype=np.int64)
+    hw = np.empty(3, dtype=np.int64)
     for p in range(p_seg.shape[0]):
         if p_new[p]:
             d1[:] = inf
@@ -174,6 +180,9 @@ def _scan(x, used, at, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, b
         bd[r2] = d2
         bs[r1] = s1
         bs[r2] = s2
+        hw[r0] = m - 1
+        hw[r1] = m - 1
+        hw[r2] = m - 1
         prev2, prev1, prev1_start = st[0], st[1], int(st[2])
         top1, top2 = int(st[3]), int(st[4])
         g = p_seg[p]
@@ -185,11 +194,22 @@ def _scan(x, used, at, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, b
                 reach = m - 1
             for f in range(nf):
                 xf[f] = x[j, used[f]]
-            for i in range(reach + 1):
-                v = bt[i]
+            # each c[i] adds its terms in feature order either way (the same sums, bit for
+            # bit); feature-outer vectorises over rows, which pays from about 8 rows on
+            if reach >= 7:
+                for i in range(reach + 1):
+                    c[i] = bt[i]
                 for f in range(nf):
-                    v += at[i, f] * xf[f]
-                c[i] = v
+                    xv = xf[f]
+                    a_f = att[f]
+                    for i in range(reach + 1):
+                        c[i] += a_f[i] * xv
+            else:
+                for i in range(reach + 1):
+                    v = bt[i]
+                    for f in range(nf):
+                        v += att[f, i] * xf[f]
+                    c[i] = v
             v = c[0]
             d0[0] = v if v <= budget else inf
             s0[0] = j
@@ -216,8 +236,9 @@ def _scan(x, used, at, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, b
                     top0 = i
                 else:
                     d0[i] = inf
-            for i in range(reach + 1, m):
+            for i in range(reach + 1, hw[r0] + 1):
                 d0[i] = inf
+            hw[r0] = top0
             cur = d0[m - 1] / m if top0 == m - 1 else inf
             if prev1 < inf and prev1 < prev2 and prev1 <= cur:
                 out = _emit(out, k, g, j - 1, prev1_start, prev1)
@@ -286,17 +307,26 @@ def scan(
     a, b = cost_terms(q)
     m = a.shape[0]
     used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
-    at = np.ascontiguousarray(a[:, used], dtype=np.float64)  # (m, F')
+    att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)  # (F', m)
     bt = np.ascontiguousarray(b, dtype=np.float64)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * m * (1.0 + 1e-9) + 1e-12
-    d1, d2 = np.empty(m), np.empty(m)
-    s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
-    st = np.zeros(5)
-    out, k = np.empty((256, 4)), 0
     pieces = _pieces(seg_a, seg_b, BATCH_COLUMNS)
-    out, k = _scan(cols.x, used, at, bt, *pieces, d1, d2, s1, s2, st, budget, out, k)  # type: ignore[call-arg]
-    res = out[:k]
+    parts = _split(pieces[0], pieces[1], pieces[2], pieces[3], _threads(cols))
+
+    def run(lo: int, hi: int) -> np.ndarray:
+        d1, d2 = np.empty(m), np.empty(m)
+        s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+        st = np.zeros(5)
+        part = tuple(p[lo:hi] for p in pieces)
+        out, k = _scan(cols.x, used, att, bt, *part, d1, d2, s1, s2, st, budget,
+                       np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
+        return np.asarray(out[:k])
+
+    if len(parts) == 1:
+        res = run(*parts[0])
+    else:  # the kernel releases the GIL: one thread per part, results in scan order
+        res = np.concatenate(list(_pool().map(lambda lh: run(*lh), parts)))
     g = res[:, 0].astype(np.int64)
     end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
     keep = cost_v <= q.tau
@@ -307,6 +337,46 @@ def scan(
     s = (start - base) * block
     e = np.minimum(cols.frames[doc], (end - base + 1) * block)
     return doc, s, e, cost_v
+
+
+#: Columns from which a scan is split over threads (below, a thread's start-up is not
+#: repaid), and the most threads it uses.
+PARALLEL_MIN_COLUMNS = 16_384
+MAX_THREADS = 4
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _threads(cols: ShardColumns) -> int:
+    """Threads for a scan of `cols`: one per core, at most `MAX_THREADS`, one when small."""
+    if len(cols.x) < PARALLEL_MIN_COLUMNS:
+        return 1
+    return max(1, min(MAX_THREADS, len(os.sched_getaffinity(0))))
+
+
+def _pool() -> ThreadPoolExecutor:
+    with _CACHE_LOCK:
+        if not _POOL:
+            _POOL.append(ThreadPoolExecutor(MAX_THREADS, thread_name_prefix="template-scan"))
+        return _POOL[0]
+
+
+def _split(seg: np.ndarray, a: np.ndarray, b: np.ndarray, new: np.ndarray,
+           n: int) -> list[tuple[int, int]]:  # fmt: skip
+    """Piece ranges ``[lo, hi)`` of about equal columns, cut only where a segment starts
+    (segments are independent, so the parts' matches are the whole scan's)."""
+    if n <= 1 or len(seg) < 2:
+        return [(0, len(seg))]
+    work = np.cumsum(b - a)
+    cuts = [0]
+    for t in range(1, n):
+        at = int(np.searchsorted(work, work[-1] * t / n))
+        starts = np.flatnonzero(new[at:])  # the next segment start at or after the target
+        if len(starts):
+            cut = at + int(starts[0])
+            if cuts[-1] < cut < len(seg):
+                cuts.append(cut)
+    cuts.append(len(seg))
+    return list(pairwise(cuts))
 
 
 def _pieces(seg_a: np.ndarray, seg_b: np.ndarray, size: int) -> tuple[np.ndarray, ...]:

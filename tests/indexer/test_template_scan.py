@@ -45,6 +45,25 @@ def test_scan_equals_the_per_clip_dtw(db: Database, monkeypatch) -> None:  # noq
     assert _scanned(db, replace(q, tau=0.0)) == set()
 
 
+def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch) -> None:  # noqa: F811
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.4)
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
+    one = template_scan.scan(loose, cols)
+    assert len(one[0]) >= 8
+    n_docs = len(cols.rows)
+    assert n_docs >= 3
+    for n in (2, 3, n_docs + 5):  # more parts than documents: cut at every document
+        monkeypatch.setattr(template_scan, "_threads", lambda cols, n=n: n)
+        split = template_scan.scan(loose, cols)
+        for a, b in zip(one, split, strict=True):  # the same matches, in the same order
+            np.testing.assert_array_equal(a, b)
+    parts = template_scan._split(*template_scan._pieces(cols.first[:-1], cols.first[1:], 7)[:4], 3)
+    assert len(parts) == 3 and parts[0][0] == 0
+    assert all(lo < hi for lo, hi in parts)
+
+
 def test_columns_are_cached_and_rebuilt_when_the_shard_changes(
     db: Database,  # noqa: F811
     tmp_path: Path,
