@@ -9,8 +9,11 @@ Contract
   content key is unchanged reuse their columns, so an add costs one document's read.
 * `scan(q, cols, segments)` runs the masked subsequence DTW of `templates.distance_curve`
   (same steps, same local cost, same normalisation) over every segment (or the given
-  ones, e.g. a learned SPEC's windows) in a single numba call, with the local cost computed
-  inside the kernel for the cells the pruning can still reach, and cells pruned once their
+  ones, e.g. a learned SPEC's windows) in one numba call per core (the segments cut into
+  parts of about equal columns at segment starts; segments are independent, so the parts'
+  matches, concatenated, are exactly one call's), with the local cost computed inside the
+  kernel for the cells the pruning can still reach (and reused for a column equal to the
+  one before, as a third of the columns are), and cells pruned once their
   accumulated cost exceeds ``tau x m`` (costs are non-negative, so a pruned cell can never
   lie on a path that is accepted: the accepted matches and their costs are exactly the
   unpruned ones). It returns the accepted local minima of Δ as (document, start frame,
@@ -22,7 +25,13 @@ frames there; the columns of 1M frames at 10 Hz are about 85,000 x 22 float32 va
 (7.3 bytes per 120 Hz frame), which memory holds easily. Computing the local costs as one
 matrix product before the kernel (and cutting the columns into batches for its memory) took
 about half the scan's time at 1M frames; inside the kernel only reachable cells are costed
-(``mocap bench learn``, kick at load 5-7: 108 -> 43 ms CPU).
+(``mocap bench learn``, kick at load 5-7: 108 -> 43 ms CPU). The local costs are summed
+feature by feature for all reachable rows at once when there are 8 or more (the loop over
+rows vectorises; each cost still adds its terms in the same order, so the sums are the same
+to the bit), and a column clears only the rows its buffer held. Measured and not taken:
+lower bounds on the cost still to come from block envelopes of the columns (LB_Keogh-style,
+to prune cells earlier): the tightest cut the reachable cells by a third, the cheap ones by
+a fifth, and computing them cost about what they saved.
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
@@ -65,6 +74,8 @@ class ShardColumns:
     frames : numpy.ndarray, shape=(n_docs,), int64
     keys : tuple of str
         Content key of each document (reuse across rebuilds).
+    same : numpy.ndarray, shape=(n_columns,), bool
+        Whether a column equals the one before it (the scan reuses its local costs).
     """
 
     generation: int
@@ -75,6 +86,7 @@ class ShardColumns:
     block: np.ndarray
     frames: np.ndarray
     keys: tuple[str, ...]
+    same: np.ndarray
 
     @property
     def nbytes(self) -> int:
@@ -116,7 +128,8 @@ def shard_columns(shard: Any, rate_hz: float) -> ShardColumns:
     out = ShardColumns(gen, rate_hz, x, np.asarray(rows, dtype=np.int64), first,
                        np.asarray(blocks, dtype=np.int64),
                        np.asarray([d.frames for d in docs], dtype=np.int64),
-                       tuple(d.key for d in docs))  # fmt: skip
+                       tuple(d.key for d in docs),
+                       np.concatenate(([False], np.all(x[1:] == x[:-1], axis=1))))  # fmt: skip
     with _CACHE_LOCK:
         _CACHE.setdefault(shard, {})[rate_hz] = out
     return out
@@ -145,11 +158,14 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _scan(x, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k):  # type: ignore[no-untyped-def]
+def _scan(  # type: ignore[no-untyped-def]
+    x, same, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k
+):
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
-    # column j is bt[i] + att[:, i] . x[j, used], computed here only for the rows the pruning
-    # can still reach (a cost matrix of every cell measured most of the scan's time). A
+    # column j is bt[i] + att[:, i] . x[j, used] (same[j]: x[j] is x[j - 1]), computed here
+    # only for the rows the pruning can still reach (a cost matrix of every cell measured
+    # most of the scan's time). A
     # piece continues its segment's state (d1, d2, s1, s2, and in st: delta one and two
     # columns back, the start of the former, the highest finite rows) unless p_new; p_last
     # ends the segment. Cells above `budget` (tau * m) are pruned. Emits every local minimum
@@ -166,6 +182,7 @@ def _scan(x, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, 
     bd = np.empty((3, m))
     bs = np.zeros((3, m), dtype=np.int64)
     hw = np.empty(3, dtype=np.int64)
+    c_col, c_top = -2, -1
     for p in range(p_seg.shape[0]):
         if p_new[p]:
             d1[:] = inf
@@ -192,20 +209,30 @@ def _scan(x, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, 
             reach = max(top1, top2) + 2
             if reach > m - 1:
                 reach = m - 1
-            for f in range(nf):
-                xf[f] = x[j, used[f]]
+            # c holds column c_col's costs of rows 0 .. c_top; a column equal to the one
+            # before (a third of them: features change seldom) has the same costs
+            lo = 0
+            if same[j] and c_col == j - 1:
+                lo = c_top + 1
+            else:
+                c_top = -1
+                for f in range(nf):
+                    xf[f] = x[j, used[f]]
+            c_col = j
+            if reach > c_top:
+                c_top = reach
             # each c[i] adds its terms in feature order either way (the same sums, bit for
             # bit); feature-outer vectorises over rows, which pays from about 8 rows on
-            if reach >= 7:
-                for i in range(reach + 1):
+            if reach - lo >= 7:
+                for i in range(lo, reach + 1):
                     c[i] = bt[i]
                 for f in range(nf):
                     xv = xf[f]
                     a_f = att[f]
-                    for i in range(reach + 1):
+                    for i in range(lo, reach + 1):
                         c[i] += a_f[i] * xv
             else:
-                for i in range(reach + 1):
+                for i in range(lo, reach + 1):
                     v = bt[i]
                     for f in range(nf):
                         v += att[f, i] * xf[f]
@@ -319,7 +346,7 @@ def scan(
         s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
-        out, k = _scan(cols.x, used, att, bt, *part, d1, d2, s1, s2, st, budget,
+        out, k = _scan(cols.x, cols.same, used, att, bt, *part, d1, d2, s1, s2, st, budget,
                        np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])
 

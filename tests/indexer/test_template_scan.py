@@ -59,6 +59,11 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
         split = template_scan.scan(loose, cols)
         for a, b in zip(one, split, strict=True):  # the same matches, in the same order
             np.testing.assert_array_equal(a, b)
+    # columns equal to the one before reuse its local costs: without the flags, the same
+    assert cols.same.any()
+    flat = replace(cols, same=np.zeros_like(cols.same))
+    for a, b in zip(one, template_scan.scan(loose, flat), strict=True):
+        np.testing.assert_array_equal(a, b)
     parts = template_scan._split(*template_scan._pieces(cols.first[:-1], cols.first[1:], 7)[:4], 3)
     assert len(parts) == 3 and parts[0][0] == 0
     assert all(lo < hi for lo, hi in parts)
