@@ -221,22 +221,26 @@ def _scan(  # type: ignore[no-untyped-def]
             c_col = j
             if reach > c_top:
                 c_top = reach
-            # each c[i] adds its terms in feature order either way (the same sums, bit for
-            # bit); feature-outer vectorises over rows, which pays from about 8 rows on
-            if reach - lo >= 7:
-                for i in range(lo, reach + 1):
-                    c[i] = bt[i]
+            # four rows at a time in registers (independent sums: the compiler packs them
+            # into one vector, and no sum waits on its own store); each c[i] still adds its
+            # terms in feature order, so the sums are the same to the bit
+            i = lo
+            while i + 3 <= reach:
+                v0, v1, v2, v3 = bt[i], bt[i + 1], bt[i + 2], bt[i + 3]
                 for f in range(nf):
                     xv = xf[f]
-                    a_f = att[f]
-                    for i in range(lo, reach + 1):
-                        c[i] += a_f[i] * xv
-            else:
-                for i in range(lo, reach + 1):
-                    v = bt[i]
-                    for f in range(nf):
-                        v += att[f, i] * xf[f]
-                    c[i] = v
+                    v0 += att[f, i] * xv
+                    v1 += att[f, i + 1] * xv
+                    v2 += att[f, i + 2] * xv
+                    v3 += att[f, i + 3] * xv
+                c[i], c[i + 1], c[i + 2], c[i + 3] = v0, v1, v2, v3
+                i += 4
+            while i <= reach:
+                v = bt[i]
+                for f in range(nf):
+                    v += att[f, i] * xf[f]
+                c[i] = v
+                i += 1
             v = c[0]
             d0[0] = v if v <= budget else inf
             s0[0] = j
