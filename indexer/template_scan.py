@@ -26,12 +26,18 @@ frames there; the columns of 1M frames at 10 Hz are about 85,000 x 22 float32 va
 matrix product before the kernel (and cutting the columns into batches for its memory) took
 about half the scan's time at 1M frames; inside the kernel only reachable cells are costed
 (``mocap bench learn``, kick at load 5-7: 108 -> 43 ms CPU). The local costs are summed
-feature by feature for all reachable rows at once when there are 8 or more (the loop over
-rows vectorises; each cost still adds its terms in the same order, so the sums are the same
-to the bit), and a column clears only the rows its buffer held. Measured and not taken:
-lower bounds on the cost still to come from block envelopes of the columns (LB_Keogh-style,
-to prune cells earlier): the tightest cut the reachable cells by a third, the cheap ones by
-a fifth, and computing them cost about what they saved.
+four template rows at a time in registers (each cost still adds its terms in feature order,
+so the sums are the same to the bit), a column equal to the one before reuses its costs, a
+column clears only the rows its buffer held, and scans of 16k columns or more are split
+over the cores (kernel CPU over the 11 learned templates at 1M frames: -23 %, the same
+matches; end to end at load 4, template p50 wall 19.9 -> 16.7 ms, CPU 18.9 -> 15.8 ms).
+Measured and not taken: lower bounds on the cost still to come from block envelopes of the
+columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
+third, a cheap one by a fifth, and building them per query (envelope costs per block and
+template row) would take about what they save; a table of local costs by distinct
+column (42 % of the columns are distinct, against 66 % not equal to the one before) was
+slower (its rows are scattered in memory); selects instead of branches in the recurrence
+were slower.
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
