@@ -397,6 +397,10 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL[0]
 
 
+# a forked child (ingest workers fork) has none of the pool's threads: it makes its own
+os.register_at_fork(after_in_child=_POOL.clear)
+
+
 def _split(seg: np.ndarray, a: np.ndarray, b: np.ndarray, new: np.ndarray,
            n: int) -> list[tuple[int, int]]:  # fmt: skip
     """Piece ranges ``[lo, hi)`` of about equal columns, cut only where a segment starts

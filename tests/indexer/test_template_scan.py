@@ -64,6 +64,19 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
     flat = replace(cols, same=np.zeros_like(cols.same))
     for a, b in zip(one, template_scan.scan(loose, flat), strict=True):
         np.testing.assert_array_equal(a, b)
+    # a forked child gets a pool of its own (the parent's threads are not in it)
+    import os
+
+    if hasattr(os, "fork"):
+        pid = os.fork()
+        if pid == 0:  # the child: exit 0 only if a split scan there gives the same arrays
+            ok = False
+            try:
+                again = template_scan.scan(loose, cols)
+                ok = all(np.array_equal(a, b) for a, b in zip(one, again, strict=True))
+            finally:
+                os._exit(0 if ok else 1)
+        assert os.waitpid(pid, 0)[1] == 0
     parts = template_scan._split(*template_scan._pieces(cols.first[:-1], cols.first[1:], 7)[:4], 3)
     assert len(parts) == 3 and parts[0][0] == 0
     assert all(lo < hi for lo, hi in parts)
