@@ -517,6 +517,88 @@ def _evaluate(node: Node, matrices: Mapping[int, QueryMatrix], shard: Shard) -> 
     return intersect(*(_evaluate(c, matrices, shard) for c in node.operands))
 
 
+class _Plan:
+    """What one resolved query's search needs that no shard of a database changes.
+
+    The front door (and the embedded `Database`) hands one resolved `QuerySpec` to every
+    shard of a process; the feature-set check of its examples, its leaves, its ranking
+    example and the query matrices it builds are the same on each, so they are worked out
+    by the first shard and looked up by the others (`_plan`).
+    """
+
+    __slots__ = ("checked", "leaves", "lock", "matrices", "qs", "ranking")
+
+    def __init__(self, qs: QuerySpec) -> None:
+        self.qs = qs
+        self.leaves = qs.leaves()
+        self.ranking: tuple[BitsExample, np.ndarray] | None = None
+        self.checked: dict[int, FeatureSet] = {}  # id -> the set the examples passed
+        self.matrices: dict[Hashable, QueryMatrix] = {}
+        self.lock = threading.Lock()
+
+    def check(self, fs: FeatureSet) -> None:
+        """Refuse examples of another feature set than `fs` (once per set and query)."""
+        if self.checked.get(id(fs)) is fs:
+            return
+        for ex in self.qs.examples():
+            example_bits(_bits_of(ex), fs)  # raises FeatureSetMismatchError
+        with self.lock:
+            self.checked[id(fs)] = fs
+
+    def ranking_codes(self) -> tuple[BitsExample, np.ndarray]:
+        """The ranking example and its segment codes."""
+        if self.ranking is None:
+            ranking = _bits_of(self.qs.ranking_example())
+            self.ranking = (ranking, _rank_codes(ranking.bits))
+        return self.ranking
+
+    def matrix(self, k: int, leaf: Leaf, shard: Shard) -> QueryMatrix:
+        """Leaf `k`'s query matrix on `shard` (the same for shards of one definition)."""
+        key = (k, leaf.index, shard.indexes[leaf.index].feature_ids, shard.digest,
+               shard.leaf_columns(leaf.index).tobytes())  # fmt: skip
+        m = self.matrices.get(key)
+        if m is None:
+            m = _matrix(leaf, _bits_of(leaf.example or self.qs.example), shard)
+            with self.lock:
+                self.matrices[key] = m
+        return m
+
+
+_PLANS: OrderedDict[int, _Plan] = OrderedDict()
+_PLANS_LOCK = threading.Lock()
+_PLANS_SIZE = 16  # queries in flight at once in one process; older ones are built again
+
+
+def _plan(qs: QuerySpec) -> _Plan:
+    """The `_Plan` of the query object `qs` (by identity: its examples compare by identity)."""
+    with _PLANS_LOCK:
+        p = _PLANS.get(id(qs))
+        if p is not None and p.qs is qs:
+            _PLANS.move_to_end(id(qs))
+            return p
+        p = _PLANS[id(qs)] = _Plan(qs)
+        while len(_PLANS) > _PLANS_SIZE:
+            _PLANS.popitem(last=False)
+        return p
+
+
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _hits_out(docs: Sequence[Any], starts: list[int], ends: list[int],
+              costs: Sequence[float | None]) -> tuple[Hit, ...]:  # fmt: skip
+    """The `Hit`s of a shard's answer, without the frozen dataclass's `__init__` (one
+    `object.__setattr__` per field: about half of building up to `limit` hits a shard)."""
+    out = []
+    for d, a, b, c in zip(docs, starts, ends, costs, strict=True):
+        h = _new(Hit)
+        _set(h, "__dict__", {"doc": d.doc, "path": d.path, "start_frame": a, "end_frame": b,
+                             "fps": d.fps, "cost": c, "shard": ""})  # fmt: skip
+        out.append(h)
+    return tuple(out)
+
+
 def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
     """Run a query whose examples are all `BitsExample` on one shard (module docstring).
 
@@ -530,12 +612,10 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
     if isinstance(qs, TemplateQuery):
         return _search_template(qs, shard)
     t0 = time.perf_counter()
-    fs = shard.feature_set
-    for ex in qs.examples():
-        example_bits(_bits_of(ex), fs)  # checks the feature set
+    plan = _plan(qs)
+    plan.check(shard.feature_set)
     with shard.lock:
-        matrices = {id(leaf): _matrix(leaf, _bits_of(leaf.example or qs.example), shard)
-                    for leaf in qs.leaves()}  # fmt: skip
+        matrices = {id(leaf): plan.matrix(k, leaf, shard) for k, leaf in enumerate(plan.leaves)}
         t1 = time.perf_counter()
         hits = _evaluate(qs.query, matrices, shard)
         if qs.labels is not None:
@@ -545,8 +625,8 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
         t2 = time.perf_counter()
         costs: np.ndarray | None = None
         if qs.rank:
-            ranking = _bits_of(qs.ranking_example())
-            hits, costs = rank_hits(qs, ranking, _rank_codes(ranking.bits), shard, hits)
+            ranking, codes = plan.ranking_codes()
+            hits, costs = rank_hits(qs, ranking, codes, shard, hits)
             hits, costs = within_cost(hits, costs, qs.max_cost)
         hits, costs = collapse_ranked(hits, costs, qs.collapse)
         total = len(hits)
@@ -555,13 +635,12 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
         # Python ints and floats in one conversion each, not one numpy scalar per hit
         starts, ends = hits.start[:n].tolist(), hits.end[:n].tolist()
         cs = [None] * n if costs is None else costs[:n].astype(float).tolist()
-        out = tuple(Hit(d.doc, d.path, a, b, d.fps, c)
-                    for d, a, b, c in zip(docs, starts, ends, cs, strict=True))  # fmt: skip
+        out = _hits_out(docs, starts, ends, cs)
     t3 = time.perf_counter()
     return QueryResult(
         out,
         total,
-        tuple(matrices[id(leaf)] for leaf in qs.leaves()),
+        tuple(matrices[id(leaf)] for leaf in plan.leaves),
         {"retrieval": (t2 - t1) * 1e3, "ranking": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3},
     )
 

@@ -293,6 +293,21 @@ def search(index: Index, query: QueryMatrix) -> Hits:
     a = index.arrays
     if a.seg_code.shape[0] == 0:
         return Hits.empty()
+    return Hits(*_postings.search_columns(*_kernel_columns(query), a))
+
+
+#: `_kernel_columns` by matrix object: the engine memoises a query's matrices, so every shard
+#: of a process and every repeat of the query search with the same objects
+_COLUMNS: dict[int, tuple[QueryMatrix, tuple[np.ndarray, ...]]] = {}
+_COLUMNS_MAX = 512
+
+
+def _kernel_columns(query: QueryMatrix) -> tuple[np.ndarray, ...]:
+    """The matcher's column arrays of `query`: kinds, set of each column, the distinct sets'
+    fixed and value codes, masked columns' seconds (shared between threads: never written)."""
+    hit = _COLUMNS.get(id(query))
+    if hit is not None and hit[0] is query:
+        return hit[1]
     set_of: dict[tuple[int, int], int] = {}  # distinct set columns (fixed, value) -> number
     m = len(query.columns)
     col_set = np.zeros(m, dtype=np.int64)
@@ -305,5 +320,9 @@ def search(index: Index, query: QueryMatrix) -> Hits:
         else:
             col_set[k] = set_of.setdefault((c.fixed, c.value), len(set_of))
     codes = np.array(list(set_of), dtype=np.int64).reshape(-1, 2)
-    return Hits(*_postings.search_columns(kinds, col_set, codes[:, 0].copy(), codes[:, 1].copy(),
-                                          col_mask_s, a))  # fmt: skip
+    # not flagged read-only: numba would compile the kernel again for read-only arrays
+    out = (kinds, col_set, codes[:, 0].copy(), codes[:, 1].copy(), col_mask_s)
+    if len(_COLUMNS) >= _COLUMNS_MAX:
+        _COLUMNS.clear()
+    _COLUMNS[id(query)] = (query, out)
+    return out

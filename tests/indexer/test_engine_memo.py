@@ -80,3 +80,26 @@ def test_profiled_is_the_handler_itself_when_unset() -> None:
         assert _profile.profiled("x")(handler) is handler
     else:  # pragma: no cover - a developer's profiling run
         assert _profile.profiled("x")(handler)() == 1
+
+
+def test_one_plan_serves_every_shard_and_refuses_on_each(db: Database) -> None:
+    doc = next(d.doc for d in db.documents() if d.path == "jump-a")
+    spec = {"example": {"doc": doc}, "rank": True,
+            "query": {"index": "lower", "features": ["F5", "F6"]}}  # fmt: skip
+    qs = engine.resolve_examples(parse_spec(spec, db.feature_set), db.example_bits)
+    a, b = (engine.search_shard(qs, s) for s in db.shards)
+    plan = engine._plan(qs)
+    assert plan.qs is qs and engine._plan(qs) is plan
+    assert a.matrices[0] is b.matrices[0]  # built by the first shard, looked up by the second
+    # the same query object with bits of another feature set: refused on every shard, even
+    # after a search of a good query of the same shape
+    ex = engine._bits_of(qs.example)
+    bad = engine.BitsExample(ex.bits, ex.fps, ex.feature_ids, "0" * 64)
+    other = engine.resolve_examples(parse_spec(spec, db.feature_set), lambda _: bad)
+    for s in db.shards:
+        with pytest.raises(engine.FeatureSetMismatchError):
+            engine.search_shard(other, s)
+    # hits built without Hit.__init__ equal, hash and print as ordinary hits
+    for h in a.hits + b.hits:
+        same = engine.Hit(h.doc, h.path, h.start_frame, h.end_frame, h.fps, h.cost)
+        assert h == same and hash(h) == hash(same) and repr(h) == repr(same)

@@ -80,3 +80,17 @@ def test_a_hundred_hits_rank_as_each_would_alone() -> None:
     for i in range(len(ranked)):
         one = ranked.take(np.array([i]))
         assert rank(query, prog, one)[1][0] == costs[i]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_batch_kernel_equals_naive_per_hit(seed: int) -> None:
+    # the batch kernel reads each hit in place with integer cells; every hit's cost must be
+    # the reference DTW's, whatever the mix of lengths (one-segment queries and hits too)
+    rng = np.random.default_rng(seed)
+    codes = rng.integers(0, 2**22, size=400, dtype=np.uint32)
+    lo = rng.integers(0, 380, 40)
+    hi = np.minimum(lo + rng.integers(1, 60, 40), codes.size)
+    query = rng.integers(0, 2**22, size=int(rng.integers(1, 20)), dtype=np.uint32)
+    got = ranking._njit_dtw_many(query, codes, lo.astype(np.int64), hi.astype(np.int64))
+    want = [naive_dtw(query.tolist(), codes[a:b].tolist()) for a, b in zip(lo, hi, strict=True)]
+    assert got.tolist() == want
