@@ -20,10 +20,12 @@ from numba import njit
 
 __all__ = [
     "match_columns",
+    "match_hits",
     "max_overlap",
     "pair_intersections",
     "runs_of",
     "search_columns",
+    "set_runs",
 ]
 
 #: column kinds passed to the matcher
@@ -175,6 +177,35 @@ def _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, offsets, list
                  seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
                  seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     set_off, run_lo, run_hi = _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first)
+    first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
+                                doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+    return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
+
+
+def set_runs(fixed: int, value: int, arrays: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The runs of one set column (`_njit_all_runs`), exactly sized: ``(run_lo, run_hi)``."""
+    a = arrays
+    set_off, lo, hi = _njit_all_runs(np.array([fixed], dtype=np.int64),
+                                     np.array([value], dtype=np.int64), a.list_offsets,
+                                     a.list_segs, a.doc_first)  # fmt: skip
+    n = int(set_off[1])
+    return lo[:n].copy(), hi[:n].copy()
+
+
+def match_hits(kinds: np.ndarray, col_set: np.ndarray, col_mask_s: np.ndarray,
+               set_off: np.ndarray, run_lo: np.ndarray, run_hi: np.ndarray,
+               arrays: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """`search_columns` over runs already built (`set_runs`, concatenated with `set_off`)."""
+    a = arrays
+    return _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a.seg_doc,
+                            a.doc_first, a.doc_fps, a.seg_gstart, a.seg_gend, a.doc_ids,
+                            a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc, doc_first,
+                     doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
+                     seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
                                 doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import _storage
+from . import _postings, _storage
 from .segments import Segments, segment
 
 if TYPE_CHECKING:
@@ -66,6 +66,11 @@ def index_size_problem(name: str, n_features: int) -> str | None:
 
 class DefinitionMismatchError(ValueError):
     """A query, snapshot or database was built for a different feature-set definition."""
+
+
+#: distinct set columns whose runs an index keeps (`Index.set_runs`); each holds at most two
+#: int32 per admitted segment
+_RUNS_MAX = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +119,9 @@ class Index:
         self.digest = digest
         self._docs: dict[int, tuple[Segments, float]] = {}
         self._arrays: _Arrays | None = None
+        # (the arrays they were built from, (fixed, value) -> runs): see `set_runs`
+        self._runs: tuple[_Arrays | None, dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]]
+        self._runs = (None, {})
 
     # -- documents -----------------------------------------------------------------------
     @property
@@ -268,6 +276,36 @@ class Index:
                 f"{self.name!r} holds bits of {self.digest[:12]}...; rebuild the query from an "
                 "example evaluated with this database's feature set"
             )
+
+    def set_runs(self, fixed: np.ndarray, value: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The runs of the set columns ``(fixed[j], value[j])`` as `_postings.match_columns`
+        takes them: ``(set_off, run_lo, run_hi)``.
+
+        A set column's runs depend only on its codes and the index's contents, and a query's
+        columns repeat across queries (a few selected features give a few distinct sets: 4
+        for two features), so each set's runs are kept until the index changes; building
+        them was about half of the inverted-list search of the bench's document example.
+        """
+        a = self.arrays
+        built_for, cache = self._runs
+        if built_for is not a:
+            cache = {}
+            self._runs = (a, cache)
+        parts = []
+        for f, v in zip(fixed.tolist(), value.tolist(), strict=True):
+            runs = cache.get((f, v))
+            if runs is None:
+                runs = _postings.set_runs(f, v, a)
+                if len(cache) >= _RUNS_MAX:
+                    cache.clear()
+                cache[(f, v)] = runs
+            parts.append(runs)
+        set_off = np.zeros(len(parts) + 1, dtype=np.int64)
+        np.cumsum([len(lo) for lo, _ in parts], out=set_off[1:])
+        if len(parts) == 1:
+            return set_off, parts[0][0], parts[0][1]
+        return (set_off, np.concatenate([lo for lo, _ in parts]),
+                np.concatenate([hi for _, hi in parts]))  # fmt: skip
 
     def search(self, query: QueryMatrix) -> Hits:
         """The hits of `query` (see `indexer.query` for the semantics)."""

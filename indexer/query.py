@@ -293,7 +293,9 @@ def search(index: Index, query: QueryMatrix) -> Hits:
     a = index.arrays
     if a.seg_code.shape[0] == 0:
         return Hits.empty()
-    return Hits(*_postings.search_columns(*_kernel_columns(query), a))
+    kinds, col_set, fixed, value, col_mask_s = _kernel_columns(query)
+    set_off, run_lo, run_hi = index.set_runs(fixed, value)
+    return Hits(*_postings.match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a))
 
 
 #: `_kernel_columns` by matrix object: the engine memoises a query's matrices, so every shard

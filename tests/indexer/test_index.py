@@ -133,3 +133,24 @@ def test_column_runs_equal_a_scan_of_the_codes(seed: int) -> None:
     every = _column_set(a, 0, 0)
     assert every[0].tolist() == a.doc_first[:-1].tolist()  # nothing fixed: each document one run
     assert every[1].tolist() == (a.doc_first[1:] - 1).tolist()
+
+
+def test_kept_set_runs_follow_the_index() -> None:
+    # each set column's runs are kept between searches; they must be the kernel's runs for
+    # the index as it is now, rebuilt after a document is added or removed
+    idx = _random_index(3)
+    fixed = np.array([0b011, 0b101, 0b011], dtype=np.int64)
+    value = np.array([0b001, 0b100, 0b011], dtype=np.int64)
+    for _ in range(2):  # built, then kept
+        for change in (None, "add", "remove"):
+            if change == "add":
+                idx.add_bits(99, np.ones((30, 3), dtype=bool), 120.0)
+            elif change == "remove":
+                idx.remove(99)
+            set_off, lo, hi = idx.set_runs(fixed, value)
+            assert set_off.tolist()[0] == 0 and set_off.size == 4
+            for j in range(3):
+                want = _column_set(idx.arrays, int(fixed[j]), int(value[j]))
+                got = lo[set_off[j] : set_off[j + 1]], hi[set_off[j] : set_off[j + 1]]
+                assert got[0].tolist() == want[0].tolist()
+                assert got[1].tolist() == want[1].tolist()
