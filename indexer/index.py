@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -68,8 +68,8 @@ class DefinitionMismatchError(ValueError):
     """A query, snapshot or database was built for a different feature-set definition."""
 
 
-#: distinct set columns whose runs an index keeps (`Index.set_runs`); each holds at most two
-#: int32 per admitted segment
+#: entries an index keeps in `Index.set_runs` (one set column's runs, or a query's sets
+#: together); each holds at most two int32 per admitted segment
 _RUNS_MAX = 256
 
 
@@ -120,8 +120,7 @@ class Index:
         self._docs: dict[int, tuple[Segments, float]] = {}
         self._arrays: _Arrays | None = None
         # (the arrays they were built from, (fixed, value) -> runs): see `set_runs`
-        self._runs: tuple[_Arrays | None, dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]]
-        self._runs = (None, {})
+        self._runs: tuple[_Arrays | None, dict[Any, tuple[np.ndarray, ...]]] = (None, {})
 
     # -- documents -----------------------------------------------------------------------
     @property
@@ -291,21 +290,23 @@ class Index:
         if built_for is not a:
             cache = {}
             self._runs = (a, cache)
-        parts = []
-        for f, v in zip(fixed.tolist(), value.tolist(), strict=True):
-            runs = cache.get((f, v))
-            if runs is None:
-                runs = _postings.set_runs(f, v, a)
-                if len(cache) >= _RUNS_MAX:
-                    cache.clear()
-                cache[(f, v)] = runs
-            parts.append(runs)
-        set_off = np.zeros(len(parts) + 1, dtype=np.int64)
-        np.cumsum([len(lo) for lo, _ in parts], out=set_off[1:])
-        if len(parts) == 1:
-            return set_off, parts[0][0], parts[0][1]
-        return (set_off, np.concatenate([lo for lo, _ in parts]),
-                np.concatenate([hi for _, hi in parts]))  # fmt: skip
+        key = (tuple(fixed.tolist()), tuple(value.tolist()))
+        whole = cache.get(key)  # a query's sets together, as the matcher takes them
+        if whole is None:
+            parts = []
+            for f, v in zip(*key, strict=True):
+                runs = cache.get((f, v))
+                if runs is None:
+                    runs = cache[(f, v)] = _postings.set_runs(f, v, a)
+                parts.append(runs)
+            set_off = np.zeros(len(parts) + 1, dtype=np.int64)
+            np.cumsum([len(lo) for lo, _ in parts], out=set_off[1:])
+            whole = (set_off, np.concatenate([lo for lo, _ in parts]),
+                     np.concatenate([hi for _, hi in parts]))  # fmt: skip
+            if len(cache) >= _RUNS_MAX:
+                cache.clear()
+            cache[key] = whole
+        return whole
 
     def search(self, query: QueryMatrix) -> Hits:
         """The hits of `query` (see `indexer.query` for the semantics)."""
