@@ -21,7 +21,8 @@ modes, alternated back to back (process, in-process, then in-process, process, .
 `--rounds` pairs) on one database, each with a 1-client run (p50/p99) and a `--clients` run,
 the CPU per query of every process and the load average at each run's start; written to
 ``results/service-inprocess.json`` with ``--doc-example``, else
-``results/service-inprocess-path.json`` (not ``service.json``). ``--doc-example``: the query's
+``results/service-inprocess-path.json`` (not ``service.json``; ``--name NAME``: ``results/NAME.json``
+instead, in either mode). ``--doc-example``: the query's
 example is a stored document (0.5-1.6 s of the lowest-id document among the SPEC's first
 hits), as the red-team load; otherwise the path example is read (in a reader process) for
 every query.
@@ -238,7 +239,7 @@ def _compare(folder: Path, spec: dict[str, Any], args: argparse.Namespace, secon
                            f"cpu_by_process_{args.clients}": many["cpu_ms_per_query"],
                            "first_errors": one["first_errors"] + many["first_errors"]})  # fmt: skip
         print(f"{mode}: " + json.dumps(runs[-1]), flush=True)
-    name = "service-inprocess" if args.doc_example else "service-inprocess-path"
+    name = args.name or ("service-inprocess" if args.doc_example else "service-inprocess-path")
     report(name, rows,
            title=f"shard processes vs in-process shards: {meta['frames']:,} frames in "
                  f"{N_SHARDS} shards", meta=meta | {"runs": runs})  # fmt: skip
@@ -261,6 +262,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="--compare: seconds of the 1-client run")  # fmt: skip
     p.add_argument("--doc-example", action="store_true",
                    help="a stored document as the example (the red-team load)")  # fmt: skip
+    p.add_argument("--name", help="the results file's name (results/NAME.json) instead of the "
+                   "mode's; a before/after pair of runs keeps the measured ones")  # fmt: skip
     args = p.parse_args(argv)
     frames = args.frames or (100_000 if args.quick else 1_000_000)
     seconds = args.seconds or (5.0 if args.quick else 20.0)
@@ -321,7 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tags = [t for t, on in (("inprocess", args.in_process_shards), ("doc", args.doc_example))
             if on]  # fmt: skip
     report(
-        "-".join(["service", *tags]) + ("-run" if tags else ""),
+        args.name or "-".join(["service", *tags]) + ("-run" if tags else ""),
         rows,
         title=f"query service on loopback: {built['frames']:,} frames in {N_SHARDS} shards",
         meta=meta,
