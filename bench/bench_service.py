@@ -21,11 +21,10 @@ modes, alternated back to back (process, in-process, then in-process, process, .
 `--rounds` pairs) on one database, each with a 1-client run (p50/p99) and a `--clients` run,
 the CPU per query of every process and the load average at each run's start; written to
 ``results/service-inprocess.json`` with ``--doc-example``, else
-``results/service-inprocess-path.json`` (not ``service.json``; ``--name NAME``: ``results/NAME.json``
-instead, in either mode). ``--doc-example``: the query's
-example is a stored document (0.5-1.6 s of the lowest-id document among the SPEC's first
-hits), as the red-team load; otherwise the path example is read (in a reader process) for
-every query.
+``results/service-inprocess-path.json`` (not ``service.json``; ``--name NAME``:
+``results/NAME.json`` instead, in either mode). ``--doc-example``: the query's example is
+a stored document (0.5-1.6 s of the lowest-id document among the SPEC's first hits), as
+the red-team load; otherwise the path example is read (in a reader process) for every query.
 
 ``--hostile``: after the quiet run, the same load runs again while an attacker (`_hostile`)
 holds 40 unread ``StreamPoses`` streams, 5,000 idle TCP connections and a loop of searches
