@@ -18,7 +18,8 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
    and the collapse of near-duplicates; at most ``limit`` hits. The query matrices and the
    ranking example's segment codes depend only on the example's bits and the leaf, so they
    are memoised (`_Memo`): built once a query for all the shards of a process, and not
-   again for a repeated query.
+   again for a repeated query; what else one resolved query needs on every shard alike (the
+   feature-set check of its examples, its leaves) is worked out once too (`_Plan`).
 3. `merge_results` joins the shards' answers. Hits come in one order that no shard layout
    changes: ranked by (cost, document id, start frame, end frame), unranked by (document id,
    start frame, end frame). Collapsing compares hits of one document only, so collapsing per
