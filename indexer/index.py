@@ -68,9 +68,10 @@ class DefinitionMismatchError(ValueError):
     """A query, snapshot or database was built for a different feature-set definition."""
 
 
-#: entries an index keeps in `Index.set_runs` (one set column's runs, or a query's sets
-#: together); each holds at most two int32 per admitted segment
-_RUNS_MAX = 256
+#: bytes of runs an index keeps in `Index.set_runs` (one set column's, or a query's sets
+#: together: at most two int32 per admitted segment each); past it they are all dropped, so a
+#: large shard keeps only what recent queries used
+_RUNS_MAX_BYTES = 64 << 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,6 +122,7 @@ class Index:
         self._arrays: _Arrays | None = None
         # (the arrays they were built from, (fixed, value) -> runs): see `set_runs`
         self._runs: tuple[_Arrays | None, dict[Any, tuple[np.ndarray, ...]]] = (None, {})
+        self._runs_bytes = 0  # held by `_runs`
 
     # -- documents -----------------------------------------------------------------------
     @property
@@ -282,14 +284,16 @@ class Index:
 
         A set column's runs depend only on its codes and the index's contents, and a query's
         columns repeat across queries (a few selected features give a few distinct sets: 4
-        for two features), so each set's runs are kept until the index changes; building
-        them was about half of the inverted-list search of the bench's document example.
+        for two features), so each set's runs are kept until the index changes (within
+        `_RUNS_MAX_BYTES`); building them was about half of the inverted-list search of the
+        bench's document example.
         """
         a = self.arrays
         built_for, cache = self._runs
         if built_for is not a:
             cache = {}
             self._runs = (a, cache)
+            self._runs_bytes = 0
         key = (tuple(fixed.tolist()), tuple(value.tolist()))
         whole = cache.get(key)  # a query's sets together, as the matcher takes them
         if whole is None:
@@ -297,16 +301,25 @@ class Index:
             for f, v in zip(*key, strict=True):
                 runs = cache.get((f, v))
                 if runs is None:
-                    runs = cache[(f, v)] = _postings.set_runs(f, v, a)
+                    runs = self._keep(cache, (f, v), _postings.set_runs(f, v, a))
                 parts.append(runs)
             set_off = np.zeros(len(parts) + 1, dtype=np.int64)
             np.cumsum([len(lo) for lo, _ in parts], out=set_off[1:])
-            whole = (set_off, np.concatenate([lo for lo, _ in parts]),
-                     np.concatenate([hi for _, hi in parts]))  # fmt: skip
-            if len(cache) >= _RUNS_MAX:
-                cache.clear()
-            cache[key] = whole
+            whole = self._keep(cache, key, (set_off, np.concatenate([lo for lo, _ in parts]),
+                                            np.concatenate([hi for _, hi in parts])))  # fmt: skip
         return whole
+
+    def _keep(self, cache: dict[Any, tuple[np.ndarray, ...]], key: Any,
+              value: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:  # fmt: skip
+        """`value`, kept under `key` within `_RUNS_MAX_BYTES` (all dropped when full)."""
+        size = sum(int(x.nbytes) for x in value)
+        if self._runs_bytes + size > _RUNS_MAX_BYTES:
+            cache.clear()
+            self._runs_bytes = 0
+        if size <= _RUNS_MAX_BYTES:
+            cache[key] = value
+            self._runs_bytes += size
+        return value
 
     def search(self, query: QueryMatrix) -> Hits:
         """The hits of `query` (see `indexer.query` for the semantics)."""

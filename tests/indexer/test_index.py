@@ -154,3 +154,22 @@ def test_kept_set_runs_follow_the_index() -> None:
                 got = lo[set_off[j] : set_off[j + 1]], hi[set_off[j] : set_off[j + 1]]
                 assert got[0].tolist() == want[0].tolist()
                 assert got[1].tolist() == want[1].tolist()
+
+
+def test_kept_set_runs_stay_within_their_byte_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mocap_retrieval.indexer import index as index_module
+
+    idx = _random_index(4)
+    one = idx.set_runs(np.array([0b001], dtype=np.int64), np.array([0b001], dtype=np.int64))
+    budget = 3 * sum(int(x.nbytes) for x in one)
+    monkeypatch.setattr(index_module, "_RUNS_MAX_BYTES", budget)
+    idx = _random_index(4)
+    for f in range(1, 8):
+        for v in range(8):
+            if v & ~f:
+                continue
+            fixed, value = np.array([f], dtype=np.int64), np.array([v], dtype=np.int64)
+            _, lo, hi = idx.set_runs(fixed, value)
+            want = _column_set(idx.arrays, f, v)
+            assert lo.tolist() == want[0].tolist() and hi.tolist() == want[1].tolist()
+            assert idx._runs_bytes <= budget
