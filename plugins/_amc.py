@@ -21,6 +21,7 @@ fewer bones than the first one is taken as a cut-off file (`TruncatedFileError`)
 from __future__ import annotations
 
 import re
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,12 +71,26 @@ class AmcData:
 
 def channel_layout(skel: AsfSkeleton) -> dict[str, tuple[int, int]]:
     """Column range ``(start, stop)`` of each bone's channels (root first, ASF order)."""
-    layout, col = {}, 0
-    for name in ["root", *(b.name for b in skel.bones)]:
-        n = len(skel.dofs_of(name))
-        layout[name] = (col, col + n)
-        col += n
-    return layout
+    return dict(_layout(skel)[0])
+
+
+_LAYOUTS: weakref.WeakKeyDictionary[AsfSkeleton, tuple[dict[str, tuple[int, int]], int]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _layout(skel: AsfSkeleton) -> tuple[dict[str, tuple[int, int]], int]:
+    """`channel_layout` (not to be modified) and the channel count, built once a skeleton:
+    one ASF serves many takes."""
+    got = _LAYOUTS.get(skel)
+    if got is None:
+        layout, col = {}, 0
+        for name in ["root", *(b.name for b in skel.bones)]:
+            n = len(skel.dofs_of(name))
+            layout[name] = (col, col + n)
+            col += n
+        got = _LAYOUTS[skel] = (layout, col)
+    return got
 
 
 def decode_amc(
@@ -178,8 +193,7 @@ def _general(
     path: str | Path,
     fully_specified: bool,
 ) -> np.ndarray:
-    layout = channel_layout(skel)
-    n_channels = max((stop for _, stop in layout.values()), default=0)
+    layout, n_channels = _layout(skel)
     current = [0.0] * n_channels
     rows: list[list[float]] = []
     seen_first: set[str] = set()
@@ -311,12 +325,12 @@ def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.nda
     nv = nval.reshape(n_frames, per)
     if not (np.all(h == h[0]) and np.all(nv == nv[0])):
         return None
-    names = [data[a:b].decode("latin-1") for a, b in wspan[1:per]]
-    layout = channel_layout(skel)
+    names = [data[a:b].decode("latin-1") for a, b in wspan[1:per].tolist()]
+    layout, n_channels = _layout(skel)
     if len(set(names)) != len(names):
         return None
     cols: list[int] = []
-    for name, count in zip(names, nv[0, 1:], strict=True):
+    for name, count in zip(names, nv[0, 1:].tolist(), strict=True):
         if name not in layout or layout[name][1] - layout[name][0] != count:
             return None  # the general path words the mismatch
         cols.extend(range(*layout[name]))
@@ -324,7 +338,6 @@ def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.nda
     if n_vals != width * n_frames:
         return None
     table = vals[:n_vals].reshape(n_frames, width)[:, 1:]
-    n_channels = max((stop for _, stop in layout.values()), default=0)
     if len(cols) == n_channels and cols == sorted(cols):
         return np.ascontiguousarray(table)
     out = np.zeros((n_frames, n_channels))

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -200,18 +202,38 @@ def find_skeleton(
     return None, searched
 
 
-def motion_from_amc(
-    amc: AmcData, skel: AsfSkeleton, path: Path, *, fps: float | None = None
-) -> Motion:
-    """Forward kinematics of decoded AMC channels on `skel`, mapped onto canonical joints."""
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """What forward kinematics needs of one skeleton, whatever the take (built once a
+    skeleton: a CMU subject's ASF serves dozens of takes, and building it costs more than
+    the kinematics of a short take)."""
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    rot_cols: np.ndarray
+    rot_axes: np.ndarray
+    n_rot: np.ndarray
+    trans_cols: np.ndarray
+    len_cols: np.ndarray
+    axis_rot: np.ndarray
+    offsets: np.ndarray
+    joints: tuple[str, ...]
+    columns: np.ndarray
+    parents32: np.ndarray
+    offsets32: np.ndarray
+
+
+_PLANS: weakref.WeakKeyDictionary[AsfSkeleton, _Plan] = weakref.WeakKeyDictionary()
+
+
+def _plan(skel: AsfSkeleton) -> _Plan:
+    plan = _PLANS.get(skel)
+    if plan is not None:
+        return plan
     names = ["root", *(b.name for b in skel.bones)]
     index = {n: i for i, n in enumerate(names)}
     parents = np.array([-1, *(index[p] for p in skel.parents)], dtype=np.intp)
-    degrees = skel.degrees if amc.degrees is None else amc.degrees
-    angle = math.pi / 180 if degrees else 1.0
     asf_angle = math.pi / 180 if skel.degrees else 1.0
-    scale = skel.metres_per_unit
-    values = amc.values
     layout = channel_layout(skel)
     rot_cols = np.zeros((len(names), 3), dtype=np.int64)
     rot_axes = np.zeros((len(names), 3), dtype=np.int64)
@@ -232,13 +254,7 @@ def motion_from_amc(
     axis_rot = axis_quaternions(axis_angles * asf_angle, [skel.root_axis] +
                                 [b.axis_order for b in skel.bones])  # fmt: skip
     offsets = np.array([skel.root_position, *(b.direction * b.length for b in skel.bones)])
-    offsets = offsets * scale
-    local, pos = forward_kinematics(
-        parents, offsets, values=values, angle_scale=angle, rot_cols=rot_cols,
-        rot_axes=rot_axes, n_rot=n_rot, axis_rot=axis_rot, trans_cols=trans_cols,
-        len_cols=len_cols, length_scale=scale, offset_in_own_frame=True,
-    )  # fmt: skip
-    root_t = pos[:, 0]
+    offsets = offsets * skel.metres_per_unit
     joints, columns = [], []
     for joint in CANONICAL_JOINTS:
         where, bone = JOINT_BONES[joint]
@@ -248,11 +264,36 @@ def motion_from_amc(
         if b >= 0:
             joints.append(joint)
             columns.append(b)
+    # shared by every take of the skeleton, and never written (not frozen with setflags:
+    # numba types read-only arrays apart, which would compile the kernels again)
+    arrays = (parents, rot_cols, rot_axes, n_rot, trans_cols, len_cols, axis_rot, offsets)
+    plan = _Plan(tuple(names), *arrays, tuple(joints), np.array(columns, dtype=np.intp),
+                 parents.astype(np.int32), offsets.astype(np.float32))  # fmt: skip
+    _PLANS[skel] = plan
+    return plan
+
+
+def motion_from_amc(
+    amc: AmcData, skel: AsfSkeleton, path: Path, *, fps: float | None = None
+) -> Motion:
+    """Forward kinematics of decoded AMC channels on `skel`, mapped onto canonical joints."""
+    plan = _plan(skel)
+    degrees = skel.degrees if amc.degrees is None else amc.degrees
+    angle = math.pi / 180 if degrees else 1.0
+    scale = skel.metres_per_unit
+    local, pos = forward_kinematics(
+        plan.parents, plan.offsets, values=amc.values, angle_scale=angle,
+        rot_cols=plan.rot_cols, rot_axes=plan.rot_axes, n_rot=plan.n_rot,
+        axis_rot=plan.axis_rot, trans_cols=plan.trans_cols, len_cols=plan.len_cols,
+        length_scale=scale, offset_in_own_frame=True,
+    )  # fmt: skip
+    root_t = pos[:, 0]
+    joints, columns = plan.joints, plan.columns
     pos32 = pos.astype(np.float32)
     skeleton = SourceSkeleton(
-        names=tuple(names),
-        parents=parents.astype(np.int32),
-        offsets=offsets.astype(np.float32),
+        names=plan.names,
+        parents=plan.parents32.copy(),
+        offsets=plan.offsets32.copy(),
         local_rotations=local.astype(np.float32),
         root_translations=root_t.astype(np.float32),
         positions=pos32,

@@ -60,7 +60,6 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ._default_skeleton import (
     ANKLE_HEIGHT,
@@ -598,6 +597,10 @@ def _sample(
     u = np.clip((times - key_t[seg]) / (key_t[seg + 1] - key_t[seg]), 0.0, 1.0)
     if interpolation == "smooth":
         u = u * u * (3.0 - 2.0 * u)
+    # imported here: every `mocap` start-up imports this plugin to learn its extensions,
+    # and scipy.spatial costs a fifth of a second of CPU
+    from scipy.spatial.transform import Rotation
+
     r0 = Rotation.from_quat(quats[seg].reshape(-1, 4))
     r1 = Rotation.from_quat(quats[seg + 1].reshape(-1, 4))
     # slerp as r0 * exp(u log(r0^-1 r1)): as_rotvec takes the shorter arc (angle <= pi)
