@@ -428,16 +428,23 @@ class Shard:
         """Whether a bulk build is open (`begin_bulk`)."""
         return self._bulk is not None
 
-    def _index_bits(self, row: int, bits: np.ndarray, fps: float) -> int:
+    def _segments(self, bits: np.ndarray) -> dict[str, Segments]:
+        return {name: segment(bits[:, cols]) for name, cols in self._cols.items()}
+
+    def _index_bits(
+        self, row: int, bits: np.ndarray, fps: float, segs: dict[str, Segments] | None = None
+    ) -> int:
+        """Index a document's bits (`segs`: their `_segments`, when the caller has them)."""
+        segs = self._segments(bits) if segs is None else dict(segs)
         if self._bulk is not None:
-            segs = {name: segment(bits[:, cols]) for name, cols in self._cols.items()}
             segs["compound"] = segment_codes(encode(bits))
             self._bulk.add(row, fps, int(bits.shape[0]), segs)
             return sum(len(segs[name]) for name in self._cols)
         self._ready()
         n_seg = 0
         for name, idx in self._indexes.items():
-            n_seg += len(idx.add_bits(row, bits[:, self._cols[name]], fps))
+            idx.add(row, segs[name], fps)
+            n_seg += len(segs[name])
         self._progressions.add(row, segment_codes(encode(bits)))
         return n_seg
 
@@ -578,10 +585,8 @@ class Shard:
                 _storage.write_bundle(docs_dir / name, arrays, durable=group is None)
                 if group is not None:
                     group.add(docs_dir / name)
-            seg_counts = {
-                name: len(segment_codes(encode(prep.bits[:, cols])))  # cheap; stored for stats
-                for name, cols in self._cols.items()
-            }
+            segs = self._segments(prep.bits)  # counted for stats here, indexed below
+            seg_counts = {name: len(seg) for name, seg in segs.items()}
             hl = prep.hl if math.isfinite(prep.hl) else None
             with self._conn if group is None else contextlib.nullcontext():
                 cur = self._conn.execute(
@@ -602,7 +607,7 @@ class Shard:
             self._docs[row] = _document(r)[1]
             self._rows[prep.doc] = row
             self._order = None
-            self._index_bits(row, prep.bits, prep.fps)
+            self._index_bits(row, prep.bits, prep.fps, segs)
             self.uncommitted += group is not None
             return prep.doc, True
 

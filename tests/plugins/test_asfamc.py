@@ -227,6 +227,39 @@ def test_fast_path_equals_general_path(shared_data: Path) -> None:
         np.testing.assert_array_equal(a.positions, b.positions)
 
 
+def test_one_skeleton_shared_by_takes_reads_as_a_fresh_one(shared_data: Path) -> None:
+    """What the reader builds once a skeleton (channel layout, kinematics plan) is shared by
+    every take of it: each take must read exactly as with a skeleton of its own, in any
+    order, and a take that does not fit must still be refused with the same reason."""
+    asf = shared_data / CMU / "13/13.asf"
+    shared = read_asf(asf)
+    takes = [shared_data / CMU / f"13/13_{n}.amc" for n in (29, 30, 31)]
+    channel_layout(shared)["root"] = (0, 0)  # a caller's copy: the decoder's stays intact
+    first = None
+    for amc in [*takes, takes[0]]:
+        data = _head(amc, 60)
+        own = read_asf(asf)
+        a = motion_from_amc(decode_amc(data, shared, amc), shared, amc)
+        b = motion_from_amc(decode_amc(data, own, amc), own, amc)
+        assert a.metadata == b.metadata and a.joint_names == b.joint_names
+        np.testing.assert_array_equal(a.positions, b.positions)
+        assert a.skeleton is not None and b.skeleton is not None
+        for name in ("parents", "offsets", "local_rotations", "root_translations"):
+            np.testing.assert_array_equal(getattr(a.skeleton, name), getattr(b.skeleton, name))
+        if first is None:
+            first = a.positions
+        assert a.skeleton.offsets is not None
+        a.skeleton.offsets[:] = 0.0  # a motion's arrays are its own, not the shared plan's
+    assert first is not None
+    np.testing.assert_array_equal(a.positions, first)  # takes[0] again, after the others
+    # a bone given one value too many: the same refusal, also through the cached layout
+    other = read_asf(shared_data / CMU / "01/01.asf")
+    bad = _head(shared_data / CMU / "01/01_01.amc", 5).replace(b"lowerback ", b"lowerback 1 ", 1)
+    for _ in range(2):
+        with pytest.raises(SkeletonMismatchError, match="bone 'lowerback' has 4 values"):
+            decode_amc(bad, other, "bad.amc")
+
+
 def test_crlf_and_lf_give_identical_motions(
     shared_data: Path, reader: AsfAmcReader, tmp_path: Path
 ) -> None:
