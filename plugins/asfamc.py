@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -184,22 +185,29 @@ def find_skeleton(
     names = _asf_names(amc)
     bounds = None if within is None else [Path(r).resolve() for r in within]
 
-    def inside(p: Path) -> bool:
-        return bounds is None or any(p.resolve().is_relative_to(b) for b in bounds)
+    def inside(p: str) -> bool:
+        return bounds is None or any(Path(p).resolve().is_relative_to(b) for b in bounds)
 
-    searched: list[Path] = []
-    for folder in amc.parents:
+    # os.path on strings: bulk ingest runs this once a file, and pathlib's objects cost
+    # more than the file system's answers
+    searched: list[str] = []
+    folder = os.path.dirname(str(amc))
+    while True:
         if not inside(folder):
             break  # the roots end here: never look above them
-        for place in (folder, folder / "asf"):
+        for place in (folder, os.path.join(folder, "asf")):
             searched.append(place)
-            if not place.is_dir():
+            if not os.path.isdir(place):
                 continue
             for name in names:
-                candidate = place / name
-                if candidate.is_file() and inside(candidate):
-                    return candidate, searched
-    return None, searched
+                candidate = os.path.join(place, name)
+                if os.path.isfile(candidate) and inside(candidate):
+                    return Path(candidate), [Path(s) for s in searched]
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+    return None, [Path(s) for s in searched]
 
 
 @dataclass(frozen=True, eq=False)
