@@ -4,13 +4,15 @@ The baseline is what one writes first: split each line, ``float`` each value, th
 frame walk the bones multiplying 3x3 matrices. Both read the same real files from the shared
 collection (``--quick``: three files; otherwise every CMU and HDM05 AMC for the reader and every
 tenth for the slow baseline). Prints a table and writes ``results/asfamc.json``; the figure of
-merit is frames per second on one core, and the ratio to the baseline.
+merit is frames per second on one core, and the ratio to the baseline. The reader also makes
+one pass over every file on the process's CPU clock (``reader_fps_per_cpu_s`` in the meta).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -100,6 +102,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for k, path in enumerate(files):
             seconds, motions[k] = timed(reader.read, path, repeat=1)
             best[k] = min(best[k], seconds)
+    # one more pass on the process's CPU clock: on a shared machine the wall times above
+    # follow the load, CPU per frame much less
+    cpu0 = time.process_time()
+    for path in files:
+        reader.read(path)
+    cpu_s = time.process_time() - cpu0
     for k, (path, seconds, motion) in enumerate(zip(files, best, motions, strict=True)):
         tot.add_reader(motion.n_frames, seconds)
         if not (args.quick or k % 10 == 0):
@@ -119,6 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         files,
         args.quick,
         target_fps=100_000,
+        reader_cpu_s=cpu_s,
+        reader_fps_per_cpu_s=tot.frames / cpu_s,
         loadavg_1_5_15={"before": list(load_before), "after": list(os.getloadavg())},
     )
     return 0
