@@ -124,36 +124,55 @@ def decode_amc(
     """
     if not data.strip():
         raise MotionFormatError(path, "empty AMC file")
-    _check_structure(data, path)
+    n_newlines = _check_structure(data, path)
     header, start, first_line = _header(data)
     upper = [h.upper() for h in header]
     degrees = True if ":DEGREES" in upper else False if ":RADIANS" in upper else None
     fps = _rate(data[:start], path)
-    values = None if force_general else _fast(data, start, first_line, skel)
+    values = None if force_general else _fast(data, start, skel, n_newlines)
     fast = values is not None
     if values is None:
         values = _general(data, start, first_line, skel, path, ":FULLY-SPECIFIED" in upper)
     return AmcData(header, degrees, fps, values, fast)
 
 
-def _check_structure(data: bytes, path: str | Path) -> None:
+def _check_structure(data: bytes, path: str | Path) -> int:
     """Refuse binary data, a line over `MAX_LINE` or more than `MAX_FRAMES` frames, at C
-    speed before anything is allocated per line (8 bytes of scratch a line)."""
+    speed before anything is allocated per line; returns the count of newlines."""
     if b"\0" in data:
         raise MotionFormatError(path, "not an AMC motion file (binary data)")
     raw = np.frombuffer(data, dtype=np.uint8)
-    bounds = np.concatenate(([-1], np.flatnonzero(raw == 10), [len(data)]))
-    if int(np.diff(bounds).max()) - 1 > MAX_LINE:
+    n_newlines, longest = _line_stats(raw)
+    if longest > MAX_LINE:
         raise MotionFormatError(path, f"a line is longer than {MAX_LINE} bytes")
-    if len(bounds) - 1 <= MAX_FRAMES:  # fewer lines than the limit: fewer frames too
-        return
+    if n_newlines + 1 <= MAX_FRAMES:  # fewer lines than the limit: fewer frames too
+        return n_newlines
     # a frame starts with a line holding its number; bone lines start with the bone's name
+    bounds = np.concatenate(([-1], np.flatnonzero(raw == 10), [len(data)]))
     starts = bounds[:-2] + 1
     first = raw[starts]
     n_frames = int(np.count_nonzero((first >= ord("0")) & (first <= ord("9"))))
     if n_frames > MAX_FRAMES:
         raise MotionFormatError(path, f"the file has {n_frames} frames; this reader takes at "
                                 f"most {MAX_FRAMES}")  # fmt: skip
+    return n_newlines
+
+
+@njit(cache=True, nogil=True)
+def _line_stats(raw):  # type: ignore[no-untyped-def]
+    """(newlines, bytes of the longest line without its newline) in one pass."""
+    n = 0
+    longest = 0
+    last = -1
+    for i in range(raw.size):
+        if raw[i] == 10:
+            if i - last > longest:
+                longest = i - last
+            last = i
+            n += 1
+    if raw.size - last > longest:
+        longest = raw.size - last
+    return n, longest - 1
 
 
 def _header(data: bytes) -> tuple[list[str], int, int]:
@@ -291,15 +310,16 @@ def _is_number(word: str) -> bool:
 _MAX_FIXES = 1024
 
 
-def _fast(data: bytes, start: int, first_line: int, skel: AsfSkeleton) -> np.ndarray | None:
-    """Values for a regular file, or None to let the general path decide."""
+def _fast(data: bytes, start: int, skel: AsfSkeleton, n_newlines: int) -> np.ndarray | None:
+    """Values for a regular file (of `n_newlines` newlines), or None to let the general path
+    decide."""
     if start >= len(data):
         return None
     # a copy ending in a newline sentinel, so the kernel's inner loops need no bounds checks
     buf = np.empty(len(data) + 1, dtype=np.uint8)
     buf[:-1] = np.frombuffer(data, dtype=np.uint8)
     buf[-1] = 10
-    max_lines = int(np.count_nonzero(buf == 10)) + 1
+    max_lines = n_newlines + 2  # the lines of `buf`, its sentinel included, and one spare
     kind = np.empty(max_lines, dtype=np.int8)
     nval = np.empty(max_lines, dtype=np.int32)
     whash = np.empty(max_lines, dtype=np.uint64)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from mocap_retrieval.plugins._amc import channel_layout, decode_amc
+from mocap_retrieval.plugins import _amc
+from mocap_retrieval.plugins._amc import MAX_LINE, _line_stats, channel_layout, decode_amc
 from mocap_retrieval.plugins._asf import parse_asf
 from mocap_retrieval.plugins.api import (
     MissingSkeletonError,
@@ -258,6 +259,38 @@ def test_one_skeleton_shared_by_takes_reads_as_a_fresh_one(shared_data: Path) ->
     for _ in range(2):
         with pytest.raises(SkeletonMismatchError, match="bone 'lowerback' has 4 values"):
             decode_amc(bad, other, "bad.amc")
+
+
+def test_structure_checks_count_lines_as_numpy_does(shared_data: Path) -> None:
+    """`_line_stats` (one pass) gives the newline count and longest line that the numpy
+    expression of the limits gives, on real files and on the edge cases."""
+    real = [(shared_data / CMU / f).read_bytes() for f in ("01/01_01.amc", "13/13_29.amc")]
+    for data in [*real, b"", b"x", b"\n", b"ab\n", b"\nabc", b"a\n\nbcd\r\n", b"\n" * 5]:
+        raw = np.frombuffer(data, dtype=np.uint8)
+        bounds = np.concatenate(([-1], np.flatnonzero(raw == 10), [len(data)]))
+        assert _line_stats(raw) == (len(bounds) - 2, int(np.diff(bounds).max()) - 1)
+
+
+def test_structural_limits_refused_with_their_reasons(
+    shared_data: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    skel = read_asf(shared_data / CMU / "01/01.asf")
+    good = _head(shared_data / CMU / "01/01_01.amc", 4)
+    lines = good.split(b"\n")
+    with pytest.raises(MotionFormatError, match=r"not an AMC motion file \(binary data\)"):
+        decode_amc(good[:200] + b"\0" + good[200:], skel, "nul.amc")
+    for at in (1, len(lines) - 2):  # in the header, in the last frame
+        long = b"\n".join([*lines[:at], lines[at] + b" " * MAX_LINE, *lines[at + 1 :]])
+        with pytest.raises(MotionFormatError, match=f"a line is longer than {MAX_LINE} bytes"):
+            decode_amc(long, skel, "long.amc")
+    exact = b"\n".join([*lines[:1], b"#" * MAX_LINE, *lines[1:]])  # at the limit: read
+    assert decode_amc(exact, skel, "exact.amc").values.shape[0] == 4
+    monkeypatch.setattr(_amc, "MAX_FRAMES", 3)
+    with pytest.raises(MotionFormatError, match="the file has 4 frames; this reader takes at "
+                       "most 3"):  # fmt: skip
+        decode_amc(good, skel, "many.amc")
+    monkeypatch.setattr(_amc, "MAX_FRAMES", 4)
+    assert decode_amc(good, skel, "four.amc").values.shape[0] == 4
 
 
 def test_crlf_and_lf_give_identical_motions(
