@@ -236,7 +236,12 @@ def _ours(m: dict[str, Any]) -> str:
     fixed = m.get("reader_fixed_ms_per_file")
     if fixed is not None and fixed == fixed:  # absent from older results; NaN for one file
         beyond = _fps(m["reader_marginal_fps"])
-        text += f" ({fixed:.1f} ms fixed cost per file, {beyond} frames/s beyond it)"
+        if fixed < 0.05:  # the least-squares fit's intercept is then noise around zero
+            text += f" (no measurable fixed cost per file, {beyond} frames/s beyond it)"
+        else:
+            text += f" ({fixed:.1f} ms fixed cost per file, {beyond} frames/s beyond it)"
+    if "reader_fps_per_cpu_s" in m:
+        text += f"; {_fps(m['reader_fps_per_cpu_s'])} frames per CPU s"
     return text
 
 
