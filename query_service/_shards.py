@@ -61,8 +61,11 @@ CLIENT_FAULTS = frozenset(
 
 
 #: In-process searches at once above which a search runs its shards one after another in
-#: its own thread instead of on the pool (measured: `bench/README.md`, service section).
-_FANOUT_MAX_INFLIGHT = int(os.environ.get("MOCAP_FANOUT_MAX_INFLIGHT", "2"))
+#: its own thread instead of on the pool. 0, the default, is always: since a process's shards
+#: share one query plan, a shard's search is a fraction of a millisecond and the hand-offs
+#: cost more than the overlap gives, at 1 and at 32 clients (`bench/README.md`, service
+#: section, `results/service-search.json`).
+_FANOUT_MAX_INFLIGHT = int(os.environ.get("MOCAP_FANOUT_MAX_INFLIGHT", "0"))
 
 
 @dataclass
