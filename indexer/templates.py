@@ -287,6 +287,26 @@ def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
     return float(best_t + min(margin, 1.0) * (above.min() - best_t))
 
 
+def separation(pos: np.ndarray, neg: np.ndarray, margin: float) -> tuple[float, float, float]:
+    """How well distances tell positives from negatives, higher better: F1 at `choose_tau`'s
+    threshold, then the share of (positive, negative) pairs in order (AUC), then the relative
+    gap between the accepted positives and the next negative (ties of the first decide by
+    the next; putting AUC first measured lower on the cross-validation of `mocap bench
+    learn`)."""
+    if not neg.size:
+        return (1.0, 1.0, 1.0)
+    tau = choose_tau(pos, neg, margin)
+    tp = float((pos <= tau).sum())
+    f1 = 2 * tp / (tp + float((neg <= tau).sum()) + pos.size)
+    auc = float((pos[:, None] < neg[None, :]).mean())
+    acc = pos[pos <= tau]
+    above = neg[neg > tau]
+    gap = 0.0
+    if acc.size and above.size and np.isfinite(above.min()):
+        gap = float((above.min() - acc.max()) / max(above.min(), 1e-12))
+    return (f1, auc, gap)
+
+
 def learn_template(
     positives: Sequence[Clip],
     feature_set: Any,
@@ -298,6 +318,7 @@ def learn_template(
     iterations: int = DEFAULT_ITERATIONS,
     margin: float = 0.5,
     groups: Sequence[str] | None = None,
+    subsets: Sequence[Sequence[str]] | None = None,
 ) -> TemplateQuery:
     """Learn a class template from positive clips (module docstring).
 
@@ -318,6 +339,13 @@ def learn_template(
     groups : sequence of str, optional
         One group per positive (e.g. its performer): positive distances are then
         leave-one-group-out (from two groups on), which judges unseen performers honestly.
+    subsets : sequence of sequences of feature ids, optional
+        Candidate feature subsets beside all features (default: each index's features, the
+        paper's lower-body / upper-body sets): with negatives, the template counts only the
+        candidate whose positive (leave-one-out) and negative distances separate best
+        (`separation`; the others' cells get weight 0; all features win ties). ``()`` keeps
+        all features. Leaving one feature out at a time, as a further 22 candidates, measured
+        lower: the choice then fits the training performers.
 
     Raises
     ------
@@ -332,8 +360,18 @@ def learn_template(
             raise ValueError(f"clip {c.name!r}: bits must have {n_f} feature columns")
     t0 = time.perf_counter()
     background = np.concatenate([c.bits for c in negatives]).mean(axis=0) if negatives else None
+    ids = list(feature_set.all_ids)
+    if subsets is None:
+        subsets = [list(v) for v in getattr(feature_set, "indexes", {}).values()]
+    cands: list[np.ndarray | None] = [None]
+    if subsets and negatives:
+        for sub in subsets:
+            keep = np.zeros(n_f)
+            keep[[ids.index(f) for f in sub]] = 1.0
+            cands.append(keep)
 
-    def build(clips: Sequence[Clip], tau: float = 1.0) -> TemplateQuery:
+    def build(clips: Sequence[Clip], tau: float = 1.0,
+              keep: np.ndarray | None = None) -> TemplateQuery:  # fmt: skip
         cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in clips]
         lengths = np.array([len(c) for c in cols])
         ref = cols[int(np.argsort(lengths)[len(lengths) // 2])]  # the median-length example
@@ -345,29 +383,44 @@ def learn_template(
             quantised = (values >= 1.0 - delta).astype(np.float64)
             weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
             weights = weights**WEIGHT_POWER
+        if keep is not None:
+            weights = (np.ones_like(values) if weights is None else weights) * keep[None, :]
         return TemplateQuery(label, feature_set.name, feature_set.digest,
                              tuple(feature_set.all_ids), rate_hz, delta, tau, values,
                              weights=weights)  # fmt: skip
 
-    probe = build(positives)
-    values, weights = probe.values, probe.weights
     held = list(groups) if groups is not None else [str(i) for i in range(len(positives))]
     if len(held) != len(positives):
         raise ValueError("groups must name one group per positive clip")
-    if len(set(held)) >= min(LOO_MIN, 2 if groups is not None else LOO_MIN):
-        # each positive's distance to a template learned without its group (itself, or its
-        # performer's clips): what an unseen performance scores, where the training
-        # distances are optimistic
-        pos = np.empty(len(positives))
-        for g in sorted(set(held)):
-            rest = [c for c, h in zip(positives, held, strict=True) if h != g]
-            out = build(rest)
-            for i, (c, h) in enumerate(zip(positives, held, strict=True)):
-                if h == g:
-                    pos[i] = clip_distance(out, c.bits, c.fps)
-    else:
-        pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
-    neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])
+    loo = len(set(held)) >= min(LOO_MIN, 2 if groups is not None else LOO_MIN)
+
+    def distances(keep: np.ndarray | None) -> tuple[TemplateQuery, np.ndarray, np.ndarray]:
+        probe = build(positives, keep=keep)
+        if loo:
+            # each positive's distance to a template learned without its group (itself, or
+            # its performer's clips): what an unseen performance scores, where the training
+            # distances are optimistic
+            pos = np.empty(len(positives))
+            for g in sorted(set(held)):
+                rest = [c for c, h in zip(positives, held, strict=True) if h != g]
+                out = build(rest, keep=keep)
+                for i, (c, h) in enumerate(zip(positives, held, strict=True)):
+                    if h == g:
+                        pos[i] = clip_distance(out, c.bits, c.fps)
+        else:
+            pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
+        neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])
+        return probe, pos, neg
+
+    scored = []
+    for k, cand in enumerate(cands):
+        probe, pos, neg = distances(cand)
+        scored.append((separation(pos, neg, margin), -k, probe, pos, neg))
+    best = max(scored, key=lambda x: (x[0], x[1]))
+    _, _, probe, pos, neg = best
+    picked = cands[-best[1]]
+    chosen = np.ones(n_f) if picked is None else picked
+    values, weights = probe.values, probe.weights
     tau = choose_tau(pos, neg, margin)
     mask = probe.mask
     learned = {
@@ -378,6 +431,8 @@ def learn_template(
         "consistent_features": [
             str(feature_set.all_ids[i]) for i in np.flatnonzero(mask.all(axis=0))
         ],
+        "features": [str(f) for f, on in zip(ids, chosen, strict=True) if on],
+        "subset_scores": [[round(float(v), 4) for v in x[0]] for x in scored],
         "positive_distances": [round(float(v), 4) for v in pos],
         "negative_distances": [round(float(v), 4) for v in neg],
         "learn_ms": round((time.perf_counter() - t0) * 1e3, 1),
