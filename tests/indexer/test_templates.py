@@ -147,3 +147,35 @@ def test_parse_spec_names_a_learned_query_where_only_specs_go(db: Database) -> N
     with pytest.raises(SpecError, match="learned query") as err:
         parse_spec(q.to_json())
     assert err.value.reason == "MALFORMED_REQUEST"
+
+
+def test_feature_subset_is_one_that_tells_the_negatives_apart(db: Database) -> None:
+    fs = db.feature_set
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    other = db.bits(_doc(db, "16_01.amc"))
+    walk = other[np.linspace(0, len(other) - 1, len(bits)).round().astype(int)]
+    lower = [fs.all_ids.index(f) for f in fs.indexes["lower"]]
+    upper = [fs.all_ids.index(f) for f in fs.indexes["upper"]]
+
+    def swap(cols: list[int], factor: float) -> np.ndarray:
+        out = bits.copy()
+        out[:, cols] = walk[:, cols]
+        return _warp(out, factor)
+
+    pos = [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))]
+    # negatives whose legs do the jumping jack: the lower-body features cannot tell them
+    # apart, so the template never counts only those
+    arms = [Clip(swap(upper, f), 120.0) for f in (0.9, 1.1)]
+    q = learn_template(pos, fs, "jj", negatives=arms)
+    assert set(q.learned["features"]) >= set(fs.indexes["upper"])
+    assert len(q.learned["subset_scores"]) == 3
+    off = [fs.all_ids.index(f) for f in fs.all_ids if f not in q.learned["features"]]
+    assert not q.cell_weights[:, off].any()
+    # with negatives differing in either half, only all features separate them all
+    both = [*arms, *(Clip(swap(lower, f), 120.0) for f in (0.9, 1.1))]
+    q = learn_template(pos, fs, "jj", negatives=both)
+    assert q.learned["features"] == list(fs.all_ids)
+    assert max(q.learned["positive_distances"]) < q.tau < min(q.learned["negative_distances"])
+    # subsets=() keeps every feature whatever the negatives
+    q = learn_template(pos, fs, "jj", negatives=arms, subsets=())
+    assert q.learned["features"] == list(fs.all_ids)
