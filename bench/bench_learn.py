@@ -18,8 +18,11 @@ learning. Per class:
 
 τ is chosen on leave-one-actor-out distances of the positives (``groups``, what an unseen
 performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before), and each
-class's learned query carries the other classes' templates as rejectors
-(`template_query`; ``--no-rejectors`` leaves them out).
+class's learned query carries as rejectors the other classes' templates that save more
+false hits than they cost true ones on the training clips (`templates.choose_rejectors`;
+``--all-rejectors`` carries every other class, ``--no-rejectors`` none). Each template counts
+the feature subset (all, lower or upper body) that best separates its leave-one-actor-out
+positives from its negatives (`templates.learn_template`'s ``subsets``).
 
 Variants (`VARIANTS`): every class also gets learned SPECs (`learned_spec.learn_spec`, its
 cross-validation over the training actors' clips in a database of them); the queries run as
@@ -179,18 +182,33 @@ def _learn_all(train: dict[str, list[Clip]], classes: Sequence[str], fs: Any,
 
 
 def _variant(learned: Sequence[Any], specs: dict[str, dict[str, Any]], kind: str,
-             rejectors: bool, preselect: bool = False) -> list[Any]:  # fmt: skip
-    """Every class's learned query run as `kind` (`VARIANTS`)."""
+             rejectors: dict[str, tuple[Any, ...]] | None,
+             preselect: bool = False) -> list[Any]:  # fmt: skip
+    """Every class's learned query run as `kind` (`VARIANTS`), with its `rejectors` (per
+    label; None: none)."""
     out = []
     for q in learned:
         which = "preselect" if kind == "both" else "alone"
         spec = None if kind == "template" else specs[q.label][which]
         mode = ("both" if kind == "both_f1" else kind) if spec is not None else "template"
         one = replace(q, spec=spec, mode=mode, preselect=preselect)
-        if rejectors and mode != "spec":  # the other classes compete (template_query)
-            one = replace(one, rejectors=tuple(r for r in learned if r.label != q.label))
+        if rejectors is not None and mode != "spec":  # other classes compete (template_query)
+            one = replace(one, rejectors=rejectors[q.label])
         out.append(one)
     return out
+
+
+def _rejectors(learned: Sequence[Any], train: dict[str, list[Clip]], how: str,
+               ) -> dict[str, tuple[Any, ...]] | None:  # fmt: skip
+    """Per class, its rejectors: ``chosen`` (`templates.choose_rejectors` on `train`), ``all``
+    other classes, or ``none`` (None)."""
+    from mocap_retrieval.indexer.templates import choose_rejectors
+
+    if how == "none":
+        return None
+    if how == "all":
+        return {q.label: tuple(r for r in learned if r.label != q.label) for q in learned}
+    return choose_rejectors(learned, train)
 
 
 def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[str, str],
@@ -217,7 +235,7 @@ def _means(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
 
 
 def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: dict[str, Any],
-              tau_by_clip: bool, rejectors: bool, pool: tuple[Any, dict[str, str]],
+              tau_by_clip: bool, rejectors: str, pool: tuple[Any, dict[str, str]],
               ) -> dict[str, dict[str, float]]:  # fmt: skip
     """The variants by cross-validation over the training actors: learn on two of them,
     test on the third's clips in the pool database; mean over the three folds."""
@@ -229,7 +247,8 @@ def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: d
                  if _actor(Path(x.name)) == held}  # fmt: skip
         learned, specs, _ = _learn_all(fold, classes, fs, opts, tau_by_clip, pool)
         for v in VARIANTS:
-            rows, _, acc = _evaluate(db, _variant(learned, specs, v, rejectors), classes, truth)
+            rej = _rejectors(learned, fold, rejectors)
+            rows, _, acc = _evaluate(db, _variant(learned, specs, v, rej), classes, truth)
             out[v].append((*_means(rows), acc))
         print(
             f"[learn] cv fold {held}: "
@@ -267,6 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="no competing classes' templates in the learned queries",
     )
+    ap.add_argument("--all-rejectors", action="store_true",
+                    help="every other class as a rejector, not only the useful")  # fmt: skip
     ap.add_argument("--no-cv", action="store_true",
                     help="skip the training-actor cross-validation of the variants")  # fmt: skip
     ap.add_argument("--no-large", action="store_true", help="skip the 1M-frame database")
@@ -280,7 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         classes = classes[:3]
     clips = _clips(classes)
     opts = {k: v for k, v in (("delta", args.delta), ("rate_hz", args.rate)) if v is not None}
-    rejectors = not args.no_rejectors
+    rejectors = "none" if args.no_rejectors else "all" if args.all_rejectors else "chosen"
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
         db = Database.create(Path(tmp) / "db")
@@ -311,13 +332,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         learned, specs, learn_s = _learn_all(train, classes, db.feature_set, opts,
                                              args.tau_by_clip, pool)  # fmt: skip
         pool_db.close()
+        chosen = _rejectors(learned, train, rejectors)
         # the default: the variant with the best mean of CV recall, precision, annotation
         default = max(cv, key=lambda v: sum(cv[v].values())) if cv else "both"
         variants: dict[str, dict[str, Any]] = {}
         per_class: dict[str, list[dict[str, Any]]] = {}
         all_queries: dict[str, list[Any]] = {}
         for v in VARIANTS:
-            queries = _variant(learned, specs, v, rejectors, args.preselect and v == "template")
+            queries = _variant(learned, specs, v, chosen, args.preselect and v == "template")
             all_queries[v] = queries
             rows, conf, acc = _evaluate(db, queries, classes, test_class)
             times = [_timed(db, q, args.repeat) for q in queries]
@@ -349,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         load.append(os.getloadavg()[0])
     name = "learn" + ("-quick" if args.quick else "") + ("-preselect" if args.preselect else "")
     name += "-by-clip" if args.tau_by_clip else ""
-    name += "-no-rejectors" if args.no_rejectors else ""
+    name += "" if rejectors == "chosen" else f"-{rejectors}-rejectors"
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     cols = [*classes, "none"]
     conf = np.asarray(variants[default]["confusion"])

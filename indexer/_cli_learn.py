@@ -11,7 +11,9 @@ clips.
 ``--group-by`` names each positive's performer (a regular expression's first group in the file
 name): τ is then chosen on leave-one-performer-out distances, which is what an unseen
 performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches
-learned queries of competing classes as rejectors (`template_query`). ``--kind`` chooses what
+learned queries of competing classes as rejectors (`template_query`); with negatives, only
+those that reject more of the negatives than of the positives are kept
+(`templates.prune_rejectors`). ``--kind`` chooses what
 the query runs (`template_query` ``mode``): ``template`` (DTW over every column), ``spec`` (a
 learned SPEC alone, `learned_spec`) or ``both`` (the SPEC's hits verified by the template).
 
@@ -184,7 +186,7 @@ def _rejector(path: Path, fs: Any) -> Any:
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
-    from .templates import learn_template
+    from .templates import learn_template, prune_rejectors
 
     fs = load_feature_set(args.feature_set)
     label = args.name or args.out.stem
@@ -194,6 +196,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     q = learn_template(pos, fs, label, negatives=neg, groups=groups)
     if args.reject:
         q = replace(q, rejectors=tuple(_rejector(p, fs) for p in args.reject))
+        if neg:  # a rival that would reject more positives than negatives does harm
+            q = prune_rejectors(q, pos, neg)
     kind = args.kind
     if kind != "template":
         from .learned_spec import learn_spec

@@ -27,8 +27,8 @@ per unmasked cell, in [0, 1].
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -605,3 +605,83 @@ def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarra
     out = [(at[r], a // int(cols.block[at[r]]), -(-b // int(cols.block[at[r]])))
            for r, spans in windows.items() for a, b in spans]  # fmt: skip
     return np.array(out, dtype=np.int64).reshape(-1, 3)
+
+
+# --------------------------------------------------------------------------------------
+# Which rivals reject
+# --------------------------------------------------------------------------------------
+def _useful(q_pos: np.ndarray, q_neg: np.ndarray, tau: float, r_pos: np.ndarray,
+            r_neg: np.ndarray, r_tau: float, keep_idle: bool) -> bool:  # fmt: skip
+    """Whether a rival (threshold `r_tau`) does a query (`tau`) more good than harm on the
+    training clips: the clips both match where the rival's Δ / τ is lower are the ones it
+    would reject; among the negatives that saves a false hit, among the positives it kills a
+    true one. Arguments are Δ of the query and the rival on the positives and negatives."""
+
+    def wins(a: np.ndarray, b: np.ndarray) -> int:
+        t, rt = max(tau, 1e-12), max(r_tau, 1e-12)
+        return int(((a <= tau) & (b <= r_tau) & (b / rt < a / t)).sum())
+
+    saves, kills = wins(q_neg, r_neg), wins(q_pos, r_pos)
+    return saves > kills or (keep_idle and saves == kills == 0)
+
+
+def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequence[Clip],
+                    *, keep_idle: bool = True) -> TemplateQuery:  # fmt: skip
+    """`q` keeping only the rejectors that save more of `negatives` than they kill of
+    `positives` (`_useful`; `choose_rejectors` explains why). `q`'s own distances are its
+    learned ones (leave-one-out on the positives) when they match the clips in number."""
+    own_p = q.learned.get("positive_distances")
+    own_n = q.learned.get("negative_distances")
+
+    def dists(t: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
+        return np.array([clip_distance(t, c.bits, c.fps) for c in clips])
+
+    qp = np.asarray(own_p) if own_p is not None and len(own_p) == len(positives) else None
+    qn = np.asarray(own_n) if own_n is not None and len(own_n) == len(negatives) else None
+    qp = dists(q, positives) if qp is None else qp
+    qn = dists(q, negatives) if qn is None else qn
+    kept = tuple(r for r in q.rejectors
+                 if _useful(qp, qn, q.tau, dists(r, positives), dists(r, negatives), r.tau,
+                            keep_idle))  # fmt: skip
+    return replace(q, rejectors=kept)
+
+
+def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]], *,
+                     keep_idle: bool = True) -> dict[str, tuple[TemplateQuery, ...]]:  # fmt: skip
+    """Per class label, the rivals among `queries` worth carrying as its rejectors.
+
+    A rival r rejects a match of class c where r matches too with a lower normalised cost
+    (Δ / τ; `search_template`). On the training clips, at clip level, r *saves* a clip of
+    another class that c would wrongly match and *kills* a clip of c that c would rightly
+    match; r stays a rejector of c when it saves more than it kills (or, with `keep_idle`,
+    when it does neither). A rival that claims half of a longer class's clips (the deposit
+    inside a lie-down) would otherwise silence that class: measured by `mocap bench learn`'s
+    cross-validation, every rival as a rejector cost 0.05 of mean recall for nothing in
+    precision. Distances of a class's own clips are its template's leave-one-out ones
+    (``learned["positive_distances"]``, in the order of ``clips[label]``): what an unseen
+    performance scores.
+
+    Parameters
+    ----------
+    queries : sequence of TemplateQuery
+        One per class, each learned from ``clips[q.label]``.
+    clips : dict
+        Every class's training clips.
+    """
+    labels = [q.label for q in queries]
+    items = [(lab, k, c) for lab in labels for k, c in enumerate(clips[lab])]
+    dist = np.empty((len(queries), len(items)))
+    for i, q in enumerate(queries):
+        own = q.learned.get("positive_distances")
+        for j, (lab, k, c) in enumerate(items):
+            if lab == q.label and own is not None and len(own) == len(clips[lab]):
+                dist[i, j] = own[k]
+            else:
+                dist[i, j] = clip_distance(q, c.bits, c.fps)
+    truth = np.array([labels.index(lab) for lab, _, _ in items])
+    out = {}
+    for i, q in enumerate(queries):
+        p, n = truth == i, truth != i
+        out[q.label] = tuple(r for k, r in enumerate(queries) if k != i and _useful(
+            dist[i, p], dist[i, n], q.tau, dist[k, p], dist[k, n], r.tau, keep_idle))  # fmt: skip
+    return out

@@ -179,3 +179,24 @@ def test_feature_subset_is_one_that_tells_the_negatives_apart(db: Database) -> N
     # subsets=() keeps every feature whatever the negatives
     q = learn_template(pos, fs, "jj", negatives=arms, subsets=())
     assert q.learned["features"] == list(fs.all_ids)
+
+
+def test_a_rejector_that_would_drop_the_positives_is_pruned(db: Database) -> None:
+    from dataclasses import replace
+
+    from mocap_retrieval.indexer.templates import choose_rejectors, prune_rejectors
+
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    pos = [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))]
+    other = db.bits(_doc(db, "16_01.amc"))
+    neg = [Clip(other[a : a + 150], 120.0) for a in range(0, len(other) - 150, 60)]
+    q = learn_template(pos, db.feature_set, "jj", negatives=neg)
+    walk = learn_template(neg, db.feature_set, "walk", negatives=pos)
+    # the same template under another name and a looser τ: its Δ / τ is lower on every
+    # positive, so as a rejector it would silence the class
+    twin = replace(q, label="twin", tau=min(1.0, 2 * q.tau), learned={})
+    kept = prune_rejectors(replace(q, rejectors=(walk, twin)), pos, neg)
+    assert [r.label for r in kept.rejectors] == ["walk"]
+    chosen = choose_rejectors([q, walk], {"jj": pos, "walk": neg})
+    assert [r.label for r in chosen["jj"]] == ["walk"]
+    assert [r.label for r in chosen["walk"]] == ["jj"]
