@@ -11,7 +11,9 @@ learning. Per class:
 * recall: share of the class's test clips with at least one hit of its learned query;
 * precision: share of the learned query's hits lying in clips of the class;
 * beside each class that ``quality_queries.toml`` has a per-example query for (its example a
-  clip of a training actor), that query's recall and precision on the same database;
+  clip of a training actor), that query's recall and precision on the same database
+  (``beats_example_precision``: the learned precision is above it on every such class, or
+  equal where both are 1.0, since nothing is above 1.0);
 * annotation: `mocap_retrieval.indexer.annotate` over all documents, a clip's class being the
   label covering most of it (none: unlabelled); accuracy and a confusion matrix picture
   (``results/learn_confusion.png``; variants get their result's name).
@@ -228,6 +230,12 @@ def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[s
     return rows, conf, float(np.trace(conf[:, : len(classes)]) / max(1, conf.sum()))
 
 
+def _beats(mine: float | None, example: float | None) -> bool:
+    """Learned precision above the per-example query's, or equal at 1.0 (nothing is above)."""
+    m, e = mine or 0.0, example or 0.0
+    return m > e or m == e == 1.0
+
+
 def _means(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
     rec = [r["recall"] for r in rows if r.get("recall") is not None]
     prec = [r["precision"] if r.get("precision") is not None else 0.0 for r in rows]
@@ -358,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             variants[v] = {"mean_recall": r, "mean_precision": pr, "annotation_accuracy": acc,
                            "confusion": conf.tolist(), "query_small": _percentiles(times),
                            "beats_example_precision": all(
-                               (x["precision"] or 0) > (x["example_precision"] or 0)
+                               _beats(x["precision"], x["example_precision"])
                                for x in rows if "example_precision" in x)}  # fmt: skip
             print(f"[learn] held-out {v}: recall {r:.3f} precision {pr:.3f} annotation "
                   f"{acc:.3f}", file=sys.stderr)  # fmt: skip
