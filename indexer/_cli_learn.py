@@ -228,6 +228,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
         "delta": q.delta,
         "masked_share": q.learned["masked_share"],
         "consistent_features": q.learned["consistent_features"],
+        # the feature subset counted, and each candidate's separation (all features first)
+        "features": q.learned["features"],
+        "subset_scores": q.learned["subset_scores"],
+        "rejectors": [r.label for r in q.rejectors],
         "masks": _mask_rows(q),
         "estimate": estimate,
     }

@@ -7,7 +7,12 @@ Contract
 * `learn_template` learns a `TemplateQuery` from positive clips (and optional negatives):
   align every example to a reference by DTW (L1 local cost), average the warped examples on
   the reference's time axis, repeat with the average as the reference, quantise with δ into
-  0 / 1 / masked, and choose the class threshold τ on the training clips.
+  0 / 1 / masked, and choose the class threshold τ on the training clips. With negatives it
+  does so on all features and on each candidate subset (by default each index's: lower and
+  upper body) and keeps the one whose leave-one-out distances separate best (`separation`).
+* `choose_rejectors` (several classes' templates and their training clips) and
+  `prune_rejectors` (one query, its positives and negatives) keep as rejectors only the
+  rivals that, on the training clips, would drop more false matches than true ones.
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.

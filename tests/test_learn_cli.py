@@ -75,6 +75,9 @@ def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Pa
     assert 0 < doc["tau"] <= 1 and doc["feature_set"] == "table1"
     assert set(doc["masks"]) == set(json.loads(out.read_text())["template"]["feature_ids"])
     assert doc["estimate"]["folds"] == 2 and 0 <= doc["estimate"]["recall"] <= 1
+    # without negatives there is nothing to choose a subset by: every feature counts
+    assert doc["features"] == json.loads(out.read_text())["template"]["feature_ids"]
+    assert len(doc["subset_scores"]) == 1 and doc["rejectors"] == []
     saved = json.loads(learned.read_text())["template"]
     assert saved["label"] == "jack"  # OUT's stem without --name
     # a range beyond the clip is refused, naming the argument
