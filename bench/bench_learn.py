@@ -22,7 +22,10 @@ learning. Per class:
 performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before), and each
 class's learned query carries as rejectors the other classes' templates that save more
 false hits than they cost true ones on the training clips (`templates.choose_rejectors`;
-``--all-rejectors`` carries every other class, ``--no-rejectors`` none). Each template counts
+``--all-rejectors`` carries every other class, ``--no-rejectors`` none); each class's τ is
+then re-chosen counting only the training negatives its rejectors do not drop
+(`templates.rival_taus`; ``--tau-alone`` keeps the τ learned alone), and the rejectors are
+re-chosen for the new thresholds. Each template counts
 the feature subset (all, lower or upper body) that best separates its leave-one-actor-out
 positives from its negatives (`templates.learn_template`'s ``subsets``).
 
@@ -200,17 +203,24 @@ def _variant(learned: Sequence[Any], specs: dict[str, dict[str, Any]], kind: str
     return out
 
 
-def _rejectors(learned: Sequence[Any], train: dict[str, list[Clip]], how: str,
-               ) -> dict[str, tuple[Any, ...]] | None:  # fmt: skip
-    """Per class, its rejectors: ``chosen`` (`templates.choose_rejectors` on `train`), ``all``
-    other classes, or ``none`` (None)."""
-    from mocap_retrieval.indexer.templates import choose_rejectors
+def _compete(learned: Sequence[Any], train: dict[str, list[Clip]], how: str, rival_tau: bool,
+             ) -> tuple[list[Any], dict[str, tuple[Any, ...]] | None]:  # fmt: skip
+    """The learned queries and, per class, its rejectors: ``chosen`` (`templates.
+    choose_rejectors` on `train`; with `rival_tau`, every τ is then re-chosen knowing what
+    those rejectors drop, `templates.rival_taus`, and the rejectors re-chosen for the new
+    τ), ``all`` other classes, or ``none`` (None)."""
+    from mocap_retrieval.indexer.templates import choose_rejectors, rival_taus
 
     if how == "none":
-        return None
+        return list(learned), None
     if how == "all":
-        return {q.label: tuple(r for r in learned if r.label != q.label) for q in learned}
-    return choose_rejectors(learned, train)
+        return list(learned), {q.label: tuple(r for r in learned if r.label != q.label)
+                               for q in learned}  # fmt: skip
+    chosen = choose_rejectors(learned, train)
+    if not rival_tau:
+        return list(learned), chosen
+    retuned = rival_taus(learned, train, chosen)
+    return retuned, choose_rejectors(retuned, train)
 
 
 def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[str, str],
@@ -243,7 +253,8 @@ def _means(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
 
 
 def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: dict[str, Any],
-              tau_by_clip: bool, rejectors: str, pool: tuple[Any, dict[str, str]],
+              tau_by_clip: bool, rejectors: str, rival_tau: bool,
+              pool: tuple[Any, dict[str, str]],
               ) -> dict[str, dict[str, float]]:  # fmt: skip
     """The variants by cross-validation over the training actors: learn on two of them,
     test on the third's clips in the pool database; mean over the three folds."""
@@ -255,8 +266,8 @@ def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: d
                  if _actor(Path(x.name)) == held}  # fmt: skip
         learned, specs, _ = _learn_all(fold, classes, fs, opts, tau_by_clip, pool)
         for v in VARIANTS:
-            rej = _rejectors(learned, fold, rejectors)
-            rows, _, acc = _evaluate(db, _variant(learned, specs, v, rej), classes, truth)
+            tuned, rej = _compete(learned, fold, rejectors, rival_tau)
+            rows, _, acc = _evaluate(db, _variant(tuned, specs, v, rej), classes, truth)
             out[v].append((*_means(rows), acc))
         print(
             f"[learn] cv fold {held}: "
@@ -296,6 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument("--all-rejectors", action="store_true",
                     help="every other class as a rejector, not only the useful")  # fmt: skip
+    ap.add_argument("--tau-alone", action="store_true",
+                    help="keep each class's own tau (not re-chosen for its rejectors)")  # fmt: skip
     ap.add_argument("--no-cv", action="store_true",
                     help="skip the training-actor cross-validation of the variants")  # fmt: skip
     ap.add_argument("--no-large", action="store_true", help="skip the 1M-frame database")
@@ -334,13 +347,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                     doc_of[p.name] = pool_db.add_bits(p.name, clip.bits, clip.fps)
         pool = (pool_db, doc_of)
         cv = {} if args.no_cv else _cv_modes(train, classes, db.feature_set, opts,
-                                             args.tau_by_clip, rejectors, pool)  # fmt: skip
+                                             args.tau_by_clip, rejectors, not args.tau_alone,
+                                             pool)  # fmt: skip
         load.append(os.getloadavg()[0])
         per_example = _per_example(db, set(classes), test_class)
         learned, specs, learn_s = _learn_all(train, classes, db.feature_set, opts,
                                              args.tau_by_clip, pool)  # fmt: skip
         pool_db.close()
-        chosen = _rejectors(learned, train, rejectors)
+        learned, chosen = _compete(learned, train, rejectors, not args.tau_alone)
         # the default: the variant with the best mean of CV recall, precision, annotation
         default = max(cv, key=lambda v: sum(cv[v].values())) if cv else "both"
         variants: dict[str, dict[str, Any]] = {}
@@ -380,6 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     name = "learn" + ("-quick" if args.quick else "") + ("-preselect" if args.preselect else "")
     name += "-by-clip" if args.tau_by_clip else ""
     name += "" if rejectors == "chosen" else f"-{rejectors}-rejectors"
+    name += "-tau-alone" if args.tau_alone and rejectors == "chosen" else ""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     cols = [*classes, "none"]
     conf = np.asarray(variants[default]["confusion"])

@@ -12,7 +12,9 @@ Contract
   upper body) and keeps the one whose leave-one-out distances separate best (`separation`).
 * `choose_rejectors` (several classes' templates and their training clips) and
   `prune_rejectors` (one query, its positives and negatives) keep as rejectors only the
-  rivals that, on the training clips, would drop more false matches than true ones.
+  rivals that, on the training clips, would drop more false matches than true ones;
+  `rival_taus` then re-chooses each class's τ counting only the negatives its rejectors do
+  not drop.
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
@@ -689,4 +691,69 @@ def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Seque
         p, n = truth == i, truth != i
         out[q.label] = tuple(r for k, r in enumerate(queries) if k != i and _useful(
             dist[i, p], dist[i, n], q.tau, dist[k, p], dist[k, n], r.tau, keep_idle))  # fmt: skip
+    return out
+
+
+def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]],
+               rejectors: Mapping[str, Sequence[TemplateQuery]], *,
+               margin: float = 0.5) -> list[TemplateQuery]:  # fmt: skip
+    """Every class's query with its τ re-chosen knowing which negatives its rejectors drop
+    (the queries come back without rejectors: re-choose them for the new τ).
+
+    Learned alone, a class's τ must stay below every negative it resembles, even one that
+    its rejectors drop anyway (the squat inside a lie-down): here the F1 over the training
+    clips (as `choose_tau`) counts a negative clip at threshold t only when it survives,
+    i.e. no rejector r has ``Δ_r <= τ_r`` and a lower ``Δ_r / τ_r`` than ``Δ / t``; τ then
+    lies `margin` of the way to the next surviving negative (the next negative when none
+    survives). The rejectors keep their τ (a joint coordinate ascent over every class's τ,
+    which also let rivals reject positives, measured lower in `mocap bench learn`'s
+    cross-validation). Own-class distances are leave-one-out
+    (``learned["positive_distances"]``, in the order of ``clips[label]``).
+
+    Parameters
+    ----------
+    queries : sequence of TemplateQuery
+        One per class, each learned from ``clips[q.label]``.
+    clips : mapping
+        Every class's training clips.
+    rejectors : mapping
+        Per label, the rejectors its query will carry (`choose_rejectors`).
+    """
+    own = {q.label: np.asarray(q.learned.get("positive_distances", []), dtype=np.float64)
+           for q in queries}  # fmt: skip
+    out = []
+    for q in queries:
+        pos = own[q.label][np.isfinite(own[q.label])]
+        negs = [(lab, k, c) for lab in clips if lab != q.label for k, c in enumerate(clips[lab])]
+        if not pos.size or not negs or len(own[q.label]) != len(clips[q.label]):
+            out.append(q)
+            continue
+        dq = np.array([clip_distance(q, c.bits, c.fps) for _, _, c in negs])
+        rivals = []
+        for r in rejectors[q.label]:
+            d = np.array([own[r.label][k] if lab == r.label and r.label in own
+                          and len(own[r.label]) == len(clips[lab])
+                          else clip_distance(r, c.bits, c.fps) for lab, k, c in negs])  # fmt: skip
+            rivals.append((d, max(r.tau, 1e-12), r.tau))
+
+        def surviving(t: float, dq: np.ndarray = dq, rivals: list = rivals) -> np.ndarray:
+            saved = np.zeros(len(dq), dtype=bool)
+            for d, rt, tau_r in rivals:
+                saved |= (d <= tau_r) & (d / rt < dq / max(t, 1e-12))
+            return (dq <= t) & ~saved
+
+        best_t, best_f1 = float(pos.max()), -1.0
+        for t in np.sort(pos):
+            tp = float((pos <= t).sum())
+            f1 = 2 * tp / (tp + float(surviving(float(t)).sum()) + pos.size)
+            if f1 > best_f1 + 1e-12:
+                best_t, best_f1 = float(t), f1
+        above = np.sort(dq[(dq > best_t) & np.isfinite(dq)])
+        # the next surviving negative bounds τ; where every one is dropped, the next of any
+        # (as learned alone: dropping negatives must not pull τ down to 1.5x a positive)
+        nxt = next((float(d) for d in above if surviving(float(d))[dq == d].any()),
+                   float(above[0]) if above.size else None)  # fmt: skip
+        tau = (min(1.0, (1.0 + margin) * best_t + 0.01) if nxt is None
+               else best_t + min(margin, 1.0) * (nxt - best_t))  # fmt: skip
+        out.append(replace(q, tau=float(tau), learned={**q.learned, "tau_alone": q.tau}))
     return out

@@ -200,3 +200,31 @@ def test_a_rejector_that_would_drop_the_positives_is_pruned(db: Database) -> Non
     chosen = choose_rejectors([q, walk], {"jj": pos, "walk": neg})
     assert [r.label for r in chosen["jj"]] == ["walk"]
     assert [r.label for r in chosen["walk"]] == ["jj"]
+
+
+def test_rival_taus_count_only_the_negatives_no_rejector_drops(db: Database) -> None:
+    from mocap_retrieval.indexer.templates import rival_taus
+
+    fs = db.feature_set
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    other = db.bits(_doc(db, "16_01.amc"))
+    walk = other[np.linspace(0, len(other) - 1, len(bits)).round().astype(int)]
+    upper = [fs.all_ids.index(f) for f in fs.indexes["upper"]]
+    near = bits.copy()
+    near[:, upper] = walk[:, upper]  # the jack's legs under walking arms: a close negative
+    clips = {
+        "jj": [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))],
+        "near": [Clip(_warp(near, f, b), 120.0) for f, b in ((0.9, 0.1), (1.1, -0.2), (1.2, 0.0))],
+    }
+    jj = learn_template(clips["jj"], fs, "jj", negatives=clips["near"])
+    nr = learn_template(clips["near"], fs, "near", negatives=clips["jj"])
+    # without rejectors nothing is dropped: the τ learned alone
+    alone = rival_taus([jj, nr], clips, {"jj": (), "near": ()})
+    # (the learned distances are stored to 4 decimals)
+    assert [q.tau for q in alone] == pytest.approx([jj.tau, nr.tau], rel=1e-3)
+    # with each other as rejectors, a negative the rival claims at a lower Δ / τ no longer
+    # holds the threshold down
+    both = rival_taus([jj, nr], clips, {"jj": (nr,), "near": (jj,)})
+    assert all(b.tau >= a.tau - 1e-12 for a, b in zip(alone, both, strict=True))
+    assert all(b.learned["tau_alone"] == a.tau for a, b in zip((jj, nr), both, strict=True))
+    assert not any(q.rejectors for q in both)
