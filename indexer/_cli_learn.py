@@ -13,7 +13,8 @@ name): τ is then chosen on leave-one-performer-out distances, which is what an 
 performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches
 learned queries of competing classes as rejectors (`template_query`); with negatives, only
 those that reject more of the negatives than of the positives are kept
-(`templates.prune_rejectors`). ``--kind`` chooses what
+(`templates.prune_rejectors`), and τ is re-chosen counting only the negatives they do not
+drop (`templates.rival_taus`). ``--kind`` chooses what
 the query runs (`template_query` ``mode``): ``template`` (DTW over every column), ``spec`` (a
 learned SPEC alone, `learned_spec`) or ``both`` (the SPEC's hits verified by the template).
 
@@ -186,7 +187,7 @@ def _rejector(path: Path, fs: Any) -> Any:
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
-    from .templates import learn_template, prune_rejectors
+    from .templates import learn_template, prune_rejectors, rival_taus
 
     fs = load_feature_set(args.feature_set)
     label = args.name or args.out.stem
@@ -197,6 +198,9 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.reject:
         q = replace(q, rejectors=tuple(_rejector(p, fs) for p in args.reject))
         if neg:  # a rival that would reject more positives than negatives does harm
+            q = prune_rejectors(q, pos, neg)
+            # τ no longer has to stay under the negatives the kept rejectors drop
+            q = rival_taus([q], {label: pos, "": neg}, {label: q.rejectors})[0]
             q = prune_rejectors(q, pos, neg)
     kind = args.kind
     if kind != "template":

@@ -725,7 +725,8 @@ def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Cl
     for q in queries:
         pos = own[q.label][np.isfinite(own[q.label])]
         negs = [(lab, k, c) for lab in clips if lab != q.label for k, c in enumerate(clips[lab])]
-        if not pos.size or not negs or len(own[q.label]) != len(clips[q.label]):
+        if (not rejectors[q.label] or not pos.size or not negs
+                or len(own[q.label]) != len(clips[q.label])):  # fmt: skip
             out.append(q)
             continue
         dq = np.array([clip_distance(q, c.bits, c.fps) for _, _, c in negs])

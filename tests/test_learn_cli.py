@@ -153,6 +153,10 @@ def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> Non
     doc = json.loads(out.read_text())
     assert [r["label"] for r in doc["template"]["rejectors"]] == ["jack"]
     assert "rejectors" not in doc["template"]["rejectors"][0]
+    # with negatives, a rejector of the same motion would drop the positives: it is left out
+    status, text, _ = run(capsys, "learn", out, "--positive", *pos, "--negative",
+                          str(SAMPLE / "16_01.amc"), "--reject", learned, "--json")  # fmt: skip
+    assert status == 0 and json.loads(text)["rejectors"] == []
     # a regex that names no group, and a SPEC given as a rejector, are refused and coded
     status, _, err = run(capsys, "learn", out, "--positive", *pos, "--group-by", "x", "--json")
     assert status != 0 and json.loads(err)["error"]["reason"] == "MALFORMED_REQUEST"
