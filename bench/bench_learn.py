@@ -11,15 +11,23 @@ learning. Per class:
 * recall: share of the class's test clips with at least one hit of its learned query;
 * precision: share of the learned query's hits lying in clips of the class;
 * beside each class that ``quality_queries.toml`` has a per-example query for (its example a
-  clip of a training actor), that query's recall and precision on the same database;
+  clip of a training actor), that query's recall and precision on the same database
+  (``beats_example_precision``: the learned precision is above it on every such class, or
+  equal where both are 1.0, since nothing is above 1.0);
 * annotation: `mocap_retrieval.indexer.annotate` over all documents, a clip's class being the
   label covering most of it (none: unlabelled); accuracy and a confusion matrix picture
   (``results/learn_confusion.png``; variants get their result's name).
 
 τ is chosen on leave-one-actor-out distances of the positives (``groups``, what an unseen
 performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before), and each
-class's learned query carries the other classes' templates as rejectors
-(`template_query`; ``--no-rejectors`` leaves them out).
+class's learned query carries as rejectors the other classes' templates that save more
+false hits than they cost true ones on the training clips (`templates.choose_rejectors`;
+``--all-rejectors`` carries every other class, ``--no-rejectors`` none); each class's τ is
+then re-chosen counting only the training negatives its rejectors do not drop
+(`templates.rival_taus`; ``--tau-alone`` keeps the τ learned alone), and the rejectors are
+re-chosen for the new thresholds. Each template counts
+the feature subset (all, lower or upper body) that best separates its leave-one-actor-out
+positives from its negatives (`templates.learn_template`'s ``subsets``).
 
 Variants (`VARIANTS`): every class also gets learned SPECs (`learned_spec.learn_spec`, its
 cross-validation over the training actors' clips in a database of them); the queries run as
@@ -179,18 +187,40 @@ def _learn_all(train: dict[str, list[Clip]], classes: Sequence[str], fs: Any,
 
 
 def _variant(learned: Sequence[Any], specs: dict[str, dict[str, Any]], kind: str,
-             rejectors: bool, preselect: bool = False) -> list[Any]:  # fmt: skip
-    """Every class's learned query run as `kind` (`VARIANTS`)."""
+             rejectors: dict[str, tuple[Any, ...]] | None,
+             preselect: bool = False) -> list[Any]:  # fmt: skip
+    """Every class's learned query run as `kind` (`VARIANTS`), with its `rejectors` (per
+    label; None: none)."""
     out = []
     for q in learned:
         which = "preselect" if kind == "both" else "alone"
         spec = None if kind == "template" else specs[q.label][which]
         mode = ("both" if kind == "both_f1" else kind) if spec is not None else "template"
         one = replace(q, spec=spec, mode=mode, preselect=preselect)
-        if rejectors and mode != "spec":  # the other classes compete (template_query)
-            one = replace(one, rejectors=tuple(r for r in learned if r.label != q.label))
+        if rejectors is not None and mode != "spec":  # other classes compete (template_query)
+            one = replace(one, rejectors=rejectors[q.label])
         out.append(one)
     return out
+
+
+def _compete(learned: Sequence[Any], train: dict[str, list[Clip]], how: str, rival_tau: bool,
+             ) -> tuple[list[Any], dict[str, tuple[Any, ...]] | None]:  # fmt: skip
+    """The learned queries and, per class, its rejectors: ``chosen`` (`templates.
+    choose_rejectors` on `train`; with `rival_tau`, every τ is then re-chosen knowing what
+    those rejectors drop, `templates.rival_taus`, and the rejectors re-chosen for the new
+    τ), ``all`` other classes, or ``none`` (None)."""
+    from mocap_retrieval.indexer.templates import choose_rejectors, rival_taus
+
+    if how == "none":
+        return list(learned), None
+    if how == "all":
+        return list(learned), {q.label: tuple(r for r in learned if r.label != q.label)
+                               for q in learned}  # fmt: skip
+    chosen = choose_rejectors(learned, train)
+    if not rival_tau:
+        return list(learned), chosen
+    retuned = rival_taus(learned, train, chosen)
+    return retuned, choose_rejectors(retuned, train)
 
 
 def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[str, str],
@@ -210,6 +240,12 @@ def _evaluate(db: Any, queries: Sequence[Any], classes: list[str], truth: dict[s
     return rows, conf, float(np.trace(conf[:, : len(classes)]) / max(1, conf.sum()))
 
 
+def _beats(mine: float | None, example: float | None) -> bool:
+    """Learned precision above the per-example query's, or equal at 1.0 (nothing is above)."""
+    m, e = mine or 0.0, example or 0.0
+    return m > e or m == e == 1.0
+
+
 def _means(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
     rec = [r["recall"] for r in rows if r.get("recall") is not None]
     prec = [r["precision"] if r.get("precision") is not None else 0.0 for r in rows]
@@ -217,7 +253,8 @@ def _means(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
 
 
 def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: dict[str, Any],
-              tau_by_clip: bool, rejectors: bool, pool: tuple[Any, dict[str, str]],
+              tau_by_clip: bool, rejectors: str, rival_tau: bool,
+              pool: tuple[Any, dict[str, str]],
               ) -> dict[str, dict[str, float]]:  # fmt: skip
     """The variants by cross-validation over the training actors: learn on two of them,
     test on the third's clips in the pool database; mean over the three folds."""
@@ -229,7 +266,8 @@ def _cv_modes(train: dict[str, list[Clip]], classes: list[str], fs: Any, opts: d
                  if _actor(Path(x.name)) == held}  # fmt: skip
         learned, specs, _ = _learn_all(fold, classes, fs, opts, tau_by_clip, pool)
         for v in VARIANTS:
-            rows, _, acc = _evaluate(db, _variant(learned, specs, v, rejectors), classes, truth)
+            tuned, rej = _compete(learned, fold, rejectors, rival_tau)
+            rows, _, acc = _evaluate(db, _variant(tuned, specs, v, rej), classes, truth)
             out[v].append((*_means(rows), acc))
         print(
             f"[learn] cv fold {held}: "
@@ -267,6 +305,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="no competing classes' templates in the learned queries",
     )
+    ap.add_argument("--all-rejectors", action="store_true",
+                    help="every other class as a rejector, not only the useful")  # fmt: skip
+    ap.add_argument("--tau-alone", action="store_true",
+                    help="keep each class's own tau (not re-chosen for its rejectors)")  # fmt: skip
     ap.add_argument("--no-cv", action="store_true",
                     help="skip the training-actor cross-validation of the variants")  # fmt: skip
     ap.add_argument("--no-large", action="store_true", help="skip the 1M-frame database")
@@ -280,7 +322,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         classes = classes[:3]
     clips = _clips(classes)
     opts = {k: v for k, v in (("delta", args.delta), ("rate_hz", args.rate)) if v is not None}
-    rejectors = not args.no_rejectors
+    rejectors = "none" if args.no_rejectors else "all" if args.all_rejectors else "chosen"
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
         db = Database.create(Path(tmp) / "db")
@@ -305,19 +347,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                     doc_of[p.name] = pool_db.add_bits(p.name, clip.bits, clip.fps)
         pool = (pool_db, doc_of)
         cv = {} if args.no_cv else _cv_modes(train, classes, db.feature_set, opts,
-                                             args.tau_by_clip, rejectors, pool)  # fmt: skip
+                                             args.tau_by_clip, rejectors, not args.tau_alone,
+                                             pool)  # fmt: skip
         load.append(os.getloadavg()[0])
         per_example = _per_example(db, set(classes), test_class)
         learned, specs, learn_s = _learn_all(train, classes, db.feature_set, opts,
                                              args.tau_by_clip, pool)  # fmt: skip
         pool_db.close()
+        learned, chosen = _compete(learned, train, rejectors, not args.tau_alone)
         # the default: the variant with the best mean of CV recall, precision, annotation
         default = max(cv, key=lambda v: sum(cv[v].values())) if cv else "both"
         variants: dict[str, dict[str, Any]] = {}
         per_class: dict[str, list[dict[str, Any]]] = {}
         all_queries: dict[str, list[Any]] = {}
         for v in VARIANTS:
-            queries = _variant(learned, specs, v, rejectors, args.preselect and v == "template")
+            queries = _variant(learned, specs, v, chosen, args.preselect and v == "template")
             all_queries[v] = queries
             rows, conf, acc = _evaluate(db, queries, classes, test_class)
             times = [_timed(db, q, args.repeat) for q in queries]
@@ -336,7 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             variants[v] = {"mean_recall": r, "mean_precision": pr, "annotation_accuracy": acc,
                            "confusion": conf.tolist(), "query_small": _percentiles(times),
                            "beats_example_precision": all(
-                               (x["precision"] or 0) > (x["example_precision"] or 0)
+                               _beats(x["precision"], x["example_precision"])
                                for x in rows if "example_precision" in x)}  # fmt: skip
             print(f"[learn] held-out {v}: recall {r:.3f} precision {pr:.3f} annotation "
                   f"{acc:.3f}", file=sys.stderr)  # fmt: skip
@@ -349,7 +393,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         load.append(os.getloadavg()[0])
     name = "learn" + ("-quick" if args.quick else "") + ("-preselect" if args.preselect else "")
     name += "-by-clip" if args.tau_by_clip else ""
-    name += "-no-rejectors" if args.no_rejectors else ""
+    name += "" if rejectors == "chosen" else f"-{rejectors}-rejectors"
+    name += "-tau-alone" if args.tau_alone and rejectors == "chosen" else ""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     cols = [*classes, "none"]
     conf = np.asarray(variants[default]["confusion"])

@@ -7,7 +7,14 @@ Contract
 * `learn_template` learns a `TemplateQuery` from positive clips (and optional negatives):
   align every example to a reference by DTW (L1 local cost), average the warped examples on
   the reference's time axis, repeat with the average as the reference, quantise with δ into
-  0 / 1 / masked, and choose the class threshold τ on the training clips.
+  0 / 1 / masked, and choose the class threshold τ on the training clips. With negatives it
+  does so on all features and on each candidate subset (by default each index's: lower and
+  upper body) and keeps the one whose leave-one-out distances separate best (`separation`).
+* `choose_rejectors` (several classes' templates and their training clips) and
+  `prune_rejectors` (one query, its positives and negatives) keep as rejectors only the
+  rivals that, on the training clips, would drop more false matches than true ones;
+  `rival_taus` then re-chooses each class's τ counting only the negatives its rejectors do
+  not drop.
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
@@ -27,8 +34,8 @@ per unmasked cell, in [0, 1].
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -287,6 +294,26 @@ def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
     return float(best_t + min(margin, 1.0) * (above.min() - best_t))
 
 
+def separation(pos: np.ndarray, neg: np.ndarray, margin: float) -> tuple[float, float, float]:
+    """How well distances tell positives from negatives, higher better: F1 at `choose_tau`'s
+    threshold, then the share of (positive, negative) pairs in order (AUC), then the relative
+    gap between the accepted positives and the next negative (ties of the first decide by
+    the next; putting AUC first measured lower on the cross-validation of `mocap bench
+    learn`)."""
+    if not neg.size:
+        return (1.0, 1.0, 1.0)
+    tau = choose_tau(pos, neg, margin)
+    tp = float((pos <= tau).sum())
+    f1 = 2 * tp / (tp + float((neg <= tau).sum()) + pos.size)
+    auc = float((pos[:, None] < neg[None, :]).mean())
+    acc = pos[pos <= tau]
+    above = neg[neg > tau]
+    gap = 0.0
+    if acc.size and above.size and np.isfinite(above.min()):
+        gap = float((above.min() - acc.max()) / max(above.min(), 1e-12))
+    return (f1, auc, gap)
+
+
 def learn_template(
     positives: Sequence[Clip],
     feature_set: Any,
@@ -298,6 +325,7 @@ def learn_template(
     iterations: int = DEFAULT_ITERATIONS,
     margin: float = 0.5,
     groups: Sequence[str] | None = None,
+    subsets: Sequence[Sequence[str]] | None = None,
 ) -> TemplateQuery:
     """Learn a class template from positive clips (module docstring).
 
@@ -318,6 +346,13 @@ def learn_template(
     groups : sequence of str, optional
         One group per positive (e.g. its performer): positive distances are then
         leave-one-group-out (from two groups on), which judges unseen performers honestly.
+    subsets : sequence of sequences of feature ids, optional
+        Candidate feature subsets beside all features (default: each index's features, the
+        paper's lower-body / upper-body sets): with negatives, the template counts only the
+        candidate whose positive (leave-one-out) and negative distances separate best
+        (`separation`; the others' cells get weight 0; all features win ties). ``()`` keeps
+        all features. Leaving one feature out at a time, as a further 22 candidates, measured
+        lower: the choice then fits the training performers.
 
     Raises
     ------
@@ -332,8 +367,18 @@ def learn_template(
             raise ValueError(f"clip {c.name!r}: bits must have {n_f} feature columns")
     t0 = time.perf_counter()
     background = np.concatenate([c.bits for c in negatives]).mean(axis=0) if negatives else None
+    ids = list(feature_set.all_ids)
+    if subsets is None:
+        subsets = [list(v) for v in getattr(feature_set, "indexes", {}).values()]
+    cands: list[np.ndarray | None] = [None]
+    if subsets and negatives:
+        for sub in subsets:
+            keep = np.zeros(n_f)
+            keep[[ids.index(f) for f in sub]] = 1.0
+            cands.append(keep)
 
-    def build(clips: Sequence[Clip], tau: float = 1.0) -> TemplateQuery:
+    def build(clips: Sequence[Clip], tau: float = 1.0,
+              keep: np.ndarray | None = None) -> TemplateQuery:  # fmt: skip
         cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in clips]
         lengths = np.array([len(c) for c in cols])
         ref = cols[int(np.argsort(lengths)[len(lengths) // 2])]  # the median-length example
@@ -345,29 +390,44 @@ def learn_template(
             quantised = (values >= 1.0 - delta).astype(np.float64)
             weights = np.maximum(np.abs(quantised - background[None, :]), WEIGHT_FLOOR)
             weights = weights**WEIGHT_POWER
+        if keep is not None:
+            weights = (np.ones_like(values) if weights is None else weights) * keep[None, :]
         return TemplateQuery(label, feature_set.name, feature_set.digest,
                              tuple(feature_set.all_ids), rate_hz, delta, tau, values,
                              weights=weights)  # fmt: skip
 
-    probe = build(positives)
-    values, weights = probe.values, probe.weights
     held = list(groups) if groups is not None else [str(i) for i in range(len(positives))]
     if len(held) != len(positives):
         raise ValueError("groups must name one group per positive clip")
-    if len(set(held)) >= min(LOO_MIN, 2 if groups is not None else LOO_MIN):
-        # each positive's distance to a template learned without its group (itself, or its
-        # performer's clips): what an unseen performance scores, where the training
-        # distances are optimistic
-        pos = np.empty(len(positives))
-        for g in sorted(set(held)):
-            rest = [c for c, h in zip(positives, held, strict=True) if h != g]
-            out = build(rest)
-            for i, (c, h) in enumerate(zip(positives, held, strict=True)):
-                if h == g:
-                    pos[i] = clip_distance(out, c.bits, c.fps)
-    else:
-        pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
-    neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])
+    loo = len(set(held)) >= min(LOO_MIN, 2 if groups is not None else LOO_MIN)
+
+    def distances(keep: np.ndarray | None) -> tuple[TemplateQuery, np.ndarray, np.ndarray]:
+        probe = build(positives, keep=keep)
+        if loo:
+            # each positive's distance to a template learned without its group (itself, or
+            # its performer's clips): what an unseen performance scores, where the training
+            # distances are optimistic
+            pos = np.empty(len(positives))
+            for g in sorted(set(held)):
+                rest = [c for c, h in zip(positives, held, strict=True) if h != g]
+                out = build(rest, keep=keep)
+                for i, (c, h) in enumerate(zip(positives, held, strict=True)):
+                    if h == g:
+                        pos[i] = clip_distance(out, c.bits, c.fps)
+        else:
+            pos = np.array([clip_distance(probe, c.bits, c.fps) for c in positives])
+        neg = np.array([clip_distance(probe, c.bits, c.fps) for c in negatives])
+        return probe, pos, neg
+
+    scored = []
+    for k, cand in enumerate(cands):
+        probe, pos, neg = distances(cand)
+        scored.append((separation(pos, neg, margin), -k, probe, pos, neg))
+    best = max(scored, key=lambda x: (x[0], x[1]))
+    _, _, probe, pos, neg = best
+    picked = cands[-best[1]]
+    chosen = np.ones(n_f) if picked is None else picked
+    values, weights = probe.values, probe.weights
     tau = choose_tau(pos, neg, margin)
     mask = probe.mask
     learned = {
@@ -378,6 +438,8 @@ def learn_template(
         "consistent_features": [
             str(feature_set.all_ids[i]) for i in np.flatnonzero(mask.all(axis=0))
         ],
+        "features": [str(f) for f, on in zip(ids, chosen, strict=True) if on],
+        "subset_scores": [[round(float(v), 4) for v in x[0]] for x in scored],
         "positive_distances": [round(float(v), 4) for v in pos],
         "negative_distances": [round(float(v), 4) for v in neg],
         "learn_ms": round((time.perf_counter() - t0) * 1e3, 1),
@@ -550,3 +612,149 @@ def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarra
     out = [(at[r], a // int(cols.block[at[r]]), -(-b // int(cols.block[at[r]])))
            for r, spans in windows.items() for a, b in spans]  # fmt: skip
     return np.array(out, dtype=np.int64).reshape(-1, 3)
+
+
+# --------------------------------------------------------------------------------------
+# Which rivals reject
+# --------------------------------------------------------------------------------------
+def _useful(q_pos: np.ndarray, q_neg: np.ndarray, tau: float, r_pos: np.ndarray,
+            r_neg: np.ndarray, r_tau: float, keep_idle: bool) -> bool:  # fmt: skip
+    """Whether a rival (threshold `r_tau`) does a query (`tau`) more good than harm on the
+    training clips: the clips both match where the rival's Δ / τ is lower are the ones it
+    would reject; among the negatives that saves a false hit, among the positives it kills a
+    true one. Arguments are Δ of the query and the rival on the positives and negatives."""
+
+    def wins(a: np.ndarray, b: np.ndarray) -> int:
+        t, rt = max(tau, 1e-12), max(r_tau, 1e-12)
+        return int(((a <= tau) & (b <= r_tau) & (b / rt < a / t)).sum())
+
+    saves, kills = wins(q_neg, r_neg), wins(q_pos, r_pos)
+    return saves > kills or (keep_idle and saves == kills == 0)
+
+
+def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequence[Clip],
+                    *, keep_idle: bool = True) -> TemplateQuery:  # fmt: skip
+    """`q` keeping only the rejectors that save more of `negatives` than they kill of
+    `positives` (`_useful`; `choose_rejectors` explains why). `q`'s own distances are its
+    learned ones (leave-one-out on the positives) when they match the clips in number."""
+    own_p = q.learned.get("positive_distances")
+    own_n = q.learned.get("negative_distances")
+
+    def dists(t: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
+        return np.array([clip_distance(t, c.bits, c.fps) for c in clips])
+
+    qp = np.asarray(own_p) if own_p is not None and len(own_p) == len(positives) else None
+    qn = np.asarray(own_n) if own_n is not None and len(own_n) == len(negatives) else None
+    qp = dists(q, positives) if qp is None else qp
+    qn = dists(q, negatives) if qn is None else qn
+    kept = tuple(r for r in q.rejectors
+                 if _useful(qp, qn, q.tau, dists(r, positives), dists(r, negatives), r.tau,
+                            keep_idle))  # fmt: skip
+    return replace(q, rejectors=kept)
+
+
+def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]], *,
+                     keep_idle: bool = True) -> dict[str, tuple[TemplateQuery, ...]]:  # fmt: skip
+    """Per class label, the rivals among `queries` worth carrying as its rejectors.
+
+    A rival r rejects a match of class c where r matches too with a lower normalised cost
+    (Δ / τ; `search_template`). On the training clips, at clip level, r *saves* a clip of
+    another class that c would wrongly match and *kills* a clip of c that c would rightly
+    match; r stays a rejector of c when it saves more than it kills (or, with `keep_idle`,
+    when it does neither). A rival that claims half of a longer class's clips (the deposit
+    inside a lie-down) would otherwise silence that class: measured by `mocap bench learn`'s
+    cross-validation, every rival as a rejector cost 0.05 of mean recall for nothing in
+    precision. Distances of a class's own clips are its template's leave-one-out ones
+    (``learned["positive_distances"]``, in the order of ``clips[label]``): what an unseen
+    performance scores.
+
+    Parameters
+    ----------
+    queries : sequence of TemplateQuery
+        One per class, each learned from ``clips[q.label]``.
+    clips : dict
+        Every class's training clips.
+    """
+    labels = [q.label for q in queries]
+    items = [(lab, k, c) for lab in labels for k, c in enumerate(clips[lab])]
+    dist = np.empty((len(queries), len(items)))
+    for i, q in enumerate(queries):
+        own = q.learned.get("positive_distances")
+        for j, (lab, k, c) in enumerate(items):
+            if lab == q.label and own is not None and len(own) == len(clips[lab]):
+                dist[i, j] = own[k]
+            else:
+                dist[i, j] = clip_distance(q, c.bits, c.fps)
+    truth = np.array([labels.index(lab) for lab, _, _ in items])
+    out = {}
+    for i, q in enumerate(queries):
+        p, n = truth == i, truth != i
+        out[q.label] = tuple(r for k, r in enumerate(queries) if k != i and _useful(
+            dist[i, p], dist[i, n], q.tau, dist[k, p], dist[k, n], r.tau, keep_idle))  # fmt: skip
+    return out
+
+
+def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]],
+               rejectors: Mapping[str, Sequence[TemplateQuery]], *,
+               margin: float = 0.5) -> list[TemplateQuery]:  # fmt: skip
+    """Every class's query with its τ re-chosen knowing which negatives its rejectors drop
+    (the queries come back without rejectors: re-choose them for the new τ).
+
+    Learned alone, a class's τ must stay below every negative it resembles, even one that
+    its rejectors drop anyway (the squat inside a lie-down): here the F1 over the training
+    clips (as `choose_tau`) counts a negative clip at threshold t only when it survives,
+    i.e. no rejector r has ``Δ_r <= τ_r`` and a lower ``Δ_r / τ_r`` than ``Δ / t``; τ then
+    lies `margin` of the way to the next surviving negative (the next negative when none
+    survives). The rejectors keep their τ (a joint coordinate ascent over every class's τ,
+    which also let rivals reject positives, measured lower in `mocap bench learn`'s
+    cross-validation). Own-class distances are leave-one-out
+    (``learned["positive_distances"]``, in the order of ``clips[label]``).
+
+    Parameters
+    ----------
+    queries : sequence of TemplateQuery
+        One per class, each learned from ``clips[q.label]``.
+    clips : mapping
+        Every class's training clips.
+    rejectors : mapping
+        Per label, the rejectors its query will carry (`choose_rejectors`).
+    """
+    own = {q.label: np.asarray(q.learned.get("positive_distances", []), dtype=np.float64)
+           for q in queries}  # fmt: skip
+    out = []
+    for q in queries:
+        pos = own[q.label][np.isfinite(own[q.label])]
+        negs = [(lab, k, c) for lab in clips if lab != q.label for k, c in enumerate(clips[lab])]
+        if (not rejectors[q.label] or not pos.size or not negs
+                or len(own[q.label]) != len(clips[q.label])):  # fmt: skip
+            out.append(q)
+            continue
+        dq = np.array([clip_distance(q, c.bits, c.fps) for _, _, c in negs])
+        rivals = []
+        for r in rejectors[q.label]:
+            d = np.array([own[r.label][k] if lab == r.label and r.label in own
+                          and len(own[r.label]) == len(clips[lab])
+                          else clip_distance(r, c.bits, c.fps) for lab, k, c in negs])  # fmt: skip
+            rivals.append((d, max(r.tau, 1e-12), r.tau))
+
+        def surviving(t: float, dq: np.ndarray = dq, rivals: list = rivals) -> np.ndarray:
+            saved = np.zeros(len(dq), dtype=bool)
+            for d, rt, tau_r in rivals:
+                saved |= (d <= tau_r) & (d / rt < dq / max(t, 1e-12))
+            return (dq <= t) & ~saved
+
+        best_t, best_f1 = float(pos.max()), -1.0
+        for t in np.sort(pos):
+            tp = float((pos <= t).sum())
+            f1 = 2 * tp / (tp + float(surviving(float(t)).sum()) + pos.size)
+            if f1 > best_f1 + 1e-12:
+                best_t, best_f1 = float(t), f1
+        above = np.sort(dq[(dq > best_t) & np.isfinite(dq)])
+        # the next surviving negative bounds τ; where every one is dropped, the next of any
+        # (as learned alone: dropping negatives must not pull τ down to 1.5x a positive)
+        nxt = next((float(d) for d in above if surviving(float(d))[dq == d].any()),
+                   float(above[0]) if above.size else None)  # fmt: skip
+        tau = (min(1.0, (1.0 + margin) * best_t + 0.01) if nxt is None
+               else best_t + min(margin, 1.0) * (nxt - best_t))  # fmt: skip
+        out.append(replace(q, tau=float(tau), learned={**q.learned, "tau_alone": q.tau}))
+    return out

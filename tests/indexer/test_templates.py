@@ -147,3 +147,84 @@ def test_parse_spec_names_a_learned_query_where_only_specs_go(db: Database) -> N
     with pytest.raises(SpecError, match="learned query") as err:
         parse_spec(q.to_json())
     assert err.value.reason == "MALFORMED_REQUEST"
+
+
+def test_feature_subset_is_one_that_tells_the_negatives_apart(db: Database) -> None:
+    fs = db.feature_set
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    other = db.bits(_doc(db, "16_01.amc"))
+    walk = other[np.linspace(0, len(other) - 1, len(bits)).round().astype(int)]
+    lower = [fs.all_ids.index(f) for f in fs.indexes["lower"]]
+    upper = [fs.all_ids.index(f) for f in fs.indexes["upper"]]
+
+    def swap(cols: list[int], factor: float) -> np.ndarray:
+        out = bits.copy()
+        out[:, cols] = walk[:, cols]
+        return _warp(out, factor)
+
+    pos = [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))]
+    # negatives whose legs do the jumping jack: the lower-body features cannot tell them
+    # apart, so the template never counts only those
+    arms = [Clip(swap(upper, f), 120.0) for f in (0.9, 1.1)]
+    q = learn_template(pos, fs, "jj", negatives=arms)
+    assert set(q.learned["features"]) >= set(fs.indexes["upper"])
+    assert len(q.learned["subset_scores"]) == 3
+    off = [fs.all_ids.index(f) for f in fs.all_ids if f not in q.learned["features"]]
+    assert not q.cell_weights[:, off].any()
+    # with negatives differing in either half, only all features separate them all
+    both = [*arms, *(Clip(swap(lower, f), 120.0) for f in (0.9, 1.1))]
+    q = learn_template(pos, fs, "jj", negatives=both)
+    assert q.learned["features"] == list(fs.all_ids)
+    assert max(q.learned["positive_distances"]) < q.tau < min(q.learned["negative_distances"])
+    # subsets=() keeps every feature whatever the negatives
+    q = learn_template(pos, fs, "jj", negatives=arms, subsets=())
+    assert q.learned["features"] == list(fs.all_ids)
+
+
+def test_a_rejector_that_would_drop_the_positives_is_pruned(db: Database) -> None:
+    from dataclasses import replace
+
+    from mocap_retrieval.indexer.templates import choose_rejectors, prune_rejectors
+
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    pos = [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))]
+    other = db.bits(_doc(db, "16_01.amc"))
+    neg = [Clip(other[a : a + 150], 120.0) for a in range(0, len(other) - 150, 60)]
+    q = learn_template(pos, db.feature_set, "jj", negatives=neg)
+    walk = learn_template(neg, db.feature_set, "walk", negatives=pos)
+    # the same template under another name and a looser τ: its Δ / τ is lower on every
+    # positive, so as a rejector it would silence the class
+    twin = replace(q, label="twin", tau=min(1.0, 2 * q.tau), learned={})
+    kept = prune_rejectors(replace(q, rejectors=(walk, twin)), pos, neg)
+    assert [r.label for r in kept.rejectors] == ["walk"]
+    chosen = choose_rejectors([q, walk], {"jj": pos, "walk": neg})
+    assert [r.label for r in chosen["jj"]] == ["walk"]
+    assert [r.label for r in chosen["walk"]] == ["jj"]
+
+
+def test_rival_taus_count_only_the_negatives_no_rejector_drops(db: Database) -> None:
+    from mocap_retrieval.indexer.templates import rival_taus
+
+    fs = db.feature_set
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    other = db.bits(_doc(db, "16_01.amc"))
+    walk = other[np.linspace(0, len(other) - 1, len(bits)).round().astype(int)]
+    upper = [fs.all_ids.index(f) for f in fs.indexes["upper"]]
+    near = bits.copy()
+    near[:, upper] = walk[:, upper]  # the jack's legs under walking arms: a close negative
+    clips = {
+        "jj": [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))],
+        "near": [Clip(_warp(near, f, b), 120.0) for f, b in ((0.9, 0.1), (1.1, -0.2), (1.2, 0.0))],
+    }
+    jj = learn_template(clips["jj"], fs, "jj", negatives=clips["near"])
+    nr = learn_template(clips["near"], fs, "near", negatives=clips["jj"])
+    # without rejectors nothing is dropped: the τ learned alone
+    alone = rival_taus([jj, nr], clips, {"jj": (), "near": ()})
+    # (the learned distances are stored to 4 decimals)
+    assert [q.tau for q in alone] == pytest.approx([jj.tau, nr.tau], rel=1e-3)
+    # with each other as rejectors, a negative the rival claims at a lower Δ / τ no longer
+    # holds the threshold down
+    both = rival_taus([jj, nr], clips, {"jj": (nr,), "near": (jj,)})
+    assert all(b.tau >= a.tau - 1e-12 for a, b in zip(alone, both, strict=True))
+    assert all(b.learned["tau_alone"] == a.tau for a, b in zip((jj, nr), both, strict=True))
+    assert not any(q.rejectors for q in both)
