@@ -34,7 +34,7 @@ def _scanned(db: Database, q) -> set[tuple[str, int, int, float]]:  # noqa: F811
 
 def test_scan_equals_the_per_clip_dtw(db: Database, monkeypatch) -> None:  # noqa: F811
     _, q = _jj_template(db)
-    loose = replace(q, tau=0.4)  # many matches, and many pruned cells around them
+    loose = replace(q, tau=0.5)  # many matches, and many pruned cells around them
     ref = _per_clip(db, loose)
     assert len(ref) >= 8
     assert _scanned(db, loose) == ref
@@ -47,7 +47,7 @@ def test_scan_equals_the_per_clip_dtw(db: Database, monkeypatch) -> None:  # noq
 
 def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch) -> None:  # noqa: F811
     _, q = _jj_template(db)
-    loose = replace(q, tau=0.4)
+    loose = replace(q, tau=0.5)
     cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
     monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
     one = template_scan.scan(loose, cols)
