@@ -293,12 +293,13 @@ PEERS: dict[str, Any] = {
 }
 
 
-def run_peers(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray,
-              k: int) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:  # fmt: skip
+def run_peers(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray, k: int,
+              repeat: int = 1) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:  # fmt: skip
     """Every peer's `k` best matches of `query` and its time.
 
     Each peer is first called once on a few rows, untimed (numba compiles, dtaidistance and
-    stumpy load), then timed once.
+    stumpy load), then timed `repeat` times: its time is the best of them, as this system's
+    is in `bench_quality.run_query`.
 
     Returns
     -------
@@ -311,7 +312,10 @@ def run_peers(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray,
     for name, search in PEERS.items():
         n = min(64, poses.shape[0])
         search(query[:8], poses[:n], np.array([0, n], dtype=np.int64), 1)
-        t0 = time.perf_counter()
-        start, end, _ = search(query, poses, doc_first, k)
-        out[name] = (start, end, (time.perf_counter() - t0) * 1e3)
+        best = float("inf")
+        for _ in range(max(1, repeat)):
+            t0 = time.perf_counter()
+            start, end, _ = search(query, poses, doc_first, k)
+            best = min(best, time.perf_counter() - t0)
+        out[name] = (start, end, best * 1e3)
     return out

@@ -13,7 +13,8 @@ the class, with its recall, precision and time; (b) a scan of the segment sequen
 the inverted lists (the same hits; its time); (c) the baseline's peers (``bench._peers``:
 dtaidistance's C subsequence DTW, an exact UCR-style pruned DTW, stumpy's z-normalised MASS)
 at the same k on the same pose rows (``--no-peers`` skips them). Ratios are baseline time /
-index time.
+index time; every time (this system's, the baseline's, each peer's) is the best of
+``--repeat`` runs after an untimed warm-up (`WARM_UP` runs of this system's query).
 
 Relevance (``bench._annotations``): a hit is relevant when it overlaps a ground-truth
 interval of one of the query's relevant labels; each ground-truth interval counts as found at
@@ -516,12 +517,19 @@ def _combine_like(node: dict[str, Any], leaf_hits: list[Any], counter: list[int]
     return Hits.make(d, s, e)
 
 
+#: Untimed runs of a query before its timed ones: a sub-millisecond query reaches its steady
+#: time only after several runs (measured: 0.34 ms on the second run of the jumping jack on
+#: D20, 0.16 ms from about the tenth), while one run of a baseline already lasts 30-2,000 ms.
+WARM_UP = 10
+
+
 def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True,
               scan: bool = True, peers: bool = False) -> dict[str, Any]:  # fmt: skip
     """Run one query class on one database with its baselines; returns the row's figures."""
     spec = _spec(qc, built)
     db = built.db
-    db.query(spec)  # untimed: compiles the kernels, loads the example
+    for _ in range(WARM_UP):  # untimed: compiles the kernels, loads the example, warms caches
+        db.query(spec)
     results = [db.query(spec) for _ in range(repeat)]
     res = results[-1]
     t_ret = min(r.timings_ms["retrieval"] for r in results)
@@ -558,10 +566,10 @@ def run_query(qc: QueryClass, built: Built, *, repeat: int = 3, dtw: bool = True
         got = {(built.row_of[h.doc], h.start_frame, h.end_frame) for h in raw.hits}
         same = scanned.as_set() == got
         row.update({"scan_ms": t_scan, "scan_same": same, "scan_ratio": t_scan / max(t_ret, 1e-6)})
-    if dtw:
-        row.update(_dtw_row(qc, built, sc.n_gt))
+    if dtw:  # the baselines are timed as this system is: the best of `repeat` runs
+        row.update(_dtw_row(qc, built, sc.n_gt, repeat))
     if peers:
-        row.update(_peer_row(qc, built, sc.n_gt))
+        row.update(_peer_row(qc, built, sc.n_gt, repeat))
     return row
 
 
@@ -592,22 +600,27 @@ def _score_pose_matches(qc: QueryClass, built: Built, start: np.ndarray, end: np
             f"{prefix}_top20": sc_all.top(20)}  # fmt: skip
 
 
-def _dtw_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
+def _dtw_row(qc: QueryClass, built: Built, k: int, repeat: int = 1) -> dict[str, Any]:
+    """The DTW baseline's `k` best matches, scored; its time the best of `repeat` runs."""
     query = _pose_query(qc, built)
     dtw_search(query[:2], built.poses[:4], np.array([0, 4]), 1)  # untimed: compiles
-    t0 = time.perf_counter()
-    start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
-    t_dtw = (time.perf_counter() - t0) * 1e3
+    t_dtw = float("inf")
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
+        t_dtw = min(t_dtw, (time.perf_counter() - t0) * 1e3)
     return _score_pose_matches(qc, built, start, end, k, "dtw") | {"dtw_ms": t_dtw}
 
 
-def _peer_row(qc: QueryClass, built: Built, k: int) -> dict[str, Any]:
+def _peer_row(qc: QueryClass, built: Built, k: int, repeat: int = 1) -> dict[str, Any]:
     """The peers of ``bench._peers`` on the same query, rows and k as `_dtw_row`: their keys
-    prefixed by their names (``pruned_dtw_same``: the pruned DTW returned the baseline's)."""
+    prefixed by their names (``pruned_dtw_same``: the pruned DTW returned the baseline's);
+    each peer's time the best of `repeat` runs."""
     from mocap_retrieval.bench._peers import run_peers
 
     out: dict[str, Any] = {}
-    found = run_peers(_pose_query(qc, built), built.poses, built.pose_first, max(k, 20))
+    found = run_peers(_pose_query(qc, built), built.poses, built.pose_first, max(k, 20),
+                      repeat)  # fmt: skip
     for name, (start, end, ms) in found.items():
         out |= _score_pose_matches(qc, built, start, end, k, name) | {f"{name}_ms": ms}
     s0, e0, _ = dtw_search(_pose_query(qc, built), built.poses, built.pose_first, max(k, 20))
