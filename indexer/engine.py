@@ -142,6 +142,23 @@ class Hit:
             "cost": self.cost,
         }
 
+    @classmethod
+    def trusted(cls, doc: str, path: str, start_frame: int, end_frame: int, fps: float,
+                cost: float | None, shard: str) -> Hit:  # fmt: skip
+        """A hit of fields already of their types, made without the frozen dataclass's
+        `__init__` (one ``object.__setattr__`` per field: about half the cost of a hit built
+        by the hundred, in a shard's answer or a reply's parse). Equal, hashed and printed as
+        one made by ``Hit(...)``."""
+        h = _new(cls)
+        _set(h, "__dict__", {"doc": doc, "path": path, "start_frame": start_frame,
+                             "end_frame": end_frame, "fps": fps, "cost": cost,
+                             "shard": shard})  # fmt: skip
+        return h
+
+
+_new = object.__new__
+_set = object.__setattr__
+
 
 @dataclass(frozen=True)
 class QueryResult:
@@ -583,21 +600,12 @@ def _plan(qs: QuerySpec) -> _Plan:
         return p
 
 
-_new = object.__new__
-_set = object.__setattr__
-
-
 def _hits_out(docs: Sequence[Any], starts: list[int], ends: list[int],
               costs: Sequence[float | None]) -> tuple[Hit, ...]:  # fmt: skip
-    """The `Hit`s of a shard's answer, without the frozen dataclass's `__init__` (one
-    `object.__setattr__` per field: about half of building up to `limit` hits a shard)."""
-    out = []
-    for d, a, b, c in zip(docs, starts, ends, costs, strict=True):
-        h = _new(Hit)
-        _set(h, "__dict__", {"doc": d.doc, "path": d.path, "start_frame": a, "end_frame": b,
-                             "fps": d.fps, "cost": c, "shard": ""})  # fmt: skip
-        out.append(h)
-    return tuple(out)
+    """The `Hit`s of a shard's answer (`Hit.trusted`: the columns are Python ints and floats)."""
+    make = Hit.trusted
+    return tuple(make(d.doc, d.path, a, b, d.fps, c, "")
+                 for d, a, b, c in zip(docs, starts, ends, costs, strict=True))  # fmt: skip
 
 
 def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:

@@ -645,10 +645,12 @@ def add_hits(
 
 
 def hit_from_proto(msg: pb.Hit) -> Hit:
-    """The `Hit` of a message."""
-    fps = msg.fps if msg.fps > 0 else (msg.end_frame / msg.end_s if msg.end_s > 0 else math.nan)
-    return Hit(msg.doc, msg.path, int(msg.start_frame), int(msg.end_frame), float(fps),
-               msg.cost if msg.HasField("cost") else None, msg.shard)  # fmt: skip
+    """The `Hit` of a message (`Hit.trusted`: protobuf gives the fields their types)."""
+    fps = msg.fps
+    if not fps > 0:
+        fps = msg.end_frame / msg.end_s if msg.end_s > 0 else math.nan
+    return Hit.trusted(msg.doc, msg.path, msg.start_frame, msg.end_frame, float(fps),
+                       msg.cost if msg.HasField("cost") else None, msg.shard)  # fmt: skip
 
 
 def result_to_proto(result: QueryResult, message: type[_Req], shard: str = "") -> _Req:

@@ -103,3 +103,21 @@ def test_one_plan_serves_every_shard_and_refuses_on_each(db: Database) -> None:
     for h in a.hits + b.hits:
         same = engine.Hit(h.doc, h.path, h.start_frame, h.end_frame, h.fps, h.cost)
         assert h == same and hash(h) == hash(same) and repr(h) == repr(same)
+
+
+def test_a_hit_read_back_from_its_message_is_an_ordinary_hit(db: Database) -> None:
+    """`rpc.hit_from_proto` builds `Hit.trusted`: equal, hashed and printed as ``Hit(...)``,
+    with and without a cost, and its fields of the same types."""
+    from mocap_retrieval.indexer import rpc
+
+    doc = next(d.doc for d in db.documents() if d.path == "jump-a")
+    spec = {"example": {"doc": doc}, "rank": True,
+            "query": {"index": "lower", "features": ["F5", "F6"]}}  # fmt: skip
+    hits = [h for r in (db.query(spec), db.query(spec | {"rank": False})) for h in r.hits]
+    assert hits and any(h.cost is None for h in hits) and any(h.cost is not None for h in hits)
+    for h in hits:
+        back = rpc.hit_from_proto(rpc.hit_to_proto(h, "shard-1"))
+        same = engine.Hit(h.doc, h.path, h.start_frame, h.end_frame, h.fps, h.cost, "shard-1")
+        assert back == same and hash(back) == hash(same) and repr(back) == repr(same)
+        kinds = [type(getattr(back, f)) for f in ("start_frame", "end_frame", "fps")]
+        assert kinds == [int, int, float]
