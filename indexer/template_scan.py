@@ -48,7 +48,7 @@ import os
 import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import Any
 
@@ -57,7 +57,7 @@ from numba import njit
 
 from .template_query import TemplateQuery
 
-__all__ = ["ShardColumns", "rejector_matches", "scan", "shard_columns"]
+__all__ = ["ShardColumns", "rejector_matches", "same_columns", "scan", "shard_columns"]
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,11 @@ class ShardColumns:
     keys : tuple of str
         Content key of each document (reuse across rebuilds).
     same : numpy.ndarray, shape=(n_columns,), bool
-        Whether a column equals the one before it (the scan reuses its local costs).
+        Whether a column equals the one before it on every feature (`same_columns` gives the
+        flags on a template's features only, which the scan uses).
+    same_by : dict
+        `same_columns`' flags per feature subset (filled on use; a template's features are
+        one of a few subsets: all, the lower body's, the upper body's).
     """
 
     generation: int
@@ -93,6 +97,7 @@ class ShardColumns:
     frames: np.ndarray
     keys: tuple[str, ...]
     same: np.ndarray
+    same_by: dict[bytes, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -139,6 +144,31 @@ def shard_columns(shard: Any, rate_hz: float) -> ShardColumns:
     with _CACHE_LOCK:
         _CACHE.setdefault(shard, {})[rate_hz] = out
     return out
+
+
+#: Most feature subsets whose `same_columns` flags a `ShardColumns` keeps.
+SAME_SUBSETS = 8
+
+
+def same_columns(cols: ShardColumns, used: np.ndarray) -> np.ndarray:
+    """Whether each column of `cols` equals the one before it on features `used` (indices).
+
+    The local cost of a column depends only on its values on the template's weighed
+    features, so a column equal to the one before there has the same costs to the bit. On
+    the lower body's 10 or the upper body's 12 features, 48 % or 56 % of the 1M-frame
+    database's columns are (34 % on all 22). Kept per subset in ``cols.same_by``.
+    """
+    if len(used) == cols.x.shape[1]:
+        return cols.same
+    key = np.asarray(used, dtype=np.int64).tobytes()
+    got = cols.same_by.get(key)
+    if got is None:
+        xs = cols.x[:, used]
+        got = np.concatenate(([False], np.all(xs[1:] == xs[:-1], axis=1)))
+        if len(cols.same_by) >= SAME_SUBSETS:  # bounded: any subset is rebuilt cheaply
+            cols.same_by.clear()
+        cols.same_by[key] = got
+    return got
 
 
 def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
@@ -346,6 +376,7 @@ def scan(
     used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
     att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)  # (F', m)
     bt = np.ascontiguousarray(b, dtype=np.float64)
+    same = same_columns(cols, used)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * m * (1.0 + 1e-9) + 1e-12
     pieces = _pieces(seg_a, seg_b, BATCH_COLUMNS)
@@ -356,7 +387,7 @@ def scan(
         s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
-        out, k = _scan(cols.x, cols.same, used, att, bt, *part, d1, d2, s1, s2, st, budget,
+        out, k = _scan(cols.x, same, used, att, bt, *part, d1, d2, s1, s2, st, budget,
                        np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])
 

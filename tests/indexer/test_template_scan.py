@@ -82,6 +82,34 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
     assert all(lo < hi for lo, hi in parts)
 
 
+def test_columns_equal_on_the_templates_features_reuse_their_costs(
+    db: Database,  # noqa: F811
+    monkeypatch,
+) -> None:
+    _, q = _jj_template(db)
+    # a template on the lower body's features only (the others weigh 0), as learned per class
+    lower = db.feature_set.indexes["lower"]
+    keep = np.array([f in lower for f in q.feature_ids])
+    assert 0 < keep.sum() < len(keep)
+    sub = replace(q, tau=0.5, weights=np.where(keep, 1.0, 0.0) * np.ones_like(q.values))
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    used = np.flatnonzero(keep)
+    flags = template_scan.same_columns(cols, used)
+    assert template_scan.same_columns(cols, used) is flags  # kept per subset
+    # equal on every feature is equal on a subset; on the subset, more columns are
+    assert not (cols.same & ~flags).any() and flags.sum() > cols.same.sum()
+    assert template_scan.same_columns(cols, np.arange(cols.x.shape[1])) is cols.same
+    monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
+    on = template_scan.scan(sub, cols)
+    assert len(on[0]) >= 8
+    # the flags on every feature (the scan before) and none at all (no reuse of costs): the
+    # same arrays to the bit
+    for flags_of in (lambda c, u: c.same, lambda c, u: np.zeros(len(c.x), dtype=bool)):
+        monkeypatch.setattr(template_scan, "same_columns", flags_of)
+        for a, b in zip(on, template_scan.scan(sub, cols), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_columns_are_cached_and_rebuilt_when_the_shard_changes(
     db: Database,  # noqa: F811
     tmp_path: Path,
