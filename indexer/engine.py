@@ -690,8 +690,8 @@ def _search_template(q: TemplateQuery, shard: Shard) -> QueryResult:
             hits, costs = hits.take(np.flatnonzero(keep)), costs[keep]
         n = min(q.limit, len(hits))
         docs = shard.row_documents(hits.doc[:n])
-        out = tuple(Hit(d.doc, d.path, int(hits.start[i]), int(hits.end[i]), d.fps,
-                        float(costs[i])) for i, d in enumerate(docs))  # fmt: skip
+        out = _hits_out(docs, hits.start[:n].tolist(), hits.end[:n].tolist(),
+                        np.asarray(costs[:n], dtype=float).tolist())  # fmt: skip
     return QueryResult(out, len(hits), (), {**timings, "total": (time.perf_counter() - t0) * 1e3})
 
 

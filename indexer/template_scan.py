@@ -469,27 +469,43 @@ _MATCHES: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictio
 
 
 def _template_key(q: TemplateQuery) -> str:
-    """A content hash of what decides a template's matches (values, weights, δ, τ, rate)."""
+    """A content hash of what decides a template's matches (values, weights, δ, τ, rate),
+    computed once per template object (a query's rejectors are hashed on every search)."""
     import hashlib
 
+    got = _KEYS.get(id(q))
+    if got is not None and got[0]() is q:
+        return got[1]
     h = hashlib.sha256()
     for part in (q.values, q.weights if q.weights is not None else np.zeros(0)):
         h.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
     h.update(repr((q.values.shape, q.delta, q.tau, q.rate_hz, q.digest)).encode())
-    return h.hexdigest()
+    key = h.hexdigest()
+    with _CACHE_LOCK:
+        if len(_KEYS) > 4096:  # bounded: ids of templates gone are never asked again
+            _KEYS.clear()
+        _KEYS[id(q)] = (weakref.ref(q), key)
+    return key
+
+
+#: `_template_key` per template object id, with a reference that tells a reused id apart.
+_KEYS: dict[int, tuple[weakref.ref[TemplateQuery], str]] = {}
 
 
 def rejector_matches(
-    r: TemplateQuery, shard: Any
+    r: TemplateQuery, shard: Any, cols: ShardColumns | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """All accepted matches of rejector `r` on `shard`, sorted by document index (as `scan`
-    returns them, costs divided by ``r.tau``), kept per shard until its generation changes.
+    """All accepted matches of rejector `r` on `shard`, sorted by document index, then start
+    frame (as `scan` returns them, costs divided by ``r.tau``), kept per shard until its
+    generation changes. `cols`: the shard's columns when the caller holds them (at the
+    rejector's rate; else they are looked up).
 
     Why a cache: a class's template is the rejector of every other class, so annotation and
     repeated searches would scan it again and again; its matches depend only on the template
     and the shard's documents.
     """
-    cols = shard_columns(shard, r.rate_hz)
+    if cols is None or cols.rate_hz != r.rate_hz:
+        cols = shard_columns(shard, r.rate_hz)
     key = _template_key(r)
     with _CACHE_LOCK:
         per = _MATCHES.setdefault(shard, {})
@@ -497,7 +513,7 @@ def rejector_matches(
     if got is not None and got[0] == cols.generation:
         return got[1]
     k, s, e, c = scan(r, cols)
-    by = np.argsort(k, kind="stable")
+    by = np.lexsort((s, k))  # stable: equal (document, start) keep the scan order
     norm = c[by] / r.tau if r.tau > 0 else np.zeros(len(by))
     out = (k[by], s[by], e[by], norm)
     with _CACHE_LOCK:
@@ -510,14 +526,27 @@ def rejector_matches(
 
 @njit(cache=True, nogil=True)
 def beaten(k, s, e, norm, rk, rs, re, rnorm):  # type: ignore[no-untyped-def]
-    """Per match (k, s, e, norm): whether a rejector match (rk sorted) of the same document
-    covers at least half of it with a lower normalised cost."""
+    """Per match (k, s, e, norm): whether a rejector match (sorted by rk, then rs) of the same
+    document covers at least half of it with a lower normalised cost.
+
+    Only the rejector matches starting in ``[s - longest, e]`` are tried (``longest``: the
+    longest rejector match): one starting after e, or ending before s, overlaps by less
+    than nothing, never by half of a match of positive length.
+    """
     out = np.zeros(k.shape[0], dtype=np.bool_)
+    longest = 0
+    for t in range(rk.shape[0]):
+        longest = max(longest, re[t] - rs[t])
     lo_all = np.searchsorted(rk, k, "left")
     hi_all = np.searchsorted(rk, k, "right")
     for i in range(k.shape[0]):
         half = 0.5 * (e[i] - s[i])
-        for t in range(lo_all[i], hi_all[i]):
+        lo, hi = lo_all[i], hi_all[i]
+        if half > 0 and hi > lo:
+            doc_rs = rs[lo:hi]
+            hi = lo + np.searchsorted(doc_rs, e[i], "right")
+            lo = lo + np.searchsorted(doc_rs, s[i] - longest, "left")
+        for t in range(lo, hi):
             over = min(re[t], e[i]) - max(rs[t], s[i])
             if over >= half and rnorm[t] < norm[i]:
                 out[i] = True

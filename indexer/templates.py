@@ -559,7 +559,7 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         # mode both too: a rejector's matches over the whole shard are cached, so after a
         # shard's first query the test costs ~0.1 ms; scanning them around the hits on every
         # query measured 5-50 ms at 1M frames
-        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept)
+        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept, cols)
         hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
     hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
     t2 = time.perf_counter()
@@ -585,7 +585,7 @@ def _spec_alone(
 
 
 def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
-                  c: np.ndarray) -> np.ndarray:  # fmt: skip
+                  c: np.ndarray, cols: Any = None) -> np.ndarray:  # fmt: skip
     """Which matches no rejector beats: none of its matches covers at least half of the match
     with a lower normalised cost (Δ / τ). A rejector's matches over the whole shard are
     cached (`template_scan.rejector_matches`).
@@ -594,13 +594,15 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
     ----------
     k, s, e, c : numpy.ndarray, shape=(n,)
         Matches as `template_scan.scan` returns them (document index, frames, cost).
+    cols : template_scan.ShardColumns, optional
+        The shard's columns, when the caller holds them (no look-up per rejector).
     """
     from .template_scan import beaten, rejector_matches
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
     out = np.zeros(len(k), dtype=bool)
     for r in q.rejectors:
-        rk, rs, re_, rnorm = rejector_matches(r, shard)
+        rk, rs, re_, rnorm = rejector_matches(r, shard, cols)
         if len(rk):
             out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
     return ~out

@@ -195,3 +195,25 @@ def test_rejector_matches_follow_the_shard(db: Database, tmp_path: Path) -> None
         assert small.query(q).hits and small.query(guarded).hits == ()
     finally:
         small.close()
+
+
+def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> None:  # noqa: F811
+    # every pair of the real scan's matches, tried by brute force: the same verdicts
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.5)
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    k, s, e, c = template_scan.scan(loose, cols)
+    rival = replace(q, label="rival", tau=0.6)
+    rk, rs, re_, rn = template_scan.rejector_matches(rival, db.shards[0], cols)
+    assert len(rk) >= 8 and len(k) >= 8
+    assert np.all(np.diff(rk * (1 << 32) + rs) >= 0)  # sorted by document, then start
+    # the matches' own normalised costs, and a spread from 0 (never beaten) to 1.5
+    spread = np.linspace(0.0, 1.5, len(c))
+    for norm in (c / loose.tau, c / loose.tau * 1.3, spread):
+        want = np.array([any(min(re_[t], e[i]) - max(rs[t], s[i]) >= 0.5 * (e[i] - s[i])
+                             and rn[t] < norm[i] for t in np.flatnonzero(rk == k[i]))
+                         for i in range(len(k))])  # fmt: skip
+        got = template_scan.beaten(k, s, e, norm, rk, rs, re_, rn)
+        np.testing.assert_array_equal(got, want)
+        if norm is spread:  # both verdicts occur
+            assert want.any() and not want.all()
