@@ -242,7 +242,8 @@ def _scan(  # type: ignore[no-untyped-def]
         for j in range(p_a[p], p_b[p]):
             d0, d1_, d2_ = bd[r0], bd[r1], bd[r2]
             s0, s1_, s2_ = bs[r0], bs[r1], bs[r2]
-            reach = max(top1, top2) + 2
+            # the highest row with a finite predecessor: (i - 2, j - 1) or (i - 1, j - 2)
+            reach = max(top1 + 2, top2 + 1)
             if reach > m - 1:
                 reach = m - 1
             # c holds column c_col's costs of rows 0 .. c_top; a column equal to the one
