@@ -13,7 +13,8 @@ Contract
   parts of about equal columns at segment starts; segments are independent, so the parts'
   matches, concatenated, are exactly one call's), with the local cost computed inside the
   kernel for the cells the pruning can still reach (and reused for a column equal to the
-  one before, as a third of the columns are), and cells pruned once their
+  one before on the template's weighed features, `same_columns`: about half the columns on
+  a class's lower- or upper-body subset, a third on all 22), and cells pruned once their
   accumulated cost exceeds ``tau x m`` (costs are non-negative, so a pruned cell can never
   lie on a path that is accepted: the accepted matches and their costs are exactly the
   unpruned ones). It returns the accepted local minima of Δ as (document, start frame,
@@ -31,6 +32,11 @@ so the sums are the same to the bit), a column equal to the one before reuses it
 column clears only the rows its buffer held, and scans of 16k columns or more are split
 over the cores (kernel CPU over the 11 learned templates at 1M frames: -23 %, the same
 matches; end to end at load 4, template p50 wall 19.9 -> 16.7 ms, CPU 18.9 -> 15.8 ms).
+Since the templates learn on a feature subset per class, equal columns are taken on the
+template's weighed features only (34 % -> 48 % / 56 % of the columns on the lower / upper
+body's), a column's reachable rows end at ``max(top1 + 2, top2 + 1)`` (the highest with a
+finite predecessor), and the first part of a split scan runs in the calling thread (kernel
+CPU over the 11 templates, one thread: -11 %; the same matches).
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
