@@ -201,7 +201,8 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, nogil=True)
 def _scan(  # type: ignore[no-untyped-def]
-    x, same, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k
+    x, same, used, att, bt, run_of, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget,
+    out, k
 ):
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
@@ -211,11 +212,14 @@ def _scan(  # type: ignore[no-untyped-def]
     # piece continues its segment's state (d1, d2, s1, s2, and in st: delta one and two
     # columns back, the start of the former, the highest finite rows) unless p_new; p_last
     # ends the segment. Cells above `budget` (tau * m) are pruned. Emits every local minimum
-    # of delta (first of a plateau) below budget / m.
-    m = att.shape[1]
+    # of delta (first of a plateau) below budget / m. Template rows equal to the one before
+    # have the same costs: att, bt hold one row per run of equal rows, run_of[i] is row i's
+    # run (a run's cost is its rows' sum to the bit: the same terms in the same order).
+    m = run_of.shape[0]
     nf = used.shape[0]
     inf = np.inf
     c = np.empty(m)
+    cr = np.empty(att.shape[1])
     xf = np.empty(nf)
     # three rotating rows of accumulated costs and starts (no copy per column); the caller's
     # d1, d2, s1, s2 hold the state between pieces. hw[r]: the highest row of buffer r that
@@ -224,7 +228,7 @@ def _scan(  # type: ignore[no-untyped-def]
     bd = np.empty((3, m))
     bs = np.zeros((3, m), dtype=np.int64)
     hw = np.empty(3, dtype=np.int64)
-    c_col, c_top = -2, -1
+    c_col, c_top, r_top = -2, -1, -1
     for p in range(p_seg.shape[0]):
         if p_new[p]:
             d1[:] = inf
@@ -252,38 +256,47 @@ def _scan(  # type: ignore[no-untyped-def]
             reach = max(top1 + 2, top2 + 1)
             if reach > m - 1:
                 reach = m - 1
-            # c holds column c_col's costs of rows 0 .. c_top; a column equal to the one
-            # before (a third of them: features change seldom) has the same costs
+            # c holds column c_col's costs of rows 0 .. c_top, cr those of runs 0 .. r_top;
+            # a column equal to the one before on the weighed features (about half of them:
+            # features change seldom) has the same costs
             lo = 0
+            r_lo = 0
             if same[j] and c_col == j - 1:
                 lo = c_top + 1
+                r_lo = r_top + 1
             else:
                 c_top = -1
+                r_top = -1
                 for f in range(nf):
                     xf[f] = x[j, used[f]]
             c_col = j
-            if reach > c_top:
-                c_top = reach
-            # four rows at a time in registers (independent sums: the compiler packs them
-            # into one vector, and no sum waits on its own store); each c[i] still adds its
+            r_hi = run_of[reach]
+            if r_hi > r_top:
+                r_top = r_hi
+            # four runs at a time in registers (independent sums: the compiler packs them
+            # into one vector, and no sum waits on its own store); each cr[r] still adds its
             # terms in feature order, so the sums are the same to the bit
-            i = lo
-            while i + 3 <= reach:
-                v0, v1, v2, v3 = bt[i], bt[i + 1], bt[i + 2], bt[i + 3]
+            r = r_lo
+            while r + 3 <= r_hi:
+                v0, v1, v2, v3 = bt[r], bt[r + 1], bt[r + 2], bt[r + 3]
                 for f in range(nf):
                     xv = xf[f]
-                    v0 += att[f, i] * xv
-                    v1 += att[f, i + 1] * xv
-                    v2 += att[f, i + 2] * xv
-                    v3 += att[f, i + 3] * xv
-                c[i], c[i + 1], c[i + 2], c[i + 3] = v0, v1, v2, v3
-                i += 4
-            while i <= reach:
-                v = bt[i]
+                    v0 += att[f, r] * xv
+                    v1 += att[f, r + 1] * xv
+                    v2 += att[f, r + 2] * xv
+                    v3 += att[f, r + 3] * xv
+                cr[r], cr[r + 1], cr[r + 2], cr[r + 3] = v0, v1, v2, v3
+                r += 4
+            while r <= r_hi:
+                v = bt[r]
                 for f in range(nf):
-                    v += att[f, i] * xf[f]
-                c[i] = v
-                i += 1
+                    v += att[f, r] * xf[f]
+                cr[r] = v
+                r += 1
+            for i in range(lo, reach + 1):
+                c[i] = cr[run_of[i]]
+            if reach > c_top:
+                c_top = reach
             v = c[0]
             d0[0] = v if v <= budget else inf
             s0[0] = j
@@ -383,6 +396,7 @@ def scan(
     used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
     att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)  # (F', m)
     bt = np.ascontiguousarray(b, dtype=np.float64)
+    att, bt, run_of = _row_runs(att, bt)
     same = same_columns(cols, used)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * m * (1.0 + 1e-9) + 1e-12
@@ -394,7 +408,7 @@ def scan(
         s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
-        out, k = _scan(cols.x, same, used, att, bt, *part, d1, d2, s1, s2, st, budget,
+        out, k = _scan(cols.x, same, used, att, bt, run_of, *part, d1, d2, s1, s2, st, budget,
                        np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])
 
@@ -414,6 +428,23 @@ def scan(
     s = (start - base) * block
     e = np.minimum(cols.frames[doc], (end - base + 1) * block)
     return doc, s, e, cost_v
+
+
+def _row_runs(att: np.ndarray, bt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Template rows equal to the one before (the same cost terms, bit for bit) as runs:
+    ``(att (F', runs), bt (runs,), run_of (m,))``, each run's terms those of its rows.
+
+    A template's consecutive columns are often the same pose: the lie-down template's 61
+    rows are 22 runs, the deposit's 31 are 15 (bits compared, so even a -0.0 against a 0.0
+    makes two runs).
+    """
+    m = len(bt)
+    bits_a, bits_b = att.view(np.int64), bt.view(np.int64)
+    head = np.ones(m, dtype=bool)
+    head[1:] = np.any(bits_a[:, 1:] != bits_a[:, :-1], axis=0) | (bits_b[1:] != bits_b[:-1])
+    run_of = (np.cumsum(head) - 1).astype(np.int64)
+    heads = np.flatnonzero(head)
+    return np.ascontiguousarray(att[:, heads]), np.ascontiguousarray(bt[heads]), run_of
 
 
 #: Columns from which a scan is split over threads (below, a thread's start-up is not

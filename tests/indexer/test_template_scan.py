@@ -217,3 +217,27 @@ def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> Non
         np.testing.assert_array_equal(got, want)
         if norm is spread:  # both verdicts occur
             assert want.any() and not want.all()
+
+
+def test_equal_template_rows_are_costed_once(db: Database, monkeypatch) -> None:  # noqa: F811
+    # a template whose poses last (each column twice, as a slow performance's would): the
+    # scan costs each run of equal rows once, and finds what the per-clip DTW finds
+    _, q = _jj_template(db)
+    w = None if q.weights is None else np.repeat(q.weights, 2, axis=0)
+    slow = replace(q, tau=0.5, values=np.repeat(q.values, 2, axis=0), weights=w)
+    a, b = template_scan.cost_terms(slow)
+    att, bt, run_of = template_scan._row_runs(np.ascontiguousarray(a.T), b)
+    m = len(b)
+    assert att.shape[1] <= m // 2 + 1 and len(run_of) == m and run_of[-1] == att.shape[1] - 1
+    assert np.array_equal(att[:, run_of], a.T) and np.array_equal(bt[run_of], b)
+    ref = _per_clip(db, slow)
+    assert len(ref) >= 8
+    assert _scanned(db, slow) == ref
+    # one run per row (no sharing): the same arrays to the bit
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
+    on = template_scan.scan(slow, cols)
+    monkeypatch.setattr(template_scan, "_row_runs",
+                        lambda att, bt: (att, bt, np.arange(len(bt), dtype=np.int64)))  # fmt: skip
+    for x, y in zip(on, template_scan.scan(slow, cols), strict=True):
+        np.testing.assert_array_equal(x, y)
