@@ -203,7 +203,7 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 def _scan(  # type: ignore[no-untyped-def]
     x, same, used, att, bt, run_of, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget,
     out, k
-):
+):  # fmt: skip
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
     # column j is bt[i] + att[:, i] . x[j, used] (same[j]: x[j] is x[j - 1]), computed here
