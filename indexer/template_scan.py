@@ -35,8 +35,10 @@ matches; end to end at load 4, template p50 wall 19.9 -> 16.7 ms, CPU 18.9 -> 15
 Since the templates learn on a feature subset per class, equal columns are taken on the
 template's weighed features only (34 % -> 48 % / 56 % of the columns on the lower / upper
 body's), a column's reachable rows end at ``max(top1 + 2, top2 + 1)`` (the highest with a
-finite predecessor), and the first part of a split scan runs in the calling thread (kernel
-CPU over the 11 templates, one thread: -11 %; the same matches).
+finite predecessor), template rows equal to the one before (bit for bit) are costed once
+per run (`_row_runs`: the lie-down's 61 rows are 22 runs), and the first part of a split
+scan runs in the calling thread (kernel CPU over the 11 templates, one thread: -15 to
+-17 %; the same matches).
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
