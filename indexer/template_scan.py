@@ -13,7 +13,8 @@ Contract
   parts of about equal columns at segment starts; segments are independent, so the parts'
   matches, concatenated, are exactly one call's), with the local cost computed inside the
   kernel for the cells the pruning can still reach (and reused for a column equal to the
-  one before, as a third of the columns are), and cells pruned once their
+  one before on the template's weighed features, `same_columns`: about half the columns on
+  a class's lower- or upper-body subset, a third on all 22), and cells pruned once their
   accumulated cost exceeds ``tau x m`` (costs are non-negative, so a pruned cell can never
   lie on a path that is accepted: the accepted matches and their costs are exactly the
   unpruned ones). It returns the accepted local minima of Δ as (document, start frame,
@@ -31,6 +32,13 @@ so the sums are the same to the bit), a column equal to the one before reuses it
 column clears only the rows its buffer held, and scans of 16k columns or more are split
 over the cores (kernel CPU over the 11 learned templates at 1M frames: -23 %, the same
 matches; end to end at load 4, template p50 wall 19.9 -> 16.7 ms, CPU 18.9 -> 15.8 ms).
+Since the templates learn on a feature subset per class, equal columns are taken on the
+template's weighed features only (34 % -> 48 % / 56 % of the columns on the lower / upper
+body's), a column's reachable rows end at ``max(top1 + 2, top2 + 1)`` (the highest with a
+finite predecessor), template rows equal to the one before (bit for bit) are costed once
+per run (`_row_runs`: the lie-down's 61 rows are 22 runs), and the first part of a split
+scan runs in the calling thread (kernel CPU over the 11 templates, one thread: -15 to
+-17 %; the same matches).
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
@@ -48,7 +56,7 @@ import os
 import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import Any
 
@@ -57,7 +65,7 @@ from numba import njit
 
 from .template_query import TemplateQuery
 
-__all__ = ["ShardColumns", "rejector_matches", "scan", "shard_columns"]
+__all__ = ["ShardColumns", "rejector_matches", "same_columns", "scan", "shard_columns"]
 
 
 @dataclass(frozen=True)
@@ -81,7 +89,11 @@ class ShardColumns:
     keys : tuple of str
         Content key of each document (reuse across rebuilds).
     same : numpy.ndarray, shape=(n_columns,), bool
-        Whether a column equals the one before it (the scan reuses its local costs).
+        Whether a column equals the one before it on every feature (`same_columns` gives the
+        flags on a template's features only, which the scan uses).
+    same_by : dict
+        `same_columns`' flags per feature subset (filled on use; a template's features are
+        one of a few subsets: all, the lower body's, the upper body's).
     """
 
     generation: int
@@ -93,6 +105,7 @@ class ShardColumns:
     frames: np.ndarray
     keys: tuple[str, ...]
     same: np.ndarray
+    same_by: dict[bytes, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -141,6 +154,31 @@ def shard_columns(shard: Any, rate_hz: float) -> ShardColumns:
     return out
 
 
+#: Most feature subsets whose `same_columns` flags a `ShardColumns` keeps.
+SAME_SUBSETS = 8
+
+
+def same_columns(cols: ShardColumns, used: np.ndarray) -> np.ndarray:
+    """Whether each column of `cols` equals the one before it on features `used` (indices).
+
+    The local cost of a column depends only on its values on the template's weighed
+    features, so a column equal to the one before there has the same costs to the bit. On
+    the lower body's 10 or the upper body's 12 features, 48 % or 56 % of the 1M-frame
+    database's columns are (34 % on all 22). Kept per subset in ``cols.same_by``.
+    """
+    if len(used) == cols.x.shape[1]:
+        return cols.same
+    key = np.asarray(used, dtype=np.int64).tobytes()
+    got = cols.same_by.get(key)
+    if got is None:
+        xs = cols.x[:, used]
+        got = np.concatenate(([False], np.all(xs[1:] == xs[:-1], axis=1)))
+        if len(cols.same_by) >= SAME_SUBSETS:  # bounded: any subset is rebuilt cheaply
+            cols.same_by.clear()
+        cols.same_by[key] = got
+    return got
+
+
 def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
     """Shard rows of `docs` (``shard.documents()`` order: by id) through the row order."""
     order = shard.row_order()
@@ -165,8 +203,9 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, nogil=True)
 def _scan(  # type: ignore[no-untyped-def]
-    x, same, used, att, bt, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget, out, k
-):
+    x, same, used, att, bt, run_of, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget,
+    out, k
+):  # fmt: skip
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
     # column j is bt[i] + att[:, i] . x[j, used] (same[j]: x[j] is x[j - 1]), computed here
@@ -175,11 +214,14 @@ def _scan(  # type: ignore[no-untyped-def]
     # piece continues its segment's state (d1, d2, s1, s2, and in st: delta one and two
     # columns back, the start of the former, the highest finite rows) unless p_new; p_last
     # ends the segment. Cells above `budget` (tau * m) are pruned. Emits every local minimum
-    # of delta (first of a plateau) below budget / m.
-    m = att.shape[1]
+    # of delta (first of a plateau) below budget / m. Template rows equal to the one before
+    # have the same costs: att, bt hold one row per run of equal rows, run_of[i] is row i's
+    # run (a run's cost is its rows' sum to the bit: the same terms in the same order).
+    m = run_of.shape[0]
     nf = used.shape[0]
     inf = np.inf
     c = np.empty(m)
+    cr = np.empty(att.shape[1])
     xf = np.empty(nf)
     # three rotating rows of accumulated costs and starts (no copy per column); the caller's
     # d1, d2, s1, s2 hold the state between pieces. hw[r]: the highest row of buffer r that
@@ -188,7 +230,7 @@ def _scan(  # type: ignore[no-untyped-def]
     bd = np.empty((3, m))
     bs = np.zeros((3, m), dtype=np.int64)
     hw = np.empty(3, dtype=np.int64)
-    c_col, c_top = -2, -1
+    c_col, c_top, r_top = -2, -1, -1
     for p in range(p_seg.shape[0]):
         if p_new[p]:
             d1[:] = inf
@@ -212,41 +254,51 @@ def _scan(  # type: ignore[no-untyped-def]
         for j in range(p_a[p], p_b[p]):
             d0, d1_, d2_ = bd[r0], bd[r1], bd[r2]
             s0, s1_, s2_ = bs[r0], bs[r1], bs[r2]
-            reach = max(top1, top2) + 2
+            # the highest row with a finite predecessor: (i - 2, j - 1) or (i - 1, j - 2)
+            reach = max(top1 + 2, top2 + 1)
             if reach > m - 1:
                 reach = m - 1
-            # c holds column c_col's costs of rows 0 .. c_top; a column equal to the one
-            # before (a third of them: features change seldom) has the same costs
+            # c holds column c_col's costs of rows 0 .. c_top, cr those of runs 0 .. r_top;
+            # a column equal to the one before on the weighed features (about half of them:
+            # features change seldom) has the same costs
             lo = 0
+            r_lo = 0
             if same[j] and c_col == j - 1:
                 lo = c_top + 1
+                r_lo = r_top + 1
             else:
                 c_top = -1
+                r_top = -1
                 for f in range(nf):
                     xf[f] = x[j, used[f]]
             c_col = j
-            if reach > c_top:
-                c_top = reach
-            # four rows at a time in registers (independent sums: the compiler packs them
-            # into one vector, and no sum waits on its own store); each c[i] still adds its
+            r_hi = run_of[reach]
+            if r_hi > r_top:
+                r_top = r_hi
+            # four runs at a time in registers (independent sums: the compiler packs them
+            # into one vector, and no sum waits on its own store); each cr[r] still adds its
             # terms in feature order, so the sums are the same to the bit
-            i = lo
-            while i + 3 <= reach:
-                v0, v1, v2, v3 = bt[i], bt[i + 1], bt[i + 2], bt[i + 3]
+            r = r_lo
+            while r + 3 <= r_hi:
+                v0, v1, v2, v3 = bt[r], bt[r + 1], bt[r + 2], bt[r + 3]
                 for f in range(nf):
                     xv = xf[f]
-                    v0 += att[f, i] * xv
-                    v1 += att[f, i + 1] * xv
-                    v2 += att[f, i + 2] * xv
-                    v3 += att[f, i + 3] * xv
-                c[i], c[i + 1], c[i + 2], c[i + 3] = v0, v1, v2, v3
-                i += 4
-            while i <= reach:
-                v = bt[i]
+                    v0 += att[f, r] * xv
+                    v1 += att[f, r + 1] * xv
+                    v2 += att[f, r + 2] * xv
+                    v3 += att[f, r + 3] * xv
+                cr[r], cr[r + 1], cr[r + 2], cr[r + 3] = v0, v1, v2, v3
+                r += 4
+            while r <= r_hi:
+                v = bt[r]
                 for f in range(nf):
-                    v += att[f, i] * xf[f]
-                c[i] = v
-                i += 1
+                    v += att[f, r] * xf[f]
+                cr[r] = v
+                r += 1
+            for i in range(lo, reach + 1):
+                c[i] = cr[run_of[i]]
+            if reach > c_top:
+                c_top = reach
             v = c[0]
             d0[0] = v if v <= budget else inf
             s0[0] = j
@@ -346,6 +398,8 @@ def scan(
     used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
     att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)  # (F', m)
     bt = np.ascontiguousarray(b, dtype=np.float64)
+    att, bt, run_of = _row_runs(att, bt)
+    same = same_columns(cols, used)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * m * (1.0 + 1e-9) + 1e-12
     pieces = _pieces(seg_a, seg_b, BATCH_COLUMNS)
@@ -356,14 +410,16 @@ def scan(
         s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
-        out, k = _scan(cols.x, cols.same, used, att, bt, *part, d1, d2, s1, s2, st, budget,
+        out, k = _scan(cols.x, same, used, att, bt, run_of, *part, d1, d2, s1, s2, st, budget,
                        np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])
 
     if len(parts) == 1:
         res = run(*parts[0])
-    else:  # the kernel releases the GIL: one thread per part, results in scan order
-        res = np.concatenate(list(_pool().map(lambda lh: run(*lh), parts)))
+    else:  # the kernel releases the GIL: the first part in this thread, the others on the
+        # pool's (no hand-over for the caller's share: scans -6 % wall), results in scan order
+        later = [_pool().submit(run, lo, hi) for lo, hi in parts[1:]]
+        res = np.concatenate([run(*parts[0]), *(f.result() for f in later)])
     g = res[:, 0].astype(np.int64)
     end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
     keep = cost_v <= q.tau
@@ -374,6 +430,23 @@ def scan(
     s = (start - base) * block
     e = np.minimum(cols.frames[doc], (end - base + 1) * block)
     return doc, s, e, cost_v
+
+
+def _row_runs(att: np.ndarray, bt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Template rows equal to the one before (the same cost terms, bit for bit) as runs:
+    ``(att (F', runs), bt (runs,), run_of (m,))``, each run's terms those of its rows.
+
+    A template's consecutive columns are often the same pose: the lie-down template's 61
+    rows are 22 runs, the deposit's 31 are 15 (bits compared, so even a -0.0 against a 0.0
+    makes two runs).
+    """
+    m = len(bt)
+    bits_a, bits_b = att.view(np.int64), bt.view(np.int64)
+    head = np.ones(m, dtype=bool)
+    head[1:] = np.any(bits_a[:, 1:] != bits_a[:, :-1], axis=0) | (bits_b[1:] != bits_b[:-1])
+    run_of = (np.cumsum(head) - 1).astype(np.int64)
+    heads = np.flatnonzero(head)
+    return np.ascontiguousarray(att[:, heads]), np.ascontiguousarray(bt[heads]), run_of
 
 
 #: Columns from which a scan is split over threads (below, a thread's start-up is not
@@ -438,27 +511,43 @@ _MATCHES: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictio
 
 
 def _template_key(q: TemplateQuery) -> str:
-    """A content hash of what decides a template's matches (values, weights, δ, τ, rate)."""
+    """A content hash of what decides a template's matches (values, weights, δ, τ, rate),
+    computed once per template object (a query's rejectors are hashed on every search)."""
     import hashlib
 
+    got = _KEYS.get(id(q))
+    if got is not None and got[0]() is q:
+        return got[1]
     h = hashlib.sha256()
     for part in (q.values, q.weights if q.weights is not None else np.zeros(0)):
         h.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
     h.update(repr((q.values.shape, q.delta, q.tau, q.rate_hz, q.digest)).encode())
-    return h.hexdigest()
+    key = h.hexdigest()
+    with _CACHE_LOCK:
+        if len(_KEYS) > 4096:  # bounded: ids of templates gone are never asked again
+            _KEYS.clear()
+        _KEYS[id(q)] = (weakref.ref(q), key)
+    return key
+
+
+#: `_template_key` per template object id, with a reference that tells a reused id apart.
+_KEYS: dict[int, tuple[weakref.ref[TemplateQuery], str]] = {}
 
 
 def rejector_matches(
-    r: TemplateQuery, shard: Any
+    r: TemplateQuery, shard: Any, cols: ShardColumns | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """All accepted matches of rejector `r` on `shard`, sorted by document index (as `scan`
-    returns them, costs divided by ``r.tau``), kept per shard until its generation changes.
+    """All accepted matches of rejector `r` on `shard`, sorted by document index, then start
+    frame (as `scan` returns them, costs divided by ``r.tau``), kept per shard until its
+    generation changes. `cols`: the shard's columns when the caller holds them (at the
+    rejector's rate; else they are looked up).
 
     Why a cache: a class's template is the rejector of every other class, so annotation and
     repeated searches would scan it again and again; its matches depend only on the template
     and the shard's documents.
     """
-    cols = shard_columns(shard, r.rate_hz)
+    if cols is None or cols.rate_hz != r.rate_hz:
+        cols = shard_columns(shard, r.rate_hz)
     key = _template_key(r)
     with _CACHE_LOCK:
         per = _MATCHES.setdefault(shard, {})
@@ -466,7 +555,7 @@ def rejector_matches(
     if got is not None and got[0] == cols.generation:
         return got[1]
     k, s, e, c = scan(r, cols)
-    by = np.argsort(k, kind="stable")
+    by = np.lexsort((s, k))  # stable: equal (document, start) keep the scan order
     norm = c[by] / r.tau if r.tau > 0 else np.zeros(len(by))
     out = (k[by], s[by], e[by], norm)
     with _CACHE_LOCK:
@@ -479,14 +568,27 @@ def rejector_matches(
 
 @njit(cache=True, nogil=True)
 def beaten(k, s, e, norm, rk, rs, re, rnorm):  # type: ignore[no-untyped-def]
-    """Per match (k, s, e, norm): whether a rejector match (rk sorted) of the same document
-    covers at least half of it with a lower normalised cost."""
+    """Per match (k, s, e, norm): whether a rejector match (sorted by rk, then rs) of the same
+    document covers at least half of it with a lower normalised cost.
+
+    Only the rejector matches starting in ``[s - longest, e]`` are tried (``longest``: the
+    longest rejector match): one starting after e, or ending before s, overlaps by less
+    than nothing, never by half of a match of positive length.
+    """
     out = np.zeros(k.shape[0], dtype=np.bool_)
+    longest = 0
+    for t in range(rk.shape[0]):
+        longest = max(longest, re[t] - rs[t])
     lo_all = np.searchsorted(rk, k, "left")
     hi_all = np.searchsorted(rk, k, "right")
     for i in range(k.shape[0]):
         half = 0.5 * (e[i] - s[i])
-        for t in range(lo_all[i], hi_all[i]):
+        lo, hi = lo_all[i], hi_all[i]
+        if half > 0 and hi > lo:
+            doc_rs = rs[lo:hi]
+            hi = lo + np.searchsorted(doc_rs, e[i], "right")
+            lo = lo + np.searchsorted(doc_rs, s[i] - longest, "left")
+        for t in range(lo, hi):
             over = min(re[t], e[i]) - max(rs[t], s[i])
             if over >= half and rnorm[t] < norm[i]:
                 out[i] = True

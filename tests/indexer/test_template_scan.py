@@ -82,6 +82,34 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
     assert all(lo < hi for lo, hi in parts)
 
 
+def test_columns_equal_on_the_templates_features_reuse_their_costs(
+    db: Database,  # noqa: F811
+    monkeypatch,
+) -> None:
+    _, q = _jj_template(db)
+    # a template on the lower body's features only (the others weigh 0), as learned per class
+    lower = db.feature_set.indexes["lower"]
+    keep = np.array([f in lower for f in q.feature_ids])
+    assert 0 < keep.sum() < len(keep)
+    sub = replace(q, tau=0.5, weights=np.where(keep, 1.0, 0.0) * np.ones_like(q.values))
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    used = np.flatnonzero(keep)
+    flags = template_scan.same_columns(cols, used)
+    assert template_scan.same_columns(cols, used) is flags  # kept per subset
+    # equal on every feature is equal on a subset; on the subset, more columns are
+    assert not (cols.same & ~flags).any() and flags.sum() > cols.same.sum()
+    assert template_scan.same_columns(cols, np.arange(cols.x.shape[1])) is cols.same
+    monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
+    on = template_scan.scan(sub, cols)
+    assert len(on[0]) >= 8
+    # the flags on every feature (the scan before) and none at all (no reuse of costs): the
+    # same arrays to the bit
+    for flags_of in (lambda c, u: c.same, lambda c, u: np.zeros(len(c.x), dtype=bool)):
+        monkeypatch.setattr(template_scan, "same_columns", flags_of)
+        for a, b in zip(on, template_scan.scan(sub, cols), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_columns_are_cached_and_rebuilt_when_the_shard_changes(
     db: Database,  # noqa: F811
     tmp_path: Path,
@@ -167,3 +195,49 @@ def test_rejector_matches_follow_the_shard(db: Database, tmp_path: Path) -> None
         assert small.query(q).hits and small.query(guarded).hits == ()
     finally:
         small.close()
+
+
+def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> None:  # noqa: F811
+    # every pair of the real scan's matches, tried by brute force: the same verdicts
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.5)
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    k, s, e, c = template_scan.scan(loose, cols)
+    rival = replace(q, label="rival", tau=0.6)
+    rk, rs, re_, rn = template_scan.rejector_matches(rival, db.shards[0], cols)
+    assert len(rk) >= 8 and len(k) >= 8
+    assert np.all(np.diff(rk * (1 << 32) + rs) >= 0)  # sorted by document, then start
+    # the matches' own normalised costs, and a spread from 0 (never beaten) to 1.5
+    spread = np.linspace(0.0, 1.5, len(c))
+    for norm in (c / loose.tau, c / loose.tau * 1.3, spread):
+        want = np.array([any(min(re_[t], e[i]) - max(rs[t], s[i]) >= 0.5 * (e[i] - s[i])
+                             and rn[t] < norm[i] for t in np.flatnonzero(rk == k[i]))
+                         for i in range(len(k))])  # fmt: skip
+        got = template_scan.beaten(k, s, e, norm, rk, rs, re_, rn)
+        np.testing.assert_array_equal(got, want)
+        if norm is spread:  # both verdicts occur
+            assert want.any() and not want.all()
+
+
+def test_equal_template_rows_are_costed_once(db: Database, monkeypatch) -> None:  # noqa: F811
+    # a template whose poses last (each column twice, as a slow performance's would): the
+    # scan costs each run of equal rows once, and finds what the per-clip DTW finds
+    _, q = _jj_template(db)
+    w = None if q.weights is None else np.repeat(q.weights, 2, axis=0)
+    slow = replace(q, tau=0.5, values=np.repeat(q.values, 2, axis=0), weights=w)
+    a, b = template_scan.cost_terms(slow)
+    att, bt, run_of = template_scan._row_runs(np.ascontiguousarray(a.T), b)
+    m = len(b)
+    assert att.shape[1] <= m // 2 + 1 and len(run_of) == m and run_of[-1] == att.shape[1] - 1
+    assert np.array_equal(att[:, run_of], a.T) and np.array_equal(bt[run_of], b)
+    ref = _per_clip(db, slow)
+    assert len(ref) >= 8
+    assert _scanned(db, slow) == ref
+    # one run per row (no sharing): the same arrays to the bit
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
+    on = template_scan.scan(slow, cols)
+    monkeypatch.setattr(template_scan, "_row_runs",
+                        lambda att, bt: (att, bt, np.arange(len(bt), dtype=np.int64)))  # fmt: skip
+    for x, y in zip(on, template_scan.scan(slow, cols), strict=True):
+        np.testing.assert_array_equal(x, y)
