@@ -196,15 +196,18 @@ def masked_cost(q: TemplateQuery, x: np.ndarray) -> np.ndarray:
 
     The weighted mean of ``|q_i - x_j|`` over the cells that column ``i`` does not mask (0 for
     a fully masked column), times the column's weight relative to the mean column weight (so
-    the path's mean stays a mean); vectorised as two matrix products since quantised cells
-    are 0 or 1.
+    the path's mean stays a mean). Computed as `template_scan.cost_terms` gives it, ``b_i +
+    sum_f a_if x_jf`` term by term in feature order, in float64: the scan kernel's sums to
+    the bit, so equal-cost ties (a plateau of Δ, a match's start) fall the same way in both.
     """
-    w = q.cell_weights
-    qq = q.quantised
-    num = (w * (1.0 - qq)) @ x.T + (w * qq) @ (1.0 - x).T
-    total = w.sum(axis=1)
-    col = total / max(float(total.mean()), 1e-12)
-    return num / np.maximum(total, 1e-12)[:, None] * col[:, None]
+    from .template_scan import cost_terms
+
+    a, b = cost_terms(q)
+    xs = np.asarray(x, dtype=np.float64)
+    out = np.repeat(b[:, None], xs.shape[0], axis=1)
+    for f in np.flatnonzero(np.any(a != 0, axis=0)):  # unweighed features add nothing
+        out += a[:, f, None] * xs[None, :, f]
+    return out
 
 
 def distance_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
