@@ -198,12 +198,13 @@ def masked_cost(q: TemplateQuery, x: np.ndarray) -> np.ndarray:
     a fully masked column), times the column's weight relative to the mean column weight (so
     the path's mean stays a mean). Computed as `template_scan.cost_terms` gives it, ``b_i +
     sum_f a_if x_jf`` term by term in feature order, in float64: the scan kernel's sums to
-    the bit, so equal-cost ties (a plateau of Δ, a match's start) fall the same way in both.
+    the bit (on the columns rounded to float32, as the scan holds them), so equal-cost ties
+    (a plateau of Δ, a match's start) fall the same way in both.
     """
     from .template_scan import cost_terms
 
     a, b = cost_terms(q)
-    xs = np.asarray(x, dtype=np.float64)
+    xs = np.asarray(x, dtype=np.float32).astype(np.float64)
     out = np.repeat(b[:, None], xs.shape[0], axis=1)
     for f in np.flatnonzero(np.any(a != 0, axis=0)):  # unweighed features add nothing
         out += a[:, f, None] * xs[None, :, f]

@@ -99,6 +99,8 @@ def test_columns_equal_on_the_templates_features_reuse_their_costs(
     # equal on every feature is equal on a subset; on the subset, more columns are
     assert not (cols.same & ~flags).any() and flags.sum() > cols.same.sum()
     assert template_scan.same_columns(cols, np.arange(cols.x.shape[1])) is cols.same
+    # the per-clip DTW's local costs are the scan's sums: the same matches, ties included
+    assert _scanned(db, sub) == _per_clip(db, sub)
     monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
     on = template_scan.scan(sub, cols)
     assert len(on[0]) >= 8
