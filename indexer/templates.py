@@ -659,6 +659,19 @@ def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequ
     return replace(q, rejectors=kept)
 
 
+def _distances(q: TemplateQuery, items: Sequence[tuple[str, int, Clip]],
+               clips: Mapping[str, Sequence[Clip]]) -> np.ndarray:  # fmt: skip
+    """Δ of `q` on each ``(label, k, clip)`` of `items`: on its own class's clips the
+    leave-one-out distances it was learned with (``learned["positive_distances"]``, in the
+    order of ``clips[label]``, when they match them in number), else `clip_distance`."""
+    own = q.learned.get("positive_distances")
+    if own is None or len(own) != len(clips.get(q.label, ())):
+        own = None
+    return np.array([float(own[k]) if own is not None and lab == q.label
+                     else clip_distance(q, c.bits, c.fps) for lab, k, c in items],
+                    dtype=np.float64)  # fmt: skip
+
+
 def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]], *,
                      keep_idle: bool = True) -> dict[str, tuple[TemplateQuery, ...]]:  # fmt: skip
     """Per class label, the rivals among `queries` worth carrying as its rejectors.
@@ -683,14 +696,7 @@ def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Seque
     """
     labels = [q.label for q in queries]
     items = [(lab, k, c) for lab in labels for k, c in enumerate(clips[lab])]
-    dist = np.empty((len(queries), len(items)))
-    for i, q in enumerate(queries):
-        own = q.learned.get("positive_distances")
-        for j, (lab, k, c) in enumerate(items):
-            if lab == q.label and own is not None and len(own) == len(clips[lab]):
-                dist[i, j] = own[k]
-            else:
-                dist[i, j] = clip_distance(q, c.bits, c.fps)
+    dist = np.stack([_distances(q, items, clips) for q in queries])
     truth = np.array([labels.index(lab) for lab, _, _ in items])
     out = {}
     for i, q in enumerate(queries):
@@ -735,13 +741,9 @@ def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Cl
                 or len(own[q.label]) != len(clips[q.label])):  # fmt: skip
             out.append(q)
             continue
-        dq = np.array([clip_distance(q, c.bits, c.fps) for _, _, c in negs])
-        rivals = []
-        for r in rejectors[q.label]:
-            d = np.array([own[r.label][k] if lab == r.label and r.label in own
-                          and len(own[r.label]) == len(clips[lab])
-                          else clip_distance(r, c.bits, c.fps) for lab, k, c in negs])  # fmt: skip
-            rivals.append((d, max(r.tau, 1e-12), r.tau))
+        dq = _distances(q, negs, clips)
+        rivals = [(_distances(r, negs, clips), max(r.tau, 1e-12), r.tau)
+                  for r in rejectors[q.label]]  # fmt: skip
 
         def surviving(t: float, dq: np.ndarray = dq, rivals: list = rivals) -> np.ndarray:
             saved = np.zeros(len(dq), dtype=bool)
