@@ -149,30 +149,32 @@ def test_parse_spec_names_a_learned_query_where_only_specs_go(db: Database) -> N
     assert err.value.reason == "MALFORMED_REQUEST"
 
 
-def test_feature_subset_is_one_that_tells_the_negatives_apart(db: Database) -> None:
-    fs = db.feature_set
+def _jack_with_walking(db: Database, index: str) -> np.ndarray:
+    """13_29's jumping jack (`JJ`) with the features of `index` (``"lower"`` or
+    ``"upper"``) taken from 16_01's walk, resampled to the jack's length."""
     bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
     other = db.bits(_doc(db, "16_01.amc"))
     walk = other[np.linspace(0, len(other) - 1, len(bits)).round().astype(int)]
-    lower = [fs.all_ids.index(f) for f in fs.indexes["lower"]]
-    upper = [fs.all_ids.index(f) for f in fs.indexes["upper"]]
+    cols = [db.feature_set.all_ids.index(f) for f in db.feature_set.indexes[index]]
+    out = bits.copy()
+    out[:, cols] = walk[:, cols]
+    return out
 
-    def swap(cols: list[int], factor: float) -> np.ndarray:
-        out = bits.copy()
-        out[:, cols] = walk[:, cols]
-        return _warp(out, factor)
 
+def test_feature_subset_is_one_that_tells_the_negatives_apart(db: Database) -> None:
+    fs = db.feature_set
+    bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
     pos = [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))]
     # negatives whose legs do the jumping jack: the lower-body features cannot tell them
     # apart, so the template never counts only those
-    arms = [Clip(swap(upper, f), 120.0) for f in (0.9, 1.1)]
+    arms = [Clip(_warp(_jack_with_walking(db, "upper"), f), 120.0) for f in (0.9, 1.1)]
     q = learn_template(pos, fs, "jj", negatives=arms)
     assert set(q.learned["features"]) >= set(fs.indexes["upper"])
     assert len(q.learned["subset_scores"]) == 3
     off = [fs.all_ids.index(f) for f in fs.all_ids if f not in q.learned["features"]]
     assert not q.cell_weights[:, off].any()
     # with negatives differing in either half, only all features separate them all
-    both = [*arms, *(Clip(swap(lower, f), 120.0) for f in (0.9, 1.1))]
+    both = [*arms, *(Clip(_warp(_jack_with_walking(db, "lower"), f), 120.0) for f in (0.9, 1.1))]
     q = learn_template(pos, fs, "jj", negatives=both)
     assert q.learned["features"] == list(fs.all_ids)
     assert max(q.learned["positive_distances"]) < q.tau < min(q.learned["negative_distances"])
@@ -207,11 +209,7 @@ def test_rival_taus_count_only_the_negatives_no_rejector_drops(db: Database) -> 
 
     fs = db.feature_set
     bits = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
-    other = db.bits(_doc(db, "16_01.amc"))
-    walk = other[np.linspace(0, len(other) - 1, len(bits)).round().astype(int)]
-    upper = [fs.all_ids.index(f) for f in fs.indexes["upper"]]
-    near = bits.copy()
-    near[:, upper] = walk[:, upper]  # the jack's legs under walking arms: a close negative
+    near = _jack_with_walking(db, "upper")  # the jack's legs under walking arms: close
     clips = {
         "jj": [Clip(_warp(bits, f, b), 120.0) for f, b in ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))],
         "near": [Clip(_warp(near, f, b), 120.0) for f, b in ((0.9, 0.1), (1.1, -0.2), (1.2, 0.0))],

@@ -75,6 +75,13 @@ def main(argv: list[str]) -> int:
 
     def script(d: Driver) -> None:
         v = d.viewer
+
+        def scene(name: str) -> dict[str, Any]:
+            """The scene as the window shows it: saved, with its figures' boxes and count."""
+            img, boxes = d.capture()
+            return {"path": save(name, img), "boxes": boxes,
+                    "n_figures": d.call(lambda: len(v.figures))}  # fmt: skip
+
         try:
             d.call(v.open_file, files[0])
             d.call(v.set_range, 120, 480)
@@ -151,20 +158,10 @@ def main(argv: list[str]) -> int:
             if result["hits"]:
                 d.call(v.select_hit, min(1, len(result["hits"]) - 1))
                 result["selected_hit"] = d.call(lambda: v.selected_hit)
-                img, boxes = d.capture()
-                result["scene_one"] = {
-                    "path": save("scene_one", img),
-                    "boxes": boxes,
-                    "n_figures": d.call(lambda: len(v.figures)),
-                }
+                result["scene_one"] = scene("scene_one")
                 export_steps(d, out / "export", result)
                 d.call(v.set_show, "all")
-                img, boxes = d.capture()
-                result["scene_all"] = {
-                    "path": save("scene_all", img),
-                    "boxes": boxes,
-                    "n_figures": d.call(lambda: len(v.figures)),
-                }
+                result["scene_all"] = scene("scene_all")
             d.call(v.set_trail, "rwrist")
             d.call(v.set_time, 0.0)
             d.call(v.set_speed, 2.0)
@@ -229,12 +226,7 @@ def main(argv: list[str]) -> int:
                 result["learned_hits"] = d.call(lambda: v.hits)
                 result["msg_learned"] = d.call(lambda: v.messages[-1])
                 d.call(v.set_show, "all")
-                img, boxes = d.capture()
-                result["scene_learned"] = {
-                    "path": save("scene_learned", img),
-                    "boxes": boxes,
-                    "n_figures": d.call(lambda: len(v.figures)),
-                }
+                result["scene_learned"] = scene("scene_learned")
             result["messages"] = d.call(lambda: list(v.messages))
             result["ok"] = True
         except Exception as exc:
