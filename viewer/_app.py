@@ -40,6 +40,7 @@ from ._backend import (
     QueryMatrixView,
     ServiceBackend,
     leaf_spec,
+    read_query_file,
 )
 from ._matrix import (
     MatrixGeometry,
@@ -495,21 +496,8 @@ class ViewerApp:
     def run_query_file(self, path: str) -> None:
         """Run a query file in place of the window's query: a SPEC, or a learned query
         (``mocap learn``), read as ``mocap query`` reads it; the ranked hits fill the list."""
-        from mocap_retrieval.plugins.cli import CommandError
-        from mocap_retrieval.query_service.cli import read_spec
-
-        path = path.strip()
-        if not path or not Path(path).is_file():
-            raise BackendError(f"no query file {path!r}: give the path of a SPEC or a learned "
-                               "query (mocap learn)")  # fmt: skip
-        try:
-            spec = read_spec(path)
-        except CommandError as exc:
-            raise BackendError(str(exc)) from None
-        if not isinstance(spec, dict):
-            raise BackendError(f"query file {path}: expected a JSON object (a SPEC or a learned "
-                               f"query), not {type(spec).__name__}")  # fmt: skip
-        self._show_result(self.backend.run_query(spec), f" of {Path(path).name}")
+        spec = read_query_file(path)
+        self._show_result(self.backend.run_query(spec), f" of {Path(path.strip()).name}")
 
     def _show_result(self, result: dict[str, Any], what: str) -> None:
         hits = list(result.get("hits", []))

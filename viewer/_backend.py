@@ -44,6 +44,7 @@ __all__ = [
     "ServiceBackend",
     "leaf_spec",
     "make_backend",
+    "read_query_file",
 ]
 
 
@@ -126,6 +127,32 @@ class Backend(Protocol):
         """A hit's frames for export: ``(positions, fps, joints, skeleton)`` as
         `Database.clip` gives them (`mocap_retrieval.plugins.export.ClipSource`)."""
         ...
+
+
+def read_query_file(path: str) -> dict[str, Any]:
+    """The query in file `path`: a SPEC or a learned query (``mocap learn``), read as
+    ``mocap query`` reads it (`query_service.cli.read_spec`).
+
+    Raises
+    ------
+    BackendError
+        Naming the file when it is missing, not JSON, or not a JSON object.
+    """
+    from mocap_retrieval.plugins.cli import CommandError
+    from mocap_retrieval.query_service.cli import read_spec
+
+    path = path.strip()
+    if not path or not Path(path).is_file():
+        raise BackendError(f"no query file {path!r}: give the path of a SPEC or a learned "
+                           "query (mocap learn)")  # fmt: skip
+    try:
+        spec = read_spec(path)
+    except CommandError as exc:
+        raise BackendError(str(exc)) from None
+    if not isinstance(spec, dict):
+        raise BackendError(f"query file {path}: expected a JSON object (a SPEC or a learned "
+                           f"query), not {type(spec).__name__}")  # fmt: skip
+    return spec
 
 
 def leaf_spec(

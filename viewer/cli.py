@@ -123,14 +123,11 @@ def _load_hits(path: str, limit: int) -> list[dict[str, Any]]:
 
 
 def _query_hits(backend: Any, path: str, limit: int) -> list[dict[str, Any]]:
-    """The first `limit` ranked hits of the query file `path` (a SPEC or a learned query,
-    read as ``mocap query`` reads it), run through `backend`."""
-    from mocap_retrieval.query_service.cli import read_spec
+    """The first `limit` ranked hits of the query file `path` (`_backend.read_query_file`),
+    run through `backend`."""
+    from ._backend import read_query_file
 
-    spec = read_spec(path)
-    if not isinstance(spec, dict):
-        raise ValueError(f"--query {path}: expected a JSON object (a SPEC or a learned query)")
-    return list(backend.run_query(spec).get("hits", []))[: max(limit, 0)]
+    return list(backend.run_query(read_query_file(path)).get("hits", []))[: max(limit, 0)]
 
 
 def _hit_sources(backend: Any, hits: list[dict[str, Any]]) -> tuple[list[Any], list[Any]]:
