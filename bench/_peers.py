@@ -306,16 +306,12 @@ def run_peers(query: np.ndarray, poses: np.ndarray, doc_first: np.ndarray, k: in
     dict of str to (start, end, ms)
         Per `PEERS` name: global rows as ``dtw_search`` returns them, and wall milliseconds.
     """
-    import time
+    from mocap_retrieval.bench._report import timed
 
     out: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
     for name, search in PEERS.items():
         n = min(64, poses.shape[0])
         search(query[:8], poses[:n], np.array([0, n], dtype=np.int64), 1)
-        best = float("inf")
-        for _ in range(max(1, repeat)):
-            t0 = time.perf_counter()
-            start, end, _ = search(query, poses, doc_first, k)
-            best = min(best, time.perf_counter() - t0)
+        best, (start, end, _) = timed(search, query, poses, doc_first, k, repeat=max(1, repeat))
         out[name] = (start, end, best * 1e3)
     return out

@@ -604,12 +604,9 @@ def _dtw_row(qc: QueryClass, built: Built, k: int, repeat: int = 1) -> dict[str,
     """The DTW baseline's `k` best matches, scored; its time the best of `repeat` runs."""
     query = _pose_query(qc, built)
     dtw_search(query[:2], built.poses[:4], np.array([0, 4]), 1)  # untimed: compiles
-    t_dtw = float("inf")
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        start, end, _ = dtw_search(query, built.poses, built.pose_first, max(k, 20))
-        t_dtw = min(t_dtw, (time.perf_counter() - t0) * 1e3)
-    return _score_pose_matches(qc, built, start, end, k, "dtw") | {"dtw_ms": t_dtw}
+    t_dtw, (start, end, _) = timed(dtw_search, query, built.poses, built.pose_first,
+                                   max(k, 20), repeat=max(1, repeat))  # fmt: skip
+    return _score_pose_matches(qc, built, start, end, k, "dtw") | {"dtw_ms": t_dtw * 1e3}
 
 
 def _peer_row(qc: QueryClass, built: Built, k: int, repeat: int = 1) -> dict[str, Any]:
