@@ -26,6 +26,10 @@ the CPU per query of every process and the load average at each run's start; wri
 a stored document (0.5-1.6 s of the lowest-id document among the SPEC's first hits), as
 the red-team load; otherwise the path example is read (in a reader process) for every query.
 
+``--workers N``: the service runs N processes on its port (``mocap serve --workers N``, the
+local shards in each); with ``--compare``, a third mode alternated with the other two. The
+CPU per query then sums the workers' (each process's children are counted by ``--name``).
+
 ``--hostile``: after the quiet run, the same load runs again while an attacker (`_hostile`)
 holds 40 unread ``StreamPoses`` streams, 5,000 idle TCP connections and a loop of searches
 with the largest example the service takes (``max_example_frames`` frames of poses). The
@@ -190,9 +194,11 @@ def _doc_spec(folder: Path, spec: dict[str, Any]) -> dict[str, Any]:
     return spec | {"example": {"doc": doc, "start_s": 0.5, "end_s": 1.6}}
 
 
-def _serve(folder: Path, in_process: bool) -> tuple[subprocess.Popen[str], str]:
-    """A started ``mocap serve`` of `folder` and its address."""
+def _serve(folder: Path, in_process: bool, workers: int = 1) -> tuple[subprocess.Popen[str], str]:
+    """A started ``mocap serve`` of `folder` and its address (`workers` > 1: that many
+    processes, ``--workers``)."""
     extra = ["--in-process-shards"] if in_process else []
+    extra += ["--workers", str(workers)] if workers > 1 else []
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(folder), "--json"]
     proc = subprocess.Popen(cmd + extra, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
@@ -214,19 +220,19 @@ def _compare(folder: Path, spec: dict[str, Any], args: argparse.Namespace, secon
     import os
 
     runs, rows = [], []
-    order = [
-        m for r in range(args.rounds) for m in ((False, True) if r % 2 == 0 else (True, False))
-    ]
-    for k, in_process in enumerate(order):
-        mode = "in-process shards" if in_process else "shard processes"
+    modes = [("shard processes", False, 1), ("in-process shards", True, 1)]
+    if args.workers > 1:
+        modes.append((f"{args.workers} workers, in-process shards", True, args.workers))
+    order = [m for r in range(args.rounds) for m in (modes if r % 2 == 0 else modes[::-1])]
+    for k, (mode, in_process, workers) in enumerate(order):
         load_avg = os.getloadavg()[0]
-        proc, address = _serve(folder, in_process)
+        proc, address = _serve(folder, in_process, workers)
         try:
             one = _load(address, spec, 1, args.seconds_one, proc.pid)
             many = _load(address, spec, args.clients, seconds, proc.pid)
         finally:
             _stop(proc)
-        run = {"mode": mode, "round": k // 2 + 1, "load_1min": round(load_avg, 2),
+        run = {"mode": mode, "round": k // len(modes) + 1, "load_1min": round(load_avg, 2),
                "p50_ms": one["p50_ms"], "p99_ms": one["p99_ms"],
                "qps_1": one["throughput_qps"], f"qps_{args.clients}": many["throughput_qps"],
                f"p50_ms_{args.clients}": many["p50_ms"],
@@ -256,7 +262,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="serve the shards in the service's process")  # fmt: skip
     p.add_argument("--compare", action="store_true",
                    help="shard processes vs in-process shards, alternated")  # fmt: skip
-    p.add_argument("--rounds", type=int, default=2, help="--compare: pairs of runs")
+    p.add_argument("--rounds", type=int, default=2, help="--compare: rounds of the modes")
+    p.add_argument("--workers", type=int, default=1,
+                   help="service processes (mocap serve --workers); with --compare a third "
+                        "mode beside the two")  # fmt: skip
     p.add_argument("--seconds-one", type=float, default=5.0,
                    help="--compare: seconds of the 1-client run")  # fmt: skip
     p.add_argument("--doc-example", action="store_true",
@@ -278,7 +287,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "shards": N_SHARDS, "spec": spec, "clients": args.clients,
                     "shard_search_in_one_process_ms": shards_ms}  # fmt: skip
             return _compare(folder, spec, args, seconds, meta)
-        proc, address = _serve(folder, args.in_process_shards)
+        proc, address = _serve(folder, args.in_process_shards, args.workers)
         try:
             with RssSampler(proc.pid) as rss:
                 load = _load(address, spec, args.clients, seconds, proc.pid)
@@ -286,7 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 attacked = _attacked(address, spec, args.clients, seconds) if args.hostile else None
         finally:
             _stop(proc)
-    where = "in-process shards" if args.in_process_shards else "4 shards"
+    where = "in-process shards" if args.in_process_shards or args.workers > 1 else "4 shards"
+    where += f", {args.workers} workers" if args.workers > 1 else ""
     rows = [
         {"mode": "in-process Database.query x4 (reads example file)", "clients": 1,
          "requests": 5, "throughput_qps": 1e3 / embedded_ms, "p50_ms": embedded_ms,

@@ -296,6 +296,12 @@ class Database:
             raise
         return cls(path, fs, shards, lock)
 
+    def refresh(self) -> bool:
+        """A reader beside the writer (opened without `write`): catch up with the documents
+        it committed or removed since this database was opened or last refreshed
+        (`Shard.refresh`); returns whether anything changed."""
+        return any([s.refresh() for s in self.shards])
+
     def close(self) -> None:
         """Close the shards and release the writer lock."""
         for s in self.shards:

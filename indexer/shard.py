@@ -159,6 +159,7 @@ class Shard:
         self._order: np.ndarray | None = None
         self._group: _storage.GroupSync | None = None  # see group_commit
         self.uncommitted = 0  # documents added in the open group transaction
+        self._gen = 0  # the catalogue generation the documents in memory reflect
         ensure_labels(conn)  # shards made before labels existed gain the table on open
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -263,10 +264,49 @@ class Shard:
         return int(row[0])
 
     def generation(self) -> int:
-        """The catalogue generation: bumped by every committed add and remove (caches of
-        per-document data compare it to know when to rebuild)."""
+        """The catalogue generation of the documents in memory: bumped by every add and
+        remove (caches of per-document data compare it to know when to rebuild). For a
+        reader beside a writer it is the generation of its last `refresh`, not the
+        catalogue's newer one, so a cache is never tagged newer than what it was built from."""
+        return self._gen
+
+    def refresh(self) -> bool:
+        """A reader beside a writer (opened not `clean`): catch up with the documents the
+        writer committed or removed since this shard was opened or last refreshed.
+
+        A cheap check when nothing changed (one catalogue read); otherwise the rows that
+        appeared are indexed from their bits and the rows gone are dropped, as the writer's
+        own adds and removes do. A row whose files are already gone was removed meanwhile
+        (the writer deletes the row before the files) and is skipped. Returns whether
+        anything changed.
+        """
         with self._lock:
-            return self._generation()
+            gen = self._generation()  # before the rows: a commit in between is seen next time
+            if gen == self._gen:
+                return False
+            rows = self._conn.execute(
+                f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
+            ).fetchall()
+            now = dict(_document(r) for r in rows)
+            self._ready()
+            for row in set(self._docs) - set(now):
+                for idx in self._indexes.values():
+                    if row in idx:
+                        idx.remove(row)
+                self._progressions.remove(row)
+                del self._docs[row]
+            for row in sorted(set(now) - set(self._docs)):
+                info = now[row]
+                try:
+                    bits = self._bits_of(info)
+                except (FileNotFoundError, _storage.CorruptBundleError):
+                    continue  # removed after the rows were read: gone at the next refresh
+                self._docs[row] = info
+                self._index_bits(row, bits, info.fps)
+            self._rows = {d.doc: row for row, d in self._docs.items()}
+            self._order = None
+            self._gen = gen
+            return True
 
     def _empty_indexes(self) -> dict[str, Index]:
         return {name: Index(name, tuple(ids), self.digest)
@@ -301,6 +341,7 @@ class Shard:
                         raise
 
     def _load(self, clean: bool = True, lazy: bool = False) -> None:
+        self._gen = self._generation()  # before the rows (see `refresh`)
         rows = self._conn.execute(
             f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
         ).fetchall()
@@ -346,7 +387,7 @@ class Shard:
             b = _storage.read_bundle(path)
         except _storage.CorruptBundleError:
             return False
-        if str(b.get("digest")) != self.digest or int(b["generation"]) != self._generation():
+        if str(b.get("digest")) != self.digest or int(b["generation"]) != self._gen:
             return False
         rows = sorted(self._docs)
         loaded = {}
@@ -374,11 +415,11 @@ class Shard:
         """
         with self._lock:
             if self._bulk is not None:
-                members = snapshot_members(self.digest, self._generation(), self._indexes,
+                members = snapshot_members(self.digest, self._gen, self._indexes,
                                            spill=self._bulk)  # fmt: skip
             else:
                 self._ready()
-                members = snapshot_members(self.digest, self._generation(), self._indexes,
+                members = snapshot_members(self.digest, self._gen, self._indexes,
                                            progressions=self._progressions,
                                            rows=sorted(self._docs))  # fmt: skip
             return _storage.write_bundle_stream(self.path / _SNAPSHOT, members)
@@ -601,6 +642,7 @@ class Shard:
                     "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
                 )
             row = int(cur.lastrowid or 0)
+            self._gen = self._generation()  # this connection sees its own (group) write
             r = self._conn.execute(
                 f"SELECT {', '.join(_COLUMNS)} FROM documents WHERE row=?", (row,)
             ).fetchone()
@@ -652,6 +694,7 @@ class Shard:
                 self._conn.execute(
                     "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
                 )
+                self._gen = self._generation()
             del self._docs[row], self._rows[doc]
             self._order = None
             for idx in self._indexes.values():
@@ -671,7 +714,7 @@ class Shard:
                 "seconds": sum(d.seconds for d in docs),
                 **self._segment_stats(),
                 "disk_bytes": disk,
-                "generation": self._generation(),
+                "generation": self._gen,
             }
 
     def _segment_stats(self) -> dict[str, Any]:

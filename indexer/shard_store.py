@@ -66,12 +66,14 @@ class ShardStore:
     shard : Shard
     """
 
-    def __init__(self, shard: Shard) -> None:
+    def __init__(self, shard: Shard, *, clean: bool = True) -> None:
         self.shard = shard
         self.path = Path(shard.path)
         self._ingest_lock = threading.Lock()
         uploads = self.path / _UPLOADS
         uploads.mkdir(exist_ok=True)
+        if not clean:  # a reader beside the writer: its uploads are in flight, not stale
+            return
         for stale in uploads.iterdir():  # copies of uploads a killed process was reading
             if stale.is_dir() and not stale.is_symlink():
                 shutil.rmtree(stale, ignore_errors=True)
@@ -95,6 +97,17 @@ class ShardStore:
         if path.is_dir() and any(p.name not in (_UPLOADS, SERVER_LOCK) for p in path.iterdir()):
             raise ShardError(f"{path.name} is not a shard and not empty; give an empty folder")
         return cls(Shard.create(path, feature_set))
+
+    @classmethod
+    def open_reader(cls, path: str | Path, feature_set: FeatureSet) -> ShardStore:
+        """Open the shard in `path` as a reader beside the process that writes it (which
+        holds its ``server.lock``): nothing is cleaned up, and `refresh` catches up with the
+        writer's commits."""
+        return cls(Shard.open(path, feature_set, clean=False), clean=False)
+
+    def refresh(self) -> bool:
+        """`Shard.refresh`: catch up with the writer's commits (a reader's)."""
+        return self.shard.refresh()
 
     def close(self) -> None:
         self.shard.close()

@@ -19,6 +19,11 @@ in this process, prints the address it listens on (``--json``: ``{"address", "sh
 serves until SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a ``listen``
 in the config it takes a free loopback port.
 
+``--workers N`` (the config's ``workers``): N processes serve the port, each a whole query
+service with the local shards in its own process (implies ``--in-process-shards``); this
+process writes the shards, the others read them and forward writes to it (`_replicas`). One
+process uses about one core (the GIL): N up to the cores a machine gives the service.
+
 TLS: ``--tls-cert``/``--tls-key`` (PEM server certificate chain and key) override the
 config's ``[tls]``; clients then connect with ``--tls-ca CA.pem`` (``mocap query``/``mocap
 index --server``). The local shards listen on loopback, reached by the service alone (with
@@ -80,6 +85,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--in-process-shards", action="store_true",
                    help="serve the local shards in this process (threads), not as child "
                         "processes (the config's in_process_shards)")  # fmt: skip
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="N processes serving the port, each with the local shards in process "
+                        "(the config's workers; default 1)")  # fmt: skip
     p.set_defaults(func=cmd_serve)
 
     d = subparsers.add_parser(
@@ -262,6 +270,16 @@ def serve_plan(
     return ServePlan(cfg, stored_feature_set(db), db)
 
 
+@dataclass
+class ServingFrom:
+    """What ``mocap serve`` was given, for its replica workers to read the same way."""
+
+    db: Path | None = None
+    config: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+
+
 class Running:
     """A started service: local shard processes plus the in-process query server.
 
@@ -271,7 +289,12 @@ class Running:
     (`_inprocess.InProcessShard`: same feature set, same limits) and no child is started.
     """
 
-    def __init__(self, cfg: Any, listen: str | None = None, feature_set: Any = None) -> None:
+    def __init__(self, cfg: Any, listen: str | None = None, feature_set: Any = None, *,
+                 writers: dict[str, str] | None = None, writer_token: str | None = None,
+                 serving: ServingFrom | None = None, worker: str = "primary") -> None:  # fmt: skip
+        """`writers`, `writer_token`, `worker`: a replica worker's (`_replicas`): where its
+        shards' writes go, the token they take, its name; `serving`: what the primary's
+        replica workers are started from, when ``cfg.workers`` > 1."""
         from mocap_retrieval.indexer.feature_set import load_feature_set
 
         from ._inprocess import IN_PROCESS, InProcessShard
@@ -296,7 +319,9 @@ class Running:
         if cfg.in_process_shards:
             try:
                 for name, path in local:
-                    self.in_process[name] = InProcessShard(name, path, fs, cfg.limits)
+                    writer = None if writers is None else writers[name]
+                    self.in_process[name] = InProcessShard(name, path, fs, cfg.limits,
+                                                           writer, writer_token)  # fmt: skip
             except BaseException:
                 self._close_in_process()
                 self._tmp.cleanup()
@@ -329,23 +354,55 @@ class Running:
                 shard_tls=remote_tls,
                 transport=cfg.transport,
                 local=self.in_process,
+                reuse_port=cfg.workers > 1,
+                worker=worker if cfg.workers > 1 else "",
             )
             address = listen or cfg.listen
             self.server, self.port = create_server(address, deps)
             self.server.start()
+            self.address = f"{address.rsplit(':', 1)[0]}:{self.port}"
+            self._writers: list[Any] = []
+            self.replicas: Any = None
+            if cfg.workers > 1 and writers is None:
+                self._start_replicas(cfg, serving or ServingFrom())
         except BaseException:
+            self._stop_replicas()
+            self.server_stop_now()
             self.local.stop()
             self._close_in_process()
             self._tmp.cleanup()
             raise
         self.shards = shards
-        self.address = f"{address.rsplit(':', 1)[0]}:{self.port}"
+
+    def _start_replicas(self, cfg: Any, serving: ServingFrom) -> None:
+        from ._replicas import Replicas, start_writers
+
+        if serving.db is None:
+            raise ValueError("workers > 1 are started by mocap serve DB (its folder and config)")
+        self._writers, addresses = start_writers(self.in_process, self.local.token,
+                                                 cfg.limits, cfg.transport)  # fmt: skip
+        self.replicas = Replicas(cfg.workers - 1, serving.db, self.address, addresses,
+                                 self.local.token, serving.config, serving.tls_cert,
+                                 serving.tls_key).start()  # fmt: skip
+
+    def _stop_replicas(self) -> None:
+        if getattr(self, "replicas", None) is not None:
+            self.replicas.stop()
+            self.replicas = None
+        for w in getattr(self, "_writers", []):
+            w.stop(grace=2.0).wait()
+        self._writers = []
+
+    def server_stop_now(self) -> None:
+        if getattr(self, "server", None) is not None:
+            self.server.stop(None)
 
     def _close_in_process(self) -> None:
         for shard in self.in_process.values():
             shard.close()
 
     def stop(self) -> None:
+        self._stop_replicas()  # first: their writes go through the primary's shards
         self.server.stop(grace=2.0).wait()
         self.local.stop()
         self._close_in_process()  # after the server: no call is running on them
@@ -388,6 +445,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         cfg.tls = Tls(cert=args.tls_cert, key=args.tls_key, client_ca=client_ca)
     if args.in_process_shards:
         cfg.in_process_shards = True
+    if args.workers is not None:
+        from .config import check_workers
+
+        check_workers(args.workers, "--workers")
+        cfg.workers = args.workers
+    if cfg.workers > 1:
+        cfg.in_process_shards = True
+    serving = ServingFrom(args.db, args.config, args.tls_cert, args.tls_key)
     stop = threading.Event()
 
     def stopping(*_: object) -> None:
@@ -402,13 +467,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, stopping)
     signal.signal(signal.SIGINT, stopping)
-    with Running(cfg, args.listen, plan.feature_set) as running:
+    with Running(cfg, args.listen, plan.feature_set, serving=serving) as running:
         # the shards write the database from now on: no embedded writer may meanwhile
         lock = None if plan.database is None else WriterLock(
             plan.database, f"mocap serve at {running.address}")  # fmt: skip
         try:
             if args.json:
-                payload = {"address": running.address, "shards": [a for _, a in running.shards]}
+                payload = {"address": running.address, "shards": [a for _, a in running.shards],
+                           "workers": cfg.workers}  # fmt: skip
                 sys.stdout.write(json.dumps(payload) + "\n")
             else:
                 sys.stdout.write(f"listening on {running.address}\n")

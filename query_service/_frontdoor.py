@@ -91,6 +91,8 @@ class Frontdoor:
         The default policy when a request leaves it unspecified.
     default_timeout_s : float
         What a call without a deadline may take, seconds (the servicer applies it).
+    worker : str
+        This process among the service's workers (``GetStats``): "" when it is the only one.
     """
 
     pool: ShardPool
@@ -100,6 +102,7 @@ class Frontdoor:
     shard_timeout_s: float = 5.0
     fail_on_missing: bool = False
     default_timeout_s: float = 30.0
+    worker: str = ""
     _cache: OrderedDict[Hashable, BitsExample] = field(default_factory=OrderedDict, repr=False)
     _cache_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     budget: rpc.MemoryBudget = field(init=False, repr=False)
@@ -430,7 +433,7 @@ class Frontdoor:
 
     def stats(self, remaining: float | None) -> Any:
         replies = self.pool.scatter("GetStats", spb.GetStatsRequest(), self._timeout(remaining))
-        out = qpb.GetStatsResponse()
+        out = qpb.GetStatsResponse(worker=self.worker)
         total = out.total
         for r in replies:
             st = out.shards.add(name=r.name, address=self.pool.addresses[r.index])

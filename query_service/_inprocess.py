@@ -11,6 +11,14 @@ the front door's calls without a channel:
   serialised), so the rules, limits, isolated parsing of uploads (`indexer.isolate`) and the
   crash-safe writes are the shard server's code, not a copy.
 
+A *replica* (`mocap serve --workers N`, `_replicas`): the shard opened as a reader
+(`ShardStore.open_reader`, no lock taken) in a worker process beside the primary process that
+writes it. Before every call it catches up with the primary's commits (`ShardStore.refresh`:
+one catalogue read when nothing changed), so a write acknowledged anywhere is seen by the
+next call on every worker; the writes themselves (`WRITES`) are forwarded to the primary's
+shard server for this shard (its internal token) and answered as the primary answered, and
+the replica catches up before it returns, so its own client reads what it wrote.
+
 A failure is what the front door would have seen from a shard process: the exception is
 classified by `rpc.classify` (the one classification), a client fault (`CLIENT_FAULTS` by its
 status code) is raised with the reason, message and metadata as the wire would carry them
@@ -28,21 +36,27 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import grpc
+from mocap.shard.v1.shard_pb2_grpc import ShardStub
 from mocap_retrieval.indexer.engine import QueryResult
 from mocap_retrieval.indexer.errors import REASONS, MocapError, bounded
 from mocap_retrieval.indexer.feature_set import FeatureSet
 from mocap_retrieval.indexer.rpc import (
     Limits,
+    RemoteError,
     ShardServicer,
+    call_metadata,
     classify,
+    client_channel,
     open_shard_store,
     profiled,
     status_code,
 )
+from mocap_retrieval.indexer.shard_store import ShardStore
 from mocap_retrieval.indexer.spec import QuerySpec
 from mocap_retrieval.indexer.template_query import TemplateQuery
 
-__all__ = ["IN_PROCESS", "InProcessShard"]
+__all__ = ["IN_PROCESS", "WRITES", "InProcessShard"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +64,9 @@ log = logging.getLogger(__name__)
 IN_PROCESS = "in-process"
 
 _MAX_METADATA = 200  # as `rpc.to_status` bounds a metadata value on the wire
+
+#: The shard calls that write: a replica forwards them to the primary.
+WRITES = frozenset({"IngestFile", "IngestPath", "DeleteDocument", "ReplaceLabels"})
 
 
 class _Context:
@@ -77,16 +94,40 @@ class InProcessShard:
         The service's set (what it gives its shard processes).
     limits : rpc.Limits
         The service's limits (what it gives its shard processes).
+    writer : str, optional
+        A replica's: the address of the primary's shard server for this shard, where
+        writes go (see the module docstring).
+    token : str, optional
+        The internal token the primary's shard server takes.
     """
 
-    def __init__(self, name: str, path: Path, feature_set: FeatureSet, limits: Limits) -> None:
+    def __init__(self, name: str, path: Path, feature_set: FeatureSet, limits: Limits,
+                 writer: str | None = None, token: str | None = None) -> None:  # fmt: skip
         self.name, self.path = name, Path(path)
-        self.store, self._lock = open_shard_store(self.path, name, feature_set)
+        self._writer: Any = None
+        self._lock: Any = None
+        if writer is None:
+            self.store, self._lock = open_shard_store(self.path, name, feature_set)
+        else:
+            self.store = ShardStore.open_reader(self.path, feature_set)
+            opts = [("grpc.max_receive_message_length", limits.max_message_bytes),
+                    ("grpc.max_send_message_length", limits.max_message_bytes)]  # fmt: skip
+            self._channel = client_channel(writer, opts)
+            self._writer = ShardStub(self._channel)
+            self._metadata = call_metadata(token)
         self.servicer = ShardServicer(self.store, limits, [], name)
+
+    @property
+    def replica(self) -> bool:
+        """Whether this is a reader whose writes go to the primary."""
+        return self._writer is not None
 
     def close(self) -> None:
         self.store.close()
-        self._lock.close()
+        if self._lock is not None:
+            self._lock.close()
+        if self._writer is not None:
+            self._channel.close()
 
     # ---------------------------------------------------------------- errors
     def fault(self, exc: BaseException) -> MocapError:
@@ -115,14 +156,21 @@ class InProcessShard:
     def search(self, qs: QuerySpec | TemplateQuery) -> QueryResult:
         """`ShardStore.search` of a resolved query (examples as bits), or the shard's fault."""
         try:
+            if self._writer is not None:
+                self.store.refresh()
             return self.store.search(qs)
         except Exception as exc:
             raise self.fault(exc) from None
 
     def call(self, method: str, request: Any, timeout: float | None) -> Any:
-        """The shard server's unary handler `method` on the request message."""
+        """The shard server's unary handler `method` on the request message (a replica's
+        write: the primary's answer)."""
+        if self._writer is not None and method in WRITES:
+            return self._forward(method, request, timeout)
         handler = getattr(ShardServicer, method).__wrapped__  # under `handle_errors`
         try:
+            if self._writer is not None:
+                self.store.refresh()
             return handler(self.servicer, request, _Context(timeout))
         except Exception as exc:
             raise self.fault(exc) from None
@@ -131,6 +179,26 @@ class InProcessShard:
         """The shard server's streaming handler `method` (``StreamPoses``), message by message."""
         handler = getattr(ShardServicer, method).__wrapped__
         try:
+            if self._writer is not None:
+                self.store.refresh()
             yield from handler(self.servicer, request, _Context(timeout))
         except Exception as exc:
             raise self.fault(exc) from None
+
+    def _forward(self, method: str, request: Any, timeout: float | None) -> Any:
+        """A write sent to the primary; caught up with before its answer returns."""
+        from ._shards import CLIENT_FAULTS
+
+        try:
+            response = getattr(self._writer, method)(request, timeout=timeout,
+                                                     metadata=self._metadata)  # fmt: skip
+        except grpc.RpcError as err:
+            code = err.code()  # type: ignore[attr-defined]
+            if code in CLIENT_FAULTS:
+                raise RemoteError(err, fallback="MALFORMED_REQUEST") from None
+            raise self.unavailable(code.name, f"primary: {err.details()}") from None  # type: ignore[attr-defined]
+        try:
+            self.store.refresh()
+        except Exception as exc:
+            raise self.fault(exc) from None
+        return response

@@ -1,5 +1,8 @@
 """Local shard processes for ``mocap serve`` and ``mocap demo``: start, supervise, stop.
 
+The same supervisor runs the service's worker processes (``mocap serve --workers N``,
+`_replicas`): `LocalShards` with that module, on the service's host and port.
+
 Each local shard is a child process (``python -m mocap_retrieval.indexer.rpc.shard_server``)
 on loopback. It binds port 0 the first time and writes the port to a ready file once it
 serves; a shard that dies is restarted on the same port (at most `MAX_RESTARTS` times per
@@ -37,13 +40,15 @@ START_TIMEOUT_S = 60.0
 _SHARD_MODULE = b"mocap_retrieval.indexer.rpc.shard_server"
 
 
-def shard_children(parent: int) -> dict[str, int]:
+def shard_children(parent: int, module: str = _SHARD_MODULE.decode()) -> dict[str, int]:
     """Shard name -> pid of the live shard-server children of process `parent` (Linux /proc).
 
     The one listing of a service's shard processes (supervision checks, ``bench chaos``, the
     service tests); a child counts when its command line runs this package's shard server
-    with ``--name``, and zombies do not count. Empty where there is no ``/proc``.
+    (or `module`: the service's workers, `_replicas`) with ``--name``, and zombies do not
+    count. Empty where there is no ``/proc``.
     """
+    wanted = module.encode()
     out: dict[str, int] = {}
     try:
         entries = list(Path("/proc").iterdir())
@@ -58,7 +63,7 @@ def shard_children(parent: int) -> dict[str, int]:
         except OSError:  # gone meanwhile
             continue
         state, ppid = stat.rsplit(")", 1)[1].split()[:2]
-        if int(ppid) == parent and state != "Z" and _SHARD_MODULE in cmd and b"--name" in cmd:
+        if int(ppid) == parent and state != "Z" and wanted in cmd and b"--name" in cmd:
             out[cmd[cmd.index(b"--name") + 1].decode()] = int(d.name)
     return out
 
@@ -80,10 +85,11 @@ class LocalShard:
     port: int = 0
     proc: subprocess.Popen[bytes] | None = None
     restarts: list[float] = field(default_factory=list)
+    host: str = "127.0.0.1"
 
     @property
     def address(self) -> str:
-        return f"127.0.0.1:{self.port}"
+        return f"{self.host}:{self.port}"
 
 
 class LocalShards:
@@ -97,6 +103,12 @@ class LocalShards:
         The shards' bearer token (random when not given).
     extra_args : list of str
         Passed to every shard server (e.g. ``--feature-set``, ``--roots``).
+    module : str
+        The server module each child runs (its command line: the folder, ``--listen``,
+        ``--name``, ``--ready-file``, ``--parent-pid``, then `extra_args`).
+    host, port : str, int
+        Where the children listen (loopback, a port of their own each; the service's
+        workers: the service's host and port, shared).
     """
 
     def __init__(
@@ -105,8 +117,13 @@ class LocalShards:
         token: str | None = None,
         extra_args: list[str] | None = None,
         supervise: bool = True,
+        *,
+        module: str = _SHARD_MODULE.decode(),
+        host: str = "127.0.0.1",
+        port: int = 0,
     ) -> None:
-        self.shards = [LocalShard(n, Path(p)) for n, p in shards]
+        self.shards = [LocalShard(n, Path(p), port=port, host=host) for n, p in shards]
+        self.module = module
         self.token = token or secrets.token_urlsafe(24)
         self.extra_args = list(extra_args or [])
         self._supervise = supervise
@@ -147,10 +164,10 @@ class LocalShards:
         cmd = [
             sys.executable,
             "-m",
-            "mocap_retrieval.indexer.rpc.shard_server",
+            self.module,
             str(s.path),
             "--listen",
-            f"127.0.0.1:{s.port}",
+            s.address,
             "--name",
             s.name,
             "--ready-file",
@@ -188,14 +205,12 @@ class LocalShards:
                     if len(s.restarts) >= MAX_RESTARTS:
                         continue
                     s.restarts.append(now)
-                    log.warning(
-                        "shard %s exited (status %s); restarting", s.name, s.proc.returncode
-                    )
+                    log.warning("%s exited (status %s); restarting", s.name, s.proc.returncode)
                     try:
                         self._spawn(s)
                         self._wait_ready(s)
                     except (OSError, RuntimeError) as exc:
-                        log.error("restarting shard %s failed: %s", s.name, exc)
+                        log.error("restarting %s failed: %s", s.name, exc)
 
     def stop(self, timeout: float = 10.0) -> None:
         """Ask every shard to stop (SIGTERM), and kill those still running after `timeout`."""

@@ -91,6 +91,10 @@ class Client:
         opts = [
             ("grpc.max_receive_message_length", 64 << 20),
             ("grpc.max_send_message_length", 64 << 20),
+            # a Client is a connection of its own: a process's channels to one address
+            # otherwise share one (gRPC's global subchannel pool), and a service of several
+            # workers (`mocap serve --workers`) spreads connections, not channels
+            ("grpc.use_local_subchannel_pool", 1),
         ]
         token = token if token is not None else os.environ.get("MOCAP_TOKEN")
         self._channel = rpc.client_channel(address, opts, ca=tls_ca, cert=tls_cert, key=tls_key)
@@ -250,6 +254,7 @@ class Client:
                 {"name": s.name, "address": s.address, "serving": s.serving, "error": s.error}
                 for s in resp.shards
             ],
+            "worker": resp.worker,
         }
 
     def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> int:

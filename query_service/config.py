@@ -17,6 +17,8 @@
     handshake_timeout_s = 10.0      # close a connection that never completes its handshake
     in_process_shards = false       # serve the local shards ("path") in this process, not
                                     # as child processes (faster; a crash takes all down)
+    workers = 1                     # processes serving the port (SO_REUSEPORT), each with
+                                    # the local shards in process; > 1: in_process_shards
 
     [tokens]                        # bearer token = role (read | write | admin)
     "s3cret-reader" = "read"
@@ -71,7 +73,7 @@ from typing import Any
 
 from mocap_retrieval.indexer.rpc import Limits, Tls, Transport
 
-__all__ = ["ServiceConfig", "ShardConfig", "load_config"]
+__all__ = ["MAX_WORKERS", "ServiceConfig", "ShardConfig", "check_workers", "load_config"]
 
 
 @dataclass(frozen=True)
@@ -109,6 +111,8 @@ class ServiceConfig:
     transport: Transport = field(default_factory=Transport)
     #: serve the local shards in the service's process (threads), not as child processes
     in_process_shards: bool = False
+    #: processes sharing the port (`_replicas`); more than 1 implies `in_process_shards`
+    workers: int = 1
 
 
 def load_config(path: str | Path) -> ServiceConfig:
@@ -176,6 +180,8 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
     in_process = svc.pop("in_process_shards", False)
     if not isinstance(in_process, bool):
         raise ValueError(f"service.in_process_shards must be true or false, got {in_process!r}")
+    workers = svc.pop("workers", 1)
+    check_workers(workers, "service.workers")
     tls = None
     if "tls" in data:
         t = data["tls"]
@@ -193,7 +199,8 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
         transport=transport,
         tls=tls,
         feature_set=_feature_set_name(svc.pop("feature_set", None), base),
-        in_process_shards=in_process,
+        in_process_shards=in_process or workers > 1,
+        workers=workers,
     )
     if svc:
         raise ValueError(f"unknown [service] keys {sorted(svc)}")
@@ -205,3 +212,14 @@ def _feature_set_name(value: Any, base: Path) -> str | None:
         return None
     text = str(value)
     return str(base / text) if text.endswith(".toml") else text
+
+
+#: Most processes one service may run on a port.
+MAX_WORKERS = 64
+
+
+def check_workers(value: Any, what: str) -> None:
+    """`value` as a count of service processes, else `ValueError` naming `what`."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_WORKERS:
+        raise ValueError(f"{what} must be a whole number of processes from 1 to {MAX_WORKERS}, "
+                         f"got {value!r}")  # fmt: skip

@@ -50,6 +50,10 @@ class Deps:
     transport: Transport = field(default_factory=Transport)
     #: shard name -> the shard served in this process (`_inprocess.InProcessShard`)
     local: dict[str, InProcessShard] = field(default_factory=dict)
+    #: share the port with the service's other worker processes (``SO_REUSEPORT``)
+    reuse_port: bool = False
+    #: this process among the service's workers ("" when it is the only one)
+    worker: str = ""
 
 
 def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
@@ -67,6 +71,7 @@ def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
         shard_timeout_s=deps.shard_timeout_s,
         fail_on_missing=deps.fail_on_missing,
         default_timeout_s=deps.transport.default_timeout_s,
+        worker=deps.worker,
     )
     servicer = MotionSearchServicer(fd)
     parts = ServerParts(
@@ -77,6 +82,7 @@ def create_server(address: str, deps: Deps) -> tuple[grpc.Server, int]:
         tls=deps.tls,
         max_workers=deps.max_workers,
         transport=deps.transport,
+        reuse_port=deps.reuse_port,
     )
     server, port, _health = build_server(address, parts)
     return server, port

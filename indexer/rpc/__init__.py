@@ -27,6 +27,7 @@ from ._guard import Transport, budget
 from ._profile import profiled
 from ._transport import *  # noqa: F403
 from .convert import *  # noqa: F403
+from .shard_server import follow_parent
 from .shard_servicer import ShardServicer, load_shard_feature_set, open_shard_store
 from .shard_servicer import create_server as create_shard_server
 
@@ -35,6 +36,7 @@ __all__ = [
     "Transport",
     "budget",
     "create_shard_server",
+    "follow_parent",
     "load_shard_feature_set",
     "open_shard_store",
     "profiled",

@@ -640,6 +640,9 @@ class ServerParts:
     tls: Tls | None = None
     max_workers: int = 16
     transport: Transport = field(default_factory=Transport)
+    #: share the port with the other processes of one service (``SO_REUSEPORT``, the
+    #: service's workers); off otherwise, so a second server on a taken port is refused
+    reuse_port: bool = False
 
 
 def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, Any]:
@@ -670,7 +673,7 @@ def build_server(address: str, parts: ServerParts) -> tuple[grpc.Server, int, An
         options=[
             *parts.limits.server_options(),
             *t.server_options(nofile),
-            ("grpc.so_reuseport", 0),
+            ("grpc.so_reuseport", int(parts.reuse_port)),
         ],
         maximum_concurrent_rpcs=t.rpcs(parts.max_workers),
     )

@@ -38,7 +38,7 @@ from ._guard import Transport
 from ._transport import Limits, Tls
 from .shard_servicer import create_server, load_shard_feature_set, open_shard_store
 
-__all__ = ["main"]
+__all__ = ["follow_parent", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tls = Tls(args.tls_cert, args.tls_key) if args.tls_cert and args.tls_key else None
     stop = threading.Event()
     if args.parent_pid is not None:
-        _follow_parent(args.parent_pid, stop)
+        follow_parent(args.parent_pid, stop)
     try:
         transport = Transport(default_timeout_s=args.default_timeout_s,
                               max_streams=args.max_streams)  # fmt: skip
@@ -115,8 +115,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 _ORPHAN_EXIT_S = 10.0
 
 
-def _follow_parent(parent: int, stop: threading.Event) -> None:
-    """Exit (via `stop`, else SIGTERM to itself) when process `parent` is gone."""
+def follow_parent(parent: int, stop: threading.Event) -> None:
+    """Exit (via `stop`, else SIGTERM to itself) when process `parent` is gone (a child
+    server of ``mocap serve``: a shard process, a service worker)."""
     if sys.platform.startswith("linux"):
         import ctypes
 

@@ -583,6 +583,11 @@ class GetStatsResponse(_message.Message):
 
     TOTAL_FIELD_NUMBER: _builtins.int
     SHARDS_FIELD_NUMBER: _builtins.int
+    WORKER_FIELD_NUMBER: _builtins.int
+    worker: _builtins.str
+    """The service process that answered: empty for a service of one process, else "primary"
+    (the one that writes) or "worker-K" (`mocap serve --workers N`).
+    """
     @_builtins.property
     def total(self) -> _common_pb2.DatabaseStats:
         """The sum over the shards that answered."""
@@ -596,10 +601,11 @@ class GetStatsResponse(_message.Message):
         *,
         total: _common_pb2.DatabaseStats | None = ...,
         shards: _abc.Iterable[Global___ShardStatus] | None = ...,
+        worker: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["total", b"total"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["shards", b"shards", "total", b"total"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["shards", b"shards", "total", b"total", "worker", b"worker"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
