@@ -22,7 +22,8 @@ Grammar::
                  "values": [[num in [0, 1], ...], ...],  # columns x features
                  "weights"?: [[num >= 0, ...], ...],     # columns x features
                  "learned"?: {...},                      # informational (what was learned)
-                 "rejectors"?: [template, ...]}          # competing classes (no nesting)
+                 "rejectors"?: [template, ...],          # competing classes (no nesting)
+                 "alternatives"?: [template, ...]}       # sub-templates of the class
 
 ``values`` holds one row per template column (time step at ``rate_hz``), one entry per
 feature of ``feature_ids``. Quantised with ``delta`` an entry is 0 (<= delta), 1 (>= 1 -
@@ -44,6 +45,13 @@ chosen by cross-validation); ``mode`` says how the query runs: ``template`` (the
 columns; the default without ``spec``), ``spec`` (the SPEC's hits are the hits, cost τ, no
 DTW, no rejectors) or ``both`` (the default with ``spec``: the template DTW, and the
 rejectors', only over the SPEC's hits padded by its ``pad_s``).
+``alternatives`` are further templates of the same class (its training examples clustered by
+their DTW distances, `templates.learn_template`'s ``clusters``: a class performed in several
+styles): the class matches where any of its templates matches, at the class's one ``tau``
+(an alternative's own ``tau`` is ignored), its hits the union of theirs collapsed as one
+query's. They hold no rejectors nor alternatives of their own; a rejector may hold
+alternatives (a rival class with several templates). Files without the key (one template)
+read as before; at most `MAX_ALTERNATIVES`.
 ``labels`` filters the hits by stored labels as a SPEC's ``labels`` does (the same parser,
 `spec.parse_labels`, and the same filter, `engine.label_filter`), after the rejectors and
 before ``limit``.
@@ -54,6 +62,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -65,9 +74,11 @@ from .spec import LIMITS, LabelFilter, Limits, QuerySpec, parse_labels, parse_sp
 __all__ = ["TemplateQuery", "is_learned", "parse_learned", "parse_query", "parse_template"]
 
 _TEMPLATE_KEYS = {"label", "feature_set", "digest", "feature_ids", "rate_hz", "delta", "tau",
-                  "values", "weights", "learned", "rejectors"}  # fmt: skip
+                  "values", "weights", "learned", "rejectors", "alternatives"}  # fmt: skip
 #: Most rejector templates a learned query may carry.
 MAX_REJECTORS = 64
+#: Most alternative templates (beside the first) a class's template may carry.
+MAX_ALTERNATIVES = 4
 #: Longest template, columns (at 10 Hz: 60 s); bounds the DTW's memory (columns x frames).
 MAX_TEMPLATE_COLUMNS = 600
 #: How a learned query runs (module docstring).
@@ -110,6 +121,8 @@ class TemplateQuery:
         ``template``, ``spec`` or ``both`` (module docstring).
     labels : LabelFilter, optional
         Stored labels the hits must (``any_of``) and must not (``none_of``) overlap.
+    alternatives : tuple of TemplateQuery
+        Further templates of the class (module docstring); `members` gives all of them.
     """
 
     label: str
@@ -129,9 +142,17 @@ class TemplateQuery:
     spec: LearnedSpec | None = None
     mode: str = "template"
     labels: LabelFilter | None = None
+    alternatives: tuple[TemplateQuery, ...] = ()
 
     #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
     rank = True
+
+    @cached_property
+    def members(self) -> tuple[TemplateQuery, ...]:
+        """This template and its alternatives, each at this one's τ (computed once per object:
+        the scan's caches key templates by content and object)."""
+        return (self, *(a if a.tau == self.tau else replace(a, tau=self.tau)
+                        for a in self.alternatives))  # fmt: skip
 
     @property
     def quantised(self) -> np.ndarray:
@@ -183,6 +204,9 @@ class TemplateQuery:
         }
         if self.rejectors:
             out["rejectors"] = [r._template_json() for r in self.rejectors]
+        if self.alternatives:
+            out["alternatives"] = [{**a._template_json(), "tau": self.tau}
+                                   for a in self.alternatives]  # fmt: skip
         return out
 
 
@@ -256,20 +280,23 @@ def parse_template(
         q, limit=limit, preselect=pre, collapse=collapse, spec=lspec, mode=mode, labels=labels
     )
     if feature_set is not None:
-        for one in (q, *q.rejectors):
+        for one in (*q.members, *(m for r in q.rejectors for m in r.members)):
             check_feature_set(one, feature_set)
     return q
 
 
-def _template(t: Any, where: str, *, nested: bool) -> TemplateQuery:
-    """The ``template`` object (or one of its ``rejectors``) at `where`, validated."""
+def _template(t: Any, where: str, *, nested: bool, alternative: bool = False) -> TemplateQuery:
+    """The ``template`` object (or one of its ``rejectors`` or ``alternatives``) at `where`,
+    validated."""
     if not isinstance(t, Mapping):
         raise SpecError(f"{where!r} must be an object (as `mocap learn` writes it)",
                         field=where)  # fmt: skip
     bad = set(t) - _TEMPLATE_KEYS
     if nested:  # a rejector carries no rejectors of its own
         bad |= {"rejectors"} & set(t)
-    missing = _TEMPLATE_KEYS - {"learned", "weights", "rejectors"} - set(t)
+    if alternative:  # an alternative neither
+        bad |= {"rejectors", "alternatives"} & set(t)
+    missing = _TEMPLATE_KEYS - {"learned", "weights", "rejectors", "alternatives"} - set(t)
     if bad or missing:
         raise SpecError(f"{where}: unknown keys {sorted(bad)}, missing keys {sorted(missing)}",
                         field=where)  # fmt: skip
@@ -314,9 +341,20 @@ def _template(t: Any, where: str, *, nested: bool) -> TemplateQuery:
                         field=f"{where}.rejectors")  # fmt: skip
     rejectors = tuple(_template(r, f"{where}.rejectors[{k}]", nested=True)
                       for k, r in enumerate(rej))  # fmt: skip
+    alt = t.get("alternatives", [])
+    if not isinstance(alt, list) or len(alt) > MAX_ALTERNATIVES:
+        raise SpecError(f"{where}.alternatives must be a list of at most {MAX_ALTERNATIVES} "
+                        "templates", field=f"{where}.alternatives")  # fmt: skip
+    alternatives = tuple(_template(a, f"{where}.alternatives[{k}]", nested=True,
+                                   alternative=True) for k, a in enumerate(alt))  # fmt: skip
+    for k, a in enumerate(alternatives):
+        if (a.label, a.digest, a.feature_ids, a.rate_hz) != (str(t["label"]), str(t["digest"]),
+                                                             tuple(ids), rate):  # fmt: skip
+            raise SpecError(f"{where}.alternatives[{k}] must have the template's label, digest, "
+                            "feature_ids and rate_hz", field=f"{where}.alternatives[{k}]")  # fmt: skip
     return TemplateQuery(str(t["label"]), str(t["feature_set"]), str(t["digest"]), tuple(ids),
                          rate, delta, tau, values, learned=learned, weights=weights,
-                         rejectors=rejectors)  # fmt: skip
+                         rejectors=rejectors, alternatives=alternatives)  # fmt: skip
 
 
 def check_feature_set(q: TemplateQuery, feature_set: Any) -> None:

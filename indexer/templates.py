@@ -73,6 +73,8 @@ SURE = 0.05
 LOO_MIN = 3
 #: Averaging passes after the first alignment to the starting reference.
 DEFAULT_ITERATIONS = 3
+#: Fewest positives a cluster of a class's examples needs for a template of its own.
+MIN_CLUSTER = 2
 
 
 @dataclass(frozen=True)
@@ -244,17 +246,29 @@ def match_clip(
     `tau` overrides the query's threshold (``inf`` gives every local minimum).
     """
     x, block = feature_columns(bits, fps, q.rate_hz)
-    delta, start = distance_curve(q, x)
+    delta, start = _member_curve(q, x)
     n = bits.shape[0]
     t = q.tau if tau is None else tau
     return [(int(start[j]) * block, min(n, (int(j) + 1) * block), float(delta[j]))
             for j in _minima(delta, t)]  # fmt: skip
 
 
+def _member_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Δ and start column of the best of `q`'s templates (`TemplateQuery.members`) at each
+    document column (the first template's on ties)."""
+    delta, start = distance_curve(q, x)
+    for a in q.alternatives:
+        d, s = distance_curve(a, x)
+        better = d < delta
+        delta, start = np.where(better, d, delta), np.where(better, s, start)
+    return delta, start
+
+
 def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
-    """The lowest Δ anywhere in a clip (how well the clip holds the class)."""
+    """The lowest Δ anywhere in a clip (how well the clip holds the class), over all of the
+    class's templates (`TemplateQuery.members`)."""
     x, _ = feature_columns(bits, fps, q.rate_hz)
-    return float(np.min(distance_curve(q, x)[0]))
+    return float(min(np.min(distance_curve(t, x)[0]) for t in q.members))
 
 
 # --------------------------------------------------------------------------------------
@@ -330,6 +344,7 @@ def learn_template(
     margin: float = 0.5,
     groups: Sequence[str] | None = None,
     subsets: Sequence[Sequence[str]] | None = None,
+    clusters: int = 1,
 ) -> TemplateQuery:
     """Learn a class template from positive clips (module docstring).
 
@@ -357,6 +372,14 @@ def learn_template(
         (`separation`; the others' cells get weight 0; all features win ties). ``()`` keeps
         all features. Leaving one feature out at a time, as a further 22 candidates, measured
         lower: the choice then fits the training performers.
+    clusters : int
+        Most templates for the class (default 1). From 2 on, the positives (at least
+        `MIN_CLUSTER` per cluster) are clustered by their DTW distances on the chosen
+        features (exhaustive k-medoids, `_kmedoids`), one template learned per cluster, the
+        first (largest) the query's and the others its ``alternatives``; a k is kept only
+        when its leave-one-out distances (the minimum over the k templates, clustered again
+        without the held-out group) separate better than fewer templates' (`separation`).
+        One τ serves all of them (``learned["clusters"]``: the clusters' sizes).
 
     Raises
     ------
@@ -431,6 +454,43 @@ def learn_template(
     _, _, probe, pos, neg = best
     picked = cands[-best[1]]
     chosen = np.ones(n_f) if picked is None else picked
+    alternatives: tuple[TemplateQuery, ...] = ()
+    sizes, cluster_scores = [len(positives)], [[round(float(v), 4) for v in best[0]]]
+    if clusters > 1 and len(positives) >= 2 * MIN_CLUSTER:
+        # several templates, the positives clustered by their DTW distances (k-medoids); the
+        # class's Δ is the lowest of its templates'; k kept only when its leave-one-out
+        # distances separate better than fewer templates' (`separation`, as the subsets)
+        cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in positives]
+        dist = _pair_distances(cols, chosen)
+        top = best[0]
+        for k in range(2, clusters + 1):
+            lab = _kmedoids(dist, k)
+            if np.bincount(lab, minlength=k).min() < MIN_CLUSTER:
+                continue
+            temps = [build([positives[i] for i in np.flatnonzero(lab == j)], keep=picked)
+                     for j in range(k)]  # fmt: skip
+            if loo:
+                pos_k = np.empty(len(positives))
+                for g in sorted(set(held)):
+                    rest = [i for i, h in enumerate(held) if h != g]
+                    lab_r = _kmedoids(dist[np.ix_(rest, rest)], k)
+                    outs = [build([positives[rest[i]] for i in np.flatnonzero(lab_r == j)],
+                                  keep=picked) for j in range(k) if (lab_r == j).any()]  # fmt: skip
+                    for i, h in enumerate(held):
+                        if h == g:
+                            c = positives[i]
+                            pos_k[i] = min(clip_distance(t, c.bits, c.fps) for t in outs)
+            else:
+                pos_k = np.array([min(clip_distance(t, c.bits, c.fps) for t in temps)
+                                  for c in positives])  # fmt: skip
+            neg_k = np.array([min(clip_distance(t, c.bits, c.fps) for t in temps)
+                              for c in negatives])  # fmt: skip
+            score = separation(pos_k, neg_k, margin)
+            cluster_scores.append([round(float(v), 4) for v in score])
+            if score > top:
+                top, probe, pos, neg = score, temps[0], pos_k, neg_k
+                alternatives = tuple(temps[1:])
+                sizes = [int((lab == j).sum()) for j in range(k)]
     values, weights = probe.values, probe.weights
     tau = choose_tau(pos, neg, margin)
     mask = probe.mask
@@ -448,9 +508,51 @@ def learn_template(
         "negative_distances": [round(float(v), 4) for v in neg],
         "learn_ms": round((time.perf_counter() - t0) * 1e3, 1),
     }
+    if clusters > 1:
+        learned["clusters"] = sizes
+        learned["cluster_scores"] = cluster_scores
+    alternatives = tuple(replace(a, tau=tau, learned={"examples": n, "columns":
+                                 int(a.values.shape[0])})
+                         for a, n in zip(alternatives, sizes[1:], strict=True))  # fmt: skip
     return TemplateQuery(label, feature_set.name, feature_set.digest, tuple(feature_set.all_ids),
                          rate_hz, delta, tau, values, learned=learned,
-                         weights=weights)  # fmt: skip
+                         weights=weights, alternatives=alternatives)  # fmt: skip
+
+
+def _pair_distances(cols: Sequence[np.ndarray], keep: np.ndarray) -> np.ndarray:
+    """Symmetric DTW distances between examples' columns: the mean L1 cost (over the features
+    `keep` weighs) along the full alignment path, ``(n, n)``."""
+    w = keep / max(float(keep.sum()), 1e-12)
+    n = len(cols)
+    out = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1, n):
+            cost = np.ascontiguousarray((np.abs(cols[i][:, None, :] - cols[j][None, :, :]) * w)
+                                        .sum(axis=2))  # fmt: skip
+            pi, pj = _njit_align(cost)
+            out[i, j] = out[j, i] = float(cost[pi, pj].mean())
+    return out
+
+
+def _kmedoids(dist: np.ndarray, k: int) -> np.ndarray:
+    """Cluster of each item (0 = the largest cluster) by exhaustive k-medoids on `dist`: the
+    `k` medoids with the least sum of distances to the nearest (the first such set in
+    lexicographic order; deterministic). Fewer items than `k`: one cluster each."""
+    from itertools import combinations
+
+    n = dist.shape[0]
+    if k <= 1 or n <= k:
+        return np.arange(n) if n <= k and k > 1 else np.zeros(n, dtype=np.int64)
+    best, best_cost = None, np.inf
+    for combo in combinations(range(n), k):
+        cost = float(dist[:, combo].min(axis=1).sum())
+        if cost < best_cost - 1e-12:
+            best, best_cost = combo, cost
+    assert best is not None
+    lab = np.argmin(dist[:, best], axis=1)
+    sizes = np.bincount(lab, minlength=k)
+    order = sorted(range(k), key=lambda j: (-sizes[j], best[j]))  # largest first
+    return np.argsort(order)[lab].astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------
@@ -502,15 +604,16 @@ def preselect(q: TemplateQuery, shard: Any) -> dict[int, list[tuple[int, int]]] 
     overlapping windows of a document are joined.
     """
     found: list[tuple[int, int, int, Any]] = []
-    duration_s = q.values.shape[0] / q.rate_hz
-    for name in shard.feature_set.indexes:
-        kq = _keyframe_query(q, shard, name)
-        if kq is None:
-            return None  # an index without a sure keyframe could miss anything: search all
-        hits = shard.indexes[name].search(kq[0])
-        docs = shard.row_documents(hits.doc)
-        found.extend(zip(hits.doc.tolist(), hits.start.tolist(), hits.end.tolist(), docs,
-                         strict=True))  # fmt: skip
+    duration_s = max(t.values.shape[0] for t in q.members) / q.rate_hz
+    for t in q.members:  # a class's alternatives: the union of their windows
+        for name in shard.feature_set.indexes:
+            kq = _keyframe_query(t, shard, name)
+            if kq is None:
+                return None  # an index without a sure keyframe could miss anything: search all
+            hits = shard.indexes[name].search(kq[0])
+            docs = shard.row_documents(hits.doc)
+            found.extend(zip(hits.doc.tolist(), hits.start.tolist(), hits.end.tolist(), docs,
+                             strict=True))  # fmt: skip
     out: dict[int, list[tuple[int, int]]] = {}
     for d, s, e, info in sorted(found, key=lambda f: (f[0], f[1], f[2])):
         pad = int(2.0 * duration_s * info.fps) + 1
@@ -550,7 +653,11 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         if windows_ is not None:
             segments = _segments(cols, windows_)
     t1 = time.perf_counter()
-    k, s, e, c = scan(q, cols, segments)
+    if q.alternatives:  # every template of the class at its one τ; the collapse below joins
+        found = [scan(t, cols, segments) for t in q.members]
+        k, s, e, c = (np.concatenate(part) for part in zip(*found, strict=True))
+    else:
+        k, s, e, c = scan(q, cols, segments)
     # hits name the documents by their index in `cols` until the end (rows after)
     order = shard.row_order()[cols.rows]
     rank = np.lexsort((e, s, order[k], c))
@@ -605,7 +712,7 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
     out = np.zeros(len(k), dtype=bool)
-    for r in q.rejectors:
+    for r in (m for rej in q.rejectors for m in rej.members):
         rk, rs, re_, rnorm = rejector_matches(r, shard, cols)
         if len(rk):
             out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
