@@ -25,7 +25,9 @@ false hits than they cost true ones on the training clips (`templates.choose_rej
 ``--all-rejectors`` carries every other class, ``--no-rejectors`` none); each class's τ is
 then re-chosen counting only the training negatives its rejectors do not drop
 (`templates.rival_taus`; ``--tau-alone`` keeps the τ learned alone), and the rejectors are
-re-chosen for the new thresholds. Each template counts
+re-chosen for the new thresholds. Each class has up to ``--clusters`` templates (default 2:
+its positives clustered by DTW distance, a second template kept when the leave-one-actor-out
+distances separate better, `templates.learn_template`'s ``clusters``). Each template counts
 the feature subset (all, lower or upper body) that best separates its leave-one-actor-out
 positives from its negatives (`templates.learn_template`'s ``subsets``).
 
@@ -72,6 +74,7 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.bench._report import RESULTS_DIR, report
 from mocap_retrieval.bench.bench_quality import load_queries
+from mocap_retrieval.indexer._cli_learn import DEFAULT_CLUSTERS
 from mocap_retrieval.indexer.annotate import annotate, clip_label
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.templates import Clip, learn_template
@@ -290,6 +293,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 classes only")
     ap.add_argument("--delta", type=float, default=None, help="quantisation tolerance")
     ap.add_argument("--rate", type=float, default=None, help="template column rate, Hz")
+    ap.add_argument("--clusters", type=int, default=DEFAULT_CLUSTERS,
+                    help="most templates per class (templates.learn_template's clusters; "
+                         f"default {DEFAULT_CLUSTERS})")  # fmt: skip
     ap.add_argument(
         "--tau-by-clip",
         action="store_true",
@@ -321,7 +327,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.quick:
         classes = classes[:3]
     clips = _clips(classes)
-    opts = {k: v for k, v in (("delta", args.delta), ("rate_hz", args.rate)) if v is not None}
+    opts = {k: v for k, v in (("delta", args.delta), ("rate_hz", args.rate),
+                              ("clusters", args.clusters)) if v is not None}  # fmt: skip
     rejectors = "none" if args.no_rejectors else "all" if args.all_rejectors else "chosen"
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
@@ -369,6 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 c = q.label
                 row |= {"train": len(train[c]), "test": sum(x == c for x in test_class.values()),
                         "tau": q.tau, "masked": q.learned["masked_share"], "learn_s": ls,
+                        "templates": len(q.members), "clusters": q.learned.get("clusters"),
                         "query_ms": float(np.median(wall)), "mode": q.mode,
                         "spec": None if q.spec is None else dict(q.spec.learned)}  # fmt: skip
                 pe = per_example.get(c)
@@ -395,6 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     name += "-by-clip" if args.tau_by_clip else ""
     name += "" if rejectors == "chosen" else f"-{rejectors}-rejectors"
     name += "-tau-alone" if args.tau_alone and rejectors == "chosen" else ""
+    name += "" if args.clusters == DEFAULT_CLUSTERS else f"-clusters{args.clusters}"
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     cols = [*classes, "none"]
     conf = np.asarray(variants[default]["confusion"])

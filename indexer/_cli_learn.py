@@ -46,6 +46,9 @@ __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
 #: What `mocap learn` writes unless told (chosen by `mocap bench learn`: bench/README.md).
 DEFAULT_KIND = "template"
+#: Most templates per class unless told (`templates.learn_template`'s ``clusters``; 2 beat 1
+#: and 3 on `mocap bench learn`'s cross-validation over the training actors).
+DEFAULT_CLUSTERS = 2
 
 _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 
@@ -72,6 +75,10 @@ def register(subparsers: Any) -> None:
                    help="what the learned query runs: the template DTW over every column, "
                         "the learned SPEC alone (inverted lists), or both (the template "
                         f"verifies the SPEC's hits; default {DEFAULT_KIND})")  # fmt: skip
+    p.add_argument("--clusters", type=int, default=DEFAULT_CLUSTERS, metavar="K",
+                   help="most templates for the class (its positives clustered by DTW "
+                        "distance, a k kept when its leave-one-out separation is better; "
+                        f"default {DEFAULT_CLUSTERS}, chosen by mocap bench learn)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)
 
@@ -133,7 +140,8 @@ def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
     return Clip(bits[lo:hi], fps, arg)
 
 
-def _estimate(pos: list[Any], neg: list[Any], fs: Any, label: str) -> dict[str, Any]:
+def _estimate(pos: list[Any], neg: list[Any], fs: Any, label: str,
+              clusters: int = 1) -> dict[str, Any]:  # fmt: skip
     """Leave-one-out over the positives: recall of held-out ones, precision with negatives."""
     from .templates import clip_distance, learn_template
 
@@ -142,7 +150,7 @@ def _estimate(pos: list[Any], neg: list[Any], fs: Any, label: str) -> dict[str, 
     tp = fp = 0
     for i in range(len(pos)):
         rest = pos[:i] + pos[i + 1 :]
-        q = learn_template(rest, fs, label, negatives=neg)
+        q = learn_template(rest, fs, label, negatives=neg, clusters=clusters)
         tp += clip_distance(q, pos[i].bits, pos[i].fps) <= q.tau
         fp += sum(clip_distance(q, c.bits, c.fps) <= q.tau for c in neg)
     return {
@@ -194,7 +202,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None
-    q = learn_template(pos, fs, label, negatives=neg, groups=groups)
+    q = learn_template(pos, fs, label, negatives=neg, groups=groups, clusters=args.clusters)
     if args.reject:
         q = replace(q, rejectors=tuple(_rejector(p, fs) for p in args.reject))
         if neg:  # a rival that would reject more positives than negatives does harm
@@ -214,7 +222,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             kind = "template"
         else:
             q = replace(q, spec=spec, mode=kind)
-    estimate = _estimate(pos, neg, fs, label)
+    estimate = _estimate(pos, neg, fs, label, args.clusters)
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -236,6 +244,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         "features": q.learned["features"],
         "subset_scores": q.learned["subset_scores"],
         "rejectors": [r.label for r in q.rejectors],
+        "templates": len(q.members),
         "masks": _mask_rows(q),
         "estimate": estimate,
     }

@@ -350,8 +350,9 @@ def _template(t: Any, where: str, *, nested: bool, alternative: bool = False) ->
     for k, a in enumerate(alternatives):
         if (a.label, a.digest, a.feature_ids, a.rate_hz) != (str(t["label"]), str(t["digest"]),
                                                              tuple(ids), rate):  # fmt: skip
-            raise SpecError(f"{where}.alternatives[{k}] must have the template's label, digest, "
-                            "feature_ids and rate_hz", field=f"{where}.alternatives[{k}]")  # fmt: skip
+            at = f"{where}.alternatives[{k}]"
+            raise SpecError(f"{at} must have the template's label, digest, feature_ids and "
+                            "rate_hz", field=at)  # fmt: skip
     return TemplateQuery(str(t["label"]), str(t["feature_set"]), str(t["digest"]), tuple(ids),
                          rate, delta, tau, values, learned=learned, weights=weights,
                          rejectors=rejectors, alternatives=alternatives)  # fmt: skip

@@ -467,7 +467,7 @@ def learn_template(
             lab = _kmedoids(dist, k)
             if np.bincount(lab, minlength=k).min() < MIN_CLUSTER:
                 continue
-            temps = [build([positives[i] for i in np.flatnonzero(lab == j)], keep=picked)
+            temps = [build([positives[i] for i in np.flatnonzero(lab == j).tolist()], keep=picked)
                      for j in range(k)]  # fmt: skip
             if loo:
                 pos_k = np.empty(len(positives))
