@@ -78,6 +78,9 @@ def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Pa
     # without negatives there is nothing to choose a subset by: every feature counts
     assert doc["features"] == json.loads(out.read_text())["template"]["feature_ids"]
     assert len(doc["subset_scores"]) == 1 and doc["rejectors"] == []
+    # two positives cannot make two clusters of at least two: one template
+    assert doc["templates"] == 1 and "alternatives" not in json.loads(out.read_text())["template"]
+
     saved = json.loads(learned.read_text())["template"]
     assert saved["label"] == "jack"  # OUT's stem without --name
     # a range beyond the clip is refused, naming the argument
@@ -165,3 +168,23 @@ def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> Non
                                 "features": ["F1"]}}))  # fmt: skip
     status, _, err = run(capsys, "learn", out, "--positive", *pos, "--reject", spec, "--json")
     assert status != 0 and "not a learned query" in json.loads(err)["error"]["message"]
+
+
+def test_learn_clusters_two_styles_into_two_templates(capsys, tmp_path: Path) -> None:
+    # two jumping jacks and two strides of 16_01's walk as one class, 16_02 and 13_30 the
+    # negatives: --clusters 2 (the default) learns a template per style, --clusters 1 one
+    pos = [str(SAMPLE / j) for j in JACKS[:2]] + [f"{SAMPLE / '16_01.amc'}:{a}:{a + 150}"
+                                                  for a in (120, 270)]  # fmt: skip
+    neg = [str(SAMPLE / f) for f in ("16_02.amc", "13_30.amc")]
+    docs = {}
+    for k in ("1", "2"):
+        out = tmp_path / f"q{k}.json"
+        status, text, _ = run(capsys, "learn", out, "--positive", *pos, "--negative", *neg,
+                              "--clusters", k, "--json")  # fmt: skip
+        assert status == 0
+        docs[k] = (json.loads(text), json.loads(out.read_text()))
+    assert docs["1"][0]["templates"] == 1 and "alternatives" not in docs["1"][1]["template"]
+    assert docs["2"][0]["templates"] == 2
+    (alt,) = docs["2"][1]["template"]["alternatives"]
+    assert alt["tau"] == docs["2"][1]["template"]["tau"]
+    assert docs["2"][1]["template"]["learned"]["clusters"] == [2, 2]

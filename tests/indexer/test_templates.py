@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -184,7 +185,6 @@ def test_feature_subset_is_one_that_tells_the_negatives_apart(db: Database) -> N
 
 
 def test_a_rejector_that_would_drop_the_positives_is_pruned(db: Database) -> None:
-    from dataclasses import replace
 
     from mocap_retrieval.indexer.templates import choose_rejectors, prune_rejectors
 
@@ -226,3 +226,78 @@ def test_rival_taus_count_only_the_negatives_no_rejector_drops(db: Database) -> 
     assert all(b.tau >= a.tau - 1e-12 for a, b in zip(alone, both, strict=True))
     assert all(b.learned["tau_alone"] == a.tau for a, b in zip((jj, nr), both, strict=True))
     assert not any(q.rejectors for q in both)
+
+
+def _two_styles(db: Database) -> tuple[list[Clip], list[Clip], np.ndarray, np.ndarray]:
+    """One class performed in two styles (13_29's jumping jack, 16_01's walk: three warped
+    copies each, grouped by style and warp), and negatives (16_02, 13_30 in pieces); and the
+    two unwarped originals."""
+    jack = db.bits(_doc(db, "13_29.amc"))[JJ[0] : JJ[1]]
+    walk = db.bits(_doc(db, "16_01.amc"))[120:270]
+    warps = ((0.8, 0.2), (1.0, -0.3), (1.25, 0.1))
+    pos = [Clip(_warp(x, f, b), 120.0, f"{n}{k}") for n, x in (("jack", jack), ("walk", walk))
+           for k, (f, b) in enumerate(warps)]  # fmt: skip
+    neg = []
+    for name in ("16_02.amc", "13_30.amc"):
+        other = db.bits(_doc(db, name))
+        neg += [Clip(other[a : a + 150], 120.0, name) for a in range(0, len(other) - 150, 90)]
+    return pos, neg, jack, walk
+
+
+def test_kmedoids_splits_two_groups_deterministically() -> None:
+    from mocap_retrieval.indexer.templates import _kmedoids
+
+    pts = np.array([0.0, 0.1, 0.2, 5.0, 5.1, 0.15, 9.0])
+    dist = np.abs(pts[:, None] - pts[None, :])
+    assert _kmedoids(dist, 1).tolist() == [0] * 7
+    assert _kmedoids(dist, 2).tolist() == [0, 0, 0, 1, 1, 0, 1]  # largest cluster first
+    assert _kmedoids(dist, 3).tolist() == [0, 0, 0, 1, 1, 0, 2]
+    assert _kmedoids(dist, 2).tolist() == _kmedoids(dist.copy(), 2).tolist()
+
+
+def test_several_templates_serve_a_class_of_two_styles(db: Database) -> None:
+    fs = db.feature_set
+    pos, neg, jack, walk = _two_styles(db)
+    groups = [c.name[-1] for c in pos]  # leave one warp out: both styles stay in training
+    one = learn_template(pos, fs, "mixed", negatives=neg, groups=groups)
+    two = learn_template(pos, fs, "mixed", negatives=neg, groups=groups, clusters=2)
+    assert one.alternatives == () and "clusters" not in one.learned
+    # the two styles are the two clusters, each its own template at the class's one τ
+    assert two.learned["clusters"] == [3, 3] and len(two.alternatives) == 1
+    assert len(two.learned["cluster_scores"]) == 2
+    assert two.learned["cluster_scores"][1] > two.learned["cluster_scores"][0]
+    assert all(m.tau == two.tau for m in two.members)
+    # the one average of both styles masks what they disagree on (its Δ is low on anything);
+    # each style's own template keeps more cells, and both originals are within τ
+    assert all(m.mask.mean() > one.mask.mean() for m in two.members)
+    for bits in (jack, walk):
+        assert clip_distance(two, bits, 120.0) <= two.tau
+    assert min(clip_distance(m, walk, 120.0) for m in two.members) == clip_distance(
+        two, walk, 120.0
+    )
+    # through the engine: both styles' documents hit, every hit within τ, and the hits are
+    # the union of the members' (each member's own hits fall in the same documents)
+    res = db.query(replace(two, limit=1000))
+    names = {Path(h.path).name for h in res.hits}
+    assert {"13_29.amc", "16_01.amc"} <= names
+    assert all(h.cost is not None and h.cost <= two.tau + 1e-9 for h in res.hits)
+    alone = set()
+    for m in two.members:
+        alone |= {Path(h.path).name for h in db.query(replace(m, limit=1000, alternatives=())).hits}
+    assert names == alone
+    # the file round-trips with its alternative; a file without the key reads as one template
+    doc = json.loads(json.dumps(two.to_json()))
+    assert len(doc["template"]["alternatives"]) == 1
+    back = parse_query(doc, fs)
+    assert isinstance(back, TemplateQuery) and len(back.members) == 2
+    assert [(h.doc, h.start_frame) for h in db.query(doc).hits][:50] == [
+        (h.doc, h.start_frame) for h in db.query(two.to_json()).hits
+    ][:50]
+    old = {**doc, "template": {k: v for k, v in doc["template"].items() if k != "alternatives"}}
+    assert parse_query(old, fs).alternatives == ()  # type: ignore[union-attr]
+    # an alternative carries neither rejectors nor alternatives, and shares the label
+    for change in ({"rejectors": []}, {"label": "other"}):
+        bad = {**doc, "template": {**doc["template"], "alternatives": [
+            {**doc["template"]["alternatives"][0], **change}]}}  # fmt: skip
+        with pytest.raises(SpecError, match="alternatives"):
+            parse_query(bad, fs)
