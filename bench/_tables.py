@@ -107,7 +107,7 @@ def _f(v: Any, digits: int = 2) -> str:
 def _learn(results: Path) -> str:
     """``results/learn.json``: learned queries on held-out HDM05 actors and at 1M frames."""
     d = _load(results, "learn")
-    head = ["class", "train / test clips", "recall", "precision (hits)", "τ",
+    head = ["class", "train / test clips", "recall", "precision (hits)", "τ (templates)",
             "per-example query: recall / precision", "1M: recall / precision (hits)"]  # fmt: skip
     body = []
     for r in d["rows"]:
@@ -118,8 +118,10 @@ def _learn(results: Path) -> str:
         big = (f"{_f(r['large_recall'])} / {_f(r['large_precision'])} ({r['large_hits']})"
                if "large_recall" in r else "")  # fmt: skip
         prec = f"{_f(r['precision'])} ({r['hits']})"
-        body.append([r["class"], f"{r['train']} / {r['test']}", _f(r["recall"]), prec,
-                     f"{r['tau']:.3f}", ex, big])  # fmt: skip
+        n = r.get("templates", 1)
+        tau = f"{r['tau']:.3f}" + (f" ({n})" if n > 1 else "")
+        body.append([r["class"], f"{r['train']} / {r['test']}", _f(r["recall"]), prec, tau, ex,
+                     big])  # fmt: skip
     m = d["meta"]
     big_mean = f"{_f(m.get('large_mean_recall'), 3)} / {_f(m.get('large_mean_precision'), 3)}"
     body.append(["**mean**", "", f"**{_f(m['mean_recall'], 3)}**",
