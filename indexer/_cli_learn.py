@@ -77,7 +77,7 @@ def register(subparsers: Any) -> None:
                         f"verifies the SPEC's hits; default {DEFAULT_KIND})")  # fmt: skip
     p.add_argument("--clusters", type=int, default=DEFAULT_CLUSTERS, metavar="K",
                    help="most templates for the class (its positives clustered by DTW "
-                        "distance, a k kept when its leave-one-out separation is better; "
+                        "distance, a k kept when its leave-one-out F1 is higher; "
                         f"default {DEFAULT_CLUSTERS}, chosen by mocap bench learn)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)

@@ -378,7 +378,9 @@ def learn_template(
         features (exhaustive k-medoids, `_kmedoids`), one template learned per cluster, the
         first (largest) the query's and the others its ``alternatives``; a k is kept only
         when its leave-one-out distances (the minimum over the k templates, clustered again
-        without the held-out group) separate better than fewer templates' (`separation`).
+        without the held-out group) give a higher F1 than fewer templates' (`separation`'s
+        first figure; a gain in AUC or gap alone measured lower in `mocap bench learn`'s
+        cross-validation).
         One τ serves all of them (``learned["clusters"]``: the clusters' sizes).
 
     Raises
@@ -459,7 +461,7 @@ def learn_template(
     if clusters > 1 and len(positives) >= 2 * MIN_CLUSTER:
         # several templates, the positives clustered by their DTW distances (k-medoids); the
         # class's Δ is the lowest of its templates'; k kept only when its leave-one-out
-        # distances separate better than fewer templates' (`separation`, as the subsets)
+        # distances give a higher F1 than fewer templates' (`separation`'s first figure)
         cols = [feature_columns(c.bits, c.fps, rate_hz)[0] for c in positives]
         dist = _pair_distances(cols, chosen)
         top = best[0]
@@ -487,7 +489,7 @@ def learn_template(
                               for c in negatives])  # fmt: skip
             score = separation(pos_k, neg_k, margin)
             cluster_scores.append([round(float(v), 4) for v in score])
-            if score > top:
+            if score[0] > top[0]:  # F1 only (AUC or gap alone: CV 2.679 against 2.691)
                 top, probe, pos, neg = score, temps[0], pos_k, neg_k
                 alternatives = tuple(temps[1:])
                 sizes = [int((lab == j).sum()) for j in range(k)]

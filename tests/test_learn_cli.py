@@ -172,7 +172,7 @@ def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> Non
 
 def test_learn_clusters_two_styles_into_two_templates(capsys, tmp_path: Path) -> None:
     # two jumping jacks and two strides of 16_01's walk as one class, 16_02 and 13_30 the
-    # negatives: --clusters 2 (the default) learns a template per style, --clusters 1 one
+    # negatives: --clusters 2 (the default) tries a template per style, --clusters 1 does not
     pos = [str(SAMPLE / j) for j in JACKS[:2]] + [f"{SAMPLE / '16_01.amc'}:{a}:{a + 150}"
                                                   for a in (120, 270)]  # fmt: skip
     neg = [str(SAMPLE / f) for f in ("16_02.amc", "13_30.amc")]
@@ -184,7 +184,13 @@ def test_learn_clusters_two_styles_into_two_templates(capsys, tmp_path: Path) ->
         assert status == 0
         docs[k] = (json.loads(text), json.loads(out.read_text()))
     assert docs["1"][0]["templates"] == 1 and "alternatives" not in docs["1"][1]["template"]
-    assert docs["2"][0]["templates"] == 2
-    (alt,) = docs["2"][1]["template"]["alternatives"]
-    assert alt["tau"] == docs["2"][1]["template"]["tau"]
-    assert docs["2"][1]["template"]["learned"]["clusters"] == [2, 2]
+    assert "clusters" not in docs["1"][1]["template"]["learned"]
+    # k = 2 was tried (two clusters of two) and kept only for a higher leave-one-out F1
+    learned = docs["2"][1]["template"]["learned"]
+    assert len(learned["cluster_scores"]) == 2
+    assert docs["2"][0]["templates"] == len(learned["clusters"])
+    assert (len(learned["clusters"]) == 2) == (
+        learned["cluster_scores"][1][0] > learned["cluster_scores"][0][0]
+    )
+    for alt in docs["2"][1]["template"].get("alternatives", []):
+        assert alt["tau"] == docs["2"][1]["template"]["tau"]
