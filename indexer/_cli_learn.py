@@ -195,8 +195,11 @@ def _rejector(path: Path, fs: Any) -> Any:
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
+    from .template_query import MAX_ALTERNATIVES
     from .templates import learn_template, prune_rejectors, rival_taus
 
+    if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
+        raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
     fs = load_feature_set(args.feature_set)
     label = args.name or args.out.stem
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]

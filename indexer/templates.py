@@ -75,6 +75,8 @@ LOO_MIN = 3
 DEFAULT_ITERATIONS = 3
 #: Fewest positives a cluster of a class's examples needs for a template of its own.
 MIN_CLUSTER = 2
+#: Most candidate medoid sets `_kmedoids` tries all of (36 clips, k = 3: 7,140).
+KMEDOIDS_EXHAUSTIVE = 20_000
 
 
 @dataclass(frozen=True)
@@ -537,19 +539,43 @@ def _pair_distances(cols: Sequence[np.ndarray], keep: np.ndarray) -> np.ndarray:
 
 
 def _kmedoids(dist: np.ndarray, k: int) -> np.ndarray:
-    """Cluster of each item (0 = the largest cluster) by exhaustive k-medoids on `dist`: the
-    `k` medoids with the least sum of distances to the nearest (the first such set in
-    lexicographic order; deterministic). Fewer items than `k`: one cluster each."""
+    """Cluster of each item (0 = the largest cluster) by k-medoids on `dist`: the `k` medoids
+    with the least sum of distances to the nearest (exhaustive up to `KMEDOIDS_EXHAUSTIVE`
+    candidate sets, the first such set in lexicographic order; beyond, PAM's greedy build and
+    swaps). Deterministic. Fewer items than `k`: one cluster each."""
     from itertools import combinations
+    from math import comb
 
     n = dist.shape[0]
     if k <= 1 or n <= k:
         return np.arange(n) if n <= k and k > 1 else np.zeros(n, dtype=np.int64)
-    best, best_cost = None, np.inf
-    for combo in combinations(range(n), k):
-        cost = float(dist[:, combo].min(axis=1).sum())
-        if cost < best_cost - 1e-12:
-            best, best_cost = combo, cost
+    best: tuple[int, ...] | None = None
+    best_cost = np.inf
+    if comb(n, k) <= KMEDOIDS_EXHAUSTIVE:
+        for combo in combinations(range(n), k):
+            cost = float(dist[:, combo].min(axis=1).sum())
+            if cost < best_cost - 1e-12:
+                best, best_cost = combo, cost
+    else:  # greedy build, then swaps while one lowers the sum (PAM; deterministic)
+        med = [int(np.argmin(dist.sum(axis=0)))]
+        while len(med) < k:
+            gain = [np.inf if i in med else float(np.minimum(dist[:, med].min(axis=1),
+                                                             dist[:, i]).sum())
+                    for i in range(n)]  # fmt: skip
+            med.append(int(np.argmin(gain)))
+        best_cost = float(dist[:, med].min(axis=1).sum())
+        improved = True
+        while improved:
+            improved = False
+            for a in range(k):
+                for i in range(n):
+                    if i in med:
+                        continue
+                    trial = [*med[:a], i, *med[a + 1 :]]
+                    cost = float(dist[:, trial].min(axis=1).sum())
+                    if cost < best_cost - 1e-12:
+                        med, best_cost, improved = trial, cost, True
+        best = tuple(med)
     assert best is not None
     lab = np.argmin(dist[:, best], axis=1)
     sizes = np.bincount(lab, minlength=k)

@@ -194,3 +194,8 @@ def test_learn_clusters_two_styles_into_two_templates(capsys, tmp_path: Path) ->
     )
     for alt in docs["2"][1]["template"].get("alternatives", []):
         assert alt["tau"] == docs["2"][1]["template"]["tau"]
+    # more templates than a file may hold, or none, is refused
+    for k in ("0", "6"):
+        status, _, err = run(capsys, "learn", tmp_path / "bad.json", "--positive", *pos,
+                             "--clusters", k)  # fmt: skip
+        assert status != 0 and "--clusters must be 1 to 5" in err

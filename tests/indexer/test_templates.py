@@ -257,6 +257,17 @@ def test_kmedoids_splits_two_groups_deterministically() -> None:
     assert _kmedoids(dist, 2).tolist() == _kmedoids(dist.copy(), 2).tolist()
 
 
+def test_kmedoids_beyond_the_exhaustive_bound_finds_the_same_groups(monkeypatch) -> None:
+    from mocap_retrieval.indexer import templates
+
+    rng = np.random.default_rng(7)
+    pts = np.concatenate([rng.normal(c, 0.3, size=n) for c, n in ((0.0, 9), (4.0, 6), (9.0, 4))])
+    dist = np.abs(pts[:, None] - pts[None, :])
+    exact = templates._kmedoids(dist, 3)
+    monkeypatch.setattr(templates, "KMEDOIDS_EXHAUSTIVE", 0)  # PAM: build and swaps
+    assert templates._kmedoids(dist, 3).tolist() == exact.tolist() == [0] * 9 + [1] * 6 + [2] * 4
+
+
 def test_several_templates_serve_a_class_of_two_styles(db: Database) -> None:
     fs = db.feature_set
     pos, neg, _, walk = _two_styles(db)
