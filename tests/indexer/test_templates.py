@@ -311,6 +311,13 @@ def test_several_templates_serve_a_class_of_two_styles(db: Database) -> None:
     assert [(h.doc, h.start_frame) for h in db.query(doc).hits][:50] == [
         (h.doc, h.start_frame) for h in db.query(two.to_json()).hits
     ][:50]
+    # a rival class with two templates rejects with both of them, in the file too
+    host = replace(one, label="host", rejectors=(two,))
+    again = parse_query(json.loads(json.dumps(host.to_json())), fs)
+    assert isinstance(again, TemplateQuery)
+    assert [len(r.members) for r in again.rejectors] == [2]
+    np.testing.assert_allclose(again.rejectors[0].alternatives[0].values,
+                               two.alternatives[0].values, atol=1e-4)  # fmt: skip
     old = {**doc, "template": {k: v for k, v in doc["template"].items() if k != "alternatives"}}
     assert parse_query(old, fs).alternatives == ()  # type: ignore[union-attr]
     # an alternative carries neither rejectors nor alternatives, and shares the label
