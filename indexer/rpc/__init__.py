@@ -24,10 +24,10 @@ from __future__ import annotations
 # The two modules' public names are this package's: listed once, in their own __all__.
 from . import _transport, convert
 from ._guard import Transport, budget
+from ._parent import follow_parent
 from ._profile import profiled
 from ._transport import *  # noqa: F403
 from .convert import *  # noqa: F403
-from .shard_server import follow_parent
 from .shard_servicer import ShardServicer, load_shard_feature_set, open_shard_store
 from .shard_servicer import create_server as create_shard_server
 

@@ -18,7 +18,7 @@ Supervision: the server holds an exclusive lock on ``SHARD/server.lock`` (the da
 start, naming the holder. With ``--parent-pid P`` (what ``mocap serve`` passes) it exits when
 P dies: ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` on Linux, and a thread that polls the parent pid
 as the fallback (other systems, and the race of a parent dying before the prctl); an orphan
-that has not stopped gracefully `_ORPHAN_EXIT_S` after noticing exits hard.
+that has not stopped gracefully 10 s after noticing exits hard (`rpc.follow_parent`).
 """
 
 from __future__ import annotations
@@ -30,15 +30,15 @@ import os
 import signal
 import sys
 import threading
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from ._guard import Transport
+from ._parent import follow_parent
 from ._transport import Limits, Tls
 from .shard_servicer import create_server, load_shard_feature_set, open_shard_store
 
-__all__ = ["follow_parent", "main"]
+__all__ = ["main"]
 
 log = logging.getLogger(__name__)
 
@@ -109,49 +109,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     store.close()
     lock.close()
     return 0
-
-
-#: Seconds an orphaned shard (its parent gone) may take to stop gracefully before it exits hard.
-_ORPHAN_EXIT_S = 10.0
-
-
-def follow_parent(parent: int, stop: threading.Event) -> None:
-    """Exit (via `stop`, else SIGTERM to itself) when process `parent` is gone (a child
-    server of ``mocap serve``: a shard process, a service worker)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-
-    def gone() -> None:
-        # SIGTERM to itself: before the handler is installed (loading, compiling kernels) it
-        # ends the process at once; once serving, the handler stops the server gracefully.
-        # With the parent gone nobody waits for that stop, so it is bounded: past
-        # `_ORPHAN_EXIT_S` the process ends hard (safe: every commit survives a SIGKILL).
-        stop.set()
-        hard = threading.Timer(_ORPHAN_EXIT_S, os._exit, args=(1,))
-        hard.daemon = True
-        hard.start()
-        os.kill(os.getpid(), signal.SIGTERM)
-
-    def watch() -> None:
-        # the fallback: a parent that died before the prctl, or a system without it; the
-        # parent is gone once we are re-parented (getppid changes); it keeps watching after a
-        # SIGTERM (PDEATHSIG's included) so that an orphan's stop is bounded all the same
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        log.warning("parent process %d is gone; stopping", parent)
-        gone()
-
-    if os.getppid() != parent:
-        gone()  # the parent died before this process started watching it
-    else:
-        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 if __name__ == "__main__":  # pragma: no cover
