@@ -58,6 +58,10 @@ def session(request, shared_data, xvfb_display, offscreen, tmp_path_factory, art
             db.add_file(f)
         for d in db.documents():  # labels for the timeline bar (`mocap annotate --store`)
             db.replace_labels(d.doc, "gui", list(TIMELINE))
+        # the learned query's kernels compiled into numba's cache here, as `mocap serve` warms
+        # its own up before serving: compiled cold in the window, under CI's load, they took
+        # longer than the driver gives one call (30 s)
+        assert db.query(learned_jack.read_text()).hits
         db.close()
         target = ["--db", str(tmp / "db")]
     else:
