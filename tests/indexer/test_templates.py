@@ -326,3 +326,41 @@ def test_several_templates_serve_a_class_of_two_styles(db: Database) -> None:
             {**doc["template"]["alternatives"][0], **change}]}}  # fmt: skip
         with pytest.raises(SpecError, match="alternatives"):
             parse_query(bad, fs)
+
+
+def test_annotation_resolves_overlaps_by_each_class_typical_distance(db: Database) -> None:
+    from mocap_retrieval.indexer.annotate import annotate, clip_label, resolve_scale
+
+    _, q = _jj_template(db)
+    doc = _doc(db, "13_29.amc")
+    # two classes matching the same stretches at the same Δ and τ (Δ / τ ties, which the label
+    # order breaks: "alpha"); "beta"'s unseen performances are typically farther (median
+    # leave-one-out Δ 0.2 against 0.05), so a match at this Δ is more typical of it
+    alpha = replace(
+        q,
+        label="alpha",
+        limit=1000,
+        learned={**q.learned, "positive_distances": [0.04, 0.05, 0.06]},
+    )
+    beta = replace(q, label="beta", limit=1000, learned={
+        **q.learned, "positive_distances": [0.1, 0.2, 0.3, float("inf")]})  # fmt: skip
+    assert resolve_scale(beta) == pytest.approx(0.2)  # the infinite one left out
+    assert resolve_scale(alpha) == pytest.approx(0.05)
+    assert resolve_scale(alpha, "tau") == alpha.tau
+    assert resolve_scale(replace(q, learned={})) == q.tau  # an old file without them: τ
+    assert resolve_scale(replace(q, learned={"positive_distances": [0.0, 0.0]})) == q.tau
+    with pytest.raises(ValueError, match="resolve"):
+        resolve_scale(q, "cost")
+    by_typ = annotate(db, [alpha, beta])
+    by_tau = annotate(db, [alpha, beta], resolve="tau")
+    assert clip_label(by_typ, doc) == "beta"
+    assert clip_label(by_tau, doc) == "alpha"
+    # the same stretches, relabelled: every stretch of the document goes to the one label
+    assert {r["label"] for r in by_typ if r["doc"] == doc} == {"beta"}
+    assert [(r["doc"], r["start_s"], r["end_s"], r["cost"]) for r in by_typ] == [
+        (r["doc"], r["start_s"], r["end_s"], r["cost"]) for r in by_tau
+    ]
+    # the rows' cost stays Δ / τ of the label's query (1.0: just accepted)
+    alone = annotate(db, [beta])
+    assert [r["cost"] for r in by_typ] == [r["cost"] for r in alone]
+    assert by_typ and all(0.0 <= r["cost"] <= 1.0 + 1e-9 for r in by_typ)
