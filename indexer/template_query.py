@@ -14,7 +14,7 @@ Grammar::
 
     learned  := {"template": template, "limit"?: int, "preselect"?: bool,
                  "collapse"?: num in [0, 1] | false, "spec"?: lspec,
-                 "mode"?: "template" | "spec" | "both",
+                 "mode"?: "template" | "spec" | "both", "contain"?: num in [0, 100],
                  "labels"?: {"any"?: [str, ...], "none"?: [str, ...]}}
     lspec    := the learned SPEC (`learned_spec.parse_learned_spec`)
     template := {"label": str, "feature_set": str, "digest": str, "feature_ids": [str, ...],
@@ -35,7 +35,11 @@ on the normalised template DTW distance (mean absolute difference per unmasked c
 a hit is dropped when a rejector matches over at least half of it with a lower normalised
 cost (Δ / τ), as annotation resolves overlapping labels; measured by cross-validation over
 the training actors of ``mocap bench learn`` (precision 0.74 -> 0.87). At most
-`MAX_REJECTORS`.
+`MAX_REJECTORS`. With ``contain`` c > 0 a hit is also dropped where a rejector's match
+contains it whole and lasts at least c times as long, whatever their costs (the squat inside
+a lie-down, the deposit's bend inside a lie-down): `mocap learn` writes 1.5
+(`templates.DEFAULT_CONTAIN`; cross-validated precision 0.894 -> 0.911 in ``mocap bench
+learn``); absent or 0, as files without the key read, only the cost decides.
 ``preselect`` (default false) restricts the DTW to windows the inverted lists preselect
 (`templates.preselect`); without it the template is matched over the shard's in-memory
 columns (`template_scan`), which measured faster and never misses: at 1M frames the
@@ -123,6 +127,9 @@ class TemplateQuery:
         Stored labels the hits must (``any_of``) and must not (``none_of``) overlap.
     alternatives : tuple of TemplateQuery
         Further templates of the class (module docstring); `members` gives all of them.
+    contain : float
+        A rejector's match containing a hit whole and at least this many times as long drops
+        it (module docstring); 0 never.
     """
 
     label: str
@@ -143,6 +150,7 @@ class TemplateQuery:
     mode: str = "template"
     labels: LabelFilter | None = None
     alternatives: tuple[TemplateQuery, ...] = ()
+    contain: float = 0.0
 
     #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
     rank = True
@@ -179,6 +187,8 @@ class TemplateQuery:
             "collapse": self.collapse,
             "mode": self.mode,
         }
+        if self.contain:
+            out["contain"] = self.contain
         if self.spec is not None:
             out["spec"] = self.spec.to_json()
         if self.labels is not None:
@@ -252,10 +262,11 @@ def parse_template(
         When `feature_set` is given and is not the one the template (or a rejector) was
         learned with.
     """
-    extra = set(spec) - {"template", "limit", "preselect", "collapse", "spec", "mode", "labels"}
+    extra = set(spec) - {"template", "limit", "preselect", "collapse", "spec", "mode", "labels",
+                         "contain"}  # fmt: skip
     if extra:
         raise SpecError(f"unknown key(s) {sorted(extra)} in a learned query; allowed: "
-                        "template, limit, preselect, collapse, spec, mode, labels",
+                        "template, limit, preselect, collapse, spec, mode, labels, contain",
                         field=sorted(extra)[0])  # fmt: skip
     labels = parse_labels(spec["labels"], limits) if "labels" in spec else None
     limit = spec.get("limit", 100)
@@ -266,6 +277,7 @@ def parse_template(
         raise SpecError("preselect must be true or false", field="preselect")
     col = spec.get("collapse", 0.5)
     collapse = 0.0 if col is False else _num(col, "collapse", 0.0, 1.0)
+    contain = _num(spec.get("contain", 0.0), "contain", 0.0, 100.0)
     q = _template(spec["template"], "template", nested=False)
     lspec = None
     if "spec" in spec:
@@ -277,7 +289,14 @@ def parse_template(
         raise SpecError(f"mode {mode!r} needs a learned 'spec' (mocap learn --kind spec|both)",
                         field="mode")  # fmt: skip
     q = replace(
-        q, limit=limit, preselect=pre, collapse=collapse, spec=lspec, mode=mode, labels=labels
+        q,
+        limit=limit,
+        preselect=pre,
+        collapse=collapse,
+        spec=lspec,
+        mode=mode,
+        labels=labels,
+        contain=contain,
     )
     if feature_set is not None:
         for one in (*q.members, *(m for r in q.rejectors for m in r.members)):

@@ -48,6 +48,7 @@ from .query import Column, QueryMatrix
 from .template_query import TemplateQuery, check_feature_set
 
 __all__ = [
+    "DEFAULT_CONTAIN",
     "DEFAULT_DELTA",
     "DEFAULT_RATE_HZ",
     "Clip",
@@ -59,6 +60,11 @@ __all__ = [
     "search_template",
 ]
 
+#: A learned query's ``contain`` (`TemplateQuery`): a rejector's match containing a hit whole
+#: and lasting at least this many times as long drops it. `mocap bench learn`'s
+#: cross-validation over the training actors, sum of recall, precision and annotation: none
+#: 2.697, 1.0 2.557, 1.25 2.704, 1.5 2.713, 2.0 2.710, 3.0 2.706.
+DEFAULT_CONTAIN = 1.5
 #: Template column rate, Hz (the paper worked at a reduced frame rate).
 DEFAULT_RATE_HZ = 10.0
 #: Quantisation tolerance δ (entries <= δ are 0, >= 1 - δ are 1, else masked).
@@ -347,6 +353,7 @@ def learn_template(
     groups: Sequence[str] | None = None,
     subsets: Sequence[Sequence[str]] | None = None,
     clusters: int = 1,
+    contain: float = DEFAULT_CONTAIN,
 ) -> TemplateQuery:
     """Learn a class template from positive clips (module docstring).
 
@@ -384,6 +391,9 @@ def learn_template(
         first figure; a gain in AUC or gap alone measured lower in `mocap bench learn`'s
         cross-validation).
         One τ serves all of them (``learned["clusters"]``: the clusters' sizes).
+    contain : float
+        The query's ``contain`` (`TemplateQuery`; it acts with rejectors only): default
+        `DEFAULT_CONTAIN`, 0 for the cost rule alone.
 
     Raises
     ------
@@ -520,7 +530,8 @@ def learn_template(
                          for a, n in zip(alternatives, sizes[1:], strict=True))  # fmt: skip
     return TemplateQuery(label, feature_set.name, feature_set.digest, tuple(feature_set.all_ids),
                          rate_hz, delta, tau, values, learned=learned,
-                         weights=weights, alternatives=alternatives)  # fmt: skip
+                         weights=weights, alternatives=alternatives,
+                         contain=contain)  # fmt: skip
 
 
 def _pair_distances(cols: Sequence[np.ndarray], keep: np.ndarray) -> np.ndarray:
@@ -726,7 +737,8 @@ def _spec_alone(
 def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e: np.ndarray,
                   c: np.ndarray, cols: Any = None) -> np.ndarray:  # fmt: skip
     """Which matches no rejector beats: none of its matches covers at least half of the match
-    with a lower normalised cost (Δ / τ). A rejector's matches over the whole shard are
+    with a lower normalised cost (Δ / τ), nor (with ``q.contain`` > 0) contains it whole and
+    lasts ``q.contain`` times as long. A rejector's matches over the whole shard are
     cached (`template_scan.rejector_matches`).
 
     Parameters
@@ -744,7 +756,27 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
         rk, rs, re_, rnorm = rejector_matches(r, shard, cols)
         if len(rk):
             out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
+            if q.contain > 0:
+                out |= _contained(k, s, e, rk, rs, re_, float(q.contain))
     return ~out
+
+
+@njit(cache=True, nogil=True)
+def _contained(k, s, e, rk, rs, re, ratio):  # type: ignore[no-untyped-def]
+    """Per match (k, s, e): whether a rejector match (sorted by rk, then rs) of the same
+    document contains it whole and lasts at least `ratio` x as long."""
+    out = np.zeros(k.shape[0], dtype=np.bool_)
+    lo_all = np.searchsorted(rk, k, "left")
+    hi_all = np.searchsorted(rk, k, "right")
+    for i in range(k.shape[0]):
+        n = e[i] - s[i]
+        lo = lo_all[i]
+        hi = lo + np.searchsorted(rs[lo : hi_all[i]], s[i], "right")  # starting at or before s
+        for t in range(lo, hi):
+            if re[t] >= e[i] and re[t] - rs[t] >= ratio * n:
+                out[i] = True
+                break
+    return out
 
 
 def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:
