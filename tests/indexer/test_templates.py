@@ -364,3 +364,66 @@ def test_annotation_resolves_overlaps_by_each_class_typical_distance(db: Databas
     alone = annotate(db, [beta])
     assert [r["cost"] for r in by_typ] == [r["cost"] for r in alone]
     assert by_typ and all(0.0 <= r["cost"] <= 1.0 + 1e-9 for r in by_typ)
+
+
+def test_contained_kernel_needs_the_whole_match_and_the_length_ratio() -> None:
+    from mocap_retrieval.indexer.templates import _contained
+
+    k = np.array([0, 0, 1, 1], dtype=np.int64)
+    s = np.array([100, 100, 10, 50], dtype=np.int64)
+    e = np.array([200, 200, 60, 70], dtype=np.int64)
+    # rejector matches sorted by document, then start: doc 0 [50, 210) (1.6x, contains hit 0
+    # and 1), doc 1 [0, 60) (contains [10, 60) but only 1.2x) and [40, 75) (1.75x of [50, 70))
+    rk = np.array([0, 1, 1], dtype=np.int64)
+    rs = np.array([50, 0, 40], dtype=np.int64)
+    re = np.array([210, 60, 75], dtype=np.int64)
+    assert _contained(k, s, e, rk, rs, re, 1.5).tolist() == [True, True, False, True]
+    assert _contained(k, s, e, rk, rs, re, 1.7).tolist() == [False, False, False, True]
+    assert _contained(k, s, e, rk, rs, re, 1.0).tolist() == [True, True, True, True]
+    # a match sticking out by one frame does not contain
+    assert _contained(k[:1], s[:1], np.array([211]), rk, rs, re, 1.0).tolist() == [False]
+    assert _contained(k, s, e, rk[:0], rs[:0], re[:0], 1.5).tolist() == [False] * 4
+
+
+def test_contain_drops_hits_inside_a_longer_rejector_match(db: Database) -> None:
+    from mocap_retrieval.indexer.templates import DEFAULT_CONTAIN
+
+    _, q = _jj_template(db)
+    assert q.contain == DEFAULT_CONTAIN == 1.5
+    doc = _doc(db, "13_29.amc")
+    whole = db.bits(doc)
+    # a rival learned from a warped copy of a long stretch around the jacks, its τ just above
+    # its best Δ on the original: its matches there are long, and cost more than the jacks'
+    long = Clip(_warp(whole[0:500], 1.15, 0.1), 120.0, "long")
+    r = learn_template([long], db.feature_set, "rival")
+    best = min(c for _, _, c in match_clip(r, whole, 120.0, tau=np.inf))
+    r = replace(r, tau=min(1.0, best * 1.05 + 1e-4))
+    host = replace(q, limit=1000, rejectors=(r,))
+    by_cost = db.query(replace(host, contain=0.0)).hits
+    both = db.query(host).hits
+    spans = {
+        d.doc: [(s, e) for s, e, _ in match_clip(r, db.bits(d.doc), d.fps)] for d in db.documents()
+    }
+
+    def inside(h) -> bool:  # type: ignore[no-untyped-def]
+        n = h.end_frame - h.start_frame
+        return any(s <= h.start_frame and e >= h.end_frame and e - s >= 1.5 * n
+                   for s, e in spans[h.doc])  # fmt: skip
+
+    dropped = [h for h in by_cost if inside(h)]
+    assert dropped, "the test needs a hit inside the rival's longer match"
+    assert [(h.doc, h.start_frame, h.end_frame) for h in both] == [
+        (h.doc, h.start_frame, h.end_frame) for h in by_cost if not inside(h)
+    ]
+    # the file keeps the key; a file without it (before) reads as 0: the cost rule alone
+    doc_json = json.loads(json.dumps(host.to_json()))
+    assert doc_json["contain"] == 1.5
+    back = parse_query(doc_json, db.feature_set)
+    assert isinstance(back, TemplateQuery) and back.contain == 1.5
+    old = {k: v for k, v in doc_json.items() if k != "contain"}
+    again = parse_query(old, db.feature_set)
+    assert isinstance(again, TemplateQuery) and again.contain == 0.0
+    assert "contain" not in replace(host, contain=0.0).to_json()
+    for bad in (-1, "x", 101):
+        with pytest.raises(SpecError, match="contain"):
+            parse_query({**doc_json, "contain": bad}, db.feature_set)
