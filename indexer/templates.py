@@ -24,7 +24,9 @@ Contract
   lists (the template's fully consistent keyframe columns on one index, asterisk columns
   between them) when the query asks for it. Hits are the local minima of Δ at or below τ,
   ranked and collapsed like SPEC hits; then a hit that one of the query's rejectors (other
-  classes' templates) matches better (lower Δ / τ over half of it) is dropped. Called by
+  classes' templates) matches better (lower Δ / τ over half of it) is dropped, and, with the
+  query's ``contain`` (default `DEFAULT_CONTAIN` for learned ones), one that a rejector's
+  match contains whole while lasting ``contain`` times as long. Called by
   `mocap_retrieval.indexer.engine.search_shard`.
 
 Units: frames are the document's (0-based, end exclusive); costs are mean absolute differences
