@@ -178,7 +178,7 @@ def _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, offsets, list
                  seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     set_off, run_lo, run_hi = _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first)
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
-                                doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+                                doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -207,7 +207,7 @@ def _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_do
                      doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
                      seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
-                                doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+                                doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -285,6 +285,20 @@ def _gallop_right(arr, lo, hi, x):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _search_from(arr, lo, hi, h, x):  # type: ignore[no-untyped-def]
+    """`_bisect_left` over [lo, hi) for an answer expected near `h` (lo <= h <= hi): galloping
+    forward from `h` when ``arr[h] < x``, else backward; the same answer as a bisection."""
+    if h < hi and arr[h] < x:
+        return _gallop_left(arr, h, hi, x)
+    if h == lo or arr[h - 1] < x:
+        return h
+    step = 1  # arr[h - 1] >= x: the answer is before h
+    while h - step > lo and arr[h - step - 1] >= x:
+        step *= 2
+    return _bisect_left(arr, max(lo, h - step - 1), h - 1, x)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _push(lo, hi, r, n, a, b):  # type: ignore[no-untyped-def]
     """Append [a, b] to the interval list (lo[r], hi[r], n), merging with the last; returns n.
 
@@ -311,8 +325,8 @@ def match_columns(  # type: ignore[no-untyped-def]
     seg_doc,
     doc_first,
     doc_fps,
-    seg_gstart,
-    seg_gend,
+    seg_start,
+    seg_end,
 ):
     """Adaptive fuzzy matching of a column sequence over the posting sets (see `indexer.query`).
 
@@ -334,8 +348,9 @@ def match_columns(  # type: ignore[no-untyped-def]
         First segment id of each document (CSR).
     doc_fps : float64 (n_docs,)
         Frame rate per document.
-    seg_gstart, seg_gend : int64 (n_segments,)
-        Segment start / end frames on one global, increasing frame axis.
+    seg_start, seg_end : int32 (n_segments,)
+        Segment start / end frames in their document (only segments of one document are
+        compared: half the bytes of the global frame axis, fewer cache misses).
 
     Returns
     -------
@@ -361,7 +376,12 @@ def match_columns(  # type: ignore[no-untyped-def]
     if k1 == m:
         k1 = 0
     hint = set_off[col_set[k1]] if k1 > 0 else 0
+    hint_k = np.empty(m, dtype=np.int64)  # per set column: where its last search ended
+    for k in range(m):
+        hint_k[k] = set_off[col_set[k]]
     k1_hi = set_off[col_set[k1] + 1] if k1 > 0 else 0
+    d = np.int64(0)  # the document of the current start (dense number)
+    slack_d = np.int64(-1)  # the masked columns' frames before column k1 in it (-1: unknown)
     for i in range(s_lo, s_hi):  # a hit starts at a run of column 1 (left-maximal)
         a = np.int64(run_lo[i])
         re1 = np.int64(run_hi[i])
@@ -370,7 +390,12 @@ def match_columns(  # type: ignore[no-untyped-def]
             out_b[n_out] = re1
             n_out += 1
             continue
-        d = seg_doc[a]
+        # the start's document: starts ascend, so it is found by walking `doc_first` (small,
+        # in cache) rather than read from `seg_doc` (one cache miss a start at 100M frames)
+        while doc_first[d + 1] <= a:
+            d += 1
+            slack_d = -1
+        last = doc_first[d + 1] - 1
         if k1 > 0:
             # necessary for a match: column k1's block starts at some p > a after at most the
             # masked columns' frames past the end of column 1's run; the first candidate p
@@ -379,12 +404,16 @@ def match_columns(  # type: ignore[no-untyped-def]
             if hint == k1_hi:
                 break  # no later start can reach column k1 either
             p = max(np.int64(run_lo[hint]), a + 1)
-            slack = np.int64(0)
-            for kk in range(1, k1):
-                slack += np.int64(np.floor(col_mask_s[kk] * doc_fps[d] + 1e-9))
-            if seg_doc[p] != d or seg_gstart[p] > seg_gend[re1] + slack:
+            if p > last:  # in a later document
                 continue
-        last = doc_first[d + 1] - 1
+            if slack_d < 0:
+                slack_d = 0
+                for kk in range(1, k1):
+                    slack_d += np.int64(np.floor(col_mask_s[kk] * doc_fps[d] + 1e-9))
+            # segments of one document tile its frames: without slack, p starts after the
+            # end of column 1's run exactly when p > re1 + 1 (no frame arrays read)
+            if p > re1 + 1 and (slack_d == 0 or seg_start[p] > seg_end[re1] + slack_d):
+                continue
         fr_lo[0, 0] = a + 1
         fr_hi[0, 0] = re1 + 1
         n_cur = 1
@@ -400,8 +429,8 @@ def match_columns(  # type: ignore[no-untyped-def]
                     y = fr_hi[rc, j]
                     q = y
                     if y <= last:
-                        bound = seg_gstart[y] + limit_frames
-                        jj = _gallop_right(seg_gend, y, last + 1, bound) - 1
+                        bound = np.int64(seg_start[y]) + limit_frames
+                        jj = _gallop_right(seg_end, y, last + 1, bound) - 1
                         if jj >= y:
                             q = jj + 1
                     n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, x, q)
@@ -416,7 +445,11 @@ def match_columns(  # type: ignore[no-untyped-def]
                         y = last
                     if x > y:
                         continue
-                    ii = _bisect_left(run_hi, lo, hi, x)  # the first run reaching x
+                    # the first run reaching x, searched from where this column's last search
+                    # ended (frontiers move forward with the start): a few steps, not a
+                    # bisection of the whole set (which was most of the matcher's time)
+                    ii = _search_from(run_hi, lo, hi, hint_k[k], x)
+                    hint_k[k] = ii
                     while ii < hi and run_lo[ii] <= y:
                         p = max(np.int64(run_lo[ii]), x)
                         re = np.int64(run_hi[ii])

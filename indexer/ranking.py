@@ -68,22 +68,63 @@ def _ctpop(typingctx, x):  # type: ignore[no-untyped-def]
     return x(x), codegen
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _seq_hash(codes, b, m):  # type: ignore[no-untyped-def]
+    """64-bit FNV-1a of the length and the codes ``codes[b : b + m]``."""
+    prime = np.uint64(0x100000001B3)
+    x = (np.uint64(0xCBF29CE484222325) ^ np.uint64(m)) * prime
+    for j in range(m):
+        x = (x ^ np.uint64(codes[b + j])) * prime
+    return x ^ (x >> np.uint64(31))
+
+
 @njit(cache=True, nogil=True)
 def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
     # `_njit_dtw` per hit, with integer cells (the costs are sums of popcounts, exact in
     # int64 and in the float64 returned), hardware popcount, two rows allocated once for the
     # batch and the hit read in place: 1.6x faster on the bench's doc-example hits, where
-    # the DTW was the largest share of a shard's search.
+    # the DTW was the largest share of a shard's search. A hit's cost depends only on its
+    # code sequence, and hits repeat sequences (a short hit is a few segments; copies of one
+    # motion give one sequence): each distinct sequence is run once, found by a hash table
+    # of earlier hits and an exact comparison of the codes (a hash collision is only a
+    # longer probe), its cost copied to the repeats (at 100M frames 42 % of the bench's
+    # hits were distinct).
     n = q.shape[0]
-    out = np.empty(lo.shape[0], dtype=np.float64)
+    n_h = lo.shape[0]
+    out = np.empty(n_h, dtype=np.float64)
     longest = 1
-    for h in range(lo.shape[0]):
+    for h in range(n_h):
         longest = max(longest, hi[h] - lo[h])
     prev = np.empty(longest, dtype=np.int64)
     cur = np.empty(longest, dtype=np.int64)
-    for h in range(lo.shape[0]):
+    cap = 16
+    while cap < 2 * n_h:
+        cap *= 2
+    mask = np.uint64(cap - 1)
+    table = np.full(cap, -1, dtype=np.int64)  # an earlier hit with a distinct sequence
+    hashes = np.empty(n_h, dtype=np.uint64)
+    for h in range(n_h):
         b = lo[h]
         m = hi[h] - b
+        x = _seq_hash(codes, b, m)
+        hashes[h] = x
+        slot = x & mask
+        same = -1
+        while table[slot] >= 0:
+            r = table[slot]
+            if hashes[r] == x and hi[r] - lo[r] == m:
+                br = lo[r]
+                j = 0
+                while j < m and codes[br + j] == codes[b + j]:
+                    j += 1
+                if j == m:
+                    same = r
+                    break
+            slot = (slot + np.uint64(1)) & mask
+        if same >= 0:
+            out[h] = out[same]
+            continue
+        table[slot] = h
         acc = np.int64(0)
         q0 = q[0]
         for j in range(m):
@@ -105,6 +146,54 @@ def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
             prev, cur = cur, prev
         out[h] = np.float64(prev[m - 1])
     return out
+
+
+@njit(cache=True, nogil=True)
+def _njit_bounds(ids, first, keys, doc, start, end):  # type: ignore[no-untyped-def]
+    # `Progressions.bounds` per hit: its row among `ids`, then the two searches of the global
+    # keys within that row's segments (keys of other rows are below or above every key of
+    # the row), so the searches stay in the few cache lines of one document instead of
+    # bisecting the whole shard's keys (16 ms a query at 100M frames, 4 shards).
+    n = doc.shape[0]
+    lo = np.empty(n, dtype=np.int64)
+    hi = np.empty(n, dtype=np.int64)
+    n_ids = ids.shape[0]
+    for h in range(n):
+        d = doc[h]
+        a = 0
+        b = n_ids
+        while a < b:
+            mid = (a + b) >> 1
+            if ids[mid] < d:
+                a = mid + 1
+            else:
+                b = mid
+        if a == n_ids or ids[a] != d:
+            return lo, hi, False
+        base = np.int64(a) << 32
+        f0 = first[a]
+        f1 = first[a + 1]
+        x = base | start[h]  # the last key <= x
+        a = f0
+        b = f1
+        while a < b:
+            mid = (a + b) >> 1
+            if keys[mid] <= x:
+                a = mid + 1
+            else:
+                b = mid
+        lo[h] = a - 1
+        x = base | end[h]  # the first key >= x
+        a = f0
+        b = f1
+        while a < b:
+            mid = (a + b) >> 1
+            if keys[mid] < x:
+                a = mid + 1
+            else:
+                b = mid
+        hi[h] = a
+    return lo, hi, True
 
 
 def dtw_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -149,6 +238,7 @@ class Progressions:
     def __init__(self) -> None:
         self._docs: dict[int, Segments] = {}
         self._built: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._first = np.zeros(1, dtype=np.int64)
 
     def add(self, doc: int, segments: Segments) -> None:
         """Add (or replace) a document's compound segments."""
@@ -180,18 +270,19 @@ class Progressions:
             rows = np.repeat(np.arange(len(ids), dtype=np.int64), counts)
             keys = (rows << 32) | starts.astype(np.int64)
             self._built = (np.array(ids, dtype=np.int64), keys, codes.astype(np.uint32))
+            # each row's first key (CSR), for `bounds`
+            self._first = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
         return self._built
 
     def bounds(self, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
         """Global segment range ``[lo, hi)`` of each hit's compound progression."""
         ids, keys, _ = self._arrays()
-        row = np.searchsorted(ids, hits.doc)
-        if np.any(row >= ids.size) or np.any(ids[np.minimum(row, ids.size - 1)] != hits.doc):
+        lo, hi, ok = _njit_bounds(ids, self._first, keys, np.asarray(hits.doc, np.int64),
+                                  np.asarray(hits.start, np.int64),
+                                  np.asarray(hits.end, np.int64))  # fmt: skip
+        if not ok:
             raise KeyError("a hit refers to a document without stored progressions")
-        base = row.astype(np.int64) << 32
-        lo = np.searchsorted(keys, base | hits.start.astype(np.int64), "right") - 1
-        hi = np.searchsorted(keys, base | hits.end.astype(np.int64), "left")
-        return lo.astype(np.int64), hi.astype(np.int64)
+        return lo, hi
 
     def codes(self) -> np.ndarray:
         """All compound codes, concatenated in document order."""
