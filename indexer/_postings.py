@@ -478,14 +478,19 @@ def max_overlap(a_key, a_start, a_end, b_key, b_start, b_end, b_maxlen):  # type
     ``*_key`` are ``doc << 32 | start`` (int64), sorted for B; ``b_maxlen`` bounds B lengths.
     """
     n = a_key.shape[0]
+    n_b = b_key.shape[0]
     out = np.zeros(n, dtype=np.int64)
+    j0 = 0
     for i in range(n):
         doc_base = (a_key[i] >> 32) << 32
         lo_start = a_start[i] - b_maxlen
         if lo_start < 0:
             lo_start = 0
-        j = np.searchsorted(b_key, doc_base + lo_start)
-        j_hi = np.searchsorted(b_key, doc_base + a_end[i])
+        # `np.searchsorted` (left) of both ends, from the last answer: A's hits come sorted,
+        # so they move forward by a few B hits, not a bisection of all of B each
+        j0 = _search_from(b_key, 0, n_b, j0, doc_base + lo_start)
+        j = j0
+        j_hi = _search_from(b_key, 0, n_b, j, doc_base + a_end[i])
         best = 0
         while j < j_hi:
             s = a_start[i] if a_start[i] > b_start[j] else b_start[j]
@@ -508,13 +513,16 @@ def pair_intersections(a_key, a_start, a_end, b_key, b_start, b_end, b_maxlen): 
     os_ = np.empty(cap, dtype=np.int64)
     oe = np.empty(cap, dtype=np.int64)
     n_out = 0
+    n_b = b_key.shape[0]
+    j0 = 0
     for i in range(a_key.shape[0]):
         doc_base = (a_key[i] >> 32) << 32
         lo_start = a_start[i] - b_maxlen
         if lo_start < 0:
             lo_start = 0
-        j = np.searchsorted(b_key, doc_base + lo_start)
-        j_hi = np.searchsorted(b_key, doc_base + a_end[i])
+        j0 = _search_from(b_key, 0, n_b, j0, doc_base + lo_start)  # as `max_overlap`
+        j = j0
+        j_hi = _search_from(b_key, 0, n_b, j, doc_base + a_end[i])
         while j < j_hi:
             s = a_start[i] if a_start[i] > b_start[j] else b_start[j]
             e = a_end[i] if a_end[i] < b_end[j] else b_end[j]

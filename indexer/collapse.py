@@ -50,6 +50,35 @@ def _njit_keep(doc, start, end, order, min_overlap):  # type: ignore[no-untyped-
     return keep
 
 
+@njit(cache=True, nogil=True)
+def _njit_keep_grouped(start, end, prio, bounds, min_overlap):  # type: ignore[no-untyped-def]
+    # `_njit_keep` for hits whose documents each come in one block (`bounds`): each block
+    # sorted by priority alone (stable: ties by position), not all hits by (doc, priority,
+    # position) at once (a 3-key lexsort was most of the collapse at 100M frames)
+    n = start.shape[0]
+    keep = np.zeros(n, dtype=np.bool_)
+    kept_s = np.empty(n, dtype=np.int64)
+    kept_e = np.empty(n, dtype=np.int64)
+    for g in range(bounds.shape[0] - 1):
+        a = bounds[g]
+        order = np.argsort(prio[a : bounds[g + 1]], kind="mergesort") + a
+        n_kept = 0
+        for i in order:
+            s, e = start[i], end[i]
+            dup = False
+            for j in range(n_kept):
+                ov = min(e, kept_e[j]) - max(s, kept_s[j])
+                if ov > 0 and ov >= min_overlap * min(e - s, kept_e[j] - kept_s[j]):
+                    dup = True
+                    break
+            if not dup:
+                keep[i] = True
+                kept_s[n_kept] = s
+                kept_e[n_kept] = e
+                n_kept += 1
+    return keep
+
+
 def collapse(hits: Hits, min_overlap: float, costs: np.ndarray | None = None) -> np.ndarray:
     """Positions of the hits that survive collapsing, in the given order.
 
@@ -78,8 +107,21 @@ def collapse(hits: Hits, min_overlap: float, costs: np.ndarray | None = None) ->
     prio = np.asarray(costs, dtype=np.float64) if costs is not None else (end - start) * 1.0
     if prio.shape != (n,):
         raise ValueError(f"{prio.shape[0]} costs for {n} hits")
+    bounds = _doc_blocks(doc)
+    if bounds is not None:
+        return np.flatnonzero(_njit_keep_grouped(start, end, prio, bounds, float(min_overlap)))
     order = np.lexsort((np.arange(n), prio, doc))
     return np.flatnonzero(_njit_keep(doc, start, end, order, float(min_overlap)))
+
+
+def _doc_blocks(doc: np.ndarray) -> np.ndarray | None:
+    """Where each document's block of hits begins (and the end), when every document's hits
+    are consecutive (as in database order); None otherwise."""
+    brk = np.flatnonzero(doc[1:] != doc[:-1]) + 1
+    firsts = doc[np.concatenate(([0], brk))]
+    if np.unique(firsts).size != firsts.size:
+        return None
+    return np.concatenate(([0], brk, [doc.size])).astype(np.int64)
 
 
 def collapse_ranked(

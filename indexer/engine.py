@@ -56,8 +56,7 @@ from .combine import Hits, intersect, merge
 from .errors import EmptyExampleError, ExampleTooLongError, FeatureSetMismatchError, SpecError
 from .feature_set import FeatureSet
 from .query import QueryMatrix
-from .ranking import within_cost
-from .ranking_costs import rank_hits
+from .ranking_costs import hit_costs
 from .segments import encode, segment_codes
 from .shard import Shard
 from .spec import (
@@ -608,6 +607,44 @@ def _hits_out(docs: Sequence[Any], starts: list[int], ends: list[int],
                  for d, a, b, c in zip(docs, starts, ends, costs, strict=True))  # fmt: skip
 
 
+def _database_order(hits: Hits, order: np.ndarray) -> np.ndarray:
+    """Positions putting `hits` in database order: by (document id, start, end), where
+    ``order[row]`` ranks a row's document id (`Shard.row_order`).
+
+    The search gives hits sorted by (row, start, end); then only each row's block moves,
+    and sorting the blocks (one a document) gives what the lexsort of every hit by the three
+    keys gives (which it falls back to otherwise): O(hits) instead of a 3-key sort (2-12 ms
+    a shard at 100M frames).
+    """
+    doc, start, end = hits.doc, hits.start, hits.end
+    n = len(hits)
+    if n < 2:
+        return np.arange(n)
+    same = doc[1:] == doc[:-1]
+    rising = (start[1:] > start[:-1]) | ((start[1:] == start[:-1]) & (end[1:] >= end[:-1]))
+    if not (np.all(doc[1:] >= doc[:-1]) and np.all(rising | ~same)):
+        return np.lexsort((end, start, order[doc]))
+    first = np.concatenate(([0], np.flatnonzero(~same) + 1))
+    sizes = np.diff(np.append(first, n))
+    blocks = np.argsort(order[doc[first]], kind="stable")
+    moved = sizes[blocks]
+    at = np.concatenate(([0], np.cumsum(moved)[:-1]))
+    return np.arange(n) + np.repeat(first[blocks] - at, moved)
+
+
+def _top(costs: np.ndarray, limit: int) -> np.ndarray:
+    """Positions of the `limit` lowest costs, lowest first, ties by position: the first
+    `limit` of ``argsort(costs, kind="stable")``, without sorting all of them."""
+    if costs.size <= limit:
+        return np.argsort(costs, kind="stable")
+    kth = np.partition(costs, limit - 1)[limit - 1]
+    if not np.isfinite(kth):
+        return np.argsort(costs, kind="stable")[:limit]
+    # every cost below kth (fewer than limit) and the ties at kth, in position order
+    cand = np.flatnonzero(costs <= kth)
+    return cand[np.argsort(costs[cand], kind="stable")[:limit]]
+
+
 def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
     """Run a query whose examples are all `BitsExample` on one shard (module docstring).
 
@@ -629,17 +666,28 @@ def search_shard(qs: QuerySpec | TemplateQuery, shard: Shard) -> QueryResult:
         hits = _evaluate(qs.query, matrices, shard)
         if qs.labels is not None:
             hits = label_filter(hits, qs.labels, shard)
-        order = shard.row_order()
-        hits = hits.take(np.lexsort((hits.end, hits.start, order[hits.doc])))
+        hits = hits.take(_database_order(hits, shard.row_order()))
         t2 = time.perf_counter()
         costs: np.ndarray | None = None
         if qs.rank:
+            # costs in database order; the cut and the collapse there (the collapse breaks
+            # cost ties by position, and a stable sort by cost keeps database order among
+            # ties: the same hits survive as when ranked first); then only the `limit` best
+            # are ordered (`_top`): the same first `limit` as a stable sort of all
             ranking, codes = plan.ranking_codes()
-            hits, costs = rank_hits(qs, ranking, codes, shard, hits)
-            hits, costs = within_cost(hits, costs, qs.max_cost)
-        hits, costs = collapse_ranked(hits, costs, qs.collapse)
-        total = len(hits)
-        n = min(qs.limit, total)
+            costs = hit_costs(qs, ranking, codes, shard, hits)
+            if qs.max_cost is not None:
+                keep = np.flatnonzero(costs <= qs.max_cost)
+                hits, costs = hits.take(keep), costs[keep]
+            hits, costs = collapse_ranked(hits, costs, qs.collapse)
+            assert costs is not None
+            total = len(hits)
+            top = _top(costs, qs.limit)
+            hits, costs = hits.take(top), costs[top]
+        else:
+            hits, costs = collapse_ranked(hits, costs, qs.collapse)
+            total = len(hits)
+        n = min(qs.limit, len(hits))
         docs = shard.row_documents(hits.doc[:n])
         # Python ints and floats in one conversion each, not one numpy scalar per hit
         starts, ends = hits.start[:n].tolist(), hits.end[:n].tolist()

@@ -148,51 +148,78 @@ def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _last_at_most(keys, a, b, g, x):  # type: ignore[no-untyped-def]
+    """The last i in [a, b) with ``keys[i] <= x`` (a - 1 when none; keys sorted), searched
+    from the guess `g`: doubling steps away from it, then bisection, so a good guess costs a
+    few reads of neighbouring cache lines."""
+    if g < a:
+        g = a
+    if g >= b:
+        g = b - 1
+    if g < a:  # empty range
+        return a - 1
+    if keys[g] <= x:  # the answer is at g or after: the first i > g with keys[i] > x, minus 1
+        lo = g + 1
+        step = 1
+        while lo + step - 1 < b and keys[lo + step - 1] <= x:
+            lo += step
+            step *= 2
+        hi = min(lo + step - 1, b)
+    else:  # the answer is before g
+        hi = g
+        step = 1
+        while hi - step >= a and keys[hi - step] > x:
+            hi -= step
+            step *= 2
+        lo = max(hi - step + 1, a)
+    while lo < hi:  # the first i in [lo, hi) with keys[i] > x
+        mid = (lo + hi) >> 1
+        if keys[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - 1
+
+
 @njit(cache=True, nogil=True)
 def _njit_bounds(ids, first, keys, doc, start, end):  # type: ignore[no-untyped-def]
     # `Progressions.bounds` per hit: its row among `ids`, then the two searches of the global
     # keys within that row's segments (keys of other rows are below or above every key of
-    # the row), so the searches stay in the few cache lines of one document instead of
-    # bisecting the whole shard's keys (16 ms a query at 100M frames, 4 shards).
+    # the row), started from a guess: the start's share of the row's frames for `lo`, `lo`
+    # itself for `hi`. Bisecting the whole shard's keys for every hit had cost 16 ms a query
+    # at 100M frames (4 shards), mostly cache misses.
     n = doc.shape[0]
     lo = np.empty(n, dtype=np.int64)
     hi = np.empty(n, dtype=np.int64)
     n_ids = ids.shape[0]
+    low32 = np.int64(0xFFFFFFFF)
+    r = np.int64(-1)
     for h in range(n):
         d = doc[h]
-        a = 0
-        b = n_ids
-        while a < b:
-            mid = (a + b) >> 1
-            if ids[mid] < d:
-                a = mid + 1
-            else:
-                b = mid
-        if a == n_ids or ids[a] != d:
-            return lo, hi, False
-        base = np.int64(a) << 32
-        f0 = first[a]
-        f1 = first[a + 1]
-        x = base | start[h]  # the last key <= x
-        a = f0
-        b = f1
-        while a < b:
-            mid = (a + b) >> 1
-            if keys[mid] <= x:
-                a = mid + 1
-            else:
-                b = mid
-        lo[h] = a - 1
-        x = base | end[h]  # the first key >= x
-        a = f0
-        b = f1
-        while a < b:
-            mid = (a + b) >> 1
-            if keys[mid] < x:
-                a = mid + 1
-            else:
-                b = mid
-        hi[h] = a
+        if r < 0 or ids[r] != d:
+            a = 0
+            b = n_ids
+            while a < b:
+                mid = (a + b) >> 1
+                if ids[mid] < d:
+                    a = mid + 1
+                else:
+                    b = mid
+            if a == n_ids or ids[a] != d:
+                return lo, hi, False
+            r = np.int64(a)
+            base = r << 32
+            f0 = first[r]
+            f1 = first[r + 1]
+            span = (keys[f1 - 1] & low32) if f1 > f0 else np.int64(0)  # the last start
+        g = f0
+        if span > 0:
+            g = f0 + (start[h] * (f1 - 1 - f0)) // span
+        x = base | start[h]
+        lo[h] = _last_at_most(keys, f0, f1, g, x)  # the last key <= (row, start)
+        # the first key >= (row, end): one past the last key <= (row, end - 1)
+        hi[h] = _last_at_most(keys, f0, f1, lo[h], base | (end[h] - 1)) + 1
     return lo, hi, True
 
 

@@ -54,7 +54,7 @@ from numba import njit
 
 from .combine import Hits
 from .errors import SpecError
-from .ranking import hit_batch, rank
+from .ranking import dtw_costs, hit_batch
 from .spec import RANK_COSTS
 
 if TYPE_CHECKING:
@@ -67,6 +67,7 @@ __all__ = [
     "DEFAULT_COST",
     "bit_weights",
     "document_quantities",
+    "hit_costs",
     "motion_quantities",
     "quantity_costs",
     "rank_hits",
@@ -372,9 +373,9 @@ def _hit_quantities(shard: Shard, hits: Hits, pad_s: float = 0.0) -> list[np.nda
 
 
 # -- dispatch -------------------------------------------------------------------------------
-def rank_hits(qs: QuerySpec, example: BitsExample, codes: np.ndarray, shard: Shard,
-              hits: Hits) -> tuple[Hits, np.ndarray]:  # fmt: skip
-    """`hits` ordered by the cost `qs.cost` names, lowest first, with their costs.
+def hit_costs(qs: QuerySpec, example: BitsExample, codes: np.ndarray, shard: Shard,
+              hits: Hits) -> np.ndarray:  # fmt: skip
+    """The cost `qs.cost` names of each of `hits`, in their order (`rank_hits` sorts by it).
 
     Parameters
     ----------
@@ -386,20 +387,27 @@ def rank_hits(qs: QuerySpec, example: BitsExample, codes: np.ndarray, shard: Sha
     shard : Shard
     hits : Hits
 
+    Returns
+    -------
+    numpy.ndarray, shape=(n_hits,), float64
+
     Raises
     ------
     SpecError
         The quantities cost without the example's or a hit's quantities.
     """
     cost = qs.cost
-    if cost == "hamming" or len(hits) == 0:
-        return rank(codes, shard.progressions, hits)
+    if len(hits) == 0:
+        return np.zeros(0, dtype=np.float64)
+    if cost == "hamming":
+        lo, hi = shard.progressions.bounds(hits)
+        return dtw_costs(codes, shard.progressions.codes(), lo, hi)
     if cost == "weighted":
         selected = [f for leaf in qs.leaves() for f in leaf.features]
         w = bit_weights(shard.feature_set.all_ids, selected)
         lo, hi = shard.progressions.bounds(hits)
-        costs = weighted_costs(codes, shard.progressions.codes(), lo, hi, w)
-    elif cost == "quantities":
+        return weighted_costs(codes, shard.progressions.codes(), lo, hi, w)
+    if cost == "quantities":
         if example.quantities is None:
             raise SpecError('"rank": "quantities" needs the example\'s quantities, which '
                             "arrive with its feature bits (an example read from poses or a "
@@ -407,8 +415,20 @@ def rank_hits(qs: QuerySpec, example: BitsExample, codes: np.ndarray, shard: Sha
         q = np.asarray(example.quantities)[:: _step(example.fps)]
         pad_s = PAD * example.quantities.shape[0] / example.fps
         hq = _hit_quantities(shard, hits, pad_s)
-        costs = quantity_costs(q, hq, _thresholds(shard.feature_set), subsequence=PAD > 0)
-    else:
-        raise SpecError(f"unknown ranking cost {cost!r}", field="rank")
+        return quantity_costs(q, hq, _thresholds(shard.feature_set), subsequence=PAD > 0)
+    raise SpecError(f"unknown ranking cost {cost!r}", field="rank")
+
+
+def rank_hits(qs: QuerySpec, example: BitsExample, codes: np.ndarray, shard: Shard,
+              hits: Hits) -> tuple[Hits, np.ndarray]:  # fmt: skip
+    """`hits` ordered by the cost `qs.cost` names (`hit_costs`), lowest first (stable: ties
+    in the given order), with their costs.
+
+    Raises
+    ------
+    SpecError
+        The quantities cost without the example's or a hit's quantities.
+    """
+    costs = hit_costs(qs, example, codes, shard, hits)
     order = np.argsort(costs, kind="stable")
     return hits.take(order), costs[order]
