@@ -382,6 +382,7 @@ def match_columns(  # type: ignore[no-untyped-def]
     k1_hi = set_off[col_set[k1] + 1] if k1 > 0 else 0
     d = np.int64(0)  # the document of the current start (dense number)
     slack_d = np.int64(-1)  # the masked columns' frames before column k1 in it (-1: unknown)
+    lim_d = np.full(m, -1, dtype=np.int64)  # each masked column's frames in it (-1: unknown)
     for i in range(s_lo, s_hi):  # a hit starts at a run of column 1 (left-maximal)
         a = np.int64(run_lo[i])
         re1 = np.int64(run_hi[i])
@@ -395,6 +396,7 @@ def match_columns(  # type: ignore[no-untyped-def]
         while doc_first[d + 1] <= a:
             d += 1
             slack_d = -1
+            lim_d[:] = -1
         last = doc_first[d + 1] - 1
         if k1 > 0:
             # necessary for a match: column k1's block starts at some p > a after at most the
@@ -423,7 +425,9 @@ def match_columns(  # type: ignore[no-untyped-def]
             n_nxt = 0
             rn = 1 - rc
             if kinds[k] == KIND_MASK:
-                limit_frames = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
+                if lim_d[k] < 0:  # once a document, not once a start
+                    lim_d[k] = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
+                limit_frames = lim_d[k]
                 for j in range(n_cur):
                     x = fr_lo[rc, j]
                     y = fr_hi[rc, j]
