@@ -129,8 +129,8 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_fixed: np.ndarray
     """
     a = arrays
     return _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, a.list_offsets,
-                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart, a.seg_gend,
-                        a.doc_ids, a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.doc_ids, a.seg_start,
+                        a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -174,8 +174,7 @@ def _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end):  # type: ign
 
 @njit(cache=True, nogil=True)
 def _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, offsets, list_segs, doc_first,
-                 seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
-                 seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+                 seg_doc, doc_fps, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     set_off, run_lo, run_hi = _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first)
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
                                 doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
@@ -198,14 +197,13 @@ def match_hits(kinds: np.ndarray, col_set: np.ndarray, col_mask_s: np.ndarray,
     """`search_columns` over runs already built (`set_runs`, concatenated with `set_off`)."""
     a = arrays
     return _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a.seg_doc,
-                            a.doc_first, a.doc_fps, a.seg_gstart, a.seg_gend, a.doc_ids,
-                            a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+                            a.doc_first, a.doc_fps, a.doc_ids, a.seg_start,
+                            a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
 def _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc, doc_first,
-                     doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
-                     seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+                     doc_fps, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
                                 doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
