@@ -12,7 +12,8 @@ value is the cost of a cheapest path divided by ``n``, the number of query segme
 one query the division changes no order; it makes costs of different queries comparable
 ("mean bits wrong per query segment"). Lower is better; ties keep database order. DTW runs
 on the hits only: `Progressions` stores every document's compound segments, and a batch of
-hits is ranked by one numba kernel.
+hits is ranked by one numba kernel, which runs the DTW once per distinct code sequence (a
+hit's cost depends on nothing else) and gives its cost to the hits that repeat it.
 """
 
 from __future__ import annotations
