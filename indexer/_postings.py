@@ -129,8 +129,8 @@ def search_columns(kinds: np.ndarray, col_set: np.ndarray, set_fixed: np.ndarray
     """
     a = arrays
     return _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, a.list_offsets,
-                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.seg_gstart, a.seg_gend,
-                        a.doc_ids, a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+                        a.list_segs, a.doc_first, a.seg_doc, a.doc_fps, a.doc_ids, a.seg_start,
+                        a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -174,11 +174,10 @@ def _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end):  # type: ign
 
 @njit(cache=True, nogil=True)
 def _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, offsets, list_segs, doc_first,
-                 seg_doc, doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
-                 seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+                 seg_doc, doc_fps, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     set_off, run_lo, run_hi = _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first)
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
-                                doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+                                doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -198,16 +197,15 @@ def match_hits(kinds: np.ndarray, col_set: np.ndarray, col_mask_s: np.ndarray,
     """`search_columns` over runs already built (`set_runs`, concatenated with `set_off`)."""
     a = arrays
     return _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a.seg_doc,
-                            a.doc_first, a.doc_fps, a.seg_gstart, a.seg_gend, a.doc_ids,
-                            a.seg_start, a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+                            a.doc_first, a.doc_fps, a.doc_ids, a.seg_start,
+                            a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
 def _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc, doc_first,
-                     doc_fps, seg_gstart, seg_gend, doc_ids, seg_start,
-                     seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+                     doc_fps, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
-                                doc_first, doc_fps, seg_gstart, seg_gend)  # fmt: skip
+                                doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -285,6 +283,20 @@ def _gallop_right(arr, lo, hi, x):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _search_from(arr, lo, hi, h, x):  # type: ignore[no-untyped-def]
+    """`_bisect_left` over [lo, hi) for an answer expected near `h` (lo <= h <= hi): galloping
+    forward from `h` when ``arr[h] < x``, else backward; the same answer as a bisection."""
+    if h < hi and arr[h] < x:
+        return _gallop_left(arr, h, hi, x)
+    if h == lo or arr[h - 1] < x:
+        return h
+    step = 1  # arr[h - 1] >= x: the answer is before h
+    while h - step > lo and arr[h - step - 1] >= x:
+        step *= 2
+    return _bisect_left(arr, max(lo, h - step - 1), h - 1, x)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _push(lo, hi, r, n, a, b):  # type: ignore[no-untyped-def]
     """Append [a, b] to the interval list (lo[r], hi[r], n), merging with the last; returns n.
 
@@ -311,8 +323,8 @@ def match_columns(  # type: ignore[no-untyped-def]
     seg_doc,
     doc_first,
     doc_fps,
-    seg_gstart,
-    seg_gend,
+    seg_start,
+    seg_end,
 ):
     """Adaptive fuzzy matching of a column sequence over the posting sets (see `indexer.query`).
 
@@ -334,8 +346,9 @@ def match_columns(  # type: ignore[no-untyped-def]
         First segment id of each document (CSR).
     doc_fps : float64 (n_docs,)
         Frame rate per document.
-    seg_gstart, seg_gend : int64 (n_segments,)
-        Segment start / end frames on one global, increasing frame axis.
+    seg_start, seg_end : int32 (n_segments,)
+        Segment start / end frames in their document (only segments of one document are
+        compared: half the bytes of the global frame axis, fewer cache misses).
 
     Returns
     -------
@@ -361,7 +374,13 @@ def match_columns(  # type: ignore[no-untyped-def]
     if k1 == m:
         k1 = 0
     hint = set_off[col_set[k1]] if k1 > 0 else 0
+    hint_k = np.empty(m, dtype=np.int64)  # per set column: where its last search ended
+    for k in range(m):
+        hint_k[k] = set_off[col_set[k]]
     k1_hi = set_off[col_set[k1] + 1] if k1 > 0 else 0
+    d = np.int64(0)  # the document of the current start (dense number)
+    slack_d = np.int64(-1)  # the masked columns' frames before column k1 in it (-1: unknown)
+    lim_d = np.full(m, -1, dtype=np.int64)  # each masked column's frames in it (-1: unknown)
     for i in range(s_lo, s_hi):  # a hit starts at a run of column 1 (left-maximal)
         a = np.int64(run_lo[i])
         re1 = np.int64(run_hi[i])
@@ -370,7 +389,13 @@ def match_columns(  # type: ignore[no-untyped-def]
             out_b[n_out] = re1
             n_out += 1
             continue
-        d = seg_doc[a]
+        # the start's document: starts ascend, so it is found by walking `doc_first` (small,
+        # in cache) rather than read from `seg_doc` (one cache miss a start at 100M frames)
+        while doc_first[d + 1] <= a:
+            d += 1
+            slack_d = -1
+            lim_d[:] = -1
+        last = doc_first[d + 1] - 1
         if k1 > 0:
             # necessary for a match: column k1's block starts at some p > a after at most the
             # masked columns' frames past the end of column 1's run; the first candidate p
@@ -379,12 +404,16 @@ def match_columns(  # type: ignore[no-untyped-def]
             if hint == k1_hi:
                 break  # no later start can reach column k1 either
             p = max(np.int64(run_lo[hint]), a + 1)
-            slack = np.int64(0)
-            for kk in range(1, k1):
-                slack += np.int64(np.floor(col_mask_s[kk] * doc_fps[d] + 1e-9))
-            if seg_doc[p] != d or seg_gstart[p] > seg_gend[re1] + slack:
+            if p > last:  # in a later document
                 continue
-        last = doc_first[d + 1] - 1
+            if slack_d < 0:
+                slack_d = 0
+                for kk in range(1, k1):
+                    slack_d += np.int64(np.floor(col_mask_s[kk] * doc_fps[d] + 1e-9))
+            # segments of one document tile its frames: without slack, p starts after the
+            # end of column 1's run exactly when p > re1 + 1 (no frame arrays read)
+            if p > re1 + 1 and (slack_d == 0 or seg_start[p] > seg_end[re1] + slack_d):
+                continue
         fr_lo[0, 0] = a + 1
         fr_hi[0, 0] = re1 + 1
         n_cur = 1
@@ -394,14 +423,16 @@ def match_columns(  # type: ignore[no-untyped-def]
             n_nxt = 0
             rn = 1 - rc
             if kinds[k] == KIND_MASK:
-                limit_frames = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
+                if lim_d[k] < 0:  # once a document, not once a start
+                    lim_d[k] = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
+                limit_frames = lim_d[k]
                 for j in range(n_cur):
                     x = fr_lo[rc, j]
                     y = fr_hi[rc, j]
                     q = y
                     if y <= last:
-                        bound = seg_gstart[y] + limit_frames
-                        jj = _gallop_right(seg_gend, y, last + 1, bound) - 1
+                        bound = np.int64(seg_start[y]) + limit_frames
+                        jj = _gallop_right(seg_end, y, last + 1, bound) - 1
                         if jj >= y:
                             q = jj + 1
                     n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, x, q)
@@ -416,7 +447,11 @@ def match_columns(  # type: ignore[no-untyped-def]
                         y = last
                     if x > y:
                         continue
-                    ii = _bisect_left(run_hi, lo, hi, x)  # the first run reaching x
+                    # the first run reaching x, searched from where this column's last search
+                    # ended (frontiers move forward with the start): a few steps, not a
+                    # bisection of the whole set (which was most of the matcher's time)
+                    ii = _search_from(run_hi, lo, hi, hint_k[k], x)
+                    hint_k[k] = ii
                     while ii < hi and run_lo[ii] <= y:
                         p = max(np.int64(run_lo[ii]), x)
                         re = np.int64(run_hi[ii])
@@ -445,14 +480,19 @@ def max_overlap(a_key, a_start, a_end, b_key, b_start, b_end, b_maxlen):  # type
     ``*_key`` are ``doc << 32 | start`` (int64), sorted for B; ``b_maxlen`` bounds B lengths.
     """
     n = a_key.shape[0]
+    n_b = b_key.shape[0]
     out = np.zeros(n, dtype=np.int64)
+    j0 = 0
     for i in range(n):
         doc_base = (a_key[i] >> 32) << 32
         lo_start = a_start[i] - b_maxlen
         if lo_start < 0:
             lo_start = 0
-        j = np.searchsorted(b_key, doc_base + lo_start)
-        j_hi = np.searchsorted(b_key, doc_base + a_end[i])
+        # `np.searchsorted` (left) of both ends, from the last answer: A's hits come sorted,
+        # so they move forward by a few B hits, not a bisection of all of B each
+        j0 = _search_from(b_key, 0, n_b, j0, doc_base + lo_start)
+        j = j0
+        j_hi = _search_from(b_key, 0, n_b, j, doc_base + a_end[i])
         best = 0
         while j < j_hi:
             s = a_start[i] if a_start[i] > b_start[j] else b_start[j]
@@ -475,13 +515,16 @@ def pair_intersections(a_key, a_start, a_end, b_key, b_start, b_end, b_maxlen): 
     os_ = np.empty(cap, dtype=np.int64)
     oe = np.empty(cap, dtype=np.int64)
     n_out = 0
+    n_b = b_key.shape[0]
+    j0 = 0
     for i in range(a_key.shape[0]):
         doc_base = (a_key[i] >> 32) << 32
         lo_start = a_start[i] - b_maxlen
         if lo_start < 0:
             lo_start = 0
-        j = np.searchsorted(b_key, doc_base + lo_start)
-        j_hi = np.searchsorted(b_key, doc_base + a_end[i])
+        j0 = _search_from(b_key, 0, n_b, j0, doc_base + lo_start)  # as `max_overlap`
+        j = j0
+        j_hi = _search_from(b_key, 0, n_b, j, doc_base + a_end[i])
         while j < j_hi:
             s = a_start[i] if a_start[i] > b_start[j] else b_start[j]
             e = a_end[i] if a_end[i] < b_end[j] else b_end[j]

@@ -12,7 +12,8 @@ value is the cost of a cheapest path divided by ``n``, the number of query segme
 one query the division changes no order; it makes costs of different queries comparable
 ("mean bits wrong per query segment"). Lower is better; ties keep database order. DTW runs
 on the hits only: `Progressions` stores every document's compound segments, and a batch of
-hits is ranked by one numba kernel.
+hits is ranked by one numba kernel, which runs the DTW once per distinct code sequence (a
+hit's cost depends on nothing else) and gives its cost to the hits that repeat it.
 """
 
 from __future__ import annotations
@@ -68,22 +69,63 @@ def _ctpop(typingctx, x):  # type: ignore[no-untyped-def]
     return x(x), codegen
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _seq_hash(codes, b, m):  # type: ignore[no-untyped-def]
+    """64-bit FNV-1a of the length and the codes ``codes[b : b + m]``."""
+    prime = np.uint64(0x100000001B3)
+    x = (np.uint64(0xCBF29CE484222325) ^ np.uint64(m)) * prime
+    for j in range(m):
+        x = (x ^ np.uint64(codes[b + j])) * prime
+    return x ^ (x >> np.uint64(31))
+
+
 @njit(cache=True, nogil=True)
 def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
     # `_njit_dtw` per hit, with integer cells (the costs are sums of popcounts, exact in
     # int64 and in the float64 returned), hardware popcount, two rows allocated once for the
     # batch and the hit read in place: 1.6x faster on the bench's doc-example hits, where
-    # the DTW was the largest share of a shard's search.
+    # the DTW was the largest share of a shard's search. A hit's cost depends only on its
+    # code sequence, and hits repeat sequences (a short hit is a few segments; copies of one
+    # motion give one sequence): each distinct sequence is run once, found by a hash table
+    # of earlier hits and an exact comparison of the codes (a hash collision is only a
+    # longer probe), its cost copied to the repeats (at 100M frames 42 % of the bench's
+    # hits were distinct).
     n = q.shape[0]
-    out = np.empty(lo.shape[0], dtype=np.float64)
+    n_h = lo.shape[0]
+    out = np.empty(n_h, dtype=np.float64)
     longest = 1
-    for h in range(lo.shape[0]):
+    for h in range(n_h):
         longest = max(longest, hi[h] - lo[h])
     prev = np.empty(longest, dtype=np.int64)
     cur = np.empty(longest, dtype=np.int64)
-    for h in range(lo.shape[0]):
+    cap = 16
+    while cap < 2 * n_h:
+        cap *= 2
+    mask = np.uint64(cap - 1)
+    table = np.full(cap, -1, dtype=np.int64)  # an earlier hit with a distinct sequence
+    hashes = np.empty(n_h, dtype=np.uint64)
+    for h in range(n_h):
         b = lo[h]
         m = hi[h] - b
+        x = _seq_hash(codes, b, m)
+        hashes[h] = x
+        slot = x & mask
+        same = -1
+        while table[slot] >= 0:
+            r = table[slot]
+            if hashes[r] == x and hi[r] - lo[r] == m:
+                br = lo[r]
+                j = 0
+                while j < m and codes[br + j] == codes[b + j]:
+                    j += 1
+                if j == m:
+                    same = r
+                    break
+            slot = (slot + np.uint64(1)) & mask
+        if same >= 0:
+            out[h] = out[same]
+            continue
+        table[slot] = h
         acc = np.int64(0)
         q0 = q[0]
         for j in range(m):
@@ -105,6 +147,81 @@ def _njit_dtw_many(q, codes, lo, hi):  # type: ignore[no-untyped-def]
             prev, cur = cur, prev
         out[h] = np.float64(prev[m - 1])
     return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _last_at_most(keys, a, b, g, x):  # type: ignore[no-untyped-def]
+    """The last i in [a, b) with ``keys[i] <= x`` (a - 1 when none; keys sorted), searched
+    from the guess `g`: doubling steps away from it, then bisection, so a good guess costs a
+    few reads of neighbouring cache lines."""
+    if g < a:
+        g = a
+    if g >= b:
+        g = b - 1
+    if g < a:  # empty range
+        return a - 1
+    if keys[g] <= x:  # the answer is at g or after: the first i > g with keys[i] > x, minus 1
+        lo = g + 1
+        step = 1
+        while lo + step - 1 < b and keys[lo + step - 1] <= x:
+            lo += step
+            step *= 2
+        hi = min(lo + step - 1, b)
+    else:  # the answer is before g
+        hi = g
+        step = 1
+        while hi - step >= a and keys[hi - step] > x:
+            hi -= step
+            step *= 2
+        lo = max(hi - step + 1, a)
+    while lo < hi:  # the first i in [lo, hi) with keys[i] > x
+        mid = (lo + hi) >> 1
+        if keys[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - 1
+
+
+@njit(cache=True, nogil=True)
+def _njit_bounds(ids, first, keys, doc, start, end):  # type: ignore[no-untyped-def]
+    # `Progressions.bounds` per hit: its row among `ids`, then the two searches of the global
+    # keys within that row's segments (keys of other rows are below or above every key of
+    # the row), started from a guess: the start's share of the row's frames for `lo`, `lo`
+    # itself for `hi`. Bisecting the whole shard's keys for every hit had cost 16 ms a query
+    # at 100M frames (4 shards), mostly cache misses.
+    n = doc.shape[0]
+    lo = np.empty(n, dtype=np.int64)
+    hi = np.empty(n, dtype=np.int64)
+    n_ids = ids.shape[0]
+    low32 = np.int64(0xFFFFFFFF)
+    r = np.int64(-1)
+    for h in range(n):
+        d = doc[h]
+        if r < 0 or ids[r] != d:
+            a = 0
+            b = n_ids
+            while a < b:
+                mid = (a + b) >> 1
+                if ids[mid] < d:
+                    a = mid + 1
+                else:
+                    b = mid
+            if a == n_ids or ids[a] != d:
+                return lo, hi, False
+            r = np.int64(a)
+            base = r << 32
+            f0 = first[r]
+            f1 = first[r + 1]
+            span = (keys[f1 - 1] & low32) if f1 > f0 else np.int64(0)  # the last start
+        g = f0
+        if span > 0:
+            g = f0 + (start[h] * (f1 - 1 - f0)) // span
+        x = base | start[h]
+        lo[h] = _last_at_most(keys, f0, f1, g, x)  # the last key <= (row, start)
+        # the first key >= (row, end): one past the last key <= (row, end - 1)
+        hi[h] = _last_at_most(keys, f0, f1, lo[h], base | (end[h] - 1)) + 1
+    return lo, hi, True
 
 
 def dtw_costs(query: np.ndarray, codes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -149,6 +266,7 @@ class Progressions:
     def __init__(self) -> None:
         self._docs: dict[int, Segments] = {}
         self._built: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._first = np.zeros(1, dtype=np.int64)
 
     def add(self, doc: int, segments: Segments) -> None:
         """Add (or replace) a document's compound segments."""
@@ -180,18 +298,19 @@ class Progressions:
             rows = np.repeat(np.arange(len(ids), dtype=np.int64), counts)
             keys = (rows << 32) | starts.astype(np.int64)
             self._built = (np.array(ids, dtype=np.int64), keys, codes.astype(np.uint32))
+            # each row's first key (CSR), for `bounds`
+            self._first = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
         return self._built
 
     def bounds(self, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
         """Global segment range ``[lo, hi)`` of each hit's compound progression."""
         ids, keys, _ = self._arrays()
-        row = np.searchsorted(ids, hits.doc)
-        if np.any(row >= ids.size) or np.any(ids[np.minimum(row, ids.size - 1)] != hits.doc):
+        lo, hi, ok = _njit_bounds(ids, self._first, keys, np.asarray(hits.doc, np.int64),
+                                  np.asarray(hits.start, np.int64),
+                                  np.asarray(hits.end, np.int64))  # fmt: skip
+        if not ok:
             raise KeyError("a hit refers to a document without stored progressions")
-        base = row.astype(np.int64) << 32
-        lo = np.searchsorted(keys, base | hits.start.astype(np.int64), "right") - 1
-        hi = np.searchsorted(keys, base | hits.end.astype(np.int64), "left")
-        return lo.astype(np.int64), hi.astype(np.int64)
+        return lo, hi
 
     def codes(self) -> np.ndarray:
         """All compound codes, concatenated in document order."""
