@@ -517,7 +517,44 @@ def _quality_cut(results: Path, suffix: str = "") -> str:
     return _table(head, body) + when
 
 
+def _service(results: Path) -> str:
+    """``results/service-compare.json``: `mocap bench service --compare` (shard processes,
+    in-process shards and, when run with ``--workers``, several workers), run by run."""
+    d = _load(results, "service-compare")
+    m = d["meta"]
+    n = m["clients"]
+    head = ["mode", "round", "load at start", "1 client p50 / p99", "1 client queries/s",
+            f"{n} clients queries/s (p50)", f"CPU a query, 1 / {n} clients", "errors"]  # fmt: skip
+    body = [
+        [r["mode"], str(r["round"]), f"{r['load_1min']:.1f}",
+         f"{_ms(r['p50_ms'])} / {_ms(r['p99_ms'])} ms", f"{r['qps_1']:.0f}",
+         f"{r[f'qps_{n}']:.0f} ({_ms(r[f'p50_ms_{n}'])} ms)",
+         f"{r['cpu_ms_per_query_1']:.1f} / {r[f'cpu_ms_per_query_{n}']:.1f} ms",
+         str(r["errors"])]
+        for r in d["rows"]
+    ]  # fmt: skip
+    best: dict[str, tuple[float, float]] = {}
+    for r in d["rows"]:
+        p50, qps = best.get(r["mode"], (float("inf"), 0.0))
+        best[r["mode"]] = (min(p50, r["p50_ms"]), max(qps, r[f"qps_{n}"]))
+    ex = m["spec"]["example"]
+    example = (f"document {ex['doc']} {ex['start_s']}-{ex['end_s']} s" if "doc" in ex
+               else "a file read for every query")  # fmt: skip
+    lines = "; ".join(f"{mode}: {p50:.2f} ms, {qps:.0f} queries/s" for mode, (p50, qps)
+                      in best.items())  # fmt: skip
+    return _table(head, body) + (
+        f"\n{m['frames']:,} frames in {m['shards']} shards, {m['documents']} documents; the "
+        f"bench's SPEC, ranked, top {m['spec']['limit']}, example {example}; "
+        f"{m['seconds_one']:.0f} s of 1 client, then {m['seconds']:.0f} s of {n}; the modes "
+        f"alternate within each round. Best per mode (1-client p50, {n}-client throughput): "
+        f"{lines}. The shards' search in one process: "
+        f"{m['shard_search_in_one_process_ms']:.2f} ms (best of 5). Measured "
+        f"`{d['name']}.json` {d['machine']['date']} on {d['machine']['cpus']} cores.\n"
+    )
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
+    "service": _service,
     "retrieval": _retrieval,
     "peers": _peers,
     "ingest": _ingest,
