@@ -15,6 +15,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
+import grpc
 import pytest
 from mocap_retrieval.query_service._local import process_alive, shard_children
 from mocap_retrieval.query_service._replicas import WORKER_MODULE
@@ -36,17 +37,28 @@ def _client_on(address: str, worker: str, timeout: float = 60.0) -> Any:
     """A client whose connection reached `worker` (GetStats names the process answering).
 
     Each new connection lands on either worker, so 64 of them miss one serving worker with
-    odds of 2**-63; a restarted worker is waited for (up to `timeout`) until it serves.
+    odds of 2**-63; a restarted worker is waited for (up to `timeout`) until it serves. A
+    connection reset while a worker dies or starts (UNAVAILABLE) is what a client sees then
+    (`docs/service.md`: its clients reconnect): it is retried on a new connection, within
+    the same `timeout`.
     """
     import time
 
-    from mocap_retrieval.query_service.client import Client
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
 
     deadline, tries = time.monotonic() + timeout, 0
     while tries < 64 or time.monotonic() < deadline:
         tries += 1
         c = Client(address, timeout_s=60.0)
-        if c.stats()["worker"] == worker:
+        try:
+            answered = c.stats()["worker"]
+        except ServiceCallError as exc:
+            c.close()
+            if exc.status != grpc.StatusCode.UNAVAILABLE or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+            continue
+        if answered == worker:
             return c
         c.close()
         if tries >= 64:
