@@ -431,7 +431,7 @@ def _exit_hard() -> None:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from mocap_retrieval.indexer.database import WriterLock
-    from mocap_retrieval.indexer.rpc import Tls
+    from mocap_retrieval.indexer.rpc import Tls, wait_for_stop
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")
@@ -484,7 +484,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 + ", ".join(f"{n} {a}" for n, a in running.shards),
                 file=sys.stderr,
             )
-            stop.wait()
+            wait_for_stop(stop)
         finally:
             if lock is not None:
                 lock.close()

@@ -136,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """A replica worker: serve `db`'s local shards as a reader on the primary's port."""
     import os
 
-    from mocap_retrieval.indexer.rpc import Tls, follow_parent
+    from mocap_retrieval.indexer.rpc import Tls, follow_parent, wait_for_stop
 
     from ._cli_service import Running, serve_plan
 
@@ -175,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp = args.ready_file.with_name(args.ready_file.name + ".tmp")
         tmp.write_text(str(running.port))
         os.replace(tmp, args.ready_file)
-        stop.wait()
+        wait_for_stop(stop)
     return 0
 
 

@@ -15,7 +15,14 @@ from pathlib import Path
 import grpc
 from mocap.query.v1 import query_pb2, query_pb2_grpc
 from mocap_retrieval.indexer.feature_set import FeatureSet
-from mocap_retrieval.indexer.rpc import Limits, ServerParts, Tls, Transport, build_server
+from mocap_retrieval.indexer.rpc import (
+    Limits,
+    ServerParts,
+    Tls,
+    Transport,
+    build_server,
+    wait_for_stop,
+)
 
 from ._frontdoor import Frontdoor
 from ._inprocess import InProcessShard
@@ -97,6 +104,6 @@ def serve(address: str, deps: Deps, stop: threading.Event | None = None) -> None
         if stop is None:
             server.wait_for_termination()
         else:
-            stop.wait()
+            wait_for_stop(stop)
     finally:
         server.stop(grace=2.0).wait()

@@ -24,7 +24,7 @@ from __future__ import annotations
 # The two modules' public names are this package's: listed once, in their own __all__.
 from . import _transport, convert
 from ._guard import Transport, budget
-from ._parent import follow_parent
+from ._parent import follow_parent, wait_for_stop
 from ._profile import profiled
 from ._transport import *  # noqa: F403
 from .convert import *  # noqa: F403
@@ -40,6 +40,7 @@ __all__ = [
     "load_shard_feature_set",
     "open_shard_store",
     "profiled",
+    "wait_for_stop",
 ]
 __all__ += _transport.__all__
 __all__ += convert.__all__

@@ -1,5 +1,6 @@
-"""`follow_parent`: a child server process (a shard server, a service worker) exits with its
-parent, however the parent dies."""
+"""Process lifetime of the servers: `follow_parent` (a child server process, a shard server or
+a service worker, exits with its parent, however the parent dies) and `wait_for_stop` (a
+server's main thread waits for its stop signal)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import sys
 import threading
 import time
 
-__all__ = ["follow_parent"]
+__all__ = ["follow_parent", "wait_for_stop"]
 
 log = logging.getLogger(__name__)
 
@@ -56,3 +57,17 @@ def follow_parent(parent: int, stop: threading.Event) -> None:
         gone()  # the parent died before this process started watching it
     else:
         threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def wait_for_stop(stop: threading.Event, poll_s: float = 0.25) -> None:
+    """Block the main thread until `stop` is set, waking every `poll_s` seconds.
+
+    Why not ``stop.wait()``: Python runs signal handlers in the main thread only, and only
+    when it executes bytecode. A SIGTERM the kernel delivers to another thread (gRPC's,
+    numba's) does not interrupt the main thread's wait on a lock, so a handler that sets
+    `stop` would not run until something else woke the main thread (a ``mocap serve`` that
+    once did not stop within 90 s of SIGTERM in CI fits this). Waking periodically lets the
+    pending handler run within `poll_s`.
+    """
+    while not stop.wait(poll_s):
+        pass

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ._guard import Transport
-from ._parent import follow_parent
+from ._parent import follow_parent, wait_for_stop
 from ._transport import Limits, Tls
 from .shard_servicer import create_server, load_shard_feature_set, open_shard_store
 
@@ -104,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp.write_text(str(port))
         os.replace(tmp, args.ready_file)
     print(f"{args.name} listening on {args.listen.rsplit(':', 1)[0]}:{port}", file=sys.stderr)
-    stop.wait()
+    wait_for_stop(stop)
     server.stop(grace=2.0).wait()
     store.close()
     lock.close()
