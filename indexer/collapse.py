@@ -21,6 +21,17 @@ from .combine import Hits
 __all__ = ["collapse", "collapse_ranked"]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _overlaps_kept(s, e, kept_s, kept_e, n_kept, min_overlap):  # type: ignore[no-untyped-def]
+    # whether [s, e) is one occurrence with a kept hit: overlapping by at least
+    # `min_overlap` of the shorter of the two
+    for j in range(n_kept):
+        ov = min(e, kept_e[j]) - max(s, kept_s[j])
+        if ov > 0 and ov >= min_overlap * min(e - s, kept_e[j] - kept_s[j]):
+            return True
+    return False
+
+
 @njit(cache=True, nogil=True)
 def _njit_keep(doc, start, end, order, min_overlap):  # type: ignore[no-untyped-def]
     # `order` sorts by (doc, priority): each document's kept hits are checked in turn.
@@ -36,13 +47,7 @@ def _njit_keep(doc, start, end, order, min_overlap):  # type: ignore[no-untyped-
             cur_doc = doc[i]
             n_kept = 0
         s, e = start[i], end[i]
-        dup = False
-        for j in range(n_kept):
-            ov = min(e, kept_e[j]) - max(s, kept_s[j])
-            if ov > 0 and ov >= min_overlap * min(e - s, kept_e[j] - kept_s[j]):
-                dup = True
-                break
-        if not dup:
+        if not _overlaps_kept(s, e, kept_s, kept_e, n_kept, min_overlap):
             keep[i] = True
             kept_s[n_kept] = s
             kept_e[n_kept] = e
@@ -65,13 +70,7 @@ def _njit_keep_grouped(start, end, prio, bounds, min_overlap):  # type: ignore[n
         n_kept = 0
         for i in order:
             s, e = start[i], end[i]
-            dup = False
-            for j in range(n_kept):
-                ov = min(e, kept_e[j]) - max(s, kept_s[j])
-                if ov > 0 and ov >= min_overlap * min(e - s, kept_e[j] - kept_s[j]):
-                    dup = True
-                    break
-            if not dup:
+            if not _overlaps_kept(s, e, kept_s, kept_e, n_kept, min_overlap):
                 keep[i] = True
                 kept_s[n_kept] = s
                 kept_e[n_kept] = e

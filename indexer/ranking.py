@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 from numba.extending import intrinsic
 
+from ._postings import _bisect_left
 from .combine import Hits
 from .segments import Segments
 
@@ -199,14 +200,7 @@ def _njit_bounds(ids, first, keys, doc, start, end):  # type: ignore[no-untyped-
     for h in range(n):
         d = doc[h]
         if r < 0 or ids[r] != d:
-            a = 0
-            b = n_ids
-            while a < b:
-                mid = (a + b) >> 1
-                if ids[mid] < d:
-                    a = mid + 1
-                else:
-                    b = mid
+            a = _bisect_left(ids, 0, n_ids, d)
             if a == n_ids or ids[a] != d:
                 return lo, hi, False
             r = np.int64(a)
