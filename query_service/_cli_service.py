@@ -302,6 +302,9 @@ class Running:
         from .server import Deps, create_server
 
         fs = feature_set if feature_set is not None else load_feature_set(cfg.feature_set)
+        self.server: Any = None
+        self.replicas: Any = None  # `_replicas.Replicas`, the primary's when cfg.workers > 1
+        self._writers: list[Any] = []  # the primary's shard servers for the replicas' writes
         self._tmp = tempfile.TemporaryDirectory(prefix="mocap-serve-")
         definition = Path(self._tmp.name) / "feature_set.json"
         definition.write_text(json.dumps(fs.to_dict()), encoding="utf-8")
@@ -314,9 +317,9 @@ class Running:
             # process need them loaded here, so then it always runs (from the cache: fast).
             from mocap_retrieval.indexer._warmup import kernels_cached, warm_up
 
-            if cfg.in_process_shards or not kernels_cached():
+            if cfg.shards_in_process or not kernels_cached():
                 warm_up(fs)
-        if cfg.in_process_shards:
+        if cfg.shards_in_process:
             try:
                 for name, path in local:
                     writer = None if writers is None else writers[name]
@@ -361,13 +364,12 @@ class Running:
             self.server, self.port = create_server(address, deps)
             self.server.start()
             self.address = f"{address.rsplit(':', 1)[0]}:{self.port}"
-            self._writers: list[Any] = []
-            self.replicas: Any = None
             if cfg.workers > 1 and writers is None:
                 self._start_replicas(cfg, serving or ServingFrom())
         except BaseException:
             self._stop_replicas()
-            self.server_stop_now()
+            if self.server is not None:
+                self.server.stop(None)
             self.local.stop()
             self._close_in_process()
             self._tmp.cleanup()
@@ -386,16 +388,12 @@ class Running:
                                  serving.tls_key).start()  # fmt: skip
 
     def _stop_replicas(self) -> None:
-        if getattr(self, "replicas", None) is not None:
+        if self.replicas is not None:
             self.replicas.stop()
             self.replicas = None
-        for w in getattr(self, "_writers", []):
+        for w in self._writers:
             w.stop(grace=2.0).wait()
         self._writers = []
-
-    def server_stop_now(self) -> None:
-        if getattr(self, "server", None) is not None:
-            self.server.stop(None)
 
     def _close_in_process(self) -> None:
         for shard in self.in_process.values():
@@ -450,8 +448,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
         check_workers(args.workers, "--workers")
         cfg.workers = args.workers
-    if cfg.workers > 1:
-        cfg.in_process_shards = True
     serving = ServingFrom(args.db, args.config, args.tls_cert, args.tls_key)
     stop = threading.Event()
 

@@ -162,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.tls_cert is not None and args.tls_key is not None:
             client_ca = cfg.tls.client_ca if cfg.tls is not None else None
             cfg.tls = Tls(cert=args.tls_cert, key=args.tls_key, client_ca=client_ca)
-        cfg.in_process_shards, cfg.workers = True, args.workers
+        cfg.workers = args.workers  # > 1: the shards in process (`shards_in_process`)
         running = Running(cfg, args.listen, plan.feature_set,
                           writers=json.loads(args.writers), writer_token=token,
                           worker=args.name)  # fmt: skip

@@ -114,6 +114,12 @@ class ServiceConfig:
     #: processes sharing the port (`_replicas`); more than 1 implies `in_process_shards`
     workers: int = 1
 
+    @property
+    def shards_in_process(self) -> bool:
+        """Whether the local shards are opened in the service's process(es): asked for
+        (`in_process_shards`), or implied by several `workers`."""
+        return self.in_process_shards or self.workers > 1
+
 
 def load_config(path: str | Path) -> ServiceConfig:
     """Read and validate a service config file.
@@ -199,7 +205,7 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
         transport=transport,
         tls=tls,
         feature_set=_feature_set_name(svc.pop("feature_set", None), base),
-        in_process_shards=in_process or workers > 1,
+        in_process_shards=in_process,
         workers=workers,
     )
     if svc:
