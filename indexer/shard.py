@@ -284,10 +284,7 @@ class Shard:
             gen = self._generation()  # before the rows: a commit in between is seen next time
             if gen == self._gen:
                 return False
-            rows = self._conn.execute(
-                f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
-            ).fetchall()
-            now = dict(_document(r) for r in rows)
+            now = self._read_documents()
             self._ready()
             for row in set(self._docs) - set(now):
                 for idx in self._indexes.values():
@@ -342,10 +339,7 @@ class Shard:
 
     def _load(self, clean: bool = True, lazy: bool = False) -> None:
         self._gen = self._generation()  # before the rows (see `refresh`)
-        rows = self._conn.execute(
-            f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
-        ).fetchall()
-        self._docs = dict(_document(r) for r in rows)
+        self._docs = self._read_documents()
         self._rows = {d.doc: row for row, d in self._docs.items()}
         self._order = None
         docs_dir = self.path / _DOCS
@@ -363,6 +357,13 @@ class Shard:
             self._unloaded = True
         else:
             self._load_indexes()
+
+    def _read_documents(self) -> dict[int, Document]:
+        """The catalogue's documents, by row number."""
+        rows = self._conn.execute(
+            f"SELECT {', '.join(_COLUMNS)} FROM documents ORDER BY row"
+        ).fetchall()
+        return dict(_document(r) for r in rows)
 
     def _load_indexes(self) -> None:
         """The indexes from the snapshot, or rebuilt from the documents' bits (and saved)."""
