@@ -38,7 +38,9 @@ body's), a column's reachable rows end at ``max(top1 + 2, top2 + 1)`` (the highe
 finite predecessor), template rows equal to the one before (bit for bit) are costed once
 per run (`_row_runs`: the lie-down's 61 rows are 22 runs), and the first part of a split
 scan runs in the calling thread (kernel CPU over the 11 templates, one thread: -15 to
--17 %; the same matches).
+-17 %; the same matches). The kernel indexes its rotating rows of state in place: taking
+them as row views per column cost about 40 ns a column (their reference counts), most of
+what a column where little is alive costs (-5 % over the 11 templates).
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
@@ -65,7 +67,14 @@ from numba import njit
 
 from .template_query import TemplateQuery
 
-__all__ = ["ShardColumns", "rejector_matches", "same_columns", "scan", "shard_columns"]
+__all__ = [
+    "ShardColumns",
+    "rejector_matches",
+    "rejectors_matches",
+    "same_columns",
+    "scan",
+    "shard_columns",
+]
 
 
 @dataclass(frozen=True)
@@ -252,8 +261,6 @@ def _scan(  # type: ignore[no-untyped-def]
         top1, top2 = int(st[3]), int(st[4])
         g = p_seg[p]
         for j in range(p_a[p], p_b[p]):
-            d0, d1_, d2_ = bd[r0], bd[r1], bd[r2]
-            s0, s1_, s2_ = bs[r0], bs[r1], bs[r2]
             # the highest row with a finite predecessor: (i - 2, j - 1) or (i - 1, j - 2)
             reach = max(top1 + 2, top2 + 1)
             if reach > m - 1:
@@ -300,18 +307,18 @@ def _scan(  # type: ignore[no-untyped-def]
             if reach > c_top:
                 c_top = reach
             v = c[0]
-            d0[0] = v if v <= budget else inf
-            s0[0] = j
+            bd[r0, 0] = v if v <= budget else inf
+            bs[r0, 0] = j
             top0 = 0 if v <= budget else -1
             for i in range(1, reach + 1):
-                best = d1_[i - 1]
-                start = s1_[i - 1]
-                if d2_[i - 1] < best:
-                    best = d2_[i - 1]
-                    start = s2_[i - 1]
+                best = bd[r1, i - 1]
+                start = bs[r1, i - 1]
+                if bd[r2, i - 1] < best:
+                    best = bd[r2, i - 1]
+                    start = bs[r2, i - 1]
                 if i >= 2:
-                    alt = d1_[i - 2] + c[i - 1]
-                    st2 = s1_[i - 2]
+                    alt = bd[r1, i - 2] + c[i - 1]
+                    st2 = bs[r1, i - 2]
                 else:
                     alt = c[0]  # template columns 0 and 1 both on this column
                     st2 = j
@@ -320,21 +327,21 @@ def _scan(  # type: ignore[no-untyped-def]
                     start = st2
                 v = best + c[i]
                 if v <= budget:
-                    d0[i] = v
-                    s0[i] = start
+                    bd[r0, i] = v
+                    bs[r0, i] = start
                     top0 = i
                 else:
-                    d0[i] = inf
+                    bd[r0, i] = inf
             for i in range(reach + 1, hw[r0] + 1):
-                d0[i] = inf
+                bd[r0, i] = inf
             hw[r0] = top0
-            cur = d0[m - 1] / m if top0 == m - 1 else inf
+            cur = bd[r0, m - 1] / m if top0 == m - 1 else inf
             if prev1 < inf and prev1 < prev2 and prev1 <= cur:
                 out = _emit(out, k, g, j - 1, prev1_start, prev1)
                 k += 1
             prev2 = prev1
             prev1 = cur
-            prev1_start = s0[m - 1]
+            prev1_start = bs[r0, m - 1]
             r0, r1, r2 = r2, r0, r1  # this column becomes the previous one
             top2 = top1
             top1 = top0
@@ -563,6 +570,41 @@ def rejector_matches(
         if len(per) > 256:  # bounded: templates of old queries go
             per.clear()
         per[key] = (cols.generation, out)
+    return out
+
+
+def rejectors_matches(
+    rejectors: tuple[TemplateQuery, ...], shard: Any, cols: ShardColumns | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The accepted matches of every template of `rejectors` on `shard`, as one set sorted
+    by document index, then start frame (each `rejector_matches`, costs divided by its own
+    τ), kept per shard until its generation changes.
+
+    Why one set: a match is beaten (`beaten`) or contained when *some* rejector match is, so
+    testing the union once gives what testing each rejector gives, OR-ed, without a kernel
+    call per rejector (with 10 rejectors, 2.4 of a learned query's 3.7 ms beside the scan at
+    1M frames).
+    """
+    if len(rejectors) == 1:
+        return rejector_matches(rejectors[0], shard, cols)
+    if not rejectors:
+        none = np.zeros(0, dtype=np.int64)
+        return none, none, none, np.zeros(0)
+    gen = shard.generation()
+    key = "|".join(_template_key(r) for r in rejectors)
+    with _CACHE_LOCK:
+        got = _MATCHES.setdefault(shard, {}).get(key)
+    if got is not None and got[0] == gen:
+        return got[1]
+    parts = [rejector_matches(r, shard, cols) for r in rejectors]
+    k, s, e, c = (np.concatenate(p) for p in zip(*parts, strict=True))
+    by = np.lexsort((s, k))
+    out = (k[by], s[by], e[by], c[by])
+    with _CACHE_LOCK:
+        per = _MATCHES.setdefault(shard, {})
+        if len(per) > 256:
+            per.clear()
+        per[key] = (gen, out)
     return out
 
 

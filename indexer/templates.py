@@ -740,8 +740,8 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
                   c: np.ndarray, cols: Any = None) -> np.ndarray:  # fmt: skip
     """Which matches no rejector beats: none of its matches covers at least half of the match
     with a lower normalised cost (Δ / τ), nor (with ``q.contain`` > 0) contains it whole and
-    lasts ``q.contain`` times as long. A rejector's matches over the whole shard are
-    cached (`template_scan.rejector_matches`).
+    lasts ``q.contain`` times as long. The rejectors' matches over the whole shard are
+    cached, as one set (`template_scan.rejectors_matches`).
 
     Parameters
     ----------
@@ -750,16 +750,16 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
     cols : template_scan.ShardColumns, optional
         The shard's columns, when the caller holds them (no look-up per rejector).
     """
-    from .template_scan import beaten, rejector_matches
+    from .template_scan import beaten, rejectors_matches
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
     out = np.zeros(len(k), dtype=bool)
-    for r in (m for rej in q.rejectors for m in rej.members):
-        rk, rs, re_, rnorm = rejector_matches(r, shard, cols)
-        if len(rk):
-            out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
-            if q.contain > 0:
-                out |= _contained(k, s, e, rk, rs, re_, float(q.contain))
+    rk, rs, re_, rnorm = rejectors_matches(tuple(m for r in q.rejectors for m in r.members),
+                                           shard, cols)  # fmt: skip
+    if len(rk):
+        out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
+        if q.contain > 0:
+            out |= _contained(k, s, e, rk, rs, re_, float(q.contain))
     return ~out
 
 

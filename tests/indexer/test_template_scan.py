@@ -221,6 +221,33 @@ def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> Non
             assert want.any() and not want.all()
 
 
+def test_rejectors_tested_as_one_set_give_each_rejectors_verdict(db: Database) -> None:  # noqa: F811
+    # the union of several rejectors' matches, tested once, says what testing each and
+    # OR-ing says, for the half-overlap rule and the containment rule alike
+    from mocap_retrieval.indexer.templates import _contained
+
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.5)
+    shard = db.shards[0]
+    cols = template_scan.shard_columns(shard, q.rate_hz)
+    k, s, e, c = template_scan.scan(loose, cols)
+    rivals = tuple(replace(q, label=f"rival{t}", tau=t) for t in (0.3, 0.45, 0.6))
+    union = template_scan.rejectors_matches(rivals, shard, cols)
+    each = [template_scan.rejector_matches(r, shard, cols) for r in rivals]
+    assert len(union[0]) == sum(len(p[0]) for p in each) >= 8
+    assert np.all(np.diff(union[0] * (1 << 32) + union[1]) >= 0)  # by document, then start
+    spread = np.linspace(0.0, 1.5, len(c))
+    want = np.zeros(len(k), dtype=bool)
+    held = np.zeros(len(k), dtype=bool)
+    for rk, rs, re_, rn in each:
+        want |= template_scan.beaten(k, s, e, spread, rk, rs, re_, rn)
+        held |= _contained(k, s, e, rk, rs, re_, 1.2)
+    assert want.any() and not want.all()
+    np.testing.assert_array_equal(template_scan.beaten(k, s, e, spread, *union), want)
+    np.testing.assert_array_equal(_contained(k, s, e, *union[:3], 1.2), held)
+    assert template_scan.rejectors_matches(rivals, shard, cols) is union  # kept
+
+
 def test_equal_template_rows_are_costed_once(db: Database, monkeypatch) -> None:  # noqa: F811
     # a template whose poses last (each column twice, as a slow performance's would): the
     # scan costs each run of equal rows once, and finds what the per-clip DTW finds
