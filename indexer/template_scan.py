@@ -47,7 +47,13 @@ third, a cheap one by a fifth, and building them per query (envelope costs per b
 template row) would take about what they save; a table of local costs by distinct
 column (42 % of the columns are distinct, against 66 % not equal to the one before) was
 slower (its rows are scattered in memory); selects instead of branches in the recurrence
-were slower.
+were slower. A filter on where a match may start (per column, from the features' envelopes
+over the windows a group of template rows can reach, documents respected: no start whose
+bound exceeds ``tau x m``, a column with nothing alive and no start skipped) gave the same
+matches with 0.02-0.6 of the starts and cut the kernel's CPU by a third over the 11 learned
+templates at 1M frames, but the bound itself (van Herk/Gil-Werman window minima and maxima,
+feature by feature) cost 6.7 ms a template with two groups of rows, more than it saved;
+over blocks of 8 columns it cost 2-4 ms and kept 0.8-1.0 of the starts.
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
