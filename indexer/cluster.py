@@ -9,7 +9,10 @@ the feature set, which travels with each task as its dict, so a task depends on 
 worker holds and a worker needs this package and the files at the same paths, not the
 database). The results stream back in completion order (``as_completed``) to the calling
 process, which holds the database's writer lock and hands each to the caller's store step
-(`indexer.ingest.Ingest.store`, the one ``mocap index`` uses in every mode).
+(`indexer.ingest.Ingest.store`, the one ``mocap index`` uses in every mode). For a served
+database (``mocap index --server ADDR --cluster ...``) the workers only read (no feature set:
+the service evaluates its own on the poses it receives) and the store step sends each result
+to the service (``IngestPrepared``), which holds the writer lock instead.
 
 A worker killed mid-ingest loses nothing: the scheduler reruns the tasks it held on the other
 workers, and a task whose future fails anyway (``KilledWorker`` after the task's workers died
@@ -66,8 +69,9 @@ def ingest_on_cluster(
     ----------
     cluster : str
         ``tcp://HOST:PORT`` of a running scheduler, or ``local:N``.
-    feature_set : indexer.feature_set.FeatureSet
-        The database's feature set (sent to the workers as its dict).
+    feature_set : indexer.feature_set.FeatureSet or None
+        The database's feature set (sent to the workers as its dict); None: the workers
+        only read (a served database: the service evaluates its own set on the poses).
     files : sequence of Path
         Files not yet in the database.
     options_for : callable
@@ -83,7 +87,8 @@ def ingest_on_cluster(
     from distributed import Client, LocalCluster, as_completed
 
     address, n_local = parse_cluster(cluster)
-    fs_dict, digest = feature_set.to_dict(), feature_set.digest
+    fs_dict = None if feature_set is None else feature_set.to_dict()
+    digest = "read-only" if feature_set is None else feature_set.digest
     ids = identities or {}
     local = None
     if n_local:

@@ -121,7 +121,7 @@ class PreparedDocument:
 
 
 def prepare_file(
-    path: str | Path, feature_set: FeatureSet, *, identity: Identity | None = None,
+    path: str | Path, feature_set: FeatureSet | None, *, identity: Identity | None = None,
     **reader_options: Any,
 ) -> PreparedDocument:  # fmt: skip
     """Read a motion file and evaluate every feature of `feature_set` on it.
@@ -129,7 +129,9 @@ def prepare_file(
     Parameters
     ----------
     path : str or Path
-    feature_set : FeatureSet
+    feature_set : FeatureSet or None
+        None: read only, no feature evaluated (bits of shape ``(n_frames, 0)``), for a
+        document sent to a service, which evaluates its own (``IngestPrepared``).
     identity : Identity, optional
         The file's identity with these options when the caller computed it already (a skip
         check); it is computed here otherwise.
@@ -150,7 +152,8 @@ def prepare_file(
     ident = file_identity(path, reader_options) if identity is None else identity
     found = {} if ident.skeleton is None else {"skeleton": ident.skeleton}  # searched once
     motion = read_motion(path, **(found | reader_options))
-    bits = np.asarray(evaluate_features(motion, feature_set.features), dtype=bool)
+    features = () if feature_set is None else feature_set.features
+    bits = np.asarray(evaluate_features(motion, features), dtype=bool)
     fmt = str(motion.source.get("format", path.suffix.lstrip(".")))
     return PreparedDocument(
         path=str(path),

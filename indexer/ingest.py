@@ -44,7 +44,7 @@ def failure_message(exc: BaseException) -> str:
 
 
 def prepare_task(
-    path: str, fs_dict: dict[str, Any], digest: str, options: dict[str, Any],
+    path: str, fs_dict: dict[str, Any] | None, digest: str, options: dict[str, Any],
     identity: Any = None,
 ) -> Any:  # fmt: skip
     """Worker: read and evaluate one file; a `PreparedDocument`, or a `Failure`.
@@ -54,7 +54,8 @@ def prepare_task(
     path : str
     fs_dict, digest : dict, str
         The feature set as `FeatureSet.to_dict` and its digest (the cache key of this
-        process's evaluated feature set).
+        process's evaluated feature set); `fs_dict` None: read only, evaluate nothing (a
+        document for a service, which evaluates its own set, `document.prepare_file`).
     options : dict
         Reader options of this file.
     identity : indexer.identity.Identity, optional
@@ -63,11 +64,12 @@ def prepare_task(
     from mocap_retrieval.indexer.shard import prepare_file
 
     try:
-        if digest not in _WORKER_FS:
+        if fs_dict is not None and digest not in _WORKER_FS:
             from mocap_retrieval.indexer.feature_set import feature_set_from_dict
 
             _WORKER_FS[digest] = feature_set_from_dict(fs_dict)
-        return prepare_file(path, _WORKER_FS[digest], identity=identity, **options)
+        fs = None if fs_dict is None else _WORKER_FS[digest]
+        return prepare_file(path, fs, identity=identity, **options)
     except Exception as exc:  # reader errors need not pickle: hand back their message
         return Failure(failure_message(exc))
 

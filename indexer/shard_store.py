@@ -11,6 +11,8 @@ Contract
   its skeleton and of its mapping, so it equals the id the query service computed to place
   the file and the id ``mocap index`` gives the same files; a re-sent upload is "skipped"
   with the same document.
+- `ingest_prepared` stores a document the caller read and identified (``IngestPrepared``):
+  its identity as given, its feature bits evaluated here from its positions, never taken.
 - `search` runs a parsed query whose examples are `BitsExample` (or a learned query)
   through `engine.search_shard`.
 - `labels` and `replace_labels` read and replace stored labels (`indexer.labels`).
@@ -33,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from .document import PreparedDocument
 from .engine import QueryResult, example_bits, search_shard, wanting_quantities
 from .errors import BadMotionFileError, DocumentNotFoundError, MocapError, bounded, client_paths
 from .feature_set import FeatureSet
@@ -246,6 +249,44 @@ class ShardStore:
                            options=json.dumps(stored, sort_keys=True))  # fmt: skip
         finally:
             shutil.rmtree(folder, ignore_errors=True)  # the arrays are what is kept
+        doc, added = self.shard.add_prepared(prep)  # holds the shard's lock briefly
+        return _outcome("added" if added else "skipped", shown, self.shard.document(doc))
+
+    def ingest_prepared(self, prep: PreparedDocument) -> IngestOutcome:
+        """Add a document read and identified by the caller (``IngestPrepared``).
+
+        Its identity (id, key, digest, options) is taken as given; its feature bits are not:
+        every feature of this shard's set is evaluated here on its positions, so what is
+        indexed follows from the poses stored, whatever bits the caller had. Idempotent by
+        the content key, as `ingest_bytes`; the commit is `Shard.add_prepared`'s.
+
+        Raises
+        ------
+        MocapError
+            ``MALFORMED_REQUEST`` when the arrays are not a motion (joint names not canonical,
+            a frame rate out of range); ``BAD_MOTION_FILE`` when the shard's features cannot
+            be evaluated on it (a joint they need is absent), as for the same file uploaded.
+        """
+        from mocap_retrieval.plugins import Motion
+
+        from .features import evaluate_features
+
+        shown = display_path(prep.path) or "motion"
+        existing = self.shard.find_key(prep.key)
+        if existing is not None:
+            return _outcome("skipped", shown, self.shard.document(existing))
+        try:
+            motion = Motion(prep.positions, prep.joint_names, prep.fps, hl=prep.hl,
+                            source={"path": shown, "format": prep.format})  # fmt: skip
+        except ValueError as exc:
+            raise MocapError(f"{shown}: the arrays are not a motion: {exc}",
+                             field="header") from None  # fmt: skip
+        try:
+            bits = np.asarray(evaluate_features(motion, self.feature_set.features), dtype=bool)
+        except ValueError as exc:  # FeatureUnavailableError: as the uploaded file would fail
+            raise BadMotionFileError(f"{shown}: {exc}", path=shown) from None
+        prep = replace(prep, path=shown, bits=bits, positions=motion.positions,
+                       joint_names=motion.joint_names)  # fmt: skip
         doc, added = self.shard.add_prepared(prep)  # holds the shard's lock briefly
         return _outcome("added" if added else "skipped", shown, self.shard.document(doc))
 

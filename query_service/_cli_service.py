@@ -43,6 +43,8 @@ import signal
 import sys
 import tempfile
 import threading
+import time
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +53,7 @@ __all__ = [
     "add_annotate_server",
     "add_server_options",
     "cmd_index_server",
+    "cmd_index_server_cluster",
     "cmd_query_server",
     "cmd_serve",
     "register",
@@ -162,21 +165,99 @@ def add_annotate_server(annotate_parser: Any) -> None:
 def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
     """``mocap index --server HOST:PORT PATH...``: stream the files to the query service,
     each with its ``--skeleton`` or ``--mapping`` file's bytes (never a path)."""
-    from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
+    from mocap_retrieval.plugins.cli import CommandError
+
+    from .cli import emit_index
 
     mapping = getattr(args, "mapping", None)
     if mapping is not None and not mapping.is_file():  # its bytes travel, not its path
         raise CommandError(f"--mapping {mapping}: no such file")
     with _client(args) as client:
         payload = client.index(files, skeleton=args.skeleton, mapping=mapping)
-    text = (
-        f"added {payload['added']}, skipped {payload['skipped']}, failed "
-        f"{len(payload['failed'])} ({payload['frames']} frames, {payload['segments']} segments) "
-        f"in {payload['seconds']:.1f} s"
-        + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in payload["failed"])
-    )
-    emit(args, payload, text)
-    return EXIT_PARTIAL if payload["failed"] else 0
+    return emit_index(args, payload)
+
+
+def cmd_index_server_cluster(args: argparse.Namespace, files: list[Path]) -> int:
+    """``mocap index --server HOST:PORT PATH... --cluster ADDRESS``: the workers of a Dask
+    cluster read the files (no features: the service evaluates its own on the poses), and
+    this process sends each document to the service as it arrives (``IngestPrepared``, a
+    token of the admin role); the JSON of ``mocap index``.
+
+    A file whose document the service holds (``GetMotion`` of its id) is skipped before any
+    worker reads it, so a rerun sends only what is missing; a document sent twice (a task
+    rerun after a worker died) is answered skipped. A file the service refuses fails alone;
+    a service that cannot be reached, or a token it refuses, ends the run (rerun it).
+    """
+    from mocap_retrieval.indexer.cluster import ingest_on_cluster
+    from mocap_retrieval.indexer.identity import options_for
+    from mocap_retrieval.indexer.ingest import Ingest
+
+    from .cli import files_to_add, index_progress, reader_options, report_index
+
+    t0 = time.perf_counter()
+    options = reader_options(args)
+    with _client(args) as client:
+        ingest = Ingest(_ServedStore(client))
+        todo, identities = files_to_add(
+            files, options, lambda ident: client.document(ident.doc) is not None, ingest
+        )
+        bar, step = index_progress(args, ingest, len(todo))
+        try:
+            if todo:
+                _may_ingest_prepared(client)  # before a cluster is started for nothing
+                ingest_on_cluster(args.cluster, None, todo, lambda f: options_for(f, options),
+                                  ingest.store, identities=identities, on_done=step)  # fmt: skip
+        finally:
+            bar.close()
+    return report_index(args, ingest, t0)
+
+
+#: Status codes of an ``IngestPrepared`` refusal that concern the one file (it fails, the run
+#: goes on); any other (the service unreachable, the token refused) ends the run.
+_FILE_FAULTS = frozenset({"INVALID_ARGUMENT", "RESOURCE_EXHAUSTED", "FAILED_PRECONDITION"})
+
+
+class _ServedStore:
+    """What `Ingest.store` asks of a database (``add_prepared``, ``document``), done by the
+    service: each document sent with ``Client.ingest_prepared``."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+        self._segments: dict[str, int] = {}
+
+    def add_prepared(self, prep: Any) -> tuple[str, bool]:
+        from mocap_retrieval.indexer.shard import ShardError
+
+        from .client import ServiceCallError
+
+        try:
+            r = self.client.ingest_prepared(prep)
+        except ServiceCallError as exc:
+            if exc.status.name in _FILE_FAULTS:
+                raise ShardError(str(exc)) from None  # that file fails (`Ingest.store`)
+            raise
+        doc = r["document"]
+        self._segments[doc["doc"]] = doc["segments"]
+        return doc["doc"], r["outcome"] == "added"
+
+    def document(self, doc: str) -> Any:
+        return types.SimpleNamespace(segments=self._segments[doc])
+
+
+def _may_ingest_prepared(client: Any) -> None:
+    """Raise the service's refusal when this token may not call ``IngestPrepared``.
+
+    A stream of no message: the token check comes first (``PERMISSION_DENIED`` for a role
+    below admin, ``UNAUTHENTICATED``), then the handler's refusal of a stream without a
+    header, which means the call is allowed.
+    """
+    from .client import ServiceCallError
+
+    try:
+        client._call("IngestPrepared", iter(()))
+    except ServiceCallError as exc:
+        if exc.reason != "MALFORMED_REQUEST":
+            raise
 
 
 def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:

@@ -17,8 +17,10 @@ resolve, and travels to every shard as the client's text; its hits merge the sam
 
 Ingest computes the document id from the uploaded bytes, the skeleton's and the mapping's
 bytes (`identity.content_key`) and sends the file to shard `identity.shard_of(id, n)`, which
-stores it under the same id. Everything addressed to one document goes to ``shard_of``; an
-id that is not 16 hex digits is ``MALFORMED_REQUEST``.
+stores it under the same id. A prepared document (``IngestPrepared``: read by the client,
+its identity the client's claim, admin role) goes to ``shard_of`` its claimed id, whose shard
+evaluates its own features on the poses sent (`rpc._prepared`). Everything addressed to one
+document goes to ``shard_of``; an id that is not 16 hex digits is ``MALFORMED_REQUEST``.
 """
 
 from __future__ import annotations
@@ -278,10 +280,7 @@ class Frontdoor:
 
     # ---------------------------------------------------------------- ingest
     def ingest(self, parts: Iterator[qpb.IngestMotionRequest], remaining: float | None) -> Any:
-        first = next(parts, None)
-        if first is None or first.WhichOneof("part") != "header":
-            raise MocapError("an ingest stream starts with a header", field="header")
-        header = first.header
+        header = rpc.stream_header(parts)
         self.limits.check_ingest(header.size)
         self.limits.check_ingest(len(header.skeleton))
         self.limits.check_ingest(len(header.mapping))
@@ -323,6 +322,24 @@ class Frontdoor:
         if result.document.doc and result.document.doc != doc:
             log.error("shard %s stored %s as %s, not %s: its identity rule differs",
                       self.pool.names[shard], header.path, result.document.doc, doc)  # fmt: skip
+        return qpb.IngestMotionResponse(result=result, shard=self.pool.names[shard])
+
+    def ingest_prepared(
+        self, parts: Iterator[qpb.IngestPreparedRequest], remaining: float | None
+    ) -> Any:
+        """IngestPrepared: the header and body checked (`rpc.check_prepared_header`,
+        `rpc.body_chunks`), then the stream forwarded whole to shard ``shard_of(doc, n)``,
+        which checks it again, evaluates its features on the positions and stores it."""
+        header = rpc.stream_header(parts)
+        rpc.check_prepared_header(header, self.limits)
+        shard = shard_of(header.doc, self.n)
+        # the body is held whole (as an upload is) so that a malformed stream is refused
+        # here, with its reason, before the shard is asked
+        with self.budget.reserve(2 * header.body_bytes, f"ingesting {header.path[:100]}"):
+            body = b"".join(rpc.body_chunks(header, parts, self.limits))
+            stream = rpc.body_messages(spb.IngestPreparedRequest, header, body)
+            timeout = max(60.0, remaining or 0.0)  # bounded by the document, as an upload
+            result = self.pool.ingest(shard, stream, timeout, "IngestPrepared").result
         return qpb.IngestMotionResponse(result=result, shard=self.pool.names[shard])
 
     def ingest_path(self, req: qpb.IngestMotionPathRequest, remaining: float | None) -> Any:

@@ -66,7 +66,9 @@ IN_PROCESS = "in-process"
 _MAX_METADATA = 200  # as `rpc.to_status` bounds a metadata value on the wire
 
 #: The shard calls that write: a replica forwards them to the primary.
-WRITES = frozenset({"IngestFile", "IngestPath", "DeleteDocument", "ReplaceLabels"})
+WRITES = frozenset(
+    {"IngestFile", "IngestPrepared", "IngestPath", "DeleteDocument", "ReplaceLabels"}
+)
 
 
 class _Context:

@@ -189,13 +189,16 @@ class ShardPool:
         except grpc.RpcError as err:
             raise self.translate(index, err) from None
 
-    def ingest(self, index: int, parts: Iterator[Any], timeout: float) -> Any:
-        """One shard's ``IngestFile`` of the request messages `parts` (errors as `call`)."""
+    def ingest(
+        self, index: int, parts: Iterator[Any], timeout: float, method: str = "IngestFile"
+    ) -> Any:
+        """One shard's client-streaming `method` (``IngestFile``, ``IngestPrepared``) of the
+        request messages `parts` (errors as `call`)."""
         shard = self.local[index]
         if shard is not None:
-            return shard.call("IngestFile", parts, timeout)
+            return shard.call(method, parts, timeout)
         try:
-            return self.stubs[index].IngestFile(  # type: ignore[union-attr]
+            return getattr(self.stubs[index], method)(
                 parts, timeout=timeout, metadata=self.metadata
             )
         except grpc.RpcError as err:

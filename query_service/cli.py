@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mocap_retrieval.indexer.identity import options_for
 from mocap_retrieval.plugins import progress
 from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
 
@@ -145,59 +146,34 @@ def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -
 
 def cmd_index(args: argparse.Namespace) -> int:
     """``mocap index``."""
-    from mocap_retrieval.indexer.identity import file_identity, options_for
     from mocap_retrieval.indexer.ingest import Ingest, ingest_files
 
     if getattr(args, "server", None):
-        if getattr(args, "cluster", None):
-            raise CommandError(
-                "--cluster reads into a database this process opens; with --server the "
-                "service reads and stores the files itself (docs/cluster.md)"
-            )
-        from ._cli_service import cmd_index_server
+        from ._cli_service import cmd_index_server, cmd_index_server_cluster
 
-        return cmd_index_server(args, collect_files([args.db, *args.paths]))
+        served = collect_files([args.db, *args.paths])
+        if getattr(args, "cluster", None):
+            return cmd_index_server_cluster(args, served)
+        return cmd_index_server(args, served)
     if not args.paths:
         raise CommandError("give the database folder and at least one file or folder")
     t0 = time.perf_counter()
     files = collect_files(list(args.paths))
     db = open_for_writing(args.db, args.feature_set, getattr(args, "shards", None))
-    options: dict[str, Any] = {}
-    if args.skeleton is not None:
-        options["skeleton"] = str(args.skeleton.resolve())
-    if getattr(args, "mapping", None) is not None:
-        options["mapping"] = str(args.mapping.resolve())
+    options = reader_options(args)
     ingest = Ingest(db)
-    todo: list[Path] = []
-    identities: dict[Path, Any] = {}
-    for f in files:
-        try:
-            ident = file_identity(f, options_for(f, options))
-        except OSError as exc:
-            ingest.failed.append({"path": str(f), "error": str(exc)})
-            continue
-        if db.shard_for(ident.doc).find_key(ident.key) is not None:
-            ingest.skipped += 1
-        else:
-            todo.append(f)
-            identities[f] = ident
+    todo, identities = files_to_add(
+        files, options, lambda ident: db.shard_for(ident.doc).find_key(ident.key) is not None,
+        ingest,
+    )  # fmt: skip
     jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
     if jobs < 1:
         db.close()
         raise CommandError(f"--jobs must be at least 1, got {jobs}")
-
-    counted = 0
-
-    def step(f: Path) -> None:
-        """Progress: one file done, with the frames added since the last step (frames/s)."""
-        nonlocal counted
-        new, counted = ingest.frames - counted, ingest.frames
-        bar.step(frames=new, label=f.name)
-
     # a large import is a bulk build (`Database.bulk`): its segments spill to disk and the
     # snapshot is streamed from them, so the memory of the run does not grow with the archive
     bulk = sum(_size(f) for f in todo) >= BULK_BYTES
-    bar = progress(len(todo), desc="index", unit="file", json=args.json)
+    bar, step = index_progress(args, ingest, len(todo))
     try:
         with db.bulk() if bulk else contextlib.nullcontext(), db.group_commit():
             if getattr(args, "cluster", None):
@@ -214,19 +190,84 @@ def cmd_index(args: argparse.Namespace) -> int:
     finally:
         bar.close()
         db.close()
-    added, skipped, frames, segments = ingest.added, ingest.skipped, ingest.frames, ingest.segments
-    failed = sorted(ingest.failed, key=lambda d: d["path"])
-    payload = {
-        "added": added,
-        "skipped": skipped,
-        "failed": failed,
-        "frames": frames,
-        "segments": segments,
-        "seconds": time.perf_counter() - t0,
+    return report_index(args, ingest, t0)
+
+
+def reader_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--skeleton`` and ``--mapping`` as reader options (resolved paths)."""
+    options: dict[str, Any] = {}
+    if args.skeleton is not None:
+        options["skeleton"] = str(args.skeleton.resolve())
+    if getattr(args, "mapping", None) is not None:
+        options["mapping"] = str(args.mapping.resolve())
+    return options
+
+
+def files_to_add(
+    files: list[Path], options: dict[str, Any], present: Any, ingest: Any
+) -> tuple[list[Path], dict[Path, Any]]:
+    """The files not yet stored, and their identities (hashed once, here).
+
+    `present(identity)` tells whether a file's document is stored; such a file is counted
+    skipped in `ingest`, one that cannot be read failed.
+    """
+    from mocap_retrieval.indexer.identity import file_identity
+
+    todo: list[Path] = []
+    identities: dict[Path, Any] = {}
+    for f in files:
+        try:
+            ident = file_identity(f, options_for(f, options))
+        except OSError as exc:
+            ingest.failed.append({"path": str(f), "error": str(exc)})
+            continue
+        if present(ident):
+            ingest.skipped += 1
+        else:
+            todo.append(f)
+            identities[f] = ident
+    return todo, identities
+
+
+def index_progress(args: argparse.Namespace, ingest: Any, n: int) -> tuple[Any, Any]:
+    """The progress bar of ``mocap index`` and its step (one file done, with the frames
+    added since the last step, for frames/s)."""
+    bar = progress(n, desc="index", unit="file", json=args.json)
+    counted = 0
+
+    def step(f: Path) -> None:
+        nonlocal counted
+        new, counted = ingest.frames - counted, ingest.frames
+        bar.step(frames=new, label=f.name)
+
+    return bar, step
+
+
+def report_index(args: argparse.Namespace, ingest: Any, t0: float) -> int:
+    """Print what ``mocap index`` did (`index_payload`'s JSON, or text); its exit status."""
+    return emit_index(args, index_payload(ingest, time.perf_counter() - t0))
+
+
+def index_payload(ingest: Any, seconds: float) -> dict[str, Any]:
+    """The JSON of ``mocap index`` from an `Ingest`'s counts."""
+    return {
+        "added": ingest.added,
+        "skipped": ingest.skipped,
+        "failed": sorted(ingest.failed, key=lambda d: d["path"]),
+        "frames": ingest.frames,
+        "segments": ingest.segments,
+        "seconds": seconds,
     }
+
+
+def emit_index(args: argparse.Namespace, payload: dict[str, Any]) -> int:
+    """Print ``mocap index``'s JSON (or its text, embedded or through the service); its exit
+    status: `EXIT_PARTIAL` when a file failed."""
+    failed = payload["failed"]
     text = (
-        f"added {added}, skipped {skipped}, failed {len(failed)} "
-        f"({frames} frames, {segments} segments) in {payload['seconds']:.1f} s"
+        f"added {payload['added']}, skipped {payload['skipped']}, failed {len(failed)} "
+        f"({payload['frames']} frames, {payload['segments']} segments) in "
+        f"{payload['seconds']:.1f} s"
         + "".join(f"\n  failed: {d['path']}: {d['error']}" for d in failed)
     )
     emit(args, payload, text)

@@ -12,8 +12,10 @@ Only the example's frames plus a margin of `POSE_MARGIN_S` on each side travel, 
 every velocity window, so the features match those computed on the whole file. A learned
 query (a mapping or JSON text with a top-level ``"template"`` key, or a `TemplateQuery`)
 travels as its JSON text in ``learned_query``; the service runs it as `Database.query` does.
-`Client.documents` lists every document with its stored labels; `Client.replace_labels`
-stores labels as `Database.replace_labels` does (a token of the write role).
+`Client.ingest_prepared` sends a document read here (or on a Dask worker) as its arrays
+and identity (``IngestPrepared``, a token of the admin role). `Client.documents` lists every
+document with its stored labels; `Client.replace_labels` stores labels as
+`Database.replace_labels` does (a token of the write role).
 
 >>> # Client("127.0.0.1:50051").query({"example": {...}, "query": {...}, "rank": True})
 """
@@ -209,14 +211,31 @@ class Client:
                 yield qpb.IngestMotionRequest(chunk=data[k : k + _CHUNK])
 
         resp = self._call("IngestMotion", parts(), max(self.timeout_s, 120.0))
-        r = resp.result
-        return {
-            "outcome": r.outcome,
-            "path": r.path or str(path),
-            "document": rpc.document_from_proto(r.document) if r.document.doc else None,
-            "error": r.error,
-            "shard": resp.shard,
-        }
+        return _ingest_result(resp, str(path))
+
+    def ingest_prepared(self, prep: Any, *, compression: str = "zstd") -> dict[str, Any]:
+        """Send one document this process (or a Dask worker) read: a `PreparedDocument`;
+        the same dict as `ingest_file`.
+
+        Its identity (``doc``, ``key``, ``sha256``) is sent as the client computed it, and
+        trusted by the service as such, so the call needs a token of the ``admin`` role. Its
+        feature bits are not sent: the service evaluates its own feature set on the
+        positions. A document already present is answered ``skipped``.
+        """
+        parts = rpc.prepared_messages(prep, qpb.IngestPreparedRequest, cpb.PreparedHeader,
+                                      compression=compression)  # fmt: skip
+        resp = self._call("IngestPrepared", parts, max(self.timeout_s, 120.0))
+        return _ingest_result(resp, prep.path)
+
+    def document(self, doc: str) -> dict[str, Any] | None:
+        """One document's entry (`rpc.document_from_proto`), or None when there is none."""
+        try:
+            resp = self._call("GetMotion", qpb.GetMotionRequest(doc=str(doc)))
+        except ServiceCallError as exc:
+            if exc.reason == "DOCUMENT_NOT_FOUND":
+                return None
+            raise
+        return rpc.document_from_proto(resp.document)
 
     def index(
         self,
@@ -312,6 +331,18 @@ class Client:
             return np.zeros((0, 0, 3), np.float32), 0.0, (), None
         positions = np.concatenate([rpc.poses_from_proto(p) for p in parts])
         return positions, parts[0].fps, tuple(parts[0].joint_names), rpc.skeleton_from_proto(parts)
+
+
+def _ingest_result(resp: Any, path: str) -> dict[str, Any]:
+    """An ``IngestMotionResponse`` as ``{"outcome", "path", "document", "error", "shard"}``."""
+    r = resp.result
+    return {
+        "outcome": r.outcome,
+        "path": r.path or path,
+        "document": rpc.document_from_proto(r.document) if r.document.doc else None,
+        "error": r.error,
+        "shard": resp.shard,
+    }
 
 
 def _plain(value: Any) -> Any:

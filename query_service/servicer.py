@@ -50,6 +50,10 @@ class MotionSearchServicer(query_pb2_grpc.MotionSearchServicer):
         return self.fd.ingest(request_iterator, self._remaining(context))
 
     @handle_errors
+    def IngestPrepared(self, request_iterator: Any, context: grpc.ServicerContext) -> Any:
+        return self.fd.ingest_prepared(request_iterator, self._remaining(context))
+
+    @handle_errors
     def IngestMotionPath(self, request: Any, context: grpc.ServicerContext) -> Any:
         return self.fd.ingest_path(request, self._remaining(context))
 

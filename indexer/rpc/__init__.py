@@ -11,6 +11,9 @@ protobuf; the query service imports only the names exported here:
   `Transport` (keepalive, idle/age, stream bounds) and `budget` (a call's time);
 - measuring: `profiled` (opt-in cProfile of a handler, ``MOCAP_PROFILE=DIR``);
 - channels and servers: `client_channel`, `call_metadata`, `build_server`, `ServerParts`;
+- ``IngestPrepared`` (a document read by the client): `stream_header`,
+  `check_prepared_header`, `body_chunks`, `decode_prepared` (its checks, one set for the
+  front door and the shard) and `prepared_messages` (the client's stream);
 - conversions (no rules): `spec_from_proto`, `spec_to_proto`, `query_spec_to_proto`,
   `result_from_proto`, `result_to_proto`, `document_to_proto`, `document_from_proto`, and
   the array/example/matrix converters;
@@ -22,9 +25,10 @@ protobuf; the query service imports only the names exported here:
 from __future__ import annotations
 
 # The two modules' public names are this package's: listed once, in their own __all__.
-from . import _transport, convert
+from . import _prepared, _transport, convert
 from ._guard import Transport, budget
 from ._parent import follow_parent, wait_for_stop
+from ._prepared import *  # noqa: F403
 from ._profile import profiled
 from ._transport import *  # noqa: F403
 from .convert import *  # noqa: F403
@@ -42,5 +46,6 @@ __all__ = [
     "profiled",
     "wait_for_stop",
 ]
+__all__ += _prepared.__all__
 __all__ += _transport.__all__
 __all__ += convert.__all__

@@ -95,6 +95,9 @@ METHOD_PERMISSIONS: Mapping[str, str] = {
     "IngestMotionPath": "write",
     "IngestPath": "write",
     "ReplaceLabels": "write",
+    # the document's identity (id, content key, digest) is the caller's claim, trusted as
+    # such: a caller could store poses under another file's id, so not the write role
+    "IngestPrepared": "admin",
 }
 
 _OPEN_SERVICES = ("/grpc.health.v1.Health/", "/grpc.reflection.")

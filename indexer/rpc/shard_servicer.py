@@ -23,6 +23,7 @@ from ..spec import check_range, parse_doc_id, parse_spec
 from ..template_query import parse_learned
 from . import convert as conv
 from ._guard import Transport
+from ._prepared import body_chunks, check_prepared_header, decode_prepared, stream_header
 from ._profile import profiled
 from ._transport import (
     Limits,
@@ -63,10 +64,7 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
 
     @handle_errors
     def IngestFile(self, request_iterator: Any, context: grpc.ServicerContext) -> Any:
-        first = next(request_iterator, None)
-        if first is None or first.WhichOneof("part") != "header":
-            raise MocapError("an ingest stream starts with a header", field="header")
-        h = first.header
+        h = stream_header(request_iterator)
         self.limits.check_ingest(h.size)
         self.limits.check_ingest(len(h.mapping))
         extra = 2 * (len(h.skeleton) + len(h.mapping))
@@ -88,6 +86,18 @@ class ShardServicer(shard_pb2_grpc.ShardServicer):
                 isolation=self.limits.isolation(remaining),
                 cancelled=lambda: not context.is_active(),
             )
+        return spb.IngestFileResponse(result=_result(result))
+
+    @handle_errors
+    def IngestPrepared(self, request_iterator: Any, context: grpc.ServicerContext) -> Any:
+        """A document read elsewhere (`rpc._prepared`): checked, decoded, its features
+        evaluated here and stored (`ShardStore.ingest_prepared`)."""
+        h = stream_header(request_iterator)
+        raw = check_prepared_header(h, self.limits)
+        # the body, its arrays, the motion's copy and its positions in humerus lengths
+        with self.budget.reserve(h.body_bytes + 3 * raw, f"ingesting {h.path[:100]}"):
+            body = b"".join(body_chunks(h, request_iterator, self.limits))
+            result = self.store.ingest_prepared(decode_prepared(h, body, raw))
         return spb.IngestFileResponse(result=_result(result))
 
     @handle_errors

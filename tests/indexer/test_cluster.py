@@ -99,9 +99,12 @@ def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
     assert ingest.frames == 7845  # the four takes' frames, as a plain `mocap index` counts them
 
 
-def test_cluster_with_server_is_refused(tmp_path: Path) -> None:
+def test_cluster_with_an_unreachable_server_fails_before_any_cluster_starts() -> None:
+    """``--cluster`` with ``--server`` sends to the service (tests/service/
+    test_ingest_prepared.py); a service that cannot be reached ends the run at its first
+    call (the skip check), with the reason, before a cluster is started for nothing."""
     out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
                           str(SAMPLE), "--server", "127.0.0.1:1", "--cluster", "local:1"],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert out.returncode != 0
-    assert "--cluster" in out.stderr and "--server" in out.stderr
+    assert out.returncode == 1
+    assert "UNAVAILABLE" in out.stderr and "Traceback" not in out.stderr

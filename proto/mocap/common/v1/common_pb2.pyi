@@ -889,6 +889,96 @@ class FileHeader(_message.Message):
 Global___FileHeader: _TypeAlias = FileHeader  # noqa: Y015
 
 @_typing.final
+class PreparedHeader(_message.Message):
+    """The first message of an IngestPrepared stream: a motion file a client read itself (a Dask
+    worker of `mocap index --server ADDR --cluster ...`), described by its identity and the
+    shapes of its arrays; the arrays follow as chunks of one body (see `compression`).
+    The body is, little-endian float32 in C order, one after another: positions (n_frames,
+    len(joint_names), 3), metres, NaN where a joint is not measured; then, when bone_names is
+    not empty, bone offsets (n_bones, 3), local rotations (n_frames, n_bones, 4) unit
+    quaternions (x, y, z, w), and root translations (n_frames, 3). No feature bits travel:
+    the service evaluates its own feature set on the positions.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    PATH_FIELD_NUMBER: _builtins.int
+    DOC_FIELD_NUMBER: _builtins.int
+    KEY_FIELD_NUMBER: _builtins.int
+    CONTENT_SHA256_FIELD_NUMBER: _builtins.int
+    FORMAT_FIELD_NUMBER: _builtins.int
+    FPS_FIELD_NUMBER: _builtins.int
+    HL_FIELD_NUMBER: _builtins.int
+    JOINT_NAMES_FIELD_NUMBER: _builtins.int
+    OPTIONS_FIELD_NUMBER: _builtins.int
+    N_FRAMES_FIELD_NUMBER: _builtins.int
+    BONE_NAMES_FIELD_NUMBER: _builtins.int
+    BONE_PARENTS_FIELD_NUMBER: _builtins.int
+    COMPRESSION_FIELD_NUMBER: _builtins.int
+    BODY_BYTES_FIELD_NUMBER: _builtins.int
+    path: _builtins.str
+    """The name the document is recorded under (the client's path, shown in hits)."""
+    doc: _builtins.str
+    """The document id: the first 16 hex digits of `key` (else MALFORMED_REQUEST)."""
+    key: _builtins.str
+    """The content key, 64 lowercase hex digits (mocap_retrieval.indexer.identity): the
+    client's claim, trusted as such (the call needs the admin role).
+    """
+    content_sha256: _builtins.str
+    """Hex sha256 of the motion file's bytes, 64 lowercase hex digits."""
+    format: _builtins.str
+    """The format plugin that read it ("asfamc", "bvh", "c3d", ...)."""
+    fps: _builtins.float
+    """Frames per second."""
+    hl: _builtins.float
+    """The actor's humerus length in metres; NaN when the motion has none."""
+    options: _builtins.str
+    """The reader options as stored: a JSON object ("{}" when none)."""
+    n_frames: _builtins.int
+    """Frames of the motion (the positions' first axis), at least 1."""
+    compression: _builtins.str
+    """"" (the body as is) or "zstd" (the body is one zstandard frame of it)."""
+    body_bytes: _builtins.int
+    """Bytes of the body as sent (after compression): the chunks must add up to exactly this."""
+    @_builtins.property
+    def joint_names(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The joints of the positions' second axis: canonical names, in canonical order."""
+
+    @_builtins.property
+    def bone_names(self) -> _containers.RepeatedScalarFieldContainer[_builtins.str]:
+        """The source skeleton in joint convention (docs/export.md), for export; empty: none."""
+
+    @_builtins.property
+    def bone_parents(self) -> _containers.RepeatedScalarFieldContainer[_builtins.int]:
+        """Parent index of each bone, -1 for a root."""
+
+    def __init__(
+        self,
+        *,
+        path: _builtins.str = ...,
+        doc: _builtins.str = ...,
+        key: _builtins.str = ...,
+        content_sha256: _builtins.str = ...,
+        format: _builtins.str = ...,
+        fps: _builtins.float = ...,
+        hl: _builtins.float = ...,
+        joint_names: _abc.Iterable[_builtins.str] | None = ...,
+        options: _builtins.str = ...,
+        n_frames: _builtins.int = ...,
+        bone_names: _abc.Iterable[_builtins.str] | None = ...,
+        bone_parents: _abc.Iterable[_builtins.int] | None = ...,
+        compression: _builtins.str = ...,
+        body_bytes: _builtins.int = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["body_bytes", b"body_bytes", "bone_names", b"bone_names", "bone_parents", b"bone_parents", "compression", b"compression", "content_sha256", b"content_sha256", "doc", b"doc", "format", b"format", "fps", b"fps", "hl", b"hl", "joint_names", b"joint_names", "key", b"key", "n_frames", b"n_frames", "options", b"options", "path", b"path"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___PreparedHeader: _TypeAlias = PreparedHeader  # noqa: Y015
+
+@_typing.final
 class IngestResult(_message.Message):
     """What an ingest did, per file, in the shape of `mocap index --json`."""
 

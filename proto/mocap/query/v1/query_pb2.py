@@ -25,15 +25,15 @@ _sym_db = _symbol_database.Default()
 from mocap.common.v1 import common_pb2 as mocap_dot_common_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1amocap/query/v1/query.proto\x12\x0emocap.query.v1\x1a\x1cmocap/common/v1/common.proto\"\x84\x03\n\x14SearchMotionsRequest\x12)\n\x05query\x18\x01 \x01(\x0b\x32\x1a.mocap.common.v1.QueryNode\x12)\n\x07\x65xample\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Example\x12\x0c\n\x04rank\x18\x03 \x01(\x08\x12\r\n\x05limit\x18\x04 \x01(\x05\x12@\n\x14missing_shard_policy\x18\x05 \x01(\x0e\x32\".mocap.query.v1.MissingShardPolicy\x12\x17\n\x0fshard_timeout_s\x18\x06 \x01(\x01\x12\x15\n\x08\x63ollapse\x18\x07 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\x08max_cost\x18\x08 \x01(\x01H\x01\x88\x01\x01\x12,\n\x06labels\x18\t \x01(\x0b\x32\x1c.mocap.common.v1.LabelFilter\x12\x15\n\rlearned_query\x18\n \x01(\t\x12\x11\n\trank_cost\x18\x0b \x01(\tB\x0b\n\t_collapseB\x0b\n\t_max_cost\"\xc8\x01\n\x15SearchMotionsResponse\x12\"\n\x04hits\x18\x01 \x03(\x0b\x32\x14.mocap.common.v1.Hit\x12)\n\x07timings\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Timings\x12\x16\n\x0emissing_shards\x18\x03 \x03(\t\x12\x12\n\ntotal_hits\x18\x04 \x01(\x05\x12\x34\n\x0equery_matrices\x18\x05 \x03(\x0b\x32\x1c.mocap.common.v1.QueryMatrix\"\x1f\n\x10GetMotionRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\"@\n\x11GetMotionResponse\x12+\n\x08\x64ocument\x18\x01 \x01(\x0b\x32\x19.mocap.common.v1.Document\";\n\x12ListMotionsRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"t\n\x13ListMotionsResponse\x12,\n\tdocuments\x18\x01 \x03(\x0b\x32\x19.mocap.common.v1.Document\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\x12\x16\n\x0emissing_shards\x18\x03 \x03(\t\"]\n\x13IngestMotionRequest\x12-\n\x06header\x18\x01 \x01(\x0b\x32\x1b.mocap.common.v1.FileHeaderH\x00\x12\x0f\n\x05\x63hunk\x18\x02 \x01(\x0cH\x00\x42\x06\n\x04part\"T\n\x14IngestMotionResponse\x12-\n\x06result\x18\x01 \x01(\x0b\x32\x1d.mocap.common.v1.IngestResult\x12\r\n\x05shard\x18\x02 \x01(\t\"J\n\x17IngestMotionPathRequest\x12\x0c\n\x04path\x18\x01 \x01(\t\x12\x10\n\x08skeleton\x18\x02 \x01(\t\x12\x0f\n\x07mapping\x18\x03 \x01(\t\"J\n\x18IngestMotionPathResponse\x12.\n\x07results\x18\x01 \x03(\x0b\x32\x1d.mocap.common.v1.IngestResult\"\"\n\x13\x44\x65leteMotionRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\"\'\n\x14\x44\x65leteMotionResponse\x12\x0f\n\x07\x64\x65leted\x18\x01 \x01(\x08\"_\n\x12StreamPosesRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\x13\n\x0bstart_frame\x18\x02 \x01(\x05\x12\x11\n\tend_frame\x18\x03 \x01(\x05\x12\x14\n\x0c\x63hunk_frames\x18\x04 \x01(\x05\"<\n\x13StreamPosesResponse\x12%\n\x05poses\x18\x01 \x01(\x0b\x32\x16.mocap.common.v1.Poses\"\x11\n\x0fGetStatsRequest\"{\n\x0bShardStatus\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07\x61\x64\x64ress\x18\x02 \x01(\t\x12\x0f\n\x07serving\x18\x03 \x01(\x08\x12-\n\x05stats\x18\x04 \x01(\x0b\x32\x1e.mocap.common.v1.DatabaseStats\x12\r\n\x05\x65rror\x18\x05 \x01(\t\"~\n\x10GetStatsResponse\x12-\n\x05total\x18\x01 \x01(\x0b\x32\x1e.mocap.common.v1.DatabaseStats\x12+\n\x06shards\x18\x02 \x03(\x0b\x32\x1b.mocap.query.v1.ShardStatus\x12\x0e\n\x06worker\x18\x03 \x01(\t\"Z\n\x14ReplaceLabelsRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\r\n\x05query\x18\x02 \x01(\t\x12&\n\x06labels\x18\x03 \x03(\x0b\x32\x16.mocap.common.v1.Label\"\'\n\x15ReplaceLabelsResponse\x12\x0e\n\x06stored\x18\x01 \x01(\x05*o\n\x12MissingShardPolicy\x12$\n MISSING_SHARD_POLICY_UNSPECIFIED\x10\x00\x12\x1a\n\x16MISSING_SHARDS_PARTIAL\x10\x01\x12\x17\n\x13MISSING_SHARDS_FAIL\x10\x02\x32\xbc\x06\n\x0cMotionSearch\x12\\\n\rSearchMotions\x12$.mocap.query.v1.SearchMotionsRequest\x1a%.mocap.query.v1.SearchMotionsResponse\x12P\n\tGetMotion\x12 .mocap.query.v1.GetMotionRequest\x1a!.mocap.query.v1.GetMotionResponse\x12V\n\x0bListMotions\x12\".mocap.query.v1.ListMotionsRequest\x1a#.mocap.query.v1.ListMotionsResponse\x12[\n\x0cIngestMotion\x12#.mocap.query.v1.IngestMotionRequest\x1a$.mocap.query.v1.IngestMotionResponse(\x01\x12\x65\n\x10IngestMotionPath\x12\'.mocap.query.v1.IngestMotionPathRequest\x1a(.mocap.query.v1.IngestMotionPathResponse\x12Y\n\x0c\x44\x65leteMotion\x12#.mocap.query.v1.DeleteMotionRequest\x1a$.mocap.query.v1.DeleteMotionResponse\x12X\n\x0bStreamPoses\x12\".mocap.query.v1.StreamPosesRequest\x1a#.mocap.query.v1.StreamPosesResponse0\x01\x12M\n\x08GetStats\x12\x1f.mocap.query.v1.GetStatsRequest\x1a .mocap.query.v1.GetStatsResponse\x12\\\n\rReplaceLabels\x12$.mocap.query.v1.ReplaceLabelsRequest\x1a%.mocap.query.v1.ReplaceLabelsResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1amocap/query/v1/query.proto\x12\x0emocap.query.v1\x1a\x1cmocap/common/v1/common.proto\"\x84\x03\n\x14SearchMotionsRequest\x12)\n\x05query\x18\x01 \x01(\x0b\x32\x1a.mocap.common.v1.QueryNode\x12)\n\x07\x65xample\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Example\x12\x0c\n\x04rank\x18\x03 \x01(\x08\x12\r\n\x05limit\x18\x04 \x01(\x05\x12@\n\x14missing_shard_policy\x18\x05 \x01(\x0e\x32\".mocap.query.v1.MissingShardPolicy\x12\x17\n\x0fshard_timeout_s\x18\x06 \x01(\x01\x12\x15\n\x08\x63ollapse\x18\x07 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\x08max_cost\x18\x08 \x01(\x01H\x01\x88\x01\x01\x12,\n\x06labels\x18\t \x01(\x0b\x32\x1c.mocap.common.v1.LabelFilter\x12\x15\n\rlearned_query\x18\n \x01(\t\x12\x11\n\trank_cost\x18\x0b \x01(\tB\x0b\n\t_collapseB\x0b\n\t_max_cost\"\xc8\x01\n\x15SearchMotionsResponse\x12\"\n\x04hits\x18\x01 \x03(\x0b\x32\x14.mocap.common.v1.Hit\x12)\n\x07timings\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Timings\x12\x16\n\x0emissing_shards\x18\x03 \x03(\t\x12\x12\n\ntotal_hits\x18\x04 \x01(\x05\x12\x34\n\x0equery_matrices\x18\x05 \x03(\x0b\x32\x1c.mocap.common.v1.QueryMatrix\"\x1f\n\x10GetMotionRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\"@\n\x11GetMotionResponse\x12+\n\x08\x64ocument\x18\x01 \x01(\x0b\x32\x19.mocap.common.v1.Document\";\n\x12ListMotionsRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"t\n\x13ListMotionsResponse\x12,\n\tdocuments\x18\x01 \x03(\x0b\x32\x19.mocap.common.v1.Document\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\x12\x16\n\x0emissing_shards\x18\x03 \x03(\t\"]\n\x13IngestMotionRequest\x12-\n\x06header\x18\x01 \x01(\x0b\x32\x1b.mocap.common.v1.FileHeaderH\x00\x12\x0f\n\x05\x63hunk\x18\x02 \x01(\x0cH\x00\x42\x06\n\x04part\"T\n\x14IngestMotionResponse\x12-\n\x06result\x18\x01 \x01(\x0b\x32\x1d.mocap.common.v1.IngestResult\x12\r\n\x05shard\x18\x02 \x01(\t\"c\n\x15IngestPreparedRequest\x12\x31\n\x06header\x18\x01 \x01(\x0b\x32\x1f.mocap.common.v1.PreparedHeaderH\x00\x12\x0f\n\x05\x63hunk\x18\x02 \x01(\x0cH\x00\x42\x06\n\x04part\"J\n\x17IngestMotionPathRequest\x12\x0c\n\x04path\x18\x01 \x01(\t\x12\x10\n\x08skeleton\x18\x02 \x01(\t\x12\x0f\n\x07mapping\x18\x03 \x01(\t\"J\n\x18IngestMotionPathResponse\x12.\n\x07results\x18\x01 \x03(\x0b\x32\x1d.mocap.common.v1.IngestResult\"\"\n\x13\x44\x65leteMotionRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\"\'\n\x14\x44\x65leteMotionResponse\x12\x0f\n\x07\x64\x65leted\x18\x01 \x01(\x08\"_\n\x12StreamPosesRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\x13\n\x0bstart_frame\x18\x02 \x01(\x05\x12\x11\n\tend_frame\x18\x03 \x01(\x05\x12\x14\n\x0c\x63hunk_frames\x18\x04 \x01(\x05\"<\n\x13StreamPosesResponse\x12%\n\x05poses\x18\x01 \x01(\x0b\x32\x16.mocap.common.v1.Poses\"\x11\n\x0fGetStatsRequest\"{\n\x0bShardStatus\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07\x61\x64\x64ress\x18\x02 \x01(\t\x12\x0f\n\x07serving\x18\x03 \x01(\x08\x12-\n\x05stats\x18\x04 \x01(\x0b\x32\x1e.mocap.common.v1.DatabaseStats\x12\r\n\x05\x65rror\x18\x05 \x01(\t\"~\n\x10GetStatsResponse\x12-\n\x05total\x18\x01 \x01(\x0b\x32\x1e.mocap.common.v1.DatabaseStats\x12+\n\x06shards\x18\x02 \x03(\x0b\x32\x1b.mocap.query.v1.ShardStatus\x12\x0e\n\x06worker\x18\x03 \x01(\t\"Z\n\x14ReplaceLabelsRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\r\n\x05query\x18\x02 \x01(\t\x12&\n\x06labels\x18\x03 \x03(\x0b\x32\x16.mocap.common.v1.Label\"\'\n\x15ReplaceLabelsResponse\x12\x0e\n\x06stored\x18\x01 \x01(\x05*o\n\x12MissingShardPolicy\x12$\n MISSING_SHARD_POLICY_UNSPECIFIED\x10\x00\x12\x1a\n\x16MISSING_SHARDS_PARTIAL\x10\x01\x12\x17\n\x13MISSING_SHARDS_FAIL\x10\x02\x32\x9d\x07\n\x0cMotionSearch\x12\\\n\rSearchMotions\x12$.mocap.query.v1.SearchMotionsRequest\x1a%.mocap.query.v1.SearchMotionsResponse\x12P\n\tGetMotion\x12 .mocap.query.v1.GetMotionRequest\x1a!.mocap.query.v1.GetMotionResponse\x12V\n\x0bListMotions\x12\".mocap.query.v1.ListMotionsRequest\x1a#.mocap.query.v1.ListMotionsResponse\x12[\n\x0cIngestMotion\x12#.mocap.query.v1.IngestMotionRequest\x1a$.mocap.query.v1.IngestMotionResponse(\x01\x12_\n\x0eIngestPrepared\x12%.mocap.query.v1.IngestPreparedRequest\x1a$.mocap.query.v1.IngestMotionResponse(\x01\x12\x65\n\x10IngestMotionPath\x12\'.mocap.query.v1.IngestMotionPathRequest\x1a(.mocap.query.v1.IngestMotionPathResponse\x12Y\n\x0c\x44\x65leteMotion\x12#.mocap.query.v1.DeleteMotionRequest\x1a$.mocap.query.v1.DeleteMotionResponse\x12X\n\x0bStreamPoses\x12\".mocap.query.v1.StreamPosesRequest\x1a#.mocap.query.v1.StreamPosesResponse0\x01\x12M\n\x08GetStats\x12\x1f.mocap.query.v1.GetStatsRequest\x1a .mocap.query.v1.GetStatsResponse\x12\\\n\rReplaceLabels\x12$.mocap.query.v1.ReplaceLabelsRequest\x1a%.mocap.query.v1.ReplaceLabelsResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'mocap.query.v1.query_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_MISSINGSHARDPOLICY']._serialized_start=1922
-  _globals['_MISSINGSHARDPOLICY']._serialized_end=2033
+  _globals['_MISSINGSHARDPOLICY']._serialized_start=2023
+  _globals['_MISSINGSHARDPOLICY']._serialized_end=2134
   _globals['_SEARCHMOTIONSREQUEST']._serialized_start=77
   _globals['_SEARCHMOTIONSREQUEST']._serialized_end=465
   _globals['_SEARCHMOTIONSRESPONSE']._serialized_start=468
@@ -50,28 +50,30 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_INGESTMOTIONREQUEST']._serialized_end=1041
   _globals['_INGESTMOTIONRESPONSE']._serialized_start=1043
   _globals['_INGESTMOTIONRESPONSE']._serialized_end=1127
-  _globals['_INGESTMOTIONPATHREQUEST']._serialized_start=1129
-  _globals['_INGESTMOTIONPATHREQUEST']._serialized_end=1203
-  _globals['_INGESTMOTIONPATHRESPONSE']._serialized_start=1205
-  _globals['_INGESTMOTIONPATHRESPONSE']._serialized_end=1279
-  _globals['_DELETEMOTIONREQUEST']._serialized_start=1281
-  _globals['_DELETEMOTIONREQUEST']._serialized_end=1315
-  _globals['_DELETEMOTIONRESPONSE']._serialized_start=1317
-  _globals['_DELETEMOTIONRESPONSE']._serialized_end=1356
-  _globals['_STREAMPOSESREQUEST']._serialized_start=1358
-  _globals['_STREAMPOSESREQUEST']._serialized_end=1453
-  _globals['_STREAMPOSESRESPONSE']._serialized_start=1455
-  _globals['_STREAMPOSESRESPONSE']._serialized_end=1515
-  _globals['_GETSTATSREQUEST']._serialized_start=1517
-  _globals['_GETSTATSREQUEST']._serialized_end=1534
-  _globals['_SHARDSTATUS']._serialized_start=1536
-  _globals['_SHARDSTATUS']._serialized_end=1659
-  _globals['_GETSTATSRESPONSE']._serialized_start=1661
-  _globals['_GETSTATSRESPONSE']._serialized_end=1787
-  _globals['_REPLACELABELSREQUEST']._serialized_start=1789
-  _globals['_REPLACELABELSREQUEST']._serialized_end=1879
-  _globals['_REPLACELABELSRESPONSE']._serialized_start=1881
-  _globals['_REPLACELABELSRESPONSE']._serialized_end=1920
-  _globals['_MOTIONSEARCH']._serialized_start=2036
-  _globals['_MOTIONSEARCH']._serialized_end=2864
+  _globals['_INGESTPREPAREDREQUEST']._serialized_start=1129
+  _globals['_INGESTPREPAREDREQUEST']._serialized_end=1228
+  _globals['_INGESTMOTIONPATHREQUEST']._serialized_start=1230
+  _globals['_INGESTMOTIONPATHREQUEST']._serialized_end=1304
+  _globals['_INGESTMOTIONPATHRESPONSE']._serialized_start=1306
+  _globals['_INGESTMOTIONPATHRESPONSE']._serialized_end=1380
+  _globals['_DELETEMOTIONREQUEST']._serialized_start=1382
+  _globals['_DELETEMOTIONREQUEST']._serialized_end=1416
+  _globals['_DELETEMOTIONRESPONSE']._serialized_start=1418
+  _globals['_DELETEMOTIONRESPONSE']._serialized_end=1457
+  _globals['_STREAMPOSESREQUEST']._serialized_start=1459
+  _globals['_STREAMPOSESREQUEST']._serialized_end=1554
+  _globals['_STREAMPOSESRESPONSE']._serialized_start=1556
+  _globals['_STREAMPOSESRESPONSE']._serialized_end=1616
+  _globals['_GETSTATSREQUEST']._serialized_start=1618
+  _globals['_GETSTATSREQUEST']._serialized_end=1635
+  _globals['_SHARDSTATUS']._serialized_start=1637
+  _globals['_SHARDSTATUS']._serialized_end=1760
+  _globals['_GETSTATSRESPONSE']._serialized_start=1762
+  _globals['_GETSTATSRESPONSE']._serialized_end=1888
+  _globals['_REPLACELABELSREQUEST']._serialized_start=1890
+  _globals['_REPLACELABELSREQUEST']._serialized_end=1980
+  _globals['_REPLACELABELSRESPONSE']._serialized_start=1982
+  _globals['_REPLACELABELSRESPONSE']._serialized_end=2021
+  _globals['_MOTIONSEARCH']._serialized_start=2137
+  _globals['_MOTIONSEARCH']._serialized_end=3062
 # @@protoc_insertion_point(module_scope)

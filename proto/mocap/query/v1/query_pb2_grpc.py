@@ -55,6 +55,11 @@ class MotionSearchStub:
                 request_serializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionRequest.SerializeToString,
                 response_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionResponse.FromString,
                 _registered_method=True)
+        self.IngestPrepared = channel.stream_unary(
+                '/mocap.query.v1.MotionSearch/IngestPrepared',
+                request_serializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestPreparedRequest.SerializeToString,
+                response_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionResponse.FromString,
+                _registered_method=True)
         self.IngestMotionPath = channel.unary_unary(
                 '/mocap.query.v1.MotionSearch/IngestMotionPath',
                 request_serializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionPathRequest.SerializeToString,
@@ -109,6 +114,15 @@ class MotionSearchServicer:
 
     def IngestMotion(self, request_iterator, context):
         """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def IngestPrepared(self, request_iterator, context):
+        """Adds one motion file a client read itself: a PreparedHeader (its identity, the client's
+        claim: admin role), then its arrays in chunks; the service evaluates its own features
+        on the positions. Idempotent by content key, as IngestMotion.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -171,6 +185,11 @@ def add_MotionSearchServicer_to_server(servicer, server):
             'IngestMotion': grpc.stream_unary_rpc_method_handler(
                     servicer.IngestMotion,
                     request_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionRequest.FromString,
+                    response_serializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionResponse.SerializeToString,
+            ),
+            'IngestPrepared': grpc.stream_unary_rpc_method_handler(
+                    servicer.IngestPrepared,
+                    request_deserializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestPreparedRequest.FromString,
                     response_serializer=mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionResponse.SerializeToString,
             ),
             'IngestMotionPath': grpc.unary_unary_rpc_method_handler(
@@ -307,6 +326,33 @@ class MotionSearch:
             target,
             '/mocap.query.v1.MotionSearch/IngestMotion',
             mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionRequest.SerializeToString,
+            mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def IngestPrepared(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_unary(
+            request_iterator,
+            target,
+            '/mocap.query.v1.MotionSearch/IngestPrepared',
+            mocap_dot_query_dot_v1_dot_query__pb2.IngestPreparedRequest.SerializeToString,
             mocap_dot_query_dot_v1_dot_query__pb2.IngestMotionResponse.FromString,
             options,
             channel_credentials,

@@ -52,6 +52,11 @@ class MotionSearchStub:
     """The catalogue, a page at a time, shard after shard (pass next_page_token back)."""
     IngestMotion: _grpc.StreamUnaryMultiCallable[_query_pb2.IngestMotionRequest, _query_pb2.IngestMotionResponse]
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks."""
+    IngestPrepared: _grpc.StreamUnaryMultiCallable[_query_pb2.IngestPreparedRequest, _query_pb2.IngestMotionResponse]
+    """Adds one motion file a client read itself: a PreparedHeader (its identity, the client's
+    claim: admin role), then its arrays in chunks; the service evaluates its own features
+    on the positions. Idempotent by content key, as IngestMotion.
+    """
     IngestMotionPath: _grpc.UnaryUnaryMultiCallable[_query_pb2.IngestMotionPathRequest, _query_pb2.IngestMotionPathResponse]
     """Adds a file or folder from the query service's disk, under its allowed roots."""
     DeleteMotion: _grpc.UnaryUnaryMultiCallable[_query_pb2.DeleteMotionRequest, _query_pb2.DeleteMotionResponse]
@@ -78,6 +83,11 @@ class MotionSearchAsyncStub(MotionSearchStub):
     """The catalogue, a page at a time, shard after shard (pass next_page_token back)."""
     IngestMotion: _aio.StreamUnaryMultiCallable[_query_pb2.IngestMotionRequest, _query_pb2.IngestMotionResponse]  # type: ignore[assignment]
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks."""
+    IngestPrepared: _aio.StreamUnaryMultiCallable[_query_pb2.IngestPreparedRequest, _query_pb2.IngestMotionResponse]  # type: ignore[assignment]
+    """Adds one motion file a client read itself: a PreparedHeader (its identity, the client's
+    claim: admin role), then its arrays in chunks; the service evaluates its own features
+    on the positions. Idempotent by content key, as IngestMotion.
+    """
     IngestMotionPath: _aio.UnaryUnaryMultiCallable[_query_pb2.IngestMotionPathRequest, _query_pb2.IngestMotionPathResponse]  # type: ignore[assignment]
     """Adds a file or folder from the query service's disk, under its allowed roots."""
     DeleteMotion: _aio.UnaryUnaryMultiCallable[_query_pb2.DeleteMotionRequest, _query_pb2.DeleteMotionResponse]  # type: ignore[assignment]
@@ -125,6 +135,17 @@ class MotionSearchServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_query_pb2.IngestMotionResponse, _abc.Awaitable[_query_pb2.IngestMotionResponse]]:
         """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks."""
+
+    @_abc_1.abstractmethod
+    def IngestPrepared(
+        self,
+        request_iterator: _MaybeAsyncIterator[_query_pb2.IngestPreparedRequest],
+        context: _ServicerContext,
+    ) -> _typing.Union[_query_pb2.IngestMotionResponse, _abc.Awaitable[_query_pb2.IngestMotionResponse]]:
+        """Adds one motion file a client read itself: a PreparedHeader (its identity, the client's
+        claim: admin role), then its arrays in chunks; the service evaluates its own features
+        on the positions. Idempotent by content key, as IngestMotion.
+        """
 
     @_abc_1.abstractmethod
     def IngestMotionPath(

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from mocap.common.v1 import common_pb2 as mocap_dot_common_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1amocap/shard/v1/shard.proto\x12\x0emocap.shard.v1\x1a\x1cmocap/common/v1/common.proto\"[\n\x11IngestFileRequest\x12-\n\x06header\x18\x01 \x01(\x0b\x32\x1b.mocap.common.v1.FileHeaderH\x00\x12\x0f\n\x05\x63hunk\x18\x02 \x01(\x0cH\x00\x42\x06\n\x04part\"C\n\x12IngestFileResponse\x12-\n\x06result\x18\x01 \x01(\x0b\x32\x1d.mocap.common.v1.IngestResult\"3\n\x11IngestPathRequest\x12\x0c\n\x04path\x18\x01 \x01(\t\x12\x10\n\x08skeleton\x18\x02 \x01(\t\"D\n\x12IngestPathResponse\x12.\n\x07results\x18\x01 \x03(\x0b\x32\x1d.mocap.common.v1.IngestResult\"$\n\x15\x44\x65leteDocumentRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\")\n\x16\x44\x65leteDocumentResponse\x12\x0f\n\x07\x64\x65leted\x18\x01 \x01(\x08\"\xa7\x02\n\x12SearchShardRequest\x12)\n\x05query\x18\x01 \x01(\x0b\x32\x1a.mocap.common.v1.QueryNode\x12)\n\x07\x65xample\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Example\x12\x0c\n\x04rank\x18\x03 \x01(\x08\x12\r\n\x05limit\x18\x04 \x01(\x05\x12\x15\n\x08\x63ollapse\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\x08max_cost\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12,\n\x06labels\x18\x07 \x01(\x0b\x32\x1c.mocap.common.v1.LabelFilter\x12\x15\n\rlearned_query\x18\x08 \x01(\t\x12\x11\n\trank_cost\x18\t \x01(\tB\x0b\n\t_collapseB\x0b\n\t_max_cost\"\xae\x01\n\x13SearchShardResponse\x12\"\n\x04hits\x18\x01 \x03(\x0b\x32\x14.mocap.common.v1.Hit\x12)\n\x07timings\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Timings\x12\x12\n\ntotal_hits\x18\x03 \x01(\x05\x12\x34\n\x0equery_matrices\x18\x04 \x03(\x0b\x32\x1c.mocap.common.v1.QueryMatrix\"|\n\x19GetExampleFeaturesRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\x14\n\x07start_s\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12\x12\n\x05\x65nd_s\x18\x03 \x01(\x01H\x01\x88\x01\x01\x12\x12\n\nquantities\x18\x04 \x01(\x08\x42\n\n\x08_start_sB\x08\n\x06_end_s\"y\n\x1aGetExampleFeaturesResponse\x12.\n\x08\x66\x65\x61tures\x18\x01 \x01(\x0b\x32\x1c.mocap.common.v1.FeatureBits\x12+\n\x08\x64ocument\x18\x02 \x01(\x0b\x32\x19.mocap.common.v1.Document\"!\n\x12GetDocumentRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\"B\n\x13GetDocumentResponse\x12+\n\x08\x64ocument\x18\x01 \x01(\x0b\x32\x19.mocap.common.v1.Document\"=\n\x14ListDocumentsRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"^\n\x15ListDocumentsResponse\x12,\n\tdocuments\x18\x01 \x03(\x0b\x32\x19.mocap.common.v1.Document\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"_\n\x12StreamPosesRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\x13\n\x0bstart_frame\x18\x02 \x01(\x05\x12\x11\n\tend_frame\x18\x03 \x01(\x05\x12\x14\n\x0c\x63hunk_frames\x18\x04 \x01(\x05\"<\n\x13StreamPosesResponse\x12%\n\x05poses\x18\x01 \x01(\x0b\x32\x16.mocap.common.v1.Poses\"\x11\n\x0fGetStatsRequest\"P\n\x10GetStatsResponse\x12-\n\x05stats\x18\x01 \x01(\x0b\x32\x1e.mocap.common.v1.DatabaseStats\x12\r\n\x05shard\x18\x02 \x01(\t\"Z\n\x14ReplaceLabelsRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\r\n\x05query\x18\x02 \x01(\t\x12&\n\x06labels\x18\x03 \x03(\x0b\x32\x16.mocap.common.v1.Label\"\'\n\x15ReplaceLabelsResponse\x12\x0e\n\x06stored\x18\x01 \x01(\x05\x32\x96\x07\n\x05Shard\x12U\n\nIngestFile\x12!.mocap.shard.v1.IngestFileRequest\x1a\".mocap.shard.v1.IngestFileResponse(\x01\x12S\n\nIngestPath\x12!.mocap.shard.v1.IngestPathRequest\x1a\".mocap.shard.v1.IngestPathResponse\x12_\n\x0e\x44\x65leteDocument\x12%.mocap.shard.v1.DeleteDocumentRequest\x1a&.mocap.shard.v1.DeleteDocumentResponse\x12V\n\x0bSearchShard\x12\".mocap.shard.v1.SearchShardRequest\x1a#.mocap.shard.v1.SearchShardResponse\x12k\n\x12GetExampleFeatures\x12).mocap.shard.v1.GetExampleFeaturesRequest\x1a*.mocap.shard.v1.GetExampleFeaturesResponse\x12V\n\x0bGetDocument\x12\".mocap.shard.v1.GetDocumentRequest\x1a#.mocap.shard.v1.GetDocumentResponse\x12\\\n\rListDocuments\x12$.mocap.shard.v1.ListDocumentsRequest\x1a%.mocap.shard.v1.ListDocumentsResponse\x12X\n\x0bStreamPoses\x12\".mocap.shard.v1.StreamPosesRequest\x1a#.mocap.shard.v1.StreamPosesResponse0\x01\x12M\n\x08GetStats\x12\x1f.mocap.shard.v1.GetStatsRequest\x1a .mocap.shard.v1.GetStatsResponse\x12\\\n\rReplaceLabels\x12$.mocap.shard.v1.ReplaceLabelsRequest\x1a%.mocap.shard.v1.ReplaceLabelsResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1amocap/shard/v1/shard.proto\x12\x0emocap.shard.v1\x1a\x1cmocap/common/v1/common.proto\"[\n\x11IngestFileRequest\x12-\n\x06header\x18\x01 \x01(\x0b\x32\x1b.mocap.common.v1.FileHeaderH\x00\x12\x0f\n\x05\x63hunk\x18\x02 \x01(\x0cH\x00\x42\x06\n\x04part\"C\n\x12IngestFileResponse\x12-\n\x06result\x18\x01 \x01(\x0b\x32\x1d.mocap.common.v1.IngestResult\"c\n\x15IngestPreparedRequest\x12\x31\n\x06header\x18\x01 \x01(\x0b\x32\x1f.mocap.common.v1.PreparedHeaderH\x00\x12\x0f\n\x05\x63hunk\x18\x02 \x01(\x0cH\x00\x42\x06\n\x04part\"3\n\x11IngestPathRequest\x12\x0c\n\x04path\x18\x01 \x01(\t\x12\x10\n\x08skeleton\x18\x02 \x01(\t\"D\n\x12IngestPathResponse\x12.\n\x07results\x18\x01 \x03(\x0b\x32\x1d.mocap.common.v1.IngestResult\"$\n\x15\x44\x65leteDocumentRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\")\n\x16\x44\x65leteDocumentResponse\x12\x0f\n\x07\x64\x65leted\x18\x01 \x01(\x08\"\xa7\x02\n\x12SearchShardRequest\x12)\n\x05query\x18\x01 \x01(\x0b\x32\x1a.mocap.common.v1.QueryNode\x12)\n\x07\x65xample\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Example\x12\x0c\n\x04rank\x18\x03 \x01(\x08\x12\r\n\x05limit\x18\x04 \x01(\x05\x12\x15\n\x08\x63ollapse\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\x08max_cost\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12,\n\x06labels\x18\x07 \x01(\x0b\x32\x1c.mocap.common.v1.LabelFilter\x12\x15\n\rlearned_query\x18\x08 \x01(\t\x12\x11\n\trank_cost\x18\t \x01(\tB\x0b\n\t_collapseB\x0b\n\t_max_cost\"\xae\x01\n\x13SearchShardResponse\x12\"\n\x04hits\x18\x01 \x03(\x0b\x32\x14.mocap.common.v1.Hit\x12)\n\x07timings\x18\x02 \x01(\x0b\x32\x18.mocap.common.v1.Timings\x12\x12\n\ntotal_hits\x18\x03 \x01(\x05\x12\x34\n\x0equery_matrices\x18\x04 \x03(\x0b\x32\x1c.mocap.common.v1.QueryMatrix\"|\n\x19GetExampleFeaturesRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\x14\n\x07start_s\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12\x12\n\x05\x65nd_s\x18\x03 \x01(\x01H\x01\x88\x01\x01\x12\x12\n\nquantities\x18\x04 \x01(\x08\x42\n\n\x08_start_sB\x08\n\x06_end_s\"y\n\x1aGetExampleFeaturesResponse\x12.\n\x08\x66\x65\x61tures\x18\x01 \x01(\x0b\x32\x1c.mocap.common.v1.FeatureBits\x12+\n\x08\x64ocument\x18\x02 \x01(\x0b\x32\x19.mocap.common.v1.Document\"!\n\x12GetDocumentRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\"B\n\x13GetDocumentResponse\x12+\n\x08\x64ocument\x18\x01 \x01(\x0b\x32\x19.mocap.common.v1.Document\"=\n\x14ListDocumentsRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"^\n\x15ListDocumentsResponse\x12,\n\tdocuments\x18\x01 \x03(\x0b\x32\x19.mocap.common.v1.Document\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"_\n\x12StreamPosesRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\x13\n\x0bstart_frame\x18\x02 \x01(\x05\x12\x11\n\tend_frame\x18\x03 \x01(\x05\x12\x14\n\x0c\x63hunk_frames\x18\x04 \x01(\x05\"<\n\x13StreamPosesResponse\x12%\n\x05poses\x18\x01 \x01(\x0b\x32\x16.mocap.common.v1.Poses\"\x11\n\x0fGetStatsRequest\"P\n\x10GetStatsResponse\x12-\n\x05stats\x18\x01 \x01(\x0b\x32\x1e.mocap.common.v1.DatabaseStats\x12\r\n\x05shard\x18\x02 \x01(\t\"Z\n\x14ReplaceLabelsRequest\x12\x0b\n\x03\x64oc\x18\x01 \x01(\t\x12\r\n\x05query\x18\x02 \x01(\t\x12&\n\x06labels\x18\x03 \x03(\x0b\x32\x16.mocap.common.v1.Label\"\'\n\x15ReplaceLabelsResponse\x12\x0e\n\x06stored\x18\x01 \x01(\x05\x32\xf5\x07\n\x05Shard\x12U\n\nIngestFile\x12!.mocap.shard.v1.IngestFileRequest\x1a\".mocap.shard.v1.IngestFileResponse(\x01\x12]\n\x0eIngestPrepared\x12%.mocap.shard.v1.IngestPreparedRequest\x1a\".mocap.shard.v1.IngestFileResponse(\x01\x12S\n\nIngestPath\x12!.mocap.shard.v1.IngestPathRequest\x1a\".mocap.shard.v1.IngestPathResponse\x12_\n\x0e\x44\x65leteDocument\x12%.mocap.shard.v1.DeleteDocumentRequest\x1a&.mocap.shard.v1.DeleteDocumentResponse\x12V\n\x0bSearchShard\x12\".mocap.shard.v1.SearchShardRequest\x1a#.mocap.shard.v1.SearchShardResponse\x12k\n\x12GetExampleFeatures\x12).mocap.shard.v1.GetExampleFeaturesRequest\x1a*.mocap.shard.v1.GetExampleFeaturesResponse\x12V\n\x0bGetDocument\x12\".mocap.shard.v1.GetDocumentRequest\x1a#.mocap.shard.v1.GetDocumentResponse\x12\\\n\rListDocuments\x12$.mocap.shard.v1.ListDocumentsRequest\x1a%.mocap.shard.v1.ListDocumentsResponse\x12X\n\x0bStreamPoses\x12\".mocap.shard.v1.StreamPosesRequest\x1a#.mocap.shard.v1.StreamPosesResponse0\x01\x12M\n\x08GetStats\x12\x1f.mocap.shard.v1.GetStatsRequest\x1a .mocap.shard.v1.GetStatsResponse\x12\\\n\rReplaceLabels\x12$.mocap.shard.v1.ReplaceLabelsRequest\x1a%.mocap.shard.v1.ReplaceLabelsResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -36,42 +36,44 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_INGESTFILEREQUEST']._serialized_end=167
   _globals['_INGESTFILERESPONSE']._serialized_start=169
   _globals['_INGESTFILERESPONSE']._serialized_end=236
-  _globals['_INGESTPATHREQUEST']._serialized_start=238
-  _globals['_INGESTPATHREQUEST']._serialized_end=289
-  _globals['_INGESTPATHRESPONSE']._serialized_start=291
-  _globals['_INGESTPATHRESPONSE']._serialized_end=359
-  _globals['_DELETEDOCUMENTREQUEST']._serialized_start=361
-  _globals['_DELETEDOCUMENTREQUEST']._serialized_end=397
-  _globals['_DELETEDOCUMENTRESPONSE']._serialized_start=399
-  _globals['_DELETEDOCUMENTRESPONSE']._serialized_end=440
-  _globals['_SEARCHSHARDREQUEST']._serialized_start=443
-  _globals['_SEARCHSHARDREQUEST']._serialized_end=738
-  _globals['_SEARCHSHARDRESPONSE']._serialized_start=741
-  _globals['_SEARCHSHARDRESPONSE']._serialized_end=915
-  _globals['_GETEXAMPLEFEATURESREQUEST']._serialized_start=917
-  _globals['_GETEXAMPLEFEATURESREQUEST']._serialized_end=1041
-  _globals['_GETEXAMPLEFEATURESRESPONSE']._serialized_start=1043
-  _globals['_GETEXAMPLEFEATURESRESPONSE']._serialized_end=1164
-  _globals['_GETDOCUMENTREQUEST']._serialized_start=1166
-  _globals['_GETDOCUMENTREQUEST']._serialized_end=1199
-  _globals['_GETDOCUMENTRESPONSE']._serialized_start=1201
-  _globals['_GETDOCUMENTRESPONSE']._serialized_end=1267
-  _globals['_LISTDOCUMENTSREQUEST']._serialized_start=1269
-  _globals['_LISTDOCUMENTSREQUEST']._serialized_end=1330
-  _globals['_LISTDOCUMENTSRESPONSE']._serialized_start=1332
-  _globals['_LISTDOCUMENTSRESPONSE']._serialized_end=1426
-  _globals['_STREAMPOSESREQUEST']._serialized_start=1428
-  _globals['_STREAMPOSESREQUEST']._serialized_end=1523
-  _globals['_STREAMPOSESRESPONSE']._serialized_start=1525
-  _globals['_STREAMPOSESRESPONSE']._serialized_end=1585
-  _globals['_GETSTATSREQUEST']._serialized_start=1587
-  _globals['_GETSTATSREQUEST']._serialized_end=1604
-  _globals['_GETSTATSRESPONSE']._serialized_start=1606
-  _globals['_GETSTATSRESPONSE']._serialized_end=1686
-  _globals['_REPLACELABELSREQUEST']._serialized_start=1688
-  _globals['_REPLACELABELSREQUEST']._serialized_end=1778
-  _globals['_REPLACELABELSRESPONSE']._serialized_start=1780
-  _globals['_REPLACELABELSRESPONSE']._serialized_end=1819
-  _globals['_SHARD']._serialized_start=1822
-  _globals['_SHARD']._serialized_end=2740
+  _globals['_INGESTPREPAREDREQUEST']._serialized_start=238
+  _globals['_INGESTPREPAREDREQUEST']._serialized_end=337
+  _globals['_INGESTPATHREQUEST']._serialized_start=339
+  _globals['_INGESTPATHREQUEST']._serialized_end=390
+  _globals['_INGESTPATHRESPONSE']._serialized_start=392
+  _globals['_INGESTPATHRESPONSE']._serialized_end=460
+  _globals['_DELETEDOCUMENTREQUEST']._serialized_start=462
+  _globals['_DELETEDOCUMENTREQUEST']._serialized_end=498
+  _globals['_DELETEDOCUMENTRESPONSE']._serialized_start=500
+  _globals['_DELETEDOCUMENTRESPONSE']._serialized_end=541
+  _globals['_SEARCHSHARDREQUEST']._serialized_start=544
+  _globals['_SEARCHSHARDREQUEST']._serialized_end=839
+  _globals['_SEARCHSHARDRESPONSE']._serialized_start=842
+  _globals['_SEARCHSHARDRESPONSE']._serialized_end=1016
+  _globals['_GETEXAMPLEFEATURESREQUEST']._serialized_start=1018
+  _globals['_GETEXAMPLEFEATURESREQUEST']._serialized_end=1142
+  _globals['_GETEXAMPLEFEATURESRESPONSE']._serialized_start=1144
+  _globals['_GETEXAMPLEFEATURESRESPONSE']._serialized_end=1265
+  _globals['_GETDOCUMENTREQUEST']._serialized_start=1267
+  _globals['_GETDOCUMENTREQUEST']._serialized_end=1300
+  _globals['_GETDOCUMENTRESPONSE']._serialized_start=1302
+  _globals['_GETDOCUMENTRESPONSE']._serialized_end=1368
+  _globals['_LISTDOCUMENTSREQUEST']._serialized_start=1370
+  _globals['_LISTDOCUMENTSREQUEST']._serialized_end=1431
+  _globals['_LISTDOCUMENTSRESPONSE']._serialized_start=1433
+  _globals['_LISTDOCUMENTSRESPONSE']._serialized_end=1527
+  _globals['_STREAMPOSESREQUEST']._serialized_start=1529
+  _globals['_STREAMPOSESREQUEST']._serialized_end=1624
+  _globals['_STREAMPOSESRESPONSE']._serialized_start=1626
+  _globals['_STREAMPOSESRESPONSE']._serialized_end=1686
+  _globals['_GETSTATSREQUEST']._serialized_start=1688
+  _globals['_GETSTATSREQUEST']._serialized_end=1705
+  _globals['_GETSTATSRESPONSE']._serialized_start=1707
+  _globals['_GETSTATSRESPONSE']._serialized_end=1787
+  _globals['_REPLACELABELSREQUEST']._serialized_start=1789
+  _globals['_REPLACELABELSREQUEST']._serialized_end=1879
+  _globals['_REPLACELABELSRESPONSE']._serialized_start=1881
+  _globals['_REPLACELABELSRESPONSE']._serialized_end=1920
+  _globals['_SHARD']._serialized_start=1923
+  _globals['_SHARD']._serialized_end=2936
 # @@protoc_insertion_point(module_scope)

@@ -80,6 +80,36 @@ class IngestFileResponse(_message.Message):
 Global___IngestFileResponse: _TypeAlias = IngestFileResponse  # noqa: Y015
 
 @_typing.final
+class IngestPreparedRequest(_message.Message):
+    """One message of an IngestPrepared stream (as the query service forwards it)."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    CHUNK_FIELD_NUMBER: _builtins.int
+    chunk: _builtins.bytes
+    """Every following message: the next bytes of the body."""
+    @_builtins.property
+    def header(self) -> _common_pb2.PreparedHeader:
+        """First message: the document's identity and the shapes of its arrays."""
+
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.PreparedHeader | None = ...,
+        chunk: _builtins.bytes = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["chunk", b"chunk", "header", b"header", "part", b"part"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["chunk", b"chunk", "header", b"header", "part", b"part"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    _WhichOneofReturnType_part: _TypeAlias = _typing.Literal["header", "chunk"]  # noqa: Y015
+    _WhichOneofArgType_part: _TypeAlias = _typing.Literal["part", b"part"]  # noqa: Y015
+    def WhichOneof(self, oneof_group: _WhichOneofArgType_part) -> _WhichOneofReturnType_part | None: ...
+
+Global___IngestPreparedRequest: _TypeAlias = IngestPreparedRequest  # noqa: Y015
+
+@_typing.final
 class IngestPathRequest(_message.Message):
     """A file or folder on the shard's disk to add."""
 

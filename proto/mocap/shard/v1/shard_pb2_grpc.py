@@ -40,6 +40,11 @@ class ShardStub:
                 request_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileRequest.SerializeToString,
                 response_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileResponse.FromString,
                 _registered_method=True)
+        self.IngestPrepared = channel.stream_unary(
+                '/mocap.shard.v1.Shard/IngestPrepared',
+                request_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestPreparedRequest.SerializeToString,
+                response_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileResponse.FromString,
+                _registered_method=True)
         self.IngestPath = channel.unary_unary(
                 '/mocap.shard.v1.Shard/IngestPath',
                 request_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestPathRequest.SerializeToString,
@@ -94,6 +99,14 @@ class ShardServicer:
     def IngestFile(self, request_iterator, context):
         """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
         Idempotent by content: the same bytes again answer "skipped" with the existing document.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def IngestPrepared(self, request_iterator, context):
+        """Adds one motion file read elsewhere: a PreparedHeader, then its arrays in chunks; the
+        shard evaluates its own features on the positions. Idempotent by content key.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -170,6 +183,11 @@ def add_ShardServicer_to_server(servicer, server):
                     request_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileRequest.FromString,
                     response_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileResponse.SerializeToString,
             ),
+            'IngestPrepared': grpc.stream_unary_rpc_method_handler(
+                    servicer.IngestPrepared,
+                    request_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestPreparedRequest.FromString,
+                    response_serializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileResponse.SerializeToString,
+            ),
             'IngestPath': grpc.unary_unary_rpc_method_handler(
                     servicer.IngestPath,
                     request_deserializer=mocap_dot_shard_dot_v1_dot_shard__pb2.IngestPathRequest.FromString,
@@ -243,6 +261,33 @@ class Shard:
             target,
             '/mocap.shard.v1.Shard/IngestFile',
             mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileRequest.SerializeToString,
+            mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def IngestPrepared(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_unary(
+            request_iterator,
+            target,
+            '/mocap.shard.v1.Shard/IngestPrepared',
+            mocap_dot_shard_dot_v1_dot_shard__pb2.IngestPreparedRequest.SerializeToString,
             mocap_dot_shard_dot_v1_dot_shard__pb2.IngestFileResponse.FromString,
             options,
             channel_credentials,

@@ -43,6 +43,10 @@ class ShardStub:
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
     Idempotent by content: the same bytes again answer "skipped" with the existing document.
     """
+    IngestPrepared: _grpc.StreamUnaryMultiCallable[_shard_pb2.IngestPreparedRequest, _shard_pb2.IngestFileResponse]
+    """Adds one motion file read elsewhere: a PreparedHeader, then its arrays in chunks; the
+    shard evaluates its own features on the positions. Idempotent by content key.
+    """
     IngestPath: _grpc.UnaryUnaryMultiCallable[_shard_pb2.IngestPathRequest, _shard_pb2.IngestPathResponse]
     """Adds a file or folder (recursively) from the shard's own disk, under its allowed roots."""
     DeleteDocument: _grpc.UnaryUnaryMultiCallable[_shard_pb2.DeleteDocumentRequest, _shard_pb2.DeleteDocumentResponse]
@@ -70,6 +74,10 @@ class ShardAsyncStub(ShardStub):
     IngestFile: _aio.StreamUnaryMultiCallable[_shard_pb2.IngestFileRequest, _shard_pb2.IngestFileResponse]  # type: ignore[assignment]
     """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
     Idempotent by content: the same bytes again answer "skipped" with the existing document.
+    """
+    IngestPrepared: _aio.StreamUnaryMultiCallable[_shard_pb2.IngestPreparedRequest, _shard_pb2.IngestFileResponse]  # type: ignore[assignment]
+    """Adds one motion file read elsewhere: a PreparedHeader, then its arrays in chunks; the
+    shard evaluates its own features on the positions. Idempotent by content key.
     """
     IngestPath: _aio.UnaryUnaryMultiCallable[_shard_pb2.IngestPathRequest, _shard_pb2.IngestPathResponse]  # type: ignore[assignment]
     """Adds a file or folder (recursively) from the shard's own disk, under its allowed roots."""
@@ -101,6 +109,16 @@ class ShardServicer(metaclass=_abc_1.ABCMeta):
     ) -> _typing.Union[_shard_pb2.IngestFileResponse, _abc.Awaitable[_shard_pb2.IngestFileResponse]]:
         """Adds one motion file, streamed: a FileHeader, then the file's bytes in chunks.
         Idempotent by content: the same bytes again answer "skipped" with the existing document.
+        """
+
+    @_abc_1.abstractmethod
+    def IngestPrepared(
+        self,
+        request_iterator: _MaybeAsyncIterator[_shard_pb2.IngestPreparedRequest],
+        context: _ServicerContext,
+    ) -> _typing.Union[_shard_pb2.IngestFileResponse, _abc.Awaitable[_shard_pb2.IngestFileResponse]]:
+        """Adds one motion file read elsewhere: a PreparedHeader, then its arrays in chunks; the
+        shard evaluates its own features on the positions. Idempotent by content key.
         """
 
     @_abc_1.abstractmethod
