@@ -272,15 +272,15 @@ class ShardStore:
         from .features import evaluate_features
 
         shown = display_path(prep.path) or "motion"
-        existing = self.shard.find_key(prep.key)
-        if existing is not None:
-            return _outcome("skipped", shown, self.shard.document(existing))
-        try:
+        try:  # checked before the skip: a malformed document is refused, present or not
             motion = Motion(prep.positions, prep.joint_names, prep.fps, hl=prep.hl,
                             source={"path": shown, "format": prep.format})  # fmt: skip
         except ValueError as exc:
             raise MocapError(f"{shown}: the arrays are not a motion: {exc}",
                              field="header") from None  # fmt: skip
+        existing = self.shard.find_key(prep.key)
+        if existing is not None:
+            return _outcome("skipped", shown, self.shard.document(existing))
         try:
             bits = np.asarray(evaluate_features(motion, self.feature_set.features), dtype=bool)
         except ValueError as exc:  # FeatureUnavailableError: as the uploaded file would fail
