@@ -212,6 +212,38 @@ def test_bad_streams_are_refused_and_forged_bits_never_land(
             assert err.metadata["method"] == "IngestPrepared"
 
 
+@pytest.mark.slow
+def test_a_worker_killed_mid_served_ingest_loses_and_doubles_nothing(
+    service: tuple[Served, Path],
+) -> None:
+    """The first Dask worker to start a task is killed (SIGKILL) while it runs it: the task
+    is rerun, and every document reaches the service exactly once."""
+    from distributed import Client as Dask
+    from distributed import LocalCluster
+    from mocap_retrieval.indexer.cluster import ingest_on_cluster
+    from mocap_retrieval.indexer.ingest import Ingest
+    from mocap_retrieval.query_service._cli_service import _ServedStore
+
+    from ..indexer.test_cluster import _KillFirstExecutor
+
+    svc, served_db = service
+    with _client(svc.address) as c:
+        for d in c.documents():  # what the first test stored: sent again here
+            if Path(d["path"]) in SAMPLE_FILES:
+                c._call("DeleteMotion", qpb.DeleteMotionRequest(doc=d["doc"]))
+        marker = served_db.parent / "killed"
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster, Dask(cluster) as dask:  # fmt: skip
+            dask.register_plugin(_KillFirstExecutor(str(marker)))
+            ingest = Ingest(_ServedStore(c))
+            ingest_on_cluster(cluster.scheduler_address, None, SAMPLE_FILES, lambda f: {},
+                              ingest.store)  # fmt: skip
+        paths = [d["path"] for d in c.documents() if Path(d["path"]) in SAMPLE_FILES]
+    assert marker.exists(), "no worker was killed"
+    assert (ingest.added, ingest.skipped, ingest.failed) == (len(SAMPLE_FILES), 0, [])
+    assert sorted(paths) == sorted(map(str, SAMPLE_FILES))
+
+
 def test_a_replica_forwards_ingest_prepared_to_the_primary(tmp_path: Path) -> None:
     from .test_workers import _client_on
 
