@@ -172,10 +172,12 @@ def decode_prepared(h: Any, body: bytes, raw: int) -> PreparedDocument:
     if h.compression == "zstd":
         import zstandard
 
-        size = zstandard.frame_content_size(body) if len(body) >= 18 else -2
-        if size not in (-1, raw):  # -1: not stated in the frame (a streamed one)
-            raise _malformed(f"the body does not decompress to the arrays' {raw} bytes", "chunk")
-        try:  # never more than the arrays' size: a small body cannot expand without bound
+        try:
+            size = zstandard.frame_content_size(body)  # -1: not stated (a streamed frame)
+            if size not in (-1, raw):
+                raise _malformed(f"the body decompresses to {size} bytes, not the arrays' "
+                                 f"{raw}", "chunk")  # fmt: skip
+            # never more than the arrays' size: a small body cannot expand without bound
             body = zstandard.ZstdDecompressor().decompress(body, max_output_size=raw)
         except zstandard.ZstdError as exc:
             raise _malformed(f"the body is not a zstandard frame of {raw} bytes ({exc})",
