@@ -81,7 +81,9 @@ class Ingest:
     Parameters
     ----------
     db : indexer.database.Database
-        Opened for writing by this process.
+        Opened for writing by this process; or what `store` asks of one (``add_prepared``,
+        ``document(doc).segments``) done elsewhere: a served database's, whose refusal of
+        one file is a `ShardError` too (``mocap index --server ADDR --cluster``).
     """
 
     db: Any
