@@ -257,7 +257,9 @@ def test_a_replica_forwards_ingest_prepared_to_the_primary(tmp_path: Path) -> No
             assert replica.ingest_prepared(prep)["outcome"] == "skipped"
         with _client_on(svc.address, "primary") as primary:
             assert primary.document(prep.doc)["frames"] == prep.positions.shape[0]
+            # the primary's own (in-process) shards take it too
+            assert primary.ingest_prepared(_prepared(SAMPLE_FILES[2]))["outcome"] == "added"
     finally:
         assert svc.stop() == 0
     with Database.open(db) as d:
-        assert sorted(doc.path for doc in d.documents()) == sorted(map(str, SAMPLE_FILES[:2]))
+        assert sorted(doc.path for doc in d.documents()) == sorted(map(str, SAMPLE_FILES[:3]))
