@@ -11,8 +11,9 @@ its lifetime (holder "mocap serve at ADDR"): an embedded ``mocap index DB`` mean
 refused and told to use ``--server``; embedded readers (``mocap query DB``) still work. A
 database of version 0.1 is refused with the message that says to ``mocap migrate`` it.
 
-``--config FILE`` (every key with its default: ``docs/service.md``) adds tokens, limits,
-roots and TLS, and may list its own ``[[shards]]`` (local ``path`` or remote ``address``).
+``--config FILE`` (default ``DB/service.toml`` when that file exists; every key with its
+default: ``docs/service.md``) adds tokens, limits, roots and TLS, and may list its own
+``[[shards]]`` (local ``path`` or remote ``address``; none listed: DB's own folders).
 The command starts the local shards as child processes (with ``--in-process-shards`` or the
 config's ``in_process_shards``: opens them in this process, `_inprocess`), the query service
 in this process, prints the address it listens on (``--json``: ``{"address", "shards"}``) and
@@ -285,6 +286,10 @@ class ServePlan:
     database: Path | None
 
 
+#: The config `serve_plan` reads from the database's folder when no ``--config`` is given.
+SERVICE_TOML = "service.toml"
+
+
 def serve_plan(
     db: Path,
     shards: int | None,
@@ -315,16 +320,21 @@ def serve_plan(
 
     from .config import ServiceConfig, ShardConfig, load_config
 
+    def own_shards() -> list[ShardConfig]:  # the database's folders, named as it numbers them
+        return [ShardConfig(name=f"shard-{k}", path=d) for k, d in enumerate(shard_dirs(db))]
+
     if shards is not None and shards < 1:
         raise ValueError(f"--shards must be >= 1, got {shards}")
     if is_legacy_database(db):
         read_manifest(db)  # raises the DatabaseError that says to migrate it
+    if config is None and (db / SERVICE_TOML).is_file():
+        config = db / SERVICE_TOML  # the database's own: its tokens must not be skipped
     if config is not None:
         if not config.is_file():
             raise ValueError(f"config file {config} does not exist")
-        cfg = load_config(config)
+        cfg = load_config(config, own_shards() if is_database(db) else [])
         if shards is not None and shards != len(cfg.shards):
-            raise ValueError(f"{config.name} lists {len(cfg.shards)} shards; --shards {shards} "
+            raise ValueError(f"{config.name} serves {len(cfg.shards)} shards; --shards {shards} "
                              "would move documents between shards: leave --shards out")  # fmt: skip
         if is_database(db):
             return ServePlan(cfg, stored_feature_set(db), db)
@@ -346,9 +356,7 @@ def serve_plan(
         from mocap_retrieval.indexer.reshard import reshard as do_reshard
 
         do_reshard(db, shards)
-    cfg = ServiceConfig(shards=[ShardConfig(name=f"shard-{k}", path=d)
-                                for k, d in enumerate(shard_dirs(db))])  # fmt: skip
-    return ServePlan(cfg, stored_feature_set(db), db)
+    return ServePlan(ServiceConfig(shards=own_shards()), stored_feature_set(db), db)
 
 
 @dataclass

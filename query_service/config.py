@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,8 +121,13 @@ class ServiceConfig:
         return self.in_process_shards or self.workers > 1
 
 
-def load_config(path: str | Path) -> ServiceConfig:
+def load_config(path: str | Path,
+                default_shards: Sequence[ShardConfig] = ()) -> ServiceConfig:  # fmt: skip
     """Read and validate a service config file.
+
+    `default_shards` are served when the file lists no ``[[shards]]`` (``mocap serve DB``:
+    the database's own folders, so a config of tokens and limits alone serves DB); without
+    them such a file is refused.
 
     Raises
     ------
@@ -135,13 +140,15 @@ def load_config(path: str | Path) -> ServiceConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
     try:
-        return config_from_mapping(data, path.parent)
+        return config_from_mapping(data, path.parent, default_shards)
     except (ValueError, TypeError, KeyError) as exc:
         raise ValueError(f"{path}: {exc}") from None
 
 
-def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
-    """A `ServiceConfig` from parsed TOML; relative paths are relative to `base`."""
+def config_from_mapping(data: Mapping[str, Any], base: Path,
+                        default_shards: Sequence[ShardConfig] = ()) -> ServiceConfig:  # fmt: skip
+    """A `ServiceConfig` from parsed TOML; relative paths are relative to `base`;
+    `default_shards` when it lists none (`load_config`)."""
     unknown = set(data) - {"service", "tokens", "limits", "tls", "shards"}
     if unknown:
         raise ValueError(f"unknown tables {sorted(unknown)}")
@@ -167,6 +174,8 @@ def config_from_mapping(data: Mapping[str, Any], base: Path) -> ServiceConfig:
             name=name, address=item.get("address"), path=base / p if p else None, tls_ca=ca,
             tls_server_name=item.get("tls_server_name"),
         ))  # fmt: skip
+    if not shards:
+        shards = list(default_shards)
     if not shards:
         raise ValueError("no [[shards]] configured")
     if len({s.name for s in shards}) != len(shards):

@@ -124,6 +124,27 @@ def test_spec_errors_have_the_embedded_reason_on_the_json_error_line(
         assert json.loads(r.stderr.strip().splitlines()[-1]) == embedded.value.to_json()
 
 
+def test_serve_reads_the_databases_own_service_toml(serve: Any, tmp_path: Path) -> None:
+    # a DB/service.toml is the config when no --config is given: its tokens are not skipped
+    import grpc
+    from mocap_retrieval.query_service.client import Client, ServiceCallError
+
+    db = make_database(tmp_path / "db", 1, SAMPLE_FILES[:1])
+    (db / "service.toml").write_text('[service]\nin_process_shards = true\n'
+                                     '[tokens]\n"reader-t0ken" = "read"\n')  # fmt: skip
+    svc = serve(db, None)
+    assert svc.shard_addresses == ["in-process"]  # in_process_shards: the file was read
+    with Client(svc.address, token="", timeout_s=30) as c:
+        with pytest.raises(ServiceCallError) as anon:
+            c.documents()
+        assert anon.value.status == grpc.StatusCode.UNAUTHENTICATED, anon.value
+    with Client(svc.address, token="reader-t0ken", timeout_s=30) as c:
+        assert [d["path"] for d in c.documents()] == [str(SAMPLE_FILES[0])]
+        with pytest.raises(ServiceCallError) as denied:
+            c.ingest_file(SAMPLE_FILES[1])
+        assert denied.value.status == grpc.StatusCode.PERMISSION_DENIED, denied.value
+
+
 def test_serve_tls_flags_come_in_pairs(sample_db: Path) -> None:
     r = mocap("serve", str(sample_db), "--tls-cert", "x.pem", check=False, timeout=30)
     assert r.returncode != 0 and "--tls-key" in r.stderr
