@@ -43,7 +43,6 @@ from mocap_retrieval.indexer.errors import REASONS, MocapError, bounded
 from mocap_retrieval.indexer.feature_set import FeatureSet
 from mocap_retrieval.indexer.rpc import (
     Limits,
-    RemoteError,
     ShardServicer,
     call_metadata,
     classify,
@@ -55,6 +54,8 @@ from mocap_retrieval.indexer.rpc import (
 from mocap_retrieval.indexer.shard_store import ShardStore
 from mocap_retrieval.indexer.spec import QuerySpec
 from mocap_retrieval.indexer.template_query import TemplateQuery
+
+from ._shard_errors import CLIENT_FAULTS, shard_call_error, shard_unavailable
 
 __all__ = ["IN_PROCESS", "WRITES", "InProcessShard"]
 
@@ -134,8 +135,6 @@ class InProcessShard:
     # ---------------------------------------------------------------- errors
     def fault(self, exc: BaseException) -> MocapError:
         """`exc` as the front door would have seen it from a shard process."""
-        from ._shards import CLIENT_FAULTS
-
         err = classify(exc)
         code = status_code(err.reason)
         if code in CLIENT_FAULTS:  # passed through, as `rpc.RemoteError` does
@@ -146,12 +145,7 @@ class InProcessShard:
 
     def unavailable(self, code: str, detail: str) -> MocapError:
         """``SHARD_UNAVAILABLE`` naming this shard (logged with `detail`)."""
-        log.warning("shard %s (%s) did not answer: %s %s", self.name, IN_PROCESS, code, detail)
-        return MocapError(
-            f"shard {self.name} did not answer ({code}); the service log has details",
-            reason="SHARD_UNAVAILABLE",
-            shards=self.name,
-        )
+        return shard_unavailable(self.name, IN_PROCESS, code, detail)
 
     # ---------------------------------------------------------------- calls
     @profiled("inprocess-search")
@@ -189,16 +183,12 @@ class InProcessShard:
 
     def _forward(self, method: str, request: Any, timeout: float | None) -> Any:
         """A write sent to the primary; caught up with before its answer returns."""
-        from ._shards import CLIENT_FAULTS
-
         try:
             response = getattr(self._writer, method)(request, timeout=timeout,
                                                      metadata=self._metadata)  # fmt: skip
         except grpc.RpcError as err:
-            code = err.code()  # type: ignore[attr-defined]
-            if code in CLIENT_FAULTS:
-                raise RemoteError(err, fallback="MALFORMED_REQUEST") from None
-            raise self.unavailable(code.name, f"primary: {err.details()}") from None  # type: ignore[attr-defined]
+            raise shard_call_error(self.name, f"{IN_PROCESS}, its writer the primary",
+                                   err) from None  # fmt: skip
         try:
             self.store.refresh()
         except Exception as exc:

@@ -35,30 +35,18 @@ import grpc
 from mocap.shard.v1 import shard_pb2 as spb
 from mocap.shard.v1 import shard_pb2_grpc
 from mocap_retrieval.indexer.errors import MocapError
-from mocap_retrieval.indexer.rpc import RemoteError, call_metadata, client_channel
+from mocap_retrieval.indexer.rpc import call_metadata, client_channel
 from mocap_retrieval.indexer.spec import QuerySpec
 from mocap_retrieval.indexer.template_query import TemplateQuery
 
 from ._inprocess import IN_PROCESS, InProcessShard
+from ._shard_errors import shard_call_error
 
-__all__ = ["CLIENT_FAULTS", "ShardPool", "ShardReply"]
+__all__ = ["ShardPool", "ShardReply"]
 
 _SERVICE = spb.DESCRIPTOR.services_by_name["Shard"].full_name
 
 log = logging.getLogger(__name__)
-
-#: Status codes of a shard's answer that the caller caused (passed through, not "missing").
-CLIENT_FAULTS = frozenset(
-    {
-        grpc.StatusCode.INVALID_ARGUMENT,
-        grpc.StatusCode.RESOURCE_EXHAUSTED,
-        grpc.StatusCode.NOT_FOUND,
-        grpc.StatusCode.FAILED_PRECONDITION,
-        grpc.StatusCode.PERMISSION_DENIED,
-        grpc.StatusCode.OUT_OF_RANGE,
-    }
-)
-
 
 #: In-process searches at once above which a search runs its shards one after another in
 #: its own thread instead of on the pool. 0, the default, is always: since a process's shards
@@ -206,17 +194,7 @@ class ShardPool:
 
     def translate(self, index: int, err: grpc.RpcError) -> MocapError:
         """A shard's failure as the service's error (client faults keep their reason)."""
-        code = err.code()  # type: ignore[attr-defined]
-        if code in CLIENT_FAULTS:
-            return RemoteError(err, fallback="MALFORMED_REQUEST")
-        name = self.names[index]
-        log.warning("shard %s (%s) did not answer: %s %s", name, self.addresses[index],
-                    code.name, err.details())  # type: ignore[attr-defined]  # fmt: skip
-        return MocapError(
-            f"shard {name} did not answer ({code.name}); the service log has details",
-            reason="SHARD_UNAVAILABLE",
-            shards=name,
-        )
+        return shard_call_error(self.names[index], self.addresses[index], err)
 
     def scatter(
         self,
