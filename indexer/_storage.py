@@ -1,11 +1,16 @@
 """Crash-safe files of named numpy arrays, zstandard-compressed.
 
 A bundle is a ``.npz`` (uncompressed, ``allow_pickle=False``) inside one zstandard frame,
-preceded by a magic line. `write_bundle` writes a temporary file in the target's folder,
-fsyncs it, renames it over the target and fsyncs the folder, so a reader sees either the old
-complete file or the new complete file, never a torn one; a process killed mid-write leaves
-only a ``*.tmp`` file, which `clean_temporaries` removes. `read_bundle` checks the magic and
-raises `CorruptBundleError` (naming the file) for anything it cannot decode.
+preceded by a magic line. `encode_bundle` writes the archive itself (a stored zip of ``.npy``
+members, which ``np.load`` reads as any other) and compresses it member by member: the
+arrays' bytes are never copied into an archive first, and a document's bundle costs its
+compression and checksum, not ``np.savez``'s per-member overhead.
+
+`write_bundle` writes a temporary file in the target's folder, fsyncs it, renames it over the
+target and fsyncs the folder, so a reader sees either the old complete file or the new
+complete file, never a torn one; a process killed mid-write leaves only a ``*.tmp`` file,
+which `clean_temporaries` removes. `read_bundle` checks the magic and raises
+`CorruptBundleError` (naming the file) for anything it cannot decode.
 
 `write_bundle_stream` writes the same format from arrays given in chunks (large snapshots):
 no whole array, no uncompressed archive and no whole compressed file is held in memory; its
@@ -23,7 +28,9 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 import zipfile
+import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -66,11 +73,62 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+# zip records of a stored archive (APPNOTE 4.3.7, 4.3.12, 4.3.16), no zip64: `encode_bundle`
+# leaves archives past 2 GiB, object arrays and names that are not ASCII to np.savez
+_LOCAL = struct.Struct("<IHHHHHIIIHH")
+_CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")
+_END = struct.Struct("<IHHHHIIH")
+_DOS_DATE = 0x21  # 1980-01-01: a bundle's bytes depend on its arrays only
+_MAX_ARCHIVE = 2**31
+
+
+def _npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Any] | None:
+    """The byte strings whose concatenation is an ``.npz`` of `arrays` (no copy of an array's
+    data); None when the archive needs what this writer leaves out (see `_LOCAL`)."""
+    parts: list[Any] = []
+    central: list[bytes] = []
+    offset = 0
+    for key, value in arrays.items():
+        arr = np.asarray(value)
+        arr = arr if arr.flags.c_contiguous else arr.copy(order="C")
+        if arr.dtype.hasobject or not key.isascii():
+            return None
+        header = io.BytesIO()
+        try:
+            np.lib.format.write_array_header_1_0(
+                header, np.lib.format.header_data_from_array_1_0(arr)
+            )
+        except ValueError:  # a header past 64 KiB needs format 2.0
+            return None
+        head = header.getvalue()
+        data = arr.reshape(-1).view(np.uint8).data
+        size = len(head) + data.nbytes
+        crc = zlib.crc32(data, zlib.crc32(head))
+        name = f"{key}.npy".encode("ascii")
+        local = _LOCAL.pack(0x04034B50, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name), 0)
+        central.append(
+            _CENTRAL.pack(0x02014B50, 20, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name),
+                          0, 0, 0, 0, 0o600 << 16, offset) + name
+        )  # fmt: skip
+        parts += [local + name, head, data]
+        offset += len(local) + len(name) + size
+        if offset >= _MAX_ARCHIVE:
+            return None
+    directory = b"".join(central)
+    end = _END.pack(0x06054B50, 0, 0, len(central), len(central), len(directory), offset, 0)
+    return [*parts, directory, end]
+
+
 def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
     """The bytes of a bundle holding `arrays`."""
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
-    return _MAGIC + zstandard.ZstdCompressor(level=_LEVEL).compress(buf.getvalue())
+    parts = _npz_parts(arrays)
+    if parts is None:
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
+        parts = [buf.getbuffer()]
+    size = sum(memoryview(p).nbytes for p in parts)
+    zst = zstandard.ZstdCompressor(level=_LEVEL).compressobj(size=size)
+    return b"".join([_MAGIC, *(zst.compress(p) for p in parts), zst.flush()])
 
 
 def write_bundle(path: Path, arrays: Mapping[str, np.ndarray], durable: bool = True) -> int:
