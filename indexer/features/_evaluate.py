@@ -6,7 +6,11 @@
 Positions are scaled to humerus lengths once per call; each leaf feature is one kernel call
 over all frames; an expression feature is evaluated from its operands' columns.
 
-A NaN quantity (a joint not measured on a frame) gives 0 on that frame and resets hysteresis.
+A NaN quantity (a joint not measured on a frame) gives 0 on that frame and resets hysteresis;
+quantities are computed and thresholded under ``np.errstate(invalid="ignore")``, so NaN
+arithmetic in a feature type's numpy code warns of nothing. What evaluating a feature needs
+of its definition alone (its memo key, its type's options) is derived once per `FeatureSpec`,
+not once per motion: a short take costs little more than its kernels.
 """
 
 from __future__ import annotations
@@ -89,11 +93,19 @@ def apply_threshold(
     numpy.ndarray, shape=(n_frames,), bool
         False where `quantity` is NaN.
     """
+    with np.errstate(invalid="ignore"):
+        return _threshold(quantity, comparison, threshold, off)
+
+
+def _threshold(
+    quantity: np.ndarray, comparison: str, threshold: float, off: float | None
+) -> np.ndarray:
+    """`apply_threshold` inside the caller's ``np.errstate(invalid="ignore")`` (entering one
+    costs more than thresholding a short take)."""
     q = np.asarray(quantity, dtype=np.float64)
     sign = 1.0 if comparison == ">" else -1.0
     if off is None:
-        with np.errstate(invalid="ignore"):
-            return np.asarray(q > threshold if sign > 0 else q < threshold)
+        return np.asarray(q > threshold if sign > 0 else q < threshold)
     return _njit_hysteresis(np.ascontiguousarray(sign * q), sign * threshold, sign * off)  # type: ignore[no-any-return]
 
 
@@ -118,10 +130,14 @@ def _positions_hl(motion: Motion, feature: FeatureSpec) -> np.ndarray:
         raise FeatureUnavailableError(f"feature {feature.id} ({feature.name}): {exc}") from None
 
 
-def _leaf_quantity(motion: Motion, feature: FeatureSpec, pos: np.ndarray) -> np.ndarray:
-    ftype = get_feature_type(feature.type)
+def _leaf_quantity(
+    motion: Motion, feature: FeatureSpec, pos: np.ndarray, ftype: Any = None,
+    type_options: dict[str, Any] | None = None,
+) -> np.ndarray:  # fmt: skip
+    ftype = get_feature_type(feature.type) if ftype is None else ftype
     cols = _columns(motion, feature)
-    type_options = {k: v for k, v in feature.options.items() if k not in HOST_OPTIONS}
+    if type_options is None:
+        type_options = _type_options(feature)
     q = ftype.quantity(pos, motion.fps, cols, **type_options)
     q = np.asarray(q, dtype=np.float64)
     if q.shape != (motion.n_frames,):
@@ -130,6 +146,26 @@ def _leaf_quantity(motion: Motion, feature: FeatureSpec, pos: np.ndarray) -> np.
             f"expected ({motion.n_frames},)"
         )
     return q
+
+
+def _type_options(feature: FeatureSpec) -> dict[str, Any]:
+    return {k: v for k, v in feature.options.items() if k not in HOST_OPTIONS}
+
+
+#: Per feature, what evaluating it needs of its definition alone: the key of its value in an
+#: evaluation's memo (id and definition) and the options its type takes. Keyed by id() with
+#: the spec kept in the entry, so an id is never reused while its entry lives.
+_PREPARED: dict[int, tuple[FeatureSpec, str, dict[str, Any]]] = {}
+_MAX_PREPARED = 4096
+
+
+def _prepared(f: FeatureSpec) -> tuple[str, dict[str, Any]]:
+    entry = _PREPARED.get(id(f))
+    if entry is None or entry[0] is not f:
+        if len(_PREPARED) >= _MAX_PREPARED:
+            _PREPARED.clear()
+        entry = _PREPARED[id(f)] = (f, f.id + "\0" + repr(f.definition()), _type_options(f))
+    return entry[1], entry[2]
 
 
 def feature_quantity(motion: Motion, feature: FeatureSpec) -> np.ndarray:
@@ -177,11 +213,12 @@ def evaluate_features(motion: Motion, features: Sequence[FeatureSpec]) -> np.nda
     """
     out = np.zeros((motion.n_frames, len(features)), dtype=bool)
     cache: dict[str, np.ndarray] = {}
+    types: dict[str, Any] = {}  # each type looked up once a call (a registry may be reset)
     pos: np.ndarray | None = None
 
     def bits(f: FeatureSpec) -> np.ndarray:
         nonlocal pos
-        key = f.id + "\0" + repr(f.definition())
+        key, type_options = _prepared(f)
         if key in cache:
             return cache[key]
         if f.type == "expr":
@@ -201,13 +238,16 @@ def evaluate_features(motion: Motion, features: Sequence[FeatureSpec]) -> np.nda
         else:
             if pos is None:
                 pos = _positions_hl(motion, f)
-            ftype = get_feature_type(f.type)
-            q = _leaf_quantity(motion, f, pos)
+            ftype = types.get(f.type)
+            if ftype is None:
+                ftype = types[f.type] = get_feature_type(f.type)
+            q = _leaf_quantity(motion, f, pos, ftype, type_options)
             off = off_threshold(ftype.comparison, f.threshold, f.options)
-            value = apply_threshold(q, ftype.comparison, f.threshold, off)
+            value = _threshold(q, ftype.comparison, f.threshold, off)
         cache[key] = value
         return value
 
-    for j, f in enumerate(features):
-        out[:, j] = bits(f)
+    with np.errstate(invalid="ignore"):  # NaN is a value here (a joint not measured)
+        for j, f in enumerate(features):
+            out[:, j] = bits(f)
     return out
