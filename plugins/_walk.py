@@ -82,8 +82,9 @@ def motion_files(paths: Iterable[str | Path], *, roots: Sequence[Path] | None = 
         if not p.is_dir():
             raise FileNotFoundError(f"{p}: no such file or folder")
         for f in sorted(q for q in p.rglob("*") if q.is_file()):
-            real = f.resolve()
-            if resolved_roots is not None and not _inside(real, resolved_roots):
+            # resolved only where it decides something (resolving stats every component)
+            real = f.resolve() if resolved_roots is not None else None
+            if real is not None and not _inside(real, resolved_roots or ()):
                 continue  # a symlink out of the roots
             readers = by_ext.get(f.suffix.lower())
             if not readers:
@@ -91,6 +92,7 @@ def motion_files(paths: Iterable[str | Path], *, roots: Sequence[Path] | None = 
             if f.suffix.lower() in owned:
                 out.append(f)  # its reader decides, and says why if it refuses
                 continue
+            real = f.resolve() if real is None else real
             with real.open("rb") as fh:
                 head = fh.read(_HEAD)
             if any(_probe(r, real, head) for r in readers):

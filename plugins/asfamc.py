@@ -14,6 +14,8 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import stat
+import time
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -75,7 +77,7 @@ class AsfAmcReader:
     }
 
     def __init__(self) -> None:
-        self._skeletons: dict[tuple[str, int, int], AsfSkeleton] = {}
+        self._skeletons: dict[tuple[int, int, int, int], AsfSkeleton] = {}
 
     def probe(self, path: Path, head: bytes) -> bool:
         """True when `head` (the first bytes) looks like AMC: its keywords, or ``N`` + ``root``."""
@@ -142,8 +144,10 @@ class AsfAmcReader:
                     "(skeleton= in Python)",
                 )
             asf = found
-        stat = asf.stat()
-        key = (str(asf.resolve()), stat.st_mtime_ns, stat.st_size)
+        # the file itself (any path to it, symlinks followed), as it is now: one stat, where
+        # resolving the path would stat each of its components
+        st = asf.stat()
+        key = (st.st_dev, st.st_ino, st.st_mtime_ns, st.st_size)
         if key not in self._skeletons:
             self._skeletons[key] = read_asf(asf)
         return self._skeletons[key]
@@ -165,7 +169,11 @@ def find_skeleton(
     """The ASF for an AMC file by the CMU/HDM05 conventions, and the folders searched.
 
     Looks in the AMC's folder, then each ancestor folder, and an ``asf/`` folder beside each,
-    nearest first; in each, for the names `_asf_names` lists (most specific first).
+    nearest first; in each, for the names `_asf_names` lists (most specific first). What a
+    folder holds is listed once and remembered while its modification time stays the same
+    (`_names_in`), so a bulk ingest stats each folder on the way once a file instead of
+    every candidate name; an ASF added, removed or renamed since changes that time and is
+    seen by the next search.
 
     Parameters
     ----------
@@ -197,9 +205,12 @@ def find_skeleton(
             break  # the roots end here: never look above them
         for place in (folder, os.path.join(folder, "asf")):
             searched.append(place)
-            if not os.path.isdir(place):
+            present = _names_in(place)
+            if present is None:
                 continue
             for name in names:
+                if name.casefold() not in present:
+                    continue  # (casefolded: the file system may ignore case; isfile decides)
                 candidate = os.path.join(place, name)
                 if os.path.isfile(candidate) and inside(candidate):
                     return Path(candidate), [Path(s) for s in searched]
@@ -208,6 +219,39 @@ def find_skeleton(
             break
         folder = parent
     return None, [Path(s) for s in searched]
+
+
+#: Folder -> (its modification time, the names it holds casefolded), for `_names_in`.
+_LISTINGS: dict[str, tuple[int, frozenset[str]]] = {}
+_MAX_LISTINGS = 4096
+#: A listing younger than this is not remembered: a file system stamps times in ticks of a
+#: few milliseconds, so an entry added in the tick of the listing could leave the time as is.
+_SETTLED_NS = 2_000_000_000
+
+
+def _names_in(folder: str) -> frozenset[str] | None:
+    """The names in `folder`, casefolded (None when it is not a folder), listed again when
+    its modification time changed (an entry added, removed or renamed)."""
+    try:
+        st = os.stat(folder)
+    except OSError:
+        return None
+    if not stat.S_ISDIR(st.st_mode):
+        return None
+    known = _LISTINGS.get(folder)
+    if known is not None and known[0] == st.st_mtime_ns:
+        return known[1]
+    try:
+        present = frozenset(n.casefold() for n in os.listdir(folder))
+    except OSError:
+        return None
+    if time.time_ns() - st.st_mtime_ns > _SETTLED_NS:
+        if len(_LISTINGS) >= _MAX_LISTINGS:
+            _LISTINGS.clear()
+        _LISTINGS[folder] = (st.st_mtime_ns, present)
+    else:
+        _LISTINGS.pop(folder, None)
+    return present
 
 
 @dataclass(frozen=True, eq=False)

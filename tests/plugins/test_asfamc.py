@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 import random
 import time
 from pathlib import Path
@@ -491,3 +492,36 @@ def test_fuzz_asf(ops: list[tuple[str, int, int]], cut: int | None) -> None:
         motion_from_amc(decode_amc(amc, skel, "x.amc"), skel, Path("x.amc"))
     except MotionFormatError as exc:
         assert str(exc).startswith(("fuzz.asf", "x.amc"))
+
+
+def _age(folder: Path, seconds: float = 3600.0) -> None:
+    """Date `folder` back, so that its listing is old enough to be remembered."""
+    old = time.time() - seconds
+    os.utime(folder, (old, old))
+
+
+def test_skeleton_search_sees_an_asf_added_removed_or_renamed(tmp_path: Path) -> None:
+    from mocap_retrieval.plugins import SAMPLE_DATA
+
+    take = tmp_path / "subject" / "13_29.amc"
+    take.parent.mkdir()
+    take.write_bytes((SAMPLE_DATA / "cmu" / "13_29.amc").read_bytes())
+    asf = (SAMPLE_DATA / "cmu" / "13.asf").read_bytes()
+    (tmp_path / "13.asf").write_bytes(asf)
+    _age(take.parent), _age(tmp_path)
+    assert find_skeleton(take)[0] == tmp_path / "13.asf"
+    assert find_skeleton(take)[0] == tmp_path / "13.asf"  # from the remembered listings
+    (take.parent / "13.asf").write_bytes(asf)  # nearer: found from now on
+    assert find_skeleton(take)[0] == take.parent / "13.asf"
+    _age(take.parent)
+    assert find_skeleton(take)[0] == take.parent / "13.asf"
+    (take.parent / "13.asf").rename(take.parent / "13_29.asf")  # more specific, same folder
+    assert find_skeleton(take)[0] == take.parent / "13_29.asf"
+    _age(take.parent)
+    (take.parent / "13_29.asf").unlink()
+    assert find_skeleton(take)[0] == tmp_path / "13.asf"
+    (take.parent / "asf").mkdir()  # an asf/ folder beside the take, created after a search
+    (take.parent / "asf" / "13.asf").write_bytes(asf)
+    assert find_skeleton(take)[0] == take.parent / "asf" / "13.asf"
+    found, searched = find_skeleton(tmp_path / "elsewhere" / "99_01.amc")
+    assert found is None and searched[0] == tmp_path / "elsewhere"
