@@ -52,6 +52,11 @@ __all__ = [
 
 _MAGIC = b"MOCAPBUNDLE1\n"
 _LEVEL = 1  # zstd level: 1 costs a third of 3 and stores 1.6 % more (positions)
+#: zstd level of float arrays (a document's poses and rotations, about 1 KB of float32 a
+#: frame): they compress to 0.70 at level 1, 0.74 at -1, 0.76 at -3; -1 costs 40 % less
+#: CPU than 1 and decompresses in half the time, -3 saves little more. Integer arrays (bits,
+#: segments) keep `_LEVEL`: they lose a fifth of their compression at -1.
+FLOAT_LEVEL = -1
 TMP_SUFFIX = ".tmp"
 
 
@@ -119,22 +124,23 @@ def _npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Any] | None:
     return [*parts, directory, end]
 
 
-def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """The bytes of a bundle holding `arrays`."""
+def encode_bundle(arrays: Mapping[str, np.ndarray], level: int = _LEVEL) -> bytes:
+    """The bytes of a bundle holding `arrays`, compressed at zstd `level`."""
     parts = _npz_parts(arrays)
     if parts is None:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
         parts = [buf.getbuffer()]
     size = sum(memoryview(p).nbytes for p in parts)
-    zst = zstandard.ZstdCompressor(level=_LEVEL).compressobj(size=size)
+    zst = zstandard.ZstdCompressor(level=level).compressobj(size=size)
     return b"".join([_MAGIC, *(zst.compress(p) for p in parts), zst.flush()])
 
 
-def write_bundle(path: Path, arrays: Mapping[str, np.ndarray], durable: bool = True) -> int:
+def write_bundle(path: Path, arrays: Mapping[str, np.ndarray], durable: bool = True,
+                 level: int = _LEVEL) -> int:  # fmt: skip
     """Write `arrays` to `path` atomically (and durably unless `durable` is false, see
-    `GroupSync`); returns the file's size in bytes."""
-    return write_atomic(Path(path), encode_bundle(arrays), durable)
+    `GroupSync`), compressed at zstd `level`; returns the file's size in bytes."""
+    return write_atomic(Path(path), encode_bundle(arrays, level), durable)
 
 
 def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:

@@ -624,7 +624,9 @@ class Shard:
                 | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]),
             }  # fmt: skip
             for name, arrays in bundles.items():
-                _storage.write_bundle(docs_dir / name, arrays, durable=group is None)
+                level = _storage.FLOAT_LEVEL if name.endswith(".pos") else _storage._LEVEL
+                _storage.write_bundle(docs_dir / name, arrays, durable=group is None,
+                                      level=level)  # fmt: skip
                 if group is not None:
                     group.add(docs_dir / name)
             segs = self._segments(prep.bits)  # counted for stats here, indexed below
