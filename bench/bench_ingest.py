@@ -15,6 +15,12 @@ frames/s of each, and frames per CPU second (``fps_per_core``, the figure the go
 100k frames/s per core is about, robust to a loaded machine). The Dask database must hold
 the same documents (ids, frames, segments, feature bits) and give the same hits to
 `QUERIES` as the plain one, or the bench fails. Writes ``results/ingest.json``.
+
+``--stages`` instead runs the same ingest in this process, in the steps ``mocap index`` takes
+(`stage_breakdown`: walk, identity, read, features, joint convention, store, commit), twice
+on fresh databases, and reports the CPU of each step on the second pass (kernels loaded,
+start-up excluded): the main thread's CPU per step, and apart the other threads' (the group
+commit's fsyncs, which run beside the steps). Writes ``results/ingest-stages.json``.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from typing import Any
 
 from ._report import SHARED_DATA, report
 
-__all__ = ["QUERIES", "main"]
+__all__ = ["QUERIES", "STAGES", "main", "stage_breakdown"]
 
 _REPO = Path(__file__).resolve().parents[1]
 #: Queries both databases must answer alike (example from the repo's sample take).
@@ -90,6 +96,99 @@ def _signature(db_path: Path) -> tuple[dict[str, Any], list[Any]]:
     return docs, hits
 
 
+STAGES = ("walk", "identity", "read", "features", "convention", "store", "commit")
+
+
+def stage_breakdown(files: list[Path], db_path: Path) -> dict[str, Any]:
+    """CPU seconds of each step of ingesting `files` into a new database at `db_path`, as
+    ``mocap index --jobs 1`` takes them (`indexer.ingest`, `indexer.document.prepare_file`),
+    measured on this process's main thread, and ``other_threads`` (the fsyncs)."""
+    import numpy as np
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.indexer.document import PreparedDocument
+    from mocap_retrieval.indexer.features import evaluate_features
+    from mocap_retrieval.indexer.identity import file_identity, options_for
+    from mocap_retrieval.plugins import motion_files, read_motion
+    from mocap_retrieval.plugins.export import joint_convention
+
+    clock = time.thread_time
+    cpu: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+    process0, t = time.process_time(), clock()
+    found = motion_files(files)
+    cpu["walk"] += clock() - t
+    frames = failed = 0
+    db = Database.create(db_path)
+    with db.group_commit():
+        for f in found:
+            t = clock()
+            try:
+                ident = file_identity(f, options_for(f, {}))
+            except OSError:
+                failed += 1
+                continue
+            t1 = clock()
+            cpu["identity"] += t1 - t
+            try:
+                motion = read_motion(f, **({} if ident.skeleton is None else
+                                           {"skeleton": ident.skeleton}))  # fmt: skip
+            except Exception:  # counted as mocap index counts it: a failed file
+                cpu["read"] += clock() - t1
+                failed += 1
+                continue
+            t2 = clock()
+            cpu["read"] += t2 - t1
+            bits = np.asarray(evaluate_features(motion, db.feature_set.features), dtype=bool)
+            t3 = clock()
+            cpu["features"] += t3 - t2
+            fmt = str(motion.source.get("format", f.suffix.lstrip(".")))
+            skeleton = joint_convention(motion.skeleton, fmt)
+            t4 = clock()
+            cpu["convention"] += t4 - t3
+            prep = PreparedDocument(
+                path=str(f), doc=ident.doc, key=ident.key, sha256=ident.sha256, format=fmt,
+                fps=float(motion.fps), hl=float(motion.hl), bits=bits,
+                positions=np.asarray(motion.positions, dtype=np.float32),
+                joint_names=tuple(motion.joint_names), options=ident.options, skeleton=skeleton,
+            )  # fmt: skip
+            db.add_prepared(prep)
+            frames += int(bits.shape[0])
+            cpu["store"] += clock() - t4
+        t = clock()
+    db.save_snapshot()
+    db.close()
+    cpu["commit"] += clock() - t
+    main_thread = sum(cpu.values())
+    return {
+        "frames": frames, "failed": failed, "cpu_s": cpu, "main_thread_s": main_thread,
+        "other_threads_s": max(0.0, time.process_time() - process0 - main_thread),
+    }  # fmt: skip
+
+
+def _stages(files: list[Path]) -> int:
+    rows: list[dict[str, Any]] = []
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="bench-ingest-stages-") as tmp:
+        for rep in range(2):  # the first pass loads the kernels: the second is reported
+            got = stage_breakdown(files, Path(tmp) / f"db-{rep}")
+        total = got["main_thread_s"] + got["other_threads_s"]
+        for name in STAGES:
+            rows.append({"stage": name, "cpu_s": round(got["cpu_s"][name], 3),
+                         "share": round(got["cpu_s"][name] / total, 3)})  # fmt: skip
+        rows.append({"stage": "other threads (fsync)", "cpu_s": round(got["other_threads_s"], 3),
+                     "share": round(got["other_threads_s"] / total, 3)})  # fmt: skip
+        rows.append({"stage": "total", "cpu_s": round(total, 3), "share": 1.0,
+                     "frames": got["frames"],
+                     "frames_per_cpu_s": round(got["frames"] / total) if total else 0})  # fmt: skip
+    meta = {
+        "data": "every AMC file of ../shared/data (cmu_asfamc, hdm05), in this process",
+        "pass": "the second of two on fresh databases (kernels loaded, start-up excluded)",
+        "failed": got["failed"],
+        "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
+    }
+    report("ingest-stages", rows, title="ingest: CPU per step, --jobs 1, warm", meta=meta)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mocap bench ingest", description=__doc__)
     ap.add_argument("--workers", type=int, default=2, help="pool / Dask worker processes")
@@ -97,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modes", default="plain,dask", help="comma-separated: plain, dask")
     ap.add_argument("--baseline", type=Path, help="another checkout to run plain ingest with")
     ap.add_argument("--quick", action="store_true", help="the first 40 files only")
+    ap.add_argument("--stages", action="store_true",
+                    help="CPU per ingest step, in this process (stage_breakdown)")  # fmt: skip
     args = ap.parse_args(argv)
     files = amc_files()
     if args.quick:
@@ -104,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     if not files:
         print(f"no AMC files under {SHARED_DATA}", file=sys.stderr)
         return 1
+    if args.stages:
+        return _stages(files)
     modes: list[tuple[str, list[str], Path | None]] = []
     if args.baseline is not None:
         modes.append(("plain (baseline)", ["--jobs", str(args.workers)], args.baseline))
