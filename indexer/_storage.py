@@ -98,14 +98,9 @@ def _npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Any] | None:
         arr = arr if arr.flags.c_contiguous else arr.copy(order="C")
         if arr.dtype.hasobject or not key.isascii():
             return None
-        header = io.BytesIO()
-        try:
-            np.lib.format.write_array_header_1_0(
-                header, np.lib.format.header_data_from_array_1_0(arr)
-            )
-        except ValueError:  # a header past 64 KiB needs format 2.0
+        head = _npy_header(arr)
+        if head is None:
             return None
-        head = header.getvalue()
         data = arr.reshape(-1).view(np.uint8).data
         size = len(head) + data.nbytes
         crc = zlib.crc32(data, zlib.crc32(head))
@@ -115,13 +110,36 @@ def _npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Any] | None:
             _CENTRAL.pack(0x02014B50, 20, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name),
                           0, 0, 0, 0, 0o600 << 16, offset) + name
         )  # fmt: skip
-        parts += [local + name, head, data]
+        parts += [local + name + head, data]  # (few parts: each is a call of the compressor)
         offset += len(local) + len(name) + size
         if offset >= _MAX_ARCHIVE:
             return None
     directory = b"".join(central)
     end = _END.pack(0x06054B50, 0, 0, len(central), len(central), len(directory), offset, 0)
-    return [*parts, directory, end]
+    return [*parts, directory + end]
+
+
+#: (dtype, shape) -> its ``.npy`` header: a skeleton's names, parents and offsets have the
+#: same shape in every take, and numpy formats a header in Python.
+_HEADERS: dict[tuple[np.dtype, tuple[int, ...]], bytes | None] = {}
+_MAX_HEADERS = 1024
+
+
+def _npy_header(arr: np.ndarray) -> bytes | None:
+    """The ``.npy`` format 1.0 header of C-ordered `arr`; None when it does not fit 1.0."""
+    key = (arr.dtype, arr.shape)
+    head = _HEADERS.get(key, b"")
+    if head == b"":
+        buf = io.BytesIO()
+        try:
+            np.lib.format.write_array_header_1_0(buf, np.lib.format.header_data_from_array_1_0(arr))
+            head = buf.getvalue()
+        except ValueError:  # a header past 64 KiB needs format 2.0
+            head = None
+        if len(_HEADERS) >= _MAX_HEADERS:
+            _HEADERS.clear()
+        _HEADERS[key] = head
+    return head
 
 
 def encode_bundle(arrays: Mapping[str, np.ndarray], level: int = _LEVEL) -> bytes:
@@ -136,17 +154,19 @@ def encode_bundle(arrays: Mapping[str, np.ndarray], level: int = _LEVEL) -> byte
     return b"".join([_MAGIC, *(zst.compress(p) for p in parts), zst.flush()])
 
 
-def write_bundle(path: Path, arrays: Mapping[str, np.ndarray], durable: bool = True,
+def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bool = True,
                  level: int = _LEVEL) -> int:  # fmt: skip
     """Write `arrays` to `path` atomically (and durably unless `durable` is false, see
     `GroupSync`), compressed at zstd `level`; returns the file's size in bytes."""
-    return write_atomic(Path(path), encode_bundle(arrays, level), durable)
+    return write_atomic(path, encode_bundle(arrays, level), durable)
 
 
-def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:
+def write_atomic(path: str | Path, data: bytes, durable: bool = True) -> int:
     """Write `data` to `path` atomically (and durably unless `durable` is false, see
     `GroupSync`); returns the number of bytes."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}{TMP_SUFFIX}")
+    # os.path on strings: a bulk ingest writes two files a document
+    folder, name = os.path.split(os.fspath(path))
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}{TMP_SUFFIX}")
     with open(tmp, "wb") as fh:
         fh.write(data)
         if durable:
@@ -154,7 +174,7 @@ def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:
             os.fsync(fh.fileno())
     os.replace(tmp, path)
     if durable:
-        fsync_dir(path.parent)
+        fsync_dir(Path(folder or "."))
     return len(data)
 
 
@@ -252,7 +272,7 @@ def iter_file_chunks(path: Path, dtype: np.dtype, chunk: int = 1 << 20) -> Itera
             yield np.frombuffer(data, dtype=dtype)
 
 
-def _fsync_file(path: Path) -> None:
+def _fsync_file(path: str | Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -272,13 +292,13 @@ class GroupSync:
     def __init__(self, threads: int = 8) -> None:
         self._pool = ThreadPoolExecutor(threads, thread_name_prefix="fsync")
         self._pending: list[Future[None]] = []
-        self._dirs: set[Path] = set()
+        self._dirs: set[str] = set()
         self._error: OSError | None = None
 
-    def add(self, path: Path) -> None:
+    def add(self, path: str | Path) -> None:
         """Start making the file at `path` (already renamed into place) durable."""
-        self._pending.append(self._pool.submit(_fsync_file, Path(path)))
-        self._dirs.add(Path(path).parent)
+        self._pending.append(self._pool.submit(_fsync_file, path))
+        self._dirs.add(os.path.dirname(os.path.abspath(path)))
 
     def wait(self) -> None:
         """Block until every file added so far, and the folders naming them, are on disk.
@@ -298,7 +318,7 @@ class GroupSync:
             raise self._error
         dirs, self._dirs = self._dirs, set()
         for d in sorted(dirs):
-            fsync_dir(d)
+            fsync_dir(Path(d))
 
     def close(self) -> None:
         """`wait`, then stop the threads."""

@@ -46,6 +46,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import shutil
 import sqlite3
 import threading
@@ -616,7 +617,7 @@ class Shard:
                     f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
                     f"{prep.positions.shape[0]} frames x {len(self._all_ids)} features"
                 )
-            docs_dir, group = self.path / _DOCS, self._group
+            docs_dir, group = str(self.path / _DOCS), self._group
             bundles = {
                 f"{prep.key}.bits": {"bits": _pack(prep.bits)},
                 f"{prep.key}.pos": {"positions": prep.positions,
@@ -625,10 +626,10 @@ class Shard:
             }  # fmt: skip
             for name, arrays in bundles.items():
                 level = _storage.FLOAT_LEVEL if name.endswith(".pos") else _storage._LEVEL
-                _storage.write_bundle(docs_dir / name, arrays, durable=group is None,
-                                      level=level)  # fmt: skip
+                target = os.path.join(docs_dir, name)  # a string: two files a document
+                _storage.write_bundle(target, arrays, durable=group is None, level=level)
                 if group is not None:
-                    group.add(docs_dir / name)
+                    group.add(target)
             segs = self._segments(prep.bits)  # counted for stats here, indexed below
             seg_counts = {name: len(seg) for name, seg in segs.items()}
             hl = prep.hl if math.isfinite(prep.hl) else None
