@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -354,3 +355,74 @@ def test_standing_still_gives_all_zero_vectors(shared_data: Path):
         bits = evaluate_features(m, FS.features)[still]
         assert not bits.any(), (f.name, [FS.all_ids[j] for j in np.flatnonzero(bits.any(0))])
     assert n_files >= 8 and n_frames >= 800, (n_files, n_frames)
+
+
+class _SqrtOfNegative:
+    """A feature type whose numpy code makes NaN (an invalid operation) on every frame."""
+
+    name = "test_sqrt_of_negative"
+    api_version = 2
+    n_joints = 1
+    unit = "hl"
+    comparison = ">"
+    options: ClassVar[dict[str, type]] = {}
+
+    def quantity(self, positions, fps, joints, **options):  # type: ignore[no-untyped-def]
+        return np.sqrt(positions[:, joints[0], 1].astype(np.float64) - 100.0)
+
+
+def test_nan_arithmetic_of_a_feature_type_is_a_value_not_a_warning() -> None:
+    import warnings
+
+    from mocap_retrieval.indexer.features._spec import FeatureSpec
+    from mocap_retrieval.plugins.registry import FEATURE_TYPES
+
+    FEATURE_TYPES.register(_SqrtOfNegative.name, f"{__name__}:_SqrtOfNegative")
+    try:
+        spec = FeatureSpec("X1", "never", _SqrtOfNegative.name, ("root",), 0.0, {})
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            bits = evaluate_features(stick_motion(), [spec])
+        assert bits.shape == (60, 1) and not bits.any()
+    finally:
+        FEATURE_TYPES.reset()
+
+
+def test_specs_differing_in_options_or_threshold_evaluate_apart() -> None:
+    """What evaluation derives from a spec is kept per spec: specs sharing an id never share
+    it, and equal specs built apart evaluate alike."""
+    from dataclasses import replace
+
+    from mocap_retrieval.indexer.features import get_feature_type
+
+    base = next(f for f in FS.features if f.type == "bent")
+    _, knee, ankle = base.joints
+
+    def bend(pos: np.ndarray, j: dict[str, int]) -> None:  # the knee 180 -> 30 -> 180 deg
+        t = np.radians(150.0 * np.sin(np.linspace(0.0, np.pi, pos.shape[0])))
+        pos[:, j[ankle], 1] = pos[:, j[knee], 1] - 0.42 * np.cos(t)
+        pos[:, j[ankle], 2] = pos[:, j[knee], 2] + 0.42 * np.sin(t)
+
+    motion = stick_motion(edit=bend)
+    variants = [
+        base,
+        replace(base, threshold=base.threshold - 40.0),
+        replace(base, options={"hysteresis_off": 1.25}),
+        replace(base, options={"threshold_off": base.threshold + 50.0}),
+        base,
+    ]
+    comparison = get_feature_type(base.type).comparison
+    counts = []
+    for spec in variants:
+        got = evaluate_features(motion, [spec])[:, 0]
+        q = feature_quantity(motion, spec)
+        off = (
+            spec.options["threshold_off"] if "threshold_off" in spec.options
+            else spec.options["hysteresis_off"] * spec.threshold if spec.options else None
+        )  # fmt: skip
+        assert np.array_equal(got, apply_threshold(q, comparison, spec.threshold, off))
+        counts.append(int(got.sum()))
+    assert len(set(counts)) == 4 and counts[0] == counts[-1]  # each variant its own bits
+    twin = next(f for f in feature_set_from_dict(FS.to_dict()).features if f.id == base.id)
+    assert twin is not base
+    assert np.array_equal(evaluate_features(motion, [twin]), evaluate_features(motion, [base]))
