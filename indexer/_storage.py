@@ -1,11 +1,16 @@
 """Crash-safe files of named numpy arrays, zstandard-compressed.
 
 A bundle is a ``.npz`` (uncompressed, ``allow_pickle=False``) inside one zstandard frame,
-preceded by a magic line. `write_bundle` writes a temporary file in the target's folder,
-fsyncs it, renames it over the target and fsyncs the folder, so a reader sees either the old
-complete file or the new complete file, never a torn one; a process killed mid-write leaves
-only a ``*.tmp`` file, which `clean_temporaries` removes. `read_bundle` checks the magic and
-raises `CorruptBundleError` (naming the file) for anything it cannot decode.
+preceded by a magic line. `encode_bundle` writes the archive itself (a stored zip of ``.npy``
+members, which ``np.load`` reads as any other) and compresses it member by member: the
+arrays' bytes are never copied into an archive first, and a document's bundle costs its
+compression and checksum, not ``np.savez``'s per-member overhead.
+
+`write_bundle` writes a temporary file in the target's folder, fsyncs it, renames it over the
+target and fsyncs the folder, so a reader sees either the old complete file or the new
+complete file, never a torn one; a process killed mid-write leaves only a ``*.tmp`` file,
+which `clean_temporaries` removes. `read_bundle` checks the magic and raises
+`CorruptBundleError` (naming the file) for anything it cannot decode.
 
 `write_bundle_stream` writes the same format from arrays given in chunks (large snapshots):
 no whole array, no uncompressed archive and no whole compressed file is held in memory; its
@@ -23,7 +28,9 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 import zipfile
+import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -45,6 +52,11 @@ __all__ = [
 
 _MAGIC = b"MOCAPBUNDLE1\n"
 _LEVEL = 1  # zstd level: 1 costs a third of 3 and stores 1.6 % more (positions)
+#: zstd level of float arrays (a document's poses and rotations, about 1 KB of float32 a
+#: frame): they compress to 0.70 at level 1, 0.74 at -1, 0.76 at -3; -1 costs 40 % less
+#: CPU than 1 and decompresses in half the time, -3 saves little more. Integer arrays (bits,
+#: segments) keep `_LEVEL`: they lose a fifth of their compression at -1.
+FLOAT_LEVEL = -1
 TMP_SUFFIX = ".tmp"
 
 
@@ -66,23 +78,95 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """The bytes of a bundle holding `arrays`."""
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
-    return _MAGIC + zstandard.ZstdCompressor(level=_LEVEL).compress(buf.getvalue())
+# zip records of a stored archive (APPNOTE 4.3.7, 4.3.12, 4.3.16), no zip64: `encode_bundle`
+# leaves archives past 2 GiB, object arrays and names that are not ASCII to np.savez
+_LOCAL = struct.Struct("<IHHHHHIIIHH")
+_CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")
+_END = struct.Struct("<IHHHHIIH")
+_DOS_DATE = 0x21  # 1980-01-01: a bundle's bytes depend on its arrays only
+_MAX_ARCHIVE = 2**31
 
 
-def write_bundle(path: Path, arrays: Mapping[str, np.ndarray], durable: bool = True) -> int:
+def _npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Any] | None:
+    """The byte strings whose concatenation is an ``.npz`` of `arrays` (no copy of an array's
+    data); None when the archive needs what this writer leaves out (see `_LOCAL`)."""
+    parts: list[Any] = []
+    central: list[bytes] = []
+    offset = 0
+    for key, value in arrays.items():
+        arr = np.asarray(value)
+        arr = arr if arr.flags.c_contiguous else arr.copy(order="C")
+        if arr.dtype.hasobject or not key.isascii():
+            return None
+        head = _npy_header(arr)
+        if head is None:
+            return None
+        data = arr.reshape(-1).view(np.uint8).data
+        size = len(head) + data.nbytes
+        crc = zlib.crc32(data, zlib.crc32(head))
+        name = f"{key}.npy".encode("ascii")
+        local = _LOCAL.pack(0x04034B50, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name), 0)
+        central.append(
+            _CENTRAL.pack(0x02014B50, 20, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name),
+                          0, 0, 0, 0, 0o600 << 16, offset) + name
+        )  # fmt: skip
+        parts += [local + name + head, data]  # (few parts: each is a call of the compressor)
+        offset += len(local) + len(name) + size
+        if offset >= _MAX_ARCHIVE:
+            return None
+    directory = b"".join(central)
+    end = _END.pack(0x06054B50, 0, 0, len(central), len(central), len(directory), offset, 0)
+    return [*parts, directory + end]
+
+
+#: (dtype, shape) -> its ``.npy`` header: a skeleton's names, parents and offsets have the
+#: same shape in every take, and numpy formats a header in Python.
+_HEADERS: dict[tuple[np.dtype, tuple[int, ...]], bytes | None] = {}
+_MAX_HEADERS = 1024
+
+
+def _npy_header(arr: np.ndarray) -> bytes | None:
+    """The ``.npy`` format 1.0 header of C-ordered `arr`; None when it does not fit 1.0."""
+    key = (arr.dtype, arr.shape)
+    head = _HEADERS.get(key, b"")
+    if head == b"":
+        buf = io.BytesIO()
+        try:
+            np.lib.format.write_array_header_1_0(buf, np.lib.format.header_data_from_array_1_0(arr))
+            head = buf.getvalue()
+        except ValueError:  # a header past 64 KiB needs format 2.0
+            head = None
+        if len(_HEADERS) >= _MAX_HEADERS:
+            _HEADERS.clear()
+        _HEADERS[key] = head
+    return head
+
+
+def encode_bundle(arrays: Mapping[str, np.ndarray], level: int = _LEVEL) -> bytes:
+    """The bytes of a bundle holding `arrays`, compressed at zstd `level`."""
+    parts = _npz_parts(arrays)
+    if parts is None:
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
+        parts = [buf.getbuffer()]
+    size = sum(memoryview(p).nbytes for p in parts)
+    zst = zstandard.ZstdCompressor(level=level).compressobj(size=size)
+    return b"".join([_MAGIC, *(zst.compress(p) for p in parts), zst.flush()])
+
+
+def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bool = True,
+                 level: int = _LEVEL) -> int:  # fmt: skip
     """Write `arrays` to `path` atomically (and durably unless `durable` is false, see
-    `GroupSync`); returns the file's size in bytes."""
-    return write_atomic(Path(path), encode_bundle(arrays), durable)
+    `GroupSync`), compressed at zstd `level`; returns the file's size in bytes."""
+    return write_atomic(path, encode_bundle(arrays, level), durable)
 
 
-def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:
+def write_atomic(path: str | Path, data: bytes, durable: bool = True) -> int:
     """Write `data` to `path` atomically (and durably unless `durable` is false, see
     `GroupSync`); returns the number of bytes."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}{TMP_SUFFIX}")
+    # os.path on strings: a bulk ingest writes two files a document
+    folder, name = os.path.split(os.fspath(path))
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}{TMP_SUFFIX}")
     with open(tmp, "wb") as fh:
         fh.write(data)
         if durable:
@@ -90,7 +174,7 @@ def write_atomic(path: Path, data: bytes, durable: bool = True) -> int:
             os.fsync(fh.fileno())
     os.replace(tmp, path)
     if durable:
-        fsync_dir(path.parent)
+        fsync_dir(Path(folder or "."))
     return len(data)
 
 
@@ -188,7 +272,7 @@ def iter_file_chunks(path: Path, dtype: np.dtype, chunk: int = 1 << 20) -> Itera
             yield np.frombuffer(data, dtype=dtype)
 
 
-def _fsync_file(path: Path) -> None:
+def _fsync_file(path: str | Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -208,13 +292,13 @@ class GroupSync:
     def __init__(self, threads: int = 8) -> None:
         self._pool = ThreadPoolExecutor(threads, thread_name_prefix="fsync")
         self._pending: list[Future[None]] = []
-        self._dirs: set[Path] = set()
+        self._dirs: set[str] = set()
         self._error: OSError | None = None
 
-    def add(self, path: Path) -> None:
+    def add(self, path: str | Path) -> None:
         """Start making the file at `path` (already renamed into place) durable."""
-        self._pending.append(self._pool.submit(_fsync_file, Path(path)))
-        self._dirs.add(Path(path).parent)
+        self._pending.append(self._pool.submit(_fsync_file, path))
+        self._dirs.add(os.path.dirname(os.path.abspath(path)))
 
     def wait(self) -> None:
         """Block until every file added so far, and the folders naming them, are on disk.
@@ -234,7 +318,7 @@ class GroupSync:
             raise self._error
         dirs, self._dirs = self._dirs, set()
         for d in sorted(dirs):
-            fsync_dir(d)
+            fsync_dir(Path(d))
 
     def close(self) -> None:
         """`wait`, then stop the threads."""
