@@ -54,9 +54,10 @@ _MAGIC = b"MOCAPBUNDLE1\n"
 _LEVEL = 1  # zstd level: 1 costs a third of 3 and stores 1.6 % more (positions)
 #: zstd level of float arrays (a document's poses and rotations, about 1 KB of float32 a
 #: frame): they compress to 0.70 at level 1, 0.74 at -1, 0.76 at -3; -1 costs 40 % less
-#: CPU than 1 and decompresses in half the time, -3 saves little more. Integer arrays (bits,
-#: segments) keep `_LEVEL`: they lose a fifth of their compression at -1.
-FLOAT_LEVEL = -1
+#: compression CPU than 1 and decompresses in half the time. Kept at 1: poses are most of a
+#: database's disk (110 GB of 432M frames), and -1's 7 % more of them buys 2 % of an
+#: ingest's CPU (0.13 of 5.7 s over the shared AMC files).
+FLOAT_LEVEL = 1
 TMP_SUFFIX = ".tmp"
 
 
