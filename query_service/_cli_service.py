@@ -333,6 +333,8 @@ def serve_plan(
         if not config.is_file():
             raise ValueError(f"config file {config} does not exist")
         cfg = load_config(config, own_shards() if is_database(db) else [])
+        if is_database(db):
+            _check_layout(cfg.shards, config, db, shard_dirs(db))
         if shards is not None and shards != len(cfg.shards):
             raise ValueError(f"{config.name} serves {len(cfg.shards)} shards; --shards {shards} "
                              "would move documents between shards: leave --shards out")  # fmt: skip
@@ -357,6 +359,26 @@ def serve_plan(
 
         do_reshard(db, shards)
     return ServePlan(ServiceConfig(shards=own_shards()), stored_feature_set(db), db)
+
+
+def _check_layout(listed: list[Any], config: Path, db: Path, dirs: list[Path]) -> None:
+    """Refuse a config whose ``[[shards]]`` are not `db`'s own shards, in order.
+
+    A document lives on shard ``shard_of(doc, n)``: served under another count or order, its
+    searches would miss it and a re-sent file would be stored twice. A remote entry is taken
+    on trust (its folder is on another machine); a local one must be `db`'s folder there.
+    """
+    if len(listed) != len(dirs):
+        raise ValueError(
+            f"{config.name} lists {len(listed)} shards but {db.name} holds {len(dirs)} (after "
+            f"a reshard?): list its {len(dirs)} shard folders in order, or list none to serve "
+            "them"
+        )
+    for k, (s, d) in enumerate(zip(listed, dirs, strict=True)):
+        if s.path is not None and Path(s.path).resolve() != d.resolve():
+            raise ValueError(f"{config.name}: shard {k} ({s.name}) is {s.path}, not "
+                             f"{db.name}'s {d.name}: list its shard folders in order, or list "
+                             "none to serve them")  # fmt: skip
 
 
 @dataclass

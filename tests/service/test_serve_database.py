@@ -5,6 +5,7 @@ under its writer lock; embedded readers still work, embedded writers are told to
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -143,6 +144,31 @@ def test_serve_reads_the_databases_own_service_toml(serve: Any, tmp_path: Path) 
         with pytest.raises(ServiceCallError) as denied:
             c.ingest_file(SAMPLE_FILES[1])
         assert denied.value.status == grpc.StatusCode.PERMISSION_DENIED, denied.value
+
+
+def test_a_config_must_list_the_databases_own_shards_in_order(tmp_path: Path) -> None:
+    # after a reshard, or with a typo, a config's [[shards]] would route documents by the
+    # wrong count or order: refused by name before anything is served
+    from mocap_retrieval.query_service._cli_service import serve_plan
+
+    db = make_database(tmp_path / "db", 2, SAMPLE_FILES[:2])
+    cfg = db / "service.toml"
+
+    def listing(*names: str) -> str:
+        return "".join(f'[[shards]]\nname = "s{k}"\npath = "{n}"\n' for k, n in enumerate(names))
+
+    for bad, words in ((listing("shard-0"), "lists 1 shards but db holds 2"),
+                       (listing("shard-1", "shard-0"), "shard 0 (s0)"),
+                       (listing("shard-0", "elsewhere"), "shard 1 (s1)")):  # fmt: skip
+        cfg.write_text(bad)
+        with pytest.raises(ValueError, match=re.escape(words)):
+            serve_plan(db, None)
+    cfg.write_text(listing("shard-0", "shard-1"))
+    assert [s.name for s in serve_plan(db, None).config.shards] == ["s0", "s1"]
+    cfg.write_text("[limits]\nmax_hits = 50\n")  # none listed: the database's own
+    plan = serve_plan(db, None)
+    assert [s.name for s in plan.config.shards] == ["shard-0", "shard-1"]
+    assert plan.config.limits.max_hits == 50
 
 
 def test_serve_tls_flags_come_in_pairs(sample_db: Path) -> None:
