@@ -51,13 +51,11 @@ __all__ = [
 ]
 
 _MAGIC = b"MOCAPBUNDLE1\n"
-_LEVEL = 1  # zstd level: 1 costs a third of 3 and stores 1.6 % more (positions)
-#: zstd level of float arrays (a document's poses and rotations, about 1 KB of float32 a
-#: frame): they compress to 0.70 at level 1, 0.74 at -1, 0.76 at -3; -1 costs 40 % less
-#: compression CPU than 1 and decompresses in half the time. Kept at 1: poses are most of a
-#: database's disk (110 GB of 432M frames), and -1's 7 % more of them buys 2 % of an
-#: ingest's CPU (0.13 of 5.7 s over the shared AMC files).
-FLOAT_LEVEL = 1
+# zstd level of every bundle: 1 costs a third of 3 and stores 1.6 % more (positions). For a
+# document's poses and rotations (about 1 KB of float32 a frame) -1 measured 40 % less
+# compression CPU for 7 % more bytes (0.70 -> 0.74 of the raw size); not taken: poses are
+# most of a database's disk (110 GB of 432M frames), and it bought 2 % of an ingest's CPU.
+_LEVEL = 1
 TMP_SUFFIX = ".tmp"
 
 
@@ -143,23 +141,22 @@ def _npy_header(arr: np.ndarray) -> bytes | None:
     return head
 
 
-def encode_bundle(arrays: Mapping[str, np.ndarray], level: int = _LEVEL) -> bytes:
-    """The bytes of a bundle holding `arrays`, compressed at zstd `level`."""
+def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """The bytes of a bundle holding `arrays`."""
     parts = _npz_parts(arrays)
     if parts is None:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
         parts = [buf.getbuffer()]
     size = sum(memoryview(p).nbytes for p in parts)
-    zst = zstandard.ZstdCompressor(level=level).compressobj(size=size)
+    zst = zstandard.ZstdCompressor(level=_LEVEL).compressobj(size=size)
     return b"".join([_MAGIC, *(zst.compress(p) for p in parts), zst.flush()])
 
 
-def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bool = True,
-                 level: int = _LEVEL) -> int:  # fmt: skip
+def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bool = True) -> int:
     """Write `arrays` to `path` atomically (and durably unless `durable` is false, see
-    `GroupSync`), compressed at zstd `level`; returns the file's size in bytes."""
-    return write_atomic(path, encode_bundle(arrays, level), durable)
+    `GroupSync`); returns the file's size in bytes."""
+    return write_atomic(path, encode_bundle(arrays), durable)
 
 
 def write_atomic(path: str | Path, data: bytes, durable: bool = True) -> int:

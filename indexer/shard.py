@@ -625,9 +625,8 @@ class Shard:
                 | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]),
             }  # fmt: skip
             for name, arrays in bundles.items():
-                level = _storage.FLOAT_LEVEL if name.endswith(".pos") else _storage._LEVEL
                 target = os.path.join(docs_dir, name)  # a string: two files a document
-                _storage.write_bundle(target, arrays, durable=group is None, level=level)
+                _storage.write_bundle(target, arrays, durable=group is None)
                 if group is not None:
                     group.add(target)
             segs = self._segments(prep.bits)  # counted for stats here, indexed below
