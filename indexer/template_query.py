@@ -77,6 +77,9 @@ from .spec import LIMITS, LabelFilter, Limits, QuerySpec, parse_labels, parse_sp
 
 __all__ = ["TemplateQuery", "is_learned", "parse_learned", "parse_query", "parse_template"]
 
+#: A learned query's top-level keys (the grammar's ``learned``), in the order errors name them.
+_LEARNED_KEYS = ("template", "limit", "preselect", "collapse", "spec", "mode", "labels",
+                 "contain")  # fmt: skip
 _TEMPLATE_KEYS = {"label", "feature_set", "digest", "feature_ids", "rate_hz", "delta", "tau",
                   "values", "weights", "learned", "rejectors", "alternatives"}  # fmt: skip
 #: Most rejector templates a learned query may carry.
@@ -262,12 +265,10 @@ def parse_template(
         When `feature_set` is given and is not the one the template (or a rejector) was
         learned with.
     """
-    extra = set(spec) - {"template", "limit", "preselect", "collapse", "spec", "mode", "labels",
-                         "contain"}  # fmt: skip
+    extra = set(spec) - set(_LEARNED_KEYS)
     if extra:
         raise SpecError(f"unknown key(s) {sorted(extra)} in a learned query; allowed: "
-                        "template, limit, preselect, collapse, spec, mode, labels, contain",
-                        field=sorted(extra)[0])  # fmt: skip
+                        f"{', '.join(_LEARNED_KEYS)}", field=sorted(extra)[0])  # fmt: skip
     labels = parse_labels(spec["labels"], limits) if "labels" in spec else None
     limit = spec.get("limit", 100)
     if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:

@@ -520,7 +520,12 @@ def _pieces(seg_a: np.ndarray, seg_b: np.ndarray, size: int) -> tuple[np.ndarray
     return seg, a, np.maximum(a, b), k == 0, k == n[seg] - 1
 
 
-_MATCHES: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
+#: A template's matches on a shard: (document index, start, end, Δ / τ), sorted.
+_Matches = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+#: Per shard, per template key: (the shard's generation, its matches).
+_MATCHES: weakref.WeakKeyDictionary[Any, dict[str, tuple[int, _Matches]]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def _template_key(q: TemplateQuery) -> str:
@@ -562,20 +567,30 @@ def rejector_matches(
     if cols is None or cols.rate_hz != r.rate_hz:
         cols = shard_columns(shard, r.rate_hz)
     key = _template_key(r)
-    with _CACHE_LOCK:
-        per = _MATCHES.setdefault(shard, {})
-        got = per.get(key)
-    if got is not None and got[0] == cols.generation:
-        return got[1]
+    got = _kept_matches(shard, key, cols.generation)
+    if got is not None:
+        return got
     k, s, e, c = scan(r, cols)
     by = np.lexsort((s, k))  # stable: equal (document, start) keep the scan order
     norm = c[by] / r.tau if r.tau > 0 else np.zeros(len(by))
-    out = (k[by], s[by], e[by], norm)
+    return _keep_matches(shard, key, cols.generation, (k[by], s[by], e[by], norm))
+
+
+def _kept_matches(shard: Any, key: str, generation: int) -> _Matches | None:
+    """The matches kept for `key` on `shard` at `generation`, else None."""
+    with _CACHE_LOCK:
+        got = _MATCHES.setdefault(shard, {}).get(key)
+    return got[1] if got is not None and got[0] == generation else None
+
+
+def _keep_matches(shard: Any, key: str, generation: int, out: _Matches) -> _Matches:
+    """Keep `out` for `key` on `shard` at `generation` (bounded: templates of old queries
+    go); returns it."""
     with _CACHE_LOCK:
         per = _MATCHES.setdefault(shard, {})
-        if len(per) > 256:  # bounded: templates of old queries go
+        if len(per) > 256:
             per.clear()
-        per[key] = (cols.generation, out)
+        per[key] = (generation, out)
     return out
 
 
@@ -598,20 +613,13 @@ def rejectors_matches(
         return none, none, none, np.zeros(0)
     gen = shard.generation()
     key = "|".join(_template_key(r) for r in rejectors)
-    with _CACHE_LOCK:
-        got = _MATCHES.setdefault(shard, {}).get(key)
-    if got is not None and got[0] == gen:
-        return got[1]
+    got = _kept_matches(shard, key, gen)
+    if got is not None:
+        return got
     parts = [rejector_matches(r, shard, cols) for r in rejectors]
     k, s, e, c = (np.concatenate(p) for p in zip(*parts, strict=True))
     by = np.lexsort((s, k))
-    out = (k[by], s[by], e[by], c[by])
-    with _CACHE_LOCK:
-        per = _MATCHES.setdefault(shard, {})
-        if len(per) > 256:
-            per.clear()
-        per[key] = (gen, out)
-    return out
+    return _keep_matches(shard, key, gen, (k[by], s[by], e[by], c[by]))
 
 
 @njit(cache=True, nogil=True)

@@ -694,11 +694,9 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         if windows_ is not None:
             segments = _segments(cols, windows_)
     t1 = time.perf_counter()
-    if q.alternatives:  # every template of the class at its one τ; the collapse below joins
-        found = [scan(t, cols, segments) for t in q.members]
-        k, s, e, c = (np.concatenate(part) for part in zip(*found, strict=True))
-    else:
-        k, s, e, c = scan(q, cols, segments)
+    # every template of the class at its one τ; the collapse below joins their matches
+    found = [scan(t, cols, segments) for t in q.members]
+    k, s, e, c = (np.concatenate(part) for part in zip(*found, strict=True))
     # hits name the documents by their index in `cols` until the end (rows after)
     order = shard.row_order()[cols.rows]
     rank = np.lexsort((e, s, order[k], c))
