@@ -210,7 +210,7 @@ class ShardStore:
         key = content_key(sha, {}, skel_sha, map_sha)
         existing = self.shard.find_key(key)
         if existing is not None:
-            return _outcome("skipped", shown, self.shard.document(existing))
+            return self._stored(existing, False, shown)
         # a private folder per upload, fixed file names: no client name reaches the disk, and
         # two uploads of the same bytes never share (or delete) each other's copy
         folder = Path(tempfile.mkdtemp(prefix=f"{sha[:16]}-", dir=self.path / _UPLOADS))
@@ -249,8 +249,7 @@ class ShardStore:
                            options=json.dumps(stored, sort_keys=True))  # fmt: skip
         finally:
             shutil.rmtree(folder, ignore_errors=True)  # the arrays are what is kept
-        doc, added = self.shard.add_prepared(prep)  # holds the shard's lock briefly
-        return _outcome("added" if added else "skipped", shown, self.shard.document(doc))
+        return self._stored(*self.shard.add_prepared(prep), shown)  # the lock held briefly
 
     def ingest_prepared(self, prep: PreparedDocument) -> IngestOutcome:
         """Add a document read and identified by the caller (``IngestPrepared``).
@@ -280,15 +279,19 @@ class ShardStore:
                              field="header") from None  # fmt: skip
         existing = self.shard.find_key(prep.key)
         if existing is not None:
-            return _outcome("skipped", shown, self.shard.document(existing))
+            return self._stored(existing, False, shown)
         try:
             bits = np.asarray(evaluate_features(motion, self.feature_set.features), dtype=bool)
         except ValueError as exc:  # FeatureUnavailableError: as the uploaded file would fail
             raise BadMotionFileError(f"{shown}: {exc}", path=shown) from None
         prep = replace(prep, path=shown, bits=bits, positions=motion.positions,
                        joint_names=motion.joint_names)  # fmt: skip
-        doc, added = self.shard.add_prepared(prep)  # holds the shard's lock briefly
-        return _outcome("added" if added else "skipped", shown, self.shard.document(doc))
+        return self._stored(*self.shard.add_prepared(prep), shown)  # the lock held briefly
+
+    def _stored(self, doc: str, added: bool, shown: str) -> IngestOutcome:
+        """The outcome of document `doc`, stored now (`added`) or found stored."""
+        return {"outcome": "added" if added else "skipped", "path": shown,
+                "document": self.shard.document(doc), "error": ""}  # fmt: skip
 
     def ingest_path(
         self, path: Path, skeleton: Path | None = None, roots: Sequence[Path] | None = None
@@ -316,9 +319,7 @@ class ShardStore:
             if skel is not None:
                 options["skeleton"] = skel
             try:
-                doc, added = self.shard.add_file(f, **options)
-                out.append(_outcome("added" if added else "skipped", str(f),
-                                    self.shard.document(doc)))  # fmt: skip
+                out.append(self._stored(*self.shard.add_file(f, **options), str(f)))
             except (ValueError, OSError) as exc:
                 out.append({"outcome": "failed", "path": str(f), "document": None,
                             "error": bounded(str(exc))})  # fmt: skip
@@ -374,10 +375,6 @@ class ShardStore:
                                  f"{n}-frame document {doc}", field="labels")  # fmt: skip
         replace_labels(self.shard, doc, query, rows)
         return len(rows)
-
-
-def _outcome(outcome: str, path: str, doc: Document) -> IngestOutcome:
-    return {"outcome": outcome, "path": path, "document": doc, "error": ""}
 
 
 def _suffix(name: str) -> str:
