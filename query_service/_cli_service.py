@@ -332,13 +332,14 @@ def serve_plan(
     if config is not None:
         if not config.is_file():
             raise ValueError(f"config file {config} does not exist")
-        cfg = load_config(config, own_shards() if is_database(db) else [])
-        if is_database(db):
+        served = is_database(db)
+        cfg = load_config(config, own_shards() if served else [])
+        if served:
             _check_layout(cfg.shards, config, db, shard_dirs(db))
         if shards is not None and shards != len(cfg.shards):
             raise ValueError(f"{config.name} serves {len(cfg.shards)} shards; --shards {shards} "
                              "would move documents between shards: leave --shards out")  # fmt: skip
-        if is_database(db):
+        if served:
             return ServePlan(cfg, stored_feature_set(db), db)
         return ServePlan(cfg, load_feature_set(cfg.feature_set), None)
     if not is_database(db):
@@ -538,27 +539,37 @@ def _exit_hard() -> None:
     os._exit(0)
 
 
+def override_config(cfg: Any, tls_cert: Path | None, tls_key: Path | None,
+                    workers: int | None, workers_flag: str) -> None:  # fmt: skip
+    """What ``mocap serve``'s flags (and a replica worker's, the same) set over the config:
+    the TLS certificate and key (the config's client CA kept) and the worker count
+    (`workers_flag` names it in a refusal)."""
+    from mocap_retrieval.indexer.rpc import Tls
+
+    from .config import check_workers
+
+    if tls_cert is not None and tls_key is not None:
+        for f in (tls_cert, tls_key):
+            if not f.is_file():
+                raise ValueError(f"TLS file {f} does not exist")
+        client_ca = cfg.tls.client_ca if cfg.tls is not None else None
+        cfg.tls = Tls(cert=tls_cert, key=tls_key, client_ca=client_ca)
+    if workers is not None:
+        check_workers(workers, workers_flag)
+        cfg.workers = workers
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from mocap_retrieval.indexer.database import WriterLock
-    from mocap_retrieval.indexer.rpc import Tls, wait_for_stop
+    from mocap_retrieval.indexer.rpc import wait_for_stop
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")
     plan = serve_plan(args.db, args.shards, args.config, reshard=args.reshard, create=args.create)
     cfg = plan.config
-    if args.tls_cert is not None:
-        for f in (args.tls_cert, args.tls_key):
-            if not f.is_file():
-                raise ValueError(f"TLS file {f} does not exist")
-        client_ca = cfg.tls.client_ca if cfg.tls is not None else None
-        cfg.tls = Tls(cert=args.tls_cert, key=args.tls_key, client_ca=client_ca)
+    override_config(cfg, args.tls_cert, args.tls_key, args.workers, "--workers")
     if args.in_process_shards:
         cfg.in_process_shards = True
-    if args.workers is not None:
-        from .config import check_workers
-
-        check_workers(args.workers, "--workers")
-        cfg.workers = args.workers
     serving = ServingFrom(args.db, args.config, args.tls_cert, args.tls_key)
     stop = threading.Event()
 

@@ -125,11 +125,16 @@ class InProcessShard:
         """Whether this is a reader whose writes go to the primary."""
         return self._writer is not None
 
+    def _catch_up(self) -> None:
+        """A replica's: the primary's commits, before a call reads the shard."""
+        if self.replica:
+            self.store.refresh()
+
     def close(self) -> None:
         self.store.close()
         if self._lock is not None:
             self._lock.close()
-        if self._writer is not None:
+        if self.replica:
             self._channel.close()
 
     # ---------------------------------------------------------------- errors
@@ -152,8 +157,7 @@ class InProcessShard:
     def search(self, qs: QuerySpec | TemplateQuery) -> QueryResult:
         """`ShardStore.search` of a resolved query (examples as bits), or the shard's fault."""
         try:
-            if self._writer is not None:
-                self.store.refresh()
+            self._catch_up()
             return self.store.search(qs)
         except Exception as exc:
             raise self.fault(exc) from None
@@ -161,12 +165,11 @@ class InProcessShard:
     def call(self, method: str, request: Any, timeout: float | None) -> Any:
         """The shard server's unary handler `method` on the request message (a replica's
         write: the primary's answer)."""
-        if self._writer is not None and method in WRITES:
+        if self.replica and method in WRITES:
             return self._forward(method, request, timeout)
         handler = getattr(ShardServicer, method).__wrapped__  # under `handle_errors`
         try:
-            if self._writer is not None:
-                self.store.refresh()
+            self._catch_up()
             return handler(self.servicer, request, _Context(timeout))
         except Exception as exc:
             raise self.fault(exc) from None
@@ -175,8 +178,7 @@ class InProcessShard:
         """The shard server's streaming handler `method` (``StreamPoses``), message by message."""
         handler = getattr(ShardServicer, method).__wrapped__
         try:
-            if self._writer is not None:
-                self.store.refresh()
+            self._catch_up()
             yield from handler(self.servicer, request, _Context(timeout))
         except Exception as exc:
             raise self.fault(exc) from None
@@ -190,7 +192,7 @@ class InProcessShard:
             raise shard_call_error(self.name, f"{IN_PROCESS}, its writer the primary",
                                    err) from None  # fmt: skip
         try:
-            self.store.refresh()
+            self._catch_up()
         except Exception as exc:
             raise self.fault(exc) from None
         return response

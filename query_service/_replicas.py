@@ -136,9 +136,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """A replica worker: serve `db`'s local shards as a reader on the primary's port."""
     import os
 
-    from mocap_retrieval.indexer.rpc import Tls, follow_parent, wait_for_stop
+    from mocap_retrieval.indexer.rpc import follow_parent, wait_for_stop
 
-    from ._cli_service import Running, serve_plan
+    from ._cli_service import Running, override_config, serve_plan
 
     p = argparse.ArgumentParser(prog=f"python -m {WORKER_MODULE}", description=__doc__)
     p.add_argument("db", type=Path)
@@ -159,10 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         plan = serve_plan(args.db, None, args.config)
         cfg = plan.config
-        if args.tls_cert is not None and args.tls_key is not None:
-            client_ca = cfg.tls.client_ca if cfg.tls is not None else None
-            cfg.tls = Tls(cert=args.tls_cert, key=args.tls_key, client_ca=client_ca)
-        cfg.workers = args.workers  # > 1: the shards in process (`shards_in_process`)
+        # > 1 workers: the shards in process (`shards_in_process`)
+        override_config(cfg, args.tls_cert, args.tls_key, args.workers, "--workers")
         running = Running(cfg, args.listen, plan.feature_set,
                           writers=json.loads(args.writers), writer_token=token,
                           worker=args.name)  # fmt: skip
