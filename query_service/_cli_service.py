@@ -205,7 +205,7 @@ def cmd_index_server_cluster(args: argparse.Namespace, files: list[Path]) -> int
         bar, step = index_progress(args, ingest, len(todo))
         try:
             if todo:
-                _may_ingest_prepared(client)  # before a cluster is started for nothing
+                client.may_ingest_prepared()  # before a cluster is started for nothing
                 ingest_on_cluster(args.cluster, None, todo, lambda f: options_for(f, options),
                                   ingest.store, identities=identities, on_done=step)  # fmt: skip
         finally:
@@ -243,22 +243,6 @@ class _ServedStore:
 
     def document(self, doc: str) -> Any:
         return types.SimpleNamespace(segments=self._segments[doc])
-
-
-def _may_ingest_prepared(client: Any) -> None:
-    """Raise the service's refusal when this token may not call ``IngestPrepared``.
-
-    A stream of no message: the token check comes first (``PERMISSION_DENIED`` for a role
-    below admin, ``UNAUTHENTICATED``), then the handler's refusal of a stream without a
-    header, which means the call is allowed.
-    """
-    from .client import ServiceCallError
-
-    try:
-        client._call("IngestPrepared", iter(()))
-    except ServiceCallError as exc:
-        if exc.reason != "MALFORMED_REQUEST":
-            raise
 
 
 def cmd_query_server(args: argparse.Namespace, spec: Any) -> int:

@@ -227,6 +227,21 @@ class Client:
         resp = self._call("IngestPrepared", parts, max(self.timeout_s, 120.0))
         return _ingest_result(resp, prep.path)
 
+    def may_ingest_prepared(self) -> None:
+        """Raise the service's refusal (a `ServiceCallError`) when this client's token may not
+        call `ingest_prepared`; return when it may.
+
+        Sends a stream of no message: the token check comes first (``PERMISSION_DENIED`` for
+        a role below admin, ``UNAUTHENTICATED`` without a valid token), then the handler's
+        refusal of a stream without a header (``MALFORMED_REQUEST``), which means the call is
+        allowed. Nothing is stored.
+        """
+        try:
+            self._call("IngestPrepared", iter(()))
+        except ServiceCallError as exc:
+            if exc.reason != "MALFORMED_REQUEST":
+                raise
+
     def document(self, doc: str) -> dict[str, Any] | None:
         """One document's entry (`rpc.document_from_proto`), or None when there is none."""
         try:

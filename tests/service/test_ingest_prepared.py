@@ -27,6 +27,7 @@ from mocap.common.v1 import common_pb2 as cpb
 from mocap.query.v1 import query_pb2 as qpb
 from mocap_retrieval.indexer import rpc
 from mocap_retrieval.indexer.database import Database
+from mocap_retrieval.query_service.client import ServiceCallError
 
 from .conftest import CMU, JJ_SPEC, SAMPLE_FILES, Served, embedded_json, make_database, mocap
 
@@ -210,6 +211,13 @@ def test_bad_streams_are_refused_and_forged_bits_never_land(
             err = _refused(c, _stream(prep), grpc.StatusCode.PERMISSION_DENIED,
                            "ROLE_NOT_ALLOWED", "needs 'admin'")  # fmt: skip
             assert err.metadata["method"] == "IngestPrepared"
+            with pytest.raises(ServiceCallError) as probe:  # the probe `mocap index` runs first
+                c.may_ingest_prepared()
+            assert probe.value.reason == "ROLE_NOT_ALLOWED", probe.value
+    with _client(svc.address, "tok-admin") as c:
+        before = c.documents()
+        c.may_ingest_prepared()  # allowed: returns, and stores nothing
+        assert c.documents() == before
 
 
 @pytest.mark.slow
