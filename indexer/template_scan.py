@@ -40,7 +40,11 @@ per run (`_row_runs`: the lie-down's 61 rows are 22 runs), and the first part of
 scan runs in the calling thread (kernel CPU over the 11 templates, one thread: -15 to
 -17 %; the same matches). The kernel indexes its rotating rows of state in place: taking
 them as row views per column cost about 40 ns a column (their reference counts), most of
-what a column where little is alive costs (-5 % over the 11 templates).
+what a column where little is alive costs (-5 % over the 11 templates). Rows 2 and up of a
+column are computed without branches, indexed so that numba can prove no index negative
+(it would wrap one), which lets the loop vectorise: kernel CPU over the 11 templates, one
+thread, -5 % (the lie-down's 61 rows -23 %, the shortest templates up to +5 %; a switch to
+the branching loop below 8 or 16 reachable rows was slower than either alone).
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
@@ -316,28 +320,46 @@ def _scan(  # type: ignore[no-untyped-def]
             bd[r0, 0] = v if v <= budget else inf
             bs[r0, 0] = j
             top0 = 0 if v <= budget else -1
-            for i in range(1, reach + 1):
-                best = bd[r1, i - 1]
-                start = bs[r1, i - 1]
-                if bd[r2, i - 1] < best:
-                    best = bd[r2, i - 1]
-                    start = bs[r2, i - 1]
-                if i >= 2:
-                    alt = bd[r1, i - 2] + c[i - 1]
-                    st2 = bs[r1, i - 2]
-                else:
-                    alt = c[0]  # template columns 0 and 1 both on this column
-                    st2 = j
-                if alt < best:
-                    best = alt
-                    start = st2
-                v = best + c[i]
+            if reach >= 1:
+                best = bd[r1, 0]
+                start = bs[r1, 0]
+                if bd[r2, 0] < best:
+                    best = bd[r2, 0]
+                    start = bs[r2, 0]
+                if c[0] < best:  # template columns 0 and 1 both on this column
+                    best = c[0]
+                    start = j
+                v = best + c[1]
                 if v <= budget:
-                    bd[r0, i] = v
-                    bs[r0, i] = start
-                    top0 = i
+                    bd[r0, 1] = v
+                    bs[r0, 1] = start
+                    top0 = 1
                 else:
-                    bd[r0, i] = inf
+                    bd[r0, 1] = inf
+            # rows i = u + 2 of 2 .. reach, without branches: indexed from u >= 0, no index
+            # can be negative (numba would wrap it), so the loop vectorises. Ties keep the
+            # first candidate, as the comparisons above do; a pruned cell's start is never
+            # read (its cost is inf)
+            for u in range(reach - 1):
+                x1 = bd[r1, u + 1]
+                y1 = bs[r1, u + 1]
+                x2 = bd[r2, u + 1]
+                y2 = bs[r2, u + 1]
+                x3 = bd[r1, u] + c[u + 1]
+                y3 = bs[r1, u]
+                t2 = x2 < x1
+                best = x2 if t2 else x1
+                start = y2 if t2 else y1
+                t3 = x3 < best
+                best = x3 if t3 else best
+                start = y3 if t3 else start
+                v = best + c[u + 2]
+                bd[r0, u + 2] = v if v <= budget else inf
+                bs[r0, u + 2] = start
+            t = reach  # the highest finite row: rows 0 and 1 gave top0, the loop the others
+            while t > top0 and bd[r0, t] == inf:
+                t -= 1
+            top0 = t
             for i in range(reach + 1, hw[r0] + 1):
                 bd[r0, i] = inf
             hw[r0] = top0
