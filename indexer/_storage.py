@@ -12,6 +12,15 @@ complete file, never a torn one; a process killed mid-write leaves only a ``*.tm
 which `clean_temporaries` removes. `read_bundle` checks the magic and raises
 `CorruptBundleError` (naming the file) for anything it cannot decode.
 
+With ``shuffle`` (`encode_bundle`, `write_bundle`; a document's poses), each little-endian
+float32 member of `SHUFFLE_MIN_BYTES` or more is stored byte-shuffled, as blosc and HDF5's
+shuffle filter do: a ``uint8`` member ``KEY@f4-shuffle`` of shape ``(4, *shape)`` holding the
+values' first bytes, then their second bytes, and so on. Exponents and high mantissa bytes of
+neighbouring values then sit together, and zstd compresses the planes both faster and
+tighter (bundle at level `SHUFFLE_LEVEL`). `read_bundle` returns such a member under KEY, as
+the array given; ``np.load`` alone sees the planes. Readers of shard schema 2 do not know
+the planes: a shard holding them is schema 3 (`shard.SCHEMA_VERSION`).
+
 `write_bundle_stream` writes the same format from arrays given in chunks (large snapshots):
 no whole array, no uncompressed archive and no whole compressed file is held in memory; its
 members carry zip data descriptors, which `read_bundle` (``np.load``) reads as any other.
@@ -38,6 +47,7 @@ from typing import Any
 
 import numpy as np
 import zstandard
+from numba import njit
 
 __all__ = [
     "CorruptBundleError",
@@ -51,11 +61,19 @@ __all__ = [
 ]
 
 _MAGIC = b"MOCAPBUNDLE1\n"
-# zstd level of every bundle: 1 costs a third of 3 and stores 1.6 % more (positions). For a
-# document's poses and rotations (about 1 KB of float32 a frame) -1 measured 40 % less
-# compression CPU for 7 % more bytes (0.70 -> 0.74 of the raw size); not taken: poses are
-# most of a database's disk (110 GB of 432M frames), and it bought 2 % of an ingest's CPU.
+# zstd level of a bundle: 1 costs a third of 3 and stores 1.6 % more (positions)
 _LEVEL = 1
+#: zstd level and threshold of a shuffled bundle (`encode_bundle`). Poses are most of a
+#: database's disk and of an ingest's compression. Positions and rotations of every sixth
+#: shared AMC take (25k frames): plain at level 1 64.6 ms of CPU and 0.880 / 0.739 of their
+#: raw size; plain at -1 41.6 ms, 0.961 / 0.782; shuffled at 1 55.3 ms, 0.754 / 0.653;
+#: shuffled at -1 38.9 ms, 0.754 / 0.686 (planes made and read back: 12.6 ms against 8.5 to
+#: decompress the plain positions). Shuffled at -1: 40 % less CPU and 10 % fewer bytes
+#: than plain at 1.
+SHUFFLE_LEVEL = -1
+SHUFFLE_MIN_BYTES = 1024
+SHUFFLED = "@f4-shuffle"
+_F4 = np.dtype("<f4")
 TMP_SUFFIX = ".tmp"
 
 
@@ -86,17 +104,55 @@ _DOS_DATE = 0x21  # 1980-01-01: a bundle's bytes depend on its arrays only
 _MAX_ARCHIVE = 2**31
 
 
-def _npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Any] | None:
+@njit(cache=True, nogil=True)
+def _njit_planes(u8, out):  # type: ignore[no-untyped-def]
+    # out[b, i] = byte b of value i (numpy's strided copy of the same takes 4.6x as long)
+    for i in range(out.shape[1]):
+        out[0, i] = u8[4 * i]
+        out[1, i] = u8[4 * i + 1]
+        out[2, i] = u8[4 * i + 2]
+        out[3, i] = u8[4 * i + 3]
+
+
+@njit(cache=True, nogil=True)
+def _njit_values(planes, u8):  # type: ignore[no-untyped-def]
+    for i in range(planes.shape[1]):
+        u8[4 * i] = planes[0, i]
+        u8[4 * i + 1] = planes[1, i]
+        u8[4 * i + 2] = planes[2, i]
+        u8[4 * i + 3] = planes[3, i]
+
+
+def _shuffled(arr: np.ndarray) -> np.ndarray:
+    """The byte planes of a C-ordered float32 `arr`: shape ``(4, *arr.shape)``, uint8."""
+    planes = np.empty((4, *arr.shape), dtype=np.uint8)
+    _njit_planes(arr.reshape(-1).view(np.uint8), planes.reshape(4, -1))
+    return planes
+
+
+def _unshuffled(planes: np.ndarray) -> np.ndarray:
+    """The float32 array whose byte planes are `planes` (`_shuffled`)."""
+    if planes.dtype != np.uint8 or planes.ndim < 1 or planes.shape[0] != 4:
+        raise ValueError(f"byte planes of shape {planes.shape} and dtype {planes.dtype}")
+    out = np.empty(planes.shape[1:], dtype=_F4)
+    _njit_values(np.ascontiguousarray(planes).reshape(4, -1), out.reshape(-1).view(np.uint8))
+    return out
+
+
+def _npz_parts(arrays: Mapping[str, np.ndarray], shuffle: bool = False) -> list[Any] | None:
     """The byte strings whose concatenation is an ``.npz`` of `arrays` (no copy of an array's
-    data); None when the archive needs what this writer leaves out (see `_LOCAL`)."""
+    data, but for the planes of a shuffled one); None when the archive needs what this
+    writer leaves out (see `_LOCAL`)."""
     parts: list[Any] = []
     central: list[bytes] = []
     offset = 0
     for key, value in arrays.items():
         arr = np.asarray(value)
         arr = arr if arr.flags.c_contiguous else arr.copy(order="C")
-        if arr.dtype.hasobject or not key.isascii():
+        if arr.dtype.hasobject or not key.isascii() or key.endswith(SHUFFLED):
             return None
+        if shuffle and arr.dtype == _F4 and arr.nbytes >= SHUFFLE_MIN_BYTES:
+            key, arr = key + SHUFFLED, _shuffled(arr)
         head = _npy_header(arr)
         if head is None:
             return None
@@ -141,22 +197,27 @@ def _npy_header(arr: np.ndarray) -> bytes | None:
     return head
 
 
-def encode_bundle(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """The bytes of a bundle holding `arrays`."""
-    parts = _npz_parts(arrays)
-    if parts is None:
+def encode_bundle(arrays: Mapping[str, np.ndarray], *, shuffle: bool = False) -> bytes:
+    """The bytes of a bundle holding `arrays`; with `shuffle`, its large float32 members
+    byte-shuffled (module docstring)."""
+    parts = _npz_parts(arrays, shuffle)
+    if parts is None:  # (never shuffled: np.savez writes the arrays as given)
+        if any(k.endswith(SHUFFLED) for k in arrays):
+            raise ValueError(f"a bundle member may not be named '*{SHUFFLED}'")
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
         parts = [buf.getbuffer()]
     size = sum(memoryview(p).nbytes for p in parts)
-    zst = zstandard.ZstdCompressor(level=_LEVEL).compressobj(size=size)
+    level = SHUFFLE_LEVEL if shuffle else _LEVEL
+    zst = zstandard.ZstdCompressor(level=level).compressobj(size=size)
     return b"".join([_MAGIC, *(zst.compress(p) for p in parts), zst.flush()])
 
 
-def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bool = True) -> int:
+def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bool = True,
+                 *, shuffle: bool = False) -> int:  # fmt: skip
     """Write `arrays` to `path` atomically (and durably unless `durable` is false, see
-    `GroupSync`); returns the file's size in bytes."""
-    return write_atomic(path, encode_bundle(arrays), durable)
+    `GroupSync`; shuffled as `encode_bundle` says); returns the file's size in bytes."""
+    return write_atomic(path, encode_bundle(arrays, shuffle=shuffle), durable)
 
 
 def write_atomic(path: str | Path, data: bytes, durable: bool = True) -> int:
@@ -348,7 +409,10 @@ def read_bundle(path: Path) -> dict[str, np.ndarray]:
         else:
             raw = zstandard.ZstdDecompressor().decompress(body)
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
-            return {k: npz[k] for k in npz.files}
+            out = {k: npz[k] for k in npz.files}
+        for k in [k for k in out if k.endswith(SHUFFLED)]:
+            out[k[: -len(SHUFFLED)]] = _unshuffled(out.pop(k))
+        return out
     except (zstandard.ZstdError, ValueError, OSError, EOFError) as exc:
         raise CorruptBundleError(f"{path}: stored array file is corrupt ({exc})") from None
 

@@ -73,7 +73,11 @@ if TYPE_CHECKING:
 
 __all__ = ["Document", "PreparedDocument", "Shard", "ShardError", "prepare_file"]
 
-SCHEMA_VERSION = 2
+#: The catalogue's schema. 3: a document's ``.pos`` bundle may hold byte-shuffled arrays
+#: (`_storage.encode_bundle`), which readers of 2 cannot read. A shard of schema 2 (`READS`)
+#: opens as it is and becomes 3 with the first document it stores.
+SCHEMA_VERSION = 3
+READS = (2, 3)
 CATALOG = "catalog.sqlite"
 _DOCS = "docs"
 _SNAPSHOT = "snapshot"
@@ -221,11 +225,11 @@ class Shard:
             raise ShardError(f"{path.name} is not a shard (no {CATALOG})")
         conn = cls._connect(path)
         meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
-        if int(meta.get("schema_version", -1)) != SCHEMA_VERSION:
+        if int(meta.get("schema_version", -1)) not in READS:
             conn.close()
             raise ShardError(
-                f"{path.name}: shard schema {meta.get('schema_version')} is not "
-                f"{SCHEMA_VERSION}; convert the database with 'mocap migrate DB'"
+                f"{path.name}: shard schema {meta.get('schema_version')} is not one of "
+                f"{', '.join(map(str, READS))}; convert the database with 'mocap migrate DB'"
             )
         if feature_set.digest != meta["feature_set_digest"]:
             conn.close()
@@ -626,7 +630,8 @@ class Shard:
             }  # fmt: skip
             for name, arrays in bundles.items():
                 target = os.path.join(docs_dir, name)  # a string: two files a document
-                _storage.write_bundle(target, arrays, durable=group is None)
+                _storage.write_bundle(target, arrays, durable=group is None,
+                                      shuffle=name.endswith(".pos"))  # fmt: skip
                 if group is not None:
                     group.add(target)
             segs = self._segments(prep.bits)  # counted for stats here, indexed below
@@ -643,6 +648,11 @@ class Shard:
                 )  # fmt: skip
                 self._conn.execute(
                     "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
+                )
+                # committed with the row that names a shuffled bundle (SCHEMA_VERSION)
+                self._conn.execute(
+                    "UPDATE meta SET value = ?1 WHERE key = 'schema_version' AND value != ?1",
+                    (str(SCHEMA_VERSION),),
                 )
             row = int(cur.lastrowid or 0)
             self._gen = self._generation()  # this connection sees its own (group) write

@@ -1,6 +1,7 @@
 """Bundles (`indexer._storage`): what `encode_bundle` writes reads back as the arrays given,
 with ``np.load`` as with `read_bundle`, and bundles of the earlier ``np.savez`` writer read
-as before."""
+as before; shuffled members read back to the bit, and shards of the schema before them
+still open."""
 
 from __future__ import annotations
 
@@ -68,3 +69,78 @@ def test_corrupt_bundle_is_named(tmp_path: Path) -> None:
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(_storage.CorruptBundleError, match="b"):
         _storage.read_bundle(path)
+
+
+def test_shuffled_members_read_back_as_given(tmp_path: Path) -> None:
+    """With ``shuffle``, large float32 members are stored as byte planes (``np.load`` sees
+    them under their ``@f4-shuffle`` name) and `read_bundle` gives the arrays given, to the
+    bit; the rest, small or of another dtype, are stored as they are."""
+    rng = np.random.default_rng(0)
+    arrays = {
+        **ARRAYS,
+        "poses": (rng.standard_normal((300, 31, 3)) * 100).astype(np.float32),
+        "rotations": rng.standard_normal((300, 31, 4)).astype(np.float32),
+        "special": np.array([np.nan, -0.0, np.inf, -np.inf, 1e-45] * 60, np.float32),
+        "doubles": rng.standard_normal(1000),
+        "big_f4": np.arange(1000, dtype=">f4"),
+    }
+    path = tmp_path / "b"
+    _storage.write_bundle(path, arrays, shuffle=True)
+    got = _storage.read_bundle(path)
+    assert sorted(got) == sorted(arrays)
+    for k, v in arrays.items():
+        assert got[k].dtype == v.dtype and got[k].shape == v.shape, k
+        assert got[k].tobytes() == v.tobytes(), k  # NaN, -0.0 and denormals too
+    raw = zstandard.ZstdDecompressor().decompress(path.read_bytes()[len(_storage._MAGIC) :])
+    with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+        stored = set(npz.files)
+        assert npz["poses@f4-shuffle"].shape == (4, 300, 31, 3)
+    shuffled = {k for k in stored if k.endswith(_storage.SHUFFLED)}
+    assert shuffled == {"poses@f4-shuffle", "rotations@f4-shuffle", "special@f4-shuffle"}
+    # positions (ARRAYS's, 744 bytes) are below SHUFFLE_MIN_BYTES; doubles and big-endian
+    # values are never shuffled
+    assert {"positions", "doubles", "big_f4"} <= stored
+    with pytest.raises(ValueError, match="@f4-shuffle"):
+        _storage.encode_bundle({"x@f4-shuffle": np.zeros(3, np.uint8)})
+
+
+def test_a_schema_2_shard_reads_and_becomes_3_when_it_stores(tmp_path: Path) -> None:
+    """A real take's poses are stored shuffled, in fewer bytes than plain, and read back to
+    the bit. A shard of schema 2 (plain bundles) opens as it is and is marked 3 with the
+    first document it stores; a schema this code does not know is refused, named."""
+    import sqlite3
+
+    from mocap_retrieval.indexer.database import Database
+    from mocap_retrieval.indexer.shard import SCHEMA_VERSION, ShardError
+    from mocap_retrieval.plugins import read_motion
+
+    sample = Path(__file__).resolve().parents[2] / "plugins" / "sample_data" / "cmu"
+    take = read_motion(sample / "13_29.amc", skeleton=sample / "13.asf")
+    db = Database.create(tmp_path / "db")
+    doc, _ = db.add_file(sample / "13_29.amc")
+    key = db.document(doc).key
+    db.close()
+    shard = tmp_path / "db" / "shard-0"
+    bundle = shard / "docs" / f"{key}.pos"
+    arrays = _storage.read_bundle(bundle)
+    assert arrays["positions"].tobytes() == np.asarray(take.positions, np.float32).tobytes()
+    assert bundle.stat().st_size < len(_storage.encode_bundle(arrays))  # plain, level 1
+
+    def schema() -> str:
+        with sqlite3.connect(shard / "catalog.sqlite") as conn:
+            return str(conn.execute("SELECT value FROM meta WHERE key='schema_version'")
+                       .fetchone()[0])  # fmt: skip
+
+    assert schema() == str(SCHEMA_VERSION) == "3"
+    _storage.write_bundle(bundle, arrays)  # as schema 2 wrote it: no planes
+    with sqlite3.connect(shard / "catalog.sqlite") as conn:
+        conn.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
+    with Database.open(tmp_path / "db", write=True) as db:
+        assert db.positions(doc)[0].tobytes() == arrays["positions"].tobytes()
+        assert schema() == "2"  # opening changes nothing
+        db.add_file(sample / "13_30.amc")
+    assert schema() == "3"
+    with sqlite3.connect(shard / "catalog.sqlite") as conn:
+        conn.execute("UPDATE meta SET value='9' WHERE key='schema_version'")
+    with pytest.raises(ShardError, match="shard schema 9 is not one of 2, 3"):
+        Database.open(tmp_path / "db")
