@@ -363,10 +363,13 @@ def _scale(results: Path) -> str:
         lines = [
             ["index on disk", f"{big['disk_B_fr'] * n / 1e9:.2f} GB"],
             ["index in memory (all shards)", f"{big['mem_B_fr'] * n / 1e9:.2f} GB"],
-            ["poses on disk (float32, zstd)", f"{pos_b * n / 1e9:.0f} GB"],
-            *[[f"poses as {r['storage']} (not stored today; max error "
-               f"{r['max_error_m'] * 1e3:.1f} mm)", f"{r['B_per_frame'] * n / 1e9:.0f} GB"]
-              for r in poses if "offsets" in r["storage"]],
+            ["poses on disk as the scale runs stored them (float32, zstd level 1)",
+             f"{pos_b * n / 1e9:.0f} GB"],
+            *[[f"poses as {r['storage']}, {r['frames']:,} frames of real takes"
+               + ("" if "offsets" not in r["storage"] else
+                  f" (not stored; max error {r['max_error_m'] * 1e3:.1f} mm)"),
+               f"{r['B_per_frame'] * n / 1e9:.0f} GB"]
+              for r in poses if "schema 2" not in r["storage"]],
             ["build time at the measured ingest rate",
              f"{n / big['ingest_fps'] / 60:.0f} min"],
             ["build peak memory (bulk build: flat)", f"{big['peak_build_MB']:,.0f} MB"],

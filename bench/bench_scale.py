@@ -370,17 +370,18 @@ def topk_probe(db: Any, specs: Sequence[tuple[str, dict[str, Any]]], k: int = 10
 
 
 def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
-    """What lower-precision poses would store: the first `docs` documents' positions of
-    database `path` (shard 0), zstd level 1 as bundles are, as stored (float32) and as
-    offsets from the root joint in float16 or in int16 millimetres (root kept in float32);
-    bytes per frame and the largest error, metres."""
+    """What poses store: the first `docs` documents' positions of database `path` (shard
+    0), as the shard stores them (float32, byte-shuffled, `_storage.encode_bundle`'s
+    ``shuffle``), as schema 2 stored them (float32, zstd level 1), and at lower precision
+    (zstd level 1) as offsets from the root joint in float16 or in int16 millimetres (root
+    kept in float32); bytes per frame and the largest error, metres."""
     import zstandard
     from mocap_retrieval.indexer import _storage
 
     files = sorted((path / "shard-0/docs").glob("*.pos"))[:docs]
     zc = zstandard.ZstdCompressor(level=1)
-    size = {"float32 (stored)": 0, "float16 offsets + float32 root": 0,
-            "int16 mm offsets + float32 root": 0}  # fmt: skip
+    size = {"float32 byte-shuffled (stored)": 0, "float32 (schema 2)": 0,
+            "float16 offsets + float32 root": 0, "int16 mm offsets + float32 root": 0}  # fmt: skip
     err = dict.fromkeys(size, 0.0)
     frames = joints = 0
     for f in files:
@@ -391,7 +392,10 @@ def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
         half = off.astype(np.float16)
         mm = np.round(off * 1000).astype(np.int16)
         r = len(zc.compress(root.tobytes()))
-        size["float32 (stored)"] += len(zc.compress(p.tobytes()))
+        size["float32 byte-shuffled (stored)"] += len(
+            _storage.encode_bundle({"positions": p}, shuffle=True)
+        )
+        size["float32 (schema 2)"] += len(zc.compress(p.tobytes()))
         size["float16 offsets + float32 root"] += len(zc.compress(half.tobytes())) + r
         size["int16 mm offsets + float32 root"] += len(zc.compress(mm.tobytes())) + r
         e16 = float(np.abs(half - off).max())

@@ -34,6 +34,7 @@ def test_the_topk_probe_counts_hits_and_bounds(db: Database) -> None:
 
 def test_pose_precision_reports_bytes_and_errors(db: Database) -> None:
     rows = {r["storage"]: r for r in pose_precision(Path(db.shards[0].path).parent, docs=2)}
-    f32, mm = rows["float32 (stored)"], rows["int16 mm offsets + float32 root"]
+    f32, mm = rows["float32 byte-shuffled (stored)"], rows["int16 mm offsets + float32 root"]
     assert f32["frames"] > 0 and f32["max_error_m"] == 0
+    assert f32["B_per_frame"] < rows["float32 (schema 2)"]["B_per_frame"]  # real takes
     assert mm["B_per_frame"] < f32["B_per_frame"] and mm["max_error_m"] <= 0.0005 + 1e-6
