@@ -17,8 +17,11 @@ Contract
   a class's lower- or upper-body subset, a third on all 22), and cells pruned once their
   accumulated cost exceeds ``tau x m`` (costs are non-negative, so a pruned cell can never
   lie on a path that is accepted: the accepted matches and their costs are exactly the
-  unpruned ones). It returns the accepted local minima of Δ as (document, start frame,
-  end frame, cost).
+  unpruned ones). A match may start only where `allowed_starts` allows: the least cost
+  the template's first 16 rows can take within the columns they can reach (per-feature
+  boxes of the columns, `column_envelopes`, kept per shard beside the columns) is at most
+  ``tau x m``; a column where nothing is alive and no match may start is skipped. It
+  returns the accepted local minima of Δ as (document, start frame, end frame, cost).
 
 Why: reading every candidate's bits from disk per query (the first implementation) cost
 1.5-5.7 s per query at 1M frames, and the inverted-list preselection kept 35-97 % of the
@@ -45,6 +48,15 @@ column are computed without branches, indexed so that numba can prove no index n
 (it would wrap one), which lets the loop vectorise: kernel CPU over the 11 templates, one
 thread, -5 % (the lie-down's 61 rows -23 %, the shortest templates up to +5 %; a switch to
 the branching loop below 8 or 16 reachable rows was slower than either alone).
+The start filter (exact: no accepted match starts where it says no) was measured before
+with its bound computed per query (van Herk window minima per feature: 6.7 ms a template,
+more than it saved, see below). Now the boxes are built once per shard and rate (uint8 in
+255ths, rounded outward, windows of 8, 16 and 32 columns: 11 B per 120 Hz frame, 11 MB at
+1M frames; built in 0.16 s), and a template's bound is a sum over features of box
+edges times its groups' summed positive and negative coefficients (the local cost is
+linear in the column), over contiguous columns: 0.5 ms a template at 1M frames. It keeps
+0.08-1.0 of the starts (lie-down, 61 rows, all) and cut the kernel's CPU by 26-29 % over
+the 11 learned templates at 1M frames, one thread, the same matches.
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
@@ -79,6 +91,8 @@ from .template_query import TemplateQuery
 
 __all__ = [
     "ShardColumns",
+    "allowed_starts",
+    "column_envelopes",
     "rejector_matches",
     "rejectors_matches",
     "same_columns",
@@ -113,6 +127,8 @@ class ShardColumns:
     same_by : dict
         `same_columns`' flags per feature subset (filled on use; a template's features are
         one of a few subsets: all, the lower body's, the upper body's).
+    envelopes : dict
+        `column_envelopes` (filled on first use).
     """
 
     generation: int
@@ -125,6 +141,7 @@ class ShardColumns:
     keys: tuple[str, ...]
     same: np.ndarray
     same_by: dict[bytes, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
+    envelopes: dict[str, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -198,6 +215,137 @@ def same_columns(cols: ShardColumns, used: np.ndarray) -> np.ndarray:
     return got
 
 
+#: The start filter's groups of template rows: (first row, end row, envelope, column offset).
+#: From a start at column j, a path reaches template row i >= 1 at a column in
+#: ``[j + (i - 1) // 2, j + 2 i]`` (a column step takes one or two rows, a row step one or
+#: two columns), so rows [0, 4) lie within columns [j, j + 8), rows [4, 8) within
+#: [j + 1, j + 17) and rows [8, 16) within [j + 3, j + 35): `ENVELOPE_WIDTHS`.
+START_GROUPS = ((0, 4, 0, 0), (4, 8, 1, 1), (8, 16, 2, 3))
+ENVELOPE_WIDTHS = (8, 16, 32)
+_ENVELOPE_PAD = 35  # the widest group's offset and width
+
+
+def column_envelopes(cols: ShardColumns) -> tuple[np.ndarray, np.ndarray]:
+    """Per `ENVELOPE_WIDTHS` w, feature f and column j: the least and the greatest value of
+    feature f over columns ``[j, j + w)``, as ``(lo, hi)`` of shape (widths, features,
+    columns + 35), uint8 in 255ths rounded down and up (a box that holds the columns'
+    values); past the last column, windows hold the last column. Built on first use and
+    kept in ``cols.envelopes`` (3 x 2 bytes a feature a column: 11 B per 120 Hz frame at
+    10 Hz, against 7.3 for the columns).
+
+    Windows run across document ends: a box over more columns only holds more values, so
+    the bounds (`allowed_starts`) stay lower bounds.
+    """
+    got = cols.envelopes.get("lo")
+    if got is not None:
+        return got, cols.envelopes["hi"]
+    n, n_f = cols.x.shape
+    last = cols.x[-1:] if n else np.zeros((1, n_f), np.float32)
+    lo = np.concatenate([cols.x, np.repeat(last, ENVELOPE_WIDTHS[-1] + _ENVELOPE_PAD, 0)])
+    hi = lo.copy()
+    out_lo = np.empty((len(ENVELOPE_WIDTHS), n_f, n + _ENVELOPE_PAD), np.uint8)
+    out_hi = np.empty_like(out_lo)
+    width = 1
+    for k, w in enumerate(ENVELOPE_WIDTHS):
+        while width < w:  # windows of 2 x width from two of width (numpy buffers overlaps)
+            np.minimum(lo[:-width], lo[width:], out=lo[:-width])
+            np.maximum(hi[:-width], hi[width:], out=hi[:-width])
+            width *= 2
+        out_lo[k] = np.floor(lo[: n + _ENVELOPE_PAD].T.astype(np.float64) * 255.0)
+        out_hi[k] = np.ceil(hi[: n + _ENVELOPE_PAD].T.astype(np.float64) * 255.0)
+    cols.envelopes["hi"] = out_hi
+    cols.envelopes["lo"] = out_lo  # last: a reader that sees "lo" finds "hi"
+    return out_lo, out_hi
+
+
+def start_terms(att: np.ndarray, bt: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The start filter's terms of a template's local costs ``att (F', m)``, ``bt (m,)``:
+    ``(b, pos (groups, F'), neg (groups, F'))``, with ``b`` the groups' rows' constant terms
+    summed and ``pos`` / ``neg`` the sums of their positive / negative coefficients per
+    feature, in units of an envelope's 255ths (`column_envelopes`).
+
+    Why a sum per group: a local cost ``bt[i] + att[:, i] . x`` is linear in the column x,
+    so its least value over a box [lo, hi] takes lo where a coefficient is positive and hi
+    where it is negative; the group's rows each take their own least cost, which the sums
+    give at once.
+    """
+    m = bt.shape[0]
+    groups = [(a, min(b, m)) for a, b, _, _ in START_GROUPS if a < m]
+    pos = np.zeros((len(START_GROUPS), att.shape[0]))
+    neg = np.zeros_like(pos)
+    for g, (a, b) in enumerate(groups):
+        pos[g] = np.maximum(att[:, a:b], 0.0).sum(axis=1) / 255.0
+        neg[g] = np.minimum(att[:, a:b], 0.0).sum(axis=1) / 255.0
+    return float(sum(bt[a:b].sum() for a, b in groups)), pos, neg
+
+
+@njit(cache=True, nogil=True)
+def _njit_starts(lo, hi, used, b0, pos, neg, budget, a, b, acc, allowed):  # type: ignore[no-untyped-def]
+    # allowed[j] for j in [a, b): whether the groups' least costs from a start at j stay
+    # within budget; acc: scratch of b - a values. Feature by feature over contiguous
+    # columns (the loop vectorises)
+    n = b - a
+    for t in range(n):
+        acc[t] = b0
+    for g in range(pos.shape[0]):
+        e, off = _START_ENVELOPE[g], _START_OFFSET[g]
+        for f in range(used.shape[0]):
+            p, q = pos[g, f], neg[g, f]
+            if p == 0.0 and q == 0.0:
+                continue
+            lf = lo[e, used[f], a + off : b + off]
+            hf = hi[e, used[f], a + off : b + off]
+            for t in range(n):
+                acc[t] += np.float64(lf[t]) * p + np.float64(hf[t]) * q
+    for t in range(n):
+        allowed[a + t] = acc[t] <= budget
+
+
+def allowed_starts(q: TemplateQuery, cols: ShardColumns) -> np.ndarray:
+    """Where a match of `q` may start: bool per column of `cols`, false where the least
+    cost that `START_GROUPS`' rows can take in their columns' boxes (`column_envelopes`,
+    `start_terms`) already exceeds ``tau x m``. Costs are non-negative, so no accepted match
+    starts where it is false (`scan` computes the same flags part by part)."""
+    terms = _terms(q)
+    out = np.empty(len(cols.x), dtype=np.bool_)
+    _fill_starts(terms, cols, 0, len(out), out)
+    return out
+
+
+@dataclass(frozen=True)
+class _Terms:
+    """What a scan of one template needs of it (`_terms`)."""
+
+    used: np.ndarray  # (F',) weighed features
+    att: np.ndarray  # (F', m) local cost coefficients of every template row
+    bt: np.ndarray  # (m,)
+    budget: float  # tau x m, a hair above
+    starts: tuple[float, np.ndarray, np.ndarray]  # `start_terms`
+
+
+def _terms(q: TemplateQuery) -> _Terms:
+    a, b = cost_terms(q)
+    used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
+    att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)
+    bt = np.ascontiguousarray(b, dtype=np.float64)
+    # a hair above tau * m: Δ is compared with tau after the division by m
+    budget = q.tau * a.shape[0] * (1.0 + 1e-9) + 1e-12
+    return _Terms(used, att, bt, budget, start_terms(att, bt))
+
+
+def _fill_starts(t: _Terms, cols: ShardColumns, a: int, b: int, out: np.ndarray) -> None:
+    """`allowed_starts` of columns [a, b) into ``out[a:b]`` (a hair of slack above the
+    budget: the bound's sum runs in another order than the scan's)."""
+    lo, hi = column_envelopes(cols)
+    b0, pos, neg = t.starts
+    _njit_starts(lo, hi, t.used, b0, pos, neg, t.budget * (1.0 + 1e-9) + 1e-9, a, b,
+                 np.empty(max(0, b - a)), out)  # fmt: skip
+
+
+_START_ENVELOPE = np.array([g[2] for g in START_GROUPS], dtype=np.int64)
+_START_OFFSET = np.array([g[3] for g in START_GROUPS], dtype=np.int64)
+
+
 def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
     """Shard rows of `docs` (``shard.documents()`` order: by id) through the row order."""
     order = shard.row_order()
@@ -222,8 +370,8 @@ def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, nogil=True)
 def _scan(  # type: ignore[no-untyped-def]
-    x, same, used, att, bt, run_of, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st, budget,
-    out, k
+    x, same, allowed, used, att, bt, run_of, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st,
+    budget, out, k
 ):  # fmt: skip
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
@@ -236,6 +384,8 @@ def _scan(  # type: ignore[no-untyped-def]
     # of delta (first of a plateau) below budget / m. Template rows equal to the one before
     # have the same costs: att, bt hold one row per run of equal rows, run_of[i] is row i's
     # run (a run's cost is its rows' sum to the bit: the same terms in the same order).
+    # A match may start only at a column where allowed[j] (`allowed_starts`); a column with
+    # nothing alive where none may start is all inf and costs next to nothing.
     m = run_of.shape[0]
     nf = used.shape[0]
     inf = np.inf
@@ -271,6 +421,19 @@ def _scan(  # type: ignore[no-untyped-def]
         top1, top2 = int(st[3]), int(st[4])
         g = p_seg[p]
         for j in range(p_a[p], p_b[p]):
+            if top1 < 0 and top2 < 0 and not allowed[j]:
+                if prev1 < inf and prev1 < prev2:  # the column before ended a minimum
+                    out = _emit(out, k, g, j - 1, prev1_start, prev1)
+                    k += 1
+                for i in range(hw[r0] + 1):
+                    bd[r0, i] = inf
+                hw[r0] = -1
+                prev2 = prev1
+                prev1 = inf
+                r0, r1, r2 = r2, r0, r1
+                top2 = top1
+                top1 = -1
+                continue
             # the highest row with a finite predecessor: (i - 2, j - 1) or (i - 1, j - 2)
             reach = max(top1 + 2, top2 + 1)
             if reach > m - 1:
@@ -316,7 +479,7 @@ def _scan(  # type: ignore[no-untyped-def]
                 c[i] = cr[run_of[i]]
             if reach > c_top:
                 c_top = reach
-            v = c[0]
+            v = c[0] if allowed[j] else inf
             bd[r0, 0] = v if v <= budget else inf
             bs[r0, 0] = j
             top0 = 0 if v <= budget else -1
@@ -326,7 +489,7 @@ def _scan(  # type: ignore[no-untyped-def]
                 if bd[r2, 0] < best:
                     best = bd[r2, 0]
                     start = bs[r2, 0]
-                if c[0] < best:  # template columns 0 and 1 both on this column
+                if allowed[j] and c[0] < best:  # template rows 0 and 1 both on this column
                     best = c[0]
                     start = j
                 v = best + c[1]
@@ -428,15 +591,11 @@ def scan(
         seg_b = np.minimum(cols.first[seg_doc] + segments[:, 2], cols.first[seg_doc + 1])
         by = np.argsort(seg_a, kind="stable")
         seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], np.maximum(seg_a[by], seg_b[by])
-    a, b = cost_terms(q)
-    m = a.shape[0]
-    used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
-    att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)  # (F', m)
-    bt = np.ascontiguousarray(b, dtype=np.float64)
-    att, bt, run_of = _row_runs(att, bt)
+    terms = _terms(q)
+    m, used, budget = len(terms.bt), terms.used, terms.budget
+    att, bt, run_of = _row_runs(terms.att, terms.bt)
     same = same_columns(cols, used)
-    # a hair above tau * m: Δ is compared with tau after the division by m
-    budget = q.tau * m * (1.0 + 1e-9) + 1e-12
+    allowed = np.empty(len(cols.x), dtype=np.bool_)  # each part fills its columns
     pieces = _pieces(seg_a, seg_b, BATCH_COLUMNS)
     parts = _split(pieces[0], pieces[1], pieces[2], pieces[3], _threads(cols))
 
@@ -445,8 +604,10 @@ def scan(
         s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
-        out, k = _scan(cols.x, same, used, att, bt, run_of, *part, d1, d2, s1, s2, st, budget,
-                       np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
+        if hi > lo:  # this part's columns (parts that share one write the same flag)
+            _fill_starts(terms, cols, int(part[1].min()), int(part[2].max()), allowed)
+        out, k = _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,
+                       budget, np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])
 
     if len(parts) == 1:

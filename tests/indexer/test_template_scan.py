@@ -270,3 +270,35 @@ def test_equal_template_rows_are_costed_once(db: Database, monkeypatch) -> None:
                         lambda att, bt: (att, bt, np.arange(len(bt), dtype=np.int64)))  # fmt: skip
     for x, y in zip(on, template_scan.scan(slow, cols), strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def test_the_start_filter_drops_starts_and_never_a_matchs(db: Database, monkeypatch) -> None:  # noqa: F811
+    """`allowed_starts` bounds from column envelopes: the boxes hold the columns' values,
+    every accepted match starts where a start is allowed, the filter drops some starts on
+    real takes, and a scan that allows every start gives the same matches."""
+    _, q = _jj_template(db)
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    lo, hi = template_scan.column_envelopes(cols)
+    x = cols.x.astype(np.float64)
+    for e, w in enumerate(template_scan.ENVELOPE_WIDTHS):
+        for j in range(0, len(x), 7):
+            window = x[j : j + w]
+            assert np.all(lo[e, :, j] / 255.0 <= window.min(axis=0))
+            assert np.all(hi[e, :, j] / 255.0 >= window.max(axis=0))
+    everywhere = np.ones(len(cols.x), dtype=bool)
+
+    def all_allowed(t, cols_, a, b, out) -> None:
+        out[a:b] = everywhere[a:b]
+
+    for tau in (q.tau, 0.5):
+        t = replace(q, tau=tau)
+        allowed = template_scan.allowed_starts(t, cols)
+        k, s, _e, _c = found = template_scan.scan(t, cols)
+        assert len(k) > 0
+        assert allowed[cols.first[k] + s // cols.block[k]].all()
+        if tau == q.tau:
+            assert 0 < allowed.mean() < 0.9, allowed.mean()
+        with monkeypatch.context() as mp:
+            mp.setattr(template_scan, "_fill_starts", all_allowed)
+            for a, b in zip(found, template_scan.scan(t, cols), strict=True):
+                np.testing.assert_array_equal(a, b)
