@@ -145,8 +145,8 @@ class ShardColumns:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by the column matrix, bytes."""
-        return int(self.x.nbytes)
+        """Memory held by the column matrix and its envelopes once built, bytes."""
+        return int(self.x.nbytes) + sum(int(a.nbytes) for a in self.envelopes.values())
 
 
 _CACHE: weakref.WeakKeyDictionary[Any, dict[float, ShardColumns]] = weakref.WeakKeyDictionary()
