@@ -27,7 +27,7 @@ Nothing else builds query matrices, searches indexes, ranks or orders hits.
 
 A learned query (`TemplateQuery`, a JSON document with a top-level ``"template"`` key) takes
 the same path: it has no examples to resolve, `search_shard` hands it to
-`mocap_retrieval.indexer.templates.search_template` (the masked template DTW over the
+`mocap_retrieval.indexer._template_search.search_template` (the masked template DTW over the
 shard's in-memory template columns, optionally inverted-list preselected; rejectors) and
 `merge_results` merges its ranked hits as for a ranked SPEC.
 

@@ -4,7 +4,8 @@ A package lists ``public name -> submodule`` in a `LazyExports` and forwards its
 ``__getattr__``/``__dir__`` to it, so importing the package costs nothing until a name is
 used (``mocap`` commands that never touch the index do not compile its kernels; importing
 ``query_service`` does not import gRPC). A loaded name is stored in the package's globals,
-so the second use is an ordinary attribute look-up.
+so the second use is an ordinary attribute look-up. A module may re-export its siblings'
+names the same way (``indexer.templates``: the modules that define them import it).
 
 >>> from mocap_retrieval.indexer.lazy import LazyExports
 >>> lazy = LazyExports("json", {"JSONDecoder": "decoder"})
@@ -28,9 +29,10 @@ class LazyExports:
     Parameters
     ----------
     package : str
-        The package's ``__name__``.
+        The package's ``__name__`` (or a module's, whose names then come from its siblings).
     exports : mapping of str to str
-        Public name -> the submodule (relative to `package`) that defines it.
+        Public name -> the submodule (relative to `package`; a module's: to its package)
+        that defines it.
     """
 
     def __init__(self, package: str, exports: Mapping[str, str]) -> None:
@@ -54,8 +56,9 @@ class LazyExports:
         if module is None:
             short = self.package.rsplit(".", 1)[-1]
             raise AttributeError(f"module {short!r} has no attribute {name!r}")
-        value = getattr(importlib.import_module(f"{self.package}.{module}"), name)
-        setattr(sys.modules[self.package], name, value)
+        home = sys.modules[self.package]  # a package's __package__ is its own name
+        value = getattr(importlib.import_module(f".{module}", home.__package__), name)
+        setattr(home, name, value)
         return value
 
     def dir(self) -> list[str]:

@@ -372,7 +372,7 @@ def learn_spec(
         The group (performer) of each positive; default one group per clip (at most 6
         folds: clips are dealt round-robin into them).
     learn : callable, optional
-        ``learn(clips) -> TemplateQuery`` for a fold (default `templates.learn_template`
+        ``learn(clips) -> TemplateQuery`` for a fold (default `_template_learn.learn_template`
         with `q`'s rate and δ, no negatives: only the averaged values are used).
     pool : (Database, positives' document ids, negatives' document ids), optional
         A database already holding the clips (documents of neither are ignored), so that

@@ -6,9 +6,9 @@ Contract
 JSON text) with a top-level ``"template"`` key is parsed here into a `TemplateQuery`; anything
 else goes to `mocap_retrieval.indexer.spec.parse_spec`. Errors are `SpecError`
 (``MALFORMED_REQUEST``) naming the key, and `FeatureSetMismatchError` when a feature set is
-given whose digest or feature ids differ from the template's. The template's algorithm
-(learning, matching) lives in `mocap_retrieval.indexer.templates`; this module only holds the
-typed, validated form.
+given whose digest or feature ids differ from the template's. The template's algorithms
+(matching, learning, retrieval, rejectors) live in `mocap_retrieval.indexer.templates` and the
+private modules it re-exports; this module only holds the typed, validated form.
 
 Grammar::
 
@@ -29,7 +29,7 @@ Grammar::
 feature of ``feature_ids``. Quantised with ``delta`` an entry is 0 (<= delta), 1 (>= 1 -
 delta) or masked (between). ``weights`` (default 1 on every unmasked cell) weigh the cells in
 the local cost and the columns in the path's mean: learning gives cells that tell the class
-from its negatives more weight (`templates.learn_template`). ``tau`` is the class's threshold
+from its negatives more weight (`_template_learn.learn_template`). ``tau`` is the class's threshold
 on the normalised template DTW distance (mean absolute difference per unmasked cell).
 ``rejectors`` are templates of competing classes (e.g. learned from the negatives' classes):
 a hit is dropped when a rejector matches over at least half of it with a lower normalised
@@ -41,7 +41,7 @@ a lie-down, the deposit's bend inside a lie-down): `mocap learn` writes 1.5
 (`templates.DEFAULT_CONTAIN`; cross-validated precision 0.894 -> 0.911 in ``mocap bench
 learn``); absent or 0, as files without the key read, only the cost decides.
 ``preselect`` (default false) restricts the DTW to windows the inverted lists preselect
-(`templates.preselect`); without it the template is matched over the shard's in-memory
+(`_template_search.preselect`); without it the template is matched over the shard's in-memory
 columns (`template_scan`), which measured faster and never misses: at 1M frames the
 preselection itself took 20-420 ms and kept 35-97 % of the frames.
 ``spec`` is a learned SPEC (`learned_spec`: keyframe query matrices the inverted lists answer,
@@ -50,7 +50,7 @@ columns; the default without ``spec``), ``spec`` (the SPEC's hits are the hits, 
 DTW, no rejectors) or ``both`` (the default with ``spec``: the template DTW, and the
 rejectors', only over the SPEC's hits padded by its ``pad_s``).
 ``alternatives`` are further templates of the same class (its training examples clustered by
-their DTW distances, `templates.learn_template`'s ``clusters``: a class performed in several
+their DTW distances, `_template_learn.learn_template`'s ``clusters``: a class performed in several
 styles): the class matches where any of its templates matches, at the class's one ``tau``
 (an alternative's own ``tau`` is ignored), its hits the union of theirs collapsed as one
 query's. They hold no rejectors nor alternatives of their own; a rejector may hold

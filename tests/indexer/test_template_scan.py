@@ -224,7 +224,7 @@ def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> Non
 def test_rejectors_tested_as_one_set_give_each_rejectors_verdict(db: Database) -> None:  # noqa: F811
     # the union of several rejectors' matches, tested once, says what testing each and
     # OR-ing says, for the half-overlap rule and the containment rule alike
-    from mocap_retrieval.indexer.templates import _contained
+    from mocap_retrieval.indexer._template_search import _contained
 
     _, q = _jj_template(db)
     loose = replace(q, tau=0.5)

@@ -247,7 +247,7 @@ def _two_styles(db: Database) -> tuple[list[Clip], list[Clip], np.ndarray, np.nd
 
 
 def test_kmedoids_splits_two_groups_deterministically() -> None:
-    from mocap_retrieval.indexer.templates import _kmedoids
+    from mocap_retrieval.indexer._template_learn import _kmedoids
 
     pts = np.array([0.0, 0.1, 0.2, 5.0, 5.1, 0.15, 9.0])
     dist = np.abs(pts[:, None] - pts[None, :])
@@ -258,14 +258,14 @@ def test_kmedoids_splits_two_groups_deterministically() -> None:
 
 
 def test_kmedoids_beyond_the_exhaustive_bound_finds_the_same_groups(monkeypatch) -> None:
-    from mocap_retrieval.indexer import templates
+    from mocap_retrieval.indexer import _template_learn as learn
 
     rng = np.random.default_rng(7)
     pts = np.concatenate([rng.normal(c, 0.3, size=n) for c, n in ((0.0, 9), (4.0, 6), (9.0, 4))])
     dist = np.abs(pts[:, None] - pts[None, :])
-    exact = templates._kmedoids(dist, 3)
-    monkeypatch.setattr(templates, "KMEDOIDS_EXHAUSTIVE", 0)  # PAM: build and swaps
-    assert templates._kmedoids(dist, 3).tolist() == exact.tolist() == [0] * 9 + [1] * 6 + [2] * 4
+    exact = learn._kmedoids(dist, 3)
+    monkeypatch.setattr(learn, "KMEDOIDS_EXHAUSTIVE", 0)  # PAM: build and swaps
+    assert learn._kmedoids(dist, 3).tolist() == exact.tolist() == [0] * 9 + [1] * 6 + [2] * 4
 
 
 def test_several_templates_serve_a_class_of_two_styles(db: Database) -> None:
@@ -367,7 +367,7 @@ def test_annotation_resolves_overlaps_by_each_class_typical_distance(db: Databas
 
 
 def test_contained_kernel_needs_the_whole_match_and_the_length_ratio() -> None:
-    from mocap_retrieval.indexer.templates import _contained
+    from mocap_retrieval.indexer._template_search import _contained
 
     k = np.array([0, 0, 1, 1], dtype=np.int64)
     s = np.array([100, 100, 10, 50], dtype=np.int64)

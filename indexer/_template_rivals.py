@@ -1,0 +1,169 @@
+"""Which rival classes' templates a learned query carries as rejectors, and τ knowing them.
+
+Contract
+--------
+* `choose_rejectors` (several classes' templates and their training clips) and
+  `prune_rejectors` (one query, its positives and negatives) keep as rejectors only the
+  rivals that, on the training clips, would drop more false matches than true ones;
+  `rival_taus` then re-chooses each class's τ counting only the negatives its rejectors do
+  not drop.
+
+The public names are re-exported by `mocap_retrieval.indexer.templates`; units are its.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from .template_query import TemplateQuery
+from .templates import Clip, clip_distance
+
+__all__ = ["choose_rejectors", "prune_rejectors", "rival_taus"]
+
+
+def _useful(q_pos: np.ndarray, q_neg: np.ndarray, tau: float, r_pos: np.ndarray,
+            r_neg: np.ndarray, r_tau: float, keep_idle: bool) -> bool:  # fmt: skip
+    """Whether a rival (threshold `r_tau`) does a query (`tau`) more good than harm on the
+    training clips: the clips both match where the rival's Δ / τ is lower are the ones it
+    would reject; among the negatives that saves a false hit, among the positives it kills a
+    true one. Arguments are Δ of the query and the rival on the positives and negatives."""
+
+    def wins(a: np.ndarray, b: np.ndarray) -> int:
+        t, rt = max(tau, 1e-12), max(r_tau, 1e-12)
+        return int(((a <= tau) & (b <= r_tau) & (b / rt < a / t)).sum())
+
+    saves, kills = wins(q_neg, r_neg), wins(q_pos, r_pos)
+    return saves > kills or (keep_idle and saves == kills == 0)
+
+
+def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequence[Clip],
+                    *, keep_idle: bool = True) -> TemplateQuery:  # fmt: skip
+    """`q` keeping only the rejectors that save more of `negatives` than they kill of
+    `positives` (`_useful`; `choose_rejectors` explains why). `q`'s own distances are its
+    learned ones (leave-one-out on the positives) when they match the clips in number."""
+    own_p = q.learned.get("positive_distances")
+    own_n = q.learned.get("negative_distances")
+
+    def dists(t: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
+        return np.array([clip_distance(t, c.bits, c.fps) for c in clips])
+
+    qp = np.asarray(own_p) if own_p is not None and len(own_p) == len(positives) else None
+    qn = np.asarray(own_n) if own_n is not None and len(own_n) == len(negatives) else None
+    qp = dists(q, positives) if qp is None else qp
+    qn = dists(q, negatives) if qn is None else qn
+    kept = tuple(r for r in q.rejectors
+                 if _useful(qp, qn, q.tau, dists(r, positives), dists(r, negatives), r.tau,
+                            keep_idle))  # fmt: skip
+    return replace(q, rejectors=kept)
+
+
+def _distances(q: TemplateQuery, items: Sequence[tuple[str, int, Clip]],
+               clips: Mapping[str, Sequence[Clip]]) -> np.ndarray:  # fmt: skip
+    """Δ of `q` on each ``(label, k, clip)`` of `items`: on its own class's clips the
+    leave-one-out distances it was learned with (``learned["positive_distances"]``, in the
+    order of ``clips[label]``, when they match them in number), else `clip_distance`."""
+    own = q.learned.get("positive_distances")
+    if own is None or len(own) != len(clips.get(q.label, ())):
+        own = None
+    return np.array([float(own[k]) if own is not None and lab == q.label
+                     else clip_distance(q, c.bits, c.fps) for lab, k, c in items],
+                    dtype=np.float64)  # fmt: skip
+
+
+def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]], *,
+                     keep_idle: bool = True) -> dict[str, tuple[TemplateQuery, ...]]:  # fmt: skip
+    """Per class label, the rivals among `queries` worth carrying as its rejectors.
+
+    A rival r rejects a match of class c where r matches too with a lower normalised cost (Δ /
+    τ; `_template_search.search_template`). On the training clips, at clip level, r *saves* a
+    clip of another class that c would wrongly match and *kills* a clip of c that c would
+    rightly match; r stays a rejector of c when it saves more than it kills (or, with
+    `keep_idle`, when it does neither). A rival that claims half of a longer class's clips (the
+    deposit inside a lie-down) would otherwise silence that class: measured by `mocap bench
+    learn`'s cross-validation, every rival as a rejector cost 0.05 of mean recall for nothing in
+    precision. Distances of a class's own clips are its template's leave-one-out ones
+    (``learned["positive_distances"]``, in the order of ``clips[label]``): what an unseen
+    performance scores.
+
+    Parameters
+    ----------
+    queries : sequence of TemplateQuery
+        One per class, each learned from ``clips[q.label]``.
+    clips : dict
+        Every class's training clips.
+    """
+    labels = [q.label for q in queries]
+    items = [(lab, k, c) for lab in labels for k, c in enumerate(clips[lab])]
+    dist = np.stack([_distances(q, items, clips) for q in queries])
+    truth = np.array([labels.index(lab) for lab, _, _ in items])
+    out = {}
+    for i, q in enumerate(queries):
+        p, n = truth == i, truth != i
+        out[q.label] = tuple(r for k, r in enumerate(queries) if k != i and _useful(
+            dist[i, p], dist[i, n], q.tau, dist[k, p], dist[k, n], r.tau, keep_idle))  # fmt: skip
+    return out
+
+
+def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]],
+               rejectors: Mapping[str, Sequence[TemplateQuery]], *,
+               margin: float = 0.5) -> list[TemplateQuery]:  # fmt: skip
+    """Every class's query with its τ re-chosen knowing which negatives its rejectors drop
+    (the queries come back without rejectors: re-choose them for the new τ).
+
+    Learned alone, a class's τ must stay below every negative it resembles, even one that its
+    rejectors drop anyway (the squat inside a lie-down): here the F1 over the training clips (as
+    `_template_learn.choose_tau`) counts a negative clip at threshold t only when it survives,
+    i.e. no rejector r has ``Δ_r <= τ_r`` and a lower ``Δ_r / τ_r`` than ``Δ / t``; τ then lies
+    `margin` of the way to the next surviving negative (the next negative when none survives).
+    The rejectors keep their τ (a joint coordinate ascent over every class's τ, which also let
+    rivals reject positives, measured lower in `mocap bench learn`'s cross-validation).
+    Own-class distances are leave-one-out (``learned["positive_distances"]``, in the order of
+    ``clips[label]``).
+
+    Parameters
+    ----------
+    queries : sequence of TemplateQuery
+        One per class, each learned from ``clips[q.label]``.
+    clips : mapping
+        Every class's training clips.
+    rejectors : mapping
+        Per label, the rejectors its query will carry (`choose_rejectors`).
+    """
+    own = {q.label: np.asarray(q.learned.get("positive_distances", []), dtype=np.float64)
+           for q in queries}  # fmt: skip
+    out = []
+    for q in queries:
+        pos = own[q.label][np.isfinite(own[q.label])]
+        negs = [(lab, k, c) for lab in clips if lab != q.label for k, c in enumerate(clips[lab])]
+        if (not rejectors[q.label] or not pos.size or not negs
+                or len(own[q.label]) != len(clips[q.label])):  # fmt: skip
+            out.append(q)
+            continue
+        dq = _distances(q, negs, clips)
+        rivals = [(_distances(r, negs, clips), max(r.tau, 1e-12), r.tau)
+                  for r in rejectors[q.label]]  # fmt: skip
+
+        def surviving(t: float, dq: np.ndarray = dq, rivals: list = rivals) -> np.ndarray:
+            saved = np.zeros(len(dq), dtype=bool)
+            for d, rt, tau_r in rivals:
+                saved |= (d <= tau_r) & (d / rt < dq / max(t, 1e-12))
+            return (dq <= t) & ~saved
+
+        best_t, best_f1 = float(pos.max()), -1.0
+        for t in np.sort(pos):
+            tp = float((pos <= t).sum())
+            f1 = 2 * tp / (tp + float(surviving(float(t)).sum()) + pos.size)
+            if f1 > best_f1 + 1e-12:
+                best_t, best_f1 = float(t), f1
+        above = np.sort(dq[(dq > best_t) & np.isfinite(dq)])
+        # the next surviving negative bounds τ; where every one is dropped, the next of any
+        # (as learned alone: dropping negatives must not pull τ down to 1.5x a positive)
+        nxt = next((float(d) for d in above if surviving(float(d))[dq == d].any()),
+                   float(above[0]) if above.size else None)  # fmt: skip
+        tau = (min(1.0, (1.0 + margin) * best_t + 0.01) if nxt is None
+               else best_t + min(margin, 1.0) * (nxt - best_t))  # fmt: skip
+        out.append(replace(q, tau=float(tau), learned={**q.learned, "tau_alone": q.tau}))
+    return out
