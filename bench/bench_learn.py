@@ -21,15 +21,15 @@ learning. Per class:
 τ is chosen on leave-one-actor-out distances of the positives (``groups``, what an unseen
 performer scores; ``--tau-by-clip`` gives the per-clip leave-one-out of before), and each
 class's learned query carries as rejectors the other classes' templates that save more
-false hits than they cost true ones on the training clips (`_template_rivals.choose_rejectors`;
+false hits than they cost true ones on the training clips (`templates.choose_rejectors`;
 ``--all-rejectors`` carries every other class, ``--no-rejectors`` none); each class's τ is
 then re-chosen counting only the training negatives its rejectors do not drop
-(`_template_rivals.rival_taus`; ``--tau-alone`` keeps the τ learned alone), and the rejectors are
+(`templates.rival_taus`; ``--tau-alone`` keeps the τ learned alone), and the rejectors are
 re-chosen for the new thresholds. Each class has up to ``--clusters`` templates (default 2:
 its positives clustered by DTW distance, a second template kept when the leave-one-actor-out
-distances separate better, `_template_learn.learn_template`'s ``clusters``). Each template counts
+distances separate better, `templates.learn_template`'s ``clusters``). Each template counts
 the feature subset (all, lower or upper body) that best separates its leave-one-actor-out
-positives from its negatives (`_template_learn.learn_template`'s ``subsets``).
+positives from its negatives (`templates.learn_template`'s ``subsets``).
 
 Variants (`VARIANTS`): every class also gets learned SPECs (`learned_spec.learn_spec`, its
 cross-validation over the training actors' clips in a database of them); the queries run as
@@ -208,9 +208,9 @@ def _variant(learned: Sequence[Any], specs: dict[str, dict[str, Any]], kind: str
 
 def _compete(learned: Sequence[Any], train: dict[str, list[Clip]], how: str, rival_tau: bool,
              ) -> tuple[list[Any], dict[str, tuple[Any, ...]] | None]:  # fmt: skip
-    """The learned queries and, per class, its rejectors: ``chosen`` (`_template_rivals.
+    """The learned queries and, per class, its rejectors: ``chosen`` (`templates.
     choose_rejectors` on `train`; with `rival_tau`, every τ is then re-chosen knowing what
-    those rejectors drop, `_template_rivals.rival_taus`, and the rejectors re-chosen for the new
+    those rejectors drop, `templates.rival_taus`, and the rejectors re-chosen for the new
     τ), ``all`` other classes, or ``none`` (None)."""
     from mocap_retrieval.indexer.templates import choose_rejectors, rival_taus
 

@@ -2,7 +2,7 @@
 
 ``mocap learn OUT --positive FILE[:A:B] ... [--negative FILE[:A:B] ...] [--name LABEL]
 [--feature-set FS] [--skeleton ASF] [--group-by REGEX] [--reject Q.json ...] [--json]`` learns
-a motion template (`mocap_retrieval.indexer._template_learn.learn_template`) and writes it as a
+a motion template (`mocap_retrieval.indexer.templates.learn_template`) and writes it as a
 learned query (JSON, `mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is
 0-based frames, end exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read
 only when it parses as one, so paths may hold colons. ``--json`` prints what was learned and
@@ -13,8 +13,8 @@ name): τ is then chosen on leave-one-performer-out distances, which is what an 
 performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches
 learned queries of competing classes as rejectors (`template_query`); with negatives, only
 those that reject more of the negatives than of the positives are kept
-(`_template_rivals.prune_rejectors`), and τ is re-chosen counting only the negatives they do not
-drop (`_template_rivals.rival_taus`). ``--kind`` chooses what
+(`templates.prune_rejectors`), and τ is re-chosen counting only the negatives they do not
+drop (`templates.rival_taus`). ``--kind`` chooses what
 the query runs (`template_query` ``mode``): ``template`` (DTW over every column), ``spec`` (a
 learned SPEC alone, `learned_spec`) or ``both`` (the SPEC's hits verified by the template).
 
@@ -46,7 +46,7 @@ __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
 #: What `mocap learn` writes unless told (chosen by `mocap bench learn`: bench/README.md).
 DEFAULT_KIND = "template"
-#: Most templates per class unless told (`_template_learn.learn_template`'s ``clusters``; 2 beat 1
+#: Most templates per class unless told (`templates.learn_template`'s ``clusters``; 2 beat 1
 #: and 3 on `mocap bench learn`'s cross-validation over the training actors).
 DEFAULT_CLUSTERS = 2
 
