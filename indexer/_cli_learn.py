@@ -122,6 +122,10 @@ def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
 
     path, a, b = parse_clip_arg(arg)
     if not Path(path).is_file():
+        head, *rng = arg.rsplit(":", 2)
+        if len(rng) == 2 and head and Path(head).is_file():  # a range that does not parse
+            raise CommandError(f"{arg}: {':'.join(rng)!r} is not a range: frames A:B "
+                               "(integers) or seconds As:Bs")  # fmt: skip
         raise CommandError(f"{arg}: no such file {path!r}")
     sk = str(skeleton) if skeleton is not None and path.lower().endswith(".amc") else None
     ex = example_bits(PathExample(path, skeleton=sk), fs)

@@ -60,6 +60,21 @@ def db_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def test_a_range_that_does_not_parse_is_refused_as_a_range(capsys, tmp_path: Path) -> None:
+    # seconds without their 's' (or words) after an existing file: the refusal names the range,
+    # not a missing file; a missing file is still said to be missing
+    for bad in ("0.5:1.6", "abc:def"):
+        status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive",
+                             f"{SAMPLE / '13_29.amc'}:{bad}", "--json")  # fmt: skip
+        error = json.loads(err.strip().splitlines()[-1])["error"]
+        assert status == 1 and error["reason"] == "MALFORMED_REQUEST", err
+        assert f"'{bad}' is not a range: frames A:B" in error["message"], error
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive",
+                         f"{tmp_path / 'gone.amc'}:1:2")  # fmt: skip
+    assert status == 1 and "no such file" in err and "Traceback" not in err
+    assert not (tmp_path / "q.json").exists()
+
+
 def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Path) -> None:
     # a path holding colons, an AMC whose ASF is given with --skeleton
     odd = tmp_path / "take:1"
