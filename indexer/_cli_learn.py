@@ -180,6 +180,18 @@ def _groups(pattern: str, args: list[str]) -> list[str]:
     return out
 
 
+def _parsed(parse_query: Any, doc: Any, fs: Any, name: str) -> Any:
+    """`parse_query` of one file's `doc`; a refusal keeps its reason and names the file."""
+    from .errors import MocapError
+
+    try:
+        return parse_query(doc, fs)
+    except MocapError as exc:
+        exc.message = f"{name}: {exc.message}"
+        exc.args = (exc.message,)
+        raise
+
+
 def _rejector(path: Path, fs: Any) -> Any:
     """A learned query file read as a rejector (its own rejectors dropped); a malformed one or
     one of another feature set is refused with its own reason (MALFORMED_REQUEST,
@@ -190,7 +202,7 @@ def _rejector(path: Path, fs: Any) -> Any:
         text = path.read_text()
     except OSError as exc:
         raise CommandError(f"--reject {path}: {exc.strerror or exc}") from None
-    q = parse_query(text, fs)
+    q = _parsed(parse_query, text, fs, f"--reject {path}")
     if not isinstance(q, TemplateQuery):
         raise CommandError(f"--reject {path}: a SPEC, not a learned query (mocap learn)")
     return replace(q, rejectors=())
@@ -279,7 +291,7 @@ def read_learned(paths: list[Path], feature_set: Any = None) -> list[Any]:
             doc = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise CommandError(f"{path}: not a readable learned query: {exc}") from None
-        q = parse_query(doc, feature_set)
+        q = _parsed(parse_query, doc, feature_set, str(path))
         if not isinstance(q, TemplateQuery):
             raise CommandError(f"{path}: a SPEC, not a learned query (mocap learn writes one)")
         queries.append(q)

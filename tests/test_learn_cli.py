@@ -75,6 +75,26 @@ def test_a_range_that_does_not_parse_is_refused_as_a_range(capsys, tmp_path: Pat
     assert not (tmp_path / "q.json").exists()
 
 
+def test_a_bad_learned_query_file_is_named(learned: Path, db_path: Path, capsys, tmp_path):
+    # among several --queries (or --reject files), the refusal says which file is wrong,
+    # with the parser's reason
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"template": {"foo": 1}}))
+    status, _, err = run(capsys, "annotate", db_path, "--queries", learned, bad, "--json")
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "MALFORMED_REQUEST"
+    assert error["message"].startswith(f"{bad}: template: unknown keys ['foo']"), error
+    pose = tmp_path / "pose.json"
+    status, _, _ = run(capsys, "learn", pose, "--positive", SAMPLE / JACKS[0], "--feature-set",
+                       BUILTIN_FEATURE_SET.parent / "table1_pose.toml")  # fmt: skip
+    assert status == 0
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", SAMPLE / JACKS[0],
+                         "--reject", learned, pose, "--json")  # fmt: skip
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "FEATURE_SET_MISMATCH"
+    assert error["message"].startswith(f"--reject {pose}: "), error
+
+
 def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Path) -> None:
     # a path holding colons, an AMC whose ASF is given with --skeleton
     odd = tmp_path / "take:1"
