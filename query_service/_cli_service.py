@@ -378,8 +378,8 @@ def _check_layout(listed: list[Any], config: Path, db: Path, dirs: list[Path]) -
     for k, (s, d) in enumerate(zip(listed, dirs, strict=True)):
         if s.path is not None and Path(s.path).resolve() != d.resolve():
             raise ValueError(f"{config.name}: shard {k} ({s.name}) is {s.path}, not "
-                             f"{db.name}'s {d.name}: list its shard folders in order, or list "
-                             "none to serve them")  # fmt: skip
+                             f"{db.name}'s {d.name} ({d}): list its shard folders in order, or "
+                             "list none to serve them")  # fmt: skip
 
 
 @dataclass

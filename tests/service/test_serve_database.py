@@ -165,9 +165,17 @@ def test_a_config_must_list_the_databases_own_shards_in_order(tmp_path: Path) ->
             serve_plan(db, None)
     cfg.write_text(listing("shard-0", "shard-1"))
     assert [s.name for s in serve_plan(db, None).config.shards] == ["s0", "s1"]
+    # after a reshard the folders are the new layout's (DB/layout-N-.../shard-K), not DB/shard-K:
+    # the refusal names the folder to list
+    from mocap_retrieval.indexer.reshard import reshard
+
+    reshard(db, 3)
+    cfg.write_text(listing("shard-0", "shard-1", "shard-2"))
+    with pytest.raises(ValueError, match=r"not db's shard-0 \(.*layout-3-[^/]*/shard-0\)"):
+        serve_plan(db, None)
     cfg.write_text("[limits]\nmax_hits = 50\n")  # none listed: the database's own
     plan = serve_plan(db, None)
-    assert [s.name for s in plan.config.shards] == ["shard-0", "shard-1"]
+    assert [s.name for s in plan.config.shards] == ["shard-0", "shard-1", "shard-2"]
     assert plan.config.limits.max_hits == 50
 
 
