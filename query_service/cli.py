@@ -159,6 +159,15 @@ def cmd_index(args: argparse.Namespace) -> int:
         raise CommandError("give the database folder and at least one file or folder")
     t0 = time.perf_counter()
     files = collect_files(list(args.paths))
+    if args.jobs is not None and args.jobs < 1:  # refused before a database is created
+        raise CommandError(f"--jobs must be at least 1, got {args.jobs}")
+    if getattr(args, "cluster", None):
+        from mocap_retrieval.indexer.cluster import parse_cluster
+
+        try:
+            parse_cluster(args.cluster)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
     db = open_for_writing(args.db, args.feature_set, getattr(args, "shards", None))
     options = reader_options(args)
     ingest = Ingest(db)
@@ -167,9 +176,6 @@ def cmd_index(args: argparse.Namespace) -> int:
         ingest,
     )  # fmt: skip
     jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
-    if jobs < 1:
-        db.close()
-        raise CommandError(f"--jobs must be at least 1, got {jobs}")
     # a large import is a bulk build (`Database.bulk`): its segments spill to disk and the
     # snapshot is streamed from them, so the memory of the run does not grow with the archive
     bulk = sum(_size(f) for f in todo) >= BULK_BYTES

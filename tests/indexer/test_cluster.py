@@ -99,6 +99,20 @@ def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
     assert ingest.frames == 7845  # the four takes' frames, as a plain `mocap index` counts them
 
 
+def test_a_bad_cluster_or_jobs_flag_creates_no_database(tmp_path: Path) -> None:
+    # refused before the database folder is created, so a corrected rerun may still give
+    # --shards and --feature-set for the new database
+    for extra in (["--cluster", "local:0"], ["--cluster", "local:x"], ["--jobs", "0"]):
+        db = tmp_path / "db"
+        out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
+                              str(db), str(SAMPLE), "--json", *extra], capture_output=True,
+                             text=True, timeout=120)  # fmt: skip
+        assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+        error = json.loads(out.stderr.strip().splitlines()[-1])["error"]
+        assert error["reason"] == "MALFORMED_REQUEST", error
+        assert extra[1] in error["message"] and not db.exists(), (extra, error)
+
+
 def test_cluster_with_an_unreachable_server_fails_before_any_cluster_starts() -> None:
     """``--cluster`` with ``--server`` sends to the service (tests/service/
     test_ingest_prepared.py); a service that cannot be reached ends the run at its first
