@@ -183,12 +183,19 @@ class WriterLock:
             except BlockingIOError:
                 who = os.pread(self._fd, 200, 0).decode("utf-8", "replace").strip()
                 os.close(self._fd)
+                # what to do instead: a served database takes writes through its service
+                # (but a reshard needs it stopped: docs/cli.md, mocap reshard)
+                cmd = holder if holder == "mocap annotate" else "mocap index"
+                via = (
+                    "stop it first (mocap serve: SIGTERM)"
+                    if holder == "mocap reshard"
+                    else f"write through it ({cmd} --server ADDR when it is served)"
+                )
                 message = (
                     busy(path.name, who or "another process")
                     if busy is not None
-                    else f"{path.name} is being written by {who or 'another process'}; write "
-                    "through it (mocap index --server ADDR when it is served) or wait until it "
-                    "is done"
+                    else f"{path.name} is being written by {who or 'another process'}; {via} "
+                    "or wait until it is done"
                 )
                 raise DatabaseError(message) from None
             # a lock file removed by its last holder (`remove`) between our open and flock:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 from pathlib import Path
 
@@ -301,6 +302,14 @@ def test_one_writer_at_a_time(db: Database, tmp_path: Path) -> None:
         assert (rc, out) == (0, "opened 3")
     rc, out = _open_elsewhere(path, "write")  # released on close
     assert (rc, out) == (0, "opened 3")
+    # the refusal says what to do instead, for the command that asked: a served database
+    # takes index and annotate writes through its service, but a reshard needs it stopped
+    with Database.open(path, write=True, holder="mocap serve at 127.0.0.1:1"):
+        for holder, advice in (("mocap index", "through it (mocap index --server ADDR"),
+                               ("mocap annotate", "through it (mocap annotate --server"),
+                               ("mocap reshard", "stop it first (mocap serve")):  # fmt: skip
+            with pytest.raises(DatabaseError, match=re.escape(advice)):
+                Database.open(path, write=True, holder=holder)
     with Database.open(path) as ro:
         with pytest.raises(DatabaseError, match="read-only"):
             ro.add_bits("more", _jump_bits(["00", "11"]), 120)
