@@ -306,13 +306,13 @@ def cmd_annotate_with(
     from .annotate import annotate, store_labels
 
     rows = annotate(db, queries, limit=limit)
-    if args.store:
-        store_labels(db.replace_labels, fps(), [q.label for q in queries], rows)
-    if args.csv is not None:
+    if args.csv is not None:  # before storing: a CSV that cannot be written stores nothing
         with args.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, ["doc", "path", "start_s", "end_s", "label", "cost"])
             w.writeheader()
             w.writerows(rows)
+    if args.store:
+        store_labels(db.replace_labels, fps(), [q.label for q in queries], rows)
     text = "\n".join(f"{r['doc']}  {r['start_s']:8.3f}-{r['end_s']:8.3f} s  {r['label']:20s} "
                      f"{r['cost']:.3f}  {r['path']}" for r in rows)  # fmt: skip
     emit(args, {"annotations": rows}, text or "no annotations")

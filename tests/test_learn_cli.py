@@ -181,6 +181,17 @@ def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path
     assert stored() == before
 
 
+def test_annotate_store_with_an_unwritable_csv_stores_nothing(learned: Path, capsys, tmp_path):
+    # the command fails as a whole (exit 1): the labels are not stored either
+    path = tmp_path / "db"
+    build(path, 1).close()
+    status, _, err = run(capsys, "annotate", path, "--queries", learned, "--store", "--csv",
+                         tmp_path / "no" / "such" / "dir.csv")  # fmt: skip
+    assert status == 1 and "dir.csv" in err and "Traceback" not in err
+    with Database.open(path) as db:
+        assert db.labels() == []
+
+
 def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> None:
     out = tmp_path / "grouped.json"
     pos = [str(SAMPLE / j) for j in JACKS]
