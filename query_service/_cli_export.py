@@ -61,7 +61,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     from mocap_retrieval.plugins.export import ExportError, export_hits
 
     if args.server:  # the only positional is HITS (argparse puts it in `db`)
-        hits_path = args.hits if args.hits is not None else Path(str(args.db or ""))
+        if args.hits is not None:
+            raise CommandError("with --server give no database folder (the service has one)")
+        if args.db is None:
+            raise CommandError("give HITS.json (what 'mocap query --json' printed)")
+        hits_path = Path(args.db)
     elif args.db is None or args.hits is None:
         raise CommandError("give the database folder and HITS.json (or --server HOST:PORT)")
     else:

@@ -112,6 +112,20 @@ def test_refuses_to_overwrite_without_force(hits: tuple[Path, Path], tmp_path: P
     assert victim.read_text().startswith("HIERARCHY")
 
 
+def test_server_export_takes_hits_alone(hits: tuple[Path, Path], tmp_path: Path) -> None:
+    # with --server the one positional is HITS.json: a database folder beside it is refused
+    # (as mocap annotate --server does), not silently ignored, and no positional is named
+    db, hits_json = hits
+    for args, words in (([str(db), str(hits_json)], "with --server give no database folder"),
+                        ([], "give HITS.json")):  # fmt: skip
+        r = mocap("export", "--server", "127.0.0.1:1", *args, "--out", str(tmp_path / "x"),
+                  "--json", check=False)  # fmt: skip
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        err = json.loads(r.stderr.strip().splitlines()[-1])["error"]
+        assert err["reason"] == "MALFORMED_REQUEST" and words in err["message"], err
+    assert not (tmp_path / "x").exists()
+
+
 def test_canonical_skeleton_for_a_document_without_one(tmp_path: Path) -> None:
     """A document stored without a skeleton (older databases) exports the canonical one."""
     from mocap_retrieval.plugins.export import export
