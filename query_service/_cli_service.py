@@ -16,9 +16,9 @@ default: ``docs/service.md``) adds tokens, limits, roots and TLS, and may list i
 ``[[shards]]`` (local ``path`` or remote ``address``; none listed: DB's own folders).
 The command starts the local shards as child processes (with ``--in-process-shards`` or the
 config's ``in_process_shards``: opens them in this process, `_inprocess`), the query service
-in this process, prints the address it listens on (``--json``: ``{"address", "shards"}``) and
-serves until SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a ``listen``
-in the config it takes a free loopback port.
+in this process, prints the address it listens on (``--json``: ``{"address", "shards",
+"workers"}``) and serves until SIGTERM/SIGINT, then stops everything. Without ``--listen``
+and a ``listen`` in the config it takes a free loopback port.
 
 ``--workers N`` (the config's ``workers``): N processes serve the port, each a whole query
 service with the local shards in its own process (implies ``--in-process-shards``); this

@@ -83,6 +83,12 @@ def test_query_help_says_what_a_spec_is() -> None:
         assert word in text
 
 
+def test_serve_help_names_the_keys_serve_json_prints() -> None:
+    # the keys of `mocap serve --json` (docs/cli.md): {"address", "shards", "workers"}
+    text = " ".join(_subcommands(build_parser())["serve"].format_help().split())
+    assert '{"address", "shards", "workers"}' in text
+
+
 def _spec_keys() -> set[str]:
     """Every key `parse_spec` accepts: its key tables and the sets passed to `check_keys`."""
     from mocap_retrieval.indexer import spec
