@@ -452,6 +452,7 @@ def export(
     *,
     force: bool = False,
     first_frame: int = 0,
+    source: tuple[str, str] | None = None,
 ) -> list[Path]:
     """Write frames ``[start, stop)`` of a take as one clip; returns the files written.
 
@@ -476,6 +477,8 @@ def export(
     first_frame : int
         The source frame `positions` (and `skeleton`) begin at, when given only part of the
         take (the service sends just a hit's frames); `frames` are always source frames.
+    source : (str, str), optional
+        The source document's id and path, stored as ``doc`` and ``path`` in an npz.
 
     Raises
     ------
@@ -510,6 +513,8 @@ def export(
             "start_frame": np.array(src_start),
             "end_frame": np.array(src_stop),
         }
+        if source is not None:
+            arrays["doc"], arrays["path"] = np.array(source[0]), np.array(source[1])
         if skel is not None:
             arrays["bone_names"] = np.array(skel.names)
             arrays["bone_parents"] = skel.parents
@@ -617,7 +622,7 @@ def export_hits(
             raise ExportError(f"hit {h['doc']} {a}:{b} is outside the document "
                               f"({positions.shape[0]} of its frames read)")  # fmt: skip
         export(positions, joints, skeleton, fps, (a, b), fmt, out_dir / name, force=force,
-               first_frame=a)  # fmt: skip
+               first_frame=a, source=(h["doc"], str(h.get("path") or "")))  # fmt: skip
         files.append({"path": str(out_dir / name), "doc": h["doc"], "start_frame": a,
                       "end_frame": b})  # fmt: skip
     return files

@@ -92,6 +92,7 @@ def test_npz_contents(hits: tuple[Path, Path], tmp_path: Path) -> None:
         assert tuple(z["joint_names"]) == src.joint_names
         assert float(z["fps"]) == 120.0
         assert (int(z["start_frame"]), int(z["end_frame"])) == (h["start_frame"], h["end_frame"])
+        assert (str(z["doc"]), str(z["path"])) == (h["doc"], h["path"])  # docs/export.md
         assert z["local_rotations"].shape[:2] == (src.n_frames, len(z["bone_names"]))
 
 
