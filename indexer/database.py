@@ -474,11 +474,14 @@ class Database:
         self.shard_for(doc).remove(doc)
 
     def replace_labels(self, doc: str, query: str, rows: list[tuple[str, int, int, float]]) -> None:
-        """Replace `doc`'s labels from learned query `query` (`shard.replace_labels`)."""
-        from .labels import replace_labels
+        """Replace `doc`'s labels from learned query `query` (`shard.replace_labels`), checked
+        as the service checks them (`labels.check_labels`: ``MALFORMED_REQUEST``)."""
+        from .labels import check_labels, replace_labels
 
         self._writable()
-        replace_labels(self.shard_for(doc), doc, query, rows)
+        shard = self.shard_for(doc)
+        check_labels(shard.document(doc).frames, doc, query, rows)
+        replace_labels(shard, doc, query, rows)
 
     def labels(self, doc: str | None = None) -> list[dict[str, Any]]:
         """Stored labels of one document or of all (`shard.stored_labels`)."""

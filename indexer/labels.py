@@ -19,7 +19,15 @@ import numpy as np
 if TYPE_CHECKING:
     from .shard import Shard
 
-__all__ = ["ensure_labels", "label_stretches", "labels_by_doc", "replace_labels", "stored_labels"]
+__all__ = [
+    "MAX_NAME",
+    "check_labels",
+    "ensure_labels",
+    "label_stretches",
+    "labels_by_doc",
+    "replace_labels",
+    "stored_labels",
+]
 
 # -- labels (`mocap annotate --store`) --------------------------------------------------------
 _LABELS_SQL = """
@@ -37,6 +45,27 @@ def ensure_labels(conn: sqlite3.Connection) -> None:
     if have.fetchone() is None:
         with conn:
             conn.executescript(_LABELS_SQL)
+
+
+#: Longest label or learned-query name a shard stores, characters.
+MAX_NAME = 200
+
+
+def check_labels(
+    frames: int, doc: str, query: str, rows: Sequence[tuple[str, int, int, float]]
+) -> None:
+    """Refuse (``MALFORMED_REQUEST``) an empty or over-long (`MAX_NAME`) query name or label, or
+    a stretch that is empty or reaches past the `frames`-frame document: the one check of
+    `Database.replace_labels` and the service's ``ReplaceLabels``."""
+    from .errors import MocapError
+
+    if not 0 < len(query) <= MAX_NAME:
+        raise MocapError(f"the learned query's name must hold 1 to {MAX_NAME} characters",
+                         field="query")  # fmt: skip
+    for label, a, b, _cost in rows:
+        if not 0 < len(label) <= MAX_NAME or not 0 <= a < b <= frames:
+            raise MocapError(f"label {label[:60]!r} [{a}, {b}) is not a stretch of the "
+                             f"{frames}-frame document {doc}", field="labels")  # fmt: skip
 
 
 def replace_labels(

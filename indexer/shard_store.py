@@ -54,9 +54,6 @@ _UPLOADS = "uploads"
 IngestOutcome = dict[str, Any]
 
 
-#: Longest label or learned-query name a shard stores, characters.
-_MAX_NAME = 200
-
 #: The lock file a shard server holds inside its shard folder for its whole life.
 SERVER_LOCK = "server.lock"
 
@@ -363,16 +360,9 @@ class ShardStore:
             ``MALFORMED_REQUEST`` for an empty or over-long (200) query name or label, or a
             stretch that is empty or reaches past the document.
         """
-        from .labels import replace_labels
+        from .labels import check_labels, replace_labels
 
-        n = self.shard.document(doc).frames
-        if not 0 < len(query) <= _MAX_NAME:
-            raise MocapError(f"the learned query's name must hold 1 to {_MAX_NAME} characters",
-                             field="query")  # fmt: skip
-        for label, a, b, _cost in rows:
-            if not 0 < len(label) <= _MAX_NAME or not 0 <= a < b <= n:
-                raise MocapError(f"label {label[:60]!r} [{a}, {b}) is not a stretch of the "
-                                 f"{n}-frame document {doc}", field="labels")  # fmt: skip
+        check_labels(self.shard.document(doc).frames, doc, query, rows)
         replace_labels(self.shard, doc, query, rows)
         return len(rows)
 

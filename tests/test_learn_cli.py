@@ -192,6 +192,26 @@ def test_annotate_store_with_an_unwritable_csv_stores_nothing(learned: Path, cap
         assert db.labels() == []
 
 
+def test_embedded_replace_labels_checks_what_the_service_checks(tmp_path: Path) -> None:
+    # Database.replace_labels refuses what ReplaceLabels refuses (tests/service/
+    # test_learned_service.py): an empty or reversed stretch, one past the document's end, an
+    # empty label or query name; nothing is stored
+    from mocap_retrieval.indexer.errors import MocapError
+
+    path = tmp_path / "db"
+    build(path, 1).close()
+    with Database.open(path, write=True) as db:
+        d = next(d for d in db.documents() if Path(d.path).name == "13_29.amc")
+        for query, rows in (("q", [("x", 100, 50, 0.1)]), ("q", [("x", 0, d.frames + 1, 0.1)]),
+                            ("q", [("", 0, 10, 0.1)]), ("", [("x", 0, 10, 0.1)])):  # fmt: skip
+            with pytest.raises(MocapError) as refused:
+                db.replace_labels(d.doc, query, rows)
+            assert refused.value.reason == "MALFORMED_REQUEST", (query, rows)
+        assert db.labels() == []
+        db.replace_labels(d.doc, "q", [("x", 0, d.frames, 0.1)])  # the whole document is fine
+        assert [r["end_frame"] for r in db.labels()] == [d.frames]
+
+
 def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> None:
     out = tmp_path / "grouped.json"
     pos = [str(SAMPLE / j) for j in JACKS]
