@@ -385,7 +385,15 @@ def check_feature_set(q: TemplateQuery, feature_set: Any) -> None:
     ------
     FeatureSetMismatchError
     """
-    if q.digest != feature_set.digest or q.feature_ids != tuple(feature_set.all_ids):
+    if q.digest == feature_set.digest and q.feature_ids != tuple(feature_set.all_ids):
+        # the right set by its digest, but not its features: an edited file, not another set
+        raise FeatureSetMismatchError(
+            f"the learned query {q.label!r} has template.feature_ids that are not those of its "
+            f"feature set {feature_set.name!r} ({', '.join(feature_set.all_ids)}, in that "
+            "order): the file was changed since mocap learn wrote it; learn it again",
+            digest=q.digest[:64],
+        )
+    if q.digest != feature_set.digest:
         raise FeatureSetMismatchError(
             f"the learned query {q.label!r} was learned with feature set {q.feature_set!r} "
             f"(digest {q.digest[:12]}...); this database uses {feature_set.name!r} (digest "

@@ -149,6 +149,20 @@ def test_learned_query_of_another_feature_set_is_refused(db_path: Path, capsys, 
     assert json.loads(err.strip().splitlines()[-1])["error"]["reason"] == "FEATURE_SET_MISMATCH"
 
 
+def test_a_learned_query_with_edited_feature_ids_says_so(learned: Path, db_path: Path, capsys,
+                                                          tmp_path: Path) -> None:  # fmt: skip
+    # the database's own set by its digest, but feature ids changed by hand: not "learned with
+    # 'table1' ...; this database uses 'table1'", but what is wrong with the file
+    doc = json.loads(learned.read_text())
+    doc["template"]["feature_ids"][0] = "F99"
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(doc))
+    status, _, err = run(capsys, "query", db_path, edited, "--json")
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "FEATURE_SET_MISMATCH"
+    assert "template.feature_ids that are not those of its feature set 'table1'" in error["message"]
+
+
 def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path, capsys):
     status, text, _ = run(capsys, "annotate", db_path, "--queries", learned, "--json")
     assert status == 0
