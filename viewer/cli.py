@@ -189,6 +189,10 @@ def _run(args: argparse.Namespace) -> int:
         query = backend.load_motion(args.file) if args.file else None
         motions, ranges = _hit_sources(backend, hits)
     except BackendError as exc:
+        if exc.reason is not None:  # the reason mocap query gives (FEATURE_SET_MISMATCH, ...)
+            from mocap_retrieval.indexer import MocapError
+
+            raise MocapError(str(exc), reason=exc.reason) from None
         raise CommandError(str(exc)) from None
     size = _parse_size(args.size)
     out: dict[str, Any] = {"file": args.file, "hits": len(hits)}

@@ -288,3 +288,26 @@ def test_mocap_view_query_needs_a_database(tmp_path, capsys):
     assert main(["view", "--query", str(spec), "--render", str(tmp_path / "x.png")]) != 0
     err = capsys.readouterr().err
     assert "--query runs on a database: give --db DB or --server HOST:PORT" in err
+
+
+def test_mocap_view_query_refusal_keeps_its_reason(tmp_path, capsys):
+    # a learned query of another feature set is refused before anything is drawn, with the
+    # reason mocap query gives it (not MALFORMED_REQUEST)
+    from mocap_retrieval.indexer.feature_set import BUILTIN_FEATURE_SET
+    from mocap_retrieval.plugins.cli import main
+
+    from tests.indexer.test_identity import SAMPLE, build
+    from tests.test_learn_cli import JACKS
+
+    db = tmp_path / "db"
+    build(db, 1).close()
+    pose = tmp_path / "pose.json"
+    assert main(["learn", str(pose), "--positive", str(SAMPLE / JACKS[0]), "--feature-set",
+                 str(BUILTIN_FEATURE_SET.parent / "table1_pose.toml")]) == 0  # fmt: skip
+    capsys.readouterr()
+    png = tmp_path / "x.png"
+    assert main(["view", "--db", str(db), "--query", str(pose), "--render", str(png),
+                 "--json"]) == 1  # fmt: skip
+    error = json.loads(capsys.readouterr().err.strip().splitlines()[-1])["error"]
+    assert error["reason"] == "FEATURE_SET_MISMATCH" and "table1_pose" in error["message"]
+    assert not png.exists()
