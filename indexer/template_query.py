@@ -71,9 +71,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import FeatureSetMismatchError, SpecError
+from .errors import FeatureSetMismatchError, SpecError, TooManyHitsError
 from .learned_spec import LearnedSpec, parse_learned_spec
-from .spec import LIMITS, LabelFilter, Limits, QuerySpec, parse_labels, parse_spec
+from .spec import LIMITS, LabelFilter, Limits, QuerySpec, _show, parse_labels, parse_spec
 
 __all__ = ["TemplateQuery", "is_learned", "parse_learned", "parse_query", "parse_template"]
 
@@ -271,6 +271,10 @@ def parse_template(
                         f"{', '.join(_LEARNED_KEYS)}", field=sorted(extra)[0])  # fmt: skip
     labels = parse_labels(spec["labels"], limits) if "labels" in spec else None
     limit = spec.get("limit", 100)
+    if isinstance(limit, int) and not isinstance(limit, bool) and limit > limits.max_hits:
+        # as a SPEC's limit (`spec.parse_spec`): over the bound is TOO_MANY_HITS
+        raise TooManyHitsError(f"limit {_show(limit)} exceeds the maximum of {limits.max_hits} "
+                               "hits", limit=_show(limit), max_hits=limits.max_hits)  # fmt: skip
     if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= limits.max_hits:
         raise SpecError(f"limit must be an integer in 1..{limits.max_hits}", field="limit")
     pre = spec.get("preselect", False)

@@ -163,6 +163,31 @@ def test_a_learned_query_with_edited_feature_ids_says_so(learned: Path, db_path:
     assert "template.feature_ids that are not those of its feature set 'table1'" in error["message"]
 
 
+def test_a_learned_querys_limit_over_the_bound_is_too_many_hits(learned: Path, db_path: Path,
+                                                                  capsys) -> None:  # fmt: skip
+    # as a SPEC's (docs/spec.md, "Error reasons"): over the bound, embedded (100000) or a
+    # service's lower limits.max_hits, is TOO_MANY_HITS; not an integer >= 1 is malformed
+    from dataclasses import replace as with_
+
+    from mocap_retrieval.indexer.errors import MocapError
+    from mocap_retrieval.indexer.spec import LIMITS
+    from mocap_retrieval.indexer.template_query import parse_query
+
+    doc = json.loads(learned.read_text())
+    for limit, limits, reason in ((200_000, LIMITS, "TOO_MANY_HITS"),
+                                  (100, with_(LIMITS, max_hits=50), "TOO_MANY_HITS"),
+                                  (0, LIMITS, "MALFORMED_REQUEST"),
+                                  ("10", LIMITS, "MALFORMED_REQUEST")):  # fmt: skip
+        with pytest.raises(MocapError) as refused:
+            parse_query(dict(doc, limit=limit), limits=limits)
+        assert refused.value.reason == reason, (limit, refused.value)
+    over = learned.parent / "over.json"
+    over.write_text(json.dumps(dict(doc, limit=200_000)))
+    status, _, err = run(capsys, "query", db_path, over, "--json")
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "TOO_MANY_HITS", error
+
+
 def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path, capsys):
     status, text, _ = run(capsys, "annotate", db_path, "--queries", learned, "--json")
     assert status == 0
