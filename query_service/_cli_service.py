@@ -135,8 +135,19 @@ def _client(args: argparse.Namespace) -> Any:
 
 
 #: Hits one learned query may give in ``mocap annotate --server``: the service's default
-#: ``limits.max_hits`` (a service configured lower refuses the query's limit, naming it).
+#: ``limits.max_hits`` (a service configured lower refuses the query's limit, naming its own
+#: bound, which the annotation then asks for instead).
 ANNOTATE_SERVER_LIMIT = 10_000
+
+
+def _service_max_hits(exc: Exception, limit: int) -> int | None:
+    """The lower ``limits.max_hits`` a service named when it refused `limit` (TOO_MANY_HITS,
+    before running anything), else None."""
+    meta = getattr(exc, "metadata", None) or {}
+    if getattr(exc, "reason", None) != "TOO_MANY_HITS" or str(meta.get("limit")) != str(limit):
+        return None
+    bound = str(meta.get("max_hits", ""))
+    return int(bound) if bound.isdigit() and 0 < int(bound) < limit else None
 
 
 def add_annotate_server(annotate_parser: Any) -> None:
@@ -155,10 +166,20 @@ def add_annotate_server(annotate_parser: Any) -> None:
             raise CommandError("with --server give no database folder (the service has one)")
         queries = read_learned(args.queries)
         with _client(args) as client:
-            return cmd_annotate_with(
-                args, client, queries, lambda: {d["doc"]: d["fps"] for d in client.documents()},
-                ANNOTATE_SERVER_LIMIT,
-            )  # fmt: skip
+
+            def run(limit: int) -> int:
+                return cmd_annotate_with(
+                    args, client, queries,
+                    lambda: {d["doc"]: d["fps"] for d in client.documents()}, limit,
+                )  # fmt: skip
+
+            try:
+                return run(ANNOTATE_SERVER_LIMIT)
+            except Exception as exc:  # a service whose limits.max_hits is lower: use its own
+                bound = _service_max_hits(exc, ANNOTATE_SERVER_LIMIT)
+                if bound is None:
+                    raise
+                return run(bound)
 
     annotate_parser.set_defaults(func=dispatch)
 

@@ -231,3 +231,27 @@ def test_a_learned_spec_gives_the_same_hits_embedded_and_through_the_service(
     assert embedded.hits, "no hits: the comparison would prove nothing"
     assert _hits(served) == _hits(embedded)
     assert served.total_hits == embedded.total_hits
+
+
+def test_annotate_through_a_service_of_a_lower_max_hits(
+    sample_db: Path, serve: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A service configured with ``limits.max_hits`` under `ANNOTATE_SERVER_LIMIT` refuses
+    that limit by name; ``mocap annotate --server`` then asks for the service's own bound and
+    prints what embedded prints."""
+    from .conftest import CMU
+
+    learned = str(tmp_path / "jack.json")
+    jacks = [f"{CMU / '13_29.amc'}:{a}:{b}" for a, b in JACKS]
+    assert main(["learn", learned, "--positive", *jacks, "--negative", str(CMU / "16_01.amc")]) == 0
+    folder = tmp_path / "low"
+    shutil.copytree(sample_db, folder)
+    (folder / "service.toml").write_text("[limits]\nmax_hits = 50\n")
+    served = serve(folder, None, ["--in-process-shards"])
+    capsys.readouterr()
+    assert main(["annotate", str(folder), "--queries", learned, "--json"]) == 0
+    embedded = json.loads(capsys.readouterr().out)["annotations"]
+    status = main(["annotate", "--server", served.address, "--queries", learned, "--json"])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    assert embedded and json.loads(captured.out)["annotations"] == embedded
