@@ -211,13 +211,18 @@ def _rejector(path: Path, fs: Any) -> Any:
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
+    from .labels import MAX_NAME
     from .template_query import MAX_ALTERNATIVES
     from .templates import learn_template, prune_rejectors, rival_taus
 
     if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
         raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
-    fs = load_feature_set(args.feature_set)
     label = args.name or args.out.stem
+    if len(label) > MAX_NAME:  # annotate --store could never store it
+        raise CommandError(f"the label {label[:40]!r}... has {len(label)} characters, more "
+                           f"than the {MAX_NAME} a stored label may hold: give a shorter "
+                           "--name")  # fmt: skip
+    fs = load_feature_set(args.feature_set)
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None

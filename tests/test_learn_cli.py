@@ -75,6 +75,15 @@ def test_a_range_that_does_not_parse_is_refused_as_a_range(capsys, tmp_path: Pat
     assert not (tmp_path / "q.json").exists()
 
 
+def test_learn_refuses_a_label_too_long_to_store(capsys, tmp_path: Path) -> None:
+    # annotate --store keeps labels of at most 200 characters: refused when learning, not later
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", SAMPLE / JACKS[0],
+                         "--name", "j" * 201, "--json")  # fmt: skip
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and "more than the 200 a stored label may hold" in error["message"]
+    assert not (tmp_path / "q.json").exists()
+
+
 def test_a_bad_learned_query_file_is_named(learned: Path, db_path: Path, capsys, tmp_path):
     # among several --queries (or --reject files), the refusal says which file is wrong,
     # with the parser's reason
