@@ -128,3 +128,20 @@ def test_query_errors_are_one_line(
     assert main(["query", str(db_path), spec]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_index_into_an_existing_database_keeps_its_set_and_count(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # docs/cli.md, mocap index: --feature-set is refused on an existing database, and so is
+    # a --shards other than its count (naming mocap reshard); its own count is accepted
+    from mocap_retrieval.plugins import SAMPLE_DATA
+
+    db, sample = tmp_path / "db", str(SAMPLE_DATA / "cmu" / "16_01.amc")
+    _run(["index", str(db), sample, "--shards", "2", "--json"], capsys)
+    for extra, words in ((["--feature-set", "table1"], "applies to a new database only"),
+                         (["--shards", "3"], "mocap reshard")):  # fmt: skip
+        assert main(["index", str(db), sample, *extra, "--json"]) == 1
+        assert words in json.loads(capsys.readouterr().err.strip().splitlines()[-1])["error"][
+            "message"]  # fmt: skip
+    assert _run(["index", str(db), sample, "--shards", "2", "--json"], capsys)["skipped"] == 1
