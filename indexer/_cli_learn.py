@@ -122,6 +122,10 @@ def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
 
     path, a, b = parse_clip_arg(arg)
     if not Path(path).is_file():
+        head, *rng = arg.rsplit(":", 2)
+        if len(rng) == 2 and head and Path(head).is_file():  # a range that does not parse
+            raise CommandError(f"{arg}: {':'.join(rng)!r} is not a range: frames A:B "
+                               "(integers) or seconds As:Bs")  # fmt: skip
         raise CommandError(f"{arg}: no such file {path!r}")
     sk = str(skeleton) if skeleton is not None and path.lower().endswith(".amc") else None
     ex = example_bits(PathExample(path, skeleton=sk), fs)
@@ -176,6 +180,18 @@ def _groups(pattern: str, args: list[str]) -> list[str]:
     return out
 
 
+def _parsed(parse_query: Any, doc: Any, fs: Any, name: str) -> Any:
+    """`parse_query` of one file's `doc`; a refusal keeps its reason and names the file."""
+    from .errors import MocapError
+
+    try:
+        return parse_query(doc, fs)
+    except MocapError as exc:
+        exc.message = f"{name}: {exc.message}"
+        exc.args = (exc.message,)
+        raise
+
+
 def _rejector(path: Path, fs: Any) -> Any:
     """A learned query file read as a rejector (its own rejectors dropped); a malformed one or
     one of another feature set is refused with its own reason (MALFORMED_REQUEST,
@@ -186,7 +202,7 @@ def _rejector(path: Path, fs: Any) -> Any:
         text = path.read_text()
     except OSError as exc:
         raise CommandError(f"--reject {path}: {exc.strerror or exc}") from None
-    q = parse_query(text, fs)
+    q = _parsed(parse_query, text, fs, f"--reject {path}")
     if not isinstance(q, TemplateQuery):
         raise CommandError(f"--reject {path}: a SPEC, not a learned query (mocap learn)")
     return replace(q, rejectors=())
@@ -195,13 +211,18 @@ def _rejector(path: Path, fs: Any) -> Any:
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from .feature_set import load_feature_set
+    from .labels import MAX_NAME
     from .template_query import MAX_ALTERNATIVES
     from .templates import learn_template, prune_rejectors, rival_taus
 
     if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
         raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
-    fs = load_feature_set(args.feature_set)
     label = args.name or args.out.stem
+    if len(label) > MAX_NAME:  # annotate --store could never store it
+        raise CommandError(f"the label {label[:40]!r}... has {len(label)} characters, more "
+                           f"than the {MAX_NAME} a stored label may hold: give a shorter "
+                           "--name")  # fmt: skip
+    fs = load_feature_set(args.feature_set)
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None
@@ -275,7 +296,7 @@ def read_learned(paths: list[Path], feature_set: Any = None) -> list[Any]:
             doc = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise CommandError(f"{path}: not a readable learned query: {exc}") from None
-        q = parse_query(doc, feature_set)
+        q = _parsed(parse_query, doc, feature_set, str(path))
         if not isinstance(q, TemplateQuery):
             raise CommandError(f"{path}: a SPEC, not a learned query (mocap learn writes one)")
         queries.append(q)
@@ -290,13 +311,13 @@ def cmd_annotate_with(
     from .annotate import annotate, store_labels
 
     rows = annotate(db, queries, limit=limit)
-    if args.store:
-        store_labels(db.replace_labels, fps(), [q.label for q in queries], rows)
-    if args.csv is not None:
+    if args.csv is not None:  # before storing: a CSV that cannot be written stores nothing
         with args.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, ["doc", "path", "start_s", "end_s", "label", "cost"])
             w.writeheader()
             w.writerows(rows)
+    if args.store:
+        store_labels(db.replace_labels, fps(), [q.label for q in queries], rows)
     text = "\n".join(f"{r['doc']}  {r['start_s']:8.3f}-{r['end_s']:8.3f} s  {r['label']:20s} "
                      f"{r['cost']:.3f}  {r['path']}" for r in rows)  # fmt: skip
     emit(args, {"annotations": rows}, text or "no annotations")

@@ -16,9 +16,9 @@ default: ``docs/service.md``) adds tokens, limits, roots and TLS, and may list i
 ``[[shards]]`` (local ``path`` or remote ``address``; none listed: DB's own folders).
 The command starts the local shards as child processes (with ``--in-process-shards`` or the
 config's ``in_process_shards``: opens them in this process, `_inprocess`), the query service
-in this process, prints the address it listens on (``--json``: ``{"address", "shards"}``) and
-serves until SIGTERM/SIGINT, then stops everything. Without ``--listen`` and a ``listen``
-in the config it takes a free loopback port.
+in this process, prints the address it listens on (``--json``: ``{"address", "shards",
+"workers"}``) and serves until SIGTERM/SIGINT, then stops everything. Without ``--listen``
+and a ``listen`` in the config it takes a free loopback port.
 
 ``--workers N`` (the config's ``workers``): N processes serve the port, each a whole query
 service with the local shards in its own process (implies ``--in-process-shards``); this
@@ -135,8 +135,19 @@ def _client(args: argparse.Namespace) -> Any:
 
 
 #: Hits one learned query may give in ``mocap annotate --server``: the service's default
-#: ``limits.max_hits`` (a service configured lower refuses the query's limit, naming it).
+#: ``limits.max_hits`` (a service configured lower refuses the query's limit, naming its own
+#: bound, which the annotation then asks for instead).
 ANNOTATE_SERVER_LIMIT = 10_000
+
+
+def _service_max_hits(exc: Exception, limit: int) -> int | None:
+    """The lower ``limits.max_hits`` a service named when it refused `limit` (TOO_MANY_HITS,
+    before running anything), else None."""
+    meta = getattr(exc, "metadata", None) or {}
+    if getattr(exc, "reason", None) != "TOO_MANY_HITS" or str(meta.get("limit")) != str(limit):
+        return None
+    bound = str(meta.get("max_hits", ""))
+    return int(bound) if bound.isdigit() and 0 < int(bound) < limit else None
 
 
 def add_annotate_server(annotate_parser: Any) -> None:
@@ -155,10 +166,20 @@ def add_annotate_server(annotate_parser: Any) -> None:
             raise CommandError("with --server give no database folder (the service has one)")
         queries = read_learned(args.queries)
         with _client(args) as client:
-            return cmd_annotate_with(
-                args, client, queries, lambda: {d["doc"]: d["fps"] for d in client.documents()},
-                ANNOTATE_SERVER_LIMIT,
-            )  # fmt: skip
+
+            def run(limit: int) -> int:
+                return cmd_annotate_with(
+                    args, client, queries,
+                    lambda: {d["doc"]: d["fps"] for d in client.documents()}, limit,
+                )  # fmt: skip
+
+            try:
+                return run(ANNOTATE_SERVER_LIMIT)
+            except Exception as exc:  # a service whose limits.max_hits is lower: use its own
+                bound = _service_max_hits(exc, ANNOTATE_SERVER_LIMIT)
+                if bound is None:
+                    raise
+                return run(bound)
 
     annotate_parser.set_defaults(func=dispatch)
 
@@ -362,8 +383,8 @@ def _check_layout(listed: list[Any], config: Path, db: Path, dirs: list[Path]) -
     for k, (s, d) in enumerate(zip(listed, dirs, strict=True)):
         if s.path is not None and Path(s.path).resolve() != d.resolve():
             raise ValueError(f"{config.name}: shard {k} ({s.name}) is {s.path}, not "
-                             f"{db.name}'s {d.name}: list its shard folders in order, or list "
-                             "none to serve them")  # fmt: skip
+                             f"{db.name}'s {d.name} ({d}): list its shard folders in order, or "
+                             "list none to serve them")  # fmt: skip
 
 
 @dataclass

@@ -60,6 +60,50 @@ def db_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def test_a_range_that_does_not_parse_is_refused_as_a_range(capsys, tmp_path: Path) -> None:
+    # seconds without their 's' (or words) after an existing file: the refusal names the range,
+    # not a missing file; a missing file is still said to be missing
+    for bad in ("0.5:1.6", "abc:def"):
+        status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive",
+                             f"{SAMPLE / '13_29.amc'}:{bad}", "--json")  # fmt: skip
+        error = json.loads(err.strip().splitlines()[-1])["error"]
+        assert status == 1 and error["reason"] == "MALFORMED_REQUEST", err
+        assert f"'{bad}' is not a range: frames A:B" in error["message"], error
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive",
+                         f"{tmp_path / 'gone.amc'}:1:2")  # fmt: skip
+    assert status == 1 and "no such file" in err and "Traceback" not in err
+    assert not (tmp_path / "q.json").exists()
+
+
+def test_learn_refuses_a_label_too_long_to_store(capsys, tmp_path: Path) -> None:
+    # annotate --store keeps labels of at most 200 characters: refused when learning, not later
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", SAMPLE / JACKS[0],
+                         "--name", "j" * 201, "--json")  # fmt: skip
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and "more than the 200 a stored label may hold" in error["message"]
+    assert not (tmp_path / "q.json").exists()
+
+
+def test_a_bad_learned_query_file_is_named(learned: Path, db_path: Path, capsys, tmp_path):
+    # among several --queries (or --reject files), the refusal says which file is wrong,
+    # with the parser's reason
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"template": {"foo": 1}}))
+    status, _, err = run(capsys, "annotate", db_path, "--queries", learned, bad, "--json")
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "MALFORMED_REQUEST"
+    assert error["message"].startswith(f"{bad}: template: unknown keys ['foo']"), error
+    pose = tmp_path / "pose.json"
+    status, _, _ = run(capsys, "learn", pose, "--positive", SAMPLE / JACKS[0], "--feature-set",
+                       BUILTIN_FEATURE_SET.parent / "table1_pose.toml")  # fmt: skip
+    assert status == 0
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", SAMPLE / JACKS[0],
+                         "--reject", learned, pose, "--json")  # fmt: skip
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "FEATURE_SET_MISMATCH"
+    assert error["message"].startswith(f"--reject {pose}: "), error
+
+
 def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Path) -> None:
     # a path holding colons, an AMC whose ASF is given with --skeleton
     odd = tmp_path / "take:1"
@@ -114,6 +158,45 @@ def test_learned_query_of_another_feature_set_is_refused(db_path: Path, capsys, 
     assert json.loads(err.strip().splitlines()[-1])["error"]["reason"] == "FEATURE_SET_MISMATCH"
 
 
+def test_a_learned_query_with_edited_feature_ids_says_so(learned: Path, db_path: Path, capsys,
+                                                          tmp_path: Path) -> None:  # fmt: skip
+    # the database's own set by its digest, but feature ids changed by hand: not "learned with
+    # 'table1' ...; this database uses 'table1'", but what is wrong with the file
+    doc = json.loads(learned.read_text())
+    doc["template"]["feature_ids"][0] = "F99"
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(doc))
+    status, _, err = run(capsys, "query", db_path, edited, "--json")
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "FEATURE_SET_MISMATCH"
+    assert "template.feature_ids that are not those of its feature set 'table1'" in error["message"]
+
+
+def test_a_learned_querys_limit_over_the_bound_is_too_many_hits(learned: Path, db_path: Path,
+                                                                  capsys) -> None:  # fmt: skip
+    # as a SPEC's (docs/spec.md, "Error reasons"): over the bound, embedded (100000) or a
+    # service's lower limits.max_hits, is TOO_MANY_HITS; not an integer >= 1 is malformed
+    from dataclasses import replace as with_
+
+    from mocap_retrieval.indexer.errors import MocapError
+    from mocap_retrieval.indexer.spec import LIMITS
+    from mocap_retrieval.indexer.template_query import parse_query
+
+    doc = json.loads(learned.read_text())
+    for limit, limits, reason in ((200_000, LIMITS, "TOO_MANY_HITS"),
+                                  (100, with_(LIMITS, max_hits=50), "TOO_MANY_HITS"),
+                                  (0, LIMITS, "MALFORMED_REQUEST"),
+                                  ("10", LIMITS, "MALFORMED_REQUEST")):  # fmt: skip
+        with pytest.raises(MocapError) as refused:
+            parse_query(dict(doc, limit=limit), limits=limits)
+        assert refused.value.reason == reason, (limit, refused.value)
+    over = learned.parent / "over.json"
+    over.write_text(json.dumps(dict(doc, limit=200_000)))
+    status, _, err = run(capsys, "query", db_path, over, "--json")
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "TOO_MANY_HITS", error
+
+
 def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path, capsys):
     status, text, _ = run(capsys, "annotate", db_path, "--queries", learned, "--json")
     assert status == 0
@@ -144,6 +227,37 @@ def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path
     assert stored() == before
     reshard(db_path, 1)
     assert stored() == before
+
+
+def test_annotate_store_with_an_unwritable_csv_stores_nothing(learned: Path, capsys, tmp_path):
+    # the command fails as a whole (exit 1): the labels are not stored either
+    path = tmp_path / "db"
+    build(path, 1).close()
+    status, _, err = run(capsys, "annotate", path, "--queries", learned, "--store", "--csv",
+                         tmp_path / "no" / "such" / "dir.csv")  # fmt: skip
+    assert status == 1 and "dir.csv" in err and "Traceback" not in err
+    with Database.open(path) as db:
+        assert db.labels() == []
+
+
+def test_embedded_replace_labels_checks_what_the_service_checks(tmp_path: Path) -> None:
+    # Database.replace_labels refuses what ReplaceLabels refuses (tests/service/
+    # test_learned_service.py): an empty or reversed stretch, one past the document's end, an
+    # empty label or query name; nothing is stored
+    from mocap_retrieval.indexer.errors import MocapError
+
+    path = tmp_path / "db"
+    build(path, 1).close()
+    with Database.open(path, write=True) as db:
+        d = next(d for d in db.documents() if Path(d.path).name == "13_29.amc")
+        for query, rows in (("q", [("x", 100, 50, 0.1)]), ("q", [("x", 0, d.frames + 1, 0.1)]),
+                            ("q", [("", 0, 10, 0.1)]), ("", [("x", 0, 10, 0.1)])):  # fmt: skip
+            with pytest.raises(MocapError) as refused:
+                db.replace_labels(d.doc, query, rows)
+            assert refused.value.reason == "MALFORMED_REQUEST", (query, rows)
+        assert db.labels() == []
+        db.replace_labels(d.doc, "q", [("x", 0, d.frames, 0.1)])  # the whole document is fine
+        assert [r["end_frame"] for r in db.labels()] == [d.frames]
 
 
 def test_learn_group_by_and_reject(learned: Path, capsys, tmp_path: Path) -> None:
