@@ -286,19 +286,19 @@ def _njit_starts(lo, hi, used, b0, pos, neg, budget, a, b, acc, allowed):  # typ
     # columns (the loop vectorises)
     n = b - a
     for t in range(n):
-        acc[t] = b0
+        acc[t] = 0.0
     for g in range(pos.shape[0]):
         e, off = _START_ENVELOPE[g], _START_OFFSET[g]
         for f in range(used.shape[0]):
-            p, q = pos[g, f], neg[g, f]
+            p, q = np.float32(pos[g, f]), np.float32(neg[g, f])
             if p == 0.0 and q == 0.0:
                 continue
             lf = lo[e, used[f], a + off : b + off]
             hf = hi[e, used[f], a + off : b + off]
             for t in range(n):
-                acc[t] += np.float64(lf[t]) * p + np.float64(hf[t]) * q
+                acc[t] += np.float32(lf[t]) * p + np.float32(hf[t]) * q
     for t in range(n):
-        allowed[a + t] = acc[t] <= budget
+        allowed[a + t] = acc[t] + b0 <= budget
 
 
 def allowed_starts(q: TemplateQuery, cols: ShardColumns) -> np.ndarray:
@@ -321,6 +321,7 @@ class _Terms:
     bt: np.ndarray  # (m,)
     budget: float  # tau x m, a hair above
     starts: tuple[float, np.ndarray, np.ndarray]  # `start_terms`
+    slack: float  # above `budget` for the start filter: its float32 sums' rounding, bounded
 
 
 def _terms(q: TemplateQuery) -> _Terms:
@@ -330,7 +331,12 @@ def _terms(q: TemplateQuery) -> _Terms:
     bt = np.ascontiguousarray(b, dtype=np.float64)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * a.shape[0] * (1.0 + 1e-9) + 1e-12
-    return _Terms(used, att, bt, budget, start_terms(att, bt))
+    starts = start_terms(att, bt)
+    # n float32 products and sums of terms at most 255 (|pos| + |neg|) each err by at most
+    # n x 2**-24 of their magnitudes' sum: 1e-6 per term is 16x that
+    mag = 255.0 * float(np.abs(starts[1]).sum() + np.abs(starts[2]).sum())
+    terms = 2 * starts[1].size + 2
+    return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9)
 
 
 def _fill_starts(t: _Terms, cols: ShardColumns, a: int, b: int, out: np.ndarray) -> None:
@@ -338,8 +344,8 @@ def _fill_starts(t: _Terms, cols: ShardColumns, a: int, b: int, out: np.ndarray)
     budget: the bound's sum runs in another order than the scan's)."""
     lo, hi = column_envelopes(cols)
     b0, pos, neg = t.starts
-    _njit_starts(lo, hi, t.used, b0, pos, neg, t.budget * (1.0 + 1e-9) + 1e-9, a, b,
-                 np.empty(max(0, b - a)), out)  # fmt: skip
+    _njit_starts(lo, hi, t.used, b0, pos, neg, t.budget + t.slack, a, b,
+                 np.empty(max(0, b - a), dtype=np.float32), out)  # fmt: skip
 
 
 _START_ENVELOPE = np.array([g[2] for g in START_GROUPS], dtype=np.int64)
