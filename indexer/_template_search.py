@@ -22,7 +22,6 @@ import time
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from .collapse import collapse_ranked
 from .combine import Hits
@@ -184,35 +183,25 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
     cols : template_scan.ShardColumns, optional
         The shard's columns, when the caller holds them (no look-up per rejector).
     """
-    from .template_scan import beaten, rejectors_matches
+    from .template_scan import rejected, rejectors_matches
 
     norm = c / q.tau if q.tau > 0 else np.zeros_like(c)
-    out = np.zeros(len(k), dtype=bool)
     rk, rs, re_, rnorm = rejectors_matches(tuple(m for r in q.rejectors for m in r.members),
                                            shard, cols)  # fmt: skip
-    if len(rk):
-        out |= beaten(k, s, e, norm, rk, rs, re_, rnorm)
-        if q.contain > 0:
-            out |= _contained(k, s, e, rk, rs, re_, float(q.contain))
-    return ~out
+    if not len(rk):
+        return np.ones(len(k), dtype=bool)
+    return ~rejected(k, s, e, norm, rk, rs, re_, rnorm, max(0.0, float(q.contain)))
 
 
-@njit(cache=True, nogil=True)
-def _contained(k, s, e, rk, rs, re, ratio):  # type: ignore[no-untyped-def]
+def _contained(k: np.ndarray, s: np.ndarray, e: np.ndarray, rk: np.ndarray, rs: np.ndarray,
+               re: np.ndarray, ratio: float) -> np.ndarray:  # fmt: skip
     """Per match (k, s, e): whether a rejector match (sorted by rk, then rs) of the same
-    document contains it whole and lasts at least `ratio` x as long."""
-    out = np.zeros(k.shape[0], dtype=np.bool_)
-    lo_all = np.searchsorted(rk, k, "left")
-    hi_all = np.searchsorted(rk, k, "right")
-    for i in range(k.shape[0]):
-        n = e[i] - s[i]
-        lo = lo_all[i]
-        hi = lo + np.searchsorted(rs[lo : hi_all[i]], s[i], "right")  # starting at or before s
-        for t in range(lo, hi):
-            if re[t] >= e[i] and re[t] - rs[t] >= ratio * n:
-                out[i] = True
-                break
-    return out
+    document contains it whole and lasts at least `ratio` (> 0) x as long: the containment
+    rule of `template_scan.rejected` alone."""
+    from .template_scan import rejected
+
+    never = np.full(len(k), -np.inf)  # no rejector cost is lower: the cost rule never acts
+    return np.asarray(rejected(k, s, e, never, rk, rs, re, np.zeros(len(rk)), float(ratio)))
 
 
 def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:

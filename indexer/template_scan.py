@@ -93,6 +93,7 @@ __all__ = [
     "ShardColumns",
     "allowed_starts",
     "column_envelopes",
+    "rejected",
     "rejector_matches",
     "rejectors_matches",
     "same_columns",
@@ -812,13 +813,16 @@ def rejectors_matches(
 
 
 @njit(cache=True, nogil=True)
-def beaten(k, s, e, norm, rk, rs, re, rnorm):  # type: ignore[no-untyped-def]
+def rejected(k, s, e, norm, rk, rs, re, rnorm, ratio):  # type: ignore[no-untyped-def]
     """Per match (k, s, e, norm): whether a rejector match (sorted by rk, then rs) of the same
-    document covers at least half of it with a lower normalised cost.
+    document beats it, covering at least half of it with a lower normalised cost, or (with
+    `ratio` > 0) contains it, starting at or before it, ending at or after it and lasting at
+    least `ratio` x as long (the learned query's ``contain``).
 
     Only the rejector matches starting in ``[s - longest, e]`` are tried (``longest``: the
     longest rejector match): one starting after e, or ending before s, overlaps by less
-    than nothing, never by half of a match of positive length.
+    than nothing, never by half of a match of positive length, and one that contains the
+    match starts there too. Both rules in one pass: one search per match, not two.
     """
     out = np.zeros(k.shape[0], dtype=np.bool_)
     longest = 0
@@ -827,7 +831,8 @@ def beaten(k, s, e, norm, rk, rs, re, rnorm):  # type: ignore[no-untyped-def]
     lo_all = np.searchsorted(rk, k, "left")
     hi_all = np.searchsorted(rk, k, "right")
     for i in range(k.shape[0]):
-        half = 0.5 * (e[i] - s[i])
+        n = e[i] - s[i]
+        half = 0.5 * n
         lo, hi = lo_all[i], hi_all[i]
         if half > 0 and hi > lo:
             doc_rs = rs[lo:hi]
@@ -838,4 +843,13 @@ def beaten(k, s, e, norm, rk, rs, re, rnorm):  # type: ignore[no-untyped-def]
             if over >= half and rnorm[t] < norm[i]:
                 out[i] = True
                 break
+            if ratio > 0 and rs[t] <= s[i] and re[t] >= e[i] and re[t] - rs[t] >= ratio * n:
+                out[i] = True
+                break
     return out
+
+
+def beaten(k: np.ndarray, s: np.ndarray, e: np.ndarray, norm: np.ndarray, rk: np.ndarray,
+           rs: np.ndarray, re: np.ndarray, rnorm: np.ndarray) -> np.ndarray:  # fmt: skip
+    """`rejected` by the cost rule alone."""
+    return np.asarray(rejected(k, s, e, norm, rk, rs, re, rnorm, 0.0))
