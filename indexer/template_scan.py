@@ -130,6 +130,8 @@ class ShardColumns:
         one of a few subsets: all, the lower body's, the upper body's).
     envelopes : dict
         `column_envelopes` (filled on first use).
+    plans : dict
+        A whole-shard scan's pieces and parts per (batch, threads) (`_plan`, on first use).
     """
 
     generation: int
@@ -143,6 +145,7 @@ class ShardColumns:
     same: np.ndarray
     same_by: dict[bytes, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
     envelopes: dict[str, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
+    plans: dict[tuple[int, int], Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -270,14 +273,11 @@ def start_terms(att: np.ndarray, bt: np.ndarray) -> tuple[float, np.ndarray, np.
     where it is negative; the group's rows each take their own least cost, which the sums
     give at once.
     """
-    m = bt.shape[0]
-    groups = [(a, min(b, m)) for a, b, _, _ in START_GROUPS if a < m]
-    pos = np.zeros((len(START_GROUPS), att.shape[0]))
-    neg = np.zeros_like(pos)
-    for g, (a, b) in enumerate(groups):
-        pos[g] = np.maximum(att[:, a:b], 0.0).sum(axis=1) / 255.0
-        neg[g] = np.minimum(att[:, a:b], 0.0).sum(axis=1) / 255.0
-    return float(sum(bt[a:b].sum() for a, b in groups)), pos, neg
+    rows = min(bt.shape[0], _START_ROWS)
+    member = _START_MEMBER[:, :rows]  # (groups, rows): 1 where a row is in the group
+    pos = member @ np.maximum(att[:, :rows], 0.0).T / 255.0
+    neg = member @ np.minimum(att[:, :rows], 0.0).T / 255.0
+    return float(bt[:rows].sum()), pos, neg
 
 
 @njit(cache=True, nogil=True)
@@ -349,6 +349,9 @@ def _fill_starts(t: _Terms, cols: ShardColumns, a: int, b: int, out: np.ndarray)
                  np.empty(max(0, b - a), dtype=np.float32), out)  # fmt: skip
 
 
+_START_ROWS = START_GROUPS[-1][1]  # the groups tile rows [0, _START_ROWS)
+_START_MEMBER = np.array([[a <= i < b for i in range(_START_ROWS)]
+                          for a, b, _, _ in START_GROUPS], dtype=np.float64)  # fmt: skip
 _START_ENVELOPE = np.array([g[2] for g in START_GROUPS], dtype=np.int64)
 _START_OFFSET = np.array([g[3] for g in START_GROUPS], dtype=np.int64)
 
@@ -588,23 +591,12 @@ def scan(
     Four arrays of equal length: index into ``cols.rows``, frames (end exclusive), cost (Δ
     at the match's end, <= ``q.tau``), in scan order.
     """
-    n_docs = len(cols.rows)
-    if segments is None:
-        seg_doc = np.arange(n_docs, dtype=np.int64)
-        seg_a, seg_b = cols.first[:-1].copy(), cols.first[1:].copy()
-    else:
-        seg_doc = segments[:, 0].astype(np.int64)
-        seg_a = cols.first[seg_doc] + segments[:, 1]
-        seg_b = np.minimum(cols.first[seg_doc] + segments[:, 2], cols.first[seg_doc + 1])
-        by = np.argsort(seg_a, kind="stable")
-        seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], np.maximum(seg_a[by], seg_b[by])
+    seg_doc, pieces, parts = _plan(cols, segments)
     terms = _terms(q)
     m, used, budget = len(terms.bt), terms.used, terms.budget
     att, bt, run_of = _row_runs(terms.att, terms.bt)
     same = same_columns(cols, used)
     allowed = np.empty(len(cols.x), dtype=np.bool_)  # each part fills its columns
-    pieces = _pieces(seg_a, seg_b, BATCH_COLUMNS)
-    parts = _split(pieces[0], pieces[1], pieces[2], pieces[3], _threads(cols))
 
     def run(lo: int, hi: int) -> np.ndarray:
         d1, d2 = np.empty(m), np.empty(m)
@@ -633,6 +625,34 @@ def scan(
     s = (start - base) * block
     e = np.minimum(cols.frames[doc], (end - base + 1) * block)
     return doc, s, e, cost_v
+
+
+#: A scan's plan (`_plan`): the segments' documents, the kernel's pieces, the threads' parts.
+_Plan = tuple[np.ndarray, tuple[np.ndarray, ...], list[tuple[int, int]]]
+
+
+def _plan(cols: ShardColumns, segments: np.ndarray | None) -> _Plan:
+    """A scan's segments' documents, the kernel's pieces (`_pieces`) and the threads' parts
+    (`_split`); for the whole shard (`segments` None) kept in ``cols.plans`` (they depend
+    only on the columns, `BATCH_COLUMNS` and the thread count)."""
+    key = (BATCH_COLUMNS, _threads(cols))
+    if segments is None:
+        got = cols.plans.get(key)
+        if got is not None:
+            return got
+        seg_doc = np.arange(len(cols.rows), dtype=np.int64)
+        seg_a, seg_b = cols.first[:-1].copy(), cols.first[1:].copy()
+    else:
+        seg_doc = segments[:, 0].astype(np.int64)
+        seg_a = cols.first[seg_doc] + segments[:, 1]
+        seg_b = np.minimum(cols.first[seg_doc] + segments[:, 2], cols.first[seg_doc + 1])
+        by = np.argsort(seg_a, kind="stable")
+        seg_doc, seg_a, seg_b = seg_doc[by], seg_a[by], np.maximum(seg_a[by], seg_b[by])
+    pieces = _pieces(seg_a, seg_b, key[0])
+    plan = seg_doc, pieces, _split(pieces[0], pieces[1], pieces[2], pieces[3], key[1])
+    if segments is None:
+        cols.plans[key] = plan
+    return plan
 
 
 def _row_runs(att: np.ndarray, bt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
