@@ -54,9 +54,10 @@ more than it saved, see below). Now the boxes are built once per shard and rate 
 255ths, rounded outward, windows of 8, 16 and 32 columns: 11 B per 120 Hz frame, 11 MB at
 1M frames; built in 0.16 s), and a template's bound is a sum over features of box
 edges times its groups' summed positive and negative coefficients (the local cost is
-linear in the column), over contiguous columns: 0.5 ms a template at 1M frames. It keeps
-0.08-1.0 of the starts (lie-down, 61 rows, all) and cut the kernel's CPU by 26-29 % over
-the 11 learned templates at 1M frames, one thread, the same matches.
+linear in the column), over contiguous columns, in float32 with a slack that bounds its
+rounding: 1.2-1.4 ms a query at 1M frames. It keeps 0.08-1.0 of the starts (lie-down, 61
+rows: all); the kernel's CPU over the 11 learned templates fell by 26-29 %, and the scans'
+(bound included, old and new alternating in one process) by 24 %, the same matches.
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
