@@ -613,7 +613,10 @@ def scan(
     if len(parts) == 1:
         res = run(*parts[0])
     else:  # the kernel releases the GIL: the first part in this thread, the others on the
-        # pool's (no hand-over for the caller's share: scans -6 % wall), results in scan order
+        # pool's (no hand-over for the caller's share: scans -6 % wall), results in scan order.
+        # The pool's part takes 1.15-1.25x the caller's while both run (alone, each thread is
+        # as fast): 2, 4 or 8 parts a thread taken in turn by whichever is free measured
+        # the same wall, so the two cores share something; one part a thread stays
         later = [_pool().submit(run, lo, hi) for lo, hi in parts[1:]]
         res = np.concatenate([run(*parts[0]), *(f.result() for f in later)])
     g = res[:, 0].astype(np.int64)
