@@ -614,7 +614,7 @@ def scan(
         res = run(*parts[0])
     else:  # the kernel releases the GIL: the first part in this thread, the others on the
         # pool's (no hand-over for the caller's share: scans -6 % wall), results in scan order.
-        # The pool's part takes 1.15-1.25x the caller's while both run (alone, each thread is
+        # The pool's part takes about 1.5x the caller's while both run (alone, each thread is
         # as fast): 2, 4 or 8 parts a thread taken in turn by whichever is free measured
         # the same wall, so the two cores share something; one part a thread stays
         later = [_pool().submit(run, lo, hi) for lo, hi in parts[1:]]
