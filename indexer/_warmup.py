@@ -1,7 +1,8 @@
 """Compile the query kernels before a server takes queries.
 
 `warm_up` runs one query that reaches every numba kernel of the query path (column runs,
-frontier matching, merge, intersect, DTW ranking, collapsing) on a small synthetic database
+frontier matching, merge, intersect, DTW ranking, collapsing), and a learned query with a
+rejector (the template scan, its start filter, the rejection), on a small synthetic database
 in a temporary folder, then removes it. A cold numba cache makes the first query compile for
 several seconds (5-8 s on a 2-core machine), longer than a query service's default shard
 deadline; a shard server calls this before it reports ready, so no client waits for the
@@ -56,6 +57,25 @@ def kernels_cached() -> bool:
         return False
 
 
+def _learned_query(db: Any, bits: np.ndarray) -> Any:
+    """A learned query with a rejector over the warm-up take: its scan reaches the template
+    kernels (`template_scan`: the columns' envelopes, the start filter, the DTW, the
+    rejection) as a real learned query does."""
+    from dataclasses import replace
+
+    from .template_query import TemplateQuery
+    from .templates import DEFAULT_DELTA, DEFAULT_RATE_HZ, feature_columns
+
+    cols = feature_columns(bits, 120.0, DEFAULT_RATE_HZ)[0]
+    fs = db.feature_set
+    q = TemplateQuery(label="warm-up", feature_set=fs.name, digest=fs.digest,
+                      feature_ids=tuple(fs.all_ids), rate_hz=DEFAULT_RATE_HZ,
+                      delta=DEFAULT_DELTA, tau=0.3,
+                      values=np.asarray(cols[2:24], np.float64))  # fmt: skip
+    rival = replace(q, label="warm-up rival", values=np.asarray(cols[30:44], np.float64))
+    return replace(q, rejectors=(rival,), contain=1.5)
+
+
 def warm_up(feature_set: Any = None) -> float:
     """Run one query through every kernel; returns the seconds it took.
 
@@ -90,6 +110,7 @@ def warm_up(feature_set: Any = None) -> float:
                 db.query({"example": example, "query": node, "rank": True})
             except ValueError:
                 pass  # an example without a constraining column: the kernels it reached compiled
+            db.query(_learned_query(db, bits))
         finally:
             db.close()
     try:

@@ -2,13 +2,15 @@
 // A Node.js client of mocap.query.v1.MotionSearch (grpc-js + proto-loader), with NO deadline
 // on any call (grpc-js's default): the service gives such calls its default timeout.
 //
-//   node client.js ADDRESS FILE.amc FILE.asf [--proto-dir DIR]
+//   node client.js ADDRESS FILE.amc FILE.asf [--learned QUERY.json] [--proto-dir DIR]
 //
 // It checks health, lists motions, ingests FILE.amc with its skeleton as a stream, streams
-// the new document's poses, searches with a piece of it as the example, and decodes a typed
-// error (grpc-status-details-bin -> google.rpc.Status -> google.rpc.ErrorInfo). Each step
-// prints one JSON line {"step": ..., ...}; a failure prints {"step": ..., "error": ...} and
-// exits 1. DIR is the repository's proto/ folder (default: ../../proto from this file).
+// the new document's poses, searches with a piece of it as the example, with --learned also
+// runs the learned query QUERY.json (what `mocap learn` writes, sent as its text), and
+// decodes a typed error (grpc-status-details-bin -> google.rpc.Status ->
+// google.rpc.ErrorInfo). Each step prints one JSON line {"step": ..., ...}; a failure prints
+// {"step": ..., "error": ...} and exits 1. DIR is the repository's proto/ folder (default:
+// ../../proto from this file).
 "use strict";
 
 const fs = require("fs");
@@ -20,17 +22,22 @@ const protobuf = require("protobufjs");
 
 function parseArgs(argv) {
   const args = argv.slice(2);
-  let protoDir = path.resolve(__dirname, "..", "..", "proto");
-  const k = args.indexOf("--proto-dir");
-  if (k >= 0) {
-    protoDir = path.resolve(args[k + 1]);
+  const option = (name) => {
+    const k = args.indexOf(name);
+    if (k < 0) return null;
+    const value = args[k + 1];
     args.splice(k, 2);
-  }
+    return value;
+  };
+  const dir = option("--proto-dir");
+  const protoDir = dir ? path.resolve(dir) : path.resolve(__dirname, "..", "..", "proto");
+  const learned = option("--learned");
   if (args.length !== 3) {
-    console.error("usage: node client.js ADDRESS FILE.amc FILE.asf [--proto-dir DIR]");
+    console.error("usage: node client.js ADDRESS FILE.amc FILE.asf [--learned QUERY.json] " +
+                  "[--proto-dir DIR]");
     process.exit(2);
   }
-  return { address: args[0], amc: args[1], asf: args[2], protoDir };
+  return { address: args[0], amc: args[1], asf: args[2], learned, protoDir };
 }
 
 function load(protoDir) {
@@ -81,7 +88,7 @@ function emit(obj) {
 }
 
 async function main() {
-  const { address, amc, asf, protoDir } = parseArgs(process.argv);
+  const { address, amc, asf, learned, protoDir } = parseArgs(process.argv);
   const types = load(protoDir);
   const creds = grpc.credentials.createInsecure();
   const health = new types.pkg.grpc.health.v1.Health(address, creds);
@@ -130,6 +137,16 @@ async function main() {
     });
     emit({ step, hits: found.hits.length, docs: found.hits.map((x) => x.doc),
            missing: found.missing_shards });
+
+    if (learned) {
+      // the file's text as it is: its own limit and collapse apply (no SPEC fields beside it)
+      step = "learned";
+      const got = await unary(search, "SearchMotions", {
+        learned_query: fs.readFileSync(learned, "utf8"),
+      });
+      emit({ step, total: Number(got.total_hits),
+             hits: got.hits.map((x) => [x.doc, x.start_frame, x.end_frame, x.cost]) });
+    }
 
     step = "error";
     try {

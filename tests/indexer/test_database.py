@@ -200,7 +200,7 @@ def test_amc_example_takes_its_skeleton_from_the_spec(db: Database, tmp_path: Pa
     assert r.to_json()["query_matrices"]["1"].count("F5") == 1  # the example was read and segmented
 
 
-def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
+def test_warm_up_runs_its_queries_and_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
     import tempfile
 
     from mocap_retrieval.indexer._warmup import warm_up
@@ -217,9 +217,12 @@ def test_warm_up_runs_a_query_and_leaves_nothing_behind(tmp_path: Path, monkeypa
     monkeypatch.setattr(Database, "query", spy)
     assert warm_up() > 0
     assert list(tmp_path.iterdir()) == []  # its temporary database is gone
-    # the one query reached every stage: two leaves, a ranked result
-    assert len(calls) == 1 and len(calls[0].matrices) == 3
+    # the SPEC query reached every stage: two leaves, a ranked result; the learned query
+    # (with a rival as its rejector) found its own stretch of the take
+    assert len(calls) == 2 and len(calls[0].matrices) == 3
     assert calls[0].hits and all(h.cost is not None for h in calls[0].hits)
+    learned = calls[1]
+    assert learned.hits and all(h.cost is not None and h.cost <= 0.3 for h in learned.hits)
 
 
 USER_SET = """

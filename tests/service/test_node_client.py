@@ -40,8 +40,16 @@ def _node_modules() -> Path:
     return folder / "node_modules"
 
 
-def test_node_client_without_deadlines(serve: Any) -> None:
+def test_node_client_without_deadlines(serve: Any, tmp_path: Path) -> None:
+    from mocap_retrieval.plugins.cli import main
+    from mocap_retrieval.query_service.client import Client
+
     modules = _node_modules()
+    # a jumping-jack template learned from 13_29's jacks, run from Node as its text
+    learned = tmp_path / "jack.json"
+    jacks = [f"{CMU / '13_29.amc'}:{a}:{b}" for a, b in ((60, 192), (192, 324), (324, 456))]
+    assert main(["learn", str(learned), "--positive", *jacks,
+                 "--negative", str(CMU / "16_01.amc")]) == 0  # fmt: skip
     svc = serve("svc", 2)
     r = subprocess.run(
         [
@@ -50,6 +58,8 @@ def test_node_client_without_deadlines(serve: Any) -> None:
             svc.address,
             str(CMU / "13_29.amc"),
             str(CMU / "13.asf"),
+            "--learned",
+            str(learned),
             "--proto-dir",
             str(PROTO),
         ],
@@ -67,6 +77,14 @@ def test_node_client_without_deadlines(serve: Any) -> None:
     assert steps["poses"]["frames"] == ingest["frames"]
     search = steps["search"]
     assert search["missing"] == [] and ingest["doc"] in search["docs"]
+    # the learned query from Node gives the Python client's hits and costs, in its order
+    got = steps["learned"]
+    with Client(svc.address, timeout_s=60) as c:
+        want = c.query(learned.read_text())
+    assert got["total"] == want.total_hits and len(got["hits"]) == len(want.hits) >= 1
+    for (doc, a, b, cost), h in zip(got["hits"], want.hits, strict=True):
+        assert (doc, a, b) == (h.doc, h.start_frame, h.end_frame) == (ingest["doc"], a, b)
+        assert h.cost is not None and abs(cost - h.cost) <= 1e-12
     err = steps["error"]
     assert err["grpc_code"] == "INVALID_ARGUMENT"
     assert err["info"]["domain"] == "mocap.v1" and err["info"]["reason"] == "UNKNOWN_FEATURE"
