@@ -193,17 +193,6 @@ def _not_rejected(q: TemplateQuery, shard: Any, k: np.ndarray, s: np.ndarray, e:
     return ~rejected(k, s, e, norm, rk, rs, re_, rnorm, max(0.0, float(q.contain)))
 
 
-def _contained(k: np.ndarray, s: np.ndarray, e: np.ndarray, rk: np.ndarray, rs: np.ndarray,
-               re: np.ndarray, ratio: float) -> np.ndarray:  # fmt: skip
-    """Per match (k, s, e): whether a rejector match (sorted by rk, then rs) of the same
-    document contains it whole and lasts at least `ratio` (> 0) x as long: the containment
-    rule of `template_scan.rejected` alone."""
-    from .template_scan import rejected
-
-    never = np.full(len(k), -np.inf)  # no rejector cost is lower: the cost rule never acts
-    return np.asarray(rejected(k, s, e, never, rk, rs, re, np.zeros(len(rk)), float(ratio)))
-
-
 def _segments(cols: Any, windows: dict[int, list[tuple[int, int]]]) -> np.ndarray:
     """Preselected frame windows per shard row as scan segments (doc index, col a, col b)."""
     at = {int(r): k for k, r in enumerate(cols.rows.tolist())}

@@ -815,7 +815,7 @@ def rejectors_matches(
     by document index, then start frame (each `rejector_matches`, costs divided by its own
     τ), kept per shard until its generation changes.
 
-    Why one set: a match is beaten (`beaten`) or contained when *some* rejector match is, so
+    Why one set: a match is beaten or contained (`rejected`) when *some* rejector match is, so
     testing the union once gives what testing each rejector gives, OR-ed, without a kernel
     call per rejector (with 10 rejectors, 2.4 of a learned query's 3.7 ms beside the scan at
     1M frames).
@@ -871,9 +871,3 @@ def rejected(k, s, e, norm, rk, rs, re, rnorm, ratio):  # type: ignore[no-untype
                 out[i] = True
                 break
     return out
-
-
-def beaten(k: np.ndarray, s: np.ndarray, e: np.ndarray, norm: np.ndarray, rk: np.ndarray,
-           rs: np.ndarray, re: np.ndarray, rnorm: np.ndarray) -> np.ndarray:  # fmt: skip
-    """`rejected` by the cost rule alone."""
-    return np.asarray(rejected(k, s, e, norm, rk, rs, re, rnorm, 0.0))

@@ -11,7 +11,7 @@ from mocap_retrieval.indexer import template_scan
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.templates import match_clip
 
-from .test_templates import _doc, _jj_template, db  # noqa: F401  (the module's fixture)
+from .test_templates import _beaten, _contained, _doc, _jj_template, db  # noqa: F401  (the module's fixture)
 
 
 def _per_clip(db: Database, q) -> set[tuple[str, int, int, float]]:  # noqa: F811
@@ -215,7 +215,7 @@ def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> Non
         want = np.array([any(min(re_[t], e[i]) - max(rs[t], s[i]) >= 0.5 * (e[i] - s[i])
                              and rn[t] < norm[i] for t in np.flatnonzero(rk == k[i]))
                          for i in range(len(k))])  # fmt: skip
-        got = template_scan.beaten(k, s, e, norm, rk, rs, re_, rn)
+        got = _beaten(k, s, e, norm, rk, rs, re_, rn)
         np.testing.assert_array_equal(got, want)
         if norm is spread:  # both verdicts occur
             assert want.any() and not want.all()
@@ -224,8 +224,6 @@ def test_beaten_tries_only_the_overlapping_rejector_matches(db: Database) -> Non
 def test_rejectors_tested_as_one_set_give_each_rejectors_verdict(db: Database) -> None:  # noqa: F811
     # the union of several rejectors' matches, tested once, says what testing each and
     # OR-ing says, for the half-overlap rule and the containment rule alike
-    from mocap_retrieval.indexer._template_search import _contained
-
     _, q = _jj_template(db)
     loose = replace(q, tau=0.5)
     shard = db.shards[0]
@@ -240,10 +238,10 @@ def test_rejectors_tested_as_one_set_give_each_rejectors_verdict(db: Database) -
     want = np.zeros(len(k), dtype=bool)
     held = np.zeros(len(k), dtype=bool)
     for rk, rs, re_, rn in each:
-        want |= template_scan.beaten(k, s, e, spread, rk, rs, re_, rn)
+        want |= _beaten(k, s, e, spread, rk, rs, re_, rn)
         held |= _contained(k, s, e, rk, rs, re_, 1.2)
     assert want.any() and not want.all()
-    np.testing.assert_array_equal(template_scan.beaten(k, s, e, spread, *union), want)
+    np.testing.assert_array_equal(_beaten(k, s, e, spread, *union), want)
     np.testing.assert_array_equal(_contained(k, s, e, *union[:3], 1.2), held)
     assert template_scan.rejectors_matches(rivals, shard, cols) is union  # kept
 

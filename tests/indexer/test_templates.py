@@ -366,9 +366,22 @@ def test_annotation_resolves_overlaps_by_each_class_typical_distance(db: Databas
     assert by_typ and all(0.0 <= r["cost"] <= 1.0 + 1e-9 for r in by_typ)
 
 
-def test_contained_kernel_needs_the_whole_match_and_the_length_ratio() -> None:
-    from mocap_retrieval.indexer._template_search import _contained
+def _beaten(k, s, e, norm, rk, rs, re, rnorm) -> np.ndarray:
+    """`template_scan.rejected` by the cost rule alone (no containment)."""
+    from mocap_retrieval.indexer.template_scan import rejected
 
+    return np.asarray(rejected(k, s, e, norm, rk, rs, re, rnorm, 0.0))
+
+
+def _contained(k, s, e, rk, rs, re, ratio: float) -> np.ndarray:
+    """`template_scan.rejected` by the containment rule alone: no rejector cost is lower."""
+    from mocap_retrieval.indexer.template_scan import rejected
+
+    never = np.full(len(k), -np.inf)
+    return np.asarray(rejected(k, s, e, never, rk, rs, re, np.zeros(len(rk)), float(ratio)))
+
+
+def test_contained_kernel_needs_the_whole_match_and_the_length_ratio() -> None:
     k = np.array([0, 0, 1, 1], dtype=np.int64)
     s = np.array([100, 100, 10, 50], dtype=np.int64)
     e = np.array([200, 200, 60, 70], dtype=np.int64)
