@@ -308,9 +308,8 @@ def allowed_starts(q: TemplateQuery, cols: ShardColumns) -> np.ndarray:
     cost that `START_GROUPS`' rows can take in their columns' boxes (`column_envelopes`,
     `start_terms`) already exceeds ``tau x m``. Costs are non-negative, so no accepted match
     starts where it is false (`scan` computes the same flags part by part)."""
-    terms = _terms(q)
     out = np.empty(len(cols.x), dtype=np.bool_)
-    _fill_starts(terms, cols, 0, len(out), out)
+    _fill_starts(_terms(q), column_envelopes(cols), 0, len(out), out)
     return out
 
 
@@ -341,10 +340,12 @@ def _terms(q: TemplateQuery) -> _Terms:
     return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9)
 
 
-def _fill_starts(t: _Terms, cols: ShardColumns, a: int, b: int, out: np.ndarray) -> None:
-    """`allowed_starts` of columns [a, b) into ``out[a:b]`` (a hair of slack above the
-    budget: the bound's sum runs in another order than the scan's)."""
-    lo, hi = column_envelopes(cols)
+def _fill_starts(t: _Terms, envelopes: tuple[np.ndarray, np.ndarray], a: int, b: int,
+                 out: np.ndarray) -> None:  # fmt: skip
+    """`allowed_starts` of columns [a, b) into ``out[a:b]``, from the columns' `envelopes`
+    (a hair of slack above the budget: the bound's sum runs in another order than the
+    scan's)."""
+    lo, hi = envelopes
     b0, pos, neg = t.starts
     _njit_starts(lo, hi, t.used, b0, pos, neg, t.budget + t.slack, a, b,
                  np.empty(max(0, b - a), dtype=np.float32), out)  # fmt: skip
@@ -597,6 +598,7 @@ def scan(
     m, used, budget = len(terms.bt), terms.used, terms.budget
     att, bt, run_of = _row_runs(terms.att, terms.bt)
     same = same_columns(cols, used)
+    envelopes = column_envelopes(cols)  # here: the parts' threads would each build them
     allowed = np.empty(len(cols.x), dtype=np.bool_)  # each part fills its columns
 
     def run(lo: int, hi: int) -> np.ndarray:
@@ -605,7 +607,7 @@ def scan(
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
         if hi > lo:  # this part's columns (parts that share one write the same flag)
-            _fill_starts(terms, cols, int(part[1].min()), int(part[2].max()), allowed)
+            _fill_starts(terms, envelopes, int(part[1].min()), int(part[2].max()), allowed)
         out, k = _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,
                        budget, np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])

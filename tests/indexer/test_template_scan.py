@@ -285,7 +285,7 @@ def test_the_start_filter_drops_starts_and_never_a_matchs(db: Database, monkeypa
             assert np.all(hi[e, :, j] / 255.0 >= window.max(axis=0))
     everywhere = np.ones(len(cols.x), dtype=bool)
 
-    def all_allowed(t, cols_, a, b, out) -> None:
+    def all_allowed(t, envelopes, a, b, out) -> None:
         out[a:b] = everywhere[a:b]
 
     for tau in (q.tau, 0.5):
