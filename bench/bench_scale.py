@@ -395,7 +395,7 @@ def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
         size["float32 byte-shuffled (stored)"] += len(
             _storage.encode_bundle({"positions": p}, shuffle=True)
         )
-        size["float32 (schema 2)"] += len(zc.compress(p.tobytes()))
+        size["float32 (schema 2)"] += len(_storage.encode_bundle({"positions": p}))
         size["float16 offsets + float32 root"] += len(zc.compress(half.tobytes())) + r
         size["int16 mm offsets + float32 root"] += len(zc.compress(mm.tobytes())) + r
         e16 = float(np.abs(half - off).max())
