@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .collapse import collapse_ranked
+from .collapse import collapse_ranked, collapse_sorted
 from .combine import Hits
 from .query import Column, QueryMatrix
 from .template_query import TemplateQuery, check_feature_set
@@ -132,21 +132,26 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     # every template of the class at its one τ; the collapse below joins their matches
     found = [scan(t, cols, segments) for t in q.members]
     k, s, e, c = (np.concatenate(part) for part in zip(*found, strict=True))
-    # hits name the documents by their index in `cols` until the end (rows after)
-    order = shard.row_order()[cols.rows]
-    rank = np.lexsort((e, s, order[k], c))
-    hits = Hits(k[rank].astype(np.int64), s[rank].astype(np.int64), e[rank].astype(np.int64))
-    cost = np.asarray(c[rank], dtype=np.float64)
-    hits, kept = collapse_ranked(hits, cost, q.collapse)
-    assert kept is not None
-    if q.rejectors and len(hits):
-        # after the collapse: one test per occurrence, not per local minimum
-        # mode both too: a rejector's matches over the whole shard are cached, so after a
-        # shard's first query the test costs ~0.1 ms; scanning them around the hits on every
-        # query measured 5-50 ms at 1M frames
-        keep = _not_rejected(q, shard, hits.doc, hits.start, hits.end, kept, cols)
-        hits, kept = hits.take(np.flatnonzero(keep)), kept[keep]
-    hits = Hits(cols.rows[hits.doc], hits.start, hits.end)
+    c = np.asarray(c, dtype=np.float64)
+    if q.collapse > 0 and len(k):
+        # what collapsing the ranked matches keeps: per document, greedily by (cost, start,
+        # end), the ranked order's ties within a document; one sort, not two
+        by = np.lexsort((e, s, c, k))
+        keep = np.flatnonzero(collapse_sorted(k, s, e, by, q.collapse))
+        k, s, e, c = k[keep], s[keep], e[keep], c[keep]
+    if q.rejectors and len(k):
+        # after the collapse: one test per occurrence, not per local minimum; before the
+        # ranking, which then sorts only what is left (a match's test does not depend on
+        # the others). Mode both too: a rejector's matches over the whole shard are cached,
+        # so after a shard's first query the test costs ~0.1 ms; scanning them around the
+        # hits on every query measured 5-50 ms at 1M frames
+        keep = np.flatnonzero(_not_rejected(q, shard, k, s, e, c, cols))
+        k, s, e, c = k[keep], s[keep], e[keep], c[keep]
+    # hits name the documents by their index in `cols` until here (rows after)
+    rank = np.lexsort((e, s, shard.row_order()[cols.rows[k]], c))
+    hits = Hits(cols.rows[k[rank]].astype(np.int64), s[rank].astype(np.int64),
+                e[rank].astype(np.int64))  # fmt: skip
+    kept = c[rank]
     t2 = time.perf_counter()
     return hits, kept, {"retrieval": (t1 - t0) * 1e3, "ranking": (t2 - t1) * 1e3}
 

@@ -18,7 +18,7 @@ from numba import njit
 
 from .combine import Hits
 
-__all__ = ["collapse", "collapse_ranked"]
+__all__ = ["collapse", "collapse_ranked", "collapse_sorted"]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -111,6 +111,21 @@ def collapse(hits: Hits, min_overlap: float, costs: np.ndarray | None = None) ->
         return np.flatnonzero(_njit_keep_grouped(start, end, prio, bounds, float(min_overlap)))
     order = np.lexsort((np.arange(n), prio, doc))
     return np.flatnonzero(_njit_keep(doc, start, end, order, float(min_overlap)))
+
+
+def collapse_sorted(doc: np.ndarray, start: np.ndarray, end: np.ndarray, order: np.ndarray,
+                    min_overlap: float) -> np.ndarray:  # fmt: skip
+    """Which hits survive `collapse` when `order` already sorts them by (document,
+    priority), ties as the caller wants them (bool, ``(n,)``): no sort here.
+
+    For a caller that sorts anyway: a learned query sorts its matches once by (document,
+    cost, start, end), where `collapse` of the cost-ranked matches sorted them twice.
+    """
+    if not 0.0 < min_overlap <= 1.0:
+        raise ValueError(f"collapse must be in (0, 1] (or 0 to keep every hit), not {min_overlap}")
+    return _njit_keep(np.asarray(doc, dtype=np.int64), np.asarray(start, dtype=np.int64),
+                      np.asarray(end, dtype=np.int64), np.asarray(order, dtype=np.int64),
+                      float(min_overlap))  # fmt: skip
 
 
 def _doc_blocks(doc: np.ndarray) -> np.ndarray | None:

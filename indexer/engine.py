@@ -794,7 +794,10 @@ def run_query(
     # a learned query has no examples to resolve
     resolved = qs if isinstance(qs, TemplateQuery) else resolve_examples(qs, resolve)
     t1 = time.perf_counter()
-    merged = merge_results([search_shard(resolved, s) for s in shards], resolved)
+    results = [search_shard(resolved, s) for s in shards]
+    # one shard's answer is in the merged order already, cut at the limit: merging it would
+    # only sort sorted hits (0.1-0.5 ms of a learned query at 1M frames)
+    merged = results[0] if len(results) == 1 else merge_results(results, resolved)
     t2 = time.perf_counter()
     timings = {"example": (t1 - t0) * 1e3, **merged.timings_ms, "total": (t2 - t0) * 1e3}
     return QueryResult(merged.hits, merged.total_hits, merged.matrices, timings)

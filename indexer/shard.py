@@ -520,7 +520,8 @@ class Shard:
 
     def row_documents(self, rows: np.ndarray) -> list[Document]:
         """The documents of the shard's internal row numbers (what `Hits.doc` holds)."""
-        return [self._docs[int(r)] for r in rows]
+        docs = self._docs
+        return [docs[r] for r in np.asarray(rows).tolist()]  # ints in one conversion
 
     def row_order(self) -> np.ndarray:
         """Rank of each row's document id among the shard's ids, indexed by row number.

@@ -80,10 +80,11 @@ from __future__ import annotations
 import os
 import threading
 import weakref
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
 from numba import njit
@@ -323,9 +324,16 @@ class _Terms:
     budget: float  # tau x m, a hair above
     starts: tuple[float, np.ndarray, np.ndarray]  # `start_terms`
     slack: float  # above `budget` for the start filter: its float32 sums' rounding, bounded
+    runs: tuple[np.ndarray, np.ndarray, np.ndarray]  # `_row_runs` of att, bt
 
 
 def _terms(q: TemplateQuery) -> _Terms:
+    """What a scan needs of `q`, made once per template object (0.2-0.5 ms a query at 1M
+    frames when made on every scan)."""
+    return _memo(q, "terms", _make_terms)
+
+
+def _make_terms(q: TemplateQuery) -> _Terms:
     a, b = cost_terms(q)
     used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
     att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)
@@ -337,7 +345,7 @@ def _terms(q: TemplateQuery) -> _Terms:
     # n x 2**-24 of their magnitudes' sum: 1e-6 per term is 16x that
     mag = 255.0 * float(np.abs(starts[1]).sum() + np.abs(starts[2]).sum())
     terms = 2 * starts[1].size + 2
-    return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9)
+    return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9, _row_runs(att, bt))
 
 
 def _fill_starts(t: _Terms, envelopes: tuple[np.ndarray, np.ndarray], a: int, b: int,
@@ -596,7 +604,7 @@ def scan(
     seg_doc, pieces, parts = _plan(cols, segments)
     terms = _terms(q)
     m, used, budget = len(terms.bt), terms.used, terms.budget
-    att, bt, run_of = _row_runs(terms.att, terms.bt)
+    att, bt, run_of = terms.runs
     same = same_columns(cols, used)
     envelopes = column_envelopes(cols)  # here: the parts' threads would each build them
     allowed = np.empty(len(cols.x), dtype=np.bool_)  # each part fills its columns
@@ -747,25 +755,40 @@ _MATCHES: weakref.WeakKeyDictionary[Any, dict[str, tuple[int, _Matches]]] = (
 def _template_key(q: TemplateQuery) -> str:
     """A content hash of what decides a template's matches (values, weights, δ, τ, rate),
     computed once per template object (a query's rejectors are hashed on every search)."""
+    return _memo(q, "key", _content_key)
+
+
+def _content_key(q: TemplateQuery) -> str:
     import hashlib
 
-    got = _KEYS.get(id(q))
-    if got is not None and got[0]() is q:
-        return got[1]
     h = hashlib.sha256()
     for part in (q.values, q.weights if q.weights is not None else np.zeros(0)):
         h.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
     h.update(repr((q.values.shape, q.delta, q.tau, q.rate_hz, q.digest)).encode())
-    key = h.hexdigest()
-    with _CACHE_LOCK:
-        if len(_KEYS) > 4096:  # bounded: ids of templates gone are never asked again
-            _KEYS.clear()
-        _KEYS[id(q)] = (weakref.ref(q), key)
-    return key
+    return h.hexdigest()
 
 
-#: `_template_key` per template object id, with a reference that tells a reused id apart.
-_KEYS: dict[int, tuple[weakref.ref[TemplateQuery], str]] = {}
+_T = TypeVar("_T")
+
+
+def _memo(q: TemplateQuery, name: str, make: Callable[[TemplateQuery], _T]) -> _T:
+    """``make(q)``, computed once per template object (`TemplateQuery` is frozen; its arrays
+    are taken as never written) and kept under `name`."""
+    got = _MEMO.get(id(q))
+    if got is None or got[0]() is not q:
+        got = (weakref.ref(q), {})
+        with _CACHE_LOCK:
+            if len(_MEMO) > 4096:  # bounded: ids of templates gone are never asked again
+                _MEMO.clear()
+            _MEMO[id(q)] = got
+    values = got[1]
+    if name not in values:  # two threads may both make it: the same value
+        values[name] = make(q)
+    return cast(_T, values[name])
+
+
+#: `_memo`'s values per template object id, with a reference that tells a reused id apart.
+_MEMO: dict[int, tuple[weakref.ref[TemplateQuery], dict[str, Any]]] = {}
 
 
 def rejector_matches(

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from mocap_retrieval.indexer.collapse import collapse
+from mocap_retrieval.indexer.collapse import collapse, collapse_sorted
 from mocap_retrieval.indexer.combine import Hits
 from mocap_retrieval.indexer.spec import parse_spec
 
@@ -30,6 +30,35 @@ def test_collapse_equals_naive(raw, min_overlap, ranked, seed) -> None:
     got = collapse(hits, min_overlap, costs if ranked else None)
     want = naive_collapse(hits_l, min_overlap, list(costs) if ranked else None)
     assert got.tolist() == want
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.lists(st.tuples(_hit, st.integers(0, 3)), max_size=40),
+    min_overlap=st.sampled_from([0.01, 0.3, 0.5, 0.9, 1.0]),
+)
+def test_collapse_sorted_keeps_what_collapse_of_the_ranked_hits_keeps(raw, min_overlap) -> None:
+    # a learned query's matches in scan order (repeats too: two templates of one class),
+    # integer costs for ties; sorted once by (doc, cost, start, end) against ranked first
+    d, s, e, c = (
+        (np.array(x) for x in zip(*[(h[0], h[1], h[1] + h[2], k) for h, k in raw], strict=True))
+        if raw
+        else [np.zeros(0, int)] * 4
+    )
+    c = c.astype(float)
+    rank = np.lexsort((e, s, d, c))
+    want = rank[collapse(Hits(d[rank], s[rank], e[rank]), min_overlap, c[rank])]
+    got = np.flatnonzero(collapse_sorted(d, s, e, np.lexsort((e, s, c, d)), min_overlap))
+    assert sorted(want.tolist()) == got.tolist() or _same_hits(want, got, d, s, e, c)
+
+
+def _same_hits(a: np.ndarray, b: np.ndarray, *cols: np.ndarray) -> bool:
+    """Whether positions `a` and `b` name the same hits (repeated hits are interchangeable)."""
+
+    def rows(at: np.ndarray) -> list[tuple[float, ...]]:
+        return sorted(tuple(x[i] for x in cols) for i in at)
+
+    return rows(a) == rows(b)
 
 
 def test_collapse_keeps_the_best_of_one_occurrence_and_separate_occurrences() -> None:

@@ -104,6 +104,20 @@ def test_search_shard_equals_the_plain_path(db: Database, name: str) -> None:
         assert tied > 0  # the copies tie: the test checks the tie-break
 
 
+@pytest.mark.parametrize("name", SPECS)
+def test_one_shards_answer_is_in_the_merged_order(db: Database, name: str) -> None:
+    # `run_query` hands one shard's answer on unmerged: it must be what merging it gives
+    spec = {"example": {"path": str(CMU / "13_29.amc"), "start_s": 1.3, "end_s": 2.4},
+            **SPECS[name]}  # fmt: skip
+    qs = resolve_examples(parse_spec(spec, db.feature_set), db.example_bits)
+    (shard,) = db.shards
+    got = engine.search_shard(qs, shard)
+    merged = engine.merge_results([got], qs)
+    assert len(got.hits) > 1
+    assert got.hits == merged.hits and got.total_hits == merged.total_hits
+    assert engine.run_query(qs, db.shards, db.example_bits).hits == merged.hits
+
+
 @settings(max_examples=200, deadline=None)
 @given(raw=st.lists(st.tuples(st.integers(0, 4), st.integers(0, 50), st.integers(1, 30)),
                     max_size=60),

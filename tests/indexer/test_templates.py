@@ -440,3 +440,50 @@ def test_contain_drops_hits_inside_a_longer_rejector_match(db: Database) -> None
     for bad in (-1, "x", 101):
         with pytest.raises(SpecError, match="contain"):
             parse_query({**doc_json, "contain": bad}, db.feature_set)
+
+
+def test_search_template_is_the_plain_pipeline(db: Database) -> None:
+    # `search_template` collapses per document in one sort and tests the rejectors before
+    # it ranks: the same hits, costs and order as ranking every match, collapsing the ranked
+    # list (naive greedy) and then dropping what a rejector beats or contains
+    from mocap_retrieval.indexer import template_scan as ts
+    from mocap_retrieval.indexer.templates import search_template
+
+    from tests.naive import naive_collapse
+
+    _, q = _jj_template(db)
+    doc = _doc(db, "13_29.amc")
+    r = learn_template([Clip(_warp(db.bits(doc)[0:300], 1.0, 0.1), 120.0, "long")],
+                       db.feature_set, "rival")  # fmt: skip
+    # two templates of the class (their matches interleave) and a rival that drops some
+    q2 = replace(q, values=np.clip(q.values[::-1], 0, 1), tau=q.tau * 1.5)
+    r = replace(r, tau=min(1.0, 1.2 * min(c for _, _, c in match_clip(r, db.bits(doc), 120.0,
+                                                                        tau=np.inf))))  # fmt: skip
+    host = replace(q, limit=1000, rejectors=(r,), alternatives=(q2,), tau=q.tau * 1.5)
+    (shard,) = db.shards
+    cols = ts.shard_columns(shard, host.rate_hz)
+    k, s, e, c = (np.concatenate(p) for p in zip(*[ts.scan(t, cols) for t in host.members],
+                                                 strict=True))  # fmt: skip
+    order = shard.row_order()[cols.rows]
+    rank = np.lexsort((e, s, order[k], c))
+    k, s, e, c = k[rank], s[rank], e[rank], c[rank]
+    rk, rs, re_, rn = ts.rejectors_matches(r.members, shard, cols)
+
+    def collapsed(at: np.ndarray) -> np.ndarray:
+        rows = list(zip(k[at].tolist(), s[at].tolist(), e[at].tolist(), strict=True))
+        return at[np.array(naive_collapse(rows, host.collapse, c[at].tolist()), dtype=int)]
+
+    def beaten(at: np.ndarray) -> np.ndarray:
+        return ts.rejected(k[at], s[at], e[at], c[at] / host.tau, rk, rs, re_, rn, host.contain)
+
+    keep = collapsed(np.arange(len(k)))
+    keep = keep[~beaten(keep)]
+    want = list(zip(cols.rows[k[keep]].tolist(), s[keep].tolist(), e[keep].tolist(),
+                    c[keep].tolist(), strict=True))  # fmt: skip
+    rejected_first = np.arange(len(k))[~beaten(np.arange(len(k)))]
+    assert set(collapsed(rejected_first).tolist()) != set(keep.tolist())  # the order shows
+    hits, costs, _ = search_template(host, shard)
+    got = list(zip(hits.doc.tolist(), hits.start.tolist(), hits.end.tolist(), costs.tolist(),
+                   strict=True))  # fmt: skip
+    assert got == want
+    assert len(got) > 3
