@@ -19,42 +19,129 @@ workers, and a task whose future fails anyway (``KilledWorker`` after the task's
 too often, data lost with a worker, a cancelled future) is submitted again under a new key, up
 to `RESUBMITS` times, before the file is reported failed with the cluster's message. Only a
 file's own error (a `Failure` its worker returned) fails it at once.
+
+An address that is neither form is a `ValueError` (`parse_cluster`), a scheduler that does not
+answer within Dask's connect timeout a `ConnectionError` (`connect`), both naming
+``--cluster``; ``mocap index`` connects before it creates or opens the database, so neither
+leaves an empty database behind.
 """
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable, Sequence
+import contextlib
+import re
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from .ingest import Failure, prepare_task
 
-__all__ = ["RESUBMITS", "ingest_on_cluster", "parse_cluster"]
+__all__ = [
+    "RESUBMITS",
+    "cluster_client",
+    "connect",
+    "connect_timeout_s",
+    "ingest_on_cluster",
+    "parse_cluster",
+]
 
 #: How many times a file whose future failed for the cluster's sake is submitted again.
 RESUBMITS = 3
 
+#: A scheduler address Dask can dial: an optional tcp:// or tls:// scheme, a host (an IPv6
+#: one in brackets) and a port.
+_ADDRESS = re.compile(r"^(?:(?:tcp|tls)://)?(?:\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+):(?P<port>\d+)$")
+
 
 def parse_cluster(spec: str) -> tuple[str, int]:
-    """``("address", 0)`` for ``tcp://HOST:PORT`` (or any scheduler address), ``("local", N)``
-    for ``local:N``.
+    """``("address", 0)`` for a scheduler address (``tcp://HOST:PORT``, ``tls://HOST:PORT``
+    or a bare ``HOST:PORT``, which Dask reads as tcp), ``("local", N)`` for ``local:N``.
 
     Raises
     ------
     ValueError
-        For ``local:`` without a positive worker count.
+        For ``local:`` without a positive worker count, or anything else that is not a
+        scheduler address (the message names ``--cluster`` and the two forms).
     """
     if spec.startswith("local:"):
         n = spec.split(":", 1)[1]
         if not n.isdigit() or int(n) < 1:
-            raise ValueError(f"--cluster local:N needs a worker count N >= 1, got {spec!r}")
+            raise ValueError(f"--cluster: {spec} needs a worker count N >= 1 (local:N)")
         return "local", int(n)
+    m = _ADDRESS.match(spec)
+    if m is None or not 1 <= int(m.group("port")) <= 65535:
+        raise ValueError(f"--cluster: {spec} is neither tcp://HOST:PORT nor local:N")
     return spec, 0
 
 
+def connect_timeout_s() -> float:
+    """Seconds a scheduler has to answer: Dask's ``distributed.comm.timeouts.connect`` (30 s
+    unless configured, e.g. ``DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=5s``)."""
+    import dask
+    from dask.utils import parse_timedelta
+
+    return float(parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"), "s"))
+
+
+def connect(address: str, *, timeout_s: float | None = None) -> Any:
+    """A `distributed.Client` connected to the scheduler at `address` (the caller closes it).
+
+    Raises
+    ------
+    ValueError
+        For a malformed `address` (`parse_cluster`), or ``local:N``.
+    ConnectionError
+        When no scheduler answers at `address` within `timeout_s` (default
+        `connect_timeout_s`); the message names ``--cluster`` and the address.
+    """
+    from distributed import Client
+
+    if parse_cluster(address)[1]:
+        raise ValueError(f"--cluster: {address} is a local cluster, not a scheduler address")
+    wait = connect_timeout_s() if timeout_s is None else timeout_s
+    try:
+        return Client(address, timeout=wait)
+    except OSError:  # Dask's "Timed out trying to connect" (a refused connection is retried)
+        raise ConnectionError(
+            f"--cluster: no Dask scheduler answers at {address} within {wait:g} s"
+        ) from None
+
+
+@contextlib.contextmanager
+def cluster_client(cluster: str) -> Iterator[Any]:
+    """A `distributed.Client` of `cluster`, closed on leaving: ``local:N`` a `LocalCluster`
+    started here (and stopped on leaving), a scheduler address connected to (`connect`).
+
+    Raises
+    ------
+    ValueError, ConnectionError
+        As `connect`.
+    """
+    from distributed import Client, LocalCluster
+
+    n_local = parse_cluster(cluster)[1]
+    if not n_local:
+        with connect(cluster) as client:
+            yield client
+        return
+    import dask
+
+    # every task goes to a worker at once (no queue on the scheduler, which runs in this
+    # process and shares its GIL with the store step): a worker starts its next file
+    # without waiting for the scheduler
+    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+        local = LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
+                             dashboard_address=None)  # fmt: skip
+    try:
+        with Client(local) as client:
+            yield client
+    finally:
+        local.close()
+
+
 def ingest_on_cluster(
-    cluster: str,
+    cluster: str | Any,
     feature_set: Any,
     files: Sequence[Path],
     options_for: Callable[[Path], dict[str, Any]],
@@ -67,8 +154,9 @@ def ingest_on_cluster(
 
     Parameters
     ----------
-    cluster : str
-        ``tcp://HOST:PORT`` of a running scheduler, or ``local:N``.
+    cluster : str or distributed.Client
+        ``tcp://HOST:PORT`` of a running scheduler, or ``local:N`` (`cluster_client`), or a
+        client already connected (``mocap index`` connects before it creates a database).
     feature_set : indexer.feature_set.FeatureSet or None
         The database's feature set (sent to the workers as its dict); None: the workers
         only read (a served database: the service evaluates its own set on the poses).
@@ -84,49 +172,49 @@ def ingest_on_cluster(
     on_done : callable, optional
         Called with each file after `store` (progress).
     """
-    from distributed import Client, LocalCluster, as_completed
+    if isinstance(cluster, str):
+        with cluster_client(cluster) as client:
+            _ingest(client, feature_set, files, options_for, store, identities, on_done)
+    else:
+        _ingest(cluster, feature_set, files, options_for, store, identities, on_done)
 
-    address, n_local = parse_cluster(cluster)
+
+def _ingest(
+    client: Any,
+    feature_set: Any,
+    files: Sequence[Path],
+    options_for: Callable[[Path], dict[str, Any]],
+    store: Callable[[Path, Any], None],
+    identities: dict[Path, Any] | None,
+    on_done: Callable[[Path], None] | None,
+) -> None:
+    from distributed import as_completed
+
     fs_dict = None if feature_set is None else feature_set.to_dict()
     digest = "read-only" if feature_set is None else feature_set.digest
     ids = identities or {}
-    local = None
-    if n_local:
-        import dask
 
-        # every task goes to a worker at once (no queue on the scheduler, which runs in this
-        # process and shares its GIL with the store step): a worker starts its next file
-        # without waiting for the scheduler
-        with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
-            local = LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
-                                 dashboard_address=None)  # fmt: skip
-    try:
-        with Client(local if local is not None else address) as client:
+    def submit(f: Path, attempt: int) -> Any:
+        return client.submit(prepare_task, str(f), fs_dict, digest, options_for(f),
+                             ids.get(f), key=f"prepare-{digest[:8]}-{attempt}-{f}",
+                             pure=False)  # fmt: skip
 
-            def submit(f: Path, attempt: int) -> Any:
-                return client.submit(prepare_task, str(f), fs_dict, digest, options_for(f),
-                                     ids.get(f), key=f"prepare-{digest[:8]}-{attempt}-{f}",
-                                     pure=False)  # fmt: skip
-
-            pending = {submit(f, 0): (f, 0) for f in files}
-            queue = as_completed(list(pending))
-            for fut in queue:
-                f, attempt = pending.pop(fut)
-                try:
-                    prep = fut.result()
-                except (Exception, asyncio.CancelledError) as exc:  # lost with its workers
-                    if attempt < RESUBMITS:
-                        again = submit(f, attempt + 1)
-                        pending[again] = (f, attempt + 1)
-                        queue.add(again)
-                        continue
-                    prep = Failure(f"lost on the cluster {attempt + 1} times "
-                                   f"({type(exc).__name__}: {exc})")  # fmt: skip
-                finally:
-                    fut.release()
-                store(f, prep)
-                if on_done is not None:
-                    on_done(f)
-    finally:
-        if local is not None:
-            local.close()
+    pending = {submit(f, 0): (f, 0) for f in files}
+    queue = as_completed(list(pending))
+    for fut in queue:
+        f, attempt = pending.pop(fut)
+        try:
+            prep = fut.result()
+        except (Exception, asyncio.CancelledError) as exc:  # lost with its workers
+            if attempt < RESUBMITS:
+                again = submit(f, attempt + 1)
+                pending[again] = (f, attempt + 1)
+                queue.add(again)
+                continue
+            prep = Failure(f"lost on the cluster {attempt + 1} times "
+                           f"({type(exc).__name__}: {exc})")  # fmt: skip
+        finally:
+            fut.release()
+        store(f, prep)
+        if on_done is not None:
+            on_done(f)

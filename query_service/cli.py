@@ -146,13 +146,19 @@ def open_for_writing(path: Path, feature_set: Path | None, shards: int | None) -
 
 def cmd_index(args: argparse.Namespace) -> int:
     """``mocap index``."""
-    from mocap_retrieval.indexer.ingest import Ingest, ingest_files
+    cluster = getattr(args, "cluster", None)
+    if cluster:  # refused before a database is created or a service is called
+        from mocap_retrieval.indexer.cluster import parse_cluster
 
+        try:
+            parse_cluster(cluster)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
     if getattr(args, "server", None):
         from ._cli_service import cmd_index_server, cmd_index_server_cluster
 
         served = collect_files([args.db, *args.paths])
-        if getattr(args, "cluster", None):
+        if cluster:
             return cmd_index_server_cluster(args, served)
         return cmd_index_server(args, served)
     if not args.paths:
@@ -161,14 +167,31 @@ def cmd_index(args: argparse.Namespace) -> int:
     files = collect_files(list(args.paths))
     if args.jobs is not None and args.jobs < 1:  # refused before a database is created
         raise CommandError(f"--jobs must be at least 1, got {args.jobs}")
-    if getattr(args, "cluster", None):
-        from mocap_retrieval.indexer.cluster import parse_cluster
+    client = None
+    if cluster and not cluster.startswith("local:"):
+        # a scheduler that does not answer is refused before the database is created (or an
+        # existing one opened); a local cluster cannot fail to answer and is started only
+        # once the database is open
+        from mocap_retrieval.indexer.cluster import connect
 
         try:
-            parse_cluster(args.cluster)
-        except ValueError as exc:
+            client = connect(cluster)
+        except ConnectionError as exc:
             raise CommandError(str(exc)) from None
-    db = open_for_writing(args.db, args.feature_set, getattr(args, "shards", None))
+    try:
+        db = open_for_writing(args.db, args.feature_set, getattr(args, "shards", None))
+        return _index_into(args, db, files, cluster if client is None else client, t0)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _index_into(args: argparse.Namespace, db: Any, files: list[Path], cluster: Any,
+                t0: float) -> int:  # fmt: skip
+    """Add `files` to the open `db` (closed on return), through the process pool or, when
+    `cluster` is given (``local:N`` or a connected Dask client), on the cluster."""
+    from mocap_retrieval.indexer.ingest import Ingest, ingest_files
+
     options = reader_options(args)
     ingest = Ingest(db)
     todo, identities = files_to_add(
@@ -182,10 +205,10 @@ def cmd_index(args: argparse.Namespace) -> int:
     bar, step = index_progress(args, ingest, len(todo))
     try:
         with db.bulk() if bulk else contextlib.nullcontext(), db.group_commit():
-            if getattr(args, "cluster", None):
+            if cluster:
                 from mocap_retrieval.indexer.cluster import ingest_on_cluster
 
-                ingest_on_cluster(args.cluster, db.feature_set, todo,
+                ingest_on_cluster(cluster, db.feature_set, todo,
                                   lambda f: options_for(f, options), ingest.store,
                                   identities=identities, on_done=step)  # fmt: skip
             else:

@@ -4,6 +4,7 @@ stores exactly what a plain `mocap index` stores, and a rerun adds nothing."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,11 @@ def test_parse_cluster() -> None:
     assert parse_cluster("local:3") == ("local", 3)
     with pytest.raises(ValueError, match="local:N"):
         parse_cluster("local:0")
+    assert parse_cluster("tls://sched.example:8786") == ("tls://sched.example:8786", 0)
+    assert parse_cluster("[::1]:8786") == ("[::1]:8786", 0)
+    for bad in ("foo", "tcp://host", "tcp://host:0", "tcp://host:99999", "http://host:80"):
+        with pytest.raises(ValueError, match="neither tcp://HOST:PORT nor local:N"):
+            parse_cluster(bad)
 
 
 @pytest.mark.slow
@@ -48,6 +54,18 @@ def test_cluster_ingest_stores_what_a_plain_index_stores(tmp_path: Path) -> None
             assert np.array_equal(a.bits(doc), b.bits(doc))
     again = _index(tmp_path / "dask", "--cluster", "local:2")
     assert (again["added"], again["skipped"]) == (0, 4)
+
+
+@pytest.mark.slow
+def test_index_on_a_running_scheduler(tmp_path: Path) -> None:
+    """``--cluster tcp://HOST:PORT``: the command connects to the scheduler before it creates
+    the database, then ingests through that connection."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:  # fmt: skip
+        out = _index(tmp_path / "db", "--cluster", cluster.scheduler_address)
+    assert (out["added"], out["failed"], out["frames"]) == (4, [], 7845)
 
 
 class _KillFirstExecutor(distributed.WorkerPlugin):  # type: ignore[misc,name-defined]
@@ -99,18 +117,57 @@ def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
     assert ingest.frames == 7845  # the four takes' frames, as a plain `mocap index` counts them
 
 
+def _refused(db: Path, *extra: str) -> dict[str, object]:
+    """The error of a ``mocap index DB SAMPLE --json`` that must fail as a whole (exit 1, one
+    JSON line, no traceback); the scheduler connect timeout is 1 s."""
+    env = dict(os.environ, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="1s")
+    out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index", str(db),
+                          str(SAMPLE), "--json", *extra], capture_output=True, text=True,
+                         timeout=120, env=env)  # fmt: skip
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    return dict(json.loads(out.stderr.strip().splitlines()[-1])["error"])
+
+
 def test_a_bad_cluster_or_jobs_flag_creates_no_database(tmp_path: Path) -> None:
     # refused before the database folder is created, so a corrected rerun may still give
     # --shards and --feature-set for the new database
-    for extra in (["--cluster", "local:0"], ["--cluster", "local:x"], ["--jobs", "0"]):
+    for extra in (["--cluster", "local:0"], ["--cluster", "local:x"], ["--jobs", "0"],
+                  ["--cluster", "foo"], ["--cluster", "tcp://127.0.0.1:0"]):  # fmt: skip
         db = tmp_path / "db"
-        out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
-                              str(db), str(SAMPLE), "--json", *extra], capture_output=True,
-                             text=True, timeout=120)  # fmt: skip
-        assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
-        error = json.loads(out.stderr.strip().splitlines()[-1])["error"]
+        error = _refused(db, *extra)
         assert error["reason"] == "MALFORMED_REQUEST", error
         assert extra[1] in error["message"] and not db.exists(), (extra, error)
+        if extra[0] == "--cluster" and not extra[1].startswith("local:"):
+            assert error["message"] == (
+                f"--cluster: {extra[1]} is neither tcp://HOST:PORT nor local:N"
+            ), error
+
+
+def test_a_scheduler_that_does_not_answer_leaves_no_database(tmp_path: Path) -> None:
+    # nothing listens on port 1: refused within the connect timeout, naming the flag and the
+    # address, with no database folder created, and an existing database left as it was
+    gone = "tcp://127.0.0.1:1"
+    error = _refused(tmp_path / "new", "--cluster", gone)
+    assert error["reason"] == "MALFORMED_REQUEST", error
+    assert error["message"] == f"--cluster: no Dask scheduler answers at {gone} within 1 s"
+    assert not (tmp_path / "new").exists()
+    old = tmp_path / "old"
+    Database.create(old, None).close()
+    before = {p: p.stat().st_mtime_ns for p in old.rglob("*")}
+    error = _refused(old, "--cluster", gone)
+    assert "no Dask scheduler answers" in str(error["message"]), error
+    assert {p: p.stat().st_mtime_ns for p in old.rglob("*")} == before
+    with Database.open(old) as db:
+        assert list(db.documents()) == []
+
+
+def test_a_malformed_cluster_with_a_server_is_refused_before_calling_it() -> None:
+    out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
+                          str(SAMPLE), "--server", "127.0.0.1:1", "--cluster", "foo"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    assert "--cluster: foo is neither tcp://HOST:PORT nor local:N" in out.stderr
+    assert "UNAVAILABLE" not in out.stderr
 
 
 def test_cluster_with_an_unreachable_server_fails_before_any_cluster_starts() -> None:
