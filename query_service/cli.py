@@ -63,7 +63,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--mapping", type=Path,
                    help="joint/marker mapping TOML for every BVH and C3D file (default: the "
                         "built-in one that fits, see plugins/mappings/)")  # fmt: skip
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default: CPUs; not with --server)")  # fmt: skip
     p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
     p.add_argument("--shards", type=int, help="shards of a new database (default 1)")
     p.add_argument("--cluster", help="read and evaluate on a Dask cluster: tcp://HOST:8786 "
@@ -157,6 +158,9 @@ def cmd_index(args: argparse.Namespace) -> int:
     if getattr(args, "server", None):
         from ._cli_service import cmd_index_server, cmd_index_server_cluster
 
+        if args.jobs is not None:  # the local pool has nothing to read: say so, not ignore it
+            raise CommandError("--jobs is for a local database: with --server the service "
+                               "reads the files (with --cluster, the Dask workers do)")  # fmt: skip
         served = collect_files([args.db, *args.paths])
         if cluster:
             return cmd_index_server_cluster(args, served)

@@ -161,6 +161,19 @@ def test_a_scheduler_that_does_not_answer_leaves_no_database(tmp_path: Path) -> 
         assert list(db.documents()) == []
 
 
+def test_jobs_with_a_server_is_refused() -> None:
+    # the service (or, with --cluster, the Dask workers) reads the files: a local pool size
+    # would be ignored, so it is refused before any call (nothing listens at 127.0.0.1:1)
+    for extra in ([], ["--cluster", "local:1"]):
+        out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
+                              str(SAMPLE), "--server", "127.0.0.1:1", "--jobs", "2", "--json",
+                              *extra], capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+        error = json.loads(out.stderr.strip().splitlines()[-1])["error"]
+        assert error["reason"] == "MALFORMED_REQUEST", error
+        assert error["message"].startswith("--jobs is for a local database: with --server"), error
+
+
 def test_a_malformed_cluster_with_a_server_is_refused_before_calling_it() -> None:
     out = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "index",
                           str(SAMPLE), "--server", "127.0.0.1:1", "--cluster", "foo"],
