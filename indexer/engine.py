@@ -242,15 +242,23 @@ def frame_range(
     """
     a = 0 if start_s is None else math.ceil(start_s * fps - 1e-9)
     b = n_frames if end_s is None else math.ceil(end_s * fps - 1e-9)
-    a, b = _clamp(a, b, n_frames, fps, f"{start_s}..{end_s} s")
-    if b <= a:
+    asked = f"{_seconds(start_s, 'start')}..{_seconds(end_s, 'end')} s (frames {a}:{b})"
+    ca, cb = _clamp(a, b, n_frames, fps, asked)
+    if cb <= ca:
         length = n_frames / fps if fps > 0 else 0.0
         raise EmptyExampleError(
-            f"the example range {start_s}..{end_s} s holds no frame of a {length:.3f} s motion",
+            f"the example range {asked} holds no frame of a {length:.3f} s motion "
+            f"(frames 0:{n_frames})",
             start_s=start_s,
             end_s=end_s,
         )
-    return a, b
+    return ca, cb
+
+
+def _seconds(t: float | None, open_end: str) -> str:
+    """A range end for a message: seconds to the millisecond (a frame at 120 Hz lasts 8.3 ms),
+    `open_end` when there is none."""
+    return open_end if t is None else f"{t:.3f}"
 
 
 def parse_range(
@@ -287,10 +295,13 @@ def parse_range(
                 f"{what} {text!r}: {part!r} is neither a frame number nor seconds like 1.5s"
             ) from None
 
-    a, b = _clamp(one(a_text, 0), one(b_text, n_frames), n_frames, fps, f"{what} {text}")
-    if b <= a:
-        raise SpecError(f"{what} {text!r} holds no frame of this {n_frames}-frame motion")
-    return a, b
+    a, b = one(a_text, 0), one(b_text, n_frames)
+    ca, cb = _clamp(a, b, n_frames, fps, f"{what} {text}")
+    if cb <= ca:
+        span = f"{a / fps:.3f}..{b / fps:.3f} s, " if fps > 0 else ""
+        raise SpecError(f"{what} {text!r} ({span}frames {a}:{b}) holds no frame of this "
+                        f"{n_frames}-frame motion")  # fmt: skip
+    return ca, cb
 
 
 def example_bits(

@@ -455,9 +455,10 @@ class Motion:
         b = self.n_frames if end_s is None else math.ceil(end_s * self.fps - 1e-9)
         a, b = max(a, 0), min(b, self.n_frames)
         if b <= a:
-            raise ValueError(
-                f"time range {start_s}..{end_s} s holds no frame of a {self.duration:.3f} s motion"
-            )
+            lo = "start" if start_s is None else f"{start_s:.3f}"
+            hi = "end" if end_s is None else f"{end_s:.3f}"
+            raise ValueError(f"time range {lo}..{hi} s holds no frame of a {self.duration:.3f} "
+                             f"s motion (frames 0:{self.n_frames})")  # fmt: skip
         return self.slice_frames(a, b)
 
     def __repr__(self) -> str:

@@ -75,6 +75,27 @@ def test_a_range_that_does_not_parse_is_refused_as_a_range(capsys, tmp_path: Pat
     assert not (tmp_path / "q.json").exists()
 
 
+def test_an_empty_range_is_told_in_frames_and_rounded_seconds(capsys, tmp_path: Path) -> None:
+    # 10:10 at 120 Hz starts and ends at 0.08333... s: the message gives the frames asked and
+    # seconds to the millisecond, as the clamp warning of the same rule does
+    take = SAMPLE / "13_29.amc"
+    status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", f"{take}:10:10",
+                         "--json")  # fmt: skip
+    error = json.loads(err.strip().splitlines()[-1])["error"]
+    assert status == 1 and error["reason"] == "MALFORMED_REQUEST", err
+    assert error["message"] == (
+        f"{take}:10:10: the example range 0.083..0.083 s (frames 10:10) holds no frame of a "
+        "38.267 s motion (frames 0:4592)"
+    ), error
+    assert not (tmp_path / "q.json").exists()
+    with pytest.warns(UserWarning, match=r"the range 0\.083\.\.833\.325 s \(frames 10:99999\) "
+                                         r"reaches past the clip"):  # fmt: skip
+        status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive",
+                             f"{take}:10:99999", "--positive", f"{take}:99990:99999")  # fmt: skip
+    assert status == 1 and "0.08333" not in err, err
+    assert "the example range 833.250..833.325 s (frames 99990:99999) holds no frame" in err
+
+
 def test_learn_refuses_a_label_too_long_to_store(capsys, tmp_path: Path) -> None:
     # annotate --store keeps labels of at most 200 characters: refused when learning, not later
     status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", SAMPLE / JACKS[0],

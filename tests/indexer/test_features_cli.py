@@ -74,6 +74,8 @@ def test_features_list_tune_and_expr(shared_data: Path, capsys):
     assert status == 0 and (doc["start_frame"], doc["end_frame"]) == (10, 4579)
     status, _, err = run(capsys, f, "--range", "5000:6000")
     assert status == 1 and "holds no frame of this 4579-frame motion" in err
+    status, _, err = run(capsys, f, "--range", "10:10")  # seconds rounded, as elsewhere
+    assert status == 1 and "'10:10' (0.083..0.083 s, frames 10:10) holds no frame" in err, err
 
 
 def test_features_usage_errors(capsys):

@@ -266,3 +266,15 @@ def test_a_crashing_probe_is_recorded_as_the_plugin_error(
     assert all(errors[n] is None for n in NAMES if n in errors and n != "contract_crash")
     with pytest.raises(plugins.PluginLoadError, match="probe exploded"):
         plugins.get_reader("contract_crash")
+
+
+def test_an_empty_time_range_is_told_in_rounded_seconds() -> None:
+    # Motion.slice_seconds words an empty range as the engine's one rule does (to the ms)
+    take = Path(plugins.__file__).resolve().parent / "sample_data" / "cmu" / "13_29.amc"
+    motion = plugins.read_motion(take)
+    with pytest.raises(ValueError) as err:
+        motion.slice_seconds(10 / 120, 10 / 120)
+    assert str(err.value) == (
+        "time range 0.083..0.083 s holds no frame of a 38.267 s motion (frames 0:4592)"
+    )
+    assert motion.slice_seconds(None, 10.5 / 120).n_frames == 11
