@@ -56,7 +56,8 @@ _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 def register(subparsers: Any) -> None:
     """Add ``learn`` and ``annotate``."""
     p = subparsers.add_parser("learn", help="learn a query (motion template) from example clips")
-    p.add_argument("out", type=Path, help="the learned query's JSON file")
+    p.add_argument("out", type=Path,
+                   help="the learned query's JSON file (missing folders created)")  # fmt: skip
     p.add_argument("--positive", action="extend", nargs="+", required=True, metavar="FILE[:A:B]",
                    help="an example of the class (frames A..B, or seconds As:Bs)")  # fmt: skip
     p.add_argument("--negative", action="extend", nargs="+", default=[], metavar="FILE[:A:B]",
@@ -249,6 +250,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     estimate = _estimate(pos, neg, fs, label, args.clusters)
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate
+    # the folders missing on OUT's path are made, as `mocap export --out`, `mocap view
+    # --render` and `mocap index DB` make theirs
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(q_json))
     out = {

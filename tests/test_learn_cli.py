@@ -96,6 +96,14 @@ def test_an_empty_range_is_told_in_frames_and_rounded_seconds(capsys, tmp_path: 
     assert "the example range 833.250..833.325 s (frames 99990:99999) holds no frame" in err
 
 
+def test_learn_creates_the_missing_folders_of_out(capsys, tmp_path: Path) -> None:
+    # as mocap export --out, mocap view --render and mocap index DB do (docs/cli.md)
+    out = tmp_path / "not" / "yet" / "jack.json"
+    status, _, err = run(capsys, "learn", out, "--positive", SAMPLE / JACKS[0])
+    assert status == 0, err
+    assert "template" in json.loads(out.read_text())
+
+
 def test_learn_refuses_a_label_too_long_to_store(capsys, tmp_path: Path) -> None:
     # annotate --store keeps labels of at most 200 characters: refused when learning, not later
     status, _, err = run(capsys, "learn", tmp_path / "q.json", "--positive", SAMPLE / JACKS[0],
