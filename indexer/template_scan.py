@@ -134,6 +134,9 @@ class ShardColumns:
         `column_envelopes` (filled on first use).
     plans : dict
         A whole-shard scan's pieces and parts per (batch, threads) (`_plan`, on first use).
+    start_shares : dict
+        Per template (`_template_key`): the share of columns the start filter allowed in
+        its last whole-shard scan (`scan` skips the filter where it allows most).
     """
 
     generation: int
@@ -148,6 +151,7 @@ class ShardColumns:
     same_by: dict[bytes, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
     envelopes: dict[str, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
     plans: dict[tuple[int, int], Any] = field(default_factory=dict, compare=False, repr=False)
+    start_shares: dict[str, float] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -567,6 +571,12 @@ def _scan(  # type: ignore[no-untyped-def]
     return out, k
 
 
+#: `scan` skips the start filter for a template whose last whole-shard scan it allowed at
+#: least this share of the columns: at 1M frames, where it allowed 0.78-1.0 of them (6 of
+#: the bench's 14 learned templates), the scan took 2-6 % less wall without it, and where
+#: it allowed 0.08-0.62, 11-109 % more.
+FILTER_SKIP_SHARE = 0.75
+
 #: Longest piece of a segment the kernel runs without handing its state on (pieces only
 #: exercise the state's hand-over: the local costs are computed inside the kernel).
 BATCH_COLUMNS = 1 << 20
@@ -607,14 +617,21 @@ def scan(
     att, bt, run_of = terms.runs
     same = same_columns(cols, used)
     envelopes = column_envelopes(cols)  # here: the parts' threads would each build them
-    allowed = np.empty(len(cols.x), dtype=np.bool_)  # each part fills its columns
+    key = _template_key(q)
+    # allowing every start gives the same matches; where the filter allowed most columns
+    # last time, its bound costs more than the columns it skips (`FILTER_SKIP_SHARE`)
+    filtered = cols.start_shares.get(key, 0.0) < FILTER_SKIP_SHARE
+    if filtered:
+        allowed = np.empty(len(cols.x), dtype=np.bool_)  # each part fills its columns
+    else:
+        allowed = np.ones(len(cols.x), dtype=np.bool_)
 
     def run(lo: int, hi: int) -> np.ndarray:
         d1, d2 = np.empty(m), np.empty(m)
         s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
-        if hi > lo:  # this part's columns (parts that share one write the same flag)
+        if filtered and hi > lo:  # this part's columns (parts that share one write the same)
             _fill_starts(terms, envelopes, int(part[1].min()), int(part[2].max()), allowed)
         out, k = _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,
                        budget, np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
@@ -629,6 +646,11 @@ def scan(
         # the same wall, so the two cores share something; one part a thread stays
         later = [_pool().submit(run, lo, hi) for lo, hi in parts[1:]]
         res = np.concatenate([run(*parts[0]), *(f.result() for f in later)])
+    if filtered and segments is None:  # every column's flag was filled
+        with _CACHE_LOCK:
+            if len(cols.start_shares) > 4096:  # bounded: templates of old queries go
+                cols.start_shares.clear()
+            cols.start_shares[key] = float(allowed.mean()) if len(allowed) else 0.0
     g = res[:, 0].astype(np.int64)
     end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
     keep = cost_v <= q.tau

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -300,3 +301,33 @@ def test_the_start_filter_drops_starts_and_never_a_matchs(db: Database, monkeypa
             mp.setattr(template_scan, "_fill_starts", all_allowed)
             for a, b in zip(found, template_scan.scan(t, cols), strict=True):
                 np.testing.assert_array_equal(a, b)
+
+
+def test_the_start_filter_is_skipped_where_it_allowed_most(db: Database, monkeypatch) -> None:  # noqa: F811
+    """A whole-shard scan records the share of starts the filter allowed; the next scan of
+    a template it allowed `FILTER_SKIP_SHARE` or more skips the bound, with the same arrays,
+    and one it allowed less keeps it."""
+    _, q = _jj_template(db)
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    cols.start_shares.clear()  # shares other tests' scans recorded (one with a fake filter)
+    calls: list[int] = []
+    fill = template_scan._fill_starts
+
+    def counted(*a: Any) -> None:
+        calls.append(1)
+        fill(*a)
+
+    monkeypatch.setattr(template_scan, "_fill_starts", counted)
+    for tau, skipped in ((q.tau, False), (1.0, True)):
+        t = replace(q, tau=tau)  # a new object: its share is measured anew
+        share = template_scan.allowed_starts(t, cols).mean()
+        assert (share >= template_scan.FILTER_SKIP_SHARE) == skipped, share
+        calls.clear()
+        first = template_scan.scan(t, cols)
+        assert calls and cols.start_shares[template_scan._template_key(t)] == share
+        calls.clear()
+        again = template_scan.scan(t, cols)
+        assert bool(calls) != skipped
+        for a, b in zip(first, again, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert len(first[0]) > 0
