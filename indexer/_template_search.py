@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .collapse import collapse_ranked, collapse_sorted
+from .collapse import collapse_order, collapse_ranked, collapse_sorted
 from .combine import Hits
 from .query import Column, QueryMatrix
 from .template_query import TemplateQuery, check_feature_set
@@ -136,7 +136,7 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     if q.collapse > 0 and len(k):
         # what collapsing the ranked matches keeps: per document, greedily by (cost, start,
         # end), the ranked order's ties within a document; one sort, not two
-        by = np.lexsort((e, s, c, k))
+        by = collapse_order(k, c, s, e)
         keep = np.flatnonzero(collapse_sorted(k, s, e, by, q.collapse))
         k, s, e, c = k[keep], s[keep], e[keep], c[keep]
     if q.rejectors and len(k):

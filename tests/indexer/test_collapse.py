@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from mocap_retrieval.indexer.collapse import collapse, collapse_sorted
+from mocap_retrieval.indexer.collapse import collapse, collapse_order, collapse_sorted
 from mocap_retrieval.indexer.combine import Hits
 from mocap_retrieval.indexer.spec import parse_spec
 
@@ -50,6 +50,24 @@ def test_collapse_sorted_keeps_what_collapse_of_the_ranked_hits_keeps(raw, min_o
     want = rank[collapse(Hits(d[rank], s[rank], e[rank]), min_overlap, c[rank])]
     got = np.flatnonzero(collapse_sorted(d, s, e, np.lexsort((e, s, c, d)), min_overlap))
     assert sorted(want.tolist()) == got.tolist() or _same_hits(want, got, d, s, e, c)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.lists(
+        st.tuples(st.integers(0, 3), st.integers(0, 9), st.integers(0, 9), st.integers(0, 3)),
+        max_size=300,
+    ),
+    gap=st.integers(0, 5),
+)
+def test_collapse_order_is_the_lexsort(raw, gap) -> None:
+    # few values, so that ties of every key occur; up to 300 hits a document, so that both
+    # the insertion sort and the stable sorts of a long block run; documents with a gap
+    d, s, e, c = (np.array(x, dtype=np.int64) for x in zip(*raw, strict=True)) if raw else [
+        np.zeros(0, np.int64)] * 4  # fmt: skip
+    d = d * (gap + 1)
+    c = c / 4.0
+    np.testing.assert_array_equal(collapse_order(d, c, s, e), np.lexsort((e, s, c, d)))
 
 
 def _same_hits(a: np.ndarray, b: np.ndarray, *cols: np.ndarray) -> bool:
