@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.plugins.cli import CommandError, emit, plain_help
+from mocap_retrieval.plugins.cli import CommandError, check_output, emit, plain_help, writing_output
 from mocap_retrieval.plugins.commands import add_reader_arguments, reader_options
 from mocap_retrieval.plugins.registry import FEATURE_TYPES, find_reader
 
@@ -45,9 +45,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--feature-set", type=Path, help="a feature set TOML file (default: Table 1)")
     p.add_argument("--per-frame", action="store_true", help="print every frame's vector too")
     p.add_argument("--plot", type=Path, metavar="OUT.png",
-                   help="features over time (needs the plots extra)")  # fmt: skip
+                   help="features over time (needs the plots extra; missing folders "
+                        "created)")  # fmt: skip
     p.add_argument("--bar", type=Path, metavar="OUT.png",
-                   help="segmentation bar, paper Fig. 2 (needs the plots extra)")  # fmt: skip
+                   help="segmentation bar, paper Fig. 2 (needs the plots extra; missing "
+                        "folders created)")  # fmt: skip
     p.add_argument("--feature", help="tune: the feature id or name")
     p.add_argument("--positive", nargs="+", action="extend", default=[], metavar="FILE:A:B")
     p.add_argument("--negative", nargs="+", action="extend", default=[], metavar="FILE:A:B")
@@ -156,6 +158,9 @@ def _segmentation_payload(bits: np.ndarray, offset: int) -> list[dict[str, Any]]
 def _cmd_show(args: argparse.Namespace, path: Path) -> int:
     from .features import evaluate_features, feature_quantity, get_feature_type
 
+    for flag, out in (("--plot", args.plot), ("--bar", args.bar)):
+        if out is not None:  # refused before the file is read and evaluated
+            check_output(out, flag)
     fs = _feature_set(args)
     motion = _read(args, path)
     start, end = _parse_range(args.range, motion)
@@ -185,6 +190,7 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
 
         _plotting(
             plot_features,
+            "--plot",
             args.plot,
             part.times + start / motion.fps,
             [f"{f.id} {f.name}" for f in feats],
@@ -203,6 +209,7 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
         codes = _codes(bits, rows)
         _plotting(
             plot_segmentation_bar,
+            "--bar",
             args.bar, motion.fps, ids, bits, starts, ends, codes, frame_offset=start, title=title,
         )  # fmt: skip
         payload["bar"] = str(args.bar)
@@ -229,10 +236,12 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
 # --------------------------------------------------------------------------------------
 # mocap features list
 # --------------------------------------------------------------------------------------
-def _plotting(plot: Any, *args: Any, **kwargs: Any) -> None:
-    """Draw one PNG; without the ``plots`` extra, fail as one line naming it."""
+def _plotting(plot: Any, flag: str, out: Path, *args: Any, **kwargs: Any) -> None:
+    """Draw one PNG to `out` (given as `flag`), the folders missing on its path made; without
+    the ``plots`` extra, fail as one line naming it."""
     try:
-        plot(*args, **kwargs)
+        with writing_output(out, flag):
+            plot(out, *args, **kwargs)
     except ModuleNotFoundError as exc:
         if exc.name != "matplotlib":
             raise

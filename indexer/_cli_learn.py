@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mocap_retrieval.plugins.cli import CommandError, emit
+from mocap_retrieval.plugins.cli import CommandError, check_output, emit, writing_output
 
 __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
@@ -86,7 +86,9 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser("annotate", help="label every document with learned queries")
     p.add_argument("db", type=Path, nargs="?", help="database folder (not with --server)")
     p.add_argument("--queries", nargs="+", required=True, type=Path, help="learned queries")
-    p.add_argument("--csv", type=Path, help="also write the annotations as CSV here")
+    p.add_argument("--csv", type=Path,
+                   help="also write the annotations as CSV here (missing folders "
+                        "created)")  # fmt: skip
     p.add_argument("--store", action="store_true",
                    help="store the labels in the catalogue")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
@@ -313,9 +315,11 @@ def cmd_annotate_with(
     ``--store`` (`fps()` gives every document's frame rate), write the CSV, print."""
     from .annotate import annotate, store_labels
 
+    if args.csv is not None:  # a CSV that cannot be written is refused before the work
+        check_output(args.csv, "--csv")
     rows = annotate(db, queries, limit=limit)
     if args.csv is not None:  # before storing: a CSV that cannot be written stores nothing
-        with args.csv.open("w", newline="") as f:
+        with writing_output(args.csv, "--csv") as out, out.open("w", newline="") as f:
             w = csv.DictWriter(f, ["doc", "path", "start_s", "end_s", "label", "cost"])
             w.writeheader()
             w.writerows(rows)

@@ -18,17 +18,27 @@ under ``failed``: the summary still lists them); 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 from .registry import COMMANDS, PluginLoadError
 
-__all__ = ["EXIT_PARTIAL", "CommandError", "emit", "main", "plain_help"]
+__all__ = [
+    "EXIT_PARTIAL",
+    "CommandError",
+    "check_output",
+    "emit",
+    "main",
+    "plain_help",
+    "writing_output",
+]
 
 EXIT_PARTIAL = 3
 """Exit status of a command that ran but some of whose items (files) failed."""
@@ -40,6 +50,44 @@ class CommandError(Exception):
     def __init__(self, message: str, code: int = 1) -> None:
         super().__init__(message)
         self.code = code
+
+
+def check_output(path: Path, flag: str) -> None:
+    """Refuse an output file that cannot be written, before a command does its work.
+
+    A missing folder on `path` is no reason (`writing_output` makes it); the nearest existing
+    one must be a writable folder, and `path` itself, when present, a writable file.
+
+    Raises
+    ------
+    CommandError
+        Naming `flag`, `path` and why.
+    """
+    if path.is_dir():
+        raise CommandError(f"{flag} {path}: cannot write it: it is a folder")
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            raise CommandError(f"{flag} {path}: cannot write it: permission denied")
+        return
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise CommandError(f"{flag} {path}: cannot write it: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CommandError(f"{flag} {path}: cannot write it: {folder} is not writable")
+
+
+@contextlib.contextmanager
+def writing_output(path: Path, flag: str) -> Iterator[Path]:
+    """Write the output file `path` inside the block, the folders missing on its path made
+    first; an `OSError` doing either is a `CommandError` naming `flag`, `path` and the reason
+    (what `check_output` could not foresee: a full disk, a race)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        yield path
+    except OSError as exc:
+        raise CommandError(f"{flag} {path}: cannot write it: {exc.strerror or exc}") from None
 
 
 def emit(args: argparse.Namespace, payload: Any, text: str | None = None) -> None:

@@ -258,15 +258,40 @@ def test_annotate_store_survives_reopen_and_reshard(learned: Path, db_path: Path
     assert stored() == before
 
 
-def test_annotate_store_with_an_unwritable_csv_stores_nothing(learned: Path, capsys, tmp_path):
-    # the command fails as a whole (exit 1): the labels are not stored either
+@pytest.mark.parametrize("early", [True, False], ids=["checked-first", "at-write"])
+def test_annotate_store_with_an_unwritable_csv_stores_nothing(
+    learned: Path, capsys, tmp_path, monkeypatch, early: bool
+) -> None:
+    # the command fails as a whole (exit 1) with one line naming the flag, the path and why:
+    # the labels are not stored either. A path under a regular file, and a folder where the
+    # file would be; without the early check (at-write) the write itself fails, as it does
+    # when the disk fills or the folder changes meanwhile
+    from mocap_retrieval.indexer import _cli_learn
+
+    if not early:
+        monkeypatch.setattr(_cli_learn, "check_output", lambda *_: None)
     path = tmp_path / "db"
     build(path, 1).close()
-    status, _, err = run(capsys, "annotate", path, "--queries", learned, "--store", "--csv",
-                         tmp_path / "no" / "such" / "dir.csv")  # fmt: skip
-    assert status == 1 and "dir.csv" in err and "Traceback" not in err
-    with Database.open(path) as db:
-        assert db.labels() == []
+    (tmp_path / "plain").write_text("a file, not a folder")
+    (tmp_path / "taken.csv").mkdir()
+    for target in (tmp_path / "plain" / "out.csv", tmp_path / "taken.csv"):
+        status, _, err = run(capsys, "annotate", path, "--queries", learned, "--store",
+                             "--csv", target)  # fmt: skip
+        assert status == 1 and "Traceback" not in err, err
+        assert f"--csv {target}: cannot write it: " in err, err
+        with Database.open(path) as db:
+            assert db.labels() == []
+
+
+def test_annotate_csv_makes_the_missing_folders(learned: Path, db_path: Path, capsys, tmp_path):
+    # as mocap index DB, learn OUT, export --out and view --render do (docs/cli.md)
+    out = tmp_path / "no" / "such" / "labels.csv"
+    status, stdout, err = run(capsys, "annotate", db_path, "--queries", learned, "--json",
+                              "--csv", out)  # fmt: skip
+    assert status == 0, err
+    rows = out.read_text().splitlines()
+    assert rows[0] == "doc,path,start_s,end_s,label,cost"
+    assert len(rows) == 1 + len(json.loads(stdout)["annotations"]) > 1
 
 
 def test_embedded_replace_labels_checks_what_the_service_checks(tmp_path: Path) -> None:

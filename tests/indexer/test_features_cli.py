@@ -152,6 +152,31 @@ def test_plots_without_matplotlib_name_the_extra(monkeypatch, capsys, tmp_path):
     assert not (tmp_path / "b.png").exists()
 
 
+def test_plot_and_bar_make_the_missing_folders(capsys, tmp_path: Path) -> None:
+    # as mocap index DB, learn OUT, export --out and view --render do (docs/cli.md)
+    from mocap_retrieval.plugins import SAMPLE_DATA
+
+    amc = Path(SAMPLE_DATA) / "cmu" / "13_29.amc"
+    plot, bar = tmp_path / "no" / "such" / "f.png", tmp_path / "other" / "b.png"
+    status, out, err = run(capsys, amc, "--range", "0:50", "--json", "--plot", plot, "--bar", bar)
+    assert status == 0, err
+    assert json.loads(out)["plot"] == str(plot) and json.loads(out)["bar"] == str(bar)
+    for png in (plot, bar):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("flag", ["--plot", "--bar"])
+def test_an_unwritable_plot_is_refused_before_the_work(flag: str, capsys, tmp_path: Path):
+    # a path under a regular file, or a folder where the PNG would be: one line naming the
+    # flag, the path and why, before the motion is read (a missing file is not reached)
+    (tmp_path / "plain").write_text("a file, not a folder")
+    (tmp_path / "taken.png").mkdir()
+    for target in (tmp_path / "plain" / "x.png", tmp_path / "taken.png"):
+        status, _, err = run(capsys, tmp_path / "gone.amc", flag, target)
+        assert status == 1 and "Traceback" not in err, err
+        assert f"{flag} {target}: cannot write it: " in err and "no such file" not in err, err
+
+
 def test_a_clamped_range_is_one_warning_line_on_stderr() -> None:
     sample = Path(__file__).resolve().parents[2] / "plugins/sample_data/cmu/13_29.amc"
     r = subprocess.run([sys.executable, "-m", "mocap_retrieval.plugins.cli", "features",
