@@ -65,8 +65,10 @@ def register(subparsers: Any) -> None:
                         "built-in one that fits, see plugins/mappings/)")  # fmt: skip
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes (default: CPUs; not with --server)")  # fmt: skip
-    p.add_argument("--feature-set", type=Path, help="feature set TOML for a new database")
-    p.add_argument("--shards", type=int, help="shards of a new database (default 1)")
+    p.add_argument("--feature-set", type=Path,
+                   help="feature set TOML for a new database (not with --server)")  # fmt: skip
+    p.add_argument("--shards", type=int,
+                   help="shards of a new database (default 1; not with --server)")  # fmt: skip
     p.add_argument("--cluster", help="read and evaluate on a Dask cluster: tcp://HOST:8786 "
                    "or local:N (docs/cluster.md)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
@@ -158,9 +160,17 @@ def cmd_index(args: argparse.Namespace) -> int:
     if getattr(args, "server", None):
         from ._cli_service import cmd_index_server, cmd_index_server_cluster
 
-        if args.jobs is not None:  # the local pool has nothing to read: say so, not ignore it
+        # flags of a local database would be ignored: say so, not ignore them
+        if args.jobs is not None:
             raise CommandError("--jobs is for a local database: with --server the service "
                                "reads the files (with --cluster, the Dask workers do)")  # fmt: skip
+        if args.feature_set is not None:
+            raise CommandError("--feature-set is for a new local database: with --server the "
+                               "service evaluates the feature set it serves")  # fmt: skip
+        if args.shards is not None:
+            raise CommandError("--shards is for a local database: with --server the "
+                               "service keeps its own shards (mocap serve DB --shards N, "
+                               "mocap reshard)")  # fmt: skip
         served = collect_files([args.db, *args.paths])
         if cluster:
             return cmd_index_server_cluster(args, served)
