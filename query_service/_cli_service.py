@@ -134,6 +134,27 @@ def _client(args: argparse.Namespace) -> Any:
                   tls_cert=args.tls_client_cert, tls_key=args.tls_client_key)  # fmt: skip
 
 
+def _answering(client: Any) -> None:
+    """Refuse at once a ``--server`` at which no service answers, rather than once per file.
+
+    The refusal is the client's own error for an unreachable service (`ServiceCallError`:
+    its reason and exit status, as every ``--server`` command reports one), its message
+    prefixed with the flag and the address.
+    """
+    import grpc
+
+    from .client import ServiceCallError
+
+    try:
+        client.ping()
+    except ServiceCallError as exc:
+        if exc.status != grpc.StatusCode.UNAVAILABLE:
+            raise
+        exc.message = f"--server: no service answers at {client.address} ({exc.message})"
+        exc.args = (exc.message,)
+        raise
+
+
 #: Hits one learned query may give in ``mocap annotate --server``: the service's default
 #: ``limits.max_hits`` (a service configured lower refuses the query's limit, naming its own
 #: bound, which the annotation then asks for instead).
@@ -195,6 +216,7 @@ def cmd_index_server(args: argparse.Namespace, files: list[Path]) -> int:
     if mapping is not None and not mapping.is_file():  # its bytes travel, not its path
         raise CommandError(f"--mapping {mapping}: no such file")
     with _client(args) as client:
+        _answering(client)
         payload = client.index(files, skeleton=args.skeleton, mapping=mapping)
     return emit_index(args, payload)
 
@@ -219,6 +241,7 @@ def cmd_index_server_cluster(args: argparse.Namespace, files: list[Path]) -> int
     t0 = time.perf_counter()
     options = reader_options(args)
     with _client(args) as client:
+        _answering(client)
         ingest = Ingest(_ServedStore(client))
         todo, identities = files_to_add(
             files, options, lambda ident: client.document(ident.doc) is not None, ingest

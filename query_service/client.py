@@ -120,6 +120,19 @@ class Client:
         except grpc.RpcError as err:
             raise ServiceCallError(err) from None
 
+    def ping(self) -> None:
+        """Return when the service answers its ``grpc.health.v1`` check (open to every caller,
+        no token needed); else raise `ServiceCallError` as any call does (``UNAVAILABLE``
+        when nothing answers at the address, or TLS does not agree)."""
+        from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+        stub = health_pb2_grpc.HealthStub(self._channel)
+        try:
+            stub.Check(health_pb2.HealthCheckRequest(), timeout=self.timeout_s,
+                       metadata=self.metadata)  # fmt: skip
+        except grpc.RpcError as err:
+            raise ServiceCallError(err) from None
+
     def wait_ready(self, timeout: float = 30.0) -> None:
         """Block until the channel connects (raises ``grpc.FutureTimeoutError``)."""
         grpc.channel_ready_future(self._channel).result(timeout=timeout)

@@ -1,14 +1,16 @@
-"""``mocap index --server ADDR PATHS``: what it refuses before sending anything (the flags of
-a local database). Real ``mocap`` processes; nothing listens at 127.0.0.1:1."""
+"""``mocap index --server ADDR PATHS``: what it refuses before sending anything (a service
+that does not answer, the flags of a local database), and that a running service with
+tokens is still sent the files. Real ``mocap`` processes; nothing listens at 127.0.0.1:1."""
 
 from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 
-from .conftest import CMU, mocap
+from .conftest import CMU, JJ_SPEC, make_database, mocap
 
 NOWHERE = "127.0.0.1:1"
 
@@ -17,6 +19,21 @@ def _error(r: subprocess.CompletedProcess) -> dict[str, str]:
     """The JSON error line of a failed ``mocap ... --json``."""
     assert "Traceback" not in r.stderr, r.stderr
     return dict(json.loads(r.stderr.strip().splitlines()[-1])["error"])
+
+
+@pytest.mark.parametrize("extra", [[], ["--cluster", "local:1"]], ids=["upload", "cluster"])
+def test_no_service_at_the_address_is_one_refusal_up_front(extra: list[str]) -> None:
+    # one refusal before any file is sent (was: every file listed failed, UNAVAILABLE, exit
+    # 3), with the exit status and reason `mocap query --server` gives for the same address
+    query = mocap("query", "--server", NOWHERE, json.dumps(JJ_SPEC), "--json", "--timeout", "5",
+                  check=False, timeout=60)  # fmt: skip
+    index = mocap("index", "--server", NOWHERE, str(CMU), "--json", "--timeout", "5", *extra,
+                  check=False, timeout=60)  # fmt: skip
+    assert index.returncode == query.returncode == 1, index.stderr
+    assert index.stdout == ""  # no summary: nothing was done
+    error, same = _error(index), _error(query)
+    assert error["reason"] == same["reason"], (error, same)
+    assert error["message"].startswith(f"--server: no service answers at {NOWHERE} (UNAVAILABLE: ")
 
 
 @pytest.mark.parametrize(
@@ -42,3 +59,13 @@ def test_flags_of_a_local_database_with_a_server_are_refused(
     assert error["reason"] == "MALFORMED_REQUEST", error
     assert error["message"].startswith(told), error
     assert "UNAVAILABLE" not in r.stderr
+
+
+def test_a_service_with_tokens_answers_the_check_and_takes_the_files(tmp_path: Path, serve) -> None:
+    # the check is the health service, open without a token: a write token indexes as before
+    db = make_database(tmp_path / "db", 1, [])
+    (db / "service.toml").write_text('[tokens]\n"tok-write" = "write"\n')
+    served = serve(db, shards=None)
+    out = mocap("index", "--server", served.address, "--token", "tok-write", str(CMU), "--json")
+    doc = json.loads(out.stdout)
+    assert (doc["added"], doc["failed"]) == (4, []), doc
