@@ -107,7 +107,8 @@ def _tables(weights: np.ndarray) -> np.ndarray:
     k = max(1, -(-weights.size // 11))
     idx = np.arange(2048)
     bits = (idx[:, None] >> np.arange(11)) & 1  # (2048, 11)
-    return np.stack([bits @ w[11 * t : 11 * t + 11] for t in range(k)])
+    # elementwise, not a matrix product: no BLAS call (and its spinning threads) per query
+    return np.stack([(bits * w[11 * t : 11 * t + 11]).sum(axis=1) for t in range(k)])
 
 
 @njit(cache=True, nogil=True)

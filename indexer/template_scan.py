@@ -280,10 +280,11 @@ def start_terms(att: np.ndarray, bt: np.ndarray) -> tuple[float, np.ndarray, np.
     give at once.
     """
     rows = min(bt.shape[0], _START_ROWS)
-    member = _START_MEMBER[:, :rows]  # (groups, rows): 1 where a row is in the group
-    pos = member @ np.maximum(att[:, :rows], 0.0).T / 255.0
-    neg = member @ np.minimum(att[:, :rows], 0.0).T / 255.0
-    return float(bt[:rows].sum()), pos, neg
+    # sums, not a matrix product: a query path that calls BLAS wakes its threads, which then
+    # spin on the cores the scan's threads run on (`plugins._threads`)
+    pos = np.stack([np.maximum(att[:, a:b], 0.0).sum(axis=1) for a, b, _, _ in START_GROUPS])
+    neg = np.stack([np.minimum(att[:, a:b], 0.0).sum(axis=1) for a, b, _, _ in START_GROUPS])
+    return float(bt[:rows].sum()), pos / 255.0, neg / 255.0
 
 
 @njit(cache=True, nogil=True)
@@ -364,8 +365,6 @@ def _fill_starts(t: _Terms, envelopes: tuple[np.ndarray, np.ndarray], a: int, b:
 
 
 _START_ROWS = START_GROUPS[-1][1]  # the groups tile rows [0, _START_ROWS)
-_START_MEMBER = np.array([[a <= i < b for i in range(_START_ROWS)]
-                          for a, b, _, _ in START_GROUPS], dtype=np.float64)  # fmt: skip
 _START_ENVELOPE = np.array([g[2] for g in START_GROUPS], dtype=np.int64)
 _START_OFFSET = np.array([g[3] for g in START_GROUPS], dtype=np.int64)
 

@@ -28,6 +28,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from ._threads import limit_blas_threads
 from .registry import COMMANDS, PluginLoadError
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "CommandError",
     "check_output",
     "emit",
+    "limit_blas_threads",
     "main",
     "plain_help",
     "writing_output",
@@ -150,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mocap``; returns the exit status."""
+    limit_blas_threads()
     parser = build_parser()
     args = parser.parse_args(argv)
     # a warning (e.g. the engine's ClampWarning) is one line naming the command, not a

@@ -136,6 +136,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """A replica worker: serve `db`'s local shards as a reader on the primary's port."""
     import os
 
+    from mocap_retrieval.plugins.cli import limit_blas_threads
+
+    limit_blas_threads()
+
     from mocap_retrieval.indexer.rpc import follow_parent, wait_for_stop
 
     from ._cli_service import Running, override_config, serve_plan

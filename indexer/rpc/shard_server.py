@@ -33,6 +33,8 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from mocap_retrieval.plugins.cli import limit_blas_threads
+
 from ._guard import Transport
 from ._parent import follow_parent, wait_for_stop
 from ._transport import Limits, Tls
@@ -44,6 +46,7 @@ log = logging.getLogger(__name__)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    limit_blas_threads()
     p = argparse.ArgumentParser(prog="python -m mocap_retrieval.indexer.rpc.shard_server",
                                 description=__doc__)  # fmt: skip
     p.add_argument("db", type=Path, help="the shard folder (created when missing)")

@@ -1,0 +1,40 @@
+"""One BLAS thread in the system's own processes: `limit_blas_threads`.
+
+Contract
+--------
+The engine runs its own threads (a learned query's scan is split over the cores) and calls no
+BLAS on its query paths; numpy's OpenBLAS, once any matrix product has run in the process,
+keeps a thread per core spinning for a while after each call, on the very cores the engine's
+threads need. Measured at 1M frames on 2 cores: a learned query after a 3 x 16 by 16 x 10
+product took 5.7-6.6 ms p50 against 4.0-4.3 without one, and ``mocap bench learn`` (whose
+learning runs products) measured 6.9 ms p50 with 12.4 ms CPU against 3.8 ms with 7.0 ms CPU
+with one BLAS thread. The system's matrices are small, so one BLAS thread costs it nothing.
+
+`limit_blas_threads` is called first by every process the system starts (``mocap``, the shard
+servers, the service's workers): it sets ``OPENBLAS_NUM_THREADS=1`` for the BLAS libraries
+loaded from then on and for child processes, and limits the ones already loaded with
+threadpoolctl. Where the user has set ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` or
+``MKL_NUM_THREADS``, nothing is changed. A program embedding the engine decides for itself
+(``docs/python.md``).
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["BLAS_THREAD_VARIABLES", "limit_blas_threads"]
+
+#: The environment variables by which a user chooses BLAS threads (then left alone).
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def limit_blas_threads() -> bool:
+    """One BLAS thread in this process and those it starts, unless the user chose a count;
+    returns whether it limited them."""
+    if any(os.environ.get(v) for v in BLAS_THREAD_VARIABLES):
+        return False
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"  # read by each BLAS library as it loads
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1, user_api="blas")  # those loaded already (numpy's)
+    return True
