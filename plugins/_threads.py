@@ -5,10 +5,10 @@ Contract
 The engine runs its own threads (a learned query's scan is split over the cores) and calls no
 BLAS on its query paths; numpy's OpenBLAS, once any matrix product has run in the process,
 keeps a thread per core spinning for a while after each call, on the very cores the engine's
-threads need. Measured at 1M frames on 2 cores: a learned query after a 3 x 16 by 16 x 10
-product took 5.7-6.6 ms p50 against 4.0-4.3 without one, and ``mocap bench learn`` (whose
-learning runs products) measured 6.9 ms p50 with 12.4 ms CPU against 3.8 ms with 7.0 ms CPU
-with one BLAS thread. The system's matrices are small, so one BLAS thread costs it nothing.
+threads need. Measured at 1M frames on 2 cores, the bench's learned queries run right after
+a matrix product (300 x 300, or 3 x 16 by 16 x 10): 6.5-7.4 ms p50 against 4.0-4.1 with none
+before them; with one BLAS thread 4.0-4.8 ms either way. The system's matrices are small, so
+one BLAS thread costs it nothing.
 
 `limit_blas_threads` is called first by every process the system starts (``mocap``, the shard
 servers, the service's workers): it sets ``OPENBLAS_NUM_THREADS=1`` for the BLAS libraries
