@@ -333,9 +333,22 @@ class _Terms:
 
 
 def _terms(q: TemplateQuery) -> _Terms:
-    """What a scan needs of `q`, made once per template object (0.2-0.5 ms a query at 1M
-    frames when made on every scan)."""
-    return _memo(q, "terms", _make_terms)
+    """What a scan needs of `q`, made once per template content (`_template_key`: the
+    service parses every request's templates anew; 0.2-0.5 ms a query at 1M frames when
+    made on every scan)."""
+    key = _template_key(q)
+    got = _TERMS.get(key)
+    if got is None:
+        got = _make_terms(q)
+        with _CACHE_LOCK:
+            if len(_TERMS) > 4096:  # bounded: templates of old queries go
+                _TERMS.clear()
+            _TERMS[key] = got
+    return got
+
+
+#: `_terms` per template content key.
+_TERMS: dict[str, _Terms] = {}
 
 
 def _make_terms(q: TemplateQuery) -> _Terms:

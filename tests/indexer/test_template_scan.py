@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -331,3 +332,24 @@ def test_the_start_filter_is_skipped_where_it_allowed_most(db: Database, monkeyp
         for a, b in zip(first, again, strict=True):
             np.testing.assert_array_equal(a, b)
         assert len(first[0]) > 0
+
+
+def test_a_scans_terms_are_made_once_per_template_content(db: Database, monkeypatch) -> None:  # noqa: F811
+    # the service parses every request's templates anew: the same content, new objects
+    from mocap_retrieval.indexer.template_query import parse_query
+
+    def parsed(t: object) -> Any:  # a learned file's text, as a request carries it
+        return parse_query(json.loads(json.dumps(t.to_json())), db.feature_set)  # type: ignore[attr-defined]
+
+    q = parsed(_jj_template(db)[1])
+    made: list[int] = []
+    make = template_scan._make_terms
+    monkeypatch.setattr(template_scan, "_make_terms", lambda t: made.append(1) or make(t))
+    template_scan._TERMS.clear()
+    again = parsed(q)
+    assert again is not q
+    assert template_scan._terms(again) is template_scan._terms(q)
+    assert made == [1]
+    other = replace(q, tau=q.tau * 0.5)  # another τ: another budget
+    assert template_scan._terms(other).budget < template_scan._terms(q).budget
+    assert made == [1, 1]
