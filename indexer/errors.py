@@ -61,6 +61,9 @@ REASONS: Mapping[str, str] = {
     "SHARD_UNAVAILABLE": "UNAVAILABLE",
     "FEATURE_SET_MISMATCH": "FAILED_PRECONDITION",
     "SERVER_BUSY": "RESOURCE_EXHAUSTED",
+    # a call's own failure, named by the client (no server sends them): `rpc.RemoteError`
+    "SERVICE_UNAVAILABLE": "UNAVAILABLE",
+    "DEADLINE_EXCEEDED": "DEADLINE_EXCEEDED",
     "INTERNAL": "INTERNAL",
 }
 

@@ -141,20 +141,32 @@ def error_info(err: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
 class RemoteError(MocapError):
     """A failed call, as the caller sees it: the server's reason, message and metadata.
 
-    ``status`` is the call's ``grpc.StatusCode``; a failure without an ErrorInfo (a deadline,
-    an unreachable server) has reason ``INTERNAL`` unless `fallback` says otherwise.
+    ``status`` is the call's ``grpc.StatusCode``; a failure without an ErrorInfo is the
+    call's own: ``SERVICE_UNAVAILABLE`` when no server answered (`UNAVAILABLE`),
+    ``DEADLINE_EXCEEDED`` when its deadline passed, else `fallback` (``INTERNAL``: an
+    error the server did not word).
     """
 
     def __init__(self, err: grpc.RpcError, fallback: str = "INTERNAL") -> None:
         info = error_info(err)
         self.status: grpc.StatusCode = err.code()  # type: ignore[attr-defined]
         details = err.details() or self.status.name  # type: ignore[attr-defined]
-        reason = info.reason if info is not None and info.reason in REASONS else fallback
+        if info is not None and info.reason in REASONS:
+            reason = info.reason
+        else:
+            reason = _CALL_REASONS.get(self.status, fallback) if info is None else fallback
         metadata = dict(info.metadata) if info is not None else {}
         if info is None:  # not the service's own error (no server, TLS, deadline): say which
             details = f"{self.status.name}: {details}"
         super().__init__(details, reason=reason, **metadata)
         self.details = details
+
+
+#: The reason of a call that failed on its own (no ErrorInfo), by its status code.
+_CALL_REASONS = {
+    grpc.StatusCode.UNAVAILABLE: "SERVICE_UNAVAILABLE",
+    grpc.StatusCode.DEADLINE_EXCEEDED: "DEADLINE_EXCEEDED",
+}
 
 
 def classify(exc: BaseException) -> MocapError:

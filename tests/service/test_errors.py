@@ -350,3 +350,14 @@ def test_the_stream_bound_is_per_token_not_per_host(service: str) -> None:
     with _client(service, token="tok-read-2") as c:  # its streams ended with their calls
         frames = next(d["frames"] for d in c.documents() if d["doc"] == doc)
         assert c.poses(doc)[0].shape[0] == frames
+
+
+def test_the_reasons_are_the_protos() -> None:
+    # one vocabulary: every reason the code may give is an ErrorReason name, and back
+    # (INTERNAL, a bug's, is gRPC's own code and not in the enum)
+    from mocap_retrieval.indexer.errors import REASONS
+
+    names = set(cpb.ErrorReason.keys()) - {"ERROR_REASON_UNSPECIFIED"}
+    assert names | {"INTERNAL"} == set(REASONS)
+    for reason, code in REASONS.items():
+        assert grpc.StatusCode[code].name == code, reason

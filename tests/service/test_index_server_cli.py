@@ -32,7 +32,7 @@ def test_no_service_at_the_address_is_one_refusal_up_front(extra: list[str]) -> 
     assert index.returncode == query.returncode == 1, index.stderr
     assert index.stdout == ""  # no summary: nothing was done
     error, same = _error(index), _error(query)
-    assert error["reason"] == same["reason"], (error, same)
+    assert error["reason"] == same["reason"] == "SERVICE_UNAVAILABLE", (error, same)
     assert error["message"].startswith(f"--server: no service answers at {NOWHERE} (UNAVAILABLE: ")
 
 
@@ -69,3 +69,15 @@ def test_a_service_with_tokens_answers_the_check_and_takes_the_files(tmp_path: P
     out = mocap("index", "--server", served.address, "--token", "tok-write", str(CMU), "--json")
     doc = json.loads(out.stdout)
     assert (doc["added"], doc["failed"]) == (4, []), doc
+
+
+def test_a_call_past_its_deadline_is_told_so(tmp_path: Path, serve) -> None:
+    # a call's own failure has a reason of its own, not INTERNAL (which is a bug's)
+    served = serve(make_database(tmp_path / "db", 1, [CMU / "13_29.amc"]), shards=None)
+    r = mocap("query", "--server", served.address, json.dumps(JJ_SPEC), "--json", "--timeout",
+              "0.000001", check=False, timeout=60)  # fmt: skip
+    error = _error(r)
+    assert r.returncode == 1 and error["reason"] == "DEADLINE_EXCEEDED", error
+    assert error["message"].startswith("DEADLINE_EXCEEDED: "), error
+    ok = mocap("query", "--server", served.address, json.dumps(JJ_SPEC), "--json")
+    assert json.loads(ok.stdout)["hits"]

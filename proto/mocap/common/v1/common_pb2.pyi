@@ -86,6 +86,14 @@ class _ErrorReasonEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_ErrorReas
     once (from this client or in all; metadata: limit), or too few file descriptors left.
     Retry later; read or cancel the streams the client holds.
     """
+    SERVICE_UNAVAILABLE: _ErrorReason.ValueType  # 31
+    """UNAVAILABLE: no service answered at the address (nothing listening, or TLS did not agree).
+    Set by clients for a call that reached no server; the service never sends it.
+    """
+    DEADLINE_EXCEEDED: _ErrorReason.ValueType  # 32
+    """DEADLINE_EXCEEDED: the call's deadline passed before the answer came. Set by clients;
+    the service never sends it (a shard that misses its deadline is SHARD_UNAVAILABLE).
+    """
 
 class ErrorReason(_ErrorReason, metaclass=_ErrorReasonEnumTypeWrapper):
     """The ErrorInfo reasons of domain "mocap.v1"."""
@@ -140,6 +148,14 @@ SERVER_BUSY: ErrorReason.ValueType  # 30
 """RESOURCE_EXHAUSTED: the server refuses new work for now: too many streaming calls at
 once (from this client or in all; metadata: limit), or too few file descriptors left.
 Retry later; read or cancel the streams the client holds.
+"""
+SERVICE_UNAVAILABLE: ErrorReason.ValueType  # 31
+"""UNAVAILABLE: no service answered at the address (nothing listening, or TLS did not agree).
+Set by clients for a call that reached no server; the service never sends it.
+"""
+DEADLINE_EXCEEDED: ErrorReason.ValueType  # 32
+"""DEADLINE_EXCEEDED: the call's deadline passed before the answer came. Set by clients;
+the service never sends it (a shard that misses its deadline is SHARD_UNAVAILABLE).
 """
 Global___ErrorReason: _TypeAlias = ErrorReason  # noqa: Y015
 
