@@ -341,7 +341,7 @@ def _terms(q: TemplateQuery) -> _Terms:
     if got is None:
         got = _make_terms(q)
         with _CACHE_LOCK:
-            if len(_TERMS) > 4096:  # bounded: templates of old queries go
+            if len(_TERMS) > 1024:  # bounded (~5 kB a template): old queries' templates go
                 _TERMS.clear()
             _TERMS[key] = got
     return got
