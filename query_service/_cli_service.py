@@ -40,7 +40,6 @@ import argparse
 import dataclasses
 import json
 import os
-import signal
 import sys
 import tempfile
 import threading
@@ -589,7 +588,7 @@ def override_config(cfg: Any, tls_cert: Path | None, tls_key: Path | None,
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from mocap_retrieval.indexer.database import WriterLock
-    from mocap_retrieval.indexer.rpc import wait_for_stop
+    from mocap_retrieval.indexer.rpc import stop_on_signals, wait_for_stop
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("give both --tls-cert and --tls-key, or neither")
@@ -601,18 +600,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     serving = ServingFrom(args.db, args.config, args.tls_cert, args.tls_key)
     stop = threading.Event()
 
-    def stopping(*_: object) -> None:
+    def stopping() -> None:
         # the graceful stop is bounded by design (about 22 s with shard processes); past
         # `STOP_BOUND_S` the process ends hard, naming what still runs (safe: every commit
         # is durable when acknowledged, and shard processes follow their parent down)
-        if not stop.is_set():
-            hard = threading.Timer(STOP_BOUND_S, _exit_hard)
-            hard.daemon = True
-            hard.start()
-        stop.set()
+        hard = threading.Timer(STOP_BOUND_S, _exit_hard)
+        hard.daemon = True
+        hard.start()
 
-    signal.signal(signal.SIGTERM, stopping)
-    signal.signal(signal.SIGINT, stopping)
+    stop_on_signals()
     with Running(cfg, args.listen, plan.feature_set, serving=serving) as running:
         # the shards write the database from now on: no embedded writer may meanwhile
         lock = None if plan.database is None else WriterLock(
@@ -630,7 +626,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 + ", ".join(f"{n} {a}" for n, a in running.shards),
                 file=sys.stderr,
             )
-            wait_for_stop(stop)
+            wait_for_stop(stop, on_signal=stopping)
         finally:
             if lock is not None:
                 lock.close()

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import threading
 from collections.abc import Mapping, Sequence
@@ -140,7 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     limit_blas_threads()
 
-    from mocap_retrieval.indexer.rpc import follow_parent, wait_for_stop
+    from mocap_retrieval.indexer.rpc import follow_parent, stop_on_signals, wait_for_stop
 
     from ._cli_service import Running, override_config, serve_plan
 
@@ -171,8 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"{args.name}: cannot serve {args.db.name}: {exc}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop_on_signals()
     with running:
         tmp = args.ready_file.with_name(args.ready_file.name + ".tmp")
         tmp.write_text(str(running.port))

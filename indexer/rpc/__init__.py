@@ -27,7 +27,7 @@ from __future__ import annotations
 # The two modules' public names are this package's: listed once, in their own __all__.
 from . import _prepared, _transport, convert
 from ._guard import Transport, budget
-from ._parent import follow_parent, wait_for_stop
+from ._parent import follow_parent, stop_on_signals, wait_for_stop
 from ._prepared import *  # noqa: F403
 from ._profile import profiled
 from ._transport import *  # noqa: F403
@@ -44,6 +44,7 @@ __all__ = [
     "load_shard_feature_set",
     "open_shard_store",
     "profiled",
+    "stop_on_signals",
     "wait_for_stop",
 ]
 __all__ += _prepared.__all__

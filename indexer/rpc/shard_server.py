@@ -27,7 +27,6 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 from collections.abc import Sequence
@@ -36,7 +35,7 @@ from pathlib import Path
 from mocap_retrieval.plugins.cli import limit_blas_threads
 
 from ._guard import Transport
-from ._parent import follow_parent, wait_for_stop
+from ._parent import follow_parent, stop_on_signals, wait_for_stop
 from ._transport import Limits, Tls
 from .shard_servicer import create_server, load_shard_feature_set, open_shard_store
 
@@ -99,8 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tls=tls,
         transport=transport,
     )
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop_on_signals()
     server.start()
     if args.ready_file:
         tmp = args.ready_file.with_name(args.ready_file.name + ".tmp")
