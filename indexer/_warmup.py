@@ -10,6 +10,11 @@ compiler. With the cache warm it takes a fraction of a second. The index arrays 
 are built the same way whatever the database holds, so the kernels compiled here are the ones
 real queries use.
 
+`prepare_learned` builds a served shard's template columns in a background thread as the
+server starts (`template_scan.prepare_columns`): a shard's first learned query would
+otherwise build them under the shard's lock, about 1 s per million frames, past the
+service's shard deadline on a large shard.
+
 `kernels_cached` tells whether a warm-up already ran against the current sources (a stamp
 that `warm_up` writes beside numba's cache, keyed by the Python and numba versions and the
 size and mtime of every source file of the package, as numba keys its own cache): the front
@@ -20,9 +25,11 @@ warm-up whose kernels are all on disk (about 1.5 CPU-seconds; the shards load th
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import sys
 import tempfile
+import threading
 import time
 from importlib import metadata
 from pathlib import Path
@@ -30,9 +37,34 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["kernels_cached", "warm_up"]
+__all__ = ["kernels_cached", "prepare_learned", "warm_up"]
 
 _PACKAGE = Path(__file__).resolve().parent
+
+log = logging.getLogger(__name__)
+
+
+def prepare_learned(shard: Any, name: str) -> threading.Thread:
+    """Start building `shard`'s template columns (`template_scan.prepare_columns`) in a
+    daemon thread named after shard `name`; returns the thread. Best effort: a failure is
+    logged, and the first learned query builds them instead."""
+
+    def build() -> None:
+        from .template_scan import prepare_columns
+
+        t0 = time.perf_counter()
+        try:
+            cols = prepare_columns(shard)
+        except Exception as exc:  # e.g. a document removed meanwhile
+            log.warning("%s: building the learned-query columns failed (%s); the first "
+                        "learned query builds them", name, exc)  # fmt: skip
+            return
+        log.info("%s: learned-query columns of %d frames ready in %.1f s (%.0f MB)", name,
+                 int(cols.frames.sum()), time.perf_counter() - t0, cols.nbytes / 1e6)  # fmt: skip
+
+    thread = threading.Thread(target=build, name=f"{name}-learned-columns", daemon=True)
+    thread.start()
+    return thread
 
 
 def _stamp() -> Path:

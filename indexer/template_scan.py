@@ -95,6 +95,7 @@ __all__ = [
     "ShardColumns",
     "allowed_starts",
     "column_envelopes",
+    "prepare_columns",
     "rejected",
     "rejector_matches",
     "rejectors_matches",
@@ -198,6 +199,22 @@ def shard_columns(shard: Any, rate_hz: float) -> ShardColumns:
     with _CACHE_LOCK:
         _CACHE.setdefault(shard, {})[rate_hz] = out
     return out
+
+
+def prepare_columns(shard: Any, rate_hz: float | None = None) -> ShardColumns:
+    """Build `shard`'s template columns and their envelopes now: what its first learned
+    query at `rate_hz` (default `templates.DEFAULT_RATE_HZ`, `mocap learn`'s) would build.
+
+    Under the shard's lock, as a search builds them (so the two never build side by side,
+    and a search arriving meanwhile waits); a shard server does it as it starts
+    (``docs/service.md``).
+    """
+    from .templates import DEFAULT_RATE_HZ
+
+    with shard.lock:
+        cols = shard_columns(shard, DEFAULT_RATE_HZ if rate_hz is None else rate_hz)
+        column_envelopes(cols)
+    return cols
 
 
 #: Most feature subsets whose `same_columns` flags a `ShardColumns` keeps.

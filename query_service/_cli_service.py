@@ -475,6 +475,13 @@ class Running:
                  "--max-ingest-bytes", str(lim.max_ingest_bytes),
                  "--default-timeout-s", str(cfg.transport.default_timeout_s),
                  "--limits", json.dumps(dataclasses.asdict(lim))]  # fmt: skip
+        if not cfg.learned_columns_at_start:
+            extra.append("--no-learned-columns")
+        elif self.in_process:
+            from mocap_retrieval.indexer._warmup import prepare_learned
+
+            for name, shard in self.in_process.items():
+                prepare_learned(shard.store.shard, name)
         self.local = LocalShards(local, token=cfg.shard_token, extra_args=extra)
         self.local.start()
         try:

@@ -19,6 +19,8 @@
                                     # as child processes (faster; a crash takes all down)
     workers = 1                     # processes serving the port (SO_REUSEPORT), each with
                                     # the local shards in process; > 1: in_process_shards
+    learned_columns_at_start = true # local shards build their template columns as they
+                                    # start (else on the first learned query)
 
     [tokens]                        # bearer token = role (read | write | admin)
     "s3cret-reader" = "read"
@@ -113,6 +115,8 @@ class ServiceConfig:
     in_process_shards: bool = False
     #: processes sharing the port (`_replicas`); more than 1 implies `in_process_shards`
     workers: int = 1
+    #: local shards build their template columns as they start (`_warmup.prepare_learned`)
+    learned_columns_at_start: bool = True
 
     @property
     def shards_in_process(self) -> bool:
@@ -197,6 +201,10 @@ def config_from_mapping(data: Mapping[str, Any], base: Path,
         raise ValueError(f"service.in_process_shards must be true or false, got {in_process!r}")
     workers = svc.pop("workers", 1)
     check_workers(workers, "service.workers")
+    learned_at_start = svc.pop("learned_columns_at_start", True)
+    if not isinstance(learned_at_start, bool):
+        raise ValueError("service.learned_columns_at_start must be true or false, got "
+                         f"{learned_at_start!r}")  # fmt: skip
     tls = None
     if "tls" in data:
         t = data["tls"]
@@ -216,6 +224,7 @@ def config_from_mapping(data: Mapping[str, Any], base: Path,
         feature_set=_feature_set_name(svc.pop("feature_set", None), base),
         in_process_shards=in_process,
         workers=workers,
+        learned_columns_at_start=learned_at_start,
     )
     if svc:
         raise ValueError(f"unknown [service] keys {sorted(svc)}")

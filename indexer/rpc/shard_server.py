@@ -62,6 +62,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--parent-pid", type=int, help="exit when this process dies")
     p.add_argument("--max-streams", type=int, default=8, help="streaming calls at once")
     p.add_argument("--default-timeout-s", type=float, default=Transport().default_timeout_s)
+    p.add_argument("--no-learned-columns", action="store_true",
+                   help="do not build the template columns at start (the first learned "
+                        "query builds them)")  # fmt: skip
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format=f"{args.name}: %(levelname)s %(message)s")
     token = os.environ.get("MOCAP_SHARD_TOKEN")
@@ -105,6 +108,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp.write_text(str(port))
         os.replace(tmp, args.ready_file)
     print(f"{args.name} listening on {args.listen.rsplit(':', 1)[0]}:{port}", file=sys.stderr)
+    if not args.no_learned_columns:
+        from .._warmup import prepare_learned
+
+        prepare_learned(store.shard, args.name)
     wait_for_stop(stop)
     server.stop(grace=2.0).wait()
     store.close()
