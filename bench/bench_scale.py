@@ -421,11 +421,12 @@ def _phase_service(work: Path, n_shards: int, repeats: int) -> dict:
     import grpc
     import psutil
     from mocap.query.v1 import query_pb2_grpc
+    from mocap_retrieval.bench.bench_service import spec_only_config
     from mocap_retrieval.query_service.client import Client
 
     # the database of n_shards shards, one shard server per shard folder
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve",
-           str(work / f"svc{n_shards}"), "--json"]  # fmt: skip
+           str(work / f"svc{n_shards}"), "--json", *spec_only_config(work)]  # fmt: skip
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

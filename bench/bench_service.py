@@ -57,7 +57,7 @@ import numpy as np
 from mocap_retrieval.bench._hostile import Attack, RssSampler, service_cpu_s
 from mocap_retrieval.bench._report import report
 
-__all__ = ["main"]
+__all__ = ["main", "spec_only_config"]
 
 N_SHARDS = 4
 
@@ -194,11 +194,22 @@ def _doc_spec(folder: Path, spec: dict[str, Any]) -> dict[str, Any]:
     return spec | {"example": {"doc": doc, "start_s": 0.5, "end_s": 1.6}}
 
 
+def spec_only_config(folder: Path) -> list[str]:
+    """``--config FILE`` arguments of a ``mocap serve`` that measures SPEC queries: its shards
+    do not build their template columns as they start (``learned_columns_at_start``), whose
+    CPU and memory would otherwise run beside the first seconds of the measurement. The file
+    is written in `folder` (a work folder of the bench)."""
+    path = folder / "spec-only-service.toml"
+    path.write_text("[service]\nlearned_columns_at_start = false\n")
+    return ["--config", str(path)]
+
+
 def _serve(folder: Path, in_process: bool, workers: int = 1) -> tuple[subprocess.Popen[str], str]:
     """A started ``mocap serve`` of `folder` and its address (`workers` > 1: that many
     processes, ``--workers``)."""
     extra = ["--in-process-shards"] if in_process else []
     extra += ["--workers", str(workers)] if workers > 1 else []
+    extra += spec_only_config(folder.parent)
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "serve", str(folder), "--json"]
     proc = subprocess.Popen(cmd + extra, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
