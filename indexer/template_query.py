@@ -64,6 +64,8 @@ before ``limit``.
 from __future__ import annotations
 
 import json
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -231,18 +233,40 @@ def is_learned(spec: Any) -> bool:
 def parse_learned(text: str, feature_set: Any = None, *, limits: Limits = LIMITS) -> TemplateQuery:
     """The learned query of a search request's ``learned_query`` text (`parse_query`).
 
+    The last `PARSED_KEPT` queries parsed are kept by their text (with the feature set's
+    digest and the limits, which decide the parse too): a service gets the same learned
+    query files again and again, and parsing one of 100 kB (a template with ten rejectors)
+    took 5 ms, in the front door and again in its shard. A `TemplateQuery` is immutable, so
+    requests share it; what the scan keeps per template object is then found too.
+
     Raises
     ------
     SpecError
         For text that is not a learned document (a SPEC goes in the request's SPEC fields).
     FeatureSetMismatchError
     """
+    key = (text, None if feature_set is None else feature_set.digest, limits)
+    with _PARSED_LOCK:
+        got = _PARSED.get(key)
+        if got is not None:
+            _PARSED.move_to_end(key)
+            return got
     q = parse_query(text, feature_set, limits=limits)
     if not isinstance(q, TemplateQuery):
         raise SpecError("learned_query must be a learned document (a top-level 'template' key, "
                         "as mocap learn writes it); send a SPEC in the SPEC fields",
                         field="learned_query")  # fmt: skip
+    with _PARSED_LOCK:
+        _PARSED[key] = q
+        while len(_PARSED) > PARSED_KEPT:
+            _PARSED.popitem(last=False)
     return q
+
+
+#: How many parsed learned queries `parse_learned` keeps (by their text).
+PARSED_KEPT = 32
+_PARSED: OrderedDict[tuple[str, str | None, Limits], TemplateQuery] = OrderedDict()
+_PARSED_LOCK = threading.Lock()
 
 
 def _num(v: Any, where: str, lo: float, hi: float) -> float:

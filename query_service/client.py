@@ -156,9 +156,13 @@ class Client:
         req: qpb.SearchMotionsRequest
         if isinstance(spec, TemplateQuery):
             spec = spec.to_json()
+        text = spec if isinstance(spec, str) else None
         spec = dict(spec_object(spec))
         if is_learned(spec):
-            req = rpc.learned_to_proto(json.dumps(spec, default=_plain), qpb.SearchMotionsRequest)
+            # a learned query's text goes as given (100 kB with ten rejectors: writing it
+            # again took 4 ms a call)
+            text = json.dumps(spec, default=_plain) if text is None else text
+            req = rpc.learned_to_proto(text, qpb.SearchMotionsRequest)
         else:
             if "example" in spec:
                 spec["example"] = _example_poses(spec["example"])

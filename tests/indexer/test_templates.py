@@ -487,3 +487,22 @@ def test_search_template_is_the_plain_pipeline(db: Database) -> None:
                    strict=True))  # fmt: skip
     assert got == want
     assert len(got) > 3
+
+
+def test_a_learned_querys_text_is_parsed_once(db: Database) -> None:
+    # a service gets the same learned query file again and again: one parse, one object
+    from mocap_retrieval.indexer.errors import TooManyHitsError
+    from mocap_retrieval.indexer.spec import Limits
+    from mocap_retrieval.indexer.template_query import parse_learned
+
+    _, q = _jj_template(db)
+    text = json.dumps({**q.to_json(), "limit": 500})
+    first = parse_learned(text, db.feature_set)
+    assert parse_learned(text, db.feature_set) is first
+    assert parse_learned(text[:1] + text[1:], db.feature_set) is first  # equal, not the same
+    other = json.dumps({**q.to_json(), "limit": 501})
+    assert parse_learned(other, db.feature_set) is not first
+    # what else decides the parse is part of the key: lower limits refuse the same text
+    with pytest.raises(TooManyHitsError):
+        parse_learned(text, db.feature_set, limits=Limits(max_hits=100))
+    assert parse_learned(text, db.feature_set).limit == 500
