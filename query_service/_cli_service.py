@@ -570,7 +570,12 @@ def _exit_hard() -> None:
           "(every acknowledged write is durable). Its threads:",
           file=sys.stderr, flush=True)  # fmt: skip
     faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-    os._exit(0)
+    os._exit(EXIT_HARD_STOP)
+
+
+#: Exit status of a `mocap serve` that had to end hard (`STOP_BOUND_S`): not a clean stop, so
+#: a supervisor sees it as a failure (0 is for a graceful stop).
+EXIT_HARD_STOP = 1
 
 
 def override_config(cfg: Any, tls_cert: Path | None, tls_key: Path | None,

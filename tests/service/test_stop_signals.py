@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -60,3 +62,14 @@ def test_orphaned_shards_stop_every_time(tmp_path: Path) -> None:
         for p in alive:
             os.kill(p, signal.SIGKILL)
         assert not alive, pids
+
+
+def test_a_hard_stop_exits_non_zero_naming_what_runs() -> None:
+    # past its stop bound `mocap serve` ends hard: a supervisor must see that as a failure
+    code = ("import threading, mocap_retrieval.query_service._cli_service as m; "
+            "threading.Thread(target=threading.Event().wait, name='stuck', daemon=True).start(); "
+            "m._exit_hard()")  # fmt: skip
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1, r.stderr
+    assert "not stopped 60 s after the signal" in r.stderr
+    assert r.stderr.count("Thread 0x") >= 2 and " in wait" in r.stderr  # the stuck thread too
