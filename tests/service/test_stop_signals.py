@@ -72,4 +72,4 @@ def test_a_hard_stop_exits_non_zero_naming_what_runs() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1, r.stderr
     assert "not stopped 60 s after the signal" in r.stderr
-    assert r.stderr.count("Thread 0x") >= 2 and " in wait" in r.stderr  # the stuck thread too
+    assert r.stderr.lower().count("thread 0x") >= 2 and " in wait" in r.stderr  # the stuck one too
