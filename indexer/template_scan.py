@@ -80,11 +80,10 @@ from __future__ import annotations
 import os
 import threading
 import weakref
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import Any, TypeVar, cast
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -806,40 +805,25 @@ _MATCHES: weakref.WeakKeyDictionary[Any, dict[str, tuple[int, _Matches]]] = (
 def _template_key(q: TemplateQuery) -> str:
     """A content hash of what decides a template's matches (values, weights, δ, τ, rate),
     computed once per template object (a query's rejectors are hashed on every search)."""
-    return _memo(q, "key", _content_key)
-
-
-def _content_key(q: TemplateQuery) -> str:
     import hashlib
 
+    got = _KEYS.get(id(q))
+    if got is not None and got[0]() is q:
+        return got[1]
     h = hashlib.sha256()
     for part in (q.values, q.weights if q.weights is not None else np.zeros(0)):
         h.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
     h.update(repr((q.values.shape, q.delta, q.tau, q.rate_hz, q.digest)).encode())
-    return h.hexdigest()
+    key = h.hexdigest()
+    with _CACHE_LOCK:
+        if len(_KEYS) > 4096:  # bounded: ids of templates gone are never asked again
+            _KEYS.clear()
+        _KEYS[id(q)] = (weakref.ref(q), key)
+    return key
 
 
-_T = TypeVar("_T")
-
-
-def _memo(q: TemplateQuery, name: str, make: Callable[[TemplateQuery], _T]) -> _T:
-    """``make(q)``, computed once per template object (`TemplateQuery` is frozen; its arrays
-    are taken as never written) and kept under `name`."""
-    got = _MEMO.get(id(q))
-    if got is None or got[0]() is not q:
-        got = (weakref.ref(q), {})
-        with _CACHE_LOCK:
-            if len(_MEMO) > 4096:  # bounded: ids of templates gone are never asked again
-                _MEMO.clear()
-            _MEMO[id(q)] = got
-    values = got[1]
-    if name not in values:  # two threads may both make it: the same value
-        values[name] = make(q)
-    return cast(_T, values[name])
-
-
-#: `_memo`'s values per template object id, with a reference that tells a reused id apart.
-_MEMO: dict[int, tuple[weakref.ref[TemplateQuery], dict[str, Any]]] = {}
+#: `_template_key` per template object id, with a reference that tells a reused id apart.
+_KEYS: dict[int, tuple[weakref.ref[TemplateQuery], str]] = {}
 
 
 def rejector_matches(
