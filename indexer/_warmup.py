@@ -91,8 +91,8 @@ def kernels_cached() -> bool:
 
 def _learned_query(db: Any, bits: np.ndarray) -> Any:
     """A learned query with a rejector over the warm-up take: its scan reaches the template
-    kernels (`template_scan`: the columns' envelopes, the start filter, the DTW, the
-    rejection) as a real learned query does."""
+    kernels (the columns' envelopes and the start filter, `_template_starts`; the DTW,
+    `template_scan`; the rejection, `_template_reject`) as a real learned query does."""
     from dataclasses import replace
 
     from .template_query import TemplateQuery

@@ -22,6 +22,11 @@ Contract
   boxes of the columns, `column_envelopes`, kept per shard beside the columns) is at most
   ``tau x m``; a column where nothing is alive and no match may start is skipped. It
   returns the accepted local minima of Δ as (document, start frame, end frame, cost).
+* The start filter (`allowed_starts`, `column_envelopes`, `start_terms`, `START_GROUPS`,
+  `ENVELOPE_WIDTHS`) lives in `_template_starts`; the rejection (`rejector_matches`,
+  `rejectors_matches`, their cache, the kernel `rejected`) in `_template_reject`. Their
+  public names are re-exported here (the rejection's loaded on first use: that module
+  imports this one).
 
 Why: reading every candidate's bits from disk per query (the first implementation) cost
 1.5-5.7 s per query at 1M frames, and the inverted-list preselection kept 35-97 % of the
@@ -48,29 +53,15 @@ column are computed without branches, indexed so that numba can prove no index n
 (it would wrap one), which lets the loop vectorise: kernel CPU over the 11 templates, one
 thread, -5 % (the lie-down's 61 rows -23 %, the shortest templates up to +5 %; a switch to
 the branching loop below 8 or 16 reachable rows was slower than either alone).
-The start filter (exact: no accepted match starts where it says no) was measured before
-with its bound computed per query (van Herk window minima per feature: 6.7 ms a template,
-more than it saved, see below). Now the boxes are built once per shard and rate (uint8 in
-255ths, rounded outward, windows of 8, 16 and 32 columns: 11 B per 120 Hz frame, 11 MB at
-1M frames; built in 0.16 s), and a template's bound is a sum over features of box
-edges times its groups' summed positive and negative coefficients (the local cost is
-linear in the column), over contiguous columns, in float32 with a slack that bounds its
-rounding: 1.2-1.4 ms a query at 1M frames. It keeps 0.08-1.0 of the starts (lie-down, 61
-rows: all); the kernel's CPU over the 11 learned templates fell by 26-29 %, and the scans'
-(bound included, old and new alternating in one process) by 24 %, the same matches.
+The start filter's boxes and bound, and what was measured of them, are described in
+`_template_starts`.
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
 columns (LB_Keogh-style, to prune cells earlier): the tightest cut the reachable cells by a
 third, a cheap one by a fifth, and building them per query (envelope costs per block and
 template row) would take about what they save; a table of local costs by distinct
 column (42 % of the columns are distinct, against 66 % not equal to the one before) was
 slower (its rows are scattered in memory); selects instead of branches in the recurrence
-were slower. A filter on where a match may start (per column, from the features' envelopes
-over the windows a group of template rows can reach, documents respected: no start whose
-bound exceeds ``tau x m``, a column with nothing alive and no start skipped) gave the same
-matches with 0.02-0.6 of the starts and cut the kernel's CPU by a third over the 11 learned
-templates at 1M frames, but the bound itself (van Herk/Gil-Werman window minima and maxima,
-feature by feature) cost 6.7 ms a template with two groups of rows, more than it saved;
-over blocks of 8 columns it cost 2-4 ms and kept 0.8-1.0 of the starts.
+were slower.
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
@@ -83,12 +74,24 @@ import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
 
+from . import _template_starts
+from ._template_starts import ENVELOPE_WIDTHS as ENVELOPE_WIDTHS
+from ._template_starts import START_GROUPS as START_GROUPS
+from ._template_starts import allowed_starts as allowed_starts
+from ._template_starts import column_envelopes as column_envelopes
+from ._template_starts import start_terms as start_terms
+from .lazy import LazyExports
 from .template_query import TemplateQuery
+
+if TYPE_CHECKING:
+    from ._template_reject import rejected as rejected
+    from ._template_reject import rejector_matches as rejector_matches
+    from ._template_reject import rejectors_matches as rejectors_matches
 
 __all__ = [
     "ShardColumns",
@@ -241,100 +244,6 @@ def same_columns(cols: ShardColumns, used: np.ndarray) -> np.ndarray:
     return got
 
 
-#: The start filter's groups of template rows: (first row, end row, envelope, column offset).
-#: From a start at column j, a path reaches template row i >= 1 at a column in
-#: ``[j + (i - 1) // 2, j + 2 i]`` (a column step takes one or two rows, a row step one or
-#: two columns), so rows [0, 4) lie within columns [j, j + 8), rows [4, 8) within
-#: [j + 1, j + 17) and rows [8, 16) within [j + 3, j + 35): `ENVELOPE_WIDTHS`.
-START_GROUPS = ((0, 4, 0, 0), (4, 8, 1, 1), (8, 16, 2, 3))
-ENVELOPE_WIDTHS = (8, 16, 32)
-_ENVELOPE_PAD = 35  # the widest group's offset and width
-
-
-def column_envelopes(cols: ShardColumns) -> tuple[np.ndarray, np.ndarray]:
-    """Per `ENVELOPE_WIDTHS` w, feature f and column j: the least and the greatest value of
-    feature f over columns ``[j, j + w)``, as ``(lo, hi)`` of shape (widths, features,
-    columns + 35), uint8 in 255ths rounded down and up (a box that holds the columns'
-    values); past the last column, windows hold the last column. Built on first use and
-    kept in ``cols.envelopes`` (3 x 2 bytes a feature a column: 11 B per 120 Hz frame at
-    10 Hz, against 7.3 for the columns).
-
-    Windows run across document ends: a box over more columns only holds more values, so
-    the bounds (`allowed_starts`) stay lower bounds.
-    """
-    got = cols.envelopes.get("lo")
-    if got is not None:
-        return got, cols.envelopes["hi"]
-    n, n_f = cols.x.shape
-    last = cols.x[-1:] if n else np.zeros((1, n_f), np.float32)
-    lo = np.concatenate([cols.x, np.repeat(last, ENVELOPE_WIDTHS[-1] + _ENVELOPE_PAD, 0)])
-    hi = lo.copy()
-    out_lo = np.empty((len(ENVELOPE_WIDTHS), n_f, n + _ENVELOPE_PAD), np.uint8)
-    out_hi = np.empty_like(out_lo)
-    width = 1
-    for k, w in enumerate(ENVELOPE_WIDTHS):
-        while width < w:  # windows of 2 x width from two of width (numpy buffers overlaps)
-            np.minimum(lo[:-width], lo[width:], out=lo[:-width])
-            np.maximum(hi[:-width], hi[width:], out=hi[:-width])
-            width *= 2
-        out_lo[k] = np.floor(lo[: n + _ENVELOPE_PAD].T.astype(np.float64) * 255.0)
-        out_hi[k] = np.ceil(hi[: n + _ENVELOPE_PAD].T.astype(np.float64) * 255.0)
-    cols.envelopes["hi"] = out_hi
-    cols.envelopes["lo"] = out_lo  # last: a reader that sees "lo" finds "hi"
-    return out_lo, out_hi
-
-
-def start_terms(att: np.ndarray, bt: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """The start filter's terms of a template's local costs ``att (F', m)``, ``bt (m,)``:
-    ``(b, pos (groups, F'), neg (groups, F'))``, with ``b`` the groups' rows' constant terms
-    summed and ``pos`` / ``neg`` the sums of their positive / negative coefficients per
-    feature, in units of an envelope's 255ths (`column_envelopes`).
-
-    Why a sum per group: a local cost ``bt[i] + att[:, i] . x`` is linear in the column x,
-    so its least value over a box [lo, hi] takes lo where a coefficient is positive and hi
-    where it is negative; the group's rows each take their own least cost, which the sums
-    give at once.
-    """
-    rows = min(bt.shape[0], _START_ROWS)
-    # sums, not a matrix product: a query path that calls BLAS wakes its threads, which then
-    # spin on the cores the scan's threads run on (`plugins._threads`)
-    pos = np.stack([np.maximum(att[:, a:b], 0.0).sum(axis=1) for a, b, _, _ in START_GROUPS])
-    neg = np.stack([np.minimum(att[:, a:b], 0.0).sum(axis=1) for a, b, _, _ in START_GROUPS])
-    return float(bt[:rows].sum()), pos / 255.0, neg / 255.0
-
-
-@njit(cache=True, nogil=True)
-def _njit_starts(lo, hi, used, b0, pos, neg, budget, a, b, acc, allowed):  # type: ignore[no-untyped-def]
-    # allowed[j] for j in [a, b): whether the groups' least costs from a start at j stay
-    # within budget; acc: scratch of b - a values. Feature by feature over contiguous
-    # columns (the loop vectorises)
-    n = b - a
-    for t in range(n):
-        acc[t] = 0.0
-    for g in range(pos.shape[0]):
-        e, off = _START_ENVELOPE[g], _START_OFFSET[g]
-        for f in range(used.shape[0]):
-            p, q = np.float32(pos[g, f]), np.float32(neg[g, f])
-            if p == 0.0 and q == 0.0:
-                continue
-            lf = lo[e, used[f], a + off : b + off]
-            hf = hi[e, used[f], a + off : b + off]
-            for t in range(n):
-                acc[t] += np.float32(lf[t]) * p + np.float32(hf[t]) * q
-    for t in range(n):
-        allowed[a + t] = acc[t] + b0 <= budget
-
-
-def allowed_starts(q: TemplateQuery, cols: ShardColumns) -> np.ndarray:
-    """Where a match of `q` may start: bool per column of `cols`, false where the least
-    cost that `START_GROUPS`' rows can take in their columns' boxes (`column_envelopes`,
-    `start_terms`) already exceeds ``tau x m``. Costs are non-negative, so no accepted match
-    starts where it is false (`scan` computes the same flags part by part)."""
-    out = np.empty(len(cols.x), dtype=np.bool_)
-    _fill_starts(_terms(q), column_envelopes(cols), 0, len(out), out)
-    return out
-
-
 @dataclass(frozen=True)
 class _Terms:
     """What a scan of one template needs of it (`_terms`)."""
@@ -380,22 +289,6 @@ def _make_terms(q: TemplateQuery) -> _Terms:
     mag = 255.0 * float(np.abs(starts[1]).sum() + np.abs(starts[2]).sum())
     terms = 2 * starts[1].size + 2
     return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9, _row_runs(att, bt))
-
-
-def _fill_starts(t: _Terms, envelopes: tuple[np.ndarray, np.ndarray], a: int, b: int,
-                 out: np.ndarray) -> None:  # fmt: skip
-    """`allowed_starts` of columns [a, b) into ``out[a:b]``, from the columns' `envelopes`
-    (a hair of slack above the budget: the bound's sum runs in another order than the
-    scan's)."""
-    lo, hi = envelopes
-    b0, pos, neg = t.starts
-    _njit_starts(lo, hi, t.used, b0, pos, neg, t.budget + t.slack, a, b,
-                 np.empty(max(0, b - a), dtype=np.float32), out)  # fmt: skip
-
-
-_START_ROWS = START_GROUPS[-1][1]  # the groups tile rows [0, _START_ROWS)
-_START_ENVELOPE = np.array([g[2] for g in START_GROUPS], dtype=np.int64)
-_START_OFFSET = np.array([g[3] for g in START_GROUPS], dtype=np.int64)
 
 
 def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
@@ -660,7 +553,9 @@ def scan(
         st = np.zeros(5)
         part = tuple(p[lo:hi] for p in pieces)
         if filtered and hi > lo:  # this part's columns (parts that share one write the same)
-            _fill_starts(terms, envelopes, int(part[1].min()), int(part[2].max()), allowed)
+            _template_starts._fill_starts(
+                terms, envelopes, int(part[1].min()), int(part[2].max()), allowed
+            )
         out, k = _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,
                        budget, np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
         return np.asarray(out[:k])
@@ -794,14 +689,6 @@ def _pieces(seg_a: np.ndarray, seg_b: np.ndarray, size: int) -> tuple[np.ndarray
     return seg, a, np.maximum(a, b), k == 0, k == n[seg] - 1
 
 
-#: A template's matches on a shard: (document index, start, end, Δ / τ), sorted.
-_Matches = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-#: Per shard, per template key: (the shard's generation, its matches).
-_MATCHES: weakref.WeakKeyDictionary[Any, dict[str, tuple[int, _Matches]]] = (
-    weakref.WeakKeyDictionary()
-)
-
-
 def _template_key(q: TemplateQuery) -> str:
     """A content hash of what decides a template's matches (values, weights, δ, τ, rate),
     computed once per template object (a query's rejectors are hashed on every search)."""
@@ -826,108 +713,13 @@ def _template_key(q: TemplateQuery) -> str:
 _KEYS: dict[int, tuple[weakref.ref[TemplateQuery], str]] = {}
 
 
-def rejector_matches(
-    r: TemplateQuery, shard: Any, cols: ShardColumns | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """All accepted matches of rejector `r` on `shard`, sorted by document index, then start
-    frame (as `scan` returns them, costs divided by ``r.tau``), kept per shard until its
-    generation changes. `cols`: the shard's columns when the caller holds them (at the
-    rejector's rate; else they are looked up).
+#: public name -> the private module that defines it (the rejection: it imports this module)
+_EXPORTS: dict[str, str] = {
+    "rejected": "_template_reject",
+    "rejector_matches": "_template_reject",
+    "rejectors_matches": "_template_reject",
+}
 
-    Why a cache: a class's template is the rejector of every other class, so annotation and
-    repeated searches would scan it again and again; its matches depend only on the template
-    and the shard's documents.
-    """
-    if cols is None or cols.rate_hz != r.rate_hz:
-        cols = shard_columns(shard, r.rate_hz)
-    key = _template_key(r)
-    got = _kept_matches(shard, key, cols.generation)
-    if got is not None:
-        return got
-    k, s, e, c = scan(r, cols)
-    by = np.lexsort((s, k))  # stable: equal (document, start) keep the scan order
-    norm = c[by] / r.tau if r.tau > 0 else np.zeros(len(by))
-    return _keep_matches(shard, key, cols.generation, (k[by], s[by], e[by], norm))
-
-
-def _kept_matches(shard: Any, key: str, generation: int) -> _Matches | None:
-    """The matches kept for `key` on `shard` at `generation`, else None."""
-    with _CACHE_LOCK:
-        got = _MATCHES.setdefault(shard, {}).get(key)
-    return got[1] if got is not None and got[0] == generation else None
-
-
-def _keep_matches(shard: Any, key: str, generation: int, out: _Matches) -> _Matches:
-    """Keep `out` for `key` on `shard` at `generation` (bounded: templates of old queries
-    go); returns it."""
-    with _CACHE_LOCK:
-        per = _MATCHES.setdefault(shard, {})
-        if len(per) > 256:
-            per.clear()
-        per[key] = (generation, out)
-    return out
-
-
-def rejectors_matches(
-    rejectors: tuple[TemplateQuery, ...], shard: Any, cols: ShardColumns | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The accepted matches of every template of `rejectors` on `shard`, as one set sorted
-    by document index, then start frame (each `rejector_matches`, costs divided by its own
-    τ), kept per shard until its generation changes.
-
-    Why one set: a match is beaten or contained (`rejected`) when *some* rejector match is, so
-    testing the union once gives what testing each rejector gives, OR-ed, without a kernel
-    call per rejector (with 10 rejectors, 2.4 of a learned query's 3.7 ms beside the scan at
-    1M frames).
-    """
-    if len(rejectors) == 1:
-        return rejector_matches(rejectors[0], shard, cols)
-    if not rejectors:
-        none = np.zeros(0, dtype=np.int64)
-        return none, none, none, np.zeros(0)
-    gen = shard.generation()
-    key = "|".join(_template_key(r) for r in rejectors)
-    got = _kept_matches(shard, key, gen)
-    if got is not None:
-        return got
-    parts = [rejector_matches(r, shard, cols) for r in rejectors]
-    k, s, e, c = (np.concatenate(p) for p in zip(*parts, strict=True))
-    by = np.lexsort((s, k))
-    return _keep_matches(shard, key, gen, (k[by], s[by], e[by], c[by]))
-
-
-@njit(cache=True, nogil=True)
-def rejected(k, s, e, norm, rk, rs, re, rnorm, ratio):  # type: ignore[no-untyped-def]
-    """Per match (k, s, e, norm): whether a rejector match (sorted by rk, then rs) of the same
-    document beats it, covering at least half of it with a lower normalised cost, or (with
-    `ratio` > 0) contains it, starting at or before it, ending at or after it and lasting at
-    least `ratio` x as long (the learned query's ``contain``).
-
-    Only the rejector matches starting in ``[s - longest, e]`` are tried (``longest``: the
-    longest rejector match): one starting after e, or ending before s, overlaps by less
-    than nothing, never by half of a match of positive length, and one that contains the
-    match starts there too. Both rules in one pass: one search per match, not two.
-    """
-    out = np.zeros(k.shape[0], dtype=np.bool_)
-    longest = 0
-    for t in range(rk.shape[0]):
-        longest = max(longest, re[t] - rs[t])
-    lo_all = np.searchsorted(rk, k, "left")
-    hi_all = np.searchsorted(rk, k, "right")
-    for i in range(k.shape[0]):
-        n = e[i] - s[i]
-        half = 0.5 * n
-        lo, hi = lo_all[i], hi_all[i]
-        if half > 0 and hi > lo:
-            doc_rs = rs[lo:hi]
-            hi = lo + np.searchsorted(doc_rs, e[i], "right")
-            lo = lo + np.searchsorted(doc_rs, s[i] - longest, "left")
-        for t in range(lo, hi):
-            over = min(re[t], e[i]) - max(rs[t], s[i])
-            if over >= half and rnorm[t] < norm[i]:
-                out[i] = True
-                break
-            if ratio > 0 and rs[t] <= s[i] and re[t] >= e[i] and re[t] - rs[t] >= ratio * n:
-                out[i] = True
-                break
-    return out
+_LAZY = LazyExports(__name__, _EXPORTS)
+__getattr__ = _LAZY.load  # PEP 562: a name not in globals() loads on first use
+__dir__ = _LAZY.dir

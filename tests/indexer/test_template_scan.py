@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mocap_retrieval.indexer import template_scan
+from mocap_retrieval.indexer import _template_starts, template_scan
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.templates import match_clip
 
@@ -299,7 +299,7 @@ def test_the_start_filter_drops_starts_and_never_a_matchs(db: Database, monkeypa
         if tau == q.tau:
             assert 0 < allowed.mean() < 0.9, allowed.mean()
         with monkeypatch.context() as mp:
-            mp.setattr(template_scan, "_fill_starts", all_allowed)
+            mp.setattr(_template_starts, "_fill_starts", all_allowed)
             for a, b in zip(found, template_scan.scan(t, cols), strict=True):
                 np.testing.assert_array_equal(a, b)
 
@@ -312,13 +312,13 @@ def test_the_start_filter_is_skipped_where_it_allowed_most(db: Database, monkeyp
     cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
     cols.start_shares.clear()  # shares other tests' scans recorded (one with a fake filter)
     calls: list[int] = []
-    fill = template_scan._fill_starts
+    fill = _template_starts._fill_starts
 
     def counted(*a: Any) -> None:
         calls.append(1)
         fill(*a)
 
-    monkeypatch.setattr(template_scan, "_fill_starts", counted)
+    monkeypatch.setattr(_template_starts, "_fill_starts", counted)
     for tau, skipped in ((q.tau, False), (1.0, True)):
         t = replace(q, tau=tau)  # a new object: its share is measured anew
         share = template_scan.allowed_starts(t, cols).mean()
