@@ -95,8 +95,7 @@ def collapse(hits: Hits, min_overlap: float, costs: np.ndarray | None = None) ->
     numpy.ndarray of int64
         Increasing positions into `hits` (and `costs`).
     """
-    if not 0.0 < min_overlap <= 1.0:
-        raise ValueError(f"collapse must be in (0, 1] (or 0 to keep every hit), not {min_overlap}")
+    _check_overlap(min_overlap)
     n = len(hits)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
@@ -110,7 +109,13 @@ def collapse(hits: Hits, min_overlap: float, costs: np.ndarray | None = None) ->
     if bounds is not None:
         return np.flatnonzero(_njit_keep_grouped(start, end, prio, bounds, float(min_overlap)))
     order = np.lexsort((np.arange(n), prio, doc))
-    return np.flatnonzero(_njit_keep(doc, start, end, order, float(min_overlap)))
+    return np.flatnonzero(collapse_sorted(doc, start, end, order, min_overlap))
+
+
+def _check_overlap(min_overlap: float) -> None:
+    """`ValueError` for a collapse fraction outside ``(0, 1]``."""
+    if not 0.0 < min_overlap <= 1.0:
+        raise ValueError(f"collapse must be in (0, 1] (or 0 to keep every hit), not {min_overlap}")
 
 
 #: Hits of one document sorted in place by insertion up to this many; more by three stable
@@ -188,8 +193,7 @@ def collapse_sorted(doc: np.ndarray, start: np.ndarray, end: np.ndarray, order: 
     For a caller that sorts anyway: a learned query sorts its matches once by (document,
     cost, start, end), where `collapse` of the cost-ranked matches sorted them twice.
     """
-    if not 0.0 < min_overlap <= 1.0:
-        raise ValueError(f"collapse must be in (0, 1] (or 0 to keep every hit), not {min_overlap}")
+    _check_overlap(min_overlap)
     return _njit_keep(np.asarray(doc, dtype=np.int64), np.asarray(start, dtype=np.int64),
                       np.asarray(end, dtype=np.int64), np.asarray(order, dtype=np.int64),
                       float(min_overlap))  # fmt: skip

@@ -112,9 +112,12 @@ class Client:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _call(self, method: str, request: Any, timeout: float | None = None) -> Any:
+    def _call(self, method: str, request: Any, timeout: float | None = None,
+              stub: Any = None) -> Any:  # fmt: skip
+        """`method` of `stub` (default the service's) with this client's deadline and token;
+        a failure is a `ServiceCallError`."""
         try:
-            return getattr(self.stub, method)(
+            return getattr(self.stub if stub is None else stub, method)(
                 request, timeout=timeout or self.timeout_s, metadata=self.metadata
             )
         except grpc.RpcError as err:
@@ -126,12 +129,8 @@ class Client:
         when nothing answers at the address, or TLS does not agree)."""
         from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-        stub = health_pb2_grpc.HealthStub(self._channel)
-        try:
-            stub.Check(health_pb2.HealthCheckRequest(), timeout=self.timeout_s,
-                       metadata=self.metadata)  # fmt: skip
-        except grpc.RpcError as err:
-            raise ServiceCallError(err) from None
+        self._call("Check", health_pb2.HealthCheckRequest(),
+                   stub=health_pb2_grpc.HealthStub(self._channel))  # fmt: skip
 
     def wait_ready(self, timeout: float = 30.0) -> None:
         """Block until the channel connects (raises ``grpc.FutureTimeoutError``)."""

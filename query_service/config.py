@@ -196,15 +196,10 @@ def config_from_mapping(data: Mapping[str, Any], base: Path,
     if not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
         raise ValueError(f"service.shard_timeout_s must be a finite number of seconds > 0, "
                          f"got {timeout!r}")  # fmt: skip
-    in_process = svc.pop("in_process_shards", False)
-    if not isinstance(in_process, bool):
-        raise ValueError(f"service.in_process_shards must be true or false, got {in_process!r}")
+    in_process = _pop_flag(svc, "in_process_shards", False)
     workers = svc.pop("workers", 1)
     check_workers(workers, "service.workers")
-    learned_at_start = svc.pop("learned_columns_at_start", True)
-    if not isinstance(learned_at_start, bool):
-        raise ValueError("service.learned_columns_at_start must be true or false, got "
-                         f"{learned_at_start!r}")  # fmt: skip
+    learned_at_start = _pop_flag(svc, "learned_columns_at_start", True)
     tls = None
     if "tls" in data:
         t = data["tls"]
@@ -229,6 +224,14 @@ def config_from_mapping(data: Mapping[str, Any], base: Path,
     if svc:
         raise ValueError(f"unknown [service] keys {sorted(svc)}")
     return cfg
+
+
+def _pop_flag(svc: dict[str, Any], key: str, default: bool) -> bool:
+    """``[service]`` key `key` as a boolean (`default` when absent), else `ValueError`."""
+    value = svc.pop(key, default)
+    if not isinstance(value, bool):
+        raise ValueError(f"service.{key} must be true or false, got {value!r}")
+    return value
 
 
 def _feature_set_name(value: Any, base: Path) -> str | None:
