@@ -113,7 +113,7 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
         When the shard's feature set is not the template's.
     """
     check_feature_set(q, shard.feature_set)
-    from .learned_spec import spec_hits, windows
+    from .learned_spec import spec_parts, windows
     from .template_scan import scan, shard_columns
 
     t0 = time.perf_counter()
@@ -123,7 +123,7 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     segments = None
     if q.mode == "both" and q.spec is not None:
         # the learned SPEC's hits, padded, are the only stretches the DTW verifies
-        segments = windows(spec_hits(q.spec.query, shard), cols, q.spec.pad_s)
+        segments = windows(spec_parts(q.spec.query, shard), cols, q.spec.pad_s)
     elif q.preselect:
         windows_ = preselect(q, shard)
         if windows_ is not None:

@@ -53,6 +53,7 @@ __all__ = [
     "learn_spec",
     "parse_learned_spec",
     "spec_hits",
+    "spec_parts",
     "windows",
 ]
 
@@ -242,37 +243,57 @@ def spec_hits(node: SpecNode, shard: Any) -> Hits:
     if isinstance(node, SpecMerge):
         return merge(spec_hits(node.a, shard), spec_hits(node.b, shard), node.theta)
     if isinstance(node, SpecAny):
-        parts = [spec_hits(o, shard) for o in node.operands]
-        return Hits.make(np.concatenate([p.doc for p in parts]),
-                         np.concatenate([p.start for p in parts]),
-                         np.concatenate([p.end for p in parts]))  # fmt: skip
+        return _union(spec_parts(node, shard))
     return intersect(*(spec_hits(o, shard) for o in node.operands))
 
 
-def windows(hits: Hits, cols: Any, pad_s: float) -> np.ndarray:
+def spec_parts(node: SpecNode, shard: Any) -> list[Hits]:
+    """The hits of `node` as parts whose union they are: a top-level ``any``'s operands'
+    hits, unsorted against each other (`windows` needs no one sorted, unique set); else one."""
+    if isinstance(node, SpecAny):
+        return [h for o in node.operands for h in spec_parts(o, shard)]
+    return [spec_hits(node, shard)]
+
+
+def _union(parts: Sequence[Hits]) -> Hits:
+    return Hits.make(np.concatenate([p.doc for p in parts]),
+                     np.concatenate([p.start for p in parts]),
+                     np.concatenate([p.end for p in parts]))  # fmt: skip
+
+
+def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
     """SPEC hits as template-column segments ``(doc index, col a, col b)``, int64 ``(n, 3)``.
 
     Each hit widens by `pad_s` seconds on both sides (clamped to its document); overlapping
     or touching segments of a document are joined, so each column is scanned at most once.
+    `hits` may come in parts (`spec_parts`), in any order; segments come in shard row order.
     `cols` is the shard's `template_scan.ShardColumns` (rows -> document index, blocks).
     """
-    if len(hits) == 0:
+    parts = [hits] if isinstance(hits, Hits) else list(hits)
+    doc = np.concatenate([p.doc for p in parts]) if parts else np.zeros(0, np.int64)
+    if len(doc) == 0:
         return np.zeros((0, 3), dtype=np.int64)
+    start = np.concatenate([p.start for p in parts])
+    end = np.concatenate([p.end for p in parts])
     at = np.full(int(cols.rows.max()) + 1, -1, dtype=np.int64)
     at[cols.rows] = np.arange(len(cols.rows))
-    k = at[hits.doc]
+    k = at[doc]
     block = cols.block[k]
     pad = np.ceil(pad_s * float(cols.rate_hz)).astype(np.int64) if pad_s else 0
     n_cols = cols.first[k + 1] - cols.first[k]
-    a = np.maximum(0, hits.start // block - pad)
-    b = np.minimum(n_cols, -(-hits.end // block) + pad)
-    order = np.lexsort((a, k))
-    k, a, b = k[order], a[order], b[order]
+    a = np.maximum(0, start // block - pad)
+    b = np.minimum(n_cols, -(-end // block) + pad)
+    # grouped by shard row, not document index: `Hits` come sorted by (row, start), so one
+    # part needs no sort, and a stable sort of several parts' runs merges them (timsort)
+    big = int(n_cols.max()) + 2
+    key = doc * big + a
+    if len(key) > 1 and not np.all(key[1:] >= key[:-1]):
+        order = np.argsort(key, kind="stable")
+        doc, k, a, b = doc[order], k[order], a[order], b[order]
     # join: a new segment starts where the document changes or `a` lies past every earlier
     # `b` of its document; the running maximum restarts per document (offset by document)
-    big = int(n_cols.max()) + 2 if len(n_cols) else 1
-    run_b = np.maximum.accumulate(b + k * big) - k * big
-    new = np.r_[True, (k[1:] != k[:-1]) | (a[1:] > run_b[:-1])]
+    run_b = np.maximum.accumulate(b + doc * big) - doc * big
+    new = np.r_[True, (doc[1:] != doc[:-1]) | (a[1:] > run_b[:-1])]
     starts = np.flatnonzero(new)
     ends = np.r_[starts[1:], len(k)] - 1
     return np.stack([k[starts], a[starts], run_b[ends]], axis=1).astype(np.int64)

@@ -155,3 +155,30 @@ def test_a_label_filter_on_a_learned_query_splits_its_hits(tmp_path: Path, learn
             parse_query({**doc, "labels": {"any": []}}, db.feature_set)
     finally:
         db.close()
+
+
+def test_windows_of_parts_are_the_windows_of_their_union(db, learned) -> None:
+    """Mode both reads an ``any`` SPEC's operands as parts (`spec_parts`), unsorted against
+    each other and overlapping: the same segments as the sorted, unique union."""
+    from mocap_retrieval.indexer.combine import Hits
+    from mocap_retrieval.indexer.learned_spec import SpecAny, spec_parts
+
+    q, chosen = learned
+    shard = db.shards[0]
+    cols = template_scan.shard_columns(shard, q.rate_hz)
+    leaf = chosen["alone"].query
+    both = SpecAny((leaf, chosen["preselect"].query, leaf))
+    parts = spec_parts(both, shard)
+    assert len(parts) == 3 and len(parts[0]) and len(parts[1])
+    union = spec_hits(both, shard)
+    assert len(union) < sum(len(p) for p in parts)  # the repeated leaf is in it once
+    for pad in (0.0, 0.4):
+        got = windows(parts[::-1], cols, pad)
+        want = windows(union, cols, pad)
+        assert sorted(map(tuple, got.tolist())) == sorted(map(tuple, want.tolist()))
+        assert len(got) == len({tuple(s) for s in got.tolist()})
+    # a part's hits shuffled give the same segments; none gives none
+    shuffled = parts[1].take(np.random.default_rng(0).permutation(len(parts[1])))
+    assert sorted(map(tuple, windows(shuffled, cols, 0.4).tolist())) == \
+        sorted(map(tuple, windows(parts[1], cols, 0.4).tolist()))  # fmt: skip
+    assert windows([Hits.empty()], cols, 0.4).shape == (0, 3)
