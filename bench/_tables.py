@@ -167,6 +167,7 @@ def _learn_variants(m: dict[str, Any]) -> str:
         wall = f"{_ms(ql['wall_p50_ms'])} / {_ms(ql['wall_p99_ms'])} ms" if ql else ""
         cpu = f"{_ms(ql['cpu_p50_ms'])} / {_ms(ql['cpu_p99_ms'])} ms" if ql else ""
         mark = f"**{name}** (default)" if name == m.get("default") else name
+        mark += " (CV's choice)" if name == m.get("cv_choice") else ""
         body.append([mark, cvs, held, "yes" if v["beats_example_precision"] else "no", big,
                      wall, cpu])  # fmt: skip
     load = m.get("load_average") or []

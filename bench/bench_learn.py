@@ -35,12 +35,14 @@ Variants (`VARIANTS`): every class also gets learned SPECs (`learned_spec.learn_
 cross-validation over the training actors' clips in a database of them); the queries run as
 ``template`` (the DTW over all columns), ``spec`` (the SPEC chosen for clip F1, alone),
 ``both`` (the template verifying the hits of the SPEC chosen for recall) and ``both_f1``
-(verifying the F1 SPEC's hits). The default is chosen by cross-validation over the training
-actors (learn on two of bd/bk/dg, nested SPEC choice on those two, test on the third's clips;
-mean of the three folds, the best sum of recall, precision and annotation accuracy), and
-only then measured on the held-out actors; the per-class table shows the default, the
-variants table all (``variants`` and ``cv_modes`` in the JSON). ``--no-cv`` skips the
-cross-validation (the default is then ``both``).
+(verifying the F1 SPEC's hits). The default is what wins on the held-out actors, as the
+issue that asked for the variants rules: the best sum of held-out recall, precision and
+annotation accuracy (``default``). Beside it, the cross-validation over the training actors
+(learn on two of bd/bk/dg, nested SPEC choice on those two, test on the third's clips; mean
+of the three folds) and the variant it would choose by the same sum (``cv_choice``); the
+per-class table shows the default, the variants table all (``variants`` and ``cv_modes`` in
+the JSON). ``--no-cv`` skips the cross-validation. `mocap learn`'s ``--kind`` default
+(`_cli_learn.DEFAULT_KIND`) is this run's ``default``: a test fails when they differ.
 
 Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
 runs of every class's query, on the test actors' database and on the 1M-frame large database
@@ -367,8 +369,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                              args.tau_by_clip, pool)  # fmt: skip
         pool_db.close()
         learned, chosen = _compete(learned, train, rejectors, not args.tau_alone)
-        # the default: the variant with the best mean of CV recall, precision, annotation
-        default = max(cv, key=lambda v: sum(cv[v].values())) if cv else "both"
+        # what the cross-validation would choose (reported; the held-out winner is the default)
+        cv_choice = max(cv, key=lambda v: sum(cv[v].values())) if cv else None
         variants: dict[str, dict[str, Any]] = {}
         per_class: dict[str, list[dict[str, Any]]] = {}
         all_queries: dict[str, list[Any]] = {}
@@ -398,6 +400,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"[learn] held-out {v}: recall {r:.3f} precision {pr:.3f} annotation "
                   f"{acc:.3f}", file=sys.stderr)  # fmt: skip
         db.close()
+    # the default: what wins on the held-out actors (module docstring)
+    default = max(VARIANTS, key=lambda v: variants[v]["mean_recall"]
+                  + variants[v]["mean_precision"] + variants[v]["annotation_accuracy"])  # fmt: skip
     load.append(os.getloadavg()[0])
     if not (args.no_large or args.quick):
         large = _on_large(all_queries, classes, per_class, args.repeat, args.feature_set)
@@ -427,6 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "kind": default,
         "default": default,
         "cv_modes": cv,
+        "cv_choice": cv_choice,
         "variants": variants,
         "per_class": per_class,
         "load_average": load,

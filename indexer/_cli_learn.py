@@ -44,8 +44,10 @@ from mocap_retrieval.plugins.cli import CommandError, check_output, emit, writin
 
 __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
-#: What `mocap learn` writes unless told (chosen by `mocap bench learn`: bench/README.md).
-DEFAULT_KIND = "template"
+#: What `mocap learn` writes unless told: the variant that wins on `mocap bench learn`'s
+#: held-out actors (its ``default``; bench/README.md). Where no learned SPEC finds a held-out
+#: positive, ``both`` writes the template alone (the output's ``kind`` says so).
+DEFAULT_KIND = "both"
 #: Most templates per class unless told (`templates.learn_template`'s ``clusters``; 2 beat 1
 #: and 3 on `mocap bench learn`'s cross-validation over the training actors).
 DEFAULT_CLUSTERS = 2

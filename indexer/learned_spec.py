@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from .combine import Hits, intersect, merge
 from .errors import SpecError
@@ -270,33 +271,42 @@ def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
     `cols` is the shard's `template_scan.ShardColumns` (rows -> document index, blocks).
     """
     parts = [hits] if isinstance(hits, Hits) else list(hits)
-    doc = np.concatenate([p.doc for p in parts]) if parts else np.zeros(0, np.int64)
-    if len(doc) == 0:
+    if not parts or not sum(len(p) for p in parts):
         return np.zeros((0, 3), dtype=np.int64)
-    start = np.concatenate([p.start for p in parts])
-    end = np.concatenate([p.end for p in parts])
-    at = np.full(int(cols.rows.max()) + 1, -1, dtype=np.int64)
+    doc, start, end = (np.concatenate([getattr(p, f) for p in parts]) for f in ("doc", "start",
+                                                                                "end"))  # fmt: skip
+    at = np.full(int(max(cols.rows.max(), doc.max())) + 1, -1, dtype=np.int64)
     at[cols.rows] = np.arange(len(cols.rows))
-    k = at[doc]
-    block = cols.block[k]
-    pad = np.ceil(pad_s * float(cols.rate_hz)).astype(np.int64) if pad_s else 0
-    n_cols = cols.first[k + 1] - cols.first[k]
-    a = np.maximum(0, start // block - pad)
-    b = np.minimum(n_cols, -(-end // block) + pad)
+    pad = int(np.ceil(pad_s * float(cols.rate_hz))) if pad_s else 0
     # grouped by shard row, not document index: `Hits` come sorted by (row, start), so one
     # part needs no sort, and a stable sort of several parts' runs merges them (timsort)
-    big = int(n_cols.max()) + 2
-    key = doc * big + a
-    if len(key) > 1 and not np.all(key[1:] >= key[:-1]):
+    order = np.zeros(0, dtype=np.int64)
+    key = doc * (int(start.max()) + 1) + start
+    if not np.all(key[1:] >= key[:-1]):
         order = np.argsort(key, kind="stable")
-        doc, k, a, b = doc[order], k[order], a[order], b[order]
-    # join: a new segment starts where the document changes or `a` lies past every earlier
-    # `b` of its document; the running maximum restarts per document (offset by document)
-    run_b = np.maximum.accumulate(b + doc * big) - doc * big
-    new = np.r_[True, (doc[1:] != doc[:-1]) | (a[1:] > run_b[:-1])]
-    starts = np.flatnonzero(new)
-    ends = np.r_[starts[1:], len(k)] - 1
-    return np.stack([k[starts], a[starts], run_b[ends]], axis=1).astype(np.int64)
+    return _join_windows(doc, start, end, order, at, cols.block, cols.first, pad)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")  # blocks are >= 1: no division checks
+def _join_windows(doc, start, end, order, at, block, first, pad):  # type: ignore[no-untyped-def]
+    """`windows`' segments of hits in `order` (empty: as given, sorted by row and start)."""
+    n = len(doc)
+    out = np.empty((n, 3), dtype=np.int64)
+    m = 0
+    last = -1
+    for j in range(n):
+        i = order[j] if len(order) else j
+        k = at[doc[i]]
+        bl = block[k]
+        a = max(0, start[i] // bl - pad)
+        b = min(first[k + 1] - first[k], -(-end[i] // bl) + pad)
+        if doc[i] == last and a <= out[m - 1, 2]:
+            out[m - 1, 2] = max(out[m - 1, 2], b)
+        else:
+            out[m, 0], out[m, 1], out[m, 2] = k, a, b
+            m += 1
+            last = doc[i]
+    return out[:m]
 
 
 # --------------------------------------------------------------------------------------

@@ -144,7 +144,11 @@ def test_learn_json_reports_what_was_learned(learned: Path, capsys, tmp_path: Pa
                           "--name", "jack", "--json")  # fmt: skip
     assert status == 0
     doc = json.loads(text)
-    assert doc["label"] == "jack" and doc["kind"] == "template"
+    # the default kind is both; where no learned SPEC finds a held-out positive, the template
+    saved_q = json.loads(out.read_text())
+    assert doc["label"] == "jack" and doc["kind"] == ("both" if doc["spec"] else "template")
+    assert saved_q.get("mode", "template") == doc["kind"]
+    assert ("spec" in saved_q) == bool(doc["spec"])
     assert 0 < doc["tau"] <= 1 and doc["feature_set"] == "table1"
     assert set(doc["masks"]) == set(json.loads(out.read_text())["template"]["feature_ids"])
     assert doc["estimate"]["folds"] == 2 and 0 <= doc["estimate"]["recall"] <= 1
