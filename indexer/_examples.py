@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import math
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+from mocap_retrieval.plugins import seconds_to_frames
 
 from .errors import EmptyExampleError, ExampleTooLongError, FeatureSetMismatchError, SpecError
 from .feature_set import FeatureSet
@@ -90,8 +90,7 @@ def frame_range(
     EmptyExampleError
         When the range holds no frame.
     """
-    a = 0 if start_s is None else math.ceil(start_s * fps - 1e-9)
-    b = n_frames if end_s is None else math.ceil(end_s * fps - 1e-9)
+    a, b = seconds_to_frames(n_frames, fps, start_s, end_s)
     asked = f"{_seconds(start_s, 'start')}..{_seconds(end_s, 'end')} s (frames {a}:{b})"
     ca, cb = _clamp(a, b, n_frames, fps, asked)
     if cb <= ca:
@@ -138,7 +137,7 @@ def parse_range(
             return default
         try:
             if part.endswith("s"):
-                return math.ceil(float(part[:-1]) * fps - 1e-9)
+                return seconds_to_frames(0, fps, float(part[:-1]), None)[0]
             return int(part)
         except ValueError:
             raise SpecError(

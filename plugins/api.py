@@ -58,6 +58,7 @@ __all__ = [
     "humerus_length",
     "mirror_joint_name",
     "reader_option_names",
+    "seconds_to_frames",
 ]
 
 API_VERSION = 2
@@ -451,8 +452,7 @@ class Motion:
 
     def slice_seconds(self, start_s: float | None, end_s: float | None) -> Motion:
         """The frames whose start time lies in ``[start_s, end_s)``; None means the end."""
-        a = 0 if start_s is None else math.ceil(start_s * self.fps - 1e-9)
-        b = self.n_frames if end_s is None else math.ceil(end_s * self.fps - 1e-9)
+        a, b = seconds_to_frames(self.n_frames, self.fps, start_s, end_s)
         a, b = max(a, 0), min(b, self.n_frames)
         if b <= a:
             lo = "start" if start_s is None else f"{start_s:.3f}"
@@ -469,6 +469,23 @@ class Motion:
 
 
 _CANONICAL_INDEX = {n: i for i, n in enumerate(CANONICAL_JOINTS)}
+
+
+def seconds_to_frames(
+    n_frames: int, fps: float, start_s: float | None, end_s: float | None
+) -> tuple[int, int]:
+    """Frames ``[a, b)`` of the time range ``[start_s, end_s)`` seconds, not clamped: the
+    system's one rule for a range in seconds (`Motion.slice_seconds`, the engine's example
+    ranges, ``--range As:Bs``).
+
+    Frame k starts at k / `fps`; the range holds the frames starting at or after `start_s`
+    and before `end_s`; None is the clip's start or end (0 or `n_frames`). A time within
+    1e-9 frames after a frame's start counts as that start (``1.5 * 120`` computed as
+    ``180.00000000000003`` is frame 180).
+    """
+    a = 0 if start_s is None else math.ceil(start_s * fps - 1e-9)
+    b = n_frames if end_s is None else math.ceil(end_s * fps - 1e-9)
+    return a, b
 
 
 def humerus_length(positions: np.ndarray, joint_names: Sequence[str]) -> float:

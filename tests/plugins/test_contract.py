@@ -278,3 +278,24 @@ def test_an_empty_time_range_is_told_in_rounded_seconds() -> None:
         "time range 0.083..0.083 s holds no frame of a 38.267 s motion (frames 0:4592)"
     )
     assert motion.slice_seconds(None, 10.5 / 120).n_frames == 11
+
+
+def test_a_time_range_cuts_the_same_frames_everywhere() -> None:
+    """`Motion.slice_seconds`, the engine's `frame_range` and a ``--range As:Bs`` take the
+    frames of `seconds_to_frames`, the one rule (a frame starts at k / fps, inside
+    [start, end); a float a hair past a frame's start counts as it)."""
+    from mocap_retrieval.indexer.engine import frame_range, parse_range
+
+    take = Path(plugins.__file__).resolve().parent / "sample_data" / "cmu" / "13_29.amc"
+    motion = plugins.read_motion(take)
+    n, fps = motion.n_frames, motion.fps
+    assert plugins.seconds_to_frames(n, 120.0, 1.5, 4.0) == (180, 480)
+    assert plugins.seconds_to_frames(n, 120.0, 0.1 + 0.2, None) == (36, n)  # 36.00000000000001
+    assert plugins.seconds_to_frames(n, 120.0, 10.4 / 120, 10.6 / 120) == (11, 11)
+    for lo, hi in [(0.0, 1.0), (0.1 + 0.2, 2.05), (1.0 / 3.0, 7.0 / 3.0), (None, 0.5), (3.0, None)]:
+        a, b = plugins.seconds_to_frames(n, fps, lo, hi)
+        cut = motion.slice_seconds(lo, hi)
+        assert cut.n_frames == b - a and np.array_equal(cut.positions, motion.positions[a:b])
+        assert frame_range(n, fps, lo, hi) == (a, b)
+        text = f"{'' if lo is None else f'{lo!r}s'}:{'' if hi is None else f'{hi!r}s'}"
+        assert parse_range(text, n, fps) == (a, b), text
