@@ -202,6 +202,35 @@ def _ingest(results: Path) -> str:
     )
 
 
+def _ingest_stages(results: Path) -> str:
+    """``results/ingest-stages.json``: the CPU of each step of a warm ingest in one process,
+    and each file step's split into a cost per file and a cost per frame."""
+    d = _load(results, "ingest-stages")
+    head = ["step", "CPU s", "share", "per file ms", "per frame µs", "per-file share"]
+    body, total = [], None
+    for r in d["rows"]:
+        if r["stage"] == "total":
+            total = r
+            continue
+        split = [f"{r['ms_per_file']:.2f}", f"{r['us_per_frame']:.2f}",
+                 f"{r['fixed_share']:.2f}"] if "ms_per_file" in r else ["", "", ""]  # fmt: skip
+        body.append([r["stage"], f"{r['cpu_s']:.3f}", f"{r['share']:.3f}", *split])
+    assert total is not None
+    m = d["meta"]
+    line = (f"\nTotal {total['cpu_s']:.2f} s CPU for {total['frames']:,} frames: "
+            f"**{total['frames_per_cpu_s']:,} frames per CPU s** ({m['pass']}; load "
+            f"{m['loadavg_1_5_15']['before'][0]:.1f}, {d['machine']['date']}).")  # fmt: skip
+    if "files_ms_per_file" in total:
+        per_frame = total["files_us_per_frame"]
+        line += (f" Over the {total['files']} files, the steps cost "
+                 f"**{total['files_ms_per_file']:.2f} ms a file** "
+                 f"({total['files_fixed_share']:.0%} of their CPU) plus "
+                 f"**{per_frame:.2f} µs a frame**: without any cost per file, "
+                 f"{1e6 / per_frame:,.0f} frames per CPU s (least squares of each file's "
+                 "CPU on its frames).")  # fmt: skip
+    return _table(head, body) + line + "\n"
+
+
 def _fps(v: float) -> str:
     """Frames per second, short: 801, 7.1k, 150k, 1.2M."""
     if v >= 1e6:
@@ -562,6 +591,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "retrieval": _retrieval,
     "peers": _peers,
     "ingest": _ingest,
+    "ingest-stages": _ingest_stages,
     "learn": _learn,
     "reading": _reading,
     "scale": _scale,

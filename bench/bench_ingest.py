@@ -38,7 +38,7 @@ from typing import Any
 
 from ._report import SHARED_DATA, report
 
-__all__ = ["QUERIES", "STAGES", "main", "stage_breakdown"]
+__all__ = ["FILE_STAGES", "QUERIES", "STAGES", "fixed_and_per_frame", "main", "stage_breakdown"]
 
 _REPO = Path(__file__).resolve().parents[1]
 #: Queries both databases must answer alike (example from the repo's sample take).
@@ -113,6 +113,7 @@ def stage_breakdown(files: list[Path], db_path: Path) -> dict[str, Any]:
 
     clock = time.thread_time
     cpu: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+    per_file: list[tuple[float, ...]] = []  # frames, then the CPU of each `FILE_STAGES` step
     process0, t = time.process_time(), clock()
     found = motion_files(files)
     cpu["walk"] += clock() - t
@@ -152,7 +153,9 @@ def stage_breakdown(files: list[Path], db_path: Path) -> dict[str, Any]:
             )  # fmt: skip
             db.add_prepared(prep)
             frames += int(bits.shape[0])
-            cpu["store"] += clock() - t4
+            t5 = clock()
+            cpu["store"] += t5 - t4
+            per_file.append((bits.shape[0], t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4))
         t = clock()
     db.save_snapshot()
     db.close()
@@ -161,7 +164,36 @@ def stage_breakdown(files: list[Path], db_path: Path) -> dict[str, Any]:
     return {
         "frames": frames, "failed": failed, "cpu_s": cpu, "main_thread_s": main_thread,
         "other_threads_s": max(0.0, time.process_time() - process0 - main_thread),
+        "split": fixed_and_per_frame(np.asarray(per_file, dtype=np.float64).reshape(-1, 6)),
+        "per_file_frames": [int(r[0]) for r in per_file],
     }  # fmt: skip
+
+
+#: The steps `stage_breakdown` times per file (the others run once a run).
+FILE_STAGES = ("identity", "read", "features", "convention", "store")
+
+
+def fixed_and_per_frame(per_file: Any) -> dict[str, dict[str, float]]:
+    """Per step of `FILE_STAGES`, its CPU split by least squares over the files into a cost
+    per file and one per frame: ``{step: {"ms_per_file", "us_per_frame", "fixed_share"}}``
+    (``fixed_share``: the per-file part's share of the step's CPU), and ``"all"`` for their
+    sum. `per_file` is ``(n_files, 6)``: frames, then each step's CPU seconds."""
+    import numpy as np
+
+    n = per_file[:, 0]
+    design = np.stack([np.ones_like(n), n], axis=1)
+    out: dict[str, dict[str, float]] = {}
+    columns = [*(per_file[:, 1 + k] for k in range(len(FILE_STAGES))), per_file[:, 1:].sum(1)]
+    for name, y in zip((*FILE_STAGES, "all"), columns, strict=True):
+        if len(n) < 2:
+            break
+        (fixed, slope), *_ = np.linalg.lstsq(design, y, rcond=None)
+        total = float(y.sum())
+        share = float(fixed) * len(n) / total if total else 0.0
+        out[name] = {"ms_per_file": round(float(fixed) * 1e3, 3),
+                     "us_per_frame": round(float(slope) * 1e6, 3),
+                     "fixed_share": round(share, 3)}  # fmt: skip
+    return out
 
 
 def _stages(files: list[Path]) -> int:
@@ -171,19 +203,24 @@ def _stages(files: list[Path]) -> int:
         for rep in range(2):  # the first pass loads the kernels: the second is reported
             got = stage_breakdown(files, Path(tmp) / f"db-{rep}")
         total = got["main_thread_s"] + got["other_threads_s"]
+        split = got["split"]
         for name in STAGES:
             rows.append({"stage": name, "cpu_s": round(got["cpu_s"][name], 3),
-                         "share": round(got["cpu_s"][name] / total, 3)})  # fmt: skip
+                         "share": round(got["cpu_s"][name] / total, 3),
+                         **split.get(name, {})})  # fmt: skip
         rows.append({"stage": "other threads (fsync)", "cpu_s": round(got["other_threads_s"], 3),
                      "share": round(got["other_threads_s"] / total, 3)})  # fmt: skip
         rows.append({"stage": "total", "cpu_s": round(total, 3), "share": 1.0,
-                     "frames": got["frames"],
+                     "frames": got["frames"], "files": len(got["per_file_frames"]),
+                     **{f"files_{k}": v for k, v in split.get("all", {}).items()},
                      "frames_per_cpu_s": round(got["frames"] / total) if total else 0})  # fmt: skip
     meta = {
         "data": "every AMC file of ../shared/data (cmu_asfamc, hdm05), in this process",
         "pass": "the second of two on fresh databases (kernels loaded, start-up excluded)",
         "failed": got["failed"],
         "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
+        # the files' CPU split into a per-file and a per-frame cost (`fixed_and_per_frame`)
+        "split": got["split"],
     }
     report("ingest-stages", rows, title="ingest: CPU per step, --jobs 1, warm", meta=meta)
     return 0
