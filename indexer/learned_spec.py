@@ -20,7 +20,9 @@ Contract
   F1: the SPEC is the query) and ``preselect`` (highest recall, then fewest negatives hit:
   the SPEC only proposes where the template's DTW looks, `windows`).
 * `windows` turns SPEC hits into template-column segments padded by ``pad_s`` on each side,
-  joined where they overlap: the stretches the preselected template scan verifies. ``pad_s``
+  joined where they overlap: the stretches the preselected template scan verifies. It takes
+  the hits in parts (`spec_parts`: an ``any`` node's operands' hits, not merged into one
+  sorted set first), in one numba pass. ``pad_s``
   bounds how far a match reaches beyond its keyframes (`_leaf`). The relation to the full
   scan (tested): every match of the full scan whose columns, and the column after its end,
   lie inside one window is found by the preselected scan with the same frames and cost
@@ -252,8 +254,21 @@ def spec_parts(node: SpecNode, shard: Any) -> list[Hits]:
     """The hits of `node` as parts whose union they are: a top-level ``any``'s operands'
     hits, unsorted against each other (`windows` needs no one sorted, unique set); else one."""
     if isinstance(node, SpecAny):
-        return [h for o in node.operands for h in spec_parts(o, shard)]
+        ops = node.operands
+        if len(ops) > 1 and len({_leaf_index(o) for o in ops} - {None}) == len(ops):
+            # each operand a leaf of its own index (a keyframe SPEC's "any": lower, upper):
+            # the later ones searched on the scan's pool beside the first (the kernels
+            # release the GIL; no two touch one index's caches)
+            from .template_scan import _pool
+
+            later = [_pool().submit(spec_hits, o, shard) for o in ops[1:]]
+            return [spec_hits(ops[0], shard), *(f.result() for f in later)]
+        return [h for o in ops for h in spec_parts(o, shard)]
     return [spec_hits(node, shard)]
+
+
+def _leaf_index(node: SpecNode) -> str | None:
+    return node.index if isinstance(node, SpecLeaf) else None
 
 
 def _union(parts: Sequence[Hits]) -> Hits:

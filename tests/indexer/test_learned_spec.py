@@ -182,3 +182,21 @@ def test_windows_of_parts_are_the_windows_of_their_union(db, learned) -> None:
     assert sorted(map(tuple, windows(shuffled, cols, 0.4).tolist())) == \
         sorted(map(tuple, windows(parts[1], cols, 0.4).tolist()))  # fmt: skip
     assert windows([Hits.empty()], cols, 0.4).shape == (0, 3)
+
+
+def test_an_any_of_two_indexes_gives_each_operands_hits(db, learned) -> None:
+    """The operands of an ``any`` over distinct indexes are searched side by side (the later
+    on the scan's pool): each part is its operand's own hits, in operand order."""
+    from mocap_retrieval.indexer.learned_spec import SpecAny, keyframe_spec, spec_parts
+
+    q, _ = learned
+    shard = db.shards[0]
+    lower = keyframe_spec(q, db.feature_set, 2, 0.25, "lower")
+    upper = keyframe_spec(q, db.feature_set, 2, 0.25, "upper")
+    assert lower is not None and upper is not None
+    node = SpecAny((lower.query, upper.query))
+    for _ in range(3):
+        parts = spec_parts(node, shard)
+        assert [p.as_set() for p in parts] == [spec_hits(lower.query, shard).as_set(),
+                                               spec_hits(upper.query, shard).as_set()]  # fmt: skip
+    assert spec_hits(node, shard).as_set() == parts[0].as_set() | parts[1].as_set()
