@@ -251,8 +251,9 @@ def spec_hits(node: SpecNode, shard: Any) -> Hits:
 
 
 def spec_parts(node: SpecNode, shard: Any) -> list[Hits]:
-    """The hits of `node` as parts whose union they are: a top-level ``any``'s operands'
-    hits, unsorted against each other (`windows` needs no one sorted, unique set); else one."""
+    """The hits of `node` in parts whose union they are: for a top-level ``any``, each
+    operand's own hits, neither merged nor made unique (`windows` needs neither); otherwise
+    one part, `spec_hits`."""
     if isinstance(node, SpecAny):
         ops = node.operands
         if len(ops) > 1 and len({_leaf_index(o) for o in ops} - {None}) == len(ops):
@@ -302,7 +303,7 @@ def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
     return _join_windows(doc, start, end, order, at, cols.block, cols.first, pad)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")  # blocks are >= 1: no division checks
+@njit(cache=True, nogil=True)
 def _join_windows(doc, start, end, order, at, block, first, pad):  # type: ignore[no-untyped-def]
     """`windows`' segments of hits in `order` (empty: as given, sorted by row and start)."""
     n = len(doc)
