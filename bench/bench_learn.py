@@ -35,14 +35,15 @@ Variants (`VARIANTS`): every class also gets learned SPECs (`learned_spec.learn_
 cross-validation over the training actors' clips in a database of them); the queries run as
 ``template`` (the DTW over all columns), ``spec`` (the SPEC chosen for clip F1, alone),
 ``both`` (the template verifying the hits of the SPEC chosen for recall) and ``both_f1``
-(verifying the F1 SPEC's hits). The default is what wins on the held-out actors, as the
-issue that asked for the variants rules: the best sum of held-out recall, precision and
-annotation accuracy (``default``). Beside it, the cross-validation over the training actors
-(learn on two of bd/bk/dg, nested SPEC choice on those two, test on the third's clips; mean
-of the three folds) and the variant it would choose by the same sum (``cv_choice``); the
-per-class table shows the default, the variants table all (``variants`` and ``cv_modes`` in
-the JSON). ``--no-cv`` skips the cross-validation. `mocap learn`'s ``--kind`` default
-(`_cli_learn.DEFAULT_KIND`) is this run's ``default``: a test fails when they differ.
+(verifying the F1 SPEC's hits). The default is what wins on the held-out actors ("keep what
+wins on held-out actors", the rule of the issue that asked for the variants): the best sum
+of held-out recall, precision and annotation accuracy (``default``). Beside it, the
+cross-validation over the training actors (learn on two of bd/bk/dg, nested SPEC choice on
+those two, test on the third's clips; mean of the three folds) and the variant it would
+choose by the same sum (``cv_choice``); the per-class table shows the default, the variants
+table all (``variants`` and ``cv_modes`` in the JSON). ``--no-cv`` skips the
+cross-validation. `mocap learn`'s ``--kind`` default (`_cli_learn.DEFAULT_KIND`) is this
+run's ``default``: a test fails when they differ.
 
 Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
 runs of every class's query, on the test actors' database and on the 1M-frame large database
