@@ -42,15 +42,9 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.plugins.cli import CommandError, check_output, emit, writing_output
 
-__all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
+from ._learn_query import DEFAULT_CLUSTERS, DEFAULT_KIND, KINDS
 
-#: What `mocap learn` writes unless told: the variant that wins on `mocap bench learn`'s
-#: held-out actors (its ``default``; bench/README.md). Where no learned SPEC finds a held-out
-#: positive, ``both`` writes the template alone (the output's ``kind`` says so).
-DEFAULT_KIND = "both"
-#: Most templates per class unless told (`templates.learn_template`'s ``clusters``; 2 beat 1
-#: and 3 on `mocap bench learn`'s cross-validation over the training actors).
-DEFAULT_CLUSTERS = 2
+__all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
 _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 
@@ -74,7 +68,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--reject", nargs="+", default=[], type=Path, metavar="Q.json",
                    help="learned queries of competing classes: a hit is dropped where one of "
                         "them matches better (cost / tau)")  # fmt: skip
-    p.add_argument("--kind", choices=("template", "spec", "both"), default=DEFAULT_KIND,
+    p.add_argument("--kind", choices=KINDS, default=DEFAULT_KIND,
                    help="what the learned query runs: the template DTW over every column, "
                         "the learned SPEC alone (inverted lists), or both (the template "
                         f"verifies the SPEC's hits; default {DEFAULT_KIND})")  # fmt: skip
@@ -215,10 +209,10 @@ def _rejector(path: Path, fs: Any) -> Any:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
+    from ._learn_query import NoLearnedSpecError, learn_query
     from .feature_set import load_feature_set
     from .labels import MAX_NAME
     from .template_query import MAX_ALTERNATIVES
-    from .templates import learn_template, prune_rejectors, rival_taus
 
     if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
         raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
@@ -231,26 +225,12 @@ def cmd_learn(args: argparse.Namespace) -> int:
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None
-    q = learn_template(pos, fs, label, negatives=neg, groups=groups, clusters=args.clusters)
-    if args.reject:
-        q = replace(q, rejectors=tuple(_rejector(p, fs) for p in args.reject))
-        if neg:  # a rival that would reject more positives than negatives does harm
-            q = prune_rejectors(q, pos, neg)
-            # τ no longer has to stay under the negatives the kept rejectors drop
-            q = rival_taus([q], {label: pos, "": neg}, {label: q.rejectors})[0]
-            q = prune_rejectors(q, pos, neg)
-    kind = args.kind
-    if kind != "template":
-        from .learned_spec import learn_spec
-
-        chosen = learn_spec(q, pos, fs, negatives=neg, groups=groups)
-        spec = chosen["alone" if kind == "spec" else "preselect"]
-        if spec is None and kind == "spec":
-            raise CommandError("no learned SPEC found a held-out positive; use --kind template")
-        if spec is None:  # the template alone then (said in the output's "kind")
-            kind = "template"
-        else:
-            q = replace(q, spec=spec, mode=kind)
+    rivals = [_rejector(p, fs) for p in args.reject]
+    try:
+        q, kind = learn_query(pos, fs, label, negatives=neg, groups=groups,
+                              clusters=args.clusters, rejectors=rivals, kind=args.kind)  # fmt: skip
+    except NoLearnedSpecError as exc:
+        raise CommandError(f"{exc}; use --kind template") from None
     estimate = _estimate(pos, neg, fs, label, args.clusters)
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate

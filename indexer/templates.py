@@ -7,8 +7,9 @@ Contract
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
-* Learning (`learn_template`) lives in `_template_learn`, retrieval on one shard
-  (`search_template`, `preselect`) in `_template_search`, the choice of rejectors
+* Learning (`learn_template`) lives in `_template_learn`, what ``mocap learn`` writes (the
+  template with its rejectors and learned SPEC, `learn_query`) in `_learn_query`, retrieval
+  on one shard (`search_template`, `preselect`) in `_template_search`, the choice of rejectors
   (`choose_rejectors`, `prune_rejectors`, `rival_taus`) in `_template_rivals`: their public
   names are re-exported here, loaded on first use (those modules import this one).
 
@@ -29,6 +30,9 @@ from .lazy import LazyExports
 from .template_query import TemplateQuery
 
 if TYPE_CHECKING:
+    from ._learn_query import DEFAULT_KIND as DEFAULT_KIND
+    from ._learn_query import NoLearnedSpecError as NoLearnedSpecError
+    from ._learn_query import learn_query as learn_query
     from ._template_learn import choose_tau as choose_tau
     from ._template_learn import learn_template as learn_template
     from ._template_learn import separation as separation
@@ -41,10 +45,13 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_CONTAIN",
     "DEFAULT_DELTA",
+    "DEFAULT_KIND",
     "DEFAULT_RATE_HZ",
     "Clip",
+    "NoLearnedSpecError",
     "distance_curve",
     "feature_columns",
+    "learn_query",
     "learn_template",
     "match_clip",
     "preselect",
@@ -260,6 +267,9 @@ def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
 
 #: public name -> the private module that defines it (the other algorithms, module docstring)
 _EXPORTS: dict[str, str] = {
+    "learn_query": "_learn_query",
+    "DEFAULT_KIND": "_learn_query",
+    "NoLearnedSpecError": "_learn_query",
     "learn_template": "_template_learn",
     "choose_tau": "_template_learn",
     "separation": "_template_learn",

@@ -200,3 +200,31 @@ def test_an_any_of_two_indexes_gives_each_operands_hits(db, learned) -> None:
         assert [p.as_set() for p in parts] == [spec_hits(lower.query, shard).as_set(),
                                                spec_hits(upper.query, shard).as_set()]  # fmt: skip
     assert spec_hits(node, shard).as_set() == parts[0].as_set() | parts[1].as_set()
+
+
+def test_learn_query_writes_what_mocap_learn_writes(db) -> None:
+    """`templates.learn_query`: ``both`` (the default) holds a SPEC run as both; with one
+    positive there is no fold to choose a SPEC on, so ``both`` is the template alone and
+    ``spec`` is refused; an unknown kind is refused."""
+    from mocap_retrieval.indexer.templates import DEFAULT_KIND, NoLearnedSpecError, learn_query
+
+    ex = db.example_bits(PathExample(str(SAMPLE / "13_29.amc")))
+    bits = np.asarray(ex.bits)
+    pos = [Clip(bits[a:b], float(ex.fps), f"13_29:{a}:{b}") for a, b in JACKS]
+    nx = db.example_bits(PathExample(str(SAMPLE / "16_01.amc")))
+    neg = [Clip(np.asarray(nx.bits), float(nx.fps), "16_01")]
+    q, kind = learn_query(pos, db.feature_set, "jack", negatives=neg)
+    assert DEFAULT_KIND == "both" and kind == "both" and q.mode == "both" and q.spec is not None
+    alone, kind = learn_query(pos, db.feature_set, "jack", negatives=neg, kind="template")
+    assert kind == "template" and alone.spec is None and alone.tau == q.tau
+    one, kind = learn_query(pos[:1], db.feature_set, "jack", negatives=neg)
+    assert kind == "template" and one.spec is None and one.mode == "template"
+    with pytest.raises(NoLearnedSpecError, match="held-out positive"):
+        learn_query(pos[:1], db.feature_set, "jack", negatives=neg, kind="spec")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        learn_query(pos, db.feature_set, "jack", kind="fast")
+    # the rivals given become rejectors (none of them the learned query's own)
+    rival, _ = learn_query(pos[1:], db.feature_set, "rival", kind="template")
+    with_rival, _ = learn_query(pos, db.feature_set, "jack", rejectors=[rival], kind="template")
+    assert [r.label for r in with_rival.rejectors] == ["rival"]
+    assert all(not r.rejectors for r in with_rival.rejectors)

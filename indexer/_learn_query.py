@@ -1,0 +1,106 @@
+"""What ``mocap learn`` writes: a class's learned query from its example clips.
+
+Contract
+--------
+`learn_query` composes the learning steps in the one order `mocap learn` takes them: the
+template (`_template_learn.learn_template`), the competing classes' queries as rejectors
+(kept only where they reject more negatives than positives, `_template_rivals`), and for
+``kind`` ``spec`` or ``both`` the learned SPEC (`learned_spec.learn_spec`). It returns the
+query and the kind it holds: ``both`` falls back to the template alone where no learned SPEC
+finds a held-out positive; ``spec`` refuses (`NoLearnedSpecError`). Presentation (files,
+JSON, messages naming options) is the caller's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+from .template_query import TemplateQuery
+
+__all__ = ["DEFAULT_CLUSTERS", "DEFAULT_KIND", "KINDS", "NoLearnedSpecError", "learn_query"]
+
+#: What a learned query runs (`TemplateQuery` ``mode``): the template alone, the learned SPEC
+#: alone, or the template verifying the SPEC's hits.
+KINDS = ("template", "spec", "both")
+#: The kind learned unless told: the variant that wins on `mocap bench learn`'s held-out
+#: actors (its ``default``; bench/README.md; a test ties the two).
+DEFAULT_KIND = "both"
+#: Most templates per class unless told (`learn_template`'s ``clusters``; 2 beat 1 and 3 on
+#: `mocap bench learn`'s cross-validation over the training actors).
+DEFAULT_CLUSTERS = 2
+
+
+class NoLearnedSpecError(ValueError):
+    """Kind ``spec`` was asked for, and no learned SPEC found a held-out positive."""
+
+
+def learn_query(
+    positives: Sequence[Any],
+    feature_set: Any,
+    label: str,
+    *,
+    negatives: Sequence[Any] = (),
+    groups: Sequence[str] | None = None,
+    clusters: int = DEFAULT_CLUSTERS,
+    rejectors: Sequence[TemplateQuery] = (),
+    kind: str = DEFAULT_KIND,
+) -> tuple[TemplateQuery, str]:
+    """The learned query of one class, and the kind it holds.
+
+    Parameters
+    ----------
+    positives, negatives : sequence of templates.Clip
+        Examples of the class, and clips that must not match.
+    feature_set : FeatureSet
+    label : str
+        The class name.
+    groups : sequence of str, optional
+        Each positive's performer: τ and the SPEC's folds leave one performer out.
+    clusters : int
+        Most templates for the class (`learn_template`).
+    rejectors : sequence of TemplateQuery
+        Competing classes' learned queries (their own rejectors are not used); with
+        `negatives`, those that would drop more positives than negatives are left out, and τ
+        is re-chosen counting only the negatives the kept ones do not drop.
+    kind : str
+        One of `KINDS`.
+
+    Returns
+    -------
+    (TemplateQuery, str)
+        The query and its kind (``template`` where ``both`` found no SPEC).
+
+    Raises
+    ------
+    ValueError
+        For a kind not in `KINDS`.
+    NoLearnedSpecError
+        For kind ``spec`` when no learned SPEC found a held-out positive.
+    """
+    from ._template_learn import learn_template
+    from ._template_rivals import prune_rejectors, rival_taus
+
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {kind!r}")
+    pos, neg = list(positives), list(negatives)
+    q = learn_template(pos, feature_set, label, negatives=neg, groups=groups, clusters=clusters)
+    if rejectors:
+        q = replace(q, rejectors=tuple(replace(r, rejectors=()) for r in rejectors))
+        if neg:  # a rival that would reject more positives than negatives does harm
+            q = prune_rejectors(q, pos, neg)
+            # τ no longer has to stay under the negatives the kept rejectors drop
+            q = rival_taus([q], {label: pos, "": neg}, {label: q.rejectors})[0]
+            q = prune_rejectors(q, pos, neg)
+    if kind == "template":
+        return q, kind
+    from .learned_spec import learn_spec
+
+    chosen = learn_spec(q, pos, feature_set, negatives=neg, groups=groups)
+    spec = chosen["alone" if kind == "spec" else "preselect"]
+    if spec is None:
+        if kind == "spec":
+            raise NoLearnedSpecError("no learned SPEC found a held-out positive")
+        return q, "template"  # the template alone: what both has to verify with
+    return replace(q, spec=spec, mode=kind), kind
