@@ -42,7 +42,7 @@ cross-validation over the training actors (learn on two of bd/bk/dg, nested SPEC
 those two, test on the third's clips; mean of the three folds) and the variant it would
 choose by the same sum (``cv_choice``); the per-class table shows the default, the variants
 table all (``variants`` and ``cv_modes`` in the JSON). ``--no-cv`` skips the
-cross-validation. `mocap learn`'s ``--kind`` default (`_cli_learn.DEFAULT_KIND`) is this
+cross-validation. `mocap learn`'s ``--kind`` default (`templates.DEFAULT_KIND`) is this
 run's ``default``: a test fails when they differ.
 
 Speed: learning time per class; query time in-process, p50/p99 wall and CPU over ``--repeat``
@@ -77,11 +77,10 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.bench._report import RESULTS_DIR, report
 from mocap_retrieval.bench.bench_quality import load_queries
-from mocap_retrieval.indexer._cli_learn import DEFAULT_CLUSTERS
 from mocap_retrieval.indexer.annotate import annotate, clip_label
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.feature_set import load_feature_set
-from mocap_retrieval.indexer.templates import Clip, learn_template
+from mocap_retrieval.indexer.templates import DEFAULT_CLUSTERS, Clip, learn_template
 
 __all__ = ["main"]
 

@@ -30,6 +30,7 @@ from .lazy import LazyExports
 from .template_query import TemplateQuery
 
 if TYPE_CHECKING:
+    from ._learn_query import DEFAULT_CLUSTERS as DEFAULT_CLUSTERS
     from ._learn_query import DEFAULT_KIND as DEFAULT_KIND
     from ._learn_query import NoLearnedSpecError as NoLearnedSpecError
     from ._learn_query import learn_query as learn_query
@@ -43,6 +44,7 @@ if TYPE_CHECKING:
     from ._template_search import search_template as search_template
 
 __all__ = [
+    "DEFAULT_CLUSTERS",
     "DEFAULT_CONTAIN",
     "DEFAULT_DELTA",
     "DEFAULT_KIND",
@@ -269,6 +271,7 @@ def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
 _EXPORTS: dict[str, str] = {
     "learn_query": "_learn_query",
     "DEFAULT_KIND": "_learn_query",
+    "DEFAULT_CLUSTERS": "_learn_query",
     "NoLearnedSpecError": "_learn_query",
     "learn_template": "_template_learn",
     "choose_tau": "_template_learn",

@@ -75,7 +75,7 @@ def test_the_cost_measures_table_is_checked_for_drift(tmp_path: Path) -> None:
 def test_mocap_learn_writes_what_the_bench_found_best() -> None:
     """`mocap learn --kind`'s default is the committed `mocap bench learn` run's ``default``
     (the variant that won on the held-out actors), and that is its best held-out sum."""
-    from mocap_retrieval.indexer._cli_learn import DEFAULT_KIND
+    from mocap_retrieval.indexer.templates import DEFAULT_KIND
 
     meta = json.loads((RESULTS / "learn.json").read_text())["meta"]
     assert meta["default"] == DEFAULT_KIND, "rerun `mocap bench learn` or change DEFAULT_KIND"
