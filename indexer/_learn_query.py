@@ -15,9 +15,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .template_query import TemplateQuery
+if TYPE_CHECKING:  # the learning modules load when a query is learned, not with the CLI
+    from .template_query import TemplateQuery
 
 __all__ = ["DEFAULT_CLUSTERS", "DEFAULT_KIND", "KINDS", "NoLearnedSpecError", "learn_query"]
 

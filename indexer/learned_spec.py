@@ -43,7 +43,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from .combine import Hits, intersect, merge
 from .errors import SpecError
@@ -300,29 +299,9 @@ def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
     key = doc * (int(start.max()) + 1) + start
     if not np.all(key[1:] >= key[:-1]):
         order = np.argsort(key, kind="stable")
-    return _join_windows(doc, start, end, order, at, cols.block, cols.first, pad)
+    from ._windows import join_windows  # numba: loaded when a SPEC is first widened
 
-
-@njit(cache=True, nogil=True)
-def _join_windows(doc, start, end, order, at, block, first, pad):  # type: ignore[no-untyped-def]
-    """`windows`' segments of hits in `order` (empty: as given, sorted by row and start)."""
-    n = len(doc)
-    out = np.empty((n, 3), dtype=np.int64)
-    m = 0
-    last = -1
-    for j in range(n):
-        i = order[j] if len(order) else j
-        k = at[doc[i]]
-        bl = block[k]
-        a = max(0, start[i] // bl - pad)
-        b = min(first[k + 1] - first[k], -(-end[i] // bl) + pad)
-        if doc[i] == last and a <= out[m - 1, 2]:
-            out[m - 1, 2] = max(out[m - 1, 2], b)
-        else:
-            out[m, 0], out[m, 1], out[m, 2] = k, a, b
-            m += 1
-            last = doc[i]
-    return out[:m]
+    return join_windows(doc, start, end, order, at, cols.block, cols.first, pad)
 
 
 # --------------------------------------------------------------------------------------
