@@ -186,9 +186,7 @@ def _parsed(parse_query: Any, doc: Any, fs: Any, name: str) -> Any:
     try:
         return parse_query(doc, fs)
     except MocapError as exc:
-        exc.message = f"{name}: {exc.message}"
-        exc.args = (exc.message,)
-        raise
+        raise exc.reworded(f"{name}: {exc.message}") from None
 
 
 def _rejector(path: Path, fs: Any) -> Any:

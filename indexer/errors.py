@@ -18,7 +18,7 @@ The subclasses also derive from the builtin they refine (`SpecError` is a `Value
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Self
 
 __all__ = [
     "REASONS",
@@ -96,6 +96,13 @@ class MocapError(Exception):
     def code(self) -> str:
         """The canonical gRPC status code's name (e.g. ``"INVALID_ARGUMENT"``)."""
         return REASONS[self.reason]
+
+    def reworded(self, message: str) -> Self:
+        """This error with `message` in place of its own (reason and metadata kept): what a
+        command was doing, or which file it read, when the error was raised."""
+        self.message = message
+        self.args = (message,)
+        return self
 
     def __str__(self) -> str:
         return self.message

@@ -58,13 +58,6 @@ class ServiceCallError(rpc.RemoteError):
     def __str__(self) -> str:
         return f"{self.status.name} {self.reason}: {self.message}"
 
-    def reworded(self, message: str) -> ServiceCallError:
-        """This error with `message` in place of its own (the reason and status kept): what
-        the command was doing when the call failed."""
-        self.message = message
-        self.args = (message,)
-        return self
-
 
 class Client:
     """Connection to a query service.
