@@ -35,7 +35,6 @@ import argparse
 import csv
 import json
 import re
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -190,9 +189,9 @@ def _parsed(parse_query: Any, doc: Any, fs: Any, name: str) -> Any:
 
 
 def _rejector(path: Path, fs: Any) -> Any:
-    """A learned query file read as a rejector (its own rejectors dropped); a malformed one or
-    one of another feature set is refused with its own reason (MALFORMED_REQUEST,
-    FEATURE_SET_MISMATCH)."""
+    """A learned query file read as a rejector (`learn_query` drops its own rejectors); a
+    malformed one or one of another feature set is refused with its own reason
+    (MALFORMED_REQUEST, FEATURE_SET_MISMATCH)."""
     from .template_query import TemplateQuery, parse_query
 
     try:
@@ -202,7 +201,7 @@ def _rejector(path: Path, fs: Any) -> Any:
     q = _parsed(parse_query, text, fs, f"--reject {path}")
     if not isinstance(q, TemplateQuery):
         raise CommandError(f"--reject {path}: a SPEC, not a learned query (mocap learn)")
-    return replace(q, rejectors=())
+    return q
 
 
 def cmd_learn(args: argparse.Namespace) -> int:

@@ -225,6 +225,7 @@ def test_learn_query_writes_what_mocap_learn_writes(db) -> None:
         learn_query(pos, db.feature_set, "jack", kind="fast")
     # the rivals given become rejectors (none of them the learned query's own)
     rival, _ = learn_query(pos[1:], db.feature_set, "rival", kind="template")
+    rival = replace(rival, rejectors=(rival,))  # a rival's own rejectors are not used
     with_rival, _ = learn_query(pos, db.feature_set, "jack", rejectors=[rival], kind="template")
     assert [r.label for r in with_rival.rejectors] == ["rival"]
     assert all(not r.rejectors for r in with_rival.rejectors)
