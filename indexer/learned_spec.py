@@ -286,11 +286,11 @@ def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
     `cols` is the shard's `template_scan.ShardColumns` (rows -> document index, blocks).
     """
     parts = [hits] if isinstance(hits, Hits) else list(hits)
-    if not parts or not sum(len(p) for p in parts):
+    if not sum(len(p) for p in parts):
         return np.zeros((0, 3), dtype=np.int64)
     doc, start, end = (np.concatenate([getattr(p, f) for p in parts]) for f in ("doc", "start",
                                                                                 "end"))  # fmt: skip
-    at = np.full(int(max(cols.rows.max(), doc.max())) + 1, -1, dtype=np.int64)
+    at = np.full(int(cols.rows.max()) + 1, -1, dtype=np.int64)
     at[cols.rows] = np.arange(len(cols.rows))
     pad = int(np.ceil(pad_s * float(cols.rate_hz))) if pad_s else 0
     # grouped by shard row, not document index: `Hits` come sorted by (row, start), so one
