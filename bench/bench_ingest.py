@@ -219,8 +219,6 @@ def _stages(files: list[Path]) -> int:
         "pass": "the second of two on fresh databases (kernels loaded, start-up excluded)",
         "failed": got["failed"],
         "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
-        # the files' CPU split into a per-file and a per-frame cost (`fixed_and_per_frame`)
-        "split": got["split"],
     }
     report("ingest-stages", rows, title="ingest: CPU per step, --jobs 1, warm", meta=meta)
     return 0
