@@ -405,7 +405,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   + variants[v]["mean_precision"] + variants[v]["annotation_accuracy"])  # fmt: skip
     load.append(os.getloadavg()[0])
     if not (args.no_large or args.quick):
-        large = _on_large(all_queries, classes, per_class, args.repeat, args.feature_set)
+        large = _on_large(all_queries, classes, per_class, args.repeat, fs)
         for v in VARIANTS:
             variants[v] |= large[v]
         load.append(os.getloadavg()[0])
@@ -479,16 +479,15 @@ def _percentiles(times: Sequence[tuple[list[float], list[float]]]) -> dict[str, 
 
 
 def _on_large(all_queries: dict[str, list[Any]], classes: Sequence[str],
-              per_class: dict[str, list[dict[str, Any]]], repeat: int,
-              feature_set: str | None = None,
+              per_class: dict[str, list[dict[str, Any]]], repeat: int, fs: Any,
               ) -> dict[str, dict[str, Any]]:  # fmt: skip
-    """Every variant's learned queries on the 1M-frame database (module docstring); fills
-    `per_class` rows, returns per variant its means and query times."""
+    """Every variant's learned queries on the 1M-frame database of feature set `fs` (module
+    docstring); fills `per_class` rows, returns per variant its means and query times."""
     from mocap_retrieval.bench import bench_quality as bq
 
     asym = sorted({lab for qc in load_queries() if not qc.symmetric
                    for lab in qc.primary + qc.relevant})  # fmt: skip
-    large = bq.build_large(bq.feature_set(path=feature_set), asym)
+    large = bq.build_large(fs, asym)
     print(f"[learn] large: {len(large.names)} documents, {large.frames} frames",
           file=sys.stderr)  # fmt: skip
     first = all_queries["template"][0]
