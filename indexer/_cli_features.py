@@ -234,9 +234,6 @@ def _cmd_show(args: argparse.Namespace, path: Path) -> int:
     return 0
 
 
-# --------------------------------------------------------------------------------------
-# mocap features list
-# --------------------------------------------------------------------------------------
 def _plots_available() -> None:
     """Refuse ``--plot`` and ``--bar`` without the ``plots`` extra, as one line naming it."""
     from .plots import require_matplotlib
@@ -259,6 +256,9 @@ def _plotting(plot: Any, flag: str, out: Path, *args: Any, **kwargs: Any) -> Non
         raise CommandError(str(exc)) from None
 
 
+# --------------------------------------------------------------------------------------
+# mocap features list
+# --------------------------------------------------------------------------------------
 def _cmd_list(args: argparse.Namespace) -> int:
     fs = _feature_set(args)
     rows: list[dict[str, Any]] = []
