@@ -19,6 +19,7 @@ with `DefinitionMismatchError`. `Index.save`/`Index.load` store the per-document
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -123,6 +124,7 @@ class Index:
         # (the arrays they were built from, (fixed, value) -> runs): see `set_runs`
         self._runs: tuple[_Arrays | None, dict[Any, tuple[np.ndarray, ...]]] = (None, {})
         self._runs_bytes = 0  # held by `_runs`
+        self._runs_lock = threading.Lock()  # searches of one index from several threads
 
     # -- documents -----------------------------------------------------------------------
     @property
@@ -289,29 +291,34 @@ class Index:
         bench's document example.
         """
         a = self.arrays
-        built_for, cache = self._runs
-        if built_for is not a:
-            cache = {}
-            self._runs = (a, cache)
-            self._runs_bytes = 0
         key = (tuple(fixed.tolist()), tuple(value.tolist()))
-        whole = cache.get(key)  # a query's sets together, as the matcher takes them
-        if whole is None:
-            parts = []
-            for f, v in zip(*key, strict=True):
-                runs = cache.get((f, v))
-                if runs is None:
-                    runs = self._keep(cache, (f, v), _postings.set_runs(f, v, a))
-                parts.append(runs)
-            set_off = np.zeros(len(parts) + 1, dtype=np.int64)
-            np.cumsum([len(lo) for lo, _ in parts], out=set_off[1:])
-            whole = self._keep(cache, key, (set_off, np.concatenate([lo for lo, _ in parts]),
-                                            np.concatenate([hi for _, hi in parts])))  # fmt: skip
+        # one lock for the cache and its byte count: a miss builds under it (misses are few,
+        # and a set's runs are then kept), so two threads never count one entry twice
+        with self._runs_lock:
+            built_for, cache = self._runs
+            if built_for is not a:
+                cache = {}
+                self._runs = (a, cache)
+                self._runs_bytes = 0
+            whole = cache.get(key)  # a query's sets together, as the matcher takes them
+            if whole is None:
+                parts = []
+                for f, v in zip(*key, strict=True):
+                    runs = cache.get((f, v))
+                    if runs is None:
+                        runs = self._keep(cache, (f, v), _postings.set_runs(f, v, a))
+                    parts.append(runs)
+                set_off = np.zeros(len(parts) + 1, dtype=np.int64)
+                np.cumsum([len(lo) for lo, _ in parts], out=set_off[1:])
+                lo = np.concatenate([lo for lo, _ in parts])
+                hi = np.concatenate([hi for _, hi in parts])
+                whole = self._keep(cache, key, (set_off, lo, hi))
         return whole
 
     def _keep(self, cache: dict[Any, tuple[np.ndarray, ...]], key: Any,
               value: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:  # fmt: skip
-        """`value`, kept under `key` within `_RUNS_MAX_BYTES` (all dropped when full)."""
+        """`value`, kept under `key` within `_RUNS_MAX_BYTES` (all dropped when full); called
+        under ``_runs_lock``."""
         size = sum(int(x.nbytes) for x in value)
         if self._runs_bytes + size > _RUNS_MAX_BYTES:
             cache.clear()

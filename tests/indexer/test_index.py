@@ -173,3 +173,24 @@ def test_kept_set_runs_stay_within_their_byte_budget(monkeypatch: pytest.MonkeyP
             want = _column_set(idx.arrays, f, v)
             assert lo.tolist() == want[0].tolist() and hi.tolist() == want[1].tolist()
             assert idx._runs_bytes <= budget
+
+
+def test_kept_set_runs_count_their_bytes_under_concurrent_searches() -> None:
+    # several threads searching one index (a served shard's index is shared): every result
+    # is the kernel's runs, and the byte count is exactly what the cache holds, so the
+    # budget bounds what is really kept
+    from concurrent.futures import ThreadPoolExecutor
+
+    idx = _random_index(4)
+    sets = [(f, v) for f in range(1, 8) for v in range(8) if not v & ~f]
+    work = [(np.array([f, g], dtype=np.int64), np.array([v, w], dtype=np.int64))
+            for f, v in sets for g, w in sets[::5]] * 3  # fmt: skip
+    with ThreadPoolExecutor(8) as pool:
+        got = list(pool.map(lambda fv: idx.set_runs(*fv), work))
+    for (fixed, value), (set_off, lo, hi) in zip(work, got, strict=True):
+        for j in range(2):
+            want = _column_set(idx.arrays, int(fixed[j]), int(value[j]))
+            assert lo[set_off[j] : set_off[j + 1]].tolist() == want[0].tolist()
+            assert hi[set_off[j] : set_off[j + 1]].tolist() == want[1].tolist()
+    _, cache = idx._runs
+    assert idx._runs_bytes == sum(int(x.nbytes) for v in cache.values() for x in v)
