@@ -414,6 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     name += "" if rejectors == "chosen" else f"-{rejectors}-rejectors"
     name += "-tau-alone" if args.tau_alone and rejectors == "chosen" else ""
     name += "" if args.clusters == DEFAULT_CLUSTERS else f"-clusters{args.clusters}"
+    name += "" if args.rate is None else f"-rate{args.rate:g}"
+    name += "" if args.delta is None else f"-delta{args.delta:g}"
     name += "" if fs.name == "table1" else f"-{fs.name}"
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     cols = [*classes, "none"]
