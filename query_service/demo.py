@@ -8,8 +8,14 @@ is merged (θ = 0.5) with an arms query on the upper-body index ("hand moves up"
 each with the example's short transition segments made asterisk columns
 (``mask_shorter_than_s``). It prints the ranked hits as a table, marking those that overlap
 a jumping jack of ``annotations.csv``, writes a picture of the example and the top hits
-(poses streamed back from the shards; skipped with a note when the viewer cannot render),
-and shuts everything down.
+(poses streamed back from the shards; skipped with a note when the viewer cannot render).
+
+Then past the paper (`LEARN_POSITIVES`, the README's ``mocap learn`` line): it learns a
+jumping-jack query from two jacks of 13_29 and a jump take that must not match
+(`templates.learn_query`, as ``mocap learn`` does, on this side of the service), runs it
+through SearchMotions, annotates every document with it over the service
+(`annotate.annotate`, as ``mocap annotate --server``), stores the labels (ReplaceLabels) and
+reads them back with ListMotions; then it shuts everything down.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEMO_SPEC", "demo"]
+__all__ = ["DEMO_SPEC", "LEARN_NEGATIVES", "LEARN_POSITIVES", "demo"]
 
 #: The demo's SPEC; ``{sample}`` is replaced by the sample folder.
 DEMO_SPEC: dict[str, Any] = {
@@ -37,6 +43,14 @@ DEMO_SPEC: dict[str, Any] = {
     "rank": True,
     "limit": 10,
 }
+
+
+#: The learned query's examples: (take in the sample folder, first frame, end frame), the
+#: README's ``mocap learn jack.json --positive 13_29.amc:0.5s:1.6s 13_29.amc:192:324``.
+LEARN_POSITIVES = (("cmu/13_29.amc", 60, 192), ("cmu/13_29.amc", 192, 324))
+#: Whole takes the learned query must not match (``--negative 16_01.amc``: jumps).
+LEARN_NEGATIVES = ("cmu/16_01.amc",)
+LEARN_LABEL = "jumping_jack"
 
 
 def _spec(sample: Path) -> dict[str, Any]:
@@ -93,13 +107,66 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
                 hits = result["hits"]
                 say(_table(hits, truth, result))
                 result["picture"] = _picture(client, spec, hits[:4], picture, say)
+                result["learned"] = _learned(client, SAMPLE_DATA, plan.feature_set, truth, say)
         result["seconds"] = time.perf_counter() - t0
         say(f"shut down cleanly after {result['seconds']:.1f} s")
     if as_json:
         result["relevant"] = [_relevant(h, truth) for h in result["hits"]]
+
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
     return 0
+
+
+def _learned(client: Any, sample: Path, feature_set: Any, truth: list[tuple[str, int, int]],
+             say: Any) -> dict[str, Any]:  # fmt: skip
+    """Learn the jumping-jack query, search and annotate with it through the service, store
+    the labels and read them back (module docstring); what was found, as JSON."""
+    import numpy as np
+    from mocap_retrieval.indexer.annotate import annotate, store_labels
+    from mocap_retrieval.indexer.engine import example_bits
+    from mocap_retrieval.indexer.spec import PathExample
+    from mocap_retrieval.indexer.templates import Clip, learn_query
+
+    from ._cli_service import ANNOTATE_SERVER_LIMIT
+
+    def clip(name: str, a: int | None = None, b: int | None = None) -> Clip:
+        ex = example_bits(PathExample(str(sample / name)), feature_set)
+        return Clip(np.asarray(ex.bits)[a:b], float(ex.fps), f"{name}[{a}:{b}]")
+
+    t0 = time.perf_counter()
+    q, kind = learn_query([clip(*p) for p in LEARN_POSITIVES], feature_set, LEARN_LABEL,
+                          negatives=[clip(n) for n in LEARN_NEGATIVES])  # fmt: skip
+    learn_s = time.perf_counter() - t0
+    found = client.query(q).to_json()
+    hits = found["hits"]
+    n_rel = sum(_relevant(h, truth) for h in hits)
+    say(f"\nlearned {LEARN_LABEL!r} ({kind}: a motion template of {q.values.shape[0]} columns"
+        + (" verifying a learned SPEC's hits" if kind == "both" else "")
+        + f") from {len(LEARN_POSITIVES)} jacks of 13_29 and {len(LEARN_NEGATIVES)} jump "
+        f"take in {learn_s:.1f} s; through the service: {len(hits)} hits, {n_rel} overlap an "
+        "annotated jumping jack")  # fmt: skip
+    rows = annotate(client, [q], limit=ANNOTATE_SERVER_LIMIT)
+    docs = client.documents()
+    fps = {d["doc"]: d["fps"] for d in docs}
+    stored = store_labels(client.replace_labels, fps, [q.label], rows)
+    labelled = {d["path"]: len(d["labels"]) for d in client.documents() if d["labels"]}
+    say(
+        f"annotated every take: {len(rows)} stretches labelled {LEARN_LABEL!r}, {stored} "
+        "stored (ReplaceLabels), read back by ListMotions: "
+        + (", ".join(f"{Path(p).name} {n}" for p, n in sorted(labelled.items())) or "none")
+    )
+    for r in rows:
+        say(
+            f"  {Path(r['path']).name:<10} {r['start_s']:6.2f}-{r['end_s']:6.2f} s  "
+            f"{r['label']}  {r['cost']:.3f}"
+        )
+    as_frames = [{"path": r["path"], "start_frame": round(r["start_s"] * fps[r["doc"]]),
+                  "end_frame": round(r["end_s"] * fps[r["doc"]])} for r in rows]  # fmt: skip
+    return {"label": q.label, "kind": kind, "learn_s": learn_s, "hits": hits,
+            "relevant": [_relevant(h, truth) for h in hits], "annotations": rows,
+            "annotations_relevant": [_relevant(a, truth) for a in as_frames],
+            "stored": stored, "labelled": labelled}  # fmt: skip
 
 
 def _table(hits: list[dict[str, Any]], truth: list[tuple[str, int, int]], result: Any) -> str:

@@ -31,6 +31,18 @@ def test_demo_finds_jumping_jacks_in_both_takes_and_draws_them(tmp_path: Path) -
     assert {Path(h["path"]).name for h in hits} >= {"13_29.amc", "13_30.amc"}
     costs = [h["cost"] for h in hits]
     assert costs == sorted(costs)
+    # past the paper: the query learned from two jacks of 13_29 (and a jump take that must
+    # not match) finds jacks in both takes through the service, and every stretch the
+    # annotation labels is a jack; the labels are stored and ListMotions reads them back
+    learned = result["learned"]
+    assert learned["label"] == "jumping_jack" and learned["kind"] in ("both", "template")
+    assert learned["hits"] and all(learned["relevant"]), learned["relevant"]
+    assert {Path(h["path"]).name for h in learned["hits"]} >= {"13_29.amc", "13_30.amc"}
+    rows = learned["annotations"]
+    assert rows and all(learned["annotations_relevant"]), learned["annotations_relevant"]
+    assert all(r["label"] == "jumping_jack" for r in rows)
+    assert learned["stored"] == len(rows) == sum(learned["labelled"].values())
+    assert {Path(p).name for p in learned["labelled"]} == {"13_29.amc", "13_30.amc"}
     picture = result.get("picture")
     if picture is None:
         pytest.skip("no picture: the viewer (Open3D) is not installed")
