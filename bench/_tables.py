@@ -143,6 +143,13 @@ def _learn(results: Path) -> str:
             f"{m['columns_bytes_per_frame']:.1f} B/frame, built in {m['columns_s']:.1f} s on "
             "the first query)"
         )
+        ref = m.get("reference_ms")
+        if ref:
+            lines.append(
+                f"; the machine's speed around them, `bench/_reference.py`'s program: "
+                f"{ref['before']['median']:.1f} ms before, {ref['after']['median']:.1f} ms "
+                "after (one thread; about 7.4 when this machine is quick)"
+            )
     return table + "".join(lines) + ".\n" + _learn_variants(m)
 
 

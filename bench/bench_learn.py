@@ -50,7 +50,9 @@ runs of every class's query, on the test actors' database and on the 1M-frame la
 of `bench_quality.build_large` (cached; its first query builds the shard's in-memory
 columns, reported apart as ``columns_s``). Timed runs follow a first run of the same query,
 so the rejectors' matches are cached (`template_scan.rejector_matches`); the first run of each
-class is reported as ``large_first_ms``. ``--no-large`` skips the large database.
+class is reported as ``large_first_ms``. ``--no-large`` skips the large database. Before and
+after each variant's timings at 1M frames, `_reference.reference_ms` times a fixed program
+(``reference_ms``): the machine's speed then, to compare runs made hours apart.
 
 On the large database (D20, real distractors, mirrored and time-warped copies), per class:
 recall over the test actors' clips of the class and their time-warped copies; precision over
@@ -75,6 +77,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mocap_retrieval.bench._reference import reference_ms
 from mocap_retrieval.bench._report import RESULTS_DIR, report
 from mocap_retrieval.bench.bench_quality import load_queries
 from mocap_retrieval.indexer.annotate import annotate, clip_label
@@ -163,7 +166,8 @@ def _confusion_png(classes: list[str], conf: np.ndarray, path: Path) -> None:
 #: verifying the recall-chosen SPEC's windows; both_f1: verifying the F1-chosen SPEC's.
 VARIANTS = ("template", "spec", "both", "both_f1")
 _LARGE_KEYS = ("large_frames", "large_documents", "large_mean_recall", "large_mean_precision",
-               "columns_s", "query_large", "columns_bytes_per_frame")  # fmt: skip
+               "columns_s", "query_large", "columns_bytes_per_frame",
+               "reference_ms")  # fmt: skip
 
 
 def _learn_all(train: dict[str, list[Clip]], classes: Sequence[str], fs: Any,
@@ -507,6 +511,7 @@ def _on_large(all_queries: dict[str, list[Any]], classes: Sequence[str],
     out: dict[str, dict[str, Any]] = {}
     for v, queries in all_queries.items():
         times = []
+        before = reference_ms()  # the machine's speed around this variant's timings
         for q, row in zip(queries, per_class[v], strict=True):
             c = q.label
             t1 = time.perf_counter()
@@ -530,6 +535,7 @@ def _on_large(all_queries: dict[str, list[Any]], classes: Sequence[str],
                   "large_mean_precision": float(np.mean(lp)) if lp else None,
                   "columns_s": columns_s, "query_large": _percentiles(times),
                   "columns_bytes_per_frame": _columns_bytes(large.db, first) / large.frames,
+                  "reference_ms": {"before": before, "after": reference_ms()},
                   "load_average": os.getloadavg()[0]}  # fmt: skip
         print(f"[learn] 1M {v}: {out[v]['query_large']}", file=sys.stderr)
     return out
