@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEMO_SPEC", "LEARN_NEGATIVES", "LEARN_POSITIVES", "demo"]
+__all__ = ["DEMO_SPEC", "LEARN_LABEL", "LEARN_NEGATIVES", "LEARN_POSITIVES", "demo"]
 
 #: The demo's SPEC; ``{sample}`` is replaced by the sample folder.
 DEMO_SPEC: dict[str, Any] = {
@@ -50,6 +50,7 @@ DEMO_SPEC: dict[str, Any] = {
 LEARN_POSITIVES = (("cmu/13_29.amc", 60, 192), ("cmu/13_29.amc", 192, 324))
 #: Whole takes the learned query must not match (``--negative 16_01.amc``: jumps).
 LEARN_NEGATIVES = ("cmu/16_01.amc",)
+#: The learned query's label: the sample's ``annotations.csv`` name for a jumping jack.
 LEARN_LABEL = "jumping_jack"
 
 
@@ -112,7 +113,6 @@ def demo(out: Path | None = None, n_shards: int = 2, as_json: bool = False) -> i
         say(f"shut down cleanly after {result['seconds']:.1f} s")
     if as_json:
         result["relevant"] = [_relevant(h, truth) for h in result["hits"]]
-
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
     return 0
