@@ -28,7 +28,7 @@ from ._bvh_mapping import (
     resolve,
 )
 from ._bvh_parse import CHANNEL_NAMES, BvhFile, parse_bvh
-from ._kinematics import change_of_frame, euler_quaternions, forward_kinematics, qrot
+from ._kinematics import change_of_frame, forward_kinematics, qrot
 from .api import (
     API_VERSION,
     Motion,
@@ -40,8 +40,11 @@ from .api import (
 
 __all__ = ["BvhReader"]
 
-# Rotating a z-up world into y-up: (x, y, z) -> (x, z, -y), -90 degrees about x.
-_Z_TO_Y = euler_quaternions(np.array([[-0.5 * math.pi, 0.0, 0.0]]), np.zeros((1, 3), int))[0]
+# Rotating a z-up world into y-up: (x, y, z) -> (x, z, -y), -90 degrees about x, as
+# `euler_quaternions` gives it to the bit (a test holds them equal); written out, so that
+# importing the reader (every plugin listing does) runs no numba kernel: the first one a
+# process loads costs about 0.6 s
+_Z_TO_Y = np.array([math.sin(-0.25 * math.pi), 0.0, 0.0, math.cos(-0.25 * math.pi)])
 
 
 class BvhReader:

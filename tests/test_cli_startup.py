@@ -24,3 +24,23 @@ def test_building_the_parser_loads_no_heavy_library() -> None:
     got = json.loads(r.stdout)
     assert {"index", "query", "learn", "annotate", "serve", "view"} <= set(got["commands"])
     assert got["heavy"] == []
+
+
+def test_listing_the_formats_runs_no_numba_kernel() -> None:
+    # every plugin listing (`mocap formats`, the folder walk of `mocap index --server`)
+    # imports the readers; none may run a kernel at import: the first kernel a process loads
+    # costs about 0.6 s (numba's target), which a listing never needs
+    code = (
+        "import contextlib, gc, io, json\n"
+        "from mocap_retrieval.plugins.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+        "    main(['formats', '--json'])\n"
+        "from numba.core.registry import CPUDispatcher\n"
+        "loaded = [o.py_func.__qualname__ for o in gc.get_objects()\n"
+        "          if isinstance(o, CPUDispatcher) and o.overloads]\n"
+        "print(json.dumps({'formats': json.loads(out.getvalue()), 'loaded': loaded}))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout)
+    assert got["formats"] and got["loaded"] == []

@@ -571,3 +571,13 @@ def test_cross_format_asfamc(
     hand_a = np.linalg.norm(fingers_a[:, 0] - fingers_a[:, 1], axis=-1) / amc.hl
     hand_b = np.linalg.norm(fingers_b[:, 0] - fingers_b[:, 1], axis=-1) / amc.hl
     assert np.median(hand_a - hand_b) == pytest.approx(wrist_hl, abs=0.02)
+
+
+def test_the_z_up_rotation_is_the_euler_rotation_to_the_bit() -> None:
+    # written out so that importing the reader runs no kernel: it must stay what the
+    # kinematics' own Euler rule gives (a changed bit would move every z-up BVH pose)
+    from mocap_retrieval.plugins import bvh
+    from mocap_retrieval.plugins._kinematics import euler_quaternions
+
+    want = euler_quaternions(np.array([[-0.5 * math.pi, 0.0, 0.0]]), np.zeros((1, 3), int))[0]
+    assert bvh._Z_TO_Y.tobytes() == want.tobytes()
