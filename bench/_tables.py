@@ -226,7 +226,11 @@ def _ingest_stages(results: Path) -> str:
     m = d["meta"]
     line = (f"\nTotal {total['cpu_s']:.2f} s CPU for {total['frames']:,} frames: "
             f"**{total['frames_per_cpu_s']:,} frames per CPU s** ({m['pass']}; load "
-            f"{m['loadavg_1_5_15']['before'][0]:.1f}, {d['machine']['date']}).")  # fmt: skip
+            f"{m['loadavg_1_5_15']['before'][0]:.1f}, {d['machine']['date']}"
+            + (f"; `bench/_reference.py`'s program {m['reference_ms']['before']['median']:.1f} "
+               f"ms before, {m['reference_ms']['after']['median']:.1f} after"
+               if "reference_ms" in m else "")
+            + ").")  # fmt: skip
     if "files_ms_per_file" in total:
         per_frame = total["files_us_per_frame"]
         line += (f" Over the {total['files']} files, the steps cost "

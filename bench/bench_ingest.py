@@ -20,7 +20,8 @@ the same documents (ids, frames, segments, feature bits) and give the same hits 
 (`stage_breakdown`: walk, identity, read, features, joint convention, store, commit), twice
 on fresh databases, and reports the CPU of each step on the second pass (kernels loaded,
 start-up excluded): the main thread's CPU per step, and apart the other threads' (the group
-commit's fsyncs, which run beside the steps). Writes ``results/ingest-stages.json``.
+commit's fsyncs, which run beside the steps), with the machine's speed before and after
+(`_reference.reference_ms`). Writes ``results/ingest-stages.json``.
 """
 
 from __future__ import annotations
@@ -197,8 +198,11 @@ def fixed_and_per_frame(per_file: Any) -> dict[str, dict[str, float]]:
 
 
 def _stages(files: list[Path]) -> int:
+    from mocap_retrieval.bench._reference import reference_ms
+
     rows: list[dict[str, Any]] = []
     load_before = os.getloadavg()
+    speed_before = reference_ms()  # the machine's speed around the passes
     with tempfile.TemporaryDirectory(prefix="bench-ingest-stages-") as tmp:
         for rep in range(2):  # the first pass loads the kernels: the second is reported
             got = stage_breakdown(files, Path(tmp) / f"db-{rep}")
@@ -219,6 +223,7 @@ def _stages(files: list[Path]) -> int:
         "pass": "the second of two on fresh databases (kernels loaded, start-up excluded)",
         "failed": got["failed"],
         "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
+        "reference_ms": {"before": speed_before, "after": reference_ms()},
     }
     report("ingest-stages", rows, title="ingest: CPU per step, --jobs 1, warm", meta=meta)
     return 0
