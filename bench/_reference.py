@@ -15,11 +15,11 @@ Units: milliseconds of wall time, the median and the least of `repeat` runs.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 
 import numpy as np
+from mocap_retrieval.plugins.cli import usable_cores
 from numba import njit
 
 __all__ = ["REFERENCE_SHAPE", "reference_ms"]
@@ -74,7 +74,7 @@ def reference_ms(repeat: int = 7) -> dict[str, float]:
         t0 = time.perf_counter()
         _njit_reference(a, b)
         one.append((time.perf_counter() - t0) * 1e3)
-    n = max(1, len(os.sched_getaffinity(0)))
+    n = usable_cores()
     together = []
     for _ in range(max(1, repeat)):
         took = [0.0] * n

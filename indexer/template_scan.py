@@ -635,7 +635,9 @@ def _threads(cols: ShardColumns) -> int:
     """Threads for a scan of `cols`: one per core, at most `MAX_THREADS`, one when small."""
     if len(cols.x) < PARALLEL_MIN_COLUMNS:
         return 1
-    return max(1, min(MAX_THREADS, len(os.sched_getaffinity(0))))
+    from mocap_retrieval.plugins.cli import usable_cores
+
+    return max(1, min(MAX_THREADS, usable_cores()))
 
 
 def _pool() -> ThreadPoolExecutor:

@@ -1,4 +1,5 @@
-"""One BLAS thread in the system's own processes: `limit_blas_threads`.
+"""One BLAS thread in the system's own processes: `limit_blas_threads`; the cores a process
+may run on: `usable_cores`.
 
 Contract
 --------
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["BLAS_THREAD_VARIABLES", "limit_blas_threads"]
+__all__ = ["BLAS_THREAD_VARIABLES", "limit_blas_threads", "usable_cores"]
 
 #: The environment variables by which a user chooses BLAS threads (then left alone).
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -38,3 +39,13 @@ def limit_blas_threads() -> bool:
 
     threadpool_limits(1, user_api="blas")  # those loaded already (numpy's)
     return True
+
+
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity where the system has one (Linux:
+    a container or ``taskset`` may allow fewer than the machine has), else every core
+    (``os.cpu_count``, e.g. on macOS); at least 1."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    if affinity is not None:
+        return max(1, len(affinity(0)))
+    return max(1, os.cpu_count() or 1)

@@ -28,7 +28,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from ._threads import limit_blas_threads
+from ._threads import limit_blas_threads, usable_cores
 from .registry import COMMANDS, PluginLoadError
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "limit_blas_threads",
     "main",
     "plain_help",
+    "usable_cores",
     "writing_output",
 ]
 

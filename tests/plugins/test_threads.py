@@ -58,3 +58,19 @@ def test_the_mocap_command_limits_blas_first(monkeypatch, capsys) -> None:
     assert cli.main(["formats"]) == 0
     assert calls == [1]
     assert "asfamc" in capsys.readouterr().out.lower()
+
+
+def test_usable_cores_follow_the_affinity_else_the_machine(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from mocap_retrieval.plugins.cli import usable_cores
+
+    if hasattr(os, "sched_getaffinity"):
+        assert usable_cores() == len(os.sched_getaffinity(0))
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+        assert usable_cores() == 1  # a process pinned to one core (taskset, a container)
+        monkeypatch.delattr(os, "sched_getaffinity")
+    # a system without affinities (macOS): every core, and at least one
+    assert usable_cores() == max(1, os.cpu_count() or 1)
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert usable_cores() == 1
