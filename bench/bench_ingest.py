@@ -5,7 +5,7 @@ Contract
 Runs ``mocap index NEW_DB FILES --json`` as a subprocess on every AMC file of the shared data
 (`SHARED_DATA`: ``cmu_asfamc`` and ``hdm05``; files read and parsed, features evaluated,
 committed): ``--jobs N`` (plain, a process pool) and ``--cluster local:N`` (Dask), each
-``--repeats`` times on a fresh database. ``--baseline DIR`` runs the same plain ingest with
+``--repeats`` times on a fresh database. ``--baseline DIR`` runs each mode first with
 the code of another checkout DIR (its ``.typing`` folder first on ``PYTHONPATH``, the same
 interpreter and packages), e.g. ``git archive main`` unpacked, for before/after figures on
 the same machine in the same run. Each row: ``wall_s`` of the command (interpreter start-up
@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="pool / Dask worker processes")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--modes", default="plain,dask", help="comma-separated: plain, dask")
-    ap.add_argument("--baseline", type=Path, help="another checkout to run plain ingest with")
+    ap.add_argument("--baseline", type=Path, help="another checkout to run each mode with too")
     ap.add_argument("--quick", action="store_true", help="the first 40 files only")
     ap.add_argument("--stages", action="store_true",
                     help="CPU per ingest step, in this process (stage_breakdown)")  # fmt: skip
@@ -248,11 +248,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.stages:
         return _stages(files)
     modes: list[tuple[str, list[str], Path | None]] = []
-    if args.baseline is not None:
-        modes.append(("plain (baseline)", ["--jobs", str(args.workers)], args.baseline))
     for m in args.modes.split(","):
         pool = ["--jobs", str(args.workers)]
         extra = pool if m == "plain" else ["--cluster", f"local:{args.workers}"]
+        if args.baseline is not None:  # each mode with the other checkout's code first
+            modes.append((f"{m} (baseline)", extra, args.baseline))
         modes.append((m, extra, None))
     rows: list[dict[str, Any]] = []
     raw: list[dict[str, Any]] = []

@@ -7,17 +7,21 @@ running scheduler, or ``local:N``, a `distributed.LocalCluster` of N worker proc
 and stopped here). A worker only runs `indexer.ingest.prepare_task` (read the file, evaluate
 the feature set, which travels with each task as its dict, so a task depends on nothing a
 worker holds and a worker needs this package and the files at the same paths, not the
-database). The results stream back in completion order (``as_completed``) to the calling
-process, which holds the database's writer lock and hands each to the caller's store step
-(`indexer.ingest.Ingest.store`, the one ``mocap index`` uses in every mode). For a served
-database (``mocap index --server ADDR --cluster ...``) the workers only read (no feature set:
-the service evaluates its own on the poses it receives) and the store step sends each result
+database), a few files a task (`batches`: at most `BATCH_FILES` files and `BATCH_BYTES`
+of them, and at least four tasks a worker while there are files enough; a task costs the
+scheduler, which runs in this process for ``local:N``, about 4 ms of CPU, as much as a
+short take's reading). The results stream back in completion order (``as_completed``),
+a task's files in their order, to the calling process, which holds the database's writer
+lock and hands each to the caller's store step (`indexer.ingest.Ingest.store`, the one
+``mocap index`` uses in every mode). For a served database (``mocap index --server ADDR
+--cluster ...``) the workers only read (no feature set: the service evaluates its own on
+the poses it receives) and the store step sends each result
 to the service (``IngestPrepared``), which holds the writer lock instead.
 
 A worker killed mid-ingest loses nothing: the scheduler reruns the tasks it held on the other
 workers, and a task whose future fails anyway (``KilledWorker`` after the task's workers died
 too often, data lost with a worker, a cancelled future) is submitted again under a new key, up
-to `RESUBMITS` times, before the file is reported failed with the cluster's message. Only a
+to `RESUBMITS` times, before its files are reported failed with the cluster's message. Only a
 file's own error (a `Failure` its worker returned) fails it at once.
 
 An address that is neither form is a `ValueError` (`parse_cluster`), a scheduler that does not
@@ -35,10 +39,13 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from .ingest import Failure, prepare_task
+from .ingest import Failure, prepare_batch_task
 
 __all__ = [
+    "BATCH_BYTES",
+    "BATCH_FILES",
     "RESUBMITS",
+    "batches",
     "cluster_client",
     "connect",
     "connect_timeout_s",
@@ -46,8 +53,40 @@ __all__ = [
     "parse_cluster",
 ]
 
-#: How many times a file whose future failed for the cluster's sake is submitted again.
+#: How many times a task whose future failed for the cluster's sake is submitted again.
 RESUBMITS = 3
+
+#: Most files, and most bytes of them, one task reads (`batches`). 362 tasks of one file
+#: each cost a local cluster's scheduler 1.2-1.4 s of this process's CPU (no-op tasks on 2
+#: workers); the shared data's AMC files, 386 frames on average, take 2-6 ms each to read.
+BATCH_FILES = 8
+BATCH_BYTES = 32 << 20
+#: Tasks a worker should get at least (so that a slow or lost worker's share stays small).
+TASKS_PER_WORKER = 4
+
+
+def batches(files: Sequence[Path], workers: int, most: int = BATCH_FILES) -> list[list[Path]]:
+    """`files` cut into tasks, in order: each at most `most` files and `BATCH_BYTES` of them
+    (a file alone may be larger), and as many files a task as gives every one of `workers`
+    at least `TASKS_PER_WORKER` tasks (one file a task when there are few)."""
+    per = max(1, min(most, len(files) // (TASKS_PER_WORKER * max(1, workers))))
+    out: list[list[Path]] = []
+    cur: list[Path] = []
+    size = 0
+    for f in files:
+        try:
+            n = Path(f).stat().st_size
+        except OSError:  # the worker reports it (this process may not see the file)
+            n = 0
+        if cur and (len(cur) >= per or size + n > BATCH_BYTES):
+            out.append(cur)
+            cur, size = [], 0
+        cur.append(f)
+        size += n
+    if cur:
+        out.append(cur)
+    return out
+
 
 #: A scheduler address Dask can dial: an optional tcp:// or tls:// scheme, a host (an IPv6
 #: one in brackets) and a port.
@@ -149,6 +188,7 @@ def ingest_on_cluster(
     *,
     identities: dict[Path, Any] | None = None,
     on_done: Callable[[Path], None] | None = None,
+    batch: int = BATCH_FILES,
 ) -> None:
     """Read and evaluate `files` on the cluster; hand each result to `store` here.
 
@@ -171,12 +211,14 @@ def ingest_on_cluster(
         Path -> `Identity` already computed by the caller's skip check.
     on_done : callable, optional
         Called with each file after `store` (progress).
+    batch : int
+        Most files a task (`batches`); 1 sends every file alone.
     """
     if isinstance(cluster, str):
         with cluster_client(cluster) as client:
-            _ingest(client, feature_set, files, options_for, store, identities, on_done)
+            _ingest(client, feature_set, files, options_for, store, identities, on_done, batch)
     else:
-        _ingest(cluster, feature_set, files, options_for, store, identities, on_done)
+        _ingest(cluster, feature_set, files, options_for, store, identities, on_done, batch)
 
 
 def _ingest(
@@ -187,6 +229,7 @@ def _ingest(
     store: Callable[[Path, Any], None],
     identities: dict[Path, Any] | None,
     on_done: Callable[[Path], None] | None,
+    batch: int,
 ) -> None:
     from distributed import as_completed
 
@@ -194,27 +237,31 @@ def _ingest(
     digest = "read-only" if feature_set is None else feature_set.digest
     ids = identities or {}
 
-    def submit(f: Path, attempt: int) -> Any:
-        return client.submit(prepare_task, str(f), fs_dict, digest, options_for(f),
-                             ids.get(f), key=f"prepare-{digest[:8]}-{attempt}-{f}",
+    def submit(part: list[Path], attempt: int) -> Any:
+        return client.submit(prepare_batch_task, [str(f) for f in part], fs_dict, digest,
+                             [options_for(f) for f in part], [ids.get(f) for f in part],
+                             key=f"prepare-{digest[:8]}-{attempt}-{part[0]}-{len(part)}",
                              pure=False)  # fmt: skip
 
-    pending = {submit(f, 0): (f, 0) for f in files}
+    workers = len(client.scheduler_info().get("workers", {}))
+    pending = {submit(part, 0): (part, 0) for part in batches(files, workers, batch)}
     queue = as_completed(list(pending))
     for fut in queue:
-        f, attempt = pending.pop(fut)
+        part, attempt = pending.pop(fut)
         try:
-            prep = fut.result()
+            preps = fut.result()
         except (Exception, asyncio.CancelledError) as exc:  # lost with its workers
             if attempt < RESUBMITS:
-                again = submit(f, attempt + 1)
-                pending[again] = (f, attempt + 1)
+                again = submit(part, attempt + 1)
+                pending[again] = (part, attempt + 1)
                 queue.add(again)
                 continue
-            prep = Failure(f"lost on the cluster {attempt + 1} times "
+            lost = Failure(f"lost on the cluster {attempt + 1} times "
                            f"({type(exc).__name__}: {exc})")  # fmt: skip
+            preps = [lost] * len(part)
         finally:
             fut.release()
-        store(f, prep)
-        if on_done is not None:
-            on_done(f)
+        for f, prep in zip(part, preps, strict=True):
+            store(f, prep)
+            if on_done is not None:
+                on_done(f)

@@ -24,7 +24,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Failure", "Ingest", "failure_message", "ingest_files", "prepare_task"]
+__all__ = [
+    "Failure",
+    "Ingest",
+    "failure_message",
+    "ingest_files",
+    "prepare_batch_task",
+    "prepare_task",
+]
 
 _WORKER_FS: dict[str, Any] = {}
 
@@ -72,6 +79,16 @@ def prepare_task(
         return prepare_file(path, fs, identity=identity, **options)
     except Exception as exc:  # reader errors need not pickle: hand back their message
         return Failure(failure_message(exc))
+
+
+def prepare_batch_task(
+    paths: list[str], fs_dict: dict[str, Any] | None, digest: str,
+    options: list[dict[str, Any]], identities: list[Any],
+) -> list[Any]:  # fmt: skip
+    """Worker: `prepare_task` of several files in one task, their results in their order
+    (a cluster's task costs its scheduler milliseconds: `cluster.BATCH_FILES`)."""
+    return [prepare_task(p, fs_dict, digest, o, i)
+            for p, o, i in zip(paths, options, identities, strict=True)]  # fmt: skip
 
 
 @dataclass

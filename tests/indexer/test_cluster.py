@@ -88,16 +88,46 @@ class _KillFirstExecutor(distributed.WorkerPlugin):  # type: ignore[misc,name-de
         os.kill(os.getpid(), signal.SIGKILL)
 
 
+def test_batches_keep_the_order_and_their_bounds(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mocap_retrieval.indexer import cluster
+
+    files = []
+    for k, size in enumerate([10, 10, 10, 500, 10, 10, 10, 10, 10, 10, 10, 10, 10, 10]):
+        f = tmp_path / f"{k:02d}.amc"
+        f.write_bytes(b"x" * size)
+        files.append(f)
+    monkeypatch.setattr(cluster, "BATCH_BYTES", 100)
+    monkeypatch.setattr(cluster, "TASKS_PER_WORKER", 1)
+    got = cluster.batches(files, workers=2, most=4)
+    assert [f for part in got for f in part] == files  # every file once, in order
+    assert all(1 <= len(part) <= 4 for part in got)
+    # the 500-byte file is over the byte bound: it travels alone, and starts a new task
+    assert [files[3]] in got
+    assert [len(p) for p in got] == [3, 1, 4, 4, 2]
+    # few files for the workers: one file a task, so that each worker gets its share
+    monkeypatch.setattr(cluster, "TASKS_PER_WORKER", 4)
+    assert [len(p) for p in cluster.batches(files[:6], workers=2, most=4)] == [1] * 6
+    # a file this process cannot see goes in a task too (its worker reports it)
+    assert cluster.batches([tmp_path / "absent.amc"], workers=1) == [[tmp_path / "absent.amc"]]
+
+
 @pytest.mark.slow
-def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
+@pytest.mark.parametrize("batch", [1, 2])
+def test_a_worker_killed_mid_ingest_loses_nothing(
+    tmp_path: Path, batch: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The first worker to start a task is killed (SIGKILL) while it runs it: the task is
     rerun (by the scheduler on the other worker, or resubmitted), every file is stored once
-    and none failed."""
+    and none failed; with tasks of one file and of two."""
     from distributed import Client, LocalCluster
+    from mocap_retrieval.indexer import cluster as cluster_module
     from mocap_retrieval.indexer.cluster import ingest_on_cluster
     from mocap_retrieval.indexer.feature_set import load_feature_set
     from mocap_retrieval.indexer.ingest import Ingest
 
+    monkeypatch.setattr(cluster_module, "TASKS_PER_WORKER", 1)  # 4 files, 2 workers: 2 tasks
     marker = tmp_path / "killed"
     files = sorted(SAMPLE.glob("*.amc"))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -107,7 +137,7 @@ def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path: Path) -> None:
         try:
             ingest = Ingest(db)
             ingest_on_cluster(cluster.scheduler_address, db.feature_set, files, lambda f: {},
-                              ingest.store)  # fmt: skip
+                              ingest.store, batch=batch)  # fmt: skip
             docs = [d.doc for d in db.documents()]
         finally:
             db.close()
