@@ -45,6 +45,7 @@ __all__ = [
     "BATCH_BYTES",
     "BATCH_FILES",
     "RESUBMITS",
+    "TASKS_PER_WORKER",
     "batches",
     "cluster_client",
     "connect",
