@@ -21,14 +21,13 @@ import argparse
 import contextlib
 import importlib.util
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 from mocap_retrieval.indexer.identity import options_for
 from mocap_retrieval.plugins import progress
-from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit
+from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit, usable_cores
 
 __all__ = ["cmd_index", "cmd_query", "collect_files", "read_spec", "register"]
 
@@ -215,7 +214,9 @@ def _index_into(args: argparse.Namespace, db: Any, files: list[Path], cluster: A
         files, options, lambda ident: db.shard_for(ident.doc).find_key(ident.key) is not None,
         ingest,
     )  # fmt: skip
-    jobs = args.jobs if args.jobs is not None else min(len(todo), os.cpu_count() or 1) or 1
+    # default: one worker a core this process may run on (a container or taskset may allow
+    # fewer than the machine has)
+    jobs = args.jobs if args.jobs is not None else min(len(todo), usable_cores()) or 1
     # a large import is a bulk build (`Database.bulk`): its segments spill to disk and the
     # snapshot is streamed from them, so the memory of the run does not grow with the archive
     bulk = sum(_size(f) for f in todo) >= BULK_BYTES
