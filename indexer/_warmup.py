@@ -15,6 +15,13 @@ server starts (`template_scan.prepare_columns`): a shard's first learned query w
 otherwise build them under the shard's lock, about 1 s per million frames, past the
 service's shard deadline on a large shard.
 
+`warm_readers` loads the kernels that reading and evaluating a file reach (the AMC reader,
+forward kinematics for Acclaim and BVH skeletons, every built-in feature set's features), by
+preparing the bundled sample's shortest take with each built-in feature set and reading a
+two-frame BVH. The isolation fork server runs it once as it starts (`isolate`, through
+`_child_preload`), so that the child it forks for each uploaded file or example file starts
+with them loaded: each child loaded them itself before, 0.5-0.8 s of a file's 5-20 ms.
+
 `kernels_cached` tells whether a warm-up already ran against the current sources (a stamp
 that `warm_up` writes beside numba's cache, keyed by the Python and numba versions and the
 size and mtime of every source file of the package, as numba keys its own cache): the front
@@ -37,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["kernels_cached", "prepare_learned", "warm_up"]
+__all__ = ["kernels_cached", "prepare_learned", "warm_readers", "warm_up"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -151,4 +158,54 @@ def warm_up(feature_set: Any = None) -> float:
         stamp.touch()
     except OSError:  # a read-only install: every start warms up, as without the stamp
         pass
+    return time.perf_counter() - t0
+
+
+#: A BVH of two joints and two frames (`warm_readers`).
+_TINY_BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Chest
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 10 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.0083333
+0 90 0 0 0 0 0 0 0
+1 90 0 5 0 0 0 5 0
+"""
+
+
+def warm_readers() -> float:
+    """Load the kernels of reading and evaluating a file (module docstring); returns the
+    seconds it took. Best effort: a step that fails is skipped (its kernels then load in
+    the process that first needs them, as without it)."""
+    from mocap_retrieval.plugins import SAMPLE_DATA, read_motion
+
+    from .document import prepare_file
+    from .feature_set import load_feature_set
+
+    t0 = time.perf_counter()
+    take = SAMPLE_DATA / "cmu" / "16_01.amc"  # the shortest bundled take (about 2 s)
+    for name in ("table1", "table1_pose"):
+        try:
+            prepare_file(take, load_feature_set(name))
+        except Exception as exc:  # a warm-up never fails its caller
+            log.debug("warming the readers with %s failed: %s", name, exc)
+    with tempfile.TemporaryDirectory(prefix="mocap-warm-readers-") as tmp:
+        bvh = Path(tmp) / "tiny.bvh"
+        bvh.write_text(_TINY_BVH, encoding="ascii")
+        try:
+            read_motion(bvh)
+        except Exception as exc:
+            log.debug("warming the BVH reader failed: %s", exc)
     return time.perf_counter() - t0

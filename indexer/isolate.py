@@ -14,6 +14,12 @@ bound passes; the child also dies with its parent (``PR_SET_PDEATHSIG`` on Linux
 - A child that runs out of memory, CPU time or wall time, or is cancelled, raises
   `MocapError` ``PARSE_LIMIT_EXCEEDED`` with metadata ``limit`` naming the limit hit.
 
+The fork server imports `_PRELOAD` (and the caller's main module, when it is one of ours run
+with ``-m``) and loads the readers' and features' kernels once (`_child_preload`), so a
+child starts in about 10 ms with all of them: each child imported the shard store and
+the server's modules and loaded its kernels itself before, 0.7-0.9 s of a file that takes
+10-20 ms to read. Servers start it as they start (`start_fork_server`).
+
 Used for every file a client sends or names: uploads (`shard_store`) and example files (the
 front door). No gRPC here: the transport passes its ``context.is_active`` as `cancelled`.
 """
@@ -32,10 +38,15 @@ from typing import Any
 
 from .errors import MocapError
 
-__all__ = ["IsolationLimits", "run_isolated"]
+__all__ = ["IsolationLimits", "run_isolated", "start_fork_server"]
 
-#: Modules the fork server imports once, so each child starts without importing them.
-_PRELOAD = ["mocap_retrieval.indexer.shard", "mocap_retrieval.plugins"]
+#: Modules the fork server imports once, so each child starts without importing them
+#: (`shard_store` holds the uploads' task: 80-100 ms to import in every child before); the
+#: last also loads the readers' and features' kernels (`_child_preload`), which each child
+#: then has without loading them (0.5-0.8 s of every file before).
+_PRELOAD = ["mocap_retrieval.indexer.shard", "mocap_retrieval.indexer.shard_store",
+            "mocap_retrieval.plugins", "mocap_retrieval.plugins.cli",
+            "mocap_retrieval.indexer._child_preload"]  # fmt: skip
 
 _ctx: Any = None
 
@@ -44,9 +55,35 @@ def _context() -> Any:
     global _ctx
     if _ctx is None:
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(_PRELOAD)
+        ctx.set_forkserver_preload(_preload())
         _ctx = ctx
     return _ctx
+
+
+def _preload() -> list[str]:
+    """`_PRELOAD`, and first this process's main module when it is one of ours run with
+    ``-m`` (a shard server): every child runs the main module's body again, as multiprocessing
+    does, and with its imports already in the fork server that costs nothing (the shard
+    server's imports, grpc among them, took 150-200 ms in every child)."""
+    main = sys.modules.get("__main__")
+    name = getattr(getattr(main, "__spec__", None), "name", None)
+    if isinstance(name, str) and name.startswith("mocap_retrieval.") and name not in _PRELOAD:
+        return [name, *_PRELOAD]
+    return list(_PRELOAD)
+
+
+def start_fork_server() -> None:
+    """Start the fork server now, so that the first isolated call does not wait for it to
+    start and load the readers' kernels (about 1 s, in its own process, beside the caller):
+    servers call it as they start. Best effort: a fork server that cannot start now is
+    started by the first call, which then reports why."""
+    from multiprocessing import forkserver
+
+    _context()
+    try:
+        forkserver.ensure_running()
+    except Exception:  # run_isolated tries again, and raises what it meets
+        pass
 
 
 @dataclass(frozen=True)

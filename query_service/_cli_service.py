@@ -459,6 +459,15 @@ class Running:
 
             if cfg.shards_in_process or not kernels_cached():
                 warm_up(fs)
+        # example files (and, with shards in this process, uploads) are read in processes
+        # forked from a server that has the readers' kernels loaded (`isolate`): started now;
+        # and this process evaluates an example's features itself: its feature kernels load
+        # beside the start (a first query with an example file took 0.6-0.8 s more)
+        from mocap_retrieval.indexer._warmup import warm_readers
+        from mocap_retrieval.indexer.isolate import start_fork_server
+
+        start_fork_server()
+        threading.Thread(target=warm_readers, name="warm-readers", daemon=True).start()
         if cfg.shards_in_process:
             try:
                 for name, path in local:

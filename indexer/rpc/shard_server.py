@@ -89,6 +89,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("kernels ready in %.1f s", warm_up(store.feature_set))
     except Exception as exc:  # best effort: a shard that cannot warm up still serves
         log.warning("compiling the query kernels ahead failed (%s): the first query will", exc)
+    # the reader processes of uploads fork from a server that has the readers' kernels
+    # loaded (`isolate`): started now, it loads them beside this one's start
+    from ..isolate import start_fork_server
+
+    start_fork_server()
     given = {"max_ingest_bytes": args.max_ingest_bytes,
              "max_example_frames": args.max_example_frames}  # fmt: skip
     server, port = create_server(
