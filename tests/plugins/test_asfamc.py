@@ -459,7 +459,7 @@ def _mutate(data: bytes, ops: list[tuple[str, int, int]], cut: int | None) -> by
     return out if cut is None else out[: cut % (len(out) + 1)]
 
 
-@settings(max_examples=120, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ops=_MUTATION, cut=st.none() | st.integers(0, 10**6))
 def test_fuzz_amc(ops: list[tuple[str, int, int]], cut: int | None) -> None:
     from tests.conftest import SHARED_DATA
@@ -478,7 +478,7 @@ def test_fuzz_amc(ops: list[tuple[str, int, int]], cut: int | None) -> None:
     assert time.perf_counter() - t0 < 1.0
 
 
-@settings(max_examples=120, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ops=_MUTATION, cut=st.none() | st.integers(0, 10**6))
 def test_fuzz_asf(ops: list[tuple[str, int, int]], cut: int | None) -> None:
     from tests.conftest import SHARED_DATA

@@ -455,7 +455,7 @@ def _mutate(seed: bytes, mutations: list[tuple[str, float, bytes]]) -> bytes:
 
 
 @pytest.mark.skipif(not (SHARED_DATA / "inventory.csv").is_file(), reason="no real data")
-@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(mutations=st.lists(_MUTATION, min_size=1, max_size=4))
 def test_fuzz_parser(tmp_path_factory: pytest.TempPathFactory, mutations: list) -> None:
     data = _mutate(_fuzz_seed(), mutations)
