@@ -150,7 +150,8 @@ def _learned(client: Any, sample: Path, feature_set: Any, truth: list[tuple[str,
     docs = client.documents()
     fps = {d["doc"]: d["fps"] for d in docs}
     stored = store_labels(client.replace_labels, fps, [q.label], rows)
-    labelled = {d["path"]: len(d["labels"]) for d in client.documents() if d["labels"]}
+    read_back = [d for d in client.documents() if d["labels"]]  # ListMotions, after the store
+    labelled = {d["path"]: len(d["labels"]) for d in read_back}
     say(
         f"annotated every take: {len(rows)} stretches labelled {LEARN_LABEL!r}, {stored} "
         "stored (ReplaceLabels), read back by ListMotions: "
@@ -161,11 +162,11 @@ def _learned(client: Any, sample: Path, feature_set: Any, truth: list[tuple[str,
             f"  {Path(r['path']).name:<10} {r['start_s']:6.2f}-{r['end_s']:6.2f} s  "
             f"{r['label']}  {r['cost']:.3f}"
         )
-    as_frames = [{"path": r["path"], "start_frame": round(r["start_s"] * fps[r["doc"]]),
-                  "end_frame": round(r["end_s"] * fps[r["doc"]])} for r in rows]  # fmt: skip
+    # each stored label as ListMotions gives it back (frames, as `store_labels` stored them)
+    stretches = [{"path": d["path"], **lb} for d in read_back for lb in d["labels"]]
     return {"label": q.label, "kind": kind, "learn_s": learn_s, "hits": hits,
             "relevant": [_relevant(h, truth) for h in hits], "annotations": rows,
-            "annotations_relevant": [_relevant(a, truth) for a in as_frames],
+            "annotations_relevant": [_relevant(a, truth) for a in stretches],
             "stored": stored, "labelled": labelled}  # fmt: skip
 
 
