@@ -34,6 +34,14 @@ def _load(results: Path, name: str) -> dict[str, Any]:
     return dict(json.loads((results / f"{name}.json").read_text()))
 
 
+def _reference(ref: dict[str, Any]) -> str:
+    """A run's ``reference_ms`` (`bench/_reference.py`, timed before and after its timings)
+    in words, one thread's medians."""
+    return (f"`bench/_reference.py`'s program {ref['before']['median']:.1f} ms before, "
+            f"{ref['after']['median']:.1f} after (one thread; about 7.4 when this machine is "
+            "quick)")  # fmt: skip
+
+
 def _ms(v: float) -> str:
     return f"{v:.2f}" if v < 10 else f"{v:.0f}"
 
@@ -143,13 +151,8 @@ def _learn(results: Path) -> str:
             f"{m['columns_bytes_per_frame']:.1f} B/frame, built in {m['columns_s']:.1f} s on "
             "the first query)"
         )
-        ref = m.get("reference_ms")
-        if ref:
-            lines.append(
-                f"; the machine's speed around them, `bench/_reference.py`'s program: "
-                f"{ref['before']['median']:.1f} ms before, {ref['after']['median']:.1f} ms "
-                "after (one thread; about 7.4 when this machine is quick)"
-            )
+        if "reference_ms" in m:
+            lines.append(f"; the machine's speed around them: {_reference(m['reference_ms'])}")
     return table + "".join(lines) + ".\n" + _learn_variants(m)
 
 
@@ -227,9 +230,7 @@ def _ingest_stages(results: Path) -> str:
     line = (f"\nTotal {total['cpu_s']:.2f} s CPU for {total['frames']:,} frames: "
             f"**{total['frames_per_cpu_s']:,} frames per CPU s** ({m['pass']}; load "
             f"{m['loadavg_1_5_15']['before'][0]:.1f}, {d['machine']['date']}"
-            + (f"; `bench/_reference.py`'s program {m['reference_ms']['before']['median']:.1f} "
-               f"ms before, {m['reference_ms']['after']['median']:.1f} after"
-               if "reference_ms" in m else "")
+            + (f"; {_reference(m['reference_ms'])}" if "reference_ms" in m else "")
             + ").")  # fmt: skip
     if "files_ms_per_file" in total:
         per_frame = total["files_us_per_frame"]
