@@ -28,6 +28,7 @@ __all__ = ["REFERENCE_SHAPE", "reference_ms"]
 REFERENCE_SHAPE = (600, 1500, 16)
 
 
+# its own kernel, not the engine's: a change to the engine must not move the yardstick
 @njit(cache=True, nogil=True)
 def _njit_reference(a, b):  # type: ignore[no-untyped-def]
     # D[i, j] = sum_f |a[i, f] - b[j, f]| + min(D[i-1, j-1], D[i-1, j], D[i, j-1]), rows of
