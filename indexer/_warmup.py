@@ -17,10 +17,12 @@ service's shard deadline on a large shard.
 
 `warm_readers` loads the kernels that reading and evaluating a file reach (the AMC reader,
 forward kinematics for Acclaim and BVH skeletons, every built-in feature set's features), by
-preparing the bundled sample's shortest take with each built-in feature set and reading a
-two-frame BVH. The isolation fork server runs it once as it starts (`isolate`, through
-`_child_preload`), so that the child it forks for each uploaded file or example file starts
-with them loaded: each child loaded them itself before, 0.5-0.8 s of a file's 5-20 ms.
+preparing the bundled sample's shortest take with each built-in feature set (or the sets
+given) and reading a two-frame BVH. The isolation fork server runs it once as it starts
+(`isolate`, through `_child_preload`), so that the child it forks for each uploaded file or
+example file starts with them loaded: each child loaded them itself before, 0.5-0.8 s of a
+file's 5-20 ms. A front door runs it for its own feature set, which it evaluates on example
+files itself.
 
 `kernels_cached` tells whether a warm-up already ran against the current sources (a stamp
 that `warm_up` writes beside numba's cache, keyed by the Python and numba versions and the
@@ -38,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -185,10 +188,17 @@ Frame Time: 0.0083333
 """
 
 
-def warm_readers() -> float:
+def warm_readers(feature_sets: Sequence[Any] | None = None) -> float:
     """Load the kernels of reading and evaluating a file (module docstring); returns the
     seconds it took. Best effort: a step that fails is skipped (its kernels then load in
-    the process that first needs them, as without it)."""
+    the process that first needs them, as without it).
+
+    Parameters
+    ----------
+    feature_sets : sequence of FeatureSet, optional
+        The sets whose features to load; default every built-in one (the fork server does
+        not know which its children will evaluate; a front door knows its own).
+    """
     from mocap_retrieval.plugins import SAMPLE_DATA, read_motion
 
     from .document import prepare_file
@@ -196,11 +206,16 @@ def warm_readers() -> float:
 
     t0 = time.perf_counter()
     take = SAMPLE_DATA / "cmu" / "16_01.amc"  # the shortest bundled take (about 2 s)
-    for name in ("table1", "table1_pose"):
+    try:
+        sets = list(feature_sets or [load_feature_set(n) for n in ("table1", "table1_pose")])
+    except Exception as exc:  # a warm-up never fails its caller
+        log.debug("loading the built-in feature sets failed: %s", exc)
+        sets = []
+    for fs in sets:
         try:
-            prepare_file(take, load_feature_set(name))
-        except Exception as exc:  # a warm-up never fails its caller
-            log.debug("warming the readers with %s failed: %s", name, exc)
+            prepare_file(take, fs)
+        except Exception as exc:
+            log.debug("warming the readers with %s failed: %s", fs.name, exc)
     with tempfile.TemporaryDirectory(prefix="mocap-warm-readers-") as tmp:
         bvh = Path(tmp) / "tiny.bvh"
         bvh.write_text(_TINY_BVH, encoding="ascii")

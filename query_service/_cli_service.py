@@ -467,7 +467,8 @@ class Running:
         from mocap_retrieval.indexer.isolate import start_fork_server
 
         start_fork_server()
-        threading.Thread(target=warm_readers, name="warm-readers", daemon=True).start()
+        threading.Thread(target=warm_readers, args=([fs],), name="warm-readers",
+                         daemon=True).start()  # fmt: skip
         if cfg.shards_in_process:
             try:
                 for name, path in local:
