@@ -129,7 +129,12 @@ def decode_amc(
     upper = [h.upper() for h in header]
     degrees = True if ":DEGREES" in upper else False if ":RADIANS" in upper else None
     fps = _rate(data[:start], path)
-    values = None if force_general else _fast(data, start, skel, n_newlines)
+    values, longest = (None, -1) if force_general else _fast(data, start, skel, n_newlines)
+    raw = np.frombuffer(data, dtype=np.uint8)
+    if longest < 0:  # the fast path declined before the end: one pass of its own
+        longest = _line_stats(raw[start:])[1]
+    if max(longest, _line_stats(raw[:start])[1]) > MAX_LINE:  # (data, then header lines)
+        raise MotionFormatError(path, f"a line is longer than {MAX_LINE} bytes")
     fast = values is not None
     if values is None:
         values = _general(data, start, first_line, skel, path, ":FULLY-SPECIFIED" in upper)
@@ -137,17 +142,18 @@ def decode_amc(
 
 
 def _check_structure(data: bytes, path: str | Path) -> int:
-    """Refuse binary data, a line over `MAX_LINE` or more than `MAX_FRAMES` frames, at C
-    speed before anything is allocated per line; returns the count of newlines."""
+    """Refuse binary data or more than `MAX_FRAMES` frames, at C speed before anything is
+    allocated per line; returns the count of newlines. (Lines over `MAX_LINE` are refused
+    by `decode_amc`: the header's by `_header`, the data's from the fast scan's longest
+    line, or from `_line_stats` where it declines, before the general path reads a line.)"""
     if b"\0" in data:
         raise MotionFormatError(path, "not an AMC motion file (binary data)")
-    raw = np.frombuffer(data, dtype=np.uint8)
-    n_newlines, longest = _line_stats(raw)
-    if longest > MAX_LINE:
-        raise MotionFormatError(path, f"a line is longer than {MAX_LINE} bytes")
+    n_newlines = int(np.count_nonzero(np.frombuffer(data, dtype=np.uint8) == 10))  # (SIMD:
+    # 0.17 ns a byte, against 0.96 for bytes.count)
     if n_newlines + 1 <= MAX_FRAMES:  # fewer lines than the limit: fewer frames too
         return n_newlines
     # a frame starts with a line holding its number; bone lines start with the bone's name
+    raw = np.frombuffer(data, dtype=np.uint8)
     bounds = np.concatenate(([-1], np.flatnonzero(raw == 10), [len(data)]))
     starts = bounds[:-2] + 1
     first = raw[starts]
@@ -310,11 +316,14 @@ def _is_number(word: str) -> bool:
 _MAX_FIXES = 1024
 
 
-def _fast(data: bytes, start: int, skel: AsfSkeleton, n_newlines: int) -> np.ndarray | None:
+def _fast(
+    data: bytes, start: int, skel: AsfSkeleton, n_newlines: int
+) -> tuple[np.ndarray | None, int]:
     """Values for a regular file (of `n_newlines` newlines), or None to let the general path
-    decide."""
+    decide, and the longest data line's bytes (its newline left out), -1 when the scan
+    declined before the end."""
     if start >= len(data):
-        return None
+        return None, -1
     # a copy ending in a newline sentinel, so the kernel's inner loops need no bounds checks
     buf = np.empty(len(data) + 1, dtype=np.uint8)
     buf[:-1] = np.frombuffer(data, dtype=np.uint8)
@@ -326,48 +335,51 @@ def _fast(data: bytes, start: int, skel: AsfSkeleton, n_newlines: int) -> np.nda
     wspan = np.empty((max_lines, 2), dtype=np.int64)
     vals = np.empty(len(data) // 2 + 2, dtype=np.float64)
     fixes = np.zeros((_MAX_FIXES, 3), dtype=np.int64)
-    n_lines, n_vals = _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes)
-    if n_lines <= 0:
-        return None
+    n_lines, n_vals, longest = _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes)
+    if n_lines < 0:
+        return None, -1
+    if n_lines == 0 or longest > MAX_LINE:
+        return None, longest
     for at, a, b in fixes[1 : fixes[0, 0] + 1]:
         vals[at] = float(data[a:b])
         if not abs(vals[at]) < 1e300:
-            return None
+            return None, longest
     kind, nval, whash = kind[:n_lines], nval[:n_lines], whash[:n_lines]
     frames = np.flatnonzero(kind == 1)
     n_frames = len(frames)
     if n_frames == 0 or n_lines % n_frames:
-        return None
+        return None, longest
     per = n_lines // n_frames
     if not np.array_equal(frames, np.arange(n_frames) * per) or per < 2:
-        return None
+        return None, longest
     h = whash.reshape(n_frames, per)
     nv = nval.reshape(n_frames, per)
     if not (np.all(h == h[0]) and np.all(nv == nv[0])):
-        return None
+        return None, longest
     names = [data[a:b].decode("latin-1") for a, b in wspan[1:per].tolist()]
     layout, n_channels = _layout(skel)
     if len(set(names)) != len(names):
-        return None
+        return None, longest
     cols: list[int] = []
     for name, count in zip(names, nv[0, 1:].tolist(), strict=True):
         if name not in layout or layout[name][1] - layout[name][0] != count:
-            return None  # the general path words the mismatch
+            return None, longest  # the general path words the mismatch
         cols.extend(range(*layout[name]))
     width = int(nv[0].sum())
     if n_vals != width * n_frames:
-        return None
+        return None, longest
     table = vals[:n_vals].reshape(n_frames, width)[:, 1:]
     if len(cols) == n_channels and cols == sorted(cols):
-        return np.ascontiguousarray(table)
+        return np.ascontiguousarray(table), longest
     out = np.zeros((n_frames, n_channels))
     out[:, cols] = table
-    return out
+    return out, longest
 
 
 @njit(cache=True, nogil=True)
 def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ignore[no-untyped-def]
-    """Tokenise the data lines; returns (lines, values), or (-1, byte offset) to decline the file.
+    """Tokenise the data lines; returns (lines, values, bytes of the longest line without its
+    newline), or (-1, byte offset, -1) to decline the file.
 
     `buf` ends with a newline sentinel. Per non-empty line: `kind` 1 = a lone integer (frame
     number), 2 = a word and numbers; `nval` its count of numbers; `whash` an FNV-1a hash of its
@@ -384,12 +396,17 @@ def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ign
     nl = 0
     nv = 0
     n_fix = 0
+    last_nl = start - 1  # the newline before the current line
+    longest = 0
     while i < n:
         c = buf[i]
         while c == 32 or c == 9 or c == 13:
             i += 1
             c = buf[i]
-        if c == 10:
+        if c == 10:  # every line's newline is taken here
+            if i - last_nl - 1 > longest:
+                longest = i - last_nl - 1
+            last_nl = i
             i += 1
             continue
         h = np.uint64(14695981039346656037)
@@ -437,7 +454,7 @@ def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ign
                     i += 1
                     d = np.int64(buf[i]) - 48
             if digits == 0:
-                return -1, i
+                return -1, i, -1
             exp = 0
             c = buf[i]
             if c == 101 or c == 69:
@@ -457,16 +474,16 @@ def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ign
                     i += 1
                     d = np.int64(buf[i]) - 48
                 if ed == 0:
-                    return -1, i
+                    return -1, i, -1
                 exp = exp * esign if ed < 4 else 9999
             c = buf[i]
             if not (c == 32 or c == 9 or c == 13 or c == 10):
-                return -1, i
+                return -1, i, -1
             e10 = exp - frac
             if digits > 15 or e10 > 22 or e10 < -22:
                 n_fix += 1
                 if n_fix >= fixes.shape[0]:
-                    return -1, i
+                    return -1, i, -1
                 fixes[n_fix, 0] = nv
                 fixes[n_fix, 1] = tok0
                 fixes[n_fix, 2] = i
@@ -484,8 +501,10 @@ def _scan_bytes(buf, start, kind, nval, whash, wspan, vals, fixes):  # type: ign
         elif count == 1 and integer:
             kind[nl] = 1
         else:
-            return -1, i
+            return -1, i, -1
         nval[nl] = count
         whash[nl] = h
         nl += 1
-    return nl, nv
+    if n - last_nl - 1 > longest:  # a last line without a newline
+        longest = n - last_nl - 1
+    return nl, nv, longest

@@ -273,6 +273,8 @@ class _Plan:
     columns: np.ndarray
     parents32: np.ndarray
     offsets32: np.ndarray
+    #: `columns` as indices into a frame's flattened ``(n_bones * 3)`` positions
+    flat_columns: np.ndarray
 
 
 _PLANS: weakref.WeakKeyDictionary[AsfSkeleton, _Plan] = weakref.WeakKeyDictionary()
@@ -319,8 +321,10 @@ def _plan(skel: AsfSkeleton) -> _Plan:
     # shared by every take of the skeleton, and never written (not frozen with setflags:
     # numba types read-only arrays apart, which would compile the kernels again)
     arrays = (parents, rot_cols, rot_axes, n_rot, trans_cols, len_cols, axis_rot, offsets)
-    plan = _Plan(tuple(names), *arrays, tuple(joints), np.array(columns, dtype=np.intp),
-                 parents.astype(np.int32), offsets.astype(np.float32))  # fmt: skip
+    cols = np.array(columns, dtype=np.intp)
+    flat = (3 * cols[:, None] + np.arange(3)).ravel()
+    plan = _Plan(tuple(names), *arrays, tuple(joints), cols, parents.astype(np.int32),
+                 offsets.astype(np.float32), flat)  # fmt: skip
     _PLANS[skel] = plan
     return plan
 
@@ -340,7 +344,7 @@ def motion_from_amc(
         length_scale=scale, offset_in_own_frame=True,
     )  # fmt: skip
     root_t = pos[:, 0]
-    joints, columns = plan.joints, plan.columns
+    joints = plan.joints
     pos32 = pos.astype(np.float32)
     skeleton = SourceSkeleton(
         names=plan.names,
@@ -367,8 +371,11 @@ def motion_from_amc(
     }  # fmt: skip
     if not np.all(np.isfinite(pos32)):
         raise MotionFormatError(path, "forward kinematics gave non-finite positions")
+    # the joints' columns as one take of whole frames (a fancy index of the middle axis
+    # costs about 4x as much): 0.2 us a frame of an ingest's 8-12
+    joint_pos = np.take(pos.reshape(len(pos), -1), plan.flat_columns, axis=1)
     return Motion(
-        positions=pos32[:, columns],
+        positions=joint_pos.astype(np.float32).reshape(len(pos), len(joints), 3),
         joint_names=tuple(joints),
         fps=float(rate),
         length_unit=skel.length_unit,
