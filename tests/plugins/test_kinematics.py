@@ -47,3 +47,31 @@ def test_euler_slots_apply_the_first_first() -> None:
     got = euler_quaternions(angles, np.array([[2, 0, 1]]))[0]
     want = Rotation.from_euler("zxy", angles[0]).as_quat()
     assert np.allclose(got, want) or np.allclose(got, -want)
+
+
+def test_half_angle_sines_and_cosines_are_libms_within_an_ulp() -> None:
+    """The vectorised polynomial of forward kinematics against numpy's (libm's) sin and cos,
+    from AMC degrees to angles past the reduction's range (those take libm's)."""
+    from mocap_retrieval.plugins._kinematics import _REDUCE_MAX, _njit_half_sincos
+
+    rng = np.random.default_rng(7)
+    values = np.concatenate([
+        rng.uniform(-180, 180, 20_000), rng.uniform(-1e6, 1e6, 20_000),
+        [0.0, -0.0, 90.0, 180.0, 270.0, -360.0, 4 * _REDUCE_MAX, -3e9, 1e300],
+        np.arange(-720, 721, 45, dtype=np.float64),
+    ]).reshape(-1, 1)  # fmt: skip
+    for scale in (np.pi / 180, 1.0):
+        s, c = np.empty_like(values), np.empty_like(values)
+        _njit_half_sincos(values, 0, len(values), scale, s, c)
+        half = 0.5 * scale * values
+        np.testing.assert_allclose(s, np.sin(half), rtol=0, atol=2.3e-16)
+        np.testing.assert_allclose(c, np.cos(half), rtol=0, atol=2.3e-16)
+        big = np.abs(half) > _REDUCE_MAX
+        assert big.any()
+        assert np.array_equal(s[big], np.sin(half[big])) and np.array_equal(
+            c[big], np.cos(half[big])
+        )
+    nan = np.array([[np.nan], [np.inf]])
+    s, c = np.empty_like(nan), np.empty_like(nan)
+    _njit_half_sincos(nan, 0, 2, 1.0, s, c)
+    assert np.isnan(s).all() and np.isnan(c).all()
