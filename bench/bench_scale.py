@@ -378,14 +378,14 @@ def pose_precision(path: Path, docs: int = 6) -> list[dict[str, Any]]:
     import zstandard
     from mocap_retrieval.indexer import _storage
 
-    files = sorted((path / "shard-0/docs").glob("*.pos"))[:docs]
+    files = sorted((path / "shard-0/docs").glob("*.doc"))[:docs]
     zc = zstandard.ZstdCompressor(level=1)
     size = {"float32 byte-shuffled (stored)": 0, "float32 (schema 2)": 0,
             "float16 offsets + float32 root": 0, "int16 mm offsets + float32 root": 0}  # fmt: skip
     err = dict.fromkeys(size, 0.0)
     frames = joints = 0
     for f in files:
-        p = _storage.read_bundle(f)["positions"]
+        p = _storage.read_part(f, 1)["positions"]  # (part 1: the poses, `shard.POSES`)
         frames, joints = frames + p.shape[0], p.shape[1]
         root = p[:, :1]
         off = p - root

@@ -25,6 +25,11 @@ the planes: a shard holding them is schema 3 (`shard.SCHEMA_VERSION`).
 no whole array, no uncompressed archive and no whole compressed file is held in memory; its
 members carry zip data descriptors, which `read_bundle` (``np.load``) reads as any other.
 
+A *parts file* (`encode_parts`, `read_part`) holds several bundles one after another behind a
+table of their lengths, so that one file serves what would be several (a document's bits and
+its poses: one file to create, rename and fsync instead of two, the larger part of a bulk
+ingest's storing cost), and a reader of one part reads only its bytes.
+
 `GroupSync` makes many files durable at once for bulk ingest: they are written and renamed
 without fsync (``durable=False``), their fsyncs run on a few threads as they arrive, whose
 journal commits the file system coalesces (one fsync costs milliseconds, a file's data far
@@ -40,7 +45,7 @@ import os
 import struct
 import zipfile
 import zlib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -53,14 +58,22 @@ __all__ = [
     "CorruptBundleError",
     "GroupSync",
     "clean_temporaries",
+    "decode_bundle",
+    "encode_parts",
     "fsync_dir",
     "read_bundle",
+    "read_part",
     "write_atomic",
     "write_bundle",
     "write_bundle_stream",
 ]
 
 _MAGIC = b"MOCAPBUNDLE1\n"
+_PARTS_MAGIC = b"MOCAPPARTS1\n"
+_COUNT = struct.Struct("<I")
+_LENGTH = struct.Struct("<Q")
+#: Most parts of a parts file (a larger count in its table is corruption, not a file).
+_MAX_PARTS = 64
 # zstd level of a bundle: 1 costs a third of 3 and stores 1.6 % more (positions)
 _LEVEL = 1
 #: zstd level and threshold of a shuffled bundle (`encode_bundle`). Poses are most of a
@@ -387,7 +400,7 @@ class GroupSync:
             self._pool.shutdown()
 
 
-def read_bundle(path: Path) -> dict[str, np.ndarray]:
+def read_bundle(path: str | Path) -> dict[str, np.ndarray]:
     """The arrays of the bundle at `path`.
 
     Raises
@@ -400,6 +413,17 @@ def read_bundle(path: Path) -> dict[str, np.ndarray]:
         data = path.read_bytes()
     except FileNotFoundError:
         raise CorruptBundleError(f"{path}: stored array file is missing") from None
+    return decode_bundle(data, path)
+
+
+def decode_bundle(data: bytes, path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a bundle's bytes (`encode_bundle`); `path` names it in errors.
+
+    Raises
+    ------
+    CorruptBundleError
+        When the bytes are truncated or not a bundle.
+    """
     if not data.startswith(_MAGIC):
         raise CorruptBundleError(f"{path}: not a mocap array bundle (bad magic)")
     try:
@@ -415,6 +439,43 @@ def read_bundle(path: Path) -> dict[str, np.ndarray]:
         return out
     except (zstandard.ZstdError, ValueError, OSError, EOFError) as exc:
         raise CorruptBundleError(f"{path}: stored array file is corrupt ({exc})") from None
+
+
+def encode_parts(parts: Sequence[bytes]) -> bytes:
+    """The bytes of a parts file holding `parts` (each an `encode_bundle` result) in order:
+    a magic line, the part count (uint32) and each part's length (uint64, little-endian),
+    then the parts."""
+    head = [_PARTS_MAGIC, _COUNT.pack(len(parts)), *(_LENGTH.pack(len(p)) for p in parts)]
+    return b"".join([*head, *parts])
+
+
+def read_part(path: str | Path, k: int) -> dict[str, np.ndarray]:
+    """The arrays of part `k` of the parts file at `path`, reading only its bytes.
+
+    Raises
+    ------
+    FileNotFoundError
+        When there is no file at `path` (a caller may look for another layout).
+    CorruptBundleError
+        When the file is truncated, is not a parts file or has no part `k`.
+    """
+    path = Path(path)
+    with open(path, "rb") as fh:
+        head = fh.read(len(_PARTS_MAGIC) + _COUNT.size)
+        if not head.startswith(_PARTS_MAGIC) or len(head) < len(_PARTS_MAGIC) + _COUNT.size:
+            raise CorruptBundleError(f"{path}: not a mocap parts file (bad magic)")
+        (count,) = _COUNT.unpack_from(head, len(_PARTS_MAGIC))
+        if not 0 <= k < count <= _MAX_PARTS:
+            raise CorruptBundleError(f"{path}: a parts file of {count} parts has no part {k}")
+        table = fh.read(_LENGTH.size * count)
+        if len(table) < _LENGTH.size * count:
+            raise CorruptBundleError(f"{path}: stored array file is truncated")
+        lengths = [_LENGTH.unpack_from(table, _LENGTH.size * i)[0] for i in range(count)]
+        fh.seek(len(head) + len(table) + sum(lengths[:k]))
+        data = fh.read(lengths[k])
+    if len(data) < lengths[k]:
+        raise CorruptBundleError(f"{path}: stored array file is truncated")
+    return decode_bundle(data, path)
 
 
 def clean_temporaries(folder: Path) -> int:

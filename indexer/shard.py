@@ -5,11 +5,14 @@ Contract
 A shard is a folder::
 
     catalog.sqlite      documents and metadata (SQLite, WAL journal)
-    docs/<key>.bits     per document: the feature bits per frame (packed), zstandard bundle
-    docs/<key>.pos      per document: canonical joint positions (float32, metres) for playback,
-                        and (additive keys ``skeleton/*``) the source skeleton in joint
-                        convention (`mocap_retrieval.plugins.export`) for export; a document
-                        stored without them exports the canonical skeleton
+    docs/<key>.doc      per document, one parts file (`_storage.encode_parts`) of two bundles:
+                        part 0 (`BITS`) the feature bits per frame (packed); part 1 (`POSES`)
+                        canonical joint positions (float32, metres) for playback, and
+                        (additive keys ``skeleton/*``) the source skeleton in joint convention
+                        (`mocap_retrieval.plugins.export`) for export; a document stored
+                        without them exports the canonical skeleton
+    docs/<key>.bits     the same two bundles as two files, as shards of schema 2 and 3 stored
+    docs/<key>.pos      them (read as they are: `_bundle`)
     snapshot            the indexes' segment arrays, tagged with the catalogue generation
     bulk/               only during a bulk build: the segments spilled so far (`indexer._bulk`)
 
@@ -74,12 +77,18 @@ if TYPE_CHECKING:
 __all__ = ["Document", "PreparedDocument", "Shard", "ShardError", "prepare_file"]
 
 #: The catalogue's schema. 3: a document's ``.pos`` bundle may hold byte-shuffled arrays
-#: (`_storage.encode_bundle`), which readers of 2 cannot read. A shard of schema 2 (`READS`)
-#: opens as it is and becomes 3 with the first document it stores.
-SCHEMA_VERSION = 3
-READS = (2, 3)
+#: (`_storage.encode_bundle`), which readers of 2 cannot read. 4: a document's bits and poses
+#: may be one ``.doc`` parts file, which readers of 3 cannot read. A shard of schema 2 or 3
+#: (`READS`) opens as it is and becomes 4 with the first document it stores; its older
+#: documents keep their two files.
+SCHEMA_VERSION = 4
+READS = (2, 3, 4)
 CATALOG = "catalog.sqlite"
 _DOCS = "docs"
+#: A document's file, and its parts (`_bundle`); the two files of schemas 2 and 3.
+_DOC_SUFFIX = ".doc"
+BITS, POSES = 0, 1
+_PART_SUFFIXES = (".bits", ".pos")
 _SNAPSHOT = "snapshot"
 
 
@@ -359,8 +368,8 @@ class Shard:
         if clean:
             _storage.clean_temporaries(docs_dir)
             _storage.clean_temporaries(self.path)
-            wanted = {f"{d.key}.bits" for d in self._docs.values()}
-            wanted |= {f"{d.key}.pos" for d in self._docs.values()}
+            wanted = {d.key + s for d in self._docs.values()
+                      for s in (_DOC_SUFFIX, *_PART_SUFFIXES)}  # fmt: skip
             for p in docs_dir.iterdir():
                 if p.name not in wanted:
                     p.unlink(missing_ok=True)  # an interrupted add or remove: no committed row
@@ -549,9 +558,21 @@ class Shard:
         row = self._conn.execute("SELECT doc FROM documents WHERE key=?", (key,)).fetchone()
         return None if row is None else str(row[0])
 
+    def _bundle(self, info: Document, part: int) -> dict[str, np.ndarray]:
+        """Part `part` (`BITS`, `POSES`) of a document's stored arrays: from its ``.doc``
+        file, or from the file of that part where schema 2 or 3 stored it."""
+        docs = os.path.join(self.path, _DOCS)  # strings: a rebuild reads every document's
+        path = os.path.join(docs, info.key + _DOC_SUFFIX)
+        try:
+            return _storage.read_part(path, part)
+        except FileNotFoundError:
+            older = os.path.join(docs, info.key + _PART_SUFFIXES[part])
+            if not os.path.exists(older):
+                raise _storage.CorruptBundleError(f"{path}: stored array file is missing") from None
+            return _storage.read_bundle(older)
+
     def _bits_of(self, info: Document) -> np.ndarray:
-        b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.bits")
-        return _unpack(b["bits"], len(self._all_ids))
+        return _unpack(self._bundle(info, BITS)["bits"], len(self._all_ids))
 
     def bits(self, doc: str) -> np.ndarray:
         """All feature bits of a document, shape ``(n_frames, n_features)``, bool."""
@@ -559,20 +580,17 @@ class Shard:
 
     def positions(self, doc: str) -> tuple[np.ndarray, tuple[str, ...]]:
         """Canonical positions of a document (float32, metres) and their joint names."""
-        info = self.document(doc)
-        b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.pos")
+        b = self._bundle(self.document(doc), POSES)
         return b["positions"], tuple(str(j) for j in b["joint_names"])
 
     def poses(self, doc: str) -> tuple[np.ndarray, tuple[str, ...], SourceSkeleton | None]:
         """`positions` and `skeleton` of a document from one read of its file."""
-        info = self.document(doc)
-        b = _storage.read_bundle(self.path / _DOCS / f"{info.key}.pos")
+        b = self._bundle(self.document(doc), POSES)
         return b["positions"], tuple(str(j) for j in b["joint_names"]), _skeleton_of(b)
 
     def skeleton(self, doc: str) -> SourceSkeleton | None:
         """A document's stored source skeleton (joint convention), or None when it has none."""
-        info = self.document(doc)
-        return _skeleton_of(_storage.read_bundle(self.path / _DOCS / f"{info.key}.pos"))
+        return _skeleton_of(self._bundle(self.document(doc), POSES))
 
     def add_file(self, path: str | Path, **reader_options: Any) -> tuple[str, bool]:
         """Add a motion file unless its content (with these options) is already present.
@@ -629,19 +647,15 @@ class Shard:
                     f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
                     f"{prep.positions.shape[0]} frames x {len(self._all_ids)} features"
                 )
-            docs_dir, group = str(self.path / _DOCS), self._group
-            bundles = {
-                f"{prep.key}.bits": {"bits": _pack(prep.bits)},
-                f"{prep.key}.pos": {"positions": prep.positions,
-                                    "joint_names": np.array(prep.joint_names)}
-                | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]),
-            }  # fmt: skip
-            for name, arrays in bundles.items():
-                target = os.path.join(docs_dir, name)  # a string: two files a document
-                _storage.write_bundle(target, arrays, durable=group is None,
-                                      shuffle=name.endswith(".pos"))  # fmt: skip
-                if group is not None:
-                    group.add(target)
+            group = self._group
+            poses = ({"positions": prep.positions, "joint_names": np.array(prep.joint_names)}
+                     | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]))  # fmt: skip
+            parts = [_storage.encode_bundle({"bits": _pack(prep.bits)}),  # BITS, POSES
+                     _storage.encode_bundle(poses, shuffle=True)]  # fmt: skip
+            target = os.path.join(self.path, _DOCS, prep.key + _DOC_SUFFIX)  # a string
+            _storage.write_atomic(target, _storage.encode_parts(parts), durable=group is None)
+            if group is not None:
+                group.add(target)
             segs = self._segments(prep.bits)  # counted for stats here, indexed below
             seg_counts = {name: len(seg) for name, seg in segs.items()}
             hl = prep.hl if math.isfinite(prep.hl) else None
@@ -657,7 +671,7 @@ class Shard:
                 self._conn.execute(
                     "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
                 )
-                # committed with the row that names a shuffled bundle (SCHEMA_VERSION)
+                # committed with the row that names a document file (SCHEMA_VERSION)
                 self._conn.execute(
                     "UPDATE meta SET value = ?1 WHERE key = 'schema_version' AND value != ?1",
                     (str(SCHEMA_VERSION),),
@@ -718,7 +732,7 @@ class Shard:
                 self._gen = self._generation()
             self._drop_row(row)
             del self._rows[doc]
-            for suffix in (".bits", ".pos"):
+            for suffix in (_DOC_SUFFIX, *_PART_SUFFIXES):
                 (self.path / _DOCS / f"{info.key}{suffix}").unlink(missing_ok=True)
 
     def stats(self) -> dict[str, Any]:

@@ -88,7 +88,7 @@ def test_idempotent_reopen_snapshot_and_remove(db: Database, tmp_path: Path) -> 
     db3 = Database.open(tmp_path / "db")  # the snapshot is stale now: rebuilt from documents
     assert sorted(d.path for d in db3.documents()) == ["jump-a", "walk"]
     assert len(db3.shards[0].indexes["lower"].doc_ids) == 2
-    assert len(list((tmp_path / "db" / "shard-0" / "docs").iterdir())) == 4
+    assert len(list((tmp_path / "db" / "shard-0" / "docs").iterdir())) == 2  # one file a document
     with pytest.raises(KeyError, match=f"no document '{b}'"):
         db3.document(b)
 
@@ -98,13 +98,18 @@ def test_interrupted_writes_leave_a_consistent_database(db: Database, tmp_path: 
     b = _id(db, "jump-b")
     # an add killed after its files were renamed into place but before the row commit,
     # and one killed mid-write (a temporary file)
-    (root / "docs" / ("f" * 64 + ".bits")).write_bytes(b"orphan")
-    (root / "docs" / ".x.bits.123.tmp").write_bytes(b"torn")
+    for suffix in (".doc", ".bits"):  # (".bits": as shards of schema 3 stored a document)
+        (root / "docs" / ("f" * 64 + suffix)).write_bytes(b"orphan")
+    (root / "docs" / ".x.doc.123.tmp").write_bytes(b"torn")
     (root / "snapshot").write_bytes(b"garbage")  # a corrupt cache is ignored and rebuilt
     db.close()
     with Database.open(tmp_path / "db") as reader:  # a reader (beside a running writer)...
         names = {p.name for p in (root / "docs").iterdir()}
-        assert "f" * 64 + ".bits" in names and ".x.bits.123.tmp" in names  # ...deletes nothing
+        assert {
+            "f" * 64 + ".doc",
+            "f" * 64 + ".bits",
+            ".x.doc.123.tmp",
+        } <= names  # ...deletes nothing
         assert len(reader) == 3
     db2 = Database.open(tmp_path / "db", write=True)  # the writer cleans up
     names = {p.name for p in (root / "docs").iterdir()}

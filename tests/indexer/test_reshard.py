@@ -91,7 +91,7 @@ def test_a_document_with_corrupt_bits_is_skipped_with_a_warning(
     """The old shards are opened lazily; a corrupt bits file is skipped as an eager open did."""
     path, docs, _ = one
     victim = docs[0]
-    (path / "shard-0" / "docs" / f"{victim['key']}.bits").write_bytes(b"garbage")
+    (path / "shard-0" / "docs" / f"{victim['key']}.doc").write_bytes(b"garbage")
     with pytest.warns(UserWarning, match=f"skipping document {victim['doc']}"):
         out = reshard(path, 2)
     assert out["documents"] == len(docs) - 1  # the documents copied

@@ -104,10 +104,16 @@ def test_shuffled_members_read_back_as_given(tmp_path: Path) -> None:
         _storage.encode_bundle({"x@f4-shuffle": np.zeros(3, np.uint8)})
 
 
-def test_a_schema_2_shard_reads_and_becomes_3_when_it_stores(tmp_path: Path) -> None:
-    """A real take's poses are stored shuffled, in fewer bytes than plain, and read back to
-    the bit. A shard of schema 2 (plain bundles) opens as it is and is marked 3 with the
-    first document it stores; a schema this code does not know is refused, named."""
+#: What every change of a shard's rows does (its snapshot is then stale).
+_BUMP = "UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key='generation'"
+
+
+def test_shards_of_schema_2_and_3_read_and_become_4_when_they_store(tmp_path: Path) -> None:
+    """A real take's bits and poses are stored as one file of two parts, the poses shuffled
+    in fewer bytes than plain, and read back to the bit. A shard of schema 2 (two files a
+    document, plain bundles) or 3 (two files, shuffled poses) opens as it is, reads its
+    documents from their two files, and is marked 4 with the first document it stores, which
+    gets one file; a schema this code does not know is refused, named."""
     import sqlite3
 
     from mocap_retrieval.indexer.database import Database
@@ -119,28 +125,53 @@ def test_a_schema_2_shard_reads_and_becomes_3_when_it_stores(tmp_path: Path) -> 
     db = Database.create(tmp_path / "db")
     doc, _ = db.add_file(sample / "13_29.amc")
     key = db.document(doc).key
+    bits = db.bits(doc)
     db.close()
     shard = tmp_path / "db" / "shard-0"
-    bundle = shard / "docs" / f"{key}.pos"
-    arrays = _storage.read_bundle(bundle)
-    assert arrays["positions"].tobytes() == np.asarray(take.positions, np.float32).tobytes()
-    assert bundle.stat().st_size < len(_storage.encode_bundle(arrays))  # plain, level 1
+    one = shard / "docs" / f"{key}.doc"
+    assert sorted(p.name for p in (shard / "docs").iterdir()) == [one.name]
+    poses = _storage.read_part(one, 1)
+    assert poses["positions"].tobytes() == np.asarray(take.positions, np.float32).tobytes()
+    packed = _storage.read_part(one, 0)
+    plain_size = len(_storage.encode_bundle(poses))  # plain, level 1
+    assert one.stat().st_size < plain_size + len(_storage.encode_bundle(packed))
+    with pytest.raises(_storage.CorruptBundleError, match="has no part 2"):
+        _storage.read_part(one, 2)
 
     def schema() -> str:
         with sqlite3.connect(shard / "catalog.sqlite") as conn:
             return str(conn.execute("SELECT value FROM meta WHERE key='schema_version'")
                        .fetchone()[0])  # fmt: skip
 
-    assert schema() == str(SCHEMA_VERSION) == "3"
-    _storage.write_bundle(bundle, arrays)  # as schema 2 wrote it: no planes
-    with sqlite3.connect(shard / "catalog.sqlite") as conn:
-        conn.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
-    with Database.open(tmp_path / "db", write=True) as db:
-        assert db.positions(doc)[0].tobytes() == arrays["positions"].tobytes()
-        assert schema() == "2"  # opening changes nothing
-        db.add_file(sample / "13_30.amc")
-    assert schema() == "3"
+    assert schema() == str(SCHEMA_VERSION) == "4"
+    for old, shuffle in (("2", False), ("3", True)):  # the document as that schema stored it
+        for f in (shard / "docs").iterdir():
+            f.unlink()
+        _storage.write_bundle(shard / "docs" / f"{key}.bits", packed)
+        _storage.write_bundle(shard / "docs" / f"{key}.pos", poses, shuffle=shuffle)
+        with sqlite3.connect(shard / "catalog.sqlite") as conn:
+            conn.execute("DELETE FROM documents WHERE doc != ?", (doc,))
+            conn.execute("UPDATE meta SET value=? WHERE key='schema_version'", (old,))
+            conn.execute(_BUMP)
+        with Database.open(tmp_path / "db", write=True) as db:
+            assert db.positions(doc)[0].tobytes() == poses["positions"].tobytes()
+            assert np.array_equal(db.bits(doc), bits)
+            assert schema() == old  # opening changes nothing
+            new, _ = db.add_file(sample / "13_30.amc")
+            assert db.positions(doc)[0].tobytes() == poses["positions"].tobytes()
+        assert schema() == "4"
+        names = sorted(p.name for p in (shard / "docs").iterdir())
+        assert names == sorted([f"{key}.bits", f"{key}.pos", f"{db.document(new).key}.doc"])
+        with Database.open(tmp_path / "db", write=True) as db:  # the writer's clean-up keeps
+            assert {p.name for p in (shard / "docs").iterdir()} == set(names)  # all three
+            db.remove(doc)
+        assert [p.name for p in (shard / "docs").iterdir()] == [f"{db.document(new).key}.doc"]
+        with sqlite3.connect(shard / "catalog.sqlite") as conn:  # the take back, as at first
+            conn.execute("DELETE FROM documents")
+            conn.execute(_BUMP)
+        with Database.open(tmp_path / "db", write=True) as db:
+            assert db.add_file(sample / "13_29.amc") == (doc, True)
     with sqlite3.connect(shard / "catalog.sqlite") as conn:
         conn.execute("UPDATE meta SET value='9' WHERE key='schema_version'")
-    with pytest.raises(ShardError, match="shard schema 9 is not one of 2, 3"):
+    with pytest.raises(ShardError, match="shard schema 9 is not one of 2, 3, 4"):
         Database.open(tmp_path / "db")
