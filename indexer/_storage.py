@@ -19,7 +19,13 @@ values' first bytes, then their second bytes, and so on. Exponents and high mant
 neighbouring values then sit together, and zstd compresses the planes both faster and
 tighter (bundle at level `SHUFFLE_LEVEL`). `read_bundle` returns such a member under KEY, as
 the array given; ``np.load`` alone sees the planes. Readers of shard schema 2 do not know
-the planes: a shard holding them is schema 3 (`shard.SCHEMA_VERSION`).
+the planes: a shard holding them is schema 3 (`shard.SCHEMA_VERSION`). Where some of such an
+array's components (its values at one index of the axes after the first) are the same bits
+in every row, only the others are shuffled (``KEY@f4-shuffle`` of shape ``(4, rows,
+varying)``), beside ``KEY@f4-vary`` (uint8, the other axes' shape: 1 where a component
+varies) and ``KEY@f4-first`` (the first row): a skeleton's local rotations are a third
+constant (leaf ends, one-axis joints), and zstd spent 40 % less on the rest alone, for the
+same bytes. Readers of schema 3 do not know these members (schema 4).
 
 `write_bundle_stream` writes the same format from arrays given in chunks (large snapshots):
 no whole array, no uncompressed archive and no whole compressed file is held in memory; its
@@ -86,6 +92,9 @@ _LEVEL = 1
 SHUFFLE_LEVEL = -1
 SHUFFLE_MIN_BYTES = 1024
 SHUFFLED = "@f4-shuffle"
+_VARY, _FIRST = "@f4-vary", "@f4-first"
+#: Member names ending so are the bundle's own (`SHUFFLED`, `_VARY`, `_FIRST`).
+_RESERVED = "@f4-"
 _F4 = np.dtype("<f4")
 TMP_SUFFIX = ".tmp"
 
@@ -162,29 +171,72 @@ def _npz_parts(arrays: Mapping[str, np.ndarray], shuffle: bool = False) -> list[
     for key, value in arrays.items():
         arr = np.asarray(value)
         arr = arr if arr.flags.c_contiguous else arr.copy(order="C")
-        if arr.dtype.hasobject or not key.isascii() or key.endswith(SHUFFLED):
+        if arr.dtype.hasobject or not key.isascii() or _RESERVED in key:
             return None
         if shuffle and arr.dtype == _F4 and arr.nbytes >= SHUFFLE_MIN_BYTES:
-            key, arr = key + SHUFFLED, _shuffled(arr)
-        head = _npy_header(arr)
-        if head is None:
-            return None
-        data = arr.reshape(-1).view(np.uint8).data
-        size = len(head) + data.nbytes
-        crc = zlib.crc32(data, zlib.crc32(head))
-        name = f"{key}.npy".encode("ascii")
-        local = _LOCAL.pack(0x04034B50, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name), 0)
-        central.append(
-            _CENTRAL.pack(0x02014B50, 20, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name),
-                          0, 0, 0, 0, 0o600 << 16, offset) + name
-        )  # fmt: skip
-        parts += [local + name + head, data]  # (few parts: each is a call of the compressor)
-        offset += len(local) + len(name) + size
-        if offset >= _MAX_ARCHIVE:
-            return None
+            members = _shuffle_members(key, arr)
+        else:
+            members = [(key, arr)]
+        for key, arr in members:
+            if (head := _npy_header(arr)) is None:
+                return None
+            offset = _npz_member(key, arr, head, offset, parts, central)
+            if offset >= _MAX_ARCHIVE:
+                return None
     directory = b"".join(central)
     end = _END.pack(0x06054B50, 0, 0, len(central), len(central), len(directory), offset, 0)
     return [*parts, directory + end]
+
+
+def _shuffle_members(key: str, arr: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """The members that store float32 `arr` shuffled (module docstring): its planes, or,
+    where some components are constant, the varying ones' planes, which vary and the first
+    row."""
+    if arr.ndim >= 2 and arr.shape[0] >= 2 and arr[0].size:
+        flat = arr.reshape(arr.shape[0], -1)
+        bits = flat.view(np.uint32)
+        vary = np.any(bits != bits[0], axis=0)  # bits: -0.0 is not 0.0, NaNs keep payloads
+        if not vary.all():
+            return [(key + SHUFFLED, _shuffled(np.ascontiguousarray(flat[:, vary]))),
+                    (key + _VARY, vary.reshape(arr.shape[1:]).astype(np.uint8)),
+                    (key + _FIRST, np.ascontiguousarray(arr[0]))]  # fmt: skip
+    return [(key + SHUFFLED, _shuffled(arr))]
+
+
+def _unshuffle_members(out: dict[str, np.ndarray]) -> None:
+    """Replace the members `_shuffle_members` wrote by the arrays they store, in place."""
+    for k in [k for k in out if k.endswith(SHUFFLED)]:
+        key = k[: -len(SHUFFLED)]
+        values = _unshuffled(out.pop(k))
+        if key + _VARY not in out:
+            out[key] = values
+            continue
+        vary = out.pop(key + _VARY).astype(bool)
+        first = np.asarray(out.pop(key + _FIRST), dtype=_F4)
+        if first.shape != vary.shape or values.shape[1:] != (int(vary.sum()),):
+            raise ValueError(f"member {key}: its varying components do not fit its shape")
+        full = np.empty((values.shape[0], *first.shape), dtype=_F4)
+        flat = full.reshape(values.shape[0], -1)
+        flat[:] = first.reshape(-1)
+        flat[:, vary.reshape(-1)] = values
+        out[key] = full
+
+
+def _npz_member(key: str, arr: np.ndarray, head: bytes, offset: int, parts: list[Any],
+                central: list[bytes]) -> int:  # fmt: skip
+    """Append C-ordered `arr` as member ``KEY.npy`` at archive `offset` (its local record and
+    data to `parts`, its directory record to `central`); returns the offset after it."""
+    data = arr.reshape(-1).view(np.uint8).data
+    size = len(head) + data.nbytes
+    crc = zlib.crc32(data, zlib.crc32(head))
+    name = f"{key}.npy".encode("ascii")
+    local = _LOCAL.pack(0x04034B50, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name), 0)
+    central.append(
+        _CENTRAL.pack(0x02014B50, 20, 20, 0, 0, 0, _DOS_DATE, crc, size, size, len(name),
+                      0, 0, 0, 0, 0o600 << 16, offset) + name
+    )  # fmt: skip
+    parts += [local + name + head, data]  # (few parts: each is a call of the compressor)
+    return offset + len(local) + len(name) + size
 
 
 #: (dtype, shape) -> its ``.npy`` header: a skeleton's names, parents and offsets have the
@@ -215,8 +267,8 @@ def encode_bundle(arrays: Mapping[str, np.ndarray], *, shuffle: bool = False) ->
     byte-shuffled (module docstring)."""
     parts = _npz_parts(arrays, shuffle)
     if parts is None:  # (never shuffled: np.savez writes the arrays as given)
-        if any(k.endswith(SHUFFLED) for k in arrays):
-            raise ValueError(f"a bundle member may not be named '*{SHUFFLED}'")
+        if any(_RESERVED in k for k in arrays):
+            raise ValueError(f"a bundle member's name may not hold '{_RESERVED}'")
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
         parts = [buf.getbuffer()]
@@ -434,8 +486,7 @@ def decode_bundle(data: bytes, path: str | Path) -> dict[str, np.ndarray]:
             raw = zstandard.ZstdDecompressor().decompress(body)
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             out = {k: npz[k] for k in npz.files}
-        for k in [k for k in out if k.endswith(SHUFFLED)]:
-            out[k[: -len(SHUFFLED)]] = _unshuffled(out.pop(k))
+        _unshuffle_members(out)
         return out
     except (zstandard.ZstdError, ValueError, OSError, EOFError) as exc:
         raise CorruptBundleError(f"{path}: stored array file is corrupt ({exc})") from None

@@ -73,13 +73,19 @@ def test_corrupt_bundle_is_named(tmp_path: Path) -> None:
 
 def test_shuffled_members_read_back_as_given(tmp_path: Path) -> None:
     """With ``shuffle``, large float32 members are stored as byte planes (``np.load`` sees
-    them under their ``@f4-shuffle`` name) and `read_bundle` gives the arrays given, to the
-    bit; the rest, small or of another dtype, are stored as they are."""
+    them under their ``@f4-shuffle`` name), those of a member's constant components apart,
+    and `read_bundle` gives the arrays given, to the bit; the rest, small or of another
+    dtype, are stored as they are."""
     rng = np.random.default_rng(0)
+    rotations = rng.standard_normal((300, 31, 4)).astype(np.float32)
+    nan = np.frombuffer(np.uint32(0x7FC01234).tobytes(), np.float32)[0]  # with a payload
+    rotations[:, 5] = (0.0, -0.0, nan, 1.0)  # constant components: one bone's four
+    rotations[:, 6, 1] = 0.5  # and one more
+    rotations[::2, 7, 2], rotations[1::2, 7, 2] = 0.0, -0.0  # equal, not the same bits
     arrays = {
         **ARRAYS,
         "poses": (rng.standard_normal((300, 31, 3)) * 100).astype(np.float32),
-        "rotations": rng.standard_normal((300, 31, 4)).astype(np.float32),
+        "rotations": rotations,
         "special": np.array([np.nan, -0.0, np.inf, -np.inf, 1e-45] * 60, np.float32),
         "doubles": rng.standard_normal(1000),
         "big_f4": np.arange(1000, dtype=">f4"),
@@ -95,13 +101,18 @@ def test_shuffled_members_read_back_as_given(tmp_path: Path) -> None:
     with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
         stored = set(npz.files)
         assert npz["poses@f4-shuffle"].shape == (4, 300, 31, 3)
+        assert npz["rotations@f4-shuffle"].shape == (4, 300, 31 * 4 - 5)
+        assert npz["rotations@f4-vary"].sum() == 31 * 4 - 5
+        assert npz["rotations@f4-first"].tobytes() == rotations[0].tobytes()
     shuffled = {k for k in stored if k.endswith(_storage.SHUFFLED)}
     assert shuffled == {"poses@f4-shuffle", "rotations@f4-shuffle", "special@f4-shuffle"}
     # positions (ARRAYS's, 744 bytes) are below SHUFFLE_MIN_BYTES; doubles and big-endian
     # values are never shuffled
     assert {"positions", "doubles", "big_f4"} <= stored
-    with pytest.raises(ValueError, match="@f4-shuffle"):
-        _storage.encode_bundle({"x@f4-shuffle": np.zeros(3, np.uint8)})
+    assert "poses@f4-vary" not in stored  # every component varies
+    for name in ("x@f4-shuffle", "x@f4-vary", "x@f4-first"):
+        with pytest.raises(ValueError, match="may not hold '@f4-'"):
+            _storage.encode_bundle({name: np.zeros(3, np.uint8)})
 
 
 #: What every change of a shard's rows does (its snapshot is then stale).
