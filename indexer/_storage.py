@@ -145,6 +145,21 @@ def _njit_values(planes, u8):  # type: ignore[no-untyped-def]
         u8[4 * i + 3] = planes[3, i]
 
 
+@njit(cache=True, nogil=True)
+def _njit_varying(bits, vary):  # type: ignore[no-untyped-def]
+    # vary[j]: column j of 2-D `bits` is not the same in every row (compared as bits: -0.0
+    # is not 0.0, NaNs keep their payloads); a varying column is left at its first change,
+    # so this reads little more than the constant columns (numpy's compare of every value,
+    # then its reduction along the rows, took 4x as long on a take's rotations)
+    for j in range(bits.shape[1]):
+        first = bits[0, j]
+        vary[j] = False
+        for i in range(1, bits.shape[0]):
+            if bits[i, j] != first:
+                vary[j] = True
+                break
+
+
 def _shuffled(arr: np.ndarray) -> np.ndarray:
     """The byte planes of a C-ordered float32 `arr`: shape ``(4, *arr.shape)``, uint8."""
     planes = np.empty((4, *arr.shape), dtype=np.uint8)
@@ -194,10 +209,11 @@ def _shuffle_members(key: str, arr: np.ndarray) -> list[tuple[str, np.ndarray]]:
     row."""
     if arr.ndim >= 2 and arr.shape[0] >= 2 and arr[0].size:
         flat = arr.reshape(arr.shape[0], -1)
-        bits = flat.view(np.uint32)
-        vary = np.any(bits != bits[0], axis=0)  # bits: -0.0 is not 0.0, NaNs keep payloads
+        vary = np.empty(flat.shape[1], dtype=np.bool_)
+        _njit_varying(flat.view(np.uint32), vary)
         if not vary.all():
-            return [(key + SHUFFLED, _shuffled(np.ascontiguousarray(flat[:, vary]))),
+            varying = np.take(flat, np.flatnonzero(vary), axis=1)
+            return [(key + SHUFFLED, _shuffled(varying)),
                     (key + _VARY, vary.reshape(arr.shape[1:]).astype(np.uint8)),
                     (key + _FIRST, np.ascontiguousarray(arr[0]))]  # fmt: skip
     return [(key + SHUFFLED, _shuffled(arr))]
