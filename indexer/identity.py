@@ -128,9 +128,9 @@ def file_identity(path: Path, options: Mapping[str, Any]) -> Identity:
     skeleton = options.get("skeleton")
     found = None
     if skeleton is None and path.suffix.lower() == ".amc":
-        from mocap_retrieval.plugins.asfamc import find_skeleton
+        from mocap_retrieval.plugins.asfamc import skeleton_search
 
-        skeleton = found = find_skeleton(path)[0]
+        skeleton = found = skeleton_search(path)[0]
     skel_sha = _skeleton_sha256(Path(skeleton)) if skeleton is not None else None
     sha = file_sha256(path)
     stored = json.dumps(dict(options), sort_keys=True, default=str)

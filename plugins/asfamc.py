@@ -36,7 +36,14 @@ from .api import (
     SourceSkeleton,
 )
 
-__all__ = ["JOINT_BONES", "AsfAmcReader", "AsfSkeleton", "find_skeleton", "read_asf"]
+__all__ = [
+    "JOINT_BONES",
+    "AsfAmcReader",
+    "AsfSkeleton",
+    "find_skeleton",
+    "read_asf",
+    "skeleton_search",
+]
 
 #: Canonical joint -> ("end" | "start", ASF bone): the joint is that end of that bone.
 JOINT_BONES: Mapping[str, tuple[str, str]] = {
@@ -135,7 +142,7 @@ class AsfAmcReader:
             if not asf.is_file():
                 raise MissingSkeletonError(amc, f"the skeleton {asf} given for it does not exist")
         else:
-            found, searched = find_skeleton(amc)
+            found, searched = skeleton_search(amc)
             if found is None:
                 raise MissingSkeletonError(
                     amc,
@@ -143,7 +150,7 @@ class AsfAmcReader:
                     f"{', '.join(str(d) for d in searched)}); pass it with --skeleton ASF "
                     "(skeleton= in Python)",
                 )
-            asf = found
+            asf = Path(found)
         # the file itself (any path to it, symlinks followed), as it is now: one stat, where
         # resolving the path would stat each of its components
         st = asf.stat()
@@ -189,6 +196,15 @@ def find_skeleton(
     searched : list of Path
         The folders looked in, in order.
     """
+    found, searched = skeleton_search(amc, within)
+    return (None if found is None else Path(found)), [Path(d) for d in searched]
+
+
+def skeleton_search(
+    amc: str | Path, within: Sequence[str | Path] | None = None
+) -> tuple[str | None, list[str]]:
+    """`find_skeleton` as strings (a bulk ingest runs it once a file: a path object costs
+    more than the file system's answers)."""
     amc = Path(amc).absolute()
     names = _asf_names(amc)
     bounds = None if within is None else [Path(r).resolve() for r in within]
@@ -196,8 +212,6 @@ def find_skeleton(
     def inside(p: str) -> bool:
         return bounds is None or any(Path(p).resolve().is_relative_to(b) for b in bounds)
 
-    # os.path on strings: bulk ingest runs this once a file, and pathlib's objects cost
-    # more than the file system's answers
     searched: list[str] = []
     folder = os.path.dirname(str(amc))
     while True:
@@ -213,12 +227,12 @@ def find_skeleton(
                     continue  # (casefolded: the file system may ignore case; isfile decides)
                 candidate = os.path.join(place, name)
                 if os.path.isfile(candidate) and inside(candidate):
-                    return Path(candidate), [Path(s) for s in searched]
+                    return candidate, searched
         parent = os.path.dirname(folder)
         if parent == folder:
             break
         folder = parent
-    return None, [Path(s) for s in searched]
+    return None, searched
 
 
 #: Folder -> (its modification time, the names it holds casefolded), for `_names_in`.
