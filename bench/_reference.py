@@ -4,10 +4,12 @@
 (float64 cells, each the least of three neighbours plus a local cost summed over features),
 on one thread and on as many threads as cores at once (the scan splits over the cores, and
 a second core shared with other work slows the pair): about 7.4 ms on one thread of this
-project's 2-core machine when it is quiet. A benchmark
-records it before and after its timings (``meta["reference_ms"]``): two runs of the same
-code whose query times differ by the ratio of their reference times were made on a machine
-that much slower, not by slower code. The shared 2-core machine's speed was seen to vary by
+project's 2-core machine when it is quiet, 4.2-4.9 ms on the host it restarted on
+(2026-12-24). A benchmark records it before and after its timings (``meta["reference_ms"]``):
+two runs of the same code on one host whose query times differ by the ratio of their
+reference times were made on a machine that much slower, not by slower code. Across hosts
+the ratio is no exact measure: on the second host the template scan gained far less than
+this program. The shared 2-core machine's speed was seen to vary by
 1.5-2x from hour to hour (`bench/README.md`, Learned queries).
 
 Units: milliseconds of wall time, the median and the least of `repeat` runs.

@@ -38,8 +38,8 @@ def _reference(ref: dict[str, Any]) -> str:
     """A run's ``reference_ms`` (`bench/_reference.py`, timed before and after its timings)
     in words, one thread's medians."""
     return (f"`bench/_reference.py`'s program {ref['before']['median']:.1f} ms before, "
-            f"{ref['after']['median']:.1f} after (one thread; about 7.4 when this machine is "
-            "quick)")  # fmt: skip
+            f"{ref['after']['median']:.1f} after (one thread; 7.2-8.0 on the host of the runs "
+            "before 2026-12-24 11:45, 4.2-5.9 on the host since)")  # fmt: skip
 
 
 def _ms(v: float) -> str:
