@@ -3,3 +3,7 @@
 Speed is measured here, never asserted in tests. Each benchmark measures its baseline in the
 same run and reports ratios, which hold on shared, noisy machines where absolute times do not.
 """
+
+from mocap_retrieval.plugins._import_name import check_import_name
+
+check_import_name(__name__, "bench")

@@ -9,7 +9,7 @@ shared, noisy machine:
 * ``per_frame``: a naive per-frame loop (fairmotion's style), timed on a prefix of each motion.
 
 The independent prototype the spec cites did ~300,000 frames/s for all 22 features.
-Run: ``python -m bench.bench_features [--quick]``.
+Run: ``python -m mocap_retrieval.bench.bench_features [--quick]``.
 """
 
 from __future__ import annotations

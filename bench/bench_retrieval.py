@@ -1,6 +1,7 @@
 """Index-based retrieval and DTW ranking time on the real AMC collection and on 1M frames.
 
-``python -m bench.bench_retrieval [--quick] [--db DB]`` (or ``mocap bench retrieval``):
+``mocap bench retrieval [--quick] [--db DB]`` (or ``python -m
+mocap_retrieval.bench.bench_retrieval``):
 
 1. Reads every ASF/AMC take of ``../shared/data`` (``cmu_asfamc`` and ``hdm05`` AMC; with
    ``--quick`` every fourth file) and evaluates the 22 features, or uses the documents of an

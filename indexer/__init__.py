@@ -14,6 +14,10 @@ that never touch the index do not pay for compiling its kernels.
 
 from __future__ import annotations
 
+from mocap_retrieval.plugins._import_name import check_import_name
+
+check_import_name(__name__, "indexer")
+
 from .lazy import LazyExports
 
 #: public name -> module that defines it

@@ -9,6 +9,10 @@ reorganised.
 24
 """
 
+from ._import_name import check_import_name
+
+check_import_name(__name__, "plugins")
+
 # the plugin API's public names are listed once, in api.__all__ (re-exported below)
 from . import api
 from ._progress import Progress, progress

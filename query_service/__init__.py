@@ -8,6 +8,10 @@ Names load on first use, so importing this package does not import gRPC.
 
 from __future__ import annotations
 
+from mocap_retrieval.plugins._import_name import check_import_name
+
+check_import_name(__name__, "query_service")
+
 from mocap_retrieval.indexer.lazy import LazyExports
 
 _EXPORTS: dict[str, str] = {

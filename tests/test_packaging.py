@@ -50,3 +50,24 @@ def test_every_subpackage_and_data_file_is_in_the_wheel(wheel: Path) -> None:
         assert f"mocap_retrieval/{data}" in names, data
     assert "mocap/common/v1/common_pb2.py" in names
     assert "mocap/query/v1/query.proto" in names
+
+
+@pytest.mark.parametrize("folder", ["plugins", "indexer", "query_service", "viewer", "bench"])
+def test_a_folder_imported_by_its_own_name_is_refused(folder: str) -> None:
+    # from the repository's root, ``import bench`` finds the folder: a second identity of
+    # its modules, whose numba caches a later run under the real name could not unpickle
+    r = subprocess.run([sys.executable, "-c", f"import {folder}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode != 0
+    assert (f"ImportError: the folder {folder}/ is the package mocap_retrieval.{folder}: "
+            "import it by that name") in r.stderr, r.stderr[-2000:]  # fmt: skip
+    ok = subprocess.run([sys.executable, "-c", f"import mocap_retrieval.{folder}"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert ok.returncode == 0, ok.stderr[-2000:]
+
+
+def test_a_benchmark_runs_by_its_package_name() -> None:
+    r = subprocess.run([sys.executable, "-m", "mocap_retrieval.bench.bench_features", "--help"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "usage:" in r.stdout

@@ -117,7 +117,7 @@ def trcj_db(site: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, A
     folder.mkdir()
     trcj = folder / "13_29.trcj"
     script = (
-        "from plugins import read_motion\n"
+        "from mocap_retrieval.plugins import read_motion\n"
         "from mocap_format_example import write_trcjoints\n"
         f"write_trcjoints(read_motion({str(TAKE)!r}), {str(trcj)!r})\n"
     )

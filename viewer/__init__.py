@@ -9,6 +9,10 @@ command and `viewer._app` the window.
 
 from __future__ import annotations
 
+from mocap_retrieval.plugins._import_name import check_import_name
+
+check_import_name(__name__, "viewer")
+
 from mocap_retrieval.indexer.lazy import LazyExports
 
 _EXPORTS: dict[str, str] = {

@@ -241,7 +241,8 @@ def test_expression_features_evaluate_from_their_operands():
 # real data
 # --------------------------------------------------------------------------------------
 def _read(path):
-    plugins = pytest.importorskip("plugins")
+    from mocap_retrieval import plugins
+
     try:
         return plugins.read_motion(path)
     except plugins.PluginLoadError as exc:

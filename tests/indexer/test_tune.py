@@ -40,7 +40,8 @@ def test_separable_classes_give_perfect_rates_and_ties_go_to_the_current_thresho
 
 @pytest.mark.shared
 def test_tuning_knee_bent_on_real_squats(shared_data):
-    plugins = pytest.importorskip("plugins")
+    from mocap_retrieval import plugins
+
     fs = load_feature_set()
     f5 = fs.feature("F5")
     squat = plugins.read_motion(shared_data / "hdm05/cut_amc/squat1Reps"
