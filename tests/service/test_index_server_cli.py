@@ -116,3 +116,18 @@ def test_a_service_that_dies_mid_run_ends_it_and_a_rerun_sends_the_rest(tmp_path
         assert (out["added"], out["skipped"], out["failed"]) == (len(files) - 1, 1, []), out
     finally:
         assert again.stop() == 0
+
+
+def test_uploads_leave_the_services_stderr_clean(tmp_path: Path) -> None:
+    # each upload is read in a child of the shard's fork server, which runs the server's
+    # module body again (multiprocessing does); runpy warned of it on every child's stderr
+    log = tmp_path / "serve.log"
+    served = Served(tmp_path / "db", 2, log=log)
+    try:
+        out = mocap("index", "--server", served.address, str(CMU), "--json")
+        assert json.loads(out.stdout)["added"] == len(SAMPLE_FILES)
+    finally:
+        assert served.stop() == 0
+    text = log.read_text(errors="replace")
+    assert "found in sys.modules" not in text, text[-2000:]
+    assert "Traceback" not in text, text[-2000:]
