@@ -304,7 +304,7 @@ def write_bundle(path: str | Path, arrays: Mapping[str, np.ndarray], durable: bo
 def write_atomic(path: str | Path, data: bytes, durable: bool = True) -> int:
     """Write `data` to `path` atomically (and durably unless `durable` is false, see
     `GroupSync`); returns the number of bytes."""
-    # os.path on strings: a bulk ingest writes two files a document
+    # os.path on strings: a bulk ingest writes a file a document
     folder, name = os.path.split(os.fspath(path))
     tmp = os.path.join(folder, f".{name}.{os.getpid()}{TMP_SUFFIX}")
     with open(tmp, "wb") as fh:

@@ -3,7 +3,7 @@
 `Document` is a shard catalogue's row (what ``mocap list``, ListMotions and hits name);
 `PreparedDocument` is what `prepare_file` gives: a file read by its format plugin and every
 feature of a feature set evaluated on it, in a worker process, pickled to the process that
-stores it (`indexer.ingest`). `_pack`/`_unpack` are the ``.bits`` files' bit layout (little
+stores it (`indexer.ingest`). `_pack`/`_unpack` are the stored bits bundle's bit layout (little
 bit order, one row of bytes per frame).
 """
 

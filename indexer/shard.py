@@ -100,7 +100,7 @@ _SKELETON_KEYS = ("names", "parents", "offsets", "local_rotations", "root_transl
 
 
 def _skeleton_arrays(skel: SourceSkeleton | None, n_frames: int) -> dict[str, np.ndarray]:
-    """The ``skeleton/*`` keys of a ``.pos`` bundle (none without a full skeleton)."""
+    """The ``skeleton/*`` keys of a poses bundle (none without a full skeleton)."""
     if skel is None or skel.local_rotations is None or skel.root_translations is None:
         return {}
     if skel.offsets is None or skel.local_rotations.shape[0] != n_frames:
@@ -115,7 +115,7 @@ def _skeleton_arrays(skel: SourceSkeleton | None, n_frames: int) -> dict[str, np
 
 
 def _skeleton_of(b: dict[str, np.ndarray]) -> SourceSkeleton | None:
-    """The skeleton of a ``.pos`` bundle's ``skeleton/*`` keys; None for an older bundle."""
+    """The skeleton of a poses bundle's ``skeleton/*`` keys; None for an older bundle."""
     if not all(f"skeleton/{k}" in b for k in _SKELETON_KEYS):
         return None
     from mocap_retrieval.plugins import SourceSkeleton

@@ -144,8 +144,8 @@ def decode_amc(
 def _check_structure(data: bytes, path: str | Path) -> int:
     """Refuse binary data or more than `MAX_FRAMES` frames, at C speed before anything is
     allocated per line; returns the count of newlines. (Lines over `MAX_LINE` are refused
-    by `decode_amc`: the header's by `_header`, the data's from the fast scan's longest
-    line, or from `_line_stats` where it declines, before the general path reads a line.)"""
+    by `decode_amc`, before the general path reads a line: the header's measured by
+    `_line_stats`, the data's by the fast scan, or by `_line_stats` where the scan declines.)"""
     if b"\0" in data:
         raise MotionFormatError(path, "not an AMC motion file (binary data)")
     n_newlines = int(np.count_nonzero(np.frombuffer(data, dtype=np.uint8) == 10))  # (SIMD:

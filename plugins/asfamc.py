@@ -284,10 +284,9 @@ class _Plan:
     axis_rot: np.ndarray
     offsets: np.ndarray
     joints: tuple[str, ...]
-    columns: np.ndarray
     parents32: np.ndarray
     offsets32: np.ndarray
-    #: `columns` as indices into a frame's flattened ``(n_bones * 3)`` positions
+    #: the `joints`' positions as indices into a frame's flattened ``(n_bones * 3)`` ones
     flat_columns: np.ndarray
 
 
@@ -337,7 +336,7 @@ def _plan(skel: AsfSkeleton) -> _Plan:
     arrays = (parents, rot_cols, rot_axes, n_rot, trans_cols, len_cols, axis_rot, offsets)
     cols = np.array(columns, dtype=np.intp)
     flat = (3 * cols[:, None] + np.arange(3)).ravel()
-    plan = _Plan(tuple(names), *arrays, tuple(joints), cols, parents.astype(np.int32),
+    plan = _Plan(tuple(names), *arrays, tuple(joints), parents.astype(np.int32),
                  offsets.astype(np.float32), flat)  # fmt: skip
     _PLANS[skel] = plan
     return plan
@@ -387,9 +386,9 @@ def motion_from_amc(
         raise MotionFormatError(path, "forward kinematics gave non-finite positions")
     # the joints' columns as one take of whole frames (a fancy index of the middle axis
     # costs about 4x as much): 0.2 us a frame of an ingest's 8-12
-    joint_pos = np.take(pos.reshape(len(pos), -1), plan.flat_columns, axis=1)
+    joint_pos = np.take(pos32.reshape(len(pos32), -1), plan.flat_columns, axis=1)
     return Motion(
-        positions=joint_pos.astype(np.float32).reshape(len(pos), len(joints), 3),
+        positions=joint_pos.reshape(len(pos32), len(joints), 3),
         joint_names=tuple(joints),
         fps=float(rate),
         length_unit=skel.length_unit,
