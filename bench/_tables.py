@@ -37,9 +37,13 @@ def _load(results: Path, name: str) -> dict[str, Any]:
 def _reference(ref: dict[str, Any]) -> str:
     """A run's ``reference_ms`` (`bench/_reference.py`, timed before and after its timings)
     in words, one thread's medians."""
+    both = [r.get("median_all_cores") for r in (ref["before"], ref["after"])]
+    cores = (f"; on every core at once {both[0]:.1f} and {both[1]:.1f}"
+             if None not in both else "")  # fmt: skip
     return (f"`bench/_reference.py`'s program {ref['before']['median']:.1f} ms before, "
-            f"{ref['after']['median']:.1f} after (one thread; 7.2-8.0 on the host of the runs "
-            "before 2026-12-24 11:45, 4.2-5.9 on the host since)")  # fmt: skip
+            f"{ref['after']['median']:.1f} after (one thread{cores}; 7.2-8.0 on the host of "
+            "the runs before 2026-12-24 11:45, 3.8-9.5 on the host since, as other machines "
+            "load it)")  # fmt: skip
 
 
 def _ms(v: float) -> str:
@@ -192,8 +196,10 @@ def _ingest(results: Path) -> str:
     m = d["meta"]
     head = ["mode (repeat)", "files (failed)", "frames", "wall s (after start-up)", "frames/s wall",
             "CPU s", "frames per CPU s"]  # fmt: skip
+    scale = {1: ""} | {k: f" x{k}" for k in {r.get("scale", 1) for r in d["rows"]} - {1}}
     body = [
-        [f"{r['mode']} ({r.get('repeat', 0) + 1})", f"{r['files']} ({r['failed']})",
+        [f"{r['mode']}{scale[r.get('scale', 1)]} ({r.get('repeat', 0) + 1})",
+         f"{r['files']} ({r['failed']})",
          f"{r['frames']:,}",
          f"{r['wall_s']:.1f} ({r['ingest_s']:.1f})", f"{r['fps_wall']:,}", f"{r['cpu_s']:.1f}",
          f"{r['fps_per_core']:,}"]
@@ -208,7 +214,25 @@ def _ingest(results: Path) -> str:
         f"repeat. Dask gave {same} documents and "
         f"hits as plain ({m['documents_compared']} documents, {sum(m['hits_compared'])} hits "
         f"of {len(m['hits_compared'])} queries). Measured {d['machine']['date']}, load "
-        f"average {load:.1f} on {d['machine']['cpus']} cores.\n"
+        f"average {load:.1f} on {d['machine']['cpus']} cores"
+        + (f"; {_reference(m['reference_ms'])}" if "reference_ms" in m else "")
+        + ".\n"
+        + _ingest_marginal(m)
+    )
+
+
+def _ingest_marginal(m: dict[str, Any]) -> str:
+    """The rate beyond a command's fixed cost, per mode (``meta.marginal``); empty without."""
+    got = m.get("marginal") or {}
+    if not got:
+        return ""
+    k = 1 + int(m.get("copies", 0))
+    parts = [f"{mode} **{v['fps_per_core']:,.0f} frames per CPU s** ({v['fps_wall']:,.0f} "
+             f"frames/s wall; fixed {v['fixed_cpu_s']:.2f} s CPU a command)"
+             for mode, v in got.items()]  # fmt: skip
+    return (
+        f"\nBeyond a command's fixed cost (the x{k} runs' extra frames over their extra "
+        f"CPU, medians): {'; '.join(parts)}.\n"
     )
 
 

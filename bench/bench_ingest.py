@@ -11,10 +11,25 @@ interpreter and packages), e.g. ``git archive main`` unpacked, for before/after 
 the same machine in the same run. Each row: ``wall_s`` of the command (interpreter start-up
 included), ``ingest_s`` (the command's own ``seconds``: after start-up), ``cpu_s`` (user +
 system CPU of the command and its waited children: the pool's or cluster's workers),
-frames/s of each, and frames per CPU second (``fps_per_core``, the figure the goal of
-100k frames/s per core is about, robust to a loaded machine). The Dask database must hold
-the same documents (ids, frames, segments, feature bits) and give the same hits to
-`QUERIES` as the plain one, or the bench fails. Writes ``results/ingest.json``.
+frames/s of each, and frames per CPU second (``fps_per_core``, robust to a loaded machine).
+The Dask database must hold the same documents (ids, frames, segments, feature bits) and
+give the same hits to `QUERIES` as the plain one, or the bench fails. Writes
+``results/ingest.json``.
+
+A command pays some costs once (the interpreter, the imports, numba's first kernel load: about
+a second of CPU), whatever it ingests; an archive is ingested by few commands of many files.
+``--copies K`` (default 2) therefore also runs each mode on the data plus K altered copies of
+it (`altered_copies`: each AMC file with one comment line prepended, so each copy is new
+content, new documents, the same motion; its ASFs beside it), in the same repeats. Per mode,
+the extra frames over the extra CPU of the larger runs (medians) are its rate beyond a
+command's fixed cost (``marginal``: ``fps_per_core``, the figure the goal of 100k frames/s per
+core is about, and ``fixed_cpu_s``, what is left of a run of the data alone). ``serial`` is
+``--jobs 1``, ``plain`` the pool of ``--workers``.
+
+Commands run as on an installed package, whose modules are compiled once: the children may
+write bytecode (a ``PYTHONDONTWRITEBYTECODE`` of this process's is dropped for them) and
+each mode's first, untimed run on two files writes it and numba's caches; every file is read
+once before (the page cache holds them all, as it holds the copies just written).
 
 ``--stages`` instead runs the same ingest in this process, in the steps ``mocap index`` takes
 (`stage_breakdown`: walk, identity, read, features, joint convention, store, commit), twice
@@ -30,6 +45,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -39,7 +55,8 @@ from typing import Any
 
 from ._report import SHARED_DATA, report
 
-__all__ = ["FILE_STAGES", "QUERIES", "STAGES", "fixed_and_per_frame", "main", "stage_breakdown"]
+__all__ = ["FILE_STAGES", "QUERIES", "STAGES", "altered_copies", "fixed_and_per_frame",
+           "main", "marginal", "stage_breakdown"]  # fmt: skip
 
 _REPO = Path(__file__).resolve().parents[1]
 #: Queries both databases must answer alike (example from the repo's sample take).
@@ -58,8 +75,45 @@ def amc_files(root: Path = SHARED_DATA) -> list[Path]:
     return sorted([*(root / "cmu_asfamc").rglob("*.amc"), *(root / "hdm05").rglob("*.amc")])
 
 
+def altered_copies(files: list[Path], out: Path, k: int, root: Path = SHARED_DATA) -> list[Path]:
+    """`k` copies of `files` (AMC files under `root`) in ``out/copy<i>``, the same relative
+    paths, each with the line ``# copy <i>`` prepended: new bytes, so new documents, of the
+    same motion. The ASF files of the folders `files` lie in and of their ``asf`` folders are
+    copied beside them, so that the naming rules find each take's skeleton. Returns the
+    copies' AMC files."""
+    made: list[Path] = []
+    folders = {f.parent for f in files}
+    folders |= {d.parent / "asf" for d in folders} | {d / "asf" for d in folders}
+    asfs = sorted({a for d in folders if d.is_dir() for a in d.glob("*.asf")})
+    for i in range(k):
+        for a in asfs:
+            dst = out / f"copy{i}" / a.relative_to(root)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(a, dst)
+        for f in files:
+            dst = out / f"copy{i}" / f.relative_to(root)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(f"# copy {i}\n".encode() + f.read_bytes())
+            made.append(dst)
+    return made
+
+
+def marginal(small: dict[str, float], big: dict[str, float]) -> dict[str, float] | None:
+    """The rate beyond a command's fixed cost, from two runs' ``frames`` and ``cpu_s`` (and
+    ``wall_s``): ``fps_per_core`` (extra frames / extra CPU), ``fps_wall`` (extra frames /
+    extra wall) and ``fixed_cpu_s`` (the smaller run's CPU less its frames at that rate);
+    None when the larger run has no more frames or CPU."""
+    df, dc = big["frames"] - small["frames"], big["cpu_s"] - small["cpu_s"]
+    dw = big["wall_s"] - small["wall_s"]
+    if df <= 0 or dc <= 0 or dw <= 0:
+        return None
+    return {"fps_per_core": df / dc, "fps_wall": df / dw,
+            "fixed_cpu_s": small["cpu_s"] - small["frames"] * dc / df}  # fmt: skip
+
+
 def _run(db: Path, files: list[Path], extra: list[str], src: Path | None) -> dict[str, Any]:
     env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as installed: modules compiled once (docstring)
     if src is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(src / ".typing"), env.get("PYTHONPATH", "")])
     cmd = [sys.executable, "-m", "mocap_retrieval.plugins.cli", "index", str(db),
@@ -230,10 +284,22 @@ def _stages(files: list[Path]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mocap_retrieval.bench._reference import reference_ms
+
     ap = argparse.ArgumentParser(prog="mocap bench ingest", description=__doc__)
     ap.add_argument("--workers", type=int, default=2, help="pool / Dask worker processes")
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--modes", default="plain,dask", help="comma-separated: plain, dask")
+    ap.add_argument(
+        "--modes",
+        default="serial,plain,dask",
+        help="comma-separated: serial (--jobs 1), plain (--jobs WORKERS), dask",
+    )
+    ap.add_argument(
+        "--copies",
+        type=int,
+        default=2,
+        help="also run on the data plus this many altered copies (0: not)",
+    )
     ap.add_argument("--baseline", type=Path, help="another checkout to run each mode with too")
     ap.add_argument("--quick", action="store_true", help="the first 40 files only")
     ap.add_argument("--stages", action="store_true",
@@ -247,38 +313,52 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if args.stages:
         return _stages(files)
+    flags = {"serial": ["--jobs", "1"], "plain": ["--jobs", str(args.workers)],
+             "dask": ["--cluster", f"local:{args.workers}"]}  # fmt: skip
     modes: list[tuple[str, list[str], Path | None]] = []
     for m in args.modes.split(","):
-        pool = ["--jobs", str(args.workers)]
-        extra = pool if m == "plain" else ["--cluster", f"local:{args.workers}"]
+        if m not in flags:
+            ap.error(f"--modes: unknown mode {m!r} (serial, plain, dask)")
         if args.baseline is not None:  # each mode with the other checkout's code first
-            modes.append((f"{m} (baseline)", extra, args.baseline))
-        modes.append((m, extra, None))
+            modes.append((f"{m} (baseline)", flags[m], args.baseline))
+        modes.append((m, flags[m], None))
     rows: list[dict[str, Any]] = []
     raw: list[dict[str, Any]] = []
     signatures: dict[str, Any] = {}
     load_before = os.getloadavg()
+    speed_before = reference_ms()  # the machine's speed around the runs
     with tempfile.TemporaryDirectory(prefix="bench-ingest-") as tmp:
+        data = {1: files}
+        if args.copies > 0:
+            data[1 + args.copies] = [*files, *altered_copies(files, Path(tmp) / "copies",
+                                                             args.copies)]  # fmt: skip
+        for f in data[max(data)]:  # every file in the page cache, as the copies are
+            f.read_bytes()
+        for k, (_, extra, src) in enumerate(modes):  # untimed: bytecode, numba's caches
+            _run(Path(tmp) / f"warm-{k}", files[:2], extra, src)
         for rep in range(args.repeats):
-            for name, extra, src in modes:
-                db = Path(tmp) / f"{name.split()[0]}-{len(raw)}"
-                r = _run(db, files, extra, src)
-                p = r["payload"]
-                frames = int(p["frames"])
-                raw.append({"mode": name, "repeat": rep, "wall_s": r["wall_s"],
-                            "cpu_s": r["cpu_s"], "ingest_s": p["seconds"], "added": p["added"],
-                            "failed": len(p["failed"])})  # fmt: skip
-                rows.append({
-                    "mode": name, "repeat": rep, "files": len(files), "added": p["added"],
-                    "failed": len(p["failed"]), "frames": frames,
-                    "wall_s": round(r["wall_s"], 2), "ingest_s": round(p["seconds"], 2),
-                    "cpu_s": round(r["cpu_s"], 2),
-                    "fps_wall": round(frames / r["wall_s"]),
-                    "fps_ingest": round(frames / p["seconds"]),
-                    "fps_per_core": round(frames / r["cpu_s"]) if r["cpu_s"] else 0,
-                })  # fmt: skip
-                if rep == 0 and src is None:
-                    signatures[name] = _signature(db)
+            for scale, todo in data.items():
+                for name, extra, src in modes:
+                    db = Path(tmp) / f"{name.split()[0]}-{len(raw)}"
+                    r = _run(db, todo, extra, src)
+                    p = r["payload"]
+                    frames = int(p["frames"])
+                    raw.append({"mode": name, "scale": scale, "repeat": rep,
+                                "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
+                                "ingest_s": p["seconds"], "added": p["added"],
+                                "failed": len(p["failed"]), "frames": frames})  # fmt: skip
+                    rows.append({
+                        "mode": name, "scale": scale, "repeat": rep, "files": len(todo),
+                        "added": p["added"], "failed": len(p["failed"]), "frames": frames,
+                        "wall_s": round(r["wall_s"], 2), "ingest_s": round(p["seconds"], 2),
+                        "cpu_s": round(r["cpu_s"], 2),
+                        "fps_wall": round(frames / r["wall_s"]),
+                        "fps_ingest": round(frames / p["seconds"]),
+                        "fps_per_core": round(frames / r["cpu_s"]) if r["cpu_s"] else 0,
+                    })  # fmt: skip
+                    if rep == 0 and scale == 1 and src is None:
+                        signatures[name] = _signature(db)
+                    shutil.rmtree(db, ignore_errors=True)
     same = None
     if {"plain", "dask"} <= set(signatures):
         same = signatures["plain"] == signatures["dask"]
@@ -286,18 +366,22 @@ def main(argv: list[str] | None = None) -> int:
         "data": "every AMC file of ../shared/data (cmu_asfamc, hdm05)",
         "workers": args.workers,
         "repeats": args.repeats,
+        "copies": args.copies,
         "baseline": None if args.baseline is None else str(args.baseline),
         "dask_same_documents_and_hits": same,
         "documents_compared": len(signatures.get("plain", ({}, []))[0]),
         "hits_compared": [len(h) for h in signatures.get("plain", ({}, []))[1]],
         # the machine is shared: a load above its cores slows every wall figure alike
         "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
+        "reference_ms": {"before": speed_before, "after": reference_ms()},
+        "marginal": _marginals(raw),
         "raw": raw,
         "columns": {
             "wall_s": "the command's wall time, interpreter start-up included",
             "ingest_s": "the command's own 'seconds' (after start-up)",
             "cpu_s": "user+system CPU of the command and its waited children (workers)",
             "fps_per_core": "frames / cpu_s",
+            "scale": "1: the data; 1 + copies: the data and its altered copies",
         },
     }
     report("ingest", rows, title="ingest: shared AMC data, plain vs Dask", meta=meta)
@@ -305,6 +389,25 @@ def main(argv: list[str] | None = None) -> int:
         print("FAIL: the Dask database differs from the plain one", file=sys.stderr)
         return 1
     return 0
+
+
+def _marginals(raw: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per mode, `marginal` between the medians of its runs on the data and on the data with
+    its copies (modes run at one scale only are left out)."""
+    import numpy as np
+
+    out: dict[str, dict[str, float]] = {}
+    for mode in dict.fromkeys(r["mode"] for r in raw):
+        scales = sorted({r["scale"] for r in raw if r["mode"] == mode})
+        if len(scales) < 2:
+            continue
+        med = [{k: float(np.median([r[k] for r in raw if r["mode"] == mode and
+                                    r["scale"] == sc])) for k in ("frames", "cpu_s", "wall_s")}
+               for sc in (scales[0], scales[-1])]  # fmt: skip
+        got = marginal(med[0], med[1])
+        if got is not None:
+            out[mode] = {k: round(v, 3) for k, v in got.items()}
+    return out
 
 
 if __name__ == "__main__":

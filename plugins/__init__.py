@@ -13,6 +13,10 @@ from ._import_name import check_import_name
 
 check_import_name(__name__, "plugins")
 
+from ._blas_probe import install as _install_blas_probe
+
+_install_blas_probe()  # numba's BLAS probe without all of scipy.linalg (_blas_probe)
+
 # the plugin API's public names are listed once, in api.__all__ (re-exported below)
 from . import api
 from ._progress import Progress, progress

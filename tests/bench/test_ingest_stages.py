@@ -44,3 +44,34 @@ def test_the_split_recovers_a_cost_per_file_and_per_frame() -> None:
     share = fixed.sum() * len(frames) / cpu.sum()
     assert got["all"]["fixed_share"] == pytest.approx(share, abs=1e-3)
     assert fixed_and_per_frame(np.zeros((1, 6))) == {}  # one file: nothing to split
+
+
+def test_altered_copies_are_new_documents_of_the_same_motion(tmp_path: Path) -> None:
+    from mocap_retrieval.bench.bench_ingest import altered_copies
+    from mocap_retrieval.indexer.identity import file_identity, options_for
+    from mocap_retrieval.plugins import read_motion
+
+    files = sorted((SAMPLE_DATA / "cmu").glob("*.amc"))[:2]
+    copies = altered_copies(files, tmp_path, 2, root=SAMPLE_DATA)
+    assert len(copies) == 4 and len(set(copies)) == 4
+    ids = {file_identity(f, options_for(f, {})).doc for f in [*files, *copies]}
+    assert len(ids) == 6  # each copy is new content
+    for orig, copy in zip(files * 2, copies, strict=True):
+        assert copy.read_bytes().endswith(orig.read_bytes())
+        # its skeleton found beside it by the naming rules: the same motion
+        a, b = read_motion(orig), read_motion(copy)
+        np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_marginal_separates_a_commands_fixed_cost() -> None:
+    from mocap_retrieval.bench.bench_ingest import marginal
+
+    def run(f: int) -> dict[str, float]:  # 0.9 s fixed, then 100k frames per CPU s, 150k wall
+        return {"frames": f, "cpu_s": 0.9 + f / 1e5, "wall_s": 0.5 + f / 1.5e5}
+
+    got = marginal(run(100_000), run(300_000))
+    assert got is not None
+    assert got["fps_per_core"] == pytest.approx(1e5)
+    assert got["fps_wall"] == pytest.approx(1.5e5)
+    assert got["fixed_cpu_s"] == pytest.approx(0.9)
+    assert marginal(run(300_000), run(100_000)) is None  # no extra frames
