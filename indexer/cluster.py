@@ -5,8 +5,9 @@ Contract
 `ingest_on_cluster` sends every file to the workers of a Dask cluster (``tcp://HOST:8786``, a
 running scheduler, or ``local:N``, a `distributed.LocalCluster` of N worker processes started
 and stopped here). A worker only runs `indexer.ingest.prepare_task` (read the file, evaluate
-the feature set, which travels with each task as its dict, so a task depends on nothing a
-worker holds and a worker needs this package and the files at the same paths, not the
+the feature set, which travels with each task as its dict, and make the document's file,
+`indexer.shard.encode_document`, so a task depends on nothing a worker holds and a worker
+needs this package, of the same version, and the files at the same paths, not the
 database), a few files a task (`batches`: at most `BATCH_FILES` files and `BATCH_BYTES`
 of them, and at least four tasks a worker while there are files enough; a task costs the
 scheduler, which runs in this process for ``local:N``, about 4 ms of CPU, as much as a
@@ -239,8 +240,10 @@ def _ingest(
     ids = identities or {}
 
     def submit(part: list[Path], attempt: int) -> Any:
+        # workers evaluating for a local database also make the documents' files
         return client.submit(prepare_batch_task, [str(f) for f in part], fs_dict, digest,
                              [options_for(f) for f in part], [ids.get(f) for f in part],
+                             fs_dict is not None,
                              key=f"prepare-{digest[:8]}-{attempt}-{part[0]}-{len(part)}",
                              pure=False)  # fmt: skip
 

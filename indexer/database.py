@@ -41,7 +41,7 @@ from . import _storage
 from .engine import QueryResult, example_bits, run_query
 from .feature_set import FeatureSet, feature_set_from_dict, load_feature_set
 from .identity import file_identity, shard_of
-from .shard import CATALOG, Document, PreparedDocument, Shard, ShardError
+from .shard import CATALOG, Document, EncodedDocument, PreparedDocument, Shard, ShardError
 from .spec import Example, QuerySpec
 from .template_query import TemplateQuery, check_feature_set, parse_query
 
@@ -401,9 +401,10 @@ class Database:
         ident = file_identity(Path(path), reader_options)
         return self.shard_for(ident.doc).add_file(path, **reader_options)
 
-    def add_prepared(self, prep: PreparedDocument) -> tuple[str, bool]:
-        """Store a `PreparedDocument` on its shard (in a `group_commit`: committed with its
-        group, every `_GROUP_DOCS` documents of a shard or `_GROUP_S` seconds)."""
+    def add_prepared(self, prep: PreparedDocument | EncodedDocument) -> tuple[str, bool]:
+        """Store a `PreparedDocument`, or an `EncodedDocument` made of one, on its shard (in a
+        `group_commit`: committed with its group, every `_GROUP_DOCS` documents of a shard or
+        `_GROUP_S` seconds)."""
         self._writable()
         shard = self.shard_for(prep.doc)
         out = shard.add_prepared(prep)

@@ -3,8 +3,10 @@
 `Document` is a shard catalogue's row (what ``mocap list``, ListMotions and hits name);
 `PreparedDocument` is what `prepare_file` gives: a file read by its format plugin and every
 feature of a feature set evaluated on it, in a worker process, pickled to the process that
-stores it (`indexer.ingest`). `_pack`/`_unpack` are the stored bits bundle's bit layout (little
-bit order, one row of bytes per frame).
+stores it (`indexer.ingest`). `EncodedDocument` is one with its document file already made
+(`indexer.shard.encode_document`): what a worker feeding a local database sends instead, its
+poses compressed. `_pack`/`_unpack` are the stored bits bundle's bit layout (little bit
+order, one row of bytes per frame).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from .identity import Identity, file_identity
 if TYPE_CHECKING:
     from mocap_retrieval.plugins import SourceSkeleton
 
-__all__ = ["Document", "PreparedDocument", "prepare_file"]
+__all__ = ["Document", "EncodedDocument", "PreparedDocument", "prepare_file"]
 
 
 @dataclass(frozen=True)
@@ -118,6 +120,35 @@ class PreparedDocument:
     options: str
     added: float | None = None
     skeleton: SourceSkeleton | None = None
+
+
+@dataclass(frozen=True)
+class EncodedDocument:
+    """A `PreparedDocument` whose document file is made (`indexer.shard.encode_document`).
+
+    The store step then only writes `data` and the document's row: a worker does the
+    encoding, and sends the poses compressed (about 0.6 of their arrays' bytes on the shared
+    AMC takes) instead of the arrays. Fields as `PreparedDocument`'s, without ``positions``
+    and ``skeleton``.
+
+    Parameters
+    ----------
+    data : bytes
+        The document file (``docs/<key>.doc``: the bits and poses bundles as its two parts).
+    """
+
+    path: str
+    doc: str
+    key: str
+    sha256: str
+    format: str
+    fps: float
+    hl: float
+    bits: np.ndarray
+    joint_names: tuple[str, ...]
+    options: str
+    data: bytes
+    added: float | None = None
 
 
 def prepare_file(

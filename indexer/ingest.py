@@ -13,7 +13,9 @@ database's: a file already stored is skipped by its content key.
 
 A worker needs only the feature set (sent as its dict, evaluated once a process by digest),
 the path and the reader options; a file's identity computed by the caller's skip check may
-travel with it, so that the file is hashed once.
+travel with it, so that the file is hashed once. A worker of a local database also makes
+the document's file (an `EncodedDocument`, `shard.encode_document`), so that the store step,
+which runs in one process for all workers, only writes it.
 """
 
 from __future__ import annotations
@@ -52,9 +54,10 @@ def failure_message(exc: BaseException) -> str:
 
 def prepare_task(
     path: str, fs_dict: dict[str, Any] | None, digest: str, options: dict[str, Any],
-    identity: Any = None,
+    identity: Any = None, encode: bool = False,
 ) -> Any:  # fmt: skip
-    """Worker: read and evaluate one file; a `PreparedDocument`, or a `Failure`.
+    """Worker: read and evaluate one file; a `PreparedDocument` (with `encode`, the
+    `EncodedDocument` made of it), or a `Failure`.
 
     Parameters
     ----------
@@ -67,8 +70,11 @@ def prepare_task(
         Reader options of this file.
     identity : indexer.identity.Identity, optional
         The file's identity when the caller already computed it (saves hashing it again).
+    encode : bool
+        Make the document's file here (`shard.encode_document`), for a local database: the
+        process that stores then only writes it, and receives the poses compressed.
     """
-    from mocap_retrieval.indexer.shard import prepare_file
+    from mocap_retrieval.indexer.shard import encode_document, prepare_file
 
     try:
         if fs_dict is not None and digest not in _WORKER_FS:
@@ -76,18 +82,19 @@ def prepare_task(
 
             _WORKER_FS[digest] = feature_set_from_dict(fs_dict)
         fs = None if fs_dict is None else _WORKER_FS[digest]
-        return prepare_file(path, fs, identity=identity, **options)
+        prep = prepare_file(path, fs, identity=identity, **options)
+        return encode_document(prep) if encode else prep
     except Exception as exc:  # reader errors need not pickle: hand back their message
         return Failure(failure_message(exc))
 
 
 def prepare_batch_task(
     paths: list[str], fs_dict: dict[str, Any] | None, digest: str,
-    options: list[dict[str, Any]], identities: list[Any],
+    options: list[dict[str, Any]], identities: list[Any], encode: bool = False,
 ) -> list[Any]:  # fmt: skip
     """Worker: `prepare_task` of several files in one task, their results in their order
     (a cluster's task costs its scheduler milliseconds: `cluster.BATCH_FILES`)."""
-    return [prepare_task(p, fs_dict, digest, o, i)
+    return [prepare_task(p, fs_dict, digest, o, i, encode)
             for p, o, i in zip(paths, options, identities, strict=True)]  # fmt: skip
 
 
@@ -111,7 +118,8 @@ class Ingest:
     failed: list[dict[str, str]] = field(default_factory=list)
 
     def store(self, path: Path, prep: Any) -> None:
-        """Add one result (a `PreparedDocument` or a `Failure`) of file `path`."""
+        """Add one result (a `PreparedDocument`, an `EncodedDocument` or a `Failure`) of file
+        `path`."""
         if isinstance(prep, Failure):
             self.failed.append({"path": str(path), "error": prep.message})
             return
@@ -174,11 +182,15 @@ def ingest_files(
     early = None
     if first is not None:
         early = prepare_task(str(first), fs_dict, digest, options_for(first), ids.get(first))
+    # the workers also make each document's file: this process, which stores every result,
+    # then only writes it (its store step was the pool's bottleneck), and unpickles the
+    # poses compressed
     with ProcessPoolExecutor(max_workers=jobs, mp_context=_fork_context()) as pool:
         futures = {
-            pool.submit(prepare_task, str(f), fs_dict, digest, options_for(f), ids.get(f)): f
+            pool.submit(prepare_task, str(f), fs_dict, digest, options_for(f), ids.get(f),
+                        True): f
             for f in files[1:]
-        }
+        }  # fmt: skip
         if first is not None:
             ingest.store(first, early)
             if on_done is not None:

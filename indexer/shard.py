@@ -62,7 +62,7 @@ import numpy as np
 
 from . import _storage
 from ._bulk import BULK_DIR, SegmentSpill, map_large_buffers, snapshot_members
-from .document import Document, PreparedDocument, _pack, _unpack, prepare_file
+from .document import Document, EncodedDocument, PreparedDocument, _pack, _unpack, prepare_file
 from .errors import DocumentNotFoundError
 from .feature_set import FeatureSet
 from .identity import bits_identity, file_identity
@@ -74,7 +74,8 @@ from .segments import Segments, encode, segment, segment_codes
 if TYPE_CHECKING:
     from mocap_retrieval.plugins import SourceSkeleton
 
-__all__ = ["Document", "PreparedDocument", "Shard", "ShardError", "prepare_file"]
+__all__ = ["Document", "EncodedDocument", "PreparedDocument", "Shard", "ShardError",
+           "encode_document", "prepare_file"]  # fmt: skip
 
 #: The catalogue's schema. 3: a document's ``.pos`` bundle may hold byte-shuffled arrays
 #: (`_storage.encode_bundle`), which readers of 2 cannot read. 4: a document's bits and poses
@@ -112,6 +113,34 @@ def _skeleton_arrays(skel: SourceSkeleton | None, n_frames: int) -> dict[str, np
         "skeleton/local_rotations": np.asarray(skel.local_rotations, np.float32),
         "skeleton/root_translations": np.asarray(skel.root_translations, np.float32),
     }
+
+
+def encode_document(prep: PreparedDocument) -> EncodedDocument:
+    """`prep` with its document file made, as `Shard.add_prepared` would write it (the bits and
+    poses bundles as the two parts of one file): for a worker to send in its place.
+
+    Raises
+    ------
+    ShardError
+        When its bits and its positions have different numbers of frames.
+    """
+    if prep.bits.shape[0] != prep.positions.shape[0]:
+        raise ShardError(f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
+                         f"{prep.positions.shape[0]} frames")  # fmt: skip
+    return EncodedDocument(
+        path=prep.path, doc=prep.doc, key=prep.key, sha256=prep.sha256, format=prep.format,
+        fps=prep.fps, hl=prep.hl, bits=prep.bits, joint_names=prep.joint_names,
+        options=prep.options, data=_document_file(prep), added=prep.added,
+    )  # fmt: skip
+
+
+def _document_file(prep: PreparedDocument) -> bytes:
+    """The bytes of `prep`'s document file: its BITS and POSES bundles as two parts."""
+    poses = ({"positions": prep.positions, "joint_names": np.array(prep.joint_names)}
+             | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]))  # fmt: skip
+    parts = [_storage.encode_bundle({"bits": _pack(prep.bits)}),  # BITS, POSES
+             _storage.encode_bundle(poses, shuffle=True)]  # fmt: skip
+    return _storage.encode_parts(parts)
 
 
 def _skeleton_of(b: dict[str, np.ndarray]) -> SourceSkeleton | None:
@@ -631,8 +660,15 @@ class Shard:
             if end:
                 self._group = None
 
-    def add_prepared(self, prep: PreparedDocument) -> tuple[str, bool]:
-        """Store a `PreparedDocument` (see `add_file`)."""
+    def add_prepared(self, prep: PreparedDocument | EncodedDocument) -> tuple[str, bool]:
+        """Store a `PreparedDocument`, or an `EncodedDocument` made of one (see `add_file`).
+
+        Raises
+        ------
+        ShardError
+            When its id is another document's (a digest prefix collision), or its bits do not
+            fit its frames and this shard's features.
+        """
         with self._lock:
             existing = self.find_key(prep.key)
             if existing is not None:
@@ -642,18 +678,18 @@ class Shard:
                     f"{prep.path}: its id {prep.doc} is already taken by another document "
                     f"({self.document(prep.doc).path}); a 64-bit digest prefix collided"
                 )
-            if prep.bits.shape != (prep.positions.shape[0], len(self._all_ids)):
+            frames = prep.bits.shape[0]
+            if isinstance(prep, PreparedDocument):
+                frames = prep.positions.shape[0]
+            if prep.bits.shape != (frames, len(self._all_ids)):
                 raise ShardError(
                     f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
-                    f"{prep.positions.shape[0]} frames x {len(self._all_ids)} features"
+                    f"{frames} frames x {len(self._all_ids)} features"
                 )
+            data = prep.data if isinstance(prep, EncodedDocument) else _document_file(prep)
             group = self._group
-            poses = ({"positions": prep.positions, "joint_names": np.array(prep.joint_names)}
-                     | _skeleton_arrays(prep.skeleton, prep.positions.shape[0]))  # fmt: skip
-            parts = [_storage.encode_bundle({"bits": _pack(prep.bits)}),  # BITS, POSES
-                     _storage.encode_bundle(poses, shuffle=True)]  # fmt: skip
             target = os.path.join(self.path, _DOCS, prep.key + _DOC_SUFFIX)  # a string
-            _storage.write_atomic(target, _storage.encode_parts(parts), durable=group is None)
+            _storage.write_atomic(target, data, durable=group is None)
             if group is not None:
                 group.add(target)
             segs = self._segments(prep.bits)  # counted for stats here, indexed below
