@@ -191,27 +191,40 @@ def _learn_variants(m: dict[str, Any]) -> str:
 
 
 def _ingest(results: Path) -> str:
-    """``results/ingest.json``: whole ingest of the shared AMC data, plain vs Dask."""
+    """``results/ingest.json``: whole ingest of the shared AMC data, serial, pooled and on
+    Dask, one row per mode and data size (medians over the repeats, ranges beside)."""
+    import numpy as np
+
     d = _load(results, "ingest")
     m = d["meta"]
-    head = ["mode (repeat)", "files (failed)", "frames", "wall s (after start-up)", "frames/s wall",
-            "CPU s", "frames per CPU s"]  # fmt: skip
-    scale = {1: ""} | {k: f" x{k}" for k in {r.get("scale", 1) for r in d["rows"]} - {1}}
-    body = [
-        [f"{r['mode']}{scale[r.get('scale', 1)]} ({r.get('repeat', 0) + 1})",
-         f"{r['files']} ({r['failed']})",
-         f"{r['frames']:,}",
-         f"{r['wall_s']:.1f} ({r['ingest_s']:.1f})", f"{r['fps_wall']:,}", f"{r['cpu_s']:.1f}",
-         f"{r['fps_per_core']:,}"]
-        for r in d["rows"]
-    ]  # fmt: skip
+    head = ["mode", "files (failed)", "frames", "runs", "wall s", "after start-up s",
+            "frames/s wall", "CPU s", "frames per CPU s"]  # fmt: skip
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for r in d["rows"]:
+        groups.setdefault((r["mode"], r.get("scale", 1)), []).append(r)
+
+    def span(rs: list[dict[str, Any]], key: str, fmt: str) -> str:
+        v = [float(r[key]) for r in rs]
+        mid = format(float(np.median(v)), fmt)
+        return mid if len(v) == 1 else f"{mid} ({format(min(v), fmt)}-{format(max(v), fmt)})"
+
+    body = []
+    for (mode, scale), rs in groups.items():
+        r0 = rs[0]
+        body.append([
+            mode if scale == 1 else f"{mode}, data x{scale}", f"{r0['files']} ({r0['failed']})",
+            f"{r0['frames']:,}", str(len(rs)),
+            span(rs, "wall_s", ".1f"), span(rs, "ingest_s", ".1f"),
+            f"{float(np.median([r['fps_wall'] for r in rs])):,.0f}", span(rs, "cpu_s", ".1f"),
+            f"{float(np.median([r['fps_per_core'] for r in rs])):,.0f}",
+        ])  # fmt: skip
     load = m["loadavg_1_5_15"]["before"][0]
     same = {True: "the same", False: "NOT the same", None: "not compared"}[
         m["dask_same_documents_and_hits"]
     ]
     return _table(head, body) + (
         f"\n{m['workers']} workers (`--jobs` / `local:N`); the modes alternate within each "
-        f"repeat. Dask gave {same} documents and "
+        f"repeat; medians over the runs, ranges in brackets. Dask gave {same} documents and "
         f"hits as plain ({m['documents_compared']} documents, {sum(m['hits_compared'])} hits "
         f"of {len(m['hits_compared'])} queries). Measured {d['machine']['date']}, load "
         f"average {load:.1f} on {d['machine']['cpus']} cores"
@@ -227,12 +240,17 @@ def _ingest_marginal(m: dict[str, Any]) -> str:
     if not got:
         return ""
     k = 1 + int(m.get("copies", 0))
-    parts = [f"{mode} **{v['fps_per_core']:,.0f} frames per CPU s** ({v['fps_wall']:,.0f} "
-             f"frames/s wall; fixed {v['fixed_cpu_s']:.2f} s CPU a command)"
-             for mode, v in got.items()]  # fmt: skip
+    head = ["mode", "frames per CPU s (medians)", "frames/s wall", "fixed CPU s a command",
+            "frames per CPU s (least-CPU runs)"]  # fmt: skip
+    body = [[mode, f"**{v['fps_per_core']:,.0f}**", f"{v['fps_wall']:,.0f}",
+             f"{v['fixed_cpu_s']:.2f}",
+             f"{v['best']['fps_per_core']:,.0f}" if "best" in v else ""]
+            for mode, v in got.items()]  # fmt: skip
     return (
-        f"\nBeyond a command's fixed cost (the x{k} runs' extra frames over their extra "
-        f"CPU, medians): {'; '.join(parts)}.\n"
+        f"\nBeyond a command's fixed cost: the x{k} runs' extra frames over their extra CPU "
+        "and wall, of the medians, and of the least-CPU run at each size:\n\n"
+        + _table(head, body)
+        + "\n"
     )
 
 

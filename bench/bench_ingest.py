@@ -28,8 +28,8 @@ core is about, and ``fixed_cpu_s``, what is left of a run of the data alone). ``
 
 Commands run as on an installed package, whose modules are compiled once: the children may
 write bytecode (a ``PYTHONDONTWRITEBYTECODE`` of this process's is dropped for them) and
-each mode's first, untimed run on two files writes it and numba's caches; every file is read
-once before (the page cache holds them all, as it holds the copies just written).
+each mode's first, untimed run on the first and the last file writes it and numba's caches;
+every file is read once before (the page cache holds them all, as it holds the copies just written).
 
 ``--stages`` instead runs the same ingest in this process, in the steps ``mocap index`` takes
 (`stage_breakdown`: walk, identity, read, features, joint convention, store, commit), twice
@@ -335,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         for f in data[max(data)]:  # every file in the page cache, as the copies are
             f.read_bytes()
         for k, (_, extra, src) in enumerate(modes):  # untimed: bytecode, numba's caches
-            _run(Path(tmp) / f"warm-{k}", files[:2], extra, src)
+            _run(Path(tmp) / f"warm-{k}", sorted({files[0], files[-1]}), extra, src)
         for rep in range(args.repeats):
             for scale, todo in data.items():
                 for name, extra, src in modes:
@@ -391,22 +391,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _marginals(raw: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Per mode, `marginal` between the medians of its runs on the data and on the data with
-    its copies (modes run at one scale only are left out)."""
+def _marginals(raw: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per mode, `marginal` between its runs on the data and on the data with its copies: of
+    the medians, and of the least CPU at each size (``best``: a shared machine only ever
+    slows a run down); modes run at one scale only are left out."""
     import numpy as np
 
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for mode in dict.fromkeys(r["mode"] for r in raw):
         scales = sorted({r["scale"] for r in raw if r["mode"] == mode})
         if len(scales) < 2:
             continue
-        med = [{k: float(np.median([r[k] for r in raw if r["mode"] == mode and
-                                    r["scale"] == sc])) for k in ("frames", "cpu_s", "wall_s")}
-               for sc in (scales[0], scales[-1])]  # fmt: skip
-        got = marginal(med[0], med[1])
+        runs = [[r for r in raw if r["mode"] == mode and r["scale"] == sc]
+                for sc in (scales[0], scales[-1])]  # fmt: skip
+        med = [{k: float(np.median([r[k] for r in rs])) for k in ("frames", "cpu_s", "wall_s")}
+               for rs in runs]  # fmt: skip
+        best = [min(rs, key=lambda r: r["cpu_s"]) for rs in runs]
+        got, got_best = marginal(med[0], med[1]), marginal(best[0], best[1])
         if got is not None:
             out[mode] = {k: round(v, 3) for k, v in got.items()}
+            if got_best is not None:
+                out[mode]["best"] = {k: round(v, 3) for k, v in got_best.items()}
     return out
 
 
