@@ -63,6 +63,7 @@ from numba import njit
 __all__ = [
     "CorruptBundleError",
     "GroupSync",
+    "check_parts",
     "clean_temporaries",
     "decode_bundle",
     "encode_parts",
@@ -514,6 +515,26 @@ def encode_parts(parts: Sequence[bytes]) -> bytes:
     then the parts."""
     head = [_PARTS_MAGIC, _COUNT.pack(len(parts)), *(_LENGTH.pack(len(p)) for p in parts)]
     return b"".join([*head, *parts])
+
+
+def check_parts(data: bytes, count: int) -> None:
+    """Check that `data` is a parts file of `count` parts whose lengths fill it exactly (its
+    structure, not its parts' contents).
+
+    Raises
+    ------
+    CorruptBundleError
+        When it is not.
+    """
+    start = len(_PARTS_MAGIC) + _COUNT.size
+    if not data.startswith(_PARTS_MAGIC) or len(data) < start:
+        raise CorruptBundleError("not a mocap parts file (bad magic)")
+    (n,) = _COUNT.unpack_from(data, len(_PARTS_MAGIC))
+    if n != count or len(data) < start + _LENGTH.size * n:
+        raise CorruptBundleError(f"a parts file of {n} parts, not {count}")
+    size = sum(_LENGTH.unpack_from(data, start + _LENGTH.size * i)[0] for i in range(n))
+    if start + _LENGTH.size * n + size != len(data):
+        raise CorruptBundleError("its parts' lengths do not fill the file")
 
 
 def read_part(path: str | Path, k: int) -> dict[str, np.ndarray]:

@@ -666,8 +666,9 @@ class Shard:
         Raises
         ------
         ShardError
-            When its id is another document's (a digest prefix collision), or its bits do not
-            fit its frames and this shard's features.
+            When its id is another document's (a digest prefix collision), its bits do not
+            fit its frames and this shard's features, or an encoded document's file is not
+            of two parts that fill it.
         """
         with self._lock:
             existing = self.find_key(prep.key)
@@ -686,7 +687,14 @@ class Shard:
                     f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
                     f"{frames} frames x {len(self._all_ids)} features"
                 )
-            data = prep.data if isinstance(prep, EncodedDocument) else _document_file(prep)
+            if isinstance(prep, EncodedDocument):
+                try:  # made by another process: at least its structure is checked here
+                    _storage.check_parts(prep.data, 2)
+                except _storage.CorruptBundleError as exc:
+                    raise ShardError(f"{prep.path}: its encoded document file: {exc}") from None
+                data = prep.data
+            else:
+                data = _document_file(prep)
             group = self._group
             target = os.path.join(self.path, _DOCS, prep.key + _DOC_SUFFIX)  # a string
             _storage.write_atomic(target, data, durable=group is None)

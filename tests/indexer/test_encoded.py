@@ -51,6 +51,13 @@ def test_an_encoded_document_that_does_not_fit_is_refused(tmp_path: Path) -> Non
         object.__setattr__(narrow, "bits", narrow.bits[:, :5])
         with pytest.raises(ShardError, match="do not fit"):
             db.add_prepared(narrow)
+        torn = encode_document(prep)
+        object.__setattr__(torn, "data", torn.data[:-10])  # cut short on its way
+        with pytest.raises(ShardError, match="encoded document file: its parts' lengths"):
+            db.add_prepared(torn)
+        object.__setattr__(torn, "data", b"not a parts file")
+        with pytest.raises(ShardError, match="bad magic"):
+            db.add_prepared(torn)
         object.__setattr__(prep, "bits", prep.bits[1:])
         with pytest.raises(ShardError, match="do not fit"):
             encode_document(prep)
