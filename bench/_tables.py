@@ -120,7 +120,8 @@ def _learn(results: Path) -> str:
     """``results/learn.json``: learned queries on held-out HDM05 actors and at 1M frames."""
     d = _load(results, "learn")
     head = ["class", "train / test clips", "recall", "precision (hits)", "τ (templates)",
-            "per-example query: recall / precision", "1M: recall / precision (hits)"]  # fmt: skip
+            "per-example query: recall / precision", "1M: recall / precision (hits)",
+            "1M query ms (median)"]  # fmt: skip
     body = []
     for r in d["rows"]:
         if r["class"] == "MEAN":
@@ -132,12 +133,13 @@ def _learn(results: Path) -> str:
         prec = f"{_f(r['precision'])} ({r['hits']})"
         n = r.get("templates", 1)
         tau = f"{r['tau']:.3f}" + (f" ({n})" if n > 1 else "")
+        ms = _ms(r["large_query_ms"]) if r.get("large_query_ms") is not None else ""
         body.append([r["class"], f"{r['train']} / {r['test']}", _f(r["recall"]), prec, tau, ex,
-                     big])  # fmt: skip
+                     big, ms])  # fmt: skip
     m = d["meta"]
     big_mean = f"{_f(m.get('large_mean_recall'), 3)} / {_f(m.get('large_mean_precision'), 3)}"
     body.append(["**mean**", "", f"**{_f(m['mean_recall'], 3)}**",
-                 f"**{_f(m['mean_precision'], 3)}**", "", "", big_mean])  # fmt: skip
+                 f"**{_f(m['mean_precision'], 3)}**", "", "", big_mean, ""])  # fmt: skip
     table = _table(head, body)
     qs, ql = m["query_small"], m.get("query_large")
     lines = [
