@@ -5,12 +5,14 @@ Contract
 `install()` (called as this package is imported) puts a finder first on ``sys.meta_path``
 that waits for numba's ``numba.np.arraymath``, the module that probes; it loads nothing
 itself, so a process that runs no kernel pays nothing. Just before that module is imported,
-the finder leaves and `preload_cython_blas()` loads the extension module
+the finder fires, once, and `preload_cython_blas()` loads the extension module
 ``scipy.linalg.cython_blas`` by itself, under its own name, unless scipy.linalg or it is
 imported already. When the real ``scipy.linalg`` package is imported later, the module is
 set as its ``cython_blas`` attribute, as a normal import would have left it. Anything that
 does not go as expected (no scipy, another layout of its files) leaves the import system as
-it was: numba then imports scipy.linalg itself, as without this module.
+it was: numba then imports scipy.linalg itself, as without this module. A finder that has
+fired stays on ``sys.meta_path``, finding nothing: the import machinery walks that list
+while it asks each finder, so one that removed itself would make it skip the next.
 
 Why: numba's CPU target, set up by the first cached kernel a process loads, probes for a BLAS
 with ``import scipy.linalg.cython_blas`` (`numba.np.linalg.ensure_blas`, at the import of
@@ -46,13 +48,14 @@ def install() -> None:
 
 
 class _BeforeProbe(importlib.abc.MetaPathFinder):
-    """Runs `preload_cython_blas` when numba's probing module is about to be imported, then
-    leaves ``sys.meta_path``; finds nothing itself."""
+    """Runs `preload_cython_blas` when numba's probing module is about to be imported, once;
+    finds nothing itself."""
+
+    fired = False
 
     def find_spec(self, fullname: str, path: Any, target: Any = None) -> None:
-        if fullname == _PROBER:
-            if self in sys.meta_path:
-                sys.meta_path.remove(self)
+        if fullname == _PROBER and not self.fired:
+            self.fired = True
             preload_cython_blas()
         return None
 
@@ -89,17 +92,19 @@ def preload_cython_blas() -> ModuleType | None:
 
 
 class _AttachToLinalg(importlib.abc.MetaPathFinder):
-    """Sets the preloaded module as ``scipy.linalg.cython_blas`` once scipy.linalg is
-    imported, then leaves ``sys.meta_path``."""
+    """Sets the preloaded module as ``scipy.linalg.cython_blas`` when scipy.linalg is
+    imported, once."""
+
+    fired = False
 
     def __init__(self, module: ModuleType) -> None:
         self.module = module
 
     def find_spec(self, fullname: str, path: Any, target: Any = None) -> Any:
-        if fullname != "scipy.linalg":
+        if fullname != "scipy.linalg" or self.fired:
             return None
-        sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(fullname)  # the finders after this one
+        self.fired = True
+        spec = importlib.util.find_spec(fullname)  # the other finders' (this one has fired)
         if spec is None or spec.loader is None:
             return spec
         spec.loader = _Attaching(spec.loader, self.module)

@@ -29,8 +29,8 @@ print(json.dumps({"before": before, **probed,
                   "loader": type(scipy.linalg.__loader__).__name__,
                   "inv": scipy.linalg.inv([[4.0]]).tolist(),
                   "dot": dot(np.eye(3) * 2, np.ones((3, 3))).tolist(),
-                  "left": [type(f).__name__ for f in sys.meta_path
-                           if type(f).__module__.endswith("_blas_probe")]}))
+                  "armed": [type(f).__name__ for f in sys.meta_path
+                            if type(f).__module__.endswith("_blas_probe") and not f.fired]}))
 """
 
 
@@ -46,7 +46,7 @@ def test_the_probe_loads_the_blas_module_alone_and_scipy_linalg_stays_whole() ->
     assert got["attached"] and got["loader"] == "SourceFileLoader"
     assert got["inv"] == [[0.25]]
     assert got["dot"] == [[2.0] * 3] * 3  # a kernel calling BLAS
-    assert got["left"] == []  # both finders gone from sys.meta_path
+    assert got["armed"] == []  # both finders have fired (and find nothing any more)
 
 
 def test_scipy_linalg_imported_first_is_left_alone() -> None:
