@@ -42,7 +42,7 @@ def _reference(ref: dict[str, Any]) -> str:
              if None not in both else "")  # fmt: skip
     return (f"`bench/_reference.py`'s program {ref['before']['median']:.1f} ms before, "
             f"{ref['after']['median']:.1f} after (one thread{cores}; 7.2-8.0 on the host of "
-            "the runs before 2026-12-24 11:45, 3.8-9.5 on the host since, as other machines "
+            "the runs before 2026-12-24 11:45, 3.8-10.3 on the host since, as other machines "
             "load it)")  # fmt: skip
 
 
@@ -248,9 +248,18 @@ def _ingest_marginal(m: dict[str, Any]) -> str:
              f"{v['fixed_cpu_s']:.2f}",
              f"{v['best']['fps_per_core']:,.0f}" if "best" in v else ""]
             for mode, v in got.items()]  # fmt: skip
+    sizes, limit = m.get("bytes") or {}, m.get("bulk_bytes")
+    bulk = ""
+    if limit and sizes:
+        built = [f"x{sc} {b / 2**20:,.0f} MiB ({'bulk' if b >= limit else 'not bulk'})"
+                 for sc, b in sizes.items()]  # fmt: skip
+        bulk = (f" The files' sizes: {', '.join(built)}; from {limit / 2**20:,.0f} MiB `mocap "
+                "index` builds in bulk (segments spilled to disk, memory bounded), as it builds "
+                "an archive, so where only the larger size is bulk, its extra cost is in these "
+                "rates.")  # fmt: skip
     return (
         f"\nBeyond a command's fixed cost: the x{k} runs' extra frames over their extra CPU "
-        "and wall, of the medians, and of the least-CPU run at each size:\n\n"
+        f"and wall, of the medians, and of the least-CPU run at each size.{bulk}\n\n"
         + _table(head, body)
         + "\n"
     )

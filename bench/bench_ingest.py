@@ -53,6 +53,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mocap_retrieval.query_service.cli import BULK_BYTES
+
 from ._report import SHARED_DATA, report
 
 __all__ = ["FILE_STAGES", "QUERIES", "STAGES", "altered_copies", "fixed_and_per_frame",
@@ -375,6 +377,9 @@ def main(argv: list[str] | None = None) -> int:
         "loadavg_1_5_15": {"before": load_before, "after": os.getloadavg()},
         "reference_ms": {"before": speed_before, "after": reference_ms()},
         "marginal": _marginals(raw),
+        # above it `mocap index` builds in bulk (segments spilled, bounded memory)
+        "bytes": {str(k): sum(f.stat().st_size for f in v) for k, v in data.items()},
+        "bulk_bytes": BULK_BYTES,
         "raw": raw,
         "columns": {
             "wall_s": "the command's wall time, interpreter start-up included",
