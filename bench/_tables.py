@@ -255,8 +255,7 @@ def _ingest_marginal(m: dict[str, Any]) -> str:
                  for sc, b in sizes.items()]  # fmt: skip
         bulk = (f" The files' sizes: {', '.join(built)}; from {limit / 2**20:,.0f} MiB `mocap "
                 "index` builds in bulk (segments spilled to disk, memory bounded), as it builds "
-                "an archive, so where only the larger size is bulk, its extra cost is in these "
-                "rates.")  # fmt: skip
+                "an archive.")  # fmt: skip
     return (
         f"\nBeyond a command's fixed cost: the x{k} runs' extra frames over their extra CPU "
         f"and wall, of the medians, and of the least-CPU run at each size.{bulk}\n\n"

@@ -336,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                                                              args.copies)]  # fmt: skip
         for f in data[max(data)]:  # every file in the page cache, as the copies are
             f.read_bytes()
+        sizes = {str(k): sum(f.stat().st_size for f in v) for k, v in data.items()}
         for k, (_, extra, src) in enumerate(modes):  # untimed: bytecode, numba's caches
             _run(Path(tmp) / f"warm-{k}", sorted({files[0], files[-1]}), extra, src)
         for rep in range(args.repeats):
@@ -378,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         "reference_ms": {"before": speed_before, "after": reference_ms()},
         "marginal": _marginals(raw),
         # above it `mocap index` builds in bulk (segments spilled, bounded memory)
-        "bytes": {str(k): sum(f.stat().st_size for f in v) for k, v in data.items()},
+        "bytes": sizes,
         "bulk_bytes": BULK_BYTES,
         "raw": raw,
         "columns": {
