@@ -79,7 +79,22 @@ class Document:
 
 
 @dataclass(frozen=True, eq=False)
-class PreparedDocument:
+class _DocumentFields:
+    """What `PreparedDocument` and `EncodedDocument` both carry, first in their field order
+    (documented on `PreparedDocument`)."""
+
+    path: str
+    doc: str
+    key: str
+    sha256: str
+    format: str
+    fps: float
+    hl: float
+    bits: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedDocument(_DocumentFields):
     """A file read and evaluated, ready to be stored (built in worker processes).
 
     Parameters
@@ -107,14 +122,6 @@ class PreparedDocument:
         frames; None when the source has none (C3D, sketches, feature bits).
     """
 
-    path: str
-    doc: str
-    key: str
-    sha256: str
-    format: str
-    fps: float
-    hl: float
-    bits: np.ndarray
     positions: np.ndarray
     joint_names: tuple[str, ...]
     options: str
@@ -122,8 +129,8 @@ class PreparedDocument:
     skeleton: SourceSkeleton | None = None
 
 
-@dataclass(frozen=True)
-class EncodedDocument:
+@dataclass(frozen=True, eq=False)
+class EncodedDocument(_DocumentFields):
     """A `PreparedDocument` whose document file is made (`indexer.shard.encode_document`).
 
     The store step then only writes `data` and the document's row: a worker does the
@@ -137,14 +144,6 @@ class EncodedDocument:
         The document file (``docs/<key>.doc``: the bits and poses bundles as its two parts).
     """
 
-    path: str
-    doc: str
-    key: str
-    sha256: str
-    format: str
-    fps: float
-    hl: float
-    bits: np.ndarray
     joint_names: tuple[str, ...]
     options: str
     data: bytes

@@ -55,6 +55,7 @@ import sqlite3
 import threading
 import time
 import warnings
+from dataclasses import fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -127,11 +128,8 @@ def encode_document(prep: PreparedDocument) -> EncodedDocument:
     if prep.bits.shape[0] != prep.positions.shape[0]:
         raise ShardError(f"{prep.path}: bits of shape {prep.bits.shape} do not fit "
                          f"{prep.positions.shape[0]} frames")  # fmt: skip
-    return EncodedDocument(
-        path=prep.path, doc=prep.doc, key=prep.key, sha256=prep.sha256, format=prep.format,
-        fps=prep.fps, hl=prep.hl, bits=prep.bits, joint_names=prep.joint_names,
-        options=prep.options, data=_document_file(prep), added=prep.added,
-    )  # fmt: skip
+    kept = {f.name: getattr(prep, f.name) for f in fields(EncodedDocument) if f.name != "data"}
+    return EncodedDocument(**kept, data=_document_file(prep))
 
 
 def _document_file(prep: PreparedDocument) -> bytes:
