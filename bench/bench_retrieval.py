@@ -144,7 +144,7 @@ def _scan_search(index: Any, query: Any) -> Any:
         kinds, np.array(col_set, dtype=np.int64),
         np.array([c.max_mask_s for c in query.columns]), set_off,
         np.concatenate(parts).astype(np.int32), np.concatenate(ends).astype(np.int32),
-        a.seg_doc, a.doc_first, a.doc_fps, a.seg_start, a.seg_end,
+        a.seg_doc, a.doc_first, a.doc_fps, a.seg_start, a.seg_end, 0, set_off[-1],
     )  # fmt: skip
     return Hits(a.doc_ids[a.seg_doc[first]], a.seg_start[first].astype(np.int64),
                 a.seg_end[last].astype(np.int64))  # fmt: skip

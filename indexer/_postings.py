@@ -177,7 +177,8 @@ def _njit_search(kinds, col_set, set_fixed, set_value, col_mask_s, offsets, list
                  seg_doc, doc_fps, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
     set_off, run_lo, run_hi = _njit_all_runs(set_fixed, set_value, offsets, list_segs, doc_first)
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
-                                doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
+                                doc_first, doc_fps, seg_start, seg_end, set_off[col_set[0]],
+                                set_off[col_set[0] + 1])  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -192,20 +193,30 @@ def set_runs(fixed: int, value: int, arrays: Any) -> tuple[np.ndarray, np.ndarra
 
 
 def match_hits(kinds: np.ndarray, col_set: np.ndarray, col_mask_s: np.ndarray,
-               set_off: np.ndarray, run_lo: np.ndarray, run_hi: np.ndarray,
-               arrays: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """`search_columns` over runs already built (`set_runs`, concatenated with `set_off`)."""
+               set_off: np.ndarray, run_lo: np.ndarray, run_hi: np.ndarray, arrays: Any,
+               part: tuple[int, int] | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """`search_columns` over runs already built (`set_runs`, concatenated with `set_off`).
+
+    With ``part = (k, n)``, only the hits that start in the k-th of n equal slices of the
+    first column's runs: the n parts' hits, concatenated in k order, are the whole search's.
+    """
     a = arrays
+    lo, hi = int(set_off[col_set[0]]), int(set_off[col_set[0] + 1])
+    if part is not None:
+        k, n = part
+        lo, hi = lo + (hi - lo) * k // n, lo + (hi - lo) * (k + 1) // n
     return _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a.seg_doc,
-                            a.doc_first, a.doc_fps, a.doc_ids, a.seg_start,
-                            a.seg_end)  # type: ignore[no-any-return]  # fmt: skip
+                            a.doc_first, a.doc_fps, a.doc_ids, a.seg_start, a.seg_end, lo,
+                            hi)  # type: ignore[no-any-return]  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
 def _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc, doc_first,
-                     doc_fps, doc_ids, seg_start, seg_end):  # type: ignore[no-untyped-def]  # fmt: skip
+                     doc_fps, doc_ids, seg_start, seg_end, first_lo, first_hi):  # type: ignore[no-untyped-def]  # fmt: skip
     first, last = match_columns(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, seg_doc,
-                                doc_first, doc_fps, seg_start, seg_end)  # fmt: skip
+                                doc_first, doc_fps, seg_start, seg_end, first_lo,
+                                first_hi)  # fmt: skip
     return _hit_frames(first, last, seg_doc, doc_ids, seg_start, seg_end)
 
 
@@ -325,6 +336,8 @@ def match_columns(  # type: ignore[no-untyped-def]
     doc_fps,
     seg_start,
     seg_end,
+    first_lo,
+    first_hi,
 ):
     """Adaptive fuzzy matching of a column sequence over the posting sets (see `indexer.query`).
 
@@ -349,6 +362,11 @@ def match_columns(  # type: ignore[no-untyped-def]
     seg_start, seg_end : int32 (n_segments,)
         Segment start / end frames in their document (only segments of one document are
         compared: half the bytes of the global frame axis, fewer cache misses).
+    first_lo, first_hi : int
+        The starts tried: runs ``[first_lo, first_hi)`` of the run arrays, within the first
+        column's set (its whole set: ``set_off[col_set[0]]``, ``set_off[col_set[0] + 1]``).
+        Each start's hit depends on no other start, so the hits of consecutive ranges,
+        concatenated, are those of their union (`match_hits`' ``part``).
 
     Returns
     -------
@@ -356,8 +374,8 @@ def match_columns(  # type: ignore[no-untyped-def]
         First and last segment id of each hit, in increasing `first` order.
     """
     m = kinds.shape[0]
-    s_lo = set_off[col_set[0]]
-    s_hi = set_off[col_set[0] + 1]
+    s_lo = max(np.int64(first_lo), set_off[col_set[0]])
+    s_hi = max(s_lo, min(np.int64(first_hi), set_off[col_set[0] + 1]))
     out_a = np.empty(s_hi - s_lo, dtype=np.int64)
     out_b = np.empty(s_hi - s_lo, dtype=np.int64)
     n_out = 0

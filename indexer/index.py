@@ -328,11 +328,11 @@ class Index:
             self._runs_bytes += size
         return value
 
-    def search(self, query: QueryMatrix) -> Hits:
-        """The hits of `query` (see `indexer.query` for the semantics)."""
+    def search(self, query: QueryMatrix, part: tuple[int, int] | None = None) -> Hits:
+        """The hits of `query` (see `indexer.query` for the semantics); `part` as there."""
         from .query import search
 
-        return search(self, query)
+        return search(self, query, part)
 
     # -- persistence ---------------------------------------------------------------------
     def to_bundle(self) -> dict[str, np.ndarray]:

@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import itertools
 import tempfile
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -240,35 +241,91 @@ def _node(obj: Any, where: str, fs: Any, depth: int) -> SpecNode:
 # --------------------------------------------------------------------------------------
 def spec_hits(node: SpecNode, shard: Any) -> Hits:
     """Hits of the learned SPEC tree on `shard` (shard rows), as a SPEC's are found."""
-    if isinstance(node, SpecLeaf):
-        return shard.indexes[node.index].search(node.matrix(shard))  # type: ignore[no-any-return]
-    if isinstance(node, SpecMerge):
-        return merge(spec_hits(node.a, shard), spec_hits(node.b, shard), node.theta)
-    if isinstance(node, SpecAny):
-        return _union(spec_parts(node, shard))
-    return intersect(*(spec_hits(o, shard) for o in node.operands))
+    return _combined(node, _leaf_hits(node, shard))
 
 
 def spec_parts(node: SpecNode, shard: Any) -> list[Hits]:
     """The hits of `node` in parts whose union they are: for a top-level ``any``, each
     operand's own hits, neither merged nor made unique (`windows` needs neither); otherwise
     one part, `spec_hits`."""
+    found = _leaf_hits(node, shard)
+    return _parts(node, found)
+
+
+#: The leaves' searches are split in two halves of their starts, one on the calling thread
+#: and one on the template scan's pool, when they took at least this long together in
+#: their last search on the shard, ms (a hand-over costs about 0.1 ms; the count of starts
+#: does not tell the work: most of a squat leaf's thousands end at once).
+SPLIT_MIN_MS = 1.0
+#: Each leaf's last search time per shard, ms: (id(shard), leaf) -> ms (bounded: an entry
+#: only steers the split, never the hits).
+_LEAF_MS: dict[tuple[int, SpecLeaf], float] = {}
+
+
+def _leaf_hits(node: SpecNode, shard: Any) -> dict[SpecLeaf, Hits]:
+    """Every leaf's hits. Leaves whose searches took `SPLIT_MIN_MS` together last time: the
+    first half of every leaf's starts on this thread, the second half of all on the template
+    scan's pool (the kernels release the GIL; the halves of one leaf, concatenated, are its
+    search: `query.search`'s ``part``). Splitting every leaf, not dealing whole leaves to
+    threads, keeps the two threads' work equal however unequal the leaves (a kick's upper
+    body leaf takes 5 times the lower's). Otherwise the first leaf here and the others on
+    the pool, one after the other."""
+    from .template_scan import _pool
+
+    made = [(leaf, leaf.matrix(shard)) for leaf in dict.fromkeys(_leaves(node))]
+    spent = {leaf: 0.0 for leaf, _ in made}
+
+    def search(leaf: SpecLeaf, mq: QueryMatrix, part: tuple[int, int] | None) -> Hits:
+        t0 = time.perf_counter()
+        hits = shard.indexes[leaf.index].search(mq, part)
+        spent[leaf] += (time.perf_counter() - t0) * 1e3  # halves add: no two write one leaf
+        return hits  # type: ignore[no-any-return]
+
+    last = sum(_LEAF_MS.get((id(shard), leaf), 0.0) for leaf, _ in made)
+    if last >= SPLIT_MIN_MS:
+        later = _pool().submit(lambda: [search(leaf, mq, (1, 2)) for leaf, mq in made])
+        first = [search(leaf, mq, (0, 2)) for leaf, mq in made]
+        found = {leaf: Hits(*(np.concatenate((getattr(a, f), getattr(b, f)))
+                              for f in ("doc", "start", "end")))
+                 for (leaf, _), a, b in zip(made, first, later.result(), strict=True)}  # fmt: skip
+    else:
+        rest = _pool().submit(lambda: [search(leaf, mq, None) for leaf, mq in made[1:]]) \
+            if len(made) > 1 else None  # fmt: skip
+        hits = [search(*made[0], None), *(rest.result() if rest is not None else [])]
+        found = dict(zip(spent, hits, strict=True))
+    if len(_LEAF_MS) > 4096:
+        _LEAF_MS.clear()
+    for leaf, ms in spent.items():
+        _LEAF_MS[(id(shard), leaf)] = ms
+    return found
+
+
+def _leaves(node: SpecNode) -> Iterator[SpecLeaf]:
+    if isinstance(node, SpecLeaf):
+        yield node
+    elif isinstance(node, SpecMerge):
+        yield from _leaves(node.a)
+        yield from _leaves(node.b)
+    else:
+        for o in node.operands:
+            yield from _leaves(o)
+
+
+def _combined(node: SpecNode, found: dict[SpecLeaf, Hits]) -> Hits:
+    """`node`'s hits from its leaves' (`_leaf_hits`)."""
+    if isinstance(node, SpecLeaf):
+        return found[node]
+    if isinstance(node, SpecMerge):
+        return merge(_combined(node.a, found), _combined(node.b, found), node.theta)
     if isinstance(node, SpecAny):
-        ops = node.operands
-        if len(ops) > 1 and len({_leaf_index(o) for o in ops} - {None}) == len(ops):
-            # each operand a leaf of its own index (a keyframe SPEC's "any": lower, upper):
-            # the later ones searched on the scan's pool beside the first (the kernels
-            # release the GIL; no two touch one index's caches)
-            from .template_scan import _pool
-
-            later = [_pool().submit(spec_hits, o, shard) for o in ops[1:]]
-            return [spec_hits(ops[0], shard), *(f.result() for f in later)]
-        return [h for o in ops for h in spec_parts(o, shard)]
-    return [spec_hits(node, shard)]
+        return _union([_combined(o, found) for o in node.operands])
+    return intersect(*(_combined(o, found) for o in node.operands))
 
 
-def _leaf_index(node: SpecNode) -> str | None:
-    return node.index if isinstance(node, SpecLeaf) else None
+def _parts(node: SpecNode, found: dict[SpecLeaf, Hits]) -> list[Hits]:
+    if isinstance(node, SpecAny):
+        return [h for o in node.operands for h in _parts(o, found)]
+    return [_combined(node, found)]
 
 
 def _union(parts: Sequence[Hits]) -> Hits:

@@ -271,13 +271,17 @@ class QueryMatrix:
         return "\n".join(lines)
 
 
-def search(index: Index, query: QueryMatrix) -> Hits:
+def search(index: Index, query: QueryMatrix, part: tuple[int, int] | None = None) -> Hits:
     """The hits of `query` in `index` (semantics in the module docstring).
 
     Parameters
     ----------
     index : Index
     query : QueryMatrix
+    part : (k, n), optional
+        Only the hits starting in the k-th of n equal slices of the first column's runs
+        (``0 <= k < n``): each start's hit depends on no other, so the n parts' hits,
+        concatenated in k order, are the whole search's (threads may search the parts).
 
     Returns
     -------
@@ -295,7 +299,8 @@ def search(index: Index, query: QueryMatrix) -> Hits:
         return Hits.empty()
     kinds, col_set, fixed, value, col_mask_s = _kernel_columns(query)
     set_off, run_lo, run_hi = index.set_runs(fixed, value)
-    return Hits(*_postings.match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a))
+    return Hits(*_postings.match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a,
+                                      part))  # fmt: skip
 
 
 #: `_kernel_columns` by matrix object: the engine memoises a query's matrices, so every shard

@@ -62,6 +62,11 @@ template row) would take about what they save; a table of local costs by distinc
 column (42 % of the columns are distinct, against 66 % not equal to the one before) was
 slower (its rows are scattered in memory); selects instead of branches in the recurrence
 were slower.
+The kernel writes its matches into an output sized beforehand (`_out_rows`: no two match
+ends are adjacent columns) instead of growing one: an output array reassigned inside the
+column loop made numba count its references on every column, 14 ns a column where nothing
+is alive (1.06 -> 0.22 ms over kick's 73,663 preselected columns), and -16 % kernel time
+over the bench's 28 learned templates at 1M frames (the same matches, bit for bit).
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
@@ -292,24 +297,28 @@ def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
     return [by_rank[k] for k in range(len(docs))]
 
 
-@njit(cache=True, nogil=True)
-def _emit(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
-    # append (segment, end column, start column, cost) to the growable output
-    if k == out.shape[0]:
-        grown = np.empty((2 * k, 4))
-        grown[:k] = out
-        out = grown
-    out[k, 0] = g
-    out[k, 1] = end
-    out[k, 2] = start
-    out[k, 3] = cost
-    return out
+@njit(cache=True, nogil=True, inline="always")
+def _put(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
+    # row k of the output: (segment, end column, start column, cost), if it has room (the
+    # caller counts on k, sizes `out` by `_out_rows` and runs again when k outgrew it)
+    if k < out.shape[0]:
+        out[k, 0] = g
+        out[k, 1] = end
+        out[k, 2] = start
+        out[k, 3] = cost
+
+
+def _out_rows(a: np.ndarray, b: np.ndarray) -> int:
+    """Rows enough for every match a scan of pieces ``[a, b)`` emits: a match ends at a
+    strict local minimum of Δ, so no two ends are adjacent columns, and a piece's first
+    column may emit the column before it (the piece before's last)."""
+    return int(np.sum((b - a) // 2 + 2)) if len(a) else 1
 
 
 @njit(cache=True, nogil=True)
 def _scan(  # type: ignore[no-untyped-def]
     x, same, allowed, used, att, bt, run_of, p_seg, p_a, p_b, p_new, p_last, d1, d2, s1, s2, st,
-    budget, out, k
+    budget, out
 ):  # fmt: skip
     # Masked subsequence DTW, steps (1,1), (2,1), (1,2) as templates._njit_subsequence, over
     # pieces [p_a, p_b) of segments (columns of x); the local cost of template column i at
@@ -319,13 +328,16 @@ def _scan(  # type: ignore[no-untyped-def]
     # piece continues its segment's state (d1, d2, s1, s2, and in st: delta one and two
     # columns back, the start of the former, the highest finite rows) unless p_new; p_last
     # ends the segment. Cells above `budget` (tau * m) are pruned. Emits every local minimum
-    # of delta (first of a plateau) below budget / m. Template rows equal to the one before
+    # of delta (first of a plateau) below budget / m into out's rows, and returns their
+    # count (out is never replaced: an array assigned in the loop costs its reference
+    # counting on every column, dead ones too). Template rows equal to the one before
     # have the same costs: att, bt hold one row per run of equal rows, run_of[i] is row i's
     # run (a run's cost is its rows' sum to the bit: the same terms in the same order).
     # A match may start only at a column where allowed[j] (`allowed_starts`); a column with
     # nothing alive where none may start is all inf and costs next to nothing.
     m = run_of.shape[0]
     nf = used.shape[0]
+    k = 0
     inf = np.inf
     c = np.empty(m)
     cr = np.empty(att.shape[1])
@@ -361,7 +373,7 @@ def _scan(  # type: ignore[no-untyped-def]
         for j in range(p_a[p], p_b[p]):
             if top1 < 0 and top2 < 0 and not allowed[j]:
                 if prev1 < inf and prev1 < prev2:  # the column before ended a minimum
-                    out = _emit(out, k, g, j - 1, prev1_start, prev1)
+                    _put(out, k, g, j - 1, prev1_start, prev1)
                     k += 1
                 for i in range(hw[r0] + 1):
                     bd[r0, i] = inf
@@ -466,7 +478,7 @@ def _scan(  # type: ignore[no-untyped-def]
             hw[r0] = top0
             cur = bd[r0, m - 1] / m if top0 == m - 1 else inf
             if prev1 < inf and prev1 < prev2 and prev1 <= cur:
-                out = _emit(out, k, g, j - 1, prev1_start, prev1)
+                _put(out, k, g, j - 1, prev1_start, prev1)
                 k += 1
             prev2 = prev1
             prev1 = cur
@@ -479,10 +491,10 @@ def _scan(  # type: ignore[no-untyped-def]
         s1[:] = bs[r1]
         s2[:] = bs[r2]
         if p_last[p] and prev1 < inf and prev1 < prev2:  # the segment's last column
-            out = _emit(out, k, g, p_b[p] - 1, prev1_start, prev1)
+            _put(out, k, g, p_b[p] - 1, prev1_start, prev1)
             k += 1
         st[0], st[1], st[2], st[3], st[4] = prev2, prev1, prev1_start, top1, top2
-    return out, k
+    return k
 
 
 #: `scan` skips the start filter for a template whose last whole-shard scan it allowed at
@@ -549,9 +561,14 @@ def scan(
             _template_starts._fill_starts(
                 terms, envelopes, int(part[1].min()), int(part[2].max()), allowed
             )
-        out, k = _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,
-                       budget, np.empty((256, 4)), 0)  # type: ignore[call-arg]  # fmt: skip
-        return np.asarray(out[:k])
+        out = np.empty((_out_rows(part[1], part[2]), 4))
+        k = _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,  # type: ignore[call-arg]
+                  budget, out)  # fmt: skip
+        if k > len(out):  # not expected (`_out_rows` bounds k): the same scan, room for all
+            out = np.empty((k, 4))
+            _scan(cols.x, same, allowed, used, att, bt, run_of, *part, d1, d2, s1, s2, st,  # type: ignore[call-arg]
+                  budget, out)  # fmt: skip
+        return out[:k]
 
     if len(parts) == 1:
         res = run(*parts[0])

@@ -202,6 +202,38 @@ def test_an_any_of_two_indexes_gives_each_operands_hits(db, learned) -> None:
     assert spec_hits(node, shard).as_set() == parts[0].as_set() | parts[1].as_set()
 
 
+def test_leaves_searched_in_halves_give_the_same_hits(db, learned, monkeypatch) -> None:
+    """Past `SPLIT_MIN_MS`, every leaf's starts are searched in two halves on two
+    threads: the same hits, in the same order, for a leaf, a merge and an ``any``."""
+    from mocap_retrieval.indexer import learned_spec
+    from mocap_retrieval.indexer.learned_spec import SpecAny, keyframe_spec, spec_parts
+
+    q, _ = learned
+    shard = db.shards[0]
+    lower = keyframe_spec(q, db.feature_set, 2, 0.25, "lower")
+    merged = keyframe_spec(q, db.feature_set, 2, 0.25, "merge")
+    upper = keyframe_spec(q, db.feature_set, 2, 0.25, "upper")
+    assert lower is not None and merged is not None and upper is not None
+    nodes = [lower.query, merged.query, SpecAny((lower.query, upper.query))]
+    whole = [(spec_hits(n, shard), spec_parts(n, shard)) for n in nodes]
+    assert len(whole[0][0]) >= 2  # something to split
+    calls: list[tuple[int, int] | None] = []
+    search = type(shard.indexes["lower"]).search
+
+    def spy(self, query, part=None):  # type: ignore[no-untyped-def]
+        calls.append(part)
+        return search(self, query, part)
+
+    monkeypatch.setattr(type(shard.indexes["lower"]), "search", spy)
+    monkeypatch.setattr(learned_spec, "SPLIT_MIN_MS", 0.0)
+    for node, (hits, parts) in zip(nodes, whole, strict=True):
+        for got, want in [(spec_hits(node, shard), hits),
+                          *zip(spec_parts(node, shard), parts, strict=True)]:  # fmt: skip
+            for f in ("doc", "start", "end"):
+                np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
+    assert calls and set(calls) == {(0, 2), (1, 2)}
+
+
 def test_learn_query_writes_what_mocap_learn_writes(db) -> None:
     """`templates.learn_query`: ``both`` (the default) holds a SPEC run as both; with one
     positive there is no fold to choose a SPEC on, so ``both`` is the template alone and

@@ -71,6 +71,19 @@ def test_indexed_retrieval_equals_oracle(docs: list, cols: tuple[Column, ...]) -
 
 
 @SETTINGS
+@given(databases(), queries(), st.integers(1, 5))
+def test_the_parts_of_a_search_concatenate_to_it(docs: list, cols: tuple[Column, ...],
+                                                 n: int) -> None:  # fmt: skip
+    idx, _ = _build(docs)
+    q = QueryMatrix("lower", IDS, "d", cols)
+    whole = search(idx, q)
+    parts = [search(idx, q, (k, n)) for k in range(n)]
+    for f in ("doc", "start", "end"):  # the same hits in the same order
+        np.testing.assert_array_equal(np.concatenate([getattr(p, f) for p in parts]),
+                                      getattr(whole, f))  # fmt: skip
+
+
+@SETTINGS
 @given(databases(), st.data())
 def test_example_queries_equal_oracle(docs: list, data: st.DataObject) -> None:
     idx, oracle_docs = _build(docs)

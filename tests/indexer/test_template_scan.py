@@ -47,6 +47,29 @@ def test_scan_equals_the_per_clip_dtw(db: Database, monkeypatch) -> None:  # noq
     assert _scanned(db, replace(q, tau=0.0)) == set()
 
 
+def test_the_scan_output_is_sized_for_every_match(db: Database, monkeypatch) -> None:  # noqa: F811
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.5)
+    ref = _per_clip(db, loose)
+    kernel = template_scan._scan
+    seen: list[tuple[int, int]] = []
+
+    def counting(*args):  # type: ignore[no-untyped-def]
+        k = kernel(*args)
+        seen.append((k, len(args[-1])))
+        return k
+
+    monkeypatch.setattr(template_scan, "_scan", counting)
+    assert _scanned(db, loose) == ref
+    # `_out_rows` bounds the matches, so no scan runs twice
+    assert seen and all(k <= rows for k, rows in seen) and max(k for k, _ in seen) >= 2
+    # an output too small: the kernel counts on, and the scan runs again with room for all
+    seen.clear()
+    monkeypatch.setattr(template_scan, "_out_rows", lambda a, b: 1)
+    assert _scanned(db, loose) == ref
+    assert any(k > rows for k, rows in seen)
+
+
 def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch) -> None:  # noqa: F811
     _, q = _jj_template(db)
     loose = replace(q, tau=0.5)
