@@ -361,7 +361,10 @@ def main(argv: list[str] | None = None) -> int:
                     })  # fmt: skip
                     if rep == 0 and scale == 1 and src is None:
                         signatures[name] = _signature(db)
-                    shutil.rmtree(db, ignore_errors=True)
+                    # each run's database stays until the end: ext4 passes over inodes freed
+                    # within the last minute when it creates a file, so deleting a run's
+                    # 1,086 files made the next run's creations scan past them (about 5 %
+                    # of a run's CPU, in the kernel), which a first ingest does not pay
     same = None
     if {"plain", "dask"} <= set(signatures):
         same = signatures["plain"] == signatures["dask"]

@@ -37,11 +37,22 @@ its poses: one file to create, rename and fsync instead of two, the larger part 
 ingest's storing cost), and a reader of one part reads only its bytes.
 
 `GroupSync` makes many files durable at once for bulk ingest: they are written and renamed
-without fsync (``durable=False``), their fsyncs run on a few threads as they arrive, whose
-journal commits the file system coalesces (one fsync costs milliseconds, a file's data far
-less), and `GroupSync.wait` returns once every file so far and its folder are on disk. A
-caller commits the catalogue rows naming those files only after `wait`, so a crash still
-leaves either complete files or files no row names.
+without fsync (``durable=False``), and `GroupSync.wait` returns once every file so far and
+its folder are on disk. A caller commits the catalogue rows naming those files only after
+`wait`, so a crash still leaves either complete files or files no row names. On Linux 5.8
+or later (where ``syncfs`` reports write-back errors) `wait` makes them durable with one
+``syncfs`` per file system holding them; elsewhere, or with ``MOCAP_GROUP_SYNC=files``, each
+file is fsync'd on a few threads as it arrives (their journal commits coalesce), and `wait`
+waits for those.
+
+Why one ``syncfs``: a group's files are all of what a bulk ingest writes, so syncing the file
+system costs what their fsyncs would, once. The fsyncs, one a document, cost about 1 ms of
+CPU each beside it (thread hand-overs, 15,000 context switches over the 1,086 files of
+``mocap bench ingest``'s data with copies, and a journal commit each): ``mocap index`` of
+those files, one process, took 6.6-10.0 s of the machine's CPU (every process and kernel
+thread counted) with them and 5.4-6.5 s with a ``syncfs`` a group (three alternating pairs).
+A file system that others fill with unrelated writes makes a ``syncfs`` flush theirs too:
+``MOCAP_GROUP_SYNC=files`` keeps the fsyncs.
 """
 
 from __future__ import annotations
@@ -49,6 +60,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import sys
 import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -70,6 +82,7 @@ __all__ = [
     "fsync_dir",
     "read_bundle",
     "read_part",
+    "syncfs_reports_errors",
     "write_atomic",
     "write_bundle",
     "write_bundle_stream",
@@ -422,23 +435,34 @@ def _fsync_file(path: str | Path) -> None:
 
 
 class GroupSync:
-    """The fsyncs of files written with ``durable=False``, run on `threads` threads.
+    """Makes files written with ``durable=False`` durable together (module docstring).
 
     Parameters
     ----------
     threads : int
-        Concurrent fsyncs (the file system batches concurrent ones into one journal commit).
+        Concurrent fsyncs where files are fsync'd one by one (the file system batches
+        concurrent ones into one journal commit).
+    whole : bool, optional
+        One ``syncfs`` per file system at `wait` instead of an fsync a file; default: where
+        `syncfs_reports_errors`, unless ``MOCAP_GROUP_SYNC=files``.
     """
 
-    def __init__(self, threads: int = 8) -> None:
-        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="fsync")
+    def __init__(self, threads: int = 8, whole: bool | None = None) -> None:
+        if whole is None:
+            whole = os.environ.get("MOCAP_GROUP_SYNC", "") != "files" and syncfs_reports_errors()
+        self.whole = whole
+        self._threads = threads
+        self._pool: ThreadPoolExecutor | None = None  # made on the first fsync
         self._pending: list[Future[None]] = []
         self._dirs: set[str] = set()
         self._error: OSError | None = None
 
     def add(self, path: str | Path) -> None:
         """Start making the file at `path` (already renamed into place) durable."""
-        self._pending.append(self._pool.submit(_fsync_file, path))
+        if not self.whole:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="fsync")
+            self._pending.append(self._pool.submit(_fsync_file, path))
         self._dirs.add(os.path.dirname(os.path.abspath(path)))
 
     def wait(self) -> None:
@@ -447,26 +471,69 @@ class GroupSync:
         Raises
         ------
         OSError
-            When an fsync failed (the files must not be named by a committed row).
+            When an fsync or a syncfs failed (the files must not be named by a committed
+            row).
         """
         pending, self._pending = self._pending, []
+        dirs, self._dirs = self._dirs, set()
         try:
             for fut in pending:
                 fut.result()
+            if self.whole and dirs:
+                by_device = {os.stat(d).st_dev: d for d in sorted(dirs)}
+                for d in by_device.values():  # the folders' entries are on their file system
+                    _syncfs(d)
         except OSError as exc:  # every later wait fails too: no commit may follow this one
             self._error = exc
         if self._error is not None:
             raise self._error
-        dirs, self._dirs = self._dirs, set()
-        for d in sorted(dirs):
-            fsync_dir(Path(d))
+        if not self.whole:
+            for d in sorted(dirs):
+                fsync_dir(Path(d))
 
     def close(self) -> None:
         """`wait`, then stop the threads."""
         try:
             self.wait()
         finally:
-            self._pool.shutdown()
+            if self._pool is not None:
+                self._pool.shutdown()
+
+
+def syncfs_reports_errors() -> bool:
+    """Whether this system has ``syncfs`` and it reports write-back errors (Linux 5.8+;
+    before, it returned 0 whatever happened to the data)."""
+    if sys.platform != "linux" or _libc() is None:
+        return False
+    try:
+        major, minor = (int(v) for v in os.uname().release.split(".")[:2])
+    except ValueError:
+        return False
+    return (major, minor) >= (5, 8)
+
+
+def _libc() -> Any:
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.syncfs  # noqa: B018  (glibc 2.14+, musl)
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+def _syncfs(folder: str) -> None:
+    """Flush the file system holding `folder` (``syncfs(2)``)."""
+    import ctypes
+
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        if _libc().syncfs(fd) != 0:
+            err = ctypes.get_errno()
+            raise OSError(err, f"syncfs failed: {os.strerror(err)}")
+    finally:
+        os.close(fd)
 
 
 def read_bundle(path: str | Path) -> dict[str, np.ndarray]:
