@@ -27,7 +27,13 @@ from typing import Any
 
 from mocap_retrieval.indexer.identity import options_for
 from mocap_retrieval.plugins import progress
-from mocap_retrieval.plugins.cli import EXIT_PARTIAL, CommandError, emit, usable_cores
+from mocap_retrieval.plugins.cli import (
+    EXIT_PARTIAL,
+    CommandError,
+    emit,
+    keep_freed_memory,
+    usable_cores,
+)
 
 __all__ = ["cmd_index", "cmd_query", "collect_files", "read_spec", "register"]
 
@@ -194,6 +200,8 @@ def cmd_index(args: argparse.Namespace) -> int:
             client = connect(cluster)
         except ConnectionError as exc:
             raise CommandError(str(exc)) from None
+    # before the pool forks: its workers inherit the heap's settings
+    keep_freed_memory()
     try:
         db = open_for_writing(args.db, args.feature_set, getattr(args, "shards", None))
         return _index_into(args, db, files, cluster if client is None else client, t0)
