@@ -167,11 +167,15 @@ def cluster_client(cluster: str) -> Iterator[Any]:
             yield client
         return
     import dask
+    from mocap_retrieval.plugins.cli import freed_memory_environ
 
     # every task goes to a worker at once (no queue on the scheduler, which runs in this
     # process and shares its GIL with the store step): a worker starts its next file
-    # without waiting for the scheduler
-    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+    # without waiting for the scheduler. Its heap keeps freed memory for the next file, as
+    # this process's does (`plugins._malloc`), where the nanny would have it trimmed
+    environ = {f"distributed.nanny.pre-spawn-environ.{k}": v
+               for k, v in freed_memory_environ().items()}  # fmt: skip
+    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"), **environ}):
         local = LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
                              dashboard_address=None)  # fmt: skip
     try:

@@ -28,7 +28,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from ._malloc import keep_freed_memory
+from ._malloc import freed_memory_environ, keep_freed_memory
 from ._threads import limit_blas_threads, usable_cores
 from .registry import COMMANDS, PluginLoadError
 
@@ -37,6 +37,7 @@ __all__ = [
     "CommandError",
     "check_output",
     "emit",
+    "freed_memory_environ",
     "keep_freed_memory",
     "limit_blas_threads",
     "main",

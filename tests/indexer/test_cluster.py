@@ -232,3 +232,28 @@ def test_cluster_with_an_unreachable_server_fails_before_any_cluster_starts() ->
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 1
     assert "UNAVAILABLE" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_local_clusters_workers_keep_freed_memory(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``local:N`` workers start with `plugins._malloc`'s heap settings (their nanny would set
+    ``MALLOC_TRIM_THRESHOLD_=65536``); none are given under ``MOCAP_MALLOC=system``."""
+    from mocap_retrieval.indexer.cluster import cluster_client
+    from mocap_retrieval.plugins.cli import freed_memory_environ
+
+    want = freed_memory_environ()
+    if sys.platform.startswith("linux"):
+        assert want["MALLOC_TRIM_THRESHOLD_"] == str(1 << 30)
+    for k in (*want, "MALLOC_TRIM_THRESHOLD_"):  # a variable set here wins (Dask's rule):
+        monkeypatch.delenv(k, raising=False)  # earlier clusters' nannies set theirs here
+    saved = dict(os.environ)  # and so does this one's
+    try:
+        with cluster_client("local:1") as client:
+            got = client.run(
+                lambda: {k: os.environ.get(k) for k in want or ["MALLOC_TRIM_THRESHOLD_"]}
+            )
+        assert list(got.values()) == [want or {"MALLOC_TRIM_THRESHOLD_": "65536"}]
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    monkeypatch.setenv("MOCAP_MALLOC", "system")
+    assert freed_memory_environ() == {}
