@@ -254,31 +254,34 @@ def spec_parts(node: SpecNode, shard: Any) -> list[Hits]:
 
 #: The leaves' searches are split in two halves of their starts, one on the calling thread
 #: and one on the template scan's pool, when they took at least this long together in
-#: their last search on the shard, ms (a hand-over costs about 0.1 ms; the count of starts
-#: does not tell the work: most of a squat leaf's thousands end at once).
+#: their last search on the shard, ms (the count of starts does not tell the work: most of a
+#: squat leaf's thousands end at once); from `DEAL_MIN_MS` the first leaf is searched here
+#: and the others on the pool; below, all here (a hand-over costs about 0.1 ms: the
+#: learning's cross-validation searches thousands of small databases).
 SPLIT_MIN_MS = 1.0
+DEAL_MIN_MS = 0.5
 #: Each leaf's last search time per shard, ms: (id(shard), leaf) -> ms (bounded: an entry
-#: only steers the split, never the hits).
+#: only steers the threads, never the hits).
 _LEAF_MS: dict[tuple[int, SpecLeaf], float] = {}
 
 
 def _leaf_hits(node: SpecNode, shard: Any) -> dict[SpecLeaf, Hits]:
-    """Every leaf's hits. Leaves whose searches took `SPLIT_MIN_MS` together last time: the
-    first half of every leaf's starts on this thread, the second half of all on the template
-    scan's pool (the kernels release the GIL; the halves of one leaf, concatenated, are its
-    search: `query.search`'s ``part``). Splitting every leaf, not dealing whole leaves to
-    threads, keeps the two threads' work equal however unequal the leaves (a kick's upper
-    body leaf takes 5 times the lower's). Otherwise the first leaf here and the others on
-    the pool, one after the other."""
+    """Every leaf's hits, on one or two threads by the leaves' last search time
+    (`SPLIT_MIN_MS`, `DEAL_MIN_MS`). Split, the first half of every leaf's starts runs on
+    this thread and the second half of all on the template scan's pool (the kernels release
+    the GIL; the halves of one leaf, concatenated, are its search: `query.search`'s
+    ``part``): splitting every leaf, not dealing whole leaves to threads, keeps the two
+    threads' work equal however unequal the leaves (a kick's upper-body leaf takes 5 times
+    the lower's)."""
     from .template_scan import _pool
 
     made = [(leaf, leaf.matrix(shard)) for leaf in dict.fromkeys(_leaves(node))]
-    spent = {leaf: 0.0 for leaf, _ in made}
+    spent: list[tuple[SpecLeaf, float]] = []  # appended by both threads (atomic)
 
     def search(leaf: SpecLeaf, mq: QueryMatrix, part: tuple[int, int] | None) -> Hits:
         t0 = time.perf_counter()
         hits = shard.indexes[leaf.index].search(mq, part)
-        spent[leaf] += (time.perf_counter() - t0) * 1e3  # halves add: no two write one leaf
+        spent.append((leaf, (time.perf_counter() - t0) * 1e3))
         return hits  # type: ignore[no-any-return]
 
     last = sum(_LEAF_MS.get((id(shard), leaf), 0.0) for leaf, _ in made)
@@ -289,13 +292,19 @@ def _leaf_hits(node: SpecNode, shard: Any) -> dict[SpecLeaf, Hits]:
                               for f in ("doc", "start", "end")))
                  for (leaf, _), a, b in zip(made, first, later.result(), strict=True)}  # fmt: skip
     else:
-        rest = _pool().submit(lambda: [search(leaf, mq, None) for leaf, mq in made[1:]]) \
-            if len(made) > 1 else None  # fmt: skip
-        hits = [search(*made[0], None), *(rest.result() if rest is not None else [])]
-        found = dict(zip(spent, hits, strict=True))
+        rest = None
+        if last >= DEAL_MIN_MS and len(made) > 1:
+            rest = _pool().submit(lambda: [search(leaf, mq, None) for leaf, mq in made[1:]])
+        here = made if rest is None else made[:1]
+        hits = [search(leaf, mq, None) for leaf, mq in here]
+        hits += rest.result() if rest is not None else []
+        found = {leaf: h for (leaf, _), h in zip(made, hits, strict=True)}
+    total: dict[SpecLeaf, float] = {}
+    for leaf, ms in spent:
+        total[leaf] = total.get(leaf, 0.0) + ms
     if len(_LEAF_MS) > 4096:
         _LEAF_MS.clear()
-    for leaf, ms in spent.items():
+    for leaf, ms in total.items():
         _LEAF_MS[(id(shard), leaf)] = ms
     return found
 

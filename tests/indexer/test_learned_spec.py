@@ -185,8 +185,8 @@ def test_windows_of_parts_are_the_windows_of_their_union(db, learned) -> None:
 
 
 def test_an_any_of_two_indexes_gives_each_operands_hits(db, learned) -> None:
-    """The operands of an ``any`` over distinct indexes are searched side by side (the later
-    on the scan's pool): each part is its operand's own hits, in operand order."""
+    """Each part of an ``any`` over distinct indexes is its operand's own hits, in operand
+    order."""
     from mocap_retrieval.indexer.learned_spec import SpecAny, keyframe_spec, spec_parts
 
     q, _ = learned
@@ -202,9 +202,15 @@ def test_an_any_of_two_indexes_gives_each_operands_hits(db, learned) -> None:
     assert spec_hits(node, shard).as_set() == parts[0].as_set() | parts[1].as_set()
 
 
-def test_leaves_searched_in_halves_give_the_same_hits(db, learned, monkeypatch) -> None:
-    """Past `SPLIT_MIN_MS`, every leaf's starts are searched in two halves on two
-    threads: the same hits, in the same order, for a leaf, a merge and an ``any``."""
+@pytest.mark.parametrize("how", ["here", "dealt", "halves"])
+def test_leaves_on_one_or_two_threads_give_the_same_hits(db, learned, monkeypatch,
+                                                       how: str) -> None:  # fmt: skip
+    """However a SPEC's leaves are searched (all on this thread; the first here and the others
+    on the scan's pool, from `DEAL_MIN_MS`; every leaf in two halves of its starts on two
+    threads, from `SPLIT_MIN_MS`): the same hits in the same order, for a leaf, a merge and
+    an ``any``."""
+    import threading
+
     from mocap_retrieval.indexer import learned_spec
     from mocap_retrieval.indexer.learned_spec import SpecAny, keyframe_spec, spec_parts
 
@@ -215,23 +221,32 @@ def test_leaves_searched_in_halves_give_the_same_hits(db, learned, monkeypatch) 
     upper = keyframe_spec(q, db.feature_set, 2, 0.25, "upper")
     assert lower is not None and merged is not None and upper is not None
     nodes = [lower.query, merged.query, SpecAny((lower.query, upper.query))]
-    whole = [(spec_hits(n, shard), spec_parts(n, shard)) for n in nodes]
+    monkeypatch.setattr(learned_spec, "SPLIT_MIN_MS", float("inf"))
+    monkeypatch.setattr(learned_spec, "DEAL_MIN_MS", float("inf"))
+    whole = [(spec_hits(n, shard), spec_parts(n, shard)) for n in nodes]  # all on this thread
     assert len(whole[0][0]) >= 2  # something to split
-    calls: list[tuple[int, int] | None] = []
+    calls: list[tuple[tuple[int, int] | None, bool]] = []
     search = type(shard.indexes["lower"]).search
 
     def spy(self, query, part=None):  # type: ignore[no-untyped-def]
-        calls.append(part)
+        calls.append((part, threading.current_thread() is threading.main_thread()))
         return search(self, query, part)
 
     monkeypatch.setattr(type(shard.indexes["lower"]), "search", spy)
-    monkeypatch.setattr(learned_spec, "SPLIT_MIN_MS", 0.0)
+    if how != "here":
+        monkeypatch.setattr(learned_spec, "SPLIT_MIN_MS" if how == "halves" else "DEAL_MIN_MS",
+                            0.0)  # fmt: skip
     for node, (hits, parts) in zip(nodes, whole, strict=True):
         for got, want in [(spec_hits(node, shard), hits),
                           *zip(spec_parts(node, shard), parts, strict=True)]:  # fmt: skip
             for f in ("doc", "start", "end"):
                 np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
-    assert calls and set(calls) == {(0, 2), (1, 2)}
+    if how == "halves":
+        assert {p for p, _ in calls} == {(0, 2), (1, 2)}
+        assert {here for p, here in calls if p == (1, 2)} == {False}  # the pool's half
+    else:
+        assert {p for p, _ in calls} == {None}
+        assert any(not here for _, here in calls) == (how == "dealt")
 
 
 def test_learn_query_writes_what_mocap_learn_writes(db) -> None:
