@@ -205,6 +205,8 @@ def match_hits(kinds: np.ndarray, col_set: np.ndarray, col_mask_s: np.ndarray,
     lo, hi = int(set_off[col_set[0]]), int(set_off[col_set[0] + 1])
     if part is not None:
         k, n = part
+        if not 0 <= k < n:
+            raise ValueError(f"part (k, n) needs 0 <= k < n, got {part}")
         lo, hi = lo + (hi - lo) * k // n, lo + (hi - lo) * (k + 1) // n
     return _njit_match_hits(kinds, col_set, col_mask_s, set_off, run_lo, run_hi, a.seg_doc,
                             a.doc_first, a.doc_fps, a.doc_ids, a.seg_start, a.seg_end, lo,

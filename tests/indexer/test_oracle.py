@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mocap_retrieval.indexer.combine import Hits, intersect, merge
@@ -81,6 +82,10 @@ def test_the_parts_of_a_search_concatenate_to_it(docs: list, cols: tuple[Column,
     for f in ("doc", "start", "end"):  # the same hits in the same order
         np.testing.assert_array_equal(np.concatenate([getattr(p, f) for p in parts]),
                                       getattr(whole, f))  # fmt: skip
+    if len(idx.arrays.seg_code):
+        for bad in ((n, n), (-1, n), (0, 0)):
+            with pytest.raises(ValueError, match="0 <= k < n"):
+                search(idx, q, bad)
 
 
 @SETTINGS
