@@ -288,8 +288,7 @@ def _leaf_hits(node: SpecNode, shard: Any) -> dict[SpecLeaf, Hits]:
     if last >= SPLIT_MIN_MS:
         later = _pool().submit(lambda: [search(leaf, mq, (1, 2)) for leaf, mq in made])
         first = [search(leaf, mq, (0, 2)) for leaf, mq in made]
-        found = {leaf: Hits(*(np.concatenate((getattr(a, f), getattr(b, f)))
-                              for f in ("doc", "start", "end")))
+        found = {leaf: Hits(*_concatenated((a, b)))  # in order: still sorted
                  for (leaf, _), a, b in zip(made, first, later.result(), strict=True)}  # fmt: skip
     else:
         rest = None
@@ -337,10 +336,14 @@ def _parts(node: SpecNode, found: dict[SpecLeaf, Hits]) -> list[Hits]:
     return [_combined(node, found)]
 
 
+def _concatenated(parts: Sequence[Hits]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The parts' ``(doc, start, end)``, one after the other (neither sorted nor unique)."""
+    return (np.concatenate([p.doc for p in parts]), np.concatenate([p.start for p in parts]),
+            np.concatenate([p.end for p in parts]))  # fmt: skip
+
+
 def _union(parts: Sequence[Hits]) -> Hits:
-    return Hits.make(np.concatenate([p.doc for p in parts]),
-                     np.concatenate([p.start for p in parts]),
-                     np.concatenate([p.end for p in parts]))  # fmt: skip
+    return Hits.make(*_concatenated(parts))
 
 
 def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
@@ -354,8 +357,7 @@ def windows(hits: Hits | Sequence[Hits], cols: Any, pad_s: float) -> np.ndarray:
     parts = [hits] if isinstance(hits, Hits) else list(hits)
     if not sum(len(p) for p in parts):
         return np.zeros((0, 3), dtype=np.int64)
-    doc, start, end = (np.concatenate([getattr(p, f) for p in parts]) for f in ("doc", "start",
-                                                                                "end"))  # fmt: skip
+    doc, start, end = _concatenated(parts)
     at = np.full(int(cols.rows.max()) + 1, -1, dtype=np.int64)
     at[cols.rows] = np.arange(len(cols.rows))
     pad = int(np.ceil(pad_s * float(cols.rate_hz))) if pad_s else 0
