@@ -57,6 +57,7 @@ A file system that others fill with unrelated writes makes a ``syncfs`` flush th
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 import struct
@@ -512,6 +513,7 @@ def syncfs_reports_errors() -> bool:
     return (major, minor) >= (5, 8)
 
 
+@functools.cache  # a group commit asks at its start and its every wait
 def _libc() -> Any:
     import ctypes
 
