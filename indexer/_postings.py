@@ -395,6 +395,7 @@ def match_columns(  # type: ignore[no-untyped-def]
         k1 = 0
     hint = set_off[col_set[k1]] if k1 > 0 else 0
     hint_k = np.empty(m, dtype=np.int64)  # per set column: where its last search ended
+    mask_hint = np.zeros(m, dtype=np.int64)  # per masked column: its last gallop's end
     for k in range(m):
         hint_k[k] = set_off[col_set[k]]
     k1_hi = set_off[col_set[k1] + 1] if k1 > 0 else 0
@@ -446,16 +447,36 @@ def match_columns(  # type: ignore[no-untyped-def]
                 if lim_d[k] < 0:  # once a document, not once a start
                     lim_d[k] = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
                 limit_frames = lim_d[k]
+                # An interval [x, y] extends to q(y): past the segments ending within the
+                # limit after y's start. q grows with y, and the intervals are disjoint and
+                # ascending (x' >= y + 2), so where the next interval starts within this
+                # one's extension (one comparison: seg_end[x' - 2] within the bound) the two
+                # merge into [x, q(y')], and this one's q is never needed: only a merged
+                # group's last interval is galloped (kick's upper-body leaf: 34,000 of its
+                # 44,000 gallops skipped)
+                gx = np.int64(-1)  # the first x of the group being merged
                 for j in range(n_cur):
                     x = fr_lo[rc, j]
                     y = fr_hi[rc, j]
+                    if gx < 0:
+                        gx = x
                     q = y
                     if y <= last:
                         bound = np.int64(seg_start[y]) + limit_frames
-                        jj = _gallop_right(seg_end, y, last + 1, bound) - 1
+                        if j + 1 < n_cur and seg_end[fr_lo[rc, j + 1] - 2] <= bound:
+                            continue
+                        # from where this column's last gallop ended, when that segment
+                        # still ends within the bound (every one between does: seg_end
+                        # ascends); starts ascend, so it is usually a step or two away
+                        h = mask_hint[k]
+                        if h < y or h > last or seg_end[h] > bound:
+                            h = y
+                        jj = _gallop_right(seg_end, h, last + 1, bound) - 1
                         if jj >= y:
                             q = jj + 1
-                    n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, x, q)
+                            mask_hint[k] = jj
+                    n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, gx, q)
+                    gx = -1
             else:
                 lo = set_off[col_set[k]]
                 hi = set_off[col_set[k] + 1]

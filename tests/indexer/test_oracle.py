@@ -17,14 +17,15 @@ IDS = tuple(f"F{i + 1}" for i in range(N_FEATURES))
 
 
 @st.composite
-def databases(draw: st.DrawFn) -> list[tuple[int, np.ndarray, float]]:
-    n_docs = draw(st.integers(1, 4))
+def databases(draw: st.DrawFn, most_docs: int = 4, runs: tuple[int, int] = (1, 14),
+              longest: int = 6) -> list[tuple[int, np.ndarray, float]]:  # fmt: skip
+    n_docs = draw(st.integers(1, most_docs))
     docs = []
     for d in range(n_docs):
-        n_runs = draw(st.integers(1, 14))
+        n_runs = draw(st.integers(*runs))
         codes = draw(st.lists(st.integers(0, 2**N_FEATURES - 1), min_size=n_runs,
                               max_size=n_runs))  # fmt: skip
-        lengths = draw(st.lists(st.integers(1, 6), min_size=n_runs, max_size=n_runs))
+        lengths = draw(st.lists(st.integers(1, longest), min_size=n_runs, max_size=n_runs))
         frame_codes = np.repeat(np.array(codes), lengths)
         bits = ((frame_codes[:, None] >> np.arange(N_FEATURES)) & 1).astype(bool)
         fps = draw(st.sampled_from([10.0, 30.0]))
@@ -68,6 +69,31 @@ SETTINGS = settings(max_examples=300, deadline=None,
 def test_indexed_retrieval_equals_oracle(docs: list, cols: tuple[Column, ...]) -> None:
     idx, oracle_docs = _build(docs)
     q = QueryMatrix("lower", IDS, "d", cols)
+    assert search(idx, q).as_set() == naive_match(oracle_docs, cols)
+
+
+@st.composite
+def lax_set_columns(draw: st.DrawFn) -> Column:
+    """A set column fixing one feature: it admits many short runs."""
+    fixed = 1 << draw(st.integers(0, N_FEATURES - 1))
+    return Column(fixed, fixed * draw(st.integers(0, 1)))
+
+
+@SETTINGS
+@given(databases(most_docs=3, runs=(20, 60), longest=10),
+       st.lists(lax_set_columns(), min_size=1, max_size=3), set_columns(),
+       st.sampled_from([0.25, 0.5, 1.0]))  # fmt: skip
+def test_masks_over_many_runs_equal_oracle(docs: list, lax: list, end: Column,
+                                           bound: float) -> None:  # fmt: skip
+    # a lax set column between two long masked ones leaves a frontier of many intervals for
+    # the second mask, most of which merge (the matcher extends only each merged group's
+    # last), and starts in long documents whose frontiers overlap (each masked column's
+    # search resumes where its last ended): the cases the small databases above draw rarely
+    cols: list[Column] = [lax[0]]
+    for c in [*lax[1:], end]:
+        cols += [Column(0, 0, max_mask_s=bound), c]
+    idx, oracle_docs = _build(docs)
+    q = QueryMatrix("lower", IDS, "d", tuple(cols))
     assert search(idx, q).as_set() == naive_match(oracle_docs, cols)
 
 
