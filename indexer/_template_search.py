@@ -114,7 +114,7 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
     """
     check_feature_set(q, shard.feature_set)
     from .learned_spec import spec_parts, windows
-    from .template_scan import scan, shard_columns
+    from .template_scan import scan_all, shard_columns
 
     t0 = time.perf_counter()
     if q.mode == "spec" and q.spec is not None:
@@ -130,7 +130,7 @@ def search_template(q: TemplateQuery, shard: Any) -> tuple[Hits, np.ndarray, dic
             segments = _segments(cols, windows_)
     t1 = time.perf_counter()
     # every template of the class at its one τ; the collapse below joins their matches
-    found = [scan(t, cols, segments) for t in q.members]
+    found = scan_all(q.members, cols, segments)
     k, s, e, c = (np.concatenate(part) for part in zip(*found, strict=True))
     c = np.asarray(c, dtype=np.float64)
     if q.collapse > 0 and len(k):

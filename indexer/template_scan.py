@@ -76,6 +76,7 @@ from __future__ import annotations
 import os
 import threading
 import weakref
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import pairwise
@@ -109,6 +110,7 @@ __all__ = [
     "rejectors_matches",
     "same_columns",
     "scan",
+    "scan_all",
     "shard_columns",
 ]
 
@@ -522,8 +524,9 @@ def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scan(
-    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None = None,
+    threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Accepted matches of `q` in `cols`: ``(doc index, start frame, end frame, cost)``.
 
     Parameters
@@ -531,13 +534,16 @@ def scan(
     segments : numpy.ndarray, shape=(n, 3), int64, optional
         (document index, first column, end column) to scan; default every whole document.
         Columns are relative to the document.
+    threads : int, optional
+        Most threads the scan is split over; default one per core (`_threads`). `scan_all`
+        gives 1 to each of several scans it runs at once.
 
     Returns
     -------
     Four arrays of equal length: index into ``cols.rows``, frames (end exclusive), cost (Δ
     at the match's end, <= ``q.tau``), in scan order.
     """
-    seg_doc, pieces, parts = _plan(cols, segments)
+    seg_doc, pieces, parts = _plan(cols, segments, threads)
     terms = _terms(q)
     m, used, budget = len(terms.bt), terms.used, terms.budget
     att, bt, run_of = terms.runs
@@ -596,15 +602,46 @@ def scan(
     return doc, s, e, cost_v
 
 
+def scan_all(
+    qs: Sequence[TemplateQuery], cols: ShardColumns, segments: np.ndarray | None = None
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """`scan` of every template in `qs` over the same columns and segments, in `qs` order.
+
+    Several templates (a class's alternatives) run at once, each whole on one thread, dealt
+    round-robin to the threads, the first thread the caller's; one template is split over
+    them as `scan` splits. Each scan is the same either way, so the matches are too.
+    Why: splitting each template in turn hands over and joins once per template, and the
+    pool's half ran about 1.5x slower than the caller's while both ran. The learned queries
+    at 1M frames with two templates, whole queries alternating in one process (a loaded
+    host): kick -3 to -6 % wall, sneak -7 to -9 %, deposit -6 to +3 %.
+    """
+    n = min(_threads(cols), len(qs))
+    if n <= 1:
+        return [scan(q, cols, segments) for q in qs]
+
+    def run(group: Sequence[int]) -> list[Any]:
+        return [scan(qs[i], cols, segments, threads=1) for i in group]
+
+    groups = [range(t, len(qs), n) for t in range(n)]
+    later = [_pool().submit(run, g) for g in groups[1:]]
+    out: list[Any] = [None] * len(qs)
+    for g, got in zip(groups, [run(groups[0]), *(f.result() for f in later)], strict=True):
+        for i, r in zip(g, got, strict=True):
+            out[i] = r
+    return out
+
+
 #: A scan's plan (`_plan`): the segments' documents, the kernel's pieces, the threads' parts.
 _Plan = tuple[np.ndarray, tuple[np.ndarray, ...], list[tuple[int, int]]]
 
 
-def _plan(cols: ShardColumns, segments: np.ndarray | None) -> _Plan:
+def _plan(cols: ShardColumns, segments: np.ndarray | None, threads: int | None = None) -> _Plan:
     """A scan's segments' documents, the kernel's pieces (`_pieces`) and the threads' parts
-    (`_split`); for the whole shard (`segments` None) kept in ``cols.plans`` (they depend
-    only on the columns, `BATCH_COLUMNS` and the thread count)."""
-    key = (BATCH_COLUMNS, _threads(cols))
+    (`_split`, at most `threads`, default `_threads`); for the whole shard (`segments`
+    None) kept in ``cols.plans`` (they depend only on the columns, `BATCH_COLUMNS` and the
+    thread count)."""
+    n = _threads(cols)
+    key = (BATCH_COLUMNS, n if threads is None else max(1, min(threads, n)))
     if segments is None:
         got = cols.plans.get(key)
         if got is not None:

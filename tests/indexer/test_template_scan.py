@@ -107,6 +107,48 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
     assert all(lo < hi for lo, hi in parts)
 
 
+def test_several_templates_scanned_at_once_are_each_ones_scan(db: Database, monkeypatch) -> None:  # noqa: F811
+    _, q = _jj_template(db)
+    # three templates of one class (a class's alternatives): different thresholds
+    qs = [replace(q, tau=t) for t in (0.5, 0.3, 0.4)]
+    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
+    monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
+    alone = [template_scan.scan(t, cols) for t in qs]
+    assert len(alone[0][0]) >= 8 and len(alone[1][0]) < len(alone[0][0])
+    segments = np.array([[k, 2, 40] for k in range(len(cols.rows))], dtype=np.int64)
+    in_segments = [template_scan.scan(t, cols, segments) for t in qs]
+    import threading
+
+    for n in (1, 2, 3, 4):
+        monkeypatch.setattr(template_scan, "_threads", lambda cols, n=n: n)
+        seen: list[tuple[str, int | None, float]] = []
+        scan = template_scan.scan
+
+        def spying(t, c, s=None, threads=None, seen=seen, scan=scan):  # type: ignore[no-untyped-def]
+            seen.append((threading.current_thread().name, threads, t.tau))
+            return scan(t, c, s, threads)
+
+        monkeypatch.setattr(template_scan, "scan", spying)
+        for segs, ref in ((None, alone), (segments, in_segments)):
+            got = template_scan.scan_all(qs, cols, segs)
+            for one, other in zip(ref, got, strict=True):  # in order, the same arrays
+                for a, b in zip(one, other, strict=True):
+                    np.testing.assert_array_equal(a, b)
+        monkeypatch.setattr(template_scan, "scan", scan)
+        # one thread: each template split as a single scan splits; more: each whole on one
+        # thread, the first group on the caller's and the others on the pool's (which may
+        # run two groups on one of its threads, one after the other)
+        if n == 1:
+            assert {t for _, t, _ in seen} == {None}
+        else:
+            assert {t for _, t, _ in seen} == {1}
+            here = threading.current_thread().name
+            for name, _, tau in seen:  # template i in group i % n; group 0 the caller's
+                group = [t.tau for t in qs].index(tau) % min(n, len(qs))
+                assert (name == here) == (group == 0)
+                assert name == here or name.startswith("template-scan")
+
+
 def test_columns_equal_on_the_templates_features_reuse_their_costs(
     db: Database,  # noqa: F811
     monkeypatch,
