@@ -252,12 +252,13 @@ def spec_parts(node: SpecNode, shard: Any) -> list[Hits]:
     return _parts(node, found)
 
 
-#: The leaves' searches are split in two halves of their starts, one on the calling thread
-#: and one on the template scan's pool, when they took at least this long together in
-#: their last search on the shard, ms (the count of starts does not tell the work: most of a
-#: squat leaf's thousands end at once); from `DEAL_MIN_MS` the first leaf is searched here
-#: and the others on the pool; below, all here (a hand-over costs about 0.1 ms: the
-#: learning's cross-validation searches thousands of small databases).
+#: The leaves' searches are split in two halves of their starts, taken in turn by the calling
+#: thread and one of the template scan's pool (`template_scan._in_turn`), when they took at
+#: least this long together in their last search on the shard, ms (the count of starts does
+#: not tell the work: most of a squat leaf's thousands end at once); from `DEAL_MIN_MS` the
+#: first leaf and the others are the two tasks; below, all on the calling thread (a
+#: hand-over costs about 0.1 ms: the learning's cross-validation searches thousands of small
+#: databases).
 SPLIT_MIN_MS = 1.0
 DEAL_MIN_MS = 0.5
 #: Each leaf's last search time per shard, ms: (id(shard), leaf) -> ms (bounded: an entry
@@ -267,13 +268,13 @@ _LEAF_MS: dict[tuple[int, SpecLeaf], float] = {}
 
 def _leaf_hits(node: SpecNode, shard: Any) -> dict[SpecLeaf, Hits]:
     """Every leaf's hits, on one or two threads by the leaves' last search time
-    (`SPLIT_MIN_MS`, `DEAL_MIN_MS`). Split, the first half of every leaf's starts runs on
-    this thread and the second half of all on the template scan's pool (the kernels release
-    the GIL; the halves of one leaf, concatenated, are its search: `query.search`'s
-    ``part``): splitting every leaf, not dealing whole leaves to threads, keeps the two
-    threads' work equal however unequal the leaves (a kick's upper-body leaf takes 5 times
-    the lower's)."""
-    from .template_scan import _pool
+    (`SPLIT_MIN_MS`, `DEAL_MIN_MS`). Split, the first halves of every leaf's starts and the
+    second halves are two tasks, this thread taking the first and the pool's the second
+    unless it has not started by then (the kernels release the GIL; the halves of one leaf,
+    concatenated, are its search: `query.search`'s ``part``): splitting every leaf, not
+    dealing whole leaves to threads, keeps the two threads' work equal however unequal the
+    leaves (a kick's upper-body leaf takes 5 times the lower's)."""
+    from .template_scan import _in_turn
 
     made = [(leaf, leaf.matrix(shard)) for leaf in dict.fromkeys(_leaves(node))]
     spent: list[tuple[SpecLeaf, float]] = []  # appended by both threads (atomic)
@@ -286,17 +287,15 @@ def _leaf_hits(node: SpecNode, shard: Any) -> dict[SpecLeaf, Hits]:
 
     last = sum(_LEAF_MS.get((id(shard), leaf), 0.0) for leaf, _ in made)
     if last >= SPLIT_MIN_MS:
-        later = _pool().submit(lambda: [search(leaf, mq, (1, 2)) for leaf, mq in made])
-        first = [search(leaf, mq, (0, 2)) for leaf, mq in made]
+        first, second = _in_turn([lambda k=k: [search(leaf, mq, (k, 2)) for leaf, mq in made]
+                                  for k in (0, 1)], 2)  # fmt: skip
         found = {leaf: Hits(*_concatenated((a, b)))  # in order: still sorted
-                 for (leaf, _), a, b in zip(made, first, later.result(), strict=True)}  # fmt: skip
+                 for (leaf, _), a, b in zip(made, first, second, strict=True)}  # fmt: skip
     else:
-        rest = None
-        if last >= DEAL_MIN_MS and len(made) > 1:
-            rest = _pool().submit(lambda: [search(leaf, mq, None) for leaf, mq in made[1:]])
-        here = made if rest is None else made[:1]
-        hits = [search(leaf, mq, None) for leaf, mq in here]
-        hits += rest.result() if rest is not None else []
+        deal = last >= DEAL_MIN_MS and len(made) > 1
+        groups = [made[:1], made[1:]] if deal else [made]
+        hits = [h for group in _in_turn([lambda g=g: [search(leaf, mq, None) for leaf, mq in g]
+                                         for g in groups], 2) for h in group]  # fmt: skip
         found = {leaf: h for (leaf, _), h in zip(made, hits, strict=True)}
     total: dict[SpecLeaf, float] = {}
     for leaf, ms in spent:

@@ -73,14 +73,16 @@ Units: frames are the document's (0-based, end exclusive); costs are as in `temp
 
 from __future__ import annotations
 
+import functools
+import itertools
 import os
 import threading
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numba import njit
@@ -144,7 +146,7 @@ class ShardColumns:
     envelopes : dict
         `column_envelopes` (filled on first use).
     plans : dict
-        A whole-shard scan's pieces and parts per (batch, threads) (`_plan`, on first use).
+        A whole-shard scan's pieces and parts per (batch, parts) (`_plan`, on first use).
     start_shares : dict
         Per template (`_template_key`): the share of columns the start filter allowed in
         its last whole-shard scan (`scan` skips the filter where it allows most).
@@ -524,9 +526,8 @@ def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scan(
-    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None = None,
-    threads: int | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Accepted matches of `q` in `cols`: ``(doc index, start frame, end frame, cost)``.
 
     Parameters
@@ -534,16 +535,56 @@ def scan(
     segments : numpy.ndarray, shape=(n, 3), int64, optional
         (document index, first column, end column) to scan; default every whole document.
         Columns are relative to the document.
-    threads : int, optional
-        Most threads the scan is split over; default one per core (`_threads`). `scan_all`
-        gives 1 to each of several scans it runs at once.
 
     Returns
     -------
     Four arrays of equal length: index into ``cols.rows``, frames (end exclusive), cost (Δ
     at the match's end, <= ``q.tau``), in scan order.
     """
-    seg_doc, pieces, parts = _plan(cols, segments, threads)
+    return scan_all([q], cols, segments)[0]
+
+
+def scan_all(
+    qs: Sequence[TemplateQuery], cols: ShardColumns, segments: np.ndarray | None = None
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """`scan` of every template in `qs` over the same columns and segments, in `qs` order.
+
+    On one thread below `PARALLEL_MIN_COLUMNS`; else the templates are cut into
+    ``PARTS_PER_THREAD x threads`` parts in all (a template into parts at segment starts, of
+    about equal columns; several templates one part each or more), and the threads, the
+    caller's first, take the parts in turn, each the next one not yet taken (`_in_turn`).
+    Segments are independent, so each template's parts, concatenated, are its one scan.
+    Why in turn, not one part dealt to each thread: a pool thread busy with another query's
+    work when this one starts does not hold it up (the caller takes its part). Why so few
+    parts: at 1M frames, whole learned queries alternating in one process, 1, 2 and 4 parts a
+    thread took 84.1, 86.4 and 89.1 ms over the 11 classes, one part dealt to each thread
+    83.6 (kick, two templates: 13.5, 14.7, 17.0 and 13.7). The two cores of the benchmark's
+    machine ran one kernel at speeds up to 2x apart in some hours (the slower one changing
+    from run to run), which smaller parts would even out; in that hour they did not.
+    """
+    threads = _threads(cols)
+    n_parts = 1 if threads <= 1 else -(-threads * PARTS_PER_THREAD // max(1, len(qs)))
+    jobs = [_scan_job(q, cols, segments, n_parts) for q in qs]
+    done = _in_turn([task for tasks, _ in jobs for task in tasks], threads)
+    out = []
+    for tasks, finish in jobs:
+        out.append(finish(done[: len(tasks)]))
+        done = done[len(tasks) :]
+    return out
+
+
+#: Parts per thread of a split scan (`scan_all`), taken in turn by whichever thread is free.
+PARTS_PER_THREAD = 1
+
+_Matches = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _scan_job(
+    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None, n_parts: int
+) -> tuple[list[Callable[[], np.ndarray]], Callable[[list[np.ndarray]], _Matches]]:
+    """`scan`'s work as ``(tasks, finish)``: one task a part of `_plan`'s (each returns the
+    kernel's rows of that part), and ``finish(their rows, in order)`` the scan's matches."""
+    seg_doc, pieces, parts = _plan(cols, segments, n_parts)
     terms = _terms(q)
     m, used, budget = len(terms.bt), terms.used, terms.budget
     att, bt, run_of = terms.runs
@@ -576,72 +617,64 @@ def scan(
                   budget, out)  # fmt: skip
         return out[:k]
 
-    if len(parts) == 1:
-        res = run(*parts[0])
-    else:  # the kernel releases the GIL: the first part in this thread, the others on the
-        # pool's (no hand-over for the caller's share: scans -6 % wall), results in scan order.
-        # The pool's part takes about 1.5x the caller's while both run (alone, each thread is
-        # as fast): 2, 4 or 8 parts a thread taken in turn by whichever is free measured
-        # the same wall, so the two cores share something; one part a thread stays
-        later = [_pool().submit(run, lo, hi) for lo, hi in parts[1:]]
-        res = np.concatenate([run(*parts[0]), *(f.result() for f in later)])
-    if filtered and segments is None:  # every column's flag was filled
-        with _CACHE_LOCK:
-            if len(cols.start_shares) > 4096:  # bounded: templates of old queries go
-                cols.start_shares.clear()
-            cols.start_shares[key] = float(allowed.mean()) if len(allowed) else 0.0
-    g = res[:, 0].astype(np.int64)
-    end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
-    keep = cost_v <= q.tau
-    g, end, start, cost_v = g[keep], end[keep], start[keep], cost_v[keep]
-    doc = seg_doc[g]
-    base = cols.first[doc]
-    block = cols.block[doc]
-    s = (start - base) * block
-    e = np.minimum(cols.frames[doc], (end - base + 1) * block)
-    return doc, s, e, cost_v
+    def finish(rows: list[np.ndarray]) -> _Matches:
+        res = rows[0] if len(rows) == 1 else np.concatenate(rows)
+        if filtered and segments is None:  # every column's flag was filled
+            with _CACHE_LOCK:
+                if len(cols.start_shares) > 4096:  # bounded: templates of old queries go
+                    cols.start_shares.clear()
+                cols.start_shares[key] = float(allowed.mean()) if len(allowed) else 0.0
+        g = res[:, 0].astype(np.int64)
+        end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
+        keep = cost_v <= q.tau
+        g, end, start, cost_v = g[keep], end[keep], start[keep], cost_v[keep]
+        doc = seg_doc[g]
+        base = cols.first[doc]
+        block = cols.block[doc]
+        s = (start - base) * block
+        e = np.minimum(cols.frames[doc], (end - base + 1) * block)
+        return doc, s, e, cost_v
+
+    return [functools.partial(run, lo, hi) for lo, hi in parts], finish
 
 
-def scan_all(
-    qs: Sequence[TemplateQuery], cols: ShardColumns, segments: np.ndarray | None = None
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """`scan` of every template in `qs` over the same columns and segments, in `qs` order.
+_T = TypeVar("_T")
 
-    Several templates (a class's alternatives) run at once, each whole on one thread, dealt
-    round-robin to the threads, the first thread the caller's; one template is split over
-    them as `scan` splits. Each scan is the same either way, so the matches are too.
-    Why: splitting each template in turn hands over and joins once per template, and the
-    pool's half ran about 1.5x slower than the caller's while both ran. The learned queries
-    at 1M frames with two templates, whole queries alternating in one process (a loaded
-    host): kick -3 to -6 % wall, sneak -7 to -9 %, deposit -6 to +3 %.
-    """
-    n = min(_threads(cols), len(qs))
-    if n <= 1:
-        return [scan(q, cols, segments) for q in qs]
 
-    def run(group: Sequence[int]) -> list[Any]:
-        return [scan(qs[i], cols, segments, threads=1) for i in group]
+def _in_turn(tasks: Sequence[Callable[[], _T]], threads: int) -> list[_T]:
+    """Every task's result, in order: this thread takes the first task, and it and up to
+    ``threads - 1`` of the pool's threads each take the next one not yet taken until none is
+    left (the kernels release the GIL). A pool thread that has not started when this thread
+    runs out of tasks is called off, so a pool busy with other queries costs no wait."""
+    if threads <= 1 or len(tasks) <= 1:
+        return [t() for t in tasks]
+    out: list[Any] = [None] * len(tasks)
+    taken = itertools.count(1)  # next() on it is atomic: each task is taken once
 
-    groups = [range(t, len(qs), n) for t in range(n)]
-    later = [_pool().submit(run, g) for g in groups[1:]]
-    out: list[Any] = [None] * len(qs)
-    for g, got in zip(groups, [run(groups[0]), *(f.result() for f in later)], strict=True):
-        for i, r in zip(g, got, strict=True):
-            out[i] = r
+    def work() -> None:
+        while (i := next(taken)) < len(tasks):
+            out[i] = tasks[i]()
+
+    helpers = [_pool().submit(work) for _ in range(min(threads, len(tasks)) - 1)]
+    try:
+        out[0] = tasks[0]()
+        work()
+    finally:
+        for h in helpers:
+            if not h.cancel():
+                h.result()
     return out
 
 
-#: A scan's plan (`_plan`): the segments' documents, the kernel's pieces, the threads' parts.
+#: A scan's plan (`_plan`): the segments' documents, the kernel's pieces, their parts.
 _Plan = tuple[np.ndarray, tuple[np.ndarray, ...], list[tuple[int, int]]]
 
 
-def _plan(cols: ShardColumns, segments: np.ndarray | None, threads: int | None = None) -> _Plan:
-    """A scan's segments' documents, the kernel's pieces (`_pieces`) and the threads' parts
-    (`_split`, at most `threads`, default `_threads`); for the whole shard (`segments`
-    None) kept in ``cols.plans`` (they depend only on the columns, `BATCH_COLUMNS` and the
-    thread count)."""
-    n = _threads(cols)
-    key = (BATCH_COLUMNS, n if threads is None else max(1, min(threads, n)))
+def _plan(cols: ShardColumns, segments: np.ndarray | None, parts: int) -> _Plan:
+    """A scan's segments' documents, the kernel's pieces (`_pieces`) and at most `parts`
+    parts of them (`_split`); for the whole shard (`segments` None) kept in ``cols.plans``
+    (they depend only on the columns, `BATCH_COLUMNS` and the count of parts)."""
+    key = (BATCH_COLUMNS, max(1, parts))
     if segments is None:
         got = cols.plans.get(key)
         if got is not None:

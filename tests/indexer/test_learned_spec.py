@@ -227,9 +227,16 @@ def test_leaves_on_one_or_two_threads_give_the_same_hits(db, learned, monkeypatc
     assert len(whole[0][0]) >= 2  # something to split
     calls: list[tuple[tuple[int, int] | None, bool]] = []
     search = type(shard.indexes["lower"]).search
+    pooled = threading.Event()  # a search began on a pool thread
+    expect_pool = [False]  # the node searched now has two tasks
 
     def spy(self, query, part=None):  # type: ignore[no-untyped-def]
-        calls.append((part, threading.current_thread() is threading.main_thread()))
+        here = threading.current_thread() is threading.main_thread()
+        calls.append((part, here))
+        if not here:
+            pooled.set()
+        elif expect_pool[0] and part != (1, 2):  # this thread's task waits for the pool's
+            assert pooled.wait(60), "the second task did not start on the pool"
         return search(self, query, part)
 
     monkeypatch.setattr(type(shard.indexes["lower"]), "search", spy)
@@ -237,13 +244,20 @@ def test_leaves_on_one_or_two_threads_give_the_same_hits(db, learned, monkeypatc
         monkeypatch.setattr(learned_spec, "SPLIT_MIN_MS" if how == "halves" else "DEAL_MIN_MS",
                             0.0)  # fmt: skip
     for node, (hits, parts) in zip(nodes, whole, strict=True):
-        for got, want in [(spec_hits(node, shard), hits),
-                          *zip(spec_parts(node, shard), parts, strict=True)]:  # fmt: skip
-            for f in ("doc", "start", "end"):
-                np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
-    if how == "halves":
+        # two tasks: every split; dealt, a node of more than one leaf
+        expect_pool[0] = how == "halves" or (how == "dealt" and node is not lower.query)
+        for call in (spec_hits, spec_parts):
+            pooled.clear()
+            got = call(node, shard)
+            assert pooled.is_set() == expect_pool[0]
+            want = [hits] if call is spec_hits else parts
+            for g, w in zip([got] if call is spec_hits else got, want, strict=True):
+                for f in ("doc", "start", "end"):
+                    np.testing.assert_array_equal(getattr(g, f), getattr(w, f))
+    if how == "halves":  # the first halves on this thread, the second on the pool's
         assert {p for p, _ in calls} == {(0, 2), (1, 2)}
-        assert {here for p, here in calls if p == (1, 2)} == {False}  # the pool's half
+        assert {here for p, here in calls if p == (0, 2)} == {True}
+        assert {here for p, here in calls if p == (1, 2)} == {False}
     else:
         assert {p for p, _ in calls} == {None}
         assert any(not here for _, here in calls) == (how == "dealt")

@@ -117,36 +117,67 @@ def test_several_templates_scanned_at_once_are_each_ones_scan(db: Database, monk
     assert len(alone[0][0]) >= 8 and len(alone[1][0]) < len(alone[0][0])
     segments = np.array([[k, 2, 40] for k in range(len(cols.rows))], dtype=np.int64)
     in_segments = [template_scan.scan(t, cols, segments) for t in qs]
+    for n in (1, 2, 3, 4):
+        for per in (1, 3):
+            monkeypatch.setattr(template_scan, "_threads", lambda cols, n=n: n)
+            monkeypatch.setattr(template_scan, "PARTS_PER_THREAD", per)
+            for segs, ref in ((None, alone), (segments, in_segments)):
+                got = template_scan.scan_all(qs, cols, segs)
+                for one, other in zip(ref, got, strict=True):  # in order, the same arrays
+                    for a, b in zip(one, other, strict=True):
+                        np.testing.assert_array_equal(a, b)
+
+
+def test_tasks_are_taken_in_turn_by_this_thread_and_the_pools() -> None:
     import threading
 
-    for n in (1, 2, 3, 4):
-        monkeypatch.setattr(template_scan, "_threads", lambda cols, n=n: n)
-        seen: list[tuple[str, int | None, float]] = []
-        scan = template_scan.scan
+    here = threading.current_thread()
+    ran: list[tuple[int, threading.Thread]] = []
+    second = threading.Event()
 
-        def spying(t, c, s=None, threads=None, seen=seen, scan=scan):  # type: ignore[no-untyped-def]
-            seen.append((threading.current_thread().name, threads, t.tau))
-            return scan(t, c, s, threads)
+    def task(i: int) -> int:
+        ran.append((i, threading.current_thread()))
+        if i == 1:
+            second.set()
+        if i == 0:  # the first task is this thread's and waits until another thread takes one
+            assert second.wait(60), "no pool thread took a task"
+        return i * i
 
-        monkeypatch.setattr(template_scan, "scan", spying)
-        for segs, ref in ((None, alone), (segments, in_segments)):
-            got = template_scan.scan_all(qs, cols, segs)
-            for one, other in zip(ref, got, strict=True):  # in order, the same arrays
-                for a, b in zip(one, other, strict=True):
-                    np.testing.assert_array_equal(a, b)
-        monkeypatch.setattr(template_scan, "scan", scan)
-        # one thread: each template split as a single scan splits; more: each whole on one
-        # thread, the first group on the caller's and the others on the pool's (which may
-        # run two groups on one of its threads, one after the other)
-        if n == 1:
-            assert {t for _, t, _ in seen} == {None}
+    for n_tasks, threads in ((1, 4), (5, 1), (5, 2), (7, 4)):
+        ran.clear()
+        second.clear()
+        tasks = [lambda i=i: task(i) for i in range(n_tasks)]
+        if threads > 1 and n_tasks > 1:
+            assert template_scan._in_turn(tasks, threads) == [i * i for i in range(n_tasks)]
+            assert ran[0] == (0, here) and {i for i, _ in ran} == set(range(n_tasks))
+            assert len(ran) == n_tasks  # each once
+            assert any(t is not here for _, t in ran)  # the pool took some
+            assert len({t for _, t in ran}) <= threads
         else:
-            assert {t for _, t, _ in seen} == {1}
-            here = threading.current_thread().name
-            for name, _, tau in seen:  # template i in group i % n; group 0 the caller's
-                group = [t.tau for t in qs].index(tau) % min(n, len(qs))
-                assert (name == here) == (group == 0)
-                assert name == here or name.startswith("template-scan")
+            second.set()  # one thread or one task: all here, in order
+            assert template_scan._in_turn(tasks, threads) == [i * i for i in range(n_tasks)]
+            assert ran == [(i, here) for i in range(n_tasks)]
+    # a pool whose every thread is busy (other queries): this thread takes all, without waiting
+    release = threading.Event()
+    pool = template_scan._pool()
+    busy = [pool.submit(release.wait, 60) for _ in range(template_scan.MAX_THREADS)]
+    try:
+        ran.clear()
+        second.set()
+        tasks = [lambda i=i: task(i) for i in range(4)]
+        assert template_scan._in_turn(tasks, 2) == [0, 1, 4, 9]
+        assert {t for _, t in ran} == {here}
+    finally:
+        release.set()
+        for b in busy:
+            b.result()
+
+    # a task's error reaches the caller once the pool's thread is done
+    def boom() -> int:
+        raise ValueError("boom")
+
+    with pytest.raises(ValueError, match="boom"):
+        template_scan._in_turn([lambda: 1, boom, lambda: 3], 2)
 
 
 def test_columns_equal_on_the_templates_features_reuse_their_costs(
