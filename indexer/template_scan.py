@@ -501,10 +501,10 @@ def _scan(  # type: ignore[no-untyped-def]
     return k
 
 
-#: `scan` skips the start filter for a template whose last whole-shard scan it allowed at
-#: least this share of the columns: at 1M frames, where it allowed 0.78-1.0 of them (6 of
-#: the bench's 14 learned templates), the scan took 2-6 % less wall without it, and where
-#: it allowed 0.08-0.62, 11-109 % more.
+#: `scan` skips the start filter for a template whose last whole-shard scan (or, none yet,
+#: its first scan of segments) it allowed at least this share of the columns scanned: at 1M
+#: frames, where it allowed 0.78-1.0 of them (6 of the bench's 14 learned templates), the
+#: scan took 2-6 % less wall without it, and where it allowed 0.08-0.62, 11-109 % more.
 FILTER_SKIP_SHARE = 0.75
 
 #: Longest piece of a segment the kernel runs without handing its state on (pieces only
@@ -619,11 +619,16 @@ def _scan_job(
 
     def finish(rows: list[np.ndarray]) -> _Matches:
         res = rows[0] if len(rows) == 1 else np.concatenate(rows)
-        if filtered and segments is None:  # every column's flag was filled
+        if filtered and (segments is None or key not in cols.start_shares):
+            # the share over the columns scanned: a whole-shard scan's every time; a scan of
+            # segments' (a learned SPEC's windows) when no share is known, so that a shard
+            # searched only in windows learns it too
+            share = _scanned_share(allowed, pieces[1], pieces[2]) if segments is not None \
+                else float(allowed.mean()) if len(allowed) else 0.0  # fmt: skip
             with _CACHE_LOCK:
                 if len(cols.start_shares) > 4096:  # bounded: templates of old queries go
                     cols.start_shares.clear()
-                cols.start_shares[key] = float(allowed.mean()) if len(allowed) else 0.0
+                cols.start_shares[key] = share
         g = res[:, 0].astype(np.int64)
         end, start, cost_v = res[:, 1].astype(np.int64), res[:, 2].astype(np.int64), res[:, 3]
         keep = cost_v <= q.tau
@@ -636,6 +641,15 @@ def _scan_job(
         return doc, s, e, cost_v
 
     return [functools.partial(run, lo, hi) for lo, hi in parts], finish
+
+
+def _scanned_share(allowed: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The share of true flags over the columns ``[a, b)`` of the pieces (disjoint)."""
+    n = int(np.sum(b - a))
+    if n == 0:
+        return 0.0
+    c = np.concatenate(([0], np.cumsum(allowed, dtype=np.int64)))
+    return float(np.sum(c[b] - c[a])) / n
 
 
 _T = TypeVar("_T")

@@ -428,6 +428,21 @@ def test_the_start_filter_is_skipped_where_it_allowed_most(db: Database, monkeyp
         for a, b in zip(first, again, strict=True):
             np.testing.assert_array_equal(a, b)
         assert len(first[0]) > 0
+    # a shard searched only in segments (a learned SPEC's windows) learns the share over
+    # their columns on the first scan, and keeps it
+    cols.start_shares.clear()
+    t = replace(q, tau=q.tau)
+    segments = np.array([[k, 1, 30] for k in range(len(cols.rows))], dtype=np.int64)
+    flags = template_scan.allowed_starts(t, cols)
+    _, pieces, _ = template_scan._plan(cols, segments, 1)
+    want = np.mean(np.concatenate([flags[a:b] for a, b in zip(pieces[1], pieces[2], strict=True)]))
+    assert want != flags.mean()
+    template_scan.scan(t, cols, segments)
+    key = template_scan._template_key(t)
+    assert cols.start_shares[key] == pytest.approx(want)
+    cols.start_shares[key] = 0.5  # known: a later scan of segments leaves it
+    template_scan.scan(t, cols, segments)
+    assert cols.start_shares[key] == 0.5
 
 
 def test_a_scans_terms_are_made_once_per_template_content(db: Database, monkeypatch) -> None:  # noqa: F811
