@@ -564,7 +564,8 @@ def scan_all(
     """
     threads = _threads(cols)
     n_parts = 1 if threads <= 1 else -(-threads * PARTS_PER_THREAD // max(1, len(qs)))
-    jobs = [_scan_job(q, cols, segments, n_parts) for q in qs]
+    plan = _plan(cols, segments, n_parts)  # the same for every template: made once
+    jobs = [_scan_job(q, cols, segments is None, plan) for q in qs]
     done = _in_turn([task for tasks, _ in jobs for task in tasks], threads)
     out = []
     for tasks, finish in jobs:
@@ -580,11 +581,12 @@ _Matches = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def _scan_job(
-    q: TemplateQuery, cols: ShardColumns, segments: np.ndarray | None, n_parts: int
+    q: TemplateQuery, cols: ShardColumns, whole: bool, plan: _Plan
 ) -> tuple[list[Callable[[], np.ndarray]], Callable[[list[np.ndarray]], _Matches]]:
-    """`scan`'s work as ``(tasks, finish)``: one task a part of `_plan`'s (each returns the
-    kernel's rows of that part), and ``finish(their rows, in order)`` the scan's matches."""
-    seg_doc, pieces, parts = _plan(cols, segments, n_parts)
+    """`scan`'s work as ``(tasks, finish)``: one task a part of `plan`'s (`_plan`; each
+    returns the kernel's rows of that part), and ``finish(their rows, in order)`` the scan's
+    matches; `whole`: the plan covers every column of the shard."""
+    seg_doc, pieces, parts = plan
     terms = _terms(q)
     m, used, budget = len(terms.bt), terms.used, terms.budget
     att, bt, run_of = terms.runs
@@ -619,11 +621,11 @@ def _scan_job(
 
     def finish(rows: list[np.ndarray]) -> _Matches:
         res = rows[0] if len(rows) == 1 else np.concatenate(rows)
-        if filtered and (segments is None or key not in cols.start_shares):
+        if filtered and (whole or key not in cols.start_shares):
             # the share over the columns scanned: a whole-shard scan's every time; a scan of
             # segments' (a learned SPEC's windows) when no share is known, so that a shard
             # searched only in windows learns it too
-            share = _scanned_share(allowed, pieces[1], pieces[2]) if segments is not None \
+            share = _scanned_share(allowed, pieces[1], pieces[2]) if not whole \
                 else float(allowed.mean()) if len(allowed) else 0.0  # fmt: skip
             with _CACHE_LOCK:
                 if len(cols.start_shares) > 4096:  # bounded: templates of old queries go
