@@ -273,6 +273,16 @@ def _unit(v: np.ndarray) -> np.ndarray:
         return v / n
 
 
+def nan_mean(a: np.ndarray, axis: int) -> np.ndarray:
+    """``np.nanmean(a, axis)`` without its "Mean of empty slice" warning: where every value
+    along `axis` is NaN (a marker missing in every frame of a vendor's file) the mean is NaN,
+    which the callers test for; `warnings.catch_warnings` would change a process-wide filter
+    from a reader's thread."""
+    known = ~np.isnan(a)
+    with np.errstate(invalid="ignore"):
+        return np.where(known, a, 0.0).sum(axis=axis) / known.sum(axis=axis)  # type: ignore[no-any-return]
+
+
 def apply_mapping(mapping: Mapping, labels: tuple[str, ...], points: np.ndarray) -> MappedJoints:
     """Evaluate every joint of `mapping` on all frames.
 
@@ -309,7 +319,7 @@ def apply_mapping(mapping: Mapping, labels: tuple[str, ...], points: np.ndarray)
         if pa is not None and pb is not None:
             lengths.append(np.linalg.norm(pb - pa, axis=1))
     if lengths:
-        per_frame = np.nanmean(np.stack(lengths), axis=0) if len(lengths) > 1 else lengths[0]
+        per_frame = nan_mean(np.stack(lengths), axis=0) if len(lengths) > 1 else lengths[0]
         if np.isfinite(per_frame).any():
             hl = float(np.nanmedian(per_frame))
 

@@ -123,8 +123,10 @@ def _head_up_axis(names: tuple[str, ...], joints: np.ndarray) -> str | None:
     bottom = [idx[n] for n in ("lankle", "rankle", "ltoes", "rtoes") if n in idx]
     if not top or not bottom:
         return None
+    from ._c3d_mapping import nan_mean
+
     with np.errstate(invalid="ignore"):
-        d = np.nanmean(joints[:, top].mean(axis=1) - joints[:, bottom].mean(axis=1), axis=0)
+        d = nan_mean(joints[:, top].mean(axis=1) - joints[:, bottom].mean(axis=1), axis=0)
     if not np.isfinite(d).all() or np.linalg.norm(d) == 0:
         return None
     axis = int(np.argmax(np.abs(d)))

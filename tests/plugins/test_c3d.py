@@ -62,6 +62,7 @@ def test_unknown_option_is_type_error(shared_data: Path) -> None:
 
 # -- every C3D in the inventory -----------------------------------------------------------
 @pytest.mark.parametrize("rel", _c3d_rows())
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # a marker missing all along: no warning
 def test_inventory_file_loads_or_fails_clearly(shared_data: Path, rel: str) -> None:
     row = {r["path"]: r for r in _inventory(shared_data)}[rel]
     path = shared_data / rel

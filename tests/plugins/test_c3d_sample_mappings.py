@@ -33,6 +33,7 @@ def samples(shared_data: Path) -> Path:
 
 
 @pytest.mark.parametrize("rel", sorted(MAPPED))
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # a marker missing all along: no warning
 def test_sample_maps_and_indexes(samples: Path, rel: str) -> None:
     motion = read_motion(samples / rel)
     assert motion.metadata["mapping"]["name"] == MAPPED[rel]
