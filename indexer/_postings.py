@@ -325,6 +325,26 @@ def _push(lo, hi, r, n, a, b):  # type: ignore[no-untyped-def]
     return n + 1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _masked_reach(seg_start, seg_end, mask_hint, k, y, last, limit_frames):  # type: ignore[no-untyped-def]
+    """q(y): one past the last segment of `y`'s document ending within ``limit_frames`` of
+    y's start (y itself when none does, or y past the document), for masked column k.
+    The gallop starts where column k's last one ended when that segment still ends within
+    the bound (every one between does: seg_end ascends); starts ascend, so it is usually a
+    step or two away; ``mask_hint[k]`` is updated."""
+    if y > last:
+        return y
+    bound = np.int64(seg_start[y]) + limit_frames
+    h = mask_hint[k]
+    if h < y or h > last or seg_end[h] > bound:
+        h = y
+    jj = _gallop_right(seg_end, h, last + 1, bound) - 1
+    if jj >= y:
+        mask_hint[k] = jj
+        return jj + 1
+    return y
+
+
 @njit(cache=True, nogil=True)
 def match_columns(  # type: ignore[no-untyped-def]
     kinds,
@@ -440,9 +460,11 @@ def match_columns(  # type: ignore[no-untyped-def]
         n_cur = 1
         rc = 0
         end_seg = np.int64(-1)
-        for k in range(1, m):
+        k = 1
+        while k < m:
             n_nxt = 0
             rn = 1 - rc
+            step = 1  # columns this pass consumed (2: a set column and the mask after it)
             if kinds[k] == KIND_MASK:
                 if lim_d[k] < 0:  # once a document, not once a start
                     lim_d[k] = np.int64(np.floor(col_mask_s[k] * doc_fps[d] + 1e-9))
@@ -460,23 +482,59 @@ def match_columns(  # type: ignore[no-untyped-def]
                     y = fr_hi[rc, j]
                     if gx < 0:
                         gx = x
-                    q = y
-                    if y <= last:
-                        bound = np.int64(seg_start[y]) + limit_frames
-                        if j + 1 < n_cur and seg_end[fr_lo[rc, j + 1] - 2] <= bound:
+                    if y <= last and j + 1 < n_cur:
+                        if seg_end[fr_lo[rc, j + 1] - 2] <= seg_start[y] + limit_frames:
                             continue
-                        # from where this column's last gallop ended, when that segment
-                        # still ends within the bound (every one between does: seg_end
-                        # ascends); starts ascend, so it is usually a step or two away
-                        h = mask_hint[k]
-                        if h < y or h > last or seg_end[h] > bound:
-                            h = y
-                        jj = _gallop_right(seg_end, h, last + 1, bound) - 1
-                        if jj >= y:
-                            q = jj + 1
-                            mask_hint[k] = jj
+                    q = _masked_reach(seg_start, seg_end, mask_hint, k, y, last, limit_frames)
                     n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, gx, q)
                     gx = -1
+            elif k + 1 < m and kinds[k + 1] == KIND_MASK:
+                # a set column and the masked one after it in one pass: each run's interval
+                # goes straight into the mask's rule above (merged at the set's level as
+                # `_push` merges, then into the mask's group while the next interval starts
+                # within its extension), not through a frontier of its own (kick's
+                # upper-body leaf: 39,000 intervals a search; -30 % of its time)
+                step = 2
+                k2 = k + 1
+                if lim_d[k2] < 0:
+                    lim_d[k2] = np.int64(np.floor(col_mask_s[k2] * doc_fps[d] + 1e-9))
+                limit_frames = lim_d[k2]
+                lo = set_off[col_set[k]]
+                hi = set_off[col_set[k] + 1]
+                sx = np.int64(-1)  # the set's interval not yet given to the mask
+                sy = np.int64(-1)
+                gx = np.int64(-1)  # the first x of the mask's group being merged
+                for j in range(n_cur):
+                    x = fr_lo[rc, j]
+                    y = fr_hi[rc, j]
+                    if y > last:
+                        y = last
+                    if x > y:
+                        continue
+                    ii = _search_from(run_hi, lo, hi, hint_k[k], x)
+                    hint_k[k] = ii
+                    while ii < hi and run_lo[ii] <= y:
+                        a2 = max(np.int64(run_lo[ii]), x) + 1
+                        b2 = np.int64(run_hi[ii]) + 1
+                        ii += 1
+                        if sx >= 0 and a2 <= sy + 1:  # `_push`'s merge
+                            sy = max(sy, b2)
+                            continue
+                        if sx >= 0:  # [sx, sy] is whole: the mask's rule, a2 the next x
+                            if gx < 0:
+                                gx = sx
+                            if sy > last or seg_end[a2 - 2] > seg_start[sy] + limit_frames:
+                                q = _masked_reach(seg_start, seg_end, mask_hint, k2, sy, last,
+                                                  limit_frames)  # fmt: skip
+                                n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, gx, q)
+                                gx = -1
+                        sx = a2
+                        sy = b2
+                if sx >= 0:  # the last interval: no next one to merge with
+                    if gx < 0:
+                        gx = sx
+                    q = _masked_reach(seg_start, seg_end, mask_hint, k2, sy, last, limit_frames)
+                    n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, gx, q)
             else:
                 lo = set_off[col_set[k]]
                 hi = set_off[col_set[k] + 1]
@@ -505,6 +563,7 @@ def match_columns(  # type: ignore[no-untyped-def]
                         break
             rc = rn
             n_cur = n_nxt
+            k += step
             if n_cur == 0 or end_seg >= 0:
                 break
         if end_seg >= 0:
