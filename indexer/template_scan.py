@@ -549,21 +549,23 @@ def scan_all(
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """`scan` of every template in `qs` over the same columns and segments, in `qs` order.
 
-    On one thread below `PARALLEL_MIN_COLUMNS`; else the templates are cut into
-    ``PARTS_PER_THREAD x threads`` parts in all (a template into parts at segment starts, of
-    about equal columns; several templates one part each or more), and the threads, the
-    caller's first, take the parts in turn, each the next one not yet taken (`_in_turn`).
-    Segments are independent, so each template's parts, concatenated, are its one scan.
-    Why in turn, not one part dealt to each thread: a pool thread busy with another query's
-    work when this one starts does not hold it up (the caller takes its part). Why so few
-    parts: at 1M frames, whole learned queries alternating in one process, 1, 2 and 4 parts a
-    thread took 84.1, 86.4 and 89.1 ms over the 11 classes, one part dealt to each thread
-    83.6 (kick, two templates: 13.5, 14.7, 17.0 and 13.7). The two cores of the benchmark's
-    machine ran one kernel at speeds up to 2x apart in some hours (the slower one changing
-    from run to run), which smaller parts would even out; in that hour they did not.
+    On one thread below `PARALLEL_MIN_COLUMNS`; else every template is cut into
+    ``PARTS_PER_THREAD x threads`` parts (at segment starts, of about equal columns), and the
+    threads, the caller's first, take the parts of all the templates in turn, each the next
+    one not yet taken (`_in_turn`). Segments are independent, so each template's parts,
+    concatenated, are its one scan.
+    Why in turn: a pool thread busy with another query's work when this one starts does not
+    hold it up (the caller takes its part), and a class's templates run without a join
+    between them. Why every template split: a class's templates may differ in work (the
+    deposit's two: 2.2 and 1.1 ms), so a template a thread would wait on the longer. Why so
+    few parts: at 1M frames, whole learned queries alternating in one process, 1, 2 and 4
+    parts a thread (a class's templates one part each at 1) took 84.1, 86.4 and 89.1 ms over
+    the 11 classes; one part a template dealt to each thread 83.6. The two cores of the
+    benchmark's machine ran one kernel at speeds up to 2x apart in some hours (the slower one
+    changing from run to run), which smaller parts would even out; in that hour they did not.
     """
     threads = _threads(cols)
-    n_parts = 1 if threads <= 1 else -(-threads * PARTS_PER_THREAD // max(1, len(qs)))
+    n_parts = threads * PARTS_PER_THREAD if threads > 1 else 1
     plan = _plan(cols, segments, n_parts)  # the same for every template: made once
     jobs = [_scan_job(q, cols, segments is None, plan) for q in qs]
     done = _in_turn([task for tasks, _ in jobs for task in tasks], threads)
