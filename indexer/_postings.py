@@ -8,7 +8,9 @@ document's in time order, so consecutive ids of one document are consecutive seg
 A query column's admitted segments travel as *runs*: maximal ranges of consecutive admitted
 segments of one document, ``(lo, hi)`` inclusive, ascending (`_njit_all_runs`).
 `search_columns` builds every column's runs and matches them in one kernel call
-(`match_columns`, the frontier search).
+(`match_columns`, the frontier search: per start, the intervals where each column's block
+may begin; a masked column extends only each merged group's last interval, and a set
+column followed by a masked one feeds its runs straight into the mask's rule).
 """
 
 from __future__ import annotations

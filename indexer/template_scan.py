@@ -9,9 +9,10 @@ Contract
   content key is unchanged reuse their columns, so an add costs one document's read.
 * `scan(q, cols, segments)` runs the masked subsequence DTW of `templates.distance_curve`
   (same steps, same local cost, same normalisation) over every segment (or the given
-  ones, e.g. a learned SPEC's windows) in one numba call per core (the segments cut into
-  parts of about equal columns at segment starts; segments are independent, so the parts'
-  matches, concatenated, are exactly one call's), with the local cost computed inside the
+  ones, e.g. a learned SPEC's windows) in numba calls on parts that the cores take in turn
+  (`scan_all`, also for a class's several templates: the segments cut into parts of about
+  equal columns at segment starts; segments are independent, so the parts' matches,
+  concatenated, are exactly one call's), with the local cost computed inside the
   kernel for the cells the pruning can still reach (and reused for a column equal to the
   one before on the template's weighed features, `same_columns`: about half the columns on
   a class's lower- or upper-body subset, a third on all 22), and cells pruned once their
