@@ -328,6 +328,22 @@ def _push(lo, hi, r, n, a, b):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _first_run(run_hi, lo, hi, hint_k, k, x, y, last):  # type: ignore[no-untyped-def]
+    """For set column k's frontier interval [x, y]: ``(ii, y)``, the first run of the set
+    (``[lo, hi)``) reaching x and y clipped to the document's last segment; ``ii = hi`` when
+    the clipped interval is empty. The run is searched from where column k's last search
+    ended (``hint_k[k]``, updated: frontiers move forward with the start), a few steps, not
+    a bisection of the whole set (which was most of the matcher's time)."""
+    if y > last:
+        y = last
+    if x > y:
+        return hi, y
+    ii = _search_from(run_hi, lo, hi, hint_k[k], x)
+    hint_k[k] = ii
+    return ii, y
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _masked_reach(seg_start, seg_end, mask_hint, k, y, last, limit_frames):  # type: ignore[no-untyped-def]
     """q(y): one past the last segment of `y`'s document ending within ``limit_frames`` of
     y's start (y itself when none does, or y past the document), for masked column k.
@@ -508,13 +524,7 @@ def match_columns(  # type: ignore[no-untyped-def]
                 gx = np.int64(-1)  # the first x of the mask's group being merged
                 for j in range(n_cur):
                     x = fr_lo[rc, j]
-                    y = fr_hi[rc, j]
-                    if y > last:
-                        y = last
-                    if x > y:
-                        continue
-                    ii = _search_from(run_hi, lo, hi, hint_k[k], x)
-                    hint_k[k] = ii
+                    ii, y = _first_run(run_hi, lo, hi, hint_k, k, x, fr_hi[rc, j], last)
                     while ii < hi and run_lo[ii] <= y:
                         a2 = max(np.int64(run_lo[ii]), x) + 1
                         b2 = np.int64(run_hi[ii]) + 1
@@ -543,16 +553,7 @@ def match_columns(  # type: ignore[no-untyped-def]
                 is_last = k == m - 1
                 for j in range(n_cur):
                     x = fr_lo[rc, j]
-                    y = fr_hi[rc, j]
-                    if y > last:
-                        y = last
-                    if x > y:
-                        continue
-                    # the first run reaching x, searched from where this column's last search
-                    # ended (frontiers move forward with the start): a few steps, not a
-                    # bisection of the whole set (which was most of the matcher's time)
-                    ii = _search_from(run_hi, lo, hi, hint_k[k], x)
-                    hint_k[k] = ii
+                    ii, y = _first_run(run_hi, lo, hi, hint_k, k, x, fr_hi[rc, j], last)
                     while ii < hi and run_lo[ii] <= y:
                         p = max(np.int64(run_lo[ii]), x)
                         re = np.int64(run_hi[ii])
