@@ -558,12 +558,14 @@ def scan_all(
     Why in turn: a pool thread busy with another query's work when this one starts does not
     hold it up (the caller takes its part), and a class's templates run without a join
     between them. Why every template split: a class's templates may differ in work (the
-    deposit's two: 2.2 and 1.1 ms), so a template a thread would wait on the longer. Why so
-    few parts: at 1M frames, whole learned queries alternating in one process, 1, 2 and 4
-    parts a thread (a class's templates one part each at 1) took 84.1, 86.4 and 89.1 ms over
-    the 11 classes; one part a template dealt to each thread 83.6. The two cores of the
-    benchmark's machine ran one kernel at speeds up to 2x apart in some hours (the slower one
-    changing from run to run), which smaller parts would even out; in that hour they did not.
+    deposit's two: 2.2 and 1.1 ms), and with one template a thread one thread waits for the
+    other's longer one (deposit 10.7 -> 10.3 ms split, kick and sneak the same). Why so few
+    parts: at 1M frames, whole learned queries alternating in one process, 1, 2 and 4 parts
+    a thread took 84.1, 86.4 and 89.1 ms over the 11 classes (measured with a class's
+    templates sharing the parts); one part a template dealt to each thread 83.6. The two
+    cores of the benchmark's machine ran one kernel at speeds up to 2x apart in some hours
+    (the slower one changing from run to run), which smaller parts would even out; in that
+    hour they did not.
     """
     threads = _threads(cols)
     n_parts = threads * PARTS_PER_THREAD if threads > 1 else 1
