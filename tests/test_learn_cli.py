@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from mocap_retrieval.indexer import ClampWarning
 from mocap_retrieval.indexer._cli_learn import parse_clip_arg
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.feature_set import BUILTIN_FEATURE_SET
@@ -351,8 +352,10 @@ def test_learn_clusters_two_styles_into_two_templates(capsys, tmp_path: Path) ->
     docs = {}
     for k in ("1", "2"):
         out = tmp_path / f"q{k}.json"
-        status, text, _ = run(capsys, "learn", out, "--positive", *pos, "--negative", *neg,
-                              "--clusters", k, "--json")  # fmt: skip
+        # the second stride reaches past the clip (322 frames): clamped to it, with a warning
+        with pytest.warns(ClampWarning, match="reaches past the clip"):
+            status, text, _ = run(capsys, "learn", out, "--positive", *pos, "--negative", *neg,
+                                  "--clusters", k, "--json")  # fmt: skip
         assert status == 0
         docs[k] = (json.loads(text), json.loads(out.read_text()))
     assert docs["1"][0]["templates"] == 1 and "alternatives" not in docs["1"][1]["template"]
