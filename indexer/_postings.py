@@ -344,6 +344,14 @@ def _first_run(run_hi, lo, hi, hint_k, k, x, y, last):  # type: ignore[no-untype
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _merges(seg_start, seg_end, y, x_next, last, limit_frames):  # type: ignore[no-untyped-def]
+    """Whether a masked column's frontier interval ending at y merges with the next one
+    (starting at ``x_next >= y + 2``) once extended: the next starts within y's reach
+    (`_masked_reach`) exactly when segment ``x_next - 2`` ends within the bound."""
+    return y <= last and seg_end[x_next - 2] <= seg_start[y] + limit_frames
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _masked_reach(seg_start, seg_end, mask_hint, k, y, last, limit_frames):  # type: ignore[no-untyped-def]
     """q(y): one past the last segment of `y`'s document ending within ``limit_frames`` of
     y's start (y itself when none does, or y past the document), for masked column k.
@@ -500,9 +508,9 @@ def match_columns(  # type: ignore[no-untyped-def]
                     y = fr_hi[rc, j]
                     if gx < 0:
                         gx = x
-                    if y <= last and j + 1 < n_cur:
-                        if seg_end[fr_lo[rc, j + 1] - 2] <= seg_start[y] + limit_frames:
-                            continue
+                    if j + 1 < n_cur and _merges(seg_start, seg_end, y, fr_lo[rc, j + 1], last,
+                                                 limit_frames):  # fmt: skip
+                        continue
                     q = _masked_reach(seg_start, seg_end, mask_hint, k, y, last, limit_frames)
                     n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, gx, q)
                     gx = -1
@@ -535,7 +543,7 @@ def match_columns(  # type: ignore[no-untyped-def]
                         if sx >= 0:  # [sx, sy] is whole: the mask's rule, a2 the next x
                             if gx < 0:
                                 gx = sx
-                            if sy > last or seg_end[a2 - 2] > seg_start[sy] + limit_frames:
+                            if not _merges(seg_start, seg_end, sy, a2, last, limit_frames):
                                 q = _masked_reach(seg_start, seg_end, mask_hint, k2, sy, last,
                                                   limit_frames)  # fmt: skip
                                 n_nxt = _push(fr_lo, fr_hi, rn, n_nxt, gx, q)
