@@ -630,8 +630,10 @@ def _scan_job(
             # the share over the columns scanned: a whole-shard scan's every time; a scan of
             # segments' (a learned SPEC's windows) when no share is known, so that a shard
             # searched only in windows learns it too
-            share = _scanned_share(allowed, pieces[1], pieces[2]) if not whole \
-                else float(allowed.mean()) if len(allowed) else 0.0  # fmt: skip
+            if whole:
+                share = float(allowed.mean()) if len(allowed) else 0.0
+            else:
+                share = _scanned_share(allowed, pieces[1], pieces[2])
             with _CACHE_LOCK:
                 if len(cols.start_shares) > 4096:  # bounded: templates of old queries go
                     cols.start_shares.clear()
