@@ -62,9 +62,13 @@ def learn_query(
     clusters : int
         Most templates for the class (`learn_template`).
     rejectors : sequence of TemplateQuery
-        Competing classes' learned queries (their own rejectors are not used); with
-        `negatives`, those that would drop more positives than negatives are left out, and τ
-        is re-chosen counting only the negatives the kept ones do not drop.
+        Competing classes' learned queries (their own rejectors are not used). With
+        `negatives`, τ is re-chosen counting only the negatives that the rivals, as learned
+        alone (their ``learned["tau_alone"]`` where their τ was re-chosen so), drop, among
+        those that would drop more negatives than positives; then the rivals with their own
+        τ that still do are kept as rejectors. Learning every class alone, then each with
+        the others' queries, then each with the others' second ones gives
+        `mocap bench learn`'s queries (a further round changes nothing).
     kind : str
         One of `KINDS`.
 
@@ -88,12 +92,18 @@ def learn_query(
     pos, neg = list(positives), list(negatives)
     q = learn_template(pos, feature_set, label, negatives=neg, groups=groups, clusters=clusters)
     if rejectors:
-        q = replace(q, rejectors=tuple(replace(r, rejectors=()) for r in rejectors))
+        rivals = tuple(replace(r, rejectors=()) for r in rejectors)
+        q = replace(q, rejectors=rivals)
         if neg:  # a rival that would reject more positives than negatives does harm
-            q = prune_rejectors(q, pos, neg)
-            # τ no longer has to stay under the negatives the kept rejectors drop
-            q = rival_taus([q], {label: pos, "": neg}, {label: q.rejectors})[0]
-            q = prune_rejectors(q, pos, neg)
+            # τ no longer has to stay under the negatives the kept rejectors drop, as
+            # learned alone (``learned["tau_alone"]``, where a rival's τ was re-chosen so):
+            # every class's τ then answers the same rivals, not ones whose τ answered it
+            alone = tuple(replace(r, tau=float(r.learned.get("tau_alone", r.tau)))
+                          for r in rivals)  # fmt: skip
+            kept = prune_rejectors(replace(q, rejectors=alone), pos, neg)
+            q = rival_taus([kept], {label: pos, "": neg}, {label: kept.rejectors})[0]
+            # the rejectors then act with their own τ: kept where they still do more good
+            q = prune_rejectors(replace(q, rejectors=rivals), pos, neg)
     if kind == "template":
         return q, kind
     from .learned_spec import learn_spec

@@ -287,6 +287,7 @@ def learn_template(
         "features": [str(f) for f, on in zip(ids, chosen, strict=True) if on],
         "subset_scores": [[round(float(v), 4) for v in x[0]] for x in scored],
         "positive_distances": [round(float(v), 4) for v in pos],
+        "positive_keys": [c.key for c in positives],
         "negative_distances": [round(float(v), 4) for v in neg],
         "learn_ms": round((time.perf_counter() - t0) * 1e3, 1),
     }

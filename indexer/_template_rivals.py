@@ -48,7 +48,8 @@ def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequ
     own_n = q.learned.get("negative_distances")
 
     def dists(t: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
-        return np.array([clip_distance(t, c.bits, c.fps) for c in clips])
+        known = _known(t)
+        return np.array([_delta(t, c, known) for c in clips])
 
     qp = np.asarray(own_p) if own_p is not None and len(own_p) == len(positives) else None
     qn = np.asarray(own_n) if own_n is not None and len(own_n) == len(negatives) else None
@@ -62,15 +63,36 @@ def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequ
 
 def _distances(q: TemplateQuery, items: Sequence[tuple[str, int, Clip]],
                clips: Mapping[str, Sequence[Clip]]) -> np.ndarray:  # fmt: skip
-    """Δ of `q` on each ``(label, k, clip)`` of `items`: on its own class's clips the
-    leave-one-out distances it was learned with (``learned["positive_distances"]``, in the
-    order of ``clips[label]``, when they match them in number), else `clip_distance`."""
+    """Δ of `q` on each ``(label, k, clip)`` of `items`: on a clip it learned from, the
+    leave-one-out distance it was learned with (`_known`; a file without positive keys: its
+    own class's clips, in the order of ``clips[label]``, when they match them in number), else
+    `clip_distance`."""
+    known = _known(q)
     own = q.learned.get("positive_distances")
-    if own is None or len(own) != len(clips.get(q.label, ())):
+    if known or own is None or len(own) != len(clips.get(q.label, ())):
         own = None
     return np.array([float(own[k]) if own is not None and lab == q.label
-                     else clip_distance(q, c.bits, c.fps) for lab, k, c in items],
+                     else _delta(q, c, known) for lab, k, c in items],
                     dtype=np.float64)  # fmt: skip
+
+
+def _known(q: TemplateQuery) -> dict[str, float]:
+    """`q`'s leave-one-out Δ on each clip it learned from, by `Clip.key`
+    (``learned["positive_keys"]`` beside ``"positive_distances"``; empty for a file without
+    keys). A rival's Δ on its own training clips, computed afresh, is optimistic: it would
+    seem to drop more of another class's negatives than it will of unseen ones, and τ would
+    rise with it (from `mocap bench learn`'s clips, `mocap learn --reject` so chose throw's τ
+    0.38 where the benchmark chose 0.26, and 5 other classes' τ higher too)."""
+    keys, dist = q.learned.get("positive_keys"), q.learned.get("positive_distances")
+    if not keys or dist is None or len(keys) != len(dist):
+        return {}
+    return {str(k): float(d) for k, d in zip(keys, dist, strict=True)}
+
+
+def _delta(q: TemplateQuery, c: Clip, known: Mapping[str, float]) -> float:
+    """Δ of `q` on `c`: its leave-one-out one where `c` is among `known`'s clips."""
+    got = known.get(c.key)
+    return float(clip_distance(q, c.bits, c.fps)) if got is None else got
 
 
 def choose_rejectors(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Clip]], *,

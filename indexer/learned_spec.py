@@ -106,7 +106,7 @@ class SpecLeaf:
 
     def to_json(self) -> dict[str, Any]:
         return {"index": self.index, "features": list(self.features),
-                "columns": list(self.columns), "max_mask_s": round(self.max_mask_s, 4)}  # fmt: skip
+                "columns": list(self.columns), "max_mask_s": self.max_mask_s}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ class LearnedSpec:
     learned: Mapping[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {"query": self.query.to_json(), "pad_s": round(self.pad_s, 4),
+        return {"query": self.query.to_json(), "pad_s": self.pad_s,
                 "learned": dict(self.learned)}  # fmt: skip
 
 

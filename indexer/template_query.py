@@ -185,7 +185,9 @@ class TemplateQuery:
         return w if self.weights is None else w * self.weights
 
     def to_json(self) -> dict[str, Any]:
-        """The JSON document `parse_query` reads back (values rounded to 4 decimals)."""
+        """The JSON document `parse_query` reads back: every number that decides hits at
+        full precision, so the query read back is this one to the bit (the ``learned``
+        statistics stay rounded)."""
         out = {
             "template": self._template_json(),
             "limit": self.limit,
@@ -214,8 +216,8 @@ class TemplateQuery:
             "rate_hz": self.rate_hz,
             "delta": self.delta,
             "tau": self.tau,
-            "values": np.round(self.values, 4).tolist(),
-            **({} if self.weights is None else {"weights": np.round(self.weights, 4).tolist()}),
+            "values": self.values.tolist(),
+            **({} if self.weights is None else {"weights": self.weights.tolist()}),
             "learned": dict(self.learned),
         }
         if self.rejectors:

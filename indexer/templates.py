@@ -19,7 +19,9 @@ per unmasked cell, in [0, 1].
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -88,6 +90,18 @@ class Clip:
     bits: np.ndarray
     fps: float
     name: str = ""
+
+    @cached_property
+    def key(self) -> str:
+        """What the clip holds, as 16 hex digits (its bits and rate; not its name): a learned
+        query records its positives' keys, so that its leave-one-out distance on a clip it
+        learned from is found wherever that clip comes back (`_template_rivals`)."""
+        bits = np.ascontiguousarray(self.bits, dtype=bool)
+        h = hashlib.blake2b(digest_size=8)
+        h.update(np.asarray(bits.shape, dtype=np.int64).tobytes())
+        h.update(np.float64(self.fps).tobytes())
+        h.update(np.packbits(bits, axis=None).tobytes())
+        return h.hexdigest()
 
 
 def feature_columns(bits: np.ndarray, fps: float, rate_hz: float) -> tuple[np.ndarray, int]:

@@ -88,9 +88,14 @@ def test_learned_query_round_trips_and_refuses_other_feature_sets(db: Database) 
     doc = json.loads(json.dumps(q.to_json()))
     back = parse_query(doc, db.feature_set)
     assert isinstance(back, TemplateQuery)
-    np.testing.assert_allclose(back.values, q.values, atol=1e-4)
+    # the file form is the learned query to the bit: its hits are the ones learning measured
+    assert back.weights is not None and q.weights is not None
+    np.testing.assert_array_equal(back.values, q.values)
+    np.testing.assert_array_equal(back.weights, q.weights)
     assert back.tau == q.tau and back.label == "jumping_jack"
-    assert [h.doc for h in db.query(doc).hits] == [h.doc for h in db.query(q).hits]
+    assert not np.array_equal(q.values, np.round(q.values, 4))  # not only short decimals
+    got = [(h.doc, h.start_frame, h.end_frame, h.cost) for h in db.query(doc).hits]
+    assert got and got == [(h.doc, h.start_frame, h.end_frame, h.cost) for h in db.query(q).hits]
     other = load_feature_set(BUILTIN_FEATURE_SET.parent / "table1_pose.toml")
     assert other.digest != db.feature_set.digest
     alien = {"template": {**doc["template"], "digest": other.digest}}
@@ -226,6 +231,39 @@ def test_rival_taus_count_only_the_negatives_no_rejector_drops(db: Database) -> 
     assert all(b.tau >= a.tau - 1e-12 for a, b in zip(alone, both, strict=True))
     assert all(b.learned["tau_alone"] == a.tau for a, b in zip((jj, nr), both, strict=True))
     assert not any(q.rejectors for q in both)
+
+
+def test_a_rivals_distance_on_its_own_clips_is_leave_one_out_however_they_are_labelled(
+    db: Database,
+) -> None:
+    """`mocap learn --reject` sees the rival's training clips among its negatives, unlabelled:
+    the rival's Δ on them must be the leave-one-out one it learned with, found by the clip's
+    content (`Clip.key`), as when the clips come labelled by class (`mocap bench learn`)."""
+    from mocap_retrieval.indexer._template_rivals import _distances
+    from mocap_retrieval.indexer.templates import rival_taus
+
+    fs = db.feature_set
+    jacks, walk = db.bits(_doc(db, "13_29.amc")), db.bits(_doc(db, "13_30.amc"))
+    # three performances a class (distinct jumping jacks; stretches of 13_30), not copies
+    jj_clips = [Clip(jacks[a : a + 132], 120.0) for a in (60, 192, 324)]
+    near_clips = [Clip(walk[a : a + 240], 120.0) for a in (0, 800, 1600)]
+    jj = learn_template(jj_clips, fs, "jj", negatives=near_clips)
+    nr = learn_template(near_clips, fs, "near", negatives=jj_clips)
+    assert nr.learned["positive_keys"] == [c.key for c in near_clips]
+    assert len(set(nr.learned["positive_keys"])) == 3  # content, not the (empty) names
+    assert Clip(near_clips[0].bits.copy(), 120.0, "renamed").key == near_clips[0].key
+    assert Clip(near_clips[0].bits, 100.0).key != near_clips[0].key
+    # the rival's leave-one-out Δ on its own clips is above its Δ computed afresh
+    fresh = [clip_distance(nr, c.bits, c.fps) for c in near_clips]
+    assert sum(nr.learned["positive_distances"]) > sum(fresh) + 0.1
+    lumped = [("", k, c) for k, c in enumerate(near_clips)]
+    np.testing.assert_array_equal(_distances(nr, lumped, {"jj": jj_clips, "": near_clips}),
+                                  nr.learned["positive_distances"])  # fmt: skip
+    labelled = rival_taus([jj], {"jj": jj_clips, "near": near_clips}, {"jj": (nr,)})[0]
+    assert rival_taus([jj], {"jj": jj_clips, "": near_clips}, {"jj": (nr,)})[0].tau == labelled.tau
+    # a file written before the keys: Δ on the unlabelled clips is computed afresh
+    old = replace(nr, learned={k: v for k, v in nr.learned.items() if k != "positive_keys"})
+    np.testing.assert_allclose(_distances(old, lumped, {"": near_clips}), fresh)
 
 
 def _two_styles(db: Database) -> tuple[list[Clip], list[Clip], np.ndarray, np.ndarray]:
