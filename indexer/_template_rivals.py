@@ -82,7 +82,7 @@ def _known(q: TemplateQuery) -> dict[str, float]:
     keys). A rival's Δ on its own training clips, computed afresh, is optimistic: it would
     seem to drop more of another class's negatives than it will of unseen ones, and τ would
     rise with it (from `mocap bench learn`'s clips, `mocap learn --reject` so chose throw's τ
-    0.38 where the benchmark chose 0.26, and 5 other classes' τ higher too)."""
+    0.38 where the benchmark chose 0.26, and 6 other classes' τ higher too)."""
     keys, dist = q.learned.get("positive_keys"), q.learned.get("positive_distances")
     if not keys or dist is None or len(keys) != len(dist):
         return {}
