@@ -85,7 +85,7 @@ def learn_query(
         For kind ``spec`` when no learned SPEC found a held-out positive.
     """
     from ._template_learn import learn_template
-    from ._template_rivals import prune_rejectors, rival_taus
+    from ._template_rivals import prune_rejectors, rival_taus, tau_alone
 
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {kind!r}")
@@ -98,8 +98,7 @@ def learn_query(
             # τ no longer has to stay under the negatives the kept rejectors drop, as
             # learned alone (``learned["tau_alone"]``, where a rival's τ was re-chosen so):
             # every class's τ then answers the same rivals, not ones whose τ answered it
-            alone = tuple(replace(r, tau=float(r.learned.get("tau_alone", r.tau)))
-                          for r in rivals)  # fmt: skip
+            alone = tuple(replace(r, tau=tau_alone(r)) for r in rivals)
             kept = prune_rejectors(replace(q, rejectors=alone), pos, neg)
             q = rival_taus([kept], {label: pos, "": neg}, {label: kept.rejectors})[0]
             # the rejectors then act with their own τ: kept where they still do more good

@@ -21,7 +21,7 @@ import numpy as np
 from .template_query import TemplateQuery
 from .templates import Clip, clip_distance
 
-__all__ = ["choose_rejectors", "prune_rejectors", "rival_taus"]
+__all__ = ["choose_rejectors", "prune_rejectors", "rival_taus", "tau_alone"]
 
 
 def _useful(q_pos: np.ndarray, q_neg: np.ndarray, tau: float, r_pos: np.ndarray,
@@ -44,15 +44,15 @@ def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequ
     """`q` keeping only the rejectors that save more of `negatives` than they kill of
     `positives` (`_useful`; `choose_rejectors` explains why). `q`'s own distances are its
     learned ones (leave-one-out on the positives) when they match the clips in number."""
-    own_p = q.learned.get("positive_distances")
-    own_n = q.learned.get("negative_distances")
+    own_p = _numbers(q.learned.get("positive_distances"))
+    own_n = _numbers(q.learned.get("negative_distances"))
 
     def dists(t: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
         known = _known(t)
         return np.array([_delta(t, c, known) for c in clips])
 
-    qp = np.asarray(own_p) if own_p is not None and len(own_p) == len(positives) else None
-    qn = np.asarray(own_n) if own_n is not None and len(own_n) == len(negatives) else None
+    qp = own_p if own_p is not None and len(own_p) == len(positives) else None
+    qn = own_n if own_n is not None and len(own_n) == len(negatives) else None
     qp = dists(q, positives) if qp is None else qp
     qn = dists(q, negatives) if qn is None else qn
     kept = tuple(r for r in q.rejectors
@@ -68,7 +68,7 @@ def _distances(q: TemplateQuery, items: Sequence[tuple[str, int, Clip]],
     own class's clips, in the order of ``clips[label]``, when they match them in number), else
     `clip_distance`."""
     known = _known(q)
-    own = q.learned.get("positive_distances")
+    own = _numbers(q.learned.get("positive_distances"))
     if known or own is None or len(own) != len(clips.get(q.label, ())):
         own = None
     return np.array([float(own[k]) if own is not None and lab == q.label
@@ -83,10 +83,31 @@ def _known(q: TemplateQuery) -> dict[str, float]:
     seem to drop more of another class's negatives than it will of unseen ones, and τ would
     rise with it (from `mocap bench learn`'s clips, `mocap learn --reject` so chose throw's τ
     0.38 where the benchmark chose 0.26, and 6 other classes' τ higher too)."""
-    keys, dist = q.learned.get("positive_keys"), q.learned.get("positive_distances")
-    if not keys or dist is None or len(keys) != len(dist):
+    keys, dist = q.learned.get("positive_keys"), _numbers(q.learned.get("positive_distances"))
+    if not isinstance(keys, list) or dist is None or len(keys) != len(dist):
         return {}
-    return {str(k): float(d) for k, d in zip(keys, dist, strict=True)}
+    if not all(isinstance(k, str) for k in keys):
+        return {}
+    return dict(zip(keys, dist.tolist(), strict=True))
+
+
+def _numbers(v: object) -> np.ndarray | None:
+    """`v` as floats (inf: no match), or None where it is not a list of them: the ``learned``
+    statistics of a file are read, not checked, by the grammar (`parse_template`), and a
+    hand-edited one must not stop learning; it only loses what it would have told."""
+    if not isinstance(v, list) or not all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in v
+    ):
+        return None
+    out = np.asarray(v, dtype=np.float64)
+    return None if np.isnan(out).any() else out
+
+
+def tau_alone(q: TemplateQuery) -> float:
+    """The τ `q` had learned alone: ``learned["tau_alone"]`` where `rival_taus` re-chose it
+    (a number in (0, 1]), else its τ."""
+    got = _numbers([q.learned.get("tau_alone")])
+    return float(got[0]) if got is not None and 0 < got[0] <= 1 else q.tau
 
 
 def _delta(q: TemplateQuery, c: Clip, known: Mapping[str, float]) -> float:

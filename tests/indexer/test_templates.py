@@ -266,6 +266,33 @@ def test_a_rivals_distance_on_its_own_clips_is_leave_one_out_however_they_are_la
     np.testing.assert_allclose(_distances(old, lumped, {"": near_clips}), fresh)
 
 
+def test_a_rival_files_hand_edited_statistics_do_not_stop_learning(db: Database) -> None:
+    """The ``learned`` statistics learning reads from a ``--reject`` file (positive keys and
+    distances, ``tau_alone``) are not checked by the grammar: malformed ones count as
+    absent, and ``tau_alone`` is what τ answers."""
+    from mocap_retrieval.indexer.templates import learn_query
+
+    fs = db.feature_set
+    jacks, walk = db.bits(_doc(db, "13_29.amc")), db.bits(_doc(db, "13_30.amc"))
+    pos = [Clip(jacks[a : a + 132], 120.0) for a in (60, 192, 324)]
+    neg = [Clip(walk[a : a + 240], 120.0) for a in (0, 800, 1600)]
+    rival = learn_template(neg, fs, "walk", negatives=pos)
+    bare = replace(rival, learned={})
+    want, _ = learn_query(pos, fs, "jj", negatives=neg, rejectors=[bare], kind="template")
+    junks = [{"positive_keys": [1, 2, 3], "positive_distances": ["a", None, 0.1]},
+             {"positive_keys": "abc", "positive_distances": [0.1]},
+             {"tau_alone": "low"}, {"tau_alone": 7.0}, {"tau_alone": float("nan")}]  # fmt: skip
+    for junk in junks:
+        got, _ = learn_query(pos, fs, "jj", negatives=neg,
+                             rejectors=[replace(rival, learned=junk)], kind="template")  # fmt: skip
+        assert (got.tau, len(got.rejectors)) == (want.tau, len(want.rejectors)), junk
+    # τ answers the rival as learned alone: a rival whose τ rose keeps the first one there
+    lax = replace(bare, tau=min(1.0, 3 * rival.tau), learned={"tau_alone": rival.tau})
+    got, _ = learn_query(pos, fs, "jj", negatives=neg, rejectors=[lax], kind="template")
+    assert got.tau == want.tau
+    assert all(r.tau == lax.tau for r in got.rejectors)  # and acts with its own
+
+
 def _two_styles(db: Database) -> tuple[list[Clip], list[Clip], np.ndarray, np.ndarray]:
     """One class performed in two styles (13_29's jumping jack, 16_01's walk: three warped
     copies each, grouped by style and warp), and negatives (16_02, 13_30 in pieces, and the
