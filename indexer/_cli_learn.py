@@ -6,8 +6,9 @@ a motion template (`mocap_retrieval.indexer.templates.learn_template`) and write
 learned query (JSON, `mocap_retrieval.indexer.template_query`) to OUT. A range ``A:B`` is
 0-based frames, end exclusive, or seconds with ``s`` (``13_29.amc:1.5s:3s``); it is read
 only when it parses as one, so paths may hold colons. ``--json`` prints what was learned and
-a leave-one-out estimate of recall (held-out positives accepted) and precision on the given
-clips.
+a cross-validated estimate of recall and precision on the given clips
+(`templates.estimate_query`: leave one performer out with ``--group-by``, else a share of
+the clips, at most 6 folds).
 ``--group-by`` names each positive's performer (a regular expression's first group in the file
 name): τ is then chosen on leave-one-performer-out distances, which is what an unseen
 performer scores (`mocap bench learn` measured it: see bench/README.md). ``--reject`` attaches
@@ -142,26 +143,6 @@ def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
     return Clip(bits[lo:hi], fps, arg)
 
 
-def _estimate(pos: list[Any], neg: list[Any], fs: Any, label: str,
-              clusters: int = 1) -> dict[str, Any]:  # fmt: skip
-    """Leave-one-out over the positives: recall of held-out ones, precision with negatives."""
-    from .templates import clip_distance, learn_template
-
-    if len(pos) < 2:
-        return {"folds": 0, "recall": None, "precision": None}
-    tp = fp = 0
-    for i in range(len(pos)):
-        rest = pos[:i] + pos[i + 1 :]
-        q = learn_template(rest, fs, label, negatives=neg, clusters=clusters)
-        tp += clip_distance(q, pos[i].bits, pos[i].fps) <= q.tau
-        fp += sum(clip_distance(q, c.bits, c.fps) <= q.tau for c in neg)
-    return {
-        "folds": len(pos),
-        "recall": tp / len(pos),
-        "precision": tp / (tp + fp) if tp + fp else None,
-    }
-
-
 def _groups(pattern: str, args: list[str]) -> list[str]:
     """The performer of each positive: `pattern`'s first group in the file name."""
     try:
@@ -206,7 +187,7 @@ def _rejector(path: Path, fs: Any) -> Any:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
-    from ._learn_query import NoLearnedSpecError, learn_query
+    from ._learn_query import NoLearnedSpecError, estimate_query, learn_query
     from .feature_set import load_feature_set
     from .labels import MAX_NAME
     from .template_query import MAX_ALTERNATIVES
@@ -228,7 +209,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
                               clusters=args.clusters, rejectors=rivals, kind=args.kind)  # fmt: skip
     except NoLearnedSpecError as exc:
         raise CommandError(f"{exc}; use --kind template") from None
-    estimate = _estimate(pos, neg, fs, label, args.clusters)
+    estimate = estimate_query(pos, fs, label, negatives=neg, groups=groups,
+                              clusters=args.clusters, rejectors=rivals)  # fmt: skip
     q_json = q.to_json()
     q_json["template"]["learned"]["estimate"] = estimate
     # the folders missing on OUT's path are made, as `mocap export --out`, `mocap view
@@ -259,7 +241,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     est = ", ".join(f"{k} {v:.2f}" for k, v in estimate.items() if isinstance(v, float))
     emit(args, out, f"{label} ({kind}): template of {out['columns']} columns at {q.rate_hz:g} Hz, "
                     f"tau {q.tau:.3f}, {out['masked_share']:.0%} masked -> {args.out}"
-                    + (f" (leave-one-out: {est})" if est else ""))  # fmt: skip
+                    + (f" (cross-validated: {est})" if est else ""))  # fmt: skip
     return 0
 
 

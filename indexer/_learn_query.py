@@ -7,8 +7,9 @@ template (`_template_learn.learn_template`), the competing classes' queries as r
 (kept only where they reject more negatives than positives, `_template_rivals`), and for
 ``kind`` ``spec`` or ``both`` the learned SPEC (`learned_spec.learn_spec`). It returns the
 query and the kind it holds: ``both`` falls back to the template alone where no learned SPEC
-finds a held-out positive; ``spec`` refuses (`NoLearnedSpecError`). Presentation (files,
-JSON, messages naming options) is the caller's.
+finds a held-out positive; ``spec`` refuses (`NoLearnedSpecError`). `estimate_query`
+cross-validates those steps on the clips given. Presentation (files, JSON, messages naming
+options) is the caller's.
 """
 
 from __future__ import annotations
@@ -17,10 +18,19 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 if TYPE_CHECKING:  # the learning modules load when a query is learned, not with the CLI
     from .template_query import TemplateQuery
 
-__all__ = ["DEFAULT_CLUSTERS", "DEFAULT_KIND", "KINDS", "NoLearnedSpecError", "learn_query"]
+__all__ = [
+    "DEFAULT_CLUSTERS",
+    "DEFAULT_KIND",
+    "KINDS",
+    "NoLearnedSpecError",
+    "estimate_query",
+    "learn_query",
+]
 
 #: What a learned query runs (`TemplateQuery` ``mode``): the template alone, the learned SPEC
 #: alone, or the template verifying the SPEC's hits.
@@ -114,3 +124,75 @@ def learn_query(
             raise NoLearnedSpecError("no learned SPEC found a held-out positive")
         return q, "template"  # the template alone: what both has to verify with
     return replace(q, spec=spec, mode=kind), kind
+
+
+def estimate_query(
+    positives: Sequence[Any],
+    feature_set: Any,
+    label: str,
+    *,
+    negatives: Sequence[Any] = (),
+    groups: Sequence[str] | None = None,
+    clusters: int = DEFAULT_CLUSTERS,
+    rejectors: Sequence[TemplateQuery] = (),
+) -> dict[str, Any]:
+    """Cross-validated recall and precision of what `learn_query` learns from these clips.
+
+    Each fold leaves out one group of positives (a performer; without `groups`, or with one
+    group only, a share of the clips: `learned_spec.fold_labels`), learns the template and
+    its rejectors from the rest as `learn_query` does (`rejectors`, τ re-chosen knowing
+    them), and judges the clips at clip level: a clip is a hit where its Δ is within τ and
+    no kept rejector drops it (`_template_rivals.rejects`). A learned SPEC (kind ``spec`` or
+    ``both``) is not part of it: it only narrows where the template looks.
+
+    Returns
+    -------
+    dict
+        ``folds``; ``by`` (``"group"``, or ``"clip"``: folds of clips); ``recall``: share of
+        the positives hit by the fold that left them out; ``negatives_hit``: share of the
+        negatives hit, averaged over the folds; ``precision``: hits in positives over all
+        hits, the negatives counted once (their mean over the folds), so that it does not
+        fall with the number of folds; None where undefined.
+    """
+    from ._template_rivals import rejects, unseen_distances
+    from .learned_spec import fold_labels
+    from .templates import clip_distance
+
+    pos, neg = list(positives), list(negatives)
+    by_group = groups is not None and len(set(groups)) >= 2
+    held = fold_labels(len(pos), groups if by_group else None)
+    folds = sorted(set(held))
+    out: dict[str, Any] = {"folds": 0, "by": "group" if by_group else "clip", "recall": None,
+                           "precision": None, "negatives_hit": None}  # fmt: skip
+    if len(folds) < 2:
+        return out
+    clips = pos + neg
+    # a rival's Δ on every clip, the same in every fold (the rivals do not change), by content
+    rival_d = {_content(r): unseen_distances(r, clips) for r in rejectors}
+
+    def hits(q: TemplateQuery, idx: list[int]) -> int:
+        d = np.array([clip_distance(q, clips[i].bits, clips[i].fps) for i in idx])
+        hit = d <= q.tau
+        for r in q.rejectors:
+            hit &= ~rejects(rival_d[_content(r)][idx], r.tau, d, q.tau)
+        return int(hit.sum())
+
+    neg_idx = list(range(len(pos), len(clips)))
+    tp, fp = 0, 0.0
+    for f in folds:
+        rest = [i for i, h in enumerate(held) if h != f]
+        q, _ = learn_query([pos[i] for i in rest], feature_set, label, negatives=neg,
+                           groups=[held[i] for i in rest] if by_group else None,
+                           clusters=clusters, rejectors=rejectors, kind="template")  # fmt: skip
+        tp += hits(q, [i for i, h in enumerate(held) if h == f])
+        fp += hits(q, neg_idx) / len(folds) if neg else 0.0
+    out |= {"folds": len(folds), "recall": tp / len(pos),
+            "negatives_hit": fp / len(neg) if neg else None,
+            "precision": tp / (tp + fp) if tp + fp else None}  # fmt: skip
+    return out
+
+
+def _content(q: TemplateQuery) -> tuple[Any, ...]:
+    """What identifies a rejector across `learn_query` calls (each makes its own copy)."""
+    w = None if q.weights is None else q.weights.tobytes()
+    return (q.label, q.tau, q.values.tobytes(), w)

@@ -21,7 +21,21 @@ import numpy as np
 from .template_query import TemplateQuery
 from .templates import Clip, clip_distance
 
-__all__ = ["choose_rejectors", "prune_rejectors", "rival_taus", "tau_alone"]
+__all__ = [
+    "choose_rejectors",
+    "prune_rejectors",
+    "rejects",
+    "rival_taus",
+    "tau_alone",
+    "unseen_distances",
+]
+
+
+def rejects(d_rival: np.ndarray, tau_rival: float, d: np.ndarray, tau: float) -> np.ndarray:
+    """Where a rival drops a query's match of a clip (the clip-level rule learning judges
+    rejectors by): the rival matches it too (``Δ_r <= τ_r``) at a lower ``Δ_r / τ_r`` than
+    the query's ``Δ / τ``. Arrays of Δ per clip, of the rival and the query."""
+    return (d_rival <= tau_rival) & (d_rival / max(tau_rival, 1e-12) < d / max(tau, 1e-12))
 
 
 def _useful(q_pos: np.ndarray, q_neg: np.ndarray, tau: float, r_pos: np.ndarray,
@@ -32,8 +46,7 @@ def _useful(q_pos: np.ndarray, q_neg: np.ndarray, tau: float, r_pos: np.ndarray,
     true one. Arguments are Δ of the query and the rival on the positives and negatives."""
 
     def wins(a: np.ndarray, b: np.ndarray) -> int:
-        t, rt = max(tau, 1e-12), max(r_tau, 1e-12)
-        return int(((a <= tau) & (b <= r_tau) & (b / rt < a / t)).sum())
+        return int(((a <= tau) & rejects(b, r_tau, a, tau)).sum())
 
     saves, kills = wins(q_neg, r_neg), wins(q_pos, r_pos)
     return saves > kills or (keep_idle and saves == kills == 0)
@@ -47,17 +60,13 @@ def prune_rejectors(q: TemplateQuery, positives: Sequence[Clip], negatives: Sequ
     own_p = _numbers(q.learned.get("positive_distances"))
     own_n = _numbers(q.learned.get("negative_distances"))
 
-    def dists(t: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
-        known = _known(t)
-        return np.array([_delta(t, c, known) for c in clips])
-
     qp = own_p if own_p is not None and len(own_p) == len(positives) else None
     qn = own_n if own_n is not None and len(own_n) == len(negatives) else None
-    qp = dists(q, positives) if qp is None else qp
-    qn = dists(q, negatives) if qn is None else qn
+    qp = unseen_distances(q, positives) if qp is None else qp
+    qn = unseen_distances(q, negatives) if qn is None else qn
     kept = tuple(r for r in q.rejectors
-                 if _useful(qp, qn, q.tau, dists(r, positives), dists(r, negatives), r.tau,
-                            keep_idle))  # fmt: skip
+                 if _useful(qp, qn, q.tau, unseen_distances(r, positives),
+                            unseen_distances(r, negatives), r.tau, keep_idle))  # fmt: skip
     return replace(q, rejectors=kept)
 
 
@@ -108,6 +117,13 @@ def tau_alone(q: TemplateQuery) -> float:
     (a number in (0, 1]), else its τ."""
     got = _numbers([q.learned.get("tau_alone")])
     return float(got[0]) if got is not None and 0 < got[0] <= 1 else q.tau
+
+
+def unseen_distances(q: TemplateQuery, clips: Sequence[Clip]) -> np.ndarray:
+    """Δ of `q` on each clip as on an unseen performance: `templates.clip_distance`, and on
+    a clip `q` learned from its leave-one-out Δ (`_known`)."""
+    known = _known(q)
+    return np.array([_delta(q, c, known) for c in clips], dtype=np.float64)
 
 
 def _delta(q: TemplateQuery, c: Clip, known: Mapping[str, float]) -> float:
@@ -186,13 +202,12 @@ def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Cl
             out.append(q)
             continue
         dq = _distances(q, negs, clips)
-        rivals = [(_distances(r, negs, clips), max(r.tau, 1e-12), r.tau)
-                  for r in rejectors[q.label]]  # fmt: skip
+        rivals = [(_distances(r, negs, clips), r.tau) for r in rejectors[q.label]]
 
         def surviving(t: float, dq: np.ndarray = dq, rivals: list = rivals) -> np.ndarray:
             saved = np.zeros(len(dq), dtype=bool)
-            for d, rt, tau_r in rivals:
-                saved |= (d <= tau_r) & (d / rt < dq / max(t, 1e-12))
+            for d, tau_r in rivals:
+                saved |= rejects(d, tau_r, dq, t)
             return (dq <= t) & ~saved
 
         best_t, best_f1 = float(pos.max()), -1.0

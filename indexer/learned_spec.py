@@ -52,6 +52,7 @@ from .query import Column, QueryMatrix
 __all__ = [
     "LearnedSpec",
     "SpecLeaf",
+    "fold_labels",
     "keyframe_spec",
     "learn_spec",
     "parse_learned_spec",
@@ -438,6 +439,18 @@ def keyframe_spec(q: Any, fs: Any, keyframes: int, sure: float, indexes: str,
                                    "cells": cells})  # fmt: skip
 
 
+#: Most folds of a cross-validation over clips without groups (dealt round-robin).
+MAX_FOLDS = 6
+
+
+def fold_labels(n: int, groups: Sequence[str] | None = None) -> list[str]:
+    """The cross-validation fold of each of `n` positives: its group (performer) where
+    `groups` are given, else the clips dealt round-robin into at most `MAX_FOLDS` folds."""
+    if groups is not None:
+        return [str(g) for g in groups]
+    return [str(i % MAX_FOLDS) for i in range(n)]
+
+
 def _grid(fs: Any) -> list[tuple[int, float, str, int]]:
     return list(itertools.product(GRID_KEYFRAMES, GRID_SURE, [*fs.indexes, "merge", "any"],
                                   GRID_CELLS))  # fmt: skip
@@ -493,7 +506,7 @@ def learn_spec(
     if negatives_target is None:
         negatives_target = NEGATIVES_TARGET
     n = len(positives)
-    held = list(groups) if groups is not None else [str(i % 6) for i in range(n)]
+    held = fold_labels(n, groups)
     folds = sorted(set(held))
     grid = _grid(feature_set)
     tally = {g: np.zeros(4) for g in grid}  # tp, fp, negatives hit, hits

@@ -7,11 +7,13 @@ Contract
 * `distance_curve` is the masked subsequence DTW: Δ(t), the mean cost per template column of
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
-* Learning (`learn_template`) lives in `_template_learn`, what ``mocap learn`` writes (the
-  template with its rejectors and learned SPEC, `learn_query`) in `_learn_query`, retrieval
-  on one shard (`search_template`, `preselect`) in `_template_search`, the choice of rejectors
-  (`choose_rejectors`, `prune_rejectors`, `rival_taus`) in `_template_rivals`: their public
-  names are re-exported here, loaded on first use (those modules import this one).
+* Learning (`learn_template`) lives in `_template_learn`; what ``mocap learn`` writes (the
+  template with its rejectors and learned SPEC, `learn_query`, and its cross-validated
+  estimate, `estimate_query`) in `_learn_query`; retrieval on one shard (`search_template`,
+  `preselect`) in `_template_search`; the choice of rejectors (`choose_rejectors`,
+  `prune_rejectors`, `rival_taus`, `tau_alone`, `rejects`, `unseen_distances`) in
+  `_template_rivals`. Their public names are re-exported here, loaded on first use (those
+  modules import this one).
 
 Units: frames are the document's (0-based, end exclusive); costs are mean absolute differences
 per unmasked cell, in [0, 1].
@@ -35,13 +37,17 @@ if TYPE_CHECKING:
     from ._learn_query import DEFAULT_CLUSTERS as DEFAULT_CLUSTERS
     from ._learn_query import DEFAULT_KIND as DEFAULT_KIND
     from ._learn_query import NoLearnedSpecError as NoLearnedSpecError
+    from ._learn_query import estimate_query as estimate_query
     from ._learn_query import learn_query as learn_query
     from ._template_learn import choose_tau as choose_tau
     from ._template_learn import learn_template as learn_template
     from ._template_learn import separation as separation
     from ._template_rivals import choose_rejectors as choose_rejectors
     from ._template_rivals import prune_rejectors as prune_rejectors
+    from ._template_rivals import rejects as rejects
     from ._template_rivals import rival_taus as rival_taus
+    from ._template_rivals import tau_alone as tau_alone
+    from ._template_rivals import unseen_distances as unseen_distances
     from ._template_search import preselect as preselect
     from ._template_search import search_template as search_template
 
@@ -54,6 +60,7 @@ __all__ = [
     "Clip",
     "NoLearnedSpecError",
     "distance_curve",
+    "estimate_query",
     "feature_columns",
     "learn_query",
     "learn_template",
@@ -284,6 +291,7 @@ def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
 #: public name -> the private module that defines it (the other algorithms, module docstring)
 _EXPORTS: dict[str, str] = {
     "learn_query": "_learn_query",
+    "estimate_query": "_learn_query",
     "DEFAULT_KIND": "_learn_query",
     "DEFAULT_CLUSTERS": "_learn_query",
     "NoLearnedSpecError": "_learn_query",
@@ -293,8 +301,11 @@ _EXPORTS: dict[str, str] = {
     "preselect": "_template_search",
     "search_template": "_template_search",
     "choose_rejectors": "_template_rivals",
+    "unseen_distances": "_template_rivals",
     "prune_rejectors": "_template_rivals",
     "rival_taus": "_template_rivals",
+    "rejects": "_template_rivals",
+    "tau_alone": "_template_rivals",
 }
 
 _LAZY = LazyExports(__name__, _EXPORTS)

@@ -19,7 +19,7 @@ from mocap_retrieval.bench import bench_learn as bl
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.feature_set import load_feature_set
 from mocap_retrieval.indexer.spec import PathExample
-from mocap_retrieval.indexer.templates import Clip, learn_query
+from mocap_retrieval.indexer.templates import Clip, estimate_query, learn_query
 
 from ..conftest import SHARED_DATA
 
@@ -59,14 +59,20 @@ def _rule(q) -> tuple:
     return q.tau, sorted((r.label, r.tau) for r in q.rejectors)
 
 
-def test_three_rounds_of_mocap_learn_write_the_benchmarks_queries(train) -> None:
+@pytest.fixture(scope="module")
+def rounds(train) -> tuple[dict, dict]:
+    """The first two rounds' queries (the second: the rivals of the third round)."""
+    alone = _round(train, load_feature_set(None), None)
+    return alone, _round(train, load_feature_set(None), alone)
+
+
+def test_three_rounds_of_mocap_learn_write_the_benchmarks_queries(train, rounds) -> None:
     fs = load_feature_set(None)
-    alone = _round(train, fs, None)
+    alone, second = rounds
     assert not any(q.rejectors for q in alone.values())
     learned, chosen = bl._compete([alone[c] for c in CLASSES], train, "chosen", True)
     assert chosen is not None
     bench = {q.label: replace(q, rejectors=chosen[q.label]) for q in learned}
-    second = _round(train, fs, alone)
     third = _round(train, fs, second)
     # τ answers the rivals as learned alone: it is final from the second round on
     assert [q.tau for q in second.values()] == [bench[c].tau for c in CLASSES]
@@ -75,3 +81,19 @@ def test_three_rounds_of_mocap_learn_write_the_benchmarks_queries(train) -> None
     assert all(q.rejectors for q in third.values())
     fourth = _round(train, fs, third)
     assert {c: _rule(q) for c, q in fourth.items()} == {c: _rule(q) for c, q in third.items()}
+
+
+def test_the_estimate_of_mocap_learn_counts_the_rejectors(train, rounds) -> None:
+    """`mocap learn --json`'s estimate is of the query it writes: deposit's template alone
+    hits many of the other classes' clips, which its rejectors drop (held-out precision
+    0.92 with them in `mocap bench learn`)."""
+    fs = load_feature_set(None)
+    c = "depositFloorR"
+    neg = [x for d in CLASSES if d != c for x in train[d]]
+    groups = [bl._actor(Path(x.name)) for x in train[c]]
+    rivals = [rounds[1][d] for d in CLASSES if d != c]
+    alone = estimate_query(train[c], fs, c, negatives=neg, groups=groups)
+    with_rivals = estimate_query(train[c], fs, c, negatives=neg, groups=groups, rejectors=rivals)
+    assert alone["by"] == with_rivals["by"] == "group" and alone["folds"] == 3
+    assert with_rivals["negatives_hit"] < alone["negatives_hit"]
+    assert with_rivals["precision"] > alone["precision"] + 0.1

@@ -293,6 +293,27 @@ def test_a_rival_files_hand_edited_statistics_do_not_stop_learning(db: Database)
     assert all(r.tau == lax.tau for r in got.rejectors)  # and acts with its own
 
 
+def test_the_estimate_folds_by_performer_and_counts_the_negatives_once(db: Database) -> None:
+    from mocap_retrieval.indexer.templates import estimate_query
+
+    fs = db.feature_set
+    jacks = db.bits(_doc(db, "13_29.amc"))
+    pos = [Clip(jacks[a : a + 132], 120.0) for a in (60, 192, 324, 456, 588, 720, 852)]
+    neg = [Clip(db.bits(_doc(db, n)), 120.0) for n in ("16_01.amc", "16_02.amc")]
+    by_clip = estimate_query(pos, fs, "jj", negatives=neg)
+    assert (by_clip["folds"], by_clip["by"]) == (6, "clip")  # 7 clips dealt into 6 folds
+    groups = ["a", "a", "b", "b", "c", "c", "c"]
+    est = estimate_query(pos, fs, "jj", negatives=neg, groups=groups)
+    assert (est["folds"], est["by"]) == (3, "group")
+    for e in (by_clip, est):
+        assert 0 < e["recall"] <= 1 and 0 <= e["negatives_hit"] <= 1
+        # the negatives count once (their mean over the folds), not once a fold
+        tp, fp = e["recall"] * len(pos), e["negatives_hit"] * len(neg)
+        assert e["precision"] == pytest.approx(tp / (tp + fp))
+    assert estimate_query(pos[:1], fs, "jj", negatives=neg)["recall"] is None
+    assert estimate_query(pos, fs, "jj", groups=["a"] * 7)["by"] == "clip"
+
+
 def _two_styles(db: Database) -> tuple[list[Clip], list[Clip], np.ndarray, np.ndarray]:
     """One class performed in two styles (13_29's jumping jack, 16_01's walk: three warped
     copies each, grouped by style and warp), and negatives (16_02, 13_30 in pieces, and the
