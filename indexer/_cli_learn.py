@@ -19,6 +19,12 @@ drop (`templates.rival_taus`). ``--kind`` chooses what
 the query runs (`template_query` ``mode``): ``template`` (DTW over every column), ``spec`` (a
 learned SPEC alone, `learned_spec`) or ``both`` (the SPEC's hits verified by the template).
 
+``mocap learn-classes OUTDIR ROOT [--negative ...] [--group-by REGEX] [--kind K]
+[--max-rounds N] [--json]`` learns every class of ROOT (a subfolder each: its name the label,
+its motion files the examples) against the others (`templates.learn_classes`: rounds of the
+above, each class with the other classes' queries of the round before as ``--reject``, until
+no τ moves) and writes ``OUTDIR/LABEL.json`` a class, once all are learned.
+
 ``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
 "cost"}]}`` in document and time order; ``cost`` is the match's distance divided by its
@@ -42,7 +48,7 @@ from typing import Any
 import numpy as np
 from mocap_retrieval.plugins.cli import CommandError, check_output, emit, writing_output
 
-from ._learn_query import DEFAULT_CLUSTERS, DEFAULT_KIND, KINDS
+from ._learn_query import DEFAULT_CLUSTERS, DEFAULT_KIND, KINDS, MAX_ROUNDS
 
 __all__ = ["cmd_annotate_with", "parse_clip_arg", "read_learned", "register"]
 
@@ -50,7 +56,7 @@ _BOUND = re.compile(r"^(\d+)$|^(\d+(?:\.\d*)?|\.\d+)s$")
 
 
 def register(subparsers: Any) -> None:
-    """Add ``learn`` and ``annotate``."""
+    """Add ``learn``, ``learn-classes`` and ``annotate``."""
     p = subparsers.add_parser("learn", help="learn a query (motion template) from example clips")
     p.add_argument("out", type=Path,
                    help="the learned query's JSON file (missing folders created)")  # fmt: skip
@@ -78,6 +84,41 @@ def register(subparsers: Any) -> None:
                         f"default {DEFAULT_CLUSTERS}, chosen by mocap bench learn)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)
+
+    p = subparsers.add_parser(
+        "learn-classes", help="learn competing classes' queries, one folder of clips each"
+    )
+    p.add_argument("out", type=Path,
+                   help="folder for the learned queries, one LABEL.json a class (made if "
+                        "missing)")  # fmt: skip
+    p.add_argument("root", type=Path,
+                   help="a folder whose subfolders are the classes: each subfolder's name is "
+                        "the label, its motion files (recursively) the examples")  # fmt: skip
+    p.add_argument("--negative", action="extend", nargs="+", default=[], metavar="FILE[:A:B]",
+                   help="a clip of no class: it must match none")  # fmt: skip
+    p.add_argument("--feature-set", type=Path, help="feature set TOML (default table1)")
+    p.add_argument("--skeleton", type=Path, help="the ASF of AMC clips the reader does not find")
+    p.add_argument("--group-by", metavar="REGEX",
+                   help="as mocap learn's: a regular expression whose first group in a file "
+                        "name names its performer")  # fmt: skip
+    p.add_argument(
+        "--kind",
+        choices=KINDS,
+        default=DEFAULT_KIND,
+        help=f"as mocap learn's (default {DEFAULT_KIND})",
+    )
+    p.add_argument(
+        "--clusters",
+        type=int,
+        default=DEFAULT_CLUSTERS,
+        metavar="K",
+        help=f"as mocap learn's (default {DEFAULT_CLUSTERS})",
+    )
+    p.add_argument("--max-rounds", type=int, default=MAX_ROUNDS, metavar="N",
+                   help="most rounds of learning against the other classes' queries "
+                        f"(default {MAX_ROUNDS}; it stops when no tau moves)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_learn_classes)
 
     p = subparsers.add_parser("annotate", help="label every document with learned queries")
     p.add_argument("db", type=Path, nargs="?", help="database folder (not with --server)")
@@ -242,6 +283,94 @@ def cmd_learn(args: argparse.Namespace) -> int:
     emit(args, out, f"{label} ({kind}): template of {out['columns']} columns at {q.rate_hz:g} Hz, "
                     f"tau {q.tau:.3f}, {out['masked_share']:.0%} masked -> {args.out}"
                     + (f" (cross-validated: {est})" if est else ""))  # fmt: skip
+    return 0
+
+
+def _class_clips(root: Path) -> tuple[dict[str, list[Path]], list[str]]:
+    """``mocap learn-classes``' classes: each subfolder of `root` (sorted) holding motion
+    files (`plugins.motion_files`: recursively, those a format plugin reads), and theirs;
+    and the subfolders that hold none."""
+    from mocap_retrieval.plugins import motion_files
+
+    from .labels import MAX_NAME
+
+    if not root.is_dir():
+        raise CommandError(f"{root}: no such folder (give a folder of class folders)")
+    out: dict[str, list[Path]] = {}
+    skipped: list[str] = []
+    for sub in sorted(p for p in root.iterdir() if p.is_dir()):
+        label = sub.name
+        if len(label) > MAX_NAME:  # annotate --store could never store it
+            raise CommandError(f"{sub}: a label of {len(label)} characters, more than "
+                               f"the {MAX_NAME} a stored label may hold: rename the "
+                               "folder")  # fmt: skip
+        files = motion_files([sub])
+        if files:  # a folder without any (an ``asf/`` of skeletons) is no class
+            out[label] = files
+        else:
+            skipped.append(label)
+    if not out:
+        raise CommandError(f"{root}: no class folders (one subfolder of motion files a "
+                           "class)")  # fmt: skip
+    return out, skipped
+
+
+def cmd_learn_classes(args: argparse.Namespace) -> int:
+    """``mocap learn-classes``."""
+    from ._learn_query import NoLearnedSpecError, estimate_query, learn_classes
+    from .feature_set import load_feature_set
+    from .template_query import MAX_ALTERNATIVES
+
+    if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
+        raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
+    if args.max_rounds < 1:
+        raise CommandError("--max-rounds must be at least 1")
+    if args.out.exists() and not args.out.is_dir():
+        raise CommandError(f"{args.out}: not a folder (the learned queries go into one)")
+    fs = load_feature_set(args.feature_set)
+    paths, skipped = _class_clips(args.root)
+    classes = {c: [_clip(str(p), fs, args.skeleton) for p in ps] for c, ps in paths.items()}
+    groups = None
+    if args.group_by:
+        groups = {c: _groups(args.group_by, [str(p) for p in ps]) for c, ps in paths.items()}
+    neg = [_clip(a, fs, args.skeleton) for a in args.negative]
+    try:
+        got = learn_classes(classes, fs, negatives=neg, groups=groups, clusters=args.clusters,
+                            kind=args.kind, max_rounds=args.max_rounds)  # fmt: skip
+    except NoLearnedSpecError as exc:
+        raise CommandError(f"{exc}; use --kind template or both") from None
+    rows, files = [], {}
+    for c, q in got.queries.items():
+        others = [x for d in classes if d != c for x in classes[d]] + neg
+        estimate = estimate_query(classes[c], fs, c, negatives=others,
+                                  groups=None if groups is None else groups[c],
+                                  clusters=args.clusters, rejectors=got.rivals[c])  # fmt: skip
+        q_json = q.to_json()
+        q_json["template"]["learned"]["estimate"] = estimate
+        files[c] = (args.out / f"{c}.json", json.dumps(q_json))
+        rows.append({"label": c, "out": str(files[c][0]), "kind": got.kinds[c],
+                     "positives": len(classes[c]), "tau": q.tau,
+                     "templates": len(q.members), "features": q.learned["features"],
+                     "rejectors": [r.label for r in q.rejectors],
+                     "estimate": estimate})  # fmt: skip
+    # every file once all are learned: an error on the way leaves no half set behind
+    for path, text in files.values():
+        with writing_output(path, "OUT") as p:
+            p.write_text(text)
+    out = {"out": str(args.out), "feature_set": fs.name, "digest": fs.digest,
+           "rounds": got.rounds, "converged": got.converged, "classes": rows,
+           "skipped": skipped}  # fmt: skip
+    lines = [f"{r['label']} ({r['kind']}): tau {r['tau']:.3f}, {r['templates']} template(s), "
+             f"{len(r['rejectors'])} rejector(s)"
+             + "".join(f", {k} {v:.2f}" for k, v in r["estimate"].items()
+                       if isinstance(v, float) and k != "negatives_hit")
+             + f" -> {r['out']}" for r in rows]  # fmt: skip
+    state = "converged" if got.converged else f"stopped at --max-rounds {args.max_rounds}"
+    lines.append(
+        f"{len(rows)} classes, {got.rounds} round(s), {state}"
+        + (f"; no motion files in {', '.join(skipped)}" if skipped else "")
+    )
+    emit(args, out, "\n".join(lines))
     return 0
 
 

@@ -8,14 +8,16 @@ template (`_template_learn.learn_template`), the competing classes' queries as r
 ``kind`` ``spec`` or ``both`` the learned SPEC (`learned_spec.learn_spec`). It returns the
 query and the kind it holds: ``both`` falls back to the template alone where no learned SPEC
 finds a held-out positive; ``spec`` refuses (`NoLearnedSpecError`). `estimate_query`
-cross-validates those steps on the clips given. Presentation (files, JSON, messages naming
-options) is the caller's.
+cross-validates those steps on the clips given. `learn_classes` learns a set of classes that
+compete: `learn_query` for each, in rounds, each round's rejectors the other classes' queries
+of the round before, until no class's τ moves (then a further round would learn the same
+queries). Presentation (files, JSON, messages naming options) is the caller's.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -27,8 +29,11 @@ __all__ = [
     "DEFAULT_CLUSTERS",
     "DEFAULT_KIND",
     "KINDS",
+    "MAX_ROUNDS",
+    "LearnedClasses",
     "NoLearnedSpecError",
     "estimate_query",
+    "learn_classes",
     "learn_query",
 ]
 
@@ -41,6 +46,8 @@ DEFAULT_KIND = "both"
 #: Most templates per class unless told (`learn_template`'s ``clusters``; 2 beat 1 and 3 on
 #: `mocap bench learn`'s cross-validation over the training actors).
 DEFAULT_CLUSTERS = 2
+#: Most rounds of `learn_classes` unless told (`mocap bench learn`'s 11 classes take 3).
+MAX_ROUNDS = 6
 
 
 class NoLearnedSpecError(ValueError):
@@ -113,6 +120,12 @@ def learn_query(
             q = rival_taus([kept], {label: pos, "": neg}, {label: kept.rejectors})[0]
             # the rejectors then act with their own τ: kept where they still do more good
             q = prune_rejectors(replace(q, rejectors=rivals), pos, neg)
+    return _with_spec(q, pos, feature_set, neg, groups, kind)
+
+
+def _with_spec(q: TemplateQuery, pos: list[Any], feature_set: Any, neg: list[Any],
+               groups: Sequence[str] | None, kind: str) -> tuple[TemplateQuery, str]:  # fmt: skip
+    """`q` with the learned SPEC that `kind` asks for (`learn_query`'s last step)."""
     if kind == "template":
         return q, kind
     from .learned_spec import learn_spec
@@ -190,6 +203,113 @@ def estimate_query(
             "negatives_hit": fp / len(neg) if neg else None,
             "precision": tp / (tp + fp) if tp + fp else None}  # fmt: skip
     return out
+
+
+@dataclass(frozen=True)
+class LearnedClasses:
+    """What `learn_classes` learned.
+
+    Attributes
+    ----------
+    queries : dict
+        Label -> the class's learned query, in the classes' order.
+    kinds : dict
+        Label -> the kind it holds (``template`` where ``both`` found no learned SPEC).
+    rivals : dict
+        Label -> the other classes' queries of the round before the last: what the class's
+        query was learned against (its rejectors are among them), and what its estimate
+        (`estimate_query`) competes with.
+    rounds : int
+        Rounds run.
+    converged : bool
+        Whether the last round's τ are the round before's: a further round would learn the
+        same queries. False where `max_rounds` ended it first.
+    """
+
+    queries: dict[str, TemplateQuery]
+    kinds: dict[str, str]
+    rivals: dict[str, tuple[TemplateQuery, ...]]
+    rounds: int
+    converged: bool
+
+
+def learn_classes(
+    classes: Mapping[str, Sequence[Any]],
+    feature_set: Any,
+    *,
+    negatives: Sequence[Any] = (),
+    groups: Mapping[str, Sequence[str]] | None = None,
+    clusters: int = DEFAULT_CLUSTERS,
+    kind: str = DEFAULT_KIND,
+    max_rounds: int = MAX_ROUNDS,
+) -> LearnedClasses:
+    """Learned queries of competing classes, each with the others as rejectors.
+
+    Round 1 learns every class alone (`learn_query`, kind ``template``), its negatives the
+    other classes' clips and `negatives`; each later round learns every class again with
+    the other classes' queries of the round before as `learn_query`'s ``rejectors``. Only a
+    rival's template and τ (as learned alone and as re-chosen) enter a round, and the
+    templates do not change, so once a round's τ equal the round before's, the next round
+    would learn the same queries: that round's are returned, with the learned SPEC of
+    `kind` added (`learn_query`'s last step). These are the queries of `mocap bench learn`
+    (its 11 classes: 3 rounds; `tests/bench/test_learn_rounds.py`), and what as many
+    rounds of ``mocap learn --reject`` write.
+
+    Parameters
+    ----------
+    classes : mapping
+        Label -> the class's example clips (`templates.Clip`), at least one each.
+    negatives : sequence of templates.Clip
+        Clips of no class: negatives of every class.
+    groups : mapping, optional
+        Label -> each of its clips' performer (`learn_query`'s ``groups``).
+    clusters, kind
+        As `learn_query`'s.
+    max_rounds : int
+        Most rounds (at least 1).
+
+    Raises
+    ------
+    ValueError
+        For a kind not in `KINDS`, no classes, a class without clips, or `max_rounds` < 1.
+    NoLearnedSpecError
+        For kind ``spec`` when no learned SPEC of a class found a held-out positive.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {kind!r}")
+    if max_rounds < 1:
+        raise ValueError(f"max_rounds must be at least 1, not {max_rounds}")
+    if not classes:
+        raise ValueError("no classes to learn")
+    empty = [c for c, clips in classes.items() if not clips]
+    if empty:
+        raise ValueError(f"the class {empty[0]!r} has no clips")
+    labels = list(classes)
+    extra = list(negatives)
+    neg = {c: [x for d in labels if d != c for x in classes[d]] + extra for c in labels}
+    grp = {c: None if groups is None else list(groups[c]) for c in labels}
+    prev: dict[str, TemplateQuery] | None = None
+    rivals: dict[str, tuple[TemplateQuery, ...]] = {c: () for c in labels}
+    rounds, converged = 0, False
+    while True:
+        rounds += 1
+        rivals = {c: () if prev is None else tuple(prev[d] for d in labels if d != c)
+                  for c in labels}  # fmt: skip
+        cur = {c: learn_query(classes[c], feature_set, c, negatives=neg[c], groups=grp[c],
+                              clusters=clusters, rejectors=rivals[c], kind="template")[0]
+               for c in labels}  # fmt: skip
+        # one class has no rivals: its first round is final
+        converged = len(labels) == 1 or (
+            prev is not None and all(cur[c].tau == prev[c].tau for c in labels)
+        )
+        prev = cur
+        if converged or rounds >= max_rounds:
+            break
+    done = {c: _with_spec(prev[c], list(classes[c]), feature_set, neg[c], grp[c], kind)
+            for c in labels}  # fmt: skip
+    return LearnedClasses({c: q for c, (q, _) in done.items()},
+                          {c: k for c, (_, k) in done.items()}, rivals, rounds,
+                          converged)  # fmt: skip
 
 
 def _content(q: TemplateQuery) -> tuple[Any, ...]:

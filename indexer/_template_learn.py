@@ -69,8 +69,9 @@ def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
 
     Without negatives: ``1 + margin`` x the largest positive distance. With them: the positive
     distance that maximises F1 on the training clips, then ``margin`` (at most 1) of the way
-    to the next negative's distance above it (unseen performances score worse than training
-    ones; measured by `mocap bench learn`, 0.5 beat 0.7 on precision at equal recall).
+    to the next negative's finite distance above it (unseen performances score worse than
+    training ones; measured by `mocap bench learn`, 0.5 beat 0.7 on precision at equal
+    recall); with none above it, as without negatives. At most 1.
     """
     if not neg.size:
         return float(min(1.0, (1.0 + margin) * pos.max() + 0.01))
@@ -81,7 +82,9 @@ def choose_tau(pos: np.ndarray, neg: np.ndarray, margin: float) -> float:
         f1 = 2 * tp / (tp + fp + pos.size)
         if f1 > best_f1 + 1e-12:
             best_t, best_f1 = float(t), f1
-    above = neg[neg > best_t]
+    # a negative at an infinite distance (too short for the template) never matches: it
+    # bounds nothing (as the rivals' τ, `rival_taus`); were it the next, τ would be infinite
+    above = neg[(neg > best_t) & np.isfinite(neg)]
     if not above.size:
         return float(min(1.0, (1.0 + margin) * best_t + 0.01))
     # between the accepted positives and the next negative, at `margin` of the way

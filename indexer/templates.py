@@ -8,8 +8,9 @@ Contract
   the best match ending at document column t (free start), with step sizes (1,1), (2,1),
   (1,2) (the match lasts 0.5x to 2x the template); masked cells cost nothing.
 * Learning (`learn_template`) lives in `_template_learn`; what ``mocap learn`` writes (the
-  template with its rejectors and learned SPEC, `learn_query`, and its cross-validated
-  estimate, `estimate_query`) in `_learn_query`; retrieval on one shard (`search_template`,
+  template with its rejectors and learned SPEC, `learn_query`, its cross-validated
+  estimate, `estimate_query`, and a set of competing classes' queries, `learn_classes`) in
+  `_learn_query`; retrieval on one shard (`search_template`,
   `preselect`) in `_template_search`; the choice of rejectors (`choose_rejectors`,
   `prune_rejectors`, `rival_taus`, `tau_alone`, `rejects`, `unseen_distances`) in
   `_template_rivals`. Their public names are re-exported here, loaded on first use (those
@@ -36,8 +37,10 @@ from .template_query import TemplateQuery
 if TYPE_CHECKING:
     from ._learn_query import DEFAULT_CLUSTERS as DEFAULT_CLUSTERS
     from ._learn_query import DEFAULT_KIND as DEFAULT_KIND
+    from ._learn_query import LearnedClasses as LearnedClasses
     from ._learn_query import NoLearnedSpecError as NoLearnedSpecError
     from ._learn_query import estimate_query as estimate_query
+    from ._learn_query import learn_classes as learn_classes
     from ._learn_query import learn_query as learn_query
     from ._template_learn import choose_tau as choose_tau
     from ._template_learn import learn_template as learn_template
@@ -58,10 +61,12 @@ __all__ = [
     "DEFAULT_KIND",
     "DEFAULT_RATE_HZ",
     "Clip",
+    "LearnedClasses",
     "NoLearnedSpecError",
     "distance_curve",
     "estimate_query",
     "feature_columns",
+    "learn_classes",
     "learn_query",
     "learn_template",
     "match_clip",
@@ -292,6 +297,8 @@ def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
 _EXPORTS: dict[str, str] = {
     "learn_query": "_learn_query",
     "estimate_query": "_learn_query",
+    "learn_classes": "_learn_query",
+    "LearnedClasses": "_learn_query",
     "DEFAULT_KIND": "_learn_query",
     "DEFAULT_CLUSTERS": "_learn_query",
     "NoLearnedSpecError": "_learn_query",

@@ -374,3 +374,80 @@ def test_learn_clusters_two_styles_into_two_templates(capsys, tmp_path: Path) ->
         status, _, err = run(capsys, "learn", tmp_path / "bad.json", "--positive", *pos,
                              "--clusters", k)  # fmt: skip
         assert status != 0 and "--clusters must be 1 to 5" in err
+
+
+def _class_root(tmp_path: Path) -> Path:
+    """Two classes of the CMU sample, a folder each (13_29 and 13_30; 16_01 and 16_02), and
+    their skeletons in an ``asf/`` folder beside them (found by the naming rules)."""
+    root = tmp_path / "classes"
+    for label, names in (("thirteen", ("13_29", "13_30")), ("sixteen", ("16_01", "16_02"))):
+        (root / label).mkdir(parents=True)
+        for n in names:
+            shutil.copy(SAMPLE / f"{n}.amc", root / label)
+    (root / "asf").mkdir()
+    for n in ("13", "16"):
+        shutil.copy(SAMPLE / f"{n}.asf", root / "asf")
+    return root
+
+
+def test_learn_classes_writes_each_class_against_the_others(capsys, tmp_path: Path,
+                                                             db_path: Path) -> None:  # fmt: skip
+    from mocap_retrieval.indexer.templates import Clip, learn_classes
+
+    root = _class_root(tmp_path)
+    out = tmp_path / "learned"
+    status, text, _ = run(capsys, "learn-classes", out, root, "--kind", "template", "--json")
+    assert status == 0
+    doc = json.loads(text)
+    assert [c["label"] for c in doc["classes"]] == ["sixteen", "thirteen"]
+    assert doc["skipped"] == ["asf"] and doc["converged"] and doc["rounds"] >= 2
+    assert sorted(p.name for p in out.iterdir()) == ["sixteen.json", "thirteen.json"]
+    # what the library learns from the same clips, round for round
+    with Database.open(db_path) as db:
+        fs = db.feature_set
+        clips = {label: [Clip(db.bits(_doc_of(db, n)), 120.0, n) for n in names]
+                 for label, names in (("sixteen", ("16_01.amc", "16_02.amc")),
+                                      ("thirteen", ("13_29.amc", "13_30.amc")))}  # fmt: skip
+    want = learn_classes(clips, fs, kind="template")
+    assert want.rounds == doc["rounds"]
+    for row in doc["classes"]:
+        saved = json.loads((out / f"{row['label']}.json").read_text())["template"]
+        assert saved["tau"] == row["tau"] == want.queries[row["label"]].tau
+        assert row["rejectors"] == [r["label"] for r in saved["rejectors"]]
+        assert set(row["rejectors"]) <= {"sixteen", "thirteen"} - {row["label"]}
+        assert saved["learned"]["estimate"] == row["estimate"]
+        assert row["estimate"]["by"] == "clip" and row["positives"] == 2
+    # each file is a learned query: it runs, and finds its own class's takes first
+    status, text, _ = run(capsys, "query", db_path, out / "thirteen.json", "--json")
+    assert status == 0
+    hits = json.loads(text)["hits"]
+    assert hits and hits[0]["path"].endswith(("13_29.amc", "13_30.amc"))
+
+
+def _doc_of(db: Database, name: str) -> str:
+    return next(d.doc for d in db.documents() if d.path.endswith(name))
+
+
+def test_learn_classes_refusals_write_nothing(capsys, tmp_path: Path) -> None:
+    root = _class_root(tmp_path)
+    out = tmp_path / "learned"
+    cases = [
+        ((tmp_path / "none", "--json"), "no such folder"),
+        ((root / "asf", "--json"), "no class folders"),
+        ((root, "--max-rounds", "0", "--json"), "--max-rounds must be at least 1"),
+        ((root, "--clusters", "9", "--json"), "--clusters must be 1 to 5"),
+    ]
+    for argv, message in cases:
+        status, _, err = run(capsys, "learn-classes", out, *argv)
+        error = json.loads(err.strip().splitlines()[-1])["error"]
+        assert status == 1 and error["reason"] == "MALFORMED_REQUEST", err
+        assert message in error["message"] and "Traceback" not in err
+    # a clip its reader refuses stops the learning before any file is written
+    (root / "sixteen" / "16_03.amc").write_text(":FULLY-SPECIFIED\n1\nroot 1 2\n")
+    status, _, err = run(capsys, "learn-classes", out, root, "--json")
+    assert status == 1 and "16_03.amc" in err and "Traceback" not in err, err
+    assert not out.exists()
+    # OUT must be a folder
+    (tmp_path / "file").write_text("")
+    status, _, err = run(capsys, "learn-classes", tmp_path / "file", root)
+    assert status == 1 and "not a folder" in err

@@ -615,3 +615,15 @@ def test_a_learned_querys_text_is_parsed_once(db: Database) -> None:
     with pytest.raises(TooManyHitsError):
         parse_learned(text, db.feature_set, limits=Limits(max_hits=100))
     assert parse_learned(text, db.feature_set).limit == 500
+
+
+def test_negatives_too_short_to_match_bound_no_threshold() -> None:
+    from mocap_retrieval.indexer.templates import choose_tau
+
+    pos = np.array([0.02, 0.05, 0.08])
+    # negatives shorter than half the template score inf: they never match, so τ is what it
+    # is without negatives, not infinite (a query that would accept everything)
+    assert choose_tau(pos, np.array([np.inf, np.inf]), 0.5) == choose_tau(pos, np.zeros(0), 0.5)
+    assert choose_tau(pos, np.array([np.inf, np.inf]), 0.5) <= 1.0
+    # a finite one above the positives still bounds it, halfway at margin 0.5
+    assert choose_tau(pos, np.array([0.3, np.inf]), 0.5) == pytest.approx(0.08 + 0.5 * 0.22)
