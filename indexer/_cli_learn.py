@@ -257,7 +257,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     # the folders missing on OUT's path are made, as `mocap export --out`, `mocap view
     # --render` and `mocap index DB` make theirs
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(q_json))
+    args.out.write_text(json.dumps(q_json, allow_nan=False))  # strict JSON: any language reads it
     out = {
         "out": str(args.out),
         "label": label,
@@ -347,7 +347,7 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
                                   clusters=args.clusters, rejectors=got.rivals[c])  # fmt: skip
         q_json = q.to_json()
         q_json["template"]["learned"]["estimate"] = estimate
-        files[c] = (args.out / f"{c}.json", json.dumps(q_json))
+        files[c] = (args.out / f"{c}.json", json.dumps(q_json, allow_nan=False))
         rows.append({"label": c, "out": str(files[c][0]), "kind": got.kinds[c],
                      "positives": len(classes[c]), "tau": q.tau,
                      "templates": len(q.members), "features": q.learned["features"],

@@ -101,14 +101,15 @@ def _known(q: TemplateQuery) -> dict[str, float]:
 
 
 def _numbers(v: object) -> np.ndarray | None:
-    """`v` as floats (inf: no match), or None where it is not a list of them: the ``learned``
-    statistics of a file are read, not checked, by the grammar (`parse_template`), and a
-    hand-edited one must not stop learning; it only loses what it would have told."""
+    """`v` as floats (inf, written as ``null``: no match), or None where it is not a list of
+    them: the ``learned`` statistics of a file are read, not checked, by the grammar
+    (`parse_template`), and a hand-edited one must not stop learning; it only loses what it
+    would have told."""
     if not isinstance(v, list) or not all(
-        isinstance(x, int | float) and not isinstance(x, bool) for x in v
+        x is None or (isinstance(x, int | float) and not isinstance(x, bool)) for x in v
     ):
         return None
-    out = np.asarray(v, dtype=np.float64)
+    out = np.asarray([np.inf if x is None else x for x in v], dtype=np.float64)
     return None if np.isnan(out).any() else out
 
 
@@ -191,8 +192,8 @@ def rival_taus(queries: Sequence[TemplateQuery], clips: Mapping[str, Sequence[Cl
     rejectors : mapping
         Per label, the rejectors its query will carry (`choose_rejectors`).
     """
-    own = {q.label: np.asarray(q.learned.get("positive_distances", []), dtype=np.float64)
-           for q in queries}  # fmt: skip
+    got = {q.label: _numbers(q.learned.get("positive_distances")) for q in queries}
+    own = {lab: np.zeros(0) if d is None else d for lab, d in got.items()}
     out = []
     for q in queries:
         pos = own[q.label][np.isfinite(own[q.label])]

@@ -66,6 +66,7 @@ before ``limit``.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -218,7 +219,7 @@ class TemplateQuery:
             "tau": self.tau,
             "values": self.values.tolist(),
             **({} if self.weights is None else {"weights": self.weights.tolist()}),
-            "learned": dict(self.learned),
+            "learned": _strict_json(self.learned),
         }
         if self.rejectors:
             out["rejectors"] = [r._template_json() for r in self.rejectors]
@@ -226,6 +227,20 @@ class TemplateQuery:
             out["alternatives"] = [{**a._template_json(), "tau": self.tau}
                                    for a in self.alternatives]  # fmt: skip
         return out
+
+
+def _strict_json(v: Any) -> Any:
+    """`v` with every non-finite float as None (JSON ``null``): the ``learned`` statistics
+    hold ``inf`` for a clip that cannot match (shorter than half the template), which JSON
+    (RFC 8259) cannot write; Python's ``Infinity`` is not JSON, and other languages' parsers
+    refuse it. Readers take ``null`` there for ``inf`` (`_template_rivals`)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _strict_json(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_strict_json(x) for x in v]
+    return v
 
 
 def is_learned(spec: Any) -> bool:

@@ -417,6 +417,27 @@ def test_learn_classes_writes_each_class_against_the_others(capsys, tmp_path: Pa
         assert set(row["rejectors"]) <= {"sixteen", "thirteen"} - {row["label"]}
         assert saved["learned"]["estimate"] == row["estimate"]
         assert row["estimate"]["by"] == "clip" and row["positives"] == 2
+
+    # strict JSON (RFC 8259), which any language reads: a clip that cannot match (16_01 and
+    # 16_02 are shorter than half of 13's template) has a null distance, not Infinity
+    def refuse(name: str) -> None:
+        raise AssertionError(f"{name} in a learned file")
+
+    for row in doc["classes"]:
+        json.loads((out / f"{row['label']}.json").read_text(), parse_constant=refuse)
+    thirteen = json.loads((out / "thirteen.json").read_text())["template"]["learned"]
+    assert None in thirteen["negative_distances"]
+    # a further round by hand (mocap learn --reject the other's file, nulls read as inf)
+    # learns the same query: the files hold what the rounds learned
+    again = tmp_path / "again.json"
+    pos = [root / "sixteen" / f for f in ("16_01.amc", "16_02.amc")]
+    neg = [root / "thirteen" / f for f in ("13_29.amc", "13_30.amc")]
+    status, text, _ = run(capsys, "learn", again, "--name", "sixteen", "--kind", "template",
+                          "--positive", *pos, "--negative", *neg, "--reject",
+                          out / "thirteen.json", "--json")  # fmt: skip
+    assert status == 0
+    assert json.loads(text)["tau"] == want.queries["sixteen"].tau
+    assert json.loads(text)["rejectors"] == doc["classes"][0]["rejectors"]
     # each file is a learned query: it runs, and finds its own class's takes first
     status, text, _ = run(capsys, "query", db_path, out / "thirteen.json", "--json")
     assert status == 0
