@@ -317,6 +317,8 @@ def _class_clips(root: Path) -> tuple[dict[str, list[Path]], list[str]]:
 
 def cmd_learn_classes(args: argparse.Namespace) -> int:
     """``mocap learn-classes``."""
+    from mocap_retrieval.plugins import progress
+
     from ._learn_query import NoLearnedSpecError, estimate_query, learn_classes
     from .feature_set import load_feature_set
     from .template_query import MAX_ALTERNATIVES
@@ -334,12 +336,26 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
     if args.group_by:
         groups = {c: _groups(args.group_by, [str(p) for p in ps]) for c, ps in paths.items()}
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
+    bars: list[Any] = []
+
+    def learned(n: int, label: str) -> None:  # a bar a round: how many rounds is not known
+        if len(bars) < n:
+            if bars:
+                bars[-1].close()
+            bars.append(progress(len(classes), desc=f"round {n}", unit="class", json=args.json))
+        bars[-1].step(label=label)
+
     try:
         got = learn_classes(classes, fs, negatives=neg, groups=groups, clusters=args.clusters,
-                            kind=args.kind, max_rounds=args.max_rounds)  # fmt: skip
+                            kind=args.kind, max_rounds=args.max_rounds,
+                            on_learned=learned)  # fmt: skip
     except NoLearnedSpecError as exc:
         raise CommandError(f"{exc}; use --kind template or both") from None
+    finally:
+        for bar in bars:
+            bar.close()
     rows, files = [], {}
+    bar = progress(len(classes), desc="estimate", unit="class", json=args.json)
     for c, q in got.queries.items():
         others = [x for d in classes if d != c for x in classes[d]] + neg
         estimate = estimate_query(classes[c], fs, c, negatives=others,
@@ -353,6 +369,8 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
                      "templates": len(q.members), "features": q.learned["features"],
                      "rejectors": [r.label for r in q.rejectors],
                      "estimate": estimate})  # fmt: skip
+        bar.step(label=c)
+    bar.close()
     # every file once all are learned: an error on the way leaves no half set behind
     for path, text in files.values():
         with writing_output(path, "OUT") as p:

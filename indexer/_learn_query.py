@@ -16,7 +16,7 @@ queries). Presentation (files, JSON, messages naming options) is the caller's.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -242,6 +242,7 @@ def learn_classes(
     clusters: int = DEFAULT_CLUSTERS,
     kind: str = DEFAULT_KIND,
     max_rounds: int = MAX_ROUNDS,
+    on_learned: Callable[[int, str], None] | None = None,
 ) -> LearnedClasses:
     """Learned queries of competing classes, each with the others as rejectors.
 
@@ -267,6 +268,9 @@ def learn_classes(
         As `learn_query`'s.
     max_rounds : int
         Most rounds (at least 1).
+    on_learned : callable, optional
+        Called as ``on_learned(round, label)`` after each class of each round is learned
+        (rounds from 1; the learned SPECs of the end are not rounds): a command's progress.
 
     Raises
     ------
@@ -295,9 +299,13 @@ def learn_classes(
         rounds += 1
         rivals = {c: () if prev is None else tuple(prev[d] for d in labels if d != c)
                   for c in labels}  # fmt: skip
-        cur = {c: learn_query(classes[c], feature_set, c, negatives=neg[c], groups=grp[c],
-                              clusters=clusters, rejectors=rivals[c], kind="template")[0]
-               for c in labels}  # fmt: skip
+        cur = {}
+        for c in labels:
+            cur[c], _ = learn_query(classes[c], feature_set, c, negatives=neg[c],
+                                    groups=grp[c], clusters=clusters, rejectors=rivals[c],
+                                    kind="template")  # fmt: skip
+            if on_learned is not None:
+                on_learned(rounds, c)
         # one class has no rivals: its first round is final
         converged = len(labels) == 1 or (
             prev is not None and all(cur[c].tau == prev[c].tau for c in labels)

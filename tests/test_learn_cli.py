@@ -472,3 +472,21 @@ def test_learn_classes_refusals_write_nothing(capsys, tmp_path: Path) -> None:
     (tmp_path / "file").write_text("")
     status, _, err = run(capsys, "learn-classes", tmp_path / "file", root)
     assert status == 1 and "not a folder" in err
+
+
+def test_learn_classes_draws_a_bar_a_round(capsys, tmp_path: Path, monkeypatch) -> None:
+    from mocap_retrieval import plugins
+    from mocap_retrieval.plugins import Progress
+
+    # as on a terminal (the bars draw only on a TTY, never with --json)
+    monkeypatch.setattr(plugins, "progress", lambda total, *, desc="", unit="file", json=False:
+                        Progress(total, desc, unit, not json))  # fmt: skip
+    status, _, err = run(capsys, "learn-classes", tmp_path / "out", _class_root(tmp_path),
+                         "--kind", "template")  # fmt: skip
+    assert status == 0
+    rounds = [line for line in err.replace("\r", "\n").splitlines() if "2/2" in line]
+    assert any(r.startswith("round 1") for r in rounds) and any("estimate" in r for r in rounds)
+    assert any(r.startswith("round 3") for r in rounds), err
+    status, _, err = run(capsys, "learn-classes", tmp_path / "out", _class_root(tmp_path / "b"),
+                         "--kind", "template", "--json")  # fmt: skip
+    assert status == 0 and "round 1" not in err

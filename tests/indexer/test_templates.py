@@ -627,3 +627,40 @@ def test_negatives_too_short_to_match_bound_no_threshold() -> None:
     assert choose_tau(pos, np.array([np.inf, np.inf]), 0.5) <= 1.0
     # a finite one above the positives still bounds it, halfway at margin 0.5
     assert choose_tau(pos, np.array([0.3, np.inf]), 0.5) == pytest.approx(0.08 + 0.5 * 0.22)
+
+
+def test_learn_classes_rounds_until_no_tau_moves(db: Database) -> None:
+    from mocap_retrieval.indexer.templates import learn_classes, learn_query
+
+    fs = db.feature_set
+    jacks = db.bits(_doc(db, "13_29.amc"))
+    walk = db.bits(_doc(db, "16_01.amc"))
+    classes = {
+        "jack": [Clip(jacks[a : a + 132], 120.0, f"j{a}") for a in (60, 192, 324, 456)],
+        "walk": [Clip(walk[a : a + 100], 120.0, f"w{a}") for a in (0, 100, 200)],
+    }
+    calls: list[tuple[int, str]] = []
+    got = learn_classes(classes, fs, kind="template", on_learned=lambda n, c: calls.append((n, c)))
+    assert got.converged and list(got.queries) == ["jack", "walk"]
+    assert calls == [(n, c) for n in range(1, got.rounds + 1) for c in ("jack", "walk")]
+    # the last round's: its rivals are the round before's, and learning once more with
+    # them as rejectors gives the same query (the rounds stopped at their fixed point)
+    for c, q in got.queries.items():
+        (rival,) = got.rivals[c]
+        assert rival.label != c and rival.tau == got.queries[rival.label].tau
+        other = [x for d in classes if d != c for x in classes[d]]
+        again, _ = learn_query(classes[c], fs, c, negatives=other,
+                               rejectors=[got.queries[rival.label]], kind="template")  # fmt: skip
+        assert (again.tau, [r.label for r in again.rejectors]) == (
+            q.tau,
+            [r.label for r in q.rejectors],
+        )
+    one = learn_classes({"jack": classes["jack"]}, fs, kind="template")
+    assert (one.rounds, one.converged, one.rivals) == (1, True, {"jack": ()})
+    capped = learn_classes(classes, fs, kind="template", max_rounds=1)
+    assert capped.rounds == 1 and capped.converged is False
+    for bad, msg in (({"x": []}, "has no clips"), ({}, "no classes")):
+        with pytest.raises(ValueError, match=msg):
+            learn_classes(bad, fs)
+    with pytest.raises(ValueError, match="max_rounds"):
+        learn_classes(classes, fs, max_rounds=0)
