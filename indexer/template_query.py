@@ -65,6 +65,7 @@ before ``limit``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections.abc import Mapping
@@ -161,6 +162,19 @@ class TemplateQuery:
 
     #: A learned query is always ranked (by its DTW distance); `merge_results` reads this.
     rank = True
+
+    @cached_property
+    def distance_key(self) -> str:
+        """What decides this query's Δ on a clip, as 32 hex digits: every member's values,
+        weights, δ and rate, not τ (`templates.clip_distance` keeps its values by it;
+        computed once per object)."""
+        h = hashlib.blake2b(digest_size=16)
+        for t in self.members:
+            h.update(repr((t.values.shape, t.delta, t.rate_hz, t.weights is None)).encode())
+            h.update(np.ascontiguousarray(t.values, dtype=np.float64).tobytes())
+            if t.weights is not None:
+                h.update(np.ascontiguousarray(t.weights, dtype=np.float64).tobytes())
+        return h.hexdigest()
 
     @cached_property
     def members(self) -> tuple[TemplateQuery, ...]:

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from ._memo import Memo
 from .errors import EmptyExampleError
 from .lazy import LazyExports
 from .template_query import TemplateQuery
@@ -108,12 +109,17 @@ class Clip:
         """What the clip holds, as 16 hex digits (its bits and rate; not its name): a learned
         query records its positives' keys, so that its leave-one-out distance on a clip it
         learned from is found wherever that clip comes back (`_template_rivals`)."""
-        bits = np.ascontiguousarray(self.bits, dtype=bool)
-        h = hashlib.blake2b(digest_size=8)
-        h.update(np.asarray(bits.shape, dtype=np.int64).tobytes())
-        h.update(np.float64(self.fps).tobytes())
-        h.update(np.packbits(bits, axis=None).tobytes())
-        return h.hexdigest()
+        return _bits_key(self.bits, self.fps)
+
+
+def _bits_key(bits: np.ndarray, fps: float) -> str:
+    """A clip's content as 16 hex digits: its bits (as booleans) and rate (`Clip.key`)."""
+    b = np.ascontiguousarray(bits, dtype=bool)
+    h = hashlib.blake2b(digest_size=8)
+    h.update(np.asarray(b.shape, dtype=np.int64).tobytes())
+    h.update(np.float64(fps).tobytes())
+    h.update(np.packbits(b, axis=None).tobytes())
+    return h.hexdigest()
 
 
 def feature_columns(bits: np.ndarray, fps: float, rate_hz: float) -> tuple[np.ndarray, int]:
@@ -288,9 +294,23 @@ def _member_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def clip_distance(q: TemplateQuery, bits: np.ndarray, fps: float) -> float:
     """The lowest Δ anywhere in a clip (how well the clip holds the class), over all of the
-    class's templates (`TemplateQuery.members`)."""
-    x, _ = feature_columns(bits, fps, q.rate_hz)
-    return float(min(np.min(distance_curve(t, x)[0]) for t in q.members))
+    class's templates (`TemplateQuery.members`).
+
+    Kept by content (the templates' values, weights, δ and rate, not τ; the clip's bits and
+    rate) in a bounded memo: learning competing classes asks for each rival's Δ on each
+    clip in every class and round (`learn_classes` on `mocap bench learn`'s 11 classes:
+    143,000 calls, 64 of its 71 s).
+    """
+
+    def make() -> float:
+        x, _ = feature_columns(bits, fps, q.rate_hz)
+        return float(min(np.min(distance_curve(t, x)[0]) for t in q.members))
+
+    return _DISTANCES.get((q.distance_key, _bits_key(bits, fps)), make)  # type: ignore[no-any-return]
+
+
+#: `clip_distance` by (templates, clip) content: about 330 bytes an entry, 22 MB when full
+_DISTANCES = Memo(1 << 16)
 
 
 #: public name -> the private module that defines it (the other algorithms, module docstring)

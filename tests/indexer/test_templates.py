@@ -664,3 +664,26 @@ def test_learn_classes_rounds_until_no_tau_moves(db: Database) -> None:
             learn_classes(bad, fs)
     with pytest.raises(ValueError, match="max_rounds"):
         learn_classes(classes, fs, max_rounds=0)
+
+
+def test_clip_distances_are_kept_by_content_not_tau(db: Database) -> None:
+    from mocap_retrieval.indexer import templates
+
+    bits, q = _jj_template(db)
+    walk = db.bits(_doc(db, "16_01.amc"))
+    templates._DISTANCES.clear()
+    d = [templates.clip_distance(q, b, 120.0) for b in (bits, walk)]
+    # made afresh: the same values as the curves give
+    assert d[0] == float(np.min(templates.distance_curve(q, templates.feature_columns(
+        bits, 120.0, q.rate_hz)[0])[0]))  # fmt: skip
+    # another τ (a rival in a later round) has the same Δ and asks the memo, not the DTW
+    other = replace(q, tau=q.tau / 2)
+    assert other.distance_key == q.distance_key
+    assert [templates.clip_distance(other, b, 120.0) for b in (bits, walk.copy())] == d
+    assert len(templates._DISTANCES._items) == 2
+    # what decides Δ (weights, δ) makes another key and another value
+    heavier = replace(q, weights=np.ones_like(q.values) * 0.5)
+    assert heavier.distance_key != q.distance_key
+    assert replace(q, delta=0.3).distance_key != q.distance_key
+    templates.clip_distance(heavier, bits, 120.0)
+    assert len(templates._DISTANCES._items) == 3
