@@ -122,7 +122,9 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser("annotate", help="label every document with learned queries")
     p.add_argument("db", type=Path, nargs="?", help="database folder (not with --server)")
-    p.add_argument("--queries", nargs="+", required=True, type=Path, help="learned queries")
+    p.add_argument("--queries", nargs="+", required=True, type=Path,
+                   help="learned query files, or folders of them (a folder: its *.json, "
+                        "as mocap learn-classes writes)")  # fmt: skip
     p.add_argument("--csv", type=Path,
                    help="also write the annotations as CSV here (missing folders "
                         "created)")  # fmt: skip
@@ -399,12 +401,22 @@ def _mask_rows(q: Any) -> dict[str, str]:
 
 
 def read_learned(paths: list[Path], feature_set: Any = None) -> list[Any]:
-    """The learned queries (`TemplateQuery`) in the files `paths`; `feature_set` checked when
-    given (the service checks its own)."""
+    """The learned queries (`TemplateQuery`) in the files `paths`, a folder standing for its
+    ``*.json`` files in name order (what ``mocap learn-classes`` writes); `feature_set`
+    checked when given (the service checks its own)."""
     from .template_query import TemplateQuery, parse_query
 
-    queries = []
+    files: list[Path] = []
     for path in paths:
+        if Path(path).is_dir():
+            found = sorted(p for p in Path(path).glob("*.json") if p.is_file())
+            if not found:
+                raise CommandError(f"{path}: a folder without learned queries (*.json)")
+            files.extend(found)
+        else:
+            files.append(Path(path))
+    queries = []
+    for path in files:
         try:
             doc = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:

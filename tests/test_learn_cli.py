@@ -438,6 +438,16 @@ def test_learn_classes_writes_each_class_against_the_others(capsys, tmp_path: Pa
     assert status == 0
     assert json.loads(text)["tau"] == want.queries["sixteen"].tau
     assert json.loads(text)["rejectors"] == doc["classes"][0]["rejectors"]
+    # the folder is a set of queries for mocap annotate: the same as its files named
+    status, by_folder, _ = run(capsys, "annotate", db_path, "--queries", out, "--json")
+    assert status == 0
+    status, by_files, _ = run(capsys, "annotate", db_path, "--queries", out / "sixteen.json",
+                              out / "thirteen.json", "--json")  # fmt: skip
+    assert status == 0 and json.loads(by_folder) == json.loads(by_files)
+    labels = {a["label"] for a in json.loads(by_folder)["annotations"]}
+    assert labels and labels <= {"sixteen", "thirteen"}
+    status, _, err = run(capsys, "annotate", db_path, "--queries", root / "asf", "--json")
+    assert status == 1 and "a folder without learned queries" in err
     # each file is a learned query: it runs, and finds its own class's takes first
     status, text, _ = run(capsys, "query", db_path, out / "thirteen.json", "--json")
     assert status == 0
