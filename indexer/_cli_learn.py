@@ -228,20 +228,31 @@ def _rejector(path: Path, fs: Any) -> Any:
     return q
 
 
+def _check_clusters(k: int) -> None:
+    """Refuse a ``--clusters`` a learned file cannot hold."""
+    from .template_query import MAX_ALTERNATIVES
+
+    if not 1 <= k <= MAX_ALTERNATIVES + 1:
+        raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
+
+
+def _check_label(label: str, fix: str) -> None:
+    """Refuse a label that ``annotate --store`` could never store; `fix` says what to do."""
+    from .labels import MAX_NAME
+
+    if len(label) > MAX_NAME:
+        raise CommandError(f"the label {label[:40]!r}... has {len(label)} characters, more "
+                           f"than the {MAX_NAME} a stored label may hold: {fix}")  # fmt: skip
+
+
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from ._learn_query import NoLearnedSpecError, estimate_query, learn_query
     from .feature_set import load_feature_set
-    from .labels import MAX_NAME
-    from .template_query import MAX_ALTERNATIVES
 
-    if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
-        raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
+    _check_clusters(args.clusters)
     label = args.name or args.out.stem
-    if len(label) > MAX_NAME:  # annotate --store could never store it
-        raise CommandError(f"the label {label[:40]!r}... has {len(label)} characters, more "
-                           f"than the {MAX_NAME} a stored label may hold: give a shorter "
-                           "--name")  # fmt: skip
+    _check_label(label, "give a shorter --name")
     fs = load_feature_set(args.feature_set)
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
@@ -294,18 +305,13 @@ def _class_clips(root: Path) -> tuple[dict[str, list[Path]], list[str]]:
     and the subfolders that hold none."""
     from mocap_retrieval.plugins import motion_files
 
-    from .labels import MAX_NAME
-
     if not root.is_dir():
         raise CommandError(f"{root}: no such folder (give a folder of class folders)")
     out: dict[str, list[Path]] = {}
     skipped: list[str] = []
     for sub in sorted(p for p in root.iterdir() if p.is_dir()):
         label = sub.name
-        if len(label) > MAX_NAME:  # annotate --store could never store it
-            raise CommandError(f"{sub}: a label of {len(label)} characters, more than "
-                               f"the {MAX_NAME} a stored label may hold: rename the "
-                               "folder")  # fmt: skip
+        _check_label(label, f"rename the folder {sub}")
         files = motion_files([sub])
         if files:  # a folder without any (an ``asf/`` of skeletons) is no class
             out[label] = files
@@ -321,12 +327,10 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
     """``mocap learn-classes``."""
     from mocap_retrieval.plugins import progress
 
-    from ._learn_query import NoLearnedSpecError, estimate_query, learn_classes
+    from ._learn_query import NoLearnedSpecError, class_negatives, estimate_query, learn_classes
     from .feature_set import load_feature_set
-    from .template_query import MAX_ALTERNATIVES
 
-    if not 1 <= args.clusters <= MAX_ALTERNATIVES + 1:
-        raise CommandError(f"--clusters must be 1 to {MAX_ALTERNATIVES + 1}")
+    _check_clusters(args.clusters)
     if args.max_rounds < 1:
         raise CommandError("--max-rounds must be at least 1")
     if args.out.exists() and not args.out.is_dir():
@@ -357,10 +361,10 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
         for bar in bars:
             bar.close()
     rows, files = [], {}
+    others = class_negatives(classes, neg)
     bar = progress(len(classes), desc="estimate", unit="class", json=args.json)
     for c, q in got.queries.items():
-        others = [x for d in classes if d != c for x in classes[d]] + neg
-        estimate = estimate_query(classes[c], fs, c, negatives=others,
+        estimate = estimate_query(classes[c], fs, c, negatives=others[c],
                                   groups=None if groups is None else groups[c],
                                   clusters=args.clusters, rejectors=got.rivals[c])  # fmt: skip
         q_json = q.to_json()

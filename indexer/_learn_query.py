@@ -32,6 +32,7 @@ __all__ = [
     "MAX_ROUNDS",
     "LearnedClasses",
     "NoLearnedSpecError",
+    "class_negatives",
     "estimate_query",
     "learn_classes",
     "learn_query",
@@ -180,14 +181,15 @@ def estimate_query(
     if len(folds) < 2:
         return out
     clips = pos + neg
-    # a rival's Δ on every clip, the same in every fold (the rivals do not change), by content
-    rival_d = {_content(r): unseen_distances(r, clips) for r in rejectors}
+    # a rival's Δ on every clip, the same in every fold (the rivals do not change), by
+    # content: each `learn_query` keeps its own copies of them
+    rival_d = {(r.label, r.distance_key): unseen_distances(r, clips) for r in rejectors}
 
     def hits(q: TemplateQuery, idx: list[int]) -> int:
         d = np.array([clip_distance(q, clips[i].bits, clips[i].fps) for i in idx])
         hit = d <= q.tau
         for r in q.rejectors:
-            hit &= ~rejects(rival_d[_content(r)][idx], r.tau, d, q.tau)
+            hit &= ~rejects(rival_d[r.label, r.distance_key][idx], r.tau, d, q.tau)
         return int(hit.sum())
 
     neg_idx = list(range(len(pos), len(clips)))
@@ -231,6 +233,14 @@ class LearnedClasses:
     rivals: dict[str, tuple[TemplateQuery, ...]]
     rounds: int
     converged: bool
+
+
+def class_negatives(classes: Mapping[str, Sequence[Any]],
+                    negatives: Sequence[Any] = ()) -> dict[str, list[Any]]:  # fmt: skip
+    """Each class's negatives in `learn_classes`: the other classes' clips, then `negatives`
+    (clips of no class)."""
+    return {c: [x for d in classes if d != c for x in classes[d]] + list(negatives)
+            for c in classes}  # fmt: skip
 
 
 def learn_classes(
@@ -289,16 +299,15 @@ def learn_classes(
     if empty:
         raise ValueError(f"the class {empty[0]!r} has no clips")
     labels = list(classes)
-    extra = list(negatives)
-    neg = {c: [x for d in labels if d != c for x in classes[d]] + extra for c in labels}
+    neg = class_negatives(classes, negatives)
     grp = {c: None if groups is None else list(groups[c]) for c in labels}
     prev: dict[str, TemplateQuery] | None = None
-    rivals: dict[str, tuple[TemplateQuery, ...]] = {c: () for c in labels}
-    rounds, converged = 0, False
+    rounds = 0
     while True:
         rounds += 1
-        rivals = {c: () if prev is None else tuple(prev[d] for d in labels if d != c)
-                  for c in labels}  # fmt: skip
+        rivals: dict[str, tuple[TemplateQuery, ...]] = {
+            c: () if prev is None else tuple(prev[d] for d in labels if d != c) for c in labels
+        }
         cur = {}
         for c in labels:
             cur[c], _ = learn_query(classes[c], feature_set, c, negatives=neg[c],
@@ -318,9 +327,3 @@ def learn_classes(
     return LearnedClasses({c: q for c, (q, _) in done.items()},
                           {c: k for c, (_, k) in done.items()}, rivals, rounds,
                           converged)  # fmt: skip
-
-
-def _content(q: TemplateQuery) -> tuple[Any, ...]:
-    """What identifies a rejector across `learn_query` calls (each makes its own copy)."""
-    w = None if q.weights is None else q.weights.tobytes()
-    return (q.label, q.tau, q.values.tobytes(), w)

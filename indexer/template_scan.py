@@ -795,27 +795,10 @@ def _pieces(seg_a: np.ndarray, seg_b: np.ndarray, size: int) -> tuple[np.ndarray
 
 
 def _template_key(q: TemplateQuery) -> str:
-    """A content hash of what decides a template's matches (values, weights, δ, τ, rate),
-    computed once per template object (a query's rejectors are hashed on every search)."""
-    import hashlib
-
-    got = _KEYS.get(id(q))
-    if got is not None and got[0]() is q:
-        return got[1]
-    h = hashlib.sha256()
-    for part in (q.values, q.weights if q.weights is not None else np.zeros(0)):
-        h.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
-    h.update(repr((q.values.shape, q.delta, q.tau, q.rate_hz, q.digest)).encode())
-    key = h.hexdigest()
-    with _CACHE_LOCK:
-        if len(_KEYS) > 4096:  # bounded: ids of templates gone are never asked again
-            _KEYS.clear()
-        _KEYS[id(q)] = (weakref.ref(q), key)
-    return key
-
-
-#: `_template_key` per template object id, with a reference that tells a reused id apart.
-_KEYS: dict[int, tuple[weakref.ref[TemplateQuery], str]] = {}
+    """A content hash of what decides a template's matches: its Δ (`TemplateQuery.
+    distance_key`: values, weights, δ, rate, computed once per template object, for a
+    query's rejectors are hashed on every search), τ and feature set."""
+    return f"{q.distance_key}:{q.tau!r}:{q.digest}"
 
 
 #: public name -> the private module that defines it (the rejection: it imports this module)
