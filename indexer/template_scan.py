@@ -53,7 +53,13 @@ what a column where little is alive costs (-5 % over the 11 templates). Rows 2 a
 column are computed without branches, indexed so that numba can prove no index negative
 (it would wrap one), which lets the loop vectorise: kernel CPU over the 11 templates, one
 thread, -5 % (the lie-down's 61 rows -23 %, the shortest templates up to +5 %; a switch to
-the branching loop below 8 or 16 reachable rows was slower than either alone).
+the branching loop below 8 or 16 reachable rows was slower than either alone). Runs are
+costed four at a time with no loop for a remainder (zero runs pad att and bt, `_pad_runs`),
+and a column's highest finite row is a max taken in that loop instead of a search down from
+the reach after it: kernel time over the 14 learned templates at 1M frames, one thread,
+-9 %; queries end to end over the 11 classes, two threads, p50 -2.5 % (kick -4.5 %); the
+same matches. Numba's code for this loop is touchy: dropping one redundant update of
+``r_top`` cost 18 %.
 The start filter's boxes and bound, and what was measured of them, are described in
 `_template_starts`.
 Measured and not taken: lower bounds on the cost still to come from block envelopes of the
@@ -265,7 +271,7 @@ class _Terms:
     budget: float  # tau x m, a hair above
     starts: tuple[float, np.ndarray, np.ndarray]  # `start_terms`
     slack: float  # above `budget` for the start filter: its float32 sums' rounding, bounded
-    runs: tuple[np.ndarray, np.ndarray, np.ndarray]  # `_row_runs` of att, bt
+    runs: tuple[np.ndarray, np.ndarray, np.ndarray]  # `_row_runs` of att, bt, padded
 
 
 def _terms(q: TemplateQuery) -> _Terms:
@@ -291,7 +297,9 @@ def _make_terms(q: TemplateQuery) -> _Terms:
     # n x 2**-24 of their magnitudes' sum: 1e-6 per term is 16x that
     mag = 255.0 * float(np.abs(starts[1]).sum() + np.abs(starts[2]).sum())
     terms = 2 * starts[1].size + 2
-    return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9, _row_runs(att, bt))
+    att_r, bt_r, run_of = _row_runs(att, bt)
+    return _Terms(used, att, bt, budget, starts, 1e-6 * terms * mag + 1e-9,
+                  (*_pad_runs(att_r, bt_r), run_of))  # fmt: skip
 
 
 def _rows_of(shard: Any, docs: list[Any]) -> list[int]:
@@ -336,8 +344,9 @@ def _scan(  # type: ignore[no-untyped-def]
     # of delta (first of a plateau) below budget / m into out's rows, and returns their
     # count (out is never replaced: an array assigned in the loop costs its reference
     # counting on every column, dead ones too). Template rows equal to the one before
-    # have the same costs: att, bt hold one row per run of equal rows, run_of[i] is row i's
-    # run (a run's cost is its rows' sum to the bit: the same terms in the same order).
+    # have the same costs: att, bt hold one row per run of equal rows (and three zero runs
+    # after them, `_pad_runs`), run_of[i] is row i's run (a run's cost is its rows' sum to
+    # the bit: the same terms in the same order).
     # A match may start only at a column where allowed[j] (`allowed_starts`); a column with
     # nothing alive where none may start is all inf and costs next to nothing.
     m = run_of.shape[0]
@@ -408,13 +417,14 @@ def _scan(  # type: ignore[no-untyped-def]
                     xf[f] = x[j, used[f]]
             c_col = j
             r_hi = run_of[reach]
-            if r_hi > r_top:
+            if r_hi > r_top:  # (also set after the loop; without this line it ran 18 % slower)
                 r_top = r_hi
-            # four runs at a time in registers (independent sums: the compiler packs them
-            # into one vector, and no sum waits on its own store); each cr[r] still adds its
+            # four runs at a time in registers (four independent sums, and no sum waits on
+            # its own store), past r_hi into the runs after it or the zero runs that pad
+            # att and bt (`_pad_runs`: no loop for a remainder); each cr[r] still adds its
             # terms in feature order, so the sums are the same to the bit
             r = r_lo
-            while r + 3 <= r_hi:
+            while r <= r_hi:
                 v0, v1, v2, v3 = bt[r], bt[r + 1], bt[r + 2], bt[r + 3]
                 for f in range(nf):
                     xv = xf[f]
@@ -424,12 +434,8 @@ def _scan(  # type: ignore[no-untyped-def]
                     v3 += att[f, r + 3] * xv
                 cr[r], cr[r + 1], cr[r + 2], cr[r + 3] = v0, v1, v2, v3
                 r += 4
-            while r <= r_hi:
-                v = bt[r]
-                for f in range(nf):
-                    v += att[f, r] * xf[f]
-                cr[r] = v
-                r += 1
+            if r - 1 > r_top:
+                r_top = r - 1
             for i in range(lo, reach + 1):
                 c[i] = cr[run_of[i]]
             if reach > c_top:
@@ -458,6 +464,7 @@ def _scan(  # type: ignore[no-untyped-def]
             # can be negative (numba would wrap it), so the loop vectorises. Ties keep the
             # first candidate, as the comparisons above do; a pruned cell's start is never
             # read (its cost is inf)
+            top_u = -1  # the highest finite row of 2 .. reach (a max: the loop still vectorises)
             for u in range(reach - 1):
                 x1 = bd[r1, u + 1]
                 y1 = bs[r1, u + 1]
@@ -472,12 +479,14 @@ def _scan(  # type: ignore[no-untyped-def]
                 best = x3 if t3 else best
                 start = y3 if t3 else start
                 v = best + c[u + 2]
-                bd[r0, u + 2] = v if v <= budget else inf
+                alive = v <= budget
+                bd[r0, u + 2] = v if alive else inf
                 bs[r0, u + 2] = start
-            t = reach  # the highest finite row: rows 0 and 1 gave top0, the loop the others
-            while t > top0 and bd[r0, t] == inf:
-                t -= 1
-            top0 = t
+                t = u + 2 if alive else -1
+                if t > top_u:
+                    top_u = t
+            if top_u > top0:  # rows 0 and 1 gave top0, the loop the others
+                top0 = top_u
             for i in range(reach + 1, hw[r0] + 1):
                 bd[r0, i] = inf
             hw[r0] = top0
@@ -715,6 +724,20 @@ def _plan(cols: ShardColumns, segments: np.ndarray | None, parts: int) -> _Plan:
     if segments is None:
         cols.plans[key] = plan
     return plan
+
+
+def _pad_runs(att: np.ndarray, bt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`att` (F', runs) and `bt` (runs,) with zero runs after the last, to a multiple of four
+    and four more: the kernel costs runs four at a time from any run up to the last it
+    needs, so a group may reach three past the last run (their costs are never read). Why
+    four more than the three that suffice: measured 2-3 % less kernel time."""
+    pad = -len(bt) % _RUN_GROUP + _RUN_GROUP
+    return (np.ascontiguousarray(np.pad(att, ((0, 0), (0, pad)))),
+            np.ascontiguousarray(np.pad(bt, (0, pad))))  # fmt: skip
+
+
+#: Runs of template rows the kernel costs at once (`_scan`'s four sums in registers).
+_RUN_GROUP = 4
 
 
 def _row_runs(att: np.ndarray, bt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
