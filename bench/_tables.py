@@ -650,7 +650,30 @@ def _service(results: Path) -> str:
     )
 
 
+def _takes(results: Path) -> str:
+    """``results/takes.json``: learning from annotated stretches of long takes (mocap6)."""
+    d = _load(results, "takes")
+    by = {(r["way"], r["take"]): r for r in d["rows"]}
+    takes = d["meta"]["takes"]
+    head = ["take left out", "classes learned (examples: whole / cycles)",
+            "whole: recall / precision, stretches found",
+            "cycles: recall / precision, stretches found"]  # fmt: skip
+
+    def cell(r: dict[str, Any]) -> str:
+        return f"{_f(r['recall'])} / {_f(r['precision'])}, {r['found']}"
+
+    body = [[t, f"{by['whole', t]['classes']} ({by['whole', t]['examples']} / "
+                f"{by['cycles', t]['examples']})", cell(by["whole", t]), cell(by["cycles", t])]
+            for t in takes]  # fmt: skip
+    m = d["meta"]["means"]
+    body.append(["**mean**", "",
+                 *(f"**{_f(m[w]['recall'])} / {_f(m[w]['precision'])}, "
+                   f"{m[w]['found_share']:.0%}**" for w in ("whole", "cycles"))])  # fmt: skip
+    return _table(head, body) + f"\nMeasured {d['machine']['date']}.\n"
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
+    "takes": _takes,
     "service": _service,
     "retrieval": _retrieval,
     "peers": _peers,

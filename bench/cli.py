@@ -37,6 +37,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "mocap_retrieval.bench.bench_learn",
         "learned queries (motion templates) on held-out HDM05 actors; annotation",
     ),
+    "takes": (
+        "mocap_retrieval.bench.bench_takes",
+        "learning from annotated stretches of long takes (mocap6), one take left out",
+    ),
     "scale": (
         "mocap_retrieval.bench.bench_scale",
         "ingest, build memory, index size and latency from 0.15M to 100M frames",

@@ -19,11 +19,14 @@ drop (`templates.rival_taus`). ``--kind`` chooses what
 the query runs (`template_query` ``mode``): ``template`` (DTW over every column), ``spec`` (a
 learned SPEC alone, `learned_spec`) or ``both`` (the SPEC's hits verified by the template).
 
-``mocap learn-classes OUTDIR ROOT [--negative ...] [--group-by REGEX] [--kind K]
-[--max-rounds N] [--json]`` learns every class of ROOT (a subfolder each: its name the label,
-its motion files the examples) against the others (`templates.learn_classes`: rounds of the
-above, each class with the other classes' queries of the round before as ``--reject``, until
-no τ moves) and writes ``OUTDIR/LABEL.json`` a class, once all are learned.
+``mocap learn-classes OUTDIR (ROOT | --examples TABLE.csv) [--cycles] [--negative ...]
+[--group-by REGEX] [--kind K] [--max-rounds N] [--json]`` learns every class of ROOT (a
+subfolder each: its name the label, its motion files the examples), or of a table of
+labelled ranges (`_table_clips`: what ``mocap annotate --csv`` writes, or 1-based inclusive
+frames), against the others (`templates.learn_classes`: rounds of the above, each class with
+the other classes' queries of the round before as ``--reject``, until no τ moves) and writes
+``OUTDIR/LABEL.json`` a class, once all are learned. ``--cycles`` (both commands) cuts each
+example that repeats its motion into its cycles first (`cycles.class_cycles`).
 
 ``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
@@ -82,6 +85,9 @@ def register(subparsers: Any) -> None:
                    help="most templates for the class (its positives clustered by DTW "
                         "distance, a k kept when its leave-one-out F1 is higher; "
                         f"default {DEFAULT_CLUSTERS}, chosen by mocap bench learn)")  # fmt: skip
+    p.add_argument("--cycles", action="store_true",
+                   help="cut each positive that repeats its motion into its cycles (one "
+                        "repetition each) and learn from those")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_learn)
 
@@ -91,9 +97,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("out", type=Path,
                    help="folder for the learned queries, one LABEL.json a class (made if "
                         "missing)")  # fmt: skip
-    p.add_argument("root", type=Path,
+    p.add_argument("root", type=Path, nargs="?",
                    help="a folder whose subfolders are the classes: each subfolder's name is "
-                        "the label, its motion files (recursively) the examples")  # fmt: skip
+                        "the label, its motion files (recursively) the examples (or give "
+                        "--examples)")  # fmt: skip
+    p.add_argument("--examples", type=Path, metavar="TABLE.csv",
+                   help="instead of ROOT: a CSV of examples, one a row: label, path (or "
+                        "motion_file, relative to the table) and an optional range, "
+                        "start_s,end_s (seconds, as mocap annotate --csv writes) or "
+                        "start_frame,end_frame (1-based, end inclusive)")  # fmt: skip
     p.add_argument("--negative", action="extend", nargs="+", default=[], metavar="FILE[:A:B]",
                    help="a clip of no class: it must match none")  # fmt: skip
     p.add_argument("--feature-set", type=Path, help="feature set TOML (default table1)")
@@ -114,6 +126,9 @@ def register(subparsers: Any) -> None:
         metavar="K",
         help=f"as mocap learn's (default {DEFAULT_CLUSTERS})",
     )
+    p.add_argument("--cycles", action="store_true",
+                   help="as mocap learn's: each example that repeats its motion cut into its "
+                        "cycles")  # fmt: skip
     p.add_argument("--max-rounds", type=int, default=MAX_ROUNDS, metavar="N",
                    help="most rounds of learning against the other classes' queries "
                         f"(default {MAX_ROUNDS}; it stops when no tau moves)")  # fmt: skip
@@ -155,13 +170,9 @@ def parse_clip_arg(arg: str) -> tuple[str, tuple[str, float] | None, tuple[str, 
     return arg, None, None
 
 
-def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
-    """The clip of one ``FILE[:A:B]`` argument: all feature bits of the range."""
-    from .engine import example_bits, frame_range
-    from .errors import EmptyExampleError
-    from .spec import PathExample
-    from .templates import Clip
-
+def _clip(arg: str, fs: Any, skeleton: Path | None, read: dict[str, Any] | None = None) -> Any:
+    """The clip of one ``FILE[:A:B]`` argument: all feature bits of the range; `read` keeps
+    each file's bits for the next clip of it."""
     path, a, b = parse_clip_arg(arg)
     if not Path(path).is_file():
         head, *rng = arg.rsplit(":", 2)
@@ -169,12 +180,26 @@ def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
             raise CommandError(f"{arg}: {':'.join(rng)!r} is not a range: frames A:B "
                                "(integers) or seconds As:Bs")  # fmt: skip
         raise CommandError(f"{arg}: no such file {path!r}")
-    sk = str(skeleton) if skeleton is not None and path.lower().endswith(".amc") else None
-    ex = example_bits(PathExample(path, skeleton=sk), fs)
-    bits, fps = np.asarray(ex.bits), float(ex.fps)
+    return _cut(arg, path, a, b, fs, skeleton, {} if read is None else read)
+
+
+def _cut(name: str, path: str, a: tuple[str, float] | None, b: tuple[str, float] | None,
+         fs: Any, skeleton: Path | None, read: dict[str, Any]) -> Any:  # fmt: skip
+    """The clip `name` of frames or seconds ``[a, b)`` of the motion file `path` (whole when
+    no bounds), its bits read once per path into `read`."""
+    from .engine import example_bits, frame_range
+    from .errors import EmptyExampleError
+    from .spec import PathExample
+    from .templates import Clip
+
+    if path not in read:
+        sk = str(skeleton) if skeleton is not None and path.lower().endswith(".amc") else None
+        ex = example_bits(PathExample(path, skeleton=sk), fs)
+        read[path] = (np.asarray(ex.bits), float(ex.fps))
+    bits, fps = read[path]
     n = bits.shape[0]
     if a is None or b is None:
-        return Clip(bits, fps, arg)
+        return Clip(bits, fps, name)
 
     def frame(bound: tuple[str, float]) -> float:
         return bound[1] / fps if bound[0] == "frames" else bound[1]
@@ -182,8 +207,93 @@ def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
     try:
         lo, hi = frame_range(n, fps, frame(a), frame(b))
     except EmptyExampleError as exc:
-        raise CommandError(f"{arg}: {exc}") from None
-    return Clip(bits[lo:hi], fps, arg)
+        raise CommandError(f"{name}: {exc}") from None
+    return Clip(bits[lo:hi], fps, name)
+
+
+#: ``mocap learn-classes --examples``' columns: the label, the file, and a range in seconds
+#: (end exclusive, as ``mocap annotate --csv`` writes) or in frames (1-based, end inclusive,
+#: as the CMU sample's ``annotations.csv`` and the shared annotations count).
+TABLE_FILE = ("path", "motion_file")
+TABLE_SECONDS = ("start_s", "end_s")
+TABLE_FRAMES = ("start_frame", "end_frame")
+
+
+def _table_clips(table: Path, fs: Any, skeleton: Path | None
+                 ) -> tuple[dict[str, list[Any]], dict[str, list[str]]]:  # fmt: skip
+    """``mocap learn-classes --examples``' classes: each row of the CSV `table` one example
+    of its ``label`` (`TABLE_FILE`, `TABLE_SECONDS`, `TABLE_FRAMES`; paths relative to the
+    table's folder), in row order; and each example's file, for ``--group-by``."""
+    try:
+        with table.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+            header = list(rows[0]) if rows else []
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise CommandError(f"--examples {table}: {getattr(exc, 'strerror', None) or exc}"
+                           ) from None  # fmt: skip
+    file_col = next((c for c in TABLE_FILE if c in header), None)
+    if not rows or "label" not in header or file_col is None:
+        raise CommandError(f"--examples {table}: a CSV with a header row naming 'label' and "
+                           f"{' or '.join(map(repr, TABLE_FILE))}, one example a row "
+                           "(optional range: start_s,end_s or start_frame,end_frame)")  # fmt: skip
+    read: dict[str, Any] = {}
+    classes: dict[str, list[Any]] = {}
+    files: dict[str, list[str]] = {}
+    for line, row in enumerate(rows, start=2):
+        where = f"--examples {table}:{line}"
+        label, given = (row.get("label") or "").strip(), (row.get(file_col) or "").strip()
+        if not label or not given:
+            raise CommandError(f"{where}: a row needs a label and a {file_col}")
+        _check_label(label, f"shorten it in {table}")
+        path = given if Path(given).is_absolute() else str(table.parent / given)
+        if not Path(path).is_file():
+            raise CommandError(f"{where}: no such file {given!r} (paths are relative to the "
+                               "table's folder)")  # fmt: skip
+        a, b, name = _table_range(row, where, path)
+        try:
+            clip = _cut(name, path, a, b, fs, skeleton, read)
+        except CommandError as exc:  # a range without frames: name the row
+            raise CommandError(f"{where}: {exc}") from None
+        classes.setdefault(label, []).append(clip)
+        files.setdefault(label, []).append(path)
+    return classes, files
+
+
+def _table_range(row: dict[str, Any], where: str, path: str
+                 ) -> tuple[tuple[str, float] | None, tuple[str, float] | None, str]:  # fmt: skip
+    """A table row's range as `_cut`'s bounds, and the clip's name (``FILE:A:B``, 0-based
+    frames, end exclusive, or seconds)."""
+    for cols, unit in ((TABLE_SECONDS, "s"), (TABLE_FRAMES, "frames")):
+        vals = [(row.get(c) or "").strip() for c in cols]
+        if not any(vals):
+            continue
+        try:
+            lo, hi = (float(v) for v in vals) if unit == "s" else (int(v) for v in vals)
+        except ValueError:
+            raise CommandError(f"{where}: {cols[0]},{cols[1]} = {vals[0]!r},{vals[1]!r} are "
+                               "not " + ("seconds" if unit == "s" else "frame numbers")
+                               ) from None  # fmt: skip
+        if unit == "s":
+            return ("s", lo), ("s", hi), f"{path}:{lo:g}s:{hi:g}s"
+        if not 1 <= lo <= hi:
+            raise CommandError(f"{where}: frames {lo}..{hi}: the first is at least 1 and the "
+                               "last at least the first (1-based, end inclusive)")  # fmt: skip
+        return ("frames", lo - 1), ("frames", hi), f"{path}:{lo - 1}:{hi}"
+    return None, None, path
+
+
+def _cycled(clips: list[Any], groups: list[str] | None) -> tuple[list[Any], list[str] | None]:
+    """``--cycles``: a class's clips cut into their cycles (`cycles.class_cycles`), each
+    cycle in its clip's group (its performer with ``--group-by``, else the clip itself, so
+    that τ is chosen on distances to other stretches' cycles)."""
+    from .cycles import class_cycles
+
+    parts = class_cycles(clips)
+    if all(len(p) == 1 for p in parts):
+        return clips, groups
+    own = groups if groups is not None else [c.name for c in clips]
+    return ([c for p in parts for c in p],
+            [g for p, g in zip(parts, own, strict=True) for _ in p])  # fmt: skip
 
 
 def _groups(pattern: str, args: list[str]) -> list[str]:
@@ -257,6 +367,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     pos = [_clip(a, fs, args.skeleton) for a in args.positive]
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None
+    if args.cycles:
+        pos, groups = _cycled(pos, groups)
     rivals = [_rejector(p, fs) for p in args.reject]
     try:
         q, kind = learn_query(pos, fs, label, negatives=neg, groups=groups,
@@ -275,6 +387,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         "out": str(args.out),
         "label": label,
         "kind": kind,
+        "positives": len(pos),  # after --cycles, the cycles
         "spec": None if q.spec is None else q.spec.to_json(),
         "feature_set": fs.name,
         "digest": fs.digest,
@@ -335,12 +448,27 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
         raise CommandError("--max-rounds must be at least 1")
     if args.out.exists() and not args.out.is_dir():
         raise CommandError(f"{args.out}: not a folder (the learned queries go into one)")
+    if (args.root is None) == (args.examples is None):
+        raise CommandError("give the examples one way: ROOT (a folder of class folders) or "
+                           "--examples TABLE.csv")  # fmt: skip
     fs = load_feature_set(args.feature_set)
-    paths, skipped = _class_clips(args.root)
-    classes = {c: [_clip(str(p), fs, args.skeleton) for p in ps] for c, ps in paths.items()}
-    groups = None
+    skipped: list[str] = []
+    if args.root is not None:
+        paths, skipped = _class_clips(args.root)
+        read: dict[str, Any] = {}
+        classes = {c: [_clip(str(p), fs, args.skeleton, read) for p in ps]
+                   for c, ps in paths.items()}  # fmt: skip
+        sources = {c: [str(p) for p in ps] for c, ps in paths.items()}
+    else:
+        classes, sources = _table_clips(args.examples, fs, args.skeleton)
+    groups: dict[str, list[str] | None] | None = None
     if args.group_by:
-        groups = {c: _groups(args.group_by, [str(p) for p in ps]) for c, ps in paths.items()}
+        groups = {c: _groups(args.group_by, ps) for c, ps in sources.items()}
+    if args.cycles:
+        cut = {c: _cycled(clips, None if groups is None else groups[c])
+               for c, clips in classes.items()}  # fmt: skip
+        classes = {c: clips for c, (clips, _) in cut.items()}
+        groups = {c: g for c, (_, g) in cut.items()}
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     bars: list[Any] = []
 
@@ -365,7 +493,7 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
     bar = progress(len(classes), desc="estimate", unit="class", json=args.json)
     for c, q in got.queries.items():
         estimate = estimate_query(classes[c], fs, c, negatives=others[c],
-                                  groups=None if groups is None else groups[c],
+                                  groups=None if groups is None else groups.get(c),
                                   clusters=args.clusters, rejectors=got.rivals[c])  # fmt: skip
         q_json = q.to_json()
         q_json["template"]["learned"]["estimate"] = estimate

@@ -248,7 +248,7 @@ def learn_classes(
     feature_set: Any,
     *,
     negatives: Sequence[Any] = (),
-    groups: Mapping[str, Sequence[str]] | None = None,
+    groups: Mapping[str, Sequence[str] | None] | None = None,
     clusters: int = DEFAULT_CLUSTERS,
     kind: str = DEFAULT_KIND,
     max_rounds: int = MAX_ROUNDS,
@@ -273,7 +273,8 @@ def learn_classes(
     negatives : sequence of templates.Clip
         Clips of no class: negatives of every class.
     groups : mapping, optional
-        Label -> each of its clips' performer (`learn_query`'s ``groups``).
+        Label -> each of its clips' performer (`learn_query`'s ``groups``), or None for a
+        class without groups.
     clusters, kind
         As `learn_query`'s.
     max_rounds : int
@@ -300,7 +301,7 @@ def learn_classes(
         raise ValueError(f"the class {empty[0]!r} has no clips")
     labels = list(classes)
     neg = class_negatives(classes, negatives)
-    grp = {c: None if groups is None else list(groups[c]) for c in labels}
+    grp = {c: None if (g := (groups or {}).get(c)) is None else list(g) for c in labels}
     prev: dict[str, TemplateQuery] | None = None
     rounds = 0
     while True:
