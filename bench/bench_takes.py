@@ -6,9 +6,9 @@ The data are the CMU exercise takes annotated by mocap6 (Fox, Hughes, Sudderth, 
 ``annotations/mocap6_hughes/mocap6_segments_120hz.csv``: 12 classes over 13_29, 13_30,
 13_31, 14_06, 14_14 and 14_20; 14_06 has no AMC in the collection, and subject 14's takes
 are read with subject 13's skeleton, whose DOFs they fit). For each take, every class the
-other takes annotate is learned from their stretches (`templates.learn_classes`, kind
-``template``, what ``mocap learn-classes --examples TABLE --kind template`` runs), and
-`annotate.annotate` labels the take. Two ways, alike otherwise:
+other takes annotate is learned from their stretches (`templates.learn_classes` with its
+default kind, what ``mocap learn-classes --examples TABLE`` runs), and `annotate.annotate`
+labels the take. Two ways, alike otherwise:
 
 * ``cycles``: each stretch cut into its repetitions (`cycles.class_cycles`, a stretch's
   cycles one group: ``--cycles``);
@@ -118,8 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 groups[label] = [c.name for c, parts in zip(clips, cut, strict=True)
                                  for _ in parts]  # fmt: skip
             t0 = time.perf_counter()
-            got = learn_classes(classes, fs, groups=groups if way == "cycles" else None,
-                                kind="template")  # fmt: skip
+            got = learn_classes(classes, fs, groups=groups if way == "cycles" else None)
             learn_s = time.perf_counter() - t0
             with tempfile.TemporaryDirectory(prefix="bench-takes-") as tmp:
                 db = Database.create(Path(tmp) / "db", fs)

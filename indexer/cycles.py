@@ -27,8 +27,8 @@ cycles, all four (``tests/test_learn_examples_cli.py``). Why the phase: a templa
 its examples after aligning them by DTW from their first column, which cannot undo cycles
 that start at different points of the motion. In ``mocap bench takes`` (mocap6's CMU
 takes, one left out), cycles cut like the class's first one found 62 % of the annotated
-stretches, at frame precision 0.55 and recall 0.50; each stretch cut from its first frame,
-58 %, 0.52 and 0.48; the stretches whole, 45 %, 0.55 and 0.44.
+stretches, at frame precision 0.57 and recall 0.50; each stretch cut from its first frame,
+58 %, 0.55 and 0.48; the stretches whole, 42 %, 0.54 and 0.40.
 
 Units: frames of the clip (0-based); seconds for `MIN_CYCLE_S`.
 """
