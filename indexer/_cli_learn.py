@@ -225,7 +225,8 @@ def _table_clips(table: Path, fs: Any, skeleton: Path | None
     of its ``label`` (`TABLE_FILE`, `TABLE_SECONDS`, `TABLE_FRAMES`; paths relative to the
     table's folder), in row order; and each example's file, for ``--group-by``."""
     try:
-        with table.open(newline="", encoding="utf-8") as fh:
+        # utf-8-sig: a spreadsheet's CSV export may start with a byte order mark
+        with table.open(newline="", encoding="utf-8-sig") as fh:
             rows = list(csv.DictReader(fh))
             header = list(rows[0]) if rows else []
     except (OSError, UnicodeDecodeError, csv.Error) as exc:

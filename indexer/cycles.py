@@ -28,7 +28,9 @@ its examples after aligning them by DTW from their first column, which cannot un
 that start at different points of the motion. In ``mocap bench takes`` (mocap6's CMU
 takes, one left out), cycles cut like the class's first one found 62 % of the annotated
 stretches, at frame precision 0.57 and recall 0.50; each stretch cut from its first frame,
-58 %, 0.55 and 0.48; the stretches whole, 42 %, 0.54 and 0.40.
+58 %, 0.55 and 0.48; the stretches whole, 42 %, 0.54 and 0.40. Why `PERIODIC` 0.6: at 0.7
+or 0.85 more stretches were cut and found (70 %), but fewer frames labelled right (recall
+0.43 / 0.45, precision 0.47 / 0.50); `NEAR_BEST` 1.05 or 1.3 changed nothing there.
 
 Units: frames of the clip (0-based); seconds for `MIN_CYCLE_S`.
 """

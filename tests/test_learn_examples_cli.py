@@ -163,3 +163,14 @@ def test_mocap_learn_cuts_its_positives_too(capsys: Cap, tmp_path: Path, take_db
     assert json.loads(text)["positives"] >= 3
     truth = [t for t in _truth("13_30") if t[0] == "jumping_jack"]
     assert any(_right(a, truth) for a in _labels(capsys, take_db, out))
+
+
+def test_a_spreadsheet_export_with_a_byte_order_mark_reads(capsys: Cap, tmp_path: Path) -> None:
+    take = SAMPLE_DATA / "cmu" / "13_29.amc"
+    table = tmp_path / "examples.csv"
+    rows = "label,path,start_s,end_s\r\njack,{f},0.5,1.6\r\njack,{f},1.6,2.7\r\n"
+    table.write_bytes(b"\xef\xbb\xbf" + rows.format(f=take).encode())
+    status, text, err = run(capsys, "learn-classes", tmp_path / "out", "--examples", table,
+                            "--kind", "template", "--json")  # fmt: skip
+    assert status == 0, err
+    assert [(r["label"], r["positives"]) for r in json.loads(text)["classes"]] == [("jack", 2)]
