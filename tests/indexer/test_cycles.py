@@ -85,3 +85,22 @@ def test_cycles_cut_like_another_start_at_its_phase(takes) -> None:  # type: ign
     assert _offset(first[0], jacks.bits) == 0
     assert abs(40 + _offset(second[0], later.bits) - period) <= 12
     assert [c.name for c in second] == [f"later#{k}" for k in range(1, len(second) + 1)]
+
+
+def test_a_clips_cycles_stay_in_its_group(takes) -> None:  # type: ignore[no-untyped-def]
+    """``--cycles``' groups: a stretch's cycles are one group (its performer's with
+    ``--group-by``), so τ is chosen on distances to other stretches' cycles."""
+    from mocap_retrieval.indexer._cli_learn import _cycled
+    from mocap_retrieval.indexer.cycles import class_cycles
+
+    jacks, squats = _stretch(takes, "jumping_jack"), _stretch(takes, "squat")
+    jump = Clip(*takes["16_01"], "jump")  # not periodic: itself
+    clips, groups = _cycled([jacks, squats, jump], None)
+    n_j, n_s, _ = (len(p) for p in class_cycles([jacks, squats, jump]))
+    assert n_j >= 3 and n_s >= 2
+    assert len(clips) == n_j + n_s + 1 and clips[-1] is jump
+    assert groups == [jacks.name] * n_j + [squats.name] * n_s + ["jump"]
+    _, by_performer = _cycled([jacks, squats, jump], ["cmu13", "cmu13", "cmu16"])
+    assert by_performer == ["cmu13"] * (n_j + n_s) + ["cmu16"]
+    # nothing periodic: the clips and their groups as they were
+    assert _cycled([jump], None) == ([jump], None)
