@@ -6,9 +6,11 @@ Contract
   is not periodic. Over the clip's template columns (`templates.feature_columns` at
   `rate_hz`), the self-distance at lag k is ``d(k) = mean |x[t + k] - x[t]|`` (all features,
   all columns t that have a partner), for k from `MIN_CYCLE_S` to half the clip (two cycles
-  at least). The period is the first local minimum of d within `NEAR_BEST` of its least
-  value (so not a multiple of the period), and the clip is periodic when that minimum is at
-  most `PERIODIC` times d's median (a clip unlike itself at every lag is one motion).
+  at least) or `MAX_CYCLE_S`, the shorter (the work grows with the lags: an hour's take
+  costs as many lags as a minute's). The period is the first local minimum of d within
+  `NEAR_BEST` of its least value (so not a multiple of the period), and the clip is periodic
+  when that minimum is at most `PERIODIC` times d's median (a clip unlike itself at every
+  lag is one motion).
 * `split_cycles(clip)` cuts a periodic clip into its whole cycles from its first frame, and
   drops the partial cycle at its end; a clip that is not periodic comes back whole, alone.
   A cycle is named ``NAME#k`` (k from 1). With ``like`` (a cycle of the same motion), the
@@ -42,10 +44,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MIN_CYCLE_S", "NEAR_BEST", "PERIODIC", "class_cycles", "cycle_period", "split_cycles"]
+__all__ = [
+    "MAX_CYCLE_S",
+    "MIN_CYCLE_S",
+    "NEAR_BEST",
+    "PERIODIC",
+    "class_cycles",
+    "cycle_period",
+    "split_cycles",
+]
 
-#: The shortest cycle looked for, seconds (a hop, a jumping jack's half is shorter than none).
+#: The shortest and the longest cycle looked for, seconds.
 MIN_CYCLE_S = 0.5
+MAX_CYCLE_S = 10.0
 #: A local minimum of the self-distance within this factor of the least is the period.
 NEAR_BEST = 1.15
 #: A clip is periodic when its period's self-distance is at most this share of the median.
@@ -61,7 +72,7 @@ def cycle_period(bits: np.ndarray, fps: float, rate_hz: float | None = None) -> 
     x, block = feature_columns(np.asarray(bits), float(fps), rate_hz or DEFAULT_RATE_HZ)
     n = len(x)
     lo = max(1, int(np.ceil(MIN_CYCLE_S * fps / block)))
-    hi = n // 2
+    hi = min(n // 2, int(MAX_CYCLE_S * fps / block))
     if hi - lo < 2:  # too short for two cycles and a minimum between lags
         return None
     lags = np.arange(lo, hi + 1)

@@ -104,3 +104,25 @@ def test_a_clips_cycles_stay_in_its_group(takes) -> None:  # type: ignore[no-unt
     assert by_performer == ["cmu13"] * (n_j + n_s) + ["cmu16"]
     # nothing periodic: the clips and their groups as they were
     assert _cycled([jump], None) == ([jump], None)
+
+
+def test_a_long_take_costs_at_most_the_longest_cycles_lags(takes, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The lags stop at `MAX_CYCLE_S`: an hour's take costs as many as a minute's, and a
+    period longer than that is not looked for."""
+    from mocap_retrieval.indexer import cycles
+
+    bits, fps = takes["13_29"]
+    long = np.concatenate([bits] * 4)  # 2.5 min
+    lags: list[int] = []
+    real = np.abs
+
+    def counting(a):  # type: ignore[no-untyped-def]
+        lags.append(1)
+        return real(a)
+
+    monkeypatch.setattr(cycles.np, "abs", counting)
+    cycles.cycle_period(long, fps)
+    monkeypatch.undo()
+    assert len(lags) == int(cycles.MAX_CYCLE_S * 10) - int(np.ceil(cycles.MIN_CYCLE_S * 10)) + 1
+    # four copies of the take repeat every 38 s, beyond the longest cycle: not that period
+    assert cycle_period(long, fps) != len(bits)
