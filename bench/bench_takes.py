@@ -10,7 +10,7 @@ other takes annotate is learned from their stretches (`templates.learn_classes` 
 default kind, what ``mocap learn-classes --examples TABLE`` runs), and `annotate.annotate`
 labels the take. Two ways, alike otherwise:
 
-* ``cycles``: each stretch cut into its repetitions (`cycles.class_cycles`, a stretch's
+* ``cycles``: each stretch cut into its repetitions (`cycles.cut_class`, a stretch's
   cycles one group: ``--cycles``);
 * ``whole``: each stretch one example (what a user gets without ``--cycles``).
 
@@ -73,7 +73,7 @@ def _score(ann: list[dict[str, Any]], truth: list[tuple[str, int, int]], n: int,
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark; returns the process exit code."""
     from mocap_retrieval.indexer.annotate import annotate
-    from mocap_retrieval.indexer.cycles import class_cycles
+    from mocap_retrieval.indexer.cycles import cut_class
     from mocap_retrieval.indexer.database import Database
     from mocap_retrieval.indexer.engine import example_bits
     from mocap_retrieval.indexer.feature_set import load_feature_set
@@ -112,13 +112,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     stretches.setdefault(label, []).append(Clip(b[lo:hi], fps, f"{u}:{lo}:{hi}"))
             classes: dict[str, list[Any]] = {}
             groups: dict[str, list[str] | None] = {}
-            for label, clips in stretches.items():
-                cut = class_cycles(clips) if way == "cycles" else [[c] for c in clips]
-                classes[label] = [p for parts in cut for p in parts]
-                groups[label] = [c.name for c, parts in zip(clips, cut, strict=True)
-                                 for _ in parts]  # fmt: skip
+            for label, clips in stretches.items():  # as mocap learn-classes --cycles
+                classes[label], groups[label] = (cut_class(clips) if way == "cycles"
+                                                 else (clips, None))  # fmt: skip
             t0 = time.perf_counter()
-            got = learn_classes(classes, fs, groups=groups if way == "cycles" else None)
+            got = learn_classes(classes, fs, groups=groups)
             learn_s = time.perf_counter() - t0
             with tempfile.TemporaryDirectory(prefix="bench-takes-") as tmp:
                 db = Database.create(Path(tmp) / "db", fs)

@@ -26,7 +26,7 @@ labelled ranges (`_table_clips`: what ``mocap annotate --csv`` writes, or 1-base
 frames), against the others (`templates.learn_classes`: rounds of the above, each class with
 the other classes' queries of the round before as ``--reject``, until no τ moves) and writes
 ``OUTDIR/LABEL.json`` a class, once all are learned. ``--cycles`` (both commands) cuts each
-example that repeats its motion into its cycles first (`cycles.class_cycles`).
+example that repeats its motion into its cycles first (`cycles.cut_class`).
 
 ``mocap annotate DB --queries Q ... [--json] [--csv OUT]`` runs learned queries over every
 document and prints ``{"annotations": [{"doc", "path", "start_s", "end_s", "label",
@@ -170,9 +170,8 @@ def parse_clip_arg(arg: str) -> tuple[str, tuple[str, float] | None, tuple[str, 
     return arg, None, None
 
 
-def _clip(arg: str, fs: Any, skeleton: Path | None, read: dict[str, Any] | None = None) -> Any:
-    """The clip of one ``FILE[:A:B]`` argument: all feature bits of the range; `read` keeps
-    each file's bits for the next clip of it."""
+def _clip(arg: str, fs: Any, skeleton: Path | None) -> Any:
+    """The clip of one ``FILE[:A:B]`` argument: all feature bits of the range."""
     path, a, b = parse_clip_arg(arg)
     if not Path(path).is_file():
         head, *rng = arg.rsplit(":", 2)
@@ -180,7 +179,7 @@ def _clip(arg: str, fs: Any, skeleton: Path | None, read: dict[str, Any] | None 
             raise CommandError(f"{arg}: {':'.join(rng)!r} is not a range: frames A:B "
                                "(integers) or seconds As:Bs")  # fmt: skip
         raise CommandError(f"{arg}: no such file {path!r}")
-    return _cut(arg, path, a, b, fs, skeleton, {} if read is None else read)
+    return _cut(arg, path, a, b, fs, skeleton, {})
 
 
 def _cut(name: str, path: str, a: tuple[str, float] | None, b: tuple[str, float] | None,
@@ -283,20 +282,6 @@ def _table_range(row: dict[str, Any], where: str, path: str
     return None, None, path
 
 
-def _cycled(clips: list[Any], groups: list[str] | None) -> tuple[list[Any], list[str] | None]:
-    """``--cycles``: a class's clips cut into their cycles (`cycles.class_cycles`), each
-    cycle in its clip's group (its performer with ``--group-by``, else the clip itself, so
-    that τ is chosen on distances to other stretches' cycles)."""
-    from .cycles import class_cycles
-
-    parts = class_cycles(clips)
-    if all(len(p) == 1 for p in parts):
-        return clips, groups
-    own = groups if groups is not None else [c.name for c in clips]
-    return ([c for p in parts for c in p],
-            [g for p, g in zip(parts, own, strict=True) for _ in p])  # fmt: skip
-
-
 def _groups(pattern: str, args: list[str]) -> list[str]:
     """The performer of each positive: `pattern`'s first group in the file name."""
     try:
@@ -359,6 +344,7 @@ def _check_label(label: str, fix: str) -> None:
 def cmd_learn(args: argparse.Namespace) -> int:
     """``mocap learn``."""
     from ._learn_query import NoLearnedSpecError, estimate_query, learn_query
+    from .cycles import cut_class
     from .feature_set import load_feature_set
 
     _check_clusters(args.clusters)
@@ -369,7 +355,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     neg = [_clip(a, fs, args.skeleton) for a in args.negative]
     groups = _groups(args.group_by, args.positive) if args.group_by else None
     if args.cycles:
-        pos, groups = _cycled(pos, groups)
+        pos, groups = cut_class(pos, groups)
     rivals = [_rejector(p, fs) for p in args.reject]
     try:
         q, kind = learn_query(pos, fs, label, negatives=neg, groups=groups,
@@ -442,6 +428,7 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
     from mocap_retrieval.plugins import progress
 
     from ._learn_query import NoLearnedSpecError, class_negatives, estimate_query, learn_classes
+    from .cycles import cut_class
     from .feature_set import load_feature_set
 
     _check_clusters(args.clusters)
@@ -456,9 +443,7 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
     skipped: list[str] = []
     if args.root is not None:
         paths, skipped = _class_clips(args.root)
-        read: dict[str, Any] = {}
-        classes = {c: [_clip(str(p), fs, args.skeleton, read) for p in ps]
-                   for c, ps in paths.items()}  # fmt: skip
+        classes = {c: [_clip(str(p), fs, args.skeleton) for p in ps] for c, ps in paths.items()}
         sources = {c: [str(p) for p in ps] for c, ps in paths.items()}
     else:
         classes, sources = _table_clips(args.examples, fs, args.skeleton)
@@ -466,7 +451,7 @@ def cmd_learn_classes(args: argparse.Namespace) -> int:
     if args.group_by:
         groups = {c: _groups(args.group_by, ps) for c, ps in sources.items()}
     if args.cycles:
-        cut = {c: _cycled(clips, None if groups is None else groups[c])
+        cut = {c: cut_class(clips, None if groups is None else groups[c])
                for c, clips in classes.items()}  # fmt: skip
         classes = {c: clips for c, (clips, _) in cut.items()}
         groups = {c: g for c, (_, g) in cut.items()}

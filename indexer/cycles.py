@@ -19,6 +19,10 @@ Contract
   it: at ``like``'s phase.
 * `class_cycles(clips)` cuts each of a class's examples: the first periodic one from its
   first frame, the others like its first cycle. It returns each example's pieces.
+* `cut_class(clips, groups)` is what learning takes (``--cycles``): the pieces in one list,
+  each in its example's group (`groups`, e.g. performers, else the example's own name, so
+  that τ is chosen on distances to other examples' cycles); the clips and groups as given
+  when nothing was cut.
 
 Why: a motion template is one performance of a motion aligned against others (Müller &
 Röder's training clips hold one repetition each); an annotated stretch of a long take often
@@ -29,10 +33,10 @@ cycles, all four (``tests/test_learn_examples_cli.py``). Why the phase: a templa
 its examples after aligning them by DTW from their first column, which cannot undo cycles
 that start at different points of the motion. In ``mocap bench takes`` (mocap6's CMU
 takes, one left out), cycles cut like the class's first one found 62 % of the annotated
-stretches, at frame precision 0.57 and recall 0.50; each stretch cut from its first frame,
-58 %, 0.55 and 0.48; the stretches whole, 42 %, 0.54 and 0.40. Why `PERIODIC` 0.6: at 0.7
-or 0.85 more stretches were cut and found (70 %), but fewer frames labelled right (recall
-0.43 / 0.45, precision 0.47 / 0.50); `NEAR_BEST` 1.05 or 1.3 changed nothing there.
+stretches, at frame precision 0.60 and recall 0.50; each stretch cut from its first frame,
+58 %, 0.60 and 0.48; the stretches whole, 42 %, 0.54 and 0.40. Why `PERIODIC` 0.6: at 0.7
+or 0.85 more stretches were cut and found (70 % / 66 %), but fewer frames labelled right
+(recall 0.44 / 0.43, precision 0.48 / 0.48); `NEAR_BEST` 1.05 or 1.3 changed nothing there.
 
 Units: frames of the clip (0-based); seconds for `MIN_CYCLE_S`.
 """
@@ -50,6 +54,7 @@ __all__ = [
     "NEAR_BEST",
     "PERIODIC",
     "class_cycles",
+    "cut_class",
     "cycle_period",
     "split_cycles",
 ]
@@ -67,9 +72,35 @@ def cycle_period(bits: np.ndarray, fps: float, rate_hz: float | None = None) -> 
     """The repetition period of a clip's feature `bits` (n_frames, n_features), in frames,
     or None when it is not periodic (module docstring); `rate_hz` defaults to
     `templates.DEFAULT_RATE_HZ`, the rate templates learn at."""
+    return _period(*_columns(bits, fps, rate_hz), fps)
+
+
+def split_cycles(clip: Any, rate_hz: float | None = None, like: Any = None) -> list[Any]:
+    """`clip` (a `templates.Clip`) cut into its whole cycles, or ``[clip]`` when it is not
+    periodic; with `like` (a `templates.Clip` of one cycle), at its phase (module docstring)."""
+    from .templates import Clip
+
+    x, block = _columns(clip.bits, clip.fps, rate_hz)
+    period = _period(x, block, clip.fps)
+    n = len(clip.bits)
+    if period is None or n // period < 2:
+        return [clip]
+    start = 0 if like is None else _phase(x, block, period, like, rate_hz)
+    if (n - start) // period < 2:
+        start = 0
+    return [Clip(clip.bits[start + k * period : start + (k + 1) * period], clip.fps,
+                 f"{clip.name}#{k + 1}") for k in range((n - start) // period)]  # fmt: skip
+
+
+def _columns(bits: np.ndarray, fps: float, rate_hz: float | None) -> tuple[np.ndarray, int]:
+    """`templates.feature_columns` at `rate_hz`, default the templates' rate."""
     from .templates import DEFAULT_RATE_HZ, feature_columns
 
-    x, block = feature_columns(np.asarray(bits), float(fps), rate_hz or DEFAULT_RATE_HZ)
+    return feature_columns(np.asarray(bits), float(fps), rate_hz or DEFAULT_RATE_HZ)
+
+
+def _period(x: np.ndarray, block: int, fps: float) -> int | None:
+    """`cycle_period` of a clip's columns `x` (`block` frames each, at `fps`)."""
     n = len(x)
     lo = max(1, int(np.ceil(MIN_CYCLE_S * fps / block)))
     hi = min(n // 2, int(MAX_CYCLE_S * fps / block))
@@ -88,22 +119,6 @@ def cycle_period(bits: np.ndarray, fps: float, rate_hz: float | None = None) -> 
     return int(lags[k]) * block
 
 
-def split_cycles(clip: Any, rate_hz: float | None = None, like: Any = None) -> list[Any]:
-    """`clip` (a `templates.Clip`) cut into its whole cycles, or ``[clip]`` when it is not
-    periodic; with `like` (a `templates.Clip` of one cycle), at its phase (module docstring)."""
-    from .templates import Clip
-
-    period = cycle_period(clip.bits, clip.fps, rate_hz)
-    n = len(clip.bits)
-    if period is None or n // period < 2:
-        return [clip]
-    start = 0 if like is None else _phase(clip, period, like, rate_hz)
-    if (n - start) // period < 2:
-        start = 0
-    return [Clip(clip.bits[start + k * period : start + (k + 1) * period], clip.fps,
-                 f"{clip.name}#{k + 1}") for k in range((n - start) // period)]  # fmt: skip
-
-
 def class_cycles(clips: Sequence[Any], rate_hz: float | None = None) -> list[list[Any]]:
     """Each of a class's example `clips` cut by `split_cycles`, the first periodic one from
     its first frame and the others like that one's first cycle; one list of pieces a clip."""
@@ -117,14 +132,22 @@ def class_cycles(clips: Sequence[Any], rate_hz: float | None = None) -> list[lis
     return out
 
 
-def _phase(clip: Any, period: int, like: Any, rate_hz: float | None) -> int:
-    """The first frame (a multiple of the column block) at which `clip`'s columns over one
-    `period` are nearest `like`'s, stretched to the period."""
-    from .templates import DEFAULT_RATE_HZ, feature_columns
+def cut_class(clips: Sequence[Any], groups: Sequence[str] | None = None,
+              rate_hz: float | None = None) -> tuple[list[Any], list[str] | None]:  # fmt: skip
+    """A class's example `clips` as `class_cycles` cuts them, in one list, and each piece's
+    group: its example's in `groups`, else the example's name (module docstring)."""
+    parts = class_cycles(clips, rate_hz)
+    if all(len(p) == 1 for p in parts):
+        return list(clips), None if groups is None else list(groups)
+    own = list(groups) if groups is not None else [c.name for c in clips]
+    return ([c for p in parts for c in p],
+            [g for p, g in zip(parts, own, strict=True) for _ in p])  # fmt: skip
 
-    rate = rate_hz or DEFAULT_RATE_HZ
-    x, block = feature_columns(np.asarray(clip.bits), float(clip.fps), rate)
-    ref = feature_columns(np.asarray(like.bits), float(like.fps), rate)[0]
+
+def _phase(x: np.ndarray, block: int, period: int, like: Any, rate_hz: float | None) -> int:
+    """The first frame (a multiple of `block`) at which a clip's columns `x` over one
+    `period` are nearest `like`'s, stretched to the period."""
+    ref = _columns(like.bits, like.fps, rate_hz)[0]
     m = max(1, period // block)
     # `like` stretched to m columns (linear between its columns)
     t = np.linspace(0.0, len(ref) - 1.0, m)

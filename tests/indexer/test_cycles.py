@@ -90,20 +90,19 @@ def test_cycles_cut_like_another_start_at_its_phase(takes) -> None:  # type: ign
 def test_a_clips_cycles_stay_in_its_group(takes) -> None:  # type: ignore[no-untyped-def]
     """``--cycles``' groups: a stretch's cycles are one group (its performer's with
     ``--group-by``), so τ is chosen on distances to other stretches' cycles."""
-    from mocap_retrieval.indexer._cli_learn import _cycled
-    from mocap_retrieval.indexer.cycles import class_cycles
+    from mocap_retrieval.indexer.cycles import class_cycles, cut_class
 
     jacks, squats = _stretch(takes, "jumping_jack"), _stretch(takes, "squat")
     jump = Clip(*takes["16_01"], "jump")  # not periodic: itself
-    clips, groups = _cycled([jacks, squats, jump], None)
+    clips, groups = cut_class([jacks, squats, jump], None)
     n_j, n_s, _ = (len(p) for p in class_cycles([jacks, squats, jump]))
     assert n_j >= 3 and n_s >= 2
     assert len(clips) == n_j + n_s + 1 and clips[-1] is jump
     assert groups == [jacks.name] * n_j + [squats.name] * n_s + ["jump"]
-    _, by_performer = _cycled([jacks, squats, jump], ["cmu13", "cmu13", "cmu16"])
+    _, by_performer = cut_class([jacks, squats, jump], ["cmu13", "cmu13", "cmu16"])
     assert by_performer == ["cmu13"] * (n_j + n_s) + ["cmu16"]
     # nothing periodic: the clips and their groups as they were
-    assert _cycled([jump], None) == ([jump], None)
+    assert cut_class([jump], None) == ([jump], None)
 
 
 def test_a_long_take_costs_at_most_the_longest_cycles_lags(takes, monkeypatch) -> None:  # type: ignore[no-untyped-def]
