@@ -2,7 +2,7 @@
 
 `warm_up` runs one query that reaches every numba kernel of the query path (column runs,
 frontier matching, merge, intersect, DTW ranking, collapsing), and a learned query with a
-rejector (the template scan, its start filter, the rejection), on a small synthetic database
+rejector (the template scan, the rejection), on a small synthetic database
 in a temporary folder, then removes it. A cold numba cache makes the first query compile for
 several seconds (5-8 s on a 2-core machine), longer than a query service's default shard
 deadline; a shard server calls this before it reports ready, so no client waits for the
@@ -101,8 +101,8 @@ def kernels_cached() -> bool:
 
 def _learned_query(db: Any, bits: np.ndarray) -> Any:
     """A learned query with a rejector over the warm-up take: its scan reaches the template
-    kernels (the columns' envelopes and the start filter, `_template_starts`; the DTW,
-    `template_scan`; the rejection, `_template_reject`) as a real learned query does."""
+    kernels (the DTW, `template_scan`; the rejection, `_template_reject`) as a real learned
+    query does."""
     from dataclasses import replace
 
     from .template_query import TemplateQuery

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mocap_retrieval.indexer import _template_starts, template_scan
+from mocap_retrieval.indexer import template_scan
 from mocap_retrieval.indexer.database import Database
 from mocap_retrieval.indexer.templates import match_clip
 
@@ -40,9 +40,11 @@ def test_scan_equals_the_per_clip_dtw(db: Database, monkeypatch) -> None:  # noq
     ref = _per_clip(db, loose)
     assert len(ref) >= 8
     assert _scanned(db, loose) == ref
-    # batches cut inside documents carry the DTW state across: the same matches
-    monkeypatch.setattr(template_scan, "BATCH_COLUMNS", 7)
-    assert _scanned(db, loose) == ref
+    # chunks cut inside documents carry the DTW state across: the same matches, whatever
+    # their width (one column a chunk included)
+    for width in (1, 2, 7):
+        monkeypatch.setattr(template_scan, "CHUNK_COLUMNS", width)
+        assert _scanned(db, loose) == ref
     # a threshold below every match prunes everything and finds nothing
     assert _scanned(db, replace(q, tau=0.0)) == set()
 
@@ -84,11 +86,6 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
         split = template_scan.scan(loose, cols)
         for a, b in zip(one, split, strict=True):  # the same matches, in the same order
             np.testing.assert_array_equal(a, b)
-    # columns equal to the one before reuse its local costs: without the flags, the same
-    assert cols.same.any()
-    flat = replace(cols, same=np.zeros_like(cols.same))
-    for a, b in zip(one, template_scan.scan(loose, flat), strict=True):
-        np.testing.assert_array_equal(a, b)
     # a forked child gets a pool of its own (the parent's threads are not in it)
     import os
 
@@ -102,7 +99,7 @@ def test_a_scan_split_over_threads_is_the_single_scan(db: Database, monkeypatch)
             finally:
                 os._exit(0 if ok else 1)
         assert os.waitpid(pid, 0)[1] == 0
-    parts = template_scan._split(*template_scan._pieces(cols.first[:-1], cols.first[1:], 7)[:4], 3)
+    parts = template_scan._split(cols.first[:-1], cols.first[1:], 3)
     assert len(parts) == 3 and parts[0][0] == 0
     assert all(lo < hi for lo, hi in parts)
 
@@ -180,34 +177,47 @@ def test_tasks_are_taken_in_turn_by_this_thread_and_the_pools() -> None:
         template_scan._in_turn([lambda: 1, boom, lambda: 3], 2)
 
 
-def test_columns_equal_on_the_templates_features_reuse_their_costs(
-    db: Database,  # noqa: F811
-    monkeypatch,
-) -> None:
+def test_templates_on_feature_subsets_scan_as_the_per_clip_dtw(db: Database) -> None:  # noqa: F811
+    """A class's template weighs a subset of the features (the lower body's, as learned):
+    the per-clip DTW's local costs are the scan's sums on every count of features (the
+    kernel sums four a pass, then three, two or one): the same matches, ties included."""
     _, q = _jj_template(db)
-    # a template on the lower body's features only (the others weigh 0), as learned per class
-    lower = db.feature_set.indexes["lower"]
-    keep = np.array([f in lower for f in q.feature_ids])
-    assert 0 < keep.sum() < len(keep)
-    sub = replace(q, tau=0.5, weights=np.where(keep, 1.0, 0.0) * np.ones_like(q.values))
+    lower = [q.feature_ids.index(f) for f in db.feature_set.indexes["lower"]]
+    for n in (1, 2, 3, 4, 5, 6, 7, len(lower)):
+        keep = np.zeros(len(q.feature_ids), dtype=bool)
+        keep[lower[:n]] = True
+        sub = replace(q, tau=0.5, weights=np.where(keep, 1.0, 0.0) * np.ones_like(q.values))
+        ref = _per_clip(db, sub)
+        assert ref, n
+        assert _scanned(db, sub) == ref, n
+
+
+def test_chunks_and_gaps_give_one_scans_arrays(db: Database, monkeypatch) -> None:  # noqa: F811
+    """Segments of one to a few columns (gaps between them in a chunk), chunks of any width:
+    the same arrays to the bit as one chunk a document, and every match inside its own
+    segment."""
+    _, q = _jj_template(db)
+    loose = replace(q, tau=0.5)
     cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
-    used = np.flatnonzero(keep)
-    flags = template_scan.same_columns(cols, used)
-    assert template_scan.same_columns(cols, used) is flags  # kept per subset
-    # equal on every feature is equal on a subset; on the subset, more columns are
-    assert not (cols.same & ~flags).any() and flags.sum() > cols.same.sum()
-    assert template_scan.same_columns(cols, np.arange(cols.x.shape[1])) is cols.same
-    # the per-clip DTW's local costs are the scan's sums: the same matches, ties included
-    assert _scanned(db, sub) == _per_clip(db, sub)
     monkeypatch.setattr(template_scan, "_threads", lambda cols: 1)
-    on = template_scan.scan(sub, cols)
-    assert len(on[0]) >= 8
-    # the flags on every feature (the scan before) and none at all (no reuse of costs): the
-    # same arrays to the bit
-    for flags_of in (lambda c, u: c.same, lambda c, u: np.zeros(len(c.x), dtype=bool)):
-        monkeypatch.setattr(template_scan, "same_columns", flags_of)
-        for a, b in zip(on, template_scan.scan(sub, cols), strict=True):
-            np.testing.assert_array_equal(a, b)
+    n = np.diff(cols.first)
+    segs = np.array([[k, a, min(a + w, int(n[k]))] for k in range(len(n))
+                     for a, w in ((0, 1), (3, 2), (6, 40), (50, 9), (60, 400))
+                     if a < n[k]], dtype=np.int64)  # fmt: skip
+    got = {}
+    for width in (1, 3, 256, 1 << 16):
+        monkeypatch.setattr(template_scan, "CHUNK_COLUMNS", width)
+        got[width] = (template_scan.scan(loose, cols), template_scan.scan(loose, cols, segs))
+    assert len(got[256][0][0]) >= 8 and len(got[256][1][0]) >= 1
+    for width, (whole, parts) in got.items():
+        for a, b in zip(got[256][0] + got[256][1], whole + parts, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=str(width))
+    k, s, e, _ = got[256][1]
+    inside = [any(sk == kk and sa * cols.block[kk] <= ss and ee <= min(sb * cols.block[kk],
+                                                                          cols.frames[kk])
+                  for sk, sa, sb in segs.tolist())
+              for kk, ss, ee in zip(k.tolist(), s.tolist(), e.tolist(), strict=True)]  # fmt: skip
+    assert all(inside)
 
 
 def test_columns_are_cached_and_rebuilt_when_the_shard_changes(
@@ -366,83 +376,6 @@ def test_equal_template_rows_are_costed_once(db: Database, monkeypatch) -> None:
                         lambda att, bt: (att, bt, np.arange(len(bt), dtype=np.int64)))  # fmt: skip
     for x, y in zip(on, template_scan.scan(slow, cols), strict=True):
         np.testing.assert_array_equal(x, y)
-
-
-def test_the_start_filter_drops_starts_and_never_a_matchs(db: Database, monkeypatch) -> None:  # noqa: F811
-    """`allowed_starts` bounds from column envelopes: the boxes hold the columns' values,
-    every accepted match starts where a start is allowed, the filter drops some starts on
-    real takes, and a scan that allows every start gives the same matches."""
-    _, q = _jj_template(db)
-    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
-    lo, hi = template_scan.column_envelopes(cols)
-    x = cols.x.astype(np.float64)
-    for e, w in enumerate(template_scan.ENVELOPE_WIDTHS):
-        for j in range(0, len(x), 7):
-            window = x[j : j + w]
-            assert np.all(lo[e, :, j] / 255.0 <= window.min(axis=0))
-            assert np.all(hi[e, :, j] / 255.0 >= window.max(axis=0))
-    everywhere = np.ones(len(cols.x), dtype=bool)
-
-    def all_allowed(t, envelopes, a, b, out) -> None:
-        out[a:b] = everywhere[a:b]
-
-    for tau in (q.tau, 0.5):
-        t = replace(q, tau=tau)
-        allowed = template_scan.allowed_starts(t, cols)
-        k, s, _e, _c = found = template_scan.scan(t, cols)
-        assert len(k) > 0
-        assert allowed[cols.first[k] + s // cols.block[k]].all()
-        if tau == q.tau:
-            assert 0 < allowed.mean() < 0.9, allowed.mean()
-        with monkeypatch.context() as mp:
-            mp.setattr(_template_starts, "_fill_starts", all_allowed)
-            for a, b in zip(found, template_scan.scan(t, cols), strict=True):
-                np.testing.assert_array_equal(a, b)
-
-
-def test_the_start_filter_is_skipped_where_it_allowed_most(db: Database, monkeypatch) -> None:  # noqa: F811
-    """A whole-shard scan records the share of starts the filter allowed; the next scan of
-    a template it allowed `FILTER_SKIP_SHARE` or more skips the bound, with the same arrays,
-    and one it allowed less keeps it."""
-    _, q = _jj_template(db)
-    cols = template_scan.shard_columns(db.shards[0], q.rate_hz)
-    cols.start_shares.clear()  # shares other tests' scans recorded (one with a fake filter)
-    calls: list[int] = []
-    fill = _template_starts._fill_starts
-
-    def counted(*a: Any) -> None:
-        calls.append(1)
-        fill(*a)
-
-    monkeypatch.setattr(_template_starts, "_fill_starts", counted)
-    for tau, skipped in ((q.tau, False), (1.0, True)):
-        t = replace(q, tau=tau)  # a new object: its share is measured anew
-        share = template_scan.allowed_starts(t, cols).mean()
-        assert (share >= template_scan.FILTER_SKIP_SHARE) == skipped, share
-        calls.clear()
-        first = template_scan.scan(t, cols)
-        assert calls and cols.start_shares[template_scan._template_key(t)] == share
-        calls.clear()
-        again = template_scan.scan(t, cols)
-        assert bool(calls) != skipped
-        for a, b in zip(first, again, strict=True):
-            np.testing.assert_array_equal(a, b)
-        assert len(first[0]) > 0
-    # a shard searched only in segments (a learned SPEC's windows) learns the share over
-    # their columns on the first scan, and keeps it
-    cols.start_shares.clear()
-    t = replace(q, tau=q.tau)
-    segments = np.array([[k, 1, 30] for k in range(len(cols.rows))], dtype=np.int64)
-    flags = template_scan.allowed_starts(t, cols)
-    _, pieces, _ = template_scan._plan(cols, segments, 1)
-    want = np.mean(np.concatenate([flags[a:b] for a, b in zip(pieces[1], pieces[2], strict=True)]))
-    assert want != flags.mean()
-    template_scan.scan(t, cols, segments)
-    key = template_scan._template_key(t)
-    assert cols.start_shares[key] == pytest.approx(want)
-    cols.start_shares[key] = 0.5  # known: a later scan of segments leaves it
-    template_scan.scan(t, cols, segments)
-    assert cols.start_shares[key] == 0.5
 
 
 def test_a_scans_terms_are_made_once_per_template_content(db: Database, monkeypatch) -> None:  # noqa: F811

@@ -29,7 +29,7 @@ def _built(running: Running) -> list[bool]:
     for shard in running.in_process.values():
         per = template_scan._CACHE.get(shard.store.shard, {})
         cols = per.get(10.0)
-        out.append(cols is not None and "lo" in cols.envelopes)
+        out.append(cols is not None)  # kept only once built whole
     return out
 
 
