@@ -33,16 +33,17 @@ template's rows with its own bookkeeping (the highest finite row, costs reused f
 equal column before, a start filter from per-feature envelopes of the columns), about 38
 ns a column whatever it held, and its scalar recurrence left the vector units idle. Over
 the 14 learned templates of `mocap bench learn` at 1M frames, in their SPEC windows, one
-thread, it took 41.1 ms summed (its start filter's flags given), this kernel 25.1 ms (min
-of 21 runs alternating; per template 0.44-0.84 of the time, squat's 21 features 0.99),
-with the same matches bit for bit. End to end, two threads, the 11 classes' queries
-alternating: p50 4.56 -> 3.35 ms wall (-27 %), CPU 6.99 -> 4.82 ms, kick 7.42 -> 5.32 ms,
-every class 0.63-0.82 of its time; and no envelopes in memory (11 B per 120 Hz frame)
-nor a start filter to compute (0.2-0.4 ms a template). A chunk of 256 columns measured
-quickest (128: +10 %, 512 and 1024: +18-23 %). Restricting each row to the span of
-columns the rows below left alive gave nothing at this width (87 % of 32-column blocks
-hold a live cell). Costs summed four features a pass (the same sums) took 0.66 of one
-feature a pass.
+thread, this kernel takes 0.49-0.57 of that kernel's time (min of 9 runs alternating, in
+four rounds; that one given its start filter's flags; per template 0.44-0.86, squat's 21
+features about equal), with the same matches bit for bit. End to end, two threads, the 11
+classes' queries alternating: p50 -27 to -30 %, CPU -31 to -33 %, every class 0.61-0.83
+of its time (kick 0.72); and no envelopes in memory (11 B per 120 Hz frame) nor a start
+filter to compute (0.2-0.4 ms a template). Chunks of 192-256 columns measured quickest
+(128: +6 %, 384: +9 %, 512 and 1024: +14-16 %; a chunk's rows, its two cost rows and its
+columns then stay in the first-level cache). Restricting each row to the span of columns
+the rows below left alive gave nothing (87 % of 32-column blocks hold a live cell). Costs
+summed four features a pass (the same sums) took 0.66 of one feature a pass; the minima's
+flags in one vectorised loop, then a pass over them, beat a loop that compares as it goes.
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
@@ -235,12 +236,13 @@ CHUNK_COLUMNS = 256
 
 @njit(cache=True, nogil=True)
 def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st, budget,
-           out, k, xf, c, have, d, s):  # type: ignore[no-untyped-def]  # fmt: skip
+           out, k, xf, c, d, s, dl, fl):  # type: ignore[no-untyped-def]  # fmt: skip
     # One chunk of `_scan`: n columns (real[t]: the shard column, -1 a gap; where[t]: its
     # segment), every template row over all of them, then Δ's local minima into out from
     # row k on; returns the count so far. hd, hs: the last two columns' accumulated costs
-    # and starts per row, from the chunk before (halos) and for the one after; st: Δ one
-    # and two columns back and the former's start, column and segment
+    # and starts per row, from the chunk before (halos) and for the one after; st: Δ two
+    # and one columns back and the latter's start, column and segment. c: the local costs
+    # of rows i and i - 1's runs (two rows that rotate: runs are consecutive rows)
     m = run_of.shape[0]
     nf = used.shape[0]
     inf = np.inf
@@ -253,7 +255,6 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
             g = used[f]
             for u in range(ln):
                 xf[f, t0 + u] = xt[g, j0 + u]
-    have[:] = False
     # rows above hmax start this chunk with nothing alive before it
     hmax = -1
     for i in range(m):
@@ -262,6 +263,7 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
     dead = False
     alive_before = True
     b1, b2 = 0, 0  # the buffers of rows i - 1 and i - 2 (three rotate)
+    ci, cq = 0, 0  # the cost rows of row i's run and row i - 1's
     for i in range(m):
         b = i % 3
         if dead:  # nothing alive in this chunk from here up: nor in its last two columns
@@ -269,35 +271,37 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
             hd[i, 1] = inf
             continue
         r = run_of[i]
-        if not have[r]:
+        if i > 0 and r == run_of[i - 1]:
+            ci = cq
+        else:
+            ci = 1 - cq if i > 0 else 0
             # bt + att . x term by term in feature order, four features a pass (the same
             # sums: each pass adds its terms one after the other)
             b0 = bt[r]
             for t in range(n):
-                c[r, t] = b0
+                c[ci, t] = b0
             f = 0
             while f + 4 <= nf:
                 a0, a1, a2, a3 = att[f, r], att[f + 1, r], att[f + 2, r], att[f + 3, r]
                 for t in range(n):
-                    c[r, t] = (((c[r, t] + a0 * xf[f, t]) + a1 * xf[f + 1, t])
-                               + a2 * xf[f + 2, t]) + a3 * xf[f + 3, t]  # fmt: skip
+                    c[ci, t] = (((c[ci, t] + a0 * xf[f, t]) + a1 * xf[f + 1, t])
+                                + a2 * xf[f + 2, t]) + a3 * xf[f + 3, t]  # fmt: skip
                 f += 4
             if nf - f == 3:
                 a0, a1, a2 = att[f, r], att[f + 1, r], att[f + 2, r]
                 for t in range(n):
-                    c[r, t] = ((c[r, t] + a0 * xf[f, t]) + a1 * xf[f + 1, t]) + a2 * xf[f + 2, t]
+                    c[ci, t] = ((c[ci, t] + a0 * xf[f, t]) + a1 * xf[f + 1, t]) + a2 * xf[f + 2, t]
             elif nf - f == 2:
                 a0, a1 = att[f, r], att[f + 1, r]
                 for t in range(n):
-                    c[r, t] = (c[r, t] + a0 * xf[f, t]) + a1 * xf[f + 1, t]
+                    c[ci, t] = (c[ci, t] + a0 * xf[f, t]) + a1 * xf[f + 1, t]
             elif nf - f == 1:
                 a0 = att[f, r]
                 for t in range(n):
-                    c[r, t] = c[r, t] + a0 * xf[f, t]
+                    c[ci, t] = c[ci, t] + a0 * xf[f, t]
             for t in range(n):  # a gap column: no path passes it
-                v = c[r, t]
-                c[r, t] = inf if real[t] < 0 else v
-            have[r] = True
+                v = c[ci, t]
+                c[ci, t] = inf if real[t] < 0 else v
         d[b, 0] = hd[i, 0]
         d[b, 1] = hd[i, 1]
         s[b, 0] = hs[i, 0]
@@ -309,41 +313,39 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
         # (i-2, t-1) with row i-1 also on column t (for row 1: a start at t)
         if i == 0:
             for t in range(un):
-                v = c[r, t]
+                v = c[ci, t]
                 ok = v <= budget
                 d[b, t + u2] = v if ok else inf
                 s[b, t + u2] = real[t]
                 alive += ok
         elif i == 1:
-            r0 = run_of[0]
             for t in range(un):
                 x1, y1 = d[b1, t + u1], s[b1, t + u1]
                 x2, y2 = d[b1, t], s[b1, t]
-                x3, y3 = c[r0, t], real[t]
+                x3, y3 = c[cq, t], real[t]
                 t2 = x2 < x1
                 best = x2 if t2 else x1
                 start = y2 if t2 else y1
                 t3 = x3 < best
                 best = x3 if t3 else best
                 start = y3 if t3 else start
-                v = best + c[r, t]
+                v = best + c[ci, t]
                 ok = v <= budget
                 d[b, t + u2] = v if ok else inf
                 s[b, t + u2] = start
                 alive += ok
         else:
-            rp = run_of[i - 1]
             for t in range(un):
                 x1, y1 = d[b1, t + u1], s[b1, t + u1]
                 x2, y2 = d[b1, t], s[b1, t]
-                x3, y3 = d[b2, t + u1] + c[rp, t], s[b2, t + u1]
+                x3, y3 = d[b2, t + u1] + c[cq, t], s[b2, t + u1]
                 t2 = x2 < x1
                 best = x2 if t2 else x1
                 start = y2 if t2 else y1
                 t3 = x3 < best
                 best = x3 if t3 else best
                 start = y3 if t3 else start
-                v = best + c[r, t]
+                v = best + c[ci, t]
                 ok = v <= budget
                 d[b, t + u2] = v if ok else inf
                 s[b, t + u2] = start
@@ -360,25 +362,44 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
         alive_before = alive_now
         b2 = b1
         b1 = b
-    # Δ of the last row, and its local minima (the first of a plateau) in column order
-    prev2, prev1, p1_start, p1_col, p1_seg = st[0], st[1], int(st[2]), int(st[3]), int(st[4])
+        cq = ci
+    # Δ of the last row, and its local minima (the first of a plateau) in column order:
+    # dl[t + 2] is column t's, dl[0] and dl[1] the two before the chunk; fl[t]: column t - 1
+    # ends a minimum (flags in one vectorised loop, then a pass over them)
     bl = (m - 1) % 3
+    if dead:  # Δ is inf throughout: only the column before the chunk may end a minimum
+        if st[1] < inf and st[1] < st[0]:
+            k = _put(out, k, st[4], st[3], st[2], st[1])
+        st[0] = st[1] if n == 1 else inf
+        st[1] = inf
+        return k
+    dl[0] = st[0]
+    dl[1] = st[1]
+    for t in range(un):
+        dl[t + u2] = d[bl, t + u2] / m
+    for t in range(un):
+        v = dl[t + u1]
+        fl[t] = (v < inf) & (v < dl[t]) & (v <= dl[t + u2])
     for t in range(n):
-        cur = inf if dead else d[bl, t + 2] / m
-        if prev1 < inf and prev1 < prev2 and prev1 <= cur:
-            if k < out.shape[0]:
-                out[k, 0] = p1_seg
-                out[k, 1] = p1_col
-                out[k, 2] = p1_start
-                out[k, 3] = prev1
-            k += 1
-        prev2 = prev1
-        prev1 = cur
-        p1_start = s[bl, t + 2]
-        p1_col = real[t]
-        p1_seg = where[t]
-    st[0], st[1], st[2], st[3], st[4] = prev2, prev1, p1_start, p1_col, p1_seg
+        if fl[t]:
+            if t == 0:
+                k = _put(out, k, st[4], st[3], st[2], dl[1])
+            else:
+                k = _put(out, k, where[t - 1], real[t - 1], s[bl, t + 1], dl[t + 1])
+    st[0], st[1], st[2], st[3], st[4] = dl[n], dl[n + 1], s[bl, n + 1], real[n - 1], where[n - 1]
     return k
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _put(out, k, g, end, start, cost):  # type: ignore[no-untyped-def]
+    # row k of the output, (segment, end column, start column, cost), if it has room; the
+    # count: the caller sizes `out` by `_out_rows` and runs again when the count outgrew it
+    if k < out.shape[0]:
+        out[k, 0] = g
+        out[k, 1] = end
+        out[k, 2] = start
+        out[k, 3] = cost
+    return k + 1
 
 
 @njit(cache=True, nogil=True)
@@ -392,13 +413,13 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
     # replaced: the caller sizes it by `_out_rows` and runs again when the count outgrew it).
     m = run_of.shape[0]
     nf = used.shape[0]
-    n_runs = att.shape[1]
     real = np.empty(width, np.int64)
     where = np.zeros(width, np.int64)
     spans = np.empty((width, 3), np.int64)
     xf = np.zeros((nf, width))
-    c = np.empty((n_runs, width))
-    have = np.zeros(n_runs, np.bool_)
+    c = np.empty((2, width))
+    dl = np.empty(width + 2)
+    fl = np.zeros(width, np.bool_)
     d = np.full((3, width + 2), np.inf)
     s = np.zeros((3, width + 2), np.int64)
     hd = np.full((m, 2), np.inf)
@@ -415,7 +436,7 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
         for _ in range(2):
             if fill == width:
                 k = _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, fill, hd,
-                           hs, st, budget, out, k, xf, c, have, d, s)  # fmt: skip
+                           hs, st, budget, out, k, xf, c, d, s, dl, fl)  # fmt: skip
                 fill = 0
                 n_spans = 0
             real[fill] = -1
@@ -426,7 +447,7 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
         while j < sb[p]:
             if fill == width:
                 k = _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, fill, hd,
-                           hs, st, budget, out, k, xf, c, have, d, s)  # fmt: skip
+                           hs, st, budget, out, k, xf, c, d, s, dl, fl)  # fmt: skip
                 fill = 0
                 n_spans = 0
             take = min(width - fill, sb[p] - j)
@@ -440,7 +461,7 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
             fill += take
             j += take
     return _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, fill, hd, hs, st,
-                  budget, out, k, xf, c, have, d, s)  # fmt: skip
+                  budget, out, k, xf, c, d, s, dl, fl)  # fmt: skip
 
 
 def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
