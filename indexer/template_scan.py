@@ -39,11 +39,12 @@ features about equal), with the same matches bit for bit. End to end, two thread
 classes' queries alternating: p50 -27 to -30 %, CPU -31 to -33 %, every class 0.61-0.83
 of its time (kick 0.72); and no envelopes in memory (11 B per 120 Hz frame) nor a start
 filter to compute (0.2-0.4 ms a template). Chunks of 192-256 columns measured quickest
-(128: +6 %, 384: +9 %, 512 and 1024: +14-16 %; a chunk's rows, its two cost rows and its
-columns then stay in the first-level cache). Restricting each row to the span of columns
-the rows below left alive gave nothing (87 % of 32-column blocks hold a live cell). Costs
-summed four features a pass (the same sums) took 0.66 of one feature a pass; the minima's
-flags in one vectorised loop, then a pass over them, beat a loop that compares as it goes.
+(128: +6 %, 384: +9 %, 512 and 1024: +14-16 %; presumably as a chunk's three rows, two
+cost rows and columns then fit the first-level cache). A first version, one feature a
+pass and the columns gathered one by one, took 0.81 of the old kernel's time; costs summed
+four features a pass (the same sums) and the columns copied span by span, 0.66-0.69.
+Restricting each row to the span of columns the rows below left alive gave nothing (87 %
+of 32-column blocks hold a live cell).
 
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
