@@ -235,6 +235,20 @@ def _out_rows(a: np.ndarray, b: np.ndarray) -> int:
 CHUNK_COLUMNS = 256
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _step(x1, y1, x2, y2, x3, y3, cost):  # type: ignore[no-untyped-def]
+    # one cell: the least of three candidates (accumulated cost x, start y), ties to the
+    # first, as templates._njit_subsequence takes them, plus the cell's local cost; selects,
+    # not branches, so the loop around it vectorises
+    t2 = x2 < x1
+    best = x2 if t2 else x1
+    start = y2 if t2 else y1
+    t3 = x3 < best
+    best = x3 if t3 else best
+    start = y3 if t3 else start
+    return best + cost, start
+
+
 @njit(cache=True, nogil=True)
 def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st, budget,
            out, k, xf, c, d, s, dl, fl):  # type: ignore[no-untyped-def]  # fmt: skip
@@ -321,32 +335,16 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
                 alive += ok
         elif i == 1:
             for t in range(un):
-                x1, y1 = d[b1, t + u1], s[b1, t + u1]
-                x2, y2 = d[b1, t], s[b1, t]
-                x3, y3 = c[cq, t], real[t]
-                t2 = x2 < x1
-                best = x2 if t2 else x1
-                start = y2 if t2 else y1
-                t3 = x3 < best
-                best = x3 if t3 else best
-                start = y3 if t3 else start
-                v = best + c[ci, t]
+                v, start = _step(d[b1, t + u1], s[b1, t + u1], d[b1, t], s[b1, t],
+                                 c[cq, t], real[t], c[ci, t])  # fmt: skip
                 ok = v <= budget
                 d[b, t + u2] = v if ok else inf
                 s[b, t + u2] = start
                 alive += ok
         else:
             for t in range(un):
-                x1, y1 = d[b1, t + u1], s[b1, t + u1]
-                x2, y2 = d[b1, t], s[b1, t]
-                x3, y3 = d[b2, t + u1] + c[cq, t], s[b2, t + u1]
-                t2 = x2 < x1
-                best = x2 if t2 else x1
-                start = y2 if t2 else y1
-                t3 = x3 < best
-                best = x3 if t3 else best
-                start = y3 if t3 else start
-                v = best + c[ci, t]
+                v, start = _step(d[b1, t + u1], s[b1, t + u1], d[b1, t], s[b1, t],
+                                 d[b2, t + u1] + c[cq, t], s[b2, t + u1], c[ci, t])  # fmt: skip
                 ok = v <= budget
                 d[b, t + u2] = v if ok else inf
                 s[b, t + u2] = start
