@@ -159,9 +159,12 @@ def shard_columns(shard: Any, rate_hz: float) -> ShardColumns:
         parts.append(cols)
         blocks.append(block)
     n_f = len(shard.feature_set.all_ids)
-    x = np.concatenate(parts) if parts else np.zeros((0, n_f), np.float32)
+    # feature-major in one copy: the documents' columns, transposed, straight into place
+    xt = np.empty((n_f, sum(len(p) for p in parts)), np.float32)
+    if parts:
+        np.concatenate([p.T for p in parts], axis=1, out=xt)
     first = np.concatenate(([0], np.cumsum([len(p) for p in parts]))).astype(np.int64)
-    out = ShardColumns(gen, rate_hz, np.ascontiguousarray(x.T, dtype=np.float32),
+    out = ShardColumns(gen, rate_hz, xt,
                        np.asarray(rows, dtype=np.int64), first,
                        np.asarray(blocks, dtype=np.int64),
                        np.asarray([d.frames for d in docs], dtype=np.int64),
