@@ -46,6 +46,15 @@ four features a pass (the same sums) and the columns copied span by span, 0.66-0
 Restricting each row to the span of columns the rows below left alive gave nothing (87 %
 of 32-column blocks hold a live cell).
 
+Why float32 (costs, their sums and the starts int32; Δ float64, as in `templates`): a
+vector instruction then takes 8 columns, not 4. Against the same kernel in float64 (one
+thread, the 14 learned templates in their SPEC windows, min of 7 runs alternating) it
+takes 0.64 of the time (0.58-0.72 a template); whole queries at 1M frames, two threads,
+0.82-0.93 (kick 0.87). Float32 costs alone gave 0.91, int32 starts alone 0.94. The costs
+moved by at most 1.1e-7; of the 11 classes' 6,457 hits at 1M frames (both modes, every
+hit) 87 moved, 75 of them to an overlapping stretch (a plateau's first column, a tied
+start).
+
 Units: frames are the document's (0-based, end exclusive); costs are as in `templates`.
 """
 
@@ -212,8 +221,8 @@ _TERMS = Memo(1024)
 def _make_terms(q: TemplateQuery) -> _Terms:
     a, b = cost_terms(q)
     used = np.flatnonzero(np.any(a != 0, axis=0)).astype(np.int64)  # unweighed: no cost
-    att = np.ascontiguousarray(a[:, used].T, dtype=np.float64)
-    bt = np.ascontiguousarray(b, dtype=np.float64)
+    att = np.ascontiguousarray(a[:, used].T)
+    bt = np.ascontiguousarray(b)
     # a hair above tau * m: Δ is compared with tau after the division by m
     budget = q.tau * a.shape[0] * (1.0 + 1e-9) + 1e-12
     att_r, bt_r, run_of = _row_runs(att, bt)
@@ -254,25 +263,30 @@ def _step(x1, y1, x2, y2, x3, y3, cost):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, nogil=True)
 def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st, budget,
-           out, k, xf, c, d, s, dl, fl):  # type: ignore[no-untyped-def]  # fmt: skip
+           out, k, xf, c, lo, d, s, dl, fl):  # type: ignore[no-untyped-def]  # fmt: skip
     # One chunk of `_scan`: n columns (real[t]: the shard column, -1 a gap; where[t]: its
     # segment), every template row over all of them, then Δ's local minima into out from
     # row k on; returns the count so far. hd, hs: the last two columns' accumulated costs
     # and starts per row, from the chunk before (halos) and for the one after; st: Δ two
     # and one columns back and the latter's start, column and segment. c: the local costs
-    # of rows i and i - 1's runs (two rows that rotate: runs are consecutive rows)
+    # of rows i and i - 1's runs (two rows that rotate: runs are consecutive rows); lo: each
+    # column's floor of a local cost (inf at a gap). Costs and their sums are float32, Δ
+    # float64, as in templates._njit_subsequence
     m = run_of.shape[0]
     nf = used.shape[0]
-    inf = np.inf
+    inf = np.float32(np.inf)
+    zero = np.float32(0.0)
     u1 = np.uint64(1)
     u2 = np.uint64(2)
     un = np.uint64(n)
-    for q in range(n_spans):  # the chunk's columns, float64 (gap columns keep what they hold)
+    for q in range(n_spans):  # the chunk's columns (gap columns keep what they hold)
         t0, j0, ln = np.uint64(spans[q, 0]), np.uint64(spans[q, 1]), np.uint64(spans[q, 2])
         for f in range(nf):
             g = used[f]
             for u in range(ln):
                 xf[f, t0 + u] = xt[g, j0 + u]
+    for t in range(n):  # no path passes a gap column
+        lo[t] = inf if real[t] < 0 else zero
     # rows above hmax start this chunk with nothing alive before it
     hmax = -1
     for i in range(m):
@@ -317,9 +331,9 @@ def _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, n, hd, hs, st
                 a0 = att[f, r]
                 for t in range(n):
                     c[ci, t] = c[ci, t] + a0 * xf[f, t]
-            for t in range(n):  # a gap column: no path passes it
+            for t in range(n):  # floors: a cost rounded below 0 is 0, a gap column's inf
                 v = c[ci, t]
-                c[ci, t] = inf if real[t] < 0 else v
+                c[ci, t] = v if v > lo[t] else lo[t]
         d[b, 0] = hd[i, 0]
         d[b, 1] = hd[i, 1]
         s[b, 0] = hs[i, 0]
@@ -415,17 +429,18 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
     # replaced: the caller sizes it by `_out_rows` and runs again when the count outgrew it).
     m = run_of.shape[0]
     nf = used.shape[0]
-    real = np.empty(width, np.int64)
+    real = np.empty(width, np.int32)
     where = np.zeros(width, np.int64)
     spans = np.empty((width, 3), np.int64)
-    xf = np.zeros((nf, width))
-    c = np.empty((2, width))
+    xf = np.zeros((nf, width), np.float32)
+    c = np.empty((2, width), np.float32)
+    lo = np.empty(width, np.float32)
     dl = np.empty(width + 2)
     fl = np.zeros(width, np.bool_)
-    d = np.full((3, width + 2), np.inf)
-    s = np.zeros((3, width + 2), np.int64)
-    hd = np.full((m, 2), np.inf)
-    hs = np.zeros((m, 2), np.int64)
+    d = np.full((3, width + 2), np.inf, np.float32)
+    s = np.zeros((3, width + 2), np.int32)
+    hd = np.full((m, 2), np.inf, np.float32)
+    hs = np.zeros((m, 2), np.int32)
     st = np.zeros(5)
     st[0] = np.inf
     st[1] = np.inf
@@ -438,7 +453,7 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
         for _ in range(2):
             if fill == width:
                 k = _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, fill, hd,
-                           hs, st, budget, out, k, xf, c, d, s, dl, fl)  # fmt: skip
+                           hs, st, budget, out, k, xf, c, lo, d, s, dl, fl)  # fmt: skip
                 fill = 0
                 n_spans = 0
             real[fill] = -1
@@ -449,7 +464,7 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
         while j < sb[p]:
             if fill == width:
                 k = _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, fill, hd,
-                           hs, st, budget, out, k, xf, c, d, s, dl, fl)  # fmt: skip
+                           hs, st, budget, out, k, xf, c, lo, d, s, dl, fl)  # fmt: skip
                 fill = 0
                 n_spans = 0
             take = min(width - fill, sb[p] - j)
@@ -463,20 +478,23 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
             fill += take
             j += take
     return _chunk(xt, used, att, bt, run_of, real, where, spans, n_spans, fill, hd, hs, st,
-                  budget, out, k, xf, c, d, s, dl, fl)  # fmt: skip
+                  budget, out, k, xf, c, lo, d, s, dl, fl)  # fmt: skip
 
 
 def cost_terms(q: TemplateQuery) -> tuple[np.ndarray, np.ndarray]:
-    """``(a (m, F), b (m,))`` with local cost ``a[i] . x + b[i]`` = `templates.masked_cost`.
+    """``(a (m, F), b (m,))``, float32, with local cost ``a[i] . x + b[i]`` =
+    `templates.masked_cost`.
 
     With quantised cells q in {0, 1} and weights w: ``sum_f w |q - x| = sum_f w (1 - 2q) x +
-    sum_f w q``, divided by the mean column weight (the path's mean stays a mean).
+    sum_f w q``, divided by the mean column weight (the path's mean stays a mean). Made in
+    float64, held in float32: the matching runs in float32 (`templates.masked_cost`).
     """
     w = q.cell_weights
     qq = q.quantised
     total = float(w.sum(axis=1).mean())
     norm = max(total, 1e-12)
-    return (w * (1.0 - 2.0 * qq)) / norm, (w * qq).sum(axis=1) / norm
+    a = (w * (1.0 - 2.0 * qq)) / norm
+    return a.astype(np.float32), ((w * qq).sum(axis=1) / norm).astype(np.float32)
 
 
 def scan(
@@ -645,14 +663,15 @@ def _split(a: np.ndarray, b: np.ndarray, n: int) -> list[tuple[int, int]]:
 
 def _row_runs(att: np.ndarray, bt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Template rows equal to the one before (the same cost terms, bit for bit) as runs:
-    ``(att (F', runs), bt (runs,), run_of (m,))``, each run's terms those of its rows.
+    ``(att (F', runs), bt (runs,), run_of (m,))``, each run's terms those of its rows
+    (float32, as `cost_terms` gives them).
 
     A template's consecutive columns are often the same pose: the lie-down template's 61
     rows are 22 runs, the deposit's 31 are 15 (bits compared, so even a -0.0 against a 0.0
     makes two runs).
     """
     m = len(bt)
-    bits_a, bits_b = att.view(np.int64), bt.view(np.int64)
+    bits_a, bits_b = att.view(np.int32), bt.view(np.int32)
     head = np.ones(m, dtype=bool)
     head[1:] = np.any(bits_a[:, 1:] != bits_a[:, :-1], axis=0) | (bits_b[1:] != bits_b[:-1])
     run_of = (np.cumsum(head) - 1).astype(np.int64)

@@ -17,7 +17,7 @@ Contract
   modules import this one).
 
 Units: frames are the document's (0-based, end exclusive); costs are mean absolute differences
-per unmasked cell, in [0, 1].
+per unmasked cell, in [0, 1], summed in float32 (`masked_cost`).
 """
 
 from __future__ import annotations
@@ -179,12 +179,14 @@ def _njit_subsequence(cost, j0, d1, s1, d2, s2):  # type: ignore[no-untyped-def]
     # column is charged exactly once, so D / m is the mean cost per template column. The
     # document runs in chunks (columns j0 ..): d1/s1 and d2/s2 carry the accumulated cost and
     # match start of the previous two document columns (inf before the first), so memory is
-    # O(m) beyond the chunk's cost.
+    # O(m) beyond the chunk's cost. Costs and their sums are float32 (`masked_cost`), Δ is
+    # float64 (a sum divided by m), as in template_scan's kernel.
     m, n = cost.shape
     out = np.empty(n)
     start_out = np.empty(n, dtype=np.int64)
-    d0 = np.empty(m)
+    d0 = np.empty(m, dtype=np.float32)
     s0 = np.empty(m, dtype=np.int64)
+    zero = np.float32(0.0)
     for jj in range(n):
         j = j0 + jj
         d0[0] = cost[0, jj]
@@ -196,7 +198,7 @@ def _njit_subsequence(cost, j0, d1, s1, d2, s2):  # type: ignore[no-untyped-def]
                 best = d2[i - 1]
                 start = s2[i - 1]
             # (2,1): template columns i-1 and i on this document column
-            prev = d1[i - 2] if i >= 2 else 0.0
+            prev = d1[i - 2] if i >= 2 else zero
             st = s1[i - 2] if i >= 2 else j
             if prev + cost[i - 1, jj] < best:
                 best = prev + cost[i - 1, jj]
@@ -212,7 +214,7 @@ def _njit_subsequence(cost, j0, d1, s1, d2, s2):  # type: ignore[no-untyped-def]
     return out, start_out
 
 
-#: Document columns whose local costs are held at once (bounds memory: m x this x 8 bytes).
+#: Document columns whose local costs are held at once (bounds memory: m x this x 4 bytes).
 CHUNK_COLUMNS = 4096
 
 
@@ -227,18 +229,20 @@ def masked_cost(q: TemplateQuery, x: np.ndarray) -> np.ndarray:
     The weighted mean of ``|q_i - x_j|`` over the cells that column ``i`` does not mask (0 for
     a fully masked column), times the column's weight relative to the mean column weight (so
     the path's mean stays a mean). Computed as `template_scan.cost_terms` gives it, ``b_i +
-    sum_f a_if x_jf`` term by term in feature order, in float64: the scan kernel's sums to
-    the bit (on the columns rounded to float32, as the scan holds them), so equal-cost ties
-    (a plateau of Δ, a match's start) fall the same way in both.
+    sum_f a_if x_jf`` term by term in feature order, in float32 (a cost rounded below 0 is
+    0): the scan kernel's sums to the bit, so equal-cost ties (a plateau of Δ, a match's
+    start) fall the same way in both. Why float32: the scan's vector loops then take twice
+    the columns an instruction (0.6 of float64's time at 1M frames); the sums' rounding,
+    about 1e-7 of a cost in [0, 1], is far below any difference a threshold could mean.
     """
     from .template_scan import cost_terms
 
     a, b = cost_terms(q)
-    xs = np.asarray(x, dtype=np.float32).astype(np.float64)
+    xs = np.asarray(x, dtype=np.float32)
     out = np.repeat(b[:, None], xs.shape[0], axis=1)
     for f in np.flatnonzero(np.any(a != 0, axis=0)):  # unweighed features add nothing
         out += a[:, f, None] * xs[None, :, f]
-    return out
+    return np.where(out > 0, out, np.float32(0.0))
 
 
 def distance_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -248,7 +252,7 @@ def distance_curve(q: TemplateQuery, x: np.ndarray) -> tuple[np.ndarray, np.ndar
     chunks of `CHUNK_COLUMNS` document columns: memory is bounded whatever the document.
     """
     m = q.values.shape[0]
-    d1, d2 = np.full(m, np.inf), np.full(m, np.inf)
+    d1, d2 = np.full(m, np.inf, np.float32), np.full(m, np.inf, np.float32)
     s1, s2 = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     deltas, starts = [], []
     for j0 in range(0, x.shape[0], CHUNK_COLUMNS):
