@@ -427,6 +427,8 @@ def _scan(xt, used, att, bt, run_of, seg, sa, sb, budget, width, out):  # type: 
     # pruned. Every local minimum of Δ (first of a plateau) below budget / m goes into out's
     # rows as (seg[p], end column, start column, Δ); returns their count (out is never
     # replaced: the caller sizes it by `_out_rows` and runs again when the count outgrew it).
+    # Columns and starts are held as int32: a shard has fewer than 2**31 columns, as its
+    # frames are (a column is 2-12 frames; the index's frames are int32 too).
     m = run_of.shape[0]
     nf = used.shape[0]
     real = np.empty(width, np.int32)
